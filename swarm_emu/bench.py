@@ -1,0 +1,83 @@
+"""Benchmarks: figures for the notes, never pass/fail (these machines are noisy).
+
+    swarm-emu bench sim    vehicle-steps/s at N = 10, 100, 1000, 10000 (range-limited), seven.yaml wall time
+    swarm-emu bench up     (see swarm_emu.bench_up)
+    swarm-emu bench link   (see swarm_emu.bench_link)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_emu.scenario import Formation, InitialStates, Scenario, load_scenario
+from swarm_emu.sim import simulate
+from link.model import LinkParams
+
+__all__ = ["run", "bench_sim", "lattice_scenario"]
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def lattice_scenario(n: int, *, spacing_m: float = 25.0, range_m: float = 30.0, jitter_m: float = 2.0,
+                     seed: int = 1, duration_s: float = 2.0) -> Scenario:
+    """n vehicles on a jittered cubic lattice (about 6 neighbours each at these defaults),
+    already near their formation (H = the lattice), so the degree stays put while timing."""
+    side = math.ceil(n ** (1 / 3))
+    k = np.arange(n)
+    grid = np.column_stack([k % side, (k // side) % side, k // (side * side)]) * spacing_m
+    rng = np.random.default_rng(seed)
+    pos = grid + rng.uniform(-jitter_m, jitter_m, size=grid.shape)
+    vel = rng.normal(scale=0.3, size=(n, 3))
+    zeros = tuple((0.0, 0.0, 0.0) for _ in range(n))
+    return Scenario(
+        name=f"lattice{n}", duration_s=duration_s, rate_hz=50.0, count=n,
+        initial=InitialStates(tuple(map(tuple, pos)), zeros, tuple(map(tuple, vel)), zeros),
+        formation=Formation(shape=None, unit_m=spacing_m, offsets_m=tuple(map(tuple, grid))),
+        link=LinkParams(range_m=range_m), seed=seed,
+    )
+
+
+def bench_sim(quick: bool = False) -> dict[str, Any]:
+    sizes = (10, 100, 1000) if quick else (10, 100, 1000, 10000)
+    rows = []
+    for n in sizes:
+        steps = max(20, min(2000, int(2e6 / n))) if not quick else max(10, min(200, int(2e5 / n)))
+        sc = lattice_scenario(n)
+        simulate(sc, steps=2, record=False)  # warm caches
+        t0 = time.perf_counter()
+        res = simulate(sc, steps=steps, record=False)
+        wall = time.perf_counter() - t0
+        rows.append({"n": n, "steps": steps, "wall_s": wall, "vehicle_steps_per_s": n * steps / wall,
+                     "mean_degree": res.edges[-1] / n, "neighbour_rebuilds": res.rebuilds})
+        print(f"  N = {n:6d}: {n * steps / wall:12,.0f} vehicle-steps/s  ({steps} steps in {wall:.3f} s, "
+              f"mean degree {res.edges[-1] / n:.1f}, {res.rebuilds} neighbour-list rebuilds)", flush=True)
+    seven = load_scenario(SCENARIOS / "seven.yaml")
+    t0 = time.perf_counter()
+    simulate(seven)
+    wall_seven = time.perf_counter() - t0
+    print(f"  seven.yaml ({seven.duration_s:g} s at {seven.rate_hz:g} Hz, recorded every step): {wall_seven:.3f} s wall",
+          flush=True)
+    return {"sizes": rows, "seven_wall_s": wall_seven}
+
+
+def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
+    print(f"swarm-emu bench {what}{' (quick)' if quick else ''}", flush=True)
+    if what == "sim":
+        result = bench_sim(quick)
+    elif what == "up":
+        from swarm_emu.bench_up import bench_up
+
+        result = bench_up(quick)
+    else:
+        from swarm_emu.bench_link import bench_link
+
+        result = bench_link(quick)
+    if json_path:
+        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
+    return 0

@@ -1,0 +1,159 @@
+"""The ``swarm-emu`` command line: a thin layer over library calls.
+
+    swarm-emu validate FILE...      check scenarios; print the resolved form with --resolved
+    swarm-emu sim FILE              run in one process, write a run folder
+    swarm-emu up FILE               one OS process per vehicle over Zenoh
+    swarm-emu bench {sim,up,link}   benchmarks (figures, not pass/fail)
+
+``main(argv) -> int`` never raises for bad input: it prints one clear line and
+returns the exit code documented in ``swarm_emu.errors``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import yaml
+
+from swarm_emu import __version__
+from swarm_emu.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN, EXIT_USAGE, RunError, ScenarioError
+
+__all__ = ["main", "build_parser"]
+
+EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
+3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # usage errors exit 2 with the usage line, never a traceback
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="swarm-emu", description="A MAVLink-speaking emulator of a swarm of AUVs running the "
+                "finite-time consensus formation law of Yuan et al.", epilog=EPILOG,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"swarm-emu {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    v = sub.add_parser("validate", help="check scenario files and report the first error in each")
+    v.add_argument("files", nargs="+", metavar="FILE")
+    v.add_argument("--resolved", action="store_true", help="print each scenario with every default filled in")
+
+    def run_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("file", metavar="FILE", help="scenario YAML")
+        sp.add_argument("--out", metavar="DIR", help="run folder (default runs/<UTC timestamp>-<name>)")
+        sp.add_argument("--seed", type=int, help="override the scenario's seed")
+        sp.add_argument("--duration-s", type=float, metavar="S", help="override the scenario's duration_s")
+        sp.add_argument("--quiet", "-q", action="store_true", help="no progress or status output (for CI)")
+        sp.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+        sp.add_argument("--junit", metavar="FILE", help="also write the expectations as JUnit XML")
+
+    s = sub.add_parser("sim", help="run a scenario in one process (vectorised, deterministic)",
+                       description="Run every vehicle of a scenario in this process and write a run folder.",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    run_args(s)
+
+    u = sub.add_parser("up", help="run a scenario with one OS process per vehicle over Zenoh",
+                       description="Start one OS process per vehicle, exchanging MAVLink 2 frames over Zenoh, "
+                       "and write a run folder.  By default an embedded Zenoh router listens on a free "
+                       "loopback port; --connect uses an external router instead.",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    run_args(u)
+    u.add_argument("--clock", choices=("realtime", "lockstep"), help="override the scenario's clock")
+    u.add_argument("--connect", metavar="ENDPOINT", help="external Zenoh router, e.g. tcp/127.0.0.1:7447")
+    u.add_argument("--listen", metavar="ENDPOINT", help="endpoint of the embedded router (default tcp/127.0.0.1:<free port>)")
+
+    b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
+    b.add_argument("what", choices=("sim", "up", "link"))
+    b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    return p
+
+
+def _apply_overrides(sc, args):
+    kw = {}
+    if getattr(args, "seed", None) is not None:
+        kw["seed"] = args.seed
+    if getattr(args, "duration_s", None) is not None:
+        if not args.duration_s > 0:
+            raise ScenarioError("--duration-s", (), "must be > 0", value=args.duration_s, has_value=True)
+        kw["duration_s"] = args.duration_s
+    if getattr(args, "clock", None):
+        kw["clock"] = args.clock
+    return sc.with_(**kw) if kw else sc
+
+
+def _validate(args) -> int:
+    from swarm_emu.scenario import load_scenario, scenario_to_dict
+
+    code = EXIT_OK
+    for f in args.files:
+        try:
+            sc = load_scenario(f)
+        except ScenarioError as e:
+            print(f"error: {e}", file=sys.stderr)
+            code = EXIT_USAGE
+            continue
+        if args.resolved:
+            print(f"# {f}")
+            print(yaml.safe_dump(scenario_to_dict(sc), sort_keys=False), end="")
+        else:
+            print(f"{f}: ok ({sc.count} vehicles, {sc.duration_s:g} s at {sc.rate_hz:g} Hz, clock {sc.clock})")
+    return code
+
+
+def _sim(args) -> int:
+    from swarm_emu.runner import run_sim
+    from swarm_emu.scenario import load_scenario
+
+    sc = _apply_overrides(load_scenario(args.file), args)
+    summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit)
+    return EXIT_OK if summary["passed"] else EXIT_FAILED
+
+
+def _up(args) -> int:
+    from swarm_emu.orchestrator import run_up
+    from swarm_emu.scenario import load_scenario
+
+    sc = _apply_overrides(load_scenario(args.file), args)
+    summary = run_up(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
+                     connect=args.connect, listen=args.listen)
+    if summary.get("interrupted"):
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary["passed"] else EXIT_FAILED
+
+
+def _bench(args) -> int:
+    from swarm_emu import bench
+
+    return bench.run(args.what, quick=args.quick, json_path=args.json)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return {"validate": _validate, "sim": _sim, "up": _up, "bench": _bench}[args.command](args)
+    except ScenarioError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except RunError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_RUN
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""The run folder, a contract that users and tests read (DESIGN.md section 5).
+
+    runs/<UTC timestamp>-<scenario>/   (or --out DIR)
+        scenario.yaml     the resolved scenario: rerunning it reproduces the run
+        trajectory.csv    t,id,x,y,z,roll,pitch,yaw,vx,vy,vz,droll,dpitch,dyaw (s, NED m, rad, m/s, rad/s)
+        summary.json      metrics, expectations, passed
+        events.jsonl      one JSON object a line, flushed as written
+        formation_3d.png, consensus_x.png, consensus_vx.png
+
+Writers flush as they go, so an interrupted run keeps what it recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import yaml
+
+__all__ = ["RunFolder", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir"]
+
+TRAJECTORY_HEADER = "t,id,x,y,z,roll,pitch,yaw,vx,vy,vz,droll,dpitch,dyaw"
+
+
+def default_run_dir(name: str, root: str | Path = "runs") -> Path:
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    base = Path(root) / f"{stamp}-{name}"
+    out, k = base, 1
+    while out.exists():
+        k += 1
+        out = Path(f"{base}-{k}")
+    return out
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else (None if math.isnan(f) else ("inf" if f > 0 else "-inf"))
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
+
+
+def trajectory_rows(t: float, ids: Iterable[int], eta: np.ndarray, eta_dot: np.ndarray) -> str:
+    """CSV lines for one instant; floats in repr precision so they read back exactly."""
+    lines = []
+    for vid, e, v in zip(ids, eta, eta_dot):
+        vals = ",".join(repr(float(x)) for x in (*e, *v))
+        lines.append(f"{t!r},{vid},{vals}\n")
+    return "".join(lines)
+
+
+class RunFolder:
+    """A run folder being written.  Use as a context manager; files close on exit."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._events = open(self.path / "events.jsonl", "a", encoding="utf-8", buffering=1)
+        self._t0 = time.time()
+
+    def __enter__(self) -> "RunFolder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if not self._events.closed:
+            self._events.close()
+
+    def event(self, kind: str, **fields: Any) -> None:
+        rec = {"wall_s": round(time.time() - self._t0, 6), "event": kind, **fields}
+        self._events.write(json.dumps(_jsonable(rec)) + "\n")
+
+    def write_scenario(self, data: dict[str, Any]) -> None:
+        (self.path / "scenario.yaml").write_text(yaml.safe_dump(_jsonable_yaml(data), sort_keys=False), encoding="utf-8")
+
+    def write_json(self, name: str, data: dict[str, Any]) -> None:
+        tmp = self.path / (name + ".tmp")
+        tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n", encoding="utf-8")
+        tmp.replace(self.path / name)
+
+    def write_trajectory(self, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray) -> None:
+        """t (K,), eta/eta_dot (K, N, 6), ids (N,)."""
+        with open(self.path / "trajectory.csv", "w", encoding="utf-8") as f:
+            f.write(TRAJECTORY_HEADER + "\n")
+            for k in range(len(t)):
+                f.write(trajectory_rows(float(t[k]), ids, eta[k], eta_dot[k]))
+
+
+def _jsonable_yaml(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _jsonable_yaml(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable_yaml(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t (K,), ids (N,), eta (K, N, 6), eta_dot (K, N, 6)) from a trajectory.csv.
+
+    Only instants at which every vehicle has a row are kept (a vehicle that died
+    stops having rows; its last rows are kept by the full-table readers).
+    """
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    ids = np.unique(data[:, 1]).astype(int)
+    times = np.unique(data[:, 0])
+    n = len(ids)
+    idx = {v: i for i, v in enumerate(ids)}
+    eta = np.full((len(times), n, 6), np.nan)
+    rate = np.full((len(times), n, 6), np.nan)
+    tpos = np.searchsorted(times, data[:, 0])
+    vpos = np.array([idx[int(v)] for v in data[:, 1]])
+    eta[tpos, vpos] = data[:, 2:8]
+    rate[tpos, vpos] = data[:, 8:14]
+    full = ~np.isnan(eta).any(axis=(1, 2))
+    return times[full], ids, eta[full], rate[full]

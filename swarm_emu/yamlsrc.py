@@ -1,0 +1,102 @@
+"""YAML to plain Python values, strictly, with the line of every key.
+
+``yaml.safe_load`` keeps the last of two duplicate keys and reads YAML 1.1:
+``no`` becomes False and ``014550`` an octal 6504, ``1:30`` a sexagesimal 90,
+while ``1e3`` stays a string.  Here the document is composed into nodes and
+converted by hand, so that each of those is an error naming the line, and a
+YAML 1.2 float such as ``1e3`` is a float.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from swarm_emu.errors import ScenarioError
+
+__all__ = ["load_yaml"]
+
+_BOOL_TAG = "tag:yaml.org,2002:bool"
+_INT_TAG = "tag:yaml.org,2002:int"
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+_STR_TAG = "tag:yaml.org,2002:str"
+_NULL_TAG = "tag:yaml.org,2002:null"
+_FLOAT12 = re.compile(r"^[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?$")
+_OCTAL11 = re.compile(r"^[-+]?0[0-9_]+$")
+
+
+class _Converter:
+    def __init__(self, file: str):
+        self.file = file
+        self.lines: dict[tuple, int] = {}
+        self._constructor = yaml.SafeLoader("")
+
+    def err(self, path: tuple, node: yaml.Node, message: str, **kw) -> ScenarioError:
+        return ScenarioError(self.file, path, message, line=node.start_mark.line + 1, **kw)
+
+    def convert(self, node: yaml.Node, path: tuple) -> Any:
+        self.lines.setdefault(path, node.start_mark.line + 1)
+        if isinstance(node, yaml.MappingNode):
+            self._constructor.flatten_mapping(node)
+            out: dict[str, Any] = {}
+            for knode, vnode in node.value:
+                if not isinstance(knode, yaml.ScalarNode):
+                    raise self.err(path, knode, "a key must be a plain name")
+                key = self._scalar(knode, path)
+                if not isinstance(key, str):
+                    key = str(knode.value)
+                if key in out:
+                    raise self.err(path + (key,), knode, f"duplicate key {key!r} (first on line "
+                                   f"{self.lines[path + (key,)]}); YAML would silently keep only the last")
+                self.lines[path + (key,)] = knode.start_mark.line + 1
+                out[key] = self.convert(vnode, path + (key,))
+            return out
+        if isinstance(node, yaml.SequenceNode):
+            return [self.convert(v, path + (i,)) for i, v in enumerate(node.value)]
+        return self._scalar(node, path)
+
+    def _scalar(self, node: yaml.ScalarNode, path: tuple) -> Any:
+        text, plain = node.value, node.style is None
+        if node.tag == _BOOL_TAG and plain and text.lower() not in ("true", "false"):
+            raise self.err(path, node, f"{text!r} is a YAML 1.1 boolean ({text!r} reads as "
+                           f"{text.lower() in ('yes', 'y', 'on')}); write true or false, or quote it for a string")
+        if node.tag == _INT_TAG and plain:
+            if _OCTAL11.match(text):
+                raise self.err(path, node, f"{text!r} has a leading zero and YAML 1.1 reads it as octal; "
+                               f"write {text.lstrip('0') or '0'} or quote it for a string")
+            if ":" in text:
+                raise self.err(path, node, f"{text!r} reads as a base-60 number in YAML 1.1; quote it")
+        if node.tag == _FLOAT_TAG and plain and ":" in text:
+            raise self.err(path, node, f"{text!r} reads as a base-60 number in YAML 1.1; quote it")
+        if node.tag == _STR_TAG and plain and _FLOAT12.match(text):
+            return float(text)
+        return self._constructor.construct_object(node, deep=True)
+
+
+def load_yaml(path: str | Path) -> tuple[Any, dict[tuple, int]]:
+    """(value, lines) of a YAML file: plain dicts/lists/scalars and the line of each key path."""
+    p = Path(path)
+    name = str(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(name, (), "no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(name, (), "is a directory, not a scenario file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(name, (), f"cannot be read: {e}") from None
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = mark.line + 1 if mark is not None else None
+        problem = getattr(e, "problem", None) or str(e)
+        raise ScenarioError(name, (), f"is not valid YAML: {problem}", line=line) from None
+    if node is None:
+        raise ScenarioError(name, (), "is empty; a scenario needs at least name, duration_s and vehicles")
+    conv = _Converter(name)
+    value = conv.convert(node, ())
+    return value, conv.lines
