@@ -1,0 +1,47 @@
+"""Imports point one way (swarm_emu -> vehicle -> link) and the pure core imports numpy/scipy only."""
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+OURS = {"swarm_emu", "vehicle", "link"}
+PURE = ["vehicle/kinematics.py", "vehicle/dynamics.py", "vehicle/consensus.py", "vehicle/formation.py",
+        "vehicle/wire.py", "link/model.py", "link/names.py"]
+ALLOWED_PURE = {"numpy", "scipy", "math", "dataclasses", "typing", "__future__", "collections", "enum", "re",
+                "functools", "itertools", "heapq", "vehicle", "link"}
+
+
+def imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+@pytest.mark.parametrize("pkg,forbidden", [("link", {"vehicle", "swarm_emu"}), ("vehicle", {"swarm_emu"})])
+def test_import_direction(pkg, forbidden):
+    for f in sorted((ROOT / pkg).rglob("*.py")):
+        bad = imports(f) & forbidden
+        assert not bad, f"{f.relative_to(ROOT)} imports {bad}: imports must point swarm_emu -> vehicle -> link"
+
+
+@pytest.mark.parametrize("rel", PURE)
+def test_pure_core_imports_numpy_and_scipy_only(rel):
+    bad = imports(ROOT / rel) - ALLOWED_PURE
+    assert not bad, f"{rel} is pure core but imports {bad}"
+
+
+def test_modules_stay_small_and_documented():
+    for pkg in OURS:
+        for f in (ROOT / pkg).rglob("*.py"):
+            text = f.read_text()
+            assert len(text.splitlines()) < 500, f"{f} is over 500 lines: split it by concept"
+            if f.name != "__main__.py":
+                assert ast.get_docstring(ast.parse(text)), f"{f} has no module docstring"

@@ -1,0 +1,127 @@
+"""The in-process simulator: the paper's case converges, determinism, limits, the run-folder contract."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from swarm_emu.cli import main
+from swarm_emu.runfolder import TRAJECTORY_HEADER, read_trajectory
+from swarm_emu.scenario import load_scenario
+from swarm_emu.sim import simulate
+from tests.conftest import SCENARIOS
+
+ALL = sorted(SCENARIOS.glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def seven():
+    sc = load_scenario(SCENARIOS / "seven.yaml")
+    return sc, simulate(sc)
+
+
+def test_seven_forms_the_paper_v(seven):
+    sc, r = seven
+    p = r.eta[-1, :, :3]
+    H = sc.offsets
+    rel = p[:, None, :] - p[None, :, :]
+    want = H[:, None, :] - H[None, :, :]
+    assert np.abs(rel - want).max() < 5e-3  # relative positions = H_i - H_j, at the chatter floor
+    v = r.eta_dot[-1, :, :3]
+    assert np.abs(v - v.mean(axis=0)).max() < 0.1  # velocities agree (floor ~4e-2 m/s at h = 0.02 s)
+    att = r.eta[-1, :, 3:]
+    assert np.abs(att - att.mean(axis=0)).max() < math.radians(0.5)  # attitudes agree
+    # and it really moved: the initial error was metres
+    rel0 = r.eta[0, :, None, :3] - r.eta[0, None, :, :3]
+    assert np.abs(rel0 - want).max() > 10
+
+
+def test_same_seed_same_trajectory_other_seed_other(seven):
+    sc, r = seven
+    again = simulate(sc)
+    assert np.array_equal(again.eta, r.eta) and np.array_equal(again.eta_dot, r.eta_dot)
+    other = simulate(sc.with_(seed=8), steps=10)
+    assert not np.array_equal(other.eta[0], r.eta[0])
+
+
+def test_speed_limited_case_respects_limits_and_still_converges():
+    sc = load_scenario(SCENARIOS / "seven-speed-limit.yaml")
+    r = simulate(sc)
+    speed = np.linalg.norm(r.eta_dot[:, :, :3], axis=-1)
+    assert speed.max() <= sc.limits.max_speed_mps + 1e-12
+    assert np.abs(r.eta_dot[:, :, 3:]).max() <= math.radians(sc.limits.max_rate_dps) + 1e-12
+    from swarm_emu.metrics import summarize
+
+    s = summarize(sc, r.t, r.eta, r.eta_dot)
+    fast = summarize(*(lambda s7: (s7, *(lambda x: (x.t, x.eta, x.eta_dot))(simulate(s7))))(load_scenario(SCENARIOS / "seven.yaml")))
+    assert s["converged"] and s["convergence_time_s"] > fast["convergence_time_s"]  # limits lengthen it (paper 1.5)
+
+
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+def test_every_scenario_runs_a_few_steps(path):
+    sc = load_scenario(path)
+    r = simulate(sc, steps=5)
+    assert r.eta.shape == (6, sc.count, 6) and np.all(np.isfinite(r.eta))
+
+
+def test_range_limited_topology_is_exact_at_large_n():
+    """The Verlet list must give exactly the brute-force in-range graph, every step."""
+    from swarm_emu.bench import lattice_scenario
+    from swarm_emu.topology import Neighbours
+    from vehicle.wire import wire_view
+
+    sc = lattice_scenario(300)
+    from swarm_emu.scenario import initial_states
+
+    eta, eta_dot = initial_states(sc)
+    nb = Neighbours(sc.count, 30.0, skin_m=1.0)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        eta_w, _ = wire_view(eta, eta_dot)
+        recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
+        d = np.linalg.norm(eta_w[None, :, :3] - eta[:, None, :3], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        br, bs = np.nonzero(d <= 30.0)
+        assert np.array_equal(recv, br) and np.array_equal(send, bs)
+        eta = eta.copy()
+        eta[:, :3] += rng.normal(scale=0.2, size=(sc.count, 3))
+    assert nb.rebuilds > 1
+
+
+def test_sim_cli_writes_the_run_folder_contract(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["sim", str(SCENARIOS / "line-five.yaml"), "--out", str(out), "--quiet"])
+    assert code == 0
+    for name in ("scenario.yaml", "trajectory.csv", "summary.json", "events.jsonl",
+                 "formation_3d.png", "consensus_x.png", "consensus_vx.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    assert (out / "trajectory.csv").read_text().splitlines()[0].startswith("t,id,x,y,z,roll,pitch,yaw,vx,vy,vz")
+    assert TRAJECTORY_HEADER.startswith("t,id,x,y,z,roll,pitch,yaw,vx,vy,vz")
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("converged", "convergence_time_s", "final_formation_error_m", "chatter_floor", "min_separation_m",
+                "connectivity", "expectations", "passed"):
+        assert key in s
+    assert s["passed"] is True and all(e["passed"] for e in s["expectations"])
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert events[0]["event"] == "run_start" and events[-1]["event"] == "run_end"
+    # the resolved scenario reruns the same run
+    out2 = tmp_path / "rerun"
+    assert main(["sim", str(out / "scenario.yaml"), "--out", str(out2), "--quiet", "--no-plots"]) == 0
+    t1, _, e1, _ = read_trajectory(out / "trajectory.csv")
+    t2, _, e2, _ = read_trajectory(out2 / "trajectory.csv")
+    assert np.array_equal(e1, e2)
+    # the CSV holds the simulator's numbers exactly
+    sc = load_scenario(SCENARIOS / "line-five.yaml")
+    assert np.array_equal(e1, simulate(sc).eta)
+
+
+def test_failed_expectation_exits_1_and_junit(tmp_path, write_yaml, base_scenario):
+    base_scenario["expect"] = {"converged_within_s": 0.1}
+    p = write_yaml(base_scenario)
+    junit = tmp_path / "j.xml"
+    code = main(["sim", str(p), "--out", str(tmp_path / "r"), "-q", "--no-plots", "--junit", str(junit)])
+    assert code == 1
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert s["passed"] is False and s["expectations"][0]["name"] == "converged_within_s"
+    assert "<failure" in junit.read_text()

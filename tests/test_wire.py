@@ -1,0 +1,85 @@
+"""The wire: pymavlink frames decode to exactly what the simulator's wire_view shows receivers;
+bad frames are rejected with a reason, never handed to the law."""
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, Rejected, states
+from vehicle.wire import wire_view
+
+
+def random_states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    eta = np.column_stack([rng.uniform(-500, 500, (n, 3)), rng.uniform(-3.1, 3.1, n),
+                           rng.uniform(-1.4, 1.4, n), rng.uniform(-3.1, 3.1, n)])
+    return eta, rng.normal(size=(n, 6))
+
+
+def test_codec_equals_wire_view_bit_for_bit():
+    eta, eta_dot = random_states(300)
+    ew, edw = wire_view(eta, eta_dot)
+    dec = Decoder()
+    heard = []
+    for i in range(300):
+        (h,) = dec.decode(Encoder(i % 250 + 1).odometry(i * 0.02, eta[i], eta_dot[i]))
+        assert isinstance(h, Heard) and h.time_usec == round(i * 0.02 * 1e6)
+        heard.append(h)
+    e2, ed2 = states(heard)
+    assert np.array_equal(e2, ew) and np.array_equal(ed2, edw)
+
+
+def test_fast_path_agrees_with_pymavlink_parser():
+    eta, eta_dot = random_states(20, seed=1)
+    enc = Encoder(7)
+    for i in range(20):
+        frame = enc.odometry(1.0, eta[i], eta_dot[i])
+        fast = Decoder().decode(frame)[0]
+        mav = mavlink2.MAVLink(None)
+        slow = Decoder()._one(mav.parse_buffer(frame)[0])
+        assert fast == slow
+        assert fast.sysid == 7 and fast.seq == i
+
+
+def test_frames_are_real_mavlink2():
+    frame = Encoder(3).odometry(0.5, np.zeros(6), np.zeros(6))
+    assert frame[0] == 0xFD  # MAVLink 2 magic
+    msg = mavlink2.MAVLink(None).parse_buffer(frame)[0]
+    assert msg.get_type() == "ODOMETRY" and msg.frame_id == mavlink2.MAV_FRAME_LOCAL_NED
+    assert msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD and msg.get_srcSystem() == 3
+    hb = mavlink2.MAVLink(None).parse_buffer(Encoder(3).heartbeat())[0]
+    assert hb.type == mavlink2.MAV_TYPE_SUBMARINE
+    assert isinstance(Decoder().decode(Encoder(3).heartbeat())[0], Heartbeat)
+
+
+def _raw_odometry(sysid, x=1.0, q=(1.0, 0.0, 0.0, 0.0), vx=0.0, frame_id=mavlink2.MAV_FRAME_LOCAL_NED):
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    return mav.odometry_encode(0, frame_id, mavlink2.MAV_FRAME_BODY_FRD, x, 0, 0, list(q), vx, 0, 0, 0, 0, 0,
+                               [math.nan] + [0] * 20, [math.nan] + [0] * 20).pack(mav)
+
+
+@pytest.mark.parametrize("frame,reason", [
+    (lambda: _raw_odometry(2, x=math.nan), "non_finite"),
+    (lambda: _raw_odometry(2, vx=math.inf), "non_finite"),
+    (lambda: _raw_odometry(2, q=(0.5, 0.0, 0.0, 0.0)), "bad_quaternion"),
+    (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
+    (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
+    (lambda: b"\xfd\x05garbage", None),
+])
+def test_bad_frames_are_rejected_with_a_reason(frame, reason):
+    out = Decoder().decode(frame())
+    assert not any(isinstance(o, Heard) for o in out)
+    if reason:
+        assert [o.reason for o in out] == [reason]
+
+
+def test_over_range_value_raises_struct_error_in_pymavlink_not_here():
+    # pymavlink raises struct.error on over-range values when *packing*; a sender must not crash the receiver
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    with pytest.raises(struct.error):
+        mav.heartbeat_encode(300, 0, 0, 0, 0).pack(mav)
+    out = Decoder().decode(bytes(range(256)) * 4)
+    assert not any(isinstance(o, Heard) for o in out)

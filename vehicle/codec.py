@@ -1,0 +1,211 @@
+"""Real MAVLink 2 frames (common dialect, through pymavlink) for a vehicle's state.
+
+Sender side (``Encoder``): HEARTBEAT (MAV_TYPE_SUBMARINE) and ODOMETRY with
+frame_id LOCAL_NED (x, y, z, q) and child_frame_id BODY_FRD (nu), time_usec =
+sim time of the sample; for ground stations also ATTITUDE, LOCAL_POSITION_NED
+and GLOBAL_POSITION_INT from a geodetic origin.
+
+Receiver side (``Decoder``): robust parsing; a frame that is corrupt, of
+the wrong frames, or carries NaN/inf or a non-unit quaternion is *rejected*
+with a reason and counted, never handed to the law.  pymavlink raises
+``struct.error`` (not a MAVLink error) on some malformed input: caught here.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.generator.mavcrc import x25crc
+
+from vehicle.wire import from_wire, to_wire
+
+__all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", "COMPID", "states"]
+
+COMPID = 1
+_NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" per the ODOMETRY spec
+_EARTH_R_M = 6_378_137.0
+_CRC_EXTRA_ODO = bytes([mavlink2.MAVLink_odometry_message.crc_extra])
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Geodetic origin of the local NED frame (deg, deg, m above MSL)."""
+
+    lat_deg: float = 36.07
+    lon_deg: float = 120.38
+    alt_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class Heard:
+    """A decoded ODOMETRY.  ``fields`` are the 13 float32 values as sent:
+    x, y, z (m), q (w, x, y, z), nu (u, v, w, p, q, r).  ``states`` turns many
+    of them into (eta, eta_dot) at once (numpy per frame would cost more than
+    the parse)."""
+
+    sysid: int
+    seq: int
+    time_usec: int
+    fields: tuple[float, ...]
+    nbytes: int
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        return self.fields[0], self.fields[1], self.fields[2]
+
+
+def states(heard: list[Heard]) -> tuple[np.ndarray, np.ndarray]:
+    """(eta, eta_dot), each (M, 6), of the given frames, as vehicle.wire.from_wire rebuilds them."""
+    if not heard:
+        return np.empty((0, 6)), np.empty((0, 6))
+    f = np.array([h.fields for h in heard], dtype=float)
+    return from_wire(f[:, 0:3], f[:, 3:7], f[:, 7:13])
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    sysid: int
+    nbytes: int
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A frame that was not used, and why: bad_frame, non_finite, bad_quaternion, wrong_frame, malformed."""
+
+    reason: str
+    sysid: int | None
+    nbytes: int
+    detail: str = ""
+
+
+class Encoder:
+    """Packs one vehicle's frames.  Not thread-safe (pymavlink keeps a sequence counter)."""
+
+    def __init__(self, sysid: int, compid: int = COMPID, origin: GeoOrigin | None = None):
+        if not 1 <= sysid <= 250:
+            raise ValueError(f"MAVLink sysid must be 1..250, got {sysid}")
+        self.sysid = sysid
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.origin = origin or GeoOrigin()
+
+    def _pack(self, msg) -> bytes:
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256  # pymavlink advances seq in send(), not pack()
+        return frame
+
+    def heartbeat(self) -> bytes:
+        return self._pack(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_INVALID,
+                                                    0, 0, mavlink2.MAV_STATE_ACTIVE))
+
+    def odometry(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
+        pos, q, nu = to_wire(eta, eta_dot)
+        p, qq, n = pos.tolist(), q.tolist(), nu.tolist()
+        msg = self.mav.odometry_encode(int(round(t_s * 1e6)), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+                                       p[0], p[1], p[2], qq, n[0], n[1], n[2], n[3], n[4], n[5],
+                                       _NAN_COV, _NAN_COV, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+        return self._pack(msg)
+
+    def ground_station(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> list[bytes]:
+        """ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT for a GCS map."""
+        ms = int(t_s * 1000) & 0xFFFFFFFF
+        e, v = np.asarray(eta, float), np.asarray(eta_dot, float)
+        o = self.origin
+        lat = o.lat_deg + math.degrees(e[0] / _EARTH_R_M)
+        lon = o.lon_deg + math.degrees(e[1] / (_EARTH_R_M * math.cos(math.radians(o.lat_deg))))
+        hdg = int(round(math.degrees(e[5]) % 360 * 100)) % 36000
+        m = self.mav
+        return [
+            self._pack(m.attitude_encode(ms, e[3], e[4], e[5], v[3], v[4], v[5])),
+            self._pack(m.local_position_ned_encode(ms, e[0], e[1], e[2], v[0], v[1], v[2])),
+            self._pack(m.global_position_int_encode(ms, int(lat * 1e7), int(lon * 1e7), int((o.alt_m - e[2]) * 1000),
+                                                    int(-e[2] * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg)),
+        ]
+
+
+def _cm(x: float) -> int:
+    return max(-32768, min(32767, int(round(x * 100))))
+
+
+_ODO = mavlink2.MAVLink_odometry_message
+_ODO_SIZE = _ODO.unpacker.size
+_STX2 = 0xFD
+
+
+class Decoder:
+    """Parses frames from any number of senders.
+
+    Unsigned MAVLink 2 ODOMETRY, the bulk of the traffic, takes a fast path:
+    the header is read, the CRC (with the message's crc_extra) is checked with
+    pymavlink's x25crc and the payload unpacked with pymavlink's own struct for
+    the message: ~2 us instead of ~12 us through ``parse_buffer``.  Everything
+    else (HEARTBEAT, signed frames, MAVLink 1, garbage) goes through pymavlink's
+    robust parser.
+    """
+
+    def __init__(self) -> None:
+        self.mav = mavlink2.MAVLink(None)
+        self.mav.robust_parsing = True
+
+    def decode(self, data: bytes) -> list[Heard | Heartbeat | Rejected]:
+        if len(data) >= 12 and data[0] == _STX2 and data[2] == 0 and len(data) == data[1] + 12 \
+                and data[7] | (data[8] << 8) | (data[9] << 16) == _ODO.id:
+            return [self._fast_odometry(data)]
+        out: list[Heard | Heartbeat | Rejected] = []
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except (struct.error, mavlink2.MAVError, ValueError, IndexError) as e:
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            return [Rejected("malformed", None, len(data), str(e))]
+        for msg in msgs:
+            out.append(self._one(msg))
+        return out
+
+    def _fast_odometry(self, data: bytes) -> Heard | Rejected:
+        plen = data[1]
+        crc = x25crc(data[1:10 + plen])
+        crc.accumulate(_CRC_EXTRA_ODO)
+        if crc.crc != data[10 + plen] | (data[11 + plen] << 8):
+            return Rejected("bad_frame", None, len(data), "invalid MAVLink CRC in ODOMETRY")
+        payload = data[10:10 + plen]
+        if plen < _ODO_SIZE:  # MAVLink 2 truncates trailing zero bytes
+            payload = payload + bytes(_ODO_SIZE - plen)
+        try:
+            v = _ODO.unpacker.unpack(payload[:_ODO_SIZE])
+        except struct.error as e:
+            return Rejected("malformed", data[5], len(data), str(e))
+        # field order on the wire: time_usec, x, y, z, q[4], vx, vy, vz, p, q, r, cov[21], cov[21], frame_id, child_frame_id, ...
+        n_cov = 42
+        frame_id, child_frame_id = v[14 + n_cov], v[15 + n_cov]
+        return self._check(data[5], data[4], v[0], frame_id, child_frame_id, tuple(v[1:14]), len(data))
+
+    def _check(self, sysid: int, seq: int, time_usec: int, frame_id: int, child_frame_id: int,
+               fields: tuple[float, ...], nbytes: int) -> Heard | Rejected:
+        if frame_id != mavlink2.MAV_FRAME_LOCAL_NED or child_frame_id != mavlink2.MAV_FRAME_BODY_FRD:
+            return Rejected("wrong_frame", sysid, nbytes, f"frame_id {frame_id}, child_frame_id {child_frame_id}")
+        if not all(math.isfinite(x) for x in fields):
+            return Rejected("non_finite", sysid, nbytes, "NaN or inf in a state field")
+        w, x, y, z = fields[3:7]
+        qn = math.sqrt(w * w + x * x + y * y + z * z)
+        if abs(qn - 1.0) > 1e-3:
+            return Rejected("bad_quaternion", sysid, nbytes, f"|q| = {qn:.6g}")
+        if abs(2.0 * (w * y - z * x)) / (qn * qn) >= math.sin(math.radians(89.9)):
+            return Rejected("bad_quaternion", sysid, nbytes, "pitch at the Euler singularity")
+        return Heard(sysid, seq, int(time_usec), fields, nbytes)
+
+    def _one(self, msg) -> Heard | Heartbeat | Rejected:
+        nbytes = len(msg.get_msgbuf())
+        sysid = msg.get_srcSystem()
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return Rejected("bad_frame", None, nbytes, str(getattr(msg, "reason", "")))
+        if mtype == "HEARTBEAT":
+            return Heartbeat(sysid, nbytes)
+        if mtype != "ODOMETRY":
+            return Rejected("unexpected_message", sysid, nbytes, mtype)
+        fields = (msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        return self._check(sysid, msg.get_seq(), msg.time_usec, msg.frame_id, msg.child_frame_id, fields, nbytes)
