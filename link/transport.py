@@ -1,0 +1,139 @@
+"""Transports carry bytes between vehicles; they decide nothing (link models decide).
+
+``Transport`` is the seam: ``put(key, data)`` and ``subscribe(key_expr,
+callback)`` with Zenoh's key-expression wildcards (``*`` one level, ``**``
+any levels).  ``Keys`` is the key layout of a run (DESIGN.md section 3).
+``InMemoryBus`` is the shipped test double: a whole swarm in one process,
+callbacks run synchronously in the publisher's thread.
+"""
+
+from __future__ import annotations
+
+import threading
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Callable
+
+from link.names import check_name
+
+__all__ = ["Transport", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
+
+Callback = Callable[[str, bytes], None]
+
+
+class TransportError(RuntimeError):
+    """The transport could not be opened or used; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key layout of one run: swarm/<run>/<id>/mavlink, swarm/<run>/clock, swarm/<run>/<id>/status."""
+
+    run: str
+
+    def __post_init__(self) -> None:
+        check_name(self.run, "run name")
+
+    def frames(self, vid: int | str) -> str:
+        return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/mavlink"
+
+    @property
+    def all_frames(self) -> str:
+        return f"swarm/{self.run}/*/mavlink"
+
+    @property
+    def clock(self) -> str:
+        return f"swarm/{self.run}/clock"
+
+    @property
+    def control(self) -> str:
+        return f"swarm/{self.run}/control"
+
+    def status(self, vid: int | str) -> str:
+        return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/status"
+
+    @property
+    def all_status(self) -> str:
+        return f"swarm/{self.run}/*/status"
+
+    @staticmethod
+    def vehicle_of(key: str) -> str:
+        """The <id> level of swarm/<run>/<id>/..."""
+        return key.split("/")[2]
+
+
+class Transport(ABC):
+    """Publish/subscribe of byte payloads on keys.  Use as a context manager."""
+
+    @abstractmethod
+    def put(self, key: str, data: bytes) -> None: ...
+
+    @abstractmethod
+    def subscribe(self, key_expr: str, callback: Callback) -> None:
+        """Call callback(key, data) for every sample on a matching key (possibly from another thread)."""
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    def __enter__(self) -> "Transport":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def key_matches(expr: str, key: str) -> bool:
+    """Zenoh-style matching: '*' is exactly one level, '**' any number (including none)."""
+    e, k = expr.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(e):
+            return j == len(k)
+        if e[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+        if j == len(k):
+            return False
+        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+class InMemoryBus:
+    """Delivers every put to every matching subscriber of every attached transport, in order."""
+
+    def __init__(self) -> None:
+        self._subs: list[tuple[str, Callback]] = []
+        self._lock = threading.RLock()
+
+    def transport(self) -> "InMemoryTransport":
+        return InMemoryTransport(self)
+
+    def _deliver(self, key: str, data: bytes) -> None:
+        with self._lock:
+            subs = list(self._subs)
+        for expr, cb in subs:
+            if key_matches(expr, key):
+                cb(key, data)
+
+
+class InMemoryTransport(Transport):
+    def __init__(self, bus: InMemoryBus):
+        self.bus = bus
+        self._mine: list[tuple[str, Callback]] = []
+        self.closed = False
+
+    def put(self, key: str, data: bytes) -> None:
+        if self.closed:
+            raise TransportError("put on a closed transport")
+        self.bus._deliver(key, bytes(data))
+
+    def subscribe(self, key_expr: str, callback: Callback) -> None:
+        entry = (key_expr, callback)
+        self._mine.append(entry)
+        with self.bus._lock:
+            self.bus._subs.append(entry)
+
+    def close(self) -> None:
+        with self.bus._lock:
+            self.bus._subs = [s for s in self.bus._subs if s not in self._mine]
+        self.closed = True

@@ -1,0 +1,97 @@
+"""The real transport: an Eclipse Zenoh session (zenoh-python >= 1.0).
+
+``zenoh_config`` builds a config with explicit endpoints and multicast
+scouting off, so nothing leaves the endpoints it is given.  A vehicle is a
+``client`` of a router; the orchestrator's embedded router is a session in
+``router`` mode listening on a loopback port.  Publishers are declared once
+per key, express (no batching, for latency) and with congestion control
+BLOCK: Zenoh's default DROP loses samples under bursts, and loss is the link
+model's decision, not the transport's.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from typing import Callable
+
+import zenoh
+
+from link.transport import Transport, TransportError
+
+__all__ = ["ZenohTransport", "zenoh_config", "open_router"]
+
+
+def zenoh_config(mode: str, *, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+    if mode not in ("client", "peer", "router"):
+        raise ValueError(f"zenoh mode must be client, peer or router, not {mode!r}")
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
+    c.insert_json5("listen/endpoints", json.dumps(listen or []))
+    c.insert_json5("connect/endpoints", json.dumps(connect or []))
+    return c
+
+
+def _open(conf: zenoh.Config, what: str) -> zenoh.Session:
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        raise TransportError(f"{what}: {e}") from None
+
+
+def open_router(listen: str) -> zenoh.Session:
+    """A router-mode session listening on ``listen`` (e.g. tcp/127.0.0.1:7447)."""
+    return _open(zenoh_config("router", listen=[listen]),
+                 f"cannot listen on {listen} (is the port in use? pick another with --listen)")
+
+
+class ZenohTransport(Transport):
+    """A Zenoh session as a Transport; ``session`` may be given (e.g. the embedded router's)."""
+
+    def __init__(self, *, connect: str | None = None, mode: str = "client", session: zenoh.Session | None = None):
+        self._owns = session is None
+        if session is None:
+            if connect is None:
+                raise ValueError("ZenohTransport needs connect=ENDPOINT or session=")
+            session = _open(zenoh_config(mode, connect=[connect]), f"cannot reach the Zenoh router at {connect}")
+        self.session = session
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list[zenoh.Subscriber] = []
+        self._lock = threading.Lock()
+        self.closed = False
+
+    def put(self, key: str, data: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                         express=True)
+                    self._pubs[key] = pub
+        pub.put(data)
+
+    def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except zenoh.ZError:
+                pass
+        for p in self._pubs.values():
+            try:
+                p.undeclare()
+            except zenoh.ZError:
+                pass
+        if self._owns:
+            self.session.close()
