@@ -58,6 +58,32 @@ def min_separation(eta: np.ndarray) -> float:
     return best
 
 
+def connectivity_from_positions(t: np.ndarray, eta: np.ndarray, range_m: float) -> dict[str, Any]:
+    """Range-graph connectivity at each sample, from recorded positions (for runs without an edge log)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    k, n = eta.shape[0], eta.shape[1]
+    comps = np.ones(k, dtype=int)
+    edges = np.zeros(k, dtype=int)
+    if n > 1:
+        r = range_m if math.isfinite(range_m) else np.inf
+        for s in range(k):
+            pairs = cKDTree(eta[s, :, :3]).query_pairs(r, output_type="ndarray") if math.isfinite(r) else \
+                np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
+            edges[s] = 2 * len(pairs)
+            g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
+                coo_matrix((n, n))
+            comps[s] = connected_components(g, directed=False)[0]
+    idx = np.unique(np.linspace(0, max(k - 1, 0), min(k, 200)).astype(int)) if k else np.array([], int)
+    return {
+        "connected_fraction": float(np.mean(comps == 1)) if k else None,
+        "max_components": int(comps.max()) if k else None,
+        "mean_degree": float(np.mean(edges) / n) if k else None,
+        "series": [[float(t[i]), int(edges[i]), int(comps[i])] for i in idx],
+    }
+
+
 def evaluate(expect: Any, values: dict[str, Any]) -> list[dict[str, Any]]:
     """One result per expectation set in the scenario: name, expected, actual, passed."""
     out = []
@@ -81,9 +107,10 @@ def evaluate(expect: Any, values: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def summarize(sc: Any, t: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray,
-              connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The summary.json content of a run of scenario ``sc``."""
-    H = sc.offsets
+              connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
+              H: np.ndarray | None = None) -> dict[str, Any]:
+    """The summary.json content of a run of scenario ``sc``; H (N, 3) of the recorded vehicles (default: all)."""
+    H = sc.offsets if H is None else H
     fe, vs, at = spreads(eta, eta_dot, H)
     tol = sc.convergence
     ok = (fe <= tol.position_tol_m) & (vs <= tol.velocity_tol_mps) & (at <= math.radians(tol.attitude_tol_deg))
@@ -93,7 +120,7 @@ def summarize(sc: Any, t: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray,
     chi_v = sc.gains.chi_v
     values: dict[str, Any] = {
         "scenario": sc.name,
-        "vehicles": sc.count,
+        "vehicles": int(eta.shape[1]),
         "duration_s": float(t[-1]) if len(t) else 0.0,
         "samples": int(len(t)),
         "converged": ct is not None,

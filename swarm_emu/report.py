@@ -25,7 +25,7 @@ def finish_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], e
         summary: dict[str, Any] = {"scenario": sc.name, "samples": 0, "converged": False, "passed": False,
                                    "expectations": [], **(extra or {})}
     else:
-        summary = summarize(sc, t, eta, eta_dot, connectivity, extra)
+        summary = summarize(sc, t, eta, eta_dot, connectivity, extra, H=sc.offsets[[i - 1 for i in ids]])
     folder.write_json("summary.json", summary)
     if figures and len(t) > 1:
         H = sc.offsets[[i - 1 for i in ids]]

@@ -21,7 +21,7 @@ from typing import Any, Iterable
 import numpy as np
 import yaml
 
-__all__ = ["RunFolder", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir"]
+__all__ = ["RunFolder", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files"]
 
 TRAJECTORY_HEADER = "t,id,x,y,z,roll,pitch,yaw,vx,vy,vz,droll,dpitch,dyaw"
 
@@ -109,13 +109,41 @@ def _jsonable_yaml(v: Any) -> Any:
     return v
 
 
-def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def merge_vehicle_files(files: list[Path], out: Path) -> int:
+    """Merge per-vehicle CSVs (same header) into one long-format trajectory.csv sorted by (t, id).
+
+    Lines are copied verbatim (full precision); a torn last line of a killed
+    vehicle is dropped.  Returns the number of rows.
+    """
+    rows: list[tuple[float, int, str]] = []
+    for f in files:
+        if not f.exists():
+            continue
+        with open(f, encoding="utf-8") as fh:
+            next(fh, None)
+            for line in fh:
+                if not line.endswith("\n") or line.count(",") != TRAJECTORY_HEADER.count(","):
+                    continue
+                t, vid, _ = line.split(",", 2)
+                rows.append((float(t), int(vid), line))
+    rows.sort(key=lambda r: (r[0], r[1]))
+    with open(out, "w", encoding="utf-8") as fh:
+        fh.write(TRAJECTORY_HEADER + "\n")
+        fh.writelines(r[2] for r in rows)
+    return len(rows)
+
+
+def read_trajectory(path: str | Path, ids: list[int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(t (K,), ids (N,), eta (K, N, 6), eta_dot (K, N, 6)) from a trajectory.csv.
 
-    Only instants at which every vehicle has a row are kept (a vehicle that died
-    stops having rows; its last rows are kept by the full-table readers).
+    ``ids`` selects vehicles (default all).  Only instants at which every
+    selected vehicle has a row are kept (a vehicle that died stops having rows).
     """
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if data.size == 0:
+        return np.empty(0), np.array(ids or [], int), np.empty((0, len(ids or []), 6)), np.empty((0, len(ids or []), 6))
+    if ids is not None:
+        data = data[np.isin(data[:, 1].astype(int), ids)]
     ids = np.unique(data[:, 1]).astype(int)
     times = np.unique(data[:, 0])
     n = len(ids)

@@ -14,7 +14,7 @@ the same wire round trip, the same range test, neighbours summed in id order.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,11 +50,13 @@ class Node:
         self.k = 0
         self.encoder = Encoder(cfg.vid)
         self.decoder = Decoder()
-        self.latest: dict[int, Heard] = {}
+        self.pending: dict[int, deque[tuple[int, Heard]]] = {}  # per sender: (deliver_at_usec, frame), in order
+        self.current: dict[int, Heard] = {}  # per sender: the newest state delivered by now
+        self.newest_usec: dict[int, int] = {}  # per sender: newest sample time received
+        self.last_ages_s: list[float] = []  # sim-time age of each neighbour state used in the last step
         self.rx = Counter()  # frames received per sender
         self.rejected = Counter()  # reasons
         self.heartbeats = Counter()
-        self.used_ages_s: list[float] = []  # sim-time age of each neighbour state used
         self.neighbours_last = 0
         self._H = {int(k): np.array(v, dtype=float) for k, v in cfg.offsets_m.items()}
 
@@ -71,8 +73,13 @@ class Node:
     def heartbeat(self) -> bytes:
         return self.encoder.heartbeat()
 
-    def receive(self, data: bytes, sender_key_id: str | None = None) -> list[Heard]:
-        """Decode one payload; returns the new states it brought."""
+    def receive(self, data: bytes, sender_key_id: str | None = None, deliver_at_usec: int | None = None) -> list[Heard]:
+        """Decode one payload and queue the states it brings for delivery.
+
+        A state becomes usable at ``deliver_at_usec`` (sim time; default: its own
+        sample time, the ideal link of lockstep).  Older or repeated samples of
+        a sender are dropped, so a retransmission is harmless.
+        """
         out = []
         for item in self.decoder.decode(data):
             if isinstance(item, Heard):
@@ -85,10 +92,13 @@ class Node:
                     self.rejected["unknown_sender"] += 1
                     continue
                 self.rx[item.sysid] += 1
-                old = self.latest.get(item.sysid)
-                if old is None or item.time_usec > old.time_usec:
-                    self.latest[item.sysid] = item
-                    out.append(item)
+                if item.time_usec <= self.newest_usec.get(item.sysid, -1):
+                    self.rejected["duplicate_or_old"] += 1
+                    continue
+                self.newest_usec[item.sysid] = item.time_usec
+                at = item.time_usec if deliver_at_usec is None else deliver_at_usec
+                self.pending.setdefault(item.sysid, deque()).append((at, item))
+                out.append(item)
             elif isinstance(item, Heartbeat):
                 self.heartbeats[item.sysid] += 1
             elif isinstance(item, Rejected):
@@ -96,37 +106,40 @@ class Node:
         return out
 
     def has_step_from(self, senders, k: int | None = None) -> bool:
-        """True when every sender in ``senders`` (but this vehicle) has delivered its frame of step k."""
+        """True when every sender in ``senders`` (but this vehicle) has sent its frame of step k or later."""
         want = self.usec(k)
-        for s in senders:
-            if s == self.vid:
-                continue
-            h = self.latest.get(s)
-            if h is None or h.time_usec < want:
-                return False
-        return True
+        return all(s == self.vid or self.newest_usec.get(s, -1) >= want for s in senders)
 
     def missing(self, senders, k: int | None = None) -> list[int]:
         want = self.usec(k)
-        return [s for s in senders if s != self.vid and (s not in self.latest or self.latest[s].time_usec < want)]
+        return [s for s in senders if s != self.vid and self.newest_usec.get(s, -1) < want]
+
+    def forget(self, sender: int) -> None:
+        """Drop everything heard from a sender (it left the swarm)."""
+        self.pending.pop(sender, None)
+        self.current.pop(sender, None)
 
     def step(self) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating."""
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
+        for s, q in self.pending.items():
+            while q and q[0][0] <= now_us:
+                self.current[s] = q.popleft()[1]
         stale_us = self.cfg.stale_s * 1e6
-        ids = sorted(s for s, h in self.latest.items() if h.time_usec <= now_us and now_us - h.time_usec <= stale_us)
-        heard = [self.latest[s] for s in ids]
+        ids = sorted(s for s, h in self.current.items() if now_us - h.time_usec <= stale_us)
+        heard = [self.current[s] for s in ids]
         eta_nb, eta_dot_nb = states(heard)
         if heard:
             ok = in_range(eta_nb[:, :3], eta_k[:3], self.cfg.range_m) if math.isfinite(self.cfg.range_m) \
                 else np.ones(len(heard), bool)
             eta_nb, eta_dot_nb = eta_nb[ok], eta_dot_nb[ok]
             nb_ids = [i for i, keep in zip(ids, ok) if keep]
-            self.used_ages_s.extend((now_us - self.latest[s].time_usec) * 1e-6 for s in nb_ids)
+            self.last_ages_s = [(now_us - self.current[s].time_usec) * 1e-6 for s in nb_ids]
             H_nb = np.array([self._H[s] for s in nb_ids]).reshape(-1, 3)
         else:
             H_nb = np.empty((0, 3))
+            self.last_ages_s = []
         self.neighbours_last = len(eta_nb)
         u = control_single(formation_coords(eta_k, self._H[self.vid]), eta_dot_k,
                            formation_coords(eta_nb, H_nb), eta_dot_nb, self.cfg.gains)

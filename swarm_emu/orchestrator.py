@@ -1,0 +1,332 @@
+"""``swarm-emu up``: one OS process per vehicle over Zenoh, supervised, with a complete run folder.
+
+    router      embedded Zenoh router on tcp/127.0.0.1:<free port> (or --listen), or --connect to one outside
+    children    ``python -m swarm_emu.vehicle_main`` each, in its own session (Ctrl-C reaches only us),
+                with PR_SET_PDEATHSIG so a SIGKILL of the orchestrator takes them along
+    start       every vehicle says ready; the clock message starts them (lockstep: a step budget;
+                real time: a common wall-clock origin)
+    supervise   a child that dies is reported with its exit status and leaves the roster; the rest go on
+    stop        end of duration, Ctrl-C or SIGTERM: stop message, then SIGTERM, then SIGKILL
+    close       per-vehicle CSVs merged into trajectory.csv; summary, figures, endpoints.json
+
+The orchestrator's own Zenoh session is the router itself (embedded) or a client (external).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from link.transport import Keys, TransportError
+from swarm_emu.child_config import child_config
+from swarm_emu.errors import RunError
+from swarm_emu.junit import write_junit
+from swarm_emu.metrics import connectivity_from_positions
+from swarm_emu.progress import Progress
+from swarm_emu.report import finish_run, format_summary
+from swarm_emu.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
+from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states, scenario_to_dict
+from swarm_emu.status import StatusBoard
+
+__all__ = ["run_up", "free_port"]
+
+READY_TIMEOUT_S = 60.0
+STOP_GRACE_S = 3.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Child:
+    def __init__(self, vid: int, proc: subprocess.Popen, log: Path):
+        self.vid, self.proc, self.log = vid, proc, log
+        self.exit: int | None = None
+        self.reported = False
+
+    def tail(self, n: int = 5) -> str:
+        try:
+            return " | ".join(self.log.read_text(errors="replace").strip().splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exited with status {code}"
+
+
+class _Interrupt:
+    """SIGINT/SIGTERM set a flag instead of raising, so shutdown runs to the end."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> "_Interrupt":
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._on)
+        return self
+
+    def _on(self, signum, frame) -> None:
+        if self.signum is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: give up waiting
+        self.signum = signum
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
+           junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
+           ready_timeout_s: float = READY_TIMEOUT_S) -> dict[str, Any]:
+    """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder)."""
+    if sc.count > MAX_MAVLINK_VEHICLES:
+        raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
+                       "a swarm can use; run it with `swarm-emu sim` instead")
+    if sc.transport != "zenoh":
+        raise RunError(f"transport {sc.transport!r} is not available in `up` yet; use zenoh")
+    path = Path(out) if out else default_run_dir(sc.name)
+    keys = Keys(sc.name)
+    eta0, eta_dot0 = initial_states(sc)
+    ids = list(range(1, sc.count + 1))
+    prog = Progress(f"up {sc.name}", quiet=quiet)
+    from link.zenoh_transport import ZenohTransport, open_router
+
+    t_start = time.monotonic()
+    with RunFolder(path) as folder, _Interrupt() as intr:
+        folder.write_scenario(scenario_to_dict(sc))
+        router = None
+        try:
+            if connect:
+                endpoint = connect
+                transport = ZenohTransport(connect=connect)
+            else:
+                endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
+                router = open_router(endpoint)
+                transport = ZenohTransport(session=router)
+        except TransportError as e:
+            folder.event("router_failed", error=str(e))
+            raise RunError(str(e)) from None
+        folder.event("router", endpoint=endpoint, embedded=router is not None)
+        board = StatusBoard(sc, ids)
+        transport.subscribe(keys.all_status, board.on_status)
+        children: dict[int, _Child] = {}
+        summary: dict[str, Any]
+        try:
+            (path / "vehicles").mkdir(exist_ok=True)
+            env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+            for i, vid in enumerate(ids):
+                cfg = child_config(sc, vid, eta0[i], eta_dot0[i], run=sc.name, endpoint=endpoint, clock=sc.clock,
+                                   folder=str(path.resolve()))
+                cfg_path = path / "vehicles" / f"{vid}.json"
+                cfg_path.write_text(json.dumps(cfg))
+                log = path / "vehicles" / f"{vid}.log"
+                with open(log, "wb") as logf:
+                    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.vehicle_main", str(cfg_path)],
+                                            stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                            start_new_session=True, env=env)
+                children[vid] = _Child(vid, proc, log)
+                folder.event("vehicle_started", id=vid, pid=proc.pid)
+            _write_endpoints(path, sc, keys, endpoint, children)
+            _wait_ready(folder, board, children, intr, ready_timeout_s, prog)
+            startup_s = time.monotonic() - t_start
+            roster = [v for v in ids if children[v].exit is None]
+            clock = _start_message(sc, roster)
+            transport.put(keys.clock, json.dumps(clock).encode())
+            folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s)
+            outcome = _supervise(sc, folder, transport, keys, board, children, clock, intr, prog)
+        finally:
+            _stop_all(transport, keys, children, folder)
+            transport.close()
+            if router is not None:
+                router.close()
+        wall = time.monotonic() - t_start
+        survivors = [v for v in ids if children[v].exit in (0, None) and board.final(v)]
+        died = [{"id": v, "exit": children[v].exit, "what": _describe_exit(children[v].exit)}
+                for v in ids if children[v].exit not in (0, None)]
+        merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
+        t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
+        stats = _vehicle_stats(path, ids, board, children)
+        extra = {"mode": "up", "clock": sc.clock, "transport": "zenoh", "endpoint": endpoint, "seed": sc.seed,
+                 "wall_time_s": wall, "startup_s": startup_s, "interrupted": outcome["interrupted"],
+                 "stalled": outcome["stalled"], "died": died, "survivors": survivors,
+                 "vehicles_detail": stats, **_aggregate(stats, sc)}
+        conn = connectivity_from_positions(t, eta, sc.link.range_m) if len(t) else None
+        summary = finish_run(folder, sc, t, [int(v) for v in got_ids], eta, eta_dot, conn, extra,
+                             write_trajectory=False, figures=plots)
+        if died or outcome["interrupted"] or outcome["stalled"]:
+            summary["passed"] = False
+            folder.write_json("summary.json", summary)
+    if junit:
+        write_junit(junit, summary, sc.name)
+    if not quiet:
+        prog.line(board.final_table(stats))
+        print(format_summary(summary, str(path)))
+    return summary
+
+
+def _start_message(sc: Scenario, roster: list[int]) -> dict[str, Any]:
+    if sc.clock == "lockstep":
+        return {"mode": "lockstep", "until": sc.steps, "roster": roster}
+    return {"mode": "realtime", "start_wall": time.time() + 0.5, "roster": roster}
+
+
+def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
+    """Newly exited children (reported once, with their exit status)."""
+    gone = []
+    for c in children.values():
+        if c.exit is None:
+            code = c.proc.poll()
+            if code is not None:
+                c.exit = code
+        if c.exit is not None and not c.reported:
+            c.reported = True
+            folder.event("vehicle_exited", id=c.vid, pid=c.proc.pid, exit=c.exit, what=_describe_exit(c.exit),
+                         log_tail=c.tail() if c.exit != 0 else "")
+            gone.append(c.vid)
+    return gone
+
+
+def _wait_ready(folder, board, children, intr, timeout_s, prog) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        _poll(folder, children)
+        alive = [v for v, c in children.items() if c.exit is None]
+        failed = [c for c in children.values() if c.exit not in (None, 0)]
+        if failed and not alive:
+            c = failed[0]
+            raise RunError(f"every vehicle failed to start; vehicle {c.vid} {_describe_exit(c.exit)}: {c.tail()}")
+        if failed and any("cannot reach" in c.tail() for c in failed):
+            c = failed[0]
+            raise RunError(f"vehicle {c.vid} could not connect: {c.tail()}")
+        if all(board.ready(v) for v in alive):
+            folder.event("all_ready", vehicles=alive)
+            return
+        if intr.signum is not None:
+            raise KeyboardInterrupt
+        if time.monotonic() > deadline:
+            late = [v for v in alive if not board.ready(v)]
+            raise RunError(f"vehicles {late} were not ready after {timeout_s:.0f} s (see {folder.path}/vehicles/*.log)")
+        time.sleep(0.02)
+
+
+def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) -> dict[str, Any]:
+    """Run until every live vehicle is done, a stop is asked for, or the run stalls."""
+    t0 = time.monotonic()
+    last_clock = t0
+    last_progress, last_k = t0, -1
+    realtime_end = t0 + 0.5 + sc.duration_s + 10.0
+    stalled = False
+    while True:
+        gone = _poll(folder, children)
+        if gone:
+            clock = dict(clock, roster=[v for v in clock["roster"] if v not in gone])
+            transport.put(keys.clock, json.dumps(clock).encode())
+            for v in gone:
+                prog.line(f"vehicle {v} {_describe_exit(children[v].exit)}; {len(clock['roster'])} go on")
+        now = time.monotonic()
+        if now - last_clock > 1.0:  # idempotent repeat, in case a sample was lost
+            transport.put(keys.clock, json.dumps(clock).encode())
+            last_clock = now
+        live = [v for v in clock["roster"] if children[v].exit is None]
+        if all(board.final(v) for v in live):
+            break
+        if intr.signum is not None:
+            folder.event("interrupted", signal=signal.Signals(intr.signum).name)
+            prog.line(f"{signal.Signals(intr.signum).name}: stopping the swarm, writing the run folder")
+            break
+        k_min = board.min_k(live)
+        if k_min != last_k:
+            last_k, last_progress = k_min, now
+        if sc.clock == "lockstep" and now - last_progress > 30.0:
+            stalled = True
+            folder.event("stalled", k=k_min, waited_s=now - last_progress)
+            prog.line(f"lockstep stalled at step {k_min} for 30 s: stopping")
+            break
+        if sc.clock == "realtime" and now > realtime_end:
+            stalled = True
+            folder.event("overran", k=k_min)
+            break
+        prog(min(k_min, sc.steps), sc.steps, board.line(live))
+        time.sleep(0.1)
+    return {"interrupted": intr.signum is not None, "stalled": stalled}
+
+
+def _stop_all(transport, keys, children: dict[int, _Child], folder: RunFolder) -> None:
+    try:
+        transport.put(keys.clock, json.dumps({"stop": True}).encode())
+    except Exception:  # noqa: BLE001 - shutting down; the signals below still stop them
+        pass
+    deadline = time.monotonic() + STOP_GRACE_S
+    for sig, wait in ((None, STOP_GRACE_S), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        alive = [c for c in children.values() if c.proc.poll() is None]
+        if not alive:
+            break
+        if sig is not None:
+            for c in alive:
+                try:
+                    c.proc.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+            folder.event("signalled", signal=sig.name, ids=[c.vid for c in alive])
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+            time.sleep(0.02)
+    _poll(folder, children)
+
+
+def _write_endpoints(path: Path, sc: Scenario, keys: Keys, endpoint: str, children: dict[int, _Child]) -> None:
+    data = {"run": sc.name, "router": endpoint, "clock_key": keys.clock, "status_key": keys.all_status,
+            "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "publishes": keys.frames(v),
+                          "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in children.items()]}
+    (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
+    out = []
+    for v in ids:
+        st = board.final(v) or board.latest(v) or {}
+        f = path / "vehicles" / f"{v}.stats.json"
+        if f.exists():
+            try:
+                st = json.loads(f.read_text())
+            except ValueError:
+                pass
+        keep = {k: st.get(k) for k in ("steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
+                                       "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours")}
+        out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
+    return out
+
+
+def _aggregate(stats: list[dict[str, Any]], sc: Scenario) -> dict[str, Any]:
+    steps = sum(s["steps"] or 0 for s in stats)
+    misses = sum(s["misses"] or 0 for s in stats)
+    p99 = [s["age_p99_ms"] for s in stats if s.get("age_p99_ms") is not None]
+    p50 = [s["age_p50_ms"] for s in stats if s.get("age_p50_ms") is not None]
+    rejected: dict[str, int] = {}
+    for s in stats:
+        for k, n in (s.get("rejected") or {}).items():
+            rejected[k] = rejected.get(k, 0) + n
+    return {"deadline_miss_rate": (misses / steps) if steps and sc.clock == "realtime" else 0.0,
+            "state_age_p50_ms": float(np.median(p50)) if p50 else None,
+            "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected}
+

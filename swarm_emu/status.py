@@ -1,0 +1,92 @@
+"""What the orchestrator knows of each vehicle, from their status messages, and how it shows it.
+
+``StatusBoard.on_status`` is a transport callback (another thread); every
+reader takes the lock.  ``line`` is the live status line, ``final_table`` the
+per-vehicle table printed at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from typing import Any
+
+import numpy as np
+
+from swarm_emu.metrics import spreads
+
+__all__ = ["StatusBoard"]
+
+
+class StatusBoard:
+    def __init__(self, sc: Any, ids: list[int]):
+        self.sc = sc
+        self.ids = ids
+        self._latest: dict[int, dict] = {}
+        self._ready: set[int] = set()
+        self._final: dict[int, dict] = {}
+        self._lock = threading.Lock()
+
+    def on_status(self, key: str, data: bytes) -> None:
+        try:
+            msg = json.loads(data)
+            vid = int(msg["id"])
+        except (ValueError, KeyError, TypeError):
+            return
+        with self._lock:
+            self._latest[vid] = msg
+            self._ready.add(vid)
+            if msg.get("final"):
+                self._final[vid] = msg
+
+    def ready(self, vid: int) -> bool:
+        with self._lock:
+            return vid in self._ready
+
+    def final(self, vid: int) -> dict | None:
+        with self._lock:
+            return self._final.get(vid)
+
+    def latest(self, vid: int) -> dict | None:
+        with self._lock:
+            return self._latest.get(vid)
+
+    def min_k(self, live: list[int]) -> int:
+        with self._lock:
+            ks = [self._latest[v].get("k", 0) for v in live if v in self._latest]
+        return min(ks) if ks and len(ks) == len(live) else 0
+
+    def line(self, live: list[int]) -> str:
+        with self._lock:
+            msgs = [self._latest[v] for v in live if v in self._latest]
+        if not msgs:
+            return ""
+        eta = np.array([m["eta"] for m in msgs])[None]
+        eta_dot = np.array([m["eta_dot"] for m in msgs])[None]
+        H = self.sc.offsets[[m["id"] - 1 for m in msgs]]
+        fe, _, _ = spreads(eta, eta_dot, H)
+        p = eta[0, :, :3]
+        r = self.sc.link.range_m
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        pairs = int((np.triu(d <= r if math.isfinite(r) else np.ones_like(d, bool), 1)).sum())
+        t = min(m["t"] for m in msgs)
+        rate = sum(m.get("rx", 0) for m in msgs) / max(t, 1e-9) / len(msgs)
+        ages = [m["age_p99_ms"] for m in msgs if m.get("age_p99_ms") is not None]
+        misses = sum(m.get("misses", 0) for m in msgs)
+        return (f"t {t:6.2f} s | {len(msgs)}/{len(self.ids)} vehicles | {pairs} pairs in range | formation error "
+                f"{fe[0]:.3g} m | rx {rate:.0f} frames/s/vehicle | age p99 {max(ages) if ages else 0:.1f} ms | "
+                f"misses {misses}")
+
+    def final_table(self, stats: list[dict[str, Any]]) -> str:
+        head = f"{'id':>4} {'pid':>8} {'exit':>6} {'steps':>7} {'rx':>8} {'rejected':>9} {'misses':>7} {'age p50 ms':>11} {'age p99 ms':>11}"
+        lines = [head]
+        for s in stats:
+            rej = sum((s.get("rejected") or {}).values())
+
+            def f(x):
+                return "-" if x is None else (f"{x:.2f}" if isinstance(x, float) else str(x))
+
+            lines.append(f"{s['id']:>4} {s['pid']:>8} {f(s['exit']):>6} {f(s['steps']):>7} {f(s['rx']):>8} {rej:>9} "
+                         f"{f(s['misses']):>7} {f(s['age_p50_ms']):>11} {f(s['age_p99_ms']):>11}")
+        return "\n".join(lines)

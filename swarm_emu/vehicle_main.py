@@ -1,0 +1,109 @@
+"""Entry point of one vehicle process: ``python -m swarm_emu.vehicle_main CONFIG.json``.
+
+The composition root of a child: reads the JSON the orchestrator wrote,
+ties itself to the parent (PR_SET_PDEATHSIG: the kernel kills it if the
+orchestrator dies, even by SIGKILL), opens its own Zenoh client session,
+and runs ``vehicle.loop.VehicleLoop``.  It writes, flushed as it goes:
+
+    vehicles/<id>.csv        its samples (the trajectory rows), line-buffered
+    vehicle-<id>.tlog        every frame it sent, timestamped (pymavlink's mavlogdump reads it)
+    vehicles/<id>.stats.json its final counters
+
+Exit codes: 0 done or stopped, 3 the transport could not be opened, 4 parent gone.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import signal
+import struct
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from link.transport import Keys, TransportError
+from swarm_emu.child_config import node_config_from_json
+from swarm_emu.runfolder import TRAJECTORY_HEADER, trajectory_rows
+from vehicle.loop import Recorder, VehicleLoop
+from vehicle.node import Node
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    parent = os.environ.get("SWARM_EMU_PARENT_PID")
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the orchestrator's process group still ends us
+        pass
+    if parent and os.getppid() != int(parent):  # the parent died before prctl took effect
+        sys.exit(4)
+
+
+class FileRecorder(Recorder):
+    def __init__(self, folder: Path, vid: int):
+        (folder / "vehicles").mkdir(parents=True, exist_ok=True)
+        self.vid = vid
+        self.csv = open(folder / "vehicles" / f"{vid}.csv", "w", encoding="utf-8", buffering=1)
+        self.csv.write(TRAJECTORY_HEADER + "\n")
+        self.tlog = open(folder / f"vehicle-{vid}.tlog", "wb", buffering=0)
+
+    def sample(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> None:
+        self.csv.write(trajectory_rows(t, [self.vid], eta[None], eta_dot[None]))
+
+    def frame(self, data: bytes) -> None:
+        self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+
+    def close(self) -> None:
+        self.csv.close()
+        self.tlog.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m swarm_emu.vehicle_main CONFIG.json", file=sys.stderr)
+        return 2
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's to handle
+    cfg = json.loads(Path(argv[0]).read_text())
+    folder = Path(cfg["folder"])
+    node = Node(node_config_from_json(cfg), np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]))
+    from link.zenoh_transport import ZenohTransport
+
+    try:
+        transport = ZenohTransport(connect=cfg["endpoint"])
+    except TransportError as e:
+        print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
+        return 3
+    rec = FileRecorder(folder, node.vid)
+    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=float(cfg["rate_hz"]))
+
+    def on_term(signum, frame):
+        loop.stop = True
+
+    signal.signal(signal.SIGTERM, on_term)
+    profile = os.environ.get("SWARM_EMU_PROFILE")  # a folder: dump a cProfile of each vehicle there
+    try:
+        if profile:
+            import cProfile
+
+            prof = cProfile.Profile()
+            final = prof.runcall(loop.run)
+            prof.dump_stats(str(Path(profile) / f"vehicle-{node.vid}.prof"))
+        else:
+            final = loop.run()
+    finally:
+        rec.close()
+    (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
+    transport.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,263 @@
+"""`swarm-emu up`: real OS processes, real Zenoh sessions on loopback, supervision, clean stops.
+
+All marked ``network`` (they open sockets on 127.0.0.1) and most ``slow``.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm_emu.cli import main
+from swarm_emu.orchestrator import free_port
+from swarm_emu.runfolder import read_trajectory
+from swarm_emu.scenario import load_scenario
+from swarm_emu.sim import simulate
+from tests.conftest import ROOT, SCENARIOS
+
+pytestmark = pytest.mark.network
+
+
+def up_cmd(*args):
+    return [sys.executable, "-m", "swarm_emu", "up", *map(str, args)]
+
+
+def wait_for(path: Path, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        assert time.monotonic() < deadline, f"{path} never appeared"
+        time.sleep(0.05)
+
+
+def wait_running(folder: Path, timeout_s: float = 60.0) -> None:
+    events = folder / "events.jsonl"
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if events.exists() and '"run_start"' in events.read_text():
+            return
+        assert time.monotonic() < deadline, "the run never started"
+        time.sleep(0.05)
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "State:\tZ" not in f.read()
+    except FileNotFoundError:
+        return False
+
+
+def events(folder: Path) -> list[dict]:
+    return [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.slow
+def test_lockstep_up_equals_sim_bit_for_bit(tmp_path):
+    out = tmp_path / "up"
+    assert main(["up", str(SCENARIOS / "seven.yaml"), "--clock", "lockstep", "--out", str(out), "-q", "--no-plots"]) == 0
+    t, ids, eta, eta_dot = read_trajectory(out / "trajectory.csv")
+    sim = simulate(load_scenario(SCENARIOS / "seven.yaml"))
+    assert list(ids) == list(range(1, 8))
+    assert np.array_equal(t, sim.t)
+    assert np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["converged"] and s["passed"] and s["clock"] == "lockstep"
+
+
+@pytest.mark.slow
+def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tmp_path):
+    """An outside Zenoh client sees every vehicle's MAVLink frames on its own key, from its own process."""
+    import zenoh
+
+    from link.zenoh_transport import zenoh_config
+    from vehicle.codec import Decoder, Heard
+
+    port = free_port()
+    out = tmp_path / "rt"
+    proc = subprocess.Popen(up_cmd(SCENARIOS / "seven.yaml", "--out", out, "-q", "--listen", f"tcp/127.0.0.1:{port}"),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_for(out / "endpoints.json")
+        seen: dict[str, int] = {}
+        sysids: dict[str, set] = {}
+        dec = Decoder()
+
+        def on(sample):
+            key = str(sample.key_expr)
+            seen[key] = seen.get(key, 0) + 1
+            for item in dec.decode(sample.payload.to_bytes()):
+                if isinstance(item, Heard):
+                    sysids.setdefault(key, set()).add(item.sysid)
+
+        with zenoh.open(zenoh_config("client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+            s.declare_subscriber("swarm/seven/*/mavlink", on)
+            wait_running(out)
+            time.sleep(3.0)
+        assert proc.wait(timeout=90) == 0, proc.stderr.read().decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert sorted(seen) == sorted(f"swarm/seven/{i}/mavlink" for i in range(1, 8))
+    assert all(n > 100 for n in seen.values())  # ~50 Hz each for 3 s
+    assert all(sysids[f"swarm/seven/{i}/mavlink"] == {i} for i in range(1, 8))
+    ep = json.loads((out / "endpoints.json").read_text())
+    pids = [v["pid"] for v in ep["vehicles"]]
+    assert len(set(pids)) == 7 and proc.pid not in pids
+    s = json.loads((out / "summary.json").read_text())
+    assert s["converged"] and s["passed"] and s["clock"] == "realtime"
+    assert s["deadline_miss_rate"] < 0.05
+    for v in s["vehicles_detail"]:
+        assert v["exit"] == 0 and v["rx"] > 6 * 1400  # heard the six others nearly every step
+    for name in ("trajectory.csv", "summary.json", "events.jsonl", "formation_3d.png", "endpoints.json"):
+        assert (out / name).exists()
+    assert (out / "vehicle-1.tlog").stat().st_size > 1500 * 245
+
+
+def _short(tmp_path, write_yaml, duration_s=12.0, clock="realtime"):
+    sc = {
+        "name": "short", "seed": 2, "duration_s": duration_s, "rate_hz": 20, "clock": clock,
+        "vehicles": {"count": 4, "initial": {"box_m": [[-5, -5, 0], [5, 5, 5]], "speed_mps": 0.5}},
+        "formation": {"shape": "line", "unit_m": 4}, "link": {"range_m": 100},
+    }
+    return write_yaml(sc, "short.yaml")
+
+
+@pytest.mark.slow
+def test_kill_9_of_a_vehicle_is_reported_and_the_run_completes(tmp_path, write_yaml):
+    path = _short(tmp_path, write_yaml)
+    out = tmp_path / "k"
+    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q", "--no-plots"), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_running(out)
+        time.sleep(2.0)
+        victim = next(v for v in json.loads((out / "endpoints.json").read_text())["vehicles"] if v["id"] == 3)
+        os.kill(victim["pid"], signal.SIGKILL)
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 1  # a vehicle died: the run did not pass
+    ev = [e for e in events(out) if e["event"] == "vehicle_exited" and e["id"] == 3]
+    assert ev and ev[0]["what"] == "killed by SIGKILL"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["died"] == [{"id": 3, "exit": -9, "what": "killed by SIGKILL"}]
+    assert s["survivors"] == [1, 2, 4] and s["passed"] is False
+    data = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
+    last = {int(v): data[data[:, 1] == v, 0].max() for v in (1, 2, 3, 4)}
+    assert last[3] < 6.0 and all(last[v] == pytest.approx(12.0) for v in (1, 2, 4))
+
+
+@pytest.mark.slow
+def test_ctrl_c_leaves_a_complete_run_folder(tmp_path, write_yaml):
+    path = _short(tmp_path, write_yaml, duration_s=60)
+    out = tmp_path / "c"
+    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_running(out)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 130
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is True and s["passed"] is False and s["samples"] > 20
+    for name in ("trajectory.csv", "events.jsonl", "formation_3d.png", "consensus_x.png", "scenario.yaml"):
+        assert (out / name).exists(), name
+    assert any(e["event"] == "interrupted" for e in events(out))
+    pids = [v["pid"] for v in json.loads((out / "endpoints.json").read_text())["vehicles"]]
+    assert not any(alive(p) for p in pids)
+
+
+def test_kill_9_of_the_orchestrator_leaves_no_process_behind(tmp_path, write_yaml):
+    path = _short(tmp_path, write_yaml, duration_s=60)
+    out = tmp_path / "o"
+    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    wait_for(out / "endpoints.json")
+    pids = [v["pid"] for v in json.loads((out / "endpoints.json").read_text())["vehicles"]]
+    assert all(alive(p) for p in pids)
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(p) for p in pids)
+
+
+def test_port_in_use_is_a_clear_error(tmp_path, capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        code = main(["up", str(SCENARIOS / "line-five.yaml"), "--listen", f"tcp/127.0.0.1:{port}",
+                     "--out", str(tmp_path / "p"), "-q"])
+    err = capsys.readouterr().err
+    assert code == 3 and "cannot listen on" in err and str(port) in err and "Traceback" not in err
+
+
+def test_unreachable_router_is_a_clear_error(tmp_path, capsys):
+    port = free_port()  # nothing listens there
+    t0 = time.monotonic()
+    code = main(["up", str(SCENARIOS / "line-five.yaml"), "--connect", f"tcp/127.0.0.1:{port}",
+                 "--out", str(tmp_path / "u"), "-q"])
+    err = capsys.readouterr().err
+    assert code == 3 and "cannot reach the Zenoh router" in err and "Traceback" not in err
+    assert time.monotonic() - t0 < 30  # no hang
+
+
+def test_too_many_vehicles_for_mavlink_is_a_clear_error(tmp_path, write_yaml, capsys):
+    sc = {"name": "big", "duration_s": 1, "vehicles": {"count": 300, "initial": {"box_m": [[0, 0, 0], [50, 50, 50]]}},
+          "formation": {"shape": "grid", "unit_m": 2}}
+    code = main(["up", str(write_yaml(sc)), "-q", "--out", str(tmp_path / "b")])
+    assert code == 3 and "sysids" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml):
+    """A rogue publisher injects garbage, NaN states and a frame claiming another sysid; the lockstep run
+    is still bit-identical to sim and the rejections are counted by reason."""
+    import math
+
+    import zenoh
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from link.zenoh_transport import zenoh_config
+
+    path = _short(tmp_path, write_yaml, duration_s=40, clock="lockstep")
+    port = free_port()
+    out = tmp_path / "m"
+    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}"),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_running(out)
+        mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
+        nan_frame = mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, math.nan, 0, 0,
+                                        [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(mav)
+        with zenoh.open(zenoh_config("client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+            time.sleep(0.5)
+            s.put("swarm/short/2/mavlink", b"\xfd\x20garbage-not-mavlink")
+            s.put("swarm/short/2/mavlink", nan_frame)
+            valid = mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 0, 0,
+                                        [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(mav)
+            s.put("swarm/short/3/mavlink", valid)  # sysid 2 on vehicle 3's key
+            time.sleep(0.5)
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 0, proc.stderr.read().decode()
+    s = json.loads((out / "summary.json").read_text())
+    rej = s["frames_rejected"]
+    assert rej.get("non_finite", 0) >= 3 and rej.get("sysid_mismatch", 0) >= 3
+    t, _, eta, _ = read_trajectory(out / "trajectory.csv")
+    assert np.array_equal(eta, simulate(load_scenario(path)).eta)

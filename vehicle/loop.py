@@ -1,0 +1,240 @@
+"""The loop of a vehicle process: the node driven by a clock over an injected transport.
+
+Protocol with the orchestrator (JSON payloads):
+
+    clock   (orchestrator -> all)  {"mode": "lockstep", "until": K, "roster": [ids]}
+                                   {"mode": "realtime", "start_wall": T0, "roster": [ids]}
+                                   {"stop": true}
+    status  (vehicle -> orchestrator) {"id", "state": ready|running|done, "k", "t", "eta", ...}
+
+Lockstep: publish frame k, wait until every roster member's frame k is in
+(republishing our own every ``resend_s`` in case a sample was lost before
+the routes settled), step, repeat up to ``until``.  Deterministic: what a
+step uses does not depend on timing.
+
+Real time: at the absolute release time T0 + k h (monotonic clock, no
+drift), take what has arrived, publish frame k, step.  A step that is not
+finished by the next release (an implicit deadline of one period) is a
+deadline miss; how late each step started is reported as lateness.
+
+Zenoh callbacks only queue; all work happens on the loop's thread.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from link.transport import Keys, Transport
+from vehicle.node import Node
+
+__all__ = ["VehicleLoop", "Recorder", "LoopStats"]
+
+
+class Recorder:
+    """Where a vehicle writes what it did.  The process entry gives a file-backed one."""
+
+    def sample(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> None: ...
+
+    def frame(self, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class LoopStats:
+    steps: int = 0
+    misses: int = 0
+    lateness_s: list[float] = field(default_factory=list)
+    ages_s: list[float] = field(default_factory=list)
+    resends: int = 0
+    stall_s: float = 0.0
+
+    def add_ages(self, ages: list[float], keep: int = 20000) -> None:
+        self.ages_s.extend(ages)
+        if len(self.ages_s) > 2 * keep:
+            del self.ages_s[:-keep]
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+class VehicleLoop:
+    def __init__(self, node: Node, transport: Transport, keys: Keys, recorder: Recorder, *,
+                 rate_hz: float, resend_s: float = 0.5, status_every_s: float = 0.5,
+                 mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
+        self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
+        self.mono, self.wall, self.sleep = mono, wall, sleep
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.stop = False
+        self.roster: list[int] = []
+        self.until = 0
+        self.mode: str | None = None
+        self.start_wall: float | None = None
+        self.stats = LoopStats()
+        self._next_status = 0.0
+        self._realtime_origin: float | None = None  # monotonic time of sim t = 0
+        tr = transport
+        tr.subscribe(keys.all_frames, lambda key, data: self.inbox.put((key, data)))
+        tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
+
+    # -- messages -------------------------------------------------------------------------
+    def _handle(self, key: str, data: bytes) -> None:
+        if key == self.keys.clock:
+            try:
+                msg = json.loads(data)
+            except ValueError:
+                return
+            if msg.get("stop"):
+                self.stop = True
+            if "roster" in msg:
+                new = [int(x) for x in msg["roster"]]
+                for gone in set(self.roster) - set(new):
+                    self.node.forget(gone)
+                self.roster = new
+            self.until = max(self.until, int(msg.get("until", 0)))
+            self.mode = msg.get("mode", self.mode)
+            if msg.get("start_wall") is not None:
+                self.start_wall = float(msg["start_wall"])
+            return
+        sender = Keys.vehicle_of(key)
+        if sender == str(self.node.vid):
+            return
+        at = None
+        if self.mode == "realtime" and self._realtime_origin is not None:
+            # ideal link in real time: usable as soon as it is here
+            at = int(round((self.mono() - self._realtime_origin) * 1e6))
+        self.node.receive(data, sender, at)
+
+    def _drain(self, timeout: float | None = None) -> bool:
+        """Handle queued messages; with a timeout, wait that long for the first. True if any came."""
+        got = False
+        try:
+            if timeout is not None:
+                self._handle(*self.inbox.get(timeout=max(0.0, timeout)))
+                got = True
+            while True:
+                self._handle(*self.inbox.get_nowait())
+                got = True
+        except queue.Empty:
+            return got
+
+    def status(self, state: str, final: bool = False) -> dict:
+        n = self.node
+        st = self.stats
+        msg = {
+            "id": n.vid, "state": state, "k": n.k, "t": n.t, "eta": n.eta.tolist(), "eta_dot": n.eta_dot.tolist(),
+            "rx": sum(n.rx.values()), "rx_by_sender": {str(k): v for k, v in sorted(n.rx.items())},
+            "rejected": dict(n.rejected), "neighbours": n.neighbours_last, "misses": st.misses, "steps": st.steps,
+            "lateness_p50_ms": _ms(_pct(st.lateness_s, 50)), "lateness_p99_ms": _ms(_pct(st.lateness_s, 99)),
+            "age_p50_ms": _ms(_pct(st.ages_s, 50)), "age_p99_ms": _ms(_pct(st.ages_s, 99)),
+            "age_max_ms": _ms(max(st.ages_s) if st.ages_s else None), "resends": st.resends,
+            "stall_s": st.stall_s, "final": final,
+        }
+        self.tr.put(self.keys.status(n.vid), json.dumps(msg).encode())
+        return msg
+
+    def _maybe_status(self) -> None:
+        now = self.mono()
+        if now >= self._next_status:
+            self._next_status = now + self.status_every_s
+            self.status("running")
+
+    # -- the run --------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Announce readiness, wait for the start, run to the end (or a stop); returns the final status."""
+        next_ready = 0.0
+        while not self.stop and not (self.mode == "lockstep" and self.until > 0) \
+                and not (self.mode == "realtime" and self.start_wall is not None):
+            if self.mono() >= next_ready:
+                self.status("ready")
+                next_ready = self.mono() + 0.5
+            self._drain(timeout=0.05)
+        if not self.stop:
+            if self.mode == "lockstep":
+                self._lockstep()
+            else:
+                self._realtime()
+        if self.node.k == self.node.cfg.steps:  # close the record with the state after the last step
+            self.rec.sample(self.node.t, self.node.eta, self.node.eta_dot)
+        return self.status("done", final=True)
+
+    def _publish(self, frame: bytes) -> None:
+        self.tr.put(self.keys.frames(self.node.vid), frame)
+        self.rec.frame(frame)
+
+    def _beat(self) -> None:
+        if self.node.k % max(1, int(round(self.rate_hz))) == 0:
+            self._publish(self.node.heartbeat())
+
+    def _record(self, sample) -> None:
+        self.rec.sample(*sample)
+        self.stats.steps += 1
+
+    def _lockstep(self) -> None:
+        node = self.node
+        while node.k < node.cfg.steps and not self.stop:
+            while node.k >= self.until and not self.stop:
+                self._drain(timeout=0.2)
+            if self.stop:
+                break
+            frame = node.frame()
+            self._publish(frame)
+            self._beat()
+            self._drain()
+            t_wait = self.mono()
+            resend_at = t_wait + self.resend_s
+            while not node.has_step_from(self.roster) and not self.stop:
+                self._drain(timeout=max(0.0, min(0.2, resend_at - self.mono())))
+                if self.mono() >= resend_at:
+                    self.tr.put(self.keys.frames(node.vid), frame)
+                    self.stats.resends += 1
+                    resend_at = self.mono() + self.resend_s
+            if self.stop:
+                break
+            self.stats.stall_s = max(self.stats.stall_s, self.mono() - t_wait)
+            self._record(node.step())
+            self.stats.add_ages(node.last_ages_s)
+            self._maybe_status()
+
+    def _realtime(self) -> None:
+        node = self.node
+        h = node.cfg.h_s
+        # one origin for the whole run: absolute deadlines, no drift
+        self._realtime_origin = self.mono() + (self.start_wall - self.wall())
+        while node.k < node.cfg.steps and not self.stop:
+            deadline = self._realtime_origin + node.k * h
+            while True:
+                remaining = deadline - self.mono()
+                if remaining <= 0 or self.stop:
+                    break
+                self._drain(timeout=min(remaining, 0.05))
+            if self.stop:
+                break
+            late = self.mono() - deadline
+            self.stats.lateness_s.append(late)
+            if len(self.stats.lateness_s) > 40000:
+                del self.stats.lateness_s[:-20000]
+            self._drain()
+            self._publish(node.frame())
+            self._beat()
+            now_us = (self.mono() - self._realtime_origin) * 1e6
+            self._record(node.step())
+            if self.mono() > deadline + h:
+                self.stats.misses += 1
+            # wall-clock age of each state used: now - its sample time
+            self.stats.add_ages([max(0.0, now_us * 1e-6 - (node.t - h - a)) for a in node.last_ages_s]
+                                if node.last_ages_s else [])
+            self._maybe_status()
+
+
+def _ms(x: float | None) -> float | None:
+    return None if x is None else round(1e3 * x, 3)
