@@ -75,6 +75,9 @@ class Transport(ABC):
     @abstractmethod
     def close(self) -> None: ...
 
+    def prepare(self, key: str) -> None:
+        """Set up publishing on ``key`` ahead of the first put (a no-op where there is nothing to set up)."""
+
     def __enter__(self) -> "Transport":
         return self
 

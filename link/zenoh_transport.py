@@ -62,7 +62,7 @@ class ZenohTransport(Transport):
         self._lock = threading.Lock()
         self.closed = False
 
-    def put(self, key: str, data: bytes) -> None:
+    def prepare(self, key: str) -> zenoh.Publisher:
         pub = self._pubs.get(key)
         if pub is None:
             with self._lock:
@@ -71,13 +71,17 @@ class ZenohTransport(Transport):
                     pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                                          express=True)
                     self._pubs[key] = pub
-        pub.put(data)
+        return pub
+
+    def put(self, key: str, data: bytes) -> None:
+        (self._pubs.get(key) or self.prepare(key)).put(data)
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        self._subs.append(self.session.declare_subscriber(key_expr, on_sample))
+        # remote samples only: a session never needs its own puts back
+        self._subs.append(self.session.declare_subscriber(key_expr, on_sample, allowed_origin=zenoh.Locality.REMOTE))
 
     def close(self) -> None:
         if self.closed:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import ctypes
 import json
 import os
+import resource
 import signal
 import struct
 import sys
@@ -100,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
             final = loop.run()
     finally:
         rec.close()
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    final["cpu_s"] = ru.ru_utime + ru.ru_stime
+    final["maxrss_mb"] = ru.ru_maxrss / 1024.0
     (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
     transport.close()
     return 0

@@ -54,6 +54,8 @@ class LoopStats:
     ages_s: list[float] = field(default_factory=list)
     resends: int = 0
     stall_s: float = 0.0
+    worst_lateness_s: float = 0.0
+    worst_k: int = -1
 
     def add_ages(self, ages: list[float], keep: int = 20000) -> None:
         self.ages_s.extend(ages)
@@ -62,7 +64,15 @@ class LoopStats:
 
 
 def _pct(xs: list[float], q: float) -> float | None:
-    return float(np.percentile(xs, q)) if xs else None
+    """Linear-interpolated percentile (numpy's default), in plain Python: numpy's first call costs ~10 ms,
+    which twenty vehicles would pay at the same deadline."""
+    if not xs:
+        return None
+    s = sorted(xs)
+    pos = (len(s) - 1) * q / 100.0
+    lo = int(pos)
+    hi = min(lo + 1, len(s) - 1)
+    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
 
 
 class VehicleLoop:
@@ -137,7 +147,8 @@ class VehicleLoop:
             "lateness_p50_ms": _ms(_pct(st.lateness_s, 50)), "lateness_p99_ms": _ms(_pct(st.lateness_s, 99)),
             "age_p50_ms": _ms(_pct(st.ages_s, 50)), "age_p99_ms": _ms(_pct(st.ages_s, 99)),
             "age_max_ms": _ms(max(st.ages_s) if st.ages_s else None), "resends": st.resends,
-            "stall_s": st.stall_s, "final": final,
+            "stall_s": st.stall_s, "worst_lateness_ms": _ms(st.worst_lateness_s), "worst_k": st.worst_k,
+            "final": final,
         }
         self.tr.put(self.keys.status(n.vid), json.dumps(msg).encode())
         return msg
@@ -151,6 +162,9 @@ class VehicleLoop:
     # -- the run --------------------------------------------------------------------------
     def run(self) -> dict:
         """Announce readiness, wait for the start, run to the end (or a stop); returns the final status."""
+        self.node.warm_up()
+        self.tr.prepare(self.keys.frames(self.node.vid))
+        self.tr.prepare(self.keys.status(self.node.vid))
         next_ready = 0.0
         while not self.stop and not (self.mode == "lockstep" and self.until > 0) \
                 and not (self.mode == "realtime" and self.start_wall is not None):
@@ -221,6 +235,8 @@ class VehicleLoop:
                 break
             late = self.mono() - deadline
             self.stats.lateness_s.append(late)
+            if late > self.stats.worst_lateness_s:
+                self.stats.worst_lateness_s, self.stats.worst_k = late, node.k
             if len(self.stats.lateness_s) > 40000:
                 del self.stats.lateness_s[:-20000]
             self._drain()

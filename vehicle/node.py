@@ -119,6 +119,15 @@ class Node:
         self.pending.pop(sender, None)
         self.current.pop(sender, None)
 
+    def warm_up(self) -> None:
+        """Run the codec and one control step on a copy and forget them: first calls into numpy and
+        pymavlink are slow, and a real-time vehicle must not pay for them at its first deadline."""
+        saved = (self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s)
+        Decoder().decode(self.frame())
+        self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
+        self.step()
+        self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s = saved
+
     def step(self) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating."""
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
