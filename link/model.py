@@ -1,44 +1,290 @@
 """Link models: decide, per frame, whether and when a receiver gets it, and why.
 
-Decided at the receiver from the sender's state carried in the frame and the
-receiver's own state (DESIGN.md section 4), so the decision is the same for
-every transport, in the simulator and in a vehicle process.  Pure numpy.
+Decided at the receiver (as EMANE does) from the sender's state carried in the
+frame and the receiver's own state, so the decision is the same for every
+transport, in the simulator and in a vehicle process (DESIGN.md section 4).
+Pure: numpy for random streams, nothing else.
 
-``LinkParams`` is the data; ``decide_range`` is the range cutoff every link
-applies.  A link with no delay and no loss is *ideal*: the simulator then
-evaluates it for all pairs at once.
+For one frame of sender s to receiver r, sent at t (s), n bytes:
+
+    modem      the sender's half-duplex modem sends one frame at a time at bit_rate_bps:
+               start = max(t, busy_until), serialization = n*8/bit_rate; a frame that finds
+               queue_frames frames already waiting is dropped: ``queue_full``
+    range      ||p_s - p_r|| > range_m at transmit: ``out_of_range``
+    loss       none | bernoulli(p) | gilbert-elliott(p, r, 1-h, 1-k, netem's gemodel) |
+               range ramp (0 at loss_start_m rising linearly to loss_at_range at range_m): ``lost``
+    delay      (start - t) + serialization + base + jitter + (distance / sound_speed if acoustic)
+    arrival    re-checked when delivered: the receiver may have left range: ``out_of_range_at_arrival``
+
+Random streams are per ordered pair, seeded from (seed, src, dst), and every
+frame consumes the same five uniforms whatever happens to it, so a pair's
+fate depends on nothing but its own frames.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["LinkParams", "in_range", "REASONS"]
+__all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkSpec", "Decision", "LinkReceiver", "in_range", "REASONS",
+           "JITTER_DISTRIBUTIONS", "LOSS_MODELS", "jitter"]
 
-#: Reason codes carried by every decision.
-REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full", "rejected")
+REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full")
+JITTER_DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
+LOSS_MODELS = ("none", "bernoulli", "gilbert-elliott", "range")
+_U_PER_FRAME = 5  # uniforms consumed per frame: loss, GE transition, three for jitter
+_BLOCK = 4096 // _U_PER_FRAME * _U_PER_FRAME
+
+# Pareto (Lomax) with shape 3: mean 1/2, std sqrt(3)/2; standardised to mean 0, std 1.
+_PARETO_A = 3.0
+_PARETO_MEAN = 1.0 / (_PARETO_A - 1.0)
+_PARETO_STD = math.sqrt(_PARETO_A / ((_PARETO_A - 1.0) ** 2 * (_PARETO_A - 2.0)))
+
+
+@dataclass(frozen=True)
+class Delay:
+    base_ms: float = 0.0
+    jitter_ms: float = 0.0
+    distribution: str = "uniform"
+    acoustic: bool = False
+    sound_speed_mps: float = 1500.0
+
+    def __post_init__(self) -> None:
+        if self.base_ms < 0 or self.jitter_ms < 0:
+            raise ValueError("delay base_ms and jitter_ms must be >= 0")
+        if self.distribution not in JITTER_DISTRIBUTIONS:
+            raise ValueError(f"unknown jitter distribution {self.distribution!r}; valid: {', '.join(JITTER_DISTRIBUTIONS)}")
+        if not self.sound_speed_mps > 0:
+            raise ValueError("sound_speed_mps must be > 0")
+
+
+@dataclass(frozen=True)
+class Loss:
+    """model none | bernoulli (p) | gilbert-elliott (p: good->bad, r: bad->good, loss_bad = 1-h,
+    loss_good = 1-k) | range (loss_start_m .. range_m ramp up to loss_at_range)."""
+
+    model: str = "none"
+    p: float = 0.0
+    r: float = 1.0
+    loss_bad: float = 1.0
+    loss_good: float = 0.0
+    loss_start_m: float = 0.0
+    loss_at_range: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.model not in LOSS_MODELS:
+            raise ValueError(f"unknown loss model {self.model!r}; valid: {', '.join(LOSS_MODELS)}")
+        for name in ("p", "r", "loss_bad", "loss_good", "loss_at_range"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"loss.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.loss_start_m < 0:
+            raise ValueError("loss.loss_start_m must be >= 0")
+
+    @property
+    def stationary_loss(self) -> float:
+        """Long-run loss rate (Gilbert-Elliott: pi_bad (1-h) + pi_good (1-k))."""
+        if self.model == "bernoulli":
+            return self.p
+        if self.model == "gilbert-elliott":
+            if self.p + self.r == 0:
+                return self.loss_good
+            pi_bad = self.p / (self.p + self.r)
+            return pi_bad * self.loss_bad + (1 - pi_bad) * self.loss_good
+        return 0.0
 
 
 @dataclass(frozen=True)
 class LinkParams:
-    """range_m: a receiver hears a sender only within this distance (m); inf = unlimited."""
-
     range_m: float = math.inf
+    delay: Delay = field(default_factory=Delay)
+    loss: Loss = field(default_factory=Loss)
+    bit_rate_bps: float | None = None  # None: no modem, frames take no air time
+    queue_frames: int = 16
 
     def __post_init__(self) -> None:
         if not self.range_m > 0:
             raise ValueError(f"LinkParams.range_m must be > 0, got {self.range_m!r}")
+        if self.bit_rate_bps is not None and not self.bit_rate_bps > 0:
+            raise ValueError("bit_rate_bps must be > 0")
+        if self.queue_frames < 0:
+            raise ValueError("queue_frames must be >= 0")
+        if self.loss.model == "range" and not (math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m):
+            raise ValueError("the range loss ramp needs a finite range_m above loss_start_m")
 
     @property
     def ideal(self) -> bool:
-        """True when frames arrive at once and are never lost (range still applies)."""
-        return True
+        """Frames arrive at once and are never lost (range still applies)."""
+        d = self.delay
+        return (d.base_ms == 0 and d.jitter_ms == 0 and not d.acoustic and self.bit_rate_bps is None
+                and self.loss.model == "none")
+
+
+@dataclass(frozen=True)
+class Override:
+    """Parameters for frames from ``src`` to ``dst`` (None: any vehicle).  Directed: i->j may differ from j->i."""
+
+    src: frozenset[int] | None
+    dst: frozenset[int] | None
+    params: LinkParams
+
+    def matches(self, src: int, dst: int) -> bool:
+        return (self.src is None or src in self.src) and (self.dst is None or dst in self.dst)
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """The whole swarm's link: default parameters, directed overrides (the last match wins), the seed."""
+
+    default: LinkParams = field(default_factory=LinkParams)
+    overrides: tuple[Override, ...] = ()
+    seed: int = 0
+
+    def params(self, src: int, dst: int) -> LinkParams:
+        for o in reversed(self.overrides):
+            if o.matches(src, dst):
+                return o.params
+        return self.default
+
+    @property
+    def ideal(self) -> bool:
+        return self.default.ideal and all(o.params.ideal for o in self.overrides)
+
+    @property
+    def range_m(self) -> float:
+        return self.default.range_m
+
+
+@dataclass(frozen=True)
+class Decision:
+    src: int
+    dst: int
+    seq: int
+    t_send_s: float
+    nbytes: int
+    delivered: bool
+    reason: str
+    delay_s: float  # modelled; NaN when dropped
+    distance_m: float
+
+    @property
+    def deliver_at_s(self) -> float:
+        return self.t_send_s + self.delay_s
 
 
 def in_range(p_sender: np.ndarray, p_receiver: np.ndarray, range_m: float) -> np.ndarray:
     """||p_sender - p_receiver|| <= range_m, elementwise over (..., 3)."""
     d = np.asarray(p_sender, dtype=float) - np.asarray(p_receiver, dtype=float)
     return (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]) <= range_m * range_m
+
+
+def jitter(u1: float, u2: float, u3: float, jitter_ms: float, distribution: str) -> float:
+    """One jitter sample (ms) from three uniforms in [0, 1): uniform on [-j, j]; normal, pareto and
+    paretonormal with mean 0 and standard deviation j (pareto: standardised Lomax, shape 3;
+    paretonormal: netem's mix, 1/4 of the variance normal and 3/4 pareto)."""
+    if jitter_ms == 0.0:
+        return 0.0
+    if distribution == "uniform":
+        return (2.0 * u1 - 1.0) * jitter_ms
+    normal = math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
+    if distribution == "normal":
+        return normal * jitter_ms
+    pareto = ((1.0 - u3) ** (-1.0 / _PARETO_A) - 1.0 - _PARETO_MEAN) / _PARETO_STD
+    if distribution == "pareto":
+        return pareto * jitter_ms
+    return (0.5 * normal + math.sqrt(0.75) * pareto) * jitter_ms
+
+
+class _Pair:
+    """Random stream and Gilbert-Elliott state of one ordered pair."""
+
+    __slots__ = ("rng", "buf", "pos", "bad")
+
+    def __init__(self, seed: int, src: int, dst: int):
+        self.rng = np.random.default_rng([seed, 0x11C, src, dst])
+        self.buf = self.rng.random(_BLOCK).tolist()
+        self.pos = 0
+        self.bad = False
+
+    def uniforms(self) -> list[float]:
+        if self.pos >= _BLOCK:
+            self.buf = self.rng.random(_BLOCK).tolist()
+            self.pos = 0
+        u = self.buf[self.pos:self.pos + _U_PER_FRAME]
+        self.pos += _U_PER_FRAME
+        return u
+
+
+class _Modem:
+    """A sender's modem as a receiver replays it: transmissions in order, one at a time."""
+
+    __slots__ = ("ends",)
+
+    def __init__(self) -> None:
+        self.ends: list[float] = []  # end times of transmissions not finished yet (ascending)
+
+    def transmit(self, t: float, airtime_s: float, queue_frames: int) -> float | None:
+        """End time of this frame's transmission, or None when the queue is full."""
+        ends = self.ends
+        while ends and ends[0] <= t:
+            ends.pop(0)
+        waiting = max(0, len(ends) - 1)  # the first is on the air, the rest wait
+        if ends and waiting >= queue_frames:
+            return None
+        start = ends[-1] if ends else t
+        ends.append(start + airtime_s)
+        return start + airtime_s
+
+
+class LinkReceiver:
+    """The link model as seen by one receiver ``dst``: one random stream per sender, each sender's modem."""
+
+    def __init__(self, spec: LinkSpec, dst: int):
+        self.spec, self.dst = spec, dst
+        self._pairs: dict[int, _Pair] = {}
+        self._modems: dict[int, _Modem] = {}
+
+    def decide(self, src: int, seq: int, t_send_s: float, nbytes: int, p_src, p_dst) -> Decision:
+        """Fate of one frame from ``src`` sent at t_send_s, decided with both positions at transmit (m)."""
+        prm = self.spec.params(src, self.dst)
+        pair = self._pairs.get(src)
+        if pair is None:
+            pair = self._pairs[src] = _Pair(self.spec.seed, src, self.dst)
+        u_loss, u_ge, u1, u2, u3 = pair.uniforms()
+        dx, dy, dz = p_src[0] - p_dst[0], p_src[1] - p_dst[1], p_src[2] - p_dst[2]
+        d2 = dx * dx + dy * dy + dz * dz  # compared squared, as in_range does, so both agree at the boundary
+        dist = math.sqrt(d2)
+        serial = 0.0
+        if prm.bit_rate_bps is not None:
+            modem = self._modems.get(src)
+            if modem is None:
+                modem = self._modems[src] = _Modem()
+            end = modem.transmit(t_send_s, nbytes * 8.0 / prm.bit_rate_bps, prm.queue_frames)
+            if end is None:
+                return Decision(src, self.dst, seq, t_send_s, nbytes, False, "queue_full", math.nan, dist)
+            serial = end - t_send_s
+        loss = prm.loss
+        lost = False
+        if loss.model == "bernoulli":
+            lost = u_loss < loss.p
+        elif loss.model == "gilbert-elliott":
+            lost = u_loss < (loss.loss_bad if pair.bad else loss.loss_good)
+            pair.bad = (u_ge >= loss.r) if pair.bad else (u_ge < loss.p)
+        if d2 > prm.range_m * prm.range_m:
+            return Decision(src, self.dst, seq, t_send_s, nbytes, False, "out_of_range", math.nan, dist)
+        if loss.model == "range" and dist > loss.loss_start_m:
+            lost = u_loss < loss.loss_at_range * (dist - loss.loss_start_m) / (prm.range_m - loss.loss_start_m)
+        if lost:
+            return Decision(src, self.dst, seq, t_send_s, nbytes, False, "lost", math.nan, dist)
+        d = prm.delay
+        delay = serial + (d.base_ms + jitter(u1, u2, u3, d.jitter_ms, d.distribution)) * 1e-3
+        if d.acoustic:
+            delay += dist / d.sound_speed_mps
+        delay = max(delay, serial)  # jitter never makes a frame arrive before it was on the air
+        return Decision(src, self.dst, seq, t_send_s, nbytes, True, "delivered", delay, dist)
+
+    def still_in_range(self, d: Decision, p_src, p_dst_now) -> bool:
+        """The arrival check: the sender's position at transmit against the receiver's at delivery."""
+        return bool(in_range(np.asarray(p_src, float), np.asarray(p_dst_now, float),
+                             self.spec.params(d.src, self.dst).range_m))

@@ -17,7 +17,7 @@ import numpy as np
 
 from swarm_emu.scenario import Formation, InitialStates, Scenario, load_scenario
 from swarm_emu.sim import simulate
-from link.model import LinkParams
+from link.model import LinkParams, LinkSpec
 
 __all__ = ["run", "bench_sim", "lattice_scenario"]
 
@@ -39,7 +39,7 @@ def lattice_scenario(n: int, *, spacing_m: float = 25.0, range_m: float = 30.0, 
         name=f"lattice{n}", duration_s=duration_s, rate_hz=50.0, count=n,
         initial=InitialStates(tuple(map(tuple, pos)), zeros, tuple(map(tuple, vel)), zeros),
         formation=Formation(shape=None, unit_m=spacing_m, offsets_m=tuple(map(tuple, grid))),
-        link=LinkParams(range_m=range_m), seed=seed,
+        link=LinkSpec(default=LinkParams(range_m=range_m), seed=seed), seed=seed,
     )
 
 

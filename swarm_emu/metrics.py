@@ -143,6 +143,9 @@ def summarize(sc: Any, t: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray,
     }
     if extra:
         values.update(extra)
+    pl = values.get("perfect_link")
+    if pl and pl.get("convergence_time_s") is not None and ct is not None:
+        values["convergence_delay_vs_perfect_link_s"] = ct - pl["convergence_time_s"]
     values["expectations"] = evaluate(sc.expect, values)
     values["passed"] = all(e["passed"] for e in values["expectations"])
     return values

@@ -31,6 +31,7 @@ from link.transport import Keys, TransportError
 from swarm_emu.child_config import child_config
 from swarm_emu.errors import RunError
 from swarm_emu.junit import write_junit
+from swarm_emu.linkstats import LinkStats, aoi_summary, link_figures
 from swarm_emu.metrics import connectivity_from_positions
 from swarm_emu.progress import Progress
 from swarm_emu.report import finish_run, format_summary
@@ -164,12 +165,16 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         died = [{"id": v, "exit": children[v].exit, "what": _describe_exit(children[v].exit)}
                 for v in ids if children[v].exit not in (0, None)]
         merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
+        link_stats = _merge_link_events(folder, path, ids)
         t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
         stats = _vehicle_stats(path, ids, board, children)
         extra = {"mode": "up", "clock": sc.clock, "transport": "zenoh", "endpoint": endpoint, "seed": sc.seed,
                  "wall_time_s": wall, "startup_s": startup_s, "interrupted": outcome["interrupted"],
                  "stalled": outcome["stalled"], "died": died, "survivors": survivors,
-                 "vehicles_detail": stats, **_aggregate(stats, sc)}
+                 "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
+                 "age_of_information": aoi_summary(_aoi(path, ids))}
+        if plots and link_stats.fates:
+            link_figures(path, link_stats, ids)
         conn = connectivity_from_positions(t, eta, sc.link.range_m) if len(t) else None
         summary = finish_run(folder, sc, t, [int(v) for v in got_ids], eta, eta_dot, conn, extra,
                              write_trajectory=False, figures=plots)
@@ -299,6 +304,37 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, endpoint: str, childr
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "publishes": keys.frames(v),
                           "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in children.items()]}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _merge_link_events(folder: RunFolder, path: Path, ids: list[int]) -> LinkStats:
+    """Every vehicle's link decisions into events.jsonl (in time order) and their statistics."""
+    stats = LinkStats()
+    recs = []
+    for v in ids:
+        f = path / "vehicles" / f"{v}.link.jsonl"
+        if f.exists():
+            for line in f.read_text(encoding="utf-8").splitlines():
+                try:
+                    recs.append(json.loads(line))
+                except ValueError:
+                    continue  # torn last line of a killed vehicle
+    recs.sort(key=lambda r: (r["t"], r["dst"], r["src"]))
+    for r in recs:
+        stats.add(r)
+    folder.lines("".join(json.dumps(r) + "\n" for r in recs))
+    return stats
+
+
+def _aoi(path: Path, ids: list[int]) -> dict[int, dict[int, list[float]]]:
+    out = {}
+    for v in ids:
+        f = path / "vehicles" / f"{v}.stats.json"
+        if f.exists():
+            try:
+                out[v] = {int(s): a for s, a in json.loads(f.read_text()).get("aoi_s", {}).items()}
+            except ValueError:
+                pass
+    return out
 
 
 def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:

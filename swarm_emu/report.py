@@ -54,6 +54,16 @@ def format_summary(summary: dict[str, Any], folder: str) -> str:
             f"min separation {_fmt(summary['min_separation_m'])} m, connected "
             f"{_fmt(summary['connectivity'].get('connected_fraction'))} of the time",
         ]
+    link = summary.get("link")
+    if link and link.get("frames"):
+        drops = ", ".join(f"{k} {v}" for k, v in link.get("dropped", {}).items()) or "none"
+        lines.append(f"link: {link['delivered']}/{link['frames']} frames delivered ({drops}); delay p50 "
+                     f"{_fmt(link.get('delay_p50_ms'))} ms, p99 {_fmt(link.get('delay_p99_ms'))} ms")
+    pl = summary.get("perfect_link")
+    if pl:
+        ct, pct = summary.get("convergence_time_s"), pl.get("convergence_time_s")
+        later = f"{ct - pct:+.2f} s" if ct is not None and pct is not None else "-"
+        lines.append(f"over a perfect link it converges at t = {_fmt(pct)} s ({later} here)")
     if summary.get("expectations"):
         lines.append(f"{'expectation':<22}{'expected':>12}{'actual':>14}  result")
         for e in summary["expectations"]:

@@ -83,6 +83,11 @@ class RunFolder:
         rec = {"wall_s": round(time.time() - self._t0, 6), "event": kind, **fields}
         self._events.write(json.dumps(_jsonable(rec)) + "\n")
 
+    def lines(self, text: str) -> None:
+        """Append ready-made JSONL lines (link decisions) to events.jsonl."""
+        if text:
+            self._events.write(text)
+
     def write_scenario(self, data: dict[str, Any]) -> None:
         (self.path / "scenario.yaml").write_text(yaml.safe_dump(_jsonable_yaml(data), sort_keys=False), encoding="utf-8")
 

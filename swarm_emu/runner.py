@@ -3,17 +3,30 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from link.model import LinkParams
 from swarm_emu.junit import write_junit
+from swarm_emu.metrics import summarize
+from swarm_emu.linkstats import decision_lines, link_figures
 from swarm_emu.progress import Progress
 from swarm_emu.report import finish_run, format_summary
 from swarm_emu.runfolder import RunFolder, default_run_dir
 from swarm_emu.scenario import Scenario, scenario_to_dict
 from swarm_emu.sim import simulate
 
-__all__ = ["run_sim"]
+__all__ = ["run_sim", "perfect_link_baseline"]
+
+
+def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
+    """The same scenario over an ideal link of the same range, for comparison: how much later it converged."""
+    ideal = sc.with_(link=replace(sc.link, default=LinkParams(range_m=sc.link.range_m), overrides=()),
+                     tx_rate_hz=None, stale_after_s=None)
+    r = simulate(ideal)
+    s = summarize(ideal, r.t, r.eta, r.eta_dot)
+    return {"convergence_time_s": s["convergence_time_s"], "final_formation_error_m": s["final_formation_error_m"]}
 
 
 def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
@@ -25,11 +38,18 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
         folder.write_scenario(scenario_to_dict(sc))
         folder.event("run_start", mode="sim", scenario=sc.name, vehicles=sc.count, seed=sc.seed)
         t0 = time.perf_counter()
-        res = simulate(sc, progress=prog)
+        res = simulate(sc, progress=prog, on_decisions=lambda dec, arr: folder.lines(decision_lines(dec, arr)))
         wall = time.perf_counter() - t0
         ids = list(range(1, sc.count + 1))
+        extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link}
+        if res.aoi is not None:
+            extra["age_of_information"] = res.aoi
+        if not sc.link.ideal or sc.tx_every != 1:
+            extra["perfect_link"] = perfect_link_baseline(sc)
+        if plots and res.link_stats is not None:
+            link_figures(folder.path, res.link_stats, ids)
         summary = finish_run(folder, sc, res.t, ids, res.eta, res.eta_dot, res.connectivity(),
-                             extra={"mode": "sim", "wall_time_s": wall, "seed": sc.seed}, figures=plots)
+                             extra=extra, figures=plots)
     if junit:
         write_junit(junit, summary, sc.name)
     if not quiet:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from link.model import LinkParams
+from link.model import JITTER_DISTRIBUTIONS, LOSS_MODELS, Delay, LinkParams, LinkSpec, Loss, Override
 from link.names import NAME_RE
 from swarm_emu.errors import ScenarioError
 from swarm_emu.schema import REQUIRED, Section, Source, vector
@@ -106,7 +106,9 @@ class Scenario:
     seed: int = 0
     gains: Gains = field(default_factory=Gains)
     limits: LimitsCfg = field(default_factory=LimitsCfg)
-    link: LinkParams = field(default_factory=LinkParams)
+    link: LinkSpec = field(default_factory=LinkSpec)
+    tx_rate_hz: float | None = None  # None: a state frame every step
+    stale_after_s: float | None = None  # None: see stale_s()
     transport: str = "zenoh"
     clock: str = "realtime"
     convergence: Convergence = field(default_factory=Convergence)
@@ -130,11 +132,32 @@ class Scenario:
             return 1
         return max(1, int(round(self.rate_hz / self.record_hz)))
 
+    def stale_s(self, clock: str | None = None) -> float:
+        """How old (sim time) a neighbour's state may be and still be used.
+
+        Unset: over an ideal link in lockstep (and in ``sim``) only this step's states count, which is
+        the paper's N_i(t); in real time three transmit periods; over any other link the larger of
+        1 s and three transmit periods.
+        """
+        if self.stale_after_s is not None:
+            return self.stale_after_s
+        period = self.tx_every * self.h_s
+        if self.link.ideal and self.tx_every == 1:
+            return 0.0 if (clock or self.clock) == "lockstep" or clock == "sim" else 3 * period
+        return max(1.0, 3 * period)
+
+    @property
+    def tx_every(self) -> int:
+        """A state frame every this many steps."""
+        return 1 if self.tx_rate_hz is None else max(1, int(round(self.rate_hz / self.tx_rate_hz)))
+
     @property
     def offsets(self) -> np.ndarray:
         return np.array(self.formation.offsets_m, dtype=float)
 
     def with_(self, **kw) -> "Scenario":
+        if "seed" in kw and "link" not in kw:  # the link's random streams follow the scenario seed
+            kw["link"] = replace(self.link, seed=kw["seed"])
         return replace(self, **kw)
 
 
@@ -175,7 +198,11 @@ def parse_scenario(value: Any, src: Source | None = None) -> Scenario:
         max_accel_mps2=lim.number("max_accel_mps2", None, lo=0, lo_open=True, allow_none=True),
         max_pitch_deg=lim.number("max_pitch_deg", 80.0, lo=0, lo_open=True, hi=89.0),
     )
-    link = _link(src, top.section("link", ("range_m", "delay", "loss")))
+    seed = top.number("seed", 0, integer=True, lo=0, hi=2**63 - 1)
+    link, tx_rate_hz, stale_after_s = _link(src, top.section("link", _LINK_KEYS + ("pairs", "tx_rate_hz", "stale_after_s")),
+                                            seed, count)
+    if tx_rate_hz is not None and tx_rate_hz > rate_hz:
+        raise src.bad(("link", "tx_rate_hz"), tx_rate_hz, f"must be <= rate_hz ({rate_hz:g}): a vehicle sends at most once a step")
     faults = top.raw("faults", [])
     if faults not in ([], None):
         raise src.bad(("faults",), faults, "scheduled faults are not supported by this version yet; use faults: []")
@@ -195,7 +222,7 @@ def parse_scenario(value: Any, src: Source | None = None) -> Scenario:
     rec = top.section("record", ("rate_hz",))
     record_hz = rec.number("rate_hz", None, lo=0, lo_open=True, hi=rate_hz, allow_none=True)
     return Scenario(
-        name=name, description=top.string("description", ""), seed=top.number("seed", 0, integer=True, lo=0, hi=2**63 - 1),
+        name=name, description=top.string("description", ""), seed=seed, tx_rate_hz=tx_rate_hz, stale_after_s=stale_after_s,
         duration_s=duration_s, rate_hz=rate_hz, count=count, initial=initial, formation=formation, gains=gains,
         limits=limits, link=link, transport=top.string("transport", "zenoh", choices=TRANSPORTS),
         clock=top.string("clock", "realtime", choices=CLOCKS), convergence=convergence, expect=expect,
@@ -249,17 +276,78 @@ def _formation(src: Source, f: Section, count: int) -> Formation:
     return Formation(shape=shape, unit_m=unit_m, offsets_m=tuple(tuple(float(x) for x in r) for r in h))
 
 
-def _link(src: Source, s: Section) -> LinkParams:
-    range_m = s.number("range_m", math.inf, lo=0, lo_open=True, allow_inf=True)
-    d = s.section("delay", ("base_ms", "jitter_ms", "acoustic"))
-    for key in ("base_ms", "jitter_ms"):
-        if d.number(key, 0.0, lo=0) != 0:
-            raise src.bad(d.path + (key,), d.value[key], "link delay is not supported by this version yet; use 0")
-    if d.boolean("acoustic", False):
-        raise src.bad(d.path + ("acoustic",), True, "acoustic delay is not supported by this version yet; use false")
-    loss = s.section("loss", ("model",))
-    loss.string("model", "none", choices=("none",))
-    return LinkParams(range_m=range_m)
+_LINK_KEYS = ("range_m", "delay", "loss", "bit_rate_bps", "queue_frames")
+_DELAY_KEYS = ("base_ms", "jitter_ms", "distribution", "acoustic", "sound_speed_mps")
+_LOSS_KEYS = ("model", "p", "r", "loss_bad", "loss_good", "loss_start_m", "loss_at_range")
+
+
+def _link_params(src: Source, s: Section, base: LinkParams) -> LinkParams:
+    """LinkParams from the keys present in ``s``, the rest from ``base``."""
+    range_m = s.number("range_m", base.range_m, lo=0, lo_open=True, allow_inf=True)
+    d = s.section("delay", _DELAY_KEYS)
+    b = base.delay
+    delay = Delay(base_ms=d.number("base_ms", b.base_ms, lo=0, hi=3.6e6),
+                  jitter_ms=d.number("jitter_ms", b.jitter_ms, lo=0, hi=3.6e6),
+                  distribution=d.string("distribution", b.distribution, choices=JITTER_DISTRIBUTIONS),
+                  acoustic=d.boolean("acoustic", b.acoustic),
+                  sound_speed_mps=d.number("sound_speed_mps", b.sound_speed_mps, lo=0, lo_open=True))
+    lo = s.section("loss", _LOSS_KEYS)
+    bl = base.loss
+    model = lo.string("model", bl.model, choices=LOSS_MODELS)
+    needs = {"bernoulli": ("p",), "gilbert-elliott": ("p", "r"), "range": ("loss_start_m",)}.get(model, ())
+    for key in needs:
+        if not lo.has(key) and model != bl.model:
+            raise src.error(lo.path + (key,), f"is required by loss model {model!r}")
+    prob = {"lo": 0.0, "hi": 1.0}
+    loss = Loss(model=model, p=lo.number("p", bl.p, **prob), r=lo.number("r", bl.r, **prob),
+                loss_bad=lo.number("loss_bad", bl.loss_bad, **prob), loss_good=lo.number("loss_good", bl.loss_good, **prob),
+                loss_start_m=lo.number("loss_start_m", bl.loss_start_m, lo=0),
+                loss_at_range=lo.number("loss_at_range", bl.loss_at_range, **prob))
+    bit_rate = s.number("bit_rate_bps", base.bit_rate_bps, lo=0, lo_open=True, allow_none=True)
+    queue = s.number("queue_frames", base.queue_frames, integer=True, lo=0, hi=100000)
+    try:
+        return LinkParams(range_m=range_m, delay=delay, loss=loss, bit_rate_bps=bit_rate, queue_frames=queue)
+    except ValueError as e:
+        raise src.bad(s.path, s.value, str(e)) from None
+
+
+def _ids(src: Source, p: tuple, v: Any, count: int) -> frozenset[int] | None:
+    if v == "*" or v is None:
+        return None
+    items = v if isinstance(v, list) else [v]
+    out = set()
+    for i, x in enumerate(items):
+        if isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= count:
+            raise src.bad(p + ((i,) if isinstance(v, list) else ()), x,
+                          f"is not a vehicle id", valid=f"1..{count}, a list of them, or '*'")
+        out.add(x)
+    return frozenset(out)
+
+
+def _link(src: Source, s: Section, seed: int, count: int) -> tuple[LinkSpec, float | None, float]:
+    default = _link_params(src, s, LinkParams())
+    overrides = []
+    pairs = s.raw("pairs", [])
+    if not isinstance(pairs, list):
+        raise src.bad(s.path + ("pairs",), pairs, "must be a list of {src, dst, ...overrides}")
+    for i, item in enumerate(pairs):
+        ps = Section(src, s.path + ("pairs", i), item, ("src", "dst") + _LINK_KEYS)
+        overrides.append(Override(src=_ids(src, ps.path + ("src",), ps.raw("src", "*"), count),
+                                  dst=_ids(src, ps.path + ("dst",), ps.raw("dst", "*"), count),
+                                  params=_link_params(src, ps, default)))
+    tx_rate = s.number("tx_rate_hz", None, lo=0, lo_open=True, allow_none=True)
+    stale = s.number("stale_after_s", None, lo=0, allow_none=True)
+    return LinkSpec(default=default, overrides=tuple(overrides), seed=seed), tx_rate, stale
+
+
+def link_to_dict(p: LinkParams) -> dict[str, Any]:
+    d, lo = p.delay, p.loss
+    return {"range_m": p.range_m,
+            "delay": {"base_ms": d.base_ms, "jitter_ms": d.jitter_ms, "distribution": d.distribution,
+                      "acoustic": d.acoustic, "sound_speed_mps": d.sound_speed_mps},
+            "loss": {"model": lo.model, "p": lo.p, "r": lo.r, "loss_bad": lo.loss_bad, "loss_good": lo.loss_good,
+                     "loss_start_m": lo.loss_start_m, "loss_at_range": lo.loss_at_range},
+            "bit_rate_bps": p.bit_rate_bps, "queue_frames": p.queue_frames}
 
 
 def initial_states(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
@@ -305,6 +393,10 @@ def _connected(pos: np.ndarray, range_m: float) -> bool:
     return connected_components(adj, directed=False)[0] == 1
 
 
+def _ids_out(ids: frozenset[int] | None) -> Any:
+    return "*" if ids is None else sorted(ids)
+
+
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
     """The scenario with every default filled in, in the YAML layout; parse_scenario(it) == sc."""
     ini = sc.initial
@@ -323,8 +415,9 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
         "control": {"a": sc.gains.a, "b": sc.gains.b, "chi_x": sc.gains.chi_x, "chi_v": sc.gains.chi_v},
         "limits": {"max_speed_mps": lim.max_speed_mps, "max_rate_dps": lim.max_rate_dps,
                    "max_accel_mps2": lim.max_accel_mps2, "max_pitch_deg": lim.max_pitch_deg},
-        "link": {"range_m": sc.link.range_m, "delay": {"base_ms": 0.0, "jitter_ms": 0.0, "acoustic": False},
-                 "loss": {"model": "none"}},
+        "link": {**link_to_dict(sc.link.default), "tx_rate_hz": sc.tx_rate_hz, "stale_after_s": sc.stale_after_s,
+                 "pairs": [{"src": _ids_out(o.src), "dst": _ids_out(o.dst), **link_to_dict(o.params)}
+                           for o in sc.link.overrides]},
         "transport": sc.transport, "clock": sc.clock, "faults": [],
         "convergence": {"position_tol_m": sc.convergence.position_tol_m,
                         "velocity_tol_mps": sc.convergence.velocity_tol_mps,

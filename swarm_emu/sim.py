@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -42,9 +42,14 @@ class SimResult:
     edges: np.ndarray  # (K,) directed edges in range at each sample
     components: np.ndarray  # (K,) weakly connected components at each sample
     rebuilds: int = 0
-    events: list[dict] = field(default_factory=list)
+    link: dict | None = None  # link statistics (summary.json "link")
+    link_stats: object | None = None  # swarm_emu.linkstats.LinkStats of the node path
+    aoi: dict | None = None  # age of information (node path)
+    conn: dict | None = None
 
     def connectivity(self) -> dict:
+        if self.conn is not None:
+            return self.conn
         k = len(self.components)
         idx = np.unique(np.linspace(0, max(k - 1, 0), min(k, 200)).astype(int)) if k else np.array([], int)
         return {
@@ -104,8 +109,16 @@ class _Pool:
 
 
 def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int, int], None] | None = None,
-             record: bool = True) -> SimResult:
-    """Run ``sc`` for ``steps`` (default: its duration) and return the recorded samples."""
+             record: bool = True, on_decisions: Callable[[list, list], None] | None = None) -> SimResult:
+    """Run ``sc`` for ``steps`` (default: its duration) and return the recorded samples.
+
+    An ideal link sending every step takes the vectorised path; any other link runs one
+    ``vehicle.node.Node`` per vehicle in this process, exchanging real MAVLink frames over the
+    in-memory bus, so the link model is the very code a vehicle process runs.  ``on_decisions``
+    receives each step's link decisions (node path only).
+    """
+    if not (sc.link.ideal and sc.tx_every == 1):
+        return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions)
     n, h = sc.count, sc.h_s
     total = sc.steps if steps is None else steps
     every = sc.record_every
@@ -114,6 +127,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     eta, eta_dot = initial_states(sc)
     nb = Neighbours(n, sc.link.range_m)
     ts, etas, rates, n_edges, comps = [], [], [], [], []
+    delivered = 0
 
     def sample(k: int, recv: np.ndarray, send: np.ndarray) -> None:
         ts.append(k * h)
@@ -140,6 +154,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
             parts = pool.map(chunk, _split(cand_r, n, pool.workers))
             recv = np.concatenate([p[0] for p in parts])
             send = np.concatenate([p[1] for p in parts])
+            delivered += len(recv)
             if record and k % every == 0:
                 sample(k, recv, send)
             eta, eta_dot = step(eta, eta_dot, u, h, limits)
@@ -152,5 +167,60 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     else:
         ts, etas, rates = [total * h], [eta], [eta_dot]
         n_edges, comps = [len(recv)], [0]
+    frames = n * (n - 1) * total
+    link = {"frames": frames, "delivered": delivered, "dropped": {"out_of_range": frames - delivered} if frames > delivered else {},
+            "delivery_ratio": delivered / frames if frames else None, "delay_p50_ms": 0.0, "delay_p99_ms": 0.0}
     return SimResult(t=np.array(ts), eta=np.array(etas), eta_dot=np.array(rates), edges=np.array(n_edges),
-                     components=np.array(comps), rebuilds=nb.rebuilds)
+                     components=np.array(comps), rebuilds=nb.rebuilds, link=link)
+
+
+def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions) -> SimResult:
+    from link.transport import InMemoryBus, Keys
+    from swarm_emu.child_config import node_config
+    from swarm_emu.linkstats import LinkStats, aoi_summary, decision_record
+    from vehicle.node import Node
+
+    n, h, every = sc.count, sc.h_s, sc.record_every
+    keys = Keys(sc.name)
+    eta0, eta_dot0 = initial_states(sc)
+    nodes = [Node(node_config(sc, i + 1, "sim"), eta0[i], eta_dot0[i]) for i in range(n)]
+    bus = InMemoryBus()
+    trs = []
+    for node in nodes:
+        tr = bus.transport()
+        tr.subscribe(keys.all_frames, lambda key, data, node=node: node.receive(data, Keys.vehicle_of(key)))
+        trs.append(tr)
+    stats = LinkStats()
+    ts, etas, rates = [], [], []
+    for k in range(total + 1):
+        if k < total:
+            for node, tr in zip(nodes, trs):
+                if node.transmits:
+                    tr.put(keys.frames(node.vid), node.frame())
+            samples = [node.step() for node in nodes]
+        else:
+            samples = [(node.t, node.eta, node.eta_dot) for node in nodes]
+        if k % every == 0 or k == total:
+            ts.append(samples[0][0])
+            etas.append(np.array([s[1] for s in samples]))
+            rates.append(np.array([s[2] for s in samples]))
+        for node in nodes:
+            if node.decisions or node.arrival_drops:
+                for d in node.decisions:
+                    stats.add(decision_record(d))
+                for d in node.arrival_drops:
+                    stats.add(decision_record(d, arrival=True))
+                if on_decisions is not None:
+                    on_decisions(node.decisions, node.arrival_drops)
+                node.decisions, node.arrival_drops = [], []
+        if progress is not None and k < total:
+            progress(k + 1, total)
+    t, eta, eta_dot = np.array(ts), np.array(etas), np.array(rates)
+    from swarm_emu.metrics import connectivity_from_positions
+
+    conn = connectivity_from_positions(t, eta, sc.link.range_m)
+    res = SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
+                    components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
+                    aoi=aoi_summary({nd.vid: nd.aoi_s for nd in nodes}))
+    res.conn = conn
+    return res

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from link.transport import Keys, TransportError
-from swarm_emu.child_config import node_config_from_json
+from swarm_emu.child_config import from_child_config
+from swarm_emu.linkstats import decision_lines
 from swarm_emu.runfolder import TRAJECTORY_HEADER, trajectory_rows
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
@@ -53,6 +54,7 @@ class FileRecorder(Recorder):
         self.csv = open(folder / "vehicles" / f"{vid}.csv", "w", encoding="utf-8", buffering=1)
         self.csv.write(TRAJECTORY_HEADER + "\n")
         self.tlog = open(folder / f"vehicle-{vid}.tlog", "wb", buffering=0)
+        self.link = open(folder / "vehicles" / f"{vid}.link.jsonl", "w", encoding="utf-8", buffering=1)
 
     def sample(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> None:
         self.csv.write(trajectory_rows(t, [self.vid], eta[None], eta_dot[None]))
@@ -60,9 +62,13 @@ class FileRecorder(Recorder):
     def frame(self, data: bytes) -> None:
         self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
 
+    def decisions(self, decided: list, arrival_drops: list) -> None:
+        self.link.write(decision_lines(decided, arrival_drops))
+
     def close(self) -> None:
         self.csv.close()
         self.tlog.close()
+        self.link.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's to handle
     cfg = json.loads(Path(argv[0]).read_text())
     folder = Path(cfg["folder"])
-    node = Node(node_config_from_json(cfg), np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]))
+    sc, ncfg = from_child_config(cfg)
+    node = Node(ncfg, np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]))
     from link.zenoh_transport import ZenohTransport
 
     try:
@@ -83,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
         return 3
     rec = FileRecorder(folder, node.vid)
-    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=float(cfg["rate_hz"]))
+    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=sc.rate_hz)
 
     def on_term(signum, frame):
         loop.stop = True

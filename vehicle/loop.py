@@ -43,6 +43,9 @@ class Recorder:
 
     def frame(self, data: bytes) -> None: ...
 
+    def decisions(self, decided: list, arrival_drops: list) -> None:
+        """Link decisions of the last step, and frames dropped on arrival."""
+
     def close(self) -> None: ...
 
 
@@ -118,11 +121,7 @@ class VehicleLoop:
         sender = Keys.vehicle_of(key)
         if sender == str(self.node.vid):
             return
-        at = None
-        if self.mode == "realtime" and self._realtime_origin is not None:
-            # ideal link in real time: usable as soon as it is here
-            at = int(round((self.mono() - self._realtime_origin) * 1e6))
-        self.node.receive(data, sender, at)
+        self.node.receive(data, sender)
 
     def _drain(self, timeout: float | None = None) -> bool:
         """Handle queued messages; with a timeout, wait that long for the first. True if any came."""
@@ -150,6 +149,8 @@ class VehicleLoop:
             "stall_s": st.stall_s, "worst_lateness_ms": _ms(st.worst_lateness_s), "worst_k": st.worst_k,
             "final": final,
         }
+        if final:
+            msg["aoi_s"] = {str(s): ages[-5000:] for s, ages in sorted(n.aoi_s.items())}
         self.tr.put(self.keys.status(n.vid), json.dumps(msg).encode())
         return msg
 
@@ -192,6 +193,11 @@ class VehicleLoop:
     def _record(self, sample) -> None:
         self.rec.sample(*sample)
         self.stats.steps += 1
+        node = self.node
+        if node.decisions or node.arrival_drops:
+            self.rec.decisions(node.decisions, node.arrival_drops)
+            node.decisions = []
+            node.arrival_drops = []
 
     def _lockstep(self) -> None:
         node = self.node
@@ -200,15 +206,16 @@ class VehicleLoop:
                 self._drain(timeout=0.2)
             if self.stop:
                 break
-            frame = node.frame()
-            self._publish(frame)
+            frame = node.frame() if node.transmits else None
+            if frame is not None:
+                self._publish(frame)
             self._beat()
             self._drain()
             t_wait = self.mono()
             resend_at = t_wait + self.resend_s
-            while not node.has_step_from(self.roster) and not self.stop:
+            while node.expects_from() and not node.has_step_from(self.roster) and not self.stop:
                 self._drain(timeout=max(0.0, min(0.2, resend_at - self.mono())))
-                if self.mono() >= resend_at:
+                if self.mono() >= resend_at and frame is not None:
                     self.tr.put(self.keys.frames(node.vid), frame)
                     self.stats.resends += 1
                     resend_at = self.mono() + self.resend_s
@@ -240,7 +247,8 @@ class VehicleLoop:
             if len(self.stats.lateness_s) > 40000:
                 del self.stats.lateness_s[:-20000]
             self._drain()
-            self._publish(node.frame())
+            if node.transmits:
+                self._publish(node.frame())
             self._beat()
             now_us = (self.mono() - self._realtime_origin) * 1e6
             self._record(node.step())

@@ -1,25 +1,29 @@
 """One vehicle's step logic, independent of transport and clock.
 
-    receive(frame)  decode, reject what is bad (counted by reason), keep the newest state per sender
+    receive(frame)  decode, reject what is bad (counted by reason), hold it for the link model
     frame()         this vehicle's ODOMETRY for its current step
-    step()          gather the neighbours heard (fresh, in range), u from the consensus law,
-                    integrate, advance k; returns the sample it recorded (t, eta, eta_dot)
+    step()          put the frames sent by now to the link model (link.model.LinkReceiver, with this
+                    vehicle's position now), deliver those due (re-checking range on arrival), take
+                    the fresh states delivered, u from the consensus law, integrate, advance k;
+                    returns the sample it recorded (t, eta, eta_dot)
 
 A lockstep loop calls frame -> (wait until every roster member's frame of
 this step is in) -> step; a real-time loop does the same at each deadline
 without waiting.  The arithmetic is that of ``swarm_emu.sim`` to the bit:
 the same wire round trip, the same range test, neighbours summed in id order.
+Link decisions are made at step time, not on arrival, so what a step uses
+does not depend on when the OS delivered the bytes.
 """
 
 from __future__ import annotations
 
-import math
-from collections import Counter, deque
-from dataclasses import dataclass
+import heapq
+from collections import Counter
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from link.model import in_range
+from link.model import Decision, LinkReceiver, LinkSpec
 from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, Rejected, states
 from vehicle.consensus import Gains, control_single, formation_coords
 from vehicle.dynamics import Limits, step
@@ -37,8 +41,13 @@ class NodeConfig:
     offsets_m: dict[int, tuple[float, float, float]]
     gains: Gains
     limits: Limits
-    range_m: float = math.inf
+    link: LinkSpec = field(default_factory=LinkSpec)
     stale_s: float = 1.0  # a neighbour's state older than this (sim time) is not used
+    tx_every: int = 1  # send the state every this many steps
+
+    @property
+    def range_m(self) -> float:
+        return self.link.range_m
 
 
 class Node:
@@ -50,10 +59,16 @@ class Node:
         self.k = 0
         self.encoder = Encoder(cfg.vid)
         self.decoder = Decoder()
-        self.pending: dict[int, deque[tuple[int, Heard]]] = {}  # per sender: (deliver_at_usec, frame), in order
+        self.link = LinkReceiver(cfg.link, cfg.vid)
+        self.undecided: dict[int, list[Heard]] = {}  # per sender: frames heard, not yet put to the link model
+        self.deliveries: list[tuple] = []  # heap of (deliver_at_usec, sender, sample usec, frame, decision)
         self.current: dict[int, Heard] = {}  # per sender: the newest state delivered by now
         self.newest_usec: dict[int, int] = {}  # per sender: newest sample time received
+        self.decisions: list[Decision] = []  # link decisions not yet collected by the recorder
+        self.arrival_drops: list[Decision] = []  # delivered by the model, out of range on arrival
         self.last_ages_s: list[float] = []  # sim-time age of each neighbour state used in the last step
+        self.aoi_s: dict[int, list[float]] = {}  # per neighbour: age of information at each step it was used
+        self.link_counts: Counter = Counter()  # (sender, final reason) -> frames
         self.rx = Counter()  # frames received per sender
         self.rejected = Counter()  # reasons
         self.heartbeats = Counter()
@@ -67,18 +82,21 @@ class Node:
     def usec(self, k: int | None = None) -> int:
         return int(round((self.k if k is None else k) * self.cfg.h_s * 1e6))
 
+    @property
+    def transmits(self) -> bool:
+        """Whether this step sends a state frame."""
+        return self.k % self.cfg.tx_every == 0
+
     def frame(self) -> bytes:
         return self.encoder.odometry(self.t, self.eta, self.eta_dot)
 
     def heartbeat(self) -> bytes:
         return self.encoder.heartbeat()
 
-    def receive(self, data: bytes, sender_key_id: str | None = None, deliver_at_usec: int | None = None) -> list[Heard]:
-        """Decode one payload and queue the states it brings for delivery.
+    def receive(self, data: bytes, sender_key_id: str | None = None) -> list[Heard]:
+        """Decode one payload and hold the states it brings for the link model.
 
-        A state becomes usable at ``deliver_at_usec`` (sim time; default: its own
-        sample time, the ideal link of lockstep).  Older or repeated samples of
-        a sender are dropped, so a retransmission is harmless.
+        Older or repeated samples of a sender are dropped, so a retransmission is harmless.
         """
         out = []
         for item in self.decoder.decode(data):
@@ -96,14 +114,17 @@ class Node:
                     self.rejected["duplicate_or_old"] += 1
                     continue
                 self.newest_usec[item.sysid] = item.time_usec
-                at = item.time_usec if deliver_at_usec is None else deliver_at_usec
-                self.pending.setdefault(item.sysid, deque()).append((at, item))
+                self.undecided.setdefault(item.sysid, []).append(item)
                 out.append(item)
             elif isinstance(item, Heartbeat):
                 self.heartbeats[item.sysid] += 1
             elif isinstance(item, Rejected):
                 self.rejected[item.reason] += 1
         return out
+
+    def expects_from(self, k: int | None = None) -> bool:
+        """Whether step k is one at which every vehicle sends (lockstep waits only then)."""
+        return (self.k if k is None else k) % self.cfg.tx_every == 0
 
     def has_step_from(self, senders, k: int | None = None) -> bool:
         """True when every sender in ``senders`` (but this vehicle) has sent its frame of step k or later."""
@@ -116,8 +137,10 @@ class Node:
 
     def forget(self, sender: int) -> None:
         """Drop everything heard from a sender (it left the swarm)."""
-        self.pending.pop(sender, None)
+        self.undecided.pop(sender, None)
         self.current.pop(sender, None)
+        self.deliveries = [d for d in self.deliveries if d[1] != sender]
+        heapq.heapify(self.deliveries)
 
     def warm_up(self) -> None:
         """Run the codec and one control step on a copy and forget them: first calls into numpy and
@@ -125,33 +148,60 @@ class Node:
         saved = (self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s)
         Decoder().decode(self.frame())
         self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
-        self.step()
+        self._control(self.eta, self.eta_dot, [], np.empty((0, 6)), np.empty((0, 6)))
         self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s = saved
+
+    def _link_step(self, now_us: int, p_own: np.ndarray) -> None:
+        """Put the frames sent by now to the link model (receiver's position now), then deliver what is due."""
+        p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
+        for s in sorted(self.undecided):
+            frames = self.undecided[s]
+            keep = []
+            for hf in frames:
+                if hf.time_usec > now_us:
+                    keep.append(hf)
+                    continue
+                d = self.link.decide(s, hf.seq, hf.time_usec * 1e-6, hf.nbytes, hf.position, p)
+                self.decisions.append(d)
+                if not d.delivered:
+                    self.link_counts[(s, d.reason)] += 1
+                else:
+                    at = hf.time_usec + int(round(d.delay_s * 1e6))
+                    heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
+            self.undecided[s] = keep
+        while self.deliveries and self.deliveries[0][0] <= now_us:
+            _, s, sample_us, hf, d = heapq.heappop(self.deliveries)
+            if d.delay_s > 0 and not self.link.still_in_range(d, hf.position, p):
+                self.arrival_drops.append(d)
+                self.link_counts[(s, "out_of_range_at_arrival")] += 1
+                continue
+            self.link_counts[(s, "delivered")] += 1
+            cur = self.current.get(s)
+            if cur is None or sample_us > cur.time_usec:
+                self.current[s] = hf
 
     def step(self) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating."""
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
-        for s, q in self.pending.items():
-            while q and q[0][0] <= now_us:
-                self.current[s] = q.popleft()[1]
+        self._link_step(now_us, eta_k)
         stale_us = self.cfg.stale_s * 1e6
         ids = sorted(s for s, h in self.current.items() if now_us - h.time_usec <= stale_us)
-        heard = [self.current[s] for s in ids]
-        eta_nb, eta_dot_nb = states(heard)
-        if heard:
-            ok = in_range(eta_nb[:, :3], eta_k[:3], self.cfg.range_m) if math.isfinite(self.cfg.range_m) \
-                else np.ones(len(heard), bool)
-            eta_nb, eta_dot_nb = eta_nb[ok], eta_dot_nb[ok]
-            nb_ids = [i for i, keep in zip(ids, ok) if keep]
-            self.last_ages_s = [(now_us - self.current[s].time_usec) * 1e-6 for s in nb_ids]
-            H_nb = np.array([self._H[s] for s in nb_ids]).reshape(-1, 3)
-        else:
-            H_nb = np.empty((0, 3))
-            self.last_ages_s = []
-        self.neighbours_last = len(eta_nb)
+        eta_nb, eta_dot_nb = states([self.current[s] for s in ids])
+        ages = [(now_us - self.current[s].time_usec) * 1e-6 for s in ids]
+        for s, a in zip(ids, ages):
+            lst = self.aoi_s.setdefault(s, [])
+            lst.append(a)
+            if len(lst) > 20000:
+                del lst[:-10000]
+        self.last_ages_s = ages
+        self._control(eta_k, eta_dot_k, ids, eta_nb, eta_dot_nb)
+        self.k += 1
+        return t_k, eta_k, eta_dot_k
+
+    def _control(self, eta_k, eta_dot_k, ids, eta_nb, eta_dot_nb) -> None:
+        H_nb = np.array([self._H[s] for s in ids]).reshape(-1, 3)
+        self.neighbours_last = len(ids)
         u = control_single(formation_coords(eta_k, self._H[self.vid]), eta_dot_k,
                            formation_coords(eta_nb, H_nb), eta_dot_nb, self.cfg.gains)
         self.eta, self.eta_dot = step(eta_k, eta_dot_k, u, self.cfg.h_s, self.cfg.limits)
-        self.k += 1
-        return t_k, eta_k, eta_dot_k
