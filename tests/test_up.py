@@ -261,3 +261,37 @@ def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml):
     assert rej.get("non_finite", 0) >= 3 and rej.get("sysid_mismatch", 0) >= 3
     t, _, eta, _ = read_trajectory(out / "trajectory.csv")
     assert np.array_equal(eta, simulate(load_scenario(path)).eta)
+
+
+@pytest.mark.slow
+def test_lockstep_up_over_a_lossy_link_equals_sim_events_and_all(tmp_path):
+    path = SCENARIOS / "seven-lossy-ramp.yaml"
+    up, sim = tmp_path / "up", tmp_path / "sim"
+    assert main(["up", str(path), "--out", str(up), "-q", "--no-plots", "--duration-s", "10"]) in (0, 1)
+    assert main(["sim", str(path), "--out", str(sim), "-q", "--no-plots", "--duration-s", "10"]) in (0, 1)
+    _, _, e1, d1 = read_trajectory(up / "trajectory.csv")
+    _, _, e2, d2 = read_trajectory(sim / "trajectory.csv")
+    assert np.array_equal(e1, e2) and np.array_equal(d1, d2)
+
+    def link(folder):
+        recs = [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines() if '"event": "link"' in x]
+        return sorted((r["t"], r["src"], r["dst"], r["reason"], r["delay_s"]) for r in recs)
+
+    assert link(up) == link(sim) and len(link(up)) > 5000
+
+
+@pytest.mark.slow
+def test_realtime_delivered_delay_matches_the_model(tmp_path, write_yaml):
+    """With a 200 ms link delay, the states a vehicle acts on are 200 ms old, plus at most a few steps."""
+    sc = {"name": "delay", "seed": 2, "duration_s": 6, "rate_hz": 20, "clock": "realtime",
+          "vehicles": {"count": 3, "initial": {"box_m": [[-5, -5, 0], [5, 5, 5]], "speed_mps": 0.5}},
+          "formation": {"shape": "line", "unit_m": 4}, "link": {"range_m": 100, "delay": {"base_ms": 200}}}
+    out = tmp_path / "d"
+    main(["up", str(write_yaml(sc)), "--out", str(out), "-q", "--no-plots"])
+    s = json.loads((out / "summary.json").read_text())
+    recs = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if '"event": "link"' in x]
+    assert recs and all(r["delay_s"] == pytest.approx(0.2, abs=1e-9) for r in recs if r["decision"] == "deliver")
+    aoi = s["age_of_information"]
+    h = 1 / 20
+    assert 0.2 - 1e-9 <= aoi["mean_s"] <= 0.2 + 3 * h, aoi
+    assert aoi["max_s"] <= 0.2 + 6 * h
