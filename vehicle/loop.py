@@ -57,6 +57,7 @@ class LoopStats:
     ages_s: list[float] = field(default_factory=list)
     resends: int = 0
     stall_s: float = 0.0
+    delivery_err_s: list[float] = field(default_factory=list)  # real time: used - modelled delivery time
     worst_lateness_s: float = 0.0
     worst_k: int = -1
 
@@ -146,6 +147,8 @@ class VehicleLoop:
             "lateness_p50_ms": _ms(_pct(st.lateness_s, 50)), "lateness_p99_ms": _ms(_pct(st.lateness_s, 99)),
             "age_p50_ms": _ms(_pct(st.ages_s, 50)), "age_p99_ms": _ms(_pct(st.ages_s, 99)),
             "age_max_ms": _ms(max(st.ages_s) if st.ages_s else None), "resends": st.resends,
+            "delivery_err_p50_ms": _ms(_pct(st.delivery_err_s, 50)), "delivery_err_p99_ms": _ms(_pct(st.delivery_err_s, 99)),
+            "delivery_err_max_ms": _ms(max(st.delivery_err_s) if st.delivery_err_s else None),
             "stall_s": st.stall_s, "worst_lateness_ms": _ms(st.worst_lateness_s), "worst_k": st.worst_k,
             "final": final,
         }
@@ -252,6 +255,10 @@ class VehicleLoop:
             self._beat()
             now_us = (self.mono() - self._realtime_origin) * 1e6
             self._record(node.step())
+            err = self.stats.delivery_err_s
+            err.extend(now_us * 1e-6 - at * 1e-6 for at in node.just_delivered)
+            if len(err) > 40000:
+                del err[:-20000]
             if self.mono() > deadline + h:
                 self.stats.misses += 1
             # wall-clock age of each state used: now - its sample time

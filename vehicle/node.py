@@ -66,6 +66,7 @@ class Node:
         self.newest_usec: dict[int, int] = {}  # per sender: newest sample time received
         self.decisions: list[Decision] = []  # link decisions not yet collected by the recorder
         self.arrival_drops: list[Decision] = []  # delivered by the model, out of range on arrival
+        self.just_delivered: list[int] = []  # modelled delivery times (usec) of the frames the last step delivered
         self.last_ages_s: list[float] = []  # sim-time age of each neighbour state used in the last step
         self.aoi_s: dict[int, list[float]] = {}  # per neighbour: age of information at each step it was used
         self.link_counts: Counter = Counter()  # (sender, final reason) -> frames
@@ -169,8 +170,10 @@ class Node:
                     at = hf.time_usec + int(round(d.delay_s * 1e6))
                     heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
             self.undecided[s] = keep
+        self.just_delivered = []
         while self.deliveries and self.deliveries[0][0] <= now_us:
-            _, s, sample_us, hf, d = heapq.heappop(self.deliveries)
+            at, s, sample_us, hf, d = heapq.heappop(self.deliveries)
+            self.just_delivered.append(at)
             if d.delay_s > 0 and not self.link.still_in_range(d, hf.position, p):
                 self.arrival_drops.append(d)
                 self.link_counts[(s, "out_of_range_at_arrival")] += 1
