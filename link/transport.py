@@ -16,7 +16,7 @@ from typing import Callable
 
 from link.names import check_name
 
-__all__ = ["Transport", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
+__all__ = ["Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
 
 Callback = Callable[[str, bytes], None]
 
@@ -75,8 +75,13 @@ class Transport(ABC):
     @abstractmethod
     def close(self) -> None: ...
 
-    def prepare(self, key: str) -> None:
+    @abstractmethod
+    def subscribe_polled(self, key_expr: str) -> "Polled":
+        """A subscription read by polling (no callback per sample): ``poll()`` returns what is waiting."""
+
+    def prepare(self, key: str) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Set up publishing on ``key`` ahead of the first put (a no-op where there is nothing to set up)."""
+        return None
 
     def __enter__(self) -> "Transport":
         return self
@@ -99,6 +104,27 @@ def key_matches(expr: str, key: str) -> bool:
         return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
 
     return match(0, 0)
+
+
+class Polled(ABC):
+    @abstractmethod
+    def poll(self) -> list[tuple[str, bytes]]:
+        """Every (key, payload) received since the last poll, in arrival order; never blocks."""
+
+
+class _ListPolled(Polled):
+    def __init__(self) -> None:
+        self._items: list[tuple[str, bytes]] = []
+        self._lock = threading.Lock()
+
+    def push(self, key: str, data: bytes) -> None:
+        with self._lock:
+            self._items.append((key, data))
+
+    def poll(self) -> list[tuple[str, bytes]]:
+        with self._lock:
+            items, self._items = self._items, []
+        return items
 
 
 class InMemoryBus:
@@ -135,6 +161,11 @@ class InMemoryTransport(Transport):
         self._mine.append(entry)
         with self.bus._lock:
             self.bus._subs.append(entry)
+
+    def subscribe_polled(self, key_expr: str) -> Polled:
+        q = _ListPolled()
+        self.subscribe(key_expr, q.push)
+        return q
 
     def close(self) -> None:
         with self.bus._lock:

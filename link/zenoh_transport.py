@@ -17,7 +17,7 @@ from typing import Callable
 
 import zenoh
 
-from link.transport import Transport, TransportError
+from link.transport import Polled, Transport, TransportError
 
 __all__ = ["ZenohTransport", "zenoh_config", "open_router"]
 
@@ -45,6 +45,22 @@ def open_router(listen: str) -> zenoh.Session:
     """A router-mode session listening on ``listen`` (e.g. tcp/127.0.0.1:7447)."""
     return _open(zenoh_config("router", listen=[listen]),
                  f"cannot listen on {listen} (is the port in use? pick another with --listen)")
+
+
+class _ZenohPolled(Polled):
+    """Samples wait in a Rust-side FIFO until polled: no Python callback, no thread hand-off per sample."""
+
+    def __init__(self, sub: zenoh.Subscriber):
+        self._sub = sub
+
+    def poll(self) -> list[tuple[str, bytes]]:
+        out = []
+        try_recv = self._sub.try_recv
+        while True:
+            s = try_recv()
+            if s is None:
+                return out
+            out.append((str(s.key_expr), s.payload.to_bytes()))
 
 
 class ZenohTransport(Transport):
@@ -82,6 +98,12 @@ class ZenohTransport(Transport):
 
         # remote samples only: a session never needs its own puts back
         self._subs.append(self.session.declare_subscriber(key_expr, on_sample, allowed_origin=zenoh.Locality.REMOTE))
+
+    def subscribe_polled(self, key_expr: str, capacity: int = 100_000) -> Polled:
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity),
+                                              allowed_origin=zenoh.Locality.REMOTE)
+        self._subs.append(sub)
+        return _ZenohPolled(sub)
 
     def close(self) -> None:
         if self.closed:

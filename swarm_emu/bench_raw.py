@@ -18,7 +18,7 @@ import numpy as np
 
 
 def main(argv: list[str]) -> int:
-    endpoint, run, vid, n, rate_hz, duration_s = argv[0], argv[1], int(argv[2]), int(argv[3]), float(argv[4]), float(argv[5])
+    endpoint, run, vid, rate_hz, duration_s = argv[0], argv[1], int(argv[2]), float(argv[4]), float(argv[5])
     import zenoh
 
     from link.zenoh_transport import zenoh_config

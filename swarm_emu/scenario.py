@@ -319,7 +319,7 @@ def _ids(src: Source, p: tuple, v: Any, count: int) -> frozenset[int] | None:
     for i, x in enumerate(items):
         if isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= count:
             raise src.bad(p + ((i,) if isinstance(v, list) else ()), x,
-                          f"is not a vehicle id", valid=f"1..{count}, a list of them, or '*'")
+                          "is not a vehicle id", valid=f"1..{count}, a list of them, or '*'")
         out.add(x)
     return frozenset(out)
 

@@ -180,7 +180,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions) -> SimResu
     from swarm_emu.linkstats import LinkStats, aoi_summary, decision_record
     from vehicle.node import Node
 
-    n, h, every = sc.count, sc.h_s, sc.record_every
+    n, every = sc.count, sc.record_every
     keys = Keys(sc.name)
     eta0, eta_dot0 = initial_states(sc)
     nodes = [Node(node_config(sc, i + 1, "sim"), eta0[i], eta_dot0[i]) for i in range(n)]
@@ -219,8 +219,6 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions) -> SimResu
     from swarm_emu.metrics import connectivity_from_positions
 
     conn = connectivity_from_positions(t, eta, sc.link.range_m)
-    res = SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
-                    components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
-                    aoi=aoi_summary({nd.vid: nd.aoi_s for nd in nodes}))
-    res.conn = conn
-    return res
+    return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
+                     components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
+                     aoi=aoi_summary({nd.vid: nd.aoi_s for nd in nodes}), conn=conn)

@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
         return 3
     rec = FileRecorder(folder, node.vid)
-    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=sc.rate_hz)
+    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=sc.rate_hz, clock=cfg["clock"])
 
     def on_term(signum, frame):
         loop.stop = True

@@ -1,7 +1,6 @@
 """Imports point one way (swarm_emu -> vehicle -> link) and the pure core imports numpy/scipy only."""
 
 import ast
-import sys
 from pathlib import Path
 
 import pytest

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, Rejected, states
+from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, states
 from vehicle.wire import wire_view
 
 

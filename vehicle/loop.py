@@ -81,7 +81,7 @@ def _pct(xs: list[float], q: float) -> float | None:
 
 class VehicleLoop:
     def __init__(self, node: Node, transport: Transport, keys: Keys, recorder: Recorder, *,
-                 rate_hz: float, resend_s: float = 0.5, status_every_s: float = 0.5,
+                 rate_hz: float, clock: str = "lockstep", resend_s: float = 0.5, status_every_s: float = 0.5,
                  mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  sleep: Callable[[float], None] = time.sleep):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
@@ -97,7 +97,11 @@ class VehicleLoop:
         self._next_status = 0.0
         self._realtime_origin: float | None = None  # monotonic time of sim t = 0
         tr = transport
-        tr.subscribe(keys.all_frames, lambda key, data: self.inbox.put((key, data)))
+        # lockstep waits on frames (a callback wakes it); real time polls them at its own times, so
+        # forty vehicles at 50 Hz do not pay a thread hand-off per frame
+        self._polled = tr.subscribe_polled(keys.all_frames) if clock == "realtime" else None
+        if self._polled is None:
+            tr.subscribe(keys.all_frames, lambda key, data: self.inbox.put((key, data)))
         tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
 
     # -- messages -------------------------------------------------------------------------
@@ -123,6 +127,11 @@ class VehicleLoop:
         if sender == str(self.node.vid):
             return
         self.node.receive(data, sender)
+
+    def _poll_frames(self) -> None:
+        if self._polled is not None:
+            for key, data in self._polled.poll():
+                self._handle(key, data)
 
     def _drain(self, timeout: float | None = None) -> bool:
         """Handle queued messages; with a timeout, wait that long for the first. True if any came."""
@@ -202,6 +211,20 @@ class VehicleLoop:
             node.decisions = []
             node.arrival_drops = []
 
+    def _deliver_events(self, now: float) -> float:
+        """Real time, non-ideal link: decide what has arrived and deliver what is due *now*, not at the
+        next control step; returns how long to sleep until the next delivery."""
+        node = self.node
+        self._poll_frames()
+        now_us = int((now - self._realtime_origin) * 1e6)
+        node.decide_sent(now_us, node.eta)
+        done = node.deliver_due(now_us, node.eta)
+        if done:
+            t = (self.mono() - self._realtime_origin) * 1e6
+            self.stats.delivery_err_s.extend((t - at) * 1e-6 for at in done)
+        nxt = node.next_delivery_usec()
+        return 0.05 if nxt is None else max(0.0, self._realtime_origin + nxt * 1e-6 - self.mono())
+
     def _lockstep(self) -> None:
         node = self.node
         while node.k < node.cfg.steps and not self.stop:
@@ -237,10 +260,14 @@ class VehicleLoop:
         while node.k < node.cfg.steps and not self.stop:
             deadline = self._realtime_origin + node.k * h
             while True:
-                remaining = deadline - self.mono()
+                now = self.mono()
+                remaining = deadline - now
                 if remaining <= 0 or self.stop:
                     break
-                self._drain(timeout=min(remaining, 0.05))
+                wait = min(remaining, 0.05)
+                if not node.cfg.link.ideal:
+                    wait = min(wait, self._deliver_events(now))
+                self._drain(timeout=wait)
             if self.stop:
                 break
             late = self.mono() - deadline
@@ -250,6 +277,7 @@ class VehicleLoop:
             if len(self.stats.lateness_s) > 40000:
                 del self.stats.lateness_s[:-20000]
             self._drain()
+            self._poll_frames()
             if node.transmits:
                 self._publish(node.frame())
             self._beat()

@@ -154,9 +154,16 @@ class Node:
 
     def _link_step(self, now_us: int, p_own: np.ndarray) -> None:
         """Put the frames sent by now to the link model (receiver's position now), then deliver what is due."""
+        self.decide_sent(now_us, p_own)
+        self.just_delivered = self.deliver_due(now_us, p_own)
+
+    def decide_sent(self, now_us: int, p_own: np.ndarray) -> None:
+        """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
         p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
         for s in sorted(self.undecided):
             frames = self.undecided[s]
+            if not frames:
+                continue
             keep = []
             for hf in frames:
                 if hf.time_usec > now_us:
@@ -170,10 +177,17 @@ class Node:
                     at = hf.time_usec + int(round(d.delay_s * 1e6))
                     heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
             self.undecided[s] = keep
-        self.just_delivered = []
+
+    def next_delivery_usec(self) -> int | None:
+        return self.deliveries[0][0] if self.deliveries else None
+
+    def deliver_due(self, now_us: int, p_own: np.ndarray) -> list[int]:
+        """Deliver every decided frame due by now_us (range re-checked against p_own); their modelled times."""
+        p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
+        done = []
         while self.deliveries and self.deliveries[0][0] <= now_us:
             at, s, sample_us, hf, d = heapq.heappop(self.deliveries)
-            self.just_delivered.append(at)
+            done.append(at)
             if d.delay_s > 0 and not self.link.still_in_range(d, hf.position, p):
                 self.arrival_drops.append(d)
                 self.link_counts[(s, "out_of_range_at_arrival")] += 1
@@ -182,6 +196,7 @@ class Node:
             cur = self.current.get(s)
             if cur is None or sample_us > cur.time_usec:
                 self.current[s] = hf
+        return done
 
     def step(self) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating."""
