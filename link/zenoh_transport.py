@@ -4,9 +4,12 @@
 scouting off, so nothing leaves the endpoints it is given.  A vehicle is a
 ``client`` of a router; the orchestrator's embedded router is a session in
 ``router`` mode listening on a loopback port.  Publishers are declared once
-per key, express (no batching, for latency) and with congestion control
-BLOCK: Zenoh's default DROP loses samples under bursts, and loss is the link
-model's decision, not the transport's.
+per key, *not* express, and with congestion control BLOCK.  Express (no
+batching) looks right for latency but costs a system call per sample per
+hop: measured here with 40 vehicles at 50 Hz, express delivered 46% of the
+samples at 1.5 s median latency, batching 100% at 5 ms.  Zenoh's default DROP
+loses samples under bursts, and loss is the link model's decision, not the
+transport's.
 """
 
 from __future__ import annotations
@@ -85,7 +88,7 @@ class ZenohTransport(Transport):
                 pub = self._pubs.get(key)
                 if pub is None:
                     pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                         express=True)
+                                                         express=False)
                     self._pubs[key] = pub
         return pub
 

@@ -14,7 +14,11 @@ import struct
 import sys
 import time
 
+import os
+
 import numpy as np
+
+EXPRESS = os.environ.get("SWARM_EMU_EXPRESS", "0") == "1"  # batching, as the transport does
 
 
 def main(argv: list[str]) -> int:
@@ -34,7 +38,7 @@ def main(argv: list[str]) -> int:
 
     with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
         s.declare_subscriber(f"bench/{run}/*", on, allowed_origin=zenoh.Locality.REMOTE)
-        pub = s.declare_publisher(f"bench/{run}/{vid}", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        pub = s.declare_publisher(f"bench/{run}/{vid}", congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS)
         start = float(sys.stdin.readline())  # a common wall-clock origin from the driver
         origin = time.monotonic() + (start - time.time())
         pad = bytes(237)

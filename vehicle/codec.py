@@ -187,7 +187,7 @@ class Decoder:
                fields: tuple[float, ...], nbytes: int) -> Heard | Rejected:
         if frame_id != mavlink2.MAV_FRAME_LOCAL_NED or child_frame_id != mavlink2.MAV_FRAME_BODY_FRD:
             return Rejected("wrong_frame", sysid, nbytes, f"frame_id {frame_id}, child_frame_id {child_frame_id}")
-        if not all(math.isfinite(x) for x in fields):
+        if not math.isfinite(sum(fields)):  # float32 values: 13 of them cannot overflow a double; NaN/inf propagate
             return Rejected("non_finite", sysid, nbytes, "NaN or inf in a state field")
         w, x, y, z = fields[3:7]
         qn = math.sqrt(w * w + x * x + y * y + z * z)

@@ -149,6 +149,10 @@ class VehicleLoop:
     def status(self, state: str, final: bool = False) -> dict:
         n = self.node
         st = self.stats
+        if not final:  # periodic status: percentiles over the recent window only (sorting is not free)
+            st = LoopStats(steps=st.steps, misses=st.misses, lateness_s=st.lateness_s[-1000:], ages_s=st.ages_s[-2000:],
+                           resends=st.resends, stall_s=st.stall_s, delivery_err_s=st.delivery_err_s[-1000:],
+                           worst_lateness_s=st.worst_lateness_s, worst_k=st.worst_k)
         msg = {
             "id": n.vid, "state": state, "k": n.k, "t": n.t, "eta": n.eta.tolist(), "eta_dot": n.eta_dot.tolist(),
             "rx": sum(n.rx.values()), "rx_by_sender": {str(k): v for k, v in sorted(n.rx.items())},

@@ -18,12 +18,13 @@ does not depend on when the OS delivered the bytes.
 from __future__ import annotations
 
 import heapq
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from link.model import Decision, LinkReceiver, LinkSpec
+from link.model import Decision, LinkReceiver, LinkSpec, in_range
 from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, Rejected, states
 from vehicle.consensus import Gains, control_single, formation_coords
 from vehicle.dynamics import Limits, step
@@ -75,6 +76,7 @@ class Node:
         self.heartbeats = Counter()
         self.neighbours_last = 0
         self._H = {int(k): np.array(v, dtype=float) for k, v in cfg.offsets_m.items()}
+        self._H_cache: dict[tuple, np.ndarray] = {}
 
     @property
     def t(self) -> float:
@@ -159,6 +161,9 @@ class Node:
 
     def decide_sent(self, now_us: int, p_own: np.ndarray) -> None:
         """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
+        if self.cfg.link.ideal:
+            self._ideal_link(now_us, p_own)
+            return
         p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
         for s in sorted(self.undecided):
             frames = self.undecided[s]
@@ -177,6 +182,32 @@ class Node:
                     at = hf.time_usec + int(round(d.delay_s * 1e6))
                     heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
             self.undecided[s] = keep
+
+    def _ideal_link(self, now_us: int, p_own: np.ndarray) -> None:
+        """An ideal link: delivered at once when in range (the same test as the simulator's), no per-frame
+        Decision objects; counts only (the events of an ideal link are its counts in summary.json)."""
+        due = []
+        for s in sorted(self.undecided):
+            frames = self.undecided[s]
+            if frames:
+                keep = [hf for hf in frames if hf.time_usec > now_us]
+                due.extend((s, hf) for hf in frames if hf.time_usec <= now_us)
+                self.undecided[s] = keep
+        if not due:
+            return
+        pos = np.array([hf.fields[0:3] for _, hf in due], dtype=float)
+        ok = in_range(pos, p_own[:3], self.cfg.link.range_m) if math.isfinite(self.cfg.link.range_m) \
+            else np.ones(len(due), bool)
+        counts = self.link_counts
+        current = self.current
+        for (s, hf), good in zip(due, ok.tolist()):
+            if not good:
+                counts[(s, "out_of_range")] += 1
+                continue
+            counts[(s, "delivered")] += 1
+            cur = current.get(s)
+            if cur is None or hf.time_usec > cur.time_usec:
+                current[s] = hf
 
     def next_delivery_usec(self) -> int | None:
         return self.deliveries[0][0] if self.deliveries else None
@@ -218,7 +249,12 @@ class Node:
         return t_k, eta_k, eta_dot_k
 
     def _control(self, eta_k, eta_dot_k, ids, eta_nb, eta_dot_nb) -> None:
-        H_nb = np.array([self._H[s] for s in ids]).reshape(-1, 3)
+        key = tuple(ids)
+        H_nb = self._H_cache.get(key)
+        if H_nb is None:
+            if len(self._H_cache) > 256:
+                self._H_cache.clear()
+            H_nb = self._H_cache[key] = np.array([self._H[s] for s in ids]).reshape(-1, 3)
         self.neighbours_last = len(ids)
         u = control_single(formation_coords(eta_k, self._H[self.vid]), eta_dot_k,
                            formation_coords(eta_nb, H_nb), eta_dot_nb, self.cfg.gains)
