@@ -111,20 +111,31 @@ class Polled(ABC):
     def poll(self) -> list[tuple[str, bytes]]:
         """Every (key, payload) received since the last poll, in arrival order; never blocks."""
 
+    @abstractmethod
+    def recv(self) -> tuple[str, bytes]:
+        """The next (key, payload), waiting as long as it takes."""
+
 
 class _ListPolled(Polled):
     def __init__(self) -> None:
         self._items: list[tuple[str, bytes]] = []
-        self._lock = threading.Lock()
+        self._cond = threading.Condition()
 
     def push(self, key: str, data: bytes) -> None:
-        with self._lock:
+        with self._cond:
             self._items.append((key, data))
+            self._cond.notify()
 
     def poll(self) -> list[tuple[str, bytes]]:
-        with self._lock:
+        with self._cond:
             items, self._items = self._items, []
         return items
+
+    def recv(self) -> tuple[str, bytes]:
+        with self._cond:
+            while not self._items:
+                self._cond.wait()
+            return self._items.pop(0)
 
 
 class InMemoryBus:

@@ -65,12 +65,18 @@ class _ZenohPolled(Polled):
                 return out
             out.append((str(s.key_expr), s.payload.to_bytes()))
 
+    def recv(self) -> tuple[str, bytes]:
+        s = self._sub.recv()
+        return str(s.key_expr), s.payload.to_bytes()
+
 
 class ZenohTransport(Transport):
     """A Zenoh session as a Transport; ``session`` may be given (e.g. the embedded router's)."""
 
-    def __init__(self, *, connect: str | None = None, mode: str = "client", session: zenoh.Session | None = None):
+    def __init__(self, *, connect: str | None = None, mode: str = "client", session: zenoh.Session | None = None,
+                 express: bool = False):
         self._owns = session is None
+        self.express = express
         if session is None:
             if connect is None:
                 raise ValueError("ZenohTransport needs connect=ENDPOINT or session=")
@@ -88,7 +94,7 @@ class ZenohTransport(Transport):
                 pub = self._pubs.get(key)
                 if pub is None:
                     pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                         express=False)
+                                                         express=self.express)
                     self._pubs[key] = pub
         return pub
 

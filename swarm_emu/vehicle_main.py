@@ -110,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         rec.close()
     ru = resource.getrusage(resource.RUSAGE_SELF)
     final["cpu_s"] = ru.ru_utime + ru.ru_stime
+    final["cpu_main_thread_s"] = time.thread_time()  # our Python; the rest is Zenoh's threads
     final["maxrss_mb"] = ru.ru_maxrss / 1024.0
     (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
     transport.close()

@@ -99,10 +99,14 @@ class VehicleLoop:
         tr = transport
         # lockstep waits on frames (a callback wakes it); real time polls them at its own times, so
         # forty vehicles at 50 Hz do not pay a thread hand-off per frame
-        self._polled = tr.subscribe_polled(keys.all_frames) if clock == "realtime" else None
-        if self._polled is None:
-            tr.subscribe(keys.all_frames, lambda key, data: self.inbox.put((key, data)))
-        tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
+        # lockstep blocks on one queue holding frames and clock messages alike (the orchestrator repeats
+        # the clock every second, so a wait never outlasts that); no Python callback runs per frame
+        self.clock = clock
+        if clock == "realtime":
+            self._polled = tr.subscribe_polled(keys.all_frames)
+            tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
+        else:
+            self._polled = tr.subscribe_polled(f"swarm/{keys.run}/**")
 
     # -- messages -------------------------------------------------------------------------
     def _handle(self, key: str, data: bytes) -> None:
@@ -123,10 +127,24 @@ class VehicleLoop:
             if msg.get("start_wall") is not None:
                 self.start_wall = float(msg["start_wall"])
             return
+        if not key.endswith("/mavlink"):
+            return  # other vehicles' status
         sender = Keys.vehicle_of(key)
         if sender == str(self.node.vid):
             return
         self.node.receive(data, sender)
+
+    def _wait(self, timeout: float) -> None:
+        """Handle what is waiting, or wait up to ``timeout`` for something (lockstep: for the next message)."""
+        if self.clock == "realtime":
+            self._drain(timeout=timeout)
+            return
+        items = self._polled.poll()
+        if items:
+            for key, data in items:
+                self._handle(key, data)
+            return
+        self._handle(*self._polled.recv())  # bounded: the clock repeats every second
 
     def _poll_frames(self) -> None:
         if self._polled is not None:
@@ -188,7 +206,7 @@ class VehicleLoop:
             if self.mono() >= next_ready:
                 self.status("ready")
                 next_ready = self.mono() + 0.5
-            self._drain(timeout=0.05)
+            self._wait(0.05)
         if not self.stop:
             if self.mode == "lockstep":
                 self._lockstep()
@@ -233,18 +251,17 @@ class VehicleLoop:
         node = self.node
         while node.k < node.cfg.steps and not self.stop:
             while node.k >= self.until and not self.stop:
-                self._drain(timeout=0.2)
+                self._wait(0.2)
             if self.stop:
                 break
             frame = node.frame() if node.transmits else None
             if frame is not None:
                 self._publish(frame)
             self._beat()
-            self._drain()
             t_wait = self.mono()
             resend_at = t_wait + self.resend_s
             while node.expects_from() and not node.has_step_from(self.roster) and not self.stop:
-                self._drain(timeout=max(0.0, min(0.2, resend_at - self.mono())))
+                self._wait(0.2)
                 if self.mono() >= resend_at and frame is not None:
                     self.tr.put(self.keys.frames(node.vid), frame)
                     self.stats.resends += 1
