@@ -112,6 +112,8 @@ def _sim(args) -> int:
 
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit)
+    if summary.get("interrupted"):
+        return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED
 
 

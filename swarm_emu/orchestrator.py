@@ -20,7 +20,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ import numpy as np
 from link.transport import Keys, TransportError
 from swarm_emu.child_config import child_config
 from swarm_emu.errors import RunError
+from swarm_emu.interrupt import Interrupt
 from swarm_emu.junit import write_junit
 from swarm_emu.linkstats import LinkStats, aoi_summary, link_figures
 from swarm_emu.metrics import connectivity_from_positions
@@ -73,29 +73,6 @@ def _describe_exit(code: int) -> str:
     return f"exited with status {code}"
 
 
-class _Interrupt:
-    """SIGINT/SIGTERM set a flag instead of raising, so shutdown runs to the end."""
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> "_Interrupt":
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
-                self._old[s] = signal.signal(s, self._on)
-        return self
-
-    def _on(self, signum, frame) -> None:
-        if self.signum is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt  # a second Ctrl-C: give up waiting
-        self.signum = signum
-
-    def __exit__(self, *exc) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
-
-
 def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
            ready_timeout_s: float = READY_TIMEOUT_S) -> dict[str, Any]:
@@ -113,7 +90,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     from link.zenoh_transport import ZenohTransport, open_router
 
     t_start = time.monotonic()
-    with RunFolder(path) as folder, _Interrupt() as intr:
+    with RunFolder(path) as folder, Interrupt() as intr:
         folder.write_scenario(scenario_to_dict(sc))
         router = None
         try:

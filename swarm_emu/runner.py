@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from link.model import LinkParams
+from swarm_emu.interrupt import Interrupt
 from swarm_emu.junit import write_junit
 from swarm_emu.metrics import summarize
 from swarm_emu.linkstats import decision_lines, link_figures
@@ -34,22 +35,28 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
     """Simulate ``sc``, write its run folder, return the summary."""
     path = Path(out) if out else default_run_dir(sc.name)
     prog = Progress(f"sim {sc.name}", quiet=quiet)
-    with RunFolder(path) as folder:
+    with RunFolder(path) as folder, Interrupt() as intr:
         folder.write_scenario(scenario_to_dict(sc))
         folder.event("run_start", mode="sim", scenario=sc.name, vehicles=sc.count, seed=sc.seed)
         t0 = time.perf_counter()
-        res = simulate(sc, progress=prog, on_decisions=lambda dec, arr: folder.lines(decision_lines(dec, arr)))
+        res = simulate(sc, progress=prog, on_decisions=lambda dec, arr: folder.lines(decision_lines(dec, arr)), stop=intr)
         wall = time.perf_counter() - t0
         ids = list(range(1, sc.count + 1))
-        extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link}
+        extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link, "interrupted": res.interrupted}
+        if res.interrupted:
+            folder.event("interrupted", at_s=float(res.t[-1]))
+            prog.line("interrupted: writing the run folder")
         if res.aoi is not None:
             extra["age_of_information"] = res.aoi
-        if not sc.link.ideal or sc.tx_every != 1:
+        if (not sc.link.ideal or sc.tx_every != 1) and not res.interrupted:
             extra["perfect_link"] = perfect_link_baseline(sc)
         if plots and res.link_stats is not None:
             link_figures(folder.path, res.link_stats, ids)
         summary = finish_run(folder, sc, res.t, ids, res.eta, res.eta_dot, res.connectivity(),
                              extra=extra, figures=plots)
+        if res.interrupted:
+            summary["passed"] = False
+            folder.write_json("summary.json", summary)
     if junit:
         write_junit(junit, summary, sc.name)
     if not quiet:

@@ -46,6 +46,7 @@ class SimResult:
     link_stats: object | None = None  # swarm_emu.linkstats.LinkStats of the node path
     aoi: dict | None = None  # age of information (node path)
     conn: dict | None = None
+    interrupted: bool = False
 
     def connectivity(self) -> dict:
         if self.conn is not None:
@@ -109,16 +110,18 @@ class _Pool:
 
 
 def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int, int], None] | None = None,
-             record: bool = True, on_decisions: Callable[[list, list], None] | None = None) -> SimResult:
+             record: bool = True, on_decisions: Callable[[list, list], None] | None = None,
+             stop: Callable[[], bool] | None = None) -> SimResult:
     """Run ``sc`` for ``steps`` (default: its duration) and return the recorded samples.
 
     An ideal link sending every step takes the vectorised path; any other link runs one
     ``vehicle.node.Node`` per vehicle in this process, exchanging real MAVLink frames over the
     in-memory bus, so the link model is the very code a vehicle process runs.  ``on_decisions``
-    receives each step's link decisions (node path only).
+    receives each step's link decisions (node path only).  ``stop()`` returning True ends the run
+    early at a step boundary (Ctrl-C); the result then has ``interrupted`` set.
     """
     if not (sc.link.ideal and sc.tx_every == 1):
-        return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions)
+        return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop)
     n, h = sc.count, sc.h_s
     total = sc.steps if steps is None else steps
     every = sc.record_every
@@ -137,8 +140,12 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         comps.append(_components(n, recv, send))
 
     recv = send = np.empty(0, dtype=np.intp)
+    interrupted = False
     with _Pool() as pool:
         for k in range(total):
+            if stop is not None and stop():
+                total, interrupted = k, True
+                break
             eta_w, eta_dot_w = wire_view(eta, eta_dot)
             cand_r, cand_s = nb.candidates(eta[:, :3], eta_w[:, :3])
             own = stack_state(formation_coords(eta, H), eta_dot)
@@ -171,10 +178,10 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     link = {"frames": frames, "delivered": delivered, "dropped": {"out_of_range": frames - delivered} if frames > delivered else {},
             "delivery_ratio": delivered / frames if frames else None, "delay_p50_ms": 0.0, "delay_p99_ms": 0.0}
     return SimResult(t=np.array(ts), eta=np.array(etas), eta_dot=np.array(rates), edges=np.array(n_edges),
-                     components=np.array(comps), rebuilds=nb.rebuilds, link=link)
+                     components=np.array(comps), rebuilds=nb.rebuilds, link=link, interrupted=interrupted)
 
 
-def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions) -> SimResult:
+def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None) -> SimResult:
     from link.transport import InMemoryBus, Keys
     from swarm_emu.child_config import node_config
     from swarm_emu.linkstats import LinkStats, aoi_summary, decision_record
@@ -192,7 +199,10 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions) -> SimResu
         trs.append(tr)
     stats = LinkStats()
     ts, etas, rates = [], [], []
+    interrupted = False
     for k in range(total + 1):
+        if k < total and stop is not None and stop():
+            total, interrupted = k, True
         if k < total:
             for node, tr in zip(nodes, trs):
                 if node.transmits:
@@ -213,7 +223,9 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions) -> SimResu
                 if on_decisions is not None:
                     on_decisions(node.decisions, node.arrival_drops)
                 node.decisions, node.arrival_drops = [], []
-        if progress is not None and k < total:
+        if k >= total:
+            break
+        if progress is not None:
             progress(k + 1, total)
     t, eta, eta_dot = np.array(ts), np.array(etas), np.array(rates)
     from swarm_emu.metrics import connectivity_from_positions
@@ -221,4 +233,4 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions) -> SimResu
     conn = connectivity_from_positions(t, eta, sc.link.range_m)
     return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
                      components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
-                     aoi=aoi_summary({nd.vid: nd.aoi_s for nd in nodes}), conn=conn)
+                     aoi=aoi_summary({nd.vid: nd.aoi_s for nd in nodes}), conn=conn, interrupted=interrupted)

@@ -125,3 +125,28 @@ def test_failed_expectation_exits_1_and_junit(tmp_path, write_yaml, base_scenari
     s = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert s["passed"] is False and s["expectations"][0]["name"] == "converged_within_s"
     assert "<failure" in junit.read_text()
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_sim_keeps_what_was_simulated(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import ROOT
+
+    out = tmp_path / "i"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "sim", str(SCENARIOS / "seven-acoustic.yaml"),
+                             "--duration-s", "3000", "--out", str(out), "-q"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(4.0)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] is True and s["passed"] is False and 0 < s["duration_s"] < 3000
+    t, _, eta, _ = read_trajectory(out / "trajectory.csv")
+    assert len(t) == s["samples"] and np.all(np.diff(t) > 0)
+    assert (out / "formation_3d.png").exists()
+    assert any(json.loads(x)["event"] == "interrupted" for x in (out / "events.jsonl").read_text().splitlines()
+               if '"link"' not in x)

@@ -295,3 +295,22 @@ def test_realtime_delivered_delay_matches_the_model(tmp_path, write_yaml):
     h = 1 / 20
     assert 0.2 - 1e-9 <= aoi["mean_s"] <= 0.2 + 3 * h, aoi
     assert aoi["max_s"] <= 0.2 + 6 * h
+
+
+@pytest.mark.slow
+def test_up_over_an_external_router(tmp_path, write_yaml):
+    """--connect: the vehicles and the orchestrator are clients of a router that somebody else runs."""
+    from link.zenoh_transport import open_router
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    try:
+        path = _short(tmp_path, write_yaml, duration_s=5, clock="lockstep")
+        out = tmp_path / "ext"
+        assert main(["up", str(path), "--connect", endpoint, "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+    finally:
+        router.close()
+    ep = json.loads((out / "endpoints.json").read_text())
+    assert ep["router"] == endpoint
+    t, _, eta, _ = read_trajectory(out / "trajectory.csv")
+    assert np.array_equal(eta, simulate(load_scenario(path)).eta)
