@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
-from pymavlink.generator.mavcrc import x25crc
+from pymavlink.generator.mavcrc import mcrf4xx, x25crc
 
 from vehicle.wire import from_wire, to_wire
 
@@ -167,9 +167,13 @@ class Decoder:
 
     def _fast_odometry(self, data: bytes) -> Heard | Rejected:
         plen = data[1]
-        crc = x25crc(data[1:10 + plen])
-        crc.accumulate(_CRC_EXTRA_ODO)
-        if crc.crc != data[10 + plen] | (data[11 + plen] << 8):
+        if mcrf4xx is not None:  # pymavlink's own choice of CRC, called without the wrapper object
+            crc = mcrf4xx(_CRC_EXTRA_ODO, mcrf4xx(data[1:10 + plen], 0xFFFF))
+        else:
+            c = x25crc(data[1:10 + plen])
+            c.accumulate(_CRC_EXTRA_ODO)
+            crc = c.crc
+        if crc != data[10 + plen] | (data[11 + plen] << 8):
             return Rejected("bad_frame", None, len(data), "invalid MAVLink CRC in ODOMETRY")
         payload = data[10:10 + plen]
         if plen < _ODO_SIZE:  # MAVLink 2 truncates trailing zero bytes
