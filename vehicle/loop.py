@@ -101,12 +101,18 @@ class VehicleLoop:
         # forty vehicles at 50 Hz do not pay a thread hand-off per frame
         # lockstep blocks on one queue holding frames and clock messages alike (the orchestrator repeats
         # the clock every second, so a wait never outlasts that); no Python callback runs per frame
+        # real time over a non-ideal link is event-driven: a callback wakes the loop on each frame so it
+        # can be decided at once and delivered at its modelled time
         self.clock = clock
-        if clock == "realtime":
-            self._polled = tr.subscribe_polled(keys.all_frames)
-            tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
-        else:
+        if clock != "realtime":
             self._polled = tr.subscribe_polled(f"swarm/{keys.run}/**")
+        else:
+            if node.cfg.link.ideal:
+                self._polled = tr.subscribe_polled(keys.all_frames)
+            else:
+                self._polled = None
+                tr.subscribe(keys.all_frames, lambda key, data: self.inbox.put((key, data)))
+            tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
 
     # -- messages -------------------------------------------------------------------------
     def _handle(self, key: str, data: bytes) -> None:
@@ -282,13 +288,12 @@ class VehicleLoop:
             deadline = self._realtime_origin + node.k * h
             while True:
                 now = self.mono()
+                # deliveries due by now go first, also those that fall on this very deadline
+                next_delivery = 0.05 if node.cfg.link.ideal else self._deliver_events(now)
                 remaining = deadline - now
                 if remaining <= 0 or self.stop:
                     break
-                wait = min(remaining, 0.05)
-                if not node.cfg.link.ideal:
-                    wait = min(wait, self._deliver_events(now))
-                self._drain(timeout=wait)
+                self._drain(timeout=min(remaining, 0.05, next_delivery))
             if self.stop:
                 break
             late = self.mono() - deadline
