@@ -100,20 +100,27 @@ class LinkStats:
                 "pairs": pairs}
 
 
-def aoi_summary(aoi_by_receiver: dict[int, dict[int, list[float]]]) -> dict[str, Any]:
-    """Age of information (s) of each neighbour's state at the steps it was used, per receiver."""
-    out: dict[str, Any] = {}
-    every = []
+def aoi_summary(aoi_by_receiver: dict[int, dict[int, Any]]) -> dict[str, Any]:
+    """Age of information (s) of each neighbour's state at the steps it was used, per receiver.
+
+    Values are lists of ages (in-process runs) or per-pair summaries {n, mean_s, p99_s, max_s} (vehicle
+    processes); the overall p99 of summaries is the largest pair p99.
+    """
+    pairs: dict[str, Any] = {}
     for r, per in sorted(aoi_by_receiver.items()):
-        for s, ages in sorted(per.items()):
-            if ages:
-                a = np.asarray(ages)
-                every.append(a)
-                out[f"{s}->{r}"] = {"mean_s": float(a.mean()), "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max())}
-    if every:
-        a = np.concatenate(every)
-        return {"mean_s": float(a.mean()), "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()), "pairs": out}
-    return {"mean_s": None, "p99_s": None, "max_s": None, "pairs": out}
+        for s, v in sorted(per.items()):
+            if isinstance(v, dict):
+                pairs[f"{s}->{r}"] = v
+            elif len(v):
+                a = np.asarray(v)
+                pairs[f"{s}->{r}"] = {"n": int(a.size), "mean_s": float(a.mean()), "p99_s": float(np.percentile(a, 99)),
+                                      "max_s": float(a.max())}
+    if not pairs:
+        return {"mean_s": None, "p99_s": None, "max_s": None, "pairs": pairs}
+    n = sum(p["n"] for p in pairs.values())
+    return {"mean_s": sum(p["mean_s"] * p["n"] for p in pairs.values()) / n,
+            "p99_s": max(p["p99_s"] for p in pairs.values()), "max_s": max(p["max_s"] for p in pairs.values()),
+            "pairs": pairs}
 
 
 def link_figures(folder: Path, stats: LinkStats, ids: list[int]) -> list[Path]:

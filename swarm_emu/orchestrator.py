@@ -308,7 +308,7 @@ def _aoi(path: Path, ids: list[int]) -> dict[int, dict[int, list[float]]]:
         f = path / "vehicles" / f"{v}.stats.json"
         if f.exists():
             try:
-                out[v] = {int(s): a for s, a in json.loads(f.read_text()).get("aoi_s", {}).items()}
+                out[v] = {int(s): a for s, a in json.loads(f.read_text()).get("aoi", {}).items()}
             except ValueError:
                 pass
     return out

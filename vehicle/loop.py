@@ -22,6 +22,7 @@ Zenoh callbacks only queue; all work happens on the loop's thread.
 
 from __future__ import annotations
 
+import gc
 import json
 import queue
 import time
@@ -82,10 +83,13 @@ def _pct(xs: list[float], q: float) -> float | None:
 class VehicleLoop:
     def __init__(self, node: Node, transport: Transport, keys: Keys, recorder: Recorder, *,
                  rate_hz: float, clock: str = "lockstep", resend_s: float = 0.5, status_every_s: float = 0.5,
+                 phase_spread: float = 0.5,
                  mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  sleep: Callable[[float], None] = time.sleep):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
+        self.phase_spread = phase_spread  # fraction of a period over which the swarm's releases are spread
+        self._phase_s = 0.0
         self.mono, self.wall, self.sleep = mono, wall, sleep
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.stop = False
@@ -189,8 +193,9 @@ class VehicleLoop:
             "stall_s": st.stall_s, "worst_lateness_ms": _ms(st.worst_lateness_s), "worst_k": st.worst_k,
             "final": final,
         }
-        if final:
-            msg["aoi_s"] = {str(s): ages[-5000:] for s, ages in sorted(n.aoi_s.items())}
+        if final:  # age of information per neighbour, summarised here (raw lists would be megabytes)
+            msg["aoi"] = {str(s): {"n": len(a), "mean_s": sum(a) / len(a), "p99_s": _pct(a, 99), "max_s": max(a)}
+                          for s, a in sorted(n.aoi_s.items()) if a}
         self.tr.put(self.keys.status(n.vid), json.dumps(msg).encode())
         return msg
 
@@ -206,6 +211,10 @@ class VehicleLoop:
         self.node.warm_up()
         self.tr.prepare(self.keys.frames(self.node.vid))
         self.tr.prepare(self.keys.status(self.node.vid))
+        # what exists now (modules, numpy, pymavlink tables) lives for the whole run: keep the cyclic
+        # collector off it, or a full collection stalls a real-time step by tens of milliseconds
+        gc.collect()
+        gc.freeze()
         next_ready = 0.0
         while not self.stop and not (self.mode == "lockstep" and self.until > 0) \
                 and not (self.mode == "realtime" and self.start_wall is not None):
@@ -282,10 +291,14 @@ class VehicleLoop:
     def _realtime(self) -> None:
         node = self.node
         h = node.cfg.h_s
-        # one origin for the whole run: absolute deadlines, no drift
+        # one origin for the whole run: absolute deadlines, no drift; each vehicle releases at its own
+        # phase in the period (by id) so a swarm does not wake all at once and queue for the CPUs
         self._realtime_origin = self.mono() + (self.start_wall - self.wall())
+        n = max(1, len(self.roster))
+        rank = sorted(self.roster).index(node.vid) if node.vid in self.roster else 0
+        self._phase_s = self.phase_spread * h * rank / n
         while node.k < node.cfg.steps and not self.stop:
-            deadline = self._realtime_origin + node.k * h
+            deadline = self._realtime_origin + node.k * h + self._phase_s
             while True:
                 now = self.mono()
                 # deliveries due by now go first, also those that fall on this very deadline
