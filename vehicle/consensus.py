@@ -49,21 +49,33 @@ def sig(s: np.ndarray, rho: float) -> np.ndarray:
     Zeros are lifted before the power and restored after: numpy's SIMD power
     falls back to a slow path on exact zeros (4x slower on a swarm at rest).
     """
-    s = np.asarray(s, dtype=float)
-    a = np.abs(s)
+    return _sig_into(np.asarray(s, dtype=float), rho, None)
+
+
+def _sig_into(s: np.ndarray, rho: float, out: np.ndarray | None) -> np.ndarray:
+    """sig(s)^rho written into ``out`` (a new array if None); ``out`` must not be ``s``."""
+    a = np.abs(s, out=out)
     if s.all():
         np.power(a, rho, out=a)
         return np.copysign(a, s, out=a)
+    zero = s == 0
     np.maximum(a, 1e-300, out=a)
     np.power(a, rho, out=a)
     np.copysign(a, s, out=a)
-    a[s == 0] = 0.0
+    np.copyto(a, 0.0, where=zero)
     return a
 
 
 def wrap_diff(d: np.ndarray) -> np.ndarray:
-    """Wrap differences of two angles in (-pi, pi] to (-pi, pi] (cheaper than wrap_angle)."""
-    return d - _TWO_PI * (d > np.pi) + _TWO_PI * (d <= -np.pi)
+    """Wrap differences of two angles in (-pi, pi] to (-pi, pi] (cheaper than wrap_angle). A new array."""
+    out = np.array(d, dtype=float)
+    _wrap_diff_inplace(out)
+    return out
+
+
+def _wrap_diff_inplace(d: np.ndarray) -> None:
+    np.subtract(d, _TWO_PI, out=d, where=d > np.pi)
+    np.add(d, _TWO_PI, out=d, where=d <= -np.pi)
 
 
 _TWO_PI = 2.0 * np.pi
@@ -89,18 +101,18 @@ def edge_terms(own: np.ndarray, nb: np.ndarray, gains: Gains) -> np.ndarray:
     Returns (6, E).  Column layout keeps every row contiguous (fast ufuncs and bincount).
     """
     d = np.subtract(nb, own)
-    d[3:6] = wrap_diff(d[3:6])
+    _wrap_diff_inplace(d[3:6])
+    s = np.empty_like(d)
     if gains.chi_x == gains.chi_v:
-        s = sig(d, gains.chi_x)
+        _sig_into(d, gains.chi_x, s)
     else:
-        s = np.empty_like(d)
-        s[:6] = sig(d[:6], gains.chi_x)
-        s[6:] = sig(d[6:], gains.chi_v)
+        _sig_into(d[:6], gains.chi_x, s[:6])
+        _sig_into(d[6:], gains.chi_v, s[6:])
     if gains.a != 1.0:
         s[:6] *= gains.a
     if gains.b != 1.0:
         s[6:] *= gains.b
-    return s[:6] + s[6:]
+    return np.add(s[:6], s[6:], out=s[:6])
 
 
 def control_edges(recv: np.ndarray, terms: np.ndarray, n: int) -> np.ndarray:
