@@ -297,6 +297,7 @@ class VehicleLoop:
         n = max(1, len(self.roster))
         rank = sorted(self.roster).index(node.vid) if node.vid in self.roster else 0
         self._phase_s = self.phase_spread * h * rank / n
+        node.phase_us = int(round(self._phase_s * 1e6))  # states are stamped with when they are computed
         while node.k < node.cfg.steps and not self.stop:
             deadline = self._realtime_origin + node.k * h + self._phase_s
             while True:

@@ -58,6 +58,7 @@ class Node:
         self.eta = np.array(eta0, dtype=float)
         self.eta_dot = np.array(eta_dot0, dtype=float)
         self.k = 0
+        self.phase_us = 0  # real time: steps run (and are stamped) this long after k h
         self.encoder = Encoder(cfg.vid)
         self.decoder = Decoder()
         self.link = LinkReceiver(cfg.link, cfg.vid)
@@ -83,7 +84,8 @@ class Node:
         return self.k * self.cfg.h_s
 
     def usec(self, k: int | None = None) -> int:
-        return int(round((self.k if k is None else k) * self.cfg.h_s * 1e6))
+        """Time stamp (us) of step k: k h, plus this vehicle's release phase in real time."""
+        return int(round((self.k if k is None else k) * self.cfg.h_s * 1e6)) + self.phase_us
 
     @property
     def transmits(self) -> bool:
@@ -91,7 +93,7 @@ class Node:
         return self.k % self.cfg.tx_every == 0
 
     def frame(self) -> bytes:
-        return self.encoder.odometry(self.t, self.eta, self.eta_dot)
+        return self.encoder.odometry(self.usec() * 1e-6, self.eta, self.eta_dot)
 
     def heartbeat(self) -> bytes:
         return self.encoder.heartbeat()
