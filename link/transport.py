@@ -49,6 +49,10 @@ class Keys:
     def control(self) -> str:
         return f"swarm/{self.run}/control"
 
+    def gcs(self, vid: int | str) -> str:
+        """ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT for ground stations (not read by vehicles)."""
+        return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/gcs"
+
     def status(self, vid: int | str) -> str:
         return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/status"
 

@@ -83,3 +83,17 @@ def test_over_range_value_raises_struct_error_in_pymavlink_not_here():
         mav.heartbeat_encode(300, 0, 0, 0, 0).pack(mav)
     out = Decoder().decode(bytes(range(256)) * 4)
     assert not any(isinstance(o, Heard) for o in out)
+
+
+def test_ground_station_messages_put_the_vehicle_on_the_map():
+    from vehicle.codec import GeoOrigin
+
+    enc = Encoder(4, origin=GeoOrigin(lat_deg=36.0, lon_deg=120.0, alt_m=0.0))
+    eta = np.array([1113.2, 0.0, 25.0, 0.1, -0.2, math.radians(90)])  # ~0.01 deg north, 25 m deep
+    eta_dot = np.array([1.0, -0.5, 0.2, 0.0, 0.0, 0.0])
+    msgs = [mavlink2.MAVLink(None).parse_buffer(f)[0] for f in enc.ground_station(2.5, eta, eta_dot)]
+    att, lpos, gpos = msgs
+    assert att.get_type() == "ATTITUDE" and att.roll == pytest.approx(0.1) and att.time_boot_ms == 2500
+    assert lpos.get_type() == "LOCAL_POSITION_NED" and lpos.z == pytest.approx(25.0)
+    assert gpos.lat / 1e7 == pytest.approx(36.01, abs=1e-4) and gpos.lon / 1e7 == pytest.approx(120.0)
+    assert gpos.relative_alt == -25000 and gpos.hdg == 9000 and gpos.vx == 100

@@ -236,8 +236,15 @@ class VehicleLoop:
         self.rec.frame(frame)
 
     def _beat(self) -> None:
-        if self.node.k % max(1, int(round(self.rate_hz))) == 0:
+        """HEARTBEAT at 1 Hz on the frames key; at 4 Hz the ground-station view (map, attitude) on the gcs key."""
+        k = self.node.k
+        if k % max(1, int(round(self.rate_hz))) == 0:
             self._publish(self.node.heartbeat())
+        if k % max(1, int(round(self.rate_hz / 4))) == 0:
+            n = self.node
+            for frame in n.encoder.ground_station(n.t, n.eta, n.eta_dot):
+                self.tr.put(self.keys.gcs(n.vid), frame)
+                self.rec.frame(frame)
 
     def _record(self, sample) -> None:
         self.rec.sample(*sample)
