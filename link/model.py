@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -156,8 +157,7 @@ class LinkSpec:
         return self.default.range_m
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):  # one per frame and receiver: a NamedTuple is cheap to build
     src: int
     dst: int
     seq: int

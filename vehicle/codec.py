@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -40,8 +41,7 @@ class GeoOrigin:
     alt_m: float = 0.0
 
 
-@dataclass(frozen=True)
-class Heard:
+class Heard(NamedTuple):
     """A decoded ODOMETRY.  ``fields`` are the 13 float32 values as sent:
     x, y, z (m), q (w, x, y, z), nu (u, v, w, p, q, r).  ``states`` turns many
     of them into (eta, eta_dot) at once (numpy per frame would cost more than
@@ -52,6 +52,8 @@ class Heard:
     time_usec: int
     fields: tuple[float, ...]
     nbytes: int
+
+    # a NamedTuple, not a frozen dataclass: one is built per frame received (0.3 us instead of 1.2 us)
 
     @property
     def position(self) -> tuple[float, float, float]:
