@@ -314,3 +314,13 @@ def test_up_over_an_external_router(tmp_path, write_yaml):
     assert ep["router"] == endpoint
     t, _, eta, _ = read_trajectory(out / "trajectory.csv")
     assert np.array_equal(eta, simulate(load_scenario(path)).eta)
+
+
+def test_a_single_vehicle_swarm_runs_in_lockstep(tmp_path, write_yaml):
+    """Nobody else talks before the start: the ready phase must not block waiting for a message."""
+    sc = {"name": "solo", "duration_s": 1, "rate_hz": 20, "clock": "lockstep",
+          "vehicles": {"count": 1, "initial": {"box_m": [[0, 0, 0], [1, 1, 1]]}}, "formation": {"shape": "line"}}
+    out = tmp_path / "solo"
+    assert main(["up", str(write_yaml(sc)), "--out", str(out), "-q", "--no-plots"]) == 0
+    t, ids, eta, _ = read_trajectory(out / "trajectory.csv")
+    assert list(ids) == [1] and len(t) == 21

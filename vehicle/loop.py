@@ -101,12 +101,14 @@ class VehicleLoop:
         self._next_status = 0.0
         self._realtime_origin: float | None = None  # monotonic time of sim t = 0
         tr = transport
-        # lockstep waits on frames (a callback wakes it); real time polls them at its own times, so
-        # forty vehicles at 50 Hz do not pay a thread hand-off per frame
-        # lockstep blocks on one queue holding frames and clock messages alike (the orchestrator repeats
-        # the clock every second, so a wait never outlasts that); no Python callback runs per frame
-        # real time over a non-ideal link is event-driven: a callback wakes the loop on each frame so it
-        # can be decided at once and delivered at its modelled time
+        # How frames reach the loop, by clock:
+        #   lockstep   one queue for frames and clock messages alike, and the loop blocks on it (the
+        #              orchestrator repeats the clock every second, so no wait outlasts that); no
+        #              Python callback runs per frame
+        #   real time, ideal link     frames are polled at each release: forty vehicles at 50 Hz do not
+        #              pay a thread hand-off per frame
+        #   real time, any other link a callback wakes the loop on each frame, so it is decided at once
+        #              and delivered at its modelled time
         self.clock = clock
         if clock != "realtime":
             self._polled = tr.subscribe_polled(f"swarm/{keys.run}/**")
@@ -144,8 +146,9 @@ class VehicleLoop:
             return
         self.node.receive(data, sender)
 
-    def _wait(self, timeout: float) -> None:
-        """Handle what is waiting, or wait up to ``timeout`` for something (lockstep: for the next message)."""
+    def _wait(self, timeout: float, block: bool = True) -> None:
+        """Handle what is waiting, or wait for something: up to ``timeout`` in real time; in lockstep for
+        the next message (``block``) or ``timeout`` at most (before the start, when nothing repeats yet)."""
         if self.clock == "realtime":
             self._drain(timeout=timeout)
             return
@@ -153,8 +156,10 @@ class VehicleLoop:
         if items:
             for key, data in items:
                 self._handle(key, data)
-            return
-        self._handle(*self._polled.recv())  # bounded: the clock repeats every second
+        elif block:
+            self._handle(*self._polled.recv())  # bounded: the clock repeats every second
+        else:
+            time.sleep(min(timeout, 0.01))
 
     def _poll_frames(self) -> None:
         if self._polled is not None:
@@ -221,7 +226,7 @@ class VehicleLoop:
             if self.mono() >= next_ready:
                 self.status("ready")
                 next_ready = self.mono() + 0.5
-            self._wait(0.05)
+            self._wait(0.05, block=False)
         if not self.stop:
             if self.mode == "lockstep":
                 self._lockstep()
