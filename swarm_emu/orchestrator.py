@@ -224,7 +224,8 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
             clock = dict(clock, roster=[v for v in clock["roster"] if v not in gone])
             transport.put(keys.clock, json.dumps(clock).encode())
             for v in gone:
-                prog.line(f"vehicle {v} {_describe_exit(children[v].exit)}; {len(clock['roster'])} go on")
+                if children[v].exit != 0 or not board.final(v):  # a death, not a vehicle that finished
+                    prog.line(f"vehicle {v} {_describe_exit(children[v].exit)}; {len(clock['roster'])} go on")
         now = time.monotonic()
         if now - last_clock > 1.0:  # idempotent repeat, in case a sample was lost
             transport.put(keys.clock, json.dumps(clock).encode())
