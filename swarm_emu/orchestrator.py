@@ -145,11 +145,12 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         link_stats = _merge_link_events(folder, path, ids)
         t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
         stats = _vehicle_stats(path, ids, board, children)
+        aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
         extra = {"mode": "up", "clock": sc.clock, "transport": "zenoh", "endpoint": endpoint, "seed": sc.seed,
                  "wall_time_s": wall, "startup_s": startup_s, "interrupted": outcome["interrupted"],
                  "stalled": outcome["stalled"], "died": died, "survivors": survivors,
                  "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
-                 "age_of_information": aoi_summary(_aoi(path, ids))}
+                 "age_of_information": aoi_summary(aoi)}
         if plots and link_stats.fates:
             link_figures(path, link_stats, ids)
         conn = connectivity_from_positions(t, eta, sc.link.range_m) if len(t) else None
@@ -303,18 +304,6 @@ def _merge_link_events(folder: RunFolder, path: Path, ids: list[int]) -> LinkSta
     return stats
 
 
-def _aoi(path: Path, ids: list[int]) -> dict[int, dict[int, list[float]]]:
-    out = {}
-    for v in ids:
-        f = path / "vehicles" / f"{v}.stats.json"
-        if f.exists():
-            try:
-                out[v] = {int(s): a for s, a in json.loads(f.read_text()).get("aoi", {}).items()}
-            except ValueError:
-                pass
-    return out
-
-
 def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
     out = []
     for v in ids:
@@ -325,7 +314,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                 st = json.loads(f.read_text())
             except ValueError:
                 pass
-        keep = {k: st.get(k) for k in ("steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
+        keep = {k: st.get(k) for k in ("aoi", "steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
                                        "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
                                        "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
                                        "delivery_err_max_ms")}

@@ -98,6 +98,7 @@ class VehicleLoop:
         self.mode: str | None = None
         self.start_wall: float | None = None
         self.stats = LoopStats()
+        self._k_frames, self._k_status, self._k_gcs = keys.frames(node.vid), keys.status(node.vid), keys.gcs(node.vid)
         self._next_status = 0.0
         self._realtime_origin: float | None = None  # monotonic time of sim t = 0
         tr = transport
@@ -201,7 +202,7 @@ class VehicleLoop:
         if final:  # age of information per neighbour, summarised here (raw lists would be megabytes)
             msg["aoi"] = {str(s): {"n": len(a), "mean_s": sum(a) / len(a), "p99_s": _pct(a, 99), "max_s": max(a)}
                           for s, a in sorted(n.aoi_s.items()) if a}
-        self.tr.put(self.keys.status(n.vid), json.dumps(msg).encode())
+        self.tr.put(self._k_status, json.dumps(msg).encode())
         return msg
 
     def _maybe_status(self) -> None:
@@ -214,8 +215,8 @@ class VehicleLoop:
     def run(self) -> dict:
         """Announce readiness, wait for the start, run to the end (or a stop); returns the final status."""
         self.node.warm_up()
-        self.tr.prepare(self.keys.frames(self.node.vid))
-        self.tr.prepare(self.keys.status(self.node.vid))
+        for key in (self._k_frames, self._k_status, self._k_gcs):
+            self.tr.prepare(key)
         # what exists now (modules, numpy, pymavlink tables) lives for the whole run: keep the cyclic
         # collector off it, or a full collection stalls a real-time step by tens of milliseconds
         gc.collect()
@@ -237,7 +238,7 @@ class VehicleLoop:
         return self.status("done", final=True)
 
     def _publish(self, frame: bytes) -> None:
-        self.tr.put(self.keys.frames(self.node.vid), frame)
+        self.tr.put(self._k_frames, frame)
         self.rec.frame(frame)
 
     def _beat(self) -> None:
@@ -248,7 +249,7 @@ class VehicleLoop:
         if k % max(1, int(round(self.rate_hz / 4))) == 0:
             n = self.node
             for frame in n.encoder.ground_station(n.t, n.eta, n.eta_dot):
-                self.tr.put(self.keys.gcs(n.vid), frame)
+                self.tr.put(self._k_gcs, frame)
                 self.rec.frame(frame)
 
     def _record(self, sample) -> None:
@@ -290,7 +291,7 @@ class VehicleLoop:
             while node.expects_from() and not node.has_step_from(self.roster) and not self.stop:
                 self._wait(0.2)
                 if self.mono() >= resend_at and frame is not None:
-                    self.tr.put(self.keys.frames(node.vid), frame)
+                    self.tr.put(self._k_frames, frame)
                     self.stats.resends += 1
                     resend_at = self.mono() + self.resend_s
             if self.stop:

@@ -136,10 +136,6 @@ class Node:
         want = self.usec(k)
         return all(s == self.vid or self.newest_usec.get(s, -1) >= want for s in senders)
 
-    def missing(self, senders, k: int | None = None) -> list[int]:
-        want = self.usec(k)
-        return [s for s in senders if s != self.vid and self.newest_usec.get(s, -1) < want]
-
     def forget(self, sender: int) -> None:
         """Drop everything heard from a sender (it left the swarm)."""
         self.undecided.pop(sender, None)
