@@ -14,8 +14,7 @@ the state after the last step closes the record.
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -24,10 +23,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from swarm_emu.scenario import Scenario, initial_states
-from swarm_emu.topology import Neighbours, filter_in_range
-from vehicle.consensus import control_edges, edge_terms, formation_coords, stack_state
-from vehicle.dynamics import step
-from vehicle.wire import wire_view
+from swarm_emu.topology import Neighbours
+from vehicle.consensus import formation_coords
+from vehicle.kernels import edges_in_range_k, law_k, step_k, wire_view_k
 
 __all__ = ["SimResult", "simulate"]
 
@@ -68,47 +66,6 @@ def _components(n: int, recv: np.ndarray, send: np.ndarray) -> int:
     return int(connected_components(g, directed=True, connection="weak")[0])
 
 
-_PARALLEL_EDGES = 20_000  # below this a second thread costs more than it saves
-
-
-def _split(cand_r: np.ndarray, n: int, workers: int) -> list[tuple[int, int, int, int]]:
-    """Candidate slices (c0, c1) with their receiver ranges [r0, r1), cut between receivers,
-    so each receiver's terms stay in one slice and keep their order."""
-    if workers <= 1 or len(cand_r) < _PARALLEL_EDGES:
-        return [(0, len(cand_r), 0, n)]
-    cuts = [0]
-    for w in range(1, workers):
-        r_cut = int(cand_r[len(cand_r) * w // workers])
-        cuts.append(int(np.searchsorted(cand_r, r_cut)))
-    cuts.append(len(cand_r))
-    bounds = [0] + [int(cand_r[c]) if c < len(cand_r) else n for c in cuts[1:-1]] + [n]
-    return [(cuts[i], cuts[i + 1], bounds[i], bounds[i + 1]) for i in range(workers)]
-
-
-class _Pool:
-    """Two threads share the edge work (numpy releases the GIL); one on a single core."""
-
-    def __init__(self):
-        self.workers = min(2, os.cpu_count() or 1)
-        self._ex: ThreadPoolExecutor | None = None
-
-    def __enter__(self) -> "_Pool":
-        if self.workers > 1:
-            self._ex = ThreadPoolExecutor(self.workers - 1, thread_name_prefix="sim-edges")
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._ex is not None:
-            self._ex.shutdown()
-
-    def map(self, fn, jobs: list[tuple[int, int, int, int]]) -> list:
-        if len(jobs) == 1 or self._ex is None:
-            return [fn(*j) for j in jobs]
-        futs = [self._ex.submit(fn, *j) for j in jobs[1:]]
-        first = fn(*jobs[0])
-        return [first] + [f.result() for f in futs]
-
-
 def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int, int], None] | None = None,
              record: bool = True, on_decisions: Callable[[list, list], None] | None = None,
              stop: Callable[[], bool] | None = None) -> SimResult:
@@ -141,35 +98,34 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
 
     recv = send = np.empty(0, dtype=np.intp)
     interrupted = False
-    with _Pool() as pool:
-        for k in range(total):
-            if stop is not None and stop():
-                total, interrupted = k, True
-                break
-            eta_w, eta_dot_w = wire_view(eta, eta_dot)
-            cand_r, cand_s = nb.candidates(eta[:, :3], eta_w[:, :3])
-            own = stack_state(formation_coords(eta, H), eta_dot)
-            heard = stack_state(formation_coords(eta_w, H), eta_dot_w)
-            u = np.empty((n, 6))
-
-            def chunk(c0: int, c1: int, r0: int, r1: int) -> tuple[np.ndarray, np.ndarray]:
-                r, s = filter_in_range(cand_r[c0:c1], cand_s[c0:c1], eta[:, :3], eta_w[:, :3], sc.link.range_m)
-                terms = edge_terms(np.take(own, r, axis=1), np.take(heard, s, axis=1), gains)
-                u[r0:r1] = control_edges(r - r0, terms, r1 - r0)
-                return r, s
-
-            parts = pool.map(chunk, _split(cand_r, n, pool.workers))
-            recv = np.concatenate([p[0] for p in parts])
-            send = np.concatenate([p[1] for p in parts])
-            delivered += len(recv)
-            if record and k % every == 0:
-                sample(k, recv, send)
-            eta, eta_dot = step(eta, eta_dot, u, h, limits)
-            if progress is not None:
-                progress(k + 1, total)
+    range_m = sc.link.range_m
+    g, lim = gains, limits
+    for k in range(total):
+        if stop is not None and stop():
+            total, interrupted = k, True
+            break
+        eta_w, eta_dot_w = wire_view_k(eta, eta_dot)
+        cand_r, cand_s = nb.candidates(eta[:, :3], eta_w[:, :3])
+        if math.isfinite(range_m):
+            ok = edges_in_range_k(cand_r, cand_s, eta, eta_w, range_m)
+            recv, send = cand_r[ok], cand_s[ok]
+        else:
+            recv, send = cand_r, cand_s
+        own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
+        heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
+        u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, n)
+        delivered += len(recv)
+        if record and k % every == 0:
+            sample(k, recv, send)
+        eta, eta_dot = step_k(eta, eta_dot, u, h, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2,
+                              lim.max_pitch_rad)
+        if progress is not None:
+            progress(k + 1, total)
     if record:
-        eta_w, _ = wire_view(eta, eta_dot)
-        recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
+        eta_w, _ = wire_view_k(eta, eta_dot)
+        cand_r, cand_s = nb.candidates(eta[:, :3], eta_w[:, :3])
+        ok = edges_in_range_k(cand_r, cand_s, eta, eta_w, range_m) if math.isfinite(range_m) else slice(None)
+        recv, send = cand_r[ok], cand_s[ok]
         sample(total, recv, send)
     else:
         ts, etas, rates = [total * h], [eta], [eta_dot]

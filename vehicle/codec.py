@@ -22,7 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import mcrf4xx, x25crc
 
-from vehicle.wire import from_wire, to_wire
+from vehicle.kernels import from_wire_k, to_wire_k
 
 __all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", "COMPID", "states"]
 
@@ -64,8 +64,7 @@ def states(heard: list[Heard]) -> tuple[np.ndarray, np.ndarray]:
     """(eta, eta_dot), each (M, 6), of the given frames, as vehicle.wire.from_wire rebuilds them."""
     if not heard:
         return np.empty((0, 6)), np.empty((0, 6))
-    f = np.array([h.fields for h in heard], dtype=float)
-    return from_wire(f[:, 0:3], f[:, 3:7], f[:, 7:13])
+    return from_wire_k(np.array([h.fields for h in heard], dtype=float))
 
 
 @dataclass(frozen=True)
@@ -104,8 +103,9 @@ class Encoder:
                                                     0, 0, mavlink2.MAV_STATE_ACTIVE))
 
     def odometry(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
-        pos, q, nu = to_wire(eta, eta_dot)
-        p, qq, n = pos.tolist(), q.tolist(), nu.tolist()
+        f = to_wire_k(np.asarray(eta, dtype=float).reshape(1, 6), np.asarray(eta_dot, dtype=float).reshape(1, 6))[0]
+        v = f.tolist()
+        p, qq, n = v[0:3], v[3:7], v[7:13]
         msg = self.mav.odometry_encode(int(round(t_s * 1e6)), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
                                        p[0], p[1], p[2], qq, n[0], n[1], n[2], n[3], n[4], n[5],
                                        _NAN_COV, _NAN_COV, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100)

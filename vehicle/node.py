@@ -24,10 +24,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from link.model import Decision, LinkReceiver, LinkSpec, in_range
+from link.model import Decision, LinkReceiver, LinkSpec
+from vehicle import kernels
 from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, Rejected, states
-from vehicle.consensus import Gains, control_single, formation_coords
-from vehicle.dynamics import Limits, step
+from vehicle.consensus import Gains, formation_coords
+from vehicle.dynamics import Limits
 
 __all__ = ["NodeConfig", "Node"]
 
@@ -194,7 +195,8 @@ class Node:
         if not due:
             return
         pos = np.array([hf.fields[0:3] for _, hf in due], dtype=float)
-        ok = in_range(pos, p_own[:3], self.cfg.link.range_m) if math.isfinite(self.cfg.link.range_m) \
+        own = np.ascontiguousarray(np.broadcast_to(np.asarray(p_own, dtype=float)[:3], pos.shape))
+        ok = kernels.in_range_k(pos, own, self.cfg.link.range_m) if math.isfinite(self.cfg.link.range_m) \
             else np.ones(len(due), bool)
         counts = self.link_counts
         current = self.current
@@ -253,7 +255,12 @@ class Node:
             if len(self._H_cache) > 256:
                 self._H_cache.clear()
             H_nb = self._H_cache[key] = np.array([self._H[s] for s in ids]).reshape(-1, 3)
-        self.neighbours_last = len(ids)
-        u = control_single(formation_coords(eta_k, self._H[self.vid]), eta_dot_k,
-                           formation_coords(eta_nb, H_nb), eta_dot_nb, self.cfg.gains)
-        self.eta, self.eta_dot = step(eta_k, eta_dot_k, u, self.cfg.h_s, self.cfg.limits)
+        self.neighbours_last = m = len(ids)
+        g, lim = self.cfg.gains, self.cfg.limits
+        own = np.concatenate([formation_coords(eta_k, self._H[self.vid]), eta_dot_k]).reshape(1, 12)
+        heard = np.ascontiguousarray(np.concatenate([formation_coords(eta_nb, H_nb), eta_dot_nb], axis=1).reshape(-1, 12))
+        u = kernels.law_k(np.zeros(m, dtype=np.int64), np.arange(m, dtype=np.int64), own, heard,
+                          g.a, g.b, g.chi_x, g.chi_v, 1)
+        new, v = kernels.step_k(eta_k.reshape(1, 6), eta_dot_k.reshape(1, 6), u, self.cfg.h_s, lim.max_speed_mps,
+                                lim.max_rate_rad_s, lim.max_accel_mps2, lim.max_pitch_rad)
+        self.eta, self.eta_dot = new[0], v[0]

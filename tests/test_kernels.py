@@ -1,0 +1,73 @@
+"""The compiled kernels equal their numpy references (vehicle.kinematics, consensus, dynamics), and give
+the same bits whether they compute one vehicle or ten thousand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vehicle import kernels as K
+from vehicle.consensus import Gains, control_edges, edge_terms, formation_coords, stack_state
+from vehicle.dynamics import Limits, step
+from vehicle.wire import from_wire_reference, to_wire_reference
+
+
+@pytest.fixture(scope="module")
+def states():
+    rng = np.random.default_rng(11)
+    n = 400
+    eta = np.column_stack([rng.uniform(-300, 300, (n, 3)), rng.uniform(-3.1, 3.1, n), rng.uniform(-1.4, 1.4, n),
+                           rng.uniform(-3.1, 3.1, n)])
+    return eta, rng.normal(size=(n, 6)), rng
+
+
+def test_wire_kernels_match_the_numpy_reference(states):
+    eta, eta_dot, _ = states
+    f = K.to_wire_k(eta, eta_dot)
+    pos, q, nu = to_wire_reference(eta, eta_dot)
+    np.testing.assert_allclose(f[:, 0:3], pos, rtol=0, atol=0)  # a float32 cast either way
+    np.testing.assert_allclose(f[:, 3:7], q, rtol=0, atol=2e-7)  # at most an ulp apart (libm vs numpy trig)
+    np.testing.assert_allclose(f[:, 7:13], nu, rtol=1e-6, atol=1e-6)
+    e1, d1 = K.from_wire_k(f.astype(np.float64))
+    e2, d2 = from_wire_reference(f[:, 0:3], f[:, 3:7], f[:, 7:13])
+    np.testing.assert_allclose(e1, e2, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(d1, d2, rtol=1e-12, atol=1e-12)
+
+
+def test_law_kernel_matches_the_numpy_law(states):
+    eta, eta_dot, rng = states
+    n = len(eta)
+    H = rng.normal(size=(n, 3)) * 5
+    recv = np.repeat(np.arange(n), 6)
+    send = (recv + rng.integers(1, n, len(recv))) % n
+    order = np.lexsort((send, recv))
+    recv, send = recv[order], send[order]
+    for g in (Gains(), Gains(a=0.7, b=0.4, chi_x=0.2, chi_v=0.5)):
+        s = stack_state(formation_coords(eta, H), eta_dot)
+        ref = control_edges(recv, edge_terms(np.take(s, recv, axis=1), np.take(s, send, axis=1), g), n)
+        own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
+        got = K.law_k(recv, send, own, own, g.a, g.b, g.chi_x, g.chi_v, n)
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_step_kernel_matches_the_numpy_integrator(states):
+    eta, eta_dot, rng = states
+    u = rng.normal(size=eta.shape) * 3
+    for lim in (Limits(), Limits(max_speed_mps=1.0, max_rate_rad_s=0.2, max_accel_mps2=0.5, max_pitch_rad=1.0)):
+        ref = step(eta, eta_dot, u, 0.05, lim)
+        got = K.step_k(eta, eta_dot, u, 0.05, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2,
+                       lim.max_pitch_rad)
+        np.testing.assert_allclose(got[0], ref[0], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-14)
+
+
+def test_one_vehicle_gives_the_same_bits_as_many(states):
+    eta, eta_dot, rng = states
+    ew, edw = K.wire_view_k(eta, eta_dot)
+    u = rng.normal(size=eta.shape)
+    ne, nv = K.step_k(eta, eta_dot, u, 0.02, 2.0, 0.5, math.inf, 1.4)
+    for i in range(0, len(eta), 7):
+        a, b = K.wire_view_k(eta[i:i + 1], eta_dot[i:i + 1])
+        assert np.array_equal(a[0], ew[i]) and np.array_equal(b[0], edw[i])
+        c, d = K.step_k(eta[i:i + 1], eta_dot[i:i + 1], u[i:i + 1], 0.02, 2.0, 0.5, math.inf, 1.4)
+        assert np.array_equal(c[0], ne[i]) and np.array_equal(d[0], nv[i])

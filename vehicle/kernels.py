@@ -1,0 +1,206 @@
+"""Compiled kernels of the hot path: the wire round trip, the consensus law, the integrator, the range test.
+
+One implementation, called by the in-process simulator (all vehicles at once) and by each vehicle
+process (itself and its neighbours), so lockstep runs of both agree bit for bit.  They are loops of
+scalar IEEE arithmetic and libm calls compiled by numba (no fast-math, no SVML vector maths), so a
+value does not depend on how many others are computed with it.  The numpy functions of
+``kinematics``, ``consensus`` and ``dynamics`` are the readable reference; tests hold the kernels to
+them.
+
+Shapes: eta, eta_dot (N, 6); stacked law state (N, 12) = [p - H, Theta, eta_dot]; wire fields (N, 13)
+= x, y, z, q (w, x, y, z), nu as float32 values.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm everywhere: results independent of N
+
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
+
+__all__ = ["to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k", "warm_up"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def _wrap(a):
+    w = (a + _PI) % _TWO_PI - _PI  # [-pi, pi)
+    return _PI if w == -_PI else w
+
+
+@njit(cache=True)
+def to_wire_k(eta, eta_dot):
+    """(N, 13) float32: position, quaternion of the ZYX Euler angles, body velocities nu = J^-1 eta_dot."""
+    n = eta.shape[0]
+    out = np.empty((n, 13), dtype=np.float32)
+    for i in range(n):
+        phi, th, psi = eta[i, 3], eta[i, 4], eta[i, 5]
+        cr, sr = math.cos(phi * 0.5), math.sin(phi * 0.5)
+        cp, sp = math.cos(th * 0.5), math.sin(th * 0.5)
+        cy, sy = math.cos(psi * 0.5), math.sin(psi * 0.5)
+        out[i, 0], out[i, 1], out[i, 2] = eta[i, 0], eta[i, 1], eta[i, 2]
+        out[i, 3] = cr * cp * cy + sr * sp * sy
+        out[i, 4] = sr * cp * cy - cr * sp * sy
+        out[i, 5] = cr * sp * cy + sr * cp * sy
+        out[i, 6] = cr * cp * sy - sr * sp * cy
+        c1, s1 = math.cos(phi), math.sin(phi)
+        c2, s2 = math.cos(th), math.sin(th)
+        c3, s3 = math.cos(psi), math.sin(psi)
+        r00, r01, r02 = c3 * c2, -s3 * c1 + c3 * s2 * s1, s3 * s1 + c3 * c1 * s2
+        r10, r11, r12 = s3 * c2, c3 * c1 + s1 * s2 * s3, -c3 * s1 + s2 * s3 * c1
+        r20, r21, r22 = -s2, c2 * s1, c2 * c1
+        vx, vy, vz = eta_dot[i, 0], eta_dot[i, 1], eta_dot[i, 2]
+        out[i, 7] = r00 * vx + r10 * vy + r20 * vz  # R^T v
+        out[i, 8] = r01 * vx + r11 * vy + r21 * vz
+        out[i, 9] = r02 * vx + r12 * vy + r22 * vz
+        dphi, dth, dpsi = eta_dot[i, 3], eta_dot[i, 4], eta_dot[i, 5]
+        out[i, 10] = dphi - s2 * dpsi  # T_Theta^-1 Theta_dot
+        out[i, 11] = c1 * dth + c2 * s1 * dpsi
+        out[i, 12] = -s1 * dth + c2 * c1 * dpsi
+    return out
+
+
+@njit(cache=True)
+def from_wire_k(f):
+    """(eta_hat, eta_dot_hat), each (N, 6), rebuilt from wire fields (N, 13) as a receiver does.
+
+    Pass float64 (holding the float32 values exactly): one specialisation for every caller.
+    """
+    n = f.shape[0]
+    eta = np.empty((n, 6))
+    ed = np.empty((n, 6))
+    for i in range(n):
+        w, x, y, z = float(f[i, 3]), float(f[i, 4]), float(f[i, 5]), float(f[i, 6])
+        nq = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / nq, x / nq, y / nq, z / nq
+        phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        s = 2.0 * (w * y - z * x)
+        th = math.asin(min(1.0, max(-1.0, s)))
+        psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        eta[i, 0], eta[i, 1], eta[i, 2] = float(f[i, 0]), float(f[i, 1]), float(f[i, 2])
+        eta[i, 3], eta[i, 4], eta[i, 5] = phi, th, psi
+        c1, s1 = math.cos(phi), math.sin(phi)
+        c2, s2 = math.cos(th), math.sin(th)
+        c3, s3 = math.cos(psi), math.sin(psi)
+        u, v, ww = float(f[i, 7]), float(f[i, 8]), float(f[i, 9])
+        ed[i, 0] = c3 * c2 * u + (-s3 * c1 + c3 * s2 * s1) * v + (s3 * s1 + c3 * c1 * s2) * ww
+        ed[i, 1] = s3 * c2 * u + (c3 * c1 + s1 * s2 * s3) * v + (-c3 * s1 + s2 * s3 * c1) * ww
+        ed[i, 2] = -s2 * u + c2 * s1 * v + c2 * c1 * ww
+        p, q, r = float(f[i, 10]), float(f[i, 11]), float(f[i, 12])
+        t2 = s2 / c2
+        ed[i, 3] = p + s1 * t2 * q + c1 * t2 * r
+        ed[i, 4] = c1 * q - s1 * r
+        ed[i, 5] = s1 / c2 * q + c1 / c2 * r
+    return eta, ed
+
+
+@njit(cache=True)
+def wire_view_k(eta, eta_dot):
+    # always float64 into from_wire_k: a float32 specialisation computes differently
+    return from_wire_k(to_wire_k(eta, eta_dot).astype(np.float64))
+
+
+@njit(cache=True)
+def _sig(s, rho):
+    if s == 0.0:
+        return 0.0
+    return math.copysign(math.pow(abs(s), rho), s)
+
+
+@njit(cache=True)
+def law_k(recv, send, own, heard, a, b, chi_x, chi_v, n):
+    """u (n, 6) of eq. (1.2): for each edge (recv <- send), in edge order, add
+    a sig(x_j - x_i)^chi_x + b sig(v_j - v_i)^chi_v (attitude differences wrapped)."""
+    u = np.zeros((n, 6))
+    for e in range(recv.shape[0]):
+        i, j = recv[e], send[e]
+        for k in range(6):
+            dx = heard[j, k] - own[i, k]
+            if k >= 3:
+                if dx > _PI:
+                    dx -= _TWO_PI
+                elif dx <= -_PI:
+                    dx += _TWO_PI
+            dv = heard[j, 6 + k] - own[i, 6 + k]
+            u[i, k] += a * _sig(dx, chi_x) + b * _sig(dv, chi_v)
+    return u
+
+
+@njit(cache=True)
+def step_k(eta, eta_dot, u, h, max_speed, max_rate, max_accel, max_pitch):
+    """Semi-implicit Euler step of eq. (1.1) under the limits (inf = none); new (eta, eta_dot)."""
+    n = eta.shape[0]
+    ne = np.empty((n, 6))
+    nv = np.empty((n, 6))
+    for i in range(n):
+        ax, ay, az = u[i, 0], u[i, 1], u[i, 2]
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        if an > max_accel:
+            sc = max_accel / an
+            ax, ay, az = ax * sc, ay * sc, az * sc
+        vx, vy, vz = eta_dot[i, 0] + h * ax, eta_dot[i, 1] + h * ay, eta_dot[i, 2] + h * az
+        sp = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if sp > max_speed:
+            sc = max_speed / sp
+            vx, vy, vz = vx * sc, vy * sc, vz * sc
+        nv[i, 0], nv[i, 1], nv[i, 2] = vx, vy, vz
+        for k in range(3, 6):
+            w = eta_dot[i, k] + h * u[i, k]
+            nv[i, k] = min(max_rate, max(-max_rate, w))
+        for k in range(6):
+            ne[i, k] = eta[i, k] + h * nv[i, k]
+        ne[i, 3] = _wrap(ne[i, 3])
+        ne[i, 5] = _wrap(ne[i, 5])
+        if abs(ne[i, 4]) > max_pitch:
+            ne[i, 4] = max_pitch if ne[i, 4] > 0 else -max_pitch
+            if (nv[i, 4] > 0) == (ne[i, 4] > 0) and nv[i, 4] != 0.0:
+                nv[i, 4] = 0.0
+    return ne, nv
+
+
+@njit(cache=True)
+def in_range_k(p_sender, p_receiver, range_m):
+    """||p_sender[e] - p_receiver[e]|| <= range_m per row, compared squared."""
+    n = p_sender.shape[0]
+    out = np.empty(n, dtype=np.bool_)
+    r2 = range_m * range_m
+    for e in range(n):
+        dx = p_sender[e, 0] - p_receiver[e, 0]
+        dy = p_sender[e, 1] - p_receiver[e, 1]
+        dz = p_sender[e, 2] - p_receiver[e, 2]
+        out[e] = dx * dx + dy * dy + dz * dz <= r2
+    return out
+
+
+@njit(cache=True)
+def edges_in_range_k(recv, send, p_own, p_heard, range_m):
+    """Mask of the candidate edges (recv <- send) whose heard sender is within range_m of the receiver."""
+    n = recv.shape[0]
+    out = np.empty(n, dtype=np.bool_)
+    r2 = range_m * range_m
+    for e in range(n):
+        i, j = recv[e], send[e]
+        dx = p_heard[j, 0] - p_own[i, 0]
+        dy = p_heard[j, 1] - p_own[i, 1]
+        dz = p_heard[j, 2] - p_own[i, 2]
+        out[e] = dx * dx + dy * dy + dz * dz <= r2
+    return out
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel once; the orchestrator calls it before spawning."""
+    eta = np.zeros((2, 6))
+    f = to_wire_k(eta, eta)
+    from_wire_k(f.astype(np.float64))
+    wire_view_k(eta, eta)
+    idx = np.zeros(1, dtype=np.int64)
+    law_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), 1.0, 1.0, 0.3, 0.3, 2)
+    step_k(eta, eta, eta, 0.02, math.inf, math.inf, math.inf, 1.0)
+    in_range_k(np.zeros((1, 3)), np.zeros((1, 3)), 1.0)
+    edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), 1.0)
