@@ -89,10 +89,11 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     prog = Progress(f"up {sc.name}", quiet=quiet)
     from link.zenoh_transport import ZenohTransport, open_router
 
-    from vehicle.kernels import warm_up
+    from vehicle import kernels
 
     t_start = time.monotonic()
-    warm_up()  # compile the kernels once here, so the children load them from numba's cache
+    if not kernels.cache_is_warm():
+        kernels.warm_up()  # compile the kernels once here; the children then load them from numba's cache
     with RunFolder(path) as folder, Interrupt() as intr:
         folder.write_scenario(scenario_to_dict(sc))
         router = None
