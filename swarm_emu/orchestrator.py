@@ -92,7 +92,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     from vehicle import kernels
 
     t_start = time.monotonic()
-    if not kernels.cache_is_warm():
+    if not _kernel_cache_is_warm(kernels.__file__):
         kernels.warm_up()  # compile the kernels once here; the children then load them from numba's cache
     with RunFolder(path) as folder, Interrupt() as intr:
         folder.write_scenario(scenario_to_dict(sc))
@@ -169,6 +169,19 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         prog.line(board.final_table(stats))
         print(format_summary(summary, str(path)))
     return summary
+
+
+def _kernel_cache_is_warm(source: str) -> bool:
+    """Whether numba's on-disk cache holds every kernel of ``source`` and is newer than it (then a new
+    process only loads them instead of compiling)."""
+    folder = Path(source).resolve().parent / "__pycache__"
+    names = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k")
+    source_mtime = Path(source).stat().st_mtime
+    for n in names:
+        index = list(folder.glob(f"kernels.{n}-*.nbi"))
+        if not index or max(f.stat().st_mtime for f in index) < source_mtime:  # none, or older than the source
+            return False
+    return True
 
 
 def _start_message(sc: Scenario, roster: list[int]) -> dict[str, Any]:

@@ -193,20 +193,6 @@ def edges_in_range_k(recv, send, p_own, p_heard, range_m):
     return out
 
 
-def cache_is_warm() -> bool:
-    """Whether numba's on-disk cache holds every kernel (then a new process only loads them)."""
-    import glob
-
-    folder = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
-    names = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k")
-    source_mtime = os.path.getmtime(os.path.abspath(__file__))
-    for n in names:
-        index = glob.glob(os.path.join(folder, f"kernels.{n}-*.nbi"))
-        if not index or max(os.path.getmtime(f) for f in index) < source_mtime:  # none, or older than the source
-            return False
-    return True
-
-
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel once; the orchestrator calls it before spawning
     when the cache is cold, so forty children do not all compile at once."""
