@@ -96,38 +96,25 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         kernels.warm_up()  # compile the kernels once here; the children then load them from numba's cache
     with RunFolder(path) as folder, Interrupt() as intr:
         folder.write_scenario(scenario_to_dict(sc))
-        router = None
-        try:
-            if connect:
-                endpoint = connect
-                transport = ZenohTransport(connect=connect)
-            else:
-                endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
-                router = open_router(endpoint)
-                transport = ZenohTransport(session=router)
-        except TransportError as e:
-            folder.event("router_failed", error=str(e))
-            raise RunError(str(e)) from None
-        folder.event("router", endpoint=endpoint, embedded=router is not None)
-        board = StatusBoard(sc, ids)
-        transport.subscribe(keys.all_status, board.on_status)
+        router = transport = None
+        endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
         children: dict[int, _Child] = {}
         summary: dict[str, Any]
         try:
-            (path / "vehicles").mkdir(exist_ok=True)
-            env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
-            for i, vid in enumerate(ids):
-                cfg = child_config(sc, vid, eta0[i], eta_dot0[i], run=sc.name, endpoint=endpoint, clock=sc.clock,
-                                   folder=str(path.resolve()))
-                cfg_path = path / "vehicles" / f"{vid}.json"
-                cfg_path.write_text(json.dumps(cfg))
-                log = path / "vehicles" / f"{vid}.log"
-                with open(log, "wb") as logf:
-                    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.vehicle_main", str(cfg_path)],
-                                            stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                            start_new_session=True, env=env)
-                children[vid] = _Child(vid, proc, log)
-                folder.event("vehicle_started", id=vid, pid=proc.pid)
+            try:
+                if connect:  # an outside router must answer before any vehicle is started
+                    transport = ZenohTransport(connect=connect)
+                # vehicles start importing while the embedded router comes up (they retry connecting)
+                _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder)
+                if not connect:
+                    router = open_router(endpoint)
+                    transport = ZenohTransport(session=router)
+            except TransportError as e:
+                folder.event("router_failed", error=str(e))
+                raise RunError(str(e)) from None
+            folder.event("router", endpoint=endpoint, embedded=router is not None)
+            board = StatusBoard(sc, ids)
+            transport.subscribe(keys.all_status, board.on_status)
             _write_endpoints(path, sc, keys, endpoint, children)
             _wait_ready(folder, board, children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
@@ -138,7 +125,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             outcome = _supervise(sc, folder, transport, keys, board, children, clock, intr, prog)
         finally:
             _stop_all(transport, keys, children, folder)
-            transport.close()
+            if transport is not None:
+                transport.close()
             if router is not None:
                 router.close()
         wall = time.monotonic() - t_start
@@ -272,9 +260,29 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
     return {"interrupted": intr.signum is not None, "stalled": stalled}
 
 
+def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, "_Child"],
+           folder: RunFolder) -> None:
+    """Start one vehicle process per id (own session; tied to us by PR_SET_PDEATHSIG in the child)."""
+    (path / "vehicles").mkdir(exist_ok=True)
+    env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+    for i, vid in enumerate(ids):
+        cfg = child_config(sc, vid, eta0[i], eta_dot0[i], run=sc.name, endpoint=endpoint, clock=sc.clock,
+                           folder=str(path.resolve()))
+        cfg_path = path / "vehicles" / f"{vid}.json"
+        cfg_path.write_text(json.dumps(cfg))
+        log = path / "vehicles" / f"{vid}.log"
+        with open(log, "wb") as logf:
+            proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.vehicle_main", str(cfg_path)],
+                                    stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True, env=env)
+        children[vid] = _Child(vid, proc, log)
+        folder.event("vehicle_started", id=vid, pid=proc.pid)
+
+
 def _stop_all(transport, keys, children: dict[int, _Child], folder: RunFolder) -> None:
     try:
-        transport.put(keys.clock, json.dumps({"stop": True}).encode())
+        if transport is not None:
+            transport.put(keys.clock, json.dumps({"stop": True}).encode())
     except Exception:  # noqa: BLE001 - shutting down; the signals below still stop them
         pass
     deadline = time.monotonic() + STOP_GRACE_S

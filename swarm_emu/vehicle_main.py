@@ -34,6 +34,7 @@ from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
 
 PR_SET_PDEATHSIG = 1
+CONNECT_RETRY_S = 10.0
 
 
 def _die_with_parent() -> None:
@@ -84,11 +85,16 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(ncfg, np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]))
     from link.zenoh_transport import ZenohTransport
 
-    try:
-        transport = ZenohTransport(connect=cfg["endpoint"])
-    except TransportError as e:
-        print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
-        return 3
+    give_up = time.monotonic() + CONNECT_RETRY_S  # the embedded router may still be coming up
+    while True:
+        try:
+            transport = ZenohTransport(connect=cfg["endpoint"])
+            break
+        except TransportError as e:
+            if time.monotonic() > give_up:
+                print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
+                return 3
+            time.sleep(0.1)
     rec = FileRecorder(folder, node.vid)
     loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=sc.rate_hz, clock=cfg["clock"])
 
