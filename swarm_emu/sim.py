@@ -14,7 +14,6 @@ the state after the last step closes the record.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -25,7 +24,7 @@ from scipy.sparse.csgraph import connected_components
 from swarm_emu.scenario import Scenario, initial_states
 from swarm_emu.topology import Neighbours
 from vehicle.consensus import formation_coords
-from vehicle.kernels import edges_in_range_k, law_k, step_k, wire_view_k
+from vehicle.kernels import law_k, step_k, wire_view_k
 
 __all__ = ["SimResult", "simulate"]
 
@@ -98,19 +97,13 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
 
     recv = send = np.empty(0, dtype=np.intp)
     interrupted = False
-    range_m = sc.link.range_m
     g, lim = gains, limits
     for k in range(total):
         if stop is not None and stop():
             total, interrupted = k, True
             break
         eta_w, eta_dot_w = wire_view_k(eta, eta_dot)
-        cand_r, cand_s = nb.candidates(eta[:, :3], eta_w[:, :3])
-        if math.isfinite(range_m):
-            ok = edges_in_range_k(cand_r, cand_s, eta, eta_w, range_m)
-            recv, send = cand_r[ok], cand_s[ok]
-        else:
-            recv, send = cand_r, cand_s
+        recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
         own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
         heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
         u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, n)
@@ -123,9 +116,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
             progress(k + 1, total)
     if record:
         eta_w, _ = wire_view_k(eta, eta_dot)
-        cand_r, cand_s = nb.candidates(eta[:, :3], eta_w[:, :3])
-        ok = edges_in_range_k(cand_r, cand_s, eta, eta_w, range_m) if math.isfinite(range_m) else slice(None)
-        recv, send = cand_r[ok], cand_s[ok]
+        recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
         sample(total, recv, send)
     else:
         ts, etas, rates = [total * h], [eta], [eta_dot]

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from link.model import in_range
+from vehicle.kernels import edges_in_range_k
 
 __all__ = ["Neighbours", "filter_in_range"]
 
@@ -71,8 +71,9 @@ class Neighbours:
 
 def filter_in_range(recv: np.ndarray, send: np.ndarray, p_own: np.ndarray, p_heard: np.ndarray,
                     range_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The candidate edges (recv <- send) whose heard sender is within range_m of the receiver."""
+    """The candidate edges (recv <- send) whose heard sender is within range_m of the receiver
+    (the compiled test a vehicle's ideal link applies too)."""
     if math.isinf(range_m):
         return recv, send
-    ok = in_range(np.take(p_heard, send, axis=0), np.take(p_own, recv, axis=0), range_m)
+    ok = edges_in_range_k(recv, send, np.ascontiguousarray(p_own), np.ascontiguousarray(p_heard), range_m)
     return recv[ok], send[ok]
