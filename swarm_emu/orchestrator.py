@@ -92,7 +92,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     from vehicle import kernels
 
     t_start = time.monotonic()
-    if not _kernel_cache_is_warm(kernels.__file__):
+    if not _kernel_cache_is_warm(kernels.__file__, kernels.KERNELS):
         kernels.warm_up()  # compile the kernels once here; the children then load them from numba's cache
     with RunFolder(path) as folder, Interrupt() as intr:
         folder.write_scenario(scenario_to_dict(sc))
@@ -159,11 +159,10 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     return summary
 
 
-def _kernel_cache_is_warm(source: str) -> bool:
+def _kernel_cache_is_warm(source: str, names: tuple[str, ...]) -> bool:
     """Whether numba's on-disk cache holds every kernel of ``source`` and is newer than it (then a new
     process only loads them instead of compiling)."""
     folder = Path(source).resolve().parent / "__pycache__"
-    names = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k")
     source_mtime = Path(source).stat().st_mtime
     for n in names:
         index = list(folder.glob(f"kernels.{n}-*.nbi"))

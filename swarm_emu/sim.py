@@ -180,4 +180,4 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None)
     conn = connectivity_from_positions(t, eta, sc.link.range_m)
     return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
                      components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
-                     aoi=aoi_summary({nd.vid: nd.aoi_s for nd in nodes}), conn=conn, interrupted=interrupted)
+                     aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}), conn=conn, interrupted=interrupted)

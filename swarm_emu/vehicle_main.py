@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         if profile:
             import cProfile
 
-            prof = cProfile.Profile()
+            prof = cProfile.Profile(time.thread_time)  # CPU time: forty processes on two cores are preempted often
             final = prof.runcall(loop.run)
             prof.dump_stats(str(Path(profile) / f"vehicle-{node.vid}.prof"))
         else:

@@ -15,21 +15,21 @@ from __future__ import annotations
 
 import math
 import struct
+import sys
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
-from pymavlink.generator.mavcrc import mcrf4xx, x25crc
 
+from vehicle import kernels
 from vehicle.kernels import from_wire_k, to_wire_k
 
-__all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", "COMPID", "states"]
+__all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", "COMPID", "REASONS", "CRC_EXTRA", "FAST_DECODE", "states"]
 
 COMPID = 1
 _NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" per the ODOMETRY spec
 _EARTH_R_M = 6_378_137.0
-_CRC_EXTRA_ODO = bytes([mavlink2.MAVLink_odometry_message.crc_extra])
 
 
 @dataclass(frozen=True)
@@ -133,29 +133,51 @@ def _cm(x: float) -> int:
 
 
 _ODO = mavlink2.MAVLink_odometry_message
-_ODO_SIZE = _ODO.unpacker.size
-_STX2 = 0xFD
+CRC_EXTRA = np.frombuffer(bytes([_ODO.crc_extra]), dtype=np.uint8)
+FAST_DECODE = sys.byteorder == "little"  # the compiled decoder reads float32 in host order
+
+# rejection reasons of the compiled decoder's codes (vehicle.kernels); OK, OTHER and OWN are none
+REASONS = {kernels.BAD_CRC: "bad_frame", kernels.WRONG_FRAME: "wrong_frame", kernels.NON_FINITE: "non_finite",
+           kernels.BAD_QUATERNION: "bad_quaternion", kernels.SINGULAR: "bad_quaternion",
+           kernels.SYSID_MISMATCH: "sysid_mismatch", kernels.UNKNOWN_SENDER: "unknown_sender",
+           kernels.OLD: "duplicate_or_old"}
 
 
 class Decoder:
     """Parses frames from any number of senders.
 
-    Unsigned MAVLink 2 ODOMETRY, the bulk of the traffic, takes a fast path:
-    the header is read, the CRC (with the message's crc_extra) is checked with
-    pymavlink's x25crc and the payload unpacked with pymavlink's own struct for
-    the message: ~2 us instead of ~12 us through ``parse_buffer``.  Everything
-    else (HEARTBEAT, signed frames, MAVLink 1, garbage) goes through pymavlink's
-    robust parser.
+    Unsigned MAVLink 2 ODOMETRY, the bulk of the traffic, takes a compiled fast path
+    (``vehicle.kernels.odometry_k``), a whole poll at a time: the header is read, the CRC (with the
+    message's crc_extra) checked and the fields checked, ~0.6 us a frame instead of ~12 us through
+    ``parse_buffer``.  Everything else (HEARTBEAT, signed frames, MAVLink 1, garbage) goes through
+    pymavlink's robust parser (``decode_other``); test_wire holds the two to the same answers.
     """
 
     def __init__(self) -> None:
         self.mav = mavlink2.MAVLink(None)
         self.mav.robust_parsing = True
 
+    def decode_batch(self, frames: list[bytes]):
+        """(code, sysid, seq, time_usec, fields) arrays for the frames, as ``kernels.odometry_k``; code
+        OTHER marks those for ``decode_other``."""
+        m = len(frames)
+        lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
+        if not FAST_DECODE:
+            z = np.zeros(m, dtype=np.int64)
+            return np.full(m, kernels.OTHER, dtype=np.int64), z, z.copy(), z.copy(), np.zeros((m, 13))
+        starts = np.zeros(m, dtype=np.int64)
+        np.cumsum(lens[:-1], out=starts[1:])
+        return kernels.odometry_k(np.frombuffer(b"".join(frames), dtype=np.uint8), starts, lens, CRC_EXTRA)
+
     def decode(self, data: bytes) -> list[Heard | Heartbeat | Rejected]:
-        if len(data) >= 12 and data[0] == _STX2 and data[2] == 0 and len(data) == data[1] + 12 \
-                and data[7] | (data[8] << 8) | (data[9] << 16) == _ODO.id:
-            return [self._fast_odometry(data)]
+        """Everything one payload holds, as Heard, Heartbeat or Rejected."""
+        code, sysid, seq, tus, fields = self.decode_batch([data])
+        if code[0] == kernels.OK:
+            return [Heard(int(sysid[0]), int(seq[0]), int(tus[0]), tuple(fields[0].tolist()), len(data))]
+        return self.decode_other(data)  # rejections too: pymavlink's parser says why in detail
+
+    def decode_other(self, data: bytes) -> list[Heard | Heartbeat | Rejected]:
+        """pymavlink's robust parser, for what the fast path does not take."""
         out: list[Heard | Heartbeat | Rejected] = []
         try:
             msgs = self.mav.parse_buffer(data) or []
@@ -166,28 +188,6 @@ class Decoder:
         for msg in msgs:
             out.append(self._one(msg))
         return out
-
-    def _fast_odometry(self, data: bytes) -> Heard | Rejected:
-        plen = data[1]
-        if mcrf4xx is not None:  # pymavlink's own choice of CRC, called without the wrapper object
-            crc = mcrf4xx(_CRC_EXTRA_ODO, mcrf4xx(data[1:10 + plen], 0xFFFF))
-        else:
-            c = x25crc(data[1:10 + plen])
-            c.accumulate(_CRC_EXTRA_ODO)
-            crc = c.crc
-        if crc != data[10 + plen] | (data[11 + plen] << 8):
-            return Rejected("bad_frame", None, len(data), "invalid MAVLink CRC in ODOMETRY")
-        payload = data[10:10 + plen]
-        if plen < _ODO_SIZE:  # MAVLink 2 truncates trailing zero bytes
-            payload = payload + bytes(_ODO_SIZE - plen)
-        try:
-            v = _ODO.unpacker.unpack(payload[:_ODO_SIZE])
-        except struct.error as e:
-            return Rejected("malformed", data[5], len(data), str(e))
-        # field order on the wire: time_usec, x, y, z, q[4], vx, vy, vz, p, q, r, cov[21], cov[21], frame_id, child_frame_id, ...
-        n_cov = 42
-        frame_id, child_frame_id = v[14 + n_cov], v[15 + n_cov]
-        return self._check(data[5], data[4], v[0], frame_id, child_frame_id, tuple(v[1:14]), len(data))
 
     def _check(self, sysid: int, seq: int, time_usec: int, frame_id: int, child_frame_id: int,
                fields: tuple[float, ...], nbytes: int) -> Heard | Rejected:

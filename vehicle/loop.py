@@ -32,9 +32,11 @@ from typing import Callable
 import numpy as np
 
 from link.transport import Keys, Transport
-from vehicle.node import Node
+from vehicle.node import NOT_A_VEHICLE_KEY, Node
 
 __all__ = ["VehicleLoop", "Recorder", "LoopStats"]
+
+_CLOCK, _IGNORE = -10, -11  # key ids that are not vehicles
 
 
 class Recorder:
@@ -99,6 +101,7 @@ class VehicleLoop:
         self.start_wall: float | None = None
         self.stats = LoopStats()
         self._k_frames, self._k_status, self._k_gcs = keys.frames(node.vid), keys.status(node.vid), keys.gcs(node.vid)
+        self._key_ids: dict[str, int] = {}
         self._next_status = 0.0
         self._realtime_origin: float | None = None  # monotonic time of sim t = 0
         tr = transport
@@ -122,30 +125,57 @@ class VehicleLoop:
             tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
 
     # -- messages -------------------------------------------------------------------------
-    def _handle(self, key: str, data: bytes) -> None:
-        if key == self.keys.clock:
-            try:
-                msg = json.loads(data)
-            except ValueError:
-                return
-            if msg.get("stop"):
-                self.stop = True
-            if "roster" in msg:
-                new = [int(x) for x in msg["roster"]]
-                for gone in set(self.roster) - set(new):
-                    self.node.forget(gone)
-                self.roster = new
-            self.until = max(self.until, int(msg.get("until", 0)))
-            self.mode = msg.get("mode", self.mode)
-            if msg.get("start_wall") is not None:
-                self.start_wall = float(msg["start_wall"])
+    def _key_id(self, key: str) -> int:
+        """What a key is: a vehicle's frames (its id; NOT_A_VEHICLE_KEY if the key names none), the
+        clock (_CLOCK) or anything else (_IGNORE: other vehicles' status, ground-station views)."""
+        kid = self._key_ids.get(key)
+        if kid is None:
+            if key == self.keys.clock:
+                kid = _CLOCK
+            elif key.endswith("/mavlink"):
+                sender = Keys.vehicle_of(key)
+                kid = int(sender) if sender.isdigit() and len(sender) < 4 else NOT_A_VEHICLE_KEY
+            else:
+                kid = _IGNORE
+            if len(self._key_ids) < 10_000:
+                self._key_ids[key] = kid
+        return kid
+
+    def _ingest(self, items: list[tuple[str, bytes]]) -> None:
+        """Hand a poll's frames to the node in one batch; clock messages in their place in the order."""
+        frames: list[bytes] = []
+        kids: list[int] = []
+        for key, data in items:
+            kid = self._key_id(key)
+            if kid >= 0:
+                frames.append(data)
+                kids.append(kid)
+            elif kid == _CLOCK:
+                if frames:
+                    self.node.receive_batch(frames, kids)
+                    frames, kids = [], []
+                self._on_clock(data)
+        if frames:
+            self.node.receive_batch(frames, kids)
+
+    def _on_clock(self, data: bytes) -> None:
+        try:
+            msg = json.loads(data)
+        except ValueError:
             return
-        if not key.endswith("/mavlink"):
-            return  # other vehicles' status
-        sender = Keys.vehicle_of(key)
-        if sender == str(self.node.vid):
+        if not isinstance(msg, dict):
             return
-        self.node.receive(data, sender)
+        if msg.get("stop"):
+            self.stop = True
+        if "roster" in msg:
+            new = [int(x) for x in msg["roster"]]
+            for gone in set(self.roster) - set(new):
+                self.node.forget(gone)
+            self.roster = new
+        self.until = max(self.until, int(msg.get("until", 0)))
+        self.mode = msg.get("mode", self.mode)
+        if msg.get("start_wall") is not None:
+            self.start_wall = float(msg["start_wall"])
 
     def _wait(self, timeout: float, block: bool = True) -> None:
         """Handle what is waiting, or wait for something: up to ``timeout`` in real time; in lockstep for
@@ -155,30 +185,31 @@ class VehicleLoop:
             return
         items = self._polled.poll()
         if items:
-            for key, data in items:
-                self._handle(key, data)
+            self._ingest(items)
         elif block:
-            self._handle(*self._polled.recv())  # bounded: the clock repeats every second
+            self._ingest([self._polled.recv()])  # bounded: the clock repeats every second
         else:
             time.sleep(min(timeout, 0.01))
 
     def _poll_frames(self) -> None:
         if self._polled is not None:
-            for key, data in self._polled.poll():
-                self._handle(key, data)
+            items = self._polled.poll()
+            if items:
+                self._ingest(items)
 
     def _drain(self, timeout: float | None = None) -> bool:
         """Handle queued messages; with a timeout, wait that long for the first. True if any came."""
-        got = False
+        items = []
         try:
             if timeout is not None:
-                self._handle(*self.inbox.get(timeout=max(0.0, timeout)))
-                got = True
+                items.append(self.inbox.get(timeout=max(0.0, timeout)))
             while True:
-                self._handle(*self.inbox.get_nowait())
-                got = True
+                items.append(self.inbox.get_nowait())
         except queue.Empty:
-            return got
+            pass
+        if items:
+            self._ingest(items)
+        return bool(items)
 
     def status(self, state: str, final: bool = False) -> dict:
         n = self.node
@@ -200,8 +231,7 @@ class VehicleLoop:
             "final": final,
         }
         if final:  # age of information per neighbour, summarised here (raw lists would be megabytes)
-            msg["aoi"] = {str(s): {"n": len(a), "mean_s": sum(a) / len(a), "p99_s": _pct(a, 99), "max_s": max(a)}
-                          for s, a in sorted(n.aoi_s.items()) if a}
+            msg["aoi"] = {str(s): a for s, a in sorted(n.aoi_summary().items())}
         self.tr.put(self._k_status, json.dumps(msg).encode())
         return msg
 
@@ -298,7 +328,7 @@ class VehicleLoop:
                 break
             self.stats.stall_s = max(self.stats.stall_s, self.mono() - t_wait)
             self._record(node.step())
-            self.stats.add_ages(node.last_ages_s)
+            self.stats.add_ages(node.last_ages_s.tolist())
             self._maybe_status()
 
     def _realtime(self) -> None:
@@ -343,8 +373,8 @@ class VehicleLoop:
             if self.mono() > deadline + h:
                 self.stats.misses += 1
             # wall-clock age of each state used: now - its sample time
-            self.stats.add_ages([max(0.0, now_us * 1e-6 - (node.t - h - a)) for a in node.last_ages_s]
-                                if node.last_ages_s else [])
+            if len(node.last_ages_s):
+                self.stats.add_ages(np.maximum(0.0, now_us * 1e-6 - (node.t - h - node.last_ages_s)).tolist())
             self._maybe_status()
 
 

@@ -1,6 +1,7 @@
 """One vehicle's step logic, independent of transport and clock.
 
-    receive(frame)  decode, reject what is bad (counted by reason), hold it for the link model
+    receive_batch(frames, key ids)  decode a poll's worth of frames at once (compiled), reject what is
+                    bad (counted by reason), hold the rest for the link model; receive(frame) does one
     frame()         this vehicle's ODOMETRY for its current step
     step()          put the frames sent by now to the link model (link.model.LinkReceiver, with this
                     vehicle's position now), deliver those due (re-checking range on arrival), take
@@ -13,12 +14,16 @@ without waiting.  The arithmetic is that of ``swarm_emu.sim`` to the bit:
 the same wire round trip, the same range test, neighbours summed in id order.
 Link decisions are made at step time, not on arrival, so what a step uses
 does not depend on when the OS delivered the bytes.
+
+Per-sender state lives in arrays indexed by *slot* (the sender's rank among
+the swarm's ids), so a step costs a fixed number of array operations, not
+Python per neighbour: newest sample heard, frames received, the current
+(newest delivered) wire fields and their sample time.
 """
 
 from __future__ import annotations
 
 import heapq
-import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -26,11 +31,13 @@ import numpy as np
 
 from link.model import Decision, LinkReceiver, LinkSpec
 from vehicle import kernels
-from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, Rejected, states
+from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains, formation_coords
 from vehicle.dynamics import Limits
 
-__all__ = ["NodeConfig", "Node"]
+__all__ = ["NodeConfig", "Node", "AgeLog", "NOT_A_VEHICLE_KEY"]
+
+NOT_A_VEHICLE_KEY = 1 << 20  # key id of a key that names no vehicle: matches no sysid
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,39 @@ class NodeConfig:
         return self.link.range_m
 
 
+class AgeLog:
+    """Age of information per sender slot at each step it was used: exact count, mean and max over the
+    run, p99 over the last ``keep`` steps (a ring of float32)."""
+
+    def __init__(self, n_slots: int, keep: int = 20000):
+        self.n = np.zeros(n_slots, dtype=np.int64)
+        self.sum = np.zeros(n_slots)
+        self.max = np.full(n_slots, -np.inf)
+        self._ring = np.full((keep, n_slots), np.nan, dtype=np.float32)
+        self._row = 0
+
+    def add(self, slots: np.ndarray, ages_s: np.ndarray) -> None:
+        self.n[slots] += 1
+        self.sum[slots] += ages_s
+        self.max[slots] = np.maximum(self.max[slots], ages_s)  # slots are distinct
+        row = self._ring[self._row % self._ring.shape[0]]
+        row.fill(np.nan)
+        row[slots] = ages_s
+        self._row += 1
+
+    def summary(self, ids: np.ndarray) -> dict[int, dict]:
+        """{sender id: {n, mean_s, p99_s, max_s}} for every sender ever used."""
+        ring = self._ring[: min(self._row, self._ring.shape[0])]
+        out = {}
+        for j in np.flatnonzero(self.n):
+            col = ring[:, j]
+            col = col[~np.isnan(col)]
+            out[int(ids[j])] = {"n": int(self.n[j]), "mean_s": float(self.sum[j] / self.n[j]),
+                                "p99_s": float(np.percentile(col.astype(np.float64), 99)) if col.size else None,
+                                "max_s": float(self.max[j])}
+        return out
+
+
 class Node:
     def __init__(self, cfg: NodeConfig, eta0: np.ndarray, eta_dot0: np.ndarray):
         self.cfg = cfg
@@ -63,22 +103,34 @@ class Node:
         self.encoder = Encoder(cfg.vid)
         self.decoder = Decoder()
         self.link = LinkReceiver(cfg.link, cfg.vid)
-        self.undecided: dict[int, list[Heard]] = {}  # per sender: frames heard, not yet put to the link model
+        ids = sorted(int(v) for v in cfg.offsets_m)
+        if ids and not 0 <= ids[0] <= ids[-1] <= 255:
+            raise ValueError(f"vehicle ids must be MAVLink sysids 0..255, got {ids[0]}..{ids[-1]}")
+        self.ids = np.array(ids, dtype=np.int64)  # slot -> vehicle id
+        self.slot_of = np.full(256, -1, dtype=np.int64)  # vehicle id -> slot
+        self.slot_of[self.ids] = np.arange(len(ids))
+        n = len(ids)
+        self._H_all = np.array([cfg.offsets_m[v] for v in ids], dtype=float).reshape(n, 3)
+        self._H_own = np.array(cfg.offsets_m[cfg.vid], dtype=float)
+        self.newest = np.full(n, -1, dtype=np.int64)  # per slot: newest sample time heard (usec)
+        self.rx_n = np.zeros(n, dtype=np.int64)  # per slot: frames received
+        self.cur_usec = np.full(n, -1, dtype=np.int64)  # per slot: sample time of the current state
+        self.cur_fields = np.zeros((n, 13))  # per slot: wire fields of the newest state delivered by now
+        self._delivered_n = np.zeros(n, dtype=np.int64)  # ideal link: per slot
+        self._out_of_range_n = np.zeros(n, dtype=np.int64)
+        self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # ideal link: (usec, slot, fields) not yet due
+        self.undecided: dict[int, list[Heard]] = {}  # other links, per sender: frames heard, not yet decided
         self.deliveries: list[tuple] = []  # heap of (deliver_at_usec, sender, sample usec, frame, decision)
-        self.current: dict[int, Heard] = {}  # per sender: the newest state delivered by now
-        self.newest_usec: dict[int, int] = {}  # per sender: newest sample time received
         self.decisions: list[Decision] = []  # link decisions not yet collected by the recorder
         self.arrival_drops: list[Decision] = []  # delivered by the model, out of range on arrival
         self.just_delivered: list[int] = []  # modelled delivery times (usec) of the frames the last step delivered
-        self.last_ages_s: list[float] = []  # sim-time age of each neighbour state used in the last step
-        self.aoi_s: dict[int, list[float]] = {}  # per neighbour: age of information at each step it was used
-        self.link_counts: Counter = Counter()  # (sender, final reason) -> frames
-        self.rx = Counter()  # frames received per sender
+        self.last_ages_s = np.empty(0)  # sim-time age of each neighbour state used in the last step
+        self.aoi = AgeLog(n)
+        self._link_counts: Counter = Counter()  # other links: (sender, final reason) -> frames
         self.rejected = Counter()  # reasons
         self.heartbeats = Counter()
         self.neighbours_last = 0
-        self._H = {int(k): np.array(v, dtype=float) for k, v in cfg.offsets_m.items()}
-        self._H_cache: dict[tuple, np.ndarray] = {}
+        self._roster_slots: tuple[tuple, np.ndarray] = ((), np.empty(0, dtype=np.int64))
 
     @property
     def t(self) -> float:
@@ -93,40 +145,99 @@ class Node:
         """Whether this step sends a state frame."""
         return self.k % self.cfg.tx_every == 0
 
+    @property
+    def rx(self) -> Counter:
+        """Frames received per sender id."""
+        return Counter({int(self.ids[j]): int(self.rx_n[j]) for j in np.flatnonzero(self.rx_n)})
+
+    @property
+    def link_counts(self) -> Counter:
+        """(sender, final reason) -> frames."""
+        c = Counter(self._link_counts)
+        for arr, reason in ((self._delivered_n, "delivered"), (self._out_of_range_n, "out_of_range")):
+            for j in np.flatnonzero(arr):
+                c[(int(self.ids[j]), reason)] += int(arr[j])
+        return c
+
+    def aoi_summary(self) -> dict[int, dict]:
+        return self.aoi.summary(self.ids)
+
     def frame(self) -> bytes:
         return self.encoder.odometry(self.usec() * 1e-6, self.eta, self.eta_dot)
 
     def heartbeat(self) -> bytes:
         return self.encoder.heartbeat()
 
+    # -- receiving ---------------------------------------------------------------------------
     def receive(self, data: bytes, sender_key_id: str | None = None) -> list[Heard]:
-        """Decode one payload and hold the states it brings for the link model.
+        """Decode one payload (``sender_key_id``: the vehicle its key names, checked against the
+        sysid) and hold the states it brings; returns them."""
+        key = -1 if sender_key_id is None else (int(sender_key_id) if sender_key_id.isdigit() else NOT_A_VEHICLE_KEY)
+        return self.receive_batch([data], [key], keep=True)
 
-        Older or repeated samples of a sender are dropped, so a retransmission is harmless.
-        """
-        out = []
-        for item in self.decoder.decode(data):
-            if isinstance(item, Heard):
-                if sender_key_id is not None and str(item.sysid) != sender_key_id:
-                    self.rejected["sysid_mismatch"] += 1
-                    continue
-                if item.sysid == self.vid:
-                    continue
-                if item.sysid not in self._H:
-                    self.rejected["unknown_sender"] += 1
-                    continue
-                self.rx[item.sysid] += 1
-                if item.time_usec <= self.newest_usec.get(item.sysid, -1):
-                    self.rejected["duplicate_or_old"] += 1
-                    continue
-                self.newest_usec[item.sysid] = item.time_usec
-                self.undecided.setdefault(item.sysid, []).append(item)
-                out.append(item)
-            elif isinstance(item, Heartbeat):
-                self.heartbeats[item.sysid] += 1
-            elif isinstance(item, Rejected):
-                self.rejected[item.reason] += 1
-        return out
+    def receive_batch(self, frames: list[bytes], key_ids: list[int], keep: bool = False) -> list[Heard]:
+        """Decode and admit frames in arrival order.  key_ids[i] is the vehicle id frame i's key names
+        (-1: no key to check against; NOT_A_VEHICLE_KEY: a key that names none).  Older or repeated
+        samples of a sender are dropped, so a retransmission is harmless.  Returns the admitted states
+        as Heard only if ``keep`` (building them costs; the loop does not need them)."""
+        m = len(frames)
+        if not m:
+            return []
+        lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
+        if not FAST_DECODE:
+            return self._receive_others(frames, key_ids, range(m), keep)
+        code, counts, slot, sysid, seq, tus, fields = kernels.receive_k(
+            np.frombuffer(b"".join(frames), dtype=np.uint8), lens, np.array(key_ids, dtype=np.int64), CRC_EXTRA,
+            self.vid, self.slot_of, self.newest, self.rx_n)
+        n_ok = int(counts[kernels.OK])
+        if n_ok == m:  # the common case
+            return self._hold(slot, sysid, seq, tus, fields, lens, keep)
+        c = counts.tolist()
+        for i, n in enumerate(c):
+            if n and i in REASONS:
+                self.rejected[REASONS[i]] += n
+        heard = []
+        if n_ok:
+            ok = code == kernels.OK
+            heard = self._hold(slot[ok], sysid[ok], seq[ok], tus[ok], fields[ok], lens[ok], keep)
+        if c[kernels.OTHER]:  # HEARTBEAT, signed frames, garbage: pymavlink's robust parser
+            heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == kernels.OTHER).tolist(), keep))
+        return heard
+
+    def _hold(self, slot, sysid, seq, tus, fields, lens, keep) -> list[Heard]:
+        """Hold admitted frames for the link model."""
+        heard = []
+        if keep or not self.cfg.link.ideal:
+            heard = [Heard(s, q, t, tuple(f), nb) for s, q, t, f, nb
+                     in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())]
+        if self.cfg.link.ideal:
+            self._held.append((tus, slot, fields))
+        else:
+            for h in heard:
+                self.undecided.setdefault(h.sysid, []).append(h)
+        return heard
+
+    def _receive_others(self, frames, key_ids, which, keep: bool) -> list[Heard]:
+        heard = []
+        for i in which:
+            data, kid = frames[i], int(key_ids[i])
+            for item in self.decoder.decode_other(data):
+                if isinstance(item, Heard):
+                    code = np.array([kernels.OK])
+                    sysid = np.array([item.sysid])
+                    tus = np.array([item.time_usec])
+                    slot = kernels.ingest_k(code, sysid, tus, np.array([kid]), self.vid, self.slot_of, self.newest,
+                                            self.rx_n)
+                    if code[0] == kernels.OK:
+                        heard.extend(self._hold(slot, sysid, np.array([item.seq]), tus,
+                                                np.array([item.fields], dtype=float), np.array([item.nbytes]), keep))
+                    elif int(code[0]) in REASONS:
+                        self.rejected[REASONS[int(code[0])]] += 1
+                elif isinstance(item, Heartbeat):
+                    self.heartbeats[item.sysid] += 1
+                elif isinstance(item, Rejected):
+                    self.rejected[item.reason] += 1
+        return heard
 
     def expects_from(self, k: int | None = None) -> bool:
         """Whether step k is one at which every vehicle sends (lockstep waits only then)."""
@@ -134,13 +245,22 @@ class Node:
 
     def has_step_from(self, senders, k: int | None = None) -> bool:
         """True when every sender in ``senders`` (but this vehicle) has sent its frame of step k or later."""
-        want = self.usec(k)
-        return all(s == self.vid or self.newest_usec.get(s, -1) >= want for s in senders)
+        key, slots = self._roster_slots
+        if key != tuple(senders):
+            others = [s for s in senders if s != self.vid]
+            slots = np.array([self.slot_of[s] if 0 <= s < 256 else -1 for s in others], dtype=np.int64)
+            if (slots < 0).any():
+                return False  # a sender outside the swarm never sends
+            self._roster_slots = key, slots = tuple(senders), slots
+        return bool((self.newest[slots] >= self.usec(k)).all())
 
     def forget(self, sender: int) -> None:
         """Drop everything heard from a sender (it left the swarm)."""
+        j = self.slot_of[sender] if 0 <= sender < 256 else -1
         self.undecided.pop(sender, None)
-        self.current.pop(sender, None)
+        if j >= 0:
+            self.cur_usec[j] = -1
+            self._held = [(u[sl != j], sl[sl != j], f[sl != j]) for u, sl, f in self._held]
         self.deliveries = [d for d in self.deliveries if d[1] != sender]
         heapq.heapify(self.deliveries)
 
@@ -148,11 +268,15 @@ class Node:
         """Run the codec and one control step on a copy and forget them: first calls into numpy and
         pymavlink are slow, and a real-time vehicle must not pay for them at its first deadline."""
         saved = (self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s)
-        Decoder().decode(self.frame())
+        frame = self.frame()
         self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
-        self._control(self.eta, self.eta_dot, [], np.empty((0, 6)), np.empty((0, 6)))
+        Decoder().decode_batch([frame, frame])
+        Decoder().decode_other(self.heartbeat())
+        self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
+        self._control(self.eta, self.eta_dot, np.empty(0, dtype=np.int64), np.empty((0, 6)), np.empty((0, 6)))
         self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s = saved
 
+    # -- the link and the step -----------------------------------------------------------------
     def _link_step(self, now_us: int, p_own: np.ndarray) -> None:
         """Put the frames sent by now to the link model (receiver's position now), then deliver what is due."""
         self.decide_sent(now_us, p_own)
@@ -176,38 +300,26 @@ class Node:
                 d = self.link.decide(s, hf.seq, hf.time_usec * 1e-6, hf.nbytes, hf.position, p)
                 self.decisions.append(d)
                 if not d.delivered:
-                    self.link_counts[(s, d.reason)] += 1
+                    self._link_counts[(s, d.reason)] += 1
                 else:
                     at = hf.time_usec + int(round(d.delay_s * 1e6))
                     heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
             self.undecided[s] = keep
 
     def _ideal_link(self, now_us: int, p_own: np.ndarray) -> None:
-        """An ideal link: delivered at once when in range (the same test as the simulator's), no per-frame
-        Decision objects; counts only (the events of an ideal link are its counts in summary.json)."""
-        due = []
-        for s in sorted(self.undecided):
-            frames = self.undecided[s]
-            if frames:
-                keep = [hf for hf in frames if hf.time_usec > now_us]
-                due.extend((s, hf) for hf in frames if hf.time_usec <= now_us)
-                self.undecided[s] = keep
-        if not due:
+        """An ideal link: delivered at once when in range (the simulator's test), counted per sender; no
+        per-frame Decision objects (the events of an ideal link are its counts)."""
+        if not self._held:
             return
-        pos = np.array([hf.fields[0:3] for _, hf in due], dtype=float)
-        own = np.ascontiguousarray(np.broadcast_to(np.asarray(p_own, dtype=float)[:3], pos.shape))
-        ok = kernels.in_range_k(pos, own, self.cfg.link.range_m) if math.isfinite(self.cfg.link.range_m) \
-            else np.ones(len(due), bool)
-        counts = self.link_counts
-        current = self.current
-        for (s, hf), good in zip(due, ok.tolist()):
-            if not good:
-                counts[(s, "out_of_range")] += 1
-                continue
-            counts[(s, "delivered")] += 1
-            cur = current.get(s)
-            if cur is None or hf.time_usec > cur.time_usec:
-                current[s] = hf
+        if len(self._held) == 1:
+            usec, slot, fields = self._held[0]
+        else:
+            usec = np.concatenate([h[0] for h in self._held])
+            slot = np.concatenate([h[1] for h in self._held])
+            fields = np.concatenate([h[2] for h in self._held])
+        keep = kernels.settle_ideal_k(usec, slot, fields, now_us, p_own, self.cfg.link.range_m, self.cur_usec,
+                                      self.cur_fields, self._delivered_n, self._out_of_range_n)
+        self._held = [(usec[keep], slot[keep], fields[keep])] if keep.any() else []
 
     def next_delivery_usec(self) -> int | None:
         return self.deliveries[0][0] if self.deliveries else None
@@ -221,12 +333,13 @@ class Node:
             done.append(at)
             if d.delay_s > 0 and not self.link.still_in_range(d, hf.position, p):
                 self.arrival_drops.append(d)
-                self.link_counts[(s, "out_of_range_at_arrival")] += 1
+                self._link_counts[(s, "out_of_range_at_arrival")] += 1
                 continue
-            self.link_counts[(s, "delivered")] += 1
-            cur = self.current.get(s)
-            if cur is None or sample_us > cur.time_usec:
-                self.current[s] = hf
+            self._link_counts[(s, "delivered")] += 1
+            j = self.slot_of[s]
+            if sample_us > self.cur_usec[j]:
+                self.cur_usec[j] = sample_us
+                self.cur_fields[j] = hf.fields
         return done
 
     def step(self) -> tuple[float, np.ndarray, np.ndarray]:
@@ -234,31 +347,22 @@ class Node:
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
         self._link_step(now_us, eta_k)
-        stale_us = self.cfg.stale_s * 1e6
-        ids = sorted(s for s, h in self.current.items() if now_us - h.time_usec <= stale_us)
-        eta_nb, eta_dot_nb = states([self.current[s] for s in ids])
-        ages = [(now_us - self.current[s].time_usec) * 1e-6 for s in ids]
-        for s, a in zip(ids, ages):
-            lst = self.aoi_s.setdefault(s, [])
-            lst.append(a)
-            if len(lst) > 20000:
-                del lst[:-10000]
+        age_us = now_us - self.cur_usec
+        sel = np.flatnonzero((self.cur_usec >= 0) & (age_us <= self.cfg.stale_s * 1e6))  # slot order = id order
+        eta_nb, eta_dot_nb = kernels.from_wire_k(self.cur_fields[sel])
+        ages = age_us[sel] * 1e-6
+        self.aoi.add(sel, ages)
         self.last_ages_s = ages
-        self._control(eta_k, eta_dot_k, ids, eta_nb, eta_dot_nb)
+        self._control(eta_k, eta_dot_k, sel, eta_nb, eta_dot_nb)
         self.k += 1
         return t_k, eta_k, eta_dot_k
 
-    def _control(self, eta_k, eta_dot_k, ids, eta_nb, eta_dot_nb) -> None:
-        key = tuple(ids)
-        H_nb = self._H_cache.get(key)
-        if H_nb is None:
-            if len(self._H_cache) > 256:
-                self._H_cache.clear()
-            H_nb = self._H_cache[key] = np.array([self._H[s] for s in ids]).reshape(-1, 3)
-        self.neighbours_last = m = len(ids)
+    def _control(self, eta_k, eta_dot_k, sel, eta_nb, eta_dot_nb) -> None:
+        self.neighbours_last = m = len(sel)
         g, lim = self.cfg.gains, self.cfg.limits
-        own = np.concatenate([formation_coords(eta_k, self._H[self.vid]), eta_dot_k]).reshape(1, 12)
-        heard = np.ascontiguousarray(np.concatenate([formation_coords(eta_nb, H_nb), eta_dot_nb], axis=1).reshape(-1, 12))
+        own = np.concatenate([formation_coords(eta_k, self._H_own), eta_dot_k]).reshape(1, 12)
+        heard = np.ascontiguousarray(np.concatenate([formation_coords(eta_nb, self._H_all[sel]), eta_dot_nb],
+                                                    axis=1).reshape(-1, 12))
         u = kernels.law_k(np.zeros(m, dtype=np.int64), np.arange(m, dtype=np.int64), own, heard,
                           g.a, g.b, g.chi_x, g.chi_v, 1)
         new, v = kernels.step_k(eta_k.reshape(1, 6), eta_dot_k.reshape(1, 6), u, self.cfg.h_s, lim.max_speed_mps,
