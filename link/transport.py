@@ -119,6 +119,24 @@ class Polled(ABC):
     def recv(self) -> tuple[str, bytes]:
         """The next (key, payload), waiting as long as it takes."""
 
+    def poll_sorted(self, key_ids: dict[str, int], classify: Callable[[str], int]
+                    ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
+        """``poll`` sorted in one pass: payloads whose key has an id >= 0 (``key_ids``, else
+        ``classify(key)``) with those ids, in arrival order, and the rest as (key, payload)."""
+        payloads: list[bytes] = []
+        ids: list[int] = []
+        rest: list[tuple[str, bytes]] = []
+        for key, data in self.poll():
+            kid = key_ids.get(key)
+            if kid is None:
+                kid = classify(key)
+            if kid >= 0:
+                payloads.append(data)
+                ids.append(kid)
+            else:
+                rest.append((key, data))
+        return payloads, ids, rest
+
 
 class _ListPolled(Polled):
     def __init__(self) -> None:

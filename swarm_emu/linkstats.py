@@ -119,7 +119,8 @@ def aoi_summary(aoi_by_receiver: dict[int, dict[int, Any]]) -> dict[str, Any]:
         return {"mean_s": None, "p99_s": None, "max_s": None, "pairs": pairs}
     n = sum(p["n"] for p in pairs.values())
     return {"mean_s": sum(p["mean_s"] * p["n"] for p in pairs.values()) / n,
-            "p99_s": max(p["p99_s"] for p in pairs.values()), "max_s": max(p["max_s"] for p in pairs.values()),
+            "p99_s": max((p["p99_s"] for p in pairs.values() if p["p99_s"] is not None), default=None),
+            "max_s": max(p["max_s"] for p in pairs.values()),
             "pairs": pairs}
 
 

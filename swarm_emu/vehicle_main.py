@@ -29,7 +29,7 @@ import numpy as np
 from link.transport import Keys, TransportError
 from swarm_emu.child_config import from_child_config
 from swarm_emu.linkstats import decision_lines
-from swarm_emu.runfolder import TRAJECTORY_HEADER, trajectory_rows
+from swarm_emu.runfolder import TRAJECTORY_HEADER
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
 
@@ -49,24 +49,49 @@ def _die_with_parent() -> None:
 
 
 class FileRecorder(Recorder):
+    """Trajectory rows, tlog frames and link decisions, held in memory and written whole (rows and
+    frames never split) at each ``flush``: the loop flushes every half second (``flush_every_s``) and
+    on any way out but SIGKILL, so a kill -9 loses at most that much; a write per step was a tenth of
+    a vehicle's CPU at forty vehicles."""
+
     def __init__(self, folder: Path, vid: int):
         (folder / "vehicles").mkdir(parents=True, exist_ok=True)
         self.vid = vid
-        self.csv = open(folder / "vehicles" / f"{vid}.csv", "w", encoding="utf-8", buffering=1)
+        self.csv = open(folder / "vehicles" / f"{vid}.csv", "w", encoding="utf-8")
         self.csv.write(TRAJECTORY_HEADER + "\n")
+        self.csv.flush()
         self.tlog = open(folder / f"vehicle-{vid}.tlog", "wb", buffering=0)
-        self.link = open(folder / "vehicles" / f"{vid}.link.jsonl", "w", encoding="utf-8", buffering=1)
+        self.link = open(folder / "vehicles" / f"{vid}.link.jsonl", "w", encoding="utf-8")
+        self._rows: list[str] = []
+        self._frames: list[bytes] = []
+        self._links: list[str] = []
 
-    def sample(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> None:
-        self.csv.write(trajectory_rows(t, [self.vid], eta[None], eta_dot[None]))
+    def samples(self, rows: np.ndarray) -> None:
+        # the lines of runfolder.trajectory_rows (repr floats read back exactly), many at once
+        vid = str(self.vid)
+        self._rows.extend(f"{r[0]!r},{vid},{','.join(map(repr, r[1:]))}\n" for r in rows.tolist())
 
     def frame(self, data: bytes) -> None:
-        self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+        self._frames.append((time.time(), data))
 
     def decisions(self, decided: list, arrival_drops: list) -> None:
-        self.link.write(decision_lines(decided, arrival_drops))
+        self._links.append(decision_lines(decided, arrival_drops))
+
+    def flush(self) -> None:
+        if self._rows:
+            self.csv.write("".join(self._rows))
+            self.csv.flush()
+            self._rows = []
+        if self._frames:
+            self.tlog.write(b"".join(struct.pack(">Q", int(t * 1e6)) + f for t, f in self._frames))
+            self._frames = []
+        if self._links:
+            self.link.write("".join(self._links))
+            self.link.flush()
+            self._links = []
 
     def close(self) -> None:
+        self.flush()
         self.csv.close()
         self.tlog.close()
         self.link.close()

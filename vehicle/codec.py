@@ -92,6 +92,9 @@ class Encoder:
         self.sysid = sysid
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.origin = origin or GeoOrigin()
+        self._odo = self.mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 0.0, 0.0, 0.0,
+                                             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN_COV, _NAN_COV, 0,
+                                             mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100)
 
     def _pack(self, msg) -> bytes:
         frame = msg.pack(self.mav)
@@ -103,12 +106,12 @@ class Encoder:
                                                     0, 0, mavlink2.MAV_STATE_ACTIVE))
 
     def odometry(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
-        f = to_wire_k(np.asarray(eta, dtype=float).reshape(1, 6), np.asarray(eta_dot, dtype=float).reshape(1, 6))[0]
-        v = f.tolist()
-        p, qq, n = v[0:3], v[3:7], v[7:13]
-        msg = self.mav.odometry_encode(int(round(t_s * 1e6)), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
-                                       p[0], p[1], p[2], qq, n[0], n[1], n[2], n[3], n[4], n[5],
-                                       _NAN_COV, _NAN_COV, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+        v = to_wire_k(np.asarray(eta, dtype=float).reshape(1, 6), np.asarray(eta_dot, dtype=float).reshape(1, 6))[0].tolist()
+        msg = self._odo  # one message object, refilled: pymavlink packs it as it would a fresh one
+        msg.time_usec = int(round(t_s * 1e6))
+        msg.x, msg.y, msg.z = v[0], v[1], v[2]
+        msg.q = v[3:7]
+        msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed = v[7:13]
         return self._pack(msg)
 
     def ground_station(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> list[bytes]:

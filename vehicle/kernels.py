@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
 __all__ = ["to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k",
-           "odometry_k", "ingest_k", "receive_k", "settle_ideal_k", "KERNELS", "warm_up", "N_CODES",
+           "control_k", "odometry_k", "ingest_k", "receive_k", "settle_ideal_k", "KERNELS", "warm_up", "N_CODES",
            "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
            "OWN", "UNKNOWN_SENDER", "OLD"]
 
@@ -200,6 +200,79 @@ def edges_in_range_k(recv, send, p_own, p_heard, range_m):
     return out
 
 
+@njit(cache=True)
+def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, stale_us, p, aoi, aoi_ring, aoi_lag,
+              row, lag_s, sample, held_usec, held_slot, held_fields, range_m, delivered, out_of_range):
+    """One vehicle's step on the states it holds, in one call.  First the ideal link on the frames held
+    (held_*: settle_ideal_k, the frames still held moved to the front; pass none for other links),
+    then: the senders (slots) whose current state
+    is at most stale_us old, their states rebuilt from the wire fields (from_wire_k), eq. (1.2) summed
+    in slot order (law_k), the integrator (step_k).  p = (a, b, chi_x, chi_v, h, max_speed, max_rate,
+    max_accel, max_pitch).
+
+    Book-keeping in the same call: each used state's age (s) goes to the age-of-information tallies
+    aoi (3, slots: count, sum, max) and to aoi_ring[row] (NaN for slots not used), lag_s (how late the
+    step ran, real time) to aoi_lag[row]; sample (13,) gets (t_k, eta, eta_dot) before the step.
+    Returns (eta, eta_dot) after the step, the number of neighbours used, the number of frames held."""
+    n_held = 0
+    if held_usec.shape[0]:
+        keep = settle_ideal_k(held_usec, held_slot, held_fields, now_us, eta, range_m, cur_usec, cur_fields,
+                              delivered, out_of_range)
+        for i in range(held_usec.shape[0]):
+            if keep[i]:
+                held_usec[n_held] = held_usec[i]
+                held_slot[n_held] = held_slot[i]
+                for k in range(13):
+                    held_fields[n_held, k] = held_fields[i, k]
+                n_held += 1
+    n = cur_usec.shape[0]
+    sample[0] = t_k
+    for k in range(6):
+        sample[1 + k] = eta[k]
+        sample[7 + k] = eta_dot[k]
+    m = 0
+    for j in range(n):
+        if cur_usec[j] >= 0 and now_us - cur_usec[j] <= stale_us:
+            m += 1
+    sel = np.empty(m, dtype=np.int64)
+    f = np.empty((m, 13))
+    r = 0
+    for j in range(n):
+        aoi_ring[row, j] = np.nan
+        if cur_usec[j] >= 0 and now_us - cur_usec[j] <= stale_us:
+            sel[r] = j
+            for k in range(13):
+                f[r, k] = cur_fields[j, k]
+            r += 1
+    aoi_lag[row] = lag_s
+    e_nb, ed_nb = from_wire_k(f)
+    own = np.empty((1, 12))
+    for k in range(3):
+        own[0, k] = eta[k] - h_own[k]
+    for k in range(3, 6):
+        own[0, k] = eta[k]
+    for k in range(6):
+        own[0, 6 + k] = eta_dot[k]
+    heard = np.empty((m, 12))
+    for r in range(m):
+        j = sel[r]
+        for k in range(3):
+            heard[r, k] = e_nb[r, k] - h_all[j, k]
+        for k in range(3, 6):
+            heard[r, k] = e_nb[r, k]
+        for k in range(6):
+            heard[r, 6 + k] = ed_nb[r, k]
+        a = (now_us - cur_usec[j]) * 1e-6
+        aoi[0, j] += 1.0
+        aoi[1, j] += a
+        if a > aoi[2, j]:
+            aoi[2, j] = a
+        aoi_ring[row, j] = a
+    u = law_k(np.zeros(m, dtype=np.int64), np.arange(m), own, heard, p[0], p[1], p[2], p[3], 1)
+    ne, nv = step_k(eta.reshape(1, 6), eta_dot.reshape(1, 6), u, p[4], p[5], p[6], p[7], p[8])
+    return ne[0], nv[0], m, n_held
+
+
 # -- the receive side: MAVLink 2 ODOMETRY frames in a batch ---------------------------------------------
 # codes per frame (REASONS in vehicle.codec names the rejections)
 OK, OTHER, BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR, SYSID_MISMATCH, OWN, UNKNOWN_SENDER, OLD = range(11)
@@ -211,23 +284,38 @@ _MAV_FRAME_BODY_FRD = 12
 _SIN_89_9 = math.sin(math.radians(89.9))
 
 
-def _crc_table() -> np.ndarray:
-    t = np.zeros(256, dtype=np.uint16)
-    for b in range(256):  # MAVLink's X.25 step (tmp = b ^ crc_lo; tmp ^= tmp << 4; ...) for each low byte
-        tmp = b
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        t[b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+def _crc_tables() -> np.ndarray:
+    """Slicing-by-8 tables of MAVLink's CRC-16/MCRF4XX (X.25 step: tmp = b ^ crc_lo; tmp ^= tmp << 4;
+    crc = crc >> 8 ^ tmp << 8 ^ tmp << 3 ^ tmp >> 4): T[0] for one byte, T[k] for a byte followed by k
+    zero bytes.  4 KB; three times faster than a byte at a time."""
+    t = np.zeros((8, 256), dtype=np.uint16)
+    for b in range(256):
+        tmp = (b ^ (b << 4)) & 0xFF
+        t[0, b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    for k in range(1, 8):
+        for i in range(256):
+            v = int(t[k - 1, i])
+            t[k, i] = (v >> 8) ^ int(t[0, v & 0xFF])
     return t
 
 
-_CRC_TABLE = _crc_table()
+_CRC_T = _crc_tables()
 
 
 @njit(cache=True)
 def _crc_x25(buf, lo, hi, crc):
-    """MAVLink's CRC-16/MCRF4XX of buf[lo:hi], continuing from crc (table-driven)."""
-    for i in range(lo, hi):
-        crc = (crc >> 8) ^ np.int64(_CRC_TABLE[(buf[i] ^ crc) & 0xFF])
+    """MAVLink's CRC-16/MCRF4XX of buf[lo:hi], continuing from crc (slicing by 8)."""
+    t = _CRC_T
+    i = lo
+    while i + 8 <= hi:
+        c = crc ^ (np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8))
+        crc = (np.int64(t[7, c & 0xFF]) ^ np.int64(t[6, c >> 8]) ^ np.int64(t[5, buf[i + 2]])
+               ^ np.int64(t[4, buf[i + 3]]) ^ np.int64(t[3, buf[i + 4]]) ^ np.int64(t[2, buf[i + 5]])
+               ^ np.int64(t[1, buf[i + 6]]) ^ np.int64(t[0, buf[i + 7]]))
+        i += 8
+    while i < hi:
+        crc = (crc >> 8) ^ np.int64(t[0, (buf[i] ^ crc) & 0xFF])
+        i += 1
     return crc
 
 
@@ -372,7 +460,7 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx):
 
 
 KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k",
-           "odometry_k", "ingest_k", "receive_k", "settle_ideal_k")
+           "odometry_k", "ingest_k", "receive_k", "settle_ideal_k", "control_k")
 
 
 def warm_up() -> None:
@@ -395,3 +483,9 @@ def warm_up() -> None:
     receive_k(np.frombuffer(bytes(12), dtype=np.uint8), idx + 12, idx - 1, np.frombuffer(bytes(1), dtype=np.uint8), 1,
               np.full(2, -1, dtype=np.int64), z.copy(), z.copy())
     settle_ideal_k(tus, slots, fields, 0, np.zeros(3), math.inf, z.copy(), np.zeros((2, 13)), z.copy(), z.copy())
+    unit_q = np.zeros((2, 13))
+    unit_q[:, 3] = 1.0
+    control_k(np.zeros(6), np.zeros(6), 0.0, np.zeros(3), np.array([0, -1]), unit_q, np.zeros((2, 3)), 0, 1e6,
+              np.array([1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0]), np.zeros((3, 2)),
+              np.zeros((1, 2), dtype=np.float32), np.zeros(1), 0, 0.0, np.zeros(13), np.zeros(1, dtype=np.int64),
+              np.zeros(1, dtype=np.int64), unit_q[:1].copy(), math.inf, z.copy(), z.copy())

@@ -42,50 +42,74 @@ _CLOCK, _IGNORE = -10, -11  # key ids that are not vehicles
 class Recorder:
     """Where a vehicle writes what it did.  The process entry gives a file-backed one."""
 
-    def sample(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> None: ...
+    def samples(self, rows: np.ndarray) -> None:
+        """Own samples, rows of (t, eta (6), eta_dot (6)), oldest first."""
 
     def frame(self, data: bytes) -> None: ...
 
     def decisions(self, decided: list, arrival_drops: list) -> None:
         """Link decisions of the last step, and frames dropped on arrival."""
 
+    def flush(self) -> None:
+        """Write out what is held (the loop calls it every ``flush_every_s``)."""
+
     def close(self) -> None: ...
+
+
+class Ring:
+    """The last ``size`` values of a series, in a numpy ring (appending is a slice copy, not a list)."""
+
+    def __init__(self, size: int):
+        self._a = np.empty(size)
+        self.count = 0  # values ever added
+
+    def add(self, x: float) -> None:
+        self._a[self.count % self._a.shape[0]] = x
+        self.count += 1
+
+    def extend(self, xs: np.ndarray) -> None:
+        size = self._a.shape[0]
+        xs = np.asarray(xs, dtype=float)
+        if len(xs) > size:  # only the newest size values stay
+            self.count += len(xs) - size
+            xs = xs[-size:]
+        i = self.count % size
+        head = min(len(xs), size - i)
+        self._a[i:i + head] = xs[:head]
+        self._a[:len(xs) - head] = xs[head:]
+        self.count += len(xs)
+
+    def last(self, n: int | None = None) -> np.ndarray:
+        """The newest n values (all held if None), oldest first."""
+        held = min(self.count, self._a.shape[0])
+        n = held if n is None else min(n, held)
+        return self._a[np.arange(self.count - n, self.count) % self._a.shape[0]]
+
+    def quantiles(self, n: int | None = None) -> list[float | None]:
+        """p50 and p99 of the newest n values (all held if None)."""
+        return _quantiles(self.last(n))
+
+    def max(self) -> float | None:
+        v = self.last()
+        return float(v.max()) if v.size else None
 
 
 @dataclass
 class LoopStats:
     steps: int = 0
     misses: int = 0
-    lateness_s: list[float] = field(default_factory=list)
-    ages_s: list[float] = field(default_factory=list)
+    lateness_s: Ring = field(default_factory=lambda: Ring(40_000))
     resends: int = 0
     stall_s: float = 0.0
-    delivery_err_s: list[float] = field(default_factory=list)  # real time: used - modelled delivery time
+    delivery_err_s: Ring = field(default_factory=lambda: Ring(40_000))  # real time: used - modelled delivery time
     worst_lateness_s: float = 0.0
     worst_k: int = -1
-
-    def add_ages(self, ages: list[float], keep: int = 20000) -> None:
-        self.ages_s.extend(ages)
-        if len(self.ages_s) > 2 * keep:
-            del self.ages_s[:-keep]
-
-
-def _pct(xs: list[float], q: float) -> float | None:
-    """Linear-interpolated percentile (numpy's default), in plain Python: numpy's first call costs ~10 ms,
-    which twenty vehicles would pay at the same deadline."""
-    if not xs:
-        return None
-    s = sorted(xs)
-    pos = (len(s) - 1) * q / 100.0
-    lo = int(pos)
-    hi = min(lo + 1, len(s) - 1)
-    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
 
 
 class VehicleLoop:
     def __init__(self, node: Node, transport: Transport, keys: Keys, recorder: Recorder, *,
                  rate_hz: float, clock: str = "lockstep", resend_s: float = 0.5, status_every_s: float = 0.5,
-                 phase_spread: float = 0.5,
+                 phase_spread: float = 0.5, flush_every_s: float = 0.5,
                  mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  sleep: Callable[[float], None] = time.sleep):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
@@ -102,7 +126,11 @@ class VehicleLoop:
         self.stats = LoopStats()
         self._k_frames, self._k_status, self._k_gcs = keys.frames(node.vid), keys.status(node.vid), keys.gcs(node.vid)
         self._key_ids: dict[str, int] = {}
+        self._every_heartbeat = max(1, int(round(rate_hz)))
+        self._every_gcs = max(1, int(round(rate_hz / 4)))
         self._next_status = 0.0
+        self.flush_every_s = flush_every_s
+        self._next_flush = 0.0
         self._realtime_origin: float | None = None  # monotonic time of sim t = 0
         tr = transport
         # How frames reach the loop, by clock:
@@ -140,6 +168,16 @@ class VehicleLoop:
             if len(self._key_ids) < 10_000:
                 self._key_ids[key] = kid
         return kid
+
+    def _poll_sorted(self) -> bool:
+        """Take what the polled subscription holds: frames to the node in one batch, then the rest."""
+        frames, kids, rest = self._polled.poll_sorted(self._key_ids, self._key_id)
+        if frames:
+            self.node.receive_batch(frames, kids)
+        for key, data in rest:
+            if self._key_id(key) == _CLOCK:
+                self._on_clock(data)
+        return bool(frames or rest)
 
     def _ingest(self, items: list[tuple[str, bytes]]) -> None:
         """Hand a poll's frames to the node in one batch; clock messages in their place in the order."""
@@ -183,30 +221,28 @@ class VehicleLoop:
         if self.clock == "realtime":
             self._drain(timeout=timeout)
             return
-        items = self._polled.poll()
-        if items:
-            self._ingest(items)
-        elif block:
+        if self._poll_sorted():
+            return
+        if block:
             self._ingest([self._polled.recv()])  # bounded: the clock repeats every second
         else:
             time.sleep(min(timeout, 0.01))
 
     def _poll_frames(self) -> None:
         if self._polled is not None:
-            items = self._polled.poll()
-            if items:
-                self._ingest(items)
+            self._poll_sorted()
 
     def _drain(self, timeout: float | None = None) -> bool:
         """Handle queued messages; with a timeout, wait that long for the first. True if any came."""
         items = []
-        try:
-            if timeout is not None:
-                items.append(self.inbox.get(timeout=max(0.0, timeout)))
-            while True:
-                items.append(self.inbox.get_nowait())
-        except queue.Empty:
-            pass
+        q = self.inbox
+        if timeout is not None:
+            try:
+                items.append(q.get(timeout=max(0.0, timeout)))
+            except queue.Empty:
+                return False
+        while not q.empty():  # one consumer: empty() is exact (and an exception per step is not free)
+            items.append(q.get_nowait())
         if items:
             self._ingest(items)
         return bool(items)
@@ -214,29 +250,35 @@ class VehicleLoop:
     def status(self, state: str, final: bool = False) -> dict:
         n = self.node
         st = self.stats
-        if not final:  # periodic status: percentiles over the recent window only (sorting is not free)
-            st = LoopStats(steps=st.steps, misses=st.misses, lateness_s=st.lateness_s[-1000:], ages_s=st.ages_s[-2000:],
-                           resends=st.resends, stall_s=st.stall_s, delivery_err_s=st.delivery_err_s[-1000:],
-                           worst_lateness_s=st.worst_lateness_s, worst_k=st.worst_k)
+        # periodic status: percentiles over the recent values only; the final one over all held
+        lat, err = (1000, 1000) if not final else (None, None)
+        # wall-clock age of the states used (sim-time in lockstep): over the last status period, or all held
+        ages = n.aoi.recent_ages(None if final else max(1, int(self.status_every_s * self.rate_hz)),
+                                 wall=self.clock == "realtime")
+        lat_q, age_q, err_q = st.lateness_s.quantiles(lat), _quantiles(ages), st.delivery_err_s.quantiles(err)
         msg = {
             "id": n.vid, "state": state, "k": n.k, "t": n.t, "eta": n.eta.tolist(), "eta_dot": n.eta_dot.tolist(),
-            "rx": sum(n.rx.values()), "rx_by_sender": {str(k): v for k, v in sorted(n.rx.items())},
+            "rx": int(n.rx_n.sum()),
             "rejected": dict(n.rejected), "neighbours": n.neighbours_last, "misses": st.misses, "steps": st.steps,
-            "lateness_p50_ms": _ms(_pct(st.lateness_s, 50)), "lateness_p99_ms": _ms(_pct(st.lateness_s, 99)),
-            "age_p50_ms": _ms(_pct(st.ages_s, 50)), "age_p99_ms": _ms(_pct(st.ages_s, 99)),
-            "age_max_ms": _ms(max(st.ages_s) if st.ages_s else None), "resends": st.resends,
-            "delivery_err_p50_ms": _ms(_pct(st.delivery_err_s, 50)), "delivery_err_p99_ms": _ms(_pct(st.delivery_err_s, 99)),
-            "delivery_err_max_ms": _ms(max(st.delivery_err_s) if st.delivery_err_s else None),
+            "lateness_p50_ms": _ms(lat_q[0]), "lateness_p99_ms": _ms(lat_q[1]),
+            "age_p50_ms": _ms(age_q[0]), "age_p99_ms": _ms(age_q[1]),
+            "age_max_ms": _ms(float(ages.max()) if ages.size else None), "resends": st.resends,
+            "delivery_err_p50_ms": _ms(err_q[0]), "delivery_err_p99_ms": _ms(err_q[1]),
+            "delivery_err_max_ms": _ms(st.delivery_err_s.max()),
             "stall_s": st.stall_s, "worst_lateness_ms": _ms(st.worst_lateness_s), "worst_k": st.worst_k,
             "final": final,
         }
-        if final:  # age of information per neighbour, summarised here (raw lists would be megabytes)
+        if final:  # per neighbour: frames received, age of information (summarised: raw ages are megabytes)
+            msg["rx_by_sender"] = {str(k): v for k, v in sorted(n.rx.items())}
             msg["aoi"] = {str(s): a for s, a in sorted(n.aoi_summary().items())}
         self.tr.put(self._k_status, json.dumps(msg).encode())
         return msg
 
     def _maybe_status(self) -> None:
         now = self.mono()
+        if now >= self._next_flush:
+            self._next_flush = now + self.flush_every_s
+            self._flush()
         if now >= self._next_status:
             self._next_status = now + self.status_every_s
             self.status("running")
@@ -264,7 +306,8 @@ class VehicleLoop:
             else:
                 self._realtime()
         if self.node.k == self.node.cfg.steps:  # close the record with the state after the last step
-            self.rec.sample(self.node.t, self.node.eta, self.node.eta_dot)
+            self.node.record_final()
+        self._flush()
         return self.status("done", final=True)
 
     def _publish(self, frame: bytes) -> None:
@@ -272,18 +315,24 @@ class VehicleLoop:
         self.rec.frame(frame)
 
     def _beat(self) -> None:
-        """HEARTBEAT at 1 Hz on the frames key; at 4 Hz the ground-station view (map, attitude) on the gcs key."""
+        """HEARTBEAT at 1 Hz on the frames key; at 4 Hz the ground-station view (map, attitude) on the gcs
+        key, its three frames in one sample (a MAVLink stream: any parser takes them one after another)."""
         k = self.node.k
-        if k % max(1, int(round(self.rate_hz))) == 0:
+        if k % self._every_heartbeat == 0:
             self._publish(self.node.heartbeat())
-        if k % max(1, int(round(self.rate_hz / 4))) == 0:
+        if k % self._every_gcs == 0:
             n = self.node
-            for frame in n.encoder.ground_station(n.t, n.eta, n.eta_dot):
-                self.tr.put(self._k_gcs, frame)
+            frames = n.encoder.ground_station(n.t, n.eta, n.eta_dot)
+            self.tr.put(self._k_gcs, b"".join(frames))
+            for frame in frames:
                 self.rec.frame(frame)
 
-    def _record(self, sample) -> None:
-        self.rec.sample(*sample)
+    def _flush(self) -> None:
+        if self.node.samples.n:
+            self.rec.samples(self.node.samples.take())
+        self.rec.flush()
+
+    def _record(self) -> None:
         self.stats.steps += 1
         node = self.node
         if node.decisions or node.arrival_drops:
@@ -301,7 +350,7 @@ class VehicleLoop:
         done = node.deliver_due(now_us, node.eta)
         if done:
             t = (self.mono() - self._realtime_origin) * 1e6
-            self.stats.delivery_err_s.extend((t - at) * 1e-6 for at in done)
+            self.stats.delivery_err_s.extend((t - np.array(done, dtype=float)) * 1e-6)
         nxt = node.next_delivery_usec()
         return 0.05 if nxt is None else max(0.0, self._realtime_origin + nxt * 1e-6 - self.mono())
 
@@ -327,8 +376,8 @@ class VehicleLoop:
             if self.stop:
                 break
             self.stats.stall_s = max(self.stats.stall_s, self.mono() - t_wait)
-            self._record(node.step())
-            self.stats.add_ages(node.last_ages_s.tolist())
+            node.step()
+            self._record()
             self._maybe_status()
 
     def _realtime(self) -> None:
@@ -336,46 +385,60 @@ class VehicleLoop:
         h = node.cfg.h_s
         # one origin for the whole run: absolute deadlines, no drift; each vehicle releases at its own
         # phase in the period (by id) so a swarm does not wake all at once and queue for the CPUs
-        self._realtime_origin = self.mono() + (self.start_wall - self.wall())
+        origin = self._realtime_origin = self.mono() + (self.start_wall - self.wall())
         n = max(1, len(self.roster))
         rank = sorted(self.roster).index(node.vid) if node.vid in self.roster else 0
         self._phase_s = self.phase_spread * h * rank / n
         node.phase_us = int(round(self._phase_s * 1e6))  # states are stamped with when they are computed
+        mono, stats, inbox, ideal = self.mono, self.stats, self.inbox, node.cfg.link.ideal
+        # per step, as little Python as it takes: each wake-up finds the caches cold, and at forty
+        # vehicles on two cores every microsecond of it is paid forty times
         while node.k < node.cfg.steps and not self.stop:
-            deadline = self._realtime_origin + node.k * h + self._phase_s
+            deadline = origin + node.k * h + self._phase_s
             while True:
-                now = self.mono()
+                now = mono()
                 # deliveries due by now go first, also those that fall on this very deadline
-                next_delivery = 0.05 if node.cfg.link.ideal else self._deliver_events(now)
+                next_delivery = 0.05 if ideal else self._deliver_events(now)
                 remaining = deadline - now
                 if remaining <= 0 or self.stop:
                     break
                 self._drain(timeout=min(remaining, 0.05, next_delivery))
             if self.stop:
                 break
-            late = self.mono() - deadline
-            self.stats.lateness_s.append(late)
-            if late > self.stats.worst_lateness_s:
-                self.stats.worst_lateness_s, self.stats.worst_k = late, node.k
-            if len(self.stats.lateness_s) > 40000:
-                del self.stats.lateness_s[:-20000]
-            self._drain()
+            late = mono() - deadline
+            stats.lateness_s.add(late)
+            if late > stats.worst_lateness_s:
+                stats.worst_lateness_s, stats.worst_k = late, node.k
+            if not inbox.empty():
+                self._drain()
             self._poll_frames()
             if node.transmits:
                 self._publish(node.frame())
             self._beat()
-            now_us = (self.mono() - self._realtime_origin) * 1e6
-            self._record(node.step())
-            err = self.stats.delivery_err_s
-            err.extend(now_us * 1e-6 - at * 1e-6 for at in node.just_delivered)
-            if len(err) > 40000:
-                del err[:-20000]
-            if self.mono() > deadline + h:
-                self.stats.misses += 1
-            # wall-clock age of each state used: now - its sample time
-            if len(node.last_ages_s):
-                self.stats.add_ages(np.maximum(0.0, now_us * 1e-6 - (node.t - h - node.last_ages_s)).tolist())
+            now_us = (mono() - origin) * 1e6
+            node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
+            self._record()
+            if node.just_delivered:
+                stats.delivery_err_s.extend(now_us * 1e-6 - np.array(node.just_delivered, dtype=float) * 1e-6)
+            if mono() > deadline + h:
+                stats.misses += 1
             self._maybe_status()
+
+
+def _quantiles(a: np.ndarray, qs: tuple[float, ...] = (50.0, 99.0)) -> list[float | None]:
+    """Percentiles, linearly interpolated (numpy's default method), from one sort: np.percentile costs
+    ~50 us a call, and a status takes six."""
+    if not a.size:
+        return [None] * len(qs)
+    s = np.sort(a)
+    n = len(s)
+    out = []
+    for q in qs:
+        pos = (n - 1) * q / 100.0
+        lo = int(pos)
+        hi = min(lo + 1, n - 1)
+        out.append(float(s[lo] + (s[hi] - s[lo]) * (pos - lo)))
+    return out
 
 
 def _ms(x: float | None) -> float | None:

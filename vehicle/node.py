@@ -32,11 +32,12 @@ import numpy as np
 from link.model import Decision, LinkReceiver, LinkSpec
 from vehicle import kernels
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, Heard, Heartbeat, Rejected
-from vehicle.consensus import Gains, formation_coords
+from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
 
-__all__ = ["NodeConfig", "Node", "AgeLog", "NOT_A_VEHICLE_KEY"]
+__all__ = ["NodeConfig", "Node", "AgeLog", "Samples", "NOT_A_VEHICLE_KEY"]
 
+_NONE_HELD = (np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64), np.empty((0, 13)))
 NOT_A_VEHICLE_KEY = 1 << 20  # key id of a key that names no vehicle: matches no sysid
 
 
@@ -60,35 +61,71 @@ class NodeConfig:
 
 
 class AgeLog:
-    """Age of information per sender slot at each step it was used: exact count, mean and max over the
-    run, p99 over the last ``keep`` steps (a ring of float32)."""
+    """Age of information per sender slot at each step it was used (``kernels.control_k`` keeps it):
+    exact count, mean and max over the run; the ages of the last ``keep`` steps in a ring of float32
+    rows (NaN: not used), with how late each step ran in real time (``lag``), so the wall-clock age
+    of a state when used is its row value plus the lag."""
 
-    def __init__(self, n_slots: int, keep: int = 20000):
-        self.n = np.zeros(n_slots, dtype=np.int64)
-        self.sum = np.zeros(n_slots)
-        self.max = np.full(n_slots, -np.inf)
-        self._ring = np.full((keep, n_slots), np.nan, dtype=np.float32)
-        self._row = 0
+    def __init__(self, n_slots: int, keep: int | None = None):
+        if keep is None:  # at most ~1.6 MB a vehicle, whatever the swarm's size
+            keep = min(20000, max(512, 400_000 // max(1, n_slots)))
+        self.tally = np.zeros((3, n_slots))  # count, sum, max
+        self.tally[2] = -np.inf
+        self.ring = np.empty((keep, n_slots), dtype=np.float32)  # rows are written whole before being read
+        self.lag = np.zeros(keep)
+        self.rows = 0  # rows ever written
 
-    def add(self, slots: np.ndarray, ages_s: np.ndarray) -> None:
-        self.n[slots] += 1
-        self.sum[slots] += ages_s
-        self.max[slots] = np.maximum(self.max[slots], ages_s)  # slots are distinct
-        row = self._ring[self._row % self._ring.shape[0]]
-        row.fill(np.nan)
-        row[slots] = ages_s
-        self._row += 1
+    def next_row(self) -> int:
+        row = self.rows % self.ring.shape[0]
+        self.rows += 1
+        return row
+
+    def _last(self, n: int | None) -> np.ndarray:
+        held = min(self.rows, self.ring.shape[0])
+        n = held if n is None else min(n, held)
+        return np.arange(self.rows - n, self.rows) % self.ring.shape[0]
+
+    def recent_ages(self, steps: int | None = None, wall: bool = True) -> np.ndarray:
+        """Ages (s) of every state used in the last ``steps`` steps (all held if None); wall-clock
+        (plus each step's lag) unless ``wall`` is False."""
+        idx = self._last(steps)
+        a = self.ring[idx].astype(np.float64)
+        if wall:
+            a += self.lag[idx, None]
+        return a[~np.isnan(a)]
 
     def summary(self, ids: np.ndarray) -> dict[int, dict]:
-        """{sender id: {n, mean_s, p99_s, max_s}} for every sender ever used."""
-        ring = self._ring[: min(self._row, self._ring.shape[0])]
+        """{sender id: {n, mean_s, p99_s, max_s}} (sim time) for every sender ever used; p99_s over the
+        steps still held (None if the sender was used only before them)."""
+        ring = self.ring[self._last(None)]
         out = {}
-        for j in np.flatnonzero(self.n):
+        n, total, mx = self.tally
+        for j in np.flatnonzero(n):
             col = ring[:, j]
             col = col[~np.isnan(col)]
-            out[int(ids[j])] = {"n": int(self.n[j]), "mean_s": float(self.sum[j] / self.n[j]),
+            out[int(ids[j])] = {"n": int(n[j]), "mean_s": float(total[j] / n[j]),
                                 "p99_s": float(np.percentile(col.astype(np.float64), 99)) if col.size else None,
-                                "max_s": float(self.max[j])}
+                                "max_s": float(mx[j])}
+        return out
+
+
+class Samples:
+    """The vehicle's own samples (t, eta, eta_dot) not yet taken by the recorder, as rows of 13."""
+
+    def __init__(self, capacity: int = 1024):
+        self.rows = np.empty((capacity, 13))
+        self.n = 0
+
+    def next_row(self) -> np.ndarray:
+        if self.n == self.rows.shape[0]:
+            self.rows = np.concatenate([self.rows, np.empty_like(self.rows)])
+        row = self.rows[self.n]
+        self.n += 1
+        return row
+
+    def take(self) -> np.ndarray:
+        out = self.rows[:self.n].copy()
+        self.n = 0
         return out
 
 
@@ -118,18 +155,22 @@ class Node:
         self.cur_fields = np.zeros((n, 13))  # per slot: wire fields of the newest state delivered by now
         self._delivered_n = np.zeros(n, dtype=np.int64)  # ideal link: per slot
         self._out_of_range_n = np.zeros(n, dtype=np.int64)
-        self._held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # ideal link: (usec, slot, fields) not yet due
+        self._held = _NONE_HELD  # ideal link: (usec, slot, fields) of the frames heard, not yet due
         self.undecided: dict[int, list[Heard]] = {}  # other links, per sender: frames heard, not yet decided
         self.deliveries: list[tuple] = []  # heap of (deliver_at_usec, sender, sample usec, frame, decision)
         self.decisions: list[Decision] = []  # link decisions not yet collected by the recorder
         self.arrival_drops: list[Decision] = []  # delivered by the model, out of range on arrival
         self.just_delivered: list[int] = []  # modelled delivery times (usec) of the frames the last step delivered
-        self.last_ages_s = np.empty(0)  # sim-time age of each neighbour state used in the last step
         self.aoi = AgeLog(n)
+        self.samples = Samples()
         self._link_counts: Counter = Counter()  # other links: (sender, final reason) -> frames
         self.rejected = Counter()  # reasons
         self.heartbeats = Counter()
         self.neighbours_last = 0
+        g, lim = cfg.gains, cfg.limits
+        self._params = np.array([g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
+                                 lim.max_accel_mps2, lim.max_pitch_rad], dtype=float)
+        self._stale_us = float(cfg.stale_s * 1e6)
         self._roster_slots: tuple[tuple, np.ndarray] = ((), np.empty(0, dtype=np.int64))
 
     @property
@@ -211,7 +252,9 @@ class Node:
             heard = [Heard(s, q, t, tuple(f), nb) for s, q, t, f, nb
                      in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())]
         if self.cfg.link.ideal:
-            self._held.append((tus, slot, fields))
+            h = self._held
+            self._held = (tus, slot, fields) if not len(h[0]) else \
+                (np.concatenate([h[0], tus]), np.concatenate([h[1], slot]), np.concatenate([h[2], fields]))
         else:
             for h in heard:
                 self.undecided.setdefault(h.sysid, []).append(h)
@@ -260,21 +303,24 @@ class Node:
         self.undecided.pop(sender, None)
         if j >= 0:
             self.cur_usec[j] = -1
-            self._held = [(u[sl != j], sl[sl != j], f[sl != j]) for u, sl, f in self._held]
+            u, sl, f = self._held
+            self._held = (u[sl != j], sl[sl != j], f[sl != j])
         self.deliveries = [d for d in self.deliveries if d[1] != sender]
         heapq.heapify(self.deliveries)
 
     def warm_up(self) -> None:
-        """Run the codec and one control step on a copy and forget them: first calls into numpy and
+        """Run the codec and one control step on copies and forget them: first calls into numpy and
         pymavlink are slow, and a real-time vehicle must not pay for them at its first deadline."""
-        saved = (self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s)
         frame = self.frame()
         self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
         Decoder().decode_batch([frame, frame])
         Decoder().decode_other(self.heartbeat())
         self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
-        self._control(self.eta, self.eta_dot, np.empty(0, dtype=np.int64), np.empty((0, 6)), np.empty((0, 6)))
-        self.k, self.eta, self.eta_dot, self.neighbours_last, self.last_ages_s = saved
+        n = len(self.ids)
+        kernels.control_k(self.eta, self.eta_dot, 0.0, self._H_own, np.full(n, -1, dtype=np.int64), self.cur_fields,
+                          self._H_all, 0, self._stale_us, self._params, np.zeros((3, n)),
+                          np.zeros((1, n), dtype=np.float32), np.zeros(1), 0, 0.0, np.zeros(13), *_NONE_HELD, 1.0,
+                          np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64))
 
     # -- the link and the step -----------------------------------------------------------------
     def _link_step(self, now_us: int, p_own: np.ndarray) -> None:
@@ -284,8 +330,7 @@ class Node:
 
     def decide_sent(self, now_us: int, p_own: np.ndarray) -> None:
         """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
-        if self.cfg.link.ideal:
-            self._ideal_link(now_us, p_own)
+        if self.cfg.link.ideal:  # decided at the step, inside kernels.control_k
             return
         p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
         for s in sorted(self.undecided):
@@ -305,21 +350,6 @@ class Node:
                     at = hf.time_usec + int(round(d.delay_s * 1e6))
                     heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
             self.undecided[s] = keep
-
-    def _ideal_link(self, now_us: int, p_own: np.ndarray) -> None:
-        """An ideal link: delivered at once when in range (the simulator's test), counted per sender; no
-        per-frame Decision objects (the events of an ideal link are its counts)."""
-        if not self._held:
-            return
-        if len(self._held) == 1:
-            usec, slot, fields = self._held[0]
-        else:
-            usec = np.concatenate([h[0] for h in self._held])
-            slot = np.concatenate([h[1] for h in self._held])
-            fields = np.concatenate([h[2] for h in self._held])
-        keep = kernels.settle_ideal_k(usec, slot, fields, now_us, p_own, self.cfg.link.range_m, self.cur_usec,
-                                      self.cur_fields, self._delivered_n, self._out_of_range_n)
-        self._held = [(usec[keep], slot[keep], fields[keep])] if keep.any() else []
 
     def next_delivery_usec(self) -> int | None:
         return self.deliveries[0][0] if self.deliveries else None
@@ -342,29 +372,26 @@ class Node:
                 self.cur_fields[j] = hf.fields
         return done
 
-    def step(self) -> tuple[float, np.ndarray, np.ndarray]:
-        """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating."""
+    def step(self, lag_s: float = 0.0) -> tuple[float, np.ndarray, np.ndarray]:
+        """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating (also
+        kept in ``samples``).  lag_s: how late the step runs in real time (for state ages)."""
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
-        self._link_step(now_us, eta_k)
-        age_us = now_us - self.cur_usec
-        sel = np.flatnonzero((self.cur_usec >= 0) & (age_us <= self.cfg.stale_s * 1e6))  # slot order = id order
-        eta_nb, eta_dot_nb = kernels.from_wire_k(self.cur_fields[sel])
-        ages = age_us[sel] * 1e-6
-        self.aoi.add(sel, ages)
-        self.last_ages_s = ages
-        self._control(eta_k, eta_dot_k, sel, eta_nb, eta_dot_nb)
+        if not self.cfg.link.ideal:  # an ideal link is decided inside kernels.control_k
+            self._link_step(now_us, eta_k)
+        a, (hu, hs, hf) = self.aoi, self._held
+        self.eta, self.eta_dot, self.neighbours_last, n_held = kernels.control_k(
+            eta_k, eta_dot_k, t_k, self._H_own, self.cur_usec, self.cur_fields, self._H_all, now_us, self._stale_us,
+            self._params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), hu, hs, hf,
+            self.cfg.link.range_m, self._delivered_n, self._out_of_range_n)
+        if n_held != len(hu):
+            self._held = (hu[:n_held], hs[:n_held], hf[:n_held]) if n_held else _NONE_HELD
         self.k += 1
         return t_k, eta_k, eta_dot_k
 
-    def _control(self, eta_k, eta_dot_k, sel, eta_nb, eta_dot_nb) -> None:
-        self.neighbours_last = m = len(sel)
-        g, lim = self.cfg.gains, self.cfg.limits
-        own = np.concatenate([formation_coords(eta_k, self._H_own), eta_dot_k]).reshape(1, 12)
-        heard = np.ascontiguousarray(np.concatenate([formation_coords(eta_nb, self._H_all[sel]), eta_dot_nb],
-                                                    axis=1).reshape(-1, 12))
-        u = kernels.law_k(np.zeros(m, dtype=np.int64), np.arange(m, dtype=np.int64), own, heard,
-                          g.a, g.b, g.chi_x, g.chi_v, 1)
-        new, v = kernels.step_k(eta_k.reshape(1, 6), eta_dot_k.reshape(1, 6), u, self.cfg.h_s, lim.max_speed_mps,
-                                lim.max_rate_rad_s, lim.max_accel_mps2, lim.max_pitch_rad)
-        self.eta, self.eta_dot = new[0], v[0]
+    def record_final(self) -> None:
+        """Keep the state after the last step as a sample too."""
+        row = self.samples.next_row()
+        row[0] = self.t
+        row[1:7] = self.eta
+        row[7:13] = self.eta_dot
