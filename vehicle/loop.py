@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import queue
 import time
 from dataclasses import dataclass, field
@@ -109,12 +110,15 @@ class LoopStats:
 class VehicleLoop:
     def __init__(self, node: Node, transport: Transport, keys: Keys, recorder: Recorder, *,
                  rate_hz: float, clock: str = "lockstep", resend_s: float = 0.5, status_every_s: float = 0.5,
-                 phase_spread: float = 0.5, flush_every_s: float = 0.5,
+                 phase_spread: float = 0.25, flush_every_s: float = 0.5,
                  mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  sleep: Callable[[float], None] = time.sleep):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
-        self.phase_spread = phase_spread  # fraction of a period over which the swarm's releases are spread
+        # fraction of a period over which the swarm's releases are spread (by rank).  Measured at 40
+        # vehicles and 50 Hz: 1.0 (evenly) 7% deadline misses, 0.5 ~2-3%, 0.25 ~1%: releases close
+        # together let Zenoh batch the fan-out, and the idle rest of the period absorbs the bursts
+        self.phase_spread = phase_spread
         self._phase_s = 0.0
         self.mono, self.wall, self.sleep = mono, wall, sleep
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -287,6 +291,7 @@ class VehicleLoop:
     def run(self) -> dict:
         """Announce readiness, wait for the start, run to the end (or a stop); returns the final status."""
         self.node.warm_up()
+        _quantiles(np.arange(3.0))
         for key in (self._k_frames, self._k_status, self._k_gcs):
             self.tr.prepare(key)
         # what exists now (modules, numpy, pymavlink tables) lives for the whole run: keep the cyclic
@@ -298,6 +303,9 @@ class VehicleLoop:
                 and not (self.mode == "realtime" and self.start_wall is not None):
             if self.mono() >= next_ready:
                 self.status("ready")
+                # heartbeats from the moment a vehicle is up, as MAVLink has it (and the routes to every
+                # subscriber are in place before the first state goes out)
+                self._publish(self.node.heartbeat())
                 next_ready = self.mono() + 0.5
             self._wait(0.05, block=False)
         if not self.stop:
@@ -305,10 +313,21 @@ class VehicleLoop:
                 self._lockstep()
             else:
                 self._realtime()
+        if self.clock == "realtime":
+            self._yield_cpu()
         if self.node.k == self.node.cfg.steps:  # close the record with the state after the last step
             self.node.record_final()
         self._flush()
         return self.status("done", final=True)
+
+    @staticmethod
+    def _yield_cpu() -> None:
+        """Done in real time: what is left (the final status, the files, closing the session) must not
+        make the vehicles still in their last steps late."""
+        try:
+            os.nice(10)
+        except OSError:
+            pass
 
     def _publish(self, frame: bytes) -> None:
         self.tr.put(self._k_frames, frame)
@@ -390,6 +409,10 @@ class VehicleLoop:
         rank = sorted(self.roster).index(node.vid) if node.vid in self.roster else 0
         self._phase_s = self.phase_spread * h * rank / n
         node.phase_us = int(round(self._phase_s * 1e6))  # states are stamped with when they are computed
+        # status and file writes of the swarm spread over their periods too: forty of each in the same
+        # few milliseconds stalled every vehicle's next step
+        self._next_status = origin + self.status_every_s * rank / n
+        self._next_flush = origin + self.flush_every_s * (rank + 0.5) / n
         mono, stats, inbox, ideal = self.mono, self.stats, self.inbox, node.cfg.link.ideal
         # per step, as little Python as it takes: each wake-up finds the caches cold, and at forty
         # vehicles on two cores every microsecond of it is paid forty times

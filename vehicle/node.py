@@ -309,18 +309,22 @@ class Node:
         heapq.heapify(self.deliveries)
 
     def warm_up(self) -> None:
-        """Run the codec and one control step on copies and forget them: first calls into numpy and
-        pymavlink are slow, and a real-time vehicle must not pay for them at its first deadline."""
-        frame = self.frame()
-        self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
-        Decoder().decode_batch([frame, frame])
-        Decoder().decode_other(self.heartbeat())
-        self.encoder.mav.seq = (self.encoder.mav.seq - 1) % 256
-        n = len(self.ids)
-        kernels.control_k(self.eta, self.eta_dot, 0.0, self._H_own, np.full(n, -1, dtype=np.int64), self.cur_fields,
-                          self._H_all, 0, self._stale_us, self._params, np.zeros((3, n)),
-                          np.zeros((1, n), dtype=np.float32), np.zeros(1), 0, 0.0, np.zeros(13), *_NONE_HELD, 1.0,
-                          np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64))
+        """Take every path of a step once on a scratch copy (frames from a neighbour, a repeat, a
+        HEARTBEAT, garbage; the link; the control step; the book-keeping): a first call into a
+        compiled kernel loads it from numba's cache and a first pymavlink call builds its tables, tens
+        of milliseconds that a real-time vehicle must not pay at its first deadlines."""
+        scratch = Node(self.cfg, self.eta, self.eta_dot)
+        others = [v for v in self.ids.tolist() if v != self.vid]
+        if others:
+            enc = Encoder(others[0])
+            f = enc.odometry(0.0, self.eta, self.eta_dot)
+            scratch.receive_batch([f, f, enc.heartbeat(), b"\xfd\x00"], [others[0]] * 4)
+        scratch.receive(scratch.frame(), str(self.vid))
+        scratch.step()
+        scratch.step()
+        scratch.samples.take()
+        scratch.aoi.recent_ages(10)
+        scratch.aoi_summary()
 
     # -- the link and the step -----------------------------------------------------------------
     def _link_step(self, now_us: int, p_own: np.ndarray) -> None:
