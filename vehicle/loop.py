@@ -130,6 +130,9 @@ class VehicleLoop:
         self.stats = LoopStats()
         self._k_frames, self._k_status, self._k_gcs = keys.frames(node.vid), keys.status(node.vid), keys.gcs(node.vid)
         self._key_ids: dict[str, int] = {}
+        self._defer = False  # lockstep, waiting for a step's frames: collect them undecoded
+        self._pending: list[bytes] = []
+        self._pending_kids: list[int] = []
         self._every_heartbeat = max(1, int(round(rate_hz)))
         self._every_gcs = max(1, int(round(rate_hz / 4)))
         self._next_status = 0.0
@@ -174,17 +177,23 @@ class VehicleLoop:
         return kid
 
     def _poll_sorted(self) -> bool:
-        """Take what the polled subscription holds: frames to the node in one batch, then the rest."""
+        """Take what the polled subscription holds: frames to the node in one batch (or, while a
+        lockstep step waits, to the pending ones), then the rest."""
         frames, kids, rest = self._polled.poll_sorted(self._key_ids, self._key_id)
         if frames:
-            self.node.receive_batch(frames, kids)
+            if self._defer:
+                self._pending.extend(frames)
+                self._pending_kids.extend(kids)
+            else:
+                self.node.receive_batch(frames, kids)
         for key, data in rest:
             if self._key_id(key) == _CLOCK:
                 self._on_clock(data)
         return bool(frames or rest)
 
     def _ingest(self, items: list[tuple[str, bytes]]) -> None:
-        """Hand a poll's frames to the node in one batch; clock messages in their place in the order."""
+        """Hand frames to the node in one batch (to the pending ones while a lockstep step waits);
+        clock messages in their place in the order."""
         frames: list[bytes] = []
         kids: list[int] = []
         for key, data in items:
@@ -198,6 +207,16 @@ class VehicleLoop:
                     frames, kids = [], []
                 self._on_clock(data)
         if frames:
+            if self._defer:
+                self._pending.extend(frames)
+                self._pending_kids.extend(kids)
+            else:
+                self.node.receive_batch(frames, kids)
+
+    def _decode_pending(self) -> None:
+        if self._pending:
+            frames, kids = self._pending, self._pending_kids
+            self._pending, self._pending_kids = [], []
             self.node.receive_batch(frames, kids)
 
     def _on_clock(self, data: bytes) -> None:
@@ -386,12 +405,21 @@ class VehicleLoop:
             self._beat()
             t_wait = self.mono()
             resend_at = t_wait + self.resend_s
-            while node.expects_from() and not node.has_step_from(self.roster) and not self.stop:
+            # frames that come while we wait are decoded together, once there can be enough of them:
+            # they trickle in one or two a wake-up, and a decode each was most of a lockstep tick
+            missing = node.missing_from(self.roster) if node.expects_from() else 0
+            self._defer = True
+            while missing and not self.stop:
                 self._wait(0.2)
+                if len(self._pending) >= missing:
+                    self._decode_pending()
+                    missing = node.missing_from(self.roster)
                 if self.mono() >= resend_at and frame is not None:
                     self.tr.put(self._k_frames, frame)
                     self.stats.resends += 1
                     resend_at = self.mono() + self.resend_s
+            self._defer = False
+            self._decode_pending()
             if self.stop:
                 break
             self.stats.stall_s = max(self.stats.stall_s, self.mono() - t_wait)

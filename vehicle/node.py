@@ -171,7 +171,8 @@ class Node:
         self._params = np.array([g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
                                  lim.max_accel_mps2, lim.max_pitch_rad], dtype=float)
         self._stale_us = float(cfg.stale_s * 1e6)
-        self._roster_slots: tuple[tuple, np.ndarray] = ((), np.empty(0, dtype=np.int64))
+        self._roster_slots: tuple[object, np.ndarray] = ((), np.empty(0, dtype=np.int64))
+        self.ideal = cfg.link.ideal  # (a computed property of the link spec: asked for every frame)
 
     @property
     def t(self) -> float:
@@ -248,10 +249,10 @@ class Node:
     def _hold(self, slot, sysid, seq, tus, fields, lens, keep) -> list[Heard]:
         """Hold admitted frames for the link model."""
         heard = []
-        if keep or not self.cfg.link.ideal:
+        if keep or not self.ideal:
             heard = [Heard(s, q, t, tuple(f), nb) for s, q, t, f, nb
                      in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())]
-        if self.cfg.link.ideal:
+        if self.ideal:
             h = self._held
             self._held = (tus, slot, fields) if not len(h[0]) else \
                 (np.concatenate([h[0], tus]), np.concatenate([h[1], slot]), np.concatenate([h[2], fields]))
@@ -288,14 +289,18 @@ class Node:
 
     def has_step_from(self, senders, k: int | None = None) -> bool:
         """True when every sender in ``senders`` (but this vehicle) has sent its frame of step k or later."""
+        return self.missing_from(senders, k) == 0
+
+    def missing_from(self, senders, k: int | None = None) -> int:
+        """How many senders in ``senders`` (but this vehicle) have not yet sent their frame of step k."""
         key, slots = self._roster_slots
-        if key != tuple(senders):
+        if key is not senders and key != tuple(senders):
             others = [s for s in senders if s != self.vid]
             slots = np.array([self.slot_of[s] if 0 <= s < 256 else -1 for s in others], dtype=np.int64)
-            if (slots < 0).any():
-                return False  # a sender outside the swarm never sends
-            self._roster_slots = key, slots = tuple(senders), slots
-        return bool((self.newest[slots] >= self.usec(k)).all())
+            if (slots < 0).any():  # a sender outside the swarm never sends
+                return len(others)
+            self._roster_slots = key, slots = senders, slots
+        return int(np.count_nonzero(self.newest[slots] < self.usec(k)))
 
     def forget(self, sender: int) -> None:
         """Drop everything heard from a sender (it left the swarm)."""
@@ -334,7 +339,7 @@ class Node:
 
     def decide_sent(self, now_us: int, p_own: np.ndarray) -> None:
         """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
-        if self.cfg.link.ideal:  # decided at the step, inside kernels.control_k
+        if self.ideal:  # decided at the step, inside kernels.control_k
             return
         p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
         for s in sorted(self.undecided):
@@ -381,7 +386,7 @@ class Node:
         kept in ``samples``).  lag_s: how late the step runs in real time (for state ages)."""
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
-        if not self.cfg.link.ideal:  # an ideal link is decided inside kernels.control_k
+        if not self.ideal:  # an ideal link is decided inside kernels.control_k
             self._link_step(now_us, eta_k)
         a, (hu, hs, hf) = self.aoi, self._held
         self.eta, self.eta_dot, self.neighbours_last, n_held = kernels.control_k(
