@@ -1,6 +1,8 @@
 """Vehicle nodes exchanging real MAVLink frames over the in-memory bus, in lockstep, reproduce the
 simulator bit for bit (the project's correctness oracle, without processes)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -67,3 +69,63 @@ def test_key_layout_and_matching():
         k.frames("*")
     with pytest.raises(ValueError):
         Keys("bad/run")
+
+
+def _mixed_frames(sc):
+    """A poll's worth of traffic: states of 2..5, a repeat, a HEARTBEAT, garbage, a spoofed key, our own."""
+    eta0, eta_dot0 = initial_states(sc)
+    others = [Node(node_config(sc, v), eta0[v - 1], eta_dot0[v - 1]) for v in range(2, 6)]
+    frames, kids = [], []
+    for nd in others:
+        frames.append(nd.frame())
+        kids.append(nd.vid)
+    frames += [frames[0], others[1].heartbeat(), b"\xfd\x09junk", others[2].frame(), frames[3]]
+    kids += [2, 3, 4, 2, 5]  # the repeat, heartbeat, garbage, then 4's next frame under key 2 (spoofed)
+    return frames, kids
+
+
+def test_batch_receive_equals_one_frame_at_a_time():
+    sc = load_scenario(SCENARIOS / "line-five.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    frames, kids = _mixed_frames(sc)
+    a = Node(node_config(sc, 1), eta0[0], eta_dot0[0])
+    b = Node(node_config(sc, 1), eta0[0], eta_dot0[0])
+    a.receive_batch(frames + [a.frame()], kids + [1])
+    for f, kid in zip(frames + [b.frame()], kids + [1]):
+        b.receive(f, str(kid))
+    assert a.rejected == b.rejected and a.rejected["duplicate_or_old"] == 2 and a.rejected["sysid_mismatch"] == 1
+    assert a.rx == b.rx == {2: 2, 3: 1, 4: 1, 5: 2} and a.heartbeats == b.heartbeats == {3: 1}
+    assert np.array_equal(a.newest, b.newest)
+    ta, tb = a.step(), b.step()
+    assert a.neighbours_last == b.neighbours_last == 4
+    assert np.array_equal(ta[1], tb[1]) and np.array_equal(a.eta, b.eta) and np.array_equal(a.eta_dot, b.eta_dot)
+
+
+def test_age_of_information_tallies_every_state_used():
+    sc = load_scenario(SCENARIOS / "line-five.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    nodes = [Node(dataclasses.replace(node_config(sc, v), stale_s=1.0), eta0[v - 1], eta_dot0[v - 1])
+             for v in range(1, 4)]
+    me = nodes[0]
+    ages = {2: [], 3: []}
+    for k in range(30):
+        if k % 3 == 0:  # 2 sends every third step; 3 every step
+            me.receive_batch([nodes[1].frame()], [2])
+        me.receive_batch([nodes[2].frame()], [3])
+        for nd in nodes[1:]:
+            nd.k += 1
+        last = me.step(lag_s=0.001 * k)
+        ages[2].append((k - 3 * (k // 3)) * sc.h_s)
+        ages[3].append(0.0)
+    s = me.aoi_summary()
+    assert set(s) == {2, 3}
+    for v in (2, 3):
+        assert s[v]["n"] == 30
+        assert s[v]["mean_s"] == pytest.approx(np.mean(ages[v]))
+        assert s[v]["max_s"] == pytest.approx(max(ages[v]))
+    wall = me.aoi.recent_ages(10)  # the last ten steps, each age plus how late its step ran
+    want = [a + 0.001 * k for k in range(20, 30) for a in (ages[2][k], ages[3][k])]
+    assert sorted(wall) == pytest.approx(sorted(want), abs=1e-6)
+    rows = me.samples.take()
+    assert rows.shape == (30, 13) and rows[0, 0] == 0.0 and rows[-1, 0] == last[0]
+    assert np.array_equal(rows[-1, 1:7], last[1]) and np.array_equal(rows[-1, 7:13], last[2])

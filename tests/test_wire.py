@@ -97,3 +97,69 @@ def test_ground_station_messages_put_the_vehicle_on_the_map():
     assert lpos.get_type() == "LOCAL_POSITION_NED" and lpos.z == pytest.approx(25.0)
     assert gpos.lat / 1e7 == pytest.approx(36.01, abs=1e-4) and gpos.lon / 1e7 == pytest.approx(120.0)
     assert gpos.relative_alt == -25000 and gpos.hdg == 9000 and gpos.vx == 100
+
+
+def _node(vid=1, n=3):
+    from swarm_emu.child_config import node_config
+    from swarm_emu.scenario import initial_states, load_scenario
+    from tests.conftest import SCENARIOS
+    from vehicle.node import Node
+
+    sc = load_scenario(SCENARIOS / "line-five.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    return Node(node_config(sc, vid), eta0[vid - 1], eta_dot0[vid - 1])
+
+
+@pytest.mark.parametrize("frame,reason", [
+    (lambda: _raw_odometry(2, x=math.nan), "non_finite"),
+    (lambda: _raw_odometry(2, vx=math.inf), "non_finite"),
+    (lambda: _raw_odometry(2, q=(0.5, 0.0, 0.0, 0.0)), "bad_quaternion"),
+    (lambda: _raw_odometry(2, q=(math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)), "bad_quaternion"),  # pitch 90 deg
+    (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
+    (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
+])
+def test_compiled_decoder_rejects_what_pymavlink_rejects(frame, reason):
+    f = frame()
+    assert [o.reason for o in Decoder().decode_other(f)] == [reason]  # pymavlink's parser
+    node = _node()
+    assert node.receive_batch([f], [2], keep=True) == []  # the compiled path
+    assert node.rejected == {reason: 1} and node.rx_n.sum() == 0
+
+
+def test_truncated_payload_decodes_as_pymavlink_does():
+    # MAVLink 2 drops trailing zero bytes: with quality, estimator_type and reset_counter 0 the payload
+    # ends at child_frame_id, three bytes short; the missing bytes read as zero
+    mav = mavlink2.MAVLink(None, srcSystem=4, srcComponent=1)
+    frame = mav.odometry_encode(123456, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.5, -2.0, 3.0,
+                                [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 0.01, 0.02, 0.03,
+                                [math.nan] + [0] * 20, [math.nan] + [0] * 20, 0, 0, 0).pack(mav)
+    assert frame[1] < mavlink2.MAVLink_odometry_message.unpacker.size
+    fast = Decoder().decode(frame)[0]
+    slow = Decoder()._one(mavlink2.MAVLink(None).parse_buffer(frame)[0])
+    assert isinstance(fast, Heard) and fast == slow
+
+
+def test_encoder_frames_are_byte_for_byte_pymavlink():
+    from vehicle.kernels import to_wire_k
+
+    eta, eta_dot = random_states(10, seed=4)
+    enc = Encoder(9)
+    ref = mavlink2.MAVLink(None, srcSystem=9, srcComponent=1)
+    for i in range(10):
+        v = to_wire_k(eta[i:i + 1], eta_dot[i:i + 1])[0].tolist()
+        want = ref.odometry_encode(int(round(0.02 * i * 1e6)), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+                                   v[0], v[1], v[2], v[3:7], *v[7:13], [math.nan] + [0.0] * 20,
+                                   [math.nan] + [0.0] * 20, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100).pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        assert enc.odometry(0.02 * i, eta[i], eta_dot[i]) == want
+
+
+def test_crc_kernel_is_mavlinks_x25():
+    from pymavlink.generator.mavcrc import x25crc
+
+    from vehicle.kernels import _crc_x25
+
+    rng = np.random.default_rng(5)
+    for n in [0, 1, 2, 7, 8, 9, 15, 16, 17, 241, 280]:
+        data = rng.integers(0, 256, n).astype(np.uint8)
+        assert _crc_x25(data, 0, n, 0xFFFF) == x25crc(bytes(data)).crc

@@ -1,0 +1,77 @@
+"""The vehicle loop without processes: its statistics rings, and lockstep loops on threads over the
+in-memory bus reproducing the simulator bit for bit (the deferred decoding of a step's frames
+included)."""
+
+import dataclasses
+import json
+import threading
+
+import numpy as np
+import pytest
+
+from link.transport import InMemoryBus, Keys
+from swarm_emu.child_config import node_config
+from swarm_emu.scenario import initial_states, load_scenario
+from swarm_emu.sim import simulate
+from tests.conftest import SCENARIOS
+from vehicle.loop import Recorder, Ring, VehicleLoop, _quantiles
+from vehicle.node import Node
+
+
+def test_ring_keeps_the_newest_values_in_order():
+    r = Ring(5)
+    r.extend(np.array([1.0, 2.0]))
+    r.add(3.0)
+    assert r.last().tolist() == [1.0, 2.0, 3.0] and r.last(2).tolist() == [2.0, 3.0]
+    r.extend(np.arange(4.0, 8.0))  # wraps
+    assert r.last().tolist() == [3.0, 4.0, 5.0, 6.0, 7.0] and r.count == 7
+    r.extend(np.arange(10.0, 22.0))  # longer than the ring
+    assert r.last().tolist() == [17.0, 18.0, 19.0, 20.0, 21.0] and r.count == 19 and r.max() == 21.0
+    assert Ring(3).quantiles() == [None, None] and Ring(3).max() is None
+
+
+def test_quantiles_are_numpys_linear_percentiles():
+    a = np.random.default_rng(3).exponential(size=1001)
+    assert _quantiles(a) == pytest.approx(np.percentile(a, [50, 99]).tolist(), rel=1e-12)
+    assert _quantiles(a[:1]) == [a[0], a[0]] and _quantiles(a[:0]) == [None, None]
+
+
+class _ListRecorder(Recorder):
+    def __init__(self):
+        self.rows = []
+
+    def samples(self, rows):
+        self.rows.extend(rows.tolist())
+
+
+@pytest.mark.parametrize("name", ["seven.yaml", "seven-acoustic.yaml"])
+def test_lockstep_loops_on_threads_equal_the_simulator(name):
+    sc = load_scenario(SCENARIOS / name)
+    steps = 150
+    bus = InMemoryBus()
+    keys = Keys(sc.name)
+    eta0, eta_dot0 = initial_states(sc)
+    loops, recs = [], []
+    for i in range(sc.count):
+        cfg = dataclasses.replace(node_config(sc, i + 1, "lockstep"), steps=steps)
+        rec = _ListRecorder()
+        loops.append(VehicleLoop(Node(cfg, eta0[i], eta_dot0[i]), bus.transport(), keys, rec, rate_hz=sc.rate_hz,
+                                 clock="lockstep", status_every_s=60.0))
+        recs.append(rec)
+    finals = [None] * sc.count
+    threads = [threading.Thread(target=lambda i=i: finals.__setitem__(i, loops[i].run()), daemon=True)
+               for i in range(sc.count)]
+    for t in threads:
+        t.start()
+    bus.transport().put(keys.clock, json.dumps({"mode": "lockstep", "until": steps,
+                                                "roster": list(range(1, sc.count + 1))}).encode())
+    for t in threads:
+        t.join(timeout=120)
+    assert all(f is not None and f["steps"] == steps for f in finals)
+    sim = simulate(sc, steps=steps)
+    for i, rec in enumerate(recs):
+        rows = np.array(rec.rows)
+        assert rows.shape == (steps + 1, 13)  # every step, and the state after the last
+        assert np.array_equal(rows[:, 0], sim.t[:steps + 1])
+        assert np.array_equal(rows[:, 1:7], sim.eta[:steps + 1, i]), f"vehicle {i + 1}"
+        assert np.array_equal(rows[:, 7:13], sim.eta_dot[:steps + 1, i])
