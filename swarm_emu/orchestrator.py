@@ -89,11 +89,12 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     prog = Progress(f"up {sc.name}", quiet=quiet)
     from link.zenoh_transport import ZenohTransport, open_router
 
-    from vehicle import kernels
+    from vehicle import framing, kernels
 
     t_start = time.monotonic()
-    if not _kernel_cache_is_warm(kernels.__file__, kernels.KERNELS):
-        kernels.warm_up()  # compile the kernels once here; the children then load them from numba's cache
+    for module in (kernels, framing):  # compile once here; the children then load them from numba's cache
+        if not _kernel_cache_is_warm(module.__file__, module.KERNELS):
+            module.warm_up()
     with RunFolder(path) as folder, Interrupt() as intr:
         folder.write_scenario(scenario_to_dict(sc))
         router = transport = None
@@ -165,7 +166,7 @@ def _kernel_cache_is_warm(source: str, names: tuple[str, ...]) -> bool:
     folder = Path(source).resolve().parent / "__pycache__"
     source_mtime = Path(source).stat().st_mtime
     for n in names:
-        index = list(folder.glob(f"kernels.{n}-*.nbi"))
+        index = list(folder.glob(f"{Path(source).stem}.{n}-*.nbi"))
         if not index or max(f.stat().st_mtime for f in index) < source_mtime:  # none, or older than the source
             return False
     return True

@@ -154,10 +154,20 @@ def test_encoder_frames_are_byte_for_byte_pymavlink():
         assert enc.odometry(0.02 * i, eta[i], eta_dot[i]) == want
 
 
+def test_compiled_packer_equals_pymavlinks_through_sequence_wrap():
+    eta, eta_dot = random_states(300, seed=6)
+    a, b = Encoder(250), Encoder(250)
+    for i in range(300):  # past seq 255
+        t = 1e-6 * int(np.random.default_rng(i).integers(0, 2**40))
+        assert a.odometry(t, eta[i], eta_dot[i]) == b.odometry_pymavlink(t, eta[i], eta_dot[i])
+        if i % 7 == 0:  # heartbeats (through pymavlink) share the sequence
+            assert a.heartbeat() == b.heartbeat()
+
+
 def test_crc_kernel_is_mavlinks_x25():
     from pymavlink.generator.mavcrc import x25crc
 
-    from vehicle.kernels import _crc_x25
+    from vehicle.framing import _crc_x25
 
     rng = np.random.default_rng(5)
     for n in [0, 1, 2, 7, 8, 9, 15, 16, 17, 241, 280]:

@@ -1,9 +1,12 @@
-"""Real MAVLink 2 frames (common dialect, through pymavlink) for a vehicle's state.
+"""Real MAVLink 2 frames (common dialect, pymavlink's definitions) for a vehicle's state.
 
 Sender side (``Encoder``): HEARTBEAT (MAV_TYPE_SUBMARINE) and ODOMETRY with
 frame_id LOCAL_NED (x, y, z, q) and child_frame_id BODY_FRD (nu), time_usec =
 sim time of the sample; for ground stations also ATTITUDE, LOCAL_POSITION_NED
-and GLOBAL_POSITION_INT from a geodetic origin.
+and GLOBAL_POSITION_INT from a geodetic origin.  pymavlink packs all of them
+but ODOMETRY, the frame sent every step: ``vehicle.framing`` packs that one,
+to the byte what pymavlink's encoder packs (``Encoder.odometry_pymavlink``,
+the reference test_wire holds it to), the sequence number shared.
 
 Receiver side (``Decoder``): robust parsing; a frame that is corrupt, of
 the wrong frames, or carries NaN/inf or a non-unit quaternion is *rejected*
@@ -22,10 +25,11 @@ from typing import NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from vehicle import kernels
+from vehicle import framing
 from vehicle.kernels import from_wire_k, to_wire_k
 
-__all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", "COMPID", "REASONS", "CRC_EXTRA", "FAST_DECODE", "states"]
+__all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", "COMPID", "REASONS", "CRC_EXTRA",
+           "FAST_DECODE", "states"]
 
 COMPID = 1
 _NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" per the ODOMETRY spec
@@ -95,6 +99,11 @@ class Encoder:
         self._odo = self.mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 0.0, 0.0, 0.0,
                                              [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN_COV, _NAN_COV, 0,
                                              mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+        # the payload after the 13 state fields (covariances, frame ids, estimator, quality), laid out
+        # by pymavlink's own struct for the message
+        self._tail = np.frombuffer(self._odo.pack(self.mav)[10 + 60:10 + _ODO.unpacker.size], dtype=np.uint8).copy()
+        if self.mav.signing.sign_outgoing:  # the compiled packer writes unsigned frames only
+            raise ValueError("signed MAVLink is not supported by the compiled ODOMETRY packer")
 
     def _pack(self, msg) -> bytes:
         frame = msg.pack(self.mav)
@@ -106,6 +115,16 @@ class Encoder:
                                                     0, 0, mavlink2.MAV_STATE_ACTIVE))
 
     def odometry(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
+        """ODOMETRY of the state at sim time t_s, packed by ``framing.odometry_frame_k``: pymavlink's
+        bytes exactly (test_wire holds them to ``odometry_pymavlink``), for a tenth of the CPU."""
+        seq = self.mav.seq
+        self.mav.seq = (seq + 1) % 256
+        return framing.odometry_frame_k(np.asarray(eta, dtype=float), np.asarray(eta_dot, dtype=float),
+                                        int(round(t_s * 1e6)), seq, self.sysid, self.mav.srcComponent, self._tail,
+                                        CRC_EXTRA).tobytes()
+
+    def odometry_pymavlink(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
+        """The same frame through pymavlink's encoder (the reference of ``odometry``)."""
         v = to_wire_k(np.asarray(eta, dtype=float).reshape(1, 6), np.asarray(eta_dot, dtype=float).reshape(1, 6))[0].tolist()
         msg = self._odo  # one message object, refilled: pymavlink packs it as it would a fresh one
         msg.time_usec = int(round(t_s * 1e6))
@@ -139,18 +158,18 @@ _ODO = mavlink2.MAVLink_odometry_message
 CRC_EXTRA = np.frombuffer(bytes([_ODO.crc_extra]), dtype=np.uint8)
 FAST_DECODE = sys.byteorder == "little"  # the compiled decoder reads float32 in host order
 
-# rejection reasons of the compiled decoder's codes (vehicle.kernels); OK, OTHER and OWN are none
-REASONS = {kernels.BAD_CRC: "bad_frame", kernels.WRONG_FRAME: "wrong_frame", kernels.NON_FINITE: "non_finite",
-           kernels.BAD_QUATERNION: "bad_quaternion", kernels.SINGULAR: "bad_quaternion",
-           kernels.SYSID_MISMATCH: "sysid_mismatch", kernels.UNKNOWN_SENDER: "unknown_sender",
-           kernels.OLD: "duplicate_or_old"}
+# rejection reasons of the compiled decoder's codes (vehicle.framing); OK, OTHER and OWN are none
+REASONS = {framing.BAD_CRC: "bad_frame", framing.WRONG_FRAME: "wrong_frame", framing.NON_FINITE: "non_finite",
+           framing.BAD_QUATERNION: "bad_quaternion", framing.SINGULAR: "bad_quaternion",
+           framing.SYSID_MISMATCH: "sysid_mismatch", framing.UNKNOWN_SENDER: "unknown_sender",
+           framing.OLD: "duplicate_or_old"}
 
 
 class Decoder:
     """Parses frames from any number of senders.
 
     Unsigned MAVLink 2 ODOMETRY, the bulk of the traffic, takes a compiled fast path
-    (``vehicle.kernels.odometry_k``), a whole poll at a time: the header is read, the CRC (with the
+    (``vehicle.framing.odometry_k``), a whole poll at a time: the header is read, the CRC (with the
     message's crc_extra) checked and the fields checked, ~0.6 us a frame instead of ~12 us through
     ``parse_buffer``.  Everything else (HEARTBEAT, signed frames, MAVLink 1, garbage) goes through
     pymavlink's robust parser (``decode_other``); test_wire holds the two to the same answers.
@@ -161,21 +180,21 @@ class Decoder:
         self.mav.robust_parsing = True
 
     def decode_batch(self, frames: list[bytes]):
-        """(code, sysid, seq, time_usec, fields) arrays for the frames, as ``kernels.odometry_k``; code
+        """(code, sysid, seq, time_usec, fields) arrays for the frames, as ``framing.odometry_k``; code
         OTHER marks those for ``decode_other``."""
         m = len(frames)
         lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
         if not FAST_DECODE:
             z = np.zeros(m, dtype=np.int64)
-            return np.full(m, kernels.OTHER, dtype=np.int64), z, z.copy(), z.copy(), np.zeros((m, 13))
+            return np.full(m, framing.OTHER, dtype=np.int64), z, z.copy(), z.copy(), np.zeros((m, 13))
         starts = np.zeros(m, dtype=np.int64)
         np.cumsum(lens[:-1], out=starts[1:])
-        return kernels.odometry_k(np.frombuffer(b"".join(frames), dtype=np.uint8), starts, lens, CRC_EXTRA)
+        return framing.odometry_k(np.frombuffer(b"".join(frames), dtype=np.uint8), starts, lens, CRC_EXTRA)
 
     def decode(self, data: bytes) -> list[Heard | Heartbeat | Rejected]:
         """Everything one payload holds, as Heard, Heartbeat or Rejected."""
         code, sysid, seq, tus, fields = self.decode_batch([data])
-        if code[0] == kernels.OK:
+        if code[0] == framing.OK:
             return [Heard(int(sysid[0]), int(seq[0]), int(tus[0]), tuple(fields[0].tolist()), len(data))]
         return self.decode_other(data)  # rejections too: pymavlink's parser says why in detail
 

@@ -10,9 +10,8 @@ them.
 Shapes: eta, eta_dot (N, 6); stacked law state (N, 12) = [p - H, Theta, eta_dot]; wire fields (N, 13)
 = x, y, z, q (w, x, y, z), nu as float32 values.
 
-The receive side is compiled too (``odometry_k``, ``ingest_k``, ``settle_ideal_k``): forty vehicles
-at 50 Hz each take in 78 000 frames a second, and a few microseconds of Python per frame were most
-of what a vehicle process cost.
+A vehicle's whole step is one call (``control_k``: the ideal link on the frames held, the law, the
+integrator and the book-keeping); the MAVLink side is compiled in ``vehicle.framing``.
 """
 
 from __future__ import annotations
@@ -27,9 +26,7 @@ import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
 __all__ = ["to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k",
-           "control_k", "odometry_k", "ingest_k", "receive_k", "settle_ideal_k", "KERNELS", "warm_up", "N_CODES",
-           "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
-           "OWN", "UNKNOWN_SENDER", "OLD"]
+           "settle_ideal_k", "control_k", "KERNELS", "warm_up"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -273,149 +270,7 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
     return ne[0], nv[0], m, n_held
 
 
-# -- the receive side: MAVLink 2 ODOMETRY frames in a batch ---------------------------------------------
 # codes per frame (REASONS in vehicle.codec names the rejections)
-OK, OTHER, BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR, SYSID_MISMATCH, OWN, UNKNOWN_SENDER, OLD = range(11)
-N_CODES = 11
-_ODO_ID = 331
-_ODO_LEN = 233  # payload bytes, before MAVLink 2 trailing-zero truncation
-_MAV_FRAME_LOCAL_NED = 1
-_MAV_FRAME_BODY_FRD = 12
-_SIN_89_9 = math.sin(math.radians(89.9))
-
-
-def _crc_tables() -> np.ndarray:
-    """Slicing-by-8 tables of MAVLink's CRC-16/MCRF4XX (X.25 step: tmp = b ^ crc_lo; tmp ^= tmp << 4;
-    crc = crc >> 8 ^ tmp << 8 ^ tmp << 3 ^ tmp >> 4): T[0] for one byte, T[k] for a byte followed by k
-    zero bytes.  4 KB; three times faster than a byte at a time."""
-    t = np.zeros((8, 256), dtype=np.uint16)
-    for b in range(256):
-        tmp = (b ^ (b << 4)) & 0xFF
-        t[0, b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    for k in range(1, 8):
-        for i in range(256):
-            v = int(t[k - 1, i])
-            t[k, i] = (v >> 8) ^ int(t[0, v & 0xFF])
-    return t
-
-
-_CRC_T = _crc_tables()
-
-
-@njit(cache=True)
-def _crc_x25(buf, lo, hi, crc):
-    """MAVLink's CRC-16/MCRF4XX of buf[lo:hi], continuing from crc (slicing by 8)."""
-    t = _CRC_T
-    i = lo
-    while i + 8 <= hi:
-        c = crc ^ (np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8))
-        crc = (np.int64(t[7, c & 0xFF]) ^ np.int64(t[6, c >> 8]) ^ np.int64(t[5, buf[i + 2]])
-               ^ np.int64(t[4, buf[i + 3]]) ^ np.int64(t[3, buf[i + 4]]) ^ np.int64(t[2, buf[i + 5]])
-               ^ np.int64(t[1, buf[i + 6]]) ^ np.int64(t[0, buf[i + 7]]))
-        i += 8
-    while i < hi:
-        crc = (crc >> 8) ^ np.int64(t[0, (buf[i] ^ crc) & 0xFF])
-        i += 1
-    return crc
-
-
-@njit(cache=True)
-def odometry_k(buf, starts, lens, crc_extra):
-    """Decode the frames buf[starts[i]:starts[i] + lens[i]] that are plain (unsigned) MAVLink 2 ODOMETRY.
-
-    Returns (code, sysid, seq, time_usec, fields (M, 13) float64 holding the float32 values).  code is
-    OK, a rejection (BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR: the checks of
-    vehicle.codec.Decoder) or OTHER: anything else (HEARTBEAT, signed, MAVLink 1, short, garbage),
-    for pymavlink's robust parser.  Little-endian hosts only (the float32 view).
-    """
-    m = starts.shape[0]
-    code = np.full(m, OTHER, dtype=np.int64)
-    sysid = np.zeros(m, dtype=np.int64)
-    seq = np.zeros(m, dtype=np.int64)
-    tus = np.zeros(m, dtype=np.int64)
-    fields = np.zeros((m, 13))
-    scratch = np.zeros(52, dtype=np.uint8)
-    f32 = scratch.view(np.float32)
-    for i in range(m):
-        a, n = starts[i], lens[i]
-        if n < 12 or buf[a] != 0xFD or buf[a + 2] != 0:
-            continue
-        plen = np.int64(buf[a + 1])
-        if n != plen + 12 or (buf[a + 7] | (np.int64(buf[a + 8]) << 8) | (np.int64(buf[a + 9]) << 16)) != _ODO_ID:
-            continue
-        if plen > _ODO_LEN:
-            continue
-        crc = _crc_x25(buf, a + 1, a + 10 + plen, 0xFFFF)
-        crc = _crc_x25(crc_extra, 0, 1, crc)
-        sysid[i] = buf[a + 5]
-        seq[i] = buf[a + 4]
-        if crc != (buf[a + 10 + plen] | (np.int64(buf[a + 11 + plen]) << 8)):
-            code[i] = BAD_CRC
-            continue
-        p = a + 10
-        t = np.int64(0)
-        for b in range(8):  # time_usec, little-endian; bytes past a truncated payload are zero
-            if b < plen:
-                t |= np.int64(buf[p + b]) << (8 * b)
-        tus[i] = t
-        for b in range(52):
-            scratch[b] = buf[p + 8 + b] if 8 + b < plen else 0
-        frame_id = buf[p + 228] if 228 < plen else 0
-        child_id = buf[p + 229] if 229 < plen else 0
-        finite = True
-        for k in range(13):
-            v = np.float64(f32[k])
-            fields[i, k] = v
-            if not math.isfinite(v):
-                finite = False
-        if frame_id != _MAV_FRAME_LOCAL_NED or child_id != _MAV_FRAME_BODY_FRD:
-            code[i] = WRONG_FRAME
-            continue
-        if not finite:
-            code[i] = NON_FINITE
-            continue
-        w, x, y, z = fields[i, 3], fields[i, 4], fields[i, 5], fields[i, 6]
-        qn = math.sqrt(w * w + x * x + y * y + z * z)
-        if abs(qn - 1.0) > 1e-3:
-            code[i] = BAD_QUATERNION
-        elif abs(2.0 * (w * y - z * x)) / (qn * qn) >= _SIN_89_9:
-            code[i] = SINGULAR
-        else:
-            code[i] = OK
-    return code, sysid, seq, tus, fields
-
-
-@njit(cache=True)
-def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx):
-    """Admit decoded frames in arrival order: a sysid that is not the key's (key_vid < 0: not known)
-    is SYSID_MISMATCH, this vehicle's own frames OWN, a sysid outside the swarm UNKNOWN_SENDER; the
-    rest count as received (rx per slot) and a sample not newer than the sender's newest is OLD.
-    Updates code, newest and rx in place; returns the slot of each frame (-1 if none)."""
-    m = code.shape[0]
-    slot = np.full(m, -1, dtype=np.int64)
-    for i in range(m):
-        if code[i] != OK:
-            continue
-        s = sysid[i]
-        if key_vid[i] >= 0 and s != key_vid[i]:
-            code[i] = SYSID_MISMATCH
-            continue
-        if s == self_vid:
-            code[i] = OWN
-            continue
-        j = slot_of[s] if 0 <= s < slot_of.shape[0] else -1
-        if j < 0:
-            code[i] = UNKNOWN_SENDER
-            continue
-        rx[j] += 1
-        if tus[i] <= newest[j]:
-            code[i] = OLD
-            continue
-        newest[j] = tus[i]
-        slot[i] = j
-    return slot
-
-
 @njit(cache=True)
 def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_m, cur_usec, cur_fields, delivered, out_of_range):
     """An ideal link at a step: every held frame sampled by now_us is delivered if its sender was within
@@ -443,24 +298,8 @@ def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_m, cur_usec, c
     return keep
 
 
-@njit(cache=True)
-def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx):
-    """odometry_k then ingest_k on the frames laid end to end in buf (lengths lens), in one call (a poll
-    of forty frames is one dispatch).  Returns (code, counts per code, slot, sysid, seq, time_usec, fields)."""
-    m = lens.shape[0]
-    starts = np.zeros(m, dtype=np.int64)
-    for i in range(1, m):
-        starts[i] = starts[i - 1] + lens[i - 1]
-    code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
-    slot = ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx)
-    counts = np.zeros(N_CODES, dtype=np.int64)
-    for i in range(m):
-        counts[code[i]] += 1
-    return code, counts, slot, sysid, seq, tus, fields
-
-
 KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k",
-           "odometry_k", "ingest_k", "receive_k", "settle_ideal_k", "control_k")
+           "settle_ideal_k", "control_k")
 
 
 def warm_up() -> None:
@@ -475,13 +314,8 @@ def warm_up() -> None:
     step_k(eta, eta, eta, 0.02, math.inf, math.inf, math.inf, 1.0)
     in_range_k(np.zeros((1, 3)), np.zeros((1, 3)), 1.0)
     edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), 1.0)
-    code, sysid, seq, tus, fields = odometry_k(np.frombuffer(bytes(12), dtype=np.uint8), idx, idx + 12,
-                                              np.frombuffer(bytes(1), dtype=np.uint8))
-    slots = ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), np.zeros(2, dtype=np.int64),
-                     np.zeros(2, dtype=np.int64))
     z = np.zeros(2, dtype=np.int64)
-    receive_k(np.frombuffer(bytes(12), dtype=np.uint8), idx + 12, idx - 1, np.frombuffer(bytes(1), dtype=np.uint8), 1,
-              np.full(2, -1, dtype=np.int64), z.copy(), z.copy())
+    tus, slots, fields = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, 13))
     settle_ideal_k(tus, slots, fields, 0, np.zeros(3), math.inf, z.copy(), np.zeros((2, 13)), z.copy(), z.copy())
     unit_q = np.zeros((2, 13))
     unit_q[:, 3] = 1.0

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from link.model import Decision, LinkReceiver, LinkSpec
-from vehicle import kernels
+from vehicle import framing, kernels
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
@@ -228,10 +228,10 @@ class Node:
         lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
         if not FAST_DECODE:
             return self._receive_others(frames, key_ids, range(m), keep)
-        code, counts, slot, sysid, seq, tus, fields = kernels.receive_k(
+        code, counts, slot, sysid, seq, tus, fields = framing.receive_k(
             np.frombuffer(b"".join(frames), dtype=np.uint8), lens, np.array(key_ids, dtype=np.int64), CRC_EXTRA,
             self.vid, self.slot_of, self.newest, self.rx_n)
-        n_ok = int(counts[kernels.OK])
+        n_ok = int(counts[framing.OK])
         if n_ok == m:  # the common case
             return self._hold(slot, sysid, seq, tus, fields, lens, keep)
         c = counts.tolist()
@@ -240,10 +240,10 @@ class Node:
                 self.rejected[REASONS[i]] += n
         heard = []
         if n_ok:
-            ok = code == kernels.OK
+            ok = code == framing.OK
             heard = self._hold(slot[ok], sysid[ok], seq[ok], tus[ok], fields[ok], lens[ok], keep)
-        if c[kernels.OTHER]:  # HEARTBEAT, signed frames, garbage: pymavlink's robust parser
-            heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == kernels.OTHER).tolist(), keep))
+        if c[framing.OTHER]:  # HEARTBEAT, signed frames, garbage: pymavlink's robust parser
+            heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == framing.OTHER).tolist(), keep))
         return heard
 
     def _hold(self, slot, sysid, seq, tus, fields, lens, keep) -> list[Heard]:
@@ -267,12 +267,12 @@ class Node:
             data, kid = frames[i], int(key_ids[i])
             for item in self.decoder.decode_other(data):
                 if isinstance(item, Heard):
-                    code = np.array([kernels.OK])
+                    code = np.array([framing.OK])
                     sysid = np.array([item.sysid])
                     tus = np.array([item.time_usec])
-                    slot = kernels.ingest_k(code, sysid, tus, np.array([kid]), self.vid, self.slot_of, self.newest,
+                    slot = framing.ingest_k(code, sysid, tus, np.array([kid]), self.vid, self.slot_of, self.newest,
                                             self.rx_n)
-                    if code[0] == kernels.OK:
+                    if code[0] == framing.OK:
                         heard.extend(self._hold(slot, sysid, np.array([item.seq]), tus,
                                                 np.array([item.fields], dtype=float), np.array([item.nbytes]), keep))
                     elif int(code[0]) in REASONS:

@@ -1,0 +1,238 @@
+"""MAVLink 2 ODOMETRY framing, compiled: a vehicle's frames packed, and a poll's worth of frames
+decoded, checked and admitted in one call each.
+
+Forty vehicles at 50 Hz take in 78 000 frames a second; a few microseconds of Python per frame
+(pymavlink's parser, the checks, the book-keeping) were most of what a vehicle process cost.  These
+kernels do what pymavlink does, byte for byte (test_wire holds them to it): the packer writes the
+frame pymavlink's encoder writes, the decoder accepts what pymavlink's parser accepts and rejects
+the rest with the same reasons.  Anything that is not a plain unsigned ODOMETRY frame (HEARTBEAT,
+signed frames, MAVLink 1, garbage) is left to pymavlink (code OTHER).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # as in vehicle.kernels, whichever is imported first
+
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
+
+from vehicle.kernels import to_wire_k  # noqa: E402
+
+__all__ = ["odometry_k", "odometry_frame_k", "ingest_k", "receive_k", "KERNELS", "warm_up", "N_CODES",
+           "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
+           "OWN", "UNKNOWN_SENDER", "OLD"]
+
+# codes per frame (REASONS in vehicle.codec names the rejections)
+OK, OTHER, BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR, SYSID_MISMATCH, OWN, UNKNOWN_SENDER, OLD = range(11)
+N_CODES = 11
+_ODO_ID = 331
+_ODO_LEN = 233  # payload bytes, before MAVLink 2 trailing-zero truncation
+_MAV_FRAME_LOCAL_NED = 1
+_MAV_FRAME_BODY_FRD = 12
+_SIN_89_9 = math.sin(math.radians(89.9))
+
+
+def _crc_tables() -> np.ndarray:
+    """Slicing-by-8 tables of MAVLink's CRC-16/MCRF4XX (X.25 step: tmp = b ^ crc_lo; tmp ^= tmp << 4;
+    crc = crc >> 8 ^ tmp << 8 ^ tmp << 3 ^ tmp >> 4): T[0] for one byte, T[k] for a byte followed by k
+    zero bytes.  4 KB; three times faster than a byte at a time."""
+    t = np.zeros((8, 256), dtype=np.uint16)
+    for b in range(256):
+        tmp = (b ^ (b << 4)) & 0xFF
+        t[0, b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    for k in range(1, 8):
+        for i in range(256):
+            v = int(t[k - 1, i])
+            t[k, i] = (v >> 8) ^ int(t[0, v & 0xFF])
+    return t
+
+
+_CRC_T = _crc_tables()
+
+
+@njit(cache=True)
+def _crc_x25(buf, lo, hi, crc):
+    """MAVLink's CRC-16/MCRF4XX of buf[lo:hi], continuing from crc (slicing by 8)."""
+    t = _CRC_T
+    i = lo
+    while i + 8 <= hi:
+        c = crc ^ (np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8))
+        crc = (np.int64(t[7, c & 0xFF]) ^ np.int64(t[6, c >> 8]) ^ np.int64(t[5, buf[i + 2]])
+               ^ np.int64(t[4, buf[i + 3]]) ^ np.int64(t[3, buf[i + 4]]) ^ np.int64(t[2, buf[i + 5]])
+               ^ np.int64(t[1, buf[i + 6]]) ^ np.int64(t[0, buf[i + 7]]))
+        i += 8
+    while i < hi:
+        crc = (crc >> 8) ^ np.int64(t[0, (buf[i] ^ crc) & 0xFF])
+        i += 1
+    return crc
+
+
+@njit(cache=True)
+def odometry_k(buf, starts, lens, crc_extra):
+    """Decode the frames buf[starts[i]:starts[i] + lens[i]] that are plain (unsigned) MAVLink 2 ODOMETRY.
+
+    Returns (code, sysid, seq, time_usec, fields (M, 13) float64 holding the float32 values).  code is
+    OK, a rejection (BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR: the checks of
+    vehicle.codec.Decoder) or OTHER: anything else (HEARTBEAT, signed, MAVLink 1, short, garbage),
+    for pymavlink's robust parser.  Little-endian hosts only (the float32 view).
+    """
+    m = starts.shape[0]
+    code = np.full(m, OTHER, dtype=np.int64)
+    sysid = np.zeros(m, dtype=np.int64)
+    seq = np.zeros(m, dtype=np.int64)
+    tus = np.zeros(m, dtype=np.int64)
+    fields = np.zeros((m, 13))
+    scratch = np.zeros(52, dtype=np.uint8)
+    f32 = scratch.view(np.float32)
+    for i in range(m):
+        a, n = starts[i], lens[i]
+        if n < 12 or buf[a] != 0xFD or buf[a + 2] != 0:
+            continue
+        plen = np.int64(buf[a + 1])
+        if n != plen + 12 or (buf[a + 7] | (np.int64(buf[a + 8]) << 8) | (np.int64(buf[a + 9]) << 16)) != _ODO_ID:
+            continue
+        if plen > _ODO_LEN:
+            continue
+        crc = _crc_x25(buf, a + 1, a + 10 + plen, 0xFFFF)
+        crc = _crc_x25(crc_extra, 0, 1, crc)
+        sysid[i] = buf[a + 5]
+        seq[i] = buf[a + 4]
+        if crc != (buf[a + 10 + plen] | (np.int64(buf[a + 11 + plen]) << 8)):
+            code[i] = BAD_CRC
+            continue
+        p = a + 10
+        t = np.int64(0)
+        for b in range(8):  # time_usec, little-endian; bytes past a truncated payload are zero
+            if b < plen:
+                t |= np.int64(buf[p + b]) << (8 * b)
+        tus[i] = t
+        for b in range(52):
+            scratch[b] = buf[p + 8 + b] if 8 + b < plen else 0
+        frame_id = buf[p + 228] if 228 < plen else 0
+        child_id = buf[p + 229] if 229 < plen else 0
+        finite = True
+        for k in range(13):
+            v = np.float64(f32[k])
+            fields[i, k] = v
+            if not math.isfinite(v):
+                finite = False
+        if frame_id != _MAV_FRAME_LOCAL_NED or child_id != _MAV_FRAME_BODY_FRD:
+            code[i] = WRONG_FRAME
+            continue
+        if not finite:
+            code[i] = NON_FINITE
+            continue
+        w, x, y, z = fields[i, 3], fields[i, 4], fields[i, 5], fields[i, 6]
+        qn = math.sqrt(w * w + x * x + y * y + z * z)
+        if abs(qn - 1.0) > 1e-3:
+            code[i] = BAD_QUATERNION
+        elif abs(2.0 * (w * y - z * x)) / (qn * qn) >= _SIN_89_9:
+            code[i] = SINGULAR
+        else:
+            code[i] = OK
+    return code, sysid, seq, tus, fields
+
+
+@njit(cache=True)
+def odometry_frame_k(eta, eta_dot, time_usec, seq, sysid, compid, tail, crc_extra):
+    """One MAVLink 2 ODOMETRY frame (unsigned) of a vehicle's state, as pymavlink packs it: header,
+    payload (time_usec, the 13 wire fields of to_wire_k, then ``tail``: the 173 payload bytes after
+    them, laid out by pymavlink once), trailing zero bytes dropped, CRC with crc_extra.  uint8 array."""
+    f = to_wire_k(eta.reshape(1, 6), eta_dot.reshape(1, 6)).reshape(13)
+    fb = f.view(np.uint8)
+    payload = np.empty(_ODO_LEN, dtype=np.uint8)
+    t = np.int64(time_usec)
+    for b in range(8):
+        payload[b] = (t >> (8 * b)) & 0xFF
+    for b in range(52):
+        payload[8 + b] = fb[b]
+    for b in range(_ODO_LEN - 60):
+        payload[60 + b] = tail[b]
+    plen = _ODO_LEN
+    while plen > 1 and payload[plen - 1] == 0:
+        plen -= 1
+    out = np.empty(12 + plen, dtype=np.uint8)
+    out[0] = 0xFD
+    out[1] = plen
+    out[2] = 0
+    out[3] = 0
+    out[4] = seq & 0xFF
+    out[5] = sysid & 0xFF
+    out[6] = compid & 0xFF
+    out[7] = _ODO_ID & 0xFF
+    out[8] = (_ODO_ID >> 8) & 0xFF
+    out[9] = (_ODO_ID >> 16) & 0xFF
+    for b in range(plen):
+        out[10 + b] = payload[b]
+    crc = _crc_x25(out, 1, 10 + plen, 0xFFFF)
+    crc = _crc_x25(crc_extra, 0, 1, crc)
+    out[10 + plen] = crc & 0xFF
+    out[11 + plen] = (crc >> 8) & 0xFF
+    return out
+
+
+@njit(cache=True)
+def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx):
+    """Admit decoded frames in arrival order: a sysid that is not the key's (key_vid < 0: not known)
+    is SYSID_MISMATCH, this vehicle's own frames OWN, a sysid outside the swarm UNKNOWN_SENDER; the
+    rest count as received (rx per slot) and a sample not newer than the sender's newest is OLD.
+    Updates code, newest and rx in place; returns the slot of each frame (-1 if none)."""
+    m = code.shape[0]
+    slot = np.full(m, -1, dtype=np.int64)
+    for i in range(m):
+        if code[i] != OK:
+            continue
+        s = sysid[i]
+        if key_vid[i] >= 0 and s != key_vid[i]:
+            code[i] = SYSID_MISMATCH
+            continue
+        if s == self_vid:
+            code[i] = OWN
+            continue
+        j = slot_of[s] if 0 <= s < slot_of.shape[0] else -1
+        if j < 0:
+            code[i] = UNKNOWN_SENDER
+            continue
+        rx[j] += 1
+        if tus[i] <= newest[j]:
+            code[i] = OLD
+            continue
+        newest[j] = tus[i]
+        slot[i] = j
+    return slot
+
+
+@njit(cache=True)
+def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx):
+    """odometry_k then ingest_k on the frames laid end to end in buf (lengths lens), in one call (a poll
+    of forty frames is one dispatch).  Returns (code, counts per code, slot, sysid, seq, time_usec, fields)."""
+    m = lens.shape[0]
+    starts = np.zeros(m, dtype=np.int64)
+    for i in range(1, m):
+        starts[i] = starts[i - 1] + lens[i - 1]
+    code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
+    slot = ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx)
+    counts = np.zeros(N_CODES, dtype=np.int64)
+    for i in range(m):
+        counts[code[i]] += 1
+    return code, counts, slot, sysid, seq, tus, fields
+
+
+KERNELS = ("odometry_k", "odometry_frame_k", "ingest_k", "receive_k")
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel once, with the argument types of real use."""
+    idx = np.zeros(1, dtype=np.int64)
+    u8 = np.frombuffer(bytes(12), dtype=np.uint8)
+    crc_extra = np.frombuffer(bytes(1), dtype=np.uint8)
+    code, sysid, seq, tus, fields = odometry_k(u8, idx, idx + 12, crc_extra)
+    ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), np.zeros(2, dtype=np.int64),
+             np.zeros(2, dtype=np.int64))
+    z = np.zeros(2, dtype=np.int64)
+    receive_k(u8, idx + 12, idx - 1, crc_extra, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy())
+    odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
