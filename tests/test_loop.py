@@ -14,7 +14,8 @@ from swarm_emu.child_config import node_config
 from swarm_emu.scenario import initial_states, load_scenario
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
-from vehicle.loop import Recorder, Ring, VehicleLoop, _quantiles
+from vehicle.loop import Recorder, VehicleLoop
+from vehicle.loopstats import Ring, quantiles
 from vehicle.node import Node
 
 
@@ -32,8 +33,8 @@ def test_ring_keeps_the_newest_values_in_order():
 
 def test_quantiles_are_numpys_linear_percentiles():
     a = np.random.default_rng(3).exponential(size=1001)
-    assert _quantiles(a) == pytest.approx(np.percentile(a, [50, 99]).tolist(), rel=1e-12)
-    assert _quantiles(a[:1]) == [a[0], a[0]] and _quantiles(a[:0]) == [None, None]
+    assert quantiles(a) == pytest.approx(np.percentile(a, [50, 99]).tolist(), rel=1e-12)
+    assert quantiles(a[:1]) == [a[0], a[0]] and quantiles(a[:0]) == [None, None]
 
 
 class _ListRecorder(Recorder):

@@ -155,7 +155,7 @@ def _cm(x: float) -> int:
 
 
 _ODO = mavlink2.MAVLink_odometry_message
-CRC_EXTRA = np.frombuffer(bytes([_ODO.crc_extra]), dtype=np.uint8)
+CRC_EXTRA = np.frombuffer(bytes([_ODO.crc_extra, mavlink2.MAVLink_heartbeat_message.crc_extra]), dtype=np.uint8)
 FAST_DECODE = sys.byteorder == "little"  # the compiled decoder reads float32 in host order
 
 # rejection reasons of the compiled decoder's codes (vehicle.framing); OK, OTHER and OWN are none
@@ -196,6 +196,8 @@ class Decoder:
         code, sysid, seq, tus, fields = self.decode_batch([data])
         if code[0] == framing.OK:
             return [Heard(int(sysid[0]), int(seq[0]), int(tus[0]), tuple(fields[0].tolist()), len(data))]
+        if code[0] == framing.HEARTBEAT:
+            return [Heartbeat(int(sysid[0]), len(data))]
         return self.decode_other(data)  # rejections too: pymavlink's parser says why in detail
 
     def decode_other(self, data: bytes) -> list[Heard | Heartbeat | Rejected]:

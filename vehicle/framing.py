@@ -24,11 +24,14 @@ from vehicle.kernels import to_wire_k  # noqa: E402
 
 __all__ = ["odometry_k", "odometry_frame_k", "ingest_k", "receive_k", "KERNELS", "warm_up", "N_CODES",
            "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
-           "OWN", "UNKNOWN_SENDER", "OLD"]
+           "OWN", "UNKNOWN_SENDER", "OLD", "HEARTBEAT"]
 
 # codes per frame (REASONS in vehicle.codec names the rejections)
-OK, OTHER, BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR, SYSID_MISMATCH, OWN, UNKNOWN_SENDER, OLD = range(11)
-N_CODES = 11
+OK, OTHER, BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR, SYSID_MISMATCH, OWN, UNKNOWN_SENDER, OLD, \
+    HEARTBEAT = range(12)
+N_CODES = 12
+_HEARTBEAT_ID = 0
+_HEARTBEAT_LEN = 9
 _ODO_ID = 331
 _ODO_LEN = 233  # payload bytes, before MAVLink 2 trailing-zero truncation
 _MAV_FRAME_LOCAL_NED = 1
@@ -73,12 +76,14 @@ def _crc_x25(buf, lo, hi, crc):
 
 @njit(cache=True)
 def odometry_k(buf, starts, lens, crc_extra):
-    """Decode the frames buf[starts[i]:starts[i] + lens[i]] that are plain (unsigned) MAVLink 2 ODOMETRY.
+    """Decode the frames buf[starts[i]:starts[i] + lens[i]] that are plain (unsigned) MAVLink 2 ODOMETRY
+    or HEARTBEAT; crc_extra holds the two messages' CRC extras (ODOMETRY, HEARTBEAT).
 
     Returns (code, sysid, seq, time_usec, fields (M, 13) float64 holding the float32 values).  code is
-    OK, a rejection (BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR: the checks of
-    vehicle.codec.Decoder) or OTHER: anything else (HEARTBEAT, signed, MAVLink 1, short, garbage),
-    for pymavlink's robust parser.  Little-endian hosts only (the float32 view).
+    OK (an ODOMETRY), HEARTBEAT, a rejection (BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION,
+    SINGULAR: the checks of vehicle.codec.Decoder) or OTHER: anything else (signed, MAVLink 1, other
+    messages, short, garbage), for pymavlink's robust parser.  Little-endian hosts only (the float32
+    view).
     """
     m = starts.shape[0]
     code = np.full(m, OTHER, dtype=np.int64)
@@ -93,16 +98,24 @@ def odometry_k(buf, starts, lens, crc_extra):
         if n < 12 or buf[a] != 0xFD or buf[a + 2] != 0:
             continue
         plen = np.int64(buf[a + 1])
-        if n != plen + 12 or (buf[a + 7] | (np.int64(buf[a + 8]) << 8) | (np.int64(buf[a + 9]) << 16)) != _ODO_ID:
+        msgid = buf[a + 7] | (np.int64(buf[a + 8]) << 8) | (np.int64(buf[a + 9]) << 16)
+        if n != plen + 12:
             continue
-        if plen > _ODO_LEN:
+        if msgid == _HEARTBEAT_ID and plen <= _HEARTBEAT_LEN:
+            extra = 1
+        elif msgid == _ODO_ID and plen <= _ODO_LEN:
+            extra = 0
+        else:
             continue
         crc = _crc_x25(buf, a + 1, a + 10 + plen, 0xFFFF)
-        crc = _crc_x25(crc_extra, 0, 1, crc)
+        crc = _crc_x25(crc_extra, extra, extra + 1, crc)
         sysid[i] = buf[a + 5]
         seq[i] = buf[a + 4]
         if crc != (buf[a + 10 + plen] | (np.int64(buf[a + 11 + plen]) << 8)):
             code[i] = BAD_CRC
+            continue
+        if extra == 1:
+            code[i] = HEARTBEAT
             continue
         p = a + 10
         t = np.int64(0)
@@ -229,7 +242,7 @@ def warm_up() -> None:
     """Compile (or load from the cache) every kernel once, with the argument types of real use."""
     idx = np.zeros(1, dtype=np.int64)
     u8 = np.frombuffer(bytes(12), dtype=np.uint8)
-    crc_extra = np.frombuffer(bytes(1), dtype=np.uint8)
+    crc_extra = np.frombuffer(bytes(2), dtype=np.uint8)
     code, sysid, seq, tus, fields = odometry_k(u8, idx, idx + 12, crc_extra)
     ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), np.zeros(2, dtype=np.int64),
              np.zeros(2, dtype=np.int64))

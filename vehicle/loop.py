@@ -27,15 +27,15 @@ import json
 import os
 import queue
 import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from link.transport import Keys, Transport
+from vehicle.loopstats import LoopStats, ms, quantiles
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
 
-__all__ = ["VehicleLoop", "Recorder", "LoopStats"]
+__all__ = ["VehicleLoop", "Recorder"]
 
 _CLOCK, _IGNORE = -10, -11  # key ids that are not vehicles
 
@@ -55,56 +55,6 @@ class Recorder:
         """Write out what is held (the loop calls it every ``flush_every_s``)."""
 
     def close(self) -> None: ...
-
-
-class Ring:
-    """The last ``size`` values of a series, in a numpy ring (appending is a slice copy, not a list)."""
-
-    def __init__(self, size: int):
-        self._a = np.empty(size)
-        self.count = 0  # values ever added
-
-    def add(self, x: float) -> None:
-        self._a[self.count % self._a.shape[0]] = x
-        self.count += 1
-
-    def extend(self, xs: np.ndarray) -> None:
-        size = self._a.shape[0]
-        xs = np.asarray(xs, dtype=float)
-        if len(xs) > size:  # only the newest size values stay
-            self.count += len(xs) - size
-            xs = xs[-size:]
-        i = self.count % size
-        head = min(len(xs), size - i)
-        self._a[i:i + head] = xs[:head]
-        self._a[:len(xs) - head] = xs[head:]
-        self.count += len(xs)
-
-    def last(self, n: int | None = None) -> np.ndarray:
-        """The newest n values (all held if None), oldest first."""
-        held = min(self.count, self._a.shape[0])
-        n = held if n is None else min(n, held)
-        return self._a[np.arange(self.count - n, self.count) % self._a.shape[0]]
-
-    def quantiles(self, n: int | None = None) -> list[float | None]:
-        """p50 and p99 of the newest n values (all held if None)."""
-        return _quantiles(self.last(n))
-
-    def max(self) -> float | None:
-        v = self.last()
-        return float(v.max()) if v.size else None
-
-
-@dataclass
-class LoopStats:
-    steps: int = 0
-    misses: int = 0
-    lateness_s: Ring = field(default_factory=lambda: Ring(40_000))
-    resends: int = 0
-    stall_s: float = 0.0
-    delivery_err_s: Ring = field(default_factory=lambda: Ring(40_000))  # real time: used - modelled delivery time
-    worst_lateness_s: float = 0.0
-    worst_k: int = -1
 
 
 class VehicleLoop:
@@ -135,6 +85,7 @@ class VehicleLoop:
         self._pending_kids: list[int] = []
         self._every_heartbeat = max(1, int(round(rate_hz)))
         self._every_gcs = max(1, int(round(rate_hz / 4)))
+        self._beat_phase = 0  # set from the vehicle's rank in the roster at the start
         self._next_status = 0.0
         self.flush_every_s = flush_every_s
         self._next_flush = 0.0
@@ -278,17 +229,17 @@ class VehicleLoop:
         # wall-clock age of the states used (sim-time in lockstep): over the last status period, or all held
         ages = n.aoi.recent_ages(None if final else max(1, int(self.status_every_s * self.rate_hz)),
                                  wall=self.clock == "realtime")
-        lat_q, age_q, err_q = st.lateness_s.quantiles(lat), _quantiles(ages), st.delivery_err_s.quantiles(err)
+        lat_q, age_q, err_q = st.lateness_s.quantiles(lat), quantiles(ages), st.delivery_err_s.quantiles(err)
         msg = {
             "id": n.vid, "state": state, "k": n.k, "t": n.t, "eta": n.eta.tolist(), "eta_dot": n.eta_dot.tolist(),
             "rx": int(n.rx_n.sum()),
             "rejected": dict(n.rejected), "neighbours": n.neighbours_last, "misses": st.misses, "steps": st.steps,
-            "lateness_p50_ms": _ms(lat_q[0]), "lateness_p99_ms": _ms(lat_q[1]),
-            "age_p50_ms": _ms(age_q[0]), "age_p99_ms": _ms(age_q[1]),
-            "age_max_ms": _ms(float(ages.max()) if ages.size else None), "resends": st.resends,
-            "delivery_err_p50_ms": _ms(err_q[0]), "delivery_err_p99_ms": _ms(err_q[1]),
-            "delivery_err_max_ms": _ms(st.delivery_err_s.max()),
-            "stall_s": st.stall_s, "worst_lateness_ms": _ms(st.worst_lateness_s), "worst_k": st.worst_k,
+            "lateness_p50_ms": ms(lat_q[0]), "lateness_p99_ms": ms(lat_q[1]),
+            "age_p50_ms": ms(age_q[0]), "age_p99_ms": ms(age_q[1]),
+            "age_max_ms": ms(float(ages.max()) if ages.size else None), "resends": st.resends,
+            "delivery_err_p50_ms": ms(err_q[0]), "delivery_err_p99_ms": ms(err_q[1]),
+            "delivery_err_max_ms": ms(st.delivery_err_s.max()),
+            "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,
             "final": final,
         }
         if final:  # per neighbour: frames received, age of information (summarised: raw ages are megabytes)
@@ -310,7 +261,7 @@ class VehicleLoop:
     def run(self) -> dict:
         """Announce readiness, wait for the start, run to the end (or a stop); returns the final status."""
         self.node.warm_up()
-        _quantiles(np.arange(3.0))
+        quantiles(np.arange(3.0))
         for key in (self._k_frames, self._k_status, self._k_gcs):
             self.tr.prepare(key)
         # what exists now (modules, numpy, pymavlink tables) lives for the whole run: keep the cyclic
@@ -328,6 +279,8 @@ class VehicleLoop:
                 next_ready = self.mono() + 0.5
             self._wait(0.05, block=False)
         if not self.stop:
+            rank, n = self._rank()
+            self._beat_phase = self._every_heartbeat * rank // n
             if self.mode == "lockstep":
                 self._lockstep()
             else:
@@ -348,6 +301,11 @@ class VehicleLoop:
         except OSError:
             pass
 
+    def _rank(self) -> tuple[int, int]:
+        """This vehicle's rank in the roster, and the roster's size."""
+        rank = sorted(self.roster).index(self.node.vid) if self.node.vid in self.roster else 0
+        return rank, max(1, len(self.roster))
+
     def _publish(self, frame: bytes) -> None:
         self.tr.put(self._k_frames, frame)
         self.rec.frame(frame)
@@ -355,7 +313,7 @@ class VehicleLoop:
     def _beat(self) -> None:
         """HEARTBEAT at 1 Hz on the frames key; at 4 Hz the ground-station view (map, attitude) on the gcs
         key, its three frames in one sample (a MAVLink stream: any parser takes them one after another)."""
-        k = self.node.k
+        k = self.node.k + self._beat_phase  # each vehicle at its own step: forty at once were a burst
         if k % self._every_heartbeat == 0:
             self._publish(self.node.heartbeat())
         if k % self._every_gcs == 0:
@@ -433,8 +391,7 @@ class VehicleLoop:
         # one origin for the whole run: absolute deadlines, no drift; each vehicle releases at its own
         # phase in the period (by id) so a swarm does not wake all at once and queue for the CPUs
         origin = self._realtime_origin = self.mono() + (self.start_wall - self.wall())
-        n = max(1, len(self.roster))
-        rank = sorted(self.roster).index(node.vid) if node.vid in self.roster else 0
+        rank, n = self._rank()
         self._phase_s = self.phase_spread * h * rank / n
         node.phase_us = int(round(self._phase_s * 1e6))  # states are stamped with when they are computed
         # status and file writes of the swarm spread over their periods too: forty of each in the same
@@ -474,23 +431,3 @@ class VehicleLoop:
             if mono() > deadline + h:
                 stats.misses += 1
             self._maybe_status()
-
-
-def _quantiles(a: np.ndarray, qs: tuple[float, ...] = (50.0, 99.0)) -> list[float | None]:
-    """Percentiles, linearly interpolated (numpy's default method), from one sort: np.percentile costs
-    ~50 us a call, and a status takes six."""
-    if not a.size:
-        return [None] * len(qs)
-    s = np.sort(a)
-    n = len(s)
-    out = []
-    for q in qs:
-        pos = (n - 1) * q / 100.0
-        lo = int(pos)
-        hi = min(lo + 1, n - 1)
-        out.append(float(s[lo] + (s[hi] - s[lo]) * (pos - lo)))
-    return out
-
-
-def _ms(x: float | None) -> float | None:
-    return None if x is None else round(1e3 * x, 3)

@@ -242,7 +242,10 @@ class Node:
         if n_ok:
             ok = code == framing.OK
             heard = self._hold(slot[ok], sysid[ok], seq[ok], tus[ok], fields[ok], lens[ok], keep)
-        if c[framing.OTHER]:  # HEARTBEAT, signed frames, garbage: pymavlink's robust parser
+        if c[framing.HEARTBEAT]:
+            for v in sysid[code == framing.HEARTBEAT].tolist():
+                self.heartbeats[v] += 1
+        if c[framing.OTHER]:  # signed frames, other messages, garbage: pymavlink's robust parser
             heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == framing.OTHER).tolist(), keep))
         return heard
 
