@@ -117,7 +117,7 @@ def _node(vid=1, n=3):
     (lambda: _raw_odometry(2, q=(math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)), "bad_quaternion"),  # pitch 90 deg
     (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
     (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
-    (lambda: Encoder(2).heartbeat()[:12] + b"\x00" + Encoder(2).heartbeat()[13:], "bad_frame"),
+    (lambda: Encoder(2).heartbeat()[:12] + b"\xaa" + Encoder(2).heartbeat()[13:], "bad_frame"),
 ])
 def test_compiled_decoder_rejects_what_pymavlink_rejects(frame, reason):
     f = frame()
