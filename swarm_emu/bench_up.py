@@ -95,11 +95,14 @@ def bench_up(quick: bool = False) -> dict[str, Any]:
         t0 = time.monotonic()
         s = run_up(seven, out=Path(tmp) / "lockstep", quiet=True, plots=False)
         wall = time.monotonic() - t0
-        run_s = wall - s["startup_s"]
-        lock = {"steps": seven.steps, "wall_s": wall, "startup_s": s["startup_s"], "steps_per_s": seven.steps / run_s,
-                "speedup_vs_realtime": seven.duration_s / run_s}
-        print(f"  lockstep seven.yaml: {seven.steps} steps in {run_s:.2f} s ({lock['steps_per_s']:.0f} steps/s, "
-              f"{lock['speedup_vs_realtime']:.1f}x real time); start-up to first tick {s['startup_s']:.2f} s", flush=True)
+        run_s = wall - s["startup_s"]  # first tick to a complete run folder
+        loop_s = max(d.get("loop_s") or 0.0 for d in s["vehicles_detail"]) or run_s  # first tick to last step
+        lock = {"steps": seven.steps, "wall_s": wall, "startup_s": s["startup_s"], "loop_s": loop_s,
+                "steps_per_s": seven.steps / loop_s, "speedup_vs_realtime": seven.duration_s / loop_s,
+                "speedup_end_to_end": seven.duration_s / run_s}
+        print(f"  lockstep seven.yaml: {seven.steps} steps in {loop_s:.2f} s ({lock['steps_per_s']:.0f} steps/s, "
+              f"{lock['speedup_vs_realtime']:.1f}x real time; {lock['speedup_end_to_end']:.1f}x to the finished run "
+              f"folder); start-up to first tick {s['startup_s']:.2f} s", flush=True)
     raw = []
     for n in sizes:
         for rate in rates:

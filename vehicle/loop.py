@@ -86,6 +86,7 @@ class VehicleLoop:
         self._every_heartbeat = max(1, int(round(rate_hz)))
         self._every_gcs = max(1, int(round(rate_hz / 4)))
         self._beat_phase = 0  # set from the vehicle's rank in the roster at the start
+        self.loop_s: float | None = None  # wall time from the first step to the last
         self._next_status = 0.0
         self.flush_every_s = flush_every_s
         self._next_flush = 0.0
@@ -240,7 +241,7 @@ class VehicleLoop:
             "delivery_err_p50_ms": ms(err_q[0]), "delivery_err_p99_ms": ms(err_q[1]),
             "delivery_err_max_ms": ms(st.delivery_err_s.max()),
             "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,
-            "final": final,
+            "final": final, "loop_s": self.loop_s,
         }
         if final:  # per neighbour: frames received, age of information (summarised: raw ages are megabytes)
             msg["rx_by_sender"] = {str(k): v for k, v in sorted(n.rx.items())}
@@ -281,10 +282,12 @@ class VehicleLoop:
         if not self.stop:
             rank, n = self._rank()
             self._beat_phase = self._every_heartbeat * rank // n
+            t0 = self.mono()
             if self.mode == "lockstep":
                 self._lockstep()
             else:
                 self._realtime()
+            self.loop_s = self.mono() - t0
         if self.clock == "realtime":
             self._yield_cpu()
         if self.node.k == self.node.cfg.steps:  # close the record with the state after the last step
