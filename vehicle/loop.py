@@ -420,12 +420,12 @@ class VehicleLoop:
             stats.lateness_s.add(late)
             if late > stats.worst_lateness_s:
                 stats.worst_lateness_s, stats.worst_k = late, node.k
+            if node.transmits:  # our state out first: it does not depend on what came in
+                self._publish(node.frame())
+            self._beat()
             if not inbox.empty():
                 self._drain()
             self._poll_frames()
-            if node.transmits:
-                self._publish(node.frame())
-            self._beat()
             now_us = (mono() - origin) * 1e6
             node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
             self._record()
