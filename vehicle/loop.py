@@ -132,12 +132,7 @@ class VehicleLoop:
         """Take what the polled subscription holds: frames to the node in one batch (or, while a
         lockstep step waits, to the pending ones), then the rest."""
         frames, kids, rest = self._polled.poll_sorted(self._key_ids, self._key_id)
-        if frames:
-            if self._defer:
-                self._pending.extend(frames)
-                self._pending_kids.extend(kids)
-            else:
-                self.node.receive_batch(frames, kids)
+        self._take(frames, kids)
         for key, data in rest:
             if self._key_id(key) == _CLOCK:
                 self._on_clock(data)
@@ -154,16 +149,20 @@ class VehicleLoop:
                 frames.append(data)
                 kids.append(kid)
             elif kid == _CLOCK:
-                if frames:
-                    self.node.receive_batch(frames, kids)
-                    frames, kids = [], []
+                self._take(frames, kids)
+                frames, kids = [], []
                 self._on_clock(data)
-        if frames:
-            if self._defer:
-                self._pending.extend(frames)
-                self._pending_kids.extend(kids)
-            else:
-                self.node.receive_batch(frames, kids)
+        self._take(frames, kids)
+
+    def _take(self, frames: list[bytes], kids: list[int]) -> None:
+        """Frames to the node in one batch, or, while a lockstep step waits, to the pending ones."""
+        if not frames:
+            return
+        if self._defer:
+            self._pending.extend(frames)
+            self._pending_kids.extend(kids)
+        else:
+            self.node.receive_batch(frames, kids)
 
     def _decode_pending(self) -> None:
         if self._pending:
