@@ -8,6 +8,9 @@ Division of labour:
     formation   H_i shapes (the paper's yuan-v7, line, circle, wedge, grid)
     wire        what a receiver decodes of a sender's state (pure)
     kernels     the hot path compiled (numba): one implementation for the simulator and every vehicle
-    codec       real MAVLink 2 frames through pymavlink
-    node        the per-vehicle loop: receive -> link model -> control -> integrate -> publish
+    framing     MAVLink 2 ODOMETRY/HEARTBEAT packed and decoded compiled, byte for byte as pymavlink
+    codec       real MAVLink 2 frames: pymavlink's definitions, encoder and robust parser
+    node        one vehicle's step logic: receive -> link model -> control -> integrate
+    loop        the node driven by a clock (lockstep or real time) over a transport
+    loopstats   what a loop measures of itself (lateness, delivery error rings, percentiles)
 """
