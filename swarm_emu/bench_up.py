@@ -80,14 +80,17 @@ def bench_up(quick: bool = False) -> dict[str, Any]:
                 row = {"n": n, "rate_hz": rate, "deadline_miss_rate": s["deadline_miss_rate"],
                        "state_age_p50_ms": s["state_age_p50_ms"], "state_age_p99_ms": s["state_age_p99_ms"],
                        "period_ms": 1e3 / rate, "startup_s": s["startup_s"],
-                       "cpu_pct_per_vehicle": 100 * float(np.mean([d["cpu_s"] or 0 for d in det])) / (duration + s["startup_s"]),
+                       # while running (Zenoh's threads included), and over the whole life of the process
+                       "cpu_pct_per_vehicle": 100 * float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det])),
+                       "cpu_s_per_vehicle_total": float(np.mean([d["cpu_s"] or 0 for d in det])),
                        "rss_mb_per_vehicle": float(np.mean([d["maxrss_mb"] or 0 for d in det])),
                        "lateness_p99_ms": max((d["lateness_p99_ms"] or 0) for d in det)}
                 rows.append(row)
                 print(f"  realtime N = {n:3d} at {rate:4.0f} Hz: misses {100 * row['deadline_miss_rate']:6.2f}%  "
                       f"state age p50 {row['state_age_p50_ms']} ms p99 {row['state_age_p99_ms']} ms "
                       f"(period {row['period_ms']:.0f} ms)  lateness p99 {row['lateness_p99_ms']:.1f} ms  "
-                      f"CPU {row['cpu_pct_per_vehicle']:.1f}%/vehicle  RSS {row['rss_mb_per_vehicle']:.0f} MB  "
+                      f"CPU {row['cpu_pct_per_vehicle']:.1f}%/vehicle running ({row['cpu_s_per_vehicle_total']:.2f} s in all)  "
+                      f"RSS {row['rss_mb_per_vehicle']:.0f} MB  "
                       f"start-up {row['startup_s']:.2f} s", flush=True)
         seven = load_scenario(SCENARIOS / "seven.yaml").with_(clock="lockstep")
         if quick:

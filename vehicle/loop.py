@@ -26,6 +26,7 @@ import gc
 import json
 import os
 import queue
+import resource
 import time
 from typing import Callable
 
@@ -87,6 +88,7 @@ class VehicleLoop:
         self._every_gcs = max(1, int(round(rate_hz / 4)))
         self._beat_phase = 0  # set from the vehicle's rank in the roster at the start
         self.loop_s: float | None = None  # wall time from the first step to the last
+        self.loop_cpu_s: float | None = None  # CPU of the whole process (Zenoh's threads too) meanwhile
         self._next_status = 0.0
         self.flush_every_s = flush_every_s
         self._next_flush = 0.0
@@ -240,7 +242,7 @@ class VehicleLoop:
             "delivery_err_p50_ms": ms(err_q[0]), "delivery_err_p99_ms": ms(err_q[1]),
             "delivery_err_max_ms": ms(st.delivery_err_s.max()),
             "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,
-            "final": final, "loop_s": self.loop_s,
+            "final": final, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
         }
         if final:  # per neighbour: frames received, age of information (summarised: raw ages are megabytes)
             msg["rx_by_sender"] = {str(k): v for k, v in sorted(n.rx.items())}
@@ -281,12 +283,12 @@ class VehicleLoop:
         if not self.stop:
             rank, n = self._rank()
             self._beat_phase = self._every_heartbeat * rank // n
-            t0 = self.mono()
+            t0, cpu0 = self.mono(), _process_cpu_s()
             if self.mode == "lockstep":
                 self._lockstep()
             else:
                 self._realtime()
-            self.loop_s = self.mono() - t0
+            self.loop_s, self.loop_cpu_s = self.mono() - t0, _process_cpu_s() - cpu0
         if self.clock == "realtime":
             self._yield_cpu()
         if self.node.k == self.node.cfg.steps:  # close the record with the state after the last step
@@ -433,3 +435,8 @@ class VehicleLoop:
             if mono() > deadline + h:
                 stats.misses += 1
             self._maybe_status()
+
+
+def _process_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
