@@ -34,8 +34,11 @@ class Keys:
     def __post_init__(self) -> None:
         check_name(self.run, "run name")
 
+    def _of(self, vid: int | str, leaf: str) -> str:
+        return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/{leaf}"
+
     def frames(self, vid: int | str) -> str:
-        return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/mavlink"
+        return self._of(vid, "mavlink")
 
     @property
     def all_frames(self) -> str:
@@ -51,10 +54,10 @@ class Keys:
 
     def gcs(self, vid: int | str) -> str:
         """ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT for ground stations (not read by vehicles)."""
-        return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/gcs"
+        return self._of(vid, "gcs")
 
     def status(self, vid: int | str) -> str:
-        return f"swarm/{self.run}/{check_name(str(vid), 'vehicle id')}/status"
+        return self._of(vid, "status")
 
     @property
     def all_status(self) -> str:

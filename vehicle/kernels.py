@@ -25,7 +25,7 @@ import math  # noqa: E402
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
-__all__ = ["to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k",
+__all__ = ["to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
            "settle_ideal_k", "control_k", "KERNELS", "warm_up"]
 
 _PI = math.pi
@@ -168,18 +168,14 @@ def step_k(eta, eta_dot, u, h, max_speed, max_rate, max_accel, max_pitch):
     return ne, nv
 
 
-@njit(cache=True)
-def in_range_k(p_sender, p_receiver, range_m):
-    """||p_sender[e] - p_receiver[e]|| <= range_m per row, compared squared."""
-    n = p_sender.shape[0]
-    out = np.empty(n, dtype=np.bool_)
-    r2 = range_m * range_m
-    for e in range(n):
-        dx = p_sender[e, 0] - p_receiver[e, 0]
-        dy = p_sender[e, 1] - p_receiver[e, 1]
-        dz = p_sender[e, 2] - p_receiver[e, 2]
-        out[e] = dx * dx + dy * dy + dz * dz <= r2
-    return out
+@njit(cache=True, inline="always")
+def _within(ax, ay, az, bx, by, bz, r2):
+    """The range test of the simulator and of every vehicle: the heard sender a within sqrt(r2) of the
+    receiver b, compared squared (one definition, so both decide alike to the bit)."""
+    dx = ax - bx
+    dy = ay - by
+    dz = az - bz
+    return dx * dx + dy * dy + dz * dz <= r2
 
 
 @njit(cache=True)
@@ -190,10 +186,7 @@ def edges_in_range_k(recv, send, p_own, p_heard, range_m):
     r2 = range_m * range_m
     for e in range(n):
         i, j = recv[e], send[e]
-        dx = p_heard[j, 0] - p_own[i, 0]
-        dy = p_heard[j, 1] - p_own[i, 1]
-        dz = p_heard[j, 2] - p_own[i, 2]
-        out[e] = dx * dx + dy * dy + dz * dz <= r2
+        out[e] = _within(p_heard[j, 0], p_heard[j, 1], p_heard[j, 2], p_own[i, 0], p_own[i, 1], p_own[i, 2], r2)
     return out
 
 
@@ -270,12 +263,11 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
     return ne[0], nv[0], m, n_held
 
 
-# codes per frame (REASONS in vehicle.codec names the rejections)
 @njit(cache=True)
 def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_m, cur_usec, cur_fields, delivered, out_of_range):
     """An ideal link at a step: every held frame sampled by now_us is delivered if its sender was within
     range_m of the receiver (p_own), else counted out of range; the newest delivered per slot becomes
-    its current state.  The range test is in_range_k's arithmetic.  Returns the mask of frames still held."""
+    its current state.  The range test is the simulator's (_within).  Returns the mask of frames still held."""
     n = p_usec.shape[0]
     keep = np.zeros(n, dtype=np.bool_)
     r2 = range_m * range_m
@@ -284,10 +276,7 @@ def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_m, cur_usec, c
             keep[i] = True
             continue
         s = p_slot[i]
-        dx = p_fields[i, 0] - p_own[0]
-        dy = p_fields[i, 1] - p_own[1]
-        dz = p_fields[i, 2] - p_own[2]
-        if not dx * dx + dy * dy + dz * dz <= r2:
+        if not _within(p_fields[i, 0], p_fields[i, 1], p_fields[i, 2], p_own[0], p_own[1], p_own[2], r2):
             out_of_range[s] += 1
             continue
         delivered[s] += 1
@@ -298,7 +287,7 @@ def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_m, cur_usec, c
     return keep
 
 
-KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "in_range_k", "edges_in_range_k",
+KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
            "settle_ideal_k", "control_k")
 
 
@@ -312,7 +301,6 @@ def warm_up() -> None:
     idx = np.zeros(1, dtype=np.int64)
     law_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), 1.0, 1.0, 0.3, 0.3, 2)
     step_k(eta, eta, eta, 0.02, math.inf, math.inf, math.inf, 1.0)
-    in_range_k(np.zeros((1, 3)), np.zeros((1, 3)), 1.0)
     edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), 1.0)
     z = np.zeros(2, dtype=np.int64)
     tus, slots, fields = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, 13))

@@ -171,7 +171,7 @@ class Node:
         self._params = np.array([g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
                                  lim.max_accel_mps2, lim.max_pitch_rad], dtype=float)
         self._stale_us = float(cfg.stale_s * 1e6)
-        self._roster_slots: tuple[object, np.ndarray] = ((), np.empty(0, dtype=np.int64))
+        self._roster_slots: tuple[object, np.ndarray] = (None, np.empty(0, dtype=np.int64))
         self.ideal = cfg.link.ideal  # (a computed property of the link spec: asked for every frame)
 
     @property
@@ -297,7 +297,7 @@ class Node:
     def missing_from(self, senders, k: int | None = None) -> int:
         """How many senders in ``senders`` (but this vehicle) have not yet sent their frame of step k."""
         key, slots = self._roster_slots
-        if key is not senders and key != tuple(senders):
+        if key is not senders:  # the loop replaces its roster list when the roster changes
             others = [s for s in senders if s != self.vid]
             slots = np.array([self.slot_of[s] if 0 <= s < 256 else -1 for s in others], dtype=np.int64)
             if (slots < 0).any():  # a sender outside the swarm never sends
