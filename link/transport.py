@@ -140,6 +140,27 @@ class Polled(ABC):
                 rest.append((key, data))
         return payloads, ids, rest
 
+    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int
+               ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
+        """Like ``poll_sorted``, but wait (in ``recv``) until at least ``need`` payloads with an id
+        >= 0 are in, or anything else has come; everything already waiting is taken as well."""
+        payloads, ids, rest = self.poll_sorted(key_ids, classify)
+        while len(payloads) < need and not rest:
+            key, data = self.recv()
+            kid = key_ids.get(key)
+            if kid is None:
+                kid = classify(key)
+            if kid >= 0:
+                payloads.append(data)
+                ids.append(kid)
+            else:
+                rest.append((key, data))
+            more = self.poll_sorted(key_ids, classify)
+            payloads += more[0]
+            ids += more[1]
+            rest += more[2]
+        return payloads, ids, rest
+
 
 class _ListPolled(Polled):
     def __init__(self) -> None:

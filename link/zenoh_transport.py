@@ -85,6 +85,30 @@ class _ZenohPolled(Polled):
                 rest.append((key, s.payload.to_bytes()))
         return payloads, ids, rest
 
+    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int
+               ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
+        # fused as well: a lockstep step waits here in one call, however its frames trickle in
+        payloads: list[bytes] = []
+        ids: list[int] = []
+        rest: list[tuple[str, bytes]] = []
+        sub = self._sub
+        try_recv, recv, get = sub.try_recv, sub.recv, key_ids.get
+        while True:
+            s = try_recv()
+            if s is None:
+                if len(payloads) >= need or rest:
+                    return payloads, ids, rest
+                s = recv()
+            key = str(s.key_expr)
+            kid = get(key)
+            if kid is None:
+                kid = classify(key)
+            if kid >= 0:
+                payloads.append(s.payload.to_bytes())
+                ids.append(kid)
+            else:
+                rest.append((key, s.payload.to_bytes()))
+
     def recv(self) -> tuple[str, bytes]:
         s = self._sub.recv()
         return str(s.key_expr), s.payload.to_bytes()

@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--clock", choices=("realtime", "lockstep"), help="override the scenario's clock")
     u.add_argument("--connect", metavar="ENDPOINT", help="external Zenoh router, e.g. tcp/127.0.0.1:7447")
     u.add_argument("--listen", metavar="ENDPOINT", help="endpoint of the embedded router (default tcp/127.0.0.1:<free port>)")
+    u.add_argument("--no-pin", action="store_true",
+                   help="leave CPU placement to the scheduler (default: each vehicle pinned to one CPU, "
+                        "the embedded router to its own)")
 
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
     b.add_argument("what", choices=("sim", "up", "link"))
@@ -123,7 +126,7 @@ def _up(args) -> int:
 
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_up(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
-                     connect=args.connect, listen=args.listen)
+                     connect=args.connect, listen=args.listen, pin=not args.no_pin)
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED

@@ -33,6 +33,8 @@ from swarm_emu.interrupt import Interrupt
 from swarm_emu.junit import write_junit
 from swarm_emu.linkstats import LinkStats, aoi_summary, link_figures
 from swarm_emu.metrics import connectivity_from_positions
+from swarm_emu.placement import PinnedSelf, Placement, plan
+from swarm_emu.placement import pin as pin_cpu
 from swarm_emu.progress import Progress
 from swarm_emu.report import finish_run, format_summary
 from swarm_emu.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
@@ -52,8 +54,8 @@ def free_port() -> int:
 
 
 class _Child:
-    def __init__(self, vid: int, proc: subprocess.Popen, log: Path):
-        self.vid, self.proc, self.log = vid, proc, log
+    def __init__(self, vid: int, proc: subprocess.Popen, log: Path, cpu: int | None = None):
+        self.vid, self.proc, self.log, self.cpu = vid, proc, log, cpu
         self.exit: int | None = None
         self.reported = False
 
@@ -75,8 +77,9 @@ def _describe_exit(code: int) -> str:
 
 def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
-           ready_timeout_s: float = READY_TIMEOUT_S) -> dict[str, Any]:
-    """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder)."""
+           ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True) -> dict[str, Any]:
+    """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
+    ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.placement``)."""
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
@@ -95,7 +98,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     for module in (kernels, framing):  # compile once here; the children then load them from numba's cache
         if not _kernel_cache_is_warm(module.__file__, module.KERNELS):
             module.warm_up()
-    with RunFolder(path) as folder, Interrupt() as intr:
+    placement = plan(ids, embedded_router=not connect) if pin else None
+    with RunFolder(path) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(scenario_to_dict(sc))
         router = transport = None
         endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
@@ -106,17 +110,19 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                 if connect:  # an outside router must answer before any vehicle is started
                     transport = ZenohTransport(connect=connect)
                 # vehicles start importing while the embedded router comes up (they retry connecting)
-                _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder)
+                _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder, placement)
                 if not connect:
                     router = open_router(endpoint)
+                    me.again()
                     transport = ZenohTransport(session=router)
             except TransportError as e:
                 folder.event("router_failed", error=str(e))
                 raise RunError(str(e)) from None
-            folder.event("router", endpoint=endpoint, embedded=router is not None)
+            folder.event("router", endpoint=endpoint, embedded=router is not None,
+                         cpu=placement.router_cpu if placement else None)
             board = StatusBoard(sc, ids)
             transport.subscribe(keys.all_status, board.on_status)
-            _write_endpoints(path, sc, keys, endpoint, children)
+            _write_endpoints(path, sc, keys, endpoint, children, placement)
             _wait_ready(folder, board, children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if children[v].exit is None]
@@ -261,8 +267,9 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
 
 
 def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, "_Child"],
-           folder: RunFolder) -> None:
-    """Start one vehicle process per id (own session; tied to us by PR_SET_PDEATHSIG in the child)."""
+           folder: RunFolder, placement: Placement | None) -> None:
+    """Start one vehicle process per id (own session; tied to us by PR_SET_PDEATHSIG in the child),
+    pinned to its CPU at once, before its interpreter has started a second thread."""
     (path / "vehicles").mkdir(exist_ok=True)
     env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
     for i, vid in enumerate(ids):
@@ -275,8 +282,11 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
             proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.vehicle_main", str(cfg_path)],
                                     stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                     start_new_session=True, env=env)
-        children[vid] = _Child(vid, proc, log)
-        folder.event("vehicle_started", id=vid, pid=proc.pid)
+        cpu = placement.vehicle_cpus[vid] if placement else None
+        if cpu is not None and not pin_cpu(proc.pid, cpu):
+            cpu = None
+        children[vid] = _Child(vid, proc, log, cpu)
+        folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu)
 
 
 def _stop_all(transport, keys, children: dict[int, _Child], folder: RunFolder) -> None:
@@ -303,9 +313,11 @@ def _stop_all(transport, keys, children: dict[int, _Child], folder: RunFolder) -
     _poll(folder, children)
 
 
-def _write_endpoints(path: Path, sc: Scenario, keys: Keys, endpoint: str, children: dict[int, _Child]) -> None:
-    data = {"run": sc.name, "router": endpoint, "clock_key": keys.clock, "status_key": keys.all_status,
-            "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "publishes": keys.frames(v),
+def _write_endpoints(path: Path, sc: Scenario, keys: Keys, endpoint: str, children: dict[int, _Child],
+                     placement: Placement | None) -> None:
+    data = {"run": sc.name, "router": endpoint, "router_cpu": placement.router_cpu if placement else None,
+            "clock_key": keys.clock, "status_key": keys.all_status,
+            "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
                           "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in children.items()]}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
 

@@ -99,6 +99,8 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
         with zenoh.open(zenoh_config("client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
             s.declare_subscriber("swarm/seven/*/mavlink", on)
             wait_running(out)
+            pinned = {v["pid"]: (v["cpu"], os.sched_getaffinity(v["pid"]))
+                      for v in json.loads((out / "endpoints.json").read_text())["vehicles"]}
             time.sleep(3.0)
         assert proc.wait(timeout=90) == 0, proc.stderr.read().decode()
     finally:
@@ -110,6 +112,10 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
     ep = json.loads((out / "endpoints.json").read_text())
     pids = [v["pid"] for v in ep["vehicles"]]
     assert len(set(pids)) == 7 and proc.pid not in pids
+    if len(os.sched_getaffinity(0)) >= 2:  # each vehicle on the one CPU it was placed on, spread over them
+        assert all(cpu is not None and mask == {cpu} for cpu, mask in pinned.values())
+        assert len({cpu for cpu, _ in pinned.values()}) == min(7, len(os.sched_getaffinity(0)))
+        assert ep["router_cpu"] is not None
     s = json.loads((out / "summary.json").read_text())
     assert s["converged"] and s["passed"] and s["clock"] == "realtime"
     assert s["deadline_miss_rate"] < 0.05

@@ -81,9 +81,6 @@ class VehicleLoop:
         self.stats = LoopStats()
         self._k_frames, self._k_status, self._k_gcs = keys.frames(node.vid), keys.status(node.vid), keys.gcs(node.vid)
         self._key_ids: dict[str, int] = {}
-        self._defer = False  # lockstep, waiting for a step's frames: collect them undecoded
-        self._pending: list[bytes] = []
-        self._pending_kids: list[int] = []
         self._every_heartbeat = max(1, int(round(rate_hz)))
         self._every_gcs = max(1, int(round(rate_hz / 4)))
         self._beat_phase = 0  # set from the vehicle's rank in the roster at the start
@@ -130,19 +127,23 @@ class VehicleLoop:
                 self._key_ids[key] = kid
         return kid
 
-    def _poll_sorted(self) -> bool:
-        """Take what the polled subscription holds: frames to the node in one batch (or, while a
-        lockstep step waits, to the pending ones), then the rest."""
-        frames, kids, rest = self._polled.poll_sorted(self._key_ids, self._key_id)
-        self._take(frames, kids)
+    def _poll_sorted(self, need: int = 0) -> bool:
+        """Take what the polled subscription holds (waiting until ``need`` frames are in, or a message
+        that is not a frame): frames to the node in one batch, then the rest."""
+        polled = self._polled
+        if need:
+            frames, kids, rest = polled.gather(self._key_ids, self._key_id, need)
+        else:
+            frames, kids, rest = polled.poll_sorted(self._key_ids, self._key_id)
+        if frames:
+            self.node.receive_batch(frames, kids)
         for key, data in rest:
             if self._key_id(key) == _CLOCK:
                 self._on_clock(data)
         return bool(frames or rest)
 
     def _ingest(self, items: list[tuple[str, bytes]]) -> None:
-        """Hand frames to the node in one batch (to the pending ones while a lockstep step waits);
-        clock messages in their place in the order."""
+        """Hand frames to the node in one batch; clock messages in their place in the order."""
         frames: list[bytes] = []
         kids: list[int] = []
         for key, data in items:
@@ -157,19 +158,7 @@ class VehicleLoop:
         self._take(frames, kids)
 
     def _take(self, frames: list[bytes], kids: list[int]) -> None:
-        """Frames to the node in one batch, or, while a lockstep step waits, to the pending ones."""
-        if not frames:
-            return
-        if self._defer:
-            self._pending.extend(frames)
-            self._pending_kids.extend(kids)
-        else:
-            self.node.receive_batch(frames, kids)
-
-    def _decode_pending(self) -> None:
-        if self._pending:
-            frames, kids = self._pending, self._pending_kids
-            self._pending, self._pending_kids = [], []
+        if frames:
             self.node.receive_batch(frames, kids)
 
     def _on_clock(self, data: bytes) -> None:
@@ -367,21 +356,17 @@ class VehicleLoop:
             self._beat()
             t_wait = self.mono()
             resend_at = t_wait + self.resend_s
-            # frames that come while we wait are decoded together, once there can be enough of them:
-            # they trickle in one or two a wake-up, and a decode each was most of a lockstep tick
+            # the step's frames are waited for in one call and decoded together: they trickle in one
+            # or two a wake-up, and a pass through this loop each was most of a lockstep tick.  The
+            # wait is bounded: the clock message, repeated every second, ends it too
             missing = node.missing_from(self.roster) if node.expects_from() else 0
-            self._defer = True
             while missing and not self.stop:
-                self._wait(0.2)
-                if len(self._pending) >= missing:
-                    self._decode_pending()
-                    missing = node.missing_from(self.roster)
-                if self.mono() >= resend_at and frame is not None:
+                self._poll_sorted(need=missing)
+                missing = node.missing_from(self.roster)
+                if missing and frame is not None and self.mono() >= resend_at:
                     self.tr.put(self._k_frames, frame)
                     self.stats.resends += 1
                     resend_at = self.mono() + self.resend_s
-            self._defer = False
-            self._decode_pending()
             if self.stop:
                 break
             self.stats.stall_s = max(self.stats.stall_s, self.mono() - t_wait)

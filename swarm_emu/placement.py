@@ -1,0 +1,88 @@
+"""CPU placement of a swarm: every vehicle process pinned to one CPU, the embedded router to its own.
+
+A vehicle wakes several times a period, for a few tens of microseconds each time.  Left to the
+scheduler, forty of them and a router migrate between the CPUs at nearly every wake-up and find
+their caches cold; pinned, a vehicle's Python thread and its Zenoh threads share one CPU and its
+cache.  Measured on the 2-core machine this project targets:
+
+    seven.yaml in lockstep            10.4x real time unpinned, 14.7-15.5x pinned
+    40 vehicles at 50 Hz, real time   1-2% deadline misses unpinned, 0.1-0.2% pinned
+
+The plan: the router on the first allowed CPU, the vehicles round-robin from the next one, so on
+two CPUs the router shares its CPU with one vehicle fewer than the other CPU has.  ``--no-pin``
+leaves placement to the scheduler (a machine shared with other work may prefer that).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+__all__ = ["Placement", "plan", "pin", "PinnedSelf"]
+
+
+@dataclass(frozen=True)
+class Placement:
+    router_cpu: int | None  # None: no embedded router to place
+    vehicle_cpus: dict[int, int]  # vehicle id -> CPU
+
+
+def allowed_cpus() -> list[int]:
+    return sorted(os.sched_getaffinity(0))
+
+
+def plan(ids: list[int], *, embedded_router: bool, cpus: list[int] | None = None) -> Placement | None:
+    """Where each process goes; None when there is nothing to choose (a single CPU)."""
+    cpus = allowed_cpus() if cpus is None else sorted(cpus)
+    if len(cpus) < 2:
+        return None
+    first = 1 if embedded_router else 0
+    return Placement(cpus[0] if embedded_router else None,
+                     {vid: cpus[(first + i) % len(cpus)] for i, vid in enumerate(ids)})
+
+
+def pin(pid: int, cpu: int) -> bool:
+    """Pin a process (its thread ``pid``, and the threads it starts from then on) to ``cpu``; False if
+    that is not possible (the process is gone, or the CPU is not ours)."""
+    try:
+        os.sched_setaffinity(pid, {cpu})
+        return True
+    except OSError:
+        return False
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
+class PinnedSelf:
+    """Pin every thread of this process to one CPU for a while (the embedded router's threads are
+    this process's), and give them all back the CPUs they had on leaving."""
+
+    def __init__(self, cpu: int | None):
+        self.cpu = cpu
+        self._before: set[int] | None = None
+
+    def __enter__(self) -> "PinnedSelf":
+        if self.cpu is not None:
+            self._before = os.sched_getaffinity(0)
+            for tid in _threads():
+                pin(tid, self.cpu)
+        return self
+
+    def again(self) -> None:
+        """Pin threads started since (a router's runtime starts its threads when it opens)."""
+        if self.cpu is not None:
+            for tid in _threads():
+                pin(tid, self.cpu)
+
+    def __exit__(self, *exc) -> None:
+        if self._before is not None:
+            for tid in _threads():
+                try:
+                    os.sched_setaffinity(tid, self._before)
+                except OSError:
+                    pass

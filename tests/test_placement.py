@@ -1,0 +1,58 @@
+"""CPU placement: who goes where, and the orchestrator's own threads given back their CPUs."""
+
+import os
+import threading
+
+import pytest
+
+from swarm_emu.placement import PinnedSelf, pin, plan
+
+
+def test_two_cpus_router_first_then_vehicles_round_robin_from_the_other():
+    p = plan(list(range(1, 8)), embedded_router=True, cpus=[0, 1])
+    assert p.router_cpu == 0
+    assert p.vehicle_cpus == {1: 1, 2: 0, 3: 1, 4: 0, 5: 1, 6: 0, 7: 1}  # the router's CPU has one vehicle fewer
+
+
+def test_more_cpus_than_processes_gives_each_its_own():
+    p = plan([1, 2, 3], embedded_router=True, cpus=[4, 5, 6, 7])
+    assert p.router_cpu == 4 and p.vehicle_cpus == {1: 5, 2: 6, 3: 7}
+
+
+def test_an_external_router_leaves_every_cpu_to_the_vehicles():
+    p = plan([1, 2, 3], embedded_router=False, cpus=[2, 3])
+    assert p.router_cpu is None and p.vehicle_cpus == {1: 2, 2: 3, 3: 2}
+
+
+def test_a_single_cpu_has_nothing_to_place():
+    assert plan([1, 2], embedded_router=True, cpus=[0]) is None
+
+
+def test_pin_of_a_process_that_is_gone_says_so():
+    assert pin(2**22 + 12345, 0) is False
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_pinned_self_pins_every_thread_and_gives_the_cpus_back():
+    before = os.sched_getaffinity(0)
+    cpu = min(before)
+    go, done = threading.Event(), threading.Event()
+    seen = {}
+
+    def worker():
+        go.wait()
+        seen["in"] = os.sched_getaffinity(0)
+        done.wait()
+        seen["after"] = os.sched_getaffinity(0)
+
+    t = threading.Thread(target=worker)
+    t.start()  # started before: pinned from outside, like a router's runtime threads
+    with PinnedSelf(cpu):
+        assert os.sched_getaffinity(0) == {cpu}
+        go.set()
+        while "in" not in seen:
+            pass
+    done.set()
+    t.join()
+    assert seen["in"] == {cpu}
+    assert seen["after"] == before and os.sched_getaffinity(0) == before
