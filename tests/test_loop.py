@@ -76,3 +76,4 @@ def test_lockstep_loops_on_threads_equal_the_simulator(name):
         assert np.array_equal(rows[:, 0], sim.t[:steps + 1])
         assert np.array_equal(rows[:, 1:7], sim.eta[:steps + 1, i]), f"vehicle {i + 1}"
         assert np.array_equal(rows[:, 7:13], sim.eta_dot[:steps + 1, i])
+

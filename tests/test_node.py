@@ -129,3 +129,28 @@ def test_age_of_information_tallies_every_state_used():
     rows = me.samples.take()
     assert rows.shape == (30, 13) and rows[0, 0] == 0.0 and rows[-1, 0] == last[0]
     assert np.array_equal(rows[-1, 1:7], last[1]) and np.array_equal(rows[-1, 7:13], last[2])
+
+
+def test_held_frames_outgrow_their_buffers_count_down_missing_and_are_forgotten():
+    """Frames ahead of the step are held (more than the buffers first had room for); ``missing``
+    counts down the senders a lockstep step waits for; a sender that leaves takes its frames along."""
+    sc = load_scenario(SCENARIOS / "line-five.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    me = Node(node_config(sc, 1), eta0[0], eta_dot0[0])
+    senders = [Node(node_config(sc, v), eta0[v - 1], eta_dot0[v - 1]) for v in range(2, 6)]
+    ahead = 40  # steps of frames from each sender, all before this node's first step
+    assert 4 * ahead > len(me._held_usec)
+    roster = [1, 2, 3, 4, 5]
+    assert me.expect(roster) == 4
+    for k in range(ahead):
+        me.receive_batch([s.frame() for s in senders[:2]], [2, 3])
+        assert me.missing == 2  # 4 and 5 have not sent their frame of step 0
+        for s in senders[:2]:
+            s.k += 1
+    me.receive_batch([senders[2].frame()], [4])
+    assert me.missing == 1 and me._n_held == 2 * ahead + 1
+    me.forget(2)
+    assert me._n_held == ahead + 1 and set(me._held_slot[:me._n_held].tolist()) == {me.slot_of[3], me.slot_of[4]}
+    me.step()
+    assert me.neighbours_last == 2  # 3 and 4: their step-0 frames were due; 3's later ones stay held
+    assert me._n_held == ahead - 1

@@ -22,7 +22,7 @@ from numba import njit  # noqa: E402
 
 from vehicle.kernels import to_wire_k  # noqa: E402
 
-__all__ = ["odometry_k", "odometry_frame_k", "ingest_k", "receive_k", "KERNELS", "warm_up", "N_CODES",
+__all__ = ["odometry_k", "odometry_frame_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
            "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
            "OWN", "UNKNOWN_SENDER", "OLD", "HEARTBEAT"]
 
@@ -220,22 +220,46 @@ def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx):
 
 
 @njit(cache=True)
-def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx):
+def missing_k(newest, want_slots, want_usec):
+    """How many of want_slots (-1: a sender outside the swarm, never heard) have sent nothing sampled
+    at want_usec or later."""
+    n = 0
+    for j in want_slots:
+        if j < 0 or newest[j] < want_usec:
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_code, out_slot, out_sysid, out_seq,
+              out_tus, out_fields, counts, hold, held_usec, held_slot, held_fields, n_held, want_slots, want_usec):
     """odometry_k then ingest_k on the frames laid end to end in buf (lengths lens), in one call (a poll
-    of forty frames is one dispatch).  Returns (code, counts per code, slot, sysid, seq, time_usec, fields)."""
+    of forty frames is one dispatch).  Per frame, into out_* (sized for them): code, slot, sysid, seq,
+    time_usec, fields; the frames of each code into counts.  If ``hold`` (an ideal link) the admitted
+    frames are also appended to the held_* buffers from n_held (sized for them).  Returns the number
+    of frames held after, and how many of want_slots have sent nothing sampled at want_usec or later."""
     m = lens.shape[0]
     starts = np.zeros(m, dtype=np.int64)
     for i in range(1, m):
         starts[i] = starts[i - 1] + lens[i - 1]
     code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
     slot = ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx)
-    counts = np.zeros(N_CODES, dtype=np.int64)
+    counts[:] = 0
     for i in range(m):
-        counts[code[i]] += 1
-    return code, counts, slot, sysid, seq, tus, fields
+        c = code[i]
+        counts[c] += 1
+        out_code[i], out_slot[i], out_sysid[i], out_seq[i], out_tus[i] = c, slot[i], sysid[i], seq[i], tus[i]
+        for k in range(13):
+            out_fields[i, k] = fields[i, k]
+        if hold and c == OK:
+            held_usec[n_held], held_slot[n_held] = tus[i], slot[i]
+            for k in range(13):
+                held_fields[n_held, k] = fields[i, k]
+            n_held += 1
+    return n_held, missing_k(newest, want_slots, want_usec)
 
 
-KERNELS = ("odometry_k", "odometry_frame_k", "ingest_k", "receive_k")
+KERNELS = ("odometry_k", "odometry_frame_k", "ingest_k", "receive_k", "missing_k")
 
 
 def warm_up() -> None:
@@ -247,5 +271,7 @@ def warm_up() -> None:
     ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), np.zeros(2, dtype=np.int64),
              np.zeros(2, dtype=np.int64))
     z = np.zeros(2, dtype=np.int64)
-    receive_k(u8, idx + 12, idx - 1, crc_extra, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy())
+    receive_k(u8, idx + 12, idx - 1, crc_extra, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), z.copy(),
+              z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((2, 13)), np.zeros(N_CODES, dtype=np.int64), True,
+              z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)

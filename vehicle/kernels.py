@@ -192,9 +192,9 @@ def edges_in_range_k(recv, send, p_own, p_heard, range_m):
 
 @njit(cache=True)
 def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, stale_us, p, aoi, aoi_ring, aoi_lag,
-              row, lag_s, sample, held_usec, held_slot, held_fields, range_m, delivered, out_of_range):
-    """One vehicle's step on the states it holds, in one call.  First the ideal link on the frames held
-    (held_*: settle_ideal_k, the frames still held moved to the front; pass none for other links),
+              row, lag_s, sample, held_usec, held_slot, held_fields, n_held, range_m, delivered, out_of_range):
+    """One vehicle's step on the states it holds, in one call.  First the ideal link on the n_held frames
+    held (held_*[:n_held]: settle_ideal_k, the frames still held moved to the front; none for other links),
     then: the senders (slots) whose current state
     is at most stale_us old, their states rebuilt from the wire fields (from_wire_k), eq. (1.2) summed
     in slot order (law_k), the integrator (step_k).  p = (a, b, chi_x, chi_v, h, max_speed, max_rate,
@@ -204,11 +204,11 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
     aoi (3, slots: count, sum, max) and to aoi_ring[row] (NaN for slots not used), lag_s (how late the
     step ran, real time) to aoi_lag[row]; sample (13,) gets (t_k, eta, eta_dot) before the step.
     Returns (eta, eta_dot) after the step, the number of neighbours used, the number of frames held."""
-    n_held = 0
-    if held_usec.shape[0]:
-        keep = settle_ideal_k(held_usec, held_slot, held_fields, now_us, eta, range_m, cur_usec, cur_fields,
-                              delivered, out_of_range)
-        for i in range(held_usec.shape[0]):
+    if n_held:
+        keep = settle_ideal_k(held_usec[:n_held], held_slot[:n_held], held_fields[:n_held], now_us, eta, range_m,
+                              cur_usec, cur_fields, delivered, out_of_range)
+        n_held = 0
+        for i in range(keep.shape[0]):
             if keep[i]:
                 held_usec[n_held] = held_usec[i]
                 held_slot[n_held] = held_slot[i]
@@ -310,4 +310,4 @@ def warm_up() -> None:
     control_k(np.zeros(6), np.zeros(6), 0.0, np.zeros(3), np.array([0, -1]), unit_q, np.zeros((2, 3)), 0, 1e6,
               np.array([1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0]), np.zeros((3, 2)),
               np.zeros((1, 2), dtype=np.float32), np.zeros(1), 0, 0.0, np.zeros(13), np.zeros(1, dtype=np.int64),
-              np.zeros(1, dtype=np.int64), unit_q[:1].copy(), math.inf, z.copy(), z.copy())
+              np.zeros(1, dtype=np.int64), unit_q[:1].copy(), 1, math.inf, z.copy(), z.copy())

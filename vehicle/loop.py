@@ -359,10 +359,11 @@ class VehicleLoop:
             # the step's frames are waited for in one call and decoded together: they trickle in one
             # or two a wake-up, and a pass through this loop each was most of a lockstep tick.  The
             # wait is bounded: the clock message, repeated every second, ends it too
-            missing = node.missing_from(self.roster) if node.expects_from() else 0
+            roster = self.roster
+            missing = node.expect(roster) if node.expects_from() else 0
             while missing and not self.stop:
-                self._poll_sorted(need=missing)
-                missing = node.missing_from(self.roster)
+                self._poll_sorted(need=missing)  # the node counts down ``missing`` as frames come in
+                missing = node.missing if self.roster is roster else node.expect(roster := self.roster)
                 if missing and frame is not None and self.mono() >= resend_at:
                     self.tr.put(self._k_frames, frame)
                     self.stats.resends += 1

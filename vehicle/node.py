@@ -37,7 +37,6 @@ from vehicle.dynamics import Limits
 
 __all__ = ["NodeConfig", "Node", "AgeLog", "Samples", "NOT_A_VEHICLE_KEY"]
 
-_NONE_HELD = (np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64), np.empty((0, 13)))
 NOT_A_VEHICLE_KEY = 1 << 20  # key id of a key that names no vehicle: matches no sysid
 
 
@@ -129,6 +128,16 @@ class Samples:
         return out
 
 
+def _buffers(cap: int) -> tuple[np.ndarray, ...]:
+    """Five int64 arrays and a (cap, 13) float one."""
+    return (*(np.empty(cap, dtype=np.int64) for _ in range(5)), np.empty((cap, 13)))
+
+
+def _held_buffers(cap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sample usec, slot (int64) and wire fields ((cap, 13) float) of held frames."""
+    return np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64), np.empty((cap, 13))
+
+
 class Node:
     def __init__(self, cfg: NodeConfig, eta0: np.ndarray, eta_dot0: np.ndarray):
         self.cfg = cfg
@@ -155,7 +164,14 @@ class Node:
         self.cur_fields = np.zeros((n, 13))  # per slot: wire fields of the newest state delivered by now
         self._delivered_n = np.zeros(n, dtype=np.int64)  # ideal link: per slot
         self._out_of_range_n = np.zeros(n, dtype=np.int64)
-        self._held = _NONE_HELD  # ideal link: (usec, slot, fields) of the frames heard, not yet due
+        # ideal link: the frames heard, not yet due (sample usec, slot, fields), the first _n_held of
+        # these buffers; and where a receive writes what it decoded of each frame (both grown on demand)
+        self._held_usec, self._held_slot, self._held_fields = _held_buffers(4 * n + 16)
+        self._n_held = 0
+        self._rx_out = _buffers(4 * n + 16)  # code, slot, sysid, seq, usec (int64), fields (13 float)
+        self._counts = np.zeros(framing.N_CODES, dtype=np.int64)
+        self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
+        self.missing = 0  # of the senders expected, how many have not sent the step's frame yet
         self.undecided: dict[int, list[Heard]] = {}  # other links, per sender: frames heard, not yet decided
         self.deliveries: list[tuple] = []  # heap of (deliver_at_usec, sender, sample usec, frame, decision)
         self.decisions: list[Decision] = []  # link decisions not yet collected by the recorder
@@ -220,20 +236,28 @@ class Node:
     def receive_batch(self, frames: list[bytes], key_ids: list[int], keep: bool = False) -> list[Heard]:
         """Decode and admit frames in arrival order.  key_ids[i] is the vehicle id frame i's key names
         (-1: no key to check against; NOT_A_VEHICLE_KEY: a key that names none).  Older or repeated
-        samples of a sender are dropped, so a retransmission is harmless.  Returns the admitted states
-        as Heard only if ``keep`` (building them costs; the loop does not need them)."""
+        samples of a sender are dropped, so a retransmission is harmless.  Updates ``missing`` (see
+        ``expect``).  Returns the admitted states as Heard only if ``keep`` (building them costs; the
+        loop does not need them)."""
         m = len(frames)
         if not m:
             return []
-        lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
         if not FAST_DECODE:
-            return self._receive_others(frames, key_ids, range(m), keep)
-        code, counts, slot, sysid, seq, tus, fields = framing.receive_k(
+            heard = self._receive_others(frames, key_ids, range(m), keep)
+            self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
+            return heard
+        lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
+        if m > len(self._rx_out[0]) or self._n_held + m > len(self._held_usec):
+            self._grow(m)
+        out, counts, ideal = self._rx_out, self._counts, self.ideal
+        self._n_held, self.missing = framing.receive_k(
             np.frombuffer(b"".join(frames), dtype=np.uint8), lens, np.array(key_ids, dtype=np.int64), CRC_EXTRA,
-            self.vid, self.slot_of, self.newest, self.rx_n)
-        n_ok = int(counts[framing.OK])
-        if n_ok == m:  # the common case
-            return self._hold(slot, sysid, seq, tus, fields, lens, keep)
+            self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, self._held_usec, self._held_slot,
+            self._held_fields, self._n_held, self._want_slots, self._want_usec)
+        n_ok = counts[framing.OK]
+        if n_ok == m and ideal and not keep:  # the common case: every frame held for the step
+            return []
+        code, slot, sysid, seq, tus, fields = (a[:m] for a in out)
         c = counts.tolist()
         for i, n in enumerate(c):
             if n and i in REASONS:
@@ -241,25 +265,36 @@ class Node:
         heard = []
         if n_ok:
             ok = code == framing.OK
-            heard = self._hold(slot[ok], sysid[ok], seq[ok], tus[ok], fields[ok], lens[ok], keep)
+            heard = self._hold(slot[ok], sysid[ok], seq[ok], tus[ok], fields[ok], lens[ok], keep, held=ideal)
         if c[framing.HEARTBEAT]:
             for v in sysid[code == framing.HEARTBEAT].tolist():
                 self.heartbeats[v] += 1
         if c[framing.OTHER]:  # signed frames, other messages, garbage: pymavlink's robust parser
             heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == framing.OTHER).tolist(), keep))
+            self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
         return heard
 
-    def _hold(self, slot, sysid, seq, tus, fields, lens, keep) -> list[Heard]:
-        """Hold admitted frames for the link model."""
+    def _grow(self, m: int) -> None:
+        cap = 2 * max(m, self._n_held + m)
+        self._rx_out = _buffers(cap)
+        n, (u, sl, f) = self._n_held, _held_buffers(cap)
+        u[:n], sl[:n], f[:n] = self._held_usec[:n], self._held_slot[:n], self._held_fields[:n]
+        self._held_usec, self._held_slot, self._held_fields = u, sl, f
+
+    def _hold(self, slot, sysid, seq, tus, fields, lens, keep, held: bool = False) -> list[Heard]:
+        """Hold admitted frames for the link model (``held``: the receive kernel already has)."""
         heard = []
         if keep or not self.ideal:
             heard = [Heard(s, q, t, tuple(f), nb) for s, q, t, f, nb
                      in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())]
-        if self.ideal:
-            h = self._held
-            self._held = (tus, slot, fields) if not len(h[0]) else \
-                (np.concatenate([h[0], tus]), np.concatenate([h[1], slot]), np.concatenate([h[2], fields]))
-        else:
+        if self.ideal and not held:
+            m = len(tus)
+            if self._n_held + m > len(self._held_usec):
+                self._grow(m)
+            n = self._n_held
+            self._held_usec[n:n + m], self._held_slot[n:n + m], self._held_fields[n:n + m] = tus, slot, fields
+            self._n_held = n + m
+        elif not self.ideal:
             for h in heard:
                 self.undecided.setdefault(h.sysid, []).append(h)
         return heard
@@ -292,18 +327,19 @@ class Node:
 
     def has_step_from(self, senders, k: int | None = None) -> bool:
         """True when every sender in ``senders`` (but this vehicle) has sent its frame of step k or later."""
-        return self.missing_from(senders, k) == 0
+        return self.expect(senders, k) == 0
 
-    def missing_from(self, senders, k: int | None = None) -> int:
-        """How many senders in ``senders`` (but this vehicle) have not yet sent their frame of step k."""
+    def expect(self, senders, k: int | None = None) -> int:
+        """From now on ``missing`` counts the senders in ``senders`` (but this vehicle) that have not yet
+        sent their frame of step k (a lockstep step waits for them); returns that count now."""
         key, slots = self._roster_slots
         if key is not senders:  # the loop replaces its roster list when the roster changes
-            others = [s for s in senders if s != self.vid]
-            slots = np.array([self.slot_of[s] if 0 <= s < 256 else -1 for s in others], dtype=np.int64)
-            if (slots < 0).any():  # a sender outside the swarm never sends
-                return len(others)
-            self._roster_slots = key, slots = senders, slots
-        return int(np.count_nonzero(self.newest[slots] < self.usec(k)))
+            slots = np.array([self.slot_of[s] if 0 <= s < 256 else -1 for s in senders if s != self.vid],
+                             dtype=np.int64)  # -1: a sender outside the swarm, that never sends
+            self._roster_slots = senders, slots
+        self._want_slots, self._want_usec = slots, self.usec(k)
+        self.missing = int(framing.missing_k(self.newest, slots, self._want_usec))
+        return self.missing
 
     def forget(self, sender: int) -> None:
         """Drop everything heard from a sender (it left the swarm)."""
@@ -311,8 +347,12 @@ class Node:
         self.undecided.pop(sender, None)
         if j >= 0:
             self.cur_usec[j] = -1
-            u, sl, f = self._held
-            self._held = (u[sl != j], sl[sl != j], f[sl != j])
+            n = self._n_held
+            stay = self._held_slot[:n] != j
+            m = int(stay.sum())
+            for buf in (self._held_usec, self._held_slot, self._held_fields):
+                buf[:m] = buf[:n][stay]
+            self._n_held = m
         self.deliveries = [d for d in self.deliveries if d[1] != sender]
         heapq.heapify(self.deliveries)
 
@@ -391,13 +431,12 @@ class Node:
         now_us = self.usec()
         if not self.ideal:  # an ideal link is decided inside kernels.control_k
             self._link_step(now_us, eta_k)
-        a, (hu, hs, hf) = self.aoi, self._held
-        self.eta, self.eta_dot, self.neighbours_last, n_held = kernels.control_k(
+        a = self.aoi
+        self.eta, self.eta_dot, self.neighbours_last, self._n_held = kernels.control_k(
             eta_k, eta_dot_k, t_k, self._H_own, self.cur_usec, self.cur_fields, self._H_all, now_us, self._stale_us,
-            self._params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), hu, hs, hf,
-            self.cfg.link.range_m, self._delivered_n, self._out_of_range_n)
-        if n_held != len(hu):
-            self._held = (hu[:n_held], hs[:n_held], hf[:n_held]) if n_held else _NONE_HELD
+            self._params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), self._held_usec,
+            self._held_slot, self._held_fields, self._n_held, self.cfg.link.range_m, self._delivered_n,
+            self._out_of_range_n)
         self.k += 1
         return t_k, eta_k, eta_dot_k
 
