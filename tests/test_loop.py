@@ -77,3 +77,38 @@ def test_lockstep_loops_on_threads_equal_the_simulator(name):
         assert np.array_equal(rows[:, 1:7], sim.eta[:steps + 1, i]), f"vehicle {i + 1}"
         assert np.array_equal(rows[:, 7:13], sim.eta_dot[:steps + 1, i])
 
+
+def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
+    """Frame k + 1 leaves at the end of step k, before its sample time t_{k+1} comes (a receiver holds it
+    until then): the emulator's own transport latency is hidden, not added to the link's."""
+    import time
+
+    from vehicle.codec import Decoder, Heard
+
+    sc = load_scenario(SCENARIOS / "seven.yaml")
+    steps, n = 25, 3
+    bus, keys = InMemoryBus(), Keys(sc.name)
+    eta0, eta_dot0 = initial_states(sc)
+    sent = []  # (monotonic time of the put, sample time_usec)
+    dec = Decoder()
+
+    def spy(key, data):
+        now = time.monotonic()
+        sent.extend((now, item.time_usec) for item in dec.decode(data) if isinstance(item, Heard))
+
+    bus.transport().subscribe(keys.all_frames, spy)
+    loops = [VehicleLoop(Node(dataclasses.replace(node_config(sc, i + 1, "realtime"), steps=steps), eta0[i],
+                              eta_dot0[i]), bus.transport(), keys, _ListRecorder(), rate_hz=sc.rate_hz,
+                         clock="realtime", status_every_s=60.0) for i in range(n)]
+    threads = [threading.Thread(target=lp.run, daemon=True) for lp in loops]
+    for t in threads:
+        t.start()
+    bus.transport().put(keys.clock, json.dumps({"mode": "realtime", "start_wall": time.time() + 0.3,
+                                                "roster": list(range(1, n + 1))}).encode())
+    for t in threads:
+        t.join(timeout=60)
+    origin = loops[0]._realtime_origin  # the same for all: one start_wall
+    later = [(at, usec) for at, usec in sent if usec > 0.5e6 / sc.rate_hz]  # not the initial states
+    assert len(later) == n * (steps - 1)
+    early = sum(at < origin + usec * 1e-6 for at, usec in later)
+    assert early >= 0.9 * len(later), f"{early} of {len(later)} frames out before their sample time"

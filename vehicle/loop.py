@@ -13,9 +13,14 @@ the routes settled), step, repeat up to ``until``.  Deterministic: what a
 step uses does not depend on timing.
 
 Real time: at the absolute release time T0 + k h (monotonic clock, no
-drift), take what has arrived, publish frame k, step.  A step that is not
-finished by the next release (an implicit deadline of one period) is a
-deadline miss; how late each step started is reported as lateness.
+drift), take what has arrived, step, publish frame k + 1 (the state the
+step computed, stamped with its sample time t_{k+1}: it goes out as soon as
+it is known, as in the lockstep loop, and no receiver uses it before that
+time comes: frames are held until their sample time, and a modelled delay
+counts from it).  So the emulator's own transport latency, up to a period,
+is not added on top of the link's.  A step that is not finished by the next
+release (an implicit deadline of one period) is a deadline miss; how late
+each step started is reported as lateness.
 
 Zenoh callbacks only queue; all work happens on the loop's thread.
 """
@@ -407,7 +412,7 @@ class VehicleLoop:
             stats.lateness_s.add(late)
             if late > stats.worst_lateness_s:
                 stats.worst_lateness_s, stats.worst_k = late, node.k
-            if node.transmits:  # our state out first: it does not depend on what came in
+            if node.k == 0 and node.transmits:  # the initial state; every later one goes out when computed
                 self._publish(node.frame())
             self._beat()
             if not inbox.empty():
@@ -415,6 +420,8 @@ class VehicleLoop:
             self._poll_frames()
             now_us = (mono() - origin) * 1e6
             node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
+            if node.transmits and node.k < node.cfg.steps:
+                self._publish(node.frame())
             self._record()
             if node.just_delivered:
                 stats.delivery_err_s.extend(now_us * 1e-6 - np.array(node.just_delivered, dtype=float) * 1e-6)
