@@ -140,26 +140,28 @@ class Polled(ABC):
                 rest.append((key, data))
         return payloads, ids, rest
 
-    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int
+    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
                ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
         """Like ``poll_sorted``, but wait (in ``recv``) until at least ``need`` payloads with an id
-        >= 0 are in, or anything else has come; everything already waiting is taken as well."""
-        payloads, ids, rest = self.poll_sorted(key_ids, classify)
-        while len(payloads) < need and not rest:
-            key, data = self.recv()
-            kid = key_ids.get(key)
-            if kid is None:
-                kid = classify(key)
-            if kid >= 0:
-                payloads.append(data)
-                ids.append(kid)
-            else:
-                rest.append((key, data))
-            more = self.poll_sorted(key_ids, classify)
-            payloads += more[0]
-            ids += more[1]
-            rest += more[2]
-        return payloads, ids, rest
+        >= 0 are in, or anything else has come; everything already waiting is taken as well.
+        Payloads whose id is ``skip`` are dropped, and do not end the wait."""
+        payloads: list[bytes] = []
+        ids: list[int] = []
+        rest: list[tuple[str, bytes]] = []
+        items = self.poll()
+        while True:
+            for key, data in items:
+                kid = key_ids.get(key)
+                if kid is None:
+                    kid = classify(key)
+                if kid >= 0:
+                    payloads.append(data)
+                    ids.append(kid)
+                elif kid != skip:
+                    rest.append((key, data))
+            if len(payloads) >= need or rest:
+                return payloads, ids, rest
+            items = [self.recv(), *self.poll()]
 
 
 class _ListPolled(Polled):

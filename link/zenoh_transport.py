@@ -85,7 +85,7 @@ class _ZenohPolled(Polled):
                 rest.append((key, s.payload.to_bytes()))
         return payloads, ids, rest
 
-    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int
+    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
                ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
         # fused as well: a lockstep step waits here in one call, however its frames trickle in
         payloads: list[bytes] = []
@@ -106,7 +106,7 @@ class _ZenohPolled(Polled):
             if kid >= 0:
                 payloads.append(s.payload.to_bytes())
                 ids.append(kid)
-            else:
+            elif kid != skip:
                 rest.append((key, s.payload.to_bytes()))
 
     def recv(self) -> tuple[str, bytes]:

@@ -154,3 +154,25 @@ def test_held_frames_outgrow_their_buffers_count_down_missing_and_are_forgotten(
     me.step()
     assert me.neighbours_last == 2  # 3 and 4: their step-0 frames were due; 3's later ones stay held
     assert me._n_held == ahead - 1
+
+
+def test_gather_waits_for_enough_frames_and_ends_early_only_for_what_matters():
+    """``Polled.gather``: frames (ids >= 0) until ``need`` are in; a skipped id neither ends the wait
+    nor comes back; anything else ends it at once."""
+    import threading
+    import time
+
+    bus = InMemoryBus()
+    keys = Keys("g")
+    polled = bus.transport().subscribe_polled("swarm/g/**")
+    tr = bus.transport()
+    ids = {keys.frames(2): 2, keys.frames(3): 3, keys.gcs(2): -11, keys.clock: -10}
+    tr.put(keys.frames(2), b"a")
+    tr.put(keys.gcs(2), b"view")  # skipped: the wait goes on
+    threading.Timer(0.05, lambda: tr.put(keys.frames(3), b"b")).start()
+    t0 = time.monotonic()
+    frames, kids, rest = polled.gather(ids, ids.get, 2, skip=-11)
+    assert frames == [b"a", b"b"] and kids == [2, 3] and rest == [] and time.monotonic() - t0 >= 0.04
+    threading.Timer(0.05, lambda: tr.put(keys.clock, b"{}")).start()
+    frames, kids, rest = polled.gather(ids, ids.get, 5, skip=-11)  # the clock ends a wait for frames
+    assert frames == [] and rest == [(keys.clock, b"{}")]

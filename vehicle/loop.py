@@ -136,8 +136,8 @@ class VehicleLoop:
         """Take what the polled subscription holds (waiting until ``need`` frames are in, or a message
         that is not a frame): frames to the node in one batch, then the rest."""
         polled = self._polled
-        if need:
-            frames, kids, rest = polled.gather(self._key_ids, self._key_id, need)
+        if need:  # other vehicles' status and ground-station frames do not end the wait
+            frames, kids, rest = polled.gather(self._key_ids, self._key_id, need, skip=_IGNORE)
         else:
             frames, kids, rest = polled.poll_sorted(self._key_ids, self._key_id)
         if frames:
@@ -350,6 +350,7 @@ class VehicleLoop:
 
     def _lockstep(self) -> None:
         node = self.node
+        owed = False  # a step whose book-keeping is still to do
         while node.k < node.cfg.steps and not self.stop:
             while node.k >= self.until and not self.stop:
                 self._wait(0.2)
@@ -359,6 +360,10 @@ class VehicleLoop:
             if frame is not None:
                 self._publish(frame)
             self._beat()
+            if owed:  # the book-keeping of the last step, while the others' frames of this one come in
+                self._record()
+                self._maybe_status()
+                owed = False
             t_wait = self.mono()
             resend_at = t_wait + self.resend_s
             # the step's frames are waited for in one call and decoded together: they trickle in one
@@ -377,8 +382,9 @@ class VehicleLoop:
                 break
             self.stats.stall_s = max(self.stats.stall_s, self.mono() - t_wait)
             node.step()
+            owed = True
+        if owed:
             self._record()
-            self._maybe_status()
 
     def _realtime(self) -> None:
         node = self.node
