@@ -33,7 +33,7 @@ from swarm_emu.interrupt import Interrupt
 from swarm_emu.junit import write_junit
 from swarm_emu.linkstats import LinkStats, aoi_summary, link_figures
 from swarm_emu.metrics import connectivity_from_positions
-from swarm_emu.placement import PinnedSelf, Placement, plan
+from swarm_emu.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.placement import pin as pin_cpu
 from swarm_emu.progress import Progress
 from swarm_emu.report import finish_run, format_summary
@@ -111,8 +111,9 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                     transport = ZenohTransport(connect=connect)
                 # vehicles start importing while the embedded router comes up (they retry connecting)
                 _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder, placement)
-                if not connect:
-                    router = open_router(endpoint)
+                if not connect:  # (the runtime of a process's first session stays with the process)
+                    with Environ(zenoh_runtime_env(sc.clock, placement is not None)):
+                        router = open_router(endpoint)
                     me.again()
                     transport = ZenohTransport(session=router)
             except TransportError as e:
@@ -271,7 +272,8 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
     """Start one vehicle process per id (own session; tied to us by PR_SET_PDEATHSIG in the child),
     pinned to its CPU at once, before its interpreter has started a second thread."""
     (path / "vehicles").mkdir(exist_ok=True)
-    env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+    env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1",
+               **zenoh_runtime_env(sc.clock, placement is not None))
     for i, vid in enumerate(ids):
         cfg = child_config(sc, vid, eta0[i], eta_dot0[i], run=sc.name, endpoint=endpoint, clock=sc.clock,
                            folder=str(path.resolve()))

@@ -18,7 +18,15 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["Placement", "plan", "pin", "PinnedSelf"]
+__all__ = ["Placement", "plan", "pin", "PinnedSelf", "zenoh_runtime_env", "ONE_THREAD_ZENOH"]
+
+# Zenoh's runtime (its rx, tx, accept and timer tasks) on one thread.  A process pinned to one CPU gains
+# nothing from Zenoh's six threads, and each hand-off between them is one more wake-up.  Measured with
+# seven.yaml in lockstep: 15.5x real time with Zenoh's default threads, 17x with vehicles and router on
+# one each.  Lockstep only: in real time, a router forwarding for forty vehicles on one thread, under
+# congestion control BLOCK, stalled whole runs for 100 ms and more.
+ONE_THREAD_ZENOH = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), "
+                    "acc: (handover: app), net: (handover: app))")
 
 
 @dataclass(frozen=True)
@@ -86,3 +94,33 @@ class PinnedSelf:
                     os.sched_setaffinity(tid, self._before)
                 except OSError:
                     pass
+
+
+def zenoh_runtime_env(clock: str, pinned: bool) -> dict[str, str]:
+    """The environment that gives a process's Zenoh runtime one thread, where that is the better choice
+    (pinned, in lockstep) and the user has not configured ZENOH_RUNTIME; else nothing.  Zenoh reads it
+    when the first session of a process opens."""
+    if clock != "lockstep" or not pinned or "ZENOH_RUNTIME" in os.environ:
+        return {}
+    return {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
+
+
+class Environ:
+    """Set environment variables for a while (e.g. around the first Zenoh session of this process)."""
+
+    def __init__(self, values: dict[str, str]):
+        self.values = values
+        self._before: dict[str, str | None] = {}
+
+    def __enter__(self) -> "Environ":
+        for k, v in self.values.items():
+            self._before[k] = os.environ.get(k)
+            os.environ[k] = v
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for k, v in self._before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

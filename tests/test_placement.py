@@ -56,3 +56,16 @@ def test_pinned_self_pins_every_thread_and_gives_the_cpus_back():
     t.join()
     assert seen["in"] == {cpu}
     assert seen["after"] == before and os.sched_getaffinity(0) == before
+
+
+def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_users_choice(monkeypatch):
+    from swarm_emu.placement import ONE_THREAD_ZENOH, Environ, zenoh_runtime_env
+
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    assert zenoh_runtime_env("lockstep", pinned=True) == {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
+    assert zenoh_runtime_env("realtime", pinned=True) == {}
+    assert zenoh_runtime_env("lockstep", pinned=False) == {}
+    with Environ({"ZENOH_RUNTIME": "(app: (worker_threads: 2))"}):
+        assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 2))"
+        assert zenoh_runtime_env("lockstep", pinned=True) == {}  # the user's setting stands
+    assert "ZENOH_RUNTIME" not in os.environ  # given back as it was

@@ -239,7 +239,9 @@ def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml):
 
     from link.zenoh_transport import zenoh_config
 
-    path = _short(tmp_path, write_yaml, duration_s=40, clock="lockstep")
+    # long enough in sim time that the run is still going when the rogue frames come (lockstep runs at
+    # ~2000 steps/s here)
+    path = _short(tmp_path, write_yaml, duration_s=400, clock="lockstep")
     port = free_port()
     out = tmp_path / "m"
     proc = subprocess.Popen(up_cmd(path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}"),
