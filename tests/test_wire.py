@@ -165,6 +165,21 @@ def test_compiled_packer_equals_pymavlinks_through_sequence_wrap():
             assert a.heartbeat() == b.heartbeat()
 
 
+def test_ground_station_frames_are_pymavlinks_and_share_the_sequence():
+    eta, eta_dot = random_states(100, seed=8)
+    eta[:, 2] = np.linspace(-50, 20, 100)  # below and above the origin's altitude
+    eta_dot[:, :3] *= 400  # past the int16 cm/s range of GLOBAL_POSITION_INT: clamped alike
+    a, b = Encoder(17), Encoder(17)
+    dec = mavlink2.MAVLink(None)
+    dec.robust_parsing = True
+    for i in range(100):  # 300 frames and 100 ODOMETRY: the sequence wraps
+        t = 0.25 * i + 1e-3 * i
+        got = a.ground_station(t, eta[i], eta_dot[i])
+        assert got == b.ground_station_pymavlink(t, eta[i], eta_dot[i]), i
+        assert [dec.parse_char(f).get_type() for f in got] == ["ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"]
+        assert a.odometry(t, eta[i], eta_dot[i]) == b.odometry_pymavlink(t, eta[i], eta_dot[i])
+
+
 def test_crc_kernel_is_mavlinks_x25():
     from pymavlink.generator.mavcrc import x25crc
 

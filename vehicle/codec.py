@@ -134,20 +134,36 @@ class Encoder:
         return self._pack(msg)
 
     def ground_station(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> list[bytes]:
-        """ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT for a GCS map."""
+        """ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT for a GCS map: payloads laid out by
+        pymavlink's own structs, framed by ``framing.frames_k`` in one call (pymavlink's bytes exactly:
+        test_wire holds them to ``ground_station_pymavlink``)."""
+        att, lpn, gpi = self._gcs_fields(t_s, eta, eta_dot)
+        seq = self.mav.seq
+        self.mav.seq = (seq + 3) % 256
+        buf, lens = framing.frames_k(
+            np.frombuffer(_ATT.unpacker.pack(*att) + _LPN.unpacker.pack(*lpn) + _GPI.unpacker.pack(*gpi), dtype=np.uint8),
+            _GCS_PLENS, _GCS_IDS, _GCS_CRC, seq, self.sysid, self.mav.srcComponent)
+        data, (a, b, _) = buf.tobytes(), lens.tolist()
+        return [data[:a], data[a:a + b], data[a + b:]]
+
+    def ground_station_pymavlink(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> list[bytes]:
+        """The same frames through pymavlink's encoder (the reference of ``ground_station``)."""
+        att, lpn, gpi = self._gcs_fields(t_s, eta, eta_dot)
+        m = self.mav
+        return [self._pack(m.attitude_encode(*att)), self._pack(m.local_position_ned_encode(*lpn)),
+                self._pack(m.global_position_int_encode(*gpi))]
+
+    def _gcs_fields(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> tuple[tuple, tuple, tuple]:
+        """The fields of the three ground-station messages, in their wire order."""
         ms = int(t_s * 1000) & 0xFFFFFFFF
-        e, v = np.asarray(eta, float), np.asarray(eta_dot, float)
+        e, v = np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist()
         o = self.origin
         lat = o.lat_deg + math.degrees(e[0] / _EARTH_R_M)
         lon = o.lon_deg + math.degrees(e[1] / (_EARTH_R_M * math.cos(math.radians(o.lat_deg))))
         hdg = int(round(math.degrees(e[5]) % 360 * 100)) % 36000
-        m = self.mav
-        return [
-            self._pack(m.attitude_encode(ms, e[3], e[4], e[5], v[3], v[4], v[5])),
-            self._pack(m.local_position_ned_encode(ms, e[0], e[1], e[2], v[0], v[1], v[2])),
-            self._pack(m.global_position_int_encode(ms, int(lat * 1e7), int(lon * 1e7), int((o.alt_m - e[2]) * 1000),
-                                                    int(-e[2] * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg)),
-        ]
+        return ((ms, e[3], e[4], e[5], v[3], v[4], v[5]), (ms, e[0], e[1], e[2], v[0], v[1], v[2]),
+                (ms, int(lat * 1e7), int(lon * 1e7), int((o.alt_m - e[2]) * 1000), int(-e[2] * 1000),
+                 _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg))
 
 
 def _cm(x: float) -> int:
@@ -155,6 +171,13 @@ def _cm(x: float) -> int:
 
 
 _ODO = mavlink2.MAVLink_odometry_message
+_ATT, _LPN, _GPI = (mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_local_position_ned_message,
+                    mavlink2.MAVLink_global_position_int_message)
+if not all(c.ordered_fieldnames == c.fieldnames for c in (_ATT, _LPN, _GPI)):  # _gcs_fields gives wire order
+    raise ImportError("pymavlink's ground-station messages changed their field order")
+_GCS_PLENS = np.array([c.unpacker.size for c in (_ATT, _LPN, _GPI)], dtype=np.int64)
+_GCS_IDS = np.array([c.id for c in (_ATT, _LPN, _GPI)], dtype=np.int64)
+_GCS_CRC = np.array([c.crc_extra for c in (_ATT, _LPN, _GPI)], dtype=np.int64)
 CRC_EXTRA = np.frombuffer(bytes([_ODO.crc_extra, mavlink2.MAVLink_heartbeat_message.crc_extra]), dtype=np.uint8)
 FAST_DECODE = sys.byteorder == "little"  # the compiled decoder reads float32 in host order
 

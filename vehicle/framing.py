@@ -22,7 +22,7 @@ from numba import njit  # noqa: E402
 
 from vehicle.kernels import to_wire_k  # noqa: E402
 
-__all__ = ["odometry_k", "odometry_frame_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
+__all__ = ["odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
            "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
            "OWN", "UNKNOWN_SENDER", "OLD", "HEARTBEAT"]
 
@@ -151,6 +151,31 @@ def odometry_k(buf, starts, lens, crc_extra):
 
 
 @njit(cache=True)
+def _frame_into(out, pos, payload, lo, plen, msgid, seq, sysid, compid, crc_extra):
+    """Write the unsigned MAVLink 2 frame of payload[lo:lo + plen] (trailing zero bytes dropped, as
+    MAVLink 2 senders do) at out[pos:]; returns the frame's length.  out needs 12 + plen bytes there."""
+    while plen > 1 and payload[lo + plen - 1] == 0:
+        plen -= 1
+    out[pos] = 0xFD
+    out[pos + 1] = plen
+    out[pos + 2] = 0
+    out[pos + 3] = 0
+    out[pos + 4] = seq & 0xFF
+    out[pos + 5] = sysid & 0xFF
+    out[pos + 6] = compid & 0xFF
+    out[pos + 7] = msgid & 0xFF
+    out[pos + 8] = (msgid >> 8) & 0xFF
+    out[pos + 9] = (msgid >> 16) & 0xFF
+    for b in range(plen):
+        out[pos + 10 + b] = payload[lo + b]
+    crc = _crc_x25(out, pos + 1, pos + 10 + plen, 0xFFFF)
+    crc = (crc >> 8) ^ np.int64(_CRC_T[0, (crc_extra ^ crc) & 0xFF])
+    out[pos + 10 + plen] = crc & 0xFF
+    out[pos + 11 + plen] = (crc >> 8) & 0xFF
+    return 12 + plen
+
+
+@njit(cache=True)
 def odometry_frame_k(eta, eta_dot, time_usec, seq, sysid, compid, tail, crc_extra):
     """One MAVLink 2 ODOMETRY frame (unsigned) of a vehicle's state, as pymavlink packs it: header,
     payload (time_usec, the 13 wire fields of to_wire_k, then ``tail``: the 173 payload bytes after
@@ -165,27 +190,24 @@ def odometry_frame_k(eta, eta_dot, time_usec, seq, sysid, compid, tail, crc_extr
         payload[8 + b] = fb[b]
     for b in range(_ODO_LEN - 60):
         payload[60 + b] = tail[b]
-    plen = _ODO_LEN
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1
-    out = np.empty(12 + plen, dtype=np.uint8)
-    out[0] = 0xFD
-    out[1] = plen
-    out[2] = 0
-    out[3] = 0
-    out[4] = seq & 0xFF
-    out[5] = sysid & 0xFF
-    out[6] = compid & 0xFF
-    out[7] = _ODO_ID & 0xFF
-    out[8] = (_ODO_ID >> 8) & 0xFF
-    out[9] = (_ODO_ID >> 16) & 0xFF
-    for b in range(plen):
-        out[10 + b] = payload[b]
-    crc = _crc_x25(out, 1, 10 + plen, 0xFFFF)
-    crc = _crc_x25(crc_extra, 0, 1, crc)
-    out[10 + plen] = crc & 0xFF
-    out[11 + plen] = (crc >> 8) & 0xFF
-    return out
+    out = np.empty(12 + _ODO_LEN, dtype=np.uint8)
+    n = _frame_into(out, 0, payload, 0, _ODO_LEN, _ODO_ID, seq, sysid, compid, crc_extra[0])
+    return out[:n]
+
+
+@njit(cache=True)
+def frames_k(payloads, plens, msgids, crc_extras, seq, sysid, compid):
+    """Unsigned MAVLink 2 frames of the payloads laid end to end in ``payloads`` (lengths plens; message
+    ids, CRC extras), with sequence numbers from seq on, laid end to end; returns them and their lengths."""
+    m = plens.shape[0]
+    out = np.empty(payloads.shape[0] + 12 * m, dtype=np.uint8)
+    lens = np.empty(m, dtype=np.int64)
+    lo = pos = 0
+    for i in range(m):
+        lens[i] = _frame_into(out, pos, payloads, lo, plens[i], msgids[i], seq + i, sysid, compid, crc_extras[i])
+        lo += plens[i]
+        pos += lens[i]
+    return out[:pos], lens
 
 
 @njit(cache=True)
@@ -259,7 +281,7 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_
     return n_held, missing_k(newest, want_slots, want_usec)
 
 
-KERNELS = ("odometry_k", "odometry_frame_k", "ingest_k", "receive_k", "missing_k")
+KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k")
 
 
 def warm_up() -> None:
@@ -275,3 +297,4 @@ def warm_up() -> None:
               z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((2, 13)), np.zeros(N_CODES, dtype=np.int64), True,
               z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
+    frames_k(u8, idx + 12, idx, np.zeros(1, dtype=np.int64), 0, 1, 1)

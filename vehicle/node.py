@@ -368,6 +368,7 @@ class Node:
             f = enc.odometry(0.0, self.eta, self.eta_dot)
             scratch.receive_batch([f, f, enc.heartbeat(), b"\xfd\x00"], [others[0]] * 4)
         scratch.receive(scratch.frame(), str(self.vid))
+        scratch.encoder.ground_station(0.0, self.eta, self.eta_dot)
         scratch.step()
         scratch.step()
         scratch.samples.take()
