@@ -176,29 +176,3 @@ def test_gather_waits_for_enough_frames_and_ends_early_only_for_what_matters():
     threading.Timer(0.05, lambda: tr.put(keys.clock, b"{}")).start()
     frames, kids, rest = polled.gather(ids, ids.get, 5, skip=-11)  # the clock ends a wait for frames
     assert frames == [] and rest == [(keys.clock, b"{}")]
-
-
-def test_take_and_step_is_receive_then_step_then_frame():
-    """The fused lockstep step gives the same state, records and next frame's bytes as the three calls."""
-    sc = load_scenario(SCENARIOS / "seven.yaml")
-    eta0, eta_dot0 = initial_states(sc)
-    a, b = (Node(node_config(sc, 1), eta0[0], eta_dot0[0]) for _ in range(2))
-    others = [Node(node_config(sc, v), eta0[v - 1], eta_dot0[v - 1]) for v in range(2, 8)]
-    roster = list(range(1, 8))
-    for k in range(5):
-        frames = [o.frame() for o in others] + ([others[0].encoder.heartbeat()] if k == 2 else [])
-        kids = [o.vid for o in others] + ([2] if k == 2 else [])
-        a.frame(), b.frame()
-        assert a.expect(roster) == b.expect(roster) == 6
-        stepped, fa = a.take_and_step(frames, kids, pack_next=True)
-        b.receive_batch(frames, kids)
-        b.step()
-        assert stepped and fa == b.frame() and a.k == b.k == k + 1
-        assert np.array_equal(a.eta, b.eta) and np.array_equal(a.eta_dot, b.eta_dot)
-        assert a.heartbeats == b.heartbeats and a.neighbours_last == b.neighbours_last >= 4
-        for o in others:
-            o.k += 1
-    assert np.array_equal(a.samples.take(), b.samples.take()) and a.aoi_summary() == b.aoi_summary()
-    assert a.expect(roster) == 6
-    assert a.take_and_step([others[0].frame()], [2], pack_next=True) == (False, None)  # five still missing
-    assert a.missing == 5 and a.k == 5

@@ -20,7 +20,7 @@ import math  # noqa: E402
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
-from vehicle.kernels import control_k, to_wire_k  # noqa: E402
+from vehicle.kernels import to_wire_k  # noqa: E402
 
 __all__ = ["odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
            "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
@@ -281,29 +281,7 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_
     return n_held, missing_k(newest, want_slots, want_usec)
 
 
-@njit(cache=True)
-def receive_step_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_code, out_slot, out_sysid,
-                   out_seq, out_tus, out_fields, counts, held_usec, held_slot, held_fields, n_held, want_slots,
-                   want_usec, eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, stale_us, p, aoi, aoi_ring,
-                   aoi_lag, row, sample, range_m, delivered, out_of_range, pack_next, next_usec, seq, compid, tail):
-    """A lockstep step over an ideal link in one call: receive_k (holding what is admitted) and, if that
-    leaves no sender of the step missing and no frame for pymavlink (OTHER), control_k at the step's
-    time want_usec and, if pack_next, the next ODOMETRY frame (odometry_frame_k, stamped next_usec).
-    Returns (frames held, senders missing, stepped, eta, eta_dot after, neighbours used, frame)."""
-    n_held, missing = receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_code, out_slot,
-                                out_sysid, out_seq, out_tus, out_fields, counts, True, held_usec, held_slot,
-                                held_fields, n_held, want_slots, want_usec)
-    none = np.empty(0, dtype=np.uint8)
-    if missing or counts[OTHER]:
-        return n_held, missing, False, eta, eta_dot, 0, none
-    ne, nv, m, n_held = control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, want_usec, stale_us, p, aoi,
-                                  aoi_ring, aoi_lag, row, 0.0, sample, held_usec, held_slot, held_fields, n_held,
-                                  range_m, delivered, out_of_range)
-    frame = odometry_frame_k(ne, nv, next_usec, seq, self_vid, compid, tail, crc_extra) if pack_next else none
-    return n_held, 0, True, ne, nv, m, frame
-
-
-KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "receive_step_k")
+KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k")
 
 
 def warm_up() -> None:
@@ -320,12 +298,3 @@ def warm_up() -> None:
               z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
     frames_k(u8, idx + 12, idx, np.zeros(1, dtype=np.int64), 0, 1, 1)
-    unit_q = np.zeros((2, 13))
-    unit_q[:, 3] = 1.0
-    receive_step_k(u8, idx + 12, idx - 1, crc_extra, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), z.copy(),
-                   z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((2, 13)), np.zeros(N_CODES, dtype=np.int64),
-                   z.copy(), z.copy(), np.zeros((2, 13)), 0, z[:0].copy(), 0, np.zeros(6), np.zeros(6), 0.0,
-                   np.zeros(3), np.array([0, -1]), unit_q, np.zeros((2, 3)), 1e6,
-                   np.array([1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0]), np.zeros((3, 2)),
-                   np.zeros((1, 2), dtype=np.float32), np.zeros(1), 0, np.zeros(13), math.inf, z.copy(), z.copy(),
-                   True, 0, 0, 1, np.zeros(173, dtype=np.uint8))

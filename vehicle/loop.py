@@ -142,13 +142,10 @@ class VehicleLoop:
             frames, kids, rest = polled.poll_sorted(self._key_ids, self._key_id)
         if frames:
             self.node.receive_batch(frames, kids)
-        self._on_clock_items(rest)
-        return bool(frames or rest)
-
-    def _on_clock_items(self, items: list[tuple[str, bytes]]) -> None:
-        for key, data in items:
+        for key, data in rest:
             if self._key_id(key) == _CLOCK:
                 self._on_clock(data)
+        return bool(frames or rest)
 
     def _ingest(self, items: list[tuple[str, bytes]]) -> None:
         """Hand frames to the node in one batch; clock messages in their place in the order."""
@@ -353,14 +350,13 @@ class VehicleLoop:
 
     def _lockstep(self) -> None:
         node = self.node
-        steps = node.cfg.steps
         owed = False  # a step whose book-keeping is still to do
-        frame = node.frame() if node.transmits else None
-        while node.k < steps and not self.stop:
+        while node.k < node.cfg.steps and not self.stop:
             while node.k >= self.until and not self.stop:
                 self._wait(0.2)
             if self.stop:
                 break
+            frame = node.frame() if node.transmits else None
             if frame is not None:
                 self._publish(frame)
             self._beat()
@@ -370,22 +366,13 @@ class VehicleLoop:
                 owed = False
             t_wait = self.mono()
             resend_at = t_wait + self.resend_s
-            # the step's frames are waited for in one call, and taken in and stepped on in one more: they
-            # trickle in one or two a wake-up, and a pass through this loop each was most of a lockstep
-            # tick.  The wait is bounded: the clock message, repeated every second, ends it too
+            # the step's frames are waited for in one call and decoded together: they trickle in one
+            # or two a wake-up, and a pass through this loop each was most of a lockstep tick.  The
+            # wait is bounded: the clock message, repeated every second, ends it too
             roster = self.roster
             missing = node.expect(roster) if node.expects_from() else 0
-            stepped, nxt = False, None
-            pack_next = node.k + 1 < steps and node.expects_from(node.k + 1)
             while missing and not self.stop:
-                frames, kids, rest = self._polled.gather(self._key_ids, self._key_id, missing, skip=_IGNORE)
-                if rest:  # a clock message: roster changes and stops go first (rare; no fused step)
-                    self._take(frames, kids)
-                    self._on_clock_items(rest)
-                elif frames:
-                    stepped, nxt = node.take_and_step(frames, kids, pack_next)
-                    if stepped:
-                        break
+                self._poll_sorted(need=missing)  # the node counts down ``missing`` as frames come in
                 missing = node.missing if self.roster is roster else node.expect(roster := self.roster)
                 if missing and frame is not None and self.mono() >= resend_at:
                     self.tr.put(self._k_frames, frame)
@@ -394,10 +381,7 @@ class VehicleLoop:
             if self.stop:
                 break
             self.stats.stall_s = max(self.stats.stall_s, self.mono() - t_wait)
-            if not stepped:
-                node.step()
-                nxt = node.frame() if node.k < steps and node.transmits else None
-            frame = nxt
+            node.step()
             owed = True
         if owed:
             self._record()

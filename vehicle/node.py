@@ -254,22 +254,18 @@ class Node:
             np.frombuffer(b"".join(frames), dtype=np.uint8), lens, np.array(key_ids, dtype=np.int64), CRC_EXTRA,
             self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, self._held_usec, self._held_slot,
             self._held_fields, self._n_held, self._want_slots, self._want_usec)
-        if counts[framing.OK] == m and ideal and not keep:  # the common case: every frame held for the step
+        n_ok = counts[framing.OK]
+        if n_ok == m and ideal and not keep:  # the common case: every frame held for the step
             return []
-        return self._after_receive(frames, key_ids, lens, m, keep, held=ideal)
-
-    def _after_receive(self, frames, key_ids, lens, m: int, keep: bool, held: bool) -> list[Heard]:
-        """What the receive kernel leaves to Python: counting rejections and heartbeats, Heard for the
-        link model (or if ``keep``), the frames only pymavlink parses."""
-        code, slot, sysid, seq, tus, fields = (a[:m] for a in self._rx_out)
-        c = self._counts.tolist()
+        code, slot, sysid, seq, tus, fields = (a[:m] for a in out)
+        c = counts.tolist()
         for i, n in enumerate(c):
             if n and i in REASONS:
                 self.rejected[REASONS[i]] += n
         heard = []
-        if c[framing.OK]:
+        if n_ok:
             ok = code == framing.OK
-            heard = self._hold(slot[ok], sysid[ok], seq[ok], tus[ok], fields[ok], lens[ok], keep, held=held)
+            heard = self._hold(slot[ok], sysid[ok], seq[ok], tus[ok], fields[ok], lens[ok], keep, held=ideal)
         if c[framing.HEARTBEAT]:
             for v in sysid[code == framing.HEARTBEAT].tolist():
                 self.heartbeats[v] += 1
@@ -277,44 +273,6 @@ class Node:
             heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == framing.OTHER).tolist(), keep))
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
         return heard
-
-    def take_and_step(self, frames: list[bytes], key_ids: list[int], pack_next: bool) -> tuple[bool, bytes | None]:
-        """A lockstep step's wait, in one compiled call where it can be (an ideal link): take in frames as
-        ``receive_batch`` does and, if that leaves none of the senders ``expect`` named missing, step as
-        ``step`` does and pack the next frame (if ``pack_next``) as ``frame`` would.  Returns (stepped,
-        that frame or None); the same states, records and bytes as those calls one after another.  Call
-        ``expect`` for the step first (its time is the step's)."""
-        m = len(frames)
-        if not (m and FAST_DECODE and self.ideal):
-            self.receive_batch(frames, key_ids)
-            return False, None
-        lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
-        if m > len(self._rx_out[0]) or self._n_held + m > len(self._held_usec):
-            self._grow(m)
-        a, smp, enc, counts = self.aoi, self.samples, self.encoder, self._counts
-        if smp.n == smp.rows.shape[0]:
-            smp.rows = np.concatenate([smp.rows, np.empty_like(smp.rows)])
-        seq = enc.mav.seq
-        self._n_held, self.missing, stepped, eta, eta_dot, nb, frame = framing.receive_step_k(
-            np.frombuffer(b"".join(frames), dtype=np.uint8), lens, np.array(key_ids, dtype=np.int64), CRC_EXTRA,
-            self.vid, self.slot_of, self.newest, self.rx_n, *self._rx_out, counts, self._held_usec, self._held_slot,
-            self._held_fields, self._n_held, self._want_slots, self._want_usec, self.eta, self.eta_dot, self.t,
-            self._H_own, self.cur_usec, self.cur_fields, self._H_all, self._stale_us, self._params, a.tally, a.ring,
-            a.lag, a.rows % a.ring.shape[0], smp.rows[smp.n], self.cfg.link.range_m, self._delivered_n,
-            self._out_of_range_n, pack_next, int(round(self.usec(self.k + 1) * 1e-6 * 1e6)), seq, enc.mav.srcComponent,
-            enc._tail)  # (the stamp rounded as frame() rounds it)
-        if counts[framing.OK] != m:  # rejections, heartbeats, frames for pymavlink (then no step was taken)
-            self._after_receive(frames, key_ids, lens, m, keep=False, held=True)
-        if not stepped:
-            return False, None
-        a.rows += 1
-        smp.n += 1
-        self.eta, self.eta_dot, self.neighbours_last = eta, eta_dot, nb
-        self.k += 1
-        if not pack_next:
-            return True, None
-        enc.mav.seq = (seq + 1) % 256
-        return True, frame.tobytes()
 
     def _grow(self, m: int) -> None:
         cap = 2 * max(m, self._n_held + m)
