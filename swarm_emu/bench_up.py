@@ -2,9 +2,10 @@
 
 For N = 7, 20, 40, 60 at 20 and 50 Hz (real time, every vehicle in range of
 every other): deadline-miss rate, state age p50/p99, CPU and RSS per vehicle,
-start-up time.  Then seven.yaml in lockstep (steps/s, times faster than real
-time), and the same message pattern over bare zenoh-python as the ceiling.
-Figures only; nothing here passes or fails.
+start-up time; 40 at 50 Hz once more with --no-pin.  Then seven.yaml in
+lockstep through the CLI (steps/s, times faster than real time; three runs and
+one --no-pin), and the same message patterns over bare zenoh-python, placed as
+``up`` places a swarm, as the ceilings.  Figures only; nothing passes or fails.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.orchestrator import free_port, run_up
+from swarm_emu.placement import PinnedSelf, pin, plan
 from swarm_emu.scenario import load_scenario, parse_scenario
 
 __all__ = ["bench_up"]
@@ -39,13 +41,25 @@ def _raw(n: int, rate_hz: float, duration_s: float) -> dict[str, Any]:
     from link.zenoh_transport import open_router
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_router(endpoint)
+    placement = plan(list(range(1, n + 1)), embedded_router=True)  # placed as `up` places a swarm
+    with PinnedSelf(placement and placement.router_cpu) as me:
+        router = open_router(endpoint)
+        me.again()
+        try:
+            return _raw_clients(n, rate_hz, duration_s, endpoint, placement)
+        finally:
+            router.close()
+
+
+def _raw_clients(n: int, rate_hz: float, duration_s: float, endpoint: str, placement) -> dict[str, Any]:
     procs = []
     try:
         for i in range(n):
             procs.append(subprocess.Popen([sys.executable, "-m", "swarm_emu.bench_raw", endpoint, "raw", str(i + 1),
                                            str(n), str(rate_hz), str(duration_s)], stdin=subprocess.PIPE,
                                           stdout=subprocess.PIPE, text=True))
+            if placement:
+                pin(procs[-1].pid, placement.vehicle_cpus[i + 1])
         time.sleep(1.5 + 0.05 * n)
         start = time.time() + 0.5
         for p in procs:
@@ -56,7 +70,6 @@ def _raw(n: int, rate_hz: float, duration_s: float) -> dict[str, Any]:
         for p in procs:
             if p.poll() is None:
                 p.kill()
-        router.close()
     expected = n * (n - 1) * rate_hz * duration_s
     got = sum(r["received"] for r in res)
     return {"n": n, "rate_hz": rate_hz, "delivered_fraction": got / expected if expected else None,
@@ -72,40 +85,28 @@ def bench_up(quick: bool = False) -> dict[str, Any]:
     duration = 5.0 if quick else 10.0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for n in sizes:
-            for rate in rates:
-                sc = _scenario(n, rate, duration)
-                s = run_up(sc, out=Path(tmp) / f"rt{n}x{int(rate)}", quiet=True, plots=False, ready_timeout_s=120)
-                det = s["vehicles_detail"]
-                row = {"n": n, "rate_hz": rate, "deadline_miss_rate": s["deadline_miss_rate"],
-                       "state_age_p50_ms": s["state_age_p50_ms"], "state_age_p99_ms": s["state_age_p99_ms"],
-                       "period_ms": 1e3 / rate, "startup_s": s["startup_s"],
-                       # while running (Zenoh's threads included), and over the whole life of the process
-                       "cpu_pct_per_vehicle": 100 * float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det])),
-                       "cpu_s_per_vehicle_total": float(np.mean([d["cpu_s"] or 0 for d in det])),
-                       "rss_mb_per_vehicle": float(np.mean([d["maxrss_mb"] or 0 for d in det])),
-                       "lateness_p99_ms": max((d["lateness_p99_ms"] or 0) for d in det)}
-                rows.append(row)
-                print(f"  realtime N = {n:3d} at {rate:4.0f} Hz: misses {100 * row['deadline_miss_rate']:6.2f}%  "
-                      f"state age p50 {row['state_age_p50_ms']} ms p99 {row['state_age_p99_ms']} ms "
-                      f"(period {row['period_ms']:.0f} ms)  lateness p99 {row['lateness_p99_ms']:.1f} ms  "
-                      f"CPU {row['cpu_pct_per_vehicle']:.1f}%/vehicle running ({row['cpu_s_per_vehicle_total']:.2f} s in all)  "
-                      f"RSS {row['rss_mb_per_vehicle']:.0f} MB  "
-                      f"start-up {row['startup_s']:.2f} s", flush=True)
-        seven = load_scenario(SCENARIOS / "seven.yaml").with_(clock="lockstep")
-        if quick:
-            seven = seven.with_(duration_s=10.0)
-        t0 = time.monotonic()
-        s = run_up(seven, out=Path(tmp) / "lockstep", quiet=True, plots=False)
-        wall = time.monotonic() - t0
-        run_s = wall - s["startup_s"]  # first tick to a complete run folder
-        loop_s = max(d.get("loop_s") or 0.0 for d in s["vehicles_detail"]) or run_s  # first tick to last step
-        lock = {"steps": seven.steps, "wall_s": wall, "startup_s": s["startup_s"], "loop_s": loop_s,
-                "steps_per_s": seven.steps / loop_s, "speedup_vs_realtime": seven.duration_s / loop_s,
-                "speedup_end_to_end": seven.duration_s / run_s}
-        print(f"  lockstep seven.yaml: {seven.steps} steps in {loop_s:.2f} s ({lock['steps_per_s']:.0f} steps/s, "
-              f"{lock['speedup_vs_realtime']:.1f}x real time; {lock['speedup_end_to_end']:.1f}x to the finished run "
-              f"folder); start-up to first tick {s['startup_s']:.2f} s", flush=True)
+        cases = [(n, rate, True) for n in sizes for rate in rates] + ([] if quick else [(40, 50.0, False)])
+        for n, rate, pinned in cases:
+            sc = _scenario(n, rate, duration)
+            s = run_up(sc, out=Path(tmp) / f"rt{n}x{int(rate)}{'' if pinned else 'u'}", quiet=True, plots=False,
+                       ready_timeout_s=120, pin=pinned)
+            det = s["vehicles_detail"]
+            row = {"n": n, "rate_hz": rate, "pinned": pinned, "deadline_miss_rate": s["deadline_miss_rate"],
+                   "state_age_p50_ms": s["state_age_p50_ms"], "state_age_p99_ms": s["state_age_p99_ms"],
+                   "period_ms": 1e3 / rate, "startup_s": s["startup_s"],
+                   # while running (Zenoh's threads included), and over the whole life of the process
+                   "cpu_pct_per_vehicle": 100 * float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det])),
+                   "cpu_s_per_vehicle_total": float(np.mean([d["cpu_s"] or 0 for d in det])),
+                   "rss_mb_per_vehicle": float(np.mean([d["maxrss_mb"] or 0 for d in det])),
+                   "lateness_p99_ms": max((d["lateness_p99_ms"] or 0) for d in det)}
+            rows.append(row)
+            print(f"  realtime N = {n:3d} at {rate:4.0f} Hz{'' if pinned else ' --no-pin'}: misses {100 * row['deadline_miss_rate']:6.2f}%  "
+                  f"state age p50 {row['state_age_p50_ms']} ms p99 {row['state_age_p99_ms']} ms "
+                  f"(period {row['period_ms']:.0f} ms)  lateness p99 {row['lateness_p99_ms']:.1f} ms  "
+                  f"CPU {row['cpu_pct_per_vehicle']:.1f}%/vehicle running ({row['cpu_s_per_vehicle_total']:.2f} s in all)  "
+                  f"RSS {row['rss_mb_per_vehicle']:.0f} MB  "
+                  f"start-up {row['startup_s']:.2f} s", flush=True)
+    lock = _lockstep_rows(quick)
     raw = []
     for n in sizes:
         for rate in rates:
@@ -114,4 +115,39 @@ def bench_up(quick: bool = False) -> dict[str, Any]:
             print(f"  raw zenoh N = {n:3d} at {rate:4.0f} Hz: delivered {100 * r['delivered_fraction']:.1f}%  latency p50 "
                   f"{r['latency_p50_ms']:.2f} ms p99 {r['latency_p99_ms']:.2f} ms  CPU {r['cpu_pct_per_process']:.1f}%/process  "
                   f"RSS {r['rss_mb']:.0f} MB", flush=True)
-    return {"realtime": rows, "lockstep": lock, "raw_zenoh": raw}
+    r = json.loads(subprocess.run([sys.executable, "-m", "swarm_emu.bench_raw", "lockstep", "7", "3000"],
+                                  capture_output=True, text=True, timeout=300, check=True).stdout.strip().splitlines()[-1])
+    r["speedup_vs_realtime_at_50_hz"] = r["rounds_per_s"] / 50.0
+    print(f"  raw zenoh lockstep, 7 clients placed as up places them: {r['rounds_per_s']:.0f} rounds/s "
+          f"({r['speedup_vs_realtime_at_50_hz']:.1f}x real time at 50 Hz)", flush=True)
+    return {"realtime": rows, "lockstep": lock, "raw_zenoh": raw, "raw_zenoh_lockstep": r}
+
+
+def _lockstep_rows(quick: bool) -> dict[str, Any]:
+    """seven.yaml in lockstep through the CLI, as a user runs it (a fresh process: the embedded router's
+    Zenoh runtime is chosen for lockstep when it starts), several times (runs vary by +-10%), and once
+    with --no-pin."""
+    seven = load_scenario(SCENARIOS / "seven.yaml")
+    duration = 10.0 if quick else seven.duration_s
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, extra in enumerate([[]] * (1 if quick else 3) + [["--no-pin"]]):
+            out = Path(tmp) / f"ls{i}"
+            t0 = time.monotonic()
+            code = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--clock",
+                                   "lockstep", "--duration-s", str(duration), "--quiet", "--no-plots", "--out", str(out),
+                                   *extra], timeout=600).returncode
+            if code not in (0, 1):  # 1: an expectation failed (a --quick run is too short to converge)
+                raise RuntimeError(f"lockstep run exited with status {code}; see {out}")
+            wall = time.monotonic() - t0
+            s = json.loads((out / "summary.json").read_text())
+            loop_s = max(d.get("loop_s") or 0.0 for d in s["vehicles_detail"])  # first tick to last step
+            run = {"pinned": not extra, "loop_s": loop_s, "speedup_vs_realtime": duration / loop_s,
+                   "startup_s": s["startup_s"], "speedup_end_to_end": duration / (wall - s["startup_s"]),
+                   "bit_equal_to_sim_checked_by": "tests/test_up.py"}
+            runs.append(run)
+            print(f"  lockstep seven.yaml{' --no-pin' if extra else ''}: {round(duration * seven.rate_hz)} steps in "
+                  f"{loop_s:.2f} s ({run['speedup_vs_realtime']:.1f}x real time; {run['speedup_end_to_end']:.1f}x to "
+                  f"the finished run folder); start-up to first tick {s['startup_s']:.2f} s", flush=True)
+    pinned = [r["speedup_vs_realtime"] for r in runs if r["pinned"]]
+    return {"runs": runs, "speedup_median": float(np.median(pinned)), "speedup_range": [min(pinned), max(pinned)]}
