@@ -27,6 +27,8 @@ EXPRESS = os.environ.get("SWARM_EMU_EXPRESS", "0") == "1"  # batching, as the tr
 
 
 def main(argv: list[str]) -> int:
+    from swarm_emu.procinfo import peak_rss_mb
+
     endpoint, run, vid, rate_hz, duration_s = argv[0], argv[1], int(argv[2]), float(argv[4]), float(argv[5])
     import zenoh
 
@@ -59,7 +61,7 @@ def main(argv: list[str]) -> int:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     print(json.dumps({"id": vid, "sent": k, "received": count[0], "lat_p50_ms": 1e3 * float(np.percentile(own, 50)) if own else None,
                       "lat_p99_ms": 1e3 * float(np.percentile(own, 99)) if own else None,
-                      "cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_mb": ru.ru_maxrss / 1024}))
+                      "cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_mb": peak_rss_mb()}))
     return 0
 
 

@@ -105,6 +105,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
         children: dict[int, _Child] = {}
         summary: dict[str, Any]
+        board = StatusBoard(sc, ids)
         try:
             try:
                 if connect:  # an outside router must answer before any vehicle is started
@@ -121,8 +122,9 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                 raise RunError(str(e)) from None
             folder.event("router", endpoint=endpoint, embedded=router is not None,
                          cpu=placement.router_cpu if placement else None)
-            board = StatusBoard(sc, ids)
-            transport.subscribe(keys.all_status, board.on_status)
+            # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
+            # embedded router's threads must never wait for this interpreter's lock
+            board.source = transport.subscribe_polled(keys.all_status)
             _write_endpoints(path, sc, keys, endpoint, children, placement)
             _wait_ready(folder, board, children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
@@ -133,6 +135,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             outcome = _supervise(sc, folder, transport, keys, board, children, clock, intr, prog)
         finally:
             _stop_all(transport, keys, children, folder)
+            board.detach()  # what came while the vehicles stopped, before the subscription closes
             if transport is not None:
                 transport.close()
             if router is not None:

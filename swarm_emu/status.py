@@ -1,8 +1,9 @@
 """What the orchestrator knows of each vehicle, from their status messages, and how it shows it.
 
-``StatusBoard.on_status`` is a transport callback (another thread); every
-reader takes the lock.  ``line`` is the live status line, ``final_table`` the
-per-vehicle table printed at the end.
+The board reads the status messages from a polled subscription, on the
+reader's thread, before answering (``on_status`` takes one message; it may
+also be a transport callback: every reader takes the lock).  ``line`` is the
+live status line, ``final_table`` the per-vehicle table printed at the end.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ __all__ = ["StatusBoard"]
 
 
 class StatusBoard:
-    def __init__(self, sc: Any, ids: list[int]):
+    def __init__(self, sc: Any, ids: list[int], source: Any = None):
         self.sc = sc
         self.ids = ids
+        self.source = source  # a link.transport.Polled of the status key, or None
         self._latest: dict[int, dict] = {}
         self._ready: set[int] = set()
         self._final: dict[int, dict] = {}
@@ -40,24 +42,40 @@ class StatusBoard:
             if msg.get("final"):
                 self._final[vid] = msg
 
+    def pump(self) -> None:
+        """Take in the status messages waiting in ``source``."""
+        if self.source is not None:
+            for key, data in self.source.poll():
+                self.on_status(key, data)
+
+    def detach(self) -> None:
+        """Take in what is waiting, then stop reading ``source`` (it is about to close)."""
+        self.pump()
+        self.source = None
+
     def ready(self, vid: int) -> bool:
+        self.pump()
         with self._lock:
             return vid in self._ready
 
     def final(self, vid: int) -> dict | None:
+        self.pump()
         with self._lock:
             return self._final.get(vid)
 
     def latest(self, vid: int) -> dict | None:
+        self.pump()
         with self._lock:
             return self._latest.get(vid)
 
     def min_k(self, live: list[int]) -> int:
+        self.pump()
         with self._lock:
             ks = [self._latest[v].get("k", 0) for v in live if v in self._latest]
         return min(ks) if ks and len(ks) == len(live) else 0
 
     def line(self, live: list[int]) -> str:
+        self.pump()
         with self._lock:
             msgs = [self._latest[v] for v in live if v in self._latest]
         if not msgs:

@@ -29,6 +29,7 @@ import numpy as np
 from link.transport import Keys, TransportError
 from swarm_emu.child_config import from_child_config
 from swarm_emu.linkstats import decision_lines
+from swarm_emu.procinfo import peak_rss_mb
 from swarm_emu.runfolder import TRAJECTORY_HEADER
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     final["cpu_s"] = ru.ru_utime + ru.ru_stime
     final["cpu_main_thread_s"] = time.thread_time()  # our Python; the rest is Zenoh's threads
-    final["maxrss_mb"] = ru.ru_maxrss / 1024.0
+    final["maxrss_mb"] = peak_rss_mb()
     (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
     transport.close()
     return 0

@@ -100,7 +100,13 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
     loops = [VehicleLoop(Node(dataclasses.replace(node_config(sc, i + 1, "realtime"), steps=steps), eta0[i],
                               eta_dot0[i]), bus.transport(), keys, _ListRecorder(), rate_hz=sc.rate_hz,
                          clock="realtime", status_every_s=60.0) for i in range(n)]
-    threads = [threading.Thread(target=lp.run, daemon=True) for lp in loops]
+    ended = {}
+
+    def run(lp):
+        lp.run()
+        ended[lp.node.vid] = time.monotonic()
+
+    threads = [threading.Thread(target=run, args=(lp,), daemon=True) for lp in loops]
     for t in threads:
         t.start()
     bus.transport().put(keys.clock, json.dumps({"mode": "realtime", "start_wall": time.time() + 0.3,
@@ -108,6 +114,8 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
     for t in threads:
         t.join(timeout=60)
     origin = loops[0]._realtime_origin  # the same for all: one start_wall
+    # and none tears down (files, final status) before every last step's deadline has passed
+    assert len(ended) == n and min(ended.values()) >= origin + (steps + 1) / sc.rate_hz
     later = [(at, usec) for at, usec in sent if usec > 0.5e6 / sc.rate_hz]  # not the initial states
     assert len(later) == n * (steps - 1)
     early = sum(at < origin + usec * 1e-6 for at, usec in later)

@@ -69,3 +69,14 @@ def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_use
         assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 2))"
         assert zenoh_runtime_env("lockstep", pinned=True) == {}  # the user's setting stands
     assert "ZENOH_RUNTIME" not in os.environ  # given back as it was
+
+
+def test_peak_rss_is_this_processes_own_and_follows_what_it_touches():
+    import numpy as np
+
+    from swarm_emu.procinfo import peak_rss_mb
+
+    before = peak_rss_mb()
+    block = np.ones(64 * 1024 * 1024 // 8)  # 64 MB, every page written
+    assert peak_rss_mb() >= before + 60 or before > 60 + 64  # (already that high from earlier tests)
+    del block

@@ -7,10 +7,11 @@ Protocol with the orchestrator (JSON payloads):
                                    {"stop": true}
     status  (vehicle -> orchestrator) {"id", "state": ready|running|done, "k", "t", "eta", ...}
 
-Lockstep: publish frame k, wait until every roster member's frame k is in
-(republishing our own every ``resend_s`` in case a sample was lost before
-the routes settled), step, repeat up to ``until``.  Deterministic: what a
-step uses does not depend on timing.
+Lockstep: publish frame k, do the last step's book-keeping (records,
+status), wait until every roster member's frame k is in (in one call to the
+subscription, ``Polled.gather``; republishing our own every ``resend_s`` in
+case a sample was lost before the routes settled), step, repeat up to
+``until``.  Deterministic: what a step uses does not depend on timing.
 
 Real time: at the absolute release time T0 + k h (monotonic clock, no
 drift), take what has arrived, step, publish frame k + 1 (the state the
@@ -284,11 +285,24 @@ class VehicleLoop:
                 self._realtime()
             self.loop_s, self.loop_cpu_s = self.mono() - t0, _process_cpu_s() - cpu0
         if self.clock == "realtime":
+            self._wait_for_the_swarm()
             self._yield_cpu()
         if self.node.k == self.node.cfg.steps:  # close the record with the state after the last step
             self.node.record_final()
         self._flush()
         return self.status("done", final=True)
+
+    def _wait_for_the_swarm(self) -> None:
+        """Done in real time: wait (taking in what comes) until every vehicle's last step is past its
+        deadline.  Forty vehicles writing their files and closing their sessions at once made the last
+        steps of the others 50-380 ms late."""
+        if self._realtime_origin is None or self.stop:
+            return
+        h = self.node.cfg.h_s
+        end = self._realtime_origin + (self.node.cfg.steps + 1) * h
+        while not self.stop and (remaining := end - self.mono()) > 0:
+            self._drain(timeout=min(remaining, 0.05))
+            self._poll_frames()
 
     @staticmethod
     def _yield_cpu() -> None:
