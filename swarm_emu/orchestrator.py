@@ -38,6 +38,7 @@ from swarm_emu.placement import pin as pin_cpu
 from swarm_emu.progress import Progress
 from swarm_emu.report import finish_run, format_summary
 from swarm_emu.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
+from swarm_emu.spawner import Forked, Zygote, use_zygote
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states, scenario_to_dict
 from swarm_emu.status import StatusBoard
 
@@ -54,7 +55,7 @@ def free_port() -> int:
 
 
 class _Child:
-    def __init__(self, vid: int, proc: subprocess.Popen, log: Path, cpu: int | None = None):
+    def __init__(self, vid: int, proc: subprocess.Popen | Forked, log: Path, cpu: int | None = None):
         self.vid, self.proc, self.log, self.cpu = vid, proc, log, cpu
         self.exit: int | None = None
         self.reported = False
@@ -101,7 +102,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     placement = plan(ids, embedded_router=not connect) if pin else None
     with RunFolder(path) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(scenario_to_dict(sc))
-        router = transport = None
+        router = transport = zygote = None
         endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
         children: dict[int, _Child] = {}
         summary: dict[str, Any]
@@ -110,13 +111,24 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             try:
                 if connect:  # an outside router must answer before any vehicle is started
                     transport = ZenohTransport(connect=connect)
-                # vehicles start importing while the embedded router comes up (they retry connecting)
-                _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder, placement)
+                env = _child_env(sc, placement)
+                # the fork server warms up (or, without it, the vehicles import) while the embedded
+                # router comes up; vehicles retry connecting
+                (path / "vehicles").mkdir(exist_ok=True)
+                zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before) if use_zygote() else None
+                if zygote is None:
+                    _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder, placement, env)
                 if not connect:  # (the runtime of a process's first session stays with the process)
                     with Environ(zenoh_runtime_env(sc.clock, placement is not None)):
                         router = open_router(endpoint)
                     me.again()
                     transport = ZenohTransport(session=router)
+                if zygote is not None:
+                    if not zygote.wait_ready():
+                        folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
+                        zygote.close()
+                        zygote = None
+                    _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder, placement, env, zygote)
             except TransportError as e:
                 folder.event("router_failed", error=str(e))
                 raise RunError(str(e)) from None
@@ -125,7 +137,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
             # embedded router's threads must never wait for this interpreter's lock
             board.source = transport.subscribe_polled(keys.all_status)
-            _write_endpoints(path, sc, keys, endpoint, children, placement)
+            _write_endpoints(path, sc, keys, endpoint, children, placement, zygote)
             _wait_ready(folder, board, children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if children[v].exit is None]
@@ -135,6 +147,9 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             outcome = _supervise(sc, folder, transport, keys, board, children, clock, intr, prog)
         finally:
             _stop_all(transport, keys, children, folder)
+            if zygote is not None:
+                zygote.close()
+                _poll(folder, children)
             board.detach()  # what came while the vehicles stopped, before the subscription closes
             if transport is not None:
                 transport.close()
@@ -270,26 +285,33 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
     return {"interrupted": intr.signum is not None, "stalled": stalled}
 
 
-def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, "_Child"],
-           folder: RunFolder, placement: Placement | None) -> None:
-    """Start one vehicle process per id (own session; tied to us by PR_SET_PDEATHSIG in the child),
-    pinned to its CPU at once, before its interpreter has started a second thread."""
+def _child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
+    # OPENBLAS_NUM_THREADS: no BLAS thread pool in a process that forks (nor do vehicles need one)
+    return dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1",
+                **zenoh_runtime_env(sc.clock, placement is not None))
+
+
+def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, _Child],
+           folder: RunFolder, placement: Placement | None, env: dict[str, str], zygote: Zygote | None = None) -> None:
+    """Start one vehicle process per id (own session; tied to its parent by PR_SET_PDEATHSIG), pinned
+    to its CPU at once: forked by the zygote if there is one, else each its own interpreter."""
     (path / "vehicles").mkdir(exist_ok=True)
-    env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1",
-               **zenoh_runtime_env(sc.clock, placement is not None))
     for i, vid in enumerate(ids):
         cfg = child_config(sc, vid, eta0[i], eta_dot0[i], run=sc.name, endpoint=endpoint, clock=sc.clock,
                            folder=str(path.resolve()))
         cfg_path = path / "vehicles" / f"{vid}.json"
         cfg_path.write_text(json.dumps(cfg))
         log = path / "vehicles" / f"{vid}.log"
-        with open(log, "wb") as logf:
-            proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.vehicle_main", str(cfg_path)],
-                                    stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env=env)
         cpu = placement.vehicle_cpus[vid] if placement else None
-        if cpu is not None and not pin_cpu(proc.pid, cpu):
-            cpu = None
+        if zygote is not None:
+            proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu)  # pins itself
+        else:
+            with open(log, "wb") as logf:
+                proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.vehicle_main", str(cfg_path)],
+                                        stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                        start_new_session=True, env=env)
+            if cpu is not None and not pin_cpu(proc.pid, cpu):
+                cpu = None
         children[vid] = _Child(vid, proc, log, cpu)
         folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu)
 
@@ -319,8 +341,9 @@ def _stop_all(transport, keys, children: dict[int, _Child], folder: RunFolder) -
 
 
 def _write_endpoints(path: Path, sc: Scenario, keys: Keys, endpoint: str, children: dict[int, _Child],
-                     placement: Placement | None) -> None:
+                     placement: Placement | None, zygote: Zygote | None) -> None:
     data = {"run": sc.name, "router": endpoint, "router_cpu": placement.router_cpu if placement else None,
+            "fork_server_pid": zygote.proc.pid if zygote else None,
             "clock_key": keys.clock, "status_key": keys.all_status,
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
                           "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in children.items()]}

@@ -73,6 +73,7 @@ class PinnedSelf:
     def __init__(self, cpu: int | None):
         self.cpu = cpu
         self._before: set[int] | None = None
+        self.before: set[int] = os.sched_getaffinity(0)  # the CPUs this process had (to give others)
 
     def __enter__(self) -> "PinnedSelf":
         if self.cpu is not None:

@@ -59,7 +59,10 @@ def events(folder: Path) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_lockstep_up_equals_sim_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("spawn", ["fork", "exec"])
+def test_lockstep_up_equals_sim_bit_for_bit(tmp_path, monkeypatch, spawn):
+    """Vehicles forked from the warm fork server (the default), and each its own interpreter."""
+    monkeypatch.setenv("SWARM_EMU_SPAWN", spawn)
     out = tmp_path / "up"
     assert main(["up", str(SCENARIOS / "seven.yaml"), "--clock", "lockstep", "--out", str(out), "-q", "--no-plots"]) == 0
     t, ids, eta, eta_dot = read_trajectory(out / "trajectory.csv")
@@ -69,6 +72,8 @@ def test_lockstep_up_equals_sim_bit_for_bit(tmp_path):
     assert np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)
     s = json.loads((out / "summary.json").read_text())
     assert s["converged"] and s["passed"] and s["clock"] == "lockstep"
+    ep = json.loads((out / "endpoints.json").read_text())
+    assert (ep["fork_server_pid"] is not None) == (spawn == "fork") and len({v["pid"] for v in ep["vehicles"]}) == 7
 
 
 @pytest.mark.slow
@@ -190,7 +195,8 @@ def test_kill_9_of_the_orchestrator_leaves_no_process_behind(tmp_path, write_yam
     proc = subprocess.Popen(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     wait_for(out / "endpoints.json")
-    pids = [v["pid"] for v in json.loads((out / "endpoints.json").read_text())["vehicles"]]
+    ep = json.loads((out / "endpoints.json").read_text())
+    pids = [v["pid"] for v in ep["vehicles"]] + [ep["fork_server_pid"]]  # the vehicles' parent too
     assert all(alive(p) for p in pids)
     proc.kill()
     proc.wait()

@@ -1,0 +1,123 @@
+"""How the orchestrator starts vehicle processes: forked from a warm fork server (``swarm_emu.zygote``),
+or, with ``SWARM_EMU_SPAWN=exec`` or if the fork server cannot start, each by its own interpreter.
+
+Either way a vehicle is its own OS process with its own session, pid and log; ``Forked`` answers as
+much of ``subprocess.Popen`` as the orchestrator uses (pid, poll, send_signal).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+__all__ = ["Zygote", "Forked", "use_zygote"]
+
+READY_TIMEOUT_S = 60.0
+
+
+def use_zygote() -> bool:
+    return os.environ.get("SWARM_EMU_SPAWN", "fork") != "exec"
+
+
+class Forked:
+    """A vehicle forked by the zygote."""
+
+    def __init__(self, zygote: "Zygote", pid: int):
+        self._zygote, self.pid = zygote, pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            self.returncode = self._zygote.exit_of(self.pid)
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class Zygote:
+    """The fork server, started at once (it warms up while the router comes up)."""
+
+    def __init__(self, env: dict[str, str], log: Path, cpus: set[int] | None = None):
+        self._log = open(log, "wb")  # noqa: SIM115 - open for the server's life, closed in close()
+        self.proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.zygote"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=self._log, env=env, start_new_session=True)
+        if cpus:  # it warms up on every CPU we have, not only the one this thread is pinned to
+            try:
+                os.sched_setaffinity(self.proc.pid, cpus)
+            except OSError:
+                pass
+        self._exits: dict[int, int] = {}
+        self._pids: queue.SimpleQueue = queue.SimpleQueue()
+        self._ready = threading.Event()
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, name="zygote-reader", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                continue
+            if msg.get("ready"):
+                self._ready.set()
+            elif "pid" in msg:
+                self._pids.put((int(msg["vid"]), int(msg["pid"])))
+            elif "exit" in msg:
+                with self._lock:
+                    self._exits[int(msg["exit"])] = int(msg["status"])
+        self._pids.put(None)  # the server is gone
+        self._ready.set()  # (wait_ready then tells it from a ready one: the process has ended)
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> bool:
+        if not self._ready.wait(timeout_s):
+            return False
+        if self._reader.is_alive():
+            return True
+        self.proc.wait()  # it ended before being ready
+        return False
+
+    def spawn(self, vid: int, config: Path, log: Path, cpu: int | None) -> Forked:
+        msg = {"spawn": vid, "config": str(config), "log": str(log), "cpu": cpu}
+        self.proc.stdin.write((json.dumps(msg) + "\n").encode())
+        self.proc.stdin.flush()
+        got = self._pids.get(timeout=30)
+        if got is None or got[0] != vid:
+            raise OSError(f"the fork server did not start vehicle {vid}")
+        return Forked(self, got[1])
+
+    def exit_of(self, pid: int) -> int | None:
+        with self._lock:
+            code = self._exits.get(pid)
+        if code is None and self.proc.poll() is not None and not self._reader.is_alive():
+            # the server is gone and never reported it: its vehicles died with it (PR_SET_PDEATHSIG)
+            return -signal.SIGKILL
+        return code
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """No more vehicles: the server reports those still ending, then exits."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._reader.join(timeout=2.0)
+        self._log.close()
