@@ -1,8 +1,10 @@
 """``swarm-emu up``: one OS process per vehicle over Zenoh, supervised, with a complete run folder.
 
     router      embedded Zenoh router on tcp/127.0.0.1:<free port> (or --listen), or --connect to one outside
-    children    ``python -m swarm_emu.vehicle_main`` each, in its own session (Ctrl-C reaches only us),
-                with PR_SET_PDEATHSIG so a SIGKILL of the orchestrator takes them along
+    children    one process per vehicle, forked from a warm fork server (``swarm_emu.zygote``; or
+                ``python -m swarm_emu.vehicle_main`` each with SWARM_EMU_SPAWN=exec), each in its own
+                session (Ctrl-C reaches only us), pinned to a CPU (``swarm_emu.placement``), with
+                PR_SET_PDEATHSIG so a SIGKILL of the orchestrator takes them along
     start       every vehicle says ready; the clock message starts them (lockstep: a step budget;
                 real time: a common wall-clock origin)
     supervise   a child that dies is reported with its exit status and leaves the roster; the rest go on
