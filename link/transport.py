@@ -126,19 +126,7 @@ class Polled(ABC):
                     ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
         """``poll`` sorted in one pass: payloads whose key has an id >= 0 (``key_ids``, else
         ``classify(key)``) with those ids, in arrival order, and the rest as (key, payload)."""
-        payloads: list[bytes] = []
-        ids: list[int] = []
-        rest: list[tuple[str, bytes]] = []
-        for key, data in self.poll():
-            kid = key_ids.get(key)
-            if kid is None:
-                kid = classify(key)
-            if kid >= 0:
-                payloads.append(data)
-                ids.append(kid)
-            else:
-                rest.append((key, data))
-        return payloads, ids, rest
+        return self.gather(key_ids, classify, 0)
 
     def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
                ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:

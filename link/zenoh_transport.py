@@ -67,27 +67,12 @@ class _ZenohPolled(Polled):
 
     def poll_sorted(self, key_ids: dict[str, int], classify: Callable[[str], int]
                     ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
-        # the same as the base class, fused with the receive loop: forty samples a step, each one
-        # crossing into Python once
-        payloads: list[bytes] = []
-        ids: list[int] = []
-        rest: list[tuple[str, bytes]] = []
-        try_recv, get = self._sub.try_recv, key_ids.get
-        while (s := try_recv()) is not None:
-            key = str(s.key_expr)
-            kid = get(key)
-            if kid is None:
-                kid = classify(key)
-            if kid >= 0:
-                payloads.append(s.payload.to_bytes())
-                ids.append(kid)
-            else:
-                rest.append((key, s.payload.to_bytes()))
-        return payloads, ids, rest
+        return self.gather(key_ids, classify, 0)
 
     def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
                ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
-        # fused as well: a lockstep step waits here in one call, however its frames trickle in
+        # the base class's, fused with the receive loop (forty samples a step, each crossing into Python
+        # once); a lockstep step waits here in one call, however its frames trickle in
         payloads: list[bytes] = []
         ids: list[int] = []
         rest: list[tuple[str, bytes]] = []
