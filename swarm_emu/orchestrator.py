@@ -126,7 +126,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                     me.again()
                     transport = ZenohTransport(session=router)
                 if zygote is not None:
-                    if not zygote.wait_ready():
+                    if not zygote.wait_ready(ready_timeout_s):
                         folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
                         zygote.close()
                         zygote = None
@@ -297,7 +297,6 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
            folder: RunFolder, placement: Placement | None, env: dict[str, str], zygote: Zygote | None = None) -> None:
     """Start one vehicle process per id (own session; tied to its parent by PR_SET_PDEATHSIG), pinned
     to its CPU at once: forked by the zygote if there is one, else each its own interpreter."""
-    (path / "vehicles").mkdir(exist_ok=True)
     for i, vid in enumerate(ids):
         cfg = child_config(sc, vid, eta0[i], eta_dot0[i], run=sc.name, endpoint=endpoint, clock=sc.clock,
                            folder=str(path.resolve()))

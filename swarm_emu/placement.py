@@ -3,10 +3,10 @@
 A vehicle wakes several times a period, for a few tens of microseconds each time.  Left to the
 scheduler, forty of them and a router migrate between the CPUs at nearly every wake-up and find
 their caches cold; pinned, a vehicle's Python thread and its Zenoh threads share one CPU and its
-cache.  Measured on the 2-core machine this project targets:
+cache.  Measured on the 2-core machine this project targets (``bench up``):
 
-    seven.yaml in lockstep            10.4x real time unpinned, 14.7-15.5x pinned
-    40 vehicles at 50 Hz, real time   1-2% deadline misses unpinned, 0.1-0.2% pinned
+    seven.yaml in lockstep            14x real time unpinned, 22.5-24.5x pinned
+    40 vehicles at 50 Hz, real time   0.26-0.71% deadline misses unpinned, 0.00% pinned
 
 The plan: the router on the first allowed CPU, the vehicles round-robin from the next one, so on
 two CPUs the router shares its CPU with one vehicle fewer than the other CPU has.  ``--no-pin``
@@ -72,14 +72,10 @@ class PinnedSelf:
 
     def __init__(self, cpu: int | None):
         self.cpu = cpu
-        self._before: set[int] | None = None
         self.before: set[int] = os.sched_getaffinity(0)  # the CPUs this process had (to give others)
 
     def __enter__(self) -> "PinnedSelf":
-        if self.cpu is not None:
-            self._before = os.sched_getaffinity(0)
-            for tid in _threads():
-                pin(tid, self.cpu)
+        self.again()
         return self
 
     def again(self) -> None:
@@ -89,10 +85,10 @@ class PinnedSelf:
                 pin(tid, self.cpu)
 
     def __exit__(self, *exc) -> None:
-        if self._before is not None:
+        if self.cpu is not None:
             for tid in _threads():
                 try:
-                    os.sched_setaffinity(tid, self._before)
+                    os.sched_setaffinity(tid, self.before)
                 except OSError:
                     pass
 

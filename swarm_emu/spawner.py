@@ -18,9 +18,6 @@ from pathlib import Path
 
 __all__ = ["Zygote", "Forked", "use_zygote"]
 
-READY_TIMEOUT_S = 60.0
-
-
 def use_zygote() -> bool:
     return os.environ.get("SWARM_EMU_SPAWN", "fork") != "exec"
 
@@ -43,9 +40,6 @@ class Forked:
                 os.kill(self.pid, sig)
             except ProcessLookupError:
                 pass
-
-    def kill(self) -> None:
-        self.send_signal(signal.SIGKILL)
 
 
 class Zygote:
@@ -83,7 +77,7 @@ class Zygote:
         self._pids.put(None)  # the server is gone
         self._ready.set()  # (wait_ready then tells it from a ready one: the process has ended)
 
-    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> bool:
+    def wait_ready(self, timeout_s: float) -> bool:
         if not self._ready.wait(timeout_s):
             return False
         if self._reader.is_alive():

@@ -141,8 +141,7 @@ class VehicleLoop:
             frames, kids, rest = polled.gather(self._key_ids, self._key_id, need, skip=_IGNORE)
         else:
             frames, kids, rest = polled.poll_sorted(self._key_ids, self._key_id)
-        if frames:
-            self.node.receive_batch(frames, kids)
+        self._take(frames, kids)
         for key, data in rest:
             if self._key_id(key) == _CLOCK:
                 self._on_clock(data)
