@@ -116,7 +116,8 @@ class LinkParams:
 
     @property
     def ideal(self) -> bool:
-        """Frames arrive at once and are never lost (range still applies)."""
+        """Frames arrive at once and are never lost: no delay, no loss, no modem.  Range is not part of
+        it: the ideal fast path applies every pair's own range_m (``LinkSpec.range_matrix``)."""
         d = self.delay
         return (d.base_ms == 0 and d.jitter_ms == 0 and not d.acoustic and self.bit_rate_bps is None
                 and self.loss.model == "none")
@@ -150,11 +151,34 @@ class LinkSpec:
 
     @property
     def ideal(self) -> bool:
+        """Every pair's parameters are ideal (``LinkParams.ideal``); ranges may differ per pair."""
         return self.default.ideal and all(o.params.ideal for o in self.overrides)
 
     @property
-    def range_m(self) -> float:
-        return self.default.range_m
+    def max_range_m(self) -> float:
+        """The longest range of any pair (m): beyond it no frame is ever delivered."""
+        return max([self.default.range_m] + [o.params.range_m for o in self.overrides])
+
+    def edge_ranges(self, src_ids, dst_ids) -> np.ndarray:
+        """range_m (m) of each directed edge src_ids[e] -> dst_ids[e], every override applied (the last
+        match wins, as in ``params``); vectorised over the edges."""
+        src, dst = np.asarray(src_ids), np.asarray(dst_ids)
+        out = np.full(src.shape, self.default.range_m, dtype=float)
+        for o in self.overrides:
+            hit = np.ones(src.shape, dtype=bool)
+            if o.src is not None:
+                hit &= np.isin(src, list(o.src))
+            if o.dst is not None:
+                hit &= np.isin(dst, list(o.dst))
+            out[hit] = o.params.range_m
+        return out
+
+    def ranges_to(self, dst: int, ids) -> np.ndarray:
+        """(N,) range_m (m) of frames from each of ids to ``dst`` (inf for dst itself)."""
+        ids = np.asarray(ids)
+        out = self.edge_ranges(ids, np.full(ids.shape, dst))
+        out[ids == dst] = math.inf
+        return out
 
 
 class Decision(NamedTuple):  # one per frame and receiver: a NamedTuple is cheap to build

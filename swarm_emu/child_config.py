@@ -18,13 +18,13 @@ from vehicle.node import NodeConfig
 __all__ = ["node_config", "child_config", "from_child_config"]
 
 
-def node_config(sc: Scenario, vid: int, clock: str = "sim") -> NodeConfig:
+def node_config(sc: Scenario, vid: int, clock: str = "sim", fast_ideal_link: bool = True) -> NodeConfig:
     """The NodeConfig of vehicle ``vid``; ``clock`` (sim, lockstep or realtime) sets the default staleness."""
     H = sc.offsets
     return NodeConfig(vid=vid, h_s=sc.h_s, steps=sc.steps,
                       offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
                       gains=sc.gains, limits=sc.limits.to_limits(), link=sc.link, stale_s=sc.stale_s(clock),
-                      tx_every=sc.tx_every)
+                      tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link)
 
 
 def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, run: str, endpoint: str,

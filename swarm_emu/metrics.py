@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from swarm_emu.topology import range_edges, weak_components
 from vehicle.kinematics import wrap_angle
 
 __all__ = ["spreads", "convergence_time", "min_separation", "evaluate", "summarize"]
@@ -58,23 +59,17 @@ def min_separation(eta: np.ndarray) -> float:
     return best
 
 
-def connectivity_from_positions(t: np.ndarray, eta: np.ndarray, range_m: float) -> dict[str, Any]:
-    """Range-graph connectivity at each sample, from recorded positions (for runs without an edge log)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
+def connectivity_from_positions(t: np.ndarray, eta: np.ndarray, link: Any, ids) -> dict[str, Any]:
+    """Range-graph connectivity at each sample, from recorded positions of vehicles ``ids`` (for runs
+    without an edge log), over ``link``'s per-pair ranges (a ``link.model.LinkSpec``)."""
     k, n = eta.shape[0], eta.shape[1]
     comps = np.ones(k, dtype=int)
     edges = np.zeros(k, dtype=int)
     if n > 1:
-        r = range_m if math.isfinite(range_m) else np.inf
         for s in range(k):
-            pairs = cKDTree(eta[s, :, :3]).query_pairs(r, output_type="ndarray") if math.isfinite(r) else \
-                np.array([(i, j) for i in range(n) for j in range(i + 1, n)])
-            edges[s] = 2 * len(pairs)
-            g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
-                coo_matrix((n, n))
-            comps[s] = connected_components(g, directed=False)[0]
+            recv, send = range_edges(eta[s, :, :3], link, ids)
+            edges[s] = len(recv)
+            comps[s] = weak_components(n, recv, send)
     idx = np.unique(np.linspace(0, max(k - 1, 0), min(k, 200)).astype(int)) if k else np.array([], int)
     return {
         "connected_fraction": float(np.mean(comps == 1)) if k else None,

@@ -173,7 +173,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                  "age_of_information": aoi_summary(aoi)}
         if plots and link_stats.fates:
             link_figures(path, link_stats, ids)
-        conn = connectivity_from_positions(t, eta, sc.link.range_m) if len(t) else None
+        conn = connectivity_from_positions(t, eta, sc.link, got_ids) if len(t) else None
         summary = finish_run(folder, sc, t, [int(v) for v in got_ids], eta, eta_dot, conn, extra,
                              write_trajectory=False, figures=plots)
         if died or outcome["interrupted"] or outcome["stalled"]:

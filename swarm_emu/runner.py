@@ -22,8 +22,12 @@ __all__ = ["run_sim", "perfect_link_baseline"]
 
 
 def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
-    """The same scenario over an ideal link of the same range, for comparison: how much later it converged."""
-    ideal = sc.with_(link=replace(sc.link, default=LinkParams(range_m=sc.link.range_m), overrides=()),
+    """The same scenario over an ideal link with the same per-pair ranges, for comparison: how much later
+    it converged."""
+    link = sc.link
+    ideal = sc.with_(link=replace(link, default=LinkParams(range_m=link.default.range_m),
+                                  overrides=tuple(replace(o, params=LinkParams(range_m=o.params.range_m))
+                                                  for o in link.overrides)),
                      tx_rate_hz=None, stale_after_s=None)
     r = simulate(ideal)
     s = summarize(ideal, r.t, r.eta, r.eta_dot)

@@ -353,7 +353,7 @@ def link_to_dict(p: LinkParams) -> dict[str, Any]:
 def initial_states(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """(eta0, eta_dot0), each (N, 6), from the scenario; the box draws from the seed.
 
-    A box draw is repeated (same seed stream) until the range graph is
+    A box draw is repeated (same seed stream) until the graph at the default link.range_m is
     connected, up to 1000 draws; ScenarioError if it never is.
     """
     n = sc.count
@@ -362,35 +362,27 @@ def initial_states(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
         eta = np.column_stack([np.array(ini.position_m), np.radians(np.array(ini.attitude_deg))])
         eta_dot = np.column_stack([np.array(ini.velocity_mps), np.radians(np.array(ini.rate_dps))])
         return eta, eta_dot
+    from swarm_emu.topology import range_edges, weak_components  # compiled kernels: not for validate
+
+    # Connected at the default range, overrides left out: they state the experiment (a vehicle cut
+    # off on purpose), not the deployment, and a run with and without them starts from the same draw.
+    nominal = replace(sc.link, overrides=())
     rng = np.random.default_rng([sc.seed, 0x1A17])
     lo, hi = np.array(ini.box_m[0]), np.array(ini.box_m[1])
     for _ in range(1000):
         pos = rng.uniform(lo, hi, size=(n, 3))
-        if _connected(pos, sc.link.range_m):
+        if weak_components(n, *range_edges(pos, nominal, range(1, n + 1))) == 1:
             break
     else:
         raise ScenarioError(sc.source, ("vehicles", "initial", "box_m"),
                             f"1000 draws of {n} vehicles in this box never gave a connected graph at link.range_m "
-                            f"{sc.link.range_m:g}; shrink the box or raise the range", value=[list(lo), list(hi)], has_value=True)
+                            f"{sc.link.default.range_m:g}; shrink the box or raise the range", value=[lo.tolist(), hi.tolist()], has_value=True)
     att = np.radians(ini.attitude_deg) * rng.uniform(-1, 1, size=(n, 3))
     direction = rng.normal(size=(n, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     vel = ini.speed_mps * direction
     rate = np.radians(ini.rate_dps) * rng.uniform(-1, 1, size=(n, 3))
     return np.column_stack([pos, att]), np.column_stack([vel, rate])
-
-
-def _connected(pos: np.ndarray, range_m: float) -> bool:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
-    n = len(pos)
-    if n <= 1 or math.isinf(range_m):
-        return True
-    pairs = cKDTree(pos).query_pairs(range_m, output_type="ndarray")
-    adj = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    return connected_components(adj, directed=False)[0] == 1
 
 
 def _ids_out(ids: frozenset[int] | None) -> Any:

@@ -18,11 +18,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-
 from swarm_emu.scenario import Scenario, initial_states
-from swarm_emu.topology import Neighbours
+from swarm_emu.topology import Neighbours, weak_components
 from vehicle.consensus import formation_coords
 from vehicle.kernels import law_k, step_k, wire_view_k
 
@@ -58,33 +55,34 @@ class SimResult:
         }
 
 
-def _components(n: int, recv: np.ndarray, send: np.ndarray) -> int:
-    if n <= 1:
-        return n
-    g = coo_matrix((np.ones(len(recv), dtype=np.int8), (recv, send)), shape=(n, n))
-    return int(connected_components(g, directed=True, connection="weak")[0])
-
-
 def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int, int], None] | None = None,
              record: bool = True, on_decisions: Callable[[list, list], None] | None = None,
-             stop: Callable[[], bool] | None = None) -> SimResult:
+             stop: Callable[[], bool] | None = None, engine: str = "auto") -> SimResult:
     """Run ``sc`` for ``steps`` (default: its duration) and return the recorded samples.
 
-    An ideal link sending every step takes the vectorised path; any other link runs one
+    An ideal link (no delay, loss or modem; ranges may differ per pair) sending every step takes the
+    vectorised path; any other link, or ``engine="nodes"``, runs one
     ``vehicle.node.Node`` per vehicle in this process, exchanging real MAVLink frames over the
     in-memory bus, so the link model is the very code a vehicle process runs.  ``on_decisions``
     receives each step's link decisions (node path only).  ``stop()`` returning True ends the run
     early at a step boundary (Ctrl-C); the result then has ``interrupted`` set.
+
+    ``engine``: "auto" as above; "nodes" the node path; "general" the node path with even an ideal
+    link decided by the general link model (``link.model.LinkReceiver``), frame by frame.  All three
+    give the same trajectory bit for bit; tests hold them to each other.
     """
-    if not (sc.link.ideal and sc.tx_every == 1):
-        return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop)
+    if engine not in ("auto", "nodes", "general"):
+        raise ValueError(f"engine must be auto, nodes or general, not {engine!r}")
+    if engine != "auto" or not (sc.link.ideal and sc.tx_every == 1):
+        return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop,
+                               fast_ideal_link=engine != "general")
     n, h = sc.count, sc.h_s
     total = sc.steps if steps is None else steps
     every = sc.record_every
     H = sc.offsets
     gains, limits = sc.gains, sc.limits.to_limits()
     eta, eta_dot = initial_states(sc)
-    nb = Neighbours(n, sc.link.range_m)
+    nb = Neighbours(sc.link, range(1, n + 1))
     ts, etas, rates, n_edges, comps = [], [], [], [], []
     delivered = 0
 
@@ -93,7 +91,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         etas.append(eta)
         rates.append(eta_dot)
         n_edges.append(len(recv))
-        comps.append(_components(n, recv, send))
+        comps.append(weak_components(n, recv, send))
 
     recv = send = np.empty(0, dtype=np.intp)
     interrupted = False
@@ -128,7 +126,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
                      components=np.array(comps), rebuilds=nb.rebuilds, link=link, interrupted=interrupted)
 
 
-def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None) -> SimResult:
+def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, fast_ideal_link=True) -> SimResult:
     from link.transport import InMemoryBus, Keys
     from swarm_emu.child_config import node_config
     from swarm_emu.linkstats import LinkStats, aoi_summary, decision_record
@@ -137,7 +135,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None)
     n, every = sc.count, sc.record_every
     keys = Keys(sc.name)
     eta0, eta_dot0 = initial_states(sc)
-    nodes = [Node(node_config(sc, i + 1, "sim"), eta0[i], eta_dot0[i]) for i in range(n)]
+    nodes = [Node(node_config(sc, i + 1, "sim", fast_ideal_link), eta0[i], eta_dot0[i]) for i in range(n)]
     bus = InMemoryBus()
     trs = []
     for node in nodes:
@@ -177,7 +175,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None)
     t, eta, eta_dot = np.array(ts), np.array(etas), np.array(rates)
     from swarm_emu.metrics import connectivity_from_positions
 
-    conn = connectivity_from_positions(t, eta, sc.link.range_m)
+    conn = connectivity_from_positions(t, eta, sc.link, range(1, n + 1))
     return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
                      components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
                      aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}), conn=conn, interrupted=interrupted)

@@ -9,13 +9,13 @@ live status line, ``final_table`` the per-vehicle table printed at the end.
 from __future__ import annotations
 
 import json
-import math
 import threading
 from typing import Any
 
 import numpy as np
 
 from swarm_emu.metrics import spreads
+from swarm_emu.topology import range_edges
 
 __all__ = ["StatusBoard"]
 
@@ -84,15 +84,13 @@ class StatusBoard:
         eta_dot = np.array([m["eta_dot"] for m in msgs])[None]
         H = self.sc.offsets[[m["id"] - 1 for m in msgs]]
         fe, _, _ = spreads(eta, eta_dot, H)
-        p = eta[0, :, :3]
-        r = self.sc.link.range_m
-        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
-        pairs = int((np.triu(d <= r if math.isfinite(r) else np.ones_like(d, bool), 1)).sum())
+        recv, _ = range_edges(eta[0, :, :3], self.sc.link, [m["id"] for m in msgs])
+        pairs = len(recv)
         t = min(m["t"] for m in msgs)
         rate = sum(m.get("rx", 0) for m in msgs) / max(t, 1e-9) / len(msgs)
         ages = [m["age_p99_ms"] for m in msgs if m.get("age_p99_ms") is not None]
         misses = sum(m.get("misses", 0) for m in msgs)
-        return (f"t {t:6.2f} s | {len(msgs)}/{len(self.ids)} vehicles | {pairs} pairs in range | formation error "
+        return (f"t {t:6.2f} s | {len(msgs)}/{len(self.ids)} vehicles | {pairs} links in range | formation error "
                 f"{fe[0]:.3g} m | rx {rate:.0f} frames/s/vehicle | age p99 {max(ages) if ages else 0:.1f} ms | "
                 f"misses {misses}")
 

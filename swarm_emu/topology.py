@@ -1,13 +1,17 @@
-"""Who hears whom, every step: the range-limited directed graph of the simulator.
+"""Who hears whom: the range-limited directed graph, the one definition every reader uses.
 
-Edge (i <- j) exists when ||p_hat_j - p_i|| <= range_m, with p_hat_j the
-position receiver i decodes from j's frame and p_i its own (the same test a
-vehicle process applies).  Edges come sorted by (receiver, sender), the order
-in which a vehicle adds its neighbours' terms.
+Edge (i <- j) exists when ||p_hat_j - p_i|| <= R(j -> i), with p_hat_j the position receiver i
+decodes from j's frame (or j's true position, for metrics), p_i its own, and R the range of that
+directed pair with every override applied (``link.model.LinkSpec.edge_ranges``).  Vertices are
+indices into ``ids``; edges come sorted by (receiver, sender), the order in which a vehicle adds its
+neighbours' terms.
 
-Exact every step, cheap at large N: a Verlet list.  Candidate pairs within
-range_m + skin_m are found with a cKDTree and kept until some vehicle has moved
-more than half the skin; each step only the candidates are tested.
+    Neighbours        the simulator's exact per-step edges, cheap at large N: a Verlet list
+                      (candidates within the longest range + skin_m from a cKDTree, kept until some
+                      vehicle has moved more than half the skin; each step only the candidates are tested)
+    filter_in_range   the compiled range test on candidate edges (the one a vehicle's ideal link applies)
+    range_edges       every edge in range from positions (connectivity metrics, the initial draw, status)
+    weak_components   the number of weakly connected components of a directed edge list
 """
 
 from __future__ import annotations
@@ -15,41 +19,58 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from link.model import LinkSpec
 from vehicle.kernels import edges_in_range_k
 
-__all__ = ["Neighbours", "filter_in_range"]
+__all__ = ["Neighbours", "filter_in_range", "range_edges", "weak_components"]
 
 _BRUTE_N = 64  # below this every pair is a candidate and the list never changes
 
 
+def _all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    mask = i != j
+    return i[mask].astype(np.intp), j[mask].astype(np.intp)
+
+
+def _within(p: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every directed pair within radius_m, sorted by (recv, send)."""
+    pairs = cKDTree(p).query_pairs(radius_m, output_type="ndarray")
+    recv = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    send = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    order = np.lexsort((send, recv))
+    return recv[order].astype(np.intp), send[order].astype(np.intp)
+
+
 class Neighbours:
-    def __init__(self, n: int, range_m: float, skin_m: float | None = None):
-        self.n, self.range_m = n, range_m
-        self.skin_m = skin_m if skin_m is not None else (0.1 * range_m if math.isfinite(range_m) else 0.0)
+    """The simulator's per-step edges among vehicles ``ids`` over ``link``'s per-pair ranges."""
+
+    def __init__(self, link: LinkSpec, ids, skin_m: float | None = None):
+        self.link, self.ids = link, np.asarray(ids, dtype=np.int64)
+        n = self.n = len(self.ids)
+        reach = self.reach_m = link.max_range_m
+        self.skin_m = skin_m if skin_m is not None else (0.1 * reach if math.isfinite(reach) else 0.0)
         self._ref: np.ndarray | None = None
-        self._recv = self._send = np.empty(0, dtype=np.intp)
         self.rebuilds = 0
-        if n <= _BRUTE_N or math.isinf(range_m):
-            i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-            mask = i != j
-            self._recv, self._send = i[mask].astype(np.intp), j[mask].astype(np.intp)
-            self._static = True
-        else:
-            self._static = False
+        self._static = n <= _BRUTE_N or math.isinf(reach)
+        self._set(*(_all_pairs(n) if self._static else (np.empty(0, np.intp), np.empty(0, np.intp))))
+
+    def _set(self, recv: np.ndarray, send: np.ndarray) -> None:
+        self._recv, self._send = recv, send
+        self._range_m = self.link.edge_ranges(self.ids[send], self.ids[recv])
+        self._unlimited = bool(np.isinf(self._range_m).all())
 
     def _rebuild(self, p: np.ndarray) -> None:
-        pairs = cKDTree(p).query_pairs(self.range_m + self.skin_m, output_type="ndarray")
-        recv = np.concatenate([pairs[:, 0], pairs[:, 1]])
-        send = np.concatenate([pairs[:, 1], pairs[:, 0]])
-        order = np.lexsort((send, recv))
-        self._recv, self._send = recv[order].astype(np.intp), send[order].astype(np.intp)
+        self._set(*_within(p, self.reach_m + self.skin_m))
         self._ref = p.copy()
         self.rebuilds += 1
 
-    def candidates(self, p_own: np.ndarray, p_heard: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(recv, send) of every pair that may be in range now, sorted by (recv, send).
+    def candidates(self, p_own: np.ndarray, p_heard: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(recv, send, range_m) of every pair that may be in range now, sorted by (recv, send).
 
         p_own: (N, 3) exact positions; p_heard: (N, 3) positions as decoded by receivers.
         """
@@ -61,19 +82,36 @@ class Neighbours:
                 quant = 2.0 * float(np.max(np.abs(p_heard - p_own)))  # decoding error (float32)
                 if 2.0 * moved + quant >= self.skin_m:
                     self._rebuild(p_own)
-        return self._recv, self._send
+        return self._recv, self._send, self._range_m
 
     def edges(self, p_own: np.ndarray, p_heard: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(recv, send) index arrays of the edges in range this step, sorted by (recv, send)."""
-        recv, send = self.candidates(p_own, p_heard)
-        return filter_in_range(recv, send, p_own, p_heard, self.range_m)
+        recv, send, range_m = self.candidates(p_own, p_heard)
+        if self._unlimited:
+            return recv, send
+        return filter_in_range(recv, send, p_own, p_heard, range_m)
 
 
 def filter_in_range(recv: np.ndarray, send: np.ndarray, p_own: np.ndarray, p_heard: np.ndarray,
-                    range_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The candidate edges (recv <- send) whose heard sender is within range_m of the receiver
+                    range_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The candidate edges (recv <- send) whose heard sender is within range_m[e] (m) of the receiver
     (the compiled test a vehicle's ideal link applies too)."""
-    if math.isinf(range_m):
-        return recv, send
-    ok = edges_in_range_k(recv, send, np.ascontiguousarray(p_own), np.ascontiguousarray(p_heard), range_m)
+    ok = edges_in_range_k(recv, send, np.ascontiguousarray(p_own), np.ascontiguousarray(p_heard),
+                          np.ascontiguousarray(range_m, dtype=float))
     return recv[ok], send[ok]
+
+
+def range_edges(p: np.ndarray, link: LinkSpec, ids) -> tuple[np.ndarray, np.ndarray]:
+    """(recv, send) of every directed edge in range between the true positions p (N, 3) of ``ids``."""
+    ids = np.asarray(ids, dtype=np.int64)
+    n, reach = len(p), link.max_range_m
+    recv, send = _all_pairs(n) if n <= _BRUTE_N or math.isinf(reach) else _within(p, reach)
+    return filter_in_range(recv, send, p, p, link.edge_ranges(ids[send], ids[recv]))
+
+
+def weak_components(n: int, recv: np.ndarray, send: np.ndarray) -> int:
+    """Weakly connected components of the directed graph with edges recv <- send over n vertices."""
+    if n <= 1:
+        return n
+    g = coo_matrix((np.ones(len(recv), dtype=np.int8), (recv, send)), shape=(n, n))
+    return int(connected_components(g, directed=True, connection="weak")[0])

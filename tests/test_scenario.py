@@ -94,7 +94,7 @@ def test_yaml11_octal_trap(write_yaml):
 def test_yaml12_exponent_float_is_a_number(write_yaml, base_scenario):
     text = yaml.safe_dump(base_scenario).replace("range_m: 50", "range_m: 5e1")
     assert "5e1" in text
-    assert load_scenario(write_yaml(text)).link.range_m == 50.0
+    assert load_scenario(write_yaml(text)).link.default.range_m == 50.0
 
 
 def test_missing_file_and_empty_and_bad_yaml(tmp_path, write_yaml):

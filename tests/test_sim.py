@@ -75,7 +75,7 @@ def test_range_limited_topology_is_exact_at_large_n():
     from swarm_emu.scenario import initial_states
 
     eta, eta_dot = initial_states(sc)
-    nb = Neighbours(sc.count, 30.0, skin_m=1.0)
+    nb = Neighbours(sc.link, range(1, sc.count + 1), skin_m=1.0)
     rng = np.random.default_rng(0)
     for _ in range(40):
         eta_w, _ = wire_view(eta, eta_dot)

@@ -180,21 +180,23 @@ def _within(ax, ay, az, bx, by, bz, r2):
 
 @njit(cache=True)
 def edges_in_range_k(recv, send, p_own, p_heard, range_m):
-    """Mask of the candidate edges (recv <- send) whose heard sender is within range_m of the receiver."""
+    """Mask of the candidate edges (recv <- send) whose heard sender is within range_m[e] (m, each
+    edge its own range) of the receiver."""
     n = recv.shape[0]
     out = np.empty(n, dtype=np.bool_)
-    r2 = range_m * range_m
     for e in range(n):
         i, j = recv[e], send[e]
-        out[e] = _within(p_heard[j, 0], p_heard[j, 1], p_heard[j, 2], p_own[i, 0], p_own[i, 1], p_own[i, 2], r2)
+        r = range_m[e]
+        out[e] = _within(p_heard[j, 0], p_heard[j, 1], p_heard[j, 2], p_own[i, 0], p_own[i, 1], p_own[i, 2], r * r)
     return out
 
 
 @njit(cache=True)
 def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, stale_us, p, aoi, aoi_ring, aoi_lag,
-              row, lag_s, sample, held_usec, held_slot, held_fields, n_held, range_m, delivered, out_of_range):
+              row, lag_s, sample, held_usec, held_slot, held_fields, n_held, range_from_m, delivered, out_of_range):
     """One vehicle's step on the states it holds, in one call.  First the ideal link on the n_held frames
-    held (held_*[:n_held]: settle_ideal_k, the frames still held moved to the front; none for other links),
+    held (held_*[:n_held]: settle_ideal_k with range_from_m (slots,), each sender's range to this
+    receiver; the frames still held moved to the front; none for other links),
     then: the senders (slots) whose current state
     is at most stale_us old, their states rebuilt from the wire fields (from_wire_k), eq. (1.2) summed
     in slot order (law_k), the integrator (step_k).  p = (a, b, chi_x, chi_v, h, max_speed, max_rate,
@@ -205,7 +207,7 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
     step ran, real time) to aoi_lag[row]; sample (13,) gets (t_k, eta, eta_dot) before the step.
     Returns (eta, eta_dot) after the step, the number of neighbours used, the number of frames held."""
     if n_held:
-        keep = settle_ideal_k(held_usec[:n_held], held_slot[:n_held], held_fields[:n_held], now_us, eta, range_m,
+        keep = settle_ideal_k(held_usec[:n_held], held_slot[:n_held], held_fields[:n_held], now_us, eta, range_from_m,
                               cur_usec, cur_fields, delivered, out_of_range)
         n_held = 0
         for i in range(keep.shape[0]):
@@ -264,19 +266,21 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
 
 
 @njit(cache=True)
-def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_m, cur_usec, cur_fields, delivered, out_of_range):
+def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_from_m, cur_usec, cur_fields, delivered,
+                   out_of_range):
     """An ideal link at a step: every held frame sampled by now_us is delivered if its sender was within
-    range_m of the receiver (p_own), else counted out of range; the newest delivered per slot becomes
-    its current state.  The range test is the simulator's (_within).  Returns the mask of frames still held."""
+    range_from_m[slot] (m, that sender's range to this receiver) of the receiver (p_own), else counted
+    out of range; the newest delivered per slot becomes its current state.  The range test is the
+    simulator's (_within).  Returns the mask of frames still held."""
     n = p_usec.shape[0]
     keep = np.zeros(n, dtype=np.bool_)
-    r2 = range_m * range_m
     for i in range(n):
         if p_usec[i] > now_us:
             keep[i] = True
             continue
         s = p_slot[i]
-        if not _within(p_fields[i, 0], p_fields[i, 1], p_fields[i, 2], p_own[0], p_own[1], p_own[2], r2):
+        r = range_from_m[s]
+        if not _within(p_fields[i, 0], p_fields[i, 1], p_fields[i, 2], p_own[0], p_own[1], p_own[2], r * r):
             out_of_range[s] += 1
             continue
         delivered[s] += 1
@@ -301,13 +305,14 @@ def warm_up() -> None:
     idx = np.zeros(1, dtype=np.int64)
     law_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), 1.0, 1.0, 0.3, 0.3, 2)
     step_k(eta, eta, eta, 0.02, math.inf, math.inf, math.inf, 1.0)
-    edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), 1.0)
+    edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), np.ones(1))
     z = np.zeros(2, dtype=np.int64)
     tus, slots, fields = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, 13))
-    settle_ideal_k(tus, slots, fields, 0, np.zeros(3), math.inf, z.copy(), np.zeros((2, 13)), z.copy(), z.copy())
+    settle_ideal_k(tus, slots, fields, 0, np.zeros(3), np.full(2, math.inf), z.copy(), np.zeros((2, 13)), z.copy(),
+                   z.copy())
     unit_q = np.zeros((2, 13))
     unit_q[:, 3] = 1.0
     control_k(np.zeros(6), np.zeros(6), 0.0, np.zeros(3), np.array([0, -1]), unit_q, np.zeros((2, 3)), 0, 1e6,
               np.array([1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0]), np.zeros((3, 2)),
               np.zeros((1, 2), dtype=np.float32), np.zeros(1), 0, 0.0, np.zeros(13), np.zeros(1, dtype=np.int64),
-              np.zeros(1, dtype=np.int64), unit_q[:1].copy(), 1, math.inf, z.copy(), z.copy())
+              np.zeros(1, dtype=np.int64), unit_q[:1].copy(), 1, np.full(2, math.inf), z.copy(), z.copy())

@@ -53,10 +53,8 @@ class NodeConfig:
     link: LinkSpec = field(default_factory=LinkSpec)
     stale_s: float = 1.0  # a neighbour's state older than this (sim time) is not used
     tx_every: int = 1  # send the state every this many steps
-
-    @property
-    def range_m(self) -> float:
-        return self.link.range_m
+    fast_ideal_link: bool = True  # an ideal link decided by the compiled fast path; False: by the general
+    #                               link model (LinkReceiver), as any other link (tests hold the two equal)
 
 
 class AgeLog:
@@ -158,6 +156,7 @@ class Node:
         n = len(ids)
         self._H_all = np.array([cfg.offsets_m[v] for v in ids], dtype=float).reshape(n, 3)
         self._H_own = np.array(cfg.offsets_m[cfg.vid], dtype=float)
+        self._range_from_m = cfg.link.ranges_to(cfg.vid, ids)  # per slot: that sender's range to us (m)
         self.newest = np.full(n, -1, dtype=np.int64)  # per slot: newest sample time heard (usec)
         self.rx_n = np.zeros(n, dtype=np.int64)  # per slot: frames received
         self.cur_usec = np.full(n, -1, dtype=np.int64)  # per slot: sample time of the current state
@@ -188,7 +187,8 @@ class Node:
                                  lim.max_accel_mps2, lim.max_pitch_rad], dtype=float)
         self._stale_us = float(cfg.stale_s * 1e6)
         self._roster_slots: tuple[object, np.ndarray] = (None, np.empty(0, dtype=np.int64))
-        self.ideal = cfg.link.ideal  # (a computed property of the link spec: asked for every frame)
+        # (a computed property of the link spec: asked for every frame)
+        self.ideal = cfg.link.ideal and cfg.fast_ideal_link
 
     @property
     def t(self) -> float:
@@ -436,7 +436,7 @@ class Node:
         self.eta, self.eta_dot, self.neighbours_last, self._n_held = kernels.control_k(
             eta_k, eta_dot_k, t_k, self._H_own, self.cur_usec, self.cur_fields, self._H_all, now_us, self._stale_us,
             self._params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), self._held_usec,
-            self._held_slot, self._held_fields, self._n_held, self.cfg.link.range_m, self._delivered_n,
+            self._held_slot, self._held_fields, self._n_held, self._range_from_m, self._delivered_n,
             self._out_of_range_n)
         self.k += 1
         return t_k, eta_k, eta_dot_k
