@@ -25,16 +25,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 __all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkSpec", "Decision", "LinkReceiver", "in_range", "REASONS",
-           "JITTER_DISTRIBUTIONS", "LOSS_MODELS", "jitter"]
+           "JITTER", "JITTER_DISTRIBUTIONS", "LOSS", "LOSS_MODELS", "jitter"]
 
 REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full")
-JITTER_DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
-LOSS_MODELS = ("none", "bernoulli", "gilbert-elliott", "range")
 _U_PER_FRAME = 5  # uniforms consumed per frame: loss, GE transition, three for jitter
 _BLOCK = 4096 // _U_PER_FRAME * _U_PER_FRAME
 
@@ -44,43 +42,103 @@ _PARETO_MEAN = 1.0 / (_PARETO_A - 1.0)
 _PARETO_STD = math.sqrt(_PARETO_A / ((_PARETO_A - 1.0) ** 2 * (_PARETO_A - 2.0)))
 
 
+def _normal(u1: float, u2: float) -> float:
+    return math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
+
+
+def _pareto(u3: float) -> float:
+    return ((1.0 - u3) ** (-1.0 / _PARETO_A) - 1.0 - _PARETO_MEAN) / _PARETO_STD
+
+
+# jitter distributions: three uniforms in [0, 1) -> one standard sample (netem's names); uniform is on
+# [-1, 1], the others have mean 0 and standard deviation 1 (paretonormal: netem's mix, 1/4 of the
+# variance normal, 3/4 pareto)
+JITTER: dict[str, Callable[[float, float, float], float]] = {
+    "uniform": lambda u1, u2, u3: 2.0 * u1 - 1.0,
+    "normal": lambda u1, u2, u3: _normal(u1, u2),
+    "pareto": lambda u1, u2, u3: _pareto(u3),
+    "paretonormal": lambda u1, u2, u3: 0.5 * _normal(u1, u2) + math.sqrt(0.75) * _pareto(u3),
+}
+JITTER_DISTRIBUTIONS = tuple(JITTER)
+
+
 @dataclass(frozen=True)
 class Delay:
+    """base + jitter (a ``distribution`` of JITTER scaled by jitter_ms) + distance / sound_speed_mps
+    when acoustic (ms, m/s).  ``distribution`` is required with jitter, ``sound_speed_mps`` when
+    acoustic; the scenario's defaults are filled in by its schema, not here."""
+
     base_ms: float = 0.0
     jitter_ms: float = 0.0
-    distribution: str = "uniform"
-    acoustic: bool = False
-    sound_speed_mps: float = 1500.0
+    distribution: str | None = None
+    sound_speed_mps: float | None = None  # None: not acoustic
 
     def __post_init__(self) -> None:
         if self.base_ms < 0 or self.jitter_ms < 0:
             raise ValueError("delay base_ms and jitter_ms must be >= 0")
-        if self.distribution not in JITTER_DISTRIBUTIONS:
-            raise ValueError(f"unknown jitter distribution {self.distribution!r}; valid: {', '.join(JITTER_DISTRIBUTIONS)}")
-        if not self.sound_speed_mps > 0:
+        if self.jitter_ms > 0 and self.distribution not in JITTER:
+            raise ValueError(f"jitter needs a distribution, one of {', '.join(JITTER)}; got {self.distribution!r}")
+        if self.sound_speed_mps is not None and not self.sound_speed_mps > 0:
             raise ValueError("sound_speed_mps must be > 0")
+
+    @property
+    def acoustic(self) -> bool:
+        return self.sound_speed_mps is not None
+
+
+def _no_loss(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: float, range_m: float) -> bool:
+    return False
+
+
+def _bernoulli(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: float, range_m: float) -> bool:
+    return u_loss < loss.p
+
+
+def _gilbert_elliott(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: float, range_m: float) -> bool:
+    lost = u_loss < (loss.loss_bad if pair.bad else loss.loss_good)
+    pair.bad = (u_ge >= loss.r) if pair.bad else (u_ge < loss.p)  # the chain moves whatever the frame's fate
+    return lost
+
+
+def _range_ramp(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: float, range_m: float) -> bool:
+    if dist_m <= loss.loss_start_m or dist_m > range_m:  # beyond range it is out_of_range, not lost
+        return False
+    return u_loss < loss.loss_at_range * (dist_m - loss.loss_start_m) / (range_m - loss.loss_start_m)
+
+
+# loss models: (loss, pair state, two uniforms, distance, range) -> lost; and the parameters each needs
+LOSS: dict[str, Callable[..., bool]] = {"none": _no_loss, "bernoulli": _bernoulli,
+                                        "gilbert-elliott": _gilbert_elliott, "range": _range_ramp}
+LOSS_MODELS = tuple(LOSS)
+_LOSS_NEEDS = {"none": (), "bernoulli": ("p",), "gilbert-elliott": ("p", "r", "loss_bad", "loss_good"),
+               "range": ("loss_start_m", "loss_at_range")}
 
 
 @dataclass(frozen=True)
 class Loss:
     """model none | bernoulli (p) | gilbert-elliott (p: good->bad, r: bad->good, loss_bad = 1-h,
-    loss_good = 1-k) | range (loss_start_m .. range_m ramp up to loss_at_range)."""
+    loss_good = 1-k) | range (loss_start_m .. range_m ramp up to loss_at_range).  A model's own
+    parameters are required; the others must stay None."""
 
     model: str = "none"
-    p: float = 0.0
-    r: float = 1.0
-    loss_bad: float = 1.0
-    loss_good: float = 0.0
-    loss_start_m: float = 0.0
-    loss_at_range: float = 1.0
+    p: float | None = None
+    r: float | None = None
+    loss_bad: float | None = None
+    loss_good: float | None = None
+    loss_start_m: float | None = None
+    loss_at_range: float | None = None
 
     def __post_init__(self) -> None:
-        if self.model not in LOSS_MODELS:
-            raise ValueError(f"unknown loss model {self.model!r}; valid: {', '.join(LOSS_MODELS)}")
-        for name in ("p", "r", "loss_bad", "loss_good", "loss_at_range"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"loss.{name} must be in [0, 1], got {getattr(self, name)!r}")
-        if self.loss_start_m < 0:
+        if self.model not in LOSS:
+            raise ValueError(f"unknown loss model {self.model!r}; valid: {', '.join(LOSS)}")
+        needs = _LOSS_NEEDS[self.model]
+        for name in ("p", "r", "loss_bad", "loss_good", "loss_start_m", "loss_at_range"):
+            v = getattr(self, name)
+            if (v is None) == (name in needs):
+                raise ValueError(f"loss.{name} is {'required' if v is None else 'not a parameter'} of model {self.model!r}")
+            if v is not None and name != "loss_start_m" and not 0.0 <= v <= 1.0:
+                raise ValueError(f"loss.{name} must be in [0, 1], got {v!r}")
+        if self.loss_start_m is not None and self.loss_start_m < 0:
             raise ValueError("loss.loss_start_m must be >= 0")
 
     @property
@@ -98,18 +156,23 @@ class Loss:
 
 @dataclass(frozen=True)
 class LinkParams:
+    """One directed pair's link: range (m), delay, loss, and a half-duplex modem (bit_rate_bps with
+    queue_frames waiting, both or neither).  LinkParams() is a perfect link of unlimited range."""
+
     range_m: float = math.inf
     delay: Delay = field(default_factory=Delay)
     loss: Loss = field(default_factory=Loss)
     bit_rate_bps: float | None = None  # None: no modem, frames take no air time
-    queue_frames: int = 16
+    queue_frames: int | None = None
 
     def __post_init__(self) -> None:
         if not self.range_m > 0:
             raise ValueError(f"LinkParams.range_m must be > 0, got {self.range_m!r}")
+        if (self.bit_rate_bps is None) != (self.queue_frames is None):
+            raise ValueError("a modem needs both bit_rate_bps and queue_frames")
         if self.bit_rate_bps is not None and not self.bit_rate_bps > 0:
             raise ValueError("bit_rate_bps must be > 0")
-        if self.queue_frames < 0:
+        if self.queue_frames is not None and self.queue_frames < 0:
             raise ValueError("queue_frames must be >= 0")
         if self.loss.model == "range" and not (math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m):
             raise ValueError("the range loss ramp needs a finite range_m above loss_start_m")
@@ -117,7 +180,7 @@ class LinkParams:
     @property
     def ideal(self) -> bool:
         """Frames arrive at once and are never lost: no delay, no loss, no modem.  Range is not part of
-        it: the ideal fast path applies every pair's own range_m (``LinkSpec.range_matrix``)."""
+        it: the ideal fast path applies every pair's own range_m (``LinkSpec.edge_ranges``)."""
         d = self.delay
         return (d.base_ms == 0 and d.jitter_ms == 0 and not d.acoustic and self.bit_rate_bps is None
                 and self.loss.model == "none")
@@ -203,21 +266,11 @@ def in_range(p_sender: np.ndarray, p_receiver: np.ndarray, range_m: float) -> np
     return (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]) <= range_m * range_m
 
 
-def jitter(u1: float, u2: float, u3: float, jitter_ms: float, distribution: str) -> float:
-    """One jitter sample (ms) from three uniforms in [0, 1): uniform on [-j, j]; normal, pareto and
-    paretonormal with mean 0 and standard deviation j (pareto: standardised Lomax, shape 3;
-    paretonormal: netem's mix, 1/4 of the variance normal and 3/4 pareto)."""
+def jitter(u1: float, u2: float, u3: float, jitter_ms: float, distribution: str | None) -> float:
+    """One jitter sample (ms) from three uniforms in [0, 1): JITTER[distribution] scaled by jitter_ms."""
     if jitter_ms == 0.0:
         return 0.0
-    if distribution == "uniform":
-        return (2.0 * u1 - 1.0) * jitter_ms
-    normal = math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
-    if distribution == "normal":
-        return normal * jitter_ms
-    pareto = ((1.0 - u3) ** (-1.0 / _PARETO_A) - 1.0 - _PARETO_MEAN) / _PARETO_STD
-    if distribution == "pareto":
-        return pareto * jitter_ms
-    return (0.5 * normal + math.sqrt(0.75) * pareto) * jitter_ms
+    return JITTER[distribution](u1, u2, u3) * jitter_ms
 
 
 class _Pair:
@@ -289,21 +342,14 @@ class LinkReceiver:
                 return Decision(src, self.dst, seq, t_send_s, nbytes, False, "queue_full", math.nan, dist)
             serial = end - t_send_s
         loss = prm.loss
-        lost = False
-        if loss.model == "bernoulli":
-            lost = u_loss < loss.p
-        elif loss.model == "gilbert-elliott":
-            lost = u_loss < (loss.loss_bad if pair.bad else loss.loss_good)
-            pair.bad = (u_ge >= loss.r) if pair.bad else (u_ge < loss.p)
+        lost = LOSS[loss.model](loss, pair, u_loss, u_ge, dist, prm.range_m)
         if d2 > prm.range_m * prm.range_m:
             return Decision(src, self.dst, seq, t_send_s, nbytes, False, "out_of_range", math.nan, dist)
-        if loss.model == "range" and dist > loss.loss_start_m:
-            lost = u_loss < loss.loss_at_range * (dist - loss.loss_start_m) / (prm.range_m - loss.loss_start_m)
         if lost:
             return Decision(src, self.dst, seq, t_send_s, nbytes, False, "lost", math.nan, dist)
         d = prm.delay
         delay = serial + (d.base_ms + jitter(u1, u2, u3, d.jitter_ms, d.distribution)) * 1e-3
-        if d.acoustic:
+        if d.sound_speed_mps is not None:  # acoustic
             delay += dist / d.sound_speed_mps
         delay = max(delay, serial)  # jitter never makes a frame arrive before it was on the air
         return Decision(src, self.dst, seq, t_send_s, nbytes, True, "delivered", delay, dist)

@@ -1,6 +1,7 @@
 """The ``swarm-emu`` command line: a thin layer over library calls.
 
     swarm-emu validate FILE...      check scenarios; print the resolved form with --resolved
+    swarm-emu schema                the JSON Schema of scenario files (for editors)
     swarm-emu sim FILE              run in one process, write a run folder
     swarm-emu up FILE               one OS process per vehicle over Zenoh
     swarm-emu bench {sim,up,link}   benchmarks (figures, not pass/fail)
@@ -14,8 +15,6 @@ from __future__ import annotations
 import argparse
 import sys
 from typing import Sequence
-
-import yaml
 
 from swarm_emu import __version__
 from swarm_emu.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN, EXIT_USAGE, RunError, ScenarioError
@@ -70,6 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="leave CPU placement to the scheduler (default: each vehicle pinned to one CPU, "
                         "the embedded router to its own)")
 
+    sc = sub.add_parser("schema", help="print the JSON Schema of scenario files (for editors)",
+                        description="Print the JSON Schema of a scenario file, from the same declaration that "
+                        "validates scenarios: point an editor's YAML support at it to complete and check "
+                        "scenario files (e.g. '# yaml-language-server: $schema=scenario.schema.json').")
+    sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
+
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
     b.add_argument("what", choices=("sim", "up", "link"))
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
@@ -77,21 +82,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_OVERRIDES = {"seed": "--seed", "duration_s": "--duration-s", "clock": "--clock"}  # key: flag
+
+
 def _apply_overrides(sc, args):
-    kw = {}
-    if getattr(args, "seed", None) is not None:
-        kw["seed"] = args.seed
-    if getattr(args, "duration_s", None) is not None:
-        if not args.duration_s > 0:
-            raise ScenarioError("--duration-s", (), "must be > 0", value=args.duration_s, has_value=True)
-        kw["duration_s"] = args.duration_s
-    if getattr(args, "clock", None):
-        kw["clock"] = args.clock
-    return sc.with_(**kw) if kw else sc
+    """The scenario with its command-line overrides, each held to the bounds of its key in the file."""
+    from swarm_emu.scenario import with_overrides
+
+    for key, flag in _OVERRIDES.items():
+        value = getattr(args, key, None)
+        if value is not None:
+            sc = with_overrides(sc, flag, **{key: value})
+    return sc
 
 
 def _validate(args) -> int:
-    from swarm_emu.scenario import load_scenario, scenario_to_dict
+    from swarm_emu.scenario import load_scenario, scenario_yaml
 
     code = EXIT_OK
     for f in args.files:
@@ -103,14 +109,32 @@ def _validate(args) -> int:
             continue
         if args.resolved:
             print(f"# {f}")
-            print(yaml.safe_dump(scenario_to_dict(sc), sort_keys=False), end="")
+            print(scenario_yaml(sc), end="")
         else:
             print(f"{f}: ok ({sc.count} vehicles, {sc.duration_s:g} s at {sc.rate_hz:g} Hz, clock {sc.clock})")
     return code
 
 
+def _schema(args) -> int:
+    import json
+
+    from swarm_emu.scenario import json_schema
+
+    text = json.dumps(json_schema(), indent=2) + "\n"
+    if args.out:
+        try:
+            with open(args.out, "w", encoding="utf-8") as f:
+                f.write(text)
+        except OSError as e:
+            print(f"error: {args.out}: cannot write: {e.strerror}", file=sys.stderr)
+            return EXIT_USAGE
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
 def _sim(args) -> int:
-    from swarm_emu.runner import run_sim
+    from swarm_emu.sim.runner import run_sim
     from swarm_emu.scenario import load_scenario
 
     sc = _apply_overrides(load_scenario(args.file), args)
@@ -121,7 +145,7 @@ def _sim(args) -> int:
 
 
 def _up(args) -> int:
-    from swarm_emu.orchestrator import run_up
+    from swarm_emu.up.orchestrator import run_up
     from swarm_emu.scenario import load_scenario
 
     sc = _apply_overrides(load_scenario(args.file), args)
@@ -145,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
-        return {"validate": _validate, "sim": _sim, "up": _up, "bench": _bench}[args.command](args)
+        return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench}[args.command](args)
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -1,6 +1,12 @@
-"""Imports point one way (swarm_emu -> vehicle -> link) and the pure core imports numpy/scipy only."""
+"""Imports point one way (swarm_emu -> vehicle -> link), swarm_emu's rooms are layered (sim and up
+independent), and the pure core imports numpy/scipy only.
+
+The layers are import-linter contracts in pyproject.toml; this test runs them.
+"""
 
 import ast
+import contextlib
+import io
 from pathlib import Path
 
 import pytest
@@ -44,3 +50,32 @@ def test_modules_stay_small_and_documented():
             assert len(text.splitlines()) < 500, f"{f} is over 500 lines: split it by concept"
             if f.name != "__main__.py":
                 assert ast.get_docstring(ast.parse(text)), f"{f} has no module docstring"
+
+
+def test_import_linter_contracts_hold():
+    cli = pytest.importorskip("importlinter.cli")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = cli.lint_imports(config_filename=str(ROOT / "pyproject.toml"))
+    text = out.getvalue()
+    assert code == 0, text
+    assert "3 kept, 0 broken" in text, text
+
+
+def test_no_vehicle_or_link_model_module_does_pymavlink_io():
+    """pymavlink's dialect (encoding, parsing) is the codec's; its I/O (mavutil: sockets, files) is not."""
+    for pkg in ("vehicle", "link"):
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            tree = ast.parse(f.read_text())
+            for node in ast.walk(tree):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                    [f"{node.module}.{a.name}" for a in node.names] if isinstance(node, ast.ImportFrom) and node.module
+                    else [])
+                assert not any(n.startswith("pymavlink.mavutil") for n in names), f"{f} imports pymavlink.mavutil"
+
+
+def test_rooms_are_packages_with_a_docstring():
+    rooms = {p.parent.name for p in (ROOT / "swarm_emu").glob("*/__init__.py")}
+    assert {"scenario", "sim", "up", "results", "bench"} <= rooms
+    top = {p.stem for p in (ROOT / "swarm_emu").glob("*.py")}
+    assert top == {"__init__", "__main__", "cli", "errors"}, f"only cli and errors at the top, not {top}"

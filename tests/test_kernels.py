@@ -42,7 +42,7 @@ def test_law_kernel_matches_the_numpy_law(states):
     send = (recv + rng.integers(1, n, len(recv))) % n
     order = np.lexsort((send, recv))
     recv, send = recv[order], send[order]
-    for g in (Gains(), Gains(a=0.7, b=0.4, chi_x=0.2, chi_v=0.5)):
+    for g in (Gains(a=1.0, b=1.0, chi_x=0.3, chi_v=0.3), Gains(a=0.7, b=0.4, chi_x=0.2, chi_v=0.5)):
         s = stack_state(formation_coords(eta, H), eta_dot)
         ref = control_edges(recv, edge_terms(np.take(s, recv, axis=1), np.take(s, send, axis=1), g), n)
         own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)

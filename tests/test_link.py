@@ -9,7 +9,7 @@ import pytest
 from link.model import Delay, LinkParams, LinkReceiver, LinkSpec, Loss, Override, jitter
 from swarm_emu.cli import main
 from swarm_emu.errors import ScenarioError
-from swarm_emu.scenario import load_scenario
+from swarm_emu.scenario import load_scenario, with_overrides
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
 
@@ -52,7 +52,8 @@ def test_jitter_moments(dist, std):
 
 
 def test_delay_is_base_plus_distance_over_sound_speed_plus_serialization_exactly():
-    prm = LinkParams(delay=Delay(base_ms=10.0, acoustic=True, sound_speed_mps=1500.0), bit_rate_bps=1000.0)
+    prm = LinkParams(delay=Delay(base_ms=10.0, sound_speed_mps=1500.0), bit_rate_bps=1000.0,
+                     queue_frames=16)
     d = run_pair(prm, 1, dist_m=300.0)[0]
     assert d.delivered and d.delay_s == pytest.approx(0.010 + 300.0 / 1500.0 + 245 * 8 / 1000.0, abs=1e-12)
 
@@ -78,7 +79,8 @@ def test_no_frame_is_delivered_beyond_range():
 
 
 def test_per_pair_streams_do_not_depend_on_other_traffic():
-    spec = LinkSpec(default=LinkParams(loss=Loss(model="bernoulli", p=0.3), delay=Delay(jitter_ms=5)), seed=9)
+    spec = LinkSpec(default=LinkParams(loss=Loss(model="bernoulli", p=0.3), delay=Delay(jitter_ms=5, distribution="uniform")),
+                    seed=9)
     alone, busy = LinkReceiver(spec, 3), LinkReceiver(spec, 3)
     a = [alone.decide(1, k, k * 0.02, 245, (5, 0, 0), ORIGIN) for k in range(300)]
     b = []
@@ -113,7 +115,7 @@ def test_lossy_scenario_is_deterministic_and_logs_every_decision(tmp_path):
     sc = load_scenario(path)
     for r in recs:
         if r["decision"] == "deliver":
-            assert r["distance_m"] <= sc.link.params(r["src"], r["dst"]).range_m
+            assert r["distance_m"] <= sc.link_spec.params(r["src"], r["dst"]).range_m
             assert 0.015 <= r["delay_s"] <= 0.025  # 20 ms +- 5 ms uniform
     reasons = {r["reason"] for r in recs}
     assert {"delivered", "lost", "out_of_range"} <= reasons
@@ -123,11 +125,11 @@ def test_lossy_scenario_is_deterministic_and_logs_every_decision(tmp_path):
 
 
 def test_other_seed_other_losses(tmp_path):
-    sc = load_scenario(SCENARIOS / "seven-lossy-ramp.yaml").with_(duration_s=4.0)
+    sc = with_overrides(load_scenario(SCENARIOS / "seven-lossy-ramp.yaml"), duration_s=4.0)
     seen = []
     for seed in (7, 8):
         dec = []
-        simulate(sc.with_(seed=seed), on_decisions=lambda d, a: dec.extend(x.reason for x in d))
+        simulate(with_overrides(sc, seed=seed), on_decisions=lambda d, a: dec.extend(x.reason for x in d))
         seen.append(dec)
     assert seen[0] != seen[1]
 
@@ -148,7 +150,7 @@ def test_acoustic_scenario_converges_and_reports_the_perfect_link_baseline(tmp_p
     ({"loss": {"model": "bernoulli", "p": 1.5}}, ["link.loss.p", "1.5", "<= 1"]),
     ({"loss": {"model": "gilbert"}}, ["link.loss.model", "gilbert-elliott"]),
     ({"loss": {"model": "bernoulli"}}, ["link.loss.p", "required"]),
-    ({"delay": {"distribution": "gauss"}}, ["link.delay.distribution", "normal"]),
+    ({"delay": {"jitter_ms": 1, "distribution": "gauss"}}, ["link.delay.distribution", "normal"]),
     ({"pairs": [{"src": 9, "range_m": 3}]}, ["link.pairs[0].src", "1..4"]),
     ({"bit_rate_bps": 0}, ["link.bit_rate_bps", "> 0"]),
     ({"tx_rate_hz": 500}, ["link.tx_rate_hz", "<= rate_hz"]),

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from link.transport import InMemoryBus, Keys
-from swarm_emu.child_config import node_config
+from swarm_emu.scenario.vehicles import node_config
 from swarm_emu.scenario import initial_states, load_scenario
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS

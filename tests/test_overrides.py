@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from swarm_emu.cli import main
-from swarm_emu.runfolder import read_trajectory
+from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario, parse_scenario
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
@@ -69,7 +69,7 @@ def test_a_one_way_override_is_one_way():
 def test_fast_path_equals_general_link_model_over_random_overrides(trial):
     rng = np.random.default_rng(1000 + trial)
     sc = parse_scenario(seven(1.5, random_pairs(rng)))
-    assert sc.link.ideal and sc.link.overrides
+    assert sc.link_spec.ideal and sc.link_spec.overrides
     fast = simulate(sc)
     nodes = simulate(sc, engine="nodes")
     general = simulate(sc, engine="general")

@@ -5,7 +5,7 @@ import threading
 
 import pytest
 
-from swarm_emu.placement import PinnedSelf, pin, plan
+from swarm_emu.up.placement import PinnedSelf, pin, plan
 
 
 def test_two_cpus_router_first_then_vehicles_round_robin_from_the_other():
@@ -59,7 +59,7 @@ def test_pinned_self_pins_every_thread_and_gives_the_cpus_back():
 
 
 def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_users_choice(monkeypatch):
-    from swarm_emu.placement import ONE_THREAD_ZENOH, Environ, zenoh_runtime_env
+    from swarm_emu.up.placement import ONE_THREAD_ZENOH, Environ, zenoh_runtime_env
 
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
     assert zenoh_runtime_env("lockstep", pinned=True) == {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
@@ -74,7 +74,7 @@ def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_use
 def test_peak_rss_is_this_processes_own_and_follows_what_it_touches():
     import numpy as np
 
-    from swarm_emu.procinfo import peak_rss_mb
+    from swarm_emu.up.procinfo import peak_rss_mb
 
     before = peak_rss_mb()
     block = np.ones(64 * 1024 * 1024 // 8)  # 64 MB, every page written

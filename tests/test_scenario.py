@@ -17,7 +17,7 @@ ALL = sorted(SCENARIOS.glob("*.yaml"))
 def test_every_shipped_scenario_validates_and_round_trips(path):
     sc = load_scenario(path)
     again = parse_scenario(yaml.safe_load(yaml.safe_dump(scenario_to_dict(sc))))
-    assert again.with_(source=sc.source) == sc
+    assert again == sc
 
 
 def expect_error(write_yaml, data, *fragments, capsys=None):
@@ -94,7 +94,7 @@ def test_yaml11_octal_trap(write_yaml):
 def test_yaml12_exponent_float_is_a_number(write_yaml, base_scenario):
     text = yaml.safe_dump(base_scenario).replace("range_m: 50", "range_m: 5e1")
     assert "5e1" in text
-    assert load_scenario(write_yaml(text)).link.default.range_m == 50.0
+    assert load_scenario(write_yaml(text)).link.range_m == 50.0
 
 
 def test_missing_file_and_empty_and_bad_yaml(tmp_path, write_yaml):
@@ -159,3 +159,114 @@ def test_initial_box_that_cannot_connect_is_an_error(write_yaml, base_scenario):
     sc = load_scenario(write_yaml(base_scenario))
     with pytest.raises(ScenarioError, match="connected graph"):
         initial_states(sc)
+
+
+# -- one declaration: keys that do not apply, the schema, the resolved form, overrides -------------
+
+INAPPLICABLE = [
+    ({"loss": {"model": "bernoulli", "p": 0.1, "r": 0.5}}, "link.loss.r", "for loss model 'bernoulli'"),
+    ({"loss": {"model": "bernoulli", "p": 0.1, "loss_start_m": 3}}, "link.loss.loss_start_m", "valid: p"),
+    ({"loss": {"model": "none", "p": 0.1}}, "link.loss.p", "for loss model 'none'"),
+    ({"loss": {"model": "range", "loss_start_m": 3, "loss_bad": 0.5}}, "link.loss.loss_bad", "loss_at_range"),
+    ({"loss": {"model": "gilbert-elliott", "p": 0.1, "r": 0.3, "loss_at_range": 1}}, "link.loss.loss_at_range",
+     "loss_bad"),
+    ({"delay": {"distribution": "normal"}}, "link.delay.distribution", "only when jitter_ms > 0"),
+    ({"delay": {"sound_speed_mps": 1400}}, "link.delay.sound_speed_mps", "only when acoustic"),
+    ({"queue_frames": 4}, "link.queue_frames", "only with a modem"),
+    ({"pairs": [{"src": 1, "queue_frames": 4}]}, "link.pairs[0].queue_frames", "only with a modem"),
+    ({"pairs": [{"src": 1, "delay": {"distribution": "pareto"}}]}, "link.pairs[0].delay.distribution",
+     "only when jitter_ms > 0"),
+]
+
+
+@pytest.mark.parametrize("link,where,fragment", INAPPLICABLE, ids=lambda x: x if isinstance(x, str) else None)
+def test_keys_that_do_not_apply_to_the_choice_are_errors(write_yaml, base_scenario, link, where, fragment):
+    base_scenario["link"].update(link)
+    expect_error(write_yaml, base_scenario, where, fragment)
+
+
+def test_unit_m_does_not_apply_to_explicit_offsets(write_yaml, base_scenario):
+    base_scenario["formation"] = {"offsets_m": [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], "unit_m": 2}
+    expect_error(write_yaml, base_scenario, "formation.unit_m", "applies only to a shape")
+
+
+def test_a_key_that_applies_gets_its_default_only_then(write_yaml, base_scenario):
+    base_scenario["link"].update({"delay": {"jitter_ms": 2, "acoustic": True}, "bit_rate_bps": 9600})
+    link = load_scenario(write_yaml(base_scenario)).link
+    assert (link.delay.distribution, link.delay.sound_speed_mps, link.queue_frames) == ("uniform", 1500.0, 16)
+    plain = load_scenario(SCENARIOS / "seven.yaml")
+    assert (plain.link.delay.distribution, plain.link.delay.sound_speed_mps, plain.link.queue_frames) == (None,) * 3
+    assert "distribution" not in scenario_to_dict(plain)["link"]["delay"]
+
+
+def test_a_pair_inherits_the_links_delay_keys_and_drops_what_no_longer_applies(write_yaml, base_scenario):
+    base_scenario["link"].update({"delay": {"base_ms": 30, "jitter_ms": 5, "distribution": "normal"},
+                                  "pairs": [{"src": 1, "delay": {"jitter_ms": 0}}, {"src": 2, "delay": {"base_ms": 1}}]})
+    spec = load_scenario(write_yaml(base_scenario)).link_spec
+    assert spec.params(1, 3).delay == type(spec.default.delay)(base_ms=30.0, jitter_ms=0.0)
+    assert spec.params(2, 3).delay == type(spec.default.delay)(base_ms=1.0, jitter_ms=5.0, distribution="normal")
+
+
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+def test_the_json_schema_accepts_every_shipped_scenario_and_its_resolved_form(path):
+    jsonschema = pytest.importorskip("jsonschema")
+    from swarm_emu.scenario import json_schema
+    from swarm_emu.scenario.yamlsrc import load_yaml
+
+    schema = json_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    jsonschema.validate(load_yaml(path)[0], schema)
+    jsonschema.validate(scenario_to_dict(load_scenario(path)), schema)
+
+
+def test_the_json_schema_refuses_what_the_loader_refuses(base_scenario):
+    jsonschema = pytest.importorskip("jsonschema")
+    from swarm_emu.scenario import json_schema
+
+    schema = json_schema()
+    for bad in ({"rnage_m": 3}, {"loss": {"model": "bernoulli", "p": 0.1, "r": 0.2}}, {"range_m": -1}):
+        data = copy.deepcopy(base_scenario)
+        data["link"] = bad
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(data, schema)
+    props = schema["$defs"]["Link"]["properties"]
+    assert "communication range" in props["range_m"]["description"] and props["range_m"]["default"] == ".inf"
+
+
+def test_schema_command_prints_it_and_writes_a_file(tmp_path, capsys):
+    import json
+
+    assert main(["schema"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["title"] == "swarm-emu scenario" and "Scenario" in printed["$defs"]
+    assert main(["schema", "--out", str(tmp_path / "s.json")]) == 0
+    assert json.loads((tmp_path / "s.json").read_text()) == printed
+    assert main(["schema", "--out", str(tmp_path / "no" / "such" / "dir.json")]) == 2
+
+
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+def test_the_child_gets_the_very_scenario(path):
+    import json
+
+    import numpy as np
+
+    from swarm_emu.scenario.vehicles import child_config, from_child_config, node_config
+
+    sc = load_scenario(path)
+    cfg = json.loads(json.dumps(child_config(sc, 1, np.zeros(6), np.zeros(6), endpoint="tcp/127.0.0.1:1", folder=".")))
+    child_sc, ncfg = from_child_config(cfg)
+    assert child_sc == sc and ncfg == node_config(sc, 1, sc.clock)
+    assert cfg["clock"] == sc.clock.value
+
+
+@pytest.mark.parametrize("flag,value,fragment", [
+    ("--duration-s", "inf", "must be a finite number"),
+    ("--duration-s", "-1", "must be > 0"),
+    ("--duration-s", "2e6", "must be <= 1e+06"),
+    ("--seed", "-3", "must be >= 0"),
+])
+def test_command_line_overrides_have_the_bounds_of_their_keys(flag, value, fragment, capsys, tmp_path):
+    code = main(["sim", str(SCENARIOS / "seven.yaml"), flag, value, "--out", str(tmp_path / "r"), "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith(f"error: {flag}: ") and fragment in err and err.count("\n") == 1
+    assert not (tmp_path / "r").exists()

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from swarm_emu.cli import main
-from swarm_emu.runfolder import TRAJECTORY_HEADER, read_trajectory
-from swarm_emu.scenario import load_scenario
+from swarm_emu.results.runfolder import TRAJECTORY_HEADER, read_trajectory
+from swarm_emu.scenario import load_scenario, with_overrides
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
 
@@ -41,7 +41,7 @@ def test_same_seed_same_trajectory_other_seed_other(seven):
     sc, r = seven
     again = simulate(sc)
     assert np.array_equal(again.eta, r.eta) and np.array_equal(again.eta_dot, r.eta_dot)
-    other = simulate(sc.with_(seed=8), steps=10)
+    other = simulate(with_overrides(sc, seed=8), steps=10)
     assert not np.array_equal(other.eta[0], r.eta[0])
 
 
@@ -51,7 +51,7 @@ def test_speed_limited_case_respects_limits_and_still_converges():
     speed = np.linalg.norm(r.eta_dot[:, :, :3], axis=-1)
     assert speed.max() <= sc.limits.max_speed_mps + 1e-12
     assert np.abs(r.eta_dot[:, :, 3:]).max() <= math.radians(sc.limits.max_rate_dps) + 1e-12
-    from swarm_emu.metrics import summarize
+    from swarm_emu.results.metrics import summarize
 
     s = summarize(sc, r.t, r.eta, r.eta_dot)
     fast = summarize(*(lambda s7: (s7, *(lambda x: (x.t, x.eta, x.eta_dot))(simulate(s7))))(load_scenario(SCENARIOS / "seven.yaml")))
@@ -68,14 +68,14 @@ def test_every_scenario_runs_a_few_steps(path):
 def test_range_limited_topology_is_exact_at_large_n():
     """The Verlet list must give exactly the brute-force in-range graph, every step."""
     from swarm_emu.bench import lattice_scenario
-    from swarm_emu.topology import Neighbours
+    from swarm_emu.scenario.topology import Neighbours
     from vehicle.wire import wire_view
 
     sc = lattice_scenario(300)
     from swarm_emu.scenario import initial_states
 
     eta, eta_dot = initial_states(sc)
-    nb = Neighbours(sc.link, range(1, sc.count + 1), skin_m=1.0)
+    nb = Neighbours(sc.link_spec, sc.ids, skin_m=1.0)
     rng = np.random.default_rng(0)
     for _ in range(40):
         eta_w, _ = wire_view(eta, eta_dot)

@@ -6,7 +6,7 @@ import os
 import signal
 import time
 
-from swarm_emu.spawner import Zygote
+from swarm_emu.up.spawner import Zygote
 
 
 def test_a_forked_child_runs_in_its_own_session_and_its_exit_is_reported(tmp_path):

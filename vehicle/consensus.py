@@ -29,10 +29,10 @@ __all__ = ["Gains", "sig", "wrap_diff", "formation_coords", "stack_state", "edge
 class Gains:
     """Gains of eq. (1.2): 0 < a, b and 0 < chi_x, chi_v < 1 (paper: a = b = 1, chi = 0.3)."""
 
-    a: float = 1.0
-    b: float = 1.0
-    chi_x: float = 0.3
-    chi_v: float = 0.3
+    a: float
+    b: float
+    chi_x: float
+    chi_v: float
 
     def __post_init__(self) -> None:
         for name in ("a", "b"):

@@ -109,7 +109,7 @@ class VehicleLoop:
         if clock != "realtime":
             self._polled = tr.subscribe_polled(f"swarm/{keys.run}/**")
         else:
-            if node.cfg.link.ideal:
+            if node.ideal:
                 self._polled = tr.subscribe_polled(keys.all_frames)
             else:
                 self._polled = None
@@ -412,7 +412,7 @@ class VehicleLoop:
         # few milliseconds stalled every vehicle's next step
         self._next_status = origin + self.status_every_s * rank / n
         self._next_flush = origin + self.flush_every_s * (rank + 0.5) / n
-        mono, stats, inbox, ideal = self.mono, self.stats, self.inbox, node.cfg.link.ideal
+        mono, stats, inbox, ideal = self.mono, self.stats, self.inbox, node.ideal
         # per step, as little Python as it takes: each wake-up finds the caches cold, and at forty
         # vehicles on two cores every microsecond of it is paid forty times
         while node.k < node.cfg.steps and not self.stop:

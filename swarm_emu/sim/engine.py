@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 from swarm_emu.scenario import Scenario, initial_states
-from swarm_emu.topology import Neighbours, weak_components
+from swarm_emu.scenario.topology import Neighbours, weak_components
 from vehicle.consensus import formation_coords
 from vehicle.kernels import law_k, step_k, wire_view_k
 
@@ -37,7 +37,7 @@ class SimResult:
     components: np.ndarray  # (K,) weakly connected components at each sample
     rebuilds: int = 0
     link: dict | None = None  # link statistics (summary.json "link")
-    link_stats: object | None = None  # swarm_emu.linkstats.LinkStats of the node path
+    link_stats: object | None = None  # swarm_emu.results.linkstats.LinkStats of the node path
     aoi: dict | None = None  # age of information (node path)
     conn: dict | None = None
     interrupted: bool = False
@@ -73,16 +73,16 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     """
     if engine not in ("auto", "nodes", "general"):
         raise ValueError(f"engine must be auto, nodes or general, not {engine!r}")
-    if engine != "auto" or not (sc.link.ideal and sc.tx_every == 1):
+    if engine != "auto" or not (sc.link_spec.ideal and sc.tx_every == 1):
         return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop,
                                fast_ideal_link=engine != "general")
     n, h = sc.count, sc.h_s
     total = sc.steps if steps is None else steps
     every = sc.record_every
     H = sc.offsets
-    gains, limits = sc.gains, sc.limits.to_limits()
+    gains, limits = sc.gains, sc.core_limits
     eta, eta_dot = initial_states(sc)
-    nb = Neighbours(sc.link, range(1, n + 1))
+    nb = Neighbours(sc.link_spec, sc.ids)
     ts, etas, rates, n_edges, comps = [], [], [], [], []
     delivered = 0
 
@@ -128,8 +128,8 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
 
 def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, fast_ideal_link=True) -> SimResult:
     from link.transport import InMemoryBus, Keys
-    from swarm_emu.child_config import node_config
-    from swarm_emu.linkstats import LinkStats, aoi_summary, decision_record
+    from swarm_emu.scenario.vehicles import node_config
+    from swarm_emu.results.linkstats import LinkStats, aoi_summary, decision_record
     from vehicle.node import Node
 
     n, every = sc.count, sc.record_every
@@ -173,9 +173,9 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
         if progress is not None:
             progress(k + 1, total)
     t, eta, eta_dot = np.array(ts), np.array(etas), np.array(rates)
-    from swarm_emu.metrics import connectivity_from_positions
+    from swarm_emu.results.metrics import connectivity_from_positions
 
-    conn = connectivity_from_positions(t, eta, sc.link, range(1, n + 1))
+    conn = connectivity_from_positions(t, eta, sc.link_spec, sc.ids)
     return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
                      components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
                      aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}), conn=conn, interrupted=interrupted)

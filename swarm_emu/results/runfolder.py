@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
-import yaml
+
+from swarm_emu.scenario import Scenario, scenario_yaml
 
 __all__ = ["RunFolder", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files"]
 
@@ -88,8 +89,9 @@ class RunFolder:
         if text:
             self._events.write(text)
 
-    def write_scenario(self, data: dict[str, Any]) -> None:
-        (self.path / "scenario.yaml").write_text(yaml.safe_dump(_jsonable_yaml(data), sort_keys=False), encoding="utf-8")
+    def write_scenario(self, sc: Scenario) -> None:
+        """scenario.yaml: the resolved scenario (rerunning it reproduces the run)."""
+        (self.path / "scenario.yaml").write_text(scenario_yaml(sc), encoding="utf-8")
 
     def write_json(self, name: str, data: dict[str, Any]) -> None:
         tmp = self.path / (name + ".tmp")
@@ -102,16 +104,6 @@ class RunFolder:
             f.write(TRAJECTORY_HEADER + "\n")
             for k in range(len(t)):
                 f.write(trajectory_rows(float(t[k]), ids, eta[k], eta_dot[k]))
-
-
-def _jsonable_yaml(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _jsonable_yaml(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable_yaml(x) for x in v]
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
 
 
 def merge_vehicle_files(files: list[Path], out: Path) -> int:

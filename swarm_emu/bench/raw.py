@@ -1,11 +1,11 @@
 """The ceiling for ``bench up``: the same message patterns over bare zenoh-python.
 
-``python -m swarm_emu.bench_raw ENDPOINT RUN ID N RATE_HZ DURATION_S``: one
+``python -m swarm_emu.bench.raw ENDPOINT RUN ID N RATE_HZ DURATION_S``: one
 client that publishes a 245-byte payload (an ODOMETRY frame's size) at
 RATE_HZ on absolute deadlines and counts what it hears from the others; prints
 one JSON line (received, latency p50/p99 in ms, CPU s, max RSS MB).
 
-``python -m swarm_emu.bench_raw lockstep N STEPS``: lockstep's pattern, placed
+``python -m swarm_emu.bench.raw lockstep N STEPS``: lockstep's pattern, placed
 and threaded as ``up`` does it (a router in this process, N pinned clients):
 each client publishes its step-k payload and waits for the N - 1 others' before
 step k + 1; prints one JSON line (rounds per second).
@@ -27,7 +27,7 @@ EXPRESS = os.environ.get("SWARM_EMU_EXPRESS", "0") == "1"  # batching, as the tr
 
 
 def main(argv: list[str]) -> int:
-    from swarm_emu.procinfo import peak_rss_mb
+    from swarm_emu.up.procinfo import peak_rss_mb
 
     endpoint, run, vid, rate_hz, duration_s = argv[0], argv[1], int(argv[2]), float(argv[4]), float(argv[5])
     import zenoh
@@ -92,9 +92,9 @@ def lockstep_client(endpoint: str, vid: int, n: int, steps: int) -> int:
 
 def lockstep(n: int, steps: int) -> int:
     """Router here (Zenoh on one thread, as ``up`` runs lockstep), n clients pinned as ``up`` pins them."""
-    from swarm_emu.orchestrator import free_port
+    from swarm_emu.up.orchestrator import free_port
     from link.zenoh_transport import open_router
-    from swarm_emu.placement import Environ, PinnedSelf, pin, plan, zenoh_runtime_env
+    from swarm_emu.up.placement import Environ, PinnedSelf, pin, plan, zenoh_runtime_env
 
     placement = plan(list(range(1, n + 1)), embedded_router=True)
     env = zenoh_runtime_env("lockstep", placement is not None)
@@ -105,7 +105,7 @@ def lockstep(n: int, steps: int) -> int:
         procs = []
         try:
             for vid in range(1, n + 1):
-                p = subprocess.Popen([sys.executable, "-m", "swarm_emu.bench_raw", "lockstep-client", endpoint, str(vid),
+                p = subprocess.Popen([sys.executable, "-m", "swarm_emu.bench.raw", "lockstep-client", endpoint, str(vid),
                                       str(n), str(steps)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                      env=dict(os.environ, **env))
                 if placement:

@@ -1,9 +1,9 @@
 """``swarm-emu up``: one OS process per vehicle over Zenoh, supervised, with a complete run folder.
 
     router      embedded Zenoh router on tcp/127.0.0.1:<free port> (or --listen), or --connect to one outside
-    children    one process per vehicle, forked from a warm fork server (``swarm_emu.zygote``; or
-                ``python -m swarm_emu.vehicle_main`` each with SWARM_EMU_SPAWN=exec), each in its own
-                session (Ctrl-C reaches only us), pinned to a CPU (``swarm_emu.placement``), with
+    children    one process per vehicle, forked from a warm fork server (``swarm_emu.up.zygote``; or
+                ``python -m swarm_emu.up.vehicle_main`` each with SWARM_EMU_SPAWN=exec), each in its own
+                session (Ctrl-C reaches only us), pinned to a CPU (``swarm_emu.up.placement``), with
                 PR_SET_PDEATHSIG so a SIGKILL of the orchestrator takes them along
     start       every vehicle says ready; the clock message starts them (lockstep: a step budget;
                 real time: a common wall-clock origin)
@@ -29,20 +29,20 @@ from typing import Any
 import numpy as np
 
 from link.transport import Keys, TransportError
-from swarm_emu.child_config import child_config
+from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.errors import RunError
-from swarm_emu.interrupt import Interrupt
-from swarm_emu.junit import write_junit
-from swarm_emu.linkstats import LinkStats, aoi_summary, link_figures
-from swarm_emu.metrics import connectivity_from_positions
-from swarm_emu.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
-from swarm_emu.placement import pin as pin_cpu
-from swarm_emu.progress import Progress
-from swarm_emu.report import finish_run, format_summary
-from swarm_emu.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
-from swarm_emu.spawner import Forked, Zygote, use_zygote
-from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states, scenario_to_dict
-from swarm_emu.status import StatusBoard
+from swarm_emu.results.interrupt import Interrupt
+from swarm_emu.results.junit import write_junit
+from swarm_emu.results.linkstats import LinkStats, aoi_summary, link_figures
+from swarm_emu.results.metrics import connectivity_from_positions
+from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
+from swarm_emu.up.placement import pin as pin_cpu
+from swarm_emu.results.progress import Progress
+from swarm_emu.results.report import finish_run, format_summary
+from swarm_emu.results.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
+from swarm_emu.up.spawner import Forked, Zygote, use_zygote
+from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states
+from swarm_emu.up.status import StatusBoard
 
 __all__ = ["run_up", "free_port"]
 
@@ -82,7 +82,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
            ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
-    ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.placement``)."""
+    ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``)."""
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
@@ -103,7 +103,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             module.warm_up()
     placement = plan(ids, embedded_router=not connect) if pin else None
     with RunFolder(path) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
-        folder.write_scenario(scenario_to_dict(sc))
+        folder.write_scenario(sc)
         router = transport = zygote = None
         endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
         children: dict[int, _Child] = {}
@@ -173,7 +173,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                  "age_of_information": aoi_summary(aoi)}
         if plots and link_stats.fates:
             link_figures(path, link_stats, ids)
-        conn = connectivity_from_positions(t, eta, sc.link, got_ids) if len(t) else None
+        conn = connectivity_from_positions(t, eta, sc.link_spec, got_ids) if len(t) else None
         summary = finish_run(folder, sc, t, [int(v) for v in got_ids], eta, eta_dot, conn, extra,
                              write_trajectory=False, figures=plots)
         if died or outcome["interrupted"] or outcome["stalled"]:
@@ -298,8 +298,7 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
     """Start one vehicle process per id (own session; tied to its parent by PR_SET_PDEATHSIG), pinned
     to its CPU at once: forked by the zygote if there is one, else each its own interpreter."""
     for i, vid in enumerate(ids):
-        cfg = child_config(sc, vid, eta0[i], eta_dot0[i], run=sc.name, endpoint=endpoint, clock=sc.clock,
-                           folder=str(path.resolve()))
+        cfg = child_config(sc, vid, eta0[i], eta_dot0[i], endpoint=endpoint, folder=str(path.resolve()))
         cfg_path = path / "vehicles" / f"{vid}.json"
         cfg_path.write_text(json.dumps(cfg))
         log = path / "vehicles" / f"{vid}.log"
@@ -308,7 +307,7 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
             proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu)  # pins itself
         else:
             with open(log, "wb") as logf:
-                proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.vehicle_main", str(cfg_path)],
+                proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
                                         stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                         start_new_session=True, env=env)
             if cpu is not None and not pin_cpu(proc.pid, cpu):

@@ -1,4 +1,4 @@
-"""Entry point of one vehicle process: ``python -m swarm_emu.vehicle_main CONFIG.json``.
+"""Entry point of one vehicle process: ``python -m swarm_emu.up.vehicle_main CONFIG.json``.
 
 The composition root of a child: reads the JSON the orchestrator wrote,
 ties itself to the parent (PR_SET_PDEATHSIG: the kernel kills it if the
@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from link.transport import Keys, TransportError
-from swarm_emu.child_config import from_child_config
-from swarm_emu.linkstats import decision_lines
-from swarm_emu.procinfo import peak_rss_mb
-from swarm_emu.runfolder import TRAJECTORY_HEADER
+from swarm_emu.scenario.vehicles import from_child_config
+from swarm_emu.results.linkstats import decision_lines
+from swarm_emu.up.procinfo import peak_rss_mb
+from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
 
@@ -101,7 +101,7 @@ class FileRecorder(Recorder):
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
-        print("usage: python -m swarm_emu.vehicle_main CONFIG.json", file=sys.stderr)
+        print("usage: python -m swarm_emu.up.vehicle_main CONFIG.json", file=sys.stderr)
         return 2
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's to handle

@@ -6,7 +6,7 @@ kernels); seven of them on two cores took 2.5-3.2 s to the first tick, forty ~14
 each starts warm and only opens its own Zenoh session.  Every vehicle is still its own OS process,
 with its own session: a fork is taken before any Zenoh runtime exists (this process never opens one).
 
-    python -m swarm_emu.zygote      (started by the orchestrator; one line per message)
+    python -m swarm_emu.up.zygote      (started by the orchestrator; one line per message)
         -> {"spawn": VID, "config": PATH, "log": PATH, "cpu": N or null}
                                         fork a vehicle: vehicle_main.main([config]), its output to log,
                                         pinned to cpu, in a session of its own
@@ -35,7 +35,7 @@ def _warm() -> None:
     import numpy as np  # noqa: F401
 
     import zenoh  # noqa: F401 - the module only: its runtime starts with a session, after the fork
-    from swarm_emu import vehicle_main  # noqa: F401
+    from swarm_emu.up import vehicle_main  # noqa: F401
     from vehicle import framing, kernels
     from vehicle.consensus import Gains
     from vehicle.dynamics import Limits
@@ -43,7 +43,7 @@ def _warm() -> None:
 
     kernels.warm_up()
     framing.warm_up()
-    cfg = NodeConfig(vid=1, h_s=0.02, steps=2, offsets_m={1: (0.0, 0.0, 0.0), 2: (1.0, 0.0, 0.0)}, gains=Gains(),
+    cfg = NodeConfig(vid=1, h_s=0.02, steps=2, offsets_m={1: (0.0, 0.0, 0.0), 2: (1.0, 0.0, 0.0)}, gains=Gains(a=1.0, b=1.0, chi_x=0.3, chi_v=0.3),
                      limits=Limits())
     Node(cfg, np.zeros(6), np.zeros(6)).warm_up()
 
@@ -67,7 +67,7 @@ def _child(cfg: str, log: str, cpu: int | None) -> int:
     sys.stdout.reconfigure(line_buffering=True)
     sys.stderr.reconfigure(line_buffering=True)
     os.environ["SWARM_EMU_PARENT_PID"] = str(os.getppid())  # vehicle_main ties itself to its parent: us
-    from swarm_emu import vehicle_main
+    from swarm_emu.up import vehicle_main
 
     return vehicle_main.main([cfg])
 
@@ -112,7 +112,7 @@ def _say(out, msg: dict) -> None:
 
 
 def main() -> int:
-    from swarm_emu.vehicle_main import _die_with_parent
+    from swarm_emu.up.vehicle_main import _die_with_parent
 
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's

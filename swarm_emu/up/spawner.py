@@ -1,4 +1,4 @@
-"""How the orchestrator starts vehicle processes: forked from a warm fork server (``swarm_emu.zygote``),
+"""How the orchestrator starts vehicle processes: forked from a warm fork server (``swarm_emu.up.zygote``),
 or, with ``SWARM_EMU_SPAWN=exec`` or if the fork server cannot start, each by its own interpreter.
 
 Either way a vehicle is its own OS process with its own session, pid and log; ``Forked`` answers as
@@ -47,7 +47,7 @@ class Zygote:
 
     def __init__(self, env: dict[str, str], log: Path, cpus: set[int] | None = None):
         self._log = open(log, "wb")  # noqa: SIM115 - open for the server's life, closed in close()
-        self.proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.zygote"], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.up.zygote"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self._log, env=env, start_new_session=True)
         if cpus:  # it warms up on every CPU we have, not only the one this thread is pinned to
             try:

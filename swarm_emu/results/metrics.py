@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from swarm_emu.topology import range_edges, weak_components
+from swarm_emu.scenario.topology import range_edges, weak_components
 from vehicle.kinematics import wrap_angle
 
 __all__ = ["spreads", "convergence_time", "min_separation", "evaluate", "summarize"]

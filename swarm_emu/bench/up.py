@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from swarm_emu.orchestrator import free_port, run_up
-from swarm_emu.placement import PinnedSelf, pin, plan
+from swarm_emu.up.orchestrator import free_port, run_up
+from swarm_emu.up.placement import PinnedSelf, pin, plan
 from swarm_emu.scenario import load_scenario, parse_scenario
 
 __all__ = ["bench_up"]
@@ -55,7 +55,7 @@ def _raw_clients(n: int, rate_hz: float, duration_s: float, endpoint: str, place
     procs = []
     try:
         for i in range(n):
-            procs.append(subprocess.Popen([sys.executable, "-m", "swarm_emu.bench_raw", endpoint, "raw", str(i + 1),
+            procs.append(subprocess.Popen([sys.executable, "-m", "swarm_emu.bench.raw", endpoint, "raw", str(i + 1),
                                            str(n), str(rate_hz), str(duration_s)], stdin=subprocess.PIPE,
                                           stdout=subprocess.PIPE, text=True))
             if placement:
@@ -115,7 +115,7 @@ def bench_up(quick: bool = False) -> dict[str, Any]:
             print(f"  raw zenoh N = {n:3d} at {rate:4.0f} Hz: delivered {100 * r['delivered_fraction']:.1f}%  latency p50 "
                   f"{r['latency_p50_ms']:.2f} ms p99 {r['latency_p99_ms']:.2f} ms  CPU {r['cpu_pct_per_process']:.1f}%/process  "
                   f"RSS {r['rss_mb']:.0f} MB", flush=True)
-    r = json.loads(subprocess.run([sys.executable, "-m", "swarm_emu.bench_raw", "lockstep", "7", "3000"],
+    r = json.loads(subprocess.run([sys.executable, "-m", "swarm_emu.bench.raw", "lockstep", "7", "3000"],
                                   capture_output=True, text=True, timeout=300, check=True).stdout.strip().splitlines()[-1])
     r["speedup_vs_realtime_at_50_hz"] = r["rounds_per_s"] / 50.0
     print(f"  raw zenoh lockstep, 7 clients placed as up places them: {r['rounds_per_s']:.0f} rounds/s "

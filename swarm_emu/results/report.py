@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from swarm_emu import plots
-from swarm_emu.metrics import summarize
-from swarm_emu.runfolder import RunFolder
+from swarm_emu.results import plots
+from swarm_emu.results.metrics import summarize
+from swarm_emu.results.runfolder import RunFolder
 from swarm_emu.scenario import Scenario
 
 __all__ = ["finish_run", "format_summary"]

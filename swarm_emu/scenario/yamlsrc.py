@@ -17,7 +17,7 @@ import yaml
 
 from swarm_emu.errors import ScenarioError
 
-__all__ = ["load_yaml"]
+__all__ = ["load_yaml", "Source"]
 
 _BOOL_TAG = "tag:yaml.org,2002:bool"
 _INT_TAG = "tag:yaml.org,2002:int"
@@ -26,6 +26,24 @@ _STR_TAG = "tag:yaml.org,2002:str"
 _NULL_TAG = "tag:yaml.org,2002:null"
 _FLOAT12 = re.compile(r"^[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)([eE][-+]?[0-9]+)?$")
 _OCTAL11 = re.compile(r"^[-+]?0[0-9_]+$")
+
+
+class Source:
+    """The file being read and the line of each key path in it: errors point at the line."""
+
+    def __init__(self, file: str, lines: dict[tuple, int] | None = None):
+        self.file, self.lines = file, lines or {}
+
+    def error(self, path: tuple, message: str, **kw) -> ScenarioError:
+        line = None
+        for k in range(len(path), -1, -1):
+            line = self.lines.get(tuple(path[:k]))
+            if line:
+                break
+        return ScenarioError(self.file, path, message, line=line, **kw)
+
+    def bad(self, path: tuple, value: Any, message: str, **kw) -> ScenarioError:
+        return self.error(path, message, value=value, has_value=True, **kw)
 
 
 class _Converter:

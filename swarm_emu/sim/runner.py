@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from link.model import LinkParams
-from swarm_emu.interrupt import Interrupt
-from swarm_emu.junit import write_junit
-from swarm_emu.metrics import summarize
-from swarm_emu.linkstats import decision_lines, link_figures
-from swarm_emu.progress import Progress
-from swarm_emu.report import finish_run, format_summary
-from swarm_emu.runfolder import RunFolder, default_run_dir
-from swarm_emu.scenario import Scenario, scenario_to_dict
+from swarm_emu.results.interrupt import Interrupt
+from swarm_emu.results.junit import write_junit
+from swarm_emu.results.metrics import summarize
+from swarm_emu.results.linkstats import decision_lines, link_figures
+from swarm_emu.results.progress import Progress
+from swarm_emu.results.report import finish_run, format_summary
+from swarm_emu.results.runfolder import RunFolder, default_run_dir
+from swarm_emu.scenario import Scenario, with_overrides
 from swarm_emu.sim import simulate
 
 __all__ = ["run_sim", "perfect_link_baseline"]
@@ -25,10 +23,9 @@ def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
     """The same scenario over an ideal link with the same per-pair ranges, for comparison: how much later
     it converged."""
     link = sc.link
-    ideal = sc.with_(link=replace(link, default=LinkParams(range_m=link.default.range_m),
-                                  overrides=tuple(replace(o, params=LinkParams(range_m=o.params.range_m))
-                                                  for o in link.overrides)),
-                     tx_rate_hz=None, stale_after_s=None)
+    perfect = {"range_m": link.range_m, "pairs": [{"src": p.src, "dst": p.dst, "range_m": p.range_m}
+                                                  for p in link.pairs if p.range_m is not None]}
+    ideal = with_overrides(sc, "the perfect-link baseline", link=perfect)
     r = simulate(ideal)
     s = summarize(ideal, r.t, r.eta, r.eta_dot)
     return {"convergence_time_s": s["convergence_time_s"], "final_formation_error_m": s["final_formation_error_m"]}
@@ -40,7 +37,7 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
     path = Path(out) if out else default_run_dir(sc.name)
     prog = Progress(f"sim {sc.name}", quiet=quiet)
     with RunFolder(path) as folder, Interrupt() as intr:
-        folder.write_scenario(scenario_to_dict(sc))
+        folder.write_scenario(sc)
         folder.event("run_start", mode="sim", scenario=sc.name, vehicles=sc.count, seed=sc.seed)
         t0 = time.perf_counter()
         res = simulate(sc, progress=prog, on_decisions=lambda dec, arr: folder.lines(decision_lines(dec, arr)), stop=intr)
@@ -52,7 +49,7 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
             prog.line("interrupted: writing the run folder")
         if res.aoi is not None:
             extra["age_of_information"] = res.aoi
-        if (not sc.link.ideal or sc.tx_every != 1) and not res.interrupted:
+        if (not sc.link_spec.ideal or sc.tx_every != 1) and not res.interrupted:
             extra["perfect_link"] = perfect_link_baseline(sc)
         if plots and res.link_stats is not None:
             link_figures(folder.path, res.link_stats, ids)

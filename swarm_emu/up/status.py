@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from swarm_emu.metrics import spreads
-from swarm_emu.topology import range_edges
+from swarm_emu.results.metrics import spreads
+from swarm_emu.scenario.topology import range_edges
 
 __all__ = ["StatusBoard"]
 
@@ -84,7 +84,7 @@ class StatusBoard:
         eta_dot = np.array([m["eta_dot"] for m in msgs])[None]
         H = self.sc.offsets[[m["id"] - 1 for m in msgs]]
         fe, _, _ = spreads(eta, eta_dot, H)
-        recv, _ = range_edges(eta[0, :, :3], self.sc.link, [m["id"] for m in msgs])
+        recv, _ = range_edges(eta[0, :, :3], self.sc.link_spec, [m["id"] for m in msgs])
         pairs = len(recv)
         t = min(m["t"] for m in msgs)
         rate = sum(m.get("rx", 0) for m in msgs) / max(t, 1e-9) / len(msgs)

@@ -1,8 +1,8 @@
 """Benchmarks: figures for the notes, never pass/fail (these machines are noisy).
 
     swarm-emu bench sim    vehicle-steps/s at N = 10, 100, 1000, 10000 (range-limited), seven.yaml wall time
-    swarm-emu bench up     (see swarm_emu.bench_up)
-    swarm-emu bench link   (see swarm_emu.bench_link)
+    swarm-emu bench up     (see swarm_emu.bench.up)
+    swarm-emu bench link   (see swarm_emu.bench.link)
 """
 
 from __future__ import annotations
@@ -15,9 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from swarm_emu.scenario import Formation, InitialStates, Scenario, load_scenario
+from swarm_emu.scenario import Scenario, load_scenario, parse_scenario
 from swarm_emu.sim import simulate
-from link.model import LinkParams, LinkSpec
 
 __all__ = ["run", "bench_sim", "lattice_scenario"]
 
@@ -34,13 +33,12 @@ def lattice_scenario(n: int, *, spacing_m: float = 25.0, range_m: float = 30.0, 
     rng = np.random.default_rng(seed)
     pos = grid + rng.uniform(-jitter_m, jitter_m, size=grid.shape)
     vel = rng.normal(scale=0.3, size=(n, 3))
-    zeros = tuple((0.0, 0.0, 0.0) for _ in range(n))
-    return Scenario(
-        name=f"lattice{n}", duration_s=duration_s, rate_hz=50.0, count=n,
-        initial=InitialStates(tuple(map(tuple, pos)), zeros, tuple(map(tuple, vel)), zeros),
-        formation=Formation(shape=None, unit_m=spacing_m, offsets_m=tuple(map(tuple, grid))),
-        link=LinkSpec(default=LinkParams(range_m=range_m), seed=seed), seed=seed,
-    )
+    return parse_scenario({
+        "name": f"lattice{n}", "duration_s": duration_s, "rate_hz": 50.0, "seed": seed,
+        "vehicles": {"count": n, "initial": [{"position_m": p, "velocity_mps": v}
+                                             for p, v in zip(pos.tolist(), vel.tolist())]},
+        "formation": {"offsets_m": grid.astype(float).tolist()}, "link": {"range_m": range_m},
+    })
 
 
 def bench_sim(quick: bool = False) -> dict[str, Any]:
@@ -71,11 +69,11 @@ def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
     if what == "sim":
         result = bench_sim(quick)
     elif what == "up":
-        from swarm_emu.bench_up import bench_up
+        from swarm_emu.bench.up import bench_up
 
         result = bench_up(quick)
     else:
-        from swarm_emu.bench_link import bench_link
+        from swarm_emu.bench.link import bench_link
 
         result = bench_link(quick)
     if json_path:

@@ -1,0 +1,12 @@
+"""What a run leaves behind, the same for ``sim`` and ``up``.
+
+    runfolder   the run folder contract (DESIGN.md section 5) and its writers
+    close       closing a run into its folder: trajectory, summary, figures, JUnit, the final table
+    metrics     formation error, convergence, chatter floor, separation, connectivity, expectations
+    linkstats   link statistics and their figures
+    plots       the paper's figures for a run
+    report      the summary as people read it
+    junit       expectations as JUnit XML
+    progress    progress and status lines on long runs
+    interrupt   Ctrl-C and SIGTERM turned into a clean stop, so the folder is still written
+"""

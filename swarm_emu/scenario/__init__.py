@@ -1,0 +1,19 @@
+"""Scenarios: what a run is, described once (describe first, realise second).
+
+    spec       every key declared once: type, unit, default, bounds, help, when it applies
+    load       YAML in (errors naming file, line, key path, value, valid, nearest), the resolved
+               form out, command-line overrides, the JSON Schema
+    yamlsrc    strict YAML (duplicate keys and YAML 1.1 traps are errors) with the line of every key
+    linkspec   the link section as the link model's LinkSpec
+    topology   who hears whom: the range graph every reader uses
+    initial    initial states drawn from the seed
+    vehicles   a vehicle's NodeConfig from the scenario (the simulator and every process alike)
+"""
+
+from swarm_emu.scenario.initial import initial_states
+from swarm_emu.scenario.load import (json_schema, load_scenario, parse_scenario, scenario_to_dict, scenario_yaml,
+                                     with_overrides)
+from swarm_emu.scenario.spec import MAX_MAVLINK_VEHICLES, MAX_VEHICLES, Clock, Scenario, Transport
+
+__all__ = ["Scenario", "Clock", "Transport", "load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides",
+           "json_schema", "initial_states", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES"]

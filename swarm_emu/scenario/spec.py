@@ -1,0 +1,380 @@
+"""Every scenario key, declared once: its type, unit (in its name), default, bounds, help, and when it applies.
+
+These frozen msgspec structs *are* the scenario: ``load`` converts YAML into them (msgspec checks
+types, bounds, unknown keys and, through ``__post_init__``, the rules local to a section), the
+resolved ``scenario.yaml``, ``validate --resolved`` and the child's configuration are their
+``to_builtins``, and ``swarm-emu schema`` prints their JSON Schema.  Rules that join sections
+(counts, rates, pair ids) live in ``load.check``.
+
+A key that does not apply to what was chosen is an error, never ignored: ``loss`` is a union
+tagged on ``model`` (each model has only its own keys), ``delay.distribution`` needs jitter,
+``delay.sound_speed_mps`` needs ``acoustic``, ``link.queue_frames`` needs a modem (``bit_rate_bps``),
+``formation.unit_m`` needs a ``shape``.  Such a key's default is filled in only when it applies, and
+``None`` values are left out of the resolved form, so the resolved form loads again unchanged.
+"""
+
+import enum
+import functools
+import math
+from typing import Annotated, Literal, Union
+
+import msgspec
+import numpy as np
+from msgspec import Meta
+from msgspec.structs import force_setattr
+
+from link.model import LinkSpec
+from link.names import NAME_RE
+from vehicle.consensus import Gains
+from vehicle.dynamics import Limits as CoreLimits
+from vehicle.formation import SHAPES, offsets
+
+__all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "Control", "Limits", "Link", "Delay",
+           "PairDelay", "Pair", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange", "Loss", "Convergence",
+           "Expect", "Record", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
+           "DEFAULT_SOUND_SPEED_MPS", "DEFAULT_QUEUE_FRAMES", "DEFAULT_UNIT_M", "DEFAULT_DISTRIBUTION"]
+
+MAX_VEHICLES = 100_000  # the in-process simulator's bound; `up` allows MAVLink sysids 1..250 only
+MAX_MAVLINK_VEHICLES = 250  # sysids 251..255 are left to ground stations and tools
+DEFAULT_SOUND_SPEED_MPS = 1500.0  # sea water, when delay.acoustic
+DEFAULT_QUEUE_FRAMES = 16  # frames a modem holds while it sends, when link.bit_rate_bps
+DEFAULT_UNIT_M = 10.0  # formation.unit_m, when formation.shape
+DEFAULT_DISTRIBUTION = "uniform"  # delay.distribution, when delay.jitter_ms > 0
+JITTER_DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
+
+
+class Clock(enum.StrEnum):
+    """How time advances in `up` (``sim`` has no clock: it is its own lockstep)."""
+
+    REALTIME = "realtime"  # absolute deadlines on the monotonic clock
+    LOCKSTEP = "lockstep"  # the orchestrator ticks; every vehicle steps once a tick; deterministic
+
+
+class Transport(enum.StrEnum):
+    """What carries the MAVLink frames between vehicle processes."""
+
+    ZENOH = "zenoh"
+
+
+class _Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A mapping of a scenario: frozen, keyword-only, unknown keys refused."""
+
+
+def _num(help: str, **bounds) -> type:
+    return Annotated[float, Meta(description=help, **bounds)]
+
+
+def _int(help: str, **bounds) -> type:
+    return Annotated[int, Meta(description=help, **bounds)]
+
+
+def _opt(help: str, **bounds) -> type:
+    return Union[Annotated[float, Meta(description=help, **bounds)], None]
+
+
+Vec3 = Annotated[tuple[float, float, float], Meta(description="[x, y, z] or [roll, pitch, yaw]")]
+Probability = Annotated[float, Meta(ge=0.0, le=1.0)]
+
+
+def _require(cond: bool, key: str, message: str) -> None:
+    """A rule local to a section, broken at ``key`` (the error then points at that key)."""
+    if not cond:
+        raise ValueError(f"{key}: {message}")
+
+
+# -- vehicles ------------------------------------------------------------------------------------
+class InitialBox(_Section):
+    """Positions uniform in box_m (NED, m), speed_mps in a random direction, attitudes and Euler rates
+    uniform in +-attitude_deg and +-rate_dps; drawn from the seed until the range graph is connected."""
+
+    box_m: Annotated[tuple[Vec3, Vec3], Meta(description="[[x_min, y_min, z_min], [x_max, y_max, z_max]] (NED, m)")]
+    speed_mps: _num("initial speed, random direction (m/s)", ge=0.0, le=100.0) = 1.0
+    attitude_deg: _num("initial roll/pitch/yaw uniform in +-this (deg)", ge=0.0, le=80.0) = 0.0
+    rate_dps: _num("initial Euler rates uniform in +-this (deg/s)", ge=0.0, le=3600.0) = 0.0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.box_m
+        _require(all(a <= b for a, b in zip(lo, hi)), "box_m", "the first corner must be <= the second on every axis")
+
+
+class InitialState(_Section):
+    """One vehicle's initial state: position (NED, m), attitude (deg), inertial velocity (m/s), Euler rates (deg/s)."""
+
+    position_m: Vec3
+    attitude_deg: Vec3 = (0.0, 0.0, 0.0)
+    velocity_mps: Vec3 = (0.0, 0.0, 0.0)
+    rate_dps: Vec3 = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _require(abs(self.attitude_deg[1]) < 89.0, "attitude_deg", "pitch must be inside (-89, 89) deg")
+
+
+class Vehicles(_Section):
+    count: _int("number of vehicles; ids are 1..count", ge=1, le=MAX_VEHICLES)
+    initial: Union[InitialBox, list[InitialState]]
+
+
+class Formation(_Section):
+    """Either a named ``shape`` scaled by ``unit_m``, or explicit ``offsets_m`` (H_i, NED, m), one per vehicle."""
+
+    shape: Union[Literal[tuple(sorted(SHAPES))], None] = None
+    unit_m: _opt(f"scale of the shape (m); default {DEFAULT_UNIT_M:g}, with shape only", gt=0.0, le=1e6) = None
+    offsets_m: Union[list[Vec3], None] = None
+
+    def __post_init__(self) -> None:
+        _require(self.shape is None or self.offsets_m is None, "offsets_m", "give either shape or offsets_m, not both")
+        _require(self.shape is not None or self.offsets_m is not None, "shape", "is required (or offsets_m)")
+        if self.offsets_m is not None:
+            _require(self.unit_m is None, "unit_m", "applies only to a shape; offsets_m are in metres")
+        elif self.unit_m is None:
+            force_setattr(self, "unit_m", DEFAULT_UNIT_M)
+
+
+# -- the law and the vehicle ---------------------------------------------------------------------
+class Control(_Section):
+    """Gains of eq. (1.2): u_i = sum_j a sig(e_x)^chi_x + b sig(e_v)^chi_v (paper: a = b = 1, chi = 0.3)."""
+
+    a: _num("position gain", gt=0.0, le=100.0) = 1.0
+    b: _num("velocity gain", gt=0.0, le=100.0) = 1.0
+    chi_x: _num("position exponent", gt=0.0, lt=1.0) = 0.3
+    chi_v: _num("velocity exponent", gt=0.0, lt=1.0) = 0.3
+
+
+class Limits(_Section):
+    """Actuation limits (the paper's second case); null: unlimited."""
+
+    max_speed_mps: _opt("bound on the inertial speed (m/s)", gt=0.0) = None
+    max_rate_dps: _opt("bound on each Euler rate (deg/s)", gt=0.0) = None
+    max_accel_mps2: _opt("bound on the commanded acceleration (m/s^2)", gt=0.0) = None
+    max_pitch_deg: _num("pitch is held at or below this (deg): T_Theta is singular at 90", gt=0.0, le=89.0) = 80.0
+
+
+# -- the link ------------------------------------------------------------------------------------
+class Delay(_Section):
+    """delay = base + jitter (+ distance / sound speed when acoustic) (+ modem queueing and air time)."""
+
+    base_ms: _num("fixed delay (ms)", ge=0.0, le=3.6e6) = 0.0
+    jitter_ms: _num("jitter: half-width (uniform) or standard deviation (others) (ms)", ge=0.0, le=3.6e6) = 0.0
+    distribution: Union[Literal[JITTER_DISTRIBUTIONS], None] = None
+    acoustic: Annotated[bool, Meta(description="add distance / sound_speed_mps")] = False
+    sound_speed_mps: _opt(f"speed of sound (m/s); default {DEFAULT_SOUND_SPEED_MPS:g}, when acoustic", gt=0.0) = None
+
+    def __post_init__(self) -> None:
+        if self.jitter_ms > 0:
+            if self.distribution is None:
+                force_setattr(self, "distribution", DEFAULT_DISTRIBUTION)
+        else:
+            _require(self.distribution is None, "distribution", "applies only when jitter_ms > 0")
+        if self.acoustic:
+            if self.sound_speed_mps is None:
+                force_setattr(self, "sound_speed_mps", DEFAULT_SOUND_SPEED_MPS)
+        else:
+            _require(self.sound_speed_mps is None, "sound_speed_mps", "applies only when acoustic: true")
+
+
+class PairDelay(_Section):
+    """A pair's delay keys; those left out are the link's."""
+
+    base_ms: _opt("fixed delay (ms)", ge=0.0, le=3.6e6) = None
+    jitter_ms: _opt("jitter (ms)", ge=0.0, le=3.6e6) = None
+    distribution: Union[Literal[JITTER_DISTRIBUTIONS], None] = None
+    acoustic: Union[bool, None] = None
+    sound_speed_mps: _opt("speed of sound (m/s)", gt=0.0) = None
+
+
+class LossNone(_Section, tag_field="model", tag="none"):
+    """No loss."""
+
+
+class LossBernoulli(_Section, tag_field="model", tag="bernoulli"):
+    """Each frame lost with probability p, independently."""
+
+    p: Annotated[Probability, Meta(description="loss probability")]
+
+
+class LossGilbertElliott(_Section, tag_field="model", tag="gilbert-elliott"):
+    """Bursts, as netem's gemodel: good -> bad with p, bad -> good with r; lost with loss_bad (1 - h) in
+    the bad state, loss_good (1 - k) in the good one."""
+
+    p: Annotated[Probability, Meta(description="good -> bad transition probability, per frame")]
+    r: Annotated[Probability, Meta(description="bad -> good transition probability, per frame")]
+    loss_bad: Annotated[Probability, Meta(description="loss probability in the bad state (1 - h)")] = 1.0
+    loss_good: Annotated[Probability, Meta(description="loss probability in the good state (1 - k)")] = 0.0
+
+
+class LossRange(_Section, tag_field="model", tag="range"):
+    """No loss up to loss_start_m, rising linearly to loss_at_range at the link's range_m."""
+
+    loss_start_m: _num("distance where loss starts (m)", ge=0.0)
+    loss_at_range: Annotated[Probability, Meta(description="loss probability at range_m")] = 1.0
+
+
+Loss = Union[LossNone, LossBernoulli, LossGilbertElliott, LossRange]
+PairIds = Union[Annotated[int, Meta(ge=1)], list[Annotated[int, Meta(ge=1)]], Literal["*"]]
+
+
+class Pair(_Section):
+    """A directed override: frames from ``src`` to ``dst`` (ids, lists of ids, or "*"); the last match
+    wins.  Keys left out are the link's; a ``loss`` given here replaces the link's whole."""
+
+    src: PairIds = "*"
+    dst: PairIds = "*"
+    range_m: _opt("communication range of these pairs (m)", gt=0.0) = None
+    delay: Union[PairDelay, None] = None
+    loss: Union[Loss, None] = None
+    bit_rate_bps: _opt("modem bit rate (bit/s)", gt=0.0) = None
+    queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000)], None] = None
+
+
+class Link(_Section):
+    """How state moves, decided at the receiver (link/model.py): range, delay, loss, a half-duplex modem."""
+
+    range_m: _num("communication range, SetDis of the paper (m); .inf: unlimited", gt=0.0) = math.inf
+    delay: Delay = Delay()
+    loss: Loss = LossNone()
+    bit_rate_bps: _opt("half-duplex modem bit rate (bit/s); null: no modem, frames take no air time", gt=0.0) = None
+    queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000, description=(
+        f"frames a modem holds while it sends, more are dropped; default {DEFAULT_QUEUE_FRAMES}, with a modem"))],
+        None] = None
+    tx_rate_hz: _opt("state frames a vehicle sends per second; null: every step", gt=0.0) = None
+    stale_after_s: _opt("how old a neighbour's state may be and still be used (s); null: see the README",
+                        ge=0.0) = None
+    pairs: list[Pair] = []
+
+    def __post_init__(self) -> None:
+        if isinstance(self.loss, LossRange):
+            _require(math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m, "loss",
+                     f"the range loss ramp needs a finite range_m above its loss_start_m, not {self.range_m:g}")
+        if self.bit_rate_bps is not None:
+            if self.queue_frames is None:
+                force_setattr(self, "queue_frames", DEFAULT_QUEUE_FRAMES)
+        else:
+            _require(self.queue_frames is None, "queue_frames", "applies only with a modem (bit_rate_bps)")
+
+
+# -- judging -------------------------------------------------------------------------------------
+class Convergence(_Section):
+    """'Converged' means staying below these from some time to the end (above the chatter floor)."""
+
+    position_tol_m: _num("formation error tolerance (m)", gt=0.0) = 0.05
+    velocity_tol_mps: _num("velocity spread tolerance (m/s)", gt=0.0) = 0.1
+    attitude_tol_deg: _num("attitude spread tolerance (deg)", gt=0.0) = 0.5
+
+
+class Expect(_Section):
+    """Pass/fail expectations; null: not judged."""
+
+    converged_within_s: _opt("converged by this time (s)", ge=0.0) = None
+    formation_error_m: _opt("final formation error at most this (m)", gt=0.0) = None
+    min_separation_m: _opt("no two vehicles ever closer than this (m)", ge=0.0) = None
+    connected_fraction: _opt("the range graph connected at least this fraction of the time", ge=0.0, le=1.0) = None
+
+
+class Record(_Section):
+    rate_hz: _opt("samples recorded per second; null: every step", gt=0.0) = None
+
+
+# -- the scenario --------------------------------------------------------------------------------
+class Scenario(_Section, kw_only=True, dict=True):
+    """A run, described: frozen, validated data (describe first, realise second).
+
+    Below the keys, derived views for the rest of the program, in its units (``link_spec``,
+    ``gains``, ``core_limits``, ``offsets``, ``steps`` ...); the file it came from is ``source``
+    (not a key).
+    """
+
+    name: Annotated[str, Meta(pattern=NAME_RE.pattern, description="run name: 1-64 of A-Z a-z 0-9 _ -")]
+    description: str = ""
+    seed: _int("seeds the initial draw and every link's random streams", ge=0, le=2**63 - 1) = 0
+    duration_s: _num("simulated time (s)", gt=0.0, le=1e6)
+    rate_hz: _num("control and integration rate (Hz)", gt=0.0, le=1000.0) = 50.0
+    vehicles: Vehicles
+    formation: Formation
+    control: Control = Control()
+    limits: Limits = Limits()
+    link: Link = Link()
+    transport: Transport = Transport.ZENOH
+    clock: Clock = Clock.REALTIME
+    faults: Annotated[list[dict], Meta(description="scheduled faults (not supported by this version: [])")] = []
+    convergence: Convergence = Convergence()
+    expect: Expect = Expect()
+    record: Record = Record()
+
+    # -- derived views (not keys) -----------------------------------------------------------------
+    @property
+    def source(self) -> str:
+        """The file this scenario was read from ("<memory>" if none)."""
+        return self.__dict__.get("source", "<memory>")
+
+    @property
+    def count(self) -> int:
+        return self.vehicles.count
+
+    @property
+    def ids(self) -> list[int]:
+        """The vehicles' ids (MAVLink sysids in `up`): 1..count."""
+        return list(range(1, self.vehicles.count + 1))
+
+    @property
+    def h_s(self) -> float:
+        """The control/integration step (s)."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration_s * self.rate_hz))
+
+    @property
+    def record_every(self) -> int:
+        """Record one sample every this many steps."""
+        hz = self.record.rate_hz
+        return 1 if hz is None else max(1, int(round(self.rate_hz / hz)))
+
+    @property
+    def tx_every(self) -> int:
+        """A state frame every this many steps."""
+        hz = self.link.tx_rate_hz
+        return 1 if hz is None else max(1, int(round(self.rate_hz / hz)))
+
+    def stale_s(self, clock: "Clock | str") -> float:
+        """How old (sim time) a neighbour's state may be and still be used, under ``clock`` ("sim",
+        lockstep or realtime).
+
+        Unset: over an ideal link in lockstep (and in ``sim``) only this step's states count, which is
+        the paper's N_i(t); in real time three transmit periods; over any other link the larger of
+        1 s and three transmit periods.
+        """
+        if self.link.stale_after_s is not None:
+            return self.link.stale_after_s
+        period = self.tx_every * self.h_s
+        if self.link_spec.ideal and self.tx_every == 1:
+            return 0.0 if clock in ("sim", Clock.LOCKSTEP) else 3 * period
+        return max(1.0, 3 * period)
+
+    @functools.cached_property
+    def offsets(self) -> np.ndarray:
+        """H (N, 3): each vehicle's offset from the virtual leader (NED, m)."""
+        f = self.formation
+        if f.offsets_m is not None:
+            return np.array(f.offsets_m, dtype=float).reshape(-1, 3)
+        return offsets(f.shape, self.count, f.unit_m)
+
+    @property
+    def gains(self) -> Gains:
+        c = self.control
+        return Gains(a=c.a, b=c.b, chi_x=c.chi_x, chi_v=c.chi_v)
+
+    @property
+    def core_limits(self) -> CoreLimits:
+        """The limits in the dynamics' units (rad, rad/s; inf: unlimited)."""
+        lim, inf = self.limits, math.inf
+        return CoreLimits(max_speed_mps=lim.max_speed_mps or inf,
+                          max_rate_rad_s=math.radians(lim.max_rate_dps) if lim.max_rate_dps else inf,
+                          max_accel_mps2=lim.max_accel_mps2 or inf, max_pitch_rad=math.radians(lim.max_pitch_deg))
+
+    @functools.cached_property
+    def link_spec(self) -> LinkSpec:
+        """The link as the link model takes it: default parameters, the pairs' overrides, the seed."""
+        from swarm_emu.scenario.linkspec import link_spec
+
+        return link_spec(self.link, self.seed)

@@ -1,0 +1,48 @@
+"""A scenario turned into vehicle configurations: the one place both ``sim`` and ``up`` take them from.
+
+    node_config(sc, vid, clock)   the NodeConfig of one vehicle (the simulator builds one per vehicle
+                                  on its node path; every vehicle process builds its own)
+    child_config(...)             what the orchestrator hands a vehicle process (JSON): the resolved
+                                  scenario itself, its id, clock, endpoint, folder and initial state
+    from_child_config(c)          the child's side: the same Scenario and NodeConfig back
+
+The child parses the resolved scenario with the same declaration, so a vehicle process and the
+simulator cannot disagree on a default.  Initial states travel as repr floats (JSON round-trips
+them exactly).  The clock is decided here once and travels as its value.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from swarm_emu.scenario.load import parse_scenario, scenario_to_dict
+from swarm_emu.scenario.spec import Clock, Scenario
+from vehicle.node import NodeConfig
+
+__all__ = ["node_config", "child_config", "from_child_config", "SIM"]
+
+SIM = "sim"  # the simulator's information pattern: lockstep, without processes
+
+
+def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_link: bool = True) -> NodeConfig:
+    """The NodeConfig of vehicle ``vid``; ``clock`` (SIM, lockstep or realtime) sets the default staleness."""
+    H = sc.offsets
+    return NodeConfig(vid=vid, h_s=sc.h_s, steps=sc.steps,
+                      offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
+                      gains=sc.gains, limits=sc.core_limits, link=sc.link_spec, stale_s=sc.stale_s(clock),
+                      tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link)
+
+
+def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, endpoint: str,
+                 folder: str) -> dict[str, Any]:
+    """The JSON configuration of vehicle ``vid``'s process (its run name and clock are the scenario's)."""
+    return {"vid": vid, "run": sc.name, "endpoint": endpoint, "clock": sc.clock.value, "folder": folder,
+            "scenario": scenario_to_dict(sc), "eta0": [float(x) for x in eta0],
+            "eta_dot0": [float(x) for x in eta_dot0]}
+
+
+def from_child_config(c: dict[str, Any]) -> tuple[Scenario, NodeConfig]:
+    sc = parse_scenario(c["scenario"])
+    return sc, node_config(sc, int(c["vid"]), sc.clock)

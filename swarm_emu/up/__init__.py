@@ -1,0 +1,12 @@
+"""`swarm-emu up`: one OS process per vehicle, supervised.
+
+    orchestrator   run_up(sc): router, fork server and swarm as scoped resources, supervision, the close
+    vehicle_main   the entry point of one vehicle process
+    zygote         the fork server: imports and compiled kernels warmed once, vehicles forked from it
+    spawner        how the orchestrator starts vehicles (forked, or an interpreter each)
+    placement      CPU pinning of the vehicles and the embedded router
+    status         the orchestrator's view of the vehicles' status messages
+    procinfo       a process's peak RSS
+
+Imports nothing of ``swarm_emu.sim``: what both need is in ``scenario`` and ``results``.
+"""
