@@ -134,8 +134,8 @@ def _schema(args) -> int:
 
 
 def _sim(args) -> int:
-    from swarm_emu.sim.runner import run_sim
     from swarm_emu.scenario import load_scenario
+    from swarm_emu.sim.runner import run_sim
 
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit)
@@ -145,8 +145,8 @@ def _sim(args) -> int:
 
 
 def _up(args) -> int:
-    from swarm_emu.up.orchestrator import run_up
     from swarm_emu.scenario import load_scenario
+    from swarm_emu.up.orchestrator import run_up
 
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_up(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,

@@ -4,8 +4,16 @@ import math
 
 import numpy as np
 
-from vehicle.consensus import (Gains, control_edges, control_single, edge_terms, formation_coords, lyapunov, sig,
-                               stack_state)
+from vehicle.consensus import (
+    Gains,
+    control_edges,
+    control_single,
+    edge_terms,
+    formation_coords,
+    lyapunov,
+    sig,
+    stack_state,
+)
 from vehicle.dynamics import Limits, step
 
 PAPER = Gains(a=1.0, b=1.0, chi_x=0.3, chi_v=0.3)

@@ -5,8 +5,17 @@ import math
 import numpy as np
 import pytest
 
-from vehicle.kinematics import (J, KinematicsError, eta_dot_from_nu, euler_to_quat, nu_from_eta_dot, quat_to_euler,
-                                rzyx, t_theta, wrap_angle)
+from vehicle.kinematics import (
+    J,
+    KinematicsError,
+    eta_dot_from_nu,
+    euler_to_quat,
+    nu_from_eta_dot,
+    quat_to_euler,
+    rzyx,
+    t_theta,
+    wrap_angle,
+)
 
 
 def rx(a):

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from link.transport import InMemoryBus, Keys
-from swarm_emu.scenario.vehicles import node_config
 from swarm_emu.scenario import initial_states, load_scenario
+from swarm_emu.scenario.vehicles import node_config
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
 from vehicle.loop import Recorder, VehicleLoop
@@ -64,7 +64,7 @@ def test_lockstep_loops_on_threads_equal_the_simulator(name):
                for i in range(sc.count)]
     for t in threads:
         t.start()
-    bus.transport().put(keys.clock, json.dumps({"mode": "lockstep", "until": steps,
+    bus.transport().put(keys.clock, json.dumps({"until": steps,
                                                 "roster": list(range(1, sc.count + 1))}).encode())
     for t in threads:
         t.join(timeout=120)
@@ -109,14 +109,38 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
     threads = [threading.Thread(target=run, args=(lp,), daemon=True) for lp in loops]
     for t in threads:
         t.start()
-    bus.transport().put(keys.clock, json.dumps({"mode": "realtime", "start_wall": time.time() + 0.3,
+    bus.transport().put(keys.clock, json.dumps({"start_wall": time.time() + 0.3,
                                                 "roster": list(range(1, n + 1))}).encode())
     for t in threads:
         t.join(timeout=60)
-    origin = loops[0]._realtime_origin  # the same for all: one start_wall
+    origin = loops[0].strategy.origin  # the same for all: one start_wall
     # and none tears down (files, final status) before every last step's deadline has passed
     assert len(ended) == n and min(ended.values()) >= origin + (steps + 1) / sc.rate_hz
     later = [(at, usec) for at, usec in sent if usec > 0.5e6 / sc.rate_hz]  # not the initial states
     assert len(later) == n * (steps - 1)
     early = sum(at < origin + usec * 1e-6 for at, usec in later)
     assert early >= 0.9 * len(later), f"{early} of {len(later)} frames out before their sample time"
+
+
+@pytest.mark.parametrize("clock,own,other", [("lockstep", {"until": 5}, {"start_wall": 1e9}),
+                                             ("realtime", {"start_wall": 1e9}, {"until": 5})])
+def test_a_loop_starts_on_its_own_clocks_message_only(clock, own, other):
+    """The clock is decided once, from the configuration: a start message of the other clock (a stray,
+    or a forged one) does not start, nor switch, the loop."""
+    sc = load_scenario(SCENARIOS / "seven.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    loop = VehicleLoop(Node(node_config(sc, 1, clock), eta0[0], eta_dot0[0]), InMemoryBus().transport(),
+                       Keys(sc.name), _ListRecorder(), rate_hz=sc.rate_hz, clock=clock)
+    assert loop.clock == clock and type(loop.strategy).__name__.lower() == clock
+    loop._on_clock(json.dumps(other).encode())
+    assert not loop.strategy.started()
+    loop._on_clock(json.dumps(own).encode())
+    assert loop.strategy.started() and loop.clock == clock
+
+
+def test_an_unknown_clock_is_refused():
+    sc = load_scenario(SCENARIOS / "seven.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    with pytest.raises(ValueError, match="sometimes"):
+        VehicleLoop(Node(node_config(sc, 1), eta0[0], eta_dot0[0]), InMemoryBus().transport(), Keys(sc.name),
+                    _ListRecorder(), rate_hz=sc.rate_hz, clock="sometimes")

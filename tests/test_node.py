@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from link.transport import InMemoryBus, Keys, key_matches
-from swarm_emu.scenario.vehicles import node_config
 from swarm_emu.scenario import initial_states, load_scenario
+from swarm_emu.scenario.vehicles import node_config
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
 from vehicle.node import Node

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from swarm_emu.cli import main
-from swarm_emu.up.orchestrator import free_port
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
+from swarm_emu.up.orchestrator import free_port
 from tests.conftest import ROOT, SCENARIOS
 
 pytestmark = pytest.mark.network

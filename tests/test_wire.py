@@ -100,8 +100,8 @@ def test_ground_station_messages_put_the_vehicle_on_the_map():
 
 
 def _node(vid=1, n=3):
-    from swarm_emu.scenario.vehicles import node_config
     from swarm_emu.scenario import initial_states, load_scenario
+    from swarm_emu.scenario.vehicles import node_config
     from tests.conftest import SCENARIOS
     from vehicle.node import Node
 

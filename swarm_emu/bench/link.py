@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from link.model import Delay, LinkParams, LinkReceiver, LinkSpec, Loss
-from swarm_emu.up.orchestrator import run_up
 from swarm_emu.scenario import parse_scenario
+from swarm_emu.up.orchestrator import run_up
 
 __all__ = ["bench_link"]
 

@@ -92,8 +92,8 @@ def lockstep_client(endpoint: str, vid: int, n: int, steps: int) -> int:
 
 def lockstep(n: int, steps: int) -> int:
     """Router here (Zenoh on one thread, as ``up`` runs lockstep), n clients pinned as ``up`` pins them."""
-    from swarm_emu.up.orchestrator import free_port
     from link.zenoh_transport import open_router
+    from swarm_emu.up.orchestrator import free_port
     from swarm_emu.up.placement import Environ, PinnedSelf, pin, plan, zenoh_runtime_env
 
     placement = plan(list(range(1, n + 1)), embedded_router=True)

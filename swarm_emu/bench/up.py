@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from swarm_emu.scenario import load_scenario, parse_scenario
 from swarm_emu.up.orchestrator import free_port, run_up
 from swarm_emu.up.placement import PinnedSelf, pin, plan
-from swarm_emu.scenario import load_scenario, parse_scenario
 
 __all__ = ["bench_up"]
 

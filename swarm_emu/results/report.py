@@ -1,37 +1,10 @@
-"""Closing a run, the same for ``sim`` and ``up``: trajectory, summary, figures,
-and the final table for people."""
+"""A run's summary as people read it: the final table printed at the end of ``sim`` and ``up``."""
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
-from swarm_emu.results import plots
-from swarm_emu.results.metrics import summarize
-from swarm_emu.results.runfolder import RunFolder
-from swarm_emu.scenario import Scenario
-
-__all__ = ["finish_run", "format_summary"]
-
-
-def finish_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray,
-               connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
-               write_trajectory: bool = True, figures: bool = True) -> dict[str, Any]:
-    """Write trajectory.csv (unless already written), summary.json and the figures; return the summary."""
-    if write_trajectory:
-        folder.write_trajectory(t, ids, eta, eta_dot)
-    if len(t) == 0:
-        summary: dict[str, Any] = {"scenario": sc.name, "samples": 0, "converged": False, "passed": False,
-                                   "expectations": [], **(extra or {})}
-    else:
-        summary = summarize(sc, t, eta, eta_dot, connectivity, extra, H=sc.offsets[[i - 1 for i in ids]])
-    folder.write_json("summary.json", summary)
-    if figures and len(t) > 1:
-        H = sc.offsets[[i - 1 for i in ids]]
-        plots.all_figures(folder.path, t, ids, eta, eta_dot, H, title=f"{sc.name}: {sc.count} AUVs")
-    folder.event("run_end", passed=summary["passed"], converged=summary.get("converged"))
-    return summary
+__all__ = ["format_summary"]
 
 
 def _fmt(v: Any) -> str:

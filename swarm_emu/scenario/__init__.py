@@ -11,8 +11,14 @@
 """
 
 from swarm_emu.scenario.initial import initial_states
-from swarm_emu.scenario.load import (json_schema, load_scenario, parse_scenario, scenario_to_dict, scenario_yaml,
-                                     with_overrides)
+from swarm_emu.scenario.load import (
+                                     json_schema,
+                                     load_scenario,
+                                     parse_scenario,
+                                     scenario_to_dict,
+                                     scenario_yaml,
+                                     with_overrides,
+)
 from swarm_emu.scenario.spec import MAX_MAVLINK_VEHICLES, MAX_VEHICLES, Clock, Scenario, Transport
 
 __all__ = ["Scenario", "Clock", "Transport", "load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides",

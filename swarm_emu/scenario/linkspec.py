@@ -12,9 +12,18 @@ from __future__ import annotations
 import msgspec
 
 from link.model import Delay as CoreDelay
-from link.model import LinkParams, LinkSpec, Loss as CoreLoss, Override
-from swarm_emu.scenario.spec import (DEFAULT_QUEUE_FRAMES, Delay, Link, LossBernoulli, LossGilbertElliott, LossNone,
-                                     LossRange, Pair)
+from link.model import LinkParams, LinkSpec, Override
+from link.model import Loss as CoreLoss
+from swarm_emu.scenario.spec import (
+    DEFAULT_QUEUE_FRAMES,
+    Delay,
+    Link,
+    LossBernoulli,
+    LossGilbertElliott,
+    LossNone,
+    LossRange,
+    Pair,
+)
 
 __all__ = ["link_spec", "pair_delay", "core_params"]
 

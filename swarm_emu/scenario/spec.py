@@ -25,6 +25,7 @@ from msgspec.structs import force_setattr
 
 from link.model import LinkSpec
 from link.names import NAME_RE
+from vehicle.clock import Clock
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits as CoreLimits
 from vehicle.formation import SHAPES, offsets
@@ -41,13 +42,6 @@ DEFAULT_QUEUE_FRAMES = 16  # frames a modem holds while it sends, when link.bit_
 DEFAULT_UNIT_M = 10.0  # formation.unit_m, when formation.shape
 DEFAULT_DISTRIBUTION = "uniform"  # delay.distribution, when delay.jitter_ms > 0
 JITTER_DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
-
-
-class Clock(enum.StrEnum):
-    """How time advances in `up` (``sim`` has no clock: it is its own lockstep)."""
-
-    REALTIME = "realtime"  # absolute deadlines on the monotonic clock
-    LOCKSTEP = "lockstep"  # the orchestrator ticks; every vehicle steps once a tick; deterministic
 
 
 class Transport(enum.StrEnum):

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+
 from swarm_emu.scenario import Scenario, initial_states
 from swarm_emu.scenario.topology import Neighbours, weak_components
 from vehicle.consensus import formation_coords
@@ -128,8 +129,8 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
 
 def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, fast_ideal_link=True) -> SimResult:
     from link.transport import InMemoryBus, Keys
-    from swarm_emu.scenario.vehicles import node_config
     from swarm_emu.results.linkstats import LinkStats, aoi_summary, decision_record
+    from swarm_emu.scenario.vehicles import node_config
     from vehicle.node import Node
 
     n, every = sc.count, sc.record_every

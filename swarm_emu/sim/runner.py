@@ -6,15 +6,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from swarm_emu.results.close import close_run
 from swarm_emu.results.interrupt import Interrupt
-from swarm_emu.results.junit import write_junit
+from swarm_emu.results.linkstats import decision_lines
 from swarm_emu.results.metrics import summarize
-from swarm_emu.results.linkstats import decision_lines, link_figures
 from swarm_emu.results.progress import Progress
-from swarm_emu.results.report import finish_run, format_summary
 from swarm_emu.results.runfolder import RunFolder, default_run_dir
 from swarm_emu.scenario import Scenario, with_overrides
-from swarm_emu.sim import simulate
+from swarm_emu.sim.engine import simulate
 
 __all__ = ["run_sim", "perfect_link_baseline"]
 
@@ -42,7 +41,6 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
         t0 = time.perf_counter()
         res = simulate(sc, progress=prog, on_decisions=lambda dec, arr: folder.lines(decision_lines(dec, arr)), stop=intr)
         wall = time.perf_counter() - t0
-        ids = list(range(1, sc.count + 1))
         extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link, "interrupted": res.interrupted}
         if res.interrupted:
             folder.event("interrupted", at_s=float(res.t[-1]))
@@ -51,15 +49,7 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
             extra["age_of_information"] = res.aoi
         if (not sc.link_spec.ideal or sc.tx_every != 1) and not res.interrupted:
             extra["perfect_link"] = perfect_link_baseline(sc)
-        if plots and res.link_stats is not None:
-            link_figures(folder.path, res.link_stats, ids)
-        summary = finish_run(folder, sc, res.t, ids, res.eta, res.eta_dot, res.connectivity(),
-                             extra=extra, figures=plots)
-        if res.interrupted:
-            summary["passed"] = False
-            folder.write_json("summary.json", summary)
-    if junit:
-        write_junit(junit, summary, sc.name)
-    if not quiet:
-        print(format_summary(summary, str(path)))
+        summary = close_run(folder, sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
+                            extra=extra, unfinished=["interrupted"] if res.interrupted else [], figures=plots,
+                            link_stats=res.link_stats, junit=junit, quiet=quiet)
     return summary

@@ -23,31 +23,39 @@ import socket
 import subprocess
 import sys
 import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from link.transport import Keys, TransportError
-from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.errors import RunError
+from swarm_emu.results.close import close_run
 from swarm_emu.results.interrupt import Interrupt
-from swarm_emu.results.junit import write_junit
-from swarm_emu.results.linkstats import LinkStats, aoi_summary, link_figures
+from swarm_emu.results.linkstats import LinkStats, aoi_summary
 from swarm_emu.results.metrics import connectivity_from_positions
+from swarm_emu.results.progress import Progress
+from swarm_emu.results.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
+from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
+from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
-from swarm_emu.results.progress import Progress
-from swarm_emu.results.report import finish_run, format_summary
-from swarm_emu.results.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote
-from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states
 from swarm_emu.up.status import StatusBoard
 
 __all__ = ["run_up", "free_port"]
 
-READY_TIMEOUT_S = 60.0
-STOP_GRACE_S = 3.0
+READY_TIMEOUT_S = 60.0  # every vehicle ready by then, or the run cannot be carried out
+START_DELAY_S = 0.5  # real time: the swarm's origin this long after the start message (every vehicle hears it)
+STOP_GRACE_S = 3.0  # after the stop message, before SIGTERM
+TERM_GRACE_S = 2.0  # after SIGTERM, before SIGKILL
+CLOCK_REPEAT_S = 1.0  # the clock message is repeated this often, in case a sample was lost
+LOCKSTEP_STALL_S = 30.0  # lockstep: no step by any vehicle for this long is a stall
+REALTIME_OVERRUN_S = 10.0  # real time: the run is over this long after its end, done or not
+POLL_S = 0.02  # how often the orchestrator looks at its children while it waits for them
+STATUS_EVERY_S = 0.1  # how often the progress line is redrawn
 
 
 def free_port() -> int:
@@ -93,8 +101,6 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     eta0, eta_dot0 = initial_states(sc)
     ids = list(range(1, sc.count + 1))
     prog = Progress(f"up {sc.name}", quiet=quiet)
-    from link.zenoh_transport import ZenohTransport, open_router
-
     from vehicle import framing, kernels
 
     t_start = time.monotonic()
@@ -104,87 +110,111 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     placement = plan(ids, embedded_router=not connect) if pin else None
     with RunFolder(path) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(sc)
-        router = transport = zygote = None
-        endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
-        children: dict[int, _Child] = {}
-        summary: dict[str, Any]
-        board = StatusBoard(sc, ids)
-        try:
+        swarm = _Swarm(endpoint=connect or listen or f"tcp/127.0.0.1:{free_port()}", board=StatusBoard(sc, ids))
+        with ExitStack() as resources:  # the swarm's resources, each ended in reverse order of acquisition
             try:
-                if connect:  # an outside router must answer before any vehicle is started
-                    transport = ZenohTransport(connect=connect)
-                env = _child_env(sc, placement)
-                # the fork server warms up (or, without it, the vehicles import) while the embedded
-                # router comes up; vehicles retry connecting
-                (path / "vehicles").mkdir(exist_ok=True)
-                zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before) if use_zygote() else None
-                if zygote is None:
-                    _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder, placement, env)
-                if not connect:  # (the runtime of a process's first session stays with the process)
-                    with Environ(zenoh_runtime_env(sc.clock, placement is not None)):
-                        router = open_router(endpoint)
-                    me.again()
-                    transport = ZenohTransport(session=router)
-                if zygote is not None:
-                    if not zygote.wait_ready(ready_timeout_s):
-                        folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
-                        zygote.close()
-                        zygote = None
-                    _spawn(sc, ids, eta0, eta_dot0, endpoint, path, children, folder, placement, env, zygote)
+                _bring_up(sc, swarm, resources, folder, placement, me, path, eta0, eta_dot0, connect, ready_timeout_s)
             except TransportError as e:
                 folder.event("router_failed", error=str(e))
                 raise RunError(str(e)) from None
-            folder.event("router", endpoint=endpoint, embedded=router is not None,
+            folder.event("router", endpoint=swarm.endpoint, embedded=swarm.router is not None,
                          cpu=placement.router_cpu if placement else None)
-            # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
-            # embedded router's threads must never wait for this interpreter's lock
-            board.source = transport.subscribe_polled(keys.all_status)
-            _write_endpoints(path, sc, keys, endpoint, children, placement, zygote)
-            _wait_ready(folder, board, children, intr, ready_timeout_s, prog)
+            _write_endpoints(path, sc, keys, swarm, placement)
+            _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
-            roster = [v for v in ids if children[v].exit is None]
-            clock = _start_message(sc, roster)
-            transport.put(keys.clock, json.dumps(clock).encode())
+            roster = [v for v in ids if swarm.children[v].exit is None]
+            clock = START_MESSAGE[sc.clock](sc, roster)
+            swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s)
-            outcome = _supervise(sc, folder, transport, keys, board, children, clock, intr, prog)
-        finally:
-            _stop_all(transport, keys, children, folder)
-            if zygote is not None:
-                zygote.close()
-                _poll(folder, children)
-            board.detach()  # what came while the vehicles stopped, before the subscription closes
-            if transport is not None:
-                transport.close()
-            if router is not None:
-                router.close()
-        wall = time.monotonic() - t_start
-        survivors = [v for v in ids if children[v].exit in (0, None) and board.final(v)]
-        died = [{"id": v, "exit": children[v].exit, "what": _describe_exit(children[v].exit)}
-                for v in ids if children[v].exit not in (0, None)]
-        merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
-        link_stats = _merge_link_events(folder, path, ids)
-        t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
-        stats = _vehicle_stats(path, ids, board, children)
-        aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
-        extra = {"mode": "up", "clock": sc.clock, "transport": "zenoh", "endpoint": endpoint, "seed": sc.seed,
-                 "wall_time_s": wall, "startup_s": startup_s, "interrupted": outcome["interrupted"],
-                 "stalled": outcome["stalled"], "died": died, "survivors": survivors,
-                 "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
-                 "age_of_information": aoi_summary(aoi)}
-        if plots and link_stats.fates:
-            link_figures(path, link_stats, ids)
-        conn = connectivity_from_positions(t, eta, sc.link_spec, got_ids) if len(t) else None
-        summary = finish_run(folder, sc, t, [int(v) for v in got_ids], eta, eta_dot, conn, extra,
-                             write_trajectory=False, figures=plots)
-        if died or outcome["interrupted"] or outcome["stalled"]:
-            summary["passed"] = False
-            folder.write_json("summary.json", summary)
-    if junit:
-        write_junit(junit, summary, sc.name)
-    if not quiet:
-        prog.line(board.final_table(stats))
-        print(format_summary(summary, str(path)))
+            outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog)
+        summary = _close(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,
+                         junit=junit, quiet=quiet, prog=prog)
     return summary
+
+
+@dataclass
+class _Swarm:
+    """What a run of `up` holds while it runs: the router (embedded) or a client session on one outside,
+    the fork server, the children and the status board."""
+
+    endpoint: str
+    board: StatusBoard
+    router: Any = None
+    transport: Any = None
+    zygote: Zygote | None = None
+    children: dict[int, _Child] = field(default_factory=dict)
+
+
+def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect,
+              ready_timeout_s) -> None:
+    """Router, fork server and vehicles, each registered with ``resources`` as it is acquired, so the
+    swarm is stopped (stop message, SIGTERM, SIGKILL), the fork server closed, the status subscription
+    emptied, the session and router closed, in that order, however the run ends."""
+    from link.zenoh_transport import ZenohTransport, open_router
+
+    keys, ids = Keys(sc.name), sc.ids
+    if connect:  # an outside router must answer before any vehicle is started
+        swarm.transport = ZenohTransport(connect=connect)
+        resources.callback(swarm.transport.close)
+    env = _child_env(sc, placement)
+    # the fork server warms up (or, without it, the vehicles import) while the embedded router comes
+    # up; vehicles retry connecting
+    (path / "vehicles").mkdir(exist_ok=True)
+    if use_zygote():
+        swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
+        resources.callback(_close_zygote, swarm, folder)
+    else:
+        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env)
+    resources.callback(_stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
+    if not connect:  # (the runtime of a process's first session stays with the process)
+        with Environ(zenoh_runtime_env(sc.clock, placement is not None)):
+            swarm.router = open_router(swarm.endpoint)
+        resources.callback(swarm.router.close)
+        me.again()
+        swarm.transport = ZenohTransport(session=swarm.router)
+        resources.callback(swarm.transport.close)
+    if swarm.zygote is not None:
+        if not swarm.zygote.wait_ready(ready_timeout_s):
+            folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
+            swarm.zygote.close()
+            swarm.zygote = None
+        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env, swarm.zygote)
+    # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
+    # embedded router's threads must never wait for this interpreter's lock
+    swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
+    resources.callback(swarm.board.detach)  # what came while the vehicles stopped, before the session closes
+    resources.callback(_stop_all, swarm, keys, folder)  # first of all on the way out; idempotent
+
+
+def _close_zygote(swarm: _Swarm, folder: RunFolder) -> None:
+    if swarm.zygote is not None:
+        swarm.zygote.close()
+        _poll(folder, swarm.children)
+
+
+def _close(sc, folder, path, swarm: _Swarm, outcome, wall_s, startup_s, *, plots, junit, quiet, prog):
+    """The vehicles' files merged into the run folder, then the run closed like any other."""
+    ids, children, board = sc.ids, swarm.children, swarm.board
+    survivors = [v for v in ids if children[v].exit in (0, None) and board.final(v)]
+    died = [{"id": v, "exit": children[v].exit, "what": _describe_exit(children[v].exit)}
+            for v in ids if children[v].exit not in (0, None)]
+    merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
+    link_stats = _merge_link_events(folder, path, ids)
+    t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
+    stats = _vehicle_stats(path, ids, board, children)
+    aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
+    extra = {"mode": "up", "clock": sc.clock, "transport": sc.transport, "endpoint": swarm.endpoint, "seed": sc.seed,
+             "wall_time_s": wall_s, "startup_s": startup_s, "interrupted": outcome["interrupted"],
+             "stalled": outcome["stalled"], "died": died, "survivors": survivors,
+             "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
+             "age_of_information": aoi_summary(aoi)}
+    got = [int(v) for v in got_ids]
+    conn = connectivity_from_positions(t, eta, sc.link_spec, got) if len(t) else None
+    unfinished = ([f"vehicle {d['id']} {d['what']}" for d in died] + ["interrupted"] * outcome["interrupted"]
+                  + ["stalled"] * outcome["stalled"])
+    return close_run(folder, sc, t, got, eta, eta_dot, connectivity=conn, extra=extra, unfinished=unfinished,
+                     write_trajectory=False, figures=plots, link_stats=link_stats, junit=junit, quiet=quiet,
+                     before_summary=None if quiet else board.final_table(stats))
 
 
 def _kernel_cache_is_warm(source: str, names: tuple[str, ...]) -> bool:
@@ -199,10 +229,11 @@ def _kernel_cache_is_warm(source: str, names: tuple[str, ...]) -> bool:
     return True
 
 
-def _start_message(sc: Scenario, roster: list[int]) -> dict[str, Any]:
-    if sc.clock == "lockstep":
-        return {"mode": "lockstep", "until": sc.steps, "roster": roster}
-    return {"mode": "realtime", "start_wall": time.time() + 0.5, "roster": roster}
+# the clock message that starts a swarm (vehicle.loop's protocol), by clock
+START_MESSAGE: dict[Clock, Callable[[Scenario, list[int]], dict[str, Any]]] = {
+    Clock.LOCKSTEP: lambda sc, roster: {"until": sc.steps, "roster": roster},
+    Clock.REALTIME: lambda sc, roster: {"start_wall": time.time() + START_DELAY_S, "roster": roster},
+}
 
 
 def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
@@ -241,7 +272,7 @@ def _wait_ready(folder, board, children, intr, timeout_s, prog) -> None:
         if time.monotonic() > deadline:
             late = [v for v in alive if not board.ready(v)]
             raise RunError(f"vehicles {late} were not ready after {timeout_s:.0f} s (see {folder.path}/vehicles/*.log)")
-        time.sleep(0.02)
+        time.sleep(POLL_S)
 
 
 def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) -> dict[str, Any]:
@@ -249,7 +280,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
     t0 = time.monotonic()
     last_clock = t0
     last_progress, last_k = t0, -1
-    realtime_end = t0 + 0.5 + sc.duration_s + 10.0
+    realtime_end = t0 + START_DELAY_S + sc.duration_s + REALTIME_OVERRUN_S
     stalled = False
     while True:
         gone = _poll(folder, children)
@@ -260,7 +291,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
                 if children[v].exit != 0 or not board.final(v):  # a death, not a vehicle that finished
                     prog.line(f"vehicle {v} {_describe_exit(children[v].exit)}; {len(clock['roster'])} go on")
         now = time.monotonic()
-        if now - last_clock > 1.0:  # idempotent repeat, in case a sample was lost
+        if now - last_clock > CLOCK_REPEAT_S:  # idempotent repeat, in case a sample was lost
             transport.put(keys.clock, json.dumps(clock).encode())
             last_clock = now
         live = [v for v in clock["roster"] if children[v].exit is None]
@@ -273,17 +304,17 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
         k_min = board.min_k(live)
         if k_min != last_k:
             last_k, last_progress = k_min, now
-        if sc.clock == "lockstep" and now - last_progress > 30.0:
+        if sc.clock is Clock.LOCKSTEP and now - last_progress > LOCKSTEP_STALL_S:
             stalled = True
             folder.event("stalled", k=k_min, waited_s=now - last_progress)
-            prog.line(f"lockstep stalled at step {k_min} for 30 s: stopping")
+            prog.line(f"lockstep stalled at step {k_min} for {LOCKSTEP_STALL_S:g} s: stopping")
             break
-        if sc.clock == "realtime" and now > realtime_end:
+        if sc.clock is Clock.REALTIME and now > realtime_end:
             stalled = True
             folder.event("overran", k=k_min)
             break
         prog(min(k_min, sc.steps), sc.steps, board.line(live))
-        time.sleep(0.1)
+        time.sleep(STATUS_EVERY_S)
     return {"interrupted": intr.signum is not None, "stalled": stalled}
 
 
@@ -316,14 +347,18 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
         folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu)
 
 
-def _stop_all(transport, keys, children: dict[int, _Child], folder: RunFolder) -> None:
+def _stop_all(swarm: _Swarm, keys: Keys, folder: RunFolder) -> None:
+    """Stop message, then SIGTERM, then SIGKILL to the children still alive; each exit reported."""
+    children = swarm.children
+    if not any(c.proc.poll() is None for c in children.values()):
+        _poll(folder, children)
+        return
     try:
-        if transport is not None:
-            transport.put(keys.clock, json.dumps({"stop": True}).encode())
+        if swarm.transport is not None:
+            swarm.transport.put(keys.clock, json.dumps({"stop": True}).encode())
     except Exception:  # noqa: BLE001 - shutting down; the signals below still stop them
         pass
-    deadline = time.monotonic() + STOP_GRACE_S
-    for sig, wait in ((None, STOP_GRACE_S), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+    for sig, wait in ((None, STOP_GRACE_S), (signal.SIGTERM, TERM_GRACE_S), (signal.SIGKILL, TERM_GRACE_S)):
         alive = [c for c in children.values() if c.proc.poll() is None]
         if not alive:
             break
@@ -336,17 +371,16 @@ def _stop_all(transport, keys, children: dict[int, _Child], folder: RunFolder) -
             folder.event("signalled", signal=sig.name, ids=[c.vid for c in alive])
         deadline = time.monotonic() + wait
         while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
-            time.sleep(0.02)
+            time.sleep(POLL_S)
     _poll(folder, children)
 
 
-def _write_endpoints(path: Path, sc: Scenario, keys: Keys, endpoint: str, children: dict[int, _Child],
-                     placement: Placement | None, zygote: Zygote | None) -> None:
-    data = {"run": sc.name, "router": endpoint, "router_cpu": placement.router_cpu if placement else None,
-            "fork_server_pid": zygote.proc.pid if zygote else None,
+def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placement: Placement | None) -> None:
+    data = {"run": sc.name, "router": swarm.endpoint, "router_cpu": placement.router_cpu if placement else None,
+            "fork_server_pid": swarm.zygote.proc.pid if swarm.zygote else None,
             "clock_key": keys.clock, "status_key": keys.all_status,
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
-                          "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in children.items()]}
+                          "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()]}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
 
 
@@ -396,7 +430,7 @@ def _aggregate(stats: list[dict[str, Any]], sc: Scenario) -> dict[str, Any]:
     for s in stats:
         for k, n in (s.get("rejected") or {}).items():
             rejected[k] = rejected.get(k, 0) + n
-    return {"deadline_miss_rate": (misses / steps) if steps and sc.clock == "realtime" else 0.0,
+    return {"deadline_miss_rate": (misses / steps) if steps and sc.clock is Clock.REALTIME else 0.0,
             "state_age_p50_ms": float(np.median(p50)) if p50 else None,
             "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected}
 

@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from link.transport import Keys, TransportError
-from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.results.linkstats import decision_lines
-from swarm_emu.up.procinfo import peak_rss_mb
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
+from swarm_emu.scenario.vehicles import from_child_config
+from swarm_emu.up.procinfo import peak_rss_mb
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
 
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 3
             time.sleep(0.1)
     rec = FileRecorder(folder, node.vid)
-    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=sc.rate_hz, clock=cfg["clock"])
+    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=sc.rate_hz, clock=sc.clock)
 
     def on_term(signum, frame):
         loop.stop = True

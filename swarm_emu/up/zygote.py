@@ -33,8 +33,8 @@ __all__ = ["main"]
 
 def _warm() -> None:
     import numpy as np  # noqa: F401
-
     import zenoh  # noqa: F401 - the module only: its runtime starts with a session, after the fork
+
     from swarm_emu.up import vehicle_main  # noqa: F401
     from vehicle import framing, kernels
     from vehicle.consensus import Gains

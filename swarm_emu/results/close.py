@@ -1,0 +1,65 @@
+"""Closing a run into its folder, written once for ``sim`` and ``up``.
+
+    close_run(...)  trajectory.csv (unless the run already wrote it), summary.json with the
+                    expectations and the verdict, the run_end event, JUnit, the summary for people;
+                    the figures last, once everything else is in the folder
+
+A run that did not finish (interrupted, a vehicle died, a stall) is never ``passed``, whatever its
+expectations say: ``unfinished`` names why.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_emu.results.junit import write_junit
+from swarm_emu.results.metrics import summarize
+from swarm_emu.results.report import format_summary
+from swarm_emu.results.runfolder import RunFolder
+from swarm_emu.scenario import Scenario
+
+__all__ = ["close_run"]
+
+
+def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray,
+              *, connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
+              unfinished: list[str] = (), write_trajectory: bool = True, figures: bool = True,
+              link_stats: Any = None, junit: str | Path | None = None, quiet: bool = False,
+              before_summary: str | None = None) -> dict[str, Any]:
+    """Write what a run leaves behind and return its summary.
+
+    t (K,), eta / eta_dot (K, N, 6) of vehicles ``ids``; ``extra`` joins the summary; ``link_stats``
+    (results.linkstats.LinkStats) draws the link figures; ``before_summary`` is printed before the
+    summary (up's per-vehicle table)."""
+    if write_trajectory:
+        folder.write_trajectory(t, ids, eta, eta_dot)
+    H = sc.offsets[[i - 1 for i in ids]]
+    if len(t) == 0:
+        summary: dict[str, Any] = {"scenario": sc.name, "samples": 0, "converged": False, "passed": False,
+                                   "expectations": [], **(extra or {})}
+    else:
+        summary = summarize(sc, t, eta, eta_dot, connectivity, extra, H=H)
+    if unfinished:
+        summary["passed"] = False
+        summary["unfinished"] = list(unfinished)
+    folder.write_json("summary.json", summary)
+    folder.event("run_end", passed=summary["passed"], converged=summary.get("converged"),
+                 unfinished=list(unfinished))
+    if junit:
+        write_junit(junit, summary, sc.name)
+    if not quiet:
+        if before_summary:
+            print(before_summary)
+        print(format_summary(summary, str(folder.path)), flush=True)
+    if figures:  # last: the folder is complete without them, and they take longest
+        from swarm_emu.results import plots  # matplotlib: only when drawing
+        from swarm_emu.results.linkstats import link_figures
+
+        if len(t) > 1:
+            plots.all_figures(folder.path, t, ids, eta, eta_dot, H, title=f"{sc.name}: {sc.count} AUVs")
+        if link_stats is not None and link_stats.fates:
+            link_figures(folder.path, link_stats, ids)
+    return summary

@@ -1,0 +1,226 @@
+"""How time advances for a vehicle: the clock, decided once, and its two strategies behind one interface.
+
+    Clock.LOCKSTEP   the orchestrator's start message gives a step budget (``until``); a step waits
+                     until every roster member's frame of that step is in, then steps.  Deterministic:
+                     what a step uses does not depend on timing.
+    Clock.REALTIME   the start message gives a common wall-clock origin; step k is released at the
+                     absolute time origin + k h (monotonic clock, no drift).  A step not finished by
+                     the next release is a deadline miss.
+
+``VehicleLoop`` takes a Clock and asks ``STRATEGIES[clock]`` for everything that differs: how frames
+reach it (``subscribe``), when the run has started (``started``), how it waits (``wait``), the
+steps themselves (``run``), whether state ages are wall-clock (``wall_ages``) and what it does when
+done (``finish``).  Nothing else in the loop asks which clock it is.
+"""
+
+from __future__ import annotations
+
+import enum
+import os
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # the loop drives its strategy and the strategy drives the loop's parts
+    from vehicle.loop import VehicleLoop
+
+__all__ = ["Clock", "Lockstep", "Realtime", "STRATEGIES"]
+
+FIRST_WAIT_S = 0.05  # how long a real-time wait blocks at most: the stop flag is looked at that often
+
+
+class Clock(enum.StrEnum):
+    """How time advances in `up` (``sim`` has no clock: it is its own lockstep)."""
+
+    REALTIME = "realtime"  # absolute deadlines on the monotonic clock
+    LOCKSTEP = "lockstep"  # the orchestrator ticks; every vehicle steps once a tick; deterministic
+
+
+class Lockstep:
+    """Publish frame k, do the last step's book-keeping (records, status), wait until every roster
+    member's frame k is in (in one call to the subscription, ``Polled.gather``; republishing our own
+    every ``resend_s`` in case a sample was lost before the routes settled), step, repeat up to
+    ``until``.  One queue for frames and clock messages alike, and the loop blocks on it (the
+    orchestrator repeats the clock every second, so no wait outlasts that); no Python callback runs
+    per frame."""
+
+    wall_ages = False  # ages of the states used are in sim time
+
+    def __init__(self, loop: "VehicleLoop"):
+        self.loop = loop
+
+    def subscribe(self) -> None:
+        lp = self.loop
+        lp.polled = lp.tr.subscribe_polled(f"swarm/{lp.keys.run}/**")
+
+    def started(self) -> bool:
+        return self.loop.until > 0
+
+    def wait(self, timeout: float, block: bool = True) -> None:
+        """Handle what is waiting, or wait for the next message (``block``; bounded: the clock repeats
+        every second) or ``timeout`` at most (before the start, when nothing repeats yet)."""
+        lp = self.loop
+        if lp.poll_sorted():
+            return
+        if block:
+            lp.ingest([lp.polled.recv()])
+        else:
+            lp.sleep(min(timeout, 0.01))
+
+    def run(self) -> None:
+        lp = self.loop
+        node, stats = lp.node, lp.stats
+        owed = False  # a step whose book-keeping is still to do
+        while node.k < node.cfg.steps and not lp.stop:
+            while node.k >= lp.until and not lp.stop:
+                self.wait(0.2)
+            if lp.stop:
+                break
+            frame = node.frame() if node.transmits else None
+            if frame is not None:
+                lp.publish(frame)
+            lp.beat()
+            if owed:  # the book-keeping of the last step, while the others' frames of this one come in
+                lp.record()
+                lp.maybe_status()
+                owed = False
+            t_wait = lp.mono()
+            resend_at = t_wait + lp.resend_s
+            # the step's frames are waited for in one call and decoded together: they trickle in one
+            # or two a wake-up, and a pass through this loop each was most of a lockstep tick.  The
+            # wait is bounded: the clock message, repeated every second, ends it too
+            roster = lp.roster
+            missing = node.expect(roster) if node.expects_from() else 0
+            while missing and not lp.stop:
+                lp.poll_sorted(need=missing)  # the node counts down ``missing`` as frames come in
+                missing = node.missing if lp.roster is roster else node.expect(roster := lp.roster)
+                if missing and frame is not None and lp.mono() >= resend_at:
+                    lp.tr.put(lp.k_frames, frame)
+                    stats.resends += 1
+                    resend_at = lp.mono() + lp.resend_s
+            if lp.stop:
+                break
+            stats.stall_s = max(stats.stall_s, lp.mono() - t_wait)
+            node.step()
+            owed = True
+        if owed:
+            lp.record()
+
+    def finish(self) -> None:
+        """Nothing to wait for: no one's deadline depends on when this vehicle closes."""
+
+
+class Realtime:
+    """At the absolute release time origin + k h + phase, take what has arrived, step, publish frame
+    k + 1 (the state the step computed, stamped with its sample time t_{k+1}: it goes out as soon as it
+    is known, and no receiver uses it before that time comes: frames are held until their sample
+    time, and a modelled delay counts from it).  So the emulator's own transport latency, up to a
+    period, is not added on top of the link's.  How late each step started is its lateness.
+
+    Frames reach the loop by polling at each release over an ideal link (forty vehicles at 50 Hz do
+    not pay a thread hand-off per frame); over any other link a callback wakes the loop on each frame,
+    so it is decided at once and delivered at its modelled time."""
+
+    wall_ages = True  # ages of the states used are wall-clock: sim-time age plus how late the step ran
+
+    def __init__(self, loop: "VehicleLoop"):
+        self.loop = loop
+        self.origin: float | None = None  # monotonic time of sim t = 0
+
+    def subscribe(self) -> None:
+        lp = self.loop
+        if lp.node.ideal:
+            lp.polled = lp.tr.subscribe_polled(lp.keys.all_frames)
+        else:
+            lp.polled = None
+            lp.tr.subscribe(lp.keys.all_frames, lambda key, data: lp.inbox.put((key, data)))
+        lp.tr.subscribe(lp.keys.clock, lambda key, data: lp.inbox.put((key, data)))
+
+    def started(self) -> bool:
+        return self.loop.start_wall is not None
+
+    def wait(self, timeout: float, block: bool = True) -> None:
+        self.loop.drain(timeout=timeout)
+
+    def _deliver_events(self, now: float) -> float:
+        """Non-ideal link: decide what has arrived and deliver what is due *now*, not at the next
+        control step; returns how long to sleep until the next delivery."""
+        lp = self.loop
+        node = lp.node
+        lp.poll_frames()
+        now_us = int((now - self.origin) * 1e6)
+        node.decide_sent(now_us, node.eta)
+        done = node.deliver_due(now_us, node.eta)
+        if done:
+            t = (lp.mono() - self.origin) * 1e6
+            lp.stats.delivery_err_s.extend((t - np.array(done, dtype=float)) * 1e-6)
+        nxt = node.next_delivery_usec()
+        return FIRST_WAIT_S if nxt is None else max(0.0, self.origin + nxt * 1e-6 - lp.mono())
+
+    def run(self) -> None:
+        lp = self.loop
+        node = lp.node
+        h = node.cfg.h_s
+        # one origin for the whole run: absolute deadlines, no drift; each vehicle releases at its own
+        # phase in the period (by rank) so a swarm does not wake all at once and queue for the CPUs
+        origin = self.origin = lp.mono() + (lp.start_wall - lp.wall())
+        rank, n = lp.rank()
+        phase_s = lp.phase_spread * h * rank / n
+        node.phase_us = int(round(phase_s * 1e6))  # states are stamped with when they are computed
+        # status and file writes of the swarm spread over their periods too: forty of each in the same
+        # few milliseconds stalled every vehicle's next step
+        lp.next_status = origin + lp.status_every_s * rank / n
+        lp.next_flush = origin + lp.flush_every_s * (rank + 0.5) / n
+        mono, stats, inbox, ideal = lp.mono, lp.stats, lp.inbox, node.ideal
+        # per step, as little Python as it takes: each wake-up finds the caches cold, and at forty
+        # vehicles on two cores every microsecond of it is paid forty times
+        while node.k < node.cfg.steps and not lp.stop:
+            deadline = origin + node.k * h + phase_s
+            while True:
+                now = mono()
+                # deliveries due by now go first, also those that fall on this very deadline
+                next_delivery = FIRST_WAIT_S if ideal else self._deliver_events(now)
+                remaining = deadline - now
+                if remaining <= 0 or lp.stop:
+                    break
+                lp.drain(timeout=min(remaining, FIRST_WAIT_S, next_delivery))
+            if lp.stop:
+                break
+            late = mono() - deadline
+            stats.lateness_s.add(late)
+            if late > stats.worst_lateness_s:
+                stats.worst_lateness_s, stats.worst_k = late, node.k
+            if node.k == 0 and node.transmits:  # the initial state; every later one goes out when computed
+                lp.publish(node.frame())
+            lp.beat()
+            if not inbox.empty():
+                lp.drain()
+            lp.poll_frames()
+            now_us = (mono() - origin) * 1e6
+            node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
+            if node.transmits and node.k < node.cfg.steps:
+                lp.publish(node.frame())
+            lp.record()
+            if node.just_delivered:
+                stats.delivery_err_s.extend(now_us * 1e-6 - np.array(node.just_delivered, dtype=float) * 1e-6)
+            if mono() > deadline + h:
+                stats.misses += 1
+            lp.maybe_status()
+
+    def finish(self) -> None:
+        """Wait (taking in what comes) until every vehicle's last step is past its deadline, then yield
+        the CPU: forty vehicles writing their files and closing their sessions at once made the last
+        steps of the others 50-380 ms late."""
+        lp = self.loop
+        if self.origin is not None and not lp.stop:
+            end = self.origin + (lp.node.cfg.steps + 1) * lp.node.cfg.h_s
+            while not lp.stop and (remaining := end - lp.mono()) > 0:
+                lp.drain(timeout=min(remaining, FIRST_WAIT_S))
+                lp.poll_frames()
+        try:
+            os.nice(10)
+        except OSError:
+            pass
+
+
+STRATEGIES: dict[Clock, type] = {Clock.LOCKSTEP: Lockstep, Clock.REALTIME: Realtime}
