@@ -1,5 +1,3 @@
-import sys
+from swarm_emu.cli import entry
 
-from swarm_emu.cli import main
-
-sys.exit(main())
+entry()

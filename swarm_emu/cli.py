@@ -4,7 +4,7 @@
     swarm-emu schema                the JSON Schema of scenario files (for editors)
     swarm-emu sim FILE              run in one process, write a run folder
     swarm-emu up FILE               one OS process per vehicle over Zenoh
-    swarm-emu bench {sim,up,link}   benchmarks (figures, not pass/fail)
+    swarm-emu bench {sim,up,link,e2e}  benchmarks (figures, not pass/fail)
 
 ``main(argv) -> int`` never raises for bad input: it prints one clear line and
 returns the exit code documented in ``swarm_emu.errors``.
@@ -13,6 +13,7 @@ returns the exit code documented in ``swarm_emu.errors``.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Sequence
 
@@ -76,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
 
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=("sim", "up", "link"))
+    b.add_argument("what", choices=("sim", "up", "link", "e2e"),
+                   help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
+                        "the link model; e2e: whole commands as a user runs them")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     return p
@@ -183,5 +186,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK
 
 
+def entry() -> None:
+    """The ``swarm-emu`` command: main(), then out without the interpreter's teardown.  Every file of the
+    run is closed by then; unwinding zenoh's runtime and numba's modules made every command ~0.2 s longer."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -150,3 +150,22 @@ def test_ctrl_c_during_sim_keeps_what_was_simulated(tmp_path):
     assert (out / "formation_3d.png").exists()
     assert any(json.loads(x)["event"] == "interrupted" for x in (out / "events.jsonl").read_text().splitlines()
                if '"link"' not in x)
+
+
+def test_weak_components_of_many_graphs_at_once_agree_with_one_at_a_time():
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from swarm_emu.scenario.topology import weak_components, weak_components_series
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 30):
+        graphs, want = [], []
+        for _ in range(50):
+            m = int(rng.integers(0, 2 * n + 1))
+            recv, send = rng.integers(0, n, m), rng.integers(0, n, m)
+            g = coo_matrix((np.ones(m), (recv, send)), shape=(n, n))
+            want.append(connected_components(g, directed=True, connection="weak")[0])
+            graphs.append((recv, send))
+        assert weak_components_series(n, graphs).tolist() == want
+        assert [weak_components(n, r, s) for r, s in graphs] == want

@@ -3,6 +3,7 @@
     swarm-emu bench sim    vehicle-steps/s at N = 10, 100, 1000, 10000 (range-limited), seven.yaml wall time
     swarm-emu bench up     (see swarm_emu.bench.up)
     swarm-emu bench link   (see swarm_emu.bench.link)
+    swarm-emu bench e2e    whole commands as a user runs them (see swarm_emu.bench.e2e)
 """
 
 from __future__ import annotations
@@ -11,16 +12,15 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-from swarm_emu.scenario import Scenario, load_scenario, parse_scenario
+from swarm_emu.scenario import Scenario, load_scenario, parse_scenario, shipped
 from swarm_emu.sim import simulate
 
-__all__ = ["run", "bench_sim", "lattice_scenario"]
+__all__ = ["run", "bench_sim", "lattice_scenario", "TARGETS"]
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
 def lattice_scenario(n: int, *, spacing_m: float = 25.0, range_m: float = 30.0, jitter_m: float = 2.0,
@@ -55,7 +55,7 @@ def bench_sim(quick: bool = False) -> dict[str, Any]:
                      "mean_degree": res.edges[-1] / n, "neighbour_rebuilds": res.rebuilds})
         print(f"  N = {n:6d}: {n * steps / wall:12,.0f} vehicle-steps/s  ({steps} steps in {wall:.3f} s, "
               f"mean degree {res.edges[-1] / n:.1f}, {res.rebuilds} neighbour-list rebuilds)", flush=True)
-    seven = load_scenario(SCENARIOS / "seven.yaml")
+    seven = load_scenario(shipped("seven.yaml"))
     t0 = time.perf_counter()
     simulate(seven)
     wall_seven = time.perf_counter() - t0
@@ -64,18 +64,32 @@ def bench_sim(quick: bool = False) -> dict[str, Any]:
     return {"sizes": rows, "seven_wall_s": wall_seven}
 
 
+def _bench_up(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.up import bench_up
+
+    return bench_up(quick)
+
+
+def _bench_link(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.link import bench_link
+
+    return bench_link(quick)
+
+
+def _bench_e2e(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.e2e import bench_e2e
+
+    return bench_e2e(quick)
+
+
+# name: the benchmark (each imports what it needs only when run)
+TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
+                                                        "e2e": _bench_e2e}
+
+
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
     print(f"swarm-emu bench {what}{' (quick)' if quick else ''}", flush=True)
-    if what == "sim":
-        result = bench_sim(quick)
-    elif what == "up":
-        from swarm_emu.bench.up import bench_up
-
-        result = bench_up(quick)
-    else:
-        from swarm_emu.bench.link import bench_link
-
-        result = bench_link(quick)
+    result = TARGETS[what](quick)
     if json_path:
         Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
     return 0

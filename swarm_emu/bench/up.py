@@ -20,13 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from swarm_emu.scenario import load_scenario, parse_scenario
+from swarm_emu.scenario import load_scenario, parse_scenario, shipped
 from swarm_emu.up.orchestrator import free_port, run_up
 from swarm_emu.up.placement import PinnedSelf, pin, plan
 
 __all__ = ["bench_up"]
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
 def _scenario(n: int, rate_hz: float, duration_s: float, clock: str = "realtime"):
@@ -127,14 +126,14 @@ def _lockstep_rows(quick: bool) -> dict[str, Any]:
     """seven.yaml in lockstep through the CLI, as a user runs it (a fresh process: the embedded router's
     Zenoh runtime is chosen for lockstep when it starts), several times (runs vary by +-10%), and once
     with --no-pin."""
-    seven = load_scenario(SCENARIOS / "seven.yaml")
+    seven = load_scenario(shipped("seven.yaml"))
     duration = 10.0 if quick else seven.duration_s
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, extra in enumerate([[]] * (1 if quick else 3) + [["--no-pin"]]):
             out = Path(tmp) / f"ls{i}"
             t0 = time.monotonic()
-            code = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--clock",
+            code = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(shipped("seven.yaml")), "--clock",
                                    "lockstep", "--duration-s", str(duration), "--quiet", "--no-plots", "--out", str(out),
                                    *extra], timeout=600).returncode
             if code not in (0, 1):  # 1: an expectation failed (a --quick run is too short to converge)

@@ -20,10 +20,11 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from swarm_emu.scenario.topology import range_edges, weak_components
+from swarm_emu.scenario.topology import range_edges, weak_components_series
 from vehicle.kinematics import wrap_angle
+
+_BRUTE_N = 64  # up to this many vehicles, separations by brute force
 
 __all__ = ["spreads", "convergence_time", "min_separation", "evaluate", "summarize"]
 
@@ -50,8 +51,15 @@ def convergence_time(t: np.ndarray, ok: np.ndarray) -> float | None:
 
 def min_separation(eta: np.ndarray) -> float:
     """Smallest distance between two vehicles over all samples (m); inf for one vehicle."""
-    if eta.shape[1] < 2:
+    n = eta.shape[1]
+    if n < 2:
         return math.inf
+    if n <= _BRUTE_N:  # every pair at every sample, in one array operation
+        i, j = np.triu_indices(n, 1)
+        d = eta[:, i, :3] - eta[:, j, :3]
+        return float(np.sqrt((d * d).sum(axis=-1).min()))
+    from scipy.spatial import cKDTree  # 0.1 s to import: only for swarms that need it
+
     best = math.inf
     for k in range(eta.shape[0]):
         d, _ = cKDTree(eta[k, :, :3]).query(eta[k, :, :3], k=2)
@@ -63,13 +71,9 @@ def connectivity_from_positions(t: np.ndarray, eta: np.ndarray, link: Any, ids) 
     """Range-graph connectivity at each sample, from recorded positions of vehicles ``ids`` (for runs
     without an edge log), over ``link``'s per-pair ranges (a ``link.model.LinkSpec``)."""
     k, n = eta.shape[0], eta.shape[1]
-    comps = np.ones(k, dtype=int)
-    edges = np.zeros(k, dtype=int)
-    if n > 1:
-        for s in range(k):
-            recv, send = range_edges(eta[s, :, :3], link, ids)
-            edges[s] = len(recv)
-            comps[s] = weak_components(n, recv, send)
+    graphs = [range_edges(eta[s, :, :3], link, ids) for s in range(k)]
+    edges = np.array([len(r) for r, _ in graphs], dtype=int)
+    comps = weak_components_series(n, graphs)
     idx = np.unique(np.linspace(0, max(k - 1, 0), min(k, 200)).astype(int)) if k else np.array([], int)
     return {
         "connected_fraction": float(np.mean(comps == 1)) if k else None,

@@ -54,11 +54,8 @@ def _jsonable(v: Any) -> Any:
 
 def trajectory_rows(t: float, ids: Iterable[int], eta: np.ndarray, eta_dot: np.ndarray) -> str:
     """CSV lines for one instant; floats in repr precision so they read back exactly."""
-    lines = []
-    for vid, e, v in zip(ids, eta, eta_dot):
-        vals = ",".join(repr(float(x)) for x in (*e, *v))
-        lines.append(f"{t!r},{vid},{vals}\n")
-    return "".join(lines)
+    return "".join(f"{t!r},{vid},{','.join(map(repr, e))},{','.join(map(repr, v))}\n"
+                   for vid, e, v in zip(ids, np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist()))
 
 
 class RunFolder:
@@ -100,10 +97,11 @@ class RunFolder:
 
     def write_trajectory(self, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray) -> None:
         """t (K,), eta/eta_dot (K, N, 6), ids (N,)."""
+        ids = [int(v) for v in ids]
         with open(self.path / "trajectory.csv", "w", encoding="utf-8") as f:
             f.write(TRAJECTORY_HEADER + "\n")
-            for k in range(len(t)):
-                f.write(trajectory_rows(float(t[k]), ids, eta[k], eta_dot[k]))
+            for tk, e, v in zip(np.asarray(t, float).tolist(), eta, eta_dot):
+                f.write(trajectory_rows(tk, ids, e, v))
 
 
 def merge_vehicle_files(files: list[Path], out: Path) -> int:

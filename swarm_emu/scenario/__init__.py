@@ -10,6 +10,8 @@
     vehicles   a vehicle's NodeConfig from the scenario (the simulator and every process alike)
 """
 
+from pathlib import Path
+
 from swarm_emu.scenario.initial import initial_states
 from swarm_emu.scenario.load import (
                                      json_schema,
@@ -21,5 +23,17 @@ from swarm_emu.scenario.load import (
 )
 from swarm_emu.scenario.spec import MAX_MAVLINK_VEHICLES, MAX_VEHICLES, Clock, Scenario, Transport
 
-__all__ = ["Scenario", "Clock", "Transport", "load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides",
+__all__ = ["shipped", "Scenario", "Clock", "Transport", "load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides",
            "json_schema", "initial_states", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES"]
+
+
+def shipped(name: str = "") -> Path:
+    """The path of a scenario shipped with swarm-emu (``shipped("seven.yaml")``), or of their folder,
+    in a source checkout and in any install."""
+    from importlib.resources import files
+
+    try:
+        folder = Path(str(files("swarm_emu.shipped_scenarios")))
+    except ModuleNotFoundError:  # run from a source tree that was not installed
+        folder = Path(__file__).resolve().parents[2] / "scenarios"
+    return folder / name if name else folder

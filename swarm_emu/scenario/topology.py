@@ -11,7 +11,7 @@ neighbours' terms.
                       vehicle has moved more than half the skin; each step only the candidates are tested)
     filter_in_range   the compiled range test on candidate edges (the one a vehicle's ideal link applies)
     range_edges       every edge in range from positions (connectivity metrics, the initial draw, status)
-    weak_components   the number of weakly connected components of a directed edge list
+    weak_components_series  weakly connected components of many graphs at once (and of one)
 """
 
 from __future__ import annotations
@@ -19,14 +19,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
-
 from link.model import LinkSpec
-from vehicle.kernels import edges_in_range_k
 
-__all__ = ["Neighbours", "filter_in_range", "range_edges", "weak_components"]
+__all__ = ["Neighbours", "filter_in_range", "range_edges", "weak_components", "weak_components_series"]
 
 _BRUTE_N = 64  # below this every pair is a candidate and the list never changes
 
@@ -39,6 +34,8 @@ def _all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _within(p: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Every directed pair within radius_m, sorted by (recv, send)."""
+    from scipy.spatial import cKDTree  # only past _BRUTE_N vehicles: 0.1 s to import
+
     pairs = cKDTree(p).query_pairs(radius_m, output_type="ndarray")
     recv = np.concatenate([pairs[:, 0], pairs[:, 1]])
     send = np.concatenate([pairs[:, 1], pairs[:, 0]])
@@ -96,22 +93,47 @@ def filter_in_range(recv: np.ndarray, send: np.ndarray, p_own: np.ndarray, p_hea
                     range_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The candidate edges (recv <- send) whose heard sender is within range_m[e] (m) of the receiver
     (the compiled test a vehicle's ideal link applies too)."""
+    from vehicle.kernels import edges_in_range_k  # compiled: loading numba costs a process ~0.6 s
+
     ok = edges_in_range_k(recv, send, np.ascontiguousarray(p_own), np.ascontiguousarray(p_heard),
                           np.ascontiguousarray(range_m, dtype=float))
     return recv[ok], send[ok]
 
 
 def range_edges(p: np.ndarray, link: LinkSpec, ids) -> tuple[np.ndarray, np.ndarray]:
-    """(recv, send) of every directed edge in range between the true positions p (N, 3) of ``ids``."""
+    """(recv, send) of every directed edge in range between the true positions p (N, 3) of ``ids``
+    (numpy, with the compiled test's arithmetic: no compiled code, for the orchestrator and metrics)."""
     ids = np.asarray(ids, dtype=np.int64)
     n, reach = len(p), link.max_range_m
     recv, send = _all_pairs(n) if n <= _BRUTE_N or math.isinf(reach) else _within(p, reach)
-    return filter_in_range(recv, send, p, p, link.edge_ranges(ids[send], ids[recv]))
+    r = link.edge_ranges(ids[send], ids[recv])
+    d = p[send] - p[recv]
+    ok = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] <= r * r
+    return recv[ok], send[ok]
 
 
 def weak_components(n: int, recv: np.ndarray, send: np.ndarray) -> int:
     """Weakly connected components of the directed graph with edges recv <- send over n vertices."""
+    return int(weak_components_series(n, [(recv, send)])[0])
+
+
+def weak_components_series(n: int, graphs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """(K,) weakly connected components of K directed graphs over the same n vertices, given as
+    (recv, send) edge lists: one scipy call on their block-diagonal union (a call per graph was most
+    of a small simulation)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    k = len(graphs)
+    if k == 0:
+        return np.zeros(0, dtype=int)
     if n <= 1:
-        return n
-    g = coo_matrix((np.ones(len(recv), dtype=np.int8), (recv, send)), shape=(n, n))
-    return int(connected_components(g, directed=True, connection="weak")[0])
+        return np.full(k, n, dtype=int)
+    offsets = np.repeat(np.arange(k) * n, [len(r) for r, _ in graphs])
+    recv = np.concatenate([np.asarray(r, dtype=np.int64) for r, _ in graphs]) + offsets
+    send = np.concatenate([np.asarray(s, dtype=np.int64) for _, s in graphs]) + offsets
+    g = coo_matrix((np.ones(len(recv), dtype=np.int8), (recv, send)), shape=(k * n, k * n))
+    _, labels = connected_components(g, directed=True, connection="weak")
+    labels = labels.reshape(k, n)  # a component never spans two blocks: count distinct labels per row
+    ordered = np.sort(labels, axis=1)
+    return 1 + np.count_nonzero(np.diff(ordered, axis=1), axis=1)

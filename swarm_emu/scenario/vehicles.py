@@ -13,13 +13,15 @@ them exactly).  The clock is decided here once and travels as its value.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from swarm_emu.scenario.load import parse_scenario, scenario_to_dict
 from swarm_emu.scenario.spec import Clock, Scenario
-from vehicle.node import NodeConfig
+
+if TYPE_CHECKING:  # vehicle.node loads the compiled kernels: the orchestrator, which needs none, never imports it
+    from vehicle.node import NodeConfig
 
 __all__ = ["node_config", "child_config", "from_child_config", "SIM"]
 
@@ -28,6 +30,8 @@ SIM = "sim"  # the simulator's information pattern: lockstep, without processes
 
 def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_link: bool = True) -> NodeConfig:
     """The NodeConfig of vehicle ``vid``; ``clock`` (SIM, lockstep or realtime) sets the default staleness."""
+    from vehicle.node import NodeConfig
+
     H = sc.offsets
     return NodeConfig(vid=vid, h_s=sc.h_s, steps=sc.steps,
                       offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},

@@ -20,11 +20,13 @@ from typing import Callable
 import numpy as np
 
 from swarm_emu.scenario import Scenario, initial_states
-from swarm_emu.scenario.topology import Neighbours, weak_components
+from swarm_emu.scenario.topology import Neighbours, weak_components_series
 from vehicle.consensus import formation_coords
 from vehicle.kernels import law_k, step_k, wire_view_k
 
 __all__ = ["SimResult", "simulate"]
+
+_COMPONENTS_BATCH = 256  # recorded samples whose connected components are counted in one call
 
 
 @dataclass
@@ -85,6 +87,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     eta, eta_dot = initial_states(sc)
     nb = Neighbours(sc.link_spec, sc.ids)
     ts, etas, rates, n_edges, comps = [], [], [], [], []
+    graphs: list[tuple[np.ndarray, np.ndarray]] = []  # recorded edges whose components are still to count
     delivered = 0
 
     def sample(k: int, recv: np.ndarray, send: np.ndarray) -> None:
@@ -92,7 +95,10 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         etas.append(eta)
         rates.append(eta_dot)
         n_edges.append(len(recv))
-        comps.append(weak_components(n, recv, send))
+        graphs.append((recv, send))
+        if len(graphs) >= _COMPONENTS_BATCH:
+            comps.extend(weak_components_series(n, graphs))
+            graphs.clear()
 
     recv = send = np.empty(0, dtype=np.intp)
     interrupted = False
@@ -117,6 +123,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         eta_w, _ = wire_view_k(eta, eta_dot)
         recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
         sample(total, recv, send)
+        comps.extend(weak_components_series(n, graphs))
     else:
         ts, etas, rates = [total * h], [eta], [eta_dot]
         n_edges, comps = [len(recv)], [0]

@@ -101,12 +101,13 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     eta0, eta_dot0 = initial_states(sc)
     ids = list(range(1, sc.count + 1))
     prog = Progress(f"up {sc.name}", quiet=quiet)
-    from vehicle import framing, kernels
-
     t_start = time.monotonic()
-    for module in (kernels, framing):  # compile once here; the children then load them from numba's cache
-        if not _kernel_cache_is_warm(module.__file__, module.KERNELS):
-            module.warm_up()
+    if not use_zygote():  # (the fork server warms the kernels itself, once, before it forks)
+        from vehicle import framing, kernels
+
+        for module in (kernels, framing):  # compile once here; the children then load them from numba's cache
+            if not _kernel_cache_is_warm(module.__file__, module.KERNELS):
+                module.warm_up()
     placement = plan(ids, embedded_router=not connect) if pin else None
     with RunFolder(path) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(sc)

@@ -1,0 +1,1 @@
+"""The scenarios shipped with swarm-emu (YAML files); installed as ``swarm_emu.shipped_scenarios``."""
