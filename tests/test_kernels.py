@@ -42,12 +42,20 @@ def test_law_kernel_matches_the_numpy_law(states):
     send = (recv + rng.integers(1, n, len(recv))) % n
     order = np.lexsort((send, recv))
     recv, send = recv[order], send[order]
+    # what receivers heard differs from the senders' own states (as the wire view does): a kernel that
+    # took a sender's term from ``own`` instead of ``heard`` would fail here
+    eta_h = eta + rng.normal(size=eta.shape) * 0.5
+    eta_dot_h = eta_dot + rng.normal(size=eta_dot.shape) * 0.5
     for g in (Gains(a=1.0, b=1.0, chi_x=0.3, chi_v=0.3), Gains(a=0.7, b=0.4, chi_x=0.2, chi_v=0.5)):
-        s = stack_state(formation_coords(eta, H), eta_dot)
-        ref = control_edges(recv, edge_terms(np.take(s, recv, axis=1), np.take(s, send, axis=1), g), n)
+        s_own = stack_state(formation_coords(eta, H), eta_dot)
+        s_heard = stack_state(formation_coords(eta_h, H), eta_dot_h)
+        ref = control_edges(recv, edge_terms(np.take(s_own, recv, axis=1), np.take(s_heard, send, axis=1), g), n)
         own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
-        got = K.law_k(recv, send, own, own, g.a, g.b, g.chi_x, g.chi_v, n)
+        heard = np.concatenate([formation_coords(eta_h, H), eta_dot_h], axis=1)
+        got = K.law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, n)
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+        swapped = K.law_k(recv, send, heard, own, g.a, g.b, g.chi_x, g.chi_v, n)
+        assert not np.allclose(swapped, ref, rtol=1e-6, atol=1e-6)
 
 
 def test_step_kernel_matches_the_numpy_integrator(states):

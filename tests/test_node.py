@@ -55,8 +55,11 @@ def test_node_counts_rejections_and_ignores_itself():
     assert a.receive(a.frame()) == []  # own frame
     assert len(a.receive(b.frame(), "2")) == 1
     assert a.receive(b.frame(), "3") == [] and a.rejected["sysid_mismatch"] == 1  # key says 3, frame says 2
-    a.receive(b"\xfd\x10" + bytes(30))
-    assert sum(a.rejected.values()) >= 2 and a.rx[2] == 1
+    state = (a.cur_usec.copy(), a.cur_fields.copy(), a._n_held)
+    a.receive(b"\xfd\x10" + bytes(30))  # a MAVLink 2 start byte, then zeros: no valid frame in it
+    assert set(a.rejected) == {"sysid_mismatch", "bad_frame"} and a.rejected["sysid_mismatch"] == 1
+    assert a.rejected["bad_frame"] >= 1 and a.rx == {2: 1}  # only the one good frame was ever admitted
+    assert np.array_equal(state[0], a.cur_usec) and np.array_equal(state[1], a.cur_fields) and state[2] == a._n_held
 
 
 def test_key_layout_and_matching():

@@ -169,3 +169,9 @@ def test_weak_components_of_many_graphs_at_once_agree_with_one_at_a_time():
             graphs.append((recv, send))
         assert weak_components_series(n, graphs).tolist() == want
         assert [weak_components(n, r, s) for r, s in graphs] == want
+
+
+def test_bench_figures_carry_their_precision_not_float_noise():
+    from swarm_emu.bench.figures import figure
+
+    assert figure(25.877499999999998) == "25.9" and figure(None) == "-" and figure(0.0034, 3) == "0.003"

@@ -2,13 +2,12 @@
 bad frames are rejected with a reason, never handed to the law."""
 
 import math
-import struct
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, states
+from vehicle.codec import Decoder, Encoder, Heard, Heartbeat, Rejected, states
 from vehicle.wire import wire_view
 
 
@@ -67,22 +66,23 @@ def _raw_odometry(sysid, x=1.0, q=(1.0, 0.0, 0.0, 0.0), vx=0.0, frame_id=mavlink
     (lambda: _raw_odometry(2, q=(0.5, 0.0, 0.0, 0.0)), "bad_quaternion"),
     (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
     (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
-    (lambda: b"\xfd\x05garbage", None),
 ])
 def test_bad_frames_are_rejected_with_a_reason(frame, reason):
     out = Decoder().decode(frame())
-    assert not any(isinstance(o, Heard) for o in out)
-    if reason:
-        assert [o.reason for o in out] == [reason]
+    assert [o.reason for o in out] == [reason] and all(isinstance(o, Rejected) for o in out)
 
 
-def test_over_range_value_raises_struct_error_in_pymavlink_not_here():
-    # pymavlink raises struct.error on over-range values when *packing*; a sender must not crash the receiver
-    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    with pytest.raises(struct.error):
-        mav.heartbeat_encode(300, 0, 0, 0, 0).pack(mav)
-    out = Decoder().decode(bytes(range(256)) * 4)
-    assert not any(isinstance(o, Heard) for o in out)
+def test_a_frame_cut_short_yields_no_state_and_no_error():
+    """An incomplete frame (a start byte, a length, too few bytes) is never a state; the parser waits
+    for the rest instead of raising."""
+    assert Decoder().decode(b"\xfd\x05garbage") == []
+
+
+def test_garbage_never_crashes_a_receiver_and_never_becomes_a_state():
+    node = _node()
+    data = bytes(range(256)) * 4  # every byte value, start bytes of both MAVLink versions included
+    assert node.receive_batch([data, data[:7], b"", data[::-1]], [2, 2, 2, 2], keep=True) == []
+    assert node.rx_n.sum() == 0 and node.rejected  # counted, not admitted
 
 
 def test_ground_station_messages_put_the_vehicle_on_the_map():

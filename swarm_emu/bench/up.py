@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_emu.bench.figures import figure
 from swarm_emu.scenario import load_scenario, parse_scenario, shipped
 from swarm_emu.up.orchestrator import free_port, run_up
 from swarm_emu.up.placement import PinnedSelf, pin, plan
@@ -100,7 +101,7 @@ def bench_up(quick: bool = False) -> dict[str, Any]:
                    "lateness_p99_ms": max((d["lateness_p99_ms"] or 0) for d in det)}
             rows.append(row)
             print(f"  realtime N = {n:3d} at {rate:4.0f} Hz{'' if pinned else ' --no-pin'}: misses {100 * row['deadline_miss_rate']:6.2f}%  "
-                  f"state age p50 {row['state_age_p50_ms']} ms p99 {row['state_age_p99_ms']} ms "
+                  f"state age p50 {figure(row['state_age_p50_ms'])} ms p99 {figure(row['state_age_p99_ms'])} ms "
                   f"(period {row['period_ms']:.0f} ms)  lateness p99 {row['lateness_p99_ms']:.1f} ms  "
                   f"CPU {row['cpu_pct_per_vehicle']:.1f}%/vehicle running ({row['cpu_s_per_vehicle_total']:.2f} s in all)  "
                   f"RSS {row['rss_mb_per_vehicle']:.0f} MB  "

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from link.model import LinkSpec
 
 __all__ = ["Neighbours", "filter_in_range", "range_edges", "weak_components", "weak_components_series"]
