@@ -245,6 +245,9 @@ class LinkSpec:
 
 
 class Decision(NamedTuple):  # one per frame and receiver: a NamedTuple is cheap to build
+    """The fate of one frame at one receiver: delivered or dropped, the reason (one of REASONS), the
+    modelled delay (s, NaN when dropped) and the distance at transmit (m)."""
+
     src: int
     dst: int
     seq: int
@@ -254,10 +257,6 @@ class Decision(NamedTuple):  # one per frame and receiver: a NamedTuple is cheap
     reason: str
     delay_s: float  # modelled; NaN when dropped
     distance_m: float
-
-    @property
-    def deliver_at_s(self) -> float:
-        return self.t_send_s + self.delay_s
 
 
 def in_range(p_sender: np.ndarray, p_receiver: np.ndarray, range_m: float) -> np.ndarray:

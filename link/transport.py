@@ -114,6 +114,8 @@ def key_matches(expr: str, key: str) -> bool:
 
 
 class Polled(ABC):
+    """A subscription read by its owner's thread (no callback): poll what is held, or wait for it."""
+
     @abstractmethod
     def poll(self) -> list[tuple[str, bytes]]:
         """Every (key, payload) received since the last poll, in arrival order; never blocks."""
@@ -193,6 +195,8 @@ class InMemoryBus:
 
 
 class InMemoryTransport(Transport):
+    """One participant on an InMemoryBus: the test double and the simulator's transport."""
+
     def __init__(self, bus: InMemoryBus):
         self.bus = bus
         self._mine: list[tuple[str, Callback]] = []

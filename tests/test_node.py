@@ -28,7 +28,7 @@ def run_nodes_lockstep(sc, steps):
     for _ in range(steps):
         for node, tr in zip(nodes, transports):
             tr.put(keys.frames(node.vid), node.frame())
-        assert all(n.has_step_from(range(1, sc.count + 1)) for n in nodes)
+        assert all(n.expect(range(1, sc.count + 1)) == 0 for n in nodes)
         samples.append([n.step() for n in nodes])
     return samples
 

@@ -11,6 +11,7 @@ Division of labour:
     framing     MAVLink 2 ODOMETRY/HEARTBEAT packed and decoded compiled, byte for byte as pymavlink
     codec       real MAVLink 2 frames: pymavlink's definitions, encoder and robust parser
     node        one vehicle's step logic: receive -> link model -> control -> integrate
-    loop        the node driven by a clock (lockstep or real time) over a transport
+    loop        the node driven by a clock over a transport: what both clocks share
+    clock       the Clock (lockstep or real time), decided once, and its two strategies
     loopstats   what a loop measures of itself (lateness, delivery error rings, percentiles)
 """

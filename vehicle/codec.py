@@ -73,6 +73,8 @@ def states(heard: list[Heard]) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Heartbeat:
+    """A decoded HEARTBEAT: who sent it and its size."""
+
     sysid: int
     nbytes: int
 

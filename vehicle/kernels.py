@@ -21,12 +21,28 @@ import os
 os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm everywhere: results independent of N
 
 import math  # noqa: E402
+from typing import NamedTuple  # noqa: E402
 
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
-__all__ = ["to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
+__all__ = ["StepParams", "to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
            "settle_ideal_k", "control_k", "KERNELS", "warm_up"]
+
+class StepParams(NamedTuple):
+    """What a vehicle's step needs besides its state: the gains of eq. (1.2), the step (s) and the limits
+    (inf: none).  A tuple of floats, so a compiled kernel reads it by name at no cost."""
+
+    a: float
+    b: float
+    chi_x: float
+    chi_v: float
+    h_s: float
+    max_speed_mps: float
+    max_rate_rad_s: float
+    max_accel_mps2: float
+    max_pitch_rad: float
+
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -137,32 +153,34 @@ def law_k(recv, send, own, heard, a, b, chi_x, chi_v, n):
 
 
 @njit(cache=True)
-def step_k(eta, eta_dot, u, h, max_speed, max_rate, max_accel, max_pitch):
-    """Semi-implicit Euler step of eq. (1.1) under the limits (inf = none); new (eta, eta_dot)."""
+def step_k(eta, eta_dot, u, h_s, max_speed_mps, max_rate_rad_s, max_accel_mps2, max_pitch_rad):
+    """Semi-implicit Euler step of eq. (1.1) over h_s (s) under the limits (inf = none): ||u[0:3]|| to
+    max_accel_mps2, ||eta_dot[0:3]|| to max_speed_mps, each Euler rate to max_rate_rad_s, |pitch| to
+    max_pitch_rad.  New (eta, eta_dot), each (N, 6)."""
     n = eta.shape[0]
     ne = np.empty((n, 6))
     nv = np.empty((n, 6))
     for i in range(n):
         ax, ay, az = u[i, 0], u[i, 1], u[i, 2]
         an = math.sqrt(ax * ax + ay * ay + az * az)
-        if an > max_accel:
-            sc = max_accel / an
+        if an > max_accel_mps2:
+            sc = max_accel_mps2 / an
             ax, ay, az = ax * sc, ay * sc, az * sc
-        vx, vy, vz = eta_dot[i, 0] + h * ax, eta_dot[i, 1] + h * ay, eta_dot[i, 2] + h * az
+        vx, vy, vz = eta_dot[i, 0] + h_s * ax, eta_dot[i, 1] + h_s * ay, eta_dot[i, 2] + h_s * az
         sp = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if sp > max_speed:
-            sc = max_speed / sp
+        if sp > max_speed_mps:
+            sc = max_speed_mps / sp
             vx, vy, vz = vx * sc, vy * sc, vz * sc
         nv[i, 0], nv[i, 1], nv[i, 2] = vx, vy, vz
         for k in range(3, 6):
-            w = eta_dot[i, k] + h * u[i, k]
-            nv[i, k] = min(max_rate, max(-max_rate, w))
+            w = eta_dot[i, k] + h_s * u[i, k]
+            nv[i, k] = min(max_rate_rad_s, max(-max_rate_rad_s, w))
         for k in range(6):
-            ne[i, k] = eta[i, k] + h * nv[i, k]
+            ne[i, k] = eta[i, k] + h_s * nv[i, k]
         ne[i, 3] = _wrap(ne[i, 3])
         ne[i, 5] = _wrap(ne[i, 5])
-        if abs(ne[i, 4]) > max_pitch:
-            ne[i, 4] = max_pitch if ne[i, 4] > 0 else -max_pitch
+        if abs(ne[i, 4]) > max_pitch_rad:
+            ne[i, 4] = max_pitch_rad if ne[i, 4] > 0 else -max_pitch_rad
             if (nv[i, 4] > 0) == (ne[i, 4] > 0) and nv[i, 4] != 0.0:
                 nv[i, 4] = 0.0
     return ne, nv
@@ -192,15 +210,16 @@ def edges_in_range_k(recv, send, p_own, p_heard, range_m):
 
 
 @njit(cache=True)
-def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, stale_us, p, aoi, aoi_ring, aoi_lag,
+def control_k(eta, eta_dot, t_k, offset_own_m, cur_usec, cur_fields, offsets_m, now_us, stale_us, params, aoi, aoi_ring,
+              aoi_lag,
               row, lag_s, sample, held_usec, held_slot, held_fields, n_held, range_from_m, delivered, out_of_range):
     """One vehicle's step on the states it holds, in one call.  First the ideal link on the n_held frames
     held (held_*[:n_held]: settle_ideal_k with range_from_m (slots,), each sender's range to this
     receiver; the frames still held moved to the front; none for other links),
     then: the senders (slots) whose current state
     is at most stale_us old, their states rebuilt from the wire fields (from_wire_k), eq. (1.2) summed
-    in slot order (law_k), the integrator (step_k).  p = (a, b, chi_x, chi_v, h, max_speed, max_rate,
-    max_accel, max_pitch).
+    in slot order (law_k), the integrator (step_k), with ``params`` (a StepParams).  offset_own_m (3,) is
+    this vehicle's H, offsets_m (slots, 3) every sender's.
 
     Book-keeping in the same call: each used state's age (s) goes to the age-of-information tallies
     aoi (3, slots: count, sum, max) and to aoi_ring[row] (NaN for slots not used), lag_s (how late the
@@ -240,7 +259,7 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
     e_nb, ed_nb = from_wire_k(f)
     own = np.empty((1, 12))
     for k in range(3):
-        own[0, k] = eta[k] - h_own[k]
+        own[0, k] = eta[k] - offset_own_m[k]
     for k in range(3, 6):
         own[0, k] = eta[k]
     for k in range(6):
@@ -249,7 +268,7 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
     for r in range(m):
         j = sel[r]
         for k in range(3):
-            heard[r, k] = e_nb[r, k] - h_all[j, k]
+            heard[r, k] = e_nb[r, k] - offsets_m[j, k]
         for k in range(3, 6):
             heard[r, k] = e_nb[r, k]
         for k in range(6):
@@ -260,8 +279,10 @@ def control_k(eta, eta_dot, t_k, h_own, cur_usec, cur_fields, h_all, now_us, sta
         if a > aoi[2, j]:
             aoi[2, j] = a
         aoi_ring[row, j] = a
-    u = law_k(np.zeros(m, dtype=np.int64), np.arange(m), own, heard, p[0], p[1], p[2], p[3], 1)
-    ne, nv = step_k(eta.reshape(1, 6), eta_dot.reshape(1, 6), u, p[4], p[5], p[6], p[7], p[8])
+    p = params
+    u = law_k(np.zeros(m, dtype=np.int64), np.arange(m), own, heard, p.a, p.b, p.chi_x, p.chi_v, 1)
+    ne, nv = step_k(eta.reshape(1, 6), eta_dot.reshape(1, 6), u, p.h_s, p.max_speed_mps, p.max_rate_rad_s,
+                    p.max_accel_mps2, p.max_pitch_rad)
     return ne[0], nv[0], m, n_held
 
 
@@ -313,6 +334,6 @@ def warm_up() -> None:
     unit_q = np.zeros((2, 13))
     unit_q[:, 3] = 1.0
     control_k(np.zeros(6), np.zeros(6), 0.0, np.zeros(3), np.array([0, -1]), unit_q, np.zeros((2, 3)), 0, 1e6,
-              np.array([1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0]), np.zeros((3, 2)),
+              StepParams(1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0), np.zeros((3, 2)),
               np.zeros((1, 2), dtype=np.float32), np.zeros(1), 0, 0.0, np.zeros(13), np.zeros(1, dtype=np.int64),
               np.zeros(1, dtype=np.int64), unit_q[:1].copy(), 1, np.full(2, math.inf), z.copy(), z.copy())

@@ -66,6 +66,9 @@ class Ring:
 
 @dataclass
 class LoopStats:
+    """A vehicle loop's counters: steps, deadline misses, lateness and delivery-error rings, resends,
+    the longest lockstep wait."""
+
     steps: int = 0
     misses: int = 0
     lateness_s: Ring = field(default_factory=lambda: Ring(40_000))

@@ -137,6 +137,9 @@ def _held_buffers(cap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class Node:
+    """One vehicle's state and step logic, transport- and clock-free (see the module docstring): frames
+    in (receive_batch), its frame out (frame), one control step (step)."""
+
     def __init__(self, cfg: NodeConfig, eta0: np.ndarray, eta_dot0: np.ndarray):
         self.cfg = cfg
         self.vid = cfg.vid
@@ -154,8 +157,8 @@ class Node:
         self.slot_of = np.full(256, -1, dtype=np.int64)  # vehicle id -> slot
         self.slot_of[self.ids] = np.arange(len(ids))
         n = len(ids)
-        self._H_all = np.array([cfg.offsets_m[v] for v in ids], dtype=float).reshape(n, 3)
-        self._H_own = np.array(cfg.offsets_m[cfg.vid], dtype=float)
+        self._offsets_m = np.array([cfg.offsets_m[v] for v in ids], dtype=float).reshape(n, 3)
+        self._offset_own_m = np.array(cfg.offsets_m[cfg.vid], dtype=float)
         self._range_from_m = cfg.link.ranges_to(cfg.vid, ids)  # per slot: that sender's range to us (m)
         self.newest = np.full(n, -1, dtype=np.int64)  # per slot: newest sample time heard (usec)
         self.rx_n = np.zeros(n, dtype=np.int64)  # per slot: frames received
@@ -183,8 +186,8 @@ class Node:
         self.heartbeats = Counter()
         self.neighbours_last = 0
         g, lim = cfg.gains, cfg.limits
-        self._params = np.array([g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
-                                 lim.max_accel_mps2, lim.max_pitch_rad], dtype=float)
+        self._params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
+                                          lim.max_accel_mps2, lim.max_pitch_rad)
         self._stale_us = float(cfg.stale_s * 1e6)
         self._roster_slots: tuple[object, np.ndarray] = (None, np.empty(0, dtype=np.int64))
         # (a computed property of the link spec: asked for every frame)
@@ -207,15 +210,6 @@ class Node:
     def rx(self) -> Counter:
         """Frames received per sender id."""
         return Counter({int(self.ids[j]): int(self.rx_n[j]) for j in np.flatnonzero(self.rx_n)})
-
-    @property
-    def link_counts(self) -> Counter:
-        """(sender, final reason) -> frames."""
-        c = Counter(self._link_counts)
-        for arr, reason in ((self._delivered_n, "delivered"), (self._out_of_range_n, "out_of_range")):
-            for j in np.flatnonzero(arr):
-                c[(int(self.ids[j]), reason)] += int(arr[j])
-        return c
 
     def aoi_summary(self) -> dict[int, dict]:
         return self.aoi.summary(self.ids)
@@ -325,10 +319,6 @@ class Node:
         """Whether step k is one at which every vehicle sends (lockstep waits only then)."""
         return (self.k if k is None else k) % self.cfg.tx_every == 0
 
-    def has_step_from(self, senders, k: int | None = None) -> bool:
-        """True when every sender in ``senders`` (but this vehicle) has sent its frame of step k or later."""
-        return self.expect(senders, k) == 0
-
     def expect(self, senders, k: int | None = None) -> int:
         """From now on ``missing`` counts the senders in ``senders`` (but this vehicle) that have not yet
         sent their frame of step k (a lockstep step waits for them); returns that count now."""
@@ -434,7 +424,7 @@ class Node:
             self._link_step(now_us, eta_k)
         a = self.aoi
         self.eta, self.eta_dot, self.neighbours_last, self._n_held = kernels.control_k(
-            eta_k, eta_dot_k, t_k, self._H_own, self.cur_usec, self.cur_fields, self._H_all, now_us, self._stale_us,
+            eta_k, eta_dot_k, t_k, self._offset_own_m, self.cur_usec, self.cur_fields, self._offsets_m, now_us, self._stale_us,
             self._params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), self._held_usec,
             self._held_slot, self._held_fields, self._n_held, self._range_from_m, self._delivered_n,
             self._out_of_range_n)

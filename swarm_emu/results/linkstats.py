@@ -67,15 +67,6 @@ class LinkStats:
             if len(self.scatter) < 50000:
                 self.scatter.append((rec["distance_m"], rec["delay_s"]))
 
-    def add_lines(self, lines: Iterable[str]) -> None:
-        for line in lines:
-            try:
-                rec = json.loads(line)
-            except ValueError:
-                continue  # a torn last line of a killed vehicle
-            if rec.get("event") == "link":
-                self.add(rec)
-
     def summary(self) -> dict[str, Any]:
         pairs = {}
         total: Counter = Counter()

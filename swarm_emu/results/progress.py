@@ -11,6 +11,8 @@ __all__ = ["Progress"]
 
 
 class Progress:
+    """A progress line on stderr for a long run, redrawn at most every min_interval_s; silent when quiet."""
+
     def __init__(self, label: str, *, quiet: bool = False, stream: TextIO | None = None, min_interval_s: float = 0.2):
         self.label, self.quiet = label, quiet
         self.stream = stream or sys.stderr

@@ -104,6 +104,8 @@ class InitialState(_Section):
 
 
 class Vehicles(_Section):
+    """How many vehicles, and where they start: a box to draw from, or one state each."""
+
     count: _int("number of vehicles; ids are 1..count", ge=1, le=MAX_VEHICLES)
     initial: Union[InitialBox, list[InitialState]]
 
@@ -265,6 +267,8 @@ class Expect(_Section):
 
 
 class Record(_Section):
+    """What the run folder records of the trajectory."""
+
     rate_hz: _opt("samples recorded per second; null: every step", gt=0.0) = None
 
 

@@ -65,6 +65,8 @@ def free_port() -> int:
 
 
 class _Child:
+    """One vehicle process: its id, process, log and CPU, and how it ended."""
+
     def __init__(self, vid: int, proc: subprocess.Popen | Forked, log: Path, cpu: int | None = None):
         self.vid, self.proc, self.log, self.cpu = vid, proc, log, cpu
         self.exit: int | None = None

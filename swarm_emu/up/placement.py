@@ -31,6 +31,8 @@ ONE_THREAD_ZENOH = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handov
 
 @dataclass(frozen=True)
 class Placement:
+    """Where a swarm runs: the embedded router's CPU and each vehicle's."""
+
     router_cpu: int | None  # None: no embedded router to place
     vehicle_cpus: dict[int, int]  # vehicle id -> CPU
 

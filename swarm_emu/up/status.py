@@ -21,6 +21,9 @@ __all__ = ["StatusBoard"]
 
 
 class StatusBoard:
+    """The orchestrator's view of the vehicles: their latest and final status messages, read from a
+    polled subscription, and the progress line and final table made from them."""
+
     def __init__(self, sc: Any, ids: list[int], source: Any = None):
         self.sc = sc
         self.ids = ids
