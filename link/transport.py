@@ -9,6 +9,8 @@ callbacks run synchronously in the publisher's thread.
 
 from __future__ import annotations
 
+import collections
+import queue
 import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -16,7 +18,9 @@ from typing import Callable
 
 from link.names import check_name
 
-__all__ = ["Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
+POLLED_CAPACITY = 4096  # samples a polled subscription holds by default (see Transport.subscribe_polled)
+
+__all__ = ["Inbox", "POLLED_CAPACITY", "Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
 
 Callback = Callable[[str, bytes], None]
 
@@ -83,8 +87,10 @@ class Transport(ABC):
     def close(self) -> None: ...
 
     @abstractmethod
-    def subscribe_polled(self, key_expr: str) -> "Polled":
-        """A subscription read by polling (no callback per sample): ``poll()`` returns what is waiting."""
+    def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> "Polled":
+        """A subscription read by polling (no callback per sample): ``poll()`` returns what is waiting.
+        It holds at most ``capacity`` samples: past that the oldest are dropped (a ring), so a flood
+        costs a bounded amount of memory and the newest samples are the ones kept."""
 
     def prepare(self, key: str) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Set up publishing on ``key`` ahead of the first put (a no-op where there is nothing to set up)."""
@@ -155,25 +161,56 @@ class Polled(ABC):
 
 
 class _ListPolled(Polled):
-    def __init__(self) -> None:
-        self._items: list[tuple[str, bytes]] = []
+    """The in-memory ring: at most ``capacity`` samples held, the oldest dropped (and counted) past that."""
+
+    def __init__(self, capacity: int = 0) -> None:
+        self._items: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=capacity or None)
         self._cond = threading.Condition()
+        self.dropped = 0
 
     def push(self, key: str, data: bytes) -> None:
         with self._cond:
+            if len(self._items) == self._items.maxlen:
+                self.dropped += 1
             self._items.append((key, data))
             self._cond.notify()
 
     def poll(self) -> list[tuple[str, bytes]]:
         with self._cond:
-            items, self._items = self._items, []
+            items = list(self._items)
+            self._items.clear()
         return items
 
     def recv(self) -> tuple[str, bytes]:
         with self._cond:
             while not self._items:
                 self._cond.wait()
-            return self._items.pop(0)
+            return self._items.popleft()
+
+
+class Inbox:
+    """A bounded hand-off from a transport's threads to one consumer: at most ``capacity`` items wait;
+    past that, what arrives is dropped and counted in ``dropped`` (what waits is older, and is taken
+    first: a flood cannot grow memory, nor push out what came before it)."""
+
+    def __init__(self, capacity: int):
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self.capacity, self.dropped = capacity, 0
+
+    def put(self, item) -> None:
+        if self._q.qsize() >= self.capacity:  # (approximate across threads: bounded within a few items)
+            self.dropped += 1
+            return
+        self._q.put(item)
+
+    def get(self, timeout: float | None = None):
+        return self._q.get(timeout=timeout)
+
+    def get_nowait(self):
+        return self._q.get_nowait()
+
+    def empty(self) -> bool:
+        return self._q.empty()
 
 
 class InMemoryBus:
@@ -213,8 +250,8 @@ class InMemoryTransport(Transport):
         with self.bus._lock:
             self.bus._subs.append(entry)
 
-    def subscribe_polled(self, key_expr: str) -> Polled:
-        q = _ListPolled()
+    def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
+        q = _ListPolled(capacity)
         self.subscribe(key_expr, q.push)
         return q
 

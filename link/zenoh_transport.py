@@ -20,7 +20,7 @@ from typing import Callable
 
 import zenoh
 
-from link.transport import Polled, Transport, TransportError
+from link.transport import POLLED_CAPACITY, Polled, Transport, TransportError
 
 __all__ = ["ZenohTransport", "zenoh_config", "open_router"]
 
@@ -44,10 +44,15 @@ def _open(conf: zenoh.Config, what: str) -> zenoh.Session:
         raise TransportError(f"{what}: {e}") from None
 
 
-def open_router(listen: str) -> zenoh.Session:
+MAX_MESSAGE_BYTES = 256 * 1024  # what the embedded router takes in one message: frames are < 300 B, a
+# vehicle's final status tens of KB; a 1 MB payload is dropped at the router, its sender's session kept
+
+
+def open_router(listen: str, *, max_message_bytes: int = MAX_MESSAGE_BYTES) -> zenoh.Session:
     """A router-mode session listening on ``listen`` (e.g. tcp/127.0.0.1:7447)."""
-    return _open(zenoh_config("router", listen=[listen]),
-                 f"cannot listen on {listen} (is the port in use? pick another with --listen)")
+    c = zenoh_config("router", listen=[listen])
+    c.insert_json5("transport/link/rx/max_message_size", json.dumps(max_message_bytes))
+    return _open(c, f"cannot listen on {listen} (is the port in use? pick another with --listen)")
 
 
 class _ZenohPolled(Polled):
@@ -137,8 +142,10 @@ class ZenohTransport(Transport):
         # remote samples only: a session never needs its own puts back
         self._subs.append(self.session.declare_subscriber(key_expr, on_sample, allowed_origin=zenoh.Locality.REMOTE))
 
-    def subscribe_polled(self, key_expr: str, capacity: int = 100_000) -> Polled:
-        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity),
+    def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
+        # a ring, not a FIFO: a full FIFO blocks Zenoh's receive thread (and, with BLOCK, every sender
+        # behind it); a ring drops the oldest samples and keeps memory bounded under any flood
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity),
                                               allowed_origin=zenoh.Locality.REMOTE)
         self._subs.append(sub)
         return _ZenohPolled(sub)

@@ -2,15 +2,17 @@
 simulator bit for bit (the project's correctness oracle, without processes)."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
 from link.transport import InMemoryBus, Keys, key_matches
-from swarm_emu.scenario import initial_states, load_scenario
+from swarm_emu.scenario import initial_states, load_scenario, with_overrides
 from swarm_emu.scenario.vehicles import node_config
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
+from vehicle.codec import Encoder
 from vehicle.node import Node
 
 
@@ -135,28 +137,87 @@ def test_age_of_information_tallies_every_state_used():
 
 
 def test_held_frames_outgrow_their_buffers_count_down_missing_and_are_forgotten():
-    """Frames ahead of the step are held (more than the buffers first had room for); ``missing``
-    counts down the senders a lockstep step waits for; a sender that leaves takes its frames along."""
-    sc = load_scenario(SCENARIOS / "line-five.yaml")
+    """Frames ahead of the step (within the window a frame may be ahead) are held, more than the buffers
+    first had room for; ``missing`` counts down the senders a lockstep step waits for; a sender that
+    leaves takes its frames along."""
+    sc = with_overrides(load_scenario(SCENARIOS / "circle-twenty.yaml"), link={"range_m": math.inf})  # all in range
     eta0, eta_dot0 = initial_states(sc)
     me = Node(node_config(sc, 1), eta0[0], eta_dot0[0])
-    senders = [Node(node_config(sc, v), eta0[v - 1], eta_dot0[v - 1]) for v in range(2, 6)]
-    ahead = 40  # steps of frames from each sender, all before this node's first step
-    assert 4 * ahead > len(me._held_usec)
-    roster = [1, 2, 3, 4, 5]
-    assert me.expect(roster) == 4
+    senders = [Node(node_config(sc, v), eta0[v - 1], eta_dot0[v - 1]) for v in range(2, 21)]
+    ahead = 6  # steps of frames from each sender, all before this node's first step (0.12 s: inside the window)
+    early = senders[:-1]  # 2..19; 20 is late
+    assert len(early) * ahead > len(me._held_usec)
+    roster = list(range(1, 21))
+    assert me.expect(roster) == 19
     for k in range(ahead):
-        me.receive_batch([s.frame() for s in senders[:2]], [2, 3])
-        assert me.missing == 2  # 4 and 5 have not sent their frame of step 0
-        for s in senders[:2]:
+        me.receive_batch([s.frame() for s in early], [s.vid for s in early])
+        assert me.missing == 1  # 20 has not sent its frame of step 0
+        for s in early:
             s.k += 1
-    me.receive_batch([senders[2].frame()], [4])
-    assert me.missing == 1 and me._n_held == 2 * ahead + 1
+    assert me.rejected == {} and me._n_held == len(early) * ahead
     me.forget(2)
-    assert me._n_held == ahead + 1 and set(me._held_slot[:me._n_held].tolist()) == {me.slot_of[3], me.slot_of[4]}
+    assert me._n_held == (len(early) - 1) * ahead and me.slot_of[2] not in set(me._held_slot[:me._n_held].tolist())
+    me.receive_batch([senders[-1].frame()], [20])
+    assert me.missing == 0
     me.step()
-    assert me.neighbours_last == 2  # 3 and 4: their step-0 frames were due; 3's later ones stay held
-    assert me._n_held == ahead - 1
+    assert me.neighbours_last == 18  # 3..20: their step-0 frames were due; 2 left; the later ones stay held
+    assert me._n_held == (len(early) - 1) * (ahead - 1)
+
+
+def _pair(name="line-five.yaml"):
+    sc = load_scenario(SCENARIOS / name)
+    eta0, eta_dot0 = initial_states(sc)
+    return Node(node_config(sc, 1), eta0[0], eta_dot0[0]), Node(node_config(sc, 2), eta0[1], eta_dot0[1])
+
+
+def test_a_frame_stamped_too_far_ahead_is_refused_and_silences_nobody():
+    me, other = _pair()
+    forged = Encoder(2).odometry(1.7e9, other.eta, other.eta_dot)  # a wall-clock stamp, as an attacker sent it
+    assert me.receive(forged, "2") == [] and me.rejected == {"from_future": 1}
+    assert me.newest[me.slot_of[2]] == -1 and me.rx_n.sum() == 0  # nothing about sender 2 changed
+    assert len(me.receive(other.frame(), "2")) == 1  # its real frame of step 0 is still taken
+    just_inside = Encoder(2).odometry(me._future_us * 1e-6, other.eta, other.eta_dot)
+    assert len(me.receive(just_inside, "2")) == 1  # the window's edge is inside
+
+
+def test_a_sender_silent_for_long_is_taken_back_even_if_its_time_went_back():
+    me, other = _pair()
+    enc = Encoder(2)
+    assert len(me.receive(enc.odometry(0.1, other.eta, other.eta_dot), "2")) == 1  # newest: 0.1 s
+    assert me.receive(enc.odometry(0.05, other.eta, other.eta_dot), "2") == []  # older: refused
+    assert me.rejected["duplicate_or_old"] == 1
+    rejoin_s = me._rejoin_us * 1e-6
+    me.k = int(round((rejoin_s + 0.06) / me.cfg.h_s))  # the receiver's clock moves on while 2 is silent
+    now_s = me.usec() * 1e-6
+    # 2 comes back with its time gone back (0.08 s: before its newest, 0.1 s)
+    assert me.receive(enc.odometry(now_s - rejoin_s - 0.01, other.eta, other.eta_dot), "2") == []  # too old: no
+    heard = me.receive(enc.odometry(0.08, other.eta, other.eta_dot), "2")  # within rejoin_s of now: taken back
+    assert len(heard) == 1 and me.rejoins[me.slot_of[2]] == 1 and me.newest[me.slot_of[2]] == 80000
+    assert me.receive(enc.odometry(0.07, other.eta, other.eta_dot), "2") == []  # and judged anew from there
+    assert me.rejected["duplicate_or_old"] == 3
+
+
+def test_oversize_and_flood_are_counted_and_never_parsed():
+    from vehicle.node import BUDGET_BURST, BUDGET_PER_STEP
+
+    me, other = _pair()
+    assert me.receive_batch([bytes(1 << 20), other.frame() + bytes(300)], [2, 2]) == []
+    assert me.rejected == {"oversize": 2} and me.rx_n.sum() == 0
+    burst = int(BUDGET_BURST)
+    junk = [bytes([0xFD]) + bytes(40)] * (burst + 10)
+    me.receive_batch(junk, [2] * len(junk))
+    assert me.rejected["flood"] == 10 and me.rejected["bad_frame"] >= 1
+    assert me.receive(other.frame(), "2") == [] and me.rejected["flood"] == 11  # 2's bucket is empty...
+    assert len(me.receive(other.frame(), "3")) == 0  # (another key's bucket is another: sysid mismatch there)
+    me.step()  # ...until the next step refills it
+    other.k += 1
+    assert len(me.receive(other.frame(), "2")) == 1
+    assert BUDGET_PER_STEP >= 2  # a state and a resend a step fit
+    me2, _ = _pair()
+    for k in range(200):  # a legitimate sender, with a heartbeat each second and a resend each step, is never cut
+        me2.receive_batch([other.frame(), other.frame(), other.heartbeat()], [2, 2, 2])
+        me2.step()
+    assert "flood" not in me2.rejected
 
 
 def test_gather_waits_for_enough_frames_and_ends_early_only_for_what_matters():

@@ -72,10 +72,17 @@ def test_bad_frames_are_rejected_with_a_reason(frame, reason):
     assert [o.reason for o in out] == [reason] and all(isinstance(o, Rejected) for o in out)
 
 
-def test_a_frame_cut_short_yields_no_state_and_no_error():
-    """An incomplete frame (a start byte, a length, too few bytes) is never a state; the parser waits
-    for the rest instead of raising."""
-    assert Decoder().decode(b"\xfd\x05garbage") == []
+def test_a_frame_cut_short_is_counted_as_truncated_and_never_completed_by_the_next_payload():
+    """An incomplete frame is one ``truncated``; what follows in another payload (another key, another
+    source) is judged on its own: a frame split in two is never assembled."""
+    assert [r.reason for r in Decoder().decode(b"\xfd\x05garbage")] == ["truncated"]
+    frame = Encoder(2).odometry(0.0, np.zeros(6), np.zeros(6))
+    dec = Decoder()
+    first, second = dec.decode(frame[:100]), dec.decode(frame[100:])
+    assert [r.reason for r in first] == ["truncated"] and not any(isinstance(r, Heard) for r in second)
+    node = _node()
+    assert node.receive_batch([frame[:100], frame[100:]], [2, 3]) == [] and node.rx_n.sum() == 0
+    assert node.rejected["truncated"] == 1
 
 
 def test_garbage_never_crashes_a_receiver_and_never_becomes_a_state():

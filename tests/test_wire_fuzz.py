@@ -180,3 +180,13 @@ def test_the_crc_fixing_strategy_reaches_every_decision():
         seen[compiled(_with_crc(b))[0]] += 1
     for code in (framing.OK, framing.NON_FINITE, framing.WRONG_FRAME, framing.BAD_QUATERNION):
         assert seen[code] > 0, seen
+
+
+def test_a_stamp_past_int64_is_from_the_future_for_both_decoders():
+    """Found by the payload strategy: time_usec is a uint64; 2^63 us and more read as negative in int64."""
+    mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
+    f = mav.odometry_encode((1 << 63) + 5, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, 3.0,
+                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [math.nan] + [0] * 20,
+                            [math.nan] + [0] * 20, 0, 0, 0).pack(mav)
+    assert compiled(f)[0] == framing.FROM_FUTURE
+    assert [r.reason for r in reference(f)] == ["from_future"]

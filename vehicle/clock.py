@@ -51,7 +51,7 @@ class Lockstep:
 
     def subscribe(self) -> None:
         lp = self.loop
-        lp.polled = lp.tr.subscribe_polled(f"swarm/{lp.keys.run}/**")
+        lp.polled = lp.tr.subscribe_polled(f"swarm/{lp.keys.run}/**", lp.queue_capacity)
 
     def started(self) -> bool:
         return self.loop.until > 0
@@ -130,7 +130,7 @@ class Realtime:
     def subscribe(self) -> None:
         lp = self.loop
         if lp.node.ideal:
-            lp.polled = lp.tr.subscribe_polled(lp.keys.all_frames)
+            lp.polled = lp.tr.subscribe_polled(lp.keys.all_frames, lp.queue_capacity)
         else:
             lp.polled = None
             lp.tr.subscribe(lp.keys.all_frames, lambda key, data: lp.inbox.put((key, data)))

@@ -81,7 +81,8 @@ class Heartbeat:
 
 @dataclass(frozen=True)
 class Rejected:
-    """A frame that was not used, and why: bad_frame, non_finite, bad_quaternion, wrong_frame, malformed."""
+    """A frame that was not used, and why: bad_frame, non_finite, bad_quaternion, wrong_frame, malformed,
+    truncated, unexpected_message."""
 
     reason: str
     sysid: int | None
@@ -187,7 +188,8 @@ FAST_DECODE = sys.byteorder == "little"  # the compiled decoder reads float32 in
 REASONS = {framing.BAD_CRC: "bad_frame", framing.WRONG_FRAME: "wrong_frame", framing.NON_FINITE: "non_finite",
            framing.BAD_QUATERNION: "bad_quaternion", framing.SINGULAR: "bad_quaternion",
            framing.SYSID_MISMATCH: "sysid_mismatch", framing.UNKNOWN_SENDER: "unknown_sender",
-           framing.OLD: "duplicate_or_old"}
+           framing.OLD: "duplicate_or_old", framing.FROM_FUTURE: "from_future", framing.OVERSIZE: "oversize",
+           framing.FLOOD: "flood"}
 
 
 class Decoder:
@@ -226,20 +228,28 @@ class Decoder:
         return self.decode_other(data)  # rejections too: pymavlink's parser says why in detail
 
     def decode_other(self, data: bytes) -> list[Heard | Heartbeat | Rejected]:
-        """pymavlink's robust parser, for what the fast path does not take."""
+        """pymavlink's robust parser, for what the fast path does not take.  Each payload is parsed on its
+        own: nothing of one payload is kept for the next (a frame is never assembled from two keys or
+        two sources), and what is left over of a frame cut short is one ``truncated``."""
         out: list[Heard | Heartbeat | Rejected] = []
+        mav = self.mav
+        mav.buf, mav.buf_index = bytearray(), 0
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = mav.parse_buffer(data) or []
         except (struct.error, mavlink2.MAVError, ValueError, IndexError) as e:
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
-            return [Rejected("malformed", None, len(data), str(e))]
+            msgs, out = [], [Rejected("malformed", None, len(data), str(e))]
         for msg in msgs:
             out.append(self._one(msg))
+        left = len(mav.buf) - mav.buf_index
+        if left > 0:
+            out.append(Rejected("truncated", None, left, f"{left} bytes of a frame cut short"))
+        mav.buf, mav.buf_index = bytearray(), 0
         return out
 
     def _check(self, sysid: int, seq: int, time_usec: int, frame_id: int, child_frame_id: int,
                fields: tuple[float, ...], nbytes: int) -> Heard | Rejected:
+        if time_usec >= 1 << 63:  # ahead of any receiver's clock (and of an int64)
+            return Rejected("from_future", sysid, nbytes, f"time_usec {time_usec}")
         if frame_id != mavlink2.MAV_FRAME_LOCAL_NED or child_frame_id != mavlink2.MAV_FRAME_BODY_FRD:
             return Rejected("wrong_frame", sysid, nbytes, f"frame_id {frame_id}, child_frame_id {child_frame_id}")
         if not math.isfinite(sum(fields)):  # float32 values: 13 of them cannot overflow a double; NaN/inf propagate

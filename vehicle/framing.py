@@ -24,12 +24,13 @@ from vehicle.kernels import to_wire_k  # noqa: E402
 
 __all__ = ["odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
            "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
-           "OWN", "UNKNOWN_SENDER", "OLD", "HEARTBEAT"]
+           "OWN", "UNKNOWN_SENDER", "OLD", "HEARTBEAT", "FROM_FUTURE", "OVERSIZE", "FLOOD", "MAX_FRAME_BYTES", "budget_k"]
 
 # codes per frame (REASONS in vehicle.codec names the rejections)
 OK, OTHER, BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR, SYSID_MISMATCH, OWN, UNKNOWN_SENDER, OLD, \
-    HEARTBEAT = range(12)
-N_CODES = 12
+    HEARTBEAT, FROM_FUTURE, OVERSIZE, FLOOD = range(15)
+N_CODES = 15
+MAX_FRAME_BYTES = 280  # the longest MAVLink 2 frame: 10 header + 255 payload + 2 CRC + 13 signature
 _HEARTBEAT_ID = 0
 _HEARTBEAT_LEN = 9
 _ODO_ID = 331
@@ -123,6 +124,9 @@ def odometry_k(buf, starts, lens, crc_extra):
             if b < plen:
                 t |= np.int64(buf[p + b]) << (8 * b)
         tus[i] = t
+        if t < 0:  # a uint64 stamp of 2^63 us or more: ahead of any receiver's clock (pymavlink's answer too)
+            code[i] = FROM_FUTURE
+            continue
         for b in range(52):
             scratch[b] = buf[p + 8 + b] if 8 + b < plen else 0
         frame_id = buf[p + 228] if 228 < plen else 0
@@ -211,11 +215,22 @@ def frames_k(payloads, plens, msgids, crc_extras, seq, sysid, compid):
 
 
 @njit(cache=True)
-def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx):
-    """Admit decoded frames in arrival order: a sysid that is not the key's (key_vid < 0: not known)
-    is SYSID_MISMATCH, this vehicle's own frames OWN, a sysid outside the swarm UNKNOWN_SENDER; the
-    rest count as received (rx per slot) and a sample not newer than the sender's newest is OLD.
-    Updates code, newest and rx in place; returns the slot of each frame (-1 if none)."""
+def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, future_us, rejoin_us, accepted_at,
+             rejoins):
+    """Admit decoded frames in arrival order, each judged on its own against the receiver's clock now_us:
+
+        a sysid that is not the key's (key_vid < 0: not known)        SYSID_MISMATCH
+        this vehicle's own frames                                     OWN
+        a sysid outside the swarm                                     UNKNOWN_SENDER
+        stamped after now_us + future_us                              FROM_FUTURE (changes nothing)
+        not newer than the sender's newest                            OLD, unless the sender is back:
+            nothing of it accepted for rejoin_us and this frame stamped within rejoin_us of now: its
+            time base restarts here (rejoins[slot] counts it)
+
+    So a frame can make its sender's later frames look old only by being accepted, and it is accepted
+    only if stamped at most future_us ahead: a forged stamp silences nobody for longer than that.
+    Updates code, newest, rx, accepted_at (the receiver's time of each sender's last accepted frame)
+    and rejoins in place; returns the slot of each frame (-1 if none)."""
     m = code.shape[0]
     slot = np.full(m, -1, dtype=np.int64)
     for i in range(m):
@@ -232,13 +247,54 @@ def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx):
         if j < 0:
             code[i] = UNKNOWN_SENDER
             continue
-        rx[j] += 1
-        if tus[i] <= newest[j]:
-            code[i] = OLD
+        t = tus[i]
+        if t > now_us + future_us:
+            code[i] = FROM_FUTURE
             continue
-        newest[j] = tus[i]
+        rx[j] += 1
+        if t <= newest[j]:
+            if now_us - accepted_at[j] > rejoin_us and t >= now_us - rejoin_us:
+                rejoins[j] += 1
+            else:
+                code[i] = OLD
+                continue
+        newest[j] = t
+        accepted_at[j] = now_us
         slot[i] = j
     return slot
+
+
+@njit(cache=True)
+def budget_k(key_vid, lens, slot_of, tokens, keep):
+    """Per source (the vehicle its key names; every key that names none shares the last bucket): take a
+    token for each frame, in arrival order.  A frame longer than MAX_FRAME_BYTES is OVERSIZE, one
+    that finds its source's bucket empty FLOOD; neither is parsed.  keep[i] is set for the rest.
+    Returns the code of each frame (OK for those kept)."""
+    m = lens.shape[0]
+    code = np.full(m, OK, dtype=np.int64)
+    other = tokens.shape[0] - 1
+    for i in range(m):
+        keep[i] = False
+        if lens[i] > MAX_FRAME_BYTES:
+            code[i] = OVERSIZE
+            continue
+        v = key_vid[i]
+        b = slot_of[v] if 0 <= v < slot_of.shape[0] else -1
+        if b < 0:
+            b = other
+        if tokens[b] < 1.0:
+            code[i] = FLOOD
+            continue
+        tokens[b] -= 1.0
+        keep[i] = True
+    return code
+
+
+@njit(cache=True)
+def refill_k(tokens, per_step, burst):
+    """Each source's bucket gains per_step tokens a step, up to burst."""
+    for b in range(tokens.shape[0]):
+        tokens[b] = min(burst, tokens[b] + per_step)
 
 
 @njit(cache=True)
@@ -254,18 +310,21 @@ def missing_k(newest, want_slots, want_usec):
 
 @njit(cache=True)
 def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_code, out_slot, out_sysid, out_seq,
-              out_tus, out_fields, counts, hold, held_usec, held_slot, held_fields, n_held, want_slots, want_usec):
+              out_tus, out_fields, counts, hold, held_usec, held_slot, held_fields, n_held, want_slots, want_usec,
+              now_us, future_us, rejoin_us, accepted_at, rejoins):
     """odometry_k then ingest_k on the frames laid end to end in buf (lengths lens), in one call (a poll
     of forty frames is one dispatch).  Per frame, into out_* (sized for them): code, slot, sysid, seq,
     time_usec, fields; the frames of each code into counts.  If ``hold`` (an ideal link) the admitted
     frames are also appended to the held_* buffers from n_held (sized for them).  Returns the number
-    of frames held after, and how many of want_slots have sent nothing sampled at want_usec or later."""
+    of frames held after, and how many of want_slots have sent nothing sampled at want_usec or later.
+    The frames' clock checks are ingest_k's (now_us, future_us, rejoin_us, accepted_at, rejoins)."""
     m = lens.shape[0]
     starts = np.zeros(m, dtype=np.int64)
     for i in range(1, m):
         starts[i] = starts[i - 1] + lens[i - 1]
     code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
-    slot = ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx)
+    slot = ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, future_us, rejoin_us,
+                    accepted_at, rejoins)
     counts[:] = 0
     for i in range(m):
         c = code[i]
@@ -281,7 +340,7 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_
     return n_held, missing_k(newest, want_slots, want_usec)
 
 
-KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k")
+KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "budget_k", "refill_k")
 
 
 def warm_up() -> None:
@@ -290,11 +349,14 @@ def warm_up() -> None:
     u8 = np.frombuffer(bytes(12), dtype=np.uint8)
     crc_extra = np.frombuffer(bytes(2), dtype=np.uint8)
     code, sysid, seq, tus, fields = odometry_k(u8, idx, idx + 12, crc_extra)
-    ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), np.zeros(2, dtype=np.int64),
-             np.zeros(2, dtype=np.int64))
     z = np.zeros(2, dtype=np.int64)
+    ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), 0, 1, 1, z.copy(),
+             z.copy())
     receive_k(u8, idx + 12, idx - 1, crc_extra, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), z.copy(),
               z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((2, 13)), np.zeros(N_CODES, dtype=np.int64), True,
-              z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0)
+              z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0, 0, 1, 1, z.copy(), z.copy())
+    tokens = np.ones(3)
+    budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_))
+    refill_k(tokens, 1.0, 4.0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
     frames_k(u8, idx + 12, idx, np.zeros(1, dtype=np.int64), 0, 1, 1)

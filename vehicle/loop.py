@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from link.transport import Keys, Transport
+from link.transport import Inbox, Keys, Transport
 from vehicle.clock import STRATEGIES, Clock
 from vehicle.loopstats import LoopStats, ms, quantiles
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
@@ -35,6 +35,7 @@ from vehicle.node import NOT_A_VEHICLE_KEY, Node
 __all__ = ["VehicleLoop", "Recorder", "READY_EVERY_S"]
 
 READY_EVERY_S = 0.5  # before the start: a ready status and a HEARTBEAT this often
+QUEUE_PER_SOURCE = 64  # samples that may wait per sender (a second of states at 50 Hz, and more)
 
 _CLOCK, _IGNORE = -10, -11  # key ids that are not vehicles
 
@@ -71,7 +72,9 @@ class VehicleLoop:
         # together let Zenoh batch the fan-out, and the idle rest of the period absorbs the bursts
         self.phase_spread = phase_spread
         self.mono, self.wall, self.sleep = mono, wall, sleep
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        # every queue bounded: per source that sends to this vehicle, QUEUE_PER_SOURCE samples wait at most
+        self.queue_capacity = QUEUE_PER_SOURCE * (len(node.ids) + 8)
+        self.inbox = Inbox(self.queue_capacity)
         self.stop = False
         self.roster: list[int] = []
         self.until = 0  # lockstep: steps the orchestrator allows
@@ -195,6 +198,7 @@ class VehicleLoop:
             "lateness_p50_ms": ms(lat_q[0]), "lateness_p99_ms": ms(lat_q[1]),
             "age_p50_ms": ms(age_q[0]), "age_p99_ms": ms(age_q[1]),
             "age_max_ms": ms(float(ages.max()) if ages.size else None), "resends": st.resends,
+            "queue_dropped": self.inbox.dropped + getattr(self.polled, "dropped", 0),
             "delivery_err_p50_ms": ms(err_q[0]), "delivery_err_p99_ms": ms(err_q[1]),
             "delivery_err_max_ms": ms(st.delivery_err_s.max()),
             "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,

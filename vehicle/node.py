@@ -38,6 +38,14 @@ from vehicle.dynamics import Limits
 __all__ = ["NodeConfig", "Node", "AgeLog", "Samples", "NOT_A_VEHICLE_KEY"]
 
 NOT_A_VEHICLE_KEY = 1 << 20  # key id of a key that names no vehicle: matches no sysid
+# What a receiver takes from one source (the vehicle a key names; keys that name none share one
+# bucket) before parsing: a token per frame, BUDGET_PER_STEP more each step, at most BUDGET_BURST
+# held.  A sender sends one state a step, a heartbeat a second and, in lockstep, a resend every half
+# second it waits: a legitimate swarm stays far inside; a flood past it is dropped unparsed (flood).
+BUDGET_PER_STEP = 4.0
+BUDGET_BURST = 64.0
+FUTURE_SLACK_S = 0.1  # a frame may be stamped up to two transmit periods and this far ahead of its receiver
+REJOIN_AFTER_S = 1.0  # a sender silent this long (or three transmit periods) is taken back whatever its stamps
 
 
 @dataclass(frozen=True)
@@ -172,6 +180,13 @@ class Node:
         self._n_held = 0
         self._rx_out = _buffers(4 * n + 16)  # code, slot, sysid, seq, usec (int64), fields (13 float)
         self._counts = np.zeros(framing.N_CODES, dtype=np.int64)
+        tx_period_s = cfg.tx_every * cfg.h_s
+        self._future_us = int(round((2 * tx_period_s + FUTURE_SLACK_S) * 1e6))
+        self._rejoin_us = int(round(max(REJOIN_AFTER_S, 3 * tx_period_s) * 1e6))
+        self._accepted_at = np.full(n, -(1 << 50), dtype=np.int64)  # per slot: receiver time of the last accepted
+        self.rejoins = np.zeros(n, dtype=np.int64)  # per slot: times a sender was taken back (see ingest_k)
+        self._tokens = np.full(n + 1, BUDGET_BURST)  # per slot, and one for keys that name no vehicle
+        self._taken = np.empty(64, dtype=np.bool_)
         self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
         self.missing = 0  # of the senders expected, how many have not sent the step's frame yet
         self.undecided: dict[int, list[Heard]] = {}  # other links, per sender: frames heard, not yet decided
@@ -241,13 +256,29 @@ class Node:
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
             return heard
         lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
+        kids = np.array(key_ids, dtype=np.int64)
+        if m > len(self._taken):
+            self._taken = np.empty(2 * m, dtype=np.bool_)
+        taken = self._taken[:m]
+        pre = framing.budget_k(kids, lens, self.slot_of, self._tokens, taken)
+        if not taken.all():  # oversize and flood: counted, never parsed (nor copied into the batch)
+            for c in pre[~taken].tolist():
+                self.rejected[REASONS[c]] += 1
+            idx = np.flatnonzero(taken)
+            frames = [frames[i] for i in idx.tolist()]
+            key_ids, kids, lens = [key_ids[i] for i in idx.tolist()], kids[idx], lens[idx]
+            m = len(frames)
+            if not m:
+                self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
+                return []
         if m > len(self._rx_out[0]) or self._n_held + m > len(self._held_usec):
             self._grow(m)
         out, counts, ideal = self._rx_out, self._counts, self.ideal
         self._n_held, self.missing = framing.receive_k(
-            np.frombuffer(b"".join(frames), dtype=np.uint8), lens, np.array(key_ids, dtype=np.int64), CRC_EXTRA,
+            np.frombuffer(b"".join(frames), dtype=np.uint8), lens, kids, CRC_EXTRA,
             self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, self._held_usec, self._held_slot,
-            self._held_fields, self._n_held, self._want_slots, self._want_usec)
+            self._held_fields, self._n_held, self._want_slots, self._want_usec, self.usec(), self._future_us,
+            self._rejoin_us, self._accepted_at, self.rejoins)
         n_ok = counts[framing.OK]
         if n_ok == m and ideal and not keep:  # the common case: every frame held for the step
             return []
@@ -303,7 +334,8 @@ class Node:
                     sysid = np.array([item.sysid])
                     tus = np.array([item.time_usec])
                     slot = framing.ingest_k(code, sysid, tus, np.array([kid]), self.vid, self.slot_of, self.newest,
-                                            self.rx_n)
+                                            self.rx_n, self.usec(), self._future_us, self._rejoin_us,
+                                            self._accepted_at, self.rejoins)
                     if code[0] == framing.OK:
                         heard.extend(self._hold(slot, sysid, np.array([item.seq]), tus,
                                                 np.array([item.fields], dtype=float), np.array([item.nbytes]), keep))
@@ -429,6 +461,7 @@ class Node:
             self._held_slot, self._held_fields, self._n_held, self._range_from_m, self._delivered_n,
             self._out_of_range_n)
         self.k += 1
+        framing.refill_k(self._tokens, BUDGET_PER_STEP, BUDGET_BURST)
         return t_k, eta_k, eta_dot_k
 
     def record_final(self) -> None:

@@ -419,7 +419,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
         keep = {k: st.get(k) for k in ("aoi", "steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
                                        "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
                                        "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
-                                       "delivery_err_max_ms", "loop_s", "loop_cpu_s")}
+                                       "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped")}
         out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
     return out
 
