@@ -25,7 +25,10 @@ from link.transport import POLLED_CAPACITY, Polled, Transport, TransportError
 __all__ = ["ZenohTransport", "zenoh_config", "open_router"]
 
 
-def zenoh_config(mode: str, *, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+def zenoh_config(mode: str, *, listen: list[str] | None = None, connect: list[str] | None = None,
+                 user: str | None = None, password: str | None = None, extra: dict | None = None) -> zenoh.Config:
+    """A session's config: explicit endpoints, no multicast scouting; ``user``/``password`` for a router
+    that authenticates (usrpwd); ``extra`` entries (key path -> JSON value) laid over it."""
     if mode not in ("client", "peer", "router"):
         raise ValueError(f"zenoh mode must be client, peer or router, not {mode!r}")
     c = zenoh.Config()
@@ -34,6 +37,10 @@ def zenoh_config(mode: str, *, listen: list[str] | None = None, connect: list[st
     c.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
     c.insert_json5("listen/endpoints", json.dumps(listen or []))
     c.insert_json5("connect/endpoints", json.dumps(connect or []))
+    if user is not None:
+        c.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    for key, value in (extra or {}).items():
+        c.insert_json5(key, json.dumps(value))
     return c
 
 
@@ -48,10 +55,11 @@ MAX_MESSAGE_BYTES = 256 * 1024  # what the embedded router takes in one message:
 # vehicle's final status tens of KB; a 1 MB payload is dropped at the router, its sender's session kept
 
 
-def open_router(listen: str, *, max_message_bytes: int = MAX_MESSAGE_BYTES) -> zenoh.Session:
-    """A router-mode session listening on ``listen`` (e.g. tcp/127.0.0.1:7447)."""
-    c = zenoh_config("router", listen=[listen])
-    c.insert_json5("transport/link/rx/max_message_size", json.dumps(max_message_bytes))
+def open_router(listen: str, *, max_message_bytes: int = MAX_MESSAGE_BYTES, extra: dict | None = None) -> zenoh.Session:
+    """A router-mode session listening on ``listen`` (e.g. tcp/127.0.0.1:7447); ``extra``: config entries
+    such as its authentication and access control (swarm_emu.up.access)."""
+    c = zenoh_config("router", listen=[listen], extra={"transport/link/rx/max_message_size": max_message_bytes,
+                                                       **(extra or {})})
     return _open(c, f"cannot listen on {listen} (is the port in use? pick another with --listen)")
 
 
@@ -108,13 +116,15 @@ class ZenohTransport(Transport):
     """A Zenoh session as a Transport; ``session`` may be given (e.g. the embedded router's)."""
 
     def __init__(self, *, connect: str | None = None, mode: str = "client", session: zenoh.Session | None = None,
-                 express: bool = False):
+                 express: bool = False, user: str | None = None, password: str | None = None):
         self._owns = session is None
         self.express = express
         if session is None:
             if connect is None:
                 raise ValueError("ZenohTransport needs connect=ENDPOINT or session=")
-            session = _open(zenoh_config(mode, connect=[connect]), f"cannot reach the Zenoh router at {connect}")
+            session = _open(zenoh_config(mode, connect=[connect], user=user, password=password),
+                            f"cannot reach the Zenoh router at {connect}"
+                            + (" (or it refused this session's credentials)" if user else ""))
         self.session = session
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[zenoh.Subscriber] = []

@@ -66,6 +66,13 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--clock", choices=("realtime", "lockstep"), help="override the scenario's clock")
     u.add_argument("--connect", metavar="ENDPOINT", help="external Zenoh router, e.g. tcp/127.0.0.1:7447")
     u.add_argument("--listen", metavar="ENDPOINT", help="endpoint of the embedded router (default tcp/127.0.0.1:<free port>)")
+    u.add_argument("--insecure", action="store_true",
+                   help="an open embedded router, as before authentication: anyone on the endpoint may put anything "
+                        "(the summary says so); default: every session authenticated, each vehicle puts only on its "
+                        "own keys, external sessions read-only")
+    u.add_argument("--allow-publish", action="append", default=[], metavar="KEYEXPR",
+                   help="let external sessions put on swarm/<run>/KEYEXPR (e.g. 3/mavlink: a spoofing experiment); "
+                        "repeatable; adds to the scenario's access.external_publish")
     u.add_argument("--no-pin", action="store_true",
                    help="leave CPU placement to the scheduler (default: each vehicle pinned to one CPU, "
                         "the embedded router to its own)")
@@ -96,6 +103,9 @@ def _apply_overrides(sc, args):
         value = getattr(args, key, None)
         if value is not None:
             sc = with_overrides(sc, flag, **{key: value})
+    if getattr(args, "allow_publish", None):  # recorded in scenario.yaml: the run reproduces with it
+        sc = with_overrides(sc, "--allow-publish",
+                            access={"external_publish": [*sc.access.external_publish, *args.allow_publish]})
     return sc
 
 
@@ -153,7 +163,7 @@ def _up(args) -> int:
 
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_up(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
-                     connect=args.connect, listen=args.listen, pin=not args.no_pin)
+                     connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure)
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED

@@ -81,7 +81,6 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
     """An outside Zenoh client sees every vehicle's MAVLink frames on its own key, from its own process."""
     import zenoh
 
-    from link.zenoh_transport import zenoh_config
     from vehicle.codec import Decoder, Heard
 
     port = free_port()
@@ -101,7 +100,8 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
                 if isinstance(item, Heard):
                     sysids.setdefault(key, set()).add(item.sysid)
 
-        with zenoh.open(zenoh_config("client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+        # the run's own client configuration for tools, opened as it is (the router refuses anonymous sessions)
+        with zenoh.open(zenoh.Config.from_file(str(out / "private" / "zenoh-external.json5"))) as s:
             s.declare_subscriber("swarm/seven/*/mavlink", on)
             wait_running(out)
             pinned = {v["pid"]: (v["cpu"], os.sched_getaffinity(v["pid"]))
@@ -243,21 +243,21 @@ def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml):
     import zenoh
     from pymavlink.dialects.v20 import common as mavlink2
 
-    from link.zenoh_transport import zenoh_config
-
     # long enough in sim time that the run is still going when the rogue frames come (lockstep runs at
     # ~2000 steps/s here)
     path = _short(tmp_path, write_yaml, duration_s=400, clock="lockstep")
     port = free_port()
     out = tmp_path / "m"
-    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}"),
+    # the experiment lets outsiders publish frames (not the clock): the rogue uses the run's credentials
+    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}",
+                                   "--allow-publish", "*/mavlink"),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         wait_running(out)
         mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
         nan_frame = mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, math.nan, 0, 0,
                                         [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(mav)
-        with zenoh.open(zenoh_config("client", connect=[f"tcp/127.0.0.1:{port}"])) as s:
+        with zenoh.open(zenoh.Config.from_file(str(out / "private" / "zenoh-external.json5"))) as s:
             time.sleep(0.5)
             s.put("swarm/short/2/mavlink", b"\xfd\x20garbage-not-mavlink")
             s.put("swarm/short/2/mavlink", nan_frame)

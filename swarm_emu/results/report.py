@@ -41,5 +41,10 @@ def format_summary(summary: dict[str, Any], folder: str) -> str:
         lines.append(f"{'expectation':<22}{'expected':>12}{'actual':>14}  result")
         for e in summary["expectations"]:
             lines.append(f"{e['name']:<22}{_fmt(e['expected']):>12}{_fmt(e['actual']):>14}  {'PASS' if e['passed'] else 'FAIL'}")
+    for why in summary.get("unfinished", []):
+        lines.append(f"unfinished: {why}")
+    access = summary.get("access")
+    if access and access.get("mode") == "insecure":
+        lines.append("access: INSECURE (--insecure): anyone who reached the router could put anything")
     lines.append("PASSED" if summary.get("passed") else "FAILED")
     return "\n".join(lines)

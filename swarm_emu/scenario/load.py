@@ -39,6 +39,7 @@ _STEP = re.compile(r"\.([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
 _RULE = re.compile(r"^([a-z_]+): (.*)$", re.S)  # "key: message", as spec's section rules raise them
 _INF_OK = {"range_m"}  # keys where .inf means unlimited
 _PATTERN_HELP = {spec.NAME_RE.pattern: "1-64 characters of A-Z a-z 0-9 _ -"}
+_PATTERN_HELP[typing.get_args(spec.KeyUnderRun)[1].pattern] = "a key expression under swarm/<run>/ such as 3/mavlink, */mavlink or **"
 
 
 def load_scenario(path: str | Path) -> Scenario:

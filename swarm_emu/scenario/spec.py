@@ -32,7 +32,7 @@ from vehicle.formation import SHAPES, offsets
 
 __all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "Control", "Limits", "Link", "Delay",
            "PairDelay", "Pair", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange", "Loss", "Convergence",
-           "Expect", "Record", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
+           "Expect", "Record", "Access", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
            "DEFAULT_SOUND_SPEED_MPS", "DEFAULT_QUEUE_FRAMES", "DEFAULT_UNIT_M", "DEFAULT_DISTRIBUTION"]
 
 MAX_VEHICLES = 100_000  # the in-process simulator's bound; `up` allows MAVLink sysids 1..250 only
@@ -266,6 +266,18 @@ class Expect(_Section):
     connected_fraction: _opt("the range graph connected at least this fraction of the time", ge=0.0, le=1.0) = None
 
 
+KeyUnderRun = Annotated[str, Meta(pattern=r"^(\*\*|[A-Za-z0-9_*-]+)(/(\*\*|[A-Za-z0-9_*-]+))*$",
+                                   description="a key expression under swarm/<run>/, e.g. 3/mavlink or */mavlink")]
+
+
+class Access(_Section):
+    """Who may put what on the run's embedded router, beyond each vehicle on its own keys."""
+
+    external_publish: Annotated[list[KeyUnderRun], Meta(description=(
+        "key expressions under swarm/<run>/ that external sessions (tools, an attacker on purpose) may put on; "
+        "default none: read-only"))] = []
+
+
 class Record(_Section):
     """What the run folder records of the trajectory."""
 
@@ -297,6 +309,7 @@ class Scenario(_Section, kw_only=True, dict=True):
     convergence: Convergence = Convergence()
     expect: Expect = Expect()
     record: Record = Record()
+    access: Access = Access()
 
     # -- derived views (not keys) -----------------------------------------------------------------
     @property

@@ -40,6 +40,7 @@ from swarm_emu.results.progress import Progress
 from swarm_emu.results.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
 from swarm_emu.scenario.vehicles import child_config
+from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote
@@ -90,9 +91,12 @@ def _describe_exit(code: int) -> str:
 
 def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
-           ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True) -> dict[str, Any]:
+           ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True, insecure: bool = False) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
-    ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``)."""
+    ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``).
+    The embedded router authenticates every session and lets each put only on its own keys
+    (``swarm_emu.up.access``), external sessions where the scenario's access.external_publish says;
+    ``insecure`` keeps it open."""
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
@@ -113,7 +117,11 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     placement = plan(ids, embedded_router=not connect) if pin else None
     with RunFolder(path) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(sc)
-        swarm = _Swarm(endpoint=connect or listen or f"tcp/127.0.0.1:{free_port()}", board=StatusBoard(sc, ids))
+        # an outside router is its owner's to secure; ours authenticates unless told not to
+        access = Access(sc.name, ids, external_publish=list(sc.access.external_publish),
+                        secure=not insecure and not connect)
+        swarm = _Swarm(endpoint=connect or listen or f"tcp/127.0.0.1:{free_port()}", board=StatusBoard(sc, ids),
+                       access=access)
         with ExitStack() as resources:  # the swarm's resources, each ended in reverse order of acquisition
             try:
                 _bring_up(sc, swarm, resources, folder, placement, me, path, eta0, eta_dot0, connect, ready_timeout_s)
@@ -142,10 +150,12 @@ class _Swarm:
 
     endpoint: str
     board: StatusBoard
+    access: Access | None = None
     router: Any = None
     transport: Any = None
     zygote: Zygote | None = None
     children: dict[int, _Child] = field(default_factory=dict)
+    external_credentials: Path | None = None  # the file of the external sessions' credentials (0600)
 
 
 def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect,
@@ -167,11 +177,13 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
         swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
         resources.callback(_close_zygote, swarm, folder)
     else:
-        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env)
+        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env, None,
+               swarm.access)
     resources.callback(_stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
     if not connect:  # (the runtime of a process's first session stays with the process)
+        resources.callback(swarm.access.close)
         with Environ(zenoh_runtime_env(sc.clock, placement is not None)):
-            swarm.router = open_router(swarm.endpoint)
+            swarm.router = open_router(swarm.endpoint, extra=swarm.access.router_config())
         resources.callback(swarm.router.close)
         me.again()
         swarm.transport = ZenohTransport(session=swarm.router)
@@ -181,7 +193,8 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
             folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
             swarm.zygote.close()
             swarm.zygote = None
-        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env, swarm.zygote)
+        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env, swarm.zygote,
+               swarm.access)
     # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
     # embedded router's threads must never wait for this interpreter's lock
     swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
@@ -210,10 +223,16 @@ def _close(sc, folder, path, swarm: _Swarm, outcome, wall_s, startup_s, *, plots
              "wall_time_s": wall_s, "startup_s": startup_s, "interrupted": outcome["interrupted"],
              "stalled": outcome["stalled"], "died": died, "survivors": survivors,
              "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
-             "age_of_information": aoi_summary(aoi)}
+             "age_of_information": aoi_summary(aoi),
+             "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
+             else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
     got = [int(v) for v in got_ids]
     conn = connectivity_from_positions(t, eta, sc.link_spec, got) if len(t) else None
-    unfinished = ([f"vehicle {d['id']} {d['what']}" for d in died] + ["interrupted"] * outcome["interrupted"]
+    # every vehicle's step budget is known here: one that stopped short is an unfinished run, whatever
+    # told it to stop (a forged clock message on an open router, say) and whatever the formation did
+    short = [f"vehicle {d['id']} stopped after {d['steps']} of {sc.steps} steps" for d in stats
+             if d["exit"] in (0, None) and (d["steps"] or 0) < sc.steps]
+    unfinished = ([f"vehicle {d['id']} {d['what']}" for d in died] + short + ["interrupted"] * outcome["interrupted"]
                   + ["stalled"] * outcome["stalled"])
     return close_run(folder, sc, t, got, eta, eta_dot, connectivity=conn, extra=extra, unfinished=unfinished,
                      write_trajectory=False, figures=plots, link_stats=link_stats, junit=junit, quiet=quiet,
@@ -328,7 +347,8 @@ def _child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
 
 
 def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, _Child],
-           folder: RunFolder, placement: Placement | None, env: dict[str, str], zygote: Zygote | None = None) -> None:
+           folder: RunFolder, placement: Placement | None, env: dict[str, str], zygote: Zygote | None = None,
+           access: Access | None = None) -> None:
     """Start one vehicle process per id (own session; tied to its parent by PR_SET_PDEATHSIG), pinned
     to its CPU at once: forked by the zygote if there is one, else each its own interpreter."""
     for i, vid in enumerate(ids):
@@ -338,16 +358,23 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
         log = path / "vehicles" / f"{vid}.log"
         cpu = placement.vehicle_cpus[vid] if placement else None
         if zygote is not None:
-            proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu)  # pins itself
+            auth = access.vehicle_auth(vid) if access else None
+            proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
         else:
             with open(log, "wb") as logf:
                 proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
                                         stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        start_new_session=True, env=env)
+                                        start_new_session=True, env=_with_auth(env, access, vid))
             if cpu is not None and not pin_cpu(proc.pid, cpu):
                 cpu = None
         children[vid] = _Child(vid, proc, log, cpu)
         folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu)
+
+
+def _with_auth(env: dict[str, str], access: Access | None, vid: int) -> dict[str, str]:
+    """The child's environment, with its credentials (only its own, only there)."""
+    auth = access.vehicle_auth(vid) if access else None
+    return {**env, AUTH_ENV: auth} if auth else env
 
 
 def _stop_all(swarm: _Swarm, keys: Keys, folder: RunFolder) -> None:
@@ -379,7 +406,10 @@ def _stop_all(swarm: _Swarm, keys: Keys, folder: RunFolder) -> None:
 
 
 def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placement: Placement | None) -> None:
+    external = swarm.access.write_external(path, swarm.endpoint) if swarm.router is not None else None
+    swarm.external_credentials = external
     data = {"run": sc.name, "router": swarm.endpoint, "router_cpu": placement.router_cpu if placement else None,
+            "access": swarm.access.summary(external) if swarm.access else None,
             "fork_server_pid": swarm.zygote.proc.pid if swarm.zygote else None,
             "clock_key": keys.clock, "status_key": keys.all_status,
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),

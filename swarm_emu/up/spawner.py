@@ -85,8 +85,9 @@ class Zygote:
         self.proc.wait()  # it ended before being ready
         return False
 
-    def spawn(self, vid: int, config: Path, log: Path, cpu: int | None) -> Forked:
-        msg = {"spawn": vid, "config": str(config), "log": str(log), "cpu": cpu}
+    def spawn(self, vid: int, config: Path, log: Path, cpu: int | None, auth: str | None = None) -> Forked:
+        """Vehicle ``vid`` forked; ``auth`` (its credentials) goes through the server's pipe, not a file."""
+        msg = {"spawn": vid, "config": str(config), "log": str(log), "cpu": cpu, "auth": auth}
         self.proc.stdin.write((json.dumps(msg) + "\n").encode())
         self.proc.stdin.flush()
         got = self._pids.get(timeout=30)

@@ -30,6 +30,7 @@ from link.transport import Keys, TransportError
 from swarm_emu.results.linkstats import decision_lines
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.vehicles import from_child_config
+from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.procinfo import peak_rss_mb
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
@@ -111,10 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(ncfg, np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]))
     from link.zenoh_transport import ZenohTransport
 
+    user, _, password = (os.environ.pop(AUTH_ENV, "") or "").partition(":")  # not passed on to anything
     give_up = time.monotonic() + CONNECT_RETRY_S  # the embedded router may still be coming up
     while True:
         try:
-            transport = ZenohTransport(connect=cfg["endpoint"])
+            transport = ZenohTransport(connect=cfg["endpoint"], user=user or None, password=password or None)
             break
         except TransportError as e:
             if time.monotonic() > give_up:

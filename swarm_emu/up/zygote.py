@@ -7,7 +7,7 @@ each starts warm and only opens its own Zenoh session.  Every vehicle is still i
 with its own session: a fork is taken before any Zenoh runtime exists (this process never opens one).
 
     python -m swarm_emu.up.zygote      (started by the orchestrator; one line per message)
-        -> {"spawn": VID, "config": PATH, "log": PATH, "cpu": N or null}
+        -> {"spawn": VID, "config": PATH, "log": PATH, "cpu": N or null, "auth": "user:password" or null}
                                         fork a vehicle: vehicle_main.main([config]), its output to log,
                                         pinned to cpu, in a session of its own
         <- {"ready": true}              once, when warm
@@ -31,6 +31,9 @@ import traceback
 __all__ = ["main"]
 
 
+from swarm_emu.up.access import AUTH_ENV  # noqa: E402
+
+
 def _warm() -> None:
     import numpy as np  # noqa: F401
     import zenoh  # noqa: F401 - the module only: its runtime starts with a session, after the fork
@@ -48,8 +51,8 @@ def _warm() -> None:
     Node(cfg, np.zeros(6), np.zeros(6)).warm_up()
 
 
-def _child(cfg: str, log: str, cpu: int | None) -> int:
-    """In the fork: become the vehicle."""
+def _child(cfg: str, log: str, cpu: int | None, auth: str | None = None) -> int:
+    """In the fork: become the vehicle (``auth``: its session's credentials, only in its environment)."""
     os.setsid()
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
     if cpu is not None:
@@ -67,19 +70,21 @@ def _child(cfg: str, log: str, cpu: int | None) -> int:
     sys.stdout.reconfigure(line_buffering=True)
     sys.stderr.reconfigure(line_buffering=True)
     os.environ["SWARM_EMU_PARENT_PID"] = str(os.getppid())  # vehicle_main ties itself to its parent: us
+    if auth:
+        os.environ[AUTH_ENV] = auth
     from swarm_emu.up import vehicle_main
 
     return vehicle_main.main([cfg])
 
 
-def _fork(cfg: str, log: str, cpu: int | None) -> int:
+def _fork(cfg: str, log: str, cpu: int | None, auth: str | None = None) -> int:
     sys.stdout.flush()
     pid = os.fork()
     if pid:
         return pid
     code = 1
     try:
-        code = _child(cfg, log, cpu)
+        code = _child(cfg, log, cpu, auth)
     except SystemExit as e:
         code = e.code if isinstance(e.code, int) else 1
     except BaseException:  # noqa: BLE001 - a vehicle's crash goes to its log, as an exec'd one's would
@@ -135,7 +140,9 @@ def main() -> int:
                 vid, cfg, log, cpu = int(msg["spawn"]), str(msg["config"]), str(msg["log"]), msg.get("cpu")
             except (ValueError, KeyError, TypeError):
                 continue  # not a spawn request
-            _say(out, {"vid": vid, "pid": _fork(cfg, log, None if cpu is None else int(cpu))})
+            auth = msg.get("auth")
+            _say(out, {"vid": vid, "pid": _fork(cfg, log, None if cpu is None else int(cpu),
+                                                auth if isinstance(auth, str) else None)})
         _reap(out)
         if closed:
             while _reap(out, block=True):

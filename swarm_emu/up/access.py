@@ -1,0 +1,128 @@
+"""Who may put what on a run's embedded router: Zenoh's own authentication (usrpwd) and access control.
+
+Per run, fresh random credentials:
+
+    vehicle-<id>   may put on swarm/<run>/<id>/** (its frames, status, ground-station view); nothing else
+    external       for tools, bridges, ground stations: subscribes to swarm/<run>/**; puts only where
+                   the scenario's ``access.external_publish`` (or ``--allow-publish``) says, by default
+                   nowhere: that is how an experiment lets an attacker in on purpose
+    (the orchestrator is the router itself: its clock and control messages are the router's own)
+
+Everything else is denied: an anonymous session or a wrong password is refused at connect, and a put
+outside a user's keys is dropped at the router (a forged clock stop never reaches a vehicle).
+
+Where the credentials live: the router's dictionary in a private temporary folder (0700, removed
+with the run); each vehicle's through its process environment (the fork server's spawn message, a
+pipe), never on disk; the external ones in ``<run>/private/zenoh-external.json5`` (0600): a client
+configuration a Zenoh tool opens as it is.  None is ever in a log, ``endpoints.json`` or
+``scenario.yaml``.  ``--insecure`` keeps the open router of earlier versions, and the summary says so.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["Access", "AUTH_ENV", "EXTERNAL_USER", "vehicle_user"]
+
+AUTH_ENV = "SWARM_EMU_ZENOH_AUTH"  # "user:password" of a vehicle's session, read once and removed
+EXTERNAL_USER = "external"
+ROUTER_USER = "router"
+
+
+def vehicle_user(vid: int) -> str:
+    return f"vehicle-{vid}"
+
+
+@dataclass
+class Access:
+    """The credentials and rules of one run's embedded router (``secure``), or none (insecure)."""
+
+    run: str
+    ids: list[int]
+    external_publish: list[str] = field(default_factory=list)  # key expressions under swarm/<run>/
+    secure: bool = True
+    passwords: dict[str, str] = field(default_factory=dict)
+    _dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.secure:
+            users = [ROUTER_USER, EXTERNAL_USER] + [vehicle_user(v) for v in self.ids]
+            self.passwords = {u: secrets.token_hex(16) for u in users}
+
+    # -- the router's side ---------------------------------------------------------------------------
+    def router_config(self) -> dict[str, object]:
+        """The config entries (key path -> value) of the router's session: usrpwd and access_control."""
+        if not self.secure:
+            return {}
+        self._dir = Path(tempfile.mkdtemp(prefix="swarm-emu-auth-"))  # 0700
+        dictionary = self._dir / "users.txt"
+        fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.writelines(f"{u}:{p}\n" for u, p in self.passwords.items() if u != ROUTER_USER)
+        return {"transport/auth/usrpwd": {"user": ROUTER_USER, "password": self.passwords[ROUTER_USER],
+                                          "dictionary_file": str(dictionary)},
+                "access_control": self.acl()}
+
+    def acl(self) -> dict[str, object]:
+        run = f"swarm/{self.run}"
+        everyone = [EXTERNAL_USER] + [vehicle_user(v) for v in self.ids]
+        rules = [
+            {"id": "subscribe", "permission": "allow", "flows": ["ingress", "egress"],
+             "messages": ["declare_subscriber"], "key_exprs": [f"{run}/**"]},
+            {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": ["put"],
+             "key_exprs": [f"{run}/**"]},
+        ]
+        subjects = [{"id": "everyone", "usernames": everyone}]
+        policies = [{"rules": ["subscribe", "deliver"], "subjects": ["everyone"]}]
+        for v in self.ids:
+            rules.append({"id": f"put-{v}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+                          "key_exprs": [f"{run}/{v}/**"]})
+            subjects.append({"id": f"vehicle-{v}", "usernames": [vehicle_user(v)]})
+            policies.append({"rules": [f"put-{v}"], "subjects": [f"vehicle-{v}"]})
+        if self.external_publish:
+            rules.append({"id": "put-external", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+                          "key_exprs": [f"{run}/{k}" for k in self.external_publish]})
+            subjects.append({"id": "external", "usernames": [EXTERNAL_USER]})
+            policies.append({"rules": ["put-external"], "subjects": ["external"]})
+        return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+                "policies": policies}
+
+    # -- the clients' side ---------------------------------------------------------------------------
+    def vehicle_auth(self, vid: int) -> str | None:
+        """The AUTH_ENV value for vehicle ``vid`` ("user:password"), or None when insecure."""
+        if not self.secure:
+            return None
+        user = vehicle_user(vid)
+        return f"{user}:{self.passwords[user]}"
+
+    def write_external(self, folder: Path, endpoint: str) -> Path | None:
+        """``<folder>/private/zenoh-external.json5`` (0600): a Zenoh client configuration for tools."""
+        if not self.secure:
+            return None
+        private = folder / "private"
+        private.mkdir(mode=0o700, exist_ok=True)
+        os.chmod(private, 0o700)
+        path = private / "zenoh-external.json5"
+        conf = {"mode": "client", "connect": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}},
+                "transport": {"auth": {"usrpwd": {"user": EXTERNAL_USER, "password": self.passwords[EXTERNAL_USER]}}}}
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write("// swarm-emu: a Zenoh client configuration for this run (read-only unless the scenario's\n"
+                    "// access.external_publish allows more). Private: do not share.\n")
+            f.write(json.dumps(conf, indent=2) + "\n")
+        return path
+
+    def summary(self, external: Path | None) -> dict[str, object]:
+        return {"mode": "authenticated" if self.secure else "insecure", "external_publish": self.external_publish,
+                "external_credentials": str(external) if external else None}
+
+    def close(self) -> None:
+        if self._dir is not None:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            self._dir = None

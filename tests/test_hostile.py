@@ -1,0 +1,111 @@
+"""Hostile input on a real run: only the run steers it, and one bad frame harms no more than itself.
+
+Each test is a real `up` over the embedded Zenoh router on a fixed loopback port, and a real
+zenoh-python client doing what an attacker or a careless tool would.
+"""
+
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from swarm_emu.up.orchestrator import free_port
+from tests.conftest import SCENARIOS
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+
+def client(endpoint: str, user: str | None = None, password: str | None = None) -> zenoh.Session:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    if user:
+        c.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    return zenoh.open(c)
+
+
+def external_credentials(folder: Path) -> tuple[str, str]:
+    text = re.sub(r"^//.*$", "", (folder / "private" / "zenoh-external.json5").read_text(), flags=re.M)
+    auth = json.loads(text)["transport"]["auth"]["usrpwd"]
+    return auth["user"], auth["password"]
+
+
+def start_up(tmp_path, *extra, duration_s=6):
+    port = free_port()
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--out", str(out),
+                             "--listen", f"tcp/127.0.0.1:{port}", "--duration-s", str(duration_s), "-q", "--no-plots",
+                             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / "events.jsonl").exists() or '"run_start"' not in (out / "events.jsonl").read_text():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the run never started"
+        time.sleep(0.05)
+    return proc, out, f"tcp/127.0.0.1:{port}"
+
+
+def summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_only_the_run_steers_the_run(tmp_path):
+    """Anonymous and wrong-password sessions are refused; the external (read-only) session's forged
+    clock stop and forged frames are dropped at the router; the run completes every step and passes."""
+    proc, out, ep = start_up(tmp_path)
+    with pytest.raises(zenoh.ZError):
+        client(ep)
+    with pytest.raises(zenoh.ZError):
+        client(ep, "vehicle-3", "not-its-password")
+    user, password = external_credentials(out)
+    assert oct((out / "private" / "zenoh-external.json5").stat().st_mode & 0o777) == "0o600"
+    s = client(ep, user, password)
+    seen = []
+    s.declare_subscriber("swarm/seven/*/mavlink", lambda sample: seen.append(str(sample.key_expr)))
+    time.sleep(1.0)
+    for _ in range(20):
+        s.put("swarm/seven/clock", json.dumps({"stop": True}).encode())
+        s.put("swarm/seven/3/mavlink", b"\xfd\x10" + bytes(30))
+        time.sleep(0.05)
+    assert proc.wait(timeout=60) in (0, 1), proc.communicate()  # (6 s is short of seven.yaml's expectations)
+    s.close()
+    sm = summary(out)
+    assert "unfinished" not in sm  # the stop never reached a vehicle
+    assert all(d["steps"] == 300 for d in sm["vehicles_detail"])
+    assert sm["frames_rejected"].get("bad_frame", 0) == 0  # the forged frames never reached a vehicle
+    assert len(seen) > 100  # yet the external session could watch the swarm
+    assert sm["access"]["mode"] == "authenticated"
+
+
+def test_an_experiment_lets_an_outsider_publish_where_the_scenario_says(tmp_path):
+    proc, out, ep = start_up(tmp_path, "--allow-publish", "3/mavlink")
+    user, password = external_credentials(out)
+    s = client(ep, user, password)
+    time.sleep(0.5)
+    for _ in range(20):
+        s.put("swarm/seven/3/mavlink", b"\xfd\x10" + bytes(30))  # allowed: it reaches the vehicles, counted
+        s.put("swarm/seven/clock", json.dumps({"stop": True}).encode())  # still not allowed
+        time.sleep(0.05)
+    assert proc.wait(timeout=60) in (0, 1), proc.communicate()
+    s.close()
+    sm = summary(out)
+    assert "unfinished" not in sm and sm["frames_rejected"].get("bad_frame", 0) >= 6 * 10
+    assert "3/mavlink" in (out / "scenario.yaml").read_text()  # the experiment reproduces from its folder
+
+
+def test_an_insecure_run_says_so_and_a_forged_stop_is_never_a_pass(tmp_path):
+    """The issue's first row: one forged stop ended a run early, reported PASSED, exit 0."""
+    proc, out, ep = start_up(tmp_path, "--insecure", duration_s=20)
+    s = client(ep)  # anonymous: the router is open
+    time.sleep(1.0)
+    s.put("swarm/seven/clock", json.dumps({"stop": True}).encode())
+    code = proc.wait(timeout=60)
+    s.close()
+    sm = summary(out)
+    assert code == 1 and not sm["passed"] and sm["access"]["mode"] == "insecure"
+    assert any("stopped after" in u for u in sm["unfinished"])
