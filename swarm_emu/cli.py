@@ -18,7 +18,16 @@ import sys
 from typing import Sequence
 
 from swarm_emu import __version__
-from swarm_emu.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN, EXIT_USAGE, RunError, ScenarioError
+from swarm_emu.errors import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_RUN,
+    EXIT_USAGE,
+    InputError,
+    RunError,
+    ScenarioError,
+)
 
 __all__ = ["main", "build_parser"]
 
@@ -51,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--quiet", "-q", action="store_true", help="no progress or status output (for CI)")
         sp.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
         sp.add_argument("--junit", metavar="FILE", help="also write the expectations as JUnit XML")
+        sp.add_argument("--force", action="store_true",
+                        help="replace an existing --out folder whole (never appended to), and write a trajectory "
+                             "larger than the usual bound")
 
     s = sub.add_parser("sim", help="run a scenario in one process (vectorised, deterministic)",
                        description="Run every vehicle of a scenario in this process and write a run folder.",
@@ -151,7 +163,7 @@ def _sim(args) -> int:
     from swarm_emu.sim.runner import run_sim
 
     sc = _apply_overrides(load_scenario(args.file), args)
-    summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit)
+    summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit, force=args.force)
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED
@@ -159,10 +171,13 @@ def _sim(args) -> int:
 
 def _up(args) -> int:
     from swarm_emu.scenario import load_scenario
-    from swarm_emu.up.orchestrator import run_up
+    from swarm_emu.up.orchestrator import check_endpoint, run_up
 
+    for flag in ("connect", "listen"):
+        if getattr(args, flag):
+            check_endpoint(getattr(args, flag), f"--{flag}")
     sc = _apply_overrides(load_scenario(args.file), args)
-    summary = run_up(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
+    summary = run_up(sc, out=args.out, force=args.force, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
                      connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure)
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
@@ -183,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench}[args.command](args)
-    except ScenarioError as e:
+    except (ScenarioError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except RunError as e:

@@ -2,6 +2,7 @@
 
     SwarmEmuError
      +-- ScenarioError(ValueError)   bad input: names file, key path, value, what is valid  -> exit 2
+     +-- InputError(ValueError)      a bad flag or path (--out, --connect ...): names it     -> exit 2
      +-- RunError(RuntimeError)      the run could not be carried out (port in use,
                                      router unreachable, a child failed to start)          -> exit 3
 
@@ -16,7 +17,7 @@ from __future__ import annotations
 import difflib
 from typing import Any, Iterable
 
-__all__ = ["SwarmEmuError", "ScenarioError", "RunError", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_RUN", "EXIT_INTERRUPTED", "nearest"]
+__all__ = ["SwarmEmuError", "ScenarioError", "InputError", "RunError", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_RUN", "EXIT_INTERRUPTED", "nearest"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -60,6 +61,10 @@ class ScenarioError(SwarmEmuError, ValueError):
         if suggestion:
             text += f" (did you mean {suggestion!r}?)"
         super().__init__(text)
+
+
+class InputError(SwarmEmuError, ValueError):
+    """A command-line value or path that cannot be used; the message names it and what would do."""
 
 
 class RunError(SwarmEmuError, RuntimeError):

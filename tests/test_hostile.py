@@ -109,3 +109,36 @@ def test_an_insecure_run_says_so_and_a_forged_stop_is_never_a_pass(tmp_path):
     sm = summary(out)
     assert code == 1 and not sm["passed"] and sm["access"]["mode"] == "insecure"
     assert any("stopped after" in u for u in sm["unfinished"])
+
+
+def test_up_never_imports_from_where_the_user_stands(tmp_path):
+    """A folder holding its own link/ and vehicle/ (a checkout of something else, a trap): the fork
+    server and the vehicles import the installed packages, not these."""
+    for pkg in ("link", "vehicle", "swarm_emu"):
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "__init__.py").write_text("raise ImportError('imported from the working directory')\n")
+    out = tmp_path / "out"
+    command = Path(sys.executable).parent / "swarm-emu"  # the installed command, as a user runs it
+    done = subprocess.run([str(command), "up", str(SCENARIOS / "seven.yaml"), "--out", str(out),
+                           "--clock", "lockstep", "--duration-s", "2", "-q", "--no-plots"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode in (0, 1), done.stderr
+    sm = summary(out)
+    assert "unfinished" not in sm and all(d["steps"] == 100 for d in sm["vehicles_detail"])
+    assert "working directory" not in (out / "vehicles" / "zygote.log").read_text()
+
+
+def test_the_fork_servers_death_is_reported_as_such(tmp_path):
+    import os
+    import signal
+
+    proc, out, _ = start_up(tmp_path, duration_s=20)
+    ep = json.loads((out / "endpoints.json").read_text())
+    os.kill(ep["fork_server_pid"], signal.SIGKILL)
+    code = proc.wait(timeout=60)
+    sm = summary(out)
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    died = [e for e in events if e["event"] == "fork_server_died"]
+    assert code == 1 and not sm["passed"]
+    assert len(died) == 1 and died[0]["vehicles"] == list(range(1, 8)) and "SIGKILL" in died[0]["what"]
+    assert all("with the fork server" in d["what"] for d in sm["died"])

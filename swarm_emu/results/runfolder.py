@@ -14,15 +14,17 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 
+from swarm_emu.errors import InputError
 from swarm_emu.scenario import Scenario, scenario_yaml
 
-__all__ = ["RunFolder", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files"]
+__all__ = ["RunFolder", "prepare_run_dir", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files"]
 
 TRAJECTORY_HEADER = "t,id,x,y,z,roll,pitch,yaw,vx,vy,vz,droll,dpitch,dyaw"
 
@@ -58,13 +60,34 @@ def trajectory_rows(t: float, ids: Iterable[int], eta: np.ndarray, eta_dot: np.n
                    for vid, e, v in zip(ids, np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist()))
 
 
-class RunFolder:
-    """A run folder being written.  Use as a context manager; files close on exit."""
+def prepare_run_dir(path: str | Path, *, force: bool = False) -> Path:
+    """The run folder, made new: an existing non-empty folder is refused (a previous run is never
+    overwritten nor appended to) unless ``force``, which replaces it whole; a file or an unwritable
+    place is one InputError naming it."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"--out {p}: is a file, not a folder; give a new folder for the run")
+    if p.is_dir() and any(p.iterdir()):
+        if not force:
+            raise InputError(f"--out {p}: already holds a run (or other files); give a new folder, or --force to "
+                             "replace it whole")
+        shutil.rmtree(p)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".swarm-emu-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise InputError(f"--out {p}: cannot be written ({e.strerror or e})") from None
+    return p
 
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-        self.path.mkdir(parents=True, exist_ok=True)
-        self._events = open(self.path / "events.jsonl", "a", encoding="utf-8", buffering=1)
+
+class RunFolder:
+    """A run folder being written, new (see ``prepare_run_dir``).  Use as a context manager; files close on exit."""
+
+    def __init__(self, path: str | Path, *, force: bool = False):
+        self.path = prepare_run_dir(path, force=force)
+        self._events = open(self.path / "events.jsonl", "w", encoding="utf-8", buffering=1)
         self._t0 = time.time()
 
     def __enter__(self) -> "RunFolder":

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 import yaml
 
 from swarm_emu.errors import ScenarioError, nearest
@@ -234,6 +235,17 @@ def check(sc: Scenario, src: Source) -> None:
             offsets(f.shape, n, f.unit_m)
         except ValueError as e:
             raise src.bad(("formation", "shape"), f.shape, str(e)) from None
+    if not f.allow_shared_offsets and n > 1:
+        H = sc.offsets
+        d = np.linalg.norm(H[:, None, :] - H[None, :, :], axis=-1) if n <= 2000 else None
+        if d is not None:
+            np.fill_diagonal(d, np.inf)
+            i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+            if d[i, j] < 1e-9:
+                at = ("formation", "offsets_m", int(max(i, j))) if f.offsets_m is not None else ("formation",)
+                raise src.bad(at, H[max(i, j)].tolist(), f"vehicles {min(i, j) + 1} and {max(i, j) + 1} have the same "
+                              "offset: they would aim for one point; set formation.allow_shared_offsets: true if that "
+                              "is the experiment")
     link = sc.link
     if link.tx_rate_hz is not None and link.tx_rate_hz > rate:
         raise src.bad(("link", "tx_rate_hz"), link.tx_rate_hz,
@@ -297,8 +309,12 @@ def scenario_yaml(sc: Scenario) -> str:
 def with_overrides(sc: Scenario, where: str = "the command line", **keys: Any) -> Scenario:
     """``sc`` with top-level keys replaced (seed, duration_s, clock...), validated as if the file had
     said so; an error names the override (``where``, e.g. "--duration-s") instead of the file."""
+    if not keys:
+        return sc
     data = scenario_to_dict(sc) | {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in keys.items()}
-    return parse_scenario(data, Source(where if len(keys) == 1 else "the command line")) if keys else sc
+    out = parse_scenario(data, Source(where if len(keys) == 1 else "the command line"))
+    out.__dict__["source"] = sc.source  # later errors (the initial draw, say) still name the file
+    return out
 
 
 def json_schema() -> dict[str, Any]:

@@ -116,6 +116,8 @@ class Formation(_Section):
     shape: Union[Literal[tuple(sorted(SHAPES))], None] = None
     unit_m: _opt(f"scale of the shape (m); default {DEFAULT_UNIT_M:g}, with shape only", gt=0.0, le=1e6) = None
     offsets_m: Union[list[Vec3], None] = None
+    allow_shared_offsets: Annotated[bool, Meta(description=(
+        "let two vehicles have the same offset (they then aim for the same point: a collision experiment)"))] = False
 
     def __post_init__(self) -> None:
         _require(self.shape is None or self.offsets_m is None, "offsets_m", "give either shape or offsets_m, not both")

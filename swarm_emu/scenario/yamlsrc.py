@@ -17,7 +17,10 @@ import yaml
 
 from swarm_emu.errors import ScenarioError
 
-__all__ = ["load_yaml", "Source"]
+__all__ = ["load_yaml", "Source", "MAX_BYTES", "MAX_NODES"]
+
+MAX_BYTES = 4 * 1024 * 1024  # a scenario file larger than this is refused before it is parsed
+MAX_NODES = 200_000  # values a document may expand to (aliases included): a "billion laughs" stops here
 
 _BOOL_TAG = "tag:yaml.org,2002:bool"
 _INT_TAG = "tag:yaml.org,2002:int"
@@ -50,12 +53,17 @@ class _Converter:
     def __init__(self, file: str):
         self.file = file
         self.lines: dict[tuple, int] = {}
+        self.nodes = 0
         self._constructor = yaml.SafeLoader("")
 
     def err(self, path: tuple, node: yaml.Node, message: str, **kw) -> ScenarioError:
         return ScenarioError(self.file, path, message, line=node.start_mark.line + 1, **kw)
 
     def convert(self, node: yaml.Node, path: tuple) -> Any:
+        self.nodes += 1
+        if self.nodes > MAX_NODES:  # counted as expanded: an alias costs what it stands for
+            raise ScenarioError(self.file, (), f"expands to more than {MAX_NODES:,} values (aliases included); "
+                                "a scenario is far smaller: is it a YAML bomb?")
         self.lines.setdefault(path, node.start_mark.line + 1)
         if isinstance(node, yaml.MappingNode):
             self._constructor.flatten_mapping(node)
@@ -99,6 +107,9 @@ def load_yaml(path: str | Path) -> tuple[Any, dict[tuple, int]]:
     p = Path(path)
     name = str(path)
     try:
+        size = p.stat().st_size
+        if size > MAX_BYTES:
+            raise ScenarioError(name, (), f"is {size:,} bytes; a scenario file may be at most {MAX_BYTES:,}")
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError(name, (), "no such file") from None

@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from swarm_emu.errors import InputError
 from swarm_emu.results.close import close_run
 from swarm_emu.results.interrupt import Interrupt
 from swarm_emu.results.linkstats import decision_lines
@@ -30,12 +31,21 @@ def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
     return {"convergence_time_s": s["convergence_time_s"], "final_formation_error_m": s["final_formation_error_m"]}
 
 
+MAX_TRAJECTORY_BYTES = 2 * 1024**3  # a trajectory.csv past this is written only with --force
+ROW_BYTES = 240  # a trajectory row, about (14 repr floats)
+
+
 def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
-            junit: str | Path | None = None) -> dict[str, Any]:
-    """Simulate ``sc``, write its run folder, return the summary."""
+            junit: str | Path | None = None, force: bool = False) -> dict[str, Any]:
+    """Simulate ``sc``, write its run folder, return the summary.  ``force``: replace an existing ``out``
+    whole, and write a trajectory past MAX_TRAJECTORY_BYTES."""
+    rows = (sc.steps // sc.record_every + 1) * sc.count
+    if rows * ROW_BYTES > MAX_TRAJECTORY_BYTES and not force:
+        raise InputError(f"{sc.source}: this run would write about {rows * ROW_BYTES / 1e9:.1f} GB of trajectory.csv "
+                         f"({rows:,} rows); lower duration_s or record.rate_hz, or pass --force")
     path = Path(out) if out else default_run_dir(sc.name)
     prog = Progress(f"sim {sc.name}", quiet=quiet)
-    with RunFolder(path) as folder, Interrupt() as intr:
+    with RunFolder(path, force=force) as folder, Interrupt() as intr:
         folder.write_scenario(sc)
         folder.event("run_start", mode="sim", scenario=sc.name, vehicles=sc.count, seed=sc.seed)
         t0 = time.perf_counter()

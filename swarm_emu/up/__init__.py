@@ -1,6 +1,8 @@
 """`swarm-emu up`: one OS process per vehicle, supervised.
 
-    orchestrator   run_up(sc): router, fork server and swarm as scoped resources, supervision, the close
+    orchestrator   run_up(sc): router, fork server and swarm as scoped resources, supervision
+    collect        what the vehicles leave, gathered into the run folder, and the run closed
+    access         the embedded router's authentication and access control, per run
     vehicle_main   the entry point of one vehicle process
     zygote         the fork server: imports and compiled kernels warmed once, vehicles forked from it
     spawner        how the orchestrator starts vehicles (forked, or an interpreter each)

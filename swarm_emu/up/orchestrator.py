@@ -9,7 +9,7 @@
                 real time: a common wall-clock origin)
     supervise   a child that dies is reported with its exit status and leaves the roster; the rest go on
     stop        end of duration, Ctrl-C or SIGTERM: stop message, then SIGTERM, then SIGKILL
-    close       per-vehicle CSVs merged into trajectory.csv; summary, figures, endpoints.json
+    close       what the vehicles left gathered and the run closed (swarm_emu.up.collect)
 
 The orchestrator's own Zenoh session is the router itself (embedded) or a client (external).
 """
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -28,25 +29,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
 from link.transport import Keys, TransportError
-from swarm_emu.errors import RunError
-from swarm_emu.results.close import close_run
+from swarm_emu.errors import InputError, RunError
 from swarm_emu.results.interrupt import Interrupt
-from swarm_emu.results.linkstats import LinkStats, aoi_summary
-from swarm_emu.results.metrics import connectivity_from_positions
 from swarm_emu.results.progress import Progress
-from swarm_emu.results.runfolder import RunFolder, default_run_dir, merge_vehicle_files, read_trajectory
+from swarm_emu.results.runfolder import RunFolder, default_run_dir
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
 from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up.access import AUTH_ENV, Access
+from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote
 from swarm_emu.up.status import StatusBoard
 
-__all__ = ["run_up", "free_port"]
+__all__ = ["run_up", "free_port", "check_endpoint"]
 
 READY_TIMEOUT_S = 60.0  # every vehicle ready by then, or the run cannot be carried out
 START_DELAY_S = 0.5  # real time: the swarm's origin this long after the start message (every vehicle hears it)
@@ -57,6 +54,18 @@ LOCKSTEP_STALL_S = 30.0  # lockstep: no step by any vehicle for this long is a s
 REALTIME_OVERRUN_S = 10.0  # real time: the run is over this long after its end, done or not
 POLL_S = 0.02  # how often the orchestrator looks at its children while it waits for them
 STATUS_EVERY_S = 0.1  # how often the progress line is redrawn
+
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})$")
+
+
+def check_endpoint(value: str, flag: str) -> str:
+    """A Zenoh endpoint as --connect and --listen take it, or InputError naming the flag."""
+    m = _ENDPOINT.match(value or "")
+    if not m or not 1 <= int(m.group(3)) <= 65535:
+        raise InputError(f"{flag} {value!r}: not an endpoint; valid: PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls "
+                         "or quic and PORT 1-65535, e.g. tcp/127.0.0.1:7447")
+    return value
 
 
 def free_port() -> int:
@@ -72,6 +81,12 @@ class _Child:
         self.vid, self.proc, self.log, self.cpu = vid, proc, log, cpu
         self.exit: int | None = None
         self.reported = False
+        self.cause: str | None = None  # what took it, when it was not its own doing
+
+    def what(self) -> str:
+        """How it ended, in words (and what took it, when something did)."""
+        text = _describe_exit(self.exit) if self.exit is not None else "running"
+        return f"{text} ({self.cause})" if self.cause else text
 
     def tail(self, n: int = 5) -> str:
         try:
@@ -91,7 +106,8 @@ def _describe_exit(code: int) -> str:
 
 def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
-           ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True, insecure: bool = False) -> dict[str, Any]:
+           ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True, insecure: bool = False,
+           force: bool = False) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
     ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``).
     The embedded router authenticates every session and lets each put only on its own keys
@@ -115,7 +131,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             if not _kernel_cache_is_warm(module.__file__, module.KERNELS):
                 module.warm_up()
     placement = plan(ids, embedded_router=not connect) if pin else None
-    with RunFolder(path) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
+    with RunFolder(path, force=force) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(sc)
         # an outside router is its owner's to secure; ours authenticates unless told not to
         access = Access(sc.name, ids, external_publish=list(sc.access.external_publish),
@@ -137,8 +153,9 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             clock = START_MESSAGE[sc.clock](sc, roster)
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s)
-            outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog)
-        summary = _close(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,
+            outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
+                                 swarm)
+        summary = close_up_run(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,
                          junit=junit, quiet=quiet, prog=prog)
     return summary
 
@@ -156,6 +173,7 @@ class _Swarm:
     zygote: Zygote | None = None
     children: dict[int, _Child] = field(default_factory=dict)
     external_credentials: Path | None = None  # the file of the external sessions' credentials (0600)
+    zygote_exit: int | None = None  # the fork server's exit status, if it died mid-run
 
 
 def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect,
@@ -208,36 +226,6 @@ def _close_zygote(swarm: _Swarm, folder: RunFolder) -> None:
         _poll(folder, swarm.children)
 
 
-def _close(sc, folder, path, swarm: _Swarm, outcome, wall_s, startup_s, *, plots, junit, quiet, prog):
-    """The vehicles' files merged into the run folder, then the run closed like any other."""
-    ids, children, board = sc.ids, swarm.children, swarm.board
-    survivors = [v for v in ids if children[v].exit in (0, None) and board.final(v)]
-    died = [{"id": v, "exit": children[v].exit, "what": _describe_exit(children[v].exit)}
-            for v in ids if children[v].exit not in (0, None)]
-    merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
-    link_stats = _merge_link_events(folder, path, ids)
-    t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
-    stats = _vehicle_stats(path, ids, board, children)
-    aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
-    extra = {"mode": "up", "clock": sc.clock, "transport": sc.transport, "endpoint": swarm.endpoint, "seed": sc.seed,
-             "wall_time_s": wall_s, "startup_s": startup_s, "interrupted": outcome["interrupted"],
-             "stalled": outcome["stalled"], "died": died, "survivors": survivors,
-             "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
-             "age_of_information": aoi_summary(aoi),
-             "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
-             else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
-    got = [int(v) for v in got_ids]
-    conn = connectivity_from_positions(t, eta, sc.link_spec, got) if len(t) else None
-    # every vehicle's step budget is known here: one that stopped short is an unfinished run, whatever
-    # told it to stop (a forged clock message on an open router, say) and whatever the formation did
-    short = [f"vehicle {d['id']} stopped after {d['steps']} of {sc.steps} steps" for d in stats
-             if d["exit"] in (0, None) and (d["steps"] or 0) < sc.steps]
-    unfinished = ([f"vehicle {d['id']} {d['what']}" for d in died] + short + ["interrupted"] * outcome["interrupted"]
-                  + ["stalled"] * outcome["stalled"])
-    return close_run(folder, sc, t, got, eta, eta_dot, connectivity=conn, extra=extra, unfinished=unfinished,
-                     write_trajectory=False, figures=plots, link_stats=link_stats, junit=junit, quiet=quiet,
-                     before_summary=None if quiet else board.final_table(stats))
-
 
 def _kernel_cache_is_warm(source: str, names: tuple[str, ...]) -> bool:
     """Whether numba's on-disk cache holds every kernel of ``source`` and is newer than it (then a new
@@ -268,7 +256,7 @@ def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
                 c.exit = code
         if c.exit is not None and not c.reported:
             c.reported = True
-            folder.event("vehicle_exited", id=c.vid, pid=c.proc.pid, exit=c.exit, what=_describe_exit(c.exit),
+            folder.event("vehicle_exited", id=c.vid, pid=c.proc.pid, exit=c.exit, what=c.what(),
                          log_tail=c.tail() if c.exit != 0 else "")
             gone.append(c.vid)
     return gone
@@ -297,7 +285,21 @@ def _wait_ready(folder, board, children, intr, timeout_s, prog) -> None:
         time.sleep(POLL_S)
 
 
-def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) -> dict[str, Any]:
+def _fork_server_died(swarm: _Swarm, folder: RunFolder, prog) -> None:
+    """The fork server gone mid-run: its vehicles went with it (PR_SET_PDEATHSIG); say so, once, by name."""
+    z = swarm.zygote
+    if z is None or swarm.zygote_exit is not None or z.proc.poll() is None:
+        return
+    swarm.zygote_exit = z.proc.returncode
+    took = sorted(v for v, c in swarm.children.items() if isinstance(c.proc, Forked) and c.exit in (None, -9))
+    folder.event("fork_server_died", pid=z.proc.pid, exit=z.proc.returncode, what=_describe_exit(z.proc.returncode),
+                 vehicles=took)
+    prog.line(f"the fork server (pid {z.proc.pid}) {_describe_exit(z.proc.returncode)}, taking vehicles {took} with it")
+    for v in took:
+        swarm.children[v].cause = "with the fork server"
+
+
+def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, swarm=None) -> dict[str, Any]:
     """Run until every live vehicle is done, a stop is asked for, or the run stalls."""
     t0 = time.monotonic()
     last_clock = t0
@@ -305,13 +307,15 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog) 
     realtime_end = t0 + START_DELAY_S + sc.duration_s + REALTIME_OVERRUN_S
     stalled = False
     while True:
+        if swarm is not None:
+            _fork_server_died(swarm, folder, prog)
         gone = _poll(folder, children)
         if gone:
             clock = dict(clock, roster=[v for v in clock["roster"] if v not in gone])
             transport.put(keys.clock, json.dumps(clock).encode())
             for v in gone:
                 if children[v].exit != 0 or not board.final(v):  # a death, not a vehicle that finished
-                    prog.line(f"vehicle {v} {_describe_exit(children[v].exit)}; {len(clock['roster'])} go on")
+                    prog.line(f"vehicle {v} {children[v].what()}; {len(clock['roster'])} go on")
         now = time.monotonic()
         if now - last_clock > CLOCK_REPEAT_S:  # idempotent repeat, in case a sample was lost
             transport.put(keys.clock, json.dumps(clock).encode())
@@ -362,7 +366,7 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
             proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
         else:
             with open(log, "wb") as logf:
-                proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
+                proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
                                         stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                         start_new_session=True, env=_with_auth(env, access, vid))
             if cpu is not None and not pin_cpu(proc.pid, cpu):
@@ -416,54 +420,4 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placem
                           "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()]}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
 
-
-def _merge_link_events(folder: RunFolder, path: Path, ids: list[int]) -> LinkStats:
-    """Every vehicle's link decisions into events.jsonl (in time order) and their statistics."""
-    stats = LinkStats()
-    recs = []
-    for v in ids:
-        f = path / "vehicles" / f"{v}.link.jsonl"
-        if f.exists():
-            for line in f.read_text(encoding="utf-8").splitlines():
-                try:
-                    recs.append(json.loads(line))
-                except ValueError:
-                    continue  # torn last line of a killed vehicle
-    recs.sort(key=lambda r: (r["t"], r["dst"], r["src"]))
-    for r in recs:
-        stats.add(r)
-    folder.lines("".join(json.dumps(r) + "\n" for r in recs))
-    return stats
-
-
-def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
-    out = []
-    for v in ids:
-        st = board.final(v) or board.latest(v) or {}
-        f = path / "vehicles" / f"{v}.stats.json"
-        if f.exists():
-            try:
-                st = json.loads(f.read_text())
-            except ValueError:
-                pass
-        keep = {k: st.get(k) for k in ("aoi", "steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
-                                       "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
-                                       "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
-                                       "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped")}
-        out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
-    return out
-
-
-def _aggregate(stats: list[dict[str, Any]], sc: Scenario) -> dict[str, Any]:
-    steps = sum(s["steps"] or 0 for s in stats)
-    misses = sum(s["misses"] or 0 for s in stats)
-    p99 = [s["age_p99_ms"] for s in stats if s.get("age_p99_ms") is not None]
-    p50 = [s["age_p50_ms"] for s in stats if s.get("age_p50_ms") is not None]
-    rejected: dict[str, int] = {}
-    for s in stats:
-        for k, n in (s.get("rejected") or {}).items():
-            rejected[k] = rejected.get(k, 0) + n
-    return {"deadline_miss_rate": (misses / steps) if steps and sc.clock is Clock.REALTIME else 0.0,
-            "state_age_p50_ms": float(np.median(p50)) if p50 else None,
-            "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected}
 

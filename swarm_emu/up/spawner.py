@@ -47,7 +47,8 @@ class Zygote:
 
     def __init__(self, env: dict[str, str], log: Path, cpus: set[int] | None = None):
         self._log = open(log, "wb")  # noqa: SIM115 - open for the server's life, closed in close()
-        self.proc = subprocess.Popen([sys.executable, "-m", "swarm_emu.up.zygote"], stdin=subprocess.PIPE,
+        # -P: never import from where the user stands (a folder holding a link/ or vehicle/ of its own)
+        self.proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.zygote"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self._log, env=env, start_new_session=True)
         if cpus:  # it warms up on every CPU we have, not only the one this thread is pinned to
             try:

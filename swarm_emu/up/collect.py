@@ -1,0 +1,106 @@
+"""What the vehicles of an `up` run leave behind, gathered into its run folder and closed like any run.
+
+    close_up_run   per-vehicle CSVs merged into trajectory.csv, link decisions into events.jsonl (in
+                   time order), each vehicle's final counters, the unfinished (died, stopped short,
+                   interrupted, stalled), then ``results.close.close_run``
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_emu.results.close import close_run
+from swarm_emu.results.linkstats import LinkStats, aoi_summary
+from swarm_emu.results.metrics import connectivity_from_positions
+from swarm_emu.results.runfolder import RunFolder, merge_vehicle_files, read_trajectory
+from swarm_emu.scenario import Clock, Scenario
+
+__all__ = ["close_up_run"]
+
+
+def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcome: dict[str, Any], wall_s: float,
+                 startup_s: float, *, plots: bool, junit, quiet: bool, prog) -> dict[str, Any]:
+    """The vehicles' files merged into the run folder, then the run closed like any other."""
+    ids, children, board = sc.ids, swarm.children, swarm.board
+    survivors = [v for v in ids if children[v].exit in (0, None) and board.final(v)]
+    died = [{"id": v, "exit": children[v].exit, "what": children[v].what()}
+            for v in ids if children[v].exit not in (0, None)]
+    merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
+    link_stats = _merge_link_events(folder, path, ids)
+    t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
+    stats = _vehicle_stats(path, ids, board, children)
+    aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
+    extra = {"mode": "up", "clock": sc.clock, "transport": sc.transport, "endpoint": swarm.endpoint, "seed": sc.seed,
+             "wall_time_s": wall_s, "startup_s": startup_s, "interrupted": outcome["interrupted"],
+             "stalled": outcome["stalled"], "died": died, "survivors": survivors,
+             "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
+             "age_of_information": aoi_summary(aoi),
+             "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
+             else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
+    got = [int(v) for v in got_ids]
+    conn = connectivity_from_positions(t, eta, sc.link_spec, got) if len(t) else None
+    # every vehicle's step budget is known here: one that stopped short is an unfinished run, whatever
+    # told it to stop (a forged clock message on an open router, say) and whatever the formation did
+    short = [f"vehicle {d['id']} stopped after {d['steps']} of {sc.steps} steps" for d in stats
+             if d["exit"] in (0, None) and (d["steps"] or 0) < sc.steps]
+    unfinished = ([f"vehicle {d['id']} {d['what']}" for d in died] + short + ["interrupted"] * outcome["interrupted"]
+                  + ["stalled"] * outcome["stalled"])
+    return close_run(folder, sc, t, got, eta, eta_dot, connectivity=conn, extra=extra, unfinished=unfinished,
+                     write_trajectory=False, figures=plots, link_stats=link_stats, junit=junit, quiet=quiet,
+                     before_summary=None if quiet else board.final_table(stats))
+
+
+def _merge_link_events(folder: RunFolder, path: Path, ids: list[int]) -> LinkStats:
+    """Every vehicle's link decisions into events.jsonl (in time order) and their statistics."""
+    stats = LinkStats()
+    recs = []
+    for v in ids:
+        f = path / "vehicles" / f"{v}.link.jsonl"
+        if f.exists():
+            for line in f.read_text(encoding="utf-8").splitlines():
+                try:
+                    recs.append(json.loads(line))
+                except ValueError:
+                    continue  # torn last line of a killed vehicle
+    recs.sort(key=lambda r: (r["t"], r["dst"], r["src"]))
+    for r in recs:
+        stats.add(r)
+    folder.lines("".join(json.dumps(r) + "\n" for r in recs))
+    return stats
+
+
+def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
+    out = []
+    for v in ids:
+        st = board.final(v) or board.latest(v) or {}
+        f = path / "vehicles" / f"{v}.stats.json"
+        if f.exists():
+            try:
+                st = json.loads(f.read_text())
+            except ValueError:
+                pass
+        keep = {k: st.get(k) for k in ("aoi", "steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
+                                       "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
+                                       "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
+                                       "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped")}
+        out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
+    return out
+
+
+def _aggregate(stats: list[dict[str, Any]], sc: Scenario) -> dict[str, Any]:
+    steps = sum(s["steps"] or 0 for s in stats)
+    misses = sum(s["misses"] or 0 for s in stats)
+    p99 = [s["age_p99_ms"] for s in stats if s.get("age_p99_ms") is not None]
+    p50 = [s["age_p50_ms"] for s in stats if s.get("age_p50_ms") is not None]
+    rejected: dict[str, int] = {}
+    for s in stats:
+        for k, n in (s.get("rejected") or {}).items():
+            rejected[k] = rejected.get(k, 0) + n
+    return {"deadline_miss_rate": (misses / steps) if steps and sc.clock is Clock.REALTIME else 0.0,
+            "state_age_p50_ms": float(np.median(p50)) if p50 else None,
+            "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected}
+
