@@ -79,6 +79,8 @@ def test_only_the_run_steers_the_run(tmp_path):
     assert all(d["steps"] == 300 for d in sm["vehicles_detail"])
     assert sm["frames_rejected"].get("bad_frame", 0) == 0  # the forged frames never reached a vehicle
     assert len(seen) > 100  # yet the external session could watch the swarm
+    books = sm["link_accounting"]
+    assert books["balanced"] and len(books["pairs"]) == 42 and books["totals"]["admitted"] > 0
     assert sm["access"]["mode"] == "authenticated"
 
 

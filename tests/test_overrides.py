@@ -94,3 +94,25 @@ def test_lockstep_up_equals_sim_over_random_overrides(tmp_path, write_yaml):
     sim = simulate(load_scenario(path))
     assert np.array_equal(t, sim.t) and np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)
     assert not same(sim, simulate(parse_scenario(seven(3.0, []))))
+
+
+def test_every_link_is_accounted_for_and_the_fast_path_keeps_the_same_books_as_the_nodes():
+    """Over an ideal link with range overrides: per directed pair, delivered and out-of-range counts,
+    the same from the vectorised path as from one node per vehicle; every frame admitted has a fate."""
+    rng = np.random.default_rng(5)
+    sc = parse_scenario(seven(2.0, random_pairs(rng)))
+    fast, nodes = simulate(sc).accounting, simulate(sc, engine="nodes").accounting
+    assert fast["balanced"] and nodes["balanced"]
+    strip = {k: {f: v for f, v in row.items() if f in ("delivered", "out_of_range")} for k, row in fast["pairs"].items()}
+    assert strip == {k: {f: row.get(f, 0) for f in ("delivered", "out_of_range")} for k, row in nodes["pairs"].items()}
+    assert len(fast["pairs"]) == 42 and fast["totals"]["delivered"] > 0 and fast["totals"]["out_of_range"] > 0
+
+
+def test_a_lossy_links_books_balance_with_every_reason():
+    books = simulate(parse_scenario({**yaml.safe_load((SCENARIOS / "seven-lossy-ramp.yaml").read_text()),
+                                     "duration_s": 4.0})).accounting
+    assert books["balanced"]
+    t = books["totals"]
+    assert t["admitted"] == t["delivered"] + t.get("lost", 0) + t.get("out_of_range", 0) + \
+        t.get("out_of_range_at_arrival", 0) + t.get("queue_full", 0) + t["in_flight"] + t.get("forgotten", 0)
+    assert t["lost"] > 0 and t["not_heard"] == 0

@@ -216,7 +216,7 @@ def frames_k(payloads, plens, msgids, crc_extras, seq, sysid, compid):
 
 @njit(cache=True)
 def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, future_us, rejoin_us, accepted_at,
-             rejoins):
+             rejoins, admitted):
     """Admit decoded frames in arrival order, each judged on its own against the receiver's clock now_us:
 
         a sysid that is not the key's (key_vid < 0: not known)        SYSID_MISMATCH
@@ -229,8 +229,9 @@ def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, f
 
     So a frame can make its sender's later frames look old only by being accepted, and it is accepted
     only if stamped at most future_us ahead: a forged stamp silences nobody for longer than that.
-    Updates code, newest, rx, accepted_at (the receiver's time of each sender's last accepted frame)
-    and rejoins in place; returns the slot of each frame (-1 if none)."""
+    Updates code, newest, rx, accepted_at (the receiver's time of each sender's last accepted frame),
+    rejoins and admitted (per slot: frames accepted, each then the link model's) in place; returns the
+    slot of each frame (-1 if none)."""
     m = code.shape[0]
     slot = np.full(m, -1, dtype=np.int64)
     for i in range(m):
@@ -260,6 +261,7 @@ def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, f
                 continue
         newest[j] = t
         accepted_at[j] = now_us
+        admitted[j] += 1
         slot[i] = j
     return slot
 
@@ -311,7 +313,7 @@ def missing_k(newest, want_slots, want_usec):
 @njit(cache=True)
 def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_code, out_slot, out_sysid, out_seq,
               out_tus, out_fields, counts, hold, held_usec, held_slot, held_fields, n_held, want_slots, want_usec,
-              now_us, future_us, rejoin_us, accepted_at, rejoins):
+              now_us, future_us, rejoin_us, accepted_at, rejoins, admitted):
     """odometry_k then ingest_k on the frames laid end to end in buf (lengths lens), in one call (a poll
     of forty frames is one dispatch).  Per frame, into out_* (sized for them): code, slot, sysid, seq,
     time_usec, fields; the frames of each code into counts.  If ``hold`` (an ideal link) the admitted
@@ -324,7 +326,7 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_
         starts[i] = starts[i - 1] + lens[i - 1]
     code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
     slot = ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, future_us, rejoin_us,
-                    accepted_at, rejoins)
+                    accepted_at, rejoins, admitted)
     counts[:] = 0
     for i in range(m):
         c = code[i]
@@ -351,10 +353,10 @@ def warm_up() -> None:
     code, sysid, seq, tus, fields = odometry_k(u8, idx, idx + 12, crc_extra)
     z = np.zeros(2, dtype=np.int64)
     ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), 0, 1, 1, z.copy(),
-             z.copy())
+             z.copy(), z.copy())
     receive_k(u8, idx + 12, idx - 1, crc_extra, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), z.copy(),
               z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((2, 13)), np.zeros(N_CODES, dtype=np.int64), True,
-              z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0, 0, 1, 1, z.copy(), z.copy())
+              z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0, 0, 1, 1, z.copy(), z.copy(), z.copy())
     tokens = np.ones(3)
     budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_))
     refill_k(tokens, 1.0, 4.0)

@@ -206,6 +206,8 @@ class VehicleLoop:
         }
         if final:  # per neighbour: frames received, age of information (summarised: raw ages are megabytes)
             msg["rx_by_sender"] = {str(k): v for k, v in sorted(n.rx.items())}
+            msg["sent"] = n.sent
+            msg["accounting"] = {str(s): row for s, row in sorted(n.accounting().items())}
             msg["aoi"] = {str(s): a for s, a in sorted(n.aoi_summary().items())}
         self.tr.put(self._k_status, json.dumps(msg).encode())
         return msg

@@ -185,6 +185,8 @@ class Node:
         self._rejoin_us = int(round(max(REJOIN_AFTER_S, 3 * tx_period_s) * 1e6))
         self._accepted_at = np.full(n, -(1 << 50), dtype=np.int64)  # per slot: receiver time of the last accepted
         self.rejoins = np.zeros(n, dtype=np.int64)  # per slot: times a sender was taken back (see ingest_k)
+        self.admitted = np.zeros(n, dtype=np.int64)  # per slot: frames accepted, each then the link model's
+        self.sent = 0  # state frames this vehicle made (resends of one are not counted again)
         self._tokens = np.full(n + 1, BUDGET_BURST)  # per slot, and one for keys that name no vehicle
         self._taken = np.empty(64, dtype=np.bool_)
         self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
@@ -230,7 +232,27 @@ class Node:
         return self.aoi.summary(self.ids)
 
     def frame(self) -> bytes:
+        self.sent += 1
         return self.encoder.odometry(self.usec() * 1e-6, self.eta, self.eta_dot)
+
+    def accounting(self) -> dict[int, dict[str, int]]:
+        """Per sender heard: frames admitted, and what became of them (delivered, dropped by reason, still
+        in flight); admitted == the sum of the rest, always (``balanced`` checks it)."""
+        out: dict[int, dict[str, int]] = {}
+        held = np.bincount(self._held_slot[:self._n_held], minlength=len(self.ids)) if self._n_held else None
+        for j in np.flatnonzero(self.admitted).tolist():
+            s = int(self.ids[j])
+            row = {"admitted": int(self.admitted[j])}
+            if self.ideal:
+                row["delivered"], row["out_of_range"] = int(self._delivered_n[j]), int(self._out_of_range_n[j])
+                row["in_flight"] = int(held[j]) if held is not None else 0
+            else:
+                row["in_flight"] = len(self.undecided.get(s, [])) + sum(1 for d in self.deliveries if d[1] == s)
+            for (src, reason), n in self._link_counts.items():
+                if src == s:
+                    row[reason] = row.get(reason, 0) + n
+            out[s] = row
+        return out
 
     def heartbeat(self) -> bytes:
         return self.encoder.heartbeat()
@@ -278,7 +300,7 @@ class Node:
             np.frombuffer(b"".join(frames), dtype=np.uint8), lens, kids, CRC_EXTRA,
             self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, self._held_usec, self._held_slot,
             self._held_fields, self._n_held, self._want_slots, self._want_usec, self.usec(), self._future_us,
-            self._rejoin_us, self._accepted_at, self.rejoins)
+            self._rejoin_us, self._accepted_at, self.rejoins, self.admitted)
         n_ok = counts[framing.OK]
         if n_ok == m and ideal and not keep:  # the common case: every frame held for the step
             return []
@@ -335,7 +357,7 @@ class Node:
                     tus = np.array([item.time_usec])
                     slot = framing.ingest_k(code, sysid, tus, np.array([kid]), self.vid, self.slot_of, self.newest,
                                             self.rx_n, self.usec(), self._future_us, self._rejoin_us,
-                                            self._accepted_at, self.rejoins)
+                                            self._accepted_at, self.rejoins, self.admitted)
                     if code[0] == framing.OK:
                         heard.extend(self._hold(slot, sysid, np.array([item.seq]), tus,
                                                 np.array([item.fields], dtype=float), np.array([item.nbytes]), keep))
@@ -366,7 +388,7 @@ class Node:
     def forget(self, sender: int) -> None:
         """Drop everything heard from a sender (it left the swarm)."""
         j = self.slot_of[sender] if 0 <= sender < 256 else -1
-        self.undecided.pop(sender, None)
+        dropped = len(self.undecided.pop(sender, []))
         if j >= 0:
             self.cur_usec[j] = -1
             n = self._n_held
@@ -374,9 +396,14 @@ class Node:
             m = int(stay.sum())
             for buf in (self._held_usec, self._held_slot, self._held_fields):
                 buf[:m] = buf[:n][stay]
+            dropped += n - m
             self._n_held = m
-        self.deliveries = [d for d in self.deliveries if d[1] != sender]
+        kept = [d for d in self.deliveries if d[1] != sender]
+        dropped += len(self.deliveries) - len(kept)
+        self.deliveries = kept
         heapq.heapify(self.deliveries)
+        if dropped:  # admitted, then dropped with their sender: accounted for as "forgotten"
+            self._link_counts[(sender, "forgotten")] += dropped
 
     def warm_up(self) -> None:
         """Take every path of a step once on a scratch copy (frames from a neighbour, a repeat, a

@@ -22,7 +22,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-__all__ = ["decision_lines", "decision_record", "LinkStats", "link_figures", "aoi_summary"]
+__all__ = ["link_accounting", "decision_lines", "decision_record", "LinkStats", "link_figures", "aoi_summary"]
 
 
 def decision_record(d: Any, arrival: bool = False) -> dict[str, Any]:
@@ -156,3 +156,27 @@ def link_figures(folder: Path, stats: LinkStats, ids: list[int]) -> list[Path]:
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+def link_accounting(sent: dict[int, int], heard: dict[int, dict[int, dict[str, int]]]) -> dict[str, Any]:
+    """Every directed link's books: ``sent[j]`` state frames made by j; ``heard[i][j]`` receiver i's
+    account of j (Node.accounting: admitted, then delivered, dropped by reason, in flight).
+
+    Per pair (key "j->i"): the account, and not_heard = sent - admitted (lost before the link model: in
+    transport, a queue, a flood budget; or the receiver stopped first).  ``balanced``: every pair's
+    admitted equals delivered + dropped + in flight; the pairs that do not are listed."""
+    pairs: dict[str, dict[str, int]] = {}
+    unbalanced = []
+    totals: dict[str, int] = {}
+    for i, by_sender in sorted(heard.items()):
+        for j, row in sorted(by_sender.items()):
+            row = dict(row)
+            fates = sum(v for k, v in row.items() if k != "admitted")
+            if fates != row["admitted"]:
+                unbalanced.append(f"{j}->{i}")
+            row["not_heard"] = max(0, sent.get(j, row["admitted"]) - row["admitted"])
+            pairs[f"{j}->{i}"] = row
+            for k, v in row.items():
+                totals[k] = totals.get(k, 0) + v
+    return {"balanced": not unbalanced, "unbalanced": unbalanced, "sent": {str(k): v for k, v in sorted(sent.items())},
+            "totals": totals, "pairs": pairs}

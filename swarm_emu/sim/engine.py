@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from swarm_emu.results.linkstats import link_accounting
 from swarm_emu.scenario import Scenario, initial_states
 from swarm_emu.scenario.topology import Neighbours, weak_components_series
 from vehicle.consensus import formation_coords
@@ -27,6 +28,7 @@ from vehicle.kernels import law_k, step_k, wire_view_k
 __all__ = ["SimResult", "simulate"]
 
 _COMPONENTS_BATCH = 256  # recorded samples whose connected components are counted in one call
+_BOOKS_MAX_N = 250  # per-pair books on the vectorised path up to this many vehicles (an N x N count)
 
 
 @dataclass
@@ -42,6 +44,7 @@ class SimResult:
     link: dict | None = None  # link statistics (summary.json "link")
     link_stats: object | None = None  # swarm_emu.results.linkstats.LinkStats of the node path
     aoi: dict | None = None  # age of information (node path)
+    accounting: dict | None = None  # every directed link's books (results.linkstats.link_accounting)
     conn: dict | None = None
     interrupted: bool = False
 
@@ -103,6 +106,8 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     recv = send = np.empty(0, dtype=np.intp)
     interrupted = False
     g, lim = gains, limits
+    # per directed pair, frames delivered (edges in range): the books of an ideal link, for MAVLink-sized swarms
+    pair_delivered = np.zeros(n * n, dtype=np.int64) if n <= _BOOKS_MAX_N else None
     for k in range(total):
         if stop is not None and stop():
             total, interrupted = k, True
@@ -113,6 +118,8 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
         u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, n)
         delivered += len(recv)
+        if pair_delivered is not None:
+            pair_delivered += np.bincount(recv * n + send, minlength=n * n)
         if record and k % every == 0:
             sample(k, recv, send)
         eta, eta_dot = step_k(eta, eta_dot, u, h, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2,
@@ -130,8 +137,15 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     frames = n * (n - 1) * total
     link = {"frames": frames, "delivered": delivered, "dropped": {"out_of_range": frames - delivered} if frames > delivered else {},
             "delivery_ratio": delivered / frames if frames else None, "delay_p50_ms": 0.0, "delay_p99_ms": 0.0}
+    books = None
+    if pair_delivered is not None:
+        m = pair_delivered.reshape(n, n)
+        books = link_accounting({v: total for v in sc.ids}, {
+            i + 1: {j + 1: {"admitted": total, "delivered": int(m[i, j]), "out_of_range": total - int(m[i, j]),
+                            "in_flight": 0} for j in range(n) if j != i} for i in range(n)})
     return SimResult(t=np.array(ts), eta=np.array(etas), eta_dot=np.array(rates), edges=np.array(n_edges),
-                     components=np.array(comps), rebuilds=nb.rebuilds, link=link, interrupted=interrupted)
+                     components=np.array(comps), rebuilds=nb.rebuilds, link=link, interrupted=interrupted,
+                     accounting=books)
 
 
 def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, fast_ideal_link=True) -> SimResult:
@@ -184,6 +198,8 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
     from swarm_emu.results.metrics import connectivity_from_positions
 
     conn = connectivity_from_positions(t, eta, sc.link_spec, sc.ids)
+    books = link_accounting({nd.vid: nd.sent for nd in nodes}, {nd.vid: nd.accounting() for nd in nodes})
     return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
                      components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
-                     aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}), conn=conn, interrupted=interrupted)
+                     aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}), conn=conn, interrupted=interrupted,
+                     accounting=books)

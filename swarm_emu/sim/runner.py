@@ -57,6 +57,8 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
             prog.line("interrupted: writing the run folder")
         if res.aoi is not None:
             extra["age_of_information"] = res.aoi
+        if res.accounting is not None:
+            extra["link_accounting"] = res.accounting
         if (not sc.link_spec.ideal or sc.tx_every != 1) and not res.interrupted:
             extra["perfect_link"] = perfect_link_baseline(sc)
         summary = close_run(folder, sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.results.close import close_run
-from swarm_emu.results.linkstats import LinkStats, aoi_summary
+from swarm_emu.results.linkstats import LinkStats, aoi_summary, link_accounting
 from swarm_emu.results.metrics import connectivity_from_positions
 from swarm_emu.results.runfolder import RunFolder, merge_vehicle_files, read_trajectory
 from swarm_emu.scenario import Clock, Scenario
@@ -34,11 +34,15 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
     stats = _vehicle_stats(path, ids, board, children)
     aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
+    books = link_accounting({d["id"]: d.pop("sent") or 0 for d in stats},
+                            {d["id"]: {int(s): r for s, r in (d.pop("accounting") or {}).items()} for d in stats})
+    if not books["balanced"]:
+        folder.event("accounting_unbalanced", pairs=books["unbalanced"])
     extra = {"mode": "up", "clock": sc.clock, "transport": sc.transport, "endpoint": swarm.endpoint, "seed": sc.seed,
              "wall_time_s": wall_s, "startup_s": startup_s, "interrupted": outcome["interrupted"],
              "stalled": outcome["stalled"], "died": died, "survivors": survivors,
              "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
-             "age_of_information": aoi_summary(aoi),
+             "age_of_information": aoi_summary(aoi), "link_accounting": books,
              "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
              else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
     got = [int(v) for v in got_ids]
@@ -86,7 +90,8 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
         keep = {k: st.get(k) for k in ("aoi", "steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
                                        "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
                                        "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
-                                       "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped")}
+                                       "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped", "sent",
+                                       "accounting")}
         out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
     return out
 
