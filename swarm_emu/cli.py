@@ -96,9 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
 
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=("sim", "up", "link", "e2e"),
+    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile"),
                    help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
-                        "the link model; e2e: whole commands as a user runs them")
+                        "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
+                        "each attack")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     return p

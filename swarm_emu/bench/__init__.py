@@ -4,6 +4,7 @@
     swarm-emu bench up     (see swarm_emu.bench.up)
     swarm-emu bench link   (see swarm_emu.bench.link)
     swarm-emu bench e2e    whole commands as a user runs them (see swarm_emu.bench.e2e)
+    swarm-emu bench hostile  seven vehicles in real time under each attack (see swarm_emu.bench.hostile)
 """
 
 from __future__ import annotations
@@ -76,6 +77,12 @@ def _bench_link(quick: bool) -> dict[str, Any]:
     return bench_link(quick)
 
 
+def _bench_hostile(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.hostile import bench_hostile
+
+    return bench_hostile(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -84,7 +91,7 @@ def _bench_e2e(quick: bool) -> dict[str, Any]:
 
 # name: the benchmark (each imports what it needs only when run)
 TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
-                                                        "e2e": _bench_e2e}
+                                                        "e2e": _bench_e2e, "hostile": _bench_hostile}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
