@@ -144,3 +144,56 @@ def test_the_fork_servers_death_is_reported_as_such(tmp_path):
     assert code == 1 and not sm["passed"]
     assert len(died) == 1 and died[0]["vehicles"] == list(range(1, 8)) and "SIGKILL" in died[0]["what"]
     assert all("with the fork server" in d["what"] for d in sm["died"])
+
+
+def _odometry(sysid: int, time_usec: int) -> bytes:
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    return mav.odometry_encode(time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, 3.0,
+                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 21, [0.0] * 21).pack(mav)
+
+
+def test_one_future_stamped_frame_silences_nobody(tmp_path):
+    """The issue's second row: one frame of sysid 3 stamped with the wall clock made every later frame
+    of vehicle 3 'old' for the rest of the run."""
+    proc, out, ep = start_up(tmp_path, "--allow-publish", "3/mavlink")
+    user, password = external_credentials(out)
+    with client(ep, user, password) as s:
+        time.sleep(1.0)
+        s.put("swarm/seven/3/mavlink", _odometry(3, int(time.time() * 1e6)))
+        time.sleep(0.5)
+    assert proc.wait(timeout=60) in (0, 1)
+    sm = summary(out)
+    assert sm["frames_rejected"].get("from_future") == 6  # judged by the six others, changing nothing
+    books = sm["link_accounting"]
+    assert books["balanced"]
+    for i in (1, 2, 4, 5, 6, 7):
+        assert books["pairs"][f"3->{i}"]["admitted"] == 300 and books["pairs"][f"3->{i}"]["not_heard"] == 0
+
+
+def test_a_flood_costs_the_flooded_key_and_leaves_the_swarm_in_its_deadlines(tmp_path):
+    import numpy as np
+
+    proc, out, ep = start_up(tmp_path, "--allow-publish", "3/mavlink", duration_s=8)
+    user, password = external_credentials(out)
+    rng = np.random.default_rng(1)
+    blobs = [rng.integers(0, 256, 64, dtype=np.uint8).tobytes() for _ in range(64)]
+    sent = 0
+    with client(ep, user, password) as s:
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 4.0:  # ~20 kHz, in 10 ms bursts
+            for b in blobs * 3:
+                s.put("swarm/seven/3/mavlink", b)
+            sent += 3 * len(blobs)
+            time.sleep(0.01)
+    assert proc.wait(timeout=60) in (0, 1)
+    sm = summary(out)
+    assert "unfinished" not in sm and sm["frames_rejected"]["flood"] > 7 * sent // 2
+    assert sm["deadline_miss_rate"] < 0.05  # (bench hostile has the figures: 0.3% on this machine)
+    assert all(d["maxrss_mb"] < 200 for d in sm["vehicles_detail"])  # ~100 MB each unflooded
+    books = sm["link_accounting"]
+    assert books["balanced"]
+    others = [row for k, row in books["pairs"].items() if not k.startswith("3->")]
+    assert all(row["not_heard"] == 0 for row in others)  # only the flooded key paid for the flood
