@@ -236,16 +236,14 @@ def check(sc: Scenario, src: Source) -> None:
         except ValueError as e:
             raise src.bad(("formation", "shape"), f.shape, str(e)) from None
     if not f.allow_shared_offsets and n > 1:
-        H = sc.offsets
-        d = np.linalg.norm(H[:, None, :] - H[None, :, :], axis=-1) if n <= 2000 else None
-        if d is not None:
-            np.fill_diagonal(d, np.inf)
-            i, j = np.unravel_index(int(np.argmin(d)), d.shape)
-            if d[i, j] < 1e-9:
-                at = ("formation", "offsets_m", int(max(i, j))) if f.offsets_m is not None else ("formation",)
-                raise src.bad(at, H[max(i, j)].tolist(), f"vehicles {min(i, j) + 1} and {max(i, j) + 1} have the same "
-                              "offset: they would aim for one point; set formation.allow_shared_offsets: true if that "
-                              "is the experiment")
+        H = np.round(sc.offsets, 9)  # (to a nanometre: a float's last bits are no second slot)
+        order = np.lexsort(H.T[::-1])
+        same = np.flatnonzero((H[order][1:] == H[order][:-1]).all(axis=1))
+        if len(same):
+            i, j = sorted((int(order[same[0]]), int(order[same[0] + 1])))
+            at = ("formation", "offsets_m", j) if f.offsets_m is not None else ("formation",)
+            raise src.bad(at, sc.offsets[j].tolist(), f"vehicles {i + 1} and {j + 1} have the same offset: they would "
+                          "aim for one point; set formation.allow_shared_offsets: true if that is the experiment")
     link = sc.link
     if link.tx_rate_hz is not None and link.tx_rate_hz > rate:
         raise src.bad(("link", "tx_rate_hz"), link.tx_rate_hz,
