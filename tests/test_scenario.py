@@ -256,7 +256,7 @@ def test_the_child_gets_the_very_scenario(path):
     cfg = json.loads(json.dumps(child_config(sc, 1, np.zeros(6), np.zeros(6), endpoint="tcp/127.0.0.1:1", folder=".")))
     child_sc, ncfg = from_child_config(cfg)
     assert child_sc == sc and ncfg == node_config(sc, 1, sc.clock)
-    assert cfg["clock"] == sc.clock.value
+    assert "clock" not in cfg and "run" not in cfg  # the clock and the run name travel once: in the scenario
 
 
 @pytest.mark.parametrize("flag,value,fragment", [

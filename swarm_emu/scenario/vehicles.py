@@ -8,7 +8,7 @@
 
 The child parses the resolved scenario with the same declaration, so a vehicle process and the
 simulator cannot disagree on a default.  Initial states travel as repr floats (JSON round-trips
-them exactly).  The clock is decided here once and travels as its value.
+them exactly).  The clock and run name travel once, inside the scenario.
 """
 
 from __future__ import annotations
@@ -41,8 +41,9 @@ def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_lin
 
 def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, endpoint: str,
                  folder: str) -> dict[str, Any]:
-    """The JSON configuration of vehicle ``vid``'s process (its run name and clock are the scenario's)."""
-    return {"vid": vid, "run": sc.name, "endpoint": endpoint, "clock": sc.clock.value, "folder": folder,
+    """The JSON configuration of vehicle ``vid``'s process.  Its run name and clock are the scenario's
+    and travel only in it: nothing beside it can disagree."""
+    return {"vid": vid, "endpoint": endpoint, "folder": folder,
             "scenario": scenario_to_dict(sc), "eta0": [float(x) for x in eta0],
             "eta_dot0": [float(x) for x in eta_dot0]}
 

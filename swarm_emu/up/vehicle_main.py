@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 3
             time.sleep(0.1)
     rec = FileRecorder(folder, node.vid)
-    loop = VehicleLoop(node, transport, Keys(cfg["run"]), rec, rate_hz=sc.rate_hz, clock=sc.clock)
+    loop = VehicleLoop(node, transport, Keys(sc.name), rec, rate_hz=sc.rate_hz, clock=sc.clock)
 
     def on_term(signum, frame):
         loop.stop = True
