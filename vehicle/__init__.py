@@ -11,6 +11,7 @@ Division of labour:
     framing     MAVLink 2 ODOMETRY/HEARTBEAT packed and decoded compiled, byte for byte as pymavlink
     codec       real MAVLink 2 frames: pymavlink's definitions, encoder and robust parser
     node        one vehicle's step logic: receive -> link model -> control -> integrate
+    records     what a vehicle keeps of its run: ages of the states it used, its own samples
     loop        the node driven by a clock over a transport: what both clocks share
     clock       the Clock (lockstep or real time), decided once, and its two strategies
     loopstats   what a loop measures of itself (lateness, delivery error rings, percentiles)

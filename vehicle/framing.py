@@ -267,11 +267,16 @@ def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, f
 
 
 @njit(cache=True)
-def budget_k(key_vid, lens, slot_of, tokens, keep):
-    """Per source (the vehicle its key names; every key that names none shares the last bucket): take a
-    token for each frame, in arrival order.  A frame longer than MAX_FRAME_BYTES is OVERSIZE, one
+def budget_k(key_vid, lens, slot_of, tokens, keep, steps, per_step, burst):
+    """Per source (the vehicle its key names; every key that names none shares the last bucket): first
+    the refill of the ``steps`` steps since the last call (per_step tokens a step, at most burst: the
+    same as a refill at every step, without a call at every step), then take a token for each frame, in
+    arrival order.  A frame longer than MAX_FRAME_BYTES is OVERSIZE, one
     that finds its source's bucket empty FLOOD; neither is parsed.  keep[i] is set for the rest.
     Returns the code of each frame (OK for those kept)."""
+    if steps > 0:
+        for b in range(tokens.shape[0]):
+            tokens[b] = min(burst, tokens[b] + steps * per_step)
     m = lens.shape[0]
     code = np.full(m, OK, dtype=np.int64)
     other = tokens.shape[0] - 1
@@ -290,13 +295,6 @@ def budget_k(key_vid, lens, slot_of, tokens, keep):
         tokens[b] -= 1.0
         keep[i] = True
     return code
-
-
-@njit(cache=True)
-def refill_k(tokens, per_step, burst):
-    """Each source's bucket gains per_step tokens a step, up to burst."""
-    for b in range(tokens.shape[0]):
-        tokens[b] = min(burst, tokens[b] + per_step)
 
 
 @njit(cache=True)
@@ -342,7 +340,7 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_
     return n_held, missing_k(newest, want_slots, want_usec)
 
 
-KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "budget_k", "refill_k")
+KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "budget_k")
 
 
 def warm_up() -> None:
@@ -358,7 +356,6 @@ def warm_up() -> None:
               z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((2, 13)), np.zeros(N_CODES, dtype=np.int64), True,
               z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0, 0, 1, 1, z.copy(), z.copy(), z.copy())
     tokens = np.ones(3)
-    budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_))
-    refill_k(tokens, 1.0, 4.0)
+    budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_), 1, 1.0, 4.0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
     frames_k(u8, idx + 12, idx, np.zeros(1, dtype=np.int64), 0, 1, 1)

@@ -34,6 +34,7 @@ from vehicle import framing, kernels
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
+from vehicle.records import AgeLog, Samples
 
 __all__ = ["NodeConfig", "Node", "AgeLog", "Samples", "NOT_A_VEHICLE_KEY"]
 
@@ -63,75 +64,6 @@ class NodeConfig:
     tx_every: int = 1  # send the state every this many steps
     fast_ideal_link: bool = True  # an ideal link decided by the compiled fast path; False: by the general
     #                               link model (LinkReceiver), as any other link (tests hold the two equal)
-
-
-class AgeLog:
-    """Age of information per sender slot at each step it was used (``kernels.control_k`` keeps it):
-    exact count, mean and max over the run; the ages of the last ``keep`` steps in a ring of float32
-    rows (NaN: not used), with how late each step ran in real time (``lag``), so the wall-clock age
-    of a state when used is its row value plus the lag."""
-
-    def __init__(self, n_slots: int, keep: int | None = None):
-        if keep is None:  # at most ~1.6 MB a vehicle, whatever the swarm's size
-            keep = min(20000, max(512, 400_000 // max(1, n_slots)))
-        self.tally = np.zeros((3, n_slots))  # count, sum, max
-        self.tally[2] = -np.inf
-        self.ring = np.empty((keep, n_slots), dtype=np.float32)  # rows are written whole before being read
-        self.lag = np.zeros(keep)
-        self.rows = 0  # rows ever written
-
-    def next_row(self) -> int:
-        row = self.rows % self.ring.shape[0]
-        self.rows += 1
-        return row
-
-    def _last(self, n: int | None) -> np.ndarray:
-        held = min(self.rows, self.ring.shape[0])
-        n = held if n is None else min(n, held)
-        return np.arange(self.rows - n, self.rows) % self.ring.shape[0]
-
-    def recent_ages(self, steps: int | None = None, wall: bool = True) -> np.ndarray:
-        """Ages (s) of every state used in the last ``steps`` steps (all held if None); wall-clock
-        (plus each step's lag) unless ``wall`` is False."""
-        idx = self._last(steps)
-        a = self.ring[idx].astype(np.float64)
-        if wall:
-            a += self.lag[idx, None]
-        return a[~np.isnan(a)]
-
-    def summary(self, ids: np.ndarray) -> dict[int, dict]:
-        """{sender id: {n, mean_s, p99_s, max_s}} (sim time) for every sender ever used; p99_s over the
-        steps still held (None if the sender was used only before them)."""
-        ring = self.ring[self._last(None)]
-        out = {}
-        n, total, mx = self.tally
-        for j in np.flatnonzero(n):
-            col = ring[:, j]
-            col = col[~np.isnan(col)]
-            out[int(ids[j])] = {"n": int(n[j]), "mean_s": float(total[j] / n[j]),
-                                "p99_s": float(np.percentile(col.astype(np.float64), 99)) if col.size else None,
-                                "max_s": float(mx[j])}
-        return out
-
-
-class Samples:
-    """The vehicle's own samples (t, eta, eta_dot) not yet taken by the recorder, as rows of 13."""
-
-    def __init__(self, capacity: int = 1024):
-        self.rows = np.empty((capacity, 13))
-        self.n = 0
-
-    def next_row(self) -> np.ndarray:
-        if self.n == self.rows.shape[0]:
-            self.rows = np.concatenate([self.rows, np.empty_like(self.rows)])
-        row = self.rows[self.n]
-        self.n += 1
-        return row
-
-    def take(self) -> np.ndarray:
-        out = self.rows[:self.n].copy()
-        self.n = 0
-        return out
 
 
 def _buffers(cap: int) -> tuple[np.ndarray, ...]:
@@ -188,6 +120,7 @@ class Node:
         self.admitted = np.zeros(n, dtype=np.int64)  # per slot: frames accepted, each then the link model's
         self.sent = 0  # state frames this vehicle made (resends of one are not counted again)
         self._tokens = np.full(n + 1, BUDGET_BURST)  # per slot, and one for keys that name no vehicle
+        self._refilled_k = 0  # the step the tokens were last refilled for (refilled lazily, in budget_k)
         self._taken = np.empty(64, dtype=np.bool_)
         self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
         self.missing = 0  # of the senders expected, how many have not sent the step's frame yet
@@ -282,7 +215,9 @@ class Node:
         if m > len(self._taken):
             self._taken = np.empty(2 * m, dtype=np.bool_)
         taken = self._taken[:m]
-        pre = framing.budget_k(kids, lens, self.slot_of, self._tokens, taken)
+        pre = framing.budget_k(kids, lens, self.slot_of, self._tokens, taken, self.k - self._refilled_k,
+                               BUDGET_PER_STEP, BUDGET_BURST)
+        self._refilled_k = self.k
         if not taken.all():  # oversize and flood: counted, never parsed (nor copied into the batch)
             for c in pre[~taken].tolist():
                 self.rejected[REASONS[c]] += 1
@@ -488,7 +423,6 @@ class Node:
             self._held_slot, self._held_fields, self._n_held, self._range_from_m, self._delivered_n,
             self._out_of_range_n)
         self.k += 1
-        framing.refill_k(self._tokens, BUDGET_PER_STEP, BUDGET_BURST)
         return t_k, eta_k, eta_dot_k
 
     def record_final(self) -> None:
