@@ -19,8 +19,9 @@ from typing import Callable
 from link.names import check_name
 
 POLLED_CAPACITY = 4096  # samples a polled subscription holds by default (see Transport.subscribe_polled)
+UNCHECKED = -1 << 30  # key id of a frame whose key names no sender to hold its sysid to (link.udp_transport)
 
-__all__ = ["Inbox", "POLLED_CAPACITY", "Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
+__all__ = ["Inbox", "POLLED_CAPACITY", "UNCHECKED", "Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
 
 Callback = Callable[[str, bytes], None]
 
@@ -47,6 +48,11 @@ class Keys:
     @property
     def all_frames(self) -> str:
         return f"swarm/{self.run}/*/mavlink"
+
+    @property
+    def unchecked_frames(self) -> str:
+        """The key a UDP transport files frames under that came from no address of their claimed sender."""
+        return f"swarm/{self.run}/unchecked/mavlink"
 
     @property
     def clock(self) -> str:

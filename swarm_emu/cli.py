@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 from typing import Sequence
 
 from swarm_emu import __version__
@@ -48,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"swarm-emu {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
+    kg = sub.add_parser("keygen", help="write a new MAVLink signing key (32 random bytes, as hex) to a new file",
+                        description="Write a new random MAVLink 2 signing key to FILE (created 0600; an existing "
+                        "file is never replaced).  Use it with --signing-key FILE or signing.key_file.")
+    kg.add_argument("file", metavar="FILE")
+
     v = sub.add_parser("validate", help="check scenario files and report the first error in each")
     v.add_argument("files", nargs="+", metavar="FILE")
     v.add_argument("--resolved", action="store_true", help="print each scenario with every default filled in")
@@ -69,13 +75,28 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     run_args(s)
 
-    u = sub.add_parser("up", help="run a scenario with one OS process per vehicle over Zenoh",
-                       description="Start one OS process per vehicle, exchanging MAVLink 2 frames over Zenoh, "
-                       "and write a run folder.  By default an embedded Zenoh router listens on a free "
-                       "loopback port; --connect uses an external router instead.",
+    u = sub.add_parser("up", help="run a scenario with one OS process per vehicle, over Zenoh or MAVLink/UDP",
+                       description="Start one OS process per vehicle, exchanging MAVLink 2 frames over Zenoh or "
+                       "UDP, each vehicle a MAVLink system a ground station sees (udpout:127.0.0.1:14550 by "
+                       "default), and write a run folder.  An embedded Zenoh router on a free loopback port "
+                       "carries the run's clock and status (and the frames, over Zenoh); --connect uses an "
+                       "external router instead.",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     run_args(u)
     u.add_argument("--clock", choices=("realtime", "lockstep"), help="override the scenario's clock")
+    u.add_argument("--transport", choices=("zenoh", "mavlink"),
+                   help="what carries the frames between vehicles: the run's Zenoh router, or MAVLink 2 over UDP "
+                        "(each vehicle on its own port); overrides the scenario's transport")
+    u.add_argument("--gcs", metavar="ENDPOINT",
+                   help="where each vehicle's ground-station telemetry goes (default udpout:127.0.0.1:14550, as "
+                        "QGroundControl and MAVProxy listen); none: no ground station")
+    u.add_argument("--base-port", type=int, metavar="PORT",
+                   help="vehicle i's MAVLink endpoint is UDP PORT + i (default: the first free block of 14600 + 300 k)")
+    u.add_argument("--via", metavar="HOST:PORT",
+                   help="with --transport mavlink: send every frame to this endpoint (an external MAVLink router "
+                        "or a comms stack under test) instead of to each vehicle")
+    u.add_argument("--signing-key", metavar="FILE",
+                   help="sign every frame with the 32-byte key in FILE and refuse unsigned ones (see keygen)")
     u.add_argument("--connect", metavar="ENDPOINT", help="external Zenoh router, e.g. tcp/127.0.0.1:7447")
     u.add_argument("--listen", metavar="ENDPOINT", help="endpoint of the embedded router (default tcp/127.0.0.1:<free port>)")
     u.add_argument("--insecure", action="store_true",
@@ -116,10 +137,40 @@ def _apply_overrides(sc, args):
         value = getattr(args, key, None)
         if value is not None:
             sc = with_overrides(sc, flag, **{key: value})
+    if getattr(args, "transport", None):
+        sc = with_overrides(sc, "--transport", transport=args.transport)
+    mav = {flag: value for flag, key, value in (("--gcs", "gcs", getattr(args, "gcs", None)),
+                                                ("--base-port", "base_port", getattr(args, "base_port", None)),
+                                                ("--via", "via", getattr(args, "via", None))) if value is not None}
+    for flag, value in mav.items():
+        key = flag.removeprefix("--").replace("-", "_")
+        sc = with_overrides(sc, flag, mavlink={**_plain(sc.mavlink), key: value})
+    if getattr(args, "signing_key", None):
+        sc = with_overrides(sc, "--signing-key", signing={"key_file": str(Path(args.signing_key).resolve()),
+                                                           "require": sc.signing.require})
     if getattr(args, "allow_publish", None):  # recorded in scenario.yaml: the run reproduces with it
         sc = with_overrides(sc, "--allow-publish",
                             access={"external_publish": [*sc.access.external_publish, *args.allow_publish]})
     return sc
+
+
+def _plain(section) -> dict:
+    import msgspec
+
+    return {k: v for k, v in msgspec.to_builtins(section).items() if v is not None}
+
+
+def _keygen(args) -> int:
+    from swarm_emu.scenario.keyfile import write_key
+
+    try:
+        write_key(args.file)
+    except FileExistsError:
+        raise InputError(f"{args.file}: exists; a signing key is never overwritten (remove it first)") from None
+    except OSError as e:
+        raise InputError(f"{args.file}: cannot write: {e.strerror}") from None
+    print(f"wrote a new signing key to {args.file} (mode 600); keep it secret, give it to every tool that signs")
+    return EXIT_OK
 
 
 def _validate(args) -> int:
@@ -198,7 +249,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
-        return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench}[args.command](args)
+        return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench,
+                "keygen": _keygen}[args.command](args)
     except (ScenarioError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -1,5 +1,5 @@
 """The compiled MAVLink decoder against pymavlink's parser, on valid frames bit-flipped, truncated and
-padded (hypothesis); signed and MAVLink 1 frames fall through to pymavlink.
+padded (hypothesis); signed frames are decoded alike, MAVLink 1 frames fall through to pymavlink.
 
 The compiled path (``vehicle.framing.odometry_k``, through ``Decoder.decode_batch``) either decides a
 frame (ODOMETRY accepted, HEARTBEAT, or rejected with a reason) or hands it to pymavlink (OTHER).
@@ -105,7 +105,8 @@ def test_the_unmutated_frames_are_accepted_by_both():
         assert code in (framing.OK, framing.HEARTBEAT) and reference(f) == [item]
 
 
-def test_signed_frames_fall_through_to_pymavlink():
+def test_signed_frames_are_decoded_as_pymavlink_decodes_them():
+    """A signed frame takes the compiled path too (its signature is vehicle.signing's to check first)."""
     mav = mavlink2.MAVLink(None, srcSystem=4, srcComponent=1)
     mav.signing.secret_key = bytes(range(32))
     mav.signing.link_id = 1
@@ -115,9 +116,13 @@ def test_signed_frames_fall_through_to_pymavlink():
                             [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, [math.nan] + [0] * 20,
                             [math.nan] + [0] * 20, 0, 0, 0).pack(mav)
     assert f[2] & 0x01  # the signed flag
-    assert compiled(f)[0] == framing.OTHER
+    code, item = compiled(f)
+    assert code == framing.OK
     (h,) = reference(f)
     assert isinstance(h, Heard) and h.sysid == 4 and h.time_usec == 20000 and h.fields[:3] == (1.0, 2.0, 3.0)
+    assert item == h
+    cut = f[:-1]  # a signed frame one byte short is no frame of the fast path
+    assert compiled(cut)[0] == framing.OTHER
 
 
 def test_mavlink1_frames_fall_through_to_pymavlink():

@@ -24,9 +24,12 @@ import numpy as np
 if TYPE_CHECKING:  # the loop drives its strategy and the strategy drives the loop's parts
     from vehicle.loop import VehicleLoop
 
-__all__ = ["Clock", "Lockstep", "Realtime", "STRATEGIES"]
+__all__ = ["Clock", "Lockstep", "Realtime", "STRATEGIES", "LOCKSTEP_TLOG_EPOCH_UNIX_S"]
 
 FIRST_WAIT_S = 0.05  # how long a real-time wait blocks at most: the stop flag is looked at that often
+# tlogs of lockstep runs are stamped on the scenario clock from this epoch (2026-01-01T00:00:00Z), so a
+# replay in MAVProxy or MAVExplorer runs at scenario speed; real-time runs' tlogs are on the wall clock
+LOCKSTEP_TLOG_EPOCH_UNIX_S = 1_767_225_600
 
 
 class Clock(enum.StrEnum):
@@ -48,6 +51,10 @@ class Lockstep:
 
     def __init__(self, loop: "VehicleLoop"):
         self.loop = loop
+
+    def tlog_time(self) -> float:
+        """The scenario clock (the current step's sample time) from LOCKSTEP_TLOG_EPOCH_UNIX_S."""
+        return LOCKSTEP_TLOG_EPOCH_UNIX_S + self.loop.node.t
 
     def subscribe(self) -> None:
         lp = self.loop
@@ -95,7 +102,7 @@ class Lockstep:
                 lp.poll_sorted(need=missing)  # the node counts down ``missing`` as frames come in
                 missing = node.missing if lp.roster is roster else node.expect(roster := lp.roster)
                 if missing and frame is not None and lp.mono() >= resend_at:
-                    lp.tr.put(lp.k_frames, frame)
+                    lp.publish(frame)  # (signed again: receivers that have it refuse no replay of ours)
                     stats.resends += 1
                     resend_at = lp.mono() + lp.resend_s
             if lp.stop:
@@ -126,6 +133,9 @@ class Realtime:
     def __init__(self, loop: "VehicleLoop"):
         self.loop = loop
         self.origin: float | None = None  # monotonic time of sim t = 0
+
+    def tlog_time(self) -> float:
+        return self.loop.wall()
 
     def subscribe(self) -> None:
         lp = self.loop
@@ -171,7 +181,7 @@ class Realtime:
         # few milliseconds stalled every vehicle's next step
         lp.next_status = origin + lp.status_every_s * rank / n
         lp.next_flush = origin + lp.flush_every_s * (rank + 0.5) / n
-        mono, stats, inbox, ideal = lp.mono, lp.stats, lp.inbox, node.ideal
+        mono, stats, inbox, ideal, early = lp.mono, lp.stats, lp.inbox, node.ideal, lp.early_publish
         # per step, as little Python as it takes: each wake-up finds the caches cold, and at forty
         # vehicles on two cores every microsecond of it is paid forty times
         while node.k < node.cfg.steps and not lp.stop:
@@ -190,7 +200,9 @@ class Realtime:
             stats.lateness_s.add(late)
             if late > stats.worst_lateness_s:
                 stats.worst_lateness_s, stats.worst_k = late, node.k
-            if node.k == 0 and node.transmits:  # the initial state; every later one goes out when computed
+            # the initial state; every later one goes out when computed, or (frames that leave for a tool
+            # swarm-emu does not own: ``early_publish`` off) at its own release, never before its sample time
+            if (node.k == 0 or not early) and node.transmits:
                 lp.publish(node.frame())
             lp.beat()
             if not inbox.empty():
@@ -198,7 +210,7 @@ class Realtime:
             lp.poll_frames()
             now_us = (mono() - origin) * 1e6
             node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
-            if node.transmits and node.k < node.cfg.steps:
+            if early and node.transmits and node.k < node.cfg.steps:
                 lp.publish(node.frame())
             lp.record()
             if node.just_delivered:

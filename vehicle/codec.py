@@ -32,6 +32,8 @@ __all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", 
            "FAST_DECODE", "states"]
 
 COMPID = 1
+ARMED_AUTO = (mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
+              | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # HEARTBEAT base_mode
 _NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" per the ODOMETRY spec
 _EARTH_R_M = 6_378_137.0
 
@@ -113,9 +115,12 @@ class Encoder:
         self.mav.seq = (self.mav.seq + 1) % 256  # pymavlink advances seq in send(), not pack()
         return frame
 
-    def heartbeat(self) -> bytes:
-        return self._pack(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_INVALID,
-                                                    0, 0, mavlink2.MAV_STATE_ACTIVE))
+    def heartbeat(self, active: bool = True) -> bytes:
+        """HEARTBEAT of a submarine with a generic autopilot (what ground stations take for a vehicle),
+        armed, in AUTO (the formation law steers); ACTIVE once it runs, STANDBY before."""
+        return self._pack(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_GENERIC,
+                                                    ARMED_AUTO, 0,
+                                                    mavlink2.MAV_STATE_ACTIVE if active else mavlink2.MAV_STATE_STANDBY))
 
     def odometry(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
         """ODOMETRY of the state at sim time t_s, packed by ``framing.odometry_frame_k``: pymavlink's

@@ -5,8 +5,9 @@ Forty vehicles at 50 Hz take in 78 000 frames a second; a few microseconds of Py
 (pymavlink's parser, the checks, the book-keeping) were most of what a vehicle process cost.  These
 kernels do what pymavlink does, byte for byte (test_wire holds them to it): the packer writes the
 frame pymavlink's encoder writes, the decoder accepts what pymavlink's parser accepts and rejects
-the rest with the same reasons.  Anything that is not a plain unsigned ODOMETRY frame (HEARTBEAT,
-signed frames, MAVLink 1, garbage) is left to pymavlink (code OTHER).
+the rest with the same reasons.  Anything that is not a MAVLink 2 ODOMETRY or HEARTBEAT frame (other
+messages, MAVLink 1, garbage) is left to pymavlink (code OTHER).  ``signed_k`` turns an unsigned frame
+into the frame that a signature is appended to (the signed flag set, the CRC made again).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from numba import njit  # noqa: E402
 
 from vehicle.kernels import to_wire_k  # noqa: E402
 
-__all__ = ["odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
+__all__ = ["odometry_k", "odometry_frame_k", "signed_k", "frames_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
            "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
            "OWN", "UNKNOWN_SENDER", "OLD", "HEARTBEAT", "FROM_FUTURE", "OVERSIZE", "FLOOD", "MAX_FRAME_BYTES", "budget_k"]
 
@@ -77,13 +78,14 @@ def _crc_x25(buf, lo, hi, crc):
 
 @njit(cache=True)
 def odometry_k(buf, starts, lens, crc_extra):
-    """Decode the frames buf[starts[i]:starts[i] + lens[i]] that are plain (unsigned) MAVLink 2 ODOMETRY
-    or HEARTBEAT; crc_extra holds the two messages' CRC extras (ODOMETRY, HEARTBEAT).
+    """Decode the frames buf[starts[i]:starts[i] + lens[i]] that are MAVLink 2 ODOMETRY or HEARTBEAT;
+    crc_extra holds the two messages' CRC extras (ODOMETRY, HEARTBEAT).  A signed frame is decoded as
+    an unsigned one: its signature is ``vehicle.signing``'s to check, before this is called.
 
     Returns (code, sysid, seq, time_usec, fields (M, 13) float64 holding the float32 values).  code is
     OK (an ODOMETRY), HEARTBEAT, a rejection (BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION,
-    SINGULAR: the checks of vehicle.codec.Decoder) or OTHER: anything else (signed, MAVLink 1, other
-    messages, short, garbage), for pymavlink's robust parser.  Little-endian hosts only (the float32
+    SINGULAR: the checks of vehicle.codec.Decoder) or OTHER: anything else (MAVLink 1, other messages,
+    short, garbage), for pymavlink's robust parser.  Little-endian hosts only (the float32
     view).
     """
     m = starts.shape[0]
@@ -96,11 +98,11 @@ def odometry_k(buf, starts, lens, crc_extra):
     f32 = scratch.view(np.float32)
     for i in range(m):
         a, n = starts[i], lens[i]
-        if n < 12 or buf[a] != 0xFD or buf[a + 2] != 0:
+        if n < 12 or buf[a] != 0xFD or buf[a + 2] > 1:  # incompat_flags: none, or signed
             continue
         plen = np.int64(buf[a + 1])
         msgid = buf[a + 7] | (np.int64(buf[a + 8]) << 8) | (np.int64(buf[a + 9]) << 16)
-        if n != plen + 12:
+        if n != plen + 12 + 13 * np.int64(buf[a + 2]):  # the 13 bytes of a signature, if signed
             continue
         if msgid == _HEARTBEAT_ID and plen <= _HEARTBEAT_LEN:
             extra = 1
@@ -197,6 +199,21 @@ def odometry_frame_k(eta, eta_dot, time_usec, seq, sysid, compid, tail, crc_extr
     out = np.empty(12 + _ODO_LEN, dtype=np.uint8)
     n = _frame_into(out, 0, payload, 0, _ODO_LEN, _ODO_ID, seq, sysid, compid, crc_extra[0])
     return out[:n]
+
+
+@njit(cache=True)
+def signed_k(frame, crc_extra):
+    """A copy of the unsigned MAVLink 2 ``frame`` with the signed flag set and its CRC (which covers the
+    flag) made again, and 13 bytes more for the signature (link id, timestamp, signature: zero here)."""
+    plen = np.int64(frame[1])
+    out = np.zeros(plen + 25, dtype=np.uint8)
+    out[:plen + 10] = frame[:plen + 10]
+    out[2] = frame[2] | 1
+    crc = _crc_x25(out, 1, plen + 10, 0xFFFF)
+    crc = (crc >> 8) ^ np.int64(_CRC_T[0, (crc_extra ^ crc) & 0xFF])
+    out[plen + 10] = crc & 0xFF
+    out[plen + 11] = (crc >> 8) & 0xFF
+    return out
 
 
 @njit(cache=True)
@@ -340,7 +357,7 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_
     return n_held, missing_k(newest, want_slots, want_usec)
 
 
-KERNELS = ("odometry_k", "odometry_frame_k", "frames_k", "ingest_k", "receive_k", "missing_k", "budget_k")
+KERNELS = ("odometry_k", "odometry_frame_k", "signed_k", "frames_k", "ingest_k", "receive_k", "missing_k", "budget_k")
 
 
 def warm_up() -> None:
@@ -359,3 +376,4 @@ def warm_up() -> None:
     budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_), 1, 1.0, 4.0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
     frames_k(u8, idx + 12, idx, np.zeros(1, dtype=np.int64), 0, 1, 1)
+    signed_k(np.zeros(12, dtype=np.uint8), 0)

@@ -23,14 +23,18 @@ import json
 import queue
 import resource
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from link.transport import Inbox, Keys, Transport
+from link.transport import UNCHECKED, Inbox, Keys, Transport
 from vehicle.clock import STRATEGIES, Clock
 from vehicle.loopstats import LoopStats, ms, quantiles
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
+
+if TYPE_CHECKING:
+    from vehicle.ground import GroundStation
+    from vehicle.signing import Signer
 
 __all__ = ["VehicleLoop", "Recorder", "READY_EVERY_S"]
 
@@ -46,7 +50,11 @@ class Recorder:
     def samples(self, rows: np.ndarray) -> None:
         """Own samples, rows of (t, eta (6), eta_dot (6)), oldest first."""
 
-    def frame(self, data: bytes) -> None: ...
+    def frame(self, data: bytes, t_unix_s: float) -> None:
+        """A frame sent, at the tlog time ``t_unix_s`` (wall clock; lockstep: the scenario clock)."""
+
+    def events(self, events: list[dict]) -> None:
+        """The vehicle's own events (ground-station links, parameters set), oldest first."""
 
     def decisions(self, decided: list, arrival_drops: list) -> None:
         """Link decisions of the last step, and frames dropped on arrival."""
@@ -64,8 +72,19 @@ class VehicleLoop:
                  rate_hz: float, clock: Clock | str, resend_s: float = 0.5, status_every_s: float = 0.5,
                  phase_spread: float = 0.25, flush_every_s: float = 0.5,
                  mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep, signer: "Signer | None" = None,
+                 ground: "GroundStation | None" = None, ground_port=None, early_publish: bool = True,
+                 gcs_key: bool = True):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
+        self.signer = signer  # message signing: every frame signed as it is sent (a resend signed again)
+        # the ground-station side (vehicle.ground), and where its datagrams wait (a UdpTransport's side
+        # queue: ``take_side``); its own socket (drained here) unless it is also the frames' transport
+        self.ground, self.ground_port = ground, ground_port
+        self._drain_ground = ground_port is not None and ground_port is not transport
+        # whether a state may go out before its sample time (only the swarm's own vehicles then receive
+        # it, and hold it until that time); False when frames leave for a tool swarm-emu does not own
+        self.early_publish = early_publish
+        self.gcs_key = gcs_key  # also put the ground-station view on swarm/<run>/<id>/gcs (Zenoh)
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
         # fraction of a period over which the swarm's releases are spread (by rank).  Measured at 40
         # vehicles and 50 Hz: 1.0 (evenly) 7% deadline misses, 0.5 ~2-3%, 0.25 ~1%: releases close
@@ -103,6 +122,8 @@ class VehicleLoop:
         if kid is None:
             if key == self.keys.clock:
                 kid = _CLOCK
+            elif key == self.keys.unchecked_frames:
+                kid = UNCHECKED
             elif key.endswith("/mavlink"):
                 sender = Keys.vehicle_of(key)
                 kid = int(sender) if sender.isdigit() and len(sender) < 4 else NOT_A_VEHICLE_KEY
@@ -132,7 +153,7 @@ class VehicleLoop:
         kids: list[int] = []
         for key, data in items:
             kid = self._key_id(key)
-            if kid >= 0:
+            if kid >= 0 or kid == UNCHECKED:
                 frames.append(data)
                 kids.append(kid)
             elif kid == _CLOCK:
@@ -204,6 +225,13 @@ class VehicleLoop:
             "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,
             "final": final, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
         }
+        if self.ground is not None:
+            g = self.ground
+            msg["ground"] = {**g.counts, "links": [{"sysid": ln["sysid"], "addr": f"{a[0]}:{a[1]}", "up": ln["up"]}
+                                                   for a, ln in g.links.items()]}
+        udp = self.ground_port if self.ground_port is not None else None
+        if udp is not None:
+            msg["udp"] = {"received": udp.received, "send_errors": udp.send_errors, "side_dropped": udp.side_dropped}
         if final:  # per neighbour: frames received, age of information (summarised: raw ages are megabytes)
             msg["rx_by_sender"] = {str(k): v for k, v in sorted(n.rx.items())}
             msg["sent"] = n.sent
@@ -212,7 +240,20 @@ class VehicleLoop:
         self.tr.put(self._k_status, json.dumps(msg).encode())
         return msg
 
+    def service_ground(self) -> None:
+        """Answer what ground stations sent since the last call (between steps: a parameter set now takes
+        effect at the next step), and note their links."""
+        g = self.ground
+        if g is None:
+            return
+        items = self.ground_port.take_side(drain=self._drain_ground)
+        g.handle(items, self.mono()) if items else g.tick(self.mono())
+        if g.events:
+            self.rec.events(g.events)
+            g.events = []
+
     def maybe_status(self) -> None:
+        self.service_ground()
         now = self.mono()
         if now >= self.next_flush:
             self.next_flush = now + self.flush_every_s
@@ -237,11 +278,15 @@ class VehicleLoop:
         while not self.stop and not strategy.started():
             if self.mono() >= next_ready:
                 self.status("ready")
+                self.service_ground()
+                if self.ground is not None:
+                    self.ground.send_heartbeat()
                 # heartbeats from the moment a vehicle is up, as MAVLink has it (and the routes to every
                 # subscriber are in place before the first state goes out)
                 self.publish(self.node.heartbeat())
                 next_ready = self.mono() + READY_EVERY_S
             strategy.wait(0.05, block=False)
+        self.node.started = True
         if not self.stop:
             rank, n = self.rank()
             self._beat_phase = self._every_heartbeat * rank // n
@@ -260,8 +305,11 @@ class VehicleLoop:
         return rank, max(1, len(self.roster))
 
     def publish(self, frame: bytes) -> None:
+        """Send a frame to the swarm (signed here, each time it is sent) and record it in the tlog."""
+        if self.signer is not None:
+            frame = self.signer.sign(frame)
         self.tr.put(self.k_frames, frame)
-        self.rec.frame(frame)
+        self.rec.frame(frame, self.strategy.tlog_time())
 
     def beat(self) -> None:
         """HEARTBEAT at 1 Hz on the frames key; at 4 Hz the ground-station view (map, attitude) on the gcs
@@ -269,12 +317,20 @@ class VehicleLoop:
         k = self.node.k + self._beat_phase  # each vehicle at its own step: forty at once were a burst
         if k % self._every_heartbeat == 0:
             self.publish(self.node.heartbeat())
+            if self.ground is not None:
+                self.ground.send_heartbeat()
         if k % self._every_gcs == 0:
             n = self.node
             frames = n.encoder.ground_station(n.t, n.eta, n.eta_dot)
-            self.tr.put(self._k_gcs, b"".join(frames))
+            if self.signer is not None:
+                frames = [self.signer.sign(f) for f in frames]
+            if self.gcs_key:
+                self.tr.put(self._k_gcs, b"".join(frames))
+            if self.ground is not None:
+                self.ground.send_view(frames)  # (signed already)
+            t = self.strategy.tlog_time()
             for frame in frames:
-                self.rec.frame(frame)
+                self.rec.frame(frame, t)
 
     def _flush(self) -> None:
         if self.node.samples.n:

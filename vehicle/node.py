@@ -26,15 +26,19 @@ from __future__ import annotations
 import heapq
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from link.model import Decision, LinkReceiver, LinkSpec
 from vehicle import framing, kernels
-from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, Heard, Heartbeat, Rejected
+from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, GeoOrigin, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
 from vehicle.records import AgeLog, Samples
+
+if TYPE_CHECKING:
+    from vehicle.signing import Verifier
 
 __all__ = ["NodeConfig", "Node", "AgeLog", "Samples", "NOT_A_VEHICLE_KEY"]
 
@@ -64,6 +68,7 @@ class NodeConfig:
     tx_every: int = 1  # send the state every this many steps
     fast_ideal_link: bool = True  # an ideal link decided by the compiled fast path; False: by the general
     #                               link model (LinkReceiver), as any other link (tests hold the two equal)
+    origin: GeoOrigin = field(default_factory=GeoOrigin)  # of the local NED frame, for ground stations' maps
 
 
 def _buffers(cap: int) -> tuple[np.ndarray, ...]:
@@ -80,14 +85,16 @@ class Node:
     """One vehicle's state and step logic, transport- and clock-free (see the module docstring): frames
     in (receive_batch), its frame out (frame), one control step (step)."""
 
-    def __init__(self, cfg: NodeConfig, eta0: np.ndarray, eta_dot0: np.ndarray):
+    def __init__(self, cfg: NodeConfig, eta0: np.ndarray, eta_dot0: np.ndarray, verifier: "Verifier | None" = None):
         self.cfg = cfg
         self.vid = cfg.vid
         self.eta = np.array(eta0, dtype=float)
         self.eta_dot = np.array(eta_dot0, dtype=float)
         self.k = 0
         self.phase_us = 0  # real time: steps run (and are stamped) this long after k h
-        self.encoder = Encoder(cfg.vid)
+        self.verifier = verifier  # message signing: every frame's signature checked before anything else
+        self.started = False  # HEARTBEAT says ACTIVE from the start of the run, STANDBY before
+        self.encoder = Encoder(cfg.vid, origin=cfg.origin)
         self.decoder = Decoder()
         self.link = LinkReceiver(cfg.link, cfg.vid)
         ids = sorted(int(v) for v in cfg.offsets_m)
@@ -188,7 +195,7 @@ class Node:
         return out
 
     def heartbeat(self) -> bytes:
-        return self.encoder.heartbeat()
+        return self.encoder.heartbeat(active=self.started or self.k > 0)
 
     # -- receiving ---------------------------------------------------------------------------
     def receive(self, data: bytes, sender_key_id: str | None = None) -> list[Heard]:
@@ -207,7 +214,9 @@ class Node:
         if not m:
             return []
         if not FAST_DECODE:
-            heard = self._receive_others(frames, key_ids, range(m), keep)
+            if self.verifier is not None:
+                frames, key_ids, _, _ = self._verified(frames, key_ids, np.array(key_ids), np.zeros(m, dtype=np.int64))
+            heard = self._receive_others(frames, key_ids, range(len(frames)), keep)
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
             return heard
         lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
@@ -224,6 +233,12 @@ class Node:
             idx = np.flatnonzero(taken)
             frames = [frames[i] for i in idx.tolist()]
             key_ids, kids, lens = [key_ids[i] for i in idx.tolist()], kids[idx], lens[idx]
+            m = len(frames)
+            if not m:
+                self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
+                return []
+        if self.verifier is not None:  # after the flood budget (hashing is the dearer work), before parsing
+            frames, key_ids, kids, lens = self._verified(frames, key_ids, kids, lens)
             m = len(frames)
             if not m:
                 self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
@@ -255,6 +270,18 @@ class Node:
             heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == framing.OTHER).tolist(), keep))
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
         return heard
+
+    def _verified(self, frames, key_ids, kids, lens):
+        """The frames whose signature the verifier accepts (vehicle.signing); the rest counted by reason."""
+        verdicts = self.verifier.check_batch(frames)
+        if not any(verdicts):
+            return frames, key_ids, kids, lens
+        keep = [i for i, why in enumerate(verdicts) if why is None]
+        for why in verdicts:
+            if why is not None:
+                self.rejected[why] += 1
+        idx = np.array(keep, dtype=np.int64)
+        return [frames[i] for i in keep], [key_ids[i] for i in keep], kids[idx], lens[idx]
 
     def _grow(self, m: int) -> None:
         cap = 2 * max(m, self._n_held + m)

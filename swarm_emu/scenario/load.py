@@ -24,9 +24,11 @@ from typing import Any
 import msgspec
 import numpy as np
 import yaml
+from msgspec.structs import force_setattr
 
 from swarm_emu.errors import ScenarioError, nearest
 from swarm_emu.scenario import spec
+from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.linkspec import core_params, pair_delay
 from swarm_emu.scenario.spec import Scenario
 from swarm_emu.scenario.yamlsrc import Source, load_yaml
@@ -253,6 +255,7 @@ def check(sc: Scenario, src: Source) -> None:
     if sc.faults:
         raise src.bad(("faults",), sc.faults, "scheduled faults are not supported by this version yet; use faults: []")
     _check_params(src, sc, ("link",), lambda: core_params(link))
+    _check_mavlink(sc, src)
     for i, p in enumerate(link.pairs):
         at = ("link", "pairs", i)
         for key in ("src", "dst"):
@@ -267,6 +270,26 @@ def check(sc: Scenario, src: Source) -> None:
             except msgspec.ValidationError as e:
                 raise _rule(src, sc, at + ("delay",), _AT.match(str(e)).group("msg")) from None
         _check_params(src, sc, at, lambda p=p: core_params(link, p))
+
+
+def _check_mavlink(sc: Scenario, src: Source) -> None:
+    """The port plan fits, ``via`` has a transport to carry, the signing key file is there and sound
+    (its path made absolute, from the scenario's folder, so a vehicle process finds it too)."""
+    m, n = sc.mavlink, sc.count
+    if m.base_port is not None and m.base_port + n > 65535:
+        raise src.bad(("mavlink", "base_port"), m.base_port, f"leaves no room for {n} vehicles (base_port + id "
+                      "must be a port <= 65535)")
+    if m.via is not None and sc.transport != "mavlink":
+        raise src.bad(("mavlink", "via"), m.via, "applies only with transport: mavlink (frames over UDP)")
+    key_file = sc.signing.key_file
+    if key_file is not None:
+        base = Path(src.file).parent if src.file and Path(src.file).is_file() else Path.cwd()
+        path = (base / key_file).resolve()
+        try:
+            read_key(path)
+        except ValueError as e:
+            raise src.bad(("signing", "key_file"), key_file, str(e)) from None
+        force_setattr(sc, "signing", msgspec.structs.replace(sc.signing, key_file=str(path)))
 
 
 def _rule(src: Source, sc: Scenario, at: tuple, message: str) -> ScenarioError:

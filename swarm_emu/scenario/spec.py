@@ -32,7 +32,7 @@ from vehicle.formation import SHAPES, offsets
 
 __all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "Control", "Limits", "Link", "Delay",
            "PairDelay", "Pair", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange", "Loss", "Convergence",
-           "Expect", "Record", "Access", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
+           "Expect", "Record", "Access", "Mavlink", "Origin", "Signing", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
            "DEFAULT_SOUND_SPEED_MPS", "DEFAULT_QUEUE_FRAMES", "DEFAULT_UNIT_M", "DEFAULT_DISTRIBUTION"]
 
 MAX_VEHICLES = 100_000  # the in-process simulator's bound; `up` allows MAVLink sysids 1..250 only
@@ -47,7 +47,8 @@ JITTER_DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
 class Transport(enum.StrEnum):
     """What carries the MAVLink frames between vehicle processes."""
 
-    ZENOH = "zenoh"
+    ZENOH = "zenoh"  # swarm/<run>/<id>/mavlink on the run's Zenoh router
+    MAVLINK = "mavlink"  # MAVLink 2 datagrams over UDP, each vehicle on its own port (see Mavlink)
 
 
 class _Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -280,6 +281,69 @@ class Access(_Section):
         "default none: read-only"))] = []
 
 
+_IP = r"\d{1,3}\.\d{1,3}\.\d{1,3}\.\d{1,3}"
+Ipv4 = Annotated[str, Meta(pattern=f"^{_IP}$", description="an IPv4 address")]
+UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{_IP}:\\d{{1,5}}$|^none$",
+                                  description="udpout:HOST:PORT (or HOST:PORT), or none")]
+Via = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description=(
+    "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
+    "instead of to each vehicle"))]
+
+
+class Origin(_Section):
+    """The geodetic origin of the local NED frame, for ground stations' maps."""
+
+    lat_deg: _num("latitude (deg)", ge=-90.0, le=90.0) = 36.07
+    lon_deg: _num("longitude (deg)", ge=-180.0, le=180.0) = 120.38
+    alt_m: _num("altitude above mean sea level of the surface (m)", ge=-1000.0, le=10000.0) = 0.0
+
+
+class Mavlink(_Section):
+    """Every vehicle a MAVLink 2 system on UDP, as ArduPilot SITL instances are: vehicle i listens on
+    host:base_port + i.  Its ground-station telemetry goes to ``gcs``; with ``transport: mavlink`` its
+    frames go to every other vehicle's port, or to ``via`` (an external router or comms stack) alone."""
+
+    host: Annotated[Ipv4, Meta(description="address every vehicle's socket binds (127.0.0.1: this host only)")] = \
+        "127.0.0.1"
+    base_port: Union[Annotated[int, Meta(ge=1024, le=65000, description=(
+        "vehicle i listens on base_port + i; null: the first free block of 14600 + 100 k"))], None] = None
+    gcs: Annotated[UdpEndpoint, Meta(description="where ground-station telemetry goes; none: no ground station")] = \
+        "udpout:127.0.0.1:14550"
+    via: Union[Via, None] = None
+    origin: Origin = Origin()
+
+    def __post_init__(self) -> None:
+        for key, value in (("host", self.host), ("gcs", self.gcs), ("via", self.via)):
+            if value and value != "none":
+                addr = value.removeprefix("udpout:").rpartition(":")[0] if key != "host" else value
+                port = value.rpartition(":")[2] if key != "host" else "1"
+                _require(all(0 <= int(b) <= 255 for b in addr.split(".")) and 1 <= int(port) <= 65535, key,
+                         f"{value!r} is not an IPv4 address{'' if key == 'host' else ' and port 1-65535'}")
+
+    @property
+    def gcs_addr(self) -> "tuple[str, int] | None":
+        """The ground station's (host, port); None if there is none."""
+        if self.gcs == "none":
+            return None
+        host, _, port = self.gcs.removeprefix("udpout:").rpartition(":")
+        return host, int(port)
+
+    @property
+    def via_addr(self) -> "tuple[str, int] | None":
+        if self.via is None:
+            return None
+        host, _, port = self.via.rpartition(":")
+        return host, int(port)
+
+
+class Signing(_Section):
+    """MAVLink 2 message signing, on both transports: every frame sent signed with the key in
+    ``key_file`` (32 bytes, never inline), every frame received checked."""
+
+    key_file: Union[Annotated[str, Meta(description="a file of the 32-byte secret: raw, or 64 hex digits")], None] = None
+    require: Annotated[bool, Meta(description="refuse unsigned frames (false: accept them, check the signed)")] = True
+
+
 class Record(_Section):
     """What the run folder records of the trajectory."""
 
@@ -312,6 +376,8 @@ class Scenario(_Section, kw_only=True, dict=True):
     expect: Expect = Expect()
     record: Record = Record()
     access: Access = Access()
+    mavlink: Mavlink = Mavlink()
+    signing: Signing = Signing()
 
     # -- derived views (not keys) -----------------------------------------------------------------
     @property

@@ -30,13 +30,15 @@ SIM = "sim"  # the simulator's information pattern: lockstep, without processes
 
 def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_link: bool = True) -> NodeConfig:
     """The NodeConfig of vehicle ``vid``; ``clock`` (SIM, lockstep or realtime) sets the default staleness."""
+    from vehicle.codec import GeoOrigin
     from vehicle.node import NodeConfig
 
-    H = sc.offsets
+    H, o = sc.offsets, sc.mavlink.origin
     return NodeConfig(vid=vid, h_s=sc.h_s, steps=sc.steps,
                       offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
                       gains=sc.gains, limits=sc.core_limits, link=sc.link_spec, stale_s=sc.stale_s(clock),
-                      tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link)
+                      tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link,
+                      origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m))
 
 
 def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, endpoint: str,

@@ -31,6 +31,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
             for v in ids if children[v].exit not in (0, None)]
     merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
     link_stats = _merge_link_events(folder, path, ids)
+    vehicle_events = _merge_vehicle_events(folder, path, ids)
     t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
     stats = _vehicle_stats(path, ids, board, children)
     aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
@@ -43,6 +44,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "stalled": outcome["stalled"], "died": died, "survivors": survivors,
              "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
+             "ground_station": _ground_summary(sc, stats, vehicle_events),
              "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
              else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
     got = [int(v) for v in got_ids]
@@ -77,6 +79,38 @@ def _merge_link_events(folder: RunFolder, path: Path, ids: list[int]) -> LinkSta
     return stats
 
 
+def _merge_vehicle_events(folder: RunFolder, path: Path, ids: list[int]) -> list[dict[str, Any]]:
+    """The vehicles' own events (ground-station links, parameters set) into events.jsonl, in step order."""
+    recs = []
+    for v in ids:
+        f = path / "vehicles" / f"{v}.events.jsonl"
+        if f.exists():
+            for line in f.read_text(encoding="utf-8").splitlines():
+                try:
+                    recs.append(json.loads(line))
+                except ValueError:
+                    continue  # torn last line of a killed vehicle
+    recs.sort(key=lambda r: (r.get("k", 0), r.get("vehicle", 0)))
+    folder.lines("".join(json.dumps(r) + "\n" for r in recs))
+    return recs
+
+
+def _ground_summary(sc: Scenario, stats: list[dict[str, Any]], events: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """What ground stations saw and did: frames sent to them, requests answered, links, parameters set."""
+    if sc.mavlink.gcs_addr is None:
+        return None
+    per = {d["id"]: d.get("ground") or {} for d in stats}
+    return {"endpoint": sc.mavlink.gcs, "frames_sent": sum(g.get("sent", 0) for g in per.values()),
+            "datagrams_received": sum(g.get("received", 0) for g in per.values()),
+            "requests_answered": sum(g.get("answered", 0) for g in per.values()),
+            "links_up": sum(1 for e in events if e.get("event") == "gcs_link_up"),
+            "links_lost": sum(1 for e in events if e.get("event") == "gcs_link_lost"),
+            "params_set": [{k: e[k] for k in ("vehicle", "name", "value", "k", "t") if k in e}
+                           for e in events if e.get("event") == "param_set"],
+            "params_refused": [{k: e[k] for k in ("vehicle", "name", "value", "k", "why") if k in e}
+                               for e in events if e.get("event") == "param_refused"]}
+
+
 def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
     out = []
     for v in ids:
@@ -91,7 +125,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                                        "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
                                        "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
                                        "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped", "sent",
-                                       "accounting")}
+                                       "accounting", "ground", "udp")}
         out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
     return out
 

@@ -38,6 +38,7 @@ from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_st
 from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up.collect import close_up_run
+from swarm_emu.up.mavlink_plan import describe, resolve_ports
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote
@@ -116,8 +117,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
-    if sc.transport != "zenoh":
-        raise RunError(f"transport {sc.transport!r} is not available in `up` yet; use zenoh")
+    sc = resolve_ports(sc)  # (the MAVLink port plan: its base port chosen now, and in scenario.yaml)
     path = Path(out) if out else default_run_dir(sc.name)
     keys = Keys(sc.name)
     eta0, eta_dot0 = initial_states(sc)
@@ -274,6 +274,9 @@ def _wait_ready(folder, board, children, intr, timeout_s, prog) -> None:
         if failed and any("cannot reach" in c.tail() for c in failed):
             c = failed[0]
             raise RunError(f"vehicle {c.vid} could not connect: {c.tail()}")
+        if failed and any(" is in use" in c.tail() for c in failed):
+            c = next(c for c in failed if " is in use" in c.tail())
+            raise RunError(c.tail(1))
         if all(board.ready(v) for v in alive):
             folder.event("all_ready", vehicles=alive)
             return
@@ -417,7 +420,8 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placem
             "fork_server_pid": swarm.zygote.proc.pid if swarm.zygote else None,
             "clock_key": keys.clock, "status_key": keys.all_status,
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
-                          "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()]}
+                          "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()],
+            "mavlink": describe(sc)}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
 
 

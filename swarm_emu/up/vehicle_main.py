@@ -27,13 +27,17 @@ from pathlib import Path
 import numpy as np
 
 from link.transport import Keys, TransportError
+from link.udp_transport import PortPlan, UdpTransport, bind_udp
 from swarm_emu.results.linkstats import decision_lines
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
+from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.procinfo import peak_rss_mb
 from vehicle.loop import Recorder, VehicleLoop
+from vehicle.ground import GroundStation
 from vehicle.node import Node
+from vehicle.signing import Signer, Verifier
 
 PR_SET_PDEATHSIG = 1
 CONNECT_RETRY_S = 10.0
@@ -64,6 +68,8 @@ class FileRecorder(Recorder):
         self.csv.flush()
         self.tlog = open(folder / f"vehicle-{vid}.tlog", "wb", buffering=0)
         self.link = open(folder / "vehicles" / f"{vid}.link.jsonl", "w", encoding="utf-8")
+        self.events_file = open(folder / "vehicles" / f"{vid}.events.jsonl", "w", encoding="utf-8")
+        self._events: list[str] = []
         self._rows: list[str] = []
         self._frames: list[bytes] = []
         self._links: list[str] = []
@@ -73,8 +79,11 @@ class FileRecorder(Recorder):
         vid = str(self.vid)
         self._rows.extend(f"{r[0]!r},{vid},{','.join(map(repr, r[1:]))}\n" for r in rows.tolist())
 
-    def frame(self, data: bytes) -> None:
-        self._frames.append((time.time(), data))
+    def frame(self, data: bytes, t_unix_s: float) -> None:
+        self._frames.append((t_unix_s, data))
+
+    def events(self, events: list[dict]) -> None:
+        self._events.extend(json.dumps(e) + "\n" for e in events)
 
     def decisions(self, decided: list, arrival_drops: list) -> None:
         self._links.append(decision_lines(decided, arrival_drops))
@@ -91,12 +100,17 @@ class FileRecorder(Recorder):
             self.link.write("".join(self._links))
             self.link.flush()
             self._links = []
+        if self._events:
+            self.events_file.write("".join(self._events))
+            self.events_file.flush()
+            self._events = []
 
     def close(self) -> None:
         self.flush()
         self.csv.close()
         self.tlog.close()
         self.link.close()
+        self.events_file.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,22 +123,41 @@ def main(argv: list[str] | None = None) -> int:
     cfg = json.loads(Path(argv[0]).read_text())
     folder = Path(cfg["folder"])
     sc, ncfg = from_child_config(cfg)
-    node = Node(ncfg, np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]))
+    signer, verifier = _signing(sc, ncfg.vid)
+    node = Node(ncfg, np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]), verifier=verifier)
     from link.zenoh_transport import ZenohTransport
 
+    keys = Keys(sc.name)
+    try:  # the vehicle's MAVLink endpoint first: a port in use is a one-line error, before anything is opened
+        udp = _udp_endpoint(sc, node.vid, keys)
+    except TransportError as e:
+        print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
+        return 3
     user, _, password = (os.environ.pop(AUTH_ENV, "") or "").partition(":")  # not passed on to anything
     give_up = time.monotonic() + CONNECT_RETRY_S  # the embedded router may still be coming up
     while True:
         try:
-            transport = ZenohTransport(connect=cfg["endpoint"], user=user or None, password=password or None)
+            control = ZenohTransport(connect=cfg["endpoint"], user=user or None, password=password or None)
             break
         except TransportError as e:
             if time.monotonic() > give_up:
                 print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
                 return 3
             time.sleep(0.1)
+    if udp is not None:
+        udp.control = control
+    transport = udp if sc.transport == "mavlink" else control
     rec = FileRecorder(folder, node.vid)
-    loop = VehicleLoop(node, transport, Keys(sc.name), rec, rate_hz=sc.rate_hz, clock=sc.clock)
+    ground = None
+    strategy_time: list = []  # the loop's tlog clock, once the loop exists
+    if udp is not None and sc.mavlink.gcs_addr is not None:
+        ground = GroundStation(node, sc.mavlink.gcs_addr, udp.send_to, signer=signer, verifier=verifier,
+                               record=lambda f: rec.frame(f, strategy_time[0]()))
+    loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
+                       ground_port=udp if ground is not None else None,
+                       early_publish=sc.mavlink.via is None or sc.transport != "mavlink",
+                       gcs_key=sc.transport == "zenoh")
+    strategy_time.append(loop.strategy.tlog_time)
 
     def on_term(signum, frame):
         loop.stop = True
@@ -147,8 +180,36 @@ def main(argv: list[str] | None = None) -> int:
     final["cpu_main_thread_s"] = time.thread_time()  # our Python; the rest is Zenoh's threads
     final["maxrss_mb"] = peak_rss_mb()
     (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
-    transport.close()
+    for t in {id(x): x for x in (transport, udp, control) if x is not None}.values():
+        t.close()
     return 0
+
+
+def _signing(sc, vid: int):
+    """The vehicle's Signer and Verifier, from the scenario's key file; (None, None) without one."""
+    if sc.signing.key_file is None:
+        return None, None
+    key = read_key(sc.signing.key_file)  # (checked when the scenario was loaded)
+    return Signer(key, link_id=vid & 0xFF), Verifier(key, require=sc.signing.require)
+
+
+def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
+    """The vehicle's MAVLink endpoint on its port of the plan (``mavlink.base_port``, set by the orchestrator),
+    if frames go over UDP or a ground station is to see it; its control transport is set once open."""
+    m = sc.mavlink
+    if sc.transport != "mavlink" and m.gcs_addr is None:
+        return None
+    plan = PortPlan(m.host, m.base_port)
+    sock = bind_udp(m.host, plan.port_of(vid), f"vehicle {vid}'s port of mavlink.base_port {m.base_port}")
+    ids = sc.ids
+    if sc.transport == "mavlink":
+        peers = [m.via_addr] if m.via_addr else [plan.addr_of(v) for v in ids if v != vid]
+        members = set(ids)
+    else:
+        peers, members = [], set()
+    return UdpTransport(sock, peers=peers, frames_key=keys.frames(vid), key_of=keys.frames, members=members,
+                        control=None, sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
+                        unchecked_key=keys.unchecked_frames)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,327 @@
+"""MAVLink 2 over UDP: every vehicle its own endpoint on its own port, as ArduPilot SITL instances are.
+
+    PortPlan        vehicle i listens on host:base_port + i (deterministic; written to endpoints.json)
+    bind_udp        one exclusively bound socket (no SO_REUSEADDR: a port in use is an error, never
+                    silently shared, as pymavlink's ``udpin`` would)
+    UdpTransport    a Transport whose frame keys go over UDP and everything else over a control transport
+                    (the run's clock and status stay on Zenoh)
+
+Fan-out: a vehicle's frame is sent once to each peer's port (unicast), or once to a single ``via``
+endpoint (an external MAVLink router or a comms stack under test) that forwards it.
+
+A datagram carries no key.  One from a peer's own port (the plan's address of the sysid it claims)
+or from ``via`` is filed under the key of that sysid, so it meets that sender's flood budget and
+checks, as a frame on its Zenoh key does; one from anywhere else claiming a sysid of the swarm is
+filed under ``unchecked_key``: judged by its content alone, and held to one budget shared by every
+such source (so a flood from elsewhere cannot use up a vehicle's).  A source address is no
+authentication across hosts (it can be forged there); only message signing authenticates a sender.
+Datagrams that claim no sysid of the swarm (a ground station's, garbage) go to ``side``, a bounded
+queue that the vehicle's ground-station handler reads; past its bound they are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import os
+import select
+import socket
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from link.transport import POLLED_CAPACITY, UNCHECKED, Polled, Transport, TransportError
+
+__all__ = [
+    "MAX_DATAGRAM_BYTES",
+    "RCVBUF_BYTES",
+    "SIDE_CAPACITY",
+    "PortPlan",
+    "UdpTransport",
+    "bind_udp",
+    "claimed_sysid",
+    "parse_udp_endpoint",
+]
+
+RCVBUF_BYTES = 4 * 1024 * 1024  # asked of the kernel (capped at net.core.rmem_max): a lockstep burst of 40
+#                                 vehicles' frames is ~10 KB; a second of a 40 x 50 Hz swarm ~0.5 MB
+SIDE_CAPACITY = 1024  # ground-station datagrams that may wait for the vehicle's handler
+MAX_DATAGRAM_BYTES = 65_535  # read whole: a longer datagram cannot arrive; a shorter buffer would truncate silently
+
+
+@dataclass(frozen=True)
+class PortPlan:
+    """Where each vehicle of a swarm listens: ``host:base_port + id``."""
+
+    host: str
+    base_port: int
+
+    def port_of(self, vid: int) -> int:
+        return self.base_port + vid
+
+    def addr_of(self, vid: int) -> tuple[str, int]:
+        return self.host, self.port_of(vid)
+
+
+def parse_udp_endpoint(value: str) -> tuple[str, str, int]:
+    """'udpout:HOST:PORT', 'udpin:HOST:PORT' or 'HOST:PORT' (udpout) as (mode, host, port); ValueError if not."""
+    mode, _, rest = value.partition(":") if value.startswith(("udpout:", "udpin:")) else ("udpout", "", value)
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"{value!r} is not a UDP endpoint; valid: udpout:HOST:PORT (or HOST:PORT), e.g. "
+                         "udpout:127.0.0.1:14550")
+    try:
+        socket.inet_aton(host)
+    except OSError:
+        raise ValueError(f"{value!r}: {host!r} is not an IPv4 address") from None
+    return mode, host, int(port)
+
+
+def bind_udp(host: str, port: int, what: str = "") -> socket.socket:
+    """A non-blocking UDP socket bound to host:port and to it alone (SO_REUSEADDR off, so a second
+    bind fails instead of sharing the port), its receive buffer as large as the kernel allows."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        s.bind((host, port))
+    except OSError as e:
+        s.close()
+        why = "is in use" if e.errno == errno.EADDRINUSE else f"cannot be bound ({e.strerror})"
+        raise TransportError(f"UDP port {host}:{port}{' (' + what + ')' if what else ''} {why}") from None
+    s.setblocking(False)
+    return s
+
+
+def claimed_sysid(data: bytes) -> int:
+    """The sysid a MAVLink 2 (or 1) header claims; -1 if the datagram is no MAVLink frame."""
+    n = len(data)
+    if n >= 10 and data[0] == 0xFD:
+        return data[5]
+    if n >= 6 and data[0] == 0xFE:
+        return data[3]
+    return -1
+
+
+class UdpTransport(Transport):
+    """A vehicle's MAVLink endpoint.  ``put`` on ``frames_key`` sends the frame to every address of
+    ``peers``; ``put`` on any other key, and subscriptions to anything but frames, go to ``control``.
+    Received datagrams that claim a sysid in ``members`` are that vehicle's frames (under the key
+    ``key_of(sysid)``); the rest wait in ``side`` (see the module docstring)."""
+
+    def __init__(self, sock: socket.socket, *, peers: list[tuple[str, int]], frames_key: str,
+                 key_of: Callable[[int], str], members: set[int], control: Transport,
+                 sources: dict[tuple[str, int], int] | None = None, via: tuple[str, int] | None = None,
+                 unchecked_key: str = ""):
+        self.sock, self.peers, self.frames_key, self.control = sock, list(peers), frames_key, control
+        self._key = {v: key_of(v) for v in members}
+        self._key[UNCHECKED] = unchecked_key
+        self._is_member = [v in members for v in range(256)]
+        self._sources = dict(sources or {})  # a peer's own address -> its sysid
+        self._via = via
+        self.side: collections.deque[tuple[bytes, tuple[str, int]]] = collections.deque()
+        self.side_dropped = 0
+        self.send_errors = 0  # datagrams the kernel would not take (a full buffer, an unreachable peer)
+        self.received = 0
+        self._threads: list[threading.Thread] = []
+        self.closed = False
+
+    # -- sending ------------------------------------------------------------------------------
+    def put(self, key: str, data: bytes) -> None:
+        if key != self.frames_key:
+            self.control.put(key, data)
+            return
+        sendto = self.sock.sendto
+        for addr in self.peers:
+            try:
+                sendto(data, addr)
+            except OSError:  # BlockingIOError, ECONNREFUSED from an earlier ICMP: the frame is lost here
+                self.send_errors += 1
+
+    def send_to(self, addr: tuple[str, int], data: bytes) -> bool:
+        """One datagram to one address (a ground station); False if the kernel would not take it."""
+        try:
+            self.sock.sendto(data, addr)
+            return True
+        except OSError:
+            self.send_errors += 1
+            return False
+
+    def prepare(self, key: str) -> None:
+        if key != self.frames_key:
+            self.control.prepare(key)
+
+    # -- receiving ----------------------------------------------------------------------------
+    def _sort(self, data: bytes, addr) -> int:
+        """The key id of a datagram: the member sysid it claims, if it comes from that member's address
+        or from ``via``; UNCHECKED if it claims a member from anywhere else; -1 after filing it in ``side``."""
+        self.received += 1
+        s = claimed_sysid(data)
+        if s >= 0 and self._is_member[s]:
+            return s if self._sources.get(addr) == s or addr == self._via else UNCHECKED
+        if len(self.side) >= SIDE_CAPACITY:
+            self.side_dropped += 1
+        else:
+            self.side.append((data, addr))
+        return -1
+
+    def take_side(self, drain: bool = False) -> list[tuple[bytes, tuple[str, int]]]:
+        """What waits for the ground-station handler (``drain``: read the socket first, when nothing else
+        does: a socket that carries no frames)."""
+        if drain:
+            self.drain()
+        side, out = self.side, []
+        while side:
+            out.append(side.popleft())
+        return out
+
+    def drain(self) -> list[tuple[bytes, int]]:
+        """Every datagram waiting on the socket, as (payload, key id: see ``_sort``); side ones filed."""
+        out = []
+        recvfrom, sort = self.sock.recvfrom, self._sort
+        while True:
+            try:
+                data, addr = recvfrom(MAX_DATAGRAM_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # an ICMP error queued on the socket: nothing to read, go on
+                continue
+            s = sort(data, addr)
+            if s != -1:
+                out.append((data, s))
+
+    def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
+        if not key_expr.endswith("/mavlink"):
+            self.control.subscribe(key_expr, _without_frames(callback))
+            return
+        t = threading.Thread(target=self._receive_loop, args=(callback,), name="udp-receive", daemon=True)
+        self._threads.append(t)
+        t.start()
+
+    def _receive_loop(self, callback: Callable[[str, bytes], None]) -> None:
+        key = self._key
+        while not self.closed:
+            try:
+                ready, _, _ = select.select([self.sock], [], [], 0.2)
+            except (OSError, ValueError):  # closed under us
+                return
+            if ready:
+                for data, s in self.drain():
+                    callback(key[s], data)
+
+    def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
+        return _UdpPolled(self, key_expr, capacity)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for t in self._threads:
+            t.join(timeout=1.0)
+        self.sock.close()
+
+
+def _without_frames(callback: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
+    """Over UDP, frames come by UDP only: anything put on a frame key of the control plane is not one."""
+    def cb(key: str, data: bytes) -> None:
+        if not key.endswith("/mavlink"):
+            callback(key, data)
+    return cb
+
+
+class _UdpPolled(Polled):
+    """The vehicle's socket and, unless ``key_expr`` names frames only, the control plane's samples on it
+    (a callback queues them and wakes the waiter through a pipe), read together by the loop's thread."""
+
+    def __init__(self, tr: UdpTransport, key_expr: str, capacity: int):
+        self.tr = tr
+        self._ctl: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=capacity)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self.dropped = 0
+        self._pending: list[tuple[str, bytes]] = []
+        if not key_expr.endswith("/mavlink"):
+            tr.control.subscribe(key_expr, _without_frames(self._on_control))
+
+    def _on_control(self, key: str, data: bytes) -> None:
+        if len(self._ctl) == self._ctl.maxlen:
+            self.dropped += 1
+        self._ctl.append((key, data))
+        try:
+            os.write(self._wake_w, b"!")
+        except BlockingIOError:  # the pipe is full of wake-ups already
+            pass
+
+    def _control(self) -> list[tuple[str, bytes]]:
+        out = []
+        ctl = self._ctl
+        while ctl:
+            out.append(ctl.popleft())
+        return out
+
+    def poll(self) -> list[tuple[str, bytes]]:
+        key = self.tr._key
+        items, self._pending = self._pending + [(key[s], d) for d, s in self.tr.drain()] + self._control(), []
+        return items
+
+    def recv(self) -> tuple[str, bytes]:
+        while True:
+            items = self.poll()
+            if items:
+                self._pending = items[1:]  # what came after the first waits for the next poll, in order
+                return items[0]
+            self._wait(None)
+
+    def _wait(self, timeout: float | None) -> None:
+        try:
+            ready, _, _ = select.select([self.tr.sock, self._wake_r], [], [], timeout)
+        except (OSError, ValueError):
+            raise TransportError("the vehicle's UDP socket was closed") from None
+        if self._wake_r in ready:
+            try:
+                while os.read(self._wake_r, 4096):
+                    pass
+            except BlockingIOError:
+                pass
+
+    def gather(self, key_ids, classify, need: int, skip: int | None = None):
+        payloads: list[bytes] = []
+        ids: list[int] = []
+        rest: list[tuple[str, bytes]] = []
+        drain = self.tr.drain
+        pending, self._pending = self._pending, []
+        for key, data in pending:  # left by recv: a member's frame or a control sample
+            kid = key_ids.get(key)
+            if kid is None:
+                kid = classify(key)
+            if kid >= 0:
+                payloads.append(data)
+                ids.append(kid)
+            elif kid != skip:
+                rest.append((key, data))
+        while True:
+            for data, s in drain():
+                payloads.append(data)
+                ids.append(s)
+            for key, data in self._control():
+                kid = key_ids.get(key)
+                if kid is None:
+                    kid = classify(key)
+                if kid >= 0:  # (not sent by vehicles over UDP; _without_frames keeps them out)
+                    continue
+                if kid != skip:
+                    rest.append((key, data))
+            if len(payloads) >= need or rest:
+                return payloads, ids, rest
+            self._wait(None)
+
+    def poll_sorted(self, key_ids, classify):
+        return self.gather(key_ids, classify, 0)
+
+    def __del__(self) -> None:
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass

@@ -1,0 +1,266 @@
+"""A vehicle's side of the ground-station protocols: what QGroundControl or MAVProxy sends, answered.
+
+    telemetry       HEARTBEAT (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_GENERIC, armed, mode AUTO) and SYS_STATUS
+                    at 1 Hz; ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT at 4 Hz (those of the codec)
+    parameters      PARAM_REQUEST_LIST / PARAM_REQUEST_READ -> PARAM_VALUE (``vehicle.params``);
+                    PARAM_SET -> set between steps, echoed as PARAM_VALUE, an event with the step
+    missions        MISSION_REQUEST_LIST -> MISSION_COUNT 0 (the formation law steers, not a mission)
+    commands        MAV_CMD_REQUEST_MESSAGE / REQUEST_AUTOPILOT_CAPABILITIES -> the message and ACCEPTED;
+                    any other COMMAND_LONG or COMMAND_INT -> COMMAND_ACK UNSUPPORTED
+    links           a ground station's HEARTBEATs make its link: ``gcs_link_up`` when one is first heard
+                    (or heard again), ``gcs_link_lost`` after LINK_LOST_S without one
+
+Answers go to the address a request came from if that address has announced itself with a
+HEARTBEAT (as MAVLink routers learn their endpoints), else to the configured ground station:
+a forged request cannot aim a stream of answers at a third party that never spoke.  Messages
+addressed to another system are ignored.  At most BURST datagrams are parsed per call, so a
+flood costs a bounded amount each step; the rest are counted (``flood``) and dropped.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections import Counter
+from typing import TYPE_CHECKING, Callable
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from vehicle import params
+
+if TYPE_CHECKING:
+    from vehicle.node import Node
+    from vehicle.signing import Signer, Verifier
+
+__all__ = ["GroundStation", "LINK_LOST_S", "BURST", "VERSION"]
+
+LINK_LOST_S = 5.0  # a ground station silent this long has lost its link
+BURST = 64  # datagrams parsed per call at most
+VERSION = (0, 11, 0)  # flight_sw_version of AUTOPILOT_VERSION: swarm-emu's (major, minor, patch)
+_REQUESTABLE = (mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_SYS_STATUS, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+                mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+                mavlink2.MAVLINK_MSG_ID_ODOMETRY)
+
+Addr = tuple[str, int]
+
+
+class GroundStation:
+    """The ground-station side of vehicle ``node``; ``send(addr, frame)`` puts a frame on the wire, ``signer``
+    (optional) signs every frame, ``verifier`` (optional) judges every frame that comes in."""
+
+    def __init__(self, node: "Node", gcs_addr: Addr | None, send: Callable[[Addr, bytes], bool],
+                 signer: "Signer | None" = None, verifier: "Verifier | None" = None, record: Callable | None = None):
+        self.node, self.gcs_addr, self._send = node, gcs_addr, send
+        self.signer, self.verifier, self._record = signer, verifier, record
+        self.enc = node.encoder
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.links: dict[Addr, dict] = {}  # addr -> {"sysid", "last_s", "up"}
+        self.events: list[dict] = []  # not yet written by the recorder
+        self.counts: Counter = Counter()  # sent, received, answered, ignored
+
+    # -- out ------------------------------------------------------------------------------------
+    def _emit(self, frame: bytes, to: list[Addr], recorded: bool = False) -> None:
+        """Send a frame (signed, unless ``recorded``: signed and in the tlog already) to each of ``to``."""
+        if not recorded:
+            if self.signer is not None:
+                frame = self.signer.sign(frame)
+            if self._record is not None:
+                self._record(frame)
+        for addr in to:
+            if self._send(addr, frame):
+                self.counts["sent"] += 1
+
+    def _pack(self, msg) -> bytes:
+        return self.enc._pack(msg)
+
+    def destinations(self) -> list[Addr]:
+        """Where telemetry goes: the configured ground station and every live link that announced itself."""
+        out = [self.gcs_addr] if self.gcs_addr else []
+        out += [a for a, ln in self.links.items() if ln["up"] and a not in out]
+        return out
+
+    def heartbeat(self) -> bytes:
+        return self.node.heartbeat()
+
+    def sys_status(self) -> bytes:
+        present = mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        return self._pack(self.enc.mav.sys_status_encode(present, present, present, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0))
+
+    def send_heartbeat(self) -> None:
+        to = self.destinations()
+        if to:
+            self._emit(self.heartbeat(), to)
+            self._emit(self.sys_status(), to)
+
+    def send_view(self, frames: list[bytes]) -> None:
+        """The codec's ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT of this step, as the loop
+        signed and recorded them."""
+        to = self.destinations()
+        for f in frames if to else ():
+            self._emit(f, to, recorded=True)
+
+    # -- in -------------------------------------------------------------------------------------
+    def handle(self, datagrams: list[tuple[bytes, Addr]], now_s: float) -> None:
+        """Parse and answer what came (at most BURST of them); note the links' heartbeats."""
+        if len(datagrams) > BURST:
+            self.node.rejected["flood"] += len(datagrams) - BURST
+            datagrams = datagrams[:BURST]
+        for data, addr in datagrams:
+            self.counts["received"] += 1
+            for msg in self._parse(data):
+                try:
+                    self._one(msg, addr, now_s)
+                except (struct.error, ValueError, TypeError, OverflowError) as e:  # a field pymavlink cannot pack
+                    self.node.rejected["malformed"] += 1
+                    self._event("gcs_request_failed", what=msg.get_type(), error=str(e))
+        self.tick(now_s)
+
+    def _parse(self, data: bytes) -> list:
+        p = self._parser
+        p.buf, p.buf_index = bytearray(), 0
+        try:
+            msgs = p.parse_buffer(data) or []
+        except (struct.error, mavlink2.MAVError, ValueError, IndexError):
+            self.node.rejected["malformed"] += 1
+            msgs = []
+        if len(p.buf) - p.buf_index > 0:
+            self.node.rejected["truncated"] += 1
+        p.buf, p.buf_index = bytearray(), 0
+        out = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.node.rejected["bad_frame"] += 1
+                continue
+            if self.verifier is not None:
+                why = self.verifier.check(bytes(m.get_msgbuf()))
+                if why is not None:
+                    self.node.rejected[why] += 1
+                    continue
+            out.append(m)
+        return out
+
+    def _for_me(self, msg) -> bool:
+        return getattr(msg, "target_system", 0) in (0, self.node.vid)
+
+    def _one(self, msg, addr: Addr, now_s: float) -> None:
+        t = msg.get_type()
+        if t == "HEARTBEAT":
+            self._heartbeat(msg, addr, now_s)
+            return
+        if not self._for_me(msg):
+            return
+        reply = [addr] if addr in self.links else ([self.gcs_addr] if self.gcs_addr else [])
+        if not reply:
+            return
+        mav = self.enc.mav
+        if t == "PARAM_REQUEST_LIST":
+            values = params.read(self.node)
+            for i, (name, v) in enumerate(values.items()):
+                self._emit(self._param_value(name, v, i, len(values)), reply)
+        elif t == "PARAM_REQUEST_READ":
+            values = params.read(self.node)
+            name = _param_id(msg.param_id)
+            idx = msg.param_index
+            if idx >= 0:
+                name = params.NAMES[idx] if idx < len(params.NAMES) else None
+            if name in values:
+                self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values)), reply)
+        elif t == "PARAM_SET":
+            self._param_set(_param_id(msg.param_id), float(msg.param_value), msg.get_srcSystem(), reply)
+        elif t == "MISSION_REQUEST_LIST":
+            self._emit(self._pack(mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                            msg.mission_type)), reply)
+        elif t in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(msg, reply)
+        else:
+            self.counts["ignored"] += 1
+            return
+        self.counts["answered"] += 1
+
+    def _heartbeat(self, msg, addr: Addr, now_s: float) -> None:
+        if msg.type == mavlink2.MAV_TYPE_SUBMARINE and 0 <= msg.get_srcSystem() < 256 and self.node.slot_of[msg.get_srcSystem()] >= 0:
+            return  # another vehicle of the swarm (through a router), not a ground station
+        ln = self.links.get(addr)
+        if ln is None:
+            if len(self.links) >= 64:  # a flood of made-up ground stations: the oldest silent one goes
+                stale = min(self.links, key=lambda a: self.links[a]["last_s"])
+                del self.links[stale]
+            ln = self.links[addr] = {"sysid": msg.get_srcSystem(), "last_s": now_s, "up": False}
+        ln["last_s"] = now_s
+        if not ln["up"]:
+            ln["up"] = True
+            self._event("gcs_link_up", sysid=ln["sysid"], addr=f"{addr[0]}:{addr[1]}")
+
+    def tick(self, now_s: float) -> None:
+        """Links whose ground station has been silent for LINK_LOST_S are lost."""
+        for addr, ln in self.links.items():
+            if ln["up"] and now_s - ln["last_s"] > LINK_LOST_S:
+                ln["up"] = False
+                self._event("gcs_link_lost", sysid=ln["sysid"], addr=f"{addr[0]}:{addr[1]}",
+                            silent_s=round(now_s - ln["last_s"], 3))
+
+    def _param_value(self, name: str, value: float, index: int, count: int) -> bytes:
+        return self._pack(self.enc.mav.param_value_encode(name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32,
+                                                          count, index))
+
+    def _param_set(self, name: str, value: float, by: int, reply: list[Addr]) -> None:
+        why = params.apply(self.node, name, value)
+        if why is None:
+            self._event("param_set", name=name, value=value, by_sysid=by)
+        else:
+            self._event("param_refused", name=name, value=value, by_sysid=by, why=why)
+        values = params.read(self.node)
+        if name in values:  # echoed: the value now in force
+            self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values)), reply)
+
+    def _command(self, msg, reply: list[Addr]) -> None:
+        mav = self.enc.mav
+        cmd = msg.command
+        result = mavlink2.MAV_RESULT_UNSUPPORTED
+        out = None
+        if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE:
+            want = int(msg.param1)
+            if want in _REQUESTABLE:
+                out, result = self._message(want), mavlink2.MAV_RESULT_ACCEPTED
+            else:
+                result = mavlink2.MAV_RESULT_DENIED
+        elif cmd == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            out, result = self._message(mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION), mavlink2.MAV_RESULT_ACCEPTED
+        self._emit(self._pack(mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())),
+                   reply)
+        for f in out or ():
+            self._emit(f, reply)
+        self._event("gcs_command", command=int(cmd), result=int(result), by_sysid=msg.get_srcSystem())
+
+    def _message(self, msgid: int) -> list[bytes]:
+        n, mav = self.node, self.enc.mav
+        if msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            return [self.heartbeat()]
+        if msgid == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
+            return [self.sys_status()]
+        if msgid == mavlink2.MAVLINK_MSG_ID_ODOMETRY:
+            return [self.enc.odometry(n.usec() * 1e-6, n.eta, n.eta_dot)]
+        if msgid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+            major, minor, patch = VERSION
+            version = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # FIRMWARE_VERSION_TYPE_OFFICIAL
+            return [self._pack(mav.autopilot_version_encode(caps, version, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8,
+                                                            0, 0, n.vid))]
+        if msgid == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
+            o = self.enc.origin
+            return [self._pack(mav.home_position_encode(int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.alt_m * 1000),
+                                                        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0))]
+        att, lpn, gpi = self.enc.ground_station(n.t, n.eta, n.eta_dot)
+        return [{mavlink2.MAVLINK_MSG_ID_ATTITUDE: att, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lpn}.get(msgid, gpi)]
+
+    def _event(self, kind: str, **fields) -> None:
+        self.events.append({"event": kind, "vehicle": self.node.vid, "k": self.node.k, "t": self.node.t, **fields})
+
+
+def _param_id(raw) -> str:
+    """A PARAM_* message's param_id as text (pymavlink gives str or bytes, NUL padded)."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\0", 1)[0]
