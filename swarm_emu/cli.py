@@ -49,6 +49,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"swarm-emu {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
+    at = sub.add_parser("attack", help="send hostile MAVLink datagrams to a running swarm (an experiment)",
+                        description="An adversary on the UDP side of a running `up --transport mavlink`: spoofed, "
+                        "forged, huge-timestamp, replayed or fuzzed datagrams to every vehicle's port.  Without "
+                        "signing a spoof moves the formation; with signing every kind is refused and counted in "
+                        "summary.json.  Prints what it sent.", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    at.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
+    at.add_argument("--kind", action="append", choices=("spoof", "forged", "huge", "replay", "fuzz"),
+                    help="what to send (repeat for several; default spoof)")
+    at.add_argument("--sysid", type=int, default=3, help="the vehicle to impersonate (default 3)")
+    at.add_argument("--rate-hz", type=float, default=50.0, help="rounds per second (default 50)")
+    at.add_argument("--duration-s", type=float, default=10.0, help="how long (default 10 s)")
+    at.add_argument("--at-m", type=float, nargs=3, default=(60.0, 60.0, 0.0), metavar=("N", "E", "D"),
+                    help="where the spoofed vehicle claims to be (NED, m; default 60 60 0)")
+    at.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the run to start (default 60 s)")
+
     kg = sub.add_parser("keygen", help="write a new MAVLink signing key (32 random bytes, as hex) to a new file",
                         description="Write a new random MAVLink 2 signing key to FILE (created 0600; an existing "
                         "file is never replaced).  Use it with --signing-key FILE or signing.key_file.")
@@ -160,6 +176,19 @@ def _plain(section) -> dict:
     return {k: v for k, v in msgspec.to_builtins(section).items() if v is not None}
 
 
+def _attack(args) -> int:
+    import json
+
+    from swarm_emu.up.attack import attack
+
+    if not (args.rate_hz > 0 and args.duration_s > 0):
+        raise InputError("--rate-hz and --duration-s must be > 0")
+    out = attack(args.run, args.kind or ["spoof"], sysid=args.sysid, rate_hz=args.rate_hz, duration_s=args.duration_s,
+                 at_m=tuple(args.at_m), wait_s=args.wait_s)
+    print(json.dumps(out))
+    return EXIT_OK
+
+
 def _keygen(args) -> int:
     from swarm_emu.scenario.keyfile import write_key
 
@@ -250,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench,
-                "keygen": _keygen}[args.command](args)
+                "keygen": _keygen, "attack": _attack}[args.command](args)
     except (ScenarioError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -49,8 +49,11 @@ class GroundStation:
     (optional) signs every frame, ``verifier`` (optional) judges every frame that comes in."""
 
     def __init__(self, node: "Node", gcs_addr: Addr | None, send: Callable[[Addr, bytes], bool],
-                 signer: "Signer | None" = None, verifier: "Verifier | None" = None, record: Callable | None = None):
+                 signer: "Signer | None" = None, verifier: "Verifier | None" = None, record: Callable | None = None,
+                 serve: bool = True):
         self.node, self.gcs_addr, self._send = node, gcs_addr, send
+        # serve False (no ground station, --gcs none): what comes is still parsed and counted, never answered
+        self.serve = serve
         self.signer, self.verifier, self._record = signer, verifier, record
         self.enc = node.encoder
         self._parser = mavlink2.MAVLink(None)
@@ -76,6 +79,8 @@ class GroundStation:
 
     def destinations(self) -> list[Addr]:
         """Where telemetry goes: the configured ground station and every live link that announced itself."""
+        if not self.serve:
+            return []
         out = [self.gcs_addr] if self.gcs_addr else []
         out += [a for a, ln in self.links.items() if ln["up"] and a not in out]
         return out
@@ -145,6 +150,9 @@ class GroundStation:
 
     def _one(self, msg, addr: Addr, now_s: float) -> None:
         t = msg.get_type()
+        if not self.serve:
+            self.node.rejected["unexpected_message"] += 1
+            return
         if t == "HEARTBEAT":
             self._heartbeat(msg, addr, now_s)
             return

@@ -117,7 +117,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
-    sc = resolve_ports(sc)  # (the MAVLink port plan: its base port chosen now, and in scenario.yaml)
+    sc, port_lock = resolve_ports(sc)  # (the MAVLink port plan: its base port chosen now, and in scenario.yaml)
     path = Path(out) if out else default_run_dir(sc.name)
     keys = Keys(sc.name)
     eta0, eta_dot0 = initial_states(sc)
@@ -139,6 +139,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         swarm = _Swarm(endpoint=connect or listen or f"tcp/127.0.0.1:{free_port()}", board=StatusBoard(sc, ids),
                        access=access)
         with ExitStack() as resources:  # the swarm's resources, each ended in reverse order of acquisition
+            if port_lock is not None:
+                resources.callback(port_lock.close)
             try:
                 _bring_up(sc, swarm, resources, folder, placement, me, path, eta0, eta_dot0, connect, ready_timeout_s)
             except TransportError as e:
@@ -152,7 +154,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             roster = [v for v in ids if swarm.children[v].exit is None]
             clock = START_MESSAGE[sc.clock](sc, roster)
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
-            folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s)
+            folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
+                         start_wall=clock.get("start_wall"))
             outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
                                  swarm)
         summary = close_up_run(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,

@@ -1,0 +1,136 @@
+"""``swarm-emu attack RUN``: an adversary on the MAVLink/UDP side of a running swarm, for experiments.
+
+It reads ``RUN/endpoints.json`` (waiting for the run to start) and sends to every vehicle's port, from
+a port of its own, at ``rate_hz`` for ``duration_s``, one or more kinds of hostile datagrams:
+
+    spoof     unsigned ODOMETRY claiming ``sysid``, the state a fixed point ``at_m`` at rest, stamped a
+              little ahead of the swarm's clock so that it wins over the real frames of that sender
+    forged    the same, signed with a key that is not the swarm's
+    huge      a forged frame stamped as far ahead as a stamp goes (the pymavlink jam, DESIGN.md section 3)
+    replay    frames captured earlier from the victim (its tlog), sent again as they are
+    fuzz      random bytes, bad lengths, bad CRCs, and a datagram of 64 KiB
+
+Without signing, ``spoof`` moves the formation (the neighbours steer by a vehicle that is not there);
+with signing every kind is refused and counted by reason in the run's summary.json.  It prints what it
+sent as JSON and exits 0; it only ever sends to the endpoints the run itself lists.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import socket
+import struct
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_emu.errors import InputError, RunError
+
+__all__ = ["attack", "KINDS"]
+
+KINDS = ("spoof", "forged", "huge", "replay", "fuzz")
+LEAD_S = 0.08  # how far ahead of the swarm's clock the spoofed states are stamped (inside its 0.14 s window)
+
+
+def _wait_started(run: Path, timeout_s: float) -> tuple[dict[str, Any], float | None]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ev = run / "events.jsonl"
+        if (run / "endpoints.json").exists() and ev.exists():
+            for line in ev.read_text().splitlines():
+                if '"run_start"' in line:
+                    rec = json.loads(line)
+                    return json.loads((run / "endpoints.json").read_text()), rec.get("start_wall")
+        if time.monotonic() > deadline:
+            raise RunError(f"{run}: no run started there within {timeout_s:g} s (no run_start in events.jsonl)")
+        time.sleep(0.05)
+
+
+def _captured(run: Path, sysid: int) -> list[bytes]:
+    """The frames of the victim's tlog (8-byte time stamp, then one MAVLink frame, each)."""
+    data = (run / f"vehicle-{sysid}.tlog").read_bytes() if (run / f"vehicle-{sysid}.tlog").exists() else b""
+    out, i = [], 0
+    while i + 8 + 12 <= len(data):
+        i += 8
+        if data[i] != 0xFD:
+            break
+        n = data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+        out.append(data[i:i + n])
+        i += n
+    return out
+
+
+def _fuzz(rng: np.random.Generator, good: bytes) -> list[bytes]:
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    bad_len = bytearray(good)
+    bad_len[1] = (bad_len[1] + 7) & 0xFF
+    return [rng.bytes(int(rng.integers(1, 300))), bytes(bad_crc), bytes(bad_len), good[: len(good) // 2],
+            b"\xfd" + rng.bytes(64 * 1024 - 1)]
+
+
+def attack(run: str | Path, kinds: list[str], *, sysid: int = 3, rate_hz: float = 50.0, duration_s: float = 10.0,
+           at_m: tuple[float, float, float] = (60.0, 60.0, 0.0), wait_s: float = 60.0, seed: int = 0) -> dict[str, Any]:
+    """Run the attack (see the module docstring); returns what was sent, by kind."""
+    from vehicle.codec import Encoder
+    from vehicle.signing import Signer
+
+    run = Path(run)
+    bad = [k for k in kinds if k not in KINDS]
+    if bad or not kinds:
+        raise InputError(f"--kind {bad[0] if bad else ''!r}: valid: {', '.join(KINDS)}")
+    if not 1 <= sysid <= 250:
+        raise InputError(f"--sysid {sysid}: valid: 1..250")
+    ep, start_wall = _wait_started(run, wait_s)
+    mav = ep.get("mavlink") or {}
+    if mav.get("transport") != "mavlink":
+        raise RunError(f"{run}: the run's frames do not go over UDP (transport {mav.get('transport', 'zenoh')!r}); "
+                       "this tool attacks transport: mavlink")
+    targets = [(h, int(p)) for h, p in (a.rsplit(":", 1) for v, a in mav["vehicles"].items() if int(v) != sysid)]
+    rng = np.random.default_rng(seed)
+    enc = Encoder(sysid)
+    wrong = Signer(secrets.token_bytes(32), link_id=sysid)
+    eta = np.array([*at_m, 0.0, 0.0, 0.0])
+    captured = _captured(run, sysid) if "replay" in kinds else []
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = {k: 0 for k in kinds}
+    period = 1.0 / rate_hz
+    t_end = time.monotonic() + duration_s
+    k = 0
+    try:
+        while time.monotonic() < t_end:
+            now_s = (time.time() - start_wall) if start_wall else 0.0
+            frames: dict[str, list[bytes]] = {}
+            spoof = enc.odometry(max(0.0, now_s + LEAD_S), eta, np.zeros(6))
+            for kind in kinds:
+                if kind == "spoof":
+                    frames[kind] = [spoof]
+                elif kind == "forged":
+                    frames[kind] = [wrong.sign(spoof)]
+                elif kind == "huge":
+                    f = bytearray(wrong.sign(spoof))
+                    f[-12:-6] = struct.pack("<Q", (1 << 48) - 1)[:6]
+                    frames[kind] = [bytes(f), enc.odometry(9.2e12, eta, np.zeros(6))]  # and a time_usec near 2^63
+                elif kind == "replay":
+                    if not captured:
+                        captured = _captured(run, sysid)
+                    frames[kind] = [captured[k % len(captured)]] if captured else []
+                else:
+                    frames[kind] = _fuzz(rng, spoof)
+            for kind, fs in frames.items():
+                for f in fs:
+                    for addr in targets:
+                        try:
+                            sock.sendto(f, addr)
+                            sent[kind] += 1
+                        except OSError:
+                            pass
+            k += 1
+            time.sleep(period)
+    finally:
+        sock.close()
+    return {"run": str(run), "sysid": sysid, "targets": len(targets), "sent": sent, "pid": os.getpid()}

@@ -1,0 +1,156 @@
+"""The ground-station side of a vehicle (vehicle.ground): a pymavlink client's requests and their answers."""
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from vehicle import params
+from vehicle.consensus import Gains
+from vehicle.dynamics import Limits
+from vehicle.ground import LINK_LOST_S, GroundStation
+from vehicle.node import Node, NodeConfig
+from link.model import LinkParams, LinkSpec
+
+GCS = ("127.0.0.1", 14550)
+OTHER = ("127.0.0.1", 40000)
+
+
+class Wire:
+    """What the ground station sent, parsed back per address."""
+
+    def __init__(self):
+        self.sent: list[tuple[tuple, bytes]] = []
+
+    def __call__(self, addr, frame) -> bool:
+        self.sent.append((addr, frame))
+        return True
+
+    def messages(self, addr=GCS):
+        mav = mavlink2.MAVLink(None)
+        out = []
+        for a, f in self.sent:
+            if a == addr:
+                out += mav.parse_buffer(f) or []
+        return out
+
+
+@pytest.fixture
+def station():
+    cfg = NodeConfig(vid=3, h_s=0.02, steps=1000, offsets_m={1: (0, 0, 0), 2: (5, 0, 0), 3: (10, -5, 2)},
+                     gains=Gains(1.0, 1.0, 0.3, 0.3), limits=Limits(max_speed_mps=2.0),
+                     link=LinkSpec(default=LinkParams(range_m=30.0)), stale_s=1.0)
+    node = Node(cfg, np.zeros(6), np.zeros(6))
+    wire = Wire()
+    return GroundStation(node, GCS, wire), node, wire
+
+
+def gcs(msg_builder, sysid=255):
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=190)
+    return msg_builder(mav).pack(mav)
+
+
+def test_parameters_download_whole_with_the_vehicles_values(station):
+    g, node, wire = station
+    g.handle([(gcs(lambda m: m.param_request_list_encode(3, 1)), GCS)], 0.0)
+    values = {m.param_id: m.param_value for m in wire.messages() if m.get_type() == "PARAM_VALUE"}
+    assert len(values) == len(params.NAMES) == 13
+    assert all(m.param_count == 13 for m in wire.messages())
+    assert sorted(m.param_index for m in wire.messages()) == list(range(13))
+    assert values["FORM_A"] == 1.0 and values["FORM_CHI_X"] == pytest.approx(0.3)
+    assert values["LINK_RANGE_M"] == 30.0 and values["LIM_SPEED_MPS"] == 2.0 and values["LIM_ACCEL_MPS2"] == 0.0
+    assert (values["FORM_H_N"], values["FORM_H_E"], values["FORM_H_D"]) == (10.0, -5.0, 2.0)
+    assert values["SYSID_THISMAV"] == 3
+
+
+def test_read_by_name_and_index(station):
+    g, _, wire = station
+    g.handle([(gcs(lambda m: m.param_request_read_encode(3, 1, b"LINK_RANGE_M", -1)), GCS),
+              (gcs(lambda m: m.param_request_read_encode(3, 1, b"", 1)), GCS),
+              (gcs(lambda m: m.param_request_read_encode(3, 1, b"NO_SUCH", -1)), GCS)], 0.0)
+    got = [(m.param_id, m.param_value, m.param_index) for m in wire.messages()]
+    assert got == [("LINK_RANGE_M", 30.0, 4), ("FORM_B", 1.0, 1)]
+
+
+def test_param_set_takes_effect_is_echoed_and_recorded(station):
+    g, node, wire = station
+    node.k = 42
+    g.handle([(gcs(lambda m: m.param_set_encode(3, 1, b"FORM_A", 0.5, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS),
+              (gcs(lambda m: m.param_set_encode(3, 1, b"LINK_RANGE_M", 12.0, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)],
+             0.0)
+    assert node.cfg.gains.a == 0.5 and node._params.a == 0.5
+    assert node.cfg.link.default.range_m == 12.0 and list(node._range_from_m) == [12.0, 12.0, math.inf]
+    echo = [(m.param_id, m.param_value) for m in wire.messages()]
+    assert echo == [("FORM_A", 0.5), ("LINK_RANGE_M", 12.0)]
+    sets = [e for e in g.events if e["event"] == "param_set"]
+    assert [(e["name"], e["value"], e["k"], e["by_sysid"]) for e in sets] == [("FORM_A", 0.5, 42, 255),
+                                                                             ("LINK_RANGE_M", 12.0, 42, 255)]
+
+
+@pytest.mark.parametrize("name,value,why", [("FORM_CHI_X", 1.5, "chi_x"), ("FORM_H_N", 3.0, "read only"),
+                                            ("LIM_PITCH_DEG", 95.0, "(0, 90)"), ("LINK_RANGE_M", -1.0, ">= 0")])
+def test_a_bad_param_set_is_refused_and_the_old_value_echoed(station, name, value, why):
+    g, node, wire = station
+    before = params.read(node)[name]
+    g.handle([(gcs(lambda m: m.param_set_encode(3, 1, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)], 0.0)
+    assert params.read(node)[name] == before
+    (echo,) = wire.messages()
+    assert echo.param_id == name and echo.param_value == pytest.approx(before)
+    (e,) = g.events
+    assert e["event"] == "param_refused" and why in e["why"]
+
+
+def test_missions_commands_and_requested_messages(station):
+    g, node, wire = station
+    g.handle([(gcs(lambda m: m.mission_request_list_encode(3, 1, 0)), GCS),
+              (gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                   mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)), GCS),
+              (gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0,
+                                                   0)), GCS),
+              (gcs(lambda m: m.command_int_encode(3, 1, 0, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
+               GCS)], 0.0)
+    msgs = [(m.get_type(), getattr(m, "command", None), getattr(m, "result", None)) for m in wire.messages()]
+    assert msgs[0] == ("MISSION_COUNT", None, None) and wire.messages()[0].count == 0
+    assert msgs[1] == ("COMMAND_ACK", mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_RESULT_ACCEPTED)
+    assert msgs[2][0] == "AUTOPILOT_VERSION" and wire.messages()[2].uid == 3
+    assert msgs[3] == ("COMMAND_ACK", mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_UNSUPPORTED)
+    assert msgs[4] == ("COMMAND_ACK", mavlink2.MAV_CMD_DO_REPOSITION, mavlink2.MAV_RESULT_UNSUPPORTED)
+
+
+def test_messages_for_another_system_are_not_answered(station):
+    g, _, wire = station
+    g.handle([(gcs(lambda m: m.param_request_list_encode(5, 1)), GCS)], 0.0)
+    assert wire.sent == []
+
+
+def test_answers_go_only_to_addresses_that_announced_themselves(station):
+    g, _, wire = station
+    g.handle([(gcs(lambda m: m.param_request_read_encode(3, 1, b"FORM_A", -1)), OTHER)], 0.0)
+    assert wire.messages(OTHER) == [] and len(wire.messages(GCS)) == 1  # a stranger's request: to the GCS
+    hb = gcs(lambda m: m.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+    g.handle([(hb, OTHER), (gcs(lambda m: m.param_request_read_encode(3, 1, b"FORM_A", -1)), OTHER)], 1.0)
+    assert len(wire.messages(OTHER)) == 1
+    assert OTHER in g.destinations()
+
+
+def test_ground_station_links_come_up_and_are_lost(station):
+    g, _, _ = station
+    hb = gcs(lambda m: m.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+    g.handle([(hb, GCS)], 10.0)
+    g.tick(10.0 + LINK_LOST_S - 0.1)
+    g.tick(10.0 + LINK_LOST_S + 0.1)
+    g.handle([(hb, GCS)], 20.0)
+    assert [e["event"] for e in g.events] == ["gcs_link_up", "gcs_link_lost", "gcs_link_up"]
+    assert g.events[0]["sysid"] == 255
+
+
+def test_garbage_is_counted_and_a_flood_bounded(station):
+    g, node, wire = station
+    rng = np.random.default_rng(1)
+    junk = [(rng.bytes(int(n)), GCS) for n in rng.integers(0, 300, 200)]
+    junk.append((b"\xfd" + bytes(64 * 1024 - 1), GCS))
+    g.handle(junk, 0.0)
+    assert node.rejected["flood"] == len(junk) - 64
+    assert sum(node.rejected.values()) >= node.rejected["flood"] + 1
+    assert g.counts["received"] == 64 and wire.sent == []

@@ -1,0 +1,260 @@
+"""`up` over MAVLink 2/UDP: lockstep equality with `sim`, a pymavlink ground station on the GCS port,
+signing under attack, hostile datagrams, two swarms side by side, ports in use, tlog clocks.
+
+Real vehicle processes, real UDP sockets and real pymavlink frames, on 127.0.0.1 only.
+"""
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from swarm_emu.cli import main
+from swarm_emu.results.runfolder import read_trajectory
+from swarm_emu.scenario import load_scenario
+from swarm_emu.sim import simulate
+from tests.conftest import SCENARIOS
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def summary(folder: Path) -> dict:
+    return json.loads((folder / "summary.json").read_text())
+
+
+def events(folder: Path) -> list[dict]:
+    return [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines()]
+
+
+def up(*args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def wait_started(folder: Path, timeout_s: float = 60.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ev = folder / "events.jsonl"
+        if ev.exists() and '"run_start"' in ev.read_text():
+            return json.loads((folder / "endpoints.json").read_text())
+        time.sleep(0.05)
+    raise AssertionError("the run never started")
+
+
+@pytest.mark.parametrize("scenario", ["seven.yaml", "seven-lossy-ramp.yaml"])
+def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, scenario):
+    path = SCENARIOS / scenario
+    out = tmp_path / "up"
+    code = main(["up", str(path), "--transport", "mavlink", "--clock", "lockstep", "--duration-s", "10", "--out",
+                 str(out), "-q", "--no-plots", "--gcs", "none"])
+    assert code in (0, 1)
+    sc = load_scenario(path)
+    from swarm_emu.scenario import with_overrides
+
+    sim = simulate(with_overrides(sc, duration_s=10.0))
+    t, ids, eta, eta_dot = read_trajectory(out / "trajectory.csv")
+    assert np.array_equal(t, sim.t) and np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)
+    s = summary(out)
+    assert s["transport"] == "mavlink" and s["frames_rejected"] == {} and s["link_accounting"]["balanced"]
+    ep = json.loads((out / "endpoints.json").read_text())["mavlink"]
+    assert ep["vehicles"]["3"] == f"127.0.0.1:{ep['base_port'] + 3}"
+
+
+def test_lockstep_tlogs_follow_the_scenario_clock(tmp_path):
+    out = tmp_path / "up"
+    assert main(["up", str(SCENARIOS / "seven.yaml"), "--transport", "mavlink", "--clock", "lockstep", "--duration-s",
+                 "6", "--out", str(out), "-q", "--no-plots"]) in (0, 1)  # (6 s: too short to converge)
+    from vehicle.clock import LOCKSTEP_TLOG_EPOCH_UNIX_S
+
+    mlog = mavutil.mavlink_connection(str(out / "vehicle-2.tlog"))
+    stamps, odometry = [], 0
+    while (m := mlog.recv_match()) is not None:
+        stamps.append(m._timestamp)
+        odometry += m.get_type() == "ODOMETRY"
+    assert stamps[0] == pytest.approx(LOCKSTEP_TLOG_EPOCH_UNIX_S, abs=1e-6)
+    assert stamps[-1] - stamps[0] == pytest.approx(6.0, abs=0.05)  # scenario time, not the ~0.3 s of wall time
+    assert odometry == summary(out)["link_accounting"]["sent"]["2"]  # every state frame sent is in the tlog
+
+
+class GroundStation:
+    """A pymavlink mavutil client on the GCS port: it listens, heartbeats every vehicle, and asks them things."""
+
+    def __init__(self, port: int):
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+        self.mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.msgs: list = []
+        self.addrs: dict[int, tuple] = {}
+        self.stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while not self.stop:
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is not None and m.get_type() != "BAD_DATA":
+                self.msgs.append(m)
+
+    def learn(self, endpoints: dict) -> None:
+        """Each vehicle's address, from the run's endpoints.json."""
+        for v, a in endpoints["mavlink"]["vehicles"].items():
+            host, port = a.rsplit(":", 1)
+            self.addrs[int(v)] = (host, int(port))
+
+    def send(self, sysid: int, msg) -> None:
+        self.conn.port.sendto(msg.pack(self.mav), self.addrs[sysid])
+
+    def heartbeat_all(self) -> None:
+        for s in list(self.addrs):
+            self.send(s, self.mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+
+    def of(self, sysid: int, mtype: str) -> list:
+        return [m for m in list(self.msgs) if m.get_srcSystem() == sysid and m.get_type() == mtype]
+
+    def close(self):
+        self.stop = True
+        self.thread.join()
+        self.conn.close()
+
+
+def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_path):
+    port = free_udp_port()
+    out = tmp_path / "up"
+    gcs = GroundStation(port)
+    try:
+        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
+                  "--duration-s", "16", "--out", out, "-q", "--no-plots")
+        gcs.learn(wait_started(out))
+        deadline = time.monotonic() + 10
+        while len({m.get_srcSystem() for m in gcs.msgs if m.get_type() == "HEARTBEAT"}) < 7:
+            assert time.monotonic() < deadline, "not every vehicle's HEARTBEAT reached the ground station"
+            time.sleep(0.1)
+        gcs.heartbeat_all()
+        time.sleep(0.3)
+        gcs.send(2, gcs.mav.param_request_list_encode(2, 1))
+        deadline = time.monotonic() + 5
+        while len({m.param_id for m in gcs.of(2, "PARAM_VALUE")}) < 13:
+            assert time.monotonic() < deadline, "the parameter list did not arrive whole"
+            time.sleep(0.05)
+        values = {m.param_id: m.param_value for m in gcs.of(2, "PARAM_VALUE")}
+        assert values["FORM_A"] == 1.0 and values["LINK_RANGE_M"] == 30.0 and values["SYSID_THISMAV"] == 2
+        gcs.send(2, gcs.mav.param_set_encode(2, 1, b"LIM_SPEED_MPS", 0.05, mavlink2.MAV_PARAM_TYPE_REAL32))
+        for _ in range(20):
+            gcs.heartbeat_all()
+            time.sleep(0.25)
+        assert proc.wait(timeout=60) in (0, 1), proc.stderr.read()
+    finally:
+        gcs.close()
+    hb = gcs.of(4, "HEARTBEAT")[-1]
+    assert hb.type == mavlink2.MAV_TYPE_SUBMARINE and hb.autopilot == mavlink2.MAV_AUTOPILOT_GENERIC
+    assert hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED and gcs.of(4, "SYS_STATUS")
+    # the positions a ground station sees are the trajectory's (float32 of the recorded state, at its time)
+    t, ids, eta, _ = read_trajectory(out / "trajectory.csv")
+    for sysid in range(1, 8):
+        lpn = gcs.of(sysid, "LOCAL_POSITION_NED")
+        assert len(lpn) > 30
+        col = list(ids).index(sysid)
+        for m in lpn[5::10]:
+            row = int(np.argmin(np.abs(t - m.time_boot_ms / 1000)))
+            assert abs(t[row] - m.time_boot_ms / 1000) < 0.001
+            assert np.allclose([m.x, m.y, m.z], eta[row, col, :3], atol=1e-4)
+        assert gcs.of(sysid, "GLOBAL_POSITION_INT") and gcs.of(sysid, "ATTITUDE")
+    # the parameter set was echoed, recorded with its step, and holds vehicle 2's speed from that step on
+    echo = [m for m in gcs.of(2, "PARAM_VALUE") if m.param_id == "LIM_SPEED_MPS"]
+    assert echo and echo[-1].param_value == pytest.approx(0.05)
+    (ev,) = [e for e in events(out) if e.get("event") == "param_set"]
+    assert ev["vehicle"] == 2 and ev["name"] == "LIM_SPEED_MPS" and 0 < ev["k"] < 16 * 50
+    col = list(ids).index(2)
+    _, _, _, eta_dot = read_trajectory(out / "trajectory.csv")
+    speed = np.linalg.norm(eta_dot[:, col, :3], axis=1)
+    k = int(np.searchsorted(t, ev["t"]))
+    assert speed[:k].max() > 0.5 and speed[k + 1:].max() <= 0.05 + 1e-9
+    s = summary(out)
+    assert s["ground_station"]["params_set"][0]["name"] == "LIM_SPEED_MPS"
+    assert s["ground_station"]["links_up"] >= 7 and s["ground_station"]["frames_sent"] > 7 * 16 * 4 * 3
+
+
+def _attacked_run(tmp_path, name, kinds, *extra):
+    out = tmp_path / name
+    proc = up(SCENARIOS / "attacks" / "spoof.yaml", "--duration-s", "20", "--out", out, "-q", "--no-plots",
+              "--gcs", "none", *extra)
+    attacker = subprocess.run([sys.executable, "-m", "swarm_emu", "attack", str(out), "--duration-s", "14",
+                               *sum((["--kind", k] for k in kinds), [])], capture_output=True, text=True, timeout=120)
+    assert attacker.returncode == 0, attacker.stderr
+    code = proc.wait(timeout=90)
+    return code, summary(out), json.loads(attacker.stdout)
+
+
+def test_signing_refuses_every_attack_while_the_swarm_forms_and_without_it_a_spoof_breaks_the_formation(tmp_path):
+    key = tmp_path / "swarm.key"
+    assert main(["keygen", str(key)]) == 0
+    code, s, sent = _attacked_run(tmp_path, "signed", ["spoof", "forged", "huge", "replay", "fuzz"],
+                                  "--signing-key", key)
+    assert code == 0 and s["passed"] and not s["died"]
+    assert all(n > 100 for n in sent["sent"].values())
+    rejected = s["frames_rejected"]
+    for reason in ("unsigned", "bad_signature", "replayed", "bad_frame", "truncated"):
+        assert rejected.get(reason, 0) > 0, (reason, rejected)
+    assert all(d["steps"] == 20 * 50 for d in s["vehicles_detail"])  # nobody stalled
+    assert key.read_text().strip() not in "".join(p.read_text(errors="replace") for p in
+                                                  (tmp_path / "signed").rglob("*") if p.is_file())
+
+    code, s, _ = _attacked_run(tmp_path, "unsigned", ["spoof"])
+    assert code == 1 and not s["passed"]
+    assert s["final_formation_error_m"] > 1.0  # vehicle 3's neighbours steered by a vehicle 3 that is not there
+
+
+def test_two_swarms_side_by_side_take_different_ports_and_do_not_hear_each_other(tmp_path):
+    procs = [up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--clock", "lockstep", "--duration-s", "8",
+                "--out", tmp_path / f"run{i}", "-q", "--no-plots") for i in range(2)]
+    for p in procs:
+        assert p.wait(timeout=120) in (0, 1), p.stderr.read()  # (8 s: too short to converge)
+    bases = {json.loads((tmp_path / f"run{i}" / "endpoints.json").read_text())["mavlink"]["base_port"] for i in range(2)}
+    assert len(bases) == 2
+    from swarm_emu.scenario import with_overrides
+
+    sim = simulate(with_overrides(load_scenario(SCENARIOS / "seven.yaml"), duration_s=8.0))
+    for i in range(2):
+        _, _, eta, _ = read_trajectory(tmp_path / f"run{i}" / "trajectory.csv")
+        assert np.array_equal(eta, sim.eta)  # a frame of the other swarm would have changed it
+        s = summary(tmp_path / f"run{i}")
+        assert s["frames_rejected"] == {} and "unfinished" not in s
+
+
+def test_a_port_in_use_is_a_one_line_error_exit_3(tmp_path, capsys):
+    base = free_udp_port()
+    squat = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        squat.bind(("127.0.0.1", base + 3))
+    except OSError:
+        pytest.skip("the port next to a free one is taken")
+    try:
+        code = main(["up", str(SCENARIOS / "seven.yaml"), "--transport", "mavlink", "--base-port", str(base),
+                     "--out", str(tmp_path / "up"), "-q", "--no-plots"])
+    finally:
+        squat.close()
+    err = capsys.readouterr().err.strip()
+    assert code == 3 and len(err.splitlines()) == 1
+    assert f"127.0.0.1:{base + 3} (vehicle 3) is in use" in err and "base_port" in err
+
+
+def test_fuzzed_datagrams_are_counted_and_the_swarm_keeps_its_deadlines(tmp_path):
+    code, s, sent = _attacked_run(tmp_path, "fuzz", ["fuzz"])
+    assert code == 0 and s["passed"] and not s["died"]
+    assert sent["sent"]["fuzz"] > 1000
+    r = s["frames_rejected"]
+    assert r.get("bad_frame", 0) + r.get("truncated", 0) + r.get("flood", 0) + r.get("malformed", 0) > 0
+    assert s["deadline_miss_rate"] < 0.05

@@ -1,0 +1,116 @@
+"""link.udp_transport: exclusive ports, how datagrams are filed (by sender address and claimed sysid), and a
+polled subscription that merges the socket with the control plane.  Real UDP sockets on 127.0.0.1."""
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from link.transport import UNCHECKED, InMemoryBus, Keys, TransportError
+from link.udp_transport import PortPlan, UdpTransport, bind_udp, claimed_sysid, parse_udp_endpoint
+from vehicle.codec import Encoder
+
+pytestmark = pytest.mark.network
+KEYS = Keys("u")
+
+
+def free_base(n: int = 4) -> int:
+    """A base port with n + 1 free UDP ports above it."""
+    for base in range(30000, 60000, 97):
+        socks = []
+        try:
+            for v in range(1, n + 1):
+                socks.append(bind_udp("127.0.0.1", base + v))
+            return base
+        except TransportError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free ports")
+
+
+def transport(vid, plan, ids, control):
+    sock = bind_udp("127.0.0.1", plan.port_of(vid))
+    return UdpTransport(sock, peers=[plan.addr_of(v) for v in ids if v != vid], frames_key=KEYS.frames(vid),
+                        key_of=KEYS.frames, members=set(ids), control=control,
+                        sources={plan.addr_of(v): v for v in ids}, unchecked_key=KEYS.unchecked_frames)
+
+
+def test_a_port_in_use_is_refused_not_shared():
+    s = bind_udp("127.0.0.1", 0)
+    port = s.getsockname()[1]
+    with pytest.raises(TransportError, match=f"127.0.0.1:{port} .*is in use"):
+        bind_udp("127.0.0.1", port, "vehicle 3")
+    s.close()
+
+
+def test_claimed_sysid_and_endpoints():
+    assert claimed_sysid(Encoder(7).heartbeat()) == 7
+    assert claimed_sysid(b"\xfe\x09\x00\x2a\x01\x00") == 42  # MAVLink 1
+    assert claimed_sysid(b"junk") == -1
+    assert parse_udp_endpoint("udpout:127.0.0.1:14550") == ("udpout", "127.0.0.1", 14550)
+    assert parse_udp_endpoint("10.0.0.2:9") == ("udpout", "10.0.0.2", 9)
+    with pytest.raises(ValueError, match="not a UDP endpoint"):
+        parse_udp_endpoint("udpout:localhost")
+
+
+def test_frames_reach_every_peer_filed_by_who_sent_them():
+    ids = [1, 2, 3]
+    plan = PortPlan("127.0.0.1", free_base(3))
+    bus = InMemoryBus()
+    trs = {v: transport(v, plan, ids, bus.transport()) for v in ids}
+    try:
+        frame = Encoder(1).heartbeat()
+        trs[1].put(KEYS.frames(1), frame)
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        spoof = Encoder(2).heartbeat()
+        stranger.sendto(spoof, plan.addr_of(3))  # claims sysid 2, from no address of 2's
+        gcs = Encoder(200).heartbeat()
+        stranger.sendto(gcs, plan.addr_of(3))  # no member's: for the ground-station side
+        time.sleep(0.05)
+        assert trs[2].drain() == [(frame, 1)]
+        got = trs[3].drain()
+        assert got == [(frame, 1), (spoof, UNCHECKED)]
+        assert [d for d, _ in trs[3].take_side()] == [gcs]
+        assert trs[1].drain() == []  # a vehicle is not its own peer
+        stranger.close()
+    finally:
+        for t in trs.values():
+            t.close()
+
+
+def test_polled_gather_waits_for_frames_and_takes_control_messages_in_between():
+    ids = [1, 2]
+    plan = PortPlan("127.0.0.1", free_base(2))
+    bus = InMemoryBus()
+    a, b = transport(1, plan, ids, bus.transport()), transport(2, plan, ids, bus.transport())
+    orchestrator = bus.transport()
+    try:
+        polled = b.subscribe_polled("swarm/u/**")
+        frames = [Encoder(1).odometry(0.02 * k, np.zeros(6), np.zeros(6)) for k in range(3)]
+
+        def later():
+            time.sleep(0.1)
+            a.put(KEYS.frames(1), frames[0])
+            orchestrator.put(KEYS.clock, b'{"until": 5}')
+            a.put(KEYS.frames(1), frames[1])
+
+        threading.Thread(target=later).start()
+        t0 = time.monotonic()
+        payloads, kids, rest = polled.gather({}, lambda key: -10 if key == KEYS.clock else -11, 2, skip=-11)
+        waited = time.monotonic() - t0
+        assert waited >= 0.09
+        # the clock message ends the wait, with the frame that came before it; the next gather gets the other
+        assert (payloads, kids) in (([frames[0]], [1]), (frames[:2], [1, 1]))
+        assert rest == [(KEYS.clock, b'{"until": 5}')]
+        if len(payloads) == 1:
+            more, _, _ = polled.gather({}, lambda key: -11, 1)
+            assert more == [frames[1]]
+        orchestrator.put(KEYS.frames(1), frames[2])  # a frame key on the control plane is no frame over UDP
+        assert polled.poll() == []
+    finally:
+        a.close()
+        b.close()
