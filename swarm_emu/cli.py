@@ -133,10 +133,13 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
 
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile"),
+    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink"),
                    help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
                         "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
                         "each attack")
+    b.add_argument("--transport", choices=("zenoh", "mavlink"),
+                   help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
+                        "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     return p
@@ -268,7 +271,8 @@ def _up(args) -> int:
 def _bench(args) -> int:
     from swarm_emu import bench
 
-    return bench.run(args.what, quick=args.quick, json_path=args.json)
+    what = "mavlink" if args.what == "up" and args.transport == "mavlink" else args.what
+    return bench.run(what, quick=args.quick, json_path=args.json)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

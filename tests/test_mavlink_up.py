@@ -258,3 +258,74 @@ def test_fuzzed_datagrams_are_counted_and_the_swarm_keeps_its_deadlines(tmp_path
     r = s["frames_rejected"]
     assert r.get("bad_frame", 0) + r.get("truncated", 0) + r.get("flood", 0) + r.get("malformed", 0) > 0
     assert s["deadline_miss_rate"] < 0.05
+
+
+class Router:
+    """A MAVLink router of the simplest kind, outside swarm-emu: every datagram to every vehicle but its
+    sender, each ODOMETRY's arrival noted (wall clock, sysid, time_usec)."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.vehicles: dict[int, tuple] = {}
+        self.arrivals: list[tuple[float, int, int]] = []
+        self.stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while not self.stop:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except OSError:
+                continue
+            now = time.time()
+            sysid, msgid = data[5], data[7] | data[8] << 8 | data[9] << 16
+            if msgid == mavlink2.MAVLINK_MSG_ID_ODOMETRY:
+                self.arrivals.append((now, sysid, int.from_bytes(data[10:18], "little")))
+            for v, addr in list(self.vehicles.items()):
+                if v != sysid:
+                    self.sock.sendto(data, addr)
+
+    def learn(self, endpoints: dict) -> None:
+        for v, a in endpoints["mavlink"]["vehicles"].items():
+            host, port = a.rsplit(":", 1)
+            self.vehicles[int(v)] = (host, int(port))
+
+    def close(self):
+        self.stop = True
+        self.thread.join()
+        self.sock.close()
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_an_external_router_between_the_vehicles_and_nothing_leaves_before_its_sample_time(tmp_path, clock):
+    router = Router()
+    out = tmp_path / "up"
+    try:
+        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--via", f"127.0.0.1:{router.port}", "--clock",
+                  clock, "--duration-s", "8", "--out", out, "-q", "--no-plots", "--gcs", "none")
+        deadline = time.monotonic() + 60
+        while not (out / "endpoints.json").exists():
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read() if proc.poll() else ""
+            time.sleep(0.02)
+        router.learn(json.loads((out / "endpoints.json").read_text()))
+        assert proc.wait(timeout=120) in (0, 1), proc.stderr.read()
+    finally:
+        router.close()
+    s = summary(out)
+    assert "unfinished" not in s and s["link_accounting"]["balanced"]
+    assert len(router.arrivals) >= 7 * 8 * 50
+    if clock == "lockstep":
+        from swarm_emu.scenario import with_overrides
+
+        sim = simulate(with_overrides(load_scenario(SCENARIOS / "seven.yaml"), duration_s=8.0))
+        _, _, eta, _ = read_trajectory(out / "trajectory.csv")
+        assert np.array_equal(eta, sim.eta)
+    else:
+        (start,) = [e["start_wall"] for e in events(out) if e.get("event") == "run_start"]
+        early = [(t - start) - tus * 1e-6 for t, _, tus in router.arrivals]
+        assert min(early) >= -0.002  # (the wall clocks of two processes: a millisecond or two of reading)
+        assert s["deadline_miss_rate"] < 0.05

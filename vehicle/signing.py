@@ -60,15 +60,13 @@ class Signer:
         if len(frame) < 12 or frame[0] != 0xFD:
             return frame
         msgid = frame[7] | frame[8] << 8 | frame[9] << 16
-        out = framing.signed_k(np.frombuffer(frame, dtype=np.uint8), self._extra.get(msgid, 0))
+        body = framing.signed_k(np.frombuffer(frame, dtype=np.uint8), self._extra.get(msgid, 0))[:-13].tobytes()
         ts = self.last = max(self.last + 1, signing_timestamp(self.clock()))
-        n = len(out)
-        out[n - 13] = self.link_id
-        out[n - 12:n - 6] = np.frombuffer(ts.to_bytes(6, "little"), dtype=np.uint8)
+        tail = bytes((self.link_id,)) + ts.to_bytes(6, "little")
         h = self._h.copy()
-        h.update(out[:n - 6].tobytes())
-        out[n - 6:] = np.frombuffer(h.digest()[:6], dtype=np.uint8)
-        return out.tobytes()
+        h.update(body)
+        h.update(tail)
+        return body + tail + h.digest()[:6]
 
 
 class Verifier:

@@ -71,6 +71,12 @@ def _bench_up(quick: bool) -> dict[str, Any]:
     return bench_up(quick)
 
 
+def _bench_mavlink(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.mavlink import bench_mavlink
+
+    return bench_mavlink(quick)
+
+
 def _bench_link(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.link import bench_link
 
@@ -91,7 +97,8 @@ def _bench_e2e(quick: bool) -> dict[str, Any]:
 
 # name: the benchmark (each imports what it needs only when run)
 TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
-                                                        "e2e": _bench_e2e, "hostile": _bench_hostile}
+                                                        "e2e": _bench_e2e, "hostile": _bench_hostile,
+                                                        "mavlink": _bench_mavlink}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
