@@ -6,8 +6,10 @@
     UdpTransport    a Transport whose frame keys go over UDP and everything else over a control transport
                     (the run's clock and status stay on Zenoh)
 
-Fan-out: a vehicle's frame is sent once to each peer's port (unicast), or once to a single ``via``
-endpoint (an external MAVLink router or a comms stack under test) that forwards it.
+Fan-out: a vehicle's frame is sent once to each peer's port (unicast), once to the run's multicast
+group (``join_group``: every vehicle also listens on group:port, the kernel copies the datagram to
+each), or once to a single ``via`` endpoint (an external MAVLink router or a comms stack under test)
+that forwards it.
 
 A datagram carries no key.  One from a peer's own port (the plan's address of the sysid it claims)
 or from ``via`` is filed under the key of that sysid, so it meets that sender's flood budget and
@@ -33,6 +35,8 @@ from dataclasses import dataclass
 from link.transport import POLLED_CAPACITY, UNCHECKED, Polled, Transport, TransportError
 
 __all__ = [
+    "join_group",
+    "multicast_sender",
     "MAX_DATAGRAM_BYTES",
     "RCVBUF_BYTES",
     "SIDE_CAPACITY",
@@ -93,6 +97,31 @@ def bind_udp(host: str, port: int, what: str = "") -> socket.socket:
     return s
 
 
+def join_group(host: str, group: str, port: int) -> socket.socket:
+    """A non-blocking socket that receives group:port on the interface of ``host`` (shared on purpose:
+    SO_REUSEADDR, so that every vehicle of the run hears the group)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        s.bind((group, port))
+        iface = socket.inet_aton("0.0.0.0" if host == "0.0.0.0" else host)
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + iface)
+    except OSError as e:
+        s.close()
+        raise TransportError(f"cannot join the multicast group {group}:{port} on {host} ({e.strerror})") from None
+    s.setblocking(False)
+    return s
+
+
+def multicast_sender(sock: socket.socket, host: str) -> None:
+    """Make ``sock`` send multicast out of the interface of ``host``, looped back to this host's listeners,
+    and (on 127.0.0.1) never off it."""
+    sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("0.0.0.0" if host == "0.0.0.0" else host))
+    sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+    sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0 if host.startswith("127.") else 1)
+
+
 def claimed_sysid(data: bytes) -> int:
     """The sysid a MAVLink 2 (or 1) header claims; -1 if the datagram is no MAVLink frame."""
     n = len(data)
@@ -112,8 +141,10 @@ class UdpTransport(Transport):
     def __init__(self, sock: socket.socket, *, peers: list[tuple[str, int]], frames_key: str,
                  key_of: Callable[[int], str], members: set[int], control: Transport,
                  sources: dict[tuple[str, int], int] | None = None, via: tuple[str, int] | None = None,
-                 unchecked_key: str = ""):
+                 unchecked_key: str = "", group_sock: socket.socket | None = None):
         self.sock, self.peers, self.frames_key, self.control = sock, list(peers), frames_key, control
+        self.group_sock = group_sock  # multicast fan-out: the run's group, heard here too
+        self._socks = [sock] if group_sock is None else [sock, group_sock]
         self._key = {v: key_of(v) for v in members}
         self._key[UNCHECKED] = unchecked_key
         self._is_member = [v in members for v in range(256)]
@@ -176,19 +207,22 @@ class UdpTransport(Transport):
         return out
 
     def drain(self) -> list[tuple[bytes, int]]:
-        """Every datagram waiting on the socket, as (payload, key id: see ``_sort``); side ones filed."""
+        """Every datagram waiting on the socket(s), as (payload, key id: see ``_sort``); side ones filed."""
         out = []
-        recvfrom, sort = self.sock.recvfrom, self._sort
-        while True:
-            try:
-                data, addr = recvfrom(MAX_DATAGRAM_BYTES)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:  # an ICMP error queued on the socket: nothing to read, go on
-                continue
-            s = sort(data, addr)
-            if s != -1:
-                out.append((data, s))
+        sort = self._sort
+        for sock in self._socks:
+            recvfrom = sock.recvfrom
+            while True:
+                try:
+                    data, addr = recvfrom(MAX_DATAGRAM_BYTES)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # an ICMP error queued on the socket: nothing to read, go on
+                    continue
+                s = sort(data, addr)
+                if s != -1:
+                    out.append((data, s))
+        return out
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         if not key_expr.endswith("/mavlink"):
@@ -202,7 +236,7 @@ class UdpTransport(Transport):
         key = self._key
         while not self.closed:
             try:
-                ready, _, _ = select.select([self.sock], [], [], 0.2)
+                ready, _, _ = select.select(self._socks, [], [], 0.2)
             except (OSError, ValueError):  # closed under us
                 return
             if ready:
@@ -218,7 +252,8 @@ class UdpTransport(Transport):
         self.closed = True
         for t in self._threads:
             t.join(timeout=1.0)
-        self.sock.close()
+        for sock in self._socks:
+            sock.close()
 
 
 def _without_frames(callback: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
@@ -275,7 +310,7 @@ class _UdpPolled(Polled):
 
     def _wait(self, timeout: float | None) -> None:
         try:
-            ready, _, _ = select.select([self.tr.sock, self._wake_r], [], [], timeout)
+            ready, _, _ = select.select([*self.tr._socks, self._wake_r], [], [], timeout)
         except (OSError, ValueError):
             raise TransportError("the vehicle's UDP socket was closed") from None
         if self._wake_r in ready:

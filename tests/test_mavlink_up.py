@@ -55,12 +55,17 @@ def wait_started(folder: Path, timeout_s: float = 60.0) -> dict:
     raise AssertionError("the run never started")
 
 
-@pytest.mark.parametrize("scenario", ["seven.yaml", "seven-lossy-ramp.yaml"])
-def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, scenario):
-    path = SCENARIOS / scenario
+@pytest.mark.parametrize("scenario,fanout", [("seven.yaml", "multicast"), ("seven.yaml", "unicast"),
+                                             ("seven-lossy-ramp.yaml", "multicast")])
+def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scenario, fanout):
+    import yaml
+
+    data = yaml.safe_load((SCENARIOS / scenario).read_text())
+    data["mavlink"] = {"fanout": fanout, "gcs": "none"}
+    path = write_yaml(data)
     out = tmp_path / "up"
     code = main(["up", str(path), "--transport", "mavlink", "--clock", "lockstep", "--duration-s", "10", "--out",
-                 str(out), "-q", "--no-plots", "--gcs", "none"])
+                 str(out), "-q", "--no-plots"])
     assert code in (0, 1)
     sc = load_scenario(path)
     from swarm_emu.scenario import with_overrides
@@ -71,7 +76,7 @@ def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, scenario):
     s = summary(out)
     assert s["transport"] == "mavlink" and s["frames_rejected"] == {} and s["link_accounting"]["balanced"]
     ep = json.loads((out / "endpoints.json").read_text())["mavlink"]
-    assert ep["vehicles"]["3"] == f"127.0.0.1:{ep['base_port'] + 3}"
+    assert ep["vehicles"]["3"] == f"127.0.0.1:{ep['base_port'] + 3}" and ep["fanout"].startswith(fanout)
 
 
 def test_lockstep_tlogs_follow_the_scenario_clock(tmp_path):

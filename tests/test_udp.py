@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from link.transport import UNCHECKED, InMemoryBus, Keys, TransportError
-from link.udp_transport import PortPlan, UdpTransport, bind_udp, claimed_sysid, parse_udp_endpoint
+from link.udp_transport import (PortPlan, UdpTransport, bind_udp, claimed_sysid, join_group, multicast_sender,
+                                parse_udp_endpoint)
 from vehicle.codec import Encoder
 
 pytestmark = pytest.mark.network
@@ -77,6 +78,29 @@ def test_frames_reach_every_peer_filed_by_who_sent_them():
         assert [d for d, _ in trs[3].take_side()] == [gcs]
         assert trs[1].drain() == []  # a vehicle is not its own peer
         stranger.close()
+    finally:
+        for t in trs.values():
+            t.close()
+
+
+def test_multicast_fan_out_reaches_every_member_once_per_send():
+    ids = [1, 2, 3]
+    base = free_base(3)
+    plan = PortPlan("127.0.0.1", base)
+    bus = InMemoryBus()
+    trs = {}
+    for v in ids:
+        sock = bind_udp("127.0.0.1", plan.port_of(v))
+        multicast_sender(sock, "127.0.0.1")
+        trs[v] = UdpTransport(sock, peers=[("239.255.0.1", base)], frames_key=KEYS.frames(v), key_of=KEYS.frames,
+                              members=set(ids), control=bus.transport(), sources={plan.addr_of(v): v for v in ids},
+                              group_sock=join_group("127.0.0.1", "239.255.0.1", base))
+    try:
+        frame = Encoder(2).heartbeat()
+        trs[2].put(KEYS.frames(2), frame)
+        time.sleep(0.05)
+        for v in ids:  # (the sender hears its own: the node counts it as its own and drops it)
+            assert trs[v].drain() == [(frame, 2)]
     finally:
         for t in trs.values():
             t.close()

@@ -188,6 +188,7 @@ class Realtime:
             deadline = origin + node.k * h + phase_s
             while True:
                 now = mono()
+                node.wall_us = int((now - origin) * 1e6)
                 # deliveries due by now go first, also those that fall on this very deadline
                 next_delivery = FIRST_WAIT_S if ideal else self._deliver_events(now)
                 remaining = deadline - now
@@ -205,6 +206,7 @@ class Realtime:
             if (node.k == 0 or not early) and node.transmits:
                 lp.publish(node.frame())
             lp.beat()
+            node.wall_us = int((mono() - origin) * 1e6)
             if not inbox.empty():
                 lp.drain()
             lp.poll_frames()

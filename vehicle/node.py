@@ -92,6 +92,10 @@ class Node:
         self.eta_dot = np.array(eta_dot0, dtype=float)
         self.k = 0
         self.phase_us = 0  # real time: steps run (and are stamped) this long after k h
+        # real time: the wall clock's sim time (us), set by the loop as it wakes; frames are judged (how far
+        # ahead, the flood budget's refill) against the later of it and this vehicle's own step, so a
+        # vehicle that falls behind real time does not take its neighbours' frames for the future
+        self.wall_us = 0
         self.verifier = verifier  # message signing: every frame's signature checked before anything else
         self.started = False  # HEARTBEAT says ACTIVE from the start of the run, STANDBY before
         self.encoder = Encoder(cfg.vid, origin=cfg.origin)
@@ -121,6 +125,7 @@ class Node:
         self._counts = np.zeros(framing.N_CODES, dtype=np.int64)
         tx_period_s = cfg.tx_every * cfg.h_s
         self._future_us = int(round((2 * tx_period_s + FUTURE_SLACK_S) * 1e6))
+        self._h_us = max(1, int(round(cfg.h_s * 1e6)))
         self._rejoin_us = int(round(max(REJOIN_AFTER_S, 3 * tx_period_s) * 1e6))
         self._accepted_at = np.full(n, -(1 << 50), dtype=np.int64)  # per slot: receiver time of the last accepted
         self.rejoins = np.zeros(n, dtype=np.int64)  # per slot: times a sender was taken back (see ingest_k)
@@ -157,6 +162,11 @@ class Node:
     def usec(self, k: int | None = None) -> int:
         """Time stamp (us) of step k: k h, plus this vehicle's release phase in real time."""
         return int(round((self.k if k is None else k) * self.cfg.h_s * 1e6)) + self.phase_us
+
+    def now_us(self) -> int:
+        """The receiver's clock for judging frames: its step's stamp, or the wall clock's if that is later."""
+        u = self.usec()
+        return u if u >= self.wall_us else self.wall_us
 
     @property
     def transmits(self) -> bool:
@@ -224,9 +234,10 @@ class Node:
         if m > len(self._taken):
             self._taken = np.empty(2 * m, dtype=np.bool_)
         taken = self._taken[:m]
-        pre = framing.budget_k(kids, lens, self.slot_of, self._tokens, taken, self.k - self._refilled_k,
+        k_now = max(self.k, self.wall_us // self._h_us)
+        pre = framing.budget_k(kids, lens, self.slot_of, self._tokens, taken, k_now - self._refilled_k,
                                BUDGET_PER_STEP, BUDGET_BURST)
-        self._refilled_k = self.k
+        self._refilled_k = k_now
         if not taken.all():  # oversize and flood: counted, never parsed (nor copied into the batch)
             for c in pre[~taken].tolist():
                 self.rejected[REASONS[c]] += 1
@@ -249,7 +260,7 @@ class Node:
         self._n_held, self.missing = framing.receive_k(
             np.frombuffer(b"".join(frames), dtype=np.uint8), lens, kids, CRC_EXTRA,
             self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, self._held_usec, self._held_slot,
-            self._held_fields, self._n_held, self._want_slots, self._want_usec, self.usec(), self._future_us,
+            self._held_fields, self._n_held, self._want_slots, self._want_usec, self.now_us(), self._future_us,
             self._rejoin_us, self._accepted_at, self.rejoins, self.admitted)
         n_ok = counts[framing.OK]
         if n_ok == m and ideal and not keep:  # the common case: every frame held for the step
@@ -318,7 +329,7 @@ class Node:
                     sysid = np.array([item.sysid])
                     tus = np.array([item.time_usec])
                     slot = framing.ingest_k(code, sysid, tus, np.array([kid]), self.vid, self.slot_of, self.newest,
-                                            self.rx_n, self.usec(), self._future_us, self._rejoin_us,
+                                            self.rx_n, self.now_us(), self._future_us, self._rejoin_us,
                                             self._accepted_at, self.rejoins, self.admitted)
                     if code[0] == framing.OK:
                         heard.extend(self._hold(slot, sysid, np.array([item.seq]), tus,

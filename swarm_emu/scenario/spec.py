@@ -310,6 +310,9 @@ class Mavlink(_Section):
     gcs: Annotated[UdpEndpoint, Meta(description="where ground-station telemetry goes; none: no ground station")] = \
         "udpout:127.0.0.1:14550"
     via: Union[Via, None] = None
+    fanout: Annotated[Literal["unicast", "multicast"], Meta(description=(
+        "transport mavlink without via: each frame sent once to the run's multicast group (239.255.0.1:base_port) "
+        "that every vehicle joins (measured the steadier at 40 vehicles), or to every vehicle's port"))] = "multicast"
     origin: Origin = Origin()
 
     def __post_init__(self) -> None:
@@ -334,6 +337,9 @@ class Mavlink(_Section):
             return None
         host, _, port = self.via.rpartition(":")
         return host, int(port)
+
+
+MULTICAST_GROUP = "239.255.0.1"  # mavlink.fanout multicast: the group; its port is the run's base_port (one a run)
 
 
 class Signing(_Section):

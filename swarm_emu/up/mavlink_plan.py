@@ -22,6 +22,7 @@ from typing import Any
 
 from swarm_emu.errors import RunError
 from swarm_emu.scenario import Scenario, with_overrides
+from swarm_emu.scenario.spec import MULTICAST_GROUP
 
 __all__ = ["resolve_ports", "describe", "AUTO_BASE_PORT", "AUTO_BLOCK", "AUTO_BLOCKS"]
 
@@ -103,6 +104,8 @@ def describe(sc: Scenario) -> dict[str, Any] | None:
     m = sc.mavlink
     return {"transport": str(sc.transport), "host": m.host, "base_port": m.base_port,
             "gcs": m.gcs, "via": m.via,
+            "fanout": None if sc.transport != "mavlink" or m.via else
+            (f"multicast {MULTICAST_GROUP}:{m.base_port}" if m.fanout == "multicast" else "unicast"),
             "signing": {"on": sc.signing.key_file is not None, "require": sc.signing.require
                         if sc.signing.key_file else False},
             "vehicles": {str(v): f"{m.host}:{m.base_port + v}" for v in sc.ids},

@@ -27,10 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from link.transport import Keys, TransportError
-from link.udp_transport import PortPlan, UdpTransport, bind_udp
+from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
 from swarm_emu.results.linkstats import decision_lines
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
+from swarm_emu.scenario.spec import MULTICAST_GROUP
 from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.procinfo import peak_rss_mb
@@ -202,14 +203,22 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     plan = PortPlan(m.host, m.base_port)
     sock = bind_udp(m.host, plan.port_of(vid), f"vehicle {vid}'s port of mavlink.base_port {m.base_port}")
     ids = sc.ids
+    group = None
     if sc.transport == "mavlink":
-        peers = [m.via_addr] if m.via_addr else [plan.addr_of(v) for v in ids if v != vid]
         members = set(ids)
+        if m.via_addr:
+            peers = [m.via_addr]
+        elif m.fanout == "multicast":  # one datagram a frame; every vehicle hears the group (via: the router's)
+            multicast_sender(sock, m.host)
+            group = join_group(m.host, MULTICAST_GROUP, m.base_port)
+            peers = [(MULTICAST_GROUP, m.base_port)]
+        else:
+            peers = [plan.addr_of(v) for v in ids if v != vid]
     else:
         peers, members = [], set()
     return UdpTransport(sock, peers=peers, frames_key=keys.frames(vid), key_of=keys.frames, members=members,
                         control=None, sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
-                        unchecked_key=keys.unchecked_frames)
+                        unchecked_key=keys.unchecked_frames, group_sock=group)
 
 
 if __name__ == "__main__":
