@@ -197,3 +197,42 @@ def test_a_flood_costs_the_flooded_key_and_leaves_the_swarm_in_its_deadlines(tmp
     assert books["balanced"]
     others = [row for k, row in books["pairs"].items() if not k.startswith("3->")]
     assert all(row["not_heard"] == 0 for row in others)  # only the flooded key paid for the flood
+
+
+def test_signing_over_zenoh_refuses_what_an_outsider_puts_on_a_vehicles_key(tmp_path):
+    """The same signing over Zenoh as over UDP: an outsider allowed on 3/mavlink (an experiment) puts
+    unsigned, forged (another key) and replayed frames; every one is refused by reason, and vehicle 3's
+    own signed frames are all taken."""
+    import numpy as np
+
+    from swarm_emu.cli import main
+    from vehicle.codec import Encoder
+    from vehicle.signing import Signer
+
+    key = tmp_path / "swarm.key"
+    assert main(["keygen", str(key)]) == 0
+    proc, out, ep = start_up(tmp_path, "--allow-publish", "3/mavlink", "--signing-key", str(key), duration_s=6)
+    user, password = external_credentials(out)
+    forger = Signer(bytes(32), link_id=3)
+    enc = Encoder(3)
+    eta = np.array([60.0, 60.0, 0.0, 0.0, 0.0, 0.0])
+    start = next(json.loads(x)["start_wall"] for x in (out / "events.jsonl").read_text().splitlines()
+                 if '"run_start"' in x)
+    with client(ep, user, password) as s:
+        time.sleep(1.0)
+        got = []
+        s.declare_subscriber("swarm/seven/3/mavlink", lambda sample: got.append(sample.payload.to_bytes()))
+        for _ in range(80):  # (one round in 2.5 steps: inside vehicle 3's key's budget, so none is a flood)
+            f = enc.odometry(time.time() - start + 0.05, eta, np.zeros(6))
+            s.put("swarm/seven/3/mavlink", f)  # unsigned
+            s.put("swarm/seven/3/mavlink", forger.sign(f))  # signed with the wrong key
+            if got:
+                s.put("swarm/seven/3/mavlink", got[0])  # one of vehicle 3's own, again
+            time.sleep(0.05)
+    assert proc.wait(timeout=60) in (0, 1)  # (6 s: too short to converge)
+    sm = summary(out)
+    r = sm["frames_rejected"]
+    assert r.get("unsigned", 0) >= 6 * 70 and r.get("bad_signature", 0) >= 6 * 70 and r.get("replayed", 0) >= 6 * 50
+    assert "unfinished" not in sm and not sm["died"] and sm["link_accounting"]["balanced"]
+    for i in (1, 2, 4, 5, 6, 7):
+        assert sm["link_accounting"]["pairs"][f"3->{i}"]["not_heard"] == 0

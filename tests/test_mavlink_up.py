@@ -135,12 +135,14 @@ class GroundStation:
         self.conn.close()
 
 
-def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_path):
+@pytest.mark.parametrize("transport", ["mavlink", "zenoh"])
+def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_path, transport):
+    """In both transports every vehicle is a MAVLink system on UDP that a ground station reaches."""
     port = free_udp_port()
     out = tmp_path / "up"
     gcs = GroundStation(port)
     try:
-        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
+        proc = up(SCENARIOS / "seven.yaml", "--transport", transport, "--gcs", f"udpout:127.0.0.1:{port}",
                   "--duration-s", "16", "--out", out, "-q", "--no-plots")
         gcs.learn(wait_started(out))
         deadline = time.monotonic() + 10
