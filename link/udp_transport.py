@@ -207,9 +207,12 @@ class UdpTransport(Transport):
         return out
 
     def drain(self) -> list[tuple[bytes, int]]:
-        """Every datagram waiting on the socket(s), as (payload, key id: see ``_sort``); side ones filed."""
+        """Every datagram waiting on the socket(s), as (payload, key id: see ``_sort``); side ones filed.
+        (``_sort`` inlined: forty datagrams a step at forty vehicles.)"""
         out = []
-        sort = self._sort
+        append = out.append
+        member, sources, via, side = self._is_member, self._sources, self._via, self.side
+        n = 0
         for sock in self._socks:
             recvfrom = sock.recvfrom
             while True:
@@ -219,9 +222,20 @@ class UdpTransport(Transport):
                     break
                 except OSError:  # an ICMP error queued on the socket: nothing to read, go on
                     continue
-                s = sort(data, addr)
-                if s != -1:
-                    out.append((data, s))
+                n += 1
+                if len(data) >= 10 and data[0] == 0xFD:
+                    s = data[5]
+                elif len(data) >= 6 and data[0] == 0xFE:
+                    s = data[3]
+                else:
+                    s = -1
+                if s >= 0 and member[s]:
+                    append((data, s if sources.get(addr) == s or addr == via else UNCHECKED))
+                elif len(side) >= SIDE_CAPACITY:
+                    self.side_dropped += 1
+                else:
+                    side.append((data, addr))
+        self.received += n
         return out
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:

@@ -114,10 +114,43 @@ class Verifier:
         return None
 
     def check_batch(self, frames: list[bytes]) -> list[str | None]:
-        """``check`` of each frame, in order, against one reading of the clock."""
+        """``check`` of each frame, in order, against one reading of the clock (the same rules, in one loop:
+        forty frames a step at forty vehicles, and each Python call was a third of the cost)."""
         now = signing_timestamp(self.clock())
-        check = self.check
-        return [check(f, now) for f in frames]
+        lo, hi = now - self._window, now + self._window
+        base, streams, newest, skew, require = self._h, self.streams, self._newest, self._skew, self.require
+        out: list[str | None] = []
+        append = out.append
+        for f in frames:
+            n = len(f)
+            if n < 12 or f[0] != 0xFD or not f[2] & 1:
+                append("unsigned" if require else None)
+                continue
+            if n != f[1] + 25:
+                append("bad_signature")
+                continue
+            h = base.copy()
+            h.update(f[:n - 6])
+            if h.digest()[:6] != f[n - 6:]:
+                append("bad_signature")
+                continue
+            ts = int.from_bytes(f[n - 12:n - 6], "little")
+            if ts < lo or ts > hi:
+                append("timestamp_window")
+                continue
+            sender = (f[5], f[6])
+            stream = (f[5], f[6], f[n - 13])
+            last = streams.get(stream)
+            best = newest.get(sender, 0)
+            if (ts <= last) if last is not None else (ts < best - skew):
+                append("replayed")
+                continue
+            streams[stream] = ts
+            if ts > best:
+                newest[sender] = ts
+            append(None)
+        self.accepted += out.count(None)
+        return out
 
 
 def _crc_extras() -> dict[int, int]:
