@@ -154,3 +154,25 @@ def test_garbage_is_counted_and_a_flood_bounded(station):
     assert node.rejected["flood"] == len(junk) - 64
     assert sum(node.rejected.values()) >= node.rejected["flood"] + 1
     assert g.counts["received"] == 64 and wire.sent == []
+
+
+def test_a_parameter_schedule_is_set_at_its_step_in_sim_and_refused_when_bad(write_yaml, base_scenario):
+    from swarm_emu.errors import ScenarioError
+    from swarm_emu.scenario import load_scenario
+    from swarm_emu.sim import simulate
+
+    base_scenario["duration_s"] = 4.0
+    plain = simulate(load_scenario(write_yaml(base_scenario)))
+    base_scenario["parameters"] = [{"at_s": 1.0, "vehicle": 2, "name": "LIM_SPEED_MPS", "value": 0.05}]
+    sc = load_scenario(write_yaml(base_scenario))
+    got = simulate(sc)
+    k = 50  # 1 s at 50 Hz: the first step with the limit
+    assert np.array_equal(got.eta[:k + 1], plain.eta[:k + 1])  # (sample k is the state before step k)
+    speed = np.linalg.norm(got.eta_dot[k + 1:, 1, :3], axis=1)
+    assert speed.max() <= 0.05 + 1e-12 and np.linalg.norm(plain.eta_dot[k + 1:, 1, :3], axis=1).max() > 0.1
+    for bad, where in (({"vehicle": 9}, "parameters[0].vehicle"), ({"name": "FORM_H_N"}, "parameters[0].name"),
+                       ({"name": "NO_SUCH"}, "parameters[0].name"), ({"value": 1.5, "name": "FORM_CHI_X"},
+                                                                       "parameters[0].value")):
+        base_scenario["parameters"] = [{"at_s": 1.0, "vehicle": 2, "name": "LIM_SPEED_MPS", "value": 0.05} | bad]
+        with pytest.raises(ScenarioError, match=where.replace("[", r"\[").replace("]", r"\]")):
+            load_scenario(write_yaml(base_scenario))

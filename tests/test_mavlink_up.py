@@ -79,6 +79,28 @@ def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scen
     assert ep["vehicles"]["3"] == f"127.0.0.1:{ep['base_port'] + 3}" and ep["fanout"].startswith(fanout)
 
 
+def test_lockstep_with_a_parameter_schedule_and_signing_equals_sim(tmp_path, write_yaml):
+    import yaml
+
+    data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
+    data["parameters"] = [{"at_s": 2.0, "vehicle": 3, "name": "FORM_A", "value": 0.5},
+                          {"at_s": 3.5, "vehicle": 5, "name": "LINK_RANGE_M", "value": 12.0}]
+    data["duration_s"] = 8
+    path = write_yaml(data)
+    key = tmp_path / "k"
+    assert main(["keygen", str(key)]) == 0
+    out = tmp_path / "up"
+    assert main(["up", str(path), "--transport", "mavlink", "--clock", "lockstep", "--signing-key", str(key), "--out",
+                 str(out), "-q", "--no-plots"]) in (0, 1)
+    sim = simulate(load_scenario(path))
+    plain = simulate(load_scenario(SCENARIOS / "seven.yaml"), steps=400)
+    _, _, eta, _ = read_trajectory(out / "trajectory.csv")
+    assert np.array_equal(eta, sim.eta) and not np.array_equal(sim.eta, plain.eta)
+    sets = [e for e in events(out) if e.get("event") == "param_set"]
+    assert [(e["vehicle"], e["name"], e["k"]) for e in sets] == [(3, "FORM_A", 100), (5, "LINK_RANGE_M", 175)]
+    assert summary(out)["frames_rejected"] == {}
+
+
 def test_lockstep_tlogs_follow_the_scenario_clock(tmp_path):
     out = tmp_path / "up"
     assert main(["up", str(SCENARIOS / "seven.yaml"), "--transport", "mavlink", "--clock", "lockstep", "--duration-s",
@@ -191,6 +213,14 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
     assert speed[:k].max() > 0.5 and speed[k + 1:].max() <= 0.05 + 1e-9
     s = summary(out)
     assert s["ground_station"]["params_set"][0]["name"] == "LIM_SPEED_MPS"
+    # the live set, as a schedule: scenario-replay.yaml sets it at the same step in sim
+    assert s["replay"] == "scenario-replay.yaml"
+    replay = load_scenario(out / "scenario-replay.yaml")
+    (p,) = replay.parameters
+    assert (p.vehicle, p.name, p.value, round(p.at_s * 50)) == (2, "LIM_SPEED_MPS", pytest.approx(0.05), ev["k"])
+    again = simulate(replay)
+    speed = np.linalg.norm(again.eta_dot[:, 1, :3], axis=1)
+    assert speed[:ev["k"]].max() > 0.5 and speed[ev["k"] + 1:].max() <= 0.05 + 1e-9
     assert s["ground_station"]["links_up"] >= 7 and s["ground_station"]["frames_sent"] > 7 * 16 * 4 * 3
 
 

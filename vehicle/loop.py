@@ -340,6 +340,9 @@ class VehicleLoop:
     def record(self) -> None:
         self.stats.steps += 1
         node = self.node
+        if node.applied:  # scheduled parameters set at this step
+            self.rec.events(node.applied)
+            node.applied = []
         if node.decisions or node.arrival_drops:
             self.rec.decisions(node.decisions, node.arrival_drops)
             node.decisions = []

@@ -69,6 +69,7 @@ class NodeConfig:
     fast_ideal_link: bool = True  # an ideal link decided by the compiled fast path; False: by the general
     #                               link model (LinkReceiver), as any other link (tests hold the two equal)
     origin: GeoOrigin = field(default_factory=GeoOrigin)  # of the local NED frame, for ground stations' maps
+    schedule: tuple[tuple[int, str, float], ...] = ()  # (step, parameter, value), by step: set at its start
 
 
 def _buffers(cap: int) -> tuple[np.ndarray, ...]:
@@ -147,6 +148,8 @@ class Node:
         self.rejected = Counter()  # reasons
         self.heartbeats = Counter()
         self.neighbours_last = 0
+        self._schedule = sorted(cfg.schedule)
+        self.applied: list[dict] = []  # scheduled parameters set (events), not yet collected
         g, lim = cfg.gains, cfg.limits
         self._params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
                                           lim.max_accel_mps2, lim.max_pitch_rad)
@@ -450,6 +453,8 @@ class Node:
     def step(self, lag_s: float = 0.0) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating (also
         kept in ``samples``).  lag_s: how late the step runs in real time (for state ages)."""
+        if self._schedule and self._schedule[0][0] <= self.k:
+            self._apply_schedule()
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
         if not self.ideal:  # an ideal link is decided inside kernels.control_k
@@ -462,6 +467,17 @@ class Node:
             self._out_of_range_n)
         self.k += 1
         return t_k, eta_k, eta_dot_k
+
+    def _apply_schedule(self) -> None:
+        """The scheduled parameters due by this step, set before it (vehicle.params)."""
+        from vehicle import params
+
+        while self._schedule and self._schedule[0][0] <= self.k:
+            _, name, value = self._schedule.pop(0)
+            why = params.apply(self, name, value)
+            self.applied.append({"event": "param_set" if why is None else "param_refused", "vehicle": self.vid,
+                                 "k": self.k, "t": self.t, "name": name, "value": value, "by": "schedule",
+                                 **({"why": why} if why else {})})
 
     def record_final(self) -> None:
         """Keep the state after the last step as a sample too."""

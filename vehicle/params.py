@@ -10,7 +10,9 @@
     SYSID_THISMAV                            its MAVLink system id: read only
 
 A value set takes effect at the next step boundary (the loop applies it between steps), with the
-checks the scenario's keys have: a gain out of its range is refused and the value stays.
+checks the scenario's keys have: a gain out of its range is refused and the value stays.  A
+scenario's ``parameters`` schedule sets them the same way at a stated step (``Node.step`` applies
+it, in ``sim`` and in every vehicle alike), which is how a run with live PARAM_SETs is reproduced.
 """
 
 from __future__ import annotations
@@ -19,13 +21,12 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING, Callable
 
-from vehicle import kernels
 from vehicle.consensus import Gains
 
 if TYPE_CHECKING:
     from vehicle.node import Node
 
-__all__ = ["NAMES", "read", "apply", "READ_ONLY"]
+__all__ = ["NAMES", "read", "apply", "check", "READ_ONLY"]
 
 
 def _inf_as_zero(x: float) -> float:
@@ -59,6 +60,25 @@ _GAIN = {"FORM_A": "a", "FORM_B": "b", "FORM_CHI_X": "chi_x", "FORM_CHI_V": "chi
 def read(node: "Node") -> dict[str, float]:
     """Every parameter's current value, in NAMES order."""
     return {name: float(get(node)) for name, get in _GETTERS.items()}
+
+
+def check(name: str, value: float) -> str | None:
+    """Why ``value`` cannot be set on parameter ``name`` (None if it can), without a vehicle at hand."""
+    if name not in _GETTERS:
+        return f"no parameter {name!r}; valid: {', '.join(n for n in NAMES if n not in READ_ONLY)}"
+    if name in READ_ONLY:
+        return f"{name} is read only"
+    if not math.isfinite(value):
+        return f"{name} must be a finite number, not {value!r}"
+    if name in ("FORM_A", "FORM_B") and not value > 0:
+        return f"{name} must be > 0"
+    if name in ("FORM_CHI_X", "FORM_CHI_V") and not 0 < value < 1:
+        return f"{name} must be in (0, 1)"
+    if name == "LIM_PITCH_DEG" and not 0 < value < 90:
+        return "LIM_PITCH_DEG must be in (0, 90)"
+    if name not in _GAIN and name != "LIM_PITCH_DEG" and value < 0:
+        return f"{name} must be >= 0 (0: unlimited)"
+    return None
 
 
 def apply(node: "Node", name: str, value: float) -> str | None:
@@ -103,6 +123,8 @@ def apply(node: "Node", name: str, value: float) -> str | None:
 
 def _install(node: "Node", cfg) -> None:
     """The node's derived state made again from its new configuration."""
+    from vehicle import kernels
+
     node.cfg = cfg
     g, lim = cfg.gains, cfg.limits
     node._params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,

@@ -32,6 +32,7 @@ from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.linkspec import core_params, pair_delay
 from swarm_emu.scenario.spec import Scenario
 from swarm_emu.scenario.yamlsrc import Source, load_yaml
+from vehicle import params
 from vehicle.formation import offsets
 
 __all__ = ["load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides", "json_schema",
@@ -256,6 +257,13 @@ def check(sc: Scenario, src: Source) -> None:
         raise src.bad(("faults",), sc.faults, "scheduled faults are not supported by this version yet; use faults: []")
     _check_params(src, sc, ("link",), lambda: core_params(link))
     _check_mavlink(sc, src)
+    for i, p in enumerate(sc.parameters):
+        if p.vehicle > n:
+            raise src.bad(("parameters", i, "vehicle"), p.vehicle, "is not a vehicle id", valid=f"1..{n}")
+        why = params.check(p.name, p.value)
+        if why is not None:
+            raise src.bad(("parameters", i, "name" if "parameter" in why or "read only" in why else "value"),
+                          p.name if "parameter" in why or "read only" in why else p.value, why)
     for i, p in enumerate(link.pairs):
         at = ("link", "pairs", i)
         for key in ("src", "dst"):

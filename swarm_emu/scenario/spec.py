@@ -32,7 +32,7 @@ from vehicle.formation import SHAPES, offsets
 
 __all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "Control", "Limits", "Link", "Delay",
            "PairDelay", "Pair", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange", "Loss", "Convergence",
-           "Expect", "Record", "Access", "Mavlink", "Origin", "Signing", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
+           "Expect", "Record", "Access", "Mavlink", "Origin", "Signing", "ParamSet", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
            "DEFAULT_SOUND_SPEED_MPS", "DEFAULT_QUEUE_FRAMES", "DEFAULT_UNIT_M", "DEFAULT_DISTRIBUTION"]
 
 MAX_VEHICLES = 100_000  # the in-process simulator's bound; `up` allows MAVLink sysids 1..250 only
@@ -339,6 +339,17 @@ class Mavlink(_Section):
         return host, int(port)
 
 
+class ParamSet(_Section):
+    """A parameter set on one vehicle at a stated time, as a ground station's PARAM_SET would (a run's
+    live ones are written this way to its scenario-replay.yaml, so the run reproduces)."""
+
+    at_s: _num("sim time (s): the first step at or after it runs with the new value", ge=0.0, le=1e6)
+    vehicle: _int("the vehicle's id", ge=1)
+    name: Annotated[str, Meta(description="a parameter, as ground stations see it: FORM_A, LINK_RANGE_M, "
+                                          "LIM_SPEED_MPS, ... (README: MAVLink over UDP)")]
+    value: _num("its new value, in the parameter's units")
+
+
 MULTICAST_GROUP = "239.255.0.1"  # mavlink.fanout multicast: the group; its port is the run's base_port (one a run)
 
 
@@ -384,6 +395,7 @@ class Scenario(_Section, kw_only=True, dict=True):
     access: Access = Access()
     mavlink: Mavlink = Mavlink()
     signing: Signing = Signing()
+    parameters: Annotated[list[ParamSet], Meta(description="parameters set at stated times")] = []
 
     # -- derived views (not keys) -----------------------------------------------------------------
     @property

@@ -38,7 +38,9 @@ def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_lin
                       offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
                       gains=sc.gains, limits=sc.core_limits, link=sc.link_spec, stale_s=sc.stale_s(clock),
                       tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link,
-                      origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m))
+                      origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m),
+                      schedule=tuple((int(round(p.at_s * sc.rate_hz)), p.name, p.value) for p in sc.parameters
+                                     if p.vehicle == vid))
 
 
 def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, endpoint: str,

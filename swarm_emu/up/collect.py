@@ -32,6 +32,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
     link_stats = _merge_link_events(folder, path, ids)
     vehicle_events = _merge_vehicle_events(folder, path, ids)
+    replay = _write_replay(sc, path, vehicle_events)
     t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
     stats = _vehicle_stats(path, ids, board, children)
     aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
@@ -44,7 +45,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "stalled": outcome["stalled"], "died": died, "survivors": survivors,
              "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
-             "ground_station": _ground_summary(sc, stats, vehicle_events),
+             "ground_station": _ground_summary(sc, stats, vehicle_events), "replay": replay,
              "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
              else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
     got = [int(v) for v in got_ids]
@@ -93,6 +94,25 @@ def _merge_vehicle_events(folder: RunFolder, path: Path, ids: list[int]) -> list
     recs.sort(key=lambda r: (r.get("k", 0), r.get("vehicle", 0)))
     folder.lines("".join(json.dumps(r) + "\n" for r in recs))
     return recs
+
+
+def _write_replay(sc: Scenario, path: Path, events: list[dict[str, Any]]) -> str | None:
+    """scenario-replay.yaml: the resolved scenario with the run's live parameter sets (ground stations')
+    added to its ``parameters`` schedule, each at the step it took effect; None if there were none."""
+    live = [e for e in events if e.get("event") == "param_set" and e.get("by") != "schedule"]
+    if not live:
+        return None
+    import msgspec
+
+    from swarm_emu.scenario import scenario_yaml, with_overrides
+
+    sets = [msgspec.to_builtins(p) for p in sc.parameters] + [
+        {"at_s": e["k"] / sc.rate_hz, "vehicle": e["vehicle"], "name": e["name"], "value": e["value"]} for e in live]
+    replay = with_overrides(sc, "the run's parameter sets", parameters=sorted(sets, key=lambda p: p["at_s"]))
+    (path / "scenario-replay.yaml").write_text(
+        "# the run's scenario with its live parameter sets as a schedule: `swarm-emu up` or `sim` of this file\n"
+        "# sets them at the same steps\n" + scenario_yaml(replay), encoding="utf-8")
+    return "scenario-replay.yaml"
 
 
 def _ground_summary(sc: Scenario, stats: list[dict[str, Any]], events: list[dict[str, Any]]) -> dict[str, Any] | None:
