@@ -40,6 +40,7 @@ __all__ = ["VehicleLoop", "Recorder", "READY_EVERY_S"]
 
 READY_EVERY_S = 0.5  # before the start: a ready status and a HEARTBEAT this often
 QUEUE_PER_SOURCE = 64  # samples that may wait per sender (a second of states at 50 Hz, and more)
+GROUND_EVERY_S = 0.01  # how often ground stations' messages are looked at (and answered), at most
 
 _CLOCK, _IGNORE = -10, -11  # key ids that are not vehicles
 
@@ -85,6 +86,7 @@ class VehicleLoop:
         # it, and hold it until that time); False when frames leave for a tool swarm-emu does not own
         self.early_publish = early_publish
         self.gcs_key = gcs_key  # also put the ground-station view on swarm/<run>/<id>/gcs (Zenoh)
+        self._next_ground = 0.0
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
         # fraction of a period over which the swarm's releases are spread (by rank).  Measured at 40
         # vehicles and 50 Hz: 1.0 (evenly) 7% deadline misses, 0.5 ~2-3%, 0.25 ~1%: releases close
@@ -242,12 +244,17 @@ class VehicleLoop:
 
     def service_ground(self) -> None:
         """Answer what ground stations sent since the last call (between steps: a parameter set now takes
-        effect at the next step), and note their links."""
+        effect at the next step), and note their links; at most every GROUND_EVERY_S of wall time (in
+        lockstep a step is a tenth of a millisecond, and a look at the socket a few microseconds)."""
         g = self.ground
         if g is None:
             return
+        now = self.mono()
+        if now < self._next_ground:
+            return
+        self._next_ground = now + GROUND_EVERY_S
         items = self.ground_port.take_side(drain=self._drain_ground)
-        g.handle(items, self.mono()) if items else g.tick(self.mono())
+        g.handle(items, now) if items else g.tick(now)
         if g.events:
             self.rec.events(g.events)
             g.events = []
