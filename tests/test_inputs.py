@@ -97,3 +97,59 @@ def test_two_vehicles_on_one_offset_is_an_error_unless_wanted(write_yaml, base_s
                    "allow_shared_offsets")
     b["formation"]["allow_shared_offsets"] = True
     assert main(["validate", str(write_yaml(b, "ok.yaml"))]) == 0
+
+
+@pytest.mark.parametrize("section,where,fragment", [
+    ({"mavlink": {"gcs": "localhost:14550"}}, "mavlink.gcs", "udpout:HOST:PORT with an IPv4 HOST"),
+    ({"mavlink": {"host": "300.1.1.1"}}, "mavlink.host", "is not an IPv4 address"),
+    ({"mavlink": {"base_port": 65500}}, "mavlink.base_port", "must be <= 65000"),
+    ({"mavlink": {"base_port": 65000}, "vehicles": {"count": 700}}, "mavlink.base_port", "leaves no room"),
+    ({"mavlink": {"via": "127.0.0.1:9"}}, "mavlink.via", "applies only with transport: mavlink"),
+    ({"mavlink": {"fanout": "broadcast"}}, "mavlink.fanout", "valid: unicast, multicast"),
+    ({"signing": {"key_file": "no-such.key"}}, "signing.key_file", "cannot read the signing key file"),
+    ({"parameters": [{"at_s": 1, "vehicle": 9, "name": "FORM_A", "value": 1}]}, "parameters[0].vehicle",
+     "is not a vehicle id"),
+    ({"parameters": [{"at_s": 1, "vehicle": 2, "name": "FORM_Q", "value": 1}]}, "parameters[0].name",
+     "no parameter 'FORM_Q'"),
+    ({"parameters": [{"at_s": 1, "vehicle": 2, "name": "LINK_RANGE_M", "value": -3}]}, "parameters[0].value",
+     "must be >= 0"),
+])
+def test_the_mavlink_signing_and_parameter_keys_are_checked_like_the_rest(tmp_path, write_yaml, capsys, section,
+                                                                        where, fragment):
+    import yaml
+
+    data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
+    for key, value in section.items():
+        data[key] = {**data.get(key, {}), **value} if isinstance(value, dict) and key == "vehicles" else value
+    if "vehicles" in section:
+        data["vehicles"]["initial"] = {"box_m": [[-500, -500, 0], [500, 500, 500]]}
+        data["formation"] = {"shape": "grid", "unit_m": 5}
+    p = write_yaml(data)
+    assert main(["validate", str(p)]) == 2
+    one_line_error(capsys, str(p), where, fragment)
+
+
+@pytest.mark.parametrize("content,mode,fragment", [
+    (b"\x01" * 32, 0o644, "readable by other users; chmod 600"),
+    (b"\x01" * 31, 0o600, "32 raw bytes or 64 hex digits"),
+    (b"zz" * 32 + b"\n", 0o600, "32 raw bytes or 64 hex digits"),
+])
+def test_a_bad_signing_key_file_is_refused_without_showing_the_key(tmp_path, capsys, content, mode, fragment):
+    key = tmp_path / "swarm.key"
+    key.write_bytes(content)
+    key.chmod(mode)
+    assert main(["up", SEVEN, "--signing-key", str(key), "--out", str(tmp_path / "run")]) == 2
+    err = one_line_error(capsys, "--signing-key", "signing.key_file", fragment)
+    assert content.decode("latin-1").strip() not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_keygen_writes_a_private_key_and_never_overwrites_one(tmp_path, capsys):
+    key = tmp_path / "k"
+    assert main(["keygen", str(key)]) == 0
+    assert key.stat().st_mode & 0o777 == 0o600 and len(bytes.fromhex(key.read_text().strip())) == 32
+    first = key.read_bytes()
+    capsys.readouterr()
+    assert main(["keygen", str(key)]) == 2
+    one_line_error(capsys, str(key), "never overwritten")
+    assert key.read_bytes() == first
