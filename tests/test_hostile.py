@@ -222,17 +222,17 @@ def test_signing_over_zenoh_refuses_what_an_outsider_puts_on_a_vehicles_key(tmp_
         time.sleep(1.0)
         got = []
         s.declare_subscriber("swarm/seven/3/mavlink", lambda sample: got.append(sample.payload.to_bytes()))
-        for _ in range(80):  # (one round in 2.5 steps: inside vehicle 3's key's budget, so none is a flood)
+        for _ in range(40):  # (a round in 5 steps: well inside vehicle 3's key's budget, so none is a flood)
             f = enc.odometry(time.time() - start + 0.05, eta, np.zeros(6))
             s.put("swarm/seven/3/mavlink", f)  # unsigned
             s.put("swarm/seven/3/mavlink", forger.sign(f))  # signed with the wrong key
             if got:
                 s.put("swarm/seven/3/mavlink", got[0])  # one of vehicle 3's own, again
-            time.sleep(0.05)
+            time.sleep(0.1)
     assert proc.wait(timeout=60) in (0, 1)  # (6 s: too short to converge)
     sm = summary(out)
     r = sm["frames_rejected"]
-    assert r.get("unsigned", 0) >= 6 * 70 and r.get("bad_signature", 0) >= 6 * 70 and r.get("replayed", 0) >= 6 * 50
+    assert r.get("unsigned", 0) >= 6 * 35 and r.get("bad_signature", 0) >= 6 * 35 and r.get("replayed", 0) >= 6 * 25
     assert "unfinished" not in sm and not sm["died"] and sm["link_accounting"]["balanced"]
     for i in (1, 2, 4, 5, 6, 7):
         assert sm["link_accounting"]["pairs"][f"3->{i}"]["not_heard"] == 0

@@ -40,6 +40,9 @@ __all__ = ["VehicleLoop", "Recorder", "READY_EVERY_S"]
 
 READY_EVERY_S = 0.5  # before the start: a ready status and a HEARTBEAT this often
 QUEUE_PER_SOURCE = 64  # samples that may wait per sender (a second of states at 50 Hz, and more)
+# the queue is shared by every sender: a flood on one key fills it for all, and what it pushes out is
+# lost (not_heard); at 20 kHz 4096 samples are 0.2 s of flood, ~1 MB held at most
+MIN_QUEUE = 4096
 GROUND_EVERY_S = 0.01  # how often ground stations' messages are looked at (and answered), at most
 
 _CLOCK, _IGNORE = -10, -11  # key ids that are not vehicles
@@ -94,7 +97,7 @@ class VehicleLoop:
         self.phase_spread = phase_spread
         self.mono, self.wall, self.sleep = mono, wall, sleep
         # every queue bounded: per source that sends to this vehicle, QUEUE_PER_SOURCE samples wait at most
-        self.queue_capacity = QUEUE_PER_SOURCE * (len(node.ids) + 8)
+        self.queue_capacity = max(MIN_QUEUE, QUEUE_PER_SOURCE * (len(node.ids) + 8))
         self.inbox = Inbox(self.queue_capacity)
         self.stop = False
         self.roster: list[int] = []
