@@ -29,11 +29,13 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-__all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkSpec", "Decision", "LinkReceiver", "in_range", "REASONS",
+__all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkFault", "FAULT_KINDS", "LinkSpec", "Decision", "LinkReceiver", "in_range", "REASONS",
            "JITTER", "JITTER_DISTRIBUTIONS", "LOSS", "LOSS_MODELS", "jitter"]
 
-REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full")
-_U_PER_FRAME = 5  # uniforms consumed per frame: loss, GE transition, three for jitter
+REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full", "blackout", "partition",
+           "one_way", "loss_burst")
+FAULT_KINDS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike")  # what a LinkFault may be
+_U_PER_FRAME = 6  # uniforms consumed per frame: loss, GE transition, three for jitter, a loss burst
 _BLOCK = 4096 // _U_PER_FRAME * _U_PER_FRAME
 
 # Pareto (Lomax) with shape 3: mean 1/2, std sqrt(3)/2; standardised to mean 0, std 1.
@@ -199,12 +201,38 @@ class Override:
 
 
 @dataclass(frozen=True)
+class LinkFault:
+    """A fault of the link for frames *sent* in [t0_s, t1_s) on the directed pairs (src, dst) it names,
+    decided at the receiver like every other fate: blackout, partition and one_way drop them (their
+    kind is the reason), loss_burst drops each with probability ``loss`` (reason loss_burst), and
+    delay_spike adds ``extra_delay_ms`` to those delivered."""
+
+    kind: str
+    t0_s: float
+    t1_s: float
+    pairs: frozenset[tuple[int, int]]
+    loss: float = 1.0
+    extra_delay_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"LinkFault.kind must be one of {FAULT_KINDS}, got {self.kind!r}")
+        if not self.t1_s > self.t0_s:
+            raise ValueError("a link fault ends after it starts")
+
+    def hits(self, src: int, dst: int, t_s: float) -> bool:
+        return self.t0_s <= t_s < self.t1_s and (src, dst) in self.pairs
+
+
+@dataclass(frozen=True)
 class LinkSpec:
-    """The whole swarm's link: default parameters, directed overrides (the last match wins), the seed."""
+    """The whole swarm's link: default parameters, directed overrides (the last match wins), the seed,
+    and scheduled faults."""
 
     default: LinkParams = field(default_factory=LinkParams)
     overrides: tuple[Override, ...] = ()
     seed: int = 0
+    faults: tuple[LinkFault, ...] = ()
 
     def params(self, src: int, dst: int) -> LinkParams:
         for o in reversed(self.overrides):
@@ -214,8 +242,9 @@ class LinkSpec:
 
     @property
     def ideal(self) -> bool:
-        """Every pair's parameters are ideal (``LinkParams.ideal``); ranges may differ per pair."""
-        return self.default.ideal and all(o.params.ideal for o in self.overrides)
+        """Every pair's parameters are ideal (``LinkParams.ideal``; ranges may differ per pair) and no
+        fault is scheduled."""
+        return self.default.ideal and all(o.params.ideal for o in self.overrides) and not self.faults
 
     @property
     def max_range_m(self) -> float:
@@ -327,7 +356,7 @@ class LinkReceiver:
         pair = self._pairs.get(src)
         if pair is None:
             pair = self._pairs[src] = _Pair(self.spec.seed, src, self.dst)
-        u_loss, u_ge, u1, u2, u3 = pair.uniforms()
+        u_loss, u_ge, u1, u2, u3, u_fault = pair.uniforms()
         dx, dy, dz = p_src[0] - p_dst[0], p_src[1] - p_dst[1], p_src[2] - p_dst[2]
         d2 = dx * dx + dy * dy + dz * dz  # compared squared, as in_range does, so both agree at the boundary
         dist = math.sqrt(d2)
@@ -346,8 +375,15 @@ class LinkReceiver:
             return Decision(src, self.dst, seq, t_send_s, nbytes, False, "out_of_range", math.nan, dist)
         if lost:
             return Decision(src, self.dst, seq, t_send_s, nbytes, False, "lost", math.nan, dist)
+        spike_ms = 0.0
+        for f in self.spec.faults:  # (a few at most: scheduled by hand)
+            if f.hits(src, self.dst, t_send_s):
+                if f.kind == "delay_spike":
+                    spike_ms += f.extra_delay_ms
+                elif f.kind != "loss_burst" or u_fault < f.loss:
+                    return Decision(src, self.dst, seq, t_send_s, nbytes, False, f.kind, math.nan, dist)
         d = prm.delay
-        delay = serial + (d.base_ms + jitter(u1, u2, u3, d.jitter_ms, d.distribution)) * 1e-3
+        delay = serial + (d.base_ms + spike_ms + jitter(u1, u2, u3, d.jitter_ms, d.distribution)) * 1e-3
         if d.sound_speed_mps is not None:  # acoustic
             delay += dist / d.sound_speed_mps
         delay = max(delay, serial)  # jitter never makes a frame arrive before it was on the air

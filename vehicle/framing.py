@@ -376,4 +376,4 @@ def warm_up() -> None:
     budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_), 1, 1.0, 4.0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
     frames_k(u8, idx + 12, idx, np.zeros(1, dtype=np.int64), 0, 1, 1)
-    signed_k(np.zeros(12, dtype=np.uint8), 0)
+    signed_k(np.frombuffer(bytes(12), dtype=np.uint8), 0)  # read-only, as np.frombuffer of a frame is

@@ -276,6 +276,8 @@ class VehicleLoop:
     def run(self) -> dict:
         """Announce readiness, wait for the start, run to the end (or a stop); returns the final status."""
         self.node.warm_up()
+        if self.signer is not None:  # (its compiled part loaded now, not at the first deadline)
+            self.signer.sign(b"\xfd" + bytes(11))
         quantiles(np.arange(3.0))
         for key in (self.k_frames, self._k_status, self._k_gcs):
             self.tr.prepare(key)

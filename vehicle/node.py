@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from link.model import Decision, LinkReceiver, LinkSpec
-from vehicle import framing, kernels
+from vehicle import faults, framing, kernels
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, GeoOrigin, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
@@ -70,6 +70,7 @@ class NodeConfig:
     #                               link model (LinkReceiver), as any other link (tests hold the two equal)
     origin: GeoOrigin = field(default_factory=GeoOrigin)  # of the local NED frame, for ground stations' maps
     schedule: tuple[tuple[int, str, float], ...] = ()  # (step, parameter, value), by step: set at its start
+    faults: tuple[tuple[int, int, str, object], ...] = ()  # (k0, k1, kind, value): thruster, wrong, stuck
 
 
 def _buffers(cap: int) -> tuple[np.ndarray, ...]:
@@ -149,6 +150,7 @@ class Node:
         self.heartbeats = Counter()
         self.neighbours_last = 0
         self._schedule = sorted(cfg.schedule)
+        self._stuck: tuple | None = None  # stuck fault: (its k0, the state it keeps sending)
         self.applied: list[dict] = []  # scheduled parameters set (events), not yet collected
         g, lim = cfg.gains, cfg.limits
         self._params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
@@ -186,7 +188,10 @@ class Node:
 
     def frame(self) -> bytes:
         self.sent += 1
-        return self.encoder.odometry(self.usec() * 1e-6, self.eta, self.eta_dot)
+        eta, eta_dot = self.eta, self.eta_dot
+        if self.cfg.faults:  # wrong: a bias on what it says of its position; stuck: the state it had at k0
+            eta, eta_dot = faults.broadcast(self, eta, eta_dot)
+        return self.encoder.odometry(self.usec() * 1e-6, eta, eta_dot)
 
     def accounting(self) -> dict[int, dict[str, int]]:
         """Per sender heard: frames admitted, and what became of them (delivered, dropped by reason, still
@@ -454,30 +459,20 @@ class Node:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating (also
         kept in ``samples``).  lag_s: how late the step runs in real time (for state ages)."""
         if self._schedule and self._schedule[0][0] <= self.k:
-            self._apply_schedule()
+            faults.apply_schedule(self)
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
         if not self.ideal:  # an ideal link is decided inside kernels.control_k
             self._link_step(now_us, eta_k)
         a = self.aoi
+        params = faults.step_params(self) if self.cfg.faults else self._params
         self.eta, self.eta_dot, self.neighbours_last, self._n_held = kernels.control_k(
             eta_k, eta_dot_k, t_k, self._offset_own_m, self.cur_usec, self.cur_fields, self._offsets_m, now_us, self._stale_us,
-            self._params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), self._held_usec,
+            params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), self._held_usec,
             self._held_slot, self._held_fields, self._n_held, self._range_from_m, self._delivered_n,
             self._out_of_range_n)
         self.k += 1
         return t_k, eta_k, eta_dot_k
-
-    def _apply_schedule(self) -> None:
-        """The scheduled parameters due by this step, set before it (vehicle.params)."""
-        from vehicle import params
-
-        while self._schedule and self._schedule[0][0] <= self.k:
-            _, name, value = self._schedule.pop(0)
-            why = params.apply(self, name, value)
-            self.applied.append({"event": "param_set" if why is None else "param_refused", "vehicle": self.vid,
-                                 "k": self.k, "t": self.t, "name": name, "value": value, "by": "schedule",
-                                 **({"why": why} if why else {})})
 
     def record_final(self) -> None:
         """Keep the state after the last step as a sample too."""

@@ -42,6 +42,17 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
                                    "expectations": [], **(extra or {})}
     else:
         summary = summarize(sc, t, eta, eta_dot, connectivity, extra, H=H)
+    if sc.faults and len(t):
+        from swarm_emu.results.faults import judge, windows
+
+        link_windows = ([dict(sorted(c.items())) for _, _, c in link_stats.windows]
+                        if link_stats is not None and getattr(link_stats, "windows", None) else None)
+        summary["faults"], cases = judge(sc, t, list(ids), eta, H, link_windows)
+        summary["expectations"] = summary.get("expectations", []) + cases
+        summary["passed"] = all(e["passed"] for e in summary["expectations"])
+        for row in summary["faults"]:
+            folder.event("fault_start", name=row["name"], type=row["type"], t=row["t0_s"], targets=row["targets"])
+            folder.event("fault_end", name=row["name"], type=row["type"], t=row["t1_s"], recovery_s=row["recovery_s"])
     if unfinished:
         summary["passed"] = False
         summary["unfinished"] = list(unfinished)
@@ -62,4 +73,8 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
             plots.all_figures(folder.path, t, ids, eta, eta_dot, H, title=f"{sc.name}: {sc.count} AUVs")
         if link_stats is not None and link_stats.fates:
             link_figures(folder.path, link_stats, ids)
+        if sc.faults and len(t) > 1:
+            from swarm_emu.results.faults import faults_figure
+
+            faults_figure(folder.path, sc, t, list(ids), eta, H)
     return summary

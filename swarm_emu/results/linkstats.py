@@ -50,13 +50,18 @@ def decision_lines(decided: Iterable[Any], arrival_drops: Iterable[Any]) -> str:
 class LinkStats:
     """Final fate of every frame per ordered pair (src -> dst), from decision records."""
 
-    def __init__(self) -> None:
+    def __init__(self, windows: list[tuple[float, float]] = ()) -> None:
         self.fates: dict[tuple[int, int], Counter] = defaultdict(Counter)
+        # fates of the frames sent inside each window [t0, t1) (the faults'), counted as they are added
+        self.windows = [(t0, t1, Counter()) for t0, t1 in windows]
         self.delays: dict[tuple[int, int], list[float]] = defaultdict(list)
         self.scatter: list[tuple[float, float]] = []  # (distance_m, delay_s) of delivered frames (subsampled)
 
     def add(self, rec: dict[str, Any]) -> None:
         key = (int(rec["src"]), int(rec["dst"]))
+        for t0, t1, c in self.windows:
+            if t0 - 1e-9 <= rec["t"] < t1 - 1e-9:
+                c[rec["reason"]] += 1
         if rec["reason"] == "out_of_range_at_arrival":
             self.fates[key]["delivered"] -= 1
             self.fates[key]["out_of_range_at_arrival"] += 1

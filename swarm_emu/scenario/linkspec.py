@@ -9,10 +9,12 @@ pair's ``loss`` replaces the link's whole.
 
 from __future__ import annotations
 
+import math
+
 import msgspec
 
 from link.model import Delay as CoreDelay
-from link.model import LinkParams, LinkSpec, Override
+from link.model import LinkFault, LinkParams, LinkSpec, Override
 from link.model import Loss as CoreLoss
 from swarm_emu.scenario.spec import (
     DEFAULT_QUEUE_FRAMES,
@@ -24,8 +26,9 @@ from swarm_emu.scenario.spec import (
     LossRange,
     Pair,
 )
+from swarm_emu.scenario.faultspec import LINK_FAULTS
 
-__all__ = ["link_spec", "pair_delay", "core_params"]
+__all__ = ["link_spec", "pair_delay", "core_params", "fault_steps", "fault_pairs", "link_faults"]
 
 
 def _loss(loss) -> CoreLoss:
@@ -80,8 +83,48 @@ def _ids(v) -> frozenset[int] | None:
     return frozenset([v] if isinstance(v, int) else v)
 
 
-def link_spec(link: Link, seed: int) -> LinkSpec:
+def link_spec(link: Link, seed: int, faults=(), ids=(), h_s: float = 1.0, run_s: float = 0.0) -> LinkSpec:
+    """The link model's LinkSpec of a scenario's link section, its seed, and its link faults (over the
+    swarm's ``ids``, on the step grid of ``h_s``)."""
     return LinkSpec(default=core_params(link),
                     overrides=tuple(Override(src=_ids(p.src), dst=_ids(p.dst), params=core_params(link, p))
                                     for p in link.pairs),
-                    seed=seed)
+                    seed=seed, faults=tuple(link_faults(faults, list(ids), h_s, run_s)))
+
+
+def fault_steps(f, h_s: float, run_s: float) -> tuple[int, int]:
+    """The steps a fault spans, [k0, k1): from the first step at or after at_s to the first at or after its end."""
+    k0 = math.ceil(f.at_s / h_s - 1e-9)
+    return k0, max(k0 + 1, math.ceil(f.end_s(run_s) / h_s - 1e-9))
+
+
+def fault_pairs(f, ids: list[int]) -> frozenset[tuple[int, int]]:
+    """The directed pairs (src, dst) a link fault hits."""
+    kind = f.__struct_config__.tag
+    every = [(s, d) for s in ids for d in ids if s != d]
+    if kind == "blackout":
+        v = set(f.vehicles)
+        rx, tx = f.direction in ("rx", "both"), f.direction in ("tx", "both")
+        return frozenset((s, d) for s, d in every if (rx and d in v) or (tx and s in v))
+    if kind == "partition":
+        group = {v: g for g, members in enumerate(f.groups) for v in members}
+        rest = len(f.groups)  # the vehicles in no group form one more
+        return frozenset((s, d) for s, d in every if group.get(s, rest) != group.get(d, rest))
+    if kind == "one_way":
+        return frozenset((s, d) for s in f.src for d in f.dst if s != d)
+    to = set(f.vehicles) if f.vehicles else set(ids)  # loss_burst, delay_spike: frames to these
+    return frozenset((s, d) for s, d in every if d in to)
+
+
+def link_faults(faults, ids: list[int], h_s: float, run_s: float) -> list[LinkFault]:
+    """The scenario's link faults as the link model takes them: frames *sent* at steps k0 <= k < k1 (the
+    window's edges half a step early, so a frame stamped k h is inside whatever its float rounding)."""
+    out = []
+    for f in faults:
+        kind = f.__struct_config__.tag
+        if kind not in LINK_FAULTS:
+            continue
+        k0, k1 = fault_steps(f, h_s, run_s)
+        out.append(LinkFault(kind, (k0 - 0.5) * h_s, (k1 - 0.5) * h_s, fault_pairs(f, ids),
+                             loss=getattr(f, "loss", 1.0), extra_delay_ms=getattr(f, "extra_delay_ms", 0.0)))
+    return out

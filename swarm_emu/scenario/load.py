@@ -258,8 +258,7 @@ def check(sc: Scenario, src: Source) -> None:
                       f"must be <= rate_hz ({rate:g}): a vehicle sends at most once a step")
     if sc.record.rate_hz is not None and sc.record.rate_hz > rate:
         raise src.bad(("record", "rate_hz"), sc.record.rate_hz, f"is out of range: must be <= rate_hz ({rate:g})")
-    if sc.faults:
-        raise src.bad(("faults",), sc.faults, "scheduled faults are not supported by this version yet; use faults: []")
+    _check_faults(sc, src)
     _check_params(src, sc, ("link",), lambda: core_params(link))
     _check_mavlink(sc, src)
     for i, p in enumerate(sc.parameters):
@@ -283,6 +282,29 @@ def check(sc: Scenario, src: Source) -> None:
             except msgspec.ValidationError as e:
                 raise _rule(src, sc, at + ("delay",), _AT.match(str(e)).group("msg")) from None
         _check_params(src, sc, at, lambda p=p: core_params(link, p))
+
+
+def _check_faults(sc: Scenario, src: Source) -> None:
+    """Every id a fault names is a vehicle; a partition's groups are disjoint; a thruster fault has a limit
+    to cut."""
+    n = sc.count
+    for i, f in enumerate(sc.faults):
+        for key in ("vehicles", "src", "dst"):
+            for j, v in enumerate(getattr(f, key, None) or []):
+                if v > n:
+                    raise src.bad(("faults", i, key, j), v, "is not a vehicle id", valid=f"1..{n}")
+        if f.__struct_config__.tag == "partition":
+            seen: set[int] = set()
+            for g, group in enumerate(f.groups):
+                for j, v in enumerate(group):
+                    if v > n:
+                        raise src.bad(("faults", i, "groups", g, j), v, "is not a vehicle id", valid=f"1..{n}")
+                    if v in seen:
+                        raise src.bad(("faults", i, "groups", g, j), v, "is in two groups: groups are disjoint")
+                    seen.add(v)
+        if f.__struct_config__.tag == "thruster" and sc.limits.max_accel_mps2 is None:
+            raise src.bad(("faults", i, "fraction"), f.fraction, "cuts limits.max_accel_mps2, which is not set "
+                          "(unlimited): set it, e.g. limits: {max_accel_mps2: 1.0}")
 
 
 def _check_mavlink(sc: Scenario, src: Source) -> None:

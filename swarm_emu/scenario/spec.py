@@ -51,30 +51,9 @@ class Transport(enum.StrEnum):
     MAVLINK = "mavlink"  # MAVLink 2 datagrams over UDP, each vehicle on its own port (see Mavlink)
 
 
-class _Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """A mapping of a scenario: frozen, keyword-only, unknown keys refused."""
-
-
-def _num(help: str, **bounds) -> type:
-    return Annotated[float, Meta(description=help, **bounds)]
-
-
-def _int(help: str, **bounds) -> type:
-    return Annotated[int, Meta(description=help, **bounds)]
-
-
-def _opt(help: str, **bounds) -> type:
-    return Union[Annotated[float, Meta(description=help, **bounds)], None]
-
-
-Vec3 = Annotated[tuple[float, float, float], Meta(description="[x, y, z] or [roll, pitch, yaw]")]
-Probability = Annotated[float, Meta(ge=0.0, le=1.0)]
-
-
-def _require(cond: bool, key: str, message: str) -> None:
-    """A rule local to a section, broken at ``key`` (the error then points at that key)."""
-    if not cond:
-        raise ValueError(f"{key}: {message}")
+from swarm_emu.scenario._base import Probability, Section as _Section, Vec3  # noqa: E402
+from swarm_emu.scenario._base import integer as _int, num as _num, opt as _opt, require as _require  # noqa: E402
+from swarm_emu.scenario.faultspec import Fault  # noqa: E402
 
 
 # -- vehicles ------------------------------------------------------------------------------------
@@ -388,7 +367,7 @@ class Scenario(_Section, kw_only=True, dict=True):
     link: Link = Link()
     transport: Transport = Transport.ZENOH
     clock: Clock = Clock.REALTIME
-    faults: Annotated[list[dict], Meta(description="scheduled faults (not supported by this version: [])")] = []
+    faults: Annotated[list[Fault], Meta(description="scheduled faults (swarm_emu/scenario/faultspec.py)")] = []
     convergence: Convergence = Convergence()
     expect: Expect = Expect()
     record: Record = Record()
@@ -474,4 +453,4 @@ class Scenario(_Section, kw_only=True, dict=True):
         """The link as the link model takes it: default parameters, the pairs' overrides, the seed."""
         from swarm_emu.scenario.linkspec import link_spec
 
-        return link_spec(self.link, self.seed)
+        return link_spec(self.link, self.seed, self.faults, self.ids, self.h_s, self.duration_s)

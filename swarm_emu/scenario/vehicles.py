@@ -23,7 +23,7 @@ from swarm_emu.scenario.spec import Clock, Scenario
 if TYPE_CHECKING:  # vehicle.node loads the compiled kernels: the orchestrator, which needs none, never imports it
     from vehicle.node import NodeConfig
 
-__all__ = ["node_config", "child_config", "from_child_config", "SIM"]
+__all__ = ["node_config", "child_config", "from_child_config", "vehicle_faults", "SIM"]
 
 SIM = "sim"  # the simulator's information pattern: lockstep, without processes
 
@@ -40,7 +40,23 @@ def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_lin
                       tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link,
                       origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m),
                       schedule=tuple((int(round(p.at_s * sc.rate_hz)), p.name, p.value) for p in sc.parameters
-                                     if p.vehicle == vid))
+                                     if p.vehicle == vid),
+                      faults=vehicle_faults(sc, vid))
+
+
+def vehicle_faults(sc: Scenario, vid: int) -> tuple:
+    """The vehicle faults of the scenario that target ``vid``, as the node takes them: (k0, k1, kind, value)."""
+    from swarm_emu.scenario.faultspec import VEHICLE_FAULTS
+    from swarm_emu.scenario.linkspec import fault_steps
+
+    out = []
+    for f in sc.faults:
+        kind = f.__struct_config__.tag
+        if kind in VEHICLE_FAULTS and vid in f.vehicles:
+            k0, k1 = fault_steps(f, sc.h_s, sc.duration_s)
+            value = {"thruster": lambda: f.fraction, "wrong": lambda: tuple(f.bias_m), "stuck": lambda: None}[kind]()
+            out.append((k0, k1, kind, value))
+    return tuple(out)
 
 
 def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, endpoint: str,

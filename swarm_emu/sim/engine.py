@@ -67,7 +67,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     """Run ``sc`` for ``steps`` (default: its duration) and return the recorded samples.
 
     An ideal link (no delay, loss or modem; ranges may differ per pair) sending every step takes the
-    vectorised path; any other link, a ``parameters`` schedule, or ``engine="nodes"``, runs one
+    vectorised path; any other link, a ``parameters`` schedule, faults, or ``engine="nodes"``, runs one
     ``vehicle.node.Node`` per vehicle in this process, exchanging real MAVLink frames over the
     in-memory bus, so the link model is the very code a vehicle process runs.  ``on_decisions``
     receives each step's link decisions (node path only).  ``stop()`` returning True ends the run
@@ -79,7 +79,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     """
     if engine not in ("auto", "nodes", "general"):
         raise ValueError(f"engine must be auto, nodes or general, not {engine!r}")
-    if engine != "auto" or not (sc.link_spec.ideal and sc.tx_every == 1) or sc.parameters:
+    if engine != "auto" or not (sc.link_spec.ideal and sc.tx_every == 1) or sc.parameters or sc.faults:
         return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop,
                                fast_ideal_link=engine != "general")
     n, h = sc.count, sc.h_s
@@ -164,7 +164,9 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
         tr = bus.transport()
         tr.subscribe(keys.all_frames, lambda key, data, node=node: node.receive(data, Keys.vehicle_of(key)))
         trs.append(tr)
-    stats = LinkStats()
+    from swarm_emu.results.faults import windows
+
+    stats = LinkStats(windows(sc))
     ts, etas, rates = [], [], []
     interrupted = False
     for k in range(total + 1):

@@ -30,7 +30,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     died = [{"id": v, "exit": children[v].exit, "what": children[v].what()}
             for v in ids if children[v].exit not in (0, None)]
     merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
-    link_stats = _merge_link_events(folder, path, ids)
+    link_stats = _merge_link_events(folder, path, ids, sc)
     vehicle_events = _merge_vehicle_events(folder, path, ids)
     replay = _write_replay(sc, path, vehicle_events)
     t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
@@ -61,9 +61,11 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
                      before_summary=None if quiet else board.final_table(stats))
 
 
-def _merge_link_events(folder: RunFolder, path: Path, ids: list[int]) -> LinkStats:
+def _merge_link_events(folder: RunFolder, path: Path, ids: list[int], sc: Scenario) -> LinkStats:
     """Every vehicle's link decisions into events.jsonl (in time order) and their statistics."""
-    stats = LinkStats()
+    from swarm_emu.results.faults import windows
+
+    stats = LinkStats(windows(sc))
     recs = []
     for v in ids:
         f = path / "vehicles" / f"{v}.link.jsonl"

@@ -1,0 +1,57 @@
+"""What a vehicle does differently under a vehicle fault, and its parameter schedule, applied by ``Node``.
+
+    broadcast       wrong: its position as broadcast is off by a bias; stuck: it keeps broadcasting the
+                    state it had when the fault began (stamped with the current time, so it is taken)
+    step_params     thruster: its acceleration limit cut to a fraction while the fault lasts
+    apply_schedule  the scenario's ``parameters`` due by this step, set before it (vehicle.params)
+
+``NodeConfig.faults`` holds (k0, k1, kind, value): the fault is on for steps k0 <= k < k1, the same in
+``sim`` and in every vehicle process, so lockstep runs with faults stay equal.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from vehicle.kernels import StepParams
+    from vehicle.node import Node
+
+__all__ = ["broadcast", "step_params", "apply_schedule"]
+
+
+def broadcast(node: "Node", eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The state the node broadcasts at its step, under its wrong and stuck faults."""
+    for k0, k1, kind, value in node.cfg.faults:
+        if k0 <= node.k < k1:
+            if kind == "wrong":
+                eta = eta.copy()
+                eta[:3] += value
+            elif kind == "stuck":
+                if node._stuck is None or node._stuck[0] != k0:
+                    node._stuck = (k0, eta.copy(), eta_dot.copy())
+                eta, eta_dot = node._stuck[1], node._stuck[2]
+    return eta, eta_dot
+
+
+def step_params(node: "Node") -> "StepParams":
+    """The step's parameters under the node's thruster faults."""
+    params = node._params
+    for k0, k1, kind, value in node.cfg.faults:
+        if kind == "thruster" and k0 <= node.k < k1:
+            params = params._replace(max_accel_mps2=params.max_accel_mps2 * value)
+    return params
+
+
+def apply_schedule(node: "Node") -> None:
+    """The scheduled parameters due by this step, set before it; each an event in ``node.applied``."""
+    from vehicle import params
+
+    while node._schedule and node._schedule[0][0] <= node.k:
+        _, name, value = node._schedule.pop(0)
+        why = params.apply(node, name, value)
+        node.applied.append({"event": "param_set" if why is None else "param_refused", "vehicle": node.vid,
+                             "k": node.k, "t": node.t, "name": name, "value": value, "by": "schedule",
+                             **({"why": why} if why else {})})
