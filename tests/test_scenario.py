@@ -126,7 +126,9 @@ def test_bad_run_name(write_yaml, base_scenario):
 def test_unsupported_features_are_errors_not_ignored(write_yaml, base_scenario):
     b = copy.deepcopy(base_scenario)
     b["faults"] = [{"kill": 1, "at_s": 3}]
-    expect_error(write_yaml, b, "faults", "not supported")
+    expect_error(write_yaml, b, "faults[0].type", "is required")
+    b["faults"] = [{"type": "kill", "vehicles": [1], "at_s": 3}]  # a process fault: not in this version
+    expect_error(write_yaml, b, "faults[0].type", "blackout")
 
 
 @pytest.mark.parametrize("case", ["unknown", "type", "range", "dup", "bool", "octal", "missing"])
