@@ -67,7 +67,7 @@ class Blackout(_Fault, tag_field="type", tag="blackout"):
 
 
 class Partition(_Fault, tag_field="type", tag="partition"):
-    groups: Annotated[list[Ids], Meta(min_length=2, description="groups that cannot hear each other; vehicles in "
+    groups: Annotated[list[Ids], Meta(min_length=1, description="groups that cannot hear each other; vehicles in "
                                                                  "no group form one more")]
 
 
