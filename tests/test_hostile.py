@@ -221,7 +221,9 @@ def test_signing_over_zenoh_refuses_what_an_outsider_puts_on_a_vehicles_key(tmp_
     with client(ep, user, password) as s:
         time.sleep(1.0)
         got = []
-        s.declare_subscriber("swarm/seven/3/mavlink", lambda sample: got.append(sample.payload.to_bytes()))
+        # vehicle 3's own frames (REMOTE: not this session's puts, which it would hear too)
+        s.declare_subscriber("swarm/seven/3/mavlink", lambda sample: got.append(sample.payload.to_bytes()),
+                             allowed_origin=zenoh.Locality.REMOTE)
         for _ in range(40):  # (a round in 5 steps: well inside vehicle 3's key's budget, so none is a flood)
             f = enc.odometry(time.time() - start + 0.05, eta, np.zeros(6))
             s.put("swarm/seven/3/mavlink", f)  # unsigned
