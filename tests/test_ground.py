@@ -176,3 +176,30 @@ def test_a_parameter_schedule_is_set_at_its_step_in_sim_and_refused_when_bad(wri
         base_scenario["parameters"] = [{"at_s": 1.0, "vehicle": 2, "name": "LIM_SPEED_MPS", "value": 0.05} | bad]
         with pytest.raises(ScenarioError, match=where.replace("[", r"\[").replace("]", r"\]")):
             load_scenario(write_yaml(base_scenario))
+
+
+def test_inject_failure_begins_and_ends_vehicle_faults_with_their_steps(station):
+    from vehicle import faults
+    from vehicle.codec import Decoder
+
+    g, node, wire = station
+
+    def inject(unit, ftype):
+        g.handle([(gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, unit, ftype, 0, 0,
+                                                       0, 0, 0)), GCS)], 0.0)
+        (ack,) = [m for m in wire.messages() if m.get_type() == "COMMAND_ACK"][-1:]
+        return ack.result
+
+    node.k = 10
+    assert inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_ACCEPTED
+    assert faults.step_params(node).max_accel_mps2 == 0.0
+    node.k = 20
+    assert inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OK) == mavlink2.MAV_RESULT_ACCEPTED
+    assert faults.step_params(node).max_accel_mps2 == math.inf and node.cfg.faults == ((10, 20, "thruster", 0.0),)
+    assert inject(mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG) == mavlink2.MAV_RESULT_ACCEPTED
+    (heard,) = Decoder().decode(node.frame())
+    assert heard.position == (10.0, 0.0, 0.0)  # 10 m north of where it is (at the origin)
+    assert inject(mavlink2.FAILURE_UNIT_SENSOR_BARO, mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_UNSUPPORTED
+    kinds = [(e["event"], e.get("fault"), e["k"]) for e in g.events if e["event"].startswith("fault")]
+    assert kinds == [("fault_injected", "thruster", 10), ("fault_cleared", "thruster", 20),
+                     ("fault_injected", "wrong", 20)]

@@ -366,3 +366,40 @@ def test_an_external_router_between_the_vehicles_and_nothing_leaves_before_its_s
         early = [(t - start) - tus * 1e-6 for t, _, tus in router.arrivals]
         assert min(early) >= -0.002  # (the wall clocks of two processes: a millisecond or two of reading)
         assert s["deadline_miss_rate"] < 0.05
+
+
+def test_mav_cmd_inject_failure_from_a_ground_station_takes_effect_is_acknowledged_and_replays(tmp_path):
+    port = free_udp_port()
+    out = tmp_path / "up"
+    gcs = GroundStation(port)
+    try:
+        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
+                  "--duration-s", "8", "--out", out, "-q", "--no-plots")
+        gcs.learn(wait_started(out))
+        time.sleep(2.0)
+        gcs.heartbeat_all()
+        time.sleep(0.2)
+        gcs.send(4, gcs.mav.command_long_encode(4, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
+                                                mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF,
+                                                0, 0, 0, 0, 0))
+        deadline = time.monotonic() + 3
+        while not [m for m in gcs.of(4, "COMMAND_ACK") if m.command == mavlink2.MAV_CMD_INJECT_FAILURE]:
+            assert time.monotonic() < deadline, "no COMMAND_ACK"
+            time.sleep(0.05)
+        assert proc.wait(timeout=60) in (0, 1), proc.stderr.read()
+    finally:
+        gcs.close()
+    (ack,) = [m for m in gcs.of(4, "COMMAND_ACK") if m.command == mavlink2.MAV_CMD_INJECT_FAILURE]
+    assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
+    (ev,) = [e for e in events(out) if e.get("event") == "fault_injected"]
+    assert ev["vehicle"] == 4 and ev["fault"] == "thruster" and ev["k"] > 50
+    t, ids, _, eta_dot = read_trajectory(out / "trajectory.csv")
+    col, k = list(ids).index(4), ev["k"]
+    dv = np.abs(np.diff(eta_dot[:, col, :3], axis=0)).max(axis=1)
+    assert dv[:k].max() > 1e-3 and dv[k:].max() == 0.0  # motors off: its velocity holds from that step
+    replay = load_scenario(out / "scenario-replay.yaml")
+    (f,) = replay.faults
+    assert (f.__struct_config__.tag, f.vehicles, f.fraction, round(f.at_s * 50)) == ("thruster", [4], 0.0, k)
+    again = simulate(replay)
+    dv = np.abs(np.diff(again.eta_dot[:, 3, :3], axis=0)).max(axis=1)
+    assert dv[k:].max() == 0.0 and dv[:k].max() > 1e-3

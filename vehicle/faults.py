@@ -2,7 +2,8 @@
 
     broadcast       wrong: its position as broadcast is off by a bias; stuck: it keeps broadcasting the
                     state it had when the fault began (stamped with the current time, so it is taken)
-    step_params     thruster: its acceleration limit cut to a fraction while the fault lasts
+    step_params     thruster: its acceleration limit cut to a fraction while the fault lasts (0: none at all)
+    inject, clear   a fault begun or ended now, live (a ground station's MAV_CMD_INJECT_FAILURE)
     apply_schedule  the scenario's ``parameters`` due by this step, set before it (vehicle.params)
 
 ``NodeConfig.faults`` holds (k0, k1, kind, value): the fault is on for steps k0 <= k < k1, the same in
@@ -19,7 +20,7 @@ if TYPE_CHECKING:
     from vehicle.kernels import StepParams
     from vehicle.node import Node
 
-__all__ = ["broadcast", "step_params", "apply_schedule"]
+__all__ = ["broadcast", "step_params", "apply_schedule", "inject", "clear", "FOREVER"]
 
 
 def broadcast(node: "Node", eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -41,8 +42,32 @@ def step_params(node: "Node") -> "StepParams":
     params = node._params
     for k0, k1, kind, value in node.cfg.faults:
         if kind == "thruster" and k0 <= node.k < k1:
-            params = params._replace(max_accel_mps2=params.max_accel_mps2 * value)
+            params = params._replace(max_accel_mps2=params.max_accel_mps2 * value if value > 0 else 0.0)
     return params
+
+
+FOREVER = 1 << 62  # the end step of a live fault not yet cleared
+
+
+def inject(node: "Node", kind: str, value) -> None:
+    """Begin a vehicle fault at this step (it applies from this step on, as a scheduled one would)."""
+    import dataclasses
+
+    node.cfg = dataclasses.replace(node.cfg, faults=node.cfg.faults + ((node.k, FOREVER, kind, value),))
+
+
+def clear(node: "Node", kind: str) -> list[tuple[int, int, str, object]]:
+    """End this step the live faults of ``kind`` still on; returns them as they now are (k0, k1, kind, value)."""
+    import dataclasses
+
+    ended, out = [], []
+    for f in node.cfg.faults:
+        if f[2] == kind and f[1] == FOREVER:
+            f = (f[0], max(node.k, f[0] + 1), f[2], f[3])
+            ended.append(f)
+        out.append(f)
+    node.cfg = dataclasses.replace(node.cfg, faults=tuple(out))
+    return ended
 
 
 def apply_schedule(node: "Node") -> None:

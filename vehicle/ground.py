@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from vehicle import params
+from vehicle import faults, params
 
 if TYPE_CHECKING:
     from vehicle.node import Node
@@ -42,6 +42,10 @@ _REQUESTABLE = (mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_SYS_S
                 mavlink2.MAVLINK_MSG_ID_ODOMETRY)
 
 Addr = tuple[str, int]
+# MAV_CMD_INJECT_FAILURE (failure unit, failure type) -> the vehicle fault it begins, and its value
+FAILURES = {(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF): ("thruster", 0.0),
+            (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG): ("wrong", (10.0, 0.0, 0.0)),
+            (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_STUCK): ("stuck", None)}
 
 
 class GroundStation:
@@ -235,11 +239,33 @@ class GroundStation:
                 result = mavlink2.MAV_RESULT_DENIED
         elif cmd == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             out, result = self._message(mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION), mavlink2.MAV_RESULT_ACCEPTED
+        elif cmd == mavlink2.MAV_CMD_INJECT_FAILURE:
+            result = self._inject_failure(int(msg.param1), int(msg.param2), msg.get_srcSystem())
         self._emit(self._pack(mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())),
                    reply)
         for f in out or ():
             self._emit(f, reply)
         self._event("gcs_command", command=int(cmd), result=int(result), by_sysid=msg.get_srcSystem())
+
+    def _inject_failure(self, unit: int, ftype: int, by: int) -> int:
+        """MAV_CMD_INJECT_FAILURE as PX4's ``failure`` command sends it, for the failures a vehicle can
+        have by itself: MOTOR off (``thruster`` with nothing left), GPS wrong (``wrong``: 10 m off) or
+        stuck (``stuck``); failure type OK ends it.  Recorded as an event with its step (and written to
+        the run's scenario-replay.yaml as a scheduled fault).  Others: UNSUPPORTED."""
+        kind = FAILURES.get((unit, ftype))
+        if ftype == mavlink2.FAILURE_TYPE_OK and unit in (mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
+                                                          mavlink2.FAILURE_UNIT_SENSOR_GPS):
+            kinds = ("thruster",) if unit == mavlink2.FAILURE_UNIT_SYSTEM_MOTOR else ("wrong", "stuck")
+            for k in kinds:
+                for k0, k1, kd, value in faults.clear(self.node, k):
+                    self._event("fault_cleared", fault=kd, value=value, k0=k0, k1=k1, by_sysid=by)
+            return mavlink2.MAV_RESULT_ACCEPTED
+        if kind is None:
+            return mavlink2.MAV_RESULT_UNSUPPORTED
+        name, value = kind
+        faults.inject(self.node, name, value)
+        self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by)
+        return mavlink2.MAV_RESULT_ACCEPTED
 
     def _message(self, msgid: int) -> list[bytes]:
         n, mav = self.node, self.enc.mav

@@ -302,7 +302,7 @@ def _check_faults(sc: Scenario, src: Source) -> None:
                     if v in seen:
                         raise src.bad(("faults", i, "groups", g, j), v, "is in two groups: groups are disjoint")
                     seen.add(v)
-        if f.__struct_config__.tag == "thruster" and sc.limits.max_accel_mps2 is None:
+        if f.__struct_config__.tag == "thruster" and f.fraction > 0 and sc.limits.max_accel_mps2 is None:
             raise src.bad(("faults", i, "fraction"), f.fraction, "cuts limits.max_accel_mps2, which is not set "
                           "(unlimited): set it, e.g. limits: {max_accel_mps2: 1.0}")
 

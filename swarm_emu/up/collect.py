@@ -98,11 +98,34 @@ def _merge_vehicle_events(folder: RunFolder, path: Path, ids: list[int]) -> list
     return recs
 
 
+def _live_faults(sc: Scenario, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The faults ground stations injected (MAV_CMD_INJECT_FAILURE), as scheduled faults of the scenario."""
+    cleared = {(e["vehicle"], e["fault"], e["k0"]): e["k1"] for e in events if e.get("event") == "fault_cleared"}
+    out = []
+    for e in events:
+        if e.get("event") != "fault_injected":
+            continue
+        kind = e["fault"]
+        f: dict[str, Any] = {"type": kind, "at_s": e["k"] / sc.rate_hz, "vehicles": [e["vehicle"]],
+                             "name": f"injected-{kind}-{e['vehicle']}-{e['k']}"}
+        k1 = cleared.get((e["vehicle"], kind, e["k"]))
+        if k1 is not None:
+            f["until_s"] = k1 / sc.rate_hz
+        if kind == "thruster":
+            f["fraction"] = e["value"]
+        elif kind == "wrong":
+            f["bias_m"] = list(e["value"])
+        out.append(f)
+    return out
+
+
 def _write_replay(sc: Scenario, path: Path, events: list[dict[str, Any]]) -> str | None:
-    """scenario-replay.yaml: the resolved scenario with the run's live parameter sets (ground stations')
-    added to its ``parameters`` schedule, each at the step it took effect; None if there were none."""
+    """scenario-replay.yaml: the resolved scenario with what ground stations did live, each at the step it
+    took effect: parameter sets added to its ``parameters`` schedule, injected failures to its
+    ``faults``; None if they did nothing."""
     live = [e for e in events if e.get("event") == "param_set" and e.get("by") != "schedule"]
-    if not live:
+    injected = _live_faults(sc, events)
+    if not live and not injected:
         return None
     import msgspec
 
@@ -110,7 +133,9 @@ def _write_replay(sc: Scenario, path: Path, events: list[dict[str, Any]]) -> str
 
     sets = [msgspec.to_builtins(p) for p in sc.parameters] + [
         {"at_s": e["k"] / sc.rate_hz, "vehicle": e["vehicle"], "name": e["name"], "value": e["value"]} for e in live]
-    replay = with_overrides(sc, "the run's parameter sets", parameters=sorted(sets, key=lambda p: p["at_s"]))
+    faults = [{k: v for k, v in msgspec.to_builtins(f).items() if v is not None} for f in sc.faults] + injected
+    replay = with_overrides(sc, "the run's live changes", parameters=sorted(sets, key=lambda p: p["at_s"]),
+                            faults=faults)
     (path / "scenario-replay.yaml").write_text(
         "# the run's scenario with its live parameter sets as a schedule: `swarm-emu up` or `sim` of this file\n"
         "# sets them at the same steps\n" + scenario_yaml(replay), encoding="utf-8")
