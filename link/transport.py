@@ -62,6 +62,15 @@ class Keys:
     def control(self) -> str:
         return f"swarm/{self.run}/control"
 
+    @property
+    def request(self) -> str:
+        """Where tools ask the orchestrator for something (swarm-emu inject, clear, status)."""
+        return f"swarm/{self.run}/request"
+
+    @property
+    def reply(self) -> str:
+        return f"swarm/{self.run}/reply"
+
     def gcs(self, vid: int | str) -> str:
         """ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT for ground stations (not read by vehicles)."""
         return self._of(vid, "gcs")

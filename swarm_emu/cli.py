@@ -65,6 +65,24 @@ def build_parser() -> argparse.ArgumentParser:
                     help="where the spoofed vehicle claims to be (NED, m; default 60 60 0)")
     at.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the run to start (default 60 s)")
 
+    for op, what in (("inject", "begin a vehicle fault on a running swarm"), ("clear", "end a live fault")):
+        ij = sub.add_parser(op, help=what, description=f"{what[0].upper()}{what[1:]} (`swarm-emu up`), through its "
+                            "router: the orchestrator checks the request and answers; each vehicle takes the fault "
+                            "2 steps after it hears it and records that step in events.jsonl; the run's "
+                            "scenario-replay.yaml then holds it as a scheduled fault.", epilog=EPILOG,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        ij.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
+        ij.add_argument("type", choices=("thruster", "wrong", "stuck"), help="the fault")
+        ij.add_argument("--vehicles", type=int, nargs="+", required=True, metavar="ID", help="its targets")
+        if op == "inject":
+            ij.add_argument("--fraction", type=float, help="thruster: the share of the acceleration limit left "
+                                                             "(0: none)")
+            ij.add_argument("--bias-m", type=float, nargs=3, metavar=("N", "E", "D"),
+                            help="wrong: the bias on the position it broadcasts (m)")
+    st = sub.add_parser("status", help="ask a running swarm where it is",
+                        description="Ask a running `swarm-emu up` for its roster and each vehicle's step.")
+    st.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
+
     kg = sub.add_parser("keygen", help="write a new MAVLink signing key (32 random bytes, as hex) to a new file",
                         description="Write a new random MAVLink 2 signing key to FILE (created 0600; an existing "
                         "file is never replaced).  Use it with --signing-key FILE or signing.key_file.")
@@ -192,6 +210,32 @@ def _attack(args) -> int:
     return EXIT_OK
 
 
+def _control(args) -> int:
+    import json
+
+    from swarm_emu.up.control import ask
+
+    if args.command == "status":
+        rep = ask(args.run, {"op": "status"})
+    else:
+        fault: dict = {"type": args.type, "vehicles": args.vehicles}
+        if args.command == "inject":
+            if args.type == "thruster":
+                if args.fraction is None:
+                    raise InputError("inject thruster: --fraction is required (0..1)")
+                fault["fraction"] = args.fraction
+            elif args.type == "wrong":
+                if args.bias_m is None:
+                    raise InputError("inject wrong: --bias-m N E D is required")
+                fault["bias_m"] = list(args.bias_m)
+        rep = ask(args.run, {"op": args.command, "fault": fault})
+    if not rep.get("ok"):
+        print(f"error: {args.run}: {rep.get('error')}", file=sys.stderr)
+        return EXIT_USAGE
+    print(rep.get("message") or json.dumps({k: v for k, v in rep.items() if k not in ("id", "op", "ok")}))
+    return EXIT_OK
+
+
 def _keygen(args) -> int:
     from swarm_emu.scenario.keyfile import write_key
 
@@ -283,7 +327,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench,
-                "keygen": _keygen, "attack": _attack}[args.command](args)
+                "keygen": _keygen, "attack": _attack, "inject": _control, "clear": _control,
+                "status": _control}[args.command](args)
     except (ScenarioError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -39,7 +39,7 @@ def test_a_partition_delivers_nothing_across_it_and_heals_when_stated(tmp_path, 
     path = scenario(write_yaml, [{"type": "partition", "at_s": 2, "until_s": 6, "groups": [[1, 2, 3], [4, 5, 6, 7]]}],
                     link={"range_m": 1000})  # (at 30 m the two halves drift out of range of each other for good)
     code, out, s = run_sim(tmp_path, path)
-    a, b = {1, 2, 3}, {4, 5, 6, 7}
+    a = {1, 2, 3}
     across = [e for e in link_events(out) if (e["src"] in a) != (e["dst"] in a)]
     inside = [e for e in across if 2.0 <= e["t"] < 6.0]
     assert inside and all(e["reason"] in ("partition", "out_of_range") for e in inside)

@@ -192,14 +192,19 @@ def test_inject_failure_begins_and_ends_vehicle_faults_with_their_steps(station)
 
     node.k = 10
     assert inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_ACCEPTED
+    assert faults.step_params(node).max_accel_mps2 == math.inf  # from step 12 on
+    node.k = 12
     assert faults.step_params(node).max_accel_mps2 == 0.0
     node.k = 20
     assert inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OK) == mavlink2.MAV_RESULT_ACCEPTED
-    assert faults.step_params(node).max_accel_mps2 == math.inf and node.cfg.faults == ((10, 20, "thruster", 0.0),)
+    assert node.cfg.faults == ((12, 22, "thruster", 0.0),)
+    node.k = 22
+    assert faults.step_params(node).max_accel_mps2 == math.inf
     assert inject(mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG) == mavlink2.MAV_RESULT_ACCEPTED
+    node.k = 24
     (heard,) = Decoder().decode(node.frame())
     assert heard.position == (10.0, 0.0, 0.0)  # 10 m north of where it is (at the origin)
     assert inject(mavlink2.FAILURE_UNIT_SENSOR_BARO, mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_UNSUPPORTED
-    kinds = [(e["event"], e.get("fault"), e["k"]) for e in g.events if e["event"].startswith("fault")]
-    assert kinds == [("fault_injected", "thruster", 10), ("fault_cleared", "thruster", 20),
-                     ("fault_injected", "wrong", 20)]
+    kinds = [(e["event"], e.get("fault"), e.get("at_k", e.get("k1"))) for e in g.events if e["event"].startswith("fault")]
+    assert kinds == [("fault_injected", "thruster", 12), ("fault_cleared", "thruster", 22),
+                     ("fault_injected", "wrong", 24)]

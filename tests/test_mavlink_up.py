@@ -392,9 +392,9 @@ def test_mav_cmd_inject_failure_from_a_ground_station_takes_effect_is_acknowledg
     (ack,) = [m for m in gcs.of(4, "COMMAND_ACK") if m.command == mavlink2.MAV_CMD_INJECT_FAILURE]
     assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
     (ev,) = [e for e in events(out) if e.get("event") == "fault_injected"]
-    assert ev["vehicle"] == 4 and ev["fault"] == "thruster" and ev["k"] > 50
+    assert ev["vehicle"] == 4 and ev["fault"] == "thruster" and ev["at_k"] == ev["k"] + 2 and ev["k"] > 50
     t, ids, _, eta_dot = read_trajectory(out / "trajectory.csv")
-    col, k = list(ids).index(4), ev["k"]
+    col, k = list(ids).index(4), ev["at_k"]
     dv = np.abs(np.diff(eta_dot[:, col, :3], axis=0)).max(axis=1)
     assert dv[:k].max() > 1e-3 and dv[k:].max() == 0.0  # motors off: its velocity holds from that step
     replay = load_scenario(out / "scenario-replay.yaml")

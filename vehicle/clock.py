@@ -145,6 +145,7 @@ class Realtime:
             lp.polled = None
             lp.tr.subscribe(lp.keys.all_frames, lambda key, data: lp.inbox.put((key, data)))
         lp.tr.subscribe(lp.keys.clock, lambda key, data: lp.inbox.put((key, data)))
+        lp.tr.subscribe(lp.keys.control, lambda key, data: lp.inbox.put((key, data)))
 
     def started(self) -> bool:
         return self.loop.start_wall is not None

@@ -20,7 +20,10 @@ if TYPE_CHECKING:
     from vehicle.kernels import StepParams
     from vehicle.node import Node
 
-__all__ = ["broadcast", "step_params", "apply_schedule", "inject", "clear", "FOREVER"]
+__all__ = ["broadcast", "step_params", "apply_schedule", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
+
+# the vehicle faults that can be begun live, and how their value is given
+LIVE = {"thruster": "fraction", "wrong": "bias_m", "stuck": None}
 
 
 def broadcast(node: "Node", eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,23 +50,28 @@ def step_params(node: "Node") -> "StepParams":
 
 
 FOREVER = 1 << 62  # the end step of a live fault not yet cleared
+LIVE_LEAD_STEPS = 2  # a live fault begins (or ends) this many steps after it is asked for: by then no frame
+#                      or step of the vehicle has been made without it, so it acts exactly as a scheduled one
 
 
-def inject(node: "Node", kind: str, value) -> None:
-    """Begin a vehicle fault at this step (it applies from this step on, as a scheduled one would)."""
+def inject(node: "Node", kind: str, value) -> int:
+    """Begin a vehicle fault LIVE_LEAD_STEPS from now, as a scheduled one would; returns that step."""
     import dataclasses
 
-    node.cfg = dataclasses.replace(node.cfg, faults=node.cfg.faults + ((node.k, FOREVER, kind, value),))
+    k0 = node.k + LIVE_LEAD_STEPS
+    node.cfg = dataclasses.replace(node.cfg, faults=node.cfg.faults + ((k0, FOREVER, kind, value),))
+    return k0
 
 
 def clear(node: "Node", kind: str) -> list[tuple[int, int, str, object]]:
-    """End this step the live faults of ``kind`` still on; returns them as they now are (k0, k1, kind, value)."""
+    """End the live faults of ``kind`` still on, LIVE_LEAD_STEPS from now; returns them as they now are
+    (k0, k1, kind, value)."""
     import dataclasses
 
     ended, out = [], []
     for f in node.cfg.faults:
         if f[2] == kind and f[1] == FOREVER:
-            f = (f[0], max(node.k, f[0] + 1), f[2], f[3])
+            f = (f[0], max(node.k + LIVE_LEAD_STEPS, f[0] + 1), f[2], f[3])
             ended.append(f)
         out.append(f)
     node.cfg = dataclasses.replace(node.cfg, faults=tuple(out))

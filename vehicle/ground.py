@@ -263,8 +263,8 @@ class GroundStation:
         if kind is None:
             return mavlink2.MAV_RESULT_UNSUPPORTED
         name, value = kind
-        faults.inject(self.node, name, value)
-        self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by)
+        k0 = faults.inject(self.node, name, value)
+        self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by, at_k=k0)
         return mavlink2.MAV_RESULT_ACCEPTED
 
     def _message(self, msgid: int) -> list[bytes]:

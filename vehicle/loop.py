@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from link.transport import UNCHECKED, Inbox, Keys, Transport
+from vehicle import faults
 from vehicle.clock import STRATEGIES, Clock
 from vehicle.loopstats import LoopStats, ms, quantiles
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
@@ -45,7 +46,7 @@ QUEUE_PER_SOURCE = 64  # samples that may wait per sender (a second of states at
 MIN_QUEUE = 4096
 GROUND_EVERY_S = 0.01  # how often ground stations' messages are looked at (and answered), at most
 
-_CLOCK, _IGNORE = -10, -11  # key ids that are not vehicles
+_CLOCK, _IGNORE, _CONTROL = -10, -11, -12  # key ids that are not vehicles
 
 
 class Recorder:
@@ -127,6 +128,8 @@ class VehicleLoop:
         if kid is None:
             if key == self.keys.clock:
                 kid = _CLOCK
+            elif key == self.keys.control:
+                kid = _CONTROL
             elif key == self.keys.unchecked_frames:
                 kid = UNCHECKED
             elif key.endswith("/mavlink"):
@@ -148,8 +151,11 @@ class VehicleLoop:
             frames, kids, rest = polled.poll_sorted(self._key_ids, self._key_id)
         self._take(frames, kids)
         for key, data in rest:
-            if self._key_id(key) == _CLOCK:
+            kid = self._key_id(key)
+            if kid == _CLOCK:
                 self._on_clock(data)
+            elif kid == _CONTROL:
+                self._on_control(data)
         return bool(frames or rest)
 
     def ingest(self, items: list[tuple[str, bytes]]) -> None:
@@ -165,6 +171,8 @@ class VehicleLoop:
                 self._take(frames, kids)
                 frames, kids = [], []
                 self._on_clock(data)
+            elif kid == _CONTROL:
+                self._on_control(data)
         self._take(frames, kids)
 
     def _take(self, frames: list[bytes], kids: list[int]) -> None:
@@ -188,6 +196,27 @@ class VehicleLoop:
         self.until = max(self.until, int(msg.get("until", 0)))
         if msg.get("start_wall") is not None:
             self.start_wall = float(msg["start_wall"])
+
+    def _on_control(self, data: bytes) -> None:
+        """A fault begun or ended live (swarm_emu.up.control checked it): LIVE_LEAD_STEPS steps from now."""
+        try:
+            msg = json.loads(data)
+        except ValueError:
+            return
+        node = self.node
+        if not isinstance(msg, dict) or node.vid not in (msg.get("vehicles") or ()):
+            return
+        kind, value = msg.get("fault"), msg.get("value")
+        if kind not in faults.LIVE:
+            return
+        base = {"vehicle": node.vid, "k": node.k, "t": node.t, "by": "inject", "request": msg.get("id")}
+        if msg.get("op") == "inject":
+            k0 = faults.inject(node, kind, tuple(value) if isinstance(value, list) else value)
+            self.rec.events([{"event": "fault_injected", **base, "fault": kind, "value": value, "at_k": k0}])
+        elif msg.get("op") == "clear":
+            ended = faults.clear(node, kind)
+            self.rec.events([{"event": "fault_cleared", **base, "fault": kind, "value": v, "k0": k0, "k1": k1}
+                             for k0, k1, _, v in ended])
 
     def poll_frames(self) -> None:
         if self.polled is not None:

@@ -43,7 +43,7 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
     else:
         summary = summarize(sc, t, eta, eta_dot, connectivity, extra, H=H)
     if sc.faults and len(t):
-        from swarm_emu.results.faults import judge, windows
+        from swarm_emu.results.faults import judge
 
         link_windows = ([dict(sorted(c.items())) for _, _, c in link_stats.windows]
                         if link_stats is not None and getattr(link_stats, "windows", None) else None)

@@ -18,7 +18,6 @@ import functools
 import math
 from typing import Annotated, Literal, Union
 
-import msgspec
 import numpy as np
 from msgspec import Meta
 from msgspec.structs import force_setattr

@@ -3,9 +3,10 @@
 Per run, fresh random credentials:
 
     vehicle-<id>   may put on swarm/<run>/<id>/** (its frames, status, ground-station view); nothing else
-    external       for tools, bridges, ground stations: subscribes to swarm/<run>/**; puts only where
-                   the scenario's ``access.external_publish`` (or ``--allow-publish``) says, by default
-                   nowhere: that is how an experiment lets an attacker in on purpose
+    external       for tools, bridges, ground stations: subscribes to swarm/<run>/**; puts on
+                   swarm/<run>/request (what `swarm-emu inject` asks the orchestrator, who checks it) and
+                   where the scenario's ``access.external_publish`` (or ``--allow-publish``) says, by
+                   default nowhere else: that is how an experiment lets an attacker in on purpose
     (the orchestrator is the router itself: its clock and control messages are the router's own)
 
 Everything else is denied: an anonymous session or a wrong password is refused at connect, and a put
@@ -85,11 +86,11 @@ class Access:
                           "key_exprs": [f"{run}/{v}/**"]})
             subjects.append({"id": f"vehicle-{v}", "usernames": [vehicle_user(v)]})
             policies.append({"rules": [f"put-{v}"], "subjects": [f"vehicle-{v}"]})
-        if self.external_publish:
-            rules.append({"id": "put-external", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                          "key_exprs": [f"{run}/{k}" for k in self.external_publish]})
-            subjects.append({"id": "external", "usernames": [EXTERNAL_USER]})
-            policies.append({"rules": ["put-external"], "subjects": ["external"]})
+        # tools ask the orchestrator on <run>/request (swarm-emu inject, clear, status): it checks and answers
+        rules.append({"id": "put-external", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+                      "key_exprs": [f"{run}/request"] + [f"{run}/{k}" for k in self.external_publish]})
+        subjects.append({"id": "external", "usernames": [EXTERNAL_USER]})
+        policies.append({"rules": ["put-external"], "subjects": ["external"]})
         return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
                 "policies": policies}
 

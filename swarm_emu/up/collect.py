@@ -106,9 +106,10 @@ def _live_faults(sc: Scenario, events: list[dict[str, Any]]) -> list[dict[str, A
         if e.get("event") != "fault_injected":
             continue
         kind = e["fault"]
-        f: dict[str, Any] = {"type": kind, "at_s": e["k"] / sc.rate_hz, "vehicles": [e["vehicle"]],
-                             "name": f"injected-{kind}-{e['vehicle']}-{e['k']}"}
-        k1 = cleared.get((e["vehicle"], kind, e["k"]))
+        k0 = e.get("at_k", e["k"])
+        f: dict[str, Any] = {"type": kind, "at_s": k0 / sc.rate_hz, "vehicles": [e["vehicle"]],
+                             "name": f"injected-{kind}-{e['vehicle']}-{k0}"}
+        k1 = cleared.get((e["vehicle"], kind, k0))
         if k1 is not None:
             f["until_s"] = k1 / sc.rate_hz
         if kind == "thruster":

@@ -37,6 +37,7 @@ from swarm_emu.results.runfolder import RunFolder, default_run_dir
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
 from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up.access import AUTH_ENV, Access
+from swarm_emu.up import control
 from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.mavlink_plan import describe, resolve_ports
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
@@ -177,6 +178,7 @@ class _Swarm:
     children: dict[int, _Child] = field(default_factory=dict)
     external_credentials: Path | None = None  # the file of the external sessions' credentials (0600)
     zygote_exit: int | None = None  # the fork server's exit status, if it died mid-run
+    requests: Any = None  # what tools ask (swarm_emu.up.control)
 
 
 def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect,
@@ -219,6 +221,7 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
     # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
     # embedded router's threads must never wait for this interpreter's lock
     swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
+    swarm.requests = swarm.transport.subscribe_polled(keys.request, 64)  # swarm-emu inject, clear, status
     resources.callback(swarm.board.detach)  # what came while the vehicles stopped, before the session closes
     resources.callback(_stop_all, swarm, keys, folder)  # first of all on the way out; idempotent
 
@@ -329,6 +332,8 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
         live = [v for v in clock["roster"] if children[v].exit is None]
         if all(board.final(v) for v in live):
             break
+        if swarm is not None and swarm.requests is not None:
+            control.serve(sc, swarm.requests, transport, keys, folder, board, live)
         if intr.signum is not None:
             folder.event("interrupted", signal=signal.Signals(intr.signum).name)
             prog.line(f"{signal.Signals(intr.signum).name}: stopping the swarm, writing the run folder")

@@ -1,0 +1,138 @@
+"""Live control of a running `up`: ``swarm-emu inject``, ``clear`` and ``status``, and the orchestrator's side.
+
+A tool puts a JSON request on ``swarm/<run>/request`` (the run's external credentials may, and nothing
+else: ``swarm_emu.up.access``); the orchestrator checks it and answers on ``swarm/<run>/reply`` with the
+request's id:
+
+    {"id", "op": "inject", "fault": {"type": thruster|wrong|stuck, "vehicles": [...], "fraction"|"bias_m"}}
+    {"id", "op": "clear", "fault": {"type", "vehicles"}}
+    {"id", "op": "status"}
+
+An accepted inject or clear goes to the vehicles on ``swarm/<run>/control``; each vehicle begins (or
+ends) the fault LIVE_LEAD_STEPS steps later, records it with that step (``fault_injected``,
+``fault_cleared`` in events.jsonl), and the run's scenario-replay.yaml holds it as a scheduled fault.
+A request that names a vehicle not running, a fault that cannot be live, or bad parameters is
+refused with a reason (the tool exits 2); no answer within the timeout is exit 3.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import secrets
+import time
+from pathlib import Path
+from typing import Any
+
+from swarm_emu.errors import InputError, RunError
+
+__all__ = ["serve", "ask", "LIVE_FAULTS"]
+
+LIVE_FAULTS = {"thruster": "fraction", "wrong": "bias_m", "stuck": None}  # type -> its value's key
+MAX_REQUEST_BYTES = 4096
+
+
+def _check(sc, req: dict[str, Any], alive: list[int]) -> dict[str, Any]:
+    """The control message for the vehicles, or ValueError saying what is wrong with the request."""
+    f = req.get("fault")
+    if not isinstance(f, dict):
+        raise ValueError("a fault is required: {\"type\": ..., \"vehicles\": [...]}")
+    kind = f.get("type")
+    if kind not in LIVE_FAULTS:
+        raise ValueError(f"type {kind!r} cannot be injected live; valid: {', '.join(LIVE_FAULTS)} (the rest are "
+                         "scheduled in the scenario's faults)")
+    vs = f.get("vehicles")
+    if not isinstance(vs, list) or not vs or not all(isinstance(v, int) and not isinstance(v, bool) for v in vs):
+        raise ValueError("vehicles must be a list of vehicle ids")
+    missing = [v for v in vs if v not in alive]
+    if missing:
+        raise ValueError(f"no running vehicle {missing[0]} in run {sc.name} (running: {alive})")
+    msg: dict[str, Any] = {"op": req["op"], "fault": kind, "vehicles": vs, "id": req["id"]}
+    key = LIVE_FAULTS[kind]
+    if req["op"] == "inject" and key == "fraction":
+        x = f.get("fraction")
+        if not isinstance(x, (int, float)) or not 0 <= x <= 1:
+            raise ValueError(f"fraction must be a number in [0, 1], not {x!r}")
+        if x > 0 and sc.limits.max_accel_mps2 is None:
+            raise ValueError("a thruster fraction above 0 cuts limits.max_accel_mps2, which this run does not set")
+        msg["value"] = float(x)
+    elif req["op"] == "inject" and key == "bias_m":
+        b = f.get("bias_m")
+        if not (isinstance(b, list) and len(b) == 3 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in b)):
+            raise ValueError(f"bias_m must be [north, east, down] in m, not {b!r}")
+        msg["value"] = [float(x) for x in b]
+    else:
+        msg["value"] = None
+    return msg
+
+
+def serve(sc, polled, transport, keys, folder, board, alive: list[int]) -> None:
+    """Answer what tools asked since the last call (the orchestrator's supervision loop calls it)."""
+    for _, data in polled.poll():
+        if len(data) > MAX_REQUEST_BYTES:
+            continue  # (no id to answer to that is worth reading)
+        try:
+            req = json.loads(data)
+        except ValueError:
+            continue
+        if not isinstance(req, dict) or not isinstance(req.get("id"), str) or len(req["id"]) > 64:
+            continue
+        op = req.get("op")
+        reply: dict[str, Any] = {"id": req["id"], "op": op}
+        try:
+            if op == "status":
+                reply.update(ok=True, run=sc.name, clock=str(sc.clock), steps=sc.steps, running=alive,
+                             k={str(v): (board.latest(v) or {}).get("k") for v in alive})
+            elif op in ("inject", "clear"):
+                msg = _check(sc, req, alive)
+                transport.put(keys.control, json.dumps(msg).encode())
+                folder.event(f"{op}_request", **{k: v for k, v in msg.items() if k != "op"})
+                reply.update(ok=True, message=f"{op} {msg['fault']} on {msg['vehicles']}: takes effect 2 steps after "
+                             "each vehicle hears it (its step is in events.jsonl)")
+            else:
+                raise ValueError(f"op {op!r}: valid: inject, clear, status")
+        except ValueError as e:
+            reply.update(ok=False, error=str(e))
+        transport.put(keys.reply, json.dumps(reply).encode())
+
+
+def ask(run: str | Path, request: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+    """Send ``request`` to the run in folder ``run`` and return its answer (RunError if none comes)."""
+    import zenoh
+
+    run = Path(run)
+    creds = run / "private" / "zenoh-external.json5"
+    endpoints = run / "endpoints.json"
+    if not endpoints.exists():
+        raise InputError(f"{run}: not a run folder of `swarm-emu up` (no endpoints.json)")
+    name = json.loads(endpoints.read_text())["run"]
+    if creds.exists():
+        conf = zenoh.Config.from_file(str(creds))
+    else:  # an --insecure run
+        from link.zenoh_transport import zenoh_config
+
+        conf = zenoh_config("client", connect=[json.loads(endpoints.read_text())["router"]])
+    request = {**request, "id": secrets.token_hex(8)}
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as e:
+        raise RunError(f"{run}: cannot reach the run's router ({e}); is it still running?") from None
+    try:
+        answers = session.declare_subscriber(f"swarm/{name}/reply", zenoh.handlers.RingChannel(64))
+        time.sleep(0.2)  # (the subscription's route in place before the request goes)
+        session.put(f"swarm/{name}/request", json.dumps(request).encode())
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            s = answers.try_recv()
+            if s is None:
+                time.sleep(0.02)
+                continue
+            try:
+                rep = json.loads(s.payload.to_bytes())
+            except ValueError:
+                continue
+            if isinstance(rep, dict) and rep.get("id") == request["id"]:
+                return rep
+        raise RunError(f"{run}: no answer from run {name} within {timeout_s:g} s; is it still running?")
+    finally:
+        session.close()
