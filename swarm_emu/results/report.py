@@ -40,6 +40,11 @@ def format_summary(summary: dict[str, Any], folder: str) -> str:
     if summary.get("expectations"):
         lines.append(f"{'expectation':<22}{'expected':>12}{'actual':>14}  result")
         for e in summary["expectations"]:
+            if isinstance(e["expected"], dict):  # a fault's case: one line per expectation it states
+                for k, x in e["expected"].items():
+                    lines.append(f"{e['name']:<22}{_fmt(x):>12}{_fmt(e['actual'].get(k)):>14}  "
+                                 f"{'PASS' if e['passed'] else 'FAIL'}  ({k})")
+                continue
             lines.append(f"{e['name']:<22}{_fmt(e['expected']):>12}{_fmt(e['actual']):>14}  {'PASS' if e['passed'] else 'FAIL'}")
     for why in summary.get("unfinished", []):
         lines.append(f"unfinished: {why}")
