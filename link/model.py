@@ -35,6 +35,7 @@ __all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkFault", "FAULT_KINDS"
 REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full", "blackout", "partition",
            "one_way", "loss_burst")
 FAULT_KINDS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike")  # what a LinkFault may be
+DROP_FAULTS = ("blackout", "partition", "one_way")  # those that drop every frame they hit
 _U_PER_FRAME = 6  # uniforms consumed per frame: loss, GE transition, three for jitter, a loss burst
 _BLOCK = 4096 // _U_PER_FRAME * _U_PER_FRAME
 
@@ -242,9 +243,15 @@ class LinkSpec:
 
     @property
     def ideal(self) -> bool:
-        """Every pair's parameters are ideal (``LinkParams.ideal``; ranges may differ per pair) and no
-        fault is scheduled."""
-        return self.default.ideal and all(o.params.ideal for o in self.overrides) and not self.faults
+        """Every pair's parameters are ideal (``LinkParams.ideal``; ranges may differ per pair), and the
+        only faults are those that drop frames whole (blackout, partition, one_way: the ideal fast path
+        drops them too, ``drop_faults``); a loss burst or a delay spike needs the link model."""
+        return (self.default.ideal and all(o.params.ideal for o in self.overrides)
+                and all(f.kind in DROP_FAULTS for f in self.faults))
+
+    def drop_faults(self, dst: int) -> list["LinkFault"]:
+        """The faults that drop whole some frames to ``dst``."""
+        return [f for f in self.faults if f.kind in DROP_FAULTS and any(d == dst for _, d in f.pairs)]
 
     @property
     def max_range_m(self) -> float:
@@ -371,17 +378,20 @@ class LinkReceiver:
             serial = end - t_send_s
         loss = prm.loss
         lost = LOSS[loss.model](loss, pair, u_loss, u_ge, dist, prm.range_m)
+        spike_ms = 0.0
+        for f in self.spec.faults:  # (a few at most: scheduled by hand); a drop fault is the fate, in range or not
+            if f.hits(src, self.dst, t_send_s):
+                if f.kind in DROP_FAULTS:
+                    return Decision(src, self.dst, seq, t_send_s, nbytes, False, f.kind, math.nan, dist)
+                if f.kind == "delay_spike":
+                    spike_ms += f.extra_delay_ms
+                elif not lost and u_fault < f.loss:  # loss_burst
+                    lost = f.kind
         if d2 > prm.range_m * prm.range_m:
             return Decision(src, self.dst, seq, t_send_s, nbytes, False, "out_of_range", math.nan, dist)
         if lost:
-            return Decision(src, self.dst, seq, t_send_s, nbytes, False, "lost", math.nan, dist)
-        spike_ms = 0.0
-        for f in self.spec.faults:  # (a few at most: scheduled by hand)
-            if f.hits(src, self.dst, t_send_s):
-                if f.kind == "delay_spike":
-                    spike_ms += f.extra_delay_ms
-                elif f.kind != "loss_burst" or u_fault < f.loss:
-                    return Decision(src, self.dst, seq, t_send_s, nbytes, False, f.kind, math.nan, dist)
+            return Decision(src, self.dst, seq, t_send_s, nbytes, False, lost if isinstance(lost, str) else "lost",
+                            math.nan, dist)
         d = prm.delay
         delay = serial + (d.base_ms + spike_ms + jitter(u1, u2, u3, d.jitter_ms, d.distribution)) * 1e-3
         if d.sound_speed_mps is not None:  # acoustic

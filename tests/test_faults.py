@@ -29,6 +29,19 @@ def link_events(folder):
     return [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines() if '"event": "link"' in x]
 
 
+def decisions(path):
+    """Every link decision of a run of the scenario, by the general link model (frame by frame), as events;
+    and that run's trajectory, which the fast path's (sim's default) must equal."""
+    recs = []
+    sc = load_scenario(path)
+    res = simulate(sc, engine="general", on_decisions=lambda d, a: recs.extend(
+        {"t": x.t_send_s, "src": x.src, "dst": x.dst, "reason": x.reason, "delay_s": x.delay_s,
+         "decision": "deliver" if x.delivered else "drop"} for x in d))
+    fast = simulate(sc)
+    assert np.array_equal(res.eta, fast.eta) and np.array_equal(res.eta_dot, fast.eta_dot)
+    return recs, fast
+
+
 def run_sim(tmp_path, path, *extra):
     out = tmp_path / "sim"
     code = main(["sim", str(path), "--out", str(out), "-q", "--no-plots", *extra])
@@ -39,24 +52,27 @@ def test_a_partition_delivers_nothing_across_it_and_heals_when_stated(tmp_path, 
     path = scenario(write_yaml, [{"type": "partition", "at_s": 2, "until_s": 6, "groups": [[1, 2, 3], [4, 5, 6, 7]]}],
                     link={"range_m": 1000})  # (at 30 m the two halves drift out of range of each other for good)
     code, out, s = run_sim(tmp_path, path)
+    ev, _ = decisions(path)
     a = {1, 2, 3}
-    across = [e for e in link_events(out) if (e["src"] in a) != (e["dst"] in a)]
+    across = [e for e in ev if (e["src"] in a) != (e["dst"] in a)]
     inside = [e for e in across if 2.0 <= e["t"] < 6.0]
     assert inside and all(e["reason"] in ("partition", "out_of_range") for e in inside)
     assert Counter(e["reason"] for e in inside)["partition"] > 100
     assert any(e["decision"] == "deliver" for e in across if e["t"] >= 6.0)  # healed
     assert any(e["decision"] == "deliver" for e in across if e["t"] < 2.0)
-    within = [e for e in link_events(out) if (e["src"] in a) == (e["dst"] in a) and 2.0 <= e["t"] < 6.0]
+    within = [e for e in ev if (e["src"] in a) == (e["dst"] in a) and 2.0 <= e["t"] < 6.0]
     assert not any(e["reason"] == "partition" for e in within)
     (f,) = s["faults"]
-    assert (f["t0_s"], f["t1_s"], f["type"]) == (2.0, 6.0, "partition") and f["link"]["partition"] > 100
+    assert (f["t0_s"], f["t1_s"], f["type"]) == (2.0, 6.0, "partition")
+    books = s["link_accounting"]  # the fast path's books: the same fates, 200 steps x 24 pairs
+    assert books["balanced"] and books["totals"]["partition"] == 200 * 24 == sum(e["reason"] == "partition" for e in ev)
     assert f["formation_error_m_peak_during"] > s["tolerances"]["position_m"]
 
 
 def test_a_one_way_link_delivers_one_way_only(tmp_path, write_yaml):
     path = scenario(write_yaml, [{"type": "one_way", "at_s": 1, "duration_s": 4, "src": [1], "dst": [2]}])
-    _, out, _ = run_sim(tmp_path, path)
-    ev = [e for e in link_events(out) if 1.0 <= e["t"] < 5.0]
+    recs, _ = decisions(path)
+    ev = [e for e in recs if 1.0 <= e["t"] < 5.0]
     one_two = Counter(e["reason"] for e in ev if (e["src"], e["dst"]) == (1, 2))
     two_one = Counter(e["reason"] for e in ev if (e["src"], e["dst"]) == (2, 1))
     assert set(one_two) == {"one_way"} and two_one["delivered"] == 200
@@ -64,10 +80,10 @@ def test_a_one_way_link_delivers_one_way_only(tmp_path, write_yaml):
 
 def test_a_blackout_silences_a_vehicle_both_ways_and_its_neighbours_states_of_it_age(tmp_path, write_yaml):
     path = scenario(write_yaml, [{"type": "blackout", "at_s": 2, "duration_s": 3, "vehicles": [4]}])
-    _, out, s = run_sim(tmp_path, path)
-    ev = [e for e in link_events(out) if 2.0 <= e["t"] < 5.0 and 4 in (e["src"], e["dst"])]
-    assert ev and {e["reason"] for e in ev} <= {"blackout", "out_of_range"}
-    after = [e for e in link_events(out) if e["t"] >= 5.0 and e["src"] == 4 and e["decision"] == "deliver"]
+    recs, _ = decisions(path)
+    ev = [e for e in recs if 2.0 <= e["t"] < 5.0 and 4 in (e["src"], e["dst"])]
+    assert ev and {e["reason"] for e in ev} == {"blackout"} and len(ev) == 150 * 12
+    after = [e for e in recs if e["t"] >= 5.0 and e["src"] == 4 and e["decision"] == "deliver"]
     assert after
 
 

@@ -4,6 +4,7 @@
                     state it had when the fault began (stamped with the current time, so it is taken)
     step_params     thruster: its acceleration limit cut to a fraction while the fault lasts (0: none at all)
     inject, clear   a fault begun or ended now, live (a ground station's MAV_CMD_INJECT_FAILURE)
+    drop_held       an ideal link's held frames that a blackout, partition or one_way hits, dropped
     apply_schedule  the scenario's ``parameters`` due by this step, set before it (vehicle.params)
 
 ``NodeConfig.faults`` holds (k0, k1, kind, value): the fault is on for steps k0 <= k < k1, the same in
@@ -20,7 +21,7 @@ if TYPE_CHECKING:
     from vehicle.kernels import StepParams
     from vehicle.node import Node
 
-__all__ = ["broadcast", "step_params", "apply_schedule", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
+__all__ = ["broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
 
 # the vehicle faults that can be begun live, and how their value is given
 LIVE = {"thruster": "fraction", "wrong": "bias_m", "stuck": None}
@@ -76,6 +77,26 @@ def clear(node: "Node", kind: str) -> list[tuple[int, int, str, object]]:
         out.append(f)
     node.cfg = dataclasses.replace(node.cfg, faults=tuple(out))
     return ended
+
+
+def drop_held(node: "Node") -> None:
+    """Ideal link under drop faults (blackout, partition, one_way): the held frames a fault hits (by sender
+    and sample time, as the link model decides them) dropped before the step, and counted by reason."""
+    n = node._n_held
+    usec, slot = node._held_usec[:n], node._held_slot[:n]
+    hit = np.zeros(n, dtype=bool)
+    for reason, t0, t1, blocked in node._drops:
+        h = blocked[slot] & (usec >= t0) & (usec < t1) & ~hit
+        if h.any():
+            counts = node._dropped_n.setdefault(reason, np.zeros(len(node.ids), dtype=np.int64))
+            np.add.at(counts, slot[h], 1)
+            hit |= h
+    if hit.any():
+        stay = ~hit
+        m = int(stay.sum())
+        for buf in (node._held_usec, node._held_slot, node._held_fields):
+            buf[:m] = buf[:n][stay]
+        node._n_held = m
 
 
 def apply_schedule(node: "Node") -> None:

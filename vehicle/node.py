@@ -159,6 +159,10 @@ class Node:
         self._roster_slots: tuple[object, np.ndarray] = (None, np.empty(0, dtype=np.int64))
         # (a computed property of the link spec: asked for every frame)
         self.ideal = cfg.link.ideal and cfg.fast_ideal_link
+        # ideal link with faults that drop frames whole: (reason, t0 us, t1 us, senders' slots it blocks)
+        self._drops = [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, cfg.vid) in f.pairs for s in ids]))
+                       for f in cfg.link.drop_faults(cfg.vid)] if self.ideal else []
+        self._dropped_n: dict[str, np.ndarray] = {}  # reason -> frames dropped per slot
 
     @property
     def t(self) -> float:
@@ -204,6 +208,9 @@ class Node:
             if self.ideal:
                 row["delivered"], row["out_of_range"] = int(self._delivered_n[j]), int(self._out_of_range_n[j])
                 row["in_flight"] = int(held[j]) if held is not None else 0
+                for reason, n in self._dropped_n.items():
+                    if n[j]:
+                        row[reason] = int(n[j])
             else:
                 row["in_flight"] = len(self.undecided.get(s, [])) + sum(1 for d in self.deliveries if d[1] == s)
             for (src, reason), n in self._link_counts.items():
@@ -464,6 +471,8 @@ class Node:
         now_us = self.usec()
         if not self.ideal:  # an ideal link is decided inside kernels.control_k
             self._link_step(now_us, eta_k)
+        elif self._drops and self._n_held:
+            faults.drop_held(self)
         a = self.aoi
         params = faults.step_params(self) if self.cfg.faults else self._params
         self.eta, self.eta_dot, self.neighbours_last, self._n_held = kernels.control_k(

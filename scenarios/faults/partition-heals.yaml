@@ -1,8 +1,8 @@
 name: partition-heals
 description: >
   The seven of seven.yaml, split into two groups that cannot hear each other from 3 s to 11 s: each
-  group forms on its own virtual leader (the error peaks near 25 m), and when the partition heals the
-  swarm re-forms as one, 9.4 s after.
+  group forms on its own virtual leader (the error peaks near 45 m), and when the partition heals the
+  swarm re-forms as one, 10.4 s after.
 seed: 7
 duration_s: 40
 rate_hz: 50
@@ -10,7 +10,7 @@ vehicles:
   count: 7
   initial: {box_m: [[-15, -15, 0], [15, 15, 30]], speed_mps: 1.0, attitude_deg: 20}
 formation: {shape: yuan-v7, unit_m: 10}
-link: {range_m: 60}  # (at 30 m the halves, formed apart, drift out of each other's range for good)
+link: {range_m: 100}  # (at 30-80 m the halves, formed apart, drift out of each other's range for good)
 faults:
   - name: split
     type: partition

@@ -45,8 +45,10 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
     if sc.faults and len(t):
         from swarm_emu.results.faults import judge
 
+        # (none on the ideal fast path, whose frames are decided in bulk: the per-pair books have them)
         link_windows = ([dict(sorted(c.items())) for _, _, c in link_stats.windows]
-                        if link_stats is not None and getattr(link_stats, "windows", None) else None)
+                        if link_stats is not None and link_stats.fates and getattr(link_stats, "windows", None)
+                        else None)
         summary["faults"], cases = judge(sc, t, list(ids), eta, H, link_windows)
         summary["expectations"] = summary.get("expectations", []) + cases
         summary["passed"] = all(e["passed"] for e in summary["expectations"])
