@@ -21,7 +21,7 @@ from link.names import check_name
 POLLED_CAPACITY = 4096  # samples a polled subscription holds by default (see Transport.subscribe_polled)
 UNCHECKED = -1 << 30  # key id of a frame whose key names no sender to hold its sysid to (link.udp_transport)
 
-__all__ = ["Inbox", "POLLED_CAPACITY", "UNCHECKED", "Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
+__all__ = ["Inbox", "POLLED_CAPACITY", "UNCHECKED", "sort_samples", "Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
 
 Callback = Callable[[str, bytes], None]
 
@@ -161,18 +161,25 @@ class Polled(ABC):
         rest: list[tuple[str, bytes]] = []
         items = self.poll()
         while True:
-            for key, data in items:
-                kid = key_ids.get(key)
-                if kid is None:
-                    kid = classify(key)
-                if kid >= 0:
-                    payloads.append(data)
-                    ids.append(kid)
-                elif kid != skip:
-                    rest.append((key, data))
+            sort_samples(items, key_ids, classify, skip, payloads, ids, rest)
             if len(payloads) >= need or rest:
                 return payloads, ids, rest
             items = [self.recv(), *self.poll()]
+
+
+def sort_samples(items, key_ids: dict[str, int], classify: Callable[[str], int], skip: int | None,
+                 payloads: list[bytes], ids: list[int], rest: list[tuple[str, bytes]]) -> None:
+    """(key, payload) samples sorted into payloads with a key id >= 0 (``key_ids``, else ``classify(key)``)
+    and their ids, and the rest as (key, payload); those whose id is ``skip`` dropped."""
+    for key, data in items:
+        kid = key_ids.get(key)
+        if kid is None:
+            kid = classify(key)
+        if kid >= 0:
+            payloads.append(data)
+            ids.append(kid)
+        elif kid != skip:
+            rest.append((key, data))
 
 
 class _ListPolled(Polled):

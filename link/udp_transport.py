@@ -32,7 +32,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from link.transport import POLLED_CAPACITY, UNCHECKED, Polled, Transport, TransportError
+from link.transport import POLLED_CAPACITY, UNCHECKED, Polled, Transport, TransportError, sort_samples
 
 __all__ = [
     "join_group",
@@ -183,19 +183,6 @@ class UdpTransport(Transport):
             self.control.prepare(key)
 
     # -- receiving ----------------------------------------------------------------------------
-    def _sort(self, data: bytes, addr) -> int:
-        """The key id of a datagram: the member sysid it claims, if it comes from that member's address
-        or from ``via``; UNCHECKED if it claims a member from anywhere else; -1 after filing it in ``side``."""
-        self.received += 1
-        s = claimed_sysid(data)
-        if s >= 0 and self._is_member[s]:
-            return s if self._sources.get(addr) == s or addr == self._via else UNCHECKED
-        if len(self.side) >= SIDE_CAPACITY:
-            self.side_dropped += 1
-        else:
-            self.side.append((data, addr))
-        return -1
-
     def take_side(self, drain: bool = False) -> list[tuple[bytes, tuple[str, int]]]:
         """What waits for the ground-station handler (``drain``: read the socket first, when nothing else
         does: a socket that carries no frames)."""
@@ -207,8 +194,9 @@ class UdpTransport(Transport):
         return out
 
     def drain(self) -> list[tuple[bytes, int]]:
-        """Every datagram waiting on the socket(s), as (payload, key id: see ``_sort``); side ones filed.
-        (``_sort`` inlined: forty datagrams a step at forty vehicles.)"""
+        """Every datagram waiting on the socket(s), as (payload, key id): the member sysid it claims if it
+        comes from that member's address or from ``via``, UNCHECKED if it claims a member from anywhere else;
+        the rest filed in ``side`` (``claimed_sysid`` inlined: forty datagrams a step at forty vehicles)."""
         out = []
         append = out.append
         member, sources, via, side = self._is_member, self._sources, self._via, self.side
@@ -340,15 +328,7 @@ class _UdpPolled(Polled):
         rest: list[tuple[str, bytes]] = []
         drain = self.tr.drain
         pending, self._pending = self._pending, []
-        for key, data in pending:  # left by recv: a member's frame or a control sample
-            kid = key_ids.get(key)
-            if kid is None:
-                kid = classify(key)
-            if kid >= 0:
-                payloads.append(data)
-                ids.append(kid)
-            elif kid != skip:
-                rest.append((key, data))
+        sort_samples(pending, key_ids, classify, skip, payloads, ids, rest)  # left by recv: frames, control
         while True:
             for data, s in drain():
                 payloads.append(data)

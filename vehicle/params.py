@@ -21,7 +21,6 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING, Callable
 
-from vehicle.consensus import Gains
 
 if TYPE_CHECKING:
     from vehicle.node import Node
@@ -73,7 +72,7 @@ def check(name: str, value: float) -> str | None:
     if name in ("FORM_A", "FORM_B") and not value > 0:
         return f"{name} must be > 0"
     if name in ("FORM_CHI_X", "FORM_CHI_V") and not 0 < value < 1:
-        return f"{name} must be in (0, 1)"
+        return f"{name} (the gain {_GAIN[name]}) must be in (0, 1)"
     if name == "LIM_PITCH_DEG" and not 0 < value < 90:
         return "LIM_PITCH_DEG must be in (0, 90)"
     if name not in _GAIN and name != "LIM_PITCH_DEG" and value < 0:
@@ -82,32 +81,22 @@ def check(name: str, value: float) -> str | None:
 
 
 def apply(node: "Node", name: str, value: float) -> str | None:
-    """Set parameter ``name`` on ``node`` (now: call it between steps); None if done, else why not."""
-    if name not in _GETTERS:
-        return f"no parameter {name!r}"
-    if name in READ_ONLY:
-        return f"{name} is read only"
-    if not math.isfinite(value):
-        return f"{name} must be a finite number, not {value!r}"
+    """Set parameter ``name`` on ``node`` (now: call it between steps); None if done, else why not (``check``)."""
+    why = check(name, value)
+    if why is not None:
+        return why
     cfg = node.cfg
     try:
         if name in _GAIN:
             cfg = dataclasses.replace(cfg, gains=dataclasses.replace(cfg.gains, **{_GAIN[name]: value}))
-            Gains(**dataclasses.asdict(cfg.gains))  # its checks, again
         elif name == "LINK_RANGE_M":
-            if value < 0:
-                return "LINK_RANGE_M must be >= 0 (0: unlimited)"
             link = cfg.link
             cfg = dataclasses.replace(cfg, link=dataclasses.replace(
                 link, default=dataclasses.replace(link.default, range_m=_zero_as_inf(value))))
         else:
             lim = cfg.limits
             if name == "LIM_PITCH_DEG":
-                if not 0 < value < 90:
-                    return "LIM_PITCH_DEG must be in (0, 90)"
                 lim = dataclasses.replace(lim, max_pitch_rad=math.radians(value))
-            elif value < 0:
-                return f"{name} must be >= 0 (0: unlimited)"
             elif name == "LIM_SPEED_MPS":
                 lim = dataclasses.replace(lim, max_speed_mps=_zero_as_inf(value))
             elif name == "LIM_RATE_DPS":

@@ -24,6 +24,7 @@ from msgspec.structs import force_setattr
 
 from link.model import LinkSpec
 from link.names import NAME_RE
+from link.udp_transport import parse_udp_endpoint
 from vehicle.clock import Clock
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits as CoreLimits
@@ -306,15 +307,15 @@ class Mavlink(_Section):
         """The ground station's (host, port); None if there is none."""
         if self.gcs == "none":
             return None
-        host, _, port = self.gcs.removeprefix("udpout:").rpartition(":")
-        return host, int(port)
+        _, host, port = parse_udp_endpoint(self.gcs)
+        return host, port
 
     @property
     def via_addr(self) -> "tuple[str, int] | None":
         if self.via is None:
             return None
-        host, _, port = self.via.rpartition(":")
-        return host, int(port)
+        _, host, port = parse_udp_endpoint(self.via)
+        return host, port
 
 
 class ParamSet(_Section):

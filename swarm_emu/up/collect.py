@@ -61,20 +61,27 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
                      before_summary=None if quiet else board.final_table(stats))
 
 
-def _merge_link_events(folder: RunFolder, path: Path, ids: list[int], sc: Scenario) -> LinkStats:
-    """Every vehicle's link decisions into events.jsonl (in time order) and their statistics."""
-    from swarm_emu.results.faults import windows
-
-    stats = LinkStats(windows(sc))
+def _read_jsonl(path: Path, ids: list[int], kind: str) -> list[dict[str, Any]]:
+    """The records of every vehicle's ``vehicles/<id>.<kind>.jsonl`` (a torn last line, of a killed vehicle,
+    left out)."""
     recs = []
     for v in ids:
-        f = path / "vehicles" / f"{v}.link.jsonl"
+        f = path / "vehicles" / f"{v}.{kind}.jsonl"
         if f.exists():
             for line in f.read_text(encoding="utf-8").splitlines():
                 try:
                     recs.append(json.loads(line))
                 except ValueError:
-                    continue  # torn last line of a killed vehicle
+                    continue
+    return recs
+
+
+def _merge_link_events(folder: RunFolder, path: Path, ids: list[int], sc: Scenario) -> LinkStats:
+    """Every vehicle's link decisions into events.jsonl (in time order) and their statistics."""
+    from swarm_emu.results.faults import windows
+
+    stats = LinkStats(windows(sc))
+    recs = _read_jsonl(path, ids, "link")
     recs.sort(key=lambda r: (r["t"], r["dst"], r["src"]))
     for r in recs:
         stats.add(r)
@@ -84,15 +91,7 @@ def _merge_link_events(folder: RunFolder, path: Path, ids: list[int], sc: Scenar
 
 def _merge_vehicle_events(folder: RunFolder, path: Path, ids: list[int]) -> list[dict[str, Any]]:
     """The vehicles' own events (ground-station links, parameters set) into events.jsonl, in step order."""
-    recs = []
-    for v in ids:
-        f = path / "vehicles" / f"{v}.events.jsonl"
-        if f.exists():
-            for line in f.read_text(encoding="utf-8").splitlines():
-                try:
-                    recs.append(json.loads(line))
-                except ValueError:
-                    continue  # torn last line of a killed vehicle
+    recs = _read_jsonl(path, ids, "events")
     recs.sort(key=lambda r: (r.get("k", 0), r.get("vehicle", 0)))
     folder.lines("".join(json.dumps(r) + "\n" for r in recs))
     return recs

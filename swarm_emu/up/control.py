@@ -25,10 +25,11 @@ from pathlib import Path
 from typing import Any
 
 from swarm_emu.errors import InputError, RunError
+from vehicle.faults import LIVE as LIVE_FAULTS  # type -> the key of its value
 
 __all__ = ["serve", "ask", "LIVE_FAULTS"]
 
-LIVE_FAULTS = {"thruster": "fraction", "wrong": "bias_m", "stuck": None}  # type -> its value's key
+
 MAX_REQUEST_BYTES = 4096
 
 

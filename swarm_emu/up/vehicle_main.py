@@ -150,15 +150,15 @@ def main(argv: list[str] | None = None) -> int:
     transport = udp if sc.transport == "mavlink" else control
     rec = FileRecorder(folder, node.vid)
     ground = None
-    strategy_time: list = []  # the loop's tlog clock, once the loop exists
     if udp is not None:  # (with no ground station, what comes to the port is still parsed and counted)
         ground = GroundStation(node, sc.mavlink.gcs_addr, udp.send_to, signer=signer, verifier=verifier,
-                               record=lambda f: rec.frame(f, strategy_time[0]()), serve=sc.mavlink.gcs_addr is not None)
+                               serve=sc.mavlink.gcs_addr is not None)
     loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
                        ground_port=udp if ground is not None else None,
                        early_publish=sc.mavlink.via is None or sc.transport != "mavlink",
                        gcs_key=sc.transport == "zenoh")
-    strategy_time.append(loop.strategy.tlog_time)
+    if ground is not None:  # its frames on the loop's tlog clock (the scenario's, in lockstep)
+        ground._record = lambda f: rec.frame(f, loop.strategy.tlog_time())
 
     def on_term(signum, frame):
         loop.stop = True
