@@ -127,8 +127,30 @@ def test_unsupported_features_are_errors_not_ignored(write_yaml, base_scenario):
     b = copy.deepcopy(base_scenario)
     b["faults"] = [{"kill": 1, "at_s": 3}]
     expect_error(write_yaml, b, "faults[0].type", "is required")
-    b["faults"] = [{"type": "kill", "vehicles": [1], "at_s": 3}]  # a process fault: not in this version
-    expect_error(write_yaml, b, "faults[0].type", "blackout")
+    b["faults"] = [{"type": "explode", "vehicles": [1], "at_s": 3}]
+    expect_error(write_yaml, b, "faults[0].type", "blackout", "kill", "spoof")
+
+
+def test_sim_refuses_process_faults_and_up_the_ones_its_clock_or_transport_cannot_run(write_yaml, base_scenario):
+    from swarm_emu.scenario.faultspec import check_runnable
+    from swarm_emu.sim import simulate
+
+    b = copy.deepcopy(base_scenario)
+    b["faults"] = [{"type": "blackout", "vehicles": [2], "at_s": 1}, {"type": "kill", "vehicles": [1], "at_s": 3}]
+    sc = load_scenario(write_yaml(b))
+    with pytest.raises(ScenarioError) as e:
+        simulate(sc)
+    assert "faults[1].type: 'kill'" in str(e.value) and "swarm-emu up" in str(e.value)
+    check_runnable(sc, "up")  # (up runs it)
+    b["faults"] = [{"type": "freeze", "vehicles": [1], "at_s": 1, "duration_s": 1}]
+    b["clock"] = "lockstep"
+    with pytest.raises(ScenarioError, match=r"faults\[0\]\.type: 'freeze': needs clock: realtime"):
+        check_runnable(load_scenario(write_yaml(b)), "up")
+    b["faults"] = [{"type": "spoof", "sysid": 3, "at_s": 1, "duration_s": 1}]
+    with pytest.raises(ScenarioError, match="needs transport: mavlink"):
+        check_runnable(load_scenario(write_yaml(b)), "up")
+    b["faults"] = [{"type": "spoof", "sysid": 3, "at_s": 1, "to": [1, 9]}]
+    expect_error(write_yaml, b, "faults[0].to[1]", "9", "is not a vehicle id")
 
 
 @pytest.mark.parametrize("case", ["unknown", "type", "range", "dup", "bool", "octal", "missing"])

@@ -16,6 +16,7 @@ done (``finish``).  Nothing else in the loop asks which clock it is.
 from __future__ import annotations
 
 import enum
+import math
 import os
 from typing import TYPE_CHECKING
 
@@ -27,6 +28,10 @@ if TYPE_CHECKING:  # the loop drives its strategy and the strategy drives the lo
 __all__ = ["Clock", "Lockstep", "Realtime", "STRATEGIES", "LOCKSTEP_TLOG_EPOCH_UNIX_S"]
 
 FIRST_WAIT_S = 0.05  # how long a real-time wait blocks at most: the stop flag is looked at that often
+# real time: a process that did not run at all for this long (stopped: SIGSTOP, a freeze fault) does not
+# replay the steps it slept through: it resumes at the current step, from the state it had (its dynamics
+# were stopped with it); a late step of a running process is never this late between two looks at the clock
+STALL_SKIP_S = 0.5
 # tlogs of lockstep runs are stamped on the scenario clock from this epoch (2026-01-01T00:00:00Z), so a
 # replay in MAVProxy or MAVExplorer runs at scenario speed; real-time runs' tlogs are on the wall clock
 LOCKSTEP_TLOG_EPOCH_UNIX_S = 1_767_225_600
@@ -79,6 +84,12 @@ class Lockstep:
         node, stats = lp.node, lp.stats
         owed = False  # a step whose book-keeping is still to do
         while node.k < node.cfg.steps and not lp.stop:
+            if node.k >= lp.until and not lp.stop:  # held at the budget (a process fault is due): say where
+                if owed:
+                    lp.record()
+                    owed = False
+                lp.flush()  # everything recorded is on disk before anything is done to the process
+                lp.status("running")
             while node.k >= lp.until and not lp.stop:
                 self.wait(0.2)
             if lp.stop:
@@ -183,12 +194,24 @@ class Realtime:
         lp.next_status = origin + lp.status_every_s * rank / n
         lp.next_flush = origin + lp.flush_every_s * (rank + 0.5) / n
         mono, stats, inbox, ideal, early = lp.mono, lp.stats, lp.inbox, node.ideal, lp.early_publish
+        if lp.join is not None:  # a new process of the vehicle: from the step whose release is next
+            node.k = max(node.k, math.ceil((mono() - origin - phase_s) / h))
+        last_look = mono()
         # per step, as little Python as it takes: each wake-up finds the caches cold, and at forty
         # vehicles on two cores every microsecond of it is paid forty times
         while node.k < node.cfg.steps and not lp.stop:
             deadline = origin + node.k * h + phase_s
             while True:
                 now = mono()
+                if now - last_look > STALL_SKIP_S:  # the process was stopped: on from the current step
+                    k_now = min(node.cfg.steps, math.ceil((now - origin - phase_s) / h))
+                    if k_now > node.k:
+                        lp.rec.events([{"event": "resumed", "vehicle": node.vid, "k_from": node.k, "k": k_now,
+                                        "stopped_s": now - last_look}])
+                        stats.skipped += k_now - node.k
+                        node.k = k_now
+                        deadline = origin + node.k * h + phase_s
+                last_look = now
                 node.wall_us = int((now - origin) * 1e6)
                 # deliveries due by now go first, also those that fall on this very deadline
                 next_delivery = FIRST_WAIT_S if ideal else self._deliver_events(now)
@@ -196,7 +219,7 @@ class Realtime:
                 if remaining <= 0 or lp.stop:
                     break
                 lp.drain(timeout=min(remaining, FIRST_WAIT_S, next_delivery))
-            if lp.stop:
+            if lp.stop or node.k >= node.cfg.steps:
                 break
             late = mono() - deadline
             stats.lateness_s.add(late)

@@ -79,8 +79,12 @@ class VehicleLoop:
                  mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  sleep: Callable[[float], None] = time.sleep, signer: "Signer | None" = None,
                  ground: "GroundStation | None" = None, ground_port=None, early_publish: bool = True,
-                 gcs_key: bool = True):
+                 gcs_key: bool = True, join: dict | None = None):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
+        # a new process of a vehicle that was killed (a kill or restart fault): {"life": n, "k": its first
+        # step (lockstep), "start_wall" and "roster" (real time: it runs at once, from the current step)}
+        self.join = join
+        self._join_pending = join is not None
         self.signer = signer  # message signing: every frame signed as it is sent (a resend signed again)
         # the ground-station side (vehicle.ground), and where its datagrams wait (a UdpTransport's side
         # queue: ``take_side``); its own socket (drained here) unless it is also the frames' transport
@@ -105,6 +109,10 @@ class VehicleLoop:
         self.until = 0  # lockstep: steps the orchestrator allows
         self.start_wall: float | None = None  # real time: wall-clock time of sim t = 0
         self.stats = LoopStats()
+        if join is not None:
+            if join.get("start_wall") is not None:
+                self.start_wall = float(join["start_wall"])
+            self.roster = [int(v) for v in join.get("roster") or []]
         self.k_frames, self._k_status, self._k_gcs = keys.frames(node.vid), keys.status(node.vid), keys.gcs(node.vid)
         self._key_ids: dict[str, int] = {}
         self._every_heartbeat = max(1, int(round(rate_hz)))
@@ -257,7 +265,7 @@ class VehicleLoop:
             "delivery_err_p50_ms": ms(err_q[0]), "delivery_err_p99_ms": ms(err_q[1]),
             "delivery_err_max_ms": ms(st.delivery_err_s.max()),
             "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,
-            "final": final, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
+            "skipped": st.skipped, "life": self.join.get("life", 0) if self.join else 0, "final": final, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
         }
         if self.ground is not None:
             g = self.ground
@@ -271,6 +279,7 @@ class VehicleLoop:
             msg["sent"] = n.sent
             msg["accounting"] = {str(s): row for s, row in sorted(n.accounting().items())}
             msg["aoi"] = {str(s): a for s, a in sorted(n.aoi_summary().items())}
+            msg["silence_max_s"] = {str(s): a for s, a in sorted(n.silences().items())}
         self.tr.put(self._k_status, json.dumps(msg).encode())
         return msg
 
@@ -349,6 +358,10 @@ class VehicleLoop:
         """Send a frame to the swarm (signed here, each time it is sent) and record it in the tlog."""
         if self.signer is not None:
             frame = self.signer.sign(frame)
+        if self._join_pending:  # a new process's first frame: when it is back (kill-to-rejoin time)
+            self._join_pending = False
+            self.rec.events([{"event": "joined", "vehicle": self.node.vid, "life": self.join.get("life"),
+                              "k": self.node.k, "t": self.node.t, "wall": self.wall()}])
         self.tr.put(self.k_frames, frame)
         self.rec.frame(frame, self.strategy.tlog_time())
 
@@ -372,6 +385,9 @@ class VehicleLoop:
             t = self.strategy.tlog_time()
             for frame in frames:
                 self.rec.frame(frame, t)
+
+    def flush(self) -> None:
+        self._flush()
 
     def _flush(self) -> None:
         if self.node.samples.n:

@@ -77,6 +77,7 @@ class LoopStats:
     delivery_err_s: Ring = field(default_factory=lambda: Ring(40_000))  # real time: used - modelled delivery time
     worst_lateness_s: float = 0.0
     worst_k: int = -1
+    skipped: int = 0  # real time: steps passed over after the process did not run at all (SIGSTOP)
 
 
 def ms(x: float | None) -> float | None:

@@ -132,6 +132,7 @@ class Node:
         self._accepted_at = np.full(n, -(1 << 50), dtype=np.int64)  # per slot: receiver time of the last accepted
         self.rejoins = np.zeros(n, dtype=np.int64)  # per slot: times a sender was taken back (see ingest_k)
         self.admitted = np.zeros(n, dtype=np.int64)  # per slot: frames accepted, each then the link model's
+        self.silence_us = np.zeros(n, dtype=np.int64)  # per slot: longest a sender heard once went unheard
         self.sent = 0  # state frames this vehicle made (resends of one are not counted again)
         self._tokens = np.full(n + 1, BUDGET_BURST)  # per slot, and one for keys that name no vehicle
         self._refilled_k = 0  # the step the tokens were last refilled for (refilled lazily, in budget_k)
@@ -186,6 +187,11 @@ class Node:
     def rx(self) -> Counter:
         """Frames received per sender id."""
         return Counter({int(self.ids[j]): int(self.rx_n[j]) for j in np.flatnonzero(self.rx_n)})
+
+    def silences(self) -> dict[int, float]:
+        """Per sender heard: the longest it went unheard at a step (s: sample time of the newest frame
+        heard of it to the step's time)."""
+        return {int(self.ids[j]): float(self.silence_us[j]) * 1e-6 for j in np.flatnonzero(self.newest >= 0)}
 
     def aoi_summary(self) -> dict[int, dict]:
         return self.aoi.summary(self.ids)
@@ -473,6 +479,8 @@ class Node:
             self._link_step(now_us, eta_k)
         elif self._drops and self._n_held:
             faults.drop_held(self)
+        heard = self.newest >= 0  # (how long since each sender was last heard: a silent one shows here)
+        np.maximum(self.silence_us, np.where(heard, now_us - self.newest, 0), out=self.silence_us)
         a = self.aoi
         params = faults.step_params(self) if self.cfg.faults else self._params
         self.eta, self.eta_dot, self.neighbours_last, self._n_held = kernels.control_k(

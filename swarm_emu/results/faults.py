@@ -44,6 +44,8 @@ def targets(f, ids: list[int]) -> list[int]:
         return sorted({v for g in f.groups for v in g})
     if kind == "one_way":
         return sorted(set(f.src) | set(f.dst))
+    if getattr(f, "to", None):  # an adversary: the vehicles it reaches
+        return sorted(f.to)
     vs = getattr(f, "vehicles", None)
     return sorted(vs) if vs else list(ids)
 
@@ -53,6 +55,28 @@ def _error_of(eta: np.ndarray, H: np.ndarray, cols: list[int]) -> np.ndarray:
         return np.zeros(eta.shape[0])
     fe, _, _ = spreads(eta[:, cols], np.zeros_like(eta[:, cols]), H[cols])
     return fe
+
+
+def _drift(eta: np.ndarray, during: np.ndarray) -> float | None:
+    """How far the swarm's centroid moved from where it was when the fault began, at most, during it (m): a
+    spoofer that the swarm believes steers all of it, together, where the formation error does not see."""
+    if not during.any():
+        return None
+    c = eta[during, :, :3].mean(axis=1)
+    return float(np.linalg.norm(c - c[0], axis=1).max())
+
+
+def _min_separation(eta: np.ndarray, during: np.ndarray) -> float | None:
+    """The closest two vehicles came during the fault (m)."""
+    if not during.any() or eta.shape[1] < 2:
+        return None
+    p = eta[during, :, :3]
+    iu = np.triu_indices(p.shape[1], 1)
+    best = np.inf
+    for a in range(0, len(p), 256):  # (in blocks: 40 vehicles over a long window are a lot of pairs)
+        q = p[a:a + 256]
+        best = min(best, float(np.linalg.norm(q[:, iu[0]] - q[:, iu[1]], axis=-1).min()))
+    return best
 
 
 def judge(sc, t: np.ndarray, ids: list[int], eta: np.ndarray, H: np.ndarray,
@@ -78,6 +102,8 @@ def judge(sc, t: np.ndarray, ids: list[int], eta: np.ndarray, H: np.ndarray,
                "recovery_s": rec, "recovered": rec is not None,
                "others_formation_error_m_peak_during": (float(other_fe[during].max())
                                                         if other_fe is not None and during.any() else None),
+               "drift_m_peak_during": _drift(eta, during),
+               "min_separation_m_during": _min_separation(eta, during),
                "link": (link_windows[i] if link_windows and i < len(link_windows) else None)}
         out.append(row)
         e = f.expect
@@ -92,6 +118,12 @@ def judge(sc, t: np.ndarray, ids: list[int], eta: np.ndarray, H: np.ndarray,
             peak = row["others_formation_error_m_peak_during"]
             checks.append(("others_max_formation_error_m", e.others_max_formation_error_m, peak,
                            peak is None or peak <= e.others_max_formation_error_m))
+        if e.max_drift_m_during is not None:
+            d = row["drift_m_peak_during"]
+            checks.append(("max_drift_m_during", e.max_drift_m_during, d, d is not None and d <= e.max_drift_m_during))
+        if e.min_separation_m is not None:
+            d = row["min_separation_m_during"]
+            checks.append(("min_separation_m", e.min_separation_m, d, d is None or d >= e.min_separation_m))
         if checks:
             row["expectations"] = [{"name": n, "expected": x, "actual": a, "passed": bool(p)} for n, x, a, p in checks]
             cases.append({"name": f"fault {row['name']}", "expected": {n: x for n, x, _, _ in checks},

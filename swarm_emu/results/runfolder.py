@@ -151,11 +151,14 @@ def merge_vehicle_files(files: list[Path], out: Path) -> int:
     return len(rows)
 
 
-def read_trajectory(path: str | Path, ids: list[int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def read_trajectory(path: str | Path, ids: list[int] | None = None,
+                    hold_gaps: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(t (K,), ids (N,), eta (K, N, 6), eta_dot (K, N, 6)) from a trajectory.csv.
 
     ``ids`` selects vehicles (default all).  Only instants at which every
     selected vehicle has a row are kept (a vehicle that died stops having rows).
+    ``hold_gaps``: a vehicle's missing rows between two it has (it was down: killed and
+    started again, or frozen) are its last state held, velocity zero: where it stayed.
     """
     data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     if data.size == 0:
@@ -172,5 +175,16 @@ def read_trajectory(path: str | Path, ids: list[int] | None = None) -> tuple[np.
     vpos = np.array([idx[int(v)] for v in data[:, 1]])
     eta[tpos, vpos] = data[:, 2:8]
     rate[tpos, vpos] = data[:, 8:14]
+    if hold_gaps:
+        for j in range(n):
+            have = ~np.isnan(eta[:, j, 0])
+            rows = np.flatnonzero(have)
+            if rows.size < 2:
+                continue
+            gap = np.flatnonzero(~have[rows[0]:rows[-1] + 1]) + rows[0]
+            if gap.size:
+                last = np.maximum.accumulate(np.where(have, np.arange(len(times)), 0))[gap]
+                eta[gap, j] = eta[last, j]
+                rate[gap, j] = 0.0
     full = ~np.isnan(eta).any(axis=(1, 2))
     return times[full], ids, eta[full], rate[full]

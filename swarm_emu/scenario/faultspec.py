@@ -14,6 +14,17 @@ where it fits:
       thruster     its acceleration limit cut to ``fraction`` of limits.max_accel_mps2 (which must be set)
       wrong        what it broadcasts of its position is off by ``bias_m`` (NED, m)
       stuck        it keeps broadcasting the state it had when the fault began
+    process faults, carried out by ``up``'s orchestrator on the vehicles' OS processes (not in ``sim``)
+      kill         SIGKILL of the process; when the window ends (duration_s or until_s) a new process
+                   rejoins, from the last state recorded (``restart_from: last``) or its initial one
+      restart      SIGKILL and at once a new process that rejoins (a crash and reboot): kill with no down time
+      freeze       SIGSTOP, then SIGCONT at the end (real time only): a silent, stale vehicle that resumes
+                   where it stopped, at the current time
+    adversaries, each an extra OS process on the run's real transport (transport: mavlink) while it lasts
+      babble       floods every vehicle with well-formed frames claiming ``sysid`` at ``rate_hz``
+      spoof        forges ``sysid``'s state (its own latest moved by ``offset_m``, default [10, 0, 0]; or a
+                   fixed point ``at_m``, at rest), stamped to win over the real
+      replay       re-sends frames captured from ``sysid`` (its tlog) as they were
 
 A fault starts on the first step at or after ``at_s`` and ends on the first step at or after its end:
 in lockstep exactly on its tick, in ``sim`` the same, so lockstep ``up`` equals ``sim`` with faults.
@@ -25,7 +36,8 @@ from typing import Annotated, Literal, Union
 
 from msgspec import Meta
 
-__all__ = ["FaultExpect", "Fault", "FAULT_TYPES", "LINK_FAULTS", "VEHICLE_FAULTS"]
+__all__ = ["FaultExpect", "Fault", "FAULT_TYPES", "LINK_FAULTS", "VEHICLE_FAULTS", "PROCESS_FAULTS", "ADVERSARY_FAULTS",
+           "UP_ONLY"]
 
 # (the section base and helpers of spec.py, which imports this module after defining them)
 from swarm_emu.scenario._base import Probability, Section, Vec3, num, opt, require
@@ -41,6 +53,9 @@ class FaultExpect(Section):
     max_formation_error_m_during: opt("the formation error never above this during the fault (m)", gt=0.0) = None
     others_max_formation_error_m: opt("the vehicles the fault does not target keep their formation within this "
                                       "during it (m)", gt=0.0) = None
+    max_drift_m_during: opt("the swarm's centroid moves at most this far from where it was when the fault began, "
+                            "during it (m): what a believed spoofer does", gt=0.0) = None
+    min_separation_m: opt("no two vehicles closer than this during the fault (m)", gt=0.0) = None
 
 
 class _Fault(Section, kw_only=True):
@@ -100,7 +115,76 @@ class Stuck(_Fault, tag_field="type", tag="stuck"):
     vehicles: Ids
 
 
-Fault = Union[Blackout, Partition, OneWay, LossBurst, DelaySpike, Thruster, Wrong, Stuck]
+RestartFrom = Annotated[Literal["last", "initial"], Meta(description="the state a new process starts from: "
+                                                                     "the last one recorded, or the initial one")]
+
+
+class Kill(_Fault, tag_field="type", tag="kill"):
+    vehicles: Ids
+    restart_from: RestartFrom = "last"
+
+
+class Restart(_Fault, tag_field="type", tag="restart"):
+    vehicles: Ids
+    restart_from: RestartFrom = "last"
+
+    def end_s(self, run_s: float) -> float:  # no down time: the new process is started at once
+        return self.at_s + (self.duration_s or 0.0) if self.until_s is None else self.until_s
+
+
+class Freeze(_Fault, tag_field="type", tag="freeze"):
+    vehicles: Ids
+
+
+class _Adversary(_Fault, kw_only=True):
+    sysid: Annotated[int, Meta(ge=1, le=250, description="the sysid it claims (a vehicle's, or another)")]
+    rate_hz: num("datagrams a second to each vehicle", gt=0.0, le=20_000.0) = 50.0
+    to: Union[Ids, None] = None  # the vehicles it reaches (default: every one but sysid)
+
+
+class Babble(_Adversary, tag_field="type", tag="babble"):
+    rate_hz: num("datagrams a second to each vehicle", gt=0.0, le=20_000.0) = 2000.0
+
+
+class Spoof(_Adversary, tag_field="type", tag="spoof"):
+    offset_m: Union[Vec3, None] = None  # the victim's own latest state moved by this (NED, m)
+    at_m: Union[Vec3, None] = None  # or a fixed point, at rest
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require(self.offset_m is None or self.at_m is None, "at_m", "give offset_m or at_m, not both")
+
+
+class Replay(_Adversary, tag_field="type", tag="replay"):
+    pass
+
+
+Fault = Union[Blackout, Partition, OneWay, LossBurst, DelaySpike, Thruster, Wrong, Stuck, Kill, Restart, Freeze,
+              Babble, Spoof, Replay]
 LINK_FAULTS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike")
 VEHICLE_FAULTS = ("thruster", "wrong", "stuck")
-FAULT_TYPES = LINK_FAULTS + VEHICLE_FAULTS
+PROCESS_FAULTS = ("kill", "restart", "freeze")
+ADVERSARY_FAULTS = ("babble", "spoof", "replay")
+FAULT_TYPES = LINK_FAULTS + VEHICLE_FAULTS + PROCESS_FAULTS + ADVERSARY_FAULTS
+UP_ONLY = PROCESS_FAULTS + ADVERSARY_FAULTS  # carried out on OS processes: `up` only
+
+
+def check_runnable(sc, mode: str) -> None:
+    """The faults of ``sc`` can be carried out by ``mode`` (``sim`` or ``up``, with the scenario's clock and
+    transport as resolved, flags included), or ScenarioError naming the fault's key."""
+    from swarm_emu.errors import ScenarioError
+
+    for i, f in enumerate(sc.faults):
+        kind = f.__struct_config__.tag
+        why = valid = None
+        if mode == "sim" and kind in UP_ONLY:
+            why = ("is carried out on the vehicles' OS processes: run the scenario with `swarm-emu up` "
+                   "(sim runs every other fault)")
+            valid = ", ".join(LINK_FAULTS + VEHICLE_FAULTS)
+        elif mode == "up" and kind == "freeze" and sc.clock == "lockstep":
+            why = ("needs clock: realtime (in lockstep a stopped process holds every vehicle's step; kill "
+                   "with a duration is the lockstep way to silence one)")
+        elif mode == "up" and kind in ADVERSARY_FAULTS and sc.transport != "mavlink":
+            why = "sends datagrams to the vehicles' UDP ports: it needs transport: mavlink (or --transport mavlink)"
+        if why:
+            raise ScenarioError(sc.source, ("faults", i, "type"), why, value=kind, has_value=True, valid=valid)

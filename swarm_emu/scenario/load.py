@@ -289,7 +289,7 @@ def _check_faults(sc: Scenario, src: Source) -> None:
     to cut."""
     n = sc.count
     for i, f in enumerate(sc.faults):
-        for key in ("vehicles", "src", "dst"):
+        for key in ("vehicles", "src", "dst", "to"):
             for j, v in enumerate(getattr(f, key, None) or []):
                 if v > n:
                     raise src.bad(("faults", i, key, j), v, "is not a vehicle id", valid=f"1..{n}")

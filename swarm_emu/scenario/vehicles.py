@@ -60,12 +60,13 @@ def vehicle_faults(sc: Scenario, vid: int) -> tuple:
 
 
 def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, endpoint: str,
-                 folder: str) -> dict[str, Any]:
+                 folder: str, join: dict[str, Any] | None = None) -> dict[str, Any]:
     """The JSON configuration of vehicle ``vid``'s process.  Its run name and clock are the scenario's
-    and travel only in it: nothing beside it can disagree."""
+    and travel only in it: nothing beside it can disagree.  ``join``: a new process of a killed vehicle
+    (vehicle.loop.VehicleLoop's ``join``), with ``eta0``/``eta_dot0`` the state it starts from."""
     return {"vid": vid, "endpoint": endpoint, "folder": folder,
             "scenario": scenario_to_dict(sc), "eta0": [float(x) for x in eta0],
-            "eta_dot0": [float(x) for x in eta_dot0]}
+            "eta_dot0": [float(x) for x in eta_dot0], **({"join": join} if join is not None else {})}
 
 
 def from_child_config(c: dict[str, Any]) -> tuple[Scenario, NodeConfig]:

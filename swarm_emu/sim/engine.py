@@ -79,6 +79,9 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     """
     if engine not in ("auto", "nodes", "general"):
         raise ValueError(f"engine must be auto, nodes or general, not {engine!r}")
+    from swarm_emu.scenario.faultspec import check_runnable
+
+    check_runnable(sc, "sim")
     if engine != "auto" or not (sc.link_spec.ideal and sc.tx_every == 1) or sc.parameters or sc.faults:
         return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop,
                                fast_ideal_link=engine != "general")

@@ -39,6 +39,9 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
             junit: str | Path | None = None, force: bool = False) -> dict[str, Any]:
     """Simulate ``sc``, write its run folder, return the summary.  ``force``: replace an existing ``out``
     whole, and write a trajectory past MAX_TRAJECTORY_BYTES."""
+    from swarm_emu.scenario.faultspec import check_runnable
+
+    check_runnable(sc, "sim")
     rows = (sc.steps // sc.record_every + 1) * sc.count
     if rows * ROW_BYTES > MAX_TRAJECTORY_BYTES and not force:
         raise InputError(f"{sc.source}: this run would write about {rows * ROW_BYTES / 1e9:.1f} GB of trajectory.csv "

@@ -27,15 +27,19 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     """The vehicles' files merged into the run folder, then the run closed like any other."""
     ids, children, board = sc.ids, swarm.children, swarm.board
     survivors = [v for v in ids if children[v].exit in (0, None) and board.final(v)]
+    # a process a fault of the scenario killed (kill, restart) is not a death of the run
     died = [{"id": v, "exit": children[v].exit, "what": children[v].what()}
-            for v in ids if children[v].exit not in (0, None)]
+            for v in ids if children[v].exit not in (0, None) and not children[v].expected]
     merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
     link_stats = _merge_link_events(folder, path, ids, sc)
     vehicle_events = _merge_vehicle_events(folder, path, ids)
     replay = _write_replay(sc, path, vehicle_events)
-    t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None)
+    # a vehicle down for a while (killed, then a new process; frozen) stays where it was meanwhile
+    t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None,
+                                               hold_gaps=_had_process_faults(swarm))
     stats = _vehicle_stats(path, ids, board, children)
-    aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}  # per-neighbour summaries, kept out of the detail
+    aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}
+    silence = {f"{j}->{d['id']}": round(x, 6) for d in stats for j, x in (d.pop("silence_max_s") or {}).items()}  # per-neighbour summaries, kept out of the detail
     books = link_accounting({d["id"]: d.pop("sent") or 0 for d in stats},
                             {d["id"]: {int(s): r for s, r in (d.pop("accounting") or {}).items()} for d in stats})
     if not books["balanced"]:
@@ -43,8 +47,11 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     extra = {"mode": "up", "clock": sc.clock, "transport": sc.transport, "endpoint": swarm.endpoint, "seed": sc.seed,
              "wall_time_s": wall_s, "startup_s": startup_s, "interrupted": outcome["interrupted"],
              "stalled": outcome["stalled"], "died": died, "survivors": survivors,
+             **({"process_faults": _process_faults(swarm, vehicle_events)} if _had_process_faults(swarm)
+                else {}),
              "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
+             "silence_max_s": silence,
              "ground_station": _ground_summary(sc, stats, vehicle_events), "replay": replay,
              "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
              else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
@@ -52,13 +59,47 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     conn = connectivity_from_positions(t, eta, sc.link_spec, got) if len(t) else None
     # every vehicle's step budget is known here: one that stopped short is an unfinished run, whatever
     # told it to stop (a forged clock message on an open router, say) and whatever the formation did
-    short = [f"vehicle {d['id']} stopped after {d['steps']} of {sc.steps} steps" for d in stats
-             if d["exit"] in (0, None) and (d["steps"] or 0) < sc.steps]
+    # (by the step it reached: a new process of a killed vehicle, or a frozen one, ran fewer of them)
+    short = [f"vehicle {d['id']} stopped after {_reached(d)} of {sc.steps} steps" for d in stats
+             if d["exit"] in (0, None) and _reached(d) < sc.steps]
     unfinished = ([f"vehicle {d['id']} {d['what']}" for d in died] + short + ["interrupted"] * outcome["interrupted"]
                   + ["stalled"] * outcome["stalled"])
     return close_run(folder, sc, t, got, eta, eta_dot, connectivity=conn, extra=extra, unfinished=unfinished,
                      write_trajectory=False, figures=plots, link_stats=link_stats, junit=junit, quiet=quiet,
                      before_summary=None if quiet else board.final_table(stats))
+
+
+def _had_process_faults(swarm: Any) -> bool:
+    return getattr(swarm, "faults", None) is not None and bool(swarm.faults.done)
+
+
+def _reached(d: dict[str, Any]) -> int:
+    return d["k"] if d.get("k") is not None else (d["steps"] or 0)
+
+
+def _process_faults(swarm: Any, events: list[dict[str, Any]]) -> dict[str, Any]:
+    """What the process faults and adversaries did: each action with how late it was (real time), each new
+    process with how long after its kill it sent again, and the processes each vehicle had."""
+    acts = swarm.faults.done
+    joined = {(e["vehicle"], e.get("life")): e for e in events if e.get("event") == "joined"}
+    rejoins = []
+    for a in acts:
+        if a["op"] == "spawn" and not a.get("skipped"):
+            j = joined.get((a["vehicle"], a.get("life")))
+            kill = next((b for b in reversed(acts) if b["op"] == "kill" and b["vehicle"] == a["vehicle"]
+                         and b["wall"] <= a["wall"]), None)
+            rejoins.append({"vehicle": a["vehicle"], "life": a.get("life"), "fault": a["fault"],
+                            "first_frame_k": j and j["k"],
+                            "kill_to_first_frame_s": (j["wall"] - kill["wall"]) if j and kill else None,
+                            "start_to_first_frame_s": (j["wall"] - a["wall"]) if j else None})
+    late = [a["late_ms"] for a in acts if a.get("late_ms") is not None]
+    return {"actions": acts, "rejoins": rejoins,
+            "onset_late_ms": {"n": len(late), "p50": float(np.percentile(late, 50)) if late else None,
+                              "p99": float(np.percentile(late, 99)) if late else None,
+                              "max": max(late) if late else None},
+            "processes": {str(v): [{"pid": c.proc.pid, "exit": c.exit, "what": c.what()} for c in lives]
+                          + [{"pid": swarm.children[v].proc.pid, "exit": swarm.children[v].exit,
+                              "what": swarm.children[v].what()}] for v, lives in sorted(swarm.lives.items())}}
 
 
 def _read_jsonl(path: Path, ids: list[int], kind: str) -> list[dict[str, Any]]:
@@ -168,7 +209,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                 st = json.loads(f.read_text())
             except ValueError:
                 pass
-        keep = {k: st.get(k) for k in ("aoi", "steps", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
+        keep = {k: st.get(k) for k in ("aoi", "silence_max_s", "steps", "k", "skipped", "life", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
                                        "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
                                        "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
                                        "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped", "sent",

@@ -35,11 +35,13 @@ from swarm_emu.results.interrupt import Interrupt
 from swarm_emu.results.progress import Progress
 from swarm_emu.results.runfolder import RunFolder, default_run_dir
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
+from swarm_emu.scenario.faultspec import check_runnable
 from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up import control
 from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.mavlink_plan import describe, resolve_ports
+from swarm_emu.up.procfaults import ProcessFaults
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote
@@ -83,6 +85,7 @@ class _Child:
         self.vid, self.proc, self.log, self.cpu = vid, proc, log, cpu
         self.exit: int | None = None
         self.reported = False
+        self.expected = False  # ended by a fault of the scenario (kill, restart): not a death of the run
         self.cause: str | None = None  # what took it, when it was not its own doing
 
     def what(self) -> str:
@@ -118,6 +121,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
+    check_runnable(sc, "up")
     sc, port_lock = resolve_ports(sc)  # (the MAVLink port plan: its base port chosen now, and in scenario.yaml)
     path = Path(out) if out else default_run_dir(sc.name)
     keys = Keys(sc.name)
@@ -138,10 +142,11 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         access = Access(sc.name, ids, external_publish=list(sc.access.external_publish),
                         secure=not insecure and not connect)
         swarm = _Swarm(endpoint=connect or listen or f"tcp/127.0.0.1:{free_port()}", board=StatusBoard(sc, ids),
-                       access=access)
+                       access=access, faults=ProcessFaults(sc, path, folder), placement=placement)
         with ExitStack() as resources:  # the swarm's resources, each ended in reverse order of acquisition
             if port_lock is not None:
                 resources.callback(port_lock.close)
+            resources.callback(swarm.faults.close, swarm.children)  # (runs first: frozen ones continued)
             try:
                 _bring_up(sc, swarm, resources, folder, placement, me, path, eta0, eta_dot0, connect, ready_timeout_s)
             except TransportError as e:
@@ -154,6 +159,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]
             clock = START_MESSAGE[sc.clock](sc, roster)
+            if sc.clock is Clock.LOCKSTEP and swarm.faults:  # held at the first process fault's step
+                clock["until"] = min(sc.steps, swarm.faults.next_k())
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
                          start_wall=clock.get("start_wall"))
@@ -179,6 +186,10 @@ class _Swarm:
     external_credentials: Path | None = None  # the file of the external sessions' credentials (0600)
     zygote_exit: int | None = None  # the fork server's exit status, if it died mid-run
     requests: Any = None  # what tools ask (swarm_emu.up.control)
+    faults: ProcessFaults | None = None  # the scenario's process faults and adversaries
+    lives: dict[int, list[_Child]] = field(default_factory=dict)  # vehicle -> its processes killed by a fault
+    env: dict[str, str] = field(default_factory=dict)  # the children's environment
+    placement: Placement | None = None
 
 
 def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect,
@@ -192,7 +203,7 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
     if connect:  # an outside router must answer before any vehicle is started
         swarm.transport = ZenohTransport(connect=connect)
         resources.callback(swarm.transport.close)
-    env = _child_env(sc, placement)
+    env = swarm.env = _child_env(sc, placement)
     # the fork server warms up (or, without it, the vehicles import) while the embedded router comes
     # up; vehicles retry connecting
     (path / "vehicles").mkdir(exist_ok=True)
@@ -325,6 +336,8 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
             for v in gone:
                 if children[v].exit != 0 or not board.final(v):  # a death, not a vehicle that finished
                     prog.line(f"vehicle {v} {children[v].what()}; {len(clock['roster'])} go on")
+        if swarm is not None and swarm.faults:
+            clock = _drive_faults(sc, swarm, clock, transport, keys, folder, intr, prog)
         now = time.monotonic()
         if now - last_clock > CLOCK_REPEAT_S:  # idempotent repeat, in case a sample was lost
             transport.put(keys.clock, json.dumps(clock).encode())
@@ -351,8 +364,83 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
             folder.event("overran", k=k_min)
             break
         prog(min(k_min, sc.steps), sc.steps, board.line(live))
-        time.sleep(STATUS_EVERY_S)
+        nap = STATUS_EVERY_S
+        if swarm is not None and swarm.faults and sc.clock is Clock.REALTIME:  # wake for the next action
+            nap = min(nap, max(0.0, swarm.faults.next_wall(clock["start_wall"]) - time.time()))
+        time.sleep(nap)
     return {"interrupted": intr.signum is not None, "stalled": stalled}
+
+
+KILL_WAIT_S = 5.0  # a SIGKILLed vehicle is gone (its port free again) within this
+
+
+def _drive_faults(sc, swarm: _Swarm, clock: dict[str, Any], transport, keys: Keys, folder: RunFolder, intr,
+                  prog) -> dict[str, Any]:
+    """Carry out the process faults and adversaries now due; returns the clock message (roster, budget)
+    as it now is, put if it changed.  Lockstep: when every live vehicle is held at the budget, the step
+    of the next action; real time: at the wall-clock time of its step."""
+    pf, children, board = swarm.faults, swarm.children, swarm.board
+    roster = clock["roster"]
+    if sc.clock is Clock.LOCKSTEP:
+        hold = clock["until"]
+        live = [v for v in roster if children[v].exit is None]
+        if pf.next_k() != hold or (live and board.min_k(live) < hold):
+            return clock
+        due, walls = pf.due(hold), None
+    else:
+        start = clock["start_wall"]
+        k_now = int((time.time() - start) / sc.h_s)
+        due = pf.due(k_now)
+        if not due:
+            return clock
+        walls = start
+    started: list[int] = []
+
+    def spawn(vid, eta, eta_dot, life, new_roster):
+        old = children[vid]
+        _wait_gone(old, folder, children)
+        swarm.lives.setdefault(vid, []).append(old)
+        board.forget(vid, life)
+        i = vid - 1
+        eta0, eta_dot0 = initial_states(sc)
+        join = {"life": life, "roster": new_roster}
+        if sc.clock is Clock.LOCKSTEP:
+            join["k"] = clock["until"]
+        else:
+            join["start_wall"] = clock["start_wall"]
+        children[vid] = _spawn_one(sc, vid, eta if eta is not None else eta0[i],
+                                   eta_dot if eta_dot is not None else eta_dot0[i], swarm.endpoint, folder.path,
+                                   folder, swarm.placement, swarm.env, swarm.zygote, swarm.access, join)
+        started.append(vid)
+        prog.line(f"vehicle {vid}: a new process (pid {children[vid].proc.pid}), life {life}")
+
+    for a in due:
+        roster = pf.act(a, children=children, board=board, spawn=spawn,
+                        stated_wall=None if walls is None else walls + a.k * sc.h_s, roster=roster)
+        if a.op == "kill":
+            prog.line(f"fault {pf.done[-1]['fault']}: vehicle {a.vid} killed (SIGKILL)")
+    if sc.clock is Clock.LOCKSTEP:
+        for v in started:  # every new process ready before the swarm goes on with it
+            deadline = time.monotonic() + READY_TIMEOUT_S
+            while not board.ready(v) and children[v].proc.poll() is None and intr.signum is None:
+                if time.monotonic() > deadline:
+                    raise RunError(f"vehicle {v}'s new process was not ready after {READY_TIMEOUT_S:.0f} s "
+                                   f"(see {children[v].log})")
+                time.sleep(POLL_S)
+        nxt = pf.next_k()
+        clock = {"until": sc.steps if nxt is None else min(sc.steps, nxt), "roster": roster}
+    else:
+        clock = dict(clock, roster=roster)
+    transport.put(keys.clock, json.dumps(clock).encode())
+    return clock
+
+
+def _wait_gone(c: _Child, folder: RunFolder, children) -> None:
+    """A killed vehicle process gone (its port and files free) before a new one is started."""
+    deadline = time.monotonic() + KILL_WAIT_S
+    while c.proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    _poll(folder, {c.vid: c})  # (its exit reported: the new process takes its place in ``children``)
 
 
 def _child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
@@ -367,23 +455,32 @@ def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Pa
     """Start one vehicle process per id (own session; tied to its parent by PR_SET_PDEATHSIG), pinned
     to its CPU at once: forked by the zygote if there is one, else each its own interpreter."""
     for i, vid in enumerate(ids):
-        cfg = child_config(sc, vid, eta0[i], eta_dot0[i], endpoint=endpoint, folder=str(path.resolve()))
-        cfg_path = path / "vehicles" / f"{vid}.json"
-        cfg_path.write_text(json.dumps(cfg))
-        log = path / "vehicles" / f"{vid}.log"
-        cpu = placement.vehicle_cpus[vid] if placement else None
-        if zygote is not None:
-            auth = access.vehicle_auth(vid) if access else None
-            proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
-        else:
-            with open(log, "wb") as logf:
-                proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
-                                        stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        start_new_session=True, env=_with_auth(env, access, vid))
-            if cpu is not None and not pin_cpu(proc.pid, cpu):
-                cpu = None
-        children[vid] = _Child(vid, proc, log, cpu)
-        folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu)
+        children[vid] = _spawn_one(sc, vid, eta0[i], eta_dot0[i], endpoint, path, folder, placement, env, zygote,
+                                   access)
+
+
+def _spawn_one(sc: Scenario, vid: int, eta0, eta_dot0, endpoint: str, path: Path, folder: RunFolder,
+               placement: Placement | None, env: dict[str, str], zygote: Zygote | None, access: Access | None,
+               join: dict[str, Any] | None = None) -> _Child:
+    """One vehicle process (``join``: a new process of a killed vehicle, its config and log its own)."""
+    cfg = child_config(sc, vid, eta0, eta_dot0, endpoint=endpoint, folder=str(path.resolve()), join=join)
+    stem = f"{vid}" if join is None else f"{vid}.life{join['life']}"
+    cfg_path = path / "vehicles" / f"{stem}.json"
+    cfg_path.write_text(json.dumps(cfg))
+    log = path / "vehicles" / f"{stem}.log"
+    cpu = placement.vehicle_cpus[vid] if placement else None
+    if zygote is not None:
+        auth = access.vehicle_auth(vid) if access else None
+        proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
+    else:
+        with open(log, "wb") as logf:
+            proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
+                                    stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True, env=_with_auth(env, access, vid))
+        if cpu is not None and not pin_cpu(proc.pid, cpu):
+            cpu = None
+    folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu, **({"life": join["life"]} if join else {}))
+    return _Child(vid, proc, log, cpu)
 
 
 def _with_auth(env: dict[str, str], access: Access | None, vid: int) -> dict[str, str]:

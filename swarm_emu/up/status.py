@@ -31,6 +31,7 @@ class StatusBoard:
         self._latest: dict[int, dict] = {}
         self._ready: set[int] = set()
         self._final: dict[int, dict] = {}
+        self._life: dict[int, int] = {}  # vehicle -> the process (life) its status now comes from
         self._lock = threading.Lock()
 
     def on_status(self, key: str, data: bytes) -> None:
@@ -40,6 +41,8 @@ class StatusBoard:
         except (ValueError, KeyError, TypeError):
             return
         with self._lock:
+            if msg.get("life", 0) < self._life.get(vid, 0):  # a killed process's last word, come late
+                return
             self._latest[vid] = msg
             self._ready.add(vid)
             if msg.get("final"):
@@ -55,6 +58,15 @@ class StatusBoard:
         """Take in what is waiting, then stop reading ``source`` (it is about to close)."""
         self.pump()
         self.source = None
+
+    def forget(self, vid: int, life: int) -> None:
+        """A new process (``life``) of ``vid`` is starting: what the last one said is history."""
+        self.pump()
+        with self._lock:
+            self._life[vid] = life
+            self._latest.pop(vid, None)
+            self._ready.discard(vid)
+            self._final.pop(vid, None)
 
     def ready(self, vid: int) -> bool:
         self.pump()

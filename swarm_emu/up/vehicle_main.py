@@ -61,15 +61,24 @@ class FileRecorder(Recorder):
     on any way out but SIGKILL, so a kill -9 loses at most that much; a write per step was a tenth of
     a vehicle's CPU at forty vehicles."""
 
-    def __init__(self, folder: Path, vid: int):
+    def __init__(self, folder: Path, vid: int, append: bool = False):
+        """``append``: a new process of a vehicle that was killed carries on its files (nothing the
+        last one recorded is lost; a torn last line of it is left for the readers to skip)."""
         (folder / "vehicles").mkdir(parents=True, exist_ok=True)
         self.vid = vid
-        self.csv = open(folder / "vehicles" / f"{vid}.csv", "w", encoding="utf-8")
-        self.csv.write(TRAJECTORY_HEADER + "\n")
+        mode = "a" if append else "w"
+        self.csv = open(folder / "vehicles" / f"{vid}.csv", mode, encoding="utf-8")
+        if append:
+            self.csv.write("\n")  # ends a torn last line of the killed process (an empty line is skipped)
+        else:
+            self.csv.write(TRAJECTORY_HEADER + "\n")
         self.csv.flush()
-        self.tlog = open(folder / f"vehicle-{vid}.tlog", "wb", buffering=0)
-        self.link = open(folder / "vehicles" / f"{vid}.link.jsonl", "w", encoding="utf-8")
-        self.events_file = open(folder / "vehicles" / f"{vid}.events.jsonl", "w", encoding="utf-8")
+        self.tlog = open(folder / f"vehicle-{vid}.tlog", mode + "b", buffering=0)
+        self.link = open(folder / "vehicles" / f"{vid}.link.jsonl", mode, encoding="utf-8")
+        self.events_file = open(folder / "vehicles" / f"{vid}.events.jsonl", mode, encoding="utf-8")
+        if append:
+            self.link.write("\n")
+            self.events_file.write("\n")
         self._events: list[str] = []
         self._rows: list[str] = []
         self._frames: list[bytes] = []
@@ -126,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     sc, ncfg = from_child_config(cfg)
     signer, verifier = _signing(sc, ncfg.vid)
     node = Node(ncfg, np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]), verifier=verifier)
+    join = cfg.get("join")  # a new process of a killed vehicle (a kill or restart fault)
+    if join is not None and join.get("k") is not None:
+        node.k = int(join["k"])  # lockstep: its first step
     from link.zenoh_transport import ZenohTransport
 
     keys = Keys(sc.name)
@@ -148,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     if udp is not None:
         udp.control = control
     transport = udp if sc.transport == "mavlink" else control
-    rec = FileRecorder(folder, node.vid)
+    rec = FileRecorder(folder, node.vid, append=join is not None)
     ground = None
     if udp is not None:  # (with no ground station, what comes to the port is still parsed and counted)
         ground = GroundStation(node, sc.mavlink.gcs_addr, udp.send_to, signer=signer, verifier=verifier,
@@ -156,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
                        ground_port=udp if ground is not None else None,
                        early_publish=sc.mavlink.via is None or sc.transport != "mavlink",
-                       gcs_key=sc.transport == "zenoh")
+                       gcs_key=sc.transport == "zenoh", join=join)
     if ground is not None:  # its frames on the loop's tlog clock (the scenario's, in lockstep)
         ground._record = lambda f: rec.frame(f, loop.strategy.tlog_time())
 
