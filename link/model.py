@@ -34,7 +34,7 @@ __all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkFault", "FAULT_KINDS"
 
 REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full", "blackout", "partition",
            "one_way", "loss_burst")
-FAULT_KINDS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike")  # what a LinkFault may be
+FAULT_KINDS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike", "duplicate", "reorder")  # LinkFault kinds
 DROP_FAULTS = ("blackout", "partition", "one_way")  # those that drop every frame they hit
 _U_PER_FRAME = 6  # uniforms consumed per frame: loss, GE transition, three for jitter, a loss burst
 _BLOCK = 4096 // _U_PER_FRAME * _U_PER_FRAME
@@ -205,8 +205,10 @@ class Override:
 class LinkFault:
     """A fault of the link for frames *sent* in [t0_s, t1_s) on the directed pairs (src, dst) it names,
     decided at the receiver like every other fate: blackout, partition and one_way drop them (their
-    kind is the reason), loss_burst drops each with probability ``loss`` (reason loss_burst), and
-    delay_spike adds ``extra_delay_ms`` to those delivered."""
+    kind is the reason), loss_burst drops each with probability ``loss`` (reason loss_burst),
+    delay_spike adds ``extra_delay_ms`` to those delivered, reorder holds each back by ``extra_delay_ms``
+    with probability ``loss`` (the frames after it overtake it), and duplicate delivers each, with
+    probability ``loss``, a second time ``extra_delay_ms`` after the first (``LinkReceiver.copy_s``)."""
 
     kind: str
     t0_s: float
@@ -354,6 +356,7 @@ class LinkReceiver:
 
     def __init__(self, spec: LinkSpec, dst: int):
         self.spec, self.dst = spec, dst
+        self.copy_s: float | None = None  # a duplicate fault: the last frame decided comes again this much later
         self._pairs: dict[int, _Pair] = {}
         self._modems: dict[int, _Modem] = {}
 
@@ -379,14 +382,21 @@ class LinkReceiver:
         loss = prm.loss
         lost = LOSS[loss.model](loss, pair, u_loss, u_ge, dist, prm.range_m)
         spike_ms = 0.0
+        self.copy_s = None
         for f in self.spec.faults:  # (a few at most: scheduled by hand); a drop fault is the fate, in range or not
             if f.hits(src, self.dst, t_send_s):
                 if f.kind in DROP_FAULTS:
                     return Decision(src, self.dst, seq, t_send_s, nbytes, False, f.kind, math.nan, dist)
                 if f.kind == "delay_spike":
                     spike_ms += f.extra_delay_ms
-                elif not lost and u_fault < f.loss:  # loss_burst
-                    lost = f.kind
+                elif f.kind == "loss_burst":
+                    if not lost and u_fault < f.loss:
+                        lost = f.kind
+                elif (u_fault * 4096.0) % 1.0 < f.loss:  # reorder, duplicate (the uniform's low bits: their own)
+                    if f.kind == "reorder":
+                        spike_ms += f.extra_delay_ms
+                    else:
+                        self.copy_s = f.extra_delay_ms * 1e-3
         if d2 > prm.range_m * prm.range_m:
             return Decision(src, self.dst, seq, t_send_s, nbytes, False, "out_of_range", math.nan, dist)
         if lost:

@@ -156,10 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
 
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink"),
+    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink", "faults"),
                    help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
                         "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
-                        "each attack")
+                        "each attack; faults: fault onset precision, a schedule's cost at 40 x 50 Hz, "
+                        "kill-to-rejoin")
     b.add_argument("--transport", choices=("zenoh", "mavlink"),
                    help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
                         "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")

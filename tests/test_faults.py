@@ -107,6 +107,25 @@ def test_a_delay_spike_adds_its_delay_to_those_frames_only(tmp_path, write_yaml)
     assert {round(e["delay_s"], 9) for e in ev if not (e["dst"] == 3 and 2.0 <= e["t"] < 4.0)} == {0.0}
 
 
+def test_reorder_holds_back_its_share_and_duplicate_delivers_copies_all_in_the_books(tmp_path, write_yaml):
+    path = scenario(write_yaml, [{"type": "reorder", "at_s": 2, "duration_s": 4, "probability": 0.25,
+                                  "extra_delay_ms": 100, "vehicles": [3]},
+                                 {"type": "duplicate", "at_s": 2, "duration_s": 4, "probability": 0.4,
+                                  "gap_ms": 30, "vehicles": [5]}])
+    _, out, s = run_sim(tmp_path, path)
+    ev = [e for e in link_events(out) if e["decision"] == "deliver"]
+    held = [e for e in ev if e["dst"] == 3 and 2.0 <= e["t"] < 6.0]
+    late = sum(round(e["delay_s"], 9) == 0.1 for e in held)
+    assert len(held) >= 1000 and abs(late / len(held) - 0.25) < 4 * np.sqrt(0.25 * 0.75 / len(held))
+    assert {round(e["delay_s"], 9) for e in ev if e["dst"] != 3 or not 2.0 <= e["t"] < 6.0} == {0.0}
+    books = s["link_accounting"]
+    assert books["balanced"]  # a copy is on top of the fates, never one of them
+    copies = sum(r.get("duplicate", 0) for p, r in books["pairs"].items() if p.endswith("->5"))
+    made = sum(1 for e in link_events(out) if e["dst"] == 5 and 2.0 <= e["t"] < 6.0 and e["decision"] == "deliver")
+    assert made >= 1000 and abs(copies / made - 0.4) < 4 * np.sqrt(0.4 * 0.6 / made)
+    assert not any(r.get("duplicate") for p, r in books["pairs"].items() if not p.endswith("->5"))
+
+
 def test_vehicle_faults_change_the_run_from_their_step_on_and_thruster_holds_the_limit(write_yaml):
     base = load_scenario(scenario(write_yaml, [], limits={"max_accel_mps2": 2.0}))
     plain = simulate(base)

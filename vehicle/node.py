@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from link.model import Decision, LinkReceiver, LinkSpec
-from vehicle import faults, framing, kernels
+from vehicle import delivery, faults, framing, kernels
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, GeoOrigin, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
@@ -218,7 +218,8 @@ class Node:
                     if n[j]:
                         row[reason] = int(n[j])
             else:
-                row["in_flight"] = len(self.undecided.get(s, [])) + sum(1 for d in self.deliveries if d[1] == s)
+                row["in_flight"] = len(self.undecided.get(s, [])) + sum(1 for d in self.deliveries
+                                                                         if d[1] == s and d[4].reason != "duplicate")
             for (src, reason), n in self._link_counts.items():
                 if src == s:
                     row[reason] = row.get(reason, 0) + n
@@ -393,7 +394,7 @@ class Node:
             dropped += n - m
             self._n_held = m
         kept = [d for d in self.deliveries if d[1] != sender]
-        dropped += len(self.deliveries) - len(kept)
+        dropped += sum(1 for d in self.deliveries if d[1] == sender and d[4].reason != "duplicate")
         self.deliveries = kept
         heapq.heapify(self.deliveries)
         if dropped:  # admitted, then dropped with their sender: accounted for as "forgotten"
@@ -424,49 +425,10 @@ class Node:
         self.decide_sent(now_us, p_own)
         self.just_delivered = self.deliver_due(now_us, p_own)
 
-    def decide_sent(self, now_us: int, p_own: np.ndarray) -> None:
-        """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
-        if self.ideal:  # decided at the step, inside kernels.control_k
-            return
-        p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
-        for s in sorted(self.undecided):
-            frames = self.undecided[s]
-            if not frames:
-                continue
-            keep = []
-            for hf in frames:
-                if hf.time_usec > now_us:
-                    keep.append(hf)
-                    continue
-                d = self.link.decide(s, hf.seq, hf.time_usec * 1e-6, hf.nbytes, hf.position, p)
-                self.decisions.append(d)
-                if not d.delivered:
-                    self._link_counts[(s, d.reason)] += 1
-                else:
-                    at = hf.time_usec + int(round(d.delay_s * 1e6))
-                    heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
-            self.undecided[s] = keep
-
-    def next_delivery_usec(self) -> int | None:
-        return self.deliveries[0][0] if self.deliveries else None
-
-    def deliver_due(self, now_us: int, p_own: np.ndarray) -> list[int]:
-        """Deliver every decided frame due by now_us (range re-checked against p_own); their modelled times."""
-        p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
-        done = []
-        while self.deliveries and self.deliveries[0][0] <= now_us:
-            at, s, sample_us, hf, d = heapq.heappop(self.deliveries)
-            done.append(at)
-            if d.delay_s > 0 and not self.link.still_in_range(d, hf.position, p):
-                self.arrival_drops.append(d)
-                self._link_counts[(s, "out_of_range_at_arrival")] += 1
-                continue
-            self._link_counts[(s, "delivered")] += 1
-            j = self.slot_of[s]
-            if sample_us > self.cur_usec[j]:
-                self.cur_usec[j] = sample_us
-                self.cur_fields[j] = hf.fields
-        return done
+    # the general link path: frames heard put to the link model, and delivered when due (vehicle.delivery)
+    decide_sent = delivery.decide_sent
+    next_delivery_usec = delivery.next_delivery_usec
+    deliver_due = delivery.deliver_due
 
     def step(self, lag_s: float = 0.0) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating (also

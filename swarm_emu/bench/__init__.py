@@ -5,6 +5,8 @@
     swarm-emu bench link   (see swarm_emu.bench.link)
     swarm-emu bench e2e    whole commands as a user runs them (see swarm_emu.bench.e2e)
     swarm-emu bench hostile  seven vehicles in real time under each attack (see swarm_emu.bench.hostile)
+    swarm-emu bench faults   fault onset precision, a schedule's cost at 40 x 50 Hz, kill-to-rejoin
+                             (see swarm_emu.bench.faults)
 """
 
 from __future__ import annotations
@@ -89,6 +91,12 @@ def _bench_hostile(quick: bool) -> dict[str, Any]:
     return bench_hostile(quick)
 
 
+def _bench_faults(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.faults import bench_faults
+
+    return bench_faults(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -98,7 +106,7 @@ def _bench_e2e(quick: bool) -> dict[str, Any]:
 # name: the benchmark (each imports what it needs only when run)
 TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
                                                         "e2e": _bench_e2e, "hostile": _bench_hostile,
-                                                        "mavlink": _bench_mavlink}
+                                                        "mavlink": _bench_mavlink, "faults": _bench_faults}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:

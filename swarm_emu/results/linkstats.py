@@ -169,14 +169,15 @@ def link_accounting(sent: dict[int, int], heard: dict[int, dict[int, dict[str, i
 
     Per pair (key "j->i"): the account, and not_heard = sent - admitted (lost before the link model: in
     transport, a queue, a flood budget; or the receiver stopped first).  ``balanced``: every pair's
-    admitted equals delivered + dropped + in flight; the pairs that do not are listed."""
+    admitted equals delivered + dropped + in flight (copies a duplicate fault made are ``duplicate``,
+    on top); the pairs that do not are listed."""
     pairs: dict[str, dict[str, int]] = {}
     unbalanced = []
     totals: dict[str, int] = {}
     for i, by_sender in sorted(heard.items()):
         for j, row in sorted(by_sender.items()):
             row = dict(row)
-            fates = sum(v for k, v in row.items() if k != "admitted")
+            fates = sum(v for k, v in row.items() if k not in ("admitted", "duplicate"))  # (a copy is extra)
             if fates != row["admitted"]:
                 unbalanced.append(f"{j}->{i}")
             row["not_heard"] = max(0, sent.get(j, row["admitted"]) - row["admitted"])

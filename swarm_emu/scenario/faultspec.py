@@ -10,6 +10,8 @@ where it fits:
       one_way      frames from src to dst are dropped: dst no longer hears src; src still hears dst
       loss_burst   frames to the vehicles (default all) are lost with probability ``loss``
       delay_spike  frames to the vehicles (default all) take ``extra_delay_ms`` longer
+      duplicate    frames to the vehicles come twice with ``probability``, the copy ``gap_ms`` later
+      reorder      frames to the vehicles are held back ``extra_delay_ms`` with ``probability``: later overtake
     vehicle faults, applied by the vehicle itself (in ``sim`` the same code)
       thruster     its acceleration limit cut to ``fraction`` of limits.max_accel_mps2 (which must be set)
       wrong        what it broadcasts of its position is off by ``bias_m`` (NED, m)
@@ -101,6 +103,18 @@ class DelaySpike(_Fault, tag_field="type", tag="delay_spike"):
     vehicles: Union[Ids, None] = None
 
 
+class Duplicate(_Fault, tag_field="type", tag="duplicate"):
+    probability: Annotated[Probability, Meta(description="the share of frames delivered twice")]
+    gap_ms: num("how long after the first the copy comes (ms)", ge=0.0, le=60_000.0) = 20.0
+    vehicles: Union[Ids, None] = None
+
+
+class Reorder(_Fault, tag_field="type", tag="reorder"):
+    probability: Annotated[Probability, Meta(description="the share of frames held back (later ones overtake them)")]
+    extra_delay_ms: num("how long a held-back frame is held (ms)", gt=0.0, le=60_000.0) = 100.0
+    vehicles: Union[Ids, None] = None
+
+
 class Thruster(_Fault, tag_field="type", tag="thruster"):
     vehicles: Ids
     fraction: num("the share of limits.max_accel_mps2 left", ge=0.0, le=1.0)
@@ -159,9 +173,9 @@ class Replay(_Adversary, tag_field="type", tag="replay"):
     pass
 
 
-Fault = Union[Blackout, Partition, OneWay, LossBurst, DelaySpike, Thruster, Wrong, Stuck, Kill, Restart, Freeze,
+Fault = Union[Blackout, Partition, OneWay, LossBurst, DelaySpike, Duplicate, Reorder, Thruster, Wrong, Stuck, Kill, Restart, Freeze,
               Babble, Spoof, Replay]
-LINK_FAULTS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike")
+LINK_FAULTS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike", "duplicate", "reorder")
 VEHICLE_FAULTS = ("thruster", "wrong", "stuck")
 PROCESS_FAULTS = ("kill", "restart", "freeze")
 ADVERSARY_FAULTS = ("babble", "spoof", "replay")

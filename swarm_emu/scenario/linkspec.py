@@ -126,5 +126,6 @@ def link_faults(faults, ids: list[int], h_s: float, run_s: float) -> list[LinkFa
             continue
         k0, k1 = fault_steps(f, h_s, run_s)
         out.append(LinkFault(kind, (k0 - 0.5) * h_s, (k1 - 0.5) * h_s, fault_pairs(f, ids),
-                             loss=getattr(f, "loss", 1.0), extra_delay_ms=getattr(f, "extra_delay_ms", 0.0)))
+                             loss=getattr(f, "loss", getattr(f, "probability", 1.0)),
+                             extra_delay_ms=getattr(f, "extra_delay_ms", getattr(f, "gap_ms", 0.0))))
     return out

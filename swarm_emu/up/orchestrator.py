@@ -41,7 +41,7 @@ from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up import control
 from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.mavlink_plan import describe, resolve_ports
-from swarm_emu.up.procfaults import ProcessFaults
+from swarm_emu.up.procfaults import ProcessFaults, drive_faults
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote
@@ -337,7 +337,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
                 if children[v].exit != 0 or not board.final(v):  # a death, not a vehicle that finished
                     prog.line(f"vehicle {v} {children[v].what()}; {len(clock['roster'])} go on")
         if swarm is not None and swarm.faults:
-            clock = _drive_faults(sc, swarm, clock, transport, keys, folder, intr, prog)
+            clock = drive_faults(sc, swarm, clock, transport, keys, folder, intr, prog, _spawn_one, _poll)
         now = time.monotonic()
         if now - last_clock > CLOCK_REPEAT_S:  # idempotent repeat, in case a sample was lost
             transport.put(keys.clock, json.dumps(clock).encode())
@@ -369,78 +369,6 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
             nap = min(nap, max(0.0, swarm.faults.next_wall(clock["start_wall"]) - time.time()))
         time.sleep(nap)
     return {"interrupted": intr.signum is not None, "stalled": stalled}
-
-
-KILL_WAIT_S = 5.0  # a SIGKILLed vehicle is gone (its port free again) within this
-
-
-def _drive_faults(sc, swarm: _Swarm, clock: dict[str, Any], transport, keys: Keys, folder: RunFolder, intr,
-                  prog) -> dict[str, Any]:
-    """Carry out the process faults and adversaries now due; returns the clock message (roster, budget)
-    as it now is, put if it changed.  Lockstep: when every live vehicle is held at the budget, the step
-    of the next action; real time: at the wall-clock time of its step."""
-    pf, children, board = swarm.faults, swarm.children, swarm.board
-    roster = clock["roster"]
-    if sc.clock is Clock.LOCKSTEP:
-        hold = clock["until"]
-        live = [v for v in roster if children[v].exit is None]
-        if pf.next_k() != hold or (live and board.min_k(live) < hold):
-            return clock
-        due, walls = pf.due(hold), None
-    else:
-        start = clock["start_wall"]
-        k_now = int((time.time() - start) / sc.h_s)
-        due = pf.due(k_now)
-        if not due:
-            return clock
-        walls = start
-    started: list[int] = []
-
-    def spawn(vid, eta, eta_dot, life, new_roster):
-        old = children[vid]
-        _wait_gone(old, folder, children)
-        swarm.lives.setdefault(vid, []).append(old)
-        board.forget(vid, life)
-        i = vid - 1
-        eta0, eta_dot0 = initial_states(sc)
-        join = {"life": life, "roster": new_roster}
-        if sc.clock is Clock.LOCKSTEP:
-            join["k"] = clock["until"]
-        else:
-            join["start_wall"] = clock["start_wall"]
-        children[vid] = _spawn_one(sc, vid, eta if eta is not None else eta0[i],
-                                   eta_dot if eta_dot is not None else eta_dot0[i], swarm.endpoint, folder.path,
-                                   folder, swarm.placement, swarm.env, swarm.zygote, swarm.access, join)
-        started.append(vid)
-        prog.line(f"vehicle {vid}: a new process (pid {children[vid].proc.pid}), life {life}")
-
-    for a in due:
-        roster = pf.act(a, children=children, board=board, spawn=spawn,
-                        stated_wall=None if walls is None else walls + a.k * sc.h_s, roster=roster)
-        if a.op == "kill":
-            prog.line(f"fault {pf.done[-1]['fault']}: vehicle {a.vid} killed (SIGKILL)")
-    if sc.clock is Clock.LOCKSTEP:
-        for v in started:  # every new process ready before the swarm goes on with it
-            deadline = time.monotonic() + READY_TIMEOUT_S
-            while not board.ready(v) and children[v].proc.poll() is None and intr.signum is None:
-                if time.monotonic() > deadline:
-                    raise RunError(f"vehicle {v}'s new process was not ready after {READY_TIMEOUT_S:.0f} s "
-                                   f"(see {children[v].log})")
-                time.sleep(POLL_S)
-        nxt = pf.next_k()
-        clock = {"until": sc.steps if nxt is None else min(sc.steps, nxt), "roster": roster}
-    else:
-        clock = dict(clock, roster=roster)
-    transport.put(keys.clock, json.dumps(clock).encode())
-    return clock
-
-
-def _wait_gone(c: _Child, folder: RunFolder, children) -> None:
-    """A killed vehicle process gone (its port and files free) before a new one is started."""
-    deadline = time.monotonic() + KILL_WAIT_S
-    while c.proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.002)
-    _poll(folder, {c.vid: c})  # (its exit reported: the new process takes its place in ``children``)
 
 
 def _child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:

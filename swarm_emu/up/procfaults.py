@@ -28,16 +28,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from swarm_emu.errors import RunError
 from swarm_emu.results.faults import fault_name
+from swarm_emu.scenario import initial_states
 from swarm_emu.scenario.faultspec import ADVERSARY_FAULTS, PROCESS_FAULTS
 from swarm_emu.scenario.linkspec import fault_steps
 
-__all__ = ["Action", "ProcessFaults"]
+__all__ = ["Action", "ProcessFaults", "drive_faults"]
 
 # what comes first when several actions fall on one step: an adversary or a freeze ends, a process is
 # killed, then new processes start (a restart's kill and start on one step), then the rest begins
 _ORDER = {"end_attack": 0, "cont": 1, "kill": 2, "spawn": 3, "stop": 4, "attack": 5}
 ATTACK_STOP_S = 2.0  # an adversary is asked to stop (SIGTERM), then killed after this
+NEW_PROCESS_READY_S = 60.0  # lockstep: a new process of a vehicle ready by then, or the run cannot go on
 
 
 @dataclass(order=True)
@@ -203,3 +206,75 @@ class ProcessFaults:
                    "wall": time.time(), "at_close": True}
             rec["sent"] = self._end_attack(i, fault_name(f, i))
             self._record(rec)
+
+
+KILL_WAIT_S = 5.0  # a SIGKILLed vehicle is gone (its port free again) within this
+
+
+def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr, prog, spawn_one: Callable[..., Any],
+                 poll: Callable[..., Any]) -> dict[str, Any]:
+    """Carry out the process faults and adversaries now due; returns the clock message (roster, budget)
+    as it now is, put if it changed.  Lockstep: when every live vehicle is held at the budget, the step
+    of the next action; real time: at the wall-clock time of its step."""
+    pf, children, board = swarm.faults, swarm.children, swarm.board
+    roster = clock["roster"]
+    if sc.clock == "lockstep":
+        hold = clock["until"]
+        live = [v for v in roster if children[v].exit is None]
+        if pf.next_k() != hold or (live and board.min_k(live) < hold):
+            return clock
+        due, walls = pf.due(hold), None
+    else:
+        start = clock["start_wall"]
+        k_now = int((time.time() - start) / sc.h_s)
+        due = pf.due(k_now)
+        if not due:
+            return clock
+        walls = start
+    started: list[int] = []
+
+    def spawn(vid, eta, eta_dot, life, new_roster):
+        old = children[vid]
+        _wait_gone(old, folder, poll)
+        swarm.lives.setdefault(vid, []).append(old)
+        board.forget(vid, life)
+        i = vid - 1
+        eta0, eta_dot0 = initial_states(sc)
+        join = {"life": life, "roster": new_roster}
+        if sc.clock == "lockstep":
+            join["k"] = clock["until"]
+        else:
+            join["start_wall"] = clock["start_wall"]
+        children[vid] = spawn_one(sc, vid, eta if eta is not None else eta0[i],
+                                   eta_dot if eta_dot is not None else eta_dot0[i], swarm.endpoint, folder.path,
+                                   folder, swarm.placement, swarm.env, swarm.zygote, swarm.access, join)
+        started.append(vid)
+        prog.line(f"vehicle {vid}: a new process (pid {children[vid].proc.pid}), life {life}")
+
+    for a in due:
+        roster = pf.act(a, children=children, board=board, spawn=spawn,
+                        stated_wall=None if walls is None else walls + a.k * sc.h_s, roster=roster)
+        if a.op == "kill":
+            prog.line(f"fault {pf.done[-1]['fault']}: vehicle {a.vid} killed (SIGKILL)")
+    if sc.clock == "lockstep":
+        for v in started:  # every new process ready before the swarm goes on with it
+            deadline = time.monotonic() + NEW_PROCESS_READY_S
+            while not board.ready(v) and children[v].proc.poll() is None and intr.signum is None:
+                if time.monotonic() > deadline:
+                    raise RunError(f"vehicle {v}'s new process was not ready after {NEW_PROCESS_READY_S:.0f} s "
+                                   f"(see {children[v].log})")
+                time.sleep(0.02)
+        nxt = pf.next_k()
+        clock = {"until": sc.steps if nxt is None else min(sc.steps, nxt), "roster": roster}
+    else:
+        clock = dict(clock, roster=roster)
+    transport.put(keys.clock, json.dumps(clock).encode())
+    return clock
+
+
+def _wait_gone(c, folder, poll) -> None:
+    """A killed vehicle process gone (its port and files free) before a new one is started."""
+    deadline = time.monotonic() + KILL_WAIT_S
+    while c.proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    poll(folder, {c.vid: c})  # (its exit reported: the new process takes its place in ``children``)
