@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "scenario-replay.yaml then holds it as a scheduled fault.", epilog=EPILOG,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
         ij.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
-        ij.add_argument("type", choices=("thruster", "wrong", "stuck"), help="the fault")
+        ij.add_argument("type", choices=("thruster", "wrong", "stuck", "radio_off"), help="the fault (radio_off: it sends and takes no state; real time only)")
         ij.add_argument("--vehicles", type=int, nargs="+", required=True, metavar="ID", help="its targets")
         if op == "inject":
             ij.add_argument("--fraction", type=float, help="thruster: the share of the acceleration limit left "

@@ -208,3 +208,40 @@ def test_inject_failure_begins_and_ends_vehicle_faults_with_their_steps(station)
     kinds = [(e["event"], e.get("fault"), e.get("at_k", e.get("k1"))) for e in g.events if e["event"].startswith("fault")]
     assert kinds == [("fault_injected", "thruster", 12), ("fault_cleared", "thruster", 22),
                      ("fault_injected", "wrong", 24)]
+
+
+def test_mavlink_signal_off_silences_the_vehicle_both_ways_until_ok_and_is_denied_in_lockstep(station):
+    from vehicle.codec import Encoder
+
+    g, node, wire = station
+
+    def inject(ftype):
+        g.handle([(gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
+                                                       mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, ftype, 0, 0,
+                                                       0, 0, 0)), GCS)], 0.0)
+        return [m for m in wire.messages() if m.get_type() == "COMMAND_ACK"][-1].result
+
+    assert node.transmits
+    assert inject(mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_ACCEPTED
+    assert node.transmits  # two steps from now, as every live fault
+    neighbour = Encoder(1)
+    for k in range(2):
+        node.receive_batch([neighbour.odometry(node.t, np.zeros(6), np.zeros(6))], [1])
+        node.step()
+    assert not node.transmits  # step 2: it sends nothing
+    j = node.slot_of[1]
+    before = int(node.cur_usec[j])
+    for _ in range(5):
+        node.receive_batch([neighbour.odometry(node.t, np.zeros(6), np.zeros(6))], [1])
+        node.step()
+        assert node.cur_usec[j] == before  # and takes nothing it hears (what it had ages, as in a blackout)
+    assert node.accounting()[1]["blackout"] == 5 and node.accounting()[1]["delivered"] == 2
+    assert inject(mavlink2.FAILURE_TYPE_OK) == mavlink2.MAV_RESULT_ACCEPTED
+    for _ in range(2):
+        node.step()
+    assert node.transmits
+    node.receive_batch([neighbour.odometry(node.t, np.zeros(6), np.zeros(6))], [1])
+    node.step()
+    assert node.cur_usec[j] > before
+    g.radio_off_allowed = False  # (lockstep: a vehicle that sends nothing would hold the swarm)
+    assert inject(mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_DENIED

@@ -23,8 +23,35 @@ if TYPE_CHECKING:
 
 __all__ = ["broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
 
-# the vehicle faults that can be begun live, and how their value is given
-LIVE = {"thruster": "fraction", "wrong": "bias_m", "stuck": None}
+# the vehicle faults that can be begun live, and how their value is given; radio_off (a ground station's
+# MAVLINK_SIGNAL OFF, real time only): the vehicle sends no state and takes none, as a blackout of it
+LIVE = {"thruster": "fraction", "wrong": "bias_m", "stuck": None, "radio_off": None}
+
+
+def muted(node: "Node") -> bool:
+    """Whether a radio_off fault is on at the node's step."""
+    k = node.k
+    return any(kind == "radio_off" and k0 <= k < k1 for k0, k1, kind, _ in node.cfg.faults)
+
+
+def drop_heard(node: "Node", now_us: int) -> None:
+    """radio_off: what the node heard, due by now, dropped (reason blackout) instead of used."""
+    n = node._n_held
+    if n:
+        hit = node._held_usec[:n] <= now_us
+        if hit.any():
+            counts = node._dropped_n.setdefault("blackout", np.zeros(len(node.ids), dtype=np.int64))
+            np.add.at(counts, node._held_slot[:n][hit], 1)
+            stay = ~hit
+            m = int(stay.sum())
+            for buf in (node._held_usec, node._held_slot, node._held_fields):
+                buf[:m] = buf[:n][stay]
+            node._n_held = m
+    for s, frames in node.undecided.items():
+        keep = [hf for hf in frames if hf.time_usec > now_us]
+        if len(keep) != len(frames):
+            node._link_counts[(s, "blackout")] += len(frames) - len(keep)
+            node.undecided[s] = keep
 
 
 def broadcast(node: "Node", eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

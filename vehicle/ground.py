@@ -45,7 +45,10 @@ Addr = tuple[str, int]
 # MAV_CMD_INJECT_FAILURE (failure unit, failure type) -> the vehicle fault it begins, and its value
 FAILURES = {(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF): ("thruster", 0.0),
             (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG): ("wrong", (10.0, 0.0, 0.0)),
-            (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_STUCK): ("stuck", None)}
+            (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_STUCK): ("stuck", None),
+            (mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, mavlink2.FAILURE_TYPE_OFF): ("radio_off", None)}
+_CLEARS = {mavlink2.FAILURE_UNIT_SYSTEM_MOTOR: ("thruster",), mavlink2.FAILURE_UNIT_SENSOR_GPS: ("wrong", "stuck"),
+           mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL: ("radio_off",)}
 
 
 class GroundStation:
@@ -58,6 +61,7 @@ class GroundStation:
         self.node, self.gcs_addr, self._send = node, gcs_addr, send
         # serve False (no ground station, --gcs none): what comes is still parsed and counted, never answered
         self.serve = serve
+        self.radio_off_allowed = True  # MAVLINK_SIGNAL off (the loop's owner says no in lockstep)
         self.signer, self.verifier, self._record = signer, verifier, record
         self.enc = node.encoder
         self._parser = mavlink2.MAVLink(None)
@@ -250,19 +254,20 @@ class GroundStation:
     def _inject_failure(self, unit: int, ftype: int, by: int) -> int:
         """MAV_CMD_INJECT_FAILURE as PX4's ``failure`` command sends it, for the failures a vehicle can
         have by itself: MOTOR off (``thruster`` with nothing left), GPS wrong (``wrong``: 10 m off) or
-        stuck (``stuck``); failure type OK ends it.  Recorded as an event with its step (and written to
+        stuck (``stuck``), MAVLINK_SIGNAL off (``radio_off``: it sends and takes no state; real time
+        only, else DENIED; the ground-station link stays, so OK can end it); failure type OK ends it.  Recorded as an event with its step (and written to
         the run's scenario-replay.yaml as a scheduled fault).  Others: UNSUPPORTED."""
         kind = FAILURES.get((unit, ftype))
-        if ftype == mavlink2.FAILURE_TYPE_OK and unit in (mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
-                                                          mavlink2.FAILURE_UNIT_SENSOR_GPS):
-            kinds = ("thruster",) if unit == mavlink2.FAILURE_UNIT_SYSTEM_MOTOR else ("wrong", "stuck")
-            for k in kinds:
+        if ftype == mavlink2.FAILURE_TYPE_OK and unit in _CLEARS:
+            for k in _CLEARS[unit]:
                 for k0, k1, kd, value in faults.clear(self.node, k):
                     self._event("fault_cleared", fault=kd, value=value, k0=k0, k1=k1, by_sysid=by)
             return mavlink2.MAV_RESULT_ACCEPTED
         if kind is None:
             return mavlink2.MAV_RESULT_UNSUPPORTED
         name, value = kind
+        if name == "radio_off" and not self.radio_off_allowed:  # (a silent vehicle would hold a lockstep swarm)
+            return mavlink2.MAV_RESULT_DENIED
         k0 = faults.inject(self.node, name, value)
         self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by, at_k=k0)
         return mavlink2.MAV_RESULT_ACCEPTED

@@ -181,7 +181,7 @@ class Node:
     @property
     def transmits(self) -> bool:
         """Whether this step sends a state frame."""
-        return self.k % self.cfg.tx_every == 0
+        return self.k % self.cfg.tx_every == 0 and not (self.cfg.faults and faults.muted(self))
 
     @property
     def rx(self) -> Counter:
@@ -437,6 +437,8 @@ class Node:
             faults.apply_schedule(self)
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
+        if self.cfg.faults and faults.muted(self):  # radio off: nothing heard is used
+            faults.drop_heard(self, now_us)
         if not self.ideal:  # an ideal link is decided inside kernels.control_k
             self._link_step(now_us, eta_k)
         elif self._drops and self._n_held:

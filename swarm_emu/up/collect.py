@@ -149,6 +149,8 @@ def _live_faults(sc: Scenario, events: list[dict[str, Any]]) -> list[dict[str, A
         k0 = e.get("at_k", e["k"])
         f: dict[str, Any] = {"type": kind, "at_s": k0 / sc.rate_hz, "vehicles": [e["vehicle"]],
                              "name": f"injected-{kind}-{e['vehicle']}-{k0}"}
+        if kind == "radio_off":  # scheduled, it is the link model's blackout of the vehicle, both ways
+            f.update(type="blackout", direction="both")
         k1 = cleared.get((e["vehicle"], kind, k0))
         if k1 is not None:
             f["until_s"] = k1 / sc.rate_hz

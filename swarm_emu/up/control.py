@@ -42,6 +42,9 @@ def _check(sc, req: dict[str, Any], alive: list[int]) -> dict[str, Any]:
     if kind not in LIVE_FAULTS:
         raise ValueError(f"type {kind!r} cannot be injected live; valid: {', '.join(LIVE_FAULTS)} (the rest are "
                          "scheduled in the scenario's faults)")
+    if kind == "radio_off" and req.get("op") == "inject" and str(sc.clock) != "realtime":
+        raise ValueError("radio_off needs clock: realtime (a vehicle that sends nothing holds a lockstep swarm; "
+                         "schedule a blackout in the scenario instead)")
     vs = f.get("vehicles")
     if not isinstance(vs, list) or not vs or not all(isinstance(v, int) and not isinstance(v, bool) for v in vs):
         raise ValueError("vehicles must be a list of vehicle ids")
