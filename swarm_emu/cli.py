@@ -77,9 +77,20 @@ def build_parser() -> argparse.ArgumentParser:
                             "scenario-replay.yaml then holds it as a scheduled fault.", epilog=EPILOG,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
         ij.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
-        ij.add_argument("type", choices=("thruster", "wrong", "stuck", "radio_off"), help="the fault (radio_off: it sends and takes no state; real time only)")
-        ij.add_argument("--vehicles", type=int, nargs="+", required=True, metavar="ID", help="its targets")
+        ij.add_argument("type", choices=("thruster", "wrong", "stuck", "radio_off", "blackout", "partition", "one_way",
+                                          "loss_burst", "delay_spike"),
+                        help="the fault: a vehicle's (thruster, wrong, stuck, radio_off: it sends and takes no "
+                             "state) or the link's, for the whole swarm from one step on (real time)")
+        ij.add_argument("--vehicles", type=int, nargs="+", metavar="ID",
+                        help="its targets (vehicle faults; blackout; loss_burst and delay_spike: receivers)")
         if op == "inject":
+            ij.add_argument("--direction", choices=("rx", "tx", "both"), help="blackout: default both")
+            ij.add_argument("--groups", nargs="+", metavar="IDS", help="partition: groups as comma-separated ids, "
+                                                                         "e.g. --groups 1,2,3 4,5")
+            ij.add_argument("--src", type=int, nargs="+", metavar="ID", help="one_way: senders no longer heard")
+            ij.add_argument("--dst", type=int, nargs="+", metavar="ID", help="one_way: by these receivers")
+            ij.add_argument("--loss", type=float, help="loss_burst: the probability a frame is lost")
+            ij.add_argument("--extra-delay-ms", type=float, help="delay_spike: added to every frame's delay")
             ij.add_argument("--fraction", type=float, help="thruster: the share of the acceleration limit left "
                                                              "(0: none)")
             ij.add_argument("--bias-m", type=float, nargs=3, metavar=("N", "E", "D"),
@@ -225,8 +236,29 @@ def _control(args) -> int:
     if args.command == "status":
         rep = ask(args.run, {"op": "status"})
     else:
-        fault: dict = {"type": args.type, "vehicles": args.vehicles}
+        fault: dict = {"type": args.type}
+        if args.vehicles:
+            fault["vehicles"] = args.vehicles
+        elif args.type in ("thruster", "wrong", "stuck", "radio_off", "blackout"):
+            raise InputError(f"{args.command} {args.type}: --vehicles is required")
         if args.command == "inject":
+            if args.type == "partition":
+                if not args.groups:
+                    raise InputError("inject partition: --groups is required, e.g. --groups 1,2,3 4,5")
+                try:
+                    fault["groups"] = [[int(x) for x in g.split(",") if x] for g in args.groups]
+                except ValueError:
+                    raise InputError(f"--groups {' '.join(args.groups)}: groups are comma-separated ids, e.g. "
+                                     "--groups 1,2,3 4,5") from None
+            for key in ("direction", "src", "dst", "loss", "extra_delay_ms"):
+                if getattr(args, key, None) is not None:
+                    fault[key] = getattr(args, key)
+            if args.type == "one_way" and not (args.src and args.dst):
+                raise InputError("inject one_way: --src and --dst are required")
+            if args.type == "loss_burst" and args.loss is None:
+                raise InputError("inject loss_burst: --loss is required (0..1)")
+            if args.type == "delay_spike" and args.extra_delay_ms is None:
+                raise InputError("inject delay_spike: --extra-delay-ms is required")
             if args.type == "thruster":
                 if args.fraction is None:
                     raise InputError("inject thruster: --fraction is required (0..1)")

@@ -42,7 +42,9 @@ def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
     bad = cli("inject", out, "thruster", "--vehicles", 2, "--fraction", 0.5)  # no acceleration limit to cut
     assert bad.returncode == 2 and "max_accel_mps2" in bad.stderr
     bad = cli("inject", out, "partition", "--vehicles", 2)
-    assert bad.returncode == 2 and "invalid choice" in bad.stderr
+    assert bad.returncode == 2 and "--groups is required" in bad.stderr
+    bad = cli("inject", out, "loss_burst", "--loss", 0.5)  # over an ideal link: the fast path, no link model
+    assert bad.returncode == 2 and "needs the link model" in bad.stderr
     ok = cli("inject", out, "wrong", "--vehicles", 5, "--bias-m", 4, 0, 0)
     assert ok.returncode == 0, ok.stderr
     time.sleep(1.0)
@@ -67,6 +69,39 @@ def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
     again = simulate(replay)
     dv = np.abs(np.diff(again.eta_dot[:, 1, :3], axis=0)).max(axis=1)
     assert dv[k:].max() == 0.0 and dv[:k].max() > 1e-3
+
+
+def test_a_live_partition_is_taken_by_every_vehicle_from_one_step_and_replays(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--duration-s",
+                             "10", "--out", str(out), "-q", "--no-plots"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not ((out / "events.jsonl").exists() and '"run_start"' in (out / "events.jsonl").read_text()):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(2.0)
+    bad = cli("inject", out, "partition", "--groups", "1,2,9")
+    assert bad.returncode == 2 and "9 is not a vehicle" in bad.stderr
+    ok = cli("inject", out, "partition", "--groups", "1,2,3")
+    assert ok.returncode == 0 and "for frames sent from step" in ok.stdout, ok.stderr
+    time.sleep(2.0)
+    ok = cli("clear", out, "partition")
+    assert ok.returncode == 0, ok.stderr
+    assert proc.wait(timeout=60) in (0, 1), proc.stderr.read()
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    took = [e for e in events if e.get("event") == "link_fault_injected"]
+    ended = [e for e in events if e.get("event") == "link_fault_cleared"]
+    assert sorted(e["vehicle"] for e in took) == list(range(1, 8)) and len(ended) == 7
+    (k0,), (k1,) = {e["at_k"] for e in took}, {e["k1"] for e in ended}  # one step for the whole swarm
+    assert not any(e["late"] for e in took + ended) and k1 - k0 > 50
+    s = json.loads((out / "summary.json").read_text())
+    dropped = s["link_accounting"]["totals"].get("partition", 0)
+    assert abs(dropped - (k1 - k0) * 24) <= 0.02 * (k1 - k0) * 24  # every frame across it in the window
+    replay = load_scenario(out / "scenario-replay.yaml")
+    (f,) = replay.faults
+    assert f.__struct_config__.tag == "partition" and f.groups == [[1, 2, 3]]
+    assert (round(f.at_s * 50), round(f.until_s * 50)) == (k0, k1)
 
 
 def test_a_folder_that_is_no_run_is_a_clear_error(tmp_path):

@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from vehicle.kernels import StepParams
     from vehicle.node import Node
 
-__all__ = ["broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
+__all__ = ["link_inject", "link_clear", "broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
 
 # the vehicle faults that can be begun live, and how their value is given; radio_off (a ground station's
 # MAVLINK_SIGNAL OFF, real time only): the vehicle sends no state and takes none, as a blackout of it
@@ -136,3 +136,47 @@ def apply_schedule(node: "Node") -> None:
         node.applied.append({"event": "param_set" if why is None else "param_refused", "vehicle": node.vid,
                              "k": node.k, "t": node.t, "name": name, "value": value, "by": "schedule",
                              **({"why": why} if why else {})})
+
+
+def link_inject(node: "Node", kind: str, k0: int, pairs, loss: float = 1.0, extra_delay_ms: float = 0.0) -> None:
+    """A link fault begun live for frames sent from step k0 on (the orchestrator picks one k0 for the whole
+    swarm, ahead of every vehicle), on the directed pairs (src, dst) it names: the link model's faults
+    (any link but the ideal fast path) or the fast path's held-frame drops (blackout, partition, one_way)."""
+    from link.model import LinkFault
+
+    h = node.cfg.h_s
+    node._live_links.append(LinkFault(kind, (k0 - 0.5) * h, FOREVER * h, frozenset(map(tuple, pairs)), loss=loss,
+                                      extra_delay_ms=extra_delay_ms))
+    _rebuild_links(node)
+
+
+def link_clear(node: "Node", kind: str, k1: int) -> list[tuple[float, float]]:
+    """End the live link faults of ``kind`` still on at step k1 (frames sent from then on are spared);
+    returns their windows (s) as they now are."""
+    import dataclasses
+
+    h, out, ended = node.cfg.h_s, [], []
+    for f in node._live_links:
+        if f.kind == kind and f.t1_s >= FOREVER * h:
+            f = dataclasses.replace(f, t1_s=max((k1 - 0.5) * h, f.t0_s + h))
+            ended.append((f.t0_s, f.t1_s))
+        out.append(f)
+    node._live_links = out
+    _rebuild_links(node)
+    return ended
+
+
+def _rebuild_links(node: "Node") -> None:
+    import dataclasses
+
+    from link.model import DROP_FAULTS
+
+    if node._base_links is None:
+        node._base_links = (list(node._drops), node.link.spec)
+    drops, spec = node._base_links
+    if node.ideal:
+        ids = node.ids.tolist()
+        node._drops = drops + [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, node.vid) in f.pairs for s in ids]))
+                               for f in node._live_links if f.kind in DROP_FAULTS]
+    else:
+        node.link.spec = dataclasses.replace(spec, faults=spec.faults + tuple(node._live_links))

@@ -215,6 +215,9 @@ class VehicleLoop:
         if not isinstance(msg, dict) or node.vid not in (msg.get("vehicles") or ()):
             return
         kind, value = msg.get("fault"), msg.get("value")
+        if kind == "link":  # a link fault, live, from one step the orchestrator chose for the whole swarm
+            self._on_link_control(msg)
+            return
         if kind not in faults.LIVE:
             return
         base = {"vehicle": node.vid, "k": node.k, "t": node.t, "by": "inject", "request": msg.get("id")}
@@ -225,6 +228,24 @@ class VehicleLoop:
             ended = faults.clear(node, kind)
             self.rec.events([{"event": "fault_cleared", **base, "fault": kind, "value": v, "k0": k0, "k1": k1}
                              for k0, k1, _, v in ended])
+
+    def _on_link_control(self, msg: dict) -> None:
+        node = self.node
+        try:
+            kind = str(msg["type"])
+            if msg.get("op") == "inject":
+                k0 = int(msg["k0"])
+                faults.link_inject(node, kind, k0, [(int(a), int(b)) for a, b in msg["pairs"]],
+                                   float(msg.get("loss", 1.0)), float(msg.get("extra_delay_ms", 0.0)))
+                self.rec.events([{"event": "link_fault_injected", "vehicle": node.vid, "k": node.k, "fault": kind,
+                                  "at_k": k0, "late": node.k >= k0, "request": msg.get("id")}])
+            elif msg.get("op") == "clear":
+                k1 = int(msg["k1"])
+                ended = faults.link_clear(node, kind, k1)
+                self.rec.events([{"event": "link_fault_cleared", "vehicle": node.vid, "k": node.k, "fault": kind,
+                                  "k1": k1, "late": node.k >= k1, "ended": len(ended), "request": msg.get("id")}])
+        except (KeyError, TypeError, ValueError):
+            return  # (the orchestrator checked it; a malformed one is not ours to act on)
 
     def poll_frames(self) -> None:
         if self.polled is not None:

@@ -164,6 +164,8 @@ class Node:
         self._drops = [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, cfg.vid) in f.pairs for s in ids]))
                        for f in cfg.link.drop_faults(cfg.vid)] if self.ideal else []
         self._dropped_n: dict[str, np.ndarray] = {}  # reason -> frames dropped per slot
+        self._live_links: list = []  # link faults begun live (vehicle.faults.link_inject)
+        self._base_links = None  # the drops and link spec before them
 
     @property
     def t(self) -> float:

@@ -162,12 +162,45 @@ def _live_faults(sc: Scenario, events: list[dict[str, Any]]) -> list[dict[str, A
     return out
 
 
+def _live_link_faults(sc: Scenario, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The link faults injected live (``swarm-emu inject``), as scheduled faults: from the step the
+    orchestrator chose for every vehicle, to the step a clear chose."""
+    out: list[dict[str, Any]] = []
+    open_: dict[str, list[dict[str, Any]]] = {}
+    for e in events:
+        if e.get("event") == "inject_request" and e.get("fault") == "link":
+            f = {"type": e["type"], "at_s": e["k0"] / sc.rate_hz, "name": f"live-{e['type']}-{e['k0']}",
+                 **(e.get("spec") or {})}
+            out.append(f)
+            open_.setdefault(e["type"], []).append(f)
+        elif e.get("event") == "clear_request" and e.get("fault") == "link":
+            for f in open_.pop(e["type"], []):
+                f["until_s"] = max(e["k1"] / sc.rate_hz, f["at_s"] + 1.0 / sc.rate_hz)
+    return out
+
+
+def _requests(path: Path) -> list[dict[str, Any]]:
+    """What the orchestrator forwarded of tools' requests (its inject_request and clear_request events)."""
+    out = []
+    try:
+        lines = (path / "events.jsonl").read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        if '_request"' in line:
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                continue
+    return out
+
+
 def _write_replay(sc: Scenario, path: Path, events: list[dict[str, Any]]) -> str | None:
     """scenario-replay.yaml: the resolved scenario with what ground stations did live, each at the step it
     took effect: parameter sets added to its ``parameters`` schedule, injected failures to its
     ``faults``; None if they did nothing."""
     live = [e for e in events if e.get("event") == "param_set" and e.get("by") != "schedule"]
-    injected = _live_faults(sc, events)
+    injected = _live_faults(sc, events) + _live_link_faults(sc, _requests(path))
     if not live and not injected:
         return None
     import msgspec

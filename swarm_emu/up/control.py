@@ -6,6 +6,9 @@ request's id:
 
     {"id", "op": "inject", "fault": {"type": thruster|wrong|stuck, "vehicles": [...], "fraction"|"bias_m"}}
     {"id", "op": "clear", "fault": {"type", "vehicles"}}
+    {"id", "op": "inject", "fault": {"type": blackout|partition|one_way|loss_burst|delay_spike, ...its keys}}
+                      (real time) a link fault for the whole swarm, for frames sent from one step on, chosen
+                      LINK_LEAD_S ahead of the furthest vehicle; ``clear`` with its type ends it the same way
     {"id", "op": "status"}
 
 An accepted inject or clear goes to the vehicles on ``swarm/<run>/control``; each vehicle begins (or
@@ -33,14 +36,61 @@ __all__ = ["serve", "ask", "LIVE_FAULTS"]
 MAX_REQUEST_BYTES = 4096
 
 
-def _check(sc, req: dict[str, Any], alive: list[int]) -> dict[str, Any]:
+LIVE_LINK_FAULTS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike")
+# a live link fault begins (or ends) for frames sent this long after the swarm's furthest vehicle: every
+# vehicle hears it before then (control messages take milliseconds), so all apply it from the same step
+LINK_LEAD_S = 0.2
+
+
+def _check_link(sc, req: dict[str, Any], f: dict[str, Any], alive: list[int], board) -> dict[str, Any]:
+    """A link fault for the whole swarm, checked as the scenario's faults are, from one step for all."""
+    import msgspec
+
+    from link.model import DROP_FAULTS
+    from swarm_emu.scenario.faultspec import Fault
+    from swarm_emu.scenario.linkspec import fault_pairs
+
+    kind = f["type"]
+    if str(sc.clock) != "realtime":
+        raise ValueError(f"a live {kind} needs clock: realtime (in lockstep the vehicles run ahead of any step "
+                         "the orchestrator could name: schedule it in the scenario's faults)")
+    if kind not in DROP_FAULTS and sc.link_spec.ideal:
+        raise ValueError(f"a live {kind} needs the link model, and this run's link is ideal (the compiled fast "
+                         "path): schedule it in the scenario's faults, or give the link a delay or a loss model")
+    k_now = max([(board.latest(v) or {}).get("k", 0) for v in alive] or [0])
+    lead = max(2, round(LINK_LEAD_S * sc.rate_hz))
+    msg: dict[str, Any] = {"op": req["op"], "fault": "link", "type": kind, "vehicles": alive, "id": req["id"]}
+    if req["op"] == "clear":
+        msg["k1"] = k_now + lead
+        return msg
+    spec = {k: v for k, v in f.items() if k != "type"}
+    try:
+        fault = msgspec.convert({"type": kind, "at_s": 0.0, **spec}, Fault)
+    except msgspec.ValidationError as e:
+        raise ValueError(f"{kind}: {e}") from None
+    for key in ("vehicles", "src", "dst"):
+        bad = [v for v in getattr(fault, key, None) or [] if v not in sc.ids]
+        if bad:
+            raise ValueError(f"{kind}: {key} {bad[0]} is not a vehicle of run {sc.name} (1..{sc.count})")
+    for g in getattr(fault, "groups", None) or []:
+        bad = [v for v in g if v not in sc.ids]
+        if bad:
+            raise ValueError(f"{kind}: groups: {bad[0]} is not a vehicle of run {sc.name} (1..{sc.count})")
+    msg.update(k0=k_now + lead, pairs=sorted(fault_pairs(fault, sc.ids)), loss=getattr(fault, "loss", 1.0),
+               extra_delay_ms=getattr(fault, "extra_delay_ms", 0.0), spec=spec)
+    return msg
+
+
+def _check(sc, req: dict[str, Any], alive: list[int], board=None) -> dict[str, Any]:
     """The control message for the vehicles, or ValueError saying what is wrong with the request."""
     f = req.get("fault")
     if not isinstance(f, dict):
         raise ValueError("a fault is required: {\"type\": ..., \"vehicles\": [...]}")
     kind = f.get("type")
+    if kind in LIVE_LINK_FAULTS:
+        return _check_link(sc, req, f, alive, board)
     if kind not in LIVE_FAULTS:
-        raise ValueError(f"type {kind!r} cannot be injected live; valid: {', '.join(LIVE_FAULTS)} (the rest are "
+        raise ValueError(f"type {kind!r} cannot be injected live; valid: {', '.join([*LIVE_FAULTS, *LIVE_LINK_FAULTS])} (the rest are "
                          "scheduled in the scenario's faults)")
     if kind == "radio_off" and req.get("op") == "inject" and str(sc.clock) != "realtime":
         raise ValueError("radio_off needs clock: realtime (a vehicle that sends nothing holds a lockstep swarm; "
@@ -88,15 +138,23 @@ def serve(sc, polled, transport, keys, folder, board, alive: list[int]) -> None:
                 reply.update(ok=True, run=sc.name, clock=str(sc.clock), steps=sc.steps, running=alive,
                              k={str(v): (board.latest(v) or {}).get("k") for v in alive})
             elif op in ("inject", "clear"):
-                msg = _check(sc, req, alive)
+                msg = _check(sc, req, alive, board)
                 transport.put(keys.control, json.dumps(msg).encode())
-                folder.event(f"{op}_request", **{k: v for k, v in msg.items() if k != "op"})
-                reply.update(ok=True, message=f"{op} {msg['fault']} on {msg['vehicles']}: takes effect 2 steps after "
-                             "each vehicle hears it (its step is in events.jsonl)")
+                folder.event(f"{op}_request", **{k: v for k, v in msg.items() if k not in ("op", "pairs")})
+                if msg["fault"] == "link":
+                    at = msg.get("k0", msg.get("k1"))
+                    reply.update(ok=True, message=f"{op} {msg['type']}: for frames sent from step {at} (t = "
+                                 f"{at / sc.rate_hz:.2f} s) on, at every vehicle")
+                else:
+                    reply.update(ok=True, message=f"{op} {msg['fault']} on {msg['vehicles']}: takes effect 2 steps "
+                                 "after each vehicle hears it (its step is in events.jsonl)")
             else:
                 raise ValueError(f"op {op!r}: valid: inject, clear, status")
         except ValueError as e:
             reply.update(ok=False, error=str(e))
+        except Exception as e:  # noqa: BLE001 - what an outsider sends never brings the run down
+            folder.event("request_failed", op=op, error=f"{type(e).__name__}: {e}")
+            reply.update(ok=False, error=f"the orchestrator could not carry it out ({type(e).__name__}: {e})")
         transport.put(keys.reply, json.dumps(reply).encode())
 
 
