@@ -164,6 +164,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
                          start_wall=clock.get("start_wall"))
+            if swarm.faults and sc.clock is Clock.REALTIME:
+                folder.event("supervisor_priority", raised=_raise_own_priority())
             outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
                                  swarm)
         summary = close_up_run(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,
@@ -261,6 +263,21 @@ START_MESSAGE: dict[Clock, Callable[[Scenario, list[int]], dict[str, Any]]] = {
     Clock.LOCKSTEP: lambda sc, roster: {"until": sc.steps, "roster": roster},
     Clock.REALTIME: lambda sc, roster: {"start_wall": time.time() + START_DELAY_S, "roster": roster},
 }
+
+
+SUPERVISOR_NICE = -10  # real time with process faults: the supervising thread's niceness, if allowed
+
+
+def _raise_own_priority() -> bool:
+    """The supervising thread (not the router's threads) ahead of the vehicles when it wakes, so a process
+    fault happens when stated on a loaded machine; it sleeps otherwise.  False where not permitted."""
+    import threading
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SUPERVISOR_NICE)
+        return True
+    except (OSError, AttributeError):
+        return False
 
 
 def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
