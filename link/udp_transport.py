@@ -28,7 +28,9 @@ import errno
 import os
 import select
 import socket
+import struct
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -49,6 +51,7 @@ __all__ = [
 
 RCVBUF_BYTES = 4 * 1024 * 1024  # asked of the kernel (capped at net.core.rmem_max): a lockstep burst of 40
 #                                 vehicles' frames is ~10 KB; a second of a 40 x 50 Hz swarm ~0.5 MB
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux: kernel receive times, ns)
 SIDE_CAPACITY = 1024  # ground-station datagrams that may wait for the vehicle's handler
 MAX_DATAGRAM_BYTES = 65_535  # read whole: a longer datagram cannot arrive; a shorter buffer would truncate silently
 
@@ -141,7 +144,8 @@ class UdpTransport(Transport):
     def __init__(self, sock: socket.socket, *, peers: list[tuple[str, int]], frames_key: str,
                  key_of: Callable[[int], str], members: set[int], control: Transport,
                  sources: dict[tuple[str, int], int] | None = None, via: tuple[str, int] | None = None,
-                 unchecked_key: str = "", group_sock: socket.socket | None = None):
+                 unchecked_key: str = "", group_sock: socket.socket | None = None,
+                 trusted: set[tuple[str, int]] | None = None, stamp: bool = False, trust_any: bool = False):
         self.sock, self.peers, self.frames_key, self.control = sock, list(peers), frames_key, control
         self.group_sock = group_sock  # multicast fan-out: the run's group, heard here too
         self._socks = [sock] if group_sock is None else [sock, group_sock]
@@ -150,6 +154,16 @@ class UdpTransport(Transport):
         self._is_member = [v in members for v in range(256)]
         self._sources = dict(sources or {})  # a peer's own address -> its sysid
         self._via = via
+        # addresses whose datagrams are their claimed member's (``via``, a comms stack's endpoints)
+        self._trusted = set(trusted or ()) | ({via} if via is not None else set())
+        # a comms stack under test may deliver from any address of its own: a frame is its claimed member's
+        # wherever it comes from (signing is then what tells a forgery; the README says so)
+        self._trust_any = trust_any
+        # ``stamp``: every member's datagram is kept with its kernel receive time (SO_TIMESTAMPNS, ns of the
+        # wall clock) in ``arrivals``, for measuring a comms stack from outside; taken by ``take_arrivals``
+        self.arrivals: list[tuple[int, bytes]] | None = [] if stamp else None
+        if stamp:
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.side: collections.deque[tuple[bytes, tuple[str, int]]] = collections.deque()
         self.side_dropped = 0
         self.send_errors = 0  # datagrams the kernel would not take (a full buffer, an unreachable peer)
@@ -197,9 +211,11 @@ class UdpTransport(Transport):
         """Every datagram waiting on the socket(s), as (payload, key id): the member sysid it claims if it
         comes from that member's address or from ``via``, UNCHECKED if it claims a member from anywhere else;
         the rest filed in ``side`` (``claimed_sysid`` inlined: forty datagrams a step at forty vehicles)."""
+        if self.arrivals is not None:
+            return self._drain_stamped()
         out = []
         append = out.append
-        member, sources, via, side = self._is_member, self._sources, self._via, self.side
+        member, sources, trusted, side = self._is_member, self._sources, self._trusted, self.side
         n = 0
         for sock in self._socks:
             recvfrom = sock.recvfrom
@@ -218,12 +234,48 @@ class UdpTransport(Transport):
                 else:
                     s = -1
                 if s >= 0 and member[s]:
-                    append((data, s if sources.get(addr) == s or addr == via else UNCHECKED))
+                    append((data, s if sources.get(addr) == s or addr in trusted else UNCHECKED))
                 elif len(side) >= SIDE_CAPACITY:
                     self.side_dropped += 1
                 else:
                     side.append((data, addr))
         self.received += n
+        return out
+
+    def _drain_stamped(self) -> list[tuple[bytes, int]]:
+        """``drain`` with each member's datagram kept in ``arrivals`` with its kernel receive time."""
+        out, member, sources, trusted, side = [], self._is_member, self._sources, self._trusted, self.side
+        arrivals, n, trust_any = self.arrivals, 0, self._trust_any
+        recvmsg = self.sock.recvmsg
+        while True:
+            try:
+                data, anc, _, addr = recvmsg(MAX_DATAGRAM_BYTES, 64)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            n += 1
+            ns = time.time_ns()
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+                    sec, nsec = struct.unpack_from("qq", raw)
+                    ns = sec * 1_000_000_000 + nsec
+            s = data[5] if len(data) >= 10 and data[0] == 0xFD else (data[3] if len(data) >= 6 and data[0] == 0xFE
+                                                                     else -1)
+            if s >= 0 and member[s]:
+                out.append((data, s if trust_any or sources.get(addr) == s or addr in trusted else UNCHECKED))
+                arrivals.append((ns, data))
+            elif len(data) >= 10 and data[0] == 0xFD and (trust_any or addr in trusted):  # a corrupt sysid: measured
+                arrivals.append((ns, data))
+            elif len(side) >= SIDE_CAPACITY:
+                self.side_dropped += 1
+            else:
+                side.append((data, addr))
+        self.received += n
+        return out
+
+    def take_arrivals(self) -> list[tuple[int, bytes]]:
+        out, self.arrivals = self.arrivals, []
         return out
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:

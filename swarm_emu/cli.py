@@ -104,6 +104,27 @@ def build_parser() -> argparse.ArgumentParser:
                         "file is never replaced).  Use it with --signing-key FILE or signing.key_file.")
     kg.add_argument("file", metavar="FILE")
 
+    ch = sub.add_parser("channel", help="swarm-emu's link model as a comms stack out of process (link.external)",
+                        description="The reference comms stack: listens where SCENARIO's link.external hands the "
+                        "frames, decides each one's fate with MODEL's link (range, delay, jitter, loss, modem, "
+                        "seed) from the truth feed, and delivers it to the receiver's port when due.  Start it, "
+                        "then `swarm-emu up SCENARIO`.  Prints its counts as JSON when stopped.", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ch.add_argument("scenario", metavar="SCENARIO", help="the run's scenario (with link.external and a fixed "
+                                                         "mavlink.base_port)")
+    ch.add_argument("--model", required=True, metavar="MODEL", help="a scenario whose link section (and seed) "
+                                                                     "the channel applies")
+    ch.add_argument("--duration-s", type=float, metavar="S", help="stop after this long (default: until "
+                    "stopped, or 5 s without traffic once some came)")
+
+    fl = sub.add_parser("fit-link", help="fit a link model to what a comms stack did in a run",
+                        description="Fit a link section in the scenario's own vocabulary (range, delay base + "
+                        "distance / sound speed if the data show one, jitter, Bernoulli or Gilbert-Elliott loss) to "
+                        "the frames a run with link.external measured; print it with its goodness of fit and write "
+                        "RUN/fitted-link.yaml, a scenario that `sim` runs with it.", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    fl.add_argument("run", metavar="RUN", help="the run folder of an `up` with link.external")
+
     v = sub.add_parser("validate", help="check scenario files and report the first error in each")
     v.add_argument("files", nargs="+", metavar="FILE")
     v.add_argument("--resolved", action="store_true", help="print each scenario with every default filled in")
@@ -275,6 +296,18 @@ def _control(args) -> int:
     return EXIT_OK
 
 
+def _channel(args) -> int:
+    from swarm_emu.stack.channel import main_channel
+
+    return main_channel(args.scenario, args.model, args.duration_s)
+
+
+def _fit_link(args) -> int:
+    from swarm_emu.stack.fit import main_fit
+
+    return main_fit(args.run)
+
+
 def _keygen(args) -> int:
     from swarm_emu.scenario.keyfile import write_key
 
@@ -367,6 +400,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench,
                 "keygen": _keygen, "attack": _attack, "inject": _control, "clear": _control,
+                "channel": _channel, "fit-link": _fit_link,
                 "status": _control}[args.command](args)
     except (ScenarioError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)

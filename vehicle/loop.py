@@ -64,6 +64,9 @@ class Recorder:
     def decisions(self, decided: list, arrival_drops: list) -> None:
         """Link decisions of the last step, and frames dropped on arrival."""
 
+    def arrivals(self, items: list[tuple[int, bytes]]) -> None:
+        """Frames a comms stack under test delivered, each with its kernel receive time (ns, wall clock)."""
+
     def flush(self) -> None:
         """Write out what is held (the loop calls it every ``flush_every_s``)."""
 
@@ -85,6 +88,9 @@ class VehicleLoop:
         # step (lockstep), "start_wall" and "roster" (real time: it runs at once, from the current step)}
         self.join = join
         self._join_pending = join is not None
+        self.stamped = None  # the UDP transport that keeps receive times (a comms stack under test), if any
+        self.truth_to = None  # (address, send) of the truth feed as MAVLink, if any
+        self.truth_key: str | None = None  # the truth feed's Zenoh key, if any
         self.signer = signer  # message signing: every frame signed as it is sent (a resend signed again)
         # the ground-station side (vehicle.ground), and where its datagrams wait (a UdpTransport's side
         # queue: ``take_side``); its own socket (drained here) unless it is also the frames' transport
@@ -411,6 +417,10 @@ class VehicleLoop:
         self._flush()
 
     def _flush(self) -> None:
+        if self.stamped is not None:
+            got = self.stamped.take_arrivals()
+            if got:
+                self.rec.arrivals(got)
         if self.node.samples.n:
             self.rec.samples(self.node.samples.take())
         self.rec.flush()
@@ -418,6 +428,11 @@ class VehicleLoop:
     def record(self) -> None:
         self.stats.steps += 1
         node = self.node
+        if self.truth_key is not None:  # the truth feed: the true state after the step, at its sample time
+            frame = node.encoder.odometry(node.usec() * 1e-6, node.eta, node.eta_dot)
+            self.tr.put(self.truth_key, frame)  # (a UDP transport puts what is not a frame on its control side)
+            if self.truth_to is not None:
+                self.truth_to[1](self.truth_to[0], frame)
         if node.applied:  # scheduled parameters set at this step
             self.rec.events(node.applied)
             node.applied = []

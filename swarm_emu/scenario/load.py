@@ -316,6 +316,17 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
                       "must be a port <= 65535)")
     if m.via is not None and sc.transport != "mavlink":
         raise src.bad(("mavlink", "via"), m.via, "applies only with transport: mavlink (frames over UDP)")
+    ext = sc.link.external
+    if ext is not None:
+        if sc.transport != "mavlink":
+            raise src.bad(("link", "external"), "...", "hands the frames to a stack over UDP: it needs transport: "
+                          "mavlink (or --transport mavlink)")
+        if sc.clock != "realtime":
+            raise src.bad(("link", "external"), "...", "needs clock: realtime (in lockstep a vehicle waits for "
+                          "every neighbour's frame, and a stack may drop it)")
+        if m.via is not None:
+            raise src.bad(("mavlink", "via"), m.via, "is link.external's to say with a stack in the loop: "
+                          "give link.external.send_to instead")
     key_file = sc.signing.key_file
     if key_file is not None:
         base = Path(src.file).parent if src.file and Path(src.file).is_file() else Path.cwd()

@@ -204,8 +204,50 @@ class Pair(_Section):
     queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000)], None] = None
 
 
+_IP = r"\d{1,3}\.\d{1,3}\.\d{1,3}\.\d{1,3}"
+Ipv4 = Annotated[str, Meta(pattern=f"^{_IP}$", description="an IPv4 address")]
+UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{_IP}:\\d{{1,5}}$|^none$",
+                                  description="udpout:HOST:PORT (or HOST:PORT), or none")]
+Via = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description=(
+    "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
+    "instead of to each vehicle"))]
+HostPort = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description="HOST:PORT")]
+
+
+class External(_Section):
+    """A comms stack under test carries the frames; the link model steps aside (README "A comms stack in
+    the loop").  Each vehicle hands its frames to the stack at ``send_to`` (one endpoint for all) or at
+    host:send_to_base_port + its id, and takes what the stack delivers to its own port of the MAVLink
+    plan (mavlink.base_port + id) as received."""
+
+    send_to: Union[HostPort, None] = None
+    send_to_base_port: Union[Annotated[int, Meta(ge=1024, le=65000, description=(
+        "vehicle i hands its frames to host:send_to_base_port + i (a stack endpoint per vehicle)"))], None] = None
+    host: Annotated[Ipv4, Meta(description="the host of send_to_base_port")] = "127.0.0.1"
+    truth_to: Union[HostPort, None] = None  # the truth feed as MAVLink: each vehicle's true ODOMETRY, every step
+
+    def __post_init__(self) -> None:
+        _require((self.send_to is None) != (self.send_to_base_port is None), "send_to",
+                 "give send_to (one endpoint, HOST:PORT) or send_to_base_port (one per vehicle), one of them")
+
+    def addr_of(self, vid: int) -> "tuple[str, int]":
+        """Where vehicle ``vid`` hands its frames."""
+        if self.send_to is not None:
+            _, host, port = parse_udp_endpoint(self.send_to)
+            return host, port
+        return self.host, self.send_to_base_port + vid
+
+    @property
+    def truth_addr(self) -> "tuple[str, int] | None":
+        if self.truth_to is None:
+            return None
+        _, host, port = parse_udp_endpoint(self.truth_to)
+        return host, port
+
+
 class Link(_Section):
-    """How state moves, decided at the receiver (link/model.py): range, delay, loss, a half-duplex modem."""
+    """How state moves, decided at the receiver (link/model.py): range, delay, loss, a half-duplex modem;
+    or (``external``) a comms stack under test, whose delay and loss are measured instead."""
 
     range_m: _num("communication range, SetDis of the paper (m); .inf: unlimited", gt=0.0) = math.inf
     delay: Delay = Delay()
@@ -218,8 +260,14 @@ class Link(_Section):
     stale_after_s: _opt("how old a neighbour's state may be and still be used (s); null: see the README",
                         ge=0.0) = None
     pairs: list[Pair] = []
+    external: Union[External, None] = None
 
     def __post_init__(self) -> None:
+        if self.external is not None:  # the stack's delay and loss are what is measured, not modelled
+            for key, off in (("delay", self.delay == Delay()), ("loss", isinstance(self.loss, LossNone)),
+                             ("bit_rate_bps", self.bit_rate_bps is None), ("pairs", not self.pairs)):
+                _require(off, key, "is the stack's with link.external: it carries the frames (leave it out; "
+                         "`swarm-emu fit-link RUN` writes a model of what it did)")
         if isinstance(self.loss, LossRange):
             _require(math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m, "loss",
                      f"the range loss ramp needs a finite range_m above its loss_start_m, not {self.range_m:g}")
@@ -260,13 +308,6 @@ class Access(_Section):
         "default none: read-only"))] = []
 
 
-_IP = r"\d{1,3}\.\d{1,3}\.\d{1,3}\.\d{1,3}"
-Ipv4 = Annotated[str, Meta(pattern=f"^{_IP}$", description="an IPv4 address")]
-UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{_IP}:\\d{{1,5}}$|^none$",
-                                  description="udpout:HOST:PORT (or HOST:PORT), or none")]
-Via = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description=(
-    "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
-    "instead of to each vehicle"))]
 
 
 class Origin(_Section):
@@ -423,7 +464,7 @@ class Scenario(_Section, kw_only=True, dict=True):
         if self.link.stale_after_s is not None:
             return self.link.stale_after_s
         period = self.tx_every * self.h_s
-        if self.link_spec.ideal and self.tx_every == 1:
+        if self.link_spec.ideal and self.tx_every == 1 and self.link.external is None:  # (a stack: not ideal)
             return 0.0 if clock in ("sim", Clock.LOCKSTEP) else 3 * period
         return max(1.0, 3 * period)
 

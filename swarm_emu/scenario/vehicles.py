@@ -36,12 +36,23 @@ def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_lin
     H, o = sc.offsets, sc.mavlink.origin
     return NodeConfig(vid=vid, h_s=sc.h_s, steps=sc.steps,
                       offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
-                      gains=sc.gains, limits=sc.core_limits, link=sc.link_spec, stale_s=sc.stale_s(clock),
+                      gains=sc.gains, limits=sc.core_limits, link=_node_link(sc), stale_s=sc.stale_s(clock),
                       tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link,
                       origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m),
                       schedule=tuple((int(round(p.at_s * sc.rate_hz)), p.name, p.value) for p in sc.parameters
                                      if p.vehicle == vid),
                       faults=vehicle_faults(sc, vid))
+
+
+def _node_link(sc: Scenario):
+    """The link as a vehicle applies it: the scenario's; with link.external a perfect one of unlimited range
+    (the stack under test decides every frame's fate; range_m is only checked against), faults kept."""
+    spec = sc.link_spec
+    if sc.link.external is None:
+        return spec
+    from link.model import LinkParams, LinkSpec
+
+    return LinkSpec(default=LinkParams(), seed=spec.seed, faults=spec.faults)
 
 
 def vehicle_faults(sc: Scenario, vid: int) -> tuple:

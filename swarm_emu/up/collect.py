@@ -37,6 +37,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     # a vehicle down for a while (killed, then a new process; frozen) stays where it was meanwhile
     t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None,
                                                hold_gaps=_had_process_faults(swarm))
+    stack = _measure_stack(sc, path, link_stats) if sc.link.external is not None else None
     stats = _vehicle_stats(path, ids, board, children)
     aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}
     silence = {f"{j}->{d['id']}": round(x, 6) for d in stats for j, x in (d.pop("silence_max_s") or {}).items()}  # per-neighbour summaries, kept out of the detail
@@ -51,7 +52,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
                 else {}),
              "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
-             "silence_max_s": silence,
+             "silence_max_s": silence, **({"stack": stack} if stack is not None else {}),
              "ground_station": _ground_summary(sc, stats, vehicle_events), "replay": replay,
              "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
              else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
@@ -67,6 +68,18 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     return close_run(folder, sc, t, got, eta, eta_dot, connectivity=conn, extra=extra, unfinished=unfinished,
                      write_trajectory=False, figures=plots, link_stats=link_stats, junit=junit, quiet=quiet,
                      before_summary=None if quiet else board.final_table(stats))
+
+
+def _measure_stack(sc: Scenario, path: Path, link_stats: LinkStats) -> dict[str, Any]:
+    """The comms stack under test, measured (swarm_emu.stack.measure): its books in summary.json, its frames
+    in stack_frames.npz (what `swarm-emu fit-link` fits), and in the link figures as a modelled link's."""
+    from swarm_emu.stack.measure import FRAMES_FILE, link_records, measure
+
+    summary, frames = measure(path, sc, read_trajectory(path / "trajectory.csv"))
+    np.savez_compressed(path / FRAMES_FILE, **frames)
+    for rec in link_records(frames):
+        link_stats.add(rec)
+    return summary
 
 
 def _had_process_faults(swarm: Any) -> bool:

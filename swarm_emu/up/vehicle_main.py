@@ -33,6 +33,7 @@ from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.spec import MULTICAST_GROUP
 from swarm_emu.scenario.vehicles import from_child_config
+from swarm_emu.stack.measure import RX_DTYPE
 from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.procinfo import peak_rss_mb
 from vehicle.loop import Recorder, VehicleLoop
@@ -41,6 +42,9 @@ from vehicle.node import Node
 from vehicle.signing import Signer, Verifier
 
 PR_SET_PDEATHSIG = 1
+# a frame a comms stack under test delivered (vehicles/<id>.rx.bin): kernel receive time (ns, wall clock),
+# the sysid and seq it claims, vehicle.framing's code for it (OK: an ODOMETRY; BAD_CRC: corrupted ...),
+# its length, and its sample time (us, -1 unless an intact ODOMETRY): swarm_emu.stack.measure.RX_DTYPE
 CONNECT_RETRY_S = 10.0
 
 
@@ -65,7 +69,7 @@ class FileRecorder(Recorder):
         """``append``: a new process of a vehicle that was killed carries on its files (nothing the
         last one recorded is lost; a torn last line of it is left for the readers to skip)."""
         (folder / "vehicles").mkdir(parents=True, exist_ok=True)
-        self.vid = vid
+        self.vid, self.folder, self.rx = vid, folder, None
         mode = "a" if append else "w"
         self.csv = open(folder / "vehicles" / f"{vid}.csv", mode, encoding="utf-8")
         if append:
@@ -98,6 +102,26 @@ class FileRecorder(Recorder):
     def decisions(self, decided: list, arrival_drops: list) -> None:
         self._links.append(decision_lines(decided, arrival_drops))
 
+    def arrivals(self, items: list[tuple[int, bytes]]) -> None:
+        """vehicles/<id>.rx.bin: per frame a comms stack delivered, (receive ns, sysid, seq, code, length,
+        time_usec) as ``RX_DTYPE`` records: decoded here in one batch, every half second."""
+        from vehicle import framing
+        from vehicle.codec import CRC_EXTRA
+
+        frames = [d for _, d in items]
+        lens = np.fromiter(map(len, frames), dtype=np.int64, count=len(frames))
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        code, sysid, seq, tus, _ = framing.odometry_k(np.frombuffer(b"".join(frames), dtype=np.uint8), starts, lens,
+                                                      CRC_EXTRA)
+        rec = np.zeros(len(frames), dtype=RX_DTYPE)
+        rec["ns"] = [t for t, _ in items]
+        rec["sysid"] = [d[5] if len(d) > 5 else 0 for d in frames]
+        rec["seq"], rec["code"], rec["len"] = seq, code, np.minimum(lens, 65535)
+        rec["tus"] = np.where(code == framing.OK, tus, -1)
+        if self.rx is None:
+            self.rx = open(self.folder / "vehicles" / f"{self.vid}.rx.bin", "ab")  # noqa: SIM115 - closed in close()
+        self.rx.write(rec.tobytes())
+
     def flush(self) -> None:
         if self._rows:
             self.csv.write("".join(self._rows))
@@ -119,6 +143,8 @@ class FileRecorder(Recorder):
         self.flush()
         self.csv.close()
         self.tlog.close()
+        if self.rx is not None:
+            self.rx.close()
         self.link.close()
         self.events_file.close()
 
@@ -168,8 +194,14 @@ def main(argv: list[str] | None = None) -> int:
         ground.radio_off_allowed = sc.clock == "realtime"
     loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
                        ground_port=udp if ground is not None else None,
-                       early_publish=sc.mavlink.via is None or sc.transport != "mavlink",
+                       early_publish=(sc.mavlink.via is None and sc.link.external is None) or sc.transport != "mavlink",
                        gcs_key=sc.transport == "zenoh", join=join)
+    ext = sc.link.external
+    if ext is not None:  # a comms stack under test: what it delivers measured, the truth fed to it
+        loop.stamped = udp
+        loop.truth_key = f"swarm/{sc.name}/{node.vid}/truth"
+        if ext.truth_addr is not None:
+            loop.truth_to = (ext.truth_addr, udp.send_to)
     if ground is not None:  # its frames on the loop's tlog clock (the scenario's, in lockstep)
         ground._record = lambda f: rec.frame(f, loop.strategy.tlog_time())
 
@@ -217,9 +249,14 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     sock = bind_udp(m.host, plan.port_of(vid), f"vehicle {vid}'s port of mavlink.base_port {m.base_port}")
     ids = sc.ids
     group = None
+    ext = sc.link.external
+    trusted = None
     if sc.transport == "mavlink":
         members = set(ids)
-        if m.via_addr:
+        if ext is not None:  # a comms stack under test: frames to it, what it delivers taken and measured
+            peers = [ext.addr_of(vid)]
+            trusted = {ext.addr_of(v) for v in ids}
+        elif m.via_addr:
             peers = [m.via_addr]
         elif m.fanout == "multicast":  # one datagram a frame; every vehicle hears the group (via: the router's)
             multicast_sender(sock, m.host)
@@ -231,7 +268,8 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
         peers, members = [], set()
     return UdpTransport(sock, peers=peers, frames_key=keys.frames(vid), key_of=keys.frames, members=members,
                         control=None, sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
-                        unchecked_key=keys.unchecked_frames, group_sock=group)
+                        unchecked_key=keys.unchecked_frames, group_sock=group, trusted=trusted,
+                        stamp=ext is not None, trust_any=ext is not None)
 
 
 if __name__ == "__main__":

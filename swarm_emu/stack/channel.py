@@ -1,0 +1,157 @@
+"""``swarm-emu channel SCENARIO --model MODEL``: swarm-emu's own link model as a comms stack out of process.
+
+The worked example of the ``link.external`` contract, and the closed-loop check of the measurement:
+
+    in       every vehicle hands its frames to ``link.external.send_to`` (or send_to_base_port + id),
+             where this process listens; the truth feed (``link.external.truth_to``), if the scenario
+             has one, gives each receiver's true position (else the positions the frames carry)
+    decide   for each state frame and every other vehicle, MODEL's link (``link.model.LinkReceiver``,
+             its range, delay, jitter, loss, modem, overrides, faults and seed) decides its fate from
+             the sender's position in the frame and the receiver's
+    out      a delivered frame is sent to the receiver's port of the MAVLink plan (mavlink.base_port +
+             id) when its modelled delay after its arrival here has passed; HEARTBEATs and other
+             messages pass at once
+
+It runs until SIGINT or SIGTERM, ``--duration-s``, or ``IDLE_STOP_S`` without traffic after some came,
+and prints what it did as JSON.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import select
+import signal
+import socket
+import threading
+import time
+from collections import Counter
+from typing import Any
+
+from swarm_emu.errors import InputError, RunError
+
+__all__ = ["run_channel", "IDLE_STOP_S"]
+
+IDLE_STOP_S = 5.0  # no frame for this long, after frames came: the run is over
+
+
+def _bind(addr: tuple[str, int], what: str) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+    try:
+        s.bind(addr)
+    except OSError as e:
+        s.close()
+        raise RunError(f"{what} {addr[0]}:{addr[1]}: {e.strerror}") from None
+    s.setblocking(False)
+    return s
+
+
+def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.Event | None = None,
+                stop: threading.Event | None = None) -> dict[str, Any]:
+    """Carry ``sc``'s frames through ``model``'s link until stopped; returns the counts."""
+    from link.model import LinkReceiver
+    from link.udp_transport import PortPlan
+    from vehicle.codec import Decoder, Heard
+
+    ext = sc.link.external
+    if ext is None:
+        raise InputError(f"{sc.source}: link.external is not set: there is no stack to be")
+    if sc.mavlink.base_port is None:
+        raise InputError(f"{sc.source}: mavlink.base_port: null: the channel delivers to the vehicles' ports, so "
+                         "the scenario must fix them (e.g. mavlink: {base_port: 14700})")
+    if model.count != sc.count:
+        raise InputError(f"{model.source}: vehicles.count {model.count}, but {sc.source} has {sc.count}")
+    ids = sc.ids
+    plan = PortPlan(sc.mavlink.host, sc.mavlink.base_port)
+    ins = {}
+    for v in ids:
+        a = ext.addr_of(v)
+        if a not in ins:
+            ins[a] = _bind(a, "link.external send_to")
+    out_sock = next(iter(ins.values()))
+    truth = _bind(ext.truth_addr, "link.external.truth_to") if ext.truth_addr else None
+    spec = model.link_spec
+    receivers = {v: LinkReceiver(spec, v) for v in ids}
+    where: dict[int, tuple[float, float, float]] = {}  # vehicle -> its true position (truth feed), or as it says
+    dec = Decoder()
+    heap: list[tuple[float, int, int, bytes]] = []
+    counts: Counter = Counter()
+    n = 0
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    socks = list(ins.values()) + ([truth] if truth else [])
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    last_frame = None
+    if ready is not None:
+        ready.set()
+    try:
+        while not stop.is_set():
+            now = time.time()
+            while heap and heap[0][0] <= now:
+                _, _, dst, data = heapq.heappop(heap)
+                try:
+                    out_sock.sendto(data, plan.addr_of(dst))
+                    counts["sent"] += 1
+                except OSError:
+                    counts["send_errors"] += 1
+            mono = time.monotonic()
+            if (t_end is not None and mono > t_end) or (last_frame is not None and mono - last_frame > IDLE_STOP_S):
+                break
+            wait = 0.2 if not heap else max(0.0, min(0.2, heap[0][0] - time.time()))
+            ready_socks, _, _ = select.select(socks, [], [], wait)
+            for s in ready_socks:
+                while True:
+                    try:
+                        data = s.recv(65535)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        continue
+                    t_in = time.time()
+                    last_frame = time.monotonic()
+                    if s is truth:
+                        for h in dec.decode(data):
+                            if isinstance(h, Heard):
+                                where[h.sysid] = h.position
+                        continue
+                    counts["frames_in"] += 1
+                    heard = [h for h in dec.decode(data) if isinstance(h, Heard)]
+                    src = data[5] if len(data) > 5 else -1
+                    if not heard:  # a HEARTBEAT or another message: to everyone, at once
+                        for dst in ids:
+                            if dst != src:
+                                n += 1
+                                heapq.heappush(heap, (t_in, n, dst, data))
+                        continue
+                    h = heard[0]
+                    src = h.sysid
+                    if truth is None:
+                        where[src] = h.position
+                    for dst in ids:
+                        if dst == src:
+                            continue
+                        r = receivers[dst]
+                        d = r.decide(src, h.seq, h.time_usec * 1e-6, len(data), h.position, where.get(dst, h.position))
+                        counts[d.reason] += 1
+                        if d.delivered:
+                            n += 1
+                            heapq.heappush(heap, (t_in + d.delay_s, n, dst, data))
+                            if r.copy_s is not None:
+                                n += 1
+                                counts["duplicate"] += 1
+                                heapq.heappush(heap, (t_in + d.delay_s + r.copy_s, n, dst, data))
+    finally:
+        for s in socks:
+            s.close()
+    return {"counts": dict(counts), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
+
+
+def main_channel(scenario: str, model: str, duration_s: float | None) -> int:
+    from swarm_emu.scenario import load_scenario
+
+    sc, mdl = load_scenario(scenario), load_scenario(model)
+    print(json.dumps(run_channel(sc, mdl, duration_s=duration_s)), flush=True)
+    return 0
