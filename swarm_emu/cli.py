@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                                      "the channel applies")
     ch.add_argument("--duration-s", type=float, metavar="S", help="stop after this long (default: until "
                     "stopped, or 5 s without traffic once some came)")
+    ch.add_argument("--log", metavar="FILE.npy", help="write every state frame it delivered (src, dst, time_usec, "
+                    "t_in, t_out) there: what it really did")
 
     fl = sub.add_parser("fit-link", help="fit a link model to what a comms stack did in a run",
                         description="Fit a link section in the scenario's own vocabulary (range, delay base + "
@@ -188,11 +190,12 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
 
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink", "faults"),
+    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack"),
                    help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
                         "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
                         "each attack; faults: fault onset precision, a schedule's cost at 40 x 50 Hz, "
-                        "kill-to-rejoin")
+                        "kill-to-rejoin; stack: a swarm through swarm-emu channel, the delay measurement's error, "
+                        "fit-link's time")
     b.add_argument("--transport", choices=("zenoh", "mavlink"),
                    help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
                         "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")
@@ -299,7 +302,7 @@ def _control(args) -> int:
 def _channel(args) -> int:
     from swarm_emu.stack.channel import main_channel
 
-    return main_channel(args.scenario, args.model, args.duration_s)
+    return main_channel(args.scenario, args.model, args.duration_s, args.log)
 
 
 def _fit_link(args) -> int:

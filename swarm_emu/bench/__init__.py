@@ -7,6 +7,8 @@
     swarm-emu bench hostile  seven vehicles in real time under each attack (see swarm_emu.bench.hostile)
     swarm-emu bench faults   fault onset precision, a schedule's cost at 40 x 50 Hz, kill-to-rejoin
                              (see swarm_emu.bench.faults)
+    swarm-emu bench stack    a swarm through swarm-emu channel, the delay measurement's error, fit-link's
+                             time (see swarm_emu.bench.stack)
 """
 
 from __future__ import annotations
@@ -97,6 +99,12 @@ def _bench_faults(quick: bool) -> dict[str, Any]:
     return bench_faults(quick)
 
 
+def _bench_stack(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.stack import bench_stack
+
+    return bench_stack(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -106,7 +114,8 @@ def _bench_e2e(quick: bool) -> dict[str, Any]:
 # name: the benchmark (each imports what it needs only when run)
 TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
                                                         "e2e": _bench_e2e, "hostile": _bench_hostile,
-                                                        "mavlink": _bench_mavlink, "faults": _bench_faults}
+                                                        "mavlink": _bench_mavlink, "faults": _bench_faults,
+                                                        "stack": _bench_stack}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:

@@ -23,6 +23,7 @@ import json
 import select
 import signal
 import socket
+import struct
 import threading
 import time
 from collections import Counter
@@ -33,11 +34,21 @@ from swarm_emu.errors import InputError, RunError
 __all__ = ["run_channel", "IDLE_STOP_S"]
 
 IDLE_STOP_S = 5.0  # no frame for this long, after frames came: the run is over
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+
+
+def _kernel_time(anc) -> float:
+    for level, kind, raw in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+            sec, nsec = struct.unpack_from("qq", raw)
+            return sec + nsec * 1e-9
+    return time.time()
 
 
 def _bind(addr: tuple[str, int], what: str) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     try:
         s.bind(addr)
     except OSError as e:
@@ -48,8 +59,10 @@ def _bind(addr: tuple[str, int], what: str) -> socket.socket:
 
 
 def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.Event | None = None,
-                stop: threading.Event | None = None) -> dict[str, Any]:
-    """Carry ``sc``'s frames through ``model``'s link until stopped; returns the counts."""
+                stop: threading.Event | None = None, log: str | None = None) -> dict[str, Any]:
+    """Carry ``sc``'s frames through ``model``'s link until stopped; returns the counts.  ``log``: write
+    every state frame it delivered, (src, dst, time_usec, t_in, t_out) in wall-clock s, to that .npy file
+    (what it really did: the truth a measurement of it is checked against)."""
     from link.model import LinkReceiver
     from link.udp_transport import PortPlan
     from vehicle.codec import Decoder, Heard
@@ -75,7 +88,8 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
     receivers = {v: LinkReceiver(spec, v) for v in ids}
     where: dict[int, tuple[float, float, float]] = {}  # vehicle -> its true position (truth feed), or as it says
     dec = Decoder()
-    heap: list[tuple[float, int, int, bytes]] = []
+    heap: list[tuple[float, int, int, bytes, int, int, float]] = []  # (at, n, dst, data, src, time_usec, t_in)
+    done: list[tuple[int, int, int, float, float]] = []
     counts: Counter = Counter()
     n = 0
     stop = stop or threading.Event()
@@ -91,10 +105,13 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
         while not stop.is_set():
             now = time.time()
             while heap and heap[0][0] <= now:
-                _, _, dst, data = heapq.heappop(heap)
+                _, _, dst, data, src, tus, t_in = heapq.heappop(heap)
                 try:
+                    t_out = time.time()
                     out_sock.sendto(data, plan.addr_of(dst))
                     counts["sent"] += 1
+                    if log is not None and tus >= 0:
+                        done.append((src, dst, tus, t_in, t_out))
                 except OSError:
                     counts["send_errors"] += 1
             mono = time.monotonic()
@@ -105,12 +122,12 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
             for s in ready_socks:
                 while True:
                     try:
-                        data = s.recv(65535)
+                        data, anc, _, _ = s.recvmsg(65535, 64)
                     except (BlockingIOError, InterruptedError):
                         break
                     except OSError:
                         continue
-                    t_in = time.time()
+                    t_in = _kernel_time(anc)  # when it reached this host's stack, not when we woke
                     last_frame = time.monotonic()
                     if s is truth:
                         for h in dec.decode(data):
@@ -124,7 +141,7 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
                         for dst in ids:
                             if dst != src:
                                 n += 1
-                                heapq.heappush(heap, (t_in, n, dst, data))
+                                heapq.heappush(heap, (t_in, n, dst, data, src, -1, t_in))
                         continue
                     h = heard[0]
                     src = h.sysid
@@ -138,20 +155,25 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
                         counts[d.reason] += 1
                         if d.delivered:
                             n += 1
-                            heapq.heappush(heap, (t_in + d.delay_s, n, dst, data))
+                            heapq.heappush(heap, (t_in + d.delay_s, n, dst, data, src, h.time_usec, t_in))
                             if r.copy_s is not None:
                                 n += 1
                                 counts["duplicate"] += 1
-                                heapq.heappush(heap, (t_in + d.delay_s + r.copy_s, n, dst, data))
+                                heapq.heappush(heap, (t_in + d.delay_s + r.copy_s, n, dst, data, src, -1, t_in))
     finally:
         for s in socks:
             s.close()
+        if log is not None:
+            import numpy as np
+
+            np.save(log, np.array(done, dtype=[("src", "i2"), ("dst", "i2"), ("tus", "i8"), ("t_in", "f8"),
+                                               ("t_out", "f8")]))
     return {"counts": dict(counts), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
 
 
-def main_channel(scenario: str, model: str, duration_s: float | None) -> int:
+def main_channel(scenario: str, model: str, duration_s: float | None, log: str | None = None) -> int:
     from swarm_emu.scenario import load_scenario
 
     sc, mdl = load_scenario(scenario), load_scenario(model)
-    print(json.dumps(run_channel(sc, mdl, duration_s=duration_s)), flush=True)
+    print(json.dumps(run_channel(sc, mdl, duration_s=duration_s, log=log)), flush=True)
     return 0
