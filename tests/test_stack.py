@@ -161,16 +161,24 @@ def kernel_path():
     """A network namespace behind a veth pair (10.77.0.1 here, 10.77.0.2 there), made and removed here."""
     if shutil.which("ip") is None or shutil.which("tc") is None:
         pytest.skip("no ip or tc command: the namespace test needs iproute2")
+    _ip("link", "del", VETH, check=False)  # (what an interrupted earlier run may have left)
+    _ip("netns", "del", NS, check=False)
     if _ip("netns", "add", NS, check=False).returncode != 0:
         pytest.skip("cannot make a network namespace here (needs root or CAP_NET_ADMIN)")
     try:
-        _ip("link", "add", VETH, "type", "veth", "peer", "name", PEER)
-        _ip("link", "set", PEER, "netns", NS)
-        _ip("addr", "add", "10.77.0.1/24", "dev", VETH)
-        _ip("link", "set", VETH, "up")
-        _ip("netns", "exec", NS, "ip", "addr", "add", "10.77.0.2/24", "dev", PEER)
-        _ip("netns", "exec", NS, "ip", "link", "set", PEER, "up")
-        _ip("netns", "exec", NS, "ip", "link", "set", "lo", "up")
+        try:
+            _ip("link", "add", VETH, "type", "veth", "peer", "name", PEER)
+            _ip("link", "set", PEER, "netns", NS)
+            _ip("addr", "add", "10.77.0.1/24", "dev", VETH)
+            _ip("link", "set", VETH, "up")
+            _ip("netns", "exec", NS, "ip", "addr", "add", "10.77.0.2/24", "dev", PEER)
+            _ip("netns", "exec", NS, "ip", "link", "set", PEER, "up")
+            _ip("netns", "exec", NS, "ip", "link", "set", "lo", "up")
+            if subprocess.run(["tc", "qdisc", "replace", "dev", VETH, "root", "tbf", "rate", "1mbit", "burst",
+                               "1600", "latency", "100ms"], capture_output=True).returncode != 0:
+                pytest.skip("tc cannot put a tbf qdisc on a veth here")
+        except subprocess.CalledProcessError as e:
+            pytest.skip(f"cannot make the veth pair here: {' '.join(e.cmd)}: {e.stderr.strip()}")
         yield
     finally:
         _ip("link", "del", VETH, check=False)

@@ -1,7 +1,8 @@
 """``swarm-emu bench stack``: a comms stack in the loop, measured.
 
-    swarm       N = 7 and 40 at 50 Hz, real time, through ``swarm-emu channel`` (its own process) with an
-                ideal link of unlimited range: deadline misses and state age, and the channel's counts
+    swarm       N = 7, 20 and 40 at 50 Hz, real time, through ``swarm-emu channel`` (its own process) with
+                an ideal link of unlimited range: deadline misses and state age, the stack's delay, and the
+                channel's counts (it decides and sends N (N - 1) rate_hz frames a second, in Python)
     accuracy    7 vehicles through the channel with a fixed 20 ms delay and nothing else: per frame, the
                 delay swarm-emu measured against how long the channel really held it (``--log``: its own
                 receive and send times), p50 / p99 / max: what the measurement adds (two loopback hops, the
@@ -119,15 +120,21 @@ def bench_stack(quick: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="swarm-emu-bench-stack-") as tmp:
         tmp = Path(tmp)
         rows = []
-        for n in ((7,) if quick else (7, 40)):
+        for n in ((7,) if quick else (7, 20, 40)):
             r = _through_channel(tmp, n, 8.0 if quick else 20.0, {}, 24_000 + 200 * n)
             s = r["summary"]
             rows.append({"n": n, "miss_rate": s["deadline_miss_rate"], "age_p99_ms": s["state_age_p99_ms"],
                          "stack_delay_p50_ms": s["stack"]["delay_p50_ms"], "stack_delay_p99_ms": s["stack"]["delay_p99_ms"],
                          "delivery_ratio": s["stack"]["delivery_ratio"], "channel": r["channel"]})
-            print(f"  {n} x 50 Hz through the channel (ideal link): misses {100 * s['deadline_miss_rate']:.2f}%, state "
-                  f"age p99 {s['state_age_p99_ms']} ms, stack delay p50 {s['stack']['delay_p50_ms']:.2f} / p99 "
-                  f"{s['stack']['delay_p99_ms']:.2f} ms, delivered {100 * s['stack']['delivery_ratio']:.2f}%", flush=True)
+            st = s["stack"]
+
+            def f(x):
+                return "-" if x is None else f"{x:.2f}"
+
+            print(f"  {n} x 50 Hz through the channel (ideal link; {n * 50 * (n - 1):,} deliveries/s asked of it): "
+                  f"misses {100 * s['deadline_miss_rate']:.2f}%, state age p99 {s['state_age_p99_ms']} ms, stack delay "
+                  f"p50 {f(st['delay_p50_ms'])} / p99 {f(st['delay_p99_ms'])} ms, delivered "
+                  f"{100 * (st['delivery_ratio'] or 0):.2f}% (in time or late)", flush=True)
         out["swarm"] = rows
         r = _through_channel(tmp, 7, 8.0 if quick else 20.0, {"base_ms": 20.0}, 27_000)
         acc = _accuracy(r["folder"], r["log"], 20.0)
