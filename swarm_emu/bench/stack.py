@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from swarm_emu.scenario import parse_scenario
 from swarm_emu.up.orchestrator import run_up
 
 __all__ = ["bench_stack"]

@@ -1,0 +1,79 @@
+"""fit-link (swarm_emu/stack/fit.py) on frames drawn from known links: it finds an acoustic delay's
+sound speed, tells Bernoulli loss from Gilbert loss, finds where deliveries end, and refuses to fit too
+few frames; and the scenario keys of a stack in the loop are checked with path-qualified errors."""
+
+import numpy as np
+import pytest
+
+from swarm_emu.errors import InputError, ScenarioError
+from swarm_emu.scenario import load_scenario
+from swarm_emu.stack.fit import fit_link
+
+
+def frames(n=20000, loss=None, delay=None, dist=None, seed=1):
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(5, 200, n) if dist is None else dist(rng, n)
+    ok = np.ones(n, dtype=bool) if loss is None else loss(rng, n)
+    dl = (0.010 + rng.normal(0, 0.002, n)) if delay is None else delay(rng, n, d)
+    return {"src": np.ones(n, dtype=int), "dst": np.full(n, 2), "t": np.arange(n) * 0.02, "delivered": ok,
+            "delay_s": np.where(ok, dl, np.nan), "distance_m": d}
+
+
+def gilbert(p, r):
+    def draw(rng, n):
+        u, bad, out = rng.random(n), False, np.empty(n, dtype=bool)
+        for k in range(n):
+            bad = (u[k] >= r) if bad else (u[k] < p)
+            out[k] = not bad
+        return out
+    return draw
+
+
+def test_an_acoustic_delay_is_fitted_with_its_sound_speed():
+    f = frames(delay=lambda rng, n, d: 0.005 + d / 1500.0 + rng.normal(0, 0.001, n))
+    d = fit_link(f)["link"]["delay"]
+    assert d["acoustic"] and abs(d["sound_speed_mps"] - 1500) < 30 and abs(d["base_ms"] - 5.0) < 0.3
+    assert abs(d["jitter_ms"] - 1.0) < 0.1 and d["distribution"] == "normal"
+
+
+def test_no_distance_term_where_the_delay_does_not_grow_with_distance():
+    assert "acoustic" not in fit_link(frames())["link"]["delay"]
+
+
+def test_bernoulli_and_gilbert_loss_are_told_apart_and_fitted():
+    b = fit_link(frames(loss=lambda rng, n: rng.random(n) >= 0.1))["link"]["loss"]
+    assert b["model"] == "bernoulli" and abs(b["p"] - 0.1) < 0.01
+    g = fit_link(frames(n=60000, loss=gilbert(0.02, 0.25)))["link"]["loss"]
+    assert g["model"] == "gilbert-elliott" and abs(g["p"] - 0.02) < 0.004 and abs(g["r"] - 0.25) < 0.04
+
+
+def test_the_range_is_where_deliveries_end():
+    out = fit_link(frames(loss=None, dist=lambda rng, n: rng.uniform(5, 60, n)) | {})
+    assert "range_m" not in out["link"]  # (everything delivered: no range to see)
+    f = frames(dist=lambda rng, n: rng.uniform(5, 60, n))
+    f["delivered"] = f["distance_m"] <= 35.0
+    f["delay_s"] = np.where(f["delivered"], f["delay_s"], np.nan)
+    out = fit_link(f)
+    assert abs(out["link"]["range_m"] - 35.0) < 0.5 and out["link"]["loss"]["model"] == "none"
+
+
+def test_too_few_frames_are_refused_with_why():
+    with pytest.raises(InputError, match="too few frames to fit a link: 150 delivered of 150 sent"):
+        fit_link(frames(n=150))
+
+
+def test_stack_keys_are_checked_with_their_path(write_yaml, base_scenario):
+    b = dict(base_scenario, transport="mavlink")
+    b["link"] = {"range_m": 30, "external": {"send_to": "127.0.0.1:15500", "send_to_base_port": 15600}}
+    with pytest.raises(ScenarioError, match="link.external.send_to"):
+        load_scenario(write_yaml(b))
+    b["link"] = {"range_m": 30, "external": {"send_to_base_port": 15600}, "delay": {"base_ms": 5}}
+    with pytest.raises(ScenarioError, match="link.delay.*the stack's"):
+        load_scenario(write_yaml(b))
+    b["link"] = {"range_m": 30, "external": {"send_to_base_port": 15600}}
+    sc = load_scenario(write_yaml(b))
+    assert sc.link.external.addr_of(3) == ("127.0.0.1", 15603)
+    with pytest.raises(ScenarioError, match="link.external.*needs transport: mavlink"):
+        load_scenario(write_yaml(dict(b, transport="zenoh")))
+    with pytest.raises(ScenarioError, match="link.external.*needs clock: realtime"):
+        load_scenario(write_yaml(dict(b, clock="lockstep")))
