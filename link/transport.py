@@ -71,6 +71,14 @@ class Keys:
     def reply(self) -> str:
         return f"swarm/{self.run}/reply"
 
+    def tx(self, vid: int | str) -> str:
+        """Where a vehicle hands its frames to a comms stack under test on Zenoh (link.external.zenoh)."""
+        return self._of(vid, "tx")
+
+    def rx(self, vid: int | str) -> str:
+        """Where such a stack delivers to vehicle ``vid``."""
+        return self._of(vid, "rx")
+
     def gcs(self, vid: int | str) -> str:
         """ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT for ground stations (not read by vehicles)."""
         return self._of(vid, "gcs")

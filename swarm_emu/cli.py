@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                                      "the channel applies")
     ch.add_argument("--duration-s", type=float, metavar="S", help="stop after this long (default: until "
                     "stopped, or 5 s without traffic once some came)")
+    ch.add_argument("--run", metavar="RUN", help="the Zenoh form (link.external.zenoh): the run's --out folder, "
+                    "whose external credentials the channel connects with (it waits for them)")
     ch.add_argument("--log", metavar="FILE.npy", help="write every state frame it delivered (src, dst, time_usec, "
                     "t_in, t_out) there: what it really did")
 
@@ -302,7 +304,7 @@ def _control(args) -> int:
 def _channel(args) -> int:
     from swarm_emu.stack.channel import main_channel
 
-    return main_channel(args.scenario, args.model, args.duration_s, args.log)
+    return main_channel(args.scenario, args.model, args.duration_s, args.log, args.run)
 
 
 def _fit_link(args) -> int:

@@ -77,3 +77,19 @@ def test_stack_keys_are_checked_with_their_path(write_yaml, base_scenario):
         load_scenario(write_yaml(dict(b, transport="zenoh")))
     with pytest.raises(ScenarioError, match="link.external.*needs clock: realtime"):
         load_scenario(write_yaml(dict(b, clock="lockstep")))
+
+
+@pytest.mark.parametrize("name", ["normal", "uniform", "pareto", "paretonormal"])
+def test_each_jitter_distribution_is_told_by_its_shape_and_fitted(name):
+    from link.model import jitter
+
+    f = frames(delay=lambda rng, n, d: 0.020 + np.array([jitter(a, b, c, 4.0, name)
+                                                         for a, b, c in rng.random((n, 3))]) * 1e-3)
+    d = fit_link(f)["link"]["delay"]
+    assert d["distribution"] == name and abs(d["base_ms"] - 20.0) < 0.3 and abs(d["jitter_ms"] - 4.0) < 0.4
+
+
+def test_a_few_late_frames_do_not_make_a_normal_jitter_skewed():
+    f = frames(delay=lambda rng, n, d: 0.040 + rng.normal(0, 0.005, n) + (rng.random(n) < 0.03) * rng.exponential(0.01, n))
+    d = fit_link(f)["link"]["delay"]
+    assert d["distribution"] == "normal" and abs(d["base_ms"] - 40.0) < 0.3 and abs(d["jitter_ms"] - 5.0) < 0.3

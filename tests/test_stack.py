@@ -233,3 +233,46 @@ def test_a_kernel_path_with_a_lower_tbf_rate_measurably_delays_more(tmp_path, wr
         assert st["delivered"] > 0.5 * st["sent"] or rate == "300kbit"
         p50[rate] = st["delay_p50_ms"]
     assert p50["300kbit"] > p50["10mbit"] + 5.0, p50  # the kernel's queue is what the swarm lives with
+
+
+def test_ctrl_c_with_a_stack_in_the_loop_still_writes_the_folder_and_the_measurement(tmp_path, write_yaml):
+    import signal
+
+    path, _ = external(write_yaml, duration_s=60.0)  # (no stack: everything lost, nothing hangs)
+    out = tmp_path / "up"
+    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(path), "--out", str(out), "-q",
+                             "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not ((out / "events.jsonl").exists() and '"run_start"' in (out / "events.jsonl").read_text()):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130, proc.stderr.read()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] and s["stack"]["sent"] > 0 and s["stack"]["delivered"] == 0
+    assert (out / "stack_frames.npz").exists()
+
+
+def test_the_zenoh_form_carries_the_frames_through_a_stack_on_tx_and_rx_keys(tmp_path, write_yaml):
+    data = yaml.safe_load((SCENARIOS / "stack" / "seven-external-zenoh.yaml").read_text())
+    data.update(duration_s=12.0, expect={})
+    path = write_yaml(data)
+    out = tmp_path / "up"
+    model = SCENARIOS / "stack" / "channel-model.yaml"
+    ch = subprocess.Popen([sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model), "--run",
+                           str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+    finally:
+        ch.terminate()
+        got, err = ch.communicate(timeout=20)
+    counts = json.loads(got)["counts"]
+    s = json.loads((out / "summary.json").read_text())
+    st = s["stack"]
+    assert counts["delivered"] > 10000 and st["delivered"] > 0.9 * counts["delivered"], (counts, err)
+    assert 40.0 <= st["delay_p50_ms"] <= 43.0  # the model's 40 ms, through the router twice
+    assert st["corrupted"] == 0 and not s["died"]
+    bad = subprocess.run([sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--run RUN" in bad.stderr

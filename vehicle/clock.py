@@ -150,7 +150,10 @@ class Realtime:
 
     def subscribe(self) -> None:
         lp = self.loop
-        if lp.node.ideal:
+        if lp.zenoh_stack:  # a comms stack on Zenoh: its deliveries, stamped as they come
+            lp.polled = None
+            lp.tr.subscribe(lp.keys.rx(lp.node.vid), lambda key, data: lp.stamped.on_sample(lp.inbox, key, data))
+        elif lp.node.ideal:
             lp.polled = lp.tr.subscribe_polled(lp.keys.all_frames, lp.queue_capacity)
         else:
             lp.polled = None

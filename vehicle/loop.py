@@ -46,7 +46,7 @@ QUEUE_PER_SOURCE = 64  # samples that may wait per sender (a second of states at
 MIN_QUEUE = 4096
 GROUND_EVERY_S = 0.01  # how often ground stations' messages are looked at (and answered), at most
 
-_CLOCK, _IGNORE, _CONTROL = -10, -11, -12  # key ids that are not vehicles
+_CLOCK, _IGNORE, _CONTROL, _RX = -10, -11, -12, -13  # key ids that are not vehicles
 
 
 class Recorder:
@@ -82,13 +82,14 @@ class VehicleLoop:
                  mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
                  sleep: Callable[[float], None] = time.sleep, signer: "Signer | None" = None,
                  ground: "GroundStation | None" = None, ground_port=None, early_publish: bool = True,
-                 gcs_key: bool = True, join: dict | None = None):
+                 gcs_key: bool = True, join: dict | None = None, zenoh_stack: bool = False):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
         # a new process of a vehicle that was killed (a kill or restart fault): {"life": n, "k": its first
         # step (lockstep), "start_wall" and "roster" (real time: it runs at once, from the current step)}
         self.join = join
         self._join_pending = join is not None
-        self.stamped = None  # the UDP transport that keeps receive times (a comms stack under test), if any
+        self.stamped = None  # what keeps receive times (a comms stack under test): a UDP transport, or _Arrivals
+        self._members = set(node.ids.tolist())
         self.truth_to = None  # (address, send) of the truth feed as MAVLink, if any
         self.truth_key: str | None = None  # the truth feed's Zenoh key, if any
         self.signer = signer  # message signing: every frame signed as it is sent (a resend signed again)
@@ -120,6 +121,12 @@ class VehicleLoop:
                 self.start_wall = float(join["start_wall"])
             self.roster = [int(v) for v in join.get("roster") or []]
         self.k_frames, self._k_status, self._k_gcs = keys.frames(node.vid), keys.status(node.vid), keys.gcs(node.vid)
+        # a comms stack under test on Zenoh (link.external.zenoh): frames out on <id>/tx, in on <id>/rx (every
+        # frame there its claimed sender's), each kept with its receive time to measure the stack from outside
+        self.zenoh_stack = zenoh_stack
+        if zenoh_stack:
+            self.k_frames = keys.tx(node.vid)
+            self.stamped = _Arrivals()
         self._key_ids: dict[str, int] = {}
         self._every_heartbeat = max(1, int(round(rate_hz)))
         self._every_gcs = max(1, int(round(rate_hz / 4)))
@@ -146,6 +153,8 @@ class VehicleLoop:
                 kid = _CONTROL
             elif key == self.keys.unchecked_frames:
                 kid = UNCHECKED
+            elif self.zenoh_stack and key == self.keys.rx(self.node.vid):
+                kid = _RX  # (the claimed sysid, frame by frame: ``ingest``)
             elif key.endswith("/mavlink"):
                 sender = Keys.vehicle_of(key)
                 kid = int(sender) if sender.isdigit() and len(sender) < 4 else NOT_A_VEHICLE_KEY
@@ -178,6 +187,8 @@ class VehicleLoop:
         kids: list[int] = []
         for key, data in items:
             kid = self._key_id(key)
+            if kid == _RX:  # from a comms stack: the sender it claims (a member's budget; signing tells forgeries)
+                kid = data[5] if len(data) > 5 and data[0] == 0xFD and data[5] in self._members else NOT_A_VEHICLE_KEY
             if kid >= 0 or kid == UNCHECKED:
                 frames.append(data)
                 kids.append(kid)
@@ -440,6 +451,22 @@ class VehicleLoop:
             self.rec.decisions(node.decisions, node.arrival_drops)
             node.decisions = []
             node.arrival_drops = []
+
+
+class _Arrivals:
+    """Frames a comms stack delivered on Zenoh, each with its receive time (ns, wall clock), taken in the
+    subscription's callback, as they come (a list append: safe across the callback's thread)."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[int, bytes]] = []
+
+    def on_sample(self, inbox, key: str, data: bytes) -> None:
+        self.items.append((time.time_ns(), data))
+        inbox.put((key, data))
+
+    def take_arrivals(self) -> list[tuple[int, bytes]]:
+        out, self.items = self.items, []
+        return out
 
 
 def _process_cpu_s() -> float:

@@ -318,7 +318,13 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
         raise src.bad(("mavlink", "via"), m.via, "applies only with transport: mavlink (frames over UDP)")
     ext = sc.link.external
     if ext is not None:
-        if sc.transport != "mavlink":
+        if ext.zenoh and ext.truth_to is not None:
+            raise src.bad(("link", "external", "truth_to"), ext.truth_to, "is the UDP form's: with zenoh: true the "
+                          "truth feed is on swarm/<run>/<id>/truth (subscribe to swarm/<run>/*/truth)")
+        if ext.zenoh and sc.transport != "zenoh":
+            raise src.bad(("link", "external", "zenoh"), True, "hands the frames to a stack on Zenoh keys: it "
+                          "needs transport: zenoh (or --transport zenoh)")
+        if not ext.zenoh and sc.transport != "mavlink":
             raise src.bad(("link", "external"), "...", "hands the frames to a stack over UDP: it needs transport: "
                           "mavlink (or --transport mavlink)")
         if sc.clock != "realtime":

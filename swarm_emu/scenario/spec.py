@@ -220,6 +220,9 @@ class External(_Section):
     host:send_to_base_port + its id, and takes what the stack delivers to its own port of the MAVLink
     plan (mavlink.base_port + id) as received."""
 
+    zenoh: Annotated[bool, Meta(description=(
+        "the Zenoh form: vehicle i puts its frames on swarm/<run>/<i>/tx and takes what the stack puts on "
+        "swarm/<run>/<i>/rx (transport: zenoh; the stack connects with the run's external credentials)"))] = False
     send_to: Union[HostPort, None] = None
     send_to_base_port: Union[Annotated[int, Meta(ge=1024, le=65000, description=(
         "vehicle i hands its frames to host:send_to_base_port + i (a stack endpoint per vehicle)"))], None] = None
@@ -227,8 +230,9 @@ class External(_Section):
     truth_to: Union[HostPort, None] = None  # the truth feed as MAVLink: each vehicle's true ODOMETRY, every step
 
     def __post_init__(self) -> None:
-        _require((self.send_to is None) != (self.send_to_base_port is None), "send_to",
-                 "give send_to (one endpoint, HOST:PORT) or send_to_base_port (one per vehicle), one of them")
+        given = [self.zenoh, self.send_to is not None, self.send_to_base_port is not None]
+        _require(sum(given) == 1, "send_to", "give send_to (one endpoint, HOST:PORT), send_to_base_port (one per "
+                 "vehicle) or zenoh: true, one of them")
 
     def addr_of(self, vid: int) -> "tuple[str, int]":
         """Where vehicle ``vid`` hands its frames."""

@@ -70,6 +70,8 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
     ext = sc.link.external
     if ext is None:
         raise InputError(f"{sc.source}: link.external is not set: there is no stack to be")
+    if ext.zenoh:
+        raise InputError(f"{sc.source}: link.external.zenoh: this is the UDP form's loop (run_channel_zenoh)")
     if sc.mavlink.base_port is None:
         raise InputError(f"{sc.source}: mavlink.base_port: null: the channel delivers to the vehicles' ports, so "
                          "the scenario must fix them (e.g. mavlink: {base_port: 14700})")
@@ -171,9 +173,109 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
     return {"counts": dict(counts), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
 
 
-def main_channel(scenario: str, model: str, duration_s: float | None, log: str | None = None) -> int:
+def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, log: str | None = None,
+                      wait_s: float = 60.0) -> dict[str, Any]:
+    """The Zenoh form (link.external.zenoh): frames taken from swarm/<run>/*/tx, the truth from
+    swarm/<run>/*/truth, deliveries put on swarm/<run>/<dst>/rx, in a session with the run's external
+    credentials (``run_dir``/private/zenoh-external.json5), once the run has written them."""
+    import queue
+    from pathlib import Path
+
+    import numpy as np
+    import zenoh
+
+    from link.model import LinkReceiver
+    from vehicle.codec import Decoder, Heard
+
+    run_dir = Path(run_dir)
+    creds = run_dir / "private" / "zenoh-external.json5"
+    deadline = time.monotonic() + wait_s
+    while not creds.exists():
+        if time.monotonic() > deadline:
+            raise RunError(f"{run_dir}: no run there wrote its external credentials within {wait_s:g} s")
+        time.sleep(0.05)
+    time.sleep(0.2)  # (the file written whole)
+    ids, run = sc.ids, sc.name
+    inbox: queue.Queue = queue.Queue()
+    session = zenoh.open(zenoh.Config.from_file(str(creds)))
+    subs = [session.declare_subscriber(f"swarm/{run}/*/tx", lambda smp: inbox.put(
+                (time.time(), "tx", smp.payload.to_bytes()))),
+            session.declare_subscriber(f"swarm/{run}/*/truth", lambda smp: inbox.put(
+                (time.time(), "truth", smp.payload.to_bytes())))]
+    receivers = {v: LinkReceiver(model.link_spec, v) for v in ids}
+    where: dict[int, tuple[float, float, float]] = {}
+    dec = Decoder()
+    heap: list = []
+    done: list = []
+    counts: Counter = Counter()
+    n = 0
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    last = None
+    try:
+        while not stop.is_set():
+            now = time.time()
+            while heap and heap[0][0] <= now:
+                _, _, dst, data, src, tus, t_in = heapq.heappop(heap)
+                t_out = time.time()
+                session.put(f"swarm/{run}/{dst}/rx", data)
+                counts["sent"] += 1
+                if log is not None and tus >= 0:
+                    done.append((src, dst, tus, t_in, t_out))
+            mono = time.monotonic()
+            if (t_end is not None and mono > t_end) or (last is not None and mono - last > IDLE_STOP_S):
+                break
+            try:
+                t_in, kind, data = inbox.get(timeout=0.2 if not heap else max(0.0, min(0.2, heap[0][0] - time.time())))
+            except queue.Empty:
+                continue
+            last = time.monotonic()
+            heard = [h for h in dec.decode(data) if isinstance(h, Heard)]
+            if kind == "truth":
+                for h in heard:
+                    where[h.sysid] = h.position
+                continue
+            counts["frames_in"] += 1
+            src = data[5] if len(data) > 5 else -1
+            if not heard:
+                for dst in ids:
+                    if dst != src:
+                        n += 1
+                        heapq.heappush(heap, (t_in, n, dst, data, src, -1, t_in))
+                continue
+            h = heard[0]
+            for dst in ids:
+                if dst == h.sysid:
+                    continue
+                r = receivers[dst]
+                d = r.decide(h.sysid, h.seq, h.time_usec * 1e-6, len(data), h.position, where.get(dst, h.position))
+                counts[d.reason] += 1
+                if d.delivered:
+                    n += 1
+                    heapq.heappush(heap, (t_in + d.delay_s, n, dst, data, h.sysid, h.time_usec, t_in))
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+        if log is not None:
+            np.save(log, np.array(done, dtype=[("src", "i2"), ("dst", "i2"), ("tus", "i8"), ("t_in", "f8"),
+                                               ("t_out", "f8")]))
+    return {"counts": dict(counts), "zenoh": f"swarm/{run}/*/tx -> swarm/{run}/<id>/rx", "model": model.source}
+
+
+def main_channel(scenario: str, model: str, duration_s: float | None, log: str | None = None,
+                 run: str | None = None) -> int:
     from swarm_emu.scenario import load_scenario
 
     sc, mdl = load_scenario(scenario), load_scenario(model)
+    if sc.link.external is not None and sc.link.external.zenoh:
+        if run is None:
+            raise InputError(f"{sc.source}: link.external.zenoh: the channel joins the run's router with its external "
+                             "credentials: give --run RUN (the run's --out folder)")
+        print(json.dumps(run_channel_zenoh(sc, mdl, run, duration_s=duration_s, log=log)), flush=True)
+        return 0
     print(json.dumps(run_channel(sc, mdl, duration_s=duration_s, log=log)), flush=True)
     return 0

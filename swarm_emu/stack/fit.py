@@ -7,9 +7,10 @@ its delay and the distance at its send time), pooled over the pairs:
     range       where deliveries end (99.9% of them nearer), if under 1% of the frames beyond arrive
                 (else unlimited)
     delay       a distance term (acoustic, sound speed = 1 / slope) if the delays grow with distance
-                clearly (slope at least 5 standard errors, and 1 ms over the median distance); then base
-                = the mean of the rest and jitter its spread, the distribution by its shape (uniform for a
-                flat one, pareto or paretonormal for a right-skewed one, else normal)
+                clearly (slope at least 5 standard errors, and 1 ms over the median distance); then the
+                rest's shape by its quantiles (robust to the frames a loaded machine holds up): symmetric
+                is normal (base the median, jitter IQR / 1.349) or, flat-topped, uniform (jitter its
+                half-width); right-skewed is pareto or paretonormal (base the mean, jitter the spread)
     loss        over the frames within range, per pair in send order: Bernoulli p = the share lost, or,
                 if losses come in runs longer than Bernoulli's 1 / (1 - p) (by 30%, over 20 runs or more),
                 Gilbert's two-state chain (loss_bad 1, loss_good 0): r = 1 / mean loss run, p = 1 / mean
@@ -76,19 +77,22 @@ def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
         if coef[1] > 0 and coef[1] > 5 * se and coef[1] * float(np.median(x)) > 1.0:
             slope = float(coef[1])
     r = d_ms - slope * x
-    base, jit = float(r.mean()), float(r.std())
-    z = (r - base) / jit if jit > 0 else np.zeros_like(r)
-    skew, kurt = float((z ** 3).mean()), float((z ** 4).mean() - 3.0)
-    if jit < 0.05:
-        dist_name, jitter_ms = None, 0.0
-    elif kurt < -0.9 and abs(skew) < 0.3:
-        dist_name, jitter_ms = "uniform", math.sqrt(3.0) * jit
-    elif skew > 1.5:
-        dist_name, jitter_ms = "pareto", jit
-    elif skew > 0.5:
-        dist_name, jitter_ms = "paretonormal", jit
-    else:
-        dist_name, jitter_ms = "normal", jit
+    # the shape by quantiles (robust to the few frames a loaded machine holds up: a moment's skew is not):
+    # the upper tail against the lower (normal, uniform 1.0; paretonormal 1.6; pareto 6), the tails' spread
+    # against the IQR (uniform 1.8, normal 2.4)
+    q5, q25, q50, q75, q95 = np.percentile(r, [5, 25, 50, 75, 95])
+    iqr = float(q75 - q25)
+    tails = float((q95 - q50) / (q50 - q5)) if q50 > q5 else 1.0
+    if iqr < 0.05:
+        dist_name, base, jitter_ms = None, float(q50), 0.0
+    elif tails < 1.3:  # symmetric
+        if (q95 - q5) / iqr < 2.1:
+            dist_name, base, jitter_ms = "uniform", float(q50), iqr  # (uniform's IQR is its half-width)
+        else:
+            dist_name, base, jitter_ms = "normal", float(q50), iqr / 1.349
+    else:  # right-skewed: netem's pareto or its mix with a normal; those have mean 0, so base is the mean
+        dist_name = "pareto" if tails > 3.0 else "paretonormal"
+        base, jitter_ms = float(r.mean()), float(r.std())
     delay: dict[str, Any] = {"base_ms": round(max(0.0, base), 3), "jitter_ms": round(jitter_ms, 3)}
     if dist_name:
         delay["distribution"] = dist_name

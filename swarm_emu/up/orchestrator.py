@@ -139,7 +139,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     with RunFolder(path, force=force) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(sc)
         # an outside router is its owner's to secure; ours authenticates unless told not to
-        access = Access(sc.name, ids, external_publish=list(sc.access.external_publish),
+        stack_keys = ["*/rx"] if sc.link.external is not None and sc.link.external.zenoh else []  # (its deliveries)
+        access = Access(sc.name, ids, external_publish=list(sc.access.external_publish) + stack_keys,
                         secure=not insecure and not connect)
         swarm = _Swarm(endpoint=connect or listen or f"tcp/127.0.0.1:{free_port()}", board=StatusBoard(sc, ids),
                        access=access, faults=ProcessFaults(sc, path, folder), placement=placement)

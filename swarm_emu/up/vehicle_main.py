@@ -194,11 +194,13 @@ def main(argv: list[str] | None = None) -> int:
         ground.radio_off_allowed = sc.clock == "realtime"
     loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
                        ground_port=udp if ground is not None else None,
-                       early_publish=(sc.mavlink.via is None and sc.link.external is None) or sc.transport != "mavlink",
-                       gcs_key=sc.transport == "zenoh", join=join)
+                       early_publish=sc.link.external is None and (sc.mavlink.via is None or sc.transport != "mavlink"),
+                       gcs_key=sc.transport == "zenoh", join=join,
+                       zenoh_stack=sc.link.external is not None and sc.link.external.zenoh)
     ext = sc.link.external
     if ext is not None:  # a comms stack under test: what it delivers measured, the truth fed to it
-        loop.stamped = udp
+        if not ext.zenoh:
+            loop.stamped = udp
         loop.truth_key = f"swarm/{sc.name}/{node.vid}/truth"
         if ext.truth_addr is not None:
             loop.truth_to = (ext.truth_addr, udp.send_to)
@@ -250,6 +252,7 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     ids = sc.ids
     group = None
     ext = sc.link.external
+    udp_stack = ext is not None and not ext.zenoh
     trusted = None
     if sc.transport == "mavlink":
         members = set(ids)
@@ -269,7 +272,7 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     return UdpTransport(sock, peers=peers, frames_key=keys.frames(vid), key_of=keys.frames, members=members,
                         control=None, sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
                         unchecked_key=keys.unchecked_frames, group_sock=group, trusted=trusted,
-                        stamp=ext is not None, trust_any=ext is not None)
+                        stamp=udp_stack, trust_any=udp_stack)
 
 
 if __name__ == "__main__":
