@@ -54,6 +54,7 @@ class Transport(enum.StrEnum):
 from swarm_emu.scenario._base import Probability, Section as _Section, Vec3  # noqa: E402
 from swarm_emu.scenario._base import integer as _int, num as _num, opt as _opt, require as _require  # noqa: E402
 from swarm_emu.scenario.faultspec import Fault  # noqa: E402
+from swarm_emu.scenario.stackspec import External  # noqa: E402
 
 
 # -- vehicles ------------------------------------------------------------------------------------
@@ -211,44 +212,6 @@ UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{_IP}:\\d{{1,5}}$|^none$"
 Via = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description=(
     "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
     "instead of to each vehicle"))]
-HostPort = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description="HOST:PORT")]
-
-
-class External(_Section):
-    """A comms stack under test carries the frames; the link model steps aside (README "A comms stack in
-    the loop").  Each vehicle hands its frames to the stack at ``send_to`` (one endpoint for all) or at
-    host:send_to_base_port + its id, and takes what the stack delivers to its own port of the MAVLink
-    plan (mavlink.base_port + id) as received."""
-
-    zenoh: Annotated[bool, Meta(description=(
-        "the Zenoh form: vehicle i puts its frames on swarm/<run>/<i>/tx and takes what the stack puts on "
-        "swarm/<run>/<i>/rx (transport: zenoh; the stack connects with the run's external credentials)"))] = False
-    send_to: Union[HostPort, None] = None
-    send_to_base_port: Union[Annotated[int, Meta(ge=1024, le=65000, description=(
-        "vehicle i hands its frames to host:send_to_base_port + i (a stack endpoint per vehicle)"))], None] = None
-    host: Annotated[Ipv4, Meta(description="the host of send_to_base_port")] = "127.0.0.1"
-    truth_to: Union[HostPort, None] = None  # the truth feed as MAVLink: each vehicle's true ODOMETRY, every step
-
-    def __post_init__(self) -> None:
-        given = [self.zenoh, self.send_to is not None, self.send_to_base_port is not None]
-        _require(sum(given) == 1, "send_to", "give send_to (one endpoint, HOST:PORT), send_to_base_port (one per "
-                 "vehicle) or zenoh: true, one of them")
-
-    def addr_of(self, vid: int) -> "tuple[str, int]":
-        """Where vehicle ``vid`` hands its frames."""
-        if self.send_to is not None:
-            _, host, port = parse_udp_endpoint(self.send_to)
-            return host, port
-        return self.host, self.send_to_base_port + vid
-
-    @property
-    def truth_addr(self) -> "tuple[str, int] | None":
-        if self.truth_to is None:
-            return None
-        _, host, port = parse_udp_endpoint(self.truth_to)
-        return host, port
-
-
 class Link(_Section):
     """How state moves, decided at the receiver (link/model.py): range, delay, loss, a half-duplex modem;
     or (``external``) a comms stack under test, whose delay and loss are measured instead."""
