@@ -22,8 +22,8 @@ def cli(*args):
                           timeout=60)
 
 
-def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
-    out = tmp_path / "run"
+def start_up(out):
+    """`swarm-emu up seven.yaml` for 10 s, in its own process, once it has started."""
     proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--duration-s",
                              "10", "--out", str(out), "-q", "--no-plots"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -31,6 +31,12 @@ def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
     while not ((out / "events.jsonl").exists() and '"run_start"' in (out / "events.jsonl").read_text()):
         assert time.monotonic() < deadline and proc.poll() is None
         time.sleep(0.05)
+    return proc
+
+
+def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
+    out = tmp_path / "run"
+    proc = start_up(out)
     st = cli("status", out)
     assert st.returncode == 0, st.stderr
     status = json.loads(st.stdout)
@@ -73,13 +79,7 @@ def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
 
 def test_a_live_partition_is_taken_by_every_vehicle_from_one_step_and_replays(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--duration-s",
-                             "10", "--out", str(out), "-q", "--no-plots"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not ((out / "events.jsonl").exists() and '"run_start"' in (out / "events.jsonl").read_text()):
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.05)
+    proc = start_up(out)
     time.sleep(2.0)
     bad = cli("inject", out, "partition", "--groups", "1,2,9")
     assert bad.returncode == 2 and "9 is not a vehicle" in bad.stderr

@@ -58,14 +58,99 @@ def _bind(addr: tuple[str, int], what: str) -> socket.socket:
     return s
 
 
-def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.Event | None = None,
-                stop: threading.Event | None = None, log: str | None = None) -> dict[str, Any]:
+class _Channel:
+    """What both forms share: every frame's fate at every other vehicle by the model's link, the deliveries
+    waiting for their time, the counts, and (``log``) what was really done."""
+
+    def __init__(self, ids: list[int], spec, log: bool, truth_fed: bool):
+        from link.model import LinkReceiver
+        from vehicle.codec import Decoder
+
+        self.ids, self.log, self.truth_fed = ids, log, truth_fed
+        self.receivers = {v: LinkReceiver(spec, v) for v in ids}
+        self.where: dict[int, tuple[float, float, float]] = {}  # vehicle -> its true position, or as it says
+        self.dec = Decoder()
+        self.heap: list[tuple[float, int, int, bytes, int, int, float]] = []  # at, n, dst, data, src, usec, t_in
+        self.done: list[tuple[int, int, int, float, float]] = []
+        self.counts: Counter = Counter()
+        self._n = 0
+
+    def _push(self, at: float, dst: int, data: bytes, src: int, tus: int, t_in: float) -> None:
+        self._n += 1
+        heapq.heappush(self.heap, (at, self._n, dst, data, src, tus, t_in))
+
+    def truth(self, data: bytes) -> None:
+        from vehicle.codec import Heard
+
+        for h in self.dec.decode(data):
+            if isinstance(h, Heard):
+                self.where[h.sysid] = h.position
+
+    def frame(self, data: bytes, t_in: float) -> None:
+        """A frame handed to the stack at ``t_in`` (wall clock): its fate at every other vehicle."""
+        from vehicle.codec import Heard
+
+        self.counts["frames_in"] += 1
+        heard = [h for h in self.dec.decode(data) if isinstance(h, Heard)]
+        if not heard:  # a HEARTBEAT or another message: to everyone, at once
+            src = data[5] if len(data) > 5 else -1
+            for dst in self.ids:
+                if dst != src:
+                    self._push(t_in, dst, data, src, -1, t_in)
+            return
+        h = heard[0]
+        if not self.truth_fed:
+            self.where[h.sysid] = h.position
+        for dst in self.ids:
+            if dst == h.sysid:
+                continue
+            r = self.receivers[dst]
+            d = r.decide(h.sysid, h.seq, h.time_usec * 1e-6, len(data), h.position, self.where.get(dst, h.position))
+            self.counts[d.reason] += 1
+            if d.delivered:
+                self._push(t_in + d.delay_s, dst, data, h.sysid, h.time_usec, t_in)
+                if r.copy_s is not None:
+                    self.counts["duplicate"] += 1
+                    self._push(t_in + d.delay_s + r.copy_s, dst, data, h.sysid, -1, t_in)
+
+    def deliver_due(self, send) -> None:
+        """Send what is due by now with ``send(dst, data)`` (False: the send failed)."""
+        heap = self.heap
+        while heap and heap[0][0] <= time.time():
+            _, _, dst, data, src, tus, t_in = heapq.heappop(heap)
+            t_out = time.time()
+            if send(dst, data):
+                self.counts["sent"] += 1
+                if self.log and tus >= 0:
+                    self.done.append((src, dst, tus, t_in, t_out))
+            else:
+                self.counts["send_errors"] += 1
+
+    def wait_s(self) -> float:
+        return 0.2 if not self.heap else max(0.0, min(0.2, self.heap[0][0] - time.time()))
+
+    def save(self, log: str | None) -> None:
+        if log is not None:
+            import numpy as np
+
+            np.save(log, np.array(self.done, dtype=[("src", "i2"), ("dst", "i2"), ("tus", "i8"), ("t_in", "f8"),
+                                                    ("t_out", "f8")]))
+
+
+def _stop_on_signals() -> threading.Event:
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def run_channel(sc, model, *, duration_s: float | None = None, log: str | None = None) -> dict[str, Any]:
     """Carry ``sc``'s frames through ``model``'s link until stopped; returns the counts.  ``log``: write
-    every state frame it delivered, (src, dst, time_usec, t_in, t_out) in wall-clock s, to that .npy file
-    (what it really did: the truth a measurement of it is checked against)."""
-    from link.model import LinkReceiver
+    every state frame it delivered, (src, dst, time_usec, t_in, t_out) in wall-clock s (t_in: when the
+    kernel took it in), to that .npy file (what it really did: the truth a measurement of it is checked
+    against)."""
     from link.udp_transport import PortPlan
-    from vehicle.codec import Decoder, Heard
 
     ext = sc.link.external
     if ext is None:
@@ -77,51 +162,35 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
                          "the scenario must fix them (e.g. mavlink: {base_port: 14700})")
     if model.count != sc.count:
         raise InputError(f"{model.source}: vehicles.count {model.count}, but {sc.source} has {sc.count}")
-    ids = sc.ids
     plan = PortPlan(sc.mavlink.host, sc.mavlink.base_port)
-    ins = {}
-    for v in ids:
+    ins: dict[tuple[str, int], socket.socket] = {}
+    for v in sc.ids:
         a = ext.addr_of(v)
         if a not in ins:
             ins[a] = _bind(a, "link.external send_to")
     out_sock = next(iter(ins.values()))
     truth = _bind(ext.truth_addr, "link.external.truth_to") if ext.truth_addr else None
-    spec = model.link_spec
-    receivers = {v: LinkReceiver(spec, v) for v in ids}
-    where: dict[int, tuple[float, float, float]] = {}  # vehicle -> its true position (truth feed), or as it says
-    dec = Decoder()
-    heap: list[tuple[float, int, int, bytes, int, int, float]] = []  # (at, n, dst, data, src, time_usec, t_in)
-    done: list[tuple[int, int, int, float, float]] = []
-    counts: Counter = Counter()
-    n = 0
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    ch = _Channel(sc.ids, model.link_spec, log is not None, truth is not None)
+
+    def send(dst: int, data: bytes) -> bool:
+        try:
+            out_sock.sendto(data, plan.addr_of(dst))
+            return True
+        except OSError:
+            return False
+
+    stop = _stop_on_signals()
     socks = list(ins.values()) + ([truth] if truth else [])
     t_end = None if duration_s is None else time.monotonic() + duration_s
-    last_frame = None
-    if ready is not None:
-        ready.set()
+    last = None
     try:
         while not stop.is_set():
-            now = time.time()
-            while heap and heap[0][0] <= now:
-                _, _, dst, data, src, tus, t_in = heapq.heappop(heap)
-                try:
-                    t_out = time.time()
-                    out_sock.sendto(data, plan.addr_of(dst))
-                    counts["sent"] += 1
-                    if log is not None and tus >= 0:
-                        done.append((src, dst, tus, t_in, t_out))
-                except OSError:
-                    counts["send_errors"] += 1
+            ch.deliver_due(send)
             mono = time.monotonic()
-            if (t_end is not None and mono > t_end) or (last_frame is not None and mono - last_frame > IDLE_STOP_S):
+            if (t_end is not None and mono > t_end) or (last is not None and mono - last > IDLE_STOP_S):
                 break
-            wait = 0.2 if not heap else max(0.0, min(0.2, heap[0][0] - time.time()))
-            ready_socks, _, _ = select.select(socks, [], [], wait)
-            for s in ready_socks:
+            ready, _, _ = select.select(socks, [], [], ch.wait_s())
+            for s in ready:
                 while True:
                     try:
                         data, anc, _, _ = s.recvmsg(65535, 64)
@@ -129,48 +198,16 @@ def run_channel(sc, model, *, duration_s: float | None = None, ready: threading.
                         break
                     except OSError:
                         continue
-                    t_in = _kernel_time(anc)  # when it reached this host's stack, not when we woke
-                    last_frame = time.monotonic()
+                    last = time.monotonic()
                     if s is truth:
-                        for h in dec.decode(data):
-                            if isinstance(h, Heard):
-                                where[h.sysid] = h.position
-                        continue
-                    counts["frames_in"] += 1
-                    heard = [h for h in dec.decode(data) if isinstance(h, Heard)]
-                    src = data[5] if len(data) > 5 else -1
-                    if not heard:  # a HEARTBEAT or another message: to everyone, at once
-                        for dst in ids:
-                            if dst != src:
-                                n += 1
-                                heapq.heappush(heap, (t_in, n, dst, data, src, -1, t_in))
-                        continue
-                    h = heard[0]
-                    src = h.sysid
-                    if truth is None:
-                        where[src] = h.position
-                    for dst in ids:
-                        if dst == src:
-                            continue
-                        r = receivers[dst]
-                        d = r.decide(src, h.seq, h.time_usec * 1e-6, len(data), h.position, where.get(dst, h.position))
-                        counts[d.reason] += 1
-                        if d.delivered:
-                            n += 1
-                            heapq.heappush(heap, (t_in + d.delay_s, n, dst, data, src, h.time_usec, t_in))
-                            if r.copy_s is not None:
-                                n += 1
-                                counts["duplicate"] += 1
-                                heapq.heappush(heap, (t_in + d.delay_s + r.copy_s, n, dst, data, src, -1, t_in))
+                        ch.truth(data)
+                    else:
+                        ch.frame(data, _kernel_time(anc))  # when it reached this host's stack, not when we woke
     finally:
         for s in socks:
             s.close()
-        if log is not None:
-            import numpy as np
-
-            np.save(log, np.array(done, dtype=[("src", "i2"), ("dst", "i2"), ("tus", "i8"), ("t_in", "f8"),
-                                               ("t_out", "f8")]))
-    return {"counts": dict(counts), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
+        ch.save(log)
+    return {"counts": dict(ch.counts), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
 
 
 def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, log: str | None = None,
@@ -181,11 +218,7 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
     import queue
     from pathlib import Path
 
-    import numpy as np
     import zenoh
-
-    from link.model import LinkReceiver
-    from vehicle.codec import Decoder, Heard
 
     run_dir = Path(run_dir)
     creds = run_dir / "private" / "zenoh-external.json5"
@@ -195,75 +228,38 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
             raise RunError(f"{run_dir}: no run there wrote its external credentials within {wait_s:g} s")
         time.sleep(0.05)
     time.sleep(0.2)  # (the file written whole)
-    ids, run = sc.ids, sc.name
+    run = sc.name
     inbox: queue.Queue = queue.Queue()
     session = zenoh.open(zenoh.Config.from_file(str(creds)))
-    subs = [session.declare_subscriber(f"swarm/{run}/*/tx", lambda smp: inbox.put(
-                (time.time(), "tx", smp.payload.to_bytes()))),
-            session.declare_subscriber(f"swarm/{run}/*/truth", lambda smp: inbox.put(
-                (time.time(), "truth", smp.payload.to_bytes())))]
-    receivers = {v: LinkReceiver(model.link_spec, v) for v in ids}
-    where: dict[int, tuple[float, float, float]] = {}
-    dec = Decoder()
-    heap: list = []
-    done: list = []
-    counts: Counter = Counter()
-    n = 0
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    subs = [session.declare_subscriber(f"swarm/{run}/*/{leaf}", lambda smp, leaf=leaf: inbox.put(
+                (time.time(), leaf, smp.payload.to_bytes()))) for leaf in ("tx", "truth")]
+    ch = _Channel(sc.ids, model.link_spec, log is not None, True)
+
+    def send(dst: int, data: bytes) -> bool:
+        session.put(f"swarm/{run}/{dst}/rx", data)
+        return True
+
+    stop = _stop_on_signals()
     t_end = None if duration_s is None else time.monotonic() + duration_s
     last = None
     try:
         while not stop.is_set():
-            now = time.time()
-            while heap and heap[0][0] <= now:
-                _, _, dst, data, src, tus, t_in = heapq.heappop(heap)
-                t_out = time.time()
-                session.put(f"swarm/{run}/{dst}/rx", data)
-                counts["sent"] += 1
-                if log is not None and tus >= 0:
-                    done.append((src, dst, tus, t_in, t_out))
+            ch.deliver_due(send)
             mono = time.monotonic()
             if (t_end is not None and mono > t_end) or (last is not None and mono - last > IDLE_STOP_S):
                 break
             try:
-                t_in, kind, data = inbox.get(timeout=0.2 if not heap else max(0.0, min(0.2, heap[0][0] - time.time())))
+                t_in, leaf, data = inbox.get(timeout=ch.wait_s())
             except queue.Empty:
                 continue
             last = time.monotonic()
-            heard = [h for h in dec.decode(data) if isinstance(h, Heard)]
-            if kind == "truth":
-                for h in heard:
-                    where[h.sysid] = h.position
-                continue
-            counts["frames_in"] += 1
-            src = data[5] if len(data) > 5 else -1
-            if not heard:
-                for dst in ids:
-                    if dst != src:
-                        n += 1
-                        heapq.heappush(heap, (t_in, n, dst, data, src, -1, t_in))
-                continue
-            h = heard[0]
-            for dst in ids:
-                if dst == h.sysid:
-                    continue
-                r = receivers[dst]
-                d = r.decide(h.sysid, h.seq, h.time_usec * 1e-6, len(data), h.position, where.get(dst, h.position))
-                counts[d.reason] += 1
-                if d.delivered:
-                    n += 1
-                    heapq.heappush(heap, (t_in + d.delay_s, n, dst, data, h.sysid, h.time_usec, t_in))
+            ch.truth(data) if leaf == "truth" else ch.frame(data, t_in)
     finally:
         for sub in subs:
             sub.undeclare()
         session.close()
-        if log is not None:
-            np.save(log, np.array(done, dtype=[("src", "i2"), ("dst", "i2"), ("tus", "i8"), ("t_in", "f8"),
-                                               ("t_out", "f8")]))
-    return {"counts": dict(counts), "zenoh": f"swarm/{run}/*/tx -> swarm/{run}/<id>/rx", "model": model.source}
+        ch.save(log)
+    return {"counts": dict(ch.counts), "zenoh": f"swarm/{run}/*/tx -> swarm/{run}/<id>/rx", "model": model.source}
 
 
 def main_channel(scenario: str, model: str, duration_s: float | None, log: str | None = None,

@@ -151,7 +151,9 @@ def attack(run: str | Path, kinds: list[str], *, sysid: int = 3, rate_hz: float 
                 if got is not None:
                     victim = (got[0] + np.array([*offset_m, 0.0, 0.0, 0.0]), got[1])
             spoof = enc.odometry(max(0.0, now_s + LEAD_S), *victim)
-            for kind in kinds:
+            # each round in its own order: the vehicles' flood budget takes the first few of a source's frames
+            # a step, and a fixed order would let the later kinds never through
+            for kind in [kinds[i] for i in rng.permutation(len(kinds))]:
                 if kind == "spoof":
                     frames[kind] = [spoof]
                 elif kind == "forged":
