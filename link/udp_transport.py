@@ -125,6 +125,23 @@ def multicast_sender(sock: socket.socket, host: str) -> None:
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0 if host.startswith("127.") else 1)
 
 
+def kernel_time_ns(ancdata) -> int:
+    """When the kernel took a datagram in (SO_TIMESTAMPNS, ns of the wall clock), from ``recvmsg``'s
+    ancillary data; now, if the socket did not stamp it."""
+    for level, kind, raw in ancdata:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+            sec, nsec = struct.unpack_from("qq", raw)
+            return sec * 1_000_000_000 + nsec
+    return time.time_ns()
+
+
+class _Anywhere:
+    """Every address (``trust_any``: a comms stack may deliver from any of its own)."""
+
+    def __contains__(self, addr) -> bool:
+        return True
+
+
 def claimed_sysid(data: bytes) -> int:
     """The sysid a MAVLink 2 (or 1) header claims; -1 if the datagram is no MAVLink frame."""
     n = len(data)
@@ -155,10 +172,9 @@ class UdpTransport(Transport):
         self._sources = dict(sources or {})  # a peer's own address -> its sysid
         self._via = via
         # addresses whose datagrams are their claimed member's (``via``, a comms stack's endpoints)
-        self._trusted = set(trusted or ()) | ({via} if via is not None else set())
-        # a comms stack under test may deliver from any address of its own: a frame is its claimed member's
-        # wherever it comes from (signing is then what tells a forgery; the README says so)
-        self._trust_any = trust_any
+        # (``trust_any``: a comms stack under test may deliver from any address of its own, so a frame is its
+        # claimed member's wherever it comes from; signing is then what tells a forgery, the README says so)
+        self._trusted = _Anywhere() if trust_any else set(trusted or ()) | ({via} if via is not None else set())
         # ``stamp``: every member's datagram is kept with its kernel receive time (SO_TIMESTAMPNS, ns of the
         # wall clock) in ``arrivals``, for measuring a comms stack from outside; taken by ``take_arrivals``
         self.arrivals: list[tuple[int, bytes]] | None = [] if stamp else None
@@ -245,7 +261,7 @@ class UdpTransport(Transport):
     def _drain_stamped(self) -> list[tuple[bytes, int]]:
         """``drain`` with each member's datagram kept in ``arrivals`` with its kernel receive time."""
         out, member, sources, trusted, side = [], self._is_member, self._sources, self._trusted, self.side
-        arrivals, n, trust_any = self.arrivals, 0, self._trust_any
+        arrivals, n = self.arrivals, 0
         recvmsg = self.sock.recvmsg
         while True:
             try:
@@ -255,18 +271,12 @@ class UdpTransport(Transport):
             except OSError:
                 continue
             n += 1
-            ns = time.time_ns()
-            for level, kind, raw in anc:
-                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
-                    sec, nsec = struct.unpack_from("qq", raw)
-                    ns = sec * 1_000_000_000 + nsec
-            s = data[5] if len(data) >= 10 and data[0] == 0xFD else (data[3] if len(data) >= 6 and data[0] == 0xFE
-                                                                     else -1)
+            s = claimed_sysid(data)
             if s >= 0 and member[s]:
-                out.append((data, s if trust_any or sources.get(addr) == s or addr in trusted else UNCHECKED))
-                arrivals.append((ns, data))
-            elif len(data) >= 10 and data[0] == 0xFD and (trust_any or addr in trusted):  # a corrupt sysid: measured
-                arrivals.append((ns, data))
+                out.append((data, s if sources.get(addr) == s or addr in trusted else UNCHECKED))
+                arrivals.append((kernel_time_ns(anc), data))
+            elif len(data) >= 10 and data[0] == 0xFD and addr in trusted:  # a corrupt sysid: still measured
+                arrivals.append((kernel_time_ns(anc), data))
             elif len(side) >= SIDE_CAPACITY:
                 self.side_dropped += 1
             else:

@@ -23,32 +23,23 @@ import json
 import select
 import signal
 import socket
-import struct
 import threading
 import time
 from collections import Counter
 from typing import Any
 
+from link.udp_transport import SO_TIMESTAMPNS, PortPlan, kernel_time_ns
 from swarm_emu.errors import InputError, RunError
 
 __all__ = ["run_channel", "IDLE_STOP_S"]
 
 IDLE_STOP_S = 5.0  # no frame for this long, after frames came: the run is over
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
-
-
-def _kernel_time(anc) -> float:
-    for level, kind, raw in anc:
-        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
-            sec, nsec = struct.unpack_from("qq", raw)
-            return sec + nsec * 1e-9
-    return time.time()
 
 
 def _bind(addr: tuple[str, int], what: str) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
-    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)  # (kernel receive times: link.udp_transport.kernel_time_ns)
     try:
         s.bind(addr)
     except OSError as e:
@@ -62,7 +53,7 @@ class _Channel:
     """What both forms share: every frame's fate at every other vehicle by the model's link, the deliveries
     waiting for their time, the counts, and (``log``) what was really done."""
 
-    def __init__(self, ids: list[int], spec, log: bool, truth_fed: bool):
+    def __init__(self, ids: list[int], spec, log: bool, truth_fed: bool, duration_s: float | None = None):
         from link.model import LinkReceiver
         from vehicle.codec import Decoder
 
@@ -74,6 +65,14 @@ class _Channel:
         self.done: list[tuple[int, int, int, float, float]] = []
         self.counts: Counter = Counter()
         self._n = 0
+        self._t_end = None if duration_s is None else time.monotonic() + duration_s
+        self._last: float | None = None  # when anything last came (monotonic)
+
+    def over(self) -> bool:
+        """``duration_s`` is up, or nothing has come for IDLE_STOP_S since something did."""
+        mono = time.monotonic()
+        return ((self._t_end is not None and mono > self._t_end)
+                or (self._last is not None and mono - self._last > IDLE_STOP_S))
 
     def _push(self, at: float, dst: int, data: bytes, src: int, tus: int, t_in: float) -> None:
         self._n += 1
@@ -82,6 +81,7 @@ class _Channel:
     def truth(self, data: bytes) -> None:
         from vehicle.codec import Heard
 
+        self._last = time.monotonic()
         for h in self.dec.decode(data):
             if isinstance(h, Heard):
                 self.where[h.sysid] = h.position
@@ -90,6 +90,7 @@ class _Channel:
         """A frame handed to the stack at ``t_in`` (wall clock): its fate at every other vehicle."""
         from vehicle.codec import Heard
 
+        self._last = time.monotonic()
         self.counts["frames_in"] += 1
         heard = [h for h in self.dec.decode(data) if isinstance(h, Heard)]
         if not heard:  # a HEARTBEAT or another message: to everyone, at once
@@ -150,7 +151,6 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
     every state frame it delivered, (src, dst, time_usec, t_in, t_out) in wall-clock s (t_in: when the
     kernel took it in), to that .npy file (what it really did: the truth a measurement of it is checked
     against)."""
-    from link.udp_transport import PortPlan
 
     ext = sc.link.external
     if ext is None:
@@ -170,7 +170,7 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
             ins[a] = _bind(a, "link.external send_to")
     out_sock = next(iter(ins.values()))
     truth = _bind(ext.truth_addr, "link.external.truth_to") if ext.truth_addr else None
-    ch = _Channel(sc.ids, model.link_spec, log is not None, truth is not None)
+    ch = _Channel(sc.ids, model.link_spec, log is not None, truth is not None, duration_s)
 
     def send(dst: int, data: bytes) -> bool:
         try:
@@ -181,14 +181,9 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
 
     stop = _stop_on_signals()
     socks = list(ins.values()) + ([truth] if truth else [])
-    t_end = None if duration_s is None else time.monotonic() + duration_s
-    last = None
     try:
-        while not stop.is_set():
+        while not stop.is_set() and not ch.over():
             ch.deliver_due(send)
-            mono = time.monotonic()
-            if (t_end is not None and mono > t_end) or (last is not None and mono - last > IDLE_STOP_S):
-                break
             ready, _, _ = select.select(socks, [], [], ch.wait_s())
             for s in ready:
                 while True:
@@ -198,11 +193,10 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
                         break
                     except OSError:
                         continue
-                    last = time.monotonic()
                     if s is truth:
                         ch.truth(data)
                     else:
-                        ch.frame(data, _kernel_time(anc))  # when it reached this host's stack, not when we woke
+                        ch.frame(data, kernel_time_ns(anc) * 1e-9)  # when it reached this host, not when we woke
     finally:
         for s in socks:
             s.close()
@@ -233,26 +227,20 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
     session = zenoh.open(zenoh.Config.from_file(str(creds)))
     subs = [session.declare_subscriber(f"swarm/{run}/*/{leaf}", lambda smp, leaf=leaf: inbox.put(
                 (time.time(), leaf, smp.payload.to_bytes()))) for leaf in ("tx", "truth")]
-    ch = _Channel(sc.ids, model.link_spec, log is not None, True)
+    ch = _Channel(sc.ids, model.link_spec, log is not None, True, duration_s)
 
     def send(dst: int, data: bytes) -> bool:
         session.put(f"swarm/{run}/{dst}/rx", data)
         return True
 
     stop = _stop_on_signals()
-    t_end = None if duration_s is None else time.monotonic() + duration_s
-    last = None
     try:
-        while not stop.is_set():
+        while not stop.is_set() and not ch.over():
             ch.deliver_due(send)
-            mono = time.monotonic()
-            if (t_end is not None and mono > t_end) or (last is not None and mono - last > IDLE_STOP_S):
-                break
             try:
                 t_in, leaf, data = inbox.get(timeout=ch.wait_s())
             except queue.Empty:
                 continue
-            last = time.monotonic()
             ch.truth(data) if leaf == "truth" else ch.frame(data, t_in)
     finally:
         for sub in subs:

@@ -83,7 +83,7 @@ def _measure_stack(sc: Scenario, path: Path, link_stats: LinkStats) -> dict[str,
 
 
 def _had_process_faults(swarm: Any) -> bool:
-    return getattr(swarm, "faults", None) is not None and bool(swarm.faults.done)
+    return swarm.faults is not None and bool(swarm.faults.done)
 
 
 def _reached(d: dict[str, Any]) -> int:

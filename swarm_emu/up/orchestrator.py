@@ -160,12 +160,12 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]
             clock = START_MESSAGE[sc.clock](sc, roster)
-            if sc.clock is Clock.LOCKSTEP and swarm.faults:  # held at the first process fault's step
+            if sc.clock is Clock.LOCKSTEP and swarm.faults.due_any:  # held at the first process fault's step
                 clock["until"] = min(sc.steps, swarm.faults.next_k())
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
                          start_wall=clock.get("start_wall"))
-            if swarm.faults and sc.clock is Clock.REALTIME:
+            if swarm.faults.due_any and sc.clock is Clock.REALTIME:
                 folder.event("supervisor_priority", raised=_raise_own_priority())
             outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
                                  swarm)
@@ -354,7 +354,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
             for v in gone:
                 if children[v].exit != 0 or not board.final(v):  # a death, not a vehicle that finished
                     prog.line(f"vehicle {v} {children[v].what()}; {len(clock['roster'])} go on")
-        if swarm is not None and swarm.faults:
+        if swarm is not None and swarm.faults is not None and swarm.faults.due_any:
             clock = drive_faults(sc, swarm, clock, transport, keys, folder, intr, prog, _spawn_one, _poll)
         now = time.monotonic()
         if now - last_clock > CLOCK_REPEAT_S:  # idempotent repeat, in case a sample was lost
@@ -383,7 +383,8 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
             break
         prog(min(k_min, sc.steps), sc.steps, board.line(live))
         nap = STATUS_EVERY_S
-        if swarm is not None and swarm.faults and sc.clock is Clock.REALTIME:  # wake for the next action
+        if sc.clock is Clock.REALTIME and swarm is not None and swarm.faults is not None and swarm.faults.due_any:
+            # (awake for the next action)
             nap = min(nap, max(0.0, swarm.faults.next_wall(clock["start_wall"]) - time.time()))
         time.sleep(nap)
     return {"interrupted": intr.signum is not None, "stalled": stalled}

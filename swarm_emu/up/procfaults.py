@@ -47,7 +47,7 @@ NEW_PROCESS_READY_S = 60.0  # lockstep: a new process of a vehicle ready by then
 class Action:
     k: int
     order: int
-    fault: int = field(compare=True)
+    fault: int
     vid: int = 0
     op: str = field(default="", compare=False)
 
@@ -85,7 +85,9 @@ class ProcessFaults:
         self.attackers: dict[int, subprocess.Popen] = {}
         self.lives: dict[int, int] = {}  # vehicle -> processes started after its first
 
-    def __bool__(self) -> bool:
+    @property
+    def due_any(self) -> bool:
+        """Whether any action is still to come (``done`` holds those taken)."""
         return bool(self.pending)
 
     def next_k(self) -> int | None:
