@@ -30,14 +30,15 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 __all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkFault", "FAULT_KINDS", "LinkSpec", "Decision", "LinkReceiver", "in_range", "REASONS",
-           "JITTER", "JITTER_DISTRIBUTIONS", "LOSS", "LOSS_MODELS", "jitter"]
+           "JITTER", "JITTER_DISTRIBUTIONS", "LOSS", "LOSS_MODELS", "jitter",
+           "pair_stream", "Modem", "U_PER_FRAME", "DROP_FAULTS"]
 
 REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full", "blackout", "partition",
            "one_way", "loss_burst")
 FAULT_KINDS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike", "duplicate", "reorder")  # LinkFault kinds
 DROP_FAULTS = ("blackout", "partition", "one_way")  # those that drop every frame they hit
-_U_PER_FRAME = 6  # uniforms consumed per frame: loss, GE transition, three for jitter, a loss burst
-_BLOCK = 4096 // _U_PER_FRAME * _U_PER_FRAME
+U_PER_FRAME = 6  # uniforms consumed per frame: loss, GE transition, three for jitter, a loss burst
+_BLOCK = 4096 // U_PER_FRAME * U_PER_FRAME
 
 # Pareto (Lomax) with shape 3: mean 1/2, std sqrt(3)/2; standardised to mean 0, std 1.
 _PARETO_A = 3.0
@@ -310,13 +311,18 @@ def jitter(u1: float, u2: float, u3: float, jitter_ms: float, distribution: str 
     return JITTER[distribution](u1, u2, u3) * jitter_ms
 
 
+def pair_stream(seed: int, src: int, dst: int) -> np.random.Generator:
+    """The random stream of the ordered pair src -> dst: U_PER_FRAME uniforms (``random()``) per frame."""
+    return np.random.default_rng([seed, 0x11C, src, dst])
+
+
 class _Pair:
     """Random stream and Gilbert-Elliott state of one ordered pair."""
 
     __slots__ = ("rng", "buf", "pos", "bad")
 
     def __init__(self, seed: int, src: int, dst: int):
-        self.rng = np.random.default_rng([seed, 0x11C, src, dst])
+        self.rng = pair_stream(seed, src, dst)
         self.buf = self.rng.random(_BLOCK).tolist()
         self.pos = 0
         self.bad = False
@@ -325,12 +331,12 @@ class _Pair:
         if self.pos >= _BLOCK:
             self.buf = self.rng.random(_BLOCK).tolist()
             self.pos = 0
-        u = self.buf[self.pos:self.pos + _U_PER_FRAME]
-        self.pos += _U_PER_FRAME
+        u = self.buf[self.pos:self.pos + U_PER_FRAME]
+        self.pos += U_PER_FRAME
         return u
 
 
-class _Modem:
+class Modem:
     """A sender's modem as a receiver replays it: transmissions in order, one at a time."""
 
     __slots__ = ("ends",)
@@ -358,7 +364,7 @@ class LinkReceiver:
         self.spec, self.dst = spec, dst
         self.copy_s: float | None = None  # a duplicate fault: the last frame decided comes again this much later
         self._pairs: dict[int, _Pair] = {}
-        self._modems: dict[int, _Modem] = {}
+        self._modems: dict[int, Modem] = {}
 
     def decide(self, src: int, seq: int, t_send_s: float, nbytes: int, p_src, p_dst) -> Decision:
         """Fate of one frame from ``src`` sent at t_send_s, decided with both positions at transmit (m)."""
@@ -374,7 +380,7 @@ class LinkReceiver:
         if prm.bit_rate_bps is not None:
             modem = self._modems.get(src)
             if modem is None:
-                modem = self._modems[src] = _Modem()
+                modem = self._modems[src] = Modem()
             end = modem.transmit(t_send_s, nbytes * 8.0 / prm.bit_rate_bps, prm.queue_frames)
             if end is None:
                 return Decision(src, self.dst, seq, t_send_s, nbytes, False, "queue_full", math.nan, dist)

@@ -19,6 +19,11 @@ such source (so a flood from elsewhere cannot use up a vehicle's).  A source add
 authentication across hosts (it can be forged there); only message signing authenticates a sender.
 Datagrams that claim no sysid of the swarm (a ground station's, garbage) go to ``side``, a bounded
 queue that the vehicle's ground-station handler reads; past its bound they are dropped and counted.
+
+A datagram may carry several MAVLink frames back to back (a stream cut into datagrams, as a serial
+bridge or a modem driver sends it; ``swarm-emu channel`` packs the frames due together for one vehicle):
+it is split by the frames' own lengths (``split_frames``) and each is filed as if it had come alone,
+with the datagram's address and receive time.  A frame cut across two datagrams is two broken pieces.
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ __all__ = [
     "UdpTransport",
     "bind_udp",
     "claimed_sysid",
+    "split_frames",
     "parse_udp_endpoint",
 ]
 
@@ -152,6 +158,36 @@ def claimed_sysid(data: bytes) -> int:
     return -1
 
 
+def split_frames(data: bytes) -> list[bytes]:
+    """The MAVLink frames a datagram carries back to back, by their headers' lengths (MAVLink 2: 12 bytes
+    + payload + 13 if signed; MAVLink 1: 8 + payload).  What does not start a frame is kept whole, to the
+    end, as one piece; a last frame cut short is a piece shorter than its header says (a parser rejects
+    both)."""
+    out, i, n = [], 0, len(data)
+    while i < n:
+        b = data[i]
+        if b == 0xFD and i + 3 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        elif b == 0xFE and i + 2 <= n:
+            size = 8 + data[i + 1]
+        else:
+            out.append(data[i:])
+            break
+        out.append(data[i:i + size])
+        i += size
+    return out
+
+
+def _one_frame(data: bytes) -> bool:
+    """The datagram is at most one frame (what it nearly always is: checked on every datagram)."""
+    n = len(data)
+    if n >= 3 and data[0] == 0xFD:
+        return 12 + data[1] + (13 if data[2] & 1 else 0) >= n
+    if n >= 2 and data[0] == 0xFE:
+        return 8 + data[1] >= n
+    return True
+
+
 class UdpTransport(Transport):
     """A vehicle's MAVLink endpoint.  ``put`` on ``frames_key`` sends the frame to every address of
     ``peers``; ``put`` on any other key, and subscriptions to anything but frames, go to ``control``.
@@ -245,8 +281,14 @@ class UdpTransport(Transport):
                 n += 1
                 if len(data) >= 10 and data[0] == 0xFD:
                     s = data[5]
+                    if 12 + data[1] + (13 if data[2] & 1 else 0) < len(data):  # several frames
+                        self._file_split(data, addr, out)
+                        continue
                 elif len(data) >= 6 and data[0] == 0xFE:
                     s = data[3]
+                    if not _one_frame(data):
+                        self._file_split(data, addr, out)
+                        continue
                 else:
                     s = -1
                 if s >= 0 and member[s]:
@@ -257,6 +299,23 @@ class UdpTransport(Transport):
                     side.append((data, addr))
         self.received += n
         return out
+
+    def _file_split(self, data: bytes, addr, out: list, t_ns: int | None = None) -> None:
+        """File each frame of a datagram that carries several, as ``drain`` files one (``t_ns``: and keep
+        it in ``arrivals`` with the datagram's receive time)."""
+        member, sources, trusted, side, arrivals = self._is_member, self._sources, self._trusted, self.side, self.arrivals
+        for piece in split_frames(data):
+            s = claimed_sysid(piece)
+            if s >= 0 and member[s]:
+                out.append((piece, s if sources.get(addr) == s or addr in trusted else UNCHECKED))
+                if t_ns is not None:
+                    arrivals.append((t_ns, piece))
+            elif t_ns is not None and len(piece) >= 10 and piece[0] == 0xFD and addr in trusted:
+                arrivals.append((t_ns, piece))
+            elif len(side) >= SIDE_CAPACITY:
+                self.side_dropped += 1
+            else:
+                side.append((piece, addr))
 
     def _drain_stamped(self) -> list[tuple[bytes, int]]:
         """``drain`` with each member's datagram kept in ``arrivals`` with its kernel receive time."""
@@ -271,6 +330,9 @@ class UdpTransport(Transport):
             except OSError:
                 continue
             n += 1
+            if not _one_frame(data):
+                self._file_split(data, addr, out, kernel_time_ns(anc))
+                continue
             s = claimed_sysid(data)
             if s >= 0 and member[s]:
                 out.append((data, s if sources.get(addr) == s or addr in trusted else UNCHECKED))

@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "whose external credentials the channel connects with (it waits for them)")
     ch.add_argument("--log", metavar="FILE.npy", help="write every state frame it delivered (src, dst, time_usec, "
                     "t_in, t_out) there: what it really did")
+    ch.add_argument("--pack-bytes", type=int, metavar="N", help="UDP form: frames due together for one "
+                    "vehicle go back to back in datagrams of up to N bytes, as a modem driver hands on what it read "
+                    "at once (default 1400; 0: one frame a datagram, as a MAVLink router sends them)")
 
     fl = sub.add_parser("fit-link", help="fit a link model to what a comms stack did in a run",
                         description="Fit a link section in the scenario's own vocabulary (range, delay base + "
@@ -304,7 +307,7 @@ def _control(args) -> int:
 def _channel(args) -> int:
     from swarm_emu.stack.channel import main_channel
 
-    return main_channel(args.scenario, args.model, args.duration_s, args.log, args.run)
+    return main_channel(args.scenario, args.model, args.duration_s, args.log, args.run, args.pack_bytes)
 
 
 def _fit_link(args) -> int:

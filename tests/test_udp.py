@@ -10,7 +10,7 @@ import pytest
 
 from link.transport import UNCHECKED, InMemoryBus, Keys, TransportError
 from link.udp_transport import (PortPlan, UdpTransport, bind_udp, claimed_sysid, join_group, multicast_sender,
-                                parse_udp_endpoint)
+                                parse_udp_endpoint, split_frames)
 from vehicle.codec import Encoder
 
 pytestmark = pytest.mark.network
@@ -81,6 +81,52 @@ def test_frames_reach_every_peer_filed_by_who_sent_them():
     finally:
         for t in trs.values():
             t.close()
+
+
+def test_split_frames_by_their_own_lengths():
+    a = Encoder(1).odometry(0.5, np.arange(6.0), np.zeros(6))
+    b = Encoder(2).heartbeat()
+    v1 = b"\xfe\x03\x00\x2a\x01\x00abc\x11\x22"  # a MAVLink 1 frame: 8 + 3 bytes
+    signed = bytearray(Encoder(3).heartbeat())
+    signed[2] |= 1  # flagged signed: 13 bytes more than its payload says
+    signed += bytes(13)
+    assert split_frames(a) == [a]
+    assert split_frames(a + b + v1 + bytes(signed)) == [a, b, v1, bytes(signed)]
+    assert split_frames(a + b"junk" + b) == [a, b"junk" + b]  # what starts no frame: kept whole, to the end
+    assert split_frames(a + b[:5]) == [a, b[:5]]  # a frame cut short: a short piece
+    assert split_frames(b"") == [] and split_frames(b"\xfd") == [b"\xfd"]
+    rng = np.random.default_rng(5)
+    for _ in range(2000):  # never more or fewer bytes than came, whatever came
+        junk = rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+        if rng.random() < 0.5:
+            junk = b"\xfd" + junk
+        assert b"".join(split_frames(junk)) == junk
+
+
+def test_a_datagram_of_several_frames_files_each_as_if_it_came_alone():
+    ids = [1, 2, 3]
+    plan = PortPlan("127.0.0.1", free_base(3))
+    bus = InMemoryBus()
+    trs = {v: transport(v, plan, ids, bus.transport()) for v in ids}
+    stamped = UdpTransport(bind_udp("127.0.0.1", 0), peers=[], frames_key=KEYS.frames(9), key_of=KEYS.frames,
+                           members=set(ids), control=bus.transport(), stamp=True, trust_any=True)
+    try:
+        f1, f2, gcs = Encoder(1).heartbeat(), Encoder(2).odometry(1.0, np.ones(6), np.zeros(6)), Encoder(200).heartbeat()
+        sender = trs[1].sock  # from vehicle 1's own address: its frame is its, 2's is unchecked
+        sender.sendto(f1 + f2 + gcs, plan.addr_of(3))
+        sender.sendto(f1 + f2 + gcs, stamped.sock.getsockname())
+        time.sleep(0.05)
+        assert trs[3].drain() == [(f1, 1), (f2, UNCHECKED)]
+        assert [d for d, _ in trs[3].take_side()] == [gcs]
+        assert stamped.drain() == [(f1, 1), (f2, 2)]  # a stack's delivery: each frame its claimed member's
+        got = stamped.take_arrivals()
+        # (a stack's frame claiming no member is kept for the measurement, as a corrupted sysid may be)
+        assert [d for _, d in got] == [f1, f2, gcs] and got[0][0] == got[1][0] == got[2][0] > 0  # the datagram's time
+        assert trs[3].received == 1 and stamped.received == 1  # datagrams
+    finally:
+        for t in trs.values():
+            t.close()
+        stamped.close()
 
 
 def test_multicast_fan_out_reaches_every_member_once_per_send():

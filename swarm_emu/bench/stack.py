@@ -2,7 +2,9 @@
 
     swarm       N = 7, 20 and 40 at 50 Hz, real time, through ``swarm-emu channel`` (its own process) with
                 an ideal link of unlimited range: deadline misses and state age, the stack's delay, and the
-                channel's counts (it decides and sends N (N - 1) rate_hz frames a second, in Python)
+                channel's counts (it decides N (N - 1) rate_hz frames a second, compiled, and sends them,
+                those due together for one vehicle packed in a datagram); and 40 with --pack-bytes 0 (one
+                frame a datagram, 78,000 sends a second), what the packing is there for
     accuracy    7 vehicles through the channel with a fixed 20 ms delay and nothing else: per frame, the
                 delay swarm-emu measured against how long the channel really held it (``--log``: its own
                 receive and send times), p50 / p99 / max: what the measurement adds (two loopback hops, the
@@ -46,12 +48,14 @@ def _pair(tmp: Path, n: int, duration_s: float, delay: dict, base_port: int) -> 
     return a, b
 
 
-def _through_channel(tmp: Path, n: int, duration_s: float, delay: dict, base_port: int) -> dict[str, Any]:
+def _through_channel(tmp: Path, n: int, duration_s: float, delay: dict, base_port: int,
+                     pack_bytes: int | None = None) -> dict[str, Any]:
     from swarm_emu.scenario import load_scenario
 
     run, model = _pair(tmp, n, duration_s, delay, base_port)
+    pack = [] if pack_bytes is None else ["--pack-bytes", str(pack_bytes)]
     ch = subprocess.Popen([sys.executable, "-m", "swarm_emu", "channel", str(run), "--model", str(model), "--log",
-                           str(tmp / f"channel{n}-{len(delay)}.npy")],
+                           str(tmp / f"channel{n}-{len(delay)}.npy"), *pack],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(1.5)
@@ -119,10 +123,13 @@ def bench_stack(quick: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="swarm-emu-bench-stack-") as tmp:
         tmp = Path(tmp)
         rows = []
-        for n in ((7,) if quick else (7, 20, 40)):
-            r = _through_channel(tmp, n, 8.0 if quick else 20.0, {}, 24_000 + 200 * n)
+        cases = [(7, None)] if quick else [(7, None), (20, None), (40, None), (40, 0)]
+        for n, pack_bytes in cases:
+            r = _through_channel(tmp, n, 8.0 if quick else 20.0, {}, 24_000 + 200 * n + (0 if pack_bytes is None else 100),
+                                 pack_bytes)
             s = r["summary"]
-            rows.append({"n": n, "miss_rate": s["deadline_miss_rate"], "age_p99_ms": s["state_age_p99_ms"],
+            rows.append({"n": n, "pack_bytes": pack_bytes, "miss_rate": s["deadline_miss_rate"],
+                         "age_p99_ms": s["state_age_p99_ms"],
                          "stack_delay_p50_ms": s["stack"]["delay_p50_ms"], "stack_delay_p99_ms": s["stack"]["delay_p99_ms"],
                          "delivery_ratio": s["stack"]["delivery_ratio"], "channel": r["channel"]})
             st = s["stack"]
@@ -130,7 +137,10 @@ def bench_stack(quick: bool = False) -> dict[str, Any]:
             def f(x):
                 return "-" if x is None else f"{x:.2f}"
 
-            print(f"  {n} x 50 Hz through the channel (ideal link; {n * 50 * (n - 1):,} deliveries/s asked of it): "
+            c = r["channel"]
+            per = c.get("sent", 0) / max(1, c.get("datagrams", 1))
+            how = "one frame a datagram" if pack_bytes == 0 else f"{per:.1f} frames a datagram"
+            print(f"  {n} x 50 Hz through the channel (ideal link; {n * 50 * (n - 1):,} deliveries/s asked of it, {how}): "
                   f"misses {100 * s['deadline_miss_rate']:.2f}%, state age p99 {s['state_age_p99_ms']} ms, stack delay "
                   f"p50 {f(st['delay_p50_ms'])} / p99 {f(st['delay_p99_ms'])} ms, delivered "
                   f"{100 * (st['delivery_ratio'] or 0):.2f}% (in time or late)", flush=True)

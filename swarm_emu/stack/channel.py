@@ -10,7 +10,7 @@ The worked example of the ``link.external`` contract, and the closed-loop check 
              the sender's position in the frame and the receiver's
     out      a delivered frame is sent to the receiver's port of the MAVLink plan (mavlink.base_port +
              id) when its modelled delay after its arrival here has passed; HEARTBEATs and other
-             messages pass at once
+             messages pass at once; frames due together for one vehicle share a datagram (``--pack-bytes``)
 
 It runs until SIGINT or SIGTERM, ``--duration-s``, or ``IDLE_STOP_S`` without traffic after some came,
 and prints what it did as JSON.
@@ -31,9 +31,12 @@ from typing import Any
 from link.udp_transport import SO_TIMESTAMPNS, PortPlan, kernel_time_ns
 from swarm_emu.errors import InputError, RunError
 
-__all__ = ["run_channel", "IDLE_STOP_S"]
+__all__ = ["run_channel", "run_channel_zenoh", "IDLE_STOP_S", "PACK_BYTES"]
 
 IDLE_STOP_S = 5.0  # no frame for this long, after frames came: the run is over
+PACK_BYTES = 1400  # frames due together for one vehicle share a datagram up to this size (one Ethernet MTU, no
+#                    IP fragments): at 40 x 50 Hz one datagram a frame was 78,000 sends a second, more than
+#                    the channel and the vehicles' receiving could carry on two cores with the swarm running
 
 
 def _bind(addr: tuple[str, int], what: str) -> socket.socket:
@@ -50,18 +53,29 @@ def _bind(addr: tuple[str, int], what: str) -> socket.socket:
 
 
 class _Channel:
-    """What both forms share: every frame's fate at every other vehicle by the model's link, the deliveries
-    waiting for their time, the counts, and (``log``) what was really done."""
+    """What both forms share: every frame's fate at every other vehicle by the model's link (all of them in
+    one compiled call, ``vehicle.linkbatch``: LinkReceiver's decisions to the bit), the deliveries waiting
+    for their time (one entry per frame, its receivers in time order), the counts, and (``log``) what was
+    really done."""
 
     def __init__(self, ids: list[int], spec, log: bool, truth_fed: bool, duration_s: float | None = None):
-        from link.model import LinkReceiver
-        from vehicle.codec import Decoder
+        import numpy as np
 
+        from link.model import REASONS
+        from vehicle.codec import Decoder
+        from vehicle.linkbatch import LinkTable, warm_up
+
+        warm_up()  # (compiled before the first frame comes, not while it waits)
         self.ids, self.log, self.truth_fed = ids, log, truth_fed
-        self.receivers = {v: LinkReceiver(spec, v) for v in ids}
-        self.where: dict[int, tuple[float, float, float]] = {}  # vehicle -> its true position, or as it says
+        self.table = LinkTable(spec, ids)
+        self.reasons = REASONS
+        self.fates = np.zeros(len(REASONS), dtype=np.int64)
+        n = len(ids)
+        self.where = np.zeros((n, 3))  # each vehicle's true position, or as it says (rows of `known`)
+        self.known = np.zeros(n, dtype=bool)
+        self.others = [np.array([j for j in range(n) if j != i], dtype=np.int64) for i in range(n)]
         self.dec = Decoder()
-        self.heap: list[tuple[float, int, int, bytes, int, int, float]] = []  # at, n, dst, data, src, usec, t_in
+        self.heap: list[tuple[float, int, list]] = []  # (next due, n, [ats, dsts, logged, k, data, src, tus, t_in])
         self.done: list[tuple[int, int, int, float, float]] = []
         self.counts: Counter = Counter()
         self._n = 0
@@ -74,20 +88,26 @@ class _Channel:
         return ((self._t_end is not None and mono > self._t_end)
                 or (self._last is not None and mono - self._last > IDLE_STOP_S))
 
-    def _push(self, at: float, dst: int, data: bytes, src: int, tus: int, t_in: float) -> None:
-        self._n += 1
-        heapq.heappush(self.heap, (at, self._n, dst, data, src, tus, t_in))
+    def _push(self, ats: list[float], dsts: list[int], logged: list[bool], data: bytes, src: int, tus: int,
+              t_in: float) -> None:
+        if ats:
+            self._n += 1
+            heapq.heappush(self.heap, (ats[0], self._n, [ats, dsts, logged, 0, data, src, tus, t_in]))
 
     def truth(self, data: bytes) -> None:
         from vehicle.codec import Heard
 
         self._last = time.monotonic()
         for h in self.dec.decode(data):
-            if isinstance(h, Heard):
-                self.where[h.sysid] = h.position
+            i = self.table.index.get(h.sysid) if isinstance(h, Heard) else None
+            if i is not None:
+                self.where[i] = h.position
+                self.known[i] = True
 
     def frame(self, data: bytes, t_in: float) -> None:
         """A frame handed to the stack at ``t_in`` (wall clock): its fate at every other vehicle."""
+        import numpy as np
+
         from vehicle.codec import Heard
 
         self._last = time.monotonic()
@@ -95,40 +115,94 @@ class _Channel:
         heard = [h for h in self.dec.decode(data) if isinstance(h, Heard)]
         if not heard:  # a HEARTBEAT or another message: to everyone, at once
             src = data[5] if len(data) > 5 else -1
-            for dst in self.ids:
-                if dst != src:
-                    self._push(t_in, dst, data, src, -1, t_in)
+            dsts = [d for d in self.ids if d != src]
+            self._push([t_in] * len(dsts), dsts, [False] * len(dsts), data, src, -1, t_in)
             return
         h = heard[0]
+        s = self.table.index.get(h.sysid)
+        if s is None:  # a state frame of a system that is not one of the swarm's vehicles: no link carries it
+            self.counts["not_a_vehicle"] += 1
+            return
+        p_src = np.asarray(h.position, dtype=float)
         if not self.truth_fed:
-            self.where[h.sysid] = h.position
-        for dst in self.ids:
-            if dst == h.sysid:
-                continue
-            r = self.receivers[dst]
-            d = r.decide(h.sysid, h.seq, h.time_usec * 1e-6, len(data), h.position, self.where.get(dst, h.position))
-            self.counts[d.reason] += 1
-            if d.delivered:
-                self._push(t_in + d.delay_s, dst, data, h.sysid, h.time_usec, t_in)
-                if r.copy_s is not None:
-                    self.counts["duplicate"] += 1
-                    self._push(t_in + d.delay_s + r.copy_s, dst, data, h.sysid, -1, t_in)
+            self.where[s], self.known[s] = p_src, True
+        dis = self.others[s]
+        p_dst = np.where(self.known[dis, None], self.where[dis], p_src)  # (unknown: where the sender is)
+        reason, delay, copy = self.table.decide(h.sysid, h.time_usec * 1e-6, len(data), p_src, p_dst, dis)
+        self.fates += np.bincount(reason, minlength=self.fates.size)
+        ok = reason == 0
+        at = t_in + delay[ok]
+        dst = dis[ok]
+        logged = np.ones(at.size, dtype=bool)
+        dup = ~np.isnan(copy[ok])
+        if dup.any():
+            self.counts["duplicate"] += int(dup.sum())
+            at = np.concatenate([at, at[dup] + copy[ok][dup]])
+            dst = np.concatenate([dst, dst[dup]])
+            logged = np.concatenate([logged, np.zeros(int(dup.sum()), dtype=bool)])
+        order = np.argsort(at, kind="stable")
+        ids = self.table.ids
+        self._push(at[order].tolist(), [ids[j] for j in dst[order].tolist()], logged[order].tolist(), data, h.sysid,
+                   h.time_usec, t_in)
 
-    def deliver_due(self, send) -> None:
-        """Send what is due by now with ``send(dst, data)`` (False: the send failed)."""
+    def deliver_due(self, send, pack_bytes: int = 0) -> None:
+        """Send what is due by now with ``send(dst, data)`` (False: the send failed).  ``pack_bytes``: the
+        frames due together for one vehicle go in datagrams of up to that many bytes, back to back (0: one
+        frame a datagram), as a modem driver hands on what it read at once; nothing waits for company."""
         heap = self.heap
-        while heap and heap[0][0] <= time.time():
-            _, _, dst, data, src, tus, t_in = heapq.heappop(heap)
-            t_out = time.time()
-            if send(dst, data):
-                self.counts["sent"] += 1
-                if self.log and tus >= 0:
-                    self.done.append((src, dst, tus, t_in, t_out))
-            else:
-                self.counts["send_errors"] += 1
+        now = time.time()
+        due: dict[int, list[tuple[bytes, bool, int, int, float]]] = {}
+        while heap and heap[0][0] <= now:
+            _, n, item = heapq.heappop(heap)
+            ats, dsts, logged, k, data, src, tus, t_in = item
+            m = len(ats)
+            while k < m and ats[k] <= now:
+                d = dsts[k]
+                q = due.get(d)
+                if q is None:
+                    q = due[d] = []
+                q.append((data, logged[k], src, tus, t_in))
+                k += 1
+            if k < m:
+                item[3] = k
+                heapq.heappush(heap, (ats[k], n, item))
+            now = time.time()
+        if due:
+            self._send(due, send, pack_bytes)
+
+    def _send(self, due: dict, send, pack_bytes: int) -> None:
+        done, log = self.done, self.log
+        sent = errors = datagrams = 0
+        for dst, frames in due.items():
+            i, m = 0, len(frames)
+            while i < m:
+                j, size = i + 1, len(frames[i][0])
+                while j < m and size + len(frames[j][0]) <= pack_bytes:
+                    size += len(frames[j][0])
+                    j += 1
+                payload = frames[i][0] if j == i + 1 else b"".join(f[0] for f in frames[i:j])
+                if send(dst, payload):
+                    datagrams += 1
+                    sent += j - i
+                    if log:
+                        t_out = time.time()
+                        done.extend((src, dst, tus, t_in, t_out) for _, lg, src, tus, t_in in frames[i:j] if lg)
+                else:
+                    errors += j - i
+                i = j
+        self.counts["sent"] += sent
+        if datagrams:
+            self.counts["datagrams"] += datagrams
+        if errors:
+            self.counts["send_errors"] += errors
 
     def wait_s(self) -> float:
         return 0.2 if not self.heap else max(0.0, min(0.2, self.heap[0][0] - time.time()))
+
+    def all_counts(self) -> dict[str, int]:
+        """What it did: frames in, each fate (link.model.REASONS), duplicates, sends."""
+        out = {r: int(c) for r, c in zip(self.reasons, self.fates.tolist()) if c}
+        return {**out, **self.counts}
 
     def save(self, log: str | None) -> None:
         if log is not None:
@@ -146,8 +220,10 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
-def run_channel(sc, model, *, duration_s: float | None = None, log: str | None = None) -> dict[str, Any]:
-    """Carry ``sc``'s frames through ``model``'s link until stopped; returns the counts.  ``log``: write
+def run_channel(sc, model, *, duration_s: float | None = None, log: str | None = None,
+                pack_bytes: int = PACK_BYTES) -> dict[str, Any]:
+    """Carry ``sc``'s frames through ``model``'s link until stopped; returns the counts.  ``pack_bytes``: the
+    frames due together for one vehicle share datagrams of up to that many bytes (0: one frame each).  ``log``: write
     every state frame it delivered, (src, dst, time_usec, t_in, t_out) in wall-clock s (t_in: when the
     kernel took it in), to that .npy file (what it really did: the truth a measurement of it is checked
     against)."""
@@ -172,9 +248,12 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
     truth = _bind(ext.truth_addr, "link.external.truth_to") if ext.truth_addr else None
     ch = _Channel(sc.ids, model.link_spec, log is not None, truth is not None, duration_s)
 
+    addrs = {v: plan.addr_of(v) for v in sc.ids}
+    sendto = out_sock.sendto
+
     def send(dst: int, data: bytes) -> bool:
         try:
-            out_sock.sendto(data, plan.addr_of(dst))
+            sendto(data, addrs[dst])
             return True
         except OSError:
             return False
@@ -183,7 +262,7 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
     socks = list(ins.values()) + ([truth] if truth else [])
     try:
         while not stop.is_set() and not ch.over():
-            ch.deliver_due(send)
+            ch.deliver_due(send, pack_bytes)
             ready, _, _ = select.select(socks, [], [], ch.wait_s())
             for s in ready:
                 while True:
@@ -201,7 +280,7 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
         for s in socks:
             s.close()
         ch.save(log)
-    return {"counts": dict(ch.counts), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
+    return {"counts": ch.all_counts(), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
 
 
 def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, log: str | None = None,
@@ -247,11 +326,11 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
             sub.undeclare()
         session.close()
         ch.save(log)
-    return {"counts": dict(ch.counts), "zenoh": f"swarm/{run}/*/tx -> swarm/{run}/<id>/rx", "model": model.source}
+    return {"counts": ch.all_counts(), "zenoh": f"swarm/{run}/*/tx -> swarm/{run}/<id>/rx", "model": model.source}
 
 
 def main_channel(scenario: str, model: str, duration_s: float | None, log: str | None = None,
-                 run: str | None = None) -> int:
+                 run: str | None = None, pack_bytes: int | None = None) -> int:
     from swarm_emu.scenario import load_scenario
 
     sc, mdl = load_scenario(scenario), load_scenario(model)
@@ -261,5 +340,8 @@ def main_channel(scenario: str, model: str, duration_s: float | None, log: str |
                              "credentials: give --run RUN (the run's --out folder)")
         print(json.dumps(run_channel_zenoh(sc, mdl, run, duration_s=duration_s, log=log)), flush=True)
         return 0
-    print(json.dumps(run_channel(sc, mdl, duration_s=duration_s, log=log)), flush=True)
+    pack_bytes = PACK_BYTES if pack_bytes is None else pack_bytes
+    if pack_bytes < 0:
+        raise InputError(f"--pack-bytes {pack_bytes}: give 0 (one frame a datagram) or a size in bytes")
+    print(json.dumps(run_channel(sc, mdl, duration_s=duration_s, log=log, pack_bytes=pack_bytes)), flush=True)
     return 0

@@ -1,0 +1,244 @@
+"""The general link model compiled, for many directed pairs at once: one frame's fate at every receiver.
+
+``link.model.LinkReceiver`` decides one frame at one receiver in Python (~7 us).  A comms stack that
+emulates the link out of process (``swarm_emu.stack.channel``) decides every frame at every other
+vehicle: at 40 vehicles x 50 Hz that is 78,000 decisions a second, more than one Python process can
+make and send.  ``LinkTable`` makes them in one compiled call per frame, with the same parameters
+(overrides applied, per pair), the same random streams (``link.model.pair_stream``, six uniforms per
+frame whatever its fate), the same Gilbert-Elliott chains, modems, faults and order of operations, so
+its fates and delays are LinkReceiver's to the bit (tests hold the two equal).  Scalar IEEE arithmetic
+and libm calls (no SVML, as in ``vehicle.kernels``).
+
+    LinkTable(spec, ids).decide(src, t_send_s, nbytes, p_src, p_dst, dst_idx)
+        -> (reason codes into link.model.REASONS, delay_s, copy_s): for the receivers ids[dst_idx],
+           delay_s NaN when dropped, copy_s the extra delay of a duplicate (NaN: none)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm: values as LinkReceiver's
+
+import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
+
+from link.model import (DROP_FAULTS, JITTER_DISTRIBUTIONS, LOSS_MODELS, REASONS, U_PER_FRAME,  # noqa: E402
+                        LinkParams, LinkSpec, Modem, pair_stream)
+
+__all__ = ["LinkTable", "decide_k", "warm_up"]
+
+_B = 64  # frames of uniforms held per pair (the stream is the same however it is drawn: one double each)
+# parameter table columns
+_RANGE, _BASE, _JIT, _DIST, _SOUND, _LOSS, _P, _R, _LBAD, _LGOOD, _LSTART, _LAT, _NCOL = range(13)
+_FAULT = {"blackout": 0, "partition": 1, "one_way": 2, "loss_burst": 3, "delay_spike": 4, "reorder": 5, "duplicate": 6}
+_R_DELIVERED, _R_OOR, _R_LOST, _R_QFULL, _R_BURST = (REASONS.index(r) for r in (
+    "delivered", "out_of_range", "lost", "queue_full", "loss_burst"))
+_PARETO_A = 3.0
+_PARETO_MEAN = 1.0 / (_PARETO_A - 1.0)
+_PARETO_STD = math.sqrt(_PARETO_A / ((_PARETO_A - 1.0) ** 2 * (_PARETO_A - 2.0)))
+_SQRT_075 = math.sqrt(0.75)
+assert [REASONS.index(k) for k in DROP_FAULTS] == [REASONS.index("blackout") + i for i in range(3)]
+_R_DROP0 = REASONS.index("blackout")  # blackout, partition, one_way: codes _R_DROP0 + fault code
+
+
+@njit(cache=True)
+def _normal(u1, u2):
+    return math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True)
+def _pareto(u3):
+    return ((1.0 - u3) ** (-1.0 / _PARETO_A) - 1.0 - _PARETO_MEAN) / _PARETO_STD
+
+
+@njit(cache=True)
+def _jitter(code, u1, u2, u3):
+    if code == 0:
+        return 2.0 * u1 - 1.0
+    if code == 1:
+        return _normal(u1, u2)
+    if code == 2:
+        return _pareto(u3)
+    return 0.5 * _normal(u1, u2) + _SQRT_075 * _pareto(u3)
+
+
+@njit(cache=True)
+def decide_k(s, dis, t, psrc, pdst, buf, pos, bad, pidx, prm, serial, qfull, fkind, fwin, fprob, fextra, fmask,
+             reason, delay, copy):
+    """Decide the frame of sender index ``s`` sent at ``t`` at receivers ``dis``: reason codes, delays and
+    duplicate delays into the outputs.  False (nothing done) if a pair's uniforms must be drawn first."""
+    m = dis.shape[0]
+    for e in range(m):
+        if pos[s, dis[e]] >= buf.shape[2]:
+            return False
+    for e in range(m):
+        d = dis[e]
+        k = pos[s, d]
+        pos[s, d] = k + 1
+        u_loss, u_ge, u1, u2, u3, u_fault = (buf[s, d, k, 0], buf[s, d, k, 1], buf[s, d, k, 2], buf[s, d, k, 3],
+                                             buf[s, d, k, 4], buf[s, d, k, 5])
+        dx, dy, dz = psrc[0] - pdst[e, 0], psrc[1] - pdst[e, 1], psrc[2] - pdst[e, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        dist = math.sqrt(d2)
+        copy[e] = np.nan
+        delay[e] = np.nan
+        if qfull[e]:
+            reason[e] = _R_QFULL
+            continue
+        p = pidx[s, d]
+        rng_m = prm[p, _RANGE]
+        model = int(prm[p, _LOSS])
+        lost = 0  # 0 kept, 1 lost, 2 loss_burst
+        if model == 1:  # bernoulli
+            lost = 1 if u_loss < prm[p, _P] else 0
+        elif model == 2:  # gilbert-elliott
+            if bad[s, d]:
+                lost = 1 if u_loss < prm[p, _LBAD] else 0
+                bad[s, d] = u_ge >= prm[p, _R]
+            else:
+                lost = 1 if u_loss < prm[p, _LGOOD] else 0
+                bad[s, d] = u_ge < prm[p, _P]
+        elif model == 3:  # range ramp
+            lo = prm[p, _LSTART]
+            if not (dist <= lo or dist > rng_m):
+                lost = 1 if u_loss < prm[p, _LAT] * (dist - lo) / (rng_m - lo) else 0
+        spike = 0.0
+        dropped = -1
+        for f in range(fkind.shape[0]):
+            if not (fwin[f, 0] <= t < fwin[f, 1] and fmask[f, s, d]):
+                continue
+            kind = fkind[f]
+            if kind <= 2:
+                dropped = kind
+                break
+            if kind == 4:
+                spike += fextra[f]
+            elif kind == 3:
+                if lost == 0 and u_fault < fprob[f]:
+                    lost = 2
+            elif (u_fault * 4096.0) % 1.0 < fprob[f]:
+                if kind == 5:
+                    spike += fextra[f]
+                else:
+                    copy[e] = fextra[f] * 1e-3
+        if dropped >= 0:
+            reason[e] = _R_DROP0 + dropped
+            continue
+        if d2 > rng_m * rng_m:
+            reason[e] = _R_OOR
+            continue
+        if lost:
+            reason[e] = _R_LOST if lost == 1 else _R_BURST
+            continue
+        jit_ms = prm[p, _JIT]
+        jit = 0.0 if jit_ms == 0.0 else _jitter(int(prm[p, _DIST]), u1, u2, u3) * jit_ms
+        ser = serial[e]
+        dl = ser + (prm[p, _BASE] + spike + jit) * 1e-3
+        sound = prm[p, _SOUND]
+        if not math.isnan(sound):
+            dl += dist / sound
+        delay[e] = max(dl, ser)
+        reason[e] = _R_DELIVERED
+    return True
+
+
+def _row(prm: LinkParams) -> list[float]:
+    d, lo = prm.delay, prm.loss
+    nan = math.nan
+    return [prm.range_m, d.base_ms, d.jitter_ms,
+            JITTER_DISTRIBUTIONS.index(d.distribution) if d.distribution is not None else 0,
+            nan if d.sound_speed_mps is None else d.sound_speed_mps, LOSS_MODELS.index(lo.model),
+            *(nan if v is None else v for v in (lo.p, lo.r, lo.loss_bad, lo.loss_good, lo.loss_start_m,
+                                                lo.loss_at_range))]
+
+
+class LinkTable:
+    """Every directed pair of ``ids`` under ``spec``: parameters, random streams, Gilbert-Elliott states,
+    modems and faults as arrays, for ``decide_k``."""
+
+    def __init__(self, spec: LinkSpec, ids):
+        assert list(JITTER_DISTRIBUTIONS) == ["uniform", "normal", "pareto", "paretonormal"]
+        assert list(LOSS_MODELS) == ["none", "bernoulli", "gilbert-elliott", "range"]
+        self.spec, self.ids = spec, [int(v) for v in ids]
+        self.index = {v: i for i, v in enumerate(self.ids)}
+        n = len(self.ids)
+        rows: list[LinkParams] = []
+        self.pidx = np.zeros((n, n), dtype=np.int64)
+        for i, a in enumerate(self.ids):
+            for j, b in enumerate(self.ids):
+                p = spec.params(a, b)
+                if p not in rows:
+                    rows.append(p)
+                self.pidx[i, j] = rows.index(p)
+        self.params = rows
+        self.prm = np.array([_row(p) for p in rows], dtype=np.float64).reshape(len(rows), _NCOL)
+        self.modem_rows = {k for k, p in enumerate(rows) if p.bit_rate_bps is not None}
+        self.modems: dict[tuple[int, int], Modem] = {}
+        faults = spec.faults
+        self.fkind = np.array([_FAULT[f.kind] for f in faults], dtype=np.int64)
+        self.fwin = np.array([[f.t0_s, f.t1_s] for f in faults], dtype=np.float64).reshape(len(faults), 2)
+        self.fprob = np.array([f.loss for f in faults], dtype=np.float64)
+        self.fextra = np.array([f.extra_delay_ms for f in faults], dtype=np.float64)
+        self.fmask = np.zeros((len(faults), n, n), dtype=np.bool_)
+        for k, f in enumerate(faults):
+            for a, b in f.pairs:
+                if a in self.index and b in self.index:
+                    self.fmask[k, self.index[a], self.index[b]] = True
+        self.buf = np.zeros((n, n, _B, U_PER_FRAME))
+        self.pos = np.full((n, n), _B, dtype=np.int64)
+        self.bad = np.zeros((n, n), dtype=np.bool_)
+        self._streams: dict[tuple[int, int], np.random.Generator] = {}
+        self._no_modem = np.zeros(0)
+
+    def _draw(self, s: int, dis: np.ndarray) -> None:
+        for d in dis[self.pos[s, dis] >= _B].tolist():
+            key = (s, d)
+            rng = self._streams.get(key)
+            if rng is None:
+                rng = self._streams[key] = pair_stream(self.spec.seed, self.ids[s], self.ids[d])
+            self.buf[s, d] = rng.random((_B, U_PER_FRAME))
+            self.pos[s, d] = 0
+
+    def _modem(self, s: int, dis: np.ndarray, t_send_s: float, nbytes: int) -> tuple[np.ndarray, np.ndarray]:
+        m = dis.shape[0]
+        serial, qfull = np.zeros(m), np.zeros(m, dtype=np.bool_)
+        for e, d in enumerate(dis.tolist()):
+            k = int(self.pidx[s, d])
+            if k in self.modem_rows:
+                p = self.params[k]
+                modem = self.modems.get((s, d))
+                if modem is None:
+                    modem = self.modems[(s, d)] = Modem()
+                end = modem.transmit(t_send_s, nbytes * 8.0 / p.bit_rate_bps, p.queue_frames)
+                if end is None:
+                    qfull[e] = True
+                else:
+                    serial[e] = end - t_send_s
+        return serial, qfull
+
+    def decide(self, src: int, t_send_s: float, nbytes: int, p_src: np.ndarray, p_dst: np.ndarray,
+               dis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The frame of vehicle ``src`` sent at t_send_s (s), ``nbytes`` long, at the receivers ids[dis]
+        (p_dst: their positions, (len(dis), 3) m): reason codes (into REASONS), delays (s) and duplicate
+        delays (s; NaN: no copy)."""
+        s, m = self.index[src], dis.shape[0]
+        if self.modem_rows:
+            serial, qfull = self._modem(s, dis, t_send_s, nbytes)
+        else:
+            serial, qfull = np.zeros(m), np.zeros(m, dtype=np.bool_)
+        reason, delay, copy = np.empty(m, dtype=np.int64), np.empty(m), np.empty(m)
+        args = (s, dis, float(t_send_s), p_src, p_dst, self.buf, self.pos, self.bad, self.pidx, self.prm, serial,
+                qfull, self.fkind, self.fwin, self.fprob, self.fextra, self.fmask, reason, delay, copy)
+        if not decide_k(*args):
+            self._draw(s, dis)
+            decide_k(*args)
+        return reason, delay, copy
+
+
+def warm_up() -> None:
+    """Compile ``decide_k`` (or load it from the cache) before the first frame comes."""
+    t = LinkTable(LinkSpec(), [1, 2])
+    dis = np.array([1], dtype=np.int64)
+    t.decide(1, 0.0, 100, np.zeros(3), np.zeros((1, 3)), dis)
