@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 OURS = {"swarm_emu", "vehicle", "link"}
 PURE = ["vehicle/kernels.py", "vehicle/framing.py", "vehicle/kinematics.py", "vehicle/dynamics.py", "vehicle/consensus.py", "vehicle/formation.py",
-        "vehicle/wire.py", "link/model.py", "link/names.py"]
+        "vehicle/wire.py", "vehicle/linkbatch.py", "link/model.py", "link/names.py"]
 ALLOWED_PURE = {"numpy", "scipy", "numba", "os", "math", "dataclasses", "typing", "__future__", "collections", "enum", "re",
                 "functools", "itertools", "heapq", "vehicle", "link"}
 
