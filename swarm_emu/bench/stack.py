@@ -4,7 +4,8 @@
                 an ideal link of unlimited range: deadline misses and state age, the stack's delay, and the
                 channel's counts (it decides N (N - 1) rate_hz frames a second, compiled, and sends them,
                 those due together for one vehicle packed in a datagram); and 40 with --pack-bytes 0 (one
-                frame a datagram, 78,000 sends a second), what the packing is there for
+                frame a datagram, 78,000 sends a second), what the packing is there for; then 40 over UDP
+                with no stack at all (what the machine misses at that moment without one)
     accuracy    7 vehicles through the channel with a fixed 20 ms delay and nothing else: per frame, the
                 delay swarm-emu measured against how long the channel really held it (``--log``: its own
                 receive and send times), p50 / p99 / max: what the measurement adds (two loopback hops, the
@@ -18,6 +19,7 @@ Figures only; nothing passes or fails (targets: under 1% misses; delay-measureme
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -52,6 +54,7 @@ def _through_channel(tmp: Path, n: int, duration_s: float, delay: dict, base_por
                      pack_bytes: int | None = None) -> dict[str, Any]:
     from swarm_emu.scenario import load_scenario
 
+    _settle()
     run, model = _pair(tmp, n, duration_s, delay, base_port)
     pack = [] if pack_bytes is None else ["--pack-bytes", str(pack_bytes)]
     ch = subprocess.Popen([sys.executable, "-m", "swarm_emu", "channel", str(run), "--model", str(model), "--log",
@@ -65,6 +68,24 @@ def _through_channel(tmp: Path, n: int, duration_s: float, delay: dict, base_por
         counts = json.loads(ch.communicate(timeout=20)[0] or "{}").get("counts", {})
     return {"summary": s, "channel": counts, "folder": tmp / f"out{n}-{len(delay)}",
             "log": tmp / f"channel{n}-{len(delay)}.npy"}
+
+
+def _settle() -> None:
+    """Start a case on a settled machine: the last case's files written out, its processes gone."""
+    os.sync()
+    time.sleep(2.0)
+
+
+def _direct(tmp: Path, n: int, duration_s: float, base_port: int) -> dict[str, Any]:
+    """The bench's swarm over UDP without a stack: every vehicle sends to every other itself."""
+    from swarm_emu.scenario import load_scenario
+
+    _settle()
+    run, _ = _pair(tmp, n, duration_s, {}, base_port)
+    data = yaml.safe_load(run.read_text())
+    data["link"].pop("external")
+    run.write_text(yaml.safe_dump(data))
+    return run_up(load_scenario(run), out=tmp / f"direct{n}", quiet=True, plots=False, force=True)
 
 
 def _accuracy(folder: Path, log: Path, fixed_ms: float) -> dict[str, float]:
@@ -145,6 +166,12 @@ def bench_stack(quick: bool = False) -> dict[str, Any]:
                   f"p50 {f(st['delay_p50_ms'])} / p99 {f(st['delay_p99_ms'])} ms, delivered "
                   f"{100 * (st['delivery_ratio'] or 0):.2f}% (in time or late)", flush=True)
         out["swarm"] = rows
+        if not quick:  # the same swarm with no stack at all, straight after: the machine's own misses now
+            s = _direct(tmp, 40, 20.0, 33_000)
+            out["direct"] = {"n": 40, "miss_rate": s["deadline_miss_rate"], "age_p99_ms": s["state_age_p99_ms"]}
+            print(f"  40 x 50 Hz over UDP with no stack (each vehicle sends to every other itself): misses "
+                  f"{100 * s['deadline_miss_rate']:.2f}%, state age p99 {s['state_age_p99_ms']} ms: what this machine "
+                  f"misses at the moment without any stack", flush=True)
         r = _through_channel(tmp, 7, 8.0 if quick else 20.0, {"base_ms": 20.0}, 27_000)
         acc = _accuracy(r["folder"], r["log"], 20.0)
         out["accuracy"] = acc
