@@ -120,8 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "whose external credentials the channel connects with (it waits for them)")
     ch.add_argument("--log", metavar="FILE.npy", help="write every state frame it delivered (src, dst, time_usec, "
                     "t_in, t_out) there: what it really did")
-    ch.add_argument("--pack-bytes", type=int, metavar="N", help="UDP form: frames due together for one "
-                    "vehicle go back to back in datagrams of up to N bytes, as a modem driver hands on what it read "
+    ch.add_argument("--pack-bytes", type=int, metavar="N", help="frames due together for one vehicle go "
+                    "back to back in datagrams (Zenoh form: samples) of up to N bytes, as a modem driver hands on what it read "
                     "at once (default 1400; 0: one frame a datagram, as a MAVLink router sends them)")
 
     fl = sub.add_parser("fit-link", help="fit a link model to what a comms stack did in a run",

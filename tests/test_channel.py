@@ -79,3 +79,18 @@ def test_fates_are_the_link_models_and_nothing_leaves_before_its_time():
     time.sleep(0.45)
     ch.deliver_due(lambda dst, data: sent.append(data) or True, 1400)
     assert sum(len(split_frames(d)) for d in sent) == c["delivered"]
+
+
+def test_a_zenoh_sample_of_several_frames_is_taken_frame_by_frame():
+    import queue
+
+    from vehicle.loop import _Arrivals
+
+    a, inbox = _Arrivals(), queue.Queue()
+    f = frames(0)
+    a.on_sample(inbox, "swarm/r/3/rx", f[0] + f[1])
+    a.on_sample(inbox, "swarm/r/3/rx", b"")
+    got = a.take_arrivals()
+    assert [d for _, d in got] == [f[0], f[1], b""] and got[0][0] == got[1][0]
+    assert [inbox.get_nowait() for _ in range(3)] == [("swarm/r/3/rx", f[0]), ("swarm/r/3/rx", f[1]),
+                                                      ("swarm/r/3/rx", b"")]

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from link.transport import UNCHECKED, Inbox, Keys, Transport
+from link.udp_transport import split_frames
 from vehicle import faults
 from vehicle.clock import STRATEGIES, Clock
 from vehicle.loopstats import LoopStats, ms, quantiles
@@ -455,14 +456,17 @@ class VehicleLoop:
 
 class _Arrivals:
     """Frames a comms stack delivered on Zenoh, each with its receive time (ns, wall clock), taken in the
-    subscription's callback, as they come (a list append: safe across the callback's thread)."""
+    subscription's callback, as they come (a list append: safe across the callback's thread).  A sample
+    of several frames back to back is taken frame by frame, as a datagram of them is (split_frames)."""
 
     def __init__(self) -> None:
         self.items: list[tuple[int, bytes]] = []
 
     def on_sample(self, inbox, key: str, data: bytes) -> None:
-        self.items.append((time.time_ns(), data))
-        inbox.put((key, data))
+        t = time.time_ns()
+        for piece in split_frames(data) or [data]:
+            self.items.append((t, piece))
+            inbox.put((key, piece))
 
     def take_arrivals(self) -> list[tuple[int, bytes]]:
         out, self.items = self.items, []

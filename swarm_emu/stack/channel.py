@@ -10,7 +10,8 @@ The worked example of the ``link.external`` contract, and the closed-loop check 
              the sender's position in the frame and the receiver's
     out      a delivered frame is sent to the receiver's port of the MAVLink plan (mavlink.base_port +
              id) when its modelled delay after its arrival here has passed; HEARTBEATs and other
-             messages pass at once; frames due together for one vehicle share a datagram (``--pack-bytes``)
+             messages pass at once; frames due together for one vehicle share a datagram (or a Zenoh
+             sample: ``--pack-bytes``)
 
 It runs until SIGINT or SIGTERM, ``--duration-s``, or ``IDLE_STOP_S`` without traffic after some came,
 and prints what it did as JSON.
@@ -284,7 +285,7 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
 
 
 def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, log: str | None = None,
-                      wait_s: float = 60.0) -> dict[str, Any]:
+                      wait_s: float = 60.0, pack_bytes: int = PACK_BYTES) -> dict[str, Any]:
     """The Zenoh form (link.external.zenoh): frames taken from swarm/<run>/*/tx, the truth from
     swarm/<run>/*/truth, deliveries put on swarm/<run>/<dst>/rx, in a session with the run's external
     credentials (``run_dir``/private/zenoh-external.json5), once the run has written them."""
@@ -315,7 +316,7 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
     stop = _stop_on_signals()
     try:
         while not stop.is_set() and not ch.over():
-            ch.deliver_due(send)
+            ch.deliver_due(send, pack_bytes)
             try:
                 t_in, leaf, data = inbox.get(timeout=ch.wait_s())
             except queue.Empty:
@@ -333,15 +334,16 @@ def main_channel(scenario: str, model: str, duration_s: float | None, log: str |
                  run: str | None = None, pack_bytes: int | None = None) -> int:
     from swarm_emu.scenario import load_scenario
 
+    pack_bytes = PACK_BYTES if pack_bytes is None else pack_bytes
+    if pack_bytes < 0:
+        raise InputError(f"--pack-bytes {pack_bytes}: give 0 (one frame a datagram) or a size in bytes")
     sc, mdl = load_scenario(scenario), load_scenario(model)
     if sc.link.external is not None and sc.link.external.zenoh:
         if run is None:
             raise InputError(f"{sc.source}: link.external.zenoh: the channel joins the run's router with its external "
                              "credentials: give --run RUN (the run's --out folder)")
-        print(json.dumps(run_channel_zenoh(sc, mdl, run, duration_s=duration_s, log=log)), flush=True)
+        print(json.dumps(run_channel_zenoh(sc, mdl, run, duration_s=duration_s, log=log, pack_bytes=pack_bytes)),
+              flush=True)
         return 0
-    pack_bytes = PACK_BYTES if pack_bytes is None else pack_bytes
-    if pack_bytes < 0:
-        raise InputError(f"--pack-bytes {pack_bytes}: give 0 (one frame a datagram) or a size in bytes")
     print(json.dumps(run_channel(sc, mdl, duration_s=duration_s, log=log, pack_bytes=pack_bytes)), flush=True)
     return 0
