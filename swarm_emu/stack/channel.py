@@ -70,6 +70,7 @@ class _Channel:
         self.ids, self.log, self.truth_fed = ids, log, truth_fed
         self.table = LinkTable(spec, ids)
         self.reasons = REASONS
+        self._delivered = REASONS.index("delivered")
         self.fates = np.zeros(len(REASONS), dtype=np.int64)
         n = len(ids)
         self.where = np.zeros((n, 3))  # each vehicle's true position, or as it says (rows of `known`)
@@ -131,7 +132,7 @@ class _Channel:
         p_dst = np.where(self.known[dis, None], self.where[dis], p_src)  # (unknown: where the sender is)
         reason, delay, copy = self.table.decide(h.sysid, h.time_usec * 1e-6, len(data), p_src, p_dst, dis)
         self.fates += np.bincount(reason, minlength=self.fates.size)
-        ok = reason == 0
+        ok = reason == self._delivered
         at = t_in + delay[ok]
         dst = dis[ok]
         logged = np.ones(at.size, dtype=bool)
