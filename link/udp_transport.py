@@ -282,12 +282,12 @@ class UdpTransport(Transport):
                 if len(data) >= 10 and data[0] == 0xFD:
                     s = data[5]
                     if 12 + data[1] + (13 if data[2] & 1 else 0) < len(data):  # several frames
-                        self._file_split(data, addr, out)
+                        self._file(split_frames(data), addr, out)
                         continue
                 elif len(data) >= 6 and data[0] == 0xFE:
                     s = data[3]
                     if not _one_frame(data):
-                        self._file_split(data, addr, out)
+                        self._file(split_frames(data), addr, out)
                         continue
                 else:
                     s = -1
@@ -300,27 +300,27 @@ class UdpTransport(Transport):
         self.received += n
         return out
 
-    def _file_split(self, data: bytes, addr, out: list, t_ns: int | None = None) -> None:
-        """File each frame of a datagram that carries several, as ``drain`` files one (``t_ns``: and keep
-        it in ``arrivals`` with the datagram's receive time)."""
+    def _file(self, frames: list[bytes], addr, out: list, t_ns: int | None = None) -> None:
+        """File frames that came from ``addr`` as ``drain`` files one (``t_ns``: and keep each in
+        ``arrivals`` with that receive time)."""
         member, sources, trusted, side, arrivals = self._is_member, self._sources, self._trusted, self.side, self.arrivals
-        for piece in split_frames(data):
-            s = claimed_sysid(piece)
+        for data in frames:
+            s = claimed_sysid(data)
             if s >= 0 and member[s]:
-                out.append((piece, s if sources.get(addr) == s or addr in trusted else UNCHECKED))
+                out.append((data, s if sources.get(addr) == s or addr in trusted else UNCHECKED))
                 if t_ns is not None:
-                    arrivals.append((t_ns, piece))
-            elif t_ns is not None and len(piece) >= 10 and piece[0] == 0xFD and addr in trusted:
-                arrivals.append((t_ns, piece))
+                    arrivals.append((t_ns, data))
+            elif t_ns is not None and len(data) >= 10 and data[0] == 0xFD and addr in trusted:
+                arrivals.append((t_ns, data))  # a corrupt sysid: still measured
             elif len(side) >= SIDE_CAPACITY:
                 self.side_dropped += 1
             else:
-                side.append((piece, addr))
+                side.append((data, addr))
 
     def _drain_stamped(self) -> list[tuple[bytes, int]]:
-        """``drain`` with each member's datagram kept in ``arrivals`` with its kernel receive time."""
-        out, member, sources, trusted, side = [], self._is_member, self._sources, self._trusted, self.side
-        arrivals, n = self.arrivals, 0
+        """``drain`` with each member's frame kept in ``arrivals`` with its datagram's kernel receive time."""
+        out: list[tuple[bytes, int]] = []
+        n = 0
         recvmsg = self.sock.recvmsg
         while True:
             try:
@@ -330,19 +330,7 @@ class UdpTransport(Transport):
             except OSError:
                 continue
             n += 1
-            if not _one_frame(data):
-                self._file_split(data, addr, out, kernel_time_ns(anc))
-                continue
-            s = claimed_sysid(data)
-            if s >= 0 and member[s]:
-                out.append((data, s if sources.get(addr) == s or addr in trusted else UNCHECKED))
-                arrivals.append((kernel_time_ns(anc), data))
-            elif len(data) >= 10 and data[0] == 0xFD and addr in trusted:  # a corrupt sysid: still measured
-                arrivals.append((kernel_time_ns(anc), data))
-            elif len(side) >= SIDE_CAPACITY:
-                self.side_dropped += 1
-            else:
-                side.append((data, addr))
+            self._file([data] if _one_frame(data) else split_frames(data), addr, out, kernel_time_ns(anc))
         self.received += n
         return out
 

@@ -190,7 +190,6 @@ class LinkTable:
         self.pos = np.full((n, n), _B, dtype=np.int64)
         self.bad = np.zeros((n, n), dtype=np.bool_)
         self._streams: dict[tuple[int, int], np.random.Generator] = {}
-        self._no_modem = np.zeros(0)
 
     def _draw(self, s: int, dis: np.ndarray) -> None:
         for d in dis[self.pos[s, dis] >= _B].tolist():
