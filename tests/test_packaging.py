@@ -1,0 +1,100 @@
+"""What users install: the wheel holds every module and shipped scenario of the tree, and a wheel
+installed in a fresh virtual environment runs the swarm from a folder outside the checkout.
+
+An editable install reads the source tree and hides a package missing from the wheel (a vehicle that
+imports it dies at once in a plain ``pip install .``): these tests build the wheel as pip does.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import venv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SKIP = shutil.ignore_patterns(".git", ".venv", "build", "dist", "runs", "*.egg-info", "__pycache__", ".pytest_cache")
+
+
+def _build_wheel(dest: Path) -> Path:
+    """The wheel pip builds from a copy of the tree (nothing of an earlier build in it, nothing left here)."""
+    src = dest / "src"
+    shutil.copytree(ROOT, src, ignore=SKIP)
+    out = dest / "dist"
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(out), str(src)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (wheel,) = out.glob("swarm_emu-*.whl")
+    return wheel
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    return _build_wheel(tmp_path_factory.mktemp("wheel"))
+
+
+def _expected_files() -> set[str]:
+    want = set()
+    for pkg in ("swarm_emu", "vehicle", "link"):
+        want |= {p.relative_to(ROOT).as_posix() for p in (ROOT / pkg).rglob("*.py")}
+    want |= {"swarm_emu/shipped_scenarios/" + p.relative_to(ROOT / "scenarios").as_posix()
+             for p in (ROOT / "scenarios").rglob("*") if p.suffix in (".yaml", ".py")}
+    want.add("swarm_emu/py.typed")
+    return want
+
+
+@pytest.mark.slow
+def test_the_wheel_holds_every_module_and_shipped_scenario(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    missing = sorted(_expected_files() - names)
+    assert not missing, f"the wheel leaves out {missing}: a plain `pip install .` would not have them"
+    stray = sorted(n for n in names if n.endswith(".py") and not n.startswith(("swarm_emu/", "vehicle/", "link/")))
+    assert not stray, f"the wheel installs modules outside the project's packages: {stray}"
+    entry = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("entry_points.txt"))).decode()
+    assert "swarm-emu = swarm_emu.cli:entry" in entry
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp_path):
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=True)
+    py, cli = env_dir / "bin" / "python", env_dir / "bin" / "swarm-emu"
+    proc = subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel)], capture_output=True, text=True,
+                          timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    work = tmp_path / "elsewhere"
+    (work / "scenarios").mkdir(parents=True)
+    shutil.copy(ROOT / "scenarios" / "seven.yaml", work / "scenarios" / "seven.yaml")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+
+    def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+        return subprocess.run([str(cli), *args], cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
+
+    # where the installed modules come from: the venv, not this checkout
+    where = subprocess.run([str(py), "-c", "import swarm_emu.stack, vehicle, link; print(swarm_emu.stack.__file__)"],
+                           cwd=work, env=env, capture_output=True, text=True)
+    assert where.returncode == 0, where.stderr
+    assert str(env_dir) in where.stdout and str(ROOT) not in where.stdout, where.stdout
+
+    up = run("up", "scenarios/seven.yaml", "--clock", "lockstep", "--duration-s", "3", "--out", "run", "--no-plots")
+    # 3 s is too short to converge: exit 1 (an expectation failed), never a crash or vehicles that could not start
+    assert up.returncode == 1, up.stdout[-2000:] + up.stderr[-3000:]
+    summary = json.loads((work / "run" / "summary.json").read_text())
+    assert summary["converged"] is False
+    rows = (work / "run" / "trajectory.csv").read_text().splitlines()
+    assert len(rows) > 7 * 100, "every vehicle recorded its 150 steps"
+    assert {r.split(",")[1] for r in rows[1:]} == {str(i) for i in range(1, 8)}
+
+    ch = run("channel", "--help")
+    assert ch.returncode == 0 and "--model" in ch.stdout, ch.stderr
+    fit = run("fit-link", "--help")
+    assert fit.returncode == 0, fit.stderr
+    bench = run("bench", "sim", "--quick")
+    assert bench.returncode == 0 and "vehicle-steps/s" in bench.stdout, bench.stdout + bench.stderr
