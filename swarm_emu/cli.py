@@ -168,6 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--gcs", metavar="ENDPOINT",
                    help="where each vehicle's ground-station telemetry goes (default udpout:127.0.0.1:14550, as "
                         "QGroundControl and MAVProxy listen); none: no ground station")
+    u.add_argument("--gcs-control", choices=("signed", "open"),
+                   help="who may change a vehicle from its MAVLink port (PARAM_SET, MAV_CMD_INJECT_FAILURE): "
+                        "signed (default) frames signed with the run's key, so with no key nobody (read only); "
+                        "open: anyone who can send to the port. Reading is always open")
     u.add_argument("--base-port", type=int, metavar="PORT",
                    help="vehicle i's MAVLink endpoint is UDP PORT + i (default: the first free block of 14600 + 300 k)")
     u.add_argument("--via", metavar="HOST:PORT",
@@ -224,7 +228,9 @@ def _apply_overrides(sc, args):
         sc = with_overrides(sc, "--transport", transport=args.transport)
     mav = {flag: value for flag, key, value in (("--gcs", "gcs", getattr(args, "gcs", None)),
                                                 ("--base-port", "base_port", getattr(args, "base_port", None)),
-                                                ("--via", "via", getattr(args, "via", None))) if value is not None}
+                                                ("--via", "via", getattr(args, "via", None)),
+                                                ("--gcs-control", "gcs_control", getattr(args, "gcs_control", None)))
+           if value is not None}
     for flag, value in mav.items():
         key = flag.removeprefix("--").replace("-", "_")
         sc = with_overrides(sc, flag, mavlink={**_plain(sc.mavlink), key: value})

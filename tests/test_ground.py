@@ -36,13 +36,24 @@ class Wire:
         return out
 
 
-@pytest.fixture
-def station():
+def _node() -> Node:
     cfg = NodeConfig(vid=3, h_s=0.02, steps=1000, offsets_m={1: (0, 0, 0), 2: (5, 0, 0), 3: (10, -5, 2)},
                      gains=Gains(1.0, 1.0, 0.3, 0.3), limits=Limits(max_speed_mps=2.0),
                      link=LinkSpec(default=LinkParams(range_m=30.0)), stale_s=1.0)
-    node = Node(cfg, np.zeros(6), np.zeros(6))
-    wire = Wire()
+    return Node(cfg, np.zeros(6), np.zeros(6))
+
+
+@pytest.fixture
+def station():
+    """A vehicle whose ground-station control is open (what changes it is under test here)."""
+    node, wire = _node(), Wire()
+    return GroundStation(node, GCS, wire, control="open"), node, wire
+
+
+@pytest.fixture
+def guarded():
+    """A vehicle as a default run has it: no signing key, so read only."""
+    node, wire = _node(), Wire()
     return GroundStation(node, GCS, wire), node, wire
 
 
@@ -245,3 +256,100 @@ def test_mavlink_signal_off_silences_the_vehicle_both_ways_until_ok_and_is_denie
     assert node.cur_usec[j] > before
     g.radio_off_allowed = False  # (lockstep: a vehicle that sends nothing would hold the swarm)
     assert inject(mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_DENIED
+
+
+def _acks(wire):
+    return [m.result for m in wire.messages() if m.get_type() == "COMMAND_ACK"]
+
+
+def test_by_default_a_ground_station_reads_but_cannot_change_the_vehicle(guarded):
+    g, node, wire = guarded
+    assert g.control == "read_only"
+    motor_off = gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
+                                                    mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF,
+                                                    0, 0, 0, 0, 0))
+    deafen = gcs(lambda m: m.param_set_encode(3, 1, b"LINK_RANGE_M", 0.01, mavlink2.MAV_PARAM_TYPE_REAL32))
+    g.handle([(motor_off, GCS), (deafen, GCS), (motor_off, GCS)], 0.0)
+    assert node.cfg.faults == () and node.cfg.link.default.range_m == 30.0
+    msgs = wire.messages()
+    assert _acks(wire) == [mavlink2.MAV_RESULT_DENIED] * 2
+    (echo,) = [m for m in msgs if m.get_type() == "PARAM_VALUE"]
+    assert (echo.param_id, echo.param_value) == ("LINK_RANGE_M", 30.0)  # the value still in force
+    (told,) = [m for m in msgs if m.get_type() == "STATUSTEXT"]  # once a second per source, not per request
+    assert "--gcs-control open" in told.text and told.severity == mavlink2.MAV_SEVERITY_WARNING
+    assert g.counts["control_refused"] == 3
+    assert [(e["event"], e["what"]) for e in g.events] == [
+        ("gcs_control_refused", f"COMMAND {mavlink2.MAV_CMD_INJECT_FAILURE}"),
+        ("gcs_control_refused", "PARAM_SET LINK_RANGE_M")]
+    g.handle([(motor_off, GCS)], 1.5)
+    assert len([m for m in wire.messages() if m.get_type() == "STATUSTEXT"]) == 2
+    wire.sent.clear()
+    g.handle([(gcs(lambda m: m.param_request_list_encode(3, 1)), GCS),
+              (gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                   mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)), GCS)], 2.0)
+    types = [m.get_type() for m in wire.messages()]
+    assert types.count("PARAM_VALUE") == 13 and "HOME_POSITION" in types and _acks(wire) == [0]
+
+
+def test_with_a_key_only_signed_frames_change_the_vehicle():
+    from vehicle.signing import Signer, Verifier
+
+    key = bytes(range(32))
+    node, wire = _node(), Wire()
+    g = GroundStation(node, GCS, wire, verifier=Verifier(key, require=False))
+    assert g.control == "signed"
+    unsigned = gcs(lambda m: m.param_set_encode(3, 1, b"FORM_A", 0.5, mavlink2.MAV_PARAM_TYPE_REAL32))
+    g.handle([(unsigned, GCS)], 0.0)
+    assert node.cfg.gains.a == 1.0 and g.counts["control_refused"] == 1
+    told = [m.text for m in wire.messages() if m.get_type() == "STATUSTEXT"]
+    assert told == ["Refused: unsigned. Sign with the run's key"]
+    g.handle([(Signer(key, link_id=7).sign(unsigned), GCS)], 0.1)
+    assert node.cfg.gains.a == 0.5 and g.counts["control_refused"] == 1
+    forged = bytearray(Signer(bytes(32), link_id=7).sign(unsigned))  # signed, with another key
+    g.handle([(bytes(forged), GCS)], 0.2)
+    assert node.rejected["bad_signature"] == 1
+    with pytest.raises(ValueError, match="needs a key"):
+        GroundStation(node, GCS, wire, control="signed")
+
+
+def test_state_changes_and_parameter_lists_are_held_to_a_budget_per_source(station):
+    from vehicle.ground import CHANGES_PER_S
+
+    g, node, wire = station
+    sets = [(gcs(lambda m, i=i: m.param_set_encode(3, 1, b"FORM_A", 1.0 + i / 100, mavlink2.MAV_PARAM_TYPE_REAL32)),
+             GCS) for i in range(60)]
+    g.handle(sets, 0.0)
+    assert len([e for e in g.events if e["event"] == "param_set"]) == CHANGES_PER_S
+    assert node.rejected["flood"] == 60 - CHANGES_PER_S
+    g.handle(sets[:5], 0.5)  # half a second later: five more tokens
+    assert len([e for e in g.events if e["event"] == "param_set"]) == CHANGES_PER_S + 5
+    wire.sent.clear()
+    lists = [(gcs(lambda m: m.param_request_list_encode(3, 1)), GCS)] * 20
+    g.handle(lists, 10.0)
+    assert len(wire.messages()) == 13  # one whole list, not twenty: no amplification
+    g.handle(lists[:1], 11.0)
+    assert len(wire.messages()) == 26
+
+
+def test_a_fault_already_on_is_not_injected_again_and_live_faults_are_capped(station):
+    from vehicle.ground import MAX_LIVE_FAULTS
+
+    g, node, wire = station
+
+    def inject(unit, ftype, now):
+        g.handle([(gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, unit, ftype,
+                                                       0, 0, 0, 0, 0)), GCS)], now)
+        return _acks(wire)[-1]
+
+    for i in range(5):
+        assert inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF, i) == mavlink2.MAV_RESULT_ACCEPTED
+    assert len(node.cfg.faults) == 1  # on already: nothing changed
+    t = 10.0
+    for i in range(MAX_LIVE_FAULTS):  # on, off, on, off, ...: each begun is one more fault to check every step
+        inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OK, t)
+        node.k += 5
+        inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF, t + 0.5)
+        t += 1.0
+    assert len(node.cfg.faults) == MAX_LIVE_FAULTS
+    assert _acks(wire)[-1] == mavlink2.MAV_RESULT_DENIED and g.counts["fault_cap"] >= 1
+    assert [e["event"] for e in g.events].count("gcs_fault_cap") == 1

@@ -5,6 +5,7 @@ Real vehicle processes, real UDP sockets and real pymavlink frames, on 127.0.0.1
 """
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -165,7 +166,7 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
     gcs = GroundStation(port)
     try:
         proc = up(SCENARIOS / "seven.yaml", "--transport", transport, "--gcs", f"udpout:127.0.0.1:{port}",
-                  "--duration-s", "16", "--out", out, "-q", "--no-plots")
+                  "--gcs-control", "open", "--duration-s", "16", "--out", out, "-q", "--no-plots")
         gcs.learn(wait_started(out))
         deadline = time.monotonic() + 10
         while len({m.get_srcSystem() for m in gcs.msgs if m.get_type() == "HEARTBEAT"}) < 7:
@@ -374,7 +375,7 @@ def test_mav_cmd_inject_failure_from_a_ground_station_takes_effect_is_acknowledg
     gcs = GroundStation(port)
     try:
         proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
-                  "--duration-s", "8", "--out", out, "-q", "--no-plots")
+                  "--gcs-control", "open", "--duration-s", "8", "--out", out, "-q", "--no-plots")
         gcs.learn(wait_started(out))
         time.sleep(2.0)
         gcs.heartbeat_all()
@@ -403,3 +404,69 @@ def test_mav_cmd_inject_failure_from_a_ground_station_takes_effect_is_acknowledg
     again = simulate(replay)
     dv = np.abs(np.diff(again.eta_dot[:, 3, :3], axis=0)).max(axis=1)
     assert dv[k:].max() == 0.0 and dv[:k].max() > 1e-3
+
+
+def _send_as_another_user(frames: list[tuple[bytes, tuple[str, int]]]) -> str:
+    """Send datagrams from a forked child running as ``nobody`` (where this test may change uid), as a
+    hostile local user would; returns who sent them."""
+    if os.geteuid() != 0:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for data, addr in frames:
+                s.sendto(data, addr)
+        return f"uid {os.getuid()} (not root: the same user)"
+    pid = os.fork()
+    if pid == 0:  # the child: another user, no HEARTBEAT, no credentials, one datagram each
+        try:
+            os.setgid(65534)
+            os.setuid(65534)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for data, addr in frames:
+                    s.sendto(data, addr)
+        finally:
+            os._exit(0)
+    os.waitpid(pid, 0)
+    return "uid 65534"
+
+
+def test_a_default_run_cannot_be_steered_by_a_stranger_and_says_so(tmp_path):
+    port = free_udp_port()
+    out = tmp_path / "up"
+    gcs = GroundStation(port)
+    mav = mavlink2.MAVLink(None, srcSystem=200, srcComponent=1)
+    proc = None
+    try:
+        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
+                  "--duration-s", "6", "--out", out, "-q", "--no-plots")
+        ep = wait_started(out)
+        assert ep["access"]["mavlink_control"] == "read_only" and ep["mavlink"]["gcs_control"] == "read_only"
+        host, base = ep["mavlink"]["host"], ep["mavlink"]["base_port"]
+        time.sleep(1.0)
+        _send_as_another_user([
+            (mav.command_long_encode(2, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
+                                     mavlink2.FAILURE_TYPE_OFF, 0, 0, 0, 0, 0).pack(mav), (host, base + 2)),
+            (mav.param_set_encode(6, 1, b"LINK_RANGE_M", 0.01, mavlink2.MAV_PARAM_TYPE_REAL32).pack(mav),
+             (host, base + 6))])
+        deadline = time.monotonic() + 3
+        while not (gcs.of(2, "COMMAND_ACK") and gcs.of(6, "STATUSTEXT")):
+            assert time.monotonic() < deadline, "the refusals were not answered"
+            time.sleep(0.05)
+        assert proc.wait(timeout=60) == 1  # (6 s: too short to converge)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+        gcs.close()
+    (ack,) = gcs.of(2, "COMMAND_ACK")
+    assert ack.command == mavlink2.MAV_CMD_INJECT_FAILURE and ack.result == mavlink2.MAV_RESULT_DENIED
+    assert [m.param_value for m in gcs.of(6, "PARAM_VALUE") if m.param_id == "LINK_RANGE_M"] == [30.0]
+    assert "--gcs-control open" in gcs.of(2, "STATUSTEXT")[0].text
+    ev = events(out)
+    assert not [e for e in ev if e.get("event") in ("fault_injected", "param_set")]
+    assert sorted((e["vehicle"], e["what"]) for e in ev if e.get("event") == "gcs_control_refused") == [
+        (2, f"COMMAND {mavlink2.MAV_CMD_INJECT_FAILURE}"), (6, "PARAM_SET LINK_RANGE_M")]
+    s = summary(out)
+    assert s["access"]["mavlink_control"] == "read_only"
+    assert s["ground_station"]["control"] == "read_only" and s["ground_station"]["control_refused"] == 2
+    assert s["replay"] is None  # nothing changed live
+    t, ids, _, eta_dot = read_trajectory(out / "trajectory.csv")
+    dv = np.abs(np.diff(eta_dot[:, list(ids).index(2), :3], axis=0)).max(axis=1)
+    assert dv[-50:].max() > 1e-4  # its thrusters still work

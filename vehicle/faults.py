@@ -82,10 +82,13 @@ LIVE_LEAD_STEPS = 2  # a live fault begins (or ends) this many steps after it is
 #                      or step of the vehicle has been made without it, so it acts exactly as a scheduled one
 
 
-def inject(node: "Node", kind: str, value) -> int:
-    """Begin a vehicle fault LIVE_LEAD_STEPS from now, as a scheduled one would; returns that step."""
+def inject(node: "Node", kind: str, value) -> int | None:
+    """Begin a vehicle fault LIVE_LEAD_STEPS from now, as a scheduled one would; returns that step, or
+    None if the same fault (kind and value) is on already and not cleared: injecting it again changes nothing."""
     import dataclasses
 
+    if any(f[2] == kind and f[1] == FOREVER and f[3] == value for f in node.cfg.faults):
+        return None
     k0 = node.k + LIVE_LEAD_STEPS
     node.cfg = dataclasses.replace(node.cfg, faults=node.cfg.faults + ((k0, FOREVER, kind, value),))
     return k0

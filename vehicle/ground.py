@@ -6,6 +6,7 @@
                     PARAM_SET -> set between steps, echoed as PARAM_VALUE, an event with the step
     missions        MISSION_REQUEST_LIST -> MISSION_COUNT 0 (the formation law steers, not a mission)
     commands        MAV_CMD_REQUEST_MESSAGE / REQUEST_AUTOPILOT_CAPABILITIES -> the message and ACCEPTED;
+                    MAV_CMD_INJECT_FAILURE -> a vehicle fault begun or ended;
                     any other COMMAND_LONG or COMMAND_INT -> COMMAND_ACK UNSUPPORTED
     links           a ground station's HEARTBEATs make its link: ``gcs_link_up`` when one is first heard
                     (or heard again), ``gcs_link_lost`` after LINK_LOST_S without one
@@ -15,6 +16,20 @@ HEARTBEAT (as MAVLink routers learn their endpoints), else to the configured gro
 a forged request cannot aim a stream of answers at a third party that never spoke.  Messages
 addressed to another system are ignored.  At most BURST datagrams are parsed per call, so a
 flood costs a bounded amount each step; the rest are counted (``flood``) and dropped.
+
+Who may change the vehicle (``control``; reading is always open: telemetry, parameters, missions,
+REQUEST_MESSAGE):
+
+    read_only   nobody: no signing key, and the user did not open control (the default without a key)
+    signed      frames signed with the run's key (the default with a key)
+    open        anyone who can send to the port (``mavlink.gcs_control: open``, chosen on purpose)
+
+A request that would change state (PARAM_SET, a command in CHANGING_COMMANDS) and is not allowed is
+answered as refused: COMMAND_ACK DENIED, or PARAM_VALUE with the value still in force, and at most
+one STATUSTEXT a second per source saying why and how to allow it.  Allowed ones are held to a budget
+(CHANGES_PER_S per source and CHANGES_PER_S_ALL in all) and parameter lists to LISTS_PER_S per source:
+past it a request is counted (``flood``) and dropped, so a flood costs neither the vehicle's steps
+nor the run folder's size.
 """
 
 from __future__ import annotations
@@ -31,7 +46,7 @@ if TYPE_CHECKING:
     from vehicle.node import Node
     from vehicle.signing import Signer, Verifier
 
-__all__ = ["GroundStation", "LINK_LOST_S", "BURST", "VERSION"]
+__all__ = ["GroundStation", "LINK_LOST_S", "BURST", "VERSION", "CONTROL_MODES", "CHANGING_COMMANDS", "Budget"]
 
 LINK_LOST_S = 5.0  # a ground station silent this long has lost its link
 BURST = 64  # datagrams parsed per call at most
@@ -41,7 +56,35 @@ _REQUESTABLE = (mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_SYS_S
                 mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
                 mavlink2.MAVLINK_MSG_ID_ODOMETRY)
 
+CONTROL_MODES = ("read_only", "signed", "open")
+CHANGING_COMMANDS = frozenset({mavlink2.MAV_CMD_INJECT_FAILURE})  # the commands acted on that change the vehicle
+CHANGES_PER_S = 10.0  # state-changing requests one source may make a second (and as a burst)
+CHANGES_PER_S_ALL = 40.0  # ... all sources together (a flood from many ports)
+LISTS_PER_S = 1.0  # whole parameter lists one source may ask for a second (each is 13 frames out)
+MAX_LIVE_FAULTS = 64  # faults a ground station may begin on one vehicle in a run (each is checked every step)
+STATUSTEXT_EVERY_S = 1.0  # at most one refusal's STATUSTEXT per source this often
+_REFUSED = {"read_only": "Refused: read only. Sign, or --gcs-control open",
+            "signed": "Refused: unsigned. Sign with the run's key"}
 Addr = tuple[str, int]
+
+
+class Budget:
+    """Token buckets: ``take(key, now_s)`` is True while ``key`` has a token left (``rate`` a second, as
+    many at once); at most ``keys`` keys are held (the longest idle goes: a flood of made-up sources
+    cannot grow it)."""
+
+    def __init__(self, rate: float, keys: int = 256):
+        self.rate, self.keys = rate, keys
+        self._b: dict = {}
+
+    def take(self, key, now_s: float) -> bool:
+        tokens, last = self._b.get(key, (self.rate, now_s))
+        tokens = min(self.rate, tokens + (now_s - last) * self.rate)
+        ok = tokens >= 1.0
+        if key not in self._b and len(self._b) >= self.keys:
+            del self._b[min(self._b, key=lambda k: self._b[k][1])]
+        self._b[key] = (tokens - 1.0 if ok else tokens, now_s)
+        return ok
 # MAV_CMD_INJECT_FAILURE (failure unit, failure type) -> the vehicle fault it begins, and its value
 FAILURES = {(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF): ("thruster", 0.0),
             (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG): ("wrong", (10.0, 0.0, 0.0)),
@@ -57,8 +100,17 @@ class GroundStation:
 
     def __init__(self, node: "Node", gcs_addr: Addr | None, send: Callable[[Addr, bytes], bool],
                  signer: "Signer | None" = None, verifier: "Verifier | None" = None, record: Callable | None = None,
-                 serve: bool = True):
+                 serve: bool = True, control: str | None = None):
         self.node, self.gcs_addr, self._send = node, gcs_addr, send
+        if control is None:
+            control = "signed" if verifier is not None else "read_only"
+        if control not in CONTROL_MODES or (control == "signed" and verifier is None):
+            raise ValueError(f"control {control!r}: one of {', '.join(CONTROL_MODES)} ('signed' needs a key)")
+        self.control = control
+        self._changes, self._changes_all = Budget(CHANGES_PER_S), Budget(CHANGES_PER_S_ALL, keys=1)
+        self._lists, self._told = Budget(LISTS_PER_S), Budget(1.0 / STATUSTEXT_EVERY_S)
+        self._injected = 0  # faults begun live (MAX_LIVE_FAULTS at most)
+        self._refused_seen: set = set()  # (addr, what): the first refusal of each is an event, the rest counted
         # serve False (no ground station, --gcs none): what comes is still parsed and counted, never answered
         self.serve = serve
         self.radio_off_allowed = True  # MAVLINK_SIGNAL off (the loop's owner says no in lockstep)
@@ -121,9 +173,9 @@ class GroundStation:
             datagrams = datagrams[:BURST]
         for data, addr in datagrams:
             self.counts["received"] += 1
-            for msg in self._parse(data):
+            for msg, signed in self._parse(data):
                 try:
-                    self._one(msg, addr, now_s)
+                    self._one(msg, addr, now_s, signed)
                 except (struct.error, ValueError, TypeError, OverflowError) as e:  # a field pymavlink cannot pack
                     self.node.rejected["malformed"] += 1
                     self._event("gcs_request_failed", what=msg.get_type(), error=str(e))
@@ -145,18 +197,24 @@ class GroundStation:
             if m.get_type() == "BAD_DATA":
                 self.node.rejected["bad_frame"] += 1
                 continue
+            signed = False
             if self.verifier is not None:
-                why = self.verifier.check(bytes(m.get_msgbuf()))
+                buf = bytes(m.get_msgbuf())
+                why = self.verifier.check(buf)
                 if why is not None:
                     self.node.rejected[why] += 1
                     continue
-            out.append(m)
+                signed = len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 1)  # and its signature checked
+            out.append((m, signed))
         return out
 
     def _for_me(self, msg) -> bool:
         return getattr(msg, "target_system", 0) in (0, self.node.vid)
 
-    def _one(self, msg, addr: Addr, now_s: float) -> None:
+    def _may_change(self, signed: bool) -> bool:
+        return self.control == "open" or (self.control == "signed" and signed)
+
+    def _one(self, msg, addr: Addr, now_s: float, signed: bool = False) -> None:
         t = msg.get_type()
         if not self.serve:
             self.node.rejected["unexpected_message"] += 1
@@ -170,7 +228,18 @@ class GroundStation:
         if not reply:
             return
         mav = self.enc.mav
+        changes = t == "PARAM_SET" or (t in ("COMMAND_LONG", "COMMAND_INT") and msg.command in CHANGING_COMMANDS)
+        if changes:
+            if not self._may_change(signed):
+                self._refuse(msg, t, addr, now_s, reply)
+                return
+            if not (self._changes.take(addr, now_s) and self._changes_all.take(None, now_s)):
+                self.node.rejected["flood"] += 1
+                return
         if t == "PARAM_REQUEST_LIST":
+            if not self._lists.take(addr, now_s):
+                self.node.rejected["flood"] += 1
+                return
             values = params.read(self.node)
             for i, (name, v) in enumerate(values.items()):
                 self._emit(self._param_value(name, v, i, len(values)), reply)
@@ -193,6 +262,30 @@ class GroundStation:
             self.counts["ignored"] += 1
             return
         self.counts["answered"] += 1
+
+    def _refuse(self, msg, t: str, addr: Addr, now_s: float, reply: list[Addr]) -> None:
+        """A state-changing request that this port's control does not allow: answered as refused (the old
+        value, or DENIED), told why at most once a second per source, counted, the first an event."""
+        self.counts["control_refused"] += 1
+        mav = self.enc.mav
+        if t == "PARAM_SET":
+            name = _param_id(msg.param_id)
+            values = params.read(self.node)
+            if name in values:
+                self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values)), reply)
+            what = f"PARAM_SET {name}"
+        else:
+            self._emit(self._pack(mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_DENIED, 0, 0,
+                                                         msg.get_srcSystem(), msg.get_srcComponent())), reply)
+            what = f"COMMAND {msg.command}"
+        if self._told.take(addr, now_s):
+            self._emit(self._pack(mav.statustext_encode(mavlink2.MAV_SEVERITY_WARNING, _REFUSED[self.control].encode())),
+                       reply)
+        seen = (addr, what)
+        if seen not in self._refused_seen and len(self._refused_seen) < 256:
+            self._refused_seen.add(seen)
+            self._event("gcs_control_refused", what=what, control=self.control, by_sysid=msg.get_srcSystem(),
+                        addr=f"{addr[0]}:{addr[1]}")
 
     def _heartbeat(self, msg, addr: Addr, now_s: float) -> None:
         if msg.type == mavlink2.MAV_TYPE_SUBMARINE and 0 <= msg.get_srcSystem() < 256 and self.node.slot_of[msg.get_srcSystem()] >= 0:
@@ -268,7 +361,16 @@ class GroundStation:
         name, value = kind
         if name == "radio_off" and not self.radio_off_allowed:  # (a silent vehicle would hold a lockstep swarm)
             return mavlink2.MAV_RESULT_DENIED
+        if self._injected >= MAX_LIVE_FAULTS:
+            if self._injected == MAX_LIVE_FAULTS:
+                self._event("gcs_fault_cap", fault=name, cap=MAX_LIVE_FAULTS, by_sysid=by)
+                self._injected += 1
+            self.counts["fault_cap"] += 1
+            return mavlink2.MAV_RESULT_DENIED
         k0 = faults.inject(self.node, name, value)
+        if k0 is None:  # on already: nothing changes
+            return mavlink2.MAV_RESULT_ACCEPTED
+        self._injected += 1
         self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by, at_k=k0)
         return mavlink2.MAV_RESULT_ACCEPTED
 

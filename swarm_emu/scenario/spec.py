@@ -300,6 +300,10 @@ class Mavlink(_Section):
     fanout: Annotated[Literal["unicast", "multicast"], Meta(description=(
         "transport mavlink without via: each frame sent once to the run's multicast group (239.255.0.1:base_port) "
         "that every vehicle joins (measured the steadier at 40 vehicles), or to every vehicle's port"))] = "multicast"
+    gcs_control: Annotated[Literal["signed", "open"], Meta(description=(
+        "who may change a vehicle from its MAVLink port (PARAM_SET, MAV_CMD_INJECT_FAILURE): signed, frames "
+        "signed with signing.key_file (with no key: nobody, the port is read only); open: anyone who can send "
+        "to it. Reading (telemetry, parameters, REQUEST_MESSAGE) is always open"))] = "signed"
     origin: Origin = Origin()
 
     def __post_init__(self) -> None:
@@ -407,6 +411,14 @@ class Scenario(_Section, kw_only=True, dict=True):
     @property
     def steps(self) -> int:
         return int(round(self.duration_s * self.rate_hz))
+
+    @property
+    def gcs_control(self) -> str:
+        """What a vehicle's MAVLink port lets change the vehicle (vehicle.ground.CONTROL_MODES): open if
+        ``mavlink.gcs_control`` says so, else signed frames with a signing key, else nothing (read_only)."""
+        if self.mavlink.gcs_control == "open":
+            return "open"
+        return "signed" if self.signing.key_file is not None else "read_only"
 
     @property
     def record_every(self) -> int:

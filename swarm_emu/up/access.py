@@ -120,6 +120,8 @@ class Access:
         return path
 
     def summary(self, external: Path | None) -> dict[str, object]:
+        """The Zenoh side's access (``mode``: of the embedded router); the MAVLink ports' is the scenario's
+        ``gcs_control``, beside it in summary.json and endpoints.json."""
         return {"mode": "authenticated" if self.secure else "insecure", "external_publish": self.external_publish,
                 "external_credentials": str(external) if external else None}
 

@@ -54,8 +54,9 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
              "silence_max_s": silence, **({"stack": stack} if stack is not None else {}),
              "ground_station": _ground_summary(sc, stats, vehicle_events), "replay": replay,
-             "access": swarm.access.summary(swarm.external_credentials) if swarm.router is not None
-             else {"mode": "external-router", "external_publish": [], "external_credentials": None}}
+             "access": {**(swarm.access.summary(swarm.external_credentials) if swarm.router is not None
+                           else {"mode": "external-router", "external_publish": [], "external_credentials": None}),
+                        "mavlink_control": sc.gcs_control}}
     got = [int(v) for v in got_ids]
     conn = connectivity_from_positions(t, eta, sc.link_spec, got) if len(t) else None
     # every vehicle's step budget is known here: one that stopped short is an unfinished run, whatever
@@ -236,7 +237,9 @@ def _ground_summary(sc: Scenario, stats: list[dict[str, Any]], events: list[dict
     if sc.mavlink.gcs_addr is None:
         return None
     per = {d["id"]: d.get("ground") or {} for d in stats}
-    return {"endpoint": sc.mavlink.gcs, "frames_sent": sum(g.get("sent", 0) for g in per.values()),
+    return {"endpoint": sc.mavlink.gcs, "control": sc.gcs_control,
+            "control_refused": sum(g.get("control_refused", 0) for g in per.values()),
+            "frames_sent": sum(g.get("sent", 0) for g in per.values()),
             "datagrams_received": sum(g.get("received", 0) for g in per.values()),
             "requests_answered": sum(g.get("answered", 0) for g in per.values()),
             "links_up": sum(1 for e in events if e.get("event") == "gcs_link_up"),

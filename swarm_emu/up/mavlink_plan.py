@@ -108,5 +108,6 @@ def describe(sc: Scenario) -> dict[str, Any] | None:
             (f"multicast {MULTICAST_GROUP}:{m.base_port}" if m.fanout == "multicast" else "unicast"),
             "signing": {"on": sc.signing.key_file is not None, "require": sc.signing.require
                         if sc.signing.key_file else False},
+            "gcs_control": sc.gcs_control,  # what the vehicles' ports let change them: read_only, signed, open
             "vehicles": {str(v): f"{m.host}:{m.base_port + v}" for v in sc.ids},
             "origin": {"lat_deg": m.origin.lat_deg, "lon_deg": m.origin.lon_deg, "alt_m": m.origin.alt_m}}

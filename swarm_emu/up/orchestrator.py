@@ -468,7 +468,7 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placem
     external = swarm.access.write_external(path, swarm.endpoint) if swarm.router is not None else None
     swarm.external_credentials = external
     data = {"run": sc.name, "router": swarm.endpoint, "router_cpu": placement.router_cpu if placement else None,
-            "access": swarm.access.summary(external) if swarm.access else None,
+            "access": {**swarm.access.summary(external), "mavlink_control": sc.gcs_control} if swarm.access else None,
             "fork_server_pid": swarm.zygote.proc.pid if swarm.zygote else None,
             "clock_key": keys.clock, "status_key": keys.all_status,
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),

@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     ground = None
     if udp is not None:  # (with no ground station, what comes to the port is still parsed and counted)
         ground = GroundStation(node, sc.mavlink.gcs_addr, udp.send_to, signer=signer, verifier=verifier,
-                               serve=sc.mavlink.gcs_addr is not None)
+                               serve=sc.mavlink.gcs_addr is not None, control=sc.gcs_control)
         ground.radio_off_allowed = sc.clock == "realtime"
     loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
                        ground_port=udp if ground is not None else None,
