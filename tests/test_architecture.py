@@ -78,4 +78,4 @@ def test_rooms_are_packages_with_a_docstring():
     rooms = {p.parent.name for p in (ROOT / "swarm_emu").glob("*/__init__.py")}
     assert {"scenario", "sim", "up", "results", "bench"} <= rooms
     top = {p.stem for p in (ROOT / "swarm_emu").glob("*.py")}
-    assert top == {"__init__", "__main__", "cli", "errors"}, f"only cli and errors at the top, not {top}"
+    assert top == {"__init__", "__main__", "cli", "errors", "files"}, f"only cli, errors and files at the top, not {top}"

@@ -100,7 +100,10 @@ def test_param_set_takes_effect_is_echoed_and_recorded(station):
 
 
 @pytest.mark.parametrize("name,value,why", [("FORM_CHI_X", 1.5, "chi_x"), ("FORM_H_N", 3.0, "read only"),
-                                            ("LIM_PITCH_DEG", 95.0, "(0, 90)"), ("LINK_RANGE_M", -1.0, ">= 0")])
+                                            ("LIM_PITCH_DEG", 95.0, "(0, 89]"), ("LIM_PITCH_DEG", 89.5, "(0, 89]"),
+                                            ("LINK_RANGE_M", -1.0, "or 0 (unlimited)"), ("FORM_A", 500.0, "(0, 100]"),
+                                            ("FORM_A", 1e30, "(0, 100]"), ("FORM_B", math.nan, "finite"),
+                                            ("LIM_SPEED_MPS", math.inf, "finite")])
 def test_a_bad_param_set_is_refused_and_the_old_value_echoed(station, name, value, why):
     g, node, wire = station
     before = params.read(node)[name]
@@ -353,3 +356,54 @@ def test_a_fault_already_on_is_not_injected_again_and_live_faults_are_capped(sta
     assert len(node.cfg.faults) == MAX_LIVE_FAULTS
     assert _acks(wire)[-1] == mavlink2.MAV_RESULT_DENIED and g.counts["fault_cap"] >= 1
     assert [e["event"] for e in g.events].count("gcs_fault_cap") == 1
+
+
+def test_every_parameter_is_bounded_as_its_scenario_key_is(write_yaml, base_scenario):
+    """One declaration: a value the file refuses is refused on the wire, and one it takes is taken."""
+    from swarm_emu.errors import ScenarioError
+    from swarm_emu.scenario import load_scenario
+
+    keys = {"FORM_A": ("control", "a"), "FORM_B": ("control", "b"), "FORM_CHI_X": ("control", "chi_x"),
+            "FORM_CHI_V": ("control", "chi_v"), "LIM_SPEED_MPS": ("limits", "max_speed_mps"),
+            "LIM_RATE_DPS": ("limits", "max_rate_dps"), "LIM_ACCEL_MPS2": ("limits", "max_accel_mps2"),
+            "LIM_PITCH_DEG": ("limits", "max_pitch_deg")}
+    assert set(keys) | {"LINK_RANGE_M"} == set(params.BOUNDS)
+    for name, (section, key) in keys.items():
+        b = params.BOUNDS[name]
+        for value in (b.lo, b.hi, b.hi * 5, (b.lo + b.hi) / 2, b.hi - 1e-9, -1.0):
+            wire_ok = params.check(name, value) is None and value != 0
+            data = {**base_scenario, section: {key: value}}
+            try:
+                load_scenario(write_yaml(data))
+                file_ok = True
+            except ScenarioError as e:
+                file_ok = False
+                assert f"{section}.{key}" in str(e)
+            assert wire_ok == file_ok, (name, value, params.check(name, value))
+
+
+def test_sets_of_one_parameter_in_one_step_are_one_event(station):
+    g, node, _ = station
+    node.k = 7
+    g.handle([(gcs(lambda m, v=v: m.param_set_encode(3, 1, b"FORM_A", v, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)
+              for v in (0.5, 0.75, 2.0)], 0.0)
+    (e,) = [e for e in g.events if e["event"] == "param_set"]
+    assert (e["name"], e["value"], e["k"]) == ("FORM_A", 2.0, 7) and node.cfg.gains.a == 2.0
+
+
+def test_the_replay_is_written_only_if_it_loads_and_keeps_the_last_set_of_each_step(tmp_path, write_yaml,
+                                                                                  base_scenario):
+    from swarm_emu.scenario import load_scenario
+    from swarm_emu.up.collect import _write_replay
+
+    sc = load_scenario(write_yaml(base_scenario))
+    ev = [{"event": "param_set", "vehicle": 2, "name": "FORM_A", "value": v, "k": k, "t": k / 50}
+          for k, v in ((10, 0.5), (10, 0.7), (20, 2.0))]
+    assert _write_replay(sc, tmp_path, ev) == ("scenario-replay.yaml", None)
+    replay = load_scenario(tmp_path / "scenario-replay.yaml")
+    assert [(p.at_s, p.value) for p in replay.parameters] == [(0.2, 0.7), (0.4, 2.0)]
+    flood = [{"event": "param_set", "vehicle": 2, "name": "FORM_A", "value": 1.0, "k": k, "t": k / 50}
+             for k in range(60_000)]
+    name, why = _write_replay(sc, tmp_path, flood)
+    assert name is None and "do not make a scenario that loads" in why and "200,000" in why
+    assert not (tmp_path / "scenario-replay.yaml").exists()

@@ -106,13 +106,13 @@ def test_two_vehicles_on_one_offset_is_an_error_unless_wanted(write_yaml, base_s
     ({"mavlink": {"base_port": 65000}, "vehicles": {"count": 700}}, "mavlink.base_port", "leaves no room"),
     ({"mavlink": {"via": "127.0.0.1:9"}}, "mavlink.via", "applies only with transport: mavlink"),
     ({"mavlink": {"fanout": "broadcast"}}, "mavlink.fanout", "valid: unicast, multicast"),
-    ({"signing": {"key_file": "no-such.key"}}, "signing.key_file", "cannot read the signing key file"),
+    ({"signing": {"key_file": "no-such.key"}}, "signing.key_file", "no such file"),
     ({"parameters": [{"at_s": 1, "vehicle": 9, "name": "FORM_A", "value": 1}]}, "parameters[0].vehicle",
      "is not a vehicle id"),
     ({"parameters": [{"at_s": 1, "vehicle": 2, "name": "FORM_Q", "value": 1}]}, "parameters[0].name",
      "no parameter 'FORM_Q'"),
     ({"parameters": [{"at_s": 1, "vehicle": 2, "name": "LINK_RANGE_M", "value": -3}]}, "parameters[0].value",
-     "must be >= 0"),
+     "or 0 (unlimited)"),
 ])
 def test_the_mavlink_signing_and_parameter_keys_are_checked_like_the_rest(tmp_path, write_yaml, capsys, section,
                                                                         where, fragment):
@@ -130,7 +130,8 @@ def test_the_mavlink_signing_and_parameter_keys_are_checked_like_the_rest(tmp_pa
 
 
 @pytest.mark.parametrize("content,mode,fragment", [
-    (b"\x01" * 32, 0o644, "readable by other users; chmod 600"),
+    (b"\x01" * 32, 0o644, "the group or others may use it; chmod 600"),
+    (b"\x01" * 32, 0o640, "mode 0640: the group or others may use it"),
     (b"\x01" * 31, 0o600, "32 raw bytes or 64 hex digits"),
     (b"zz" * 32 + b"\n", 0o600, "32 raw bytes or 64 hex digits"),
 ])

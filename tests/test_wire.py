@@ -196,3 +196,22 @@ def test_crc_kernel_is_mavlinks_x25():
     for n in [0, 1, 2, 7, 8, 9, 15, 16, 17, 241, 280]:
         data = rng.integers(0, 256, n).astype(np.uint8)
         assert _crc_x25(data, 0, n, 0xFFFF) == x25crc(bytes(data)).crc
+
+
+@pytest.mark.parametrize("value", [1e30, -1e30, 1e300, math.nan, math.inf, -math.inf, 3e38, 2.2e9])
+def test_a_runaway_state_is_saturated_in_telemetry_counted_and_never_ends_the_vehicle(value):
+    """A state no field can carry (a gain of 1e30 once made it) gives frames still, each field at its range."""
+    enc = Encoder(5)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        eta = np.where(rng.random(6) < 0.5, value, rng.normal(size=6))
+        frames = enc.ground_station(1.0, eta, eta * 2)
+        assert [f[10:-2] for f in frames] == [f[10:-2] for f in enc.ground_station_pymavlink(1.0, eta, eta * 2)]
+        msgs = [m for f in frames for m in mavlink2.MAVLink(None).parse_buffer(f)]
+        assert [m.get_type() for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"]
+        gpi = msgs[2]
+        assert -2**31 <= gpi.lat < 2**31 and -2**31 <= gpi.alt < 2**31 and 0 <= gpi.hdg < 36000
+    assert enc.saturated > 0
+    calm = Encoder(6)
+    calm.ground_station(1.0, np.ones(6), np.ones(6))
+    assert calm.saturated == 0

@@ -99,6 +99,7 @@ class Encoder:
         if not 1 <= sysid <= 250:
             raise ValueError(f"MAVLink sysid must be 1..250, got {sysid}")
         self.sysid = sysid
+        self.saturated = 0  # ground-station frames whose values a field could not carry, saturated
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.origin = origin or GeoOrigin()
         self._odo = self.mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 0.0, 0.0, 0.0,
@@ -162,20 +163,49 @@ class Encoder:
                 self._pack(m.global_position_int_encode(*gpi))]
 
     def _gcs_fields(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> tuple[tuple, tuple, tuple]:
-        """The fields of the three ground-station messages, in their wire order."""
+        """The fields of the three ground-station messages, in their wire order.  A value that its field
+        cannot carry (a state run away to 1e30, NaN in an integer) is saturated to the field's range and
+        counted in ``saturated``: telemetry never ends a vehicle."""
         ms = int(t_s * 1000) & 0xFFFFFFFF
         e, v = np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist()
+        if not all(map(_carried, e + v)):
+            self.saturated += 1
+            e, v = [_f32(x) for x in e], [_f32(x) for x in v]
         o = self.origin
         lat = o.lat_deg + math.degrees(e[0] / _EARTH_R_M)
         lon = o.lon_deg + math.degrees(e[1] / (_EARTH_R_M * math.cos(math.radians(o.lat_deg))))
-        hdg = int(round(math.degrees(e[5]) % 360 * 100)) % 36000
+        hdg = _i(round(math.degrees(e[5]) % 360 * 100) if math.isfinite(e[5]) else 0, 0, 35999)
+        ints = (lat * 1e7, lon * 1e7, (o.alt_m - e[2]) * 1000, -e[2] * 1000)
+        if not all(math.isfinite(x) and -_I32 <= x < _I32 for x in ints):
+            self.saturated += 1
+        lat_i, lon_i, alt_i, rel_i = (_i(x, -_I32, _I32 - 1) for x in ints)
         return ((ms, e[3], e[4], e[5], v[3], v[4], v[5]), (ms, e[0], e[1], e[2], v[0], v[1], v[2]),
-                (ms, int(lat * 1e7), int(lon * 1e7), int((o.alt_m - e[2]) * 1000), int(-e[2] * 1000),
-                 _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg))
+                (ms, lat_i, lon_i, alt_i, rel_i, _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg))
+
+
+_I32 = 2 ** 31
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _carried(x: float) -> bool:
+    """Whether a float32 field carries ``x`` (NaN and inf it does, as IEEE values; a finite value past float32's
+    range it cannot: struct raises)."""
+    return not math.isfinite(x) or abs(x) <= _F32_MAX
+
+
+def _f32(x: float) -> float:
+    return max(-_F32_MAX, min(_F32_MAX, x)) if math.isfinite(x) else x
+
+
+def _i(x: float, lo: int, hi: int) -> int:
+    """``x`` as an integer field of range [lo, hi]: saturated, NaN as 0."""
+    if math.isnan(x):
+        return 0
+    return int(max(lo, min(hi, x)))
 
 
 def _cm(x: float) -> int:
-    return max(-32768, min(32767, int(round(x * 100))))
+    return _i(round(x * 100) if math.isfinite(x) else (0 if math.isnan(x) else x), -32768, 32767)
 
 
 _ODO = mavlink2.MAVLink_odometry_message

@@ -316,7 +316,12 @@ class GroundStation:
     def _param_set(self, name: str, value: float, by: int, reply: list[Addr]) -> None:
         why = params.apply(self.node, name, value)
         if why is None:
-            self._event("param_set", name=name, value=value, by_sysid=by)
+            for e in reversed(self.events):  # one set per parameter and step: the last one, which the step runs with
+                if e["event"] == "param_set" and e["name"] == name and e["k"] == self.node.k:
+                    e.update(value=value, by_sysid=by)
+                    break
+            else:
+                self._event("param_set", name=name, value=value, by_sysid=by)
         else:
             self._event("param_refused", name=name, value=value, by_sysid=by, why=why)
         values = params.read(self.node)

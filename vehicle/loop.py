@@ -308,7 +308,7 @@ class VehicleLoop:
         }
         if self.ground is not None:
             g = self.ground
-            msg["ground"] = {**g.counts, "links": [{"sysid": ln["sysid"], "addr": f"{a[0]}:{a[1]}", "up": ln["up"]}
+            msg["ground"] = {**g.counts, "saturated": n.encoder.saturated, "links": [{"sysid": ln["sysid"], "addr": f"{a[0]}:{a[1]}", "up": ln["up"]}
                                                    for a, ln in g.links.items()]}
         udp = self.ground_port if self.ground_port is not None else None
         if udp is not None:

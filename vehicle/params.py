@@ -9,8 +9,10 @@
     LIM_ACCEL_MPS2, LIM_PITCH_DEG            its limits; 0: unlimited (pitch: 0 < value < 90)
     SYSID_THISMAV                            its MAVLink system id: read only
 
-A value set takes effect at the next step boundary (the loop applies it between steps), with the
-checks the scenario's keys have: a gain out of its range is refused and the value stays.  A
+A value set takes effect at the next step boundary (the loop applies it between steps), within BOUNDS:
+the one declaration of each parameter's range, which the scenario's keys (control.a, limits.*,
+link.range_m) take theirs from, so a value refused in a file is refused on the wire too.  A value
+out of range is refused and the value in force stays.  A
 scenario's ``parameters`` schedule sets them the same way at a stated step (``Node.step`` applies
 it, in ``sim`` and in every vehicle alike), which is how a run with live PARAM_SETs is reproduced.
 """
@@ -19,13 +21,53 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 
 if TYPE_CHECKING:
     from vehicle.node import Node
 
-__all__ = ["NAMES", "read", "apply", "check", "READ_ONLY"]
+__all__ = ["NAMES", "read", "apply", "check", "READ_ONLY", "BOUNDS", "Bound"]
+
+
+class Bound(NamedTuple):
+    """A parameter's range: above ``lo`` (or at it, if ``lo_in``), below ``hi`` (or at it, if ``hi_in``);
+    ``zero`` if 0 also stands for "unlimited" (a limit or a range that a scenario leaves null or .inf)."""
+
+    lo: float
+    lo_in: bool
+    hi: float
+    hi_in: bool
+    zero: bool = False
+
+    def holds(self, x: float) -> bool:
+        if self.zero and x == 0:
+            return True
+        return (x >= self.lo if self.lo_in else x > self.lo) and (x <= self.hi if self.hi_in else x < self.hi)
+
+    def text(self) -> str:
+        span = f"{'[' if self.lo_in else '('}{self.lo:g}, {self.hi:g}{']' if self.hi_in else ')'}"
+        return span + (" or 0 (unlimited)" if self.zero else "")
+
+    def meta(self) -> dict[str, float]:
+        """The range as JSON Schema / msgspec bounds (the scenario key's, where 0 is not a value)."""
+        return {"ge" if self.lo_in else "gt": self.lo, "le" if self.hi_in else "lt": self.hi}
+
+
+# The one declaration of what each settable parameter may be (swarm_emu.scenario.spec takes its keys' bounds
+# from here).  Gains as the paper's law allows them, limits wide of any vehicle but far inside what the
+# integration and the MAVLink fields carry.
+BOUNDS: dict[str, Bound] = {
+    "FORM_A": Bound(0.0, False, 100.0, True),
+    "FORM_B": Bound(0.0, False, 100.0, True),
+    "FORM_CHI_X": Bound(0.0, False, 1.0, False),
+    "FORM_CHI_V": Bound(0.0, False, 1.0, False),
+    "LINK_RANGE_M": Bound(0.0, False, 1e7, True, zero=True),
+    "LIM_SPEED_MPS": Bound(0.0, False, 1000.0, True, zero=True),
+    "LIM_RATE_DPS": Bound(0.0, False, 36000.0, True, zero=True),
+    "LIM_ACCEL_MPS2": Bound(0.0, False, 1000.0, True, zero=True),
+    "LIM_PITCH_DEG": Bound(0.0, False, 89.0, True),
+}
 
 
 def _inf_as_zero(x: float) -> float:
@@ -69,14 +111,10 @@ def check(name: str, value: float) -> str | None:
         return f"{name} is read only"
     if not math.isfinite(value):
         return f"{name} must be a finite number, not {value!r}"
-    if name in ("FORM_A", "FORM_B") and not value > 0:
-        return f"{name} must be > 0"
-    if name in ("FORM_CHI_X", "FORM_CHI_V") and not 0 < value < 1:
-        return f"{name} (the gain {_GAIN[name]}) must be in (0, 1)"
-    if name == "LIM_PITCH_DEG" and not 0 < value < 90:
-        return "LIM_PITCH_DEG must be in (0, 90)"
-    if name not in _GAIN and name != "LIM_PITCH_DEG" and value < 0:
-        return f"{name} must be >= 0 (0: unlimited)"
+    bound = BOUNDS[name]
+    if not bound.holds(value):
+        gain = f" (the gain {_GAIN[name]})" if name in _GAIN else ""
+        return f"{name}{gain} must be in {bound.text()}, not {value:g}"
     return None
 
 

@@ -1,7 +1,8 @@
 """The MAVLink signing key: read from its file, checked, never copied anywhere else.
 
 A key file holds the 32-byte secret raw (32 bytes) or as 64 hex digits (a trailing newline allowed),
-and must not be readable by other users.  The scenario names the file, never the key; a run folder,
+and must be a regular file that neither the group nor others may use (mode 0600 or 0400, as ssh
+asks of a private key; checked on the open descriptor, before a byte is read).  The scenario names the file, never the key; a run folder,
 a log, ``endpoints.json`` or a tlog never holds it.  ``swarm-emu keygen FILE`` writes a new one.
 """
 
@@ -9,8 +10,9 @@ from __future__ import annotations
 
 import os
 import secrets
-import stat
 from pathlib import Path
+
+from swarm_emu.files import FileRefused, read_bounded
 
 __all__ = ["KEY_BYTES", "read_key", "write_key"]
 
@@ -21,12 +23,9 @@ def read_key(path: str | Path) -> bytes:
     """The 32-byte secret in ``path``; ValueError saying what is wrong (never showing the key)."""
     p = Path(path)
     try:
-        st = p.stat()
-        data = p.read_bytes()[:4096]
-    except OSError as e:
-        raise ValueError(f"{p}: cannot read the signing key file ({e.strerror})") from None
-    if st.st_mode & stat.S_IROTH:
-        raise ValueError(f"{p}: the signing key file is readable by other users; chmod 600 {p}")
+        data = read_bounded(p, 4096, "signing key file", private=True)
+    except FileRefused as e:
+        raise ValueError(str(e)) from None
     if len(data) == KEY_BYTES:
         return data
     text = data.strip()

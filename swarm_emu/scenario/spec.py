@@ -29,6 +29,7 @@ from vehicle.clock import Clock
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits as CoreLimits
 from vehicle.formation import SHAPES, offsets
+from vehicle.params import BOUNDS
 
 __all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "Control", "Limits", "Link", "Delay",
            "PairDelay", "Pair", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange", "Loss", "Convergence",
@@ -113,19 +114,20 @@ class Formation(_Section):
 class Control(_Section):
     """Gains of eq. (1.2): u_i = sum_j a sig(e_x)^chi_x + b sig(e_v)^chi_v (paper: a = b = 1, chi = 0.3)."""
 
-    a: _num("position gain", gt=0.0, le=100.0) = 1.0
-    b: _num("velocity gain", gt=0.0, le=100.0) = 1.0
-    chi_x: _num("position exponent", gt=0.0, lt=1.0) = 0.3
-    chi_v: _num("velocity exponent", gt=0.0, lt=1.0) = 0.3
+    a: _num("position gain", **BOUNDS["FORM_A"].meta()) = 1.0
+    b: _num("velocity gain", **BOUNDS["FORM_B"].meta()) = 1.0
+    chi_x: _num("position exponent", **BOUNDS["FORM_CHI_X"].meta()) = 0.3
+    chi_v: _num("velocity exponent", **BOUNDS["FORM_CHI_V"].meta()) = 0.3
 
 
 class Limits(_Section):
     """Actuation limits (the paper's second case); null: unlimited."""
 
-    max_speed_mps: _opt("bound on the inertial speed (m/s)", gt=0.0) = None
-    max_rate_dps: _opt("bound on each Euler rate (deg/s)", gt=0.0) = None
-    max_accel_mps2: _opt("bound on the commanded acceleration (m/s^2)", gt=0.0) = None
-    max_pitch_deg: _num("pitch is held at or below this (deg): T_Theta is singular at 90", gt=0.0, le=89.0) = 80.0
+    max_speed_mps: _opt("bound on the inertial speed (m/s)", **BOUNDS["LIM_SPEED_MPS"].meta()) = None
+    max_rate_dps: _opt("bound on each Euler rate (deg/s)", **BOUNDS["LIM_RATE_DPS"].meta()) = None
+    max_accel_mps2: _opt("bound on the commanded acceleration (m/s^2)", **BOUNDS["LIM_ACCEL_MPS2"].meta()) = None
+    max_pitch_deg: _num("pitch is held at or below this (deg): T_Theta is singular at 90",
+                        **BOUNDS["LIM_PITCH_DEG"].meta()) = 80.0
 
 
 # -- the link ------------------------------------------------------------------------------------

@@ -16,11 +16,13 @@ from typing import Any
 import yaml
 
 from swarm_emu.errors import ScenarioError
+from swarm_emu.files import FileRefused, read_text_bounded
 
-__all__ = ["load_yaml", "Source", "MAX_BYTES", "MAX_NODES"]
+__all__ = ["load_yaml", "Source", "MAX_BYTES", "MAX_NODES", "MAX_DEPTH"]
 
 MAX_BYTES = 4 * 1024 * 1024  # a scenario file larger than this is refused before it is parsed
 MAX_NODES = 200_000  # values a document may expand to (aliases included): a "billion laughs" stops here
+MAX_DEPTH = 64  # mappings and lists inside each other: a scenario needs five or six
 
 _BOOL_TAG = "tag:yaml.org,2002:bool"
 _INT_TAG = "tag:yaml.org,2002:int"
@@ -85,7 +87,7 @@ class _Converter:
         return self._scalar(node, path)
 
     def _scalar(self, node: yaml.ScalarNode, path: tuple) -> Any:
-        text, plain = node.value, node.style is None
+        text, plain = node.value, not node.style  # (None from the Python parser, "" from libyaml)
         if node.tag == _BOOL_TAG and plain and text.lower() not in ("true", "false"):
             raise self.err(path, node, f"{text!r} is a YAML 1.1 boolean ({text!r} reads as "
                            f"{text.lower() in ('yes', 'y', 'on')}); write true or false, or quote it for a string")
@@ -102,23 +104,30 @@ class _Converter:
         return self._constructor.construct_object(node, deep=True)
 
 
+def _check_depth(text: str, loader, name: str) -> None:
+    """Refuse nesting deeper than MAX_DEPTH from the event stream, before anything recursive sees it."""
+    depth = 0
+    for ev in yaml.parse(text, Loader=loader):
+        if isinstance(ev, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise ScenarioError(name, (), f"nests mappings and lists more than {MAX_DEPTH} deep; a scenario "
+                                    "needs a few levels", line=ev.start_mark.line + 1)
+        elif isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+
+
 def load_yaml(path: str | Path) -> tuple[Any, dict[tuple, int]]:
     """(value, lines) of a YAML file: plain dicts/lists/scalars and the line of each key path."""
-    p = Path(path)
     name = str(path)
     try:
-        size = p.stat().st_size
-        if size > MAX_BYTES:
-            raise ScenarioError(name, (), f"is {size:,} bytes; a scenario file may be at most {MAX_BYTES:,}")
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(name, (), "no such file") from None
-    except IsADirectoryError:
-        raise ScenarioError(name, (), "is a directory, not a scenario file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ScenarioError(name, (), f"cannot be read: {e}") from None
+        text = read_text_bounded(path, MAX_BYTES, "scenario file")
+    except FileRefused as e:
+        raise ScenarioError(name, (), str(e).removeprefix(f"{name}: ")) from None
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml where installed: the same nodes, 10x faster
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        _check_depth(text, loader, name)
+        node = yaml.compose(text, Loader=loader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None

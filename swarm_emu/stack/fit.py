@@ -47,6 +47,10 @@ def _runs(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lens[vals == 0], lens[vals == 1]
 
 
+FRAME_KEYS = ("t", "src", "dst", "delivered", "delay_s", "distance_m")  # what a fit reads of stack_frames.npz
+MAX_FRAMES_BYTES = 4 * 1024 ** 3  # of stack_frames.npz, unpacked: a day of 40 vehicles at 50 Hz is under this
+
+
 def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
     """The fitted ``link`` section and its goodness of fit."""
     sent = len(frames["t"])
@@ -159,8 +163,12 @@ def main_fit(run: str | Path) -> int:
     if not f.exists():
         raise InputError(f"{run}: no {FRAMES_FILE}: not the run folder of an `up` with link.external (a comms "
                          "stack in the loop), or the run did not close")
-    with np.load(f) as z:
-        frames = {k: z[k] for k in z.files}
+    from swarm_emu.files import FileRefused, read_npz
+
+    try:
+        frames = read_npz(f, MAX_FRAMES_BYTES, FRAME_KEYS, "stack frames file")
+    except FileRefused as e:
+        raise InputError(str(e)) from None
     out = fit_link(frames)
     sc = load_scenario(run / "scenario.yaml")
     data = scenario_to_dict(sc)

@@ -26,16 +26,19 @@ from typing import Any
 
 import numpy as np
 
+from swarm_emu.files import read_bounded
+
 __all__ = ["measure", "sent_frames", "RX_DTYPE", "FRAMES_FILE"]
 
 RX_DTYPE = np.dtype([("ns", "<i8"), ("tus", "<i8"), ("len", "<u2"), ("sysid", "u1"), ("seq", "u1"), ("code", "i1")])
 FRAMES_FILE = "stack_frames.npz"
+MAX_RECORD_BYTES = 8 * 1024 ** 3  # a vehicle's tlog or receive record: days of 50 Hz at 40 vehicles
 _OK, _BAD_CRC = 0, 2  # vehicle.framing's codes
 
 
 def sent_frames(tlog: Path, sysid: int) -> tuple[np.ndarray, np.ndarray]:
     """(sample time us, send time s) of every ODOMETRY of ``sysid`` in its tlog, in send order."""
-    data = tlog.read_bytes() if tlog.exists() else b""
+    data = read_bounded(tlog, MAX_RECORD_BYTES, "tlog") if tlog.exists() else b""
     tus, ts, i = [], [], 0
     while i + 8 + 12 <= len(data):
         t = int.from_bytes(data[i:i + 8], "big")
@@ -69,7 +72,8 @@ def measure(path: Path, sc, traj: tuple) -> tuple[dict[str, Any], dict[str, np.n
     all_delays = []
     for i in ids:
         f = path / "vehicles" / f"{i}.rx.bin"
-        rx = np.fromfile(f, dtype=RX_DTYPE) if f.exists() else np.zeros(0, dtype=RX_DTYPE)
+        raw = read_bounded(f, MAX_RECORD_BYTES, "receive record") if f.exists() else b""
+        rx = np.frombuffer(raw[:len(raw) - len(raw) % RX_DTYPE.itemsize], dtype=RX_DTYPE)  # (a record cut short: dropped)
         rx = rx[np.argsort(rx["ns"], kind="stable")]
         unattributed += int(((rx["code"] == _BAD_CRC) & ~np.isin(rx["sysid"], ids)).sum())
         for j in ids:

@@ -50,7 +50,9 @@ def _wait_started(run: Path, timeout_s: float) -> tuple[dict[str, Any], float | 
             for line in ev.read_text().splitlines():
                 if '"run_start"' in line:
                     rec = json.loads(line)
-                    return json.loads((run / "endpoints.json").read_text()), rec.get("start_wall")
+                    from swarm_emu.up.control import read_endpoints
+
+                    return read_endpoints(run), rec.get("start_wall")
         if time.monotonic() > deadline:
             raise RunError(f"{run}: no run started there within {timeout_s:g} s (no run_start in events.jsonl)")
         time.sleep(0.05)
@@ -58,7 +60,13 @@ def _wait_started(run: Path, timeout_s: float) -> tuple[dict[str, Any], float | 
 
 def _captured(run: Path, sysid: int) -> list[bytes]:
     """The frames of the victim's tlog (8-byte time stamp, then one MAVLink frame, each)."""
-    data = (run / f"vehicle-{sysid}.tlog").read_bytes() if (run / f"vehicle-{sysid}.tlog").exists() else b""
+    from swarm_emu.files import FileRefused, read_bounded
+
+    tlog = run / f"vehicle-{sysid}.tlog"
+    try:
+        data = read_bounded(tlog, 1 << 30, "tlog") if tlog.exists() else b""
+    except FileRefused as e:
+        raise InputError(str(e)) from None
     out, i = [], 0
     while i + 8 + 12 <= len(data):
         i += 8

@@ -33,7 +33,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
     link_stats = _merge_link_events(folder, path, ids, sc)
     vehicle_events = _merge_vehicle_events(folder, path, ids)
-    replay = _write_replay(sc, path, vehicle_events)
+    replay, replay_error = _write_replay(sc, path, vehicle_events)
     # a vehicle down for a while (killed, then a new process; frozen) stays where it was meanwhile
     t, got_ids, eta, eta_dot = read_trajectory(path / "trajectory.csv", ids=survivors or None,
                                                hold_gaps=_had_process_faults(swarm))
@@ -54,6 +54,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
              "silence_max_s": silence, **({"stack": stack} if stack is not None else {}),
              "ground_station": _ground_summary(sc, stats, vehicle_events), "replay": replay,
+             **({"replay_error": replay_error} if replay_error else {}),
              "access": {**(swarm.access.summary(swarm.external_credentials) if swarm.router is not None
                            else {"mode": "external-router", "external_publish": [], "external_credentials": None}),
                         "mavlink_control": sc.gcs_control}}
@@ -209,27 +210,38 @@ def _requests(path: Path) -> list[dict[str, Any]]:
     return out
 
 
-def _write_replay(sc: Scenario, path: Path, events: list[dict[str, Any]]) -> str | None:
+def _write_replay(sc: Scenario, path: Path, events: list[dict[str, Any]]) -> tuple[str | None, str | None]:
     """scenario-replay.yaml: the resolved scenario with what ground stations did live, each at the step it
-    took effect: parameter sets added to its ``parameters`` schedule, injected failures to its
-    ``faults``; None if they did nothing."""
+    took effect: parameter sets added to its ``parameters`` schedule (the last of each parameter at each
+    step: the value that step ran with), injected failures to its ``faults``.  Returns (the file, None),
+    (None, None) if they did nothing, or (None, why) if the replay would not load as a scenario (it is
+    then not written: a replay file always loads)."""
     live = [e for e in events if e.get("event") == "param_set" and e.get("by") != "schedule"]
     injected = _live_faults(sc, events) + _live_link_faults(sc, _requests(path))
     if not live and not injected:
-        return None
+        return None, None
     import msgspec
 
-    from swarm_emu.scenario import scenario_yaml, with_overrides
+    from swarm_emu.errors import ScenarioError
+    from swarm_emu.scenario import load_scenario, scenario_yaml, with_overrides
 
+    last = {(e["vehicle"], e["name"], e["k"]): e for e in live}  # (in step order: the last set of a step wins)
     sets = [msgspec.to_builtins(p) for p in sc.parameters] + [
-        {"at_s": e["k"] / sc.rate_hz, "vehicle": e["vehicle"], "name": e["name"], "value": e["value"]} for e in live]
+        {"at_s": e["k"] / sc.rate_hz, "vehicle": e["vehicle"], "name": e["name"], "value": e["value"]}
+        for e in last.values()]
     faults = [{k: v for k, v in msgspec.to_builtins(f).items() if v is not None} for f in sc.faults] + injected
-    replay = with_overrides(sc, "the run's live changes", parameters=sorted(sets, key=lambda p: p["at_s"]),
-                            faults=faults)
-    (path / "scenario-replay.yaml").write_text(
-        "# the run's scenario with its live parameter sets as a schedule: `swarm-emu up` or `sim` of this file\n"
-        "# sets them at the same steps\n" + scenario_yaml(replay), encoding="utf-8")
-    return "scenario-replay.yaml"
+    target = path / "scenario-replay.yaml"
+    try:
+        replay = with_overrides(sc, "the run's live changes", parameters=sorted(sets, key=lambda p: p["at_s"]),
+                                faults=faults)
+        text = ("# the run's scenario with its live parameter sets as a schedule: `swarm-emu up` or `sim` of this "
+                "file\n# sets them at the same steps\n" + scenario_yaml(replay))
+        target.write_text(text, encoding="utf-8")
+        load_scenario(target)  # what a user will do with it: it must load
+    except ScenarioError as e:
+        target.unlink(missing_ok=True)
+        return None, f"the run's live changes do not make a scenario that loads: {e}"
+    return "scenario-replay.yaml", None
 
 
 def _ground_summary(sc: Scenario, stats: list[dict[str, Any]], events: list[dict[str, Any]]) -> dict[str, Any] | None:

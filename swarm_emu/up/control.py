@@ -22,15 +22,19 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import secrets
 import time
 from pathlib import Path
 from typing import Any
 
+from link.names import NAME_RE
 from swarm_emu.errors import InputError, RunError
+from swarm_emu.files import MIB, FileRefused, read_text_bounded
 from vehicle.faults import LIVE as LIVE_FAULTS  # type -> the key of its value
 
-__all__ = ["serve", "ask", "LIVE_FAULTS"]
+__all__ = ["serve", "ask", "read_endpoints", "LIVE_FAULTS"]
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[A-Za-z0-9.\-\[\]:]+:\d{1,5}$")
 
 
 MAX_REQUEST_BYTES = 4096
@@ -158,22 +162,52 @@ def serve(sc, polled, transport, keys, folder, board, alive: list[int]) -> None:
         transport.put(keys.reply, json.dumps(reply).encode())
 
 
+def read_endpoints(run: Path) -> dict[str, Any]:
+    """The run folder's endpoints.json, checked as far as a tool relies on it (a JSON object naming the run
+    and its router); InputError naming the file and what is wrong."""
+    path = run / "endpoints.json"
+    if not path.exists():
+        raise InputError(f"{run}: not a run folder of `swarm-emu up` (no endpoints.json)")
+    try:
+        data = json.loads(read_text_bounded(path, 16 * MIB, "endpoints file"))
+    except FileRefused as e:
+        raise InputError(str(e)) from None
+    except ValueError as e:
+        raise InputError(f"{path}: not JSON ({e}); a run's endpoints.json is written by `swarm-emu up`") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: a JSON {type(data).__name__}, not the object `swarm-emu up` writes")
+    run_name, router = data.get("run"), data.get("router")
+    if not isinstance(run_name, str) or not NAME_RE.fullmatch(run_name):
+        raise InputError(f"{path}: run {run_name!r} is not a run name (1-64 of A-Z a-z 0-9 _ -)")
+    if router is not None and not (isinstance(router, str) and _ENDPOINT.fullmatch(router)):
+        raise InputError(f"{path}: router {router!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447")
+    return data
+
+
 def ask(run: str | Path, request: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
     """Send ``request`` to the run in folder ``run`` and return its answer (RunError if none comes)."""
     import zenoh
 
     run = Path(run)
+    ep = read_endpoints(run)
+    name = ep["run"]
     creds = run / "private" / "zenoh-external.json5"
-    endpoints = run / "endpoints.json"
-    if not endpoints.exists():
-        raise InputError(f"{run}: not a run folder of `swarm-emu up` (no endpoints.json)")
-    name = json.loads(endpoints.read_text())["run"]
-    if creds.exists():
-        conf = zenoh.Config.from_file(str(creds))
+    if creds.exists() or creds.is_symlink():
+        try:
+            conf = zenoh.Config.from_json5(read_text_bounded(creds, MIB, "credentials file", private=True))
+        except FileRefused as e:
+            raise InputError(str(e)) from None
+        except (zenoh.ZError, ValueError, TypeError) as e:
+            why = " ".join(str(e).split())  # (Zenoh's parse errors draw the line in several)
+            raise InputError(f"{creds}: not the run's Zenoh credentials ({type(e).__name__}: {why})") from None
     else:  # an --insecure run
         from link.zenoh_transport import zenoh_config
 
-        conf = zenoh_config("client", connect=[json.loads(endpoints.read_text())["router"]])
+        try:
+            conf = zenoh_config("client", connect=[ep["router"]])
+        except (zenoh.ZError, ValueError, TypeError) as e:
+            why = " ".join(str(e).split())
+            raise InputError(f"{run / 'endpoints.json'}: router {ep['router']!r} is not a Zenoh endpoint ({why})") from None
     request = {**request, "id": secrets.token_hex(8)}
     try:
         session = zenoh.open(conf)
