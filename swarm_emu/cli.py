@@ -145,8 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
         sp.add_argument("--junit", metavar="FILE", help="also write the expectations as JUnit XML")
         sp.add_argument("--force", action="store_true",
-                        help="replace an existing --out folder whole (never appended to), and write a trajectory "
-                             "larger than the usual bound")
+                        help="replace an existing --out folder whole (never appended to) if a run made it (never "
+                             "the current, home or scenario's folder), and write a trajectory larger than the "
+                             "usual bound")
+        sp.add_argument("--out-mode", choices=("700", "750", "755"), default="700",
+                        help="permissions of the run folder (default 700: only you; its tlogs and endpoints.json "
+                             "show where every vehicle is and how to reach it); 750: your group may read it")
 
     s = sub.add_parser("sim", help="run a scenario in one process (vectorised, deterministic)",
                        description="Run every vehicle of a scenario in this process and write a run folder.",
@@ -377,7 +381,8 @@ def _sim(args) -> int:
     from swarm_emu.sim.runner import run_sim
 
     sc = _apply_overrides(load_scenario(args.file), args)
-    summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit, force=args.force)
+    summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit, force=args.force,
+                      out_mode=int(args.out_mode, 8))
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED
@@ -392,7 +397,8 @@ def _up(args) -> int:
             check_endpoint(getattr(args, flag), f"--{flag}")
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_up(sc, out=args.out, force=args.force, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
-                     connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure)
+                     connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure,
+                     out_mode=int(args.out_mode, 8))
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED

@@ -172,3 +172,74 @@ def test_fit_link_on_a_garbage_frames_file_is_one_line(tmp_path, capsys):
     _npz(run / FRAMES_FILE, {"t": np.zeros(3)})
     assert main(["fit-link", str(run)]) == 2
     one_line_error(capsys, "has no src")
+
+
+def _sim(out, *extra) -> int:
+    return main(["sim", SEVEN, "--out", str(out), "-q", "--no-plots", "--duration-s", "0.5", *extra])
+
+
+def test_force_replaces_a_run_folder_and_nothing_else(tmp_path, capsys, monkeypatch):
+    run = tmp_path / "run"
+    assert _sim(run) == 1
+    assert (run / ".swarm-emu-run").is_file()
+    assert _sim(run, "--force") == 1 and (run / "summary.json").exists()  # a run's folder: replaced
+    precious = tmp_path / "somewhere"
+    (precious / ".ssh").mkdir(parents=True)
+    (precious / ".ssh" / "id_rsa").write_text("secret")
+    (precious / "Documents").mkdir()
+    assert _sim(precious, "--force") == 2
+    one_line_error(capsys, str(precious), "no run made", "--force replaces only a run folder")
+    assert (precious / ".ssh" / "id_rsa").read_text() == "secret"
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "mine.txt").write_text("keep")
+    (work / ".swarm-emu-run").write_text("{}")  # even a folder that looks like a run's
+    monkeypatch.chdir(work)
+    for out, why in ((".", "is the current folder"), ("..", "is the current folder or holds it"),
+                     (str(tmp_path), "holds it")):
+        assert _sim(out, "--force") == 2
+        one_line_error(capsys, why)
+    monkeypatch.setenv("HOME", str(precious))
+    assert _sim(precious, "--force") == 2
+    one_line_error(capsys, "is the home folder")
+    assert (work / "mine.txt").read_text() == "keep"
+
+
+def test_force_never_replaces_the_scenarios_folder_or_follows_a_link(tmp_path, capsys):
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    scenario = folder / "s.yaml"
+    scenario.write_text((SCENARIOS / "seven.yaml").read_text())
+    (folder / ".swarm-emu-run").write_text("{}")
+    assert main(["sim", str(scenario), "--out", str(folder), "-q", "--no-plots", "--duration-s", "0.5",
+                 "--force"]) == 2
+    one_line_error(capsys, "the scenario's folder")
+    assert scenario.exists()
+    target = tmp_path / "target"
+    target.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(target)
+    assert _sim(link) == 2
+    one_line_error(capsys, "is a symbolic link")
+    assert _sim(link, "--force") == 2
+    one_line_error(capsys, "is a symbolic link")
+
+
+def test_a_run_folder_is_the_users_alone_unless_asked(tmp_path):
+    import stat
+
+    assert _sim(tmp_path / "a") == 1
+    assert stat.S_IMODE((tmp_path / "a").stat().st_mode) == 0o700
+    assert _sim(tmp_path / "b", "--out-mode", "750") == 1
+    assert stat.S_IMODE((tmp_path / "b").stat().st_mode) == 0o750
+
+
+@pytest.mark.parametrize("grant,ok", [("3/mavlink", True), ("*/mavlink", True), ("*/rx", True), ("*", False),
+                                      ("**", False), ("clock", False), ("control", False), ("*/status", False),
+                                      ("3/**", False), ("request", False)])
+def test_only_the_vehicles_frame_keys_may_be_granted_to_outsiders(tmp_path, capsys, grant, ok):
+    s = tmp_path / "s.yaml"
+    s.write_text((SCENARIOS / "seven.yaml").read_text() + f"access: {{external_publish: ['{grant}']}}\n")
+    assert main(["validate", str(s)]) == (0 if ok else 2)
+    if not ok:
+        one_line_error(capsys, "access.external_publish[0]", "*/mavlink", "never granted")

@@ -6,6 +6,7 @@ Real vehicle processes, real UDP sockets and real pymavlink frames, on 127.0.0.1
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -253,6 +254,10 @@ def test_signing_refuses_every_attack_while_the_swarm_forms_and_without_it_a_spo
     code, s, _ = _attacked_run(tmp_path, "unsigned", ["spoof"])
     assert code == 1 and not s["passed"]
     assert s["final_formation_error_m"] > 1.0  # vehicle 3's neighbours steered by a vehicle 3 that is not there
+    over = s["link_accounting"]["admitted_over_sent"]  # the forged frames, booked as vehicle 3's, are said to be more
+    assert over and all(pair.startswith("3->") and n > 0 for pair, n in over.items()), over
+    (ev,) = [e for e in events(tmp_path / "unsigned") if e.get("event") == "admitted_over_sent"]
+    assert ev["pairs"] == over
 
 
 def test_two_swarms_side_by_side_take_different_ports_and_do_not_hear_each_other(tmp_path):
@@ -470,3 +475,54 @@ def test_a_default_run_cannot_be_steered_by_a_stranger_and_says_so(tmp_path):
     t, ids, _, eta_dot = read_trajectory(out / "trajectory.csv")
     dv = np.abs(np.diff(eta_dot[:, list(ids).index(2), :3], axis=0)).max(axis=1)
     assert dv[-50:].max() > 1e-4  # its thrusters still work
+
+
+def test_squatted_ports_cannot_stop_a_run_and_the_ground_stations_holder_is_named(tmp_path):
+    from swarm_emu.up.mavlink_plan import AUTO_BASE_PORT, AUTO_BLOCK, AUTO_BLOCKS
+
+    squats = []
+    for k in range(AUTO_BLOCKS):  # every block's lock, as another user could hold them all
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind(("127.0.0.1", AUTO_BASE_PORT + AUTO_BLOCK * k))
+            squats.append(s)
+        except OSError:
+            s.close()
+    gcs_port = free_udp_port()
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # another user listening on the ground station's port
+        try:
+            os.close(r)
+            if os.geteuid() == 0:
+                os.setgid(65534)
+                os.setuid(65534)
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", gcs_port))
+            os.write(w, b"1")
+            time.sleep(60)
+        finally:
+            os._exit(0)
+    os.close(w)
+    try:
+        assert os.read(r, 1) == b"1"
+        out = tmp_path / "up"
+        done = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--transport",
+                               "mavlink", "--clock", "lockstep", "--duration-s", "2", "--out", str(out), "--no-plots",
+                               "--gcs", f"udpout:127.0.0.1:{gcs_port}"], capture_output=True, text=True, timeout=120)
+    finally:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        held = {s.getsockname()[1] for s in squats}
+        for s in squats:
+            s.close()
+    assert done.returncode == 1, done.stderr  # (2 s: too short to converge), not 3
+    base = json.loads((out / "endpoints.json").read_text())["mavlink"]["base_port"]
+    assert base not in held and len(held) > AUTO_BLOCKS // 2
+    (ev,) = [e for e in events(out) if e.get("event") == "gcs_port"]
+    holder = ev["holder"]
+    assert holder is not None and holder["addr"] == f"127.0.0.1:{gcs_port}"
+    assert summary(out)["ground_station"]["port_holder"] == holder
+    if os.geteuid() == 0:
+        assert holder["uid"] == 65534 and not holder["mine"] and holder["pid"] == pid
+        assert "held by another user" in done.stderr

@@ -170,9 +170,12 @@ def link_accounting(sent: dict[int, int], heard: dict[int, dict[int, dict[str, i
     Per pair (key "j->i"): the account, and not_heard = sent - admitted (lost before the link model: in
     transport, a queue, a flood budget; or the receiver stopped first).  ``balanced``: every pair's
     admitted equals delivered + dropped + in flight (copies a duplicate fault made are ``duplicate``,
-    on top); the pairs that do not are listed."""
+    on top); the pairs that do not are listed.  ``admitted_over_sent``: the pairs whose receiver admitted
+    more frames as j's than j made, and by how many: frames someone else sent in j's name (a spoofer on an
+    unsigned link), or copies a comms stack under test made; the books of such a pair balance, and are wrong."""
     pairs: dict[str, dict[str, int]] = {}
     unbalanced = []
+    over: dict[str, int] = {}
     totals: dict[str, int] = {}
     for i, by_sender in sorted(heard.items()):
         for j, row in sorted(by_sender.items()):
@@ -181,8 +184,10 @@ def link_accounting(sent: dict[int, int], heard: dict[int, dict[int, dict[str, i
             if fates != row["admitted"]:
                 unbalanced.append(f"{j}->{i}")
             row["not_heard"] = max(0, sent.get(j, row["admitted"]) - row["admitted"])
+            if j in sent and row["admitted"] > sent[j]:
+                over[f"{j}->{i}"] = row["admitted"] - sent[j]
             pairs[f"{j}->{i}"] = row
             for k, v in row.items():
                 totals[k] = totals.get(k, 0) + v
-    return {"balanced": not unbalanced, "unbalanced": unbalanced, "sent": {str(k): v for k, v in sorted(sent.items())},
+    return {"balanced": not unbalanced, "unbalanced": unbalanced, "admitted_over_sent": over, "sent": {str(k): v for k, v in sorted(sent.items())},
             "totals": totals, "pairs": pairs}

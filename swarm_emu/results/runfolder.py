@@ -24,7 +24,7 @@ import numpy as np
 from swarm_emu.errors import InputError
 from swarm_emu.scenario import Scenario, scenario_yaml
 
-__all__ = ["RunFolder", "prepare_run_dir", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files"]
+__all__ = ["RunFolder", "prepare_run_dir", "scenario_folders", "MARKER", "FOLDER_MODE", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files"]
 
 TRAJECTORY_HEADER = "t,id,x,y,z,roll,pitch,yaw,vx,vy,vz,droll,dpitch,dyaw"
 
@@ -60,23 +60,60 @@ def trajectory_rows(t: float, ids: Iterable[int], eta: np.ndarray, eta_dot: np.n
                    for vid, e, v in zip(ids, np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist()))
 
 
-def prepare_run_dir(path: str | Path, *, force: bool = False) -> Path:
-    """The run folder, made new: an existing non-empty folder is refused (a previous run is never
-    overwritten nor appended to) unless ``force``, which replaces it whole; a file or an unwritable
-    place is one InputError naming it."""
+MARKER = ".swarm-emu-run"  # written in every run folder when it is made: --force replaces only a folder holding it
+FOLDER_MODE = 0o700  # a run folder's mode: its tlogs and endpoints.json are for the user who ran it
+
+
+def _protected(p: Path, protect: Iterable[Path]) -> str | None:
+    """Why ``p`` must never be replaced: the current folder or one above it, the home folder or one above it,
+    or a folder that holds (or is) one of ``protect`` (the scenario's); None if it may be."""
+    here, home = Path.cwd().resolve(), Path.home().resolve()
+    if p == here or here.is_relative_to(p):
+        return "is the current folder or holds it"
+    if p == home or home.is_relative_to(p):
+        return "is the home folder or holds it"
+    for q in protect:
+        q = Path(q).resolve()
+        if q == p or q.is_relative_to(p):
+            return f"holds {q} (the scenario's folder)"
+    return None
+
+
+def scenario_folders(sc: Scenario) -> list[Path]:
+    """The folders a run must never replace for ``sc``: the scenario file's, and its signing key's."""
+    out = [Path(sc.source).parent] if sc.source != "<memory>" else []
+    if sc.signing.key_file:
+        out.append(Path(sc.signing.key_file).parent)
+    return out
+
+
+def prepare_run_dir(path: str | Path, *, force: bool = False, protect: Iterable[Path] = (),
+                    mode: int = FOLDER_MODE) -> Path:
+    """The run folder, made new (``mode``, 0700 by default) with its MARKER: an existing non-empty folder is
+    refused (a previous run is never overwritten nor appended to) unless ``force``, which replaces it whole,
+    and only if a run made it (it holds MARKER) and it is none of the folders ``_protected`` names.  A
+    symbolic link, a file or an unwritable place is one InputError naming it."""
     p = Path(path)
+    if p.is_symlink():
+        raise InputError(f"--out {p}: is a symbolic link; give the folder itself (a run never follows a link it "
+                         "would write or replace)")
     if p.exists() and not p.is_dir():
         raise InputError(f"--out {p}: is a file, not a folder; give a new folder for the run")
     if p.is_dir() and any(p.iterdir()):
         if not force:
             raise InputError(f"--out {p}: already holds a run (or other files); give a new folder, or --force to "
                              "replace it whole")
+        why = _protected(p.resolve(), protect)
+        if why is not None:
+            raise InputError(f"--out {p}: {why}; --force never replaces it: give a folder of its own for the run")
+        if not (p / MARKER).is_file() or (p / MARKER).is_symlink():
+            raise InputError(f"--out {p}: holds files that no run made (no {MARKER} in it); --force replaces only "
+                             "a run folder: give a new folder, or empty this one yourself")
         shutil.rmtree(p)
     try:
-        p.mkdir(parents=True, exist_ok=True)
-        probe = p / ".swarm-emu-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        p.mkdir(parents=True, exist_ok=True, mode=mode)
+        p.chmod(mode)  # (mkdir's mode is masked by the umask; a folder that was there empty keeps its own)
+        (p / MARKER).write_text(json.dumps({"made_by": "swarm-emu", "at_unix_s": round(time.time(), 3)}) + "\n")
     except OSError as e:
         raise InputError(f"--out {p}: cannot be written ({e.strerror or e})") from None
     return p
@@ -85,8 +122,9 @@ def prepare_run_dir(path: str | Path, *, force: bool = False) -> Path:
 class RunFolder:
     """A run folder being written, new (see ``prepare_run_dir``).  Use as a context manager; files close on exit."""
 
-    def __init__(self, path: str | Path, *, force: bool = False):
-        self.path = prepare_run_dir(path, force=force)
+    def __init__(self, path: str | Path, *, force: bool = False, protect: Iterable[Path] = (),
+                 mode: int = FOLDER_MODE):
+        self.path = prepare_run_dir(path, force=force, protect=protect, mode=mode)
         self._events = open(self.path / "events.jsonl", "w", encoding="utf-8", buffering=1)
         self._t0 = time.time()
 

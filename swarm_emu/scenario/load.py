@@ -43,8 +43,9 @@ _STEP = re.compile(r"\.([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
 _RULE = re.compile(r"^([a-z_]+): (.*)$", re.S)  # "key: message", as spec's section rules raise them
 _INF_OK = {"range_m"}  # keys where .inf means unlimited
 _PATTERN_HELP = {spec.NAME_RE.pattern: "1-64 characters of A-Z a-z 0-9 _ -"}
-_PATTERN_HELP[typing.get_args(spec.KeyUnderRun)[1].pattern] = "a key expression under swarm/<run>/ such as 3/mavlink, */mavlink or **"
-for _t, _help in ((spec.Ipv4, "an IPv4 address, e.g. 127.0.0.1"),
+for _t, _help in ((spec.KeyUnderRun, f"one of {spec.GRANTABLE} (ID a vehicle id); the clock, control, "
+                                   "requests and status are never granted"),
+                  (spec.Ipv4, "an IPv4 address, e.g. 127.0.0.1"),
                   (spec.UdpEndpoint, "udpout:HOST:PORT with an IPv4 HOST (e.g. udpout:127.0.0.1:14550), or none"),
                   (spec.Via, "HOST:PORT with an IPv4 HOST, e.g. 127.0.0.1:14700")):
     _pattern = typing.get_args(_t)[1].pattern

@@ -265,8 +265,10 @@ class Expect(_Section):
     connected_fraction: _opt("the range graph connected at least this fraction of the time", ge=0.0, le=1.0) = None
 
 
-KeyUnderRun = Annotated[str, Meta(pattern=r"^(\*\*|[A-Za-z0-9_*-]+)(/(\*\*|[A-Za-z0-9_*-]+))*$",
-                                   description="a key expression under swarm/<run>/, e.g. 3/mavlink or */mavlink")]
+GRANTABLE = "ID/mavlink, */mavlink (a vehicle's frames), ID/rx, */rx (what a comms stack delivers to it)"
+KeyUnderRun = Annotated[str, Meta(pattern=r"^([1-9][0-9]{0,2}|\*)/(mavlink|rx)$", description=(
+    "a vehicle's frame key under swarm/<run>/ that external sessions may put on: " + GRANTABLE
+    + "; never the run's clock, control, requests or status"))]
 
 
 class Access(_Section):

@@ -12,7 +12,7 @@ from swarm_emu.results.interrupt import Interrupt
 from swarm_emu.results.linkstats import decision_lines
 from swarm_emu.results.metrics import summarize
 from swarm_emu.results.progress import Progress
-from swarm_emu.results.runfolder import RunFolder, default_run_dir
+from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir, scenario_folders
 from swarm_emu.scenario import Scenario, with_overrides
 from swarm_emu.sim.engine import simulate
 
@@ -36,7 +36,7 @@ ROW_BYTES = 240  # a trajectory row, about (14 repr floats)
 
 
 def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
-            junit: str | Path | None = None, force: bool = False) -> dict[str, Any]:
+            junit: str | Path | None = None, force: bool = False, out_mode: int = FOLDER_MODE) -> dict[str, Any]:
     """Simulate ``sc``, write its run folder, return the summary.  ``force``: replace an existing ``out``
     whole, and write a trajectory past MAX_TRAJECTORY_BYTES."""
     from swarm_emu.scenario.faultspec import check_runnable
@@ -48,7 +48,7 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
                          f"({rows:,} rows); lower duration_s or record.rate_hz, or pass --force")
     path = Path(out) if out else default_run_dir(sc.name)
     prog = Progress(f"sim {sc.name}", quiet=quiet)
-    with RunFolder(path, force=force) as folder, Interrupt() as intr:
+    with RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder, Interrupt() as intr:
         folder.write_scenario(sc)
         folder.event("run_start", mode="sim", scenario=sc.name, vehicles=sc.count, seed=sc.seed)
         t0 = time.perf_counter()

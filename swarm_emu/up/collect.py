@@ -45,6 +45,8 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
                             {d["id"]: {int(s): r for s, r in (d.pop("accounting") or {}).items()} for d in stats})
     if not books["balanced"]:
         folder.event("accounting_unbalanced", pairs=books["unbalanced"])
+    if books["admitted_over_sent"]:  # frames in a vehicle's name that it never sent: a spoofer, or a stack's copies
+        folder.event("admitted_over_sent", pairs=books["admitted_over_sent"])
     extra = {"mode": "up", "clock": sc.clock, "transport": sc.transport, "endpoint": swarm.endpoint, "seed": sc.seed,
              "wall_time_s": wall_s, "startup_s": startup_s, "interrupted": outcome["interrupted"],
              "stalled": outcome["stalled"], "died": died, "survivors": survivors,
@@ -53,7 +55,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
              "silence_max_s": silence, **({"stack": stack} if stack is not None else {}),
-             "ground_station": _ground_summary(sc, stats, vehicle_events), "replay": replay,
+             "ground_station": _ground_summary(sc, stats, vehicle_events, swarm.gcs_holder), "replay": replay,
              **({"replay_error": replay_error} if replay_error else {}),
              "access": {**(swarm.access.summary(swarm.external_credentials) if swarm.router is not None
                            else {"mode": "external-router", "external_publish": [], "external_credentials": None}),
@@ -244,12 +246,13 @@ def _write_replay(sc: Scenario, path: Path, events: list[dict[str, Any]]) -> tup
     return "scenario-replay.yaml", None
 
 
-def _ground_summary(sc: Scenario, stats: list[dict[str, Any]], events: list[dict[str, Any]]) -> dict[str, Any] | None:
+def _ground_summary(sc: Scenario, stats: list[dict[str, Any]], events: list[dict[str, Any]],
+                    holder: dict[str, Any] | None = None) -> dict[str, Any] | None:
     """What ground stations saw and did: frames sent to them, requests answered, links, parameters set."""
     if sc.mavlink.gcs_addr is None:
         return None
     per = {d["id"]: d.get("ground") or {} for d in stats}
-    return {"endpoint": sc.mavlink.gcs, "control": sc.gcs_control,
+    return {"endpoint": sc.mavlink.gcs, "control": sc.gcs_control, "port_holder": holder,
             "control_refused": sum(g.get("control_refused", 0) for g in per.values()),
             "frames_sent": sum(g.get("sent", 0) for g in per.values()),
             "datagrams_received": sum(g.get("received", 0) for g in per.values()),

@@ -5,10 +5,14 @@
                         (so two swarms side by side take different blocks), and the block's lock: the
                         socket on base_port + 0 (no vehicle's: ids start at 1), held by the
                         orchestrator for the whole run, so a second run started at the same moment
-                        takes the next block instead of the same one.  A port in use is a RunError
+                        takes the next block instead of the same one; past the first AUTO_BLOCKS
+                        blocks, blocks at random bases (so that whoever holds those ports, another
+                        user squatting them included, cannot stop a run).  A port in use is a RunError
                         (exit 3) naming it.  The chosen base port is written to scenario.yaml, so a
                         rerun asks for the same ports.
     describe(sc)        the MAVLink endpoints of every vehicle, for endpoints.json (never the key)
+    udp_holder(addr)    who listens on a UDP address (uid, user, pid where this user may see it): the
+                        ground station's port, said in an event, since whoever holds it gets the telemetry
 
 Each vehicle binds its own port itself (exclusively); the check here only makes a clash a clear
 error before anything starts instead of a vehicle that fails.  A port taken in between is still
@@ -17,18 +21,23 @@ the vehicle's error: it exits 3 with the same one-line message.
 
 from __future__ import annotations
 
+import os
+import random
 import socket
-from typing import Any
+import sys
+from pathlib import Path
+from typing import Any, Callable
 
 from swarm_emu.errors import RunError
 from swarm_emu.scenario import Scenario, with_overrides
 from swarm_emu.scenario.spec import MULTICAST_GROUP
 
-__all__ = ["resolve_ports", "describe", "AUTO_BASE_PORT", "AUTO_BLOCK", "AUTO_BLOCKS"]
+__all__ = ["resolve_ports", "describe", "udp_holder", "announce_gcs_port", "AUTO_BASE_PORT", "AUTO_BLOCK", "AUTO_BLOCKS"]
 
 AUTO_BASE_PORT = 14600  # above the ground stations' 14550-14560
 AUTO_BLOCK = 300  # ports per block: room for the 250 sysids of a swarm
 AUTO_BLOCKS = 100
+RANDOM_TRIES = 400  # random blocks tried after the AUTO_BLOCKS
 
 
 def _lock(host: str, port: int) -> socket.socket | None:
@@ -77,17 +86,90 @@ def resolve_ports(sc: Scenario) -> tuple[Scenario, socket.socket | None]:
                 raise RunError(f"{sc.source}: mavlink.base_port {m.base_port}: UDP port {m.host}:{p} (vehicle {v}) is "
                                "in use; choose another base_port, or leave it unset to take a free block")
         return sc, lock
-    for k in range(AUTO_BLOCKS):
-        base = AUTO_BASE_PORT + AUTO_BLOCK * k
-        if base + sc.count > 65535:
-            break
+    top = 65535 - sc.count
+    rng = random.Random()  # (not the scenario's seed: a squatter must not know the next base)
+    bases = [AUTO_BASE_PORT + AUTO_BLOCK * k for k in range(AUTO_BLOCKS)]
+    bases = [b for b in bases if b <= top] + [rng.randint(AUTO_BASE_PORT, top) for _ in range(RANDOM_TRIES)]
+    for base in bases:
         lock = _lock(m.host, base)
         if lock is None:
             continue
         if not any(_in_use(m.host, base + v) for v in sc.ids):
             return with_overrides(sc, "mavlink.base_port", mavlink={**_plain(m), "base_port": base}), lock
         lock.close()
-    raise RunError(f"no block of {sc.count} free UDP ports on {m.host} from {AUTO_BASE_PORT} on; set mavlink.base_port")
+    raise RunError(f"no block of {sc.count} free UDP ports on {m.host} from {AUTO_BASE_PORT} on (the first "
+                   f"{AUTO_BLOCKS} blocks and {RANDOM_TRIES} at random were taken); set mavlink.base_port")
+
+
+def announce_gcs_port(sc: Scenario, event: Callable[..., None], quiet: bool) -> dict[str, Any] | None:
+    """Whoever listens on the ground station's port receives every vehicle's telemetry: say who it is
+    (event ``gcs_port``; and on stderr if it is another user's), or that nobody does yet."""
+    gcs = sc.mavlink.gcs_addr
+    if gcs is None:
+        return None
+    holder = udp_holder(*gcs) if gcs[0].startswith("127.") or gcs[0] == "0.0.0.0" else None
+    event("gcs_port", addr=f"{gcs[0]}:{gcs[1]}", holder=holder,
+                 note=None if holder else "nobody listens there yet: the first process to bind it receives the "
+                                          "swarm's telemetry")
+    if holder is not None and not holder["mine"] and not quiet:
+        print(f"warning: the ground station's port {gcs[0]}:{gcs[1]} is held by another user "
+              f"({holder.get('user') or holder['uid']}{', pid ' + str(holder['pid']) if 'pid' in holder else ''}): "
+              "it receives every vehicle's telemetry (--gcs none, or another --gcs, to keep it to yourself)",
+              file=sys.stderr)
+    return holder
+
+
+def udp_holder(host: str, port: int) -> dict[str, Any] | None:
+    """Who has a UDP socket bound to host:port (or to every address on that port), from /proc/net/udp:
+    its uid and user name, and its pid and command where this user may see them; None if nobody (or
+    not Linux)."""
+    want = {f"{_hex_addr(host)}:{port:04X}", f"00000000:{port:04X}"}
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return None
+    for line in lines:
+        f = line.split()
+        if len(f) > 9 and f[1] in want:
+            uid, inode = int(f[7]), f[9]
+            out: dict[str, Any] = {"addr": f"{host}:{port}", "uid": uid, "user": _user(uid), "mine": uid == os.getuid()}
+            pid = _pid_of_socket(inode)
+            if pid is not None:
+                out["pid"] = pid
+                try:
+                    out["command"] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(
+                        errors="replace").strip()[:200]
+                except OSError:
+                    pass
+            return out
+    return None
+
+
+def _hex_addr(host: str) -> str:
+    return socket.inet_aton(host)[::-1].hex().upper()  # (/proc/net/udp: the address in host byte order, x86)
+
+
+def _user(uid: int) -> str | None:
+    try:
+        import pwd
+
+        return pwd.getpwuid(uid).pw_name
+    except (KeyError, ImportError):
+        return None
+
+
+def _pid_of_socket(inode: str) -> int | None:
+    target = f"socket:[{inode}]"
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            for fd in (proc / "fd").iterdir():
+                if os.readlink(fd) == target:
+                    return int(proc.name)
+        except OSError:
+            continue
+    return None
 
 
 def _plain(m) -> dict[str, Any]:

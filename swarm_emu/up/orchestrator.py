@@ -33,14 +33,14 @@ from link.transport import Keys, TransportError
 from swarm_emu.errors import InputError, RunError
 from swarm_emu.results.interrupt import Interrupt
 from swarm_emu.results.progress import Progress
-from swarm_emu.results.runfolder import RunFolder, default_run_dir
+from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir, scenario_folders
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
 from swarm_emu.scenario.faultspec import check_runnable
 from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up import control
 from swarm_emu.up.collect import close_up_run
-from swarm_emu.up.mavlink_plan import describe, resolve_ports
+from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
 from swarm_emu.up.procfaults import ProcessFaults, drive_faults
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
@@ -112,7 +112,7 @@ def _describe_exit(code: int) -> str:
 def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
            ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True, insecure: bool = False,
-           force: bool = False) -> dict[str, Any]:
+           force: bool = False, out_mode: int = FOLDER_MODE) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
     ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``).
     The embedded router authenticates every session and lets each put only on its own keys
@@ -136,7 +136,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             if not _kernel_cache_is_warm(module.__file__, module.KERNELS):
                 module.warm_up()
     placement = plan(ids, embedded_router=not connect) if pin else None
-    with RunFolder(path, force=force) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
+    with RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(sc)
         # an outside router is its owner's to secure; ours authenticates unless told not to
         stack_keys = ["*/rx"] if sc.link.external is not None and sc.link.external.zenoh else []  # (its deliveries)
@@ -156,6 +156,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             folder.event("router", endpoint=swarm.endpoint, embedded=swarm.router is not None,
                          cpu=placement.router_cpu if placement else None)
             _write_endpoints(path, sc, keys, swarm, placement)
+            swarm.gcs_holder = announce_gcs_port(sc, folder.event, quiet)
             _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]
@@ -182,6 +183,7 @@ class _Swarm:
     endpoint: str
     board: StatusBoard
     access: Access | None = None
+    gcs_holder: dict[str, Any] | None = None  # who listened on the ground station's port at the start
     router: Any = None
     transport: Any = None
     zygote: Zygote | None = None
