@@ -322,10 +322,12 @@ def test_state_changes_and_parameter_lists_are_held_to_a_budget_per_source(stati
     sets = [(gcs(lambda m, i=i: m.param_set_encode(3, 1, b"FORM_A", 1.0 + i / 100, mavlink2.MAV_PARAM_TYPE_REAL32)),
              GCS) for i in range(60)]
     g.handle(sets, 0.0)
-    assert len([e for e in g.events if e["event"] == "param_set"]) == CHANGES_PER_S
     assert node.rejected["flood"] == 60 - CHANGES_PER_S
-    g.handle(sets[:5], 0.5)  # half a second later: five more tokens
-    assert len([e for e in g.events if e["event"] == "param_set"]) == CHANGES_PER_S + 5
+    assert node.cfg.gains.a == pytest.approx(1.0 + (CHANGES_PER_S - 1) / 100, abs=1e-6)  # the last within budget
+    (e,) = [e for e in g.events if e["event"] == "param_set"]  # (one step: one event, the last value)
+    g.handle(list(reversed(sets)), 0.5)  # half a second later: five more tokens
+    assert node.rejected["flood"] == 60 - CHANGES_PER_S + 55
+    assert node.cfg.gains.a == pytest.approx(1.0 + 55 / 100, abs=1e-6)
     wire.sent.clear()
     lists = [(gcs(lambda m: m.param_request_list_encode(3, 1)), GCS)] * 20
     g.handle(lists, 10.0)

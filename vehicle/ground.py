@@ -26,10 +26,10 @@ REQUEST_MESSAGE):
 
 A request that would change state (PARAM_SET, a command in CHANGING_COMMANDS) and is not allowed is
 answered as refused: COMMAND_ACK DENIED, or PARAM_VALUE with the value still in force, and at most
-one STATUSTEXT a second per source saying why and how to allow it.  Allowed ones are held to a budget
-(CHANGES_PER_S per source and CHANGES_PER_S_ALL in all) and parameter lists to LISTS_PER_S per source:
-past it a request is counted (``flood``) and dropped, so a flood costs neither the vehicle's steps
-nor the run folder's size.
+one STATUSTEXT a second per source saying why and how to allow it.  Every state-changing request,
+allowed or not, is held to a budget (CHANGES_PER_S per source and CHANGES_PER_S_ALL in all) and
+parameter lists to LISTS_PER_S per source: past it a request is counted (``flood``) and dropped
+unanswered, so a flood costs neither the vehicle's steps nor the run folder's size.
 """
 
 from __future__ import annotations
@@ -229,12 +229,12 @@ class GroundStation:
             return
         mav = self.enc.mav
         changes = t == "PARAM_SET" or (t in ("COMMAND_LONG", "COMMAND_INT") and msg.command in CHANGING_COMMANDS)
-        if changes:
-            if not self._may_change(signed):
-                self._refuse(msg, t, addr, now_s, reply)
-                return
+        if changes:  # (the budget first: a flood of refused requests is not answered one for one either)
             if not (self._changes.take(addr, now_s) and self._changes_all.take(None, now_s)):
                 self.node.rejected["flood"] += 1
+                return
+            if not self._may_change(signed):
+                self._refuse(msg, t, addr, now_s, reply)
                 return
         if t == "PARAM_REQUEST_LIST":
             if not self._lists.take(addr, now_s):

@@ -15,6 +15,7 @@ was sent, and the share of the attack counted by the vehicles by reason (each at
 seven; those that decode as vehicle 3's are judged by the six others).  A share over 100% means the
 attack also cost legitimate frames: a flood on vehicle 3's key empties vehicle 3's budget, so its own
 frames are dropped with the flood (that is the budget's price: the others keep their deadlines).
+Then the ground-station rows (``swarm_emu.bench.hostile_gcs``): MAVLink floods at vehicle 3's UDP port.
 Figures, not pass/fail.
 """
 
@@ -144,4 +145,6 @@ def bench_hostile(quick: bool = False) -> dict[str, Any]:
                   f"{figure(r['state_age_p99_ms'])} ms  RSS {r['rss_mb']:.0f} MB/vehicle ({r['rss_growth_mb']:+.1f})  "
                   f"sent {r['sent']}  counted {share} {r['counted'] or ''}  queue drops {r['queue_dropped']}"
                   f"{'  UNFINISHED ' + '; '.join(r['unfinished']) if r['unfinished'] else ''}", flush=True)
-    return {"hostile": rows}
+    from swarm_emu.bench.hostile_gcs import bench_hostile_gcs
+
+    return {"hostile": rows, "hostile_gcs": bench_hostile_gcs(quick)}
