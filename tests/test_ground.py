@@ -109,8 +109,9 @@ def test_a_bad_param_set_is_refused_and_the_old_value_echoed(station, name, valu
     before = params.read(node)[name]
     g.handle([(gcs(lambda m: m.param_set_encode(3, 1, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)], 0.0)
     assert params.read(node)[name] == before
-    (echo,) = wire.messages()
+    echo, why_text = wire.messages()
     assert echo.param_id == name and echo.param_value == pytest.approx(before)
+    assert why_text.get_type() == "STATUSTEXT" and name in why_text.text  # and why, for the person at the GCS
     (e,) = g.events
     assert e["event"] == "param_refused" and why in e["why"]
 
@@ -144,7 +145,7 @@ def test_answers_go_only_to_addresses_that_announced_themselves(station):
     assert wire.messages(OTHER) == [] and len(wire.messages(GCS)) == 1  # a stranger's request: to the GCS
     hb = gcs(lambda m: m.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
     g.handle([(hb, OTHER), (gcs(lambda m: m.param_request_read_encode(3, 1, b"FORM_A", -1)), OTHER)], 1.0)
-    assert len(wire.messages(OTHER)) == 1
+    assert [m.get_type() for m in wire.messages(OTHER)] == ["HOME_POSITION", "PARAM_VALUE"]  # (home: its link came up)
     assert OTHER in g.destinations()
 
 
@@ -316,7 +317,7 @@ def test_with_a_key_only_signed_frames_change_the_vehicle():
 
 
 def test_state_changes_and_parameter_lists_are_held_to_a_budget_per_source(station):
-    from vehicle.ground import CHANGES_PER_S
+    from vehicle.gcs_access import CHANGES_PER_S
 
     g, node, wire = station
     sets = [(gcs(lambda m, i=i: m.param_set_encode(3, 1, b"FORM_A", 1.0 + i / 100, mavlink2.MAV_PARAM_TYPE_REAL32)),

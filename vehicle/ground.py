@@ -1,35 +1,29 @@
 """A vehicle's side of the ground-station protocols: what QGroundControl or MAVProxy sends, answered.
 
-    telemetry       HEARTBEAT (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_GENERIC, armed, mode AUTO) and SYS_STATUS
-                    at 1 Hz; ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT at 4 Hz (those of the codec)
-    parameters      PARAM_REQUEST_LIST / PARAM_REQUEST_READ -> PARAM_VALUE (``vehicle.params``);
-                    PARAM_SET -> set between steps, echoed as PARAM_VALUE, an event with the step
-    missions        MISSION_REQUEST_LIST -> MISSION_COUNT 0 (the formation law steers, not a mission)
-    commands        MAV_CMD_REQUEST_MESSAGE / REQUEST_AUTOPILOT_CAPABILITIES -> the message and ACCEPTED;
-                    MAV_CMD_INJECT_FAILURE -> a vehicle fault begun or ended;
+    telemetry       HEARTBEAT (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_GENERIC, armed, GUIDED) at 1 Hz, and the
+                    streams of ``vehicle.gcs_streams`` (state at 4 Hz, health at 1 Hz, home every 10 s and
+                    when a link comes up), on the ground-station link's own sequence
+    parameters      PARAM_REQUEST_LIST / PARAM_REQUEST_READ -> PARAM_VALUE (``vehicle.params``; SYSID_THISMAV
+                    an INT32); PARAM_SET -> set between steps, echoed as PARAM_VALUE, an event with the step
+    missions        the mission protocol answered (the formation law steers, no mission is kept): a list
+                    is 0 items, an upload MISSION_ACK UNSUPPORTED, a clear ACCEPTED, an item request
+                    INVALID_SEQUENCE, each with the request's mission_type
+    commands        REQUEST_MESSAGE / REQUEST_AUTOPILOT_CAPABILITIES / GET_HOME_POSITION /
+                    REQUEST_PROTOCOL_VERSION -> ACCEPTED, then the message; SET_MESSAGE_INTERVAL /
+                    GET_MESSAGE_INTERVAL for the streams; INJECT_FAILURE -> a vehicle fault begun or ended;
                     any other COMMAND_LONG or COMMAND_INT -> COMMAND_ACK UNSUPPORTED
+    other           TIMESYNC and PING answered; MAVLink FTP refused at once (NAK: no file system)
     links           a ground station's HEARTBEATs make its link: ``gcs_link_up`` when one is first heard
                     (or heard again), ``gcs_link_lost`` after LINK_LOST_S without one
 
 Answers go to the address a request came from if that address has announced itself with a
 HEARTBEAT (as MAVLink routers learn their endpoints), else to the configured ground station:
 a forged request cannot aim a stream of answers at a third party that never spoke.  Messages
-addressed to another system are ignored.  At most BURST datagrams are parsed per call, so a
+addressed to another system, or to another component of this one (a camera, a gimbal), are ignored.
+A peer that speaks MAVLink 1 only is answered in MAVLink 1 where the message exists there (unsigned).  At most BURST datagrams are parsed per call, so a
 flood costs a bounded amount each step; the rest are counted (``flood``) and dropped.
 
-Who may change the vehicle (``control``; reading is always open: telemetry, parameters, missions,
-REQUEST_MESSAGE):
-
-    read_only   nobody: no signing key, and the user did not open control (the default without a key)
-    signed      frames signed with the run's key (the default with a key)
-    open        anyone who can send to the port (``mavlink.gcs_control: open``, chosen on purpose)
-
-A request that would change state (PARAM_SET, a command in CHANGING_COMMANDS) and is not allowed is
-answered as refused: COMMAND_ACK DENIED, or PARAM_VALUE with the value still in force, and at most
-one STATUSTEXT a second per source saying why and how to allow it.  Every state-changing request,
-allowed or not, is held to a budget (CHANGES_PER_S per source and CHANGES_PER_S_ALL in all) and
-parameter lists to LISTS_PER_S per source: past it a request is counted (``flood``) and dropped
-unanswered, so a flood costs neither the vehicle's steps nor the run folder's size.
+Who may change the vehicle, and the budgets every source is held to: ``vehicle.gcs_access``.
 """
 
 from __future__ import annotations
@@ -41,50 +35,33 @@ from typing import TYPE_CHECKING, Callable
 from pymavlink.dialects.v20 import common as mavlink2
 
 from vehicle import faults, params
+from vehicle.codec import COMPID
+from vehicle.gcs_access import CHANGING_COMMANDS, Gate
+from vehicle.gcs_streams import PROTOCOL_VERSION_ID, VIEW, Builders, Streams
 
 if TYPE_CHECKING:
     from vehicle.node import Node
     from vehicle.signing import Signer, Verifier
 
-__all__ = ["GroundStation", "LINK_LOST_S", "BURST", "VERSION", "CONTROL_MODES", "CHANGING_COMMANDS", "Budget"]
+__all__ = ["GroundStation", "LINK_LOST_S", "BURST", "VERSION", "MAX_LIVE_FAULTS"]
 
 LINK_LOST_S = 5.0  # a ground station silent this long has lost its link
 BURST = 64  # datagrams parsed per call at most
 VERSION = (0, 11, 0)  # flight_sw_version of AUTOPILOT_VERSION: swarm-emu's (major, minor, patch)
-_REQUESTABLE = (mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_SYS_STATUS, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
-                mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
-                mavlink2.MAVLINK_MSG_ID_ODOMETRY)
+M = mavlink2
+_REQUESTABLE = (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_ATTITUDE,
+                M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_ODOMETRY,
+                M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_VFR_HUD,
+                PROTOCOL_VERSION_ID)
+# commands answered with a message after the ACK: the command -> the message id (None: param1 names it)
+_ANSWERS = {M.MAV_CMD_REQUEST_MESSAGE: None, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION,
+            M.MAV_CMD_REQUEST_PROTOCOL_VERSION: PROTOCOL_VERSION_ID}
+_INT_PARAMS = frozenset({"SYSID_THISMAV"})
 
-CONTROL_MODES = ("read_only", "signed", "open")
-CHANGING_COMMANDS = frozenset({mavlink2.MAV_CMD_INJECT_FAILURE})  # the commands acted on that change the vehicle
-CHANGES_PER_S = 10.0  # state-changing requests one source may make a second (and as a burst)
-CHANGES_PER_S_ALL = 40.0  # ... all sources together (a flood from many ports)
-LISTS_PER_S = 1.0  # whole parameter lists one source may ask for a second (each is 13 frames out)
 MAX_LIVE_FAULTS = 64  # faults a ground station may begin on one vehicle in a run (each is checked every step)
-STATUSTEXT_EVERY_S = 1.0  # at most one refusal's STATUSTEXT per source this often
-_REFUSED = {"read_only": "Refused: read only. Sign, or --gcs-control open",
-            "signed": "Refused: unsigned. Sign with the run's key"}
 Addr = tuple[str, int]
-
-
-class Budget:
-    """Token buckets: ``take(key, now_s)`` is True while ``key`` has a token left (``rate`` a second, as
-    many at once); at most ``keys`` keys are held (the longest idle goes: a flood of made-up sources
-    cannot grow it)."""
-
-    def __init__(self, rate: float, keys: int = 256):
-        self.rate, self.keys = rate, keys
-        self._b: dict = {}
-
-    def take(self, key, now_s: float) -> bool:
-        tokens, last = self._b.get(key, (self.rate, now_s))
-        tokens = min(self.rate, tokens + (now_s - last) * self.rate)
-        ok = tokens >= 1.0
-        if key not in self._b and len(self._b) >= self.keys:
-            del self._b[min(self._b, key=lambda k: self._b[k][1])]
-        self._b[key] = (tokens - 1.0 if ok else tokens, now_s)
-        return ok
 # MAV_CMD_INJECT_FAILURE (failure unit, failure type) -> the vehicle fault it begins, and its value
 FAILURES = {(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF): ("thruster", 0.0),
             (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG): ("wrong", (10.0, 0.0, 0.0)),
@@ -102,20 +79,17 @@ class GroundStation:
                  signer: "Signer | None" = None, verifier: "Verifier | None" = None, record: Callable | None = None,
                  serve: bool = True, control: str | None = None):
         self.node, self.gcs_addr, self._send = node, gcs_addr, send
-        if control is None:
-            control = "signed" if verifier is not None else "read_only"
-        if control not in CONTROL_MODES or (control == "signed" and verifier is None):
-            raise ValueError(f"control {control!r}: one of {', '.join(CONTROL_MODES)} ('signed' needs a key)")
-        self.control = control
-        self._changes, self._changes_all = Budget(CHANGES_PER_S), Budget(CHANGES_PER_S_ALL, keys=1)
-        self._lists, self._told = Budget(LISTS_PER_S), Budget(1.0 / STATUSTEXT_EVERY_S)
+        self.gate = Gate(control, keyed=verifier is not None)
+        self.control = self.gate.control
         self._injected = 0  # faults begun live (MAX_LIVE_FAULTS at most)
-        self._refused_seen: set = set()  # (addr, what): the first refusal of each is an event, the rest counted
         # serve False (no ground station, --gcs none): what comes is still parsed and counted, never answered
         self.serve = serve
         self.radio_off_allowed = True  # MAVLINK_SIGNAL off (the loop's owner says no in lockstep)
         self.signer, self.verifier, self._record = signer, verifier, record
-        self.enc = node.encoder
+        self.enc = node.gcs_encoder  # (the ground-station link's own sequence: vehicle.node)
+        self.streams = Streams(1.0 / node.cfg.h_s)
+        self.build = Builders(node, self.enc, VERSION)
+        self._v1: set[Addr] = set()  # peers heard in MAVLink 1 only: answered in MAVLink 1
         self._parser = mavlink2.MAVLink(None)
         self._parser.robust_parsing = True
         self.links: dict[Addr, dict] = {}  # addr -> {"sysid", "last_s", "up"}
@@ -126,7 +100,7 @@ class GroundStation:
     def _emit(self, frame: bytes, to: list[Addr], recorded: bool = False) -> None:
         """Send a frame (signed, unless ``recorded``: signed and in the tlog already) to each of ``to``."""
         if not recorded:
-            if self.signer is not None:
+            if self.signer is not None and frame[0] == 0xFD:
                 frame = self.signer.sign(frame)
             if self._record is not None:
                 self._record(frame)
@@ -134,8 +108,10 @@ class GroundStation:
             if self._send(addr, frame):
                 self.counts["sent"] += 1
 
-    def _pack(self, msg) -> bytes:
-        return self.enc._pack(msg)
+    def _pack(self, msg, to: list[Addr] | None = None) -> bytes:
+        """``msg`` packed on the ground-station link; in MAVLink 1 if every one of ``to`` speaks only that."""
+        v1 = bool(to) and self.signer is None and all(a in self._v1 for a in to)
+        return self.build.pack(msg, mavlink1=v1)
 
     def destinations(self) -> list[Addr]:
         """Where telemetry goes: the configured ground station and every live link that announced itself."""
@@ -146,17 +122,25 @@ class GroundStation:
         return out
 
     def heartbeat(self) -> bytes:
-        return self.node.heartbeat()
-
-    def sys_status(self) -> bytes:
-        present = mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-        return self._pack(self.enc.mav.sys_status_encode(present, present, present, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0))
+        return self.build.heartbeat()
 
     def send_heartbeat(self) -> None:
         to = self.destinations()
         if to:
             self._emit(self.heartbeat(), to)
-            self._emit(self.sys_status(), to)
+
+    def stream(self, k: int) -> list[bytes]:
+        """The streamed messages due at step k (unsigned: the loop signs, records and sends them, as
+        ``send_view``); ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT compiled when all three are due."""
+        due = self.streams.due(k)
+        if not due:
+            return []
+        view = [m for m in VIEW if m in due]
+        out = self.build.view() if len(view) == 3 else [f for m in view for f in self.build.build(m)]
+        for m in due:
+            if m not in VIEW:
+                out += self.build.build(m)
+        return out
 
     def send_view(self, frames: list[bytes]) -> None:
         """The codec's ATTITUDE, LOCAL_POSITION_NED and GLOBAL_POSITION_INT of this step, as the loop
@@ -209,10 +193,8 @@ class GroundStation:
         return out
 
     def _for_me(self, msg) -> bool:
-        return getattr(msg, "target_system", 0) in (0, self.node.vid)
-
-    def _may_change(self, signed: bool) -> bool:
-        return self.control == "open" or (self.control == "signed" and signed)
+        return (getattr(msg, "target_system", 0) in (0, self.node.vid)
+                and getattr(msg, "target_component", 0) in (0, COMPID))
 
     def _one(self, msg, addr: Addr, now_s: float, signed: bool = False) -> None:
         t = msg.get_type()
@@ -230,19 +212,19 @@ class GroundStation:
         mav = self.enc.mav
         changes = t == "PARAM_SET" or (t in ("COMMAND_LONG", "COMMAND_INT") and msg.command in CHANGING_COMMANDS)
         if changes:  # (the budget first: a flood of refused requests is not answered one for one either)
-            if not (self._changes.take(addr, now_s) and self._changes_all.take(None, now_s)):
+            if not self.gate.admit(addr, now_s, changes=True):
                 self.node.rejected["flood"] += 1
                 return
-            if not self._may_change(signed):
+            if not self.gate.may_change(signed):
                 self._refuse(msg, t, addr, now_s, reply)
                 return
+        elif not self.gate.admit(addr, now_s, changes=False, listing=t == "PARAM_REQUEST_LIST"):
+            self.node.rejected["flood"] += 1
+            return
         if t == "PARAM_REQUEST_LIST":
-            if not self._lists.take(addr, now_s):
-                self.node.rejected["flood"] += 1
-                return
             values = params.read(self.node)
             for i, (name, v) in enumerate(values.items()):
-                self._emit(self._param_value(name, v, i, len(values)), reply)
+                self._emit(self._param_value(name, v, i, len(values), reply), reply)
         elif t == "PARAM_REQUEST_READ":
             values = params.read(self.node)
             name = _param_id(msg.param_id)
@@ -250,18 +232,73 @@ class GroundStation:
             if idx >= 0:
                 name = params.NAMES[idx] if idx < len(params.NAMES) else None
             if name in values:
-                self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values)), reply)
+                self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values), reply), reply)
         elif t == "PARAM_SET":
-            self._param_set(_param_id(msg.param_id), float(msg.param_value), msg.get_srcSystem(), reply)
-        elif t == "MISSION_REQUEST_LIST":
-            self._emit(self._pack(mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                            msg.mission_type)), reply)
+            self._param_set(_param_id(msg.param_id), _as_meant(msg.param_value), msg.get_srcSystem(), reply)
+        elif t.startswith("MISSION_"):
+            if not self._mission(msg, t, reply, now_s, addr):
+                self.counts["ignored"] += 1
+                return
+        elif t == "TIMESYNC":
+            if msg.tc1 != 0:  # an answer to someone's request, not a request
+                self.counts["ignored"] += 1
+                return
+            self._emit(self._pack(mav.timesync_encode(int(self._now_ns()), msg.ts1), reply), reply)
+        elif t == "PING":
+            if msg.target_system != 0:  # an answer
+                self.counts["ignored"] += 1
+                return
+            self._emit(self._pack(mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                  msg.get_srcComponent()), reply), reply)
+        elif t == "FILE_TRANSFER_PROTOCOL":
+            self._ftp_nak(msg, reply)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
             self._command(msg, reply)
         else:
             self.counts["ignored"] += 1
             return
         self.counts["answered"] += 1
+
+    def _mission(self, msg, t: str, reply: list[Addr], now_s: float, addr: Addr) -> bool:
+        """The mission protocol, answered: no mission is kept (the formation law steers)."""
+        mav, src, comp = self.enc.mav, msg.get_srcSystem(), msg.get_srcComponent()
+        mtype = getattr(msg, "mission_type", M.MAV_MISSION_TYPE_MISSION)
+        if t == "MISSION_REQUEST_LIST":
+            self._emit(self._pack(mav.mission_count_encode(src, comp, 0, mtype), reply), reply)
+            return True
+        result = {"MISSION_COUNT": M.MAV_MISSION_UNSUPPORTED, "MISSION_ITEM_INT": M.MAV_MISSION_UNSUPPORTED,
+                  "MISSION_ITEM": M.MAV_MISSION_UNSUPPORTED, "MISSION_CLEAR_ALL": M.MAV_MISSION_ACCEPTED,
+                  "MISSION_REQUEST_INT": M.MAV_MISSION_INVALID_SEQUENCE,
+                  "MISSION_REQUEST": M.MAV_MISSION_INVALID_SEQUENCE}.get(t)
+        if result is None:  # MISSION_ACK, MISSION_CURRENT, ...: nothing to answer
+            return False
+        self._emit(self._pack(mav.mission_ack_encode(src, comp, result, mtype), reply), reply)
+        if t == "MISSION_COUNT" and self.gate.tell(addr, now_s):
+            self._emit(self._pack(mav.statustext_encode(M.MAV_SEVERITY_INFO, b"No missions: the formation law steers"),
+                                  reply), reply)
+        return True
+
+    def _ftp_nak(self, msg, reply: list[Addr]) -> None:
+        """MAVLink FTP refused at once (a NAK, FileNotFound... here: no file system), so that a ground station
+        falls back to the parameter protocol without waiting for its time-out."""
+        p = bytes(msg.payload)
+        if len(p) < 4 or p[3] >= 128:  # (an ACK or NAK of someone else's: not a request)
+            return
+        seq = int.from_bytes(p[0:2], "little")
+        nak = bytearray(251)
+        nak[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+        nak[2] = p[2] if len(p) > 2 else 0  # session
+        nak[3] = 129  # opcode NAK
+        nak[4] = 1  # size: one byte of data, the error
+        nak[5] = p[3] if len(p) > 3 else 0  # req_opcode
+        nak[12] = 10 if p[3] in (3, 4, 6, 11) else 1  # FileNotFound for list/open/create, else Fail: no files here
+        self._emit(self._pack(self.enc.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                         list(nak)), reply), reply)
+
+    def _now_ns(self) -> int:
+        import time
+
+        return time.monotonic_ns()
 
     def _refuse(self, msg, t: str, addr: Addr, now_s: float, reply: list[Addr]) -> None:
         """A state-changing request that this port's control does not allow: answered as refused (the old
@@ -272,18 +309,16 @@ class GroundStation:
             name = _param_id(msg.param_id)
             values = params.read(self.node)
             if name in values:
-                self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values)), reply)
+                self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values), reply), reply)
             what = f"PARAM_SET {name}"
         else:
             self._emit(self._pack(mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_DENIED, 0, 0,
                                                          msg.get_srcSystem(), msg.get_srcComponent())), reply)
             what = f"COMMAND {msg.command}"
-        if self._told.take(addr, now_s):
-            self._emit(self._pack(mav.statustext_encode(mavlink2.MAV_SEVERITY_WARNING, _REFUSED[self.control].encode())),
+        if self.gate.tell(addr, now_s):
+            self._emit(self._pack(mav.statustext_encode(mavlink2.MAV_SEVERITY_WARNING, self.gate.refusal.encode())),
                        reply)
-        seen = (addr, what)
-        if seen not in self._refused_seen and len(self._refused_seen) < 256:
-            self._refused_seen.add(seen)
+        if self.gate.first(addr, what):
             self._event("gcs_control_refused", what=what, control=self.control, by_sysid=msg.get_srcSystem(),
                         addr=f"{addr[0]}:{addr[1]}")
 
@@ -297,9 +332,16 @@ class GroundStation:
                 del self.links[stale]
             ln = self.links[addr] = {"sysid": msg.get_srcSystem(), "last_s": now_s, "up": False}
         ln["last_s"] = now_s
+        if msg.get_msgbuf()[0] == 0xFE:  # it speaks MAVLink 1: answered in it (the specification's handshake)
+            self._v1.add(addr)
+        else:
+            self._v1.discard(addr)
         if not ln["up"]:
             ln["up"] = True
             self._event("gcs_link_up", sysid=ln["sysid"], addr=f"{addr[0]}:{addr[1]}")
+            v1 = addr in self._v1 and self.signer is None
+            for f in self.build.build(M.MAVLINK_MSG_ID_HOME_POSITION, mavlink1=v1):  # so it never polls for home
+                self._emit(f, [addr])
 
     def tick(self, now_s: float) -> None:
         """Links whose ground station has been silent for LINK_LOST_S are lost."""
@@ -309,9 +351,9 @@ class GroundStation:
                 self._event("gcs_link_lost", sysid=ln["sysid"], addr=f"{addr[0]}:{addr[1]}",
                             silent_s=round(now_s - ln["last_s"], 3))
 
-    def _param_value(self, name: str, value: float, index: int, count: int) -> bytes:
-        return self._pack(self.enc.mav.param_value_encode(name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32,
-                                                          count, index))
+    def _param_value(self, name: str, value: float, index: int, count: int, to: list[Addr] | None = None) -> bytes:
+        ptype = M.MAV_PARAM_TYPE_INT32 if name in _INT_PARAMS else M.MAV_PARAM_TYPE_REAL32  # (C-cast: the value as float)
+        return self._pack(self.enc.mav.param_value_encode(name.encode(), value, ptype, count, index), to)
 
     def _param_set(self, name: str, value: float, by: int, reply: list[Addr]) -> None:
         why = params.apply(self.node, name, value)
@@ -326,28 +368,43 @@ class GroundStation:
             self._event("param_refused", name=name, value=value, by_sysid=by, why=why)
         values = params.read(self.node)
         if name in values:  # echoed: the value now in force
-            self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values)), reply)
+            self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values), reply), reply)
+        if why is not None:  # and why it is not the one asked for
+            text = why if len(why) <= 50 else why[:49] + "~"  # (STATUSTEXT holds 50 characters)
+            self._emit(self._pack(self.enc.mav.statustext_encode(M.MAV_SEVERITY_WARNING, text.encode())), reply)
 
     def _command(self, msg, reply: list[Addr]) -> None:
         mav = self.enc.mav
         cmd = msg.command
         result = mavlink2.MAV_RESULT_UNSUPPORTED
-        out = None
-        if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE:
-            want = int(msg.param1)
+        then = None  # the message asked for: packed after the ACK, so the sequence runs as the frames go out
+        if cmd in _ANSWERS:
+            want = _ANSWERS[cmd] if _ANSWERS[cmd] is not None else _msgid(msg.param1)
             if want in _REQUESTABLE:
-                out, result = self._message(want), mavlink2.MAV_RESULT_ACCEPTED
+                then, result = want, M.MAV_RESULT_ACCEPTED
             else:
-                result = mavlink2.MAV_RESULT_DENIED
-        elif cmd == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            out, result = self._message(mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION), mavlink2.MAV_RESULT_ACCEPTED
+                result = M.MAV_RESULT_DENIED
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            ok = self.streams.set_interval(_msgid(msg.param1), float(msg.param2))
+            result = M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
+        elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            want = _msgid(msg.param1)
+            then, result = ("interval", want), M.MAV_RESULT_ACCEPTED
         elif cmd == mavlink2.MAV_CMD_INJECT_FAILURE:
             result = self._inject_failure(int(msg.param1), int(msg.param2), msg.get_srcSystem())
-        self._emit(self._pack(mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())),
-                   reply)
-        for f in out or ():
-            self._emit(f, reply)
-        self._event("gcs_command", command=int(cmd), result=int(result), by_sysid=msg.get_srcSystem())
+        self._emit(self._pack(mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
+                              reply), reply)
+        if isinstance(then, tuple):
+            self._emit(self._pack(mav.message_interval_encode(then[1], self.streams.interval_us(then[1])), reply), reply)
+        elif then is not None:
+            v1 = self.signer is None and all(a in self._v1 for a in reply)
+            for f in self.build.build(then, mavlink1=v1):
+                self._emit(f, reply)
+        self.counts["commands"] += 1
+        if cmd in CHANGING_COMMANDS:  # (an event each: the rest, requests for messages, only counted)
+            self._event("gcs_command", command=int(cmd), result=int(result), by_sysid=msg.get_srcSystem())
+        elif cmd == M.MAV_CMD_GET_HOME_POSITION:
+            self.counts["home_requests"] += 1
 
     def _inject_failure(self, unit: int, ftype: int, by: int) -> int:
         """MAV_CMD_INJECT_FAILURE as PX4's ``failure`` command sends it, for the failures a vehicle can
@@ -379,30 +436,25 @@ class GroundStation:
         self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by, at_k=k0)
         return mavlink2.MAV_RESULT_ACCEPTED
 
-    def _message(self, msgid: int) -> list[bytes]:
-        n, mav = self.node, self.enc.mav
-        if msgid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-            return [self.heartbeat()]
-        if msgid == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            return [self.sys_status()]
-        if msgid == mavlink2.MAVLINK_MSG_ID_ODOMETRY:
-            return [self.enc.odometry(n.usec() * 1e-6, n.eta, n.eta_dot)]
-        if msgid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
-            major, minor, patch = VERSION
-            version = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # FIRMWARE_VERSION_TYPE_OFFICIAL
-            return [self._pack(mav.autopilot_version_encode(caps, version, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8,
-                                                            0, 0, n.vid))]
-        if msgid == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
-            o = self.enc.origin
-            return [self._pack(mav.home_position_encode(int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.alt_m * 1000),
-                                                        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0))]
-        att, lpn, gpi = self.enc.ground_station(n.t, n.eta, n.eta_dot)
-        return [{mavlink2.MAVLINK_MSG_ID_ATTITUDE: att, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lpn}.get(msgid, gpi)]
-
     def _event(self, kind: str, **fields) -> None:
         self.events.append({"event": kind, "vehicle": self.node.vid, "k": self.node.k, "t": self.node.t, **fields})
+
+
+def _as_meant(x: float) -> float:
+    """A float32 from the wire as the decimal a user typed (0.05, not 0.05000000074505806): the shortest one
+    that is the same float32."""
+    import numpy as np
+
+    return float(str(np.float32(x))) if np.isfinite(x) else float(x)
+
+
+def _msgid(x: float) -> int:
+    """A command's float parameter as a message id (-1 if it is none)."""
+    try:
+        v = int(x)
+    except (ValueError, OverflowError):
+        return -1
+    return v if 0 <= v < 1 << 24 else -1
 
 
 def _param_id(raw) -> str:

@@ -103,6 +103,7 @@ class VehicleLoop:
         self.early_publish = early_publish
         self.gcs_key = gcs_key  # also put the ground-station view on swarm/<run>/<id>/gcs (Zenoh)
         self._next_ground = 0.0
+        self._truth_enc = None
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
         # fraction of a period over which the swarm's releases are spread (by rank).  Measured at 40
         # vehicles and 50 Hz: 1.0 (evenly) 7% deadline misses, 0.5 ~2-3%, 0.25 ~1%: releases close
@@ -308,7 +309,7 @@ class VehicleLoop:
         }
         if self.ground is not None:
             g = self.ground
-            msg["ground"] = {**g.counts, "saturated": n.encoder.saturated, "links": [{"sysid": ln["sysid"], "addr": f"{a[0]}:{a[1]}", "up": ln["up"]}
+            msg["ground"] = {**g.counts, "saturated": n.gcs_encoder.saturated, "links": [{"sysid": ln["sysid"], "addr": f"{a[0]}:{a[1]}", "up": ln["up"]}
                                                    for a, ln in g.links.items()]}
         udp = self.ground_port if self.ground_port is not None else None
         if udp is not None:
@@ -405,16 +406,22 @@ class VehicleLoop:
         self.rec.frame(frame, self.strategy.tlog_time())
 
     def beat(self) -> None:
-        """HEARTBEAT at 1 Hz on the frames key; at 4 Hz the ground-station view (map, attitude) on the gcs
-        key, its three frames in one sample (a MAVLink stream: any parser takes them one after another)."""
+        """HEARTBEAT at 1 Hz on the frames key; the ground-station streams due at this step (the ground
+        station's, ``vehicle.gcs_streams``; without one, the view at 4 Hz) on the gcs key, in one sample (a
+        MAVLink stream: any parser takes them one after another), and to the ground stations."""
         k = self.node.k + self._beat_phase  # each vehicle at its own step: forty at once were a burst
         if k % self._every_heartbeat == 0:
             self.publish(self.node.heartbeat())
             if self.ground is not None:
                 self.ground.send_heartbeat()
-        if k % self._every_gcs == 0:
-            n = self.node
-            frames = n.encoder.ground_station(n.t, n.eta, n.eta_dot)
+        n = self.node
+        if self.ground is not None:
+            frames = self.ground.stream(k)
+        elif self.gcs_key and k % self._every_gcs == 0:
+            frames = n.gcs_encoder.ground_station(n.t, n.eta, n.eta_dot)
+        else:
+            frames = None
+        if frames:
             if self.signer is not None:
                 frames = [self.signer.sign(f) for f in frames]
             if self.gcs_key:
@@ -441,7 +448,11 @@ class VehicleLoop:
         self.stats.steps += 1
         node = self.node
         if self.truth_key is not None:  # the truth feed: the true state after the step, at its sample time
-            frame = node.encoder.odometry(node.usec() * 1e-6, node.eta, node.eta_dot)
+            if self._truth_enc is None:  # the truth feed: a link of its own, with its own sequence
+                from vehicle.codec import Encoder
+
+                self._truth_enc = Encoder(node.vid, origin=node.encoder.origin)
+            frame = self._truth_enc.odometry(node.usec() * 1e-6, node.eta, node.eta_dot)
             self.tr.put(self.truth_key, frame)  # (a UDP transport puts what is not a frame on its control side)
             if self.truth_to is not None:
                 self.truth_to[1](self.truth_to[0], frame)

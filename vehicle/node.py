@@ -100,7 +100,10 @@ class Node:
         self.wall_us = 0
         self.verifier = verifier  # message signing: every frame's signature checked before anything else
         self.started = False  # HEARTBEAT says ACTIVE from the start of the run, STANDBY before
-        self.encoder = Encoder(cfg.vid, origin=cfg.origin)
+        self.encoder = Encoder(cfg.vid, origin=cfg.origin)  # the swarm link: ODOMETRY and HEARTBEAT, one sequence
+        # the ground-station link has a sequence of its own, consecutive on it (a ground station counts the
+        # gaps of one sysid's sequence as lost frames: one counter for both links looked like 78% loss)
+        self.gcs_encoder = Encoder(cfg.vid, origin=cfg.origin)
         self.decoder = Decoder()
         self.link = LinkReceiver(cfg.link, cfg.vid)
         ids = sorted(int(v) for v in cfg.offsets_m)

@@ -418,7 +418,7 @@ class Scenario(_Section, kw_only=True, dict=True):
 
     @property
     def gcs_control(self) -> str:
-        """What a vehicle's MAVLink port lets change the vehicle (vehicle.ground.CONTROL_MODES): open if
+        """What a vehicle's MAVLink port lets change the vehicle (vehicle.gcs_access.CONTROL_MODES): open if
         ``mavlink.gcs_control`` says so, else signed frames with a signing key, else nothing (read_only)."""
         if self.mavlink.gcs_control == "open":
             return "open"
