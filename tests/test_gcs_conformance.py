@@ -201,7 +201,10 @@ def test_sysid_is_an_integer_parameter(g):
     station.handle([(gcs(lambda m: m.param_request_read_encode(3, 1, b"SYSID_THISMAV", -1)), GCS),
                     (gcs(lambda m: m.param_request_read_encode(3, 1, b"FORM_A", -1)), GCS)], 0.0)
     sysid, form_a = wire.messages()
-    assert sysid.param_type == M.MAV_PARAM_TYPE_INT32 and sysid.param_value == 3.0
+    import struct
+
+    assert sysid.param_type == M.MAV_PARAM_TYPE_INT32  # bytewise, as AUTOPILOT_VERSION's capabilities say
+    assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 3
     assert form_a.param_type == M.MAV_PARAM_TYPE_REAL32
 
 

@@ -1,6 +1,7 @@
 """The ground-station side of a vehicle (vehicle.ground): a pymavlink client's requests and their answers."""
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -72,7 +73,7 @@ def test_parameters_download_whole_with_the_vehicles_values(station):
     assert values["FORM_A"] == 1.0 and values["FORM_CHI_X"] == pytest.approx(0.3)
     assert values["LINK_RANGE_M"] == 30.0 and values["LIM_SPEED_MPS"] == 2.0 and values["LIM_ACCEL_MPS2"] == 0.0
     assert (values["FORM_H_N"], values["FORM_H_E"], values["FORM_H_D"]) == (10.0, -5.0, 2.0)
-    assert values["SYSID_THISMAV"] == 3
+    assert struct.unpack("<i", struct.pack("<f", values["SYSID_THISMAV"]))[0] == 3  # (an INT32, bytewise)
 
 
 def test_read_by_name_and_index(station):

@@ -5,6 +5,7 @@ Real vehicle processes, real UDP sockets and real pymavlink frames, on 127.0.0.1
 """
 
 import json
+import struct
 import os
 import signal
 import socket
@@ -181,7 +182,7 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
             assert time.monotonic() < deadline, "the parameter list did not arrive whole"
             time.sleep(0.05)
         values = {m.param_id: m.param_value for m in gcs.of(2, "PARAM_VALUE")}
-        assert values["FORM_A"] == 1.0 and values["LINK_RANGE_M"] == 30.0 and values["SYSID_THISMAV"] == 2
+        assert values["FORM_A"] == 1.0 and values["LINK_RANGE_M"] == 30.0 and struct.unpack("<i", struct.pack("<f", values["SYSID_THISMAV"]))[0] == 2
         gcs.send(2, gcs.mav.param_set_encode(2, 1, b"LIM_SPEED_MPS", 0.05, mavlink2.MAV_PARAM_TYPE_REAL32))
         for _ in range(20):
             gcs.heartbeat_all()

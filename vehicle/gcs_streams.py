@@ -153,8 +153,11 @@ class Builders:
                                                  0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.node.usec())
 
     def _version(self):
+        # parameters bytewise (an INT32's four bytes in the float field), as the parameter protocol has it for
+        # an autopilot that is not ArduPilot, and as MAVSDK and QGroundControl read a generic one
         caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
         major, minor, patch = self.version
         version = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # FIRMWARE_VERSION_TYPE_OFFICIAL
         return self.enc.mav.autopilot_version_encode(caps, version, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0,

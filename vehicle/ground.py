@@ -352,7 +352,9 @@ class GroundStation:
                             silent_s=round(now_s - ln["last_s"], 3))
 
     def _param_value(self, name: str, value: float, index: int, count: int, to: list[Addr] | None = None) -> bytes:
-        ptype = M.MAV_PARAM_TYPE_INT32 if name in _INT_PARAMS else M.MAV_PARAM_TYPE_REAL32  # (C-cast: the value as float)
+        ptype = M.MAV_PARAM_TYPE_REAL32
+        if name in _INT_PARAMS:  # bytewise (AUTOPILOT_VERSION says so): the int's four bytes in the float field
+            ptype, value = M.MAV_PARAM_TYPE_INT32, struct.unpack("<f", struct.pack("<i", int(value)))[0]
         return self._pack(self.enc.mav.param_value_encode(name.encode(), value, ptype, count, index), to)
 
     def _param_set(self, name: str, value: float, by: int, reply: list[Addr]) -> None:
