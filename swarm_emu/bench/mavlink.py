@@ -9,6 +9,9 @@ cost, the ground station's books, and the codec per frame against pymavlink's ge
                 packer and decoder (a batch of 40, as a vehicle takes a poll) against pymavlink's
                 encoder and generic parser (``parse_buffer``)
 
+    view        a real ground station's view (swarm_emu.bench.gcs_view): MAVProxy on the GCS port at 7 and 40
+                vehicles, the loss it reports, its CPU, the vehicles' misses with it and without it
+
 Figures only; nothing passes or fails (targets: 40 x 50 Hz over UDP under 1% misses and state age
 p99 under 2 periods; the ground station loses nothing; signing adds at most 20% to a vehicle's CPU).
 """
@@ -169,4 +172,6 @@ def bench_mavlink(quick: bool = False) -> dict[str, Any]:
     codec = _codec(quick)
     with tempfile.TemporaryDirectory() as tmp:
         rows = _realtime(quick, Path(tmp))
-    return {"codec": codec, "realtime": rows}
+    from swarm_emu.bench.gcs_view import bench_gcs_view
+
+    return {"codec": codec, "realtime": rows, "ground_station_view": bench_gcs_view(quick)}
