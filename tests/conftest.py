@@ -1,4 +1,12 @@
-"""Shared fixtures: paths, a scenario builder, and the CLI run in-process."""
+"""Shared fixtures (paths, a scenario builder) and the two rooms of the suite, marked by folder:
+
+    tests/unit/     pure code, the in-memory bus, in-process runs: no sockets, no child processes, no
+                    wall-clock waits; ``pytest`` alone runs these (pyproject's testpaths), in under a minute
+    tests/system/   real processes, real sockets, real time: marked ``system`` here, so no test can forget
+                    it; ``python -m pytest tests`` (the README's command, and CI) runs both
+
+A test under tests/unit/ marked slow or network belongs in tests/system/: collecting it is an error.
+"""
 
 from __future__ import annotations
 
@@ -39,3 +47,12 @@ def write_yaml(tmp_path):
         return p
 
     return _write
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        room = Path(str(item.fspath)).parent.name
+        if room == "system":
+            item.add_marker(pytest.mark.system)
+        elif room == "unit" and {m.name for m in item.iter_markers()} & {"slow", "network"}:
+            raise pytest.UsageError(f"{item.nodeid} is marked slow or network: it belongs in tests/system/")

@@ -14,13 +14,13 @@ from __future__ import annotations
 import json
 import os
 import re
-import select
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -67,38 +67,42 @@ def _run(tmp: Path, n: int, duration_s: float, with_mavproxy: bool, mavproxy: li
     port = _free_udp()
     out = tmp / f"view{n}-{'mavproxy' if with_mavproxy else 'alone'}-{time.monotonic_ns()}"
     mp = master = None
-    if with_mavproxy:
+    if with_mavproxy:  # (started first: it is listening when the vehicles begin)
         master, slave = pty.openpty()
         mp = subprocess.Popen([*mavproxy, f"--master=udpin:127.0.0.1:{port}", "--mav20",
                                "--default-modules=link,param,wp,mode,misc", "--state-basedir", str(tmp)],
                               stdin=slave, stdout=slave, stderr=slave, cwd=tmp, start_new_session=True)
         os.close(slave)
-    text = ""
+    chunks: list[str] = []
 
-    def read(seconds: float) -> None:
-        nonlocal text
-        deadline = time.monotonic() + seconds
-        while master is not None and time.monotonic() < deadline:
-            if select.select([master], [], [], 0.1)[0]:
-                try:
-                    text += os.read(master, 65536).decode(errors="replace")
-                except OSError:
-                    return
+    def drain() -> None:  # blocks in read: no periodic wake-ups (a parent polling 20 times a second was
+        while True:       # measured to cost a 40-vehicle swarm a third of its deadlines on 2 cores)
+            try:
+                data = os.read(master, 65536)
+            except OSError:
+                return
+            if not data:
+                return
+            chunks.append(data.decode(errors="replace"))
 
+    reader = threading.Thread(target=drain, daemon=True) if mp else None
+    ask = threading.Timer(duration_s * 0.8, lambda: os.write(master, b"link\n")) if mp else None
     try:
-        up = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(_scenario(tmp, n, duration_s)), "--gcs",
-                               f"udpout:127.0.0.1:{port}", "--out", str(out), "-q", "--no-plots"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        if reader:
+            reader.start()
+            ask.start()
         cpu0 = _cpu_s(mp.pid) if mp else 0.0
         t0 = time.monotonic()
-        while up.poll() is None:
-            read(0.5)
-            if mp and time.monotonic() - t0 > duration_s * 0.8 and "link 1 OK" not in text:
-                os.write(master, b"link\n")
-                read(1.0)
-            time.sleep(0.05 if mp is None else 0)
+        up = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(_scenario(tmp, n, duration_s)), "--gcs",
+                             f"udpout:127.0.0.1:{port}", "--out", str(out), "-q", "--no-plots"],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        if not (out / "summary.json").exists():
+            raise RuntimeError(f"the run of {n} vehicles failed: {up.stderr.decode()[-500:]}")
         cpu = (_cpu_s(mp.pid) - cpu0) / max(1e-9, time.monotonic() - t0) if mp else None
+        time.sleep(0.5 if mp else 0)  # (the link line printed)
     finally:
+        if ask is not None:
+            ask.cancel()
         if mp is not None:
             try:
                 os.killpg(mp.pid, signal.SIGTERM)
@@ -107,6 +111,7 @@ def _run(tmp: Path, n: int, duration_s: float, with_mavproxy: bool, mavproxy: li
                 os.killpg(mp.pid, signal.SIGKILL)
                 mp.wait()
             os.close(master)
+    text = "".join(chunks)
     sm = json.loads((out / "summary.json").read_text())
     loss = re.findall(r"(\d+(?:\.\d+)?)% loss", text)
     return {"n": n, "mavproxy": with_mavproxy, "deadline_miss_rate": sm.get("deadline_miss_rate"),

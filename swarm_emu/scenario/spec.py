@@ -31,6 +31,9 @@ from vehicle.dynamics import Limits as CoreLimits
 from vehicle.formation import SHAPES, offsets
 from vehicle.params import BOUNDS
 
+MAX_FAULTS = 1_000  # scheduled faults a scenario may hold (each vehicle checks its own every step)
+MAX_PARAMETER_SETS = 10_000  # parameter sets a schedule may hold (a replay of a run's live sets included)
+
 __all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "Control", "Limits", "Link", "Delay",
            "PairDelay", "Pair", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange", "Loss", "Convergence",
            "Expect", "Record", "Access", "Mavlink", "Origin", "Signing", "ParamSet", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
@@ -383,14 +386,16 @@ class Scenario(_Section, kw_only=True, dict=True):
     link: Link = Link()
     transport: Transport = Transport.ZENOH
     clock: Clock = Clock.REALTIME
-    faults: Annotated[list[Fault], Meta(description="scheduled faults (swarm_emu/scenario/faultspec.py)")] = []
+    faults: Annotated[list[Fault], Meta(max_length=MAX_FAULTS, description=(
+        "scheduled faults (swarm_emu/scenario/faultspec.py)"))] = []
     convergence: Convergence = Convergence()
     expect: Expect = Expect()
     record: Record = Record()
     access: Access = Access()
     mavlink: Mavlink = Mavlink()
     signing: Signing = Signing()
-    parameters: Annotated[list[ParamSet], Meta(description="parameters set at stated times")] = []
+    parameters: Annotated[list[ParamSet], Meta(max_length=MAX_PARAMETER_SETS, description=(
+        "parameters set at stated times"))] = []
 
     # -- derived views (not keys) -----------------------------------------------------------------
     @property

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 OURS = {"swarm_emu", "vehicle", "link"}
 PURE = ["vehicle/kernels.py", "vehicle/framing.py", "vehicle/kinematics.py", "vehicle/dynamics.py", "vehicle/consensus.py", "vehicle/formation.py",
         "vehicle/wire.py", "vehicle/linkbatch.py", "link/model.py", "link/names.py"]

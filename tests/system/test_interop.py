@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import SCENARIOS
-from tests.test_mavlink_up import events, free_udp_port, summary, wait_started
+from tests.system.test_mavlink_up import events, free_udp_port, summary, wait_started
 
 pytestmark = [pytest.mark.slow, pytest.mark.network]
 

@@ -406,8 +406,10 @@ def test_the_replay_is_written_only_if_it_loads_and_keeps_the_last_set_of_each_s
     assert _write_replay(sc, tmp_path, ev) == ("scenario-replay.yaml", None)
     replay = load_scenario(tmp_path / "scenario-replay.yaml")
     assert [(p.at_s, p.value) for p in replay.parameters] == [(0.2, 0.7), (0.4, 2.0)]
+    from swarm_emu.scenario.spec import MAX_PARAMETER_SETS
+
     flood = [{"event": "param_set", "vehicle": 2, "name": "FORM_A", "value": 1.0, "k": k, "t": k / 50}
-             for k in range(60_000)]
+             for k in range(MAX_PARAMETER_SETS + 1)]
     name, why = _write_replay(sc, tmp_path, flood)
-    assert name is None and "do not make a scenario that loads" in why and "200,000" in why
+    assert name is None and "do not make a scenario that loads" in why and "parameters" in why
     assert not (tmp_path / "scenario-replay.yaml").exists()

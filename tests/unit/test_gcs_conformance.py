@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from tests.test_ground import GCS, Wire, _node, gcs
+from tests.unit.test_ground import GCS, Wire, _node, gcs
 from vehicle.ground import GroundStation
 
 

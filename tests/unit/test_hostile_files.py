@@ -14,7 +14,7 @@ from swarm_emu.cli import main
 from swarm_emu.files import FileRefused, read_bounded, read_npz
 from swarm_emu.scenario.yamlsrc import MAX_DEPTH
 from tests.conftest import SCENARIOS
-from tests.test_inputs import one_line_error
+from tests.unit.test_inputs import one_line_error
 
 SEVEN = str(SCENARIOS / "seven.yaml")
 
