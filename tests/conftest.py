@@ -14,8 +14,16 @@ import copy
 import textwrap
 from pathlib import Path
 
+import os
+
 import pytest
 import yaml
+from hypothesis import settings
+
+# property tests: few examples in the unit loop, more where CI runs everything (CI=true), or as asked
+settings.register_profile("dev", max_examples=100)
+settings.register_profile("ci", max_examples=400)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "dev"))
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"

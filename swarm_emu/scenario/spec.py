@@ -55,7 +55,7 @@ class Transport(enum.StrEnum):
     MAVLINK = "mavlink"  # MAVLink 2 datagrams over UDP, each vehicle on its own port (see Mavlink)
 
 
-from swarm_emu.scenario._base import Probability, Section as _Section, Vec3  # noqa: E402
+from swarm_emu.scenario._base import IP_RE, Ipv4, Probability, Section as _Section, Vec3, check_address  # noqa: E402
 from swarm_emu.scenario._base import integer as _int, num as _num, opt as _opt, require as _require  # noqa: E402
 from swarm_emu.scenario.faultspec import Fault  # noqa: E402
 from swarm_emu.scenario.stackspec import External  # noqa: E402
@@ -210,8 +210,7 @@ class Pair(_Section):
     queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000)], None] = None
 
 
-_IP = r"\d{1,3}\.\d{1,3}\.\d{1,3}\.\d{1,3}"
-Ipv4 = Annotated[str, Meta(pattern=f"^{_IP}$", description="an IPv4 address")]
+_IP = IP_RE
 UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{_IP}:\\d{{1,5}}$|^none$",
                                   description="udpout:HOST:PORT (or HOST:PORT), or none")]
 Via = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description=(
@@ -314,12 +313,8 @@ class Mavlink(_Section):
     origin: Origin = Origin()
 
     def __post_init__(self) -> None:
-        for key, value in (("host", self.host), ("gcs", self.gcs), ("via", self.via)):
-            if value and value != "none":
-                addr = value.removeprefix("udpout:").rpartition(":")[0] if key != "host" else value
-                port = value.rpartition(":")[2] if key != "host" else "1"
-                _require(all(0 <= int(b) <= 255 for b in addr.split(".")) and 1 <= int(port) <= 65535, key,
-                         f"{value!r} is not an IPv4 address{'' if key == 'host' else ' and port 1-65535'}")
+        for key in ("host", "gcs", "via"):  # (the octets and ports a pattern cannot check: _base.check_address)
+            check_address(key, getattr(self, key))
 
     @property
     def gcs_addr(self) -> "tuple[str, int] | None":

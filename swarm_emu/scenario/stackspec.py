@@ -8,13 +8,9 @@ from typing import Annotated, Union
 from msgspec import Meta
 
 from link.udp_transport import parse_udp_endpoint
-from swarm_emu.scenario._base import Section as _Section, require as _require
+from swarm_emu.scenario._base import HostPort, Ipv4, Section as _Section, check_address, require as _require
 
 __all__ = ["External"]
-
-_IP = r"\d{1,3}\.\d{1,3}\.\d{1,3}\.\d{1,3}"
-Ipv4 = Annotated[str, Meta(pattern=f"^{_IP}$", description="an IPv4 address")]
-HostPort = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description="HOST:PORT")]
 
 
 class External(_Section):
@@ -36,6 +32,8 @@ class External(_Section):
         given = [self.zenoh, self.send_to is not None, self.send_to_base_port is not None]
         _require(sum(given) == 1, "send_to", "give send_to (one endpoint, HOST:PORT), send_to_base_port (one per "
                  "vehicle) or zenoh: true, one of them")
+        for key in ("send_to", "truth_to", "host"):  # (the octets and ports a pattern cannot check)
+            check_address(key, getattr(self, key))
 
     def addr_of(self, vid: int) -> "tuple[str, int]":
         """Where vehicle ``vid`` hands its frames."""

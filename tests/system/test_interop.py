@@ -63,7 +63,6 @@ def _client(code: str, timeout_s: float) -> dict:
 
 
 def test_mavsdk_discovers_reads_sets_and_is_refused_missions_cleanly(tmp_path):
-    pytest.importorskip("mavsdk")
     port = free_udp_port()
     with Swarm(tmp_path, port, 40, "--gcs-control", "open"):
         got = _client(f"""
@@ -130,7 +129,6 @@ def test_mavsdk_discovers_reads_sets_and_is_refused_missions_cleanly(tmp_path):
 
 
 def test_dronekit_connects_and_is_ready(tmp_path):
-    pytest.importorskip("dronekit")
     port = free_udp_port()
     with Swarm(tmp_path, port, 40):
         got = _client(f"""
@@ -204,8 +202,7 @@ class MAVProxy:
 def test_mavproxy_sees_seven_without_loss_fetches_sets_and_is_answered_on_missions(tmp_path):
     import re
 
-    if not (Path(sys.executable).parent / "mavproxy.py").exists():
-        pytest.skip("MAVProxy is not installed (the interop extra)")
+    assert (Path(sys.executable).parent / "mavproxy.py").exists(), "MAVProxy: pip install -e '.[test,interop]'"
     port = free_udp_port()
     with Swarm(tmp_path, port, 60, "--gcs-control", "open"):
         mp = MAVProxy(port, tmp_path)

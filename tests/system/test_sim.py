@@ -12,7 +12,7 @@ from swarm_emu.scenario import load_scenario, with_overrides
 from swarm_emu.sim import simulate
 from tests.conftest import SCENARIOS
 
-ALL = sorted(SCENARIOS.glob("*.yaml"))
+ALL = sorted(SCENARIOS.rglob("*.yaml"))  # every shipped scenario, those in faults/, attacks/ and stack/ too
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +58,16 @@ def test_speed_limited_case_respects_limits_and_still_converges():
     assert s["converged"] and s["convergence_time_s"] > fast["convergence_time_s"]  # limits lengthen it (paper 1.5)
 
 
-@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.relative_to(SCENARIOS).as_posix())
 def test_every_scenario_runs_a_few_steps(path):
+    from swarm_emu.errors import ScenarioError
+    from swarm_emu.scenario.faultspec import check_runnable
+
     sc = load_scenario(path)
+    if any(f.__struct_config__.tag in ("freeze", "kill", "restart", "spoof") for f in sc.faults):
+        with pytest.raises(ScenarioError, match="run the scenario with `swarm-emu up`"):  # process faults: up only
+            check_runnable(sc, "sim")
+        return
     r = simulate(sc, steps=5)
     assert r.eta.shape == (6, sc.count, 6) and np.all(np.isfinite(r.eta))
 

@@ -53,7 +53,7 @@ def test_modules_stay_small_and_documented():
 
 
 def test_import_linter_contracts_hold():
-    cli = pytest.importorskip("importlinter.cli")
+    from importlinter import cli  # (the test extra: never skipped)
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         code = cli.lint_imports(config_filename=str(ROOT / "pyproject.toml"))

@@ -154,3 +154,17 @@ def test_keygen_writes_a_private_key_and_never_overwrites_one(tmp_path, capsys):
     assert main(["keygen", str(key)]) == 2
     one_line_error(capsys, str(key), "never overwritten")
     assert key.read_bytes() == first
+
+
+@pytest.mark.parametrize("key,value", [("send_to", "127.0.0.1:99999"), ("send_to", "256.1.1.1:9000"),
+                                       ("truth_to", "127.0.0.1:0")])
+def test_a_comms_stacks_addresses_are_checked_as_every_address_is(tmp_path, capsys, key, value):
+    """One address type (scenario/_base.py): `send_to: 127.0.0.1:99999` once loaded, then failed in every vehicle."""
+    import yaml
+
+    data = yaml.safe_load((SCENARIOS / "stack" / "seven-external.yaml").read_text())
+    data["link"]["external"][key] = value
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(data))
+    assert main(["validate", str(p)]) == 2
+    one_line_error(capsys, f"link.external.{key}", "port 1-65535")

@@ -10,10 +10,10 @@ from swarm_emu.errors import ScenarioError
 from swarm_emu.scenario import load_scenario, parse_scenario, scenario_to_dict
 from tests.conftest import SCENARIOS
 
-ALL = sorted(SCENARIOS.glob("*.yaml"))
+ALL = sorted(SCENARIOS.rglob("*.yaml"))  # every shipped scenario, those in faults/, attacks/ and stack/ too
 
 
-@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.relative_to(SCENARIOS).as_posix())
 def test_every_shipped_scenario_validates_and_round_trips(path):
     sc = load_scenario(path)
     again = parse_scenario(yaml.safe_load(yaml.safe_dump(scenario_to_dict(sc))))
@@ -231,9 +231,9 @@ def test_a_pair_inherits_the_links_delay_keys_and_drops_what_no_longer_applies(w
     assert spec.params(2, 3).delay == type(spec.default.delay)(base_ms=1.0, jitter_ms=5.0, distribution="normal")
 
 
-@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.relative_to(SCENARIOS).as_posix())
 def test_the_json_schema_accepts_every_shipped_scenario_and_its_resolved_form(path):
-    jsonschema = pytest.importorskip("jsonschema")
+    import jsonschema  # (the test extra: never skipped)
     from swarm_emu.scenario import json_schema
     from swarm_emu.scenario.yamlsrc import load_yaml
 
@@ -244,7 +244,7 @@ def test_the_json_schema_accepts_every_shipped_scenario_and_its_resolved_form(pa
 
 
 def test_the_json_schema_refuses_what_the_loader_refuses(base_scenario):
-    jsonschema = pytest.importorskip("jsonschema")
+    import jsonschema  # (the test extra: never skipped)
     from swarm_emu.scenario import json_schema
 
     schema = json_schema()
@@ -268,7 +268,7 @@ def test_schema_command_prints_it_and_writes_a_file(tmp_path, capsys):
     assert main(["schema", "--out", str(tmp_path / "no" / "such" / "dir.json")]) == 2
 
 
-@pytest.mark.parametrize("path", ALL, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.relative_to(SCENARIOS).as_posix())
 def test_the_child_gets_the_very_scenario(path):
     import json
 

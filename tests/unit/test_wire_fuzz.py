@@ -17,12 +17,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 from vehicle import framing
 from vehicle.codec import REASONS, Decoder, Encoder, Heard, Heartbeat, Rejected
 
-hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-SETTINGS = settings(max_examples=400, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.too_slow])
+# examples per property: the profile's (tests/conftest.py: 100 in the unit loop, 400 in CI)
+SETTINGS = settings(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _valid_frames() -> list[bytes]:
