@@ -16,6 +16,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.conftest import SCENARIOS
@@ -248,4 +249,10 @@ def test_mavproxy_sees_seven_without_loss_fetches_sets_and_is_answered_on_missio
     ev = events(tmp_path / "up")
     (ps,) = [e for e in ev if e.get("event") == "param_set" and e.get("vehicle") == 2]
     assert ps["name"] == "LIM_SPEED_MPS" and ps["value"] == 0.05
+    from swarm_emu.results.runfolder import read_trajectory
+
+    t, ids, _, eta_dot = read_trajectory(tmp_path / "up" / "trajectory.csv")  # and it took effect there
+    speed = np.linalg.norm(eta_dot[:, list(ids).index(2), :3], axis=1)
+    k = int(np.searchsorted(t, ps["t"]))
+    assert speed[k + 1:].max() <= 0.05 + 1e-9 and speed[:k].max() > 0.05
     assert s["ground_station"]["links_up"] >= 7

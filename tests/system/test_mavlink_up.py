@@ -527,3 +527,61 @@ def test_squatted_ports_cannot_stop_a_run_and_the_ground_stations_holder_is_name
     if os.geteuid() == 0:
         assert holder["uid"] == 65534 and not holder["mine"] and holder["pid"] == pid
         assert "held by another user" in done.stderr
+
+
+def test_the_mavlink_face_on_a_real_run_as_a_pymavlink_ground_station_sees_it(tmp_path):
+    """The conformance rows (tests/unit/test_gcs_conformance.py) on a real `up`: one ground station, seven
+    vehicles, each row asked of a real vehicle process."""
+    port = free_udp_port()
+    out = tmp_path / "up"
+    gcs = GroundStation(port)
+    proc = None
+    try:
+        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
+                  "--duration-s", "10", "--out", out, "-q", "--no-plots")
+        gcs.learn(wait_started(out))
+        time.sleep(1.0)
+        gcs.heartbeat_all()
+        deadline = time.monotonic() + 3
+        while len({m.get_srcSystem() for m in gcs.msgs if m.get_type() == "HOME_POSITION"}) < 7:
+            assert time.monotonic() < deadline, "home was not sent as the links came up"
+            gcs.heartbeat_all()
+            time.sleep(0.2)
+        mav = gcs.mav
+        gcs.send(4, mav.command_long_encode(4, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+                                            mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+        gcs.send(4, mav.command_long_encode(4, 100, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,  # for a camera: unanswered
+                                            mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+        gcs.send(4, mav.mission_count_encode(4, 1, 1, mavlink2.MAV_MISSION_TYPE_MISSION))
+        gcs.send(4, mav.mission_clear_all_encode(4, 1, mavlink2.MAV_MISSION_TYPE_MISSION))
+        gcs.send(4, mav.command_long_encode(4, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000, 0, 0, 0, 0, 0))
+        gcs.send(4, mav.command_long_encode(4, 1, mavlink2.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0))
+        for _ in range(12):
+            gcs.heartbeat_all()
+            time.sleep(0.25)
+        assert proc.wait(timeout=60) == 1  # (10 s: short of seven.yaml's 11.7 s to converge)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+        gcs.close()
+    for sysid in range(1, 8):  # each vehicle's ground-station link: one consecutive sequence, nothing lost
+        seqs = [m.get_seq() for m in gcs.msgs if m.get_srcSystem() == sysid]
+        gaps = sum((b - a) % 256 - 1 for a, b in zip(seqs, seqs[1:]))
+        assert len(seqs) > 150 and gaps == 0, (sysid, gaps)
+        hb = gcs.of(sysid, "HEARTBEAT")[-1]
+        assert mavutil.mode_string_v10(hb) == "GUIDED"
+        for t in ("EXTENDED_SYS_STATE", "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "GLOBAL_POSITION_INT"):
+            assert gcs.of(sysid, t), (sysid, t)
+    acks = {m.command: m.result for m in gcs.of(4, "COMMAND_ACK")}
+    assert acks == {mavlink2.MAV_CMD_REQUEST_MESSAGE: mavlink2.MAV_RESULT_ACCEPTED,  # (the camera's: no ACK)
+                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: mavlink2.MAV_RESULT_ACCEPTED,
+                    mavlink2.MAV_CMD_GET_HOME_POSITION: mavlink2.MAV_RESULT_ACCEPTED}
+    assert len(gcs.of(4, "AUTOPILOT_VERSION")) == 1
+    missions = [(m.type, m.mission_type) for m in gcs.of(4, "MISSION_ACK")]
+    assert missions == [(mavlink2.MAV_MISSION_UNSUPPORTED, 0), (mavlink2.MAV_MISSION_ACCEPTED, 0)]
+    # GLOBAL_POSITION_INT at 10 Hz from vehicle 4 once asked, 4 Hz from the others
+    fast = [m.time_boot_ms for m in gcs.of(4, "GLOBAL_POSITION_INT")][-20:]
+    assert np.median(np.diff(fast)) == pytest.approx(100, abs=25)
+    slow = [m.time_boot_ms for m in gcs.of(5, "GLOBAL_POSITION_INT")][-10:]
+    assert np.median(np.diff(slow)) == pytest.approx(250, abs=30)
