@@ -48,7 +48,15 @@ def build_parser() -> argparse.ArgumentParser:
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"swarm-emu {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    # one function a command, each naming its handler (set_defaults(func=...))
+    for add in (_attack_parser, _control_parsers, _status_parser, _keygen_parser, _channel_parser,
+                _fit_link_parser, _validate_parser, _sim_parser, _up_parser, _schema_parser, _bench_parser):
+        add(sub)
+    return p
 
+
+def _attack_parser(sub) -> None:
+    """`swarm-emu attack`."""
     at = sub.add_parser("attack", help="send hostile MAVLink datagrams to a running swarm (an experiment)",
                         description="An adversary on the UDP side of a running `up --transport mavlink`: spoofed, "
                         "forged, huge-timestamp, replayed or fuzzed datagrams to every vehicle's port.  Without "
@@ -69,13 +77,18 @@ def build_parser() -> argparse.ArgumentParser:
     at.add_argument("--to", type=int, nargs="+", default=None, metavar="ID",
                     help="send only to these vehicles (default every vehicle but --sysid)")
     at.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the run to start (default 60 s)")
+    at.set_defaults(func=_attack)
 
+
+def _control_parsers(sub) -> None:
+    """inject and clear: live faults on a running swarm."""
     for op, what in (("inject", "begin a vehicle fault on a running swarm"), ("clear", "end a live fault")):
         ij = sub.add_parser(op, help=what, description=f"{what[0].upper()}{what[1:]} (`swarm-emu up`), through its "
                             "router: the orchestrator checks the request and answers; each vehicle takes the fault "
                             "2 steps after it hears it and records that step in events.jsonl; the run's "
                             "scenario-replay.yaml then holds it as a scheduled fault.", epilog=EPILOG,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
+        ij.set_defaults(func=_control)
         ij.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
         ij.add_argument("type", choices=("thruster", "wrong", "stuck", "radio_off", "blackout", "partition", "one_way",
                                           "loss_burst", "delay_spike"),
@@ -95,15 +108,27 @@ def build_parser() -> argparse.ArgumentParser:
                                                              "(0: none)")
             ij.add_argument("--bias-m", type=float, nargs=3, metavar=("N", "E", "D"),
                             help="wrong: the bias on the position it broadcasts (m)")
+
+
+def _status_parser(sub) -> None:
+    """`swarm-emu status`."""
     st = sub.add_parser("status", help="ask a running swarm where it is",
                         description="Ask a running `swarm-emu up` for its roster and each vehicle's step.")
     st.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
+    st.set_defaults(func=_control)
 
+
+def _keygen_parser(sub) -> None:
+    """`swarm-emu keygen`."""
     kg = sub.add_parser("keygen", help="write a new MAVLink signing key (32 random bytes, as hex) to a new file",
                         description="Write a new random MAVLink 2 signing key to FILE (created 0600; an existing "
                         "file is never replaced).  Use it with --signing-key FILE or signing.key_file.")
     kg.add_argument("file", metavar="FILE")
+    kg.set_defaults(func=_keygen)
 
+
+def _channel_parser(sub) -> None:
+    """`swarm-emu channel`."""
     ch = sub.add_parser("channel", help="swarm-emu's link model as a comms stack out of process (link.external)",
                         description="The reference comms stack: listens where SCENARIO's link.external hands the "
                         "frames, decides each one's fate with MODEL's link (range, delay, jitter, loss, modem, "
@@ -123,7 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
     ch.add_argument("--pack-bytes", type=int, metavar="N", help="frames due together for one vehicle go "
                     "back to back in datagrams (Zenoh form: samples) of up to N bytes, as a modem driver hands on what it read "
                     "at once (default 1400; 0: one frame a datagram, as a MAVLink router sends them)")
+    ch.set_defaults(func=_channel)
 
+
+def _fit_link_parser(sub) -> None:
+    """`swarm-emu fit-link`."""
     fl = sub.add_parser("fit-link", help="fit a link model to what a comms stack did in a run",
                         description="Fit a link section in the scenario's own vocabulary (range, delay base + "
                         "distance / sound speed if the data show one, jitter, Bernoulli or Gilbert-Elliott loss) to "
@@ -131,32 +160,46 @@ def build_parser() -> argparse.ArgumentParser:
                         "RUN/fitted-link.yaml, a scenario that `sim` runs with it.", epilog=EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     fl.add_argument("run", metavar="RUN", help="the run folder of an `up` with link.external")
+    fl.set_defaults(func=_fit_link)
 
+
+def _validate_parser(sub) -> None:
+    """`swarm-emu validate`."""
     v = sub.add_parser("validate", help="check scenario files and report the first error in each")
     v.add_argument("files", nargs="+", metavar="FILE")
     v.add_argument("--resolved", action="store_true", help="print each scenario with every default filled in")
+    v.set_defaults(func=_validate)
 
-    def run_args(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("file", metavar="FILE", help="scenario YAML")
-        sp.add_argument("--out", metavar="DIR", help="run folder (default runs/<UTC timestamp>-<name>)")
-        sp.add_argument("--seed", type=int, help="override the scenario's seed")
-        sp.add_argument("--duration-s", type=float, metavar="S", help="override the scenario's duration_s")
-        sp.add_argument("--quiet", "-q", action="store_true", help="no progress or status output (for CI)")
-        sp.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-        sp.add_argument("--junit", metavar="FILE", help="also write the expectations as JUnit XML")
-        sp.add_argument("--force", action="store_true",
-                        help="replace an existing --out folder whole (never appended to) if a run made it (never "
-                             "the current, home or scenario's folder), and write a trajectory larger than the "
-                             "usual bound")
-        sp.add_argument("--out-mode", choices=("700", "750", "755"), default="700",
-                        help="permissions of the run folder (default 700: only you; its tlogs and endpoints.json "
-                             "show where every vehicle is and how to reach it); 750: your group may read it")
 
+def _run_args(sp: argparse.ArgumentParser) -> None:
+    """The arguments every command that runs a scenario takes (sim, up)."""
+    sp.add_argument("file", metavar="FILE", help="scenario YAML")
+    sp.add_argument("--out", metavar="DIR", help="run folder (default runs/<UTC timestamp>-<name>)")
+    sp.add_argument("--seed", type=int, help="override the scenario's seed")
+    sp.add_argument("--duration-s", type=float, metavar="S", help="override the scenario's duration_s")
+    sp.add_argument("--quiet", "-q", action="store_true", help="no progress or status output (for CI)")
+    sp.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    sp.add_argument("--junit", metavar="FILE", help="also write the expectations as JUnit XML")
+    sp.add_argument("--force", action="store_true",
+                    help="replace an existing --out folder whole (never appended to) if a run made it (never "
+                         "the current, home or scenario's folder), and write a trajectory larger than the "
+                         "usual bound")
+    sp.add_argument("--out-mode", choices=("700", "750", "755"), default="700",
+                    help="permissions of the run folder (default 700: only you; its tlogs and endpoints.json "
+                         "show where every vehicle is and how to reach it); 750: your group may read it")
+
+
+def _sim_parser(sub) -> None:
+    """`swarm-emu sim`."""
     s = sub.add_parser("sim", help="run a scenario in one process (vectorised, deterministic)",
                        description="Run every vehicle of a scenario in this process and write a run folder.",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    run_args(s)
+    _run_args(s)
+    s.set_defaults(func=_sim)
 
+
+def _up_parser(sub) -> None:
+    """`swarm-emu up`."""
     u = sub.add_parser("up", help="run a scenario with one OS process per vehicle, over Zenoh or MAVLink/UDP",
                        description="Start one OS process per vehicle, exchanging MAVLink 2 frames over Zenoh or "
                        "UDP, each vehicle a MAVLink system a ground station sees (udpout:127.0.0.1:14550 by "
@@ -164,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "carries the run's clock and status (and the frames, over Zenoh); --connect uses an "
                        "external router instead.",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    run_args(u)
+    _run_args(u)
     u.add_argument("--clock", choices=("realtime", "lockstep"), help="override the scenario's clock")
     u.add_argument("--transport", choices=("zenoh", "mavlink"),
                    help="what carries the frames between vehicles: the run's Zenoh router, or MAVLink 2 over UDP "
@@ -195,13 +238,21 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--no-pin", action="store_true",
                    help="leave CPU placement to the scheduler (default: each vehicle pinned to one CPU, "
                         "the embedded router to its own)")
+    u.set_defaults(func=_up)
 
+
+def _schema_parser(sub) -> None:
+    """`swarm-emu schema`."""
     sc = sub.add_parser("schema", help="print the JSON Schema of scenario files (for editors)",
                         description="Print the JSON Schema of a scenario file, from the same declaration that "
                         "validates scenarios: point an editor's YAML support at it to complete and check "
                         "scenario files (e.g. '# yaml-language-server: $schema=scenario.schema.json').")
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
+    sc.set_defaults(func=_schema)
 
+
+def _bench_parser(sub) -> None:
+    """`swarm-emu bench`."""
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
     b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack"),
                    help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
@@ -214,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
-    return p
+    b.set_defaults(func=_bench)
 
 
 _OVERRIDES = {"seed": "--seed", "duration_s": "--duration-s", "clock": "--clock"}  # key: flag
@@ -418,10 +469,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
-        return {"validate": _validate, "schema": _schema, "sim": _sim, "up": _up, "bench": _bench,
-                "keygen": _keygen, "attack": _attack, "inject": _control, "clear": _control,
-                "channel": _channel, "fit-link": _fit_link,
-                "status": _control}[args.command](args)
+        return args.func(args)
     except (ScenarioError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
