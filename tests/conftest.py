@@ -64,3 +64,14 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.system)
         elif room == "unit" and {m.name for m in item.iter_markers()} & {"slow", "network"}:
             raise pytest.UsageError(f"{item.nodeid} is marked slow or network: it belongs in tests/system/")
+
+
+def exit_of(folder) -> int:
+    """The exit code a run's folder says the command must have had: 0 if it passed, 1 if an expectation
+    failed or it did not finish, 130 if interrupted (the contract of swarm_emu/errors.py)."""
+    import json
+
+    s = json.loads((Path(folder) / "summary.json").read_text())
+    if s.get("interrupted"):
+        return 130
+    return 0 if s["passed"] else 1

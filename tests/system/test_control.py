@@ -12,7 +12,7 @@ import pytest
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -56,7 +56,7 @@ def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
     time.sleep(1.0)
     ok = cli("clear", out, "wrong", "--vehicles", 5)
     assert ok.returncode == 0, ok.stderr
-    assert proc.wait(timeout=60) in (0, 1), proc.stderr.read()
+    assert proc.wait(timeout=60) == exit_of(out), proc.stderr.read()
     late = cli("status", out)
     assert late.returncode == 3 and "still running" in late.stderr
     events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
@@ -88,7 +88,7 @@ def test_a_live_partition_is_taken_by_every_vehicle_from_one_step_and_replays(tm
     time.sleep(2.0)
     ok = cli("clear", out, "partition")
     assert ok.returncode == 0, ok.stderr
-    assert proc.wait(timeout=60) in (0, 1), proc.stderr.read()
+    assert proc.wait(timeout=60) == exit_of(out), proc.stderr.read()
     events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
     took = [e for e in events if e.get("event") == "link_fault_injected"]
     ended = [e for e in events if e.get("event") == "link_fault_cleared"]

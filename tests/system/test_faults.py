@@ -14,7 +14,7 @@ from swarm_emu.errors import ScenarioError
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 SEVEN = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
 
@@ -191,7 +191,7 @@ def test_lockstep_up_with_faults_equals_sim(tmp_path, write_yaml, transport):
     path = scenario(write_yaml, faults, duration_s=7, limits={"max_accel_mps2": 3.0})
     out = tmp_path / "up"
     assert main(["up", str(path), "--clock", "lockstep", "--transport", transport, "--out", str(out), "-q",
-                 "--no-plots"]) in (0, 1)
+                 "--no-plots"]) == exit_of(out)
     sim = simulate(load_scenario(path))
     _, _, eta, eta_dot = read_trajectory(out / "trajectory.csv")
     assert np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)

@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 from swarm_emu.up.orchestrator import free_port
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -72,7 +72,7 @@ def test_only_the_run_steers_the_run(tmp_path):
         s.put("swarm/seven/clock", json.dumps({"stop": True}).encode())
         s.put("swarm/seven/3/mavlink", b"\xfd\x10" + bytes(30))
         time.sleep(0.05)
-    assert proc.wait(timeout=60) in (0, 1), proc.communicate()  # (6 s is short of seven.yaml's expectations)
+    assert proc.wait(timeout=60) == exit_of(out), proc.communicate()  # (6 s is short of seven.yaml's expectations)
     s.close()
     sm = summary(out)
     assert "unfinished" not in sm  # the stop never reached a vehicle
@@ -93,7 +93,7 @@ def test_an_experiment_lets_an_outsider_publish_where_the_scenario_says(tmp_path
         s.put("swarm/seven/3/mavlink", b"\xfd\x10" + bytes(30))  # allowed: it reaches the vehicles, counted
         s.put("swarm/seven/clock", json.dumps({"stop": True}).encode())  # still not allowed
         time.sleep(0.05)
-    assert proc.wait(timeout=60) in (0, 1), proc.communicate()
+    assert proc.wait(timeout=60) == exit_of(out), proc.communicate()
     s.close()
     sm = summary(out)
     assert "unfinished" not in sm and sm["frames_rejected"].get("bad_frame", 0) >= 6 * 10
@@ -124,7 +124,7 @@ def test_up_never_imports_from_where_the_user_stands(tmp_path):
     done = subprocess.run([str(command), "up", str(SCENARIOS / "seven.yaml"), "--out", str(out),
                            "--clock", "lockstep", "--duration-s", "2", "-q", "--no-plots"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=120)
-    assert done.returncode in (0, 1), done.stderr
+    assert done.returncode == exit_of(out), done.stderr
     sm = summary(out)
     assert "unfinished" not in sm and all(d["steps"] == 100 for d in sm["vehicles_detail"])
     assert "working directory" not in (out / "vehicles" / "zygote.log").read_text()
@@ -163,7 +163,7 @@ def test_one_future_stamped_frame_silences_nobody(tmp_path):
         time.sleep(1.0)
         s.put("swarm/seven/3/mavlink", _odometry(3, int(time.time() * 1e6)))
         time.sleep(0.5)
-    assert proc.wait(timeout=60) in (0, 1)
+    assert proc.wait(timeout=60) == exit_of(out)
     sm = summary(out)
     assert sm["frames_rejected"].get("from_future") == 6  # judged by the six others, changing nothing
     books = sm["link_accounting"]
@@ -188,7 +188,7 @@ def test_a_flood_costs_the_flooded_key_and_leaves_the_swarm_in_its_deadlines(tmp
                 s.put("swarm/seven/3/mavlink", b)
             sent += 3 * len(blobs)
             time.sleep(0.01)
-    assert proc.wait(timeout=60) in (0, 1)
+    assert proc.wait(timeout=60) == exit_of(out)
     sm = summary(out)
     assert "unfinished" not in sm and sm["frames_rejected"]["flood"] > 7 * sent // 2
     assert sm["deadline_miss_rate"] < 0.05  # (bench hostile has the figures: 0.3% on this machine)
@@ -231,7 +231,7 @@ def test_signing_over_zenoh_refuses_what_an_outsider_puts_on_a_vehicles_key(tmp_
             if got:
                 s.put("swarm/seven/3/mavlink", got[0])  # one of vehicle 3's own, again
             time.sleep(0.1)
-    assert proc.wait(timeout=60) in (0, 1)  # (6 s: too short to converge)
+    assert proc.wait(timeout=60) == exit_of(out)  # (6 s: too short to converge)
     sm = summary(out)
     r = sm["frames_rejected"]
     assert r.get("unsigned", 0) >= 6 * 35 and r.get("bad_signature", 0) >= 6 * 35 and r.get("replayed", 0) >= 6 * 25

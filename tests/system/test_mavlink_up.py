@@ -24,7 +24,7 @@ from swarm_emu.cli import main
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -69,7 +69,7 @@ def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scen
     out = tmp_path / "up"
     code = main(["up", str(path), "--transport", "mavlink", "--clock", "lockstep", "--duration-s", "10", "--out",
                  str(out), "-q", "--no-plots"])
-    assert code in (0, 1)
+    assert code == exit_of(out)
     sc = load_scenario(path)
     from swarm_emu.scenario import with_overrides
 
@@ -94,7 +94,7 @@ def test_lockstep_with_a_parameter_schedule_and_signing_equals_sim(tmp_path, wri
     assert main(["keygen", str(key)]) == 0
     out = tmp_path / "up"
     assert main(["up", str(path), "--transport", "mavlink", "--clock", "lockstep", "--signing-key", str(key), "--out",
-                 str(out), "-q", "--no-plots"]) in (0, 1)
+                 str(out), "-q", "--no-plots"]) == exit_of(out)
     sim = simulate(load_scenario(path))
     plain = simulate(load_scenario(SCENARIOS / "seven.yaml"), steps=400)
     _, _, eta, _ = read_trajectory(out / "trajectory.csv")
@@ -107,7 +107,7 @@ def test_lockstep_with_a_parameter_schedule_and_signing_equals_sim(tmp_path, wri
 def test_lockstep_tlogs_follow_the_scenario_clock(tmp_path):
     out = tmp_path / "up"
     assert main(["up", str(SCENARIOS / "seven.yaml"), "--transport", "mavlink", "--clock", "lockstep", "--duration-s",
-                 "6", "--out", str(out), "-q", "--no-plots"]) in (0, 1)  # (6 s: too short to converge)
+                 "6", "--out", str(out), "-q", "--no-plots"]) == exit_of(out)  # (6 s: too short to converge)
     from vehicle.clock import LOCKSTEP_TLOG_EPOCH_UNIX_S
 
     mlog = mavutil.mavlink_connection(str(out / "vehicle-2.tlog"))
@@ -187,7 +187,7 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
         for _ in range(20):
             gcs.heartbeat_all()
             time.sleep(0.25)
-        assert proc.wait(timeout=60) in (0, 1), proc.stderr.read()
+        assert proc.wait(timeout=60) == exit_of(out), proc.stderr.read()
     finally:
         gcs.close()
     hb = gcs.of(4, "HEARTBEAT")[-1]
@@ -265,7 +265,7 @@ def test_two_swarms_side_by_side_take_different_ports_and_do_not_hear_each_other
     procs = [up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--clock", "lockstep", "--duration-s", "8",
                 "--out", tmp_path / f"run{i}", "-q", "--no-plots") for i in range(2)]
     for p in procs:
-        assert p.wait(timeout=120) in (0, 1), p.stderr.read()  # (8 s: too short to converge)
+        assert p.wait(timeout=120) == exit_of(tmp_path / f"run{procs.index(p)}"), p.stderr.read()  # (8 s: too short to converge)
     bases = {json.loads((tmp_path / f"run{i}" / "endpoints.json").read_text())["mavlink"]["base_port"] for i in range(2)}
     assert len(bases) == 2
     from swarm_emu.scenario import with_overrides
@@ -356,7 +356,7 @@ def test_an_external_router_between_the_vehicles_and_nothing_leaves_before_its_s
             assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read() if proc.poll() else ""
             time.sleep(0.02)
         router.learn(json.loads((out / "endpoints.json").read_text()))
-        assert proc.wait(timeout=120) in (0, 1), proc.stderr.read()
+        assert proc.wait(timeout=120) == exit_of(out), proc.stderr.read()
     finally:
         router.close()
     s = summary(out)
@@ -393,7 +393,7 @@ def test_mav_cmd_inject_failure_from_a_ground_station_takes_effect_is_acknowledg
         while not [m for m in gcs.of(4, "COMMAND_ACK") if m.command == mavlink2.MAV_CMD_INJECT_FAILURE]:
             assert time.monotonic() < deadline, "no COMMAND_ACK"
             time.sleep(0.05)
-        assert proc.wait(timeout=60) in (0, 1), proc.stderr.read()
+        assert proc.wait(timeout=60) == exit_of(out), proc.stderr.read()
     finally:
         gcs.close()
     (ack,) = [m for m in gcs.of(4, "COMMAND_ACK") if m.command == mavlink2.MAV_CMD_INJECT_FAILURE]

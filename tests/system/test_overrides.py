@@ -16,7 +16,7 @@ from swarm_emu.cli import main
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario, parse_scenario
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 SEVEN = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
 
@@ -89,7 +89,7 @@ def test_lockstep_up_equals_sim_over_random_overrides(tmp_path, write_yaml):
     pairs = random_pairs(rng) + [{"src": 2, "dst": [3, 4], "range_m": 0.001}]
     path = write_yaml(seven(3.0, pairs) | {"clock": "lockstep"})
     out = tmp_path / "up"
-    assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+    assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     t, ids, eta, eta_dot = read_trajectory(out / "trajectory.csv")
     sim = simulate(load_scenario(path))
     assert np.array_equal(t, sim.t) and np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)

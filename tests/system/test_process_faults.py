@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from swarm_emu.cli import main
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 pytestmark = [pytest.mark.slow, pytest.mark.network]
 
@@ -61,7 +61,7 @@ def test_a_frozen_vehicle_goes_silent_at_its_neighbours_and_resumes_at_the_curre
     data = {**SEVEN, "duration_s": 10, "expect": {},
             "faults": [{"name": "ice", "type": "freeze", "at_s": 4, "duration_s": 2, "vehicles": [3]}]}
     out = tmp_path / "up"
-    assert main(["up", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+    assert main(["up", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     s = summary(out)
     assert not s["died"] and not s.get("unfinished")
     assert actions(s) == [("stop", 3, 200), ("cont", 3, 300)]
@@ -82,7 +82,7 @@ def test_a_vehicle_restarted_in_real_time_sends_again_and_is_taken_back(tmp_path
     data = {**SEVEN, "duration_s": 10, "expect": {},
             "faults": [{"type": "restart", "at_s": 4, "vehicles": [5]}]}
     out = tmp_path / "up"
-    assert main(["up", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+    assert main(["up", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     s = summary(out)
     assert not s["died"]
     (r,) = s["process_faults"]["rejoins"]

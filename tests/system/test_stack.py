@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from swarm_emu.cli import main
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 pytestmark = [pytest.mark.slow, pytest.mark.network]
 
@@ -124,7 +124,7 @@ def test_a_stack_that_duplicates_reorders_and_corrupts_has_every_fate_counted(tm
     try:
         time.sleep(0.5)
         out = tmp_path / "up"
-        assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+        assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     finally:
         stack.kill()
         stack.wait()
@@ -142,7 +142,7 @@ def test_a_silent_stack_is_a_reported_blackout_and_never_a_hang(tmp_path, write_
     out = tmp_path / "up"
     t0 = time.monotonic()
     code = main(["up", str(path), "--out", str(out), "-q", "--no-plots"])
-    assert time.monotonic() - t0 < 60 and code in (0, 1)
+    assert time.monotonic() - t0 < 60 and code == exit_of(out)
     s = json.loads((out / "summary.json").read_text())
     st = s["stack"]
     assert st["sent"] == 7 * 6 * 200 and st["delivered"] == 0 and st["lost"] == st["sent"]
@@ -224,7 +224,7 @@ def test_a_kernel_path_with_a_lower_tbf_rate_measurably_delays_more(tmp_path, wr
         try:
             time.sleep(1.0)
             out = tmp_path / rate
-            assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+            assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
         finally:
             for p in procs:
                 p.kill()
@@ -263,7 +263,7 @@ def test_the_zenoh_form_carries_the_frames_through_a_stack_on_tx_and_rx_keys(tmp
     ch = subprocess.Popen([sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model), "--run",
                            str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+        assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     finally:
         ch.terminate()
         got, err = ch.communicate(timeout=20)

@@ -20,7 +20,7 @@ from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
 from swarm_emu.up.orchestrator import free_port
-from tests.conftest import ROOT, SCENARIOS
+from tests.conftest import ROOT, SCENARIOS, exit_of
 
 pytestmark = pytest.mark.network
 
@@ -281,8 +281,8 @@ def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml):
 def test_lockstep_up_over_a_lossy_link_equals_sim_events_and_all(tmp_path):
     path = SCENARIOS / "seven-lossy-ramp.yaml"
     up, sim = tmp_path / "up", tmp_path / "sim"
-    assert main(["up", str(path), "--out", str(up), "-q", "--no-plots", "--duration-s", "10"]) in (0, 1)
-    assert main(["sim", str(path), "--out", str(sim), "-q", "--no-plots", "--duration-s", "10"]) in (0, 1)
+    assert main(["up", str(path), "--out", str(up), "-q", "--no-plots", "--duration-s", "10"]) == exit_of(up)
+    assert main(["sim", str(path), "--out", str(sim), "-q", "--no-plots", "--duration-s", "10"]) == exit_of(sim)
     _, _, e1, d1 = read_trajectory(up / "trajectory.csv")
     _, _, e2, d2 = read_trajectory(sim / "trajectory.csv")
     assert np.array_equal(e1, e2) and np.array_equal(d1, d2)
@@ -321,7 +321,7 @@ def test_up_over_an_external_router(tmp_path, write_yaml):
     try:
         path = _short(tmp_path, write_yaml, duration_s=5, clock="lockstep")
         out = tmp_path / "ext"
-        assert main(["up", str(path), "--connect", endpoint, "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+        assert main(["up", str(path), "--connect", endpoint, "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     finally:
         router.close()
     ep = json.loads((out / "endpoints.json").read_text())

@@ -10,7 +10,7 @@ import pytest
 
 from swarm_emu.cli import main
 from swarm_emu.scenario.yamlsrc import MAX_BYTES, MAX_NODES
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 
 SEVEN = str(SCENARIOS / "seven.yaml")
 
@@ -44,13 +44,13 @@ def test_a_huge_file_is_refused_before_it_is_parsed(tmp_path, capsys):
 
 def test_out_at_a_previous_run_never_loses_it_and_force_replaces_it_whole(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["sim", SEVEN, "--out", str(out), "-q", "--no-plots", "--duration-s", "1"]) in (0, 1)
+    assert main(["sim", SEVEN, "--out", str(out), "-q", "--no-plots", "--duration-s", "1"]) == exit_of(out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     assert main(["sim", SEVEN, "--out", str(out), "-q", "--no-plots", "--duration-s", "2"]) == 2
     one_line_error(capsys, "already holds a run", "--force")
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # untouched, events.jsonl included
     (out / "stray.txt").write_text("from before")
-    assert main(["sim", SEVEN, "--out", str(out), "-q", "--no-plots", "--duration-s", "2", "--force"]) in (0, 1)
+    assert main(["sim", SEVEN, "--out", str(out), "-q", "--no-plots", "--duration-s", "2", "--force"]) == exit_of(out)
     assert not (out / "stray.txt").exists()  # replaced whole, not merged
     events = (out / "events.jsonl").read_text().splitlines()
     assert sum('"run_start"' in e for e in events) == 1  # never appended to
