@@ -32,6 +32,10 @@ __all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", 
            "FAST_DECODE", "states"]
 
 COMPID = 1
+# custom_mode: ArduSub's table (pymavlink, MAVProxy, dronekit read a submarine's custom_mode by it) says GUIDED
+# for 4, which is what the vehicle does: it follows targets from outside its own pilot (its neighbours, through
+# the formation law); 0 read as STABILIZE, a mode under a pilot's sticks
+GUIDED = 4
 ARMED_AUTO = (mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
               | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # HEARTBEAT base_mode
 _NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" per the ODOMETRY spec
@@ -111,17 +115,19 @@ class Encoder:
         if self.mav.signing.sign_outgoing:  # the compiled packer writes unsigned frames only
             raise ValueError("signed MAVLink is not supported by the compiled ODOMETRY packer")
 
-    def _pack(self, msg) -> bytes:
-        frame = msg.pack(self.mav)
+    def _pack(self, msg, mavlink1: bool = False) -> bytes:
+        """``msg`` framed on this encoder's sequence; in MAVLink 1 if asked and the message exists there."""
+        frame = msg.pack(self.mav, force_mavlink1=mavlink1 and msg.id < 256)
         self.mav.seq = (self.mav.seq + 1) % 256  # pymavlink advances seq in send(), not pack()
         return frame
 
-    def heartbeat(self, active: bool = True) -> bytes:
+    def heartbeat(self, active: bool = True, mavlink1: bool = False) -> bytes:
         """HEARTBEAT of a submarine with a generic autopilot (what ground stations take for a vehicle),
-        armed, in AUTO (the formation law steers); ACTIVE once it runs, STANDBY before."""
+        armed, custom mode GUIDED; ACTIVE once it runs, STANDBY before."""
         return self._pack(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_GENERIC,
-                                                    ARMED_AUTO, 0,
-                                                    mavlink2.MAV_STATE_ACTIVE if active else mavlink2.MAV_STATE_STANDBY))
+                                                    ARMED_AUTO, GUIDED,
+                                                    mavlink2.MAV_STATE_ACTIVE if active else mavlink2.MAV_STATE_STANDBY),
+                          mavlink1)
 
     def odometry(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
         """ODOMETRY of the state at sim time t_s, packed by ``framing.odometry_frame_k``: pymavlink's

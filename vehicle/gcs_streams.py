@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from vehicle.codec import Encoder
     from vehicle.node import Node
 
-__all__ = ["Streams", "Builders", "PROTOCOL_VERSION_ID", "DEFAULT_RATE_HZ", "VIEW", "MAX_RATE_HZ", "MIN_RATE_HZ", "GUIDED", "BASE_MODE"]
+__all__ = ["Streams", "Builders", "PROTOCOL_VERSION_ID", "DEFAULT_RATE_HZ", "VIEW", "MAX_RATE_HZ", "MIN_RATE_HZ"]
 
 M = mavlink2
 VIEW = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
@@ -35,12 +35,6 @@ PROTOCOL_VERSION_ID = 300  # PROTOCOL_VERSION: in the MAVLink standard, not in p
 _PROTOCOL_VERSION_CRC_EXTRA = 217
 MAX_RATE_HZ = 50.0  # the most a ground station may ask for, per message (and never more than the control rate)
 MIN_RATE_HZ = 1.0 / 60.0
-# HEARTBEAT: ArduSub's table (pymavlink, MAVProxy, dronekit read a submarine's custom_mode by it) says GUIDED
-# for 4, which is what the vehicle does: it follows targets from outside its own pilot (its neighbours,
-# through the formation law); custom_mode 0 read as STABILIZE, a mode under a pilot's sticks.
-GUIDED = 4
-BASE_MODE = (M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
-             | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 
 
 class Streams:
@@ -85,15 +79,11 @@ class Builders:
         self.node, self.enc, self.version = node, enc, version
 
     def pack(self, msg, mavlink1: bool = False) -> bytes:
-        frame = msg.pack(self.enc.mav, force_mavlink1=mavlink1 and msg.id < 256)
-        self.enc.mav.seq = (self.enc.mav.seq + 1) % 256  # pymavlink advances seq in send(), not pack()
-        return frame
+        return self.enc._pack(msg, mavlink1)
 
     def heartbeat(self, mavlink1: bool = False) -> bytes:
         n = self.node
-        state = M.MAV_STATE_ACTIVE if n.started or n.k > 0 else M.MAV_STATE_STANDBY
-        return self.pack(self.enc.mav.heartbeat_encode(M.MAV_TYPE_SUBMARINE, M.MAV_AUTOPILOT_GENERIC, BASE_MODE,
-                                                       GUIDED, state), mavlink1)
+        return self.enc.heartbeat(active=n.started or n.k > 0, mavlink1=mavlink1)
 
     def build(self, msgid: int, mavlink1: bool = False) -> list[bytes]:
         """The frames of one message id (the view's from the codec); [] for one not built here."""

@@ -29,6 +29,7 @@ Who may change the vehicle, and the budgets every source is held to: ``vehicle.g
 from __future__ import annotations
 
 import struct
+import time
 from collections import Counter
 from typing import TYPE_CHECKING, Callable
 
@@ -108,10 +109,13 @@ class GroundStation:
             if self._send(addr, frame):
                 self.counts["sent"] += 1
 
+    def _mavlink1(self, to: list[Addr] | None) -> bool:
+        """Whether answers to ``to`` go in MAVLink 1: every one of them speaks only that (and nothing is signed)."""
+        return bool(to) and self.signer is None and all(a in self._v1 for a in to)
+
     def _pack(self, msg, to: list[Addr] | None = None) -> bytes:
-        """``msg`` packed on the ground-station link; in MAVLink 1 if every one of ``to`` speaks only that."""
-        v1 = bool(to) and self.signer is None and all(a in self._v1 for a in to)
-        return self.build.pack(msg, mavlink1=v1)
+        """``msg`` packed on the ground-station link, in MAVLink 1 where ``to`` needs it."""
+        return self.build.pack(msg, mavlink1=self._mavlink1(to))
 
     def destinations(self) -> list[Addr]:
         """Where telemetry goes: the configured ground station and every live link that announced itself."""
@@ -243,7 +247,7 @@ class GroundStation:
             if msg.tc1 != 0:  # an answer to someone's request, not a request
                 self.counts["ignored"] += 1
                 return
-            self._emit(self._pack(mav.timesync_encode(int(self._now_ns()), msg.ts1), reply), reply)
+            self._emit(self._pack(mav.timesync_encode(time.monotonic_ns(), msg.ts1), reply), reply)
         elif t == "PING":
             if msg.target_system != 0:  # an answer
                 self.counts["ignored"] += 1
@@ -295,11 +299,6 @@ class GroundStation:
         self._emit(self._pack(self.enc.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
                                                                          list(nak)), reply), reply)
 
-    def _now_ns(self) -> int:
-        import time
-
-        return time.monotonic_ns()
-
     def _refuse(self, msg, t: str, addr: Addr, now_s: float, reply: list[Addr]) -> None:
         """A state-changing request that this port's control does not allow: answered as refused (the old
         value, or DENIED), told why at most once a second per source, counted, the first an event."""
@@ -339,8 +338,7 @@ class GroundStation:
         if not ln["up"]:
             ln["up"] = True
             self._event("gcs_link_up", sysid=ln["sysid"], addr=f"{addr[0]}:{addr[1]}")
-            v1 = addr in self._v1 and self.signer is None
-            for f in self.build.build(M.MAVLINK_MSG_ID_HOME_POSITION, mavlink1=v1):  # so it never polls for home
+            for f in self.build.build(M.MAVLINK_MSG_ID_HOME_POSITION, self._mavlink1([addr])):  # (never polled for)
                 self._emit(f, [addr])
 
     def tick(self, now_s: float) -> None:
@@ -399,8 +397,7 @@ class GroundStation:
         if isinstance(then, tuple):
             self._emit(self._pack(mav.message_interval_encode(then[1], self.streams.interval_us(then[1])), reply), reply)
         elif then is not None:
-            v1 = self.signer is None and all(a in self._v1 for a in reply)
-            for f in self.build.build(then, mavlink1=v1):
+            for f in self.build.build(then, self._mavlink1(reply)):
                 self._emit(f, reply)
         self.counts["commands"] += 1
         if cmd in CHANGING_COMMANDS:  # (an event each: the rest, requests for messages, only counted)

@@ -98,6 +98,15 @@ ATTACKS: dict[str, Callable | None] = {"none": None, "flood": _flood, "big": _bi
                                        "truncated": _truncated}
 
 
+def wait_started(proc: subprocess.Popen, out: Path, what: str, timeout_s: float = 60.0) -> None:
+    """Until the `up` in ``proc`` has written run_start to ``out``; RuntimeError if it exits or times out first."""
+    deadline = time.monotonic() + timeout_s
+    while not (out / "events.jsonl").exists() or '"run_start"' not in (out / "events.jsonl").read_text():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"{what} did not start: {proc.stderr.read().decode()[-500:]}")
+        time.sleep(0.05)
+
+
 def _run(name: str, attack: Callable | None, tmp: Path, duration_s: float, attack_s: float) -> dict[str, Any]:
     import zenoh
 
@@ -108,11 +117,7 @@ def _run(name: str, attack: Callable | None, tmp: Path, duration_s: float, attac
     proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(shipped("seven.yaml")), "--out", str(out),
                              "--listen", f"tcp/127.0.0.1:{port}", "--duration-s", str(duration_s), "-q", "--no-plots",
                              "--allow-publish", "*/mavlink"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
-    while not (out / "events.jsonl").exists() or '"run_start"' not in (out / "events.jsonl").read_text():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"the run under attack {name} did not start: {proc.stderr.read().decode()[-500:]}")
-        time.sleep(0.05)
+    wait_started(proc, out, f"the run under attack {name}")
     sent = 0
     if attack is not None:
         with zenoh.open(zenoh.Config.from_file(str(out / "private" / "zenoh-external.json5"))) as s:

@@ -66,7 +66,7 @@ def _folder_bytes(path: Path) -> int:
 def _run(name: str, tmp: Path, key: Path | None, duration_s: float, attack_s: float) -> dict[str, Any]:
     from pymavlink.dialects.v20 import common as mavlink2
 
-    from swarm_emu.bench.hostile import _paced  # (the same pacing as the Zenoh attacks)
+    from swarm_emu.bench.hostile import _paced, wait_started  # (the same pacing and start as the Zenoh attacks)
     from vehicle.signing import Signer
 
     out = tmp / f"gcs-{name}-{'signed' if key else 'unsigned'}"
@@ -75,11 +75,7 @@ def _run(name: str, tmp: Path, key: Path | None, duration_s: float, attack_s: fl
     if key is not None:
         args += ["--signing-key", str(key)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
-    while not (out / "events.jsonl").exists() or '"run_start"' not in (out / "events.jsonl").read_text():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"the run under {name} did not start: {proc.stderr.read().decode()[-500:]}")
-        time.sleep(0.05)
+    wait_started(proc, out, f"the run under {name}")
     sent = 0
     if name != "none":
         ep = json.loads((out / "endpoints.json").read_text())["mavlink"]

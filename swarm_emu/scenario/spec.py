@@ -210,10 +210,9 @@ class Pair(_Section):
     queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000)], None] = None
 
 
-_IP = IP_RE
-UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{_IP}:\\d{{1,5}}$|^none$",
+UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{IP_RE}:\\d{{1,5}}$|^none$",
                                   description="udpout:HOST:PORT (or HOST:PORT), or none")]
-Via = Annotated[str, Meta(pattern=f"^{_IP}:\\d{{1,5}}$", description=(
+Via = Annotated[str, Meta(pattern=f"^{IP_RE}:\\d{{1,5}}$", description=(
     "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
     "instead of to each vehicle"))]
 class Link(_Section):
