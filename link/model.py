@@ -31,7 +31,7 @@ import numpy as np
 
 __all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkFault", "FAULT_KINDS", "LinkSpec", "Decision", "LinkReceiver", "in_range", "REASONS",
            "JITTER", "JITTER_DISTRIBUTIONS", "LOSS", "LOSS_MODELS", "jitter",
-           "pair_stream", "Modem", "U_PER_FRAME", "DROP_FAULTS"]
+           "pair_stream", "Modem", "U_PER_FRAME", "DROP_FAULTS", "DECISION_DTYPE", "decision_rows"]
 
 REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full", "blackout", "partition",
            "one_way", "loss_burst")
@@ -296,6 +296,24 @@ class Decision(NamedTuple):  # one per frame and receiver: a NamedTuple is cheap
     reason: str
     delay_s: float  # modelled; NaN when dropped
     distance_m: float
+
+
+# One link decision as a fixed-size binary record (33 bytes; a run folder's link_decisions.npy holds them):
+# the frame's sample time (s), its modelled delay (s; NaN when dropped), the distance at transmit (m), the
+# pair, the frame's MAVLink seq and length, and its fate, an index into REASONS.  A frame the model
+# delivered but whose receiver had left range by its arrival has a second record, reason
+# out_of_range_at_arrival (its arrival time is t_send_s + delay_s).
+DECISION_DTYPE = np.dtype([("t_send_s", "<f8"), ("delay_s", "<f8"), ("distance_m", "<f8"), ("src", "<u2"),
+                           ("dst", "<u2"), ("seq", "<u2"), ("nbytes", "<u2"), ("reason", "u1")])
+
+
+def decision_rows(decided, arrival_drops=()) -> np.ndarray:
+    """Decisions (and arrival drops, as their second records) as DECISION_DTYPE rows."""
+    rows = [(d.t_send_s, d.delay_s, d.distance_m, d.src, d.dst, d.seq, d.nbytes, REASONS.index(d.reason))
+            for d in decided]
+    at = REASONS.index("out_of_range_at_arrival")
+    rows += [(d.t_send_s, d.delay_s, d.distance_m, d.src, d.dst, d.seq, d.nbytes, at) for d in arrival_drops]
+    return np.array(rows, dtype=DECISION_DTYPE)
 
 
 def in_range(p_sender: np.ndarray, p_receiver: np.ndarray, range_m: float) -> np.ndarray:

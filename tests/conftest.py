@@ -16,6 +16,7 @@ from pathlib import Path
 
 import os
 
+import numpy as np
 import pytest
 import yaml
 from hypothesis import settings
@@ -75,3 +76,30 @@ def exit_of(folder) -> int:
     if s.get("interrupted"):
         return 130
     return 0 if s["passed"] else 1
+
+
+def same_records(a, b) -> bool:
+    """Two arrays of link decisions (link.model.DECISION_DTYPE) equal field by field, NaN delays equal."""
+    return a.dtype == b.dtype and len(a) == len(b) and all(
+        np.array_equal(a[f], b[f], equal_nan=a.dtype[f].kind == "f") for f in a.dtype.names)
+
+
+def link_records(folder) -> list[dict]:
+    """A run folder's link decisions (link_decisions.npy) as dicts: t (sent, or arrival for an
+    out_of_range_at_arrival record), src, dst, seq, bytes, decision (deliver | drop), reason, delay_s
+    (None when dropped), distance_m."""
+    from link.model import REASONS
+    from swarm_emu.results.linkstats import DECISIONS_FILE, read_decisions
+
+    path = Path(folder) / DECISIONS_FILE
+    if not path.exists():
+        return []
+    out = []
+    for r in read_decisions(path).tolist():
+        t, delay, dist, src, dst, seq, nbytes, reason = r
+        why = REASONS[reason]
+        arrival = why == "out_of_range_at_arrival"
+        out.append({"t": t + delay if arrival else t, "src": src, "dst": dst, "seq": seq, "bytes": nbytes,
+                    "decision": "deliver" if why == "delivered" else "drop", "reason": why,
+                    "delay_s": None if delay != delay else delay, "distance_m": dist})
+    return out

@@ -135,9 +135,11 @@ class Realtime:
     time, and a modelled delay counts from it).  So the emulator's own transport latency, up to a
     period, is not added on top of the link's.  How late each step started is its lateness.
 
-    Frames reach the loop by polling at each release over an ideal link (forty vehicles at 50 Hz do
-    not pay a thread hand-off per frame); over any other link a callback wakes the loop on each frame,
-    so it is decided at once and delivered at its modelled time."""
+    Frames reach the loop by polling at each release (forty vehicles at 50 Hz do not pay a thread
+    hand-off per frame), over any link: a step decides what it heard sampled by its own time and takes
+    what the link model delivers by then, as a lockstep step does.  The state a step uses is the same as
+    if each frame were delivered at its modelled arrival (the law reads states only at steps); the
+    delivery error is then when the step took a frame in minus its modelled arrival, under a period."""
 
     wall_ages = True  # ages of the states used are wall-clock: sim-time age plus how late the step ran
 
@@ -153,11 +155,8 @@ class Realtime:
         if lp.zenoh_stack:  # a comms stack on Zenoh: its deliveries, stamped as they come
             lp.polled = None
             lp.tr.subscribe(lp.keys.rx(lp.node.vid), lambda key, data: lp.stamped.on_sample(lp.inbox, key, data))
-        elif lp.node.ideal:
-            lp.polled = lp.tr.subscribe_polled(lp.keys.all_frames, lp.queue_capacity)
         else:
-            lp.polled = None
-            lp.tr.subscribe(lp.keys.all_frames, lambda key, data: lp.inbox.put((key, data)))
+            lp.polled = lp.tr.subscribe_polled(lp.keys.all_frames, lp.queue_capacity)
         lp.tr.subscribe(lp.keys.clock, lambda key, data: lp.inbox.put((key, data)))
         lp.tr.subscribe(lp.keys.control, lambda key, data: lp.inbox.put((key, data)))
 
@@ -166,21 +165,6 @@ class Realtime:
 
     def wait(self, timeout: float, block: bool = True) -> None:
         self.loop.drain(timeout=timeout)
-
-    def _deliver_events(self, now: float) -> float:
-        """Non-ideal link: decide what has arrived and deliver what is due *now*, not at the next
-        control step; returns how long to sleep until the next delivery."""
-        lp = self.loop
-        node = lp.node
-        lp.poll_frames()
-        now_us = int((now - self.origin) * 1e6)
-        node.decide_sent(now_us, node.eta)
-        done = node.deliver_due(now_us, node.eta)
-        if done:
-            t = (lp.mono() - self.origin) * 1e6
-            lp.stats.delivery_err_s.extend((t - np.array(done, dtype=float)) * 1e-6)
-        nxt = node.next_delivery_usec()
-        return FIRST_WAIT_S if nxt is None else max(0.0, self.origin + nxt * 1e-6 - lp.mono())
 
     def run(self) -> None:
         lp = self.loop
@@ -196,7 +180,7 @@ class Realtime:
         # few milliseconds stalled every vehicle's next step
         lp.next_status = origin + lp.status_every_s * rank / n
         lp.next_flush = origin + lp.flush_every_s * (rank + 0.5) / n
-        mono, stats, inbox, ideal, early = lp.mono, lp.stats, lp.inbox, node.ideal, lp.early_publish
+        mono, stats, inbox, early = lp.mono, lp.stats, lp.inbox, lp.early_publish
         if lp.join is not None:  # a new process of the vehicle: from the step whose release is next
             node.k = max(node.k, math.ceil((mono() - origin - phase_s) / h))
         last_look = mono()
@@ -216,12 +200,10 @@ class Realtime:
                         deadline = origin + node.k * h + phase_s
                 last_look = now
                 node.wall_us = int((now - origin) * 1e6)
-                # deliveries due by now go first, also those that fall on this very deadline
-                next_delivery = FIRST_WAIT_S if ideal else self._deliver_events(now)
                 remaining = deadline - now
                 if remaining <= 0 or lp.stop:
                     break
-                lp.drain(timeout=min(remaining, FIRST_WAIT_S, next_delivery))
+                lp.drain(timeout=min(remaining, FIRST_WAIT_S))
             if lp.stop or node.k >= node.cfg.steps:
                 break
             late = mono() - deadline
@@ -242,8 +224,8 @@ class Realtime:
             if early and node.transmits and node.k < node.cfg.steps:
                 lp.publish(node.frame())
             lp.record()
-            if node.just_delivered:
-                stats.delivery_err_s.extend(now_us * 1e-6 - np.array(node.just_delivered, dtype=float) * 1e-6)
+            if len(node.just_delivered):
+                stats.delivery_err_s.extend(now_us * 1e-6 - node.just_delivered * 1e-6)
             if mono() > deadline + h:
                 stats.misses += 1
             lp.maybe_status()

@@ -1,25 +1,60 @@
-"""The general link path of a vehicle (any link but an ideal one on the fast path): the frames it has
-heard are put to the link model (``link.model.LinkReceiver``) once their sample time has come, with
-the receiver's own position, and delivered when their modelled delay has passed, range re-checked on
-arrival.  Functions of the ``Node`` (its methods of these names), kept here to keep that module small."""
+"""The link path of a vehicle, any link but an ideal one on the step's fast path: functions of the
+``Node``, kept here to keep that module small.
+
+    link_step       at a step: the frames heard, sampled by now, decided with the receiver's position
+                    now; those whose modelled arrival has come delivered (range re-checked)
+    take_decisions  the decisions since the last call, as link.model.DECISION_DTYPE rows
+    set_link        a new link specification (a parameter set; faults begun live on top)
+
+by the compiled path (``vehicle.rxlink``), or, with ``NodeConfig.link_path == "reference"``, by
+``link.model.LinkReceiver`` frame by frame in Python (``decide_sent``, ``deliver_due``), which the
+compiled path is held to."""
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from link.model import LinkSpec, decision_rows
+
 if TYPE_CHECKING:
     from vehicle.node import Node
 
-__all__ = ["decide_sent", "next_delivery_usec", "deliver_due"]
+__all__ = ["link_step", "take_decisions", "set_link", "decide_sent", "deliver_due"]
 
+
+
+def link_step(self: "Node", now_us: int, p_own: np.ndarray) -> None:
+    """Put the frames sent by now to the link model (receiver's position now), then deliver what is due."""
+    if self.rxlink is not None:
+        self.rxlink.decide(now_us, p_own)
+        self.just_delivered = self.rxlink.deliver(now_us, p_own, self.cur_usec, self.cur_fields)
+    else:
+        decide_sent(self, now_us, p_own)
+        self.just_delivered = np.array(deliver_due(self, now_us, p_own), dtype=np.int64)
+
+
+def take_decisions(self: "Node") -> np.ndarray | None:
+    if self.rxlink is not None:
+        return self.rxlink.take_log()
+    if not (self.decisions or self.arrival_drops):
+        return None
+    out = decision_rows(self.decisions, self.arrival_drops)
+    self.decisions, self.arrival_drops = [], []
+    return out
+
+
+def set_link(self: "Node", spec: LinkSpec, live: tuple = ()) -> None:
+    if self.rxlink is not None:
+        self.rxlink.set_spec(spec, tuple(live))
+    elif self.link is not None:
+        self.link.spec = dataclasses.replace(spec, faults=spec.faults + tuple(live)) if live else spec
 
 def decide_sent(self: "Node", now_us: int, p_own: np.ndarray) -> None:
     """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
-    if self.ideal:  # decided at the step, inside kernels.control_k
-        return
     p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
     for s in sorted(self.undecided):
         frames = self.undecided[s]
@@ -42,9 +77,6 @@ def decide_sent(self: "Node", now_us: int, p_own: np.ndarray) -> None:
                     heapq.heappush(self.deliveries, (at + int(round(self.link.copy_s * 1e6)), s, hf.time_usec,
                                                      hf, d._replace(reason="duplicate")))
         self.undecided[s] = keep
-
-def next_delivery_usec(self: "Node") -> int | None:
-    return self.deliveries[0][0] if self.deliveries else None
 
 def deliver_due(self: "Node", now_us: int, p_own: np.ndarray) -> list[int]:
     """Deliver every decided frame due by now_us (range re-checked against p_own); their modelled times."""

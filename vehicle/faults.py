@@ -47,6 +47,8 @@ def drop_heard(node: "Node", now_us: int) -> None:
             for buf in (node._held_usec, node._held_slot, node._held_fields):
                 buf[:m] = buf[:n][stay]
             node._n_held = m
+    if node.rxlink is not None:
+        node.rxlink.drop_held(now_us=now_us, reason="blackout")
     for s, frames in node.undecided.items():
         keep = [hf for hf in frames if hf.time_usec > now_us]
         if len(keep) != len(frames):
@@ -170,16 +172,14 @@ def link_clear(node: "Node", kind: str, k1: int) -> list[tuple[float, float]]:
 
 
 def _rebuild_links(node: "Node") -> None:
-    import dataclasses
-
     from link.model import DROP_FAULTS
 
     if node._base_links is None:
-        node._base_links = (list(node._drops), node.link.spec)
-    drops, spec = node._base_links
+        node._base_links = list(node._drops)
     if node.ideal:
         ids = node.ids.tolist()
-        node._drops = drops + [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, node.vid) in f.pairs for s in ids]))
-                               for f in node._live_links if f.kind in DROP_FAULTS]
+        node._drops = node._base_links + [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6,
+                                           np.array([(s, node.vid) in f.pairs for s in ids]))
+                                          for f in node._live_links if f.kind in DROP_FAULTS]
     else:
-        node.link.spec = dataclasses.replace(spec, faults=spec.faults + tuple(node._live_links))
+        node.set_link(node.cfg.link, tuple(node._live_links))

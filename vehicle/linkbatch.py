@@ -27,11 +27,11 @@ from numba import njit  # noqa: E402
 from link.model import (DROP_FAULTS, JITTER_DISTRIBUTIONS, LOSS_MODELS, REASONS, U_PER_FRAME,  # noqa: E402
                         LinkParams, LinkSpec, Modem, pair_stream)
 
-__all__ = ["LinkTable", "decide_k", "warm_up"]
+__all__ = ["LinkTable", "decide_k", "fate_k", "row", "warm_up"]
 
 _B = 64  # frames of uniforms held per pair (the stream is the same however it is drawn: one double each)
 # parameter table columns
-_RANGE, _BASE, _JIT, _DIST, _SOUND, _LOSS, _P, _R, _LBAD, _LGOOD, _LSTART, _LAT, _NCOL = range(13)
+_RANGE, _BASE, _JIT, _DIST, _SOUND, _LOSS, _P, _R, _LBAD, _LGOOD, _LSTART, _LAT, _RATE, _QUEUE, _NCOL = range(15)
 _FAULT = {"blackout": 0, "partition": 1, "one_way": 2, "loss_burst": 3, "delay_spike": 4, "reorder": 5, "duplicate": 6}
 _R_DELIVERED, _R_OOR, _R_LOST, _R_QFULL, _R_BURST = (REASONS.index(r) for r in (
     "delivered", "out_of_range", "lost", "queue_full", "loss_burst"))
@@ -65,11 +65,71 @@ def _jitter(code, u1, u2, u3):
 
 
 @njit(cache=True)
+def fate_k(prm, p, bad, u_loss, u_ge, u1, u2, u3, u_fault, t, dist, d2, serial, qfull, fkind, fwin, fprob,
+           fextra, fmask, col):
+    """One frame's fate at one receiver, LinkReceiver.decide's order of operations: parameter row ``p``
+    of ``prm``, the pair's Gilbert-Elliott state ``bad``, its six uniforms, the send time ``t`` (s), the
+    distance (m, and squared), the modem's serialisation delay (s) or a full queue, and the faults
+    (fmask[f, col]: fault f hits this pair).  Returns (reason code, delay s, duplicate delay s, bad):
+    delays NaN when there are none."""
+    nan = np.nan
+    if qfull:  # (before the loss model: a frame the modem refused moves no chain)
+        return _R_QFULL, nan, nan, bad
+    rng_m = prm[p, _RANGE]
+    model = int(prm[p, _LOSS])
+    lost = 0  # 0 kept, 1 lost, 2 loss_burst
+    if model == 1:  # bernoulli
+        lost = 1 if u_loss < prm[p, _P] else 0
+    elif model == 2:  # gilbert-elliott
+        if bad:
+            lost = 1 if u_loss < prm[p, _LBAD] else 0
+            bad = u_ge >= prm[p, _R]
+        else:
+            lost = 1 if u_loss < prm[p, _LGOOD] else 0
+            bad = u_ge < prm[p, _P]
+    elif model == 3:  # range ramp
+        lo = prm[p, _LSTART]
+        if not (dist <= lo or dist > rng_m):
+            lost = 1 if u_loss < prm[p, _LAT] * (dist - lo) / (rng_m - lo) else 0
+    spike = 0.0
+    copy = nan
+    for f in range(fkind.shape[0]):
+        if not (fwin[f, 0] <= t < fwin[f, 1] and fmask[f, col]):
+            continue
+        kind = fkind[f]
+        if kind <= 2:
+            return _R_DROP0 + kind, nan, nan, bad
+        if kind == 4:
+            spike += fextra[f]
+        elif kind == 3:
+            if lost == 0 and u_fault < fprob[f]:
+                lost = 2
+        elif (u_fault * 4096.0) % 1.0 < fprob[f]:
+            if kind == 5:
+                spike += fextra[f]
+            else:
+                copy = fextra[f] * 1e-3
+    if d2 > rng_m * rng_m:
+        return _R_OOR, nan, nan, bad
+    if lost:
+        return (_R_LOST if lost == 1 else _R_BURST), nan, nan, bad
+    jit_ms = prm[p, _JIT]
+    jit = 0.0 if jit_ms == 0.0 else _jitter(int(prm[p, _DIST]), u1, u2, u3) * jit_ms
+    dl = serial + (prm[p, _BASE] + spike + jit) * 1e-3
+    sound = prm[p, _SOUND]
+    if not math.isnan(sound):
+        dl += dist / sound
+    return _R_DELIVERED, max(dl, serial), copy, bad
+
+
+@njit(cache=True)
 def decide_k(s, dis, t, psrc, pdst, buf, pos, bad, pidx, prm, serial, qfull, fkind, fwin, fprob, fextra, fmask,
              reason, delay, copy):
     """Decide the frame of sender index ``s`` sent at ``t`` at receivers ``dis``: reason codes, delays and
-    duplicate delays into the outputs.  False (nothing done) if a pair's uniforms must be drawn first."""
+    duplicate delays into the outputs.  False (nothing done) if a pair's uniforms must be drawn first.
+    fmask (faults, n * n): fault f hits pair (s, d) at column s * n + d."""
     m = dis.shape[0]
+    n = pos.shape[1]
     for e in range(m):
         if pos[s, dis[e]] >= buf.shape[2]:
             return False
@@ -77,81 +137,24 @@ def decide_k(s, dis, t, psrc, pdst, buf, pos, bad, pidx, prm, serial, qfull, fki
         d = dis[e]
         k = pos[s, d]
         pos[s, d] = k + 1
-        u_loss, u_ge, u1, u2, u3, u_fault = (buf[s, d, k, 0], buf[s, d, k, 1], buf[s, d, k, 2], buf[s, d, k, 3],
-                                             buf[s, d, k, 4], buf[s, d, k, 5])
         dx, dy, dz = psrc[0] - pdst[e, 0], psrc[1] - pdst[e, 1], psrc[2] - pdst[e, 2]
         d2 = dx * dx + dy * dy + dz * dz
-        dist = math.sqrt(d2)
-        copy[e] = np.nan
-        delay[e] = np.nan
-        if qfull[e]:
-            reason[e] = _R_QFULL
-            continue
-        p = pidx[s, d]
-        rng_m = prm[p, _RANGE]
-        model = int(prm[p, _LOSS])
-        lost = 0  # 0 kept, 1 lost, 2 loss_burst
-        if model == 1:  # bernoulli
-            lost = 1 if u_loss < prm[p, _P] else 0
-        elif model == 2:  # gilbert-elliott
-            if bad[s, d]:
-                lost = 1 if u_loss < prm[p, _LBAD] else 0
-                bad[s, d] = u_ge >= prm[p, _R]
-            else:
-                lost = 1 if u_loss < prm[p, _LGOOD] else 0
-                bad[s, d] = u_ge < prm[p, _P]
-        elif model == 3:  # range ramp
-            lo = prm[p, _LSTART]
-            if not (dist <= lo or dist > rng_m):
-                lost = 1 if u_loss < prm[p, _LAT] * (dist - lo) / (rng_m - lo) else 0
-        spike = 0.0
-        dropped = -1
-        for f in range(fkind.shape[0]):
-            if not (fwin[f, 0] <= t < fwin[f, 1] and fmask[f, s, d]):
-                continue
-            kind = fkind[f]
-            if kind <= 2:
-                dropped = kind
-                break
-            if kind == 4:
-                spike += fextra[f]
-            elif kind == 3:
-                if lost == 0 and u_fault < fprob[f]:
-                    lost = 2
-            elif (u_fault * 4096.0) % 1.0 < fprob[f]:
-                if kind == 5:
-                    spike += fextra[f]
-                else:
-                    copy[e] = fextra[f] * 1e-3
-        if dropped >= 0:
-            reason[e] = _R_DROP0 + dropped
-            continue
-        if d2 > rng_m * rng_m:
-            reason[e] = _R_OOR
-            continue
-        if lost:
-            reason[e] = _R_LOST if lost == 1 else _R_BURST
-            continue
-        jit_ms = prm[p, _JIT]
-        jit = 0.0 if jit_ms == 0.0 else _jitter(int(prm[p, _DIST]), u1, u2, u3) * jit_ms
-        ser = serial[e]
-        dl = ser + (prm[p, _BASE] + spike + jit) * 1e-3
-        sound = prm[p, _SOUND]
-        if not math.isnan(sound):
-            dl += dist / sound
-        delay[e] = max(dl, ser)
-        reason[e] = _R_DELIVERED
+        reason[e], delay[e], copy[e], bad[s, d] = fate_k(
+            prm, pidx[s, d], bad[s, d], buf[s, d, k, 0], buf[s, d, k, 1], buf[s, d, k, 2], buf[s, d, k, 3],
+            buf[s, d, k, 4], buf[s, d, k, 5], t, math.sqrt(d2), d2, serial[e], qfull[e], fkind, fwin, fprob, fextra,
+            fmask, s * n + d)
     return True
 
 
-def _row(prm: LinkParams) -> list[float]:
+def row(prm: LinkParams) -> list[float]:
     d, lo = prm.delay, prm.loss
     nan = math.nan
     return [prm.range_m, d.base_ms, d.jitter_ms,
             JITTER_DISTRIBUTIONS.index(d.distribution) if d.distribution is not None else 0,
             nan if d.sound_speed_mps is None else d.sound_speed_mps, LOSS_MODELS.index(lo.model),
             *(nan if v is None else v for v in (lo.p, lo.r, lo.loss_bad, lo.loss_good, lo.loss_start_m,
-                                                lo.loss_at_range))]
+                                                lo.loss_at_range)),
+            nan if prm.bit_rate_bps is None else prm.bit_rate_bps, nan if prm.queue_frames is None else prm.queue_frames]
 
 
 class LinkTable:
@@ -173,7 +176,7 @@ class LinkTable:
                     rows.append(p)
                 self.pidx[i, j] = rows.index(p)
         self.params = rows
-        self.prm = np.array([_row(p) for p in rows], dtype=np.float64).reshape(len(rows), _NCOL)
+        self.prm = np.array([row(p) for p in rows], dtype=np.float64).reshape(len(rows), _NCOL)
         self.modem_rows = {k for k, p in enumerate(rows) if p.bit_rate_bps is not None}
         self.modems: dict[tuple[int, int], Modem] = {}
         faults = spec.faults
@@ -181,11 +184,11 @@ class LinkTable:
         self.fwin = np.array([[f.t0_s, f.t1_s] for f in faults], dtype=np.float64).reshape(len(faults), 2)
         self.fprob = np.array([f.loss for f in faults], dtype=np.float64)
         self.fextra = np.array([f.extra_delay_ms for f in faults], dtype=np.float64)
-        self.fmask = np.zeros((len(faults), n, n), dtype=np.bool_)
+        self.fmask = np.zeros((len(faults), n * n), dtype=np.bool_)  # (fault, s * n + d)
         for k, f in enumerate(faults):
             for a, b in f.pairs:
                 if a in self.index and b in self.index:
-                    self.fmask[k, self.index[a], self.index[b]] = True
+                    self.fmask[k, self.index[a] * n + self.index[b]] = True
         self.buf = np.zeros((n, n, _B, U_PER_FRAME))
         self.pos = np.full((n, n), _B, dtype=np.int64)
         self.bad = np.zeros((n, n), dtype=np.bool_)

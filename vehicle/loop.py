@@ -62,8 +62,9 @@ class Recorder:
     def events(self, events: list[dict]) -> None:
         """The vehicle's own events (ground-station links, parameters set), oldest first."""
 
-    def decisions(self, decided: list, arrival_drops: list) -> None:
-        """Link decisions of the last step, and frames dropped on arrival."""
+    def decisions(self, records: np.ndarray) -> None:
+        """Link decisions since the last flush, link.model.DECISION_DTYPE rows (frames dropped on arrival
+        among them)."""
 
     def arrivals(self, items: list[tuple[int, bytes]]) -> None:
         """Frames a comms stack under test delivered, each with its kernel receive time (ns, wall clock)."""
@@ -442,6 +443,9 @@ class VehicleLoop:
                 self.rec.arrivals(got)
         if self.node.samples.n:
             self.rec.samples(self.node.samples.take())
+        decided = self.node.take_decisions()
+        if decided is not None:
+            self.rec.decisions(decided)
         self.rec.flush()
 
     def record(self) -> None:
@@ -459,10 +463,6 @@ class VehicleLoop:
         if node.applied:  # scheduled parameters set at this step
             self.rec.events(node.applied)
             node.applied = []
-        if node.decisions or node.arrival_drops:
-            self.rec.decisions(node.decisions, node.arrival_drops)
-            node.decisions = []
-            node.arrival_drops = []
 
 
 class _Arrivals:

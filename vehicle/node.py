@@ -32,6 +32,7 @@ import numpy as np
 
 from link.model import Decision, LinkReceiver, LinkSpec
 from vehicle import delivery, faults, framing, kernels
+from vehicle.rxlink import ACCOUNT, RxLink
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, GeoOrigin, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
@@ -40,7 +41,9 @@ from vehicle.records import AgeLog, Samples
 if TYPE_CHECKING:
     from vehicle.signing import Verifier
 
-__all__ = ["NodeConfig", "Node", "AgeLog", "Samples", "NOT_A_VEHICLE_KEY"]
+__all__ = ["NodeConfig", "Node", "AgeLog", "Samples", "NOT_A_VEHICLE_KEY", "LINK_PATHS"]
+
+LINK_PATHS = ("auto", "compiled", "reference")  # NodeConfig.link_path
 
 NOT_A_VEHICLE_KEY = 1 << 20  # key id of a key that names no vehicle: matches no sysid
 # What a receiver takes from one source (the vehicle a key names; keys that name none share one
@@ -66,8 +69,11 @@ class NodeConfig:
     link: LinkSpec = field(default_factory=LinkSpec)
     stale_s: float = 1.0  # a neighbour's state older than this (sim time) is not used
     tx_every: int = 1  # send the state every this many steps
-    fast_ideal_link: bool = True  # an ideal link decided by the compiled fast path; False: by the general
-    #                               link model (LinkReceiver), as any other link (tests hold the two equal)
+    # how the link is decided: "auto", an ideal link inside the step's kernel (kernels.control_k) and any
+    # other by the compiled link model (vehicle.rxlink); "compiled", every link by the compiled model;
+    # "reference", every link by link.model.LinkReceiver, in Python, frame by frame (vehicle.delivery).
+    # Tests hold the three equal, bit for bit
+    link_path: str = "auto"
     origin: GeoOrigin = field(default_factory=GeoOrigin)  # of the local NED frame, for ground stations' maps
     schedule: tuple[tuple[int, str, float], ...] = ()  # (step, parameter, value), by step: set at its start
     faults: tuple[tuple[int, int, str, object], ...] = ()  # (k0, k1, kind, value): thruster, wrong, stuck
@@ -105,7 +111,8 @@ class Node:
         # gaps of one sysid's sequence as lost frames: one counter for both links looked like 78% loss)
         self.gcs_encoder = Encoder(cfg.vid, origin=cfg.origin)
         self.decoder = Decoder()
-        self.link = LinkReceiver(cfg.link, cfg.vid)
+        if cfg.link_path not in LINK_PATHS:
+            raise ValueError(f"link_path must be one of {', '.join(LINK_PATHS)}, not {cfg.link_path!r}")
         ids = sorted(int(v) for v in cfg.offsets_m)
         if ids and not 0 <= ids[0] <= ids[-1] <= 255:
             raise ValueError(f"vehicle ids must be MAVLink sysids 0..255, got {ids[0]}..{ids[-1]}")
@@ -142,11 +149,13 @@ class Node:
         self._taken = np.empty(64, dtype=np.bool_)
         self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
         self.missing = 0  # of the senders expected, how many have not sent the step's frame yet
-        self.undecided: dict[int, list[Heard]] = {}  # other links, per sender: frames heard, not yet decided
-        self.deliveries: list[tuple] = []  # heap of (deliver_at_usec, sender, sample usec, frame, decision)
-        self.decisions: list[Decision] = []  # link decisions not yet collected by the recorder
-        self.arrival_drops: list[Decision] = []  # delivered by the model, out of range on arrival
-        self.just_delivered: list[int] = []  # modelled delivery times (usec) of the frames the last step delivered
+        # the reference path (vehicle.delivery): per sender, frames heard, not yet decided; a heap of
+        # (deliver_at_usec, sender, sample usec, frame, decision); decisions and arrival drops not yet taken
+        self.undecided: dict[int, list[Heard]] = {}
+        self.deliveries: list[tuple] = []
+        self.decisions: list[Decision] = []
+        self.arrival_drops: list[Decision] = []
+        self.just_delivered = np.empty(0, dtype=np.int64)  # modelled arrival times (us) of the frames the last step took
         self.aoi = AgeLog(n)
         self.samples = Samples()
         self._link_counts: Counter = Counter()  # other links: (sender, final reason) -> frames
@@ -162,13 +171,16 @@ class Node:
         self._stale_us = float(cfg.stale_s * 1e6)
         self._roster_slots: tuple[object, np.ndarray] = (None, np.empty(0, dtype=np.int64))
         # (a computed property of the link spec: asked for every frame)
-        self.ideal = cfg.link.ideal and cfg.fast_ideal_link
+        self.ideal = cfg.link.ideal and cfg.link_path == "auto"
+        self.reference = cfg.link_path == "reference"
+        self.link = LinkReceiver(cfg.link, cfg.vid) if self.reference else None  # the reference path's model
+        self.rxlink = RxLink(cfg.link, ids, cfg.vid) if not (self.ideal or self.reference) else None
         # ideal link with faults that drop frames whole: (reason, t0 us, t1 us, senders' slots it blocks)
         self._drops = [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, cfg.vid) in f.pairs for s in ids]))
                        for f in cfg.link.drop_faults(cfg.vid)] if self.ideal else []
         self._dropped_n: dict[str, np.ndarray] = {}  # reason -> frames dropped per slot
         self._live_links: list = []  # link faults begun live (vehicle.faults.link_inject)
-        self._base_links = None  # the drops and link spec before them
+        self._base_links = None  # the ideal link's drops before them
 
     @property
     def t(self) -> float:
@@ -213,6 +225,7 @@ class Node:
         in flight); admitted == the sum of the rest, always (``balanced`` checks it)."""
         out: dict[int, dict[str, int]] = {}
         held = np.bincount(self._held_slot[:self._n_held], minlength=len(self.ids)) if self._n_held else None
+        in_flight = self.rxlink.in_flight() if self.rxlink is not None else None
         for j in np.flatnonzero(self.admitted).tolist():
             s = int(self.ids[j])
             row = {"admitted": int(self.admitted[j])}
@@ -222,6 +235,10 @@ class Node:
                 for reason, n in self._dropped_n.items():
                     if n[j]:
                         row[reason] = int(n[j])
+            elif self.rxlink is not None:
+                row["in_flight"] = int(in_flight[j])
+                for c in np.flatnonzero(self.rxlink.counts[j]).tolist():
+                    row[ACCOUNT[c]] = int(self.rxlink.counts[j, c])
             else:
                 row["in_flight"] = len(self.undecided.get(s, [])) + sum(1 for d in self.deliveries
                                                                          if d[1] == s and d[4].reason != "duplicate")
@@ -331,17 +348,19 @@ class Node:
     def _hold(self, slot, sysid, seq, tus, fields, lens, keep, held: bool = False) -> list[Heard]:
         """Hold admitted frames for the link model (``held``: the receive kernel already has)."""
         heard = []
-        if keep or not self.ideal:
+        if keep or self.reference:
             heard = [Heard(s, q, t, tuple(f), nb) for s, q, t, f, nb
                      in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())]
-        if self.ideal and not held:
+        if self.rxlink is not None:
+            self.rxlink.hold(slot, seq, tus, fields, lens)
+        elif self.ideal and not held:
             m = len(tus)
             if self._n_held + m > len(self._held_usec):
                 self._grow(m)
             n = self._n_held
             self._held_usec[n:n + m], self._held_slot[n:n + m], self._held_fields[n:n + m] = tus, slot, fields
             self._n_held = n + m
-        elif not self.ideal:
+        else:
             for h in heard:
                 self.undecided.setdefault(h.sysid, []).append(h)
         return heard
@@ -389,6 +408,8 @@ class Node:
         """Drop everything heard from a sender (it left the swarm)."""
         j = self.slot_of[sender] if 0 <= sender < 256 else -1
         dropped = len(self.undecided.pop(sender, []))
+        if j >= 0 and self.rxlink is not None:
+            dropped += int(self.rxlink.drop_held(slot=int(j))[j])
         if j >= 0:
             self.cur_usec[j] = -1
             n = self._n_held
@@ -425,15 +446,13 @@ class Node:
         scratch.aoi_summary()
 
     # -- the link and the step -----------------------------------------------------------------
-    def _link_step(self, now_us: int, p_own: np.ndarray) -> None:
-        """Put the frames sent by now to the link model (receiver's position now), then deliver what is due."""
-        self.decide_sent(now_us, p_own)
-        self.just_delivered = self.deliver_due(now_us, p_own)
+    def take_decisions(self) -> np.ndarray | None:
+        """The link decisions made since the last call, as link.model.DECISION_DTYPE rows (None: none)."""
+        return delivery.take_decisions(self)
 
-    # the general link path: frames heard put to the link model, and delivered when due (vehicle.delivery)
-    decide_sent = delivery.decide_sent
-    next_delivery_usec = delivery.next_delivery_usec
-    deliver_due = delivery.deliver_due
+    def set_link(self, spec: LinkSpec, live: tuple = ()) -> None:
+        """A new link (a parameter set), with the link faults begun live on top."""
+        delivery.set_link(self, spec, live)
 
     def step(self, lag_s: float = 0.0) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating (also
@@ -445,7 +464,7 @@ class Node:
         if self.cfg.faults and faults.muted(self):  # radio off: nothing heard is used
             faults.drop_heard(self, now_us)
         if not self.ideal:  # an ideal link is decided inside kernels.control_k
-            self._link_step(now_us, eta_k)
+            delivery.link_step(self, now_us, eta_k)
         elif self._drops and self._n_held:
             faults.drop_held(self)
         heard = self.newest >= 0  # (how long since each sender was last heard: a silent one shows here)

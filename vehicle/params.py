@@ -156,5 +156,5 @@ def _install(node: "Node", cfg) -> None:
     g, lim = cfg.gains, cfg.limits
     node._params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
                                       lim.max_accel_mps2, lim.max_pitch_rad)
-    node.link.spec = cfg.link
+    node.set_link(cfg.link, tuple(node._live_links))
     node._range_from_m = cfg.link.ranges_to(node.vid, node.ids)

@@ -46,9 +46,8 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
         from swarm_emu.results.faults import judge
 
         # (none on the ideal fast path, whose frames are decided in bulk: the per-pair books have them)
-        link_windows = ([dict(sorted(c.items())) for _, _, c in link_stats.windows]
-                        if link_stats is not None and link_stats.fates and getattr(link_stats, "windows", None)
-                        else None)
+        link_windows = ([link_stats.window_fates(i) for i in range(len(link_stats.windows))]
+                        if link_stats is not None and not link_stats.empty and link_stats.windows else None)
         summary["faults"], cases = judge(sc, t, list(ids), eta, H, link_windows)
         summary["expectations"] = summary.get("expectations", []) + cases
         summary["passed"] = all(e["passed"] for e in summary["expectations"])
@@ -73,7 +72,7 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
 
         if len(t) > 1:
             plots.all_figures(folder.path, t, ids, eta, eta_dot, H, title=f"{sc.name}: {sc.count} AUVs")
-        if link_stats is not None and link_stats.fates:
+        if link_stats is not None and not link_stats.empty:
             link_figures(folder.path, link_stats, ids)
         if sc.faults and len(t) > 1:
             from swarm_emu.results.faults import faults_figure

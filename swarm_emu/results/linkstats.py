@@ -1,98 +1,165 @@
-"""Link decisions as events, their statistics for summary.json, and the link figures.
+"""Link decisions: their statistics for summary.json, and the link figures.
 
-Every decision is one ``events.jsonl`` line:
-
-    {"event": "link", "t": t_send_s, "src", "dst", "seq", "bytes", "decision": "deliver"|"drop",
-     "reason", "delay_s", "distance_m"}
-
-and a frame the model delivered but the receiver had left range of by then
-adds a line with reason ``out_of_range_at_arrival`` at its delivery time.
-``LinkStats`` counts final fates per ordered pair, with delay p50/p99;
-``link_figures`` draws ``link_matrix.png`` (delivery ratio per pair) and
-``delay_distance.png`` (modelled delay against distance).
+Every decision is a fixed-size record, ``link.model.DECISION_DTYPE`` (33 bytes): the frame's sample
+time, its modelled delay (NaN when dropped), the distance at transmit, src, dst, seq, length, and its
+fate as an index into ``link.model.REASONS``.  A frame the model delivered but whose receiver had left
+range by its arrival has a second record, reason ``out_of_range_at_arrival``.  A run folder keeps them
+all in ``link_decisions.npy`` (``np.load`` opens it; ``read_decisions`` too).  ``LinkStats`` counts
+final fates per ordered pair, with delay p50/p99; ``link_figures`` draws ``link_matrix.png`` (delivery
+ratio per pair) and ``delay_distance.png`` (modelled delay against distance).
 """
 
 from __future__ import annotations
 
-import json
-import math
-from collections import Counter, defaultdict
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
-__all__ = ["link_accounting", "decision_lines", "decision_record", "LinkStats", "link_figures", "aoi_summary"]
+from link.model import DECISION_DTYPE, REASONS
+
+__all__ = ["link_accounting", "LinkStats", "link_figures", "aoi_summary", "DECISIONS_FILE", "read_decisions",
+           "DecisionLog"]
+
+DECISIONS_FILE = "link_decisions.npy"
+_DELIVERED, _ARRIVAL = REASONS.index("delivered"), REASONS.index("out_of_range_at_arrival")
+_SCATTER = 50_000  # (distance, delay) points kept for delay_distance.png
 
 
-def decision_record(d: Any, arrival: bool = False) -> dict[str, Any]:
-    if arrival:
-        return {"event": "link", "t": d.t_send_s + d.delay_s, "t_send": d.t_send_s, "src": d.src, "dst": d.dst,
-                "seq": d.seq, "bytes": d.nbytes, "decision": "drop", "reason": "out_of_range_at_arrival",
-                "delay_s": d.delay_s, "distance_m": d.distance_m}
-    return {"event": "link", "t": d.t_send_s, "src": d.src, "dst": d.dst, "seq": d.seq, "bytes": d.nbytes,
-            "decision": "deliver" if d.delivered else "drop", "reason": d.reason,
-            "delay_s": None if math.isnan(d.delay_s) else d.delay_s, "distance_m": d.distance_m}
+def read_decisions(path: Path) -> np.ndarray:
+    """A run's link decisions (DECISION_DTYPE rows), mapped from its file, not read into memory."""
+    path = Path(path)
+    if path.suffix == ".npy":
+        return np.load(path, mmap_mode="r") if path.stat().st_size > 128 else np.zeros(0, dtype=DECISION_DTYPE)
+    n = path.stat().st_size // DECISION_DTYPE.itemsize  # a vehicle's raw records (a torn tail left out)
+    return np.memmap(path, dtype=DECISION_DTYPE, mode="r", shape=(n,)) if n else np.zeros(0, dtype=DECISION_DTYPE)
 
 
-def decision_lines(decided: Iterable[Any], arrival_drops: Iterable[Any]) -> str:
-    """JSONL of decisions, formatted directly (json.dumps per record costs 4x more at 2000 a second)."""
-    out = []
-    for d in decided:
-        delay = "null" if d.delay_s != d.delay_s else repr(d.delay_s)
-        out.append(f'{{"event": "link", "t": {d.t_send_s!r}, "src": {d.src}, "dst": {d.dst}, "seq": {d.seq}, '
-                   f'"bytes": {d.nbytes}, "decision": "{"deliver" if d.delivered else "drop"}", "reason": "{d.reason}", '
-                   f'"delay_s": {delay}, "distance_m": {d.distance_m!r}}}\n')
-    out.extend(json.dumps(decision_record(d, arrival=True)) + "\n" for d in arrival_drops)
-    return "".join(out)
+class DecisionLog:
+    """``link_decisions.npy`` written as blocks of records come (nothing held in memory): the records go to
+    a raw file (opened at the first) as they come, and ``close`` puts the .npy header in front once their
+    count is known.  No records, no file."""
+
+    def __init__(self, folder: Path):
+        self.path = Path(folder) / DECISIONS_FILE
+        self._raw_path = self.path.with_suffix(".bin")
+        self._raw = None
+        self.n = 0
+
+    def _open(self):
+        if self._raw is None:
+            self._raw = open(self._raw_path, "wb")  # noqa: SIM115 - closed in close()
+        return self._raw
+
+    def add(self, records: np.ndarray) -> None:
+        self._open().write(records.tobytes())
+        self.n += len(records)
+
+    def add_file(self, path: Path) -> None:
+        """A vehicle's raw records, copied in blocks (a torn last record left out)."""
+        left = path.stat().st_size // DECISION_DTYPE.itemsize * DECISION_DTYPE.itemsize
+        self._open()
+        with open(path, "rb") as f:
+            while left:
+                block = f.read(min(left, 1 << 24))
+                if not block:
+                    break
+                self._raw.write(block)
+                left -= len(block)
+                self.n += len(block) // DECISION_DTYPE.itemsize
+
+    def close(self) -> Path | None:
+        if self._raw is None:
+            return None
+        self._raw.close()
+        with open(self.path, "wb") as out:
+            np.lib.format.write_array_header_1_0(out, {"descr": np.lib.format.dtype_to_descr(DECISION_DTYPE),
+                                                       "fortran_order": False, "shape": (self.n,)})
+            with open(self._raw_path, "rb") as raw:
+                while block := raw.read(1 << 24):
+                    out.write(block)
+        self._raw_path.unlink()
+        return self.path
 
 
 class LinkStats:
-    """Final fate of every frame per ordered pair (src -> dst), from decision records."""
+    """Final fate of every frame per ordered pair (src -> dst), from decision records, a block at a time."""
 
     def __init__(self, windows: list[tuple[float, float]] = ()) -> None:
-        self.fates: dict[tuple[int, int], Counter] = defaultdict(Counter)
+        self.fates = np.zeros((256, 256, len(REASONS)), dtype=np.int64)
         # fates of the frames sent inside each window [t0, t1) (the faults'), counted as they are added
-        self.windows = [(t0, t1, Counter()) for t0, t1 in windows]
-        self.delays: dict[tuple[int, int], list[float]] = defaultdict(list)
-        self.scatter: list[tuple[float, float]] = []  # (distance_m, delay_s) of delivered frames (subsampled)
+        self.windows = [(t0, t1, np.zeros(len(REASONS), dtype=np.int64)) for t0, t1 in windows]
+        self._delays: list[tuple[np.ndarray, np.ndarray]] = []  # (pair src * 256 + dst, delay s) of delivered
+        self._scatter: list[np.ndarray] = []  # (distance_m, delay_s) of delivered frames, the first _SCATTER
+        self._n_scatter = 0
 
-    def add(self, rec: dict[str, Any]) -> None:
-        key = (int(rec["src"]), int(rec["dst"]))
-        for t0, t1, c in self.windows:
-            if t0 - 1e-9 <= rec["t"] < t1 - 1e-9:
-                c[rec["reason"]] += 1
-        if rec["reason"] == "out_of_range_at_arrival":
-            self.fates[key]["delivered"] -= 1
-            self.fates[key]["out_of_range_at_arrival"] += 1
+    def add_records(self, rec: np.ndarray) -> None:
+        if not len(rec):
             return
-        self.fates[key][rec["reason"]] += 1
-        if rec["decision"] == "deliver":
-            self.delays[key].append(rec["delay_s"])
-            if len(self.scatter) < 50000:
-                self.scatter.append((rec["distance_m"], rec["delay_s"]))
+        src, dst, reason = rec["src"].astype(np.int64), rec["dst"].astype(np.int64), rec["reason"].astype(np.int64)
+        arrival = reason == _ARRIVAL
+        t = np.where(arrival, rec["t_send_s"] + rec["delay_s"], rec["t_send_s"])
+        for t0, t1, c in self.windows:
+            inside = (t0 - 1e-9 <= t) & (t < t1 - 1e-9)
+            c += np.bincount(reason[inside], minlength=len(REASONS))
+        np.add.at(self.fates, (src, dst, reason), 1)
+        if arrival.any():  # delivered by the model, then out of range: no longer delivered
+            np.add.at(self.fates, (src[arrival], dst[arrival], _DELIVERED), -1)
+        ok = reason == _DELIVERED
+        if ok.any():
+            self._delays.append(((src[ok] * 256 + dst[ok]).astype(np.int32), rec["delay_s"][ok].astype(np.float64)))
+            if self._n_scatter < _SCATTER:
+                pts = np.stack([rec["distance_m"][ok], rec["delay_s"][ok]], axis=1)[:_SCATTER - self._n_scatter]
+                self._scatter.append(pts)
+                self._n_scatter += len(pts)
+
+    @property
+    def empty(self) -> bool:
+        return not self.fates.any()
+
+    @property
+    def scatter(self) -> np.ndarray:
+        return np.concatenate(self._scatter) if self._scatter else np.zeros((0, 2))
+
+    def window_fates(self, i: int) -> dict[str, int]:
+        """The fates of the frames sent inside window i, by reason."""
+        return {REASONS[r]: int(n) for r, n in enumerate(self.windows[i][2]) if n}
+
+    def pair_fates(self) -> dict[tuple[int, int], dict[str, int]]:
+        out = {}
+        for s, d in zip(*np.nonzero(self.fates.sum(axis=2) != 0)):
+            out[(int(s), int(d))] = {REASONS[r]: int(n) for r, n in enumerate(self.fates[s, d]) if n}
+        return out
 
     def summary(self) -> dict[str, Any]:
+        if self._delays:
+            keys = np.concatenate([k for k, _ in self._delays])
+            delays = np.concatenate([d for _, d in self._delays])
+            order = np.argsort(keys, kind="stable")
+            keys, delays = keys[order], delays[order]
+            bounds = np.flatnonzero(np.diff(keys)) + 1
+            groups = dict(zip(keys[np.concatenate([[0], bounds])].tolist(), np.split(delays, bounds)))
+        else:
+            delays, groups = np.zeros(0), {}
         pairs = {}
-        total: Counter = Counter()
-        for (s, d), c in sorted(self.fates.items()):
+        for (s, d), c in sorted(self.pair_fates().items()):
             n = sum(c.values())
-            dl = self.delays[(s, d)]
+            dl = groups.get(s * 256 + d)
+            delivered = c.get("delivered", 0)
             pairs[f"{s}->{d}"] = {
-                "frames": n, "delivered": c["delivered"],
+                "frames": n, "delivered": delivered,
                 "dropped": {k: v for k, v in sorted(c.items()) if k != "delivered" and v},
-                "delivery_ratio": c["delivered"] / n if n else None,
-                "delay_p50_ms": 1e3 * float(np.percentile(dl, 50)) if dl else None,
-                "delay_p99_ms": 1e3 * float(np.percentile(dl, 99)) if dl else None,
+                "delivery_ratio": delivered / n if n else None,
+                "delay_p50_ms": 1e3 * float(np.percentile(dl, 50)) if dl is not None else None,
+                "delay_p99_ms": 1e3 * float(np.percentile(dl, 99)) if dl is not None else None,
             }
-            total.update(c)
-        n = sum(total.values())
-        all_delays = [x for v in self.delays.values() for x in v]
-        return {"frames": n, "delivered": total["delivered"],
-                "dropped": {k: v for k, v in sorted(total.items()) if k != "delivered" and v},
-                "delivery_ratio": total["delivered"] / n if n else None,
-                "delay_p50_ms": 1e3 * float(np.percentile(all_delays, 50)) if all_delays else None,
-                "delay_p99_ms": 1e3 * float(np.percentile(all_delays, 99)) if all_delays else None,
+        total = self.fates.sum(axis=(0, 1))
+        n = int(total.sum())
+        dropped = {REASONS[r]: int(v) for r, v in enumerate(total) if r != _DELIVERED and v}
+        return {"frames": n, "delivered": int(total[_DELIVERED]), "dropped": dict(sorted(dropped.items())),
+                "delivery_ratio": int(total[_DELIVERED]) / n if n else None,
+                "delay_p50_ms": 1e3 * float(np.percentile(delays, 50)) if len(delays) else None,
+                "delay_p99_ms": 1e3 * float(np.percentile(delays, 99)) if len(delays) else None,
                 "pairs": pairs}
 
 
@@ -130,10 +197,10 @@ def link_figures(folder: Path, stats: LinkStats, ids: list[int]) -> list[Path]:
     n = len(ids)
     index = {v: i for i, v in enumerate(ids)}
     m = np.full((n, n), np.nan)
-    for (s, d), c in stats.fates.items():
+    for (s, d), c in stats.pair_fates().items():
         if s in index and d in index:
             tot = sum(c.values())
-            m[index[s], index[d]] = c["delivered"] / tot if tot else np.nan
+            m[index[s], index[d]] = c.get("delivered", 0) / tot if tot else np.nan
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     im = ax.imshow(m, vmin=0, vmax=1, cmap="viridis")
     ax.set_xticks(range(n), [str(v) for v in ids]) if n <= 20 else None
@@ -148,8 +215,8 @@ def link_figures(folder: Path, stats: LinkStats, ids: list[int]) -> list[Path]:
     plt.close(fig)
     paths.append(p)
     fig, ax = plt.subplots(figsize=(6, 4))
-    if stats.scatter:
-        a = np.array(stats.scatter)
+    a = stats.scatter
+    if len(a):
         ax.scatter(a[:, 0], 1e3 * a[:, 1], s=4, alpha=0.4)
     ax.set_xlabel("distance at transmit (m)")
     ax.set_ylabel("modelled delay (ms)")

@@ -28,7 +28,7 @@ __all__ = ["node_config", "child_config", "from_child_config", "vehicle_faults",
 SIM = "sim"  # the simulator's information pattern: lockstep, without processes
 
 
-def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_link: bool = True) -> NodeConfig:
+def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, link_path: str = "auto") -> NodeConfig:
     """The NodeConfig of vehicle ``vid``; ``clock`` (SIM, lockstep or realtime) sets the default staleness."""
     from vehicle.codec import GeoOrigin
     from vehicle.node import NodeConfig
@@ -37,7 +37,7 @@ def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, fast_ideal_lin
     return NodeConfig(vid=vid, h_s=sc.h_s, steps=sc.steps,
                       offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
                       gains=sc.gains, limits=sc.core_limits, link=_node_link(sc), stale_s=sc.stale_s(clock),
-                      tx_every=sc.tx_every, fast_ideal_link=fast_ideal_link,
+                      tx_every=sc.tx_every, link_path=link_path,
                       origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m),
                       schedule=tuple((int(round(p.at_s * sc.rate_hz)), p.name, p.value) for p in sc.parameters
                                      if p.vehicle == vid),

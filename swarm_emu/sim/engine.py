@@ -28,6 +28,7 @@ from vehicle.kernels import law_k, step_k, wire_view_k
 __all__ = ["SimResult", "simulate"]
 
 _COMPONENTS_BATCH = 256  # recorded samples whose connected components are counted in one call
+ENGINES = ("auto", "nodes", "compiled", "reference")  # simulate(engine=...)
 _BOOKS_MAX_N = 250  # per-pair books on the vectorised path up to this many vehicles (an N x N count)
 
 
@@ -62,7 +63,7 @@ class SimResult:
 
 
 def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int, int], None] | None = None,
-             record: bool = True, on_decisions: Callable[[list, list], None] | None = None,
+             record: bool = True, on_decisions: Callable[[np.ndarray], None] | None = None,
              stop: Callable[[], bool] | None = None, engine: str = "auto") -> SimResult:
     """Run ``sc`` for ``steps`` (default: its duration) and return the recorded samples.
 
@@ -70,21 +71,22 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     vectorised path; any other link, a ``parameters`` schedule, faults, or ``engine="nodes"``, runs one
     ``vehicle.node.Node`` per vehicle in this process, exchanging real MAVLink frames over the
     in-memory bus, so the link model is the very code a vehicle process runs.  ``on_decisions``
-    receives each step's link decisions (node path only).  ``stop()`` returning True ends the run
+    receives each step's link decisions (link.model.DECISION_DTYPE rows; node path only).  ``stop()`` returning True ends the run
     early at a step boundary (Ctrl-C); the result then has ``interrupted`` set.
 
-    ``engine``: "auto" as above; "nodes" the node path; "general" the node path with even an ideal
-    link decided by the general link model (``link.model.LinkReceiver``), frame by frame.  All three
-    give the same trajectory bit for bit; tests hold them to each other.
+    ``engine``: "auto" as above; "nodes" the node path; "compiled" the node path with even an ideal
+    link decided by the compiled link model (``vehicle.rxlink``); "reference" the node path with every
+    link decided by ``link.model.LinkReceiver``, in Python, frame by frame.  All four give the same
+    trajectory bit for bit; tests hold them to each other.
     """
-    if engine not in ("auto", "nodes", "general"):
-        raise ValueError(f"engine must be auto, nodes or general, not {engine!r}")
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, not {engine!r}")
     from swarm_emu.scenario.faultspec import check_runnable
 
     check_runnable(sc, "sim")
     if engine != "auto" or not (sc.link_spec.ideal and sc.tx_every == 1) or sc.parameters or sc.faults:
         return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop,
-                               fast_ideal_link=engine != "general")
+                               link_path=engine if engine in ("compiled", "reference") else "auto")
     n, h = sc.count, sc.h_s
     total = sc.steps if steps is None else steps
     every = sc.record_every
@@ -151,22 +153,40 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
                      accounting=books)
 
 
-def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, fast_ideal_link=True) -> SimResult:
+def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, link_path="auto") -> SimResult:
     from link.transport import InMemoryBus, Keys
-    from swarm_emu.results.linkstats import LinkStats, aoi_summary, decision_record
+    from swarm_emu.results.linkstats import LinkStats, aoi_summary
     from swarm_emu.scenario.vehicles import node_config
-    from vehicle.node import Node
+    from vehicle.node import NOT_A_VEHICLE_KEY, Node
 
     n, every = sc.count, sc.record_every
     keys = Keys(sc.name)
     eta0, eta_dot0 = initial_states(sc)
-    nodes = [Node(node_config(sc, i + 1, "sim", fast_ideal_link), eta0[i], eta_dot0[i]) for i in range(n)]
+    nodes = [Node(node_config(sc, i + 1, "sim", link_path), eta0[i], eta_dot0[i]) for i in range(n)]
     bus = InMemoryBus()
     trs = []
-    for node in nodes:
+    # each node's frames of a step, taken in one batch before it steps (as a vehicle process takes a poll's)
+    boxes: list[tuple[list[bytes], list[int]]] = [([], []) for _ in nodes]
+    key_ids: dict[str, int] = {}
+
+    def key_id(key: str) -> int:
+        kid = key_ids.get(key)
+        if kid is None:
+            sender = Keys.vehicle_of(key)
+            kid = key_ids[key] = int(sender) if sender.isdigit() else NOT_A_VEHICLE_KEY
+        return kid
+
+    for box in boxes:
         tr = bus.transport()
-        tr.subscribe(keys.all_frames, lambda key, data, node=node: node.receive(data, Keys.vehicle_of(key)))
+        tr.subscribe(keys.all_frames, lambda key, data, box=box: (box[0].append(data), box[1].append(key_id(key))))
         trs.append(tr)
+
+    def step(node: Node, box: tuple[list[bytes], list[int]]):
+        if box[0]:
+            node.receive_batch(*box)
+            box[0].clear()
+            box[1].clear()
+        return node.step()
     from swarm_emu.results.faults import windows
 
     stats = LinkStats(windows(sc))
@@ -179,7 +199,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
             for node, tr in zip(nodes, trs):
                 if node.transmits:
                     tr.put(keys.frames(node.vid), node.frame())
-            samples = [node.step() for node in nodes]
+            samples = [step(node, box) for node, box in zip(nodes, boxes)]
         else:
             samples = [(node.t, node.eta, node.eta_dot) for node in nodes]
         if k % every == 0 or k == total:
@@ -187,14 +207,11 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
             etas.append(np.array([s[1] for s in samples]))
             rates.append(np.array([s[2] for s in samples]))
         for node in nodes:
-            if node.decisions or node.arrival_drops:
-                for d in node.decisions:
-                    stats.add(decision_record(d))
-                for d in node.arrival_drops:
-                    stats.add(decision_record(d, arrival=True))
+            decided = node.take_decisions()
+            if decided is not None:
+                stats.add_records(decided)
                 if on_decisions is not None:
-                    on_decisions(node.decisions, node.arrival_drops)
-                node.decisions, node.arrival_drops = [], []
+                    on_decisions(decided)
         if k >= total:
             break
         if progress is not None:

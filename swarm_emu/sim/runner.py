@@ -9,7 +9,7 @@ from typing import Any
 from swarm_emu.errors import InputError
 from swarm_emu.results.close import close_run
 from swarm_emu.results.interrupt import Interrupt
-from swarm_emu.results.linkstats import decision_lines
+from swarm_emu.results.linkstats import DecisionLog
 from swarm_emu.results.metrics import summarize
 from swarm_emu.results.progress import Progress
 from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir, scenario_folders
@@ -52,8 +52,10 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
         folder.write_scenario(sc)
         folder.event("run_start", mode="sim", scenario=sc.name, vehicles=sc.count, seed=sc.seed)
         t0 = time.perf_counter()
-        res = simulate(sc, progress=prog, on_decisions=lambda dec, arr: folder.lines(decision_lines(dec, arr)), stop=intr)
+        log = DecisionLog(folder.path)  # link_decisions.npy (none on the ideal path: it decides in bulk)
+        res = simulate(sc, progress=prog, on_decisions=log.add, stop=intr)
         wall = time.perf_counter() - t0
+        log.close()
         extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link, "interrupted": res.interrupted}
         if res.interrupted:
             folder.event("interrupted", at_s=float(res.t[-1]))

@@ -132,12 +132,16 @@ def measure(path: Path, sc, traj: tuple) -> tuple[dict[str, Any], dict[str, np.n
     return summary, frames
 
 
-def link_records(frames: dict[str, np.ndarray]):
-    """The per-frame table as link decision records (results.linkstats.LinkStats takes them): the same
-    link_matrix.png and delay_distance.png as a modelled link's."""
-    for s, d, t, ok, dl, dist in zip(frames["src"].tolist(), frames["dst"].tolist(), frames["t"].tolist(),
-                                     frames["delivered"].tolist(), frames["delay_s"].tolist(),
-                                     frames["distance_m"].tolist()):
-        yield {"t": t, "src": s, "dst": d, "reason": "delivered" if ok else "lost",
-               "decision": "deliver" if ok else "drop", "delay_s": dl if ok else None,
-               "distance_m": dist if dist == dist else 0.0}
+def link_records(frames: dict[str, np.ndarray]) -> np.ndarray:
+    """The per-frame table as link decision records (link.model.DECISION_DTYPE, which
+    results.linkstats.LinkStats takes): the same link_matrix.png and delay_distance.png as a modelled link's."""
+    from link.model import DECISION_DTYPE, REASONS
+
+    ok = frames["delivered"].astype(bool)
+    rec = np.zeros(len(ok), dtype=DECISION_DTYPE)
+    rec["t_send_s"], rec["src"], rec["dst"] = frames["t"], frames["src"], frames["dst"]
+    rec["reason"] = np.where(ok, REASONS.index("delivered"), REASONS.index("lost"))
+    rec["delay_s"] = np.where(ok, frames["delay_s"], np.nan)
+    dist = np.asarray(frames["distance_m"], dtype=float)
+    rec["distance_m"] = np.where(dist == dist, dist, 0.0)
+    return rec

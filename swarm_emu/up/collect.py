@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.results.close import close_run
-from swarm_emu.results.linkstats import LinkStats, aoi_summary, link_accounting
+from swarm_emu.results.linkstats import DecisionLog, LinkStats, aoi_summary, link_accounting, read_decisions
 from swarm_emu.results.metrics import connectivity_from_positions
 from swarm_emu.results.runfolder import RunFolder, merge_vehicle_files, read_trajectory
 from swarm_emu.scenario import Clock, Scenario
@@ -81,8 +81,7 @@ def _measure_stack(sc: Scenario, path: Path, link_stats: LinkStats) -> dict[str,
 
     summary, frames = measure(path, sc, read_trajectory(path / "trajectory.csv"))
     np.savez_compressed(path / FRAMES_FILE, **frames)
-    for rec in link_records(frames):
-        link_stats.add(rec)
+    link_stats.add_records(link_records(frames))
     return summary
 
 
@@ -135,15 +134,24 @@ def _read_jsonl(path: Path, ids: list[int], kind: str) -> list[dict[str, Any]]:
 
 
 def _merge_link_events(folder: RunFolder, path: Path, ids: list[int], sc: Scenario) -> LinkStats:
-    """Every vehicle's link decisions into events.jsonl (in time order) and their statistics."""
+    """Every vehicle's link decisions (vehicles/<id>.link.bin) into link_decisions.npy, receiver after
+    receiver, each in the order it decided; and their statistics.  The vehicles' files go once merged."""
     from swarm_emu.results.faults import windows
 
     stats = LinkStats(windows(sc))
-    recs = _read_jsonl(path, ids, "link")
-    recs.sort(key=lambda r: (r["t"], r["dst"], r["src"]))
-    for r in recs:
-        stats.add(r)
-    folder.lines("".join(json.dumps(r) + "\n" for r in recs))
+    files = [f for v in ids if (f := path / "vehicles" / f"{v}.link.bin").exists()]
+    if not files:
+        return stats
+    log = DecisionLog(path)
+    for f in files:
+        recs = read_decisions(f)
+        for i in range(0, len(recs), 1 << 20):
+            stats.add_records(np.asarray(recs[i:i + (1 << 20)]))
+        del recs
+        log.add_file(f)
+    log.close()
+    for f in files:
+        f.unlink()
     return stats
 
 

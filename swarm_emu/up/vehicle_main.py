@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from link.model import DECISION_DTYPE
 from link.transport import Keys, TransportError
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
-from swarm_emu.results.linkstats import decision_lines
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.spec import MULTICAST_GROUP
@@ -78,10 +78,13 @@ class FileRecorder(Recorder):
             self.csv.write(TRAJECTORY_HEADER + "\n")
         self.csv.flush()
         self.tlog = open(folder / f"vehicle-{vid}.tlog", mode + "b", buffering=0)
-        self.link = open(folder / "vehicles" / f"{vid}.link.jsonl", mode, encoding="utf-8")
+        # link decisions: link.model.DECISION_DTYPE records, appended whole (a new process goes on after
+        # the last whole record of the one before: a torn tail is cut off first)
+        self.link = open(folder / "vehicles" / f"{vid}.link.bin", mode + "b")
+        if append:
+            self.link.truncate(self.link.tell() - self.link.tell() % DECISION_DTYPE.itemsize)
         self.events_file = open(folder / "vehicles" / f"{vid}.events.jsonl", mode, encoding="utf-8")
         if append:
-            self.link.write("\n")
             self.events_file.write("\n")
         self._events: list[str] = []
         self._rows: list[str] = []
@@ -99,8 +102,8 @@ class FileRecorder(Recorder):
     def events(self, events: list[dict]) -> None:
         self._events.extend(json.dumps(e) + "\n" for e in events)
 
-    def decisions(self, decided: list, arrival_drops: list) -> None:
-        self._links.append(decision_lines(decided, arrival_drops))
+    def decisions(self, records: np.ndarray) -> None:
+        self._links.append(records.tobytes())
 
     def arrivals(self, items: list[tuple[int, bytes]]) -> None:
         """vehicles/<id>.rx.bin: per frame a comms stack delivered, (receive ns, sysid, seq, code, length,
@@ -131,7 +134,7 @@ class FileRecorder(Recorder):
             self.tlog.write(b"".join(struct.pack(">Q", int(t * 1e6)) + f for t, f in self._frames))
             self._frames = []
         if self._links:
-            self.link.write("".join(self._links))
+            self.link.write(b"".join(self._links))
             self.link.flush()
             self._links = []
         if self._events:

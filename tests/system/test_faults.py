@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 import yaml
 
+from link.model import DECISION_DTYPE, REASONS
+
 from swarm_emu.cli import main
 from swarm_emu.errors import ScenarioError
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS, exit_of
+from tests.conftest import SCENARIOS, exit_of, link_records, same_records
 
 SEVEN = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
 
@@ -25,21 +27,24 @@ def scenario(write_yaml, faults, **top):
     return write_yaml(data)
 
 
-def link_events(folder):
-    return [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines() if '"event": "link"' in x]
+link_events = link_records  # (a run folder's link decisions, as dicts)
 
 
 def decisions(path):
-    """Every link decision of a run of the scenario, by the general link model (frame by frame), as events;
-    and that run's trajectory, which the fast path's (sim's default) must equal."""
-    recs = []
+    """Every link decision of a run of the scenario, by the reference link model (frame by frame), as
+    dicts; and that run's trajectory, which the fast path's (sim's default) and the compiled link
+    model's must equal, as their decisions must."""
+    blocks, compiled_blocks = [], []
     sc = load_scenario(path)
-    res = simulate(sc, engine="general", on_decisions=lambda d, a: recs.extend(
-        {"t": x.t_send_s, "src": x.src, "dst": x.dst, "reason": x.reason, "delay_s": x.delay_s,
-         "decision": "deliver" if x.delivered else "drop"} for x in d))
+    res = simulate(sc, engine="reference", on_decisions=blocks.append)
+    compiled = simulate(sc, engine="compiled", on_decisions=compiled_blocks.append)
     fast = simulate(sc)
     assert np.array_equal(res.eta, fast.eta) and np.array_equal(res.eta_dot, fast.eta_dot)
-    return recs, fast
+    assert np.array_equal(compiled.eta, fast.eta) and np.array_equal(compiled.eta_dot, fast.eta_dot)
+    rec = np.concatenate(blocks) if blocks else np.zeros(0, dtype=DECISION_DTYPE)
+    assert same_records(rec, np.concatenate(compiled_blocks) if compiled_blocks else rec[:0])
+    return [{"t": float(r["t_send_s"]), "src": int(r["src"]), "dst": int(r["dst"]), "reason": REASONS[r["reason"]],
+             "delay_s": float(r["delay_s"]), "decision": "deliver" if r["reason"] == 0 else "drop"} for r in rec], fast
 
 
 def run_sim(tmp_path, path, *extra):

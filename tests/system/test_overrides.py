@@ -66,15 +66,16 @@ def test_a_one_way_override_is_one_way():
 
 
 @pytest.mark.parametrize("trial", range(6))
-def test_fast_path_equals_general_link_model_over_random_overrides(trial):
+def test_fast_path_equals_the_link_models_over_random_overrides(trial):
     rng = np.random.default_rng(1000 + trial)
     sc = parse_scenario(seven(1.5, random_pairs(rng)))
     assert sc.link_spec.ideal and sc.link_spec.overrides
     fast = simulate(sc)
     nodes = simulate(sc, engine="nodes")
-    general = simulate(sc, engine="general")
+    compiled, reference = simulate(sc, engine="compiled"), simulate(sc, engine="reference")
     assert same(fast, nodes), "vectorised sim and node path differ"
-    assert same(fast, general), "fast ideal path and the general link model differ"
+    assert same(fast, compiled), "fast ideal path and the compiled link model differ"
+    assert same(fast, reference), "fast ideal path and the reference link model differ"
 
 
 def test_an_unknown_engine_is_refused():

@@ -20,7 +20,7 @@ from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
 from swarm_emu.up.orchestrator import free_port
-from tests.conftest import ROOT, SCENARIOS, exit_of
+from tests.conftest import ROOT, SCENARIOS, exit_of, link_records
 
 pytestmark = pytest.mark.network
 
@@ -288,8 +288,7 @@ def test_lockstep_up_over_a_lossy_link_equals_sim_events_and_all(tmp_path):
     assert np.array_equal(e1, e2) and np.array_equal(d1, d2)
 
     def link(folder):
-        recs = [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines() if '"event": "link"' in x]
-        return sorted((r["t"], r["src"], r["dst"], r["reason"], r["delay_s"]) for r in recs)
+        return sorted((r["t"], r["src"], r["dst"], r["reason"], r["delay_s"] or -1.0) for r in link_records(folder))
 
     assert link(up) == link(sim) and len(link(up)) > 5000
 
@@ -303,7 +302,7 @@ def test_realtime_delivered_delay_matches_the_model(tmp_path, write_yaml):
     out = tmp_path / "d"
     main(["up", str(write_yaml(sc)), "--out", str(out), "-q", "--no-plots"])
     s = json.loads((out / "summary.json").read_text())
-    recs = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if '"event": "link"' in x]
+    recs = link_records(out)
     assert recs and all(r["delay_s"] == pytest.approx(0.2, abs=1e-9) for r in recs if r["decision"] == "deliver")
     aoi = s["age_of_information"]
     h = 1 / 20

@@ -11,7 +11,7 @@ from swarm_emu.cli import main
 from swarm_emu.errors import ScenarioError
 from swarm_emu.scenario import load_scenario, with_overrides
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, link_records
 
 ORIGIN = (0.0, 0.0, 0.0)
 
@@ -99,8 +99,6 @@ def test_overrides_are_directed():
     assert LinkReceiver(spec, 1).decide(2, 0, 0.0, 245, (10, 0, 0), ORIGIN).reason == "delivered"
 
 
-def link_events(folder):
-    return [line for line in (folder / "events.jsonl").read_text().splitlines() if '"event": "link"' in line]
 
 
 def test_lossy_scenario_is_deterministic_and_logs_every_decision(tmp_path):
@@ -109,9 +107,10 @@ def test_lossy_scenario_is_deterministic_and_logs_every_decision(tmp_path):
     for out in (a, b):
         # 8 s is too short to meet converged_within_s from the 40 s scenario's point of view: exit 1
         assert main(["sim", str(path), "--out", str(out), "-q", "--no-plots", "--duration-s", "8"]) == 1
-    ea, eb = link_events(a), link_events(b)
+    ea, eb = link_records(a), link_records(b)
     assert ea == eb and len(ea) > 1000
-    recs = [json.loads(x) for x in ea]
+    assert '"event": "link"' not in (a / "events.jsonl").read_text()  # (events.jsonl keeps events)
+    recs = ea
     sc = load_scenario(path)
     for r in recs:
         if r["decision"] == "deliver":
@@ -129,7 +128,7 @@ def test_other_seed_other_losses(tmp_path):
     seen = []
     for seed in (7, 8):
         dec = []
-        simulate(with_overrides(sc, seed=seed), on_decisions=lambda d, a: dec.extend(x.reason for x in d))
+        simulate(with_overrides(sc, seed=seed), on_decisions=lambda rec: dec.extend(rec["reason"].tolist()))
         seen.append(dec)
     assert seen[0] != seen[1]
 
