@@ -254,12 +254,13 @@ def _schema_parser(sub) -> None:
 def _bench_parser(sub) -> None:
     """`swarm-emu bench`."""
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack"),
+    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale"),
                    help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
                         "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
                         "each attack; faults: fault onset precision, a schedule's cost at 40 x 50 Hz, "
                         "kill-to-rejoin; stack: a swarm through swarm-emu channel, the delay measurement's error, "
-                        "fit-link's time")
+                        "fit-link's time; scale: modelled links (lossy, acoustic, faults) at 40 x 50 Hz beside the "
+                        "ideal link, interleaved, and the whole lockstep command")
     b.add_argument("--transport", choices=("zenoh", "mavlink"),
                    help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
                         "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")

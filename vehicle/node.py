@@ -307,8 +307,12 @@ class Node:
             self._held_fields, self._n_held, self._want_slots, self._want_usec, self.now_us(), self._future_us,
             self._rejoin_us, self._accepted_at, self.rejoins, self.admitted)
         n_ok = counts[framing.OK]
-        if n_ok == m and ideal and not keep:  # the common case: every frame held for the step
-            return []
+        if n_ok == m and not keep:  # the common case: every frame an admitted state, held for the step
+            if self.rxlink is not None:  # (an ideal link: held by the receive kernel already)
+                self.rxlink.hold(out[1][:m], out[3][:m], out[4][:m], out[5][:m], lens)
+                return []
+            if ideal:
+                return []
         code, slot, sysid, seq, tus, fields = (a[:m] for a in out)
         c = counts.tolist()
         for i, n in enumerate(c):

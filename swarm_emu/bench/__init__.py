@@ -9,6 +9,8 @@
                              (see swarm_emu.bench.faults)
     swarm-emu bench stack    a swarm through swarm-emu channel, the delay measurement's error, fit-link's
                              time (see swarm_emu.bench.stack)
+    swarm-emu bench scale    modelled links at 40 x 50 Hz in real time beside the ideal link, and the whole
+                             lockstep command (see swarm_emu.bench.scale)
 """
 
 from __future__ import annotations
@@ -105,6 +107,12 @@ def _bench_stack(quick: bool) -> dict[str, Any]:
     return bench_stack(quick)
 
 
+def _bench_scale(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.scale import bench_scale
+
+    return bench_scale(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -115,7 +123,7 @@ def _bench_e2e(quick: bool) -> dict[str, Any]:
 TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
                                                         "e2e": _bench_e2e, "hostile": _bench_hostile,
                                                         "mavlink": _bench_mavlink, "faults": _bench_faults,
-                                                        "stack": _bench_stack}
+                                                        "stack": _bench_stack, "scale": _bench_scale}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
