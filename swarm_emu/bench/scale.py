@@ -74,6 +74,9 @@ def _run(sc, out: Path) -> dict[str, Any]:
     return {"misses_pct": 100 * s["deadline_miss_rate"], "age_p99_ms": s["state_age_p99_ms"],
             "cpu_ms_per_step": 1e3 * cpu / sc.rate_hz, "balanced": s["link_accounting"]["balanced"],
             "not_heard": s["link_accounting"]["totals"].get("not_heard", 0),
+            "pss_mb_per_vehicle": (s["memory"]["pss_mb"] or {}).get("mean"),
+            "rss_mb_per_vehicle": (s["memory"]["rss_mb"] or {}).get("mean"),
+            "machine_available_mb": s["memory"]["machine_available_mb"],
             "decisions": (s.get("link") or {}).get("frames") or 0}
 
 

@@ -285,7 +285,8 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                 pass
         keep = {k: st.get(k) for k in ("aoi", "silence_max_s", "steps", "k", "skipped", "life", "rx", "rejected", "misses", "lateness_p50_ms", "lateness_p99_ms",
                                        "age_p50_ms", "age_p99_ms", "age_max_ms", "resends", "stall_s", "neighbours",
-                                       "cpu_s", "cpu_main_thread_s", "maxrss_mb", "delivery_err_p50_ms", "delivery_err_p99_ms",
+                                       "cpu_s", "cpu_main_thread_s", "maxrss_mb", "rss_mb", "pss_mb", "uss_mb",
+                                       "delivery_err_p50_ms", "delivery_err_p99_ms",
                                        "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped", "sent",
                                        "accounting", "ground", "udp")}
         out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
@@ -303,5 +304,18 @@ def _aggregate(stats: list[dict[str, Any]], sc: Scenario) -> dict[str, Any]:
             rejected[k] = rejected.get(k, 0) + n
     return {"deadline_miss_rate": (misses / steps) if steps and sc.clock is Clock.REALTIME else 0.0,
             "state_age_p50_ms": float(np.median(p50)) if p50 else None,
-            "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected}
+            "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected, "memory": _memory(stats)}
+
+
+def _memory(stats: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per vehicle at its end (mean and max, MB): RSS, PSS (shared pages divided among their sharers: what
+    the swarm really uses is the sum) and USS (its own pages); the machine's memory still available."""
+    from swarm_emu.up.procinfo import available_mb
+
+    out: dict[str, Any] = {}
+    for k in ("rss_mb", "pss_mb", "uss_mb"):
+        v = [s[k] for s in stats if s.get(k) is not None]
+        out[k] = {"mean": float(np.mean(v)), "max": max(v), "sum": float(sum(v))} if v else None
+    out["machine_available_mb"] = available_mb()
+    return out
 

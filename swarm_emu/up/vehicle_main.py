@@ -35,7 +35,7 @@ from swarm_emu.scenario.spec import MULTICAST_GROUP
 from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.stack.measure import RX_DTYPE
 from swarm_emu.up.access import AUTH_ENV
-from swarm_emu.up.procinfo import peak_rss_mb
+from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.ground import GroundStation
 from vehicle.node import Node
@@ -230,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     final["cpu_s"] = ru.ru_utime + ru.ru_stime
     final["cpu_main_thread_s"] = time.thread_time()  # our Python; the rest is Zenoh's threads
     final["maxrss_mb"] = peak_rss_mb()
+    final.update(memory_mb())  # (rss, pss, uss now: the fork server's shared pages counted once in pss)
     (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
     for t in {id(x): x for x in (transport, udp, control) if x is not None}.values():
         t.close()
