@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
 __all__ = ["StepParams", "to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
-           "settle_ideal_k", "control_k", "KERNELS", "warm_up"]
+           "settle_ideal_k", "control_k", "count_edges_k", "KERNELS", "warm_up"]
 
 class StepParams(NamedTuple):
     """What a vehicle's step needs besides its state: the gains of eq. (1.2), the step (s) and the limits
@@ -210,6 +210,14 @@ def edges_in_range_k(recv, send, p_own, p_heard, range_m):
 
 
 @njit(cache=True)
+def count_edges_k(recv, send, n, counts):
+    """counts[recv[e] * n + send[e]] += 1 for every edge e (the per-pair books of an ideal link, a step at
+    a time, without an N x N array made per step)."""
+    for e in range(recv.shape[0]):
+        counts[recv[e] * n + send[e]] += 1
+
+
+@njit(cache=True)
 def control_k(eta, eta_dot, t_k, offset_own_m, cur_usec, cur_fields, offsets_m, now_us, stale_us, params, aoi, aoi_ring,
               aoi_lag,
               row, lag_s, sample, held_usec, held_slot, held_fields, n_held, range_from_m, delivered, out_of_range):
@@ -313,7 +321,7 @@ def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_from_m, cur_us
 
 
 KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
-           "settle_ideal_k", "control_k")
+           "settle_ideal_k", "control_k", "count_edges_k")
 
 
 def warm_up() -> None:
@@ -327,6 +335,7 @@ def warm_up() -> None:
     law_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), 1.0, 1.0, 0.3, 0.3, 2)
     step_k(eta, eta, eta, 0.02, math.inf, math.inf, math.inf, 1.0)
     edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), np.ones(1))
+    count_edges_k(idx.astype(np.intp), idx.astype(np.intp) + 1, 2, np.zeros(4, dtype=np.int64))
     z = np.zeros(2, dtype=np.int64)
     tus, slots, fields = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, 13))
     settle_ideal_k(tus, slots, fields, 0, np.zeros(3), np.full(2, math.inf), z.copy(), np.zeros((2, 13)), z.copy(),

@@ -59,7 +59,7 @@ class Neighbours:
 
     def _set(self, recv: np.ndarray, send: np.ndarray) -> None:
         self._recv, self._send = recv, send
-        self._range_m = self.link.edge_ranges(self.ids[send], self.ids[recv])
+        self._range_m = np.ascontiguousarray(self.link.edge_ranges(self.ids[send], self.ids[recv]), dtype=float)
         self._unlimited = bool(np.isinf(self._range_m).all())
 
     def _rebuild(self, p: np.ndarray) -> None:
@@ -94,11 +94,16 @@ def filter_in_range(recv: np.ndarray, send: np.ndarray, p_own: np.ndarray, p_hea
                     range_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The candidate edges (recv <- send) whose heard sender is within range_m[e] (m) of the receiver
     (the compiled test a vehicle's ideal link applies too)."""
-    from vehicle.kernels import edges_in_range_k  # compiled: loading numba costs a process ~0.6 s
-
-    ok = edges_in_range_k(recv, send, np.ascontiguousarray(p_own), np.ascontiguousarray(p_heard),
-                          np.ascontiguousarray(range_m, dtype=float))
+    global _edges_in_range_k
+    if _edges_in_range_k is None:  # compiled: loading numba costs a process ~0.6 s, so not at import
+        from vehicle.kernels import edges_in_range_k as _edges_in_range_k
+    ok = _edges_in_range_k(recv, send, np.ascontiguousarray(p_own), np.ascontiguousarray(p_heard),
+                           range_m if range_m.dtype == np.float64 and range_m.flags.c_contiguous
+                           else np.ascontiguousarray(range_m, dtype=float))
     return recv[ok], send[ok]
+
+
+_edges_in_range_k = None  # (vehicle.kernels.edges_in_range_k, once filter_in_range has loaded it)
 
 
 def range_edges(p: np.ndarray, link: LinkSpec, ids) -> tuple[np.ndarray, np.ndarray]:

@@ -23,7 +23,7 @@ from swarm_emu.results.linkstats import link_accounting
 from swarm_emu.scenario import Scenario, initial_states
 from swarm_emu.scenario.topology import Neighbours, weak_components_series
 from vehicle.consensus import formation_coords
-from vehicle.kernels import law_k, step_k, wire_view_k
+from vehicle.kernels import count_edges_k, law_k, step_k, wire_view_k
 
 __all__ = ["SimResult", "simulate"]
 
@@ -45,9 +45,17 @@ class SimResult:
     link: dict | None = None  # link statistics (summary.json "link")
     link_stats: object | None = None  # swarm_emu.results.linkstats.LinkStats of the node path
     aoi: dict | None = None  # age of information (node path)
-    accounting: dict | None = None  # every directed link's books (results.linkstats.link_accounting)
+    books: dict | Callable[[], dict] | None = None  # every directed link's books, or how to make them
     conn: dict | None = None
     interrupted: bool = False
+
+    @property
+    def accounting(self) -> dict | None:
+        """Every directed link's books (results.linkstats.link_accounting), made when first asked for
+        (a per-pair table of 10,000 pairs at N = 100 is a tenth of a second a run that nobody reads)."""
+        if callable(self.books):
+            self.books = self.books()
+        return self.books
 
     def connectivity(self) -> dict:
         if self.conn is not None:
@@ -124,7 +132,7 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, n)
         delivered += len(recv)
         if pair_delivered is not None:
-            pair_delivered += np.bincount(recv * n + send, minlength=n * n)
+            count_edges_k(recv, send, n, pair_delivered)
         if record and k % every == 0:
             sample(k, recv, send)
         eta, eta_dot = step_k(eta, eta_dot, u, h, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2,
@@ -144,13 +152,15 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
             "delivery_ratio": delivered / frames if frames else None, "delay_p50_ms": 0.0, "delay_p99_ms": 0.0}
     books = None
     if pair_delivered is not None:
-        m = pair_delivered.reshape(n, n)
-        books = link_accounting({v: total for v in sc.ids}, {
-            i + 1: {j + 1: {"admitted": total, "delivered": int(m[i, j]), "out_of_range": total - int(m[i, j]),
-                            "in_flight": 0} for j in range(n) if j != i} for i in range(n)})
+        m = pair_delivered.reshape(n, n).tolist()
+
+        def books() -> dict:
+            return link_accounting({v: total for v in sc.ids}, {
+                i + 1: {j + 1: {"admitted": total, "delivered": m[i][j], "out_of_range": total - m[i][j],
+                                "in_flight": 0} for j in range(n) if j != i} for i in range(n)})
     return SimResult(t=np.array(ts), eta=np.array(etas), eta_dot=np.array(rates), edges=np.array(n_edges),
                      components=np.array(comps), rebuilds=nb.rebuilds, link=link, interrupted=interrupted,
-                     accounting=books)
+                     books=books)
 
 
 def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, link_path="auto") -> SimResult:
@@ -224,4 +234,4 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
     return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
                      components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
                      aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}), conn=conn, interrupted=interrupted,
-                     accounting=books)
+                     books=books)
