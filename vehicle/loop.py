@@ -31,7 +31,7 @@ from link.transport import UNCHECKED, Inbox, Keys, Transport
 from link.udp_transport import split_frames
 from vehicle import faults
 from vehicle.clock import STRATEGIES, Clock
-from vehicle.loopstats import LoopStats, ms, quantiles
+from vehicle.loopstats import LoopStats, ms, quantiles, rss_now_mb
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
 
 if TYPE_CHECKING:
@@ -307,6 +307,7 @@ class VehicleLoop:
             "delivery_err_max_ms": ms(st.delivery_err_s.max()),
             "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,
             "skipped": st.skipped, "life": self.join.get("life", 0) if self.join else 0, "final": final, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
+            "rss_now_mb": rss_now_mb(),
         }
         if self.ground is not None:
             g = self.ground

@@ -82,3 +82,15 @@ class LoopStats:
 
 def ms(x: float | None) -> float | None:
     return None if x is None else round(1e3 * x, 3)
+
+
+def rss_now_mb() -> float | None:
+    """This process's resident set now (MB), from /proc/self/statm: a few microseconds, fit for every
+    status message (smaps_rollup's PSS costs a millisecond: the run's end reads that)."""
+    import os
+
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1048576.0
+    except (OSError, ValueError, IndexError):
+        return None

@@ -52,7 +52,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "stalled": outcome["stalled"], "died": died, "survivors": survivors,
              **({"process_faults": _process_faults(swarm, vehicle_events)} if _had_process_faults(swarm)
                 else {}),
-             "vehicles_detail": stats, **_aggregate(stats, sc), "link": link_stats.summary(),
+             "vehicles_detail": stats, **_aggregate(stats, sc, board), "link": link_stats.summary(),
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
              "silence_max_s": silence, **({"stack": stack} if stack is not None else {}),
              "ground_station": _ground_summary(sc, stats, vehicle_events, swarm.gcs_holder), "replay": replay,
@@ -293,7 +293,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
     return out
 
 
-def _aggregate(stats: list[dict[str, Any]], sc: Scenario) -> dict[str, Any]:
+def _aggregate(stats: list[dict[str, Any]], sc: Scenario, board: Any) -> dict[str, Any]:
     steps = sum(s["steps"] or 0 for s in stats)
     misses = sum(s["misses"] or 0 for s in stats)
     p99 = [s["age_p99_ms"] for s in stats if s.get("age_p99_ms") is not None]
@@ -304,7 +304,8 @@ def _aggregate(stats: list[dict[str, Any]], sc: Scenario) -> dict[str, Any]:
             rejected[k] = rejected.get(k, 0) + n
     return {"deadline_miss_rate": (misses / steps) if steps and sc.clock is Clock.REALTIME else 0.0,
             "state_age_p50_ms": float(np.median(p50)) if p50 else None,
-            "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected, "memory": _memory(stats)}
+            "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected,
+            "memory": {**_memory(stats), **board.memory_series()}}
 
 
 def _memory(stats: list[dict[str, Any]]) -> dict[str, Any]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import resource
 
-__all__ = ["peak_rss_mb", "memory_mb", "rss_now_mb", "available_mb"]
+__all__ = ["peak_rss_mb", "memory_mb", "available_mb"]
 
 
 def peak_rss_mb() -> float:
@@ -38,17 +38,6 @@ def memory_mb() -> dict[str, float | None]:
     out["pss_mb"] = kb.get("Pss", 0) / 1024.0
     out["uss_mb"] = (kb.get("Private_Clean", 0) + kb.get("Private_Dirty", 0)) / 1024.0
     return out
-
-
-def rss_now_mb() -> float | None:
-    """Resident set now (MB), from /proc/self/statm (a few microseconds: fit for a status message)."""
-    import os
-
-    try:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1048576.0
-    except (OSError, ValueError, IndexError):
-        return None
 
 
 def available_mb() -> float | None:

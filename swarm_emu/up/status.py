@@ -33,6 +33,9 @@ class StatusBoard:
         self._final: dict[int, dict] = {}
         self._life: dict[int, int] = {}  # vehicle -> the process (life) its status now comes from
         self._lock = threading.Lock()
+        # the swarm's resident memory over the run: per time bucket (s), each vehicle's latest RSS (MB)
+        self._bucket_s = max(1.0, float(getattr(sc, "duration_s", 100.0)) / 100)
+        self._rss: dict[int, dict[int, float]] = {}
 
     def on_status(self, key: str, data: bytes) -> None:
         try:
@@ -45,8 +48,22 @@ class StatusBoard:
                 return
             self._latest[vid] = msg
             self._ready.add(vid)
+            rss, t = msg.get("rss_now_mb"), msg.get("t")
+            if isinstance(rss, (int, float)) and isinstance(t, (int, float)) and msg.get("state") == "running" \
+                    and len(self._rss) < 1000:
+                self._rss.setdefault(int(t // self._bucket_s), {})[vid] = float(rss)
             if msg.get("final"):
                 self._final[vid] = msg
+
+    def memory_series(self) -> dict:
+        """The swarm's resident memory over the run: [t (s), mean, max (MB)] per time bucket, and how much
+        the mean grew from the first bucket to the last (%): what a soak watches."""
+        self.pump()
+        with self._lock:
+            rows = [[k * self._bucket_s, float(np.mean(list(v.values()))), max(v.values())]
+                    for k, v in sorted(self._rss.items()) if v]
+        grew = 100.0 * (rows[-1][1] - rows[0][1]) / rows[0][1] if len(rows) > 1 and rows[0][1] else None
+        return {"rss_series_mb": rows, "rss_growth_pct": grew}
 
     def pump(self) -> None:
         """Take in the status messages waiting in ``source``."""

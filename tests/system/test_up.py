@@ -126,6 +126,10 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
     assert s["deadline_miss_rate"] < 0.05
     for v in s["vehicles_detail"]:
         assert v["exit"] == 0 and v["rx"] > 6 * 1400  # heard the six others nearly every step
+        assert 0 < v["uss_mb"] <= v["pss_mb"] <= v["rss_mb"]  # (a forked vehicle shares pages: PSS below RSS)
+    mem = s["memory"]
+    assert mem["pss_mb"]["sum"] < mem["rss_mb"]["sum"] and mem["machine_available_mb"] > 0
+    assert len(mem["rss_series_mb"]) >= 20 and abs(mem["rss_growth_pct"]) < 20  # (a minute: a bucket a 0.6 s)
     for name in ("trajectory.csv", "summary.json", "events.jsonl", "formation_3d.png", "endpoints.json"):
         assert (out / name).exists()
     assert (out / "vehicle-1.tlog").stat().st_size > 1500 * 245
