@@ -7,6 +7,8 @@ after round (these machines drift over minutes; a pair run back to back shares t
     lossy       20 ms + N(0, 2 ms) delay, 5 % Bernoulli loss, over Zenoh and over MAVLink/UDP
     acoustic    seven-acoustic.yaml's link: acoustic delay, jitter, a 4,800 bit/s modem, Gilbert loss
     faults      the lossy link with a loss_burst and a delay_spike fault over the middle of the run
+    insecure    the ideal link on one open router (--insecure) beside the default's two authenticated
+                routers (swarm_emu.up.access): what access control costs the vehicles
 
 Per case and round: deadline misses, state-age p99 (against the modelled delay + 2 periods), CPU per
 vehicle per step (the whole process, Zenoh's threads included, over the loop), the link's books
@@ -54,6 +56,8 @@ LINKS: dict[str, tuple] = {
     "faults": (lambda: LOSSY, lambda d: [{"type": "loss_burst", "at_s": d / 4, "duration_s": d / 4, "loss": 0.5},
                                          {"type": "delay_spike", "at_s": d / 2, "duration_s": d / 4,
                                           "extra_delay_ms": 40}], 60.0 + 2.33 * 2, ("zenoh",)),
+    # the ideal link on one open router (--insecure), beside the default: what access control costs
+    "insecure": (lambda: {"range_m": 1000}, lambda d: [], 0.0, ("zenoh",)),
 }
 
 
@@ -67,8 +71,8 @@ def _scenario(n: int, rate_hz: float, duration_s: float, transport: str, link: d
     })
 
 
-def _run(sc, out: Path) -> dict[str, Any]:
-    s = run_up(sc, out=out, quiet=True, plots=False, ready_timeout_s=120)
+def _run(sc, out: Path, insecure: bool = False) -> dict[str, Any]:
+    s = run_up(sc, out=out, quiet=True, plots=False, ready_timeout_s=120, insecure=insecure)
     det = s["vehicles_detail"]
     cpu = float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det]))
     return {"misses_pct": 100 * s["deadline_miss_rate"], "age_p99_ms": s["state_age_p99_ms"],
@@ -133,7 +137,7 @@ def bench_scale(quick: bool = False) -> dict[str, Any]:
                                  (f"{case} {transport}", _scenario(n, rate, duration, transport, link(), faults(duration)))):
                     if name.startswith("ideal") and len(rows.get(name, [])) > r:
                         continue  # (one ideal run a round and transport: the cases of a round share it)
-                    row = _run(sc, Path(tmp) / f"{name.replace(' ', '-')}-{r}")
+                    row = _run(sc, Path(tmp) / f"{name.replace(' ', '-')}-{r}", insecure=name.startswith("insecure"))
                     rows.setdefault(name, []).append(row)
                     print(f"  round {r + 1}/{rounds} {n} x {rate:.0f} Hz {name:18s}: misses {row['misses_pct']:6.2f}%  "
                           f"age p99 {figure(row['age_p99_ms'])} ms  CPU {row['cpu_ms_per_step']:.2f} ms/step", flush=True)

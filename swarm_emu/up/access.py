@@ -1,22 +1,29 @@
-"""Who may put what on a run's embedded router: Zenoh's own authentication (usrpwd) and access control.
+"""Who may reach a run's embedded routers, and what they may put: Zenoh's own authentication (usrpwd) and
+access control, on two routers in the orchestrator's process.
 
-Per run, fresh random credentials:
+    core     the vehicles' router, on a loopback port of its own (``endpoints.json`` ``vehicles_router``).
+             It authenticates every session (each vehicle with its own fresh credentials; nobody else's
+             are in its dictionary, the tools' included) and checks nothing per message: the vehicles are
+             the run's own processes, and their frames cross it 80,000 times a second at 40 x 50 Hz
+    gate     the tools' router, on the run's endpoint (``--listen``; ``endpoints.json`` ``router``), joined
+             to the core by the core's own authenticated session.  Its access control holds outsiders:
+    external   for tools, bridges, ground stations: subscribes to swarm/<run>/**; puts on
+               swarm/<run>/request (what `swarm-emu inject` asks the orchestrator, who checks it) and where
+               the scenario's ``access.external_publish`` (or ``--allow-publish``) says, by default nowhere
+               else: that is how an experiment lets an attacker in on purpose
+    (the orchestrator's clock and control messages are the core router's own)
 
-    vehicle-<id>   may put on swarm/<run>/<id>/** (its frames, status, ground-station view); nothing else
-    external       for tools, bridges, ground stations: subscribes to swarm/<run>/**; puts on
-                   swarm/<run>/request (what `swarm-emu inject` asks the orchestrator, who checks it) and
-                   where the scenario's ``access.external_publish`` (or ``--allow-publish``) says, by
-                   default nowhere else: that is how an experiment lets an attacker in on purpose
-    (the orchestrator is the router itself: its clock and control messages are the router's own)
+Everything else is denied: an anonymous session or a wrong password is refused at connect on either
+router, and a put outside the tools' keys is dropped at the gate (a forged clock stop never reaches a
+vehicle).  The gate checks only what tools send and what is delivered to them: a message crosses into it
+only where a tool has subscribed.  One router checking every delivery (the design before) cost 2-5 points
+of deadline misses at 40 x 50 Hz and let that router fall seconds behind.
 
-Everything else is denied: an anonymous session or a wrong password is refused at connect, and a put
-outside a user's keys is dropped at the router (a forged clock stop never reaches a vehicle).
-
-Where the credentials live: the router's dictionary in a private temporary folder (0700, removed
+Where the credentials live: the routers' dictionaries in a private temporary folder (0700, removed
 with the run); each vehicle's through its process environment (the fork server's spawn message, a
 pipe), never on disk; the external ones in ``<run>/private/zenoh-external.json5`` (0600): a client
 configuration a Zenoh tool opens as it is.  None is ever in a log, ``endpoints.json`` or
-``scenario.yaml``.  ``--insecure`` keeps the open router of earlier versions, and the summary says so.
+``scenario.yaml``.  ``--insecure`` keeps one open router, as earlier versions had, and the summary says so.
 """
 
 from __future__ import annotations
@@ -56,41 +63,52 @@ class Access:
             users = [ROUTER_USER, EXTERNAL_USER] + [vehicle_user(v) for v in self.ids]
             self.passwords = {u: secrets.token_hex(16) for u in users}
 
-    # -- the router's side ---------------------------------------------------------------------------
-    def router_config(self) -> dict[str, object]:
-        """The config entries (key path -> value) of the router's session: usrpwd and access_control."""
+    # -- the routers' side ------------------------------------------------------------------------------
+    def _dictionary(self, name: str, users: list[str]) -> str:
+        if self._dir is None:
+            self._dir = Path(tempfile.mkdtemp(prefix="swarm-emu-auth-"))  # 0700
+        path = self._dir / name
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.writelines(f"{u}:{self.passwords[u]}\n" for u in users)
+        return str(path)
+
+    def gate_config(self) -> dict[str, object]:
+        """The config entries (key path -> value) of the tools' router: usrpwd (the external user and the
+        core's session) and access control."""
         if not self.secure:
             return {}
-        self._dir = Path(tempfile.mkdtemp(prefix="swarm-emu-auth-"))  # 0700
-        dictionary = self._dir / "users.txt"
-        fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.writelines(f"{u}:{p}\n" for u, p in self.passwords.items() if u != ROUTER_USER)
-        return {"transport/auth/usrpwd": {"user": ROUTER_USER, "password": self.passwords[ROUTER_USER],
-                                          "dictionary_file": str(dictionary)},
+        return {"transport/auth/usrpwd": {"dictionary_file": self._dictionary("gate.txt", [EXTERNAL_USER, ROUTER_USER])},
                 "access_control": self.acl()}
 
+    def core_config(self, gate_endpoint: str) -> dict[str, object]:
+        """The config entries of the vehicles' router: usrpwd (each vehicle; its own credentials for the
+        gate), and its connection to the gate."""
+        if not self.secure:
+            return {}
+        users = [vehicle_user(v) for v in self.ids]
+        return {"transport/auth/usrpwd": {"user": ROUTER_USER, "password": self.passwords[ROUTER_USER],
+                                          "dictionary_file": self._dictionary("core.txt", users)},
+                "connect/endpoints": [gate_endpoint]}
+
     def acl(self) -> dict[str, object]:
+        """The gate's rules: tools read everything of the run and put on its request key (and where the
+        scenario allows); the core's session carries the swarm both ways."""
         run = f"swarm/{self.run}"
-        everyone = [EXTERNAL_USER] + [vehicle_user(v) for v in self.ids]
         rules = [
             {"id": "subscribe", "permission": "allow", "flows": ["ingress", "egress"],
              "messages": ["declare_subscriber"], "key_exprs": [f"{run}/**"]},
             {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": ["put"],
              "key_exprs": [f"{run}/**"]},
+            # tools ask the orchestrator on <run>/request (swarm-emu inject, clear, status): it checks and answers
+            {"id": "put-external", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+             "key_exprs": [f"{run}/request"] + [f"{run}/{k}" for k in self.external_publish]},
+            {"id": "core", "permission": "allow", "flows": ["ingress", "egress"],
+             "messages": ["put", "declare_subscriber"], "key_exprs": [f"{run}/**"]},
         ]
-        subjects = [{"id": "everyone", "usernames": everyone}]
-        policies = [{"rules": ["subscribe", "deliver"], "subjects": ["everyone"]}]
-        for v in self.ids:
-            rules.append({"id": f"put-{v}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                          "key_exprs": [f"{run}/{v}/**"]})
-            subjects.append({"id": f"vehicle-{v}", "usernames": [vehicle_user(v)]})
-            policies.append({"rules": [f"put-{v}"], "subjects": [f"vehicle-{v}"]})
-        # tools ask the orchestrator on <run>/request (swarm-emu inject, clear, status): it checks and answers
-        rules.append({"id": "put-external", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                      "key_exprs": [f"{run}/request"] + [f"{run}/{k}" for k in self.external_publish]})
-        subjects.append({"id": "external", "usernames": [EXTERNAL_USER]})
-        policies.append({"rules": ["put-external"], "subjects": ["external"]})
+        subjects = [{"id": "external", "usernames": [EXTERNAL_USER]}, {"id": "core", "usernames": [ROUTER_USER]}]
+        policies = [{"rules": ["subscribe", "deliver", "put-external"], "subjects": ["external"]},
+                    {"rules": ["core"], "subjects": ["core"]}]
         return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
                 "policies": policies}
 

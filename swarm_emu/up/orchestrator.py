@@ -1,6 +1,8 @@
 """``swarm-emu up``: one OS process per vehicle over Zenoh, supervised, with a complete run folder.
 
-    router      embedded Zenoh router on tcp/127.0.0.1:<free port> (or --listen), or --connect to one outside
+    router      embedded Zenoh routers: the vehicles' core on a loopback port of its own, the tools' gate on
+                tcp/127.0.0.1:<free port> (or --listen), joined (swarm_emu.up.access; one open router with
+                --insecure); or --connect to one outside
     children    one process per vehicle, forked from a warm fork server (``swarm_emu.up.zygote``; or
                 ``python -m swarm_emu.up.vehicle_main`` each with SWARM_EMU_SPAWN=exec), each in its own
                 session (Ctrl-C reaches only us), pinned to a CPU (``swarm_emu.up.placement``), with
@@ -142,8 +144,11 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         stack_keys = ["*/rx"] if sc.link.external is not None and sc.link.external.zenoh else []  # (its deliveries)
         access = Access(sc.name, ids, external_publish=list(sc.access.external_publish) + stack_keys,
                         secure=not insecure and not connect)
-        swarm = _Swarm(endpoint=connect or listen or f"tcp/127.0.0.1:{free_port()}", board=StatusBoard(sc, ids),
-                       access=access, faults=ProcessFaults(sc, path, folder), placement=placement)
+        endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
+        # authenticated: the vehicles on a core router of their own, the tools on the gate (swarm_emu.up.access)
+        swarm = _Swarm(endpoint=endpoint, vehicle_endpoint=f"tcp/127.0.0.1:{free_port()}" if access.secure else endpoint,
+                       board=StatusBoard(sc, ids), access=access, faults=ProcessFaults(sc, path, folder),
+                       placement=placement)
         with ExitStack() as resources:  # the swarm's resources, each ended in reverse order of acquisition
             if port_lock is not None:
                 resources.callback(port_lock.close)
@@ -154,7 +159,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                 folder.event("router_failed", error=str(e))
                 raise RunError(str(e)) from None
             folder.event("router", endpoint=swarm.endpoint, embedded=swarm.router is not None,
-                         cpu=placement.router_cpu if placement else None)
+                         vehicles_endpoint=swarm.vehicle_endpoint, cpu=placement.router_cpu if placement else None)
             _write_endpoints(path, sc, keys, swarm, placement)
             swarm.gcs_holder = announce_gcs_port(sc, folder.event, quiet)
             _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog)
@@ -180,9 +185,11 @@ class _Swarm:
     """What a run of `up` holds while it runs: the router (embedded) or a client session on one outside,
     the fork server, the children and the status board."""
 
-    endpoint: str
+    endpoint: str  # where tools connect (the gate, when authenticated)
+    vehicle_endpoint: str  # where the vehicles connect (the core router, when authenticated; else the same)
     board: StatusBoard
     access: Access | None = None
+    gate: Any = None  # the tools' router (authenticated runs: swarm_emu.up.access)
     gcs_holder: dict[str, Any] | None = None  # who listened on the ground station's port at the start
     router: Any = None
     transport: Any = None
@@ -216,13 +223,18 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
         swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
         resources.callback(_close_zygote, swarm, folder)
     else:
-        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env, None,
+        _spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, None,
                swarm.access)
     resources.callback(_stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
     if not connect:  # (the runtime of a process's first session stays with the process)
         resources.callback(swarm.access.close)
         with Environ(zenoh_runtime_env(sc.clock, placement is not None)):
-            swarm.router = open_router(swarm.endpoint, extra=swarm.access.router_config())
+            if swarm.access.secure:  # the gate first: the core connects to it as it opens
+                swarm.gate = open_router(swarm.endpoint, extra=swarm.access.gate_config())
+                resources.callback(swarm.gate.close)
+                swarm.router = open_router(swarm.vehicle_endpoint, extra=swarm.access.core_config(swarm.endpoint))
+            else:
+                swarm.router = open_router(swarm.endpoint)
         resources.callback(swarm.router.close)
         me.again()
         swarm.transport = ZenohTransport(session=swarm.router)
@@ -232,7 +244,7 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
             folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
             swarm.zygote.close()
             swarm.zygote = None
-        _spawn(sc, ids, eta0, eta_dot0, swarm.endpoint, path, swarm.children, folder, placement, env, swarm.zygote,
+        _spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, swarm.zygote,
                swarm.access)
     # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
     # embedded router's threads must never wait for this interpreter's lock
@@ -469,7 +481,8 @@ def _stop_all(swarm: _Swarm, keys: Keys, folder: RunFolder) -> None:
 def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placement: Placement | None) -> None:
     external = swarm.access.write_external(path, swarm.endpoint) if swarm.router is not None else None
     swarm.external_credentials = external
-    data = {"run": sc.name, "router": swarm.endpoint, "router_cpu": placement.router_cpu if placement else None,
+    data = {"run": sc.name, "router": swarm.endpoint, "vehicles_router": swarm.vehicle_endpoint,
+            "router_cpu": placement.router_cpu if placement else None,
             "access": {**swarm.access.summary(external), "mavlink_control": sc.gcs_control} if swarm.access else None,
             "fork_server_pid": swarm.zygote.proc.pid if swarm.zygote else None,
             "clock_key": keys.clock, "status_key": keys.all_status,

@@ -248,7 +248,7 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
         else:
             join["start_wall"] = clock["start_wall"]
         children[vid] = spawn_one(sc, vid, eta if eta is not None else eta0[i],
-                                   eta_dot if eta_dot is not None else eta_dot0[i], swarm.endpoint, folder.path,
+                                   eta_dot if eta_dot is not None else eta_dot0[i], swarm.vehicle_endpoint, folder.path,
                                    folder, swarm.placement, swarm.env, swarm.zygote, swarm.access, join)
         started.append(vid)
         prog.line(f"vehicle {vid}: a new process (pid {children[vid].proc.pid}), life {life}")

@@ -64,6 +64,11 @@ def test_only_the_run_steers_the_run(tmp_path):
         client(ep, "vehicle-3", "not-its-password")
     user, password = external_credentials(out)
     assert oct((out / "private" / "zenoh-external.json5").stat().st_mode & 0o777) == "0o600"
+    core = json.loads((out / "endpoints.json").read_text())["vehicles_router"]
+    assert core != ep
+    for who in ((), (user, password), ("vehicle-3", "not-its-password")):  # the vehicles' router: theirs only
+        with pytest.raises(zenoh.ZError):
+            client(core, *who)
     s = client(ep, user, password)
     seen = []
     s.declare_subscriber("swarm/seven/*/mavlink", lambda sample: seen.append(str(sample.key_expr)))
