@@ -227,11 +227,11 @@ def _up_parser(sub) -> None:
     u.add_argument("--signing-key", metavar="FILE",
                    help="sign every frame with the 32-byte key in FILE and refuse unsigned ones (see keygen)")
     u.add_argument("--connect", metavar="ENDPOINT", help="external Zenoh router, e.g. tcp/127.0.0.1:7447")
-    u.add_argument("--listen", metavar="ENDPOINT", help="endpoint of the embedded router (default tcp/127.0.0.1:<free port>)")
+    u.add_argument("--listen", metavar="ENDPOINT", help="endpoint of the embedded router tools connect to (default tcp/127.0.0.1:<free port>)")
     u.add_argument("--insecure", action="store_true",
-                   help="an open embedded router, as before authentication: anyone on the endpoint may put anything "
-                        "(the summary says so); default: every session authenticated, each vehicle puts only on its "
-                        "own keys, external sessions read-only")
+                   help="one open embedded router, as before authentication: anyone on the endpoint may put anything "
+                        "(the summary says so); default: the vehicles on an authenticated router of their own, tools "
+                        "on an authenticated gate whose access control leaves them read-only")
     u.add_argument("--allow-publish", action="append", default=[], metavar="KEYEXPR",
                    help="let external sessions put on swarm/<run>/KEYEXPR (e.g. 3/mavlink: a spoofing experiment); "
                         "repeatable; adds to the scenario's access.external_publish")

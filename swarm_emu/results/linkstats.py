@@ -55,18 +55,23 @@ class DecisionLog:
         self._open().write(records.tobytes())
         self.n += len(records)
 
-    def add_file(self, path: Path) -> None:
-        """A vehicle's raw records, copied in blocks (a torn last record left out)."""
-        left = path.stat().st_size // DECISION_DTYPE.itemsize * DECISION_DTYPE.itemsize
+    def add_file(self, path: Path, each=None) -> None:
+        """A vehicle's raw records, copied in blocks of whole records (a torn last record left out), each
+        block also handed to ``each`` (LinkStats.add_records) as it goes: the file is read once."""
+        size = DECISION_DTYPE.itemsize
+        left = path.stat().st_size // size * size
         self._open()
         with open(path, "rb") as f:
             while left:
-                block = f.read(min(left, 1 << 24))
-                if not block:
+                block = f.read(min(left, size << 19))
+                if len(block) < size:
                     break
+                block = block[:len(block) // size * size]
                 self._raw.write(block)
                 left -= len(block)
-                self.n += len(block) // DECISION_DTYPE.itemsize
+                self.n += len(block) // size
+                if each is not None:
+                    each(np.frombuffer(block, dtype=DECISION_DTYPE))
 
     def close(self) -> Path | None:
         if self._raw is None:

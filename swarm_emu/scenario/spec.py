@@ -273,7 +273,7 @@ KeyUnderRun = Annotated[str, Meta(pattern=r"^([1-9][0-9]{0,2}|\*)/(mavlink|rx)$"
 
 
 class Access(_Section):
-    """Who may put what on the run's embedded router, beyond each vehicle on its own keys."""
+    """What external sessions (tools) may put on through the run's gate router, beyond its request key."""
 
     external_publish: Annotated[list[KeyUnderRun], Meta(description=(
         "key expressions under swarm/<run>/ that external sessions (tools, an attacker on purpose) may put on; "

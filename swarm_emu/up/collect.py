@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.results.close import close_run
-from swarm_emu.results.linkstats import DecisionLog, LinkStats, aoi_summary, link_accounting, read_decisions
+from swarm_emu.results.linkstats import DecisionLog, LinkStats, aoi_summary, link_accounting
 from swarm_emu.results.metrics import connectivity_from_positions
 from swarm_emu.results.runfolder import RunFolder, merge_vehicle_files, read_trajectory
 from swarm_emu.scenario import Clock, Scenario
@@ -144,11 +144,7 @@ def _merge_link_events(folder: RunFolder, path: Path, ids: list[int], sc: Scenar
         return stats
     log = DecisionLog(path)
     for f in files:
-        recs = read_decisions(f)
-        for i in range(0, len(recs), 1 << 20):
-            stats.add_records(np.asarray(recs[i:i + (1 << 20)]))
-        del recs
-        log.add_file(f)
+        log.add_file(f, stats.add_records)
     log.close()
     for f in files:
         f.unlink()

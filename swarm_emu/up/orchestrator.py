@@ -117,9 +117,9 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
            force: bool = False, out_mode: int = FOLDER_MODE) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
     ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``).
-    The embedded router authenticates every session and lets each put only on its own keys
-    (``swarm_emu.up.access``), external sessions where the scenario's access.external_publish says;
-    ``insecure`` keeps it open."""
+    The embedded routers authenticate every session, the vehicles' core and the tools' gate, whose access
+    control lets external sessions put where the scenario's access.external_publish says
+    (``swarm_emu.up.access``); ``insecure`` keeps one open router."""
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")

@@ -27,9 +27,6 @@ def scenario(write_yaml, faults, **top):
     return write_yaml(data)
 
 
-link_events = link_records  # (a run folder's link decisions, as dicts)
-
-
 def decisions(path):
     """Every link decision of a run of the scenario, by the reference link model (frame by frame), as
     dicts; and that run's trajectory, which the fast path's (sim's default) and the compiled link
@@ -95,18 +92,18 @@ def test_a_blackout_silences_a_vehicle_both_ways_and_its_neighbours_states_of_it
 def test_a_loss_burst_loses_its_share_of_frames(tmp_path, write_yaml):
     path = scenario(write_yaml, [{"type": "loss_burst", "at_s": 2, "duration_s": 6, "loss": 0.3}])
     _, out, _ = run_sim(tmp_path, path)
-    ev = [e for e in link_events(out) if 2.0 <= e["t"] < 8.0 and e["reason"] != "out_of_range"]
+    ev = [e for e in link_records(out) if 2.0 <= e["t"] < 8.0 and e["reason"] != "out_of_range"]
     n = len(ev)
     lost = sum(e["reason"] == "loss_burst" for e in ev)
     assert n > 3000 and abs(lost / n - 0.3) < 4 * np.sqrt(0.3 * 0.7 / n)  # a binomial's 4 sigma
-    assert not any(e["reason"] == "loss_burst" for e in link_events(out) if not 2.0 <= e["t"] < 8.0)
+    assert not any(e["reason"] == "loss_burst" for e in link_records(out) if not 2.0 <= e["t"] < 8.0)
 
 
 def test_a_delay_spike_adds_its_delay_to_those_frames_only(tmp_path, write_yaml):
     path = scenario(write_yaml, [{"type": "delay_spike", "at_s": 2, "duration_s": 2, "extra_delay_ms": 150,
                                   "vehicles": [3]}])
     _, out, _ = run_sim(tmp_path, path)
-    ev = [e for e in link_events(out) if e["decision"] == "deliver"]
+    ev = [e for e in link_records(out) if e["decision"] == "deliver"]
     spiked = {round(e["delay_s"], 9) for e in ev if e["dst"] == 3 and 2.0 <= e["t"] < 4.0}
     assert spiked == {0.15}
     assert {round(e["delay_s"], 9) for e in ev if not (e["dst"] == 3 and 2.0 <= e["t"] < 4.0)} == {0.0}
@@ -118,7 +115,7 @@ def test_reorder_holds_back_its_share_and_duplicate_delivers_copies_all_in_the_b
                                  {"type": "duplicate", "at_s": 2, "duration_s": 4, "probability": 0.4,
                                   "gap_ms": 30, "vehicles": [5]}])
     _, out, s = run_sim(tmp_path, path)
-    ev = [e for e in link_events(out) if e["decision"] == "deliver"]
+    ev = [e for e in link_records(out) if e["decision"] == "deliver"]
     held = [e for e in ev if e["dst"] == 3 and 2.0 <= e["t"] < 6.0]
     late = sum(round(e["delay_s"], 9) == 0.1 for e in held)
     assert len(held) >= 1000 and abs(late / len(held) - 0.25) < 4 * np.sqrt(0.25 * 0.75 / len(held))
@@ -126,7 +123,7 @@ def test_reorder_holds_back_its_share_and_duplicate_delivers_copies_all_in_the_b
     books = s["link_accounting"]
     assert books["balanced"]  # a copy is on top of the fates, never one of them
     copies = sum(r.get("duplicate", 0) for p, r in books["pairs"].items() if p.endswith("->5"))
-    made = sum(1 for e in link_events(out) if e["dst"] == 5 and 2.0 <= e["t"] < 6.0 and e["decision"] == "deliver")
+    made = sum(1 for e in link_records(out) if e["dst"] == 5 and 2.0 <= e["t"] < 6.0 and e["decision"] == "deliver")
     assert made >= 1000 and abs(copies / made - 0.4) < 4 * np.sqrt(0.4 * 0.6 / made)
     assert not any(r.get("duplicate") for p, r in books["pairs"].items() if not p.endswith("->5"))
 

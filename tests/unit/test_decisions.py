@@ -30,8 +30,10 @@ def test_the_log_is_an_npy_file_numpy_opens_and_nothing_is_lost_but_a_torn_recor
     raw.write_bytes(b.tobytes() + b.tobytes()[:20])  # a vehicle killed mid-write: a torn last record
     log = DecisionLog(tmp_path)
     log.add(a)
-    log.add_file(raw)
+    blocks = []
+    log.add_file(raw, blocks.append)  # (read once: the blocks copied are the blocks counted)
     path = log.close()
+    assert np.array_equal(np.concatenate(blocks)["seq"], b["seq"])
     got = np.load(path)
     assert got.dtype == DECISION_DTYPE and len(got) == 1700
     assert np.array_equal(got[:1000]["seq"], a["seq"]) and np.array_equal(got[1000:]["t_send_s"], b["t_send_s"])
