@@ -207,7 +207,18 @@ def test_kill_9_of_the_orchestrator_leaves_no_process_behind(tmp_path, write_yam
     deadline = time.monotonic() + 10
     while any(alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not any(alive(p) for p in pids)
+    assert not any(alive(p) for p in pids), [_described(p) for p in pids if alive(p)]
+
+
+def _described(pid: int) -> str:
+    """A process still there: which it is and what state it is in (for the failure message)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return f"{pid}: gone"
+    keep = [ln for ln in status.splitlines() if ln.split(":")[0] in ("State", "PPid", "SigBlk", "SigCgt")]
+    return f"{pid} {cmd.strip()} {'; '.join(keep)}"
 
 
 def test_port_in_use_is_a_clear_error(tmp_path, capsys):
