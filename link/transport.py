@@ -248,17 +248,20 @@ class InMemoryBus:
 
     def __init__(self) -> None:
         self._subs: list[tuple[str, Callback]] = []
+        self._routes: dict[str, list[Callback]] = {}  # key -> its subscribers' callbacks, until the next (un)subscribe
         self._lock = threading.RLock()
 
     def transport(self) -> "InMemoryTransport":
         return InMemoryTransport(self)
 
     def _deliver(self, key: str, data: bytes) -> None:
-        with self._lock:
-            subs = list(self._subs)
-        for expr, cb in subs:
-            if key_matches(expr, key):
-                cb(key, data)
+        cbs = self._routes.get(key)
+        if cbs is None:
+            with self._lock:
+                cbs = [cb for expr, cb in self._subs if key_matches(expr, key)]
+                self._routes[key] = cbs
+        for cb in cbs:
+            cb(key, data)
 
 
 class InMemoryTransport(Transport):
@@ -279,6 +282,7 @@ class InMemoryTransport(Transport):
         self._mine.append(entry)
         with self.bus._lock:
             self.bus._subs.append(entry)
+            self.bus._routes = {}
 
     def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
         q = _ListPolled(capacity)
@@ -288,4 +292,5 @@ class InMemoryTransport(Transport):
     def close(self) -> None:
         with self.bus._lock:
             self.bus._subs = [s for s in self.bus._subs if s not in self._mine]
+            self.bus._routes = {}
         self.closed = True

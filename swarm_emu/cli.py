@@ -1,10 +1,6 @@
 """The ``swarm-emu`` command line: a thin layer over library calls.
 
-    swarm-emu validate FILE...      check scenarios; print the resolved form with --resolved
-    swarm-emu schema                the JSON Schema of scenario files (for editors)
-    swarm-emu sim FILE              run in one process, write a run folder
-    swarm-emu up FILE               one OS process per vehicle over Zenoh
-    swarm-emu bench {sim,up,link,e2e}  benchmarks (figures, not pass/fail)
+    swarm-emu validate | schema | sim | up | sweep | report | bench | ...   (``swarm-emu --help``)
 
 ``main(argv) -> int`` never raises for bad input: it prints one clear line and
 returns the exit code documented in ``swarm_emu.errors``.
@@ -19,6 +15,7 @@ from pathlib import Path
 from typing import Sequence
 
 from swarm_emu import __version__
+from swarm_emu.campaign.commands import campaign_parsers, is_campaign, validate_campaign
 from swarm_emu.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -52,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     for add in (_attack_parser, _control_parsers, _status_parser, _keygen_parser, _channel_parser,
                 _fit_link_parser, _validate_parser, _sim_parser, _up_parser, _schema_parser, _bench_parser):
         add(sub)
+    campaign_parsers(sub, EPILOG)
     return p
 
 
@@ -165,7 +163,7 @@ def _fit_link_parser(sub) -> None:
 
 def _validate_parser(sub) -> None:
     """`swarm-emu validate`."""
-    v = sub.add_parser("validate", help="check scenario files and report the first error in each")
+    v = sub.add_parser("validate", help="check scenario and campaign files and report the first error in each")
     v.add_argument("files", nargs="+", metavar="FILE")
     v.add_argument("--resolved", action="store_true", help="print each scenario with every default filled in")
     v.set_defaults(func=_validate)
@@ -397,6 +395,9 @@ def _validate(args) -> int:
     code = EXIT_OK
     for f in args.files:
         try:
+            if is_campaign(f):
+                print(validate_campaign(f))
+                continue
             sc = load_scenario(f)
         except ScenarioError as e:
             print(f"error: {e}", file=sys.stderr)

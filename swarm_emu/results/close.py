@@ -21,7 +21,34 @@ from swarm_emu.results.report import format_summary
 from swarm_emu.results.runfolder import RunFolder
 from swarm_emu.scenario import Scenario
 
-__all__ = ["close_run"]
+__all__ = ["close_run", "compose_summary"]
+
+
+def compose_summary(sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray, *,
+                    connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
+                    unfinished: list[str] = (), link_stats: Any = None) -> tuple[dict[str, Any], list[dict]]:
+    """(summary.json's content, the faults' rows) of a run: metrics, each fault judged, the verdict."""
+    H = sc.offsets[[i - 1 for i in ids]]
+    rows: list[dict] = []
+    if len(t) == 0:
+        summary: dict[str, Any] = {"scenario": sc.name, "samples": 0, "converged": False, "passed": False,
+                                   "expectations": [], **(extra or {})}
+    else:
+        summary = summarize(sc, t, eta, eta_dot, connectivity, extra, H=H)
+    if sc.faults and len(t):
+        from swarm_emu.results.faults import judge
+
+        # (none on the ideal fast path, whose frames are decided in bulk: the per-pair books have them)
+        link_windows = ([link_stats.window_fates(i) for i in range(len(link_stats.windows))]
+                        if link_stats is not None and not link_stats.empty and link_stats.windows else None)
+        summary["faults"], cases = judge(sc, t, list(ids), eta, H, link_windows)
+        rows = summary["faults"]
+        summary["expectations"] = summary.get("expectations", []) + cases
+        summary["passed"] = all(e["passed"] for e in summary["expectations"])
+    if unfinished:
+        summary["passed"] = False
+        summary["unfinished"] = list(unfinished)
+    return summary, rows
 
 
 def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray,
@@ -36,27 +63,11 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
     summary (up's per-vehicle table)."""
     if write_trajectory:
         folder.write_trajectory(t, ids, eta, eta_dot)
-    H = sc.offsets[[i - 1 for i in ids]]
-    if len(t) == 0:
-        summary: dict[str, Any] = {"scenario": sc.name, "samples": 0, "converged": False, "passed": False,
-                                   "expectations": [], **(extra or {})}
-    else:
-        summary = summarize(sc, t, eta, eta_dot, connectivity, extra, H=H)
-    if sc.faults and len(t):
-        from swarm_emu.results.faults import judge
-
-        # (none on the ideal fast path, whose frames are decided in bulk: the per-pair books have them)
-        link_windows = ([link_stats.window_fates(i) for i in range(len(link_stats.windows))]
-                        if link_stats is not None and not link_stats.empty and link_stats.windows else None)
-        summary["faults"], cases = judge(sc, t, list(ids), eta, H, link_windows)
-        summary["expectations"] = summary.get("expectations", []) + cases
-        summary["passed"] = all(e["passed"] for e in summary["expectations"])
-        for row in summary["faults"]:
-            folder.event("fault_start", name=row["name"], type=row["type"], t=row["t0_s"], targets=row["targets"])
-            folder.event("fault_end", name=row["name"], type=row["type"], t=row["t1_s"], recovery_s=row["recovery_s"])
-    if unfinished:
-        summary["passed"] = False
-        summary["unfinished"] = list(unfinished)
+    summary, fault_rows = compose_summary(sc, t, ids, eta, eta_dot, connectivity=connectivity, extra=extra,
+                                          unfinished=unfinished, link_stats=link_stats)
+    for row in fault_rows:
+        folder.event("fault_start", name=row["name"], type=row["type"], t=row["t0_s"], targets=row["targets"])
+        folder.event("fault_end", name=row["name"], type=row["type"], t=row["t1_s"], recovery_s=row["recovery_s"])
     folder.write_json("summary.json", summary)
     folder.event("run_end", passed=summary["passed"], converged=summary.get("converged"),
                  unfinished=list(unfinished))
@@ -70,6 +81,7 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
         from swarm_emu.results import plots  # matplotlib: only when drawing
         from swarm_emu.results.linkstats import link_figures
 
+        H = sc.offsets[[i - 1 for i in ids]]
         if len(t) > 1:
             plots.all_figures(folder.path, t, ids, eta, eta_dot, H, title=f"{sc.name}: {sc.count} AUVs")
         if link_stats is not None and not link_stats.empty:

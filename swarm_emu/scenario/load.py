@@ -36,7 +36,7 @@ from vehicle import params
 from vehicle.formation import offsets
 
 __all__ = ["load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides", "json_schema",
-           "check"]
+           "check", "translate", "parse_path"]
 
 _AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
 _STEP = re.compile(r"\.([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
@@ -67,7 +67,7 @@ def parse_scenario(value: Any, src: Source | None = None) -> Scenario:
     try:
         sc = msgspec.convert(value, Scenario)
     except msgspec.ValidationError as e:
-        raise _translate(src, value, str(e)) from None
+        raise translate(src, value, str(e)) from None
     sc.__dict__["source"] = src.file
     check(sc, src)
     return sc
@@ -87,7 +87,7 @@ def _finite(src: Source, path: tuple, v: Any) -> None:
                                                                  else " or .inf (unlimited)"))
 
 
-def _parse_path(text: str | None) -> tuple:
+def parse_path(text: str | None) -> tuple:
     if not text:
         return ()
     return tuple(m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _STEP.finditer(text))
@@ -183,11 +183,12 @@ _EXPECTED_NAMES = {"float": "a number", "int": "an integer", "str": "a string", 
                    "array": "a list", "object": "a mapping", "null": "empty (null)"}
 
 
-def _translate(src: Source, value: Any, text: str) -> ScenarioError:
+def translate(src: Source, value: Any, text: str, root: Any = Scenario) -> ScenarioError:
+    """msgspec's error ``text`` on ``value`` (declared by ``root``) as a ScenarioError in our form."""
     m = _AT.match(text)
-    msg, path = m.group("msg"), _parse_path(m.group("path"))
+    msg, path = m.group("msg"), parse_path(m.group("path"))
     has, bad = _value_at(value, path)
-    t = _type_at(Scenario, value, path)
+    t = _type_at(root, value, path)
 
     if (u := _RULE.match(msg)) and u.group(1) in _fields(t):  # a section's own rule, broken at one key
         return _at_key(src, value, path + (u.group(1),), u.group(2))
@@ -203,7 +204,7 @@ def _translate(src: Source, value: Any, text: str) -> ScenarioError:
         tag = t.__struct_config__.tag if _is_struct(t) else None
         return src.error(path + (key,), f"is required (missing under {where}" + (f", by {tag!r})" if tag else ")"))
     if msg.startswith("Invalid enum value") or msg.startswith("Invalid value"):
-        parent = _type_at(Scenario, value, path[:-1]) if path else None
+        parent = _type_at(root, value, path[:-1]) if path else None
         choices = _choices(t) or _choices(parent)
         return src.bad(path, bad, "is not a known choice", valid=", ".join(choices) or None,
                        suggestion=nearest(bad, choices) if isinstance(bad, str) else None)

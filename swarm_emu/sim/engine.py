@@ -163,6 +163,9 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
                      books=books)
 
 
+_DECISION_BLOCK = 50  # steps of decision records counted (and handed to on_decisions) at once
+
+
 def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, link_path="auto") -> SimResult:
     from link.transport import InMemoryBus, Keys
     from swarm_emu.results.linkstats import LinkStats, aoi_summary
@@ -200,6 +203,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
     from swarm_emu.results.faults import windows
 
     stats = LinkStats(windows(sc))
+    pending: list[np.ndarray] = []  # decision records not yet counted
     ts, etas, rates = [], [], []
     interrupted = False
     for k in range(total + 1):
@@ -218,10 +222,14 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
             rates.append(np.array([s[2] for s in samples]))
         for node in nodes:
             decided = node.take_decisions()
-            if decided is not None:
-                stats.add_records(decided)
-                if on_decisions is not None:
-                    on_decisions(decided)
+            if decided is not None and len(decided):
+                pending.append(decided)
+        if pending and (k % _DECISION_BLOCK == 0 or k >= total):  # in blocks: the same books, fewer calls
+            block = np.concatenate(pending)
+            pending.clear()
+            stats.add_records(block)
+            if on_decisions is not None:
+                on_decisions(block)
         if k >= total:
             break
         if progress is not None:

@@ -16,7 +16,7 @@ from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir,
 from swarm_emu.scenario import Scenario, with_overrides
 from swarm_emu.sim.engine import simulate
 
-__all__ = ["run_sim", "perfect_link_baseline"]
+__all__ = ["run_sim", "sim_summary", "perfect_link_baseline"]
 
 
 def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
@@ -29,6 +29,34 @@ def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
     r = simulate(ideal)
     s = summarize(ideal, r.t, r.eta, r.eta_dot)
     return {"convergence_time_s": s["convergence_time_s"], "final_formation_error_m": s["final_formation_error_m"]}
+
+
+def _extra(sc: Scenario, res: Any, wall: float) -> dict[str, Any]:
+    """What a sim run adds to the summary beyond the trajectory's metrics."""
+    extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link, "interrupted": res.interrupted}
+    if res.aoi is not None:
+        extra["age_of_information"] = res.aoi
+    if res.accounting is not None:
+        extra["link_accounting"] = res.accounting
+    if (not sc.link_spec.ideal or sc.tx_every != 1) and not res.interrupted:
+        extra["perfect_link"] = perfect_link_baseline(sc)
+    return extra
+
+
+def sim_summary(sc: Scenario, stop: Any = None) -> dict[str, Any]:
+    """The summary.json that ``run_sim`` would write for ``sc``, without a run folder (a campaign's point:
+    the same numbers, none of the files)."""
+    from swarm_emu.results.close import compose_summary
+    from swarm_emu.scenario.faultspec import check_runnable
+
+    check_runnable(sc, "sim")
+    t0 = time.perf_counter()
+    res = simulate(sc, stop=stop)
+    extra = _extra(sc, res, time.perf_counter() - t0)
+    summary, _ = compose_summary(sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
+                                 extra=extra, unfinished=["interrupted"] if res.interrupted else [],
+                                 link_stats=res.link_stats)
+    return summary
 
 
 MAX_TRAJECTORY_BYTES = 2 * 1024**3  # a trajectory.csv past this is written only with --force
@@ -56,16 +84,10 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
         res = simulate(sc, progress=prog, on_decisions=log.add, stop=intr)
         wall = time.perf_counter() - t0
         log.close()
-        extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link, "interrupted": res.interrupted}
+        extra = _extra(sc, res, wall)
         if res.interrupted:
             folder.event("interrupted", at_s=float(res.t[-1]))
             prog.line("interrupted: writing the run folder")
-        if res.aoi is not None:
-            extra["age_of_information"] = res.aoi
-        if res.accounting is not None:
-            extra["link_accounting"] = res.accounting
-        if (not sc.link_spec.ideal or sc.tx_every != 1) and not res.interrupted:
-            extra["perfect_link"] = perfect_link_baseline(sc)
         summary = close_run(folder, sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
                             extra=extra, unfinished=["interrupted"] if res.interrupted else [], figures=plots,
                             link_stats=res.link_stats, junit=junit, quiet=quiet)
