@@ -29,6 +29,7 @@ from swarm_emu.errors import (
 
 __all__ = ["main", "build_parser"]
 
+BENCHES = ("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale", "sweep")  # bench.TARGETS
 EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
 3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
 
@@ -252,13 +253,14 @@ def _schema_parser(sub) -> None:
 def _bench_parser(sub) -> None:
     """`swarm-emu bench`."""
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale"),
+    b.add_argument("what", choices=BENCHES,
                    help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
                         "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
                         "each attack; faults: fault onset precision, a schedule's cost at 40 x 50 Hz, "
                         "kill-to-rejoin; stack: a swarm through swarm-emu channel, the delay measurement's error, "
                         "fit-link's time; scale: modelled links (lossy, acoustic, faults) at 40 x 50 Hz beside the "
-                        "ideal link, interleaved, and the whole lockstep command")
+                        "ideal link, interleaved, and the whole lockstep command; sweep: a 1,000-point campaign "
+                        "against a shell loop, an external Dask cluster, lockstep points in parallel")
     b.add_argument("--transport", choices=("zenoh", "mavlink"),
                    help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
                         "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")
@@ -417,15 +419,10 @@ def _schema(args) -> int:
     from swarm_emu.scenario import json_schema
 
     text = json.dumps(json_schema(), indent=2) + "\n"
-    if args.out:
-        try:
-            with open(args.out, "w", encoding="utf-8") as f:
-                f.write(text)
-        except OSError as e:
-            print(f"error: {args.out}: cannot write: {e.strerror}", file=sys.stderr)
-            return EXIT_USAGE
-    else:
-        sys.stdout.write(text)
+    try:
+        Path(args.out).write_text(text, encoding="utf-8") if args.out else sys.stdout.write(text)
+    except OSError as e:
+        raise InputError(f"{args.out}: cannot write: {e.strerror}") from None
     return EXIT_OK
 
 

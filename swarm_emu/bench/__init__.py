@@ -11,6 +11,8 @@
                              time (see swarm_emu.bench.stack)
     swarm-emu bench scale    modelled links at 40 x 50 Hz in real time beside the ideal link, and the whole
                              lockstep command (see swarm_emu.bench.scale)
+    swarm-emu bench sweep    a 1,000-point campaign against a shell loop and the cores' ceiling, an external
+                             Dask cluster, lockstep points in parallel (see swarm_emu.bench.sweep)
 """
 
 from __future__ import annotations
@@ -113,6 +115,12 @@ def _bench_scale(quick: bool) -> dict[str, Any]:
     return bench_scale(quick)
 
 
+def _bench_sweep(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.sweep import bench_sweep
+
+    return bench_sweep(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -123,7 +131,8 @@ def _bench_e2e(quick: bool) -> dict[str, Any]:
 TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
                                                         "e2e": _bench_e2e, "hostile": _bench_hostile,
                                                         "mavlink": _bench_mavlink, "faults": _bench_faults,
-                                                        "stack": _bench_stack, "scale": _bench_scale}
+                                                        "stack": _bench_stack, "scale": _bench_scale,
+                                                        "sweep": _bench_sweep}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:

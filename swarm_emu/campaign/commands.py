@@ -36,6 +36,8 @@ def _sweep_parser(sub, EPILOG: str) -> None:
     sw.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (tls://HOST:PORT with "
                     "Dask's TLS configuration, or tcp://HOST:PORT on a network you trust) instead of the "
                     "embedded cluster")
+    sw.add_argument("--smoke", action="store_true", help="a reduced grid: each axis at its first and last value, "
+                    "one seed (try a campaign before paying for it)")
     sw.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     sw.add_argument("--no-plots", action="store_true", help="skip the figures")
     sw.add_argument("--junit", metavar="FILE", help="also write the campaign's expectations as JUnit XML here")
@@ -76,7 +78,7 @@ def _sweep(args) -> int:
     from swarm_emu.campaign.load import load_campaign
     from swarm_emu.campaign.runner import run_campaign
 
-    plan = load_campaign(args.file)
+    plan = load_campaign(args.file, smoke=args.smoke)
     summary = run_campaign(plan, args.out, resume=args.resume, force=args.force, workers=args.workers,
                            scheduler=args.scheduler, quiet=args.quiet, junit=args.junit, plots=not args.no_plots,
                            out_mode=int(args.out_mode, 8))

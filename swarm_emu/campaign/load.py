@@ -23,13 +23,13 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from swarm_emu.campaign.spec import DEFAULT_METRICS, MAX_POINTS, Campaign, Linspace, Range
+from swarm_emu.campaign.spec import DEFAULT_METRICS, MAX_POINTS, UP_METRICS, Campaign, Linspace, Range
 from swarm_emu.errors import ScenarioError
 from swarm_emu.scenario import parse_scenario, scenario_to_dict
 from swarm_emu.scenario.load import translate
 from swarm_emu.scenario.yamlsrc import Source, load_yaml
 
-__all__ = ["load_campaign", "Plan", "Point", "parse_key_path", "set_at", "point_key"]
+__all__ = ["load_campaign", "Plan", "Point", "parse_key_path", "set_at", "point_key", "scenario_path"]
 
 _KEY_PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*(?:\.[A-Za-z_][A-Za-z0-9_-]*|\[\d+\])*$")
 _STEP = re.compile(r"\.?([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
@@ -158,8 +158,44 @@ def _latin_hypercube(forms: dict[str, Any], grids: dict[str, list], n: int, seed
     return [{name: cols[name][k] for name in forms} for k in range(n)]
 
 
-def load_campaign(path: str | Path) -> Plan:
-    """Read and check a campaign file and expand it to its points; ScenarioError on any bad input."""
+def scenario_path(campaign_file: str | Path, given: str) -> Path | None:
+    """The scenario a campaign names: relative to the campaign file, or else, for a path through a
+    ``scenarios/`` folder (``../scenarios/faults/x.yaml``), the shipped scenario of that name (so a shipped
+    campaign runs from an install, or copied elsewhere); None if neither is a file."""
+    p = Path(campaign_file).parent / given
+    if p.is_file():
+        return p
+    parts = Path(given).parts
+    if "scenarios" in parts:
+        from swarm_emu.scenario import shipped
+
+        q = shipped(Path(*parts[len(parts) - parts[::-1].index("scenarios"):]).as_posix())
+        if q.is_file():
+            return q
+    return None
+
+
+def _smoke(camp: Campaign) -> Campaign:
+    """The campaign on a reduced grid: each axis at its first and last value, the first seed, at most 4
+    samples (to try a campaign before paying for it)."""
+    axes = {}
+    for name, raw in camp.axes.items():
+        if isinstance(raw, list):
+            axes[name] = [raw[0], raw[-1]] if len(raw) > 1 else list(raw)
+        elif "linspace" in raw and isinstance(raw["linspace"], list) and len(raw["linspace"]) == 3:
+            axes[name] = {"linspace": [raw["linspace"][0], raw["linspace"][1], min(2, raw["linspace"][2])]}
+        elif {"from", "to"} <= set(raw):
+            axes[name] = [raw["from"], raw["to"]] if raw["to"] != raw["from"] else [raw["from"]]
+        else:
+            axes[name] = raw
+    seeds = 1 if isinstance(camp.seeds, int) else camp.seeds[:1]
+    sample = msgspec.structs.replace(camp.sample, n=min(camp.sample.n, 4)) if camp.sample else None
+    return msgspec.structs.replace(camp, axes=axes, seeds=seeds, sample=sample)
+
+
+def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
+    """Read and check a campaign file and expand it to its points (``smoke``: on a reduced grid, see
+    ``_smoke``); ScenarioError on any bad input."""
     value, lines = load_yaml(path)
     src = Source(str(path), lines)
     if not isinstance(value, dict):
@@ -169,9 +205,12 @@ def load_campaign(path: str | Path) -> Plan:
     except msgspec.ValidationError as e:
         raise translate(src, value, str(e), root=Campaign) from None
 
-    scn_path = (Path(path).parent / camp.scenario)
-    if not scn_path.is_file():
-        raise src.bad(("scenario",), camp.scenario, f"is not a file ({scn_path} from the campaign's folder)")
+    if smoke:
+        camp = _smoke(camp)
+    scn_path = scenario_path(path, camp.scenario)
+    if scn_path is None:
+        raise src.bad(("scenario",), camp.scenario, f"is not a file ({Path(path).parent / camp.scenario} from the "
+                      "campaign's folder, nor a shipped scenario)")
     base_raw, base_lines = load_yaml(scn_path)
     scn_src = Source(str(scn_path), base_lines)
     base = parse_scenario(copy.deepcopy(base_raw), scn_src)  # the scenario itself is sound (its own errors)
@@ -293,7 +332,10 @@ def _touches(spath: str, name: str) -> bool:
 
 def _metrics(src: Source, camp: Campaign, faults: list[str]) -> list[str]:
     """The campaign's metric names, faults.* expanded to each fault's recovery and peak error."""
-    names = list(camp.metrics) if camp.metrics is not None else list(DEFAULT_METRICS)
+    if camp.metrics is not None:
+        names = list(camp.metrics)
+    else:
+        names = list(DEFAULT_METRICS) + (list(UP_METRICS) if camp.mode != "sim" else [])
     out: list[str] = []
     for k, m in enumerate(names):
         if m == "faults.*":

@@ -26,17 +26,17 @@ from msgspec import Meta
 
 from swarm_emu.scenario._base import Section, integer as _int
 
-__all__ = ["Campaign", "Sample", "Expectation", "Range", "Linspace", "MODES", "STATS", "DEFAULT_METRICS", "MAX_POINTS"]
+__all__ = ["Campaign", "Sample", "Expectation", "Range", "Linspace", "MODES", "STATS", "DEFAULT_METRICS", "UP_METRICS", "MAX_POINTS"]
 
 MODES = ("sim", "lockstep", "realtime")
 STATS = ("share", "mean", "median", "min", "max", "p05", "p95")
 MAX_POINTS = 1_000_000  # points a campaign may expand to (each is a row and a folder)
 
-# What a row holds when the campaign names no metrics.  A name that a run does not have (deadline misses in
-# sim, a fault's recovery without faults) is left out of that campaign's columns; faults.* is expanded per
-# fault of the scenario: faults.<name>.recovery_s and faults.<name>.formation_error_m_peak_during.
+# What a row holds when the campaign names no metrics: faults.* is expanded per fault of the scenario
+# (faults.<name>.recovery_s and faults.<name>.formation_error_m_peak_during); the up modes add UP_METRICS.
 DEFAULT_METRICS = ("convergence_time_s", "final_formation_error_m", "min_separation_m", "delivered_share",
-                   "deadline_miss_pct", "faults.*", "passed")
+                   "faults.*", "passed")
+UP_METRICS = ("deadline_miss_rate", "state_age_p99_ms")
 
 
 class Range(Section, kw_only=True):

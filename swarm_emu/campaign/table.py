@@ -52,12 +52,12 @@ def _dig(d: Any, path: str) -> Any:
 
 
 def _scalar(v: Any) -> Any:
+    if v in ("inf", "-inf"):  # (summary.json writes an infinite distance so)
+        return math.inf if v == "inf" else -math.inf
     if isinstance(v, bool) or v is None or isinstance(v, (int, str)):
         return v
     if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if v == "inf":
-        return math.inf
+        return None if math.isnan(v) else v
     return json.dumps(v, sort_keys=True)  # a list or mapping: kept, as text
 
 
@@ -112,10 +112,15 @@ class Journal:
         self._f.close()
 
 
-def _column_type(values: list[Any]):
+_TEXT = ("status", "error", "worker", "scenario_hash", "version")
+
+
+def _column_type(values: list[Any], text: bool = False):
     import pyarrow as pa
 
     kinds = {type(v) for v in values if v is not None}
+    if text:
+        return pa.string(), [None if v is None else str(v) for v in values]
     if not kinds:
         return pa.float64(), values
     if kinds <= {bool}:
@@ -136,7 +141,7 @@ def write_table(path: str | Path, rows: list[dict[str, Any]], columns: list[str]
     rows = sorted(rows, key=lambda r: r["point"])
     arrays, fields = [], []
     for c in columns:
-        typ, vals = _column_type([r.get(c) for r in rows])
+        typ, vals = _column_type([r.get(c) for r in rows], c in _TEXT)
         arrays.append(pa.array(vals, type=typ))
         fields.append(pa.field(c, typ))
     schema = pa.schema(fields, metadata={k.encode(): v.encode() for k, v in meta.items()})

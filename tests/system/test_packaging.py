@@ -43,8 +43,9 @@ def _expected_files() -> set[str]:
     want = set()
     for pkg in ("swarm_emu", "vehicle", "link"):
         want |= {p.relative_to(ROOT).as_posix() for p in (ROOT / pkg).rglob("*.py")}
-    want |= {"swarm_emu/shipped_scenarios/" + p.relative_to(ROOT / "scenarios").as_posix()
-             for p in (ROOT / "scenarios").rglob("*") if p.suffix in (".yaml", ".py")}
+    for folder, pkg in (("scenarios", "shipped_scenarios"), ("campaigns", "shipped_campaigns")):
+        want |= {f"swarm_emu/{pkg}/" + p.relative_to(ROOT / folder).as_posix()
+                 for p in (ROOT / folder).rglob("*") if p.suffix in (".yaml", ".py")}
     want.add("swarm_emu/py.typed")
     return want
 
@@ -98,3 +99,11 @@ def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp
     assert fit.returncode == 0, fit.stderr
     bench = run("bench", "sim", "--quick")
     assert bench.returncode == 0 and "vehicle-steps/s" in bench.stdout, bench.stdout + bench.stderr
+
+    # a shipped campaign copied elsewhere: its ../scenarios/faults/... is found among the installed scenarios,
+    # and the embedded Dask cluster starts from the installed dependencies
+    (work / "campaigns").mkdir()
+    shutil.copy(ROOT / "campaigns" / "partition-recovery.yaml", work / "campaigns")
+    sweep = run("sweep", "campaigns/partition-recovery.yaml", "--smoke", "--out", "camp", "--no-plots", timeout=600)
+    assert sweep.returncode == 0, sweep.stdout[-2000:] + sweep.stderr[-3000:]
+    assert (work / "camp" / "results.parquet").is_file() and "campaign PASSED" in sweep.stdout
