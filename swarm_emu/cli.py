@@ -247,6 +247,7 @@ def _schema_parser(sub) -> None:
                         "validates scenarios: point an editor's YAML support at it to complete and check "
                         "scenario files (e.g. '# yaml-language-server: $schema=scenario.schema.json').")
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
+    sc.add_argument("--campaign", action="store_true", help="the schema of campaign files (swarm-emu sweep) instead")
     sc.set_defaults(func=_schema)
 
 
@@ -418,6 +419,8 @@ def _schema(args) -> int:
 
     from swarm_emu.scenario import json_schema
 
+    if args.campaign:
+        from swarm_emu.campaign.spec import json_schema
     text = json.dumps(json_schema(), indent=2) + "\n"
     try:
         Path(args.out).write_text(text, encoding="utf-8") if args.out else sys.stdout.write(text)

@@ -34,6 +34,30 @@ __all__ = ["load_campaign", "Plan", "Point", "parse_key_path", "set_at", "point_
 _KEY_PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*(?:\.[A-Za-z_][A-Za-z0-9_-]*|\[\d+\])*$")
 _STEP = re.compile(r"\.?([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
 _UP_DEFAULTS = {"mavlink.gcs": "none"}  # an up-mode point sends no telemetry to 14550 unless the campaign sets it
+CAMPAIGN_KEY = "{campaign_key}"  # a value that stands for the campaign's own signing key (made on first use)
+
+
+def campaign_key_file(name: str) -> Path:
+    """The signing key of campaign ``name``, made (32 random bytes, mode 600) the first time it is asked for:
+    $XDG_CACHE_HOME/swarm-emu/campaign-keys/<name>.key (default ~/.cache/...), so a campaign that compares
+    signed with unsigned runs needs no key by hand, and every point of it signs with the same key."""
+    import os
+
+    from swarm_emu.scenario.keyfile import write_key
+
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "swarm-emu" / "campaign-keys"
+    root.mkdir(parents=True, exist_ok=True, mode=0o700)
+    p = root / f"{name}.key"
+    if not p.exists():
+        try:
+            write_key(p)
+        except FileExistsError:  # (made meanwhile by another sweep of the same campaign)
+            pass
+    return p
+
+
+def _with_key(v: Any, name: str) -> Any:
+    return str(campaign_key_file(name)) if v == CAMPAIGN_KEY else v
 
 
 @dataclass(frozen=True)
@@ -229,7 +253,7 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
             raise src.bad(("set", name), v, f"is the campaign's mode to say (mode: {camp.mode})")
     data0 = copy.deepcopy(base_raw)
     for name, v in fixed.items():
-        why = set_at(data0, parse_key_path(name), copy.deepcopy(v))
+        why = set_at(data0, parse_key_path(name), _with_key(copy.deepcopy(v), camp.name))
         if why:
             where = ("set", name) if name in camp.set else ("mode",)
             raise src.bad(where, v, f"cannot be written into {camp.scenario}: {why}")
@@ -300,7 +324,7 @@ def _parse_point(src: Source, camp: Campaign, scn_src: Source, data0: dict, comb
 
     data = copy.deepcopy(data0)
     for name, v in combo.items():
-        why = set_at(data, parse_key_path(name), copy.deepcopy(v))
+        why = set_at(data, parse_key_path(name), _with_key(copy.deepcopy(v), camp.name))
         if why:
             raise src.bad(("axes", name), name, f"is not in {camp.scenario}: {why}")
     data["seed"] = seed

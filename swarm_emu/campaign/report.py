@@ -29,6 +29,13 @@ def _numeric(vals: list[Any]) -> bool:
     return bool(xs) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
 
 
+def _order(v: Any) -> tuple:
+    """Numbers by value, then everything else by its text (None last)."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return (0, float(v), "")
+    return (1 if v is not None else 2, 0.0, str(v))
+
+
 def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
 
@@ -61,7 +68,7 @@ def _metric_figures(plt, folder: Path, cols: dict[str, list], axes: list[str], m
                     groups.setdefault(v, []).append(i)
             else:
                 groups[None] = list(range(len(cols[a])))
-            for g, idx in sorted(groups.items(), key=lambda kv: str(kv[0])):
+            for g, idx in sorted(groups.items(), key=lambda kv: _order(kv[0])):
                 x, med, lo, hi = _band([cols[a][i] for i in idx], [cols[m][i] for i in idx])
                 if not x:
                     continue
@@ -89,8 +96,7 @@ def _pass_figure(plt, folder: Path, cols: dict[str, list], axes: list[str]) -> P
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     if len(axes) >= 2:
         a, b = axes[0], axes[1]
-        xa = sorted(set(cols[a]), key=lambda v: (v is None, v if not isinstance(v, str) else 0, str(v)))
-        xb = sorted(set(cols[b]), key=lambda v: (v is None, v if not isinstance(v, str) else 0, str(v)))
+        xa, xb = sorted(set(cols[a]), key=_order), sorted(set(cols[b]), key=_order)
         grid = np.full((len(xb), len(xa)), np.nan)
         for i, va in enumerate(xa):
             for j, vb in enumerate(xb):
@@ -110,11 +116,10 @@ def _pass_figure(plt, folder: Path, cols: dict[str, list], axes: list[str]) -> P
         ax.set_ylabel(b)
     else:
         a = axes[0]
-        x, med, _, _ = _band(cols[a], [float(p) for p in passed])
         by: dict[Any, list[bool]] = {}
         for v, p in zip(cols[a], passed):
             by.setdefault(v, []).append(p)
-        keys = sorted(by, key=str) if not _numeric(cols[a]) else sorted(by)
+        keys = sorted(by, key=_order)
         ax.bar(range(len(keys)), [np.mean(by[k]) for k in keys], color="tab:green")
         ax.set_xticks(range(len(keys)), [f"{k:g}" if isinstance(k, float) else str(k) for k in keys], fontsize=7)
         ax.set_ylim(0, 1.05)

@@ -12,6 +12,8 @@ workers speaking TLS with a key made for this campaign (mutual TLS: a local user
 it work to run as us).  ``scheduler="tls://host:port"`` (or tcp://) sends the points to a running Dask
 cluster instead, with the TLS files of Dask's configuration.  A worker that dies mid-point has its point
 rerun elsewhere, at most twice (the scheduler's allowed-failures), then recorded as failed with why.
+The design (what a point is, why two runs give the same table, who can talk to the cluster):
+docs/campaigns.md.
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ from msgspec import Meta
 
 from swarm_emu.scenario._base import Section, integer as _int
 
-__all__ = ["Campaign", "Sample", "Expectation", "Range", "Linspace", "MODES", "STATS", "DEFAULT_METRICS", "UP_METRICS", "MAX_POINTS"]
+__all__ = ["json_schema", "Campaign", "Sample", "Expectation", "Range", "Linspace", "MODES", "STATS", "DEFAULT_METRICS", "UP_METRICS", "MAX_POINTS"]
 
 MODES = ("sim", "lockstep", "realtime")
 STATS = ("share", "mean", "median", "min", "max", "p05", "p95")
@@ -96,3 +96,11 @@ class Campaign(Section, kw_only=True):
     metrics: Union[list[str], None] = None
     expect: list[Expectation] = []
     keep: Literal["summary", "all"] = "summary"
+
+
+def json_schema() -> dict[str, Any]:
+    """The JSON Schema of a campaign file (``swarm-emu schema --campaign``)."""
+    schema = msgspec.json.schema(Campaign)
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "swarm-emu campaign"
+    return schema

@@ -276,3 +276,14 @@ def test_each_shipped_campaign_passes_on_its_reduced_grid(tmp_path, campaign):
     summary = json.loads((tmp_path / "s" / "summary.json").read_text())
     assert r.returncode == 0, json.dumps(summary["expectations"], indent=1)[-3000:] + r.stderr[-2000:]
     assert summary["errors"] == 0 and summary["expectations"] and all(e["passed"] for e in summary["expectations"])
+
+
+def test_keep_all_leaves_each_point_its_whole_run_folder(tmp_path):
+    c = _write(tmp_path, "name: all\nscenario: SEVEN\nset: {duration_s: 2}\nkeep: all\nseeds: 2\n")
+    r = _sweep(c, "--out", tmp_path / "k", "--no-plots")
+    assert r.returncode == 0, r.stderr[-3000:]
+    cols, _ = read_table(tmp_path / "k" / "results.parquet")
+    for key in cols["scenario_hash"]:
+        run = tmp_path / "k" / "runs" / key
+        assert (run / "trajectory.csv").is_file() and (run / "events.jsonl").is_file()
+        assert json.loads((run / "summary.json").read_text())["seed"] in (7, 8)

@@ -248,3 +248,36 @@ def test_a_point_that_fails_is_its_row_not_an_exception():
                      "folder": "/nonexistent"})
     assert out["status"] == "error" and "ScenarioError" in out["error"] and out["summary"] is None
     assert out["index"] == 3 and out["wall_time_s"] >= 0
+
+
+def test_every_shipped_campaign_is_valid_and_matches_the_json_schema():
+    import jsonschema
+
+    from swarm_emu.campaign.spec import json_schema
+    from swarm_emu.scenario.yamlsrc import load_yaml
+
+    schema = json_schema()
+    shipped = sorted((ROOT / "campaigns").glob("*.yaml"))
+    assert len(shipped) >= 5
+    for p in shipped:
+        value, _ = load_yaml(p)
+        jsonschema.validate(value, schema)
+        plan = load_campaign(p)
+        assert plan.points and plan.campaign.expect, f"{p.name} states its expectations"
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"name": "x", "scenario": "s.yaml", "mode": "batch"}, schema)
+
+
+def test_the_campaign_key_is_made_once_private_and_stands_in_the_axis_as_written(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    p = _campaign(tmp_path, "name: keyed\nscenario: SEVEN\nset: {transport: mavlink}\naxes:\n"
+                            "  signing.key_file: [null, '{campaign_key}']\n")
+    plan = load_campaign(p)
+    key = tmp_path / "cache" / "swarm-emu" / "campaign-keys" / "keyed.key"
+    assert key.is_file() and (key.stat().st_mode & 0o777) == 0o600
+    first = key.read_text()
+    assert [q.values["signing.key_file"] for q in plan.points] == [None, "{campaign_key}"]
+    assert "key_file" not in plan.points[0].scenario["signing"]
+    assert plan.points[1].scenario["signing"]["key_file"] == str(key)
+    load_campaign(p)
+    assert key.read_text() == first, "never replaced"
