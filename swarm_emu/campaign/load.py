@@ -272,8 +272,11 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
     first = {n: vs[0] for n, vs in grids.items()}
     for name, vals in grids.items():  # each value with the other axes at their first: a refused value names its axis
         for k, v in enumerate(vals):
+            # (past its first value, only this axis differs from a point that parsed: it is to blame, whatever
+            # key the scenario's rule names, e.g. vehicles.count against formation.shape)
             _parse_point(src, camp, scn_src, data0, {**first, name: v}, base.seed,
-                         ("axes", name, k) if isinstance(camp.axes[name], list) else ("axes", name), blame=name)
+                         ("axes", name, k) if isinstance(camp.axes[name], list) else ("axes", name), blame=name,
+                         sure=k > 0)
 
     seeds = list(range(base.seed, base.seed + camp.seeds)) if isinstance(camp.seeds, int) else list(camp.seeds)
     if len(set(seeds)) != len(seeds):
@@ -318,7 +321,7 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
 
 
 def _parse_point(src: Source, camp: Campaign, scn_src: Source, data0: dict, combo: dict[str, Any], seed: int,
-                 at: tuple, blame: str | None = None) -> dict[str, Any]:
+                 at: tuple, blame: str | None = None, sure: bool = False) -> dict[str, Any]:
     """The resolved scenario of one point (the campaign's error, at ``at`` or the axis it names, if refused)."""
     from swarm_emu.scenario.faultspec import check_runnable
 
@@ -333,7 +336,7 @@ def _parse_point(src: Source, camp: Campaign, scn_src: Source, data0: dict, comb
         check_runnable(sc, "sim" if camp.mode == "sim" else "up")
     except ScenarioError as e:
         spath = _fmt(e.path)
-        axis = blame if blame is not None and _touches(spath, blame) else next((n for n in combo if spath == n or spath.startswith(n + ".") or spath.startswith(n + "[")
+        axis = blame if blame is not None and (sure or _touches(spath, blame)) else next((n for n in combo if spath == n or spath.startswith(n + ".") or spath.startswith(n + "[")
                      or n.startswith(spath + ".") or n.startswith(spath + "[")), None)
         given = next((n for n in camp.set if spath.startswith(n) or n.startswith(spath)), None)
         if axis is not None:

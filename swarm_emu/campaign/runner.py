@@ -77,8 +77,19 @@ def _prepare(plan: Plan, out: Path, resume: bool, force: bool, mode: int) -> Non
                                        default=str) + "\n", encoding="utf-8")
 
 
-def _capacity(cores: int, workers: int) -> int:
-    return max(1, VEHICLES_PER_CORE * cores // workers)
+def _embedded_workers(plan: Plan, workers: int | None, cores: int) -> tuple[int, int]:
+    """(worker processes, vehicles each may hold) of the embedded cluster: one worker a core (or
+    ``workers``) for sim; for lockstep as many as the host's VEHICLES_PER_CORE x cores holds of the
+    largest point; one for realtime (its point has the host to itself)."""
+    n = workers or cores
+    if plan.mode == "sim":
+        return n, 0
+    host = VEHICLES_PER_CORE * cores
+    need = max(int(p.scenario["vehicles"]["count"]) for p in plan.points)
+    if plan.mode == "realtime":
+        return 1, max(need, host)
+    n = max(1, min(n, host // need))
+    return n, max(need, host // n)
 
 
 @contextlib.contextmanager
@@ -104,14 +115,14 @@ def _cluster(plan: Plan, workers: int | None, scheduler: str | None, quiet: bool
                 client.close()
             return
         cores = os.cpu_count() or 1
-        n = 1 if plan.mode == "realtime" else (workers or cores)  # a realtime point has its host to itself
+        n, per_worker = _embedded_workers(plan, workers, cores)
         import importlib.util
 
         dash = "127.0.0.1:0" if importlib.util.find_spec("bokeh") else None
         try:
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, security=True,
                                    host="127.0.0.1", dashboard_address=dash, silence_logs=logging.CRITICAL,
-                                   resources={"vehicles": _capacity(cores, n), "host": 1} if up else None)
+                                   resources={"vehicles": per_worker, "host": 1} if up else None)
         except ImportError as e:
             raise RunError(f"the embedded Dask cluster needs TLS ({e}); pip install cryptography") from None
         client = Client(cluster)
@@ -210,8 +221,8 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
                     el = time.monotonic() - t0
                     rate = n_done / el if el > 0 else 0.0
                     eta = (len(todo) - n_done) / rate if rate > 0 else float("nan")
-                    prog(n_done, len(todo), f"{n_done}/{len(todo)} {rate:.1f} pts/s {failures} failed "
-                                            f"ETA {eta:.0f}s")
+                    speed = f"{rate:.1f} pts/s" if rate >= 0.1 else f"{60 * rate:.1f} pts/min"
+                    prog(n_done, len(todo), f"{n_done}/{len(todo)} {speed} {failures} failed ETA {eta:.0f}s")
     rows = [done[p.key] for p in plan.points if p.key in done]
     return _close(plan, out, rows, version, where=where, interrupted=interrupted, wall=time.monotonic() - t0,
                   junit=junit, plots=plots, quiet=quiet)

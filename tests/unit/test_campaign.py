@@ -281,3 +281,41 @@ def test_the_campaign_key_is_made_once_private_and_stands_in_the_axis_as_written
     assert plan.points[1].scenario["signing"]["key_file"] == str(key)
     load_campaign(p)
     assert key.read_text() == first, "never replaced"
+
+
+def test_the_embedded_cluster_never_holds_more_vehicles_than_the_host(tmp_path):
+    from swarm_emu.campaign.runner import VEHICLES_PER_CORE, _embedded_workers
+
+    kill = (ROOT / "scenarios" / "faults" / "kill-restart.yaml").as_posix()
+    lock = load_campaign(_campaign(tmp_path, f"name: l\nscenario: {kill}\nmode: lockstep\n"))
+    n, each = _embedded_workers(lock, None, 2)
+    assert n == 2 and each == VEHICLES_PER_CORE and n * each <= 2 * VEHICLES_PER_CORE
+    big = load_campaign(_campaign(tmp_path, f"name: b\nscenario: {kill}\nmode: lockstep\n"
+                                            "set: {formation.shape: circle}\naxes:\n  vehicles.count: [7, 40]\n",
+                                  "b.yaml"))
+    assert _embedded_workers(big, None, 2) == (1, 40), "a 40-vehicle point: one at a time on 2 cores"
+    rt = load_campaign(_campaign(tmp_path, f"name: r\nscenario: {kill}\nmode: realtime\n", "r.yaml"))
+    assert _embedded_workers(rt, 4, 2)[0] == 1, "a realtime point has the host to itself"
+    sim = load_campaign(_campaign(tmp_path, "name: s\nscenario: SEVEN\n", "s.yaml"))
+    assert _embedded_workers(sim, None, 2) == (2, 0) and _embedded_workers(sim, 3, 2) == (3, 0)
+
+
+def test_a_value_that_breaks_a_rule_of_another_key_is_blamed_on_its_axis(tmp_path):
+    msg = _error(_campaign(tmp_path, "name: e\nscenario: SEVEN\naxes:\n  vehicles.count: [7, 12]\n"))
+    assert "axes.vehicles.count[1]" in msg and "12" in msg and "formation.shape" in msg and "yuan-v7" in msg
+
+
+def test_a_point_whose_worker_died_too_often_is_a_failed_row_that_says_why():
+    from distributed.scheduler import KilledWorker
+
+    from swarm_emu.campaign.runner import ALLOWED_FAILURES, _result_of
+
+    class Future:
+        key = "point-0123456789abcdef-00ff00ff"
+
+        def result(self):
+            raise KilledWorker("point-0123456789abcdef-00ff00ff", "tcp://127.0.0.1:1", ALLOWED_FAILURES + 1)
+
+    out = _result_of(Future())
+    assert out["key"] == "0123456789abcdef" and out["status"] == "failed" and out["summary"] is None
+    assert f"died {ALLOWED_FAILURES + 1} times" in out["error"]
