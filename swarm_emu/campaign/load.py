@@ -305,8 +305,9 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
     points: list[Point] = []
     seen: dict[str, int] = {}
     for combo in combos:
+        once = _parse_point(src, camp, scn_src, data0, combo, seeds[0], ("axes",))  # (the seed changes no rule)
         for seed in seeds:
-            resolved = _parse_point(src, camp, scn_src, data0, combo, seed, ("axes",))
+            resolved = {**once, "seed": seed}
             key = point_key(camp.mode, resolved)
             if key in seen and camp.sample is None:
                 raise src.bad(("axes",), combo, f"gives the same run as point {seen[key]}: two axis values that "

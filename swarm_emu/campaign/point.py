@@ -23,7 +23,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_point", "up_timeout_s"]
+__all__ = ["run_point", "run_points", "up_timeout_s"]
 
 _TAIL = 1200  # characters of a failed child's stderr kept in its row
 
@@ -32,6 +32,11 @@ def up_timeout_s(scenario: dict[str, Any]) -> float:
     """How long an ``up`` point may take before it is ended and recorded as failed: its duration at a
     tenth of real time (lockstep on a loaded host) plus a minute to start and close."""
     return 60.0 + 10.0 * float(scenario.get("duration_s", 60.0))
+
+
+def run_points(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Run several points one after the other (a chunk of a large sim campaign: one task, one round trip)."""
+    return [run_point(t) for t in tasks]
 
 
 def run_point(task: dict[str, Any]) -> dict[str, Any]:

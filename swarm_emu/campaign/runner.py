@@ -23,6 +23,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import time
 from pathlib import Path
@@ -30,7 +31,7 @@ from typing import Any, Iterator
 
 from swarm_emu.campaign.expect import judge
 from swarm_emu.campaign.load import Plan
-from swarm_emu.campaign.point import run_point
+from swarm_emu.campaign.point import run_points
 from swarm_emu.campaign.table import JOURNAL, TABLE, Journal, row_of, write_table
 from swarm_emu.errors import InputError, RunError
 from swarm_emu.results.interrupt import Interrupt
@@ -42,6 +43,7 @@ __all__ = ["run_campaign", "code_version", "VEHICLES_PER_CORE", "ALLOWED_FAILURE
 
 VEHICLES_PER_CORE = 20  # vehicle processes a host may hold per core (40 at 50 Hz on 2 cores: bench scale)
 ALLOWED_FAILURES = 2  # reruns of a point whose worker died, before it is recorded as failed
+CHUNK_POINTS = 8  # sim points a task may run (Dask's cost per task, ~10 ms of the client's CPU, paid per chunk)
 PLAN = "plan.json"
 
 
@@ -105,7 +107,7 @@ def _cluster(plan: Plan, workers: int | None, scheduler: str | None, quiet: bool
     with dask.config.set(cfg):
         if scheduler:
             try:
-                client = Client(scheduler, timeout="20s")
+                client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as e:
                 raise RunError(f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` "
                                "and workers with `dask worker ADDRESS` (README: campaigns)") from None
@@ -165,6 +167,11 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
     figures, report and JUnit; return the campaign's summary."""
     if workers is not None and workers < 1:
         raise InputError(f"--workers {workers}: must be >= 1")
+    if scheduler is not None and not re.match(r"^(tcp|tls)://[^\s/]+:\d{1,5}$", scheduler):
+        raise InputError(f"--scheduler {scheduler}: is not a Dask scheduler address; valid: tls://HOST:PORT or "
+                         "tcp://HOST:PORT (as `dask scheduler` prints it)")
+    if scheduler is not None and workers is not None:
+        raise InputError("--workers sizes the embedded cluster; with --scheduler the cluster's workers are its own")
     out = Path(out) if out else default_run_dir(plan.campaign.name)
     _prepare(plan, out, resume, force, out_mode)
     version = code_version()
@@ -184,17 +191,26 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
     failures = 0
     with Journal(out) as jw, Interrupt() as intr:
         if todo:
+            from distributed import as_completed
+
             with _cluster(plan, workers, scheduler, quiet) as (client, where):
                 prog.line(f"{len(todo)} points {where}")
                 _check_workers(client, plan)
                 tasks = [{"index": p.index, "key": p.key, "mode": plan.mode, "scenario": p.scenario,
                           "keep": plan.campaign.keep, "folder": str((out / "runs" / p.key).resolve())} for p in todo]
                 by_key = {p.key: p for p in todo}
-                futures = []
-                for task, p in zip(tasks, todo):
-                    futures.append(client.submit(run_point, task, key=f"point-{p.key}-{os.urandom(4).hex()}",
-                                                 pure=False, resources=_resources(plan, p)))
-                pending = set(futures)
+                n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+                size = _chunk(plan, len(todo), n_workers)
+                chunks = [list(range(i, min(i + size, len(todo)))) for i in range(0, len(todo), size)]
+                held: dict[Any, list] = {}  # future -> the points it runs
+                for idx in chunks:
+                    first = todo[idx[0]]
+                    f = client.submit(run_points, [tasks[i] for i in idx], pure=False,
+                                      key=f"points-{first.key}-{len(idx)}-{os.urandom(4).hex()}",
+                                      resources=_resources(plan, first))
+                    held[f] = [todo[i] for i in idx]
+                pending = set(held)
+                ready = as_completed(list(held), with_results=True, raise_errors=False)  # (gathered as they end)
                 n_done = 0
                 while pending:
                     if intr():
@@ -204,20 +220,21 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
                         for f in pending:
                             f.cancel()
                         break
-                    finished = [f for f in pending if f.done()]
-                    if not finished:
+                    if not ready.has_ready():
                         time.sleep(0.05)
                         continue
-                    for f in finished:
+                    for f, results in ready.next_batch(block=False):
                         pending.discard(f)
-                        result = _result_of(f)
-                        p = by_key[result["key"]] if result.get("key") in by_key else by_key[f.key.split("-")[1]]
-                        _keep(out, plan, p, result)
-                        row = row_of(plan, p, result, version)
-                        failures += row["status"] != "ok"
-                        jw.add(row)
-                        done[p.key] = row
-                        n_done += 1
+                        if isinstance(results, BaseException) or not isinstance(results, list):
+                            results = [_failed(p, results) for p in held[f]]
+                        for result in results:
+                            p = by_key[result["key"]]
+                            _keep(out, plan, p, result)
+                            row = row_of(plan, p, result, version)
+                            failures += row["status"] != "ok"
+                            jw.add(row)
+                            done[p.key] = row
+                            n_done += 1
                     el = time.monotonic() - t0
                     rate = n_done / el if el > 0 else 0.0
                     eta = (len(todo) - n_done) / rate if rate > 0 else float("nan")
@@ -228,16 +245,20 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
                   junit=junit, plots=plots, quiet=quiet)
 
 
-def _result_of(f: Any) -> dict[str, Any]:
-    """A future's result, or the row of a point whose worker died too often (KilledWorker) or that failed
-    in Dask itself."""
-    try:
-        return f.result()
-    except Exception as e:  # noqa: BLE001: every way a point can fail is recorded in its row
-        name = type(e).__name__
-        why = (f"its worker died {ALLOWED_FAILURES + 1} times running it (KilledWorker)" if name == "KilledWorker"
-               else f"{name}: {e}")
-        return {"key": f.key.split("-")[1], "status": "failed", "error": why, "summary": None}
+def _failed(p: Any, e: Any) -> dict[str, Any]:
+    """The result of point ``p`` whose worker died too often (KilledWorker) or that failed in Dask itself."""
+    name = type(e).__name__
+    why = (f"its worker died {ALLOWED_FAILURES + 1} times running it (KilledWorker)" if name == "KilledWorker"
+           else f"{name}: {e}")
+    return {"key": p.key, "status": "failed", "error": why, "summary": None}
+
+
+def _chunk(plan: Plan, n: int, workers: int) -> int:
+    """Points a task runs: one for up modes and small campaigns (a rerun after a worker's death, and the
+    progress line, stay per point); for many sim points up to CHUNK_POINTS, keeping 20 tasks a worker."""
+    if plan.mode != "sim":
+        return 1
+    return max(1, min(CHUNK_POINTS, n // (20 * workers)))
 
 
 def _keep(out: Path, plan: Plan, p: Any, result: dict[str, Any]) -> None:
@@ -249,8 +270,8 @@ def _keep(out: Path, plan: Plan, p: Any, result: dict[str, Any]) -> None:
     if not (folder / "scenario.yaml").is_file():
         (folder / "scenario.yaml").write_text(scenario_yaml(parse_scenario(p.scenario)), encoding="utf-8")
     if result.get("summary") is not None and not (folder / "summary.json").is_file():
-        (folder / "summary.json").write_text(json.dumps(result["summary"], indent=2, default=str) + "\n",
-                                             encoding="utf-8")
+        # (one line: json's C encoder, ten times the indented one's speed, which a 1,000-point campaign felt)
+        (folder / "summary.json").write_text(json.dumps(result["summary"], default=str) + "\n", encoding="utf-8")
 
 
 def columns(plan: Plan) -> list[str]:

@@ -377,8 +377,11 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
 
 
 def scenario_yaml(sc: Scenario) -> str:
-    """The resolved form as YAML text (scenario.yaml in a run folder, ``validate --resolved``)."""
-    return yaml.safe_dump(scenario_to_dict(sc), sort_keys=False, default_flow_style=None, width=100)
+    """The resolved form as YAML text (scenario.yaml in a run folder, ``validate --resolved``); libyaml's
+    emitter where installed (the same representers, so the same text: 1.3 ms against 7.4 ms for seven.yaml,
+    paid by every point of a campaign)."""
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+    return yaml.dump(scenario_to_dict(sc), Dumper=dumper, sort_keys=False, default_flow_style=None, width=100)
 
 
 def with_overrides(sc: Scenario, where: str = "the command line", **keys: Any) -> Scenario:

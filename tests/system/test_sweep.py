@@ -287,3 +287,11 @@ def test_keep_all_leaves_each_point_its_whole_run_folder(tmp_path):
         run = tmp_path / "k" / "runs" / key
         assert (run / "trajectory.csv").is_file() and (run / "events.jsonl").is_file()
         assert json.loads((run / "summary.json").read_text())["seed"] in (7, 8)
+
+
+def test_a_scheduler_that_is_not_there_or_not_an_address_is_one_line(tmp_path):
+    c = _write(tmp_path, "name: one\nscenario: SEVEN\nset: {duration_s: 2}\n")
+    gone = _sweep(c, "--out", tmp_path / "a", "--scheduler", f"tcp://127.0.0.1:{_free_port()}")
+    assert gone.returncode == 3 and "cannot reach it" in gone.stderr and "Traceback" not in gone.stderr
+    bad = _sweep(c, "--out", tmp_path / "b", "--scheduler", "127.0.0.1:8786")
+    assert bad.returncode == 2 and "tls://HOST:PORT" in bad.stderr

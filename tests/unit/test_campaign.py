@@ -308,14 +308,11 @@ def test_a_value_that_breaks_a_rule_of_another_key_is_blamed_on_its_axis(tmp_pat
 def test_a_point_whose_worker_died_too_often_is_a_failed_row_that_says_why():
     from distributed.scheduler import KilledWorker
 
-    from swarm_emu.campaign.runner import ALLOWED_FAILURES, _result_of
+    from swarm_emu.campaign.runner import ALLOWED_FAILURES, _failed
 
-    class Future:
-        key = "point-0123456789abcdef-00ff00ff"
+    class Point:
+        key = "0123456789abcdef"
 
-        def result(self):
-            raise KilledWorker("point-0123456789abcdef-00ff00ff", "tcp://127.0.0.1:1", ALLOWED_FAILURES + 1)
-
-    out = _result_of(Future())
+    out = _failed(Point(), KilledWorker("point-0123456789abcdef-00ff00ff", "tcp://127.0.0.1:1", ALLOWED_FAILURES + 1))
     assert out["key"] == "0123456789abcdef" and out["status"] == "failed" and out["summary"] is None
     assert f"died {ALLOWED_FAILURES + 1} times" in out["error"]
