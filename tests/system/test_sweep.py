@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from swarm_emu.campaign.table import VOLATILE, read_table
+from tests.system import netns
 
 ROOT = Path(__file__).resolve().parents[2]
 SEVEN = (ROOT / "scenarios" / "seven.yaml").as_posix()
@@ -188,22 +189,36 @@ def _kill_group(p: subprocess.Popen) -> None:
 
 @pytest.mark.network
 def test_an_external_cluster_runs_the_campaign_and_a_worker_killed_mid_campaign_loses_no_point(tmp_path):
+    """A `dask scheduler` here and two `dask worker` processes, each in a network namespace of its own
+    (a host of its own, joined by veth) where this machine allows it, on loopback otherwise."""
+    ok, why = netns.available()
+    with netns.hosts(2) if ok else contextlib.nullcontext() as net:
+        if not ok:
+            print(f"the workers run on loopback: {why}")
+        _external_cluster_campaign(tmp_path, net)
+
+
+def _external_cluster_campaign(tmp_path: Path, net) -> None:
+    host = net.ip if net else "127.0.0.1"
     port = _free_port()
-    addr = f"tcp://127.0.0.1:{port}"
+    addr = f"tcp://{host}:{port}"
     logs = tmp_path / "logs"
     logs.mkdir()
     procs: list[subprocess.Popen] = []
 
-    def start(name: str, *args: str) -> subprocess.Popen:
+    def start(name: str, argv: list[str]) -> subprocess.Popen:
         f = open(logs / f"{name}.log", "w")
-        p = subprocess.Popen([DASK, *args], stdout=f, stderr=subprocess.STDOUT, start_new_session=True, cwd=tmp_path)
+        p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, start_new_session=True, cwd=tmp_path)
         procs.append(p)
         return p
 
     try:
-        start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")
-        workers = [start(f"worker{i}", "worker", addr, "--nthreads", "1", "--nworkers", "1", "--host", "127.0.0.1",
-                         "--no-dashboard") for i in range(2)]
+        start("scheduler", [DASK, "scheduler", "--host", host, "--port", str(port), "--no-dashboard"])
+        workers = []
+        for i in range(2):
+            argv = [DASK, "worker", addr, "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--host",
+                    net.hosts[i].ip if net else "127.0.0.1"]
+            workers.append(start(f"worker{i}", net.argv(i, argv) if net else argv))
         c = _write(tmp_path, LOSSY.replace("seeds: 2", "seeds: 3"))
         out = tmp_path / "ext"
         sw = subprocess.Popen([*CLI, "sweep", str(c), "--out", str(out), "--scheduler", addr, "--no-plots"],
@@ -221,6 +236,9 @@ def test_an_external_cluster_runs_the_campaign_and_a_worker_killed_mid_campaign_
         assert sorted(r["point"] for r in rows) == list(range(9)), "every point has exactly one row"
         assert all(r["status"] == "ok" for r in rows)
         assert f"on the Dask cluster at {addr}" in err
+        if net:  # the workers joined from their namespaces, behind their own addresses
+            joined = (logs / "scheduler.log").read_text()
+            assert all(f"tcp://{h.ip}:" in joined for h in net.hosts), joined[-2000:]
         fresh = _sweep(c, "--out", tmp_path / "local", "--workers", 2, "--no-plots")
         assert fresh.returncode == 0
         assert _stable(out) == _stable(tmp_path / "local"), "the external cluster's table == the embedded one's"
