@@ -18,14 +18,14 @@ def campaign_parsers(sub, epilog: str) -> None:
     _report_parser(sub)
 
 
-def _sweep_parser(sub, EPILOG: str) -> None:
+def _sweep_parser(sub, epilog: str) -> None:
     """`swarm-emu sweep`."""
     sw = sub.add_parser("sweep", help="run a campaign: a scenario over a grid (or sample) of its keys and seeds",
                         description="Run every point of CAMPAIGN (a scenario with axes over its keys, seeds, "
                         "metrics and expectations) on Dask: an embedded local cluster by default (one worker per "
                         "core, TLS on loopback), or --scheduler.  Writes DIR/results.parquet (a row per point), "
                         "each point's summary under DIR/runs/<key>/, figures, report.md and junit.xml.  Ctrl-C "
-                        "writes what is done; --resume runs the rest.", epilog=EPILOG,
+                        "writes what is done; --resume runs the rest.", epilog=epilog,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     sw.add_argument("file", metavar="CAMPAIGN", help="campaign YAML (see campaigns/)")
     sw.add_argument("--out", metavar="DIR", help="campaign folder (default runs/<UTC timestamp>-<name>)")
