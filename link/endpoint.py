@@ -1,0 +1,91 @@
+"""A swarm link's endpoint in ArduPilot's syntax (SITL's ``--serialN``): serial lines, TCP, UDP.
+
+    parse_endpoint("serial:/dev/ttyUSB0:57600")   -> Endpoint(kind="serial", device=..., baud=57600)
+    parse_endpoint("tcp:5762:wait")               -> a TCP server on 127.0.0.1:5762, waiting for its peer
+    parse_endpoint("tcp:0.0.0.0:5762")            -> the same on every interface (said out loud)
+    parse_endpoint("tcpclient:192.0.2.10:9200")   -> a TCP client (a modem's socket)
+    parse_endpoint("udpclient:127.0.0.1:14700")   -> UDP to HOST:PORT (today's swarm link)
+
+``uart:`` is read as ``serial:`` (ArduPilot's name).  A TCP server binds loopback unless given a host: a
+port that listens is something an outsider can send to.  ValueError names what is wrong and what is valid.
+"""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass
+
+__all__ = ["Endpoint", "parse_endpoint", "KINDS", "BAUD_MIN", "BAUD_MAX"]
+
+KINDS = ("serial", "tcp", "tcpclient", "udpclient")
+BAUD_MIN, BAUD_MAX = 300, 4_000_000
+_FORMS = ("serial:DEVICE:BAUD (e.g. serial:/dev/ttyUSB0:57600), tcp:[HOST:]PORT[:wait], tcpclient:HOST:PORT, "
+          "udpclient:HOST:PORT")
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """Where a swarm link's bytes go: a serial device at a baud rate, or a TCP/UDP address."""
+
+    kind: str
+    device: str | None = None
+    baud: int | None = None
+    host: str | None = None
+    port: int | None = None
+    wait: bool = False  # tcp server: hold the vehicle's start until its peer connects
+
+    @property
+    def stream(self) -> bool:
+        """A byte stream (frames found by FrameStream), not one frame a datagram."""
+        return self.kind in ("serial", "tcp", "tcpclient")
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"serial:{self.device}:{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}" + (":wait" if self.wait else "")
+
+
+def _port(text: str, value: str) -> int:
+    if not text.isdigit() or not 1 <= int(text) <= 65535:
+        raise ValueError(f"{value!r}: {text!r} is not a port (1-65535); valid: {_FORMS}")
+    return int(text)
+
+
+def _host(text: str, value: str) -> str:
+    try:
+        socket.inet_aton(text)
+    except OSError:
+        raise ValueError(f"{value!r}: {text!r} is not an IPv4 address; valid: {_FORMS}") from None
+    if text.count(".") != 3:
+        raise ValueError(f"{value!r}: {text!r} is not a dotted IPv4 address; valid: {_FORMS}")
+    return text
+
+
+def parse_endpoint(value: str) -> Endpoint:
+    """An Endpoint from ArduPilot's syntax (see the module docstring); ValueError if it is none."""
+    if not isinstance(value, str) or ":" not in value:
+        raise ValueError(f"{value!r} is not an endpoint; valid: {_FORMS}")
+    kind, _, rest = value.partition(":")
+    kind = "serial" if kind == "uart" else kind
+    if kind not in KINDS:
+        raise ValueError(f"{value!r}: {kind!r} is not a kind of endpoint; valid: {_FORMS}")
+    parts = rest.split(":")
+    if kind == "serial":
+        if len(parts) != 2 or not parts[0]:
+            raise ValueError(f"{value!r}: a serial endpoint is serial:DEVICE:BAUD, e.g. serial:/dev/ttyUSB0:57600")
+        device, baud = parts
+        if not device.startswith("/"):
+            raise ValueError(f"{value!r}: {device!r} is not a device path; give it whole, e.g. /dev/ttyUSB0")
+        if not baud.isdigit() or not BAUD_MIN <= int(baud) <= BAUD_MAX:
+            raise ValueError(f"{value!r}: {baud!r} is not a baud rate ({BAUD_MIN}-{BAUD_MAX:,}, e.g. 57600)")
+        return Endpoint("serial", device=device, baud=int(baud))
+    wait = False
+    if kind == "tcp":
+        if parts and parts[-1] == "wait":
+            wait, parts = True, parts[:-1]
+        if len(parts) == 1:
+            return Endpoint("tcp", host="127.0.0.1", port=_port(parts[0], value), wait=wait)
+    if len(parts) != 2:
+        raise ValueError(f"{value!r}: a {kind} endpoint is {kind}:HOST:PORT" + ("[:wait]" if kind == "tcp" else "")
+                         + f"; valid: {_FORMS}")
+    return Endpoint(kind, host=_host(parts[0], value), port=_port(parts[1], value), wait=wait)
