@@ -2,7 +2,7 @@
 
 Decided at the receiver (as EMANE does) from the sender's state carried in the
 frame and the receiver's own state, so the decision is the same for every
-transport, in the simulator and in a vehicle process (DESIGN.md section 4).
+transport, in the simulator and in a vehicle process (docs/architecture.md section 4).
 Pure: numpy for random streams, nothing else.
 
 For one frame of sender s to receiver r, sent at t (s), n bytes:

@@ -2,7 +2,7 @@
 
 ``Transport`` is the seam: ``put(key, data)`` and ``subscribe(key_expr,
 callback)`` with Zenoh's key-expression wildcards (``*`` one level, ``**``
-any levels).  ``Keys`` is the key layout of a run (DESIGN.md section 3).
+any levels).  ``Keys`` is the key layout of a run (docs/architecture.md section 3).
 ``InMemoryBus`` is the shipped test double: a whole swarm in one process,
 callbacks run synchronously in the publisher's thread.
 """

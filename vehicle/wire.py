@@ -1,7 +1,7 @@
 """What a receiver learns of a sender's state from one ODOMETRY frame (pure numpy).
 
 The frame carries position x, y, z (NED, m), the attitude quaternion q and the
-body velocities nu, all as float32 (MAVLink ODOMETRY, DESIGN.md section 3).
+body velocities nu, all as float32 (MAVLink ODOMETRY, docs/architecture.md section 3).
 The receiver rebuilds eta_hat = [p, euler(q)] and eta_dot_hat = J(eta_hat) nu.
 
 ``wire_view`` applies that round trip to many states at once, so the

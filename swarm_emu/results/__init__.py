@@ -1,6 +1,6 @@
 """What a run leaves behind, the same for ``sim`` and ``up``.
 
-    runfolder   the run folder contract (DESIGN.md section 5) and its writers
+    runfolder   the run folder contract (docs/architecture.md section 5) and its writers
     close       closing a run into its folder: trajectory, summary, figures, JUnit, the final table
     metrics     formation error, convergence, chatter floor, separation, connectivity, expectations
     linkstats   link statistics and their figures

@@ -1,4 +1,4 @@
-"""The run folder, a contract that users and tests read (DESIGN.md section 5).
+"""The run folder, a contract that users and tests read (docs/architecture.md section 5).
 
     runs/<UTC timestamp>-<scenario>/   (or --out DIR)
         scenario.yaml     the resolved scenario: rerunning it reproduces the run

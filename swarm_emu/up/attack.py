@@ -8,7 +8,7 @@ a port of its own, at ``rate_hz`` for ``duration_s``, one or more kinds of hosti
               the neighbours keep it in range and steer by it; stamped a little ahead of the swarm's
               clock so that it wins over the real frames of that sender
     forged    the same, signed with a key that is not the swarm's
-    huge      a forged frame stamped as far ahead as a stamp goes (the pymavlink jam, DESIGN.md section 3)
+    huge      a forged frame stamped as far ahead as a stamp goes (the pymavlink jam, docs/architecture.md section 3)
     replay    frames captured earlier from the victim (its tlog), sent again as they are
     fuzz      random bytes, bad lengths, bad CRCs, and a datagram of 64 KiB
     babble    well-formed, unsigned ODOMETRY claiming ``sysid``, a random state each, as fast as asked

@@ -79,3 +79,23 @@ def test_rooms_are_packages_with_a_docstring():
     assert {"scenario", "sim", "up", "results", "bench"} <= rooms
     top = {p.stem for p in (ROOT / "swarm_emu").glob("*.py")}
     assert top == {"__init__", "__main__", "cli", "errors", "files"}, f"only cli, errors and files at the top, not {top}"
+
+
+def test_the_code_cites_the_project_s_own_docs_and_each_cited_section_exists():
+    import re
+
+    cite = re.compile(r"(DESIGN\.md|docs/[a-z-]+\.md)(?: section (\d+))?")
+    found = 0
+    for pkg in ("swarm_emu", "vehicle", "link", "tests"):
+        for f in (ROOT / pkg).rglob("*.py"):
+            if f.resolve() == Path(__file__).resolve():
+                continue
+            for m in cite.finditer(f.read_text(encoding="utf-8")):
+                found += 1
+                assert m.group(1) != "DESIGN.md", f"{f}: cites DESIGN.md, which is not the project's: cite docs/"
+                doc = ROOT / m.group(1)
+                assert doc.is_file(), f"{f}: cites {m.group(1)}, which is not there"
+                if m.group(2):
+                    assert re.search(rf"^## {m.group(2)}\. ", doc.read_text(encoding="utf-8"), re.M), \
+                        f"{f}: cites {m.group(0)}, which {m.group(1)} does not have"
+    assert found >= 7

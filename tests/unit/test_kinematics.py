@@ -51,7 +51,7 @@ def test_t_theta_maps_body_rates_to_euler_rates(phi, theta, psi):
 
 def test_paper_tvi_twi_are_fossen_with_ocr_mixed_angle_names():
     # Section 1.2 prints T_vi with alpha in the pitch slot, beta in the yaw slot and gamma in the roll slot,
-    # and T_wi with beta as pitch, gamma as roll (DESIGN.md section 1: follow Fossen).
+    # and T_wi with beta as pitch, gamma as roll (docs/architecture.md section 1: Fossen's notation).
     phi, theta, psi = 0.4, -0.3, 2.0
     a, b, g = theta, psi, phi
     ca, sa, cb, sb, cg, sg = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(g), math.sin(g)
