@@ -1,9 +1,13 @@
 """How state moves between vehicles.  Imports nothing of ours.
 
 Link models *decide* (deliver or drop, when, and why); transports *carry*
-bytes (Zenoh, in-memory).  Division of labour:
+bytes (Zenoh, MAVLink/UDP, in-memory).  Division of labour:
     names      validation of run names and vehicle ids used in keys
     model      link parameters and the per-frame decision (pure numpy)
     transport  the Transport protocol and the in-memory bus (test double)
     zenoh_transport  the real Zenoh transport and its key layout
+    udp_transport  MAVLink 2 over UDP: a vehicle's port, its peers, the datagrams' filing
+    stream     MAVLink frames found in a byte stream (serial lines, TCP), resynchronising on noise
+    pacing     a byte stream's send side held to what its line carries (and RADIO_STATUS back-off)
+    endpoint   a swarm link's endpoint in ArduPilot's syntax (serial, tcp, tcpclient, udpclient)
 """

@@ -15,4 +15,13 @@ Division of labour:
     loop        the node driven by a clock over a transport: what both clocks share
     clock       the Clock (lockstep or real time), decided once, and its two strategies
     loopstats   what a loop measures of itself (lateness, delivery error rings, percentiles)
+    delivery    the node's link path: the compiled one or the reference, and its decisions
+    rxlink      the compiled link path of one receiver (decide, deliver), held to link.model's reference
+    linkbatch   one frame's fate at many receivers, compiled (shared with swarm-emu channel)
+    faults      a vehicle's faults and the link faults it applies to what it hears
+    signing     MAVLink 2 signing: sign, verify before the timestamp counts, replay windows
+    ground      the ground-station side: streams out, commands in, who may change what
+    gcs_streams the ground-station messages packed (ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT ...)
+    gcs_access  the authorisation default for ground-station commands (signed, or open)
+    params      the vehicle's MAVLink parameters: names, bounds, what a set changes
 """

@@ -13,6 +13,10 @@
                              lockstep command (see swarm_emu.bench.scale)
     swarm-emu bench sweep    a 1,000-point campaign against a shell loop and the cores' ceiling, an external
                              Dask cluster, lockstep points in parallel (see swarm_emu.bench.sweep)
+
+Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
+zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
+figures (figures printed to the precision they carry).
 """
 
 from __future__ import annotations

@@ -7,4 +7,5 @@
     table    rows, the points.jsonl journal, results.parquet
     expect   the campaign's expectations judged on its rows (JUnit cases)
     report   figures and report.md from the table alone (`swarm-emu report`)
+commands the CLI's sweep and report, mounted by swarm_emu.cli
 """

@@ -8,7 +8,11 @@
     spawner        how the orchestrator starts vehicles (forked, or an interpreter each)
     placement      CPU pinning of the vehicles and the embedded router
     status         the orchestrator's view of the vehicles' status messages
-    procinfo       a process's peak RSS
+    procinfo       a process's memory (RSS, PSS, USS) and the machine's
+    procfaults     process faults (kill, restart, freeze) and adversaries, on the orchestrator's clock
+    attack         `swarm-emu attack`: hostile datagrams to a running swarm's UDP ports
+    mavlink_plan   the MAVLink/UDP port plan: each vehicle's port, peers and ground station
+    control        inject, clear and status: requests checked and answered by the orchestrator
 
 Imports nothing of ``swarm_emu.sim``: what both need is in ``scenario`` and ``results``.
 """

@@ -99,3 +99,17 @@ def test_the_code_cites_the_project_s_own_docs_and_each_cited_section_exists():
                     assert re.search(rf"^## {m.group(2)}\. ", doc.read_text(encoding="utf-8"), re.M), \
                         f"{f}: cites {m.group(0)}, which {m.group(1)} does not have"
     assert found >= 7
+
+
+def test_every_module_and_subpackage_is_named_in_its_package_s_docstring():
+    import re
+
+    for init in [*(ROOT / "swarm_emu").rglob("__init__.py"), ROOT / "vehicle" / "__init__.py",
+                 ROOT / "link" / "__init__.py"]:
+        if "shipped" in str(init):
+            continue
+        doc = ast.get_docstring(ast.parse(init.read_text(encoding="utf-8"))) or ""
+        names = [p.stem for p in init.parent.glob("*.py") if p.stem not in ("__init__", "__main__")]
+        names += [p.name for p in init.parent.iterdir() if (p / "__init__.py").is_file()]
+        missing = sorted(n for n in names if not re.search(rf"(?<![\w.]){re.escape(n)}\b", doc))
+        assert not missing, f"{init.relative_to(ROOT)}'s docstring does not name {missing}"
