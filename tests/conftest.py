@@ -67,6 +67,49 @@ def pytest_collection_modifyitems(config, items):
             raise pytest.UsageError(f"{item.nodeid} is marked slow or network: it belongs in tests/system/")
 
 
+@pytest.fixture
+def running_up():
+    """``start(scenario, out, *flags) -> proc``: `swarm-emu up` in a process (and session) of its own,
+    returned once its run_start event is in events.jsonl.  Every swarm a test started is ended when the
+    test ends, passed or failed (SIGTERM, then SIGKILL to its whole group), so no failing test leaves
+    eight processes loading the cores for the tests after it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    procs: list = []
+
+    def start(scenario, out, *flags, timeout_s: float = 60.0):
+        out = Path(out)
+        proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(scenario), "--out", str(out),
+                                 *map(str, flags)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+        procs.append(proc)
+        deadline = time.monotonic() + timeout_s
+        events = out / "events.jsonl"
+        while not (events.exists() and '"run_start"' in events.read_text()):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run never started"
+            time.sleep(0.05)
+        return proc
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+                proc.wait(timeout=30)
+            except ProcessLookupError:
+                pass
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=10)
+        for pipe in (proc.stdout, proc.stderr):
+            if pipe is not None:
+                pipe.close()
+
+
 def exit_of(folder) -> int:
     """The exit code a run's folder says the command must have had: 0 if it passed, 1 if an expectation
     failed or it did not finish, 130 if interrupted (the contract of swarm_emu/errors.py)."""

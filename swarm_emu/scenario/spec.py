@@ -298,7 +298,7 @@ class Mavlink(_Section):
     host: Annotated[Ipv4, Meta(description="address every vehicle's socket binds (127.0.0.1: this host only)")] = \
         "127.0.0.1"
     base_port: Union[Annotated[int, Meta(ge=1024, le=65000, description=(
-        "vehicle i listens on base_port + i; null: the first free block of 14600 + 100 k"))], None] = None
+        "vehicle i listens on base_port + i; null: the first free block of 14600 + 300 k"))], None] = None
     gcs: Annotated[UdpEndpoint, Meta(description="where ground-station telemetry goes; none: no ground station")] = \
         "udpout:127.0.0.1:14550"
     via: Union[Via, None] = None

@@ -22,19 +22,13 @@ def cli(*args):
                           timeout=60)
 
 
-def start_up(out):
-    """`swarm-emu up seven.yaml` for 10 s, in its own process, once it has started."""
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--duration-s",
-                             "10", "--out", str(out), "-q", "--no-plots"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not ((out / "events.jsonl").exists() and '"run_start"' in (out / "events.jsonl").read_text()):
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.05)
-    return proc
+@pytest.fixture
+def start_up(running_up):
+    """`swarm-emu up seven.yaml` for 10 s, once it has started (ended with the test, whatever happens)."""
+    return lambda out: running_up(SCENARIOS / "seven.yaml", out, "--duration-s", "10", "-q", "--no-plots")
 
 
-def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
+def test_inject_status_and_clear_on_a_running_swarm(tmp_path, start_up):
     out = tmp_path / "run"
     proc = start_up(out)
     st = cli("status", out)
@@ -77,7 +71,7 @@ def test_inject_status_and_clear_on_a_running_swarm(tmp_path):
     assert dv[k:].max() == 0.0 and dv[:k].max() > 1e-3
 
 
-def test_a_live_partition_is_taken_by_every_vehicle_from_one_step_and_replays(tmp_path):
+def test_a_live_partition_is_taken_by_every_vehicle_from_one_step_and_replays(tmp_path, start_up):
     out = tmp_path / "run"
     proc = start_up(out)
     time.sleep(2.0)

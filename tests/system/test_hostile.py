@@ -36,25 +36,25 @@ def external_credentials(folder: Path) -> tuple[str, str]:
     return auth["user"], auth["password"]
 
 
-def start_up(tmp_path, *extra, duration_s=6):
-    port = free_port()
-    out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--out", str(out),
-                             "--listen", f"tcp/127.0.0.1:{port}", "--duration-s", str(duration_s), "-q", "--no-plots",
-                             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not (out / "events.jsonl").exists() or '"run_start"' not in (out / "events.jsonl").read_text():
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "the run never started"
-        time.sleep(0.05)
-    return proc, out, f"tcp/127.0.0.1:{port}"
+@pytest.fixture
+def start_up(running_up):
+    """`swarm-emu up seven.yaml` with a known --listen endpoint: (proc, out, endpoint), once it has started
+    (ended with the test, whatever happens)."""
+    def start(tmp_path, *extra, duration_s=6):
+        port = free_port()
+        out = tmp_path / "run"
+        proc = running_up(SCENARIOS / "seven.yaml", out, "--listen", f"tcp/127.0.0.1:{port}", "--duration-s",
+                          str(duration_s), "-q", "--no-plots", *extra)
+        return proc, out, f"tcp/127.0.0.1:{port}"
+
+    return start
 
 
 def summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def test_only_the_run_steers_the_run(tmp_path):
+def test_only_the_run_steers_the_run(tmp_path, start_up):
     """Anonymous and wrong-password sessions are refused; the external (read-only) session's forged
     clock stop and forged frames are dropped at the router; the run completes every step and passes."""
     proc, out, ep = start_up(tmp_path)
@@ -89,7 +89,7 @@ def test_only_the_run_steers_the_run(tmp_path):
     assert sm["access"]["mode"] == "authenticated"
 
 
-def test_an_experiment_lets_an_outsider_publish_where_the_scenario_says(tmp_path):
+def test_an_experiment_lets_an_outsider_publish_where_the_scenario_says(tmp_path, start_up):
     proc, out, ep = start_up(tmp_path, "--allow-publish", "3/mavlink")
     user, password = external_credentials(out)
     s = client(ep, user, password)
@@ -105,7 +105,7 @@ def test_an_experiment_lets_an_outsider_publish_where_the_scenario_says(tmp_path
     assert "3/mavlink" in (out / "scenario.yaml").read_text()  # the experiment reproduces from its folder
 
 
-def test_an_insecure_run_says_so_and_a_forged_stop_is_never_a_pass(tmp_path):
+def test_an_insecure_run_says_so_and_a_forged_stop_is_never_a_pass(tmp_path, start_up):
     """The issue's first row: one forged stop ended a run early, reported PASSED, exit 0."""
     proc, out, ep = start_up(tmp_path, "--insecure", duration_s=20)
     s = client(ep)  # anonymous: the router is open
@@ -135,7 +135,7 @@ def test_up_never_imports_from_where_the_user_stands(tmp_path):
     assert "working directory" not in (out / "vehicles" / "zygote.log").read_text()
 
 
-def test_the_fork_servers_death_is_reported_as_such(tmp_path):
+def test_the_fork_servers_death_is_reported_as_such(tmp_path, start_up):
     import os
     import signal
 
@@ -159,7 +159,7 @@ def _odometry(sysid: int, time_usec: int) -> bytes:
                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 21, [0.0] * 21).pack(mav)
 
 
-def test_one_future_stamped_frame_silences_nobody(tmp_path):
+def test_one_future_stamped_frame_silences_nobody(tmp_path, start_up):
     """The issue's second row: one frame of sysid 3 stamped with the wall clock made every later frame
     of vehicle 3 'old' for the rest of the run."""
     proc, out, ep = start_up(tmp_path, "--allow-publish", "3/mavlink")
@@ -177,7 +177,7 @@ def test_one_future_stamped_frame_silences_nobody(tmp_path):
         assert books["pairs"][f"3->{i}"]["admitted"] == 300 and books["pairs"][f"3->{i}"]["not_heard"] == 0
 
 
-def test_a_flood_costs_the_flooded_key_and_leaves_the_swarm_in_its_deadlines(tmp_path):
+def test_a_flood_costs_the_flooded_key_and_leaves_the_swarm_in_its_deadlines(tmp_path, start_up):
     import numpy as np
 
     proc, out, ep = start_up(tmp_path, "--allow-publish", "3/mavlink", duration_s=8)
@@ -204,7 +204,7 @@ def test_a_flood_costs_the_flooded_key_and_leaves_the_swarm_in_its_deadlines(tmp
     assert all(row["not_heard"] == 0 for row in others)  # only the flooded key paid for the flood
 
 
-def test_signing_over_zenoh_refuses_what_an_outsider_puts_on_a_vehicles_key(tmp_path):
+def test_signing_over_zenoh_refuses_what_an_outsider_puts_on_a_vehicles_key(tmp_path, start_up):
     """The same signing over Zenoh as over UDP: an outsider allowed on 3/mavlink (an experiment) puts
     unsigned, forged (another key) and replayed frames; every one is refused by reason, and vehicle 3's
     own signed frames are all taken."""
