@@ -36,7 +36,8 @@ def nearest(word: str, choices: Iterable[str]) -> str | None:
     return m[0] if m else None
 
 
-def _fmt_path(path: tuple) -> str:
+def fmt_path(path: tuple) -> str:
+    """("faults", 0, "until_s") -> "faults[0].until_s" (the empty path: "<top level>")."""
     out = ""
     for p in path:
         out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
@@ -54,7 +55,7 @@ class ScenarioError(SwarmEmuError, ValueError):
         self.file, self.path, self.message = file, tuple(path), message
         self.value, self.valid, self.suggestion, self.line = value, valid, suggestion, line
         where = f"{file}:{line}" if line else file
-        text = f"{where}: {_fmt_path(self.path)}: "
+        text = f"{where}: {fmt_path(self.path)}: "
         text += f"{value!r}: {message}" if has_value else message
         if valid:
             text += f"; valid: {valid}"

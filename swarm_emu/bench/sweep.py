@@ -13,7 +13,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -22,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm_emu.scenario import load_scenario, shipped, with_overrides
+from swarm_emu.up.orchestrator import free_port
 
 __all__ = ["bench_sweep"]
 
@@ -47,17 +47,11 @@ def _sweep(campaign: Path, out: Path, *extra: str) -> float:
     return wall
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def _external_cluster(workers: int, logs: Path):
     """A `dask scheduler` and ``workers`` `dask worker` processes on loopback; ended on the way out."""
     dask = str(Path(sys.executable).parent / "dask")
-    port = _free_port()
+    port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
     procs = []
     try:

@@ -24,7 +24,7 @@ import msgspec
 import numpy as np
 
 from swarm_emu.campaign.spec import DEFAULT_METRICS, MAX_POINTS, UP_METRICS, Campaign, Linspace, Range
-from swarm_emu.errors import ScenarioError
+from swarm_emu.errors import ScenarioError, fmt_path
 from swarm_emu.scenario import parse_scenario, scenario_to_dict
 from swarm_emu.scenario.load import translate
 from swarm_emu.scenario.yamlsrc import Source, load_yaml
@@ -102,7 +102,7 @@ def set_at(data: dict, path: tuple, value: Any) -> str | None:
     node: Any = data
     for i, p in enumerate(path):
         last = i == len(path) - 1
-        where = _fmt(path[:i]) or "the top level"
+        where = fmt_path(path[:i]) if i else "the top level"
         if isinstance(p, int):
             if not isinstance(node, list):
                 return f"{where} is not a list"
@@ -120,13 +120,6 @@ def set_at(data: dict, path: tuple, value: Any) -> str | None:
             else:
                 node = node.setdefault(p, {} if isinstance(path[i + 1], str) else [])
     return None
-
-
-def _fmt(path: tuple) -> str:
-    out = ""
-    for p in path:
-        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
-    return out
 
 
 def point_key(mode: str, scenario: dict[str, Any]) -> str:
@@ -270,13 +263,14 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
             raise src.bad(("axes", name), name, "is also in set: (or fixed by the mode); give it in one place")
         grids[name], forms[name] = _axis_values(src, name, raw)
     first = {n: vs[0] for n, vs in grids.items()}
+    memo: dict[str, dict] = {}  # (the seed changes no rule: a combination is parsed once, its seed set after)
     for name, vals in grids.items():  # each value with the other axes at their first: a refused value names its axis
         for k, v in enumerate(vals):
             # (past its first value, only this axis differs from a point that parsed: it is to blame, whatever
             # key the scenario's rule names, e.g. vehicles.count against formation.shape)
             _parse_point(src, camp, scn_src, data0, {**first, name: v}, base.seed,
                          ("axes", name, k) if isinstance(camp.axes[name], list) else ("axes", name), blame=name,
-                         sure=k > 0)
+                         sure=k > 0, memo=memo)
 
     seeds = list(range(base.seed, base.seed + camp.seeds)) if isinstance(camp.seeds, int) else list(camp.seeds)
     if len(set(seeds)) != len(seeds):
@@ -305,7 +299,7 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
     points: list[Point] = []
     seen: dict[str, int] = {}
     for combo in combos:
-        once = _parse_point(src, camp, scn_src, data0, combo, seeds[0], ("axes",))  # (the seed changes no rule)
+        once = _parse_point(src, camp, scn_src, data0, combo, seeds[0], ("axes",), memo=memo)
         for seed in seeds:
             resolved = {**once, "seed": seed}
             key = point_key(camp.mode, resolved)
@@ -322,8 +316,20 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
 
 
 def _parse_point(src: Source, camp: Campaign, scn_src: Source, data0: dict, combo: dict[str, Any], seed: int,
-                 at: tuple, blame: str | None = None, sure: bool = False) -> dict[str, Any]:
-    """The resolved scenario of one point (the campaign's error, at ``at`` or the axis it names, if refused)."""
+                 at: tuple, blame: str | None = None, sure: bool = False, memo: dict | None = None) -> dict[str, Any]:
+    """The resolved scenario of one point (the campaign's error, at ``at`` or the axis it names, if refused);
+    ``memo`` keeps each combination's, so the grid's checks and its expansion parse it once."""
+    key = repr(sorted(combo.items()))
+    if memo is not None and key in memo:
+        return {**memo[key], "seed": seed}
+    out = _parse_point_once(src, camp, scn_src, data0, combo, seed, at, blame, sure)
+    if memo is not None:
+        memo[key] = out
+    return out
+
+
+def _parse_point_once(src: Source, camp: Campaign, scn_src: Source, data0: dict, combo: dict[str, Any], seed: int,
+                      at: tuple, blame: str | None, sure: bool) -> dict[str, Any]:
     from swarm_emu.scenario.faultspec import check_runnable
 
     data = copy.deepcopy(data0)
@@ -336,7 +342,7 @@ def _parse_point(src: Source, camp: Campaign, scn_src: Source, data0: dict, comb
         sc = parse_scenario(data, scn_src)
         check_runnable(sc, "sim" if camp.mode == "sim" else "up")
     except ScenarioError as e:
-        spath = _fmt(e.path)
+        spath = fmt_path(e.path) if e.path else ""
         axis = blame if blame is not None and (sure or _touches(spath, blame)) else next((n for n in combo if spath == n or spath.startswith(n + ".") or spath.startswith(n + "[")
                      or n.startswith(spath + ".") or n.startswith(spath + "[")), None)
         given = next((n for n in camp.set if spath.startswith(n) or n.startswith(spath)), None)

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from swarm_emu.results.report import fmt_value
+
 __all__ = ["draw_report", "FIGURES"]
 
 FIGURES = "figures"
@@ -190,7 +192,7 @@ def draw_report(folder: str | Path, cols: dict[str, list], meta: dict[str, Any],
         lines += ["## Expectations", "", "| case | expected | actual | |", "|---|---|---|---|"]
         for c in cases:
             act = c["actual"]
-            act = ", ".join(f"{k}: {_fmt(v)}" for k, v in act.items()) if isinstance(act, dict) else _fmt(act)
+            act = ", ".join(f"{k}: {fmt_value(v)}" for k, v in act.items()) if isinstance(act, dict) else fmt_value(act)
             lines.append(f"| {c['name']} | {_expected(c['expected'])} | {act} | "
                          f"{'pass' if c['passed'] else '**FAIL**'} |")
         lines.append("")
@@ -205,10 +207,6 @@ def draw_report(folder: str | Path, cols: dict[str, list], meta: dict[str, Any],
     p = folder / "report.md"
     p.write_text("\n".join(lines), encoding="utf-8")
     return p
-
-
-def _fmt(v: Any) -> str:
-    return "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
 
 
 def _expected(e: dict[str, Any]) -> str:

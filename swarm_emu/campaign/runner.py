@@ -95,7 +95,7 @@ def _embedded_workers(plan: Plan, workers: int | None, cores: int) -> tuple[int,
 
 
 @contextlib.contextmanager
-def _cluster(plan: Plan, workers: int | None, scheduler: str | None, quiet: bool) -> Iterator[tuple[Any, str]]:
+def _cluster(plan: Plan, workers: int | None, scheduler: str | None) -> Iterator[tuple[Any, str]]:
     """(a Dask client, a line saying where it runs) for the campaign."""
     import dask
     from distributed import Client, LocalCluster
@@ -193,7 +193,7 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
         if todo:
             from distributed import as_completed
 
-            with _cluster(plan, workers, scheduler, quiet) as (client, where):
+            with _cluster(plan, workers, scheduler) as (client, where):
                 prog.line(f"{len(todo)} points {where}")
                 _check_workers(client, plan)
                 tasks = [{"index": p.index, "key": p.key, "mode": plan.mode, "scenario": p.scenario,
@@ -265,10 +265,10 @@ def _keep(out: Path, plan: Plan, p: Any, result: dict[str, Any]) -> None:
     """runs/<key>/: the point's scenario.yaml and summary.json (keep: all: the worker wrote the folder)."""
     folder = out / "runs" / p.key
     folder.mkdir(exist_ok=True)
-    from swarm_emu.scenario import parse_scenario, scenario_yaml
+    from swarm_emu.scenario.load import resolved_yaml
 
-    if not (folder / "scenario.yaml").is_file():
-        (folder / "scenario.yaml").write_text(scenario_yaml(parse_scenario(p.scenario)), encoding="utf-8")
+    if not (folder / "scenario.yaml").is_file():  # (the point's data is already the resolved form)
+        (folder / "scenario.yaml").write_text(resolved_yaml(p.scenario), encoding="utf-8")
     if result.get("summary") is not None and not (folder / "summary.json").is_file():
         # (one line: json's C encoder, ten times the indented one's speed, which a 1,000-point campaign felt)
         (folder / "summary.json").write_text(json.dumps(result["summary"], default=str) + "\n", encoding="utf-8")

@@ -22,7 +22,7 @@ __all__ = ["metric_value", "row_of", "Journal", "write_table", "read_table", "JO
 
 JOURNAL = "points.jsonl"
 TABLE = "results.parquet"
-VOLATILE = ("wall_time_s", "worker", "attempts")  # columns that differ between two runs of one campaign
+VOLATILE = ("wall_time_s", "worker")  # columns that differ between two runs of one campaign
 
 
 def metric_value(summary: dict[str, Any] | None, name: str, fault_names: Iterable[str] = ()) -> Any:
@@ -73,7 +73,7 @@ def row_of(plan: Any, point: Any, result: dict[str, Any], version: str) -> dict[
     if result["status"] != "ok":
         row["passed"] = False
     row.update(status=result["status"], error=result.get("error"), wall_time_s=result.get("wall_time_s"),
-               worker=result.get("worker"), attempts=result.get("attempts", 1), scenario_hash=point.key,
+               worker=result.get("worker"), scenario_hash=point.key,
                version=version)
     return row
 

@@ -36,7 +36,7 @@ from vehicle import params
 from vehicle.formation import offsets
 
 __all__ = ["load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides", "json_schema",
-           "check", "translate", "parse_path"]
+           "check", "translate", "parse_path", "resolved_yaml"]
 
 _AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
 _STEP = re.compile(r"\.([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
@@ -380,8 +380,13 @@ def scenario_yaml(sc: Scenario) -> str:
     """The resolved form as YAML text (scenario.yaml in a run folder, ``validate --resolved``); libyaml's
     emitter where installed (the same representers, so the same text: 1.3 ms against 7.4 ms for seven.yaml,
     paid by every point of a campaign)."""
+    return resolved_yaml(scenario_to_dict(sc))
+
+
+def resolved_yaml(data: dict[str, Any]) -> str:
+    """YAML text of a resolved scenario's plain data (scenario_to_dict's), as scenario_yaml writes it."""
     dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
-    return yaml.dump(scenario_to_dict(sc), Dumper=dumper, sort_keys=False, default_flow_style=None, width=100)
+    return yaml.dump(data, Dumper=dumper, sort_keys=False, default_flow_style=None, width=100)
 
 
 def with_overrides(sc: Scenario, where: str = "the command line", **keys: Any) -> Scenario:

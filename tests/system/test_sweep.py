@@ -8,7 +8,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from swarm_emu.campaign.table import VOLATILE, read_table
+from swarm_emu.up.orchestrator import free_port
 from tests.system import netns
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -172,12 +172,6 @@ def test_an_existing_campaign_folder_is_neither_replaced_nor_resumed_by_accident
     assert _sweep(c, "--out", plain, "--resume").returncode == 2
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _kill_group(p: subprocess.Popen) -> None:
     if p.poll() is None:
         try:
@@ -200,7 +194,7 @@ def test_an_external_cluster_runs_the_campaign_and_a_worker_killed_mid_campaign_
 
 def _external_cluster_campaign(tmp_path: Path, net) -> None:
     host = net.ip if net else "127.0.0.1"
-    port = _free_port()
+    port = free_port()
     addr = f"tcp://{host}:{port}"
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -309,7 +303,7 @@ def test_keep_all_leaves_each_point_its_whole_run_folder(tmp_path):
 
 def test_a_scheduler_that_is_not_there_or_not_an_address_is_one_line(tmp_path):
     c = _write(tmp_path, "name: one\nscenario: SEVEN\nset: {duration_s: 2}\n")
-    gone = _sweep(c, "--out", tmp_path / "a", "--scheduler", f"tcp://127.0.0.1:{_free_port()}")
+    gone = _sweep(c, "--out", tmp_path / "a", "--scheduler", f"tcp://127.0.0.1:{free_port()}")
     assert gone.returncode == 3 and "cannot reach it" in gone.stderr and "Traceback" not in gone.stderr
     bad = _sweep(c, "--out", tmp_path / "b", "--scheduler", "127.0.0.1:8786")
     assert bad.returncode == 2 and "tls://HOST:PORT" in bad.stderr
