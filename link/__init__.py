@@ -10,4 +10,6 @@ bytes (Zenoh, MAVLink/UDP, in-memory).  Division of labour:
     stream     MAVLink frames found in a byte stream (serial lines, TCP), resynchronising on noise
     pacing     a byte stream's send side held to what its line carries (and RADIO_STATUS back-off)
     endpoint   a swarm link's endpoint in ArduPilot's syntax (serial, tcp, tcpclient, udpclient)
+    lines      the byte streams themselves: a serial device, a TCP server or client, opened and kept open
+    stream_transport  a vehicle's swarm link on a byte stream: paced out, framed in (serial radios, modems)
 """

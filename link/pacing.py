@@ -71,6 +71,11 @@ class Pacer:
         """The time between two sends: the rate's period (0 unpaced) plus the radio's slowdown."""
         return (1.0 / self.tx_rate_hz if self.tx_rate_hz else 0.0) + self.slowdown_ms / 1000.0
 
+    @property
+    def next_s(self) -> float:
+        """When the next frame may go (the line idle and the interval passed)."""
+        return max(self._line_free_s, self._next_s)
+
     def offer(self, frame: bytes, now_s: float) -> None:
         self.counts.offered += 1
         if len(self._queue) >= self.queue_frames:

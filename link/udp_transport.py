@@ -358,7 +358,7 @@ class UdpTransport(Transport):
                     callback(key[s], data)
 
     def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
-        return _UdpPolled(self, key_expr, capacity)
+        return DrainPolled(self, key_expr, capacity)
 
     def close(self) -> None:
         if self.closed:
@@ -378,11 +378,12 @@ def _without_frames(callback: Callable[[str, bytes], None]) -> Callable[[str, by
     return cb
 
 
-class _UdpPolled(Polled):
-    """The vehicle's socket and, unless ``key_expr`` names frames only, the control plane's samples on it
-    (a callback queues them and wakes the waiter through a pipe), read together by the loop's thread."""
+class DrainPolled(Polled):
+    """What a draining transport (``drain``, ``_key``, ``_socks``: a UdpTransport, a StreamTransport)
+    takes in and, unless ``key_expr`` names frames only, the control plane's samples on it (a callback
+    queues them and wakes the waiter through a pipe), read together by the loop's thread."""
 
-    def __init__(self, tr: UdpTransport, key_expr: str, capacity: int):
+    def __init__(self, tr, key_expr: str, capacity: int):
         self.tr = tr
         self._ctl: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=capacity)
         self._wake_r, self._wake_w = os.pipe()

@@ -91,6 +91,8 @@ class VehicleLoop:
         self.join = join
         self._join_pending = join is not None
         self.stamped = None  # what keeps receive times (a comms stack under test): a UDP transport, or _Arrivals
+        # the transport records each frame in the tlog itself, when it really sends it (a paced byte stream)
+        self.records_sent = getattr(transport, "on_written", False) is not False
         self._members = set(node.ids.tolist())
         self.truth_to = None  # (address, send) of the truth feed as MAVLink, if any
         self.truth_key: str | None = None  # the truth feed's Zenoh key, if any
@@ -316,6 +318,9 @@ class VehicleLoop:
         udp = self.ground_port if self.ground_port is not None else None
         if udp is not None:
             msg["udp"] = {"received": udp.received, "send_errors": udp.send_errors, "side_dropped": udp.side_dropped}
+        line_counts = getattr(self.tr, "line_counts", None)  # a swarm link on a byte stream (link.stream_transport)
+        if line_counts is not None:
+            msg["line"] = line_counts()
         if final:  # per neighbour: frames received, age of information (summarised: raw ages are megabytes)
             msg["rx_by_sender"] = {str(k): v for k, v in sorted(n.rx.items())}
             msg["sent"] = n.sent
@@ -405,7 +410,8 @@ class VehicleLoop:
             self.rec.events([{"event": "joined", "vehicle": self.node.vid, "life": self.join.get("life"),
                               "k": self.node.k, "t": self.node.t, "wall": self.wall()}])
         self.tr.put(self.k_frames, frame)
-        self.rec.frame(frame, self.strategy.tlog_time())
+        if not self.records_sent:
+            self.rec.frame(frame, self.strategy.tlog_time())
 
     def beat(self) -> None:
         """HEARTBEAT at 1 Hz on the frames key; the ground-station streams due at this step (the ground

@@ -10,6 +10,7 @@
     vehicles   a vehicle's NodeConfig from the scenario (the simulator and every process alike)
 faultspec  the faults: one tagged union, each kind's keys and expectations, what each mode can run
 stackspec  link.external: a comms stack in the loop (where frames go, the truth feed)
+swarmlink  mavlink.swarm_link: each vehicle's swarm link on a byte stream (serial, TCP), its endpoint
 keyfile    signing keys: read (0600 only), written new
 _base      what every section is made of (a frozen struct refusing unknown keys, numbers with bounds)
 """

@@ -335,6 +335,7 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
         if m.via is not None:
             raise src.bad(("mavlink", "via"), m.via, "is link.external's to say with a stack in the loop: "
                           "give link.external.send_to instead")
+    _check_swarm_link(sc, src)
     key_file = sc.signing.key_file
     if key_file is not None:
         base = Path(src.file).parent if src.file and Path(src.file).is_file() else Path.cwd()
@@ -344,6 +345,48 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
         except ValueError as e:
             raise src.bad(("signing", "key_file"), key_file, str(e)) from None
         force_setattr(sc, "signing", msgspec.structs.replace(sc.signing, key_file=str(path)))
+
+
+def _check_swarm_link(sc: Scenario, src: Source) -> None:
+    """Every vehicle's stream endpoint fills in and parses, no two share one, and the rest of the scenario
+    can run over streams (frames over MAVLink, in real time); a stack on the far end says so."""
+    from swarm_emu.scenario.swarmlink import endpoint_of
+
+    sl, ext, at = sc.mavlink.swarm_link, sc.link.external, ("mavlink", "swarm_link")
+    if sl is None:
+        if ext is not None and ext.swarm_link:
+            raise src.bad(("link", "external", "swarm_link"), True, "says the stack is on the far end of each "
+                          "vehicle's swarm link, but mavlink.swarm_link is not set", valid="mavlink: {swarm_link: "
+                          "{endpoint: 'serial:{radio}/{id}:57600'}}")
+        return
+    if sc.transport != "mavlink":
+        raise src.bad(("transport",), str(sc.transport), "carries no frame over mavlink.swarm_link: it needs "
+                      "transport: mavlink (or --transport mavlink)")
+    if sc.clock != "realtime":
+        raise src.bad(at, "...", "needs clock: realtime (a line paced to its capacity drops frames; in lockstep a "
+                      "vehicle waits for every neighbour's)")
+    if sc.mavlink.via is not None:
+        raise src.bad(("mavlink", "via"), sc.mavlink.via, "is the UDP swarm link's router: with mavlink.swarm_link "
+                      "the far end of each vehicle's stream carries its frames")
+    if ext is not None and not ext.swarm_link:
+        raise src.bad(("link", "external"), "...", "with mavlink.swarm_link the stack is on the far end of each "
+                      "vehicle's stream: give link.external: {swarm_link: true} (and truth_to, if it takes one)")
+    for vid in sl.endpoints:
+        if not (vid.isdigit() and 1 <= int(vid) <= sc.count):
+            raise src.bad(at + ("endpoints", vid), sl.endpoints[vid], f"is under {vid!r}, not a vehicle id",
+                          valid=f"1..{sc.count}")
+    seen: dict[str, int] = {}
+    for vid in sc.ids:
+        where = at + (("endpoints", str(vid)) if str(vid) in sl.endpoints else ("endpoint",))
+        try:
+            ep = endpoint_of(sc, vid)
+        except ValueError as e:
+            raise src.bad(where, sl.template(vid), f"vehicle {vid}: {e}") from None
+        own = ep.device if ep.kind == "serial" else f"{ep.kind}:{ep.host}:{ep.port}"
+        if own in seen:
+            raise src.bad(where, sl.template(vid), f"gives vehicle {vid} the endpoint of vehicle {seen[own]} ({own}): "
+                          "each vehicle needs its own (use {id} or {N+id})")
+        seen[own] = vid
 
 
 def _rule(src: Source, sc: Scenario, at: tuple, message: str) -> ScenarioError:

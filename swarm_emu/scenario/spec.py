@@ -59,6 +59,7 @@ from swarm_emu.scenario._base import IP_RE, Ipv4, Probability, Section as _Secti
 from swarm_emu.scenario._base import integer as _int, num as _num, opt as _opt, require as _require  # noqa: E402
 from swarm_emu.scenario.faultspec import Fault  # noqa: E402
 from swarm_emu.scenario.stackspec import External  # noqa: E402
+from swarm_emu.scenario.swarmlink import SwarmLink  # noqa: E402
 
 
 # -- vehicles ------------------------------------------------------------------------------------
@@ -310,6 +311,7 @@ class Mavlink(_Section):
         "signed with signing.key_file (with no key: nobody, the port is read only); open: anyone who can send "
         "to it. Reading (telemetry, parameters, REQUEST_MESSAGE) is always open"))] = "signed"
     origin: Origin = Origin()
+    swarm_link: Union[SwarmLink, None] = None
 
     def __post_init__(self) -> None:
         for key in ("host", "gcs", "via"):  # (the octets and ports a pattern cannot check: _base.check_address)

@@ -27,11 +27,14 @@ class External(_Section):
         "vehicle i hands its frames to host:send_to_base_port + i (a stack endpoint per vehicle)"))], None] = None
     host: Annotated[Ipv4, Meta(description="the host of send_to_base_port")] = "127.0.0.1"
     truth_to: Union[HostPort, None] = None  # the truth feed as MAVLink: each vehicle's true ODOMETRY, every step
+    swarm_link: Annotated[bool, Meta(description=(
+        "the stream form: the stack is on the far end of each vehicle's mavlink.swarm_link (a radio network, a "
+        "modem), and takes and delivers the frames there"))] = False
 
     def __post_init__(self) -> None:
-        given = [self.zenoh, self.send_to is not None, self.send_to_base_port is not None]
+        given = [self.zenoh, self.send_to is not None, self.send_to_base_port is not None, self.swarm_link]
         _require(sum(given) == 1, "send_to", "give send_to (one endpoint, HOST:PORT), send_to_base_port (one per "
-                 "vehicle) or zenoh: true, one of them")
+                 "vehicle), zenoh: true or swarm_link: true, one of them")
         for key in ("send_to", "truth_to", "host"):  # (the octets and ports a pattern cannot check)
             check_address(key, getattr(self, key))
 

@@ -55,6 +55,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "vehicles_detail": stats, **_aggregate(stats, sc, board), "link": link_stats.summary(),
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
              "silence_max_s": silence, **({"stack": stack} if stack is not None else {}),
+             **({"swarm_link": _line_summary(sc, stats)} if sc.mavlink.swarm_link is not None else {}),
              "ground_station": _ground_summary(sc, stats, vehicle_events, swarm.gcs_holder), "replay": replay,
              **({"replay_error": replay_error} if replay_error else {}),
              "access": {**(swarm.access.summary(swarm.external_credentials) if swarm.router is not None
@@ -284,7 +285,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                                        "cpu_s", "cpu_main_thread_s", "maxrss_mb", "rss_mb", "pss_mb", "uss_mb",
                                        "delivery_err_p50_ms", "delivery_err_p99_ms",
                                        "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped", "sent",
-                                       "accounting", "ground", "udp")}
+                                       "accounting", "ground", "udp", "line")}
         out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
     return out
 
@@ -302,6 +303,22 @@ def _aggregate(stats: list[dict[str, Any]], sc: Scenario, board: Any) -> dict[st
             "state_age_p50_ms": float(np.median(p50)) if p50 else None,
             "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected,
             "memory": {**_memory(stats), **board.memory_series()}}
+
+
+def _line_summary(sc: Scenario, stats: list[dict[str, Any]]) -> dict[str, Any]:
+    """The vehicles' byte-stream lines together (``mavlink.swarm_link``): frames offered, sent, dropped at
+    the sender's queue, bytes, framing errors, RADIO_STATUS back-off; each vehicle's in vehicles_detail."""
+    from swarm_emu.up.stream_plan import load_lines
+
+    lines = [s["line"] for s in stats if s.get("line")]
+    total = {k: sum(ln.get(k, 0) for ln in lines) for k in ("offered", "sent", "queue_dropped", "bytes_sent",
+                                                              "not_connected", "frames_in", "bad_frame", "noise_bytes",
+                                                              "not_member", "radio_status", "reconnects")}
+    dur = sc.duration_s
+    return {**total, "sent_hz_per_vehicle": total["sent"] / dur / max(1, len(lines)),
+            "dropped_share": total["queue_dropped"] / total["offered"] if total["offered"] else 0.0,
+            "slowdown_max_ms": max((ln.get("slowdown_max_ms", 0) for ln in lines), default=0),
+            "load": load_lines(sc)}
 
 
 def _memory(stats: list[dict[str, Any]]) -> dict[str, Any]:

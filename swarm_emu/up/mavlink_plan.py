@@ -32,7 +32,7 @@ from swarm_emu.errors import RunError
 from swarm_emu.scenario import Scenario, with_overrides
 from swarm_emu.scenario.spec import MULTICAST_GROUP
 
-__all__ = ["resolve_ports", "describe", "udp_holder", "announce_gcs_port", "AUTO_BASE_PORT", "AUTO_BLOCK", "AUTO_BLOCKS"]
+__all__ = ["resolve_ports", "describe", "frames_on_udp", "needs_udp", "udp_holder", "announce_gcs_port", "AUTO_BASE_PORT", "AUTO_BLOCK", "AUTO_BLOCKS"]
 
 AUTO_BASE_PORT = 14600  # above the ground stations' 14550-14560
 AUTO_BLOCK = 300  # ports per block: room for the 250 sysids of a swarm
@@ -62,12 +62,19 @@ def _in_use(host: str, port: int) -> bool:
         s.close()
 
 
-def _needs_udp(sc: Scenario) -> bool:
-    return sc.transport == "mavlink" or sc.mavlink.gcs_addr is not None
+def frames_on_udp(sc: Scenario) -> bool:
+    """The vehicles' frames go between them over UDP (not Zenoh, not a stream: ``mavlink.swarm_link``)."""
+    return sc.transport == "mavlink" and sc.mavlink.swarm_link is None
+
+
+def needs_udp(sc: Scenario) -> bool:
+    """Each vehicle needs its UDP port: frames on it, a ground station, or a truth feed sent from it."""
+    ext = sc.link.external
+    return frames_on_udp(sc) or sc.mavlink.gcs_addr is not None or (ext is not None and ext.truth_addr is not None)
 
 
 def resolve_ports(sc: Scenario) -> tuple[Scenario, socket.socket | None]:
-    if not _needs_udp(sc):
+    if not needs_udp(sc):
         return sc, None
     m = sc.mavlink
     gcs = m.gcs_addr
@@ -181,7 +188,7 @@ def _plain(m) -> dict[str, Any]:
 def describe(sc: Scenario) -> dict[str, Any] | None:
     """What a MAVLink tool needs to reach the swarm: each vehicle's UDP endpoint, the ground station,
     the router in between (``via``), whether frames are signed (never the key)."""
-    if not _needs_udp(sc):
+    if not needs_udp(sc):
         return None
     m = sc.mavlink
     return {"transport": str(sc.transport), "host": m.host, "base_port": m.base_port,

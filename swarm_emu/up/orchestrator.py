@@ -43,6 +43,7 @@ from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up import control
 from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
+from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
 from swarm_emu.up.procfaults import ProcessFaults, drive_faults
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.placement import pin as pin_cpu
@@ -125,6 +126,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                        "a swarm can use; run it with `swarm-emu sim` instead")
     check_runnable(sc, "up")
     sc, port_lock = resolve_ports(sc)  # (the MAVLink port plan: its base port chosen now, and in scenario.yaml)
+    check_lines(sc)  # (a stream swarm link: every device there and free, before anything starts)
     path = Path(out) if out else default_run_dir(sc.name)
     keys = Keys(sc.name)
     eta0, eta_dot0 = initial_states(sc)
@@ -162,6 +164,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
                          vehicles_endpoint=swarm.vehicle_endpoint, cpu=placement.router_cpu if placement else None)
             _write_endpoints(path, sc, keys, swarm, placement)
             swarm.gcs_holder = announce_gcs_port(sc, folder.event, quiet)
+            announce_load(sc, folder.event, quiet)  # (a stream swarm link offered more than it carries)
             _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]
@@ -323,9 +326,9 @@ def _wait_ready(folder, board, children, intr, timeout_s, prog) -> None:
         if failed and any("cannot reach" in c.tail() for c in failed):
             c = failed[0]
             raise RunError(f"vehicle {c.vid} could not connect: {c.tail()}")
-        if failed and any(" is in use" in c.tail() for c in failed):
-            c = next(c for c in failed if " is in use" in c.tail())
-            raise RunError(c.tail(1))
+        said = [c for c in failed if any(w in c.tail() for w in (" is in use", " is busy", " does not exist"))]
+        if said:  # (a port, a device taken between the check and the vehicle's open: its own one line)
+            raise RunError(said[0].tail(1))
         if all(board.ready(v) for v in alive):
             folder.event("all_ready", vehicles=alive)
             return
@@ -488,7 +491,7 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placem
             "clock_key": keys.clock, "status_key": keys.all_status,
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
                           "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()],
-            "mavlink": describe(sc)}
+            "mavlink": describe(sc), "swarm_link": describe_lines(sc)}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
 
 

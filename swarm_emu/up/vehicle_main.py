@@ -14,6 +14,7 @@ Exit codes: 0 done or stopped, 3 the transport could not be opened, 4 parent gon
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import json
 import os
@@ -28,13 +29,17 @@ import numpy as np
 
 from link.model import DECISION_DTYPE
 from link.transport import Keys, TransportError
+from link.pacing import Pacer
+from link.stream_transport import StreamTransport, line_bytes_per_s, open_line
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.spec import MULTICAST_GROUP
+from swarm_emu.scenario.swarmlink import endpoint_of
 from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.stack.measure import RX_DTYPE
 from swarm_emu.up.access import AUTH_ENV
+from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.ground import GroundStation
@@ -88,7 +93,7 @@ class FileRecorder(Recorder):
             self.events_file.write("\n")
         self._events: list[str] = []
         self._rows: list[str] = []
-        self._frames: list[bytes] = []
+        self._frames: collections.deque = collections.deque()  # (appended by a stream's service thread too)
         self._links: list[str] = []
 
     def samples(self, rows: np.ndarray) -> None:
@@ -131,8 +136,8 @@ class FileRecorder(Recorder):
             self.csv.flush()
             self._rows = []
         if self._frames:
-            self.tlog.write(b"".join(struct.pack(">Q", int(t * 1e6)) + f for t, f in self._frames))
-            self._frames = []
+            frames, take = self._frames, self._frames.popleft
+            self.tlog.write(b"".join(struct.pack(">Q", int(t * 1e6)) + f for t, f in (take() for _ in range(len(frames)))))
         if self._links:
             self.link.write(b"".join(self._links))
             self.link.flush()
@@ -170,8 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     from link.zenoh_transport import ZenohTransport
 
     keys = Keys(sc.name)
-    try:  # the vehicle's MAVLink endpoint first: a port in use is a one-line error, before anything is opened
+    try:  # the vehicle's MAVLink endpoints first: a port in use is a one-line error, before anything is opened
         udp = _udp_endpoint(sc, node.vid, keys)
+        stream = _stream_endpoint(sc, node.vid, keys)
     except TransportError as e:
         print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
         return 3
@@ -188,7 +194,9 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.1)
     if udp is not None:
         udp.control = control
-    transport = udp if sc.transport == "mavlink" else control
+    if stream is not None:
+        stream.control = control
+    transport = stream or (udp if sc.transport == "mavlink" else control)
     rec = FileRecorder(folder, node.vid, append=join is not None)
     ground = None
     if udp is not None:  # (with no ground station, what comes to the port is still parsed and counted)
@@ -197,16 +205,19 @@ def main(argv: list[str] | None = None) -> int:
         ground.radio_off_allowed = sc.clock == "realtime"
     loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
                        ground_port=udp if ground is not None else None,
-                       early_publish=sc.link.external is None and (sc.mavlink.via is None or sc.transport != "mavlink"),
+                       early_publish=sc.link.external is None and stream is None
+                       and (sc.mavlink.via is None or sc.transport != "mavlink"),
                        gcs_key=sc.transport == "zenoh", join=join,
                        zenoh_stack=sc.link.external is not None and sc.link.external.zenoh)
     ext = sc.link.external
     if ext is not None:  # a comms stack under test: what it delivers measured, the truth fed to it
         if not ext.zenoh:
-            loop.stamped = udp
+            loop.stamped = stream or udp
         loop.truth_key = f"swarm/{sc.name}/{node.vid}/truth"
         if ext.truth_addr is not None:
             loop.truth_to = (ext.truth_addr, udp.send_to)
+    if stream is not None:  # the tlog has each frame when it went on the line (real time only)
+        stream.on_written = lambda f: rec.frame(f, time.time())
     if ground is not None:  # its frames on the loop's tlog clock (the scenario's, in lockstep)
         ground._record = lambda f: rec.frame(f, loop.strategy.tlog_time())
 
@@ -232,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     final["maxrss_mb"] = peak_rss_mb()
     final.update(memory_mb())  # (rss, pss, uss now: the fork server's shared pages counted once in pss)
     (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
-    for t in {id(x): x for x in (transport, udp, control) if x is not None}.values():
+    for t in {id(x): x for x in (transport, stream, udp, control) if x is not None}.values():
         t.close()
     return 0
 
@@ -249,7 +260,7 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     """The vehicle's MAVLink endpoint on its port of the plan (``mavlink.base_port``, set by the orchestrator),
     if frames go over UDP or a ground station is to see it; its control transport is set once open."""
     m = sc.mavlink
-    if sc.transport != "mavlink" and m.gcs_addr is None:
+    if not needs_udp(sc):
         return None
     plan = PortPlan(m.host, m.base_port)
     sock = bind_udp(m.host, plan.port_of(vid), f"vehicle {vid}'s port of mavlink.base_port {m.base_port}")
@@ -258,7 +269,7 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     ext = sc.link.external
     udp_stack = ext is not None and not ext.zenoh
     trusted = None
-    if sc.transport == "mavlink":
+    if frames_on_udp(sc):
         members = set(ids)
         if ext is not None:  # a comms stack under test: frames to it, what it delivers taken and measured
             peers = [ext.addr_of(vid)]
@@ -276,7 +287,19 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     return UdpTransport(sock, peers=peers, frames_key=keys.frames(vid), key_of=keys.frames, members=members,
                         control=None, sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
                         unchecked_key=keys.unchecked_frames, group_sock=group, trusted=trusted,
-                        stamp=udp_stack, trust_any=udp_stack)
+                        stamp=udp_stack and frames_on_udp(sc), trust_any=udp_stack)
+
+
+def _stream_endpoint(sc, vid: int, keys: Keys) -> StreamTransport | None:
+    """The vehicle's swarm link on a byte stream (``mavlink.swarm_link``), opened and paced; None on UDP."""
+    sl = sc.mavlink.swarm_link
+    if sl is None:
+        return None
+    ep = endpoint_of(sc, vid)  # (checked when the scenario was loaded)
+    pacer = Pacer(line_bytes_per_s(ep, sl.line_bytes_per_s), queue_frames=sl.queue_frames, tx_rate_hz=sl.tx_rate_hz)
+    ext = sc.link.external
+    return StreamTransport(open_line(ep), frames_key=keys.frames(vid), key_of=keys.frames, members=set(sc.ids),
+                           control=None, pacer=pacer, stamp=ext is not None, radio_status=sl.radio_status).start()
 
 
 if __name__ == "__main__":
