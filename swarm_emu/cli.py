@@ -16,6 +16,7 @@ from typing import Sequence
 
 from swarm_emu import __version__
 from swarm_emu.campaign.commands import campaign_parsers, is_campaign, validate_campaign
+from swarm_emu.stack.commands import stack_parsers
 from swarm_emu.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -47,9 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"swarm-emu {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     # one function a command, each naming its handler (set_defaults(func=...))
-    for add in (_attack_parser, _control_parsers, _status_parser, _keygen_parser, _channel_parser,
+    for add in (_attack_parser, _control_parsers, _status_parser, _keygen_parser,
                 _fit_link_parser, _validate_parser, _sim_parser, _up_parser, _schema_parser, _bench_parser):
         add(sub)
+    stack_parsers(sub, EPILOG)
     campaign_parsers(sub, EPILOG)
     return p
 
@@ -124,30 +126,6 @@ def _keygen_parser(sub) -> None:
                         "file is never replaced).  Use it with --signing-key FILE or signing.key_file.")
     kg.add_argument("file", metavar="FILE")
     kg.set_defaults(func=_keygen)
-
-
-def _channel_parser(sub) -> None:
-    """`swarm-emu channel`."""
-    ch = sub.add_parser("channel", help="swarm-emu's link model as a comms stack out of process (link.external)",
-                        description="The reference comms stack: listens where SCENARIO's link.external hands the "
-                        "frames, decides each one's fate with MODEL's link (range, delay, jitter, loss, modem, "
-                        "seed) from the truth feed, and delivers it to the receiver's port when due.  Start it, "
-                        "then `swarm-emu up SCENARIO`.  Prints its counts as JSON when stopped.", epilog=EPILOG,
-                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    ch.add_argument("scenario", metavar="SCENARIO", help="the run's scenario (with link.external and a fixed "
-                                                         "mavlink.base_port)")
-    ch.add_argument("--model", required=True, metavar="MODEL", help="a scenario whose link section (and seed) "
-                                                                     "the channel applies")
-    ch.add_argument("--duration-s", type=float, metavar="S", help="stop after this long (default: until "
-                    "stopped, or 5 s without traffic once some came)")
-    ch.add_argument("--run", metavar="RUN", help="the Zenoh form (link.external.zenoh): the run's --out folder, "
-                    "whose external credentials the channel connects with (it waits for them)")
-    ch.add_argument("--log", metavar="FILE.npy", help="write every state frame it delivered (src, dst, time_usec, "
-                    "t_in, t_out) there: what it really did")
-    ch.add_argument("--pack-bytes", type=int, metavar="N", help="frames due together for one vehicle go "
-                    "back to back in datagrams (Zenoh form: samples) of up to N bytes, as a modem driver hands on what it read "
-                    "at once (default 1400; 0: one frame a datagram, as a MAVLink router sends them)")
-    ch.set_defaults(func=_channel)
 
 
 def _fit_link_parser(sub) -> None:
@@ -365,12 +343,6 @@ def _control(args) -> int:
         return EXIT_USAGE
     print(rep.get("message") or json.dumps({k: v for k, v in rep.items() if k not in ("id", "op", "ok")}))
     return EXIT_OK
-
-
-def _channel(args) -> int:
-    from swarm_emu.stack.channel import main_channel
-
-    return main_channel(args.scenario, args.model, args.duration_s, args.log, args.run, args.pack_bytes)
 
 
 def _fit_link(args) -> int:
