@@ -5,6 +5,8 @@
     parse_endpoint("tcp:0.0.0.0:5762")            -> the same on every interface (said out loud)
     parse_endpoint("tcpclient:192.0.2.10:9200")   -> a TCP client (a modem's socket)
     parse_endpoint("udpclient:127.0.0.1:14700")   -> UDP to HOST:PORT (today's swarm link)
+    parse_endpoint("udpin:127.0.0.1:14570")       -> UDP received on HOST:PORT, answered to its sender
+                                                     (where SITL's ``udpclient:`` port sends)
 
 ``uart:`` is read as ``serial:`` (ArduPilot's name).  A TCP server binds loopback unless given a host: a
 port that listens is something an outsider can send to.  ValueError names what is wrong and what is valid.
@@ -17,10 +19,10 @@ from dataclasses import dataclass
 
 __all__ = ["Endpoint", "parse_endpoint", "KINDS", "BAUD_MIN", "BAUD_MAX"]
 
-KINDS = ("serial", "tcp", "tcpclient", "udpclient")
+KINDS = ("serial", "tcp", "tcpclient", "udpclient", "udpin")
 BAUD_MIN, BAUD_MAX = 300, 4_000_000
 _FORMS = ("serial:DEVICE:BAUD (e.g. serial:/dev/ttyUSB0:57600), tcp:[HOST:]PORT[:wait], tcpclient:HOST:PORT, "
-          "udpclient:HOST:PORT")
+          "udpclient:HOST:PORT, udpin:HOST:PORT")
 
 
 @dataclass(frozen=True)

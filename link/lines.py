@@ -3,7 +3,8 @@
     open_line(endpoint)  a serial device (raw 8N1 at its baud, held exclusively: a device another process
                          holds is ``busy``), a TCP server (loopback unless told; ``:wait`` holds the open
                          until its peer connects; a newer peer replaces the last) or a TCP client
-                         (connecting again whenever the connection is lost)
+                         (connecting again whenever the connection is lost); UDP received on a port
+                         and answered to its sender (``udpin``: a real vehicle's MAVLink)
 
 Each is a ``Line``: ``fds`` to wait on, ``read`` and ``write`` that never block, ``poll`` to accept or
 reconnect.  Errors opening one are TransportError, one line naming the endpoint.
@@ -24,7 +25,7 @@ from collections.abc import Callable
 from link.endpoint import Endpoint
 from link.transport import TransportError
 
-__all__ = ["Line", "SerialLine", "TcpServerLine", "TcpClientLine", "open_line", "READ_BYTES", "WAIT_TIMEOUT_S",
+__all__ = ["Line", "SerialLine", "TcpServerLine", "TcpClientLine", "UdpInLine", "open_line", "READ_BYTES", "WAIT_TIMEOUT_S",
            "RECONNECT_S"]
 
 READ_BYTES = 65_536  # one read: what a line can have waiting between two steps, many times over
@@ -244,6 +245,53 @@ class TcpClientLine(Line):
             self._pending = None
 
 
+class UdpInLine(Line):
+    """UDP received on host:port (a vehicle's ``udpclient:`` sends there), written back to whoever sent
+    last: a datagram read is what ``read`` returns, frames back to back as a stream's would be."""
+
+    def __init__(self, endpoint: Endpoint):
+        super().__init__(endpoint)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind((endpoint.host, endpoint.port))
+        except OSError as e:
+            s.close()
+            why = "is in use" if e.errno == errno.EADDRINUSE else f"cannot be bound ({e.strerror})"
+            raise TransportError(f"UDP port {endpoint.host}:{endpoint.port} ({endpoint}) {why}") from None
+        s.setblocking(False)
+        self._sock = s
+        self.fd = s.fileno()
+        self.peer: tuple[str, int] | None = None
+
+    @property
+    def connected(self) -> bool:
+        return self.peer is not None
+
+    def read(self) -> bytes:
+        try:
+            data, addr = self._sock.recvfrom(READ_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            return b""
+        if self.peer != addr:
+            self.reconnects += self.peer is not None
+            self.peer = addr
+        return data
+
+    def write(self, data: bytes) -> int:
+        if self.peer is None:
+            return 0
+        try:
+            return self._sock.sendto(data, self.peer)
+        except OSError:
+            return 0
+
+    def close(self) -> None:
+        self._sock.close()
+        self.fd = None
+
+
 def _stream_socket(s: socket.socket) -> None:
     s.setblocking(False)
     s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # a frame goes when the pacer says, not batched
@@ -257,4 +305,6 @@ def open_line(endpoint: Endpoint, stop: Callable[[], bool] = lambda: False) -> L
         return TcpServerLine(endpoint, stop)
     if endpoint.kind == "tcpclient":
         return TcpClientLine(endpoint)
+    if endpoint.kind == "udpin":
+        return UdpInLine(endpoint)
     raise TransportError(f"swarm link {endpoint}: {endpoint.kind} is not a byte stream (serial, tcp, tcpclient)")

@@ -180,7 +180,7 @@ class Realtime:
         # few milliseconds stalled every vehicle's next step
         lp.next_status = origin + lp.status_every_s * rank / n
         lp.next_flush = origin + lp.flush_every_s * (rank + 0.5) / n
-        mono, stats, inbox, early = lp.mono, lp.stats, lp.inbox, lp.early_publish
+        mono, stats, inbox, early, member = lp.mono, lp.stats, lp.inbox, lp.early_publish, lp.member
         if lp.join is not None:  # a new process of the vehicle: from the step whose release is next
             node.k = max(node.k, math.ceil((mono() - origin - phase_s) / h))
         last_look = mono()
@@ -208,6 +208,8 @@ class Realtime:
                 break
             late = mono() - deadline
             stats.lateness_s.add(late)
+            if member is not None:  # a real vehicle's stand-in: its state now (swarm_emu.up.member)
+                member.sync(node, forward=False)
             if late > stats.worst_lateness_s:
                 stats.worst_lateness_s, stats.worst_k = late, node.k
             # the initial state; every later one goes out when computed, or (frames that leave for a tool
@@ -221,6 +223,8 @@ class Realtime:
             lp.poll_frames()
             now_us = (mono() - origin) * 1e6
             node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
+            if member is not None:  # (the law's next state thrown away: the real vehicle's sent instead)
+                member.sync(node)
             if early and node.transmits and node.k < node.cfg.steps:
                 lp.publish(node.frame())
             lp.record()

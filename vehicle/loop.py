@@ -33,6 +33,7 @@ from vehicle import faults
 from vehicle.clock import STRATEGIES, Clock
 from vehicle.loopstats import LoopStats, ms, quantiles, rss_now_mb
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
+from vehicle.records import Recorder
 
 if TYPE_CHECKING:
     from vehicle.ground import GroundStation
@@ -48,31 +49,6 @@ MIN_QUEUE = 4096
 GROUND_EVERY_S = 0.01  # how often ground stations' messages are looked at (and answered), at most
 
 _CLOCK, _IGNORE, _CONTROL, _RX = -10, -11, -12, -13  # key ids that are not vehicles
-
-
-class Recorder:
-    """Where a vehicle writes what it did.  The process entry gives a file-backed one."""
-
-    def samples(self, rows: np.ndarray) -> None:
-        """Own samples, rows of (t, eta (6), eta_dot (6)), oldest first."""
-
-    def frame(self, data: bytes, t_unix_s: float) -> None:
-        """A frame sent, at the tlog time ``t_unix_s`` (wall clock; lockstep: the scenario clock)."""
-
-    def events(self, events: list[dict]) -> None:
-        """The vehicle's own events (ground-station links, parameters set), oldest first."""
-
-    def decisions(self, records: np.ndarray) -> None:
-        """Link decisions since the last flush, link.model.DECISION_DTYPE rows (frames dropped on arrival
-        among them)."""
-
-    def arrivals(self, items: list[tuple[int, bytes]]) -> None:
-        """Frames a comms stack under test delivered, each with its kernel receive time (ns, wall clock)."""
-
-    def flush(self) -> None:
-        """Write out what is held (the loop calls it every ``flush_every_s``)."""
-
-    def close(self) -> None: ...
 
 
 class VehicleLoop:
@@ -91,6 +67,9 @@ class VehicleLoop:
         self.join = join
         self._join_pending = join is not None
         self.stamped = None  # what keeps receive times (a comms stack under test): a UDP transport, or _Arrivals
+        # a real vehicle this process stands in for (swarm_emu.up.member): its state, not the law's, is sent
+        # and recorded; the states delivered to it are sent on to it; while it is silent nothing is sent
+        self.member = None
         # the transport records each frame in the tlog itself, when it really sends it (a paced byte stream)
         self.records_sent = getattr(transport, "on_written", False) is not False
         self._members = set(node.ids.tolist())
@@ -318,6 +297,8 @@ class VehicleLoop:
         udp = self.ground_port if self.ground_port is not None else None
         if udp is not None:
             msg["udp"] = {"received": udp.received, "send_errors": udp.send_errors, "side_dropped": udp.side_dropped}
+        if self.member is not None:
+            msg["external"] = dict(self.member.counts)
         line_counts = getattr(self.tr, "line_counts", None)  # a swarm link on a byte stream (link.stream_transport)
         if line_counts is not None:
             msg["line"] = line_counts()
@@ -403,6 +384,8 @@ class VehicleLoop:
 
     def publish(self, frame: bytes) -> None:
         """Send a frame to the swarm (signed here, each time it is sent) and record it in the tlog."""
+        if self.member is not None and self.member.silent:
+            return  # (a real vehicle that is not heard is not spoken for)
         if self.signer is not None:
             frame = self.signer.sign(frame)
         if self._join_pending:  # a new process's first frame: when it is back (kill-to-rejoin time)
@@ -444,6 +427,9 @@ class VehicleLoop:
         self._flush()
 
     def _flush(self) -> None:
+        if self.member is not None and self.member.events:
+            self.rec.events(self.member.events)
+            self.member.events = []
         if self.stamped is not None:
             got = self.stamped.take_arrivals()
             if got:

@@ -1,12 +1,12 @@
 """What a vehicle keeps of its own run: the age of each state it used (AgeLog) and its own samples
 not yet taken by the recorder (Samples).  Pure numpy; bounded (AgeLog's ring) or emptied at every
-flush (Samples)."""
+flush (Samples).  ``Recorder``: where the loop writes them (the process entry gives a file-backed one)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["AgeLog", "Samples"]
+__all__ = ["AgeLog", "Samples", "Recorder"]
 
 
 class AgeLog:
@@ -76,3 +76,28 @@ class Samples:
         out = self.rows[:self.n].copy()
         self.n = 0
         return out
+
+
+class Recorder:
+    """Where a vehicle writes what it did.  The process entry gives a file-backed one."""
+
+    def samples(self, rows: np.ndarray) -> None:
+        """Own samples, rows of (t, eta (6), eta_dot (6)), oldest first."""
+
+    def frame(self, data: bytes, t_unix_s: float) -> None:
+        """A frame sent, at the tlog time ``t_unix_s`` (wall clock; lockstep: the scenario clock)."""
+
+    def events(self, events: list[dict]) -> None:
+        """The vehicle's own events (ground-station links, parameters set), oldest first."""
+
+    def decisions(self, records: np.ndarray) -> None:
+        """Link decisions since the last flush, link.model.DECISION_DTYPE rows (frames dropped on arrival
+        among them)."""
+
+    def arrivals(self, items: list[tuple[int, bytes]]) -> None:
+        """Frames a comms stack under test delivered, each with its kernel receive time (ns, wall clock)."""
+
+    def flush(self) -> None:
+        """Write out what is held (the loop calls it every ``flush_every_s``)."""
+
+    def close(self) -> None: ...

@@ -202,3 +202,7 @@ def check_runnable(sc, mode: str) -> None:
             why = "sends datagrams to the vehicles' UDP ports: it needs transport: mavlink (or --transport mavlink)"
         if why:
             raise ScenarioError(sc.source, ("faults", i, "type"), why, value=kind, has_value=True, valid=valid)
+    if sc.vehicles.external and mode == "sim":
+        raise ScenarioError(sc.source, ("vehicles", "external"), "are real vehicles: the in-process simulator has "
+                            "none to run (run the scenario with `swarm-emu up`; `sim` of the same scenario without "
+                            "vehicles.external runs the project's law for them)", value="...", has_value=True)

@@ -59,7 +59,7 @@ from swarm_emu.scenario._base import IP_RE, Ipv4, Probability, Section as _Secti
 from swarm_emu.scenario._base import integer as _int, num as _num, opt as _opt, require as _require  # noqa: E402
 from swarm_emu.scenario.faultspec import Fault  # noqa: E402
 from swarm_emu.scenario.stackspec import External  # noqa: E402
-from swarm_emu.scenario.swarmlink import SwarmLink  # noqa: E402
+from swarm_emu.scenario.swarmlink import ExternalVehicle, SwarmLink  # noqa: E402
 
 
 # -- vehicles ------------------------------------------------------------------------------------
@@ -94,6 +94,8 @@ class Vehicles(_Section):
 
     count: _int("number of vehicles; ids are 1..count", ge=1, le=MAX_VEHICLES)
     initial: Union[InitialBox, list[InitialState]]
+    external: Annotated[list[ExternalVehicle], Meta(description=(
+        "real vehicles that are members of the formation (up, in real time): swarm-emu runs no law for them"))] = []
 
 
 class Formation(_Section):

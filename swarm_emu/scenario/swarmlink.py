@@ -1,5 +1,6 @@
-"""``mavlink.swarm_link``: the section declared (as spec.py's are, which imports it), each vehicle's
-endpoint filled in and parsed (README "Hardware in the loop").
+"""Links to hardware, declared as spec.py's sections are (spec.py imports them): ``mavlink.swarm_link``
+(each vehicle's swarm link on a byte stream) and ``vehicles.external`` (a real vehicle as a member of
+the formation); each endpoint filled in and parsed (README "Hardware in the loop").
 
     radio_dir(run)         the folder where ``swarm-emu radio`` names its ports for run ``run``:
                            $XDG_RUNTIME_DIR/swarm-emu/radio/<run> (else /tmp/swarm-emu-<uid>/radio/<run>),
@@ -14,16 +15,17 @@ import os
 import re
 from pathlib import Path
 
-from typing import Annotated, Union
+from typing import Annotated, Literal, Union
 
 from msgspec import Meta
 
 from link.endpoint import Endpoint, parse_endpoint
 from swarm_emu.scenario._base import Section, integer, opt
 
-__all__ = ["SwarmLink", "radio_dir", "fill", "endpoint_of", "STREAM_KINDS"]
+__all__ = ["SwarmLink", "ExternalVehicle", "MEMBER_KINDS", "radio_dir", "fill", "endpoint_of", "STREAM_KINDS"]
 
 STREAM_KINDS = ("serial", "tcp", "tcpclient")
+MEMBER_KINDS = ("serial", "tcp", "tcpclient", "udpin")  # where a real vehicle's MAVLink can come from
 _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 _PLUS_ID = re.compile(r"^\s*(\d{1,5})\s*\+\s*id\s*$")
 
@@ -50,6 +52,31 @@ class SwarmLink(Section):
     def template(self, vid: int) -> "str | None":
         """Vehicle ``vid``'s endpoint as written (placeholders not yet filled)."""
         return self.endpoints.get(str(vid), self.endpoint)
+
+
+
+class ExternalVehicle(Section):
+    """A real vehicle (an autopilot, ArduPilot SITL, an AUV's companion computer) as a member of the
+    formation: swarm-emu runs no law for it.  Its state comes from its MAVLink; the swarm's states go
+    to it through the link model, as to any member (swarm_emu/up/member.py)."""
+
+    id: integer("its vehicle id in the formation (its H_i is the formation's for that id)", ge=1, le=250)
+    endpoint: Annotated[str, Meta(description=(
+        "where its MAVLink comes from: udpin:HOST:PORT (it sends there, e.g. SITL's udpclient:), tcp:[HOST:]PORT "
+        "(it connects), tcpclient:HOST:PORT (SITL's tcp:5760), serial:DEVICE:BAUD"))]
+    state: Annotated[Literal["odometry", "local_position_ned"], Meta(description=(
+        "what gives its state: ODOMETRY (body velocities), or LOCAL_POSITION_NED with ATTITUDE"))] = "odometry"
+    sysid: Union[Annotated[int, Meta(ge=1, le=255, description="the sysid it sends with; default its id")], None] = None
+    silent_after_s: opt("no state for this long is a blackout: it sends nothing to the swarm until it is back",
+                        gt=0.0) = None
+
+    @property
+    def mav_sysid(self) -> int:
+        return self.id if self.sysid is None else self.sysid
+
+    @property
+    def silence_s(self) -> float:
+        return 1.0 if self.silent_after_s is None else self.silent_after_s
 
 
 def radio_dir(run: str) -> Path:

@@ -13,6 +13,7 @@
     attack         `swarm-emu attack`: hostile datagrams to a running swarm's UDP ports
     mavlink_plan   the MAVLink/UDP port plan: each vehicle's port, peers and ground station
     stream_plan    swarm links on byte streams: each device and port checked, the offered load said
+    member         a real vehicle as a member of the formation, from the process that stands in for it
     control        inject, clear and status: requests checked and answered by the orchestrator
 
 Imports nothing of ``swarm_emu.sim``: what both need is in ``scenario`` and ``results``.

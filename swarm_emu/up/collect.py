@@ -56,6 +56,8 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              "age_of_information": aoi_summary(aoi), "link_accounting": books,
              "silence_max_s": silence, **({"stack": stack} if stack is not None else {}),
              **({"swarm_link": _line_summary(sc, stats)} if sc.mavlink.swarm_link is not None else {}),
+             **({"external_vehicles": {str(d["id"]): d["external"] for d in stats if d.get("external")}}
+                if sc.vehicles.external else {}),
              "ground_station": _ground_summary(sc, stats, vehicle_events, swarm.gcs_holder), "replay": replay,
              **({"replay_error": replay_error} if replay_error else {}),
              "access": {**(swarm.access.summary(swarm.external_credentials) if swarm.router is not None
@@ -285,7 +287,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                                        "cpu_s", "cpu_main_thread_s", "maxrss_mb", "rss_mb", "pss_mb", "uss_mb",
                                        "delivery_err_p50_ms", "delivery_err_p99_ms",
                                        "delivery_err_max_ms", "loop_s", "loop_cpu_s", "queue_dropped", "sent",
-                                       "accounting", "ground", "udp", "line")}
+                                       "accounting", "ground", "udp", "line", "external")}
         out.append({"id": v, "pid": children[v].proc.pid, "exit": children[v].exit, **keep})
     return out
 

@@ -29,17 +29,19 @@ import numpy as np
 
 from link.model import DECISION_DTYPE
 from link.transport import Keys, TransportError
+from link.endpoint import parse_endpoint
 from link.pacing import Pacer
 from link.stream_transport import StreamTransport, line_bytes_per_s, open_line
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.spec import MULTICAST_GROUP
-from swarm_emu.scenario.swarmlink import endpoint_of
+from swarm_emu.scenario.swarmlink import endpoint_of, fill
 from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.stack.measure import RX_DTYPE
 from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
+from swarm_emu.up.member import ExternalMember
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.ground import GroundStation
@@ -178,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     try:  # the vehicle's MAVLink endpoints first: a port in use is a one-line error, before anything is opened
         udp = _udp_endpoint(sc, node.vid, keys)
         stream = _stream_endpoint(sc, node.vid, keys)
+        member = _member(sc, node)
     except TransportError as e:
         print(f"vehicle {cfg['vid']}: {e}", file=sys.stderr)
         return 3
@@ -216,6 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         loop.truth_key = f"swarm/{sc.name}/{node.vid}/truth"
         if ext.truth_addr is not None:
             loop.truth_to = (ext.truth_addr, udp.send_to)
+    loop.member = member  # (a real vehicle's stand-in: swarm_emu.up.member)
     if stream is not None:  # the tlog has each frame when it went on the line (real time only)
         stream.on_written = lambda f: rec.frame(f, time.time())
     if ground is not None:  # its frames on the loop's tlog clock (the scenario's, in lockstep)
@@ -242,6 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     final["cpu_main_thread_s"] = time.thread_time()  # our Python; the rest is Zenoh's threads
     final["maxrss_mb"] = peak_rss_mb()
     final.update(memory_mb())  # (rss, pss, uss now: the fork server's shared pages counted once in pss)
+    if member is not None:
+        member.close()  # (a blackout still on at the end counted to it)
+        final["external"] = dict(member.counts)
     (folder / "vehicles" / f"{node.vid}.stats.json").write_text(json.dumps(final, indent=1))
     for t in {id(x): x for x in (transport, stream, udp, control) if x is not None}.values():
         t.close()
@@ -288,6 +295,14 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
                         control=None, sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
                         unchecked_key=keys.unchecked_frames, group_sock=group, trusted=trusted,
                         stamp=udp_stack and frames_on_udp(sc), trust_any=udp_stack)
+
+
+def _member(sc, node) -> ExternalMember | None:
+    """The real vehicle this process stands in for (``vehicles.external``), its endpoint opened; else None."""
+    spec = next((m for m in sc.vehicles.external if m.id == node.vid), None)
+    if spec is None:
+        return None
+    return ExternalMember(spec, open_line(parse_endpoint(fill(spec.endpoint, spec.id, sc.name))), node)
 
 
 def _stream_endpoint(sc, vid: int, keys: Keys) -> StreamTransport | None:
