@@ -30,7 +30,7 @@ from swarm_emu.errors import (
 
 __all__ = ["main", "build_parser"]
 
-BENCHES = ("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale", "sweep")  # bench.TARGETS
+BENCHES = ("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale", "sweep", "radio")  # bench.TARGETS
 EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
 3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
 
@@ -239,7 +239,8 @@ def _bench_parser(sub) -> None:
                         "kill-to-rejoin; stack: a swarm through swarm-emu channel, the delay measurement's error, "
                         "fit-link's time; scale: modelled links (lossy, acoustic, faults) at 40 x 50 Hz beside the "
                         "ideal link, interleaved, and the whole lockstep command; sweep: a 1,000-point campaign "
-                        "against a shell loop, an external Dask cluster, lockstep points in parallel")
+                        "against a shell loop, an external Dask cluster, lockstep points in parallel; radio: 7 and 20 "
+                        "vehicles on serial radios through swarm-emu radio at 57,600 and 115,200 baud")
     b.add_argument("--transport", choices=("zenoh", "mavlink"),
                    help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
                         "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")

@@ -13,6 +13,8 @@
                              lockstep command (see swarm_emu.bench.scale)
     swarm-emu bench sweep    a 1,000-point campaign against a shell loop and the cores' ceiling, an external
                              Dask cluster, lockstep points in parallel (see swarm_emu.bench.sweep)
+    swarm-emu bench radio    7 and 20 vehicles on serial radios through swarm-emu radio at 57,600 and
+                             115,200 baud (see swarm_emu.bench.radio)
 
 Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
 zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
@@ -125,6 +127,12 @@ def _bench_sweep(quick: bool) -> dict[str, Any]:
     return bench_sweep(quick)
 
 
+def _bench_radio(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.radio import bench_radio
+
+    return bench_radio(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -136,7 +144,7 @@ TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": 
                                                         "e2e": _bench_e2e, "hostile": _bench_hostile,
                                                         "mavlink": _bench_mavlink, "faults": _bench_faults,
                                                         "stack": _bench_stack, "scale": _bench_scale,
-                                                        "sweep": _bench_sweep}
+                                                        "sweep": _bench_sweep, "radio": _bench_radio}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
