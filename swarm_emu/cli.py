@@ -16,7 +16,6 @@ from typing import Sequence
 
 from swarm_emu import __version__
 from swarm_emu.campaign.commands import campaign_parsers, is_campaign, validate_campaign
-from swarm_emu.stack.commands import stack_parsers
 from swarm_emu.errors import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -27,6 +26,7 @@ from swarm_emu.errors import (
     RunError,
     ScenarioError,
 )
+from swarm_emu.stack.commands import stack_parsers
 
 __all__ = ["main", "build_parser"]
 

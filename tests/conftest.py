@@ -11,10 +11,9 @@ A test under tests/unit/ marked slow or network belongs in tests/system/: collec
 from __future__ import annotations
 
 import copy
+import os
 import textwrap
 from pathlib import Path
-
-import os
 
 import numpy as np
 import pytest

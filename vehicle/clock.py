@@ -20,8 +20,6 @@ import math
 import os
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 if TYPE_CHECKING:  # the loop drives its strategy and the strategy drives the loop's parts
     from vehicle.loop import VehicleLoop
 

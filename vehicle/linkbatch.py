@@ -24,8 +24,17 @@ os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm: values as
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
-from link.model import (DROP_FAULTS, JITTER_DISTRIBUTIONS, LOSS_MODELS, REASONS, U_PER_FRAME,  # noqa: E402
-                        LinkParams, LinkSpec, Modem, pair_stream)
+from link.model import (  # noqa: E402
+    DROP_FAULTS,
+    JITTER_DISTRIBUTIONS,
+    LOSS_MODELS,
+    REASONS,
+    U_PER_FRAME,
+    LinkParams,
+    LinkSpec,
+    Modem,
+    pair_stream,
+)
 
 __all__ = ["LinkTable", "decide_k", "fate_k", "row", "warm_up"]
 

@@ -32,11 +32,11 @@ import numpy as np
 
 from link.model import Decision, LinkReceiver, LinkSpec
 from vehicle import delivery, faults, framing, kernels
-from vehicle.rxlink import ACCOUNT, RxLink
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, GeoOrigin, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
 from vehicle.records import AgeLog, Samples
+from vehicle.rxlink import ACCOUNT, RxLink
 
 if TYPE_CHECKING:
     from vehicle.signing import Verifier

@@ -23,7 +23,6 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING, Callable, NamedTuple
 
-
 if TYPE_CHECKING:
     from vehicle.node import Node
 

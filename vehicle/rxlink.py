@@ -26,10 +26,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit  # noqa: E402 - after linkbatch
 
 from link.model import DECISION_DTYPE, REASONS, U_PER_FRAME, LinkFault, LinkSpec, pair_stream
 from vehicle.linkbatch import _FAULT, _QUEUE, _RATE, fate_k, row  # (first: it sets numba's maths, as kernels does)
-from numba import njit  # noqa: E402 - after linkbatch
 
 __all__ = ["RxLink", "ACCOUNT", "decide_rx_k", "deliver_rx_k", "warm_up"]
 

@@ -13,9 +13,8 @@ import math
 
 import msgspec
 
-from link.model import Delay as CoreDelay
-from link.model import LinkFault, LinkParams, LinkSpec, Override
-from link.model import Loss as CoreLoss
+from link.model import Delay as CoreDelay, LinkFault, LinkParams, LinkSpec, Loss as CoreLoss, Override
+from swarm_emu.scenario.faultspec import LINK_FAULTS
 from swarm_emu.scenario.spec import (
     DEFAULT_QUEUE_FRAMES,
     Delay,
@@ -26,7 +25,6 @@ from swarm_emu.scenario.spec import (
     LossRange,
     Pair,
 )
-from swarm_emu.scenario.faultspec import LINK_FAULTS
 
 __all__ = ["link_spec", "pair_delay", "core_params", "fault_steps", "fault_pairs", "link_faults"]
 

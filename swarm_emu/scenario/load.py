@@ -409,7 +409,7 @@ def _check_members(sc: Scenario, src: Source) -> None:
         except ValueError as e:
             raise src.bad(at + ("endpoint",), m.endpoint, str(e)) from None
         if ep.kind not in MEMBER_KINDS:
-            raise src.bad(at + ("endpoint",), m.endpoint, f"is not where a vehicle's MAVLink can come from",
+            raise src.bad(at + ("endpoint",), m.endpoint, "is not where a vehicle's MAVLink can come from",
                           valid=", ".join(MEMBER_KINDS))
         if sc.clock != "realtime":
             raise src.bad(at, "...", "needs clock: realtime (a real vehicle keeps its own time: it cannot wait "

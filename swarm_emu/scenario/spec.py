@@ -55,8 +55,18 @@ class Transport(enum.StrEnum):
     MAVLINK = "mavlink"  # MAVLink 2 datagrams over UDP, each vehicle on its own port (see Mavlink)
 
 
-from swarm_emu.scenario._base import IP_RE, Ipv4, Probability, Section as _Section, Vec3, check_address  # noqa: E402
-from swarm_emu.scenario._base import integer as _int, num as _num, opt as _opt, require as _require  # noqa: E402
+from swarm_emu.scenario._base import (  # noqa: E402 - after the enums the sections below take
+    IP_RE,
+    Ipv4,
+    Probability,
+    Section as _Section,
+    Vec3,
+    check_address,
+    integer as _int,
+    num as _num,
+    opt as _opt,
+    require as _require,
+)
 from swarm_emu.scenario.faultspec import Fault  # noqa: E402
 from swarm_emu.scenario.stackspec import External  # noqa: E402
 from swarm_emu.scenario.swarmlink import ExternalVehicle, SwarmLink  # noqa: E402

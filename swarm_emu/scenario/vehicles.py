@@ -65,7 +65,7 @@ def vehicle_faults(sc: Scenario, vid: int) -> tuple:
         kind = f.__struct_config__.tag
         if kind in VEHICLE_FAULTS and vid in f.vehicles:
             k0, k1 = fault_steps(f, sc.h_s, sc.duration_s)
-            value = {"thruster": lambda: f.fraction, "wrong": lambda: tuple(f.bias_m), "stuck": lambda: None}[kind]()
+            value = f.fraction if kind == "thruster" else tuple(f.bias_m) if kind == "wrong" else None  # (stuck: none)
             out.append((k0, k1, kind, value))
     return tuple(out)
 

@@ -26,8 +26,8 @@ import os
 import secrets
 import signal
 import socket
-import threading
 import struct
+import threading
 import time
 from pathlib import Path
 from typing import Any

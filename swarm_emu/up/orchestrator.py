@@ -39,16 +39,15 @@ from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir,
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
 from swarm_emu.scenario.faultspec import check_runnable
 from swarm_emu.scenario.vehicles import child_config
-from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up import control
+from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
-from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
+from swarm_emu.up.placement import Environ, PinnedSelf, Placement, pin as pin_cpu, plan, zenoh_runtime_env
 from swarm_emu.up.procfaults import ProcessFaults, drive_faults
-from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
-from swarm_emu.up.placement import pin as pin_cpu
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote
 from swarm_emu.up.status import StatusBoard
+from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
 
 __all__ = ["run_up", "free_port", "check_endpoint"]
 

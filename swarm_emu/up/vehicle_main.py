@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from link.model import DECISION_DTYPE
-from link.transport import Keys, TransportError
 from link.endpoint import parse_endpoint
+from link.model import DECISION_DTYPE
 from link.pacing import Pacer
 from link.stream_transport import StreamTransport, line_bytes_per_s, open_line
+from link.transport import Keys, TransportError
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
@@ -43,8 +43,8 @@ from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
 from swarm_emu.up.member import ExternalMember
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
-from vehicle.loop import Recorder, VehicleLoop
 from vehicle.ground import GroundStation
+from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
 from vehicle.signing import Signer, Verifier
 

@@ -10,7 +10,6 @@ import pytest
 import yaml
 
 from link.model import DECISION_DTYPE, REASONS
-
 from swarm_emu.cli import main
 from swarm_emu.errors import ScenarioError
 from swarm_emu.results.runfolder import read_trajectory

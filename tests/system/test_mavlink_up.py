@@ -5,10 +5,10 @@ Real vehicle processes, real UDP sockets and real pymavlink frames, on 127.0.0.1
 """
 
 import json
-import struct
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading

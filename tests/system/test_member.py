@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
@@ -45,7 +44,7 @@ def run_with_player(sc_path, port, out, *player_args) -> dict:
     player = subprocess.Popen([sys.executable, str(PLAYER), str(sc_path), "7", str(port), *player_args],
                               stderr=subprocess.PIPE, text=True)
     try:
-        assert main(["up", str(sc_path), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+        assert main(["up", str(sc_path), "--out", str(out), "-q", "--no-plots"]) == 0  # (no expectations: it finishes)
         player.wait(timeout=30)
     finally:
         if player.poll() is None:

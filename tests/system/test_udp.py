@@ -9,8 +9,16 @@ import numpy as np
 import pytest
 
 from link.transport import UNCHECKED, InMemoryBus, Keys, TransportError
-from link.udp_transport import (PortPlan, UdpTransport, bind_udp, claimed_sysid, join_group, multicast_sender,
-                                parse_udp_endpoint, split_frames)
+from link.udp_transport import (
+    PortPlan,
+    UdpTransport,
+    bind_udp,
+    claimed_sysid,
+    join_group,
+    multicast_sender,
+    parse_udp_endpoint,
+    split_frames,
+)
 from vehicle.codec import Encoder
 
 pytestmark = pytest.mark.network

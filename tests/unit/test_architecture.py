@@ -1,7 +1,8 @@
 """Imports point one way (swarm_emu -> vehicle -> link), swarm_emu's rooms are layered (sim and up
 independent), and the pure core imports numpy/scipy only.
 
-The layers are import-linter contracts in pyproject.toml; this test runs them.
+The layers are import-linter contracts in pyproject.toml; this test runs them, and the linter (ruff, as
+configured there) on the whole tree.
 """
 
 import ast
@@ -60,6 +61,15 @@ def test_import_linter_contracts_hold():
     text = out.getvalue()
     assert code == 0, text
     assert "3 kept, 0 broken" in text, text
+
+
+def test_the_tree_is_clean_under_the_linter():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "swarm_emu", "vehicle", "link", "tests"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
 
 
 def test_no_vehicle_or_link_model_module_does_pymavlink_io():

@@ -107,7 +107,8 @@ def test_extended_sys_state_gps_and_hud_are_streamed_and_requestable(g):
         assert ids.count(msgid) == per_s, msgid
     for msgid in (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_VFR_HUD):
         wire.sent.clear()
-        station.handle([(gcs(lambda m: m.command_long_encode(3, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, msgid, 0, 0, 0, 0,
+        station.handle([(gcs(lambda m, msgid=msgid: m.command_long_encode(3, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, msgid,
+                                                                          0, 0, 0, 0,
                                                              0, 0)), GCS)], 0.0)
         ack, msg = wire.messages()
         assert ack.result == M.MAV_RESULT_ACCEPTED and msg.get_msgId() == msgid

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from link.model import LinkParams, LinkSpec
 from vehicle import params
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
 from vehicle.ground import LINK_LOST_S, GroundStation
 from vehicle.node import Node, NodeConfig
-from link.model import LinkParams, LinkSpec
 
 GCS = ("127.0.0.1", 14550)
 OTHER = ("127.0.0.1", 40000)
@@ -241,7 +241,7 @@ def test_mavlink_signal_off_silences_the_vehicle_both_ways_until_ok_and_is_denie
     assert inject(mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_ACCEPTED
     assert node.transmits  # two steps from now, as every live fault
     neighbour = Encoder(1)
-    for k in range(2):
+    for _ in range(2):
         node.receive_batch([neighbour.odometry(node.t, np.zeros(6), np.zeros(6))], [1])
         node.step()
     assert not node.transmits  # step 2: it sends nothing
@@ -352,7 +352,7 @@ def test_a_fault_already_on_is_not_injected_again_and_live_faults_are_capped(sta
         assert inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF, i) == mavlink2.MAV_RESULT_ACCEPTED
     assert len(node.cfg.faults) == 1  # on already: nothing changed
     t = 10.0
-    for i in range(MAX_LIVE_FAULTS):  # on, off, on, off, ...: each begun is one more fault to check every step
+    for _ in range(MAX_LIVE_FAULTS):  # on, off, on, off, ...: each begun is one more fault to check every step
         inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OK, t)
         node.k += 5
         inject(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF, t + 0.5)

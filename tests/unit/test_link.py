@@ -128,7 +128,7 @@ def test_other_seed_other_losses(tmp_path):
     seen = []
     for seed in (7, 8):
         dec = []
-        simulate(with_overrides(sc, seed=seed), on_decisions=lambda rec: dec.extend(rec["reason"].tolist()))
+        simulate(with_overrides(sc, seed=seed), on_decisions=lambda rec, dec=dec: dec.extend(rec["reason"].tolist()))
         seen.append(dec)
     assert seen[0] != seen[1]
 

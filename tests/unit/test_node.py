@@ -149,7 +149,7 @@ def test_held_frames_outgrow_their_buffers_count_down_missing_and_are_forgotten(
     assert len(early) * ahead > len(me._held_usec)
     roster = list(range(1, 21))
     assert me.expect(roster) == 19
-    for k in range(ahead):
+    for _ in range(ahead):
         me.receive_batch([s.frame() for s in early], [s.vid for s in early])
         assert me.missing == 1  # 20 has not sent its frame of step 0
         for s in early:
@@ -214,7 +214,7 @@ def test_oversize_and_flood_are_counted_and_never_parsed():
     assert len(me.receive(other.frame(), "2")) == 1
     assert BUDGET_PER_STEP >= 2  # a state and a resend a step fit
     me2, _ = _pair()
-    for k in range(200):  # a legitimate sender, with a heartbeat each second and a resend each step, is never cut
+    for _ in range(200):  # a legitimate sender, with a heartbeat each second and a resend each step, is never cut
         me2.receive_batch([other.frame(), other.frame(), other.heartbeat()], [2, 2, 2])
         me2.step()
     assert "flood" not in me2.rejected

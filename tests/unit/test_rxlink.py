@@ -10,8 +10,17 @@ import math
 import numpy as np
 import pytest
 
-from link.model import DECISION_DTYPE, FAULT_KINDS, JITTER_DISTRIBUTIONS, Delay, LinkFault, LinkParams, LinkSpec, Loss, \
-    Override
+from link.model import (
+    DECISION_DTYPE,
+    FAULT_KINDS,
+    JITTER_DISTRIBUTIONS,
+    Delay,
+    LinkFault,
+    LinkParams,
+    LinkSpec,
+    Loss,
+    Override,
+)
 from tests.conftest import same_records
 from tests.unit.test_linkbatch import IDS, SPECS
 from vehicle.codec import Encoder

@@ -234,6 +234,7 @@ def test_a_pair_inherits_the_links_delay_keys_and_drops_what_no_longer_applies(w
 @pytest.mark.parametrize("path", ALL, ids=lambda p: p.relative_to(SCENARIOS).as_posix())
 def test_the_json_schema_accepts_every_shipped_scenario_and_its_resolved_form(path):
     import jsonschema  # (the test extra: never skipped)
+
     from swarm_emu.scenario import json_schema
     from swarm_emu.scenario.yamlsrc import load_yaml
 
@@ -245,6 +246,7 @@ def test_the_json_schema_accepts_every_shipped_scenario_and_its_resolved_form(pa
 
 def test_the_json_schema_refuses_what_the_loader_refuses(base_scenario):
     import jsonschema  # (the test extra: never skipped)
+
     from swarm_emu.scenario import json_schema
 
     schema = json_schema()

@@ -6,9 +6,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from vehicle.codec import Encoder
-from vehicle.node import Node, NodeConfig
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits
+from vehicle.node import Node, NodeConfig
 from vehicle.signing import Signer, Verifier, signing_timestamp
 
 KEY = bytes(range(32))

@@ -4,8 +4,7 @@ every real frame comes out once and in order, as pymavlink's own parser finds th
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
 from link.stream import FrameStream
 from vehicle.codec import Encoder

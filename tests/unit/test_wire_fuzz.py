@@ -10,15 +10,17 @@ fields, and rejects for the same reason.
 import math
 
 import numpy as np
-import pytest
+from hypothesis import (  # noqa: E402
+    HealthCheck,
+    given,
+    settings,
+    strategies as st,  # noqa: E402
+)
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
 from vehicle import framing
 from vehicle.codec import REASONS, Decoder, Encoder, Heard, Heartbeat, Rejected
-
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
 
 # examples per property: the profile's (tests/conftest.py: 100 in the unit loop, 400 in CI)
 SETTINGS = settings(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
