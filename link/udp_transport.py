@@ -209,7 +209,7 @@ class UdpTransport(Transport):
         self._via = via
         # addresses whose datagrams are their claimed member's (``via``, a comms stack's endpoints)
         # (``trust_any``: a comms stack under test may deliver from any address of its own, so a frame is its
-        # claimed member's wherever it comes from; signing is then what tells a forgery, the README says so)
+        # claimed member's wherever it comes from; signing is then what tells a forgery, docs/security.md says so)
         self._trusted = _Anywhere() if trust_any else set(trusted or ()) | ({via} if via is not None else set())
         # ``stamp``: every member's datagram is kept with its kernel receive time (SO_TIMESTAMPNS, ns of the
         # wall clock) in ``arrivals``, for measuring a comms stack from outside; taken by ``take_arrivals``

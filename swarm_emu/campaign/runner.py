@@ -110,7 +110,7 @@ def _cluster(plan: Plan, workers: int | None, scheduler: str | None) -> Iterator
                 client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as e:
                 raise RunError(f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` "
-                               "and workers with `dask worker ADDRESS` (README: campaigns)") from None
+                               "and workers with `dask worker ADDRESS` (docs/campaigns.md)") from None
             try:
                 yield client, f"on the Dask cluster at {scheduler}"
             finally:
@@ -157,7 +157,7 @@ def _check_workers(client: Any, plan: Plan) -> None:
     if not any(r.get("vehicles", 0) >= need and (plan.mode != "realtime" or r.get("host", 0) >= 1) for r in has):
         raise RunError(f"no worker of the cluster can hold a {need}-vehicle {plan.mode} point: start each host's "
                        f"worker with `dask worker ADDRESS --nthreads 1 --resources \"vehicles={need},host=1\"` "
-                       "(README: campaigns)")
+                       "(docs/campaigns.md)")
 
 
 def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = False, force: bool = False,

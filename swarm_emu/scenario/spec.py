@@ -240,7 +240,7 @@ class Link(_Section):
         f"frames a modem holds while it sends, more are dropped; default {DEFAULT_QUEUE_FRAMES}, with a modem"))],
         None] = None
     tx_rate_hz: _opt("state frames a vehicle sends per second; null: every step", gt=0.0) = None
-    stale_after_s: _opt("how old a neighbour's state may be and still be used (s); null: see the README",
+    stale_after_s: _opt("how old a neighbour's state may be and still be used (s); null: see docs/scenarios.md",
                         ge=0.0) = None
     pairs: list[Pair] = []
     external: Union[External, None] = None
@@ -352,7 +352,7 @@ class ParamSet(_Section):
     at_s: _num("sim time (s): the first step at or after it runs with the new value", ge=0.0, le=1e6)
     vehicle: _int("the vehicle's id", ge=1)
     name: Annotated[str, Meta(description="a parameter, as ground stations see it: FORM_A, LINK_RANGE_M, "
-                                          "LIM_SPEED_MPS, ... (README: MAVLink over UDP)")]
+                                          "LIM_SPEED_MPS, ... (docs/mavlink.md)")]
     value: _num("its new value, in the parameter's units")
 
 

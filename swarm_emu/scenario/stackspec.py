@@ -1,4 +1,4 @@
-"""``link.external``: a comms stack under test carries the frames (README "A comms stack in the loop");
+"""``link.external``: a comms stack under test carries the frames (docs/comms-stack.md);
 declared as spec.py's sections are, which imports this module."""
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ __all__ = ["External"]
 
 
 class External(_Section):
-    """A comms stack under test carries the frames; the link model steps aside (README "A comms stack in
-    the loop").  Each vehicle hands its frames to the stack at ``send_to`` (one endpoint for all) or at
+    """A comms stack under test carries the frames; the link model steps aside (docs/comms-stack.md).  Each vehicle hands its frames to the stack at ``send_to`` (one endpoint for all) or at
     host:send_to_base_port + its id, and takes what the stack delivers to its own port of the MAVLink
     plan (mavlink.base_port + id) as received."""
 

@@ -1,6 +1,6 @@
 """Links to hardware, declared as spec.py's sections are (spec.py imports them): ``mavlink.swarm_link``
 (each vehicle's swarm link on a byte stream) and ``vehicles.external`` (a real vehicle as a member of
-the formation); each endpoint filled in and parsed (README "Hardware in the loop").
+the formation); each endpoint filled in and parsed (docs/hardware.md).
 
     radio_dir(run)         the folder where ``swarm-emu radio`` names its ports for run ``run``:
                            $XDG_RUNTIME_DIR/swarm-emu/radio/<run> (else /tmp/swarm-emu-<uid>/radio/<run>),
