@@ -59,7 +59,10 @@ class _Channel:
     for their time (one entry per frame, its receivers in time order), the counts, and (``log``) what was
     really done."""
 
-    def __init__(self, ids: list[int], spec, log: bool, truth_fed: bool, duration_s: float | None = None):
+    def __init__(self, ids: list[int], spec, log: bool, truth_fed: bool, duration_s: float | None = None,
+                 wall=time.time, mono=time.monotonic):
+        """``wall``, ``mono``: the clocks deliveries are timed by (the wall clock: frames' arrival times are
+        kernel stamps of it) and idleness is; injected in tests."""
         import numpy as np
 
         from link.model import REASONS
@@ -67,6 +70,7 @@ class _Channel:
         from vehicle.linkbatch import LinkTable, warm_up
 
         warm_up()  # (compiled before the first frame comes, not while it waits)
+        self.wall, self.mono = wall, mono
         self.ids, self.log, self.truth_fed = ids, log, truth_fed
         self.table = LinkTable(spec, ids)
         self.reasons = REASONS
@@ -81,12 +85,12 @@ class _Channel:
         self.done: list[tuple[int, int, int, float, float]] = []
         self.counts: Counter = Counter()
         self._n = 0
-        self._t_end = None if duration_s is None else time.monotonic() + duration_s
+        self._t_end = None if duration_s is None else mono() + duration_s
         self._last: float | None = None  # when anything last came (monotonic)
 
     def over(self) -> bool:
         """``duration_s`` is up, or nothing has come for IDLE_STOP_S since something did."""
-        mono = time.monotonic()
+        mono = self.mono()
         return ((self._t_end is not None and mono > self._t_end)
                 or (self._last is not None and mono - self._last > IDLE_STOP_S))
 
@@ -99,7 +103,7 @@ class _Channel:
     def truth(self, data: bytes) -> None:
         from vehicle.codec import Heard
 
-        self._last = time.monotonic()
+        self._last = self.mono()
         for h in self.dec.decode(data):
             i = self.table.index.get(h.sysid) if isinstance(h, Heard) else None
             if i is not None:
@@ -112,7 +116,7 @@ class _Channel:
 
         from vehicle.codec import Heard
 
-        self._last = time.monotonic()
+        self._last = self.mono()
         self.counts["frames_in"] += 1
         heard = [h for h in self.dec.decode(data) if isinstance(h, Heard)]
         if not heard:  # a HEARTBEAT or another message: to everyone, at once
@@ -152,7 +156,7 @@ class _Channel:
         frames due together for one vehicle go in datagrams of up to that many bytes, back to back (0: one
         frame a datagram), as a modem driver hands on what it read at once; nothing waits for company."""
         heap = self.heap
-        now = time.time()
+        now = self.wall()
         due: dict[int, list[tuple[bytes, bool, int, int, float]]] = {}
         while heap and heap[0][0] <= now:
             _, n, item = heapq.heappop(heap)
@@ -168,7 +172,7 @@ class _Channel:
             if k < m:
                 item[3] = k
                 heapq.heappush(heap, (ats[k], n, item))
-            now = time.time()
+            now = self.wall()
         if due:
             self._send(due, send, pack_bytes)
 
@@ -187,7 +191,7 @@ class _Channel:
                     datagrams += 1
                     sent += j - i
                     if log:
-                        t_out = time.time()
+                        t_out = self.wall()
                         done.extend((src, dst, tus, t_in, t_out) for _, lg, src, tus, t_in in frames[i:j] if lg)
                 else:
                     errors += j - i
@@ -199,7 +203,7 @@ class _Channel:
             self.counts["send_errors"] += errors
 
     def wait_s(self) -> float:
-        return 0.2 if not self.heap else max(0.0, min(0.2, self.heap[0][0] - time.time()))
+        return 0.2 if not self.heap else max(0.0, min(0.2, self.heap[0][0] - self.wall()))
 
     def all_counts(self) -> dict[str, int]:
         """What it did: frames in, each fate (link.model.REASONS), duplicates, sends."""

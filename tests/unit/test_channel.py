@@ -55,9 +55,10 @@ def test_due_frames_are_packed_per_vehicle_in_order_and_none_is_lost(pack_bytes)
 def test_fates_are_the_link_models_and_nothing_leaves_before_its_time():
     spec = LinkSpec(default=LinkParams(range_m=10, delay=Delay(300, 20, "normal"), loss=Loss("bernoulli", p=0.3)),
                     seed=9)
-    ch = _Channel(IDS, spec, log=False, truth_fed=False)
+    now = [1000.0]
+    ch = _Channel(IDS, spec, log=False, truth_fed=False, wall=lambda: now[0])
     ref = {v: LinkReceiver(spec, v) for v in IDS}
-    t_in = time.time()
+    t_in = now[0]
     want = {}
     for k in range(40):
         for f in frames(k):
@@ -76,7 +77,10 @@ def test_fates_are_the_link_models_and_nothing_leaves_before_its_time():
     sent = []
     ch.deliver_due(lambda dst, data: sent.append(data) or True, 1400)
     assert sent == []  # 300 ms + jitter: none due yet
-    time.sleep(0.45)
+    now[0] += 0.15
+    ch.deliver_due(lambda dst, data: sent.append(data) or True, 1400)
+    assert sent == []  # (300 ms less 7.5 sigma: 150 ms)
+    now[0] += 0.3
     ch.deliver_due(lambda dst, data: sent.append(data) or True, 1400)
     assert sum(len(split_frames(d)) for d in sent) == c["delivered"]
 
