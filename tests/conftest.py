@@ -66,25 +66,58 @@ def pytest_collection_modifyitems(config, items):
             raise pytest.UsageError(f"{item.nodeid} is marked slow or network: it belongs in tests/system/")
 
 
-@pytest.fixture
-def running_up():
-    """``start(scenario, out, *flags) -> proc``: `swarm-emu up` in a process (and session) of its own,
-    returned once its run_start event is in events.jsonl.  Every swarm a test started is ended when the
-    test ends, passed or failed (SIGTERM, then SIGKILL to its whole group), so no failing test leaves
-    eight processes loading the cores for the tests after it."""
+def end_group(proc) -> None:
+    """End a process started in a session of its own, and everything in its group: SIGTERM (an `up` closes
+    its folder on it), then SIGKILL; its pipes closed."""
     import signal
+    import subprocess
+
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=30)
+        except ProcessLookupError:
+            pass
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    for pipe in (proc.stdin, proc.stdout, proc.stderr):
+        if pipe is not None:
+            pipe.close()
+
+
+@pytest.fixture
+def spawn():
+    """``spawn(argv, **popen_kw) -> proc``: a process in a session of its own (a swarm, a tool), ended with
+    its whole group when the test ends, passed or failed (``end_group``), so no failing test leaves a swarm
+    loading the cores for the tests after it."""
+    import subprocess
+
+    procs: list = []
+
+    def start(argv, **kw):
+        kw.setdefault("start_new_session", True)
+        proc = subprocess.Popen([str(a) for a in argv], **kw)
+        procs.append(proc)
+        return proc
+
+    yield start
+    for proc in procs:
+        end_group(proc)
+
+
+@pytest.fixture
+def running_up(spawn):
+    """``start(scenario, out, *flags) -> proc``: `swarm-emu up` in a process (and session) of its own
+    (``spawn``), returned once its run_start event is in events.jsonl; ended when the test ends."""
     import subprocess
     import sys
     import time
 
-    procs: list = []
-
     def start(scenario, out, *flags, timeout_s: float = 60.0):
         out = Path(out)
-        proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(scenario), "--out", str(out),
-                                 *map(str, flags)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                start_new_session=True)
-        procs.append(proc)
+        proc = spawn([sys.executable, "-m", "swarm_emu", "up", scenario, "--out", out, *flags],
+                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + timeout_s
         events = out / "events.jsonl"
         while not (events.exists() and '"run_start"' in events.read_text()):
@@ -93,20 +126,7 @@ def running_up():
             time.sleep(0.05)
         return proc
 
-    yield start
-    for proc in procs:
-        if proc.poll() is None:
-            try:
-                os.killpg(proc.pid, signal.SIGTERM)
-                proc.wait(timeout=30)
-            except ProcessLookupError:
-                pass
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
-        for pipe in (proc.stdout, proc.stderr):
-            if pipe is not None:
-                pipe.close()
+    return start
 
 
 def exit_of(folder) -> int:

@@ -24,7 +24,7 @@ from swarm_emu.cli import main
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS, exit_of
+from tests.conftest import SCENARIOS, end_group, exit_of
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -43,9 +43,23 @@ def events(folder: Path) -> list[dict]:
     return [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines()]
 
 
+_STARTED: list[subprocess.Popen] = []
+
+
 def up(*args) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    """`swarm-emu up ARGS` in a session of its own, ended with its group when the test ends (``_end_swarms``)."""
+    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _STARTED.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def _end_swarms():
+    """Every swarm a test of this file started is ended when the test ends, passed or failed."""
+    yield
+    while _STARTED:
+        end_group(_STARTED.pop())
 
 
 def wait_started(folder: Path, timeout_s: float = 60.0) -> dict:

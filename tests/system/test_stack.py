@@ -235,17 +235,13 @@ def test_a_kernel_path_with_a_lower_tbf_rate_measurably_delays_more(tmp_path, wr
     assert p50["300kbit"] > p50["10mbit"] + 5.0, p50  # the kernel's queue is what the swarm lives with
 
 
-def test_ctrl_c_with_a_stack_in_the_loop_still_writes_the_folder_and_the_measurement(tmp_path, write_yaml):
+def test_ctrl_c_with_a_stack_in_the_loop_still_writes_the_folder_and_the_measurement(tmp_path, write_yaml,
+                                                                                      running_up):
     import signal
 
     path, _ = external(write_yaml, duration_s=60.0)  # (no stack: everything lost, nothing hangs)
     out = tmp_path / "up"
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(path), "--out", str(out), "-q",
-                             "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not ((out / "events.jsonl").exists() and '"run_start"' in (out / "events.jsonl").read_text()):
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.05)
+    proc = running_up(path, out, "-q", "--no-plots")
     time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=60) == 130, proc.stderr.read()

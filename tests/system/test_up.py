@@ -77,7 +77,7 @@ def test_lockstep_up_equals_sim_bit_for_bit(tmp_path, monkeypatch, spawn):
 
 
 @pytest.mark.slow
-def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tmp_path):
+def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tmp_path, spawn):
     """An outside Zenoh client sees every vehicle's MAVLink frames on its own key, from its own process."""
     import zenoh
 
@@ -85,7 +85,7 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
 
     port = free_port()
     out = tmp_path / "rt"
-    proc = subprocess.Popen(up_cmd(SCENARIOS / "seven.yaml", "--out", out, "-q", "--listen", f"tcp/127.0.0.1:{port}"),
+    proc = spawn(up_cmd(SCENARIOS / "seven.yaml", "--out", out, "-q", "--listen", f"tcp/127.0.0.1:{port}"),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         wait_for(out / "endpoints.json")
@@ -145,10 +145,10 @@ def _short(tmp_path, write_yaml, duration_s=12.0, clock="realtime"):
 
 
 @pytest.mark.slow
-def test_kill_9_of_a_vehicle_is_reported_and_the_run_completes(tmp_path, write_yaml):
+def test_kill_9_of_a_vehicle_is_reported_and_the_run_completes(tmp_path, write_yaml, spawn):
     path = _short(tmp_path, write_yaml)
     out = tmp_path / "k"
-    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q", "--no-plots"), cwd=ROOT,
+    proc = spawn(up_cmd(path, "--out", out, "-q", "--no-plots"), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         wait_running(out)
@@ -171,10 +171,10 @@ def test_kill_9_of_a_vehicle_is_reported_and_the_run_completes(tmp_path, write_y
 
 
 @pytest.mark.slow
-def test_ctrl_c_leaves_a_complete_run_folder(tmp_path, write_yaml):
+def test_ctrl_c_leaves_a_complete_run_folder(tmp_path, write_yaml, spawn):
     path = _short(tmp_path, write_yaml, duration_s=60)
     out = tmp_path / "c"
-    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = spawn(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         wait_running(out)
         time.sleep(2.0)
@@ -193,10 +193,10 @@ def test_ctrl_c_leaves_a_complete_run_folder(tmp_path, write_yaml):
     assert not any(alive(p) for p in pids)
 
 
-def test_kill_9_of_the_orchestrator_leaves_no_process_behind(tmp_path, write_yaml):
+def test_kill_9_of_the_orchestrator_leaves_no_process_behind(tmp_path, write_yaml, spawn):
     path = _short(tmp_path, write_yaml, duration_s=60)
     out = tmp_path / "o"
-    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.DEVNULL,
+    proc = spawn(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     wait_for(out / "endpoints.json")
     ep = json.loads((out / "endpoints.json").read_text())
@@ -250,7 +250,7 @@ def test_too_many_vehicles_for_mavlink_is_a_clear_error(tmp_path, write_yaml, ca
 
 
 @pytest.mark.slow
-def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml):
+def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml, spawn):
     """A rogue publisher injects garbage, NaN states and a frame claiming another sysid; the lockstep run
     is still bit-identical to sim and the rejections are counted by reason."""
     import math
@@ -264,7 +264,7 @@ def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml):
     port = free_port()
     out = tmp_path / "m"
     # the experiment lets outsiders publish frames (not the clock): the rogue uses the run's credentials
-    proc = subprocess.Popen(up_cmd(path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}",
+    proc = spawn(up_cmd(path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}",
                                    "--allow-publish", "*/mavlink"),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
