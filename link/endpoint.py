@@ -8,7 +8,8 @@
     parse_endpoint("udpin:127.0.0.1:14570")       -> UDP received on HOST:PORT, answered to its sender
                                                      (where SITL's ``udpclient:`` port sends)
 
-``uart:`` is read as ``serial:`` (ArduPilot's name).  A TCP server binds loopback unless given a host: a
+``parse_udp_endpoint`` reads the older UDP form of a ground station's or a router's address
+(``udpout:HOST:PORT``, ``udpin:HOST:PORT`` or ``HOST:PORT``).  ``uart:`` is read as ``serial:`` (ArduPilot's name).  A TCP server binds loopback unless given a host: a
 port that listens is something an outsider can send to.  ValueError names what is wrong and what is valid.
 """
 
@@ -17,7 +18,7 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass
 
-__all__ = ["Endpoint", "parse_endpoint", "KINDS", "BAUD_MIN", "BAUD_MAX"]
+__all__ = ["Endpoint", "parse_endpoint", "parse_udp_endpoint", "KINDS", "BAUD_MIN", "BAUD_MAX"]
 
 KINDS = ("serial", "tcp", "tcpclient", "udpclient", "udpin")
 BAUD_MIN, BAUD_MAX = 300, 4_000_000
@@ -91,3 +92,17 @@ def parse_endpoint(value: str) -> Endpoint:
         raise ValueError(f"{value!r}: a {kind} endpoint is {kind}:HOST:PORT" + ("[:wait]" if kind == "tcp" else "")
                          + f"; valid: {_FORMS}")
     return Endpoint(kind, host=_host(parts[0], value), port=_port(parts[1], value), wait=wait)
+
+
+def parse_udp_endpoint(value: str) -> tuple[str, str, int]:
+    """'udpout:HOST:PORT', 'udpin:HOST:PORT' or 'HOST:PORT' (udpout) as (mode, host, port); ValueError if not."""
+    mode, _, rest = value.partition(":") if value.startswith(("udpout:", "udpin:")) else ("udpout", "", value)
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"{value!r} is not a UDP endpoint; valid: udpout:HOST:PORT (or HOST:PORT), e.g. "
+                         "udpout:127.0.0.1:14550")
+    try:
+        socket.inet_aton(host)
+    except OSError:
+        raise ValueError(f"{value!r}: {host!r} is not an IPv4 address") from None
+    return mode, host, int(port)

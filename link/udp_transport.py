@@ -39,6 +39,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from link.endpoint import parse_udp_endpoint  # noqa: F401 - (re-exported: where it was first)
 from link.transport import POLLED_CAPACITY, UNCHECKED, Polled, Transport, TransportError, sort_samples
 
 __all__ = [
@@ -74,20 +75,6 @@ class PortPlan:
 
     def addr_of(self, vid: int) -> tuple[str, int]:
         return self.host, self.port_of(vid)
-
-
-def parse_udp_endpoint(value: str) -> tuple[str, str, int]:
-    """'udpout:HOST:PORT', 'udpin:HOST:PORT' or 'HOST:PORT' (udpout) as (mode, host, port); ValueError if not."""
-    mode, _, rest = value.partition(":") if value.startswith(("udpout:", "udpin:")) else ("udpout", "", value)
-    host, _, port = rest.rpartition(":")
-    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise ValueError(f"{value!r} is not a UDP endpoint; valid: udpout:HOST:PORT (or HOST:PORT), e.g. "
-                         "udpout:127.0.0.1:14550")
-    try:
-        socket.inet_aton(host)
-    except OSError:
-        raise ValueError(f"{value!r}: {host!r} is not an IPv4 address") from None
-    return mode, host, int(port)
 
 
 def bind_udp(host: str, port: int, what: str = "") -> socket.socket:

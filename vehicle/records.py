@@ -6,7 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["AgeLog", "Samples", "Recorder"]
+__all__ = ["AgeLog", "Samples", "Recorder", "RX_DTYPE"]
+
+# a frame a comms stack under test delivered, as a vehicle records it (vehicles/<id>.rx.bin) and
+# swarm_emu.stack.measure reads it: receive time (ns, wall clock), sample time (us, -1 unless an intact
+# ODOMETRY), length, the sysid and seq it claims, vehicle.framing's code for it
+RX_DTYPE = np.dtype([("ns", "<i8"), ("tus", "<i8"), ("len", "<u2"), ("sysid", "u1"), ("seq", "u1"), ("code", "i1")])
 
 
 class AgeLog:

@@ -22,9 +22,9 @@ import numpy as np
 from msgspec import Meta
 from msgspec.structs import force_setattr
 
+from link.endpoint import parse_udp_endpoint
 from link.model import LinkSpec
 from link.names import NAME_RE
-from link.udp_transport import parse_udp_endpoint
 from vehicle.clock import Clock
 from vehicle.consensus import Gains
 from vehicle.dynamics import Limits as CoreLimits

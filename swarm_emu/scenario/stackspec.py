@@ -7,7 +7,7 @@ from typing import Annotated, Union
 
 from msgspec import Meta
 
-from link.udp_transport import parse_udp_endpoint
+from link.endpoint import parse_udp_endpoint
 from swarm_emu.scenario._base import HostPort, Ipv4, Section as _Section, check_address, require as _require
 
 __all__ = ["External"]

@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.files import read_bounded
+from vehicle.records import RX_DTYPE  # (a vehicle writes these records, and this reads them)
 
 __all__ = ["measure", "sent_frames", "RX_DTYPE", "FRAMES_FILE"]
 
-RX_DTYPE = np.dtype([("ns", "<i8"), ("tus", "<i8"), ("len", "<u2"), ("sysid", "u1"), ("seq", "u1"), ("code", "i1")])
 FRAMES_FILE = "stack_frames.npz"
 MAX_RECORD_BYTES = 8 * 1024 ** 3  # a vehicle's tlog or receive record: days of 50 Hz at 40 vehicles
 _OK, _BAD_CRC = 0, 2  # vehicle.framing's codes

@@ -38,7 +38,6 @@ from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.spec import MULTICAST_GROUP
 from swarm_emu.scenario.swarmlink import endpoint_of, fill
 from swarm_emu.scenario.vehicles import from_child_config
-from swarm_emu.stack.measure import RX_DTYPE
 from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
 from swarm_emu.up.member import ExternalMember
@@ -46,6 +45,7 @@ from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from vehicle.ground import GroundStation
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
+from vehicle.records import RX_DTYPE
 from vehicle.signing import Signer, Verifier
 
 PR_SET_PDEATHSIG = 1
