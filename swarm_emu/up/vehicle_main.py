@@ -49,9 +49,7 @@ from vehicle.records import RX_DTYPE
 from vehicle.signing import Signer, Verifier
 
 PR_SET_PDEATHSIG = 1
-# a frame a comms stack under test delivered (vehicles/<id>.rx.bin): kernel receive time (ns, wall clock),
-# the sysid and seq it claims, vehicle.framing's code for it (OK: an ODOMETRY; BAD_CRC: corrupted ...),
-# its length, and its sample time (us, -1 unless an intact ODOMETRY): swarm_emu.stack.measure.RX_DTYPE
+# (a frame a comms stack under test delivered is a vehicle.records.RX_DTYPE record in vehicles/<id>.rx.bin)
 CONNECT_RETRY_S = 10.0
 
 
