@@ -30,7 +30,7 @@ def _feed(stream: FrameStream, data: bytes, cuts: list[int]) -> list[bytes]:
     return got
 
 
-@settings(max_examples=150, deadline=None)
+@settings(deadline=None)  # (examples: the profile's, tests/conftest.py)
 @given(n=st.integers(1, 12), seed=st.integers(0, 10_000),
        noise=st.lists(st.binary(max_size=40), min_size=13, max_size=13),
        cuts=st.lists(st.integers(0, 4000), max_size=30))
@@ -44,7 +44,7 @@ def test_every_frame_comes_out_once_in_order_whatever_the_reads_and_the_noise(n,
     assert s.noise_bytes + s.pending == sum(map(len, noise[:n])) + len(noise[-1])
 
 
-@settings(max_examples=60, deadline=None)
+@settings(deadline=None)
 @given(n=st.integers(1, 10), seed=st.integers(0, 10_000), noise=st.lists(st.binary(max_size=30), min_size=11,
                                                                          max_size=11))
 def test_it_finds_every_frame_pymavlink_parses_from_the_same_bytes_and_those_a_false_start_hid_from_it(
