@@ -26,7 +26,9 @@ from swarm_emu.errors import (
     RunError,
     ScenarioError,
 )
+from swarm_emu.scenario.faultspec import LIVE_LINK_FAULTS
 from swarm_emu.stack.commands import stack_parsers
+from vehicle.faults import LIVE as LIVE_VEHICLE_FAULTS
 
 __all__ = ["main", "build_parser"]
 
@@ -91,8 +93,7 @@ def _control_parsers(sub) -> None:
                             formatter_class=argparse.RawDescriptionHelpFormatter)
         ij.set_defaults(func=_control)
         ij.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
-        ij.add_argument("type", choices=("thruster", "wrong", "stuck", "radio_off", "blackout", "partition", "one_way",
-                                          "loss_burst", "delay_spike"),
+        ij.add_argument("type", choices=(*LIVE_VEHICLE_FAULTS, *LIVE_LINK_FAULTS),
                         help="the fault: a vehicle's (thruster, wrong, stuck, radio_off: it sends and takes no "
                              "state) or the link's, for the whole swarm from one step on (real time)")
         ij.add_argument("--vehicles", type=int, nargs="+", metavar="ID",
@@ -310,7 +311,7 @@ def _control(args) -> int:
         fault: dict = {"type": args.type}
         if args.vehicles:
             fault["vehicles"] = args.vehicles
-        elif args.type in ("thruster", "wrong", "stuck", "radio_off", "blackout"):
+        elif args.type in (*LIVE_VEHICLE_FAULTS, "blackout"):
             raise InputError(f"{args.command} {args.type}: --vehicles is required")
         if args.command == "inject":
             if args.type == "partition":

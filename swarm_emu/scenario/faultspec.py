@@ -34,12 +34,12 @@ in lockstep exactly on its tick, in ``sim`` the same, so lockstep ``up`` equals 
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, ClassVar, Literal, Union, get_args
 
 from msgspec import Meta
 
-__all__ = ["FaultExpect", "Fault", "FAULT_TYPES", "LINK_FAULTS", "VEHICLE_FAULTS", "PROCESS_FAULTS", "ADVERSARY_FAULTS",
-           "UP_ONLY"]
+__all__ = ["FaultExpect", "Fault", "FAULT_TYPES", "LINK_FAULTS", "LIVE_LINK_FAULTS", "VEHICLE_FAULTS", "PROCESS_FAULTS",
+           "ADVERSARY_FAULTS", "UP_ONLY"]
 
 # (the section base and helpers of spec.py, which imports this module after defining them)
 from swarm_emu.scenario._base import Probability, Section, Vec3, num, opt, require
@@ -77,55 +77,72 @@ class _Fault(Section, kw_only=True):
         return self.until_s if self.until_s is not None else max(run_s, self.at_s) + 1.0
 
 
-class Blackout(_Fault, tag_field="type", tag="blackout"):
+class _LinkFault(_Fault, kw_only=True):
+    """Decided by the link model at the receiver (link.model.FAULT_KINDS).  ``live``: `swarm-emu inject` can
+    begin it on a running swarm."""
+
+    live: ClassVar[bool] = True
+
+
+class _VehicleFault(_Fault, kw_only=True):
+    """Applied by the vehicle itself (in ``sim`` the same code); each can be injected live."""
+
+
+class _ProcessFault(_Fault, kw_only=True):
+    """Carried out by ``up``'s orchestrator on the vehicles' OS processes."""
+
+
+class Blackout(_LinkFault, tag_field="type", tag="blackout"):
     vehicles: Ids
     direction: Annotated[Literal["rx", "tx", "both"], Meta(description="hears nothing (rx), is heard by no one "
                                                                        "(tx), or both")] = "both"
 
 
-class Partition(_Fault, tag_field="type", tag="partition"):
+class Partition(_LinkFault, tag_field="type", tag="partition"):
     groups: Annotated[list[Ids], Meta(min_length=1, description="groups that cannot hear each other; vehicles in "
                                                                  "no group form one more")]
 
 
-class OneWay(_Fault, tag_field="type", tag="one_way"):
+class OneWay(_LinkFault, tag_field="type", tag="one_way"):
     src: Ids
     dst: Ids
 
 
-class LossBurst(_Fault, tag_field="type", tag="loss_burst"):
+class LossBurst(_LinkFault, tag_field="type", tag="loss_burst"):
     loss: Annotated[Probability, Meta(description="probability that a frame is lost")]
     vehicles: Union[Ids, None] = None
 
 
-class DelaySpike(_Fault, tag_field="type", tag="delay_spike"):
+class DelaySpike(_LinkFault, tag_field="type", tag="delay_spike"):
     extra_delay_ms: num("added to every frame's delay (ms)", gt=0.0, le=60_000.0)
     vehicles: Union[Ids, None] = None
 
 
-class Duplicate(_Fault, tag_field="type", tag="duplicate"):
+class Duplicate(_LinkFault, tag_field="type", tag="duplicate"):
+    live: ClassVar[bool] = False  # (scheduled only)
     probability: Annotated[Probability, Meta(description="the share of frames delivered twice")]
     gap_ms: num("how long after the first the copy comes (ms)", ge=0.0, le=60_000.0) = 20.0
     vehicles: Union[Ids, None] = None
 
 
-class Reorder(_Fault, tag_field="type", tag="reorder"):
+class Reorder(_LinkFault, tag_field="type", tag="reorder"):
+    live: ClassVar[bool] = False  # (scheduled only)
     probability: Annotated[Probability, Meta(description="the share of frames held back (later ones overtake them)")]
     extra_delay_ms: num("how long a held-back frame is held (ms)", gt=0.0, le=60_000.0) = 100.0
     vehicles: Union[Ids, None] = None
 
 
-class Thruster(_Fault, tag_field="type", tag="thruster"):
+class Thruster(_VehicleFault, tag_field="type", tag="thruster"):
     vehicles: Ids
     fraction: num("the share of limits.max_accel_mps2 left", ge=0.0, le=1.0)
 
 
-class Wrong(_Fault, tag_field="type", tag="wrong"):
+class Wrong(_VehicleFault, tag_field="type", tag="wrong"):
     vehicles: Ids
     bias_m: Vec3
 
 
-class Stuck(_Fault, tag_field="type", tag="stuck"):
+class Stuck(_VehicleFault, tag_field="type", tag="stuck"):
     vehicles: Ids
 
 
@@ -133,12 +150,12 @@ RestartFrom = Annotated[Literal["last", "initial"], Meta(description="the state 
                                                                      "the last one recorded, or the initial one")]
 
 
-class Kill(_Fault, tag_field="type", tag="kill"):
+class Kill(_ProcessFault, tag_field="type", tag="kill"):
     vehicles: Ids
     restart_from: RestartFrom = "last"
 
 
-class Restart(_Fault, tag_field="type", tag="restart"):
+class Restart(_ProcessFault, tag_field="type", tag="restart"):
     vehicles: Ids
     restart_from: RestartFrom = "last"
 
@@ -146,7 +163,7 @@ class Restart(_Fault, tag_field="type", tag="restart"):
         return self.at_s + (self.duration_s or 0.0) if self.until_s is None else self.until_s
 
 
-class Freeze(_Fault, tag_field="type", tag="freeze"):
+class Freeze(_ProcessFault, tag_field="type", tag="freeze"):
     vehicles: Ids
 
 
@@ -175,10 +192,20 @@ class Replay(_Adversary, tag_field="type", tag="replay"):
 
 Fault = Union[Blackout, Partition, OneWay, LossBurst, DelaySpike, Duplicate, Reorder, Thruster, Wrong, Stuck, Kill, Restart, Freeze,
               Babble, Spoof, Replay]
-LINK_FAULTS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike", "duplicate", "reorder")
-VEHICLE_FAULTS = ("thruster", "wrong", "stuck")
-PROCESS_FAULTS = ("kill", "restart", "freeze")
-ADVERSARY_FAULTS = ("babble", "spoof", "replay")
+
+
+def _tags(base: type, **flags) -> tuple[str, ...]:
+    """The ``type`` of every fault of the union that is a ``base`` (and has these class flags), in its order."""
+    return tuple(c.__struct_config__.tag for c in get_args(Fault)
+                 if issubclass(c, base) and all(getattr(c, k) == v for k, v in flags.items()))
+
+
+# the kinds, each list derived from the one declaration above (held to link.model.FAULT_KINDS by a test)
+LINK_FAULTS = _tags(_LinkFault)
+LIVE_LINK_FAULTS = _tags(_LinkFault, live=True)  # what `swarm-emu inject` can begin on a running swarm
+VEHICLE_FAULTS = _tags(_VehicleFault)
+PROCESS_FAULTS = _tags(_ProcessFault)
+ADVERSARY_FAULTS = _tags(_Adversary)
 FAULT_TYPES = LINK_FAULTS + VEHICLE_FAULTS + PROCESS_FAULTS + ADVERSARY_FAULTS
 UP_ONLY = PROCESS_FAULTS + ADVERSARY_FAULTS  # carried out on OS processes: `up` only
 

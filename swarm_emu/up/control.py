@@ -31,6 +31,7 @@ from typing import Any
 from link.names import NAME_RE
 from swarm_emu.errors import InputError, RunError
 from swarm_emu.files import MIB, FileRefused, read_text_bounded
+from swarm_emu.scenario.faultspec import LIVE_LINK_FAULTS  # (the kinds declared once)
 from vehicle.faults import LIVE as LIVE_FAULTS  # type -> the key of its value
 
 __all__ = ["serve", "ask", "read_endpoints", "LIVE_FAULTS"]
@@ -39,8 +40,6 @@ _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[A-Za-z0-9.\-\[\]:]+:\d{1,5}$")
 
 MAX_REQUEST_BYTES = 4096
 
-
-LIVE_LINK_FAULTS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike")
 # a live link fault begins (or ends) for frames sent this long after the swarm's furthest vehicle: every
 # vehicle hears it before then (control messages take milliseconds), so all apply it from the same step
 LINK_LEAD_S = 0.2

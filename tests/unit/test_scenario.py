@@ -296,3 +296,17 @@ def test_command_line_overrides_have_the_bounds_of_their_keys(flag, value, fragm
     err = capsys.readouterr().err
     assert code == 2 and err.startswith(f"error: {flag}: ") and fragment in err and err.count("\n") == 1
     assert not (tmp_path / "r").exists()
+
+
+def test_each_fault_vocabulary_is_derived_from_the_one_declaration():
+    from typing import get_args
+
+    from link.model import FAULT_KINDS
+    from swarm_emu.scenario import faultspec as fs
+    from vehicle.faults import LIVE
+
+    tags = [c.__struct_config__.tag for c in get_args(fs.Fault)]
+    kinds = (fs.LINK_FAULTS, fs.VEHICLE_FAULTS, fs.PROCESS_FAULTS, fs.ADVERSARY_FAULTS)
+    assert sorted(sum(kinds, ())) == sorted(tags) == sorted(fs.FAULT_TYPES)  # each kind in exactly one list
+    assert fs.LINK_FAULTS == FAULT_KINDS  # the link model's own vocabulary, the same
+    assert set(fs.LIVE_LINK_FAULTS) < set(fs.LINK_FAULTS) and set(fs.VEHICLE_FAULTS) < set(LIVE)
