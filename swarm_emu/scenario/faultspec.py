@@ -44,6 +44,8 @@ __all__ = ["FaultExpect", "Fault", "FAULT_TYPES", "LINK_FAULTS", "LIVE_LINK_FAUL
 # (the section base and helpers of spec.py, which imports this module after defining them)
 from swarm_emu.scenario._base import Probability, Section, Vec3, num, opt, require
 
+SPOOF_OFFSET_M = (10.0, 0.0, 0.0)  # a spoof with no offset_m or at_m: the victim moved 10 m north
+
 Ids = Annotated[list[Annotated[int, Meta(ge=1)]], Meta(min_length=1, description="vehicle ids")]
 
 
@@ -178,12 +180,21 @@ class Babble(_Adversary, tag_field="type", tag="babble"):
 
 
 class Spoof(_Adversary, tag_field="type", tag="spoof"):
-    offset_m: Union[Vec3, None] = None  # the victim's own latest state moved by this (NED, m)
-    at_m: Union[Vec3, None] = None  # or a fixed point, at rest
+    offset_m: Union[Annotated[Vec3, Meta(description=(
+        f"the victim's own latest state moved by this (NED, m); with neither this nor at_m, {list(SPOOF_OFFSET_M)}"))],
+        None] = None
+    at_m: Union[Annotated[Vec3, Meta(description="or a fixed point it claims, at rest (NED, m)")], None] = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
         require(self.offset_m is None or self.at_m is None, "at_m", "give offset_m or at_m, not both")
+
+    @property
+    def offset(self) -> "tuple[float, float, float] | None":
+        """How far from the victim it claims to be: offset_m, else the default, unless it claims a fixed point."""
+        if self.at_m is not None:
+            return None
+        return tuple(self.offset_m) if self.offset_m is not None else SPOOF_OFFSET_M
 
 
 class Replay(_Adversary, tag_field="type", tag="replay"):

@@ -171,8 +171,7 @@ class ProcessFaults:
         if f.to:
             args += ["--to", *map(str, f.to)]
         if kind == "spoof":
-            args += ["--at-m", *map(repr, f.at_m)] if f.at_m is not None else \
-                ["--offset-m", *map(repr, f.offset_m or (10.0, 0.0, 0.0))]
+            args += ["--at-m", *map(repr, f.at_m)] if f.at_m is not None else ["--offset-m", *map(repr, f.offset)]
         out = open(self.path / "vehicles" / f"adversary-{name}.json", "wb")  # noqa: SIM115 - the child's stdout
         with out:
             self.attackers[i] = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
