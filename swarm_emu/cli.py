@@ -9,6 +9,7 @@ returns the exit code documented in ``swarm_emu.errors``.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 from pathlib import Path
@@ -444,6 +445,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.command:
         parser.print_help()
         return EXIT_USAGE
+    _log_to_stderr(quiet=bool(getattr(args, "quiet", False)))
     try:
         return args.func(args)
     except (ScenarioError, InputError) as e:
@@ -457,6 +459,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         return EXIT_OK
+
+
+class _Stderr(logging.Handler):
+    """Log records as ``level: message`` lines on the current sys.stderr (a test's capture included)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        level = "note" if record.levelno == logging.INFO else record.levelname.lower()
+        print(f"{level}: {record.getMessage()}", file=sys.stderr, flush=True)
+
+
+def _log_to_stderr(quiet: bool) -> None:
+    """What the library says along the way (``logging.getLogger("swarm_emu...")``): notes and warnings on
+    stderr, only errors with --quiet.  Set again by every command (tests run several in one process)."""
+    root = logging.getLogger("swarm_emu")
+    if not any(isinstance(h, _Stderr) for h in root.handlers):
+        root.addHandler(_Stderr())
+        root.propagate = False
+    root.setLevel(logging.ERROR if quiet else logging.INFO)
 
 
 def entry() -> None:

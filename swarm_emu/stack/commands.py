@@ -62,7 +62,7 @@ def _radio_parser(sub, epilog: str) -> None:
                     "stopped, or 5 s without traffic once some came)")
     rd.add_argument("--log", metavar="FILE.npy", help="write every state frame it delivered (src, dst, time_usec, "
                     "t_in, t_out) there")
-    rd.add_argument("--quiet", action="store_true", help="no line on stderr when the ports are up")
+    rd.add_argument("--quiet", "-q", action="store_true", help="no line on stderr when the ports are up")
     rd.set_defaults(func=_radio)
 
 
@@ -77,4 +77,4 @@ def _radio(args) -> int:
 
     return main_radio(args.scenario, args.model, channel=args.channel, byte_error_rate=args.byte_error_rate,
                       radio_status=args.radio_status, buffer_bytes=args.buffer_bytes, duration_s=args.duration_s,
-                      log=args.log, quiet=args.quiet)
+                      log=args.log)

@@ -28,10 +28,10 @@ as ``swarm-emu channel`` does (t_in: the end of its air time).
 from __future__ import annotations
 
 import json
+import logging
 import os
 import select
 import stat
-import sys
 import time
 import tty
 from collections import deque
@@ -42,6 +42,8 @@ from link.stream import FrameStream
 from swarm_emu.errors import InputError, RunError
 
 __all__ = ["run_radio", "main_radio", "RADIO_SYSID", "RADIO_COMPID", "BUFFER_BYTES", "STATUS_EVERY_S"]
+
+logger = logging.getLogger(__name__)
 
 RADIO_SYSID, RADIO_COMPID = 51, 68  # SiK's RADIO_SOURCE_SYSTEM '3' and RADIO_SOURCE_COMPONENT 'D'
 BUFFER_BYTES = 2048  # a radio's transmit buffer (SiK's serial buffer is about this size)
@@ -286,16 +288,15 @@ def _cpu_s() -> float:
 
 
 def main_radio(scenario: str, model: str, *, channel: str, byte_error_rate: float, radio_status: bool,
-               buffer_bytes: int, duration_s: float | None, log: str | None, quiet: bool = False) -> int:
+               buffer_bytes: int, duration_s: float | None, log: str | None) -> int:
     from swarm_emu.scenario import load_scenario
 
     sc, mdl = load_scenario(scenario), load_scenario(model)
 
     def ready(ports) -> None:
-        if not quiet:
-            first = next(iter(ports.values()))
-            print(f"radio: {len(ports)} ports ({channel} channel, {first.baud} baud), named in {first.link.parent}; "
-                  "Ctrl-C ends it", file=sys.stderr, flush=True)
+        first = next(iter(ports.values()))
+        logger.info("%d radio ports up (%s channel, %d baud), named in %s; Ctrl-C ends them", len(ports), channel,
+                 first.baud, first.link.parent)
 
     print(json.dumps(run_radio(sc, mdl, channel=channel, byte_error_rate=byte_error_rate, radio_status=radio_status,
                                buffer_bytes=buffer_bytes, duration_s=duration_s, log=log, ready=ready)), flush=True)

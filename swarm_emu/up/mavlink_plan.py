@@ -21,10 +21,10 @@ the vehicle's error: it exits 3 with the same one-line message.
 
 from __future__ import annotations
 
+import logging
 import os
 import random
 import socket
-import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -33,6 +33,8 @@ from swarm_emu.scenario import Scenario, with_overrides
 from swarm_emu.scenario.spec import MULTICAST_GROUP
 
 __all__ = ["resolve_ports", "describe", "frames_on_udp", "needs_udp", "udp_holder", "announce_gcs_port", "AUTO_BASE_PORT", "AUTO_BLOCK", "AUTO_BLOCKS"]
+
+log = logging.getLogger(__name__)
 
 AUTO_BASE_PORT = 14600  # above the ground stations' 14550-14560
 AUTO_BLOCK = 300  # ports per block: room for the 250 sysids of a swarm
@@ -108,9 +110,9 @@ def resolve_ports(sc: Scenario) -> tuple[Scenario, socket.socket | None]:
                    f"{AUTO_BLOCKS} blocks and {RANDOM_TRIES} at random were taken); set mavlink.base_port")
 
 
-def announce_gcs_port(sc: Scenario, event: Callable[..., None], quiet: bool) -> dict[str, Any] | None:
+def announce_gcs_port(sc: Scenario, event: Callable[..., None]) -> dict[str, Any] | None:
     """Whoever listens on the ground station's port receives every vehicle's telemetry: say who it is
-    (event ``gcs_port``; and on stderr if it is another user's), or that nobody does yet."""
+    (event ``gcs_port``; and a warning in the log if it is another user's), or that nobody does yet."""
     gcs = sc.mavlink.gcs_addr
     if gcs is None:
         return None
@@ -118,11 +120,10 @@ def announce_gcs_port(sc: Scenario, event: Callable[..., None], quiet: bool) -> 
     event("gcs_port", addr=f"{gcs[0]}:{gcs[1]}", holder=holder,
                  note=None if holder else "nobody listens there yet: the first process to bind it receives the "
                                           "swarm's telemetry")
-    if holder is not None and not holder["mine"] and not quiet:
-        print(f"warning: the ground station's port {gcs[0]}:{gcs[1]} is held by another user "
-              f"({holder.get('user') or holder['uid']}{', pid ' + str(holder['pid']) if 'pid' in holder else ''}): "
-              "it receives every vehicle's telemetry (--gcs none, or another --gcs, to keep it to yourself)",
-              file=sys.stderr)
+    if holder is not None and not holder["mine"]:
+        log.warning("the ground station's port %s:%s is held by another user (%s%s): it receives every vehicle's "
+                    "telemetry (--gcs none, or another --gcs, to keep it to yourself)", gcs[0], gcs[1],
+                    holder.get("user") or holder["uid"], f", pid {holder['pid']}" if "pid" in holder else "")
     return holder
 
 

@@ -162,8 +162,8 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             folder.event("router", endpoint=swarm.endpoint, embedded=swarm.router is not None,
                          vehicles_endpoint=swarm.vehicle_endpoint, cpu=placement.router_cpu if placement else None)
             _write_endpoints(path, sc, keys, swarm, placement)
-            swarm.gcs_holder = announce_gcs_port(sc, folder.event, quiet)
-            announce_load(sc, folder.event, quiet)  # (a stream swarm link offered more than it carries)
+            swarm.gcs_holder = announce_gcs_port(sc, folder.event)
+            announce_load(sc, folder.event)  # (a stream swarm link offered more than it carries)
             _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]

@@ -6,7 +6,7 @@ starts, the load it will be offered said, and what endpoints.json says of it.
                         endpoint: a device that is missing or busy stops the run before it starts.  (A
                         device taken in between is the vehicle's error, the same one line.)
     load_lines(sc)      the line of ``link.pacing.load_line`` for each line the swarm overloads
-    announce_load(...)  those lines at the start: an event, and on stderr
+    announce_load(...)  those lines at the start: an event, and a note in the log
     describe_lines(sc)  {vehicle id: endpoint} for endpoints.json
 """
 
@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import logging
 import os
 import socket
 import stat
-import sys
 
 from link.pacing import load_line
 from link.stream_transport import line_bytes_per_s
@@ -25,6 +25,8 @@ from swarm_emu.errors import RunError
 from swarm_emu.scenario.swarmlink import endpoint_of
 
 __all__ = ["check_lines", "load_lines", "announce_load", "describe_lines", "STATE_FRAME_BYTES"]
+
+log = logging.getLogger(__name__)
 
 STATE_FRAME_BYTES = 245  # an ODOMETRY frame as the vehicles send it (MAVLink 2, 233-byte payload); +13 signed
 
@@ -94,12 +96,11 @@ def load_lines(sc) -> list[str]:
     return [f"vehicle {v}'s swarm link ({endpoint_of(sc, v)}): {t}" for v, t in said.items() if t is not None]
 
 
-def announce_load(sc, event, quiet: bool) -> None:
-    """Each overloaded line said at the start: an event ``line_load``, and on stderr unless ``quiet``."""
+def announce_load(sc, event) -> None:
+    """Each overloaded line said at the start: an event ``line_load``, and a note in the log."""
     for text in load_lines(sc):
         event("line_load", note=text)
-        if not quiet:
-            print(f"note: {text}", file=sys.stderr)
+        log.info("%s", text)
 
 
 def describe_lines(sc) -> dict[str, str] | None:
