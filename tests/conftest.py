@@ -57,9 +57,15 @@ def write_yaml(tmp_path):
     return _write
 
 
+SYSTEM_TIMEOUT_S = 600  # a system test's bound (the slowest takes about 100 s): a hang fails that test alone
+UNIT_TIMEOUT_S = 120
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         room = Path(str(item.fspath)).parent.name
+        if not any(m.name == "timeout" for m in item.iter_markers()):  # (pytest-timeout: a test of its own wins)
+            item.add_marker(pytest.mark.timeout(SYSTEM_TIMEOUT_S if room == "system" else UNIT_TIMEOUT_S))
         if room == "system":
             item.add_marker(pytest.mark.system)
         elif room == "unit" and {m.name for m in item.iter_markers()} & {"slow", "network"}:
