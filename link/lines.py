@@ -25,7 +25,8 @@ from collections.abc import Callable
 from link.endpoint import Endpoint
 from link.transport import TransportError
 
-__all__ = ["Line", "SerialLine", "TcpServerLine", "TcpClientLine", "UdpInLine", "open_line", "READ_BYTES", "WAIT_TIMEOUT_S",
+__all__ = ["Line", "SerialLine", "TcpServerLine", "TcpClientLine", "UdpInLine", "open_line", "open_exclusive",
+           "probe_serial", "bind_socket", "READ_BYTES", "WAIT_TIMEOUT_S",
            "RECONNECT_S"]
 
 READ_BYTES = 65_536  # one read: what a line can have waiting between two steps, many times over
@@ -91,6 +92,53 @@ class Line:
             self.fd = None
 
 
+def open_exclusive(dev: str) -> int:
+    """``dev`` opened read-write, non-blocking, not as a controlling tty, and locked (flock, as pyserial's
+    exclusive=True); TransportError in one line if it is missing, busy, or not a tty."""
+    try:
+        fd = os.open(dev, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise TransportError(f"serial device {dev} does not exist (is the radio plugged in, or `swarm-emu radio` "
+                             "running?)") from None
+    except OSError as e:
+        why = "is busy (another process has it open exclusively)" if e.errno == errno.EBUSY else \
+            f"cannot be opened ({e.strerror})"
+        raise TransportError(f"serial device {dev} {why}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise TransportError(f"serial device {dev} is busy (another process holds its lock)") from None
+    if not os.isatty(fd):
+        os.close(fd)
+        raise TransportError(f"{dev} is not a serial device (not a tty)")
+    return fd
+
+
+def probe_serial(dev: str) -> None:
+    """Whether ``dev`` could be opened as a line now (``open_exclusive``), without keeping it."""
+    os.close(open_exclusive(dev))  # (the lock goes with it)
+
+
+def bind_socket(kind: int, host: str, port: int, what: str) -> socket.socket:
+    """A socket of ``kind`` bound to host:port (TCP: listening, SO_REUSEADDR for TIME_WAIT only: a live
+    listener still refuses), non-blocking; TransportError naming ``what`` if the port is in use."""
+    s = socket.socket(socket.AF_INET, kind)
+    try:
+        if kind == socket.SOCK_STREAM:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((host, port))
+        if kind == socket.SOCK_STREAM:
+            s.listen(1)
+    except OSError as e:
+        s.close()
+        why = "is in use" if e.errno == errno.EADDRINUSE else f"cannot be bound ({e.strerror})"
+        proto = "TCP" if kind == socket.SOCK_STREAM else "UDP"
+        raise TransportError(f"{proto} port {host}:{port} ({what}) {why}") from None
+    s.setblocking(False)
+    return s
+
+
 class SerialLine(Line):
     """A serial device, raw 8N1 at its baud, held exclusively (flock, as pyserial's exclusive=True, and
     TIOCEXCL): a second opener is told it is busy."""
@@ -102,32 +150,14 @@ class SerialLine(Line):
         if speed is None:
             raise TransportError(f"serial:{dev}:{baud}: {baud} is not a baud rate this system's serial driver takes "
                                  "(e.g. 9600, 57600, 115200, 230400, 460800, 921600)")
+        fd = open_exclusive(dev)
         try:
-            fd = os.open(dev, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        except FileNotFoundError:
-            raise TransportError(f"serial device {dev} does not exist (is the radio plugged in, or `swarm-emu radio` "
-                                 "running?)") from None
-        except OSError as e:
-            why = "is busy (another process has it open exclusively)" if e.errno == errno.EBUSY else \
-                f"cannot be opened ({e.strerror})"
-            raise TransportError(f"serial device {dev} {why}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise TransportError(f"serial device {dev} is busy (another process holds its lock)") from None
-        try:
-            if not os.isatty(fd):
-                raise TransportError(f"{dev} is not a serial device (not a tty)")
             tty.setraw(fd)
             attrs = termios.tcgetattr(fd)
             attrs[4] = attrs[5] = speed  # ispeed, ospeed
             attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) & ~termios.CRTSCTS
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
             fcntl.ioctl(fd, termios.TIOCEXCL)
-        except TransportError:
-            os.close(fd)
-            raise
         except OSError as e:
             os.close(fd)
             raise TransportError(f"serial device {dev}: cannot be set to raw {baud} baud ({e.strerror})") from None
@@ -140,17 +170,7 @@ class TcpServerLine(Line):
 
     def __init__(self, endpoint: Endpoint, stop: Callable[[], bool] = lambda: False):
         super().__init__(endpoint)
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # (TIME_WAIT only: a live listener still refuses)
-        try:
-            s.bind((endpoint.host, endpoint.port))
-            s.listen(1)
-        except OSError as e:
-            s.close()
-            why = "is in use" if e.errno == errno.EADDRINUSE else f"cannot be bound ({e.strerror})"
-            raise TransportError(f"TCP port {endpoint.host}:{endpoint.port} (swarm link {endpoint}) {why}") from None
-        s.setblocking(False)
-        self.listener = s
+        self.listener = s = bind_socket(socket.SOCK_STREAM, endpoint.host, endpoint.port, f"swarm link {endpoint}")
         self._conn: socket.socket | None = None
         if endpoint.wait:
             give_up = time.monotonic() + WAIT_TIMEOUT_S
@@ -251,15 +271,7 @@ class UdpInLine(Line):
 
     def __init__(self, endpoint: Endpoint):
         super().__init__(endpoint)
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            s.bind((endpoint.host, endpoint.port))
-        except OSError as e:
-            s.close()
-            why = "is in use" if e.errno == errno.EADDRINUSE else f"cannot be bound ({e.strerror})"
-            raise TransportError(f"UDP port {endpoint.host}:{endpoint.port} ({endpoint}) {why}") from None
-        s.setblocking(False)
-        self._sock = s
+        self._sock = s = bind_socket(socket.SOCK_DGRAM, endpoint.host, endpoint.port, str(endpoint))
         self.fd = s.fileno()
         self.peer: tuple[str, int] | None = None
 

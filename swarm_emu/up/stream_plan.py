@@ -2,7 +2,7 @@
 starts, the load it will be offered said, and what endpoints.json says of it.
 
     check_lines(sc)     each serial device there, a tty, and not held by another process; each TCP
-                        server's port free.  A RunError (exit 3) in one line naming the vehicle and the
+                        server's port free (link.lines' own checks, so the run and the vehicle say alike).  A RunError (exit 3) in one line naming the vehicle and the
                         endpoint: a device that is missing or busy stops the run before it starts.  (A
                         device taken in between is the vehicle's error, the same one line.)
     load_lines(sc)      the line of ``link.pacing.load_line`` for each line the swarm overloads
@@ -12,13 +12,10 @@ starts, the load it will be offered said, and what endpoints.json says of it.
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import logging
-import os
 import socket
-import stat
 
+from link.lines import bind_socket, probe_serial
 from link.pacing import load_line
 from link.stream_transport import line_bytes_per_s
 from swarm_emu.errors import RunError
@@ -32,47 +29,19 @@ STATE_FRAME_BYTES = 245  # an ODOMETRY frame as the vehicles send it (MAVLink 2,
 
 
 def check_lines(sc) -> None:
+    from link.transport import TransportError
+
     if sc.mavlink.swarm_link is None:
         return
     for vid in sc.ids:
         ep = endpoint_of(sc, vid)
-        what = f"{sc.source}: vehicle {vid}'s swarm link {ep}"
-        if ep.kind == "serial":
-            _check_device(ep.device, what)
-        elif ep.kind == "tcp":
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            try:
-                s.bind((ep.host, ep.port))
-            except OSError as e:
-                raise RunError(f"{what}: TCP port {ep.host}:{ep.port} "
-                               f"{'is in use' if e.errno == errno.EADDRINUSE else 'cannot be bound: ' + e.strerror}") \
-                    from None
-            finally:
-                s.close()
-
-
-def _check_device(device: str, what: str) -> None:
-    try:
-        st = os.stat(device)
-    except FileNotFoundError:
-        raise RunError(f"{what}: {device} does not exist (is the radio plugged in, or `swarm-emu radio` running?)") \
-            from None
-    except OSError as e:
-        raise RunError(f"{what}: {device}: {e.strerror}") from None
-    if not stat.S_ISCHR(st.st_mode):
-        raise RunError(f"{what}: {device} is not a serial device (not a character device)")
-    try:
-        fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-    except OSError as e:
-        why = "is busy (another process has it open exclusively)" if e.errno == errno.EBUSY else \
-            f"cannot be opened ({e.strerror})"
-        raise RunError(f"{what}: {device} {why}") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        raise RunError(f"{what}: {device} is busy (another process holds its lock)") from None
-    finally:
-        os.close(fd)  # (the lock goes with it)
+        try:
+            if ep.kind == "serial":
+                probe_serial(ep.device)
+            elif ep.kind == "tcp":
+                bind_socket(socket.SOCK_STREAM, ep.host, ep.port, "the swarm link's").close()
+        except TransportError as e:
+            raise RunError(f"{sc.source}: vehicle {vid}'s swarm link {ep}: {e}") from None
 
 
 def load_lines(sc) -> list[str]:
