@@ -212,7 +212,7 @@ class Realtime:
                 stats.worst_lateness_s, stats.worst_k = late, node.k
             # the initial state; every later one goes out when computed, or (frames that leave for a tool
             # swarm-emu does not own: ``early_publish`` off) at its own release, never before its sample time
-            if (node.k == 0 or not early) and node.transmits:
+            if (node.k == 0 or not early) and node.transmits and (member is None or not member.silent):
                 lp.publish(node.frame())
             lp.beat()
             node.wall_us = int((mono() - origin) * 1e6)
@@ -223,8 +223,8 @@ class Realtime:
             node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
             if member is not None:  # (the law's next state thrown away: the real vehicle's sent instead)
                 member.sync(node)
-            if early and node.transmits and node.k < node.cfg.steps:
-                lp.publish(node.frame())
+            if early and node.transmits and node.k < node.cfg.steps and (member is None or not member.silent):
+                lp.publish(node.frame())  # (a silent real vehicle's state is not made, so not counted as sent)
             lp.record()
             if len(node.just_delivered):
                 stats.delivery_err_s.extend(now_us * 1e-6 - node.just_delivered * 1e-6)

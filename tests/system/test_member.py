@@ -89,6 +89,9 @@ def test_its_silence_is_a_blackout_and_its_garbage_is_counted(tmp_path, write_ya
     gone = [e for e in events if e.get("event") == "external_silent"]
     back = [e for e in events if e.get("event") == "external_back"]
     assert len(gone) == 1 and len(back) == 1 and 6.0 <= gone[0]["t"] <= 7.5 and 2.0 <= back[0]["silent_s"] <= 4.0
+    # nothing was sent for it meanwhile (the books count only what was), and they balance
+    books = s["link_accounting"]
+    assert books["balanced"] and 0.75 * 750 <= books["sent"]["7"] <= 0.9 * 750, books["sent"]
     # its neighbours heard nothing from it meanwhile: the gap is in every one's books
     gaps = [x for k, x in s["silence_max_s"].items() if k.startswith("7->")]
     assert len(gaps) == 6 and all(2.0 <= g <= 3.5 for g in gaps), gaps  # (3 s, less the 0.5 s it is held)
