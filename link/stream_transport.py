@@ -115,8 +115,10 @@ class StreamTransport(Transport):
                         os.write(self._wake_w, b"!")
                     except BlockingIOError:
                         pass
-                if not fds or (line.fd is None and not readable):
+                else:  # readable with nothing to read: a pty whose far side is gone (EIO), a peer's hang-up
                     time.sleep(0.01)
+            elif not fds:
+                time.sleep(0.01)
 
     # -- sending ------------------------------------------------------------------------------
     def put(self, key: str, data: bytes) -> None:
