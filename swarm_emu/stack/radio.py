@@ -100,12 +100,21 @@ def _make_link(link: Path, device: str) -> None:
                        "yours, e.g. serial:{radio}/{id}:57600") from None
 
 
-def _private_dir(path: Path) -> None:
-    path.mkdir(parents=True, exist_ok=True, mode=0o700)
-    st = os.stat(path)
-    if st.st_uid != os.getuid():
-        raise RunError(f"{path} belongs to another user: the radio's ports must be in a folder of yours")
-    os.chmod(path, 0o700)
+def _private_dir(path: Path, top: Path) -> None:
+    """``path`` made, with every folder from ``top`` down to it, each a real folder (not a link) of this
+    user's, mode 0700: in /tmp, anyone may have made /tmp/swarm-emu-<uid> first, and whoever owns a parent
+    can swap what is in it."""
+    parts = [top, *[p for p in reversed(path.parents) if top in p.parents], path]
+    for p in parts:
+        try:
+            p.mkdir(mode=0o700)
+        except FileExistsError:
+            pass
+        st = os.lstat(p)
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
+            raise RunError(f"{p} is not a folder of yours (a link, or another user's): the radio's ports must be "
+                           "in folders only you own; remove it, or set XDG_RUNTIME_DIR")
+        os.chmod(p, 0o700)
 
 
 def _radio_status(port: _Port, mav) -> bytes:
@@ -147,7 +156,7 @@ def run_radio(sc, model, *, channel: str = "shared", byte_error_rate: float = 0.
         for v, ep in eps.items():
             link = Path(ep.device)
             if link.parent == mine:
-                _private_dir(link.parent)
+                _private_dir(link.parent, mine.parent.parent)  # (from /tmp/swarm-emu-<uid>, or $XDG_RUNTIME_DIR/swarm-emu)
             elif not link.parent.is_dir():
                 raise RunError(f"{sc.source}: vehicle {v}'s port {link}: its folder {link.parent} does not exist")
             ports[v] = p = _Port(v, ep.baud, link, buffer_bytes)

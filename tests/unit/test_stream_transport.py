@@ -251,3 +251,20 @@ def test_a_stack_on_the_far_end_needs_a_swarm_link(write_yaml, base_scenario):
     data["link"] = {**data.get("link", {}), "external": {"swarm_link": True}}
     with pytest.raises(ScenarioError, match="mavlink.swarm_link is not set"):
         load_scenario(write_yaml(data))
+
+
+def test_the_radio_folder_is_made_private_and_a_link_on_its_way_is_refused(tmp_path):
+    import stat
+
+    from swarm_emu.errors import RunError
+    from swarm_emu.stack.radio import _private_dir
+
+    top = tmp_path / "swarm-emu-1000"
+    _private_dir(top / "radio" / "run", top)
+    for p in (top, top / "radio", top / "radio" / "run"):  # every folder on the way, not only the last
+        assert stat.S_IMODE(os.stat(p).st_mode) == 0o700
+    (tmp_path / "theirs").mkdir()
+    os.symlink(tmp_path / "theirs", tmp_path / "swarm-emu-1001")  # made first by someone else, in /tmp
+    with pytest.raises(RunError, match="not a folder of yours"):
+        _private_dir(tmp_path / "swarm-emu-1001" / "radio" / "run", tmp_path / "swarm-emu-1001")
+    assert not (tmp_path / "theirs" / "radio").exists()
