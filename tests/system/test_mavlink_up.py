@@ -241,12 +241,12 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
     assert s["ground_station"]["links_up"] >= 7 and s["ground_station"]["frames_sent"] > 7 * 16 * 4 * 3
 
 
-def _attacked_run(tmp_path, name, kinds, *extra):
+def _attacked_run(tmp_path, name, kinds, *extra, rate_hz=50):
     out = tmp_path / name
     proc = up(SCENARIOS / "attacks" / "spoof.yaml", "--duration-s", "20", "--out", out, "-q", "--no-plots",
               "--gcs", "none", *extra)
     attacker = subprocess.run([sys.executable, "-m", "swarm_emu", "attack", str(out), "--duration-s", "14",
-                               *sum((["--kind", k] for k in kinds), [])], capture_output=True, text=True, timeout=120)
+                               "--rate-hz", str(rate_hz), *sum((["--kind", k] for k in kinds), [])], capture_output=True, text=True, timeout=120)
     assert attacker.returncode == 0, attacker.stderr
     code = proc.wait(timeout=90)
     return code, summary(out), json.loads(attacker.stdout)
@@ -266,11 +266,14 @@ def test_signing_refuses_every_attack_while_the_swarm_forms_and_without_it_a_spo
     assert key.read_text().strip() not in "".join(p.read_text(errors="replace") for p in
                                                   (tmp_path / "signed").rglob("*") if p.is_file())
 
-    code, s, _ = _attacked_run(tmp_path, "unsigned", ["spoof"])
+    # twice vehicle 3's rate: each spoofed state, stamped ahead, makes vehicle 3's own next ones old, so at
+    # its rate the frames booked as 3's are about as many as it sent (seen +21 of 1000, and once none over)
+    code, s, _ = _attacked_run(tmp_path, "unsigned", ["spoof"], rate_hz=100)
     assert code == 1 and not s["passed"]
     assert s["final_formation_error_m"] > 1.0  # vehicle 3's neighbours steered by a vehicle 3 that is not there
     over = s["link_accounting"]["admitted_over_sent"]  # the forged frames, booked as vehicle 3's, are said to be more
-    assert over and all(pair.startswith("3->") and n > 0 for pair, n in over.items()), over
+    assert over and all(pair.startswith("3->") and n > 300 for pair, n in over.items()), over
+    assert s["frames_rejected"]["duplicate_or_old"] > 1000  # vehicle 3's own, behind the spoofer's stamps
     (ev,) = [e for e in events(tmp_path / "unsigned") if e.get("event") == "admitted_over_sent"]
     assert ev["pairs"] == over
 

@@ -5,6 +5,7 @@ reported blackout, never a hang; a real kernel path (network namespaces, a veth 
 delays more at a lower rate."""
 
 import json
+import math
 import shutil
 import socket
 import subprocess
@@ -66,7 +67,10 @@ def test_the_channel_in_the_loop_is_measured_and_fitted_back_to_its_link(tmp_pat
     st = s["stack"]
     assert st["sent"] == 7 * 6 * 1000 and st["duplicated"] == 0 and st["corrupted"] == 0
     assert abs(st["delivered"] - counts["delivered"]) <= 0.01 * counts["delivered"]  # both sides' books agree
-    assert 40.0 <= st["delay_p50_ms"] <= 41.5  # the model's 40 ms (and the hops' fraction of a millisecond)
+    # the model's 40 ms and the hops' fraction of a millisecond, within four standard errors of a median
+    # of N(0, 5 ms) over what was delivered (about 0.05 ms: once seen 39.975)
+    se_ms = math.sqrt(math.pi / 2) * 5.0 / math.sqrt(st["delivered"])
+    assert 40.0 - 4 * se_ms <= st["delay_p50_ms"] <= 41.5
     near = [p for p in st["pairs"].values() if p["beyond_range"] == 0 and p["delay_p50_ms"] is not None]
     assert all(38.5 <= p["delay_p50_ms"] <= 43.0 for p in near)
     fit = subprocess.run([sys.executable, "-m", "swarm_emu", "fit-link", str(out)], capture_output=True, text=True,
