@@ -207,6 +207,9 @@ def _up_parser(sub) -> None:
                    help="sign every frame with the 32-byte key in FILE and refuse unsigned ones (see keygen)")
     u.add_argument("--connect", metavar="ENDPOINT", help="external Zenoh router, e.g. tcp/127.0.0.1:7447")
     u.add_argument("--listen", metavar="ENDPOINT", help="endpoint of the embedded router tools connect to (default tcp/127.0.0.1:<free port>)")
+    u.add_argument("--scheduler", metavar="ADDRESS", help="the vehicles on the hosts of this Dask cluster (tcp://HOST:PORT), "
+                   "a Zenoh router on each joined to ours (docs/hosts.md)")
+    u.add_argument("--per-host", type=int, metavar="N", help="with --scheduler: N vehicles a host (default: evenly)")
     u.add_argument("--insecure", action="store_true",
                    help="one open embedded router, as before authentication: anyone on the endpoint may put anything "
                         "(the summary says so); default: the vehicles on an authenticated router of their own, tools "
@@ -423,10 +426,14 @@ def _up(args) -> int:
     for flag in ("connect", "listen"):
         if getattr(args, flag):
             check_endpoint(getattr(args, flag), f"--{flag}")
+    if args.scheduler:
+        from swarm_emu.up.hosts import check_scheduler
+
+        check_scheduler(args.scheduler)
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_up(sc, out=args.out, force=args.force, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
                      connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure,
-                     out_mode=int(args.out_mode, 8))
+                     out_mode=int(args.out_mode, 8), scheduler=args.scheduler, per_host=args.per_host)
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED

@@ -99,6 +99,7 @@ class VehicleLoop:
         self.roster: list[int] = []
         self.until = 0  # lockstep: steps the orchestrator allows
         self.start_wall: float | None = None  # real time: wall-clock time of sim t = 0
+        self.host: str | None = None  # across hosts: this vehicle's host, whose clock offset the clock message says
         self.stats = LoopStats()
         if join is not None:
             if join.get("start_wall") is not None:
@@ -203,8 +204,8 @@ class VehicleLoop:
                 self.node.forget(gone)
             self.roster = new
         self.until = max(self.until, int(msg.get("until", 0)))
-        if msg.get("start_wall") is not None:
-            self.start_wall = float(msg["start_wall"])
+        if msg.get("start_wall") is not None:  # (in this host's clock: the orchestrator's plus its offset)
+            self.start_wall = float(msg["start_wall"]) + float((msg.get("offsets_s") or {}).get(self.host, 0.0))
 
     def _on_control(self, data: bytes) -> None:
         """A fault begun or ended live (swarm_emu.up.control checked it): LIVE_LEAD_STEPS steps from now."""

@@ -15,6 +15,8 @@
     stream_plan    swarm links on byte streams: each device and port checked, the offered load said
     member         a real vehicle as a member of the formation, from the process that stands in for it
     control        inject, clear and status: requests checked and answered by the orchestrator
+    hosts          one swarm across several hosts (--scheduler): the plan, supervision, clocks, records
+    hostagent      the long-running Dask task on each host: its router and its vehicles
 
 Imports nothing of ``swarm_emu.sim``: what both need is in ``scenario`` and ``results``.
 """

@@ -1,7 +1,8 @@
 """Who may reach a run's embedded routers, and what they may put: Zenoh's own authentication (usrpwd) and
 access control, on two routers in the orchestrator's process.
 
-    core     the vehicles' router, on a loopback port of its own (``endpoints.json`` ``vehicles_router``).
+    core     the vehicles' router, on a loopback port of its own (``endpoints.json`` ``vehicles_router``;
+             across hosts, on the address the hosts reach this one by, and each host's router its user).
              It authenticates every session (each vehicle with its own fresh credentials; nobody else's
              are in its dictionary, the tools' included) and checks nothing per message: the vehicles are
              the run's own processes, and their frames cross it 80,000 times a second at 40 x 50 Hz
@@ -36,7 +37,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["Access", "AUTH_ENV", "EXTERNAL_USER", "vehicle_user"]
+__all__ = ["Access", "AUTH_ENV", "EXTERNAL_USER", "vehicle_user", "host_user"]
 
 AUTH_ENV = "SWARM_EMU_ZENOH_AUTH"  # "user:password" of a vehicle's session, read once and removed
 EXTERNAL_USER = "external"
@@ -45,6 +46,11 @@ ROUTER_USER = "router"
 
 def vehicle_user(vid: int) -> str:
     return f"vehicle-{vid}"
+
+
+def host_user(name: str) -> str:
+    """The user a host's router (a swarm across hosts: swarm_emu.up.hosts) is on the core."""
+    return f"host-{name}"
 
 
 @dataclass
@@ -56,11 +62,12 @@ class Access:
     external_publish: list[str] = field(default_factory=list)  # key expressions under swarm/<run>/
     secure: bool = True
     passwords: dict[str, str] = field(default_factory=dict)
+    hosts: list[str] = field(default_factory=list)  # across hosts: each host's router, a user of the core
     _dir: Path | None = None
 
     def __post_init__(self) -> None:
         if self.secure:
-            users = [ROUTER_USER, EXTERNAL_USER] + [vehicle_user(v) for v in self.ids]
+            users = [ROUTER_USER, EXTERNAL_USER] + [vehicle_user(v) for v in self.ids] + [host_user(h) for h in self.hosts]
             self.passwords = {u: secrets.token_hex(16) for u in users}
 
     # -- the routers' side ------------------------------------------------------------------------------
@@ -86,7 +93,7 @@ class Access:
         gate), and its connection to the gate."""
         if not self.secure:
             return {}
-        users = [vehicle_user(v) for v in self.ids]
+        users = [vehicle_user(v) for v in self.ids] + [host_user(h) for h in self.hosts]
         return {"transport/auth/usrpwd": {"user": ROUTER_USER, "password": self.passwords[ROUTER_USER],
                                           "dictionary_file": self._dictionary("core.txt", users)},
                 "connect/endpoints": [gate_endpoint]}
@@ -119,6 +126,12 @@ class Access:
             return None
         user = vehicle_user(vid)
         return f"{user}:{self.passwords[user]}"
+
+    def host_auth(self, name: str) -> tuple[str, str] | tuple[None, None]:
+        """(user, password) of host ``name``'s router on the core, or (None, None) when insecure."""
+        if not self.secure:
+            return None, None
+        return host_user(name), self.passwords[host_user(name)]
 
     def write_external(self, folder: Path, endpoint: str) -> Path | None:
         """``<folder>/private/zenoh-external.json5`` (0600): a Zenoh client configuration for tools."""

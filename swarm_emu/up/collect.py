@@ -58,6 +58,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
              **({"swarm_link": _line_summary(sc, stats)} if sc.mavlink.swarm_link is not None else {}),
              **({"external_vehicles": {str(d["id"]): d["external"] for d in stats if d.get("external")}}
                 if sc.vehicles.external else {}),
+             **({"hosts": swarm.hosts.summary()} if getattr(swarm, "hosts", None) is not None else {}),
              "ground_station": _ground_summary(sc, stats, vehicle_events, swarm.gcs_holder), "replay": replay,
              **({"replay_error": replay_error} if replay_error else {}),
              "access": {**(swarm.access.summary(swarm.external_credentials) if swarm.router is not None

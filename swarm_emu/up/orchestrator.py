@@ -42,10 +42,11 @@ from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up import control
 from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up.collect import close_up_run
+from swarm_emu.up.hosts import Hosts, check_across_hosts, local_address, start_remote
 from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, pin as pin_cpu, plan, zenoh_runtime_env
-from swarm_emu.up.procfaults import ProcessFaults, drive_faults
-from swarm_emu.up.spawner import Forked, Zygote, use_zygote
+from swarm_emu.up.procfaults import ProcessFaults, drive_faults, raise_own_priority
+from swarm_emu.up.spawner import Forked, Zygote, use_zygote, warm_kernels
 from swarm_emu.up.status import StatusBoard
 from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
 
@@ -93,7 +94,8 @@ class _Child:
     def what(self) -> str:
         """How it ended, in words (and what took it, when something did)."""
         text = _describe_exit(self.exit) if self.exit is not None else "running"
-        return f"{text} ({self.cause})" if self.cause else text
+        cause = self.cause or getattr(self.proc, "cause", None)  # (a host lost: swarm_emu.up.hosts)
+        return f"{text} ({cause})" if cause else text
 
     def tail(self, n: int = 5) -> str:
         try:
@@ -114,16 +116,23 @@ def _describe_exit(code: int) -> str:
 def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
            ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True, insecure: bool = False,
-           force: bool = False, out_mode: int = FOLDER_MODE) -> dict[str, Any]:
+           force: bool = False, out_mode: int = FOLDER_MODE, scheduler: str | None = None,
+           per_host: int | None = None) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
     ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``).
     The embedded routers authenticate every session, the vehicles' core and the tools' gate, whose access
     control lets external sessions put where the scenario's access.external_publish says
-    (``swarm_emu.up.access``); ``insecure`` keeps one open router."""
+    (``swarm_emu.up.access``); ``insecure`` keeps one open router.  ``scheduler``: the vehicles on the
+    hosts of that Dask cluster, ``per_host`` each (``swarm_emu.up.hosts``)."""
     if sc.count > MAX_MAVLINK_VEHICLES:
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
     check_runnable(sc, "up")
+    if scheduler is not None:
+        check_across_hosts(sc)
+        if connect:
+            raise InputError("--connect: across hosts (--scheduler) the orchestrator's own routers join the hosts'")
+        pin = False  # (the vehicles are not ours to pin)
     sc, port_lock = resolve_ports(sc)  # (the MAVLink port plan: its base port chosen now, and in scenario.yaml)
     check_lines(sc)  # (a stream swarm link: every device there and free, before anything starts)
     path = Path(out) if out else default_run_dir(sc.name)
@@ -133,24 +142,25 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     prog = Progress(f"up {sc.name}", quiet=quiet)
     t_start = time.monotonic()
     if not use_zygote():  # (the fork server warms the kernels itself, once, before it forks)
-        from vehicle import framing, kernels
-
-        for module in (kernels, framing):  # compile once here; the children then load them from numba's cache
-            if not _kernel_cache_is_warm(module.__file__, module.KERNELS):
-                module.warm_up()
+        warm_kernels()
     placement = plan(ids, embedded_router=not connect) if pin else None
     with RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
         folder.write_scenario(sc)
         # an outside router is its owner's to secure; ours authenticates unless told not to
         stack_keys = ["*/rx"] if sc.link.external is not None and sc.link.external.zenoh else []  # (its deliveries)
+        hosts = Hosts(scheduler, sc, per_host, folder.event, prog.line) if scheduler else None
         access = Access(sc.name, ids, external_publish=list(sc.access.external_publish) + stack_keys,
-                        secure=not insecure and not connect)
-        endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
+                        secure=not insecure and not connect, hosts=[p.name for p in hosts.plans] if hosts else [])
+        # the vehicles' router where they reach it: this machine's address toward the scheduler, across hosts
+        core = f"tcp/{local_address(scheduler) if scheduler else '127.0.0.1'}:{free_port()}"
+        endpoint = connect or listen or (core if scheduler and not access.secure else f"tcp/127.0.0.1:{free_port()}")
         # authenticated: the vehicles on a core router of their own, the tools on the gate (swarm_emu.up.access)
-        swarm = _Swarm(endpoint=endpoint, vehicle_endpoint=f"tcp/127.0.0.1:{free_port()}" if access.secure else endpoint,
+        swarm = _Swarm(endpoint=endpoint, vehicle_endpoint=core if access.secure else endpoint,
                        board=StatusBoard(sc, ids), access=access, faults=ProcessFaults(sc, path, folder),
-                       placement=placement)
+                       placement=placement, hosts=hosts)
         with ExitStack() as resources:  # the swarm's resources, each ended in reverse order of acquisition
+            if hosts is not None:
+                resources.callback(hosts.close)
             if port_lock is not None:
                 resources.callback(port_lock.close)
             resources.callback(swarm.faults.close, swarm.children)  # (runs first: frozen ones continued)
@@ -167,14 +177,17 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]
+            offsets = hosts.offsets_s() if hosts is not None and sc.clock is Clock.REALTIME else None
             clock = START_MESSAGE[sc.clock](sc, roster)
+            if offsets is not None:  # each host's vehicles start from the origin in their own clock
+                clock["offsets_s"] = offsets
             if sc.clock is Clock.LOCKSTEP and swarm.faults.due_any:  # held at the first process fault's step
                 clock["until"] = min(sc.steps, swarm.faults.next_k())
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
                          start_wall=clock.get("start_wall"))
             if swarm.faults.due_any and sc.clock is Clock.REALTIME:
-                folder.event("supervisor_priority", raised=_raise_own_priority())
+                folder.event("supervisor_priority", raised=raise_own_priority())
             outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
                                  swarm)
         summary = close_up_run(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,
@@ -204,6 +217,7 @@ class _Swarm:
     lives: dict[int, list[_Child]] = field(default_factory=dict)  # vehicle -> its processes killed by a fault
     env: dict[str, str] = field(default_factory=dict)  # the children's environment
     placement: Placement | None = None
+    hosts: Hosts | None = None  # across hosts: the vehicles' hosts (swarm_emu.up.hosts)
 
 
 def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect,
@@ -221,10 +235,10 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
     # the fork server warms up (or, without it, the vehicles import) while the embedded router comes
     # up; vehicles retry connecting
     (path / "vehicles").mkdir(exist_ok=True)
-    if use_zygote():
+    if swarm.hosts is None and use_zygote():  # (across hosts, each host starts its own: swarm_emu.up.hosts)
         swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
         resources.callback(_close_zygote, swarm, folder)
-    else:
+    elif swarm.hosts is None:
         _spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, None,
                swarm.access)
     resources.callback(_stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
@@ -241,6 +255,9 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
         me.again()
         swarm.transport = ZenohTransport(session=swarm.router)
         resources.callback(swarm.transport.close)
+    if swarm.hosts is not None:
+        start_remote(sc, swarm, path, eta0, eta_dot0, _Child)
+        resources.callback(swarm.hosts.collect, path)  # once the vehicles have stopped
     if swarm.zygote is not None:
         if not swarm.zygote.wait_ready(ready_timeout_s):
             folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
@@ -263,38 +280,11 @@ def _close_zygote(swarm: _Swarm, folder: RunFolder) -> None:
 
 
 
-def _kernel_cache_is_warm(source: str, names: tuple[str, ...]) -> bool:
-    """Whether numba's on-disk cache holds every kernel of ``source`` and is newer than it (then a new
-    process only loads them instead of compiling)."""
-    folder = Path(source).resolve().parent / "__pycache__"
-    source_mtime = Path(source).stat().st_mtime
-    for n in names:
-        index = list(folder.glob(f"{Path(source).stem}.{n}-*.nbi"))
-        if not index or max(f.stat().st_mtime for f in index) < source_mtime:  # none, or older than the source
-            return False
-    return True
-
-
 # the clock message that starts a swarm (vehicle.loop's protocol), by clock
 START_MESSAGE: dict[Clock, Callable[[Scenario, list[int]], dict[str, Any]]] = {
     Clock.LOCKSTEP: lambda sc, roster: {"until": sc.steps, "roster": roster},
     Clock.REALTIME: lambda sc, roster: {"start_wall": time.time() + START_DELAY_S, "roster": roster},
 }
-
-
-SUPERVISOR_NICE = -10  # real time with process faults: the supervising thread's niceness, if allowed
-
-
-def _raise_own_priority() -> bool:
-    """The supervising thread (not the router's threads) ahead of the vehicles when it wakes, so a process
-    fault happens when stated on a loaded machine; it sleeps otherwise.  False where not permitted."""
-    import threading
-
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SUPERVISOR_NICE)
-        return True
-    except (OSError, AttributeError):
-        return False
 
 
 def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
@@ -490,7 +480,8 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placem
             "clock_key": keys.clock, "status_key": keys.all_status,
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
                           "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()],
-            "mavlink": describe(sc), "swarm_link": describe_lines(sc)}
+            "mavlink": describe(sc), "swarm_link": describe_lines(sc),
+            "hosts": swarm.hosts.describe() if swarm.hosts is not None else None}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
 
 

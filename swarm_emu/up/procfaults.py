@@ -20,6 +20,7 @@ wall-clock time of the step (start_wall + k h), and each action is an event with
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -34,7 +35,7 @@ from swarm_emu.scenario import initial_states
 from swarm_emu.scenario.faultspec import ADVERSARY_FAULTS, PROCESS_FAULTS
 from swarm_emu.scenario.linkspec import fault_steps
 
-__all__ = ["Action", "ProcessFaults", "drive_faults"]
+__all__ = ["Action", "ProcessFaults", "drive_faults", "raise_own_priority"]
 
 # what comes first when several actions fall on one step: an adversary or a freeze ends, a process is
 # killed, then new processes start (a restart's kill and start on one step), then the rest begins
@@ -279,3 +280,18 @@ def _wait_gone(c, folder, poll) -> None:
     while c.proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.002)
     poll(folder, {c.vid: c})  # (its exit reported: the new process takes its place in ``children``)
+
+
+SUPERVISOR_NICE = -10  # real time with process faults: the supervising thread's niceness, if allowed
+
+
+def raise_own_priority() -> bool:
+    """The supervising thread (not the router's threads) ahead of the vehicles when it wakes, so a process
+    fault happens when stated on a loaded machine; it sleeps otherwise.  False where not permitted."""
+    import threading
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SUPERVISOR_NICE)
+        return True
+    except (OSError, AttributeError):
+        return False

@@ -16,7 +16,29 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["Zygote", "Forked", "use_zygote"]
+__all__ = ["Zygote", "Forked", "use_zygote", "warm_kernels"]
+
+def warm_kernels() -> None:
+    """Compile the compiled kernels once, here, unless numba's cache already holds them: the vehicle
+    processes then load them from the cache instead of each compiling."""
+    from vehicle import framing, kernels
+
+    for module in (kernels, framing):
+        if not kernel_cache_is_warm(module.__file__, module.KERNELS):
+            module.warm_up()
+
+
+def kernel_cache_is_warm(source: str, names: tuple[str, ...]) -> bool:
+    """Whether numba's on-disk cache holds every kernel of ``source`` and is newer than it (then a new
+    process only loads them instead of compiling)."""
+    folder = Path(source).resolve().parent / "__pycache__"
+    source_mtime = Path(source).stat().st_mtime
+    for n in names:
+        index = list(folder.glob(f"{Path(source).stem}.{n}-*.nbi"))
+        if not index or max(f.stat().st_mtime for f in index) < source_mtime:  # none, or older than the source
+            return False
+    return True
+
 
 def use_zygote() -> bool:
     return os.environ.get("SWARM_EMU_SPAWN", "fork") != "exec"

@@ -218,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         if ext.truth_addr is not None:
             loop.truth_to = (ext.truth_addr, udp.send_to)
     loop.member = member  # (a real vehicle's stand-in: swarm_emu.up.member)
+    loop.host = cfg.get("host")  # (across hosts: swarm_emu.up.hostagent)
     if stream is not None:  # the tlog has each frame when it went on the line (real time only)
         stream.on_written = lambda f: rec.frame(f, time.time())
     if ground is not None:  # its frames on the loop's tlog clock (the scenario's, in lockstep)

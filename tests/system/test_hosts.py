@@ -1,0 +1,178 @@
+"""One swarm across several hosts (`swarm-emu up --scheduler`): network namespaces stand in for the hosts,
+each with a `dask worker` against a scheduler in this namespace, joined by veth on a bridge (where this
+machine lets us make them; on loopback otherwise, and the test says why)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pytest
+
+from swarm_emu.results.runfolder import read_trajectory
+from swarm_emu.up.orchestrator import free_port
+from tests.conftest import SCENARIOS, end_group
+from tests.system import netns
+
+pytestmark = pytest.mark.network
+
+CLI = [sys.executable, "-m", "swarm_emu"]
+DASK = str(Path(sys.executable).parent / "dask")
+
+
+class Cluster:
+    def __init__(self, address: str, net, workers: list[subprocess.Popen], logs: Path):
+        self.address, self.net, self.workers, self.logs = address, net, workers, logs
+
+
+@contextlib.contextmanager
+def cluster(tmp: Path, n: int) -> Iterator[Cluster]:
+    """A scheduler here and ``n`` workers, each in a namespace of its own (named h1..hn), and one namespace
+    more with none (a foreign host); all ended after."""
+    ok, why = netns.available()
+    if not ok:
+        print(f"the hosts run on loopback: {why}")
+    with (netns.hosts(n + 1) if ok else contextlib.nullcontext()) as net:
+        host = net.ip if net else "127.0.0.1"
+        address = f"tcp://{host}:{free_port()}"
+        logs = tmp / "cluster"
+        logs.mkdir(exist_ok=True)
+        procs: list[subprocess.Popen] = []
+
+        def start(name: str, argv: list[str]) -> subprocess.Popen:
+            with open(logs / f"{name}.log", "w") as f:
+                p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, start_new_session=True, cwd=tmp)
+            procs.append(p)
+            return p
+
+        try:
+            start("scheduler", [DASK, "scheduler", "--host", host, "--port", address.rsplit(":", 1)[1],
+                                "--no-dashboard"])
+            workers = []
+            for i in range(n):
+                argv = [DASK, "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                        "--name", f"h{i + 1}", "--host", net.hosts[i].ip if net else "127.0.0.1"]
+                workers.append(start(f"h{i + 1}", net.argv(i, argv) if net else argv))
+            deadline = time.monotonic() + 60
+            while not all("Registered to" in (logs / f"h{i + 1}.log").read_text() for i in range(n)):
+                assert time.monotonic() < deadline, (logs / "scheduler.log").read_text()[-2000:]
+                assert all(p.poll() is None for p in procs), [(logs / f).read_text()[-1000:] for f in os.listdir(logs)]
+                time.sleep(0.2)
+            yield Cluster(address, net, workers, logs)
+        finally:
+            for p in reversed(procs):
+                end_group(p)
+
+
+def _up(scenario, out: Path, *flags, timeout: float = 300) -> tuple[int, dict, str]:
+    """`swarm-emu up` to its end: (exit status, summary, stderr)."""
+    r = subprocess.run([*CLI, "up", str(scenario), "--out", str(out), "--no-plots", "--gcs", "none", "-q",
+                        *map(str, flags)], capture_output=True, text=True, timeout=timeout)
+    s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
+    return r.returncode, s, r.stderr
+
+
+def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_with_clocks_measured(tmp_path):
+    seven = SCENARIOS / "seven.yaml"
+    with cluster(tmp_path, 3) as c:
+        code, s, err = _up(seven, tmp_path / "lockstep", "--clock", "lockstep", "--scheduler", c.address)
+        assert code == 0, err[-3000:]
+        assert sorted(s["hosts"]) == ["h1", "h2", "h3"]
+        assert [s["hosts"][h]["vehicles"] for h in ("h1", "h2", "h3")] == [[1, 2, 3], [4, 5, 6], [7]]
+        assert all(not h["lost"] and h["files"] > 0 for h in s["hosts"].values())
+        ep = json.loads((tmp_path / "lockstep" / "endpoints.json").read_text())
+        assert [h["vehicles"] for h in ep["hosts"]] == [[1, 2, 3], [4, 5, 6], [7]]
+        if c.net:  # the core router where the namespaces reach it, and each worker behind its own address
+            assert ep["vehicles_router"].startswith(f"tcp/{c.net.ip}:")
+            assert [h["worker"].split("//")[1].rsplit(":", 1)[0] for h in ep["hosts"]] == [h.ip for h in c.net.hosts[:3]]
+        sim = subprocess.run([*CLI, "sim", str(seven), "--out", str(tmp_path / "sim"), "--no-plots", "-q"],
+                             capture_output=True, text=True, timeout=120)
+        assert sim.returncode == 0, sim.stderr
+        assert (tmp_path / "lockstep" / "trajectory.csv").read_bytes() == (tmp_path / "sim" / "trajectory.csv").read_bytes()
+        assert s["link_accounting"]["balanced"]
+        for v in range(1, 8):  # every vehicle's records came home
+            assert (tmp_path / "lockstep" / f"vehicle-{v}.tlog").stat().st_size > 0
+            assert (tmp_path / "lockstep" / "vehicles" / f"{v}.stats.json").exists()
+
+        # real time over two of them (four a host), and meanwhile, from a foreign namespace, sessions
+        # without the run's credentials at its core router
+        out = tmp_path / "rt"
+        proc = _start(out, "--duration-s", "20", "--scheduler", c.address, "--per-host", 4)
+        try:
+            core = json.loads((out / "endpoints.json").read_text())["vehicles_router"]
+            for user in ("", "host-h1", "vehicle-1"):
+                argv = [sys.executable, "-c", PROBE, core, user]
+                r = subprocess.run(c.net.argv(3, argv) if c.net else argv, capture_output=True, text=True,
+                                   timeout=60)
+                assert r.returncode == 0 and "refused" in r.stdout, (user, r.stdout, r.stderr)
+            _, err = proc.communicate(timeout=120)
+        finally:
+            end_group(proc)
+        assert proc.returncode == 0, err[-3000:]
+        s = json.loads((out / "summary.json").read_text())
+        assert s["converged"] and not s["died"]
+        assert sorted(s["hosts"]) == ["h1", "h2"]  # four a host: two are enough
+        for h in s["hosts"].values():  # one kernel's clock: what is measured is the hop, and it is small
+            assert h["clock_samples"] >= 6 and abs(h["clock_offset_ms"]) < 5 and 0 < h["clock_uncertainty_ms"] < 5
+        assert s["deadline_miss_rate"] < 0.02 and s["state_age_p99_ms"] < 100, (s["deadline_miss_rate"],
+                                                                                s["state_age_p99_ms"])
+
+
+PROBE = """import sys
+from link.transport import TransportError
+from link.zenoh_transport import ZenohTransport
+try:
+    ZenohTransport(connect=sys.argv[1], user=sys.argv[2] or None, password="wrong" if sys.argv[2] else None)
+except TransportError as e:
+    print("refused:", e)
+    sys.exit(0)
+sys.exit(1)
+"""
+
+
+def _start(out: Path, *flags, quiet: bool = True) -> subprocess.Popen:
+    """`swarm-emu up seven.yaml` in a session of its own, returned once its swarm has started."""
+    proc = subprocess.Popen([*CLI, "up", str(SCENARIOS / "seven.yaml"), "--out", str(out), "--no-plots", "--gcs",
+                             "none", *(["-q"] if quiet else []), *map(str, flags)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    events = out / "events.jsonl"
+    deadline = time.monotonic() + 90
+    while not (events.exists() and '"run_start"' in events.read_text()):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            end_group(proc)
+            raise AssertionError(f"the run never started: {proc.communicate()}")
+        time.sleep(0.2)
+    return proc
+
+
+def test_a_host_killed_mid_run_is_reported_by_name_and_the_rest_of_the_swarm_goes_on(tmp_path):
+    with cluster(tmp_path, 3) as c:
+        out = tmp_path / "run"
+        events = out / "events.jsonl"
+        proc = _start(out, "--duration-s", "20", "--scheduler", c.address, quiet=False)
+        try:
+            time.sleep(6)
+            os.killpg(c.workers[1].pid, signal.SIGKILL)  # host h2, vehicles 4, 5 and 6, gone mid-run
+            _, err = proc.communicate(timeout=120)
+        finally:
+            end_group(proc)
+        assert proc.returncode == 1, err[-3000:]  # vehicles died: the run did not pass
+        s = json.loads((out / "summary.json").read_text())
+        assert s["hosts"]["h2"]["lost"] and not s["hosts"]["h1"]["lost"] and not s["hosts"]["h3"]["lost"]
+        assert [d["id"] for d in s["died"]] == [4, 5, 6] and all("with host h2" in d["what"] for d in s["died"])
+        (ev,) = [json.loads(line) for line in events.read_text().splitlines() if '"host_lost"' in line]
+        assert ev["host"] == "h2" and ev["vehicles"] == [4, 5, 6]
+        assert "host h2 (tcp://" in err and "took vehicles [4, 5, 6]" in err
+        survivors = {d["id"]: d for d in s["vehicles_detail"] if d.get("steps") is not None}
+        assert all(survivors[v]["steps"] == 20 * 50 for v in (1, 2, 3, 7)), survivors  # they went on to the end
+        t, ids, eta, _ = read_trajectory(out / "trajectory.csv")
+        assert t[-1] == pytest.approx(20.0 - 0.02, abs=0.03) and set(ids) >= {1, 2, 3, 7}
+        assert np.isfinite(eta).all()

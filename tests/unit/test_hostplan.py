@@ -1,0 +1,98 @@
+"""A swarm across hosts, the parts that need no cluster: the plan, what is refused, the host's own checks."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from swarm_emu.errors import InputError, RunError, ScenarioError
+from swarm_emu.scenario import load_scenario
+from swarm_emu.up.hostagent import _apply_signal, _files
+from swarm_emu.up.hosts import check_across_hosts, check_scheduler, plan_hosts
+from tests.conftest import SCENARIOS
+
+WORKERS = {"tcp://10.0.0.3:4001": {"name": "c"}, "tcp://10.0.0.1:4001": {"name": "a"},
+           "tcp://10.0.0.2:4001": {"name": "b"}}
+
+
+def test_the_vehicles_are_dealt_to_the_hosts_in_id_order_by_name_evenly_or_per_host():
+    plans = plan_hosts(WORKERS, list(range(1, 8)), None)
+    assert [(p.name, p.worker, p.vehicles) for p in plans] == [
+        ("a", "tcp://10.0.0.1:4001", [1, 2, 3]), ("b", "tcp://10.0.0.2:4001", [4, 5, 6]),
+        ("c", "tcp://10.0.0.3:4001", [7])]
+    assert [p.vehicles for p in plan_hosts(WORKERS, list(range(1, 8)), 4)] == [[1, 2, 3, 4], [5, 6, 7]]
+    assert [p.vehicles for p in plan_hosts(WORKERS, [1, 2], None)] == [[1], [2]]  # a host with none runs nothing
+
+
+def test_hosts_are_named_by_worker_name_else_address_as_key_safe_unique_words():
+    workers = {"tcp://10.0.0.1:4001": {"name": "tcp://10.0.0.1:4001"}, "tcp://10.0.0.2:4001": {"name": "pi/1"},
+               "tcp://10.0.0.3:4001": {"name": "pi 1"}}
+    names = [p.name for p in plan_hosts(workers, list(range(1, 7)), None)]
+    assert names == ["pi-1", "pi-1-2", "10-0-0-1-4001"]
+
+
+def test_a_plan_that_cannot_be_made_says_what_would_do():
+    with pytest.raises(RunError, match=r"7 vehicles at --per-host 2 need 4 hosts; the cluster has 3 workers"):
+        plan_hosts(WORKERS, list(range(1, 8)), 2)
+    with pytest.raises(RunError, match="no worker: start one on each host with `dask worker ADDRESS`"):
+        plan_hosts({}, [1], None)
+    with pytest.raises(InputError, match="--per-host 0: must be >= 1"):
+        plan_hosts(WORKERS, [1], 0)
+
+
+@pytest.mark.parametrize("bad", ["localhost:8786", "tcp://host", "http://h:1", "tcp://h:1/x", ""])
+def test_a_scheduler_address_is_checked(bad):
+    with pytest.raises(InputError, match="is not a Dask scheduler address; valid: tcp://HOST:PORT"):
+        check_scheduler(bad)
+    assert check_scheduler("tcp://10.0.0.1:8786") == "tcp://10.0.0.1:8786"
+    assert check_scheduler("tls://[::1]:8786") == "tls://[::1]:8786"
+
+
+def _scenario(write_yaml, **changes):
+    data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
+    data.update(changes)
+    return load_scenario(write_yaml(data))
+
+
+def test_what_does_not_run_across_hosts_is_refused_naming_the_key(write_yaml):
+    check_across_hosts(_scenario(write_yaml))  # the default swarm runs
+    check_across_hosts(_scenario(write_yaml, faults=[{"type": "partition", "at_s": 2, "duration_s": 2,
+                                                      "groups": [[1, 2, 3], [4, 5, 6, 7]]}]))
+    with pytest.raises(ScenarioError, match=r"transport: 'mavlink': its frames go over UDP ports of one machine"):
+        check_across_hosts(_scenario(write_yaml, transport="mavlink"))
+    with pytest.raises(ScenarioError, match=r"faults\[0\]\.type: 'kill': is carried out on the processes of one host"):
+        check_across_hosts(_scenario(write_yaml, faults=[{"type": "kill", "at_s": 2, "vehicles": [3]}]))
+
+
+def test_up_refuses_a_bad_scheduler_in_one_line():
+    r = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--scheduler",
+                        "localhost"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--scheduler localhost: is not a Dask scheduler address" in r.stderr
+
+
+def test_a_host_takes_only_sigterm_or_sigkill_for_one_of_its_own_running_vehicles():
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        procs, exits = {3: p}, {3: None}
+        for bad in (b"{", b"[]", b'{"vid": 3}', b'{"vid": 4, "signal": 15}',
+                    b'{"vid": 3, "signal": %d}' % signal.SIGSTOP):
+            _apply_signal(bad, procs, exits)
+        assert p.poll() is None
+        _apply_signal(b'{"vid": 3, "signal": %d}' % signal.SIGTERM, procs, exits)
+        assert p.wait(timeout=10) == -signal.SIGTERM
+    finally:
+        p.kill()
+        p.wait()
+
+
+def test_a_host_returns_its_files_by_relative_path_and_no_link(tmp_path):
+    (tmp_path / "vehicles").mkdir()
+    (tmp_path / "vehicles" / "1.csv").write_text("t\n")
+    (tmp_path / "vehicle-1.tlog").write_bytes(b"\x00\x01")
+    (tmp_path / "vehicles" / "secret").symlink_to("/etc/hostname")
+    assert _files(tmp_path) == {"vehicle-1.tlog": b"\x00\x01", "vehicles/1.csv": b"t\n"}
