@@ -20,3 +20,18 @@ The design: docs/architecture.md.
 """
 
 __version__ = "0.1.0"
+
+
+def code_version() -> str:
+    """swarm-emu's version and a hash of its code (swarm_emu, vehicle, link) as it is on disk: a campaign's
+    rows of two codes differ, and a host whose worker runs other code is refused."""
+    import hashlib
+    from pathlib import Path
+
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parents[1]
+    for pkg in ("swarm_emu", "vehicle", "link"):
+        for f in sorted((root / pkg).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode())
+            h.update(f.read_bytes())
+    return f"{__version__}+{h.hexdigest()[:10]}"

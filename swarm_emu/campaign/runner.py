@@ -19,7 +19,6 @@ docs/campaigns.md.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import logging
 import os
@@ -29,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
+from swarm_emu import code_version
 from swarm_emu.campaign.expect import judge
 from swarm_emu.campaign.load import Plan
 from swarm_emu.campaign.point import run_points
@@ -45,19 +45,6 @@ VEHICLES_PER_CORE = 20  # vehicle processes a host may hold per core (40 at 50 H
 ALLOWED_FAILURES = 2  # reruns of a point whose worker died, before it is recorded as failed
 CHUNK_POINTS = 8  # sim points a task may run (Dask's cost per task, ~10 ms of the client's CPU, paid per chunk)
 PLAN = "plan.json"
-
-
-def code_version() -> str:
-    """swarm-emu's version and a hash of its code (swarm_emu, vehicle, link): rows of two codes differ."""
-    from swarm_emu import __version__
-
-    h = hashlib.sha256()
-    root = Path(__file__).resolve().parents[2]
-    for pkg in ("swarm_emu", "vehicle", "link"):
-        for f in sorted((root / pkg).rglob("*.py")):
-            h.update(f.relative_to(root).as_posix().encode())
-            h.update(f.read_bytes())
-    return f"{__version__}+{h.hexdigest()[:10]}"
 
 
 def _prepare(plan: Plan, out: Path, resume: bool, force: bool, mode: int) -> None:

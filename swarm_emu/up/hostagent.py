@@ -4,8 +4,9 @@ Dask task that the orchestrator places on a worker (``swarm_emu.up.hosts``; docs
     router    a Zenoh router on this host's loopback (a free port), joined to the orchestrator's core
               router with this host's credentials; it authenticates this host's vehicles, each with its
               own (a dictionary file in a private folder, removed with the task)
-    vehicles  one process each (``python -m swarm_emu.up.vehicle_main``), in a session of its own, tied
-              to this process (SWARM_EMU_PARENT_PID, PR_SET_PDEATHSIG): a worker that dies takes them along
+    vehicles  one process each, forked from a fork server of this host's (``swarm_emu.up.zygote``; an
+              interpreter each if it cannot start), in a session of its own, tied to its parent
+              (PR_SET_PDEATHSIG) and so to this process: a worker that dies takes them along
     status    every STATUS_EVERY_S on swarm/<run>/hosts/<host>/status: each vehicle's pid and exit
     signals   swarm/<run>/hosts/<host>/signal: {"vid", "signal"} (the orchestrator's stop sequence)
     clock     a queryable on swarm/<run>/hosts/<host>/clock, answering with this host's wall clock when
@@ -19,6 +20,7 @@ gate lets no tool put or query under ``hosts/``.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -36,6 +38,15 @@ __all__ = ["run_host", "host_keys", "STATUS_EVERY_S"]
 STATUS_EVERY_S = 0.25  # how often a host says how its vehicles are
 LOOP_S = 0.02  # how often it looks at them and at the orchestrator's signals
 MAX_FILE_BYTES = 1 << 30  # what one host returns at most (its vehicles' records), past which it says so
+
+
+@functools.cache
+def loaded_version() -> str:
+    """The code this worker imported, as of its first task (Dask imports this module for it; a worker keeps
+    what it imported until it is restarted, whatever is installed since)."""
+    from swarm_emu import code_version
+
+    return code_version()
 
 
 def host_keys(run: str, host: str) -> dict[str, str]:
@@ -78,20 +89,26 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
     password (this host's on the core; None when insecure), vehicles {vid: {"cfg", "auth"}}, deadline_s."""
     from link.zenoh_transport import ZenohTransport, open_router
     from swarm_emu.up.access import AUTH_ENV
-    from swarm_emu.up.spawner import warm_kernels
+    from swarm_emu.up.spawner import Zygote
 
     run, host = spec["run"], spec["host"]
+    if spec.get("version") not in (None, loaded_version()):
+        raise RuntimeError(f"host {host} runs swarm-emu {loaded_version()}, the orchestrator {spec['version']}: install "
+                           "the same on every host and restart its worker")
     keys = host_keys(run, host)
     work = Path(tempfile.mkdtemp(prefix=f"swarm-emu-{run}-{host}-"))  # 0700
     folder = work / "run"
     (folder / "vehicles").mkdir(parents=True)
-    procs: dict[int, subprocess.Popen] = {}
+    procs: dict[int, Any] = {}  # subprocess.Popen or spawner.Forked
     exits: dict[int, int | None] = {}
     closers: list[Any] = []
     stop = threading.Event()
     listen = f"tcp/127.0.0.1:{_free_port()}"
+    zygote: Zygote | None = None
     try:
-        warm_kernels()  # once here: the vehicles load numba's cache instead of each compiling
+        env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
+        env.pop(AUTH_ENV, None)
+        zygote = Zygote(env, folder / "vehicles" / "zygote.log")  # (it warms up while the router comes up)
         extra: dict[str, Any] = {"connect/endpoints": [spec["core"]]}
         if spec.get("user"):
             users = "".join(f"{v['auth'].partition(':')[0]}:{v['auth'].partition(':')[2]}\n"
@@ -107,18 +124,23 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
         queryable = router.declare_queryable(keys["clock"])  # (a Rust channel: no Python on the router's threads)
         closers.append(queryable.undeclare)
         threading.Thread(target=_answer_clock, args=(queryable, stop), name="host-clock", daemon=True).start()
-        env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
-        env.pop(AUTH_ENV, None)
+        if not zygote.wait_ready(60.0):
+            zygote.close()
+            zygote = None
         for vid_s, v in sorted(spec["vehicles"].items(), key=lambda kv: int(kv[0])):
             vid = int(vid_s)
             cfg = dict(v["cfg"], endpoint=listen, folder=str(folder), host=host)
             cfg_path = folder / "vehicles" / f"{vid}.json"
             cfg_path.write_text(json.dumps(cfg))
-            with open(folder / "vehicles" / f"{vid}.log", "wb") as log:
-                procs[vid] = subprocess.Popen(
-                    [sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)], stdout=log,
-                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
-                    env={**env, AUTH_ENV: v["auth"]} if v.get("auth") else env)
+            log = folder / "vehicles" / f"{vid}.log"
+            if zygote is not None:
+                procs[vid] = zygote.spawn(vid, cfg_path, log, None, v.get("auth"))
+            else:
+                with open(log, "wb") as logf:
+                    procs[vid] = subprocess.Popen(
+                        [sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)], stdout=logf,
+                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
+                        env={**env, AUTH_ENV: v["auth"]} if v.get("auth") else env)
             exits[vid] = None
         deadline = time.monotonic() + float(spec["deadline_s"])
         last_status = 0.0
@@ -140,15 +162,22 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
             if now > deadline:  # the orchestrator is gone and never said stop: end what is ours
                 for p in procs.values():
                     if p.poll() is None:
-                        p.kill()
+                        p.send_signal(signal.SIGKILL)
             time.sleep(LOOP_S)
+        if zygote is not None:  # (its log complete before the files are read)
+            zygote.close()
+            zygote = None
         return {"host": host, "router": listen, "exits": {str(v): e for v, e in exits.items()},
                 "files": _files(folder)}
     finally:
         stop.set()
         for p in procs.values():
             if p.poll() is None:
-                p.kill()
+                p.send_signal(signal.SIGKILL)
+        if zygote is not None:
+            zygote.close()
+        for p in procs.values():
+            if isinstance(p, subprocess.Popen):
                 p.wait()
         for close in reversed(closers):
             try:
@@ -158,7 +187,7 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _apply_signal(data: bytes, procs: dict[int, subprocess.Popen], exits: dict[int, int | None]) -> None:
+def _apply_signal(data: bytes, procs: dict[int, Any], exits: dict[int, int | None]) -> None:
     """The orchestrator's SIGTERM or SIGKILL to one of this host's vehicles; anything else is ignored."""
     try:
         msg = json.loads(data)

@@ -191,11 +191,14 @@ class Hosts:
         self._status = transport.subscribe_polled(f"swarm/{self.sc.name}/hosts/*/status", 256)
         deadline_s = self.sc.duration_s * (50 if self.sc.clock == "lockstep" else 1) + 120
         token = uuid.uuid4().hex[:8]
+        from swarm_emu import code_version
+
+        version = code_version()
         for p in self.plans:
             h = self.hosts[p.name] = _Host(p, keys=host_keys(self.sc.name, p.name))
             user, password = access.host_auth(p.name) if access is not None and access.secure else (None, None)
             spec = {"run": self.sc.name, "host": p.name, "core": core_endpoint, "user": user, "password": password,
-                    "deadline_s": deadline_s,
+                    "deadline_s": deadline_s, "version": version,
                     "vehicles": {str(v): {"cfg": configs[v], "auth": access.vehicle_auth(v) if access else None}
                                  for v in p.vehicles}}
             h.future = self.client.submit(run_host, spec, workers=[p.worker], allow_other_workers=False, pure=False,
@@ -234,7 +237,7 @@ class Hosts:
             failed = h.future is not None and h.future.status in ("error", "cancelled")
             silent = h.heard_at is not None and now - h.heard_at > HOST_SILENT_S
             if failed or silent:
-                self._lose(h, "its task failed" if failed else f"silent for {HOST_SILENT_S:g} s")
+                self._lose(h, f"its task failed: {_why(h.future)}" if failed else f"silent for {HOST_SILENT_S:g} s")
 
     def _lose(self, h: _Host, why: str) -> None:
         h.lost = True
@@ -351,6 +354,14 @@ class Hosts:
             if h.future is not None and not h.future.done():
                 h.future.cancel()
         self.client.close()
+
+
+def _why(future: Any) -> str:
+    try:
+        e = future.exception(timeout=1)
+    except Exception as x:  # noqa: BLE001 - cancelled, or the scheduler gone
+        return type(x).__name__
+    return f"{type(e).__name__}: {e}" if e is not None else "no reason given"
 
 
 def start_remote(sc, swarm, path: Path, eta0, eta_dot0, child: Callable[..., Any]) -> None:

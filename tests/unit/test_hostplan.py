@@ -96,3 +96,13 @@ def test_a_host_returns_its_files_by_relative_path_and_no_link(tmp_path):
     (tmp_path / "vehicle-1.tlog").write_bytes(b"\x00\x01")
     (tmp_path / "vehicles" / "secret").symlink_to("/etc/hostname")
     assert _files(tmp_path) == {"vehicle-1.tlog": b"\x00\x01", "vehicles/1.csv": b"t\n"}
+
+
+def test_a_host_whose_worker_runs_other_code_refuses_before_it_starts_anything(tmp_path):
+    from swarm_emu.up.hostagent import loaded_version, run_host
+
+    with pytest.raises(RuntimeError, match=r"host h1 runs swarm-emu .*, the orchestrator 0\.0\.0\+other: install the "
+                                           "same on every host and restart its worker"):
+        run_host({"run": "r", "host": "h1", "version": "0.0.0+other", "core": "tcp/127.0.0.1:1", "vehicles": {},
+                  "deadline_s": 1})
+    assert loaded_version().startswith("0.")
