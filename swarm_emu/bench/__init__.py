@@ -15,10 +15,12 @@
                              Dask cluster, lockstep points in parallel (see swarm_emu.bench.sweep)
     swarm-emu bench radio    7 and 20 vehicles on serial radios through swarm-emu radio at 57,600 and
                              115,200 baud (see swarm_emu.bench.radio)
+    swarm-emu bench hosts    the router-to-router hop on veth, 40 x 50 Hz on one host and over 2 namespace
+                             hosts, and on paper where the core router is the limit (see swarm_emu.bench.hosts)
 
 Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
 zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
-figures (figures printed to the precision they carry).
+figures (figures printed to the precision they carry), netns (network namespaces standing in for hosts).
 """
 
 from __future__ import annotations
@@ -133,6 +135,12 @@ def _bench_radio(quick: bool) -> dict[str, Any]:
     return bench_radio(quick)
 
 
+def _bench_hosts(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.hosts import bench_hosts
+
+    return bench_hosts(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -144,7 +152,8 @@ TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": 
                                                         "e2e": _bench_e2e, "hostile": _bench_hostile,
                                                         "mavlink": _bench_mavlink, "faults": _bench_faults,
                                                         "stack": _bench_stack, "scale": _bench_scale,
-                                                        "sweep": _bench_sweep, "radio": _bench_radio}
+                                                        "sweep": _bench_sweep, "radio": _bench_radio,
+                                                        "hosts": _bench_hosts}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:

@@ -11,8 +11,10 @@ Dask task that the orchestrator places on a worker (``swarm_emu.up.hosts``; docs
     signals   swarm/<run>/hosts/<host>/signal: {"vid", "signal"} (the orchestrator's stop sequence)
     clock     a queryable on swarm/<run>/hosts/<host>/clock, answering with this host's wall clock when
               the query came and when the answer left (NTP's t1 and t2)
-    files     once every vehicle has ended: each file of the local run folder, returned to the
-              orchestrator as the task's result; it writes them into the one run folder
+    records   every STREAM_EVERY_S what the vehicles' files grew by, on swarm/<run>/hosts/<host>/files
+              (``chunk``): a host that is lost leaves what it had recorded until then; and once every
+              vehicle has ended, each file whole, as the task's result.  The orchestrator writes both
+              into the one run folder
 
 Only the run's own sessions reach these keys: the core authenticates every session and the tools'
 gate lets no tool put or query under ``hosts/``.
@@ -36,6 +38,8 @@ from typing import Any
 __all__ = ["run_host", "host_keys", "STATUS_EVERY_S"]
 
 STATUS_EVERY_S = 0.25  # how often a host says how its vehicles are
+STREAM_EVERY_S = 1.0  # how often it sends what its vehicles' files grew by
+CHUNK_BYTES = 128 * 1024  # at most this much of a file a message (the routers take 256 KB)
 LOOP_S = 0.02  # how often it looks at them and at the orchestrator's signals
 MAX_FILE_BYTES = 1 << 30  # what one host returns at most (its vehicles' records), past which it says so
 
@@ -51,7 +55,45 @@ def loaded_version() -> str:
 
 def host_keys(run: str, host: str) -> dict[str, str]:
     base = f"swarm/{run}/hosts/{host}"
-    return {"status": f"{base}/status", "signal": f"{base}/signal", "clock": f"{base}/clock"}
+    return {"status": f"{base}/status", "signal": f"{base}/signal", "clock": f"{base}/clock",
+            "files": f"{base}/files"}
+
+
+def chunk(rel: str, offset: int, data: bytes) -> bytes:
+    """One piece of a file: its path relative to the run folder, NUL, its offset (8 bytes, little-endian), bytes."""
+    return rel.encode() + b"\0" + offset.to_bytes(8, "little") + data
+
+
+def unchunk(msg: bytes) -> tuple[str, int, bytes]:
+    """(path, offset, bytes) of a ``chunk``; ValueError if it is not one."""
+    head, sep, rest = msg.partition(b"\0")
+    if not sep or len(rest) < 8:
+        raise ValueError("not a chunk")
+    return head.decode(), int.from_bytes(rest[:8], "little"), rest[8:]
+
+
+class _Streamer:
+    """What each file of ``folder`` grew by since the last call, as chunks."""
+
+    def __init__(self, folder: Path):
+        self.folder, self.sent = folder, {}
+
+    def chunks(self) -> list[bytes]:
+        out = []
+        for p in sorted(self.folder.rglob("*")):
+            if not p.is_file() or p.is_symlink() or p.suffix == ".json":
+                continue
+            rel, at = p.relative_to(self.folder).as_posix(), self.sent.get(p, 0)
+            try:
+                with open(p, "rb") as f:
+                    f.seek(at)
+                    data = f.read()
+            except OSError:
+                continue
+            for i in range(0, len(data), CHUNK_BYTES):
+                out.append(chunk(rel, at + i, data[i:i + CHUNK_BYTES]))
+            self.sent[p] = at + len(data)
+        return out
 
 
 def _free_port() -> int:
@@ -143,7 +185,8 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
                         env={**env, AUTH_ENV: v["auth"]} if v.get("auth") else env)
             exits[vid] = None
         deadline = time.monotonic() + float(spec["deadline_s"])
-        last_status = 0.0
+        last_status = last_stream = 0.0
+        streamer = _Streamer(folder)
         while True:
             for vid, p in procs.items():
                 if exits[vid] is None:
@@ -157,6 +200,10 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
                     {"host": host, "router": listen, "t": time.time(), "done": done,
                      "vehicles": {str(v): {"pid": procs[v].pid, "exit": exits[v]} for v in procs}}).encode())
                 last_status = now
+            if now - last_stream >= STREAM_EVERY_S:
+                for c in streamer.chunks():
+                    transport.put(keys["files"], c)
+                last_stream = now
             if done:
                 break
             if now > deadline:  # the orchestrator is gone and never said stop: end what is ours

@@ -15,8 +15,9 @@
               half its round trip as the uncertainty).  The clock message carries each host's offset, and
               its vehicles start from the origin in their own clock; an offset that moves by more than a
               period is an event
-    collect   at the end each host's records come back (the task's result) into the one run folder,
-              which then reads as a one-host run's, plus ``hosts`` in the summary
+    collect   each host's records stream in as they grow (every second), and at the end come back whole
+              (the task's result) into the one run folder, which then reads as a one-host run's, plus
+              ``hosts`` in the summary; a lost host leaves what it had recorded until then
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any, Callable
 
 from swarm_emu.errors import InputError, RunError, ScenarioError
-from swarm_emu.up.hostagent import STATUS_EVERY_S, host_keys, run_host
+from swarm_emu.up.hostagent import STATUS_EVERY_S, host_keys, run_host, unchunk
 
 __all__ = ["Hosts", "RemoteProc", "HostPlan", "plan_hosts", "check_across_hosts", "check_scheduler",
            "local_address"]
@@ -167,7 +168,9 @@ class Hosts:
         self.sc, self.event, self.say = sc, event, say
         self.procs: dict[int, RemoteProc] = {}
         self.hosts: dict[str, _Host] = {}
-        self._status = None
+        self._status = self._files = None
+        self._streamed: dict[Path, int] = {}  # each file's bytes written in order from its host's chunks
+        self.path: Path | None = None
         self._transport = None
         self._sync: threading.Thread | None = None
         self._stop = threading.Event()
@@ -185,10 +188,12 @@ class Hosts:
         self.host_of = {v: p.name for p in self.plans for v in p.vehicles}
 
     # -- start ----------------------------------------------------------------------------------------
-    def start(self, transport, router, core_endpoint: str, access, configs: dict[int, dict[str, Any]]) -> None:
-        """Submit each host's task; ``configs``: each vehicle's child configuration."""
-        self._transport, self._router = transport, router
+    def start(self, transport, router, core_endpoint: str, access, configs: dict[int, dict[str, Any]],
+              path: Path) -> None:
+        """Submit each host's task; ``configs``: each vehicle's child configuration; ``path``: the run folder."""
+        self._transport, self._router, self.path = transport, router, path
         self._status = transport.subscribe_polled(f"swarm/{self.sc.name}/hosts/*/status", 256)
+        self._files = transport.subscribe_polled(f"swarm/{self.sc.name}/hosts/*/files", 4096)
         deadline_s = self.sc.duration_s * (50 if self.sc.clock == "lockstep" else 1) + 120
         token = uuid.uuid4().hex[:8]
         from swarm_emu import code_version
@@ -231,6 +236,7 @@ class Hosts:
                     proc.pid = st.get("pid")
                     if proc.returncode is None and st.get("exit") is not None:
                         proc.returncode = int(st["exit"])
+        self._write_chunks()
         for h in self.hosts.values():
             if h.lost or h.done:
                 continue
@@ -238,6 +244,24 @@ class Hosts:
             silent = h.heard_at is not None and now - h.heard_at > HOST_SILENT_S
             if failed or silent:
                 self._lose(h, f"its task failed: {_why(h.future)}" if failed else f"silent for {HOST_SILENT_S:g} s")
+
+    def _write_chunks(self) -> None:
+        """What the hosts' files grew by, each piece written only where its file ends so far (a piece
+        lost on the way leaves the file whole up to it, never a hole)."""
+        for key, data in self._files.poll() if self._files is not None and self.path is not None else ():
+            h = self.hosts.get(key.split("/")[-2])
+            try:
+                rel, offset, piece = unchunk(data)
+            except (ValueError, UnicodeDecodeError):
+                continue
+            dest = _inside(self.path, rel, h.plan.vehicles) if h is not None else None
+            if dest is None or self._streamed.get(dest, 0) != offset:
+                continue
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            with open(dest, "r+b" if offset else "wb") as f:
+                f.seek(offset)
+                f.write(piece)
+            self._streamed[dest] = offset + len(piece)
 
     def _lose(self, h: _Host, why: str) -> None:
         h.lost = True
@@ -309,9 +333,10 @@ class Hosts:
 
     # -- collect --------------------------------------------------------------------------------------
     def collect(self, path: Path) -> None:
-        """Each host's records into the run folder (``path``), as its vehicles left them; a lost host's
-        are gone with it (the event says which vehicles)."""
+        """Each host's records into the run folder (``path``), whole, as its vehicles left them; of a lost
+        host's, what it had sent until it was lost."""
         self._stop.set()
+        self._write_chunks()
         for h in self.hosts.values():
             if h.lost or h.future is None:
                 continue
@@ -320,16 +345,20 @@ class Hosts:
             except Exception as e:  # noqa: BLE001 - a host's failure is reported, the rest still collected
                 self._lose(h, f"its records did not come back ({type(e).__name__}: {e})")
                 continue
+            for v, code in (result.get("exits") or {}).items():  # (the last word on each, if no status said it)
+                proc = self.procs.get(int(v))
+                if proc is not None and proc.host == h.plan.name and proc.returncode is None and code is not None:
+                    proc.returncode = int(code)
             for rel, data in result["files"].items():
-                p = PurePosixPath(rel)
-                if p.is_absolute() or ".." in p.parts:  # (ours, but bytes that crossed a network)
+                dest = _inside(path, rel, h.plan.vehicles)
+                if dest is None:
                     continue
-                dest = path / p
                 dest.parent.mkdir(parents=True, exist_ok=True)
-                if p.name.endswith(".json") and p.parent.name == "vehicles" and p.stem.isdigit():
-                    dest = dest.with_name(f"{p.stem}.host.json")  # (the orchestrator's config stays as it is)
+                if dest.suffix == ".json" and dest.parent.name == "vehicles" and dest.stem.isdigit():
+                    dest = dest.with_name(f"{dest.stem}.host.json")  # (the orchestrator's config stays as it is)
                 dest.write_bytes(data)
                 h.files, h.bytes = h.files + 1, h.bytes + len(data)
+        self._status = self._files = None  # (the session closes next: nothing more is read from it)
 
     def summary(self) -> dict[str, Any]:
         out = {}
@@ -356,6 +385,20 @@ class Hosts:
         self.client.close()
 
 
+_RECORD = re.compile(r"^(vehicles/(\d+)\.[a-z.]+|vehicle-(\d+)\.tlog|vehicles/zygote\.log)$")
+
+
+def _inside(folder: Path, rel: str, vehicles: list[int]) -> Path | None:
+    """``folder / rel`` if ``rel`` names a record of one of ``vehicles`` (or the host's fork server's
+    log), else None: the host is ours, but these are bytes that crossed a network."""
+    m = _RECORD.match(rel)
+    if m is None or int(m.group(2) or m.group(3) or vehicles[0]) not in vehicles:
+        return None
+    if rel == "vehicles/zygote.log":
+        return folder / "vehicles" / f"zygote.{'-'.join(map(str, vehicles))}.log"
+    return folder / PurePosixPath(rel)
+
+
 def _why(future: Any) -> str:
     try:
         e = future.exception(timeout=1)
@@ -373,6 +416,6 @@ def start_remote(sc, swarm, path: Path, eta0, eta_dot0, child: Callable[..., Any
     for i, v in enumerate(sc.ids):
         configs[v] = child_config(sc, v, eta0[i], eta_dot0[i], endpoint="", folder="")
         (path / "vehicles" / f"{v}.json").write_text(json.dumps(configs[v]))
-    swarm.hosts.start(swarm.transport, swarm.router, swarm.vehicle_endpoint, swarm.access, configs)
+    swarm.hosts.start(swarm.transport, swarm.router, swarm.vehicle_endpoint, swarm.access, configs, path)
     for v in sc.ids:
         swarm.children[v] = child(v, swarm.hosts.procs[v], path / "vehicles" / f"{v}.log")

@@ -17,59 +17,29 @@ from typing import Iterator
 import numpy as np
 import pytest
 
+from swarm_emu.bench import netns
+from swarm_emu.bench.hosts import Cluster, dask_cluster
 from swarm_emu.results.runfolder import read_trajectory
-from swarm_emu.up.orchestrator import free_port
 from tests.conftest import SCENARIOS, end_group
-from tests.system import netns
 
 pytestmark = pytest.mark.network
 
 CLI = [sys.executable, "-m", "swarm_emu"]
-DASK = str(Path(sys.executable).parent / "dask")
-
-
-class Cluster:
-    def __init__(self, address: str, net, workers: list[subprocess.Popen], logs: Path):
-        self.address, self.net, self.workers, self.logs = address, net, workers, logs
 
 
 @contextlib.contextmanager
 def cluster(tmp: Path, n: int) -> Iterator[Cluster]:
-    """A scheduler here and ``n`` workers, each in a namespace of its own (named h1..hn), and one namespace
-    more with none (a foreign host); all ended after."""
+    """A scheduler here and ``n`` workers, each in a namespace of its own (named h1..hn) whose link is shaped
+    by a 100 Mbit/s token bucket where the kernel has one, and one namespace more with no worker (a foreign
+    host); all ended after."""
     ok, why = netns.available()
     if not ok:
         print(f"the hosts run on loopback: {why}")
-    with (netns.hosts(n + 1) if ok else contextlib.nullcontext()) as net:
-        host = net.ip if net else "127.0.0.1"
-        address = f"tcp://{host}:{free_port()}"
-        logs = tmp / "cluster"
-        logs.mkdir(exist_ok=True)
-        procs: list[subprocess.Popen] = []
-
-        def start(name: str, argv: list[str]) -> subprocess.Popen:
-            with open(logs / f"{name}.log", "w") as f:
-                p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, start_new_session=True, cwd=tmp)
-            procs.append(p)
-            return p
-
-        try:
-            start("scheduler", [DASK, "scheduler", "--host", host, "--port", address.rsplit(":", 1)[1],
-                                "--no-dashboard"])
-            workers = []
-            for i in range(n):
-                argv = [DASK, "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                        "--name", f"h{i + 1}", "--host", net.hosts[i].ip if net else "127.0.0.1"]
-                workers.append(start(f"h{i + 1}", net.argv(i, argv) if net else argv))
-            deadline = time.monotonic() + 60
-            while not all("Registered to" in (logs / f"h{i + 1}.log").read_text() for i in range(n)):
-                assert time.monotonic() < deadline, (logs / "scheduler.log").read_text()[-2000:]
-                assert all(p.poll() is None for p in procs), [(logs / f).read_text()[-1000:] for f in os.listdir(logs)]
-                time.sleep(0.2)
-            yield Cluster(address, net, workers, logs)
-        finally:
-            for p in reversed(procs):
-                end_group(p)
+    with (netns.hosts(n + 1, rate_mbit=100) if ok else contextlib.nullcontext()) as net:
+        if net:
+            print(net.shaped)
+        with dask_cluster(tmp, n, net) as c:
+            yield c
 
 
 def _up(scenario, out: Path, *flags, timeout: float = 300) -> tuple[int, dict, str]:
@@ -164,7 +134,7 @@ def test_a_host_killed_mid_run_is_reported_by_name_and_the_rest_of_the_swarm_goe
             _, err = proc.communicate(timeout=120)
         finally:
             end_group(proc)
-        assert proc.returncode == 1, err[-3000:]  # vehicles died: the run did not pass
+        assert proc.returncode == 1 and (out / "summary.json").exists(), err[-3000:]  # vehicles died: not passed
         s = json.loads((out / "summary.json").read_text())
         assert s["hosts"]["h2"]["lost"] and not s["hosts"]["h1"]["lost"] and not s["hosts"]["h3"]["lost"]
         assert [d["id"] for d in s["died"]] == [4, 5, 6] and all("with host h2" in d["what"] for d in s["died"])
@@ -173,6 +143,10 @@ def test_a_host_killed_mid_run_is_reported_by_name_and_the_rest_of_the_swarm_goe
         assert "host h2 (tcp://" in err and "took vehicles [4, 5, 6]" in err
         survivors = {d["id"]: d for d in s["vehicles_detail"] if d.get("steps") is not None}
         assert all(survivors[v]["steps"] == 20 * 50 for v in (1, 2, 3, 7)), survivors  # they went on to the end
-        t, ids, eta, _ = read_trajectory(out / "trajectory.csv")
-        assert t[-1] == pytest.approx(20.0 - 0.02, abs=0.03) and set(ids) >= {1, 2, 3, 7}
+        for v in (4, 5, 6):  # what the lost host had recorded until then came home as it grew
+            rows = (out / "vehicles" / f"{v}.csv").read_text().splitlines()
+            assert len(rows) > 3 * 50, (v, len(rows))
+            assert (out / f"vehicle-{v}.tlog").stat().st_size > 0
+        t, ids, eta, _ = read_trajectory(out / "trajectory.csv", ids=[1, 2, 3, 7])
+        assert t[-1] == pytest.approx(20.0 - 0.02, abs=0.03)
         assert np.isfinite(eta).all()

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
+from swarm_emu.bench import netns
 from swarm_emu.campaign.table import VOLATILE, read_table
 from swarm_emu.up.orchestrator import free_port
-from tests.system import netns
 
 ROOT = Path(__file__).resolve().parents[2]
 SEVEN = (ROOT / "scenarios" / "seven.yaml").as_posix()

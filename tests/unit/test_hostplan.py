@@ -106,3 +106,21 @@ def test_a_host_whose_worker_runs_other_code_refuses_before_it_starts_anything(t
         run_host({"run": "r", "host": "h1", "version": "0.0.0+other", "core": "tcp/127.0.0.1:1", "vehicles": {},
                   "deadline_s": 1})
     assert loaded_version().startswith("0.")
+
+
+def test_a_host_s_records_land_only_as_its_own_vehicles_files():
+    from pathlib import Path
+
+    from swarm_emu.up.hostagent import chunk, unchunk
+    from swarm_emu.up.hosts import _inside
+
+    assert unchunk(chunk("vehicles/4.csv", 1 << 40, b"x\0y")) == ("vehicles/4.csv", 1 << 40, b"x\0y")
+    with pytest.raises(ValueError):
+        unchunk(b"no separator")
+    run = Path("/run")
+    assert _inside(run, "vehicles/4.csv", [4, 5]) == run / "vehicles" / "4.csv"
+    assert _inside(run, "vehicle-5.tlog", [4, 5]) == run / "vehicle-5.tlog"
+    assert _inside(run, "vehicles/zygote.log", [4, 5]) == run / "vehicles" / "zygote.4-5.log"
+    for bad in ("vehicles/1.csv", "vehicle-1.tlog", "../x", "/etc/passwd", "vehicles/../../x.csv", "summary.json",
+                "vehicles/4.csv/../../../x", ""):
+        assert _inside(run, bad, [4, 5]) is None, bad

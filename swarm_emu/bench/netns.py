@@ -1,7 +1,9 @@
 """Network namespaces that stand in for hosts: each joined to this one by a veth pair on a bridge.
 
-    with hosts(2) as net:        net.ip (this host's address), net.hosts[i].name / .ip, net.run(i, argv)
+    with hosts(2) as net:        net.ip (this host's address), net.hosts[i].name / .ip, net.argv(i, argv)
         ...
+    with hosts(2, rate_mbit=100) as net:   each host's link shaped by a tbf qdisc, where the kernel has
+        ...                                one (net.shaped says what was applied, or why not)
 
 The addresses are link-local (169.254.77.0/24): they exist only inside the namespaces and the bridge this
 makes, and every one of them is gone on the way out, even when the test fails.  ``available()`` says whether
@@ -52,6 +54,7 @@ class Host:
 class Net:
     ip: str  # this (the root) namespace's address on the bridge
     hosts: list[Host] = field(default_factory=list)
+    shaped: str = "not shaped"  # the qdisc on each host's link, or why there is none
 
     def argv(self, i: int, argv: list[str]) -> list[str]:
         """``argv`` run inside host ``i``."""
@@ -59,8 +62,9 @@ class Net:
 
 
 @contextlib.contextmanager
-def hosts(n: int) -> Iterator[Net]:
-    """``n`` namespaces on a bridge with this one, each with its loopback up."""
+def hosts(n: int, rate_mbit: float | None = None) -> Iterator[Net]:
+    """``n`` namespaces on a bridge with this one, each with its loopback up; ``rate_mbit``: each host's
+    link through a token bucket (tbf) of that rate, where the kernel allows (netem is often missing)."""
     tag = uuid.uuid4().hex[:5]
     bridge = f"swbr{tag}"
     made_ns: list[str] = []
@@ -86,6 +90,12 @@ def hosts(n: int) -> Iterator[Net]:
             _ip("link", "set", inside, "up", ns=ns)
             _ip("link", "set", "lo", "up", ns=ns)
             net.hosts.append(Host(ns, addr))
+            if rate_mbit is not None:
+                r = subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", inside, "root", "tbf",
+                                    "rate", f"{rate_mbit:g}mbit", "burst", "64kb", "latency", "50ms"],
+                                   capture_output=True, text=True, timeout=30)
+                net.shaped = (f"tbf {rate_mbit:g} Mbit/s on each host's link" if r.returncode == 0
+                              else f"no qdisc: `tc qdisc add ... tbf` refused: {r.stderr.strip()}")
         yield net
     finally:
         for ns in made_ns:
