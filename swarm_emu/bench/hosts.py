@@ -199,19 +199,27 @@ def bench_hosts(quick: bool = False) -> dict[str, Any]:
         med = {case: {k: float(np.median([x[k] for x in rs])) for k in ("cpu_per_vehicle_pct", "orchestrator_cpu_pct")}
                for case, rs in runs.items()}
         per_vehicle = med["2 hosts"]["cpu_per_vehicle_pct"]
-        # the core's work: each frame of a host goes once to each other host (whose router fans it out to
-        # its own vehicles), so at m vehicles a host and H hosts it forwards m 50 H (H - 1) frames a second.
-        # The 2-host run forwarded n 50 of them; its orchestrator's CPU over that is the cost of one
-        c = med["2 hosts"]["orchestrator_cpu_pct"] / (n * 50.0)
+        # a router's work is its deliveries.  On one host the orchestrator's core delivers each of the n 50
+        # frames a second to the n - 1 other vehicles: its CPU over that bounds the cost of one delivery
+        # (the orchestrator's own supervision is in it too).  Across H hosts of m vehicles, every vehicle in
+        # range of every other, the core forwards each frame to the H - 1 other hosts, m 50 H (H - 1)
+        # deliveries a second, and each host's router delivers all m H 50 frames to its m vehicles
+        c = med["one host"]["orchestrator_cpu_pct"] / (n * 50.0 * (n - 1))
 
-        def hosts_at_a_core(m: int) -> float:  # H (H - 1) m 50 c = 100 %
+        def core_limit(m: int) -> float:  # H (H - 1) m 50 c = 100 %
             x = 100.0 / (c * m * 50.0)
             return (1 + (1 + 4 * x) ** 0.5) / 2
 
-        out["paper"] = {"vehicles_per_core": 100 / per_vehicle, "core_pct_per_frame_per_s": c,
-                        "hosts_at_a_core": {str(m): hosts_at_a_core(m) for m in (10, 40, 100)}}
-        print(f"  on paper: a host holds about {figure(100 / per_vehicle)} vehicles a core at 50 Hz; the core router "
-              f"spends {figure(c * 1000)}% of a core per 1,000 frames/s it forwards to another host, so it is a "
-              "core's worth of work at about "
-              + ", ".join(f"{figure(hosts_at_a_core(m))} hosts of {m}" for m in (10, 40, 100)), flush=True)
+        def host_limit(m: int) -> float:  # m (m H) 50 c = 100 %: the hosts a swarm has before a host's router
+            return 100.0 / (c * m * m * 50.0)
+
+        out["paper"] = {"vehicle_cpu_pct": per_vehicle, "delivery_us": c * 1e4,
+                        "core_router_hosts": {str(m): core_limit(m) for m in (10, 40)},
+                        "host_router_hosts": {str(m): host_limit(m) for m in (10, 40)}}
+        print(f"  on paper: a vehicle takes {figure(per_vehicle)}% of a core at {n} in range (each decodes every "
+              f"frame: the share grows with the swarm); a router delivery costs at most {figure(c * 1e4)} us "
+              "(the one-host core's CPU over its deliveries). At 50 Hz, all in range, the core router is a core's "
+              "worth of work at " + ", ".join(f"{figure(core_limit(m))} hosts of {m}" for m in (10, 40))
+              + "; each host's router at " + ", ".join(f"{figure(host_limit(m))} hosts of {m}" for m in (10, 40))
+              + " (range-limited swarms deliver less)", flush=True)
     return out

@@ -30,6 +30,7 @@ from swarm_emu.errors import ScenarioError, nearest
 from swarm_emu.scenario import spec
 from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.linkspec import core_params, pair_delay
+from swarm_emu.scenario.members import check_members, check_placement
 from swarm_emu.scenario.spec import Scenario
 from swarm_emu.scenario.yamlsrc import Source, load_yaml
 from vehicle import params
@@ -336,7 +337,8 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
             raise src.bad(("mavlink", "via"), m.via, "is link.external's to say with a stack in the loop: "
                           "give link.external.send_to instead")
     _check_swarm_link(sc, src)
-    _check_members(sc, src)
+    check_members(sc, src)
+    check_placement(sc, src)
     key_file = sc.signing.key_file
     if key_file is not None:
         base = Path(src.file).parent if src.file and Path(src.file).is_file() else Path.cwd()
@@ -388,32 +390,6 @@ def _check_swarm_link(sc: Scenario, src: Source) -> None:
             raise src.bad(where, sl.template(vid), f"gives vehicle {vid} the endpoint of vehicle {seen[own]} ({own}): "
                           "each vehicle needs its own (use {id} or {N+id})")
         seen[own] = vid
-
-
-def _check_members(sc: Scenario, src: Source) -> None:
-    """Each real vehicle (vehicles.external) is one of the formation's, once, on an endpoint it can come
-    from, in real time (a real vehicle keeps no lockstep)."""
-    from link.endpoint import parse_endpoint
-    from swarm_emu.scenario.swarmlink import MEMBER_KINDS, fill
-
-    seen: set[int] = set()
-    for i, m in enumerate(sc.vehicles.external):
-        at = ("vehicles", "external", i)
-        if m.id > sc.count:
-            raise src.bad(at + ("id",), m.id, "is not a vehicle id of the formation", valid=f"1..{sc.count}")
-        if m.id in seen:
-            raise src.bad(at + ("id",), m.id, "is named twice in vehicles.external")
-        seen.add(m.id)
-        try:
-            ep = parse_endpoint(fill(m.endpoint, m.id, sc.name))
-        except ValueError as e:
-            raise src.bad(at + ("endpoint",), m.endpoint, str(e)) from None
-        if ep.kind not in MEMBER_KINDS:
-            raise src.bad(at + ("endpoint",), m.endpoint, "is not where a vehicle's MAVLink can come from",
-                          valid=", ".join(MEMBER_KINDS))
-        if sc.clock != "realtime":
-            raise src.bad(at, "...", "needs clock: realtime (a real vehicle keeps its own time: it cannot wait "
-                          "for the swarm's lockstep)")
 
 
 def _rule(src: Source, sc: Scenario, at: tuple, message: str) -> ScenarioError:

@@ -16,7 +16,7 @@ tagged on ``model`` (each model has only its own keys), ``delay.distribution`` n
 import enum
 import functools
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 from msgspec import Meta
@@ -400,6 +400,10 @@ class Scenario(_Section, kw_only=True, dict=True):
     expect: Expect = Expect()
     record: Record = Record()
     access: Access = Access()
+    # (each host's list checked by scenario.members, which can name the host: a type here could not)
+    placement: Annotated[dict[str, Any], Meta(description=(
+        "across hosts (up --scheduler): host name -> the list of vehicle ids it runs; the rest are dealt to the "
+        "hosts in order (docs/hosts.md)"))] = {}
     mavlink: Mavlink = Mavlink()
     signing: Signing = Signing()
     parameters: Annotated[list[ParamSet], Meta(max_length=MAX_PARAMETER_SETS, description=(

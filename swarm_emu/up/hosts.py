@@ -1,8 +1,9 @@
 """One swarm across several hosts (``swarm-emu up --scheduler ADDRESS``): the orchestrator's side
 (docs/hosts.md).  The host's side is ``swarm_emu.up.hostagent``.
 
-    plan      the Dask cluster's workers are the hosts; the vehicles are dealt to them in id order,
-              ``--per-host`` each (or as evenly as they go); the plan is in endpoints.json and the summary
+    plan      the Dask cluster's workers are the hosts; the scenario's ``placement`` puts vehicles where
+              it says, the rest are dealt to them in id order, ``--per-host`` each, or as many as a worker's
+              ``vehicles`` resource, or as evenly as they go; the plan is in endpoints.json and the summary
     start     one long-running task a host (``hostagent.run_host``), pinned to its worker: a Zenoh router
               there, joined to the core router (which listens on the address this machine reaches the
               scheduler from, authenticated), and that host's vehicles
@@ -94,24 +95,21 @@ class HostPlan:
     vehicles: list[int]
 
 
-def plan_hosts(workers: dict[str, dict[str, Any]], ids: list[int], per_host: int | None) -> list[HostPlan]:
-    """The vehicles dealt to the workers in id order (``per_host`` each, or as evenly as they go); each
-    host named by its worker's --name, else its address, made a key-safe word."""
-    addrs = sorted(workers, key=lambda a: (str(workers[a].get("name") or ""), a))
-    if not addrs:
+def plan_hosts(workers: dict[str, dict[str, Any]], ids: list[int], per_host: int | None,
+               placement: dict[str, list[int]] | None = None) -> list[HostPlan]:
+    """Which host runs which vehicle.  The hosts are the workers, in order of name (a worker's --name, else
+    its address, made a key-safe word).  ``placement``'s vehicles go where it says; the rest are dealt in
+    id order to the hosts in turn, each up to ``per_host``, else the ``vehicles`` resource its worker
+    declares (``dask worker --resources vehicles=N``), else as evenly as they go.  A host with none runs
+    nothing."""
+    if not workers:
         raise RunError("the Dask cluster has no worker: start one on each host with `dask worker ADDRESS` "
                        "(docs/hosts.md)")
     if per_host is not None and per_host < 1:
         raise InputError(f"--per-host {per_host}: must be >= 1")
-    each = per_host or math.ceil(len(ids) / len(addrs))
-    if each * len(addrs) < len(ids):
-        raise RunError(f"{len(ids)} vehicles at --per-host {each} need {math.ceil(len(ids) / each)} hosts; the "
-                       f"cluster has {len(addrs)} workers ({', '.join(addrs)})")
-    plans, taken = [], set()
+    addrs = sorted(workers, key=lambda a: (str(workers[a].get("name") or ""), a))
+    names, taken = [], set()
     for i, a in enumerate(addrs):
-        chunk = ids[i * each:(i + 1) * each]
-        if not chunk:
-            break
         given = str(workers[a].get("name") or "")
         base = re.sub(r"[^A-Za-z0-9_-]+", "-", given if given and "://" not in given else a.split("://")[-1])
         base = base.strip("-") or f"host{i + 1}"
@@ -119,8 +117,24 @@ def plan_hosts(workers: dict[str, dict[str, Any]], ids: list[int], per_host: int
         while name in taken:
             name, n = f"{base}-{n}", n + 1
         taken.add(name)
-        plans.append(HostPlan(name, a, chunk))
-    return plans
+        names.append(name)
+    even = math.ceil(len(ids) / len(addrs))
+    room = [per_host or int((workers[a].get("resources") or {}).get("vehicles", 0)) or even for a in addrs]
+    chosen: dict[str, list[int]] = {n: [] for n in names}
+    for host, placed in (placement or {}).items():
+        if host not in chosen:
+            raise RunError(f"placement.{host}: no worker of the cluster is named {host}; its workers: "
+                           f"{', '.join(names)} (name them with `dask worker ... --name NAME`)")
+        chosen[host] = sorted(placed)
+    rest = [v for v in ids if not any(v in c for c in chosen.values())]
+    for name, cap in zip(names, room):
+        while rest and len(chosen[name]) < cap:
+            chosen[name].append(rest.pop(0))
+    if rest:
+        how = f"at --per-host {per_host}" if per_host else "with the room their workers declare"
+        raise RunError(f"{len(ids)} vehicles do not fit the cluster's {len(addrs)} workers {how}: vehicles {rest} "
+                       f"are left over (workers: {', '.join(addrs)})")
+    return [HostPlan(n, a, sorted(chosen[n])) for n, a in zip(names, addrs) if chosen[n]]
 
 
 class RemoteProc:
@@ -184,7 +198,7 @@ class Hosts:
                                "a worker on each host with `dask worker ADDRESS` (docs/hosts.md)") from None
         self.scheduler = scheduler
         self.workers = self.client.scheduler_info().get("workers", {})
-        self.plans = plan_hosts(self.workers, sc.ids, per_host)
+        self.plans = plan_hosts(self.workers, sc.ids, per_host, sc.placement)
         self.host_of = {v: p.name for p in self.plans for v in p.vehicles}
 
     # -- start ----------------------------------------------------------------------------------------

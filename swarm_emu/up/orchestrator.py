@@ -19,6 +19,7 @@ The orchestrator's own Zenoh session is the router itself (embedded) or a client
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 import signal
@@ -51,6 +52,8 @@ from swarm_emu.up.status import StatusBoard
 from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
 
 __all__ = ["run_up", "free_port", "check_endpoint"]
+
+log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 60.0  # every vehicle ready by then, or the run cannot be carried out
 START_DELAY_S = 0.5  # real time: the swarm's origin this long after the start message (every vehicle hears it)
@@ -128,6 +131,9 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
                        "a swarm can use; run it with `swarm-emu sim` instead")
     check_runnable(sc, "up")
+    if scheduler is None and sc.placement:
+        log.info("%s: placement is for a swarm across hosts (--scheduler); here every vehicle runs on this host",
+                 sc.source)
     if scheduler is not None:
         check_across_hosts(sc)
         if connect:

@@ -16,6 +16,7 @@ from typing import Iterator
 
 import numpy as np
 import pytest
+import yaml
 
 from swarm_emu.bench import netns
 from swarm_emu.bench.hosts import Cluster, dask_cluster
@@ -50,16 +51,18 @@ def _up(scenario, out: Path, *flags, timeout: float = 300) -> tuple[int, dict, s
     return r.returncode, s, r.stderr
 
 
-def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_with_clocks_measured(tmp_path):
+def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_with_clocks_measured(tmp_path,
+                                                                                                   write_yaml):
     seven = SCENARIOS / "seven.yaml"
+    placed = write_yaml({**yaml.safe_load(seven.read_text()), "placement": {"h3": [1]}})  # the rest dealt in turn
     with cluster(tmp_path, 3) as c:
-        code, s, err = _up(seven, tmp_path / "lockstep", "--clock", "lockstep", "--scheduler", c.address)
+        code, s, err = _up(placed, tmp_path / "lockstep", "--clock", "lockstep", "--scheduler", c.address)
         assert code == 0, err[-3000:]
         assert sorted(s["hosts"]) == ["h1", "h2", "h3"]
-        assert [s["hosts"][h]["vehicles"] for h in ("h1", "h2", "h3")] == [[1, 2, 3], [4, 5, 6], [7]]
+        assert [s["hosts"][h]["vehicles"] for h in ("h1", "h2", "h3")] == [[2, 3, 4], [5, 6, 7], [1]]
         assert all(not h["lost"] and h["files"] > 0 for h in s["hosts"].values())
         ep = json.loads((tmp_path / "lockstep" / "endpoints.json").read_text())
-        assert [h["vehicles"] for h in ep["hosts"]] == [[1, 2, 3], [4, 5, 6], [7]]
+        assert [h["vehicles"] for h in ep["hosts"]] == [[2, 3, 4], [5, 6, 7], [1]]
         if c.net:  # the core router where the namespaces reach it, and each worker behind its own address
             assert ep["vehicles_router"].startswith(f"tcp/{c.net.ip}:")
             assert [h["worker"].split("//")[1].rsplit(":", 1)[0] for h in ep["hosts"]] == [h.ip for h in c.net.hosts[:3]]

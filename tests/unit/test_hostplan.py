@@ -28,6 +28,15 @@ def test_the_vehicles_are_dealt_to_the_hosts_in_id_order_by_name_evenly_or_per_h
     assert [p.vehicles for p in plan_hosts(WORKERS, [1, 2], None)] == [[1], [2]]  # a host with none runs nothing
 
 
+def test_placement_puts_vehicles_where_it_says_and_the_rest_fill_the_room_workers_declare():
+    workers = {"tcp://10.0.0.1:1": {"name": "pi", "resources": {"vehicles": 1}},
+               "tcp://10.0.0.2:1": {"name": "pc", "resources": {"vehicles": 5}}, "tcp://10.0.0.3:1": {"name": "qq"}}
+    plans = plan_hosts(workers, list(range(1, 8)), None)
+    assert [(p.name, p.vehicles) for p in plans] == [("pc", [1, 2, 3, 4, 5]), ("pi", [6]), ("qq", [7])]
+    plans = plan_hosts(workers, list(range(1, 8)), None, {"pi": [7], "qq": [1, 2]})
+    assert [(p.name, p.vehicles) for p in plans] == [("pc", [3, 4, 5, 6]), ("pi", [7]), ("qq", [1, 2])]
+
+
 def test_hosts_are_named_by_worker_name_else_address_as_key_safe_unique_words():
     workers = {"tcp://10.0.0.1:4001": {"name": "tcp://10.0.0.1:4001"}, "tcp://10.0.0.2:4001": {"name": "pi/1"},
                "tcp://10.0.0.3:4001": {"name": "pi 1"}}
@@ -36,8 +45,11 @@ def test_hosts_are_named_by_worker_name_else_address_as_key_safe_unique_words():
 
 
 def test_a_plan_that_cannot_be_made_says_what_would_do():
-    with pytest.raises(RunError, match=r"7 vehicles at --per-host 2 need 4 hosts; the cluster has 3 workers"):
+    with pytest.raises(RunError, match=r"7 vehicles do not fit the cluster's 3 workers at --per-host 2: vehicles "
+                                       r"\[7\] are left over"):
         plan_hosts(WORKERS, list(range(1, 8)), 2)
+    with pytest.raises(RunError, match=r"placement.d: no worker of the cluster is named d; its workers: a, b, c"):
+        plan_hosts(WORKERS, list(range(1, 8)), None, {"d": [1]})
     with pytest.raises(RunError, match="no worker: start one on each host with `dask worker ADDRESS`"):
         plan_hosts({}, [1], None)
     with pytest.raises(InputError, match="--per-host 0: must be >= 1"):
