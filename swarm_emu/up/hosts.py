@@ -197,8 +197,12 @@ class Hosts:
                 raise RunError(f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` and "
                                "a worker on each host with `dask worker ADDRESS` (docs/hosts.md)") from None
         self.scheduler = scheduler
-        self.workers = self.client.scheduler_info().get("workers", {})
-        self.plans = plan_hosts(self.workers, sc.ids, per_host, sc.placement)
+        try:
+            self.workers = self.client.scheduler_info().get("workers", {})
+            self.plans = plan_hosts(self.workers, sc.ids, per_host, sc.placement)
+        except BaseException:
+            self.client.close()
+            raise
         self.host_of = {v: p.name for p in self.plans for v in p.vehicles}
 
     # -- start ----------------------------------------------------------------------------------------

@@ -126,7 +126,7 @@ def _start(out: Path, *flags, quiet: bool = True) -> subprocess.Popen:
     return proc
 
 
-def test_a_host_killed_mid_run_is_reported_by_name_and_the_rest_of_the_swarm_goes_on(tmp_path):
+def test_a_host_killed_mid_run_is_reported_by_name_the_rest_go_on_and_ctrl_c_stops_every_host(tmp_path):
     with cluster(tmp_path, 3) as c:
         out = tmp_path / "run"
         events = out / "events.jsonl"
@@ -153,3 +153,27 @@ def test_a_host_killed_mid_run_is_reported_by_name_and_the_rest_of_the_swarm_goe
         t, ids, eta, _ = read_trajectory(out / "trajectory.csv", ids=[1, 2, 3, 7])
         assert t[-1] == pytest.approx(20.0 - 0.02, abs=0.03)
         assert np.isfinite(eta).all()
+
+        # Ctrl-C over the two hosts left: every host's vehicles stopped, their records home, the folder written
+        out = tmp_path / "interrupted"
+        proc = _start(out, "--duration-s", "30", "--scheduler", c.address, "--per-host", 4)
+        try:
+            time.sleep(4)
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=120)
+        finally:
+            end_group(proc)
+        assert proc.returncode == 130, err[-3000:]
+        s = json.loads((out / "summary.json").read_text())
+        assert s["interrupted"] and sorted(s["hosts"]) == ["h1", "h3"] and not s["died"]
+        assert all(d["exit"] == 0 and 0 < d["steps"] < 30 * 50 for d in s["vehicles_detail"]), s["vehicles_detail"]
+        assert all((out / "vehicles" / f"{v}.stats.json").exists() for v in range(1, 8))
+
+
+def test_a_scheduler_that_is_not_there_or_has_no_worker_is_one_line_and_exit_3(tmp_path):
+    code, _, err = _up(SCENARIOS / "seven.yaml", tmp_path / "none", "--scheduler", "tcp://127.0.0.1:1", timeout=120)
+    assert code == 3 and "Traceback" not in err, err[-2000:]
+    assert "--scheduler tcp://127.0.0.1:1: cannot reach it" in err and "dask worker ADDRESS" in err
+    with dask_cluster(tmp_path, 0, None) as c:
+        code, _, err = _up(SCENARIOS / "seven.yaml", tmp_path / "empty", "--scheduler", c.address, timeout=120)
+    assert code == 3 and "the Dask cluster has no worker: start one on each host with `dask worker" in err, err[-2000:]
