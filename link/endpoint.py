@@ -37,6 +37,18 @@ class Endpoint:
     port: int | None = None
     wait: bool = False  # tcp server: hold the vehicle's start until its peer connects
 
+    def addr(self) -> tuple[str, int]:
+        """(host, port) of a TCP or UDP endpoint."""
+        if self.host is None or self.port is None:
+            raise ValueError(f"{self}: not a network endpoint")
+        return self.host, self.port
+
+    def serial(self) -> tuple[str, int]:
+        """(device, baud) of a serial endpoint."""
+        if self.device is None or self.baud is None:
+            raise ValueError(f"{self}: not a serial endpoint")
+        return self.device, self.baud
+
     @property
     def stream(self) -> bool:
         """A byte stream (frames found by FrameStream), not one frame a datagram."""

@@ -145,7 +145,7 @@ class SerialLine(Line):
 
     def __init__(self, endpoint: Endpoint):
         super().__init__(endpoint)
-        dev, baud = endpoint.device, endpoint.baud
+        dev, baud = endpoint.serial()
         speed = getattr(termios, f"B{baud}", None)
         if speed is None:
             raise TransportError(f"serial:{dev}:{baud}: {baud} is not a baud rate this system's serial driver takes "
@@ -170,7 +170,7 @@ class TcpServerLine(Line):
 
     def __init__(self, endpoint: Endpoint, stop: Callable[[], bool] = lambda: False):
         super().__init__(endpoint)
-        self.listener = s = bind_socket(socket.SOCK_STREAM, endpoint.host, endpoint.port, f"swarm link {endpoint}")
+        self.listener = s = bind_socket(socket.SOCK_STREAM, *endpoint.addr(), f"swarm link {endpoint}")
         self._conn: socket.socket | None = None
         if endpoint.wait:
             give_up = time.monotonic() + WAIT_TIMEOUT_S
@@ -271,7 +271,7 @@ class UdpInLine(Line):
 
     def __init__(self, endpoint: Endpoint):
         super().__init__(endpoint)
-        self._sock = s = bind_socket(socket.SOCK_DGRAM, endpoint.host, endpoint.port, str(endpoint))
+        self._sock = s = bind_socket(socket.SOCK_DGRAM, *endpoint.addr(), str(endpoint))
         self.fd = s.fileno()
         self.peer: tuple[str, int] | None = None
 

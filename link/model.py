@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, cast
 
 import numpy as np
 
@@ -94,20 +94,22 @@ def _no_loss(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: fl
     return False
 
 
+# (a model's own parameters are never None: Loss checks that when it is made; cast says so to the type checker)
 def _bernoulli(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: float, range_m: float) -> bool:
-    return u_loss < loss.p
+    return u_loss < cast(float, loss.p)
 
 
 def _gilbert_elliott(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: float, range_m: float) -> bool:
-    lost = u_loss < (loss.loss_bad if pair.bad else loss.loss_good)
-    pair.bad = (u_ge >= loss.r) if pair.bad else (u_ge < loss.p)  # the chain moves whatever the frame's fate
+    lost = u_loss < cast(float, loss.loss_bad if pair.bad else loss.loss_good)
+    pair.bad = (u_ge >= cast(float, loss.r)) if pair.bad else (u_ge < cast(float, loss.p))  # (whatever the fate)
     return lost
 
 
 def _range_ramp(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m: float, range_m: float) -> bool:
-    if dist_m <= loss.loss_start_m or dist_m > range_m:  # beyond range it is out_of_range, not lost
+    start, at_range = cast(float, loss.loss_start_m), cast(float, loss.loss_at_range)
+    if dist_m <= start or dist_m > range_m:  # beyond range it is out_of_range, not lost
         return False
-    return u_loss < loss.loss_at_range * (dist_m - loss.loss_start_m) / (range_m - loss.loss_start_m)
+    return u_loss < at_range * (dist_m - start) / (range_m - start)
 
 
 # loss models: (loss, pair state, two uniforms, distance, range) -> lost; and the parameters each needs
@@ -149,12 +151,14 @@ class Loss:
     def stationary_loss(self) -> float:
         """Long-run loss rate (Gilbert-Elliott: pi_bad (1-h) + pi_good (1-k))."""
         if self.model == "bernoulli":
-            return self.p
+            return cast(float, self.p)
         if self.model == "gilbert-elliott":
-            if self.p + self.r == 0:
-                return self.loss_good
-            pi_bad = self.p / (self.p + self.r)
-            return pi_bad * self.loss_bad + (1 - pi_bad) * self.loss_good
+            p, r = cast(float, self.p), cast(float, self.r)
+            bad, good = cast(float, self.loss_bad), cast(float, self.loss_good)
+            if p + r == 0:
+                return good
+            pi_bad = p / (p + r)
+            return pi_bad * bad + (1 - pi_bad) * good
         return 0.0
 
 
@@ -178,7 +182,8 @@ class LinkParams:
             raise ValueError("bit_rate_bps must be > 0")
         if self.queue_frames is not None and self.queue_frames < 0:
             raise ValueError("queue_frames must be >= 0")
-        if self.loss.model == "range" and not (math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m):
+        if self.loss.model == "range" and not (math.isfinite(self.range_m)
+                                               and cast(float, self.loss.loss_start_m) < self.range_m):
             raise ValueError("the range loss ramp needs a finite range_m above loss_start_m")
 
     @property
@@ -326,7 +331,7 @@ def jitter(u1: float, u2: float, u3: float, jitter_ms: float, distribution: str 
     """One jitter sample (ms) from three uniforms in [0, 1): JITTER[distribution] scaled by jitter_ms."""
     if jitter_ms == 0.0:
         return 0.0
-    return JITTER[distribution](u1, u2, u3) * jitter_ms
+    return JITTER[cast(str, distribution)](u1, u2, u3) * jitter_ms  # (Delay: a distribution with any jitter)
 
 
 def pair_stream(seed: int, src: int, dst: int) -> np.random.Generator:
@@ -399,12 +404,12 @@ class LinkReceiver:
             modem = self._modems.get(src)
             if modem is None:
                 modem = self._modems[src] = Modem()
-            end = modem.transmit(t_send_s, nbytes * 8.0 / prm.bit_rate_bps, prm.queue_frames)
+            end = modem.transmit(t_send_s, nbytes * 8.0 / prm.bit_rate_bps, cast(int, prm.queue_frames))
             if end is None:
                 return Decision(src, self.dst, seq, t_send_s, nbytes, False, "queue_full", math.nan, dist)
             serial = end - t_send_s
         loss = prm.loss
-        lost = LOSS[loss.model](loss, pair, u_loss, u_ge, dist, prm.range_m)
+        lost: bool | str = LOSS[loss.model](loss, pair, u_loss, u_ge, dist, prm.range_m)  # (or a fault's kind)
         spike_ms = 0.0
         self.copy_s = None
         for f in self.spec.faults:  # (a few at most: scheduled by hand); a drop fault is the fate, in range or not

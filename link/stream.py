@@ -69,7 +69,7 @@ class FrameStream:
         """Bytes held for a frame not yet complete."""
         return len(self._buf)
 
-    def _valid(self, frame: bytes) -> bool:
+    def _valid(self, frame: bytes | bytearray) -> bool:
         v2 = frame[0] == _V2
         n = frame[1]
         msgid = (frame[7] | frame[8] << 8 | frame[9] << 16) if v2 else frame[5]

@@ -120,10 +120,16 @@ class StreamTransport(Transport):
             elif not fds:
                 time.sleep(0.01)
 
+    def _control(self) -> Transport:
+        """The transport of everything but frames (set once it is open: ``control``)."""
+        if self.control is None:
+            raise TransportError("the stream transport's control transport is not set")
+        return self.control
+
     # -- sending ------------------------------------------------------------------------------
     def put(self, key: str, data: bytes) -> None:
         if key != self.frames_key:
-            self.control.put(key, data)
+            self._control().put(key, data)
             return
         with self._lock:
             self.line.poll()
@@ -210,7 +216,7 @@ class StreamTransport(Transport):
 
     def take_arrivals(self) -> list[tuple[int, bytes]]:
         out, self.arrivals = self.arrivals, []
-        return out
+        return out or []
 
     def take_side(self, drain: bool = False) -> list:
         return []  # (a ground station is on the vehicle's UDP port, never on its swarm link)
@@ -229,7 +235,7 @@ class StreamTransport(Transport):
             raise TransportError("a stream transport is polled (subscribe_polled), not called back")
         from link.udp_transport import _without_frames
 
-        self.control.subscribe(key_expr, _without_frames(callback))
+        self._control().subscribe(key_expr, _without_frames(callback))
 
     def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
         from link.udp_transport import DrainPolled
@@ -261,5 +267,5 @@ def line_bytes_per_s(endpoint: Endpoint, given: float | None) -> float:
     if given is not None:
         return given
     if endpoint.kind == "serial":
-        return bytes_per_s(endpoint.baud)
+        return bytes_per_s(endpoint.serial()[1])
     return float("inf")

@@ -115,8 +115,9 @@ class Transport(ABC):
         It holds at most ``capacity`` samples: past that the oldest are dropped (a ring), so a flood
         costs a bounded amount of memory and the newest samples are the ones kept."""
 
-    def prepare(self, key: str) -> None:  # noqa: B027 - optional hook, a no-op by default
-        """Set up publishing on ``key`` ahead of the first put (a no-op where there is nothing to set up)."""
+    def prepare(self, key: str) -> object:  # noqa: B027 - optional hook, a no-op by default
+        """Set up publishing on ``key`` ahead of the first put (a no-op where there is nothing to set up);
+        returns what a transport made for it, if anything."""
         return None
 
     def __enter__(self) -> "Transport":

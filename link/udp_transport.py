@@ -252,7 +252,7 @@ class UdpTransport(Transport):
         the rest filed in ``side`` (``claimed_sysid`` inlined: forty datagrams a step at forty vehicles)."""
         if self.arrivals is not None:
             return self._drain_stamped()
-        out = []
+        out: list[tuple[bytes, int]] = []
         append = out.append
         member, sources, trusted, side = self._is_member, self._sources, self._trusted, self.side
         n = 0
@@ -290,7 +290,8 @@ class UdpTransport(Transport):
     def _file(self, frames: list[bytes], addr, out: list, t_ns: int | None = None) -> None:
         """File frames that came from ``addr`` as ``drain`` files one (``t_ns``: and keep each in
         ``arrivals`` with that receive time)."""
-        member, sources, trusted, side, arrivals = self._is_member, self._sources, self._trusted, self.side, self.arrivals
+        member, sources, trusted, side = self._is_member, self._sources, self._trusted, self.side
+        arrivals = self.arrivals if self.arrivals is not None else []  # (t_ns is given only where it is kept)
         for data in frames:
             s = claimed_sysid(data)
             if s >= 0 and member[s]:
@@ -323,7 +324,7 @@ class UdpTransport(Transport):
 
     def take_arrivals(self) -> list[tuple[int, bytes]]:
         out, self.arrivals = self.arrivals, []
-        return out
+        return out or []
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         if not key_expr.endswith("/mavlink"):

@@ -70,7 +70,7 @@ class _ZenohPolled(Polled):
         self._sub = sub
 
     def poll(self) -> list[tuple[str, bytes]]:
-        out = []
+        out: list[tuple[str, bytes]] = []
         try_recv = self._sub.try_recv
         while True:
             s = try_recv()

@@ -1,8 +1,8 @@
 """Imports point one way (swarm_emu -> vehicle -> link), swarm_emu's rooms are layered (sim and up
 independent), and the pure core imports numpy/scipy only.
 
-The layers are import-linter contracts in pyproject.toml; this test runs them, and the linter (ruff, as
-configured there) on the whole tree.
+The layers are import-linter contracts in pyproject.toml; this test runs them, the linter (ruff, as
+configured there) on the whole tree, and the type checker (mypy) on what is held clean.
 """
 
 import ast
@@ -69,6 +69,15 @@ def test_the_tree_is_clean_under_the_linter():
 
     out = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "swarm_emu", "vehicle", "link", "tests"],
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_link_type_checks_clean_under_mypy():
+    """link/ holds no type error (mypy as configured in pyproject.toml, which says what is not held yet)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "mypy", "link"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
