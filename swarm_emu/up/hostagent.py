@@ -10,7 +10,9 @@ Dask task that the orchestrator places on a worker (``swarm_emu.up.hosts``; docs
     status    every STATUS_EVERY_S on swarm/<run>/hosts/<host>/status: each vehicle's pid and exit
     signals   swarm/<run>/hosts/<host>/signal: {"vid", "signal"} (the orchestrator's stop sequence)
     clock     a queryable on swarm/<run>/hosts/<host>/clock, answering with this host's wall clock when
-              the query came and when the answer left (NTP's t1 and t2)
+              the query came and when the answer left (NTP's t1 and t2).  The orchestrator asks every
+              second while it runs: asked nothing for ORPHAN_S, the host ends its vehicles (the
+              orchestrator was killed; nobody will say stop) and its worker is free again
     records   every STREAM_EVERY_S what the vehicles' files grew by, on swarm/<run>/hosts/<host>/files
               (``chunk``): a host that is lost leaves what it had recorded until then; and once every
               vehicle has ended, each file whole, as the task's result.  The orchestrator writes both
@@ -38,6 +40,7 @@ from typing import Any
 __all__ = ["run_host", "host_keys", "STATUS_EVERY_S"]
 
 STATUS_EVERY_S = 0.25  # how often a host says how its vehicles are
+ORPHAN_S = 10.0  # the orchestrator asks for this host's clock every second; silent this long, it is gone
 STREAM_EVERY_S = 1.0  # how often it sends what its vehicles' files grew by
 CHUNK_BYTES = 128 * 1024  # at most this much of a file a message (the routers take 256 KB)
 LOOP_S = 0.02  # how often it looks at them and at the orchestrator's signals
@@ -110,14 +113,16 @@ def _private_file(path: Path, text: str) -> None:
         f.write(text)
 
 
-def _answer_clock(queryable: Any, stop: threading.Event) -> None:
-    """t1 as the query is taken, t2 as the answer leaves: this host's wall clock (time.time())."""
+def _answer_clock(queryable: Any, stop: threading.Event, asked: list[float]) -> None:
+    """t1 as the query is taken, t2 as the answer leaves: this host's wall clock (time.time()); ``asked``
+    holds when the orchestrator last asked (monotonic): it asks every second while it runs."""
     while not stop.is_set():
         try:
             query = queryable.recv()
         except Exception:  # noqa: BLE001 - undeclared at the end: the channel is closed
             return
         t1 = time.time()
+        asked[0] = time.monotonic()
         try:
             with query:  # (its end said at once: the querier waits for it)
                 query.reply(query.key_expr, json.dumps({"t1": t1, "t2": time.time()}).encode())
@@ -165,7 +170,8 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
         signals = transport.subscribe_polled(keys["signal"], 64)
         queryable = router.declare_queryable(keys["clock"])  # (a Rust channel: no Python on the router's threads)
         closers.append(queryable.undeclare)
-        threading.Thread(target=_answer_clock, args=(queryable, stop), name="host-clock", daemon=True).start()
+        asked = [0.0]
+        threading.Thread(target=_answer_clock, args=(queryable, stop, asked), name="host-clock", daemon=True).start()
         if not zygote.wait_ready(60.0):
             zygote.close()
             zygote = None
@@ -206,7 +212,8 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
                 last_stream = now
             if done:
                 break
-            if now > deadline:  # the orchestrator is gone and never said stop: end what is ours
+            orphaned = asked[0] and now - asked[0] > ORPHAN_S  # (its process killed: nobody will say stop)
+            if now > deadline or orphaned:  # the orchestrator is gone and never said stop: end what is ours
                 for p in procs.values():
                     if p.poll() is None:
                         p.send_signal(signal.SIGKILL)

@@ -289,8 +289,8 @@ class Hosts:
         self.event("host_lost", host=h.plan.name, worker=h.plan.worker, why=why, vehicles=took)
         self.say(f"host {h.plan.name} ({h.plan.worker}) lost, {why}: it took vehicles {took} with it")
 
-    def waiting_for(self, timeout_s: float) -> list[str]:
-        """The hosts that have not said anything yet after ``timeout_s`` (their tasks never started)."""
+    def waiting_for(self) -> list[str]:
+        """The hosts that have said nothing yet (their tasks never started: a worker busy with another?)."""
         self.pump()
         return [h.plan.name for h in self.hosts.values() if h.heard_at is None and not h.lost]
 
@@ -333,10 +333,11 @@ class Hosts:
         while not self._stop.is_set():
             for h in list(self.hosts.values()):
                 if not h.lost and not h.done and h.heard_at is not None:
-                    try:
+                    try:  # (the hosts take a silence of the orchestrator's queries for its end: keep asking)
                         self._measure(h)
-                    except Exception:  # noqa: BLE001 - the session closing at the end
-                        return
+                    except Exception:  # noqa: BLE001 - the session closing at the end, or one lost answer
+                        if self._stop.is_set():
+                            return
             fast = any(len(h.samples) < SYNC_FIRST for h in self.hosts.values() if not h.lost)
             self._stop.wait(0.05 if fast else SYNC_EVERY_S)
 

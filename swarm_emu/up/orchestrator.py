@@ -180,7 +180,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             _write_endpoints(path, sc, keys, swarm, placement)
             swarm.gcs_holder = announce_gcs_port(sc, folder.event)
             announce_load(sc, folder.event)  # (a stream swarm link offered more than it carries)
-            _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog)
+            _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog, hosts)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]
             offsets = hosts.offsets_s() if hosts is not None and sc.clock is Clock.REALTIME else None
@@ -309,7 +309,7 @@ def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
     return gone
 
 
-def _wait_ready(folder, board, children, intr, timeout_s, prog) -> None:
+def _wait_ready(folder, board, children, intr, timeout_s, prog, hosts=None) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
         _poll(folder, children)
@@ -331,7 +331,10 @@ def _wait_ready(folder, board, children, intr, timeout_s, prog) -> None:
             raise KeyboardInterrupt
         if time.monotonic() > deadline:
             late = [v for v in alive if not board.ready(v)]
-            raise RunError(f"vehicles {late} were not ready after {timeout_s:.0f} s (see {folder.path}/vehicles/*.log)")
+            silent = hosts.waiting_for() if hosts is not None else []  # (across hosts: a task never started)
+            raise RunError(f"vehicles {late} were not ready after {timeout_s:.0f} s (see {folder.path}/vehicles/*.log)"
+                           + (f"; hosts {silent} never started their task (is a worker busy with another run's?)"
+                              if silent else ""))
         time.sleep(POLL_S)
 
 

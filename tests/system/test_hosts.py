@@ -177,3 +177,19 @@ def test_a_scheduler_that_is_not_there_or_has_no_worker_is_one_line_and_exit_3(t
     with dask_cluster(tmp_path, 0, None) as c:
         code, _, err = _up(SCENARIOS / "seven.yaml", tmp_path / "empty", "--scheduler", c.address, timeout=120)
     assert code == 3 and "the Dask cluster has no worker: start one on each host with `dask worker" in err, err[-2000:]
+
+
+def test_an_orchestrator_killed_outright_leaves_its_hosts_free_for_the_next_run(tmp_path):
+    """kill -9 of `up`: nobody says stop, so each host, asked nothing for 10 s, ends its vehicles itself."""
+    with cluster(tmp_path, 1) as c:
+        proc = _start(tmp_path / "killed", "--clock", "lockstep", "--duration-s", "300", "--scheduler", c.address)
+        time.sleep(2)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        end_group(proc)
+        t0 = time.monotonic()
+        code, s, err = _up(SCENARIOS / "seven.yaml", tmp_path / "next", "--clock", "lockstep", "--duration-s", "5",
+                           "--scheduler", c.address, timeout=180)
+        assert code == 1 and s, err[-3000:]  # (5 s is too short to converge: the run itself is whole)
+        assert all(d["steps"] == 5 * 50 for d in s["vehicles_detail"]) and not s["died"]
+        assert time.monotonic() - t0 < 60  # the host let the killed run's vehicles go after about 10 s
