@@ -18,7 +18,7 @@ from __future__ import annotations
 import enum
 import math
 import os
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 if TYPE_CHECKING:  # the loop drives its strategy and the strategy drives the loop's parts
     from vehicle.loop import VehicleLoop
@@ -170,7 +170,7 @@ class Realtime:
         h = node.cfg.h_s
         # one origin for the whole run: absolute deadlines, no drift; each vehicle releases at its own
         # phase in the period (by rank) so a swarm does not wake all at once and queue for the CPUs
-        origin = self.origin = lp.mono() + (lp.start_wall - lp.wall())
+        origin = self.origin = lp.mono() + (cast(float, lp.start_wall) - lp.wall())  # (set: it has started)
         rank, n = lp.rank()
         phase_s = lp.phase_spread * h * rank / n
         node.phase_us = int(round(phase_s * 1e6))  # states are stamped with when they are computed

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from link.model import LinkSpec, decision_rows
 
 if TYPE_CHECKING:
+    from link.model import LinkReceiver
     from vehicle.node import Node
 
 __all__ = ["link_step", "take_decisions", "set_link", "decide_sent", "deliver_due"]
@@ -56,6 +57,7 @@ def set_link(self: "Node", spec: LinkSpec, live: tuple = ()) -> None:
 def decide_sent(self: "Node", now_us: int, p_own: np.ndarray) -> None:
     """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
     p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
+    link = cast("LinkReceiver", self.link)  # (the reference path's: these run on it only)
     for s in sorted(self.undecided):
         frames = self.undecided[s]
         if not frames:
@@ -65,16 +67,16 @@ def decide_sent(self: "Node", now_us: int, p_own: np.ndarray) -> None:
             if hf.time_usec > now_us:
                 keep.append(hf)
                 continue
-            d = self.link.decide(s, hf.seq, hf.time_usec * 1e-6, hf.nbytes, hf.position, p)
+            d = link.decide(s, hf.seq, hf.time_usec * 1e-6, hf.nbytes, hf.position, p)
             self.decisions.append(d)
             if not d.delivered:
                 self._link_counts[(s, d.reason)] += 1
             else:
                 at = hf.time_usec + int(round(d.delay_s * 1e6))
                 heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
-                if self.link.copy_s is not None:  # a duplicate fault: the same frame once more, later
+                if link.copy_s is not None:  # a duplicate fault: the same frame once more, later
                     self._link_counts[(s, "duplicate")] += 1
-                    heapq.heappush(self.deliveries, (at + int(round(self.link.copy_s * 1e6)), s, hf.time_usec,
+                    heapq.heappush(self.deliveries, (at + int(round(link.copy_s * 1e6)), s, hf.time_usec,
                                                      hf, d._replace(reason="duplicate")))
         self.undecided[s] = keep
 
@@ -82,10 +84,11 @@ def deliver_due(self: "Node", now_us: int, p_own: np.ndarray) -> list[int]:
     """Deliver every decided frame due by now_us (range re-checked against p_own); their modelled times."""
     p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
     done = []
+    link = cast("LinkReceiver", self.link)
     while self.deliveries and self.deliveries[0][0] <= now_us:
         at, s, sample_us, hf, d = heapq.heappop(self.deliveries)
         done.append(at)
-        if d.delay_s > 0 and not self.link.still_in_range(d, hf.position, p):
+        if d.delay_s > 0 and not link.still_in_range(d, hf.position, p):
             if d.reason != "duplicate":  # (a copy is in the books once, as made)
                 self.arrival_drops.append(d)
                 self._link_counts[(s, "out_of_range_at_arrival")] += 1

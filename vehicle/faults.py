@@ -13,7 +13,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -75,7 +75,8 @@ def step_params(node: "Node") -> "StepParams":
     params = node._params
     for k0, k1, kind, value in node.cfg.faults:
         if kind == "thruster" and k0 <= node.k < k1:
-            params = params._replace(max_accel_mps2=params.max_accel_mps2 * value if value > 0 else 0.0)
+            gain = cast(float, value)  # (a thruster fault's value is its remaining fraction)
+            params = params._replace(max_accel_mps2=params.max_accel_mps2 * gain if gain > 0 else 0.0)
     return params
 
 

@@ -111,7 +111,9 @@ class GroundStation:
 
     def _mavlink1(self, to: list[Addr] | None) -> bool:
         """Whether answers to ``to`` go in MAVLink 1: every one of them speaks only that (and nothing is signed)."""
-        return bool(to) and self.signer is None and all(a in self._v1 for a in to)
+        if not to:
+            return False
+        return self.signer is None and all(a in self._v1 for a in to)
 
     def _pack(self, msg, to: list[Addr] | None = None) -> bytes:
         """``msg`` packed on the ground-station link, in MAVLink 1 where ``to`` needs it."""
@@ -231,12 +233,13 @@ class GroundStation:
                 self._emit(self._param_value(name, v, i, len(values), reply), reply)
         elif t == "PARAM_REQUEST_READ":
             values = params.read(self.node)
-            name = _param_id(msg.param_id)
+            wanted: str | None = _param_id(msg.param_id)
             idx = msg.param_index
             if idx >= 0:
-                name = params.NAMES[idx] if idx < len(params.NAMES) else None
-            if name in values:
-                self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values), reply), reply)
+                wanted = params.NAMES[idx] if idx < len(params.NAMES) else None
+            if wanted is not None and wanted in values:
+                self._emit(self._param_value(wanted, values[wanted], params.NAMES.index(wanted), len(values), reply),
+                           reply)
         elif t == "PARAM_SET":
             self._param_set(_param_id(msg.param_id), _as_meant(msg.param_value), msg.get_srcSystem(), reply)
         elif t.startswith("MISSION_"):
@@ -428,11 +431,11 @@ class GroundStation:
                 self._injected += 1
             self.counts["fault_cap"] += 1
             return mavlink2.MAV_RESULT_DENIED
-        k0 = faults.inject(self.node, name, value)
-        if k0 is None:  # on already: nothing changes
+        began = faults.inject(self.node, name, value)
+        if began is None:  # on already: nothing changes
             return mavlink2.MAV_RESULT_ACCEPTED
         self._injected += 1
-        self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by, at_k=k0)
+        self._event("fault_injected", fault=name, value=value, unit=unit, failure_type=ftype, by_sysid=by, at_k=began)
         return mavlink2.MAV_RESULT_ACCEPTED
 
     def _event(self, kind: str, **fields) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+from typing import cast
 
 os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm: values as LinkReceiver's
 
@@ -222,7 +223,7 @@ class LinkTable:
                 modem = self.modems.get((s, d))
                 if modem is None:
                     modem = self.modems[(s, d)] = Modem()
-                end = modem.transmit(t_send_s, nbytes * 8.0 / p.bit_rate_bps, p.queue_frames)
+                end = modem.transmit(t_send_s, nbytes * 8.0 / cast(float, p.bit_rate_bps), cast(int, p.queue_frames))
                 if end is None:
                     qfull[e] = True
                 else:

@@ -23,7 +23,7 @@ import json
 import queue
 import resource
 import time
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -66,7 +66,7 @@ class VehicleLoop:
         # step (lockstep), "start_wall" and "roster" (real time: it runs at once, from the current step)}
         self.join = join
         self._join_pending = join is not None
-        self.stamped = None  # what keeps receive times (a comms stack under test): a UDP transport, or _Arrivals
+        self.stamped: Any = None  # what keeps receive times (a comms stack under test): a UDP transport, or _Arrivals
         # a real vehicle this process stands in for (swarm_emu.up.member): its state, not the law's, is sent
         # and recorded; the states delivered to it are sent on to it; while it is silent nothing is sent
         self.member = None
@@ -85,7 +85,7 @@ class VehicleLoop:
         self.early_publish = early_publish
         self.gcs_key = gcs_key  # also put the ground-station view on swarm/<run>/<id>/gcs (Zenoh)
         self._next_ground = 0.0
-        self._truth_enc = None
+        self._truth_enc: Any = None  # (a vehicle.codec.Encoder, made at the first truth frame)
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
         # fraction of a period over which the swarm's releases are spread (by rank).  Measured at 40
         # vehicles and 50 Hz: 1.0 (evenly) 7% deadline misses, 0.5 ~2-3%, 0.25 ~1%: releases close
@@ -121,7 +121,7 @@ class VehicleLoop:
         self.next_status = 0.0
         self.flush_every_s = flush_every_s
         self.next_flush = 0.0
-        self.polled = None  # the polled subscription, if the clock takes frames that way
+        self.polled: Any = None  # the polled subscription (the transport's own kind), if the clock takes frames so
         self.clock = Clock(clock)
         self.strategy = STRATEGIES[self.clock](self)
         self.strategy.subscribe()
@@ -391,7 +391,7 @@ class VehicleLoop:
             frame = self.signer.sign(frame)
         if self._join_pending:  # a new process's first frame: when it is back (kill-to-rejoin time)
             self._join_pending = False
-            self.rec.events([{"event": "joined", "vehicle": self.node.vid, "life": self.join.get("life"),
+            self.rec.events([{"event": "joined", "vehicle": self.node.vid, "life": (self.join or {}).get("life"),
                               "k": self.node.k, "t": self.node.t, "wall": self.wall()}])
         self.tr.put(self.k_frames, frame)
         if not self.records_sent:

@@ -17,7 +17,7 @@ def quantiles(a: np.ndarray, qs: tuple[float, ...] = (50.0, 99.0)) -> list[float
         return [None] * len(qs)
     s = np.sort(a)
     n = len(s)
-    out = []
+    out: list[float | None] = []
     for q in qs:
         pos = (n - 1) * q / 100.0
         lo = int(pos)

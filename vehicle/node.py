@@ -93,6 +93,9 @@ class Node:
     """One vehicle's state and step logic, transport- and clock-free (see the module docstring): frames
     in (receive_batch), its frame out (frame), one control step (step)."""
 
+    cfg: NodeConfig  # (declared here for the modules that read a node and are imported by this one)
+    vid: int
+
     def __init__(self, cfg: NodeConfig, eta0: np.ndarray, eta_dot0: np.ndarray, verifier: "Verifier | None" = None):
         self.cfg = cfg
         self.vid = cfg.vid
@@ -159,8 +162,8 @@ class Node:
         self.aoi = AgeLog(n)
         self.samples = Samples()
         self._link_counts: Counter = Counter()  # other links: (sender, final reason) -> frames
-        self.rejected = Counter()  # reasons
-        self.heartbeats = Counter()
+        self.rejected: Counter[str] = Counter()  # reasons
+        self.heartbeats: Counter[int] = Counter()
         self.neighbours_last = 0
         self._schedule = sorted(cfg.schedule)
         self._stuck: tuple | None = None  # stuck fault: (its k0, the state it keeps sending)
@@ -180,7 +183,7 @@ class Node:
                        for f in cfg.link.drop_faults(cfg.vid)] if self.ideal else []
         self._dropped_n: dict[str, np.ndarray] = {}  # reason -> frames dropped per slot
         self._live_links: list = []  # link faults begun live (vehicle.faults.link_inject)
-        self._base_links = None  # the ideal link's drops before them
+        self._base_links: list | None = None  # the ideal link's drops before them
 
     @property
     def t(self) -> float:
@@ -225,7 +228,7 @@ class Node:
         in flight); admitted == the sum of the rest, always (``balanced`` checks it)."""
         out: dict[int, dict[str, int]] = {}
         held = np.bincount(self._held_slot[:self._n_held], minlength=len(self.ids)) if self._n_held else None
-        in_flight = self.rxlink.in_flight() if self.rxlink is not None else None
+        in_flight = self.rxlink.in_flight() if self.rxlink is not None else np.zeros(0, dtype=np.int64)
         for j in np.flatnonzero(self.admitted).tolist():
             s = int(self.ids[j])
             row = {"admitted": int(self.admitted[j])}
@@ -242,9 +245,9 @@ class Node:
             else:
                 row["in_flight"] = len(self.undecided.get(s, [])) + sum(1 for d in self.deliveries
                                                                          if d[1] == s and d[4].reason != "duplicate")
-            for (src, reason), n in self._link_counts.items():
+            for (src, reason), count in self._link_counts.items():
                 if src == s:
-                    row[reason] = row.get(reason, 0) + n
+                    row[reason] = row.get(reason, 0) + count
             out[s] = row
         return out
 

@@ -72,12 +72,13 @@ def test_the_tree_is_clean_under_the_linter():
     assert out.returncode == 0, out.stdout + out.stderr
 
 
-def test_link_type_checks_clean_under_mypy():
-    """link/ holds no type error (mypy as configured in pyproject.toml, which says what is not held yet)."""
+def test_link_and_vehicle_type_check_clean_under_mypy():
+    """link/ and vehicle/ hold no type error (mypy as configured in pyproject.toml, which says what is not
+    held yet)."""
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "mypy", "link"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-m", "mypy", "link", "vehicle"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
