@@ -17,6 +17,7 @@
     control        inject, clear and status: requests checked and answered by the orchestrator
     hosts          one swarm across several hosts (--scheduler): the plan, supervision, clocks, records
     hostagent      the long-running Dask task on each host: its router and its vehicles
+    tls            across hosts: the run's own TLS authority and the core's certificate
 
 Imports nothing of ``swarm_emu.sim``: what both need is in ``scenario`` and ``results``.
 """

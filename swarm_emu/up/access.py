@@ -36,6 +36,10 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from swarm_emu.up.tls import RunTls
 
 __all__ = ["Access", "AUTH_ENV", "EXTERNAL_USER", "vehicle_user", "host_user"]
 
@@ -63,6 +67,7 @@ class Access:
     secure: bool = True
     passwords: dict[str, str] = field(default_factory=dict)
     hosts: list[str] = field(default_factory=list)  # across hosts: each host's router, a user of the core
+    tls: "RunTls | None" = None  # across hosts: the core speaks only TLS (swarm_emu.up.tls)
     _dir: Path | None = None
 
     def __post_init__(self) -> None:
@@ -96,7 +101,7 @@ class Access:
         users = [vehicle_user(v) for v in self.ids] + [host_user(h) for h in self.hosts]
         return {"transport/auth/usrpwd": {"user": ROUTER_USER, "password": self.passwords[ROUTER_USER],
                                           "dictionary_file": self._dictionary("core.txt", users)},
-                "connect/endpoints": [gate_endpoint]}
+                "connect/endpoints": [gate_endpoint], **(self.tls.listen_config() if self.tls else {})}
 
     def acl(self) -> dict[str, object]:
         """The gate's rules: tools read everything of the run and put on its request key (and where the

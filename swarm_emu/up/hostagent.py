@@ -137,6 +137,7 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
     from link.zenoh_transport import ZenohTransport, open_router
     from swarm_emu.up.access import AUTH_ENV
     from swarm_emu.up.spawner import Zygote
+    from swarm_emu.up.tls import connect_config
 
     run, host = spec["run"], spec["host"]
     if spec.get("version") not in (None, loaded_version()):
@@ -157,6 +158,8 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
         env.pop(AUTH_ENV, None)
         zygote = Zygote(env, folder / "vehicles" / "zygote.log")  # (it warms up while the router comes up)
         extra: dict[str, Any] = {"connect/endpoints": [spec["core"]]}
+        if spec.get("tls_ca"):  # the core speaks TLS under the run's own authority: reach it and no other
+            extra.update(connect_config(spec["tls_ca"]))
         if spec.get("user"):
             users = "".join(f"{v['auth'].partition(':')[0]}:{v['auth'].partition(':')[2]}\n"
                             for v in spec["vehicles"].values())

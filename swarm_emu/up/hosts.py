@@ -222,6 +222,7 @@ class Hosts:
             user, password = access.host_auth(p.name) if access is not None and access.secure else (None, None)
             spec = {"run": self.sc.name, "host": p.name, "core": core_endpoint, "user": user, "password": password,
                     "deadline_s": deadline_s, "version": version,
+                    "tls_ca": access.tls.ca_b64 if access is not None and access.tls is not None else None,
                     "vehicles": {str(v): {"cfg": configs[v], "auth": access.vehicle_auth(v) if access else None}
                                  for v in p.vehicles}}
             h.future = self.client.submit(run_host, spec, workers=[p.worker], allow_other_workers=False, pure=False,

@@ -50,6 +50,7 @@ from swarm_emu.up.procfaults import ProcessFaults, drive_faults, raise_own_prior
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote, warm_kernels
 from swarm_emu.up.status import StatusBoard
 from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
+from swarm_emu.up.tls import RunTls
 
 __all__ = ["run_up", "free_port", "check_endpoint"]
 
@@ -155,10 +156,12 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         # an outside router is its owner's to secure; ours authenticates unless told not to
         stack_keys = ["*/rx"] if sc.link.external is not None and sc.link.external.zenoh else []  # (its deliveries)
         hosts = Hosts(scheduler, sc, per_host, folder.event, prog.line) if scheduler else None
-        access = Access(sc.name, ids, external_publish=list(sc.access.external_publish) + stack_keys,
+        # the vehicles' router: across hosts on our address toward the scheduler, in TLS (up.tls) unless insecure
+        ip = local_address(scheduler) if scheduler else "127.0.0.1"
+        tls = RunTls.make(ip) if scheduler and not insecure else None
+        access = Access(sc.name, ids, external_publish=list(sc.access.external_publish) + stack_keys, tls=tls,
                         secure=not insecure and not connect, hosts=[p.name for p in hosts.plans] if hosts else [])
-        # the vehicles' router where they reach it: this machine's address toward the scheduler, across hosts
-        core = f"tcp/{local_address(scheduler) if scheduler else '127.0.0.1'}:{free_port()}"
+        core = f"{'tls' if tls else 'tcp'}/{ip}:{free_port()}"
         endpoint = connect or listen or (core if scheduler and not access.secure else f"tcp/127.0.0.1:{free_port()}")
         # authenticated: the vehicles on a core router of their own, the tools on the gate (swarm_emu.up.access)
         swarm = _Swarm(endpoint=endpoint, vehicle_endpoint=core if access.secure else endpoint,
@@ -283,7 +286,6 @@ def _close_zygote(swarm: _Swarm, folder: RunFolder) -> None:
     if swarm.zygote is not None:
         swarm.zygote.close()
         _poll(folder, swarm.children)
-
 
 
 # the clock message that starts a swarm (vehicle.loop's protocol), by clock
@@ -490,7 +492,8 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placem
             "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
                           "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()],
             "mavlink": describe(sc), "swarm_link": describe_lines(sc),
-            "hosts": swarm.hosts.describe() if swarm.hosts is not None else None}
+            "hosts": swarm.hosts.describe() if swarm.hosts is not None else None,  # (the CA: public, up.tls)
+            "vehicles_router_ca": swarm.access.tls.ca_b64 if swarm.access and swarm.access.tls else None}
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
 
 

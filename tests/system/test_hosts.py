@@ -64,7 +64,7 @@ def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_wi
         ep = json.loads((tmp_path / "lockstep" / "endpoints.json").read_text())
         assert [h["vehicles"] for h in ep["hosts"]] == [[2, 3, 4], [5, 6, 7], [1]]
         if c.net:  # the core router where the namespaces reach it, and each worker behind its own address
-            assert ep["vehicles_router"].startswith(f"tcp/{c.net.ip}:")
+            assert ep["vehicles_router"].startswith(f"tls/{c.net.ip}:") and ep["vehicles_router_ca"]
             assert [h["worker"].split("//")[1].rsplit(":", 1)[0] for h in ep["hosts"]] == [h.ip for h in c.net.hosts[:3]]
         sim = subprocess.run([*CLI, "sim", str(seven), "--out", str(tmp_path / "sim"), "--no-plots", "-q"],
                              capture_output=True, text=True, timeout=120)
@@ -80,12 +80,17 @@ def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_wi
         out = tmp_path / "rt"
         proc = _start(out, "--duration-s", "20", "--scheduler", c.address, "--per-host", 4)
         try:
-            core = json.loads((out / "endpoints.json").read_text())["vehicles_router"]
-            for user in ("", "host-h1", "vehicle-1"):
-                argv = [sys.executable, "-c", PROBE, core, user]
+            ep = json.loads((out / "endpoints.json").read_text())
+            core, ca = ep["vehicles_router"], ep["vehicles_router_ca"]
+            plain = "tcp/" + core.split("/", 1)[1]
+            # plain TCP to a TLS port; TLS without the run's authority; and under TLS that checks, no
+            # credentials, or a host's or a vehicle's user with a wrong password
+            for endpoint, user, with_ca in ((plain, "", False), (core, "", False), (core, "", True),
+                                            (core, "host-h1", True), (core, "vehicle-1", True)):
+                argv = [sys.executable, "-c", PROBE, endpoint, user, ca if with_ca else ""]
                 r = subprocess.run(c.net.argv(3, argv) if c.net else argv, capture_output=True, text=True,
                                    timeout=60)
-                assert r.returncode == 0 and "refused" in r.stdout, (user, r.stdout, r.stderr)
+                assert r.returncode == 0 and "refused" in r.stdout, (endpoint, user, with_ca, r.stdout, r.stderr)
             _, err = proc.communicate(timeout=120)
         finally:
             end_group(proc)
@@ -99,12 +104,14 @@ def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_wi
                                                                                 s["state_age_p99_ms"])
 
 
-PROBE = """import sys
+PROBE = """import sys, zenoh
 from link.transport import TransportError
-from link.zenoh_transport import ZenohTransport
+from link.zenoh_transport import zenoh_config
+extra = {"transport/link/tls/root_ca_certificate_base64": sys.argv[3]} if sys.argv[3] else {}
 try:
-    ZenohTransport(connect=sys.argv[1], user=sys.argv[2] or None, password="wrong" if sys.argv[2] else None)
-except TransportError as e:
+    zenoh.open(zenoh_config("client", connect=[sys.argv[1]], user=sys.argv[2] or None,
+                            password="wrong" if sys.argv[2] else None, extra=extra))
+except zenoh.ZError as e:
     print("refused:", e)
     sys.exit(0)
 sys.exit(1)

@@ -136,3 +136,24 @@ def test_a_host_s_records_land_only_as_its_own_vehicles_files():
     for bad in ("vehicles/1.csv", "vehicle-1.tlog", "../x", "/etc/passwd", "vehicles/../../x.csv", "summary.json",
                 "vehicles/4.csv/../../../x", ""):
         assert _inside(run, bad, [4, 5]) is None, bad
+
+
+def test_the_run_s_tls_authority_issued_the_core_s_certificate_for_its_address_only():
+    import base64
+
+    from cryptography import x509
+
+    from swarm_emu.up.tls import RunTls
+
+    t = RunTls.make("169.254.77.1")
+    ca = x509.load_pem_x509_certificate(base64.b64decode(t.ca_b64))
+    cert = x509.load_pem_x509_certificate(base64.b64decode(t.cert_b64))
+    cert.verify_directly_issued_by(ca)  # raises if not
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert [str(ip) for ip in san.get_values_for_type(x509.IPAddress)] == ["169.254.77.1"]
+    assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    assert b"PRIVATE KEY" in base64.b64decode(t.key_b64) and b"PRIVATE" not in base64.b64decode(t.ca_b64)
+    other = RunTls.make("169.254.77.1")
+    assert other.ca_b64 != t.ca_b64  # an authority of each run's own
+    assert set(t.listen_config()) == {"transport/link/tls/listen_certificate_base64",
+                                      "transport/link/tls/listen_private_key_base64"}
