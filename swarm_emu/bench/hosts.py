@@ -112,8 +112,9 @@ def _hop(net: netns.Net | None, where: int | None, samples: int) -> dict[str, fl
     endpoint = f"tcp/{ip}:{free_port()}"
     core = open_router(endpoint)
     argv = [sys.executable, "-c", ECHO, endpoint]
+    # (its stderr dropped: a router ended by a signal may print the Zenoh runtime's panic on the way out)
     echo = subprocess.Popen(net.argv(where, argv) if net and where is not None else argv, stdout=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     try:
         assert echo.stdout is not None and echo.stdout.readline().strip() == "ready"
         sub = core.declare_subscriber("bench/hop/pong", zenoh.handlers.FifoChannel(16))
