@@ -24,6 +24,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 import socket
@@ -39,6 +40,8 @@ from swarm_emu.up.hostagent import STATUS_EVERY_S, host_keys, run_host, unchunk
 
 __all__ = ["Hosts", "RemoteProc", "HostPlan", "plan_hosts", "check_across_hosts", "check_scheduler",
            "local_address"]
+
+log = logging.getLogger(__name__)
 
 HOST_SILENT_S = 5.0  # a host that says nothing for this long is lost (it says something every 0.25 s)
 SYNC_EVERY_S = 1.0  # how often each host's clock offset is measured
@@ -75,6 +78,9 @@ def check_across_hosts(sc) -> None:
         refuse(("vehicles", "external"), "...", "real vehicles are on the orchestrator's lines")
     if sc.link.external is not None:
         refuse(("link", "external"), "...", "a comms stack under test is on the orchestrator's host")
+    if sc.mavlink.gcs_addr is not None:
+        log.info("across hosts each vehicle's ground-station link is on its own host: udpout:%s:%s there "
+                 "(--gcs none: no ground-station link)", *sc.mavlink.gcs_addr)
 
 
 def local_address(scheduler: str) -> str:
