@@ -99,14 +99,6 @@ class _Streamer:
         return out
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _private_file(path: Path, text: str) -> None:
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "w") as f:
@@ -136,6 +128,7 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
     password (this host's on the core; None when insecure), vehicles {vid: {"cfg", "auth"}}, deadline_s."""
     from link.zenoh_transport import ZenohTransport, open_router
     from swarm_emu.up.access import AUTH_ENV
+    from swarm_emu.up.orchestrator import free_port  # (here: the orchestrator imports this module's caller)
     from swarm_emu.up.spawner import Zygote
     from swarm_emu.up.tls import connect_config
 
@@ -151,7 +144,7 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
     exits: dict[int, int | None] = {}
     closers: list[Any] = []
     stop = threading.Event()
-    listen = f"tcp/127.0.0.1:{_free_port()}"
+    listen = f"tcp/127.0.0.1:{free_port()}"
     zygote: Zygote | None = None
     try:
         env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")

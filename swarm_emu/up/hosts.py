@@ -182,7 +182,6 @@ class Hosts:
 
     def __init__(self, scheduler: str, sc, per_host: int | None, event: Callable[..., None],
                  say: Callable[[str], None]):
-        import dask
         from distributed import Client
 
         self.sc, self.event, self.say = sc, event, say
@@ -196,20 +195,17 @@ class Hosts:
         self._stop = threading.Event()
         self._last_pump = 0.0
         self._lock = threading.Lock()
-        with dask.config.set({"distributed.worker.daemon": False}):
-            try:
-                self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s")
-            except (OSError, TimeoutError) as e:
-                raise RunError(f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` and "
-                               "a worker on each host with `dask worker ADDRESS` (docs/hosts.md)") from None
-        self.scheduler = scheduler
+        try:
+            self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s")
+        except (OSError, TimeoutError) as e:
+            raise RunError(f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` and "
+                           "a worker on each host with `dask worker ADDRESS` (docs/hosts.md)") from None
         try:
             self.workers = self.client.scheduler_info().get("workers", {})
             self.plans = plan_hosts(self.workers, sc.ids, per_host, sc.placement)
         except BaseException:
             self.client.close()
             raise
-        self.host_of = {v: p.name for p in self.plans for v in p.vehicles}
 
     # -- start ----------------------------------------------------------------------------------------
     def start(self, transport, router, core_endpoint: str, access, configs: dict[int, dict[str, Any]],
