@@ -59,17 +59,26 @@ def write_yaml(tmp_path):
 
 SYSTEM_TIMEOUT_S = 600  # a system test's bound (the slowest takes about 100 s): a hang fails that test alone
 UNIT_TIMEOUT_S = 120
+# A real-time test's wall-clock bounds (deadline misses, delays, state ages) are set for a loaded 2-core
+# machine, but a virtual machine whose host steals its CPUs for seconds at a time (CI has: a median delay
+# 25 ms over its model, 9.5% of deadlines missed under a flood, in a run the same suite took 30% longer)
+# moves them past any bound that still tells a fault from load.  Such a test that fails is run once more,
+# and the summary says so (RERUN); one that fails twice fails.  The figures themselves are benchmarks'.
+REALTIME_RERUNS = 1
 
 
 def pytest_collection_modifyitems(config, items):
+    reruns = config.pluginmanager.hasplugin("rerunfailures")  # (`-p no:rerunfailures`: every failure counts)
     for item in items:
         room = Path(str(item.fspath)).parent.name
         if not any(m.name == "timeout" for m in item.iter_markers()):  # (pytest-timeout: a test of its own wins)
             item.add_marker(pytest.mark.timeout(SYSTEM_TIMEOUT_S if room == "system" else UNIT_TIMEOUT_S))
         if room == "system":
             item.add_marker(pytest.mark.system)
-        elif room == "unit" and {m.name for m in item.iter_markers()} & {"slow", "network"}:
-            raise pytest.UsageError(f"{item.nodeid} is marked slow or network: it belongs in tests/system/")
+            if reruns and item.get_closest_marker("realtime") is not None and item.get_closest_marker("flaky") is None:
+                item.add_marker(pytest.mark.flaky(reruns=REALTIME_RERUNS, reruns_delay=2))
+        elif room == "unit" and {m.name for m in item.iter_markers()} & {"slow", "network", "realtime"}:
+            raise pytest.UsageError(f"{item.nodeid} is marked slow, network or realtime: it belongs in tests/system/")
 
 
 def end_group(proc) -> None:

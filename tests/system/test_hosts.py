@@ -51,6 +51,7 @@ def _up(scenario, out: Path, *flags, timeout: float = 300) -> tuple[int, dict, s
     return r.returncode, s, r.stderr
 
 
+@pytest.mark.realtime
 def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_with_clocks_measured(tmp_path,
                                                                                                    write_yaml):
     seven = SCENARIOS / "seven.yaml"

@@ -252,6 +252,7 @@ def _attacked_run(tmp_path, name, kinds, *extra, rate_hz=50):
     return code, summary(out), json.loads(attacker.stdout)
 
 
+@pytest.mark.realtime
 def test_signing_refuses_every_attack_while_the_swarm_forms_and_without_it_a_spoof_breaks_the_formation(tmp_path):
     key = tmp_path / "swarm.key"
     assert main(["keygen", str(key)]) == 0
@@ -312,6 +313,7 @@ def test_a_port_in_use_is_a_one_line_error_exit_3(tmp_path, capsys):
     assert f"127.0.0.1:{base + 3} (vehicle 3) is in use" in err and "base_port" in err
 
 
+@pytest.mark.realtime
 def test_fuzzed_datagrams_are_counted_and_the_swarm_keeps_its_deadlines(tmp_path):
     code, s, sent = _attacked_run(tmp_path, "fuzz", ["fuzz"])
     assert code == 0 and s["passed"] and not s["died"]
@@ -361,6 +363,7 @@ class Router:
         self.sock.close()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_an_external_router_between_the_vehicles_and_nothing_leaves_before_its_sample_time(tmp_path, clock):
     router = Router()

@@ -65,6 +65,7 @@ def run(scenario, out) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.realtime
 def test_seven_over_a_shared_57600_radio_channel_form_and_both_sides_books_agree(tmp_path, write_yaml):
     sc = radio_scenario(write_yaml, tmp_path, duration_s=30, tx_rate_hz=2)
     with radio(sc, model(write_yaml), tmp_path, "--radio-status") as r:
@@ -103,6 +104,7 @@ def test_a_line_offered_twice_its_capacity_carries_its_baud_and_counts_the_rest(
     assert s["converged"]
 
 
+@pytest.mark.realtime
 def test_fit_link_recovers_the_radio_link_on_its_own_air(tmp_path, write_yaml):
     sc = radio_scenario(write_yaml, tmp_path, duration_s=25, tx_rate_hz=10)
     with radio(sc, model(write_yaml), tmp_path, "--channel", "pairs") as r:
@@ -116,12 +118,15 @@ def test_fit_link_recovers_the_radio_link_on_its_own_air(tmp_path, write_yaml):
     link = yaml.safe_load(fit.stdout.split("\n{")[0])["link"]
     assert abs(link["range_m"] - 30.0) <= 2.0
     d = link["delay"]  # the model's 20 ms + N(0, 3 ms), after the frame's air time
+    # a loaded machine only adds delay and spread (CI: a median 3.7 ms over the model's), never takes any
+    # away: the bounds above the model are the wider ones
+    model_ms = 20 + AIR_MS
     if d.get("distribution") == "normal":
-        assert abs(d["base_ms"] - (20 + AIR_MS)) <= 3.0 and abs(d["jitter_ms"] - 3.0) <= 1.0, d
-    else:  # a loaded machine held frames up (CI once: paretonormal, its base the mean 66.5 ms): the shape is
-        # skewed, the middle still the model's, and nothing faster than it
+        assert -3.0 <= d["base_ms"] - model_ms <= 6.0 and -1.0 <= d["jitter_ms"] - 3.0 <= 2.5, d
+    else:  # frames held up by load skew the shape (CI once: paretonormal, its base the mean 66.5 ms): the
+        # middle is still the model's, and nothing is faster than it
         print(f"the delays came out skewed ({d}); their median {st['delay_p50_ms']:.1f} ms")
-        assert abs(st["delay_p50_ms"] - (20 + AIR_MS)) <= 3.0 and d["base_ms"] >= 20 + AIR_MS - 3.0, (d, st)
+        assert -3.0 <= st["delay_p50_ms"] - model_ms <= 8.0 and d["base_ms"] >= model_ms - 3.0, (d, st)
     loss = link["loss"]
     assert loss["model"] in ("bernoulli", "gilbert-elliott")
     share = loss["p"] if loss["model"] == "bernoulli" else loss["p"] / (loss["p"] + loss["r"])
@@ -178,6 +183,7 @@ def free_tcp_base(n: int) -> int:
     raise RuntimeError("no free ports")
 
 
+@pytest.mark.realtime
 def test_a_tcp_modem_in_the_loop_carries_the_swarm_and_is_measured(tmp_path, write_yaml):
     base = free_tcp_base(7)
     sc = radio_scenario(write_yaml, tmp_path, duration_s=15, tx_rate_hz=10, name="modem-test",

@@ -76,6 +76,7 @@ def test_lockstep_up_equals_sim_bit_for_bit(tmp_path, monkeypatch, spawn):
     assert (ep["fork_server_pid"] is not None) == (spawn == "fork") and len({v["pid"] for v in ep["vehicles"]}) == 7
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tmp_path, spawn):
     """An outside Zenoh client sees every vehicle's MAVLink frames on its own key, from its own process."""
@@ -308,6 +309,7 @@ def test_lockstep_up_over_a_lossy_link_equals_sim_events_and_all(tmp_path):
     assert link(up) == link(sim) and len(link(up)) > 5000
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_realtime_delivered_delay_matches_the_model(tmp_path, write_yaml):
     """With a 200 ms link delay, the states a vehicle acts on are 200 ms old, plus at most a few steps."""
