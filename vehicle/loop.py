@@ -69,11 +69,11 @@ class VehicleLoop:
         self.stamped: Any = None  # what keeps receive times (a comms stack under test): a UDP transport, or _Arrivals
         # a real vehicle this process stands in for (swarm_emu.up.member): its state, not the law's, is sent
         # and recorded; the states delivered to it are sent on to it; while it is silent nothing is sent
-        self.member = None
+        self.member: Any = None
         # the transport records each frame in the tlog itself, when it really sends it (a paced byte stream)
         self.records_sent = getattr(transport, "on_written", False) is not False
         self._members = set(node.ids.tolist())
-        self.truth_to = None  # (address, send) of the truth feed as MAVLink, if any
+        self.truth_to: tuple[tuple[str, int], Callable[..., Any]] | None = None  # (address, send) of the truth feed as MAVLink, if any
         self.truth_key: str | None = None  # the truth feed's Zenoh key, if any
         self.signer = signer  # message signing: every frame signed as it is sent (a resend signed again)
         # the ground-station side (vehicle.ground), and where its datagrams wait (a UdpTransport's side

@@ -81,7 +81,7 @@ def bench_faults(quick: bool = False) -> dict[str, Any]:
     rejoin = [x for row in rows for x in row["rejoin_s"]]
     base = [row["miss_rate"] for row in rows if row["case"] == "none"]
     sched = [row["miss_rate"] for row in rows if row["case"] == "schedule"]
-    out = {"runs": rows,
+    out: dict[str, Any] = {"runs": rows,
            "onset_late_ms": {"p50": float(np.percentile(late, 50)), "p99": float(np.percentile(late, 99)),
                              "max": max(late), "n": len(late)} if late else None,
            "extra_miss_points": 100 * (float(np.mean(sched)) - float(np.mean(base))),

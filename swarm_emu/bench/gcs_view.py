@@ -66,7 +66,7 @@ def _run(tmp: Path, n: int, duration_s: float, with_mavproxy: bool, mavproxy: li
 
     port = _free_udp()
     out = tmp / f"view{n}-{'mavproxy' if with_mavproxy else 'alone'}-{time.monotonic_ns()}"
-    mp = master = None
+    mp, master = None, -1
     if with_mavproxy:  # (started first: it is listening when the vehicles begin)
         master, slave = pty.openpty()
         mp = subprocess.Popen([*mavproxy, f"--master=udpin:127.0.0.1:{port}", "--mav20",
@@ -88,7 +88,7 @@ def _run(tmp: Path, n: int, duration_s: float, with_mavproxy: bool, mavproxy: li
     reader = threading.Thread(target=drain, daemon=True) if mp else None
     ask = threading.Timer(duration_s * 0.8, lambda: os.write(master, b"link\n")) if mp else None
     try:
-        if reader:
+        if reader is not None and ask is not None:
             reader.start()
             ask.start()
         cpu0 = _cpu_s(mp.pid) if mp else 0.0

@@ -103,7 +103,8 @@ def wait_started(proc: subprocess.Popen, out: Path, what: str, timeout_s: float 
     deadline = time.monotonic() + timeout_s
     while not (out / "events.jsonl").exists() or '"run_start"' not in (out / "events.jsonl").read_text():
         if proc.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"{what} did not start: {proc.stderr.read().decode()[-500:]}")
+            err = proc.stderr.read().decode() if proc.stderr is not None else ""
+            raise RuntimeError(f"{what} did not start: {err[-500:]}")
         time.sleep(0.05)
 
 
@@ -138,7 +139,7 @@ def _run(name: str, attack: Callable | None, tmp: Path, duration_s: float, attac
 
 def bench_hostile(quick: bool = False) -> dict[str, Any]:
     duration_s, attack_s = (6.0, 3.0) if quick else (12.0, 8.0)
-    rows = []
+    rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="swarm-emu-hostile-") as tmp:
         for name, attack in ATTACKS.items():
             r = _run(name, attack, Path(tmp), duration_s, attack_s)

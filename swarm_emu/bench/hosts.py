@@ -205,20 +205,20 @@ def bench_hosts(quick: bool = False) -> dict[str, Any]:
         # (the orchestrator's own supervision is in it too).  Across H hosts of m vehicles, every vehicle in
         # range of every other, the core forwards each frame to the H - 1 other hosts, m 50 H (H - 1)
         # deliveries a second, and each host's router delivers all m H 50 frames to its m vehicles
-        c = med["one host"]["orchestrator_cpu_pct"] / (n * 50.0 * (n - 1))
+        per_delivery = med["one host"]["orchestrator_cpu_pct"] / (n * 50.0 * (n - 1))
 
-        def core_limit(m: int) -> float:  # H (H - 1) m 50 c = 100 %
-            x = 100.0 / (c * m * 50.0)
+        def core_limit(m: int) -> float:  # H (H - 1) m 50 per_delivery = 100 %
+            x = 100.0 / (per_delivery * m * 50.0)
             return (1 + (1 + 4 * x) ** 0.5) / 2
 
-        def host_limit(m: int) -> float:  # m (m H) 50 c = 100 %: the hosts a swarm has before a host's router
-            return 100.0 / (c * m * m * 50.0)
+        def host_limit(m: int) -> float:  # m (m H) 50 per_delivery = 100 %: the hosts a swarm has before a host's router
+            return 100.0 / (per_delivery * m * m * 50.0)
 
-        out["paper"] = {"vehicle_cpu_pct": per_vehicle, "delivery_us": c * 1e4,
+        out["paper"] = {"vehicle_cpu_pct": per_vehicle, "delivery_us": per_delivery * 1e4,
                         "core_router_hosts": {str(m): core_limit(m) for m in (10, 40)},
                         "host_router_hosts": {str(m): host_limit(m) for m in (10, 40)}}
         print(f"  on paper: a vehicle takes {figure(per_vehicle)}% of a core at {n} in range (each decodes every "
-              f"frame: the share grows with the swarm); a router delivery costs at most {figure(c * 1e4)} us "
+              f"frame: the share grows with the swarm); a router delivery costs at most {figure(per_delivery * 1e4)} us "
               "(the one-host core's CPU over its deliveries). At 50 Hz, all in range, the core router is a core's "
               "worth of work at " + ", ".join(f"{figure(core_limit(m))} hosts of {m}" for m in (10, 40))
               + "; each host's router at " + ", ".join(f"{figure(host_limit(m))} hosts of {m}" for m in (10, 40))

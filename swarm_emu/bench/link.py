@@ -26,7 +26,7 @@ __all__ = ["bench_link"]
 MODELS = {
     "ideal": LinkParams(range_m=100.0),
     "bernoulli": LinkParams(range_m=100.0, loss=Loss(model="bernoulli", p=0.1)),
-    "acoustic": LinkParams(range_m=100.0, delay=Delay(base_ms=50, jitter_ms=10, distribution="normal", acoustic=True),
+    "acoustic": LinkParams(range_m=100.0, delay=Delay(base_ms=50, jitter_ms=10, distribution="normal", sound_speed_mps=1500.0),
                            loss=Loss(model="gilbert-elliott", p=0.05, r=0.5, loss_bad=0.9, loss_good=0.01),
                            bit_rate_bps=4800.0, queue_frames=1000000),
 }

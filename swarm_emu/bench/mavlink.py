@@ -105,9 +105,9 @@ def _realtime(quick: bool, tmp: Path) -> list[dict[str, Any]]:
                   f"{got}/{row['gcs_sent']} frames received/sent", flush=True)
     for n in sizes:
         plain = next(r for r in rows if r["n"] == n and r["fanout"] == "multicast" and not r["signed"])
-        signed = next(r for r in rows if r["n"] == n and r["fanout"] == "multicast" and r["signed"])
-        extra = 100 * (signed["cpu_pct_per_vehicle"] / plain["cpu_pct_per_vehicle"] - 1)
-        signed["signing_cpu_extra_pct"] = extra
+        with_signing = next(r for r in rows if r["n"] == n and r["fanout"] == "multicast" and r["signed"])
+        extra = 100 * (with_signing["cpu_pct_per_vehicle"] / plain["cpu_pct_per_vehicle"] - 1)
+        with_signing["signing_cpu_extra_pct"] = extra
         print(f"  signing at N = {n}: {extra:+.1f}% CPU per vehicle (target at most +20%)", flush=True)
     return rows
 

@@ -99,7 +99,7 @@ def lockstep(n: int, steps: int) -> int:
     placement = plan(list(range(1, n + 1)), embedded_router=True)
     env = zenoh_runtime_env("lockstep", placement is not None)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with PinnedSelf(placement and placement.router_cpu) as me, Environ(env):
+    with PinnedSelf(placement.router_cpu if placement else None) as me, Environ(env):
         router = open_router(endpoint)
         me.again()
         procs = []
@@ -112,9 +112,11 @@ def lockstep(n: int, steps: int) -> int:
                     pin(p.pid, placement.vehicle_cpus[vid])
                 procs.append(p)
             for p in procs:
+                assert p.stdin is not None and p.stdout is not None  # (PIPE)
                 p.stdout.readline()
             time.sleep(1.0)  # every subscription known to the router
             for p in procs:
+                assert p.stdin is not None  # (PIPE)
                 p.stdin.write("go\n")
                 p.stdin.flush()
             loops = [json.loads(p.communicate(timeout=300)[0].strip().splitlines()[-1])["loop_s"] for p in procs]

@@ -41,12 +41,13 @@ LOSSY = {"range_m": 1000, "delay": {"base_ms": 20, "jitter_ms": 2, "distribution
 
 def _acoustic() -> dict[str, Any]:
     link = load_scenario(shipped("seven-acoustic.yaml")).link
+    loss: Any = link.loss  # (gilbert-elliott, in that scenario)
     return {"range_m": 1000, "delay": {"base_ms": link.delay.base_ms, "jitter_ms": link.delay.jitter_ms,
                                        "distribution": link.delay.distribution, "acoustic": True,
                                        "sound_speed_mps": link.delay.sound_speed_mps},
             "bit_rate_bps": link.bit_rate_bps, "queue_frames": link.queue_frames,
-            "loss": {"model": "gilbert-elliott", "p": link.loss.p, "r": link.loss.r, "loss_bad": link.loss.loss_bad,
-                     "loss_good": link.loss.loss_good}}
+            "loss": {"model": "gilbert-elliott", "p": loss.p, "r": loss.r, "loss_bad": loss.loss_bad,
+                     "loss_good": loss.loss_good}}
 
 
 # case -> (its link, its faults, the modelled delay's p99 (ms; N(0, 2 ms) jitter: 2.33 sigma), the transports)

@@ -141,8 +141,8 @@ def _fit_timing() -> dict[str, Any]:
 
 def bench_stack(quick: bool = False) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    with tempfile.TemporaryDirectory(prefix="swarm-emu-bench-stack-") as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory(prefix="swarm-emu-bench-stack-") as tmp_name:
+        tmp = Path(tmp_name)
         rows = []
         cases = [(7, None)] if quick else [(7, None), (20, None), (40, None), (40, 0)]
         for n, pack_bytes in cases:

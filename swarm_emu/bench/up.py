@@ -42,7 +42,7 @@ def _raw(n: int, rate_hz: float, duration_s: float) -> dict[str, Any]:
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     placement = plan(list(range(1, n + 1)), embedded_router=True)  # placed as `up` places a swarm
-    with PinnedSelf(placement and placement.router_cpu) as me:
+    with PinnedSelf(placement.router_cpu if placement else None) as me:
         router = open_router(endpoint)
         me.again()
         try:
@@ -63,6 +63,7 @@ def _raw_clients(n: int, rate_hz: float, duration_s: float, endpoint: str, place
         time.sleep(1.5 + 0.05 * n)
         start = time.time() + 0.5
         for p in procs:
+            assert p.stdin is not None  # (PIPE)
             p.stdin.write(f"{start}\n")
             p.stdin.flush()
         res = [json.loads(p.communicate(timeout=duration_s + 60)[0].strip().splitlines()[-1]) for p in procs]

@@ -11,7 +11,7 @@ A row without the metric (a fault that never recovered has no recovery time) fai
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -25,8 +25,10 @@ def stat_of(stat: str, values: list[Any]) -> float | None:
     if stat == "share":
         return float(np.mean([bool(v) for v in values]))
     x = np.asarray([float(v) for v in values])
-    return float({"mean": np.mean, "median": np.median, "min": np.min, "max": np.max,
-                  "p05": lambda a: np.percentile(a, 5), "p95": lambda a: np.percentile(a, 95)}[stat](x))
+    stats: dict[str, Callable[[np.ndarray], Any]] = {
+        "mean": np.mean, "median": np.median, "min": np.min, "max": np.max,
+        "p05": lambda a: np.percentile(a, 5), "p95": lambda a: np.percentile(a, 95)}
+    return float(stats[stat](x))
 
 
 def cells(rows: list[dict[str, Any]], axes: list[str]) -> dict[tuple, list[dict[str, Any]]]:

@@ -96,6 +96,14 @@ def parse_key_path(text: str) -> tuple | None:
     return tuple(m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _STEP.finditer(text))
 
 
+def _path(name: str) -> tuple:
+    """The key path of an axis or ``set`` name, which the campaign's spec has checked is one."""
+    path = parse_key_path(name)
+    if path is None:
+        raise ValueError(f"{name!r} is not a key path")
+    return path
+
+
 def set_at(data: dict, path: tuple, value: Any) -> str | None:
     """Write ``value`` at ``path`` in plain data, making the mappings on the way; the reason it cannot be
     written (an index past a list's end, a key under a value that is not a mapping), or None."""
@@ -195,7 +203,7 @@ def scenario_path(campaign_file: str | Path, given: str) -> Path | None:
 def _smoke(camp: Campaign) -> Campaign:
     """The campaign on a reduced grid: each axis at its first and last value, the first seed, at most 4
     samples (to try a campaign before paying for it)."""
-    axes = {}
+    axes: dict[str, Any] = {}
     for name, raw in camp.axes.items():
         if isinstance(raw, list):
             axes[name] = [raw[0], raw[-1]] if len(raw) > 1 else list(raw)
@@ -246,7 +254,7 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
             raise src.bad(("set", name), v, f"is the campaign's mode to say (mode: {camp.mode})")
     data0 = copy.deepcopy(base_raw)
     for name, v in fixed.items():
-        why = set_at(data0, parse_key_path(name), _with_key(copy.deepcopy(v), camp.name))
+        why = set_at(data0, _path(name), _with_key(copy.deepcopy(v), camp.name))
         if why:
             where = ("set", name) if name in camp.set else ("mode",)
             raise src.bad(where, v, f"cannot be written into {camp.scenario}: {why}")
@@ -283,10 +291,10 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
     elif camp.zip:
         lens = {n: len(grids[n]) for n in names}
         if len(set(lens.values())) > 1:
-            first = names[0]
-            odd = next(n for n in names if lens[n] != lens[first])
-            raise src.bad(("axes", odd), f"{lens[odd]} values", f"must have as many values as {first} "
-                          f"({lens[first]}) with zip: true")
+            lead = names[0]
+            odd = next(n for n in names if lens[n] != lens[lead])
+            raise src.bad(("axes", odd), f"{lens[odd]} values", f"must have as many values as {lead} "
+                          f"({lens[lead]}) with zip: true")
         combos = [dict(zip(names, vs)) for vs in zip(*(grids[n] for n in names))] if names else [{}]
     else:
         total = math.prod(len(grids[n]) for n in names) * len(seeds)
@@ -334,7 +342,7 @@ def _parse_point_once(src: Source, camp: Campaign, scn_src: Source, data0: dict,
 
     data = copy.deepcopy(data0)
     for name, v in combo.items():
-        why = set_at(data, parse_key_path(name), _with_key(copy.deepcopy(v), camp.name))
+        why = set_at(data, _path(name), _with_key(copy.deepcopy(v), camp.name))
         if why:
             raise src.bad(("axes", name), name, f"is not in {camp.scenario}: {why}")
     data["seed"] = seed

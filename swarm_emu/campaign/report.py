@@ -119,8 +119,8 @@ def _pass_figure(plt, folder: Path, cols: dict[str, list], axes: list[str]) -> P
     else:
         a = axes[0]
         by: dict[Any, list[bool]] = {}
-        for v, p in zip(cols[a], passed):
-            by.setdefault(v, []).append(p)
+        for v, ok in zip(cols[a], passed):
+            by.setdefault(v, []).append(ok)
         keys = sorted(by, key=_order)
         ax.bar(range(len(keys)), [np.mean(by[k]) for k in keys], color="tab:green")
         ax.set_xticks(range(len(keys)), [f"{k:g}" if isinstance(k, float) else str(k) for k in keys], fontsize=7)

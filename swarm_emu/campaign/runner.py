@@ -169,7 +169,7 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
     todo = [p for p in plan.points if p.key not in done]
     prog = Progress(f"sweep {plan.campaign.name}", quiet=quiet)
     if resume:
-        stale = sorted({r.get("version") for r in done.values()} - {version})
+        stale = sorted({str(r.get("version")) for r in done.values()} - {version})
         prog.line(f"resume: {len(done)} of {len(plan.points)} points have rows, {len(todo)} to run"
                   + (f" (rows from other code versions: {', '.join(map(str, stale))})" if stale else ""))
     t0 = time.monotonic()

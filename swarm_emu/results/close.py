@@ -11,7 +11,7 @@ expectations say: ``unfinished`` names why.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -26,7 +26,7 @@ __all__ = ["close_run", "compose_summary"]
 
 def compose_summary(sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray, *,
                     connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
-                    unfinished: list[str] = (), link_stats: Any = None) -> tuple[dict[str, Any], list[dict]]:
+                    unfinished: Sequence[str] = (), link_stats: Any = None) -> tuple[dict[str, Any], list[dict]]:
     """(summary.json's content, the faults' rows) of a run: metrics, each fault judged, the verdict."""
     H = sc.offsets[[i - 1 for i in ids]]
     rows: list[dict] = []
@@ -53,7 +53,7 @@ def compose_summary(sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray
 
 def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray,
               *, connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
-              unfinished: list[str] = (), write_trajectory: bool = True, figures: bool = True,
+              unfinished: Sequence[str] = (), write_trajectory: bool = True, figures: bool = True,
               link_stats: Any = None, junit: str | Path | None = None, quiet: bool = False,
               before_summary: str | None = None) -> dict[str, Any]:
     """Write what a run leaves behind and return its summary.

@@ -12,7 +12,7 @@ ratio per pair) and ``delay_distance.png`` (modelled delay against distance).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -60,14 +60,14 @@ class DecisionLog:
         block also handed to ``each`` (LinkStats.add_records) as it goes: the file is read once."""
         size = DECISION_DTYPE.itemsize
         left = path.stat().st_size // size * size
-        self._open()
+        raw = self._open()
         with open(path, "rb") as f:
             while left:
                 block = f.read(min(left, size << 19))
                 if len(block) < size:
                     break
                 block = block[:len(block) // size * size]
-                self._raw.write(block)
+                raw.write(block)
                 left -= len(block)
                 self.n += len(block) // size
                 if each is not None:
@@ -90,7 +90,7 @@ class DecisionLog:
 class LinkStats:
     """Final fate of every frame per ordered pair (src -> dst), from decision records, a block at a time."""
 
-    def __init__(self, windows: list[tuple[float, float]] = ()) -> None:
+    def __init__(self, windows: Sequence[tuple[float, float]] = ()) -> None:
         self.fates = np.zeros((256, 256, len(REASONS)), dtype=np.int64)
         # fates of the frames sent inside each window [t0, t1) (the faults'), counted as they are added
         self.windows = [(t0, t1, np.zeros(len(REASONS), dtype=np.int64)) for t0, t1 in windows]

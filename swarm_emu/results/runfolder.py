@@ -203,10 +203,10 @@ def read_trajectory(path: str | Path, ids: list[int] | None = None,
         return np.empty(0), np.array(ids or [], int), np.empty((0, len(ids or []), 6)), np.empty((0, len(ids or []), 6))
     if ids is not None:
         data = data[np.isin(data[:, 1].astype(int), ids)]
-    ids = np.unique(data[:, 1]).astype(int)
+    found = np.unique(data[:, 1]).astype(int)
     times = np.unique(data[:, 0])
-    n = len(ids)
-    idx = {v: i for i, v in enumerate(ids)}
+    n = len(found)
+    idx = {v: i for i, v in enumerate(found)}
     eta = np.full((len(times), n, 6), np.nan)
     rate = np.full((len(times), n, 6), np.nan)
     tpos = np.searchsorted(times, data[:, 0])
@@ -225,4 +225,4 @@ def read_trajectory(path: str | Path, ids: list[int] | None = None,
                 eta[gap, j] = eta[last, j]
                 rate[gap, j] = 0.0
     full = ~np.isnan(eta).any(axis=(1, 2))
-    return times[full], ids, eta[full], rate[full]
+    return times[full], found, eta[full], rate[full]

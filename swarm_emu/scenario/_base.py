@@ -1,7 +1,7 @@
 """What every section of a scenario is made of: a frozen, keyword-only struct that refuses unknown keys,
 and the annotated number types that carry each key's help and bounds (spec.py and faultspec.py)."""
 
-from typing import Annotated, Union
+from typing import Annotated, Any, Union
 
 import msgspec
 from msgspec import Meta
@@ -14,15 +14,15 @@ class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=T
     """A mapping of a scenario: frozen, keyword-only, unknown keys refused."""
 
 
-def num(help: str, **bounds) -> type:
+def num(help: str, **bounds) -> Any:
     return Annotated[float, Meta(description=help, **bounds)]
 
 
-def integer(help: str, **bounds) -> type:
+def integer(help: str, **bounds) -> Any:
     return Annotated[int, Meta(description=help, **bounds)]
 
 
-def opt(help: str, **bounds) -> type:
+def opt(help: str, **bounds) -> Any:
     return Union[Annotated[float, Meta(description=help, **bounds)], None]
 
 

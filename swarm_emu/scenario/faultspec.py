@@ -194,7 +194,10 @@ class Spoof(_Adversary, tag_field="type", tag="spoof"):
         """How far from the victim it claims to be: offset_m, else the default, unless it claims a fixed point."""
         if self.at_m is not None:
             return None
-        return tuple(self.offset_m) if self.offset_m is not None else SPOOF_OFFSET_M
+        if self.offset_m is None:
+            return SPOOF_OFFSET_M
+        x, y, z = self.offset_m
+        return x, y, z
 
 
 class Replay(_Adversary, tag_field="type", tag="replay"):

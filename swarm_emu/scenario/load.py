@@ -171,7 +171,7 @@ def _choices(t: Any) -> list[str]:
         elif isinstance(o, type) and issubclass(o, enum.Enum):
             out += [str(m.value) for m in o]
         elif isinstance(o, type) and issubclass(o, msgspec.Struct) and o.__struct_config__.tag is not None:
-            out.append(o.__struct_config__.tag)
+            out.append(str(o.__struct_config__.tag))
     return out
 
 
@@ -187,6 +187,8 @@ _EXPECTED_NAMES = {"float": "a number", "int": "an integer", "str": "a string", 
 def translate(src: Source, value: Any, text: str, root: Any = Scenario) -> ScenarioError:
     """msgspec's error ``text`` on ``value`` (declared by ``root``) as a ScenarioError in our form."""
     m = _AT.match(text)
+    if m is None:  # (every msgspec validation error names its path)
+        raise ValueError(f"not a msgspec validation error: {text!r}")
     msg, path = m.group("msg"), parse_path(m.group("path"))
     has, bad = _value_at(value, path)
     t = _type_at(root, value, path)
@@ -271,27 +273,34 @@ def check(sc: Scenario, src: Source) -> None:
         if why is not None:
             raise src.bad(("parameters", i, "name" if "parameter" in why or "read only" in why else "value"),
                           p.name if "parameter" in why or "read only" in why else p.value, why)
-    for i, p in enumerate(link.pairs):
+    for i, pair in enumerate(link.pairs):
         at = ("link", "pairs", i)
         for key in ("src", "dst"):
-            ids = getattr(p, key)
+            ids = getattr(pair, key)
             for j, v in enumerate([ids] if isinstance(ids, int) else ids if isinstance(ids, list) else []):
                 if v > n:
                     raise src.bad(at + (key,) + ((j,) if isinstance(ids, list) else ()), v, "is not a vehicle id",
                                   valid=f"1..{n}, a list of them, or '*'")
-        if p.delay is not None:
+        if pair.delay is not None:
             try:
-                pair_delay(link.delay, p)
+                pair_delay(link.delay, pair)
             except msgspec.ValidationError as e:
-                raise _rule(src, sc, at + ("delay",), _AT.match(str(e)).group("msg")) from None
-        _check_params(src, sc, at, lambda p=p: core_params(link, p))
+                raise _rule(src, sc, at + ("delay",), _msg_of(e)) from None
+        _check_params(src, sc, at, lambda pair=pair: core_params(link, pair))
+
+
+def _msg_of(e: msgspec.ValidationError) -> str:
+    """msgspec's reason, without the path it names."""
+    m = _AT.match(str(e))
+    return m.group("msg") if m is not None else str(e)
 
 
 def _check_faults(sc: Scenario, src: Source) -> None:
     """Every id a fault names is a vehicle; a partition's groups are disjoint; a thruster fault has a limit
     to cut."""
     n = sc.count
-    for i, f in enumerate(sc.faults):
+    f: Any
+    for i, f in enumerate(sc.faults):  # (each kind's own fields, looked at by kind)
         for key in ("vehicles", "src", "dst", "to"):
             for j, v in enumerate(getattr(f, key, None) or []):
                 if v > n:
@@ -374,9 +383,9 @@ def _check_swarm_link(sc: Scenario, src: Source) -> None:
     if ext is not None and not ext.swarm_link:
         raise src.bad(("link", "external"), "...", "with mavlink.swarm_link the stack is on the far end of each "
                       "vehicle's stream: give link.external: {swarm_link: true} (and truth_to, if it takes one)")
-    for vid in sl.endpoints:
-        if not (vid.isdigit() and 1 <= int(vid) <= sc.count):
-            raise src.bad(at + ("endpoints", vid), sl.endpoints[vid], f"is under {vid!r}, not a vehicle id",
+    for name in sl.endpoints:
+        if not (name.isdigit() and 1 <= int(name) <= sc.count):
+            raise src.bad(at + ("endpoints", name), sl.endpoints[name], f"is under {name!r}, not a vehicle id",
                           valid=f"1..{sc.count}")
     seen: dict[str, int] = {}
     for vid in sc.ids:
@@ -385,7 +394,7 @@ def _check_swarm_link(sc: Scenario, src: Source) -> None:
             ep = endpoint_of(sc, vid)
         except ValueError as e:
             raise src.bad(where, sl.template(vid), f"vehicle {vid}: {e}") from None
-        own = ep.device if ep.kind == "serial" else f"{ep.kind}:{ep.host}:{ep.port}"
+        own = ep.serial()[0] if ep.kind == "serial" else f"{ep.kind}:{ep.host}:{ep.port}"
         if own in seen:
             raise src.bad(where, sl.template(vid), f"gives vehicle {vid} the endpoint of vehicle {seen[own]} ({own}): "
                           "each vehicle needs its own (use {id} or {N+id})")

@@ -16,7 +16,7 @@ tagged on ``model`` (each model has only its own keys), ``delay.distribution`` n
 import enum
 import functools
 import math
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Union, cast
 
 import numpy as np
 from msgspec import Meta
@@ -474,7 +474,7 @@ class Scenario(_Section, kw_only=True, dict=True):
         f = self.formation
         if f.offsets_m is not None:
             return np.array(f.offsets_m, dtype=float).reshape(-1, 3)
-        return offsets(f.shape, self.count, f.unit_m)
+        return offsets(cast(str, f.shape), self.count, f.unit_m)  # (the spec gives one of offsets_m and shape)
 
     @property
     def gains(self) -> Gains:

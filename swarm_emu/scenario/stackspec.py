@@ -42,6 +42,8 @@ class External(_Section):
         if self.send_to is not None:
             _, host, port = parse_udp_endpoint(self.send_to)
             return host, port
+        if self.send_to_base_port is None:
+            raise ValueError("the stack takes its frames on Zenoh or a swarm link: no UDP address to hand them to")
         return self.host, self.send_to_base_port + vid
 
     @property

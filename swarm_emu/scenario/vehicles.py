@@ -61,7 +61,8 @@ def vehicle_faults(sc: Scenario, vid: int) -> tuple:
     from swarm_emu.scenario.linkspec import fault_steps
 
     out = []
-    for f in sc.faults:
+    f: Any
+    for f in sc.faults:  # (each kind's own fields, looked at by kind)
         kind = f.__struct_config__.tag
         if kind in VEHICLE_FAULTS and vid in f.vehicles:
             k0, k1 = fault_steps(f, sc.h_s, sc.duration_s)

@@ -102,7 +102,11 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     gains, limits = sc.gains, sc.core_limits
     eta, eta_dot = initial_states(sc)
     nb = Neighbours(sc.link_spec, sc.ids)
-    ts, etas, rates, n_edges, comps = [], [], [], [], []
+    ts: list[float] = []
+    etas: list[np.ndarray] = []
+    rates: list[np.ndarray] = []
+    n_edges: list[int] = []
+    comps: list[int] = []
     graphs: list[tuple[np.ndarray, np.ndarray]] = []  # recorded edges whose components are still to count
     delivered = 0
 
@@ -189,9 +193,17 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
             kid = key_ids[key] = int(sender) if sender.isdigit() else NOT_A_VEHICLE_KEY
         return kid
 
+    def into(box: tuple[list[bytes], list[int]]) -> Callable[[str, bytes], None]:
+        frames, ids = box
+
+        def take(key: str, data: bytes) -> None:
+            frames.append(data)
+            ids.append(key_id(key))
+        return take
+
     for box in boxes:
         tr = bus.transport()
-        tr.subscribe(keys.all_frames, lambda key, data, box=box: (box[0].append(data), box[1].append(key_id(key))))
+        tr.subscribe(keys.all_frames, into(box))
         trs.append(tr)
 
     def step(node: Node, box: tuple[list[bytes], list[int]]):

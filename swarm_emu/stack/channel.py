@@ -27,7 +27,7 @@ import socket
 import threading
 import time
 from collections import Counter
-from typing import Any
+from typing import Any, Callable
 
 from link.udp_transport import SO_TIMESTAMPNS, PortPlan, kernel_time_ns
 from swarm_emu.errors import InputError, RunError
@@ -105,7 +105,9 @@ class _Channel:
 
         self._last = self.mono()
         for h in self.dec.decode(data):
-            i = self.table.index.get(h.sysid) if isinstance(h, Heard) else None
+            if not isinstance(h, Heard):
+                continue
+            i = self.table.index.get(h.sysid)
             if i is not None:
                 self.where[i] = h.position
                 self.known[i] = True
@@ -310,8 +312,10 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
     run = sc.name
     inbox: queue.Queue = queue.Queue()
     session = zenoh.open(zenoh.Config.from_file(str(creds)))
-    subs = [session.declare_subscriber(f"swarm/{run}/*/{leaf}", lambda smp, leaf=leaf: inbox.put(
-                (time.time(), leaf, smp.payload.to_bytes()))) for leaf in ("tx", "truth")]
+    def _put(leaf: str) -> Callable[[Any], None]:
+        return lambda smp: inbox.put((time.time(), leaf, smp.payload.to_bytes()))
+
+    subs = [session.declare_subscriber(f"swarm/{run}/*/{leaf}", _put(leaf)) for leaf in ("tx", "truth")]
     ch = _Channel(sc.ids, model.link_spec, log is not None, True, duration_s)
 
     def send(dst: int, data: bytes) -> bool:

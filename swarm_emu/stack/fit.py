@@ -136,7 +136,7 @@ def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
     u = rng.random((20000, 3))
     sim = np.array([jitter(a, b, c, jitter_ms, dist_name) for a, b, c in u]) + max(0.0, base)
     sim = np.maximum(sim, 0.0) + slope * rng.choice(x, size=len(sim))
-    good = {"delay_ms": {f"p{q}": {"observed": round(float(np.percentile(d_ms, q)), 3),
+    good: dict[str, Any] = {"delay_ms": {f"p{q}": {"observed": round(float(np.percentile(d_ms, q)), 3),
                                    "fitted": round(float(np.percentile(sim, q)), 3)} for q in qs},
             "loss_rate": {"observed": round(p_loss, 5)},
             "loss_runs": {"n": int(lb.size), "mean_observed": round(mean_lb, 3) if lb.size else None}}

@@ -67,7 +67,7 @@ def measure(path: Path, sc, traj: tuple) -> tuple[dict[str, Any], dict[str, np.n
     t_grid, col, pos = _positions(traj, ids)
     sent = {j: sent_frames(path / f"vehicle-{j}.tlog", j) for j in ids}
     pairs: dict[str, dict[str, Any]] = {}
-    rows = {k: [] for k in ("src", "dst", "t", "delivered", "delay_s", "distance_m")}
+    rows: dict[str, list[Any]] = {k: [] for k in ("src", "dst", "t", "delivered", "delay_s", "distance_m")}
     unattributed = 0
     all_delays = []
     for i in ids:

@@ -149,17 +149,18 @@ def run_radio(sc, model, *, channel: str = "shared", byte_error_rate: float = 0.
     if not_serial:
         raise InputError(f"{sc.source}: mavlink.swarm_link: the radio joins serial ports; {not_serial[0]} is not one")
     mine = radio_dir(sc.name)
-    home = Path(eps[sc.ids[0]].device).parent  # (endpoints.json goes beside the first port)
+    home = Path(eps[sc.ids[0]].serial()[0]).parent  # (endpoints.json goes beside the first port)
     ports: dict[int, _Port] = {}
     stop = _stop_on_signals()
     try:
         for v, ep in eps.items():
-            link = Path(ep.device)
+            device, baud = ep.serial()
+            link = Path(device)
             if link.parent == mine:
                 _private_dir(link.parent, mine.parent.parent)  # (from /tmp/swarm-emu-<uid>, or $XDG_RUNTIME_DIR/swarm-emu)
             elif not link.parent.is_dir():
                 raise RunError(f"{sc.source}: vehicle {v}'s port {link}: its folder {link.parent} does not exist")
-            ports[v] = p = _Port(v, ep.baud, link, buffer_bytes)
+            ports[v] = p = _Port(v, baud, link, buffer_bytes)
             _make_link(link, p.device)
         (home / "endpoints.json").write_text(json.dumps(
             {"run": sc.name, "pid": os.getpid(), "channel": channel,

@@ -167,9 +167,9 @@ def attack(run: str | Path, kinds: list[str], *, sysid: int = 3, rate_hz: float 
                 elif kind == "forged":
                     frames[kind] = [wrong.sign(spoof)]
                 elif kind == "huge":
-                    f = bytearray(wrong.sign(spoof))
-                    f[-12:-6] = struct.pack("<Q", (1 << 48) - 1)[:6]
-                    frames[kind] = [bytes(f), enc.odometry(9.2e12, eta, np.zeros(6))]  # and a time_usec near 2^63
+                    jam = bytearray(wrong.sign(spoof))
+                    jam[-12:-6] = struct.pack("<Q", (1 << 48) - 1)[:6]
+                    frames[kind] = [bytes(jam), enc.odometry(9.2e12, eta, np.zeros(6))]  # and a time_usec near 2^63
                 elif kind == "replay":
                     if not captured:
                         captured = _captured(run, sysid)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -84,7 +84,7 @@ def _measure_stack(sc: Scenario, path: Path, link_stats: LinkStats) -> dict[str,
     from swarm_emu.stack.measure import FRAMES_FILE, link_records, measure
 
     summary, frames = measure(path, sc, read_trajectory(path / "trajectory.csv"))
-    np.savez_compressed(path / FRAMES_FILE, **frames)
+    np.savez_compressed(path / FRAMES_FILE, **cast(dict[str, Any], frames))  # (arrays, named)
     link_stats.add_records(link_records(frames))
     return summary
 
@@ -206,7 +206,7 @@ def _live_link_faults(sc: Scenario, events: list[dict[str, Any]]) -> list[dict[s
 
 def _requests(path: Path) -> list[dict[str, Any]]:
     """What the orchestrator forwarded of tools' requests (its inject_request and clear_request events)."""
-    out = []
+    out: list[dict[str, Any]] = []
     try:
         lines = (path / "events.jsonl").read_text(encoding="utf-8").splitlines()
     except OSError:

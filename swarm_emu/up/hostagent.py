@@ -79,7 +79,8 @@ class _Streamer:
     """What each file of ``folder`` grew by since the last call, as chunks."""
 
     def __init__(self, folder: Path):
-        self.folder, self.sent = folder, {}
+        self.folder = folder
+        self.sent: dict[Path, int] = {}
 
     def chunks(self) -> list[bytes]:
         out = []

@@ -269,7 +269,9 @@ class Hosts:
     def _write_chunks(self) -> None:
         """What the hosts' files grew by, each piece written only where its file ends so far (a piece
         lost on the way leaves the file whole up to it, never a hole)."""
-        for key, data in self._files.poll() if self._files is not None and self.path is not None else ():
+        if self._files is None or self.path is None:
+            return
+        for key, data in self._files.poll():
             h = self.hosts.get(key.split("/")[-2])
             try:
                 rel, offset, piece = unchunk(data)

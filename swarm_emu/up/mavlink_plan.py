@@ -192,6 +192,8 @@ def describe(sc: Scenario) -> dict[str, Any] | None:
     if not needs_udp(sc):
         return None
     m = sc.mavlink
+    if m.base_port is None:
+        raise ValueError("describe() takes a scenario whose mavlink.base_port is chosen (the run's, not its file's)")
     return {"transport": str(sc.transport), "host": m.host, "base_port": m.base_port,
             "gcs": m.gcs, "via": m.via,
             "fanout": None if sc.transport != "mavlink" or m.via else

@@ -113,7 +113,7 @@ class ExternalMember:
         self.take()
         now = self.mono()
         fresh = self.heard_at is not None and now - self.heard_at <= self.spec.silence_s
-        if fresh:
+        if fresh and self.state is not None:  # (a state is heard with heard_at set)
             node.eta[:], node.eta_dot[:] = self.state
             if self.silent:
                 self.silent = False

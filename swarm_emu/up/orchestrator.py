@@ -151,7 +151,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     if not use_zygote():  # (the fork server warms the kernels itself, once, before it forks)
         warm_kernels()
     placement = plan(ids, embedded_router=not connect) if pin else None
-    with RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder, Interrupt() as intr, PinnedSelf(placement and placement.router_cpu) as me:
+    with RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder, Interrupt() as intr, PinnedSelf(placement.router_cpu if placement else None) as me:
         folder.write_scenario(sc)
         # an outside router is its owner's to secure; ours authenticates unless told not to
         stack_keys = ["*/rx"] if sc.link.external is not None and sc.link.external.zenoh else []  # (its deliveries)
@@ -191,7 +191,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             if offsets is not None:  # each host's vehicles start from the origin in their own clock
                 clock["offsets_s"] = offsets
             if sc.clock is Clock.LOCKSTEP and swarm.faults.due_any:  # held at the first process fault's step
-                clock["until"] = min(sc.steps, swarm.faults.next_k())
+                clock["until"] = min(sc.steps, swarm.faults.next_k() or 0)  # (due_any: there is a next)
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
                          start_wall=clock.get("start_wall"))
@@ -212,7 +212,8 @@ class _Swarm:
     endpoint: str  # where tools connect (the gate, when authenticated)
     vehicle_endpoint: str  # where the vehicles connect (the core router, when authenticated; else the same)
     board: StatusBoard
-    access: Access | None = None
+    access: Access
+    faults: ProcessFaults  # the scenario's process faults and adversaries
     gate: Any = None  # the tools' router (authenticated runs: swarm_emu.up.access)
     gcs_holder: dict[str, Any] | None = None  # who listened on the ground station's port at the start
     router: Any = None
@@ -222,7 +223,6 @@ class _Swarm:
     external_credentials: Path | None = None  # the file of the external sessions' credentials (0600)
     zygote_exit: int | None = None  # the fork server's exit status, if it died mid-run
     requests: Any = None  # what tools ask (swarm_emu.up.control)
-    faults: ProcessFaults | None = None  # the scenario's process faults and adversaries
     lives: dict[int, list[_Child]] = field(default_factory=dict)  # vehicle -> its processes killed by a fault
     env: dict[str, str] = field(default_factory=dict)  # the children's environment
     placement: Placement | None = None
@@ -435,7 +435,7 @@ def _spawn_one(sc: Scenario, vid: int, eta0, eta_dot0, endpoint: str, path: Path
     cpu = placement.vehicle_cpus[vid] if placement else None
     if zygote is not None:
         auth = access.vehicle_auth(vid) if access else None
-        proc = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
+        proc: Forked | subprocess.Popen = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
     else:
         with open(log, "wb") as logf:
             proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],

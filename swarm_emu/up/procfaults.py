@@ -81,7 +81,8 @@ class ProcessFaults:
         self.pending = sorted(a for a in acts if a.k < sc.steps)
         self.done: list[dict[str, Any]] = []
         self.down: dict[int, int] = {}  # vehicle -> the fault (index) that killed it, while it is down
-        self.saved: dict[int, tuple[list[float], list[float]]] = {}  # vehicle -> the state it was killed in
+        # vehicle -> the state it was killed in (eta, eta_dot, k; None where its last status had none)
+        self.saved: dict[int, tuple[Any, Any, Any]] = {}
         self.frozen: set[int] = set()
         self.attackers: dict[int, subprocess.Popen] = {}
         self.lives: dict[int, int] = {}  # vehicle -> processes started after its first
@@ -92,6 +93,7 @@ class ProcessFaults:
         return bool(self.pending)
 
     def next_k(self) -> int | None:
+        """The step of the next action, if any is due."""
         return self.pending[0].k if self.pending else None
 
     def next_wall(self, start_wall: float) -> float | None:
@@ -204,8 +206,8 @@ class ProcessFaults:
         self.frozen.clear()
         for i in list(self.attackers):
             f = self.sc.faults[i]
-            rec = {"event": "fault_action", "fault": fault_name(f, i), "op": "end_attack", "k": None,
-                   "wall": time.time(), "at_close": True}
+            rec: dict[str, Any] = {"event": "fault_action", "fault": fault_name(f, i), "op": "end_attack", "k": None,
+                                   "wall": time.time(), "at_close": True}
             rec["sent"] = self._end_attack(i, fault_name(f, i))
             self._record(rec)
 

@@ -24,7 +24,7 @@ def warm_kernels() -> None:
     from vehicle import framing, kernels
 
     for module in (kernels, framing):
-        if not kernel_cache_is_warm(module.__file__, module.KERNELS):
+        if not kernel_cache_is_warm(str(module.__file__), module.KERNELS):
             module.warm_up()
 
 
@@ -72,6 +72,8 @@ class Zygote:
         # -P: never import from where the user stands (a folder holding a link/ or vehicle/ of its own)
         self.proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.zygote"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self._log, env=env, start_new_session=True)
+        assert self.proc.stdin is not None and self.proc.stdout is not None  # (both PIPE)
+        self._to, self._from = self.proc.stdin, self.proc.stdout
         if cpus:  # it warms up on every CPU we have, not only the one this thread is pinned to
             try:
                 os.sched_setaffinity(self.proc.pid, cpus)
@@ -85,7 +87,7 @@ class Zygote:
         self._reader.start()
 
     def _read(self) -> None:
-        for line in self.proc.stdout:
+        for line in self._from:
             try:
                 msg = json.loads(line)
             except ValueError:
@@ -111,8 +113,8 @@ class Zygote:
     def spawn(self, vid: int, config: Path, log: Path, cpu: int | None, auth: str | None = None) -> Forked:
         """Vehicle ``vid`` forked; ``auth`` (its credentials) goes through the server's pipe, not a file."""
         msg = {"spawn": vid, "config": str(config), "log": str(log), "cpu": cpu, "auth": auth}
-        self.proc.stdin.write((json.dumps(msg) + "\n").encode())
-        self.proc.stdin.flush()
+        self._to.write((json.dumps(msg) + "\n").encode())
+        self._to.flush()
         got = self._pids.get(timeout=30)
         if got is None or got[0] != vid:
             raise OSError(f"the fork server did not start vehicle {vid}")
@@ -129,7 +131,7 @@ class Zygote:
     def close(self, timeout_s: float = 5.0) -> None:
         """No more vehicles: the server reports those still ending, then exits."""
         try:
-            self.proc.stdin.close()
+            self._to.close()
         except OSError:
             pass
         try:

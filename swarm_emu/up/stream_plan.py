@@ -37,9 +37,9 @@ def check_lines(sc) -> None:
         ep = endpoint_of(sc, vid)
         try:
             if ep.kind == "serial":
-                probe_serial(ep.device)
+                probe_serial(ep.serial()[0])
             elif ep.kind == "tcp":
-                bind_socket(socket.SOCK_STREAM, ep.host, ep.port, "the swarm link's").close()
+                bind_socket(socket.SOCK_STREAM, *ep.addr(), "the swarm link's").close()
         except TransportError as e:
             raise RunError(f"{sc.source}: vehicle {vid}'s swarm link {ep}: {e}") from None
 

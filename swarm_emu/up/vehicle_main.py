@@ -24,6 +24,7 @@ import struct
 import sys
 import time
 from pathlib import Path
+from typing import BinaryIO, cast
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from link.endpoint import parse_endpoint
 from link.model import DECISION_DTYPE
 from link.pacing import Pacer
 from link.stream_transport import StreamTransport, line_bytes_per_s, open_line
-from link.transport import Keys, TransportError
+from link.transport import Keys, Transport, TransportError
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
@@ -74,7 +75,8 @@ class FileRecorder(Recorder):
         """``append``: a new process of a vehicle that was killed carries on its files (nothing the
         last one recorded is lost; a torn last line of it is left for the readers to skip)."""
         (folder / "vehicles").mkdir(parents=True, exist_ok=True)
-        self.vid, self.folder, self.rx = vid, folder, None
+        self.vid, self.folder = vid, folder
+        self.rx: BinaryIO | None = None
         mode = "a" if append else "w"
         self.csv = open(folder / "vehicles" / f"{vid}.csv", mode, encoding="utf-8")
         if append:
@@ -94,7 +96,7 @@ class FileRecorder(Recorder):
         self._events: list[str] = []
         self._rows: list[str] = []
         self._frames: collections.deque = collections.deque()  # (appended by a stream's service thread too)
-        self._links: list[str] = []
+        self._links: list[bytes] = []
 
     def samples(self, rows: np.ndarray) -> None:
         # the lines of runfolder.trajectory_rows (repr floats read back exactly), many at once
@@ -198,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     if stream is not None:
         stream.control = control
     transport = stream or (udp if sc.transport == "mavlink" else control)
+    assert transport is not None  # (the control session opened above, or the vehicle exited 3)
     rec = FileRecorder(folder, node.vid, append=join is not None)
     ground = None
     if udp is not None:  # (with no ground station, what comes to the port is still parsed and counted)
@@ -215,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         if not ext.zenoh:
             loop.stamped = stream or udp
         loop.truth_key = f"swarm/{sc.name}/{node.vid}/truth"
-        if ext.truth_addr is not None:
+        if ext.truth_addr is not None and udp is not None:
             loop.truth_to = (ext.truth_addr, udp.send_to)
     loop.member = member  # (a real vehicle's stand-in: swarm_emu.up.member)
     loop.host = cfg.get("host")  # (across hosts: swarm_emu.up.hostagent)
@@ -291,7 +294,7 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
     else:
         peers, members = [], set()
     return UdpTransport(sock, peers=peers, frames_key=keys.frames(vid), key_of=keys.frames, members=members,
-                        control=None, sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
+                        control=cast(Transport, None), sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
                         unchecked_key=keys.unchecked_frames, group_sock=group, trusted=trusted,
                         stamp=udp_stack and frames_on_udp(sc), trust_any=udp_stack)
 

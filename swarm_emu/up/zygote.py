@@ -21,6 +21,7 @@ orchestrator still takes every vehicle along.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import selectors
@@ -67,8 +68,9 @@ def _child(cfg: str, log: str, cpu: int | None, auth: str | None = None) -> int:
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
     os.close(null)
-    sys.stdout.reconfigure(line_buffering=True)
-    sys.stderr.reconfigure(line_buffering=True)
+    for stream in (sys.stdout, sys.stderr):
+        if isinstance(stream, io.TextIOWrapper):
+            stream.reconfigure(line_buffering=True)
     os.environ["SWARM_EMU_PARENT_PID"] = str(os.getppid())  # vehicle_main ties itself to its parent: us
     if auth:
         os.environ[AUTH_ENV] = auth

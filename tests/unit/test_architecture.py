@@ -72,13 +72,14 @@ def test_the_tree_is_clean_under_the_linter():
     assert out.returncode == 0, out.stdout + out.stderr
 
 
-def test_link_and_vehicle_type_check_clean_under_mypy():
-    """link/ and vehicle/ hold no type error (mypy as configured in pyproject.toml, which says what is not
-    held yet)."""
+def test_the_tree_type_checks_clean_under_mypy():
+    """swarm_emu/, vehicle/ and link/ hold no type error (mypy as configured in pyproject.toml, whose one
+    baseline, the scenario declarations' msgspec annotations, says why)."""
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "mypy", "link", "vehicle"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-m", "mypy", "swarm_emu", "vehicle", "link"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
 
 

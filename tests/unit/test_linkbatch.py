@@ -5,6 +5,7 @@ loss model, jitter distribution, override, modem and fault kind."""
 from __future__ import annotations
 
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -51,7 +52,7 @@ def test_fates_and_delays_are_link_receivers_bit_for_bit(name):
     spec = SPECS[name]
     refs = {d: LinkReceiver(spec, d) for d in IDS}
     table = LinkTable(spec, IDS)
-    rng = np.random.default_rng(hash(name) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))  # (not hash(): a str's differs from run to run)
     pos = rng.uniform(-30, 30, (len(IDS), 3))
     n, seen = 0, set()
     for k in range(400):  # past the table's 64-frame blocks of uniforms, several times
