@@ -27,8 +27,10 @@ from swarm_emu.errors import (
     RunError,
     ScenarioError,
 )
+from swarm_emu.results.commands import export_parsers
 from swarm_emu.scenario.faultspec import LIVE_LINK_FAULTS
 from swarm_emu.stack.commands import stack_parsers
+from swarm_emu.up.commands import attack_parsers
 from vehicle.faults import LIVE as LIVE_VEHICLE_FAULTS
 
 __all__ = ["main", "build_parser"]
@@ -51,37 +53,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"swarm-emu {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     # one function a command, each naming its handler (set_defaults(func=...))
-    for add in (_attack_parser, _control_parsers, _status_parser, _keygen_parser,
+    for add in (_control_parsers, _status_parser, _keygen_parser,
                 _fit_link_parser, _validate_parser, _sim_parser, _up_parser, _schema_parser, _bench_parser):
         add(sub)
+    attack_parsers(sub, EPILOG)
     stack_parsers(sub, EPILOG)
+    export_parsers(sub, EPILOG)
     campaign_parsers(sub, EPILOG)
     return p
-
-
-def _attack_parser(sub) -> None:
-    """`swarm-emu attack`."""
-    at = sub.add_parser("attack", help="send hostile MAVLink datagrams to a running swarm (an experiment)",
-                        description="An adversary on the UDP side of a running `up --transport mavlink`: spoofed, "
-                        "forged, huge-timestamp, replayed or fuzzed datagrams to every vehicle's port.  Without "
-                        "signing a spoof moves the formation; with signing every kind is refused and counted in "
-                        "summary.json.  Prints what it sent.", epilog=EPILOG,
-                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    at.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
-    at.add_argument("--kind", action="append", choices=("spoof", "forged", "huge", "replay", "fuzz", "babble"),
-                    help="what to send (repeat for several; default spoof)")
-    at.add_argument("--sysid", type=int, default=3, help="the vehicle to impersonate (default 3)")
-    at.add_argument("--rate-hz", type=float, default=50.0, help="rounds per second (default 50)")
-    at.add_argument("--duration-s", type=float, default=10.0, help="how long (default 10 s)")
-    at.add_argument("--at-m", type=float, nargs=3, default=(60.0, 60.0, 0.0), metavar=("N", "E", "D"),
-                    help="where the spoofed vehicle claims to be (NED, m; default 60 60 0)")
-    at.add_argument("--offset-m", type=float, nargs=3, default=None, metavar=("N", "E", "D"),
-                    help="spoof the victim's own latest state moved by this (NED, m) instead of --at-m: it stays "
-                    "in its neighbours' range and they steer by it")
-    at.add_argument("--to", type=int, nargs="+", default=None, metavar="ID",
-                    help="send only to these vehicles (default every vehicle but --sysid)")
-    at.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the run to start (default 60 s)")
-    at.set_defaults(func=_attack)
 
 
 def _control_parsers(sub) -> None:
@@ -158,11 +137,11 @@ def _run_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--duration-s", type=float, metavar="S", help="override the scenario's duration_s")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress or status output (for CI)")
     sp.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    sp.add_argument("--no-mcap", action="store_true", help="skip run.mcap (the run for Foxglove: docs/run-folder.md)")
     sp.add_argument("--junit", metavar="FILE", help="also write the expectations as JUnit XML")
-    sp.add_argument("--force", action="store_true",
-                    help="replace an existing --out folder whole (never appended to) if a run made it (never "
-                         "the current, home or scenario's folder), and write a trajectory larger than the "
-                         "usual bound")
+    sp.add_argument("--force", action="store_true", help="replace an existing --out folder whole (never appended "
+                    "to) if a run made it (never the current, home or scenario's folder), and write a trajectory "
+                    "larger than the usual bound")
     sp.add_argument("--out-mode", choices=("700", "750", "755"), default="700",
                     help="permissions of the run folder (default 700: only you; its tlogs and endpoints.json "
                          "show where every vehicle is and how to reach it); 750: your group may read it")
@@ -290,20 +269,6 @@ def _plain(section) -> dict:
     return {k: v for k, v in msgspec.to_builtins(section).items() if v is not None}
 
 
-def _attack(args) -> int:
-    import json
-
-    from swarm_emu.up.attack import attack
-
-    if not (args.rate_hz > 0 and args.duration_s > 0):
-        raise InputError("--rate-hz and --duration-s must be > 0")
-    out = attack(args.run, args.kind or ["spoof"], sysid=args.sysid, rate_hz=args.rate_hz, duration_s=args.duration_s,
-                 at_m=tuple(args.at_m), wait_s=args.wait_s,
-                 offset_m=tuple(args.offset_m) if args.offset_m else None, to=args.to)
-    print(json.dumps(out))
-    return EXIT_OK
-
-
 def _control(args) -> int:
     import json
 
@@ -413,7 +378,7 @@ def _sim(args) -> int:
 
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_sim(sc, out=args.out, quiet=args.quiet, plots=not args.no_plots, junit=args.junit, force=args.force,
-                      out_mode=int(args.out_mode, 8))
+                      out_mode=int(args.out_mode, 8), mcap=not args.no_mcap)
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED
@@ -433,7 +398,8 @@ def _up(args) -> int:
     sc = _apply_overrides(load_scenario(args.file), args)
     summary = run_up(sc, out=args.out, force=args.force, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
                      connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure,
-                     out_mode=int(args.out_mode, 8), scheduler=args.scheduler, per_host=args.per_host)
+                     out_mode=int(args.out_mode, 8), scheduler=args.scheduler, per_host=args.per_host,
+                     mcap=not args.no_mcap)
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED

@@ -105,7 +105,7 @@ def _up(task: dict[str, Any]) -> dict[str, Any]:
         scn.write_text(scenario_yaml(sc), encoding="utf-8")
         folder = Path(task["folder"]) if task["keep"] == "all" else work / "run"
         cmd = [sys.executable, "-m", "swarm_emu", "up", str(scn), "--out", str(folder), "--quiet", "--no-plots",
-               "--force"]
+               "--force", *(() if task["keep"] == "all" else ("--no-mcap",))]  # (a kept folder has its run.mcap)
         timeout = up_timeout_s(task["scenario"])
         with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               preexec_fn=_pdeathsig) as p:

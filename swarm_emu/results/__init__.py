@@ -5,7 +5,9 @@
     metrics     formation error, convergence, chatter floor, separation, connectivity, expectations
     linkstats   link statistics and their figures
     plots       the paper's figures for a run
-faults      each fault judged: recovery, peak error, drift, its expectations and its figure
+    mcapfile    run.mcap: the run for Foxglove (poses, transforms, scene, metrics, link, events, frames)
+    commands    `swarm-emu export RUN`: run.mcap written again from a folder
+    faults      each fault judged: recovery, peak error, drift, its expectations and its figure
     report      the summary as people read it
     junit       expectations as JUnit XML
     progress    progress and status lines on long runs

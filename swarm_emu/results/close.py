@@ -1,8 +1,8 @@
 """Closing a run into its folder, written once for ``sim`` and ``up``.
 
     close_run(...)  trajectory.csv (unless the run already wrote it), summary.json with the
-                    expectations and the verdict, the run_end event, JUnit, the summary for people;
-                    the figures last, once everything else is in the folder
+                    expectations and the verdict, the run_end event, JUnit, run.mcap, the summary for
+                    people; the figures last, once everything else is in the folder
 
 A run that did not finish (interrupted, a vehicle died, a stall) is never ``passed``, whatever its
 expectations say: ``unfinished`` names why.
@@ -53,13 +53,13 @@ def compose_summary(sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray
 
 def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray,
               *, connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
-              unfinished: Sequence[str] = (), write_trajectory: bool = True, figures: bool = True,
+              unfinished: Sequence[str] = (), write_trajectory: bool = True, figures: bool = True, mcap: bool = True,
               link_stats: Any = None, junit: str | Path | None = None, quiet: bool = False,
               before_summary: str | None = None) -> dict[str, Any]:
     """Write what a run leaves behind and return its summary.
 
     t (K,), eta / eta_dot (K, N, 6) of vehicles ``ids``; ``extra`` joins the summary; ``link_stats``
-    (results.linkstats.LinkStats) draws the link figures; ``before_summary`` is printed before the
+    (results.linkstats.LinkStats) draws the link figures; ``mcap`` writes run.mcap (results.mcapfile); ``before_summary`` is printed before the
     summary (up's per-vehicle table)."""
     if write_trajectory:
         folder.write_trajectory(t, ids, eta, eta_dot)
@@ -73,6 +73,13 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
                  unfinished=list(unfinished))
     if junit:
         write_junit(junit, summary, sc.name)
+    if mcap and len(t):  # run.mcap, for Foxglove (before the figures: the folder is complete without them)
+        from swarm_emu.results.mcapfile import write_mcap
+
+        try:
+            write_mcap(folder.path, sc, t, list(ids), eta, eta_dot)
+        except OSError as e:
+            folder.event("mcap_failed", error=str(e))
     if not quiet:
         if before_summary:
             print(before_summary)

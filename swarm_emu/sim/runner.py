@@ -64,7 +64,8 @@ ROW_BYTES = 240  # a trajectory row, about (14 repr floats)
 
 
 def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
-            junit: str | Path | None = None, force: bool = False, out_mode: int = FOLDER_MODE) -> dict[str, Any]:
+            junit: str | Path | None = None, force: bool = False, out_mode: int = FOLDER_MODE,
+            mcap: bool = True) -> dict[str, Any]:
     """Simulate ``sc``, write its run folder, return the summary.  ``force``: replace an existing ``out``
     whole, and write a trajectory past MAX_TRAJECTORY_BYTES."""
     from swarm_emu.scenario.faultspec import check_runnable
@@ -89,6 +90,6 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
             folder.event("interrupted", at_s=float(res.t[-1]))
             prog.line("interrupted: writing the run folder")
         summary = close_run(folder, sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
-                            extra=extra, unfinished=["interrupted"] if res.interrupted else [], figures=plots,
+                            extra=extra, unfinished=["interrupted"] if res.interrupted else [], figures=plots, mcap=mcap,
                             link_stats=res.link_stats, junit=junit, quiet=quiet)
     return summary

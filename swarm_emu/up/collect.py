@@ -23,7 +23,7 @@ __all__ = ["close_up_run"]
 
 
 def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcome: dict[str, Any], wall_s: float,
-                 startup_s: float, *, plots: bool, junit, quiet: bool, prog) -> dict[str, Any]:
+                 startup_s: float, *, plots: bool, junit, quiet: bool, prog, mcap: bool = True) -> dict[str, Any]:
     """The vehicles' files merged into the run folder, then the run closed like any other."""
     ids, children, board = sc.ids, swarm.children, swarm.board
     survivors = [v for v in ids if children[v].exit in (0, None) and board.final(v)]
@@ -74,7 +74,7 @@ def close_up_run(sc: Scenario, folder: RunFolder, path: Path, swarm: Any, outcom
     unfinished = ([f"vehicle {d['id']} {d['what']}" for d in died] + short + ["interrupted"] * outcome["interrupted"]
                   + ["stalled"] * outcome["stalled"])
     return close_run(folder, sc, t, got, eta, eta_dot, connectivity=conn, extra=extra, unfinished=unfinished,
-                     write_trajectory=False, figures=plots, link_stats=link_stats, junit=junit, quiet=quiet,
+                     write_trajectory=False, figures=plots, mcap=mcap, link_stats=link_stats, junit=junit, quiet=quiet,
                      before_summary=None if quiet else board.final_table(stats))
 
 

@@ -121,7 +121,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
            junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
            ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True, insecure: bool = False,
            force: bool = False, out_mode: int = FOLDER_MODE, scheduler: str | None = None,
-           per_host: int | None = None) -> dict[str, Any]:
+           per_host: int | None = None, mcap: bool = True) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
     ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``).
     The embedded routers authenticate every session, the vehicles' core and the tools' gate, whose access
@@ -200,7 +200,7 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
                                  swarm)
         summary = close_up_run(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,
-                         junit=junit, quiet=quiet, prog=prog)
+                               junit=junit, quiet=quiet, prog=prog, mcap=mcap)
     return summary
 
 

@@ -189,6 +189,12 @@ def test_ctrl_c_leaves_a_complete_run_folder(tmp_path, write_yaml, spawn):
     assert s["interrupted"] is True and s["passed"] is False and s["samples"] > 20
     for name in ("trajectory.csv", "events.jsonl", "formation_3d.png", "consensus_x.png", "scenario.yaml"):
         assert (out / name).exists(), name
+    from mcap.reader import make_reader
+
+    with open(out / "run.mcap", "rb") as f:  # whole: its summary, and a pose per sample of each vehicle
+        counts = make_reader(f).get_summary()
+    per_topic = {c.topic: counts.statistics.channel_message_counts.get(i, 0) for i, c in counts.channels.items()}
+    assert per_topic["/vehicle/1/pose"] == s["samples"] and per_topic["/vehicle/1/mavlink"] > 0
     assert any(e["event"] == "interrupted" for e in events(out))
     pids = [v["pid"] for v in json.loads((out / "endpoints.json").read_text())["vehicles"]]
     assert not any(alive(p) for p in pids)
