@@ -17,6 +17,7 @@
                              115,200 baud (see swarm_emu.bench.radio)
     swarm-emu bench hosts    the router-to-router hop on veth, 40 x 50 Hz on one host and over 2 namespace
                              hosts, and on paper where the core router is the limit (see swarm_emu.bench.hosts)
+    swarm-emu bench mcap     what run.mcap costs a whole sim command, 20 and 1,000 vehicles (swarm_emu.bench.mcap)
 
 Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
 zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
@@ -141,6 +142,12 @@ def _bench_hosts(quick: bool) -> dict[str, Any]:
     return bench_hosts(quick)
 
 
+def _bench_mcap(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.mcap import bench_mcap
+
+    return bench_mcap(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -153,7 +160,7 @@ TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": 
                                                         "mavlink": _bench_mavlink, "faults": _bench_faults,
                                                         "stack": _bench_stack, "scale": _bench_scale,
                                                         "sweep": _bench_sweep, "radio": _bench_radio,
-                                                        "hosts": _bench_hosts}
+                                                        "hosts": _bench_hosts, "mcap": _bench_mcap}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:

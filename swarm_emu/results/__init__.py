@@ -6,7 +6,8 @@
     linkstats   link statistics and their figures
     plots       the paper's figures for a run
     mcapfile    run.mcap: the run for Foxglove (poses, transforms, scene, metrics, link, events, frames)
-    commands    `swarm-emu export RUN`: run.mcap written again from a folder
+    rosbag      a run as a rosbag2 (nav_msgs/Odometry, tf2_msgs/TFMessage) for ROS 2 users
+    commands    `swarm-emu export RUN [--mcap] [--rosbag2]`: a folder as run.mcap or a rosbag2
     faults      each fault judged: recovery, peak error, drift, its expectations and its figure
     report      the summary as people read it
     junit       expectations as JUnit XML

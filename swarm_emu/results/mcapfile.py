@@ -306,14 +306,16 @@ def _scene(sc: Any, stamp: dict[str, int], ids: list[int], eta_k: np.ndarray, H:
                      "color": {"r": 0.3, "g": 0.6, "b": 1.0, "a": 0.03}} for x in p]
     points, colors = [], []
     pairs = (win or {}).get("pairs", {})
-    for a in range(len(ids)):
-        for b in range(a + 1, len(ids)):
-            if range_m is None or float(np.linalg.norm(p[a] - p[b])) <= range_m:
-                there, back = pairs.get(f"{ids[a]}->{ids[b]}"), pairs.get(f"{ids[b]}->{ids[a]}")
-                sent = sum(x["sent"] for x in (there, back) if x)
-                share = sum(x["delivered"] for x in (there, back) if x) / sent if sent else None
-                points += [_vec(p[a]), _vec(p[b])]
-                colors += [_share_color(share)] * 2
+    ia, ib = np.triu_indices(len(ids), 1)
+    if range_m is not None:  # (the pairs in range, found at once: a thousand vehicles have half a million pairs)
+        near = np.einsum("ij,ij->i", p[ia] - p[ib], p[ia] - p[ib]) <= range_m * range_m
+        ia, ib = ia[near], ib[near]
+    for a, b in zip(ia.tolist(), ib.tolist()):
+        there, back = pairs.get(f"{ids[a]}->{ids[b]}"), pairs.get(f"{ids[b]}->{ids[a]}")
+        sent = sum(x["sent"] for x in (there, back) if x)
+        share = sum(x["delivered"] for x in (there, back) if x) / sent if sent else None
+        points += [_vec(p[a]), _vec(p[b])]
+        colors += [_share_color(share)] * 2
     lines = [{"type": 2, "pose": {"position": _vec((0, 0, 0)), "orientation": ident}, "thickness": 0.15,
               "scale_invariant": False, "points": points, "color": _share_color(None), "colors": colors,
               "indices": []}] if points else []
