@@ -30,7 +30,7 @@ from swarm_emu.errors import (
 from swarm_emu.results.commands import export_parsers
 from swarm_emu.scenario.faultspec import LIVE_LINK_FAULTS
 from swarm_emu.stack.commands import stack_parsers
-from swarm_emu.up.commands import attack_parsers
+from swarm_emu.up.commands import attack_parsers, view_parsers
 from vehicle.faults import LIVE as LIVE_VEHICLE_FAULTS
 
 __all__ = ["main", "build_parser"]
@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
                 _fit_link_parser, _validate_parser, _sim_parser, _up_parser, _schema_parser, _bench_parser):
         add(sub)
     attack_parsers(sub, EPILOG)
+    view_parsers(sub, EPILOG)
     stack_parsers(sub, EPILOG)
     export_parsers(sub, EPILOG)
     campaign_parsers(sub, EPILOG)

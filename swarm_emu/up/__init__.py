@@ -11,7 +11,8 @@
     procinfo       a process's memory (RSS, PSS, USS) and the machine's
     procfaults     process faults (kill, restart, freeze) and adversaries, on the orchestrator's clock
     attack         `swarm-emu attack`: hostile datagrams to a running swarm's UDP ports
-    commands       the command line of `swarm-emu attack`
+    commands       the command line of `swarm-emu attack` and `swarm-emu view`
+    view           `swarm-emu view`: a running swarm live in Foxglove, a read-only WebSocket server
     mavlink_plan   the MAVLink/UDP port plan: each vehicle's port, peers and ground station
     stream_plan    swarm links on byte streams: each device and port checked, the offered load said
     member         a real vehicle as a member of the formation, from the process that stands in for it

@@ -1,4 +1,5 @@
-"""The command line of the tools beside a running `up`: ``swarm-emu attack`` (registered by swarm_emu.cli)."""
+"""The command line of the tools beside a running `up`: ``swarm-emu attack`` and ``swarm-emu view``
+(registered by swarm_emu.cli)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 
 from swarm_emu.errors import EXIT_OK, InputError
 
-__all__ = ["attack_parsers"]
+__all__ = ["attack_parsers", "view_parsers"]
 
 
 def attack_parsers(sub, epilog: str) -> None:
@@ -49,3 +50,35 @@ def _attack(args) -> int:
     return EXIT_OK
 
 
+
+
+def view_parsers(sub, epilog: str) -> None:
+    """`swarm-emu view`."""
+    vw = sub.add_parser("view", help="a running swarm live in Foxglove (a read-only WebSocket server)",
+                        description="Joins a running `up` with its external credentials, listens to the "
+                        "vehicles' state frames, and serves them as Foxglove's WebSocket protocol on "
+                        "ws://HOST:PORT: each vehicle's pose as it arrives, and the transforms, the 3D scene and "
+                        "the formation metrics at 10 Hz (the topics of run.mcap).  Read-only: it advertises no "
+                        "capability, so a viewer cannot steer anything.  Ends with the run, on Ctrl-C, or after "
+                        "--duration-s; prints what it served as JSON.", epilog=epilog,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    vw.add_argument("run", metavar="RUN", help="the run folder of a running `up` (its --out)")
+    vw.add_argument("--host", default="127.0.0.1", help="the address to serve on (default 127.0.0.1: this machine only)")
+    vw.add_argument("--port", type=int, default=8765, help="the port (default 8765, Foxglove's; 0: a free one)")
+    vw.add_argument("--duration-s", type=float, default=None, help="stop after this long (default: with the run)")
+    vw.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the run to start (default 60 s)")
+    vw.set_defaults(func=_view)
+
+
+def _view(args) -> int:
+    import json
+
+    from swarm_emu.up.view import view
+
+    if args.duration_s is not None and not args.duration_s > 0:
+        raise InputError(f"--duration-s {args.duration_s:g}: must be > 0")
+    out = view(args.run, host=args.host, port=args.port, wait_s=args.wait_s, duration_s=args.duration_s,
+               on_ready=lambda port: print(f"serving ws://{args.host}:{port} (Foxglove: Open connection > "
+                                           "Foxglove WebSocket)", flush=True))
+    print(json.dumps(out))
+    return EXIT_OK

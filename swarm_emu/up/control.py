@@ -34,7 +34,7 @@ from swarm_emu.files import MIB, FileRefused, read_text_bounded
 from swarm_emu.scenario.faultspec import LIVE_LINK_FAULTS  # (the kinds declared once)
 from vehicle.faults import LIVE as LIVE_FAULTS  # type -> the key of its value
 
-__all__ = ["serve", "ask", "read_endpoints", "LIVE_FAULTS"]
+__all__ = ["serve", "ask", "read_endpoints", "tool_config", "LIVE_FAULTS"]
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[A-Za-z0-9.\-\[\]:]+:\d{1,5}$")
 
 
@@ -183,13 +183,11 @@ def read_endpoints(run: Path) -> dict[str, Any]:
     return data
 
 
-def ask(run: str | Path, request: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
-    """Send ``request`` to the run in folder ``run`` and return its answer (RunError if none comes)."""
+def tool_config(run: Path, ep: dict[str, Any]) -> Any:
+    """The Zenoh client configuration a tool joins the run in folder ``run`` with: its external credentials
+    (private/zenoh-external.json5), or the router's address for an --insecure run."""
     import zenoh
 
-    run = Path(run)
-    ep = read_endpoints(run)
-    name = ep["run"]
     creds = run / "private" / "zenoh-external.json5"
     if creds.exists() or creds.is_symlink():
         try:
@@ -207,6 +205,17 @@ def ask(run: str | Path, request: dict[str, Any], timeout_s: float = 5.0) -> dic
         except (zenoh.ZError, ValueError, TypeError) as e:
             why = " ".join(str(e).split())
             raise InputError(f"{run / 'endpoints.json'}: router {ep['router']!r} is not a Zenoh endpoint ({why})") from None
+    return conf
+
+
+def ask(run: str | Path, request: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+    """Send ``request`` to the run in folder ``run`` and return its answer (RunError if none comes)."""
+    import zenoh
+
+    run = Path(run)
+    ep = read_endpoints(run)
+    name = ep["run"]
+    conf = tool_config(run, ep)
     request = {**request, "id": secrets.token_hex(8)}
     try:
         session = zenoh.open(conf)
