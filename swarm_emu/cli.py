@@ -200,6 +200,8 @@ def _up_parser(sub) -> None:
     u.add_argument("--no-pin", action="store_true",
                    help="leave CPU placement to the scheduler (default: each vehicle pinned to one CPU, "
                         "the embedded router to its own)")
+    u.add_argument("--view", nargs="?", const=8765, type=int, metavar="PORT",
+                   help="also serve the run live to Foxglove on ws://127.0.0.1:PORT (default 8765): `swarm-emu view`")
     u.set_defaults(func=_up)
 
 
@@ -397,13 +399,33 @@ def _up(args) -> int:
 
         check_scheduler(args.scheduler)
     sc = _apply_overrides(load_scenario(args.file), args)
-    summary = run_up(sc, out=args.out, force=args.force, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
-                     connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure,
-                     out_mode=int(args.out_mode, 8), scheduler=args.scheduler, per_host=args.per_host,
-                     mcap=not args.no_mcap)
+    if args.view is not None:  # the viewer beside the run, in a process of its own: it waits for the start
+        import subprocess
+
+        from swarm_emu.results.runfolder import default_run_dir
+
+        args.out = args.out or str(default_run_dir(sc.name))
+        viewer = subprocess.Popen([sys.executable, "-m", "swarm_emu", "view", args.out, "--port", str(args.view)],
+                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL if args.quiet else None)
+    try:
+        summary = _run_up(sc, args, run_up)
+    finally:
+        if args.view is not None:
+            try:
+                viewer.wait(timeout=10)  # (it ends with the run)
+            except subprocess.TimeoutExpired:
+                viewer.terminate()
+                viewer.wait()
     if summary.get("interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if summary["passed"] else EXIT_FAILED
+
+
+def _run_up(sc, args, run_up) -> dict:
+    return run_up(sc, out=args.out, force=args.force, quiet=args.quiet, plots=not args.no_plots, junit=args.junit,
+                  connect=args.connect, listen=args.listen, pin=not args.no_pin, insecure=args.insecure,
+                  out_mode=int(args.out_mode, 8), scheduler=args.scheduler, per_host=args.per_host,
+                  mcap=not args.no_mcap)
 
 
 def _bench(args) -> int:

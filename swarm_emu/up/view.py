@@ -11,7 +11,8 @@ same schemas, on ``ws://HOST:PORT`` (Foxglove: *Open connection > Foxglove WebSo
 The server advertises no capability (no client publishing, parameters or services): a viewer cannot
 steer anything, and it listens on loopback unless ``--host`` says otherwise.  A run over MAVLink/UDP
 keeps its frames off Zenoh: the view then has each vehicle's status (4 Hz) instead.  It ends when the
-run does (its run_end event), on Ctrl-C or SIGTERM, or after ``--duration-s``.
+run does (its run_end event, or SILENT_END_S without a state after some: a run killed outright), on
+Ctrl-C or SIGTERM, or after ``--duration-s``.  ``swarm-emu up --view`` starts one beside the run.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from swarm_emu.errors import InputError, RunError
 __all__ = ["view"]
 
 WAIT_SLICE_S = 0.05
+SILENT_END_S = 10.0  # a run heard from that then sends nothing for this long has gone (killed outright)
 
 
 def _started(run: Path, timeout_s: float) -> dict[str, Any]:
@@ -70,6 +72,7 @@ class _Live:
         self.eta_dot = np.zeros((len(ids), 6))
         self.lock = threading.Lock()
         self.counts = {"frames": 0, "poses": 0, "scenes": 0}
+        self.heard_at: float | None = None  # (monotonic) the newest state's arrival
         self.poses = {v: channel(f"/vehicle/{v}/pose", "foxglove.PoseInFrame") for v in ids}
         self.tf = channel("/tf", "foxglove.FrameTransforms")
         self.scene = channel("/scene", "foxglove.SceneUpdate")
@@ -84,6 +87,7 @@ class _Live:
         with self.lock:
             self.eta[j], self.eta_dot[j] = eta, eta_dot
             self.counts["frames"] += 1
+            self.heard_at = time.monotonic()
         ns = time.time_ns()
         q = quaternion_ned(eta[3:4], eta[4:5], eta[5:6])[0]
         self.poses[vid].log({"timestamp": _stamp(ns), "frame_id": "ned", "pose": {
@@ -187,7 +191,7 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
                 next_tick += 1.0 / SCENE_HZ
             if now >= next_look:
                 next_look = now + 0.5
-                if _ended(run):
+                if _ended(run) or (live.heard_at is not None and now - live.heard_at > SILENT_END_S):
                     break
             stop.wait(max(0.0, min(next_tick, next_look) - time.monotonic()))
     finally:
