@@ -35,7 +35,7 @@ from vehicle.faults import LIVE as LIVE_VEHICLE_FAULTS
 
 __all__ = ["main", "build_parser"]
 
-BENCHES = ("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale", "sweep", "radio", "hosts", "mcap")  # bench.TARGETS
+BENCHES = ("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale", "sweep", "radio", "hosts", "mcap", "view")  # bench.TARGETS
 EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
 3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
 

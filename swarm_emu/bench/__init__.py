@@ -18,6 +18,7 @@
     swarm-emu bench hosts    the router-to-router hop on veth, 40 x 50 Hz on one host and over 2 namespace
                              hosts, and on paper where the core router is the limit (see swarm_emu.bench.hosts)
     swarm-emu bench mcap     what run.mcap costs a whole sim command, 20 and 1,000 vehicles (swarm_emu.bench.mcap)
+    swarm-emu bench view     what a live Foxglove viewer and client cost 40 x 50 Hz (swarm_emu.bench.view)
 
 Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
 zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
@@ -142,6 +143,12 @@ def _bench_hosts(quick: bool) -> dict[str, Any]:
     return bench_hosts(quick)
 
 
+def _bench_view(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.view import bench_view
+
+    return bench_view(quick)
+
+
 def _bench_mcap(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.mcap import bench_mcap
 
@@ -160,7 +167,8 @@ TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": 
                                                         "mavlink": _bench_mavlink, "faults": _bench_faults,
                                                         "stack": _bench_stack, "scale": _bench_scale,
                                                         "sweep": _bench_sweep, "radio": _bench_radio,
-                                                        "hosts": _bench_hosts, "mcap": _bench_mcap}
+                                                        "hosts": _bench_hosts, "mcap": _bench_mcap,
+                                                        "view": _bench_view}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:
