@@ -23,6 +23,7 @@ import math
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
+import msgspec
 import numpy as np
 
 from swarm_emu.results.metrics import spreads
@@ -180,6 +181,9 @@ def _pair_windows(decisions: np.ndarray | None, t_end: float) -> list[dict[str, 
     return out
 
 
+_encode = msgspec.json.Encoder().encode  # (a double's shortest round-trip digits, as json's; ~5x its speed)
+
+
 class _Out:
     def __init__(self, writer) -> None:
         self.w = writer
@@ -199,7 +203,7 @@ class _Out:
         return self.channels[topic]
 
     def put(self, topic: str, schema: str | None, ns: int, msg: Any) -> None:
-        data = msg if isinstance(msg, bytes) else json.dumps(msg, separators=(",", ":")).encode()
+        data = msg if isinstance(msg, bytes) else _encode(msg)
         self.w.add_message(self.channel(topic, schema), log_time=ns, data=data, publish_time=ns)
 
 
