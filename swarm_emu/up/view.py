@@ -31,6 +31,8 @@ from swarm_emu.errors import InputError, RunError
 __all__ = ["view"]
 
 WAIT_SLICE_S = 0.05
+POLL_S = 0.01  # how often the samples that came are taken
+SAMPLES_HELD = 1 << 16  # (forty vehicles' 50 Hz frames for half a minute)
 SILENT_END_S = 10.0  # a run heard from that then sends nothing for this long has gone (killed outright)
 
 
@@ -177,8 +179,11 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
                       np.asarray(st.get("eta_dot") or np.zeros(6), float))
 
     over_udp = (ep.get("mavlink") or {}).get("transport") == "mavlink"
-    subs = [session.declare_subscriber(f"swarm/{name}/*/status", on_status) if over_udp
-            else session.declare_subscriber(f"swarm/{name}/*/mavlink", on_frames)]
+    # polled, not called back: a callback holds Zenoh's thread (and the GIL) for each sample, and a swarm of
+    # forty at 50 Hz then lost four frames in five on the way to a viewer competing for the CPUs
+    take = on_status if over_udp else on_frames
+    sub = session.declare_subscriber(f"swarm/{name}/*/{'status' if over_udp else 'mavlink'}",
+                                     zenoh.handlers.FifoChannel(SAMPLES_HELD))
     if on_ready is not None:
         on_ready(server.port)
     t_end = None if duration_s is None else time.monotonic() + duration_s
@@ -193,10 +198,11 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
                 next_look = now + 0.5
                 if _ended(run) or (live.heard_at is not None and now - live.heard_at > SILENT_END_S):
                     break
-            stop.wait(max(0.0, min(next_tick, next_look) - time.monotonic()))
+            while (sample := sub.try_recv()) is not None:
+                take(sample)
+            stop.wait(max(0.0, min(next_tick, next_look, time.monotonic() + POLL_S) - time.monotonic()))
     finally:
-        for s in subs:
-            s.undeclare()
+        sub.undeclare()
         session.close()
         server.stop()
     return {"run": name, "port": server.port, **live.counts, "source": "status" if over_udp else "frames"}
