@@ -174,9 +174,13 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
             st = json.loads(sample.payload.to_bytes())
         except ValueError:
             return
-        if isinstance(st, dict) and st.get("eta") is not None:
-            live.take(int(st.get("id", str(sample.key_expr).split("/")[-2])), np.asarray(st["eta"], float),
-                      np.asarray(st.get("eta_dot") or np.zeros(6), float))
+        try:  # (what a status says is taken only if it has the shape a vehicle's has)
+            vid = int(st["id"])
+            eta = np.asarray(st["eta"], float).reshape(6)
+            eta_dot = np.asarray(st.get("eta_dot") or np.zeros(6), float).reshape(6)
+        except (KeyError, TypeError, ValueError):
+            return
+        live.take(vid, eta, eta_dot)
 
     over_udp = (ep.get("mavlink") or {}).get("transport") == "mavlink"
     # polled, not called back: a callback holds Zenoh's thread (and the GIL) for each sample, and a swarm of
@@ -184,8 +188,9 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
     take = on_status if over_udp else on_frames
     sub = session.declare_subscriber(f"swarm/{name}/*/{'status' if over_udp else 'mavlink'}",
                                      zenoh.handlers.FifoChannel(SAMPLES_HELD))
+    served_on = server.port
     if on_ready is not None:
-        on_ready(server.port)
+        on_ready(served_on)
     t_end = None if duration_s is None else time.monotonic() + duration_s
     next_tick, next_look = time.monotonic(), 0.0
     try:
@@ -205,4 +210,4 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
         sub.undeclare()
         session.close()
         server.stop()
-    return {"run": name, "port": server.port, **live.counts, "source": "status" if over_udp else "frames"}
+    return {"run": name, "port": served_on, **live.counts, "source": "status" if over_udp else "frames"}
