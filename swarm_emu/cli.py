@@ -213,6 +213,7 @@ def _schema_parser(sub) -> None:
                         "scenario files (e.g. '# yaml-language-server: $schema=scenario.schema.json').")
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
     sc.add_argument("--campaign", action="store_true", help="the schema of campaign files (swarm-emu sweep) instead")
+    sc.add_argument("--markdown", action="store_true", help="the scenario reference as Markdown (docs/scenario-reference.md)")
     sc.set_defaults(func=_schema)
 
 
@@ -367,7 +368,12 @@ def _schema(args) -> int:
 
     if args.campaign:
         from swarm_emu.campaign.spec import json_schema
-    text = json.dumps(json_schema(), indent=2) + "\n"
+    if args.markdown and not args.campaign:
+        from swarm_emu.scenario.reference import reference_markdown
+
+        text = reference_markdown()
+    else:
+        text = json.dumps(json_schema(), indent=2) + "\n"
     try:
         Path(args.out).write_text(text, encoding="utf-8") if args.out else sys.stdout.write(text)
     except OSError as e:
