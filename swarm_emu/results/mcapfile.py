@@ -120,13 +120,24 @@ def _origin_ns(events: list[dict[str, Any]]) -> tuple[int, float | None]:
     return LOCKSTEP_EPOCH_UNIX_S * 1_000_000_000, wall0
 
 
-def _event_t(e: dict[str, Any], h_s: float, wall0: float | None) -> float:
+def _wall_scale(events: list[dict[str, Any]], wall0: float | None, real_time: bool, duration_s: float) -> float:
+    """Run seconds a wall-clock second of the events stands for: 1 in real time; in lockstep and sim, whose
+    clock is the scenario's, the run's duration over the wall time it took (run_start to run_end)."""
+    end = next((e.get("wall_s") for e in reversed(events) if e.get("event") == "run_end"), None)
+    if real_time or wall0 is None or not isinstance(end, (int, float)) or end <= wall0:
+        return 1.0
+    return duration_s / (float(end) - wall0)
+
+
+def _event_t(e: dict[str, Any], h_s: float, wall0: float | None, scale: float = 1.0) -> float:
+    """An event's run time: its own ``t`` or step ``k`` if it has one, else its wall-clock offset from the
+    run's start (times ``scale``: on the scenario clock, approximate)."""
     if isinstance(e.get("t"), (int, float)):
         return float(e["t"])
     if isinstance(e.get("k"), int):
         return e["k"] * h_s
     if wall0 is not None and isinstance(e.get("wall_s"), (int, float)):
-        return max(0.0, float(e["wall_s"]) - wall0)
+        return max(0.0, (float(e["wall_s"]) - wall0) * scale)
     return 0.0
 
 
@@ -219,6 +230,8 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
     path = Path(path)
     events = _events(path)
     origin, wall0 = _origin_ns(events)
+    real_time = origin != LOCKSTEP_EPOCH_UNIX_S * 1_000_000_000
+    scale = _wall_scale(events, wall0, real_time, float(t[-1]) if len(t) else 0.0)
     dec_path = path / "link_decisions.npy"
     windows = _pair_windows(read_decisions(dec_path) if dec_path.exists() else None,
                             float(t[-1]) if len(t) else 0.0)
@@ -226,7 +239,7 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
                ((origin + int(round((i + 1) * LINK_WINDOW_S * 1e9)), "/link/pairs", "swarm_emu.LinkPairs",
                  {"timestamp": _stamp(origin + int(round((i + 1) * LINK_WINDOW_S * 1e9))),
                   "window_s": LINK_WINDOW_S, **w}) for i, w in enumerate(windows)),
-               sorted((_log(e, origin + int(round(_event_t(e, sc.h_s, wall0) * 1e9))) for e in events),
+               sorted((_log(e, origin + int(round(_event_t(e, sc.h_s, wall0, scale) * 1e9))) for e in events),
                       key=lambda m: m[0])]
     streams += [_frames(path, vid) for vid in ids]
     part = path / (MCAP_FILE + ".part")

@@ -159,3 +159,15 @@ def test_the_shipped_foxglove_layout_names_only_topics_and_fields_a_run_has(seve
             walk(node["second"])
     walk(layout["layout"])
     assert panels == set(cfg)
+
+
+def test_events_take_their_own_time_else_their_wall_offset_on_the_run_s_clock():
+    from swarm_emu.results.mcapfile import _event_t, _wall_scale
+
+    events = [{"event": "run_start", "wall_s": 1.0}, {"event": "x", "wall_s": 2.0}, {"event": "run_end", "wall_s": 3.0}]
+    scale = _wall_scale(events, 1.0, False, 30.0)  # lockstep: 30 s of the scenario in 2 s of wall time
+    assert scale == 15.0 and _wall_scale(events, 1.0, True, 30.0) == 1.0
+    assert _event_t(events[1], 0.02, 1.0, scale) == 15.0
+    assert _event_t({"t": 4.5, "k": 10, "wall_s": 9.0}, 0.02, 1.0, scale) == 4.5  # its own t first
+    assert _event_t({"k": 100, "wall_s": 9.0}, 0.02, 1.0, scale) == 2.0  # then its step
+    assert _event_t({"wall_s": 0.5}, 0.02, 1.0, scale) == 0.0  # (before the start: at the start)
