@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from swarm_emu.cli import main
 from swarm_emu.results.mcapfile import MCAP_FILE, SCENE_HZ, quaternion_ned
 from swarm_emu.results.runfolder import read_trajectory
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 from vehicle.clock import LOCKSTEP_TLOG_EPOCH_UNIX_S
 
 
@@ -102,7 +102,7 @@ def test_a_lossy_link_s_shares_are_in_the_file_and_export_writes_the_same_file_a
     data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
     data.update(duration_s=6.0, link={"range_m": 1000, "loss": {"model": "bernoulli", "p": 0.2}})
     out = tmp_path / "sim"
-    assert main(["sim", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) in (0, 1)
+    assert main(["sim", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     topics, _ = _read(out / MCAP_FILE)
     shares = [p["share"] for _, _, m in topics["/link/pairs"] for p in m["pairs"].values()]
     assert len(topics["/link/pairs"]) == 6 and len(shares) == 6 * 42
@@ -120,7 +120,7 @@ def test_a_lossy_link_s_shares_are_in_the_file_and_export_writes_the_same_file_a
 def test_no_mcap_writes_none_and_export_of_a_folder_that_is_not_a_run_is_one_line(tmp_path, capsys):
     out = tmp_path / "sim"
     assert main(["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "1", "--out", str(out), "-q", "--no-plots",
-                 "--no-mcap"]) in (0, 1)
+                 "--no-mcap"]) == exit_of(out)
     assert (out / "trajectory.csv").exists() and not (out / MCAP_FILE).exists()
     assert main(["export", str(tmp_path)]) == 2
     err = capsys.readouterr().err

@@ -9,14 +9,14 @@ from rosbags.typesys import Stores, get_typestore
 from swarm_emu.cli import main
 from swarm_emu.results.rosbag import body_twist
 from swarm_emu.results.runfolder import read_trajectory
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, exit_of
 from vehicle.clock import LOCKSTEP_TLOG_EPOCH_UNIX_S
 
 
 def test_a_rosbag2_of_a_run_holds_odometry_and_tf_equal_to_the_trajectory(tmp_path, capsys):
     out = tmp_path / "sim"
     assert main(["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "4", "--out", str(out), "-q", "--no-plots",
-                 "--no-mcap"]) in (0, 1)
+                 "--no-mcap"]) == exit_of(out)
     assert main(["export", str(out), "--rosbag2"]) == 0
     assert not (out / "run.mcap").exists()  # (only the format asked for)
     t, ids, eta, eta_dot = read_trajectory(out / "trajectory.csv")
