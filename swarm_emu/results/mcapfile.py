@@ -69,8 +69,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                                                            "attitude_spread_rad": {"type": "number"}}},
     "swarm_emu.LinkPairs": {"type": "object", "properties": {
         "timestamp": _TIME, "window_s": {"type": "number"},
-        "pairs": {"type": "object", "additionalProperties": {"type": "object", "properties": {
-            "sent": {"type": "integer"}, "delivered": {"type": "integer"}, "share": {"type": "number"}}}},
+        "pairs": {"type": "array", "items": {"type": "object", "properties": {
+            "src": {"type": "integer"}, "dst": {"type": "integer"}, "sent": {"type": "integer"},
+            "delivered": {"type": "integer"}, "share": {"type": "number"}}}},
         "dropped": {"type": "object", "additionalProperties": {"type": "integer"}}}},
 }
 # world (z up, as Foxglove's 3D panel draws) -> ned: half a turn about (x + y) / sqrt(2) swaps x and y, flips z
@@ -167,7 +168,8 @@ def _share_color(share: float | None) -> dict[str, float]:
 
 
 def _pair_windows(decisions: np.ndarray | None, t_end: float) -> list[dict[str, Any]]:
-    """Per window of LINK_WINDOW_S: {pairs: {"s->d": {sent, delivered, share}}, dropped: {reason: n}}."""
+    """Per window of LINK_WINDOW_S: {pairs: [{src, dst, sent, delivered, share}], dropped: {reason: n}} (a list,
+    so that Foxglove plots one pair as ``/link/pairs.pairs[:]{src==1}{dst==2}.share``)."""
     from link.model import REASONS
 
     if decisions is None or len(decisions) == 0:
@@ -182,11 +184,11 @@ def _pair_windows(decisions: np.ndarray | None, t_end: float) -> list[dict[str, 
     sent, got = np.bincount(inv), np.bincount(inv, weights=ok)
     drops = np.zeros((n_win, len(REASONS)), np.int64)
     np.add.at(drops, (w, reason), 1)
-    out: list[dict[str, Any]] = [{"pairs": {}, "dropped": {}} for _ in range(n_win)]
+    out: list[dict[str, Any]] = [{"pairs": [], "dropped": {}} for _ in range(n_win)]
     for k, s, g in zip(keys.tolist(), sent.tolist(), got.tolist()):
         win, rest = divmod(k, 65536 * 65536)
         a, b = divmod(rest, 65536)
-        out[win]["pairs"][f"{a}->{b}"] = {"sent": int(s), "delivered": int(g), "share": round(g / s, 4)}
+        out[win]["pairs"].append({"src": a, "dst": b, "sent": int(s), "delivered": int(g), "share": round(g / s, 4)})
     for win in range(n_win):
         out[win]["dropped"] = {REASONS[r]: int(drops[win, r]) for r in range(1, len(REASONS)) if drops[win, r]}
     return out
@@ -322,13 +324,13 @@ def _scene(sc: Any, stamp: dict[str, int], ids: list[int], eta_k: np.ndarray, H:
         spheres += [{"pose": {"position": _vec(x), "orientation": ident}, "size": _vec((d, d, d)),
                      "color": {"r": 0.3, "g": 0.6, "b": 1.0, "a": 0.03}} for x in p]
     points, colors = [], []
-    pairs = (win or {}).get("pairs", {})
+    pairs = {(x["src"], x["dst"]): x for x in (win or {}).get("pairs", [])}
     ia, ib = np.triu_indices(len(ids), 1)
     if range_m is not None:  # (the pairs in range, found at once: a thousand vehicles have half a million pairs)
         near = np.einsum("ij,ij->i", p[ia] - p[ib], p[ia] - p[ib]) <= range_m * range_m
         ia, ib = ia[near], ib[near]
     for a, b in zip(ia.tolist(), ib.tolist()):
-        there, back = pairs.get(f"{ids[a]}->{ids[b]}"), pairs.get(f"{ids[b]}->{ids[a]}")
+        there, back = pairs.get((ids[a], ids[b])), pairs.get((ids[b], ids[a]))
         sent = sum(x["sent"] for x in (there, back) if x)
         share = sum(x["delivered"] for x in (there, back) if x) / sent if sent else None
         points += [_vec(p[a]), _vec(p[b])]

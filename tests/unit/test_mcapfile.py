@@ -104,7 +104,7 @@ def test_a_lossy_link_s_shares_are_in_the_file_and_export_writes_the_same_file_a
     out = tmp_path / "sim"
     assert main(["sim", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     topics, _ = _read(out / MCAP_FILE)
-    shares = [p["share"] for _, _, m in topics["/link/pairs"] for p in m["pairs"].values()]
+    shares = [p["share"] for _, _, m in topics["/link/pairs"] for p in m["pairs"]]
     assert len(topics["/link/pairs"]) == 6 and len(shares) == 6 * 42
     assert abs(float(np.mean(shares)) - 0.8) < 0.03
     assert all(set(m["dropped"]) <= {"lost"} for _, _, m in topics["/link/pairs"])
