@@ -10,6 +10,7 @@ expectations say: ``unfinished`` names why.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -78,8 +79,10 @@ def close_run(folder: RunFolder, sc: Scenario, t: np.ndarray, ids: list[int], et
 
         try:
             write_mcap(folder.path, sc, t, list(ids), eta, eta_dot)
-        except OSError as e:
-            folder.event("mcap_failed", error=str(e))
+        except Exception as e:  # (a view of the run, never the run: its folder is whole without it)
+            folder.event("mcap_failed", error=f"{type(e).__name__}: {e}")
+            print(f"warning: run.mcap not written ({type(e).__name__}: {e}); `swarm-emu export {folder.path}` "
+                  "tries again", file=sys.stderr)
     if not quiet:
         if before_summary:
             print(before_summary)

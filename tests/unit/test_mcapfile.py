@@ -171,3 +171,19 @@ def test_events_take_their_own_time_else_their_wall_offset_on_the_run_s_clock():
     assert _event_t({"t": 4.5, "k": 10, "wall_s": 9.0}, 0.02, 1.0, scale) == 4.5  # its own t first
     assert _event_t({"k": 100, "wall_s": 9.0}, 0.02, 1.0, scale) == 2.0  # then its step
     assert _event_t({"wall_s": 0.5}, 0.02, 1.0, scale) == 0.0  # (before the start: at the start)
+
+
+def test_a_failed_mcap_costs_the_run_nothing_and_says_so(tmp_path, monkeypatch, capsys):
+    import swarm_emu.results.mcapfile as mcapfile
+
+    def broken(*_a, **_k):
+        raise ValueError("a bug of the writer")
+
+    monkeypatch.setattr(mcapfile, "write_mcap", broken)
+    out = tmp_path / "sim"
+    assert main(["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "1", "--out", str(out), "-q",
+                 "--no-plots"]) == exit_of(out)
+    assert (out / "summary.json").exists() and not (out / MCAP_FILE).exists()
+    assert "warning: run.mcap not written (ValueError: a bug of the writer)" in capsys.readouterr().err
+    failed = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if "mcap_failed" in x]
+    assert failed and failed[0]["error"] == "ValueError: a bug of the writer"
