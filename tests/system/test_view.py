@@ -88,13 +88,18 @@ def test_view_of_a_folder_where_nothing_runs_is_one_line_and_exit_3(tmp_path):
 
 
 @pytest.mark.realtime
-def test_up_with_view_serves_the_run_beside_it_and_both_end_together(tmp_path, write_yaml):
+@pytest.mark.parametrize("transport", ["zenoh", "mavlink"])
+def test_up_with_view_serves_the_run_beside_it_and_both_end_together(tmp_path, write_yaml, transport):
     data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
-    data.update(duration_s=4.0)
+    data.update(duration_s=4.0, transport=transport, mavlink={"gcs": "none"})
     out = tmp_path / "up"
     done = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(write_yaml(data)), "--out", str(out),
                            "--no-plots", "--no-mcap", "--view", "0"], capture_output=True, text=True, timeout=120)
     assert done.returncode == exit_of(out), done.stderr
     assert "serving ws://127.0.0.1:" in done.stdout
     served = json.loads(next(ln for ln in done.stdout.splitlines() if ln.startswith('{"run"')))
-    assert served["frames"] > 7 * 50 * 2 and served["scenes"] > 10
+    assert served["scenes"] > 10 and served["port"] > 0
+    if transport == "zenoh":  # every state frame: 50 Hz
+        assert served["source"] == "frames" and served["frames"] > 7 * 50 * 2
+    else:  # the frames stay on UDP: each vehicle's status, 4 Hz
+        assert served["source"] == "status" and 7 * 4 * 2 < served["frames"] < 7 * 4 * 6
