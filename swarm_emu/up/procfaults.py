@@ -34,6 +34,7 @@ from swarm_emu.results.faults import fault_name
 from swarm_emu.scenario import initial_states
 from swarm_emu.scenario.faultspec import ADVERSARY_FAULTS, PROCESS_FAULTS
 from swarm_emu.scenario.linkspec import fault_steps
+from vehicle.clock import Clock
 
 __all__ = ["Action", "ProcessFaults", "drive_faults", "raise_own_priority"]
 
@@ -222,7 +223,7 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
     of the next action; real time: at the wall-clock time of its step."""
     pf, children, board = swarm.faults, swarm.children, swarm.board
     roster = clock["roster"]
-    if sc.clock == "lockstep":
+    if sc.clock is Clock.LOCKSTEP:
         hold = clock["until"]
         live = [v for v in roster if children[v].exit is None]
         if pf.next_k() != hold or (live and board.min_k(live) < hold):
@@ -245,7 +246,7 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
         i = vid - 1
         eta0, eta_dot0 = initial_states(sc)
         join = {"life": life, "roster": new_roster}
-        if sc.clock == "lockstep":
+        if sc.clock is Clock.LOCKSTEP:
             join["k"] = clock["until"]
         else:
             join["start_wall"] = clock["start_wall"]
@@ -260,7 +261,7 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
                         stated_wall=None if walls is None else walls + a.k * sc.h_s, roster=roster)
         if a.op == "kill":
             prog.line(f"fault {pf.done[-1]['fault']}: vehicle {a.vid} killed (SIGKILL)")
-    if sc.clock == "lockstep":
+    if sc.clock is Clock.LOCKSTEP:
         for v in started:  # every new process ready before the swarm goes on with it
             deadline = time.monotonic() + NEW_PROCESS_READY_S
             while not board.ready(v) and children[v].proc.poll() is None and intr.signum is None:
