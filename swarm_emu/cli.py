@@ -368,7 +368,10 @@ def _schema(args) -> int:
 
     if args.campaign:
         from swarm_emu.campaign.spec import json_schema
-    if args.markdown and not args.campaign:
+    if args.markdown and args.campaign:
+        raise InputError("--markdown is the scenario reference; campaign files have their JSON Schema only "
+                         "(swarm-emu schema --campaign), and docs/campaigns.md")
+    if args.markdown:
         from swarm_emu.scenario.reference import reference_markdown
 
         text = reference_markdown()

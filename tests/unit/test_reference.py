@@ -23,3 +23,10 @@ def test_every_section_and_key_of_the_declaration_is_in_the_reference():
         for key in d.get("properties", {}):
             assert f"| `{key}` |" in section, (name, key)
     assert "| `range_m` | number | `\".inf\"` |" in text  # (a default JSON cannot hold, as YAML reads it back)
+
+
+def test_markdown_of_the_campaign_schema_is_refused_not_ignored(capsys):
+    from swarm_emu.cli import main
+
+    assert main(["schema", "--campaign", "--markdown"]) == 2
+    assert "--markdown is the scenario reference" in capsys.readouterr().err
