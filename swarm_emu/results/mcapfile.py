@@ -142,23 +142,17 @@ def _event_t(e: dict[str, Any], h_s: float, wall0: float | None, scale: float = 
     return 0.0
 
 
-def _tlog(path: Path) -> Iterator[tuple[int, bytes]]:
-    """(time stamp in us, frame) of each MAVLink 2 frame of a tlog (a torn tail left out)."""
+def tlog_frames(path: Path) -> Iterator[tuple[int, bytes]]:
+    """(time stamp in us, frame) of each MAVLink 2 frame of a tlog (runfolder.tlog_index); none if unreadable."""
+    from swarm_emu.files import FileRefused, read_bounded
+    from swarm_emu.results.runfolder import MAX_RECORD_BYTES, tlog_index
+
     try:
-        data = path.read_bytes()
-    except OSError:
+        data = read_bounded(path, MAX_RECORD_BYTES, "tlog") if path.exists() else b""
+    except (FileRefused, OSError):
         return
-    i = 0
-    while i + 8 + 12 <= len(data):
-        us = int.from_bytes(data[i:i + 8], "big")
-        j = i + 8
-        if data[j] != 0xFD:
-            return
-        n = data[j + 1] + 12 + (13 if data[j + 2] & 1 else 0)
-        if j + n > len(data):
-            return
+    for us, j, n in tlog_index(data):
         yield us, data[j:j + n]
-        i = j + n
 
 
 def _share_color(share: float | None) -> dict[str, float]:
@@ -264,7 +258,7 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
 
 
 def _frames(path: Path, vid: int) -> Iterator[_Message]:
-    for us, frame in _tlog(path / f"vehicle-{vid}.tlog"):
+    for us, frame in tlog_frames(path / f"vehicle-{vid}.tlog"):
         yield us * 1000, f"/vehicle/{vid}/mavlink", None, frame
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from swarm_emu.errors import InputError
 from swarm_emu.scenario import Scenario, scenario_yaml
 
-__all__ = ["RunFolder", "prepare_run_dir", "scenario_folders", "MARKER", "FOLDER_MODE", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files"]
+__all__ = ["RunFolder", "prepare_run_dir", "scenario_folders", "MARKER", "FOLDER_MODE", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files", "tlog_index", "MAX_RECORD_BYTES"]
 
 TRAJECTORY_HEADER = "t,id,x,y,z,roll,pitch,yaw,vx,vy,vz,droll,dpitch,dyaw"
 
@@ -187,6 +187,25 @@ def merge_vehicle_files(files: list[Path], out: Path) -> int:
         fh.write(TRAJECTORY_HEADER + "\n")
         fh.writelines(r[2] for r in rows)
     return len(rows)
+
+
+MAX_RECORD_BYTES = 8 * 1024 ** 3  # a vehicle's tlog or receive record read back: days of 50 Hz at 40 vehicles
+
+
+def tlog_index(data: bytes) -> Iterable[tuple[int, int, int]]:
+    """(time stamp in us, start, length) of each MAVLink 2 frame of a tlog's bytes (an 8-byte big-endian
+    stamp, then the frame, each); a torn or foreign tail ends the walk.  Offsets, not copies: the caller
+    slices what it needs."""
+    i, end = 0, len(data)
+    while i + 8 + 12 <= end:
+        j = i + 8
+        if data[j] != 0xFD:
+            return
+        n = data[j + 1] + 12 + (13 if data[j + 2] & 1 else 0)
+        if j + n > end:
+            return
+        yield int.from_bytes(data[i:j], "big"), j, n
+        i = j + n
 
 
 def read_trajectory(path: str | Path, ids: list[int] | None = None,

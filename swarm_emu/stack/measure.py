@@ -27,30 +27,24 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.files import read_bounded
+from swarm_emu.results.runfolder import MAX_RECORD_BYTES, tlog_index
 from vehicle.records import RX_DTYPE  # (a vehicle writes these records, and this reads them)
 
 __all__ = ["measure", "sent_frames", "RX_DTYPE", "FRAMES_FILE"]
 
 FRAMES_FILE = "stack_frames.npz"
-MAX_RECORD_BYTES = 8 * 1024 ** 3  # a vehicle's tlog or receive record: days of 50 Hz at 40 vehicles
 _OK, _BAD_CRC = 0, 2  # vehicle.framing's codes
 
 
 def sent_frames(tlog: Path, sysid: int) -> tuple[np.ndarray, np.ndarray]:
     """(sample time us, send time s) of every ODOMETRY of ``sysid`` in its tlog, in send order."""
     data = read_bounded(tlog, MAX_RECORD_BYTES, "tlog") if tlog.exists() else b""
-    tus, ts, i = [], [], 0
-    while i + 8 + 12 <= len(data):
-        t = int.from_bytes(data[i:i + 8], "big")
-        i += 8
-        if data[i] != 0xFD:
-            break
-        n = data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+    tus, ts = [], []
+    for t, i, _ in tlog_index(data):
         if data[i + 5] == sysid and data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 == 331:
             plen = data[i + 1]
             tus.append(int.from_bytes(data[i + 10:i + 10 + min(8, plen)].ljust(8, b"\0"), "little"))
             ts.append(t * 1e-6)
-        i += n
     return np.array(tus, dtype=np.int64), np.array(ts)
 
 

@@ -21,7 +21,6 @@ sent as JSON and exits 0; it only ever sends to the endpoints the run itself lis
 
 from __future__ import annotations
 
-import json
 import os
 import secrets
 import signal
@@ -42,22 +41,6 @@ KINDS = ("spoof", "forged", "huge", "replay", "fuzz", "babble")
 LEAD_S = 0.08  # how far ahead of the swarm's clock the spoofed states are stamped (inside its 0.14 s window)
 
 
-def _wait_started(run: Path, timeout_s: float) -> tuple[dict[str, Any], float | None]:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        ev = run / "events.jsonl"
-        if (run / "endpoints.json").exists() and ev.exists():
-            for line in ev.read_text().splitlines():
-                if '"run_start"' in line:
-                    rec = json.loads(line)
-                    from swarm_emu.up.control import read_endpoints
-
-                    return read_endpoints(run), rec.get("start_wall")
-        if time.monotonic() > deadline:
-            raise RunError(f"{run}: no run started there within {timeout_s:g} s (no run_start in events.jsonl)")
-        time.sleep(0.05)
-
-
 def _captured(run: Path, sysid: int) -> list[bytes]:
     """The frames of the victim's tlog (8-byte time stamp, then one MAVLink frame, each)."""
     from swarm_emu.files import FileRefused, read_bounded
@@ -67,15 +50,9 @@ def _captured(run: Path, sysid: int) -> list[bytes]:
         data = read_bounded(tlog, 1 << 30, "tlog") if tlog.exists() else b""
     except FileRefused as e:
         raise InputError(str(e)) from None
-    out, i = [], 0
-    while i + 8 + 12 <= len(data):
-        i += 8
-        if data[i] != 0xFD:
-            break
-        n = data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
-        out.append(data[i:i + n])
-        i += n
-    return out
+    from swarm_emu.results.runfolder import tlog_index
+
+    return [data[j:j + n] for _, j, n in tlog_index(data)]
 
 
 LOOK_EVERY_S = 0.25  # how often a spoof with an offset reads the victim's latest state
@@ -121,7 +98,9 @@ def attack(run: str | Path, kinds: list[str], *, sysid: int = 3, rate_hz: float 
         raise InputError(f"--kind {bad[0] if bad else ''!r}: valid: {', '.join(KINDS)}")
     if not 1 <= sysid <= 250:
         raise InputError(f"--sysid {sysid}: valid: 1..250")
-    ep, start_wall = _wait_started(run, wait_s)
+    from swarm_emu.up.control import wait_started
+
+    ep, start_wall = wait_started(run, wait_s)
     mav = ep.get("mavlink") or {}
     if mav.get("transport") != "mavlink":
         raise RunError(f"{run}: the run's frames do not go over UDP (transport {mav.get('transport', 'zenoh')!r}); "

@@ -35,7 +35,7 @@ from swarm_emu.scenario.faultspec import LIVE_LINK_FAULTS  # (the kinds declared
 from vehicle.clock import Clock
 from vehicle.faults import LIVE as LIVE_FAULTS  # type -> the key of its value
 
-__all__ = ["serve", "ask", "read_endpoints", "tool_config", "LIVE_FAULTS"]
+__all__ = ["serve", "ask", "read_endpoints", "tool_config", "wait_started", "LIVE_FAULTS"]
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[A-Za-z0-9.\-\[\]:]+:\d{1,5}$")
 
 
@@ -182,6 +182,21 @@ def read_endpoints(run: Path) -> dict[str, Any]:
     if router is not None and not (isinstance(router, str) and _ENDPOINT.fullmatch(router)):
         raise InputError(f"{path}: router {router!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447")
     return data
+
+
+def wait_started(run: Path, timeout_s: float) -> tuple[dict[str, Any], float | None]:
+    """(the run's endpoints, its start_wall: None in lockstep) once the run in folder ``run`` has started
+    (run_start in events.jsonl); RunError if it has not within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ev = run / "events.jsonl"
+        if (run / "endpoints.json").exists() and ev.exists():
+            for line in ev.read_text(errors="replace").splitlines():
+                if '"run_start"' in line:
+                    return read_endpoints(run), json.loads(line).get("start_wall")
+        if time.monotonic() > deadline:
+            raise RunError(f"{run}: no run started there within {timeout_s:g} s (no run_start in events.jsonl)")
+        time.sleep(0.05)
 
 
 def tool_config(run: Path, ep: dict[str, Any]) -> Any:

@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.errors import InputError, RunError
+from swarm_emu.results.mcapfile import _WORLD_TO_NED, SCHEMAS, _scene, _stamp, _vec, quaternion_ned
+from swarm_emu.results.metrics import spreads
 
 __all__ = ["view"]
 
@@ -34,19 +36,6 @@ WAIT_SLICE_S = 0.05
 POLL_S = 0.01  # how often the samples that came are taken
 SAMPLES_HELD = 1 << 16  # (forty vehicles' 50 Hz frames for half a minute)
 SILENT_END_S = 10.0  # a run heard from that then sends nothing for this long has gone (killed outright)
-
-
-def _started(run: Path, timeout_s: float) -> dict[str, Any]:
-    from swarm_emu.up.control import read_endpoints
-
-    deadline = time.monotonic() + timeout_s
-    while True:
-        ev = run / "events.jsonl"
-        if (run / "endpoints.json").exists() and ev.exists() and '"run_start"' in ev.read_text(errors="replace"):
-            return read_endpoints(run)
-        if time.monotonic() > deadline:
-            raise RunError(f"{run}: no run started there within {timeout_s:g} s (no run_start in events.jsonl)")
-        time.sleep(WAIT_SLICE_S)
 
 
 def _ended(run: Path) -> bool:
@@ -61,8 +50,6 @@ class _Live:
 
     def __init__(self, sc: Any, ids: list[int]) -> None:
         import foxglove
-
-        from swarm_emu.results.mcapfile import SCHEMAS
 
         def channel(topic: str, schema: str) -> Any:
             return foxglove.Channel(topic, message_encoding="json", schema=foxglove.Schema(
@@ -81,8 +68,6 @@ class _Live:
         self.metrics = channel("/swarm/metrics", "swarm_emu.Metrics")
 
     def take(self, vid: int, eta: np.ndarray, eta_dot: np.ndarray) -> None:
-        from swarm_emu.results.mcapfile import _stamp, _vec, quaternion_ned
-
         j = self.index.get(vid)
         if j is None:
             return
@@ -98,9 +83,6 @@ class _Live:
 
     def tick(self) -> None:
         """/tf, /scene and /swarm/metrics from the newest states (the vehicles heard so far)."""
-        from swarm_emu.results.mcapfile import _WORLD_TO_NED, _scene, _stamp, _vec, quaternion_ned
-        from swarm_emu.results.metrics import spreads
-
         with self.lock:
             have = ~np.isnan(self.eta[:, 0])
             eta, eta_dot = self.eta[have].copy(), self.eta_dot[have].copy()
@@ -134,13 +116,13 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
 
     from swarm_emu.results.mcapfile import SCENE_HZ
     from swarm_emu.scenario import load_scenario
-    from swarm_emu.up.control import tool_config
+    from swarm_emu.up.control import tool_config, wait_started
     from vehicle.codec import Decoder, Heard, states
 
     run = Path(run)
     if not (0 <= port <= 65535):
         raise InputError(f"--port {port}: valid: 0 (a free one) to 65535")
-    ep = _started(run, wait_s)
+    ep, _ = wait_started(run, wait_s)
     sc = load_scenario(run / "scenario.yaml")  # (a bad one: the ScenarioError main() reports)
     name = ep["run"]
     live = _Live(sc, list(sc.ids))

@@ -97,14 +97,14 @@ def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scen
     if scenario == "seven.yaml" and fanout == "multicast":  # run.mcap: the frames as the tlogs have them
         from mcap.reader import make_reader
 
-        from swarm_emu.results.mcapfile import _tlog
+        from swarm_emu.results.mcapfile import tlog_frames
 
         with open(out / "run.mcap", "rb") as f:
             got: dict[str, list] = {}
             for _, ch, m in make_reader(f).iter_messages(log_time_order=False):
                 got.setdefault(ch.topic, []).append((m.log_time, m.data))
         for vid in ids:
-            assert got[f"/vehicle/{vid}/mavlink"] == [(us * 1000, fr) for us, fr in _tlog(out / f"vehicle-{vid}.tlog")]
+            assert got[f"/vehicle/{vid}/mavlink"] == [(us * 1000, fr) for us, fr in tlog_frames(out / f"vehicle-{vid}.tlog")]
             poses = [json.loads(d)["pose"]["position"] for _, d in got[f"/vehicle/{vid}/pose"]]
             assert np.array_equal([[p[a] for a in "xyz"] for p in poses], sim.eta[:, vid - 1, :3])
 
