@@ -2,7 +2,8 @@
 
     1,000 sim points of seven.yaml (30 s of scenario each, summary kept) through `swarm-emu sweep` on the
     embedded cluster: wall time and points per second, against a shell loop of `swarm-emu sim` on 20 of
-    the same points, and against 2 x the rate of one warm point in this process (the two cores' ceiling)
+    the same points, and against 2 x the rate of one warm point in this process (the two cores' ceiling);
+    with seeds batched (the default) and with `batch: false` (each point alone)
     the same campaign through an external `dask scheduler` with two `dask worker` processes here
     20 lockstep points of scenarios/faults/kill-restart.yaml: two workers against one (one after the other)
 """
@@ -97,8 +98,12 @@ def bench_sweep(quick: bool = False) -> dict[str, Any]:
         wall = _sweep(camp, work / "embedded")
         rows = sum(1 for _ in open(work / "embedded" / "points.jsonl"))
         out["embedded"] = {"points": rows, "wall_s": wall, "points_per_s": rows / wall}
-        print(f"  {rows} sim points of seven.yaml, `swarm-emu sweep` (embedded cluster, {os.cpu_count()} workers): "
-              f"{wall:.1f} s, {rows / wall:.1f} points/s", flush=True)
+        print(f"  {rows} sim points of seven.yaml, `swarm-emu sweep` (embedded cluster, {os.cpu_count()} workers, "
+              f"seeds batched): {wall:.1f} s, {rows / wall:.1f} points/s", flush=True)
+        solo = _campaign(work, "seven-alone", seven, n_points, axes="batch: false\n")
+        wall = _sweep(solo, work / "alone")
+        out["embedded_alone"] = {"points": rows, "wall_s": wall, "points_per_s": rows / wall}
+        print(f"  the same, each point alone (batch: false): {wall:.1f} s, {rows / wall:.1f} points/s", flush=True)
 
         shell = 0.0
         sc = load_scenario(seven)
@@ -122,10 +127,11 @@ def bench_sweep(quick: bool = False) -> dict[str, Any]:
         warm_rate = k_warm / (time.perf_counter() - t0)
         ceiling = (os.cpu_count() or 1) * warm_rate
         out["warm_in_process"] = {"points_per_s": warm_rate, "ceiling_points_per_s": ceiling,
-                                  "sweep_share_of_ceiling": out["embedded"]["points_per_s"] / ceiling}
+                                  "sweep_share_of_ceiling": out["embedded"]["points_per_s"] / ceiling,
+                                  "alone_share_of_ceiling": out["embedded_alone"]["points_per_s"] / ceiling}
         print(f"  one warm point in this process: {1 / warm_rate * 1000:.0f} ms ({warm_rate:.1f} points/s); the "
-              f"sweep reaches {100 * out['embedded']['points_per_s'] / ceiling:.0f}% of {os.cpu_count()} x that",
-              flush=True)
+              f"sweep reaches {100 * out['embedded']['points_per_s'] / ceiling:.0f}% of {os.cpu_count()} x that "
+              f"batched, {100 * out['embedded_alone']['points_per_s'] / ceiling:.0f}% point by point", flush=True)
 
         with _external_cluster(2, work) as addr:
             wall_ext = _sweep(camp, work / "external", "--scheduler", addr)

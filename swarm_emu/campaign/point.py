@@ -35,8 +35,46 @@ def up_timeout_s(scenario: dict[str, Any]) -> float:
 
 
 def run_points(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Run several points one after the other (a chunk of a large sim campaign: one task, one round trip)."""
-    return [run_point(t) for t in tasks]
+    """Run several points (a chunk of a large sim campaign: one task, one round trip).  Consecutive sim
+    points that differ only in their seed, over an ideal link, run as one batch (sim.engine.simulate_batch:
+    the same rows, a fraction of the time); the rest one after the other."""
+    out: list[dict[str, Any]] = []
+    i = 0
+    while i < len(tasks):
+        j = i + 1
+        while j < len(tasks) and _seeds_of_one(tasks[i], tasks[j]):
+            j += 1
+        out.extend(_batch(tasks[i:j]) if j - i > 1 else [run_point(tasks[i])])
+        i = j
+    return out
+
+
+def _seeds_of_one(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether points a and b may share a batch: sim points, summaries only, the same scenario but its seed."""
+    if not (a["mode"] == b["mode"] == "sim" and a["keep"] == b["keep"] == "summary" and a.get("batch", True)):
+        return False
+    sa, sb = a["scenario"], b["scenario"]
+    return sa.keys() == sb.keys() and all(sa[k] == sb[k] for k in sa if k != "seed")
+
+
+def _batch(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Points of one batch, each with its own row; if any cannot be batched (a node-path link, a swarm
+    too large, a seed whose draw fails), each runs alone, so each row says its own error."""
+    t0 = time.perf_counter()
+    try:
+        from swarm_emu.sim.engine import batchable
+        from swarm_emu.sim.runner import sim_summaries
+
+        scs = [_scenario(t) for t in tasks]
+        if not all(batchable(sc) for sc in scs):
+            return [run_point(t) for t in tasks]
+        summaries = sim_summaries(scs)
+    except Exception:
+        return [run_point(t) for t in tasks]
+    wall = (time.perf_counter() - t0) / len(tasks)
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    return [{"index": t["index"], "key": t["key"], "status": "ok", "error": None, "summary": s, "worker": worker,
+             "wall_time_s": wall} for t, s in zip(tasks, summaries)]
 
 
 def run_point(task: dict[str, Any]) -> dict[str, Any]:

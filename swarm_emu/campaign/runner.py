@@ -184,7 +184,7 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
                 prog.line(f"{len(todo)} points {where}")
                 _check_workers(client, plan)
                 tasks = [{"index": p.index, "key": p.key, "mode": plan.mode, "scenario": p.scenario,
-                          "keep": plan.campaign.keep, "folder": str((out / "runs" / p.key).resolve())} for p in todo]
+                          "keep": plan.campaign.keep, "batch": plan.campaign.batch, "folder": str((out / "runs" / p.key).resolve())} for p in todo]
                 by_key = {p.key: p for p in todo}
                 n_workers = max(1, len(client.scheduler_info().get("workers", {})))
                 size = _chunk(plan, len(todo), n_workers)

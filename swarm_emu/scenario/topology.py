@@ -22,9 +22,9 @@ import numpy as np
 
 from link.model import LinkSpec
 
-__all__ = ["Neighbours", "filter_in_range", "range_edges", "weak_components", "weak_components_series"]
+__all__ = ["BRUTE_N", "Neighbours", "filter_in_range", "range_edges", "weak_components", "weak_components_series"]
 
-_BRUTE_N = 64  # below this every pair is a candidate and the list never changes
+BRUTE_N = 64  # below this every pair is a candidate and the list never changes
 
 
 def _all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -35,7 +35,7 @@ def _all_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _within(p: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Every directed pair within radius_m, sorted by (recv, send)."""
-    from scipy.spatial import cKDTree  # only past _BRUTE_N vehicles: 0.1 s to import
+    from scipy.spatial import cKDTree  # only past BRUTE_N vehicles: 0.1 s to import
 
     pairs = cKDTree(p).query_pairs(radius_m, output_type="ndarray")
     recv = np.concatenate([pairs[:, 0], pairs[:, 1]])
@@ -54,7 +54,7 @@ class Neighbours:
         self.skin_m = skin_m if skin_m is not None else (0.1 * reach if math.isfinite(reach) else 0.0)
         self._ref: np.ndarray | None = None
         self.rebuilds = 0
-        self._static = n <= _BRUTE_N or math.isinf(reach)
+        self._static = n <= BRUTE_N or math.isinf(reach)
         self._set(*(_all_pairs(n) if self._static else (np.empty(0, np.intp), np.empty(0, np.intp))))
 
     def _set(self, recv: np.ndarray, send: np.ndarray) -> None:
@@ -111,7 +111,7 @@ def range_edges(p: np.ndarray, link: LinkSpec, ids) -> tuple[np.ndarray, np.ndar
     (numpy, with the compiled test's arithmetic: no compiled code, for the orchestrator and metrics)."""
     ids = np.asarray(ids, dtype=np.int64)
     n, reach = len(p), link.max_range_m
-    recv, send = _all_pairs(n) if n <= _BRUTE_N or math.isinf(reach) else _within(p, reach)
+    recv, send = _all_pairs(n) if n <= BRUTE_N or math.isinf(reach) else _within(p, reach)
     r = link.edge_ranges(ids[send], ids[recv])
     d = p[send] - p[recv]
     ok = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] <= r * r
@@ -123,23 +123,28 @@ def weak_components(n: int, recv: np.ndarray, send: np.ndarray) -> int:
     return int(weak_components_series(n, [(recv, send)])[0])
 
 
-def weak_components_series(n: int, graphs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+def weak_components_series(n: int, graphs: list[tuple[np.ndarray, np.ndarray]], block: int | None = None) -> np.ndarray:
     """(K,) weakly connected components of K directed graphs over the same n vertices, given as
     (recv, send) edge lists: one scipy call on their block-diagonal union (a call per graph was most
-    of a small simulation)."""
+    of a small simulation).
+
+    With ``block`` (a divisor of n), each graph is n // block swarms side by side with no edge between
+    them (a batch of seeds): (K, n // block), the components of each swarm."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     k = len(graphs)
+    per = n if block is None else block
+    shape = (k,) if block is None else (k, n // block)
     if k == 0:
-        return np.zeros(0, dtype=int)
-    if n <= 1:
-        return np.full(k, n, dtype=int)
+        return np.zeros(shape, dtype=int)
+    if per <= 1:
+        return np.full(shape, per, dtype=int)
     offsets = np.repeat(np.arange(k) * n, [len(r) for r, _ in graphs])
     recv = np.concatenate([np.asarray(r, dtype=np.int64) for r, _ in graphs]) + offsets
     send = np.concatenate([np.asarray(s, dtype=np.int64) for _, s in graphs]) + offsets
     g = coo_matrix((np.ones(len(recv), dtype=np.int8), (recv, send)), shape=(k * n, k * n))
     _, labels = connected_components(g, directed=True, connection="weak")
-    labels = labels.reshape(k, n)  # a component never spans two blocks: count distinct labels per row
+    labels = labels.reshape(-1, per)  # a component never spans two blocks: count distinct labels per row
     ordered = np.sort(labels, axis=1)
-    return 1 + np.count_nonzero(np.diff(ordered, axis=1), axis=1)
+    return (1 + np.count_nonzero(np.diff(ordered, axis=1), axis=1)).reshape(shape)

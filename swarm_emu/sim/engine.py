@@ -10,22 +10,27 @@ lockstep ``up`` reproduces it bit for bit.  A step k is
 
 Samples are recorded before the step: sample k is (t_k, eta_k, eta_dot_k), and
 the state after the last step closes the record.
+
+``simulate_batch`` runs several seeds of one swarm over an ideal link as one vectorised swarm of
+swarms (a block of vehicles each, no edge between blocks): each result is its seed's ``simulate``,
+bit for bit, at a fraction of the per-step cost (a campaign's chunks of seeds).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 from swarm_emu.results.linkstats import link_accounting
 from swarm_emu.scenario import Scenario, initial_states
-from swarm_emu.scenario.topology import Neighbours, weak_components_series
+from swarm_emu.scenario.topology import BRUTE_N, Neighbours, filter_in_range, weak_components_series
 from vehicle.consensus import formation_coords
 from vehicle.kernels import count_edges_k, law_k, step_k, wire_view_k
 
-__all__ = ["SimResult", "simulate"]
+__all__ = ["SimResult", "batchable", "simulate", "simulate_batch"]
 
 _COMPONENTS_BATCH = 256  # recorded samples whose connected components are counted in one call
 ENGINES = ("auto", "nodes", "compiled", "reference")  # simulate(engine=...)
@@ -95,36 +100,106 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
     if engine != "auto" or not (sc.link_spec.ideal and sc.tx_every == 1) or sc.parameters or sc.faults:
         return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop,
                                link_path=engine if engine in ("compiled", "reference") else "auto")
+    return _simulate_vectorised([sc], sc.steps if steps is None else steps, progress, record, stop)[0]
+
+
+def batchable(sc: Scenario) -> bool:
+    """Whether ``sc`` may run in a batch of seeds (``simulate_batch``): the vectorised path (an ideal link
+    sending every step, no schedule, no faults) with every pair a candidate edge (up to 64 vehicles, or
+    an unlimited range), so that a batch's edges are its swarms' edges side by side."""
+    return (sc.link_spec.ideal and sc.tx_every == 1 and not sc.parameters and not sc.faults
+            and (sc.count <= BRUTE_N or math.isinf(sc.link_spec.max_range_m)))
+
+
+def _same_swarm(a: Scenario, b: Scenario) -> bool:
+    """Whether a and b differ at most in their initial states (the seed's draw)."""
+    return (a.count == b.count and a.h_s == b.h_s and a.steps == b.steps and a.record_every == b.record_every
+            and a.ids == b.ids and a.gains == b.gains and a.core_limits == b.core_limits
+            and replace(a.link_spec, seed=0) == replace(b.link_spec, seed=0)  # (an ideal link draws nothing)
+            and np.array_equal(a.offsets, b.offsets))
+
+
+def simulate_batch(scs: list[Scenario], *, record: bool = True) -> list[SimResult]:
+    """Scenarios that differ only in their seed, run as one vectorised swarm of swarms: each its own
+    block of vehicles, no edge between blocks.  Each result equals ``simulate(sc)`` bit for bit: every
+    vehicle's law sums the same terms in the same order, and the integrator is per vehicle.  A campaign
+    of small swarms pays the per-step cost once a batch instead of once a point."""
+    if not scs:
+        return []
+    for sc in scs:
+        if not batchable(sc):
+            raise ValueError(f"{sc.name} (seed {sc.seed}) cannot run in a batch: it needs the node path or "
+                             f"a neighbour list ({sc.count} vehicles over a finite range)")
+        if not _same_swarm(scs[0], sc):
+            raise ValueError(f"{sc.name} (seed {sc.seed}) is not the swarm of seed {scs[0].seed}: a batch's "
+                             "scenarios may differ only in their seed")
+    return _simulate_vectorised(scs, scs[0].steps, None, record, None)
+
+
+class _Blocks:
+    """The edges of B swarms side by side (vehicles b * n .. b * n + n - 1 are swarm b's), sorted by
+    (receiver, sender) like each swarm's own: swarm b's candidates are its Neighbours', offset by b * n."""
+
+    def __init__(self, nb: Neighbours, swarms: int):
+        n = nb.n
+        self.n, self.rebuilds = n, 0
+        r0, s0, range0 = nb.candidates(np.zeros((n, 3)), np.zeros((n, 3)))  # (static: no positions read)
+        off = np.repeat(np.arange(swarms, dtype=np.intp) * n, len(r0))
+        self._recv, self._send = np.tile(r0, swarms) + off, np.tile(s0, swarms) + off
+        self._range_m = np.ascontiguousarray(np.tile(range0, swarms))
+        self._unlimited = bool(np.isinf(self._range_m).all())
+        self._cuts = np.arange(swarms + 1) * n
+
+    def edges(self, p_own: np.ndarray, p_heard: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._unlimited:
+            return self._recv, self._send
+        return filter_in_range(self._recv, self._send, p_own, p_heard, self._range_m)
+
+
+def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool, stop) -> list[SimResult]:
+    """The vectorised path over one scenario, or a batch of seeds of one (simulate_batch)."""
+    sc, nb_swarms = scs[0], len(scs)
     n, h = sc.count, sc.h_s
-    total = sc.steps if steps is None else steps
+    big = n * nb_swarms
     every = sc.record_every
-    H = sc.offsets
+    H = np.tile(sc.offsets, (nb_swarms, 1)) if nb_swarms > 1 else sc.offsets
     gains, limits = sc.gains, sc.core_limits
-    eta, eta_dot = initial_states(sc)
-    nb = Neighbours(sc.link_spec, sc.ids)
+    starts = [initial_states(s) for s in scs]
+    eta, eta_dot = (np.concatenate([e for e, _ in starts]), np.concatenate([v for _, v in starts])) \
+        if nb_swarms > 1 else starts[0]
+    one = Neighbours(sc.link_spec, sc.ids)
+    nb: Neighbours | _Blocks = _Blocks(one, nb_swarms) if nb_swarms > 1 else one
     ts: list[float] = []
     etas: list[np.ndarray] = []
     rates: list[np.ndarray] = []
-    n_edges: list[int] = []
-    comps: list[int] = []
+    n_edges: list[np.ndarray] = []  # (B,) per block of samples: each swarm's edges in range
+    comps: list[np.ndarray] = []  # (B,) per block of samples: each swarm's weakly connected components
     graphs: list[tuple[np.ndarray, np.ndarray]] = []  # recorded edges whose components are still to count
-    delivered = 0
+
+    def count_components() -> None:
+        if graphs:
+            comps.append(weak_components_series(big, graphs, block=n))
+            if nb_swarms == 1:
+                n_edges.append(np.array([[len(r)] for r, _ in graphs]))
+            else:  # each sample's edges per swarm: one count over the block's (sample, swarm) cells
+                cell = np.concatenate([r // n + i * nb_swarms for i, (r, _) in enumerate(graphs)])
+                n_edges.append(np.bincount(cell, minlength=len(graphs) * nb_swarms).reshape(-1, nb_swarms))
+            graphs.clear()
 
     def sample(k: int, recv: np.ndarray, send: np.ndarray) -> None:
         ts.append(k * h)
         etas.append(eta)
         rates.append(eta_dot)
-        n_edges.append(len(recv))
         graphs.append((recv, send))
         if len(graphs) >= _COMPONENTS_BATCH:
-            comps.extend(weak_components_series(n, graphs))
-            graphs.clear()
+            count_components()
 
+    delivered = 0
     recv = send = np.empty(0, dtype=np.intp)
     interrupted = False
     g, lim = gains, limits
     # per directed pair, frames delivered (edges in range): the books of an ideal link, for MAVLink-sized swarms
-    pair_delivered = np.zeros(n * n, dtype=np.int64) if n <= _BOOKS_MAX_N else None
+    pair_delivered = np.zeros(big * big, dtype=np.int64) if n <= _BOOKS_MAX_N else None
     for k in range(total):
         if stop is not None and stop():
             total, interrupted = k, True
@@ -133,10 +208,10 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
         own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
         heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
-        u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, n)
+        u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, big)
         delivered += len(recv)
         if pair_delivered is not None:
-            count_edges_k(recv, send, n, pair_delivered)
+            count_edges_k(recv, send, big, pair_delivered)
         if record and k % every == 0:
             sample(k, recv, send)
         eta, eta_dot = step_k(eta, eta_dot, u, h, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2,
@@ -147,24 +222,42 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
         eta_w, _ = wire_view_k(eta, eta_dot)
         recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
         sample(total, recv, send)
-        comps.extend(weak_components_series(n, graphs))
+        count_components()
     else:
         ts, etas, rates = [total * h], [eta], [eta_dot]
-        n_edges, comps = [len(recv)], [0]
+        each = np.bincount(recv // n, minlength=nb_swarms) if nb_swarms > 1 else np.array([len(recv)])
+        n_edges, comps = [each[None, :]], [np.zeros((1, nb_swarms), dtype=int)]
+    t, eta_all, rate_all = np.array(ts), np.array(etas), np.array(rates)
+    edges_kb, comps_kb = np.concatenate(n_edges), np.concatenate(comps)
     frames = n * (n - 1) * total
-    link = {"frames": frames, "delivered": delivered, "dropped": {"out_of_range": frames - delivered} if frames > delivered else {},
-            "delivery_ratio": delivered / frames if frames else None, "delay_p50_ms": 0.0, "delay_p99_ms": 0.0}
-    books = None
-    if pair_delivered is not None:
-        m = pair_delivered.reshape(n, n).tolist()
+    out = []
+    for b, s in enumerate(scs):
+        lo = b * n
+        if pair_delivered is not None:
+            m_np = pair_delivered.reshape(big, big)[lo:lo + n, lo:lo + n]
+            got = int(m_np.sum())
+        else:
+            m_np, got = None, delivered
+        link = {"frames": frames, "delivered": got,
+                "dropped": {"out_of_range": frames - got} if frames > got else {},
+                "delivery_ratio": got / frames if frames else None, "delay_p50_ms": 0.0, "delay_p99_ms": 0.0}
+        out.append(SimResult(t=t, eta=eta_all[:, lo:lo + n] if nb_swarms > 1 else eta_all,
+                             eta_dot=rate_all[:, lo:lo + n] if nb_swarms > 1 else rate_all,
+                             edges=edges_kb[:, b], components=comps_kb[:, b], rebuilds=nb.rebuilds,
+                             link=link, interrupted=interrupted,
+                             books=None if m_np is None else _ideal_books(s, total, m_np.tolist())))
+    return out
 
-        def books() -> dict:
-            return link_accounting({v: total for v in sc.ids}, {
-                i + 1: {j + 1: {"admitted": total, "delivered": m[i][j], "out_of_range": total - m[i][j],
-                                "in_flight": 0} for j in range(n) if j != i} for i in range(n)})
-    return SimResult(t=np.array(ts), eta=np.array(etas), eta_dot=np.array(rates), edges=np.array(n_edges),
-                     components=np.array(comps), rebuilds=nb.rebuilds, link=link, interrupted=interrupted,
-                     books=books)
+
+def _ideal_books(sc: Scenario, total: int, m: list[list[int]]) -> Callable[[], dict]:
+    """How to make an ideal link's books from m[i][j], frames i had from j (made when first asked for)."""
+    n = sc.count
+
+    def books() -> dict:
+        return link_accounting({v: total for v in sc.ids}, {
+            i + 1: {j + 1: {"admitted": total, "delivered": m[i][j], "out_of_range": total - m[i][j],
+                            "in_flight": 0} for j in range(n) if j != i} for i in range(n)})
+    return books
 
 
 _DECISION_BLOCK = 50  # steps of decision records counted (and handed to on_decisions) at once

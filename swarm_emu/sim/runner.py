@@ -14,9 +14,9 @@ from swarm_emu.results.metrics import summarize
 from swarm_emu.results.progress import Progress
 from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir, scenario_folders
 from swarm_emu.scenario import Scenario, with_overrides
-from swarm_emu.sim.engine import simulate
+from swarm_emu.sim.engine import simulate, simulate_batch
 
-__all__ = ["run_sim", "sim_summary", "perfect_link_baseline"]
+__all__ = ["run_sim", "sim_summary", "sim_summaries", "perfect_link_baseline"]
 
 
 def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
@@ -57,6 +57,22 @@ def sim_summary(sc: Scenario, stop: Any = None) -> dict[str, Any]:
                                  extra=extra, unfinished=["interrupted"] if res.interrupted else [],
                                  link_stats=res.link_stats)
     return summary
+
+
+def sim_summaries(scs: list[Scenario]) -> list[dict[str, Any]]:
+    """``sim_summary`` of each of several seeds of one swarm, simulated as one batch
+    (engine.simulate_batch: the same numbers; each summary's wall_time_s is its share of the batch's)."""
+    from swarm_emu.results.close import compose_summary
+
+    t0 = time.perf_counter()
+    results = simulate_batch(scs)
+    wall = (time.perf_counter() - t0) / len(scs)
+    out = []
+    for sc, res in zip(scs, results):
+        summary, _ = compose_summary(sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
+                                     extra=_extra(sc, res, wall), unfinished=[], link_stats=res.link_stats)
+        out.append(summary)
+    return out
 
 
 MAX_TRAJECTORY_BYTES = 2 * 1024**3  # a trajectory.csv past this is written only with --force
