@@ -101,9 +101,10 @@ def bench_sweep(quick: bool = False) -> dict[str, Any]:
         print(f"  {rows} sim points of seven.yaml, `swarm-emu sweep` (embedded cluster, {os.cpu_count()} workers, "
               f"seeds batched): {wall:.1f} s, {rows / wall:.1f} points/s", flush=True)
         solo = _campaign(work, "seven-alone", seven, n_points, axes="batch: false\n")
-        wall = _sweep(solo, work / "alone")
-        out["embedded_alone"] = {"points": rows, "wall_s": wall, "points_per_s": rows / wall}
-        print(f"  the same, each point alone (batch: false): {wall:.1f} s, {rows / wall:.1f} points/s", flush=True)
+        wall_solo = _sweep(solo, work / "alone")
+        out["embedded_alone"] = {"points": rows, "wall_s": wall_solo, "points_per_s": rows / wall_solo}
+        print(f"  the same, each point alone (batch: false): {wall_solo:.1f} s, {rows / wall_solo:.1f} points/s",
+              flush=True)
 
         shell = 0.0
         sc = load_scenario(seven)
