@@ -26,7 +26,7 @@ from typing import NamedTuple  # noqa: E402
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
-__all__ = ["StepParams", "to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
+__all__ = ["StepParams", "to_wire_k", "from_wire_k", "wire_view_k", "law_k", "law_rows_k", "step_k", "edges_in_range_k",
            "settle_ideal_k", "control_k", "count_edges_k", "KERNELS", "warm_up"]
 
 class StepParams(NamedTuple):
@@ -133,22 +133,39 @@ def _sig(s, rho):
     return math.copysign(math.pow(abs(s), rho), s)
 
 
+@njit(cache=True, inline="always")
+def _add_edge(u, i, j, own, heard, a, b, chi_x, chi_v):
+    """u[i] += the term of eq. (1.2) of edge (i <- j): a sig(x_j - x_i)^chi_x + b sig(v_j - v_i)^chi_v
+    (attitude differences wrapped).  The law's one formula: law_k and law_rows_k both add it."""
+    for k in range(6):
+        dx = heard[j, k] - own[i, k]
+        if k >= 3:
+            if dx > _PI:
+                dx -= _TWO_PI
+            elif dx <= -_PI:
+                dx += _TWO_PI
+        dv = heard[j, 6 + k] - own[i, 6 + k]
+        u[i, k] += a * _sig(dx, chi_x) + b * _sig(dv, chi_v)
+
+
 @njit(cache=True)
 def law_k(recv, send, own, heard, a, b, chi_x, chi_v, n):
     """u (n, 6) of eq. (1.2): for each edge (recv <- send), in edge order, add
     a sig(x_j - x_i)^chi_x + b sig(v_j - v_i)^chi_v (attitude differences wrapped)."""
     u = np.zeros((n, 6))
     for e in range(recv.shape[0]):
-        i, j = recv[e], send[e]
-        for k in range(6):
-            dx = heard[j, k] - own[i, k]
-            if k >= 3:
-                if dx > _PI:
-                    dx -= _TWO_PI
-                elif dx <= -_PI:
-                    dx += _TWO_PI
-            dv = heard[j, 6 + k] - own[i, 6 + k]
-            u[i, k] += a * _sig(dx, chi_x) + b * _sig(dv, chi_v)
+        _add_edge(u, recv[e], send[e], own, heard, a, b, chi_x, chi_v)
+    return u
+
+
+@njit(cache=True)
+def law_rows_k(recv, send, own, heard, gains, n):
+    """law_k with each receiver's own gains: gains (n, 4) rows (a, b, chi_x, chi_v) (a batch of swarms
+    whose gains differ, sim.engine.simulate_batch); the same terms in the same order."""
+    u = np.zeros((n, 6))
+    for e in range(recv.shape[0]):
+        i = recv[e]
+        _add_edge(u, i, send[e], own, heard, gains[i, 0], gains[i, 1], gains[i, 2], gains[i, 3])
     return u
 
 
@@ -320,7 +337,7 @@ def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_from_m, cur_us
     return keep
 
 
-KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "step_k", "edges_in_range_k",
+KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "law_rows_k", "step_k", "edges_in_range_k",
            "settle_ideal_k", "control_k", "count_edges_k")
 
 
@@ -333,6 +350,7 @@ def warm_up() -> None:
     wire_view_k(eta, eta)
     idx = np.zeros(1, dtype=np.int64)
     law_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), 1.0, 1.0, 0.3, 0.3, 2)
+    law_rows_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), np.ones((2, 4)), 2)
     step_k(eta, eta, eta, 0.02, math.inf, math.inf, math.inf, 1.0)
     edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), np.ones(1))
     count_edges_k(idx.astype(np.intp), idx.astype(np.intp) + 1, 2, np.zeros(4, dtype=np.int64))

@@ -36,7 +36,7 @@ def up_timeout_s(scenario: dict[str, Any]) -> float:
 
 def run_points(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Run several points (a chunk of a large sim campaign: one task, one round trip).  Consecutive sim
-    points that differ only in their seed, over an ideal link, run as one batch (sim.engine.simulate_batch:
+    points that differ only in their seed and gains, over an ideal link, run as one batch (sim.engine.simulate_batch:
     the same rows, a fraction of the time); the rest one after the other."""
     out: list[dict[str, Any]] = []
     i = 0
@@ -49,12 +49,16 @@ def run_points(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+_BATCH_FREE = ("seed", "control")  # what points of one batch may differ in (sim.engine.simulate_batch)
+
+
 def _seeds_of_one(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    """Whether points a and b may share a batch: sim points, summaries only, the same scenario but its seed."""
+    """Whether points a and b may share a batch: sim points, summaries only, the same scenario but for
+    its seed and gains."""
     if not (a["mode"] == b["mode"] == "sim" and a["keep"] == b["keep"] == "summary" and a.get("batch", True)):
         return False
     sa, sb = a["scenario"], b["scenario"]
-    return sa.keys() == sb.keys() and all(sa[k] == sb[k] for k in sa if k != "seed")
+    return sa.keys() == sb.keys() and all(sa[k] == sb[k] for k in sa if k not in _BATCH_FREE)
 
 
 def _batch(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:

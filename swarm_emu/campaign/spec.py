@@ -96,8 +96,8 @@ class Campaign(Section, kw_only=True):
     metrics: Union[list[str], None] = None
     expect: list[Expectation] = []
     keep: Literal["summary", "all"] = "summary"
-    batch: Annotated[bool, Meta(description="sim points that differ only in their seed, over an ideal link, run "
-                                "as one vectorised batch (the same rows); false runs each point alone")] = True
+    batch: Annotated[bool, Meta(description="sim points that differ only in their seed and gains (control), over an "
+                                "ideal link, run as one vectorised batch (the same rows); false runs each point alone")] = True
 
 
 def json_schema() -> dict[str, Any]:

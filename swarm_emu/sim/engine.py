@@ -11,7 +11,7 @@ lockstep ``up`` reproduces it bit for bit.  A step k is
 Samples are recorded before the step: sample k is (t_k, eta_k, eta_dot_k), and
 the state after the last step closes the record.
 
-``simulate_batch`` runs several seeds of one swarm over an ideal link as one vectorised swarm of
+``simulate_batch`` runs several seeds (and gains) of one swarm over an ideal link as one vectorised swarm of
 swarms (a block of vehicles each, no edge between blocks): each result is its seed's ``simulate``,
 bit for bit, at a fraction of the per-step cost (a campaign's chunks of seeds).
 """
@@ -28,7 +28,7 @@ from swarm_emu.results.linkstats import link_accounting
 from swarm_emu.scenario import Scenario, initial_states
 from swarm_emu.scenario.topology import BRUTE_N, Neighbours, filter_in_range, weak_components_series
 from vehicle.consensus import formation_coords
-from vehicle.kernels import count_edges_k, law_k, step_k, wire_view_k
+from vehicle.kernels import count_edges_k, law_k, law_rows_k, step_k, wire_view_k
 
 __all__ = ["SimResult", "batchable", "simulate", "simulate_batch"]
 
@@ -112,16 +112,17 @@ def batchable(sc: Scenario) -> bool:
 
 
 def _same_swarm(a: Scenario, b: Scenario) -> bool:
-    """Whether a and b differ at most in their initial states (the seed's draw)."""
+    """Whether a and b differ at most in their initial states (the seed's draw) and their gains."""
     return (a.count == b.count and a.h_s == b.h_s and a.steps == b.steps and a.record_every == b.record_every
-            and a.ids == b.ids and a.gains == b.gains and a.core_limits == b.core_limits
+            and a.ids == b.ids and a.core_limits == b.core_limits
             and replace(a.link_spec, seed=0) == replace(b.link_spec, seed=0)  # (an ideal link draws nothing)
             and np.array_equal(a.offsets, b.offsets))
 
 
 def simulate_batch(scs: list[Scenario], *, record: bool = True) -> list[SimResult]:
-    """Scenarios that differ only in their seed, run as one vectorised swarm of swarms: each its own
-    block of vehicles, no edge between blocks.  Each result equals ``simulate(sc)`` bit for bit: every
+    """Scenarios that differ only in their seed and their gains (``control``), run as one vectorised
+    swarm of swarms: each its own block of vehicles, no edge between blocks, each vehicle with its
+    swarm's gains (kernels.law_rows_k).  Each result equals ``simulate(sc)`` bit for bit: every
     vehicle's law sums the same terms in the same order, and the integrator is per vehicle.  A campaign
     of small swarms pays the per-step cost once a batch instead of once a point."""
     if not scs:
@@ -132,7 +133,7 @@ def simulate_batch(scs: list[Scenario], *, record: bool = True) -> list[SimResul
                              f"a neighbour list ({sc.count} vehicles over a finite range)")
         if not _same_swarm(scs[0], sc):
             raise ValueError(f"{sc.name} (seed {sc.seed}) is not the swarm of seed {scs[0].seed}: a batch's "
-                             "scenarios may differ only in their seed")
+                             "scenarios may differ only in their seed and gains")
     return _simulate_vectorised(scs, scs[0].steps, None, record, None)
 
 
@@ -164,6 +165,9 @@ def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool
     every = sc.record_every
     H = np.tile(sc.offsets, (nb_swarms, 1)) if nb_swarms > 1 else sc.offsets
     gains, limits = sc.gains, sc.core_limits
+    rows = None  # each vehicle's gains (a, b, chi_x, chi_v), when a batch's swarms differ in them
+    if any(s.gains != gains for s in scs):
+        rows = np.repeat(np.array([[s.gains.a, s.gains.b, s.gains.chi_x, s.gains.chi_v] for s in scs]), n, axis=0)
     starts = [initial_states(s) for s in scs]
     eta, eta_dot = (np.concatenate([e for e, _ in starts]), np.concatenate([v for _, v in starts])) \
         if nb_swarms > 1 else starts[0]
@@ -208,7 +212,8 @@ def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool
         recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
         own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
         heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
-        u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, big)
+        u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, big) if rows is None else \
+            law_rows_k(recv, send, own, heard, rows, big)
         delivered += len(recv)
         if pair_delivered is not None:
             count_edges_k(recv, send, big, pair_delivered)

@@ -48,6 +48,19 @@ def test_a_batch_of_seeds_equals_each_seed_run_alone_bit_for_bit(path, keys):
     assert not np.array_equal(batch[0].eta, batch[1].eta)
 
 
+def test_a_batch_of_gains_and_seeds_equals_each_run_alone_bit_for_bit():
+    base = _seeds("seven.yaml", [4], duration_s=6.0)[0]
+    scs = [with_overrides(base, "the test", seed=s, control={"a": a, "b": b, "chi_x": x, "chi_v": v})
+           for s, (a, b, x, v) in enumerate([(1.0, 1.0, 0.3, 0.3), (2.5, 0.5, 0.3, 0.3), (1.0, 1.0, 0.7, 0.2),
+                                              (0.2, 3.0, 0.9, 0.9)])]
+    batch = simulate_batch(scs)
+    for sc, got in zip(scs, batch):
+        _same(simulate(sc), got)
+    same_seed = [with_overrides(sc, "the test", seed=4) for sc in scs[:2]]  # only the gains differ
+    a, b = simulate_batch(same_seed)
+    assert np.array_equal(a.eta[0], b.eta[0]) and not np.array_equal(a.eta[-1], b.eta[-1])
+
+
 def test_a_batch_cut_at_a_range_counts_each_swarms_edges_and_components_alone():
     scs = _seeds("line-five.yaml", range(6), duration_s=20.0, **{"link": {"range_m": 12.0}})
     batch = simulate_batch(scs)
@@ -69,7 +82,7 @@ def test_a_batch_of_one_is_the_run_and_the_summaries_are_sim_summary_but_the_wal
 def test_a_batch_refuses_scenarios_that_differ_in_more_than_the_seed_or_need_the_node_path():
     a, b = _seeds("seven.yaml", [1, 2], duration_s=5.0)
     longer = with_overrides(b, "the test", duration_s=6.0)
-    with pytest.raises(ValueError, match="may differ only in their seed"):
+    with pytest.raises(ValueError, match="may differ only in their seed and gains"):
         simulate_batch([a, longer])
     lossy = load_scenario(ROOT / "scenarios" / "seven-lossy-ramp.yaml")
     assert not batchable(lossy)
@@ -118,7 +131,7 @@ def test_a_chunk_of_seeds_gives_the_rows_of_its_points_one_at_a_time(tmp_path, m
     assert len({r["summary"]["final_formation_error_m"] for r in batched}) == 4  # four seeds, four runs
 
 
-def test_a_chunk_that_cannot_batch_runs_each_point_alone_with_its_own_row(tmp_path):
+def test_a_chunk_that_cannot_batch_runs_each_point_alone_with_its_own_row(tmp_path, monkeypatch):
     lossy = _tasks(tmp_path, "seven-lossy-ramp.yaml", 2)  # the node path: never batched
     assert _rows(run_points(lossy)) == _rows([run_point(t) for t in lossy])
     # a seed whose initial draw fails fails its own row, in a batch or alone
@@ -126,6 +139,16 @@ def test_a_chunk_that_cannot_batch_runs_each_point_alone_with_its_own_row(tmp_pa
     rows = run_points(boxed)
     assert [r["status"] for r in rows] == ["error"] * 3
     assert all("never gave a connected graph" in r["error"] for r in rows)
+    # an axis over the gains batches too, with the same rows as alone
+    import swarm_emu.sim.runner as runner
+
+    batches: list[int] = []
+    monkeypatch.setattr(runner, "simulate_batch", lambda scs: batches.append(len(scs)) or simulate_batch(scs))
+    gains = _tasks(tmp_path, "seven.yaml", 2, extra="axes: {control.a: [0.5, 2.0]}\n")
+    assert len({t["scenario"]["control"]["a"] for t in gains}) == 2
+    assert _rows(run_points(gains)) == _rows([run_point(t) for t in gains])
+    assert batches == [4]  # two gains times two seeds: one batch
+    monkeypatch.undo()
     # batch: false runs each alone: the same rows
     solo = _tasks(tmp_path, "seven.yaml", 3, batch=False)
     assert _rows(run_points(solo)) == _rows(run_points(_tasks(tmp_path, "seven.yaml", 3)))
