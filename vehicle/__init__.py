@@ -15,7 +15,8 @@ Division of labour:
     loop        the node driven by a clock over a transport: what both clocks share
     clock       the Clock (lockstep or real time), decided once, and its two strategies
     loopstats   what a loop measures of itself (lateness, delivery error rings, percentiles)
-    delivery    the node's link path: the compiled one or the reference, and its decisions
+    delivery    the reference link path of one receiver (ReferenceLink), which rxlink is held to
+    held        the frames an ideal link holds, heard and not yet due
     rxlink      the compiled link path of one receiver (decide, deliver), held to link.model's reference
     linkbatch   one frame's fate at many receivers, compiled (shared with swarm-emu channel)
     faults      a vehicle's faults and the link faults it applies to what it hears

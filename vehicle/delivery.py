@@ -1,103 +1,135 @@
-"""The link path of a vehicle, any link but an ideal one on the step's fast path: functions of the
-``Node``, kept here to keep that module small.
+"""The reference link path of one receiver: ``link.model.LinkReceiver`` deciding frame by frame, in Python.
 
-    link_step       at a step: the frames heard, sampled by now, decided with the receiver's position
-                    now; those whose modelled arrival has come delivered (range re-checked)
-    take_decisions  the decisions since the last call, as link.model.DECISION_DTYPE rows
-    set_link        a new link specification (a parameter set; faults begun live on top)
+    ReferenceLink   the same interface as the compiled path (``vehicle.rxlink.RxLink``): hold what is
+                    heard, decide the frames sampled by now, deliver those due (range re-checked), the
+                    decisions since the last call, the books per sender, dropping held frames (a radio
+                    that is off, a sender that left), a new specification
 
-by the compiled path (``vehicle.rxlink``), or, with ``NodeConfig.link_path == "reference"``, by
-``link.model.LinkReceiver`` frame by frame in Python (``decide_sent``, ``deliver_due``), which the
-compiled path is held to."""
+A Node runs it when ``NodeConfig.link_path == "reference"``; the compiled path is held to it frame by
+frame (tests/unit/test_rxlink.py).  It owns its state: the frames heard and not decided, the heap of
+frames decided and not yet due, the decisions not yet taken and its books.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import heapq
-from typing import TYPE_CHECKING, cast
+from collections import Counter
 
 import numpy as np
 
-from link.model import LinkSpec, decision_rows
+from link.model import Decision, LinkReceiver, LinkSpec, decision_rows
 
-if TYPE_CHECKING:
-    from link.model import LinkReceiver
-    from vehicle.node import Node
-
-__all__ = ["link_step", "take_decisions", "set_link", "decide_sent", "deliver_due"]
+__all__ = ["ReferenceLink"]
 
 
+class ReferenceLink:
+    """The link model of receiver ``dst`` among the swarm ``ids`` (slot order), decided in Python."""
 
-def link_step(self: "Node", now_us: int, p_own: np.ndarray) -> None:
-    """Put the frames sent by now to the link model (receiver's position now), then deliver what is due."""
-    if self.rxlink is not None:
-        self.rxlink.decide(now_us, p_own)
-        self.just_delivered = self.rxlink.deliver(now_us, p_own, self.cur_usec, self.cur_fields)
-    else:
-        decide_sent(self, now_us, p_own)
-        self.just_delivered = np.array(deliver_due(self, now_us, p_own), dtype=np.int64)
+    def __init__(self, spec: LinkSpec, ids, dst: int):
+        self.ids = np.asarray(ids, dtype=np.int64)
+        self.slot_of = {int(v): s for s, v in enumerate(self.ids.tolist())}
+        self.model = LinkReceiver(spec, dst)
+        self.undecided: dict[int, list] = {}  # per sender: frames heard (vehicle.codec.Heard), not decided
+        self.deliveries: list[tuple] = []  # heap of (deliver_at_usec, sender, sample usec, frame, decision)
+        self.decisions: list[Decision] = []  # decisions not yet taken
+        self.arrival_drops: list[Decision] = []  # decided frames lost on arrival (out of range by then)
+        self.counts: Counter = Counter()  # (sender, final reason) -> frames
 
+    def set_spec(self, spec: LinkSpec, live: tuple = ()) -> None:
+        """A new specification, with the link faults begun live on top."""
+        self.model.spec = dataclasses.replace(spec, faults=spec.faults + tuple(live)) if live else spec
 
-def take_decisions(self: "Node") -> np.ndarray | None:
-    if self.rxlink is not None:
-        return self.rxlink.take_log()
-    if not (self.decisions or self.arrival_drops):
-        return None
-    out = decision_rows(self.decisions, self.arrival_drops)
-    self.decisions, self.arrival_drops = [], []
-    return out
+    def hold(self, heard: list) -> None:
+        """Frames admitted (Heard), each to be decided at the first step whose time has come."""
+        for h in heard:
+            self.undecided.setdefault(h.sysid, []).append(h)
 
-
-def set_link(self: "Node", spec: LinkSpec, live: tuple = ()) -> None:
-    if self.rxlink is not None:
-        self.rxlink.set_spec(spec, tuple(live))
-    elif self.link is not None:
-        self.link.spec = dataclasses.replace(spec, faults=spec.faults + tuple(live)) if live else spec
-
-def decide_sent(self: "Node", now_us: int, p_own: np.ndarray) -> None:
-    """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
-    p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
-    link = cast("LinkReceiver", self.link)  # (the reference path's: these run on it only)
-    for s in sorted(self.undecided):
-        frames = self.undecided[s]
-        if not frames:
-            continue
-        keep = []
-        for hf in frames:
-            if hf.time_usec > now_us:
-                keep.append(hf)
+    def decide(self, now_us: int, p_own: np.ndarray) -> None:
+        """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
+        p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
+        link = self.model
+        for s in sorted(self.undecided):
+            frames = self.undecided[s]
+            if not frames:
                 continue
-            d = link.decide(s, hf.seq, hf.time_usec * 1e-6, hf.nbytes, hf.position, p)
-            self.decisions.append(d)
-            if not d.delivered:
-                self._link_counts[(s, d.reason)] += 1
-            else:
-                at = hf.time_usec + int(round(d.delay_s * 1e6))
-                heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
-                if link.copy_s is not None:  # a duplicate fault: the same frame once more, later
-                    self._link_counts[(s, "duplicate")] += 1
-                    heapq.heappush(self.deliveries, (at + int(round(link.copy_s * 1e6)), s, hf.time_usec,
-                                                     hf, d._replace(reason="duplicate")))
-        self.undecided[s] = keep
+            keep = []
+            for hf in frames:
+                if hf.time_usec > now_us:
+                    keep.append(hf)
+                    continue
+                d = link.decide(s, hf.seq, hf.time_usec * 1e-6, hf.nbytes, hf.position, p)
+                self.decisions.append(d)
+                if not d.delivered:
+                    self.counts[(s, d.reason)] += 1
+                else:
+                    at = hf.time_usec + int(round(d.delay_s * 1e6))
+                    heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
+                    if link.copy_s is not None:  # a duplicate fault: the same frame once more, later
+                        self.counts[(s, "duplicate")] += 1
+                        heapq.heappush(self.deliveries, (at + int(round(link.copy_s * 1e6)), s, hf.time_usec,
+                                                         hf, d._replace(reason="duplicate")))
+            self.undecided[s] = keep
 
-def deliver_due(self: "Node", now_us: int, p_own: np.ndarray) -> list[int]:
-    """Deliver every decided frame due by now_us (range re-checked against p_own); their modelled times."""
-    p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
-    done = []
-    link = cast("LinkReceiver", self.link)
-    while self.deliveries and self.deliveries[0][0] <= now_us:
-        at, s, sample_us, hf, d = heapq.heappop(self.deliveries)
-        done.append(at)
-        if d.delay_s > 0 and not link.still_in_range(d, hf.position, p):
-            if d.reason != "duplicate":  # (a copy is in the books once, as made)
-                self.arrival_drops.append(d)
-                self._link_counts[(s, "out_of_range_at_arrival")] += 1
-            continue
-        if d.reason != "duplicate":  # (a copy is in the books as "duplicate", counted when made)
-            self._link_counts[(s, "delivered")] += 1
-        j = self.slot_of[s]
-        if sample_us > self.cur_usec[j]:
-            self.cur_usec[j] = sample_us
-            self.cur_fields[j] = hf.fields
-    return done
+    def deliver(self, now_us: int, p_own: np.ndarray, cur_usec: np.ndarray, cur_fields: np.ndarray) -> np.ndarray:
+        """Deliver every decided frame due by now_us (range re-checked against p_own) into the newest
+        state per slot (cur_usec, cur_fields); their modelled arrival times (us)."""
+        p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
+        done = []
+        while self.deliveries and self.deliveries[0][0] <= now_us:
+            at, s, sample_us, hf, d = heapq.heappop(self.deliveries)
+            done.append(at)
+            if d.delay_s > 0 and not self.model.still_in_range(d, hf.position, p):
+                if d.reason != "duplicate":  # (a copy is in the books once, as made)
+                    self.arrival_drops.append(d)
+                    self.counts[(s, "out_of_range_at_arrival")] += 1
+                continue
+            if d.reason != "duplicate":  # (a copy is in the books as "duplicate", counted when made)
+                self.counts[(s, "delivered")] += 1
+            j = self.slot_of[s]
+            if sample_us > cur_usec[j]:
+                cur_usec[j] = sample_us
+                cur_fields[j] = hf.fields
+        return np.array(done, dtype=np.int64)
 
+    def take_log(self) -> np.ndarray | None:
+        """The decisions recorded since the last call (link.model.DECISION_DTYPE rows), or None."""
+        if not (self.decisions or self.arrival_drops):
+            return None
+        out = decision_rows(self.decisions, self.arrival_drops)
+        self.decisions, self.arrival_drops = [], []
+        return out
+
+    def accounts(self) -> list[dict[str, int]]:
+        """Per slot: frames in flight (heard and not decided, or decided and not yet due; a duplicate's
+        copies not counted) and what became of the rest, by reason."""
+        out: list[dict[str, int]] = [{"in_flight": 0} for _ in self.ids]
+        for s, frames in self.undecided.items():
+            out[self.slot_of[s]]["in_flight"] += len(frames)
+        for d in self.deliveries:
+            if d[4].reason != "duplicate":
+                out[self.slot_of[d[1]]]["in_flight"] += 1
+        for (s, reason), n in self.counts.items():
+            row = out[self.slot_of[s]]
+            row[reason] = row.get(reason, 0) + n
+        return out
+
+    def drop_held(self, now_us: int | None = None, slot: int | None = None, reason: str | None = None) -> np.ndarray:
+        """Frames dropped: those heard and sampled by now_us (a radio that is off), or every frame of
+        sender ``slot`` heard or decided (it left the swarm); counted as ``reason`` if given.  Returns
+        the count per slot (a duplicate's copies not counted)."""
+        dropped = np.zeros(len(self.ids), dtype=np.int64)
+        for s, frames in self.undecided.items():
+            j = self.slot_of[s]
+            keep = [hf for hf in frames if hf.time_usec > now_us] if slot is None else ([] if j == slot else frames)
+            dropped[j] += len(frames) - len(keep)
+            self.undecided[s] = keep
+        if slot is not None:
+            s = int(self.ids[slot])
+            dropped[slot] += sum(1 for d in self.deliveries if d[1] == s and d[4].reason != "duplicate")
+            self.deliveries = [d for d in self.deliveries if d[1] != s]
+            heapq.heapify(self.deliveries)
+        if reason is not None:
+            for j in np.flatnonzero(dropped).tolist():
+                self.counts[(int(self.ids[j]), reason)] += int(dropped[j])
+        return dropped

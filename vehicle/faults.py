@@ -5,7 +5,10 @@
     step_params     thruster: its acceleration limit cut to a fraction while the fault lasts (0: none at all)
     inject, clear   a fault begun or ended now, live (a ground station's MAV_CMD_INJECT_FAILURE)
     drop_held       an ideal link's held frames that a blackout, partition or one_way hits, dropped
+    link_inject, link_clear   a link fault begun or ended live
     apply_schedule  the scenario's ``parameters`` due by this step, set before it (vehicle.params)
+    FaultState      what a vehicle's faults keep between steps (the stuck state, the ideal link's drops,
+                    the link faults begun live); the rest is the Node's public state and methods
 
 ``NodeConfig.faults`` holds (k0, k1, kind, value): the fault is on for steps k0 <= k < k1, the same in
 ``sim`` and in every vehicle process, so lockstep runs with faults stay equal.
@@ -13,7 +16,8 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, cast
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -21,11 +25,29 @@ if TYPE_CHECKING:
     from vehicle.kernels import StepParams
     from vehicle.node import Node
 
-__all__ = ["link_inject", "link_clear", "broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
+__all__ = ["FaultState", "link_inject", "link_clear", "broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
 
 # the vehicle faults that can be begun live, and how their value is given; radio_off (a ground station's
 # MAVLINK_SIGNAL OFF, real time only): the vehicle sends no state and takes none, as a blackout of it
 LIVE = {"thruster": "fraction", "wrong": "bias_m", "stuck": None, "radio_off": None}
+
+
+@dataclass
+class FaultState:
+    """What a vehicle's faults keep between steps."""
+
+    # ideal link with faults that drop frames whole: (reason, t0 us, t1 us, senders' slots it blocks)
+    drops: list[tuple[str, float, float, np.ndarray]] = field(default_factory=list)
+    stuck: tuple | None = None  # stuck fault: (its k0, the state it keeps sending)
+    live_links: list = field(default_factory=list)  # link faults begun live (link_inject)
+    base_drops: list | None = None  # the ideal link's drops before them
+
+    @classmethod
+    def of(cls, cfg: Any, ids: list[int], ideal: bool) -> "FaultState":
+        """A vehicle's, at its start (``cfg``: its NodeConfig; ``ids``: the swarm's, in slot order)."""
+        drops = [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, cfg.vid) in f.pairs for s in ids]))
+                 for f in cfg.link.drop_faults(cfg.vid)] if ideal else []
+        return cls(drops=drops)
 
 
 def muted(node: "Node") -> bool:
@@ -36,24 +58,10 @@ def muted(node: "Node") -> bool:
 
 def drop_heard(node: "Node", now_us: int) -> None:
     """radio_off: what the node heard, due by now, dropped (reason blackout) instead of used."""
-    n = node._n_held
-    if n:
-        hit = node._held_usec[:n] <= now_us
-        if hit.any():
-            counts = node._dropped_n.setdefault("blackout", np.zeros(len(node.ids), dtype=np.int64))
-            np.add.at(counts, node._held_slot[:n][hit], 1)
-            stay = ~hit
-            m = int(stay.sum())
-            for buf in (node._held_usec, node._held_slot, node._held_fields):
-                buf[:m] = buf[:n][stay]
-            node._n_held = m
+    usec, _ = node.held_frames()
+    node.drop_held_frames(usec <= now_us, "blackout")
     if node.rxlink is not None:
         node.rxlink.drop_held(now_us=now_us, reason="blackout")
-    for s, frames in node.undecided.items():
-        keep = [hf for hf in frames if hf.time_usec > now_us]
-        if len(keep) != len(frames):
-            node._link_counts[(s, "blackout")] += len(frames) - len(keep)
-            node.undecided[s] = keep
 
 
 def broadcast(node: "Node", eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -64,15 +72,16 @@ def broadcast(node: "Node", eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.nd
                 eta = eta.copy()
                 eta[:3] += value
             elif kind == "stuck":
-                if node._stuck is None or node._stuck[0] != k0:
-                    node._stuck = (k0, eta.copy(), eta_dot.copy())
-                eta, eta_dot = node._stuck[1], node._stuck[2]
+                fs = node.fault_state
+                if fs.stuck is None or fs.stuck[0] != k0:
+                    fs.stuck = (k0, eta.copy(), eta_dot.copy())
+                eta, eta_dot = fs.stuck[1], fs.stuck[2]
     return eta, eta_dot
 
 
 def step_params(node: "Node") -> "StepParams":
     """The step's parameters under the node's thruster faults."""
-    params = node._params
+    params = node.params
     for k0, k1, kind, value in node.cfg.faults:
         if kind == "thruster" and k0 <= node.k < k1:
             gain = cast(float, value)  # (a thruster fault's value is its remaining fraction)
@@ -115,29 +124,18 @@ def clear(node: "Node", kind: str) -> list[tuple[int, int, str, object]]:
 def drop_held(node: "Node") -> None:
     """Ideal link under drop faults (blackout, partition, one_way): the held frames a fault hits (by sender
     and sample time, as the link model decides them) dropped before the step, and counted by reason."""
-    n = node._n_held
-    usec, slot = node._held_usec[:n], node._held_slot[:n]
-    hit = np.zeros(n, dtype=bool)
-    for reason, t0, t1, blocked in node._drops:
-        h = blocked[slot] & (usec >= t0) & (usec < t1) & ~hit
-        if h.any():
-            counts = node._dropped_n.setdefault(reason, np.zeros(len(node.ids), dtype=np.int64))
-            np.add.at(counts, slot[h], 1)
-            hit |= h
-    if hit.any():
-        stay = ~hit
-        m = int(stay.sum())
-        for buf in (node._held_usec, node._held_slot, node._held_fields):
-            buf[:m] = buf[:n][stay]
-        node._n_held = m
+    for reason, t0, t1, blocked in node.fault_state.drops:  # (a frame two faults hit: the first's)
+        usec, slot = node.held_frames()
+        if len(usec):
+            node.drop_held_frames(blocked[slot] & (usec >= t0) & (usec < t1), reason)
 
 
 def apply_schedule(node: "Node") -> None:
     """The scheduled parameters due by this step, set before it; each an event in ``node.applied``."""
     from vehicle import params
 
-    while node._schedule and node._schedule[0][0] <= node.k:
-        _, name, value = node._schedule.pop(0)
+    while node.schedule and node.schedule[0][0] <= node.k:
+        _, name, value = node.schedule.pop(0)
         why = params.apply(node, name, value)
         node.applied.append({"event": "param_set" if why is None else "param_refused", "vehicle": node.vid,
                              "k": node.k, "t": node.t, "name": name, "value": value, "by": "schedule",
@@ -151,7 +149,7 @@ def link_inject(node: "Node", kind: str, k0: int, pairs, loss: float = 1.0, extr
     from link.model import LinkFault
 
     h = node.cfg.h_s
-    node._live_links.append(LinkFault(kind, (k0 - 0.5) * h, FOREVER * h, frozenset(map(tuple, pairs)), loss=loss,
+    node.fault_state.live_links.append(LinkFault(kind, (k0 - 0.5) * h, FOREVER * h, frozenset(map(tuple, pairs)), loss=loss,
                                       extra_delay_ms=extra_delay_ms))
     _rebuild_links(node)
 
@@ -162,12 +160,12 @@ def link_clear(node: "Node", kind: str, k1: int) -> list[tuple[float, float]]:
     import dataclasses
 
     h, out, ended = node.cfg.h_s, [], []
-    for f in node._live_links:
+    for f in node.fault_state.live_links:
         if f.kind == kind and f.t1_s >= FOREVER * h:
             f = dataclasses.replace(f, t1_s=max((k1 - 0.5) * h, f.t0_s + h))
             ended.append((f.t0_s, f.t1_s))
         out.append(f)
-    node._live_links = out
+    node.fault_state.live_links = out
     _rebuild_links(node)
     return ended
 
@@ -175,12 +173,12 @@ def link_clear(node: "Node", kind: str, k1: int) -> list[tuple[float, float]]:
 def _rebuild_links(node: "Node") -> None:
     from link.model import DROP_FAULTS
 
-    if node._base_links is None:
-        node._base_links = list(node._drops)
+    fs = node.fault_state
+    if fs.base_drops is None:
+        fs.base_drops = list(fs.drops)
     if node.ideal:
         ids = node.ids.tolist()
-        node._drops = node._base_links + [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6,
-                                           np.array([(s, node.vid) in f.pairs for s in ids]))
-                                          for f in node._live_links if f.kind in DROP_FAULTS]
+        fs.drops = fs.base_drops + [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, node.vid) in f.pairs for s in ids]))
+                                    for f in fs.live_links if f.kind in DROP_FAULTS]
     else:
-        node.set_link(node.cfg.link, tuple(node._live_links))
+        node.set_link(node.cfg.link, tuple(fs.live_links))

@@ -3,10 +3,11 @@
     receive_batch(frames, key ids)  decode a poll's worth of frames at once (compiled), reject what is
                     bad (counted by reason), hold the rest for the link model; receive(frame) does one
     frame()         this vehicle's ODOMETRY for its current step
-    step()          put the frames sent by now to the link model (link.model.LinkReceiver, with this
-                    vehicle's position now), deliver those due (re-checking range on arrival), take
-                    the fresh states delivered, u from the consensus law, integrate, advance k;
-                    returns the sample it recorded (t, eta, eta_dot)
+    step()          put the frames sent by now to the link model (its link path, with this vehicle's
+                    position now: vehicle.rxlink compiled, or vehicle.delivery's reference), deliver
+                    those due (re-checking range on arrival), take the fresh states delivered, u from
+                    the consensus law, integrate, advance k; returns the sample it recorded
+                    (t, eta, eta_dot)
 
 A lockstep loop calls frame -> (wait until every roster member's frame of
 this step is in) -> step; a real-time loop does the same at each deadline
@@ -23,20 +24,21 @@ Python per neighbour: newest sample heard, frames received, the current
 
 from __future__ import annotations
 
-import heapq
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from link.model import Decision, LinkReceiver, LinkSpec
-from vehicle import delivery, faults, framing, kernels
+from link.model import LinkSpec
+from vehicle import faults, framing, kernels
 from vehicle.codec import CRC_EXTRA, FAST_DECODE, REASONS, Decoder, Encoder, GeoOrigin, Heard, Heartbeat, Rejected
 from vehicle.consensus import Gains
+from vehicle.delivery import ReferenceLink
 from vehicle.dynamics import Limits
+from vehicle.held import HeldFrames
 from vehicle.records import AgeLog, Samples
-from vehicle.rxlink import ACCOUNT, RxLink
+from vehicle.rxlink import RxLink
 
 if TYPE_CHECKING:
     from vehicle.signing import Verifier
@@ -84,11 +86,6 @@ def _buffers(cap: int) -> tuple[np.ndarray, ...]:
     return (*(np.empty(cap, dtype=np.int64) for _ in range(5)), np.empty((cap, 13)))
 
 
-def _held_buffers(cap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sample usec, slot (int64) and wire fields ((cap, 13) float) of held frames."""
-    return np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64), np.empty((cap, 13))
-
-
 class Node:
     """One vehicle's state and step logic, transport- and clock-free (see the module docstring): frames
     in (receive_batch), its frame out (frame), one control step (step)."""
@@ -125,17 +122,15 @@ class Node:
         n = len(ids)
         self._offsets_m = np.array([cfg.offsets_m[v] for v in ids], dtype=float).reshape(n, 3)
         self._offset_own_m = np.array(cfg.offsets_m[cfg.vid], dtype=float)
-        self._range_from_m = cfg.link.ranges_to(cfg.vid, ids)  # per slot: that sender's range to us (m)
         self.newest = np.full(n, -1, dtype=np.int64)  # per slot: newest sample time heard (usec)
         self.rx_n = np.zeros(n, dtype=np.int64)  # per slot: frames received
         self.cur_usec = np.full(n, -1, dtype=np.int64)  # per slot: sample time of the current state
         self.cur_fields = np.zeros((n, 13))  # per slot: wire fields of the newest state delivered by now
         self._delivered_n = np.zeros(n, dtype=np.int64)  # ideal link: per slot
         self._out_of_range_n = np.zeros(n, dtype=np.int64)
-        # ideal link: the frames heard, not yet due (sample usec, slot, fields), the first _n_held of
-        # these buffers; and where a receive writes what it decoded of each frame (both grown on demand)
-        self._held_usec, self._held_slot, self._held_fields = _held_buffers(4 * n + 16)
-        self._n_held = 0
+        # ideal link: the frames heard, not yet due (vehicle.held); and where a receive writes what it
+        # decoded of each frame (both grown on demand)
+        self.held = HeldFrames(4 * n + 16)
         self._rx_out = _buffers(4 * n + 16)  # code, slot, sysid, seq, usec (int64), fields (13 float)
         self._counts = np.zeros(framing.N_CODES, dtype=np.int64)
         tx_period_s = cfg.tx_every * cfg.h_s
@@ -152,38 +147,28 @@ class Node:
         self._taken = np.empty(64, dtype=np.bool_)
         self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
         self.missing = 0  # of the senders expected, how many have not sent the step's frame yet
-        # the reference path (vehicle.delivery): per sender, frames heard, not yet decided; a heap of
-        # (deliver_at_usec, sender, sample usec, frame, decision); decisions and arrival drops not yet taken
-        self.undecided: dict[int, list[Heard]] = {}
-        self.deliveries: list[tuple] = []
-        self.decisions: list[Decision] = []
-        self.arrival_drops: list[Decision] = []
         self.just_delivered = np.empty(0, dtype=np.int64)  # modelled arrival times (us) of the frames the last step took
         self.aoi = AgeLog(n)
         self.samples = Samples()
-        self._link_counts: Counter = Counter()  # other links: (sender, final reason) -> frames
+        self._link_counts: Counter = Counter()  # (sender, "forgotten") -> frames dropped with a sender that left
         self.rejected: Counter[str] = Counter()  # reasons
         self.heartbeats: Counter[int] = Counter()
         self.neighbours_last = 0
-        self._schedule = sorted(cfg.schedule)
-        self._stuck: tuple | None = None  # stuck fault: (its k0, the state it keeps sending)
+        self.schedule = sorted(cfg.schedule)  # the parameters schedule, not yet applied
         self.applied: list[dict] = []  # scheduled parameters set (events), not yet collected
-        g, lim = cfg.gains, cfg.limits
-        self._params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
-                                          lim.max_accel_mps2, lim.max_pitch_rad)
+        self._derive(cfg)
         self._stale_us = float(cfg.stale_s * 1e6)
         self._roster_slots: tuple[object, np.ndarray] = (None, np.empty(0, dtype=np.int64))
         # (a computed property of the link spec: asked for every frame)
         self.ideal = cfg.link.ideal and cfg.link_path == "auto"
         self.reference = cfg.link_path == "reference"
-        self.link = LinkReceiver(cfg.link, cfg.vid) if self.reference else None  # the reference path's model
-        self.rxlink = RxLink(cfg.link, ids, cfg.vid) if not (self.ideal or self.reference) else None
-        # ideal link with faults that drop frames whole: (reason, t0 us, t1 us, senders' slots it blocks)
-        self._drops = [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, cfg.vid) in f.pairs for s in ids]))
-                       for f in cfg.link.drop_faults(cfg.vid)] if self.ideal else []
-        self._dropped_n: dict[str, np.ndarray] = {}  # reason -> frames dropped per slot
-        self._live_links: list = []  # link faults begun live (vehicle.faults.link_inject)
-        self._base_links: list | None = None  # the ideal link's drops before them
+        # any link but the ideal one (whose frames control_k settles itself): the compiled link path, or the
+        # reference it is held to; each owns its frames, its decisions and its books
+        self.rxlink: RxLink | ReferenceLink | None = (
+            None if self.ideal else ReferenceLink(cfg.link, ids, cfg.vid) if self.reference
+            else RxLink(cfg.link, ids, cfg.vid))
+        self.fault_state = faults.FaultState.of(cfg, ids, self.ideal)  # what the vehicle's faults keep
+        self._dropped_n: dict[str, np.ndarray] = {}  # ideal link: reason -> frames dropped per slot
 
     @property
     def t(self) -> float:
@@ -227,8 +212,9 @@ class Node:
         """Per sender heard: frames admitted, and what became of them (delivered, dropped by reason, still
         in flight); admitted == the sum of the rest, always (``balanced`` checks it)."""
         out: dict[int, dict[str, int]] = {}
-        held = np.bincount(self._held_slot[:self._n_held], minlength=len(self.ids)) if self._n_held else None
-        in_flight = self.rxlink.in_flight() if self.rxlink is not None else np.zeros(0, dtype=np.int64)
+        h = self.held
+        held = np.bincount(h.slot[:h.n], minlength=len(self.ids)) if h.n else None
+        accounts = self.rxlink.accounts() if self.rxlink is not None else []
         for j in np.flatnonzero(self.admitted).tolist():
             s = int(self.ids[j])
             row = {"admitted": int(self.admitted[j])}
@@ -238,13 +224,8 @@ class Node:
                 for reason, n in self._dropped_n.items():
                     if n[j]:
                         row[reason] = int(n[j])
-            elif self.rxlink is not None:
-                row["in_flight"] = int(in_flight[j])
-                for c in np.flatnonzero(self.rxlink.counts[j]).tolist():
-                    row[ACCOUNT[c]] = int(self.rxlink.counts[j, c])
             else:
-                row["in_flight"] = len(self.undecided.get(s, [])) + sum(1 for d in self.deliveries
-                                                                         if d[1] == s and d[4].reason != "duplicate")
+                row.update(accounts[j])
             for (src, reason), count in self._link_counts.items():
                 if src == s:
                     row[reason] = row.get(reason, 0) + count
@@ -301,17 +282,19 @@ class Node:
             if not m:
                 self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
                 return []
-        if m > len(self._rx_out[0]) or self._n_held + m > len(self._held_usec):
-            self._grow(m)
+        held = self.held
+        if m > len(self._rx_out[0]):
+            self._rx_out = _buffers(2 * max(m, held.n + m))
+        held.room(m, 2 * max(m, held.n + m))
         out, counts, ideal = self._rx_out, self._counts, self.ideal
-        self._n_held, self.missing = framing.receive_k(
+        held.n, self.missing = framing.receive_k(
             np.frombuffer(b"".join(frames), dtype=np.uint8), lens, kids, CRC_EXTRA,
-            self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, self._held_usec, self._held_slot,
-            self._held_fields, self._n_held, self._want_slots, self._want_usec, self.now_us(), self._future_us,
+            self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, held.usec, held.slot,
+            held.fields, held.n, self._want_slots, self._want_usec, self.now_us(), self._future_us,
             self._rejoin_us, self._accepted_at, self.rejoins, self.admitted)
         n_ok = counts[framing.OK]
         if n_ok == m and not keep:  # the common case: every frame an admitted state, held for the step
-            if self.rxlink is not None:  # (an ideal link: held by the receive kernel already)
+            if isinstance(self.rxlink, RxLink):  # (an ideal link: held by the receive kernel already)
                 self.rxlink.hold(out[1][:m], out[3][:m], out[4][:m], out[5][:m], lens)
                 return []
             if ideal:
@@ -345,31 +328,18 @@ class Node:
         idx = np.array(keep, dtype=np.int64)
         return [frames[i] for i in keep], [key_ids[i] for i in keep], kids[idx], lens[idx]
 
-    def _grow(self, m: int) -> None:
-        cap = 2 * max(m, self._n_held + m)
-        self._rx_out = _buffers(cap)
-        n, (u, sl, f) = self._n_held, _held_buffers(cap)
-        u[:n], sl[:n], f[:n] = self._held_usec[:n], self._held_slot[:n], self._held_fields[:n]
-        self._held_usec, self._held_slot, self._held_fields = u, sl, f
-
     def _hold(self, slot, sysid, seq, tus, fields, lens, keep, held: bool = False) -> list[Heard]:
         """Hold admitted frames for the link model (``held``: the receive kernel already has)."""
         heard = []
         if keep or self.reference:
             heard = [Heard(s, q, t, tuple(f), nb) for s, q, t, f, nb
                      in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())]
-        if self.rxlink is not None:
+        if isinstance(self.rxlink, RxLink):
             self.rxlink.hold(slot, seq, tus, fields, lens)
-        elif self.ideal and not held:
-            m = len(tus)
-            if self._n_held + m > len(self._held_usec):
-                self._grow(m)
-            n = self._n_held
-            self._held_usec[n:n + m], self._held_slot[n:n + m], self._held_fields[n:n + m] = tus, slot, fields
-            self._n_held = n + m
-        else:
-            for h in heard:
-                self.undecided.setdefault(h.sysid, []).append(h)
+        elif isinstance(self.rxlink, ReferenceLink):
+            self.rxlink.hold(heard)
+        elif not held:
+            self.held.append(tus, slot, fields)
         return heard
 
     def _receive_others(self, frames, key_ids, which, keep: bool) -> list[Heard]:
@@ -414,24 +384,43 @@ class Node:
     def forget(self, sender: int) -> None:
         """Drop everything heard from a sender (it left the swarm)."""
         j = self.slot_of[sender] if 0 <= sender < 256 else -1
-        dropped = len(self.undecided.pop(sender, []))
+        dropped = 0
         if j >= 0 and self.rxlink is not None:
             dropped += int(self.rxlink.drop_held(slot=int(j))[j])
         if j >= 0:
             self.cur_usec[j] = -1
-            n = self._n_held
-            stay = self._held_slot[:n] != j
-            m = int(stay.sum())
-            for buf in (self._held_usec, self._held_slot, self._held_fields):
-                buf[:m] = buf[:n][stay]
-            dropped += n - m
-            self._n_held = m
-        kept = [d for d in self.deliveries if d[1] != sender]
-        dropped += sum(1 for d in self.deliveries if d[1] == sender and d[4].reason != "duplicate")
-        self.deliveries = kept
-        heapq.heapify(self.deliveries)
+            dropped += self.drop_held_frames(self.held_frames()[1] == j)
         if dropped:  # admitted, then dropped with their sender: accounted for as "forgotten"
             self._link_counts[(sender, "forgotten")] += dropped
+
+    # -- what faults and parameters change -------------------------------------------------------
+    def _derive(self, cfg: NodeConfig) -> None:
+        g, lim = cfg.gains, cfg.limits
+        self.params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
+                                         lim.max_accel_mps2, lim.max_pitch_rad)  # the step's, without faults
+        self._range_from_m = cfg.link.ranges_to(cfg.vid, self.ids)  # per slot: that sender's range to us (m)
+
+    def reconfigure(self, cfg: NodeConfig) -> None:
+        """A new configuration (a parameter set: vehicle.params), in force from the next step."""
+        self.cfg = cfg
+        self._derive(cfg)
+        self.set_link(cfg.link, tuple(self.fault_state.live_links))
+
+    def held_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ideal link: (sample usec, slot) of the frames held, not yet due (views)."""
+        h = self.held
+        return h.usec[:h.n], h.slot[:h.n]
+
+    def drop_held_frames(self, hit: np.ndarray, reason: str | None = None) -> int:
+        """Ideal link: the held frames where ``hit`` (over held_frames()) dropped, counted as ``reason``
+        in the books if given; how many."""
+        h = self.held
+        if not h.n or not hit.any():
+            return 0
+        if reason is not None:
+            counts = self._dropped_n.setdefault(reason, np.zeros(len(self.ids), dtype=np.int64))
+            np.add.at(counts, h.slot[:h.n][hit], 1)
+        return h.drop(hit)
 
     def warm_up(self) -> None:
         """Take every path of a step once on a scratch copy (frames from a neighbour, a repeat, a
@@ -455,33 +444,38 @@ class Node:
     # -- the link and the step -----------------------------------------------------------------
     def take_decisions(self) -> np.ndarray | None:
         """The link decisions made since the last call, as link.model.DECISION_DTYPE rows (None: none)."""
-        return delivery.take_decisions(self)
+        return self.rxlink.take_log() if self.rxlink is not None else None
 
     def set_link(self, spec: LinkSpec, live: tuple = ()) -> None:
         """A new link (a parameter set), with the link faults begun live on top."""
-        delivery.set_link(self, spec, live)
+        if self.rxlink is not None:
+            self.rxlink.set_spec(spec, tuple(live))
 
     def step(self, lag_s: float = 0.0) -> tuple[float, np.ndarray, np.ndarray]:
         """One control step; returns the sample (t_k, eta_k, eta_dot_k) taken before integrating (also
         kept in ``samples``).  lag_s: how late the step runs in real time (for state ages)."""
-        if self._schedule and self._schedule[0][0] <= self.k:
+        if self.schedule and self.schedule[0][0] <= self.k:
             faults.apply_schedule(self)
         t_k, eta_k, eta_dot_k = self.t, self.eta, self.eta_dot
         now_us = self.usec()
         if self.cfg.faults and faults.muted(self):  # radio off: nothing heard is used
             faults.drop_heard(self, now_us)
-        if not self.ideal:  # an ideal link is decided inside kernels.control_k
-            delivery.link_step(self, now_us, eta_k)
-        elif self._drops and self._n_held:
+        rx = self.rxlink
+        if rx is not None:  # (an ideal link is decided inside kernels.control_k)
+            # the frames sent by now to the link model (the receiver's position now), then those due
+            rx.decide(now_us, eta_k)
+            self.just_delivered = rx.deliver(now_us, eta_k, self.cur_usec, self.cur_fields)
+        elif self.fault_state.drops and self.held.n:
             faults.drop_held(self)
         heard = self.newest >= 0  # (how long since each sender was last heard: a silent one shows here)
         np.maximum(self.silence_us, np.where(heard, now_us - self.newest, 0), out=self.silence_us)
         a = self.aoi
-        params = faults.step_params(self) if self.cfg.faults else self._params
-        self.eta, self.eta_dot, self.neighbours_last, self._n_held = kernels.control_k(
+        params = faults.step_params(self) if self.cfg.faults else self.params
+        h = self.held
+        self.eta, self.eta_dot, self.neighbours_last, h.n = kernels.control_k(
             eta_k, eta_dot_k, t_k, self._offset_own_m, self.cur_usec, self.cur_fields, self._offsets_m, now_us, self._stale_us,
-            params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), self._held_usec,
-            self._held_slot, self._held_fields, self._n_held, self._range_from_m, self._delivered_n,
+            params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), h.usec,
+            h.slot, h.fields, h.n, self._range_from_m, self._delivered_n,
             self._out_of_range_n)
         self.k += 1
         return t_k, eta_k, eta_dot_k

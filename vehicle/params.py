@@ -143,17 +143,5 @@ def apply(node: "Node", name: str, value: float) -> str | None:
             cfg = dataclasses.replace(cfg, limits=lim)
     except ValueError as e:
         return str(e)
-    _install(node, cfg)
+    node.reconfigure(cfg)
     return None
-
-
-def _install(node: "Node", cfg) -> None:
-    """The node's derived state made again from its new configuration."""
-    from vehicle import kernels
-
-    node.cfg = cfg
-    g, lim = cfg.gains, cfg.limits
-    node._params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
-                                      lim.max_accel_mps2, lim.max_pitch_rad)
-    node.set_link(cfg.link, tuple(node._live_links))
-    node._range_from_m = cfg.link.ranges_to(node.vid, node.ids)

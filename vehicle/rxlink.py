@@ -344,6 +344,17 @@ class RxLink:
         pend = self._pend[1][:self.n_pend][~self._pend[8][:self.n_pend]]
         return held + np.bincount(pend, minlength=n)
 
+    def accounts(self) -> list[dict[str, int]]:
+        """Per slot: frames in flight, and what became of the rest, by reason (ACCOUNT)."""
+        in_flight = self.in_flight()
+        out = []
+        for j in range(len(self.ids)):
+            row = {"in_flight": int(in_flight[j])}
+            for c in np.flatnonzero(self.counts[j]).tolist():
+                row[ACCOUNT[c]] = int(self.counts[j, c])
+            out.append(row)
+        return out
+
     def drop_held(self, now_us: int | None = None, slot: int | None = None, reason: str | None = None) -> np.ndarray:
         """Held frames dropped: those sampled by now_us (a radio that is off), or every frame of sender
         ``slot`` held or queued (it left the swarm); counted as ``reason`` (one of ACCOUNT) if given.

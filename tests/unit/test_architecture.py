@@ -60,7 +60,19 @@ def test_import_linter_contracts_hold():
         code = cli.lint_imports(config_filename=str(ROOT / "pyproject.toml"))
     text = out.getvalue()
     assert code == 0, text
-    assert "3 kept, 0 broken" in text, text
+    assert "4 kept, 0 broken" in text, text
+
+
+def test_every_vehicle_module_has_a_layer_in_its_rooms_contract():
+    """A module left out of vehicle's layers could import any other: each one has its place."""
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    rooms = next(c for c in cfg["tool"]["importlinter"]["contracts"] if c["name"].startswith("vehicle's rooms"))
+    placed = {m.strip() for layer in rooms["layers"] for m in layer.split("|")}
+    modules = {f"vehicle.{f.stem}" for f in (ROOT / "vehicle").glob("*.py") if f.stem != "__init__"}
+    assert modules - placed == set(), "vehicle modules with no layer in pyproject.toml"
+    assert placed - modules == set(), "layers naming no module"
 
 
 def test_the_tree_is_clean_under_the_linter():

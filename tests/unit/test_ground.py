@@ -91,7 +91,7 @@ def test_param_set_takes_effect_is_echoed_and_recorded(station):
     g.handle([(gcs(lambda m: m.param_set_encode(3, 1, b"FORM_A", 0.5, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS),
               (gcs(lambda m: m.param_set_encode(3, 1, b"LINK_RANGE_M", 12.0, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)],
              0.0)
-    assert node.cfg.gains.a == 0.5 and node._params.a == 0.5
+    assert node.cfg.gains.a == 0.5 and node.params.a == 0.5
     assert node.cfg.link.default.range_m == 12.0 and list(node._range_from_m) == [12.0, 12.0, math.inf]
     echo = [(m.param_id, m.param_value) for m in wire.messages()]
     assert echo == [("FORM_A", 0.5), ("LINK_RANGE_M", 12.0)]

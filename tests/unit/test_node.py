@@ -57,11 +57,11 @@ def test_node_counts_rejections_and_ignores_itself():
     assert a.receive(a.frame()) == []  # own frame
     assert len(a.receive(b.frame(), "2")) == 1
     assert a.receive(b.frame(), "3") == [] and a.rejected["sysid_mismatch"] == 1  # key says 3, frame says 2
-    state = (a.cur_usec.copy(), a.cur_fields.copy(), a._n_held)
+    state = (a.cur_usec.copy(), a.cur_fields.copy(), a.held.n)
     a.receive(b"\xfd\x10" + bytes(30))  # a MAVLink 2 start byte, then zeros: no valid frame in it
     assert set(a.rejected) == {"sysid_mismatch", "bad_frame"} and a.rejected["sysid_mismatch"] == 1
     assert a.rejected["bad_frame"] >= 1 and a.rx == {2: 1}  # only the one good frame was ever admitted
-    assert np.array_equal(state[0], a.cur_usec) and np.array_equal(state[1], a.cur_fields) and state[2] == a._n_held
+    assert np.array_equal(state[0], a.cur_usec) and np.array_equal(state[1], a.cur_fields) and state[2] == a.held.n
 
 
 def test_key_layout_and_matching():
@@ -146,7 +146,7 @@ def test_held_frames_outgrow_their_buffers_count_down_missing_and_are_forgotten(
     senders = [Node(node_config(sc, v), eta0[v - 1], eta_dot0[v - 1]) for v in range(2, 21)]
     ahead = 6  # steps of frames from each sender, all before this node's first step (0.12 s: inside the window)
     early = senders[:-1]  # 2..19; 20 is late
-    assert len(early) * ahead > len(me._held_usec)
+    assert len(early) * ahead > len(me.held.usec)
     roster = list(range(1, 21))
     assert me.expect(roster) == 19
     for _ in range(ahead):
@@ -154,14 +154,14 @@ def test_held_frames_outgrow_their_buffers_count_down_missing_and_are_forgotten(
         assert me.missing == 1  # 20 has not sent its frame of step 0
         for s in early:
             s.k += 1
-    assert me.rejected == {} and me._n_held == len(early) * ahead
+    assert me.rejected == {} and me.held.n == len(early) * ahead
     me.forget(2)
-    assert me._n_held == (len(early) - 1) * ahead and me.slot_of[2] not in set(me._held_slot[:me._n_held].tolist())
+    assert me.held.n == (len(early) - 1) * ahead and me.slot_of[2] not in set(me.held.slot[:me.held.n].tolist())
     me.receive_batch([senders[-1].frame()], [20])
     assert me.missing == 0
     me.step()
     assert me.neighbours_last == 18  # 3..20: their step-0 frames were due; 2 left; the later ones stay held
-    assert me._n_held == (len(early) - 1) * (ahead - 1)
+    assert me.held.n == (len(early) - 1) * (ahead - 1)
 
 
 def _pair(name="line-five.yaml"):

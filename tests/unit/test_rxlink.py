@@ -25,6 +25,7 @@ from tests.conftest import same_records
 from tests.unit.test_linkbatch import IDS, SPECS
 from vehicle.codec import Encoder
 from vehicle.consensus import Gains
+from vehicle.delivery import ReferenceLink
 from vehicle.dynamics import Limits
 from vehicle.node import Node, NodeConfig
 from vehicle.rxlink import RxLink
@@ -73,7 +74,7 @@ def drive(spec: LinkSpec, dst: int, seed: int, steps: int = 260):
     stamped ahead of the receiver), stepped alike; everything each holds compared after every step."""
     rng = np.random.default_rng(seed)
     compiled, reference = nodes(spec, dst, "compiled"), nodes(spec, dst, "reference")
-    assert compiled.rxlink is not None and reference.rxlink is None
+    assert isinstance(compiled.rxlink, RxLink) and isinstance(reference.rxlink, ReferenceLink)
     encoders = {v: Encoder(v) for v in IDS if v != dst}
     pos = {v: rng.uniform(-30, 30, 3) for v in IDS}
     seen = set()
