@@ -8,6 +8,7 @@
     parse_endpoint("udpin:127.0.0.1:14570")       -> UDP received on HOST:PORT, answered to its sender
                                                      (where SITL's ``udpclient:`` port sends)
 
+``free_port()`` is a TCP port free on loopback now (for a router or a server this process starts).
 ``parse_udp_endpoint`` reads the older UDP form of a ground station's or a router's address
 (``udpout:HOST:PORT``, ``udpin:HOST:PORT`` or ``HOST:PORT``).  ``uart:`` is read as ``serial:`` (ArduPilot's name).  A TCP server binds loopback unless given a host: a
 port that listens is something an outsider can send to.  ValueError names what is wrong and what is valid.
@@ -18,12 +19,19 @@ from __future__ import annotations
 import socket
 from dataclasses import dataclass
 
-__all__ = ["Endpoint", "parse_endpoint", "parse_udp_endpoint", "KINDS", "BAUD_MIN", "BAUD_MAX"]
+__all__ = ["Endpoint", "parse_endpoint", "parse_udp_endpoint", "free_port", "KINDS", "BAUD_MIN", "BAUD_MAX"]
 
 KINDS = ("serial", "tcp", "tcpclient", "udpclient", "udpin")
 BAUD_MIN, BAUD_MAX = 300, 4_000_000
 _FORMS = ("serial:DEVICE:BAUD (e.g. serial:/dev/ttyUSB0:57600), tcp:[HOST:]PORT[:wait], tcpclient:HOST:PORT, "
           "udpclient:HOST:PORT, udpin:HOST:PORT")
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (the kernel's pick; free until someone else takes it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 @dataclass(frozen=True)

@@ -41,11 +41,7 @@ __all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "C
 
 MAX_VEHICLES = 100_000  # the in-process simulator's bound; `up` allows MAVLink sysids 1..250 only
 MAX_MAVLINK_VEHICLES = 250  # sysids 251..255 are left to ground stations and tools
-DEFAULT_SOUND_SPEED_MPS = 1500.0  # sea water, when delay.acoustic
-DEFAULT_QUEUE_FRAMES = 16  # frames a modem holds while it sends, when link.bit_rate_bps
 DEFAULT_UNIT_M = 10.0  # formation.unit_m, when formation.shape
-DEFAULT_DISTRIBUTION = "uniform"  # delay.distribution, when delay.jitter_ms > 0
-JITTER_DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
 
 
 class Transport(enum.StrEnum):
@@ -58,7 +54,6 @@ class Transport(enum.StrEnum):
 from swarm_emu.scenario._base import (  # noqa: E402 - after the enums the sections below take
     IP_RE,
     Ipv4,
-    Probability,
     Section as _Section,
     Vec3,
     check_address,
@@ -68,7 +63,22 @@ from swarm_emu.scenario._base import (  # noqa: E402 - after the enums the secti
     require as _require,
 )
 from swarm_emu.scenario.faultspec import Fault  # noqa: E402
-from swarm_emu.scenario.stackspec import External  # noqa: E402
+from swarm_emu.scenario.linkspec import (  # noqa: E402 - the link section, declared beside the LinkSpec it makes
+    DEFAULT_DISTRIBUTION,
+    DEFAULT_QUEUE_FRAMES,
+    DEFAULT_SOUND_SPEED_MPS,
+    JITTER_DISTRIBUTIONS,
+    Delay,
+    Link,
+    Loss,
+    LossBernoulli,
+    LossGilbertElliott,
+    LossNone,
+    LossRange,
+    Pair,
+    PairDelay,
+    link_spec as _link_spec,
+)
 from swarm_emu.scenario.swarmlink import ExternalVehicle, SwarmLink  # noqa: E402
 
 
@@ -147,120 +157,11 @@ class Limits(_Section):
 
 
 # -- the link ------------------------------------------------------------------------------------
-class Delay(_Section):
-    """delay = base + jitter (+ distance / sound speed when acoustic) (+ modem queueing and air time)."""
-
-    base_ms: _num("fixed delay (ms)", ge=0.0, le=3.6e6) = 0.0
-    jitter_ms: _num("jitter: half-width (uniform) or standard deviation (others) (ms)", ge=0.0, le=3.6e6) = 0.0
-    distribution: Union[Literal[JITTER_DISTRIBUTIONS], None] = None
-    acoustic: Annotated[bool, Meta(description="add distance / sound_speed_mps")] = False
-    sound_speed_mps: _opt(f"speed of sound (m/s); default {DEFAULT_SOUND_SPEED_MPS:g}, when acoustic", gt=0.0) = None
-
-    def __post_init__(self) -> None:
-        if self.jitter_ms > 0:
-            if self.distribution is None:
-                force_setattr(self, "distribution", DEFAULT_DISTRIBUTION)
-        else:
-            _require(self.distribution is None, "distribution", "applies only when jitter_ms > 0")
-        if self.acoustic:
-            if self.sound_speed_mps is None:
-                force_setattr(self, "sound_speed_mps", DEFAULT_SOUND_SPEED_MPS)
-        else:
-            _require(self.sound_speed_mps is None, "sound_speed_mps", "applies only when acoustic: true")
-
-
-class PairDelay(_Section):
-    """A pair's delay keys; those left out are the link's."""
-
-    base_ms: _opt("fixed delay (ms)", ge=0.0, le=3.6e6) = None
-    jitter_ms: _opt("jitter (ms)", ge=0.0, le=3.6e6) = None
-    distribution: Union[Literal[JITTER_DISTRIBUTIONS], None] = None
-    acoustic: Union[bool, None] = None
-    sound_speed_mps: _opt("speed of sound (m/s)", gt=0.0) = None
-
-
-class LossNone(_Section, tag_field="model", tag="none"):
-    """No loss."""
-
-
-class LossBernoulli(_Section, tag_field="model", tag="bernoulli"):
-    """Each frame lost with probability p, independently."""
-
-    p: Annotated[Probability, Meta(description="loss probability")]
-
-
-class LossGilbertElliott(_Section, tag_field="model", tag="gilbert-elliott"):
-    """Bursts, as netem's gemodel: good -> bad with p, bad -> good with r; lost with loss_bad (1 - h) in
-    the bad state, loss_good (1 - k) in the good one."""
-
-    p: Annotated[Probability, Meta(description="good -> bad transition probability, per frame")]
-    r: Annotated[Probability, Meta(description="bad -> good transition probability, per frame")]
-    loss_bad: Annotated[Probability, Meta(description="loss probability in the bad state (1 - h)")] = 1.0
-    loss_good: Annotated[Probability, Meta(description="loss probability in the good state (1 - k)")] = 0.0
-
-
-class LossRange(_Section, tag_field="model", tag="range"):
-    """No loss up to loss_start_m, rising linearly to loss_at_range at the link's range_m."""
-
-    loss_start_m: _num("distance where loss starts (m)", ge=0.0)
-    loss_at_range: Annotated[Probability, Meta(description="loss probability at range_m")] = 1.0
-
-
-Loss = Union[LossNone, LossBernoulli, LossGilbertElliott, LossRange]
-PairIds = Union[Annotated[int, Meta(ge=1)], list[Annotated[int, Meta(ge=1)]], Literal["*"]]
-
-
-class Pair(_Section):
-    """A directed override: frames from ``src`` to ``dst`` (ids, lists of ids, or "*"); the last match
-    wins.  Keys left out are the link's; a ``loss`` given here replaces the link's whole."""
-
-    src: PairIds = "*"
-    dst: PairIds = "*"
-    range_m: _opt("communication range of these pairs (m)", gt=0.0) = None
-    delay: Union[PairDelay, None] = None
-    loss: Union[Loss, None] = None
-    bit_rate_bps: _opt("modem bit rate (bit/s)", gt=0.0) = None
-    queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000)], None] = None
-
-
 UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{IP_RE}:\\d{{1,5}}$|^none$",
                                   description="udpout:HOST:PORT (or HOST:PORT), or none")]
 Via = Annotated[str, Meta(pattern=f"^{IP_RE}:\\d{{1,5}}$", description=(
     "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
     "instead of to each vehicle"))]
-class Link(_Section):
-    """How state moves, decided at the receiver (link/model.py): range, delay, loss, a half-duplex modem;
-    or (``external``) a comms stack under test, whose delay and loss are measured instead."""
-
-    range_m: _num("communication range, SetDis of the paper (m); .inf: unlimited", gt=0.0) = math.inf
-    delay: Delay = Delay()
-    loss: Loss = LossNone()
-    bit_rate_bps: _opt("half-duplex modem bit rate (bit/s); null: no modem, frames take no air time", gt=0.0) = None
-    queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000, description=(
-        f"frames a modem holds while it sends, more are dropped; default {DEFAULT_QUEUE_FRAMES}, with a modem"))],
-        None] = None
-    tx_rate_hz: _opt("state frames a vehicle sends per second; null: every step", gt=0.0) = None
-    stale_after_s: _opt("how old a neighbour's state may be and still be used (s); null: see docs/scenarios.md",
-                        ge=0.0) = None
-    pairs: list[Pair] = []
-    external: Union[External, None] = None
-
-    def __post_init__(self) -> None:
-        if self.external is not None:  # the stack's delay and loss are what is measured, not modelled
-            for key, off in (("delay", self.delay == Delay()), ("loss", isinstance(self.loss, LossNone)),
-                             ("bit_rate_bps", self.bit_rate_bps is None), ("pairs", not self.pairs)):
-                _require(off, key, "is the stack's with link.external: it carries the frames (leave it out; "
-                         "`swarm-emu fit-link RUN` writes a model of what it did)")
-        if isinstance(self.loss, LossRange):
-            _require(math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m, "loss",
-                     f"the range loss ramp needs a finite range_m above its loss_start_m, not {self.range_m:g}")
-        if self.bit_rate_bps is not None:
-            if self.queue_frames is None:
-                force_setattr(self, "queue_frames", DEFAULT_QUEUE_FRAMES)
-        else:
-            _require(self.queue_frames is None, "queue_frames", "applies only with a modem (bit_rate_bps)")
-
-
 # -- judging -------------------------------------------------------------------------------------
 class Convergence(_Section):
     """'Converged' means staying below these from some time to the end (above the chatter floor)."""
@@ -492,6 +393,4 @@ class Scenario(_Section, kw_only=True, dict=True):
     @functools.cached_property
     def link_spec(self) -> LinkSpec:
         """The link as the link model takes it: default parameters, the pairs' overrides, the seed."""
-        from swarm_emu.scenario.linkspec import link_spec
-
-        return link_spec(self.link, self.seed, self.faults, self.ids, self.h_s, self.duration_s)
+        return _link_spec(self.link, self.seed, self.faults, self.ids, self.h_s, self.duration_s)

@@ -127,9 +127,9 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
     """Run this host's vehicles until each has ended; returns {"host", "files": {relative path: bytes},
     "exits": {vid: status}, "router"}.  ``spec``: run, host, core (the core router's endpoint), user and
     password (this host's on the core; None when insecure), vehicles {vid: {"cfg", "auth"}}, deadline_s."""
+    from link.endpoint import free_port
     from link.zenoh_transport import ZenohTransport, open_router
     from swarm_emu.up.access import AUTH_ENV
-    from swarm_emu.up.orchestrator import free_port  # (here: the orchestrator imports this module's caller)
     from swarm_emu.up.spawner import Zygote
     from swarm_emu.up.tls import connect_config
 

@@ -23,7 +23,6 @@ import logging
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -32,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from link.endpoint import free_port
 from link.transport import Keys, TransportError
 from swarm_emu.errors import InputError, RunError
 from swarm_emu.results.interrupt import Interrupt
@@ -77,12 +77,6 @@ def check_endpoint(value: str, flag: str) -> str:
         raise InputError(f"{flag} {value!r}: not an endpoint; valid: PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls "
                          "or quic and PORT 1-65535, e.g. tcp/127.0.0.1:7447")
     return value
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _Child:

@@ -91,10 +91,11 @@ def test_a_batch_refuses_scenarios_that_differ_in_more_than_the_seed_or_need_the
     assert simulate_batch([]) == []
 
 
-def _tasks(tmp_path: Path, scenario: str, seeds: int, batch: bool = True, extra: str = "") -> list[dict]:
+def _tasks(tmp_path: Path, scenario: str, seeds: int, batch: bool = True, extra: str = "",
+           duration_s: float = 4) -> list[dict]:
     camp = tmp_path / "c.yaml"
     camp.write_text(f"name: b\nscenario: {(ROOT / 'scenarios' / scenario).as_posix()}\nseeds: {seeds}\n"
-                    f"set: {{duration_s: 4}}\nbatch: {str(batch).lower()}\n{extra}", encoding="utf-8")
+                    f"set: {{duration_s: {duration_s}}}\nbatch: {str(batch).lower()}\n{extra}", encoding="utf-8")
     plan = load_campaign(camp)
     return [{"index": p.index, "key": p.key, "mode": "sim", "scenario": p.scenario, "keep": "summary",
              "batch": plan.campaign.batch, "folder": str(tmp_path / p.key)} for p in plan.points]
@@ -132,7 +133,7 @@ def test_a_chunk_of_seeds_gives_the_rows_of_its_points_one_at_a_time(tmp_path, m
 
 
 def test_a_chunk_that_cannot_batch_runs_each_point_alone_with_its_own_row(tmp_path, monkeypatch):
-    lossy = _tasks(tmp_path, "seven-lossy-ramp.yaml", 2)  # the node path: never batched
+    lossy = _tasks(tmp_path, "seven-lossy-ramp.yaml", 2, duration_s=1)  # the node path: never batched
     assert _rows(run_points(lossy)) == _rows([run_point(t) for t in lossy])
     # a seed whose initial draw fails fails its own row, in a batch or alone
     boxed = _tasks(tmp_path, "seven.yaml", 3, extra="axes: {vehicles.initial.box_m: [[[0, 0, 0], [5000, 5000, 0]]]}\n")

@@ -231,31 +231,36 @@ def test_a_pair_inherits_the_links_delay_keys_and_drops_what_no_longer_applies(w
     assert spec.params(2, 3).delay == type(spec.default.delay)(base_ms=1.0, jitter_ms=5.0, distribution="normal")
 
 
-@pytest.mark.parametrize("path", ALL, ids=lambda p: p.relative_to(SCENARIOS).as_posix())
-def test_the_json_schema_accepts_every_shipped_scenario_and_its_resolved_form(path):
+@pytest.fixture(scope="module")
+def schema_validator():
+    """The scenario's JSON Schema, checked once, and a validator of it (jsonschema.validate checks the
+    schema and builds a validator on every call: most of a second each)."""
     import jsonschema  # (the test extra: never skipped)
 
     from swarm_emu.scenario import json_schema
-    from swarm_emu.scenario.yamlsrc import load_yaml
 
     schema = json_schema()
     jsonschema.Draft202012Validator.check_schema(schema)
-    jsonschema.validate(load_yaml(path)[0], schema)
-    jsonschema.validate(scenario_to_dict(load_scenario(path)), schema)
+    return jsonschema.Draft202012Validator(schema)
 
 
-def test_the_json_schema_refuses_what_the_loader_refuses(base_scenario):
-    import jsonschema  # (the test extra: never skipped)
+@pytest.mark.parametrize("path", ALL, ids=lambda p: p.relative_to(SCENARIOS).as_posix())
+def test_the_json_schema_accepts_every_shipped_scenario_and_its_resolved_form(path, schema_validator):
+    from swarm_emu.scenario.yamlsrc import load_yaml
 
-    from swarm_emu.scenario import json_schema
+    schema_validator.validate(load_yaml(path)[0])
+    schema_validator.validate(scenario_to_dict(load_scenario(path)))
 
-    schema = json_schema()
+
+def test_the_json_schema_refuses_what_the_loader_refuses(base_scenario, schema_validator):
+    import jsonschema
+
     for bad in ({"rnage_m": 3}, {"loss": {"model": "bernoulli", "p": 0.1, "r": 0.2}}, {"range_m": -1}):
         data = copy.deepcopy(base_scenario)
         data["link"] = bad
         with pytest.raises(jsonschema.ValidationError):
-            jsonschema.validate(data, schema)
-    props = schema["$defs"]["Link"]["properties"]
+            schema_validator.validate(data)
+    props = schema_validator.schema["$defs"]["Link"]["properties"]
     assert "communication range" in props["range_m"]["description"] and props["range_m"]["default"] == ".inf"
 
 
