@@ -10,6 +10,7 @@
     status         the orchestrator's view of the vehicles' status messages
     procinfo       a process's memory (RSS, PSS, USS) and the machine's
     procfaults     process faults (kill, restart, freeze) and adversaries, on the orchestrator's clock
+    runclock       how a run keeps time for the orchestrator: lockstep or real time, one strategy each
     attack         `swarm-emu attack`: hostile datagrams to a running swarm's UDP ports
     commands       the command line of `swarm-emu attack` and `swarm-emu view`
     view           `swarm-emu view`: a running swarm live in Foxglove, a read-only WebSocket server

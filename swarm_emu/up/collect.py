@@ -17,7 +17,8 @@ from swarm_emu.results.close import close_run
 from swarm_emu.results.linkstats import DecisionLog, LinkStats, aoi_summary, link_accounting
 from swarm_emu.results.metrics import connectivity_from_positions
 from swarm_emu.results.runfolder import RunFolder, merge_vehicle_files, read_trajectory
-from swarm_emu.scenario import Clock, Scenario
+from swarm_emu.scenario import Scenario
+from swarm_emu.up.runclock import RUN_CLOCKS
 
 __all__ = ["close_up_run"]
 
@@ -302,7 +303,7 @@ def _aggregate(stats: list[dict[str, Any]], sc: Scenario, board: Any) -> dict[st
     for s in stats:
         for k, n in (s.get("rejected") or {}).items():
             rejected[k] = rejected.get(k, 0) + n
-    return {"deadline_miss_rate": (misses / steps) if steps and sc.clock is Clock.REALTIME else 0.0,
+    return {"deadline_miss_rate": (misses / steps) if steps and RUN_CLOCKS[sc.clock].misses_count else 0.0,
             "state_age_p50_ms": float(np.median(p50)) if p50 else None,
             "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected,
             "memory": {**_memory(stats), **board.memory_series()}}

@@ -32,7 +32,7 @@ from link.names import NAME_RE
 from swarm_emu.errors import InputError, RunError
 from swarm_emu.files import MIB, FileRefused, read_text_bounded
 from swarm_emu.scenario.faultspec import LIVE_LINK_FAULTS  # (the kinds declared once)
-from vehicle.clock import Clock
+from swarm_emu.up.runclock import RUN_CLOCKS
 from vehicle.faults import LIVE as LIVE_FAULTS  # type -> the key of its value
 
 __all__ = ["serve", "ask", "read_endpoints", "tool_config", "wait_started", "LIVE_FAULTS"]
@@ -55,9 +55,8 @@ def _check_link(sc, req: dict[str, Any], f: dict[str, Any], alive: list[int], bo
     from swarm_emu.scenario.linkspec import fault_pairs
 
     kind = f["type"]
-    if sc.clock is not Clock.REALTIME:
-        raise ValueError(f"a live {kind} needs clock: realtime (in lockstep the vehicles run ahead of any step "
-                         "the orchestrator could name: schedule it in the scenario's faults)")
+    if not RUN_CLOCKS[sc.clock].live_link_faults:
+        raise ValueError(f"a live {kind} needs clock: realtime ({RUN_CLOCKS[sc.clock].why_not_live})")
     if kind not in DROP_FAULTS and sc.link_spec.ideal:
         raise ValueError(f"a live {kind} needs the link model, and this run's link is ideal (the compiled fast "
                          "path): schedule it in the scenario's faults, or give the link a delay or a loss model")
@@ -96,7 +95,7 @@ def _check(sc, req: dict[str, Any], alive: list[int], board=None) -> dict[str, A
     if kind not in LIVE_FAULTS:
         raise ValueError(f"type {kind!r} cannot be injected live; valid: {', '.join([*LIVE_FAULTS, *LIVE_LINK_FAULTS])} (the rest are "
                          "scheduled in the scenario's faults)")
-    if kind == "radio_off" and req.get("op") == "inject" and sc.clock is not Clock.REALTIME:
+    if kind == "radio_off" and req.get("op") == "inject" and not RUN_CLOCKS[sc.clock].radio_off:
         raise ValueError("radio_off needs clock: realtime (a vehicle that sends nothing holds a lockstep swarm; "
                          "schedule a blackout in the scenario instead)")
     vs = f.get("vehicles")

@@ -37,7 +37,7 @@ from typing import Any, Callable
 
 from swarm_emu.errors import InputError, RunError, ScenarioError
 from swarm_emu.up.hostagent import STATUS_EVERY_S, host_keys, run_host, unchunk
-from vehicle.clock import Clock
+from swarm_emu.up.runclock import RUN_CLOCKS
 
 __all__ = ["Hosts", "RemoteProc", "HostPlan", "plan_hosts", "check_across_hosts", "check_scheduler",
            "local_address"]
@@ -215,7 +215,7 @@ class Hosts:
         self._transport, self._router, self.path = transport, router, path
         self._status = transport.subscribe_polled(f"swarm/{self.sc.name}/hosts/*/status", 256)
         self._files = transport.subscribe_polled(f"swarm/{self.sc.name}/hosts/*/files", 4096)
-        deadline_s = self.sc.duration_s * (50 if self.sc.clock is Clock.LOCKSTEP else 1) + 120
+        deadline_s = self.sc.duration_s * RUN_CLOCKS[self.sc.clock].wall_factor + 120
         token = uuid.uuid4().hex[:8]
         from swarm_emu import code_version
 

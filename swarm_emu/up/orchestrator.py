@@ -29,7 +29,7 @@ import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from link.endpoint import free_port
 from link.transport import Keys, TransportError
@@ -37,7 +37,7 @@ from swarm_emu.errors import InputError, RunError
 from swarm_emu.results.interrupt import Interrupt
 from swarm_emu.results.progress import Progress
 from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir, scenario_folders
-from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Clock, Scenario, initial_states
+from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states
 from swarm_emu.scenario.faultspec import check_runnable
 from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up import control
@@ -47,6 +47,7 @@ from swarm_emu.up.hosts import Hosts, check_across_hosts, local_address, start_r
 from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, pin as pin_cpu, plan, zenoh_runtime_env
 from swarm_emu.up.procfaults import ProcessFaults, drive_faults, raise_own_priority
+from swarm_emu.up.runclock import RUN_CLOCKS
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote, warm_kernels
 from swarm_emu.up.status import StatusBoard
 from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
@@ -57,12 +58,9 @@ __all__ = ["run_up", "free_port", "check_endpoint"]
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 60.0  # every vehicle ready by then, or the run cannot be carried out
-START_DELAY_S = 0.5  # real time: the swarm's origin this long after the start message (every vehicle hears it)
 STOP_GRACE_S = 3.0  # after the stop message, before SIGTERM
 TERM_GRACE_S = 2.0  # after SIGTERM, before SIGKILL
 CLOCK_REPEAT_S = 1.0  # the clock message is repeated this often, in case a sample was lost
-LOCKSTEP_STALL_S = 30.0  # lockstep: no step by any vehicle for this long is a stall
-REALTIME_OVERRUN_S = 10.0  # real time: the run is over this long after its end, done or not
 POLL_S = 0.02  # how often the orchestrator looks at its children while it waits for them
 STATUS_EVERY_S = 0.1  # how often the progress line is redrawn
 
@@ -180,16 +178,12 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             _wait_ready(folder, swarm.board, swarm.children, intr, ready_timeout_s, prog, hosts)
             startup_s = time.monotonic() - t_start
             roster = [v for v in ids if swarm.children[v].exit is None]
-            offsets = hosts.offsets_s() if hosts is not None and sc.clock is Clock.REALTIME else None
-            clock = START_MESSAGE[sc.clock](sc, roster)
-            if offsets is not None:  # each host's vehicles start from the origin in their own clock
-                clock["offsets_s"] = offsets
-            if sc.clock is Clock.LOCKSTEP and swarm.faults.due_any:  # held at the first process fault's step
-                clock["until"] = min(sc.steps, swarm.faults.next_k() or 0)  # (due_any: there is a next)
+            rc = RUN_CLOCKS[sc.clock]
+            clock = rc.start(sc, roster, swarm.faults, hosts.offsets_s if hosts is not None else None)
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
             folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
                          start_wall=clock.get("start_wall"))
-            if swarm.faults.due_any and sc.clock is Clock.REALTIME:
+            if rc.raise_priority(swarm.faults):
                 folder.event("supervisor_priority", raised=raise_own_priority())
             outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
                                  swarm)
@@ -282,13 +276,6 @@ def _close_zygote(swarm: _Swarm, folder: RunFolder) -> None:
         _poll(folder, swarm.children)
 
 
-# the clock message that starts a swarm (vehicle.loop's protocol), by clock
-START_MESSAGE: dict[Clock, Callable[[Scenario, list[int]], dict[str, Any]]] = {
-    Clock.LOCKSTEP: lambda sc, roster: {"until": sc.steps, "roster": roster},
-    Clock.REALTIME: lambda sc, roster: {"start_wall": time.time() + START_DELAY_S, "roster": roster},
-}
-
-
 def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
     """Newly exited children (reported once, with their exit status)."""
     gone = []
@@ -353,7 +340,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
     t0 = time.monotonic()
     last_clock = t0
     last_progress, last_k = t0, -1
-    realtime_end = t0 + START_DELAY_S + sc.duration_s + REALTIME_OVERRUN_S
+    rc = RUN_CLOCKS[sc.clock]
     stalled = False
     while True:
         if swarm is not None:
@@ -383,21 +370,15 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
         k_min = board.min_k(live)
         if k_min != last_k:
             last_k, last_progress = k_min, now
-        if sc.clock is Clock.LOCKSTEP and now - last_progress > LOCKSTEP_STALL_S:
+        over = rc.ended(now, last_progress, t0, sc, k_min)  # (a lockstep stall, a real-time overrun)
+        if over is not None:
             stalled = True
-            folder.event("stalled", k=k_min, waited_s=now - last_progress)
-            prog.line(f"lockstep stalled at step {k_min} for {LOCKSTEP_STALL_S:g} s: stopping")
-            break
-        if sc.clock is Clock.REALTIME and now > realtime_end:
-            stalled = True
-            folder.event("overran", k=k_min)
+            folder.event(over[0], **over[1])
+            if over[2]:
+                prog.line(over[2])
             break
         prog(min(k_min, sc.steps), sc.steps, board.line(live))
-        nap = STATUS_EVERY_S
-        if sc.clock is Clock.REALTIME and swarm is not None and swarm.faults is not None and swarm.faults.due_any:
-            # (awake for the next action)
-            nap = min(nap, max(0.0, swarm.faults.next_wall(clock["start_wall"]) - time.time()))
-        time.sleep(nap)
+        time.sleep(rc.nap_s(STATUS_EVERY_S, swarm.faults if swarm is not None else None, clock))
     return {"interrupted": intr.signum is not None, "stalled": stalled}
 
 

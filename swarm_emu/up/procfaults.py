@@ -34,7 +34,7 @@ from swarm_emu.results.faults import fault_name
 from swarm_emu.scenario import initial_states
 from swarm_emu.scenario.faultspec import ADVERSARY_FAULTS, PROCESS_FAULTS
 from swarm_emu.scenario.linkspec import fault_steps
-from vehicle.clock import Clock
+from swarm_emu.up.runclock import RUN_CLOCKS
 
 __all__ = ["Action", "ProcessFaults", "drive_faults", "raise_own_priority"]
 
@@ -223,19 +223,11 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
     of the next action; real time: at the wall-clock time of its step."""
     pf, children, board = swarm.faults, swarm.children, swarm.board
     roster = clock["roster"]
-    if sc.clock is Clock.LOCKSTEP:
-        hold = clock["until"]
-        live = [v for v in roster if children[v].exit is None]
-        if pf.next_k() != hold or (live and board.min_k(live) < hold):
-            return clock
-        due, walls = pf.due(hold), None
-    else:
-        start = clock["start_wall"]
-        k_now = int((time.time() - start) / sc.h_s)
-        due = pf.due(k_now)
-        if not due:
-            return clock
-        walls = start
+    rc = RUN_CLOCKS[sc.clock]
+    now_due = rc.due(sc, pf, clock, board.min_k, [v for v in roster if children[v].exit is None])
+    if now_due is None:
+        return clock
+    due, walls = now_due
     started: list[int] = []
 
     def spawn(vid, eta, eta_dot, life, new_roster):
@@ -245,11 +237,7 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
         board.forget(vid, life)
         i = vid - 1
         eta0, eta_dot0 = initial_states(sc)
-        join = {"life": life, "roster": new_roster}
-        if sc.clock is Clock.LOCKSTEP:
-            join["k"] = clock["until"]
-        else:
-            join["start_wall"] = clock["start_wall"]
+        join = {"life": life, "roster": new_roster, **rc.join(clock)}
         children[vid] = spawn_one(sc, vid, eta if eta is not None else eta0[i],
                                    eta_dot if eta_dot is not None else eta_dot0[i], swarm.vehicle_endpoint, folder.path,
                                    folder, swarm.placement, swarm.env, swarm.zygote, swarm.access, join)
@@ -261,18 +249,16 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
                         stated_wall=None if walls is None else walls + a.k * sc.h_s, roster=roster)
         if a.op == "kill":
             prog.line(f"fault {pf.done[-1]['fault']}: vehicle {a.vid} killed (SIGKILL)")
-    if sc.clock is Clock.LOCKSTEP:
-        for v in started:  # every new process ready before the swarm goes on with it
+
+    def wait_ready() -> None:
+        for v in started:
             deadline = time.monotonic() + NEW_PROCESS_READY_S
             while not board.ready(v) and children[v].proc.poll() is None and intr.signum is None:
                 if time.monotonic() > deadline:
                     raise RunError(f"vehicle {v}'s new process was not ready after {NEW_PROCESS_READY_S:.0f} s "
                                    f"(see {children[v].log})")
                 time.sleep(0.02)
-        nxt = pf.next_k()
-        clock = {"until": sc.steps if nxt is None else min(sc.steps, nxt), "roster": roster}
-    else:
-        clock = dict(clock, roster=roster)
+    clock = rc.after_faults(sc, pf, clock, roster, wait_ready)
     transport.put(keys.clock, json.dumps(clock).encode())
     return clock
 

@@ -43,7 +43,7 @@ from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
 from swarm_emu.up.member import ExternalMember
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
-from vehicle.clock import Clock
+from swarm_emu.up.runclock import RUN_CLOCKS
 from vehicle.ground import GroundStation
 from vehicle.loop import Recorder, VehicleLoop
 from vehicle.node import Node
@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     if udp is not None:  # (with no ground station, what comes to the port is still parsed and counted)
         ground = GroundStation(node, sc.mavlink.gcs_addr, udp.send_to, signer=signer, verifier=verifier,
                                serve=sc.mavlink.gcs_addr is not None, control=sc.gcs_control)
-        ground.radio_off_allowed = sc.clock is Clock.REALTIME
+        ground.radio_off_allowed = RUN_CLOCKS[sc.clock].radio_off
     loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
                        ground_port=udp if ground is not None else None,
                        early_publish=sc.link.external is None and stream is None
