@@ -22,42 +22,23 @@
 
 Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
 zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
-figures (figures printed to the precision they carry), netns (network namespaces standing in for hosts).
+figures (figures printed to the precision they carry), netns (network namespaces standing in for hosts),
+lattice (a swarm near its formation on a lattice, for timing).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
-from swarm_emu.scenario import Scenario, load_scenario, parse_scenario, shipped
+from swarm_emu.bench.lattice import lattice_scenario
+from swarm_emu.scenario import load_scenario, shipped
 from swarm_emu.sim import simulate
 
 __all__ = ["run", "bench_sim", "lattice_scenario", "TARGETS"]
 
-
-
-def lattice_scenario(n: int, *, spacing_m: float = 25.0, range_m: float = 30.0, jitter_m: float = 2.0,
-                     seed: int = 1, duration_s: float = 2.0) -> Scenario:
-    """n vehicles on a jittered cubic lattice (about 6 neighbours each at these defaults),
-    already near their formation (H = the lattice), so the degree stays put while timing."""
-    side = math.ceil(n ** (1 / 3))
-    k = np.arange(n)
-    grid = np.column_stack([k % side, (k // side) % side, k // (side * side)]) * spacing_m
-    rng = np.random.default_rng(seed)
-    pos = grid + rng.uniform(-jitter_m, jitter_m, size=grid.shape)
-    vel = rng.normal(scale=0.3, size=(n, 3))
-    return parse_scenario({
-        "name": f"lattice{n}", "duration_s": duration_s, "rate_hz": 50.0, "seed": seed,
-        "vehicles": {"count": n, "initial": [{"position_m": p, "velocity_mps": v}
-                                             for p, v in zip(pos.tolist(), vel.tolist())]},
-        "formation": {"offsets_m": grid.astype(float).tolist()}, "link": {"range_m": range_m},
-    })
 
 
 def bench_sim(quick: bool = False) -> dict[str, Any]:
@@ -103,8 +84,9 @@ def _bench_link(quick: bool) -> dict[str, Any]:
 
 def _bench_hostile(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.hostile import bench_hostile
+    from swarm_emu.bench.hostile_gcs import bench_hostile_gcs
 
-    return bench_hostile(quick)
+    return {"hostile": bench_hostile(quick), "hostile_gcs": bench_hostile_gcs(quick)}
 
 
 def _bench_faults(quick: bool) -> dict[str, Any]:

@@ -137,7 +137,7 @@ def _run(name: str, attack: Callable | None, tmp: Path, duration_s: float, attac
             "unfinished": sm.get("unfinished", []), "books_balanced": sm["link_accounting"]["balanced"]}
 
 
-def bench_hostile(quick: bool = False) -> dict[str, Any]:
+def bench_hostile(quick: bool = False) -> list[dict[str, Any]]:
     duration_s, attack_s = (6.0, 3.0) if quick else (12.0, 8.0)
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="swarm-emu-hostile-") as tmp:
@@ -151,6 +151,4 @@ def bench_hostile(quick: bool = False) -> dict[str, Any]:
                   f"{figure(r['state_age_p99_ms'])} ms  RSS {r['rss_mb']:.0f} MB/vehicle ({r['rss_growth_mb']:+.1f})  "
                   f"sent {r['sent']}  counted {share} {r['counted'] or ''}  queue drops {r['queue_dropped']}"
                   f"{'  UNFINISHED ' + '; '.join(r['unfinished']) if r['unfinished'] else ''}", flush=True)
-    from swarm_emu.bench.hostile_gcs import bench_hostile_gcs
-
-    return {"hostile": rows, "hostile_gcs": bench_hostile_gcs(quick)}
+    return rows

@@ -21,7 +21,7 @@ __all__ = ["bench_mcap"]
 
 
 def _case(tmp: Path, name: str) -> Path:
-    from swarm_emu.bench import lattice_scenario
+    from swarm_emu.bench.lattice import lattice_scenario
     from swarm_emu.scenario import shipped
     from swarm_emu.scenario.load import scenario_yaml
 

@@ -97,7 +97,7 @@ def lockstep(n: int, steps: int) -> int:
     from swarm_emu.up.placement import Environ, PinnedSelf, pin, plan, zenoh_runtime_env
 
     placement = plan(list(range(1, n + 1)), embedded_router=True)
-    env = zenoh_runtime_env("lockstep", placement is not None)
+    env = zenoh_runtime_env(True, placement is not None)  # (lockstep's choice)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with PinnedSelf(placement.router_cpu if placement else None) as me, Environ(env):
         router = open_router(endpoint)

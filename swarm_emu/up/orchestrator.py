@@ -241,7 +241,7 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
     resources.callback(_stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
     if not connect:  # (the runtime of a process's first session stays with the process)
         resources.callback(swarm.access.close)
-        with Environ(zenoh_runtime_env(sc.clock, placement is not None)):
+        with Environ(zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None)):
             if swarm.access.secure:  # the gate first: the core connects to it as it opens
                 swarm.gate = open_router(swarm.endpoint, extra=swarm.access.gate_config())
                 resources.callback(swarm.gate.close)
@@ -385,7 +385,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
 def _child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
     # OPENBLAS_NUM_THREADS: no BLAS thread pool in a process that forks (nor do vehicles need one)
     return dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1",
-                **zenoh_runtime_env(sc.clock, placement is not None))
+                **zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None))
 
 
 def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, _Child],

@@ -95,11 +95,11 @@ class PinnedSelf:
                     pass
 
 
-def zenoh_runtime_env(clock: str, pinned: bool) -> dict[str, str]:
+def zenoh_runtime_env(one_thread: bool, pinned: bool) -> dict[str, str]:
     """The environment that gives a process's Zenoh runtime one thread, where that is the better choice
-    (pinned, in lockstep) and the user has not configured ZENOH_RUNTIME; else nothing.  Zenoh reads it
-    when the first session of a process opens."""
-    if clock != "lockstep" or not pinned or "ZENOH_RUNTIME" in os.environ:
+    (pinned, under a clock that wants it: runclock's ``one_thread_zenoh``, lockstep) and the user has not
+    configured ZENOH_RUNTIME; else nothing.  Zenoh reads it when the first session of a process opens."""
+    if not one_thread or not pinned or "ZENOH_RUNTIME" in os.environ:
         return {}
     return {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
 

@@ -35,6 +35,9 @@ class RunClock:
     radio_off = False  # whether a vehicle may be silenced live (MAVLINK_SIGNAL OFF, `inject radio_off`)
     why_not_live = ""  # what to do instead, when these are refused
     wall_factor = 1.0  # a run's wall time over its scenario time, at most (a host's deadline)
+    # a pinned process's Zenoh runtime on one thread (up.placement.zenoh_runtime_env); not in real time,
+    # where a router on one thread forwarding for forty vehicles stalled whole runs
+    one_thread_zenoh = False
 
     def start(self, sc: Any, roster: list[int], faults: Any, offsets_s: Callable[[], Any] | None) -> dict[str, Any]:
         """The clock message that starts the swarm (``offsets_s``: across hosts, each host's clock offset)."""
@@ -75,29 +78,33 @@ class LockstepRun(RunClock):
     why_not_live = ("in lockstep the vehicles run ahead of any step the orchestrator could name: schedule it in "
                     "the scenario's faults")
     wall_factor = 50.0
+    one_thread_zenoh = True  # (15.5x real time on Zenoh's threads, 17x on one: see up.placement)
 
-    def start(self, sc, roster, faults, offsets_s):
+    def start(self, sc: Any, roster: list[int], faults: Any, offsets_s: Callable[[], Any] | None) -> dict[str, Any]:
         until = sc.steps
         if faults.due_any:  # held at the first process fault's step (due_any: there is a next)
             until = min(sc.steps, faults.next_k() or 0)
         return {"until": until, "roster": roster}
 
-    def ended(self, now, last_progress, t_start, sc, k_min):
+    def ended(self, now: float, last_progress: float, t_start: float, sc: Any,
+              k_min: int) -> tuple[str, dict[str, Any], str | None] | None:
         if now - last_progress > LOCKSTEP_STALL_S:
             return ("stalled", {"k": k_min, "waited_s": now - last_progress},
                     f"lockstep stalled at step {k_min} for {LOCKSTEP_STALL_S:g} s: stopping")
         return None
 
-    def due(self, sc, faults, clock, min_k, live):
+    def due(self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int],
+            live: list[int]) -> tuple[list[Any], float | None] | None:
         hold = clock["until"]
         if faults.next_k() != hold or (live and min_k(live) < hold):
             return None  # (every live vehicle is held at the budget first)
         return faults.due(hold), None
 
-    def join(self, clock):
+    def join(self, clock: dict[str, Any]) -> dict[str, Any]:
         return {"k": clock["until"]}
 
-    def after_faults(self, sc, faults, clock, roster, wait_ready):
+    def after_faults(self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int],
+                     wait_ready: Callable[[], None]) -> dict[str, Any]:
         wait_ready()  # every new process ready before the swarm goes on with it
         nxt = faults.next_k()
         return {"until": sc.steps if nxt is None else min(sc.steps, nxt), "roster": roster}
@@ -109,35 +116,38 @@ class RealtimeRun(RunClock):
     live_link_faults = True
     radio_off = True
 
-    def start(self, sc, roster, faults, offsets_s):
+    def start(self, sc: Any, roster: list[int], faults: Any, offsets_s: Callable[[], Any] | None) -> dict[str, Any]:
         offsets = offsets_s() if offsets_s is not None else None  # (first: it may wait for the hosts' answers)
         msg: dict[str, Any] = {"start_wall": time.time() + START_DELAY_S, "roster": roster}
         if offsets is not None:  # each host's vehicles start from the origin in their own clock
             msg["offsets_s"] = offsets
         return msg
 
-    def raise_priority(self, faults):
+    def raise_priority(self, faults: Any) -> bool:
         return bool(faults.due_any)
 
-    def ended(self, now, last_progress, t_start, sc, k_min):
+    def ended(self, now: float, last_progress: float, t_start: float, sc: Any,
+              k_min: int) -> tuple[str, dict[str, Any], str | None] | None:
         if now > t_start + START_DELAY_S + sc.duration_s + REALTIME_OVERRUN_S:
             return "overran", {"k": k_min}, None
         return None
 
-    def nap_s(self, nap, faults, clock):
+    def nap_s(self, nap: float, faults: Any, clock: dict[str, Any]) -> float:
         if faults is not None and faults.due_any:  # (awake for the next action)
             return min(nap, max(0.0, faults.next_wall(clock["start_wall"]) - time.time()))
         return nap
 
-    def due(self, sc, faults, clock, min_k, live):
+    def due(self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int],
+            live: list[int]) -> tuple[list[Any], float | None] | None:
         start = clock["start_wall"]
         due = faults.due(int((time.time() - start) / sc.h_s))
         return (due, start) if due else None
 
-    def join(self, clock):
+    def join(self, clock: dict[str, Any]) -> dict[str, Any]:
         return {"start_wall": clock["start_wall"]}
 
-    def after_faults(self, sc, faults, clock, roster, wait_ready):
+    def after_faults(self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int],
+                     wait_ready: Callable[[], None]) -> dict[str, Any]:
         return dict(clock, roster=roster)
 
 

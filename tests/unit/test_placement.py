@@ -62,12 +62,16 @@ def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_use
     from swarm_emu.up.placement import ONE_THREAD_ZENOH, Environ, zenoh_runtime_env
 
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
-    assert zenoh_runtime_env("lockstep", pinned=True) == {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
-    assert zenoh_runtime_env("realtime", pinned=True) == {}
-    assert zenoh_runtime_env("lockstep", pinned=False) == {}
+    from swarm_emu.up.runclock import RUN_CLOCKS
+    from vehicle.clock import Clock
+
+    lockstep, realtime = (RUN_CLOCKS[c].one_thread_zenoh for c in (Clock.LOCKSTEP, Clock.REALTIME))
+    assert zenoh_runtime_env(lockstep, pinned=True) == {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
+    assert zenoh_runtime_env(realtime, pinned=True) == {}
+    assert zenoh_runtime_env(lockstep, pinned=False) == {}
     with Environ({"ZENOH_RUNTIME": "(app: (worker_threads: 2))"}):
         assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 2))"
-        assert zenoh_runtime_env("lockstep", pinned=True) == {}  # the user's setting stands
+        assert zenoh_runtime_env(lockstep, pinned=True) == {}  # the user's setting stands
     assert "ZENOH_RUNTIME" not in os.environ  # given back as it was
 
 
