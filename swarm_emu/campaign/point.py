@@ -42,7 +42,7 @@ def run_points(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
     i = 0
     while i < len(tasks):
         j = i + 1
-        while j < len(tasks) and _seeds_of_one(tasks[i], tasks[j]):
+        while j < len(tasks) and _one_swarm(tasks[i], tasks[j]):
             j += 1
         out.extend(_batch(tasks[i:j]) if j - i > 1 else [run_point(tasks[i])])
         i = j
@@ -52,7 +52,7 @@ def run_points(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
 _BATCH_FREE = ("seed", "control")  # what points of one batch may differ in (sim.engine.simulate_batch)
 
 
-def _seeds_of_one(a: dict[str, Any], b: dict[str, Any]) -> bool:
+def _one_swarm(a: dict[str, Any], b: dict[str, Any]) -> bool:
     """Whether points a and b may share a batch: sim points, summaries only, the same scenario but for
     its seed and gains."""
     if not (a["mode"] == b["mode"] == "sim" and a["keep"] == b["keep"] == "summary" and a.get("batch", True)):

@@ -43,36 +43,34 @@ def _extra(sc: Scenario, res: Any, wall: float) -> dict[str, Any]:
     return extra
 
 
+def _summary(sc: Scenario, res: Any, wall: float) -> dict[str, Any]:
+    """The summary.json of a simulated run ``res`` of ``sc``, without a run folder."""
+    from swarm_emu.results.close import compose_summary
+
+    summary, _ = compose_summary(sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
+                                 extra=_extra(sc, res, wall), unfinished=["interrupted"] if res.interrupted else [],
+                                 link_stats=res.link_stats)
+    return summary
+
+
 def sim_summary(sc: Scenario, stop: Any = None) -> dict[str, Any]:
     """The summary.json that ``run_sim`` would write for ``sc``, without a run folder (a campaign's point:
     the same numbers, none of the files)."""
-    from swarm_emu.results.close import compose_summary
     from swarm_emu.scenario.faultspec import check_runnable
 
     check_runnable(sc, "sim")
     t0 = time.perf_counter()
     res = simulate(sc, stop=stop)
-    extra = _extra(sc, res, time.perf_counter() - t0)
-    summary, _ = compose_summary(sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
-                                 extra=extra, unfinished=["interrupted"] if res.interrupted else [],
-                                 link_stats=res.link_stats)
-    return summary
+    return _summary(sc, res, time.perf_counter() - t0)
 
 
 def sim_summaries(scs: list[Scenario]) -> list[dict[str, Any]]:
     """``sim_summary`` of each of several seeds of one swarm, simulated as one batch
     (engine.simulate_batch: the same numbers; each summary's wall_time_s is its share of the batch's)."""
-    from swarm_emu.results.close import compose_summary
-
     t0 = time.perf_counter()
     results = simulate_batch(scs)
     wall = (time.perf_counter() - t0) / len(scs)
-    out = []
-    for sc, res in zip(scs, results):
-        summary, _ = compose_summary(sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
-                                     extra=_extra(sc, res, wall), unfinished=[], link_stats=res.link_stats)
-        out.append(summary)
-    return out
+    return [_summary(sc, res, wall) for sc, res in zip(scs, results)]
 
 
 MAX_TRAJECTORY_BYTES = 2 * 1024**3  # a trajectory.csv past this is written only with --force
