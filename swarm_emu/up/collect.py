@@ -306,7 +306,7 @@ def _aggregate(stats: list[dict[str, Any]], sc: Scenario, board: Any) -> dict[st
     return {"deadline_miss_rate": (misses / steps) if steps and RUN_CLOCKS[sc.clock].misses_count else 0.0,
             "state_age_p50_ms": float(np.median(p50)) if p50 else None,
             "state_age_p99_ms": max(p99) if p99 else None, "frames_rejected": rejected,
-            "memory": {**_memory(stats), **board.memory_series()}}
+            "memory": {**_memory(stats), **board.memory_series()}, "health_series": board.health_series()}
 
 
 def _line_summary(sc: Scenario, stats: list[dict[str, Any]]) -> dict[str, Any]:

@@ -20,6 +20,11 @@ from swarm_emu.scenario.topology import range_edges
 __all__ = ["StatusBoard"]
 
 
+def _num(x: Any) -> float:
+    """A status message's count or figure, NaN where it has none."""
+    return float(x) if isinstance(x, (int, float)) else float("nan")
+
+
 class StatusBoard:
     """The orchestrator's view of the vehicles: their latest and final status messages, read from a
     polled subscription, and the progress line and final table made from them."""
@@ -33,9 +38,10 @@ class StatusBoard:
         self._final: dict[int, dict] = {}
         self._life: dict[int, int] = {}  # vehicle -> the process (life) its status now comes from
         self._lock = threading.Lock()
-        # the swarm's resident memory over the run: per time bucket (s), each vehicle's latest RSS (MB)
+        # the swarm's health over the run: per time bucket (s), each vehicle's latest (RSS MB, steps,
+        # misses, state-age p99 ms, queue drops) from its running status
         self._bucket_s = max(1.0, float(getattr(sc, "duration_s", 100.0)) / 100)
-        self._rss: dict[int, dict[int, float]] = {}
+        self._health: dict[int, dict[int, tuple]] = {}
 
     def on_status(self, key: str, data: bytes) -> None:
         try:
@@ -50,8 +56,10 @@ class StatusBoard:
             self._ready.add(vid)
             rss, t = msg.get("rss_now_mb"), msg.get("t")
             if isinstance(rss, (int, float)) and isinstance(t, (int, float)) and msg.get("state") == "running" \
-                    and len(self._rss) < 1000:
-                self._rss.setdefault(int(t // self._bucket_s), {})[vid] = float(rss)
+                    and len(self._health) < 1000:
+                self._health.setdefault(int(t // self._bucket_s), {})[vid] = (
+                    float(rss), _num(msg.get("steps")), _num(msg.get("misses")), _num(msg.get("age_p99_ms")),
+                    _num(msg.get("queue_dropped")))
             if msg.get("final"):
                 self._final[vid] = msg
 
@@ -60,10 +68,37 @@ class StatusBoard:
         the mean grew from the first bucket to the last (%): what a soak watches."""
         self.pump()
         with self._lock:
-            rows = [[k * self._bucket_s, float(np.mean(list(v.values()))), max(v.values())]
-                    for k, v in sorted(self._rss.items()) if v]
+            rows = [[k * self._bucket_s, float(np.mean([h[0] for h in v.values()])), max(h[0] for h in v.values())]
+                    for k, v in sorted(self._health.items()) if v]
         grew = 100.0 * (rows[-1][1] - rows[0][1]) / rows[0][1] if len(rows) > 1 and rows[0][1] else None
         return {"rss_series_mb": rows, "rss_growth_pct": grew}
+
+    def health_series(self) -> dict:
+        """The swarm over the run, per time bucket, from the vehicles' running status: what a soak reads
+        to see when, and in whom, a run falls behind.  Each row is [t (s), deadline misses over the
+        bucket (% of the steps run in it, all vehicles), the vehicle with the most of them, the worst
+        state-age p99 (ms), queue drops in the bucket (all vehicles)]."""
+        self.pump()
+        with self._lock:
+            buckets = [(k, v) for k, v in sorted(self._health.items()) if v]
+        rows: list[list] = []
+        last: dict[int, tuple[float, float, float]] = {}
+        for k, v in buckets:
+            steps = misses = drops = 0.0
+            worst, worst_vid = 0.0, None  # (none, in a bucket without a miss)
+            for vid, (_, st, mi, _, qd) in v.items():
+                st0, mi0, qd0 = last.get(vid, (0.0, 0.0, 0.0))
+                if st < st0:  # a new process of it (a kill or restart fault) counts from zero
+                    st0, mi0, qd0 = 0.0, 0.0, 0.0
+                steps, misses, drops = steps + st - st0, misses + mi - mi0, drops + qd - qd0
+                share = (mi - mi0) / (st - st0) if st > st0 else 0.0
+                if share > worst:
+                    worst, worst_vid = share, vid
+                last[vid] = (st, mi, qd)
+            ages = [h[3] for h in v.values() if h[3] == h[3]]
+            rows.append([k * self._bucket_s, round(100.0 * misses / steps, 3) if steps > 0 else None, worst_vid,
+                         max(ages) if ages else None, int(drops)])
+        return {"columns": ["t_s", "misses_pct", "worst_vehicle", "age_p99_max_ms", "queue_dropped"], "rows": rows}
 
     def pump(self) -> None:
         """Take in the status messages waiting in ``source``."""
