@@ -13,7 +13,8 @@ Division of labour:
     node        one vehicle's step logic: receive -> link model -> control -> integrate
     records     what a vehicle keeps of its run: ages of the states it used, its own samples
     loop        the node driven by a clock over a transport: what both clocks share
-    clock       the Clock (lockstep or real time), decided once, and its two strategies
+    clock       the Clock (lockstep or real time), decided once, its two strategies, and the narrow
+                protocol each side sees of the other (StepHost, Strategy)
     loopstats   what a loop measures of itself (lateness, delivery error rings, percentiles)
     delivery    the reference link path of one receiver (ReferenceLink), which rxlink is held to
     held        the frames an ideal link holds, heard and not yet due

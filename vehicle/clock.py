@@ -8,9 +8,13 @@
                      the next release is a deadline miss.
 
 ``VehicleLoop`` takes a Clock and asks ``STRATEGIES[clock]`` for everything that differs: how frames
-reach it (``subscribe``), when the run has started (``started``), how it waits (``wait``), the
-steps themselves (``run``), whether state ages are wall-clock (``wall_ages``) and what it does when
-done (``finish``).  Nothing else in the loop asks which clock it is.
+reach it (``one_queue``), when the run has started (``started``), how it waits (``wait``), the steps
+themselves (``run``), whether state ages are wall-clock (``wall_ages``), the tlog's time
+(``tlog_time``) and what it does when done (``finish``): the ``Strategy`` protocol.  Nothing else in
+the loop asks which clock it is.
+
+The seam is narrow both ways: a strategy sees the loop only as a ``StepHost``, the parts of a step
+and the few values a clock decides on, and mypy holds the strategies to it.
 """
 
 from __future__ import annotations
@@ -18,12 +22,13 @@ from __future__ import annotations
 import enum
 import math
 import os
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, Callable, Protocol, cast
 
-if TYPE_CHECKING:  # the loop drives its strategy and the strategy drives the loop's parts
-    from vehicle.loop import VehicleLoop
+if TYPE_CHECKING:  # (annotations only: the loop drives its strategy and the strategy drives the loop's parts)
+    from vehicle.loopstats import LoopStats
+    from vehicle.node import Node
 
-__all__ = ["Clock", "Lockstep", "Realtime", "STRATEGIES", "LOCKSTEP_TLOG_EPOCH_UNIX_S"]
+__all__ = ["Clock", "Lockstep", "Realtime", "STRATEGIES", "LOCKSTEP_TLOG_EPOCH_UNIX_S", "StepHost", "Strategy"]
 
 FIRST_WAIT_S = 0.05  # how long a real-time wait blocks at most: the stop flag is looked at that often
 # real time: a process that did not run at all for this long (stopped: SIGSTOP, a freeze fault) does not
@@ -42,6 +47,54 @@ class Clock(enum.StrEnum):
     LOCKSTEP = "lockstep"  # the orchestrator ticks; every vehicle steps once a tick; deterministic
 
 
+class StepHost(Protocol):
+    """What a clock strategy may use of the loop it drives (``vehicle.loop.VehicleLoop``): the node and
+    its counters, what the orchestrator's clock message said, the time sources, and the parts of a step.
+    Everything else of the loop (its transport, keys, recorder, ground station, signer) is out of reach."""
+
+    node: "Node"
+    stats: "LoopStats"
+    stop: bool  # a stop was asked for (the clock's stop message, or a signal)
+    until: int  # lockstep: the steps the orchestrator allows
+    roster: list[int]  # the vehicles in the run now
+    start_wall: float | None  # real time: wall-clock time of sim t = 0 (this host's clock)
+    join: dict | None  # a new process of a killed vehicle: its life and where it joins
+    member: Any  # a real vehicle this process stands in for (swarm_emu.up.member), or None
+    early_publish: bool  # a state may go out before its sample time
+    resend_s: float  # lockstep: how often an unanswered frame is sent again
+    phase_spread: float  # real time: fraction of a period the swarm's releases are spread over
+    mono: Callable[[], float]
+    wall: Callable[[], float]
+    sleep: Callable[[float], None]
+
+    def rank(self) -> tuple[int, int]: ...
+    def poll_sorted(self, need: int = 0) -> bool: ...
+    def poll_frames(self) -> None: ...
+    def next_message(self) -> None: ...
+    def drain(self, timeout: float | None = None) -> bool: ...
+    def publish(self, frame: bytes) -> None: ...
+    def beat(self) -> None: ...
+    def record(self) -> None: ...
+    def maybe_status(self) -> None: ...
+    def status(self, state: str, final: bool = False) -> dict: ...
+    def flush(self) -> None: ...
+    def spread_books(self, origin: float, rank: int, n: int) -> None: ...
+    def event(self, event: dict) -> None: ...
+
+
+class Strategy(Protocol):
+    """What the loop asks of its clock's strategy."""
+
+    wall_ages: bool  # the ages of the states used are wall-clock (else sim time)
+    one_queue: bool  # every key of the run in one polled subscription (else frames polled, the rest queued)
+
+    def tlog_time(self) -> float: ...
+    def started(self) -> bool: ...
+    def wait(self, timeout: float, block: bool = True) -> None: ...
+    def run(self) -> None: ...
+    def finish(self) -> None: ...
+
+
 class Lockstep:
     """Publish frame k, do the last step's book-keeping (records, status), wait until every roster
     member's frame k is in (in one call to the subscription, ``Polled.gather``; republishing our own
@@ -51,17 +104,14 @@ class Lockstep:
     per frame."""
 
     wall_ages = False  # ages of the states used are in sim time
+    one_queue = True  # frames and clock messages in one order: a step's budget is where it was sent
 
-    def __init__(self, loop: "VehicleLoop"):
+    def __init__(self, loop: StepHost):
         self.loop = loop
 
     def tlog_time(self) -> float:
         """The scenario clock (the current step's sample time) from LOCKSTEP_TLOG_EPOCH_UNIX_S."""
         return LOCKSTEP_TLOG_EPOCH_UNIX_S + self.loop.node.t
-
-    def subscribe(self) -> None:
-        lp = self.loop
-        lp.polled = lp.tr.subscribe_polled(f"swarm/{lp.keys.run}/**", lp.queue_capacity)
 
     def started(self) -> bool:
         return self.loop.until > 0
@@ -73,7 +123,7 @@ class Lockstep:
         if lp.poll_sorted():
             return
         if block:
-            lp.ingest([lp.polled.recv()])
+            lp.next_message()
         else:
             lp.sleep(min(timeout, 0.01))
 
@@ -140,23 +190,14 @@ class Realtime:
     delivery error is then when the step took a frame in minus its modelled arrival, under a period."""
 
     wall_ages = True  # ages of the states used are wall-clock: sim-time age plus how late the step ran
+    one_queue = False  # frames polled at each release; clock and control messages queued as they come
 
-    def __init__(self, loop: "VehicleLoop"):
+    def __init__(self, loop: StepHost):
         self.loop = loop
         self.origin: float | None = None  # monotonic time of sim t = 0
 
     def tlog_time(self) -> float:
         return self.loop.wall()
-
-    def subscribe(self) -> None:
-        lp = self.loop
-        if lp.zenoh_stack:  # a comms stack on Zenoh: its deliveries, stamped as they come
-            lp.polled = None
-            lp.tr.subscribe(lp.keys.rx(lp.node.vid), lambda key, data: lp.stamped.on_sample(lp.inbox, key, data))
-        else:
-            lp.polled = lp.tr.subscribe_polled(lp.keys.all_frames, lp.queue_capacity)
-        lp.tr.subscribe(lp.keys.clock, lambda key, data: lp.inbox.put((key, data)))
-        lp.tr.subscribe(lp.keys.control, lambda key, data: lp.inbox.put((key, data)))
 
     def started(self) -> bool:
         return self.loop.start_wall is not None
@@ -174,11 +215,8 @@ class Realtime:
         rank, n = lp.rank()
         phase_s = lp.phase_spread * h * rank / n
         node.phase_us = int(round(phase_s * 1e6))  # states are stamped with when they are computed
-        # status and file writes of the swarm spread over their periods too: forty of each in the same
-        # few milliseconds stalled every vehicle's next step
-        lp.next_status = origin + lp.status_every_s * rank / n
-        lp.next_flush = origin + lp.flush_every_s * (rank + 0.5) / n
-        mono, stats, inbox, early, member = lp.mono, lp.stats, lp.inbox, lp.early_publish, lp.member
+        lp.spread_books(origin, rank, n)
+        mono, stats, early, member = lp.mono, lp.stats, lp.early_publish, lp.member
         if lp.join is not None:  # a new process of the vehicle: from the step whose release is next
             node.k = max(node.k, math.ceil((mono() - origin - phase_s) / h))
         last_look = mono()
@@ -191,8 +229,8 @@ class Realtime:
                 if now - last_look > STALL_SKIP_S:  # the process was stopped: on from the current step
                     k_now = min(node.cfg.steps, math.ceil((now - origin - phase_s) / h))
                     if k_now > node.k:
-                        lp.rec.events([{"event": "resumed", "vehicle": node.vid, "k_from": node.k, "k": k_now,
-                                        "stopped_s": now - last_look}])
+                        lp.event({"event": "resumed", "vehicle": node.vid, "k_from": node.k, "k": k_now,
+                                  "stopped_s": now - last_look})
                         stats.skipped += k_now - node.k
                         node.k = k_now
                         deadline = origin + node.k * h + phase_s
@@ -216,8 +254,7 @@ class Realtime:
                 lp.publish(node.frame())
             lp.beat()
             node.wall_us = int((mono() - origin) * 1e6)
-            if not inbox.empty():
-                lp.drain()
+            lp.drain()
             lp.poll_frames()
             now_us = (mono() - origin) * 1e6
             node.step(lag_s=(now_us - node.usec()) * 1e-6)  # wall-clock age of a state = its age + this lag
@@ -248,4 +285,4 @@ class Realtime:
             pass
 
 
-STRATEGIES: dict[Clock, type] = {Clock.LOCKSTEP: Lockstep, Clock.REALTIME: Realtime}
+STRATEGIES: dict[Clock, Callable[[StepHost], Strategy]] = {Clock.LOCKSTEP: Lockstep, Clock.REALTIME: Realtime}

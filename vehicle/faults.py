@@ -6,6 +6,7 @@
     inject, clear   a fault begun or ended now, live (a ground station's MAV_CMD_INJECT_FAILURE)
     drop_held       an ideal link's held frames that a blackout, partition or one_way hits, dropped
     link_inject, link_clear   a link fault begun or ended live
+    on_control      the orchestrator's control message of a live fault, to inject or clear (either kind)
     apply_schedule  the scenario's ``parameters`` due by this step, set before it (vehicle.params)
     FaultState      what a vehicle's faults keep between steps (the stuck state, the ideal link's drops,
                     the link faults begun live); the rest is the Node's public state and methods
@@ -25,7 +26,7 @@ if TYPE_CHECKING:
     from vehicle.kernels import StepParams
     from vehicle.node import Node
 
-__all__ = ["FaultState", "link_inject", "link_clear", "broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE"]
+__all__ = ["FaultState", "link_inject", "link_clear", "broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE", "on_control"]
 
 # the vehicle faults that can be begun live, and how their value is given; radio_off (a ground station's
 # MAVLINK_SIGNAL OFF, real time only): the vehicle sends no state and takes none, as a blackout of it
@@ -182,3 +183,43 @@ def _rebuild_links(node: "Node") -> None:
                                     for f in fs.live_links if f.kind in DROP_FAULTS]
     else:
         node.set_link(node.cfg.link, tuple(fs.live_links))
+
+
+def on_control(node: "Node", msg: dict) -> list[dict]:
+    """A fault begun or ended live, as the orchestrator's control message says (swarm_emu.up.control
+    checked it), if it names this vehicle; LIVE_LEAD_STEPS steps from now (a link fault: from the step
+    the orchestrator chose for the whole swarm).  Returns the events to record."""
+    if node.vid not in (msg.get("vehicles") or ()):
+        return []
+    kind, value = msg.get("fault"), msg.get("value")
+    if kind == "link":
+        return _on_link_control(node, msg)
+    if kind not in LIVE:
+        return []
+    base = {"vehicle": node.vid, "k": node.k, "t": node.t, "by": "inject", "request": msg.get("id")}
+    if msg.get("op") == "inject":
+        k0 = inject(node, kind, tuple(value) if isinstance(value, list) else value)
+        return [{"event": "fault_injected", **base, "fault": kind, "value": value, "at_k": k0}]
+    if msg.get("op") == "clear":
+        return [{"event": "fault_cleared", **base, "fault": kind, "value": v, "k0": k0, "k1": k1}
+                for k0, k1, _, v in clear(node, kind)]
+    return []
+
+
+def _on_link_control(node: "Node", msg: dict) -> list[dict]:
+    try:
+        kind = str(msg["type"])
+        if msg.get("op") == "inject":
+            k0 = int(msg["k0"])
+            link_inject(node, kind, k0, [(int(a), int(b)) for a, b in msg["pairs"]],
+                        float(msg.get("loss", 1.0)), float(msg.get("extra_delay_ms", 0.0)))
+            return [{"event": "link_fault_injected", "vehicle": node.vid, "k": node.k, "fault": kind,
+                     "at_k": k0, "late": node.k >= k0, "request": msg.get("id")}]
+        if msg.get("op") == "clear":
+            k1 = int(msg["k1"])
+            ended = link_clear(node, kind, k1)
+            return [{"event": "link_fault_cleared", "vehicle": node.vid, "k": node.k, "fault": kind,
+                     "k1": k1, "late": node.k >= k1, "ended": len(ended), "request": msg.get("id")}]
+    except (KeyError, TypeError, ValueError):
+        pass  # (the orchestrator checked it; a malformed one is not ours to act on)
+    return []

@@ -30,7 +30,7 @@ import numpy as np
 from link.transport import UNCHECKED, Inbox, Keys, Transport
 from link.udp_transport import split_frames
 from vehicle import faults
-from vehicle.clock import STRATEGIES, Clock
+from vehicle.clock import STRATEGIES, Clock, Strategy
 from vehicle.loopstats import LoopStats, ms, quantiles, rss_now_mb
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
 from vehicle.records import Recorder
@@ -123,8 +123,24 @@ class VehicleLoop:
         self.next_flush = 0.0
         self.polled: Any = None  # the polled subscription (the transport's own kind), if the clock takes frames so
         self.clock = Clock(clock)
-        self.strategy = STRATEGIES[self.clock](self)
-        self.strategy.subscribe()
+        self.strategy: Strategy = STRATEGIES[self.clock](self)
+        self._subscribe(self.strategy.one_queue)
+
+    def _subscribe(self, one_queue: bool) -> None:
+        """Every key of the run in one polled subscription (``one_queue``: lockstep, where a clock message
+        holds its place among the frames), or the frames polled and the clock and control messages queued
+        as they come (real time); a comms stack's deliveries on Zenoh are queued, stamped as they come."""
+        tr, keys = self.tr, self.keys
+        if one_queue:
+            self.polled = tr.subscribe_polled(f"swarm/{keys.run}/**", self.queue_capacity)
+            return
+        if self.zenoh_stack:
+            self.polled = None
+            tr.subscribe(keys.rx(self.node.vid), lambda key, data: self.stamped.on_sample(self.inbox, key, data))
+        else:
+            self.polled = tr.subscribe_polled(keys.all_frames, self.queue_capacity)
+        tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
+        tr.subscribe(keys.control, lambda key, data: self.inbox.put((key, data)))
 
     # -- messages -------------------------------------------------------------------------
     def _key_id(self, key: str) -> int:
@@ -208,50 +224,32 @@ class VehicleLoop:
             self.start_wall = float(msg["start_wall"]) + float((msg.get("offsets_s") or {}).get(self.host, 0.0))
 
     def _on_control(self, data: bytes) -> None:
-        """A fault begun or ended live (swarm_emu.up.control checked it): LIVE_LEAD_STEPS steps from now."""
+        """A fault begun or ended live (swarm_emu.up.control checked it): ``faults.on_control``."""
         try:
             msg = json.loads(data)
         except ValueError:
             return
-        node = self.node
-        if not isinstance(msg, dict) or node.vid not in (msg.get("vehicles") or ()):
-            return
-        kind, value = msg.get("fault"), msg.get("value")
-        if kind == "link":  # a link fault, live, from one step the orchestrator chose for the whole swarm
-            self._on_link_control(msg)
-            return
-        if kind not in faults.LIVE:
-            return
-        base = {"vehicle": node.vid, "k": node.k, "t": node.t, "by": "inject", "request": msg.get("id")}
-        if msg.get("op") == "inject":
-            k0 = faults.inject(node, kind, tuple(value) if isinstance(value, list) else value)
-            self.rec.events([{"event": "fault_injected", **base, "fault": kind, "value": value, "at_k": k0}])
-        elif msg.get("op") == "clear":
-            ended = faults.clear(node, kind)
-            self.rec.events([{"event": "fault_cleared", **base, "fault": kind, "value": v, "k0": k0, "k1": k1}
-                             for k0, k1, _, v in ended])
-
-    def _on_link_control(self, msg: dict) -> None:
-        node = self.node
-        try:
-            kind = str(msg["type"])
-            if msg.get("op") == "inject":
-                k0 = int(msg["k0"])
-                faults.link_inject(node, kind, k0, [(int(a), int(b)) for a, b in msg["pairs"]],
-                                   float(msg.get("loss", 1.0)), float(msg.get("extra_delay_ms", 0.0)))
-                self.rec.events([{"event": "link_fault_injected", "vehicle": node.vid, "k": node.k, "fault": kind,
-                                  "at_k": k0, "late": node.k >= k0, "request": msg.get("id")}])
-            elif msg.get("op") == "clear":
-                k1 = int(msg["k1"])
-                ended = faults.link_clear(node, kind, k1)
-                self.rec.events([{"event": "link_fault_cleared", "vehicle": node.vid, "k": node.k, "fault": kind,
-                                  "k1": k1, "late": node.k >= k1, "ended": len(ended), "request": msg.get("id")}])
-        except (KeyError, TypeError, ValueError):
-            return  # (the orchestrator checked it; a malformed one is not ours to act on)
+        if isinstance(msg, dict):
+            events = faults.on_control(self.node, msg)
+            if events:
+                self.rec.events(events)
 
     def poll_frames(self) -> None:
         if self.polled is not None:
             self.poll_sorted()
+
+    def next_message(self) -> None:
+        """Wait for the next message of the one polled subscription, and handle it (lockstep)."""
+        self.ingest([self.polled.recv()])
+
+    def event(self, event: dict) -> None:
+        self.rec.events([event])
+
+    def spread_books(self, origin: float, rank: int, n: int) -> None:
+        """Status and file writes at this vehicle's phase of their periods from ``origin``: forty of each in
+        the same few milliseconds stalled every vehicle's next step."""
+        self.next_status = origin + self.status_every_s * rank / n
+        self.next_flush = origin + self.flush_every_s * (rank + 0.5) / n
 
     def drain(self, timeout: float | None = None) -> bool:
         """Handle queued messages; with a timeout, wait that long for the first. True if any came."""
