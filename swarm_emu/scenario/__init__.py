@@ -10,11 +10,12 @@
     vehicles   a vehicle's NodeConfig from the scenario (the simulator and every process alike)
     members    checks that need the whole scenario: real vehicles among the formation, placement on hosts
     reference  docs/scenario-reference.md, generated from the declaration (`swarm-emu schema --markdown`)
-faultspec  the faults: one tagged union, each kind's keys and expectations, what each mode can run
-stackspec  link.external: a comms stack in the loop (where frames go, the truth feed)
-swarmlink  mavlink.swarm_link: each vehicle's swarm link on a byte stream (serial, TCP), its endpoint
-keyfile    signing keys: read (0600 only), written new
-_base      what every section is made of (a frozen struct refusing unknown keys, numbers with bounds)
+    cliargs    the arguments every command that runs a scenario takes (sim, up), and its overrides
+    faultspec  the faults: one tagged union, each kind's keys and expectations, what each mode can run
+    stackspec  link.external: a comms stack in the loop (where frames go, the truth feed)
+    swarmlink  mavlink.swarm_link: each vehicle's swarm link on a byte stream (serial, TCP), its endpoint
+    keyfile    signing keys: read (0600 only), written new
+    _base      what every section is made of (a frozen struct refusing unknown keys, numbers with bounds)
 """
 
 from pathlib import Path

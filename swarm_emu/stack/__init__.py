@@ -4,5 +4,5 @@
     radio      ``swarm-emu radio``: reference serial radios (ptys, a baud rate, a shared channel)
     measure    the stack measured from outside (what was sent against what arrived)
     fit        a link model fitted to what it did (``swarm-emu fit-link``)
-    commands   the command lines of channel and radio
+    commands   the command lines of channel, radio and fit-link
 """

@@ -1,4 +1,5 @@
-"""The comms-stack stand-ins' commands: ``swarm-emu channel`` (UDP, Zenoh) and ``swarm-emu radio`` (serial)."""
+"""The comms-stack commands: the stand-ins ``swarm-emu channel`` (UDP, Zenoh) and ``swarm-emu radio``
+(serial), and ``swarm-emu fit-link``, a link model fitted to what a stack did in a run."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ __all__ = ["stack_parsers"]
 def stack_parsers(sub, epilog: str) -> None:
     _channel_parser(sub, epilog)
     _radio_parser(sub, epilog)
+    _fit_link_parser(sub, epilog)
 
 
 def _channel_parser(sub, epilog: str) -> None:
@@ -78,3 +80,22 @@ def _radio(args) -> int:
     return main_radio(args.scenario, args.model, channel=args.channel, byte_error_rate=args.byte_error_rate,
                       radio_status=args.radio_status, buffer_bytes=args.buffer_bytes, duration_s=args.duration_s,
                       log=args.log)
+
+
+def _fit_link_parser(sub, epilog: str) -> None:
+    """`swarm-emu fit-link`."""
+    fl = sub.add_parser("fit-link", help="fit a link model to what a comms stack did in a run",
+                        description="Fit a link section in the scenario's own vocabulary (range, delay base + "
+                        "distance / sound speed if the data show one, jitter, Bernoulli or Gilbert-Elliott loss) to "
+                        "the frames a run with link.external measured; print it with its goodness of fit and write "
+                        "RUN/fitted-link.yaml, a scenario that `sim` runs with it.", epilog=epilog,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    fl.add_argument("run", metavar="RUN", help="the run folder of an `up` with link.external")
+    fl.set_defaults(func=_fit_link)
+
+
+def _fit_link(args) -> int:
+    from swarm_emu.stack.fit import main_fit
+
+    return main_fit(args.run)
+

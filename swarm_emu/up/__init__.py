@@ -6,13 +6,15 @@
     vehicle_main   the entry point of one vehicle process
     zygote         the fork server: imports and compiled kernels warmed once, vehicles forked from it
     spawner        how the orchestrator starts vehicles (forked, or an interpreter each)
+    children       the vehicle processes a run owns: started, pinned, polled for their exit, stopped
     placement      CPU pinning of the vehicles and the embedded router
     status         the orchestrator's view of the vehicles' status messages
     procinfo       a process's memory (RSS, PSS, USS) and the machine's
     procfaults     process faults (kill, restart, freeze) and adversaries, on the orchestrator's clock
     runclock       how a run keeps time for the orchestrator: lockstep or real time, one strategy each
     attack         `swarm-emu attack`: hostile datagrams to a running swarm's UDP ports
-    commands       the command line of `swarm-emu attack` and `swarm-emu view`
+    commands       the command line of `up`, and of the tools beside a running one (inject, clear,
+                   status, attack, view, keygen)
     view           `swarm-emu view`: a running swarm live in Foxglove, a read-only WebSocket server
     mavlink_plan   the MAVLink/UDP port plan: each vehicle's port, peers and ground station
     stream_plan    swarm links on byte streams: each device and port checked, the offered load said

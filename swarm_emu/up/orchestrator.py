@@ -3,7 +3,7 @@
     router      embedded Zenoh routers: the vehicles' core on a loopback port of its own, the tools' gate on
                 tcp/127.0.0.1:<free port> (or --listen), joined (swarm_emu.up.access; one open router with
                 --insecure); or --connect to one outside
-    children    one process per vehicle, forked from a warm fork server (``swarm_emu.up.zygote``; or
+    children    one process per vehicle (``swarm_emu.up.children``), forked from a warm fork server (``zygote``; or
                 ``python -m swarm_emu.up.vehicle_main`` each with SWARM_EMU_SPAWN=exec), each in its own
                 session (Ctrl-C reaches only us), pinned to a CPU (``swarm_emu.up.placement``), with
                 PR_SET_PDEATHSIG so a SIGKILL of the orchestrator takes them along
@@ -20,11 +20,8 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import signal
-import subprocess
-import sys
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -39,13 +36,13 @@ from swarm_emu.results.progress import Progress
 from swarm_emu.results.runfolder import FOLDER_MODE, RunFolder, default_run_dir, scenario_folders
 from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states
 from swarm_emu.scenario.faultspec import check_runnable
-from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up import control
-from swarm_emu.up.access import AUTH_ENV, Access
+from swarm_emu.up.access import Access
+from swarm_emu.up.children import Child, child_env, describe_exit, poll_children, spawn, spawn_one, stop_all
 from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.hosts import Hosts, check_across_hosts, local_address, start_remote
 from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
-from swarm_emu.up.placement import Environ, PinnedSelf, Placement, pin as pin_cpu, plan, zenoh_runtime_env
+from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.procfaults import ProcessFaults, drive_faults, raise_own_priority
 from swarm_emu.up.runclock import RUN_CLOCKS
 from swarm_emu.up.spawner import Forked, Zygote, use_zygote, warm_kernels
@@ -58,8 +55,6 @@ __all__ = ["run_up", "free_port", "check_endpoint"]
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 60.0  # every vehicle ready by then, or the run cannot be carried out
-STOP_GRACE_S = 3.0  # after the stop message, before SIGTERM
-TERM_GRACE_S = 2.0  # after SIGTERM, before SIGKILL
 CLOCK_REPEAT_S = 1.0  # the clock message is repeated this often, in case a sample was lost
 POLL_S = 0.02  # how often the orchestrator looks at its children while it waits for them
 STATUS_EVERY_S = 0.1  # how often the progress line is redrawn
@@ -75,38 +70,6 @@ def check_endpoint(value: str, flag: str) -> str:
         raise InputError(f"{flag} {value!r}: not an endpoint; valid: PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls "
                          "or quic and PORT 1-65535, e.g. tcp/127.0.0.1:7447")
     return value
-
-
-class _Child:
-    """One vehicle process: its id, process, log and CPU, and how it ended."""
-
-    def __init__(self, vid: int, proc: subprocess.Popen | Forked, log: Path, cpu: int | None = None):
-        self.vid, self.proc, self.log, self.cpu = vid, proc, log, cpu
-        self.exit: int | None = None
-        self.reported = False
-        self.expected = False  # ended by a fault of the scenario (kill, restart): not a death of the run
-        self.cause: str | None = None  # what took it, when it was not its own doing
-
-    def what(self) -> str:
-        """How it ended, in words (and what took it, when something did)."""
-        text = _describe_exit(self.exit) if self.exit is not None else "running"
-        cause = self.cause or getattr(self.proc, "cause", None)  # (a host lost: swarm_emu.up.hosts)
-        return f"{text} ({cause})" if cause else text
-
-    def tail(self, n: int = 5) -> str:
-        try:
-            return " | ".join(self.log.read_text(errors="replace").strip().splitlines()[-n:])
-        except OSError:
-            return ""
-
-
-def _describe_exit(code: int) -> str:
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exited with status {code}"
 
 
 def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
@@ -207,11 +170,11 @@ class _Swarm:
     router: Any = None
     transport: Any = None
     zygote: Zygote | None = None
-    children: dict[int, _Child] = field(default_factory=dict)
+    children: dict[int, Child] = field(default_factory=dict)
     external_credentials: Path | None = None  # the file of the external sessions' credentials (0600)
     zygote_exit: int | None = None  # the fork server's exit status, if it died mid-run
     requests: Any = None  # what tools ask (swarm_emu.up.control)
-    lives: dict[int, list[_Child]] = field(default_factory=dict)  # vehicle -> its processes killed by a fault
+    lives: dict[int, list[Child]] = field(default_factory=dict)  # vehicle -> its processes killed by a fault
     env: dict[str, str] = field(default_factory=dict)  # the children's environment
     placement: Placement | None = None
     hosts: Hosts | None = None  # across hosts: the vehicles' hosts (swarm_emu.up.hosts)
@@ -228,7 +191,7 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
     if connect:  # an outside router must answer before any vehicle is started
         swarm.transport = ZenohTransport(connect=connect)
         resources.callback(swarm.transport.close)
-    env = swarm.env = _child_env(sc, placement)
+    env = swarm.env = child_env(sc, placement)
     # the fork server warms up (or, without it, the vehicles import) while the embedded router comes
     # up; vehicles retry connecting
     (path / "vehicles").mkdir(exist_ok=True)
@@ -236,9 +199,9 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
         swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
         resources.callback(_close_zygote, swarm, folder)
     elif swarm.hosts is None:
-        _spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, None,
+        spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, None,
                swarm.access)
-    resources.callback(_stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
+    resources.callback(stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
     if not connect:  # (the runtime of a process's first session stays with the process)
         resources.callback(swarm.access.close)
         with Environ(zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None)):
@@ -253,54 +216,38 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
         swarm.transport = ZenohTransport(session=swarm.router)
         resources.callback(swarm.transport.close)
     if swarm.hosts is not None:
-        start_remote(sc, swarm, path, eta0, eta_dot0, _Child)
+        start_remote(sc, swarm, path, eta0, eta_dot0, Child)
         resources.callback(swarm.hosts.collect, path)  # once the vehicles have stopped
     if swarm.zygote is not None:
         if not swarm.zygote.wait_ready(ready_timeout_s):
             folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
             swarm.zygote.close()
             swarm.zygote = None
-        _spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, swarm.zygote,
+        spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, swarm.zygote,
                swarm.access)
     # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
     # embedded router's threads must never wait for this interpreter's lock
     swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
     swarm.requests = swarm.transport.subscribe_polled(keys.request, 64)  # swarm-emu inject, clear, status
     resources.callback(swarm.board.detach)  # what came while the vehicles stopped, before the session closes
-    resources.callback(_stop_all, swarm, keys, folder)  # first of all on the way out; idempotent
+    resources.callback(stop_all, swarm, keys, folder)  # first of all on the way out; idempotent
 
 
 def _close_zygote(swarm: _Swarm, folder: RunFolder) -> None:
     if swarm.zygote is not None:
         swarm.zygote.close()
-        _poll(folder, swarm.children)
-
-
-def _poll(folder: RunFolder, children: dict[int, _Child]) -> list[int]:
-    """Newly exited children (reported once, with their exit status)."""
-    gone = []
-    for c in children.values():
-        if c.exit is None:
-            code = c.proc.poll()
-            if code is not None:
-                c.exit = code
-        if c.exit is not None and not c.reported:
-            c.reported = True
-            folder.event("vehicle_exited", id=c.vid, pid=c.proc.pid, exit=c.exit, what=c.what(),
-                         log_tail=c.tail() if c.exit != 0 else "")
-            gone.append(c.vid)
-    return gone
+        poll_children(folder, swarm.children)
 
 
 def _wait_ready(folder, board, children, intr, timeout_s, prog, hosts=None) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
-        _poll(folder, children)
+        poll_children(folder, children)
         alive = [v for v, c in children.items() if c.exit is None]
         failed = [c for c in children.values() if c.exit not in (None, 0)]
         if failed and not alive:
             c = failed[0]
-            raise RunError(f"every vehicle failed to start; vehicle {c.vid} {_describe_exit(c.exit)}: {c.tail()}")
+            raise RunError(f"every vehicle failed to start; vehicle {c.vid} {describe_exit(c.exit)}: {c.tail()}")
         if failed and any("cannot reach" in c.tail() for c in failed):
             c = failed[0]
             raise RunError(f"vehicle {c.vid} could not connect: {c.tail()}")
@@ -328,9 +275,9 @@ def _fork_server_died(swarm: _Swarm, folder: RunFolder, prog) -> None:
         return
     swarm.zygote_exit = z.proc.returncode
     took = sorted(v for v, c in swarm.children.items() if isinstance(c.proc, Forked) and c.exit in (None, -9))
-    folder.event("fork_server_died", pid=z.proc.pid, exit=z.proc.returncode, what=_describe_exit(z.proc.returncode),
+    folder.event("fork_server_died", pid=z.proc.pid, exit=z.proc.returncode, what=describe_exit(z.proc.returncode),
                  vehicles=took)
-    prog.line(f"the fork server (pid {z.proc.pid}) {_describe_exit(z.proc.returncode)}, taking vehicles {took} with it")
+    prog.line(f"the fork server (pid {z.proc.pid}) {describe_exit(z.proc.returncode)}, taking vehicles {took} with it")
     for v in took:
         swarm.children[v].cause = "with the fork server"
 
@@ -345,7 +292,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
     while True:
         if swarm is not None:
             _fork_server_died(swarm, folder, prog)
-        gone = _poll(folder, children)
+        gone = poll_children(folder, children)
         if gone:
             clock = dict(clock, roster=[v for v in clock["roster"] if v not in gone])
             transport.put(keys.clock, json.dumps(clock).encode())
@@ -353,7 +300,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
                 if children[v].exit != 0 or not board.final(v):  # a death, not a vehicle that finished
                     prog.line(f"vehicle {v} {children[v].what()}; {len(clock['roster'])} go on")
         if swarm is not None and swarm.faults is not None and swarm.faults.due_any:
-            clock = drive_faults(sc, swarm, clock, transport, keys, folder, intr, prog, _spawn_one, _poll)
+            clock = drive_faults(sc, swarm, clock, transport, keys, folder, intr, prog, spawn_one, poll_children)
         now = time.monotonic()
         if now - last_clock > CLOCK_REPEAT_S:  # idempotent repeat, in case a sample was lost
             transport.put(keys.clock, json.dumps(clock).encode())
@@ -380,80 +327,6 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
         prog(min(k_min, sc.steps), sc.steps, board.line(live))
         time.sleep(rc.nap_s(STATUS_EVERY_S, swarm.faults if swarm is not None else None, clock))
     return {"interrupted": intr.signum is not None, "stalled": stalled}
-
-
-def _child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
-    # OPENBLAS_NUM_THREADS: no BLAS thread pool in a process that forks (nor do vehicles need one)
-    return dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1",
-                **zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None))
-
-
-def _spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, _Child],
-           folder: RunFolder, placement: Placement | None, env: dict[str, str], zygote: Zygote | None = None,
-           access: Access | None = None) -> None:
-    """Start one vehicle process per id (own session; tied to its parent by PR_SET_PDEATHSIG), pinned
-    to its CPU at once: forked by the zygote if there is one, else each its own interpreter."""
-    for i, vid in enumerate(ids):
-        children[vid] = _spawn_one(sc, vid, eta0[i], eta_dot0[i], endpoint, path, folder, placement, env, zygote,
-                                   access)
-
-
-def _spawn_one(sc: Scenario, vid: int, eta0, eta_dot0, endpoint: str, path: Path, folder: RunFolder,
-               placement: Placement | None, env: dict[str, str], zygote: Zygote | None, access: Access | None,
-               join: dict[str, Any] | None = None) -> _Child:
-    """One vehicle process (``join``: a new process of a killed vehicle, its config and log its own)."""
-    cfg = child_config(sc, vid, eta0, eta_dot0, endpoint=endpoint, folder=str(path.resolve()), join=join)
-    stem = f"{vid}" if join is None else f"{vid}.life{join['life']}"
-    cfg_path = path / "vehicles" / f"{stem}.json"
-    cfg_path.write_text(json.dumps(cfg))
-    log = path / "vehicles" / f"{stem}.log"
-    cpu = placement.vehicle_cpus[vid] if placement else None
-    if zygote is not None:
-        auth = access.vehicle_auth(vid) if access else None
-        proc: Forked | subprocess.Popen = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
-    else:
-        with open(log, "wb") as logf:
-            proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
-                                    stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env=_with_auth(env, access, vid))
-        if cpu is not None and not pin_cpu(proc.pid, cpu):
-            cpu = None
-    folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu, **({"life": join["life"]} if join else {}))
-    return _Child(vid, proc, log, cpu)
-
-
-def _with_auth(env: dict[str, str], access: Access | None, vid: int) -> dict[str, str]:
-    """The child's environment, with its credentials (only its own, only there)."""
-    auth = access.vehicle_auth(vid) if access else None
-    return {**env, AUTH_ENV: auth} if auth else env
-
-
-def _stop_all(swarm: _Swarm, keys: Keys, folder: RunFolder) -> None:
-    """Stop message, then SIGTERM, then SIGKILL to the children still alive; each exit reported."""
-    children = swarm.children
-    if not any(c.proc.poll() is None for c in children.values()):
-        _poll(folder, children)
-        return
-    try:
-        if swarm.transport is not None:
-            swarm.transport.put(keys.clock, json.dumps({"stop": True}).encode())
-    except Exception:  # noqa: BLE001 - shutting down; the signals below still stop them
-        pass
-    for sig, wait in ((None, STOP_GRACE_S), (signal.SIGTERM, TERM_GRACE_S), (signal.SIGKILL, TERM_GRACE_S)):
-        alive = [c for c in children.values() if c.proc.poll() is None]
-        if not alive:
-            break
-        if sig is not None:
-            for c in alive:
-                try:
-                    c.proc.send_signal(sig)
-                except ProcessLookupError:
-                    pass
-            folder.event("signalled", signal=sig.name, ids=[c.vid for c in alive])
-        deadline = time.monotonic() + wait
-        while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
-            time.sleep(POLL_S)
-    _poll(folder, children)
 
 
 def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placement: Placement | None) -> None:
