@@ -107,3 +107,29 @@ def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp
     sweep = run("sweep", "campaigns/partition-recovery.yaml", "--smoke", "--out", "camp", "--no-plots", timeout=600)
     assert sweep.returncode == 0, sweep.stdout[-2000:] + sweep.stderr[-3000:]
     assert (work / "camp" / "results.parquet").is_file() and "campaign PASSED" in sweep.stdout
+
+
+# What a vehicle-only host (a Dask worker that runs vehicles, docs/hosts.md) imports of the dependencies,
+# by import name.  The rest (matplotlib, pyarrow, mcap, cryptography, dask's dashboard) belongs to the
+# orchestrator and the tools: a host installed as docs/hosts.md says runs without them.
+VEHICLE_HOST_IMPORTS = {"numpy", "scipy", "numba", "llvmlite", "yaml", "pymavlink", "fastcrc", "msgspec", "zenoh",
+                        "typing_extensions", "cython_runtime"}
+VEHICLE_SIDE = ["swarm_emu.up.vehicle_main", "swarm_emu.up.hostagent", "swarm_emu.up.spawner", "swarm_emu.up.zygote",
+                "swarm_emu.up.tls", "swarm_emu.up.access", "link.zenoh_transport", "link.udp_transport",
+                "link.stream_transport"]
+
+
+def test_a_vehicle_host_imports_only_what_docs_hosts_md_has_it_install(tmp_path):
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in VEHICLE_SIDE)
+            + "print(' '.join(sorted({k.split('.')[0] for k in sys.modules})))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    third = {m for m in proc.stdout.split() if not m.startswith("_")} - set(sys.stdlib_module_names) \
+        - {"swarm_emu", "vehicle", "link"}
+    assert third <= VEHICLE_HOST_IMPORTS, f"a vehicle host would need {sorted(third - VEHICLE_HOST_IMPORTS)} too"
+    # and the list in docs/hosts.md names a distribution for each
+    doc = (ROOT / "docs" / "hosts.md").read_text()
+    for dist in ("numpy", "scipy", "numba", "PyYAML", "pymavlink", "fastcrc", "msgspec", "eclipse-zenoh",
+                 "dask[distributed]"):
+        assert dist in doc.split("## What a vehicle host installs")[1].split("\n## ")[0], dist
