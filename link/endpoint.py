@@ -23,8 +23,10 @@ __all__ = ["Endpoint", "parse_endpoint", "parse_udp_endpoint", "free_port", "KIN
 
 KINDS = ("serial", "tcp", "tcpclient", "udpclient", "udpin")
 BAUD_MIN, BAUD_MAX = 300, 4_000_000
-_FORMS = ("serial:DEVICE:BAUD (e.g. serial:/dev/ttyUSB0:57600), tcp:[HOST:]PORT[:wait], tcpclient:HOST:PORT, "
-          "udpclient:HOST:PORT, udpin:HOST:PORT")
+_FORMS = (
+    "serial:DEVICE:BAUD (e.g. serial:/dev/ttyUSB0:57600), tcp:[HOST:]PORT[:wait], tcpclient:HOST:PORT, "
+    "udpclient:HOST:PORT, udpin:HOST:PORT"
+)
 
 
 def free_port() -> int:
@@ -109,8 +111,11 @@ def parse_endpoint(value: str) -> Endpoint:
         if len(parts) == 1:
             return Endpoint("tcp", host="127.0.0.1", port=_port(parts[0], value), wait=wait)
     if len(parts) != 2:
-        raise ValueError(f"{value!r}: a {kind} endpoint is {kind}:HOST:PORT" + ("[:wait]" if kind == "tcp" else "")
-                         + f"; valid: {_FORMS}")
+        raise ValueError(
+            f"{value!r}: a {kind} endpoint is {kind}:HOST:PORT"
+            + ("[:wait]" if kind == "tcp" else "")
+            + f"; valid: {_FORMS}"
+        )
     return Endpoint(kind, host=_host(parts[0], value), port=_port(parts[1], value), wait=wait)
 
 
@@ -119,8 +124,9 @@ def parse_udp_endpoint(value: str) -> tuple[str, str, int]:
     mode, _, rest = value.partition(":") if value.startswith(("udpout:", "udpin:")) else ("udpout", "", value)
     host, _, port = rest.rpartition(":")
     if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise ValueError(f"{value!r} is not a UDP endpoint; valid: udpout:HOST:PORT (or HOST:PORT), e.g. "
-                         "udpout:127.0.0.1:14550")
+        raise ValueError(
+            f"{value!r} is not a UDP endpoint; valid: udpout:HOST:PORT (or HOST:PORT), e.g. udpout:127.0.0.1:14550"
+        )
     try:
         socket.inet_aton(host)
     except OSError:

@@ -25,9 +25,20 @@ from collections.abc import Callable
 from link.endpoint import Endpoint
 from link.transport import TransportError
 
-__all__ = ["Line", "SerialLine", "TcpServerLine", "TcpClientLine", "UdpInLine", "open_line", "open_exclusive",
-           "probe_serial", "bind_socket", "READ_BYTES", "WAIT_TIMEOUT_S",
-           "RECONNECT_S"]
+__all__ = [
+    "Line",
+    "SerialLine",
+    "TcpServerLine",
+    "TcpClientLine",
+    "UdpInLine",
+    "open_line",
+    "open_exclusive",
+    "probe_serial",
+    "bind_socket",
+    "READ_BYTES",
+    "WAIT_TIMEOUT_S",
+    "RECONNECT_S",
+]
 
 READ_BYTES = 65_536  # one read: what a line can have waiting between two steps, many times over
 WAIT_TIMEOUT_S = 60.0  # tcp:...:wait gives up on its peer after this long
@@ -98,11 +109,15 @@ def open_exclusive(dev: str) -> int:
     try:
         fd = os.open(dev, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     except FileNotFoundError:
-        raise TransportError(f"serial device {dev} does not exist (is the radio plugged in, or `swarm-emu radio` "
-                             "running?)") from None
+        raise TransportError(
+            f"serial device {dev} does not exist (is the radio plugged in, or `swarm-emu radio` running?)"
+        ) from None
     except OSError as e:
-        why = "is busy (another process has it open exclusively)" if e.errno == errno.EBUSY else \
-            f"cannot be opened ({e.strerror})"
+        why = (
+            "is busy (another process has it open exclusively)"
+            if e.errno == errno.EBUSY
+            else f"cannot be opened ({e.strerror})"
+        )
         raise TransportError(f"serial device {dev} {why}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -148,8 +163,10 @@ class SerialLine(Line):
         dev, baud = endpoint.serial()
         speed = getattr(termios, f"B{baud}", None)
         if speed is None:
-            raise TransportError(f"serial:{dev}:{baud}: {baud} is not a baud rate this system's serial driver takes "
-                                 "(e.g. 9600, 57600, 115200, 230400, 460800, 921600)")
+            raise TransportError(
+                f"serial:{dev}:{baud}: {baud} is not a baud rate this system's serial driver takes "
+                "(e.g. 9600, 57600, 115200, 230400, 460800, 921600)"
+            )
         fd = open_exclusive(dev)
         try:
             tty.setraw(fd)

@@ -29,13 +29,51 @@ from typing import Callable, NamedTuple, cast
 
 import numpy as np
 
-__all__ = ["Delay", "Loss", "LinkParams", "Override", "LinkFault", "FAULT_KINDS", "LinkSpec", "Decision", "LinkReceiver", "in_range", "REASONS",
-           "JITTER", "JITTER_DISTRIBUTIONS", "LOSS", "LOSS_MODELS", "jitter",
-           "pair_stream", "Modem", "U_PER_FRAME", "DROP_FAULTS", "DECISION_DTYPE", "decision_rows"]
+__all__ = [
+    "Delay",
+    "Loss",
+    "LinkParams",
+    "Override",
+    "LinkFault",
+    "FAULT_KINDS",
+    "LinkSpec",
+    "Decision",
+    "LinkReceiver",
+    "in_range",
+    "REASONS",
+    "JITTER",
+    "JITTER_DISTRIBUTIONS",
+    "LOSS",
+    "LOSS_MODELS",
+    "jitter",
+    "pair_stream",
+    "Modem",
+    "U_PER_FRAME",
+    "DROP_FAULTS",
+    "DECISION_DTYPE",
+    "decision_rows",
+]
 
-REASONS = ("delivered", "out_of_range", "out_of_range_at_arrival", "lost", "queue_full", "blackout", "partition",
-           "one_way", "loss_burst")
-FAULT_KINDS = ("blackout", "partition", "one_way", "loss_burst", "delay_spike", "duplicate", "reorder")  # LinkFault kinds
+REASONS = (
+    "delivered",
+    "out_of_range",
+    "out_of_range_at_arrival",
+    "lost",
+    "queue_full",
+    "blackout",
+    "partition",
+    "one_way",
+    "loss_burst",
+)
+FAULT_KINDS = (
+    "blackout",
+    "partition",
+    "one_way",
+    "loss_burst",
+    "delay_spike",
+    "duplicate",
+    "reorder",
+)  # LinkFault kinds
 DROP_FAULTS = ("blackout", "partition", "one_way")  # those that drop every frame they hit
 U_PER_FRAME = 6  # uniforms consumed per frame: loss, GE transition, three for jitter, a loss burst
 _BLOCK = 4096 // U_PER_FRAME * U_PER_FRAME
@@ -113,11 +151,19 @@ def _range_ramp(loss: "Loss", pair: "_Pair", u_loss: float, u_ge: float, dist_m:
 
 
 # loss models: (loss, pair state, two uniforms, distance, range) -> lost; and the parameters each needs
-LOSS: dict[str, Callable[..., bool]] = {"none": _no_loss, "bernoulli": _bernoulli,
-                                        "gilbert-elliott": _gilbert_elliott, "range": _range_ramp}
+LOSS: dict[str, Callable[..., bool]] = {
+    "none": _no_loss,
+    "bernoulli": _bernoulli,
+    "gilbert-elliott": _gilbert_elliott,
+    "range": _range_ramp,
+}
 LOSS_MODELS = tuple(LOSS)
-_LOSS_NEEDS = {"none": (), "bernoulli": ("p",), "gilbert-elliott": ("p", "r", "loss_bad", "loss_good"),
-               "range": ("loss_start_m", "loss_at_range")}
+_LOSS_NEEDS = {
+    "none": (),
+    "bernoulli": ("p",),
+    "gilbert-elliott": ("p", "r", "loss_bad", "loss_good"),
+    "range": ("loss_start_m", "loss_at_range"),
+}
 
 
 @dataclass(frozen=True)
@@ -141,7 +187,9 @@ class Loss:
         for name in ("p", "r", "loss_bad", "loss_good", "loss_start_m", "loss_at_range"):
             v = getattr(self, name)
             if (v is None) == (name in needs):
-                raise ValueError(f"loss.{name} is {'required' if v is None else 'not a parameter'} of model {self.model!r}")
+                raise ValueError(
+                    f"loss.{name} is {'required' if v is None else 'not a parameter'} of model {self.model!r}"
+                )
             if v is not None and name != "loss_start_m" and not 0.0 <= v <= 1.0:
                 raise ValueError(f"loss.{name} must be in [0, 1], got {v!r}")
         if self.loss_start_m is not None and self.loss_start_m < 0:
@@ -182,8 +230,9 @@ class LinkParams:
             raise ValueError("bit_rate_bps must be > 0")
         if self.queue_frames is not None and self.queue_frames < 0:
             raise ValueError("queue_frames must be >= 0")
-        if self.loss.model == "range" and not (math.isfinite(self.range_m)
-                                               and cast(float, self.loss.loss_start_m) < self.range_m):
+        if self.loss.model == "range" and not (
+            math.isfinite(self.range_m) and cast(float, self.loss.loss_start_m) < self.range_m
+        ):
             raise ValueError("the range loss ramp needs a finite range_m above loss_start_m")
 
     @property
@@ -191,8 +240,13 @@ class LinkParams:
         """Frames arrive at once and are never lost: no delay, no loss, no modem.  Range is not part of
         it: the ideal fast path applies every pair's own range_m (``LinkSpec.edge_ranges``)."""
         d = self.delay
-        return (d.base_ms == 0 and d.jitter_ms == 0 and not d.acoustic and self.bit_rate_bps is None
-                and self.loss.model == "none")
+        return (
+            d.base_ms == 0
+            and d.jitter_ms == 0
+            and not d.acoustic
+            and self.bit_rate_bps is None
+            and self.loss.model == "none"
+        )
 
 
 @dataclass(frozen=True)
@@ -254,8 +308,11 @@ class LinkSpec:
         """Every pair's parameters are ideal (``LinkParams.ideal``; ranges may differ per pair), and the
         only faults are those that drop frames whole (blackout, partition, one_way: the ideal fast path
         drops them too, ``drop_faults``); a loss burst or a delay spike needs the link model."""
-        return (self.default.ideal and all(o.params.ideal for o in self.overrides)
-                and all(f.kind in DROP_FAULTS for f in self.faults))
+        return (
+            self.default.ideal
+            and all(o.params.ideal for o in self.overrides)
+            and all(f.kind in DROP_FAULTS for f in self.faults)
+        )
 
     def drop_faults(self, dst: int) -> list["LinkFault"]:
         """The faults that drop whole some frames to ``dst``."""
@@ -308,14 +365,25 @@ class Decision(NamedTuple):  # one per frame and receiver: a NamedTuple is cheap
 # pair, the frame's MAVLink seq and length, and its fate, an index into REASONS.  A frame the model
 # delivered but whose receiver had left range by its arrival has a second record, reason
 # out_of_range_at_arrival (its arrival time is t_send_s + delay_s).
-DECISION_DTYPE = np.dtype([("t_send_s", "<f8"), ("delay_s", "<f8"), ("distance_m", "<f8"), ("src", "<u2"),
-                           ("dst", "<u2"), ("seq", "<u2"), ("nbytes", "<u2"), ("reason", "u1")])
+DECISION_DTYPE = np.dtype(
+    [
+        ("t_send_s", "<f8"),
+        ("delay_s", "<f8"),
+        ("distance_m", "<f8"),
+        ("src", "<u2"),
+        ("dst", "<u2"),
+        ("seq", "<u2"),
+        ("nbytes", "<u2"),
+        ("reason", "u1"),
+    ]
+)
 
 
 def decision_rows(decided, arrival_drops=()) -> np.ndarray:
     """Decisions (and arrival drops, as their second records) as DECISION_DTYPE rows."""
-    rows = [(d.t_send_s, d.delay_s, d.distance_m, d.src, d.dst, d.seq, d.nbytes, REASONS.index(d.reason))
-            for d in decided]
+    rows = [
+        (d.t_send_s, d.delay_s, d.distance_m, d.src, d.dst, d.seq, d.nbytes, REASONS.index(d.reason)) for d in decided
+    ]
     at = REASONS.index("out_of_range_at_arrival")
     rows += [(d.t_send_s, d.delay_s, d.distance_m, d.src, d.dst, d.seq, d.nbytes, at) for d in arrival_drops]
     return np.array(rows, dtype=DECISION_DTYPE)
@@ -354,7 +422,7 @@ class _Pair:
         if self.pos >= _BLOCK:
             self.buf = self.rng.random(_BLOCK).tolist()
             self.pos = 0
-        u = self.buf[self.pos:self.pos + U_PER_FRAME]
+        u = self.buf[self.pos : self.pos + U_PER_FRAME]
         self.pos += U_PER_FRAME
         return u
 
@@ -429,8 +497,9 @@ class LinkReceiver:
         if d2 > prm.range_m * prm.range_m:
             return Decision(src, self.dst, seq, t_send_s, nbytes, False, "out_of_range", math.nan, dist)
         if lost:
-            return Decision(src, self.dst, seq, t_send_s, nbytes, False, lost if isinstance(lost, str) else "lost",
-                            math.nan, dist)
+            return Decision(
+                src, self.dst, seq, t_send_s, nbytes, False, lost if isinstance(lost, str) else "lost", math.nan, dist
+            )
         d = prm.delay
         delay = serial + (d.base_ms + spike_ms + jitter(u1, u2, u3, d.jitter_ms, d.distribution)) * 1e-3
         if d.sound_speed_mps is not None:  # acoustic
@@ -440,5 +509,6 @@ class LinkReceiver:
 
     def still_in_range(self, d: Decision, p_src, p_dst_now) -> bool:
         """The arrival check: the sender's position at transmit against the receiver's at delivery."""
-        return bool(in_range(np.asarray(p_src, float), np.asarray(p_dst_now, float),
-                             self.spec.params(d.src, self.dst).range_m))
+        return bool(
+            in_range(np.asarray(p_src, float), np.asarray(p_dst_now, float), self.spec.params(d.src, self.dst).range_m)
+        )

@@ -114,8 +114,15 @@ class Pacer:
         self.counts.slowdown_max_ms = max(self.counts.slowdown_max_ms, s)
 
 
-def load_line(vehicles: int, rate_hz: float, frame_bytes: int, line_bytes_per_s: float, *, shared: bool = True,
-              tx_rate_hz: float | None = None) -> str | None:
+def load_line(
+    vehicles: int,
+    rate_hz: float,
+    frame_bytes: int,
+    line_bytes_per_s: float,
+    *,
+    shared: bool = True,
+    tx_rate_hz: float | None = None,
+) -> str | None:
     """What a run says when its swarm offers a line more than it carries, or None when it fits.  ``shared``:
     one channel for all (a radio network, one talker at a time); else a line each."""
     per_vehicle = min(rate_hz, tx_rate_hz) if tx_rate_hz else rate_hz
@@ -123,6 +130,8 @@ def load_line(vehicles: int, rate_hz: float, frame_bytes: int, line_bytes_per_s:
     if offered <= line_bytes_per_s:
         return None
     fits = line_bytes_per_s / frame_bytes / (vehicles if shared else 1)
-    return (f"the swarm offers {offered:,.0f} B/s ({vehicles if shared else 1} x {per_vehicle:g} Hz x {frame_bytes} B) "
-            f"to a line that carries {line_bytes_per_s:,.0f} B/s ({offered / line_bytes_per_s:.1f}x its capacity): "
-            f"each vehicle gets about {fits:.1f} frames a second out, the rest is dropped at the sender and counted")
+    return (
+        f"the swarm offers {offered:,.0f} B/s ({vehicles if shared else 1} x {per_vehicle:g} Hz x {frame_bytes} B) "
+        f"to a line that carries {line_bytes_per_s:,.0f} B/s ({offered / line_bytes_per_s:.1f}x its capacity): "
+        f"each vehicle gets about {fits:.1f} frames a second out, the rest is dropped at the sender and counted"
+    )

@@ -92,7 +92,7 @@ class FrameStream:
             if k >= n:
                 return False
             size = frame_size(buf, k)
-            if size and n - k >= size and self._valid(buf[k:k + size]):
+            if size and n - k >= size and self._valid(buf[k : k + size]):
                 return True
             k += 1
         return False
@@ -115,8 +115,8 @@ class FrameStream:
                 if not self._whole_frame_after(buf, i):
                     break  # the rest is on its way
                 size = -1  # a false start: a whole frame that checks lies inside what it claims
-            if size > 0 and self._valid(buf[i:i + size]):
-                out.append(bytes(buf[i:i + size]))
+            if size > 0 and self._valid(buf[i : i + size]):
+                out.append(bytes(buf[i : i + size]))
                 self.frames += 1
                 i += size
                 continue

@@ -44,9 +44,20 @@ class StreamTransport(Transport):
     offers the frame to the pacer, which writes it when the line can take it; ``drain`` writes what is due
     and returns the frames read, as (payload, claimed sysid)."""
 
-    def __init__(self, line: Line, *, frames_key: str, key_of: Callable[[int], str], members: set[int],
-                 control: Transport | None, pacer: Pacer, stamp: bool = False, radio_status: bool = True,
-                 crc_extra: Callable[[int], int | None] | None = None, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        line: Line,
+        *,
+        frames_key: str,
+        key_of: Callable[[int], str],
+        members: set[int],
+        control: Transport | None,
+        pacer: Pacer,
+        stamp: bool = False,
+        radio_status: bool = True,
+        crc_extra: Callable[[int], int | None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.line, self.frames_key, self.control, self.pacer = line, frames_key, control, pacer
         self._key = {v: key_of(v) for v in members}
         self._key[UNCHECKED] = ""  # (nothing on a stream is filed unchecked: it has no sender addresses)
@@ -201,7 +212,7 @@ class StreamTransport(Transport):
                 self.received += 1
                 v2 = f[0] == 0xFD
                 if ((f[7] | f[8] << 8 | f[9] << 16) if v2 else f[5]) == RADIO_STATUS_ID:  # (the radio's, whatever
-                    if self.radio_status:                                               # its sysid: no vehicle's)
+                    if self.radio_status:  # its sysid: no vehicle's)
                         with self._lock:
                             self.pacer.on_radio_status(_txbuf(f))
                     continue
@@ -224,11 +235,21 @@ class StreamTransport(Transport):
     def line_counts(self) -> dict:
         """What the line did: the pacer's counts, the framing's, reconnects."""
         c = self.pacer.counts
-        return {"endpoint": str(self.line.endpoint), "offered": c.offered, "sent": c.sent, "queue_dropped": c.dropped,
-                "bytes_sent": c.bytes_sent, "radio_status": c.radio_status, "slowdown_max_ms": c.slowdown_max_ms,
-                "not_connected": self.send_errors, "frames_in": self.frames.frames,
-                "bad_frame": self.frames.bad_frames, "noise_bytes": self.frames.noise_bytes,
-                "not_member": self.not_member, "reconnects": self.line.reconnects}
+        return {
+            "endpoint": str(self.line.endpoint),
+            "offered": c.offered,
+            "sent": c.sent,
+            "queue_dropped": c.dropped,
+            "bytes_sent": c.bytes_sent,
+            "radio_status": c.radio_status,
+            "slowdown_max_ms": c.slowdown_max_ms,
+            "not_connected": self.send_errors,
+            "frames_in": self.frames.frames,
+            "bad_frame": self.frames.bad_frames,
+            "noise_bytes": self.frames.noise_bytes,
+            "not_member": self.not_member,
+            "reconnects": self.line.reconnects,
+        }
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         if key_expr.endswith("/mavlink"):
@@ -258,7 +279,7 @@ class StreamTransport(Transport):
 def _txbuf(frame: bytes) -> int:
     """RADIO_STATUS's txbuf (free transmit buffer, %): payload byte 6 (rxerrors u16, fixed u16, rssi, remrssi,
     txbuf, noise, remnoise); 0 if the payload stops before it (MAVLink 2 drops trailing zero bytes)."""
-    payload = frame[10:10 + frame[1]] if frame[0] == 0xFD else frame[6:6 + frame[1]]
+    payload = frame[10 : 10 + frame[1]] if frame[0] == 0xFD else frame[6 : 6 + frame[1]]
     return payload[6] if len(payload) > 6 else 0
 
 

@@ -21,7 +21,19 @@ from link.names import check_name
 POLLED_CAPACITY = 4096  # samples a polled subscription holds by default (see Transport.subscribe_polled)
 UNCHECKED = -1 << 30  # key id of a frame whose key names no sender to hold its sysid to (link.udp_transport)
 
-__all__ = ["Inbox", "POLLED_CAPACITY", "UNCHECKED", "sort_samples", "Transport", "Polled", "Keys", "InMemoryBus", "InMemoryTransport", "key_matches", "TransportError"]
+__all__ = [
+    "Inbox",
+    "POLLED_CAPACITY",
+    "UNCHECKED",
+    "sort_samples",
+    "Transport",
+    "Polled",
+    "Keys",
+    "InMemoryBus",
+    "InMemoryTransport",
+    "key_matches",
+    "TransportError",
+]
 
 Callback = Callable[[str, bytes], None]
 
@@ -154,14 +166,16 @@ class Polled(ABC):
     def recv(self) -> tuple[str, bytes]:
         """The next (key, payload), waiting as long as it takes."""
 
-    def poll_sorted(self, key_ids: dict[str, int], classify: Callable[[str], int]
-                    ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
+    def poll_sorted(
+        self, key_ids: dict[str, int], classify: Callable[[str], int]
+    ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
         """``poll`` sorted in one pass: payloads whose key has an id >= 0 (``key_ids``, else
         ``classify(key)``) with those ids, in arrival order, and the rest as (key, payload)."""
         return self.gather(key_ids, classify, 0)
 
-    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
-               ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
+    def gather(
+        self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
+    ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
         """Like ``poll_sorted``, but wait (in ``recv``) until at least ``need`` payloads with an id
         >= 0 are in, or anything else has come; everything already waiting is taken as well.
         Payloads whose id is ``skip`` are dropped, and do not end the wait."""
@@ -176,8 +190,15 @@ class Polled(ABC):
             items = [self.recv(), *self.poll()]
 
 
-def sort_samples(items, key_ids: dict[str, int], classify: Callable[[str], int], skip: int | None,
-                 payloads: list[bytes], ids: list[int], rest: list[tuple[str, bytes]]) -> None:
+def sort_samples(
+    items,
+    key_ids: dict[str, int],
+    classify: Callable[[str], int],
+    skip: int | None,
+    payloads: list[bytes],
+    ids: list[int],
+    rest: list[tuple[str, bytes]],
+) -> None:
     """(key, payload) samples sorted into payloads with a key id >= 0 (``key_ids``, else ``classify(key)``)
     and their ids, and the rest as (key, payload); those whose id is ``skip`` dropped."""
     for key, data in items:

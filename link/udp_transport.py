@@ -113,7 +113,9 @@ def join_group(host: str, group: str, port: int) -> socket.socket:
 def multicast_sender(sock: socket.socket, host: str) -> None:
     """Make ``sock`` send multicast out of the interface of ``host``, looped back to this host's listeners,
     and (on 127.0.0.1) never off it."""
-    sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("0.0.0.0" if host == "0.0.0.0" else host))
+    sock.setsockopt(
+        socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("0.0.0.0" if host == "0.0.0.0" else host)
+    )
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
     sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0 if host.startswith("127.") else 1)
 
@@ -160,7 +162,7 @@ def split_frames(data: bytes) -> list[bytes]:
         else:
             out.append(data[i:])
             break
-        out.append(data[i:i + size])
+        out.append(data[i : i + size])
         i += size
     return out
 
@@ -181,11 +183,23 @@ class UdpTransport(Transport):
     Received datagrams that claim a sysid in ``members`` are that vehicle's frames (under the key
     ``key_of(sysid)``); the rest wait in ``side`` (see the module docstring)."""
 
-    def __init__(self, sock: socket.socket, *, peers: list[tuple[str, int]], frames_key: str,
-                 key_of: Callable[[int], str], members: set[int], control: Transport,
-                 sources: dict[tuple[str, int], int] | None = None, via: tuple[str, int] | None = None,
-                 unchecked_key: str = "", group_sock: socket.socket | None = None,
-                 trusted: set[tuple[str, int]] | None = None, stamp: bool = False, trust_any: bool = False):
+    def __init__(
+        self,
+        sock: socket.socket,
+        *,
+        peers: list[tuple[str, int]],
+        frames_key: str,
+        key_of: Callable[[int], str],
+        members: set[int],
+        control: Transport,
+        sources: dict[tuple[str, int], int] | None = None,
+        via: tuple[str, int] | None = None,
+        unchecked_key: str = "",
+        group_sock: socket.socket | None = None,
+        trusted: set[tuple[str, int]] | None = None,
+        stamp: bool = False,
+        trust_any: bool = False,
+    ):
         self.sock, self.peers, self.frames_key, self.control = sock, list(peers), frames_key, control
         self.group_sock = group_sock  # multicast fan-out: the run's group, heard here too
         self._socks = [sock] if group_sock is None else [sock, group_sock]
@@ -360,9 +374,11 @@ class UdpTransport(Transport):
 
 def _without_frames(callback: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
     """Over UDP, frames come by UDP only: anything put on a frame key of the control plane is not one."""
+
     def cb(key: str, data: bytes) -> None:
         if not key.endswith("/mavlink"):
             callback(key, data)
+
     return cb
 
 

@@ -25,8 +25,15 @@ from link.transport import POLLED_CAPACITY, Polled, Transport, TransportError
 __all__ = ["ZenohTransport", "zenoh_config", "open_router"]
 
 
-def zenoh_config(mode: str, *, listen: list[str] | None = None, connect: list[str] | None = None,
-                 user: str | None = None, password: str | None = None, extra: dict | None = None) -> zenoh.Config:
+def zenoh_config(
+    mode: str,
+    *,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    user: str | None = None,
+    password: str | None = None,
+    extra: dict | None = None,
+) -> zenoh.Config:
     """A session's config: explicit endpoints, no multicast scouting; ``user``/``password`` for a router
     that authenticates (usrpwd); ``extra`` entries (key path -> JSON value) laid over it."""
     if mode not in ("client", "peer", "router"):
@@ -58,8 +65,9 @@ MAX_MESSAGE_BYTES = 256 * 1024  # what the embedded router takes in one message:
 def open_router(listen: str, *, max_message_bytes: int = MAX_MESSAGE_BYTES, extra: dict | None = None) -> zenoh.Session:
     """A router-mode session listening on ``listen`` (e.g. tcp/127.0.0.1:7447); ``extra``: config entries
     such as its authentication and access control (swarm_emu.up.access)."""
-    c = zenoh_config("router", listen=[listen], extra={"transport/link/rx/max_message_size": max_message_bytes,
-                                                       **(extra or {})})
+    c = zenoh_config(
+        "router", listen=[listen], extra={"transport/link/rx/max_message_size": max_message_bytes, **(extra or {})}
+    )
     return _open(c, f"cannot listen on {listen} (is the port in use? pick another with --listen)")
 
 
@@ -78,12 +86,14 @@ class _ZenohPolled(Polled):
                 return out
             out.append((str(s.key_expr), s.payload.to_bytes()))
 
-    def poll_sorted(self, key_ids: dict[str, int], classify: Callable[[str], int]
-                    ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
+    def poll_sorted(
+        self, key_ids: dict[str, int], classify: Callable[[str], int]
+    ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
         return self.gather(key_ids, classify, 0)
 
-    def gather(self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
-               ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
+    def gather(
+        self, key_ids: dict[str, int], classify: Callable[[str], int], need: int, skip: int | None = None
+    ) -> tuple[list[bytes], list[int], list[tuple[str, bytes]]]:
         # the base class's, fused with the receive loop (forty samples a step, each crossing into Python
         # once); a lockstep step waits here in one call, however its frames trickle in
         payloads: list[bytes] = []
@@ -115,16 +125,26 @@ class _ZenohPolled(Polled):
 class ZenohTransport(Transport):
     """A Zenoh session as a Transport; ``session`` may be given (e.g. the embedded router's)."""
 
-    def __init__(self, *, connect: str | None = None, mode: str = "client", session: zenoh.Session | None = None,
-                 express: bool = False, user: str | None = None, password: str | None = None):
+    def __init__(
+        self,
+        *,
+        connect: str | None = None,
+        mode: str = "client",
+        session: zenoh.Session | None = None,
+        express: bool = False,
+        user: str | None = None,
+        password: str | None = None,
+    ):
         self._owns = session is None
         self.express = express
         if session is None:
             if connect is None:
                 raise ValueError("ZenohTransport needs connect=ENDPOINT or session=")
-            session = _open(zenoh_config(mode, connect=[connect], user=user, password=password),
-                            f"cannot reach the Zenoh router at {connect}"
-                            + (" (or it refused this session's credentials)" if user else ""))
+            session = _open(
+                zenoh_config(mode, connect=[connect], user=user, password=password),
+                f"cannot reach the Zenoh router at {connect}"
+                + (" (or it refused this session's credentials)" if user else ""),
+            )
         self.session = session
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[zenoh.Subscriber] = []
@@ -137,8 +157,9 @@ class ZenohTransport(Transport):
             with self._lock:
                 pub = self._pubs.get(key)
                 if pub is None:
-                    pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                         express=self.express)
+                    pub = self.session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express
+                    )
                     self._pubs[key] = pub
         return pub
 
@@ -155,8 +176,9 @@ class ZenohTransport(Transport):
     def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
         # a ring, not a FIFO: a full FIFO blocks Zenoh's receive thread (and, with BLOCK, every sender
         # behind it); a ring drops the oldest samples and keeps memory bounded under any flood
-        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity),
-                                              allowed_origin=zenoh.Locality.REMOTE)
+        sub = self.session.declare_subscriber(
+            key_expr, zenoh.handlers.RingChannel(capacity), allowed_origin=zenoh.Locality.REMOTE
+        )
         self._subs.append(sub)
         return _ZenohPolled(sub)
 

@@ -25,7 +25,22 @@ from swarm_emu.up.commands import attack_parsers, up_parsers, view_parsers
 
 __all__ = ["main", "build_parser"]
 
-BENCHES = ("sim", "up", "link", "e2e", "hostile", "mavlink", "faults", "stack", "scale", "sweep", "radio", "hosts", "mcap", "view")  # bench.TARGETS
+BENCHES = (
+    "sim",
+    "up",
+    "link",
+    "e2e",
+    "hostile",
+    "mavlink",
+    "faults",
+    "stack",
+    "scale",
+    "sweep",
+    "radio",
+    "hosts",
+    "mcap",
+    "view",
+)  # bench.TARGETS
 EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
 3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
 
@@ -37,14 +52,28 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="swarm-emu", description="A MAVLink-speaking emulator of a swarm of AUVs running the "
-                "finite-time consensus formation law of Yuan et al.", epilog=EPILOG,
-                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(
+        prog="swarm-emu",
+        description="A MAVLink-speaking emulator of a swarm of AUVs running the "
+        "finite-time consensus formation law of Yuan et al.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--version", action="version", version=f"swarm-emu {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     # one function a command, each naming its handler (set_defaults(func=...)); each room registers its own
-    for add in (_validate_parser, _schema_parser, sim_parsers, up_parsers, attack_parsers, view_parsers,
-                stack_parsers, export_parsers, campaign_parsers, _bench_parser):
+    for add in (
+        _validate_parser,
+        _schema_parser,
+        sim_parsers,
+        up_parsers,
+        attack_parsers,
+        view_parsers,
+        stack_parsers,
+        export_parsers,
+        campaign_parsers,
+        _bench_parser,
+    ):
         add(sub, EPILOG)
     return p
 
@@ -59,31 +88,42 @@ def _validate_parser(sub, epilog: str) -> None:
 
 def _schema_parser(sub, epilog: str) -> None:
     """`swarm-emu schema`."""
-    sc = sub.add_parser("schema", help="print the JSON Schema of scenario files (for editors)",
-                        description="Print the JSON Schema of a scenario file, from the same declaration that "
-                        "validates scenarios: point an editor's YAML support at it to complete and check "
-                        "scenario files (e.g. '# yaml-language-server: $schema=scenario.schema.json').")
+    sc = sub.add_parser(
+        "schema",
+        help="print the JSON Schema of scenario files (for editors)",
+        description="Print the JSON Schema of a scenario file, from the same declaration that "
+        "validates scenarios: point an editor's YAML support at it to complete and check "
+        "scenario files (e.g. '# yaml-language-server: $schema=scenario.schema.json').",
+    )
     sc.add_argument("--out", metavar="FILE", help="write it to FILE instead of standard output")
     sc.add_argument("--campaign", action="store_true", help="the schema of campaign files (swarm-emu sweep) instead")
-    sc.add_argument("--markdown", action="store_true", help="the scenario reference as Markdown (docs/scenario-reference.md)")
+    sc.add_argument(
+        "--markdown", action="store_true", help="the scenario reference as Markdown (docs/scenario-reference.md)"
+    )
     sc.set_defaults(func=_schema)
 
 
 def _bench_parser(sub, epilog: str) -> None:
     """`swarm-emu bench`."""
     b = sub.add_parser("bench", help="benchmarks: print figures (not a pass/fail test)")
-    b.add_argument("what", choices=BENCHES,
-                   help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
-                        "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
-                        "each attack; faults: fault onset precision, a schedule's cost at 40 x 50 Hz, "
-                        "kill-to-rejoin; stack: a swarm through swarm-emu channel, the delay measurement's error, "
-                        "fit-link's time; scale: modelled links (lossy, acoustic, faults) at 40 x 50 Hz beside the "
-                        "ideal link, interleaved, and the whole lockstep command; sweep: a 1,000-point campaign "
-                        "against a shell loop, an external Dask cluster, lockstep points in parallel; radio: 7 and 20 "
-                        "vehicles on serial radios through swarm-emu radio at 57,600 and 115,200 baud")
-    b.add_argument("--transport", choices=("zenoh", "mavlink"),
-                   help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
-                        "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)")
+    b.add_argument(
+        "what",
+        choices=BENCHES,
+        help="sim: simulator throughput; up: the process swarm (real time and lockstep); link: "
+        "the link model; e2e: whole commands as a user runs them; hostile: a real-time swarm under "
+        "each attack; faults: fault onset precision, a schedule's cost at 40 x 50 Hz, "
+        "kill-to-rejoin; stack: a swarm through swarm-emu channel, the delay measurement's error, "
+        "fit-link's time; scale: modelled links (lossy, acoustic, faults) at 40 x 50 Hz beside the "
+        "ideal link, interleaved, and the whole lockstep command; sweep: a 1,000-point campaign "
+        "against a shell loop, an external Dask cluster, lockstep points in parallel; radio: 7 and 20 "
+        "vehicles on serial radios through swarm-emu radio at 57,600 and 115,200 baud",
+    )
+    b.add_argument(
+        "--transport",
+        choices=("zenoh", "mavlink"),
+        help="with up: mavlink runs the `up` figures over both transports side by side, signed and "
+        "unsigned, with the codec per frame and the ground station's books (same as `bench mavlink`)",
+    )
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b.set_defaults(func=_bench)
@@ -119,8 +159,10 @@ def _schema(args) -> int:
     if args.campaign:
         from swarm_emu.campaign.spec import json_schema
     if args.markdown and args.campaign:
-        raise InputError("--markdown is the scenario reference; campaign files have their JSON Schema only "
-                         "(swarm-emu schema --campaign), and docs/campaigns.md")
+        raise InputError(
+            "--markdown is the scenario reference; campaign files have their JSON Schema only "
+            "(swarm-emu schema --campaign), and docs/campaigns.md"
+        )
     if args.markdown:
         from swarm_emu.scenario.reference import reference_markdown
 

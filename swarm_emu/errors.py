@@ -17,7 +17,18 @@ from __future__ import annotations
 import difflib
 from typing import Any, Iterable
 
-__all__ = ["SwarmEmuError", "ScenarioError", "InputError", "RunError", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_RUN", "EXIT_INTERRUPTED", "nearest"]
+__all__ = [
+    "SwarmEmuError",
+    "ScenarioError",
+    "InputError",
+    "RunError",
+    "EXIT_OK",
+    "EXIT_FAILED",
+    "EXIT_USAGE",
+    "EXIT_RUN",
+    "EXIT_INTERRUPTED",
+    "nearest",
+]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -50,8 +61,18 @@ class ScenarioError(SwarmEmuError, ValueError):
     str() reads like ``seven.yaml:12: link.range_m: -3 is not valid: must be > 0``.
     """
 
-    def __init__(self, file: str, path: tuple, message: str, *, value: Any = None, has_value: bool = False,
-                 valid: str | None = None, suggestion: str | None = None, line: int | None = None):
+    def __init__(
+        self,
+        file: str,
+        path: tuple,
+        message: str,
+        *,
+        value: Any = None,
+        has_value: bool = False,
+        valid: str | None = None,
+        suggestion: str | None = None,
+        line: int | None = None,
+    ):
         self.file, self.path, self.message = file, tuple(path), message
         self.value, self.valid, self.suggestion, self.line = value, valid, suggestion, line
         where = f"{file}:{line}" if line else file

@@ -43,12 +43,21 @@ def read_bounded(path: str | Path, limit: int, what: str = "file", private: bool
         if stat.S_ISDIR(st.st_mode):
             raise FileRefused(f"{p}: is a directory, not a {what}")
         if not stat.S_ISREG(st.st_mode):
-            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
-                    or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a file")
+            kind = (
+                "a FIFO"
+                if stat.S_ISFIFO(st.st_mode)
+                else "a device"
+                if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
+                else "a socket"
+                if stat.S_ISSOCK(st.st_mode)
+                else "not a file"
+            )
             raise FileRefused(f"{p}: is {kind}, not a regular file; a {what} must be one")
         if private and st.st_mode & 0o077:
-            raise FileRefused(f"{p}: the {what} has mode {stat.S_IMODE(st.st_mode):04o}: the group or others may "
-                              f"use it; chmod 600 {p}")
+            raise FileRefused(
+                f"{p}: the {what} has mode {stat.S_IMODE(st.st_mode):04o}: the group or others may "
+                f"use it; chmod 600 {p}"
+            )
         if st.st_size > limit:
             raise FileRefused(f"{p}: is {st.st_size:,} bytes; a {what} may be at most {limit:,}")
         os.set_blocking(fd, True)
@@ -60,8 +69,9 @@ def read_bounded(path: str | Path, limit: int, what: str = "file", private: bool
             chunks.append(chunk)
             got += len(chunk)
         if got > limit:
-            raise FileRefused(f"{p}: is more than {limit:,} bytes (it grew while read); a {what} may be at most "
-                              f"{limit:,}")
+            raise FileRefused(
+                f"{p}: is more than {limit:,} bytes (it grew while read); a {what} may be at most {limit:,}"
+            )
         return b"".join(chunks)
     except OSError as e:
         raise FileRefused(f"{p}: cannot read the {what} ({e.strerror})") from None
@@ -97,7 +107,9 @@ def read_npz(path: str | Path, limit: int, keys: tuple[str, ...], what: str = "a
         raise FileRefused(f"{path}: not a numpy .npz {what} ({e})") from None
     missing = [k for k in keys if k not in infos]
     if missing:
-        raise FileRefused(f"{path}: the {what} has no {', '.join(missing)} (it has {', '.join(sorted(infos)) or 'nothing'})")
+        raise FileRefused(
+            f"{path}: the {what} has no {', '.join(missing)} (it has {', '.join(sorted(infos)) or 'nothing'})"
+        )
     out, total, length = {}, 0, None
     for k in keys:
         info = infos[k]
@@ -114,8 +126,9 @@ def read_npz(path: str | Path, limit: int, keys: tuple[str, ...], what: str = "a
                 if len(shape) != 1:
                     raise ValueError(f"shape {shape}, not one column")
                 if shape[0] * dtype.itemsize > info.file_size:
-                    raise ValueError(f"its header claims {shape[0]:,} values of {dtype}, more than its "
-                                     f"{info.file_size:,} bytes hold")
+                    raise ValueError(
+                        f"its header claims {shape[0]:,} values of {dtype}, more than its {info.file_size:,} bytes hold"
+                    )
                 arr = np.frombuffer(f.read(shape[0] * dtype.itemsize), dtype=dtype)
                 if arr.shape != shape:
                     raise ValueError("it is cut short")

@@ -131,8 +131,12 @@ def running_up(spawn):
 
     def start(scenario, out, *flags, timeout_s: float = 60.0):
         out = Path(out)
-        proc = spawn([sys.executable, "-m", "swarm_emu", "up", scenario, "--out", out, *flags],
-                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = spawn(
+            [sys.executable, "-m", "swarm_emu", "up", scenario, "--out", out, *flags],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         deadline = time.monotonic() + timeout_s
         events = out / "events.jsonl"
         while not (events.exists() and '"run_start"' in events.read_text()):
@@ -157,8 +161,11 @@ def exit_of(folder) -> int:
 
 def same_records(a, b) -> bool:
     """Two arrays of link decisions (link.model.DECISION_DTYPE) equal field by field, NaN delays equal."""
-    return a.dtype == b.dtype and len(a) == len(b) and all(
-        np.array_equal(a[f], b[f], equal_nan=a.dtype[f].kind == "f") for f in a.dtype.names)
+    return (
+        a.dtype == b.dtype
+        and len(a) == len(b)
+        and all(np.array_equal(a[f], b[f], equal_nan=a.dtype[f].kind == "f") for f in a.dtype.names)
+    )
 
 
 def link_records(folder) -> list[dict]:
@@ -176,7 +183,17 @@ def link_records(folder) -> list[dict]:
         t, delay, dist, src, dst, seq, nbytes, reason = r
         why = REASONS[reason]
         arrival = why == "out_of_range_at_arrival"
-        out.append({"t": t + delay if arrival else t, "src": src, "dst": dst, "seq": seq, "bytes": nbytes,
-                    "decision": "deliver" if why == "delivered" else "drop", "reason": why,
-                    "delay_s": None if delay != delay else delay, "distance_m": dist})
+        out.append(
+            {
+                "t": t + delay if arrival else t,
+                "src": src,
+                "dst": dst,
+                "seq": seq,
+                "bytes": nbytes,
+                "decision": "deliver" if why == "delivered" else "drop",
+                "reason": why,
+                "delay_s": None if delay != delay else delay,
+                "distance_m": dist,
+            }
+        )
     return out

@@ -229,8 +229,15 @@ class Realtime:
                 if now - last_look > STALL_SKIP_S:  # the process was stopped: on from the current step
                     k_now = min(node.cfg.steps, math.ceil((now - origin - phase_s) / h))
                     if k_now > node.k:
-                        lp.event({"event": "resumed", "vehicle": node.vid, "k_from": node.k, "k": k_now,
-                                  "stopped_s": now - last_look})
+                        lp.event(
+                            {
+                                "event": "resumed",
+                                "vehicle": node.vid,
+                                "k_from": node.k,
+                                "k": k_now,
+                                "stopped_s": now - last_look,
+                            }
+                        )
                         stats.skipped += k_now - node.k
                         node.k = k_now
                         deadline = origin + node.k * h + phase_s

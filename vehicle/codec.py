@@ -28,16 +28,31 @@ from pymavlink.dialects.v20 import common as mavlink2
 from vehicle import framing
 from vehicle.kernels import from_wire_k, to_wire_k
 
-__all__ = ["Encoder", "Decoder", "Heard", "Rejected", "Heartbeat", "GeoOrigin", "COMPID", "REASONS", "CRC_EXTRA",
-           "FAST_DECODE", "states"]
+__all__ = [
+    "Encoder",
+    "Decoder",
+    "Heard",
+    "Rejected",
+    "Heartbeat",
+    "GeoOrigin",
+    "COMPID",
+    "REASONS",
+    "CRC_EXTRA",
+    "FAST_DECODE",
+    "states",
+]
 
 COMPID = 1
 # custom_mode: ArduSub's table (pymavlink, MAVProxy, dronekit read a submarine's custom_mode by it) says GUIDED
 # for 4, which is what the vehicle does: it follows targets from outside its own pilot (its neighbours, through
 # the formation law); 0 read as STABILIZE, a mode under a pilot's sticks
 GUIDED = 4
-ARMED_AUTO = (mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-              | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # HEARTBEAT base_mode
+ARMED_AUTO = (
+    mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
+    | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+)  # HEARTBEAT base_mode
 _NAN_COV = [math.nan] + [0.0] * 20  # "covariance unknown" per the ODOMETRY spec
 _EARTH_R_M = 6_378_137.0
 
@@ -106,12 +121,29 @@ class Encoder:
         self.saturated = 0  # ground-station frames whose values a field could not carry, saturated
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.origin = origin or GeoOrigin()
-        self._odo = self.mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 0.0, 0.0, 0.0,
-                                             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN_COV, _NAN_COV, 0,
-                                             mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+        self._odo = self.mav.odometry_encode(
+            0,
+            mavlink2.MAV_FRAME_LOCAL_NED,
+            mavlink2.MAV_FRAME_BODY_FRD,
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            _NAN_COV,
+            _NAN_COV,
+            0,
+            mavlink2.MAV_ESTIMATOR_TYPE_NAIVE,
+            100,
+        )
         # the payload after the 13 state fields (covariances, frame ids, estimator, quality), laid out
         # by pymavlink's own struct for the message
-        self._tail = np.frombuffer(self._odo.pack(self.mav)[10 + 60:10 + _ODO.unpacker.size], dtype=np.uint8).copy()
+        self._tail = np.frombuffer(self._odo.pack(self.mav)[10 + 60 : 10 + _ODO.unpacker.size], dtype=np.uint8).copy()
         if self.mav.signing.sign_outgoing:  # the compiled packer writes unsigned frames only
             raise ValueError("signed MAVLink is not supported by the compiled ODOMETRY packer")
 
@@ -124,23 +156,38 @@ class Encoder:
     def heartbeat(self, active: bool = True, mavlink1: bool = False) -> bytes:
         """HEARTBEAT of a submarine with a generic autopilot (what ground stations take for a vehicle),
         armed, custom mode GUIDED; ACTIVE once it runs, STANDBY before."""
-        return self._pack(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_GENERIC,
-                                                    ARMED_AUTO, GUIDED,
-                                                    mavlink2.MAV_STATE_ACTIVE if active else mavlink2.MAV_STATE_STANDBY),
-                          mavlink1)
+        return self._pack(
+            self.mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_SUBMARINE,
+                mavlink2.MAV_AUTOPILOT_GENERIC,
+                ARMED_AUTO,
+                GUIDED,
+                mavlink2.MAV_STATE_ACTIVE if active else mavlink2.MAV_STATE_STANDBY,
+            ),
+            mavlink1,
+        )
 
     def odometry(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
         """ODOMETRY of the state at sim time t_s, packed by ``framing.odometry_frame_k``: pymavlink's
         bytes exactly (test_wire holds them to ``odometry_pymavlink``), for a tenth of the CPU."""
         seq = self.mav.seq
         self.mav.seq = (seq + 1) % 256
-        return framing.odometry_frame_k(np.asarray(eta, dtype=float), np.asarray(eta_dot, dtype=float),
-                                        int(round(t_s * 1e6)), seq, self.sysid, self.mav.srcComponent, self._tail,
-                                        CRC_EXTRA).tobytes()
+        return framing.odometry_frame_k(
+            np.asarray(eta, dtype=float),
+            np.asarray(eta_dot, dtype=float),
+            int(round(t_s * 1e6)),
+            seq,
+            self.sysid,
+            self.mav.srcComponent,
+            self._tail,
+            CRC_EXTRA,
+        ).tobytes()
 
     def odometry_pymavlink(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> bytes:
         """The same frame through pymavlink's encoder (the reference of ``odometry``)."""
-        v = to_wire_k(np.asarray(eta, dtype=float).reshape(1, 6), np.asarray(eta_dot, dtype=float).reshape(1, 6))[0].tolist()
+        v = to_wire_k(np.asarray(eta, dtype=float).reshape(1, 6), np.asarray(eta_dot, dtype=float).reshape(1, 6))[
+            0
+        ].tolist()
         msg = self._odo  # one message object, refilled: pymavlink packs it as it would a fresh one
         msg.time_usec = int(round(t_s * 1e6))
         msg.x, msg.y, msg.z = v[0], v[1], v[2]
@@ -156,17 +203,28 @@ class Encoder:
         seq = self.mav.seq
         self.mav.seq = (seq + 3) % 256
         buf, lens = framing.frames_k(
-            np.frombuffer(_ATT.unpacker.pack(*att) + _LPN.unpacker.pack(*lpn) + _GPI.unpacker.pack(*gpi), dtype=np.uint8),
-            _GCS_PLENS, _GCS_IDS, _GCS_CRC, seq, self.sysid, self.mav.srcComponent)
+            np.frombuffer(
+                _ATT.unpacker.pack(*att) + _LPN.unpacker.pack(*lpn) + _GPI.unpacker.pack(*gpi), dtype=np.uint8
+            ),
+            _GCS_PLENS,
+            _GCS_IDS,
+            _GCS_CRC,
+            seq,
+            self.sysid,
+            self.mav.srcComponent,
+        )
         data, (a, b, _) = buf.tobytes(), lens.tolist()
-        return [data[:a], data[a:a + b], data[a + b:]]
+        return [data[:a], data[a : a + b], data[a + b :]]
 
     def ground_station_pymavlink(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> list[bytes]:
         """The same frames through pymavlink's encoder (the reference of ``ground_station``)."""
         att, lpn, gpi = self._gcs_fields(t_s, eta, eta_dot)
         m = self.mav
-        return [self._pack(m.attitude_encode(*att)), self._pack(m.local_position_ned_encode(*lpn)),
-                self._pack(m.global_position_int_encode(*gpi))]
+        return [
+            self._pack(m.attitude_encode(*att)),
+            self._pack(m.local_position_ned_encode(*lpn)),
+            self._pack(m.global_position_int_encode(*gpi)),
+        ]
 
     def _gcs_fields(self, t_s: float, eta: np.ndarray, eta_dot: np.ndarray) -> tuple[tuple, tuple, tuple]:
         """The fields of the three ground-station messages, in their wire order.  A value that its field
@@ -185,11 +243,14 @@ class Encoder:
         if not all(math.isfinite(x) and -_I32 <= x < _I32 for x in ints):
             self.saturated += 1
         lat_i, lon_i, alt_i, rel_i = (_i(x, -_I32, _I32 - 1) for x in ints)
-        return ((ms, e[3], e[4], e[5], v[3], v[4], v[5]), (ms, e[0], e[1], e[2], v[0], v[1], v[2]),
-                (ms, lat_i, lon_i, alt_i, rel_i, _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg))
+        return (
+            (ms, e[3], e[4], e[5], v[3], v[4], v[5]),
+            (ms, e[0], e[1], e[2], v[0], v[1], v[2]),
+            (ms, lat_i, lon_i, alt_i, rel_i, _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg),
+        )
 
 
-_I32 = 2 ** 31
+_I32 = 2**31
 _F32_MAX = float(np.finfo(np.float32).max)
 
 
@@ -215,8 +276,11 @@ def _cm(x: float) -> int:
 
 
 _ODO = mavlink2.MAVLink_odometry_message
-_ATT, _LPN, _GPI = (mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_local_position_ned_message,
-                    mavlink2.MAVLink_global_position_int_message)
+_ATT, _LPN, _GPI = (
+    mavlink2.MAVLink_attitude_message,
+    mavlink2.MAVLink_local_position_ned_message,
+    mavlink2.MAVLink_global_position_int_message,
+)
 if not all(c.ordered_fieldnames == c.fieldnames for c in (_ATT, _LPN, _GPI)):  # _gcs_fields gives wire order
     raise ImportError("pymavlink's ground-station messages changed their field order")
 _GCS_PLENS = np.array([c.unpacker.size for c in (_ATT, _LPN, _GPI)], dtype=np.int64)
@@ -226,11 +290,19 @@ CRC_EXTRA = np.frombuffer(bytes([_ODO.crc_extra, mavlink2.MAVLink_heartbeat_mess
 FAST_DECODE = sys.byteorder == "little"  # the compiled decoder reads float32 in host order
 
 # rejection reasons of the compiled decoder's codes (vehicle.framing); OK, OTHER and OWN are none
-REASONS = {framing.BAD_CRC: "bad_frame", framing.WRONG_FRAME: "wrong_frame", framing.NON_FINITE: "non_finite",
-           framing.BAD_QUATERNION: "bad_quaternion", framing.SINGULAR: "bad_quaternion",
-           framing.SYSID_MISMATCH: "sysid_mismatch", framing.UNKNOWN_SENDER: "unknown_sender",
-           framing.OLD: "duplicate_or_old", framing.FROM_FUTURE: "from_future", framing.OVERSIZE: "oversize",
-           framing.FLOOD: "flood"}
+REASONS = {
+    framing.BAD_CRC: "bad_frame",
+    framing.WRONG_FRAME: "wrong_frame",
+    framing.NON_FINITE: "non_finite",
+    framing.BAD_QUATERNION: "bad_quaternion",
+    framing.SINGULAR: "bad_quaternion",
+    framing.SYSID_MISMATCH: "sysid_mismatch",
+    framing.UNKNOWN_SENDER: "unknown_sender",
+    framing.OLD: "duplicate_or_old",
+    framing.FROM_FUTURE: "from_future",
+    framing.OVERSIZE: "oversize",
+    framing.FLOOD: "flood",
+}
 
 
 class Decoder:
@@ -287,8 +359,16 @@ class Decoder:
         mav.buf, mav.buf_index = bytearray(), 0
         return out
 
-    def _check(self, sysid: int, seq: int, time_usec: int, frame_id: int, child_frame_id: int,
-               fields: tuple[float, ...], nbytes: int) -> Heard | Rejected:
+    def _check(
+        self,
+        sysid: int,
+        seq: int,
+        time_usec: int,
+        frame_id: int,
+        child_frame_id: int,
+        fields: tuple[float, ...],
+        nbytes: int,
+    ) -> Heard | Rejected:
         if time_usec >= 1 << 63:  # ahead of any receiver's clock (and of an int64)
             return Rejected("from_future", sysid, nbytes, f"time_usec {time_usec}")
         if frame_id != mavlink2.MAV_FRAME_LOCAL_NED or child_frame_id != mavlink2.MAV_FRAME_BODY_FRD:

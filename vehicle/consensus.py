@@ -22,7 +22,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Gains", "sig", "wrap_diff", "formation_coords", "stack_state", "edge_terms", "control_edges", "control_single", "lyapunov"]
+__all__ = [
+    "Gains",
+    "sig",
+    "wrap_diff",
+    "formation_coords",
+    "stack_state",
+    "edge_terms",
+    "control_edges",
+    "control_single",
+    "lyapunov",
+]
 
 
 @dataclass(frozen=True)
@@ -91,7 +101,9 @@ def formation_coords(eta: np.ndarray, offsets_m: np.ndarray) -> np.ndarray:
 
 def stack_state(x: np.ndarray, v: np.ndarray) -> np.ndarray:
     """The (12, N) column layout of the law: rows [x (6), eta_dot (6)], one column per vehicle."""
-    return np.ascontiguousarray(np.concatenate([np.asarray(x, dtype=float), np.asarray(v, dtype=float)], axis=-1).reshape(-1, 12).T)
+    return np.ascontiguousarray(
+        np.concatenate([np.asarray(x, dtype=float), np.asarray(v, dtype=float)], axis=-1).reshape(-1, 12).T
+    )
 
 
 def edge_terms(own: np.ndarray, nb: np.ndarray, gains: Gains) -> np.ndarray:
@@ -124,7 +136,9 @@ def control_edges(recv: np.ndarray, terms: np.ndarray, n: int) -> np.ndarray:
     return u
 
 
-def control_single(x_own: np.ndarray, v_own: np.ndarray, x_nb: np.ndarray, v_nb: np.ndarray, gains: Gains) -> np.ndarray:
+def control_single(
+    x_own: np.ndarray, v_own: np.ndarray, x_nb: np.ndarray, v_nb: np.ndarray, gains: Gains
+) -> np.ndarray:
     """u_i (6,) for one vehicle from its own x, v (6,) and its neighbours' (M, 6), in the given order.
 
     Pass neighbours sorted by id to match the simulator bit for bit.

@@ -67,8 +67,10 @@ class ReferenceLink:
                     heapq.heappush(self.deliveries, (at, s, hf.time_usec, hf, d))
                     if link.copy_s is not None:  # a duplicate fault: the same frame once more, later
                         self.counts[(s, "duplicate")] += 1
-                        heapq.heappush(self.deliveries, (at + int(round(link.copy_s * 1e6)), s, hf.time_usec,
-                                                         hf, d._replace(reason="duplicate")))
+                        heapq.heappush(
+                            self.deliveries,
+                            (at + int(round(link.copy_s * 1e6)), s, hf.time_usec, hf, d._replace(reason="duplicate")),
+                        )
             self.undecided[s] = keep
 
     def deliver(self, now_us: int, p_own: np.ndarray, cur_usec: np.ndarray, cur_fields: np.ndarray) -> np.ndarray:

@@ -88,7 +88,9 @@ def saturate_rates(eta_dot: np.ndarray, limits: Limits) -> np.ndarray:
     return out
 
 
-def step(eta: np.ndarray, eta_dot: np.ndarray, u: np.ndarray, h: float, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
+def step(
+    eta: np.ndarray, eta_dot: np.ndarray, u: np.ndarray, h: float, limits: Limits
+) -> tuple[np.ndarray, np.ndarray]:
     """One semi-implicit Euler step of eq. (1.1) of length h (s) under ``limits``.
 
         eta_dot' = sat(eta_dot + h sat(u));   eta' = eta + h eta_dot'

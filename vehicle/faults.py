@@ -26,7 +26,21 @@ if TYPE_CHECKING:
     from vehicle.kernels import StepParams
     from vehicle.node import Node
 
-__all__ = ["FaultState", "link_inject", "link_clear", "broadcast", "step_params", "apply_schedule", "drop_held", "inject", "clear", "FOREVER", "LIVE_LEAD_STEPS", "LIVE", "on_control"]
+__all__ = [
+    "FaultState",
+    "link_inject",
+    "link_clear",
+    "broadcast",
+    "step_params",
+    "apply_schedule",
+    "drop_held",
+    "inject",
+    "clear",
+    "FOREVER",
+    "LIVE_LEAD_STEPS",
+    "LIVE",
+    "on_control",
+]
 
 # the vehicle faults that can be begun live, and how their value is given; radio_off (a ground station's
 # MAVLINK_SIGNAL OFF, real time only): the vehicle sends no state and takes none, as a blackout of it
@@ -46,8 +60,14 @@ class FaultState:
     @classmethod
     def of(cls, cfg: Any, ids: list[int], ideal: bool) -> "FaultState":
         """A vehicle's, at its start (``cfg``: its NodeConfig; ``ids``: the swarm's, in slot order)."""
-        drops = [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, cfg.vid) in f.pairs for s in ids]))
-                 for f in cfg.link.drop_faults(cfg.vid)] if ideal else []
+        drops = (
+            [
+                (f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, cfg.vid) in f.pairs for s in ids]))
+                for f in cfg.link.drop_faults(cfg.vid)
+            ]
+            if ideal
+            else []
+        )
         return cls(drops=drops)
 
 
@@ -138,9 +158,18 @@ def apply_schedule(node: "Node") -> None:
     while node.schedule and node.schedule[0][0] <= node.k:
         _, name, value = node.schedule.pop(0)
         why = params.apply(node, name, value)
-        node.applied.append({"event": "param_set" if why is None else "param_refused", "vehicle": node.vid,
-                             "k": node.k, "t": node.t, "name": name, "value": value, "by": "schedule",
-                             **({"why": why} if why else {})})
+        node.applied.append(
+            {
+                "event": "param_set" if why is None else "param_refused",
+                "vehicle": node.vid,
+                "k": node.k,
+                "t": node.t,
+                "name": name,
+                "value": value,
+                "by": "schedule",
+                **({"why": why} if why else {}),
+            }
+        )
 
 
 def link_inject(node: "Node", kind: str, k0: int, pairs, loss: float = 1.0, extra_delay_ms: float = 0.0) -> None:
@@ -150,8 +179,11 @@ def link_inject(node: "Node", kind: str, k0: int, pairs, loss: float = 1.0, extr
     from link.model import LinkFault
 
     h = node.cfg.h_s
-    node.fault_state.live_links.append(LinkFault(kind, (k0 - 0.5) * h, FOREVER * h, frozenset(map(tuple, pairs)), loss=loss,
-                                      extra_delay_ms=extra_delay_ms))
+    node.fault_state.live_links.append(
+        LinkFault(
+            kind, (k0 - 0.5) * h, FOREVER * h, frozenset(map(tuple, pairs)), loss=loss, extra_delay_ms=extra_delay_ms
+        )
+    )
     _rebuild_links(node)
 
 
@@ -179,8 +211,11 @@ def _rebuild_links(node: "Node") -> None:
         fs.base_drops = list(fs.drops)
     if node.ideal:
         ids = node.ids.tolist()
-        fs.drops = fs.base_drops + [(f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, node.vid) in f.pairs for s in ids]))
-                                    for f in fs.live_links if f.kind in DROP_FAULTS]
+        fs.drops = fs.base_drops + [
+            (f.kind, f.t0_s * 1e6, f.t1_s * 1e6, np.array([(s, node.vid) in f.pairs for s in ids]))
+            for f in fs.live_links
+            if f.kind in DROP_FAULTS
+        ]
     else:
         node.set_link(node.cfg.link, tuple(fs.live_links))
 
@@ -201,8 +236,10 @@ def on_control(node: "Node", msg: dict) -> list[dict]:
         k0 = inject(node, kind, tuple(value) if isinstance(value, list) else value)
         return [{"event": "fault_injected", **base, "fault": kind, "value": value, "at_k": k0}]
     if msg.get("op") == "clear":
-        return [{"event": "fault_cleared", **base, "fault": kind, "value": v, "k0": k0, "k1": k1}
-                for k0, k1, _, v in clear(node, kind)]
+        return [
+            {"event": "fault_cleared", **base, "fault": kind, "value": v, "k0": k0, "k1": k1}
+            for k0, k1, _, v in clear(node, kind)
+        ]
     return []
 
 
@@ -211,15 +248,40 @@ def _on_link_control(node: "Node", msg: dict) -> list[dict]:
         kind = str(msg["type"])
         if msg.get("op") == "inject":
             k0 = int(msg["k0"])
-            link_inject(node, kind, k0, [(int(a), int(b)) for a, b in msg["pairs"]],
-                        float(msg.get("loss", 1.0)), float(msg.get("extra_delay_ms", 0.0)))
-            return [{"event": "link_fault_injected", "vehicle": node.vid, "k": node.k, "fault": kind,
-                     "at_k": k0, "late": node.k >= k0, "request": msg.get("id")}]
+            link_inject(
+                node,
+                kind,
+                k0,
+                [(int(a), int(b)) for a, b in msg["pairs"]],
+                float(msg.get("loss", 1.0)),
+                float(msg.get("extra_delay_ms", 0.0)),
+            )
+            return [
+                {
+                    "event": "link_fault_injected",
+                    "vehicle": node.vid,
+                    "k": node.k,
+                    "fault": kind,
+                    "at_k": k0,
+                    "late": node.k >= k0,
+                    "request": msg.get("id"),
+                }
+            ]
         if msg.get("op") == "clear":
             k1 = int(msg["k1"])
             ended = link_clear(node, kind, k1)
-            return [{"event": "link_fault_cleared", "vehicle": node.vid, "k": node.k, "fault": kind,
-                     "k1": k1, "late": node.k >= k1, "ended": len(ended), "request": msg.get("id")}]
+            return [
+                {
+                    "event": "link_fault_cleared",
+                    "vehicle": node.vid,
+                    "k": node.k,
+                    "fault": kind,
+                    "k1": k1,
+                    "late": node.k >= k1,
+                    "ended": len(ended),
+                    "request": msg.get("id"),
+                }
+            ]
     except (KeyError, TypeError, ValueError):
         pass  # (the orchestrator checked it; a malformed one is not ours to act on)
     return []

@@ -23,13 +23,54 @@ from numba import njit  # noqa: E402
 
 from vehicle.kernels import to_wire_k  # noqa: E402
 
-__all__ = ["odometry_k", "odometry_frame_k", "signed_k", "frames_k", "ingest_k", "receive_k", "missing_k", "KERNELS", "warm_up", "N_CODES",
-           "OK", "OTHER", "BAD_CRC", "WRONG_FRAME", "NON_FINITE", "BAD_QUATERNION", "SINGULAR", "SYSID_MISMATCH",
-           "OWN", "UNKNOWN_SENDER", "OLD", "HEARTBEAT", "FROM_FUTURE", "OVERSIZE", "FLOOD", "MAX_FRAME_BYTES", "budget_k"]
+__all__ = [
+    "odometry_k",
+    "odometry_frame_k",
+    "signed_k",
+    "frames_k",
+    "ingest_k",
+    "receive_k",
+    "missing_k",
+    "KERNELS",
+    "warm_up",
+    "N_CODES",
+    "OK",
+    "OTHER",
+    "BAD_CRC",
+    "WRONG_FRAME",
+    "NON_FINITE",
+    "BAD_QUATERNION",
+    "SINGULAR",
+    "SYSID_MISMATCH",
+    "OWN",
+    "UNKNOWN_SENDER",
+    "OLD",
+    "HEARTBEAT",
+    "FROM_FUTURE",
+    "OVERSIZE",
+    "FLOOD",
+    "MAX_FRAME_BYTES",
+    "budget_k",
+]
 
 # codes per frame (REASONS in vehicle.codec names the rejections)
-OK, OTHER, BAD_CRC, WRONG_FRAME, NON_FINITE, BAD_QUATERNION, SINGULAR, SYSID_MISMATCH, OWN, UNKNOWN_SENDER, OLD, \
-    HEARTBEAT, FROM_FUTURE, OVERSIZE, FLOOD = range(15)
+(
+    OK,
+    OTHER,
+    BAD_CRC,
+    WRONG_FRAME,
+    NON_FINITE,
+    BAD_QUATERNION,
+    SINGULAR,
+    SYSID_MISMATCH,
+    OWN,
+    UNKNOWN_SENDER,
+    OLD,
+    HEARTBEAT,
+    FROM_FUTURE,
+    OVERSIZE,
+    FLOOD,
+) = range(15)
 N_CODES = 15
 MAX_FRAME_BYTES = 280  # the longest MAVLink 2 frame: 10 header + 255 payload + 2 CRC + 13 signature
 _HEARTBEAT_ID = 0
@@ -66,9 +107,16 @@ def _crc_x25(buf, lo, hi, crc):
     i = lo
     while i + 8 <= hi:
         c = crc ^ (np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8))
-        crc = (np.int64(t[7, c & 0xFF]) ^ np.int64(t[6, c >> 8]) ^ np.int64(t[5, buf[i + 2]])
-               ^ np.int64(t[4, buf[i + 3]]) ^ np.int64(t[3, buf[i + 4]]) ^ np.int64(t[2, buf[i + 5]])
-               ^ np.int64(t[1, buf[i + 6]]) ^ np.int64(t[0, buf[i + 7]]))
+        crc = (
+            np.int64(t[7, c & 0xFF])
+            ^ np.int64(t[6, c >> 8])
+            ^ np.int64(t[5, buf[i + 2]])
+            ^ np.int64(t[4, buf[i + 3]])
+            ^ np.int64(t[3, buf[i + 4]])
+            ^ np.int64(t[2, buf[i + 5]])
+            ^ np.int64(t[1, buf[i + 6]])
+            ^ np.int64(t[0, buf[i + 7]])
+        )
         i += 8
     while i < hi:
         crc = (crc >> 8) ^ np.int64(t[0, (buf[i] ^ crc) & 0xFF])
@@ -207,7 +255,7 @@ def signed_k(frame, crc_extra):
     flag) made again, and 13 bytes more for the signature (link id, timestamp, signature: zero here)."""
     plen = np.int64(frame[1])
     out = np.zeros(plen + 25, dtype=np.uint8)
-    out[:plen + 10] = frame[:plen + 10]
+    out[: plen + 10] = frame[: plen + 10]
     out[2] = frame[2] | 1
     crc = _crc_x25(out, 1, plen + 10, 0xFFFF)
     crc = (crc >> 8) ^ np.int64(_CRC_T[0, (crc_extra ^ crc) & 0xFF])
@@ -232,8 +280,22 @@ def frames_k(payloads, plens, msgids, crc_extras, seq, sysid, compid):
 
 
 @njit(cache=True)
-def ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, future_us, rejoin_us, accepted_at,
-             rejoins, admitted):
+def ingest_k(
+    code,
+    sysid,
+    tus,
+    key_vid,
+    self_vid,
+    slot_of,
+    newest,
+    rx,
+    now_us,
+    future_us,
+    rejoin_us,
+    accepted_at,
+    rejoins,
+    admitted,
+):
     """Admit decoded frames in arrival order, each judged on its own against the receiver's clock now_us:
 
         a sysid that is not the key's (key_vid < 0: not known)        SYSID_MISMATCH
@@ -326,9 +388,36 @@ def missing_k(newest, want_slots, want_usec):
 
 
 @njit(cache=True)
-def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_code, out_slot, out_sysid, out_seq,
-              out_tus, out_fields, counts, hold, held_usec, held_slot, held_fields, n_held, want_slots, want_usec,
-              now_us, future_us, rejoin_us, accepted_at, rejoins, admitted):
+def receive_k(
+    buf,
+    lens,
+    key_vid,
+    crc_extra,
+    self_vid,
+    slot_of,
+    newest,
+    rx,
+    out_code,
+    out_slot,
+    out_sysid,
+    out_seq,
+    out_tus,
+    out_fields,
+    counts,
+    hold,
+    held_usec,
+    held_slot,
+    held_fields,
+    n_held,
+    want_slots,
+    want_usec,
+    now_us,
+    future_us,
+    rejoin_us,
+    accepted_at,
+    rejoins,
+    admitted,
+):
     """odometry_k then ingest_k on the frames laid end to end in buf (lengths lens), in one call (a poll
     of forty frames is one dispatch).  Per frame, into out_* (sized for them): code, slot, sysid, seq,
     time_usec, fields; the frames of each code into counts.  If ``hold`` (an ideal link) the admitted
@@ -340,8 +429,22 @@ def receive_k(buf, lens, key_vid, crc_extra, self_vid, slot_of, newest, rx, out_
     for i in range(1, m):
         starts[i] = starts[i - 1] + lens[i - 1]
     code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
-    slot = ingest_k(code, sysid, tus, key_vid, self_vid, slot_of, newest, rx, now_us, future_us, rejoin_us,
-                    accepted_at, rejoins, admitted)
+    slot = ingest_k(
+        code,
+        sysid,
+        tus,
+        key_vid,
+        self_vid,
+        slot_of,
+        newest,
+        rx,
+        now_us,
+        future_us,
+        rejoin_us,
+        accepted_at,
+        rejoins,
+        admitted,
+    )
     counts[:] = 0
     for i in range(m):
         c = code[i]
@@ -367,11 +470,52 @@ def warm_up() -> None:
     crc_extra = np.frombuffer(bytes(2), dtype=np.uint8)
     code, sysid, seq, tus, fields = odometry_k(u8, idx, idx + 12, crc_extra)
     z = np.zeros(2, dtype=np.int64)
-    ingest_k(code, sysid, tus, idx - 1, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), 0, 1, 1, z.copy(),
-             z.copy(), z.copy())
-    receive_k(u8, idx + 12, idx - 1, crc_extra, 1, np.full(2, -1, dtype=np.int64), z.copy(), z.copy(), z.copy(),
-              z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((2, 13)), np.zeros(N_CODES, dtype=np.int64), True,
-              z.copy(), z.copy(), np.zeros((2, 13)), 0, z.copy(), 0, 0, 1, 1, z.copy(), z.copy(), z.copy())
+    ingest_k(
+        code,
+        sysid,
+        tus,
+        idx - 1,
+        1,
+        np.full(2, -1, dtype=np.int64),
+        z.copy(),
+        z.copy(),
+        0,
+        1,
+        1,
+        z.copy(),
+        z.copy(),
+        z.copy(),
+    )
+    receive_k(
+        u8,
+        idx + 12,
+        idx - 1,
+        crc_extra,
+        1,
+        np.full(2, -1, dtype=np.int64),
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        np.zeros((2, 13)),
+        np.zeros(N_CODES, dtype=np.int64),
+        True,
+        z.copy(),
+        z.copy(),
+        np.zeros((2, 13)),
+        0,
+        z.copy(),
+        0,
+        0,
+        1,
+        1,
+        z.copy(),
+        z.copy(),
+        z.copy(),
+    )
     tokens = np.ones(3)
     budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_), 1, 1.0, 4.0)
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)

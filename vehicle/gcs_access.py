@@ -21,8 +21,17 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["Gate", "Budget", "CONTROL_MODES", "CHANGING_COMMANDS", "CHANGES_PER_S", "CHANGES_PER_S_ALL",
-           "LISTS_PER_S", "READS_PER_S", "STATUSTEXT_EVERY_S"]
+__all__ = [
+    "Gate",
+    "Budget",
+    "CONTROL_MODES",
+    "CHANGING_COMMANDS",
+    "CHANGES_PER_S",
+    "CHANGES_PER_S_ALL",
+    "LISTS_PER_S",
+    "READS_PER_S",
+    "STATUSTEXT_EVERY_S",
+]
 
 CONTROL_MODES = ("read_only", "signed", "open")
 CHANGING_COMMANDS = frozenset({mavlink2.MAV_CMD_INJECT_FAILURE})  # the commands acted on that change the vehicle
@@ -31,8 +40,10 @@ CHANGES_PER_S_ALL = 40.0  # ... all sources together (a flood from many ports)
 LISTS_PER_S = 1.0  # whole parameter lists one source may ask for a second (each is 13 frames out)
 READS_PER_S = 50.0  # other requests answered per source a second (a flood of them is not answered one for one)
 STATUSTEXT_EVERY_S = 1.0  # at most one refusal's (or notice's) STATUSTEXT per source this often
-REFUSED = {"read_only": "Refused: read only. Sign, or --gcs-control open",
-           "signed": "Refused: unsigned. Sign with the run's key"}  # (a STATUSTEXT holds 50 characters)
+REFUSED = {
+    "read_only": "Refused: read only. Sign, or --gcs-control open",
+    "signed": "Refused: unsigned. Sign with the run's key",
+}  # (a STATUSTEXT holds 50 characters)
 _SEEN_MAX = 256
 
 

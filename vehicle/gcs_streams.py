@@ -27,10 +27,16 @@ __all__ = ["Streams", "Builders", "PROTOCOL_VERSION_ID", "DEFAULT_RATE_HZ", "VIE
 
 M = mavlink2
 VIEW = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
-DEFAULT_RATE_HZ = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-                   M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
-                   M.MAVLINK_MSG_ID_ATTITUDE: 4.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 4.0,
-                   M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 4.0, M.MAVLINK_MSG_ID_HOME_POSITION: 0.1}
+DEFAULT_RATE_HZ = {
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 4.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 4.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 4.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.1,
+}
 PROTOCOL_VERSION_ID = 300  # PROTOCOL_VERSION: in the MAVLink standard, not in pymavlink's dialects (packed here)
 _PROTOCOL_VERSION_CRC_EXTRA = 217
 MAX_RATE_HZ = 50.0  # the most a ground station may ask for, per message (and never more than the control rate)
@@ -94,13 +100,20 @@ class Builders:
             return [self.enc.odometry(n.usec() * 1e-6, n.eta, n.eta_dot)]
         if msgid in VIEW:
             att, lpn, gpi = self.enc._gcs_fields(n.t, n.eta, n.eta_dot)
-            m = {VIEW[0]: mav.attitude_encode(*att), VIEW[1]: mav.local_position_ned_encode(*lpn),
-                 VIEW[2]: mav.global_position_int_encode(*gpi)}[msgid]
+            m = {
+                VIEW[0]: mav.attitude_encode(*att),
+                VIEW[1]: mav.local_position_ned_encode(*lpn),
+                VIEW[2]: mav.global_position_int_encode(*gpi),
+            }[msgid]
             return [self.pack(m, mavlink1)]
-        make = {M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._ext_state,
-                M.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw, M.MAVLINK_MSG_ID_VFR_HUD: self._vfr_hud,
-                M.MAVLINK_MSG_ID_HOME_POSITION: self._home, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._version,
-                }.get(msgid)
+        make = {
+            M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._ext_state,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw,
+            M.MAVLINK_MSG_ID_VFR_HUD: self._vfr_hud,
+            M.MAVLINK_MSG_ID_HOME_POSITION: self._home,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._version,
+        }.get(msgid)
         if msgid == PROTOCOL_VERSION_ID:
             return [self._protocol()]
         return [] if make is None else [self.pack(make(), mavlink1)]
@@ -114,8 +127,13 @@ class Builders:
         # the sensors a vehicle of the emulator has: gyro, accelerometer and an absolute position; no fence,
         # no geofence, no pre-arm checks claimed (MAVProxy reads a missing bit as "disabled", a present
         # unhealthy one as a failure)
-        have = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_GPS
-                | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+        have = (
+            M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | M.MAV_SYS_STATUS_SENSOR_GPS
+            | M.MAV_SYS_STATUS_AHRS
+            | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        )
         return self.enc.mav.sys_status_encode(have, have, have, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
 
     def _ext_state(self):
@@ -125,8 +143,9 @@ class Builders:
         gpi = self.enc._gcs_fields(self.node.t, self.node.eta, self.node.eta_dot)[2]
         speed_cms = min(65534, int(math.hypot(gpi[5], gpi[6])))
         cog = gpi[8]
-        return self.enc.mav.gps_raw_int_encode(self.node.usec(), M.GPS_FIX_TYPE_3D_FIX, gpi[1], gpi[2], gpi[3],
-                                               100, 100, speed_cms, cog, 12)
+        return self.enc.mav.gps_raw_int_encode(
+            self.node.usec(), M.GPS_FIX_TYPE_3D_FIX, gpi[1], gpi[2], gpi[3], 100, 100, speed_cms, cog, 12
+        )
 
     def _vfr_hud(self):
         n = self.node
@@ -139,19 +158,35 @@ class Builders:
 
     def _home(self):
         o = self.enc.origin
-        return self.enc.mav.home_position_encode(int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.alt_m * 1000),
-                                                 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.node.usec())
+        return self.enc.mav.home_position_encode(
+            int(o.lat_deg * 1e7),
+            int(o.lon_deg * 1e7),
+            int(o.alt_m * 1000),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            self.node.usec(),
+        )
 
     def _version(self):
         # parameters bytewise (an INT32's four bytes in the float field), as the parameter protocol has it for
         # an autopilot that is not ArduPilot, and as MAVSDK and QGroundControl read a generic one
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        )
         major, minor, patch = self.version
         version = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # FIRMWARE_VERSION_TYPE_OFFICIAL
-        return self.enc.mav.autopilot_version_encode(caps, version, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0,
-                                                     self.node.vid)
+        return self.enc.mav.autopilot_version_encode(
+            caps, version, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, self.node.vid
+        )
 
     def _protocol(self) -> bytes:
         """PROTOCOL_VERSION (MAVLink 2 only, by definition): version 2.0, from 1.0 to 2.0, hashes unknown (0)."""
@@ -159,10 +194,10 @@ class Builders:
 
         payload = (200).to_bytes(2, "little") + (100).to_bytes(2, "little") + (200).to_bytes(2, "little")
         mav = self.enc.mav
-        header = bytes([0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent]) + \
-            PROTOCOL_VERSION_ID.to_bytes(3, "little")
+        header = bytes(
+            [0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent]
+        ) + PROTOCOL_VERSION_ID.to_bytes(3, "little")
         mav.seq = (mav.seq + 1) % 256
         crc = x25crc(header[1:] + payload)
         crc.accumulate(bytes([_PROTOCOL_VERSION_CRC_EXTRA]))
         return header + payload + crc.crc.to_bytes(2, "little")
-

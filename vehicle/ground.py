@@ -50,35 +50,60 @@ LINK_LOST_S = 5.0  # a ground station silent this long has lost its link
 BURST = 64  # datagrams parsed per call at most
 VERSION = (0, 11, 0)  # flight_sw_version of AUTOPILOT_VERSION: swarm-emu's (major, minor, patch)
 M = mavlink2
-_REQUESTABLE = (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_ATTITUDE,
-                M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_ODOMETRY,
-                M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_VFR_HUD,
-                PROTOCOL_VERSION_ID)
+_REQUESTABLE = (
+    M.MAVLINK_MSG_ID_HEARTBEAT,
+    M.MAVLINK_MSG_ID_SYS_STATUS,
+    M.MAVLINK_MSG_ID_ATTITUDE,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    M.MAVLINK_MSG_ID_HOME_POSITION,
+    M.MAVLINK_MSG_ID_ODOMETRY,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT,
+    M.MAVLINK_MSG_ID_VFR_HUD,
+    PROTOCOL_VERSION_ID,
+)
 # commands answered with a message after the ACK: the command -> the message id (None: param1 names it)
-_ANSWERS = {M.MAV_CMD_REQUEST_MESSAGE: None, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-            M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION,
-            M.MAV_CMD_REQUEST_PROTOCOL_VERSION: PROTOCOL_VERSION_ID}
+_ANSWERS = {
+    M.MAV_CMD_REQUEST_MESSAGE: None,
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION,
+    M.MAV_CMD_REQUEST_PROTOCOL_VERSION: PROTOCOL_VERSION_ID,
+}
 _INT_PARAMS = frozenset({"SYSID_THISMAV"})
 
 MAX_LIVE_FAULTS = 64  # faults a ground station may begin on one vehicle in a run (each is checked every step)
 Addr = tuple[str, int]
 # MAV_CMD_INJECT_FAILURE (failure unit, failure type) -> the vehicle fault it begins, and its value
-FAILURES = {(mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF): ("thruster", 0.0),
-            (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG): ("wrong", (10.0, 0.0, 0.0)),
-            (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_STUCK): ("stuck", None),
-            (mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, mavlink2.FAILURE_TYPE_OFF): ("radio_off", None)}
-_CLEARS = {mavlink2.FAILURE_UNIT_SYSTEM_MOTOR: ("thruster",), mavlink2.FAILURE_UNIT_SENSOR_GPS: ("wrong", "stuck"),
-           mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL: ("radio_off",)}
+FAILURES = {
+    (mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF): ("thruster", 0.0),
+    (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG): ("wrong", (10.0, 0.0, 0.0)),
+    (mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_STUCK): ("stuck", None),
+    (mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, mavlink2.FAILURE_TYPE_OFF): ("radio_off", None),
+}
+_CLEARS = {
+    mavlink2.FAILURE_UNIT_SYSTEM_MOTOR: ("thruster",),
+    mavlink2.FAILURE_UNIT_SENSOR_GPS: ("wrong", "stuck"),
+    mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL: ("radio_off",),
+}
 
 
 class GroundStation:
     """The ground-station side of vehicle ``node``; ``send(addr, frame)`` puts a frame on the wire, ``signer``
     (optional) signs every frame, ``verifier`` (optional) judges every frame that comes in."""
 
-    def __init__(self, node: "Node", gcs_addr: Addr | None, send: Callable[[Addr, bytes], bool],
-                 signer: "Signer | None" = None, verifier: "Verifier | None" = None, record: Callable | None = None,
-                 serve: bool = True, control: str | None = None):
+    def __init__(
+        self,
+        node: "Node",
+        gcs_addr: Addr | None,
+        send: Callable[[Addr, bytes], bool],
+        signer: "Signer | None" = None,
+        verifier: "Verifier | None" = None,
+        record: Callable | None = None,
+        serve: bool = True,
+        control: str | None = None,
+    ):
         self.node, self.gcs_addr, self._send = node, gcs_addr, send
         self.gate = Gate(control, keyed=verifier is not None)
         self.control = self.gate.control
@@ -199,8 +224,10 @@ class GroundStation:
         return out
 
     def _for_me(self, msg) -> bool:
-        return (getattr(msg, "target_system", 0) in (0, self.node.vid)
-                and getattr(msg, "target_component", 0) in (0, COMPID))
+        return getattr(msg, "target_system", 0) in (0, self.node.vid) and getattr(msg, "target_component", 0) in (
+            0,
+            COMPID,
+        )
 
     def _one(self, msg, addr: Addr, now_s: float, signed: bool = False) -> None:
         t = msg.get_type()
@@ -238,8 +265,9 @@ class GroundStation:
             if idx >= 0:
                 wanted = params.NAMES[idx] if idx < len(params.NAMES) else None
             if wanted is not None and wanted in values:
-                self._emit(self._param_value(wanted, values[wanted], params.NAMES.index(wanted), len(values), reply),
-                           reply)
+                self._emit(
+                    self._param_value(wanted, values[wanted], params.NAMES.index(wanted), len(values), reply), reply
+                )
         elif t == "PARAM_SET":
             self._param_set(_param_id(msg.param_id), _as_meant(msg.param_value), msg.get_srcSystem(), reply)
         elif t.startswith("MISSION_"):
@@ -255,8 +283,10 @@ class GroundStation:
             if msg.target_system != 0:  # an answer
                 self.counts["ignored"] += 1
                 return
-            self._emit(self._pack(mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                                  msg.get_srcComponent()), reply), reply)
+            self._emit(
+                self._pack(mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), reply),
+                reply,
+            )
         elif t == "FILE_TRANSFER_PROTOCOL":
             self._ftp_nak(msg, reply)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
@@ -273,16 +303,22 @@ class GroundStation:
         if t == "MISSION_REQUEST_LIST":
             self._emit(self._pack(mav.mission_count_encode(src, comp, 0, mtype), reply), reply)
             return True
-        result = {"MISSION_COUNT": M.MAV_MISSION_UNSUPPORTED, "MISSION_ITEM_INT": M.MAV_MISSION_UNSUPPORTED,
-                  "MISSION_ITEM": M.MAV_MISSION_UNSUPPORTED, "MISSION_CLEAR_ALL": M.MAV_MISSION_ACCEPTED,
-                  "MISSION_REQUEST_INT": M.MAV_MISSION_INVALID_SEQUENCE,
-                  "MISSION_REQUEST": M.MAV_MISSION_INVALID_SEQUENCE}.get(t)
+        result = {
+            "MISSION_COUNT": M.MAV_MISSION_UNSUPPORTED,
+            "MISSION_ITEM_INT": M.MAV_MISSION_UNSUPPORTED,
+            "MISSION_ITEM": M.MAV_MISSION_UNSUPPORTED,
+            "MISSION_CLEAR_ALL": M.MAV_MISSION_ACCEPTED,
+            "MISSION_REQUEST_INT": M.MAV_MISSION_INVALID_SEQUENCE,
+            "MISSION_REQUEST": M.MAV_MISSION_INVALID_SEQUENCE,
+        }.get(t)
         if result is None:  # MISSION_ACK, MISSION_CURRENT, ...: nothing to answer
             return False
         self._emit(self._pack(mav.mission_ack_encode(src, comp, result, mtype), reply), reply)
         if t == "MISSION_COUNT" and self.gate.tell(addr, now_s):
-            self._emit(self._pack(mav.statustext_encode(M.MAV_SEVERITY_INFO, b"No missions: the formation law steers"),
-                                  reply), reply)
+            self._emit(
+                self._pack(mav.statustext_encode(M.MAV_SEVERITY_INFO, b"No missions: the formation law steers"), reply),
+                reply,
+            )
         return True
 
     def _ftp_nak(self, msg, reply: list[Addr]) -> None:
@@ -299,8 +335,13 @@ class GroundStation:
         nak[4] = 1  # size: one byte of data, the error
         nak[5] = p[3] if len(p) > 3 else 0  # req_opcode
         nak[12] = 10 if p[3] in (3, 4, 6, 11) else 1  # FileNotFound for list/open/create, else Fail: no files here
-        self._emit(self._pack(self.enc.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                         list(nak)), reply), reply)
+        self._emit(
+            self._pack(
+                self.enc.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), list(nak)),
+                reply,
+            ),
+            reply,
+        )
 
     def _refuse(self, msg, t: str, addr: Addr, now_s: float, reply: list[Addr]) -> None:
         """A state-changing request that this port's control does not allow: answered as refused (the old
@@ -314,18 +355,34 @@ class GroundStation:
                 self._emit(self._param_value(name, values[name], params.NAMES.index(name), len(values), reply), reply)
             what = f"PARAM_SET {name}"
         else:
-            self._emit(self._pack(mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_DENIED, 0, 0,
-                                                         msg.get_srcSystem(), msg.get_srcComponent())), reply)
+            self._emit(
+                self._pack(
+                    mav.command_ack_encode(
+                        msg.command, mavlink2.MAV_RESULT_DENIED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                    )
+                ),
+                reply,
+            )
             what = f"COMMAND {msg.command}"
         if self.gate.tell(addr, now_s):
-            self._emit(self._pack(mav.statustext_encode(mavlink2.MAV_SEVERITY_WARNING, self.gate.refusal.encode())),
-                       reply)
+            self._emit(
+                self._pack(mav.statustext_encode(mavlink2.MAV_SEVERITY_WARNING, self.gate.refusal.encode())), reply
+            )
         if self.gate.first(addr, what):
-            self._event("gcs_control_refused", what=what, control=self.control, by_sysid=msg.get_srcSystem(),
-                        addr=f"{addr[0]}:{addr[1]}")
+            self._event(
+                "gcs_control_refused",
+                what=what,
+                control=self.control,
+                by_sysid=msg.get_srcSystem(),
+                addr=f"{addr[0]}:{addr[1]}",
+            )
 
     def _heartbeat(self, msg, addr: Addr, now_s: float) -> None:
-        if msg.type == mavlink2.MAV_TYPE_SUBMARINE and 0 <= msg.get_srcSystem() < 256 and self.node.slot_of[msg.get_srcSystem()] >= 0:
+        if (
+            msg.type == mavlink2.MAV_TYPE_SUBMARINE
+            and 0 <= msg.get_srcSystem() < 256
+            and self.node.slot_of[msg.get_srcSystem()] >= 0
+        ):
             return  # another vehicle of the swarm (through a router), not a ground station
         ln = self.links.get(addr)
         if ln is None:
@@ -349,8 +406,12 @@ class GroundStation:
         for addr, ln in self.links.items():
             if ln["up"] and now_s - ln["last_s"] > LINK_LOST_S:
                 ln["up"] = False
-                self._event("gcs_link_lost", sysid=ln["sysid"], addr=f"{addr[0]}:{addr[1]}",
-                            silent_s=round(now_s - ln["last_s"], 3))
+                self._event(
+                    "gcs_link_lost",
+                    sysid=ln["sysid"],
+                    addr=f"{addr[0]}:{addr[1]}",
+                    silent_s=round(now_s - ln["last_s"], 3),
+                )
 
     def _param_value(self, name: str, value: float, index: int, count: int, to: list[Addr] | None = None) -> bytes:
         ptype = M.MAV_PARAM_TYPE_REAL32
@@ -395,10 +456,14 @@ class GroundStation:
             then, result = ("interval", want), M.MAV_RESULT_ACCEPTED
         elif cmd == mavlink2.MAV_CMD_INJECT_FAILURE:
             result = self._inject_failure(int(msg.param1), int(msg.param2), msg.get_srcSystem())
-        self._emit(self._pack(mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
-                              reply), reply)
+        self._emit(
+            self._pack(mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), reply),
+            reply,
+        )
         if isinstance(then, tuple):
-            self._emit(self._pack(mav.message_interval_encode(then[1], self.streams.interval_us(then[1])), reply), reply)
+            self._emit(
+                self._pack(mav.message_interval_encode(then[1], self.streams.interval_us(then[1])), reply), reply
+            )
         elif then is not None:
             for f in self.build.build(then, self._mavlink1(reply)):
                 self._emit(f, reply)

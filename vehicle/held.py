@@ -35,7 +35,7 @@ class HeldFrames:
         m = len(usec)
         self.room(m)
         n = self.n
-        self.usec[n:n + m], self.slot[n:n + m], self.fields[n:n + m] = usec, slot, fields
+        self.usec[n : n + m], self.slot[n : n + m], self.fields[n : n + m] = usec, slot, fields
         self.n = n + m
 
     def drop(self, hit: np.ndarray) -> int:

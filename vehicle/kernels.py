@@ -26,8 +26,22 @@ from typing import NamedTuple  # noqa: E402
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
-__all__ = ["StepParams", "to_wire_k", "from_wire_k", "wire_view_k", "law_k", "law_rows_k", "step_k", "edges_in_range_k",
-           "settle_ideal_k", "control_k", "count_edges_k", "KERNELS", "warm_up"]
+__all__ = [
+    "StepParams",
+    "to_wire_k",
+    "from_wire_k",
+    "wire_view_k",
+    "law_k",
+    "law_rows_k",
+    "step_k",
+    "edges_in_range_k",
+    "settle_ideal_k",
+    "control_k",
+    "count_edges_k",
+    "KERNELS",
+    "warm_up",
+]
+
 
 class StepParams(NamedTuple):
     """What a vehicle's step needs besides its state: the gains of eq. (1.2), the step (s) and the limits
@@ -235,9 +249,31 @@ def count_edges_k(recv, send, n, counts):
 
 
 @njit(cache=True)
-def control_k(eta, eta_dot, t_k, offset_own_m, cur_usec, cur_fields, offsets_m, now_us, stale_us, params, aoi, aoi_ring,
-              aoi_lag,
-              row, lag_s, sample, held_usec, held_slot, held_fields, n_held, range_from_m, delivered, out_of_range):
+def control_k(
+    eta,
+    eta_dot,
+    t_k,
+    offset_own_m,
+    cur_usec,
+    cur_fields,
+    offsets_m,
+    now_us,
+    stale_us,
+    params,
+    aoi,
+    aoi_ring,
+    aoi_lag,
+    row,
+    lag_s,
+    sample,
+    held_usec,
+    held_slot,
+    held_fields,
+    n_held,
+    range_from_m,
+    delivered,
+    out_of_range,
+):
     """One vehicle's step on the states it holds, in one call.  First the ideal link on the n_held frames
     held (held_*[:n_held]: settle_ideal_k with range_from_m (slots,), each sender's range to this
     receiver; the frames still held moved to the front; none for other links),
@@ -251,8 +287,18 @@ def control_k(eta, eta_dot, t_k, offset_own_m, cur_usec, cur_fields, offsets_m, 
     step ran, real time) to aoi_lag[row]; sample (13,) gets (t_k, eta, eta_dot) before the step.
     Returns (eta, eta_dot) after the step, the number of neighbours used, the number of frames held."""
     if n_held:
-        keep = settle_ideal_k(held_usec[:n_held], held_slot[:n_held], held_fields[:n_held], now_us, eta, range_from_m,
-                              cur_usec, cur_fields, delivered, out_of_range)
+        keep = settle_ideal_k(
+            held_usec[:n_held],
+            held_slot[:n_held],
+            held_fields[:n_held],
+            now_us,
+            eta,
+            range_from_m,
+            cur_usec,
+            cur_fields,
+            delivered,
+            out_of_range,
+        )
         n_held = 0
         for i in range(keep.shape[0]):
             if keep[i]:
@@ -306,14 +352,23 @@ def control_k(eta, eta_dot, t_k, offset_own_m, cur_usec, cur_fields, offsets_m, 
         aoi_ring[row, j] = a
     p = params
     u = law_k(np.zeros(m, dtype=np.int64), np.arange(m), own, heard, p.a, p.b, p.chi_x, p.chi_v, 1)
-    ne, nv = step_k(eta.reshape(1, 6), eta_dot.reshape(1, 6), u, p.h_s, p.max_speed_mps, p.max_rate_rad_s,
-                    p.max_accel_mps2, p.max_pitch_rad)
+    ne, nv = step_k(
+        eta.reshape(1, 6),
+        eta_dot.reshape(1, 6),
+        u,
+        p.h_s,
+        p.max_speed_mps,
+        p.max_rate_rad_s,
+        p.max_accel_mps2,
+        p.max_pitch_rad,
+    )
     return ne[0], nv[0], m, n_held
 
 
 @njit(cache=True)
-def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_from_m, cur_usec, cur_fields, delivered,
-                   out_of_range):
+def settle_ideal_k(
+    p_usec, p_slot, p_fields, now_us, p_own, range_from_m, cur_usec, cur_fields, delivered, out_of_range
+):
     """An ideal link at a step: every held frame sampled by now_us is delivered if its sender was within
     range_from_m[slot] (m, that sender's range to this receiver) of the receiver (p_own), else counted
     out of range; the newest delivered per slot becomes its current state.  The range test is the
@@ -337,8 +392,18 @@ def settle_ideal_k(p_usec, p_slot, p_fields, now_us, p_own, range_from_m, cur_us
     return keep
 
 
-KERNELS = ("to_wire_k", "from_wire_k", "wire_view_k", "law_k", "law_rows_k", "step_k", "edges_in_range_k",
-           "settle_ideal_k", "control_k", "count_edges_k")
+KERNELS = (
+    "to_wire_k",
+    "from_wire_k",
+    "wire_view_k",
+    "law_k",
+    "law_rows_k",
+    "step_k",
+    "edges_in_range_k",
+    "settle_ideal_k",
+    "control_k",
+    "count_edges_k",
+)
 
 
 def warm_up() -> None:
@@ -356,11 +421,33 @@ def warm_up() -> None:
     count_edges_k(idx.astype(np.intp), idx.astype(np.intp) + 1, 2, np.zeros(4, dtype=np.int64))
     z = np.zeros(2, dtype=np.int64)
     tus, slots, fields = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, 13))
-    settle_ideal_k(tus, slots, fields, 0, np.zeros(3), np.full(2, math.inf), z.copy(), np.zeros((2, 13)), z.copy(),
-                   z.copy())
+    settle_ideal_k(
+        tus, slots, fields, 0, np.zeros(3), np.full(2, math.inf), z.copy(), np.zeros((2, 13)), z.copy(), z.copy()
+    )
     unit_q = np.zeros((2, 13))
     unit_q[:, 3] = 1.0
-    control_k(np.zeros(6), np.zeros(6), 0.0, np.zeros(3), np.array([0, -1]), unit_q, np.zeros((2, 3)), 0, 1e6,
-              StepParams(1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0), np.zeros((3, 2)),
-              np.zeros((1, 2), dtype=np.float32), np.zeros(1), 0, 0.0, np.zeros(13), np.zeros(1, dtype=np.int64),
-              np.zeros(1, dtype=np.int64), unit_q[:1].copy(), 1, np.full(2, math.inf), z.copy(), z.copy())
+    control_k(
+        np.zeros(6),
+        np.zeros(6),
+        0.0,
+        np.zeros(3),
+        np.array([0, -1]),
+        unit_q,
+        np.zeros((2, 3)),
+        0,
+        1e6,
+        StepParams(1.0, 1.0, 0.3, 0.3, 0.02, math.inf, math.inf, math.inf, 1.0),
+        np.zeros((3, 2)),
+        np.zeros((1, 2), dtype=np.float32),
+        np.zeros(1),
+        0,
+        0.0,
+        np.zeros(13),
+        np.zeros(1, dtype=np.int64),
+        np.zeros(1, dtype=np.int64),
+        unit_q[:1].copy(),
+        1,
+        np.full(2, math.inf),
+        z.copy(),
+        z.copy(),
+    )

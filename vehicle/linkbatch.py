@@ -43,8 +43,9 @@ _B = 64  # frames of uniforms held per pair (the stream is the same however it i
 # parameter table columns
 _RANGE, _BASE, _JIT, _DIST, _SOUND, _LOSS, _P, _R, _LBAD, _LGOOD, _LSTART, _LAT, _RATE, _QUEUE, _NCOL = range(15)
 _FAULT = {"blackout": 0, "partition": 1, "one_way": 2, "loss_burst": 3, "delay_spike": 4, "reorder": 5, "duplicate": 6}
-_R_DELIVERED, _R_OOR, _R_LOST, _R_QFULL, _R_BURST = (REASONS.index(r) for r in (
-    "delivered", "out_of_range", "lost", "queue_full", "loss_burst"))
+_R_DELIVERED, _R_OOR, _R_LOST, _R_QFULL, _R_BURST = (
+    REASONS.index(r) for r in ("delivered", "out_of_range", "lost", "queue_full", "loss_burst")
+)
 _PARETO_A = 3.0
 _PARETO_MEAN = 1.0 / (_PARETO_A - 1.0)
 _PARETO_STD = math.sqrt(_PARETO_A / ((_PARETO_A - 1.0) ** 2 * (_PARETO_A - 2.0)))
@@ -75,8 +76,9 @@ def _jitter(code, u1, u2, u3):
 
 
 @njit(cache=True)
-def fate_k(prm, p, bad, u_loss, u_ge, u1, u2, u3, u_fault, t, dist, d2, serial, qfull, fkind, fwin, fprob,
-           fextra, fmask, col):
+def fate_k(
+    prm, p, bad, u_loss, u_ge, u1, u2, u3, u_fault, t, dist, d2, serial, qfull, fkind, fwin, fprob, fextra, fmask, col
+):
     """One frame's fate at one receiver, LinkReceiver.decide's order of operations: parameter row ``p``
     of ``prm``, the pair's Gilbert-Elliott state ``bad``, its six uniforms, the send time ``t`` (s), the
     distance (m, and squared), the modem's serialisation delay (s) or a full queue, and the faults
@@ -133,8 +135,28 @@ def fate_k(prm, p, bad, u_loss, u_ge, u1, u2, u3, u_fault, t, dist, d2, serial, 
 
 
 @njit(cache=True)
-def decide_k(s, dis, t, psrc, pdst, buf, pos, bad, pidx, prm, serial, qfull, fkind, fwin, fprob, fextra, fmask,
-             reason, delay, copy):
+def decide_k(
+    s,
+    dis,
+    t,
+    psrc,
+    pdst,
+    buf,
+    pos,
+    bad,
+    pidx,
+    prm,
+    serial,
+    qfull,
+    fkind,
+    fwin,
+    fprob,
+    fextra,
+    fmask,
+    reason,
+    delay,
+    copy,
+):
     """Decide the frame of sender index ``s`` sent at ``t`` at receivers ``dis``: reason codes, delays and
     duplicate delays into the outputs.  False (nothing done) if a pair's uniforms must be drawn first.
     fmask (faults, n * n): fault f hits pair (s, d) at column s * n + d."""
@@ -150,21 +172,44 @@ def decide_k(s, dis, t, psrc, pdst, buf, pos, bad, pidx, prm, serial, qfull, fki
         dx, dy, dz = psrc[0] - pdst[e, 0], psrc[1] - pdst[e, 1], psrc[2] - pdst[e, 2]
         d2 = dx * dx + dy * dy + dz * dz
         reason[e], delay[e], copy[e], bad[s, d] = fate_k(
-            prm, pidx[s, d], bad[s, d], buf[s, d, k, 0], buf[s, d, k, 1], buf[s, d, k, 2], buf[s, d, k, 3],
-            buf[s, d, k, 4], buf[s, d, k, 5], t, math.sqrt(d2), d2, serial[e], qfull[e], fkind, fwin, fprob, fextra,
-            fmask, s * n + d)
+            prm,
+            pidx[s, d],
+            bad[s, d],
+            buf[s, d, k, 0],
+            buf[s, d, k, 1],
+            buf[s, d, k, 2],
+            buf[s, d, k, 3],
+            buf[s, d, k, 4],
+            buf[s, d, k, 5],
+            t,
+            math.sqrt(d2),
+            d2,
+            serial[e],
+            qfull[e],
+            fkind,
+            fwin,
+            fprob,
+            fextra,
+            fmask,
+            s * n + d,
+        )
     return True
 
 
 def row(prm: LinkParams) -> list[float]:
     d, lo = prm.delay, prm.loss
     nan = math.nan
-    return [prm.range_m, d.base_ms, d.jitter_ms,
-            JITTER_DISTRIBUTIONS.index(d.distribution) if d.distribution is not None else 0,
-            nan if d.sound_speed_mps is None else d.sound_speed_mps, LOSS_MODELS.index(lo.model),
-            *(nan if v is None else v for v in (lo.p, lo.r, lo.loss_bad, lo.loss_good, lo.loss_start_m,
-                                                lo.loss_at_range)),
-            nan if prm.bit_rate_bps is None else prm.bit_rate_bps, nan if prm.queue_frames is None else prm.queue_frames]
+    return [
+        prm.range_m,
+        d.base_ms,
+        d.jitter_ms,
+        JITTER_DISTRIBUTIONS.index(d.distribution) if d.distribution is not None else 0,
+        nan if d.sound_speed_mps is None else d.sound_speed_mps,
+        LOSS_MODELS.index(lo.model),
+        *(nan if v is None else v for v in (lo.p, lo.r, lo.loss_bad, lo.loss_good, lo.loss_start_m, lo.loss_at_range)),
+        nan if prm.bit_rate_bps is None else prm.bit_rate_bps,
+        nan if prm.queue_frames is None else prm.queue_frames,
+    ]
 
 
 class LinkTable:
@@ -230,8 +275,9 @@ class LinkTable:
                     serial[e] = end - t_send_s
         return serial, qfull
 
-    def decide(self, src: int, t_send_s: float, nbytes: int, p_src: np.ndarray, p_dst: np.ndarray,
-               dis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def decide(
+        self, src: int, t_send_s: float, nbytes: int, p_src: np.ndarray, p_dst: np.ndarray, dis: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The frame of vehicle ``src`` sent at t_send_s (s), ``nbytes`` long, at the receivers ids[dis]
         (p_dst: their positions, (len(dis), 3) m): reason codes (into REASONS), delays (s) and duplicate
         delays (s; NaN: no copy)."""
@@ -241,8 +287,28 @@ class LinkTable:
         else:
             serial, qfull = np.zeros(m), np.zeros(m, dtype=np.bool_)
         reason, delay, copy = np.empty(m, dtype=np.int64), np.empty(m), np.empty(m)
-        args = (s, dis, float(t_send_s), p_src, p_dst, self.buf, self.pos, self.bad, self.pidx, self.prm, serial,
-                qfull, self.fkind, self.fwin, self.fprob, self.fextra, self.fmask, reason, delay, copy)
+        args = (
+            s,
+            dis,
+            float(t_send_s),
+            p_src,
+            p_dst,
+            self.buf,
+            self.pos,
+            self.bad,
+            self.pidx,
+            self.prm,
+            serial,
+            qfull,
+            self.fkind,
+            self.fwin,
+            self.fprob,
+            self.fextra,
+            self.fmask,
+            reason,
+            delay,
+            copy,
+        )
         if not decide_k(*args):
             self._draw(s, dis)
             decide_k(*args)

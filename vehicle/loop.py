@@ -54,13 +54,30 @@ _CLOCK, _IGNORE, _CONTROL, _RX = -10, -11, -12, -13  # key ids that are not vehi
 class VehicleLoop:
     """One vehicle's run: ``node`` stepped under ``clock`` over ``transport``, recorded by ``recorder``."""
 
-    def __init__(self, node: Node, transport: Transport, keys: Keys, recorder: Recorder, *,
-                 rate_hz: float, clock: Clock | str, resend_s: float = 0.5, status_every_s: float = 0.5,
-                 phase_spread: float = 0.25, flush_every_s: float = 0.5,
-                 mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time,
-                 sleep: Callable[[float], None] = time.sleep, signer: "Signer | None" = None,
-                 ground: "GroundStation | None" = None, ground_port=None, early_publish: bool = True,
-                 gcs_key: bool = True, join: dict | None = None, zenoh_stack: bool = False):
+    def __init__(
+        self,
+        node: Node,
+        transport: Transport,
+        keys: Keys,
+        recorder: Recorder,
+        *,
+        rate_hz: float,
+        clock: Clock | str,
+        resend_s: float = 0.5,
+        status_every_s: float = 0.5,
+        phase_spread: float = 0.25,
+        flush_every_s: float = 0.5,
+        mono: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+        sleep: Callable[[float], None] = time.sleep,
+        signer: "Signer | None" = None,
+        ground: "GroundStation | None" = None,
+        ground_port=None,
+        early_publish: bool = True,
+        gcs_key: bool = True,
+        join: dict | None = None,
+        zenoh_stack: bool = False,
+    ):
         self.node, self.tr, self.keys, self.rec = node, transport, keys, recorder
         # a new process of a vehicle that was killed (a kill or restart fault): {"life": n, "k": its first
         # step (lockstep), "start_wall" and "roster" (real time: it runs at once, from the current step)}
@@ -73,7 +90,9 @@ class VehicleLoop:
         # the transport records each frame in the tlog itself, when it really sends it (a paced byte stream)
         self.records_sent = getattr(transport, "on_written", False) is not False
         self._members = set(node.ids.tolist())
-        self.truth_to: tuple[tuple[str, int], Callable[..., Any]] | None = None  # (address, send) of the truth feed as MAVLink, if any
+        self.truth_to: tuple[tuple[str, int], Callable[..., Any]] | None = (
+            None  # (address, send) of the truth feed as MAVLink, if any
+        )
         self.truth_key: str | None = None  # the truth feed's Zenoh key, if any
         self.signer = signer  # message signing: every frame signed as it is sent (a resend signed again)
         # the ground-station side (vehicle.ground), and where its datagrams wait (a UdpTransport's side
@@ -272,27 +291,51 @@ class VehicleLoop:
         # periodic status: percentiles over the recent values only; the final one over all held
         lat, err = (1000, 1000) if not final else (None, None)
         # wall-clock age of the states used (sim-time in lockstep): over the last status period, or all held
-        ages = n.aoi.recent_ages(None if final else max(1, int(self.status_every_s * self.rate_hz)),
-                                 wall=self.strategy.wall_ages)
+        ages = n.aoi.recent_ages(
+            None if final else max(1, int(self.status_every_s * self.rate_hz)), wall=self.strategy.wall_ages
+        )
         lat_q, age_q, err_q = st.lateness_s.quantiles(lat), quantiles(ages), st.delivery_err_s.quantiles(err)
         msg = {
-            "id": n.vid, "state": state, "k": n.k, "t": n.t, "eta": n.eta.tolist(), "eta_dot": n.eta_dot.tolist(),
+            "id": n.vid,
+            "state": state,
+            "k": n.k,
+            "t": n.t,
+            "eta": n.eta.tolist(),
+            "eta_dot": n.eta_dot.tolist(),
             "rx": int(n.rx_n.sum()),
-            "rejected": dict(n.rejected), "neighbours": n.neighbours_last, "misses": st.misses, "steps": st.steps,
-            "lateness_p50_ms": ms(lat_q[0]), "lateness_p99_ms": ms(lat_q[1]),
-            "age_p50_ms": ms(age_q[0]), "age_p99_ms": ms(age_q[1]),
-            "age_max_ms": ms(float(ages.max()) if ages.size else None), "resends": st.resends,
+            "rejected": dict(n.rejected),
+            "neighbours": n.neighbours_last,
+            "misses": st.misses,
+            "steps": st.steps,
+            "lateness_p50_ms": ms(lat_q[0]),
+            "lateness_p99_ms": ms(lat_q[1]),
+            "age_p50_ms": ms(age_q[0]),
+            "age_p99_ms": ms(age_q[1]),
+            "age_max_ms": ms(float(ages.max()) if ages.size else None),
+            "resends": st.resends,
             "queue_dropped": self.inbox.dropped + getattr(self.polled, "dropped", 0),
-            "delivery_err_p50_ms": ms(err_q[0]), "delivery_err_p99_ms": ms(err_q[1]),
+            "delivery_err_p50_ms": ms(err_q[0]),
+            "delivery_err_p99_ms": ms(err_q[1]),
             "delivery_err_max_ms": ms(st.delivery_err_s.max()),
-            "stall_s": st.stall_s, "worst_lateness_ms": ms(st.worst_lateness_s), "worst_k": st.worst_k,
-            "skipped": st.skipped, "life": self.join.get("life", 0) if self.join else 0, "final": final, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
+            "stall_s": st.stall_s,
+            "worst_lateness_ms": ms(st.worst_lateness_s),
+            "worst_k": st.worst_k,
+            "skipped": st.skipped,
+            "life": self.join.get("life", 0) if self.join else 0,
+            "final": final,
+            "loop_s": self.loop_s,
+            "loop_cpu_s": self.loop_cpu_s,
             "rss_now_mb": rss_now_mb(),
         }
         if self.ground is not None:
             g = self.ground
-            msg["ground"] = {**g.counts, "saturated": n.gcs_encoder.saturated, "links": [{"sysid": ln["sysid"], "addr": f"{a[0]}:{a[1]}", "up": ln["up"]}
-                                                   for a, ln in g.links.items()]}
+            msg["ground"] = {
+                **g.counts,
+                "saturated": n.gcs_encoder.saturated,
+                "links": [
+                    {"sysid": ln["sysid"], "addr": f"{a[0]}:{a[1]}", "up": ln["up"]} for a, ln in g.links.items()
+                ],
+            }
         udp = self.ground_port if self.ground_port is not None else None
         if udp is not None:
             msg["udp"] = {"received": udp.received, "send_errors": udp.send_errors, "side_dropped": udp.side_dropped}
@@ -389,8 +432,18 @@ class VehicleLoop:
             frame = self.signer.sign(frame)
         if self._join_pending:  # a new process's first frame: when it is back (kill-to-rejoin time)
             self._join_pending = False
-            self.rec.events([{"event": "joined", "vehicle": self.node.vid, "life": (self.join or {}).get("life"),
-                              "k": self.node.k, "t": self.node.t, "wall": self.wall()}])
+            self.rec.events(
+                [
+                    {
+                        "event": "joined",
+                        "vehicle": self.node.vid,
+                        "life": (self.join or {}).get("life"),
+                        "k": self.node.k,
+                        "t": self.node.t,
+                        "wall": self.wall(),
+                    }
+                ]
+            )
         self.tr.put(self.k_frames, frame)
         if not self.records_sent:
             self.rec.frame(frame, self.strategy.tlog_time())

@@ -45,8 +45,8 @@ class Ring:
             xs = xs[-size:]
         i = self.count % size
         head = min(len(xs), size - i)
-        self._a[i:i + head] = xs[:head]
-        self._a[:len(xs) - head] = xs[head:]
+        self._a[i : i + head] = xs[:head]
+        self._a[: len(xs) - head] = xs[head:]
         self.count += len(xs)
 
     def last(self, n: int | None = None) -> np.ndarray:

@@ -147,7 +147,9 @@ class Node:
         self._taken = np.empty(64, dtype=np.bool_)
         self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
         self.missing = 0  # of the senders expected, how many have not sent the step's frame yet
-        self.just_delivered = np.empty(0, dtype=np.int64)  # modelled arrival times (us) of the frames the last step took
+        self.just_delivered = np.empty(
+            0, dtype=np.int64
+        )  # modelled arrival times (us) of the frames the last step took
         self.aoi = AgeLog(n)
         self.samples = Samples()
         self._link_counts: Counter = Counter()  # (sender, "forgotten") -> frames dropped with a sender that left
@@ -165,8 +167,12 @@ class Node:
         # any link but the ideal one (whose frames control_k settles itself): the compiled link path, or the
         # reference it is held to; each owns its frames, its decisions and its books
         self.rxlink: RxLink | ReferenceLink | None = (
-            None if self.ideal else ReferenceLink(cfg.link, ids, cfg.vid) if self.reference
-            else RxLink(cfg.link, ids, cfg.vid))
+            None
+            if self.ideal
+            else ReferenceLink(cfg.link, ids, cfg.vid)
+            if self.reference
+            else RxLink(cfg.link, ids, cfg.vid)
+        )
         self.fault_state = faults.FaultState.of(cfg, ids, self.ideal)  # what the vehicle's faults keep
         self._dropped_n: dict[str, np.ndarray] = {}  # ideal link: reason -> frames dropped per slot
 
@@ -213,7 +219,7 @@ class Node:
         in flight); admitted == the sum of the rest, always (``balanced`` checks it)."""
         out: dict[int, dict[str, int]] = {}
         h = self.held
-        held = np.bincount(h.slot[:h.n], minlength=len(self.ids)) if h.n else None
+        held = np.bincount(h.slot[: h.n], minlength=len(self.ids)) if h.n else None
         accounts = self.rxlink.accounts() if self.rxlink is not None else []
         for j in np.flatnonzero(self.admitted).tolist():
             s = int(self.ids[j])
@@ -263,8 +269,9 @@ class Node:
             self._taken = np.empty(2 * m, dtype=np.bool_)
         taken = self._taken[:m]
         k_now = max(self.k, self.wall_us // self._h_us)
-        pre = framing.budget_k(kids, lens, self.slot_of, self._tokens, taken, k_now - self._refilled_k,
-                               BUDGET_PER_STEP, BUDGET_BURST)
+        pre = framing.budget_k(
+            kids, lens, self.slot_of, self._tokens, taken, k_now - self._refilled_k, BUDGET_PER_STEP, BUDGET_BURST
+        )
         self._refilled_k = k_now
         if not taken.all():  # oversize and flood: counted, never parsed (nor copied into the batch)
             for c in pre[~taken].tolist():
@@ -288,10 +295,30 @@ class Node:
         held.room(m, 2 * max(m, held.n + m))
         out, counts, ideal = self._rx_out, self._counts, self.ideal
         held.n, self.missing = framing.receive_k(
-            np.frombuffer(b"".join(frames), dtype=np.uint8), lens, kids, CRC_EXTRA,
-            self.vid, self.slot_of, self.newest, self.rx_n, *out, counts, ideal, held.usec, held.slot,
-            held.fields, held.n, self._want_slots, self._want_usec, self.now_us(), self._future_us,
-            self._rejoin_us, self._accepted_at, self.rejoins, self.admitted)
+            np.frombuffer(b"".join(frames), dtype=np.uint8),
+            lens,
+            kids,
+            CRC_EXTRA,
+            self.vid,
+            self.slot_of,
+            self.newest,
+            self.rx_n,
+            *out,
+            counts,
+            ideal,
+            held.usec,
+            held.slot,
+            held.fields,
+            held.n,
+            self._want_slots,
+            self._want_usec,
+            self.now_us(),
+            self._future_us,
+            self._rejoin_us,
+            self._accepted_at,
+            self.rejoins,
+            self.admitted,
+        )
         n_ok = counts[framing.OK]
         if n_ok == m and not keep:  # the common case: every frame an admitted state, held for the step
             if isinstance(self.rxlink, RxLink):  # (an ideal link: held by the receive kernel already)
@@ -332,8 +359,10 @@ class Node:
         """Hold admitted frames for the link model (``held``: the receive kernel already has)."""
         heard = []
         if keep or self.reference:
-            heard = [Heard(s, q, t, tuple(f), nb) for s, q, t, f, nb
-                     in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())]
+            heard = [
+                Heard(s, q, t, tuple(f), nb)
+                for s, q, t, f, nb in zip(sysid.tolist(), seq.tolist(), tus.tolist(), fields.tolist(), lens.tolist())
+            ]
         if isinstance(self.rxlink, RxLink):
             self.rxlink.hold(slot, seq, tus, fields, lens)
         elif isinstance(self.rxlink, ReferenceLink):
@@ -351,12 +380,34 @@ class Node:
                     code = np.array([framing.OK])
                     sysid = np.array([item.sysid])
                     tus = np.array([item.time_usec])
-                    slot = framing.ingest_k(code, sysid, tus, np.array([kid]), self.vid, self.slot_of, self.newest,
-                                            self.rx_n, self.now_us(), self._future_us, self._rejoin_us,
-                                            self._accepted_at, self.rejoins, self.admitted)
+                    slot = framing.ingest_k(
+                        code,
+                        sysid,
+                        tus,
+                        np.array([kid]),
+                        self.vid,
+                        self.slot_of,
+                        self.newest,
+                        self.rx_n,
+                        self.now_us(),
+                        self._future_us,
+                        self._rejoin_us,
+                        self._accepted_at,
+                        self.rejoins,
+                        self.admitted,
+                    )
                     if code[0] == framing.OK:
-                        heard.extend(self._hold(slot, sysid, np.array([item.seq]), tus,
-                                                np.array([item.fields], dtype=float), np.array([item.nbytes]), keep))
+                        heard.extend(
+                            self._hold(
+                                slot,
+                                sysid,
+                                np.array([item.seq]),
+                                tus,
+                                np.array([item.fields], dtype=float),
+                                np.array([item.nbytes]),
+                                keep,
+                            )
+                        )
                     elif int(code[0]) in REASONS:
                         self.rejected[REASONS[int(code[0])]] += 1
                 elif isinstance(item, Heartbeat):
@@ -374,8 +425,9 @@ class Node:
         sent their frame of step k (a lockstep step waits for them); returns that count now."""
         key, slots = self._roster_slots
         if key is not senders:  # the loop replaces its roster list when the roster changes
-            slots = np.array([self.slot_of[s] if 0 <= s < 256 else -1 for s in senders if s != self.vid],
-                             dtype=np.int64)  # -1: a sender outside the swarm, that never sends
+            slots = np.array(
+                [self.slot_of[s] if 0 <= s < 256 else -1 for s in senders if s != self.vid], dtype=np.int64
+            )  # -1: a sender outside the swarm, that never sends
             self._roster_slots = senders, slots
         self._want_slots, self._want_usec = slots, self.usec(k)
         self.missing = int(framing.missing_k(self.newest, slots, self._want_usec))
@@ -396,8 +448,17 @@ class Node:
     # -- what faults and parameters change -------------------------------------------------------
     def _derive(self, cfg: NodeConfig) -> None:
         g, lim = cfg.gains, cfg.limits
-        self.params = kernels.StepParams(g.a, g.b, g.chi_x, g.chi_v, cfg.h_s, lim.max_speed_mps, lim.max_rate_rad_s,
-                                         lim.max_accel_mps2, lim.max_pitch_rad)  # the step's, without faults
+        self.params = kernels.StepParams(
+            g.a,
+            g.b,
+            g.chi_x,
+            g.chi_v,
+            cfg.h_s,
+            lim.max_speed_mps,
+            lim.max_rate_rad_s,
+            lim.max_accel_mps2,
+            lim.max_pitch_rad,
+        )  # the step's, without faults
         self._range_from_m = cfg.link.ranges_to(cfg.vid, self.ids)  # per slot: that sender's range to us (m)
 
     def reconfigure(self, cfg: NodeConfig) -> None:
@@ -409,7 +470,7 @@ class Node:
     def held_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Ideal link: (sample usec, slot) of the frames held, not yet due (views)."""
         h = self.held
-        return h.usec[:h.n], h.slot[:h.n]
+        return h.usec[: h.n], h.slot[: h.n]
 
     def drop_held_frames(self, hit: np.ndarray, reason: str | None = None) -> int:
         """Ideal link: the held frames where ``hit`` (over held_frames()) dropped, counted as ``reason``
@@ -419,7 +480,7 @@ class Node:
             return 0
         if reason is not None:
             counts = self._dropped_n.setdefault(reason, np.zeros(len(self.ids), dtype=np.int64))
-            np.add.at(counts, h.slot[:h.n][hit], 1)
+            np.add.at(counts, h.slot[: h.n][hit], 1)
         return h.drop(hit)
 
     def warm_up(self) -> None:
@@ -473,10 +534,30 @@ class Node:
         params = faults.step_params(self) if self.cfg.faults else self.params
         h = self.held
         self.eta, self.eta_dot, self.neighbours_last, h.n = kernels.control_k(
-            eta_k, eta_dot_k, t_k, self._offset_own_m, self.cur_usec, self.cur_fields, self._offsets_m, now_us, self._stale_us,
-            params, a.tally, a.ring, a.lag, a.next_row(), lag_s, self.samples.next_row(), h.usec,
-            h.slot, h.fields, h.n, self._range_from_m, self._delivered_n,
-            self._out_of_range_n)
+            eta_k,
+            eta_dot_k,
+            t_k,
+            self._offset_own_m,
+            self.cur_usec,
+            self.cur_fields,
+            self._offsets_m,
+            now_us,
+            self._stale_us,
+            params,
+            a.tally,
+            a.ring,
+            a.lag,
+            a.next_row(),
+            lag_s,
+            self.samples.next_row(),
+            h.usec,
+            h.slot,
+            h.fields,
+            h.n,
+            self._range_from_m,
+            self._delivered_n,
+            self._out_of_range_n,
+        )
         self.k += 1
         return t_k, eta_k, eta_dot_k
 

@@ -128,8 +128,10 @@ def apply(node: "Node", name: str, value: float) -> str | None:
             cfg = dataclasses.replace(cfg, gains=dataclasses.replace(cfg.gains, **{_GAIN[name]: value}))
         elif name == "LINK_RANGE_M":
             link = cfg.link
-            cfg = dataclasses.replace(cfg, link=dataclasses.replace(
-                link, default=dataclasses.replace(link.default, range_m=_zero_as_inf(value))))
+            cfg = dataclasses.replace(
+                cfg,
+                link=dataclasses.replace(link, default=dataclasses.replace(link.default, range_m=_zero_as_inf(value))),
+            )
         else:
             lim = cfg.limits
             if name == "LIM_PITCH_DEG":

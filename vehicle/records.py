@@ -57,9 +57,12 @@ class AgeLog:
         for j in np.flatnonzero(n):
             col = ring[:, j]
             col = col[~np.isnan(col)]
-            out[int(ids[j])] = {"n": int(n[j]), "mean_s": float(total[j] / n[j]),
-                                "p99_s": float(np.percentile(col.astype(np.float64), 99)) if col.size else None,
-                                "max_s": float(mx[j])}
+            out[int(ids[j])] = {
+                "n": int(n[j]),
+                "mean_s": float(total[j] / n[j]),
+                "p99_s": float(np.percentile(col.astype(np.float64), 99)) if col.size else None,
+                "max_s": float(mx[j]),
+            }
         return out
 
 
@@ -78,7 +81,7 @@ class Samples:
         return row
 
     def take(self) -> np.ndarray:
-        out = self.rows[:self.n].copy()
+        out = self.rows[: self.n].copy()
         self.n = 0
         return out
 

@@ -34,18 +34,60 @@ from vehicle.linkbatch import _FAULT, _QUEUE, _RATE, fate_k, row  # (first: it s
 __all__ = ["RxLink", "ACCOUNT", "decide_rx_k", "deliver_rx_k", "warm_up"]
 
 ACCOUNT = REASONS + ("duplicate",)  # columns of RxLink.counts: final fates, and copies a duplicate fault made
-_DELIVERED, _OOR_ARRIVAL, _DUP = ACCOUNT.index("delivered"), ACCOUNT.index("out_of_range_at_arrival"), ACCOUNT.index(
-    "duplicate")
+_DELIVERED, _OOR_ARRIVAL, _DUP = (
+    ACCOUNT.index("delivered"),
+    ACCOUNT.index("out_of_range_at_arrival"),
+    ACCOUNT.index("duplicate"),
+)
 _B = 64  # frames of uniforms held per sender
 _RING0 = 16  # transmissions a modem's ring holds at first (grown as a queue needs: up to queue_frames + 1)
 OK, NEED_UNIFORMS, NEED_RING = 0, 1, 2  # decide_rx_k's status
 
 
 @njit(cache=True)
-def decide_rx_k(now_us, px, py, pz, dst, ids, und_usec, und_slot, und_seq, und_nb, und_f, n_und, done, order,
-                starts, buf, pos, bad, pidx, prm, ends, head, cnt, fkind, fwin, fprob, fextra, fmask,
-                pend_at, pend_slot, pend_usec, pend_f, pend_delay, pend_dist, pend_seq, pend_nb, pend_dup, n_pend,
-                log, n_log, counts):
+def decide_rx_k(
+    now_us,
+    px,
+    py,
+    pz,
+    dst,
+    ids,
+    und_usec,
+    und_slot,
+    und_seq,
+    und_nb,
+    und_f,
+    n_und,
+    done,
+    order,
+    starts,
+    buf,
+    pos,
+    bad,
+    pidx,
+    prm,
+    ends,
+    head,
+    cnt,
+    fkind,
+    fwin,
+    fprob,
+    fextra,
+    fmask,
+    pend_at,
+    pend_slot,
+    pend_usec,
+    pend_f,
+    pend_delay,
+    pend_dist,
+    pend_seq,
+    pend_nb,
+    pend_dup,
+    n_pend,
+    log,
+    n_log,
+    counts,
+):
     """Decide the held frames sampled by now_us (see the module docstring).  Capacities: the pending
     queue holds n_pend + 2 n_und, the log n_log + n_und.  Stops early (status NEED_UNIFORMS or NEED_RING,
     and the slot) when a sender's uniforms or its modem's ring run out: nothing of that frame done, the
@@ -104,9 +146,28 @@ def decide_rx_k(now_us, px, py, pz, dst, ids, und_usec, und_slot, und_seq, und_n
         dx, dy, dz = und_f[i, 0] - px, und_f[i, 1] - py, und_f[i, 2] - pz
         d2 = dx * dx + dy * dy + dz * dz
         dist = math.sqrt(d2)
-        reason, delay, copy, bad[s] = fate_k(prm, p, bad[s], buf[s, k, 0], buf[s, k, 1], buf[s, k, 2], buf[s, k, 3],
-                                             buf[s, k, 4], buf[s, k, 5], t, dist, d2, serial, qfull, fkind, fwin,
-                                             fprob, fextra, fmask, s)
+        reason, delay, copy, bad[s] = fate_k(
+            prm,
+            p,
+            bad[s],
+            buf[s, k, 0],
+            buf[s, k, 1],
+            buf[s, k, 2],
+            buf[s, k, 3],
+            buf[s, k, 4],
+            buf[s, k, 5],
+            t,
+            dist,
+            d2,
+            serial,
+            qfull,
+            fkind,
+            fwin,
+            fprob,
+            fextra,
+            fmask,
+            s,
+        )
         done[i] = True
         r = log[n_log]
         r["t_send_s"], r["delay_s"], r["distance_m"] = t, delay, dist
@@ -130,8 +191,12 @@ def decide_rx_k(now_us, px, py, pz, dst, ids, und_usec, und_slot, und_seq, und_n
     for i in range(n_und):  # the frames not decided, in their order
         if not done[i]:
             if kept != i:
-                und_usec[kept], und_slot[kept], und_seq[kept], und_nb[kept] = und_usec[i], und_slot[i], und_seq[i], \
-                    und_nb[i]
+                und_usec[kept], und_slot[kept], und_seq[kept], und_nb[kept] = (
+                    und_usec[i],
+                    und_slot[i],
+                    und_seq[i],
+                    und_nb[i],
+                )
                 for c13 in range(13):
                     und_f[kept, c13] = und_f[i, c13]
             kept += 1
@@ -139,8 +204,31 @@ def decide_rx_k(now_us, px, py, pz, dst, ids, und_usec, und_slot, und_seq, und_n
 
 
 @njit(cache=True)
-def deliver_rx_k(now_us, px, py, pz, dst, ids, range_from, pend_at, pend_slot, pend_usec, pend_f, pend_delay,
-                 pend_dist, pend_seq, pend_nb, pend_dup, n_pend, cur_usec, cur_fields, log, n_log, counts, done_at):
+def deliver_rx_k(
+    now_us,
+    px,
+    py,
+    pz,
+    dst,
+    ids,
+    range_from,
+    pend_at,
+    pend_slot,
+    pend_usec,
+    pend_f,
+    pend_delay,
+    pend_dist,
+    pend_seq,
+    pend_nb,
+    pend_dup,
+    n_pend,
+    cur_usec,
+    cur_fields,
+    log,
+    n_log,
+    counts,
+    done_at,
+):
     """Deliver the queued frames due by now_us (the log holds n_log + n_pend, done_at n_pend): a frame
     with a delay whose receiver is out of range of where it was sent from is dropped (a second record,
     out_of_range_at_arrival; a duplicate's copy is dropped silently: it is in the books once, as made);
@@ -243,8 +331,17 @@ class RxLink:
     def _pend_arrays(cap: int) -> list[np.ndarray]:
         """at, slot, usec, fields, delay, distance, seq, nbytes, copy of the frames queued for delivery."""
         i = lambda: np.empty(cap, dtype=np.int64)  # noqa: E731
-        return [i(), i(), i(), np.empty((cap, 13)), np.empty(cap), np.empty(cap), i(), i(),
-                np.empty(cap, dtype=np.bool_)]
+        return [
+            i(),
+            i(),
+            i(),
+            np.empty((cap, 13)),
+            np.empty(cap),
+            np.empty(cap),
+            i(),
+            i(),
+            np.empty(cap, dtype=np.bool_),
+        ]
 
     @staticmethod
     def _grown(arrays: list[np.ndarray], n: int, cap: int) -> list[np.ndarray]:
@@ -262,7 +359,7 @@ class RxLink:
             self._pend = self._grown(self._pend, self.n_pend, 2 * (self.n_pend + pend))
         if self.n_log + log > len(self.log):
             grown = np.empty(2 * (self.n_log + log), dtype=DECISION_DTYPE)
-            grown[:self.n_log] = self.log[:self.n_log]
+            grown[: self.n_log] = self.log[: self.n_log]
             self.log = grown
 
     def _draw(self, s: int) -> None:
@@ -271,7 +368,7 @@ class RxLink:
         if rng is None:
             rng = self._streams[s] = pair_stream(self.spec.seed, int(self.ids[s]), self.dst)
         left = _B - int(self.pos[s])
-        self.buf[s, :left] = self.buf[s, _B - left:]
+        self.buf[s, :left] = self.buf[s, _B - left :]
         self.buf[s, left:] = rng.random((_B - left, U_PER_FRAME))
         self.pos[s] = 0
 
@@ -292,7 +389,7 @@ class RxLink:
         self._room(und=m)
         n = self.n_und
         u, sl, sq, nb, f = self._und
-        u[n:n + m], sl[n:n + m], sq[n:n + m], nb[n:n + m], f[n:n + m] = usec, slot, seq, nbytes, fields
+        u[n : n + m], sl[n : n + m], sq[n : n + m], nb[n : n + m], f[n : n + m] = usec, slot, seq, nbytes, fields
         self.n_und = n + m
 
     def decide(self, now_us: int, p_own: np.ndarray) -> None:
@@ -305,10 +402,36 @@ class RxLink:
         px, py, pz = float(p_own[0]), float(p_own[1]), float(p_own[2])
         while True:
             status, need, self.n_und, self.n_pend, self.n_log = decide_rx_k(
-                now_us, px, py, pz, self.dst, self.ids, *self._und, self.n_und, self._done, self._order,
-                self._starts, self.buf, self.pos, self.bad, self.pidx, self.prm, self.ends, self.head, self.cnt,
-                self.fkind, self.fwin, self.fprob, self.fextra, self.fmask, *self._pend, self.n_pend, self.log,
-                self.n_log, self.counts)
+                now_us,
+                px,
+                py,
+                pz,
+                self.dst,
+                self.ids,
+                *self._und,
+                self.n_und,
+                self._done,
+                self._order,
+                self._starts,
+                self.buf,
+                self.pos,
+                self.bad,
+                self.pidx,
+                self.prm,
+                self.ends,
+                self.head,
+                self.cnt,
+                self.fkind,
+                self.fwin,
+                self.fprob,
+                self.fextra,
+                self.fmask,
+                *self._pend,
+                self.n_pend,
+                self.log,
+                self.n_log,
+                self.counts,
+            )
             if status == OK:
                 return
             if status == NEED_UNIFORMS:
@@ -324,15 +447,29 @@ class RxLink:
         if len(self._done_at) < self.n_pend:
             self._done_at = np.empty(2 * self.n_pend, dtype=np.int64)
         self.n_pend, self.n_log, n_done = deliver_rx_k(
-            now_us, float(p_own[0]), float(p_own[1]), float(p_own[2]), self.dst, self.ids, self.range_from,
-            *self._pend, self.n_pend, cur_usec, cur_fields, self.log, self.n_log, self.counts, self._done_at)
+            now_us,
+            float(p_own[0]),
+            float(p_own[1]),
+            float(p_own[2]),
+            self.dst,
+            self.ids,
+            self.range_from,
+            *self._pend,
+            self.n_pend,
+            cur_usec,
+            cur_fields,
+            self.log,
+            self.n_log,
+            self.counts,
+            self._done_at,
+        )
         return self._done_at[:n_done]
 
     def take_log(self) -> np.ndarray | None:
         """The decisions recorded since the last call (DECISION_DTYPE rows), or None."""
         if not self.n_log:
             return None
-        out = self.log[:self.n_log].copy()
+        out = self.log[: self.n_log].copy()
         self.n_log = 0
         return out
 
@@ -340,8 +477,8 @@ class RxLink:
     def in_flight(self) -> np.ndarray:
         """Per slot: frames held or queued (a duplicate's copies not counted: they are extra)."""
         n = len(self.ids)
-        held = np.bincount(self._und[1][:self.n_und], minlength=n)
-        pend = self._pend[1][:self.n_pend][~self._pend[8][:self.n_pend]]
+        held = np.bincount(self._und[1][: self.n_und], minlength=n)
+        pend = self._pend[1][: self.n_pend][~self._pend[8][: self.n_pend]]
         return held + np.bincount(pend, minlength=n)
 
     def accounts(self) -> list[dict[str, int]]:
@@ -360,22 +497,22 @@ class RxLink:
         ``slot`` held or queued (it left the swarm); counted as ``reason`` (one of ACCOUNT) if given.
         Returns the count per slot (copies not counted)."""
         n = len(self.ids)
-        u, sl = self._und[0][:self.n_und], self._und[1][:self.n_und]
+        u, sl = self._und[0][: self.n_und], self._und[1][: self.n_und]
         hit = (u <= now_us) if slot is None else (sl == slot)
         dropped = np.bincount(sl[hit], minlength=n)
         stay = ~hit
         k = int(stay.sum())
         for a in self._und:
-            a[:k] = a[:self.n_und][stay]
+            a[:k] = a[: self.n_und][stay]
         self.n_und = k
         if slot is not None and self.n_pend:
-            ps, dup = self._pend[1][:self.n_pend], self._pend[8][:self.n_pend]
+            ps, dup = self._pend[1][: self.n_pend], self._pend[8][: self.n_pend]
             gone = ps == slot
             dropped[slot] += int((gone & ~dup).sum())
             stay = ~gone
             k = int(stay.sum())
             for a in self._pend:
-                a[:k] = a[:self.n_pend][stay]
+                a[:k] = a[: self.n_pend][stay]
             self.n_pend = k
         if reason is not None:
             self.counts[:, ACCOUNT.index(reason)] += dropped

@@ -72,8 +72,9 @@ class Signer:
 class Verifier:
     """Judges incoming frames against one key (see the module docstring); ``require``: refuse unsigned."""
 
-    def __init__(self, key: bytes, require: bool = True, clock: Callable[[], float] = time.time,
-                 window_s: float = WINDOW_S):
+    def __init__(
+        self, key: bytes, require: bool = True, clock: Callable[[], float] = time.time, window_s: float = WINDOW_S
+    ):
         if len(key) != 32:
             raise ValueError(f"a MAVLink signing key is 32 bytes, not {len(key)}")
         self._h = hashlib.sha256(key)
@@ -92,10 +93,10 @@ class Verifier:
         if n != frame[1] + 12 + _SIG:
             return "bad_signature"
         h = self._h.copy()
-        h.update(frame[:n - 6])
-        if h.digest()[:6] != frame[n - 6:]:
+        h.update(frame[: n - 6])
+        if h.digest()[:6] != frame[n - 6 :]:
             return "bad_signature"
-        ts = int.from_bytes(frame[n - 12:n - 6], "little")
+        ts = int.from_bytes(frame[n - 12 : n - 6], "little")
         now = signing_timestamp(self.clock()) if now_ts is None else now_ts
         if abs(ts - now) > self._window:
             return "timestamp_window"
@@ -130,11 +131,11 @@ class Verifier:
                 append("bad_signature")
                 continue
             h = base.copy()
-            h.update(f[:n - 6])
-            if h.digest()[:6] != f[n - 6:]:
+            h.update(f[: n - 6])
+            if h.digest()[:6] != f[n - 6 :]:
                 append("bad_signature")
                 continue
-            ts = int.from_bytes(f[n - 12:n - 6], "little")
+            ts = int.from_bytes(f[n - 12 : n - 6], "little")
             if ts < lo or ts > hi:
                 append("timestamp_window")
                 continue

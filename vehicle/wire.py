@@ -23,22 +23,32 @@ __all__ = ["to_wire", "from_wire", "wire_view", "to_wire_reference", "from_wire_
 
 def to_wire(eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pos (N,3), q (N,4), nu (N,6)) as float32, as packed into ODOMETRY (the compiled kernel)."""
-    f = kernels.to_wire_k(np.ascontiguousarray(np.asarray(eta, dtype=float).reshape(-1, 6)),
-                          np.ascontiguousarray(np.asarray(eta_dot, dtype=float).reshape(-1, 6)))
+    f = kernels.to_wire_k(
+        np.ascontiguousarray(np.asarray(eta, dtype=float).reshape(-1, 6)),
+        np.ascontiguousarray(np.asarray(eta_dot, dtype=float).reshape(-1, 6)),
+    )
     return f[:, 0:3], f[:, 3:7], f[:, 7:13]
 
 
 def from_wire(pos, q, nu) -> tuple[np.ndarray, np.ndarray]:
     """(eta_hat, eta_dot_hat) (N,6) float64 from the decoded frame fields (the compiled kernel)."""
-    f = np.concatenate([np.asarray(pos, dtype=float).reshape(-1, 3), np.asarray(q, dtype=float).reshape(-1, 4),
-                        np.asarray(nu, dtype=float).reshape(-1, 6)], axis=1)
+    f = np.concatenate(
+        [
+            np.asarray(pos, dtype=float).reshape(-1, 3),
+            np.asarray(q, dtype=float).reshape(-1, 4),
+            np.asarray(nu, dtype=float).reshape(-1, 6),
+        ],
+        axis=1,
+    )
     return kernels.from_wire_k(f)
 
 
 def wire_view(eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The sender states (eta, eta_dot) (N, 6) as a receiver decodes them."""
-    return kernels.wire_view_k(np.ascontiguousarray(np.asarray(eta, dtype=float).reshape(-1, 6)),
-                               np.ascontiguousarray(np.asarray(eta_dot, dtype=float).reshape(-1, 6)))
+    return kernels.wire_view_k(
+        np.ascontiguousarray(np.asarray(eta, dtype=float).reshape(-1, 6)),
+        np.ascontiguousarray(np.asarray(eta_dot, dtype=float).reshape(-1, 6)),
+    )
 
 
 def to_wire_reference(eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -40,7 +40,6 @@ from swarm_emu.sim import simulate
 __all__ = ["run", "bench_sim", "lattice_scenario", "TARGETS"]
 
 
-
 def bench_sim(quick: bool = False) -> dict[str, Any]:
     sizes = (10, 100, 1000) if quick else (10, 100, 1000, 10000)
     rows = []
@@ -51,16 +50,29 @@ def bench_sim(quick: bool = False) -> dict[str, Any]:
         t0 = time.perf_counter()
         res = simulate(sc, steps=steps, record=False)
         wall = time.perf_counter() - t0
-        rows.append({"n": n, "steps": steps, "wall_s": wall, "vehicle_steps_per_s": n * steps / wall,
-                     "mean_degree": res.edges[-1] / n, "neighbour_rebuilds": res.rebuilds})
-        print(f"  N = {n:6d}: {n * steps / wall:12,.0f} vehicle-steps/s  ({steps} steps in {wall:.3f} s, "
-              f"mean degree {res.edges[-1] / n:.1f}, {res.rebuilds} neighbour-list rebuilds)", flush=True)
+        rows.append(
+            {
+                "n": n,
+                "steps": steps,
+                "wall_s": wall,
+                "vehicle_steps_per_s": n * steps / wall,
+                "mean_degree": res.edges[-1] / n,
+                "neighbour_rebuilds": res.rebuilds,
+            }
+        )
+        print(
+            f"  N = {n:6d}: {n * steps / wall:12,.0f} vehicle-steps/s  ({steps} steps in {wall:.3f} s, "
+            f"mean degree {res.edges[-1] / n:.1f}, {res.rebuilds} neighbour-list rebuilds)",
+            flush=True,
+        )
     seven = load_scenario(shipped("seven.yaml"))
     t0 = time.perf_counter()
     simulate(seven)
     wall_seven = time.perf_counter() - t0
-    print(f"  seven.yaml ({seven.duration_s:g} s at {seven.rate_hz:g} Hz, recorded every step): {wall_seven:.3f} s wall",
-          flush=True)
+    print(
+        f"  seven.yaml ({seven.duration_s:g} s at {seven.rate_hz:g} Hz, recorded every step): {wall_seven:.3f} s wall",
+        flush=True,
+    )
     return {"sizes": rows, "seven_wall_s": wall_seven}
 
 
@@ -144,13 +156,22 @@ def _bench_e2e(quick: bool) -> dict[str, Any]:
 
 
 # name: the benchmark (each imports what it needs only when run)
-TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {"sim": bench_sim, "up": _bench_up, "link": _bench_link,
-                                                        "e2e": _bench_e2e, "hostile": _bench_hostile,
-                                                        "mavlink": _bench_mavlink, "faults": _bench_faults,
-                                                        "stack": _bench_stack, "scale": _bench_scale,
-                                                        "sweep": _bench_sweep, "radio": _bench_radio,
-                                                        "hosts": _bench_hosts, "mcap": _bench_mcap,
-                                                        "view": _bench_view}
+TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {
+    "sim": bench_sim,
+    "up": _bench_up,
+    "link": _bench_link,
+    "e2e": _bench_e2e,
+    "hostile": _bench_hostile,
+    "mavlink": _bench_mavlink,
+    "faults": _bench_faults,
+    "stack": _bench_stack,
+    "scale": _bench_scale,
+    "sweep": _bench_sweep,
+    "radio": _bench_radio,
+    "hosts": _bench_hosts,
+    "mcap": _bench_mcap,
+    "view": _bench_view,
+}
 
 
 def run(what: str, *, quick: bool = False, json_path: str | None = None) -> int:

@@ -22,8 +22,10 @@ __all__ = ["bench_e2e", "COMMANDS"]
 # name: (arguments after `swarm-emu`, scenario) - the commands of issue 9's targets
 COMMANDS: dict[str, tuple[list[str], str]] = {
     "sim seven.yaml --no-plots": (["sim", "{scenario}", "--no-plots", "-q"], "seven.yaml"),
-    "up seven.yaml --clock lockstep --no-plots": (["up", "{scenario}", "--clock", "lockstep", "-q", "--no-plots"],
-                                                  "seven.yaml"),
+    "up seven.yaml --clock lockstep --no-plots": (
+        ["up", "{scenario}", "--clock", "lockstep", "-q", "--no-plots"],
+        "seven.yaml",
+    ),
 }
 
 
@@ -34,8 +36,12 @@ def time_command(args: list[str], runs: int) -> list[float]:
         for i in range(runs):
             out = Path(tmp) / f"run{i}"
             t0 = time.perf_counter()
-            done = subprocess.run([sys.executable, "-m", "swarm_emu", *args, "--out", str(out)],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            done = subprocess.run(
+                [sys.executable, "-m", "swarm_emu", *args, "--out", str(out)],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             walls.append(time.perf_counter() - t0)
             if done.returncode not in (0, 1):
                 raise RuntimeError(f"swarm-emu {' '.join(args)} exited {done.returncode}: {done.stderr.strip()}")
@@ -50,9 +56,20 @@ def bench_e2e(quick: bool = False) -> dict[str, Any]:
         duration_s = load_scenario(path).duration_s
         walls = time_command([a.replace("{scenario}", str(path)) for a in args], runs)
         med = statistics.median(walls)
-        rows.append({"command": f"swarm-emu {name}", "runs": runs, "median_s": med, "min_s": min(walls),
-                     "max_s": max(walls), "scenario_s": duration_s, "times_real_time": duration_s / med})
+        rows.append(
+            {
+                "command": f"swarm-emu {name}",
+                "runs": runs,
+                "median_s": med,
+                "min_s": min(walls),
+                "max_s": max(walls),
+                "scenario_s": duration_s,
+                "times_real_time": duration_s / med,
+            }
+        )
         speed = f", {duration_s / med:.1f}x real time" if args[0] == "up" else ""
-        print(f"  swarm-emu {name}: median {med:.2f} s (min {min(walls):.2f}, max {max(walls):.2f}; "
-              f"{runs} runs){speed}", flush=True)
+        print(
+            f"  swarm-emu {name}: median {med:.2f} s (min {min(walls):.2f}, max {max(walls):.2f}; {runs} runs){speed}",
+            flush=True,
+        )
     return {"e2e": rows}

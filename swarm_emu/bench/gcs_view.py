@@ -53,9 +53,16 @@ def _cpu_s(pid: int) -> float:
 
 
 def _scenario(tmp: Path, n: int, duration_s: float) -> Path:
-    data = {"name": f"view{n}", "seed": n, "duration_s": duration_s, "rate_hz": 50, "clock": "realtime",
-            "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
-            "formation": {"shape": "grid", "unit_m": 5}, "link": {"range_m": 1000}}
+    data = {
+        "name": f"view{n}",
+        "seed": n,
+        "duration_s": duration_s,
+        "rate_hz": 50,
+        "clock": "realtime",
+        "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
+        "formation": {"shape": "grid", "unit_m": 5},
+        "link": {"range_m": 1000},
+    }
     p = tmp / f"view{n}.yaml"
     p.write_text(yaml.safe_dump(data, sort_keys=False))
     return p
@@ -69,14 +76,26 @@ def _run(tmp: Path, n: int, duration_s: float, with_mavproxy: bool, mavproxy: li
     mp, master = None, -1
     if with_mavproxy:  # (started first: it is listening when the vehicles begin)
         master, slave = pty.openpty()
-        mp = subprocess.Popen([*mavproxy, f"--master=udpin:127.0.0.1:{port}", "--mav20",
-                               "--default-modules=link,param,wp,mode,misc", "--state-basedir", str(tmp)],
-                              stdin=slave, stdout=slave, stderr=slave, cwd=tmp, start_new_session=True)
+        mp = subprocess.Popen(
+            [
+                *mavproxy,
+                f"--master=udpin:127.0.0.1:{port}",
+                "--mav20",
+                "--default-modules=link,param,wp,mode,misc",
+                "--state-basedir",
+                str(tmp),
+            ],
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
+            cwd=tmp,
+            start_new_session=True,
+        )
         os.close(slave)
     chunks: list[str] = []
 
     def drain() -> None:  # blocks in read: no periodic wake-ups (a parent polling 20 times a second was
-        while True:       # measured to cost a 40-vehicle swarm a third of its deadlines on 2 cores)
+        while True:  # measured to cost a 40-vehicle swarm a third of its deadlines on 2 cores)
             try:
                 data = os.read(master, 65536)
             except OSError:
@@ -93,9 +112,24 @@ def _run(tmp: Path, n: int, duration_s: float, with_mavproxy: bool, mavproxy: li
             ask.start()
         cpu0 = _cpu_s(mp.pid) if mp else 0.0
         t0 = time.monotonic()
-        up = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(_scenario(tmp, n, duration_s)), "--gcs",
-                             f"udpout:127.0.0.1:{port}", "--out", str(out), "-q", "--no-plots"],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        up = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "swarm_emu",
+                "up",
+                str(_scenario(tmp, n, duration_s)),
+                "--gcs",
+                f"udpout:127.0.0.1:{port}",
+                "--out",
+                str(out),
+                "-q",
+                "--no-plots",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         if not (out / "summary.json").exists():
             raise RuntimeError(f"the run of {n} vehicles failed: {up.stderr.decode()[-500:]}")
         cpu = (_cpu_s(mp.pid) - cpu0) / max(1e-9, time.monotonic() - t0) if mp else None
@@ -114,10 +148,14 @@ def _run(tmp: Path, n: int, duration_s: float, with_mavproxy: bool, mavproxy: li
     text = "".join(chunks)
     sm = json.loads((out / "summary.json").read_text())
     loss = re.findall(r"(\d+(?:\.\d+)?)% loss", text)
-    return {"n": n, "mavproxy": with_mavproxy, "deadline_miss_rate": sm.get("deadline_miss_rate"),
-            "mavproxy_loss_pct": float(loss[-1]) if loss else None,
-            "detected": len(set(re.findall(r"Detected vehicle (\d+):1", text))) if mp else None,
-            "mavproxy_cpu_share": cpu}
+    return {
+        "n": n,
+        "mavproxy": with_mavproxy,
+        "deadline_miss_rate": sm.get("deadline_miss_rate"),
+        "mavproxy_loss_pct": float(loss[-1]) if loss else None,
+        "detected": len(set(re.findall(r"Detected vehicle (\d+):1", text))) if mp else None,
+        "mavproxy_cpu_share": cpu,
+    }
 
 
 def bench_gcs_view(quick: bool = False) -> list[dict[str, Any]]:
@@ -128,12 +166,19 @@ def bench_gcs_view(quick: bool = False) -> list[dict[str, Any]]:
     rows = []
     duration_s = 8.0 if quick else 20.0
     with tempfile.TemporaryDirectory(prefix="swarm-emu-gcs-view-") as tmp:
-        for n in ((7,) if quick else (7, 40)):
+        for n in (7,) if quick else (7, 40):
             for with_mp in (True, False):  # in turn: the machine's drift falls on both
                 r = _run(Path(tmp), n, duration_s, with_mp, mavproxy)
                 rows.append(r)
-                extra = (f"  MAVProxy: loss {r['mavproxy_loss_pct']}%, {r['detected']} vehicles detected, CPU "
-                         f"{100 * r['mavproxy_cpu_share']:.0f}%" if with_mp else "  (nobody on the ground-station port)")
-                print(f"  ground station's view, {n:2d} x 50 Hz: misses {100 * (r['deadline_miss_rate'] or 0):5.2f}%"
-                      f"{extra}", flush=True)
+                extra = (
+                    f"  MAVProxy: loss {r['mavproxy_loss_pct']}%, {r['detected']} vehicles detected, CPU "
+                    f"{100 * r['mavproxy_cpu_share']:.0f}%"
+                    if with_mp
+                    else "  (nobody on the ground-station port)"
+                )
+                print(
+                    f"  ground station's view, {n:2d} x 50 Hz: misses {100 * (r['deadline_miss_rate'] or 0):5.2f}%"
+                    f"{extra}",
+                    flush=True,
+                )
     return rows

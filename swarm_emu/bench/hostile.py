@@ -48,8 +48,23 @@ def _odometry(sysid: int, time_usec: int) -> bytes:
     from pymavlink.dialects.v20 import common as mavlink2
 
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
-    return mav.odometry_encode(time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, 3.0,
-                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 21, [0.0] * 21).pack(mav)
+    return mav.odometry_encode(
+        time_usec,
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        1.0,
+        2.0,
+        3.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        [0.0] * 21,
+        [0.0] * 21,
+    ).pack(mav)
 
 
 def _paced(put: Callable[[], None], rate_hz: float, seconds: float, stop: threading.Event) -> int:
@@ -91,11 +106,16 @@ def _future(s, key: str, seconds: float, stop: threading.Event) -> int:
 def _truncated(s, key: str, seconds: float, stop: threading.Event) -> int:
     rng = np.random.default_rng(2)
     frame = _odometry(3, 0)
-    return _paced(lambda: s.put(key, frame[:int(rng.integers(1, len(frame)))]), 1000, seconds, stop)
+    return _paced(lambda: s.put(key, frame[: int(rng.integers(1, len(frame)))]), 1000, seconds, stop)
 
 
-ATTACKS: dict[str, Callable | None] = {"none": None, "flood": _flood, "big": _big, "future": _future,
-                                       "truncated": _truncated}
+ATTACKS: dict[str, Callable | None] = {
+    "none": None,
+    "flood": _flood,
+    "big": _big,
+    "future": _future,
+    "truncated": _truncated,
+}
 
 
 def wait_started(proc: subprocess.Popen, out: Path, what: str, timeout_s: float = 60.0) -> None:
@@ -115,9 +135,27 @@ def _run(name: str, attack: Callable | None, tmp: Path, duration_s: float, attac
 
     out = tmp / name
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(shipped("seven.yaml")), "--out", str(out),
-                             "--listen", f"tcp/127.0.0.1:{port}", "--duration-s", str(duration_s), "-q", "--no-plots",
-                             "--allow-publish", "*/mavlink"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "swarm_emu",
+            "up",
+            str(shipped("seven.yaml")),
+            "--out",
+            str(out),
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--duration-s",
+            str(duration_s),
+            "-q",
+            "--no-plots",
+            "--allow-publish",
+            "*/mavlink",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     wait_started(proc, out, f"the run under attack {name}")
     sent = 0
     if attack is not None:
@@ -129,12 +167,18 @@ def _run(name: str, attack: Callable | None, tmp: Path, duration_s: float, attac
     rej = sm.get("frames_rejected") or {}
     counted = {k: rej[k] for k in ATTACK_REASONS if rej.get(k)}
     det = sm["vehicles_detail"]
-    return {"attack": name, "sent": sent, "deadline_miss_rate": sm.get("deadline_miss_rate"),
-            "state_age_p99_ms": sm.get("state_age_p99_ms"),
-            "rss_mb": float(np.mean([d["maxrss_mb"] or 0 for d in det])),
-            "queue_dropped": sum(d.get("queue_dropped") or 0 for d in det), "counted": counted,
-            "counted_share": (sum(counted.values()) / (JUDGES.get(name, RECEIVERS) * sent)) if sent else None,
-            "unfinished": sm.get("unfinished", []), "books_balanced": sm["link_accounting"]["balanced"]}
+    return {
+        "attack": name,
+        "sent": sent,
+        "deadline_miss_rate": sm.get("deadline_miss_rate"),
+        "state_age_p99_ms": sm.get("state_age_p99_ms"),
+        "rss_mb": float(np.mean([d["maxrss_mb"] or 0 for d in det])),
+        "queue_dropped": sum(d.get("queue_dropped") or 0 for d in det),
+        "counted": counted,
+        "counted_share": (sum(counted.values()) / (JUDGES.get(name, RECEIVERS) * sent)) if sent else None,
+        "unfinished": sm.get("unfinished", []),
+        "books_balanced": sm["link_accounting"]["balanced"],
+    }
 
 
 def bench_hostile(quick: bool = False) -> list[dict[str, Any]]:
@@ -147,8 +191,11 @@ def bench_hostile(quick: bool = False) -> list[dict[str, Any]]:
             r["rss_growth_mb"] = r["rss_mb"] - base
             rows.append(r)
             share = "-" if r["counted_share"] is None else f"{100 * r['counted_share']:.1f}%"
-            print(f"  {name:9s}: misses {100 * (r['deadline_miss_rate'] or 0):5.2f}%  state age p99 "
-                  f"{figure(r['state_age_p99_ms'])} ms  RSS {r['rss_mb']:.0f} MB/vehicle ({r['rss_growth_mb']:+.1f})  "
-                  f"sent {r['sent']}  counted {share} {r['counted'] or ''}  queue drops {r['queue_dropped']}"
-                  f"{'  UNFINISHED ' + '; '.join(r['unfinished']) if r['unfinished'] else ''}", flush=True)
+            print(
+                f"  {name:9s}: misses {100 * (r['deadline_miss_rate'] or 0):5.2f}%  state age p99 "
+                f"{figure(r['state_age_p99_ms'])} ms  RSS {r['rss_mb']:.0f} MB/vehicle ({r['rss_growth_mb']:+.1f})  "
+                f"sent {r['sent']}  counted {share} {r['counted'] or ''}  queue drops {r['queue_dropped']}"
+                f"{'  UNFINISHED ' + '; '.join(r['unfinished']) if r['unfinished'] else ''}",
+                flush=True,
+            )
     return rows

@@ -37,9 +37,19 @@ def _builders() -> dict[str, tuple[float, Callable[[Any, int], Any]]]:
     from pymavlink.dialects.v20 import common as mavlink2
 
     def inject(mav, i):
-        return mav.command_long_encode(VICTIM, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
-                                       mavlink2.FAILURE_TYPE_OFF if i % 2 == 0 else mavlink2.FAILURE_TYPE_OK,
-                                       0, 0, 0, 0, 0)
+        return mav.command_long_encode(
+            VICTIM,
+            1,
+            mavlink2.MAV_CMD_INJECT_FAILURE,
+            0,
+            mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
+            mavlink2.FAILURE_TYPE_OFF if i % 2 == 0 else mavlink2.FAILURE_TYPE_OK,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def param_list(mav, i):
         return mav.param_request_list_encode(VICTIM, 1)
@@ -70,8 +80,21 @@ def _run(name: str, tmp: Path, key: Path | None, duration_s: float, attack_s: fl
     from vehicle.signing import Signer
 
     out = tmp / f"gcs-{name}-{'signed' if key else 'unsigned'}"
-    args = [sys.executable, "-m", "swarm_emu", "up", str(shipped("seven.yaml")), "--out", str(out), "--duration-s",
-            str(duration_s), "-q", "--no-plots", "--gcs", f"udpout:127.0.0.1:{_free_udp()}"]
+    args = [
+        sys.executable,
+        "-m",
+        "swarm_emu",
+        "up",
+        str(shipped("seven.yaml")),
+        "--out",
+        str(out),
+        "--duration-s",
+        str(duration_s),
+        "-q",
+        "--no-plots",
+        "--gcs",
+        f"udpout:127.0.0.1:{_free_udp()}",
+    ]
     if key is not None:
         args += ["--signing-key", str(key)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -85,6 +108,7 @@ def _run(name: str, tmp: Path, key: Path | None, duration_s: float, attack_s: fl
         signer = Signer(bytes.fromhex(key.read_text().strip()), link_id=9) if key is not None else None
         count = [0]
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+
             def put():
                 frame = build(mav, count[0]).pack(mav)
                 count[0] += 1
@@ -101,17 +125,26 @@ def _run(name: str, tmp: Path, key: Path | None, duration_s: float, attack_s: fl
     v = det[VICTIM]
     ground = v.get("ground") or {}
     rej = v.get("rejected") or {}
-    return {"attack": name, "signed": key is not None, "sent": sent,
-            "victim_miss_rate": (v["misses"] or 0) / max(1, v["steps"] or 1),
-            "victim_lateness_p99_ms": v.get("lateness_p99_ms"),
-            "rss_mb": float(np.mean([d["maxrss_mb"] or 0 for d in det.values()])),
-            "folder_bytes": _folder_bytes(out),
-            "counted": {"received": ground.get("received", 0), "answered": ground.get("answered", 0),
-                        "control_refused": ground.get("control_refused", 0), "flood": rej.get("flood", 0),
-                        "unsigned": rej.get("unsigned", 0),
-                        "socket_queue_dropped": (v.get("udp") or {}).get("side_dropped", 0)},
-            "events": sum(1 for _ in (out / "events.jsonl").open()),
-            "replay": sm.get("replay"), "replay_error": sm.get("replay_error")}
+    return {
+        "attack": name,
+        "signed": key is not None,
+        "sent": sent,
+        "victim_miss_rate": (v["misses"] or 0) / max(1, v["steps"] or 1),
+        "victim_lateness_p99_ms": v.get("lateness_p99_ms"),
+        "rss_mb": float(np.mean([d["maxrss_mb"] or 0 for d in det.values()])),
+        "folder_bytes": _folder_bytes(out),
+        "counted": {
+            "received": ground.get("received", 0),
+            "answered": ground.get("answered", 0),
+            "control_refused": ground.get("control_refused", 0),
+            "flood": rej.get("flood", 0),
+            "unsigned": rej.get("unsigned", 0),
+            "socket_queue_dropped": (v.get("udp") or {}).get("side_dropped", 0),
+        },
+        "events": sum(1 for _ in (out / "events.jsonl").open()),
+        "replay": sm.get("replay"),
+        "replay_error": sm.get("replay_error"),
+    }
 
 
 def bench_hostile_gcs(quick: bool = False) -> list[dict[str, Any]]:
@@ -129,9 +162,12 @@ def bench_hostile_gcs(quick: bool = False) -> list[dict[str, Any]]:
                 r["folder_growth_mb"] = (r["folder_bytes"] - base) / 1e6
                 rows.append(r)
                 c = r["counted"]
-                print(f"  gcs {name:10s} {'signed  ' if signed else 'unsigned'}: vehicle {VICTIM} misses "
-                      f"{100 * r['victim_miss_rate']:5.2f}%  lateness p99 {r['victim_lateness_p99_ms']} ms  RSS "
-                      f"{r['rss_mb']:.0f} MB/vehicle  folder {r['folder_growth_mb']:+.2f} MB  sent {r['sent']}  "
-                      f"counted: received {c['received']}, answered {c['answered']}, refused {c['control_refused']}"
-                      f", over budget {c['flood']}, queue drops {c['socket_queue_dropped']}  replay {r['replay'] or r['replay_error'] or '-'}", flush=True)
+                print(
+                    f"  gcs {name:10s} {'signed  ' if signed else 'unsigned'}: vehicle {VICTIM} misses "
+                    f"{100 * r['victim_miss_rate']:5.2f}%  lateness p99 {r['victim_lateness_p99_ms']} ms  RSS "
+                    f"{r['rss_mb']:.0f} MB/vehicle  folder {r['folder_growth_mb']:+.2f} MB  sent {r['sent']}  "
+                    f"counted: received {c['received']}, answered {c['answered']}, refused {c['control_refused']}"
+                    f", over budget {c['flood']}, queue drops {c['socket_queue_dropped']}  replay {r['replay'] or r['replay_error'] or '-'}",
+                    flush=True,
+                )
     return rows

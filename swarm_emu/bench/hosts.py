@@ -87,14 +87,28 @@ def dask_cluster(work: Path, n: int, net: netns.Net | None) -> Iterator[Cluster]
         start("scheduler", [DASK, "scheduler", "--host", host, "--port", address.rsplit(":", 1)[1], "--no-dashboard"])
         workers = []
         for i in range(n):
-            argv = [DASK, "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--name",
-                    f"h{i + 1}", "--host", net.hosts[i].ip if net else "127.0.0.1"]
+            argv = [
+                DASK,
+                "worker",
+                address,
+                "--nthreads",
+                "1",
+                "--nworkers",
+                "1",
+                "--no-dashboard",
+                "--name",
+                f"h{i + 1}",
+                "--host",
+                net.hosts[i].ip if net else "127.0.0.1",
+            ]
             workers.append(start(f"h{i + 1}", net.argv(i, argv) if net else argv))
         deadline = time.monotonic() + 60
         while not all("Registered to" in (logs / f"h{i + 1}.log").read_text() for i in range(n)):
             if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                raise RuntimeError("the Dask cluster did not come up: "
-                                   + " | ".join((logs / f).read_text()[-500:] for f in sorted(os.listdir(logs))))
+                raise RuntimeError(
+                    "the Dask cluster did not come up: "
+                    + " | ".join((logs / f).read_text()[-500:] for f in sorted(os.listdir(logs)))
+                )
             time.sleep(0.2)
         yield Cluster(address, net, workers, logs)
     finally:
@@ -113,8 +127,13 @@ def _hop(net: netns.Net | None, where: int | None, samples: int) -> dict[str, fl
     core = open_router(endpoint)
     argv = [sys.executable, "-c", ECHO, endpoint]
     # (its stderr dropped: a router ended by a signal may print the Zenoh runtime's panic on the way out)
-    echo = subprocess.Popen(net.argv(where, argv) if net and where is not None else argv, stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    echo = subprocess.Popen(
+        net.argv(where, argv) if net and where is not None else argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
+    )
     try:
         assert echo.stdout is not None and echo.stdout.readline().strip() == "ready"
         sub = core.declare_subscriber("bench/hop/pong", zenoh.handlers.FifoChannel(16))
@@ -144,10 +163,18 @@ def _hop(net: netns.Net | None, where: int | None, samples: int) -> dict[str, fl
 
 
 def _scenario(n: int, duration_s: float):
-    return parse_scenario({
-        "name": f"hosts{n}", "seed": n, "duration_s": duration_s, "rate_hz": 50.0, "clock": "realtime",
-        "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
-        "formation": {"shape": "grid", "unit_m": 5}, "link": {"range_m": 1000}})
+    return parse_scenario(
+        {
+            "name": f"hosts{n}",
+            "seed": n,
+            "duration_s": duration_s,
+            "rate_hz": 50.0,
+            "clock": "realtime",
+            "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
+            "formation": {"shape": "grid", "unit_m": 5},
+            "link": {"range_m": 1000},
+        }
+    )
 
 
 def _swarm(sc, out: Path, scheduler: str | None) -> dict[str, Any]:
@@ -156,11 +183,16 @@ def _swarm(sc, out: Path, scheduler: str | None) -> dict[str, Any]:
     cpu1 = resource.getrusage(resource.RUSAGE_SELF)
     det = s["vehicles_detail"]
     own = (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime)
-    return {"misses_pct": 100 * s["deadline_miss_rate"], "age_p50_ms": s["state_age_p50_ms"],
-            "age_p99_ms": s["state_age_p99_ms"], "startup_s": s["startup_s"],
-            "cpu_per_vehicle_pct": 100 * float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det])),
-            "orchestrator_cpu_pct": 100 * own / s["wall_time_s"], "converged": s["converged"],
-            "offsets_ms": {h: v["clock_offset_ms"] for h, v in (s.get("hosts") or {}).items()}}
+    return {
+        "misses_pct": 100 * s["deadline_miss_rate"],
+        "age_p50_ms": s["state_age_p50_ms"],
+        "age_p99_ms": s["state_age_p99_ms"],
+        "startup_s": s["startup_s"],
+        "cpu_per_vehicle_pct": 100 * float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det])),
+        "orchestrator_cpu_pct": 100 * own / s["wall_time_s"],
+        "converged": s["converged"],
+        "offsets_ms": {h: v["clock_offset_ms"] for h, v in (s.get("hosts") or {}).items()},
+    }
 
 
 def bench_hosts(quick: bool = False) -> dict[str, Any]:
@@ -169,20 +201,27 @@ def bench_hosts(quick: bool = False) -> dict[str, Any]:
     out: dict[str, Any] = {"cores": os.cpu_count(), "namespaces": ok, "why_not": why or None}
     if not ok:
         print(f"  no namespaces here ({why}): the hosts are workers on loopback", flush=True)
-    with tempfile.TemporaryDirectory(prefix="swarm-emu-bench-hosts-") as tmp, \
-            (netns.hosts(2) if ok else contextlib.nullcontext()) as net:
+    with (
+        tempfile.TemporaryDirectory(prefix="swarm-emu-bench-hosts-") as tmp,
+        netns.hosts(2) if ok else contextlib.nullcontext() as net,
+    ):
         work = Path(tmp)
         local = _hop(None, None, samples)
         out["hop_loopback"] = local
-        print(f"  core router -> a host router on loopback, one way: p50 {figure(local['p50_ms'])} ms, "
-              f"p99 {figure(local['p99_ms'])} ms", flush=True)
+        print(
+            f"  core router -> a host router on loopback, one way: p50 {figure(local['p50_ms'])} ms, "
+            f"p99 {figure(local['p99_ms'])} ms",
+            flush=True,
+        )
         if net:
             veth = _hop(net, 0, samples)
             out["hop_veth"] = veth
             out["hop_added_p50_ms"] = veth["p50_ms"] - local["p50_ms"]
-            print(f"  core router -> a host router in a namespace (veth), one way: p50 {figure(veth['p50_ms'])} ms, "
-                  f"p99 {figure(veth['p99_ms'])} ms: the hop adds {figure(out['hop_added_p50_ms'])} ms at p50",
-                  flush=True)
+            print(
+                f"  core router -> a host router in a namespace (veth), one way: p50 {figure(veth['p50_ms'])} ms, "
+                f"p99 {figure(veth['p99_ms'])} ms: the hop adds {figure(out['hop_added_p50_ms'])} ms at p50",
+                flush=True,
+            )
         sc = _scenario(n, duration_s)
         runs: dict[str, list[dict[str, Any]]] = {"one host": [], "2 hosts": []}
         with dask_cluster(work, 2, net) as c:
@@ -190,15 +229,23 @@ def bench_hosts(quick: bool = False) -> dict[str, Any]:
                 for case, sched in (("one host", None), ("2 hosts", c.address)):
                     res = _swarm(sc, work / f"{case.replace(' ', '-')}-{r}", sched)
                     runs[case].append(res)
-                    print(f"  {n} x 50 Hz, {case}, round {r + 1}: misses {figure(res['misses_pct'])}%, state age "
-                          f"p50 {figure(res['age_p50_ms'])} / p99 {figure(res['age_p99_ms'])} ms, "
-                          f"{figure(res['cpu_per_vehicle_pct'])}% CPU a vehicle, orchestrator "
-                          f"{figure(res['orchestrator_cpu_pct'])}% of a core, start-up {figure(res['startup_s'])} s"
-                          + (f", clock offsets {', '.join(f'{h} {figure(v)} ms' for h, v in res['offsets_ms'].items())}"
-                             if res["offsets_ms"] else ""), flush=True)
+                    print(
+                        f"  {n} x 50 Hz, {case}, round {r + 1}: misses {figure(res['misses_pct'])}%, state age "
+                        f"p50 {figure(res['age_p50_ms'])} / p99 {figure(res['age_p99_ms'])} ms, "
+                        f"{figure(res['cpu_per_vehicle_pct'])}% CPU a vehicle, orchestrator "
+                        f"{figure(res['orchestrator_cpu_pct'])}% of a core, start-up {figure(res['startup_s'])} s"
+                        + (
+                            f", clock offsets {', '.join(f'{h} {figure(v)} ms' for h, v in res['offsets_ms'].items())}"
+                            if res["offsets_ms"]
+                            else ""
+                        ),
+                        flush=True,
+                    )
         out["swarm"] = runs
-        med = {case: {k: float(np.median([x[k] for x in rs])) for k in ("cpu_per_vehicle_pct", "orchestrator_cpu_pct")}
-               for case, rs in runs.items()}
+        med = {
+            case: {k: float(np.median([x[k] for x in rs])) for k in ("cpu_per_vehicle_pct", "orchestrator_cpu_pct")}
+            for case, rs in runs.items()
+        }
         per_vehicle = med["2 hosts"]["cpu_per_vehicle_pct"]
         # a router's work is its deliveries.  On one host the orchestrator's core delivers each of the n 50
         # frames a second to the n - 1 other vehicles: its CPU over that bounds the cost of one delivery
@@ -211,16 +258,26 @@ def bench_hosts(quick: bool = False) -> dict[str, Any]:
             x = 100.0 / (per_delivery * m * 50.0)
             return (1 + (1 + 4 * x) ** 0.5) / 2
 
-        def host_limit(m: int) -> float:  # m (m H) 50 per_delivery = 100 %: the hosts a swarm has before a host's router
+        def host_limit(
+            m: int,
+        ) -> float:  # m (m H) 50 per_delivery = 100 %: the hosts a swarm has before a host's router
             return 100.0 / (per_delivery * m * m * 50.0)
 
-        out["paper"] = {"vehicle_cpu_pct": per_vehicle, "delivery_us": per_delivery * 1e4,
-                        "core_router_hosts": {str(m): core_limit(m) for m in (10, 40)},
-                        "host_router_hosts": {str(m): host_limit(m) for m in (10, 40)}}
-        print(f"  on paper: a vehicle takes {figure(per_vehicle)}% of a core at {n} in range (each decodes every "
-              f"frame: the share grows with the swarm); a router delivery costs at most {figure(per_delivery * 1e4)} us "
-              "(the one-host core's CPU over its deliveries). At 50 Hz, all in range, the core router is a core's "
-              "worth of work at " + ", ".join(f"{figure(core_limit(m))} hosts of {m}" for m in (10, 40))
-              + "; each host's router at " + ", ".join(f"{figure(host_limit(m))} hosts of {m}" for m in (10, 40))
-              + " (range-limited swarms deliver less)", flush=True)
+        out["paper"] = {
+            "vehicle_cpu_pct": per_vehicle,
+            "delivery_us": per_delivery * 1e4,
+            "core_router_hosts": {str(m): core_limit(m) for m in (10, 40)},
+            "host_router_hosts": {str(m): host_limit(m) for m in (10, 40)},
+        }
+        print(
+            f"  on paper: a vehicle takes {figure(per_vehicle)}% of a core at {n} in range (each decodes every "
+            f"frame: the share grows with the swarm); a router delivery costs at most {figure(per_delivery * 1e4)} us "
+            "(the one-host core's CPU over its deliveries). At 50 Hz, all in range, the core router is a core's "
+            "worth of work at "
+            + ", ".join(f"{figure(core_limit(m))} hosts of {m}" for m in (10, 40))
+            + "; each host's router at "
+            + ", ".join(f"{figure(host_limit(m))} hosts of {m}" for m in (10, 40))
+            + " (range-limited swarms deliver less)",
+            flush=True,
+        )
     return out

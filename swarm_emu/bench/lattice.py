@@ -12,8 +12,15 @@ from swarm_emu.scenario import Scenario, parse_scenario
 __all__ = ["lattice_scenario"]
 
 
-def lattice_scenario(n: int, *, spacing_m: float = 25.0, range_m: float = 30.0, jitter_m: float = 2.0,
-                     seed: int = 1, duration_s: float = 2.0) -> Scenario:
+def lattice_scenario(
+    n: int,
+    *,
+    spacing_m: float = 25.0,
+    range_m: float = 30.0,
+    jitter_m: float = 2.0,
+    seed: int = 1,
+    duration_s: float = 2.0,
+) -> Scenario:
     """n vehicles on a jittered cubic lattice (about 6 neighbours each at these defaults),
     already near their formation (H = the lattice), so the degree stays put while timing."""
     side = math.ceil(n ** (1 / 3))
@@ -22,9 +29,17 @@ def lattice_scenario(n: int, *, spacing_m: float = 25.0, range_m: float = 30.0, 
     rng = np.random.default_rng(seed)
     pos = grid + rng.uniform(-jitter_m, jitter_m, size=grid.shape)
     vel = rng.normal(scale=0.3, size=(n, 3))
-    return parse_scenario({
-        "name": f"lattice{n}", "duration_s": duration_s, "rate_hz": 50.0, "seed": seed,
-        "vehicles": {"count": n, "initial": [{"position_m": p, "velocity_mps": v}
-                                             for p, v in zip(pos.tolist(), vel.tolist())]},
-        "formation": {"offsets_m": grid.astype(float).tolist()}, "link": {"range_m": range_m},
-    })
+    return parse_scenario(
+        {
+            "name": f"lattice{n}",
+            "duration_s": duration_s,
+            "rate_hz": 50.0,
+            "seed": seed,
+            "vehicles": {
+                "count": n,
+                "initial": [{"position_m": p, "velocity_mps": v} for p, v in zip(pos.tolist(), vel.tolist())],
+            },
+            "formation": {"offsets_m": grid.astype(float).tolist()},
+            "link": {"range_m": range_m},
+        }
+    )

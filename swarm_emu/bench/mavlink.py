@@ -36,14 +36,24 @@ from swarm_emu.up.orchestrator import run_up
 __all__ = ["bench_mavlink"]
 
 
-def _scenario(n: int, rate_hz: float, duration_s: float, transport: str, gcs_port: int, key: str | None,
-              fanout: str = "multicast"):
-    return parse_scenario({
-        "name": f"mav{n}x{int(rate_hz)}", "seed": n, "duration_s": duration_s, "rate_hz": rate_hz, "clock": "realtime",
-        "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
-        "formation": {"shape": "grid", "unit_m": 5}, "link": {"range_m": 1000}, "transport": transport,
-        "mavlink": {"gcs": f"udpout:127.0.0.1:{gcs_port}", "fanout": fanout},
-        **({"signing": {"key_file": key}} if key else {})})
+def _scenario(
+    n: int, rate_hz: float, duration_s: float, transport: str, gcs_port: int, key: str | None, fanout: str = "multicast"
+):
+    return parse_scenario(
+        {
+            "name": f"mav{n}x{int(rate_hz)}",
+            "seed": n,
+            "duration_s": duration_s,
+            "rate_hz": rate_hz,
+            "clock": "realtime",
+            "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
+            "formation": {"shape": "grid", "unit_m": 5},
+            "link": {"range_m": 1000},
+            "transport": transport,
+            "mavlink": {"gcs": f"udpout:127.0.0.1:{gcs_port}", "fanout": fanout},
+            **({"signing": {"key_file": key}} if key else {}),
+        }
+    )
 
 
 class _GcsCounter:
@@ -83,26 +93,48 @@ def _realtime(quick: bool, tmp: Path) -> list[dict[str, Any]]:
     duration = 5.0 if quick else 10.0
     rows = []
     for n in sizes:
-        for transport, fanout, signed in (("zenoh", "", False), ("mavlink", "unicast", False),
-                                          ("mavlink", "multicast", False), ("mavlink", "multicast", True)):
+        for transport, fanout, signed in (
+            ("zenoh", "", False),
+            ("mavlink", "unicast", False),
+            ("mavlink", "multicast", False),
+            ("mavlink", "multicast", True),
+        ):
             gcs = _GcsCounter()
             sc = _scenario(n, 50.0, duration, transport, gcs.port, key if signed else None, fanout or "multicast")
-            s = run_up(sc, out=tmp / f"{transport}{fanout}{n}{'s' if signed else ''}", quiet=True, plots=False,
-                       ready_timeout_s=120)
+            s = run_up(
+                sc,
+                out=tmp / f"{transport}{fanout}{n}{'s' if signed else ''}",
+                quiet=True,
+                plots=False,
+                ready_timeout_s=120,
+            )
             got = gcs.close()
             det = s["vehicles_detail"]
             cpu = 100 * float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det]))
-            row = {"n": n, "rate_hz": 50.0, "transport": transport, "fanout": fanout or None, "signed": signed,
-                   "deadline_miss_rate": s["deadline_miss_rate"], "state_age_p50_ms": s["state_age_p50_ms"],
-                   "state_age_p99_ms": s["state_age_p99_ms"], "cpu_pct_per_vehicle": cpu,
-                   "gcs_sent": s["ground_station"]["frames_sent"], "gcs_received": got,
-                   "frames_rejected": s["frames_rejected"], "startup_s": s["startup_s"]}
+            row = {
+                "n": n,
+                "rate_hz": 50.0,
+                "transport": transport,
+                "fanout": fanout or None,
+                "signed": signed,
+                "deadline_miss_rate": s["deadline_miss_rate"],
+                "state_age_p50_ms": s["state_age_p50_ms"],
+                "state_age_p99_ms": s["state_age_p99_ms"],
+                "cpu_pct_per_vehicle": cpu,
+                "gcs_sent": s["ground_station"]["frames_sent"],
+                "gcs_received": got,
+                "frames_rejected": s["frames_rejected"],
+                "startup_s": s["startup_s"],
+            }
             rows.append(row)
             what = f"{transport} {fanout}{' signed' if signed else ''}"
-            print(f"  realtime N = {n:3d} at 50 Hz over {what:25s}: misses "
-                  f"{100 * row['deadline_miss_rate']:5.2f}%  state age p50 {figure(row['state_age_p50_ms'])} ms p99 "
-                  f"{figure(row['state_age_p99_ms'])} ms (period 20 ms)  CPU {cpu:.1f}%/vehicle  ground station "
-                  f"{got}/{row['gcs_sent']} frames received/sent", flush=True)
+            print(
+                f"  realtime N = {n:3d} at 50 Hz over {what:25s}: misses "
+                f"{100 * row['deadline_miss_rate']:5.2f}%  state age p50 {figure(row['state_age_p50_ms'])} ms p99 "
+                f"{figure(row['state_age_p99_ms'])} ms (period 20 ms)  CPU {cpu:.1f}%/vehicle  ground station "
+                f"{got}/{row['gcs_sent']} frames received/sent",
+                flush=True,
+            )
     for n in sizes:
         plain = next(r for r in rows if r["n"] == n and r["fanout"] == "multicast" and not r["signed"])
         with_signing = next(r for r in rows if r["n"] == n and r["fanout"] == "multicast" and r["signed"])
@@ -161,10 +193,13 @@ def _codec(quick: bool) -> dict[str, float]:
         "decode_pymavlink_us": _per_frame_us(lambda: pymavlink_parse(frames, plain_mav), reps // 10) / 40,
         "decode_signed_pymavlink_us": _per_frame_us(parse_signed, reps // 10) / 40,
     }
-    print(f"  codec per ODOMETRY frame: encode {out['encode_us']:.2f} us (signed {out['encode_signed_us']:.2f}, "
-          f"pymavlink {out['encode_pymavlink_us']:.2f}); decode in a batch of 40 {out['decode_us']:.2f} us (signed, "
-          f"signature checked {out['decode_signed_us']:.2f}), pymavlink parse_buffer {out['decode_pymavlink_us']:.2f} "
-          f"us (signed {out['decode_signed_pymavlink_us']:.2f})", flush=True)
+    print(
+        f"  codec per ODOMETRY frame: encode {out['encode_us']:.2f} us (signed {out['encode_signed_us']:.2f}, "
+        f"pymavlink {out['encode_pymavlink_us']:.2f}); decode in a batch of 40 {out['decode_us']:.2f} us (signed, "
+        f"signature checked {out['decode_signed_us']:.2f}), pymavlink parse_buffer {out['decode_pymavlink_us']:.2f} "
+        f"us (signed {out['decode_signed_pymavlink_us']:.2f})",
+        flush=True,
+    )
     return out
 
 

@@ -58,12 +58,19 @@ def bench_mcap(quick: bool = False) -> dict[str, Any]:
                     walls[case].append(wall)
                     size = max(size, nbytes)
             traj = (tmp / f"{name}-mcap" / "trajectory.csv").stat().st_size
-            row: dict[str, Any] = {k: {"min": min(v), "median": float(np.median(v)), "max": max(v)}
-                                   for k, v in walls.items()}
-            row.update(mcap_bytes=size, trajectory_csv_bytes=traj,
-                       extra_s_median=row["mcap"]["median"] - row["no_mcap"]["median"])
+            row: dict[str, Any] = {
+                k: {"min": min(v), "median": float(np.median(v)), "max": max(v)} for k, v in walls.items()
+            }
+            row.update(
+                mcap_bytes=size,
+                trajectory_csv_bytes=traj,
+                extra_s_median=row["mcap"]["median"] - row["no_mcap"]["median"],
+            )
             out[name] = row
-            print(f"  {name:14s}: sim {row['no_mcap']['median']:.2f} s without run.mcap, {row['mcap']['median']:.2f} s "
-                  f"with (+{row['extra_s_median']:.2f} s, median of {rounds}); run.mcap {size / 1e6:.1f} MB "
-                  f"(trajectory.csv {traj / 1e6:.1f} MB)", flush=True)
+            print(
+                f"  {name:14s}: sim {row['no_mcap']['median']:.2f} s without run.mcap, {row['mcap']['median']:.2f} s "
+                f"with (+{row['extra_s_median']:.2f} s, median of {rounds}); run.mcap {size / 1e6:.1f} MB "
+                f"(trajectory.csv {traj / 1e6:.1f} MB)",
+                flush=True,
+            )
     return out

@@ -91,15 +91,39 @@ def hosts(n: int, rate_mbit: float | None = None) -> Iterator[Net]:
             _ip("link", "set", "lo", "up", ns=ns)
             net.hosts.append(Host(ns, addr))
             if rate_mbit is not None:
-                r = subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", inside, "root", "tbf",
-                                    "rate", f"{rate_mbit:g}mbit", "burst", "64kb", "latency", "50ms"],
-                                   capture_output=True, text=True, timeout=30)
-                net.shaped = (f"tbf {rate_mbit:g} Mbit/s on each host's link" if r.returncode == 0
-                              else f"no qdisc: `tc qdisc add ... tbf` refused: {r.stderr.strip()}")
+                r = subprocess.run(
+                    [
+                        "ip",
+                        "netns",
+                        "exec",
+                        ns,
+                        "tc",
+                        "qdisc",
+                        "add",
+                        "dev",
+                        inside,
+                        "root",
+                        "tbf",
+                        "rate",
+                        f"{rate_mbit:g}mbit",
+                        "burst",
+                        "64kb",
+                        "latency",
+                        "50ms",
+                    ],
+                    capture_output=True,
+                    text=True,
+                    timeout=30,
+                )
+                net.shaped = (
+                    f"tbf {rate_mbit:g} Mbit/s on each host's link"
+                    if r.returncode == 0
+                    else f"no qdisc: `tc qdisc add ... tbf` refused: {r.stderr.strip()}"
+                )
         yield net
     finally:
         for ns in made_ns:
             subprocess.run(["ip", "netns", "pids", ns], capture_output=True)  # (a namespace with processes in
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)   # it lingers until they end)
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)  # it lingers until they end)
         for link in reversed(made_links):
             subprocess.run(["ip", "link", "del", link], capture_output=True)

@@ -45,7 +45,9 @@ def main(argv: list[str]) -> int:
 
     with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
         s.declare_subscriber(f"bench/{run}/*", on, allowed_origin=zenoh.Locality.REMOTE)
-        pub = s.declare_publisher(f"bench/{run}/{vid}", congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS)
+        pub = s.declare_publisher(
+            f"bench/{run}/{vid}", congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS
+        )
         start = float(sys.stdin.readline())  # a common wall-clock origin from the driver
         origin = time.monotonic() + (start - time.time())
         pad = bytes(237)
@@ -59,9 +61,19 @@ def main(argv: list[str]) -> int:
         time.sleep(0.5)
     own = lat
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    print(json.dumps({"id": vid, "sent": k, "received": count[0], "lat_p50_ms": 1e3 * float(np.percentile(own, 50)) if own else None,
-                      "lat_p99_ms": 1e3 * float(np.percentile(own, 99)) if own else None,
-                      "cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_mb": peak_rss_mb()}))
+    print(
+        json.dumps(
+            {
+                "id": vid,
+                "sent": k,
+                "received": count[0],
+                "lat_p50_ms": 1e3 * float(np.percentile(own, 50)) if own else None,
+                "lat_p99_ms": 1e3 * float(np.percentile(own, 99)) if own else None,
+                "cpu_s": ru.ru_utime + ru.ru_stime,
+                "maxrss_mb": peak_rss_mb(),
+            }
+        )
+    )
     return 0
 
 
@@ -72,7 +84,9 @@ def lockstep_client(endpoint: str, vid: int, n: int, steps: int) -> int:
 
     with zenoh.open(zenoh_config("client", connect=[endpoint])) as s:
         pub = s.declare_publisher(f"bench/ls/{vid}", congestion_control=zenoh.CongestionControl.BLOCK)
-        sub = s.declare_subscriber("bench/ls/*", zenoh.handlers.FifoChannel(10_000), allowed_origin=zenoh.Locality.REMOTE)
+        sub = s.declare_subscriber(
+            "bench/ls/*", zenoh.handlers.FifoChannel(10_000), allowed_origin=zenoh.Locality.REMOTE
+        )
         print("ready", flush=True)
         sys.stdin.readline()  # go
         pad = bytes(241)
@@ -105,9 +119,22 @@ def lockstep(n: int, steps: int) -> int:
         procs = []
         try:
             for vid in range(1, n + 1):
-                p = subprocess.Popen([sys.executable, "-m", "swarm_emu.bench.raw", "lockstep-client", endpoint, str(vid),
-                                      str(n), str(steps)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                     env=dict(os.environ, **env))
+                p = subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "swarm_emu.bench.raw",
+                        "lockstep-client",
+                        endpoint,
+                        str(vid),
+                        str(n),
+                        str(steps),
+                    ],
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE,
+                    text=True,
+                    env=dict(os.environ, **env),
+                )
                 if placement:
                     pin(p.pid, placement.vehicle_cpus[vid])
                 procs.append(p)

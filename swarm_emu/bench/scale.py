@@ -35,54 +35,88 @@ from swarm_emu.up.orchestrator import run_up
 
 __all__ = ["bench_scale", "LINKS"]
 
-LOSSY = {"range_m": 1000, "delay": {"base_ms": 20, "jitter_ms": 2, "distribution": "normal"},
-         "loss": {"model": "bernoulli", "p": 0.05}}
+LOSSY = {
+    "range_m": 1000,
+    "delay": {"base_ms": 20, "jitter_ms": 2, "distribution": "normal"},
+    "loss": {"model": "bernoulli", "p": 0.05},
+}
 
 
 def _acoustic() -> dict[str, Any]:
     link = load_scenario(shipped("seven-acoustic.yaml")).link
     loss: Any = link.loss  # (gilbert-elliott, in that scenario)
-    return {"range_m": 1000, "delay": {"base_ms": link.delay.base_ms, "jitter_ms": link.delay.jitter_ms,
-                                       "distribution": link.delay.distribution, "acoustic": True,
-                                       "sound_speed_mps": link.delay.sound_speed_mps},
-            "bit_rate_bps": link.bit_rate_bps, "queue_frames": link.queue_frames,
-            "loss": {"model": "gilbert-elliott", "p": loss.p, "r": loss.r, "loss_bad": loss.loss_bad,
-                     "loss_good": loss.loss_good}}
+    return {
+        "range_m": 1000,
+        "delay": {
+            "base_ms": link.delay.base_ms,
+            "jitter_ms": link.delay.jitter_ms,
+            "distribution": link.delay.distribution,
+            "acoustic": True,
+            "sound_speed_mps": link.delay.sound_speed_mps,
+        },
+        "bit_rate_bps": link.bit_rate_bps,
+        "queue_frames": link.queue_frames,
+        "loss": {
+            "model": "gilbert-elliott",
+            "p": loss.p,
+            "r": loss.r,
+            "loss_bad": loss.loss_bad,
+            "loss_good": loss.loss_good,
+        },
+    }
 
 
 # case -> (its link, its faults, the modelled delay's p99 (ms; N(0, 2 ms) jitter: 2.33 sigma), the transports)
 LINKS: dict[str, tuple] = {
     "lossy": (lambda: LOSSY, lambda d: [], 20.0 + 2.33 * 2, ("zenoh", "mavlink")),
     "acoustic": (_acoustic, lambda d: [], None, ("zenoh",)),
-    "faults": (lambda: LOSSY, lambda d: [{"type": "loss_burst", "at_s": d / 4, "duration_s": d / 4, "loss": 0.5},
-                                         {"type": "delay_spike", "at_s": d / 2, "duration_s": d / 4,
-                                          "extra_delay_ms": 40}], 60.0 + 2.33 * 2, ("zenoh",)),
+    "faults": (
+        lambda: LOSSY,
+        lambda d: [
+            {"type": "loss_burst", "at_s": d / 4, "duration_s": d / 4, "loss": 0.5},
+            {"type": "delay_spike", "at_s": d / 2, "duration_s": d / 4, "extra_delay_ms": 40},
+        ],
+        60.0 + 2.33 * 2,
+        ("zenoh",),
+    ),
     # the ideal link on one open router (--insecure), beside the default: what access control costs
     "insecure": (lambda: {"range_m": 1000}, lambda d: [], 0.0, ("zenoh",)),
 }
 
 
 def _scenario(n: int, rate_hz: float, duration_s: float, transport: str, link: dict, faults: list):
-    return parse_scenario({
-        "name": f"scale{n}x{int(rate_hz)}", "seed": n, "duration_s": duration_s, "rate_hz": rate_hz,
-        "clock": "realtime", "transport": transport,
-        "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
-        "formation": {"shape": "grid", "unit_m": 5}, "link": link, "faults": faults,
-        **({"mavlink": {"gcs": "none"}} if transport == "mavlink" else {}),
-    })
+    return parse_scenario(
+        {
+            "name": f"scale{n}x{int(rate_hz)}",
+            "seed": n,
+            "duration_s": duration_s,
+            "rate_hz": rate_hz,
+            "clock": "realtime",
+            "transport": transport,
+            "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
+            "formation": {"shape": "grid", "unit_m": 5},
+            "link": link,
+            "faults": faults,
+            **({"mavlink": {"gcs": "none"}} if transport == "mavlink" else {}),
+        }
+    )
 
 
 def _run(sc, out: Path, insecure: bool = False) -> dict[str, Any]:
     s = run_up(sc, out=out, quiet=True, plots=False, ready_timeout_s=120, insecure=insecure)
     det = s["vehicles_detail"]
     cpu = float(np.mean([(d["loop_cpu_s"] or 0) / (d["loop_s"] or 1) for d in det]))
-    return {"misses_pct": 100 * s["deadline_miss_rate"], "age_p99_ms": s["state_age_p99_ms"],
-            "cpu_ms_per_step": 1e3 * cpu / sc.rate_hz, "balanced": s["link_accounting"]["balanced"],
-            "not_heard": s["link_accounting"]["totals"].get("not_heard", 0),
-            "pss_mb_per_vehicle": (s["memory"]["pss_mb"] or {}).get("mean"),
-            "rss_mb_per_vehicle": (s["memory"]["rss_mb"] or {}).get("mean"),
-            "machine_available_mb": s["memory"]["machine_available_mb"],
-            "decisions": (s.get("link") or {}).get("frames") or 0}
+    return {
+        "misses_pct": 100 * s["deadline_miss_rate"],
+        "age_p99_ms": s["state_age_p99_ms"],
+        "cpu_ms_per_step": 1e3 * cpu / sc.rate_hz,
+        "balanced": s["link_accounting"]["balanced"],
+        "not_heard": s["link_accounting"]["totals"].get("not_heard", 0),
+        "pss_mb_per_vehicle": (s["memory"]["pss_mb"] or {}).get("mean"),
+        "rss_mb_per_vehicle": (s["memory"]["rss_mb"] or {}).get("mean"),
+        "machine_available_mb": s["memory"]["machine_available_mb"],
+        "decisions": (s.get("link") or {}).get("frames") or 0,
+    }
 
 
 def _spread(rows: list[dict[str, Any]], key: str) -> dict[str, float | None]:
@@ -92,10 +126,12 @@ def _spread(rows: list[dict[str, Any]], key: str) -> dict[str, float | None]:
 
 def _line(name: str, rows: list[dict[str, Any]]) -> str:
     m, a, c = _spread(rows, "misses_pct"), _spread(rows, "age_p99_ms"), _spread(rows, "cpu_ms_per_step")
-    return (f"{name:34s} misses {m['median']:6.2f}% [{m['min']:.2f}-{m['max']:.2f}]  age p99 {figure(a['median'])} ms "
-            f"[{figure(a['min'])}-{figure(a['max'])}]  CPU {c['median']:.2f} ms/step  "
-            f"books {'balanced' if all(r['balanced'] for r in rows) else 'UNBALANCED'}  "
-            f"not heard {sum(r['not_heard'] for r in rows):,}  decisions {sum(r['decisions'] for r in rows):,}")
+    return (
+        f"{name:34s} misses {m['median']:6.2f}% [{m['min']:.2f}-{m['max']:.2f}]  age p99 {figure(a['median'])} ms "
+        f"[{figure(a['min'])}-{figure(a['max'])}]  CPU {c['median']:.2f} ms/step  "
+        f"books {'balanced' if all(r['balanced'] for r in rows) else 'UNBALANCED'}  "
+        f"not heard {sum(r['not_heard'] for r in rows):,}  decisions {sum(r['decisions'] for r in rows):,}"
+    )
 
 
 def _lockstep_command(runs: int) -> dict[str, Any]:
@@ -103,23 +139,40 @@ def _lockstep_command(runs: int) -> dict[str, Any]:
     seven = str(shipped("seven.yaml"))
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        variants = {"sim": ["sim", seven, "--no-plots", "-q"],
-                    "up zenoh": ["up", seven, "--clock", "lockstep", "--no-plots", "-q"],
-                    "up mavlink": ["up", seven, "--clock", "lockstep", "--no-plots", "-q", "--transport", "mavlink",
-                                   "--gcs", "none"]}
+        variants = {
+            "sim": ["sim", seven, "--no-plots", "-q"],
+            "up zenoh": ["up", seven, "--clock", "lockstep", "--no-plots", "-q"],
+            "up mavlink": [
+                "up",
+                seven,
+                "--clock",
+                "lockstep",
+                "--no-plots",
+                "-q",
+                "--transport",
+                "mavlink",
+                "--gcs",
+                "none",
+            ],
+        }
         walls: dict[str, list[float]] = {k: [] for k in variants}
         for i in range(runs):  # interleaved
             for name, argv in variants.items():
                 t0 = time.monotonic()
-                code = subprocess.run([sys.executable, "-m", "swarm_emu", *argv, "--out", f"{tmp}/{name}{i}".replace(" ", "-")],
-                                      timeout=600).returncode
+                code = subprocess.run(
+                    [sys.executable, "-m", "swarm_emu", *argv, "--out", f"{tmp}/{name}{i}".replace(" ", "-")],
+                    timeout=600,
+                ).returncode
                 if code not in (0, 1):
                     raise RuntimeError(f"swarm-emu {' '.join(argv)} exited with status {code}")
                 walls[name].append(time.monotonic() - t0)
         for name, w in walls.items():
             out[name] = {"median_s": float(np.median(w)), "min_s": min(w), "max_s": max(w)}
-            print(f"  whole command, seven.yaml {name:10s}: median {np.median(w):.2f} s [{min(w):.2f}-{max(w):.2f}] "
-                  f"of {runs}", flush=True)
+            print(
+                f"  whole command, seven.yaml {name:10s}: median {np.median(w):.2f} s [{min(w):.2f}-{max(w):.2f}] "
+                f"of {runs}",
+                flush=True,
+            )
     return out
 
 
@@ -134,21 +187,35 @@ def bench_scale(quick: bool = False) -> dict[str, Any]:
         for r in range(rounds):
             for case, transport in pairs:
                 link, faults, _, _ = LINKS[case]
-                for name, sc in ((f"ideal {transport}", _scenario(n, rate, duration, transport, {"range_m": 1000}, [])),
-                                 (f"{case} {transport}", _scenario(n, rate, duration, transport, link(), faults(duration)))):
+                for name, sc in (
+                    (f"ideal {transport}", _scenario(n, rate, duration, transport, {"range_m": 1000}, [])),
+                    (f"{case} {transport}", _scenario(n, rate, duration, transport, link(), faults(duration))),
+                ):
                     if name.startswith("ideal") and len(rows.get(name, [])) > r:
                         continue  # (one ideal run a round and transport: the cases of a round share it)
                     row = _run(sc, Path(tmp) / f"{name.replace(' ', '-')}-{r}", insecure=name.startswith("insecure"))
                     rows.setdefault(name, []).append(row)
-                    print(f"  round {r + 1}/{rounds} {n} x {rate:.0f} Hz {name:18s}: misses {row['misses_pct']:6.2f}%  "
-                          f"age p99 {figure(row['age_p99_ms'])} ms  CPU {row['cpu_ms_per_step']:.2f} ms/step", flush=True)
+                    print(
+                        f"  round {r + 1}/{rounds} {n} x {rate:.0f} Hz {name:18s}: misses {row['misses_pct']:6.2f}%  "
+                        f"age p99 {figure(row['age_p99_ms'])} ms  CPU {row['cpu_ms_per_step']:.2f} ms/step",
+                        flush=True,
+                    )
     print(f"  {n} vehicles x {rate:.0f} Hz, {duration:.0f} s, {rounds} round(s), medians [min-max]:")
     for name, rs in rows.items():
         delay = LINKS.get(name.split()[0], (None, None, 0.0))[2]
         bound = None if delay is None else (delay or 0.0) + 2 * 1e3 / rate
-        print(f"  {_line(name, rs)}" + (f"  (age bound: modelled delay p99 + 2 periods = {bound:.0f} ms)"
-                                        if bound is not None and not name.startswith("ideal") else ""), flush=True)
-        results["cases"][name] = {"rounds": rs, **{k: _spread(rs, k) for k in ("misses_pct", "age_p99_ms",
-                                                                               "cpu_ms_per_step")}}
+        print(
+            f"  {_line(name, rs)}"
+            + (
+                f"  (age bound: modelled delay p99 + 2 periods = {bound:.0f} ms)"
+                if bound is not None and not name.startswith("ideal")
+                else ""
+            ),
+            flush=True,
+        )
+        results["cases"][name] = {
+            "rounds": rs,
+            **{k: _spread(rs, k) for k in ("misses_pct", "age_p99_ms", "cpu_ms_per_step")},
+        }
     results["lockstep_command"] = _lockstep_command(2 if quick else 5)
     return results

@@ -36,13 +36,24 @@ __all__ = ["bench_stack"]
 
 
 def _pair(tmp: Path, n: int, duration_s: float, delay: dict, base_port: int) -> tuple[Path, Path]:
-    common = {"seed": n, "duration_s": duration_s, "rate_hz": 50.0,
-              "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
-              "formation": {"shape": "grid", "unit_m": 5}}
-    run = {"name": f"stack{n}", **common, "clock": "realtime", "transport": "mavlink",
-           "mavlink": {"base_port": base_port, "gcs": "none"},
-           "link": {"range_m": 1000, "external": {"send_to": f"127.0.0.1:{base_port + 100}",
-                                                  "truth_to": f"127.0.0.1:{base_port + 101}"}}}
+    common = {
+        "seed": n,
+        "duration_s": duration_s,
+        "rate_hz": 50.0,
+        "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
+        "formation": {"shape": "grid", "unit_m": 5},
+    }
+    run = {
+        "name": f"stack{n}",
+        **common,
+        "clock": "realtime",
+        "transport": "mavlink",
+        "mavlink": {"base_port": base_port, "gcs": "none"},
+        "link": {
+            "range_m": 1000,
+            "external": {"send_to": f"127.0.0.1:{base_port + 100}", "truth_to": f"127.0.0.1:{base_port + 101}"},
+        },
+    }
     model = {"name": f"model{n}", **common, "link": {"range_m": 1000, "delay": delay}}
     a, b = tmp / f"run{n}.yaml", tmp / f"model{n}.yaml"
     a.write_text(yaml.safe_dump(run))
@@ -50,24 +61,43 @@ def _pair(tmp: Path, n: int, duration_s: float, delay: dict, base_port: int) -> 
     return a, b
 
 
-def _through_channel(tmp: Path, n: int, duration_s: float, delay: dict, base_port: int,
-                     pack_bytes: int | None = None) -> dict[str, Any]:
+def _through_channel(
+    tmp: Path, n: int, duration_s: float, delay: dict, base_port: int, pack_bytes: int | None = None
+) -> dict[str, Any]:
     from swarm_emu.scenario import load_scenario
 
     _settle()
     run, model = _pair(tmp, n, duration_s, delay, base_port)
     pack = [] if pack_bytes is None else ["--pack-bytes", str(pack_bytes)]
-    ch = subprocess.Popen([sys.executable, "-m", "swarm_emu", "channel", str(run), "--model", str(model), "--log",
-                           str(tmp / f"channel{n}-{len(delay)}.npy"), *pack],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ch = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "swarm_emu",
+            "channel",
+            str(run),
+            "--model",
+            str(model),
+            "--log",
+            str(tmp / f"channel{n}-{len(delay)}.npy"),
+            *pack,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         time.sleep(1.5)
         s = run_up(load_scenario(run), out=tmp / f"out{n}-{len(delay)}", quiet=True, plots=False, force=True)
     finally:
         ch.terminate()
         counts = json.loads(ch.communicate(timeout=20)[0] or "{}").get("counts", {})
-    return {"summary": s, "channel": counts, "folder": tmp / f"out{n}-{len(delay)}",
-            "log": tmp / f"channel{n}-{len(delay)}.npy"}
+    return {
+        "summary": s,
+        "channel": counts,
+        "folder": tmp / f"out{n}-{len(delay)}",
+        "log": tmp / f"channel{n}-{len(delay)}.npy",
+    }
 
 
 def _settle() -> None:
@@ -96,8 +126,10 @@ def _accuracy(folder: Path, log: Path, fixed_ms: float) -> dict[str, float]:
         ok = z["delivered"].astype(bool)
         src, dst, tus, dl = z["src"][ok], z["dst"][ok], np.round(z["t"][ok] * 1e6).astype(np.int64), z["delay_s"][ok]
     ch = np.load(log)
-    key = {(int(a), int(b), int(t)): (o - i) for a, b, t, i, o in zip(ch["src"], ch["dst"], ch["tus"], ch["t_in"],
-                                                                      ch["t_out"])}
+    key = {
+        (int(a), int(b), int(t)): (o - i)
+        for a, b, t, i, o in zip(ch["src"], ch["dst"], ch["tus"], ch["t_in"], ch["t_out"])
+    }
     err, held = [], []
     for a, b, t, d in zip(src.tolist(), dst.tolist(), tus.tolist(), dl.tolist()):
         h = key.get((a, b, t))
@@ -105,9 +137,14 @@ def _accuracy(folder: Path, log: Path, fixed_ms: float) -> dict[str, float]:
             err.append((d - h) * 1e3)
             held.append(h * 1e3 - fixed_ms)
     e, hd = np.array(err), np.array(held)
-    return {"p50_ms": float(np.percentile(e, 50)), "p99_ms": float(np.percentile(e, 99)), "max_ms": float(e.max()),
-            "n": int(e.size), "channel_off_p50_ms": float(np.percentile(hd, 50)),
-            "channel_off_p99_ms": float(np.percentile(hd, 99))}
+    return {
+        "p50_ms": float(np.percentile(e, 50)),
+        "p99_ms": float(np.percentile(e, 99)),
+        "max_ms": float(e.max()),
+        "n": int(e.size),
+        "channel_off_p50_ms": float(np.percentile(hd, 50)),
+        "channel_off_p99_ms": float(np.percentile(hd, 99)),
+    }
 
 
 def _fit_timing() -> dict[str, Any]:
@@ -132,8 +169,14 @@ def _fit_timing() -> dict[str, Any]:
             ok.append(flags)
             delay.append(np.where(flags, 0.040 + rng.normal(0, 0.005, steps), np.nan))
             dist.append(rng.uniform(5, 25, steps))
-    frames = {"src": np.concatenate(src), "dst": np.concatenate(dst), "t": np.concatenate(t),
-              "delivered": np.concatenate(ok), "delay_s": np.concatenate(delay), "distance_m": np.concatenate(dist)}
+    frames = {
+        "src": np.concatenate(src),
+        "dst": np.concatenate(dst),
+        "t": np.concatenate(t),
+        "delivered": np.concatenate(ok),
+        "delay_s": np.concatenate(delay),
+        "distance_m": np.concatenate(dist),
+    }
     t0 = time.perf_counter()
     out = fit_link(frames)
     return {"rows": int(frames["t"].size), "wall_s": time.perf_counter() - t0, "link": out["link"]}
@@ -146,13 +189,22 @@ def bench_stack(quick: bool = False) -> dict[str, Any]:
         rows = []
         cases = [(7, None)] if quick else [(7, None), (20, None), (40, None), (40, 0)]
         for n, pack_bytes in cases:
-            r = _through_channel(tmp, n, 8.0 if quick else 20.0, {}, 24_000 + 200 * n + (0 if pack_bytes is None else 100),
-                                 pack_bytes)
+            r = _through_channel(
+                tmp, n, 8.0 if quick else 20.0, {}, 24_000 + 200 * n + (0 if pack_bytes is None else 100), pack_bytes
+            )
             s = r["summary"]
-            rows.append({"n": n, "pack_bytes": pack_bytes, "miss_rate": s["deadline_miss_rate"],
-                         "age_p99_ms": s["state_age_p99_ms"],
-                         "stack_delay_p50_ms": s["stack"]["delay_p50_ms"], "stack_delay_p99_ms": s["stack"]["delay_p99_ms"],
-                         "delivery_ratio": s["stack"]["delivery_ratio"], "channel": r["channel"]})
+            rows.append(
+                {
+                    "n": n,
+                    "pack_bytes": pack_bytes,
+                    "miss_rate": s["deadline_miss_rate"],
+                    "age_p99_ms": s["state_age_p99_ms"],
+                    "stack_delay_p50_ms": s["stack"]["delay_p50_ms"],
+                    "stack_delay_p99_ms": s["stack"]["delay_p99_ms"],
+                    "delivery_ratio": s["stack"]["delivery_ratio"],
+                    "channel": r["channel"],
+                }
+            )
             st = s["stack"]
 
             def f(x):
@@ -161,26 +213,36 @@ def bench_stack(quick: bool = False) -> dict[str, Any]:
             c = r["channel"]
             per = c.get("sent", 0) / max(1, c.get("datagrams", 1))
             how = "one frame a datagram" if pack_bytes == 0 else f"{per:.1f} frames a datagram"
-            print(f"  {n} x 50 Hz through the channel (ideal link; {n * 50 * (n - 1):,} deliveries/s asked of it, {how}): "
-                  f"misses {100 * s['deadline_miss_rate']:.2f}%, state age p99 {s['state_age_p99_ms']} ms, stack delay "
-                  f"p50 {f(st['delay_p50_ms'])} / p99 {f(st['delay_p99_ms'])} ms, delivered "
-                  f"{100 * (st['delivery_ratio'] or 0):.2f}% (in time or late)", flush=True)
+            print(
+                f"  {n} x 50 Hz through the channel (ideal link; {n * 50 * (n - 1):,} deliveries/s asked of it, {how}): "
+                f"misses {100 * s['deadline_miss_rate']:.2f}%, state age p99 {s['state_age_p99_ms']} ms, stack delay "
+                f"p50 {f(st['delay_p50_ms'])} / p99 {f(st['delay_p99_ms'])} ms, delivered "
+                f"{100 * (st['delivery_ratio'] or 0):.2f}% (in time or late)",
+                flush=True,
+            )
         out["swarm"] = rows
         if not quick:  # the same swarm with no stack at all, straight after: the machine's own misses now
             s = _direct(tmp, 40, 20.0, 33_000)
             out["direct"] = {"n": 40, "miss_rate": s["deadline_miss_rate"], "age_p99_ms": s["state_age_p99_ms"]}
-            print(f"  40 x 50 Hz over UDP with no stack (each vehicle sends to every other itself): misses "
-                  f"{100 * s['deadline_miss_rate']:.2f}%, state age p99 {s['state_age_p99_ms']} ms: what this machine "
-                  f"misses at the moment without any stack", flush=True)
+            print(
+                f"  40 x 50 Hz over UDP with no stack (each vehicle sends to every other itself): misses "
+                f"{100 * s['deadline_miss_rate']:.2f}%, state age p99 {s['state_age_p99_ms']} ms: what this machine "
+                f"misses at the moment without any stack",
+                flush=True,
+            )
         r = _through_channel(tmp, 7, 8.0 if quick else 20.0, {"base_ms": 20.0}, 27_000)
         acc = _accuracy(r["folder"], r["log"], 20.0)
         out["accuracy"] = acc
-        print(f"  delay measured against what a 20 ms channel really held each frame: error p50 {acc['p50_ms']:.3f} "
-              f"ms, p99 {acc['p99_ms']:.3f} ms, max {acc['max_ms']:.3f} ms over {acc['n']} frames (target p99 < 0.5 "
-              f"ms); the channel itself off its 20 ms by p50 {acc['channel_off_p50_ms']:.3f} / p99 "
-              f"{acc['channel_off_p99_ms']:.3f} ms", flush=True)
+        print(
+            f"  delay measured against what a 20 ms channel really held each frame: error p50 {acc['p50_ms']:.3f} "
+            f"ms, p99 {acc['p99_ms']:.3f} ms, max {acc['max_ms']:.3f} ms over {acc['n']} frames (target p99 < 0.5 "
+            f"ms); the channel itself off its 20 ms by p50 {acc['channel_off_p50_ms']:.3f} / p99 "
+            f"{acc['channel_off_p99_ms']:.3f} ms",
+            flush=True,
+        )
     fit = _fit_timing()
     out["fit"] = fit
-    print(f"  fit-link on a 10-minute run ({fit['rows']:,} rows): {fit['wall_s']:.2f} s; found {fit['link']}",
-          flush=True)
+    print(
+        f"  fit-link on a 10-minute run ({fit['rows']:,} rows): {fit['wall_s']:.2f} s; found {fit['link']}", flush=True
+    )
     return out

@@ -28,9 +28,17 @@ __all__ = ["bench_view"]
 
 
 def _scenario(tmp: Path, n: int, duration_s: float) -> Path:
-    data = {"name": f"view{n}", "seed": n, "duration_s": duration_s, "rate_hz": 50, "clock": "realtime",
-            "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
-            "formation": {"shape": "grid", "unit_m": 5}, "link": {"range_m": 1000}, "expect": {}}
+    data = {
+        "name": f"view{n}",
+        "seed": n,
+        "duration_s": duration_s,
+        "rate_hz": 50,
+        "clock": "realtime",
+        "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
+        "formation": {"shape": "grid", "unit_m": 5},
+        "link": {"range_m": 1000},
+        "expect": {},
+    }
     p = tmp / f"view{n}.yaml"
     p.write_text(yaml.safe_dump(data, sort_keys=False))
     return p
@@ -47,8 +55,14 @@ def _client(port: int, n: int, stop: threading.Event, got: list[int]) -> None:
             m = ws.recv(timeout=30)
             if isinstance(m, str) and json.loads(m).get("op") == "advertise":
                 channels.update({c["topic"]: c["id"] for c in json.loads(m)["channels"]})
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": channels[t]}
-                                                                  for i, t in enumerate(sorted(want), 1)]}))
+        ws.send(
+            json.dumps(
+                {
+                    "op": "subscribe",
+                    "subscriptions": [{"id": i, "channelId": channels[t]} for i, t in enumerate(sorted(want), 1)],
+                }
+            )
+        )
         while not stop.is_set():
             try:
                 m = ws.recv(timeout=0.5)
@@ -66,15 +80,23 @@ def _cpu_s(pid: int) -> float:
 
 
 def _one(sc: Path, out: Path, with_view: bool, n: int) -> dict[str, Any]:
-    up = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(sc), "--out", str(out), "-q", "--no-plots",
-                           "--no-mcap"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    up = subprocess.Popen(
+        [sys.executable, "-m", "swarm_emu", "up", str(sc), "--out", str(out), "-q", "--no-plots", "--no-mcap"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     row: dict[str, Any] = {"view": with_view}
     viewer = None
     stop, got = threading.Event(), [0]
     try:
         if with_view:
-            viewer = subprocess.Popen([sys.executable, "-m", "swarm_emu", "view", str(out), "--port", "0",
-                                       "--wait-s", "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            viewer = subprocess.Popen(
+                [sys.executable, "-m", "swarm_emu", "view", str(out), "--port", "0", "--wait-s", "120"],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             assert viewer.stdout is not None
             port = int(viewer.stdout.readline().split()[1].rsplit(":", 1)[1])
             client = threading.Thread(target=_client, args=(port, n, stop, got), daemon=True)
@@ -105,11 +127,22 @@ def bench_view(quick: bool = False) -> dict[str, Any]:
             for with_view in (False, True):
                 row = _one(sc, tmp / f"r{r}-{'view' if with_view else 'alone'}", with_view, n)
                 rows.append(row)
-                extra = (f"; the client got {row['client_messages']:,} messages, the viewer took "
-                         f"{figure(row['viewer_cpu_s'])} s of CPU" if with_view else "")
-                print(f"  {n} x 50 Hz {'with a viewer' if with_view else 'alone':14s}: misses {row['misses_pct']:.2f}%, "
-                      f"state age p99 {figure(row['age_p99_ms'])} ms{extra}", flush=True)
+                extra = (
+                    f"; the client got {row['client_messages']:,} messages, the viewer took "
+                    f"{figure(row['viewer_cpu_s'])} s of CPU"
+                    if with_view
+                    else ""
+                )
+                print(
+                    f"  {n} x 50 Hz {'with a viewer' if with_view else 'alone':14s}: misses {row['misses_pct']:.2f}%, "
+                    f"state age p99 {figure(row['age_p99_ms'])} ms{extra}",
+                    flush=True,
+                )
     med = {case: float(np.median([r["misses_pct"] for r in rows if r["view"] == case])) for case in (False, True)}
     print(f"  median misses: {med[False]:.2f}% alone, {med[True]:.2f}% with a viewer and a client", flush=True)
-    return {"n": n, "duration_s": duration_s, "runs": rows, "misses_pct_median": {"alone": med[False],
-                                                                                   "with_view": med[True]}}
+    return {
+        "n": n,
+        "duration_s": duration_s,
+        "runs": rows,
+        "misses_pct_median": {"alone": med[False], "with_view": med[True]},
+    }

@@ -26,8 +26,13 @@ def stat_of(stat: str, values: list[Any]) -> float | None:
         return float(np.mean([bool(v) for v in values]))
     x = np.asarray([float(v) for v in values])
     stats: dict[str, Callable[[np.ndarray], Any]] = {
-        "mean": np.mean, "median": np.median, "min": np.min, "max": np.max,
-        "p05": lambda a: np.percentile(a, 5), "p95": lambda a: np.percentile(a, 95)}
+        "mean": np.mean,
+        "median": np.median,
+        "min": np.min,
+        "max": np.max,
+        "p05": lambda a: np.percentile(a, 5),
+        "p95": lambda a: np.percentile(a, 95),
+    }
     return float(stats[stat](x))
 
 
@@ -65,8 +70,17 @@ def judge(plan: Any, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     axes = list(plan.axes)
     for e in plan.campaign.expect:
         sel = [r for r in rows if _matches(r, e.where)]
-        expected = {k: v for k, v in (("metric", e.metric), ("stat", e.stat), ("at_least", e.at_least),
-                                      ("at_most", e.at_most), ("per", e.per)) if v is not None}
+        expected = {
+            k: v
+            for k, v in (
+                ("metric", e.metric),
+                ("stat", e.stat),
+                ("at_least", e.at_least),
+                ("at_most", e.at_most),
+                ("per", e.per),
+            )
+            if v is not None
+        }
         if e.where:
             expected["where"] = e.where
         groups = cells(sel, axes) if e.per == "cell" else {(): sel}
@@ -80,8 +94,12 @@ def judge(plan: Any, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             if (missing and not e.allow_missing) or not _within(x, e.at_least, e.at_most):
                 bad.append({"cell": label, "value": x, "rows": len(rs), "missing": missing})
         passed = bool(sel) and not bad
-        case = {"name": e.name, "expected": expected,
-                "actual": actual if e.per == "cell" else actual.get("campaign"), "passed": passed}
+        case = {
+            "name": e.name,
+            "expected": expected,
+            "actual": actual if e.per == "cell" else actual.get("campaign"),
+            "passed": passed,
+        }
         if bad:
             case["failed_cells"] = bad
         if not sel:

@@ -141,14 +141,17 @@ def _axis_values(src: Source, name: str, raw: Any) -> tuple[list[Any], Any]:
     at = ("axes", name)
     if isinstance(raw, list):
         if not raw:
-            raise src.bad(at, raw, "has no values; give a list of one or more, {from, to, step} or {linspace: [a, b, n]}")
+            raise src.bad(
+                at, raw, "has no values; give a list of one or more, {from, to, step} or {linspace: [a, b, n]}"
+            )
         return list(raw), raw
     form: Any = Linspace if "linspace" in raw else Range
     try:
         r = msgspec.convert(raw, form)
     except msgspec.ValidationError as e:
-        raise translate(src, {"axes": {name: raw}}, str(e).replace("- at `$", f"- at `$.axes.{name}"),
-                        root=_AxesRoot) from None
+        raise translate(
+            src, {"axes": {name: raw}}, str(e).replace("- at `$", f"- at `$.axes.{name}"), root=_AxesRoot
+        ) from None
     if isinstance(r, Linspace):
         a, b, n = r.linspace
         return [float(x) for x in np.linspace(a, b, n)], r
@@ -194,7 +197,7 @@ def scenario_path(campaign_file: str | Path, given: str) -> Path | None:
     if "scenarios" in parts:
         from swarm_emu.scenario import shipped
 
-        q = shipped(Path(*parts[len(parts) - parts[::-1].index("scenarios"):]).as_posix())
+        q = shipped(Path(*parts[len(parts) - parts[::-1].index("scenarios") :]).as_posix())
         if q.is_file():
             return q
     return None
@@ -234,8 +237,11 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
         camp = _smoke(camp)
     scn_path = scenario_path(path, camp.scenario)
     if scn_path is None:
-        raise src.bad(("scenario",), camp.scenario, f"is not a file ({Path(path).parent / camp.scenario} from the "
-                      "campaign's folder, nor a shipped scenario)")
+        raise src.bad(
+            ("scenario",),
+            camp.scenario,
+            f"is not a file ({Path(path).parent / camp.scenario} from the campaign's folder, nor a shipped scenario)",
+        )
     base_raw, base_lines = load_yaml(scn_path)
     scn_src = Source(str(scn_path), base_lines)
     base = parse_scenario(copy.deepcopy(base_raw), scn_src)  # the scenario itself is sound (its own errors)
@@ -263,8 +269,12 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
     forms: dict[str, Any] = {}
     for name, raw in camp.axes.items():
         if parse_key_path(name) is None:
-            raise src.bad(("axes", name), name, "is not a scenario key path",
-                          valid="dotted keys and [index], e.g. link.loss.p, faults[0].duration_s, vehicles.count")
+            raise src.bad(
+                ("axes", name),
+                name,
+                "is not a scenario key path",
+                valid="dotted keys and [index], e.g. link.loss.p, faults[0].duration_s, vehicles.count",
+            )
         if name == "seed":
             raise src.bad(("axes", name), name, "is the campaign's seeds: key to say (seeds: 5 or a list)")
         if name in fixed:
@@ -276,9 +286,18 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
         for k, v in enumerate(vals):
             # (past its first value, only this axis differs from a point that parsed: it is to blame, whatever
             # key the scenario's rule names, e.g. vehicles.count against formation.shape)
-            _parse_point(src, camp, scn_src, data0, {**first, name: v}, base.seed,
-                         ("axes", name, k) if isinstance(camp.axes[name], list) else ("axes", name), blame=name,
-                         sure=k > 0, memo=memo)
+            _parse_point(
+                src,
+                camp,
+                scn_src,
+                data0,
+                {**first, name: v},
+                base.seed,
+                ("axes", name, k) if isinstance(camp.axes[name], list) else ("axes", name),
+                blame=name,
+                sure=k > 0,
+                memo=memo,
+            )
 
     seeds = list(range(base.seed, base.seed + camp.seeds)) if isinstance(camp.seeds, int) else list(camp.seeds)
     if len(set(seeds)) != len(seeds):
@@ -293,13 +312,18 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
         if len(set(lens.values())) > 1:
             lead = names[0]
             odd = next(n for n in names if lens[n] != lens[lead])
-            raise src.bad(("axes", odd), f"{lens[odd]} values", f"must have as many values as {lead} "
-                          f"({lens[lead]}) with zip: true")
+            raise src.bad(
+                ("axes", odd),
+                f"{lens[odd]} values",
+                f"must have as many values as {lead} ({lens[lead]}) with zip: true",
+            )
         combos = [dict(zip(names, vs)) for vs in zip(*(grids[n] for n in names))] if names else [{}]
     else:
         total = math.prod(len(grids[n]) for n in names) * len(seeds)
         if total > MAX_POINTS:
-            raise src.bad(("axes",), f"{total:,} points", f"is more than {MAX_POINTS:,}; sample: {{n: ...}} draws fewer")
+            raise src.bad(
+                ("axes",), f"{total:,} points", f"is more than {MAX_POINTS:,}; sample: {{n: ...}} draws fewer"
+            )
         combos = [dict(zip(names, vs)) for vs in itertools.product(*(grids[n] for n in names))]
     if len(combos) * len(seeds) > MAX_POINTS:
         raise src.bad(("sample", "n"), len(combos), f"times {len(seeds)} seeds is more than {MAX_POINTS:,} points")
@@ -312,8 +336,11 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
             resolved = {**once, "seed": seed}
             key = point_key(camp.mode, resolved)
             if key in seen and camp.sample is None:
-                raise src.bad(("axes",), combo, f"gives the same run as point {seen[key]}: two axis values that "
-                              "the scenario resolves alike")
+                raise src.bad(
+                    ("axes",),
+                    combo,
+                    f"gives the same run as point {seen[key]}: two axis values that the scenario resolves alike",
+                )
             seen.setdefault(key, len(points))
             points.append(Point(len(points), dict(combo), seed, resolved, key))
     from swarm_emu.results.faults import fault_name
@@ -323,8 +350,18 @@ def load_campaign(path: str | Path, *, smoke: bool = False) -> Plan:
     return Plan(camp, str(path), scn_path, grids, points, metrics, fault_names)
 
 
-def _parse_point(src: Source, camp: Campaign, scn_src: Source, data0: dict, combo: dict[str, Any], seed: int,
-                 at: tuple, blame: str | None = None, sure: bool = False, memo: dict | None = None) -> dict[str, Any]:
+def _parse_point(
+    src: Source,
+    camp: Campaign,
+    scn_src: Source,
+    data0: dict,
+    combo: dict[str, Any],
+    seed: int,
+    at: tuple,
+    blame: str | None = None,
+    sure: bool = False,
+    memo: dict | None = None,
+) -> dict[str, Any]:
     """The resolved scenario of one point (the campaign's error, at ``at`` or the axis it names, if refused);
     ``memo`` keeps each combination's, so the grid's checks and its expansion parse it once."""
     key = repr(sorted(combo.items()))
@@ -336,8 +373,17 @@ def _parse_point(src: Source, camp: Campaign, scn_src: Source, data0: dict, comb
     return out
 
 
-def _parse_point_once(src: Source, camp: Campaign, scn_src: Source, data0: dict, combo: dict[str, Any], seed: int,
-                      at: tuple, blame: str | None, sure: bool) -> dict[str, Any]:
+def _parse_point_once(
+    src: Source,
+    camp: Campaign,
+    scn_src: Source,
+    data0: dict,
+    combo: dict[str, Any],
+    seed: int,
+    at: tuple,
+    blame: str | None,
+    sure: bool,
+) -> dict[str, Any]:
     from swarm_emu.scenario.faultspec import check_runnable
 
     data = copy.deepcopy(data0)
@@ -351,8 +397,22 @@ def _parse_point_once(src: Source, camp: Campaign, scn_src: Source, data0: dict,
         check_runnable(sc, "sim" if camp.mode == "sim" else "up")
     except ScenarioError as e:
         spath = fmt_path(e.path) if e.path else ""
-        axis = blame if blame is not None and (sure or _touches(spath, blame)) else next((n for n in combo if spath == n or spath.startswith(n + ".") or spath.startswith(n + "[")
-                     or n.startswith(spath + ".") or n.startswith(spath + "[")), None)
+        axis = (
+            blame
+            if blame is not None and (sure or _touches(spath, blame))
+            else next(
+                (
+                    n
+                    for n in combo
+                    if spath == n
+                    or spath.startswith(n + ".")
+                    or spath.startswith(n + "[")
+                    or n.startswith(spath + ".")
+                    or n.startswith(spath + "[")
+                ),
+                None,
+            )
+        )
         given = next((n for n in camp.set if spath.startswith(n) or n.startswith(spath)), None)
         if axis is not None:
             where, val = (at if at[:2] == ("axes", axis) else ("axes", axis)), combo[axis]
@@ -362,8 +422,11 @@ def _parse_point_once(src: Source, camp: Campaign, scn_src: Source, data0: dict,
             where, val = ("mode",), camp.mode
         else:
             where, val = ("scenario",), camp.scenario
-        reason = e.message + (f"; valid: {e.valid}" if e.valid else "") + \
-            (f" (did you mean {e.suggestion!r}?)" if e.suggestion else "")
+        reason = (
+            e.message
+            + (f"; valid: {e.valid}" if e.valid else "")
+            + (f" (did you mean {e.suggestion!r}?)" if e.suggestion else "")
+        )
         raise src.bad(where, val, f"{camp.scenario}: {spath or 'the scenario'}: {reason}") from None
     return scenario_to_dict(sc)
 
@@ -385,11 +448,19 @@ def _metrics(src: Source, camp: Campaign, faults: list[str]) -> list[str]:
                 out += [f"faults.{f}.recovery_s", f"faults.{f}.formation_error_m_peak_during"]
             continue
         if not re.match(r"^[A-Za-z_][A-Za-z0-9_.-]*$", m):
-            raise src.bad(("metrics", k), m, "is not a summary field name", valid="e.g. convergence_time_s, "
-                          "link_accounting.totals.delivered, faults.<name>.recovery_s")
+            raise src.bad(
+                ("metrics", k),
+                m,
+                "is not a summary field name",
+                valid="e.g. convergence_time_s, link_accounting.totals.delivered, faults.<name>.recovery_s",
+            )
         if m.startswith("faults.") and not any(m.startswith(f"faults.{f}.") for f in faults):
-            raise src.bad(("metrics", k), m, "names a fault the scenario does not have",
-                          valid=", ".join(faults) or "(the scenario has no faults)")
+            raise src.bad(
+                ("metrics", k),
+                m,
+                "names a fault the scenario does not have",
+                valid=", ".join(faults) or "(the scenario has no faults)",
+            )
         out.append(m)
     if "passed" not in out:
         out.append("passed")

@@ -77,16 +77,32 @@ def _batch(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
         return [run_point(t) for t in tasks]
     wall = (time.perf_counter() - t0) / len(tasks)
     worker = f"{socket.gethostname()}:{os.getpid()}"
-    return [{"index": t["index"], "key": t["key"], "status": "ok", "error": None, "summary": s, "worker": worker,
-             "wall_time_s": wall} for t, s in zip(tasks, summaries)]
+    return [
+        {
+            "index": t["index"],
+            "key": t["key"],
+            "status": "ok",
+            "error": None,
+            "summary": s,
+            "worker": worker,
+            "wall_time_s": wall,
+        }
+        for t, s in zip(tasks, summaries)
+    ]
 
 
 def run_point(task: dict[str, Any]) -> dict[str, Any]:
     """Run one point.  ``task``: index, key, mode (sim|lockstep|realtime), scenario (the resolved scenario
     as plain data), keep (summary|all), folder (where the point's run folder goes with keep: all)."""
     t0 = time.perf_counter()
-    out: dict[str, Any] = {"index": task["index"], "key": task["key"], "status": "ok", "error": None,
-                           "summary": None, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    out: dict[str, Any] = {
+        "index": task["index"],
+        "key": task["key"],
+        "status": "ok",
+        "error": None,
+        "summary": None,
+        "worker": f"{socket.gethostname()}:{os.getpid()}",
+    }
     try:
         if task["mode"] == "sim":
             out["summary"] = _sim(task)
@@ -146,11 +162,23 @@ def _up(task: dict[str, Any]) -> dict[str, Any]:
         scn = work / "scenario.yaml"
         scn.write_text(scenario_yaml(sc), encoding="utf-8")
         folder = Path(task["folder"]) if task["keep"] == "all" else work / "run"
-        cmd = [sys.executable, "-m", "swarm_emu", "up", str(scn), "--out", str(folder), "--quiet", "--no-plots",
-               "--force", *(() if task["keep"] == "all" else ("--no-mcap",))]  # (a kept folder has its run.mcap)
+        cmd = [
+            sys.executable,
+            "-m",
+            "swarm_emu",
+            "up",
+            str(scn),
+            "--out",
+            str(folder),
+            "--quiet",
+            "--no-plots",
+            "--force",
+            *(() if task["keep"] == "all" else ("--no-mcap",)),
+        ]  # (a kept folder has its run.mcap)
         timeout = up_timeout_s(task["scenario"])
-        with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                              preexec_fn=_pdeathsig) as p:
+        with subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_pdeathsig
+        ) as p:
             try:
                 _, err = p.communicate(timeout=timeout)
             except subprocess.TimeoutExpired:

@@ -1,12 +1,12 @@
 """A campaign's figures and report, drawn from its results table alone (``swarm-emu report DIR`` redraws them).
 
-    figures/<metric>__<axis>.png   each numeric metric against each numeric axis: the median across seeds
-                                   and a 95 % interval (2.5-97.5 percentiles), one line per value of a
-                                   second axis when there are two
-    figures/pass_rate.png          the share of points that passed, over the first two axes (a heatmap),
-                                   or over the one axis
-    figures/recovery.png           the distribution of each fault's recovery time
-    report.md                      the campaign, its counts, its expectations, the figures, the failures
+figures/<metric>__<axis>.png   each numeric metric against each numeric axis: the median across seeds
+                               and a 95 % interval (2.5-97.5 percentiles), one line per value of a
+                               second axis when there are two
+figures/pass_rate.png          the share of points that passed, over the first two axes (a heatmap),
+                               or over the one axis
+figures/recovery.png           the distribution of each fault's recovery time
+report.md                      the campaign, its counts, its expectations, the figures, the failures
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def _metric_figures(plt, folder: Path, cols: dict[str, list], axes: list[str], m
                 if not x:
                     continue
                 label = None if g is None else f"{others[0]} = {g}"
-                line, = ax.plot(x, med, marker="o", ms=3, label=label)
+                (line,) = ax.plot(x, med, marker="o", ms=3, label=label)
                 ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
             ax.set_xlabel(a)
             ax.set_ylabel(m)
@@ -106,8 +106,12 @@ def _pass_figure(plt, folder: Path, cols: dict[str, list], axes: list[str]) -> P
                 if sel:
                     grid[j, i] = np.mean(sel)
         im = ax.imshow(grid, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="RdYlGn")
-        ax.set_xticks(range(len(xa)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xa], fontsize=7,
-                      rotation=45 if len(xa) > 6 else 0)
+        ax.set_xticks(
+            range(len(xa)),
+            [f"{v:g}" if isinstance(v, float) else str(v) for v in xa],
+            fontsize=7,
+            rotation=45 if len(xa) > 6 else 0,
+        )
         ax.set_yticks(range(len(xb)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xb], fontsize=7)
         for i in range(len(xa)):
             for j in range(len(xb)):
@@ -144,8 +148,7 @@ def _recovery_figure(plt, folder: Path, cols: dict[str, list], faults: list[str]
     fig, ax = plt.subplots(figsize=(6.4, 1.2 + 0.6 * len(series)))
     data = [v if v else [np.nan] for _, v in series]
     ax.boxplot(data, vert=False, showfliers=True)
-    ax.set_yticks(range(1, len(series) + 1),
-                  [f"{f} ({len(v)}/{counts[f]} recovered)" for f, v in series], fontsize=8)
+    ax.set_yticks(range(1, len(series) + 1), [f"{f} ({len(v)}/{counts[f]} recovered)" for f, v in series], fontsize=8)
     ax.set_xlabel("recovery time (s)")
     ax.set_title("recovery of each fault across the campaign", fontsize=9)
     ax.grid(alpha=0.3, axis="x")
@@ -183,18 +186,22 @@ def draw_report(folder: str | Path, cols: dict[str, list], meta: dict[str, Any],
     lines = [f"# Campaign {meta.get('name', '')}", ""]
     if meta.get("description"):
         lines += [meta["description"].strip(), ""]
-    lines += [f"- scenario: `{meta.get('scenario', '')}`, mode `{meta.get('mode', '')}`",
-              f"- axes: {', '.join(f'`{a}`' for a in axes) or 'none'}; seeds: {meta.get('seeds', '')}",
-              f"- points: {n} ({ok} ran, {n - ok} could not), {passed} passed their scenario's expectations",
-              f"- swarm-emu {meta.get('version', '')}", ""]
+    lines += [
+        f"- scenario: `{meta.get('scenario', '')}`, mode `{meta.get('mode', '')}`",
+        f"- axes: {', '.join(f'`{a}`' for a in axes) or 'none'}; seeds: {meta.get('seeds', '')}",
+        f"- points: {n} ({ok} ran, {n - ok} could not), {passed} passed their scenario's expectations",
+        f"- swarm-emu {meta.get('version', '')}",
+        "",
+    ]
     cases = meta.get("expectations", [])
     if cases:
         lines += ["## Expectations", "", "| case | expected | actual | |", "|---|---|---|---|"]
         for c in cases:
             act = c["actual"]
             act = ", ".join(f"{k}: {fmt_value(v)}" for k, v in act.items()) if isinstance(act, dict) else fmt_value(act)
-            lines.append(f"| {c['name']} | {_expected(c['expected'])} | {act} | "
-                         f"{'pass' if c['passed'] else '**FAIL**'} |")
+            lines.append(
+                f"| {c['name']} | {_expected(c['expected'])} | {act} | {'pass' if c['passed'] else '**FAIL**'} |"
+            )
         lines.append("")
     if drawn:
         lines += ["## Figures", ""] + [f"![{p.stem}]({FIGURES}/{p.name})" for p in drawn] + [""]
@@ -210,7 +217,10 @@ def draw_report(folder: str | Path, cols: dict[str, list], meta: dict[str, Any],
 
 
 def _expected(e: dict[str, Any]) -> str:
-    b = " and ".join(x for x in (f">= {e['at_least']:g}" if "at_least" in e else "",
-                                 f"<= {e['at_most']:g}" if "at_most" in e else "") if x)
+    b = " and ".join(
+        x
+        for x in (f">= {e['at_least']:g}" if "at_least" in e else "", f"<= {e['at_most']:g}" if "at_most" in e else "")
+        if x
+    )
     w = f" where {json.dumps(e['where'])}" if e.get("where") else ""
     return f"{e['stat']} of `{e['metric']}` {b} (per {e['per']}){w}"

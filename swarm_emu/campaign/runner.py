@@ -52,8 +52,9 @@ def _prepare(plan: Plan, out: Path, resume: bool, force: bool, mode: int) -> Non
         if force:
             raise InputError("--resume continues a campaign folder and --force replaces one: give one of them")
         if not (out / PLAN).is_file() or not (out / MARKER).is_file():
-            raise InputError(f"--out {out}: is not a campaign folder (no {PLAN}); --resume continues one that "
-                             "`swarm-emu sweep` made")
+            raise InputError(
+                f"--out {out}: is not a campaign folder (no {PLAN}); --resume continues one that `swarm-emu sweep` made"
+            )
     else:
         protect = [Path(plan.file).resolve().parent, plan.scenario_file.resolve().parent]
         if out.is_dir() and (out / PLAN).is_file() and not force:
@@ -62,8 +63,10 @@ def _prepare(plan: Plan, out: Path, resume: bool, force: bool, mode: int) -> Non
     (out / "runs").mkdir(exist_ok=True)
     shutil.copyfile(plan.file, out / "campaign.yaml")
     points = [{"index": p.index, "key": p.key, "seed": p.seed, "values": p.values} for p in plan.points]
-    (out / PLAN).write_text(json.dumps({"name": plan.campaign.name, "mode": plan.mode, "points": points},
-                                       default=str) + "\n", encoding="utf-8")
+    (out / PLAN).write_text(
+        json.dumps({"name": plan.campaign.name, "mode": plan.mode, "points": points}, default=str) + "\n",
+        encoding="utf-8",
+    )
 
 
 def _embedded_workers(plan: Plan, workers: int | None, cores: int) -> tuple[int, int]:
@@ -88,16 +91,20 @@ def _cluster(plan: Plan, workers: int | None, scheduler: str | None) -> Iterator
     from distributed import Client, LocalCluster
 
     up = plan.mode != "sim"
-    cfg = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
-           "distributed.worker.daemon": False,  # (an up point's child runs vehicles of its own)
-           "distributed.admin.system-monitor.gil.enabled": False}
+    cfg = {
+        "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+        "distributed.worker.daemon": False,  # (an up point's child runs vehicles of its own)
+        "distributed.admin.system-monitor.gil.enabled": False,
+    }
     with dask.config.set(cfg):
         if scheduler:
             try:
                 client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as e:
-                raise RunError(f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` "
-                               "and workers with `dask worker ADDRESS` (docs/campaigns.md)") from None
+                raise RunError(
+                    f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` "
+                    "and workers with `dask worker ADDRESS` (docs/campaigns.md)"
+                ) from None
             try:
                 yield client, f"on the Dask cluster at {scheduler}"
             finally:
@@ -109,9 +116,16 @@ def _cluster(plan: Plan, workers: int | None, scheduler: str | None) -> Iterator
 
         dash = "127.0.0.1:0" if importlib.util.find_spec("bokeh") else None
         try:
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, security=True,
-                                   host="127.0.0.1", dashboard_address=dash, silence_logs=logging.CRITICAL,
-                                   resources={"vehicles": per_worker, "host": 1} if up else None)
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                security=True,
+                host="127.0.0.1",
+                dashboard_address=dash,
+                silence_logs=logging.CRITICAL,
+                resources={"vehicles": per_worker, "host": 1} if up else None,
+            )
         except ImportError as e:
             raise RunError(f"the embedded Dask cluster needs TLS ({e}); pip install cryptography") from None
         client = Client(cluster)
@@ -142,21 +156,35 @@ def _check_workers(client: Any, plan: Plan) -> None:
     info = client.scheduler_info().get("workers", {})
     has = [w.get("resources", {}) for w in info.values()]
     if not any(r.get("vehicles", 0) >= need and (plan.mode != "realtime" or r.get("host", 0) >= 1) for r in has):
-        raise RunError(f"no worker of the cluster can hold a {need}-vehicle {plan.mode} point: start each host's "
-                       f"worker with `dask worker ADDRESS --nthreads 1 --resources \"vehicles={need},host=1\"` "
-                       "(docs/campaigns.md)")
+        raise RunError(
+            f"no worker of the cluster can hold a {need}-vehicle {plan.mode} point: start each host's "
+            f'worker with `dask worker ADDRESS --nthreads 1 --resources "vehicles={need},host=1"` '
+            "(docs/campaigns.md)"
+        )
 
 
-def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = False, force: bool = False,
-                 workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
-                 junit: str | Path | None = None, plots: bool = True, out_mode: int = FOLDER_MODE) -> dict[str, Any]:
+def run_campaign(
+    plan: Plan,
+    out: str | Path | None = None,
+    *,
+    resume: bool = False,
+    force: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    quiet: bool = False,
+    junit: str | Path | None = None,
+    plots: bool = True,
+    out_mode: int = FOLDER_MODE,
+) -> dict[str, Any]:
     """Run every point of ``plan`` that has no row yet (all of them unless ``resume``); write the table,
     figures, report and JUnit; return the campaign's summary."""
     if workers is not None and workers < 1:
         raise InputError(f"--workers {workers}: must be >= 1")
     if scheduler is not None and not re.match(r"^(tcp|tls)://[^\s/]+:\d{1,5}$", scheduler):
-        raise InputError(f"--scheduler {scheduler}: is not a Dask scheduler address; valid: tls://HOST:PORT or "
-                         "tcp://HOST:PORT (as `dask scheduler` prints it)")
+        raise InputError(
+            f"--scheduler {scheduler}: is not a Dask scheduler address; valid: tls://HOST:PORT or "
+            "tcp://HOST:PORT (as `dask scheduler` prints it)"
+        )
     if scheduler is not None and workers is not None:
         raise InputError("--workers sizes the embedded cluster; with --scheduler the cluster's workers are its own")
     out = Path(out) if out else default_run_dir(plan.campaign.name)
@@ -170,8 +198,10 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
     prog = Progress(f"sweep {plan.campaign.name}", quiet=quiet)
     if resume:
         stale = sorted({str(r.get("version")) for r in done.values()} - {version})
-        prog.line(f"resume: {len(done)} of {len(plan.points)} points have rows, {len(todo)} to run"
-                  + (f" (rows from other code versions: {', '.join(map(str, stale))})" if stale else ""))
+        prog.line(
+            f"resume: {len(done)} of {len(plan.points)} points have rows, {len(todo)} to run"
+            + (f" (rows from other code versions: {', '.join(map(str, stale))})" if stale else "")
+        )
     t0 = time.monotonic()
     interrupted = False
     where = "nothing to run"
@@ -183,8 +213,18 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
             with _cluster(plan, workers, scheduler) as (client, where):
                 prog.line(f"{len(todo)} points {where}")
                 _check_workers(client, plan)
-                tasks = [{"index": p.index, "key": p.key, "mode": plan.mode, "scenario": p.scenario,
-                          "keep": plan.campaign.keep, "batch": plan.campaign.batch, "folder": str((out / "runs" / p.key).resolve())} for p in todo]
+                tasks = [
+                    {
+                        "index": p.index,
+                        "key": p.key,
+                        "mode": plan.mode,
+                        "scenario": p.scenario,
+                        "keep": plan.campaign.keep,
+                        "batch": plan.campaign.batch,
+                        "folder": str((out / "runs" / p.key).resolve()),
+                    }
+                    for p in todo
+                ]
                 by_key = {p.key: p for p in todo}
                 n_workers = max(1, len(client.scheduler_info().get("workers", {})))
                 size = _chunk(plan, len(todo), n_workers)
@@ -192,9 +232,13 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
                 held: dict[Any, list] = {}  # future -> the points it runs
                 for idx in chunks:
                     first = todo[idx[0]]
-                    f = client.submit(run_points, [tasks[i] for i in idx], pure=False,
-                                      key=f"points-{first.key}-{len(idx)}-{os.urandom(4).hex()}",
-                                      resources=_resources(plan, first))
+                    f = client.submit(
+                        run_points,
+                        [tasks[i] for i in idx],
+                        pure=False,
+                        key=f"points-{first.key}-{len(idx)}-{os.urandom(4).hex()}",
+                        resources=_resources(plan, first),
+                    )
                     held[f] = [todo[i] for i in idx]
                 pending = set(held)
                 ready = as_completed(list(held), with_results=True, raise_errors=False)  # (gathered as they end)
@@ -202,8 +246,10 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
                 while pending:
                     if intr():
                         interrupted = True
-                        prog.line(f"interrupted: {n_done} of {len(todo)} points done this time; writing the table "
-                                  "(--resume runs the rest)")
+                        prog.line(
+                            f"interrupted: {n_done} of {len(todo)} points done this time; writing the table "
+                            "(--resume runs the rest)"
+                        )
                         for f in pending:
                             f.cancel()
                         break
@@ -228,15 +274,28 @@ def run_campaign(plan: Plan, out: str | Path | None = None, *, resume: bool = Fa
                     speed = f"{rate:.1f} pts/s" if rate >= 0.1 else f"{60 * rate:.1f} pts/min"
                     prog(n_done, len(todo), f"{n_done}/{len(todo)} {speed} {failures} failed ETA {eta:.0f}s")
     rows = [done[p.key] for p in plan.points if p.key in done]
-    return _close(plan, out, rows, version, where=where, interrupted=interrupted, wall=time.monotonic() - t0,
-                  junit=junit, plots=plots, quiet=quiet)
+    return _close(
+        plan,
+        out,
+        rows,
+        version,
+        where=where,
+        interrupted=interrupted,
+        wall=time.monotonic() - t0,
+        junit=junit,
+        plots=plots,
+        quiet=quiet,
+    )
 
 
 def _failed(p: Any, e: Any) -> dict[str, Any]:
     """The result of point ``p`` whose worker died too often (KilledWorker) or that failed in Dask itself."""
     name = type(e).__name__
-    why = (f"its worker died {ALLOWED_FAILURES + 1} times running it (KilledWorker)" if name == "KilledWorker"
-           else f"{name}: {e}")
+    why = (
+        f"its worker died {ALLOWED_FAILURES + 1} times running it (KilledWorker)"
+        if name == "KilledWorker"
+        else f"{name}: {e}"
+    )
     return {"key": p.key, "status": "failed", "error": why, "summary": None}
 
 
@@ -262,19 +321,50 @@ def _keep(out: Path, plan: Plan, p: Any, result: dict[str, Any]) -> None:
 
 
 def columns(plan: Plan) -> list[str]:
-    return (["point", *plan.axes, "seed", *plan.metrics, "status", "error", "wall_time_s", "worker",
-             "scenario_hash", "version"])
+    return [
+        "point",
+        *plan.axes,
+        "seed",
+        *plan.metrics,
+        "status",
+        "error",
+        "wall_time_s",
+        "worker",
+        "scenario_hash",
+        "version",
+    ]
 
 
 def meta_of(plan: Plan, version: str, cases: list[dict[str, Any]]) -> dict[str, Any]:
     c = plan.campaign
-    return {"name": c.name, "description": c.description, "scenario": c.scenario, "mode": c.mode,
-            "axes": list(plan.axes), "seeds": c.seeds, "metrics": plan.metrics, "faults": plan.fault_names,
-            "version": version, "points": len(plan.points), "expectations": cases}
+    return {
+        "name": c.name,
+        "description": c.description,
+        "scenario": c.scenario,
+        "mode": c.mode,
+        "axes": list(plan.axes),
+        "seeds": c.seeds,
+        "metrics": plan.metrics,
+        "faults": plan.fault_names,
+        "version": version,
+        "points": len(plan.points),
+        "expectations": cases,
+    }
 
 
-def _close(plan: Plan, out: Path, rows: list[dict[str, Any]], version: str, *, where: str, interrupted: bool,
-           wall: float, junit: Any, plots: bool, quiet: bool) -> dict[str, Any]:
+def _close(
+    plan: Plan,
+    out: Path,
+    rows: list[dict[str, Any]],
+    version: str,
+    *,
+    where: str,
+    interrupted: bool,
+    wall: float,
+    junit: Any,
+    plots: bool,
+    quiet: bool,
+) -> dict[str, Any]:
     from swarm_emu.campaign.report import draw_report
     from swarm_emu.campaign.table import read_table
 
@@ -284,11 +374,24 @@ def _close(plan: Plan, out: Path, rows: list[dict[str, Any]], version: str, *, w
     write_table(out / TABLE, rows, columns(plan), {"swarm_emu.campaign": json.dumps(meta, default=str)})
     errors = [r for r in rows if r["status"] != "ok"]
     passed = complete and not errors and all(c["passed"] for c in cases)
-    summary = {"campaign": plan.campaign.name, "mode": plan.mode, "points": len(plan.points), "rows": len(rows),
-               "errors": len(errors), "points_passed": sum(bool(r.get("passed")) for r in rows),
-               "expectations": cases, "passed": passed, "interrupted": interrupted, "complete": complete,
-               "wall_time_s": wall, "where": where, "version": version, "folder": str(out),
-               "table": str(out / TABLE), "journal": str(out / JOURNAL)}
+    summary = {
+        "campaign": plan.campaign.name,
+        "mode": plan.mode,
+        "points": len(plan.points),
+        "rows": len(rows),
+        "errors": len(errors),
+        "points_passed": sum(bool(r.get("passed")) for r in rows),
+        "expectations": cases,
+        "passed": passed,
+        "interrupted": interrupted,
+        "complete": complete,
+        "wall_time_s": wall,
+        "where": where,
+        "version": version,
+        "folder": str(out),
+        "table": str(out / TABLE),
+        "journal": str(out / JOURNAL),
+    }
     if not complete:
         summary["unfinished"] = [f"{len(plan.points) - len(rows)} points have no row: --resume runs them"]
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n", encoding="utf-8")
@@ -303,8 +406,10 @@ def _close(plan: Plan, out: Path, rows: list[dict[str, Any]], version: str, *, w
 
 
 def format_campaign(s: dict[str, Any]) -> str:
-    lines = [f"campaign {s['campaign']}: {s['rows']}/{s['points']} points, {s['errors']} could not run, "
-             f"{s['points_passed']} passed their scenario ({s['wall_time_s']:.1f} s)"]
+    lines = [
+        f"campaign {s['campaign']}: {s['rows']}/{s['points']} points, {s['errors']} could not run, "
+        f"{s['points_passed']} passed their scenario ({s['wall_time_s']:.1f} s)"
+    ]
     for c in s["expectations"]:
         act = c["actual"]
         if isinstance(act, dict):

@@ -26,7 +26,19 @@ from msgspec import Meta
 
 from swarm_emu.scenario._base import Section, integer as _int
 
-__all__ = ["json_schema", "Campaign", "Sample", "Expectation", "Range", "Linspace", "MODES", "STATS", "DEFAULT_METRICS", "UP_METRICS", "MAX_POINTS"]
+__all__ = [
+    "json_schema",
+    "Campaign",
+    "Sample",
+    "Expectation",
+    "Range",
+    "Linspace",
+    "MODES",
+    "STATS",
+    "DEFAULT_METRICS",
+    "UP_METRICS",
+    "MAX_POINTS",
+]
 
 MODES = ("sim", "lockstep", "realtime")
 STATS = ("share", "mean", "median", "min", "max", "p05", "p95")
@@ -34,8 +46,14 @@ MAX_POINTS = 1_000_000  # points a campaign may expand to (each is a row and a f
 
 # What a row holds when the campaign names no metrics: faults.* is expanded per fault of the scenario
 # (faults.<name>.recovery_s and faults.<name>.formation_error_m_peak_during); the up modes add UP_METRICS.
-DEFAULT_METRICS = ("convergence_time_s", "final_formation_error_m", "min_separation_m", "delivered_share",
-                   "faults.*", "passed")
+DEFAULT_METRICS = (
+    "convergence_time_s",
+    "final_formation_error_m",
+    "min_separation_m",
+    "delivered_share",
+    "faults.*",
+    "passed",
+)
 UP_METRICS = ("deadline_miss_rate", "state_age_p99_ms")
 
 
@@ -50,8 +68,9 @@ class Range(Section, kw_only=True):
 class Linspace(Section):
     """``n`` values evenly from ``a`` to ``b``: ``{linspace: [a, b, n]}``."""
 
-    linspace: Annotated[tuple[float, float, Annotated[int, Meta(ge=1, le=100_000)]],
-                        Meta(description="[first, last, count]")]
+    linspace: Annotated[
+        tuple[float, float, Annotated[int, Meta(ge=1, le=100_000)]], Meta(description="[first, last, count]")
+    ]
 
 
 class Sample(Section):
@@ -66,15 +85,25 @@ class Expectation(Section, kw_only=True):
     match), per grid cell (across seeds) or over the whole campaign, at least and/or at most a bound."""
 
     name: Annotated[str, Meta(min_length=1, max_length=128, description="the case's name")]
-    metric: Annotated[str, Meta(min_length=1, description="a metric of the campaign's rows (e.g. passed, "
-                                "convergence_time_s, faults.split.recovery_s)")] = "passed"
+    metric: Annotated[
+        str,
+        Meta(
+            min_length=1,
+            description="a metric of the campaign's rows (e.g. passed, convergence_time_s, faults.split.recovery_s)",
+        ),
+    ] = "passed"
     stat: Literal["share", "mean", "median", "min", "max", "p05", "p95"] = "share"
     at_least: Union[float, None] = None
     at_most: Union[float, None] = None
     per: Literal["cell", "campaign"] = "campaign"
     where: dict[str, Any] = {}
-    allow_missing: Annotated[bool, Meta(description="rows without the metric (a fault that never recovered) are "
-                                        "left out; default: they fail the case")] = False
+    allow_missing: Annotated[
+        bool,
+        Meta(
+            description="rows without the metric (a fault that never recovered) are "
+            "left out; default: they fail the case"
+        ),
+    ] = False
 
     def __post_init__(self) -> None:
         if self.at_least is None and self.at_most is None:
@@ -96,8 +125,13 @@ class Campaign(Section, kw_only=True):
     metrics: Union[list[str], None] = None
     expect: list[Expectation] = []
     keep: Literal["summary", "all"] = "summary"
-    batch: Annotated[bool, Meta(description="sim points that differ only in their seed and gains (control), over an "
-                                "ideal link, run as one vectorised batch (the same rows); false runs each point alone")] = True
+    batch: Annotated[
+        bool,
+        Meta(
+            description="sim points that differ only in their seed and gains (control), over an "
+            "ideal link, run as one vectorised batch (the same rows); false runs each point alone"
+        ),
+    ] = True
 
 
 def json_schema() -> dict[str, Any]:

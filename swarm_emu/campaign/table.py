@@ -38,7 +38,7 @@ def metric_value(summary: dict[str, Any] | None, name: str, fault_names: Iterabl
         for f in sorted(fault_names, key=len, reverse=True):
             if name.startswith(f"faults.{f}."):
                 row = next((r for r in summary.get("faults") or [] if r.get("name") == f), None)
-                return _scalar(_dig(row, name[len(f"faults.{f}."):]))
+                return _scalar(_dig(row, name[len(f"faults.{f}.") :]))
         return None
     return _scalar(_dig(summary, name))
 
@@ -72,9 +72,14 @@ def row_of(plan: Any, point: Any, result: dict[str, Any], version: str) -> dict[
         row[m] = metric_value(summary, m, plan.fault_names)
     if result["status"] != "ok":
         row["passed"] = False
-    row.update(status=result["status"], error=result.get("error"), wall_time_s=result.get("wall_time_s"),
-               worker=result.get("worker"), scenario_hash=point.key,
-               version=version)
+    row.update(
+        status=result["status"],
+        error=result.get("error"),
+        wall_time_s=result.get("wall_time_s"),
+        worker=result.get("worker"),
+        scenario_hash=point.key,
+        version=version,
+    )
     return row
 
 

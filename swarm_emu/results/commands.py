@@ -12,16 +12,20 @@ __all__ = ["export_parsers"]
 
 def export_parsers(sub, epilog: str) -> None:
     """`swarm-emu export`."""
-    ex = sub.add_parser("export", help="a run folder as run.mcap (Foxglove) or a rosbag2 (ROS 2)",
-                        description="--mcap (the default) writes RUN/run.mcap from the folder's scenario.yaml, trajectory.csv, "
-                        "events.jsonl, link_decisions.npy and tlogs: every vehicle's pose, the transforms, a 3D "
-                        "scene (vehicles, targets, links in range coloured by the share delivered), the formation "
-                        "metrics, the link's per-pair shares, the events as a log and the MAVLink frames, on the "
-                        "run's own clock (docs/run-folder.md).  `sim` and `up` write it themselves unless "
-                        "--no-mcap.  --rosbag2 writes RUN/rosbag2/ (sqlite3, CDR): nav_msgs/Odometry per vehicle "
-                        "on /vehicle_<id>/odom and tf2_msgs/TFMessage on /tf and /tf_static, for `ros2 bag play` "
-                        "into rviz (the rosbags library: pip install 'swarm-emu[ros]'; no ROS needed).",
-                        epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ex = sub.add_parser(
+        "export",
+        help="a run folder as run.mcap (Foxglove) or a rosbag2 (ROS 2)",
+        description="--mcap (the default) writes RUN/run.mcap from the folder's scenario.yaml, trajectory.csv, "
+        "events.jsonl, link_decisions.npy and tlogs: every vehicle's pose, the transforms, a 3D "
+        "scene (vehicles, targets, links in range coloured by the share delivered), the formation "
+        "metrics, the link's per-pair shares, the events as a log and the MAVLink frames, on the "
+        "run's own clock (docs/run-folder.md).  `sim` and `up` write it themselves unless "
+        "--no-mcap.  --rosbag2 writes RUN/rosbag2/ (sqlite3, CDR): nav_msgs/Odometry per vehicle "
+        "on /vehicle_<id>/odom and tf2_msgs/TFMessage on /tf and /tf_static, for `ros2 bag play` "
+        "into rviz (the rosbags library: pip install 'swarm-emu[ros]'; no ROS needed).",
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ex.add_argument("run", metavar="RUN", help="a run folder (the --out of sim or up)")
     ex.add_argument("--mcap", action="store_true", help="write RUN/run.mcap (the default when no format is given)")
     ex.add_argument("--rosbag2", action="store_true", help="write RUN/rosbag2/")

@@ -74,13 +74,14 @@ def _min_separation(eta: np.ndarray, during: np.ndarray) -> float | None:
     iu = np.triu_indices(p.shape[1], 1)
     best = np.inf
     for a in range(0, len(p), 256):  # (in blocks: 40 vehicles over a long window are a lot of pairs)
-        q = p[a:a + 256]
+        q = p[a : a + 256]
         best = min(best, float(np.linalg.norm(q[:, iu[0]] - q[:, iu[1]], axis=-1).min()))
     return best
 
 
-def judge(sc, t: np.ndarray, ids: list[int], eta: np.ndarray, H: np.ndarray,
-          link_windows: list[dict] | None = None) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def judge(
+    sc, t: np.ndarray, ids: list[int], eta: np.ndarray, H: np.ndarray, link_windows: list[dict] | None = None
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """(summary.json ``faults``, expectation results: one per fault that states any)."""
     if not sc.faults or len(t) == 0:
         return [], []
@@ -96,28 +97,50 @@ def judge(sc, t: np.ndarray, ids: list[int], eta: np.ndarray, H: np.ndarray,
         other_fe = _error_of(eta, H, others) if len(others) >= 2 else None
         rec_at = convergence_time(t[after], fe[after] <= tol) if after.any() else None
         rec = None if rec_at is None else max(0.0, rec_at - t1)
-        row = {"name": fault_name(f, i), "type": f.__struct_config__.tag, "t0_s": t0, "t1_s": t1, "targets": tg,
-               "formation_error_m_mean_during": float(fe[during].mean()) if during.any() else None,
-               "formation_error_m_peak_during": float(fe[during].max()) if during.any() else None,
-               "recovery_s": rec, "recovered": rec is not None,
-               "others_formation_error_m_peak_during": (float(other_fe[during].max())
-                                                        if other_fe is not None and during.any() else None),
-               "drift_m_peak_during": _drift(eta, during),
-               "min_separation_m_during": _min_separation(eta, during),
-               "link": (link_windows[i] if link_windows and i < len(link_windows) else None)}
+        row = {
+            "name": fault_name(f, i),
+            "type": f.__struct_config__.tag,
+            "t0_s": t0,
+            "t1_s": t1,
+            "targets": tg,
+            "formation_error_m_mean_during": float(fe[during].mean()) if during.any() else None,
+            "formation_error_m_peak_during": float(fe[during].max()) if during.any() else None,
+            "recovery_s": rec,
+            "recovered": rec is not None,
+            "others_formation_error_m_peak_during": (
+                float(other_fe[during].max()) if other_fe is not None and during.any() else None
+            ),
+            "drift_m_peak_during": _drift(eta, during),
+            "min_separation_m_during": _min_separation(eta, during),
+            "link": (link_windows[i] if link_windows and i < len(link_windows) else None),
+        }
         out.append(row)
         e = f.expect
         checks = []
         if e.recovers_within_s is not None:
-            checks.append(("recovers_within_s", e.recovers_within_s, rec, rec is not None and rec <= e.recovers_within_s))
+            checks.append(
+                ("recovers_within_s", e.recovers_within_s, rec, rec is not None and rec <= e.recovers_within_s)
+            )
         if e.max_formation_error_m_during is not None:
             peak = row["formation_error_m_peak_during"]
-            checks.append(("max_formation_error_m_during", e.max_formation_error_m_during, peak,
-                           peak is not None and peak <= e.max_formation_error_m_during))
+            checks.append(
+                (
+                    "max_formation_error_m_during",
+                    e.max_formation_error_m_during,
+                    peak,
+                    peak is not None and peak <= e.max_formation_error_m_during,
+                )
+            )
         if e.others_max_formation_error_m is not None:
             peak = row["others_formation_error_m_peak_during"]
-            checks.append(("others_max_formation_error_m", e.others_max_formation_error_m, peak,
-                           peak is None or peak <= e.others_max_formation_error_m))
+            checks.append(
+                (
+                    "others_max_formation_error_m",
+                    e.others_max_formation_error_m,
+                    peak,
+                    peak is None or peak <= e.others_max_formation_error_m,
+                )
+            )
         if e.max_drift_m_during is not None:
             d = row["drift_m_peak_during"]
             checks.append(("max_drift_m_during", e.max_drift_m_during, d, d is not None and d <= e.max_drift_m_during))
@@ -126,8 +149,14 @@ def judge(sc, t: np.ndarray, ids: list[int], eta: np.ndarray, H: np.ndarray,
             checks.append(("min_separation_m", e.min_separation_m, d, d is None or d >= e.min_separation_m))
         if checks:
             row["expectations"] = [{"name": n, "expected": x, "actual": a, "passed": bool(p)} for n, x, a, p in checks]
-            cases.append({"name": f"fault {row['name']}", "expected": {n: x for n, x, _, _ in checks},
-                          "actual": {n: a for n, _, a, _ in checks}, "passed": all(p for *_, p in checks)})
+            cases.append(
+                {
+                    "name": f"fault {row['name']}",
+                    "expected": {n: x for n, x, _, _ in checks},
+                    "actual": {n: a for n, _, a, _ in checks},
+                    "passed": all(p for *_, p in checks),
+                }
+            )
     return out, cases
 
 

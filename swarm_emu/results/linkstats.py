@@ -18,8 +18,15 @@ import numpy as np
 
 from link.model import DECISION_DTYPE, REASONS
 
-__all__ = ["link_accounting", "LinkStats", "link_figures", "aoi_summary", "DECISIONS_FILE", "read_decisions",
-           "DecisionLog"]
+__all__ = [
+    "link_accounting",
+    "LinkStats",
+    "link_figures",
+    "aoi_summary",
+    "DECISIONS_FILE",
+    "read_decisions",
+    "DecisionLog",
+]
 
 DECISIONS_FILE = "link_decisions.npy"
 _DELIVERED, _ARRIVAL = REASONS.index("delivered"), REASONS.index("out_of_range_at_arrival")
@@ -66,7 +73,7 @@ class DecisionLog:
                 block = f.read(min(left, size << 19))
                 if len(block) < size:
                     break
-                block = block[:len(block) // size * size]
+                block = block[: len(block) // size * size]
                 raw.write(block)
                 left -= len(block)
                 self.n += len(block) // size
@@ -78,8 +85,9 @@ class DecisionLog:
             return None
         self._raw.close()
         with open(self.path, "wb") as out:
-            np.lib.format.write_array_header_1_0(out, {"descr": np.lib.format.dtype_to_descr(DECISION_DTYPE),
-                                                       "fortran_order": False, "shape": (self.n,)})
+            np.lib.format.write_array_header_1_0(
+                out, {"descr": np.lib.format.dtype_to_descr(DECISION_DTYPE), "fortran_order": False, "shape": (self.n,)}
+            )
             with open(self._raw_path, "rb") as raw:
                 while block := raw.read(1 << 24):
                     out.write(block)
@@ -114,7 +122,7 @@ class LinkStats:
         if ok.any():
             self._delays.append(((src[ok] * 256 + dst[ok]).astype(np.int32), rec["delay_s"][ok].astype(np.float64)))
             if self._n_scatter < _SCATTER:
-                pts = np.stack([rec["distance_m"][ok], rec["delay_s"][ok]], axis=1)[:_SCATTER - self._n_scatter]
+                pts = np.stack([rec["distance_m"][ok], rec["delay_s"][ok]], axis=1)[: _SCATTER - self._n_scatter]
                 self._scatter.append(pts)
                 self._n_scatter += len(pts)
 
@@ -152,7 +160,8 @@ class LinkStats:
             dl = groups.get(s * 256 + d)
             delivered = c.get("delivered", 0)
             pairs[f"{s}->{d}"] = {
-                "frames": n, "delivered": delivered,
+                "frames": n,
+                "delivered": delivered,
                 "dropped": {k: v for k, v in sorted(c.items()) if k != "delivered" and v},
                 "delivery_ratio": delivered / n if n else None,
                 "delay_p50_ms": 1e3 * float(np.percentile(dl, 50)) if dl is not None else None,
@@ -161,11 +170,15 @@ class LinkStats:
         total = self.fates.sum(axis=(0, 1))
         n = int(total.sum())
         dropped = {REASONS[r]: int(v) for r, v in enumerate(total) if r != _DELIVERED and v}
-        return {"frames": n, "delivered": int(total[_DELIVERED]), "dropped": dict(sorted(dropped.items())),
-                "delivery_ratio": int(total[_DELIVERED]) / n if n else None,
-                "delay_p50_ms": 1e3 * float(np.percentile(delays, 50)) if len(delays) else None,
-                "delay_p99_ms": 1e3 * float(np.percentile(delays, 99)) if len(delays) else None,
-                "pairs": pairs}
+        return {
+            "frames": n,
+            "delivered": int(total[_DELIVERED]),
+            "dropped": dict(sorted(dropped.items())),
+            "delivery_ratio": int(total[_DELIVERED]) / n if n else None,
+            "delay_p50_ms": 1e3 * float(np.percentile(delays, 50)) if len(delays) else None,
+            "delay_p99_ms": 1e3 * float(np.percentile(delays, 99)) if len(delays) else None,
+            "pairs": pairs,
+        }
 
 
 def aoi_summary(aoi_by_receiver: dict[int, dict[int, Any]]) -> dict[str, Any]:
@@ -181,15 +194,21 @@ def aoi_summary(aoi_by_receiver: dict[int, dict[int, Any]]) -> dict[str, Any]:
                 pairs[f"{s}->{r}"] = v
             elif len(v):
                 a = np.asarray(v)
-                pairs[f"{s}->{r}"] = {"n": int(a.size), "mean_s": float(a.mean()), "p99_s": float(np.percentile(a, 99)),
-                                      "max_s": float(a.max())}
+                pairs[f"{s}->{r}"] = {
+                    "n": int(a.size),
+                    "mean_s": float(a.mean()),
+                    "p99_s": float(np.percentile(a, 99)),
+                    "max_s": float(a.max()),
+                }
     if not pairs:
         return {"mean_s": None, "p99_s": None, "max_s": None, "pairs": pairs}
     n = sum(p["n"] for p in pairs.values())
-    return {"mean_s": sum(p["mean_s"] * p["n"] for p in pairs.values()) / n,
-            "p99_s": max((p["p99_s"] for p in pairs.values() if p["p99_s"] is not None), default=None),
-            "max_s": max(p["max_s"] for p in pairs.values()),
-            "pairs": pairs}
+    return {
+        "mean_s": sum(p["mean_s"] * p["n"] for p in pairs.values()) / n,
+        "p99_s": max((p["p99_s"] for p in pairs.values() if p["p99_s"] is not None), default=None),
+        "max_s": max(p["max_s"] for p in pairs.values()),
+        "pairs": pairs,
+    }
 
 
 def link_figures(folder: Path, stats: LinkStats, ids: list[int]) -> list[Path]:
@@ -261,5 +280,11 @@ def link_accounting(sent: dict[int, int], heard: dict[int, dict[int, dict[str, i
             pairs[f"{j}->{i}"] = row
             for k, v in row.items():
                 totals[k] = totals.get(k, 0) + v
-    return {"balanced": not unbalanced, "unbalanced": unbalanced, "admitted_over_sent": over, "sent": {str(k): v for k, v in sorted(sent.items())},
-            "totals": totals, "pairs": pairs}
+    return {
+        "balanced": not unbalanced,
+        "unbalanced": unbalanced,
+        "admitted_over_sent": over,
+        "sent": {str(k): v for k, v in sorted(sent.items())},
+        "totals": totals,
+        "pairs": pairs,
+    }

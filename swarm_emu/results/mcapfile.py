@@ -40,39 +40,96 @@ _VEC = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
 _QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
 _POSE = {"type": "object", "properties": {"position": _VEC, "orientation": _QUAT}}
 _COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in ("r", "g", "b", "a")}}
-_TRANSFORM = {"type": "object", "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
-                                               "child_frame_id": {"type": "string"}, "translation": _VEC,
-                                               "rotation": _QUAT}}
+_TRANSFORM = {
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": _VEC,
+        "rotation": _QUAT,
+    },
+}
 _SPHERE = {"type": "object", "properties": {"pose": _POSE, "size": _VEC, "color": _COLOR}}
-_LINE = {"type": "object", "properties": {"type": {"type": "integer"}, "pose": _POSE, "thickness": {"type": "number"},
-                                          "scale_invariant": {"type": "boolean"},
-                                          "points": {"type": "array", "items": _VEC},
-                                          "color": _COLOR, "colors": {"type": "array", "items": _COLOR},
-                                          "indices": {"type": "array", "items": {"type": "integer"}}}}
-_ENTITY = {"type": "object", "properties": {
-    "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"}, "lifetime": _TIME,
-    "frame_locked": {"type": "boolean"}, "spheres": {"type": "array", "items": _SPHERE},
-    "lines": {"type": "array", "items": _LINE}}}
+_LINE = {
+    "type": "object",
+    "properties": {
+        "type": {"type": "integer"},
+        "pose": _POSE,
+        "thickness": {"type": "number"},
+        "scale_invariant": {"type": "boolean"},
+        "points": {"type": "array", "items": _VEC},
+        "color": _COLOR,
+        "colors": {"type": "array", "items": _COLOR},
+        "indices": {"type": "array", "items": {"type": "integer"}},
+    },
+}
+_ENTITY = {
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "frame_id": {"type": "string"},
+        "id": {"type": "string"},
+        "lifetime": _TIME,
+        "frame_locked": {"type": "boolean"},
+        "spheres": {"type": "array", "items": _SPHERE},
+        "lines": {"type": "array", "items": _LINE},
+    },
+}
 SCHEMAS: dict[str, dict[str, Any]] = {
-    "foxglove.PoseInFrame": {"type": "object", "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
-                                                              "pose": _POSE}},
-    "foxglove.FrameTransforms": {"type": "object", "properties": {"transforms": {"type": "array",
-                                                                                 "items": _TRANSFORM}}},
-    "foxglove.SceneUpdate": {"type": "object", "properties": {"deletions": {"type": "array"},
-                                                              "entities": {"type": "array", "items": _ENTITY}}},
-    "foxglove.Log": {"type": "object", "properties": {"timestamp": _TIME, "level": {"type": "integer"},
-                                                      "message": {"type": "string"}, "name": {"type": "string"},
-                                                      "file": {"type": "string"}, "line": {"type": "integer"}}},
-    "swarm_emu.Metrics": {"type": "object", "properties": {"timestamp": _TIME,
-                                                           "formation_error_m": {"type": "number"},
-                                                           "velocity_spread_mps": {"type": "number"},
-                                                           "attitude_spread_rad": {"type": "number"}}},
-    "swarm_emu.LinkPairs": {"type": "object", "properties": {
-        "timestamp": _TIME, "window_s": {"type": "number"},
-        "pairs": {"type": "array", "items": {"type": "object", "properties": {
-            "src": {"type": "integer"}, "dst": {"type": "integer"}, "sent": {"type": "integer"},
-            "delivered": {"type": "integer"}, "share": {"type": "number"}}}},
-        "dropped": {"type": "object", "additionalProperties": {"type": "integer"}}}},
+    "foxglove.PoseInFrame": {
+        "type": "object",
+        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
+    },
+    "foxglove.FrameTransforms": {
+        "type": "object",
+        "properties": {"transforms": {"type": "array", "items": _TRANSFORM}},
+    },
+    "foxglove.SceneUpdate": {
+        "type": "object",
+        "properties": {"deletions": {"type": "array"}, "entities": {"type": "array", "items": _ENTITY}},
+    },
+    "foxglove.Log": {
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "level": {"type": "integer"},
+            "message": {"type": "string"},
+            "name": {"type": "string"},
+            "file": {"type": "string"},
+            "line": {"type": "integer"},
+        },
+    },
+    "swarm_emu.Metrics": {
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "formation_error_m": {"type": "number"},
+            "velocity_spread_mps": {"type": "number"},
+            "attitude_spread_rad": {"type": "number"},
+        },
+    },
+    "swarm_emu.LinkPairs": {
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "window_s": {"type": "number"},
+            "pairs": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": {
+                        "src": {"type": "integer"},
+                        "dst": {"type": "integer"},
+                        "sent": {"type": "integer"},
+                        "delivered": {"type": "integer"},
+                        "share": {"type": "number"},
+                    },
+                },
+            },
+            "dropped": {"type": "object", "additionalProperties": {"type": "integer"}},
+        },
+    },
 }
 # world (z up, as Foxglove's 3D panel draws) -> ned: half a turn about (x + y) / sqrt(2) swaps x and y, flips z
 _WORLD_TO_NED = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
@@ -86,8 +143,15 @@ def quaternion_ned(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.n
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
+    return np.stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ],
+        axis=-1,
+    )
 
 
 def _stamp(ns: int) -> dict[str, int]:
@@ -152,7 +216,7 @@ def tlog_frames(path: Path) -> Iterator[tuple[int, bytes]]:
     except (FileRefused, OSError):
         return
     for us, j, n in tlog_index(data):
-        yield us, data[j:j + n]
+        yield us, data[j : j + n]
 
 
 def _share_color(share: float | None) -> dict[str, float]:
@@ -203,8 +267,9 @@ class _Out:
                 sid, enc = 0, "mavlink2"
             else:
                 if schema not in self.schemas:
-                    self.schemas[schema] = self.w.register_schema(schema, "jsonschema",
-                                                                  json.dumps(SCHEMAS[schema]).encode())
+                    self.schemas[schema] = self.w.register_schema(
+                        schema, "jsonschema", json.dumps(SCHEMAS[schema]).encode()
+                    )
                 sid, enc = self.schemas[schema], "json"
             self.channels[topic] = self.w.register_channel(topic, enc, sid, metadata=dict(meta))
         return self.channels[topic]
@@ -229,24 +294,40 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
     real_time = origin != LOCKSTEP_EPOCH_UNIX_S * 1_000_000_000
     scale = _wall_scale(events, wall0, real_time, float(t[-1]) if len(t) else 0.0)
     dec_path = path / "link_decisions.npy"
-    windows = _pair_windows(read_decisions(dec_path) if dec_path.exists() else None,
-                            float(t[-1]) if len(t) else 0.0)
-    streams: list[Iterable[_Message]] = [_samples(sc, origin, t, ids, eta, eta_dot, windows),
-               ((origin + int(round((i + 1) * LINK_WINDOW_S * 1e9)), "/link/pairs", "swarm_emu.LinkPairs",
-                 {"timestamp": _stamp(origin + int(round((i + 1) * LINK_WINDOW_S * 1e9))),
-                  "window_s": LINK_WINDOW_S, **w}) for i, w in enumerate(windows)),
-               sorted((_log(e, origin + int(round(_event_t(e, sc.h_s, wall0, scale) * 1e9))) for e in events),
-                      key=lambda m: m[0])]
+    windows = _pair_windows(read_decisions(dec_path) if dec_path.exists() else None, float(t[-1]) if len(t) else 0.0)
+    streams: list[Iterable[_Message]] = [
+        _samples(sc, origin, t, ids, eta, eta_dot, windows),
+        (
+            (
+                origin + int(round((i + 1) * LINK_WINDOW_S * 1e9)),
+                "/link/pairs",
+                "swarm_emu.LinkPairs",
+                {
+                    "timestamp": _stamp(origin + int(round((i + 1) * LINK_WINDOW_S * 1e9))),
+                    "window_s": LINK_WINDOW_S,
+                    **w,
+                },
+            )
+            for i, w in enumerate(windows)
+        ),
+        sorted(
+            (_log(e, origin + int(round(_event_t(e, sc.h_s, wall0, scale) * 1e9))) for e in events), key=lambda m: m[0]
+        ),
+    ]
     streams += [_frames(path, vid) for vid in ids]
     part = path / (MCAP_FILE + ".part")
     with open(part, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="", library="swarm-emu")
         out = _Out(w)
-        for name, kind in (("/tf", "foxglove.FrameTransforms"), ("/scene", "foxglove.SceneUpdate"),
-                           ("/swarm/metrics", "swarm_emu.Metrics"), ("/link/pairs", "swarm_emu.LinkPairs"),
-                           ("/events", "foxglove.Log")):  # (every channel declared, even with no message:
-            out.channel(name, kind)                       # an ideal link has no decisions to share out)
+        for name, kind in (
+            ("/tf", "foxglove.FrameTransforms"),
+            ("/scene", "foxglove.SceneUpdate"),
+            ("/swarm/metrics", "swarm_emu.Metrics"),
+            ("/link/pairs", "swarm_emu.LinkPairs"),
+            ("/events", "foxglove.Log"),
+        ):  # (every channel declared, even with no message:
+            out.channel(name, kind)  # an ideal link has no decisions to share out)
         for vid in ids:
             out.channel(f"/vehicle/{vid}/pose", "foxglove.PoseInFrame")
             out.channel(f"/vehicle/{vid}/mavlink", None, format=f"MAVLink 2 frames of vehicle-{vid}.tlog")
@@ -265,13 +346,30 @@ def _frames(path: Path, vid: int) -> Iterator[_Message]:
 def _log(e: dict[str, Any], n_e: int) -> _Message:
     name = str(e.get("event", "event"))
     level = _LEVELS["warning"] if any(w in name for w in _WARN) else _LEVELS["info"]
-    return (n_e, "/events", "foxglove.Log", {
-        "timestamp": _stamp(n_e), "level": level, "name": name, "file": "events.jsonl", "line": 0,
-        "message": json.dumps({k: v for k, v in e.items() if k != "event"}, default=str)})
+    return (
+        n_e,
+        "/events",
+        "foxglove.Log",
+        {
+            "timestamp": _stamp(n_e),
+            "level": level,
+            "name": name,
+            "file": "events.jsonl",
+            "line": 0,
+            "message": json.dumps({k: v for k, v in e.items() if k != "event"}, default=str),
+        },
+    )
 
 
-def _samples(sc: Any, origin: int, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray,
-             windows: list[dict[str, Any]]) -> Iterator[_Message]:
+def _samples(
+    sc: Any,
+    origin: int,
+    t: np.ndarray,
+    ids: list[int],
+    eta: np.ndarray,
+    eta_dot: np.ndarray,
+    windows: list[dict[str, Any]],
+) -> Iterator[_Message]:
     """The poses, transforms, metrics and scenes, sample after sample."""
     if not len(t):
         return
@@ -279,9 +377,22 @@ def _samples(sc: Any, origin: int, t: np.ndarray, ids: list[int], eta: np.ndarra
     H = sc.offsets[[i - 1 for i in ids]]
     q = quaternion_ned(eta[..., 3], eta[..., 4], eta[..., 5])
     fe, vs, at = spreads(eta, eta_dot, H)
-    yield (int(ns[0]), "/tf", "foxglove.FrameTransforms", {"transforms": [
-        {"timestamp": _stamp(int(ns[0])), "parent_frame_id": "world", "child_frame_id": "ned",
-         "translation": _vec((0, 0, 0)), "rotation": _WORLD_TO_NED}]})
+    yield (
+        int(ns[0]),
+        "/tf",
+        "foxglove.FrameTransforms",
+        {
+            "transforms": [
+                {
+                    "timestamp": _stamp(int(ns[0])),
+                    "parent_frame_id": "world",
+                    "child_frame_id": "ned",
+                    "translation": _vec((0, 0, 0)),
+                    "rotation": _WORLD_TO_NED,
+                }
+            ]
+        },
+    )
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
     every = max(1, int(round(1.0 / (SCENE_HZ * max(dt, 1e-9)))))
     for k in range(len(t)):
@@ -289,34 +400,72 @@ def _samples(sc: Any, origin: int, t: np.ndarray, ids: list[int], eta: np.ndarra
         tfs = []
         for j, vid in enumerate(ids):
             pos, rot = _vec(eta[k, j, :3]), dict(zip("xyzw", map(float, q[k, j])))
-            yield (n_k, f"/vehicle/{vid}/pose", "foxglove.PoseInFrame",
-                   {"timestamp": stamp, "frame_id": "ned", "pose": {"position": pos, "orientation": rot}})
-            tfs.append({"timestamp": stamp, "parent_frame_id": "ned", "child_frame_id": f"vehicle_{vid}",
-                        "translation": pos, "rotation": rot})
+            yield (
+                n_k,
+                f"/vehicle/{vid}/pose",
+                "foxglove.PoseInFrame",
+                {"timestamp": stamp, "frame_id": "ned", "pose": {"position": pos, "orientation": rot}},
+            )
+            tfs.append(
+                {
+                    "timestamp": stamp,
+                    "parent_frame_id": "ned",
+                    "child_frame_id": f"vehicle_{vid}",
+                    "translation": pos,
+                    "rotation": rot,
+                }
+            )
         yield (n_k, "/tf", "foxglove.FrameTransforms", {"transforms": tfs})
-        yield (n_k, "/swarm/metrics", "swarm_emu.Metrics", {
-            "timestamp": stamp, "formation_error_m": float(fe[k]), "velocity_spread_mps": float(vs[k]),
-            "attitude_spread_rad": float(at[k])})
+        yield (
+            n_k,
+            "/swarm/metrics",
+            "swarm_emu.Metrics",
+            {
+                "timestamp": stamp,
+                "formation_error_m": float(fe[k]),
+                "velocity_spread_mps": float(vs[k]),
+                "attitude_spread_rad": float(at[k]),
+            },
+        )
         if k % every == 0 or k == len(t) - 1:
             win = windows[min(len(windows) - 1, int(t[k] // LINK_WINDOW_S))] if windows else None
             yield (n_k, "/scene", "foxglove.SceneUpdate", _scene(sc, stamp, ids, eta[k], H, win))
 
 
-def _scene(sc: Any, stamp: dict[str, int], ids: list[int], eta_k: np.ndarray, H: np.ndarray,
-           win: dict[str, Any] | None) -> dict[str, Any]:
+def _scene(
+    sc: Any, stamp: dict[str, int], ids: list[int], eta_k: np.ndarray, H: np.ndarray, win: dict[str, Any] | None
+) -> dict[str, Any]:
     """One SceneUpdate: the vehicles, their targets (the mean virtual leader + H_i), the pairs in range."""
     p = eta_k[:, :3]
     leader = (p - H).mean(axis=0)
     ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     range_m = float(sc.link_spec.default.range_m) if sc.link_spec.default.range_m is not None else None
-    spheres = [{"pose": {"position": _vec(x), "orientation": ident}, "size": _vec((1.5, 1.5, 1.5)),
-                "color": {"r": 0.1, "g": 0.4, "b": 0.9, "a": 1.0}} for x in p]
-    spheres += [{"pose": {"position": _vec(leader + h), "orientation": ident}, "size": _vec((0.8, 0.8, 0.8)),
-                 "color": {"r": 1.0, "g": 0.6, "b": 0.0, "a": 0.5}} for h in H]
+    spheres = [
+        {
+            "pose": {"position": _vec(x), "orientation": ident},
+            "size": _vec((1.5, 1.5, 1.5)),
+            "color": {"r": 0.1, "g": 0.4, "b": 0.9, "a": 1.0},
+        }
+        for x in p
+    ]
+    spheres += [
+        {
+            "pose": {"position": _vec(leader + h), "orientation": ident},
+            "size": _vec((0.8, 0.8, 0.8)),
+            "color": {"r": 1.0, "g": 0.6, "b": 0.0, "a": 0.5},
+        }
+        for h in H
+    ]
     if range_m is not None and math.isfinite(range_m):
         d = 2 * range_m
-        spheres += [{"pose": {"position": _vec(x), "orientation": ident}, "size": _vec((d, d, d)),
-                     "color": {"r": 0.3, "g": 0.6, "b": 1.0, "a": 0.03}} for x in p]
+        spheres += [
+            {
+                "pose": {"position": _vec(x), "orientation": ident},
+                "size": _vec((d, d, d)),
+                "color": {"r": 0.3, "g": 0.6, "b": 1.0, "a": 0.03},
+            }
+            for x in p
+        ]
     points, colors = [], []
     pairs = {(x["src"], x["dst"]): x for x in (win or {}).get("pairs", [])}
     ia, ib = np.triu_indices(len(ids), 1)
@@ -329,13 +478,43 @@ def _scene(sc: Any, stamp: dict[str, int], ids: list[int], eta_k: np.ndarray, H:
         share = sum(x["delivered"] for x in (there, back) if x) / sent if sent else None
         points += [_vec(p[a]), _vec(p[b])]
         colors += [_share_color(share)] * 2
-    lines = [{"type": 2, "pose": {"position": _vec((0, 0, 0)), "orientation": ident}, "thickness": 0.15,
-              "scale_invariant": False, "points": points, "color": _share_color(None), "colors": colors,
-              "indices": []}] if points else []
-    return {"deletions": [], "entities": [{
-        "timestamp": stamp, "frame_id": "ned", "id": "swarm", "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False, "metadata": [{"key": "scenario", "value": str(sc.name)}], "spheres": spheres,
-        "lines": lines, "arrows": [], "cubes": [], "cylinders": [], "triangles": [], "texts": [], "models": []}]}
+    lines = (
+        [
+            {
+                "type": 2,
+                "pose": {"position": _vec((0, 0, 0)), "orientation": ident},
+                "thickness": 0.15,
+                "scale_invariant": False,
+                "points": points,
+                "color": _share_color(None),
+                "colors": colors,
+                "indices": [],
+            }
+        ]
+        if points
+        else []
+    )
+    return {
+        "deletions": [],
+        "entities": [
+            {
+                "timestamp": stamp,
+                "frame_id": "ned",
+                "id": "swarm",
+                "lifetime": {"sec": 0, "nsec": 0},
+                "frame_locked": False,
+                "metadata": [{"key": "scenario", "value": str(sc.name)}],
+                "spheres": spheres,
+                "lines": lines,
+                "arrows": [],
+                "cubes": [],
+                "cylinders": [],
+                "triangles": [],
+                "texts": [],
+                "models": [],
+            }
+        ],
+    }
 
 
 def export_mcap(path: Path) -> Path:
@@ -369,27 +548,31 @@ def draw_scene(mcap_path: Path, png: Path) -> list[float]:
     for ax, scene, title in zip(axes, (scenes[0], scenes[-1]), ("first frame", "last frame")):
         ent = scene["entities"][0]
         n = sum(1 for s in ent["spheres"] if s["color"]["a"] == 1.0)
-        p, h = (np.array([[s["pose"]["position"][a] for a in "xyz"] for s in ent["spheres"][i:i + n]])
-                for i in (0, n))
+        p, h = (
+            np.array([[s["pose"]["position"][a] for a in "xyz"] for s in ent["spheres"][i : i + n]]) for i in (0, n)
+        )
         for line in ent["lines"]:
             pts = np.array([[q[a] for a in "xz"] for q in line["points"]])
             for k in range(0, len(pts), 2):
                 c = line["colors"][k] if line["colors"] else line["color"]
-                ax.plot(pts[k:k + 2, 0], pts[k:k + 2, 1], color=(c["r"], c["g"], c["b"]), lw=0.8, alpha=0.7)
+                ax.plot(pts[k : k + 2, 0], pts[k : k + 2, 1], color=(c["r"], c["g"], c["b"]), lw=0.8, alpha=0.7)
         ax.scatter(h[:, 0], h[:, 2], s=80, facecolors="none", edgecolors="tab:orange", label="target (leader + H_i)")
         ax.scatter(p[:, 0], p[:, 2], s=30, color="tab:blue", zorder=3, label="vehicle")
         errors.append(float(np.linalg.norm(p - h, axis=1).max()))
         stamp = ent["timestamp"]
-        ax.set_title(f"{title}, t = {(stamp['sec'] - t0) + stamp['nsec'] * 1e-9:.1f} s: "
-                     f"max |p - target| {errors[-1]:.2f} m", fontsize=9)
+        ax.set_title(
+            f"{title}, t = {(stamp['sec'] - t0) + stamp['nsec'] * 1e-9:.1f} s: max |p - target| {errors[-1]:.2f} m",
+            fontsize=9,
+        )
         ax.set_xlabel("north (m)")
         ax.set_ylabel("depth (m)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.invert_yaxis()
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="best")
-    fig.suptitle(f"{Path(mcap_path).parent.name}: /scene from the side (links in range, coloured by the share "
-                 "delivered)")
+    fig.suptitle(
+        f"{Path(mcap_path).parent.name}: /scene from the side (links in range, coloured by the share delivered)"
+    )
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)

@@ -105,9 +105,15 @@ def evaluate(expect: Any, values: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def summarize(sc: Any, t: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray,
-              connectivity: dict[str, Any] | None = None, extra: dict[str, Any] | None = None,
-              H: np.ndarray | None = None) -> dict[str, Any]:
+def summarize(
+    sc: Any,
+    t: np.ndarray,
+    eta: np.ndarray,
+    eta_dot: np.ndarray,
+    connectivity: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+    H: np.ndarray | None = None,
+) -> dict[str, Any]:
     """The summary.json content of a run of scenario ``sc``; H (N, 3) of the recorded vehicles (default: all)."""
     H = sc.offsets if H is None else H
     fe, vs, at = spreads(eta, eta_dot, H)
@@ -135,8 +141,11 @@ def summarize(sc: Any, t: np.ndarray, eta: np.ndarray, eta_dot: np.ndarray,
             "predicted_scale_position": h ** ((2 - chi_v) / (1 - chi_v)),
             "predicted_scale_velocity": h ** (1 / (1 - chi_v)),
         },
-        "tolerances": {"position_m": tol.position_tol_m, "velocity_mps": tol.velocity_tol_mps,
-                       "attitude_deg": tol.attitude_tol_deg},
+        "tolerances": {
+            "position_m": tol.position_tol_m,
+            "velocity_mps": tol.velocity_tol_mps,
+            "attitude_deg": tol.attitude_tol_deg,
+        },
         "min_separation_m": min_separation(eta),
         "connectivity": connectivity or {"connected_fraction": None},
     }

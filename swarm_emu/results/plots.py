@@ -29,8 +29,14 @@ def formation_3d(path: Path, t: np.ndarray, ids, eta: np.ndarray, H: np.ndarray,
     cols = _colors(n)
     show_labels = n <= 12
     for i in range(n):
-        ax.plot(eta[:, i, 0], eta[:, i, 1], eta[:, i, 2], color=cols[i], lw=1.0,
-                label=f"AUV {ids[i]}" if show_labels else None)
+        ax.plot(
+            eta[:, i, 0],
+            eta[:, i, 1],
+            eta[:, i, 2],
+            color=cols[i],
+            lw=1.0,
+            label=f"AUV {ids[i]}" if show_labels else None,
+        )
         ax.scatter(*eta[0, i, :3], color=cols[i], marker="o", s=18)
         ax.scatter(*eta[-1, i, :3], color=cols[i], marker="s", s=24)
     final = eta[-1, :, :3]

@@ -31,8 +31,10 @@ def format_summary(summary: dict[str, Any], folder: str) -> str:
     link = summary.get("link")
     if link and link.get("frames"):
         drops = ", ".join(f"{k} {v}" for k, v in link.get("dropped", {}).items()) or "none"
-        lines.append(f"link: {link['delivered']}/{link['frames']} frames delivered ({drops}); delay p50 "
-                     f"{fmt_value(link.get('delay_p50_ms'))} ms, p99 {fmt_value(link.get('delay_p99_ms'))} ms")
+        lines.append(
+            f"link: {link['delivered']}/{link['frames']} frames delivered ({drops}); delay p50 "
+            f"{fmt_value(link.get('delay_p50_ms'))} ms, p99 {fmt_value(link.get('delay_p99_ms'))} ms"
+        )
     pl = summary.get("perfect_link")
     if pl:
         ct, pct = summary.get("convergence_time_s"), pl.get("convergence_time_s")
@@ -43,10 +45,14 @@ def format_summary(summary: dict[str, Any], folder: str) -> str:
         for e in summary["expectations"]:
             if isinstance(e["expected"], dict):  # a fault's case: one line per expectation it states
                 for k, x in e["expected"].items():
-                    lines.append(f"{e['name']:<22}{fmt_value(x):>12}{fmt_value(e['actual'].get(k)):>14}  "
-                                 f"{'PASS' if e['passed'] else 'FAIL'}  ({k})")
+                    lines.append(
+                        f"{e['name']:<22}{fmt_value(x):>12}{fmt_value(e['actual'].get(k)):>14}  "
+                        f"{'PASS' if e['passed'] else 'FAIL'}  ({k})"
+                    )
                 continue
-            lines.append(f"{e['name']:<22}{fmt_value(e['expected']):>12}{fmt_value(e['actual']):>14}  {'PASS' if e['passed'] else 'FAIL'}")
+            lines.append(
+                f"{e['name']:<22}{fmt_value(e['expected']):>12}{fmt_value(e['actual']):>14}  {'PASS' if e['passed'] else 'FAIL'}"
+            )
     for why in summary.get("unfinished", []):
         lines.append(f"unfinished: {why}")
     access = summary.get("access")

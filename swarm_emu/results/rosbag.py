@@ -36,9 +36,14 @@ def body_twist(eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.nda
     phi, theta, psi = eta[:, 3], eta[:, 4], eta[:, 5]
     cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
     # R = R_z(psi) R_y(theta) R_x(phi), body to NED (Fossen 2.18); v_body = R^T v_ned
-    R = np.stack([np.stack([cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st], -1),
-                  np.stack([sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf], -1),
-                  np.stack([-st, ct * sf, ct * cf], -1)], -2)
+    R = np.stack(
+        [
+            np.stack([cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st], -1),
+            np.stack([sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf], -1),
+            np.stack([-st, ct * sf, ct * cf], -1),
+        ],
+        -2,
+    )
     v = np.einsum("kji,kj->ki", R, eta_dot[:, :3])
     dphi, dtheta, dpsi = eta_dot[:, 3], eta_dot[:, 4], eta_dot[:, 5]
     w = np.stack([dphi - dpsi * st, dtheta * cf + dpsi * ct * sf, -dtheta * sf + dpsi * ct * cf], -1)
@@ -50,10 +55,17 @@ def _latched() -> Any:
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
     never = QosTime(sec=0, nsec=0)
-    return Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
-               durability=QosDurability.TRANSIENT_LOCAL, deadline=never, lifespan=never,
-               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=never,
-               avoid_ros_namespace_conventions=False)
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=1,
+        reliability=QosReliability.RELIABLE,
+        durability=QosDurability.TRANSIENT_LOCAL,
+        deadline=never,
+        lifespan=never,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=never,
+        avoid_ros_namespace_conventions=False,
+    )
 
 
 def export_rosbag2(path: Path, *, force: bool = False) -> Path:
@@ -93,9 +105,11 @@ def export_rosbag2(path: Path, *, force: bool = False) -> Path:
         static = w.add_connection("/tf_static", TFMessage.__msgtype__, typestore=ts, offered_qos_profiles=[_latched()])
         if len(t):
             half = math.sqrt(0.5)  # world (z up) -> ned: half a turn about (x + y) / sqrt(2)
-            root = Stamped(header=Header(stamp=stamp(int(ns[0])), frame_id="world"), child_frame_id="ned",
-                           transform=Transform(translation=Vec3(x=0.0, y=0.0, z=0.0),
-                                               rotation=Quat(x=half, y=half, z=0.0, w=0.0)))
+            root = Stamped(
+                header=Header(stamp=stamp(int(ns[0])), frame_id="world"),
+                child_frame_id="ned",
+                transform=Transform(translation=Vec3(x=0.0, y=0.0, z=0.0), rotation=Quat(x=half, y=half, z=0.0, w=0.0)),
+            )
             w.write(static, int(ns[0]), ts.serialize_cdr(TFMessage(transforms=[root]), TFMessage.__msgtype__))
         per = []
         for j, vid in enumerate(ids):
@@ -107,17 +121,25 @@ def export_rosbag2(path: Path, *, force: bool = False) -> Path:
             for j, (vid, q, v, om) in enumerate(per):
                 x, y, z = (float(a) for a in eta[k, j, :3])
                 rot = Quat(x=float(q[k, 0]), y=float(q[k, 1]), z=float(q[k, 2]), w=float(q[k, 3]))
-                msg = Odometry(header=Header(stamp=stamp(n_k), frame_id="ned"), child_frame_id=f"vehicle_{vid}",
-                               pose=PoseCov(pose=Pose(position=Point(x=x, y=y, z=z), orientation=rot),
-                                            covariance=zero_cov),
-                               twist=TwistCov(twist=Twist(linear=Vec3(x=float(v[k, 0]), y=float(v[k, 1]),
-                                                                      z=float(v[k, 2])),
-                                                          angular=Vec3(x=float(om[k, 0]), y=float(om[k, 1]),
-                                                                       z=float(om[k, 2]))),
-                                              covariance=zero_cov))
+                msg = Odometry(
+                    header=Header(stamp=stamp(n_k), frame_id="ned"),
+                    child_frame_id=f"vehicle_{vid}",
+                    pose=PoseCov(pose=Pose(position=Point(x=x, y=y, z=z), orientation=rot), covariance=zero_cov),
+                    twist=TwistCov(
+                        twist=Twist(
+                            linear=Vec3(x=float(v[k, 0]), y=float(v[k, 1]), z=float(v[k, 2])),
+                            angular=Vec3(x=float(om[k, 0]), y=float(om[k, 1]), z=float(om[k, 2])),
+                        ),
+                        covariance=zero_cov,
+                    ),
+                )
                 w.write(odom[vid], n_k, ts.serialize_cdr(msg, Odometry.__msgtype__))
-                transforms.append(Stamped(header=Header(stamp=stamp(n_k), frame_id="ned"),
-                                          child_frame_id=f"vehicle_{vid}",
-                                          transform=Transform(translation=Vec3(x=x, y=y, z=z), rotation=rot)))
+                transforms.append(
+                    Stamped(
+                        header=Header(stamp=stamp(n_k), frame_id="ned"),
+                        child_frame_id=f"vehicle_{vid}",
+                        transform=Transform(translation=Vec3(x=x, y=y, z=z), rotation=rot),
+                    )
+                )
             w.write(tf, n_k, ts.serialize_cdr(TFMessage(transforms=transforms), TFMessage.__msgtype__))
     return out

@@ -24,7 +24,20 @@ import numpy as np
 from swarm_emu.errors import InputError
 from swarm_emu.scenario import Scenario, scenario_yaml
 
-__all__ = ["RunFolder", "prepare_run_dir", "scenario_folders", "MARKER", "FOLDER_MODE", "TRAJECTORY_HEADER", "read_trajectory", "trajectory_rows", "default_run_dir", "merge_vehicle_files", "tlog_index", "MAX_RECORD_BYTES"]
+__all__ = [
+    "RunFolder",
+    "prepare_run_dir",
+    "scenario_folders",
+    "MARKER",
+    "FOLDER_MODE",
+    "TRAJECTORY_HEADER",
+    "read_trajectory",
+    "trajectory_rows",
+    "default_run_dir",
+    "merge_vehicle_files",
+    "tlog_index",
+    "MAX_RECORD_BYTES",
+]
 
 TRAJECTORY_HEADER = "t,id,x,y,z,roll,pitch,yaw,vx,vy,vz,droll,dpitch,dyaw"
 
@@ -56,8 +69,10 @@ def _jsonable(v: Any) -> Any:
 
 def trajectory_rows(t: float, ids: Iterable[int], eta: np.ndarray, eta_dot: np.ndarray) -> str:
     """CSV lines for one instant; floats in repr precision so they read back exactly."""
-    return "".join(f"{t!r},{vid},{','.join(map(repr, e))},{','.join(map(repr, v))}\n"
-                   for vid, e, v in zip(ids, np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist()))
+    return "".join(
+        f"{t!r},{vid},{','.join(map(repr, e))},{','.join(map(repr, v))}\n"
+        for vid, e, v in zip(ids, np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist())
+    )
 
 
 MARKER = ".swarm-emu-run"  # written in every run folder when it is made: --force replaces only a folder holding it
@@ -87,28 +102,34 @@ def scenario_folders(sc: Scenario) -> list[Path]:
     return out
 
 
-def prepare_run_dir(path: str | Path, *, force: bool = False, protect: Iterable[Path] = (),
-                    mode: int = FOLDER_MODE) -> Path:
+def prepare_run_dir(
+    path: str | Path, *, force: bool = False, protect: Iterable[Path] = (), mode: int = FOLDER_MODE
+) -> Path:
     """The run folder, made new (``mode``, 0700 by default) with its MARKER: an existing non-empty folder is
     refused (a previous run is never overwritten nor appended to) unless ``force``, which replaces it whole,
     and only if a run made it (it holds MARKER) and it is none of the folders ``_protected`` names.  A
     symbolic link, a file or an unwritable place is one InputError naming it."""
     p = Path(path)
     if p.is_symlink():
-        raise InputError(f"--out {p}: is a symbolic link; give the folder itself (a run never follows a link it "
-                         "would write or replace)")
+        raise InputError(
+            f"--out {p}: is a symbolic link; give the folder itself (a run never follows a link it "
+            "would write or replace)"
+        )
     if p.exists() and not p.is_dir():
         raise InputError(f"--out {p}: is a file, not a folder; give a new folder for the run")
     if p.is_dir() and any(p.iterdir()):
         if not force:
-            raise InputError(f"--out {p}: already holds a run (or other files); give a new folder, or --force to "
-                             "replace it whole")
+            raise InputError(
+                f"--out {p}: already holds a run (or other files); give a new folder, or --force to replace it whole"
+            )
         why = _protected(p.resolve(), protect)
         if why is not None:
             raise InputError(f"--out {p}: {why}; --force never replaces it: give a folder of its own for the run")
         if not (p / MARKER).is_file() or (p / MARKER).is_symlink():
-            raise InputError(f"--out {p}: holds files that no run made (no {MARKER} in it); --force replaces only "
-                             "a run folder: give a new folder, or empty this one yourself")
+            raise InputError(
+                f"--out {p}: holds files that no run made (no {MARKER} in it); --force replaces only "
+                "a run folder: give a new folder, or empty this one yourself"
+            )
         shutil.rmtree(p)
     try:
         p.mkdir(parents=True, exist_ok=True, mode=mode)
@@ -122,8 +143,7 @@ def prepare_run_dir(path: str | Path, *, force: bool = False, protect: Iterable[
 class RunFolder:
     """A run folder being written, new (see ``prepare_run_dir``).  Use as a context manager; files close on exit."""
 
-    def __init__(self, path: str | Path, *, force: bool = False, protect: Iterable[Path] = (),
-                 mode: int = FOLDER_MODE):
+    def __init__(self, path: str | Path, *, force: bool = False, protect: Iterable[Path] = (), mode: int = FOLDER_MODE):
         self.path = prepare_run_dir(path, force=force, protect=protect, mode=mode)
         self._events = open(self.path / "events.jsonl", "w", encoding="utf-8", buffering=1)
         self._t0 = time.time()
@@ -189,7 +209,7 @@ def merge_vehicle_files(files: list[Path], out: Path) -> int:
     return len(rows)
 
 
-MAX_RECORD_BYTES = 8 * 1024 ** 3  # a vehicle's tlog or receive record read back: days of 50 Hz at 40 vehicles
+MAX_RECORD_BYTES = 8 * 1024**3  # a vehicle's tlog or receive record read back: days of 50 Hz at 40 vehicles
 
 
 def tlog_index(data: bytes) -> Iterable[tuple[int, int, int]]:
@@ -208,8 +228,9 @@ def tlog_index(data: bytes) -> Iterable[tuple[int, int, int]]:
         i = j + n
 
 
-def read_trajectory(path: str | Path, ids: list[int] | None = None,
-                    hold_gaps: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def read_trajectory(
+    path: str | Path, ids: list[int] | None = None, hold_gaps: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(t (K,), ids (N,), eta (K, N, 6), eta_dot (K, N, 6)) from a trajectory.csv.
 
     ``ids`` selects vehicles (default all).  Only instants at which every
@@ -238,7 +259,7 @@ def read_trajectory(path: str | Path, ids: list[int] | None = None,
             rows = np.flatnonzero(have)
             if rows.size < 2:
                 continue
-            gap = np.flatnonzero(~have[rows[0]:rows[-1] + 1]) + rows[0]
+            gap = np.flatnonzero(~have[rows[0] : rows[-1] + 1]) + rows[0]
             if gap.size:
                 last = np.maximum.accumulate(np.where(have, np.arange(len(times)), 0))[gap]
                 eta[gap, j] = eta[last, j]

@@ -6,8 +6,19 @@ from typing import Annotated, Any, Union
 import msgspec
 from msgspec import Meta
 
-__all__ = ["Section", "num", "integer", "opt", "require", "Vec3", "Probability", "Ipv4", "HostPort", "IP_RE",
-           "check_address"]
+__all__ = [
+    "Section",
+    "num",
+    "integer",
+    "opt",
+    "require",
+    "Vec3",
+    "Probability",
+    "Ipv4",
+    "HostPort",
+    "IP_RE",
+    "check_address",
+]
 
 
 class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

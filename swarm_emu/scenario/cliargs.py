@@ -19,12 +19,20 @@ def run_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     sp.add_argument("--no-mcap", action="store_true", help="skip run.mcap (the run for Foxglove: docs/run-folder.md)")
     sp.add_argument("--junit", metavar="FILE", help="also write the expectations as JUnit XML")
-    sp.add_argument("--force", action="store_true", help="replace an existing --out folder whole (never appended "
-                    "to) if a run made it (never the current, home or scenario's folder), and write a trajectory "
-                    "larger than the usual bound")
-    sp.add_argument("--out-mode", choices=("700", "750", "755"), default="700",
-                    help="permissions of the run folder (default 700: only you; its tlogs and endpoints.json "
-                         "show where every vehicle is and how to reach it); 750: your group may read it")
+    sp.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing --out folder whole (never appended "
+        "to) if a run made it (never the current, home or scenario's folder), and write a trajectory "
+        "larger than the usual bound",
+    )
+    sp.add_argument(
+        "--out-mode",
+        choices=("700", "750", "755"),
+        default="700",
+        help="permissions of the run folder (default 700: only you; its tlogs and endpoints.json "
+        "show where every vehicle is and how to reach it); 750: your group may read it",
+    )
 
 
 _OVERRIDES = {"seed": "--seed", "duration_s": "--duration-s", "clock": "--clock"}  # key: flag
@@ -40,20 +48,29 @@ def apply_overrides(sc, args):
             sc = with_overrides(sc, flag, **{key: value})
     if getattr(args, "transport", None):
         sc = with_overrides(sc, "--transport", transport=args.transport)
-    mav = {flag: value for flag, key, value in (("--gcs", "gcs", getattr(args, "gcs", None)),
-                                                ("--base-port", "base_port", getattr(args, "base_port", None)),
-                                                ("--via", "via", getattr(args, "via", None)),
-                                                ("--gcs-control", "gcs_control", getattr(args, "gcs_control", None)))
-           if value is not None}
+    mav = {
+        flag: value
+        for flag, key, value in (
+            ("--gcs", "gcs", getattr(args, "gcs", None)),
+            ("--base-port", "base_port", getattr(args, "base_port", None)),
+            ("--via", "via", getattr(args, "via", None)),
+            ("--gcs-control", "gcs_control", getattr(args, "gcs_control", None)),
+        )
+        if value is not None
+    }
     for flag, value in mav.items():
         key = flag.removeprefix("--").replace("-", "_")
         sc = with_overrides(sc, flag, mavlink={**_plain(sc.mavlink), key: value})
     if getattr(args, "signing_key", None):
-        sc = with_overrides(sc, "--signing-key", signing={"key_file": str(Path(args.signing_key).resolve()),
-                                                           "require": sc.signing.require})
+        sc = with_overrides(
+            sc,
+            "--signing-key",
+            signing={"key_file": str(Path(args.signing_key).resolve()), "require": sc.signing.require},
+        )
     if getattr(args, "allow_publish", None):  # recorded in scenario.yaml: the run reproduces with it
-        sc = with_overrides(sc, "--allow-publish",
-                            access={"external_publish": [*sc.access.external_publish, *args.allow_publish]})
+        sc = with_overrides(
+            sc, "--allow-publish", access={"external_publish": [*sc.access.external_publish, *args.allow_publish]}
+        )
     return sc
 
 
@@ -61,4 +78,3 @@ def _plain(section) -> dict:
     import msgspec
 
     return {k: v for k, v in msgspec.to_builtins(section).items() if v is not None}
-

@@ -38,8 +38,17 @@ from typing import Annotated, ClassVar, Literal, Union, get_args
 
 from msgspec import Meta
 
-__all__ = ["FaultExpect", "Fault", "FAULT_TYPES", "LINK_FAULTS", "LIVE_LINK_FAULTS", "VEHICLE_FAULTS", "PROCESS_FAULTS",
-           "ADVERSARY_FAULTS", "UP_ONLY"]
+__all__ = [
+    "FaultExpect",
+    "Fault",
+    "FAULT_TYPES",
+    "LINK_FAULTS",
+    "LIVE_LINK_FAULTS",
+    "VEHICLE_FAULTS",
+    "PROCESS_FAULTS",
+    "ADVERSARY_FAULTS",
+    "UP_ONLY",
+]
 
 # (the section base and helpers of spec.py, which imports this module after defining them)
 from swarm_emu.scenario._base import Probability, Section, Vec3, num, opt, require
@@ -52,13 +61,18 @@ Ids = Annotated[list[Annotated[int, Meta(ge=1)]], Meta(min_length=1, description
 class FaultExpect(Section):
     """How a fault is judged (null: not judged): each a case of its own in the JUnit report."""
 
-    recovers_within_s: opt("the formation error back below convergence.position_tol_m within this long after "
-                           "the fault ends (s)", ge=0.0) = None
+    recovers_within_s: opt(
+        "the formation error back below convergence.position_tol_m within this long after the fault ends (s)", ge=0.0
+    ) = None
     max_formation_error_m_during: opt("the formation error never above this during the fault (m)", gt=0.0) = None
-    others_max_formation_error_m: opt("the vehicles the fault does not target keep their formation within this "
-                                      "during it (m)", gt=0.0) = None
-    max_drift_m_during: opt("the swarm's centroid moves at most this far from where it was when the fault began, "
-                            "during it (m): what a believed spoofer does", gt=0.0) = None
+    others_max_formation_error_m: opt(
+        "the vehicles the fault does not target keep their formation within this during it (m)", gt=0.0
+    ) = None
+    max_drift_m_during: opt(
+        "the swarm's centroid moves at most this far from where it was when the fault began, "
+        "during it (m): what a believed spoofer does",
+        gt=0.0,
+    ) = None
     min_separation_m: opt("no two vehicles closer than this during the fault (m)", gt=0.0) = None
 
 
@@ -96,13 +110,16 @@ class _ProcessFault(_Fault, kw_only=True):
 
 class Blackout(_LinkFault, tag_field="type", tag="blackout"):
     vehicles: Ids
-    direction: Annotated[Literal["rx", "tx", "both"], Meta(description="hears nothing (rx), is heard by no one "
-                                                                       "(tx), or both")] = "both"
+    direction: Annotated[
+        Literal["rx", "tx", "both"], Meta(description="hears nothing (rx), is heard by no one (tx), or both")
+    ] = "both"
 
 
 class Partition(_LinkFault, tag_field="type", tag="partition"):
-    groups: Annotated[list[Ids], Meta(min_length=1, description="groups that cannot hear each other; vehicles in "
-                                                                 "no group form one more")]
+    groups: Annotated[
+        list[Ids],
+        Meta(min_length=1, description="groups that cannot hear each other; vehicles in no group form one more"),
+    ]
 
 
 class OneWay(_LinkFault, tag_field="type", tag="one_way"):
@@ -148,8 +165,10 @@ class Stuck(_VehicleFault, tag_field="type", tag="stuck"):
     vehicles: Ids
 
 
-RestartFrom = Annotated[Literal["last", "initial"], Meta(description="the state a new process starts from: "
-                                                                     "the last one recorded, or the initial one")]
+RestartFrom = Annotated[
+    Literal["last", "initial"],
+    Meta(description="the state a new process starts from: the last one recorded, or the initial one"),
+]
 
 
 class Kill(_ProcessFault, tag_field="type", tag="kill"):
@@ -180,9 +199,17 @@ class Babble(_Adversary, tag_field="type", tag="babble"):
 
 
 class Spoof(_Adversary, tag_field="type", tag="spoof"):
-    offset_m: Union[Annotated[Vec3, Meta(description=(
-        f"the victim's own latest state moved by this (NED, m); with neither this nor at_m, {list(SPOOF_OFFSET_M)}"))],
-        None] = None
+    offset_m: Union[
+        Annotated[
+            Vec3,
+            Meta(
+                description=(
+                    f"the victim's own latest state moved by this (NED, m); with neither this nor at_m, {list(SPOOF_OFFSET_M)}"
+                )
+            ),
+        ],
+        None,
+    ] = None
     at_m: Union[Annotated[Vec3, Meta(description="or a fixed point it claims, at rest (NED, m)")], None] = None
 
     def __post_init__(self) -> None:
@@ -204,14 +231,33 @@ class Replay(_Adversary, tag_field="type", tag="replay"):
     pass
 
 
-Fault = Union[Blackout, Partition, OneWay, LossBurst, DelaySpike, Duplicate, Reorder, Thruster, Wrong, Stuck, Kill, Restart, Freeze,
-              Babble, Spoof, Replay]
+Fault = Union[
+    Blackout,
+    Partition,
+    OneWay,
+    LossBurst,
+    DelaySpike,
+    Duplicate,
+    Reorder,
+    Thruster,
+    Wrong,
+    Stuck,
+    Kill,
+    Restart,
+    Freeze,
+    Babble,
+    Spoof,
+    Replay,
+]
 
 
 def _tags(base: type, **flags) -> tuple[str, ...]:
     """The ``type`` of every fault of the union that is a ``base`` (and has these class flags), in its order."""
-    return tuple(c.__struct_config__.tag for c in get_args(Fault)
-                 if issubclass(c, base) and all(getattr(c, k) == v for k, v in flags.items()))
+    return tuple(
+        c.__struct_config__.tag
+        for c in get_args(Fault)
+        if issubclass(c, base) and all(getattr(c, k) == v for k, v in flags.items())
+    )
 
 
 # the kinds, each list derived from the one declaration above (held to link.model.FAULT_KINDS by a test)
@@ -233,17 +279,27 @@ def check_runnable(sc, mode: str) -> None:
         kind = f.__struct_config__.tag
         why = valid = None
         if mode == "sim" and kind in UP_ONLY:
-            why = ("is carried out on the vehicles' OS processes: run the scenario with `swarm-emu up` "
-                   "(sim runs every other fault)")
+            why = (
+                "is carried out on the vehicles' OS processes: run the scenario with `swarm-emu up` "
+                "(sim runs every other fault)"
+            )
             valid = ", ".join(LINK_FAULTS + VEHICLE_FAULTS)
         elif mode == "up" and kind == "freeze" and sc.clock == "lockstep":
-            why = ("needs clock: realtime (in lockstep a stopped process holds every vehicle's step; kill "
-                   "with a duration is the lockstep way to silence one)")
+            why = (
+                "needs clock: realtime (in lockstep a stopped process holds every vehicle's step; kill "
+                "with a duration is the lockstep way to silence one)"
+            )
         elif mode == "up" and kind in ADVERSARY_FAULTS and sc.transport != "mavlink":
             why = "sends datagrams to the vehicles' UDP ports: it needs transport: mavlink (or --transport mavlink)"
         if why:
             raise ScenarioError(sc.source, ("faults", i, "type"), why, value=kind, has_value=True, valid=valid)
     if sc.vehicles.external and mode == "sim":
-        raise ScenarioError(sc.source, ("vehicles", "external"), "are real vehicles: the in-process simulator has "
-                            "none to run (run the scenario with `swarm-emu up`; `sim` of the same scenario without "
-                            "vehicles.external runs the project's law for them)", value="...", has_value=True)
+        raise ScenarioError(
+            sc.source,
+            ("vehicles", "external"),
+            "are real vehicles: the in-process simulator has "
+            "none to run (run the scenario with `swarm-emu up`; `sim` of the same scenario without "
+            "vehicles.external runs the project's law for them)",
+            value="...",
+            has_value=True,
+        )

@@ -39,10 +39,14 @@ def initial_states(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
         if weak_components(n, *range_edges(pos, nominal, sc.ids)) == 1:
             break
     else:
-        raise ScenarioError(sc.source, ("vehicles", "initial", "box_m"),
-                            f"{MAX_DRAWS} draws of {n} vehicles in this box never gave a connected graph at "
-                            f"link.range_m {sc.link.range_m:g}; shrink the box or raise the range",
-                            value=[lo.tolist(), hi.tolist()], has_value=True)
+        raise ScenarioError(
+            sc.source,
+            ("vehicles", "initial", "box_m"),
+            f"{MAX_DRAWS} draws of {n} vehicles in this box never gave a connected graph at "
+            f"link.range_m {sc.link.range_m:g}; shrink the box or raise the range",
+            value=[lo.tolist(), hi.tolist()],
+            has_value=True,
+        )
     att = np.radians(ini.attitude_deg) * rng.uniform(-1, 1, size=(n, 3))
     direction = rng.normal(size=(n, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)

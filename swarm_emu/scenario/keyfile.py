@@ -34,8 +34,10 @@ def read_key(path: str | Path) -> bytes:
             return bytes.fromhex(text.decode("ascii"))
         except (UnicodeDecodeError, ValueError):
             pass
-    raise ValueError(f"{p}: a signing key file holds 32 raw bytes or 64 hex digits, not {len(data)} bytes of "
-                     "something else; `swarm-emu keygen FILE` writes one")
+    raise ValueError(
+        f"{p}: a signing key file holds 32 raw bytes or 64 hex digits, not {len(data)} bytes of "
+        "something else; `swarm-emu keygen FILE` writes one"
+    )
 
 
 def write_key(path: str | Path) -> Path:

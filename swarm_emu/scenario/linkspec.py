@@ -28,9 +28,27 @@ from swarm_emu.scenario._base import (
 from swarm_emu.scenario.faultspec import LINK_FAULTS
 from swarm_emu.scenario.stackspec import External
 
-__all__ = ["Link", "Delay", "PairDelay", "Pair", "Loss", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange",
-           "DEFAULT_SOUND_SPEED_MPS", "DEFAULT_QUEUE_FRAMES", "DEFAULT_DISTRIBUTION", "JITTER_DISTRIBUTIONS",
-           "link_spec", "pair_delay", "core_params", "fault_steps", "fault_pairs", "link_faults"]
+__all__ = [
+    "Link",
+    "Delay",
+    "PairDelay",
+    "Pair",
+    "Loss",
+    "LossNone",
+    "LossBernoulli",
+    "LossGilbertElliott",
+    "LossRange",
+    "DEFAULT_SOUND_SPEED_MPS",
+    "DEFAULT_QUEUE_FRAMES",
+    "DEFAULT_DISTRIBUTION",
+    "JITTER_DISTRIBUTIONS",
+    "link_spec",
+    "pair_delay",
+    "core_params",
+    "fault_steps",
+    "fault_pairs",
+    "link_faults",
+]
 
 DEFAULT_SOUND_SPEED_MPS = 1500.0  # sea water, when delay.acoustic
 DEFAULT_QUEUE_FRAMES = 16  # frames a modem holds while it sends, when link.bit_rate_bps
@@ -123,24 +141,46 @@ class Link(_Section):
     delay: Delay = Delay()
     loss: Loss = LossNone()
     bit_rate_bps: _opt("half-duplex modem bit rate (bit/s); null: no modem, frames take no air time", gt=0.0) = None
-    queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000, description=(
-        f"frames a modem holds while it sends, more are dropped; default {DEFAULT_QUEUE_FRAMES}, with a modem"))],
-        None] = None
+    queue_frames: Union[
+        Annotated[
+            int,
+            Meta(
+                ge=0,
+                le=100_000,
+                description=(
+                    f"frames a modem holds while it sends, more are dropped; default {DEFAULT_QUEUE_FRAMES}, with a modem"
+                ),
+            ),
+        ],
+        None,
+    ] = None
     tx_rate_hz: _opt("state frames a vehicle sends per second; null: every step", gt=0.0) = None
-    stale_after_s: _opt("how old a neighbour's state may be and still be used (s); null: see docs/scenarios.md",
-                        ge=0.0) = None
+    stale_after_s: _opt(
+        "how old a neighbour's state may be and still be used (s); null: see docs/scenarios.md", ge=0.0
+    ) = None
     pairs: list[Pair] = []
     external: Union[External, None] = None
 
     def __post_init__(self) -> None:
         if self.external is not None:  # the stack's delay and loss are what is measured, not modelled
-            for key, off in (("delay", self.delay == Delay()), ("loss", isinstance(self.loss, LossNone)),
-                             ("bit_rate_bps", self.bit_rate_bps is None), ("pairs", not self.pairs)):
-                _require(off, key, "is the stack's with link.external: it carries the frames (leave it out; "
-                         "`swarm-emu fit-link RUN` writes a model of what it did)")
+            for key, off in (
+                ("delay", self.delay == Delay()),
+                ("loss", isinstance(self.loss, LossNone)),
+                ("bit_rate_bps", self.bit_rate_bps is None),
+                ("pairs", not self.pairs),
+            ):
+                _require(
+                    off,
+                    key,
+                    "is the stack's with link.external: it carries the frames (leave it out; "
+                    "`swarm-emu fit-link RUN` writes a model of what it did)",
+                )
         if isinstance(self.loss, LossRange):
-            _require(math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m, "loss",
-                     f"the range loss ramp needs a finite range_m above its loss_start_m, not {self.range_m:g}")
+            _require(
+                math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m,
+                "loss",
+                f"the range loss ramp needs a finite range_m above its loss_start_m, not {self.range_m:g}",
+            )
         if self.bit_rate_bps is not None:
             if self.queue_frames is None:
                 force_setattr(self, "queue_frames", DEFAULT_QUEUE_FRAMES)
@@ -164,8 +204,12 @@ def _loss(loss) -> CoreLoss:
 
 
 def _delay(d: Delay) -> CoreDelay:
-    return CoreDelay(base_ms=d.base_ms, jitter_ms=d.jitter_ms, distribution=d.distribution,
-                     sound_speed_mps=d.sound_speed_mps if d.acoustic else None)
+    return CoreDelay(
+        base_ms=d.base_ms,
+        jitter_ms=d.jitter_ms,
+        distribution=d.distribution,
+        sound_speed_mps=d.sound_speed_mps if d.acoustic else None,
+    )
 
 
 def pair_delay(base: Delay, pair: Pair) -> Delay:
@@ -184,17 +228,26 @@ def pair_delay(base: Delay, pair: Pair) -> Delay:
 def core_params(link: Link, pair: Pair | None = None) -> LinkParams:
     """LinkParams of the link section, or of one of its pairs."""
     if pair is None:
-        return LinkParams(range_m=link.range_m, delay=_delay(link.delay), loss=_loss(link.loss),
-                          bit_rate_bps=link.bit_rate_bps, queue_frames=link.queue_frames)
+        return LinkParams(
+            range_m=link.range_m,
+            delay=_delay(link.delay),
+            loss=_loss(link.loss),
+            bit_rate_bps=link.bit_rate_bps,
+            queue_frames=link.queue_frames,
+        )
     bit_rate = pair.bit_rate_bps if pair.bit_rate_bps is not None else link.bit_rate_bps
     queue = pair.queue_frames if pair.queue_frames is not None else link.queue_frames
     if pair.queue_frames is not None and bit_rate is None:
         raise ValueError("queue_frames: applies only with a modem (bit_rate_bps)")
     if bit_rate is not None and queue is None:
         queue = DEFAULT_QUEUE_FRAMES
-    return LinkParams(range_m=pair.range_m if pair.range_m is not None else link.range_m,
-                      delay=_delay(pair_delay(link.delay, pair)), loss=_loss(pair.loss if pair.loss is not None else link.loss),
-                      bit_rate_bps=bit_rate, queue_frames=queue)
+    return LinkParams(
+        range_m=pair.range_m if pair.range_m is not None else link.range_m,
+        delay=_delay(pair_delay(link.delay, pair)),
+        loss=_loss(pair.loss if pair.loss is not None else link.loss),
+        bit_rate_bps=bit_rate,
+        queue_frames=queue,
+    )
 
 
 def _ids(v) -> frozenset[int] | None:
@@ -206,10 +259,12 @@ def _ids(v) -> frozenset[int] | None:
 def link_spec(link: Link, seed: int, faults=(), ids=(), h_s: float = 1.0, run_s: float = 0.0) -> LinkSpec:
     """The link model's LinkSpec of a scenario's link section, its seed, and its link faults (over the
     swarm's ``ids``, on the step grid of ``h_s``)."""
-    return LinkSpec(default=core_params(link),
-                    overrides=tuple(Override(src=_ids(p.src), dst=_ids(p.dst), params=core_params(link, p))
-                                    for p in link.pairs),
-                    seed=seed, faults=tuple(link_faults(faults, list(ids), h_s, run_s)))
+    return LinkSpec(
+        default=core_params(link),
+        overrides=tuple(Override(src=_ids(p.src), dst=_ids(p.dst), params=core_params(link, p)) for p in link.pairs),
+        seed=seed,
+        faults=tuple(link_faults(faults, list(ids), h_s, run_s)),
+    )
 
 
 def fault_steps(f, h_s: float, run_s: float) -> tuple[int, int]:
@@ -245,7 +300,14 @@ def link_faults(faults, ids: list[int], h_s: float, run_s: float) -> list[LinkFa
         if kind not in LINK_FAULTS:
             continue
         k0, k1 = fault_steps(f, h_s, run_s)
-        out.append(LinkFault(kind, (k0 - 0.5) * h_s, (k1 - 0.5) * h_s, fault_pairs(f, ids),
-                             loss=getattr(f, "loss", getattr(f, "probability", 1.0)),
-                             extra_delay_ms=getattr(f, "extra_delay_ms", getattr(f, "gap_ms", 0.0))))
+        out.append(
+            LinkFault(
+                kind,
+                (k0 - 0.5) * h_s,
+                (k1 - 0.5) * h_s,
+                fault_pairs(f, ids),
+                loss=getattr(f, "loss", getattr(f, "probability", 1.0)),
+                extra_delay_ms=getattr(f, "extra_delay_ms", getattr(f, "gap_ms", 0.0)),
+            )
+        )
     return out

@@ -36,19 +36,33 @@ from swarm_emu.scenario.yamlsrc import Source, load_yaml
 from vehicle import params
 from vehicle.formation import offsets
 
-__all__ = ["load_scenario", "parse_scenario", "scenario_to_dict", "scenario_yaml", "with_overrides", "json_schema",
-           "check", "translate", "parse_path", "resolved_yaml"]
+__all__ = [
+    "load_scenario",
+    "parse_scenario",
+    "scenario_to_dict",
+    "scenario_yaml",
+    "with_overrides",
+    "json_schema",
+    "check",
+    "translate",
+    "parse_path",
+    "resolved_yaml",
+]
 
 _AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
 _STEP = re.compile(r"\.([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
 _RULE = re.compile(r"^([a-z_]+): (.*)$", re.S)  # "key: message", as spec's section rules raise them
 _INF_OK = {"range_m"}  # keys where .inf means unlimited
 _PATTERN_HELP = {spec.NAME_RE.pattern: "1-64 characters of A-Z a-z 0-9 _ -"}
-for _t, _help in ((spec.KeyUnderRun, f"one of {spec.GRANTABLE} (ID a vehicle id); the clock, control, "
-                                   "requests and status are never granted"),
-                  (spec.Ipv4, "an IPv4 address, e.g. 127.0.0.1"),
-                  (spec.UdpEndpoint, "udpout:HOST:PORT with an IPv4 HOST (e.g. udpout:127.0.0.1:14550), or none"),
-                  (spec.Via, "HOST:PORT with an IPv4 HOST, e.g. 127.0.0.1:14700")):
+for _t, _help in (
+    (
+        spec.KeyUnderRun,
+        f"one of {spec.GRANTABLE} (ID a vehicle id); the clock, control, requests and status are never granted",
+    ),
+    (spec.Ipv4, "an IPv4 address, e.g. 127.0.0.1"),
+    (spec.UdpEndpoint, "udpout:HOST:PORT with an IPv4 HOST (e.g. udpout:127.0.0.1:14550), or none"),
+    (spec.Via, "HOST:PORT with an IPv4 HOST, e.g. 127.0.0.1:14700"),
+):
     _pattern = typing.get_args(_t)[1].pattern
     _PATTERN_HELP[_pattern] = _PATTERN_HELP[_pattern.replace("\\", "\\\\")] = _help  # (msgspec doubles backslashes)
 
@@ -84,8 +98,11 @@ def _finite(src: Source, path: tuple, v: Any) -> None:
             _finite(src, path + (i,), x)
     elif isinstance(v, float) and not math.isfinite(v):
         if math.isnan(v) or not (path and path[-1] in _INF_OK and v > 0):
-            raise src.bad(path, v, "must be a finite number" + ("" if not path or path[-1] not in _INF_OK
-                                                                 else " or .inf (unlimited)"))
+            raise src.bad(
+                path,
+                v,
+                "must be a finite number" + ("" if not path or path[-1] not in _INF_OK else " or .inf (unlimited)"),
+            )
 
 
 def parse_path(text: str | None) -> tuple:
@@ -176,12 +193,26 @@ def _choices(t: Any) -> list[str]:
 
 
 def _kind(v: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
-            dict: "a mapping", type(None): "empty (null)"}.get(type(v), type(v).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "a mapping",
+        type(None): "empty (null)",
+    }.get(type(v), type(v).__name__)
 
 
-_EXPECTED_NAMES = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
-                   "array": "a list", "object": "a mapping", "null": "empty (null)"}
+_EXPECTED_NAMES = {
+    "float": "a number",
+    "int": "an integer",
+    "str": "a string",
+    "bool": "true or false",
+    "array": "a list",
+    "object": "a mapping",
+    "null": "empty (null)",
+}
 
 
 def translate(src: Source, value: Any, text: str, root: Any = Scenario) -> ScenarioError:
@@ -195,13 +226,13 @@ def translate(src: Source, value: Any, text: str, root: Any = Scenario) -> Scena
 
     if (u := _RULE.match(msg)) and u.group(1) in _fields(t):  # a section's own rule, broken at one key
         return _at_key(src, value, path + (u.group(1),), u.group(2))
-    if (u := re.match(r"Object contains unknown field `(.+)`", msg)):
+    if u := re.match(r"Object contains unknown field `(.+)`", msg):
         key = u.group(1)
         valid = _fields(t)
         cfg = t.__struct_config__ if _is_struct(t) else None
         what = f"unknown key {key!r}" + (f" for {path[-1]} {cfg.tag_field} {cfg.tag!r}" if cfg and cfg.tag else "")
         return src.error(path + (key,), what, valid=", ".join(valid) or None, suggestion=nearest(key, valid))
-    if (u := re.match(r"Object missing required field `(.+)`", msg)):
+    if u := re.match(r"Object missing required field `(.+)`", msg):
         key = u.group(1)
         where = ".".join(map(str, path)) or "the top level"
         tag = t.__struct_config__.tag if _is_struct(t) else None
@@ -209,16 +240,21 @@ def translate(src: Source, value: Any, text: str, root: Any = Scenario) -> Scena
     if msg.startswith("Invalid enum value") or msg.startswith("Invalid value"):
         parent = _type_at(root, value, path[:-1]) if path else None
         choices = _choices(t) or _choices(parent)
-        return src.bad(path, bad, "is not a known choice", valid=", ".join(choices) or None,
-                       suggestion=nearest(bad, choices) if isinstance(bad, str) else None)
-    if (u := re.match(r"Expected `str` matching regex '(.+)'", msg)):
+        return src.bad(
+            path,
+            bad,
+            "is not a known choice",
+            valid=", ".join(choices) or None,
+            suggestion=nearest(bad, choices) if isinstance(bad, str) else None,
+        )
+    if u := re.match(r"Expected `str` matching regex '(.+)'", msg):
         return src.bad(path, bad, "is not valid", valid=_PATTERN_HELP.get(u.group(1), f"matching {u.group(1)}"))
-    if (u := re.match(r"Expected `(\w+)` ([<>]=?) (\S+)$", msg)):
+    if u := re.match(r"Expected `(\w+)` ([<>]=?) (\S+)$", msg):
         bound = float(u.group(3))
         return src.bad(path, bad, f"is out of range: must be {u.group(2)} {bound:g}")
-    if (u := re.match(r"Expected `array` of length (\d+), got (\d+)", msg)):
+    if u := re.match(r"Expected `array` of length (\d+), got (\d+)", msg):
         return src.bad(path, bad, f"must be a list of {u.group(1)} numbers, not {u.group(2)}")
-    if (u := re.match(r"Expected `(.+?)`, got `(\w+)`", msg)):
+    if u := re.match(r"Expected `(.+?)`, got `(\w+)`", msg):
         want = " or ".join(_EXPECTED_NAMES.get(w.strip(), w.strip()) for w in u.group(1).split("|"))
         shown = _fields(t)
         extra = f" with keys {', '.join(shown)}" if shown and "object" in u.group(1) else ""
@@ -241,8 +277,11 @@ def check(sc: Scenario, src: Source) -> None:
         raise src.bad(("vehicles", "initial"), f"{len(ini)} states", f"must list exactly vehicles.count = {n} states")
     f = sc.formation
     if f.offsets_m is not None and len(f.offsets_m) != n:
-        raise src.bad(("formation", "offsets_m"), f"{len(f.offsets_m)} offsets",
-                      f"must be a list of vehicles.count = {n} [x, y, z] offsets (m)")
+        raise src.bad(
+            ("formation", "offsets_m"),
+            f"{len(f.offsets_m)} offsets",
+            f"must be a list of vehicles.count = {n} [x, y, z] offsets (m)",
+        )
     if f.shape is not None:
         try:
             offsets(f.shape, n, f.unit_m)
@@ -255,12 +294,19 @@ def check(sc: Scenario, src: Source) -> None:
         if len(same):
             i, j = sorted((int(order[same[0]]), int(order[same[0] + 1])))
             at = ("formation", "offsets_m", j) if f.offsets_m is not None else ("formation",)
-            raise src.bad(at, sc.offsets[j].tolist(), f"vehicles {i + 1} and {j + 1} have the same offset: they would "
-                          "aim for one point; set formation.allow_shared_offsets: true if that is the experiment")
+            raise src.bad(
+                at,
+                sc.offsets[j].tolist(),
+                f"vehicles {i + 1} and {j + 1} have the same offset: they would "
+                "aim for one point; set formation.allow_shared_offsets: true if that is the experiment",
+            )
     link = sc.link
     if link.tx_rate_hz is not None and link.tx_rate_hz > rate:
-        raise src.bad(("link", "tx_rate_hz"), link.tx_rate_hz,
-                      f"must be <= rate_hz ({rate:g}): a vehicle sends at most once a step")
+        raise src.bad(
+            ("link", "tx_rate_hz"),
+            link.tx_rate_hz,
+            f"must be <= rate_hz ({rate:g}): a vehicle sends at most once a step",
+        )
     if sc.record.rate_hz is not None and sc.record.rate_hz > rate:
         raise src.bad(("record", "rate_hz"), sc.record.rate_hz, f"is out of range: must be <= rate_hz ({rate:g})")
     _check_faults(sc, src)
@@ -271,16 +317,23 @@ def check(sc: Scenario, src: Source) -> None:
             raise src.bad(("parameters", i, "vehicle"), p.vehicle, "is not a vehicle id", valid=f"1..{n}")
         why = params.check(p.name, p.value)
         if why is not None:
-            raise src.bad(("parameters", i, "name" if "parameter" in why or "read only" in why else "value"),
-                          p.name if "parameter" in why or "read only" in why else p.value, why)
+            raise src.bad(
+                ("parameters", i, "name" if "parameter" in why or "read only" in why else "value"),
+                p.name if "parameter" in why or "read only" in why else p.value,
+                why,
+            )
     for i, pair in enumerate(link.pairs):
         at = ("link", "pairs", i)
         for key in ("src", "dst"):
             ids = getattr(pair, key)
             for j, v in enumerate([ids] if isinstance(ids, int) else ids if isinstance(ids, list) else []):
                 if v > n:
-                    raise src.bad(at + (key,) + ((j,) if isinstance(ids, list) else ()), v, "is not a vehicle id",
-                                  valid=f"1..{n}, a list of them, or '*'")
+                    raise src.bad(
+                        at + (key,) + ((j,) if isinstance(ids, list) else ()),
+                        v,
+                        "is not a vehicle id",
+                        valid=f"1..{n}, a list of them, or '*'",
+                    )
         if pair.delay is not None:
             try:
                 pair_delay(link.delay, pair)
@@ -315,8 +368,11 @@ def _check_faults(sc: Scenario, src: Source) -> None:
                         raise src.bad(("faults", i, "groups", g, j), v, "is in two groups: groups are disjoint")
                     seen.add(v)
         if f.__struct_config__.tag == "thruster" and f.fraction > 0 and sc.limits.max_accel_mps2 is None:
-            raise src.bad(("faults", i, "fraction"), f.fraction, "cuts limits.max_accel_mps2, which is not set "
-                          "(unlimited): set it, e.g. limits: {max_accel_mps2: 1.0}")
+            raise src.bad(
+                ("faults", i, "fraction"),
+                f.fraction,
+                "cuts limits.max_accel_mps2, which is not set (unlimited): set it, e.g. limits: {max_accel_mps2: 1.0}",
+            )
 
 
 def _check_mavlink(sc: Scenario, src: Source) -> None:
@@ -324,27 +380,47 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
     (its path made absolute, from the scenario's folder, so a vehicle process finds it too)."""
     m, n = sc.mavlink, sc.count
     if m.base_port is not None and m.base_port + n > 65535:
-        raise src.bad(("mavlink", "base_port"), m.base_port, f"leaves no room for {n} vehicles (base_port + id "
-                      "must be a port <= 65535)")
+        raise src.bad(
+            ("mavlink", "base_port"),
+            m.base_port,
+            f"leaves no room for {n} vehicles (base_port + id must be a port <= 65535)",
+        )
     if m.via is not None and sc.transport != "mavlink":
         raise src.bad(("mavlink", "via"), m.via, "applies only with transport: mavlink (frames over UDP)")
     ext = sc.link.external
     if ext is not None:
         if ext.zenoh and ext.truth_to is not None:
-            raise src.bad(("link", "external", "truth_to"), ext.truth_to, "is the UDP form's: with zenoh: true the "
-                          "truth feed is on swarm/<run>/<id>/truth (subscribe to swarm/<run>/*/truth)")
+            raise src.bad(
+                ("link", "external", "truth_to"),
+                ext.truth_to,
+                "is the UDP form's: with zenoh: true the "
+                "truth feed is on swarm/<run>/<id>/truth (subscribe to swarm/<run>/*/truth)",
+            )
         if ext.zenoh and sc.transport != "zenoh":
-            raise src.bad(("link", "external", "zenoh"), True, "hands the frames to a stack on Zenoh keys: it "
-                          "needs transport: zenoh (or --transport zenoh)")
+            raise src.bad(
+                ("link", "external", "zenoh"),
+                True,
+                "hands the frames to a stack on Zenoh keys: it needs transport: zenoh (or --transport zenoh)",
+            )
         if not ext.zenoh and sc.transport != "mavlink":
-            raise src.bad(("link", "external"), "...", "hands the frames to a stack over UDP: it needs transport: "
-                          "mavlink (or --transport mavlink)")
+            raise src.bad(
+                ("link", "external"),
+                "...",
+                "hands the frames to a stack over UDP: it needs transport: mavlink (or --transport mavlink)",
+            )
         if sc.clock != "realtime":
-            raise src.bad(("link", "external"), "...", "needs clock: realtime (in lockstep a vehicle waits for "
-                          "every neighbour's frame, and a stack may drop it)")
+            raise src.bad(
+                ("link", "external"),
+                "...",
+                "needs clock: realtime (in lockstep a vehicle waits for "
+                "every neighbour's frame, and a stack may drop it)",
+            )
         if m.via is not None:
-            raise src.bad(("mavlink", "via"), m.via, "is link.external's to say with a stack in the loop: "
-                          "give link.external.send_to instead")
+            raise src.bad(
+                ("mavlink", "via"),
+                m.via,
+                "is link.external's to say with a stack in the loop: give link.external.send_to instead",
+            )
     _check_swarm_link(sc, src)
     check_members(sc, src)
     check_placement(sc, src)
@@ -367,26 +443,48 @@ def _check_swarm_link(sc: Scenario, src: Source) -> None:
     sl, ext, at = sc.mavlink.swarm_link, sc.link.external, ("mavlink", "swarm_link")
     if sl is None:
         if ext is not None and ext.swarm_link:
-            raise src.bad(("link", "external", "swarm_link"), True, "says the stack is on the far end of each "
-                          "vehicle's swarm link, but mavlink.swarm_link is not set", valid="mavlink: {swarm_link: "
-                          "{endpoint: 'serial:{radio}/{id}:57600'}}")
+            raise src.bad(
+                ("link", "external", "swarm_link"),
+                True,
+                "says the stack is on the far end of each vehicle's swarm link, but mavlink.swarm_link is not set",
+                valid="mavlink: {swarm_link: {endpoint: 'serial:{radio}/{id}:57600'}}",
+            )
         return
     if sc.transport != "mavlink":
-        raise src.bad(("transport",), str(sc.transport), "carries no frame over mavlink.swarm_link: it needs "
-                      "transport: mavlink (or --transport mavlink)")
+        raise src.bad(
+            ("transport",),
+            str(sc.transport),
+            "carries no frame over mavlink.swarm_link: it needs transport: mavlink (or --transport mavlink)",
+        )
     if sc.clock != "realtime":
-        raise src.bad(at, "...", "needs clock: realtime (a line paced to its capacity drops frames; in lockstep a "
-                      "vehicle waits for every neighbour's)")
+        raise src.bad(
+            at,
+            "...",
+            "needs clock: realtime (a line paced to its capacity drops frames; in lockstep a "
+            "vehicle waits for every neighbour's)",
+        )
     if sc.mavlink.via is not None:
-        raise src.bad(("mavlink", "via"), sc.mavlink.via, "is the UDP swarm link's router: with mavlink.swarm_link "
-                      "the far end of each vehicle's stream carries its frames")
+        raise src.bad(
+            ("mavlink", "via"),
+            sc.mavlink.via,
+            "is the UDP swarm link's router: with mavlink.swarm_link "
+            "the far end of each vehicle's stream carries its frames",
+        )
     if ext is not None and not ext.swarm_link:
-        raise src.bad(("link", "external"), "...", "with mavlink.swarm_link the stack is on the far end of each "
-                      "vehicle's stream: give link.external: {swarm_link: true} (and truth_to, if it takes one)")
+        raise src.bad(
+            ("link", "external"),
+            "...",
+            "with mavlink.swarm_link the stack is on the far end of each "
+            "vehicle's stream: give link.external: {swarm_link: true} (and truth_to, if it takes one)",
+        )
     for name in sl.endpoints:
         if not (name.isdigit() and 1 <= int(name) <= sc.count):
-            raise src.bad(at + ("endpoints", name), sl.endpoints[name], f"is under {name!r}, not a vehicle id",
-                          valid=f"1..{sc.count}")
+            raise src.bad(
+                at + ("endpoints", name),
+                sl.endpoints[name],
+                f"is under {name!r}, not a vehicle id",
+                valid=f"1..{sc.count}",
+            )
     seen: dict[str, int] = {}
     for vid in sc.ids:
         where = at + (("endpoints", str(vid)) if str(vid) in sl.endpoints else ("endpoint",))
@@ -396,8 +494,12 @@ def _check_swarm_link(sc: Scenario, src: Source) -> None:
             raise src.bad(where, sl.template(vid), f"vehicle {vid}: {e}") from None
         own = ep.serial()[0] if ep.kind == "serial" else f"{ep.kind}:{ep.host}:{ep.port}"
         if own in seen:
-            raise src.bad(where, sl.template(vid), f"gives vehicle {vid} the endpoint of vehicle {seen[own]} ({own}): "
-                          "each vehicle needs its own (use {id} or {N+id})")
+            raise src.bad(
+                where,
+                sl.template(vid),
+                f"gives vehicle {vid} the endpoint of vehicle {seen[own]} ({own}): "
+                "each vehicle needs its own (use {id} or {N+id})",
+            )
         seen[own] = vid
 
 

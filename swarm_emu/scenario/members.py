@@ -37,11 +37,18 @@ def check_members(sc: Scenario, src: Source) -> None:
         except ValueError as e:
             raise src.bad(at + ("endpoint",), m.endpoint, str(e)) from None
         if ep.kind not in MEMBER_KINDS:
-            raise src.bad(at + ("endpoint",), m.endpoint, "is not where a vehicle's MAVLink can come from",
-                          valid=", ".join(MEMBER_KINDS))
+            raise src.bad(
+                at + ("endpoint",),
+                m.endpoint,
+                "is not where a vehicle's MAVLink can come from",
+                valid=", ".join(MEMBER_KINDS),
+            )
         if sc.clock != "realtime":
-            raise src.bad(at, "...", "needs clock: realtime (a real vehicle keeps its own time: it cannot wait "
-                          "for the swarm's lockstep)")
+            raise src.bad(
+                at,
+                "...",
+                "needs clock: realtime (a real vehicle keeps its own time: it cannot wait for the swarm's lockstep)",
+            )
 
 
 HOST_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -53,13 +60,14 @@ def check_placement(sc: Scenario, src: Source) -> None:
     seen: dict[int, str] = {}
     for host, ids in sc.placement.items():
         if not HOST_NAME.match(str(host)):
-            raise src.bad(("placement",), host, "is not a host name", valid="1-64 of A-Z a-z 0-9 _ - (a worker's --name)")
+            raise src.bad(
+                ("placement",), host, "is not a host name", valid="1-64 of A-Z a-z 0-9 _ - (a worker's --name)"
+            )
         if not isinstance(ids, list) or not ids:
             raise src.bad(("placement", host), ids, "must be a list of the vehicle ids this host runs, e.g. [1, 2, 3]")
         for i, v in enumerate(ids):
             if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= sc.count:
-                raise src.bad(("placement", host, i), v, "is not a vehicle id of the formation",
-                              valid=f"1..{sc.count}")
+                raise src.bad(("placement", host, i), v, "is not a vehicle id of the formation", valid=f"1..{sc.count}")
             if v in seen:
                 raise src.bad(("placement", host, i), v, f"is placed on {seen[v]} already: a vehicle runs on one host")
             seen[v] = host

@@ -13,9 +13,17 @@ from typing import Any
 
 __all__ = ["reference_markdown"]
 
-_BOUNDS = (("minimum", ">= {}"), ("exclusiveMinimum", "> {}"), ("maximum", "<= {}"), ("exclusiveMaximum", "< {}"),
-           ("minLength", "at least {} characters"), ("maxLength", "at most {} characters"),
-           ("minItems", "at least {} items"), ("maxItems", "at most {} items"), ("pattern", "matches `{}`"))
+_BOUNDS = (
+    ("minimum", ">= {}"),
+    ("exclusiveMinimum", "> {}"),
+    ("maximum", "<= {}"),
+    ("exclusiveMaximum", "< {}"),
+    ("minLength", "at least {} characters"),
+    ("maxLength", "at most {} characters"),
+    ("minItems", "at least {} items"),
+    ("maxItems", "at most {} items"),
+    ("pattern", "matches `{}`"),
+)
 
 
 def _ref(node: dict[str, Any]) -> str | None:
@@ -47,8 +55,14 @@ def _type(node: dict[str, Any]) -> str:
         return "list"
     if t == "object" and isinstance(node.get("additionalProperties"), dict):
         return f"mapping to {_type(node['additionalProperties'])}"
-    return {"number": "number", "integer": "integer", "string": "string", "boolean": "true or false",
-            "null": "null", "object": "mapping"}.get(str(t), str(t) if t else "any")
+    return {
+        "number": "number",
+        "integer": "integer",
+        "string": "string",
+        "boolean": "true or false",
+        "null": "null",
+        "object": "mapping",
+    }.get(str(t), str(t) if t else "any")
 
 
 def _bounds(node: dict[str, Any]) -> str:
@@ -101,11 +115,15 @@ def reference_markdown() -> str:
                     where[r] = f"`{key}`" if name == "Scenario" else f"{where[name]} > `{key}`"
                     order.append(r)
         i += 1
-    lines = ["# Scenario reference", "",
-             "Generated from the scenario's one declaration (swarm_emu/scenario/spec.py) by "
-             "`swarm-emu schema --markdown`; `tests/unit/test_reference.py` holds this file to it. "
-             "The narrative, with examples, is docs/scenarios.md; an editor can check files against "
-             "`swarm-emu schema` (JSON Schema).", ""]
+    lines = [
+        "# Scenario reference",
+        "",
+        "Generated from the scenario's one declaration (swarm_emu/scenario/spec.py) by "
+        "`swarm-emu schema --markdown`; `tests/unit/test_reference.py` holds this file to it. "
+        "The narrative, with examples, is docs/scenarios.md; an editor can check files against "
+        "`swarm-emu schema` (JSON Schema).",
+        "",
+    ]
     for name in order:
         d = defs[name]
         if d.get("enum") is not None:  # (an enum section: its values)
@@ -119,7 +137,9 @@ def reference_markdown() -> str:
             required = set(d.get("required", []))
             lines += ["", "| key | type | default | allowed | what |", "|---|---|---|---|---|"]
             for key, prop in props.items():
-                lines.append(f"| `{key}` | {_cell(_type(prop))} | {_cell(_default(prop, key in required))} | "
-                             f"{_cell(_bounds(prop))} | {_cell(prop.get('description', ''))} |")
+                lines.append(
+                    f"| `{key}` | {_cell(_type(prop))} | {_cell(_default(prop, key in required))} | "
+                    f"{_cell(_bounds(prop))} | {_cell(prop.get('description', ''))} |"
+                )
         lines.append("")
     return "\n".join(lines)

@@ -34,10 +34,41 @@ from vehicle.params import BOUNDS
 MAX_FAULTS = 1_000  # scheduled faults a scenario may hold (each vehicle checks its own every step)
 MAX_PARAMETER_SETS = 10_000  # parameter sets a schedule may hold (a replay of a run's live sets included)
 
-__all__ = ["Scenario", "Vehicles", "InitialBox", "InitialState", "Formation", "Control", "Limits", "Link", "Delay",
-           "PairDelay", "Pair", "LossNone", "LossBernoulli", "LossGilbertElliott", "LossRange", "Loss", "Convergence",
-           "Expect", "Record", "Access", "Mavlink", "Origin", "Signing", "ParamSet", "Clock", "Transport", "MAX_VEHICLES", "MAX_MAVLINK_VEHICLES", "JITTER_DISTRIBUTIONS",
-           "DEFAULT_SOUND_SPEED_MPS", "DEFAULT_QUEUE_FRAMES", "DEFAULT_UNIT_M", "DEFAULT_DISTRIBUTION"]
+__all__ = [
+    "Scenario",
+    "Vehicles",
+    "InitialBox",
+    "InitialState",
+    "Formation",
+    "Control",
+    "Limits",
+    "Link",
+    "Delay",
+    "PairDelay",
+    "Pair",
+    "LossNone",
+    "LossBernoulli",
+    "LossGilbertElliott",
+    "LossRange",
+    "Loss",
+    "Convergence",
+    "Expect",
+    "Record",
+    "Access",
+    "Mavlink",
+    "Origin",
+    "Signing",
+    "ParamSet",
+    "Clock",
+    "Transport",
+    "MAX_VEHICLES",
+    "MAX_MAVLINK_VEHICLES",
+    "JITTER_DISTRIBUTIONS",
+    "DEFAULT_SOUND_SPEED_MPS",
+    "DEFAULT_QUEUE_FRAMES",
+    "DEFAULT_UNIT_M",
+    "DEFAULT_DISTRIBUTION",
+]
 
 MAX_VEHICLES = 100_000  # the in-process simulator's bound; `up` allows MAVLink sysids 1..250 only
 MAX_MAVLINK_VEHICLES = 250  # sysids 251..255 are left to ground stations and tools
@@ -114,8 +145,14 @@ class Vehicles(_Section):
 
     count: _int("number of vehicles; ids are 1..count", ge=1, le=MAX_VEHICLES)
     initial: Union[InitialBox, list[InitialState]]
-    external: Annotated[list[ExternalVehicle], Meta(description=(
-        "real vehicles that are members of the formation (up, in real time): swarm-emu runs no law for them"))] = []
+    external: Annotated[
+        list[ExternalVehicle],
+        Meta(
+            description=(
+                "real vehicles that are members of the formation (up, in real time): swarm-emu runs no law for them"
+            )
+        ),
+    ] = []
 
 
 class Formation(_Section):
@@ -124,8 +161,14 @@ class Formation(_Section):
     shape: Union[Literal[tuple(sorted(SHAPES))], None] = None
     unit_m: _opt(f"scale of the shape (m); default {DEFAULT_UNIT_M:g}, with shape only", gt=0.0, le=1e6) = None
     offsets_m: Union[list[Vec3], None] = None
-    allow_shared_offsets: Annotated[bool, Meta(description=(
-        "let two vehicles have the same offset (they then aim for the same point: a collision experiment)"))] = False
+    allow_shared_offsets: Annotated[
+        bool,
+        Meta(
+            description=(
+                "let two vehicles have the same offset (they then aim for the same point: a collision experiment)"
+            )
+        ),
+    ] = False
 
     def __post_init__(self) -> None:
         _require(self.shape is None or self.offsets_m is None, "offsets_m", "give either shape or offsets_m, not both")
@@ -152,16 +195,27 @@ class Limits(_Section):
     max_speed_mps: _opt("bound on the inertial speed (m/s)", **BOUNDS["LIM_SPEED_MPS"].meta()) = None
     max_rate_dps: _opt("bound on each Euler rate (deg/s)", **BOUNDS["LIM_RATE_DPS"].meta()) = None
     max_accel_mps2: _opt("bound on the commanded acceleration (m/s^2)", **BOUNDS["LIM_ACCEL_MPS2"].meta()) = None
-    max_pitch_deg: _num("pitch is held at or below this (deg): T_Theta is singular at 90",
-                        **BOUNDS["LIM_PITCH_DEG"].meta()) = 80.0
+    max_pitch_deg: _num(
+        "pitch is held at or below this (deg): T_Theta is singular at 90", **BOUNDS["LIM_PITCH_DEG"].meta()
+    ) = 80.0
 
 
 # -- the link ------------------------------------------------------------------------------------
-UdpEndpoint = Annotated[str, Meta(pattern=f"^(udpout:)?{IP_RE}:\\d{{1,5}}$|^none$",
-                                  description="udpout:HOST:PORT (or HOST:PORT), or none")]
-Via = Annotated[str, Meta(pattern=f"^{IP_RE}:\\d{{1,5}}$", description=(
-    "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
-    "instead of to each vehicle"))]
+UdpEndpoint = Annotated[
+    str, Meta(pattern=f"^(udpout:)?{IP_RE}:\\d{{1,5}}$|^none$", description="udpout:HOST:PORT (or HOST:PORT), or none")
+]
+Via = Annotated[
+    str,
+    Meta(
+        pattern=f"^{IP_RE}:\\d{{1,5}}$",
+        description=(
+            "HOST:PORT: with transport mavlink, every frame goes there (an external MAVLink router, a comms stack) "
+            "instead of to each vehicle"
+        ),
+    ),
+]
+
+
 # -- judging -------------------------------------------------------------------------------------
 class Convergence(_Section):
     """'Converged' means staying below these from some time to the end (above the chatter floor)."""
@@ -181,19 +235,31 @@ class Expect(_Section):
 
 
 GRANTABLE = "ID/mavlink, */mavlink (a vehicle's frames), ID/rx, */rx (what a comms stack delivers to it)"
-KeyUnderRun = Annotated[str, Meta(pattern=r"^([1-9][0-9]{0,2}|\*)/(mavlink|rx)$", description=(
-    "a vehicle's frame key under swarm/<run>/ that external sessions may put on: " + GRANTABLE
-    + "; never the run's clock, control, requests or status"))]
+KeyUnderRun = Annotated[
+    str,
+    Meta(
+        pattern=r"^([1-9][0-9]{0,2}|\*)/(mavlink|rx)$",
+        description=(
+            "a vehicle's frame key under swarm/<run>/ that external sessions may put on: "
+            + GRANTABLE
+            + "; never the run's clock, control, requests or status"
+        ),
+    ),
+]
 
 
 class Access(_Section):
     """What external sessions (tools) may put on through the run's gate router, beyond its request key."""
 
-    external_publish: Annotated[list[KeyUnderRun], Meta(description=(
-        "key expressions under swarm/<run>/ that external sessions (tools, an attacker on purpose) may put on; "
-        "default none: read-only"))] = []
-
-
+    external_publish: Annotated[
+        list[KeyUnderRun],
+        Meta(
+            description=(
+                "key expressions under swarm/<run>/ that external sessions (tools, an attacker on purpose) may put on; "
+                "default none: read-only"
+            )
+        ),
+    ] = []
 
 
 class Origin(_Section):
@@ -209,20 +275,43 @@ class Mavlink(_Section):
     host:base_port + i.  Its ground-station telemetry goes to ``gcs``; with ``transport: mavlink`` its
     frames go to every other vehicle's port, or to ``via`` (an external router or comms stack) alone."""
 
-    host: Annotated[Ipv4, Meta(description="address every vehicle's socket binds (127.0.0.1: this host only)")] = \
+    host: Annotated[Ipv4, Meta(description="address every vehicle's socket binds (127.0.0.1: this host only)")] = (
         "127.0.0.1"
-    base_port: Union[Annotated[int, Meta(ge=1024, le=65000, description=(
-        "vehicle i listens on base_port + i; null: the first free block of 14600 + 300 k"))], None] = None
-    gcs: Annotated[UdpEndpoint, Meta(description="where ground-station telemetry goes; none: no ground station")] = \
+    )
+    base_port: Union[
+        Annotated[
+            int,
+            Meta(
+                ge=1024,
+                le=65000,
+                description=("vehicle i listens on base_port + i; null: the first free block of 14600 + 300 k"),
+            ),
+        ],
+        None,
+    ] = None
+    gcs: Annotated[UdpEndpoint, Meta(description="where ground-station telemetry goes; none: no ground station")] = (
         "udpout:127.0.0.1:14550"
+    )
     via: Union[Via, None] = None
-    fanout: Annotated[Literal["unicast", "multicast"], Meta(description=(
-        "transport mavlink without via: each frame sent once to the run's multicast group (239.255.0.1:base_port) "
-        "that every vehicle joins (measured the steadier at 40 vehicles), or to every vehicle's port"))] = "multicast"
-    gcs_control: Annotated[Literal["signed", "open"], Meta(description=(
-        "who may change a vehicle from its MAVLink port (PARAM_SET, MAV_CMD_INJECT_FAILURE): signed, frames "
-        "signed with signing.key_file (with no key: nobody, the port is read only); open: anyone who can send "
-        "to it. Reading (telemetry, parameters, REQUEST_MESSAGE) is always open"))] = "signed"
+    fanout: Annotated[
+        Literal["unicast", "multicast"],
+        Meta(
+            description=(
+                "transport mavlink without via: each frame sent once to the run's multicast group (239.255.0.1:base_port) "
+                "that every vehicle joins (measured the steadier at 40 vehicles), or to every vehicle's port"
+            )
+        ),
+    ] = "multicast"
+    gcs_control: Annotated[
+        Literal["signed", "open"],
+        Meta(
+            description=(
+                "who may change a vehicle from its MAVLink port (PARAM_SET, MAV_CMD_INJECT_FAILURE): signed, frames "
+                "signed with signing.key_file (with no key: nobody, the port is read only); open: anyone who can send "
+                "to it. Reading (telemetry, parameters, REQUEST_MESSAGE) is always open"
+            )
+        ),
+    ] = "signed"
     origin: Origin = Origin()
     swarm_link: Union[SwarmLink, None] = None
 
@@ -252,8 +341,13 @@ class ParamSet(_Section):
 
     at_s: _num("sim time (s): the first step at or after it runs with the new value", ge=0.0, le=1e6)
     vehicle: _int("the vehicle's id", ge=1)
-    name: Annotated[str, Meta(description="a parameter, as ground stations see it: FORM_A, LINK_RANGE_M, "
-                                          "LIM_SPEED_MPS, ... (docs/mavlink.md)")]
+    name: Annotated[
+        str,
+        Meta(
+            description="a parameter, as ground stations see it: FORM_A, LINK_RANGE_M, "
+            "LIM_SPEED_MPS, ... (docs/mavlink.md)"
+        ),
+    ]
     value: _num("its new value, in the parameter's units")
 
 
@@ -264,7 +358,9 @@ class Signing(_Section):
     """MAVLink 2 message signing, on both transports: every frame sent signed with the key in
     ``key_file`` (32 bytes, never inline), every frame received checked."""
 
-    key_file: Union[Annotated[str, Meta(description="a file of the 32-byte secret: raw, or 64 hex digits")], None] = None
+    key_file: Union[Annotated[str, Meta(description="a file of the 32-byte secret: raw, or 64 hex digits")], None] = (
+        None
+    )
     require: Annotated[bool, Meta(description="refuse unsigned frames (false: accept them, check the signed)")] = True
 
 
@@ -295,20 +391,28 @@ class Scenario(_Section, kw_only=True, dict=True):
     link: Link = Link()
     transport: Transport = Transport.ZENOH
     clock: Clock = Clock.REALTIME
-    faults: Annotated[list[Fault], Meta(max_length=MAX_FAULTS, description=(
-        "scheduled faults (swarm_emu/scenario/faultspec.py)"))] = []
+    faults: Annotated[
+        list[Fault], Meta(max_length=MAX_FAULTS, description=("scheduled faults (swarm_emu/scenario/faultspec.py)"))
+    ] = []
     convergence: Convergence = Convergence()
     expect: Expect = Expect()
     record: Record = Record()
     access: Access = Access()
     # (each host's list checked by scenario.members, which can name the host: a type here could not)
-    placement: Annotated[dict[str, Any], Meta(description=(
-        "across hosts (up --scheduler): host name -> the list of vehicle ids it runs; the rest are dealt to the "
-        "hosts in order (docs/hosts.md)"))] = {}
+    placement: Annotated[
+        dict[str, Any],
+        Meta(
+            description=(
+                "across hosts (up --scheduler): host name -> the list of vehicle ids it runs; the rest are dealt to the "
+                "hosts in order (docs/hosts.md)"
+            )
+        ),
+    ] = {}
     mavlink: Mavlink = Mavlink()
     signing: Signing = Signing()
-    parameters: Annotated[list[ParamSet], Meta(max_length=MAX_PARAMETER_SETS, description=(
-        "parameters set at stated times"))] = []
+    parameters: Annotated[
+        list[ParamSet], Meta(max_length=MAX_PARAMETER_SETS, description=("parameters set at stated times"))
+    ] = []
 
     # -- derived views (not keys) -----------------------------------------------------------------
     @property
@@ -386,9 +490,12 @@ class Scenario(_Section, kw_only=True, dict=True):
     def core_limits(self) -> CoreLimits:
         """The limits in the dynamics' units (rad, rad/s; inf: unlimited)."""
         lim, inf = self.limits, math.inf
-        return CoreLimits(max_speed_mps=lim.max_speed_mps or inf,
-                          max_rate_rad_s=math.radians(lim.max_rate_dps) if lim.max_rate_dps else inf,
-                          max_accel_mps2=lim.max_accel_mps2 or inf, max_pitch_rad=math.radians(lim.max_pitch_deg))
+        return CoreLimits(
+            max_speed_mps=lim.max_speed_mps or inf,
+            max_rate_rad_s=math.radians(lim.max_rate_dps) if lim.max_rate_dps else inf,
+            max_accel_mps2=lim.max_accel_mps2 or inf,
+            max_pitch_rad=math.radians(lim.max_pitch_deg),
+        )
 
     @functools.cached_property
     def link_spec(self) -> LinkSpec:

@@ -29,8 +29,10 @@ _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
 _PLUS_ID = re.compile(r"^\s*(\d{1,5})\s*\+\s*id\s*$")
 
 
-ENDPOINT_HELP = ("ArduPilot's syntax: serial:DEVICE:BAUD, tcp:[HOST:]PORT[:wait], tcpclient:HOST:PORT; {id} is the "
-                 "vehicle's id, {N+id} N plus it (a port), {radio} the folder of `swarm-emu radio`'s ports")
+ENDPOINT_HELP = (
+    "ArduPilot's syntax: serial:DEVICE:BAUD, tcp:[HOST:]PORT[:wait], tcpclient:HOST:PORT; {id} is the "
+    "vehicle's id, {N+id} N plus it (a port), {radio} the folder of `swarm-emu radio`'s ports"
+)
 
 
 class SwarmLink(Section):
@@ -39,19 +41,24 @@ class SwarmLink(Section):
     stays on the vehicle's UDP port."""
 
     endpoint: Union[Annotated[str, Meta(description="every vehicle's endpoint, " + ENDPOINT_HELP)], None] = None
-    endpoints: Annotated[dict[str, str], Meta(description=(
-        "a vehicle's own endpoint, by id (over endpoint); " + ENDPOINT_HELP))] = {}
+    endpoints: Annotated[
+        dict[str, str], Meta(description=("a vehicle's own endpoint, by id (over endpoint); " + ENDPOINT_HELP))
+    ] = {}
     tx_rate_hz: opt("frames written to the line per second at most; null: whenever the line is idle", gt=0.0) = None
     queue_frames: integer("frames waiting for the line; a full queue drops its oldest, counted", ge=1, le=1000) = 4
-    line_bytes_per_s: opt("what the line carries (a modem's rate); null: a serial line's baud / 10, a TCP "
-                           "stream unpaced (held back by the socket only)", gt=0.0) = None
-    radio_status: Annotated[bool, Meta(description=(
-        "back off as ArduPilot does when the radio reports RADIO_STATUS with a low free buffer"))] = True
+    line_bytes_per_s: opt(
+        "what the line carries (a modem's rate); null: a serial line's baud / 10, a TCP "
+        "stream unpaced (held back by the socket only)",
+        gt=0.0,
+    ) = None
+    radio_status: Annotated[
+        bool,
+        Meta(description=("back off as ArduPilot does when the radio reports RADIO_STATUS with a low free buffer")),
+    ] = True
 
     def template(self, vid: int) -> "str | None":
         """Vehicle ``vid``'s endpoint as written (placeholders not yet filled)."""
         return self.endpoints.get(str(vid), self.endpoint)
-
 
 
 class ExternalVehicle(Section):
@@ -60,14 +67,23 @@ class ExternalVehicle(Section):
     to it through the link model, as to any member (swarm_emu/up/member.py)."""
 
     id: integer("its vehicle id in the formation (its H_i is the formation's for that id)", ge=1, le=250)
-    endpoint: Annotated[str, Meta(description=(
-        "where its MAVLink comes from: udpin:HOST:PORT (it sends there, e.g. SITL's udpclient:), tcp:[HOST:]PORT "
-        "(it connects), tcpclient:HOST:PORT (SITL's tcp:5760), serial:DEVICE:BAUD"))]
-    state: Annotated[Literal["odometry", "local_position_ned"], Meta(description=(
-        "what gives its state: ODOMETRY (body velocities), or LOCAL_POSITION_NED with ATTITUDE"))] = "odometry"
+    endpoint: Annotated[
+        str,
+        Meta(
+            description=(
+                "where its MAVLink comes from: udpin:HOST:PORT (it sends there, e.g. SITL's udpclient:), tcp:[HOST:]PORT "
+                "(it connects), tcpclient:HOST:PORT (SITL's tcp:5760), serial:DEVICE:BAUD"
+            )
+        ),
+    ]
+    state: Annotated[
+        Literal["odometry", "local_position_ned"],
+        Meta(description=("what gives its state: ODOMETRY (body velocities), or LOCAL_POSITION_NED with ATTITUDE")),
+    ] = "odometry"
     sysid: Union[Annotated[int, Meta(ge=1, le=255, description="the sysid it sends with; default its id")], None] = None
-    silent_after_s: opt("no state for this long is a blackout: it sends nothing to the swarm until it is back",
-                        gt=0.0) = None
+    silent_after_s: opt(
+        "no state for this long is a blackout: it sends nothing to the swarm until it is back", gt=0.0
+    ) = None
 
     @property
     def mav_sysid(self) -> int:
@@ -104,10 +120,13 @@ def endpoint_of(sc, vid: int) -> Endpoint:
     sl = sc.mavlink.swarm_link
     template = sl.template(vid)
     if template is None:
-        raise ValueError(f"vehicle {vid} has no endpoint: give swarm_link.endpoint (every vehicle's) or "
-                         f"swarm_link.endpoints[{vid}]")
+        raise ValueError(
+            f"vehicle {vid} has no endpoint: give swarm_link.endpoint (every vehicle's) or swarm_link.endpoints[{vid}]"
+        )
     ep = parse_endpoint(fill(template, vid, sc.name))
     if ep.kind not in STREAM_KINDS:
-        raise ValueError(f"{template!r}: a swarm link is a byte stream ({', '.join(STREAM_KINDS)}); UDP is the "
-                         "default swarm link (leave swarm_link out)")
+        raise ValueError(
+            f"{template!r}: a swarm link is a byte stream ({', '.join(STREAM_KINDS)}); UDP is the "
+            "default swarm link (leave swarm_link out)"
+        )
     return ep

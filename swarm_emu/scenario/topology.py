@@ -90,16 +90,23 @@ class Neighbours:
         return filter_in_range(recv, send, p_own, p_heard, range_m)
 
 
-def filter_in_range(recv: np.ndarray, send: np.ndarray, p_own: np.ndarray, p_heard: np.ndarray,
-                    range_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def filter_in_range(
+    recv: np.ndarray, send: np.ndarray, p_own: np.ndarray, p_heard: np.ndarray, range_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The candidate edges (recv <- send) whose heard sender is within range_m[e] (m) of the receiver
     (the compiled test a vehicle's ideal link applies too)."""
     global _edges_in_range_k
     if _edges_in_range_k is None:  # compiled: loading numba costs a process ~0.6 s, so not at import
         from vehicle.kernels import edges_in_range_k as _edges_in_range_k
-    ok = _edges_in_range_k(recv, send, np.ascontiguousarray(p_own), np.ascontiguousarray(p_heard),
-                           range_m if range_m.dtype == np.float64 and range_m.flags.c_contiguous
-                           else np.ascontiguousarray(range_m, dtype=float))
+    ok = _edges_in_range_k(
+        recv,
+        send,
+        np.ascontiguousarray(p_own),
+        np.ascontiguousarray(p_heard),
+        range_m
+        if range_m.dtype == np.float64 and range_m.flags.c_contiguous
+        else np.ascontiguousarray(range_m, dtype=float),
+    )
     return recv[ok], send[ok]
 
 

@@ -34,14 +34,21 @@ def node_config(sc: Scenario, vid: int, clock: Clock | str = SIM, link_path: str
     from vehicle.node import NodeConfig
 
     H, o = sc.offsets, sc.mavlink.origin
-    return NodeConfig(vid=vid, h_s=sc.h_s, steps=sc.steps,
-                      offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
-                      gains=sc.gains, limits=sc.core_limits, link=_node_link(sc), stale_s=sc.stale_s(clock),
-                      tx_every=sc.tx_every, link_path=link_path,
-                      origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m),
-                      schedule=tuple((int(round(p.at_s * sc.rate_hz)), p.name, p.value) for p in sc.parameters
-                                     if p.vehicle == vid),
-                      faults=vehicle_faults(sc, vid))
+    return NodeConfig(
+        vid=vid,
+        h_s=sc.h_s,
+        steps=sc.steps,
+        offsets_m={i + 1: tuple(float(x) for x in H[i]) for i in range(sc.count)},
+        gains=sc.gains,
+        limits=sc.core_limits,
+        link=_node_link(sc),
+        stale_s=sc.stale_s(clock),
+        tx_every=sc.tx_every,
+        link_path=link_path,
+        origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m),
+        schedule=tuple((int(round(p.at_s * sc.rate_hz)), p.name, p.value) for p in sc.parameters if p.vehicle == vid),
+        faults=vehicle_faults(sc, vid),
+    )
 
 
 def _node_link(sc: Scenario):
@@ -71,14 +78,28 @@ def vehicle_faults(sc: Scenario, vid: int) -> tuple:
     return tuple(out)
 
 
-def child_config(sc: Scenario, vid: int, eta0: np.ndarray, eta_dot0: np.ndarray, *, endpoint: str,
-                 folder: str, join: dict[str, Any] | None = None) -> dict[str, Any]:
+def child_config(
+    sc: Scenario,
+    vid: int,
+    eta0: np.ndarray,
+    eta_dot0: np.ndarray,
+    *,
+    endpoint: str,
+    folder: str,
+    join: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The JSON configuration of vehicle ``vid``'s process.  Its run name and clock are the scenario's
     and travel only in it: nothing beside it can disagree.  ``join``: a new process of a killed vehicle
     (vehicle.loop.VehicleLoop's ``join``), with ``eta0``/``eta_dot0`` the state it starts from."""
-    return {"vid": vid, "endpoint": endpoint, "folder": folder,
-            "scenario": scenario_to_dict(sc), "eta0": [float(x) for x in eta0],
-            "eta_dot0": [float(x) for x in eta_dot0], **({"join": join} if join is not None else {})}
+    return {
+        "vid": vid,
+        "endpoint": endpoint,
+        "folder": folder,
+        "scenario": scenario_to_dict(sc),
+        "eta0": [float(x) for x in eta0],
+        "eta_dot0": [float(x) for x in eta_dot0],
+        **({"join": join} if join is not None else {}),
+    }
 
 
 def from_child_config(c: dict[str, Any]) -> tuple[Scenario, NodeConfig]:

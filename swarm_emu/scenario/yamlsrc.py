@@ -64,8 +64,12 @@ class _Converter:
     def convert(self, node: yaml.Node, path: tuple) -> Any:
         self.nodes += 1
         if self.nodes > MAX_NODES:  # counted as expanded: an alias costs what it stands for
-            raise ScenarioError(self.file, (), f"expands to more than {MAX_NODES:,} values (aliases included); "
-                                "a scenario is far smaller: is it a YAML bomb?")
+            raise ScenarioError(
+                self.file,
+                (),
+                f"expands to more than {MAX_NODES:,} values (aliases included); "
+                "a scenario is far smaller: is it a YAML bomb?",
+            )
         self.lines.setdefault(path, node.start_mark.line + 1)
         if isinstance(node, yaml.MappingNode):
             self._constructor.flatten_mapping(node)
@@ -77,8 +81,12 @@ class _Converter:
                 if not isinstance(key, str):
                     key = str(knode.value)
                 if key in out:
-                    raise self.err(path + (key,), knode, f"duplicate key {key!r} (first on line "
-                                   f"{self.lines[path + (key,)]}); YAML would silently keep only the last")
+                    raise self.err(
+                        path + (key,),
+                        knode,
+                        f"duplicate key {key!r} (first on line "
+                        f"{self.lines[path + (key,)]}); YAML would silently keep only the last",
+                    )
                 self.lines[path + (key,)] = knode.start_mark.line + 1
                 out[key] = self.convert(vnode, path + (key,))
             return out
@@ -89,12 +97,20 @@ class _Converter:
     def _scalar(self, node: yaml.ScalarNode, path: tuple) -> Any:
         text, plain = node.value, not node.style  # (None from the Python parser, "" from libyaml)
         if node.tag == _BOOL_TAG and plain and text.lower() not in ("true", "false"):
-            raise self.err(path, node, f"{text!r} is a YAML 1.1 boolean ({text!r} reads as "
-                           f"{text.lower() in ('yes', 'y', 'on')}); write true or false, or quote it for a string")
+            raise self.err(
+                path,
+                node,
+                f"{text!r} is a YAML 1.1 boolean ({text!r} reads as "
+                f"{text.lower() in ('yes', 'y', 'on')}); write true or false, or quote it for a string",
+            )
         if node.tag == _INT_TAG and plain:
             if _OCTAL11.match(text):
-                raise self.err(path, node, f"{text!r} has a leading zero and YAML 1.1 reads it as octal; "
-                               f"write {text.lstrip('0') or '0'} or quote it for a string")
+                raise self.err(
+                    path,
+                    node,
+                    f"{text!r} has a leading zero and YAML 1.1 reads it as octal; "
+                    f"write {text.lstrip('0') or '0'} or quote it for a string",
+                )
             if ":" in text:
                 raise self.err(path, node, f"{text!r} reads as a base-60 number in YAML 1.1; quote it")
         if node.tag == _FLOAT_TAG and plain and ":" in text:
@@ -111,8 +127,12 @@ def _check_depth(text: str, loader, name: str) -> None:
         if isinstance(ev, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
             depth += 1
             if depth > MAX_DEPTH:
-                raise ScenarioError(name, (), f"nests mappings and lists more than {MAX_DEPTH} deep; a scenario "
-                                    "needs a few levels", line=ev.start_mark.line + 1)
+                raise ScenarioError(
+                    name,
+                    (),
+                    f"nests mappings and lists more than {MAX_DEPTH} deep; a scenario needs a few levels",
+                    line=ev.start_mark.line + 1,
+                )
         elif isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
             depth -= 1
 

@@ -75,9 +75,16 @@ class SimResult:
         }
 
 
-def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int, int], None] | None = None,
-             record: bool = True, on_decisions: Callable[[np.ndarray], None] | None = None,
-             stop: Callable[[], bool] | None = None, engine: str = "auto") -> SimResult:
+def simulate(
+    sc: Scenario,
+    *,
+    steps: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    record: bool = True,
+    on_decisions: Callable[[np.ndarray], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    engine: str = "auto",
+) -> SimResult:
     """Run ``sc`` for ``steps`` (default: its duration) and return the recorded samples.
 
     An ideal link (no delay, loss or modem; ranges may differ per pair) sending every step takes the
@@ -98,8 +105,14 @@ def simulate(sc: Scenario, *, steps: int | None = None, progress: Callable[[int,
 
     check_runnable(sc, "sim")
     if engine != "auto" or not (sc.link_spec.ideal and sc.tx_every == 1) or sc.parameters or sc.faults:
-        return _simulate_nodes(sc, sc.steps if steps is None else steps, progress, on_decisions, stop,
-                               link_path=engine if engine in ("compiled", "reference") else "auto")
+        return _simulate_nodes(
+            sc,
+            sc.steps if steps is None else steps,
+            progress,
+            on_decisions,
+            stop,
+            link_path=engine if engine in ("compiled", "reference") else "auto",
+        )
     return _simulate_vectorised([sc], sc.steps if steps is None else steps, progress, record, stop)[0]
 
 
@@ -107,16 +120,27 @@ def batchable(sc: Scenario) -> bool:
     """Whether ``sc`` may run in a batch of seeds (``simulate_batch``): the vectorised path (an ideal link
     sending every step, no schedule, no faults) with every pair a candidate edge (up to 64 vehicles, or
     an unlimited range), so that a batch's edges are its swarms' edges side by side."""
-    return (sc.link_spec.ideal and sc.tx_every == 1 and not sc.parameters and not sc.faults
-            and (sc.count <= BRUTE_N or math.isinf(sc.link_spec.max_range_m)))
+    return (
+        sc.link_spec.ideal
+        and sc.tx_every == 1
+        and not sc.parameters
+        and not sc.faults
+        and (sc.count <= BRUTE_N or math.isinf(sc.link_spec.max_range_m))
+    )
 
 
 def _same_swarm(a: Scenario, b: Scenario) -> bool:
     """Whether a and b differ at most in their initial states (the seed's draw) and their gains."""
-    return (a.count == b.count and a.h_s == b.h_s and a.steps == b.steps and a.record_every == b.record_every
-            and a.ids == b.ids and a.core_limits == b.core_limits
-            and replace(a.link_spec, seed=0) == replace(b.link_spec, seed=0)  # (an ideal link draws nothing)
-            and np.array_equal(a.offsets, b.offsets))
+    return (
+        a.count == b.count
+        and a.h_s == b.h_s
+        and a.steps == b.steps
+        and a.record_every == b.record_every
+        and a.ids == b.ids
+        and a.core_limits == b.core_limits
+        and replace(a.link_spec, seed=0) == replace(b.link_spec, seed=0)  # (an ideal link draws nothing)
+        and np.array_equal(a.offsets, b.offsets)
+    )
 
 
 def simulate_batch(scs: list[Scenario], *, record: bool = True) -> list[SimResult]:
@@ -129,11 +153,15 @@ def simulate_batch(scs: list[Scenario], *, record: bool = True) -> list[SimResul
         return []
     for sc in scs:
         if not batchable(sc):
-            raise ValueError(f"{sc.name} (seed {sc.seed}) cannot run in a batch: it needs the node path or "
-                             f"a neighbour list ({sc.count} vehicles over a finite range)")
+            raise ValueError(
+                f"{sc.name} (seed {sc.seed}) cannot run in a batch: it needs the node path or "
+                f"a neighbour list ({sc.count} vehicles over a finite range)"
+            )
         if not _same_swarm(scs[0], sc):
-            raise ValueError(f"{sc.name} (seed {sc.seed}) is not the swarm of seed {scs[0].seed}: a batch's "
-                             "scenarios may differ only in their seed and gains")
+            raise ValueError(
+                f"{sc.name} (seed {sc.seed}) is not the swarm of seed {scs[0].seed}: a batch's "
+                "scenarios may differ only in their seed and gains"
+            )
     return _simulate_vectorised(scs, scs[0].steps, None, record, None)
 
 
@@ -169,8 +197,9 @@ def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool
     if any(s.gains != gains for s in scs):
         rows = np.repeat(np.array([[s.gains.a, s.gains.b, s.gains.chi_x, s.gains.chi_v] for s in scs]), n, axis=0)
     starts = [initial_states(s) for s in scs]
-    eta, eta_dot = (np.concatenate([e for e, _ in starts]), np.concatenate([v for _, v in starts])) \
-        if nb_swarms > 1 else starts[0]
+    eta, eta_dot = (
+        (np.concatenate([e for e, _ in starts]), np.concatenate([v for _, v in starts])) if nb_swarms > 1 else starts[0]
+    )
     one = Neighbours(sc.link_spec, sc.ids)
     nb: Neighbours | _Blocks = _Blocks(one, nb_swarms) if nb_swarms > 1 else one
     ts: list[float] = []
@@ -212,15 +241,19 @@ def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool
         recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
         own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
         heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
-        u = law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, big) if rows is None else \
-            law_rows_k(recv, send, own, heard, rows, big)
+        u = (
+            law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, big)
+            if rows is None
+            else law_rows_k(recv, send, own, heard, rows, big)
+        )
         delivered += len(recv)
         if pair_delivered is not None:
             count_edges_k(recv, send, big, pair_delivered)
         if record and k % every == 0:
             sample(k, recv, send)
-        eta, eta_dot = step_k(eta, eta_dot, u, h, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2,
-                              lim.max_pitch_rad)
+        eta, eta_dot = step_k(
+            eta, eta_dot, u, h, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2, lim.max_pitch_rad
+        )
         if progress is not None:
             progress(k + 1, total)
     if record:
@@ -239,18 +272,31 @@ def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool
     for b, s in enumerate(scs):
         lo = b * n
         if pair_delivered is not None:
-            m_np = pair_delivered.reshape(big, big)[lo:lo + n, lo:lo + n]
+            m_np = pair_delivered.reshape(big, big)[lo : lo + n, lo : lo + n]
             got = int(m_np.sum())
         else:
             m_np, got = None, delivered
-        link = {"frames": frames, "delivered": got,
-                "dropped": {"out_of_range": frames - got} if frames > got else {},
-                "delivery_ratio": got / frames if frames else None, "delay_p50_ms": 0.0, "delay_p99_ms": 0.0}
-        out.append(SimResult(t=t, eta=eta_all[:, lo:lo + n] if nb_swarms > 1 else eta_all,
-                             eta_dot=rate_all[:, lo:lo + n] if nb_swarms > 1 else rate_all,
-                             edges=edges_kb[:, b], components=comps_kb[:, b], rebuilds=nb.rebuilds,
-                             link=link, interrupted=interrupted,
-                             books=None if m_np is None else _ideal_books(s, total, m_np.tolist())))
+        link = {
+            "frames": frames,
+            "delivered": got,
+            "dropped": {"out_of_range": frames - got} if frames > got else {},
+            "delivery_ratio": got / frames if frames else None,
+            "delay_p50_ms": 0.0,
+            "delay_p99_ms": 0.0,
+        }
+        out.append(
+            SimResult(
+                t=t,
+                eta=eta_all[:, lo : lo + n] if nb_swarms > 1 else eta_all,
+                eta_dot=rate_all[:, lo : lo + n] if nb_swarms > 1 else rate_all,
+                edges=edges_kb[:, b],
+                components=comps_kb[:, b],
+                rebuilds=nb.rebuilds,
+                link=link,
+                interrupted=interrupted,
+                books=None if m_np is None else _ideal_books(s, total, m_np.tolist()),
+            )
+        )
     return out
 
 
@@ -259,9 +305,18 @@ def _ideal_books(sc: Scenario, total: int, m: list[list[int]]) -> Callable[[], d
     n = sc.count
 
     def books() -> dict:
-        return link_accounting({v: total for v in sc.ids}, {
-            i + 1: {j + 1: {"admitted": total, "delivered": m[i][j], "out_of_range": total - m[i][j],
-                            "in_flight": 0} for j in range(n) if j != i} for i in range(n)})
+        return link_accounting(
+            {v: total for v in sc.ids},
+            {
+                i + 1: {
+                    j + 1: {"admitted": total, "delivered": m[i][j], "out_of_range": total - m[i][j], "in_flight": 0}
+                    for j in range(n)
+                    if j != i
+                }
+                for i in range(n)
+            },
+        )
+
     return books
 
 
@@ -297,6 +352,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
         def take(key: str, data: bytes) -> None:
             frames.append(data)
             ids.append(key_id(key))
+
         return take
 
     for box in boxes:
@@ -310,6 +366,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
             box[0].clear()
             box[1].clear()
         return node.step()
+
     from swarm_emu.results.faults import windows
 
     stats = LinkStats(windows(sc))
@@ -349,7 +406,16 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
 
     conn = connectivity_from_positions(t, eta, sc.link_spec, sc.ids)
     books = link_accounting({nd.vid: nd.sent for nd in nodes}, {nd.vid: nd.accounting() for nd in nodes})
-    return SimResult(t=t, eta=eta, eta_dot=eta_dot, edges=np.array([x[1] for x in conn["series"]]),
-                     components=np.array([x[2] for x in conn["series"]]), link=stats.summary(), link_stats=stats,
-                     aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}), conn=conn, interrupted=interrupted,
-                     books=books)
+    return SimResult(
+        t=t,
+        eta=eta,
+        eta_dot=eta_dot,
+        edges=np.array([x[1] for x in conn["series"]]),
+        components=np.array([x[2] for x in conn["series"]]),
+        link=stats.summary(),
+        link_stats=stats,
+        aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}),
+        conn=conn,
+        interrupted=interrupted,
+        books=books,
+    )

@@ -23,8 +23,10 @@ def perfect_link_baseline(sc: Scenario) -> dict[str, Any]:
     """The same scenario over an ideal link with the same per-pair ranges, for comparison: how much later
     it converged."""
     link = sc.link
-    perfect = {"range_m": link.range_m, "pairs": [{"src": p.src, "dst": p.dst, "range_m": p.range_m}
-                                                  for p in link.pairs if p.range_m is not None]}
+    perfect = {
+        "range_m": link.range_m,
+        "pairs": [{"src": p.src, "dst": p.dst, "range_m": p.range_m} for p in link.pairs if p.range_m is not None],
+    }
     ideal = with_overrides(sc, "the perfect-link baseline", link=perfect)
     r = simulate(ideal)
     s = summarize(ideal, r.t, r.eta, r.eta_dot)
@@ -47,9 +49,17 @@ def _summary(sc: Scenario, res: Any, wall: float) -> dict[str, Any]:
     """The summary.json of a simulated run ``res`` of ``sc``, without a run folder."""
     from swarm_emu.results.close import compose_summary
 
-    summary, _ = compose_summary(sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
-                                 extra=_extra(sc, res, wall), unfinished=["interrupted"] if res.interrupted else [],
-                                 link_stats=res.link_stats)
+    summary, _ = compose_summary(
+        sc,
+        res.t,
+        sc.ids,
+        res.eta,
+        res.eta_dot,
+        connectivity=res.connectivity(),
+        extra=_extra(sc, res, wall),
+        unfinished=["interrupted"] if res.interrupted else [],
+        link_stats=res.link_stats,
+    )
     return summary
 
 
@@ -77,9 +87,17 @@ MAX_TRAJECTORY_BYTES = 2 * 1024**3  # a trajectory.csv past this is written only
 ROW_BYTES = 240  # a trajectory row, about (14 repr floats)
 
 
-def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
-            junit: str | Path | None = None, force: bool = False, out_mode: int = FOLDER_MODE,
-            mcap: bool = True) -> dict[str, Any]:
+def run_sim(
+    sc: Scenario,
+    *,
+    out: str | Path | None = None,
+    quiet: bool = False,
+    plots: bool = True,
+    junit: str | Path | None = None,
+    force: bool = False,
+    out_mode: int = FOLDER_MODE,
+    mcap: bool = True,
+) -> dict[str, Any]:
     """Simulate ``sc``, write its run folder, return the summary.  ``force``: replace an existing ``out``
     whole, and write a trajectory past MAX_TRAJECTORY_BYTES."""
     from swarm_emu.scenario.faultspec import check_runnable
@@ -87,8 +105,10 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
     check_runnable(sc, "sim")
     rows = (sc.steps // sc.record_every + 1) * sc.count
     if rows * ROW_BYTES > MAX_TRAJECTORY_BYTES and not force:
-        raise InputError(f"{sc.source}: this run would write about {rows * ROW_BYTES / 1e9:.1f} GB of trajectory.csv "
-                         f"({rows:,} rows); lower duration_s or record.rate_hz, or pass --force")
+        raise InputError(
+            f"{sc.source}: this run would write about {rows * ROW_BYTES / 1e9:.1f} GB of trajectory.csv "
+            f"({rows:,} rows); lower duration_s or record.rate_hz, or pass --force"
+        )
     path = Path(out) if out else default_run_dir(sc.name)
     prog = Progress(f"sim {sc.name}", quiet=quiet)
     with RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder, Interrupt() as intr:
@@ -103,7 +123,20 @@ def run_sim(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False,
         if res.interrupted:
             folder.event("interrupted", at_s=float(res.t[-1]))
             prog.line("interrupted: writing the run folder")
-        summary = close_run(folder, sc, res.t, sc.ids, res.eta, res.eta_dot, connectivity=res.connectivity(),
-                            extra=extra, unfinished=["interrupted"] if res.interrupted else [], figures=plots, mcap=mcap,
-                            link_stats=res.link_stats, junit=junit, quiet=quiet)
+        summary = close_run(
+            folder,
+            sc,
+            res.t,
+            sc.ids,
+            res.eta,
+            res.eta_dot,
+            connectivity=res.connectivity(),
+            extra=extra,
+            unfinished=["interrupted"] if res.interrupted else [],
+            figures=plots,
+            mcap=mcap,
+            link_stats=res.link_stats,
+            junit=junit,
+            quiet=quiet,
+        )
     return summary

@@ -59,8 +59,16 @@ class _Channel:
     for their time (one entry per frame, its receivers in time order), the counts, and (``log``) what was
     really done."""
 
-    def __init__(self, ids: list[int], spec, log: bool, truth_fed: bool, duration_s: float | None = None,
-                 wall=time.time, mono=time.monotonic):
+    def __init__(
+        self,
+        ids: list[int],
+        spec,
+        log: bool,
+        truth_fed: bool,
+        duration_s: float | None = None,
+        wall=time.time,
+        mono=time.monotonic,
+    ):
         """``wall``, ``mono``: the clocks deliveries are timed by (the wall clock: frames' arrival times are
         kernel stamps of it) and idleness is; injected in tests."""
         import numpy as np
@@ -91,11 +99,13 @@ class _Channel:
     def over(self) -> bool:
         """``duration_s`` is up, or nothing has come for IDLE_STOP_S since something did."""
         mono = self.mono()
-        return ((self._t_end is not None and mono > self._t_end)
-                or (self._last is not None and mono - self._last > IDLE_STOP_S))
+        return (self._t_end is not None and mono > self._t_end) or (
+            self._last is not None and mono - self._last > IDLE_STOP_S
+        )
 
-    def _push(self, ats: list[float], dsts: list[int], logged: list[bool], data: bytes, src: int, tus: int,
-              t_in: float) -> None:
+    def _push(
+        self, ats: list[float], dsts: list[int], logged: list[bool], data: bytes, src: int, tus: int, t_in: float
+    ) -> None:
         if ats:
             self._n += 1
             heapq.heappush(self.heap, (ats[0], self._n, [ats, dsts, logged, 0, data, src, tus, t_in]))
@@ -150,8 +160,15 @@ class _Channel:
             logged = np.concatenate([logged, np.zeros(int(dup.sum()), dtype=bool)])
         order = np.argsort(at, kind="stable")
         ids = self.table.ids
-        self._push(at[order].tolist(), [ids[j] for j in dst[order].tolist()], logged[order].tolist(), data, h.sysid,
-                   h.time_usec, t_in)
+        self._push(
+            at[order].tolist(),
+            [ids[j] for j in dst[order].tolist()],
+            logged[order].tolist(),
+            data,
+            h.sysid,
+            h.time_usec,
+            t_in,
+        )
 
     def deliver_due(self, send, pack_bytes: int = 0) -> None:
         """Send what is due by now with ``send(dst, data)`` (False: the send failed).  ``pack_bytes``: the
@@ -216,8 +233,12 @@ class _Channel:
         if log is not None:
             import numpy as np
 
-            np.save(log, np.array(self.done, dtype=[("src", "i2"), ("dst", "i2"), ("tus", "i8"), ("t_in", "f8"),
-                                                    ("t_out", "f8")]))
+            np.save(
+                log,
+                np.array(
+                    self.done, dtype=[("src", "i2"), ("dst", "i2"), ("tus", "i8"), ("t_in", "f8"), ("t_out", "f8")]
+                ),
+            )
 
 
 def _stop_on_signals() -> threading.Event:
@@ -228,8 +249,9 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
-def run_channel(sc, model, *, duration_s: float | None = None, log: str | None = None,
-                pack_bytes: int = PACK_BYTES) -> dict[str, Any]:
+def run_channel(
+    sc, model, *, duration_s: float | None = None, log: str | None = None, pack_bytes: int = PACK_BYTES
+) -> dict[str, Any]:
     """Carry ``sc``'s frames through ``model``'s link until stopped; returns the counts.  ``pack_bytes``: the
     frames due together for one vehicle share datagrams of up to that many bytes (0: one frame each).  ``log``: write
     every state frame it delivered, (src, dst, time_usec, t_in, t_out) in wall-clock s (t_in: when the
@@ -242,8 +264,10 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
     if ext.zenoh:
         raise InputError(f"{sc.source}: link.external.zenoh: this is the UDP form's loop (run_channel_zenoh)")
     if sc.mavlink.base_port is None:
-        raise InputError(f"{sc.source}: mavlink.base_port: null: the channel delivers to the vehicles' ports, so "
-                         "the scenario must fix them (e.g. mavlink: {base_port: 14700})")
+        raise InputError(
+            f"{sc.source}: mavlink.base_port: null: the channel delivers to the vehicles' ports, so "
+            "the scenario must fix them (e.g. mavlink: {base_port: 14700})"
+        )
     if model.count != sc.count:
         raise InputError(f"{model.source}: vehicles.count {model.count}, but {sc.source} has {sc.count}")
     plan = PortPlan(sc.mavlink.host, sc.mavlink.base_port)
@@ -291,8 +315,16 @@ def run_channel(sc, model, *, duration_s: float | None = None, log: str | None =
     return {"counts": ch.all_counts(), "listen": [f"{h}:{p}" for h, p in ins], "model": model.source}
 
 
-def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, log: str | None = None,
-                      wait_s: float = 60.0, pack_bytes: int = PACK_BYTES) -> dict[str, Any]:
+def run_channel_zenoh(
+    sc,
+    model,
+    run_dir,
+    *,
+    duration_s: float | None = None,
+    log: str | None = None,
+    wait_s: float = 60.0,
+    pack_bytes: int = PACK_BYTES,
+) -> dict[str, Any]:
     """The Zenoh form (link.external.zenoh): frames taken from swarm/<run>/*/tx, the truth from
     swarm/<run>/*/truth, deliveries put on swarm/<run>/<dst>/rx, in a session with the run's external
     credentials (``run_dir``/private/zenoh-external.json5), once the run has written them."""
@@ -312,6 +344,7 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
     run = sc.name
     inbox: queue.Queue = queue.Queue()
     session = zenoh.open(zenoh.Config.from_file(str(creds)))
+
     def _put(leaf: str) -> Callable[[Any], None]:
         return lambda smp: inbox.put((time.time(), leaf, smp.payload.to_bytes()))
 
@@ -339,8 +372,14 @@ def run_channel_zenoh(sc, model, run_dir, *, duration_s: float | None = None, lo
     return {"counts": ch.all_counts(), "zenoh": f"swarm/{run}/*/tx -> swarm/{run}/<id>/rx", "model": model.source}
 
 
-def main_channel(scenario: str, model: str, duration_s: float | None, log: str | None = None,
-                 run: str | None = None, pack_bytes: int | None = None) -> int:
+def main_channel(
+    scenario: str,
+    model: str,
+    duration_s: float | None,
+    log: str | None = None,
+    run: str | None = None,
+    pack_bytes: int | None = None,
+) -> int:
     from swarm_emu.scenario import load_scenario
 
     pack_bytes = PACK_BYTES if pack_bytes is None else pack_bytes
@@ -349,10 +388,14 @@ def main_channel(scenario: str, model: str, duration_s: float | None, log: str |
     sc, mdl = load_scenario(scenario), load_scenario(model)
     if sc.link.external is not None and sc.link.external.zenoh:
         if run is None:
-            raise InputError(f"{sc.source}: link.external.zenoh: the channel joins the run's router with its external "
-                             "credentials: give --run RUN (the run's --out folder)")
-        print(json.dumps(run_channel_zenoh(sc, mdl, run, duration_s=duration_s, log=log, pack_bytes=pack_bytes)),
-              flush=True)
+            raise InputError(
+                f"{sc.source}: link.external.zenoh: the channel joins the run's router with its external "
+                "credentials: give --run RUN (the run's --out folder)"
+            )
+        print(
+            json.dumps(run_channel_zenoh(sc, mdl, run, duration_s=duration_s, log=log, pack_bytes=pack_bytes)),
+            flush=True,
+        )
         return 0
     print(json.dumps(run_channel(sc, mdl, duration_s=duration_s, log=log, pack_bytes=pack_bytes)), flush=True)
     return 0

@@ -48,7 +48,7 @@ def _runs(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 FRAME_KEYS = ("t", "src", "dst", "delivered", "delay_s", "distance_m")  # what a fit reads of stack_frames.npz
-MAX_FRAMES_BYTES = 4 * 1024 ** 3  # of stack_frames.npz, unpacked: a day of 40 vehicles at 50 Hz is under this
+MAX_FRAMES_BYTES = 4 * 1024**3  # of stack_frames.npz, unpacked: a day of 40 vehicles at 50 Hz is under this
 
 
 def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -56,8 +56,10 @@ def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
     sent = len(frames["t"])
     ok = frames["delivered"].astype(bool)
     if sent < MIN_SENT or ok.sum() < MIN_DELIVERED:
-        raise InputError(f"too few frames to fit a link: {int(ok.sum())} delivered of {sent} sent; a fit needs at "
-                         f"least {MIN_DELIVERED} delivered of {MIN_SENT} sent (run longer, or with more vehicles)")
+        raise InputError(
+            f"too few frames to fit a link: {int(ok.sum())} delivered of {sent} sent; a fit needs at "
+            f"least {MIN_DELIVERED} delivered of {MIN_SENT} sent (run longer, or with more vehicles)"
+        )
     dist = np.nan_to_num(frames["distance_m"], nan=0.0)
     d_ms = frames["delay_s"][ok] * 1e3
     x = dist[ok]
@@ -122,8 +124,13 @@ def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
         fitted_runs = None
     elif lb.size >= 20 and mean_lb > 1.3 / (1.0 - p_loss):
         r_ge, p_ge = 1.0 / mean_lb, 1.0 / float(lg.mean())
-        link["loss"] = {"model": "gilbert-elliott", "p": round(p_ge, 5), "r": round(r_ge, 5), "loss_bad": 1.0,
-                        "loss_good": 0.0}
+        link["loss"] = {
+            "model": "gilbert-elliott",
+            "p": round(p_ge, 5),
+            "r": round(r_ge, 5),
+            "loss_bad": 1.0,
+            "loss_good": 0.0,
+        }
         fitted_runs = r_ge
     else:
         link["loss"] = {"model": "bernoulli", "p": round(p_loss, 5)}
@@ -136,16 +143,28 @@ def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
     u = rng.random((20000, 3))
     sim = np.array([jitter(a, b, c, jitter_ms, dist_name) for a, b, c in u]) + max(0.0, base)
     sim = np.maximum(sim, 0.0) + slope * rng.choice(x, size=len(sim))
-    good: dict[str, Any] = {"delay_ms": {f"p{q}": {"observed": round(float(np.percentile(d_ms, q)), 3),
-                                   "fitted": round(float(np.percentile(sim, q)), 3)} for q in qs},
-            "loss_rate": {"observed": round(p_loss, 5)},
-            "loss_runs": {"n": int(lb.size), "mean_observed": round(mean_lb, 3) if lb.size else None}}
+    good: dict[str, Any] = {
+        "delay_ms": {
+            f"p{q}": {
+                "observed": round(float(np.percentile(d_ms, q)), 3),
+                "fitted": round(float(np.percentile(sim, q)), 3),
+            }
+            for q in qs
+        },
+        "loss_rate": {"observed": round(p_loss, 5)},
+        "loss_runs": {"n": int(lb.size), "mean_observed": round(mean_lb, 3) if lb.size else None},
+    }
     if fitted_runs is not None and lb.size:
         good["loss_runs"]["mean_fitted"] = round(1.0 / fitted_runs, 3)
         good["loss_runs"]["share_by_length"] = {
-            str(k): {"observed": round(float(np.mean(lb == k) if k < 5 else np.mean(lb >= 5)), 4),
-                     "fitted": round(float((1 - fitted_runs) ** (k - 1) * fitted_runs if k < 5
-                                           else (1 - fitted_runs) ** 4), 4)} for k in range(1, 6)}
+            str(k): {
+                "observed": round(float(np.mean(lb == k) if k < 5 else np.mean(lb >= 5)), 4),
+                "fitted": round(
+                    float((1 - fitted_runs) ** (k - 1) * fitted_runs if k < 5 else (1 - fitted_runs) ** 4), 4
+                ),
+            }
+            for k in range(1, 6)
+        }
     return {"link": link, "goodness": good, "frames": {"sent": sent, "delivered": int(ok.sum())}}
 
 
@@ -161,8 +180,10 @@ def main_fit(run: str | Path) -> int:
     run = Path(run)
     f = run / FRAMES_FILE
     if not f.exists():
-        raise InputError(f"{run}: no {FRAMES_FILE}: not the run folder of an `up` with link.external (a comms "
-                         "stack in the loop), or the run did not close")
+        raise InputError(
+            f"{run}: no {FRAMES_FILE}: not the run folder of an `up` with link.external (a comms "
+            "stack in the loop), or the run did not close"
+        )
     from swarm_emu.files import FileRefused, read_npz
 
     try:
@@ -178,9 +199,13 @@ def main_fit(run: str | Path) -> int:
     for key in ("transport", "mavlink", "signing"):
         data.pop(key, None)
     fitted = parse_scenario(data)
-    (run / "fitted-link.yaml").write_text("# `swarm-emu sim` this file: the run with the stack's fitted link\n"
-                                          + scenario_yaml(fitted), encoding="utf-8")
+    (run / "fitted-link.yaml").write_text(
+        "# `swarm-emu sim` this file: the run with the stack's fitted link\n" + scenario_yaml(fitted), encoding="utf-8"
+    )
     print(yaml.safe_dump({"link": out["link"]}, sort_keys=False).rstrip())
-    print(json.dumps({"goodness": out["goodness"], "frames": out["frames"],
-                      "written": str(run / "fitted-link.yaml")}, indent=1))
+    print(
+        json.dumps(
+            {"goodness": out["goodness"], "frames": out["frames"], "written": str(run / "fitted-link.yaml")}, indent=1
+        )
+    )
     return 0

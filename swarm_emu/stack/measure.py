@@ -43,7 +43,7 @@ def sent_frames(tlog: Path, sysid: int) -> tuple[np.ndarray, np.ndarray]:
     for t, i, _ in tlog_index(data):
         if data[i + 5] == sysid and data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 == 331:
             plen = data[i + 1]
-            tus.append(int.from_bytes(data[i + 10:i + 10 + min(8, plen)].ljust(8, b"\0"), "little"))
+            tus.append(int.from_bytes(data[i + 10 : i + 10 + min(8, plen)].ljust(8, b"\0"), "little"))
             ts.append(t * 1e-6)
     return np.array(tus, dtype=np.int64), np.array(ts)
 
@@ -67,7 +67,9 @@ def measure(path: Path, sc, traj: tuple) -> tuple[dict[str, Any], dict[str, np.n
     for i in ids:
         f = path / "vehicles" / f"{i}.rx.bin"
         raw = read_bounded(f, MAX_RECORD_BYTES, "receive record") if f.exists() else b""
-        rx = np.frombuffer(raw[:len(raw) - len(raw) % RX_DTYPE.itemsize], dtype=RX_DTYPE)  # (a record cut short: dropped)
+        rx = np.frombuffer(
+            raw[: len(raw) - len(raw) % RX_DTYPE.itemsize], dtype=RX_DTYPE
+        )  # (a record cut short: dropped)
         rx = rx[np.argsort(rx["ns"], kind="stable")]
         unattributed += int(((rx["code"] == _BAD_CRC) & ~np.isin(rx["sysid"], ids)).sum())
         for j in ids:
@@ -100,12 +102,17 @@ def measure(path: Path, sc, traj: tuple) -> tuple[dict[str, Any], dict[str, np.n
             n_sent, n_del = len(s_tus), int(len(first_tus))
             beyond = int(np.sum(delivered_mask & (dist > rng_m))) if np.isfinite(rng_m) else 0
             pairs[f"{j}->{i}"] = {
-                "sent": n_sent, "delivered": n_del, "lost": n_sent - n_del, "duplicated": int(len(tus) - len(np.unique(tus))),
-                "reordered": reordered, "corrupted": corrupted,
+                "sent": n_sent,
+                "delivered": n_del,
+                "lost": n_sent - n_del,
+                "duplicated": int(len(tus) - len(np.unique(tus))),
+                "reordered": reordered,
+                "corrupted": corrupted,
                 "delay_p50_ms": 1e3 * float(np.percentile(delay, 50)) if len(delay) else None,
                 "delay_p99_ms": 1e3 * float(np.percentile(delay, 99)) if len(delay) else None,
                 "delay_max_ms": 1e3 * float(delay.max()) if len(delay) else None,
-                "beyond_range": beyond}
+                "beyond_range": beyond,
+            }
             all_delays.append(delay)
             rows["src"].append(np.full(n_sent, j))
             rows["dst"].append(np.full(n_sent, i))
@@ -115,14 +122,20 @@ def measure(path: Path, sc, traj: tuple) -> tuple[dict[str, Any], dict[str, np.n
             rows["distance_m"].append(dist)
     frames = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in rows.items()}
     d = np.concatenate(all_delays) if all_delays else np.zeros(0)
-    tot = {k: sum(p[k] for p in pairs.values()) for k in ("sent", "delivered", "lost", "duplicated", "reordered",
-                                                          "corrupted", "beyond_range")}
-    summary = {**tot, "unattributed_corrupted": unattributed,
-               "delivery_ratio": tot["delivered"] / tot["sent"] if tot["sent"] else None,
-               "delay_p50_ms": 1e3 * float(np.percentile(d, 50)) if len(d) else None,
-               "delay_p99_ms": 1e3 * float(np.percentile(d, 99)) if len(d) else None,
-               "delay_max_ms": 1e3 * float(d.max()) if len(d) else None,
-               "range_m_checked": rng_m if np.isfinite(rng_m) else None, "pairs": pairs}
+    tot = {
+        k: sum(p[k] for p in pairs.values())
+        for k in ("sent", "delivered", "lost", "duplicated", "reordered", "corrupted", "beyond_range")
+    }
+    summary = {
+        **tot,
+        "unattributed_corrupted": unattributed,
+        "delivery_ratio": tot["delivered"] / tot["sent"] if tot["sent"] else None,
+        "delay_p50_ms": 1e3 * float(np.percentile(d, 50)) if len(d) else None,
+        "delay_p99_ms": 1e3 * float(np.percentile(d, 99)) if len(d) else None,
+        "delay_max_ms": 1e3 * float(d.max()) if len(d) else None,
+        "range_m_checked": rng_m if np.isfinite(rng_m) else None,
+        "pairs": pairs,
+    }
     return summary, frames
 
 

@@ -68,8 +68,15 @@ class _Port:
         self.queued_bytes = 0
         self.buffer_bytes = buffer_bytes
         self.air_free_s = 0.0
-        self.counts = {"frames_in": 0, "overflow": 0, "on_air": 0, "bytes_on_air": 0, "written": 0,
-                       "write_dropped": 0, "status_sent": 0}
+        self.counts = {
+            "frames_in": 0,
+            "overflow": 0,
+            "on_air": 0,
+            "bytes_on_air": 0,
+            "written": 0,
+            "write_dropped": 0,
+            "status_sent": 0,
+        }
 
     @property
     def free_pct(self) -> int:
@@ -96,8 +103,10 @@ def _make_link(link: Path, device: str) -> None:
     try:
         os.symlink(device, link)
     except OSError as e:
-        raise RunError(f"cannot name the radio port {link} ({e.strerror}): name endpoints in a folder of "
-                       "yours, e.g. serial:{radio}/{id}:57600") from None
+        raise RunError(
+            f"cannot name the radio port {link} ({e.strerror}): name endpoints in a folder of "
+            "yours, e.g. serial:{radio}/{id}:57600"
+        ) from None
 
 
 def _private_dir(path: Path, top: Path) -> None:
@@ -112,19 +121,31 @@ def _private_dir(path: Path, top: Path) -> None:
             pass
         st = os.lstat(p)
         if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
-            raise RunError(f"{p} is not a folder of yours (a link, or another user's): the radio's ports must be "
-                           "in folders only you own; remove it, or set XDG_RUNTIME_DIR")
+            raise RunError(
+                f"{p} is not a folder of yours (a link, or another user's): the radio's ports must be "
+                "in folders only you own; remove it, or set XDG_RUNTIME_DIR"
+            )
         os.chmod(p, 0o700)
 
 
 def _radio_status(port: _Port, mav) -> bytes:
-    return mav.radio_status_encode(rssi=200, remrssi=200, txbuf=port.free_pct, noise=40, remnoise=40,
-                                   rxerrors=0, fixed=0).pack(mav)
+    return mav.radio_status_encode(
+        rssi=200, remrssi=200, txbuf=port.free_pct, noise=40, remnoise=40, rxerrors=0, fixed=0
+    ).pack(mav)
 
 
-def run_radio(sc, model, *, channel: str = "shared", byte_error_rate: float = 0.0, radio_status: bool = False,
-              buffer_bytes: int = BUFFER_BYTES, duration_s: float | None = None, log: str | None = None,
-              ready=None) -> dict[str, Any]:
+def run_radio(
+    sc,
+    model,
+    *,
+    channel: str = "shared",
+    byte_error_rate: float = 0.0,
+    radio_status: bool = False,
+    buffer_bytes: int = BUFFER_BYTES,
+    duration_s: float | None = None,
+    log: str | None = None,
+    ready=None,
+) -> dict[str, Any]:
     """Carry ``sc``'s serial swarm links through ``model``'s link until stopped; returns the counts.
     ``ready(ports)``: called once every port is named (the test's and the CLI's cue)."""
     import numpy as np
@@ -140,8 +161,10 @@ def run_radio(sc, model, *, channel: str = "shared", byte_error_rate: float = 0.
     if buffer_bytes < 280:
         raise InputError(f"--buffer-bytes {buffer_bytes}: at least 280 (one whole MAVLink frame)")
     if sc.mavlink.swarm_link is None:
-        raise InputError(f"{sc.source}: mavlink.swarm_link is not set: there are no serial ports to join "
-                         "(e.g. mavlink: {swarm_link: {endpoint: 'serial:{radio}/{id}:57600'}})")
+        raise InputError(
+            f"{sc.source}: mavlink.swarm_link is not set: there are no serial ports to join "
+            "(e.g. mavlink: {swarm_link: {endpoint: 'serial:{radio}/{id}:57600'}})"
+        )
     if model.count != sc.count:
         raise InputError(f"{model.source}: vehicles.count {model.count}, but {sc.source} has {sc.count}")
     eps = {v: endpoint_of(sc, v) for v in sc.ids}
@@ -157,19 +180,42 @@ def run_radio(sc, model, *, channel: str = "shared", byte_error_rate: float = 0.
             device, baud = ep.serial()
             link = Path(device)
             if link.parent == mine:
-                _private_dir(link.parent, mine.parent.parent)  # (from /tmp/swarm-emu-<uid>, or $XDG_RUNTIME_DIR/swarm-emu)
+                _private_dir(
+                    link.parent, mine.parent.parent
+                )  # (from /tmp/swarm-emu-<uid>, or $XDG_RUNTIME_DIR/swarm-emu)
             elif not link.parent.is_dir():
                 raise RunError(f"{sc.source}: vehicle {v}'s port {link}: its folder {link.parent} does not exist")
             ports[v] = p = _Port(v, baud, link, buffer_bytes)
             _make_link(link, p.device)
-        (home / "endpoints.json").write_text(json.dumps(
-            {"run": sc.name, "pid": os.getpid(), "channel": channel,
-             "ports": {str(v): {"link": str(p.link), "device": p.device, "baud": p.baud} for v, p in ports.items()}},
-            indent=2) + "\n")
+        (home / "endpoints.json").write_text(
+            json.dumps(
+                {
+                    "run": sc.name,
+                    "pid": os.getpid(),
+                    "channel": channel,
+                    "ports": {
+                        str(v): {"link": str(p.link), "device": p.device, "baud": p.baud} for v, p in ports.items()
+                    },
+                },
+                indent=2,
+            )
+            + "\n"
+        )
         if ready is not None:
             ready(ports)
-        return _carry(sc, model, ports, channel, byte_error_rate, radio_status, duration_s, log, stop,
-                      np.random.default_rng([model.seed, 0x7AD10]), mavlink2)
+        return _carry(
+            sc,
+            model,
+            ports,
+            channel,
+            byte_error_rate,
+            radio_status,
+            duration_s,
+            log,
+            stop,
+            np.random.default_rng([model.seed, 0x7AD10]),
+            mavlink2,
+        )
     finally:
         for p in ports.values():
             try:
@@ -232,7 +278,7 @@ def _carry(sc, model, ports, channel, byte_error_rate, radio_status, duration_s,
         nxt = None
         if channel == "shared":
             while shared_free[0] <= now:
-                waiting = [v for v in order[rr[0]:] + order[:rr[0]] if ports[v].queue]
+                waiting = [v for v in order[rr[0] :] + order[: rr[0]] if ports[v].queue]
                 if not waiting:
                     break
                 v = waiting[0]
@@ -284,10 +330,17 @@ def _carry(sc, model, ports, channel, byte_error_rate, radio_status, duration_s,
             counts["not_frames"] += p.frames.noise_bytes - before
     ch.save(log)
     air = sum(p.counts["bytes_on_air"] * BITS_PER_BYTE / p.baud for p in ports.values())
-    return {"counts": {**ch.all_counts(), **counts}, "channel": channel, "model": model.source,
-            "air_s": air, "ports": {str(v): {"device": p.device, "baud": p.baud, **p.counts} for v, p in ports.items()},
-            "byte_error_rate": byte_error_rate, "radio_status": radio_status, "seed": int(model.seed),
-            "cpu_s": _cpu_s()}
+    return {
+        "counts": {**ch.all_counts(), **counts},
+        "channel": channel,
+        "model": model.source,
+        "air_s": air,
+        "ports": {str(v): {"device": p.device, "baud": p.baud, **p.counts} for v, p in ports.items()},
+        "byte_error_rate": byte_error_rate,
+        "radio_status": radio_status,
+        "seed": int(model.seed),
+        "cpu_s": _cpu_s(),
+    }
 
 
 def _cpu_s() -> float:
@@ -297,17 +350,45 @@ def _cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def main_radio(scenario: str, model: str, *, channel: str, byte_error_rate: float, radio_status: bool,
-               buffer_bytes: int, duration_s: float | None, log: str | None) -> int:
+def main_radio(
+    scenario: str,
+    model: str,
+    *,
+    channel: str,
+    byte_error_rate: float,
+    radio_status: bool,
+    buffer_bytes: int,
+    duration_s: float | None,
+    log: str | None,
+) -> int:
     from swarm_emu.scenario import load_scenario
 
     sc, mdl = load_scenario(scenario), load_scenario(model)
 
     def ready(ports) -> None:
         first = next(iter(ports.values()))
-        logger.info("%d radio ports up (%s channel, %d baud), named in %s; Ctrl-C ends them", len(ports), channel,
-                 first.baud, first.link.parent)
+        logger.info(
+            "%d radio ports up (%s channel, %d baud), named in %s; Ctrl-C ends them",
+            len(ports),
+            channel,
+            first.baud,
+            first.link.parent,
+        )
 
-    print(json.dumps(run_radio(sc, mdl, channel=channel, byte_error_rate=byte_error_rate, radio_status=radio_status,
-                               buffer_bytes=buffer_bytes, duration_s=duration_s, log=log, ready=ready)), flush=True)
+    print(
+        json.dumps(
+            run_radio(
+                sc,
+                mdl,
+                channel=channel,
+                byte_error_rate=byte_error_rate,
+                radio_status=radio_status,
+                buffer_bytes=buffer_bytes,
+                duration_s=duration_s,
+                log=log,
+                ready=ready,
+            )
+        ),
+        flush=True,
+    )
     return 0

@@ -72,7 +72,9 @@ class Access:
 
     def __post_init__(self) -> None:
         if self.secure:
-            users = [ROUTER_USER, EXTERNAL_USER] + [vehicle_user(v) for v in self.ids] + [host_user(h) for h in self.hosts]
+            users = (
+                [ROUTER_USER, EXTERNAL_USER] + [vehicle_user(v) for v in self.ids] + [host_user(h) for h in self.hosts]
+            )
             self.passwords = {u: secrets.token_hex(16) for u in users}
 
     # -- the routers' side ------------------------------------------------------------------------------
@@ -90,8 +92,10 @@ class Access:
         core's session) and access control."""
         if not self.secure:
             return {}
-        return {"transport/auth/usrpwd": {"dictionary_file": self._dictionary("gate.txt", [EXTERNAL_USER, ROUTER_USER])},
-                "access_control": self.acl()}
+        return {
+            "transport/auth/usrpwd": {"dictionary_file": self._dictionary("gate.txt", [EXTERNAL_USER, ROUTER_USER])},
+            "access_control": self.acl(),
+        }
 
     def core_config(self, gate_endpoint: str) -> dict[str, object]:
         """The config entries of the vehicles' router: usrpwd (each vehicle; its own credentials for the
@@ -99,30 +103,63 @@ class Access:
         if not self.secure:
             return {}
         users = [vehicle_user(v) for v in self.ids] + [host_user(h) for h in self.hosts]
-        return {"transport/auth/usrpwd": {"user": ROUTER_USER, "password": self.passwords[ROUTER_USER],
-                                          "dictionary_file": self._dictionary("core.txt", users)},
-                "connect/endpoints": [gate_endpoint], **(self.tls.listen_config() if self.tls else {})}
+        return {
+            "transport/auth/usrpwd": {
+                "user": ROUTER_USER,
+                "password": self.passwords[ROUTER_USER],
+                "dictionary_file": self._dictionary("core.txt", users),
+            },
+            "connect/endpoints": [gate_endpoint],
+            **(self.tls.listen_config() if self.tls else {}),
+        }
 
     def acl(self) -> dict[str, object]:
         """The gate's rules: tools read everything of the run and put on its request key (and where the
         scenario allows); the core's session carries the swarm both ways."""
         run = f"swarm/{self.run}"
         rules = [
-            {"id": "subscribe", "permission": "allow", "flows": ["ingress", "egress"],
-             "messages": ["declare_subscriber"], "key_exprs": [f"{run}/**"]},
-            {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": ["put"],
-             "key_exprs": [f"{run}/**"]},
+            {
+                "id": "subscribe",
+                "permission": "allow",
+                "flows": ["ingress", "egress"],
+                "messages": ["declare_subscriber"],
+                "key_exprs": [f"{run}/**"],
+            },
+            {
+                "id": "deliver",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["put"],
+                "key_exprs": [f"{run}/**"],
+            },
             # tools ask the orchestrator on <run>/request (swarm-emu inject, clear, status): it checks and answers
-            {"id": "put-external", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-             "key_exprs": [f"{run}/request"] + [f"{run}/{k}" for k in self.external_publish]},
-            {"id": "core", "permission": "allow", "flows": ["ingress", "egress"],
-             "messages": ["put", "declare_subscriber"], "key_exprs": [f"{run}/**"]},
+            {
+                "id": "put-external",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["put"],
+                "key_exprs": [f"{run}/request"] + [f"{run}/{k}" for k in self.external_publish],
+            },
+            {
+                "id": "core",
+                "permission": "allow",
+                "flows": ["ingress", "egress"],
+                "messages": ["put", "declare_subscriber"],
+                "key_exprs": [f"{run}/**"],
+            },
         ]
         subjects = [{"id": "external", "usernames": [EXTERNAL_USER]}, {"id": "core", "usernames": [ROUTER_USER]}]
-        policies = [{"rules": ["subscribe", "deliver", "put-external"], "subjects": ["external"]},
-                    {"rules": ["core"], "subjects": ["core"]}]
-        return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-                "policies": policies}
+        policies = [
+            {"rules": ["subscribe", "deliver", "put-external"], "subjects": ["external"]},
+            {"rules": ["core"], "subjects": ["core"]},
+        ]
+        return {
+            "enabled": True,
+            "default_permission": "deny",
+            "rules": rules,
+            "subjects": subjects,
+            "policies": policies,
+        }
 
     # -- the clients' side ---------------------------------------------------------------------------
     def vehicle_auth(self, vid: int) -> str | None:
@@ -146,20 +183,29 @@ class Access:
         private.mkdir(mode=0o700, exist_ok=True)
         os.chmod(private, 0o700)
         path = private / "zenoh-external.json5"
-        conf = {"mode": "client", "connect": {"endpoints": [endpoint]}, "scouting": {"multicast": {"enabled": False}},
-                "transport": {"auth": {"usrpwd": {"user": EXTERNAL_USER, "password": self.passwords[EXTERNAL_USER]}}}}
+        conf = {
+            "mode": "client",
+            "connect": {"endpoints": [endpoint]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"auth": {"usrpwd": {"user": EXTERNAL_USER, "password": self.passwords[EXTERNAL_USER]}}},
+        }
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as f:
-            f.write("// swarm-emu: a Zenoh client configuration for this run (read-only unless the scenario's\n"
-                    "// access.external_publish allows more). Private: do not share.\n")
+            f.write(
+                "// swarm-emu: a Zenoh client configuration for this run (read-only unless the scenario's\n"
+                "// access.external_publish allows more). Private: do not share.\n"
+            )
             f.write(json.dumps(conf, indent=2) + "\n")
         return path
 
     def summary(self, external: Path | None) -> dict[str, object]:
         """The Zenoh side's access (``mode``: of the embedded router); the MAVLink ports' is the scenario's
         ``gcs_control``, beside it in summary.json and endpoints.json."""
-        return {"mode": "authenticated" if self.secure else "insecure", "external_publish": self.external_publish,
-                "external_credentials": str(external) if external else None}
+        return {
+            "mode": "authenticated" if self.secure else "insecure",
+            "external_publish": self.external_publish,
+            "external_credentials": str(external) if external else None,
+        }
 
     def close(self) -> None:
         if self._dir is not None:

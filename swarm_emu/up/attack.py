@@ -52,7 +52,7 @@ def _captured(run: Path, sysid: int) -> list[bytes]:
         raise InputError(str(e)) from None
     from swarm_emu.results.runfolder import tlog_index
 
-    return [data[j:j + n] for _, j, n in tlog_index(data)]
+    return [data[j : j + n] for _, j, n in tlog_index(data)]
 
 
 LOOK_EVERY_S = 0.25  # how often a spoof with an offset reads the victim's latest state
@@ -81,13 +81,28 @@ def _fuzz(rng: np.random.Generator, good: bytes) -> list[bytes]:
     bad_crc[-1] ^= 0xFF
     bad_len = bytearray(good)
     bad_len[1] = (bad_len[1] + 7) & 0xFF
-    return [rng.bytes(int(rng.integers(1, 300))), bytes(bad_crc), bytes(bad_len), good[: len(good) // 2],
-            b"\xfd" + rng.bytes(64 * 1024 - 1)]
+    return [
+        rng.bytes(int(rng.integers(1, 300))),
+        bytes(bad_crc),
+        bytes(bad_len),
+        good[: len(good) // 2],
+        b"\xfd" + rng.bytes(64 * 1024 - 1),
+    ]
 
 
-def attack(run: str | Path, kinds: list[str], *, sysid: int = 3, rate_hz: float = 50.0, duration_s: float = 10.0,
-           at_m: tuple[float, float, float] = (60.0, 60.0, 0.0), wait_s: float = 60.0, seed: int = 0,
-           offset_m: tuple[float, float, float] | None = None, to: list[int] | None = None) -> dict[str, Any]:
+def attack(
+    run: str | Path,
+    kinds: list[str],
+    *,
+    sysid: int = 3,
+    rate_hz: float = 50.0,
+    duration_s: float = 10.0,
+    at_m: tuple[float, float, float] = (60.0, 60.0, 0.0),
+    wait_s: float = 60.0,
+    seed: int = 0,
+    offset_m: tuple[float, float, float] | None = None,
+    to: list[int] | None = None,
+) -> dict[str, Any]:
     """Run the attack (see the module docstring); returns what was sent, by kind."""
     from vehicle.codec import Encoder
     from vehicle.signing import Signer
@@ -103,15 +118,19 @@ def attack(run: str | Path, kinds: list[str], *, sysid: int = 3, rate_hz: float 
     ep, start_wall = wait_started(run, wait_s)
     mav = ep.get("mavlink") or {}
     if mav.get("transport") != "mavlink":
-        raise RunError(f"{run}: the run's frames do not go over UDP (transport {mav.get('transport', 'zenoh')!r}); "
-                       "this tool attacks transport: mavlink")
+        raise RunError(
+            f"{run}: the run's frames do not go over UDP (transport {mav.get('transport', 'zenoh')!r}); "
+            "this tool attacks transport: mavlink"
+        )
     listed = {int(v): a for v, a in mav["vehicles"].items()}
     missing = [v for v in to or () if v not in listed]
     if missing:
         raise InputError(f"--to {missing[0]}: not a vehicle of {run}; valid: {', '.join(map(str, sorted(listed)))}")
     # (only the vehicles it reaches: an adversary in range of some of the swarm sets them against the rest)
-    targets = [(h, int(p)) for h, p in (a.rsplit(":", 1) for v, a in sorted(listed.items())
-                                        if v != sysid and (not to or v in to))]
+    targets = [
+        (h, int(p))
+        for h, p in (a.rsplit(":", 1) for v, a in sorted(listed.items()) if v != sysid and (not to or v in to))
+    ]
     rng = np.random.default_rng(seed)
     enc = Encoder(sysid)
     wrong = Signer(secrets.token_bytes(32), link_id=sysid)

@@ -73,31 +73,63 @@ def poll_children(folder: RunFolder, children: dict[int, Child]) -> list[int]:
                 c.exit = code
         if c.exit is not None and not c.reported:
             c.reported = True
-            folder.event("vehicle_exited", id=c.vid, pid=c.proc.pid, exit=c.exit, what=c.what(),
-                         log_tail=c.tail() if c.exit != 0 else "")
+            folder.event(
+                "vehicle_exited",
+                id=c.vid,
+                pid=c.proc.pid,
+                exit=c.exit,
+                what=c.what(),
+                log_tail=c.tail() if c.exit != 0 else "",
+            )
             gone.append(c.vid)
     return gone
 
 
 def child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
     # OPENBLAS_NUM_THREADS: no BLAS thread pool in a process that forks (nor do vehicles need one)
-    return dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1",
-                **zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None))
+    return dict(
+        os.environ,
+        SWARM_EMU_PARENT_PID=str(os.getpid()),
+        PYTHONUNBUFFERED="1",
+        OPENBLAS_NUM_THREADS="1",
+        **zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None),
+    )
 
 
-def spawn(sc: Scenario, ids: list[int], eta0, eta_dot0, endpoint: str, path: Path, children: dict[int, Child],
-           folder: RunFolder, placement: Placement | None, env: dict[str, str], zygote: Zygote | None = None,
-           access: Access | None = None) -> None:
+def spawn(
+    sc: Scenario,
+    ids: list[int],
+    eta0,
+    eta_dot0,
+    endpoint: str,
+    path: Path,
+    children: dict[int, Child],
+    folder: RunFolder,
+    placement: Placement | None,
+    env: dict[str, str],
+    zygote: Zygote | None = None,
+    access: Access | None = None,
+) -> None:
     """Start one vehicle process per id (own session; tied to its parent by PR_SET_PDEATHSIG), pinned
     to its CPU at once: forked by the zygote if there is one, else each its own interpreter."""
     for i, vid in enumerate(ids):
-        children[vid] = spawn_one(sc, vid, eta0[i], eta_dot0[i], endpoint, path, folder, placement, env, zygote,
-                                   access)
+        children[vid] = spawn_one(sc, vid, eta0[i], eta_dot0[i], endpoint, path, folder, placement, env, zygote, access)
 
 
-def spawn_one(sc: Scenario, vid: int, eta0, eta_dot0, endpoint: str, path: Path, folder: RunFolder,
-               placement: Placement | None, env: dict[str, str], zygote: Zygote | None, access: Access | None,
-               join: dict[str, Any] | None = None) -> Child:
+def spawn_one(
+    sc: Scenario,
+    vid: int,
+    eta0,
+    eta_dot0,
+    endpoint: str,
+    path: Path,
+    folder: RunFolder,
+    placement: Placement | None,
+    env: dict[str, str],
+    zygote: Zygote | None,
+    access: Access | None,
+    join: dict[str, Any] | None = None,
+) -> Child:
     """One vehicle process (``join``: a new process of a killed vehicle, its config and log its own)."""
     cfg = child_config(sc, vid, eta0, eta_dot0, endpoint=endpoint, folder=str(path.resolve()), join=join)
     stem = f"{vid}" if join is None else f"{vid}.life{join['life']}"
@@ -110,9 +142,14 @@ def spawn_one(sc: Scenario, vid: int, eta0, eta_dot0, endpoint: str, path: Path,
         proc: Forked | subprocess.Popen = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
     else:
         with open(log, "wb") as logf:
-            proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
-                                    stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env=with_auth(env, access, vid))
+            proc = subprocess.Popen(
+                [sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
+                stdout=logf,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                env=with_auth(env, access, vid),
+            )
         if cpu is not None and not pin_cpu(proc.pid, cpu):
             cpu = None
     folder.event("vehicle_started", id=vid, pid=proc.pid, cpu=cpu, **({"life": join["life"]} if join else {}))
@@ -152,4 +189,3 @@ def stop_all(swarm: Any, keys: Keys, folder: RunFolder) -> None:
         while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
             time.sleep(POLL_S)
     poll_children(folder, children)
-

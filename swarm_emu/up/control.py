@@ -58,8 +58,10 @@ def _check_link(sc, req: dict[str, Any], f: dict[str, Any], alive: list[int], bo
     if not RUN_CLOCKS[sc.clock].live_link_faults:
         raise ValueError(f"a live {kind} needs clock: realtime ({RUN_CLOCKS[sc.clock].why_not_live})")
     if kind not in DROP_FAULTS and sc.link_spec.ideal:
-        raise ValueError(f"a live {kind} needs the link model, and this run's link is ideal (the compiled fast "
-                         "path): schedule it in the scenario's faults, or give the link a delay or a loss model")
+        raise ValueError(
+            f"a live {kind} needs the link model, and this run's link is ideal (the compiled fast "
+            "path): schedule it in the scenario's faults, or give the link a delay or a loss model"
+        )
     k_now = max([(board.latest(v) or {}).get("k", 0) for v in alive] or [0])
     lead = max(2, round(LINK_LEAD_S * sc.rate_hz))
     msg: dict[str, Any] = {"op": req["op"], "fault": "link", "type": kind, "vehicles": alive, "id": req["id"]}
@@ -79,8 +81,13 @@ def _check_link(sc, req: dict[str, Any], f: dict[str, Any], alive: list[int], bo
         bad = [v for v in g if v not in sc.ids]
         if bad:
             raise ValueError(f"{kind}: groups: {bad[0]} is not a vehicle of run {sc.name} (1..{sc.count})")
-    msg.update(k0=k_now + lead, pairs=sorted(fault_pairs(fault, sc.ids)), loss=getattr(fault, "loss", 1.0),
-               extra_delay_ms=getattr(fault, "extra_delay_ms", 0.0), spec=spec)
+    msg.update(
+        k0=k_now + lead,
+        pairs=sorted(fault_pairs(fault, sc.ids)),
+        loss=getattr(fault, "loss", 1.0),
+        extra_delay_ms=getattr(fault, "extra_delay_ms", 0.0),
+        spec=spec,
+    )
     return msg
 
 
@@ -88,16 +95,20 @@ def _check(sc, req: dict[str, Any], alive: list[int], board=None) -> dict[str, A
     """The control message for the vehicles, or ValueError saying what is wrong with the request."""
     f = req.get("fault")
     if not isinstance(f, dict):
-        raise ValueError("a fault is required: {\"type\": ..., \"vehicles\": [...]}")
+        raise ValueError('a fault is required: {"type": ..., "vehicles": [...]}')
     kind = f.get("type")
     if kind in LIVE_LINK_FAULTS:
         return _check_link(sc, req, f, alive, board)
     if kind not in LIVE_FAULTS:
-        raise ValueError(f"type {kind!r} cannot be injected live; valid: {', '.join([*LIVE_FAULTS, *LIVE_LINK_FAULTS])} (the rest are "
-                         "scheduled in the scenario's faults)")
+        raise ValueError(
+            f"type {kind!r} cannot be injected live; valid: {', '.join([*LIVE_FAULTS, *LIVE_LINK_FAULTS])} (the rest are "
+            "scheduled in the scenario's faults)"
+        )
     if kind == "radio_off" and req.get("op") == "inject" and not RUN_CLOCKS[sc.clock].radio_off:
-        raise ValueError("radio_off needs clock: realtime (a vehicle that sends nothing holds a lockstep swarm; "
-                         "schedule a blackout in the scenario instead)")
+        raise ValueError(
+            "radio_off needs clock: realtime (a vehicle that sends nothing holds a lockstep swarm; "
+            "schedule a blackout in the scenario instead)"
+        )
     vs = f.get("vehicles")
     if not isinstance(vs, list) or not vs or not all(isinstance(v, int) and not isinstance(v, bool) for v in vs):
         raise ValueError("vehicles must be a list of vehicle ids")
@@ -115,7 +126,9 @@ def _check(sc, req: dict[str, Any], alive: list[int], board=None) -> dict[str, A
         msg["value"] = float(x)
     elif req["op"] == "inject" and key == "bias_m":
         b = f.get("bias_m")
-        if not (isinstance(b, list) and len(b) == 3 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in b)):
+        if not (
+            isinstance(b, list) and len(b) == 3 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in b)
+        ):
             raise ValueError(f"bias_m must be [north, east, down] in m, not {b!r}")
         msg["value"] = [float(x) for x in b]
     else:
@@ -138,19 +151,31 @@ def serve(sc, polled, transport, keys, folder, board, alive: list[int]) -> None:
         reply: dict[str, Any] = {"id": req["id"], "op": op}
         try:
             if op == "status":
-                reply.update(ok=True, run=sc.name, clock=str(sc.clock), steps=sc.steps, running=alive,
-                             k={str(v): (board.latest(v) or {}).get("k") for v in alive})
+                reply.update(
+                    ok=True,
+                    run=sc.name,
+                    clock=str(sc.clock),
+                    steps=sc.steps,
+                    running=alive,
+                    k={str(v): (board.latest(v) or {}).get("k") for v in alive},
+                )
             elif op in ("inject", "clear"):
                 msg = _check(sc, req, alive, board)
                 transport.put(keys.control, json.dumps(msg).encode())
                 folder.event(f"{op}_request", **{k: v for k, v in msg.items() if k not in ("op", "pairs")})
                 if msg["fault"] == "link":
                     at = msg.get("k0", msg.get("k1"))
-                    reply.update(ok=True, message=f"{op} {msg['type']}: for frames sent from step {at} (t = "
-                                 f"{at / sc.rate_hz:.2f} s) on, at every vehicle")
+                    reply.update(
+                        ok=True,
+                        message=f"{op} {msg['type']}: for frames sent from step {at} (t = "
+                        f"{at / sc.rate_hz:.2f} s) on, at every vehicle",
+                    )
                 else:
-                    reply.update(ok=True, message=f"{op} {msg['fault']} on {msg['vehicles']}: takes effect 2 steps "
-                                 "after each vehicle hears it (its step is in events.jsonl)")
+                    reply.update(
+                        ok=True,
+                        message=f"{op} {msg['fault']} on {msg['vehicles']}: takes effect 2 steps "
+                        "after each vehicle hears it (its step is in events.jsonl)",
+                    )
             else:
                 raise ValueError(f"op {op!r}: valid: inject, clear, status")
         except ValueError as e:
@@ -219,7 +244,9 @@ def tool_config(run: Path, ep: dict[str, Any]) -> Any:
             conf = zenoh_config("client", connect=[ep["router"]])
         except (zenoh.ZError, ValueError, TypeError) as e:
             why = " ".join(str(e).split())
-            raise InputError(f"{run / 'endpoints.json'}: router {ep['router']!r} is not a Zenoh endpoint ({why})") from None
+            raise InputError(
+                f"{run / 'endpoints.json'}: router {ep['router']!r} is not a Zenoh endpoint ({why})"
+            ) from None
     return conf
 
 

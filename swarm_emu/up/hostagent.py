@@ -58,8 +58,7 @@ def loaded_version() -> str:
 
 def host_keys(run: str, host: str) -> dict[str, str]:
     base = f"swarm/{run}/hosts/{host}"
-    return {"status": f"{base}/status", "signal": f"{base}/signal", "clock": f"{base}/clock",
-            "files": f"{base}/files"}
+    return {"status": f"{base}/status", "signal": f"{base}/signal", "clock": f"{base}/clock", "files": f"{base}/files"}
 
 
 def chunk(rel: str, offset: int, data: bytes) -> bytes:
@@ -95,7 +94,7 @@ class _Streamer:
             except OSError:
                 continue
             for i in range(0, len(data), CHUNK_BYTES):
-                out.append(chunk(rel, at + i, data[i:i + CHUNK_BYTES]))
+                out.append(chunk(rel, at + i, data[i : i + CHUNK_BYTES]))
             self.sent[p] = at + len(data)
         return out
 
@@ -135,8 +134,10 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
 
     run, host = spec["run"], spec["host"]
     if spec.get("version") not in (None, loaded_version()):
-        raise RuntimeError(f"host {host} runs swarm-emu {loaded_version()}, the orchestrator {spec['version']}: install "
-                           "the same on every host and restart its worker")
+        raise RuntimeError(
+            f"host {host} runs swarm-emu {loaded_version()}, the orchestrator {spec['version']}: install "
+            "the same on every host and restart its worker"
+        )
     keys = host_keys(run, host)
     work = Path(tempfile.mkdtemp(prefix=f"swarm-emu-{run}-{host}-"))  # 0700
     folder = work / "run"
@@ -155,11 +156,15 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
         if spec.get("tls_ca"):  # the core speaks TLS under the run's own authority: reach it and no other
             extra.update(connect_config(spec["tls_ca"]))
         if spec.get("user"):
-            users = "".join(f"{v['auth'].partition(':')[0]}:{v['auth'].partition(':')[2]}\n"
-                            for v in spec["vehicles"].values())
+            users = "".join(
+                f"{v['auth'].partition(':')[0]}:{v['auth'].partition(':')[2]}\n" for v in spec["vehicles"].values()
+            )
             _private_file(work / "users.txt", users)
-            extra["transport/auth/usrpwd"] = {"user": spec["user"], "password": spec["password"],
-                                              "dictionary_file": str(work / "users.txt")}
+            extra["transport/auth/usrpwd"] = {
+                "user": spec["user"],
+                "password": spec["password"],
+                "dictionary_file": str(work / "users.txt"),
+            }
         router = open_router(listen, extra=extra)
         closers.append(router.close)
         transport = ZenohTransport(session=router)
@@ -183,9 +188,13 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
             else:
                 with open(log, "wb") as logf:
                     procs[vid] = subprocess.Popen(
-                        [sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)], stdout=logf,
-                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
-                        env={**env, AUTH_ENV: v["auth"]} if v.get("auth") else env)
+                        [sys.executable, "-P", "-m", "swarm_emu.up.vehicle_main", str(cfg_path)],
+                        stdout=logf,
+                        stderr=subprocess.STDOUT,
+                        stdin=subprocess.DEVNULL,
+                        start_new_session=True,
+                        env={**env, AUTH_ENV: v["auth"]} if v.get("auth") else env,
+                    )
             exits[vid] = None
         deadline = time.monotonic() + float(spec["deadline_s"])
         last_status = last_stream = 0.0
@@ -199,9 +208,18 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
             now = time.monotonic()
             done = all(e is not None for e in exits.values())
             if done or now - last_status >= STATUS_EVERY_S:
-                transport.put(keys["status"], json.dumps(
-                    {"host": host, "router": listen, "t": time.time(), "done": done,
-                     "vehicles": {str(v): {"pid": procs[v].pid, "exit": exits[v]} for v in procs}}).encode())
+                transport.put(
+                    keys["status"],
+                    json.dumps(
+                        {
+                            "host": host,
+                            "router": listen,
+                            "t": time.time(),
+                            "done": done,
+                            "vehicles": {str(v): {"pid": procs[v].pid, "exit": exits[v]} for v in procs},
+                        }
+                    ).encode(),
+                )
                 last_status = now
             if now - last_stream >= STREAM_EVERY_S:
                 for c in streamer.chunks():
@@ -218,8 +236,7 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
         if zygote is not None:  # (its log complete before the files are read)
             zygote.close()
             zygote = None
-        return {"host": host, "router": listen, "exits": {str(v): e for v, e in exits.items()},
-                "files": _files(folder)}
+        return {"host": host, "router": listen, "exits": {str(v): e for v, e in exits.items()}, "files": _files(folder)}
     finally:
         stop.set()
         for p in procs.values():
@@ -263,7 +280,8 @@ def _files(folder: Path) -> dict[str, bytes]:
             data = p.read_bytes()
             total += len(data)
             if total > MAX_FILE_BYTES:
-                raise RuntimeError(f"this host's records are over {MAX_FILE_BYTES >> 20} MB; run fewer vehicles "
-                                   "a host, or shorter")
+                raise RuntimeError(
+                    f"this host's records are over {MAX_FILE_BYTES >> 20} MB; run fewer vehicles a host, or shorter"
+                )
             out[p.relative_to(folder).as_posix()] = data
     return out

@@ -39,8 +39,7 @@ from swarm_emu.errors import InputError, RunError, ScenarioError
 from swarm_emu.up.hostagent import STATUS_EVERY_S, host_keys, run_host, unchunk
 from swarm_emu.up.runclock import RUN_CLOCKS
 
-__all__ = ["Hosts", "RemoteProc", "HostPlan", "plan_hosts", "check_across_hosts", "check_scheduler",
-           "local_address"]
+__all__ = ["Hosts", "RemoteProc", "HostPlan", "plan_hosts", "check_across_hosts", "check_scheduler", "local_address"]
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +55,10 @@ _SCHEDULER = re.compile(r"^(tcp|tls)://([^\s/:]+|\[[0-9A-Fa-f:]+\]):(\d{1,5})$")
 
 def check_scheduler(address: str) -> str:
     if not _SCHEDULER.match(address or ""):
-        raise InputError(f"--scheduler {address}: is not a Dask scheduler address; valid: tcp://HOST:PORT or "
-                         "tls://HOST:PORT (as `dask scheduler` prints it)")
+        raise InputError(
+            f"--scheduler {address}: is not a Dask scheduler address; valid: tcp://HOST:PORT or "
+            "tls://HOST:PORT (as `dask scheduler` prints it)"
+        )
     return address
 
 
@@ -66,8 +67,13 @@ def check_across_hosts(sc) -> None:
     from swarm_emu.scenario.faultspec import ADVERSARY_FAULTS, PROCESS_FAULTS
 
     def refuse(path: tuple, value: Any, why: str) -> None:
-        raise ScenarioError(sc.source, path, f"{why}; across hosts (--scheduler) a swarm runs over Zenoh with link "
-                            "and vehicle faults (docs/hosts.md)", value=value, has_value=True)
+        raise ScenarioError(
+            sc.source,
+            path,
+            f"{why}; across hosts (--scheduler) a swarm runs over Zenoh with link and vehicle faults (docs/hosts.md)",
+            value=value,
+            has_value=True,
+        )
 
     if sc.transport != "zenoh":
         refuse(("transport",), str(sc.transport), "its frames go over UDP ports of one machine")
@@ -80,8 +86,11 @@ def check_across_hosts(sc) -> None:
     if sc.link.external is not None:
         refuse(("link", "external"), "...", "a comms stack under test is on the orchestrator's host")
     if sc.mavlink.gcs_addr is not None:
-        log.info("across hosts each vehicle's ground-station link is on its own host: udpout:%s:%s there "
-                 "(--gcs none: no ground-station link)", *sc.mavlink.gcs_addr)
+        log.info(
+            "across hosts each vehicle's ground-station link is on its own host: udpout:%s:%s there "
+            "(--gcs none: no ground-station link)",
+            *sc.mavlink.gcs_addr,
+        )
 
 
 def local_address(scheduler: str) -> str:
@@ -102,16 +111,21 @@ class HostPlan:
     vehicles: list[int]
 
 
-def plan_hosts(workers: dict[str, dict[str, Any]], ids: list[int], per_host: int | None,
-               placement: dict[str, list[int]] | None = None) -> list[HostPlan]:
+def plan_hosts(
+    workers: dict[str, dict[str, Any]],
+    ids: list[int],
+    per_host: int | None,
+    placement: dict[str, list[int]] | None = None,
+) -> list[HostPlan]:
     """Which host runs which vehicle.  The hosts are the workers, in order of name (a worker's --name, else
     its address, made a key-safe word).  ``placement``'s vehicles go where it says; the rest are dealt in
     id order to the hosts in turn, each up to ``per_host``, else the ``vehicles`` resource its worker
     declares (``dask worker --resources vehicles=N``), else as evenly as they go.  A host with none runs
     nothing."""
     if not workers:
-        raise RunError("the Dask cluster has no worker: start one on each host with `dask worker ADDRESS` "
-                       "(docs/hosts.md)")
+        raise RunError(
+            "the Dask cluster has no worker: start one on each host with `dask worker ADDRESS` (docs/hosts.md)"
+        )
     if per_host is not None and per_host < 1:
         raise InputError(f"--per-host {per_host}: must be >= 1")
     addrs = sorted(workers, key=lambda a: (str(workers[a].get("name") or ""), a))
@@ -130,8 +144,10 @@ def plan_hosts(workers: dict[str, dict[str, Any]], ids: list[int], per_host: int
     chosen: dict[str, list[int]] = {n: [] for n in names}
     for host, placed in (placement or {}).items():
         if host not in chosen:
-            raise RunError(f"placement.{host}: no worker of the cluster is named {host}; its workers: "
-                           f"{', '.join(names)} (name them with `dask worker ... --name NAME`)")
+            raise RunError(
+                f"placement.{host}: no worker of the cluster is named {host}; its workers: "
+                f"{', '.join(names)} (name them with `dask worker ... --name NAME`)"
+            )
         chosen[host] = sorted(placed)
     rest = [v for v in ids if not any(v in c for c in chosen.values())]
     for name, cap in zip(names, room):
@@ -139,8 +155,10 @@ def plan_hosts(workers: dict[str, dict[str, Any]], ids: list[int], per_host: int
             chosen[name].append(rest.pop(0))
     if rest:
         how = f"at --per-host {per_host}" if per_host else "with the room their workers declare"
-        raise RunError(f"{len(ids)} vehicles do not fit the cluster's {len(addrs)} workers {how}: vehicles {rest} "
-                       f"are left over (workers: {', '.join(addrs)})")
+        raise RunError(
+            f"{len(ids)} vehicles do not fit the cluster's {len(addrs)} workers {how}: vehicles {rest} "
+            f"are left over (workers: {', '.join(addrs)})"
+        )
     return [HostPlan(n, a, sorted(chosen[n])) for n, a in zip(names, addrs) if chosen[n]]
 
 
@@ -181,8 +199,9 @@ class _Host:
 class Hosts:
     """The hosts of one run: their tasks, statuses, clocks and records."""
 
-    def __init__(self, scheduler: str, sc, per_host: int | None, event: Callable[..., None],
-                 say: Callable[[str], None]):
+    def __init__(
+        self, scheduler: str, sc, per_host: int | None, event: Callable[..., None], say: Callable[[str], None]
+    ):
         from distributed import Client
 
         self.sc, self.event, self.say = sc, event, say
@@ -199,8 +218,10 @@ class Hosts:
         try:
             self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s")
         except (OSError, TimeoutError) as e:
-            raise RunError(f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` and "
-                           "a worker on each host with `dask worker ADDRESS` (docs/hosts.md)") from None
+            raise RunError(
+                f"--scheduler {scheduler}: cannot reach it ({e}); start one with `dask scheduler` and "
+                "a worker on each host with `dask worker ADDRESS` (docs/hosts.md)"
+            ) from None
         try:
             self.workers = self.client.scheduler_info().get("workers", {})
             self.plans = plan_hosts(self.workers, sc.ids, per_host, sc.placement)
@@ -209,8 +230,9 @@ class Hosts:
             raise
 
     # -- start ----------------------------------------------------------------------------------------
-    def start(self, transport, router, core_endpoint: str, access, configs: dict[int, dict[str, Any]],
-              path: Path) -> None:
+    def start(
+        self, transport, router, core_endpoint: str, access, configs: dict[int, dict[str, Any]], path: Path
+    ) -> None:
         """Submit each host's task; ``configs``: each vehicle's child configuration; ``path``: the run folder."""
         self._transport, self._router, self.path = transport, router, path
         self._status = transport.subscribe_polled(f"swarm/{self.sc.name}/hosts/*/status", 256)
@@ -223,13 +245,28 @@ class Hosts:
         for p in self.plans:
             h = self.hosts[p.name] = _Host(p, keys=host_keys(self.sc.name, p.name))
             user, password = access.host_auth(p.name) if access is not None and access.secure else (None, None)
-            spec = {"run": self.sc.name, "host": p.name, "core": core_endpoint, "user": user, "password": password,
-                    "deadline_s": deadline_s, "version": version,
-                    "tls_ca": access.tls.ca_b64 if access is not None and access.tls is not None else None,
-                    "vehicles": {str(v): {"cfg": configs[v], "auth": access.vehicle_auth(v) if access else None}
-                                 for v in p.vehicles}}
-            h.future = self.client.submit(run_host, spec, workers=[p.worker], allow_other_workers=False, pure=False,
-                                          retries=0, key=f"swarm-emu-host-{self.sc.name}-{p.name}-{token}")
+            spec = {
+                "run": self.sc.name,
+                "host": p.name,
+                "core": core_endpoint,
+                "user": user,
+                "password": password,
+                "deadline_s": deadline_s,
+                "version": version,
+                "tls_ca": access.tls.ca_b64 if access is not None and access.tls is not None else None,
+                "vehicles": {
+                    str(v): {"cfg": configs[v], "auth": access.vehicle_auth(v) if access else None} for v in p.vehicles
+                },
+            }
+            h.future = self.client.submit(
+                run_host,
+                spec,
+                workers=[p.worker],
+                allow_other_workers=False,
+                pure=False,
+                retries=0,
+                key=f"swarm-emu-host-{self.sc.name}-{p.name}-{token}",
+            )
             for v in p.vehicles:
                 self.procs[v] = RemoteProc(self, p.name, v)
             self.event("host_started", host=p.name, worker=p.worker, vehicles=p.vehicles)
@@ -350,8 +387,9 @@ class Hosts:
     def offsets_s(self, wait_s: float = 10.0) -> dict[str, float]:
         """Each host's clock minus this one's (s), once each has answered SYNC_FIRST times (or ``wait_s``)."""
         deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline and any(len(h.samples) < SYNC_FIRST for h in self.hosts.values()
-                                                  if not h.lost):
+        while time.monotonic() < deadline and any(
+            len(h.samples) < SYNC_FIRST for h in self.hosts.values() if not h.lost
+        ):
             time.sleep(0.02)
         with self._lock:
             return {n: self._offset(h) for n, h in self.hosts.items() if not h.lost}
@@ -390,11 +428,18 @@ class Hosts:
         with self._lock:
             for n, h in self.hosts.items():
                 best = min(h.samples) if h.samples else None
-                out[n] = {"worker": h.plan.worker, "vehicles": h.plan.vehicles, "router": h.router, "lost": h.lost,
-                          "clock_offset_ms": 1e3 * best[1] if best else None,
-                          "clock_uncertainty_ms": 500 * best[0] if best else None,
-                          "clock_samples": len(h.samples), "clock_drifted": h.drifted,
-                          "files": h.files, "bytes": h.bytes}
+                out[n] = {
+                    "worker": h.plan.worker,
+                    "vehicles": h.plan.vehicles,
+                    "router": h.router,
+                    "lost": h.lost,
+                    "clock_offset_ms": 1e3 * best[1] if best else None,
+                    "clock_uncertainty_ms": 500 * best[0] if best else None,
+                    "clock_samples": len(h.samples),
+                    "clock_drifted": h.drifted,
+                    "files": h.files,
+                    "bytes": h.bytes,
+                }
         return out
 
     def describe(self) -> list[dict[str, Any]]:

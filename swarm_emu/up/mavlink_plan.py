@@ -32,7 +32,17 @@ from swarm_emu.errors import RunError
 from swarm_emu.scenario import Scenario, with_overrides
 from swarm_emu.scenario.spec import MULTICAST_GROUP
 
-__all__ = ["resolve_ports", "describe", "frames_on_udp", "needs_udp", "udp_holder", "announce_gcs_port", "AUTO_BASE_PORT", "AUTO_BLOCK", "AUTO_BLOCKS"]
+__all__ = [
+    "resolve_ports",
+    "describe",
+    "frames_on_udp",
+    "needs_udp",
+    "udp_holder",
+    "announce_gcs_port",
+    "AUTO_BASE_PORT",
+    "AUTO_BLOCK",
+    "AUTO_BLOCKS",
+]
 
 log = logging.getLogger(__name__)
 
@@ -83,17 +93,23 @@ def resolve_ports(sc: Scenario) -> tuple[Scenario, socket.socket | None]:
     if m.base_port is not None:
         lock = _lock(m.host, m.base_port)
         if lock is None:
-            raise RunError(f"{sc.source}: mavlink.base_port {m.base_port}: UDP port {m.host}:{m.base_port} (the block's "
-                           "lock) is in use, by another run perhaps; choose another base_port, or leave it unset")
+            raise RunError(
+                f"{sc.source}: mavlink.base_port {m.base_port}: UDP port {m.host}:{m.base_port} (the block's "
+                "lock) is in use, by another run perhaps; choose another base_port, or leave it unset"
+            )
         ports = [m.base_port + v for v in sc.ids]
         if gcs is not None and gcs[1] in ports and gcs[0] in (m.host, "127.0.0.1", "0.0.0.0"):
-            raise RunError(f"{sc.source}: mavlink.base_port {m.base_port}: vehicle {gcs[1] - m.base_port}'s port "
-                           f"{gcs[1]} is the ground station's (mavlink.gcs {m.gcs}); choose another base_port")
+            raise RunError(
+                f"{sc.source}: mavlink.base_port {m.base_port}: vehicle {gcs[1] - m.base_port}'s port "
+                f"{gcs[1]} is the ground station's (mavlink.gcs {m.gcs}); choose another base_port"
+            )
         for v, p in zip(sc.ids, ports):
             if _in_use(m.host, p):
                 lock.close()
-                raise RunError(f"{sc.source}: mavlink.base_port {m.base_port}: UDP port {m.host}:{p} (vehicle {v}) is "
-                               "in use; choose another base_port, or leave it unset to take a free block")
+                raise RunError(
+                    f"{sc.source}: mavlink.base_port {m.base_port}: UDP port {m.host}:{p} (vehicle {v}) is "
+                    "in use; choose another base_port, or leave it unset to take a free block"
+                )
         return sc, lock
     top = 65535 - sc.count
     rng = random.Random()  # (not the scenario's seed: a squatter must not know the next base)
@@ -106,8 +122,10 @@ def resolve_ports(sc: Scenario) -> tuple[Scenario, socket.socket | None]:
         if not any(_in_use(m.host, base + v) for v in sc.ids):
             return with_overrides(sc, "mavlink.base_port", mavlink={**_plain(m), "base_port": base}), lock
         lock.close()
-    raise RunError(f"no block of {sc.count} free UDP ports on {m.host} from {AUTO_BASE_PORT} on (the first "
-                   f"{AUTO_BLOCKS} blocks and {RANDOM_TRIES} at random were taken); set mavlink.base_port")
+    raise RunError(
+        f"no block of {sc.count} free UDP ports on {m.host} from {AUTO_BASE_PORT} on (the first "
+        f"{AUTO_BLOCKS} blocks and {RANDOM_TRIES} at random were taken); set mavlink.base_port"
+    )
 
 
 def announce_gcs_port(sc: Scenario, event: Callable[..., None]) -> dict[str, Any] | None:
@@ -117,13 +135,23 @@ def announce_gcs_port(sc: Scenario, event: Callable[..., None]) -> dict[str, Any
     if gcs is None:
         return None
     holder = udp_holder(*gcs) if gcs[0].startswith("127.") or gcs[0] == "0.0.0.0" else None
-    event("gcs_port", addr=f"{gcs[0]}:{gcs[1]}", holder=holder,
-                 note=None if holder else "nobody listens there yet: the first process to bind it receives the "
-                                          "swarm's telemetry")
+    event(
+        "gcs_port",
+        addr=f"{gcs[0]}:{gcs[1]}",
+        holder=holder,
+        note=None
+        if holder
+        else "nobody listens there yet: the first process to bind it receives the swarm's telemetry",
+    )
     if holder is not None and not holder["mine"]:
-        log.warning("the ground station's port %s:%s is held by another user (%s%s): it receives every vehicle's "
-                    "telemetry (--gcs none, or another --gcs, to keep it to yourself)", gcs[0], gcs[1],
-                    holder.get("user") or holder["uid"], f", pid {holder['pid']}" if "pid" in holder else "")
+        log.warning(
+            "the ground station's port %s:%s is held by another user (%s%s): it receives every vehicle's "
+            "telemetry (--gcs none, or another --gcs, to keep it to yourself)",
+            gcs[0],
+            gcs[1],
+            holder.get("user") or holder["uid"],
+            f", pid {holder['pid']}" if "pid" in holder else "",
+        )
     return holder
 
 
@@ -145,8 +173,13 @@ def udp_holder(host: str, port: int) -> dict[str, Any] | None:
             if pid is not None:
                 out["pid"] = pid
                 try:
-                    out["command"] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(
-                        errors="replace").strip()[:200]
+                    out["command"] = (
+                        Path(f"/proc/{pid}/cmdline")
+                        .read_bytes()
+                        .replace(b"\0", b" ")
+                        .decode(errors="replace")
+                        .strip()[:200]
+                    )
                 except OSError:
                     pass
             return out
@@ -194,12 +227,20 @@ def describe(sc: Scenario) -> dict[str, Any] | None:
     m = sc.mavlink
     if m.base_port is None:
         raise ValueError("describe() takes a scenario whose mavlink.base_port is chosen (the run's, not its file's)")
-    return {"transport": str(sc.transport), "host": m.host, "base_port": m.base_port,
-            "gcs": m.gcs, "via": m.via,
-            "fanout": None if sc.transport != "mavlink" or m.via else
-            (f"multicast {MULTICAST_GROUP}:{m.base_port}" if m.fanout == "multicast" else "unicast"),
-            "signing": {"on": sc.signing.key_file is not None, "require": sc.signing.require
-                        if sc.signing.key_file else False},
-            "gcs_control": sc.gcs_control,  # what the vehicles' ports let change them: read_only, signed, open
-            "vehicles": {str(v): f"{m.host}:{m.base_port + v}" for v in sc.ids},
-            "origin": {"lat_deg": m.origin.lat_deg, "lon_deg": m.origin.lon_deg, "alt_m": m.origin.alt_m}}
+    return {
+        "transport": str(sc.transport),
+        "host": m.host,
+        "base_port": m.base_port,
+        "gcs": m.gcs,
+        "via": m.via,
+        "fanout": None
+        if sc.transport != "mavlink" or m.via
+        else (f"multicast {MULTICAST_GROUP}:{m.base_port}" if m.fanout == "multicast" else "unicast"),
+        "signing": {
+            "on": sc.signing.key_file is not None,
+            "require": sc.signing.require if sc.signing.key_file else False,
+        },
+        "gcs_control": sc.gcs_control,  # what the vehicles' ports let change them: read_only, signed, open
+        "vehicles": {str(v): f"{m.host}:{m.base_port + v}" for v in sc.ids},
+        "origin": {"lat_deg": m.origin.lat_deg, "lon_deg": m.origin.lon_deg, "alt_m": m.origin.alt_m},
+    }

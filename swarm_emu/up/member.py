@@ -56,9 +56,20 @@ class ExternalMember:
         self.heard_at: float | None = None
         self.silent = True  # (until its first state)
         self.events: list[dict] = []
-        self.counts = {"frames": 0, "states": 0, "other_messages": 0, "foreign_sysid": 0, "undecodable": 0,
-                       "forwarded": 0, "forward_failed": 0, "blackouts": 0, "blackout_s": 0.0,
-                       "unsupported_frame": 0, "noise_bytes": 0, "bad_frame": 0}
+        self.counts = {
+            "frames": 0,
+            "states": 0,
+            "other_messages": 0,
+            "foreign_sysid": 0,
+            "undecodable": 0,
+            "forwarded": 0,
+            "forward_failed": 0,
+            "blackouts": 0,
+            "blackout_s": 0.0,
+            "unsupported_frame": 0,
+            "noise_bytes": 0,
+            "bad_frame": 0,
+        }
         self._silent_since: float | None = None
 
     # -- in -----------------------------------------------------------------------------------
@@ -126,8 +137,9 @@ class ExternalMember:
             self.silent = True
             self._silent_since = now
             self.counts["blackouts"] += 1
-            self.events.append({"event": "external_silent", "vehicle": node.vid, "t": node.t,
-                                "after_s": self.spec.silence_s})
+            self.events.append(
+                {"event": "external_silent", "vehicle": node.vid, "t": node.t, "after_s": self.spec.silence_s}
+            )
         if forward:
             self._forward(node)
 
@@ -163,8 +175,11 @@ def _from_odometry(msg) -> tuple[np.ndarray, np.ndarray] | None:
 
     if msg.frame_id != 1 or msg.child_frame_id != 12:  # LOCAL_NED, and body velocities in FRD
         return None
-    eta, eta_dot = from_wire(np.array([[msg.x, msg.y, msg.z]]), np.array([msg.q]),
-                             np.array([[msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed]]))
+    eta, eta_dot = from_wire(
+        np.array([[msg.x, msg.y, msg.z]]),
+        np.array([msg.q]),
+        np.array([[msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed]]),
+    )
     return eta[0], eta_dot[0]
 
 

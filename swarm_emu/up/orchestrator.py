@@ -67,16 +67,31 @@ def check_endpoint(value: str, flag: str) -> str:
     """A Zenoh endpoint as --connect and --listen take it, or InputError naming the flag."""
     m = _ENDPOINT.match(value or "")
     if not m or not 1 <= int(m.group(3)) <= 65535:
-        raise InputError(f"{flag} {value!r}: not an endpoint; valid: PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls "
-                         "or quic and PORT 1-65535, e.g. tcp/127.0.0.1:7447")
+        raise InputError(
+            f"{flag} {value!r}: not an endpoint; valid: PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls "
+            "or quic and PORT 1-65535, e.g. tcp/127.0.0.1:7447"
+        )
     return value
 
 
-def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, plots: bool = True,
-           junit: str | Path | None = None, connect: str | None = None, listen: str | None = None,
-           ready_timeout_s: float = READY_TIMEOUT_S, pin: bool = True, insecure: bool = False,
-           force: bool = False, out_mode: int = FOLDER_MODE, scheduler: str | None = None,
-           per_host: int | None = None, mcap: bool = True) -> dict[str, Any]:
+def run_up(
+    sc: Scenario,
+    *,
+    out: str | Path | None = None,
+    quiet: bool = False,
+    plots: bool = True,
+    junit: str | Path | None = None,
+    connect: str | None = None,
+    listen: str | None = None,
+    ready_timeout_s: float = READY_TIMEOUT_S,
+    pin: bool = True,
+    insecure: bool = False,
+    force: bool = False,
+    out_mode: int = FOLDER_MODE,
+    scheduler: str | None = None,
+    per_host: int | None = None,
+    mcap: bool = True,
+) -> dict[str, Any]:
     """Run ``sc`` with one process per vehicle; returns the summary (also in the run folder).
     ``pin``: each vehicle on one CPU, the embedded router on its own (see ``swarm_emu.up.placement``).
     The embedded routers authenticate every session, the vehicles' core and the tools' gate, whose access
@@ -84,12 +99,15 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     (``swarm_emu.up.access``); ``insecure`` keeps one open router.  ``scheduler``: the vehicles on the
     hosts of that Dask cluster, ``per_host`` each (``swarm_emu.up.hosts``)."""
     if sc.count > MAX_MAVLINK_VEHICLES:
-        raise RunError(f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
-                       "a swarm can use; run it with `swarm-emu sim` instead")
+        raise RunError(
+            f"{sc.source}: vehicles.count {sc.count} is over {MAX_MAVLINK_VEHICLES}, the MAVLink sysids "
+            "a swarm can use; run it with `swarm-emu sim` instead"
+        )
     check_runnable(sc, "up")
     if scheduler is None and sc.placement:
-        log.info("%s: placement is for a swarm across hosts (--scheduler); here every vehicle runs on this host",
-                 sc.source)
+        log.info(
+            "%s: placement is for a swarm across hosts (--scheduler); here every vehicle runs on this host", sc.source
+        )
     if scheduler is not None:
         check_across_hosts(sc)
         if connect:
@@ -106,7 +124,11 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
     if not use_zygote():  # (the fork server warms the kernels itself, once, before it forks)
         warm_kernels()
     placement = plan(ids, embedded_router=not connect) if pin else None
-    with RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder, Interrupt() as intr, PinnedSelf(placement.router_cpu if placement else None) as me:
+    with (
+        RunFolder(path, force=force, protect=scenario_folders(sc), mode=out_mode) as folder,
+        Interrupt() as intr,
+        PinnedSelf(placement.router_cpu if placement else None) as me,
+    ):
         folder.write_scenario(sc)
         # an outside router is its owner's to secure; ours authenticates unless told not to
         stack_keys = ["*/rx"] if sc.link.external is not None and sc.link.external.zenoh else []  # (its deliveries)
@@ -114,14 +136,26 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
         # the vehicles' router: across hosts on our address toward the scheduler, in TLS (up.tls) unless insecure
         ip = local_address(scheduler) if scheduler else "127.0.0.1"
         tls = RunTls.make(ip) if scheduler and not insecure else None
-        access = Access(sc.name, ids, external_publish=list(sc.access.external_publish) + stack_keys, tls=tls,
-                        secure=not insecure and not connect, hosts=[p.name for p in hosts.plans] if hosts else [])
+        access = Access(
+            sc.name,
+            ids,
+            external_publish=list(sc.access.external_publish) + stack_keys,
+            tls=tls,
+            secure=not insecure and not connect,
+            hosts=[p.name for p in hosts.plans] if hosts else [],
+        )
         core = f"{'tls' if tls else 'tcp'}/{ip}:{free_port()}"
         endpoint = connect or listen or (core if scheduler and not access.secure else f"tcp/127.0.0.1:{free_port()}")
         # authenticated: the vehicles on a core router of their own, the tools on the gate (swarm_emu.up.access)
-        swarm = _Swarm(endpoint=endpoint, vehicle_endpoint=core if access.secure else endpoint,
-                       board=StatusBoard(sc, ids), access=access, faults=ProcessFaults(sc, path, folder),
-                       placement=placement, hosts=hosts)
+        swarm = _Swarm(
+            endpoint=endpoint,
+            vehicle_endpoint=core if access.secure else endpoint,
+            board=StatusBoard(sc, ids),
+            access=access,
+            faults=ProcessFaults(sc, path, folder),
+            placement=placement,
+            hosts=hosts,
+        )
         with ExitStack() as resources:  # the swarm's resources, each ended in reverse order of acquisition
             if hosts is not None:
                 resources.callback(hosts.close)
@@ -133,8 +167,13 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             except TransportError as e:
                 folder.event("router_failed", error=str(e))
                 raise RunError(str(e)) from None
-            folder.event("router", endpoint=swarm.endpoint, embedded=swarm.router is not None,
-                         vehicles_endpoint=swarm.vehicle_endpoint, cpu=placement.router_cpu if placement else None)
+            folder.event(
+                "router",
+                endpoint=swarm.endpoint,
+                embedded=swarm.router is not None,
+                vehicles_endpoint=swarm.vehicle_endpoint,
+                cpu=placement.router_cpu if placement else None,
+            )
             _write_endpoints(path, sc, keys, swarm, placement)
             swarm.gcs_holder = announce_gcs_port(sc, folder.event)
             announce_load(sc, folder.event)  # (a stream swarm link offered more than it carries)
@@ -144,14 +183,33 @@ def run_up(sc: Scenario, *, out: str | Path | None = None, quiet: bool = False, 
             rc = RUN_CLOCKS[sc.clock]
             clock = rc.start(sc, roster, swarm.faults, hosts.offsets_s if hosts is not None else None)
             swarm.transport.put(keys.clock, json.dumps(clock).encode())
-            folder.event("run_start", mode="up", clock=sc.clock, roster=roster, startup_s=startup_s,
-                         start_wall=clock.get("start_wall"))
+            folder.event(
+                "run_start",
+                mode="up",
+                clock=sc.clock,
+                roster=roster,
+                startup_s=startup_s,
+                start_wall=clock.get("start_wall"),
+            )
             if rc.raise_priority(swarm.faults):
                 folder.event("supervisor_priority", raised=raise_own_priority())
-            outcome = _supervise(sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog,
-                                 swarm)
-        summary = close_up_run(sc, folder, path, swarm, outcome, time.monotonic() - t_start, startup_s, plots=plots,
-                               junit=junit, quiet=quiet, prog=prog, mcap=mcap)
+            outcome = _supervise(
+                sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog, swarm
+            )
+        summary = close_up_run(
+            sc,
+            folder,
+            path,
+            swarm,
+            outcome,
+            time.monotonic() - t_start,
+            startup_s,
+            plots=plots,
+            junit=junit,
+            quiet=quiet,
+            prog=prog,
+            mcap=mcap,
+        )
     return summary
 
 
@@ -180,8 +238,9 @@ class _Swarm:
     hosts: Hosts | None = None  # across hosts: the vehicles' hosts (swarm_emu.up.hosts)
 
 
-def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect,
-              ready_timeout_s) -> None:
+def _bring_up(
+    sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect, ready_timeout_s
+) -> None:
     """Router, fork server and vehicles, each registered with ``resources`` as it is acquired, so the
     swarm is stopped (stop message, SIGTERM, SIGKILL), the fork server closed, the status subscription
     emptied, the session and router closed, in that order, however the run ends."""
@@ -199,8 +258,20 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
         swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
         resources.callback(_close_zygote, swarm, folder)
     elif swarm.hosts is None:
-        spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, None,
-               swarm.access)
+        spawn(
+            sc,
+            ids,
+            eta0,
+            eta_dot0,
+            swarm.vehicle_endpoint,
+            path,
+            swarm.children,
+            folder,
+            placement,
+            env,
+            None,
+            swarm.access,
+        )
     resources.callback(stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
     if not connect:  # (the runtime of a process's first session stays with the process)
         resources.callback(swarm.access.close)
@@ -223,8 +294,20 @@ def _bring_up(sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, pa
             folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
             swarm.zygote.close()
             swarm.zygote = None
-        spawn(sc, ids, eta0, eta_dot0, swarm.vehicle_endpoint, path, swarm.children, folder, placement, env, swarm.zygote,
-               swarm.access)
+        spawn(
+            sc,
+            ids,
+            eta0,
+            eta_dot0,
+            swarm.vehicle_endpoint,
+            path,
+            swarm.children,
+            folder,
+            placement,
+            env,
+            swarm.zygote,
+            swarm.access,
+        )
     # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
     # embedded router's threads must never wait for this interpreter's lock
     swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
@@ -262,9 +345,14 @@ def _wait_ready(folder, board, children, intr, timeout_s, prog, hosts=None) -> N
         if time.monotonic() > deadline:
             late = [v for v in alive if not board.ready(v)]
             silent = hosts.waiting_for() if hosts is not None else []  # (across hosts: a task never started)
-            raise RunError(f"vehicles {late} were not ready after {timeout_s:.0f} s (see {folder.path}/vehicles/*.log)"
-                           + (f"; hosts {silent} never started their task (is a worker busy with another run's?)"
-                              if silent else ""))
+            raise RunError(
+                f"vehicles {late} were not ready after {timeout_s:.0f} s (see {folder.path}/vehicles/*.log)"
+                + (
+                    f"; hosts {silent} never started their task (is a worker busy with another run's?)"
+                    if silent
+                    else ""
+                )
+            )
         time.sleep(POLL_S)
 
 
@@ -275,8 +363,9 @@ def _fork_server_died(swarm: _Swarm, folder: RunFolder, prog) -> None:
         return
     swarm.zygote_exit = z.proc.returncode
     took = sorted(v for v, c in swarm.children.items() if isinstance(c.proc, Forked) and c.exit in (None, -9))
-    folder.event("fork_server_died", pid=z.proc.pid, exit=z.proc.returncode, what=describe_exit(z.proc.returncode),
-                 vehicles=took)
+    folder.event(
+        "fork_server_died", pid=z.proc.pid, exit=z.proc.returncode, what=describe_exit(z.proc.returncode), vehicles=took
+    )
     prog.line(f"the fork server (pid {z.proc.pid}) {describe_exit(z.proc.returncode)}, taking vehicles {took} with it")
     for v in took:
         swarm.children[v].cause = "with the fork server"
@@ -332,16 +421,31 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
 def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placement: Placement | None) -> None:
     external = swarm.access.write_external(path, swarm.endpoint) if swarm.router is not None else None
     swarm.external_credentials = external
-    data = {"run": sc.name, "router": swarm.endpoint, "vehicles_router": swarm.vehicle_endpoint,
-            "router_cpu": placement.router_cpu if placement else None,
-            "access": {**swarm.access.summary(external), "mavlink_control": sc.gcs_control} if swarm.access else None,
-            "fork_server_pid": swarm.zygote.proc.pid if swarm.zygote else None,
-            "clock_key": keys.clock, "status_key": keys.all_status,
-            "vehicles": [{"id": v, "sysid": v, "compid": 1, "pid": c.proc.pid, "cpu": c.cpu, "publishes": keys.frames(v),
-                          "subscribes": keys.all_frames, "status": keys.status(v)} for v, c in swarm.children.items()],
-            "mavlink": describe(sc), "swarm_link": describe_lines(sc),
-            "hosts": swarm.hosts.describe() if swarm.hosts is not None else None,  # (the CA: public, up.tls)
-            "vehicles_router_ca": swarm.access.tls.ca_b64 if swarm.access and swarm.access.tls else None}
+    data = {
+        "run": sc.name,
+        "router": swarm.endpoint,
+        "vehicles_router": swarm.vehicle_endpoint,
+        "router_cpu": placement.router_cpu if placement else None,
+        "access": {**swarm.access.summary(external), "mavlink_control": sc.gcs_control} if swarm.access else None,
+        "fork_server_pid": swarm.zygote.proc.pid if swarm.zygote else None,
+        "clock_key": keys.clock,
+        "status_key": keys.all_status,
+        "vehicles": [
+            {
+                "id": v,
+                "sysid": v,
+                "compid": 1,
+                "pid": c.proc.pid,
+                "cpu": c.cpu,
+                "publishes": keys.frames(v),
+                "subscribes": keys.all_frames,
+                "status": keys.status(v),
+            }
+            for v, c in swarm.children.items()
+        ],
+        "mavlink": describe(sc),
+        "swarm_link": describe_lines(sc),
+        "hosts": swarm.hosts.describe() if swarm.hosts is not None else None,  # (the CA: public, up.tls)
+        "vehicles_router_ca": swarm.access.tls.ca_b64 if swarm.access and swarm.access.tls else None,
+    }
     (path / "endpoints.json").write_text(json.dumps(data, indent=2) + "\n")
-
-

@@ -25,8 +25,9 @@ __all__ = ["Placement", "plan", "pin", "PinnedSelf", "zenoh_runtime_env", "ONE_T
 # seven.yaml in lockstep: 15.5x real time with Zenoh's default threads, 17x with vehicles and router on
 # one each.  Lockstep only: in real time, a router forwarding for forty vehicles on one thread, under
 # congestion control BLOCK, stalled whole runs for 100 ms and more.
-ONE_THREAD_ZENOH = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), "
-                    "acc: (handover: app), net: (handover: app))")
+ONE_THREAD_ZENOH = (
+    "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
+)
 
 
 @dataclass(frozen=True)
@@ -47,8 +48,9 @@ def plan(ids: list[int], *, embedded_router: bool, cpus: list[int] | None = None
     if len(cpus) < 2:
         return None
     first = 1 if embedded_router else 0
-    return Placement(cpus[0] if embedded_router else None,
-                     {vid: cpus[(first + i) % len(cpus)] for i, vid in enumerate(ids)})
+    return Placement(
+        cpus[0] if embedded_router else None, {vid: cpus[(first + i) % len(cpus)] for i, vid in enumerate(ids)}
+    )
 
 
 def pin(pid: int, cpu: int) -> bool:

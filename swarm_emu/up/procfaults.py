@@ -113,14 +113,22 @@ class ProcessFaults:
         i = self.down.get(vid)
         return None if i is None else fault_name(self.sc.faults[i], i)
 
-    def act(self, a: Action, *, children, board, spawn: Callable[..., Any], stated_wall: float | None,
-            roster: list[int]) -> list[int]:
+    def act(
+        self, a: Action, *, children, board, spawn: Callable[..., Any], stated_wall: float | None, roster: list[int]
+    ) -> list[int]:
         """Carry out one action; returns the new roster."""
         f = self.sc.faults[a.fault]
         name = fault_name(f, a.fault)
         now = time.time()
-        rec = {"event": "fault_action", "fault": name, "op": a.op, "k": a.k, "t": a.k * self.sc.h_s,
-               "vehicle": a.vid or None, "wall": now}
+        rec = {
+            "event": "fault_action",
+            "fault": name,
+            "op": a.op,
+            "k": a.k,
+            "t": a.k * self.sc.h_s,
+            "vehicle": a.vid or None,
+            "wall": now,
+        }
         if stated_wall is not None:
             rec["late_ms"] = (now - stated_wall) * 1e3
         roster = list(roster)
@@ -167,19 +175,36 @@ class ProcessFaults:
 
     def _start_attack(self, i: int, f, name: str) -> int:
         kind = f.__struct_config__.tag
-        span_s = (fault_steps(f, self.sc.h_s, self.sc.duration_s)[1] - fault_steps(f, self.sc.h_s,
-                                                                                    self.sc.duration_s)[0]) * self.sc.h_s
-        args = [sys.executable, "-P", "-m", "swarm_emu", "attack", str(self.path), "--kind", kind,
-                "--sysid", str(f.sysid), "--rate-hz", repr(f.rate_hz), "--duration-s", repr(span_s + 1.0),
-                "--wait-s", "5"]
+        span_s = (
+            fault_steps(f, self.sc.h_s, self.sc.duration_s)[1] - fault_steps(f, self.sc.h_s, self.sc.duration_s)[0]
+        ) * self.sc.h_s
+        args = [
+            sys.executable,
+            "-P",
+            "-m",
+            "swarm_emu",
+            "attack",
+            str(self.path),
+            "--kind",
+            kind,
+            "--sysid",
+            str(f.sysid),
+            "--rate-hz",
+            repr(f.rate_hz),
+            "--duration-s",
+            repr(span_s + 1.0),
+            "--wait-s",
+            "5",
+        ]
         if f.to:
             args += ["--to", *map(str, f.to)]
         if kind == "spoof":
             args += ["--at-m", *map(repr, f.at_m)] if f.at_m is not None else ["--offset-m", *map(repr, f.offset)]
         out = open(self.path / "vehicles" / f"adversary-{name}.json", "wb")  # noqa: SIM115 - the child's stdout
         with out:
-            self.attackers[i] = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                                 start_new_session=True)
+            self.attackers[i] = subprocess.Popen(
+                args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+            )
         return self.attackers[i].pid
 
     def _end_attack(self, i: int, name: str) -> dict | None:
@@ -207,8 +232,14 @@ class ProcessFaults:
         self.frozen.clear()
         for i in list(self.attackers):
             f = self.sc.faults[i]
-            rec: dict[str, Any] = {"event": "fault_action", "fault": fault_name(f, i), "op": "end_attack", "k": None,
-                                   "wall": time.time(), "at_close": True}
+            rec: dict[str, Any] = {
+                "event": "fault_action",
+                "fault": fault_name(f, i),
+                "op": "end_attack",
+                "k": None,
+                "wall": time.time(),
+                "at_close": True,
+            }
             rec["sent"] = self._end_attack(i, fault_name(f, i))
             self._record(rec)
 
@@ -216,8 +247,18 @@ class ProcessFaults:
 KILL_WAIT_S = 5.0  # a SIGKILLed vehicle is gone (its port free again) within this
 
 
-def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr, prog, spawn_one: Callable[..., Any],
-                 poll: Callable[..., Any]) -> dict[str, Any]:
+def drive_faults(
+    sc,
+    swarm,
+    clock: dict[str, Any],
+    transport,
+    keys,
+    folder,
+    intr,
+    prog,
+    spawn_one: Callable[..., Any],
+    poll: Callable[..., Any],
+) -> dict[str, Any]:
     """Carry out the process faults and adversaries now due; returns the clock message (roster, budget)
     as it now is, put if it changed.  Lockstep: when every live vehicle is held at the budget, the step
     of the next action; real time: at the wall-clock time of its step."""
@@ -238,15 +279,32 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
         i = vid - 1
         eta0, eta_dot0 = initial_states(sc)
         join = {"life": life, "roster": new_roster, **rc.join(clock)}
-        children[vid] = spawn_one(sc, vid, eta if eta is not None else eta0[i],
-                                   eta_dot if eta_dot is not None else eta_dot0[i], swarm.vehicle_endpoint, folder.path,
-                                   folder, swarm.placement, swarm.env, swarm.zygote, swarm.access, join)
+        children[vid] = spawn_one(
+            sc,
+            vid,
+            eta if eta is not None else eta0[i],
+            eta_dot if eta_dot is not None else eta_dot0[i],
+            swarm.vehicle_endpoint,
+            folder.path,
+            folder,
+            swarm.placement,
+            swarm.env,
+            swarm.zygote,
+            swarm.access,
+            join,
+        )
         started.append(vid)
         prog.line(f"vehicle {vid}: a new process (pid {children[vid].proc.pid}), life {life}")
 
     for a in due:
-        roster = pf.act(a, children=children, board=board, spawn=spawn,
-                        stated_wall=None if walls is None else walls + a.k * sc.h_s, roster=roster)
+        roster = pf.act(
+            a,
+            children=children,
+            board=board,
+            spawn=spawn,
+            stated_wall=None if walls is None else walls + a.k * sc.h_s,
+            roster=roster,
+        )
         if a.op == "kill":
             prog.line(f"fault {pf.done[-1]['fault']}: vehicle {a.vid} killed (SIGKILL)")
 
@@ -255,9 +313,12 @@ def drive_faults(sc, swarm, clock: dict[str, Any], transport, keys, folder, intr
             deadline = time.monotonic() + NEW_PROCESS_READY_S
             while not board.ready(v) and children[v].proc.poll() is None and intr.signum is None:
                 if time.monotonic() > deadline:
-                    raise RunError(f"vehicle {v}'s new process was not ready after {NEW_PROCESS_READY_S:.0f} s "
-                                   f"(see {children[v].log})")
+                    raise RunError(
+                        f"vehicle {v}'s new process was not ready after {NEW_PROCESS_READY_S:.0f} s "
+                        f"(see {children[v].log})"
+                    )
                 time.sleep(0.02)
+
     clock = rc.after_faults(sc, pf, clock, roster, wait_ready)
     transport.put(keys.clock, json.dumps(clock).encode())
     return clock

@@ -18,8 +18,15 @@ from typing import Any, Callable
 
 from vehicle.clock import Clock
 
-__all__ = ["RunClock", "LockstepRun", "RealtimeRun", "RUN_CLOCKS", "START_DELAY_S", "LOCKSTEP_STALL_S",
-           "REALTIME_OVERRUN_S"]
+__all__ = [
+    "RunClock",
+    "LockstepRun",
+    "RealtimeRun",
+    "RUN_CLOCKS",
+    "START_DELAY_S",
+    "LOCKSTEP_STALL_S",
+    "REALTIME_OVERRUN_S",
+]
 
 START_DELAY_S = 0.5  # real time: the swarm's origin this long after the start message (every vehicle hears it)
 LOCKSTEP_STALL_S = 30.0  # lockstep: no step by any vehicle for this long is a stall
@@ -47,8 +54,9 @@ class RunClock:
         """Whether the orchestrator's own priority is raised for the run (to act on time)."""
         return False
 
-    def ended(self, now: float, last_progress: float, t_start: float, sc: Any,
-              k_min: int) -> tuple[str, dict[str, Any], str | None] | None:
+    def ended(
+        self, now: float, last_progress: float, t_start: float, sc: Any, k_min: int
+    ) -> tuple[str, dict[str, Any], str | None] | None:
         """(event, its fields, a line to print or None) if the run must stop now for want of progress,
         else None (``t_start``: when supervision began; ``k_min``: the slowest live vehicle's step)."""
         raise NotImplementedError
@@ -57,8 +65,9 @@ class RunClock:
         """How long the supervisor may sleep now (``nap``: its status period)."""
         return nap
 
-    def due(self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int],
-            live: list[int]) -> tuple[list[Any], float | None] | None:
+    def due(
+        self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int], live: list[int]
+    ) -> tuple[list[Any], float | None] | None:
         """The process fault actions due now and the wall-clock origin their stated times count from
         (None: stated by step); None if none is due."""
         raise NotImplementedError
@@ -67,16 +76,19 @@ class RunClock:
         """What a new process of a vehicle is told of the clock, to join a running swarm."""
         raise NotImplementedError
 
-    def after_faults(self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int],
-                     wait_ready: Callable[[], None]) -> dict[str, Any]:
+    def after_faults(
+        self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int], wait_ready: Callable[[], None]
+    ) -> dict[str, Any]:
         """The clock message once due actions are done (``wait_ready``: until new processes are ready)."""
         raise NotImplementedError
 
 
 class LockstepRun(RunClock):
     clock = Clock.LOCKSTEP
-    why_not_live = ("in lockstep the vehicles run ahead of any step the orchestrator could name: schedule it in "
-                    "the scenario's faults")
+    why_not_live = (
+        "in lockstep the vehicles run ahead of any step the orchestrator could name: schedule it in "
+        "the scenario's faults"
+    )
     wall_factor = 50.0
     one_thread_zenoh = True  # (15.5x real time on Zenoh's threads, 17x on one: see up.placement)
 
@@ -86,15 +98,20 @@ class LockstepRun(RunClock):
             until = min(sc.steps, faults.next_k() or 0)
         return {"until": until, "roster": roster}
 
-    def ended(self, now: float, last_progress: float, t_start: float, sc: Any,
-              k_min: int) -> tuple[str, dict[str, Any], str | None] | None:
+    def ended(
+        self, now: float, last_progress: float, t_start: float, sc: Any, k_min: int
+    ) -> tuple[str, dict[str, Any], str | None] | None:
         if now - last_progress > LOCKSTEP_STALL_S:
-            return ("stalled", {"k": k_min, "waited_s": now - last_progress},
-                    f"lockstep stalled at step {k_min} for {LOCKSTEP_STALL_S:g} s: stopping")
+            return (
+                "stalled",
+                {"k": k_min, "waited_s": now - last_progress},
+                f"lockstep stalled at step {k_min} for {LOCKSTEP_STALL_S:g} s: stopping",
+            )
         return None
 
-    def due(self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int],
-            live: list[int]) -> tuple[list[Any], float | None] | None:
+    def due(
+        self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int], live: list[int]
+    ) -> tuple[list[Any], float | None] | None:
         hold = clock["until"]
         if faults.next_k() != hold or (live and min_k(live) < hold):
             return None  # (every live vehicle is held at the budget first)
@@ -103,8 +120,9 @@ class LockstepRun(RunClock):
     def join(self, clock: dict[str, Any]) -> dict[str, Any]:
         return {"k": clock["until"]}
 
-    def after_faults(self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int],
-                     wait_ready: Callable[[], None]) -> dict[str, Any]:
+    def after_faults(
+        self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int], wait_ready: Callable[[], None]
+    ) -> dict[str, Any]:
         wait_ready()  # every new process ready before the swarm goes on with it
         nxt = faults.next_k()
         return {"until": sc.steps if nxt is None else min(sc.steps, nxt), "roster": roster}
@@ -126,8 +144,9 @@ class RealtimeRun(RunClock):
     def raise_priority(self, faults: Any) -> bool:
         return bool(faults.due_any)
 
-    def ended(self, now: float, last_progress: float, t_start: float, sc: Any,
-              k_min: int) -> tuple[str, dict[str, Any], str | None] | None:
+    def ended(
+        self, now: float, last_progress: float, t_start: float, sc: Any, k_min: int
+    ) -> tuple[str, dict[str, Any], str | None] | None:
         if now > t_start + START_DELAY_S + sc.duration_s + REALTIME_OVERRUN_S:
             return "overran", {"k": k_min}, None
         return None
@@ -137,8 +156,9 @@ class RealtimeRun(RunClock):
             return min(nap, max(0.0, faults.next_wall(clock["start_wall"]) - time.time()))
         return nap
 
-    def due(self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int],
-            live: list[int]) -> tuple[list[Any], float | None] | None:
+    def due(
+        self, sc: Any, faults: Any, clock: dict[str, Any], min_k: Callable[[list[int]], int], live: list[int]
+    ) -> tuple[list[Any], float | None] | None:
         start = clock["start_wall"]
         due = faults.due(int((time.time() - start) / sc.h_s))
         return (due, start) if due else None
@@ -146,8 +166,9 @@ class RealtimeRun(RunClock):
     def join(self, clock: dict[str, Any]) -> dict[str, Any]:
         return {"start_wall": clock["start_wall"]}
 
-    def after_faults(self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int],
-                     wait_ready: Callable[[], None]) -> dict[str, Any]:
+    def after_faults(
+        self, sc: Any, faults: Any, clock: dict[str, Any], roster: list[int], wait_ready: Callable[[], None]
+    ) -> dict[str, Any]:
         return dict(clock, roster=roster)
 
 

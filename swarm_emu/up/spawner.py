@@ -18,6 +18,7 @@ from pathlib import Path
 
 __all__ = ["Zygote", "Forked", "use_zygote", "warm_kernels"]
 
+
 def warm_kernels() -> None:
     """Compile the compiled kernels once, here, unless numba's cache already holds them: the vehicle
     processes then load them from the cache instead of each compiling."""
@@ -70,8 +71,14 @@ class Zygote:
     def __init__(self, env: dict[str, str], log: Path, cpus: set[int] | None = None):
         self._log = open(log, "wb")  # noqa: SIM115 - open for the server's life, closed in close()
         # -P: never import from where the user stands (a folder holding a link/ or vehicle/ of its own)
-        self.proc = subprocess.Popen([sys.executable, "-P", "-m", "swarm_emu.up.zygote"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=self._log, env=env, start_new_session=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-P", "-m", "swarm_emu.up.zygote"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            env=env,
+            start_new_session=True,
+        )
         assert self.proc.stdin is not None and self.proc.stdout is not None  # (both PIPE)
         self._to, self._from = self.proc.stdin, self.proc.stdout
         if cpus:  # it warms up on every CPU we have, not only the one this thread is pinned to

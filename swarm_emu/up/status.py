@@ -55,11 +55,19 @@ class StatusBoard:
             self._latest[vid] = msg
             self._ready.add(vid)
             rss, t = msg.get("rss_now_mb"), msg.get("t")
-            if isinstance(rss, (int, float)) and isinstance(t, (int, float)) and msg.get("state") == "running" \
-                    and len(self._health) < 1000:
+            if (
+                isinstance(rss, (int, float))
+                and isinstance(t, (int, float))
+                and msg.get("state") == "running"
+                and len(self._health) < 1000
+            ):
                 self._health.setdefault(int(t // self._bucket_s), {})[vid] = (
-                    float(rss), _num(msg.get("steps")), _num(msg.get("misses")), _num(msg.get("age_p99_ms")),
-                    _num(msg.get("queue_dropped")))
+                    float(rss),
+                    _num(msg.get("steps")),
+                    _num(msg.get("misses")),
+                    _num(msg.get("age_p99_ms")),
+                    _num(msg.get("queue_dropped")),
+                )
             if msg.get("final"):
                 self._final[vid] = msg
 
@@ -68,8 +76,11 @@ class StatusBoard:
         the mean grew from the first bucket to the last (%): what a soak watches."""
         self.pump()
         with self._lock:
-            rows = [[k * self._bucket_s, float(np.mean([h[0] for h in v.values()])), max(h[0] for h in v.values())]
-                    for k, v in sorted(self._health.items()) if v]
+            rows = [
+                [k * self._bucket_s, float(np.mean([h[0] for h in v.values()])), max(h[0] for h in v.values())]
+                for k, v in sorted(self._health.items())
+                if v
+            ]
         grew = 100.0 * (rows[-1][1] - rows[0][1]) / rows[0][1] if len(rows) > 1 and rows[0][1] else None
         return {"rss_series_mb": rows, "rss_growth_pct": grew}
 
@@ -96,8 +107,15 @@ class StatusBoard:
                     worst, worst_vid = share, vid
                 last[vid] = (st, mi, qd)
             ages = [h[3] for h in v.values() if h[3] == h[3]]
-            rows.append([k * self._bucket_s, round(100.0 * misses / steps, 3) if steps > 0 else None, worst_vid,
-                         max(ages) if ages else None, int(drops)])
+            rows.append(
+                [
+                    k * self._bucket_s,
+                    round(100.0 * misses / steps, 3) if steps > 0 else None,
+                    worst_vid,
+                    max(ages) if ages else None,
+                    int(drops),
+                ]
+            )
         return {"columns": ["t_s", "misses_pct", "worst_vehicle", "age_p99_max_ms", "queue_dropped"], "rows": rows}
 
     def pump(self) -> None:
@@ -157,9 +175,11 @@ class StatusBoard:
         rate = sum(m.get("rx", 0) for m in msgs) / max(t, 1e-9) / len(msgs)
         ages = [m["age_p99_ms"] for m in msgs if m.get("age_p99_ms") is not None]
         misses = sum(m.get("misses", 0) for m in msgs)
-        return (f"t {t:6.2f} s | {len(msgs)}/{len(self.ids)} vehicles | {pairs} links in range | formation error "
-                f"{fe[0]:.3g} m | rx {rate:.0f} frames/s/vehicle | age p99 {max(ages) if ages else 0:.1f} ms | "
-                f"misses {misses}")
+        return (
+            f"t {t:6.2f} s | {len(msgs)}/{len(self.ids)} vehicles | {pairs} links in range | formation error "
+            f"{fe[0]:.3g} m | rx {rate:.0f} frames/s/vehicle | age p99 {max(ages) if ages else 0:.1f} ms | "
+            f"misses {misses}"
+        )
 
     def final_table(self, stats: list[dict[str, Any]]) -> str:
         head = f"{'id':>4} {'pid':>8} {'exit':>6} {'steps':>7} {'rx':>8} {'rejected':>9} {'misses':>7} {'age p50 ms':>11} {'age p99 ms':>11}"
@@ -170,6 +190,8 @@ class StatusBoard:
             def f(x):
                 return "-" if x is None else (f"{x:.2f}" if isinstance(x, float) else str(x))
 
-            lines.append(f"{s['id']:>4} {s['pid']:>8} {f(s['exit']):>6} {f(s['steps']):>7} {f(s['rx']):>8} {rej:>9} "
-                         f"{f(s['misses']):>7} {f(s['age_p50_ms']):>11} {f(s['age_p99_ms']):>11}")
+            lines.append(
+                f"{s['id']:>4} {s['pid']:>8} {f(s['exit']):>6} {f(s['steps']):>7} {f(s['rx']):>8} {rej:>9} "
+                f"{f(s['misses']):>7} {f(s['age_p50_ms']):>11} {f(s['age_p99_ms']):>11}"
+            )
         return "\n".join(lines)

@@ -56,8 +56,9 @@ def load_lines(sc) -> list[str]:
     for vid in sc.ids:
         ep = endpoint_of(sc, vid)
         cap = line_bytes_per_s(ep, sl.line_bytes_per_s)
-        said[vid] = None if cap == float("inf") else load_line(1, rate, frame, cap, shared=False,
-                                                                tx_rate_hz=sl.tx_rate_hz)
+        said[vid] = (
+            None if cap == float("inf") else load_line(1, rate, frame, cap, shared=False, tx_rate_hz=sl.tx_rate_hz)
+        )
     texts = set(said.values())
     if len(texts) == 1:
         text = texts.pop()

@@ -41,29 +41,47 @@ class RunTls:
         start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=VALID_DAYS)
         ca_key = ec.generate_private_key(ec.SECP256R1())
         ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "swarm-emu run authority")])
-        ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
-              .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
-              .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-              .sign(ca_key, hashes.SHA256()))
+        ca = (
+            x509.CertificateBuilder()
+            .subject_name(ca_name)
+            .issuer_name(ca_name)
+            .public_key(ca_key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(start)
+            .not_valid_after(end)
+            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+            .sign(ca_key, hashes.SHA256())
+        )
         key = ec.generate_private_key(ec.SECP256R1())
-        cert = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ip)]))
-                .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
-                .not_valid_before(start).not_valid_after(end)
-                .add_extension(x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address(ip))]), critical=False)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .sign(ca_key, hashes.SHA256()))
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ip)]))
+            .issuer_name(ca_name)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(start)
+            .not_valid_after(end)
+            .add_extension(x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address(ip))]), critical=False)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .sign(ca_key, hashes.SHA256())
+        )
         del ca_key  # (nothing more is signed under this authority)
 
         def b64(data: bytes) -> str:
             return base64.b64encode(data).decode()
 
         pem = serialization.Encoding.PEM
-        return cls(b64(ca.public_bytes(pem)), b64(cert.public_bytes(pem)),
-                   b64(key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())))
+        return cls(
+            b64(ca.public_bytes(pem)),
+            b64(cert.public_bytes(pem)),
+            b64(key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())),
+        )
 
     def listen_config(self) -> dict[str, object]:
-        return {"transport/link/tls/listen_certificate_base64": self.cert_b64,
-                "transport/link/tls/listen_private_key_base64": self.key_b64}
+        return {
+            "transport/link/tls/listen_certificate_base64": self.cert_b64,
+            "transport/link/tls/listen_private_key_base64": self.key_b64,
+        }
 
     def connect_config(self) -> dict[str, object]:
         return connect_config(self.ca_b64)

@@ -122,8 +122,9 @@ class FileRecorder(Recorder):
         frames = [d for _, d in items]
         lens = np.fromiter(map(len, frames), dtype=np.int64, count=len(frames))
         starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
-        code, sysid, seq, tus, _ = framing.odometry_k(np.frombuffer(b"".join(frames), dtype=np.uint8), starts, lens,
-                                                      CRC_EXTRA)
+        code, sysid, seq, tus, _ = framing.odometry_k(
+            np.frombuffer(b"".join(frames), dtype=np.uint8), starts, lens, CRC_EXTRA
+        )
         rec = np.zeros(len(frames), dtype=RX_DTYPE)
         rec["ns"] = [t for t, _ in items]
         rec["sysid"] = [d[5] if len(d) > 5 else 0 for d in frames]
@@ -140,7 +141,9 @@ class FileRecorder(Recorder):
             self._rows = []
         if self._frames:
             frames, take = self._frames, self._frames.popleft
-            self.tlog.write(b"".join(struct.pack(">Q", int(t * 1e6)) + f for t, f in (take() for _ in range(len(frames)))))
+            self.tlog.write(
+                b"".join(struct.pack(">Q", int(t * 1e6)) + f for t, f in (take() for _ in range(len(frames))))
+            )
         if self._links:
             self.link.write(b"".join(self._links))
             self.link.flush()
@@ -205,15 +208,33 @@ def main(argv: list[str] | None = None) -> int:
     rec = FileRecorder(folder, node.vid, append=join is not None)
     ground = None
     if udp is not None:  # (with no ground station, what comes to the port is still parsed and counted)
-        ground = GroundStation(node, sc.mavlink.gcs_addr, udp.send_to, signer=signer, verifier=verifier,
-                               serve=sc.mavlink.gcs_addr is not None, control=sc.gcs_control)
+        ground = GroundStation(
+            node,
+            sc.mavlink.gcs_addr,
+            udp.send_to,
+            signer=signer,
+            verifier=verifier,
+            serve=sc.mavlink.gcs_addr is not None,
+            control=sc.gcs_control,
+        )
         ground.radio_off_allowed = RUN_CLOCKS[sc.clock].radio_off
-    loop = VehicleLoop(node, transport, keys, rec, rate_hz=sc.rate_hz, clock=sc.clock, signer=signer, ground=ground,
-                       ground_port=udp if ground is not None else None,
-                       early_publish=sc.link.external is None and stream is None
-                       and (sc.mavlink.via is None or sc.transport != "mavlink"),
-                       gcs_key=sc.transport == "zenoh", join=join,
-                       zenoh_stack=sc.link.external is not None and sc.link.external.zenoh)
+    loop = VehicleLoop(
+        node,
+        transport,
+        keys,
+        rec,
+        rate_hz=sc.rate_hz,
+        clock=sc.clock,
+        signer=signer,
+        ground=ground,
+        ground_port=udp if ground is not None else None,
+        early_publish=sc.link.external is None
+        and stream is None
+        and (sc.mavlink.via is None or sc.transport != "mavlink"),
+        gcs_key=sc.transport == "zenoh",
+        join=join,
+        zenoh_stack=sc.link.external is not None and sc.link.external.zenoh,
+    )
     ext = sc.link.external
     if ext is not None:  # a comms stack under test: what it delivers measured, the truth fed to it
         if not ext.zenoh:
@@ -294,10 +315,21 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
             peers = [plan.addr_of(v) for v in ids if v != vid]
     else:
         peers, members = [], set()
-    return UdpTransport(sock, peers=peers, frames_key=keys.frames(vid), key_of=keys.frames, members=members,
-                        control=cast(Transport, None), sources={plan.addr_of(v): v for v in ids}, via=m.via_addr,
-                        unchecked_key=keys.unchecked_frames, group_sock=group, trusted=trusted,
-                        stamp=udp_stack and frames_on_udp(sc), trust_any=udp_stack)
+    return UdpTransport(
+        sock,
+        peers=peers,
+        frames_key=keys.frames(vid),
+        key_of=keys.frames,
+        members=members,
+        control=cast(Transport, None),
+        sources={plan.addr_of(v): v for v in ids},
+        via=m.via_addr,
+        unchecked_key=keys.unchecked_frames,
+        group_sock=group,
+        trusted=trusted,
+        stamp=udp_stack and frames_on_udp(sc),
+        trust_any=udp_stack,
+    )
 
 
 def _member(sc, node) -> ExternalMember | None:
@@ -316,8 +348,16 @@ def _stream_endpoint(sc, vid: int, keys: Keys) -> StreamTransport | None:
     ep = endpoint_of(sc, vid)  # (checked when the scenario was loaded)
     pacer = Pacer(line_bytes_per_s(ep, sl.line_bytes_per_s), queue_frames=sl.queue_frames, tx_rate_hz=sl.tx_rate_hz)
     ext = sc.link.external
-    return StreamTransport(open_line(ep), frames_key=keys.frames(vid), key_of=keys.frames, members=set(sc.ids),
-                           control=None, pacer=pacer, stamp=ext is not None, radio_status=sl.radio_status).start()
+    return StreamTransport(
+        open_line(ep),
+        frames_key=keys.frames(vid),
+        key_of=keys.frames,
+        members=set(sc.ids),
+        control=None,
+        pacer=pacer,
+        stamp=ext is not None,
+        radio_status=sl.radio_status,
+    ).start()
 
 
 if __name__ == "__main__":

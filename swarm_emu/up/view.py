@@ -52,8 +52,11 @@ class _Live:
         import foxglove
 
         def channel(topic: str, schema: str) -> Any:
-            return foxglove.Channel(topic, message_encoding="json", schema=foxglove.Schema(
-                name=schema, encoding="jsonschema", data=json.dumps(SCHEMAS[schema]).encode()))
+            return foxglove.Channel(
+                topic,
+                message_encoding="json",
+                schema=foxglove.Schema(name=schema, encoding="jsonschema", data=json.dumps(SCHEMAS[schema]).encode()),
+            )
 
         self.sc, self.ids = sc, ids
         self.index = {v: j for j, v in enumerate(ids)}
@@ -77,8 +80,14 @@ class _Live:
             self.heard_at = time.monotonic()
         ns = time.time_ns()
         q = quaternion_ned(eta[3:4], eta[4:5], eta[5:6])[0]
-        self.poses[vid].log({"timestamp": _stamp(ns), "frame_id": "ned", "pose": {
-            "position": _vec(eta[:3]), "orientation": dict(zip("xyzw", map(float, q)))}}, log_time=ns)
+        self.poses[vid].log(
+            {
+                "timestamp": _stamp(ns),
+                "frame_id": "ned",
+                "pose": {"position": _vec(eta[:3]), "orientation": dict(zip("xyzw", map(float, q)))},
+            },
+            log_time=ns,
+        )
         self.counts["poses"] += 1
 
     def tick(self) -> None:
@@ -93,19 +102,53 @@ class _Live:
         ns = time.time_ns()
         stamp = _stamp(ns)
         q = quaternion_ned(eta[:, 3], eta[:, 4], eta[:, 5])
-        self.tf.log({"transforms": [{"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "ned",
-                                     "translation": _vec((0, 0, 0)), "rotation": _WORLD_TO_NED}] + [
-            {"timestamp": stamp, "parent_frame_id": "ned", "child_frame_id": f"vehicle_{v}", "translation": _vec(p),
-             "rotation": dict(zip("xyzw", map(float, r)))} for v, p, r in zip(ids, eta[:, :3], q)]}, log_time=ns)
+        self.tf.log(
+            {
+                "transforms": [
+                    {
+                        "timestamp": stamp,
+                        "parent_frame_id": "world",
+                        "child_frame_id": "ned",
+                        "translation": _vec((0, 0, 0)),
+                        "rotation": _WORLD_TO_NED,
+                    }
+                ]
+                + [
+                    {
+                        "timestamp": stamp,
+                        "parent_frame_id": "ned",
+                        "child_frame_id": f"vehicle_{v}",
+                        "translation": _vec(p),
+                        "rotation": dict(zip("xyzw", map(float, r))),
+                    }
+                    for v, p, r in zip(ids, eta[:, :3], q)
+                ]
+            },
+            log_time=ns,
+        )
         self.scene.log(_scene(self.sc, stamp, ids, eta, H, None), log_time=ns)
         fe, vs, at = spreads(eta[None], eta_dot[None], H)
-        self.metrics.log({"timestamp": stamp, "formation_error_m": float(fe[0]), "velocity_spread_mps": float(vs[0]),
-                          "attitude_spread_rad": float(at[0])}, log_time=ns)
+        self.metrics.log(
+            {
+                "timestamp": stamp,
+                "formation_error_m": float(fe[0]),
+                "velocity_spread_mps": float(vs[0]),
+                "attitude_spread_rad": float(at[0]),
+            },
+            log_time=ns,
+        )
         self.counts["scenes"] += 1
 
 
-def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: float = 60.0,
-         duration_s: float | None = None, on_ready=None) -> dict[str, Any]:
+def view(
+    run: str | Path,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    wait_s: float = 60.0,
+    duration_s: float | None = None,
+    on_ready=None,
+) -> dict[str, Any]:
     """Serve the run in folder ``run`` live until it ends; returns what was served.  ``on_ready(port)`` is
     called once the server listens (``port`` 0: a free one)."""
     try:
@@ -168,8 +211,9 @@ def view(run: str | Path, *, host: str = "127.0.0.1", port: int = 8765, wait_s: 
     # polled, not called back: a callback holds Zenoh's thread (and the GIL) for each sample, and a swarm of
     # forty at 50 Hz then lost four frames in five on the way to a viewer competing for the CPUs
     take = on_status if over_udp else on_frames
-    sub = session.declare_subscriber(f"swarm/{name}/*/{'status' if over_udp else 'mavlink'}",
-                                     zenoh.handlers.FifoChannel(SAMPLES_HELD))
+    sub = session.declare_subscriber(
+        f"swarm/{name}/*/{'status' if over_udp else 'mavlink'}", zenoh.handlers.FifoChannel(SAMPLES_HELD)
+    )
     served_on = server.port
     if on_ready is not None:
         on_ready(served_on)

@@ -47,8 +47,14 @@ def _warm() -> None:
 
     kernels.warm_up()
     framing.warm_up()
-    cfg = NodeConfig(vid=1, h_s=0.02, steps=2, offsets_m={1: (0.0, 0.0, 0.0), 2: (1.0, 0.0, 0.0)}, gains=Gains(a=1.0, b=1.0, chi_x=0.3, chi_v=0.3),
-                     limits=Limits())
+    cfg = NodeConfig(
+        vid=1,
+        h_s=0.02,
+        steps=2,
+        offsets_m={1: (0.0, 0.0, 0.0), 2: (1.0, 0.0, 0.0)},
+        gains=Gains(a=1.0, b=1.0, chi_x=0.3, chi_v=0.3),
+        limits=Limits(),
+    )
     Node(cfg, np.zeros(6), np.zeros(6)).warm_up()
 
 
@@ -143,8 +149,13 @@ def main() -> int:
             except (ValueError, KeyError, TypeError):
                 continue  # not a spawn request
             auth = msg.get("auth")
-            _say(out, {"vid": vid, "pid": _fork(cfg, log, None if cpu is None else int(cpu),
-                                                auth if isinstance(auth, str) else None)})
+            _say(
+                out,
+                {
+                    "vid": vid,
+                    "pid": _fork(cfg, log, None if cpu is None else int(cpu), auth if isinstance(auth, str) else None),
+                },
+            )
         _reap(out)
         if closed:
             while _reap(out, block=True):

@@ -18,8 +18,9 @@ pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "swarm_emu", *map(str, args)], capture_output=True, text=True,
-                          timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "swarm_emu", *map(str, args)], capture_output=True, text=True, timeout=60
+    )
 
 
 @pytest.fixture

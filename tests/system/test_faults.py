@@ -39,8 +39,17 @@ def decisions(path):
     assert np.array_equal(compiled.eta, fast.eta) and np.array_equal(compiled.eta_dot, fast.eta_dot)
     rec = np.concatenate(blocks) if blocks else np.zeros(0, dtype=DECISION_DTYPE)
     assert same_records(rec, np.concatenate(compiled_blocks) if compiled_blocks else rec[:0])
-    return [{"t": float(r["t_send_s"]), "src": int(r["src"]), "dst": int(r["dst"]), "reason": REASONS[r["reason"]],
-             "delay_s": float(r["delay_s"]), "decision": "deliver" if r["reason"] == 0 else "drop"} for r in rec], fast
+    return [
+        {
+            "t": float(r["t_send_s"]),
+            "src": int(r["src"]),
+            "dst": int(r["dst"]),
+            "reason": REASONS[r["reason"]],
+            "delay_s": float(r["delay_s"]),
+            "decision": "deliver" if r["reason"] == 0 else "drop",
+        }
+        for r in rec
+    ], fast
 
 
 def run_sim(tmp_path, path, *extra):
@@ -50,8 +59,11 @@ def run_sim(tmp_path, path, *extra):
 
 
 def test_a_partition_delivers_nothing_across_it_and_heals_when_stated(tmp_path, write_yaml):
-    path = scenario(write_yaml, [{"type": "partition", "at_s": 2, "until_s": 6, "groups": [[1, 2, 3], [4, 5, 6, 7]]}],
-                    link={"range_m": 1000})  # (at 30 m the two halves drift out of range of each other for good)
+    path = scenario(
+        write_yaml,
+        [{"type": "partition", "at_s": 2, "until_s": 6, "groups": [[1, 2, 3], [4, 5, 6, 7]]}],
+        link={"range_m": 1000},
+    )  # (at 30 m the two halves drift out of range of each other for good)
     code, out, s = run_sim(tmp_path, path)
     ev, _ = decisions(path)
     a = {1, 2, 3}
@@ -99,8 +111,9 @@ def test_a_loss_burst_loses_its_share_of_frames(tmp_path, write_yaml):
 
 
 def test_a_delay_spike_adds_its_delay_to_those_frames_only(tmp_path, write_yaml):
-    path = scenario(write_yaml, [{"type": "delay_spike", "at_s": 2, "duration_s": 2, "extra_delay_ms": 150,
-                                  "vehicles": [3]}])
+    path = scenario(
+        write_yaml, [{"type": "delay_spike", "at_s": 2, "duration_s": 2, "extra_delay_ms": 150, "vehicles": [3]}]
+    )
     _, out, _ = run_sim(tmp_path, path)
     ev = [e for e in link_records(out) if e["decision"] == "deliver"]
     spiked = {round(e["delay_s"], 9) for e in ev if e["dst"] == 3 and 2.0 <= e["t"] < 4.0}
@@ -109,10 +122,20 @@ def test_a_delay_spike_adds_its_delay_to_those_frames_only(tmp_path, write_yaml)
 
 
 def test_reorder_holds_back_its_share_and_duplicate_delivers_copies_all_in_the_books(tmp_path, write_yaml):
-    path = scenario(write_yaml, [{"type": "reorder", "at_s": 2, "duration_s": 4, "probability": 0.25,
-                                  "extra_delay_ms": 100, "vehicles": [3]},
-                                 {"type": "duplicate", "at_s": 2, "duration_s": 4, "probability": 0.4,
-                                  "gap_ms": 30, "vehicles": [5]}])
+    path = scenario(
+        write_yaml,
+        [
+            {
+                "type": "reorder",
+                "at_s": 2,
+                "duration_s": 4,
+                "probability": 0.25,
+                "extra_delay_ms": 100,
+                "vehicles": [3],
+            },
+            {"type": "duplicate", "at_s": 2, "duration_s": 4, "probability": 0.4, "gap_ms": 30, "vehicles": [5]},
+        ],
+    )
     _, out, s = run_sim(tmp_path, path)
     ev = [e for e in link_records(out) if e["decision"] == "deliver"]
     held = [e for e in ev if e["dst"] == 3 and 2.0 <= e["t"] < 6.0]
@@ -130,22 +153,35 @@ def test_reorder_holds_back_its_share_and_duplicate_delivers_copies_all_in_the_b
 def test_vehicle_faults_change_the_run_from_their_step_on_and_thruster_holds_the_limit(write_yaml):
     base = load_scenario(scenario(write_yaml, [], limits={"max_accel_mps2": 2.0}))
     plain = simulate(base)
-    for fault in ({"type": "wrong", "at_s": 3, "duration_s": 3, "vehicles": [2], "bias_m": [8, 0, 0]},
-                  {"type": "stuck", "at_s": 3, "duration_s": 3, "vehicles": [2]},
-                  {"type": "thruster", "at_s": 3, "duration_s": 3, "vehicles": [2], "fraction": 0.1}):
+    for fault in (
+        {"type": "wrong", "at_s": 3, "duration_s": 3, "vehicles": [2], "bias_m": [8, 0, 0]},
+        {"type": "stuck", "at_s": 3, "duration_s": 3, "vehicles": [2]},
+        {"type": "thruster", "at_s": 3, "duration_s": 3, "vehicles": [2], "fraction": 0.1},
+    ):
         got = simulate(load_scenario(scenario(write_yaml, [fault], limits={"max_accel_mps2": 2.0})))
         k = 150  # 3 s at 50 Hz: sample k is the state before step k, the first under the fault
-        assert np.array_equal(got.eta[:k + 1], plain.eta[:k + 1]), fault["type"]
-        assert not np.array_equal(got.eta[k + 2:], plain.eta[k + 2:]), fault["type"]
+        assert np.array_equal(got.eta[: k + 1], plain.eta[: k + 1]), fault["type"]
+        assert not np.array_equal(got.eta[k + 2 :], plain.eta[k + 2 :]), fault["type"]
         if fault["type"] == "thruster":
             dv = np.linalg.norm(np.diff(got.eta_dot[:, 1, :3], axis=0), axis=1) / base.h_s
-            assert dv[k:k + 150].max() <= 0.2 + 1e-9 and dv[:k].max() > 0.5  # 10% of 2 m/s^2, and more before
+            assert dv[k : k + 150].max() <= 0.2 + 1e-9 and dv[:k].max() > 0.5  # 10% of 2 m/s^2, and more before
 
 
 def test_a_slow_recovery_fails_the_run_and_its_junit_case(tmp_path, write_yaml):
-    path = scenario(write_yaml, [{"name": "split", "type": "partition", "at_s": 1, "until_s": 7,
-                                  "groups": [[1, 2, 3], [4, 5, 6, 7]], "expect": {"recovers_within_s": 0.01}}],
-                    duration_s=14)
+    path = scenario(
+        write_yaml,
+        [
+            {
+                "name": "split",
+                "type": "partition",
+                "at_s": 1,
+                "until_s": 7,
+                "groups": [[1, 2, 3], [4, 5, 6, 7]],
+                "expect": {"recovers_within_s": 0.01},
+            }
+        ],
+        duration_s=14,
+    )
     code, out, s = run_sim(tmp_path, path, "--junit", str(tmp_path / "j.xml"))
     assert code == 1 and not s["passed"]
     (case,) = [e for e in s["expectations"] if e["name"] == "fault split"]
@@ -156,25 +192,43 @@ def test_a_slow_recovery_fails_the_run_and_its_junit_case(tmp_path, write_yaml):
     assert "fault_start" in names and "fault_end" in names
 
 
-@pytest.mark.parametrize("fault,where,fragment", [
-    ({"type": "blackout", "at_s": 1, "duration_s": 1, "vehicles": [9]}, "faults[0].vehicles[0]", "not a vehicle id"),
-    ({"type": "partition", "at_s": 1, "duration_s": 1, "groups": [[1, 2], [2, 3]]}, "faults[0].groups[1][0]",
-     "two groups"),
-    ({"type": "thruster", "at_s": 1, "duration_s": 1, "vehicles": [1], "fraction": 0.5}, "faults[0].fraction",
-     "max_accel_mps2"),
-    ({"type": "blackout", "at_s": 5, "until_s": 3, "vehicles": [1]}, "faults[0].until_s", "after at_s"),
-    ({"type": "blackout", "at_s": 1, "until_s": 3, "duration_s": 2, "vehicles": [1]}, "faults[0].until_s", "not both"),
-    ({"type": "meteor", "at_s": 1}, "faults[0].type", "valid"),
-    ({"type": "loss_burst", "at_s": 1, "loss": 1.5}, "faults[0].loss", "<= 1"),
-])
+@pytest.mark.parametrize(
+    "fault,where,fragment",
+    [
+        (
+            {"type": "blackout", "at_s": 1, "duration_s": 1, "vehicles": [9]},
+            "faults[0].vehicles[0]",
+            "not a vehicle id",
+        ),
+        (
+            {"type": "partition", "at_s": 1, "duration_s": 1, "groups": [[1, 2], [2, 3]]},
+            "faults[0].groups[1][0]",
+            "two groups",
+        ),
+        (
+            {"type": "thruster", "at_s": 1, "duration_s": 1, "vehicles": [1], "fraction": 0.5},
+            "faults[0].fraction",
+            "max_accel_mps2",
+        ),
+        ({"type": "blackout", "at_s": 5, "until_s": 3, "vehicles": [1]}, "faults[0].until_s", "after at_s"),
+        (
+            {"type": "blackout", "at_s": 1, "until_s": 3, "duration_s": 2, "vehicles": [1]},
+            "faults[0].until_s",
+            "not both",
+        ),
+        ({"type": "meteor", "at_s": 1}, "faults[0].type", "valid"),
+        ({"type": "loss_burst", "at_s": 1, "loss": 1.5}, "faults[0].loss", "<= 1"),
+    ],
+)
 def test_bad_faults_are_path_qualified_errors(write_yaml, fault, where, fragment):
     with pytest.raises(ScenarioError) as e:
         load_scenario(scenario(write_yaml, [fault]))
     assert where in str(e.value) and fragment in str(e.value)
 
 
-@pytest.mark.parametrize("name", ["partition-heals.yaml", "loss-storm.yaml", "one-way.yaml", "blackout.yaml",
-                                  "stuck-and-thruster.yaml"])
+@pytest.mark.parametrize(
+    "name", ["partition-heals.yaml", "loss-storm.yaml", "one-way.yaml", "blackout.yaml", "stuck-and-thruster.yaml"]
+)
 def test_the_shipped_fault_scenarios_pass_their_expectations(tmp_path, name):
     code, out, s = run_sim(tmp_path, SCENARIOS / "faults" / name)
     assert code == 0 and s["passed"], s["expectations"]
@@ -185,14 +239,17 @@ def test_the_shipped_fault_scenarios_pass_their_expectations(tmp_path, name):
 @pytest.mark.network
 @pytest.mark.parametrize("transport", ["zenoh", "mavlink"])
 def test_lockstep_up_with_faults_equals_sim(tmp_path, write_yaml, transport):
-    faults = [{"type": "partition", "at_s": 1, "until_s": 3, "groups": [[1, 2, 3]]},
-              {"type": "loss_burst", "at_s": 2, "duration_s": 2, "loss": 0.4, "vehicles": [5, 6]},
-              {"type": "wrong", "at_s": 4, "duration_s": 1, "vehicles": [7], "bias_m": [0, 5, 0]},
-              {"type": "thruster", "at_s": 5, "duration_s": 1, "vehicles": [1], "fraction": 0.3}]
+    faults = [
+        {"type": "partition", "at_s": 1, "until_s": 3, "groups": [[1, 2, 3]]},
+        {"type": "loss_burst", "at_s": 2, "duration_s": 2, "loss": 0.4, "vehicles": [5, 6]},
+        {"type": "wrong", "at_s": 4, "duration_s": 1, "vehicles": [7], "bias_m": [0, 5, 0]},
+        {"type": "thruster", "at_s": 5, "duration_s": 1, "vehicles": [1], "fraction": 0.3},
+    ]
     path = scenario(write_yaml, faults, duration_s=7, limits={"max_accel_mps2": 3.0})
     out = tmp_path / "up"
-    assert main(["up", str(path), "--clock", "lockstep", "--transport", transport, "--out", str(out), "-q",
-                 "--no-plots"]) == exit_of(out)
+    assert main(
+        ["up", str(path), "--clock", "lockstep", "--transport", transport, "--out", str(out), "-q", "--no-plots"]
+    ) == exit_of(out)
     sim = simulate(load_scenario(path))
     _, _, eta, eta_dot = read_trajectory(out / "trajectory.csv")
     assert np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)

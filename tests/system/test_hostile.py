@@ -40,11 +40,21 @@ def external_credentials(folder: Path) -> tuple[str, str]:
 def start_up(running_up):
     """`swarm-emu up seven.yaml` with a known --listen endpoint: (proc, out, endpoint), once it has started
     (ended with the test, whatever happens)."""
+
     def start(tmp_path, *extra, duration_s=6):
         port = free_port()
         out = tmp_path / "run"
-        proc = running_up(SCENARIOS / "seven.yaml", out, "--listen", f"tcp/127.0.0.1:{port}", "--duration-s",
-                          str(duration_s), "-q", "--no-plots", *extra)
+        proc = running_up(
+            SCENARIOS / "seven.yaml",
+            out,
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--duration-s",
+            str(duration_s),
+            "-q",
+            "--no-plots",
+            *extra,
+        )
         return proc, out, f"tcp/127.0.0.1:{port}"
 
     return start
@@ -126,9 +136,25 @@ def test_up_never_imports_from_where_the_user_stands(tmp_path):
         (tmp_path / pkg / "__init__.py").write_text("raise ImportError('imported from the working directory')\n")
     out = tmp_path / "out"
     command = Path(sys.executable).parent / "swarm-emu"  # the installed command, as a user runs it
-    done = subprocess.run([str(command), "up", str(SCENARIOS / "seven.yaml"), "--out", str(out),
-                           "--clock", "lockstep", "--duration-s", "2", "-q", "--no-plots"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            str(command),
+            "up",
+            str(SCENARIOS / "seven.yaml"),
+            "--out",
+            str(out),
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            "2",
+            "-q",
+            "--no-plots",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == exit_of(out), done.stderr
     sm = summary(out)
     assert "unfinished" not in sm and all(d["steps"] == 100 for d in sm["vehicles_detail"])
@@ -155,8 +181,23 @@ def _odometry(sysid: int, time_usec: int) -> bytes:
     from pymavlink.dialects.v20 import common as mavlink2
 
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
-    return mav.odometry_encode(time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, 3.0,
-                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 21, [0.0] * 21).pack(mav)
+    return mav.odometry_encode(
+        time_usec,
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        1.0,
+        2.0,
+        3.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        [0.0] * 21,
+        [0.0] * 21,
+    ).pack(mav)
 
 
 def test_one_future_stamped_frame_silences_nobody(tmp_path, start_up):
@@ -224,14 +265,18 @@ def test_signing_over_zenoh_refuses_what_an_outsider_puts_on_a_vehicles_key(tmp_
     forger = Signer(bytes(32), link_id=3)
     enc = Encoder(3)
     eta = np.array([60.0, 60.0, 0.0, 0.0, 0.0, 0.0])
-    start = next(json.loads(x)["start_wall"] for x in (out / "events.jsonl").read_text().splitlines()
-                 if '"run_start"' in x)
+    start = next(
+        json.loads(x)["start_wall"] for x in (out / "events.jsonl").read_text().splitlines() if '"run_start"' in x
+    )
     with client(ep, user, password) as s:
         time.sleep(1.0)
         got = []
         # vehicle 3's own frames (REMOTE: not this session's puts, which it would hear too)
-        s.declare_subscriber("swarm/seven/3/mavlink", lambda sample: got.append(sample.payload.to_bytes()),
-                             allowed_origin=zenoh.Locality.REMOTE)
+        s.declare_subscriber(
+            "swarm/seven/3/mavlink",
+            lambda sample: got.append(sample.payload.to_bytes()),
+            allowed_origin=zenoh.Locality.REMOTE,
+        )
         for _ in range(40):  # (a round in 5 steps: well inside vehicle 3's key's budget, so none is a flood)
             f = enc.odometry(time.time() - start + 0.05, eta, np.zeros(6))
             s.put("swarm/seven/3/mavlink", f)  # unsigned

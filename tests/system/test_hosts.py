@@ -36,7 +36,7 @@ def cluster(tmp: Path, n: int) -> Iterator[Cluster]:
     ok, why = netns.available()
     if not ok:
         print(f"the hosts run on loopback: {why}")
-    with (netns.hosts(n + 1, rate_mbit=100) if ok else contextlib.nullcontext()) as net:
+    with netns.hosts(n + 1, rate_mbit=100) if ok else contextlib.nullcontext() as net:
         if net:
             print(net.shaped)
         with dask_cluster(tmp, n, net) as c:
@@ -45,15 +45,20 @@ def cluster(tmp: Path, n: int) -> Iterator[Cluster]:
 
 def _up(scenario, out: Path, *flags, timeout: float = 300) -> tuple[int, dict, str]:
     """`swarm-emu up` to its end: (exit status, summary, stderr)."""
-    r = subprocess.run([*CLI, "up", str(scenario), "--out", str(out), "--no-plots", "--gcs", "none", "-q",
-                        *map(str, flags)], capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run(
+        [*CLI, "up", str(scenario), "--out", str(out), "--no-plots", "--gcs", "none", "-q", *map(str, flags)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
     return r.returncode, s, r.stderr
 
 
 @pytest.mark.realtime
-def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_with_clocks_measured(tmp_path,
-                                                                                                   write_yaml):
+def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_with_clocks_measured(
+    tmp_path, write_yaml
+):
     seven = SCENARIOS / "seven.yaml"
     placed = write_yaml({**yaml.safe_load(seven.read_text()), "placement": {"h3": [1]}})  # the rest dealt in turn
     with cluster(tmp_path, 3) as c:
@@ -66,11 +71,19 @@ def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_wi
         assert [h["vehicles"] for h in ep["hosts"]] == [[2, 3, 4], [5, 6, 7], [1]]
         if c.net:  # the core router where the namespaces reach it, and each worker behind its own address
             assert ep["vehicles_router"].startswith(f"tls/{c.net.ip}:") and ep["vehicles_router_ca"]
-            assert [h["worker"].split("//")[1].rsplit(":", 1)[0] for h in ep["hosts"]] == [h.ip for h in c.net.hosts[:3]]
-        sim = subprocess.run([*CLI, "sim", str(seven), "--out", str(tmp_path / "sim"), "--no-plots", "-q"],
-                             capture_output=True, text=True, timeout=120)
+            assert [h["worker"].split("//")[1].rsplit(":", 1)[0] for h in ep["hosts"]] == [
+                h.ip for h in c.net.hosts[:3]
+            ]
+        sim = subprocess.run(
+            [*CLI, "sim", str(seven), "--out", str(tmp_path / "sim"), "--no-plots", "-q"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert sim.returncode == 0, sim.stderr
-        assert (tmp_path / "lockstep" / "trajectory.csv").read_bytes() == (tmp_path / "sim" / "trajectory.csv").read_bytes()
+        assert (tmp_path / "lockstep" / "trajectory.csv").read_bytes() == (
+            tmp_path / "sim" / "trajectory.csv"
+        ).read_bytes()
         assert s["link_accounting"]["balanced"]
         for v in range(1, 8):  # every vehicle's records came home
             assert (tmp_path / "lockstep" / f"vehicle-{v}.tlog").stat().st_size > 0
@@ -86,11 +99,15 @@ def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_wi
             plain = "tcp/" + core.split("/", 1)[1]
             # plain TCP to a TLS port; TLS without the run's authority; and under TLS that checks, no
             # credentials, or a host's or a vehicle's user with a wrong password
-            for endpoint, user, with_ca in ((plain, "", False), (core, "", False), (core, "", True),
-                                            (core, "host-h1", True), (core, "vehicle-1", True)):
+            for endpoint, user, with_ca in (
+                (plain, "", False),
+                (core, "", False),
+                (core, "", True),
+                (core, "host-h1", True),
+                (core, "vehicle-1", True),
+            ):
                 argv = [sys.executable, "-c", PROBE, endpoint, user, ca if with_ca else ""]
-                r = subprocess.run(c.net.argv(3, argv) if c.net else argv, capture_output=True, text=True,
-                                   timeout=60)
+                r = subprocess.run(c.net.argv(3, argv) if c.net else argv, capture_output=True, text=True, timeout=60)
                 assert r.returncode == 0 and "refused" in r.stdout, (endpoint, user, with_ca, r.stdout, r.stderr)
             _, err = proc.communicate(timeout=120)
         finally:
@@ -103,8 +120,10 @@ def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_wi
             assert h["clock_samples"] >= 6 and abs(h["clock_offset_ms"]) < 5 and 0 < h["clock_uncertainty_ms"] < 5
         # (misses: a bound for a loaded 2-core machine running 3 workers and a scheduler beside the swarm;
         # a clean-clone CI in a noisy hour saw 5.6%; bench hosts has the figures)
-        assert s["deadline_miss_rate"] < 0.15 and s["state_age_p99_ms"] < 100, (s["deadline_miss_rate"],
-                                                                                s["state_age_p99_ms"])
+        assert s["deadline_miss_rate"] < 0.15 and s["state_age_p99_ms"] < 100, (
+            s["deadline_miss_rate"],
+            s["state_age_p99_ms"],
+        )
 
 
 PROBE = """import sys, zenoh
@@ -123,9 +142,24 @@ sys.exit(1)
 
 def _start(out: Path, *flags, quiet: bool = True) -> subprocess.Popen:
     """`swarm-emu up seven.yaml` in a session of its own, returned once its swarm has started."""
-    proc = subprocess.Popen([*CLI, "up", str(SCENARIOS / "seven.yaml"), "--out", str(out), "--no-plots", "--gcs",
-                             "none", *(["-q"] if quiet else []), *map(str, flags)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            *CLI,
+            "up",
+            str(SCENARIOS / "seven.yaml"),
+            "--out",
+            str(out),
+            "--no-plots",
+            "--gcs",
+            "none",
+            *(["-q"] if quiet else []),
+            *map(str, flags),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     events = out / "events.jsonl"
     deadline = time.monotonic() + 90
     while not (events.exists() and '"run_start"' in events.read_text()):
@@ -198,8 +232,17 @@ def test_an_orchestrator_killed_outright_leaves_its_hosts_free_for_the_next_run(
         proc.wait(timeout=30)
         end_group(proc)
         t0 = time.monotonic()
-        code, s, err = _up(SCENARIOS / "seven.yaml", tmp_path / "next", "--clock", "lockstep", "--duration-s", "5",
-                           "--scheduler", c.address, timeout=180)
+        code, s, err = _up(
+            SCENARIOS / "seven.yaml",
+            tmp_path / "next",
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            "5",
+            "--scheduler",
+            c.address,
+            timeout=180,
+        )
         assert code == 1 and s, err[-3000:]  # (5 s is too short to converge: the run itself is whole)
         assert all(d["steps"] == 5 * 50 for d in s["vehicles_detail"]) and not s["died"]
         assert time.monotonic() - t0 < 60  # the host let the killed run's vehicles go after about 10 s

@@ -30,10 +30,27 @@ class Swarm:
 
     def __init__(self, tmp_path: Path, port: int, duration_s: float, *extra: str):
         self.out = tmp_path / "up"
-        self.proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"),
-                                      "--gcs", f"udpout:127.0.0.1:{port}", "--duration-s", str(duration_s), "--out",
-                                      str(self.out), "-q", "--no-plots", *extra],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "swarm_emu",
+                "up",
+                str(SCENARIOS / "seven.yaml"),
+                "--gcs",
+                f"udpout:127.0.0.1:{port}",
+                "--duration-s",
+                str(duration_s),
+                "--out",
+                str(self.out),
+                "-q",
+                "--no-plots",
+                *extra,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
 
     def __enter__(self) -> "Swarm":
         try:
@@ -55,18 +72,21 @@ class Swarm:
 
 def _client(code: str, timeout_s: float) -> dict:
     """Run ``code`` (which prints one JSON line last) in a fresh interpreter; its answer."""
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          timeout=timeout_s)
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=timeout_s
+    )
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    assert proc.returncode == 0 and lines, f"client failed (exit {proc.returncode}):\n{proc.stdout[-3000:]}\n" \
-                                           f"{proc.stderr[-3000:]}"
+    assert proc.returncode == 0 and lines, (
+        f"client failed (exit {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    )
     return json.loads(lines[-1])
 
 
 def test_mavsdk_discovers_reads_sets_and_is_refused_missions_cleanly(tmp_path):
     port = free_udp_port()
     with Swarm(tmp_path, port, 40, "--gcs-control", "open"):
-        got = _client(f"""
+        got = _client(
+            f"""
             import json, time
             from mavsdk import Mavsdk, Configuration, ComponentType
             from mavsdk.plugins.telemetry import Telemetry
@@ -117,7 +137,9 @@ def test_mavsdk_discovers_reads_sets_and_is_refused_missions_cleanly(tmp_path):
             out["failure"] = "ok"
             print(json.dumps(out))
             m.destroy()
-            """, timeout_s=120)
+            """,
+            timeout_s=120,
+        )
     assert got["systems"] == list(range(1, 8))
     assert got["home"] == pytest.approx((36.07, 120.38), abs=1e-6) and "IN_AIR" in got["landed"]
     assert got["position"][0] == pytest.approx(36.07, abs=0.01)
@@ -132,7 +154,8 @@ def test_mavsdk_discovers_reads_sets_and_is_refused_missions_cleanly(tmp_path):
 def test_dronekit_connects_and_is_ready(tmp_path):
     port = free_udp_port()
     with Swarm(tmp_path, port, 40):
-        got = _client(f"""
+        got = _client(
+            f"""
             import json, time
             import dronekit
             t0 = time.monotonic()
@@ -142,7 +165,9 @@ def test_dronekit_connects_and_is_ready(tmp_path):
                    "heading": v.heading, "groundspeed": v.groundspeed}}
             v.close()
             print(json.dumps(out))
-            """, timeout_s=120)
+            """,
+            timeout_s=120,
+        )
     assert got["ready_s"] < 10, got
     assert got["mode"] == "GUIDED" and got["armed"] and got["gps_fix"] == 3
     assert got["lat"] == pytest.approx(36.07, abs=0.01) and got["heading"] is not None and got["groundspeed"] >= 0
@@ -157,10 +182,24 @@ class MAVProxy:
 
         exe = Path(sys.executable).parent / "mavproxy.py"
         self.master, slave = pty.openpty()
-        self.proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{port}", "--mav20",
-                                      "--default-modules=link,param,wp,mode,cmdlong,misc", "--state-basedir",
-                                      str(cwd), "--logfile", str(cwd / "mav.tlog")],
-                                     stdin=slave, stdout=slave, stderr=slave, cwd=cwd, start_new_session=True)
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                str(exe),
+                f"--master=udpin:127.0.0.1:{port}",
+                "--mav20",
+                "--default-modules=link,param,wp,mode,cmdlong,misc",
+                "--state-basedir",
+                str(cwd),
+                "--logfile",
+                str(cwd / "mav.tlog"),
+            ],
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
+            cwd=cwd,
+            start_new_session=True,
+        )
         os.close(slave)
         self.text = ""
 
@@ -225,8 +264,10 @@ def test_mavproxy_sees_seven_without_loss_fetches_sets_and_is_answered_on_missio
             mp.type("wp clear")
             mp.read(2.0)
             wp = tmp_path / "one.txt"
-            wp.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t36.07\t120.38\t0\t1\n"
-                          "1\t0\t3\t16\t0\t0\t0\t0\t36.0701\t120.3801\t5\t1\n")
+            wp.write_text(
+                "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t36.07\t120.38\t0\t1\n"
+                "1\t0\t3\t16\t0\t0\t0\t0\t36.0701\t120.3801\t5\t1\n"
+            )
             mp.type(f"wp load {wp}")
             mp.read(4.0)
             mp.type("link")
@@ -254,5 +295,5 @@ def test_mavproxy_sees_seven_without_loss_fetches_sets_and_is_answered_on_missio
     t, ids, _, eta_dot = read_trajectory(tmp_path / "up" / "trajectory.csv")  # and it took effect there
     speed = np.linalg.norm(eta_dot[:, list(ids).index(2), :3], axis=1)
     k = int(np.searchsorted(t, ps["t"]))
-    assert speed[k + 1:].max() <= 0.05 + 1e-9 and speed[:k].max() > 0.05
+    assert speed[k + 1 :].max() <= 0.05 + 1e-9 and speed[:k].max() > 0.05
     assert s["ground_station"]["links_up"] >= 7

@@ -48,8 +48,13 @@ _STARTED: list[subprocess.Popen] = []
 
 def up(*args) -> subprocess.Popen:
     """`swarm-emu up ARGS` in a session of its own, ended with its group when the test ends (``_end_swarms``)."""
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "up", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarm_emu", "up", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     _STARTED.append(proc)
     return proc
 
@@ -72,8 +77,9 @@ def wait_started(folder: Path, timeout_s: float = 60.0) -> dict:
     raise AssertionError("the run never started")
 
 
-@pytest.mark.parametrize("scenario,fanout", [("seven.yaml", "multicast"), ("seven.yaml", "unicast"),
-                                             ("seven-lossy-ramp.yaml", "multicast")])
+@pytest.mark.parametrize(
+    "scenario,fanout", [("seven.yaml", "multicast"), ("seven.yaml", "unicast"), ("seven-lossy-ramp.yaml", "multicast")]
+)
 def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scenario, fanout):
     import yaml
 
@@ -81,8 +87,22 @@ def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scen
     data["mavlink"] = {"fanout": fanout, "gcs": "none"}
     path = write_yaml(data)
     out = tmp_path / "up"
-    code = main(["up", str(path), "--transport", "mavlink", "--clock", "lockstep", "--duration-s", "10", "--out",
-                 str(out), "-q", "--no-plots"])
+    code = main(
+        [
+            "up",
+            str(path),
+            "--transport",
+            "mavlink",
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            "10",
+            "--out",
+            str(out),
+            "-q",
+            "--no-plots",
+        ]
+    )
     assert code == exit_of(out)
     sc = load_scenario(path)
     from swarm_emu.scenario import with_overrides
@@ -104,7 +124,9 @@ def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scen
             for _, ch, m in make_reader(f).iter_messages(log_time_order=False):
                 got.setdefault(ch.topic, []).append((m.log_time, m.data))
         for vid in ids:
-            assert got[f"/vehicle/{vid}/mavlink"] == [(us * 1000, fr) for us, fr in tlog_frames(out / f"vehicle-{vid}.tlog")]
+            assert got[f"/vehicle/{vid}/mavlink"] == [
+                (us * 1000, fr) for us, fr in tlog_frames(out / f"vehicle-{vid}.tlog")
+            ]
             poses = [json.loads(d)["pose"]["position"] for _, d in got[f"/vehicle/{vid}/pose"]]
             assert np.array_equal([[p[a] for a in "xyz"] for p in poses], sim.eta[:, vid - 1, :3])
 
@@ -113,15 +135,31 @@ def test_lockstep_with_a_parameter_schedule_and_signing_equals_sim(tmp_path, wri
     import yaml
 
     data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
-    data["parameters"] = [{"at_s": 2.0, "vehicle": 3, "name": "FORM_A", "value": 0.5},
-                          {"at_s": 3.5, "vehicle": 5, "name": "LINK_RANGE_M", "value": 12.0}]
+    data["parameters"] = [
+        {"at_s": 2.0, "vehicle": 3, "name": "FORM_A", "value": 0.5},
+        {"at_s": 3.5, "vehicle": 5, "name": "LINK_RANGE_M", "value": 12.0},
+    ]
     data["duration_s"] = 8
     path = write_yaml(data)
     key = tmp_path / "k"
     assert main(["keygen", str(key)]) == 0
     out = tmp_path / "up"
-    assert main(["up", str(path), "--transport", "mavlink", "--clock", "lockstep", "--signing-key", str(key), "--out",
-                 str(out), "-q", "--no-plots"]) == exit_of(out)
+    assert main(
+        [
+            "up",
+            str(path),
+            "--transport",
+            "mavlink",
+            "--clock",
+            "lockstep",
+            "--signing-key",
+            str(key),
+            "--out",
+            str(out),
+            "-q",
+            "--no-plots",
+        ]
+    ) == exit_of(out)
     sim = simulate(load_scenario(path))
     plain = simulate(load_scenario(SCENARIOS / "seven.yaml"), steps=400)
     _, _, eta, _ = read_trajectory(out / "trajectory.csv")
@@ -133,8 +171,22 @@ def test_lockstep_with_a_parameter_schedule_and_signing_equals_sim(tmp_path, wri
 
 def test_lockstep_tlogs_follow_the_scenario_clock(tmp_path):
     out = tmp_path / "up"
-    assert main(["up", str(SCENARIOS / "seven.yaml"), "--transport", "mavlink", "--clock", "lockstep", "--duration-s",
-                 "6", "--out", str(out), "-q", "--no-plots"]) == exit_of(out)  # (6 s: too short to converge)
+    assert main(
+        [
+            "up",
+            str(SCENARIOS / "seven.yaml"),
+            "--transport",
+            "mavlink",
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            "6",
+            "--out",
+            str(out),
+            "-q",
+            "--no-plots",
+        ]
+    ) == exit_of(out)  # (6 s: too short to converge)
     from vehicle.clock import LOCKSTEP_TLOG_EPOCH_UNIX_S
 
     mlog = mavutil.mavlink_connection(str(out / "vehicle-2.tlog"))
@@ -194,8 +246,21 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
     out = tmp_path / "up"
     gcs = GroundStation(port)
     try:
-        proc = up(SCENARIOS / "seven.yaml", "--transport", transport, "--gcs", f"udpout:127.0.0.1:{port}",
-                  "--gcs-control", "open", "--duration-s", "16", "--out", out, "-q", "--no-plots")
+        proc = up(
+            SCENARIOS / "seven.yaml",
+            "--transport",
+            transport,
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--gcs-control",
+            "open",
+            "--duration-s",
+            "16",
+            "--out",
+            out,
+            "-q",
+            "--no-plots",
+        )
         gcs.learn(wait_started(out))
         deadline = time.monotonic() + 10
         while len({m.get_srcSystem() for m in gcs.msgs if m.get_type() == "HEARTBEAT"}) < 7:
@@ -209,7 +274,11 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
             assert time.monotonic() < deadline, "the parameter list did not arrive whole"
             time.sleep(0.05)
         values = {m.param_id: m.param_value for m in gcs.of(2, "PARAM_VALUE")}
-        assert values["FORM_A"] == 1.0 and values["LINK_RANGE_M"] == 30.0 and struct.unpack("<i", struct.pack("<f", values["SYSID_THISMAV"]))[0] == 2
+        assert (
+            values["FORM_A"] == 1.0
+            and values["LINK_RANGE_M"] == 30.0
+            and struct.unpack("<i", struct.pack("<f", values["SYSID_THISMAV"]))[0] == 2
+        )
         gcs.send(2, gcs.mav.param_set_encode(2, 1, b"LIM_SPEED_MPS", 0.05, mavlink2.MAV_PARAM_TYPE_REAL32))
         for _ in range(20):
             gcs.heartbeat_all()
@@ -240,7 +309,7 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
     _, _, _, eta_dot = read_trajectory(out / "trajectory.csv")
     speed = np.linalg.norm(eta_dot[:, col, :3], axis=1)
     k = int(np.searchsorted(t, ev["t"]))
-    assert speed[:k].max() > 0.5 and speed[k + 1:].max() <= 0.05 + 1e-9
+    assert speed[:k].max() > 0.5 and speed[k + 1 :].max() <= 0.05 + 1e-9
     s = summary(out)
     assert s["ground_station"]["params_set"][0]["name"] == "LIM_SPEED_MPS"
     # the live set, as a schedule: scenario-replay.yaml sets it at the same step in sim
@@ -250,16 +319,41 @@ def test_a_ground_station_sees_the_swarm_downloads_parameters_and_sets_one(tmp_p
     assert (p.vehicle, p.name, p.value, round(p.at_s * 50)) == (2, "LIM_SPEED_MPS", pytest.approx(0.05), ev["k"])
     again = simulate(replay)
     speed = np.linalg.norm(again.eta_dot[:, 1, :3], axis=1)
-    assert speed[:ev["k"]].max() > 0.5 and speed[ev["k"] + 1:].max() <= 0.05 + 1e-9
+    assert speed[: ev["k"]].max() > 0.5 and speed[ev["k"] + 1 :].max() <= 0.05 + 1e-9
     assert s["ground_station"]["links_up"] >= 7 and s["ground_station"]["frames_sent"] > 7 * 16 * 4 * 3
 
 
 def _attacked_run(tmp_path, name, kinds, *extra, rate_hz=50):
     out = tmp_path / name
-    proc = up(SCENARIOS / "attacks" / "spoof.yaml", "--duration-s", "20", "--out", out, "-q", "--no-plots",
-              "--gcs", "none", *extra)
-    attacker = subprocess.run([sys.executable, "-m", "swarm_emu", "attack", str(out), "--duration-s", "14",
-                               "--rate-hz", str(rate_hz), *sum((["--kind", k] for k in kinds), [])], capture_output=True, text=True, timeout=120)
+    proc = up(
+        SCENARIOS / "attacks" / "spoof.yaml",
+        "--duration-s",
+        "20",
+        "--out",
+        out,
+        "-q",
+        "--no-plots",
+        "--gcs",
+        "none",
+        *extra,
+    )
+    attacker = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "swarm_emu",
+            "attack",
+            str(out),
+            "--duration-s",
+            "14",
+            "--rate-hz",
+            str(rate_hz),
+            *sum((["--kind", k] for k in kinds), []),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert attacker.returncode == 0, attacker.stderr
     code = proc.wait(timeout=90)
     return code, summary(out), json.loads(attacker.stdout)
@@ -269,16 +363,18 @@ def _attacked_run(tmp_path, name, kinds, *extra, rate_hz=50):
 def test_signing_refuses_every_attack_while_the_swarm_forms_and_without_it_a_spoof_breaks_the_formation(tmp_path):
     key = tmp_path / "swarm.key"
     assert main(["keygen", str(key)]) == 0
-    code, s, sent = _attacked_run(tmp_path, "signed", ["spoof", "forged", "huge", "replay", "fuzz"],
-                                  "--signing-key", key)
+    code, s, sent = _attacked_run(
+        tmp_path, "signed", ["spoof", "forged", "huge", "replay", "fuzz"], "--signing-key", key
+    )
     assert code == 0 and s["passed"] and not s["died"]
     assert all(n > 100 for n in sent["sent"].values())
     rejected = s["frames_rejected"]
     for reason in ("unsigned", "bad_signature", "replayed", "bad_frame", "truncated"):
         assert rejected.get(reason, 0) > 0, (reason, rejected)
     assert all(d["steps"] == 20 * 50 for d in s["vehicles_detail"])  # nobody stalled
-    assert key.read_text().strip() not in "".join(p.read_text(errors="replace") for p in
-                                                  (tmp_path / "signed").rglob("*") if p.is_file())
+    assert key.read_text().strip() not in "".join(
+        p.read_text(errors="replace") for p in (tmp_path / "signed").rglob("*") if p.is_file()
+    )
 
     # twice vehicle 3's rate: each spoofed state, stamped ahead, makes vehicle 3's own next ones old, so at
     # its rate the frames booked as 3's are about as many as it sent (seen +21 of 1000, and once none over)
@@ -293,11 +389,29 @@ def test_signing_refuses_every_attack_while_the_swarm_forms_and_without_it_a_spo
 
 
 def test_two_swarms_side_by_side_take_different_ports_and_do_not_hear_each_other(tmp_path):
-    procs = [up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--clock", "lockstep", "--duration-s", "8",
-                "--out", tmp_path / f"run{i}", "-q", "--no-plots") for i in range(2)]
+    procs = [
+        up(
+            SCENARIOS / "seven.yaml",
+            "--transport",
+            "mavlink",
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            "8",
+            "--out",
+            tmp_path / f"run{i}",
+            "-q",
+            "--no-plots",
+        )
+        for i in range(2)
+    ]
     for p in procs:
-        assert p.wait(timeout=120) == exit_of(tmp_path / f"run{procs.index(p)}"), p.stderr.read()  # (8 s: too short to converge)
-    bases = {json.loads((tmp_path / f"run{i}" / "endpoints.json").read_text())["mavlink"]["base_port"] for i in range(2)}
+        assert p.wait(timeout=120) == exit_of(tmp_path / f"run{procs.index(p)}"), (
+            p.stderr.read()
+        )  # (8 s: too short to converge)
+    bases = {
+        json.loads((tmp_path / f"run{i}" / "endpoints.json").read_text())["mavlink"]["base_port"] for i in range(2)
+    }
     assert len(bases) == 2
     from swarm_emu.scenario import with_overrides
 
@@ -317,8 +431,20 @@ def test_a_port_in_use_is_a_one_line_error_exit_3(tmp_path, capsys):
     except OSError:
         pytest.skip("the port next to a free one is taken")
     try:
-        code = main(["up", str(SCENARIOS / "seven.yaml"), "--transport", "mavlink", "--base-port", str(base),
-                     "--out", str(tmp_path / "up"), "-q", "--no-plots"])
+        code = main(
+            [
+                "up",
+                str(SCENARIOS / "seven.yaml"),
+                "--transport",
+                "mavlink",
+                "--base-port",
+                str(base),
+                "--out",
+                str(tmp_path / "up"),
+                "-q",
+                "--no-plots",
+            ]
+        )
     finally:
         squat.close()
     err = capsys.readouterr().err.strip()
@@ -382,8 +508,23 @@ def test_an_external_router_between_the_vehicles_and_nothing_leaves_before_its_s
     router = Router()
     out = tmp_path / "up"
     try:
-        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--via", f"127.0.0.1:{router.port}", "--clock",
-                  clock, "--duration-s", "8", "--out", out, "-q", "--no-plots", "--gcs", "none")
+        proc = up(
+            SCENARIOS / "seven.yaml",
+            "--transport",
+            "mavlink",
+            "--via",
+            f"127.0.0.1:{router.port}",
+            "--clock",
+            clock,
+            "--duration-s",
+            "8",
+            "--out",
+            out,
+            "-q",
+            "--no-plots",
+            "--gcs",
+            "none",
+        )
         deadline = time.monotonic() + 60
         while not (out / "endpoints.json").exists():
             assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read() if proc.poll() else ""
@@ -413,15 +554,41 @@ def test_mav_cmd_inject_failure_from_a_ground_station_takes_effect_is_acknowledg
     out = tmp_path / "up"
     gcs = GroundStation(port)
     try:
-        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
-                  "--gcs-control", "open", "--duration-s", "8", "--out", out, "-q", "--no-plots")
+        proc = up(
+            SCENARIOS / "seven.yaml",
+            "--transport",
+            "mavlink",
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--gcs-control",
+            "open",
+            "--duration-s",
+            "8",
+            "--out",
+            out,
+            "-q",
+            "--no-plots",
+        )
         gcs.learn(wait_started(out))
         time.sleep(2.0)
         gcs.heartbeat_all()
         time.sleep(0.2)
-        gcs.send(4, gcs.mav.command_long_encode(4, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
-                                                mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF,
-                                                0, 0, 0, 0, 0))
+        gcs.send(
+            4,
+            gcs.mav.command_long_encode(
+                4,
+                1,
+                mavlink2.MAV_CMD_INJECT_FAILURE,
+                0,
+                mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
+                mavlink2.FAILURE_TYPE_OFF,
+                0,
+                0,
+                0,
+                0,
+                0,
+            ),
+        )
         deadline = time.monotonic() + 3
         while not [m for m in gcs.of(4, "COMMAND_ACK") if m.command == mavlink2.MAV_CMD_INJECT_FAILURE]:
             assert time.monotonic() < deadline, "no COMMAND_ACK"
@@ -474,17 +641,47 @@ def test_a_default_run_cannot_be_steered_by_a_stranger_and_says_so(tmp_path):
     mav = mavlink2.MAVLink(None, srcSystem=200, srcComponent=1)
     proc = None
     try:
-        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
-                  "--duration-s", "6", "--out", out, "-q", "--no-plots")
+        proc = up(
+            SCENARIOS / "seven.yaml",
+            "--transport",
+            "mavlink",
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--duration-s",
+            "6",
+            "--out",
+            out,
+            "-q",
+            "--no-plots",
+        )
         ep = wait_started(out)
         assert ep["access"]["mavlink_control"] == "read_only" and ep["mavlink"]["gcs_control"] == "read_only"
         host, base = ep["mavlink"]["host"], ep["mavlink"]["base_port"]
         time.sleep(1.0)
-        _send_as_another_user([
-            (mav.command_long_encode(2, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
-                                     mavlink2.FAILURE_TYPE_OFF, 0, 0, 0, 0, 0).pack(mav), (host, base + 2)),
-            (mav.param_set_encode(6, 1, b"LINK_RANGE_M", 0.01, mavlink2.MAV_PARAM_TYPE_REAL32).pack(mav),
-             (host, base + 6))])
+        _send_as_another_user(
+            [
+                (
+                    mav.command_long_encode(
+                        2,
+                        1,
+                        mavlink2.MAV_CMD_INJECT_FAILURE,
+                        0,
+                        mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
+                        mavlink2.FAILURE_TYPE_OFF,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    ).pack(mav),
+                    (host, base + 2),
+                ),
+                (
+                    mav.param_set_encode(6, 1, b"LINK_RANGE_M", 0.01, mavlink2.MAV_PARAM_TYPE_REAL32).pack(mav),
+                    (host, base + 6),
+                ),
+            ]
+        )
         deadline = time.monotonic() + 3
         while not (gcs.of(2, "COMMAND_ACK") and gcs.of(6, "STATUSTEXT")):
             assert time.monotonic() < deadline, "the refusals were not answered"
@@ -501,7 +698,9 @@ def test_a_default_run_cannot_be_steered_by_a_stranger_and_says_so(tmp_path):
     ev = events(out)
     assert not [e for e in ev if e.get("event") in ("fault_injected", "param_set")]
     assert sorted((e["vehicle"], e["what"]) for e in ev if e.get("event") == "gcs_control_refused") == [
-        (2, f"COMMAND {mavlink2.MAV_CMD_INJECT_FAILURE}"), (6, "PARAM_SET LINK_RANGE_M")]
+        (2, f"COMMAND {mavlink2.MAV_CMD_INJECT_FAILURE}"),
+        (6, "PARAM_SET LINK_RANGE_M"),
+    ]
     s = summary(out)
     assert s["access"]["mavlink_control"] == "read_only"
     assert s["ground_station"]["control"] == "read_only" and s["ground_station"]["control_refused"] == 2
@@ -541,9 +740,29 @@ def test_squatted_ports_cannot_stop_a_run_and_the_ground_stations_holder_is_name
     try:
         assert os.read(r, 1) == b"1"
         out = tmp_path / "up"
-        done = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(SCENARIOS / "seven.yaml"), "--transport",
-                               "mavlink", "--clock", "lockstep", "--duration-s", "2", "--out", str(out), "--no-plots",
-                               "--gcs", f"udpout:127.0.0.1:{gcs_port}"], capture_output=True, text=True, timeout=120)
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "swarm_emu",
+                "up",
+                str(SCENARIOS / "seven.yaml"),
+                "--transport",
+                "mavlink",
+                "--clock",
+                "lockstep",
+                "--duration-s",
+                "2",
+                "--out",
+                str(out),
+                "--no-plots",
+                "--gcs",
+                f"udpout:127.0.0.1:{gcs_port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     finally:
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
@@ -570,8 +789,19 @@ def test_the_mavlink_face_on_a_real_run_as_a_pymavlink_ground_station_sees_it(tm
     gcs = GroundStation(port)
     proc = None
     try:
-        proc = up(SCENARIOS / "seven.yaml", "--transport", "mavlink", "--gcs", f"udpout:127.0.0.1:{port}",
-                  "--duration-s", "10", "--out", out, "-q", "--no-plots")
+        proc = up(
+            SCENARIOS / "seven.yaml",
+            "--transport",
+            "mavlink",
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--duration-s",
+            "10",
+            "--out",
+            out,
+            "-q",
+            "--no-plots",
+        )
         gcs.learn(wait_started(out))
         time.sleep(1.0)
         gcs.heartbeat_all()
@@ -581,14 +811,46 @@ def test_the_mavlink_face_on_a_real_run_as_a_pymavlink_ground_station_sees_it(tm
             gcs.heartbeat_all()
             time.sleep(0.2)
         mav = gcs.mav
-        gcs.send(4, mav.command_long_encode(4, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
-                                            mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
-        gcs.send(4, mav.command_long_encode(4, 100, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,  # for a camera: unanswered
-                                            mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+        gcs.send(
+            4,
+            mav.command_long_encode(
+                4, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+            ),
+        )
+        gcs.send(
+            4,
+            mav.command_long_encode(
+                4,
+                100,
+                mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                0,  # for a camera: unanswered
+                mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            ),
+        )
         gcs.send(4, mav.mission_count_encode(4, 1, 1, mavlink2.MAV_MISSION_TYPE_MISSION))
         gcs.send(4, mav.mission_clear_all_encode(4, 1, mavlink2.MAV_MISSION_TYPE_MISSION))
-        gcs.send(4, mav.command_long_encode(4, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000, 0, 0, 0, 0, 0))
+        gcs.send(
+            4,
+            mav.command_long_encode(
+                4,
+                1,
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                100_000,
+                0,
+                0,
+                0,
+                0,
+                0,
+            ),
+        )
         gcs.send(4, mav.command_long_encode(4, 1, mavlink2.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0))
         for _ in range(12):
             gcs.heartbeat_all()
@@ -607,9 +869,11 @@ def test_the_mavlink_face_on_a_real_run_as_a_pymavlink_ground_station_sees_it(tm
         for t in ("EXTENDED_SYS_STATE", "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "GLOBAL_POSITION_INT"):
             assert gcs.of(sysid, t), (sysid, t)
     acks = {m.command: m.result for m in gcs.of(4, "COMMAND_ACK")}
-    assert acks == {mavlink2.MAV_CMD_REQUEST_MESSAGE: mavlink2.MAV_RESULT_ACCEPTED,  # (the camera's: no ACK)
-                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: mavlink2.MAV_RESULT_ACCEPTED,
-                    mavlink2.MAV_CMD_GET_HOME_POSITION: mavlink2.MAV_RESULT_ACCEPTED}
+    assert acks == {
+        mavlink2.MAV_CMD_REQUEST_MESSAGE: mavlink2.MAV_RESULT_ACCEPTED,  # (the camera's: no ACK)
+        mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: mavlink2.MAV_RESULT_ACCEPTED,
+        mavlink2.MAV_CMD_GET_HOME_POSITION: mavlink2.MAV_RESULT_ACCEPTED,
+    }
     assert len(gcs.of(4, "AUTOPILOT_VERSION")) == 1
     missions = [(m.type, m.mission_type) for m in gcs.of(4, "MISSION_ACK")]
     assert missions == [(mavlink2.MAV_MISSION_UNSUPPORTED, 0), (mavlink2.MAV_MISSION_ACCEPTED, 0)]

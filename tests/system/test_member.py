@@ -41,8 +41,9 @@ def scenario(write_yaml, port: int, duration_s: float = 15.0, name: str = "membe
 
 
 def run_with_player(sc_path, port, out, *player_args) -> dict:
-    player = subprocess.Popen([sys.executable, str(PLAYER), str(sc_path), "7", str(port), *player_args],
-                              stderr=subprocess.PIPE, text=True)
+    player = subprocess.Popen(
+        [sys.executable, str(PLAYER), str(sc_path), "7", str(port), *player_args], stderr=subprocess.PIPE, text=True
+    )
     try:
         assert main(["up", str(sc_path), "--out", str(out), "-q", "--no-plots"]) == 0  # (no expectations: it finishes)
         player.wait(timeout=30)
@@ -68,8 +69,13 @@ def test_a_real_vehicle_in_the_formation_forms_the_v_as_sim_says(tmp_path, write
     assert ext["noise_bytes"] == 0 and ext["undecodable"] == 0
     t, ids, eta, _ = read_trajectory(tmp_path / "up" / "trajectory.csv")
     assert 7 in [int(v) for v in ids]  # its state recorded, and judged in the formation error
-    sim = write_yaml({**yaml.safe_load(Path(sc).read_text()), "vehicles": {
-        **yaml.safe_load(Path(sc).read_text())["vehicles"], "external": []}}, "sim.yaml")
+    sim = write_yaml(
+        {
+            **yaml.safe_load(Path(sc).read_text()),
+            "vehicles": {**yaml.safe_load(Path(sc).read_text())["vehicles"], "external": []},
+        },
+        "sim.yaml",
+    )
     assert main(["sim", str(sim), "--out", str(tmp_path / "sim"), "-q", "--no-plots"]) == 0
     ref = json.loads((tmp_path / "sim" / "summary.json").read_text())
     assert abs(s["convergence_time_s"] - ref["convergence_time_s"]) <= max(1.5, 0.3 * ref["convergence_time_s"])

@@ -34,8 +34,10 @@ def random_pairs(rng: np.random.Generator, count: int = 7) -> list[dict]:
             return "*"
         return sorted(int(v) for v in rng.choice(np.arange(1, count + 1), size=rng.integers(1, 4), replace=False))
 
-    return [{"src": ids(), "dst": ids(), "range_m": float(rng.choice([0.001, rng.uniform(5, 40), 1e6]))}
-            for _ in range(rng.integers(1, 5))]
+    return [
+        {"src": ids(), "dst": ids(), "range_m": float(rng.choice([0.001, rng.uniform(5, 40), 1e6]))}
+        for _ in range(rng.integers(1, 5))
+    ]
 
 
 def same(a, b) -> bool:
@@ -58,8 +60,9 @@ def test_isolating_a_vehicle_by_override_changes_the_run_and_leaves_it_uncontrol
 def test_a_one_way_override_is_one_way():
     """Vehicle 1 can hear but not be heard: it still converges to the others, they ignore it."""
     deaf = simulate(parse_scenario(seven(4.0, [{"src": 1, "dst": "*", "range_m": 0.001}])))
-    alone = simulate(parse_scenario(seven(4.0, [{"src": 1, "dst": "*", "range_m": 0.001},
-                                                {"src": "*", "dst": 1, "range_m": 0.001}])))
+    alone = simulate(
+        parse_scenario(seven(4.0, [{"src": 1, "dst": "*", "range_m": 0.001}, {"src": "*", "dst": 1, "range_m": 0.001}]))
+    )
     # the other six see the same world in both runs: vehicle 1 is silent to them either way
     assert np.array_equal(deaf.eta[:, 1:], alone.eta[:, 1:])
     assert not np.array_equal(deaf.eta[:, 0], alone.eta[:, 0])
@@ -104,16 +107,20 @@ def test_every_link_is_accounted_for_and_the_fast_path_keeps_the_same_books_as_t
     sc = parse_scenario(seven(2.0, random_pairs(rng)))
     fast, nodes = simulate(sc).accounting, simulate(sc, engine="nodes").accounting
     assert fast["balanced"] and nodes["balanced"]
-    strip = {k: {f: v for f, v in row.items() if f in ("delivered", "out_of_range")} for k, row in fast["pairs"].items()}
+    strip = {
+        k: {f: v for f, v in row.items() if f in ("delivered", "out_of_range")} for k, row in fast["pairs"].items()
+    }
     assert strip == {k: {f: row.get(f, 0) for f in ("delivered", "out_of_range")} for k, row in nodes["pairs"].items()}
     assert len(fast["pairs"]) == 42 and fast["totals"]["delivered"] > 0 and fast["totals"]["out_of_range"] > 0
 
 
 def test_a_lossy_links_books_balance_with_every_reason():
-    books = simulate(parse_scenario({**yaml.safe_load((SCENARIOS / "seven-lossy-ramp.yaml").read_text()),
-                                     "duration_s": 4.0})).accounting
+    books = simulate(
+        parse_scenario({**yaml.safe_load((SCENARIOS / "seven-lossy-ramp.yaml").read_text()), "duration_s": 4.0})
+    ).accounting
     assert books["balanced"]
     t = books["totals"]
-    assert t["admitted"] == t["delivered"] + t.get("lost", 0) + t.get("out_of_range", 0) + \
-        t.get("out_of_range_at_arrival", 0) + t.get("queue_full", 0) + t["in_flight"] + t.get("forgotten", 0)
+    assert t["admitted"] == t["delivered"] + t.get("lost", 0) + t.get("out_of_range", 0) + t.get(
+        "out_of_range_at_arrival", 0
+    ) + t.get("queue_full", 0) + t["in_flight"] + t.get("forgotten", 0)
     assert t["lost"] > 0 and t["not_heard"] == 0

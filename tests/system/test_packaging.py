@@ -27,8 +27,12 @@ def _build_wheel(dest: Path) -> Path:
     src = dest / "src"
     shutil.copytree(ROOT, src, ignore=SKIP)
     out = dest / "dist"
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(out), str(src)],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(out), str(src)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     (wheel,) = out.glob("swarm_emu-*.whl")
     return wheel
@@ -44,8 +48,11 @@ def _expected_files() -> set[str]:
     for pkg in ("swarm_emu", "vehicle", "link"):
         want |= {p.relative_to(ROOT).as_posix() for p in (ROOT / pkg).rglob("*.py")}
     for folder, pkg in (("scenarios", "shipped_scenarios"), ("campaigns", "shipped_campaigns")):
-        want |= {f"swarm_emu/{pkg}/" + p.relative_to(ROOT / folder).as_posix()
-                 for p in (ROOT / folder).rglob("*") if p.suffix in (".yaml", ".py")}
+        want |= {
+            f"swarm_emu/{pkg}/" + p.relative_to(ROOT / folder).as_posix()
+            for p in (ROOT / folder).rglob("*")
+            if p.suffix in (".yaml", ".py")
+        }
     want.add("swarm_emu/py.typed")
     return want
 
@@ -67,8 +74,9 @@ def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True)
     py, cli = env_dir / "bin" / "python", env_dir / "bin" / "swarm-emu"
-    proc = subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel)], capture_output=True, text=True,
-                          timeout=1200)
+    proc = subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", str(wheel)], capture_output=True, text=True, timeout=1200
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     work = tmp_path / "elsewhere"
     (work / "scenarios").mkdir(parents=True)
@@ -79,8 +87,13 @@ def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp
         return subprocess.run([str(cli), *args], cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
 
     # where the installed modules come from: the venv, not this checkout
-    where = subprocess.run([str(py), "-c", "import swarm_emu.stack, vehicle, link; print(swarm_emu.stack.__file__)"],
-                           cwd=work, env=env, capture_output=True, text=True)
+    where = subprocess.run(
+        [str(py), "-c", "import swarm_emu.stack, vehicle, link; print(swarm_emu.stack.__file__)"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert where.returncode == 0, where.stderr
     assert str(env_dir) in where.stdout and str(ROOT) not in where.stdout, where.stdout
 
@@ -112,24 +125,64 @@ def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp
 # What a vehicle-only host (a Dask worker that runs vehicles, docs/hosts.md) imports of the dependencies,
 # by import name.  The rest (matplotlib, pyarrow, mcap, cryptography, dask's dashboard) belongs to the
 # orchestrator and the tools: a host installed as docs/hosts.md says runs without them.
-VEHICLE_HOST_IMPORTS = {"numpy", "scipy", "numba", "llvmlite", "yaml", "pymavlink", "fastcrc", "msgspec", "zenoh",
-                        "typing_extensions", "cython_runtime"}
-VEHICLE_SIDE = ["swarm_emu.up.vehicle_main", "swarm_emu.up.hostagent", "swarm_emu.up.spawner", "swarm_emu.up.zygote",
-                "swarm_emu.up.tls", "swarm_emu.up.access", "link.zenoh_transport", "link.udp_transport",
-                "link.stream_transport"]
+VEHICLE_HOST_IMPORTS = {
+    "numpy",
+    "scipy",
+    "numba",
+    "llvmlite",
+    "yaml",
+    "pymavlink",
+    "fastcrc",
+    "msgspec",
+    "zenoh",
+    "typing_extensions",
+    "cython_runtime",
+}
+VEHICLE_SIDE = [
+    "swarm_emu.up.vehicle_main",
+    "swarm_emu.up.hostagent",
+    "swarm_emu.up.spawner",
+    "swarm_emu.up.zygote",
+    "swarm_emu.up.tls",
+    "swarm_emu.up.access",
+    "link.zenoh_transport",
+    "link.udp_transport",
+    "link.stream_transport",
+]
 
 
 def test_a_vehicle_host_imports_only_what_docs_hosts_md_has_it_install(tmp_path):
-    code = ("import sys\n" + "".join(f"import {m}\n" for m in VEHICLE_SIDE)
-            + "print(' '.join(sorted({k.split('.')[0] for k in sys.modules})))")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    code = (
+        "import sys\n"
+        + "".join(f"import {m}\n" for m in VEHICLE_SIDE)
+        + "print(' '.join(sorted({k.split('.')[0] for k in sys.modules})))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    third = {m for m in proc.stdout.split() if not m.startswith("_")} - set(sys.stdlib_module_names) \
+    third = (
+        {m for m in proc.stdout.split() if not m.startswith("_")}
+        - set(sys.stdlib_module_names)
         - {"swarm_emu", "vehicle", "link"}
+    )
     assert third <= VEHICLE_HOST_IMPORTS, f"a vehicle host would need {sorted(third - VEHICLE_HOST_IMPORTS)} too"
     # and the list in docs/hosts.md names a distribution for each
     doc = (ROOT / "docs" / "hosts.md").read_text()
-    for dist in ("numpy", "scipy", "numba", "PyYAML", "pymavlink", "fastcrc", "msgspec", "eclipse-zenoh",
-                 "dask[distributed]"):
+    for dist in (
+        "numpy",
+        "scipy",
+        "numba",
+        "PyYAML",
+        "pymavlink",
+        "fastcrc",
+        "msgspec",
+        "eclipse-zenoh",
+        "dask[distributed]",
+    ):
         assert dist in doc.split("## What a vehicle host installs")[1].split("\n## ")[0], dist

@@ -58,8 +58,12 @@ def test_kill_then_restart_in_lockstep_is_exact_to_the_step_identical_twice_and_
 
 
 def test_a_frozen_vehicle_goes_silent_at_its_neighbours_and_resumes_at_the_current_time(tmp_path, write_yaml):
-    data = {**SEVEN, "duration_s": 10, "expect": {},
-            "faults": [{"name": "ice", "type": "freeze", "at_s": 4, "duration_s": 2, "vehicles": [3]}]}
+    data = {
+        **SEVEN,
+        "duration_s": 10,
+        "expect": {},
+        "faults": [{"name": "ice", "type": "freeze", "at_s": 4, "duration_s": 2, "vehicles": [3]}],
+    }
     out = tmp_path / "up"
     assert main(["up", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     s = summary(out)
@@ -72,15 +76,15 @@ def test_a_frozen_vehicle_goes_silent_at_its_neighbours_and_resumes_at_the_curre
             assert silent_s < 0.5, pair  # and no one else's did
     k3 = rows_of(out, 3)
     assert not ((k3 > 205) & (k3 < 295)).any() and k3.max() == 500  # no steps while stopped; on to the end
-    resumed = [json.loads(x) for x in (out / "vehicles" / "3.events.jsonl").read_text().splitlines()
-               if '"resumed"' in x]
+    resumed = [
+        json.loads(x) for x in (out / "vehicles" / "3.events.jsonl").read_text().splitlines() if '"resumed"' in x
+    ]
     assert len(resumed) == 1 and 295 <= resumed[0]["k"] <= 305
     assert s["process_faults"]["onset_late_ms"]["max"] < 100  # (the benchmark measures it properly)
 
 
 def test_a_vehicle_restarted_in_real_time_sends_again_and_is_taken_back(tmp_path, write_yaml):
-    data = {**SEVEN, "duration_s": 10, "expect": {},
-            "faults": [{"type": "restart", "at_s": 4, "vehicles": [5]}]}
+    data = {**SEVEN, "duration_s": 10, "expect": {}, "faults": [{"type": "restart", "at_s": 4, "vehicles": [5]}]}
     out = tmp_path / "up"
     assert main(["up", str(write_yaml(data)), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     s = summary(out)
@@ -97,8 +101,16 @@ def test_a_vehicle_restarted_in_real_time_sends_again_and_is_taken_back(tmp_path
 @pytest.mark.parametrize("signed", [False, True])
 def test_a_scheduled_spoofer_steers_an_unsigned_swarm_and_a_signed_one_refuses_it(tmp_path, signed):
     out = tmp_path / "up"
-    args = ["up", str(SCENARIOS / "faults" / "spoof-replay.yaml"), "--duration-s", "42", "--out", str(out), "-q",
-            "--no-plots"]
+    args = [
+        "up",
+        str(SCENARIOS / "faults" / "spoof-replay.yaml"),
+        "--duration-s",
+        "42",
+        "--out",
+        str(out),
+        "-q",
+        "--no-plots",
+    ]
     if signed:
         key = tmp_path / "swarm.key"
         assert main(["keygen", str(key)]) == 0

@@ -41,9 +41,24 @@ def model(write_yaml, **link):
 @contextlib.contextmanager
 def radio(scenario, mdl, tmp_path, *args):
     """`swarm-emu radio` running until the block ends; yields a dict that then holds its JSON counts."""
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "radio", str(scenario), "--model", str(mdl),
-                             "--log", str(tmp_path / "radio.npy"), "--quiet", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "swarm_emu",
+            "radio",
+            str(scenario),
+            "--model",
+            str(mdl),
+            "--log",
+            str(tmp_path / "radio.npy"),
+            "--quiet",
+            *args,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     out: dict = {}
     try:
         give_up = time.monotonic() + 20
@@ -112,8 +127,12 @@ def test_fit_link_recovers_the_radio_link_on_its_own_air(tmp_path, write_yaml):
     assert s["converged"] and s["swarm_link"]["queue_dropped"] == 0
     st = s["stack"]
     assert st["delivered"] == r["counts"]["delivered"]
-    fit = subprocess.run([sys.executable, "-m", "swarm_emu", "fit-link", str(tmp_path / "up")], capture_output=True,
-                         text=True, timeout=120)
+    fit = subprocess.run(
+        [sys.executable, "-m", "swarm_emu", "fit-link", str(tmp_path / "up")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert fit.returncode == 0, fit.stderr
     link = yaml.safe_load(fit.stdout.split("\n{")[0])["link"]
     assert abs(link["range_m"] - 30.0) <= 2.0
@@ -133,7 +152,7 @@ def test_fit_link_recovers_the_radio_link_on_its_own_air(tmp_path, write_yaml):
     assert abs(share - 0.05) <= 0.3 * 0.05, loss
 
 
-MODEM = textwrap.dedent('''
+MODEM = textwrap.dedent("""
     # a TCP modem stand-in: a server per vehicle; every byte read from one is sent to all the others
     # DELAY_S later, in the chunks it came in (no framing of its own: the vehicles' FrameStream does it)
     import heapq, select, socket, sys, time
@@ -163,7 +182,7 @@ MODEM = textwrap.dedent('''
                     c.sendall(data)
         if idle and not conns and time.time() - idle > 1:
             break
-''')
+""")
 
 
 def free_tcp_base(n: int) -> int:
@@ -186,11 +205,18 @@ def free_tcp_base(n: int) -> int:
 @pytest.mark.realtime
 def test_a_tcp_modem_in_the_loop_carries_the_swarm_and_is_measured(tmp_path, write_yaml):
     base = free_tcp_base(7)
-    sc = radio_scenario(write_yaml, tmp_path, duration_s=15, tx_rate_hz=10, name="modem-test",
-                        endpoint=f"tcpclient:127.0.0.1:{{{base}+id}}")
+    sc = radio_scenario(
+        write_yaml,
+        tmp_path,
+        duration_s=15,
+        tx_rate_hz=10,
+        name="modem-test",
+        endpoint=f"tcpclient:127.0.0.1:{{{base}+id}}",
+    )
     (tmp_path / "modem.py").write_text(MODEM)
-    modem = subprocess.Popen([sys.executable, str(tmp_path / "modem.py"), str(base), "7", "0.03"],
-                             stdout=subprocess.PIPE, text=True)
+    modem = subprocess.Popen(
+        [sys.executable, str(tmp_path / "modem.py"), str(base), "7", "0.03"], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert modem.stdout.readline().strip() == "ready"
         s = run(sc, tmp_path / "up")
@@ -202,8 +228,10 @@ def test_a_tcp_modem_in_the_loop_carries_the_swarm_and_is_measured(tmp_path, wri
     assert st["lost"] <= 0.01 * st["sent"]  # TCP: nothing lost but the frames in flight at the end
     assert 30.0 <= st["delay_p50_ms"] <= 36.0  # the modem's 30 ms
     assert line["load"] == [] and line["queue_dropped"] == 0  # (TCP unpaced: no capacity given)
-    assert json.loads((tmp_path / "up" / "endpoints.json").read_text())["swarm_link"]["3"] == \
-        f"tcpclient:127.0.0.1:{base + 3}"
+    assert (
+        json.loads((tmp_path / "up" / "endpoints.json").read_text())["swarm_link"]["3"]
+        == f"tcpclient:127.0.0.1:{base + 3}"
+    )
 
 
 def test_a_missing_serial_device_is_one_line_and_exit_3(tmp_path, write_yaml, capsys):

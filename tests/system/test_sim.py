@@ -54,7 +54,9 @@ def test_speed_limited_case_respects_limits_and_still_converges():
     from swarm_emu.results.metrics import summarize
 
     s = summarize(sc, r.t, r.eta, r.eta_dot)
-    fast = summarize(*(lambda s7: (s7, *(lambda x: (x.t, x.eta, x.eta_dot))(simulate(s7))))(load_scenario(SCENARIOS / "seven.yaml")))
+    fast = summarize(
+        *(lambda s7: (s7, *(lambda x: (x.t, x.eta, x.eta_dot))(simulate(s7))))(load_scenario(SCENARIOS / "seven.yaml"))
+    )
     assert s["converged"] and s["convergence_time_s"] > fast["convergence_time_s"]  # limits lengthen it (paper 1.5)
 
 
@@ -100,14 +102,29 @@ def test_sim_cli_writes_the_run_folder_contract(tmp_path, capsys):
     out = tmp_path / "run"
     code = main(["sim", str(SCENARIOS / "line-five.yaml"), "--out", str(out), "--quiet"])
     assert code == 0
-    for name in ("scenario.yaml", "trajectory.csv", "summary.json", "events.jsonl",
-                 "formation_3d.png", "consensus_x.png", "consensus_vx.png"):
+    for name in (
+        "scenario.yaml",
+        "trajectory.csv",
+        "summary.json",
+        "events.jsonl",
+        "formation_3d.png",
+        "consensus_x.png",
+        "consensus_vx.png",
+    ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     assert (out / "trajectory.csv").read_text().splitlines()[0].startswith("t,id,x,y,z,roll,pitch,yaw,vx,vy,vz")
     assert TRAJECTORY_HEADER.startswith("t,id,x,y,z,roll,pitch,yaw,vx,vy,vz")
     s = json.loads((out / "summary.json").read_text())
-    for key in ("converged", "convergence_time_s", "final_formation_error_m", "chatter_floor", "min_separation_m",
-                "connectivity", "expectations", "passed"):
+    for key in (
+        "converged",
+        "convergence_time_s",
+        "final_formation_error_m",
+        "chatter_floor",
+        "min_separation_m",
+        "connectivity",
+        "expectations",
+        "passed",
+    ):
         assert key in s
     assert s["passed"] is True and all(e["passed"] for e in s["expectations"])
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
@@ -144,9 +161,23 @@ def test_ctrl_c_during_sim_keeps_what_was_simulated(tmp_path):
     from tests.conftest import ROOT
 
     out = tmp_path / "i"
-    proc = subprocess.Popen([sys.executable, "-m", "swarm_emu", "sim", str(SCENARIOS / "seven-acoustic.yaml"),
-                             "--duration-s", "3000", "--out", str(out), "-q"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "swarm_emu",
+            "sim",
+            str(SCENARIOS / "seven-acoustic.yaml"),
+            "--duration-s",
+            "3000",
+            "--out",
+            str(out),
+            "-q",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     time.sleep(4.0)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=60) == 130
@@ -155,8 +186,11 @@ def test_ctrl_c_during_sim_keeps_what_was_simulated(tmp_path):
     t, _, eta, _ = read_trajectory(out / "trajectory.csv")
     assert len(t) == s["samples"] and np.all(np.diff(t) > 0)
     assert (out / "formation_3d.png").exists()
-    assert any(json.loads(x)["event"] == "interrupted" for x in (out / "events.jsonl").read_text().splitlines()
-               if '"link"' not in x)
+    assert any(
+        json.loads(x)["event"] == "interrupted"
+        for x in (out / "events.jsonl").read_text().splitlines()
+        if '"link"' not in x
+    )
 
 
 def test_weak_components_of_many_graphs_at_once_agree_with_one_at_a_time():

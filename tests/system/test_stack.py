@@ -47,8 +47,11 @@ def external(write_yaml, duration_s=20.0, **link):
     data = yaml.safe_load((SCENARIOS / "stack" / "seven-external.yaml").read_text())
     data.update(duration_s=duration_s, expect={})
     data["mavlink"] = {"base_port": ports[0], "gcs": "none"}
-    data["link"] = {"range_m": 30, "external": {"send_to": f"127.0.0.1:{ports[8]}",
-                                                "truth_to": f"127.0.0.1:{ports[9]}"}, **link}
+    data["link"] = {
+        "range_m": 30,
+        "external": {"send_to": f"127.0.0.1:{ports[8]}", "truth_to": f"127.0.0.1:{ports[9]}"},
+        **link,
+    }
     return write_yaml(data), ports
 
 
@@ -56,8 +59,12 @@ def external(write_yaml, duration_s=20.0, **link):
 def test_the_channel_in_the_loop_is_measured_and_fitted_back_to_its_link(tmp_path, write_yaml):
     path, _ = external(write_yaml)
     model = SCENARIOS / "stack" / "channel-model.yaml"  # 30 m, 40 ms + N(0, 5 ms), Gilbert p 0.03 r 0.3
-    ch = subprocess.Popen([sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model)],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ch = subprocess.Popen(
+        [sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         time.sleep(1.5)
         out = tmp_path / "up"
@@ -79,8 +86,9 @@ def test_the_channel_in_the_loop_is_measured_and_fitted_back_to_its_link(tmp_pat
     assert 40.0 - 4 * se_ms <= st["delay_p50_ms"] <= LOADED_MAX_MS
     near = [p for p in st["pairs"].values() if p["beyond_range"] == 0 and p["delay_p50_ms"] is not None]
     assert all(38.5 <= p["delay_p50_ms"] <= LOADED_MAX_MS + 2.0 for p in near)
-    fit = subprocess.run([sys.executable, "-m", "swarm_emu", "fit-link", str(out)], capture_output=True, text=True,
-                         timeout=120)
+    fit = subprocess.run(
+        [sys.executable, "-m", "swarm_emu", "fit-link", str(out)], capture_output=True, text=True, timeout=120
+    )
     assert fit.returncode == 0, fit.stderr
     link = yaml.safe_load(fit.stdout.split("\n{")[0])["link"]
     assert abs(link["range_m"] - 30.0) <= 1.0
@@ -99,7 +107,7 @@ def test_the_channel_in_the_loop_is_measured_and_fitted_back_to_its_link(tmp_pat
     assert (out / "stack_frames.npz").exists()
 
 
-BAD_STACK = textwrap.dedent('''
+BAD_STACK = textwrap.dedent("""
     import random, socket, sys, time
     listen, base, n, t_end = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), time.time() + float(sys.argv[4])
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -128,7 +136,7 @@ BAD_STACK = textwrap.dedent('''
             for v in range(1, n + 1):
                 if v != src:
                     s.sendto(d, ("127.0.0.1", base + v))
-''')
+""")
 
 
 def test_a_stack_that_duplicates_reorders_and_corrupts_has_every_fate_counted(tmp_path, write_yaml):
@@ -187,8 +195,27 @@ def kernel_path():
             _ip("netns", "exec", NS, "ip", "addr", "add", "10.77.0.2/24", "dev", PEER)
             _ip("netns", "exec", NS, "ip", "link", "set", PEER, "up")
             _ip("netns", "exec", NS, "ip", "link", "set", "lo", "up")
-            if subprocess.run(["tc", "qdisc", "replace", "dev", VETH, "root", "tbf", "rate", "1mbit", "burst",
-                               "1600", "latency", "100ms"], capture_output=True).returncode != 0:
+            if (
+                subprocess.run(
+                    [
+                        "tc",
+                        "qdisc",
+                        "replace",
+                        "dev",
+                        VETH,
+                        "root",
+                        "tbf",
+                        "rate",
+                        "1mbit",
+                        "burst",
+                        "1600",
+                        "latency",
+                        "100ms",
+                    ],
+                    capture_output=True,
+                ).returncode
+                != 0
+            ):
                 pytest.skip("tc cannot put a tbf qdisc on a veth here")
         except subprocess.CalledProcessError as e:
             pytest.skip(f"cannot make the veth pair here: {' '.join(e.cmd)}: {e.stderr.strip()}")
@@ -198,7 +225,7 @@ def kernel_path():
         _ip("netns", "del", NS, check=False)
 
 
-RELAY = textwrap.dedent('''
+RELAY = textwrap.dedent("""
     import select, socket, sys, time
     listen, base, n, t_end = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), time.time() + float(sys.argv[4])
     a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); a.bind(("127.0.0.1", listen))
@@ -213,8 +240,8 @@ RELAY = textwrap.dedent('''
                 for v in range(1, n + 1):
                     if v != data[5]:
                         a.sendto(data, ("127.0.0.1", base + v))
-''')
-REFLECT = textwrap.dedent('''
+""")
+REFLECT = textwrap.dedent("""
     import socket, sys, time
     t_end = time.time() + float(sys.argv[1])
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("10.77.0.2", 47000)); s.settimeout(0.1)
@@ -223,18 +250,23 @@ REFLECT = textwrap.dedent('''
             s.sendto(s.recv(65535), ("10.77.0.1", 47001))
         except socket.timeout:
             pass
-''')
+""")
 
 
 @pytest.mark.realtime
 def test_a_kernel_path_with_a_lower_tbf_rate_measurably_delays_more(tmp_path, write_yaml, kernel_path):
     p50 = {}
     for rate in ("10mbit", "300kbit"):
-        subprocess.run(["tc", "qdisc", "replace", "dev", VETH, "root", "tbf", "rate", rate, "burst", "1600",
-                        "latency", "300ms"], check=True, capture_output=True)
+        subprocess.run(
+            ["tc", "qdisc", "replace", "dev", VETH, "root", "tbf", "rate", rate, "burst", "1600", "latency", "300ms"],
+            check=True,
+            capture_output=True,
+        )
         path, ports = external(write_yaml, duration_s=6.0)
-        procs = [subprocess.Popen(["ip", "netns", "exec", NS, sys.executable, "-c", REFLECT, "14"]),
-                 subprocess.Popen([sys.executable, "-c", RELAY, str(ports[8]), str(ports[0]), "7", "14"])]
+        procs = [
+            subprocess.Popen(["ip", "netns", "exec", NS, sys.executable, "-c", REFLECT, "14"]),
+            subprocess.Popen([sys.executable, "-c", RELAY, str(ports[8]), str(ports[0]), "7", "14"]),
+        ]
         try:
             time.sleep(1.0)
             out = tmp_path / rate
@@ -249,8 +281,7 @@ def test_a_kernel_path_with_a_lower_tbf_rate_measurably_delays_more(tmp_path, wr
     assert p50["300kbit"] > p50["10mbit"] + 5.0, p50  # the kernel's queue is what the swarm lives with
 
 
-def test_ctrl_c_with_a_stack_in_the_loop_still_writes_the_folder_and_the_measurement(tmp_path, write_yaml,
-                                                                                      running_up):
+def test_ctrl_c_with_a_stack_in_the_loop_still_writes_the_folder_and_the_measurement(tmp_path, write_yaml, running_up):
     import signal
 
     path, _ = external(write_yaml, duration_s=60.0)  # (no stack: everything lost, nothing hangs)
@@ -271,8 +302,12 @@ def test_the_zenoh_form_carries_the_frames_through_a_stack_on_tx_and_rx_keys(tmp
     path = write_yaml(data)
     out = tmp_path / "up"
     model = SCENARIOS / "stack" / "channel-model.yaml"
-    ch = subprocess.Popen([sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model), "--run",
-                           str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ch = subprocess.Popen(
+        [sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model), "--run", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) == exit_of(out)
     finally:
@@ -286,6 +321,10 @@ def test_the_zenoh_form_carries_the_frames_through_a_stack_on_tx_and_rx_keys(tmp
     # Python process for 2,100 frames a second, starved), but a stack that held frames a whole delay more fails
     assert 40.0 <= st["delay_p50_ms"] <= 80.0
     assert st["corrupted"] == 0 and not s["died"]
-    bad = subprocess.run([sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model)],
-                         capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [sys.executable, "-m", "swarm_emu", "channel", str(path), "--model", str(model)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "--run RUN" in bad.stderr

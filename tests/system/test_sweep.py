@@ -35,8 +35,9 @@ def _write(tmp_path: Path, text: str, name: str = "c.yaml") -> Path:
 
 
 def _sweep(*args, timeout: float = 600, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, "sweep", *map(str, args)], capture_output=True, text=True, timeout=timeout,
-                          cwd=kw.pop("cwd", ROOT), **kw)
+    return subprocess.run(
+        [*CLI, "sweep", *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=kw.pop("cwd", ROOT), **kw
+    )
 
 
 def _stable(folder: Path) -> dict[str, list]:
@@ -84,8 +85,11 @@ def test_the_same_campaign_gives_the_same_table_on_one_worker_and_on_two(tmp_pat
 
 
 def test_lockstep_points_give_the_same_table_on_one_worker_and_on_two(tmp_path):
-    c = _write(tmp_path, "name: ls\nscenario: SEVEN\nmode: lockstep\nset: {duration_s: 3, transport: mavlink}\n"
-                         "axes:\n  control.a: [1.0, 1.5]\n")
+    c = _write(
+        tmp_path,
+        "name: ls\nscenario: SEVEN\nmode: lockstep\nset: {duration_s: 3, transport: mavlink}\n"
+        "axes:\n  control.a: [1.0, 1.5]\n",
+    )
     one = _sweep(c, "--out", tmp_path / "one", "--workers", 1, "--no-plots")
     two = _sweep(c, "--out", tmp_path / "two", "--workers", 2, "--no-plots")
     # 3 s: no point converges, and the campaign (no expectations of its own) still passes: it ran them all
@@ -99,8 +103,13 @@ def test_lockstep_points_give_the_same_table_on_one_worker_and_on_two(tmp_path):
 def test_ctrl_c_writes_what_is_done_and_resume_runs_only_the_rest(tmp_path):
     c = _write(tmp_path, LOSSY.replace("seeds: 2", "seeds: 4"))
     out = tmp_path / "camp"
-    p = subprocess.Popen([*CLI, "sweep", str(c), "--out", str(out), "--workers", "1", "--no-plots"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    p = subprocess.Popen(
+        [*CLI, "sweep", str(c), "--out", str(out), "--workers", "1", "--no-plots"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         deadline = time.monotonic() + 120
         while len(_journal(out)) < 2 and time.monotonic() < deadline and p.poll() is None:
@@ -210,14 +219,29 @@ def _external_cluster_campaign(tmp_path: Path, net) -> None:
         start("scheduler", [DASK, "scheduler", "--host", host, "--port", str(port), "--no-dashboard"])
         workers = []
         for i in range(2):
-            argv = [DASK, "worker", addr, "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--host",
-                    net.hosts[i].ip if net else "127.0.0.1"]
+            argv = [
+                DASK,
+                "worker",
+                addr,
+                "--nthreads",
+                "1",
+                "--nworkers",
+                "1",
+                "--no-dashboard",
+                "--host",
+                net.hosts[i].ip if net else "127.0.0.1",
+            ]
             workers.append(start(f"worker{i}", net.argv(i, argv) if net else argv))
         c = _write(tmp_path, LOSSY.replace("seeds: 2", "seeds: 3"))
         out = tmp_path / "ext"
-        sw = subprocess.Popen([*CLI, "sweep", str(c), "--out", str(out), "--scheduler", addr, "--no-plots"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                              start_new_session=True)
+        sw = subprocess.Popen(
+            [*CLI, "sweep", str(c), "--out", str(out), "--scheduler", addr, "--no-plots"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            start_new_session=True,
+        )
         procs.append(sw)
         deadline = time.monotonic() + 180
         while not _journal(out) and time.monotonic() < deadline and sw.poll() is None:
@@ -251,8 +275,13 @@ def _external_cluster_campaign(tmp_path: Path, net) -> None:
 @pytest.mark.network
 def test_the_embedded_cluster_refuses_a_client_without_its_key(tmp_path):
     c = _write(tmp_path, LOSSY)
-    sw = subprocess.Popen([*CLI, "sweep", str(c), "--out", str(tmp_path / "s"), "--workers", "1", "--no-plots"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    sw = subprocess.Popen(
+        [*CLI, "sweep", str(c), "--out", str(tmp_path / "s"), "--workers", "1", "--no-plots"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         line = ""
         deadline = time.monotonic() + 60
@@ -260,15 +289,24 @@ def test_the_embedded_cluster_refuses_a_client_without_its_key(tmp_path):
             line = sw.stderr.readline()
         assert "tls://127.0.0.1:" in line, line
         addr = line.split("(")[1].split(",")[0]
-        probe = subprocess.run([sys.executable, "-c", f"""
+        probe = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                f"""
 from distributed import Client
-for a in ({addr!r}, {addr.replace('tls://', 'tcp://')!r}):
+for a in ({addr!r}, {addr.replace("tls://", "tcp://")!r}):
     try:
         Client(a, timeout=3)
         print('CONNECTED', a)
     except Exception as e:
         print('refused', a, type(e).__name__)
-"""], capture_output=True, text=True, timeout=120)
+""",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert "CONNECTED" not in probe.stdout and probe.stdout.count("refused") == 2, probe.stdout + probe.stderr
     finally:
         sw.send_signal(signal.SIGINT)

@@ -43,9 +43,16 @@ def free_base(n: int = 4) -> int:
 
 def transport(vid, plan, ids, control):
     sock = bind_udp("127.0.0.1", plan.port_of(vid))
-    return UdpTransport(sock, peers=[plan.addr_of(v) for v in ids if v != vid], frames_key=KEYS.frames(vid),
-                        key_of=KEYS.frames, members=set(ids), control=control,
-                        sources={plan.addr_of(v): v for v in ids}, unchecked_key=KEYS.unchecked_frames)
+    return UdpTransport(
+        sock,
+        peers=[plan.addr_of(v) for v in ids if v != vid],
+        frames_key=KEYS.frames(vid),
+        key_of=KEYS.frames,
+        members=set(ids),
+        control=control,
+        sources={plan.addr_of(v): v for v in ids},
+        unchecked_key=KEYS.unchecked_frames,
+    )
 
 
 def test_a_port_in_use_is_refused_not_shared():
@@ -116,10 +123,22 @@ def test_a_datagram_of_several_frames_files_each_as_if_it_came_alone():
     plan = PortPlan("127.0.0.1", free_base(3))
     bus = InMemoryBus()
     trs = {v: transport(v, plan, ids, bus.transport()) for v in ids}
-    stamped = UdpTransport(bind_udp("127.0.0.1", 0), peers=[], frames_key=KEYS.frames(9), key_of=KEYS.frames,
-                           members=set(ids), control=bus.transport(), stamp=True, trust_any=True)
+    stamped = UdpTransport(
+        bind_udp("127.0.0.1", 0),
+        peers=[],
+        frames_key=KEYS.frames(9),
+        key_of=KEYS.frames,
+        members=set(ids),
+        control=bus.transport(),
+        stamp=True,
+        trust_any=True,
+    )
     try:
-        f1, f2, gcs = Encoder(1).heartbeat(), Encoder(2).odometry(1.0, np.ones(6), np.zeros(6)), Encoder(200).heartbeat()
+        f1, f2, gcs = (
+            Encoder(1).heartbeat(),
+            Encoder(2).odometry(1.0, np.ones(6), np.zeros(6)),
+            Encoder(200).heartbeat(),
+        )
         sender = trs[1].sock  # from vehicle 1's own address: its frame is its, 2's is unchecked
         sender.sendto(f1 + f2 + gcs, plan.addr_of(3))
         sender.sendto(f1 + f2 + gcs, stamped.sock.getsockname())
@@ -146,9 +165,16 @@ def test_multicast_fan_out_reaches_every_member_once_per_send():
     for v in ids:
         sock = bind_udp("127.0.0.1", plan.port_of(v))
         multicast_sender(sock, "127.0.0.1")
-        trs[v] = UdpTransport(sock, peers=[("239.255.0.1", base)], frames_key=KEYS.frames(v), key_of=KEYS.frames,
-                              members=set(ids), control=bus.transport(), sources={plan.addr_of(v): v for v in ids},
-                              group_sock=join_group("127.0.0.1", "239.255.0.1", base))
+        trs[v] = UdpTransport(
+            sock,
+            peers=[("239.255.0.1", base)],
+            frames_key=KEYS.frames(v),
+            key_of=KEYS.frames,
+            members=set(ids),
+            control=bus.transport(),
+            sources={plan.addr_of(v): v for v in ids},
+            group_sock=join_group("127.0.0.1", "239.255.0.1", base),
+        )
     try:
         frame = Encoder(2).heartbeat()
         trs[2].put(KEYS.frames(2), frame)

@@ -64,7 +64,9 @@ def test_lockstep_up_equals_sim_bit_for_bit(tmp_path, monkeypatch, spawn):
     """Vehicles forked from the warm fork server (the default), and each its own interpreter."""
     monkeypatch.setenv("SWARM_EMU_SPAWN", spawn)
     out = tmp_path / "up"
-    assert main(["up", str(SCENARIOS / "seven.yaml"), "--clock", "lockstep", "--out", str(out), "-q", "--no-plots"]) == 0
+    assert (
+        main(["up", str(SCENARIOS / "seven.yaml"), "--clock", "lockstep", "--out", str(out), "-q", "--no-plots"]) == 0
+    )
     t, ids, eta, eta_dot = read_trajectory(out / "trajectory.csv")
     sim = simulate(load_scenario(SCENARIOS / "seven.yaml"))
     assert list(ids) == list(range(1, 8))
@@ -86,8 +88,12 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
 
     port = free_port()
     out = tmp_path / "rt"
-    proc = spawn(up_cmd(SCENARIOS / "seven.yaml", "--out", out, "-q", "--listen", f"tcp/127.0.0.1:{port}"),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = spawn(
+        up_cmd(SCENARIOS / "seven.yaml", "--out", out, "-q", "--listen", f"tcp/127.0.0.1:{port}"),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         wait_for(out / "endpoints.json")
         seen: dict[str, int] = {}
@@ -105,8 +111,10 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
         with zenoh.open(zenoh.Config.from_file(str(out / "private" / "zenoh-external.json5"))) as s:
             s.declare_subscriber("swarm/seven/*/mavlink", on)
             wait_running(out)
-            pinned = {v["pid"]: (v["cpu"], os.sched_getaffinity(v["pid"]))
-                      for v in json.loads((out / "endpoints.json").read_text())["vehicles"]}
+            pinned = {
+                v["pid"]: (v["cpu"], os.sched_getaffinity(v["pid"]))
+                for v in json.loads((out / "endpoints.json").read_text())["vehicles"]
+            }
             time.sleep(3.0)
         assert proc.wait(timeout=90) == 0, proc.stderr.read().decode()
     finally:
@@ -138,9 +146,14 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
 
 def _short(tmp_path, write_yaml, duration_s=12.0, clock="realtime"):
     sc = {
-        "name": "short", "seed": 2, "duration_s": duration_s, "rate_hz": 20, "clock": clock,
+        "name": "short",
+        "seed": 2,
+        "duration_s": duration_s,
+        "rate_hz": 20,
+        "clock": clock,
         "vehicles": {"count": 4, "initial": {"box_m": [[-5, -5, 0], [5, 5, 5]], "speed_mps": 0.5}},
-        "formation": {"shape": "line", "unit_m": 4}, "link": {"range_m": 100},
+        "formation": {"shape": "line", "unit_m": 4},
+        "link": {"range_m": 100},
     }
     return write_yaml(sc, "short.yaml")
 
@@ -149,8 +162,9 @@ def _short(tmp_path, write_yaml, duration_s=12.0, clock="realtime"):
 def test_kill_9_of_a_vehicle_is_reported_and_the_run_completes(tmp_path, write_yaml, spawn):
     path = _short(tmp_path, write_yaml)
     out = tmp_path / "k"
-    proc = spawn(up_cmd(path, "--out", out, "-q", "--no-plots"), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = spawn(
+        up_cmd(path, "--out", out, "-q", "--no-plots"), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     try:
         wait_running(out)
         time.sleep(2.0)
@@ -203,8 +217,7 @@ def test_ctrl_c_leaves_a_complete_run_folder(tmp_path, write_yaml, spawn):
 def test_kill_9_of_the_orchestrator_leaves_no_process_behind(tmp_path, write_yaml, spawn):
     path = _short(tmp_path, write_yaml, duration_s=60)
     out = tmp_path / "o"
-    proc = spawn(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = spawn(up_cmd(path, "--out", out, "-q"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_for(out / "endpoints.json")
     ep = json.loads((out / "endpoints.json").read_text())
     pids = [v["pid"] for v in ep["vehicles"]] + [ep["fork_server_pid"]]  # the vehicles' parent too
@@ -233,8 +246,17 @@ def test_port_in_use_is_a_clear_error(tmp_path, capsys):
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        code = main(["up", str(SCENARIOS / "line-five.yaml"), "--listen", f"tcp/127.0.0.1:{port}",
-                     "--out", str(tmp_path / "p"), "-q"])
+        code = main(
+            [
+                "up",
+                str(SCENARIOS / "line-five.yaml"),
+                "--listen",
+                f"tcp/127.0.0.1:{port}",
+                "--out",
+                str(tmp_path / "p"),
+                "-q",
+            ]
+        )
     err = capsys.readouterr().err
     assert code == 3 and "cannot listen on" in err and str(port) in err and "Traceback" not in err
 
@@ -242,16 +264,29 @@ def test_port_in_use_is_a_clear_error(tmp_path, capsys):
 def test_unreachable_router_is_a_clear_error(tmp_path, capsys):
     port = free_port()  # nothing listens there
     t0 = time.monotonic()
-    code = main(["up", str(SCENARIOS / "line-five.yaml"), "--connect", f"tcp/127.0.0.1:{port}",
-                 "--out", str(tmp_path / "u"), "-q"])
+    code = main(
+        [
+            "up",
+            str(SCENARIOS / "line-five.yaml"),
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--out",
+            str(tmp_path / "u"),
+            "-q",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 3 and "cannot reach the Zenoh router" in err and "Traceback" not in err
     assert time.monotonic() - t0 < 30  # no hang
 
 
 def test_too_many_vehicles_for_mavlink_is_a_clear_error(tmp_path, write_yaml, capsys):
-    sc = {"name": "big", "duration_s": 1, "vehicles": {"count": 300, "initial": {"box_m": [[0, 0, 0], [50, 50, 50]]}},
-          "formation": {"shape": "grid", "unit_m": 2}}
+    sc = {
+        "name": "big",
+        "duration_s": 1,
+        "vehicles": {"count": 300, "initial": {"box_m": [[0, 0, 0], [50, 50, 50]]}},
+        "formation": {"shape": "grid", "unit_m": 2},
+    }
     code = main(["up", str(write_yaml(sc)), "-q", "--out", str(tmp_path / "b")])
     assert code == 3 and "sysids" in capsys.readouterr().err
 
@@ -271,20 +306,55 @@ def test_malformed_frames_are_counted_not_fed_to_the_law(tmp_path, write_yaml, s
     port = free_port()
     out = tmp_path / "m"
     # the experiment lets outsiders publish frames (not the clock): the rogue uses the run's credentials
-    proc = spawn(up_cmd(path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}",
-                                   "--allow-publish", "*/mavlink"),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = spawn(
+        up_cmd(
+            path, "--out", out, "-q", "--no-plots", "--listen", f"tcp/127.0.0.1:{port}", "--allow-publish", "*/mavlink"
+        ),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         wait_running(out)
         mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
-        nan_frame = mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, math.nan, 0, 0,
-                                        [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(mav)
+        nan_frame = mav.odometry_encode(
+            0,
+            mavlink2.MAV_FRAME_LOCAL_NED,
+            mavlink2.MAV_FRAME_BODY_FRD,
+            math.nan,
+            0,
+            0,
+            [1, 0, 0, 0],
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            [0] * 21,
+            [0] * 21,
+        ).pack(mav)
         with zenoh.open(zenoh.Config.from_file(str(out / "private" / "zenoh-external.json5"))) as s:
             time.sleep(0.5)
             s.put("swarm/short/2/mavlink", b"\xfd\x20garbage-not-mavlink")
             s.put("swarm/short/2/mavlink", nan_frame)
-            valid = mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 0, 0,
-                                        [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0] * 21, [0] * 21).pack(mav)
+            valid = mav.odometry_encode(
+                0,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                mavlink2.MAV_FRAME_BODY_FRD,
+                1.0,
+                0,
+                0,
+                [1, 0, 0, 0],
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                [0] * 21,
+                [0] * 21,
+            ).pack(mav)
             s.put("swarm/short/3/mavlink", valid)  # sysid 2 on vehicle 3's key
             time.sleep(0.5)
         code = proc.wait(timeout=120)
@@ -319,9 +389,16 @@ def test_lockstep_up_over_a_lossy_link_equals_sim_events_and_all(tmp_path):
 @pytest.mark.slow
 def test_realtime_delivered_delay_matches_the_model(tmp_path, write_yaml):
     """With a 200 ms link delay, the states a vehicle acts on are 200 ms old, plus at most a few steps."""
-    sc = {"name": "delay", "seed": 2, "duration_s": 6, "rate_hz": 20, "clock": "realtime",
-          "vehicles": {"count": 3, "initial": {"box_m": [[-5, -5, 0], [5, 5, 5]], "speed_mps": 0.5}},
-          "formation": {"shape": "line", "unit_m": 4}, "link": {"range_m": 100, "delay": {"base_ms": 200}}}
+    sc = {
+        "name": "delay",
+        "seed": 2,
+        "duration_s": 6,
+        "rate_hz": 20,
+        "clock": "realtime",
+        "vehicles": {"count": 3, "initial": {"box_m": [[-5, -5, 0], [5, 5, 5]], "speed_mps": 0.5}},
+        "formation": {"shape": "line", "unit_m": 4},
+        "link": {"range_m": 100, "delay": {"base_ms": 200}},
+    }
     out = tmp_path / "d"
     main(["up", str(write_yaml(sc)), "--out", str(out), "-q", "--no-plots"])
     s = json.loads((out / "summary.json").read_text())
@@ -354,8 +431,14 @@ def test_up_over_an_external_router(tmp_path, write_yaml):
 
 def test_a_single_vehicle_swarm_runs_in_lockstep(tmp_path, write_yaml):
     """Nobody else talks before the start: the ready phase must not block waiting for a message."""
-    sc = {"name": "solo", "duration_s": 1, "rate_hz": 20, "clock": "lockstep",
-          "vehicles": {"count": 1, "initial": {"box_m": [[0, 0, 0], [1, 1, 1]]}}, "formation": {"shape": "line"}}
+    sc = {
+        "name": "solo",
+        "duration_s": 1,
+        "rate_hz": 20,
+        "clock": "lockstep",
+        "vehicles": {"count": 1, "initial": {"box_m": [[0, 0, 0], [1, 1, 1]]}},
+        "formation": {"shape": "line"},
+    }
     out = tmp_path / "solo"
     assert main(["up", str(write_yaml(sc)), "--out", str(out), "-q", "--no-plots"]) == 0
     t, ids, eta, _ = read_trajectory(out / "trajectory.csv")

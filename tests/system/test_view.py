@@ -36,13 +36,18 @@ def _advertised(ws, want: set[str], timeout_s: float = 15.0) -> tuple[dict, dict
 
 @pytest.mark.realtime
 def test_a_foxglove_client_gets_each_vehicle_s_pose_at_the_rate_sent_and_it_is_the_trajectory(
-        tmp_path, write_yaml, spawn, running_up):
+    tmp_path, write_yaml, spawn, running_up
+):
     data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
     data.update(duration_s=10.0)
     out = tmp_path / "up"
     up = running_up(str(write_yaml(data)), out, "-q", "--no-plots", "--no-mcap")
-    viewer = spawn([sys.executable, "-m", "swarm_emu", "view", str(out), "--port", "0"], stdout=subprocess.PIPE,
-                   stderr=subprocess.PIPE, text=True)
+    viewer = spawn(
+        [sys.executable, "-m", "swarm_emu", "view", str(out), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     line = viewer.stdout.readline()
     assert line.startswith("serving ws://127.0.0.1:"), (line, viewer.stderr.read() if viewer.poll() else "")
     port = int(line.split()[1].rsplit(":", 1)[1])
@@ -50,12 +55,27 @@ def test_a_foxglove_client_gets_each_vehicle_s_pose_at_the_rate_sent_and_it_is_t
     with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
         info, channels = _advertised(ws, {"/vehicle/1/pose", "/scene", "/tf", "/swarm/metrics"})
         # read-only: nothing a client could publish, set or call
-        assert not set(info.get("capabilities", [])) & {"clientPublish", "parameters", "parametersSubscribe",
-                                                        "services", "connectionGraph", "assets"}
+        assert not set(info.get("capabilities", [])) & {
+            "clientPublish",
+            "parameters",
+            "parametersSubscribe",
+            "services",
+            "connectionGraph",
+            "assets",
+        }
         assert channels["/vehicle/1/pose"]["schemaName"] == "foxglove.PoseInFrame"
         assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": 1, "channelId": channels["/vehicle/1/pose"]["id"]}, {"id": 2, "channelId": channels["/scene"]["id"]}]}))
+        ws.send(
+            json.dumps(
+                {
+                    "op": "subscribe",
+                    "subscriptions": [
+                        {"id": 1, "channelId": channels["/vehicle/1/pose"]["id"]},
+                        {"id": 2, "channelId": channels["/scene"]["id"]},
+                    ],
+                }
+            )
+        )
         t0 = time.monotonic()
         while time.monotonic() - t0 < LISTEN_S:
             msg = ws.recv(timeout=5)
@@ -81,8 +101,12 @@ def test_a_foxglove_client_gets_each_vehicle_s_pose_at_the_rate_sent_and_it_is_t
 
 
 def test_view_of_a_folder_where_nothing_runs_is_one_line_and_exit_3(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "swarm_emu", "view", str(tmp_path), "--wait-s", "0.3"],
-                          capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm_emu", "view", str(tmp_path), "--wait-s", "0.3"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 3 and "no run started there within 0.3 s" in done.stderr
     assert "Traceback" not in done.stderr
 
@@ -93,8 +117,24 @@ def test_up_with_view_serves_the_run_beside_it_and_both_end_together(tmp_path, w
     data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
     data.update(duration_s=4.0, transport=transport, mavlink={"gcs": "none"})
     out = tmp_path / "up"
-    done = subprocess.run([sys.executable, "-m", "swarm_emu", "up", str(write_yaml(data)), "--out", str(out),
-                           "--no-plots", "--no-mcap", "--view", "0"], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "swarm_emu",
+            "up",
+            str(write_yaml(data)),
+            "--out",
+            str(out),
+            "--no-plots",
+            "--no-mcap",
+            "--view",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == exit_of(out), done.stderr
     assert "serving ws://127.0.0.1:" in done.stdout
     served = json.loads(next(ln for ln in done.stdout.splitlines() if ln.startswith('{"run"')))

@@ -1,8 +1,9 @@
 """Imports point one way (swarm_emu -> vehicle -> link), swarm_emu's rooms are layered (sim and up
 independent), and the pure core imports numpy/scipy only.
 
-The layers are import-linter contracts in pyproject.toml; this test runs them, the linter (ruff, as
-configured there) on the whole tree, and the type checker (mypy) on what is held clean.
+The layers are import-linter contracts in pyproject.toml; this test runs them, the linter and the
+formatter (ruff, as configured there) on the whole tree, and the type checker (mypy) on what is held
+clean.
 """
 
 import ast
@@ -14,10 +15,36 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 OURS = {"swarm_emu", "vehicle", "link"}
-PURE = ["vehicle/kernels.py", "vehicle/framing.py", "vehicle/kinematics.py", "vehicle/dynamics.py", "vehicle/consensus.py", "vehicle/formation.py",
-        "vehicle/wire.py", "vehicle/linkbatch.py", "link/model.py", "link/names.py"]
-ALLOWED_PURE = {"numpy", "scipy", "numba", "os", "math", "dataclasses", "typing", "__future__", "collections", "enum", "re",
-                "functools", "itertools", "heapq", "vehicle", "link"}
+PURE = [
+    "vehicle/kernels.py",
+    "vehicle/framing.py",
+    "vehicle/kinematics.py",
+    "vehicle/dynamics.py",
+    "vehicle/consensus.py",
+    "vehicle/formation.py",
+    "vehicle/wire.py",
+    "vehicle/linkbatch.py",
+    "link/model.py",
+    "link/names.py",
+]
+ALLOWED_PURE = {
+    "numpy",
+    "scipy",
+    "numba",
+    "os",
+    "math",
+    "dataclasses",
+    "typing",
+    "__future__",
+    "collections",
+    "enum",
+    "re",
+    "functools",
+    "itertools",
+    "heapq",
+    "vehicle",
+    "link",
+}
 
 
 def imports(path: Path) -> set[str]:
@@ -44,17 +71,25 @@ def test_pure_core_imports_numpy_and_scipy_only(rel):
     assert not bad, f"{rel} is pure core but imports {bad}"
 
 
+# A module holds one concept a reader takes in at once: under 600 lines as ruff format lays them out.  (The
+# rule was 500 lines before the formatter; formatting the tree took it from 31,650 lines to 37,432, +18%,
+# one argument a line where a signature does not fit: the same concepts, laid out taller.)
+MAX_MODULE_LINES = 600
+
+
 def test_modules_stay_small_and_documented():
     for pkg in OURS:
         for f in (ROOT / pkg).rglob("*.py"):
             text = f.read_text()
-            assert len(text.splitlines()) < 500, f"{f} is over 500 lines: split it by concept"
+            n = len(text.splitlines())
+            assert n < MAX_MODULE_LINES, f"{f} is {n} lines, over {MAX_MODULE_LINES}: split it by concept"
             if f.name != "__main__.py":
                 assert ast.get_docstring(ast.parse(text)), f"{f} has no module docstring"
 
 
 def test_import_linter_contracts_hold():
     from importlinter import cli  # (the test extra: never skipped)
+
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         code = cli.lint_imports(config_filename=str(ROOT / "pyproject.toml"))
@@ -79,9 +114,29 @@ def test_the_tree_is_clean_under_the_linter():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "swarm_emu", "vehicle", "link", "tests"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "ruff", "check", "--no-cache", "swarm_emu", "vehicle", "link", "tests"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_the_tree_is_as_the_formatter_lays_it_out():
+    """``ruff format`` (configured in pyproject.toml) would change nothing: run it before committing."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "ruff", "format", "--check", "--no-cache", "."],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, "run `ruff format .`:\n" + out.stdout + out.stderr
 
 
 def test_the_tree_type_checks_clean_under_mypy():
@@ -90,8 +145,13 @@ def test_the_tree_type_checks_clean_under_mypy():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "mypy", "swarm_emu", "vehicle", "link"], cwd=ROOT, capture_output=True,
-                         text=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-m", "mypy", "swarm_emu", "vehicle", "link"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
 
 
@@ -101,9 +161,15 @@ def test_no_vehicle_or_link_model_module_does_pymavlink_io():
         for f in sorted((ROOT / pkg).rglob("*.py")):
             tree = ast.parse(f.read_text())
             for node in ast.walk(tree):
-                names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
-                    [f"{node.module}.{a.name}" for a in node.names] if isinstance(node, ast.ImportFrom) and node.module
-                    else [])
+                names = (
+                    [a.name for a in node.names]
+                    if isinstance(node, ast.Import)
+                    else (
+                        [f"{node.module}.{a.name}" for a in node.names]
+                        if isinstance(node, ast.ImportFrom) and node.module
+                        else []
+                    )
+                )
                 assert not any(n.startswith("pymavlink.mavutil") for n in names), f"{f} imports pymavlink.mavutil"
 
 
@@ -111,7 +177,9 @@ def test_rooms_are_packages_with_a_docstring():
     rooms = {p.parent.name for p in (ROOT / "swarm_emu").glob("*/__init__.py")}
     assert {"scenario", "sim", "up", "results", "bench"} <= rooms
     top = {p.stem for p in (ROOT / "swarm_emu").glob("*.py")}
-    assert top == {"__init__", "__main__", "cli", "errors", "files"}, f"only cli, errors and files at the top, not {top}"
+    assert top == {"__init__", "__main__", "cli", "errors", "files"}, (
+        f"only cli, errors and files at the top, not {top}"
+    )
 
 
 def test_the_code_cites_the_project_s_own_docs_and_each_cited_section_exists():
@@ -129,16 +197,20 @@ def test_the_code_cites_the_project_s_own_docs_and_each_cited_section_exists():
                 doc = ROOT / m.group(1)
                 assert doc.is_file(), f"{f}: cites {m.group(1)}, which is not there"
                 if m.group(2):
-                    assert re.search(rf"^## {m.group(2)}\. ", doc.read_text(encoding="utf-8"), re.M), \
+                    assert re.search(rf"^## {m.group(2)}\. ", doc.read_text(encoding="utf-8"), re.M), (
                         f"{f}: cites {m.group(0)}, which {m.group(1)} does not have"
+                    )
     assert found >= 7
 
 
 def test_every_module_and_subpackage_is_named_in_its_package_s_docstring():
     import re
 
-    for init in [*(ROOT / "swarm_emu").rglob("__init__.py"), ROOT / "vehicle" / "__init__.py",
-                 ROOT / "link" / "__init__.py"]:
+    for init in [
+        *(ROOT / "swarm_emu").rglob("__init__.py"),
+        ROOT / "vehicle" / "__init__.py",
+        ROOT / "link" / "__init__.py",
+    ]:
         if "shipped" in str(init):
             continue
         doc = ast.get_docstring(ast.parse(init.read_text(encoding="utf-8"))) or ""

@@ -32,12 +32,15 @@ def _same(a, b) -> None:
     assert a.connectivity() == b.connectivity()
 
 
-@pytest.mark.parametrize("path,keys", [
-    ("seven.yaml", {"duration_s": 6.0}),
-    ("line-five.yaml", {"duration_s": 6.0}),  # a range that cuts edges: components and books vary per seed
-    ("seven-speed-limit.yaml", {"duration_s": 4.0}),
-    ("circle-twenty.yaml", {"duration_s": 2.0}),
-])
+@pytest.mark.parametrize(
+    "path,keys",
+    [
+        ("seven.yaml", {"duration_s": 6.0}),
+        ("line-five.yaml", {"duration_s": 6.0}),  # a range that cuts edges: components and books vary per seed
+        ("seven-speed-limit.yaml", {"duration_s": 4.0}),
+        ("circle-twenty.yaml", {"duration_s": 2.0}),
+    ],
+)
 def test_a_batch_of_seeds_equals_each_seed_run_alone_bit_for_bit(path, keys):
     scs = _seeds(path, [3, 0, 11, 7, 5], **keys)
     batch = simulate_batch(scs)
@@ -50,9 +53,12 @@ def test_a_batch_of_seeds_equals_each_seed_run_alone_bit_for_bit(path, keys):
 
 def test_a_batch_of_gains_and_seeds_equals_each_run_alone_bit_for_bit():
     base = _seeds("seven.yaml", [4], duration_s=6.0)[0]
-    scs = [with_overrides(base, "the test", seed=s, control={"a": a, "b": b, "chi_x": x, "chi_v": v})
-           for s, (a, b, x, v) in enumerate([(1.0, 1.0, 0.3, 0.3), (2.5, 0.5, 0.3, 0.3), (1.0, 1.0, 0.7, 0.2),
-                                              (0.2, 3.0, 0.9, 0.9)])]
+    scs = [
+        with_overrides(base, "the test", seed=s, control={"a": a, "b": b, "chi_x": x, "chi_v": v})
+        for s, (a, b, x, v) in enumerate(
+            [(1.0, 1.0, 0.3, 0.3), (2.5, 0.5, 0.3, 0.3), (1.0, 1.0, 0.7, 0.2), (0.2, 3.0, 0.9, 0.9)]
+        )
+    ]
     batch = simulate_batch(scs)
     for sc, got in zip(scs, batch):
         _same(simulate(sc), got)
@@ -91,14 +97,28 @@ def test_a_batch_refuses_scenarios_that_differ_in_more_than_the_seed_or_need_the
     assert simulate_batch([]) == []
 
 
-def _tasks(tmp_path: Path, scenario: str, seeds: int, batch: bool = True, extra: str = "",
-           duration_s: float = 4) -> list[dict]:
+def _tasks(
+    tmp_path: Path, scenario: str, seeds: int, batch: bool = True, extra: str = "", duration_s: float = 4
+) -> list[dict]:
     camp = tmp_path / "c.yaml"
-    camp.write_text(f"name: b\nscenario: {(ROOT / 'scenarios' / scenario).as_posix()}\nseeds: {seeds}\n"
-                    f"set: {{duration_s: {duration_s}}}\nbatch: {str(batch).lower()}\n{extra}", encoding="utf-8")
+    camp.write_text(
+        f"name: b\nscenario: {(ROOT / 'scenarios' / scenario).as_posix()}\nseeds: {seeds}\n"
+        f"set: {{duration_s: {duration_s}}}\nbatch: {str(batch).lower()}\n{extra}",
+        encoding="utf-8",
+    )
     plan = load_campaign(camp)
-    return [{"index": p.index, "key": p.key, "mode": "sim", "scenario": p.scenario, "keep": "summary",
-             "batch": plan.campaign.batch, "folder": str(tmp_path / p.key)} for p in plan.points]
+    return [
+        {
+            "index": p.index,
+            "key": p.key,
+            "mode": "sim",
+            "scenario": p.scenario,
+            "keep": "summary",
+            "batch": plan.campaign.batch,
+            "folder": str(tmp_path / p.key),
+        }
+        for p in plan.points
+    ]
 
 
 def _rows(results: list[dict]) -> list[dict]:
@@ -122,6 +142,7 @@ def test_a_chunk_of_seeds_gives_the_rows_of_its_points_one_at_a_time(tmp_path, m
     def spy(scs):
         batches.append(len(scs))
         return simulate_batch(scs)
+
     monkeypatch.setattr(runner, "simulate_batch", spy)
     tasks = _tasks(tmp_path, "seven.yaml", 4)
     batched = run_points(tasks)

@@ -34,20 +34,28 @@ def _error(path: Path) -> str:
 
 
 def test_a_grid_is_every_combination_of_the_axes_times_the_seeds_in_file_order(tmp_path):
-    plan = load_campaign(_campaign(tmp_path, """
+    plan = load_campaign(
+        _campaign(
+            tmp_path,
+            """
 name: g
 scenario: SEVEN
 axes:
   link.range_m: [30, 40, 50]
   control.a: {from: 0.5, to: 1.5, step: 0.5}
 seeds: 2
-"""))
+""",
+        )
+    )
     assert plan.axes == {"link.range_m": [30, 40, 50], "control.a": [0.5, 1.0, 1.5]}
     assert len(plan.points) == 3 * 3 * 2
     assert [p.index for p in plan.points] == list(range(18))
     first = plan.points[:3]
-    assert [(p.values["link.range_m"], p.values["control.a"], p.seed) for p in first] == \
-        [(30, 0.5, 7), (30, 0.5, 8), (30, 1.0, 7)]  # seeds innermost, from the scenario's seed on
+    assert [(p.values["link.range_m"], p.values["control.a"], p.seed) for p in first] == [
+        (30, 0.5, 7),
+        (30, 0.5, 8),
+        (30, 1.0, 7),
+    ]  # seeds innermost, from the scenario's seed on
     p = plan.points[5]
     assert p.scenario["link"]["range_m"] == p.values["link.range_m"] and p.scenario["control"]["a"] == 1.5
     assert p.scenario["seed"] == p.seed
@@ -57,7 +65,10 @@ seeds: 2
 
 
 def test_ranges_keep_integers_linspace_and_zip_pair_values(tmp_path):
-    plan = load_campaign(_campaign(tmp_path, """
+    plan = load_campaign(
+        _campaign(
+            tmp_path,
+            """
 name: z
 scenario: SEVEN
 zip: true
@@ -65,22 +76,35 @@ axes:
   vehicles.initial.speed_mps: {linspace: [0.0, 2.0, 3]}
   duration_s: {from: 10, to: 30, step: 10}
 seeds: [3, 11]
-"""))
+""",
+        )
+    )
     assert plan.axes["vehicles.initial.speed_mps"] == [0.0, 1.0, 2.0]
     assert plan.axes["duration_s"] == [10, 20, 30] and all(isinstance(v, int) for v in plan.axes["duration_s"])
-    assert [(p.values["vehicles.initial.speed_mps"], p.values["duration_s"], p.seed) for p in plan.points] == \
-        [(0.0, 10, 3), (0.0, 10, 11), (1.0, 20, 3), (1.0, 20, 11), (2.0, 30, 3), (2.0, 30, 11)]
+    assert [(p.values["vehicles.initial.speed_mps"], p.values["duration_s"], p.seed) for p in plan.points] == [
+        (0.0, 10, 3),
+        (0.0, 10, 11),
+        (1.0, 20, 3),
+        (1.0, 20, 11),
+        (2.0, 30, 3),
+        (2.0, 30, 11),
+    ]
 
 
 def test_zip_with_axes_of_unequal_length_names_the_axis(tmp_path):
-    msg = _error(_campaign(tmp_path, """
+    msg = _error(
+        _campaign(
+            tmp_path,
+            """
 name: z
 scenario: SEVEN
 zip: true
 axes:
   link.range_m: [30, 40]
   control.a: [1.0, 1.1, 1.2]
-"""))
+""",
+        )
+    )
     assert "axes.control.a" in msg and "as many values as link.range_m (2)" in msg
 
 
@@ -120,8 +144,13 @@ def test_a_value_its_key_refuses_names_the_axis_the_index_and_the_value(tmp_path
 def test_a_key_that_does_not_apply_points_at_the_axis_and_says_what_would(tmp_path):
     msg = _error(_campaign(tmp_path, "name: e\nscenario: SEVEN\naxes:\n  link.loss.p: [0.1]\n"))
     assert "axes.link.loss.p" in msg and "'none'" in msg
-    ok = load_campaign(_campaign(tmp_path, "name: e\nscenario: SEVEN\nset: {link.loss.model: bernoulli}\n"
-                                           "axes:\n  link.loss.p: [0.1]\n", "ok.yaml"))
+    ok = load_campaign(
+        _campaign(
+            tmp_path,
+            "name: e\nscenario: SEVEN\nset: {link.loss.model: bernoulli}\naxes:\n  link.loss.p: [0.1]\n",
+            "ok.yaml",
+        )
+    )
     assert ok.points[0].scenario["link"]["loss"] == {"model": "bernoulli", "p": 0.1}
 
 
@@ -138,27 +167,33 @@ def test_process_faults_need_an_up_mode_and_the_error_says_so(tmp_path):
     assert plan.points[0].scenario["clock"] == "lockstep" and plan.points[0].scenario["mavlink"]["gcs"] == "none"
 
 
-@pytest.mark.parametrize("text, where, what", [
-    ("name: e\nscenario: SEVEN\nmode: batch\n", "mode", "sim, lockstep, realtime"),
-    ("name: e\nscenario: SEVEN\naxis: {}\n", "axis", "did you mean 'axes'"),
-    ("name: e\nscenario: SEVEN\naxes:\n  control.a: {from: 2, to: 1, step: 0.5}\n", "axes.control.a.to", "below"),
-    ("name: e\nscenario: SEVEN\naxes:\n  control.a: {from: 1, to: 2, step: 0}\n", "step", "> 0"),
-    ("name: e\nscenario: SEVEN\naxes:\n  control.a: []\n", "axes.control.a", "no values"),
-    ("name: e\nscenario: SEVEN\naxes:\n  seed: [1, 2]\n", "axes.seed", "seeds:"),
-    ("name: e\nscenario: missing.yaml\n", "scenario", "is not a file"),
-    ("name: e\nscenario: SEVEN\nseeds: [1, 1]\n", "seeds", "twice"),
-    ("name: e\nscenario: SEVEN\nexpect:\n  - {name: x, metric: passed}\n", "expect[0].at_least", "needs a bound"),
-    ("name: e\nscenario: PARTITION\nmetrics: [faults.nope.recovery_s]\n", "metrics[0]", "split"),
-    ("name: e\nscenario: SEVEN\naxes:\n  'link..x': [1]\n", "axes.link..x", "not a scenario key path"),
-])
+@pytest.mark.parametrize(
+    "text, where, what",
+    [
+        ("name: e\nscenario: SEVEN\nmode: batch\n", "mode", "sim, lockstep, realtime"),
+        ("name: e\nscenario: SEVEN\naxis: {}\n", "axis", "did you mean 'axes'"),
+        ("name: e\nscenario: SEVEN\naxes:\n  control.a: {from: 2, to: 1, step: 0.5}\n", "axes.control.a.to", "below"),
+        ("name: e\nscenario: SEVEN\naxes:\n  control.a: {from: 1, to: 2, step: 0}\n", "step", "> 0"),
+        ("name: e\nscenario: SEVEN\naxes:\n  control.a: []\n", "axes.control.a", "no values"),
+        ("name: e\nscenario: SEVEN\naxes:\n  seed: [1, 2]\n", "axes.seed", "seeds:"),
+        ("name: e\nscenario: missing.yaml\n", "scenario", "is not a file"),
+        ("name: e\nscenario: SEVEN\nseeds: [1, 1]\n", "seeds", "twice"),
+        ("name: e\nscenario: SEVEN\nexpect:\n  - {name: x, metric: passed}\n", "expect[0].at_least", "needs a bound"),
+        ("name: e\nscenario: PARTITION\nmetrics: [faults.nope.recovery_s]\n", "metrics[0]", "split"),
+        ("name: e\nscenario: SEVEN\naxes:\n  'link..x': [1]\n", "axes.link..x", "not a scenario key path"),
+    ],
+)
 def test_campaign_errors_name_the_key_the_value_and_what_is_valid(tmp_path, text, where, what):
     msg = _error(_campaign(tmp_path, text))
     assert where in msg and what in msg, msg
 
 
 def test_smoke_keeps_each_axis_first_and_last_value_and_one_seed(tmp_path):
-    p = _campaign(tmp_path, "name: s\nscenario: SEVEN\nseeds: 4\naxes:\n  link.range_m: [20, 30, 40, 50]\n"
-                            "  control.a: {from: 0.5, to: 1.5, step: 0.25}\n")
+    p = _campaign(
+        tmp_path,
+        "name: s\nscenario: SEVEN\nseeds: 4\naxes:\n  link.range_m: [20, 30, 40, 50]\n"
+        "  control.a: {from: 0.5, to: 1.5, step: 0.25}\n",
+    )
     full, smoke = load_campaign(p), load_campaign(p, smoke=True)
     assert len(full.points) == 4 * 5 * 4 and len(smoke.points) == 4
     assert smoke.axes == {"link.range_m": [20, 50], "control.a": [0.5, 1.5]}
@@ -176,16 +211,28 @@ def test_key_paths_and_writing_into_plain_data():
 
 
 def _plan_rows(tmp_path):
-    plan = load_campaign(_campaign(tmp_path, "name: j\nscenario: SEVEN\nseeds: 3\naxes:\n  link.range_m: [30, 60]\n"
-                                             "expect:\n"
-                                             "  - {name: all, stat: share, at_least: 0.5}\n"
-                                             "  - {name: cells, metric: convergence_time_s, stat: max, at_most: 10, "
-                                             "per: cell}\n"
-                                             "  - {name: wide, metric: convergence_time_s, stat: median, at_most: 10, "
-                                             "where: {link.range_m: 60}}\n"))
-    rows = [{"point": p.index, "link.range_m": p.values["link.range_m"], "seed": p.seed,
-             "passed": p.index != 0, "convergence_time_s": [12.0, 8.0, None, 5.0, 6.0, 7.0][p.index]}
-            for p in plan.points]
+    plan = load_campaign(
+        _campaign(
+            tmp_path,
+            "name: j\nscenario: SEVEN\nseeds: 3\naxes:\n  link.range_m: [30, 60]\n"
+            "expect:\n"
+            "  - {name: all, stat: share, at_least: 0.5}\n"
+            "  - {name: cells, metric: convergence_time_s, stat: max, at_most: 10, "
+            "per: cell}\n"
+            "  - {name: wide, metric: convergence_time_s, stat: median, at_most: 10, "
+            "where: {link.range_m: 60}}\n",
+        )
+    )
+    rows = [
+        {
+            "point": p.index,
+            "link.range_m": p.values["link.range_m"],
+            "seed": p.seed,
+            "passed": p.index != 0,
+            "convergence_time_s": [12.0, 8.0, None, 5.0, 6.0, 7.0][p.index],
+        }
+        for p in plan.points
+    ]
     return plan, rows
 
 
@@ -207,9 +254,13 @@ def test_stats_of_values():
 
 
 def test_metric_values_from_a_summary():
-    s = {"convergence_time_s": 9.5, "link_accounting": {"totals": {"admitted": 200, "delivered": 150}},
-         "faults": [{"name": "split", "recovery_s": 4.2}, {"name": "split.b", "recovery_s": 1.0}],
-         "min_separation_m": "inf", "connectivity": {"series": [[0, 1, 1]]}}
+    s = {
+        "convergence_time_s": 9.5,
+        "link_accounting": {"totals": {"admitted": 200, "delivered": 150}},
+        "faults": [{"name": "split", "recovery_s": 4.2}, {"name": "split.b", "recovery_s": 1.0}],
+        "min_separation_m": "inf",
+        "connectivity": {"series": [[0, 1, 1]]},
+    }
     assert metric_value(s, "convergence_time_s") == 9.5
     assert metric_value(s, "delivered_share") == 0.75
     assert metric_value(s, "faults.split.recovery_s", ["split", "split.b"]) == 4.2
@@ -220,12 +271,20 @@ def test_metric_values_from_a_summary():
 
 
 def test_the_table_holds_the_rows_in_point_order_with_typed_columns(tmp_path):
-    rows = [{"point": 1, "a": 0.5, "passed": False, "status": "error", "error": "boom", "n": None},
-            {"point": 0, "a": 1, "passed": True, "status": "ok", "error": None, "n": 3}]
+    rows = [
+        {"point": 1, "a": 0.5, "passed": False, "status": "error", "error": "boom", "n": None},
+        {"point": 0, "a": 1, "passed": True, "status": "ok", "error": None, "n": 3},
+    ]
     write_table(tmp_path / "t.parquet", rows, ["point", "a", "passed", "status", "error", "n"], {"k": "v"})
     cols, meta = read_table(tmp_path / "t.parquet")
-    assert cols == {"point": [0, 1], "a": [1.0, 0.5], "passed": [True, False], "status": ["ok", "error"],
-                    "error": [None, "boom"], "n": [3, None]}
+    assert cols == {
+        "point": [0, 1],
+        "a": [1.0, 0.5],
+        "passed": [True, False],
+        "status": ["ok", "error"],
+        "error": [None, "boom"],
+        "n": [3, None],
+    }
     assert meta["k"] == "v"
     import pyarrow.parquet as pq
 
@@ -244,8 +303,16 @@ def test_the_journal_keeps_every_whole_row_and_leaves_a_torn_tail_out(tmp_path):
 
 
 def test_a_point_that_fails_is_its_row_not_an_exception():
-    out = run_point({"index": 3, "key": "k", "mode": "sim", "scenario": {"name": "broken"}, "keep": "summary",
-                     "folder": "/nonexistent"})
+    out = run_point(
+        {
+            "index": 3,
+            "key": "k",
+            "mode": "sim",
+            "scenario": {"name": "broken"},
+            "keep": "summary",
+            "folder": "/nonexistent",
+        }
+    )
     assert out["status"] == "error" and "ScenarioError" in out["error"] and out["summary"] is None
     assert out["index"] == 3 and out["wall_time_s"] >= 0
 
@@ -270,8 +337,11 @@ def test_every_shipped_campaign_is_valid_and_matches_the_json_schema():
 
 def test_the_campaign_key_is_made_once_private_and_stands_in_the_axis_as_written(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    p = _campaign(tmp_path, "name: keyed\nscenario: SEVEN\nset: {transport: mavlink}\naxes:\n"
-                            "  signing.key_file: [null, '{campaign_key}']\n")
+    p = _campaign(
+        tmp_path,
+        "name: keyed\nscenario: SEVEN\nset: {transport: mavlink}\naxes:\n"
+        "  signing.key_file: [null, '{campaign_key}']\n",
+    )
     plan = load_campaign(p)
     key = tmp_path / "cache" / "swarm-emu" / "campaign-keys" / "keyed.key"
     assert key.is_file() and (key.stat().st_mode & 0o777) == 0o600
@@ -290,9 +360,14 @@ def test_the_embedded_cluster_never_holds_more_vehicles_than_the_host(tmp_path):
     lock = load_campaign(_campaign(tmp_path, f"name: l\nscenario: {kill}\nmode: lockstep\n"))
     n, each = _embedded_workers(lock, None, 2)
     assert n == 2 and each == VEHICLES_PER_CORE and n * each <= 2 * VEHICLES_PER_CORE
-    big = load_campaign(_campaign(tmp_path, f"name: b\nscenario: {kill}\nmode: lockstep\n"
-                                            "set: {formation.shape: circle}\naxes:\n  vehicles.count: [7, 40]\n",
-                                  "b.yaml"))
+    big = load_campaign(
+        _campaign(
+            tmp_path,
+            f"name: b\nscenario: {kill}\nmode: lockstep\n"
+            "set: {formation.shape: circle}\naxes:\n  vehicles.count: [7, 40]\n",
+            "b.yaml",
+        )
+    )
     assert _embedded_workers(big, None, 2) == (1, 40), "a 40-vehicle point: one at a time on 2 cores"
     rt = load_campaign(_campaign(tmp_path, f"name: r\nscenario: {kill}\nmode: realtime\n", "r.yaml"))
     assert _embedded_workers(rt, 4, 2)[0] == 1, "a realtime point has the host to itself"

@@ -53,8 +53,9 @@ def test_due_frames_are_packed_per_vehicle_in_order_and_none_is_lost(pack_bytes)
 
 
 def test_fates_are_the_link_models_and_nothing_leaves_before_its_time():
-    spec = LinkSpec(default=LinkParams(range_m=10, delay=Delay(300, 20, "normal"), loss=Loss("bernoulli", p=0.3)),
-                    seed=9)
+    spec = LinkSpec(
+        default=LinkParams(range_m=10, delay=Delay(300, 20, "normal"), loss=Loss("bernoulli", p=0.3)), seed=9
+    )
     now = [1000.0]
     ch = _Channel(IDS, spec, log=False, truth_fed=False, wall=lambda: now[0])
     ref = {v: LinkReceiver(spec, v) for v in IDS}
@@ -96,5 +97,8 @@ def test_a_zenoh_sample_of_several_frames_is_taken_frame_by_frame():
     a.on_sample(inbox, "swarm/r/3/rx", b"")
     got = a.take_arrivals()
     assert [d for _, d in got] == [f[0], f[1], b""] and got[0][0] == got[1][0]
-    assert [inbox.get_nowait() for _ in range(3)] == [("swarm/r/3/rx", f[0]), ("swarm/r/3/rx", f[1]),
-                                                      ("swarm/r/3/rx", b"")]
+    assert [inbox.get_nowait() for _ in range(3)] == [
+        ("swarm/r/3/rx", f[0]),
+        ("swarm/r/3/rx", f[1]),
+        ("swarm/r/3/rx", b""),
+    ]

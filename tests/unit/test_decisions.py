@@ -46,14 +46,16 @@ def test_no_decisions_no_file(tmp_path):
 
 
 def test_link_stats_from_blocks_are_those_of_one_decision_at_a_time():
-    ds = [Decision(int(s), int(d), 0, float(t), 245, r == 0, REASONS[r], float(dl), 3.0)
-          for s, d, t, r, dl in zip(*(records(3000, 3)[k] for k in ("src", "dst", "t_send_s", "reason", "delay_s")))]
+    ds = [
+        Decision(int(s), int(d), 0, float(t), 245, r == 0, REASONS[r], float(dl), 3.0)
+        for s, d, t, r, dl in zip(*(records(3000, 3)[k] for k in ("src", "dst", "t_send_s", "reason", "delay_s")))
+    ]
     arrival = [d for d in ds if d.delivered][:40]  # delivered by the model, out of range on arrival
     rec = decision_rows(ds, arrival)
     whole, blocks = LinkStats([(2.0, 4.0)]), LinkStats([(2.0, 4.0)])
     whole.add_records(rec)
     for i in range(0, len(rec), 333):
-        blocks.add_records(rec[i:i + 333])
+        blocks.add_records(rec[i : i + 333])
     a, b = whole.summary(), blocks.summary()
     assert a == b
     n_ok = sum(d.delivered for d in ds)

@@ -15,8 +15,14 @@ def frames(n=20000, loss=None, delay=None, dist=None, seed=1):
     d = rng.uniform(5, 200, n) if dist is None else dist(rng, n)
     ok = np.ones(n, dtype=bool) if loss is None else loss(rng, n)
     dl = (0.010 + rng.normal(0, 0.002, n)) if delay is None else delay(rng, n, d)
-    return {"src": np.ones(n, dtype=int), "dst": np.full(n, 2), "t": np.arange(n) * 0.02, "delivered": ok,
-            "delay_s": np.where(ok, dl, np.nan), "distance_m": d}
+    return {
+        "src": np.ones(n, dtype=int),
+        "dst": np.full(n, 2),
+        "t": np.arange(n) * 0.02,
+        "delivered": ok,
+        "delay_s": np.where(ok, dl, np.nan),
+        "distance_m": d,
+    }
 
 
 def gilbert(p, r):
@@ -26,6 +32,7 @@ def gilbert(p, r):
             bad = (u[k] >= r) if bad else (u[k] < p)
             out[k] = not bad
         return out
+
     return draw
 
 
@@ -83,13 +90,16 @@ def test_stack_keys_are_checked_with_their_path(write_yaml, base_scenario):
 def test_each_jitter_distribution_is_told_by_its_shape_and_fitted(name):
     from link.model import jitter
 
-    f = frames(delay=lambda rng, n, d: 0.020 + np.array([jitter(a, b, c, 4.0, name)
-                                                         for a, b, c in rng.random((n, 3))]) * 1e-3)
+    f = frames(
+        delay=lambda rng, n, d: 0.020 + np.array([jitter(a, b, c, 4.0, name) for a, b, c in rng.random((n, 3))]) * 1e-3
+    )
     d = fit_link(f)["link"]["delay"]
     assert d["distribution"] == name and abs(d["base_ms"] - 20.0) < 0.3 and abs(d["jitter_ms"] - 4.0) < 0.4
 
 
 def test_a_few_late_frames_do_not_make_a_normal_jitter_skewed():
-    f = frames(delay=lambda rng, n, d: 0.040 + rng.normal(0, 0.005, n) + (rng.random(n) < 0.03) * rng.exponential(0.01, n))
+    f = frames(
+        delay=lambda rng, n, d: 0.040 + rng.normal(0, 0.005, n) + (rng.random(n) < 0.03) * rng.exponential(0.01, n)
+    )
     d = fit_link(f)["link"]["delay"]
     assert d["distribution"] == "normal" and abs(d["base_ms"] - 40.0) < 0.3 and abs(d["jitter_ms"] - 5.0) < 0.3

@@ -13,10 +13,10 @@ def test_yuan_v7_matches_section_1_3_value_by_value():
     s = math.sin(3 * math.pi / 4)  # 0.7071...
     c = math.cos(3 * math.pi / 4)  # -0.7071...
     expected = [
-        [s * -3 * r, s * 0.5 * r, s * 3 * r],   # i = 1: sin(3pi/4) [r(1-4), 0.5r, r(4-1)]
-        [s * -2 * r, s * 0.5 * r, s * 2 * r],   # i = 2
-        [s * -1 * r, s * 0.5 * r, s * 1 * r],   # i = 3
-        [0.0, s * 0.5 * r, 0.0],                # i = 4
+        [s * -3 * r, s * 0.5 * r, s * 3 * r],  # i = 1: sin(3pi/4) [r(1-4), 0.5r, r(4-1)]
+        [s * -2 * r, s * 0.5 * r, s * 2 * r],  # i = 2
+        [s * -1 * r, s * 0.5 * r, s * 1 * r],  # i = 3
+        [0.0, s * 0.5 * r, 0.0],  # i = 4
         [c * -1 * r, c * 0.5 * r, c * -1 * r],  # i = 5: cos(3pi/4) [r(4-5), 0.5r, r(4-5)]
         [c * -2 * r, c * 0.5 * r, c * -2 * r],  # i = 6
         [c * -3 * r, c * 0.5 * r, c * -3 * r],  # i = 7

@@ -38,9 +38,16 @@ class Wire:
 
 
 def _node() -> Node:
-    cfg = NodeConfig(vid=3, h_s=0.02, steps=1000, offsets_m={1: (0, 0, 0), 2: (5, 0, 0), 3: (10, -5, 2)},
-                     gains=Gains(1.0, 1.0, 0.3, 0.3), limits=Limits(max_speed_mps=2.0),
-                     link=LinkSpec(default=LinkParams(range_m=30.0)), stale_s=1.0)
+    cfg = NodeConfig(
+        vid=3,
+        h_s=0.02,
+        steps=1000,
+        offsets_m={1: (0, 0, 0), 2: (5, 0, 0), 3: (10, -5, 2)},
+        gains=Gains(1.0, 1.0, 0.3, 0.3),
+        limits=Limits(max_speed_mps=2.0),
+        link=LinkSpec(default=LinkParams(range_m=30.0)),
+        stale_s=1.0,
+    )
     return Node(cfg, np.zeros(6), np.zeros(6))
 
 
@@ -78,9 +85,14 @@ def test_parameters_download_whole_with_the_vehicles_values(station):
 
 def test_read_by_name_and_index(station):
     g, _, wire = station
-    g.handle([(gcs(lambda m: m.param_request_read_encode(3, 1, b"LINK_RANGE_M", -1)), GCS),
-              (gcs(lambda m: m.param_request_read_encode(3, 1, b"", 1)), GCS),
-              (gcs(lambda m: m.param_request_read_encode(3, 1, b"NO_SUCH", -1)), GCS)], 0.0)
+    g.handle(
+        [
+            (gcs(lambda m: m.param_request_read_encode(3, 1, b"LINK_RANGE_M", -1)), GCS),
+            (gcs(lambda m: m.param_request_read_encode(3, 1, b"", 1)), GCS),
+            (gcs(lambda m: m.param_request_read_encode(3, 1, b"NO_SUCH", -1)), GCS),
+        ],
+        0.0,
+    )
     got = [(m.param_id, m.param_value, m.param_index) for m in wire.messages()]
     assert got == [("LINK_RANGE_M", 30.0, 4), ("FORM_B", 1.0, 1)]
 
@@ -88,27 +100,44 @@ def test_read_by_name_and_index(station):
 def test_param_set_takes_effect_is_echoed_and_recorded(station):
     g, node, wire = station
     node.k = 42
-    g.handle([(gcs(lambda m: m.param_set_encode(3, 1, b"FORM_A", 0.5, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS),
-              (gcs(lambda m: m.param_set_encode(3, 1, b"LINK_RANGE_M", 12.0, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)],
-             0.0)
+    g.handle(
+        [
+            (gcs(lambda m: m.param_set_encode(3, 1, b"FORM_A", 0.5, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS),
+            (gcs(lambda m: m.param_set_encode(3, 1, b"LINK_RANGE_M", 12.0, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS),
+        ],
+        0.0,
+    )
     assert node.cfg.gains.a == 0.5 and node.params.a == 0.5
     assert node.cfg.link.default.range_m == 12.0 and list(node._range_from_m) == [12.0, 12.0, math.inf]
     echo = [(m.param_id, m.param_value) for m in wire.messages()]
     assert echo == [("FORM_A", 0.5), ("LINK_RANGE_M", 12.0)]
     sets = [e for e in g.events if e["event"] == "param_set"]
-    assert [(e["name"], e["value"], e["k"], e["by_sysid"]) for e in sets] == [("FORM_A", 0.5, 42, 255),
-                                                                             ("LINK_RANGE_M", 12.0, 42, 255)]
+    assert [(e["name"], e["value"], e["k"], e["by_sysid"]) for e in sets] == [
+        ("FORM_A", 0.5, 42, 255),
+        ("LINK_RANGE_M", 12.0, 42, 255),
+    ]
 
 
-@pytest.mark.parametrize("name,value,why", [("FORM_CHI_X", 1.5, "chi_x"), ("FORM_H_N", 3.0, "read only"),
-                                            ("LIM_PITCH_DEG", 95.0, "(0, 89]"), ("LIM_PITCH_DEG", 89.5, "(0, 89]"),
-                                            ("LINK_RANGE_M", -1.0, "or 0 (unlimited)"), ("FORM_A", 500.0, "(0, 100]"),
-                                            ("FORM_A", 1e30, "(0, 100]"), ("FORM_B", math.nan, "finite"),
-                                            ("LIM_SPEED_MPS", math.inf, "finite")])
+@pytest.mark.parametrize(
+    "name,value,why",
+    [
+        ("FORM_CHI_X", 1.5, "chi_x"),
+        ("FORM_H_N", 3.0, "read only"),
+        ("LIM_PITCH_DEG", 95.0, "(0, 89]"),
+        ("LIM_PITCH_DEG", 89.5, "(0, 89]"),
+        ("LINK_RANGE_M", -1.0, "or 0 (unlimited)"),
+        ("FORM_A", 500.0, "(0, 100]"),
+        ("FORM_A", 1e30, "(0, 100]"),
+        ("FORM_B", math.nan, "finite"),
+        ("LIM_SPEED_MPS", math.inf, "finite"),
+    ],
+)
 def test_a_bad_param_set_is_refused_and_the_old_value_echoed(station, name, value, why):
     g, node, wire = station
     before = params.read(node)[name]
-    g.handle([(gcs(lambda m: m.param_set_encode(3, 1, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)], 0.0)
+    g.handle(
+        [(gcs(lambda m: m.param_set_encode(3, 1, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)], 0.0
+    )
     assert params.read(node)[name] == before
     echo, why_text = wire.messages()
     assert echo.param_id == name and echo.param_value == pytest.approx(before)
@@ -119,13 +148,40 @@ def test_a_bad_param_set_is_refused_and_the_old_value_echoed(station, name, valu
 
 def test_missions_commands_and_requested_messages(station):
     g, node, wire = station
-    g.handle([(gcs(lambda m: m.mission_request_list_encode(3, 1, 0)), GCS),
-              (gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                   mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)), GCS),
-              (gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0,
-                                                   0)), GCS),
-              (gcs(lambda m: m.command_int_encode(3, 1, 0, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
-               GCS)], 0.0)
+    g.handle(
+        [
+            (gcs(lambda m: m.mission_request_list_encode(3, 1, 0)), GCS),
+            (
+                gcs(
+                    lambda m: m.command_long_encode(
+                        3,
+                        1,
+                        mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                        0,
+                        mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    )
+                ),
+                GCS,
+            ),
+            (
+                gcs(
+                    lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+                ),
+                GCS,
+            ),
+            (
+                gcs(lambda m: m.command_int_encode(3, 1, 0, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
+                GCS,
+            ),
+        ],
+        0.0,
+    )
     msgs = [(m.get_type(), getattr(m, "command", None), getattr(m, "result", None)) for m in wire.messages()]
     assert msgs[0] == ("MISSION_COUNT", None, None) and wire.messages()[0].count == 0
     assert msgs[1] == ("COMMAND_ACK", mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_RESULT_ACCEPTED)
@@ -183,12 +239,15 @@ def test_a_parameter_schedule_is_set_at_its_step_in_sim_and_refused_when_bad(wri
     sc = load_scenario(write_yaml(base_scenario))
     got = simulate(sc)
     k = 50  # 1 s at 50 Hz: the first step with the limit
-    assert np.array_equal(got.eta[:k + 1], plain.eta[:k + 1])  # (sample k is the state before step k)
-    speed = np.linalg.norm(got.eta_dot[k + 1:, 1, :3], axis=1)
-    assert speed.max() <= 0.05 + 1e-12 and np.linalg.norm(plain.eta_dot[k + 1:, 1, :3], axis=1).max() > 0.1
-    for bad, where in (({"vehicle": 9}, "parameters[0].vehicle"), ({"name": "FORM_H_N"}, "parameters[0].name"),
-                       ({"name": "NO_SUCH"}, "parameters[0].name"), ({"value": 1.5, "name": "FORM_CHI_X"},
-                                                                       "parameters[0].value")):
+    assert np.array_equal(got.eta[: k + 1], plain.eta[: k + 1])  # (sample k is the state before step k)
+    speed = np.linalg.norm(got.eta_dot[k + 1 :, 1, :3], axis=1)
+    assert speed.max() <= 0.05 + 1e-12 and np.linalg.norm(plain.eta_dot[k + 1 :, 1, :3], axis=1).max() > 0.1
+    for bad, where in (
+        ({"vehicle": 9}, "parameters[0].vehicle"),
+        ({"name": "FORM_H_N"}, "parameters[0].name"),
+        ({"name": "NO_SUCH"}, "parameters[0].name"),
+        ({"value": 1.5, "name": "FORM_CHI_X"}, "parameters[0].value"),
+    ):
         base_scenario["parameters"] = [{"at_s": 1.0, "vehicle": 2, "name": "LIM_SPEED_MPS", "value": 0.05} | bad]
         with pytest.raises(ScenarioError, match=where.replace("[", r"\[").replace("]", r"\]")):
             load_scenario(write_yaml(base_scenario))
@@ -201,8 +260,19 @@ def test_inject_failure_begins_and_ends_vehicle_faults_with_their_steps(station)
     g, node, wire = station
 
     def inject(unit, ftype):
-        g.handle([(gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, unit, ftype, 0, 0,
-                                                       0, 0, 0)), GCS)], 0.0)
+        g.handle(
+            [
+                (
+                    gcs(
+                        lambda m: m.command_long_encode(
+                            3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, unit, ftype, 0, 0, 0, 0, 0
+                        )
+                    ),
+                    GCS,
+                )
+            ],
+            0.0,
+        )
         (ack,) = [m for m in wire.messages() if m.get_type() == "COMMAND_ACK"][-1:]
         return ack.result
 
@@ -221,9 +291,14 @@ def test_inject_failure_begins_and_ends_vehicle_faults_with_their_steps(station)
     (heard,) = Decoder().decode(node.frame())
     assert heard.position == (10.0, 0.0, 0.0)  # 10 m north of where it is (at the origin)
     assert inject(mavlink2.FAILURE_UNIT_SENSOR_BARO, mavlink2.FAILURE_TYPE_OFF) == mavlink2.MAV_RESULT_UNSUPPORTED
-    kinds = [(e["event"], e.get("fault"), e.get("at_k", e.get("k1"))) for e in g.events if e["event"].startswith("fault")]
-    assert kinds == [("fault_injected", "thruster", 12), ("fault_cleared", "thruster", 22),
-                     ("fault_injected", "wrong", 24)]
+    kinds = [
+        (e["event"], e.get("fault"), e.get("at_k", e.get("k1"))) for e in g.events if e["event"].startswith("fault")
+    ]
+    assert kinds == [
+        ("fault_injected", "thruster", 12),
+        ("fault_cleared", "thruster", 22),
+        ("fault_injected", "wrong", 24),
+    ]
 
 
 def test_mavlink_signal_off_silences_the_vehicle_both_ways_until_ok_and_is_denied_in_lockstep(station):
@@ -232,9 +307,29 @@ def test_mavlink_signal_off_silences_the_vehicle_both_ways_until_ok_and_is_denie
     g, node, wire = station
 
     def inject(ftype):
-        g.handle([(gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
-                                                       mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, ftype, 0, 0,
-                                                       0, 0, 0)), GCS)], 0.0)
+        g.handle(
+            [
+                (
+                    gcs(
+                        lambda m: m.command_long_encode(
+                            3,
+                            1,
+                            mavlink2.MAV_CMD_INJECT_FAILURE,
+                            0,
+                            mavlink2.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL,
+                            ftype,
+                            0,
+                            0,
+                            0,
+                            0,
+                            0,
+                        )
+                    ),
+                    GCS,
+                )
+            ],
+            0.0,
+        )
         return [m for m in wire.messages() if m.get_type() == "COMMAND_ACK"][-1].result
 
     assert node.transmits
@@ -270,9 +365,21 @@ def _acks(wire):
 def test_by_default_a_ground_station_reads_but_cannot_change_the_vehicle(guarded):
     g, node, wire = guarded
     assert g.control == "read_only"
-    motor_off = gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
-                                                    mavlink2.FAILURE_UNIT_SYSTEM_MOTOR, mavlink2.FAILURE_TYPE_OFF,
-                                                    0, 0, 0, 0, 0))
+    motor_off = gcs(
+        lambda m: m.command_long_encode(
+            3,
+            1,
+            mavlink2.MAV_CMD_INJECT_FAILURE,
+            0,
+            mavlink2.FAILURE_UNIT_SYSTEM_MOTOR,
+            mavlink2.FAILURE_TYPE_OFF,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
     deafen = gcs(lambda m: m.param_set_encode(3, 1, b"LINK_RANGE_M", 0.01, mavlink2.MAV_PARAM_TYPE_REAL32))
     g.handle([(motor_off, GCS), (deafen, GCS), (motor_off, GCS)], 0.0)
     assert node.cfg.faults == () and node.cfg.link.default.range_m == 30.0
@@ -285,13 +392,35 @@ def test_by_default_a_ground_station_reads_but_cannot_change_the_vehicle(guarded
     assert g.counts["control_refused"] == 3
     assert [(e["event"], e["what"]) for e in g.events] == [
         ("gcs_control_refused", f"COMMAND {mavlink2.MAV_CMD_INJECT_FAILURE}"),
-        ("gcs_control_refused", "PARAM_SET LINK_RANGE_M")]
+        ("gcs_control_refused", "PARAM_SET LINK_RANGE_M"),
+    ]
     g.handle([(motor_off, GCS)], 1.5)
     assert len([m for m in wire.messages() if m.get_type() == "STATUSTEXT"]) == 2
     wire.sent.clear()
-    g.handle([(gcs(lambda m: m.param_request_list_encode(3, 1)), GCS),
-              (gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                   mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)), GCS)], 2.0)
+    g.handle(
+        [
+            (gcs(lambda m: m.param_request_list_encode(3, 1)), GCS),
+            (
+                gcs(
+                    lambda m: m.command_long_encode(
+                        3,
+                        1,
+                        mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                        0,
+                        mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    )
+                ),
+                GCS,
+            ),
+        ],
+        2.0,
+    )
     types = [m.get_type() for m in wire.messages()]
     assert types.count("PARAM_VALUE") == 13 and "HOME_POSITION" in types and _acks(wire) == [0]
 
@@ -321,8 +450,10 @@ def test_state_changes_and_parameter_lists_are_held_to_a_budget_per_source(stati
     from vehicle.gcs_access import CHANGES_PER_S
 
     g, node, wire = station
-    sets = [(gcs(lambda m, i=i: m.param_set_encode(3, 1, b"FORM_A", 1.0 + i / 100, mavlink2.MAV_PARAM_TYPE_REAL32)),
-             GCS) for i in range(60)]
+    sets = [
+        (gcs(lambda m, i=i: m.param_set_encode(3, 1, b"FORM_A", 1.0 + i / 100, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)
+        for i in range(60)
+    ]
     g.handle(sets, 0.0)
     assert node.rejected["flood"] == 60 - CHANGES_PER_S
     assert node.cfg.gains.a == pytest.approx(1.0 + (CHANGES_PER_S - 1) / 100, abs=1e-6)  # the last within budget
@@ -344,8 +475,19 @@ def test_a_fault_already_on_is_not_injected_again_and_live_faults_are_capped(sta
     g, node, wire = station
 
     def inject(unit, ftype, now):
-        g.handle([(gcs(lambda m: m.command_long_encode(3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, unit, ftype,
-                                                       0, 0, 0, 0, 0)), GCS)], now)
+        g.handle(
+            [
+                (
+                    gcs(
+                        lambda m: m.command_long_encode(
+                            3, 1, mavlink2.MAV_CMD_INJECT_FAILURE, 0, unit, ftype, 0, 0, 0, 0, 0
+                        )
+                    ),
+                    GCS,
+                )
+            ],
+            now,
+        )
         return _acks(wire)[-1]
 
     for i in range(5):
@@ -367,10 +509,16 @@ def test_every_parameter_is_bounded_as_its_scenario_key_is(write_yaml, base_scen
     from swarm_emu.errors import ScenarioError
     from swarm_emu.scenario import load_scenario
 
-    keys = {"FORM_A": ("control", "a"), "FORM_B": ("control", "b"), "FORM_CHI_X": ("control", "chi_x"),
-            "FORM_CHI_V": ("control", "chi_v"), "LIM_SPEED_MPS": ("limits", "max_speed_mps"),
-            "LIM_RATE_DPS": ("limits", "max_rate_dps"), "LIM_ACCEL_MPS2": ("limits", "max_accel_mps2"),
-            "LIM_PITCH_DEG": ("limits", "max_pitch_deg")}
+    keys = {
+        "FORM_A": ("control", "a"),
+        "FORM_B": ("control", "b"),
+        "FORM_CHI_X": ("control", "chi_x"),
+        "FORM_CHI_V": ("control", "chi_v"),
+        "LIM_SPEED_MPS": ("limits", "max_speed_mps"),
+        "LIM_RATE_DPS": ("limits", "max_rate_dps"),
+        "LIM_ACCEL_MPS2": ("limits", "max_accel_mps2"),
+        "LIM_PITCH_DEG": ("limits", "max_pitch_deg"),
+    }
     assert set(keys) | {"LINK_RANGE_M"} == set(params.BOUNDS)
     for name, (section, key) in keys.items():
         b = params.BOUNDS[name]
@@ -389,27 +537,37 @@ def test_every_parameter_is_bounded_as_its_scenario_key_is(write_yaml, base_scen
 def test_sets_of_one_parameter_in_one_step_are_one_event(station):
     g, node, _ = station
     node.k = 7
-    g.handle([(gcs(lambda m, v=v: m.param_set_encode(3, 1, b"FORM_A", v, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)
-              for v in (0.5, 0.75, 2.0)], 0.0)
+    g.handle(
+        [
+            (gcs(lambda m, v=v: m.param_set_encode(3, 1, b"FORM_A", v, mavlink2.MAV_PARAM_TYPE_REAL32)), GCS)
+            for v in (0.5, 0.75, 2.0)
+        ],
+        0.0,
+    )
     (e,) = [e for e in g.events if e["event"] == "param_set"]
     assert (e["name"], e["value"], e["k"]) == ("FORM_A", 2.0, 7) and node.cfg.gains.a == 2.0
 
 
-def test_the_replay_is_written_only_if_it_loads_and_keeps_the_last_set_of_each_step(tmp_path, write_yaml,
-                                                                                  base_scenario):
+def test_the_replay_is_written_only_if_it_loads_and_keeps_the_last_set_of_each_step(
+    tmp_path, write_yaml, base_scenario
+):
     from swarm_emu.scenario import load_scenario
     from swarm_emu.up.collect import _write_replay
 
     sc = load_scenario(write_yaml(base_scenario))
-    ev = [{"event": "param_set", "vehicle": 2, "name": "FORM_A", "value": v, "k": k, "t": k / 50}
-          for k, v in ((10, 0.5), (10, 0.7), (20, 2.0))]
+    ev = [
+        {"event": "param_set", "vehicle": 2, "name": "FORM_A", "value": v, "k": k, "t": k / 50}
+        for k, v in ((10, 0.5), (10, 0.7), (20, 2.0))
+    ]
     assert _write_replay(sc, tmp_path, ev) == ("scenario-replay.yaml", None)
     replay = load_scenario(tmp_path / "scenario-replay.yaml")
     assert [(p.at_s, p.value) for p in replay.parameters] == [(0.2, 0.7), (0.4, 2.0)]
     from swarm_emu.scenario.spec import MAX_PARAMETER_SETS
 
-    flood = [{"event": "param_set", "vehicle": 2, "name": "FORM_A", "value": 1.0, "k": k, "t": k / 50}
-             for k in range(MAX_PARAMETER_SETS + 1)]
+    flood = [
+        {"event": "param_set", "vehicle": 2, "name": "FORM_A", "value": 1.0, "k": k, "t": k / 50}
+        for k in range(MAX_PARAMETER_SETS + 1)
+    ]
     name, why = _write_replay(sc, tmp_path, flood)
     assert name is None and "do not make a scenario that loads" in why and "parameters" in why
     assert not (tmp_path / "scenario-replay.yaml").exists()

@@ -56,8 +56,9 @@ def test_yaml_nested_a_thousand_deep_is_one_line(tmp_path, capsys):
     assert "deep" not in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("mode,ok", [(0o600, True), (0o400, True), (0o640, False), (0o604, False), (0o660, False),
-                                     (0o610, False)])
+@pytest.mark.parametrize(
+    "mode,ok", [(0o600, True), (0o400, True), (0o640, False), (0o604, False), (0o660, False), (0o610, False)]
+)
 def test_a_key_file_any_other_user_may_touch_is_refused(tmp_path, capsys, mode, ok):
     key = tmp_path / "k.key"
     assert main(["keygen", str(key)]) == 0
@@ -89,14 +90,17 @@ def _run_folder(tmp_path, endpoints: str | None) -> str:
     return str(run)
 
 
-@pytest.mark.parametrize("endpoints,fragment", [
-    ("{not json", "not JSON"),
-    ("[1, 2, 3]", "a JSON list, not the object"),
-    ('{"run": "../x", "router": "tcp/127.0.0.1:7447"}', "is not a run name"),
-    ('{"run": "r", "router": "garbage"}', "is not a Zenoh endpoint"),
-    ('{"run": "r", "router": 7}', "is not a Zenoh endpoint"),
-    (None, "no endpoints.json"),
-])
+@pytest.mark.parametrize(
+    "endpoints,fragment",
+    [
+        ("{not json", "not JSON"),
+        ("[1, 2, 3]", "a JSON list, not the object"),
+        ('{"run": "../x", "router": "tcp/127.0.0.1:7447"}', "is not a run name"),
+        ('{"run": "r", "router": "garbage"}', "is not a Zenoh endpoint"),
+        ('{"run": "r", "router": 7}', "is not a Zenoh endpoint"),
+        (None, "no endpoints.json"),
+    ],
+)
 @pytest.mark.parametrize("command", [["status"], ["inject", "{run}", "stuck", "--vehicles", "1"]])
 def test_inject_and_status_on_a_bad_endpoints_file_are_one_line(tmp_path, capsys, endpoints, fragment, command):
     run = _run_folder(tmp_path, endpoints)
@@ -195,8 +199,11 @@ def test_force_replaces_a_run_folder_and_nothing_else(tmp_path, capsys, monkeypa
     (work / "mine.txt").write_text("keep")
     (work / ".swarm-emu-run").write_text("{}")  # even a folder that looks like a run's
     monkeypatch.chdir(work)
-    for out, why in ((".", "is the current folder"), ("..", "is the current folder or holds it"),
-                     (str(tmp_path), "holds it")):
+    for out, why in (
+        (".", "is the current folder"),
+        ("..", "is the current folder or holds it"),
+        (str(tmp_path), "holds it"),
+    ):
         assert _sim(out, "--force") == 2
         one_line_error(capsys, why)
     monkeypatch.setenv("HOME", str(precious))
@@ -211,8 +218,7 @@ def test_force_never_replaces_the_scenarios_folder_or_follows_a_link(tmp_path, c
     scenario = folder / "s.yaml"
     scenario.write_text((SCENARIOS / "seven.yaml").read_text())
     (folder / ".swarm-emu-run").write_text("{}")
-    assert main(["sim", str(scenario), "--out", str(folder), "-q", "--no-plots", "--duration-s", "0.5",
-                 "--force"]) == 2
+    assert main(["sim", str(scenario), "--out", str(folder), "-q", "--no-plots", "--duration-s", "0.5", "--force"]) == 2
     one_line_error(capsys, "the scenario's folder")
     assert scenario.exists()
     target = tmp_path / "target"
@@ -234,9 +240,21 @@ def test_a_run_folder_is_the_users_alone_unless_asked(tmp_path):
     assert stat.S_IMODE((tmp_path / "b").stat().st_mode) == 0o750
 
 
-@pytest.mark.parametrize("grant,ok", [("3/mavlink", True), ("*/mavlink", True), ("*/rx", True), ("*", False),
-                                      ("**", False), ("clock", False), ("control", False), ("*/status", False),
-                                      ("3/**", False), ("request", False)])
+@pytest.mark.parametrize(
+    "grant,ok",
+    [
+        ("3/mavlink", True),
+        ("*/mavlink", True),
+        ("*/rx", True),
+        ("*", False),
+        ("**", False),
+        ("clock", False),
+        ("control", False),
+        ("*/status", False),
+        ("3/**", False),
+        ("request", False),
+    ],
+)
 def test_only_the_vehicles_frame_keys_may_be_granted_to_outsiders(tmp_path, capsys, grant, ok):
     s = tmp_path / "s.yaml"
     s.write_text((SCENARIOS / "seven.yaml").read_text() + f"access: {{external_publish: ['{grant}']}}\n")

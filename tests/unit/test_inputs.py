@@ -68,16 +68,30 @@ def test_out_at_a_file_or_an_unwritable_place_is_one_line(tmp_path, capsys, wher
     one_line_error(capsys, str(target), fragment)
 
 
-@pytest.mark.parametrize("flag,value", [("--connect", "garbage"), ("--listen", "tcp/127.0.0.1:70000"),
-                                        ("--connect", "tcp/:7447"), ("--listen", "http://127.0.0.1:7447")])
+@pytest.mark.parametrize(
+    "flag,value",
+    [
+        ("--connect", "garbage"),
+        ("--listen", "tcp/127.0.0.1:70000"),
+        ("--connect", "tcp/:7447"),
+        ("--listen", "http://127.0.0.1:7447"),
+    ],
+)
 def test_endpoints_are_checked_before_anything_starts(tmp_path, capsys, flag, value):
     assert main(["up", SEVEN, flag, value, "--out", str(tmp_path / "r"), "-q"]) == 2
     one_line_error(capsys, flag, repr(value), "PROTOCOL/HOST:PORT")
     assert not (tmp_path / "r").exists()
 
 
-@pytest.mark.parametrize("args,fragment", [(["--duration-s", "inf"], "finite"), (["--duration-s", "nan"], "finite"),
-                                           (["--duration-s", "1e9"], "<= 1e+06"), (["--seed", "-1"], ">= 0")])
+@pytest.mark.parametrize(
+    "args,fragment",
+    [
+        (["--duration-s", "inf"], "finite"),
+        (["--duration-s", "nan"], "finite"),
+        (["--duration-s", "1e9"], "<= 1e+06"),
+        (["--seed", "-1"], ">= 0"),
+    ],
+)
 def test_numbers_on_the_command_line_have_the_bounds_of_the_file(tmp_path, capsys, args, fragment):
     assert main(["sim", SEVEN, *args, "--out", str(tmp_path / "r"), "-q"]) == 2
     one_line_error(capsys, args[0], fragment)
@@ -93,29 +107,41 @@ def test_two_vehicles_on_one_offset_is_an_error_unless_wanted(write_yaml, base_s
     b = copy.deepcopy(base_scenario)
     b["formation"] = {"offsets_m": [[0, 0, 0], [5, 0, 0], [10, 0, 0], [5, 0, 0]]}
     assert main(["validate", str(write_yaml(b))]) == 2
-    one_line_error(capsys, "formation.offsets_m[3]", "vehicles 2 and 4 have the same offset",
-                   "allow_shared_offsets")
+    one_line_error(capsys, "formation.offsets_m[3]", "vehicles 2 and 4 have the same offset", "allow_shared_offsets")
     b["formation"]["allow_shared_offsets"] = True
     assert main(["validate", str(write_yaml(b, "ok.yaml"))]) == 0
 
 
-@pytest.mark.parametrize("section,where,fragment", [
-    ({"mavlink": {"gcs": "localhost:14550"}}, "mavlink.gcs", "udpout:HOST:PORT with an IPv4 HOST"),
-    ({"mavlink": {"host": "300.1.1.1"}}, "mavlink.host", "is not an IPv4 address"),
-    ({"mavlink": {"base_port": 65500}}, "mavlink.base_port", "must be <= 65000"),
-    ({"mavlink": {"base_port": 65000}, "vehicles": {"count": 700}}, "mavlink.base_port", "leaves no room"),
-    ({"mavlink": {"via": "127.0.0.1:9"}}, "mavlink.via", "applies only with transport: mavlink"),
-    ({"mavlink": {"fanout": "broadcast"}}, "mavlink.fanout", "valid: unicast, multicast"),
-    ({"signing": {"key_file": "no-such.key"}}, "signing.key_file", "no such file"),
-    ({"parameters": [{"at_s": 1, "vehicle": 9, "name": "FORM_A", "value": 1}]}, "parameters[0].vehicle",
-     "is not a vehicle id"),
-    ({"parameters": [{"at_s": 1, "vehicle": 2, "name": "FORM_Q", "value": 1}]}, "parameters[0].name",
-     "no parameter 'FORM_Q'"),
-    ({"parameters": [{"at_s": 1, "vehicle": 2, "name": "LINK_RANGE_M", "value": -3}]}, "parameters[0].value",
-     "or 0 (unlimited)"),
-])
-def test_the_mavlink_signing_and_parameter_keys_are_checked_like_the_rest(tmp_path, write_yaml, capsys, section,
-                                                                        where, fragment):
+@pytest.mark.parametrize(
+    "section,where,fragment",
+    [
+        ({"mavlink": {"gcs": "localhost:14550"}}, "mavlink.gcs", "udpout:HOST:PORT with an IPv4 HOST"),
+        ({"mavlink": {"host": "300.1.1.1"}}, "mavlink.host", "is not an IPv4 address"),
+        ({"mavlink": {"base_port": 65500}}, "mavlink.base_port", "must be <= 65000"),
+        ({"mavlink": {"base_port": 65000}, "vehicles": {"count": 700}}, "mavlink.base_port", "leaves no room"),
+        ({"mavlink": {"via": "127.0.0.1:9"}}, "mavlink.via", "applies only with transport: mavlink"),
+        ({"mavlink": {"fanout": "broadcast"}}, "mavlink.fanout", "valid: unicast, multicast"),
+        ({"signing": {"key_file": "no-such.key"}}, "signing.key_file", "no such file"),
+        (
+            {"parameters": [{"at_s": 1, "vehicle": 9, "name": "FORM_A", "value": 1}]},
+            "parameters[0].vehicle",
+            "is not a vehicle id",
+        ),
+        (
+            {"parameters": [{"at_s": 1, "vehicle": 2, "name": "FORM_Q", "value": 1}]},
+            "parameters[0].name",
+            "no parameter 'FORM_Q'",
+        ),
+        (
+            {"parameters": [{"at_s": 1, "vehicle": 2, "name": "LINK_RANGE_M", "value": -3}]},
+            "parameters[0].value",
+            "or 0 (unlimited)",
+        ),
+    ],
+)
+def test_the_mavlink_signing_and_parameter_keys_are_checked_like_the_rest(
+    tmp_path, write_yaml, capsys, section, where, fragment
+):
     import yaml
 
     data = yaml.safe_load((SCENARIOS / "seven.yaml").read_text())
@@ -129,12 +155,15 @@ def test_the_mavlink_signing_and_parameter_keys_are_checked_like_the_rest(tmp_pa
     one_line_error(capsys, str(p), where, fragment)
 
 
-@pytest.mark.parametrize("content,mode,fragment", [
-    (b"\x01" * 32, 0o644, "the group or others may use it; chmod 600"),
-    (b"\x01" * 32, 0o640, "mode 0640: the group or others may use it"),
-    (b"\x01" * 31, 0o600, "32 raw bytes or 64 hex digits"),
-    (b"zz" * 32 + b"\n", 0o600, "32 raw bytes or 64 hex digits"),
-])
+@pytest.mark.parametrize(
+    "content,mode,fragment",
+    [
+        (b"\x01" * 32, 0o644, "the group or others may use it; chmod 600"),
+        (b"\x01" * 32, 0o640, "mode 0640: the group or others may use it"),
+        (b"\x01" * 31, 0o600, "32 raw bytes or 64 hex digits"),
+        (b"zz" * 32 + b"\n", 0o600, "32 raw bytes or 64 hex digits"),
+    ],
+)
 def test_a_bad_signing_key_file_is_refused_without_showing_the_key(tmp_path, capsys, content, mode, fragment):
     key = tmp_path / "swarm.key"
     key.write_bytes(content)
@@ -156,8 +185,9 @@ def test_keygen_writes_a_private_key_and_never_overwrites_one(tmp_path, capsys):
     assert key.read_bytes() == first
 
 
-@pytest.mark.parametrize("key,value", [("send_to", "127.0.0.1:99999"), ("send_to", "256.1.1.1:9000"),
-                                       ("truth_to", "127.0.0.1:0")])
+@pytest.mark.parametrize(
+    "key,value", [("send_to", "127.0.0.1:99999"), ("send_to", "256.1.1.1:9000"), ("truth_to", "127.0.0.1:0")]
+)
 def test_a_comms_stacks_addresses_are_checked_as_every_address_is(tmp_path, capsys, key, value):
     """One address type (scenario/_base.py): `send_to: 127.0.0.1:99999` once loaded, then failed in every vehicle."""
     import yaml

@@ -16,8 +16,14 @@ from vehicle.wire import from_wire_reference, to_wire_reference
 def states():
     rng = np.random.default_rng(11)
     n = 400
-    eta = np.column_stack([rng.uniform(-300, 300, (n, 3)), rng.uniform(-3.1, 3.1, n), rng.uniform(-1.4, 1.4, n),
-                           rng.uniform(-3.1, 3.1, n)])
+    eta = np.column_stack(
+        [
+            rng.uniform(-300, 300, (n, 3)),
+            rng.uniform(-3.1, 3.1, n),
+            rng.uniform(-1.4, 1.4, n),
+            rng.uniform(-3.1, 3.1, n),
+        ]
+    )
     return eta, rng.normal(size=(n, 6)), rng
 
 
@@ -63,8 +69,9 @@ def test_step_kernel_matches_the_numpy_integrator(states):
     u = rng.normal(size=eta.shape) * 3
     for lim in (Limits(), Limits(max_speed_mps=1.0, max_rate_rad_s=0.2, max_accel_mps2=0.5, max_pitch_rad=1.0)):
         ref = step(eta, eta_dot, u, 0.05, lim)
-        got = K.step_k(eta, eta_dot, u, 0.05, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2,
-                       lim.max_pitch_rad)
+        got = K.step_k(
+            eta, eta_dot, u, 0.05, lim.max_speed_mps, lim.max_rate_rad_s, lim.max_accel_mps2, lim.max_pitch_rad
+        )
         np.testing.assert_allclose(got[0], ref[0], rtol=0, atol=1e-14)
         np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-14)
 
@@ -75,7 +82,7 @@ def test_one_vehicle_gives_the_same_bits_as_many(states):
     u = rng.normal(size=eta.shape)
     ne, nv = K.step_k(eta, eta_dot, u, 0.02, 2.0, 0.5, math.inf, 1.4)
     for i in range(0, len(eta), 7):
-        a, b = K.wire_view_k(eta[i:i + 1], eta_dot[i:i + 1])
+        a, b = K.wire_view_k(eta[i : i + 1], eta_dot[i : i + 1])
         assert np.array_equal(a[0], ew[i]) and np.array_equal(b[0], edw[i])
-        c, d = K.step_k(eta[i:i + 1], eta_dot[i:i + 1], u[i:i + 1], 0.02, 2.0, 0.5, math.inf, 1.4)
+        c, d = K.step_k(eta[i : i + 1], eta_dot[i : i + 1], u[i : i + 1], 0.02, 2.0, 0.5, math.inf, 1.4)
         assert np.array_equal(c[0], ne[i]) and np.array_equal(d[0], nv[i])

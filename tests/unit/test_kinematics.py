@@ -55,16 +55,22 @@ def test_paper_tvi_twi_are_fossen_with_ocr_mixed_angle_names():
     phi, theta, psi = 0.4, -0.3, 2.0
     a, b, g = theta, psi, phi
     ca, sa, cb, sb, cg, sg = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(g), math.sin(g)
-    t_vi = np.array([
-        [cb * ca, -sb * cg + cb * sg * sa, sb * sg + cb * cg * sa],
-        [sb * ca, cb * cg + sb * sg * sa, -cb * sg + sb * cg * sa],
-        [-sa, sg * ca, cg * ca],
-    ])
+    t_vi = np.array(
+        [
+            [cb * ca, -sb * cg + cb * sg * sa, sb * sg + cb * cg * sa],
+            [sb * ca, cb * cg + sb * sg * sa, -cb * sg + sb * cg * sa],
+            [-sa, sg * ca, cg * ca],
+        ]
+    )
     np.testing.assert_allclose(rzyx(phi, theta, psi), t_vi, atol=1e-14)
     b, g = theta, phi
-    t_wi = np.array([[1, math.tan(b) * math.sin(g), math.tan(b) * math.cos(g)],
-                     [0, math.cos(g), -math.sin(g)],
-                     [0, math.sin(g) / math.cos(b), math.cos(g) / math.cos(b)]])
+    t_wi = np.array(
+        [
+            [1, math.tan(b) * math.sin(g), math.tan(b) * math.cos(g)],
+            [0, math.cos(g), -math.sin(g)],
+            [0, math.sin(g) / math.cos(b), math.cos(g) / math.cos(b)],
+        ]
+    )
     np.testing.assert_allclose(t_theta(phi, theta), t_wi, atol=1e-14)
 
 

@@ -40,8 +40,9 @@ def test_gilbert_elliott_burst_length_and_stationary_loss():
     assert abs(bursts.mean() - 1 / r) < 0.1 / r  # bad-state sojourn is geometric with mean 1/r
 
 
-@pytest.mark.parametrize("dist,std", [("uniform", 1 / math.sqrt(3)), ("normal", 1.0), ("pareto", 1.0),
-                                      ("paretonormal", 1.0)])
+@pytest.mark.parametrize(
+    "dist,std", [("uniform", 1 / math.sqrt(3)), ("normal", 1.0), ("pareto", 1.0), ("paretonormal", 1.0)]
+)
 def test_jitter_moments(dist, std):
     u = np.random.default_rng(3).random((200000, 3))
     x = np.array([jitter(a, b, c, 10.0, dist) for a, b, c in u])
@@ -52,8 +53,7 @@ def test_jitter_moments(dist, std):
 
 
 def test_delay_is_base_plus_distance_over_sound_speed_plus_serialization_exactly():
-    prm = LinkParams(delay=Delay(base_ms=10.0, sound_speed_mps=1500.0), bit_rate_bps=1000.0,
-                     queue_frames=16)
+    prm = LinkParams(delay=Delay(base_ms=10.0, sound_speed_mps=1500.0), bit_rate_bps=1000.0, queue_frames=16)
     d = run_pair(prm, 1, dist_m=300.0)[0]
     assert d.delivered and d.delay_s == pytest.approx(0.010 + 300.0 / 1500.0 + 245 * 8 / 1000.0, abs=1e-12)
 
@@ -79,8 +79,10 @@ def test_no_frame_is_delivered_beyond_range():
 
 
 def test_per_pair_streams_do_not_depend_on_other_traffic():
-    spec = LinkSpec(default=LinkParams(loss=Loss(model="bernoulli", p=0.3), delay=Delay(jitter_ms=5, distribution="uniform")),
-                    seed=9)
+    spec = LinkSpec(
+        default=LinkParams(loss=Loss(model="bernoulli", p=0.3), delay=Delay(jitter_ms=5, distribution="uniform")),
+        seed=9,
+    )
     alone, busy = LinkReceiver(spec, 3), LinkReceiver(spec, 3)
     a = [alone.decide(1, k, k * 0.02, 245, (5, 0, 0), ORIGIN) for k in range(300)]
     b = []
@@ -97,8 +99,6 @@ def test_overrides_are_directed():
     assert spec.params(1, 2).range_m == 5.0 and spec.params(2, 1).range_m == 30.0
     assert LinkReceiver(spec, 2).decide(1, 0, 0.0, 245, (10, 0, 0), ORIGIN).reason == "out_of_range"
     assert LinkReceiver(spec, 1).decide(2, 0, 0.0, 245, (10, 0, 0), ORIGIN).reason == "delivered"
-
-
 
 
 def test_lossy_scenario_is_deterministic_and_logs_every_decision(tmp_path):
@@ -144,16 +144,19 @@ def test_acoustic_scenario_converges_and_reports_the_perfect_link_baseline(tmp_p
         assert (out / name).stat().st_size > 0
 
 
-@pytest.mark.parametrize("link,fragments", [
-    ({"delay": {"base_ms": -5}}, ["link.delay.base_ms", "-5", ">= 0"]),
-    ({"loss": {"model": "bernoulli", "p": 1.5}}, ["link.loss.p", "1.5", "<= 1"]),
-    ({"loss": {"model": "gilbert"}}, ["link.loss.model", "gilbert-elliott"]),
-    ({"loss": {"model": "bernoulli"}}, ["link.loss.p", "required"]),
-    ({"delay": {"jitter_ms": 1, "distribution": "gauss"}}, ["link.delay.distribution", "normal"]),
-    ({"pairs": [{"src": 9, "range_m": 3}]}, ["link.pairs[0].src", "1..4"]),
-    ({"bit_rate_bps": 0}, ["link.bit_rate_bps", "> 0"]),
-    ({"tx_rate_hz": 500}, ["link.tx_rate_hz", "<= rate_hz"]),
-])
+@pytest.mark.parametrize(
+    "link,fragments",
+    [
+        ({"delay": {"base_ms": -5}}, ["link.delay.base_ms", "-5", ">= 0"]),
+        ({"loss": {"model": "bernoulli", "p": 1.5}}, ["link.loss.p", "1.5", "<= 1"]),
+        ({"loss": {"model": "gilbert"}}, ["link.loss.model", "gilbert-elliott"]),
+        ({"loss": {"model": "bernoulli"}}, ["link.loss.p", "required"]),
+        ({"delay": {"jitter_ms": 1, "distribution": "gauss"}}, ["link.delay.distribution", "normal"]),
+        ({"pairs": [{"src": 9, "range_m": 3}]}, ["link.pairs[0].src", "1..4"]),
+        ({"bit_rate_bps": 0}, ["link.bit_rate_bps", "> 0"]),
+        ({"tx_rate_hz": 500}, ["link.tx_rate_hz", "<= rate_hz"]),
+    ],
+)
 def test_invalid_link_parameters_get_clear_errors(write_yaml, base_scenario, link, fragments):
     base_scenario["link"].update(link)
     with pytest.raises(ScenarioError) as e:

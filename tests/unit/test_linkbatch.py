@@ -18,32 +18,56 @@ ALL = frozenset((a, b) for a in IDS for b in IDS if a != b)
 
 SPECS = {
     "ideal": LinkSpec(),
-    "bernoulli-normal": LinkSpec(default=LinkParams(range_m=40, delay=Delay(30, 5, "normal"), loss=Loss("bernoulli", p=0.2)),
-                                 seed=3),
-    "gilbert-pareto": LinkSpec(default=LinkParams(range_m=35, delay=Delay(10, 8, "pareto"),
-                                                  loss=Loss("gilbert-elliott", p=0.1, r=0.3, loss_bad=0.9, loss_good=0.02)),
-                               seed=4),
-    "ramp-acoustic-paretonormal": LinkSpec(default=LinkParams(
-        range_m=45, delay=Delay(5, 3, "paretonormal", sound_speed_mps=1500), loss=Loss("range", loss_start_m=10,
-                                                                                        loss_at_range=0.6)), seed=5),
-    "modem-uniform": LinkSpec(default=LinkParams(range_m=60, delay=Delay(2, 1, "uniform"), bit_rate_bps=9600,
-                                                 queue_frames=1), seed=6),
-    "overrides": LinkSpec(default=LinkParams(range_m=50, delay=Delay(20, 2, "normal")),
-                          overrides=(Override(frozenset({1, 2}), None, LinkParams(range_m=20, loss=Loss("bernoulli", p=0.5))),
-                                     Override(None, frozenset({4}), LinkParams(
-                                         range_m=70, delay=Delay(1, 0), bit_rate_bps=20000, queue_frames=0)),
-                                     Override(frozenset({3}), frozenset({5}), LinkParams(delay=Delay(3, 9, "pareto")))),
-                          seed=7),
-    "faults": LinkSpec(default=LinkParams(range_m=55, delay=Delay(15, 4, "normal"),
-                                          loss=Loss("gilbert-elliott", p=0.05, r=0.5, loss_bad=1.0, loss_good=0.0)),
-                       seed=8,
-                       faults=(LinkFault("delay_spike", 0.5, 1.5, ALL, extra_delay_ms=200),
-                               LinkFault("loss_burst", 1.0, 2.0, frozenset({(1, 2), (2, 1), (3, 4)}), loss=0.7),
-                               LinkFault("reorder", 0.2, 3.0, ALL, loss=0.3, extra_delay_ms=40),
-                               LinkFault("duplicate", 0.0, 3.0, ALL, loss=0.25, extra_delay_ms=7),
-                               LinkFault("partition", 2.0, 2.5, frozenset({(1, 5), (5, 1), (2, 6)})),
-                               LinkFault("one_way", 2.2, 2.8, frozenset({(3, 1)})),
-                               LinkFault("blackout", 2.7, 2.9, frozenset((a, 6) for a in IDS)))),
+    "bernoulli-normal": LinkSpec(
+        default=LinkParams(range_m=40, delay=Delay(30, 5, "normal"), loss=Loss("bernoulli", p=0.2)), seed=3
+    ),
+    "gilbert-pareto": LinkSpec(
+        default=LinkParams(
+            range_m=35,
+            delay=Delay(10, 8, "pareto"),
+            loss=Loss("gilbert-elliott", p=0.1, r=0.3, loss_bad=0.9, loss_good=0.02),
+        ),
+        seed=4,
+    ),
+    "ramp-acoustic-paretonormal": LinkSpec(
+        default=LinkParams(
+            range_m=45,
+            delay=Delay(5, 3, "paretonormal", sound_speed_mps=1500),
+            loss=Loss("range", loss_start_m=10, loss_at_range=0.6),
+        ),
+        seed=5,
+    ),
+    "modem-uniform": LinkSpec(
+        default=LinkParams(range_m=60, delay=Delay(2, 1, "uniform"), bit_rate_bps=9600, queue_frames=1), seed=6
+    ),
+    "overrides": LinkSpec(
+        default=LinkParams(range_m=50, delay=Delay(20, 2, "normal")),
+        overrides=(
+            Override(frozenset({1, 2}), None, LinkParams(range_m=20, loss=Loss("bernoulli", p=0.5))),
+            Override(
+                None, frozenset({4}), LinkParams(range_m=70, delay=Delay(1, 0), bit_rate_bps=20000, queue_frames=0)
+            ),
+            Override(frozenset({3}), frozenset({5}), LinkParams(delay=Delay(3, 9, "pareto"))),
+        ),
+        seed=7,
+    ),
+    "faults": LinkSpec(
+        default=LinkParams(
+            range_m=55,
+            delay=Delay(15, 4, "normal"),
+            loss=Loss("gilbert-elliott", p=0.05, r=0.5, loss_bad=1.0, loss_good=0.0),
+        ),
+        seed=8,
+        faults=(
+            LinkFault("delay_spike", 0.5, 1.5, ALL, extra_delay_ms=200),
+            LinkFault("loss_burst", 1.0, 2.0, frozenset({(1, 2), (2, 1), (3, 4)}), loss=0.7),
+            LinkFault("reorder", 0.2, 3.0, ALL, loss=0.3, extra_delay_ms=40),
+            LinkFault("duplicate", 0.0, 3.0, ALL, loss=0.25, extra_delay_ms=7),
+            LinkFault("partition", 2.0, 2.5, frozenset({(1, 5), (5, 1), (2, 6)})),
+            LinkFault("one_way", 2.2, 2.8, frozenset({(3, 1)})),
+            LinkFault("blackout", 2.7, 2.9, frozenset((a, 6) for a in IDS)),
+        ),
+    ),
 }
 
 
@@ -75,15 +99,21 @@ def test_fates_and_delays_are_link_receivers_bit_for_bit(name):
                 seen.add(want.reason)
                 n += 1
     assert n == 400 * len(IDS) * (len(IDS) - 1)
-    expect = {"ideal": {"delivered"}, "bernoulli-normal": {"delivered", "lost", "out_of_range"},
-              "modem-uniform": {"delivered", "queue_full"},
-              "faults": {"delivered", "lost", "loss_burst", "partition", "one_way", "blackout", "out_of_range"}}
+    expect = {
+        "ideal": {"delivered"},
+        "bernoulli-normal": {"delivered", "lost", "out_of_range"},
+        "modem-uniform": {"delivered", "queue_full"},
+        "faults": {"delivered", "lost", "loss_burst", "partition", "one_way", "blackout", "out_of_range"},
+    }
     assert expect.get(name, {"delivered"}) <= seen, seen  # the cases the spec is there for did come up
 
 
 def test_unknown_pairs_of_a_fault_are_ignored_and_every_receiver_subset_works():
-    spec = LinkSpec(default=LinkParams(range_m=100, delay=Delay(10, 2, "normal")), seed=2,
-                    faults=(LinkFault("partition", 0.0, 1.0, frozenset({(1, 99), (99, 2), (1, 3)})),))
+    spec = LinkSpec(
+        default=LinkParams(range_m=100, delay=Delay(10, 2, "normal")),
+        seed=2,
+        faults=(LinkFault("partition", 0.0, 1.0, frozenset({(1, 99), (99, 2), (1, 3)})),),
+    )
     table, ref = LinkTable(spec, IDS), {d: LinkReceiver(spec, d) for d in IDS}
     p = np.zeros((len(IDS), 3))
     for k in range(100):

@@ -56,16 +56,25 @@ def test_lockstep_loops_on_threads_equal_the_simulator(name):
     for i in range(sc.count):
         cfg = dataclasses.replace(node_config(sc, i + 1, "lockstep"), steps=steps)
         rec = _ListRecorder()
-        loops.append(VehicleLoop(Node(cfg, eta0[i], eta_dot0[i]), bus.transport(), keys, rec, rate_hz=sc.rate_hz,
-                                 clock="lockstep", status_every_s=60.0))
+        loops.append(
+            VehicleLoop(
+                Node(cfg, eta0[i], eta_dot0[i]),
+                bus.transport(),
+                keys,
+                rec,
+                rate_hz=sc.rate_hz,
+                clock="lockstep",
+                status_every_s=60.0,
+            )
+        )
         recs.append(rec)
     finals = [None] * sc.count
-    threads = [threading.Thread(target=lambda i=i: finals.__setitem__(i, loops[i].run()), daemon=True)
-               for i in range(sc.count)]
+    threads = [
+        threading.Thread(target=lambda i=i: finals.__setitem__(i, loops[i].run()), daemon=True) for i in range(sc.count)
+    ]
     for t in threads:
         t.start()
-    bus.transport().put(keys.clock, json.dumps({"until": steps,
-                                                "roster": list(range(1, sc.count + 1))}).encode())
+    bus.transport().put(keys.clock, json.dumps({"until": steps, "roster": list(range(1, sc.count + 1))}).encode())
     for t in threads:
         t.join(timeout=120)
     assert all(f is not None and f["steps"] == steps for f in finals)
@@ -73,9 +82,9 @@ def test_lockstep_loops_on_threads_equal_the_simulator(name):
     for i, rec in enumerate(recs):
         rows = np.array(rec.rows)
         assert rows.shape == (steps + 1, 13)  # every step, and the state after the last
-        assert np.array_equal(rows[:, 0], sim.t[:steps + 1])
-        assert np.array_equal(rows[:, 1:7], sim.eta[:steps + 1, i]), f"vehicle {i + 1}"
-        assert np.array_equal(rows[:, 7:13], sim.eta_dot[:steps + 1, i])
+        assert np.array_equal(rows[:, 0], sim.t[: steps + 1])
+        assert np.array_equal(rows[:, 1:7], sim.eta[: steps + 1, i]), f"vehicle {i + 1}"
+        assert np.array_equal(rows[:, 7:13], sim.eta_dot[: steps + 1, i])
 
 
 def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
@@ -97,9 +106,18 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
         sent.extend((now, item.time_usec) for item in dec.decode(data) if isinstance(item, Heard))
 
     bus.transport().subscribe(keys.all_frames, spy)
-    loops = [VehicleLoop(Node(dataclasses.replace(node_config(sc, i + 1, "realtime"), steps=steps), eta0[i],
-                              eta_dot0[i]), bus.transport(), keys, _ListRecorder(), rate_hz=sc.rate_hz,
-                         clock="realtime", status_every_s=60.0) for i in range(n)]
+    loops = [
+        VehicleLoop(
+            Node(dataclasses.replace(node_config(sc, i + 1, "realtime"), steps=steps), eta0[i], eta_dot0[i]),
+            bus.transport(),
+            keys,
+            _ListRecorder(),
+            rate_hz=sc.rate_hz,
+            clock="realtime",
+            status_every_s=60.0,
+        )
+        for i in range(n)
+    ]
     ended = {}
 
     def run(lp):
@@ -109,8 +127,9 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
     threads = [threading.Thread(target=run, args=(lp,), daemon=True) for lp in loops]
     for t in threads:
         t.start()
-    bus.transport().put(keys.clock, json.dumps({"start_wall": time.time() + 0.3,
-                                                "roster": list(range(1, n + 1))}).encode())
+    bus.transport().put(
+        keys.clock, json.dumps({"start_wall": time.time() + 0.3, "roster": list(range(1, n + 1))}).encode()
+    )
     for t in threads:
         t.join(timeout=60)
     origin = loops[0].strategy.origin  # the same for all: one start_wall
@@ -122,15 +141,23 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
     assert early >= 0.9 * len(later), f"{early} of {len(later)} frames out before their sample time"
 
 
-@pytest.mark.parametrize("clock,own,other", [("lockstep", {"until": 5}, {"start_wall": 1e9}),
-                                             ("realtime", {"start_wall": 1e9}, {"until": 5})])
+@pytest.mark.parametrize(
+    "clock,own,other",
+    [("lockstep", {"until": 5}, {"start_wall": 1e9}), ("realtime", {"start_wall": 1e9}, {"until": 5})],
+)
 def test_a_loop_starts_on_its_own_clocks_message_only(clock, own, other):
     """The clock is decided once, from the configuration: a start message of the other clock (a stray,
     or a forged one) does not start, nor switch, the loop."""
     sc = load_scenario(SCENARIOS / "seven.yaml")
     eta0, eta_dot0 = initial_states(sc)
-    loop = VehicleLoop(Node(node_config(sc, 1, clock), eta0[0], eta_dot0[0]), InMemoryBus().transport(),
-                       Keys(sc.name), _ListRecorder(), rate_hz=sc.rate_hz, clock=clock)
+    loop = VehicleLoop(
+        Node(node_config(sc, 1, clock), eta0[0], eta_dot0[0]),
+        InMemoryBus().transport(),
+        Keys(sc.name),
+        _ListRecorder(),
+        rate_hz=sc.rate_hz,
+        clock=clock,
+    )
     assert loop.clock == clock and type(loop.strategy).__name__.lower() == clock
     loop._on_clock(json.dumps(other).encode())
     assert not loop.strategy.started()
@@ -142,5 +169,11 @@ def test_an_unknown_clock_is_refused():
     sc = load_scenario(SCENARIOS / "seven.yaml")
     eta0, eta_dot0 = initial_states(sc)
     with pytest.raises(ValueError, match="sometimes"):
-        VehicleLoop(Node(node_config(sc, 1), eta0[0], eta_dot0[0]), InMemoryBus().transport(), Keys(sc.name),
-                    _ListRecorder(), rate_hz=sc.rate_hz, clock="sometimes")
+        VehicleLoop(
+            Node(node_config(sc, 1), eta0[0], eta_dot0[0]),
+            InMemoryBus().transport(),
+            Keys(sc.name),
+            _ListRecorder(),
+            rate_hz=sc.rate_hz,
+            clock="sometimes",
+        )

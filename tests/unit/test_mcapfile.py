@@ -119,8 +119,9 @@ def test_a_lossy_link_s_shares_are_in_the_file_and_export_writes_the_same_file_a
 
 def test_no_mcap_writes_none_and_export_of_a_folder_that_is_not_a_run_is_one_line(tmp_path, capsys):
     out = tmp_path / "sim"
-    assert main(["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "1", "--out", str(out), "-q", "--no-plots",
-                 "--no-mcap"]) == exit_of(out)
+    assert main(
+        ["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "1", "--out", str(out), "-q", "--no-plots", "--no-mcap"]
+    ) == exit_of(out)
     assert (out / "trajectory.csv").exists() and not (out / MCAP_FILE).exists()
     assert main(["export", str(tmp_path)]) == 2
     err = capsys.readouterr().err
@@ -157,6 +158,7 @@ def test_the_shipped_foxglove_layout_names_only_topics_and_fields_a_run_has(seve
         else:
             walk(node["first"])
             walk(node["second"])
+
     walk(layout["layout"])
     assert panels == set(cfg)
 
@@ -181,8 +183,9 @@ def test_a_failed_mcap_costs_the_run_nothing_and_says_so(tmp_path, monkeypatch, 
 
     monkeypatch.setattr(mcapfile, "write_mcap", broken)
     out = tmp_path / "sim"
-    assert main(["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "1", "--out", str(out), "-q",
-                 "--no-plots"]) == exit_of(out)
+    assert main(
+        ["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "1", "--out", str(out), "-q", "--no-plots"]
+    ) == exit_of(out)
     assert (out / "summary.json").exists() and not (out / MCAP_FILE).exists()
     assert "warning: run.mcap not written (ValueError: a bug of the writer)" in capsys.readouterr().err
     failed = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if "mcap_failed" in x]

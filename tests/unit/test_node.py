@@ -109,8 +109,9 @@ def test_batch_receive_equals_one_frame_at_a_time():
 def test_age_of_information_tallies_every_state_used():
     sc = load_scenario(SCENARIOS / "line-five.yaml")
     eta0, eta_dot0 = initial_states(sc)
-    nodes = [Node(dataclasses.replace(node_config(sc, v), stale_s=1.0), eta0[v - 1], eta_dot0[v - 1])
-             for v in range(1, 4)]
+    nodes = [
+        Node(dataclasses.replace(node_config(sc, v), stale_s=1.0), eta0[v - 1], eta_dot0[v - 1]) for v in range(1, 4)
+    ]
     me = nodes[0]
     ages = {2: [], 3: []}
     for k in range(30):
@@ -156,7 +157,7 @@ def test_held_frames_outgrow_their_buffers_count_down_missing_and_are_forgotten(
             s.k += 1
     assert me.rejected == {} and me.held.n == len(early) * ahead
     me.forget(2)
-    assert me.held.n == (len(early) - 1) * ahead and me.slot_of[2] not in set(me.held.slot[:me.held.n].tolist())
+    assert me.held.n == (len(early) - 1) * ahead and me.slot_of[2] not in set(me.held.slot[: me.held.n].tolist())
     me.receive_batch([senders[-1].frame()], [20])
     assert me.missing == 0
     me.step()

@@ -84,8 +84,9 @@ def test_the_load_line_says_when_the_swarm_offers_more_than_the_line_carries():
     assert load_line(7, 50.0, 245, bytes_per_s(57600), tx_rate_hz=0.5) is None
 
 
-@pytest.mark.parametrize("kw", [{"bytes_per_s": 0}, {"bytes_per_s": 10, "queue_frames": 0},
-                                {"bytes_per_s": 10, "tx_rate_hz": -1}])
+@pytest.mark.parametrize(
+    "kw", [{"bytes_per_s": 0}, {"bytes_per_s": 10, "queue_frames": 0}, {"bytes_per_s": 10, "tx_rate_hz": -1}]
+)
 def test_bad_settings_are_refused(kw):
     with pytest.raises(ValueError):
         Pacer(**kw)

@@ -15,8 +15,9 @@ from vehicle.clock import LOCKSTEP_TLOG_EPOCH_UNIX_S
 
 def test_a_rosbag2_of_a_run_holds_odometry_and_tf_equal_to_the_trajectory(tmp_path, capsys):
     out = tmp_path / "sim"
-    assert main(["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "4", "--out", str(out), "-q", "--no-plots",
-                 "--no-mcap"]) == exit_of(out)
+    assert main(
+        ["sim", str(SCENARIOS / "seven.yaml"), "--duration-s", "4", "--out", str(out), "-q", "--no-plots", "--no-mcap"]
+    ) == exit_of(out)
     assert main(["export", str(out), "--rosbag2"]) == 0
     assert not (out / "run.mcap").exists()  # (only the format asked for)
     t, ids, eta, eta_dot = read_trajectory(out / "trajectory.csv")
@@ -52,7 +53,11 @@ def test_body_twist_turns_ned_rates_into_the_body_frame():
     assert np.allclose(np.einsum("kij,kj->ki", R, v), eta_dot[:, :3])  # back to NED
     # the Euler rates from the body rates (Fossen 2.29): T(Theta) w
     phi, th = eta[:, 3], eta[:, 4]
-    back = np.column_stack([w[:, 0] + np.tan(th) * (np.sin(phi) * w[:, 1] + np.cos(phi) * w[:, 2]),
-                            np.cos(phi) * w[:, 1] - np.sin(phi) * w[:, 2],
-                            (np.sin(phi) * w[:, 1] + np.cos(phi) * w[:, 2]) / np.cos(th)])
+    back = np.column_stack(
+        [
+            w[:, 0] + np.tan(th) * (np.sin(phi) * w[:, 1] + np.cos(phi) * w[:, 2]),
+            np.cos(phi) * w[:, 1] - np.sin(phi) * w[:, 2],
+            (np.sin(phi) * w[:, 1] + np.cos(phi) * w[:, 2]) / np.cos(th),
+        ]
+    )
     assert np.allclose(back, eta_dot[:, 3:])

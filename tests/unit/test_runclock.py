@@ -106,8 +106,10 @@ def test_real_time_faults_are_due_at_their_steps_wall_clock_time():
     due, walls = rc.due(SC, faults, clock, lambda live: 0, [1, 2])
     assert due == [100] and walls == start
     assert rc.due(SC, faults, clock, lambda live: 0, [1, 2]) is None
-    assert rc.after_faults(SC, faults, clock, [2], lambda: pytest.fail("real time waits for no one")) == \
-        {"start_wall": start, "roster": [2]}
+    assert rc.after_faults(SC, faults, clock, [2], lambda: pytest.fail("real time waits for no one")) == {
+        "start_wall": start,
+        "roster": [2],
+    }
     assert rc.join(clock) == {"start_wall": start}
     assert 0.0 <= rc.nap_s(0.1, faults, clock) <= 0.1 and rc.nap_s(0.1, None, clock) == 0.1
 
@@ -118,9 +120,16 @@ def test_live_link_faults_and_radio_off_are_refused_in_lockstep_with_what_to_do_
 
     path = Path(__file__).resolve().parents[2] / "scenarios" / "seven-lossy-ramp.yaml"
     sc = with_overrides(load_scenario(path), "the test", clock="lockstep")
-    with pytest.raises(ValueError, match=r"a live partition needs clock: realtime \(in lockstep the vehicles run "
-                                         r"ahead of any step the orchestrator could name"):
-        control._check(sc, {"op": "inject", "fault": {"type": "partition", "groups": [[1, 2], [3, 4, 5, 6, 7]]}},
-                       [1, 2, 3, 4, 5, 6, 7], None)
+    with pytest.raises(
+        ValueError,
+        match=r"a live partition needs clock: realtime \(in lockstep the vehicles run "
+        r"ahead of any step the orchestrator could name",
+    ):
+        control._check(
+            sc,
+            {"op": "inject", "fault": {"type": "partition", "groups": [[1, 2], [3, 4, 5, 6, 7]]}},
+            [1, 2, 3, 4, 5, 6, 7],
+            None,
+        )
     with pytest.raises(ValueError, match="radio_off needs clock: realtime"):
         control._check(sc, {"op": "inject", "fault": {"type": "radio_off", "vehicles": [1]}}, [1, 2], None)

@@ -36,36 +36,71 @@ H_S = 0.02
 def random_params(rng: np.random.Generator) -> LinkParams:
     model = rng.choice(["none", "bernoulli", "gilbert-elliott", "range"])
     range_m = float(rng.uniform(15, 60))
-    loss = {"none": lambda: Loss(),
-            "bernoulli": lambda: Loss("bernoulli", p=float(rng.uniform(0, 0.6))),
-            "gilbert-elliott": lambda: Loss("gilbert-elliott", p=float(rng.uniform(0, 0.3)), r=float(rng.uniform(0.1, 1)),
-                                            loss_bad=float(rng.uniform(0.5, 1)), loss_good=float(rng.uniform(0, 0.1))),
-            "range": lambda: Loss("range", loss_start_m=range_m / 3, loss_at_range=float(rng.uniform(0.2, 1)))}[model]()
+    loss = {
+        "none": lambda: Loss(),
+        "bernoulli": lambda: Loss("bernoulli", p=float(rng.uniform(0, 0.6))),
+        "gilbert-elliott": lambda: Loss(
+            "gilbert-elliott",
+            p=float(rng.uniform(0, 0.3)),
+            r=float(rng.uniform(0.1, 1)),
+            loss_bad=float(rng.uniform(0.5, 1)),
+            loss_good=float(rng.uniform(0, 0.1)),
+        ),
+        "range": lambda: Loss("range", loss_start_m=range_m / 3, loss_at_range=float(rng.uniform(0.2, 1))),
+    }[model]()
     jitter = float(rng.choice([0.0, rng.uniform(0.5, 15)]))
-    delay = Delay(float(rng.uniform(0, 60)), jitter, str(rng.choice(JITTER_DISTRIBUTIONS)) if jitter else None,
-                  1500.0 if rng.random() < 0.3 else None)
+    delay = Delay(
+        float(rng.uniform(0, 60)),
+        jitter,
+        str(rng.choice(JITTER_DISTRIBUTIONS)) if jitter else None,
+        1500.0 if rng.random() < 0.3 else None,
+    )
     modem = rng.random() < 0.35
-    return LinkParams(range_m=range_m, delay=delay, loss=loss, bit_rate_bps=float(rng.uniform(4000, 40000)) if modem else None,
-                      queue_frames=int(rng.integers(0, 4)) if modem else None)
+    return LinkParams(
+        range_m=range_m,
+        delay=delay,
+        loss=loss,
+        bit_rate_bps=float(rng.uniform(4000, 40000)) if modem else None,
+        queue_frames=int(rng.integers(0, 4)) if modem else None,
+    )
 
 
 def random_spec(seed: int) -> LinkSpec:
     rng = np.random.default_rng(seed)
     pairs = [(a, b) for a in IDS for b in IDS if a != b]
-    overrides = tuple(Override(frozenset(rng.choice(IDS, 2, replace=False).tolist()), None, random_params(rng))
-                      for _ in range(int(rng.integers(0, 3))))
+    overrides = tuple(
+        Override(frozenset(rng.choice(IDS, 2, replace=False).tolist()), None, random_params(rng))
+        for _ in range(int(rng.integers(0, 3)))
+    )
     faults = []
     for _ in range(int(rng.integers(0, 5))):
         t0 = float(rng.uniform(0, 3))
         hit = frozenset(pairs[i] for i in rng.choice(len(pairs), int(rng.integers(1, len(pairs))), replace=False))
-        faults.append(LinkFault(str(rng.choice(FAULT_KINDS)), t0, t0 + float(rng.uniform(0.1, 2)), hit,
-                                loss=float(rng.uniform(0.1, 1)), extra_delay_ms=float(rng.uniform(1, 300))))
+        faults.append(
+            LinkFault(
+                str(rng.choice(FAULT_KINDS)),
+                t0,
+                t0 + float(rng.uniform(0.1, 2)),
+                hit,
+                loss=float(rng.uniform(0.1, 1)),
+                extra_delay_ms=float(rng.uniform(1, 300)),
+            )
+        )
     return LinkSpec(default=random_params(rng), overrides=overrides, seed=seed, faults=tuple(faults))
 
 
 def nodes(spec: LinkSpec, dst: int, path: str) -> Node:
-    cfg = NodeConfig(vid=dst, h_s=H_S, steps=10_000, offsets_m={v: (0.0, 0.0, 0.0) for v in IDS}, gains=Gains(1.0, 1.0, 0.3, 0.3),
-                     limits=Limits(), link=spec, link_path=path, stale_s=10.0)
+    cfg = NodeConfig(
+        vid=dst,
+        h_s=H_S,
+        steps=10_000,
+        offsets_m={v: (0.0, 0.0, 0.0) for v in IDS},
+        gains=Gains(1.0, 1.0, 0.3, 0.3),
+        limits=Limits(),
+        link=spec,
+        link_path=path,
+        stale_s=10.0,
+    )
     return Node(cfg, np.zeros(6), np.zeros(6))
 
 
@@ -117,10 +152,15 @@ def test_a_vehicles_compiled_link_path_is_the_references_bit_for_bit(name):
     rec, seen, node = drive(SPECS[name], dst=5, seed=sum(map(ord, name)))  # (5: the partition cuts 1 -> 5)
     assert len(rec) > 500
     books = node.accounting()
-    assert all(row["admitted"] == sum(v for f, v in row.items() if f not in ("admitted", "duplicate"))
-               for row in books.values())
-    want = {"faults": {"delivered", "lost", "partition"}, "modem-uniform": {"delivered", "queue_full"},
-            "bernoulli-normal": {"delivered", "lost", "out_of_range"}}.get(name, {"delivered"})
+    assert all(
+        row["admitted"] == sum(v for f, v in row.items() if f not in ("admitted", "duplicate"))
+        for row in books.values()
+    )
+    want = {
+        "faults": {"delivered", "lost", "partition"},
+        "modem-uniform": {"delivered", "queue_full"},
+        "bernoulli-normal": {"delivered", "lost", "out_of_range"},
+    }.get(name, {"delivered"})
     assert want <= {REASONS[c] for c in seen}, {REASONS[c] for c in seen}
 
 
@@ -138,8 +178,13 @@ def test_uniforms_drawn_in_blocks_are_the_pairs_stream_however_they_are_consumed
     for i in range(300):
         a.hold(np.array([0]), np.array([i & 255]), np.array([i * 1000]), f, np.array([100]))
         a.decide(i * 1000, np.zeros(3))
-    b.hold(np.zeros(300, dtype=np.int64), np.arange(300) & 255, np.arange(300) * 1000, np.zeros((300, 13)),
-           np.full(300, 100))
+    b.hold(
+        np.zeros(300, dtype=np.int64),
+        np.arange(300) & 255,
+        np.arange(300) * 1000,
+        np.zeros((300, 13)),
+        np.full(300, 100),
+    )
     b.decide(300 * 1000, np.zeros(3))
     assert same_records(a.take_log(), b.take_log())
 

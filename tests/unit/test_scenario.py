@@ -61,34 +61,51 @@ def test_bad_choice_lists_valid(write_yaml, base_scenario):
 
 
 def test_duplicate_key_is_an_error_with_both_lines(write_yaml):
-    msg = expect_error(write_yaml, """\
+    msg = expect_error(
+        write_yaml,
+        """\
         name: d
         duration_s: 5
         duration_s: 9
         vehicles: {count: 2, initial: {box_m: [[0, 0, 0], [1, 1, 1]]}}
         formation: {shape: line}
-        """, "duplicate key 'duration_s'", "first on line 2")
+        """,
+        "duplicate key 'duration_s'",
+        "first on line 2",
+    )
     assert ":3:" in msg
 
 
 def test_yaml11_boolean_trap(write_yaml):
-    expect_error(write_yaml, """\
+    expect_error(
+        write_yaml,
+        """\
         name: b
         duration_s: 5
         vehicles: {count: 2, initial: {box_m: [[0, 0, 0], [1, 1, 1]]}}
         formation: {shape: line}
         link: {delay: {acoustic: no}}
-        """, "link.delay.acoustic", "YAML 1.1 boolean", "write true or false")
+        """,
+        "link.delay.acoustic",
+        "YAML 1.1 boolean",
+        "write true or false",
+    )
 
 
 def test_yaml11_octal_trap(write_yaml):
-    expect_error(write_yaml, """\
+    expect_error(
+        write_yaml,
+        """\
         name: o
         seed: 014550
         duration_s: 5
         vehicles: {count: 2, initial: {box_m: [[0, 0, 0], [1, 1, 1]]}}
         formation: {shape: line}
-        """, "seed", "octal", "14550")
+        """,
+        "seed",
+        "octal",
+        "14550",
+    )
 
 
 def test_yaml12_exponent_float_is_a_number(write_yaml, base_scenario):
@@ -192,14 +209,20 @@ INAPPLICABLE = [
     ({"loss": {"model": "bernoulli", "p": 0.1, "loss_start_m": 3}}, "link.loss.loss_start_m", "valid: p"),
     ({"loss": {"model": "none", "p": 0.1}}, "link.loss.p", "for loss model 'none'"),
     ({"loss": {"model": "range", "loss_start_m": 3, "loss_bad": 0.5}}, "link.loss.loss_bad", "loss_at_range"),
-    ({"loss": {"model": "gilbert-elliott", "p": 0.1, "r": 0.3, "loss_at_range": 1}}, "link.loss.loss_at_range",
-     "loss_bad"),
+    (
+        {"loss": {"model": "gilbert-elliott", "p": 0.1, "r": 0.3, "loss_at_range": 1}},
+        "link.loss.loss_at_range",
+        "loss_bad",
+    ),
     ({"delay": {"distribution": "normal"}}, "link.delay.distribution", "only when jitter_ms > 0"),
     ({"delay": {"sound_speed_mps": 1400}}, "link.delay.sound_speed_mps", "only when acoustic"),
     ({"queue_frames": 4}, "link.queue_frames", "only with a modem"),
     ({"pairs": [{"src": 1, "queue_frames": 4}]}, "link.pairs[0].queue_frames", "only with a modem"),
-    ({"pairs": [{"src": 1, "delay": {"distribution": "pareto"}}]}, "link.pairs[0].delay.distribution",
-     "only when jitter_ms > 0"),
+    (
+        {"pairs": [{"src": 1, "delay": {"distribution": "pareto"}}]},
+        "link.pairs[0].delay.distribution",
+        "only when jitter_ms > 0",
+    ),
 ]
 
 
@@ -224,8 +247,12 @@ def test_a_key_that_applies_gets_its_default_only_then(write_yaml, base_scenario
 
 
 def test_a_pair_inherits_the_links_delay_keys_and_drops_what_no_longer_applies(write_yaml, base_scenario):
-    base_scenario["link"].update({"delay": {"base_ms": 30, "jitter_ms": 5, "distribution": "normal"},
-                                  "pairs": [{"src": 1, "delay": {"jitter_ms": 0}}, {"src": 2, "delay": {"base_ms": 1}}]})
+    base_scenario["link"].update(
+        {
+            "delay": {"base_ms": 30, "jitter_ms": 5, "distribution": "normal"},
+            "pairs": [{"src": 1, "delay": {"jitter_ms": 0}}, {"src": 2, "delay": {"base_ms": 1}}],
+        }
+    )
     spec = load_scenario(write_yaml(base_scenario)).link_spec
     assert spec.params(1, 3).delay == type(spec.default.delay)(base_ms=30.0, jitter_ms=0.0)
     assert spec.params(2, 3).delay == type(spec.default.delay)(base_ms=1.0, jitter_ms=5.0, distribution="normal")
@@ -290,12 +317,15 @@ def test_the_child_gets_the_very_scenario(path):
     assert "clock" not in cfg and "run" not in cfg  # the clock and the run name travel once: in the scenario
 
 
-@pytest.mark.parametrize("flag,value,fragment", [
-    ("--duration-s", "inf", "must be a finite number"),
-    ("--duration-s", "-1", "must be > 0"),
-    ("--duration-s", "2e6", "must be <= 1e+06"),
-    ("--seed", "-3", "must be >= 0"),
-])
+@pytest.mark.parametrize(
+    "flag,value,fragment",
+    [
+        ("--duration-s", "inf", "must be a finite number"),
+        ("--duration-s", "-1", "must be > 0"),
+        ("--duration-s", "2e6", "must be <= 1e+06"),
+        ("--seed", "-3", "must be >= 0"),
+    ],
+)
 def test_command_line_overrides_have_the_bounds_of_their_keys(flag, value, fragment, capsys, tmp_path):
     code = main(["sim", str(SCENARIOS / "seven.yaml"), flag, value, "--out", str(tmp_path / "r"), "-q"])
     err = capsys.readouterr().err

@@ -40,7 +40,9 @@ def test_pymavlink_accepts_what_the_signer_signs():
     s = Signer(KEY, link_id=7, clock=clock)
     for frame in (odometry(), Encoder(2).heartbeat()):
         signed = s.sign(frame)
-        assert signed[2] & 1 and len(signed) == len(frame) + 13 and signed[len(frame)] == 7  # the link id, first of the 13
+        assert (
+            signed[2] & 1 and len(signed) == len(frame) + 13 and signed[len(frame)] == 7
+        )  # the link id, first of the 13
         mav = pymavlink_receiver(KEY, signing_timestamp(clock.t) - 10)
         (msg,) = mav.parse_buffer(signed)
         assert msg.get_type() != "BAD_DATA" and msg.get_signed() and msg.get_link_id() == 7
@@ -88,7 +90,7 @@ def test_a_forged_huge_timestamp_jams_pymavlink_but_not_the_verifier():
     first = real.sign(odometry())
     forged = bytearray(real.sign(odometry()))
     n = len(forged)
-    forged[n - 12:n - 6] = (signing_timestamp(clock.t) + 10**12).to_bytes(6, "little")  # signature now wrong
+    forged[n - 12 : n - 6] = (signing_timestamp(clock.t) + 10**12).to_bytes(6, "little")  # signature now wrong
     later = real.sign(odometry())
 
     mav = pymavlink_receiver(KEY, signing_timestamp(clock.t) - 10)
@@ -129,8 +131,15 @@ def test_pymavlink_with_no_key_accepts_garbage_signatures():
 
 @pytest.fixture
 def node_pair():
-    cfg = NodeConfig(vid=1, h_s=0.02, steps=100, offsets_m={1: (0, 0, 0), 2: (5, 0, 0)},
-                     gains=Gains(1.0, 1.0, 0.3, 0.3), limits=Limits(), stale_s=1.0)
+    cfg = NodeConfig(
+        vid=1,
+        h_s=0.02,
+        steps=100,
+        offsets_m={1: (0, 0, 0), 2: (5, 0, 0)},
+        gains=Gains(1.0, 1.0, 0.3, 0.3),
+        limits=Limits(),
+        stale_s=1.0,
+    )
     return cfg
 
 
@@ -141,8 +150,11 @@ def test_a_node_with_a_verifier_takes_only_signed_frames_and_counts_the_rest(nod
     enc = Encoder(2)
     eta = np.array([1.0, 2.0, 3.0, 0.0, 0.0, 0.0])
     good = [s.sign(enc.odometry(0.0, eta, np.zeros(6)))]
-    bad = [enc.odometry(0.0, eta, np.zeros(6)), Signer(OTHER_KEY, clock=clock).sign(enc.odometry(0.0, eta, np.zeros(6))),
-           good[0]]
+    bad = [
+        enc.odometry(0.0, eta, np.zeros(6)),
+        Signer(OTHER_KEY, clock=clock).sign(enc.odometry(0.0, eta, np.zeros(6))),
+        good[0],
+    ]
     heard = me.receive_batch(good + bad, [2] * 4, keep=True)
     assert len(heard) == 1 and heard[0].sysid == 2 and heard[0].position == (1.0, 2.0, 3.0)
     assert me.rejected == {"unsigned": 1, "bad_signature": 1, "replayed": 1}

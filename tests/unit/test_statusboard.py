@@ -12,8 +12,19 @@ from swarm_emu.up.status import StatusBoard
 
 
 def _msg(vid, t, steps, misses, age_p99, dropped, rss, life=0, state="running"):
-    return json.dumps({"id": vid, "t": t, "state": state, "steps": steps, "misses": misses, "age_p99_ms": age_p99,
-                       "queue_dropped": dropped, "rss_now_mb": rss, "life": life}).encode()
+    return json.dumps(
+        {
+            "id": vid,
+            "t": t,
+            "state": state,
+            "steps": steps,
+            "misses": misses,
+            "age_p99_ms": age_p99,
+            "queue_dropped": dropped,
+            "rss_now_mb": rss,
+            "life": life,
+        }
+    ).encode()
 
 
 def _board(duration_s=100.0):

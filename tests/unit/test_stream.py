@@ -31,9 +31,12 @@ def _feed(stream: FrameStream, data: bytes, cuts: list[int]) -> list[bytes]:
 
 
 @settings(deadline=None)  # (examples: the profile's, tests/conftest.py)
-@given(n=st.integers(1, 12), seed=st.integers(0, 10_000),
-       noise=st.lists(st.binary(max_size=40), min_size=13, max_size=13),
-       cuts=st.lists(st.integers(0, 4000), max_size=30))
+@given(
+    n=st.integers(1, 12),
+    seed=st.integers(0, 10_000),
+    noise=st.lists(st.binary(max_size=40), min_size=13, max_size=13),
+    cuts=st.lists(st.integers(0, 4000), max_size=30),
+)
 def test_every_frame_comes_out_once_in_order_whatever_the_reads_and_the_noise(n, seed, noise, cuts):
     frames = _frames(n, seed)
     data = b"".join(noise[k] + f for k, f in enumerate(frames)) + noise[-1]
@@ -45,10 +48,10 @@ def test_every_frame_comes_out_once_in_order_whatever_the_reads_and_the_noise(n,
 
 
 @settings(deadline=None)
-@given(n=st.integers(1, 10), seed=st.integers(0, 10_000), noise=st.lists(st.binary(max_size=30), min_size=11,
-                                                                         max_size=11))
-def test_it_finds_every_frame_pymavlink_parses_from_the_same_bytes_and_those_a_false_start_hid_from_it(
-        n, seed, noise):
+@given(
+    n=st.integers(1, 10), seed=st.integers(0, 10_000), noise=st.lists(st.binary(max_size=30), min_size=11, max_size=11)
+)
+def test_it_finds_every_frame_pymavlink_parses_from_the_same_bytes_and_those_a_false_start_hid_from_it(n, seed, noise):
     from pymavlink.dialects.v20 import common as mavlink2
 
     frames = _frames(n, seed)
@@ -57,8 +60,11 @@ def test_it_finds_every_frame_pymavlink_parses_from_the_same_bytes_and_those_a_f
     mav.robust_parsing = True
     # (pymavlink hands on a message id it does not know, uncheckable, as UNKNOWN_<id>: a stream cannot tell
     # such a "frame" from noise, so it is not one here)
-    theirs = [bytes(m.get_msgbuf()) for m in (mav.parse_buffer(data) or [])
-              if m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")]
+    theirs = [
+        bytes(m.get_msgbuf())
+        for m in (mav.parse_buffer(data) or [])
+        if m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")
+    ]
     ours = FrameStream().feed(data)
     assert ours == frames
     it = iter(ours)

@@ -56,9 +56,16 @@ def _odometry(vid: int, k: int) -> bytes:
 
 def _transport(name: str, clock=None, bps: float = 5760.0, **kw) -> StreamTransport:
     line = SerialLine(parse_endpoint(f"serial:{name}:57600"))
-    return StreamTransport(line, frames_key=KEYS.frames(1), key_of=KEYS.frames, members={1, 2, 3}, control=None,
-                           pacer=Pacer(bps, queue_frames=kw.pop("queue_frames", 4)), clock=clock or time.monotonic,
-                           **kw)
+    return StreamTransport(
+        line,
+        frames_key=KEYS.frames(1),
+        key_of=KEYS.frames,
+        members={1, 2, 3},
+        control=None,
+        pacer=Pacer(bps, queue_frames=kw.pop("queue_frames", 4)),
+        clock=clock or time.monotonic,
+        **kw,
+    )
 
 
 def _read_all(fd: int) -> bytes:
@@ -131,8 +138,7 @@ def test_a_radio_status_with_a_low_buffer_backs_the_pacer_off_and_is_no_vehicle_
     master, name = pty_pair
     tr = _transport(name)
     mav = mavlink2.MAVLink(None, srcSystem=51, srcComponent=68)
-    low = mav.radio_status_encode(rssi=100, remrssi=100, txbuf=10, noise=30, remnoise=30, rxerrors=0,
-                                  fixed=0).pack(mav)
+    low = mav.radio_status_encode(rssi=100, remrssi=100, txbuf=10, noise=30, remnoise=30, rxerrors=0, fixed=0).pack(mav)
     os.write(master, low + _odometry(3, 1) + low)
     time.sleep(0.02)
     got = tr.drain()
@@ -209,19 +215,28 @@ def _stream_scenario(base_scenario, **swarm_link):
     return data
 
 
-@pytest.mark.parametrize("change, fragments", [
-    ({"endpoint": "serial:ttyUSB{id}:57600"}, ["mavlink.swarm_link.endpoint", "serial:ttyUSB{id}:57600",
-                                                "not a device path"]),
-    ({"endpoint": "serial:/dev/ttyUSB0:57600"}, ["mavlink.swarm_link.endpoint", "vehicle 2", "endpoint of vehicle 1",
-                                                  "{id}"]),
-    ({"endpoint": "udpclient:127.0.0.1:{14000+id}"}, ["mavlink.swarm_link.endpoint", "byte stream"]),
-    ({"endpoint": "tcp:{99999+id}"}, ["mavlink.swarm_link.endpoint", "not a port"]),
-    ({"endpoint": "serial:/dev/ttyUSB{vid}:57600"}, ["mavlink.swarm_link.endpoint", "not a placeholder"]),
-    ({"endpoints": {1: "tcp:5761"}}, ["mavlink.swarm_link.endpoint", "vehicle 2 has no endpoint"]),
-    ({"endpoint": "tcp:{5760+id}", "endpoints": {9: "tcp:5799"}}, ["mavlink.swarm_link.endpoints.9",
-                                                                    "not a vehicle id"]),
-    ({"endpoint": "tcp:{5760+id}", "queue_frames": 0}, ["mavlink.swarm_link.queue_frames"]),
-])
+@pytest.mark.parametrize(
+    "change, fragments",
+    [
+        (
+            {"endpoint": "serial:ttyUSB{id}:57600"},
+            ["mavlink.swarm_link.endpoint", "serial:ttyUSB{id}:57600", "not a device path"],
+        ),
+        (
+            {"endpoint": "serial:/dev/ttyUSB0:57600"},
+            ["mavlink.swarm_link.endpoint", "vehicle 2", "endpoint of vehicle 1", "{id}"],
+        ),
+        ({"endpoint": "udpclient:127.0.0.1:{14000+id}"}, ["mavlink.swarm_link.endpoint", "byte stream"]),
+        ({"endpoint": "tcp:{99999+id}"}, ["mavlink.swarm_link.endpoint", "not a port"]),
+        ({"endpoint": "serial:/dev/ttyUSB{vid}:57600"}, ["mavlink.swarm_link.endpoint", "not a placeholder"]),
+        ({"endpoints": {1: "tcp:5761"}}, ["mavlink.swarm_link.endpoint", "vehicle 2 has no endpoint"]),
+        (
+            {"endpoint": "tcp:{5760+id}", "endpoints": {9: "tcp:5799"}},
+            ["mavlink.swarm_link.endpoints.9", "not a vehicle id"],
+        ),
+        ({"endpoint": "tcp:{5760+id}", "queue_frames": 0}, ["mavlink.swarm_link.queue_frames"]),
+    ],
+)
 def test_a_bad_swarm_link_names_the_key_the_value_and_what_is_valid(write_yaml, base_scenario, change, fragments):
     p = write_yaml(_stream_scenario(base_scenario, **change))
     with pytest.raises(ScenarioError) as e:
@@ -232,10 +247,13 @@ def test_a_bad_swarm_link_names_the_key_the_value_and_what_is_valid(write_yaml, 
         assert f in msg, msg
 
 
-@pytest.mark.parametrize("top, fragments", [
-    ({"transport": "zenoh"}, ["transport", "needs transport: mavlink"]),
-    ({"clock": "lockstep"}, ["mavlink.swarm_link", "needs clock: realtime"]),
-])
+@pytest.mark.parametrize(
+    "top, fragments",
+    [
+        ({"transport": "zenoh"}, ["transport", "needs transport: mavlink"]),
+        ({"clock": "lockstep"}, ["mavlink.swarm_link", "needs clock: realtime"]),
+    ],
+)
 def test_a_swarm_link_the_rest_cannot_run_is_refused_with_why(write_yaml, base_scenario, top, fragments):
     data = _stream_scenario(base_scenario, endpoint="tcp:{5760+id}")
     data.update(top)

@@ -13,8 +13,14 @@ from vehicle.wire import wire_view
 
 def random_states(n, seed=0):
     rng = np.random.default_rng(seed)
-    eta = np.column_stack([rng.uniform(-500, 500, (n, 3)), rng.uniform(-3.1, 3.1, n),
-                           rng.uniform(-1.4, 1.4, n), rng.uniform(-3.1, 3.1, n)])
+    eta = np.column_stack(
+        [
+            rng.uniform(-500, 500, (n, 3)),
+            rng.uniform(-3.1, 3.1, n),
+            rng.uniform(-1.4, 1.4, n),
+            rng.uniform(-3.1, 3.1, n),
+        ]
+    )
     return eta, rng.normal(size=(n, 6))
 
 
@@ -56,17 +62,35 @@ def test_frames_are_real_mavlink2():
 
 def _raw_odometry(sysid, x=1.0, q=(1.0, 0.0, 0.0, 0.0), vx=0.0, frame_id=mavlink2.MAV_FRAME_LOCAL_NED):
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
-    return mav.odometry_encode(0, frame_id, mavlink2.MAV_FRAME_BODY_FRD, x, 0, 0, list(q), vx, 0, 0, 0, 0, 0,
-                               [math.nan] + [0] * 20, [math.nan] + [0] * 20).pack(mav)
+    return mav.odometry_encode(
+        0,
+        frame_id,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        x,
+        0,
+        0,
+        list(q),
+        vx,
+        0,
+        0,
+        0,
+        0,
+        0,
+        [math.nan] + [0] * 20,
+        [math.nan] + [0] * 20,
+    ).pack(mav)
 
 
-@pytest.mark.parametrize("frame,reason", [
-    (lambda: _raw_odometry(2, x=math.nan), "non_finite"),
-    (lambda: _raw_odometry(2, vx=math.inf), "non_finite"),
-    (lambda: _raw_odometry(2, q=(0.5, 0.0, 0.0, 0.0)), "bad_quaternion"),
-    (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
-    (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
-])
+@pytest.mark.parametrize(
+    "frame,reason",
+    [
+        (lambda: _raw_odometry(2, x=math.nan), "non_finite"),
+        (lambda: _raw_odometry(2, vx=math.inf), "non_finite"),
+        (lambda: _raw_odometry(2, q=(0.5, 0.0, 0.0, 0.0)), "bad_quaternion"),
+        (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
+        (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
+    ],
+)
 def test_bad_frames_are_rejected_with_a_reason(frame, reason):
     out = Decoder().decode(frame())
     assert [o.reason for o in out] == [reason] and all(isinstance(o, Rejected) for o in out)
@@ -117,15 +141,18 @@ def _node(vid=1, n=3):
     return Node(node_config(sc, vid), eta0[vid - 1], eta_dot0[vid - 1])
 
 
-@pytest.mark.parametrize("frame,reason", [
-    (lambda: _raw_odometry(2, x=math.nan), "non_finite"),
-    (lambda: _raw_odometry(2, vx=math.inf), "non_finite"),
-    (lambda: _raw_odometry(2, q=(0.5, 0.0, 0.0, 0.0)), "bad_quaternion"),
-    (lambda: _raw_odometry(2, q=(math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)), "bad_quaternion"),  # pitch 90 deg
-    (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
-    (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
-    (lambda: Encoder(2).heartbeat()[:12] + b"\xaa" + Encoder(2).heartbeat()[13:], "bad_frame"),
-])
+@pytest.mark.parametrize(
+    "frame,reason",
+    [
+        (lambda: _raw_odometry(2, x=math.nan), "non_finite"),
+        (lambda: _raw_odometry(2, vx=math.inf), "non_finite"),
+        (lambda: _raw_odometry(2, q=(0.5, 0.0, 0.0, 0.0)), "bad_quaternion"),
+        (lambda: _raw_odometry(2, q=(math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)), "bad_quaternion"),  # pitch 90 deg
+        (lambda: _raw_odometry(2, frame_id=mavlink2.MAV_FRAME_GLOBAL), "wrong_frame"),
+        (lambda: _raw_odometry(2)[:30] + b"\xff" + _raw_odometry(2)[31:], "bad_frame"),
+        (lambda: Encoder(2).heartbeat()[:12] + b"\xaa" + Encoder(2).heartbeat()[13:], "bad_frame"),
+    ],
+)
 def test_compiled_decoder_rejects_what_pymavlink_rejects(frame, reason):
     f = frame()
     assert [o.reason for o in Decoder().decode_other(f)] == [reason]  # pymavlink's parser
@@ -138,9 +165,26 @@ def test_truncated_payload_decodes_as_pymavlink_does():
     # MAVLink 2 drops trailing zero bytes: with quality, estimator_type and reset_counter 0 the payload
     # ends at child_frame_id, three bytes short; the missing bytes read as zero
     mav = mavlink2.MAVLink(None, srcSystem=4, srcComponent=1)
-    frame = mav.odometry_encode(123456, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.5, -2.0, 3.0,
-                                [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 0.01, 0.02, 0.03,
-                                [math.nan] + [0] * 20, [math.nan] + [0] * 20, 0, 0, 0).pack(mav)
+    frame = mav.odometry_encode(
+        123456,
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        1.5,
+        -2.0,
+        3.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.1,
+        0.2,
+        0.3,
+        0.01,
+        0.02,
+        0.03,
+        [math.nan] + [0] * 20,
+        [math.nan] + [0] * 20,
+        0,
+        0,
+        0,
+    ).pack(mav)
     assert frame[1] < mavlink2.MAVLink_odometry_message.unpacker.size
     fast = Decoder().decode(frame)[0]
     slow = Decoder()._one(mavlink2.MAVLink(None).parse_buffer(frame)[0])
@@ -154,10 +198,22 @@ def test_encoder_frames_are_byte_for_byte_pymavlink():
     enc = Encoder(9)
     ref = mavlink2.MAVLink(None, srcSystem=9, srcComponent=1)
     for i in range(10):
-        v = to_wire_k(eta[i:i + 1], eta_dot[i:i + 1])[0].tolist()
-        want = ref.odometry_encode(int(round(0.02 * i * 1e6)), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
-                                   v[0], v[1], v[2], v[3:7], *v[7:13], [math.nan] + [0.0] * 20,
-                                   [math.nan] + [0.0] * 20, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100).pack(ref)
+        v = to_wire_k(eta[i : i + 1], eta_dot[i : i + 1])[0].tolist()
+        want = ref.odometry_encode(
+            int(round(0.02 * i * 1e6)),
+            mavlink2.MAV_FRAME_LOCAL_NED,
+            mavlink2.MAV_FRAME_BODY_FRD,
+            v[0],
+            v[1],
+            v[2],
+            v[3:7],
+            *v[7:13],
+            [math.nan] + [0.0] * 20,
+            [math.nan] + [0.0] * 20,
+            0,
+            mavlink2.MAV_ESTIMATOR_TYPE_NAIVE,
+            100,
+        ).pack(ref)
         ref.seq = (ref.seq + 1) % 256
         assert enc.odometry(0.02 * i, eta[i], eta_dot[i]) == want
 
@@ -210,7 +266,7 @@ def test_a_runaway_state_is_saturated_in_telemetry_counted_and_never_ends_the_ve
         msgs = [m for f in frames for m in mavlink2.MAVLink(None).parse_buffer(f)]
         assert [m.get_type() for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"]
         gpi = msgs[2]
-        assert -2**31 <= gpi.lat < 2**31 and -2**31 <= gpi.alt < 2**31 and 0 <= gpi.hdg < 36000
+        assert -(2**31) <= gpi.lat < 2**31 and -(2**31) <= gpi.alt < 2**31 and 0 <= gpi.hdg < 36000
     assert enc.saturated > 0
     calm = Encoder(6)
     calm.ground_station(1.0, np.ones(6), np.ones(6))

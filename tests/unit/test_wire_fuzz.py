@@ -113,9 +113,26 @@ def test_signed_frames_are_decoded_as_pymavlink_decodes_them():
     mav.signing.link_id = 1
     mav.signing.sign_outgoing = True
     mav.signing.timestamp = 1
-    f = mav.odometry_encode(20000, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, 3.0,
-                            [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, [math.nan] + [0] * 20,
-                            [math.nan] + [0] * 20, 0, 0, 0).pack(mav)
+    f = mav.odometry_encode(
+        20000,
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        1.0,
+        2.0,
+        3.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.1,
+        0.2,
+        0.3,
+        0.0,
+        0.0,
+        0.0,
+        [math.nan] + [0] * 20,
+        [math.nan] + [0] * 20,
+        0,
+        0,
+        0,
+    ).pack(mav)
     assert f[2] & 0x01  # the signed flag
     code, item = compiled(f)
     assert code == framing.OK
@@ -141,10 +158,10 @@ def _with_crc(frame: bytearray) -> bytes:
     n = frame[1]
     msgid = frame[7] | frame[8] << 8 | frame[9] << 16
     extra = mavlink2.mavlink_map[msgid].crc_extra if msgid in mavlink2.mavlink_map else 0
-    crc = x25crc(bytes(frame[1:10 + n]))
+    crc = x25crc(bytes(frame[1 : 10 + n]))
     crc.accumulate(bytes([extra]))
-    frame[10 + n:12 + n] = crc.crc.to_bytes(2, "little")
-    return bytes(frame[:12 + n])
+    frame[10 + n : 12 + n] = crc.crc.to_bytes(2, "little")
+    return bytes(frame[: 12 + n])
 
 
 _SPECIAL = [b"\x00\x00\xc0\x7f", b"\x00\x00\x80\x7f", b"\x00\x00\x80\xff", b"\xff\xff\x7f\x7f"]  # NaN, +-inf, max
@@ -154,13 +171,18 @@ def _edit(b: bytearray, pos: int, value: int, field: int | None, special: int) -
     """One byte set, or (field given) one of the 13 state floats set to NaN, inf or the largest float32."""
     if field is not None:
         at = 10 + 8 + 4 * field  # after the header and time_usec
-        b[at:at + 4] = _SPECIAL[special]
+        b[at : at + 4] = _SPECIAL[special]
     elif pos < 10 + b[1]:
         b[pos] = value
 
 
-EDITS = st.lists(st.tuples(st.integers(10, 240), st.integers(0, 255), st.none() | st.integers(0, 12),
-                           st.integers(0, len(_SPECIAL) - 1)), min_size=1, max_size=4)
+EDITS = st.lists(
+    st.tuples(
+        st.integers(10, 240), st.integers(0, 255), st.none() | st.integers(0, 12), st.integers(0, len(_SPECIAL) - 1)
+    ),
+    min_size=1,
+    max_size=4,
+)
 
 
 @SETTINGS
@@ -191,8 +213,25 @@ def test_the_crc_fixing_strategy_reaches_every_decision():
 def test_a_stamp_past_int64_is_from_the_future_for_both_decoders():
     """Found by the payload strategy: time_usec is a uint64; 2^63 us and more read as negative in int64."""
     mav = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
-    f = mav.odometry_encode((1 << 63) + 5, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, 3.0,
-                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [math.nan] + [0] * 20,
-                            [math.nan] + [0] * 20, 0, 0, 0).pack(mav)
+    f = mav.odometry_encode(
+        (1 << 63) + 5,
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        1.0,
+        2.0,
+        3.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        [math.nan] + [0] * 20,
+        [math.nan] + [0] * 20,
+        0,
+        0,
+        0,
+    ).pack(mav)
     assert compiled(f)[0] == framing.FROM_FUTURE
     assert [r.reason for r in reference(f)] == ["from_future"]
