@@ -40,6 +40,7 @@ BENCHES = (
     "hosts",
     "mcap",
     "view",
+    "soak",
 )  # bench.TARGETS
 EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
 3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
@@ -116,7 +117,8 @@ def _bench_parser(sub, epilog: str) -> None:
         "fit-link's time; scale: modelled links (lossy, acoustic, faults) at 40 x 50 Hz beside the "
         "ideal link, interleaved, and the whole lockstep command; sweep: a 1,000-point campaign "
         "against a shell loop, an external Dask cluster, lockstep points in parallel; radio: 7 and 20 "
-        "vehicles on serial radios through swarm-emu radio at 57,600 and 115,200 baud",
+        "vehicles on serial radios through swarm-emu radio at 57,600 and 115,200 baud; soak: 40 x 50 Hz over "
+        "UDP with a lossy link for 10 minutes, minute by minute",
     )
     b.add_argument(
         "--transport",

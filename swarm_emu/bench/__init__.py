@@ -19,6 +19,8 @@
                              hosts, and on paper where the core router is the limit (see swarm_emu.bench.hosts)
     swarm-emu bench mcap     what run.mcap costs a whole sim command, 20 and 1,000 vehicles (swarm_emu.bench.mcap)
     swarm-emu bench view     what a live Foxglove viewer and client cost 40 x 50 Hz (swarm_emu.bench.view)
+    swarm-emu bench soak     40 x 50 Hz over UDP with a lossy link for 10 minutes: whether it holds to its end,
+                             minute by minute, and what its memory does (swarm_emu.bench.soak)
 
 Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
 zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
@@ -149,6 +151,12 @@ def _bench_mcap(quick: bool) -> dict[str, Any]:
     return bench_mcap(quick)
 
 
+def _bench_soak(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.soak import bench_soak
+
+    return bench_soak(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -171,6 +179,7 @@ TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {
     "hosts": _bench_hosts,
     "mcap": _bench_mcap,
     "view": _bench_view,
+    "soak": _bench_soak,
 }
 
 

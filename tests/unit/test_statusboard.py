@@ -62,3 +62,18 @@ def test_status_that_is_not_running_or_not_a_number_is_left_out():
     b.on_status("k", b"not json")
     b.on_status("k", _msg(1, 0.5, 50, 0, None, 0, 100.0))  # no age yet
     assert b.health_series()["rows"] == [[0.0, 0.0, None, None, 0]]  # no miss: no worst vehicle
+
+
+def test_bench_soak_s_minutes_read_the_series_as_the_board_wrote_them():
+    from swarm_emu.bench.soak import minutes
+
+    b = StatusBoard(SimpleNamespace(duration_s=200.0), [1])  # a bucket each 2 s
+    for i in range(100):  # a run whose second minute misses 10 % of its steps and holds more memory
+        t = 2.0 * i + 0.5
+        misses = 0 if t < 60 else 5 * (min(i, 59) - 29)
+        b.on_status("k", _msg(1, t, 100 * (i + 1), misses, 30.0 + (t >= 60), 0, 100.0 + 10 * (60 <= t < 120)))
+    rows = minutes({"health_series": b.health_series(), "memory": b.memory_series()})
+    assert [r["t_s"] for r in rows] == [0.0, 60.0, 120.0, 180.0]
+    assert rows[0]["misses_pct"] == 0.0 and rows[1]["misses_pct"] == 5.0 and rows[2]["misses_pct"] == 0.0
+    assert rows[0]["rss_mb"] == 100.0 and rows[1]["rss_mb"] == 110.0 and rows[2]["rss_mb"] == 100.0
+    assert rows[0]["age_p99_max_ms"] == 30.0 and rows[1]["age_p99_max_ms"] == 31.0
