@@ -23,7 +23,7 @@ from swarm_emu.up.placement import Placement, pin as pin_cpu, zenoh_runtime_env
 from swarm_emu.up.runclock import RUN_CLOCKS
 from swarm_emu.up.spawner import Forked, Zygote
 
-__all__ = ["Child", "describe_exit", "poll_children", "child_env", "spawn", "spawn_one", "stop_all"]
+__all__ = ["Child", "describe_exit", "poll_children", "child_env", "spawn", "spawn_one", "stop_all", "POLL_S"]
 
 POLL_S = 0.02  # how often the children are looked at while they are waited for
 STOP_GRACE_S = 3.0  # after the stop message, before SIGTERM

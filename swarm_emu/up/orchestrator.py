@@ -38,7 +38,16 @@ from swarm_emu.scenario import MAX_MAVLINK_VEHICLES, Scenario, initial_states
 from swarm_emu.scenario.faultspec import check_runnable
 from swarm_emu.up import control
 from swarm_emu.up.access import Access
-from swarm_emu.up.children import Child, child_env, describe_exit, poll_children, spawn, spawn_one, stop_all
+from swarm_emu.up.children import (
+    POLL_S,
+    Child,
+    child_env,
+    describe_exit,
+    poll_children,
+    spawn,
+    spawn_one,
+    stop_all,
+)
 from swarm_emu.up.collect import close_up_run
 from swarm_emu.up.hosts import Hosts, check_across_hosts, local_address, start_remote
 from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
@@ -56,7 +65,6 @@ log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 60.0  # every vehicle ready by then, or the run cannot be carried out
 CLOCK_REPEAT_S = 1.0  # the clock message is repeated this often, in case a sample was lost
-POLL_S = 0.02  # how often the orchestrator looks at its children while it waits for them
 STATUS_EVERY_S = 0.1  # how often the progress line is redrawn
 
 
