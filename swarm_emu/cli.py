@@ -41,7 +41,7 @@ BENCHES = (
     "mcap",
     "view",
     "soak",
-)  # bench.TARGETS
+)  # bench.TARGETS, held to it by tests/unit/test_inputs.py (importing bench here would load numba)
 EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
 3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
 

@@ -8,6 +8,19 @@
 Imports nothing of ``swarm_emu.up``: what both need is in ``scenario`` and ``results``.
 """
 
-from swarm_emu.sim.engine import SimResult, simulate
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from swarm_emu.sim.engine import SimResult, simulate
 
 __all__ = ["simulate", "SimResult"]
+
+
+def __getattr__(name: str) -> Any:
+    """``simulate`` and ``SimResult`` on first use: the engine imports the compiled kernels (numba, about
+    0.3 s), which the command line does not need to show its help or register `sim`."""
+    if name in __all__:
+        from swarm_emu.sim import engine
+
+        return getattr(engine, name)
+    raise AttributeError(f"module 'swarm_emu.sim' has no attribute {name!r}")

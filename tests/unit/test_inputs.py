@@ -198,3 +198,11 @@ def test_a_comms_stacks_addresses_are_checked_as_every_address_is(tmp_path, caps
     p.write_text(yaml.safe_dump(data))
     assert main(["validate", str(p)]) == 2
     one_line_error(capsys, f"link.external.{key}", "port 1-65535")
+
+
+def test_the_command_line_offers_every_benchmark_and_no_other():
+    """cli.BENCHES is spelled out so that the command line does not import the benchmarks (and the compiled
+    kernels with them) to show its help: it must name what bench.TARGETS runs, in its order."""
+    from swarm_emu import bench, cli
+
+    assert cli.BENCHES == tuple(bench.TARGETS)
