@@ -35,7 +35,7 @@ import numpy as np
 from swarm_emu.bench.figures import figure
 from swarm_emu.scenario import shipped
 
-__all__ = ["bench_hostile", "ATTACKS"]
+__all__ = ["bench_hostile", "ATTACKS", "pymavlink_odometry"]
 
 RECEIVERS = 7
 # frames that decode as sysid 3's reach vehicle 3 as its own, and it ignores them (a vehicle never hears
@@ -44,7 +44,9 @@ JUDGES = {"future": 6}
 ATTACK_REASONS = ("flood", "oversize", "from_future", "truncated", "bad_frame", "duplicate_or_old", "sysid_mismatch")
 
 
-def _odometry(sysid: int, time_usec: int) -> bytes:
+def pymavlink_odometry(sysid: int, time_usec: int) -> bytes:
+    """A well-formed ODOMETRY frame from ``sysid``, built by pymavlink (not by our codec): what an outside
+    sender puts on a vehicle's key."""
     from pymavlink.dialects.v20 import common as mavlink2
 
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
@@ -100,12 +102,12 @@ def _big(s, key: str, seconds: float, stop: threading.Event) -> int:
 
 
 def _future(s, key: str, seconds: float, stop: threading.Event) -> int:
-    return _paced(lambda: s.put(key, _odometry(3, int(time.time() * 1e6))), 50, seconds, stop)
+    return _paced(lambda: s.put(key, pymavlink_odometry(3, int(time.time() * 1e6))), 50, seconds, stop)
 
 
 def _truncated(s, key: str, seconds: float, stop: threading.Event) -> int:
     rng = np.random.default_rng(2)
-    frame = _odometry(3, 0)
+    frame = pymavlink_odometry(3, 0)
     return _paced(lambda: s.put(key, frame[: int(rng.integers(1, len(frame)))]), 1000, seconds, stop)
 
 

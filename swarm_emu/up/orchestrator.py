@@ -259,13 +259,8 @@ def _bring_up(
         swarm.transport = ZenohTransport(connect=connect)
         resources.callback(swarm.transport.close)
     env = swarm.env = child_env(sc, placement)
-    # the fork server warms up (or, without it, the vehicles import) while the embedded router comes
-    # up; vehicles retry connecting
-    (path / "vehicles").mkdir(exist_ok=True)
-    if swarm.hosts is None and use_zygote():  # (across hosts, each host starts its own: swarm_emu.up.hosts)
-        swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
-        resources.callback(_close_zygote, swarm, folder)
-    elif swarm.hosts is None:
+
+    def spawn_all(zygote: Zygote | None) -> None:  # (forked by the fork server, or each its own interpreter)
         spawn(
             sc,
             ids,
@@ -277,9 +272,18 @@ def _bring_up(
             folder,
             placement,
             env,
-            None,
+            zygote,
             swarm.access,
         )
+
+    # the fork server warms up (or, without it, the vehicles import) while the embedded router comes
+    # up; vehicles retry connecting
+    (path / "vehicles").mkdir(exist_ok=True)
+    if swarm.hosts is None and use_zygote():  # (across hosts, each host starts its own: swarm_emu.up.hosts)
+        swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
+        resources.callback(_close_zygote, swarm, folder)
+    elif swarm.hosts is None:
+        spawn_all(None)
     resources.callback(stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
     if not connect:  # (the runtime of a process's first session stays with the process)
         resources.callback(swarm.access.close)
@@ -302,20 +306,7 @@ def _bring_up(
             folder.event("zygote_failed", log=str(path / "vehicles" / "zygote.log"))
             swarm.zygote.close()
             swarm.zygote = None
-        spawn(
-            sc,
-            ids,
-            eta0,
-            eta_dot0,
-            swarm.vehicle_endpoint,
-            path,
-            swarm.children,
-            folder,
-            placement,
-            env,
-            swarm.zygote,
-            swarm.access,
-        )
+        spawn_all(swarm.zygote)
     # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
     # embedded router's threads must never wait for this interpreter's lock
     swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)

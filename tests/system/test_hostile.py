@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from swarm_emu.bench.hostile import pymavlink_odometry
 from swarm_emu.up.orchestrator import free_port
 from tests.conftest import SCENARIOS, exit_of
 
@@ -177,29 +178,6 @@ def test_the_fork_servers_death_is_reported_as_such(tmp_path, start_up):
     assert all("with the fork server" in d["what"] for d in sm["died"])
 
 
-def _odometry(sysid: int, time_usec: int) -> bytes:
-    from pymavlink.dialects.v20 import common as mavlink2
-
-    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
-    return mav.odometry_encode(
-        time_usec,
-        mavlink2.MAV_FRAME_LOCAL_NED,
-        mavlink2.MAV_FRAME_BODY_FRD,
-        1.0,
-        2.0,
-        3.0,
-        [1.0, 0.0, 0.0, 0.0],
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        [0.0] * 21,
-        [0.0] * 21,
-    ).pack(mav)
-
-
 def test_one_future_stamped_frame_silences_nobody(tmp_path, start_up):
     """The issue's second row: one frame of sysid 3 stamped with the wall clock made every later frame
     of vehicle 3 'old' for the rest of the run."""
@@ -207,7 +185,7 @@ def test_one_future_stamped_frame_silences_nobody(tmp_path, start_up):
     user, password = external_credentials(out)
     with client(ep, user, password) as s:
         time.sleep(1.0)
-        s.put("swarm/seven/3/mavlink", _odometry(3, int(time.time() * 1e6)))
+        s.put("swarm/seven/3/mavlink", pymavlink_odometry(3, int(time.time() * 1e6)))
         time.sleep(0.5)
     assert proc.wait(timeout=60) == exit_of(out)
     sm = summary(out)
