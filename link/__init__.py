@@ -4,6 +4,7 @@ Link models *decide* (deliver or drop, when, and why); transports *carry*
 bytes (Zenoh, MAVLink/UDP, in-memory).  Division of labour:
     names      validation of run names and vehicle ids used in keys
     model      link parameters and the per-frame decision (pure numpy)
+    cells      range-limited delivery: the plane cut into cells, which a receiver hears and decides
     transport  the Transport protocol and the in-memory bus (test double)
     zenoh_transport  the real Zenoh transport and its key layout
     udp_transport  MAVLink 2 over UDP: a vehicle's port, its peers, the datagrams' filing

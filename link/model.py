@@ -29,6 +29,8 @@ from typing import Callable, NamedTuple, cast
 
 import numpy as np
 
+from link.cells import Cells
+
 __all__ = [
     "Delay",
     "Loss",
@@ -290,12 +292,14 @@ class LinkFault:
 @dataclass(frozen=True)
 class LinkSpec:
     """The whole swarm's link: default parameters, directed overrides (the last match wins), the seed,
-    and scheduled faults."""
+    scheduled faults, and range-limited delivery (``cells``: a receiver decides only frames from senders
+    in the cells near it, link.cells)."""
 
     default: LinkParams = field(default_factory=LinkParams)
     overrides: tuple[Override, ...] = ()
     seed: int = 0
     faults: tuple[LinkFault, ...] = ()
+    cells: Cells | None = None
 
     def params(self, src: int, dst: int) -> LinkParams:
         for o in reversed(self.overrides):

@@ -28,6 +28,7 @@ __all__ = [
     "sort_samples",
     "Transport",
     "Polled",
+    "CellPolled",
     "Keys",
     "InMemoryBus",
     "InMemoryTransport",
@@ -127,6 +128,15 @@ class Transport(ABC):
         It holds at most ``capacity`` samples: past that the oldest are dropped (a ring), so a flood
         costs a bounded amount of memory and the newest samples are the ones kept."""
 
+    def subscribe_cells(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> "CellPolled":
+        """Range-limited delivery (link.cells): a polled subscription to the frames on ``key_expr`` put
+        for the cells it is told to ``listen`` to (``put_cell``), and to no others."""
+        raise TransportError(f"{type(self).__name__} does no range-limited delivery (link.cells)")
+
+    def put_cell(self, key: str, cell: tuple[int, int], data: bytes) -> None:
+        """Put a frame on ``key`` for the vehicles that listen to ``cell`` only (``subscribe_cells``)."""
+        raise TransportError(f"{type(self).__name__} does no range-limited delivery (link.cells)")
+
     def prepare(self, key: str) -> object:  # noqa: B027 - optional hook, a no-op by default
         """Set up publishing on ``key`` ahead of the first put (a no-op where there is nothing to set up);
         returns what a transport made for it, if anything."""
@@ -210,6 +220,16 @@ def sort_samples(
             ids.append(kid)
         elif kid != skip:
             rest.append((key, data))
+
+
+class CellPolled(Polled):
+    """A polled subscription to the frames of some cells (``Transport.subscribe_cells``)."""
+
+    cells: frozenset = frozenset()
+
+    @abstractmethod
+    def listen(self, cells: frozenset) -> None:
+        """Hear the frames put for these cells from now on, and no longer those of the others."""
 
 
 class _ListPolled(Polled):

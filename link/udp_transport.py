@@ -39,8 +39,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from link.cells import group_of
 from link.endpoint import parse_udp_endpoint  # noqa: F401 - (re-exported: where it was first)
-from link.transport import POLLED_CAPACITY, UNCHECKED, Polled, Transport, TransportError, sort_samples
+from link.transport import POLLED_CAPACITY, UNCHECKED, CellPolled, Polled, Transport, TransportError, sort_samples
 
 __all__ = [
     "join_group",
@@ -58,6 +59,7 @@ __all__ = [
 
 RCVBUF_BYTES = 4 * 1024 * 1024  # asked of the kernel (capped at net.core.rmem_max): a lockstep burst of 40
 #                                 vehicles' frames is ~10 KB; a second of a 40 x 50 Hz swarm ~0.5 MB
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # (Linux: off, a socket hears only its own groups)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux: kernel receive times, ns)
 SIDE_CAPACITY = 1024  # ground-station datagrams that may wait for the vehicle's handler
 MAX_DATAGRAM_BYTES = 65_535  # read whole: a longer datagram cannot arrive; a shorter buffer would truncate silently
@@ -199,6 +201,7 @@ class UdpTransport(Transport):
         trusted: set[tuple[str, int]] | None = None,
         stamp: bool = False,
         trust_any: bool = False,
+        cells_at: tuple[str, int] | None = None,
     ):
         self.sock, self.peers, self.frames_key, self.control = sock, list(peers), frames_key, control
         self.group_sock = group_sock  # multicast fan-out: the run's group, heard here too
@@ -223,6 +226,10 @@ class UdpTransport(Transport):
         self.received = 0
         self._threads: list[threading.Thread] = []
         self.closed = False
+        # range-limited delivery (link.cells): (interface host, port) of the cells' multicast groups
+        self._cells_at = cells_at
+        if cells_at is not None:
+            multicast_sender(sock, cells_at[0])
 
     # -- sending ------------------------------------------------------------------------------
     def put(self, key: str, data: bytes) -> None:
@@ -235,6 +242,31 @@ class UdpTransport(Transport):
                 sendto(data, addr)
             except OSError:  # BlockingIOError, ECONNREFUSED from an earlier ICMP: the frame is lost here
                 self.send_errors += 1
+
+    def put_cell(self, key: str, cell: tuple[int, int], data: bytes) -> None:
+        if key != self.frames_key or self._cells_at is None:
+            raise TransportError(f"frames for a cell go on {self.frames_key}, with cells_at set")
+        try:
+            self.sock.sendto(data, (group_of(cell), self._cells_at[1]))
+        except OSError:
+            self.send_errors += 1
+
+    def subscribe_cells(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> CellPolled:
+        if self._cells_at is None:
+            raise TransportError("this UDP endpoint was opened without cells_at: it does no range-limited delivery")
+        host, port = self._cells_at
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)  # only the groups joined on this socket
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+            s.bind(("0.0.0.0", port))
+        except OSError as e:
+            s.close()
+            raise TransportError(f"cannot open the cells' multicast port {port} ({e.strerror})") from None
+        s.setblocking(False)
+        self._socks.append(s)
+        return _UdpCells(self, s, host, key_expr, capacity)
 
     def send_to(self, addr: tuple[str, int], data: bytes) -> bool:
         """One datagram to one address (a ground station); False if the kernel would not take it."""
@@ -471,3 +503,38 @@ class DrainPolled(Polled):
                 os.close(fd)
             except OSError:
                 pass
+
+
+class _UdpCells(DrainPolled, CellPolled):
+    """Range-limited delivery over UDP: one socket on the cells' port, in the multicast group of every
+    cell listened to (link.cells.group_of; 9 at most, of the 20 Linux allows a socket), read with the
+    endpoint's own."""
+
+    def __init__(self, tr: UdpTransport, sock: socket.socket, host: str, key_expr: str, capacity: int):
+        super().__init__(tr, key_expr, capacity)
+        self._sock = sock
+        self._iface = socket.inet_aton("0.0.0.0" if host == "0.0.0.0" else host)
+        self.cells = frozenset()
+        self._groups: dict[str, int] = {}  # group -> cells listened to that share it (cells 256 apart do)
+
+    def _member(self, group: str, join: bool) -> None:
+        opt = socket.IP_ADD_MEMBERSHIP if join else socket.IP_DROP_MEMBERSHIP
+        try:
+            self._sock.setsockopt(socket.IPPROTO_IP, opt, socket.inet_aton(group) + self._iface)
+        except OSError as e:
+            if join:
+                raise TransportError(f"cannot join the multicast group {group} ({e.strerror})") from None
+
+    def listen(self, cells: frozenset) -> None:
+        for c in cells - self.cells:  # (joined before the old ones are left)
+            g = group_of(c)
+            if not self._groups.get(g):
+                self._member(g, True)
+            self._groups[g] = self._groups.get(g, 0) + 1
+        for c in self.cells - cells:
+            g = group_of(c)
+            self._groups[g] -= 1
+            if not self._groups[g]:
+                del self._groups[g]
+                self._member(g, False)
+        self.cells = frozenset(cells)

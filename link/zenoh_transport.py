@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from typing import Callable
 
 import zenoh
 
-from link.transport import POLLED_CAPACITY, Polled, Transport, TransportError
+from link.cells import cell_name
+from link.transport import POLLED_CAPACITY, CellPolled, Polled, Transport, TransportError
 
 __all__ = ["ZenohTransport", "zenoh_config", "open_router"]
 
@@ -122,6 +124,54 @@ class _ZenohPolled(Polled):
         return str(s.key_expr), s.payload.to_bytes()
 
 
+class _ZenohCells(CellPolled):
+    """Range-limited delivery on Zenoh: one ring-channel subscriber per cell listened to, on
+    ``<key_expr>/<cell>`` (link.cells.cell_name), polled one after another."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int):
+        self._session, self._expr, self._capacity = session, key_expr, capacity
+        self._subs: dict[tuple[int, int], zenoh.Subscriber] = {}
+        self.cells = frozenset()
+
+    def listen(self, cells: frozenset) -> None:
+        for c in cells - self.cells:  # (declared before the old ones go: no moment without the cells kept)
+            self._subs[c] = self._session.declare_subscriber(
+                f"{self._expr}/{cell_name(c)}",
+                zenoh.handlers.RingChannel(self._capacity),
+                allowed_origin=zenoh.Locality.REMOTE,
+            )
+        for c in self.cells - cells:
+            try:
+                self._subs.pop(c).undeclare()
+            except zenoh.ZError:
+                pass
+        self.cells = frozenset(cells)
+
+    def poll(self) -> list[tuple[str, bytes]]:
+        out: list[tuple[str, bytes]] = []
+        for sub in self._subs.values():
+            try_recv = sub.try_recv
+            while (s := try_recv()) is not None:
+                out.append((str(s.key_expr), s.payload.to_bytes()))
+        return out
+
+    def recv(self) -> tuple[str, bytes]:
+        while True:  # (several channels: looked at in turn; real time polls, it does not wait here)
+            for sub in self._subs.values():
+                s = sub.try_recv()
+                if s is not None:
+                    return str(s.key_expr), s.payload.to_bytes()
+            time.sleep(0.0005)
+
+    def close(self) -> None:
+        for sub in self._subs.values():
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
+        self._subs, self.cells = {}, frozenset()
+
+
 class ZenohTransport(Transport):
     """A Zenoh session as a Transport; ``session`` may be given (e.g. the embedded router's)."""
 
@@ -148,6 +198,7 @@ class ZenohTransport(Transport):
         self.session = session
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[zenoh.Subscriber] = []
+        self._cells: list[_ZenohCells] = []
         self._lock = threading.Lock()
         self.closed = False
 
@@ -182,10 +233,21 @@ class ZenohTransport(Transport):
         self._subs.append(sub)
         return _ZenohPolled(sub)
 
+    def subscribe_cells(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> CellPolled:
+        cells = _ZenohCells(self.session, key_expr, capacity)
+        self._cells.append(cells)
+        return cells
+
+    def put_cell(self, key: str, cell: tuple[int, int], data: bytes) -> None:
+        k = f"{key}/{cell_name(cell)}"
+        (self._pubs.get(k) or self.prepare(k)).put(data)
+
     def close(self) -> None:
         if self.closed:
             return
         self.closed = True
+        for c in self._cells:
+            c.close()
         for s in self._subs:
             try:
                 s.undeclare()

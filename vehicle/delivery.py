@@ -116,6 +116,22 @@ class ReferenceLink:
             row[reason] = row.get(reason, 0) + n
         return out
 
+    def unhear_beyond(self, now_us: int, cells, p_own: np.ndarray) -> np.ndarray:
+        """Range-limited delivery: the frames sampled by now_us whose sender's cell is not among those
+        ``cells`` decides at p_own forgotten as never heard (link.cells); the count per slot."""
+        dropped = np.zeros(len(self.ids), dtype=np.int64)
+        for s, frames in self.undecided.items():
+            due = [hf for hf in frames if hf.time_usec <= now_us]
+            if not due:
+                continue
+            ok = cells.decided(np.array([hf.position for hf in due]).reshape(len(due), -1), p_own)
+            if ok.all():
+                continue
+            gone = {id(hf) for hf, y in zip(due, ok.tolist()) if not y}
+            self.undecided[s] = [hf for hf in frames if id(hf) not in gone]
+            dropped[self.slot_of[s]] += len(gone)
+        return dropped
+
     def drop_held(self, now_us: int | None = None, slot: int | None = None, reason: str | None = None) -> np.ndarray:
         """Frames dropped: those heard and sampled by now_us (a radio that is off), or every frame of
         sender ``slot`` heard or decided (it left the swarm); counted as ``reason`` if given.  Returns

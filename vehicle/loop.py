@@ -20,13 +20,15 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import queue
 import resource
 import time
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, cast
 
 import numpy as np
 
+from link.cells import Cells
 from link.transport import UNCHECKED, Inbox, Keys, Transport
 from link.udp_transport import split_frames
 from vehicle import faults
@@ -143,6 +145,12 @@ class VehicleLoop:
         self.polled: Any = None  # the polled subscription (the transport's own kind), if the clock takes frames so
         self.clock = Clock(clock)
         self.strategy: Strategy = STRATEGIES[self.clock](self)
+        # range-limited delivery (link.cells) cuts what the transport carries in real time; a lockstep step
+        # hears every frame (it waits for all of them) and the node decides those of its cells, as sim does
+        self.cells = node.cfg.link.cells if not self.strategy.one_queue and not zenoh_stack else None
+        self._cell_span: tuple[int, int, int, int] | None = None
+        self._cell_at: tuple[float, float] | None = None  # where the cells were last followed from
+        self.cells_outrun = 0  # times a vehicle moved more than the margin between two looks (see follow_cells)
         self._subscribe(self.strategy.one_queue)
 
     def _subscribe(self, one_queue: bool) -> None:
@@ -156,6 +164,9 @@ class VehicleLoop:
         if self.zenoh_stack:
             self.polled = None
             tr.subscribe(keys.rx(self.node.vid), lambda key, data: self.stamped.on_sample(self.inbox, key, data))
+        elif self.cells is not None:  # range-limited delivery: the frames of the cells near, followed as it moves
+            self.polled = tr.subscribe_cells(keys.all_frames, self.queue_capacity)
+            self.follow_cells()
         else:
             self.polled = tr.subscribe_polled(keys.all_frames, self.queue_capacity)
         tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
@@ -175,7 +186,7 @@ class VehicleLoop:
                 kid = UNCHECKED
             elif self.zenoh_stack and key == self.keys.rx(self.node.vid):
                 kid = _RX  # (the claimed sysid, frame by frame: ``ingest``)
-            elif key.endswith("/mavlink"):
+            elif key.endswith("/mavlink") or key.count("/") == 4 and key.split("/")[3] == "mavlink":  # (or a cell's)
                 sender = Keys.vehicle_of(key)
                 kid = int(sender) if sender.isdigit() and len(sender) < 4 else NOT_A_VEHICLE_KEY
             else:
@@ -327,6 +338,8 @@ class VehicleLoop:
             "loop_cpu_s": self.loop_cpu_s,
             "rss_now_mb": rss_now_mb(),
         }
+        if self.cells is not None:  # range-limited delivery: cells heard now, and moves past the margin
+            msg["cells"] = {"listened": len(self.polled.cells), "outrun": self.cells_outrun}
         if self.ground is not None:
             g = self.ground
             msg["ground"] = {
@@ -444,9 +457,38 @@ class VehicleLoop:
                     }
                 ]
             )
-        self.tr.put(self.k_frames, frame)
+        if self.cells is not None:
+            self.follow_cells()
+            self.tr.put_cell(self.k_frames, self.cells.own_cell(self.node.eta), frame)
+        else:
+            self.tr.put(self.k_frames, frame)
         if not self.records_sent:
             self.rec.frame(frame, self.strategy.tlog_time())
+
+    def follow_cells(self) -> None:
+        """Listen to the cells near the vehicle now (link.cells), if they changed since the last look: new
+        ones joined before old ones are left.  A move of more than the margin since the last look is
+        counted (``cells_outrun``, an event the first time): frames in range may have gone unheard."""
+        cells, eta = cast(Cells, self.cells), self.node.eta
+        n, e = float(eta[0]), float(eta[1])
+        if self._cell_at is not None:
+            dn, de = n - self._cell_at[0], e - self._cell_at[1]
+            if dn * dn + de * de > cells.margin_m * cells.margin_m:
+                self.cells_outrun += 1
+                if self.cells_outrun == 1:
+                    self.event(
+                        {
+                            "event": "cells_outrun",
+                            "vehicle": self.node.vid,
+                            "k": self.node.k,
+                            "moved_m": math.hypot(dn, de),
+                        }
+                    )
+        self._cell_at = (n, e)
+        span = cells.span(n, e, cells.listen_m)
+        if span != self._cell_span:
+            self._cell_span = span
+            self.polled.listen(cells.listened(eta))
 
     def beat(self) -> None:
         """HEARTBEAT at 1 Hz on the frames key; the ground-station streams due at this step (the ground

@@ -492,6 +492,22 @@ class RxLink:
             out.append(row)
         return out
 
+    def unhear_beyond(self, now_us: int, cells, p_own: np.ndarray) -> np.ndarray:
+        """Range-limited delivery: the held frames sampled by now_us whose sender's cell is not among those
+        ``cells`` decides at p_own forgotten as never heard (link.cells); the count per slot."""
+        n = self.n_und
+        u, sl, f = self._und[0][:n], self._und[1][:n], self._und[4][:n]
+        gone = (u <= now_us) & ~cells.decided(f, p_own)
+        if not gone.any():
+            return np.zeros(len(self.ids), dtype=np.int64)
+        dropped = np.bincount(sl[gone], minlength=len(self.ids))
+        stay = ~gone
+        k = int(stay.sum())
+        for a in self._und:
+            a[:k] = a[:n][stay]
+        self.n_und = k
+        return dropped
+
     def drop_held(self, now_us: int | None = None, slot: int | None = None, reason: str | None = None) -> np.ndarray:
         """Held frames dropped: those sampled by now_us (a radio that is off), or every frame of sender
         ``slot`` held or queued (it left the swarm); counted as ``reason`` (one of ACCOUNT) if given.

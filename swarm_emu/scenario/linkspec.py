@@ -17,6 +17,7 @@ import msgspec
 from msgspec import Meta
 from msgspec.structs import force_setattr
 
+from link.cells import Cells
 from link.model import Delay as CoreDelay, LinkFault, LinkParams, LinkSpec, Loss as CoreLoss, Override
 from swarm_emu.scenario._base import (
     Probability,
@@ -30,6 +31,7 @@ from swarm_emu.scenario.stackspec import External
 
 __all__ = [
     "Link",
+    "CellsSection",
     "Delay",
     "PairDelay",
     "Pair",
@@ -133,6 +135,18 @@ class Pair(_Section):
     queue_frames: Union[Annotated[int, Meta(ge=0, le=100_000)], None] = None
 
 
+class CellsSection(_Section):
+    """Range-limited delivery (link/cells.py): each frame goes only to the vehicles whose cells can be in
+    range, over per-cell Zenoh keys or per-cell multicast groups; a receiver decides only the frames of
+    senders in the cells within range + margin_m of it, in `sim` as in `up`."""
+
+    margin_m: _num(
+        "how far past the longest range a receiver decides frames (m); it listens twice as far past it; "
+        "at least what a vehicle moves in a step",
+        gt=0.0,
+    ) = 2.0
+
+
 class Link(_Section):
     """How state moves, decided at the receiver (link/model.py): range, delay, loss, a half-duplex modem;
     or (``external``) a comms stack under test, whose delay and loss are measured instead."""
@@ -160,6 +174,7 @@ class Link(_Section):
     ) = None
     pairs: list[Pair] = []
     external: Union[External, None] = None
+    cells: Union[CellsSection, None] = None
 
     def __post_init__(self) -> None:
         if self.external is not None:  # the stack's delay and loss are what is measured, not modelled
@@ -175,6 +190,19 @@ class Link(_Section):
                     "is the stack's with link.external: it carries the frames (leave it out; "
                     "`swarm-emu fit-link RUN` writes a model of what it did)",
                 )
+        if self.cells is not None:
+            _require(self.external is None, "cells", "cannot cut a comms stack's delivery (leave out link.cells)")
+            for i, p in enumerate(self.pairs):
+                _require(
+                    p.range_m is None or math.isfinite(p.range_m),
+                    "cells",
+                    f"need every range finite: pairs[{i}].range_m is {p.range_m:g}",
+                )
+            _require(
+                math.isfinite(self.range_m),
+                "cells",
+                f"need a finite range_m, not {self.range_m:g} (they cut delivery at it)",
+            )
         if isinstance(self.loss, LossRange):
             _require(
                 math.isfinite(self.range_m) and self.loss.loss_start_m < self.range_m,
@@ -264,7 +292,14 @@ def link_spec(link: Link, seed: int, faults=(), ids=(), h_s: float = 1.0, run_s:
         overrides=tuple(Override(src=_ids(p.src), dst=_ids(p.dst), params=core_params(link, p)) for p in link.pairs),
         seed=seed,
         faults=tuple(link_faults(faults, list(ids), h_s, run_s)),
+        cells=None if link.cells is None else _cells(link, link.cells),
     )
+
+
+def _cells(link: Link, cells: CellsSection) -> Cells:
+    """The cut for the longest range of any pair (every one finite: the section checks it)."""
+    ranges = [link.range_m] + [p.range_m for p in link.pairs if p.range_m is not None]
+    return Cells(range_m=max(ranges), margin_m=cells.margin_m)
 
 
 def fault_steps(f, h_s: float, run_s: float) -> tuple[int, int]:

@@ -422,6 +422,7 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
                 "is link.external's to say with a stack in the loop: give link.external.send_to instead",
             )
     _check_swarm_link(sc, src)
+    _check_cells(sc, src)
     check_members(sc, src)
     check_placement(sc, src)
     key_file = sc.signing.key_file
@@ -433,6 +434,26 @@ def _check_mavlink(sc: Scenario, src: Source) -> None:
         except ValueError as e:
             raise src.bad(("signing", "key_file"), key_file, str(e)) from None
         force_setattr(sc, "signing", msgspec.structs.replace(sc.signing, key_file=str(path)))
+
+
+def _check_cells(sc: Scenario, src: Source) -> None:
+    """Range-limited delivery: a margin no vehicle outruns in a step, and a transport that cuts by cell."""
+    cells = sc.link.cells
+    if cells is None:
+        return
+    at = ("link", "cells", "margin_m")
+    v = sc.limits.max_speed_mps
+    if v is not None and cells.margin_m < v / sc.rate_hz:
+        raise src.bad(
+            at,
+            cells.margin_m,
+            f"is less than a vehicle moves in a step at limits.max_speed_mps {v:g} and rate_hz {sc.rate_hz:g}",
+            valid=f">= {v / sc.rate_hz:.3g} m",
+        )
+    if sc.mavlink.via is not None:
+        raise src.bad(("link", "cells"), "...", "cannot cut what a router (mavlink.via) forwards: leave out one")
+    if sc.mavlink.swarm_link is not None:
+        raise src.bad(("link", "cells"), "...", "cannot cut a byte stream (mavlink.swarm_link): leave out one")
 
 
 def _check_swarm_link(sc: Scenario, src: Source) -> None:

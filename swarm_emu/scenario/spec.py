@@ -351,6 +351,8 @@ class ParamSet(_Section):
     value: _num("its new value, in the parameter's units")
 
 
+# link.cells over UDP: the cells' groups (link.cells.group_of) on base_port + this, past every sysid's port
+CELLS_PORT_OFFSET = 256
 MULTICAST_GROUP = "239.255.0.1"  # mavlink.fanout multicast: the group; its port is the run's base_port (one a run)
 
 

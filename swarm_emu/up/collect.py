@@ -428,6 +428,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                 "accounting",
                 "ground",
                 "udp",
+                "cells",
                 "line",
                 "external",
             )

@@ -36,7 +36,7 @@ from link.transport import Keys, Transport, TransportError
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
 from swarm_emu.results.runfolder import TRAJECTORY_HEADER
 from swarm_emu.scenario.keyfile import read_key
-from swarm_emu.scenario.spec import MULTICAST_GROUP
+from swarm_emu.scenario.spec import CELLS_PORT_OFFSET, MULTICAST_GROUP
 from swarm_emu.scenario.swarmlink import endpoint_of, fill
 from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.up.access import AUTH_ENV
@@ -329,6 +329,8 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
         trusted=trusted,
         stamp=udp_stack and frames_on_udp(sc),
         trust_any=udp_stack,
+        # range-limited delivery: the cells' multicast groups, on the port past every sysid's of the block
+        cells_at=(m.host, m.base_port + CELLS_PORT_OFFSET) if sc.link.cells is not None and frames_on_udp(sc) else None,
     )
 
 
