@@ -228,6 +228,10 @@ class UdpTransport(Transport):
         self.closed = False
         # range-limited delivery (link.cells): (interface host, port) of the cells' multicast groups
         self._cells_at = cells_at
+        # its socket, bound to every address (it joins many groups): a datagram on it from anywhere but a
+        # vehicle's own port (a unicast from this host or another) is counted here and dropped unread
+        self._cell_sock: socket.socket | None = None
+        self.foreign = 0
         if cells_at is not None:
             multicast_sender(sock, cells_at[0])
 
@@ -266,6 +270,7 @@ class UdpTransport(Transport):
             raise TransportError(f"cannot open the cells' multicast port {port} ({e.strerror})") from None
         s.setblocking(False)
         self._socks.append(s)
+        self._cell_sock = s
         return _UdpCells(self, s, host, key_expr, capacity)
 
     def send_to(self, addr: tuple[str, int], data: bytes) -> bool:
@@ -302,6 +307,7 @@ class UdpTransport(Transport):
         append = out.append
         member, sources, trusted, side = self._is_member, self._sources, self._trusted, self.side
         n = 0
+        cell_sock = self._cell_sock
         for sock in self._socks:
             recvfrom = sock.recvfrom
             while True:
@@ -312,6 +318,9 @@ class UdpTransport(Transport):
                 except OSError:  # an ICMP error queued on the socket: nothing to read, go on
                     continue
                 n += 1
+                if sock is cell_sock and addr not in sources:  # (the cells' port hears only the swarm's own)
+                    self.foreign += 1
+                    continue
                 if len(data) >= 10 and data[0] == 0xFD:
                     s = data[5]
                     if 12 + data[1] + (13 if data[2] & 1 else 0) < len(data):  # several frames

@@ -41,6 +41,7 @@ BENCHES = (
     "mcap",
     "view",
     "soak",
+    "cells",
 )  # bench.TARGETS, held to it by tests/unit/test_inputs.py (importing bench here would load numba)
 EPILOG = """exit codes: 0 all expectations passed, 1 an expectation failed, 2 bad input or usage,
 3 the run could not be carried out, 130 interrupted (the run folder is still complete)"""
@@ -118,7 +119,8 @@ def _bench_parser(sub, epilog: str) -> None:
         "ideal link, interleaved, and the whole lockstep command; sweep: a 1,000-point campaign "
         "against a shell loop, an external Dask cluster, lockstep points in parallel; radio: 7 and 20 "
         "vehicles on serial radios through swarm-emu radio at 57,600 and 115,200 baud; soak: 40 x 50 Hz over "
-        "UDP with a lossy link for 10 minutes, minute by minute",
+        "UDP with a lossy link for 10 minutes, minute by minute; cells: 120 x 20 Hz over a 300 m field with "
+        "range-limited delivery (link.cells), and 80 x 50 Hz over UDP",
     )
     b.add_argument(
         "--transport",

@@ -351,7 +351,12 @@ class VehicleLoop:
             }
         udp = self.ground_port if self.ground_port is not None else None
         if udp is not None:
-            msg["udp"] = {"received": udp.received, "send_errors": udp.send_errors, "side_dropped": udp.side_dropped}
+            msg["udp"] = {
+                "received": udp.received,
+                "send_errors": udp.send_errors,
+                "side_dropped": udp.side_dropped,
+                "cells_foreign": getattr(udp, "foreign", 0),  # (range-limited delivery: see UdpTransport)
+            }
         if self.member is not None:
             msg["external"] = dict(self.member.counts)
         line_counts = getattr(self.tr, "line_counts", None)  # a swarm link on a byte stream (link.stream_transport)

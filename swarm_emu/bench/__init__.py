@@ -21,6 +21,8 @@
     swarm-emu bench view     what a live Foxglove viewer and client cost 40 x 50 Hz (swarm_emu.bench.view)
     swarm-emu bench soak     40 x 50 Hz over UDP with a lossy link for 10 minutes: whether it holds to its end,
                              minute by minute, and what its memory does (swarm_emu.bench.soak)
+    swarm-emu bench cells    120 x 20 Hz over a 300 m field with range-limited delivery over UDP and Zenoh,
+                             beside the full fan-out; 80 x 50 Hz over UDP (swarm_emu.bench.cells)
 
 Helpers: mavlink (the up figures over both transports), raw (the same message pattern over bare
 zenoh-python: the ceiling), gcs_view and hostile_gcs (what a ground station sees, and under attack),
@@ -157,6 +159,12 @@ def _bench_soak(quick: bool) -> dict[str, Any]:
     return bench_soak(quick)
 
 
+def _bench_cells(quick: bool) -> dict[str, Any]:
+    from swarm_emu.bench.cells import bench_cells
+
+    return bench_cells(quick)
+
+
 def _bench_e2e(quick: bool) -> dict[str, Any]:
     from swarm_emu.bench.e2e import bench_e2e
 
@@ -180,6 +188,7 @@ TARGETS: dict[str, Callable[[bool], dict[str, Any]]] = {
     "mcap": _bench_mcap,
     "view": _bench_view,
     "soak": _bench_soak,
+    "cells": _bench_cells,
 }
 
 

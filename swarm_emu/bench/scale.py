@@ -116,6 +116,8 @@ def _run(sc, out: Path, insecure: bool = False) -> dict[str, Any]:
         "rss_mb_per_vehicle": (s["memory"]["rss_mb"] or {}).get("mean"),
         "machine_available_mb": s["memory"]["machine_available_mb"],
         "decisions": (s.get("link") or {}).get("frames") or 0,
+        # state frames a vehicle heard a step (every other's, without range-limited delivery)
+        "heard_per_step": sum(d.get("rx") or 0 for d in det) / max(1, len(det) * round(sc.duration_s * sc.rate_hz)),
     }
 
 

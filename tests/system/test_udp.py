@@ -186,6 +186,53 @@ def test_multicast_fan_out_reaches_every_member_once_per_send():
             t.close()
 
 
+def test_cells_reach_only_their_listeners_and_the_cells_port_hears_only_the_swarm():
+    ids = [1, 2, 3]
+    base = free_base(3)
+    plan = PortPlan("127.0.0.1", base)
+    bus = InMemoryBus()
+    trs, subs = {}, {}
+    for v in ids:
+        trs[v] = UdpTransport(
+            bind_udp("127.0.0.1", plan.port_of(v)),
+            peers=[],
+            frames_key=KEYS.frames(v),
+            key_of=KEYS.frames,
+            members=set(ids),
+            control=bus.transport(),
+            sources={plan.addr_of(v): v for v in ids},
+            unchecked_key=KEYS.unchecked_frames,
+            cells_at=("127.0.0.1", base + 256),
+        )
+        subs[v] = trs[v].subscribe_cells(KEYS.all_frames)
+    try:
+        subs[1].listen(frozenset({(0, 0), (0, 1)}))
+        subs[2].listen(frozenset({(5, 5)}))
+        subs[3].listen(frozenset({(0, 1), (256, 1)}))  # (256, 1) shares (0, 1)'s group
+        frame = Encoder(2).heartbeat()
+        trs[2].put_cell(KEYS.frames(2), (0, 1), frame)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as outsider:  # not a vehicle's port
+            outsider.sendto(Encoder(3).heartbeat(), ("127.0.0.1", base + 256))
+        time.sleep(0.05)
+        got = {v: trs[v].drain() for v in ids}
+        assert got[1] == [(frame, 2)] and got[3] == [(frame, 2)] and got[2] == []
+        assert sum(trs[v].foreign for v in ids) == 1  # (one socket of the port took the unicast, and dropped it)
+        subs[3].listen(frozenset({(256, 1)}))  # still in the group: one cell left of the two that share it
+        subs[1].listen(frozenset({(0, 0)}))  # left
+        trs[2].put_cell(KEYS.frames(2), (0, 1), frame)
+        time.sleep(0.05)
+        assert trs[1].drain() == [] and trs[3].drain() == [(frame, 2)]
+        plain = transport(1, PortPlan("127.0.0.1", free_base(1)), [1], bus.transport())
+        try:
+            with pytest.raises(TransportError, match="cells_at"):
+                plain.subscribe_cells(KEYS.all_frames)
+        finally:
+            plain.close()
+    finally:
+        for t in trs.values():
+            t.close()
+
+
 def test_polled_gather_waits_for_frames_and_takes_control_messages_in_between():
     ids = [1, 2]
     plan = PortPlan("127.0.0.1", free_base(2))
