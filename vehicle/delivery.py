@@ -35,6 +35,7 @@ class ReferenceLink:
         self.decisions: list[Decision] = []  # decisions not yet taken
         self.arrival_drops: list[Decision] = []  # decided frames lost on arrival (out of range by then)
         self.counts: Counter = Counter()  # (sender, final reason) -> frames
+        self.unheard = np.zeros(len(self.ids), dtype=np.int64)  # per slot: forgotten by range-limited delivery
 
     def set_spec(self, spec: LinkSpec, live: tuple = ()) -> None:
         """A new specification, with the link faults begun live on top."""
@@ -49,6 +50,8 @@ class ReferenceLink:
         """Decide the fate of every frame heard whose sample time is <= now_us (the receiver at p_own)."""
         p = (float(p_own[0]), float(p_own[1]), float(p_own[2]))
         link = self.model
+        if link.spec.cells is not None:
+            self._unhear_beyond(now_us, link.spec.cells, p_own)
         for s in sorted(self.undecided):
             frames = self.undecided[s]
             if not frames:
@@ -116,10 +119,15 @@ class ReferenceLink:
             row[reason] = row.get(reason, 0) + n
         return out
 
-    def unhear_beyond(self, now_us: int, cells, p_own: np.ndarray) -> np.ndarray:
+    def take_unheard(self) -> np.ndarray:
+        """Per slot, the frames range-limited delivery forgot as never heard since the last call."""
+        out, self.unheard = self.unheard, np.zeros(len(self.ids), dtype=np.int64)
+        return out
+
+    def _unhear_beyond(self, now_us: int, cells, p_own: np.ndarray) -> None:
         """Range-limited delivery: the frames sampled by now_us whose sender's cell is not among those
-        ``cells`` decides at p_own forgotten as never heard (link.cells); the count per slot."""
-        dropped = np.zeros(len(self.ids), dtype=np.int64)
+        ``cells`` decides at p_own forgotten as never heard (link.cells), counted in ``unheard``."""
+        dropped = self.unheard
         for s, frames in self.undecided.items():
             due = [hf for hf in frames if hf.time_usec <= now_us]
             if not due:
@@ -130,7 +138,6 @@ class ReferenceLink:
             gone = {id(hf) for hf, y in zip(due, ok.tolist()) if not y}
             self.undecided[s] = [hf for hf in frames if id(hf) not in gone]
             dropped[self.slot_of[s]] += len(gone)
-        return dropped
 
     def drop_held(self, now_us: int | None = None, slot: int | None = None, reason: str | None = None) -> np.ndarray:
         """Frames dropped: those heard and sampled by now_us (a radio that is off), or every frame of

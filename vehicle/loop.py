@@ -41,7 +41,7 @@ if TYPE_CHECKING:
     from vehicle.ground import GroundStation
     from vehicle.signing import Signer
 
-__all__ = ["VehicleLoop", "Recorder", "READY_EVERY_S"]
+__all__ = ["VehicleLoop", "Recorder", "READY_EVERY_S", "status_period_s"]
 
 READY_EVERY_S = 0.5  # before the start: a ready status and a HEARTBEAT this often
 QUEUE_PER_SOURCE = 64  # samples that may wait per sender (a second of states at 50 Hz, and more)
@@ -51,6 +51,16 @@ MIN_QUEUE = 4096
 GROUND_EVERY_S = 0.01  # how often ground stations' messages are looked at (and answered), at most
 
 _CLOCK, _IGNORE, _CONTROL, _RX = -10, -11, -12, -13  # key ids that are not vehicles
+
+
+STATUS_PER_S = 200.0  # status messages a swarm sends a second at most (a vehicle's every 0.5 s up to 100)
+
+
+def status_period_s(n_vehicles: int) -> float:
+    """How often a vehicle of a swarm of n says its status: every 0.5 s, and less often past 100 vehicles
+    (a status costs a vehicle most of a millisecond, and the orchestrator reads every one: at 20 Hz, one
+    every 0.5 s was 86 us of each 0.8 ms step, measured at 12 vehicles on 2 cores)."""
+    return max(0.5, n_vehicles / STATUS_PER_S)
 
 
 class VehicleLoop:

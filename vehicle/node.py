@@ -523,11 +523,10 @@ class Node:
             faults.drop_heard(self, now_us)
         rx = self.rxlink
         if rx is not None:  # (an ideal link is decided inside kernels.control_k)
-            cells = self.cfg.link.cells
-            if cells is not None:  # range-limited delivery: frames from beyond the cells were never heard
-                self.admitted -= rx.unhear_beyond(now_us, cells, eta_k)
             # the frames sent by now to the link model (the receiver's position now), then those due
             rx.decide(now_us, eta_k)
+            if self.cfg.link.cells is not None:  # range-limited delivery: those from beyond the cells unheard
+                self.admitted -= rx.take_unheard()
             self.just_delivered = rx.deliver(now_us, eta_k, self.cur_usec, self.cur_fields)
         elif self.fault_state.drops and self.held.n:
             faults.drop_held(self)

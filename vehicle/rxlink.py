@@ -87,8 +87,13 @@ def decide_rx_k(
     log,
     n_log,
     counts,
+    cut,
+    unheard,
 ):
-    """Decide the held frames sampled by now_us (see the module docstring).  Capacities: the pending
+    """Decide the held frames sampled by now_us (see the module docstring).  ``cut``: range-limited
+    delivery's bounds (cell side, first and last cell north, first and last east: link.cells), side 0
+    when off; a frame due from a sender outside them is forgotten as never heard, counted per slot in
+    ``unheard``.  Capacities: the pending
     queue holds n_pend + 2 n_und, the log n_log + n_und.  Stops early (status NEED_UNIFORMS or NEED_RING,
     and the slot) when a sender's uniforms or its modem's ring run out: nothing of that frame done, the
     frames decided so far out of the held ones; call again once refilled.  Returns (status, slot,
@@ -98,15 +103,22 @@ def decide_rx_k(
     for s in range(n + 1):
         starts[s] = 0
     m = 0
+    side = cut[0]
     for i in range(n_und):
         done[i] = False
         if und_usec[i] <= now_us:
+            if side > 0.0:
+                cn, ce = math.floor(und_f[i, 0] / side), math.floor(und_f[i, 1] / side)
+                if cn < cut[1] or cn > cut[2] or ce < cut[3] or ce > cut[4]:
+                    done[i] = True  # (beyond the cells: dropped below with the frames decided)
+                    unheard[und_slot[i]] += 1
+                    continue
             starts[und_slot[i] + 1] += 1
             m += 1
     for s in range(n):
         starts[s + 1] += starts[s]
     for i in range(n_und):
-        if und_usec[i] <= now_us:
+        if und_usec[i] <= now_us and not done[i]:
             s = und_slot[i]
             order[starts[s]] = i
             starts[s] += 1
@@ -292,6 +304,8 @@ class RxLink:
         self.log = np.empty(256, dtype=DECISION_DTYPE)  # decisions not yet taken (take_log)
         self.n_log = 0
         self._done_at = np.empty(64, dtype=np.int64)
+        self._cut = np.zeros(5)  # range-limited delivery's bounds at the step (decide_rx_k's ``cut``)
+        self.unheard = np.zeros(n, dtype=np.int64)
         self.spec = spec
         self.set_spec(spec)
 
@@ -400,6 +414,10 @@ class RxLink:
         if len(self._order) < n_und:
             self._order, self._done = np.empty(2 * n_und, dtype=np.int64), np.empty(2 * n_und, dtype=np.bool_)
         px, py, pz = float(p_own[0]), float(p_own[1]), float(p_own[2])
+        cells, cut = self.spec.cells, self._cut
+        if cells is not None:
+            cut[0] = cells.size_m
+            cut[1:] = cells.span(px, py, cells.decide_m)
         while True:
             status, need, self.n_und, self.n_pend, self.n_log = decide_rx_k(
                 now_us,
@@ -431,6 +449,8 @@ class RxLink:
                 self.log,
                 self.n_log,
                 self.counts,
+                cut,
+                self.unheard,
             )
             if status == OK:
                 return
@@ -492,21 +512,12 @@ class RxLink:
             out.append(row)
         return out
 
-    def unhear_beyond(self, now_us: int, cells, p_own: np.ndarray) -> np.ndarray:
-        """Range-limited delivery: the held frames sampled by now_us whose sender's cell is not among those
-        ``cells`` decides at p_own forgotten as never heard (link.cells); the count per slot."""
-        n = self.n_und
-        u, sl, f = self._und[0][:n], self._und[1][:n], self._und[4][:n]
-        gone = (u <= now_us) & ~cells.decided(f, p_own)
-        if not gone.any():
-            return np.zeros(len(self.ids), dtype=np.int64)
-        dropped = np.bincount(sl[gone], minlength=len(self.ids))
-        stay = ~gone
-        k = int(stay.sum())
-        for a in self._und:
-            a[:k] = a[:n][stay]
-        self.n_und = k
-        return dropped
+    def take_unheard(self) -> np.ndarray:
+        """Per slot, the frames range-limited delivery forgot as never heard since the last call (link.cells:
+        ``decide`` drops those of senders beyond the cells decided)."""
+        out = self.unheard.copy()
+        self.unheard[:] = 0
+        return out
 
     def drop_held(self, now_us: int | None = None, slot: int | None = None, reason: str | None = None) -> np.ndarray:
         """Held frames dropped: those sampled by now_us (a radio that is off), or every frame of sender

@@ -45,7 +45,7 @@ from swarm_emu.up.member import ExternalMember
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from swarm_emu.up.runclock import RUN_CLOCKS
 from vehicle.ground import GroundStation
-from vehicle.loop import Recorder, VehicleLoop
+from vehicle.loop import Recorder, VehicleLoop, status_period_s
 from vehicle.node import Node
 from vehicle.records import RX_DTYPE
 from vehicle.signing import Signer, Verifier
@@ -225,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         rec,
         rate_hz=sc.rate_hz,
         clock=sc.clock,
+        status_every_s=status_period_s(sc.count),
         signer=signer,
         ground=ground,
         ground_port=udp if ground is not None else None,
@@ -307,6 +308,8 @@ def _udp_endpoint(sc, vid: int, keys: Keys) -> UdpTransport | None:
             trusted = {ext.addr_of(v) for v in ids}
         elif m.via_addr:
             peers = [m.via_addr]
+        elif sc.link.cells is not None and sc.clock == "realtime":  # (to the cells' groups only: put_cell)
+            peers = []
         elif m.fanout == "multicast":  # one datagram a frame; every vehicle hears the group (via: the router's)
             multicast_sender(sock, m.host)
             group = join_group(m.host, MULTICAST_GROUP, m.base_port)

@@ -5,11 +5,13 @@ distribution, override, modem and fault kind, over the specs test_linkbatch hold
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from link.cells import Cells
 from link.model import (
     DECISION_DTYPE,
     FAULT_KINDS,
@@ -86,7 +88,11 @@ def random_spec(seed: int) -> LinkSpec:
                 extra_delay_ms=float(rng.uniform(1, 300)),
             )
         )
-    return LinkSpec(default=random_params(rng), overrides=overrides, seed=seed, faults=tuple(faults))
+    default = random_params(rng)
+    longest = max([default.range_m] + [o.params.range_m for o in overrides])
+    # range-limited delivery on half of them (drawn last: the specs before it stay as they were)
+    cells = Cells(range_m=longest, margin_m=float(rng.uniform(0.5, 3))) if rng.random() < 0.5 else None
+    return LinkSpec(default=default, overrides=overrides, seed=seed, faults=tuple(faults), cells=cells)
 
 
 def nodes(spec: LinkSpec, dst: int, path: str) -> Node:
@@ -168,6 +174,21 @@ def test_a_vehicles_compiled_link_path_is_the_references_bit_for_bit(name):
 def test_the_compiled_path_holds_over_random_link_specs(seed):
     spec = random_spec(seed)
     drive(spec, dst=int(IDS[seed % len(IDS)]), seed=seed, steps=200)
+
+
+def test_range_limited_delivery_forgets_the_same_frames_on_both_paths():
+    """Frames from senders beyond the cells decided are never heard on the compiled path as on the
+    reference: no record, no draw, and taken out of the books' admitted (which still balance)."""
+    spec = LinkSpec(
+        default=LinkParams(range_m=12.0, delay=Delay(5, 3, "normal"), loss=Loss("bernoulli", p=0.2)),
+        seed=4,
+        cells=Cells(range_m=12.0, margin_m=1.0),
+    )
+    rec, _, node = drive(spec, dst=3, seed=4)
+    plain = drive(dataclasses.replace(spec, cells=None), dst=3, seed=4)[0]
+    assert 0 < len(rec) < 0.8 * len(plain)  # (senders wander over 60 m: most of the time beyond the cells)
+    books = node.accounting()
+    assert all(row["admitted"] == sum(v for f, v in row.items() if f != "admitted") for row in books.values())
 
 
 def test_uniforms_drawn_in_blocks_are_the_pairs_stream_however_they_are_consumed():
