@@ -420,6 +420,7 @@ def _supervise(sc, folder, transport, keys, board, children, clock, intr, prog, 
 def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placement: Placement | None) -> None:
     external = swarm.access.write_external(path, swarm.endpoint) if swarm.router is not None else None
     swarm.external_credentials = external
+    cut = "/*" if sc.link.cells is not None and sc.clock == "realtime" else ""
     data = {
         "run": sc.name,
         "router": swarm.endpoint,
@@ -436,8 +437,9 @@ def _write_endpoints(path: Path, sc: Scenario, keys: Keys, swarm: _Swarm, placem
                 "compid": 1,
                 "pid": c.proc.pid,
                 "cpu": c.cpu,
-                "publishes": keys.frames(v),
-                "subscribes": keys.all_frames,
+                # (range-limited delivery in real time: on the key of the sender's cell, one level down)
+                "publishes": keys.frames(v) + cut,
+                "subscribes": keys.all_frames + cut,
                 "status": keys.status(v),
             }
             for v, c in swarm.children.items()
