@@ -138,7 +138,9 @@ class Access:
                 "permission": "allow",
                 "flows": ["ingress"],
                 "messages": ["put"],
-                "key_exprs": [f"{run}/request"] + [f"{run}/{k}" for k in self.external_publish],
+                # (a frame key granted covers its cells' keys, one level down: link.cells in real time)
+                "key_exprs": [f"{run}/request"]
+                + [e for k in self.external_publish for e in (f"{run}/{k}", f"{run}/{k}/*")],
             },
             {
                 "id": "core",
