@@ -2,7 +2,7 @@
 node and ``sim`` share, and the scenario errors that keep it from cutting what it cannot.
 
 The real transports under it (per-cell Zenoh keys, per-cell multicast groups) are tested in
-tests/system/test_cells.py, lockstep ``up`` against ``sim`` and real time against the trajectories."""
+tests/system/test_cells_up.py, lockstep ``up`` against ``sim`` and real time against the trajectories."""
 
 from __future__ import annotations
 
