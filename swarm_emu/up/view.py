@@ -186,7 +186,7 @@ def view(
     decoders: dict[str, Any] = {}
 
     def on_frames(sample) -> None:
-        key = str(sample.key_expr)
+        key = str(sample.key_expr).split("/")[2]  # (the vehicle: with link.cells its key is its cell's too)
         dec = decoders.setdefault(key, Decoder())
         heard = [h for h in dec.decode(sample.payload.to_bytes()) if isinstance(h, Heard)]
         if heard:
@@ -211,8 +211,8 @@ def view(
     # polled, not called back: a callback holds Zenoh's thread (and the GIL) for each sample, and a swarm of
     # forty at 50 Hz then lost four frames in five on the way to a viewer competing for the CPUs
     take = on_status if over_udp else on_frames
-    sub = session.declare_subscriber(
-        f"swarm/{name}/*/{'status' if over_udp else 'mavlink'}", zenoh.handlers.FifoChannel(SAMPLES_HELD)
+    sub = session.declare_subscriber(  # (mavlink/**: the frames on their cells' keys too, with link.cells)
+        f"swarm/{name}/*/{'status' if over_udp else 'mavlink/**'}", zenoh.handlers.FifoChannel(SAMPLES_HELD)
     )
     served_on = server.port
     if on_ready is not None:

@@ -218,3 +218,16 @@ def test_every_module_and_subpackage_is_named_in_its_package_s_docstring():
         names += [p.name for p in init.parent.iterdir() if (p / "__init__.py").is_file()]
         missing = sorted(n for n in names if not re.search(rf"(?<![\w.]){re.escape(n)}\b", doc))
         assert not missing, f"{init.relative_to(ROOT)}'s docstring does not name {missing}"
+
+
+def test_every_test_module_has_a_basename_of_its_own():
+    """pytest (rootdir-relative imports, no __init__ in the test folders) refuses to collect a tree where a
+    unit and a system test share a basename: the whole run stops at collection, which `pytest` alone
+    (the unit tests) never shows."""
+    seen: dict[str, Path] = {}
+    clash = []
+    for p in sorted((ROOT / "tests").rglob("test_*.py")):
+        if p.name in seen:
+            clash.append(f"{seen[p.name].relative_to(ROOT)} and {p.relative_to(ROOT)}")
+        seen.setdefault(p.name, p)
+    assert not clash, "test modules sharing a basename: " + "; ".join(clash)
