@@ -141,5 +141,23 @@ def test_up_with_view_serves_the_run_beside_it_and_both_end_together(tmp_path, w
     assert served["scenes"] > 10 and served["port"] > 0
     if transport == "zenoh":  # every state frame: 50 Hz
         assert served["source"] == "frames" and served["frames"] > 7 * 50 * 2
+
     else:  # the frames stay on UDP: each vehicle's status, 4 Hz
         assert served["source"] == "status" and 7 * 4 * 2 < served["frames"] < 7 * 4 * 6
+
+
+def test_the_view_of_a_swarm_that_delivers_by_cell_takes_every_vehicle_s_frames(tmp_path, write_yaml):
+    """With link.cells in real time each frame is on its sender's cell's key: the view still takes them all."""
+    data = yaml.safe_load((SCENARIOS / "field-cells.yaml").read_text())
+    data.update(duration_s=4.0, transport="zenoh")
+    out = tmp_path / "up"
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm_emu", "up", str(write_yaml(data)), "--out", str(out), "--no-plots"]
+        + ["--no-mcap", "--view", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == exit_of(out), done.stderr
+    served = json.loads(next(ln for ln in done.stdout.splitlines() if ln.startswith('{"run"')))
+    assert served["source"] == "frames" and served["frames"] > 12 * 20 * 2  # (20 Hz: over two seconds' worth)
