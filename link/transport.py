@@ -16,6 +16,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable
 
+from link.cells import cell_name
 from link.names import check_name
 
 POLLED_CAPACITY = 4096  # samples a polled subscription holds by default (see Transport.subscribe_polled)
@@ -331,8 +332,44 @@ class InMemoryTransport(Transport):
         self.subscribe(key_expr, q.push)
         return q
 
+    def subscribe_cells(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> CellPolled:
+        return _ListCells(self, key_expr, capacity)
+
+    def put_cell(self, key: str, cell: tuple[int, int], data: bytes) -> None:
+        self.put(f"{key}/{cell_name(cell)}", data)
+
+    def _unsubscribe(self, entry: tuple[str, Callback]) -> None:
+        self._mine.remove(entry)
+        with self.bus._lock:
+            self.bus._subs.remove(entry)
+            self.bus._routes = {}
+
     def close(self) -> None:
         with self.bus._lock:
             self.bus._subs = [s for s in self.bus._subs if s not in self._mine]
             self.bus._routes = {}
         self.closed = True
+
+
+class _ListCells(CellPolled):
+    """Range-limited delivery on the in-memory bus: the cells' keys (``<key_expr>/<cell>``) into one ring."""
+
+    def __init__(self, tr: InMemoryTransport, key_expr: str, capacity: int):
+        self._tr, self._expr = tr, key_expr
+        self._ring = _ListPolled(capacity)
+        self._entries: dict[tuple[int, int], tuple[str, Callback]] = {}
+        self.cells = frozenset()
+
+    def listen(self, cells: frozenset) -> None:
+        for c in cells - self.cells:
+            self._tr.subscribe(f"{self._expr}/{cell_name(c)}", self._ring.push)
+            self._entries[c] = self._tr._mine[-1]
+        for c in self.cells - cells:
+            self._tr._unsubscribe(self._entries.pop(c))
+        self.cells = frozenset(cells)
+
+    def poll(self) -> list[tuple[str, bytes]]:
+        return self._ring.poll()
+
+    def recv(self) -> tuple[str, bytes]:
+        return self._ring.recv()

@@ -106,3 +106,19 @@ def test_cells_are_refused_where_a_router_or_a_stream_carries_the_frames(write_y
     data["mavlink"] = {"via": "127.0.0.1:14550"}
     with pytest.raises(ScenarioError, match="cannot cut what a router"):
         load_scenario(write_yaml(data))
+
+
+def test_the_in_memory_bus_delivers_by_cell_as_the_real_transports_do():
+    from link.transport import InMemoryBus, Keys
+
+    bus, keys = InMemoryBus(), Keys("m")
+    a, b = bus.transport(), bus.transport()
+    heard = b.subscribe_cells(keys.all_frames)
+    heard.listen(frozenset({(0, 0), (1, 0)}))
+    a.put_cell(keys.frames(1), (1, 0), b"x")
+    a.put_cell(keys.frames(1), (5, 5), b"far")
+    assert heard.poll() == [("swarm/m/1/mavlink/c1_0", b"x")]
+    heard.listen(frozenset({(5, 5)}))  # the old cells left, the new one joined
+    a.put_cell(keys.frames(1), (1, 0), b"gone")
+    a.put_cell(keys.frames(1), (5, 5), b"near")
+    assert heard.poll() == [("swarm/m/1/mavlink/c5_5", b"near")] and heard.cells == {(5, 5)}
