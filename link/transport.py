@@ -224,13 +224,25 @@ def sort_samples(
 
 
 class CellPolled(Polled):
-    """A polled subscription to the frames of some cells (``Transport.subscribe_cells``)."""
+    """A polled subscription to the frames of some cells (``Transport.subscribe_cells``); each transport
+    says how it joins and leaves one cell."""
 
     cells: frozenset = frozenset()
 
-    @abstractmethod
     def listen(self, cells: frozenset) -> None:
-        """Hear the frames put for these cells from now on, and no longer those of the others."""
+        """Hear the frames put for these cells from now on, and no longer those of the others (the new ones
+        joined before the old ones are left: no moment without the cells kept)."""
+        for c in cells - self.cells:
+            self._join(c)
+        for c in self.cells - cells:
+            self._leave(c)
+        self.cells = frozenset(cells)
+
+    @abstractmethod
+    def _join(self, cell: tuple[int, int]) -> None: ...
+
+    @abstractmethod
+    def _leave(self, cell: tuple[int, int]) -> None: ...
 
 
 class _ListPolled(Polled):
@@ -321,7 +333,9 @@ class InMemoryTransport(Transport):
         self.bus._deliver(key, bytes(data))
 
     def subscribe(self, key_expr: str, callback: Callback) -> None:
-        entry = (key_expr, callback)
+        self._subscribe((key_expr, callback))
+
+    def _subscribe(self, entry: tuple[str, Callback]) -> None:
         self._mine.append(entry)
         with self.bus._lock:
             self.bus._subs.append(entry)
@@ -358,15 +372,13 @@ class _ListCells(CellPolled):
         self._tr, self._expr = tr, key_expr
         self._ring = _ListPolled(capacity)
         self._entries: dict[tuple[int, int], tuple[str, Callback]] = {}
-        self.cells = frozenset()
 
-    def listen(self, cells: frozenset) -> None:
-        for c in cells - self.cells:
-            self._tr.subscribe(f"{self._expr}/{cell_name(c)}", self._ring.push)
-            self._entries[c] = self._tr._mine[-1]
-        for c in self.cells - cells:
-            self._tr._unsubscribe(self._entries.pop(c))
-        self.cells = frozenset(cells)
+    def _join(self, cell: tuple[int, int]) -> None:
+        entry = self._entries[cell] = (f"{self._expr}/{cell_name(cell)}", self._ring.push)
+        self._tr._subscribe(entry)
+
+    def _leave(self, cell: tuple[int, int]) -> None:
+        self._tr._unsubscribe(self._entries.pop(cell))
 
     def poll(self) -> list[tuple[str, bytes]]:
         return self._ring.poll()

@@ -231,7 +231,7 @@ class UdpTransport(Transport):
         # its socket, bound to every address (it joins many groups): a datagram on it from anywhere but a
         # vehicle's own port (a unicast from this host or another) is counted here and dropped unread
         self._cell_sock: socket.socket | None = None
-        self.foreign = 0
+        self.cells_foreign = 0
         if cells_at is not None:
             multicast_sender(sock, cells_at[0])
 
@@ -319,7 +319,7 @@ class UdpTransport(Transport):
                     continue
                 n += 1
                 if sock is cell_sock and addr not in sources:  # (the cells' port hears only the swarm's own)
-                    self.foreign += 1
+                    self.cells_foreign += 1
                     continue
                 if len(data) >= 10 and data[0] == 0xFD:
                     s = data[5]
@@ -523,7 +523,6 @@ class _UdpCells(DrainPolled, CellPolled):
         super().__init__(tr, key_expr, capacity)
         self._sock = sock
         self._iface = socket.inet_aton("0.0.0.0" if host == "0.0.0.0" else host)
-        self.cells = frozenset()
         self._groups: dict[str, int] = {}  # group -> cells listened to that share it (cells 256 apart do)
 
     def _member(self, group: str, join: bool) -> None:
@@ -534,16 +533,15 @@ class _UdpCells(DrainPolled, CellPolled):
             if join:
                 raise TransportError(f"cannot join the multicast group {group} ({e.strerror})") from None
 
-    def listen(self, cells: frozenset) -> None:
-        for c in cells - self.cells:  # (joined before the old ones are left)
-            g = group_of(c)
-            if not self._groups.get(g):
-                self._member(g, True)
-            self._groups[g] = self._groups.get(g, 0) + 1
-        for c in self.cells - cells:
-            g = group_of(c)
-            self._groups[g] -= 1
-            if not self._groups[g]:
-                del self._groups[g]
-                self._member(g, False)
-        self.cells = frozenset(cells)
+    def _join(self, cell: tuple[int, int]) -> None:
+        g = group_of(cell)
+        if not self._groups.get(g):
+            self._member(g, True)
+        self._groups[g] = self._groups.get(g, 0) + 1
+
+    def _leave(self, cell: tuple[int, int]) -> None:
+        g = group_of(cell)
+        self._groups[g] -= 1
+        if not self._groups[g]:
+            del self._groups[g]
+            self._member(g, False)

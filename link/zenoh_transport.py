@@ -131,21 +131,19 @@ class _ZenohCells(CellPolled):
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int):
         self._session, self._expr, self._capacity = session, key_expr, capacity
         self._subs: dict[tuple[int, int], zenoh.Subscriber] = {}
-        self.cells = frozenset()
 
-    def listen(self, cells: frozenset) -> None:
-        for c in cells - self.cells:  # (declared before the old ones go: no moment without the cells kept)
-            self._subs[c] = self._session.declare_subscriber(
-                f"{self._expr}/{cell_name(c)}",
-                zenoh.handlers.RingChannel(self._capacity),
-                allowed_origin=zenoh.Locality.REMOTE,
-            )
-        for c in self.cells - cells:
-            try:
-                self._subs.pop(c).undeclare()
-            except zenoh.ZError:
-                pass
-        self.cells = frozenset(cells)
+    def _join(self, cell: tuple[int, int]) -> None:
+        self._subs[cell] = self._session.declare_subscriber(
+            f"{self._expr}/{cell_name(cell)}",
+            zenoh.handlers.RingChannel(self._capacity),
+            allowed_origin=zenoh.Locality.REMOTE,
+        )
+
+    def _leave(self, cell: tuple[int, int]) -> None:
+        try:
+            self._subs.pop(cell).undeclare()
+        except zenoh.ZError:
+            pass
 
     def poll(self) -> list[tuple[str, bytes]]:
         out: list[tuple[str, bytes]] = []
@@ -164,12 +162,7 @@ class _ZenohCells(CellPolled):
             time.sleep(0.0005)
 
     def close(self) -> None:
-        for sub in self._subs.values():
-            try:
-                sub.undeclare()
-            except zenoh.ZError:
-                pass
-        self._subs, self.cells = {}, frozenset()
+        self.listen(frozenset())
 
 
 class ZenohTransport(Transport):

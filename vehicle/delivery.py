@@ -35,7 +35,7 @@ class ReferenceLink:
         self.decisions: list[Decision] = []  # decisions not yet taken
         self.arrival_drops: list[Decision] = []  # decided frames lost on arrival (out of range by then)
         self.counts: Counter = Counter()  # (sender, final reason) -> frames
-        self.unheard = np.zeros(len(self.ids), dtype=np.int64)  # per slot: forgotten by range-limited delivery
+        self.unheard = np.zeros(len(self.ids), dtype=np.int64)  # per slot: frames range-limited delivery forgot, ever
 
     def set_spec(self, spec: LinkSpec, live: tuple = ()) -> None:
         """A new specification, with the link faults begun live on top."""
@@ -117,11 +117,6 @@ class ReferenceLink:
         for (s, reason), n in self.counts.items():
             row = out[self.slot_of[s]]
             row[reason] = row.get(reason, 0) + n
-        return out
-
-    def take_unheard(self) -> np.ndarray:
-        """Per slot, the frames range-limited delivery forgot as never heard since the last call."""
-        out, self.unheard = self.unheard, np.zeros(len(self.ids), dtype=np.int64)
         return out
 
     def _unhear_beyond(self, now_us: int, cells, p_own: np.ndarray) -> None:

@@ -365,7 +365,7 @@ class VehicleLoop:
                 "received": udp.received,
                 "send_errors": udp.send_errors,
                 "side_dropped": udp.side_dropped,
-                "cells_foreign": getattr(udp, "foreign", 0),  # (range-limited delivery: see UdpTransport)
+                "cells_foreign": udp.cells_foreign,  # (range-limited delivery: see UdpTransport)
             }
         if self.member is not None:
             msg["external"] = dict(self.member.counts)

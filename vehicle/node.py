@@ -221,9 +221,11 @@ class Node:
         h = self.held
         held = np.bincount(h.slot[: h.n], minlength=len(self.ids)) if h.n else None
         accounts = self.rxlink.accounts() if self.rxlink is not None else []
-        for j in np.flatnonzero(self.admitted).tolist():
+        # (range-limited delivery: what the link forgot as never heard was never admitted)
+        admitted = self.admitted - self.rxlink.unheard if self.rxlink is not None else self.admitted
+        for j in np.flatnonzero(admitted).tolist():
             s = int(self.ids[j])
-            row = {"admitted": int(self.admitted[j])}
+            row = {"admitted": int(admitted[j])}
             if self.ideal:
                 row["delivered"], row["out_of_range"] = int(self._delivered_n[j]), int(self._out_of_range_n[j])
                 row["in_flight"] = int(held[j]) if held is not None else 0
@@ -525,8 +527,6 @@ class Node:
         if rx is not None:  # (an ideal link is decided inside kernels.control_k)
             # the frames sent by now to the link model (the receiver's position now), then those due
             rx.decide(now_us, eta_k)
-            if self.cfg.link.cells is not None:  # range-limited delivery: those from beyond the cells unheard
-                self.admitted -= rx.take_unheard()
             self.just_delivered = rx.deliver(now_us, eta_k, self.cur_usec, self.cur_fields)
         elif self.fault_state.drops and self.held.n:
             faults.drop_held(self)

@@ -305,7 +305,7 @@ class RxLink:
         self.n_log = 0
         self._done_at = np.empty(64, dtype=np.int64)
         self._cut = np.zeros(5)  # range-limited delivery's bounds at the step (decide_rx_k's ``cut``)
-        self.unheard = np.zeros(n, dtype=np.int64)
+        self.unheard = np.zeros(n, dtype=np.int64)  # per slot: frames range-limited delivery forgot, ever
         self.spec = spec
         self.set_spec(spec)
 
@@ -510,13 +510,6 @@ class RxLink:
             for c in np.flatnonzero(self.counts[j]).tolist():
                 row[ACCOUNT[c]] = int(self.counts[j, c])
             out.append(row)
-        return out
-
-    def take_unheard(self) -> np.ndarray:
-        """Per slot, the frames range-limited delivery forgot as never heard since the last call (link.cells:
-        ``decide`` drops those of senders beyond the cells decided)."""
-        out = self.unheard.copy()
-        self.unheard[:] = 0
         return out
 
     def drop_held(self, now_us: int | None = None, slot: int | None = None, reason: str | None = None) -> np.ndarray:

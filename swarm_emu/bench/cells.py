@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from swarm_emu.bench.figures import figure
-from swarm_emu.bench.scale import LOSSY, _line, _run, _spread
+from swarm_emu.bench.scale import LOSSY, _line, _run, _scenario, _spread
 from swarm_emu.scenario import parse_scenario
 
 __all__ = ["bench_cells", "field_scenario"]
@@ -64,23 +64,6 @@ def field_scenario(n: int, rate_hz: float, duration_s: float, transport: str, *,
     )
 
 
-def _full(n: int, rate_hz: float, duration_s: float):
-    return parse_scenario(
-        {
-            "name": f"full{n}x{int(rate_hz)}",
-            "seed": n,
-            "duration_s": duration_s,
-            "rate_hz": rate_hz,
-            "clock": "realtime",
-            "transport": "mavlink",
-            "vehicles": {"count": n, "initial": {"box_m": [[-20, -20, 0], [20, 20, 20]], "speed_mps": 0.5}},
-            "formation": {"shape": "grid", "unit_m": 5},
-            "link": {"range_m": 1000},
-            "mavlink": {"gcs": "none"},
-        }
-    )
-
-
 def bench_cells(quick: bool = False) -> dict[str, Any]:
     n, rate = (60, 20.0) if quick else (120, 20.0)
     duration = 10.0 if quick else 20.0
@@ -92,7 +75,7 @@ def bench_cells(quick: bool = False) -> dict[str, Any]:
     once: dict[str, Any] = {}
     if not quick:
         once["no cells mavlink"] = lambda: field_scenario(n, rate, duration, "mavlink", cells=False)
-        cases["full 80x50 mavlink"] = lambda: _full(80, 50.0, duration)
+        cases["full 80x50 mavlink"] = lambda: _scenario(80, 50.0, duration, "mavlink", {"range_m": 1000}, [])
     rows: dict[str, list[dict[str, Any]]] = {}
     results: dict[str, Any] = {"n": n, "rate_hz": rate, "duration_s": duration, "rounds": rounds, "cases": {}}
     with tempfile.TemporaryDirectory() as tmp:

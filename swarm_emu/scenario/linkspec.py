@@ -10,6 +10,7 @@ pair's ``loss`` replaces the link's whole.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Annotated, Literal, Union
 
@@ -286,20 +287,16 @@ def _ids(v) -> frozenset[int] | None:
 
 def link_spec(link: Link, seed: int, faults=(), ids=(), h_s: float = 1.0, run_s: float = 0.0) -> LinkSpec:
     """The link model's LinkSpec of a scenario's link section, its seed, and its link faults (over the
-    swarm's ``ids``, on the step grid of ``h_s``)."""
-    return LinkSpec(
+    swarm's ``ids``, on the step grid of ``h_s``); range-limited delivery cut for its longest range."""
+    spec = LinkSpec(
         default=core_params(link),
         overrides=tuple(Override(src=_ids(p.src), dst=_ids(p.dst), params=core_params(link, p)) for p in link.pairs),
         seed=seed,
         faults=tuple(link_faults(faults, list(ids), h_s, run_s)),
-        cells=None if link.cells is None else _cells(link, link.cells),
     )
-
-
-def _cells(link: Link, cells: CellsSection) -> Cells:
-    """The cut for the longest range of any pair (every one finite: the section checks it)."""
-    ranges = [link.range_m] + [p.range_m for p in link.pairs if p.range_m is not None]
-    return Cells(range_m=max(ranges), margin_m=cells.margin_m)
+    if link.cells is None:
+        return spec
+    return dataclasses.replace(spec, cells=Cells(range_m=spec.max_range_m, margin_m=link.cells.margin_m))
 
 
 def fault_steps(f, h_s: float, run_s: float) -> tuple[int, int]:

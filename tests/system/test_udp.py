@@ -216,7 +216,7 @@ def test_cells_reach_only_their_listeners_and_the_cells_port_hears_only_the_swar
         time.sleep(0.05)
         got = {v: trs[v].drain() for v in ids}
         assert got[1] == [(frame, 2)] and got[3] == [(frame, 2)] and got[2] == []
-        assert sum(trs[v].foreign for v in ids) == 1  # (one socket of the port took the unicast, and dropped it)
+        assert sum(trs[v].cells_foreign for v in ids) == 1  # (one socket of the port took the unicast, and dropped it)
         subs[3].listen(frozenset({(256, 1)}))  # still in the group: one cell left of the two that share it
         subs[1].listen(frozenset({(0, 0)}))  # left
         trs[2].put_cell(KEYS.frames(2), (0, 1), frame)
