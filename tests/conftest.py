@@ -62,8 +62,10 @@ UNIT_TIMEOUT_S = 120
 # A real-time test's wall-clock bounds (deadline misses, delays, state ages) are set for a loaded 2-core
 # machine, but a virtual machine whose host steals its CPUs for seconds at a time (CI has: a median delay
 # 25 ms over its model, 9.5% of deadlines missed under a flood, in a run the same suite took 30% longer)
-# moves them past any bound that still tells a fault from load.  Such a test that fails is run once more,
-# and the summary says so (RERUN); one that fails twice fails.  The figures themselves are benchmarks'.
+# moves them past any bound that still tells a fault from load.  A run says how much its host took
+# (summary.json host_cpu.steal_pct, swarm_emu.up.hostcpu), and a bound on misses widens by it
+# (misses_within).  Such a test that fails is run once more, and the summary says so (RERUN); one that
+# fails twice fails.  The figures themselves are benchmarks'.
 REALTIME_RERUNS = 1
 
 
@@ -79,6 +81,52 @@ def pytest_collection_modifyitems(config, items):
                 item.add_marker(pytest.mark.flaky(reruns=REALTIME_RERUNS, reruns_delay=2))
         elif room == "unit" and {m.name for m in item.iter_markers()} & {"slow", "network", "realtime"}:
             raise pytest.UsageError(f"{item.nodeid} is marked slow, network or realtime: it belongs in tests/system/")
+
+
+OURS = ("swarm_emu", "swarm-emu", "zenohd", "mavsdk_server", "mavproxy", "dask", "distributed")
+OUTLIVE_GRACE_S = 15.0  # how long what a system test started may take to exit after it
+
+
+def _ours_running() -> dict[int, tuple[float, str]]:
+    """The processes of this project's kind running now (a swarm, a vehicle, a router, a client, a worker),
+    pytest itself aside: pid -> (start time, command line)."""
+    import psutil
+
+    me = os.getpid()
+    out = {}
+    for p in psutil.process_iter(["pid", "cmdline", "create_time", "status"]):
+        cmd = " ".join(p.info["cmdline"] or ())
+        if p.info["pid"] != me and p.info["status"] != psutil.STATUS_ZOMBIE and any(w in cmd for w in OURS):
+            out[p.info["pid"]] = (p.info["create_time"], cmd)
+    return out
+
+
+@pytest.fixture(autouse=True)
+def nothing_outlives_a_system_test(request):
+    """A system test that leaves a process running (a swarm, a vehicle, a client) fails, and the process is
+    killed: left, it would load the cores under every real-time test after it."""
+    if Path(str(request.node.fspath)).parent.name != "system":
+        yield
+        return
+    import signal
+    import time
+
+    before = _ours_running()
+    yield
+    deadline = time.monotonic() + OUTLIVE_GRACE_S
+    while True:
+        left = {pid: v for pid, v in _ours_running().items() if before.get(pid, (None,))[0] != v[0]}
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert not left, f"still running {OUTLIVE_GRACE_S:.0f} s after the test: " + "; ".join(
+        f"{pid}: {cmd[:160]}" for pid, (_, cmd) in left.items()
+    )
 
 
 def end_group(proc) -> None:
@@ -157,6 +205,19 @@ def exit_of(folder) -> int:
     if s.get("interrupted"):
         return 130
     return 0 if s["passed"] else 1
+
+
+def misses_within(summary: dict, base: float) -> bool:
+    """Whether a real-time run missed fewer than ``base`` of its deadlines, plus three times the share of the
+    machine's CPU time its host took during the run (summary.json ``host_cpu.steal_pct``): a core taken for
+    a burst misses every step in it, whatever the run does, and steal on one core crowds the other."""
+    steal_pct = (summary.get("host_cpu") or {}).get("steal_pct") or 0.0
+    return summary["deadline_miss_rate"] < base + 3.0 * steal_pct / 100.0
+
+
+def misses_said(summary: dict) -> str:
+    """A real-time run's misses and its machine's CPU, for an assertion's message."""
+    return f"misses {summary['deadline_miss_rate']:.4f}, host CPU {summary.get('host_cpu')}"
 
 
 def same_records(a, b) -> bool:

@@ -10,6 +10,7 @@
     placement      CPU pinning of the vehicles and the embedded router
     status         the orchestrator's view of the vehicles' status messages
     procinfo       a process's memory (RSS, PSS, USS) and the machine's
+    hostcpu        the machine's cores over a run: busy, and taken by a hypervisor (steal)
     procfaults     process faults (kill, restart, freeze) and adversaries, on the orchestrator's clock
     runclock       how a run keeps time for the orchestrator: lockstep or real time, one strategy each
     attack         `swarm-emu attack`: hostile datagrams to a running swarm's UDP ports

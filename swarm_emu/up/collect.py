@@ -79,6 +79,7 @@ def close_up_run(
         "startup_s": startup_s,
         "interrupted": outcome["interrupted"],
         "stalled": outcome["stalled"],
+        "host_cpu": outcome.get("host_cpu"),  # the machine's cores over the run (swarm_emu.up.hostcpu)
         "died": died,
         "survivors": survivors,
         **({"process_faults": _process_faults(swarm, vehicle_events)} if _had_process_faults(swarm) else {}),

@@ -49,6 +49,7 @@ from swarm_emu.up.children import (
     stop_all,
 )
 from swarm_emu.up.collect import close_up_run
+from swarm_emu.up.hostcpu import STEAL_NOTABLE_PCT, cpu_between, read_cpu_times
 from swarm_emu.up.hosts import Hosts, check_across_hosts, local_address, start_remote
 from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
@@ -201,9 +202,17 @@ def run_up(
             )
             if rc.raise_priority(swarm.faults):
                 folder.event("supervisor_priority", raised=raise_own_priority())
+            cpu_at_start = read_cpu_times()
             outcome = _supervise(
                 sc, folder, swarm.transport, keys, swarm.board, swarm.children, clock, intr, prog, swarm
             )
+            outcome["host_cpu"] = cpu_between(cpu_at_start, read_cpu_times())
+            folder.event("host_cpu", **outcome["host_cpu"])
+            if (outcome["host_cpu"]["steal_pct"] or 0.0) > STEAL_NOTABLE_PCT and rc.misses_count:
+                prog.line(
+                    f"this machine's host took {outcome['host_cpu']['steal_pct']:.1f}% of its CPU time during the "
+                    "run (steal): the wall-clock figures are the host's as much as the run's"
+                )
         summary = close_up_run(
             sc,
             folder,

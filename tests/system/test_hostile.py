@@ -16,7 +16,7 @@ import zenoh
 
 from swarm_emu.bench.hostile import pymavlink_odometry
 from swarm_emu.up.orchestrator import free_port
-from tests.conftest import SCENARIOS, exit_of
+from tests.conftest import SCENARIOS, exit_of, misses_said, misses_within
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -218,7 +218,7 @@ def test_a_flood_costs_the_flooded_key_and_leaves_the_swarm_in_its_deadlines(tmp
     assert "unfinished" not in sm and sm["frames_rejected"]["flood"] > 7 * sent // 2
     # the flood is taken off the step's path: a swarm that paid for it on its steps would miss most of them
     # (bench hostile has the figures: 0.3% on a quiet machine; CI has seen 9.5% with its CPU stolen)
-    assert sm["deadline_miss_rate"] < 0.2
+    assert misses_within(sm, 0.2), misses_said(sm)
     assert all(d["maxrss_mb"] < 200 for d in sm["vehicles_detail"])  # ~100 MB each unflooded
     books = sm["link_accounting"]
     assert books["balanced"]

@@ -21,7 +21,7 @@ import yaml
 from swarm_emu.bench import netns
 from swarm_emu.bench.hosts import Cluster, dask_cluster
 from swarm_emu.results.runfolder import read_trajectory
-from tests.conftest import SCENARIOS, end_group
+from tests.conftest import SCENARIOS, end_group, misses_said, misses_within
 
 pytestmark = pytest.mark.network
 
@@ -120,10 +120,7 @@ def test_lockstep_over_three_hosts_equals_sim_and_realtime_over_two_converges_wi
             assert h["clock_samples"] >= 6 and abs(h["clock_offset_ms"]) < 5 and 0 < h["clock_uncertainty_ms"] < 5
         # (misses: a bound for a loaded 2-core machine running 3 workers and a scheduler beside the swarm;
         # a clean-clone CI in a noisy hour saw 5.6%; bench hosts has the figures)
-        assert s["deadline_miss_rate"] < 0.15 and s["state_age_p99_ms"] < 100, (
-            s["deadline_miss_rate"],
-            s["state_age_p99_ms"],
-        )
+        assert misses_within(s, 0.15) and s["state_age_p99_ms"] < 100, (misses_said(s), s["state_age_p99_ms"])
 
 
 PROBE = """import sys, zenoh

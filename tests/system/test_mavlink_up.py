@@ -24,7 +24,7 @@ from swarm_emu.cli import main
 from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
-from tests.conftest import SCENARIOS, end_group, exit_of
+from tests.conftest import SCENARIOS, end_group, exit_of, misses_said, misses_within
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -459,7 +459,7 @@ def test_fuzzed_datagrams_are_counted_and_the_swarm_keeps_its_deadlines(tmp_path
     assert sent["sent"]["fuzz"] > 1000
     r = s["frames_rejected"]
     assert r.get("bad_frame", 0) + r.get("truncated", 0) + r.get("flood", 0) + r.get("malformed", 0) > 0
-    assert s["deadline_miss_rate"] < 0.05
+    assert misses_within(s, 0.05), misses_said(s)
 
 
 class Router:
@@ -546,7 +546,7 @@ def test_an_external_router_between_the_vehicles_and_nothing_leaves_before_its_s
         (start,) = [e["start_wall"] for e in events(out) if e.get("event") == "run_start"]
         early = [(t - start) - tus * 1e-6 for t, _, tus in router.arrivals]
         assert min(early) >= -0.002  # (the wall clocks of two processes: a millisecond or two of reading)
-        assert s["deadline_miss_rate"] < 0.05
+        assert misses_within(s, 0.05), misses_said(s)
 
 
 def test_mav_cmd_inject_failure_from_a_ground_station_takes_effect_is_acknowledged_and_replays(tmp_path):

@@ -20,7 +20,7 @@ from swarm_emu.results.runfolder import read_trajectory
 from swarm_emu.scenario import load_scenario
 from swarm_emu.sim import simulate
 from swarm_emu.up.orchestrator import free_port
-from tests.conftest import ROOT, SCENARIOS, exit_of, link_records
+from tests.conftest import ROOT, SCENARIOS, exit_of, link_records, misses_said, misses_within
 
 pytestmark = pytest.mark.network
 
@@ -132,7 +132,11 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
         assert ep["router_cpu"] is not None
     s = json.loads((out / "summary.json").read_text())
     assert s["converged"] and s["passed"] and s["clock"] == "realtime"
-    assert s["deadline_miss_rate"] < 0.05
+    assert misses_within(s, 0.05), misses_said(s)
+    cpu = s["host_cpu"]  # the machine's cores over the run: seven vehicles at 50 Hz keep some of them busy
+    assert cpu["cores"] == os.cpu_count() and 0 < cpu["busy_pct"] <= 100 and 0 <= cpu["steal_pct"] < 100
+    (said,) = [e for e in events(out) if e.get("event") == "host_cpu"]
+    assert {k: said[k] for k in cpu} == cpu
     for v in s["vehicles_detail"]:
         assert v["exit"] == 0 and v["rx"] > 6 * 1400  # heard the six others nearly every step
         assert 0 < v["uss_mb"] <= v["pss_mb"] <= v["rss_mb"]  # (a forked vehicle shares pages: PSS below RSS)

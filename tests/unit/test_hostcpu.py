@@ -1,0 +1,48 @@
+"""The machine's CPU over a run (swarm_emu.up.hostcpu): read from /proc/stat, and a test's real-time bound
+widened by what the host took (tests/conftest.py misses_within)."""
+
+from __future__ import annotations
+
+from swarm_emu.up.hostcpu import CpuTimes, cpu_between, read_cpu_times
+from tests.conftest import misses_within
+
+
+def _stat(tmp_path, line: str):
+    p = tmp_path / "stat"
+    p.write_text(line + "\ncpu0 1 2 3 4 5 6 7 8 0 0\n")
+    return p
+
+
+def test_the_summed_cpu_line_is_read_busy_and_stolen_apart(tmp_path):
+    # user nice system idle iowait irq softirq steal guest guest_nice
+    t = read_cpu_times(_stat(tmp_path, "cpu  100 5 40 800 20 3 2 30 50 0"))
+    assert t == CpuTimes(total=1000, busy=150, steal=30)  # guest time is counted in user already
+    assert read_cpu_times(_stat(tmp_path, "cpu  100 5 40 800")) == CpuTimes(total=945, busy=145, steal=0)
+    assert read_cpu_times(tmp_path / "absent") is None
+    assert read_cpu_times(_stat(tmp_path, "intr 1 2 3")) is None
+
+
+def test_the_shares_are_of_all_the_cores_time_between_two_readings():
+    a, b = CpuTimes(total=1000, busy=150, steal=30), CpuTimes(total=3000, busy=1150, steal=130)
+    got = cpu_between(a, b)
+    assert got["busy_pct"] == 50.0 and got["steal_pct"] == 5.0 and got["cores"] >= 1
+    assert cpu_between(None, b)["steal_pct"] is None and cpu_between(b, b)["busy_pct"] is None
+
+
+def test_this_machine_reads_and_its_counters_only_grow():
+    a = read_cpu_times()
+    sum(i * i for i in range(200_000))
+    b = read_cpu_times()
+    if a is None:  # (not Linux)
+        assert b is None
+        return
+    assert b.total >= a.total and b.busy >= a.busy and b.steal >= a.steal
+
+
+def test_a_real_time_bound_widens_by_three_times_the_stolen_share_only():
+    run = {"deadline_miss_rate": 0.13}
+    assert not misses_within({**run, "host_cpu": {"steal_pct": 2.0}}, 0.05)  # under 0.05 + 0.06
+    assert misses_within({**run, "host_cpu": {"steal_pct": 3.0}}, 0.05)  # under 0.05 + 0.09
+    assert not misses_within({**run, "host_cpu": None}, 0.05)  # (not Linux, or a run before it was said)
+    assert not misses_within({**run, "host_cpu": {"steal_pct": None}}, 0.05)
+    assert misses_within({"deadline_miss_rate": 0.04}, 0.05)
