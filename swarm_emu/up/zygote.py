@@ -21,6 +21,7 @@ orchestrator still takes every vehicle along.
 
 from __future__ import annotations
 
+import gc
 import io
 import json
 import os
@@ -130,6 +131,11 @@ def main() -> int:
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's
     _warm()
+    # what the warm-up made lives in every vehicle for its whole run: out of the cyclic collector's reach
+    # before the forks, so a vehicle's own collections walk only what it makes (its first full one took
+    # 83 ms of a lockstep start, each), and never write to these pages (they stay shared with this one)
+    gc.collect()
+    gc.freeze()
     out = sys.stdout
     _say(out, {"ready": True})
     sel = selectors.DefaultSelector()

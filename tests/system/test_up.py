@@ -140,6 +140,9 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
     for v in s["vehicles_detail"]:
         assert v["exit"] == 0 and v["rx"] > 6 * 1400  # heard the six others nearly every step
         assert 0 < v["uss_mb"] <= v["pss_mb"] <= v["rss_mb"]  # (a forked vehicle shares pages: PSS below RSS)
+        # what the fork server made stays shared: its objects are frozen out of the vehicles' collections,
+        # which would write to every page of them (a vehicle's own pages were 38% of its RSS so, 11% now)
+        assert v["uss_mb"] < 0.25 * v["rss_mb"], (v["uss_mb"], v["rss_mb"])
     mem = s["memory"]
     assert mem["pss_mb"]["sum"] < mem["rss_mb"]["sum"] and mem["machine_available_mb"] > 0
     assert len(mem["rss_series_mb"]) >= 20 and abs(mem["rss_growth_pct"]) < 20  # (a minute: a bucket a 0.6 s)
