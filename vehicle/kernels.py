@@ -21,13 +21,14 @@ import os
 os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm everywhere: results independent of N
 
 import math  # noqa: E402
-from typing import NamedTuple  # noqa: E402
+from typing import Callable, NamedTuple  # noqa: E402
 
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
 __all__ = [
     "StepParams",
+    "count_kernel_loads",
     "to_wire_k",
     "from_wire_k",
     "wire_view_k",
@@ -404,6 +405,29 @@ KERNELS = (
     "control_k",
     "count_edges_k",
 )
+
+
+_LOADS: list[int] = []  # [count]: once count_kernel_loads has installed its listener
+
+
+def count_kernel_loads() -> Callable[[], int]:
+    """From now on, count the kernels this process compiles or loads from numba's on-disk cache (either
+    takes numba's compiler lock and tens of milliseconds of CPU; a call to a kernel loaded already takes
+    no lock).  A vehicle forked warm loads none: a load mid-run is a stall at a deadline.  Returns a
+    reader of the count since the first call."""
+    if not _LOADS:
+        from numba.core import event
+
+        class Loads(event.Listener):
+            def on_start(self, ev) -> None:
+                _LOADS[0] += 1
+
+            def on_end(self, ev) -> None:
+                pass
+
+        _LOADS.append(0)
+        event.register("numba:compiler_lock", Loads())
+    return lambda: _LOADS[0]
 
 
 def warm_up() -> None:

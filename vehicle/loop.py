@@ -160,6 +160,7 @@ class VehicleLoop:
         self.cells = node.cfg.link.cells if not self.strategy.one_queue and not zenoh_stack else None
         self._cell_span: tuple[int, int, int, int] | None = None
         self._cell_at: tuple[float, float] | None = None  # where the cells were last followed from
+        self.kernel_loads: Callable[[], int] | None = None  # (vehicle.kernels.count_kernel_loads, if counted)
         self.cells_outrun = 0  # times a vehicle moved more than the margin between two looks (see follow_cells)
         self._subscribe(self.strategy.one_queue)
 
@@ -348,6 +349,8 @@ class VehicleLoop:
             "loop_cpu_s": self.loop_cpu_s,
             "rss_now_mb": rss_now_mb(),
         }
+        if self.kernel_loads is not None:  # kernels this process compiled or loaded itself (0 when forked warm)
+            msg["kernel_loads"] = self.kernel_loads()
         if self.cells is not None:  # range-limited delivery: cells heard now, and moves past the margin
             msg["cells"] = {"listened": len(self.polled.cells), "outrun": self.cells_outrun}
         if self.ground is not None:

@@ -31,7 +31,7 @@ from numba import njit  # noqa: E402 - after linkbatch
 from link.model import DECISION_DTYPE, REASONS, U_PER_FRAME, LinkFault, LinkSpec, pair_stream
 from vehicle.linkbatch import _FAULT, _QUEUE, _RATE, fate_k, row  # (first: it sets numba's maths, as kernels does)
 
-__all__ = ["RxLink", "ACCOUNT", "decide_rx_k", "deliver_rx_k", "warm_up"]
+__all__ = ["RxLink", "ACCOUNT", "KERNELS", "decide_rx_k", "deliver_rx_k", "warm_up"]
 
 ACCOUNT = REASONS + ("duplicate",)  # columns of RxLink.counts: final fates, and copies a duplicate fault made
 _DELIVERED, _OOR_ARRIVAL, _DUP = (
@@ -537,6 +537,9 @@ class RxLink:
         if reason is not None:
             self.counts[:, ACCOUNT.index(reason)] += dropped
         return dropped
+
+
+KERNELS = ("decide_rx_k", "deliver_rx_k")  # (spawner.kernel_cache_is_warm reads these names)
 
 
 def warm_up() -> None:

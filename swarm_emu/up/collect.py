@@ -430,6 +430,7 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
                 "ground",
                 "udp",
                 "cells",
+                "kernel_loads",
                 "line",
                 "external",
             )

@@ -16,15 +16,22 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["Zygote", "Forked", "use_zygote", "warm_kernels"]
+__all__ = ["Zygote", "Forked", "use_zygote", "warm_kernels", "WARMED"]
+
+
+# the modules whose compiled kernels a vehicle calls, each with KERNELS (their names) and warm_up(); the
+# fork server warms the same (swarm_emu.up.zygote).  Left out, a vehicle compiles its own copy: sixty
+# vehicles of a lossy link doing so at once on a cold cache were not ready after 60 s.
+WARMED = ("vehicle.kernels", "vehicle.framing", "vehicle.rxlink")
 
 
 def warm_kernels() -> None:
     """Compile the compiled kernels once, here, unless numba's cache already holds them: the vehicle
     processes then load them from the cache instead of each compiling."""
-    from vehicle import framing, kernels
+    import importlib
 
-    for module in (kernels, framing):
+    for name in WARMED:
+        module = importlib.import_module(name)
         if not kernel_cache_is_warm(str(module.__file__), module.KERNELS):
             module.warm_up()
 

@@ -45,6 +45,7 @@ from swarm_emu.up.member import ExternalMember
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from swarm_emu.up.runclock import RUN_CLOCKS
 from vehicle.ground import GroundStation
+from vehicle.kernels import count_kernel_loads
 from vehicle.loop import Recorder, VehicleLoop, status_period_s
 from vehicle.node import Node
 from vehicle.records import RX_DTYPE
@@ -170,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's to handle
+    loads = count_kernel_loads()  # (what this process compiles or loads itself: nothing, forked warm)
     cfg = json.loads(Path(argv[0]).read_text())
     folder = Path(cfg["folder"])
     sc, ncfg = from_child_config(cfg)
@@ -244,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         if ext.truth_addr is not None and udp is not None:
             loop.truth_to = (ext.truth_addr, udp.send_to)
     loop.member = member  # (a real vehicle's stand-in: swarm_emu.up.member)
+    loop.kernel_loads = loads
     loop.host = cfg.get("host")  # (across hosts: swarm_emu.up.hostagent)
     if stream is not None:  # the tlog has each frame when it went on the line (real time only)
         stream.on_written = lambda f: rec.frame(f, time.time())

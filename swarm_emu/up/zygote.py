@@ -37,17 +37,19 @@ from swarm_emu.up.access import AUTH_ENV  # noqa: E402
 
 
 def _warm() -> None:
+    import importlib
+
     import numpy as np  # noqa: F401
     import zenoh  # noqa: F401 - the module only: its runtime starts with a session, after the fork
 
     from swarm_emu.up import vehicle_main  # noqa: F401
-    from vehicle import framing, kernels
+    from swarm_emu.up.spawner import WARMED
     from vehicle.consensus import Gains
     from vehicle.dynamics import Limits
     from vehicle.node import Node, NodeConfig
 
-    kernels.warm_up()
-    framing.warm_up()
+    for name in WARMED:  # (the modelled link's too: each vehicle loaded those itself, 73 ms of CPU apiece)
+        importlib.import_module(name).warm_up()
     cfg = NodeConfig(
         vid=1,
         h_s=0.02,

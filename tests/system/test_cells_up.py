@@ -78,5 +78,8 @@ def test_in_real_time_the_cells_cut_only_frames_out_of_range(tmp_path, write_yam
     detail = s["vehicles_detail"]
     assert sum(d["rx"] for d in detail) < 0.8 * n * (n - 1) * steps and s["link"]["frames"] < 0.8 * n * (n - 1) * steps
     assert all(1 <= d["cells"]["listened"] <= 9 and d["cells"]["outrun"] == 0 for d in detail)
+    # forked warm: no vehicle compiled or loaded a kernel itself, the modelled link's included (each
+    # loaded those two itself, 73 ms of CPU apiece at 60 vehicles, until the fork server warmed them)
+    assert [d["kernel_loads"] for d in detail] == [0] * n
     events = [json.loads(x) for x in (tmp_path / "up" / "events.jsonl").read_text().splitlines()]
     assert not [e for e in events if e.get("event") == "cells_outrun"]

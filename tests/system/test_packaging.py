@@ -80,7 +80,8 @@ def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp
     assert proc.returncode == 0, proc.stderr[-3000:]
     work = tmp_path / "elsewhere"
     (work / "scenarios").mkdir(parents=True)
-    shutil.copy(ROOT / "scenarios" / "seven.yaml", work / "scenarios" / "seven.yaml")
+    for name in ("seven.yaml", "field-cells.yaml"):
+        shutil.copy(ROOT / "scenarios" / name, work / "scenarios" / name)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
 
     def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -96,6 +97,15 @@ def test_the_installed_wheel_runs_the_swarm_from_outside_the_checkout(wheel, tmp
     )
     assert where.returncode == 0, where.stderr
     assert str(env_dir) in where.stdout and str(ROOT) not in where.stdout, where.stdout
+
+    # a modelled link on a cache nothing has filled yet: the kernels compiled once, before the vehicles start,
+    # none by a vehicle itself (twelve compiling at once took 30 s to start; sixty, more than the 60 s allowed)
+    field = run(
+        "up", "scenarios/field-cells.yaml", "--clock", "lockstep", "--duration-s", "2", "--out", "field", "--no-plots"
+    )
+    assert field.returncode in (0, 1), field.stdout[-2000:] + field.stderr[-3000:]
+    detail = json.loads((work / "field" / "summary.json").read_text())["vehicles_detail"]
+    assert [d["kernel_loads"] for d in detail] == [0] * 12
 
     up = run("up", "scenarios/seven.yaml", "--clock", "lockstep", "--duration-s", "3", "--out", "run", "--no-plots")
     # 3 s is too short to converge: exit 1 (an expectation failed), never a crash or vehicles that could not start
