@@ -411,10 +411,10 @@ _LOADS: list[int] = []  # [count]: once count_kernel_loads has installed its lis
 
 
 def count_kernel_loads() -> Callable[[], int]:
-    """From now on, count the kernels this process compiles or loads from numba's on-disk cache (either
-    takes numba's compiler lock and tens of milliseconds of CPU; a call to a kernel loaded already takes
-    no lock).  A vehicle forked warm loads none: a load mid-run is a stall at a deadline.  Returns a
-    reader of the count since the first call."""
+    """From now on, count the times this process takes numba's compiler lock: compiling a kernel or
+    loading it from the on-disk cache takes it (a few times each, and tens of milliseconds of CPU); a
+    call to a kernel loaded already never does.  A vehicle forked warm takes it none: a load mid-run is
+    a stall at a deadline.  Returns a reader of the count since the first call."""
     if not _LOADS:
         from numba.core import event
 
