@@ -31,6 +31,7 @@ import numpy as np
 
 from swarm_emu.bench.figures import figure
 from swarm_emu.scenario import load_scenario, parse_scenario, shipped
+from swarm_emu.up.hostcpu import STEAL_NOTABLE_PCT
 from swarm_emu.up.orchestrator import run_up
 
 __all__ = ["bench_scale", "LINKS"]
@@ -118,6 +119,9 @@ def _run(sc, out: Path, insecure: bool = False) -> dict[str, Any]:
         "decisions": (s.get("link") or {}).get("frames") or 0,
         # state frames a vehicle heard a step (every other's, without range-limited delivery)
         "heard_per_step": sum(d.get("rx") or 0 for d in det) / max(1, len(det) * round(sc.duration_s * sc.rate_hz)),
+        # the share of the machine's CPU its hypervisor took during the run (swarm_emu.up.hostcpu): a run
+        # that lost its cores misses deadlines no change to the code could keep
+        "steal_pct": (s.get("host_cpu") or {}).get("steal_pct"),
     }
 
 
@@ -133,7 +137,14 @@ def _line(name: str, rows: list[dict[str, Any]]) -> str:
         f"[{figure(a['min'])}-{figure(a['max'])}]  CPU {c['median']:.2f} ms/step  "
         f"books {'balanced' if all(r['balanced'] for r in rows) else 'UNBALANCED'}  "
         f"not heard {sum(r['not_heard'] for r in rows):,}  decisions {sum(r['decisions'] for r in rows):,}"
+        + _stolen(rows)
     )
+
+
+def _stolen(rows: list[dict[str, Any]]) -> str:
+    """'  CPU stolen up to X%' when the machine's host took a share of its CPU worth saying in some round."""
+    worst = max((r.get("steal_pct") or 0.0 for r in rows), default=0.0)
+    return f"  CPU stolen up to {worst:.1f}%" if worst >= STEAL_NOTABLE_PCT else ""
 
 
 def _lockstep_command(runs: int) -> dict[str, Any]:

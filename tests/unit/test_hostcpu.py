@@ -46,3 +46,19 @@ def test_a_real_time_bound_widens_by_three_times_the_stolen_share_only():
     assert not misses_within({**run, "host_cpu": None}, 0.05)  # (not Linux, or a run before it was said)
     assert not misses_within({**run, "host_cpu": {"steal_pct": None}}, 0.05)
     assert misses_within({"deadline_miss_rate": 0.04}, 0.05)
+
+
+def test_a_bench_line_says_the_cpu_its_host_took_only_when_worth_saying():
+    from swarm_emu.bench.scale import _line
+
+    row = {
+        "misses_pct": 1.0,
+        "age_p99_ms": 30.0,
+        "cpu_ms_per_step": 0.5,
+        "balanced": True,
+        "not_heard": 0,
+        "decisions": 10,
+        "steal_pct": 0.2,
+    }
+    assert "stolen" not in _line("case", [row, {**row, "steal_pct": None}])
+    assert _line("case", [row, {**row, "steal_pct": 3.04}]).endswith("CPU stolen up to 3.0%")
