@@ -349,7 +349,7 @@ class VehicleLoop:
             "loop_cpu_s": self.loop_cpu_s,
             "rss_now_mb": rss_now_mb(),
         }
-        if self.kernel_loads is not None:  # kernels this process compiled or loaded itself (0 when forked warm)
+        if self.kernel_loads is not None:  # numba compiler-lock takes: kernels compiled or loaded here (0 forked warm)
             msg["kernel_loads"] = self.kernel_loads()
         if self.cells is not None:  # range-limited delivery: cells heard now, and moves past the margin
             msg["cells"] = {"listened": len(self.polled.cells), "outrun": self.cells_outrun}

@@ -76,7 +76,7 @@ def test_lockstep_up_equals_sim_bit_for_bit(tmp_path, monkeypatch, spawn):
     assert s["converged"] and s["passed"] and s["clock"] == "lockstep"
     ep = json.loads((out / "endpoints.json").read_text())
     assert (ep["fork_server_pid"] is not None) == (spawn == "fork") and len({v["pid"] for v in ep["vehicles"]}) == 7
-    loads = [v["kernel_loads"] for v in s["vehicles_detail"]]  # kernels a vehicle compiled or loaded itself
+    loads = [v["kernel_loads"] for v in s["vehicles_detail"]]  # compiler-lock takes: kernels loaded
     assert loads == [0] * 7 if spawn == "fork" else all(n > 0 for n in loads), loads
 
 
