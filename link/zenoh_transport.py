@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import zenoh
 
@@ -124,9 +124,20 @@ class _ZenohPolled(Polled):
         return str(s.key_expr), s.payload.to_bytes()
 
 
+def _stamp(sample: zenoh.Sample) -> Any:  # (a Timestamp: ordered by time, then source; the stubs omit __lt__)
+    return sample.timestamp
+
+
 class _ZenohCells(CellPolled):
     """Range-limited delivery on Zenoh: one ring-channel subscriber per cell listened to, on
-    ``<key_expr>/<cell>`` (link.cells.cell_name), polled one after another."""
+    ``<key_expr>/<cell>`` (link.cells.cell_name), polled one after another.
+
+    A sender that moves into another cell puts its next frame on that cell's key, so a poll can find its
+    older frame in one ring and its newer in another.  Taken ring by ring, the newer could come first, and
+    the receiver would take the older for a duplicate (``duplicate_or_old``: never decided), one frame
+    per such move.  So a poll that finds samples in more than one ring puts them in the order of their
+    timestamps, which the router stamps as it takes them in (a router's ``timestamping``, on by default):
+    each sender's frames in the order it sent them (Polled.poll's contract)."""
 
     def __init__(self, session: zenoh.Session, key_expr: str, capacity: int):
         self._session, self._expr, self._capacity = session, key_expr, capacity
@@ -146,12 +157,16 @@ class _ZenohCells(CellPolled):
             pass
 
     def poll(self) -> list[tuple[str, bytes]]:
-        out: list[tuple[str, bytes]] = []
+        got: list[zenoh.Sample] = []
+        rings = 0  # rings that held samples
         for sub in self._subs.values():
-            try_recv = sub.try_recv
+            try_recv, before = sub.try_recv, len(got)
             while (s := try_recv()) is not None:
-                out.append((str(s.key_expr), s.payload.to_bytes()))
-        return out
+                got.append(s)
+            rings += len(got) > before
+        if rings > 1 and all(s.timestamp is not None for s in got):  # (a router that stamps nothing: as taken)
+            got.sort(key=_stamp)
+        return [(str(s.key_expr), s.payload.to_bytes()) for s in got]
 
     def recv(self) -> tuple[str, bytes]:
         while True:  # (several channels: looked at in turn; real time polls, it does not wait here)
