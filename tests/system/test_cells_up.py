@@ -21,10 +21,10 @@ from tests.conftest import SCENARIOS, exit_of
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 
-def _scenario(write_yaml, duration_s: float) -> Path:
+def _scenario(write_yaml, duration_s: float, **more) -> Path:
     data = yaml.safe_load((SCENARIOS / "field-cells.yaml").read_text())
     data["duration_s"] = duration_s
-    return write_yaml(data)
+    return write_yaml({**data, **more})
 
 
 def _up(path: Path, out: Path, transport: str, clock: str) -> dict:
@@ -44,18 +44,65 @@ def test_lockstep_with_cells_equals_sim_bit_for_bit(tmp_path, write_yaml, transp
     assert s["link"] == sim.link and s["link_accounting"]["balanced"]
 
 
-def uncovered(folder: Path, range_m: float, slack_m: float = 0.5) -> tuple[int, list[tuple[int, int, int]]]:
+def test_zenoh_cells_give_each_senders_frames_in_the_order_it_sent_them_across_cells():
+    """Two senders cross between two cells a receiver listens to, one each way, and a poll takes their
+    frames from both rings at once: each sender's in the order sent (ring by ring, one of the two came
+    out newer first, and a receiver took the older frame for a duplicate: never decided)."""
+    import time
+
+    from link.endpoint import free_port
+    from link.transport import Keys
+    from link.zenoh_transport import ZenohTransport, open_router
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    a = b = rx = None
+    try:
+        a, b, rx = (ZenohTransport(connect=endpoint) for _ in range(3))
+        keys = Keys("order")
+        heard = rx.subscribe_cells(keys.all_frames)
+        heard.listen(frozenset({(0, 0), (0, 1)}))
+        time.sleep(0.3)  # (the subscriptions reach the router)
+        for i, cell in enumerate([(0, 0), (0, 0), (0, 1), (0, 1)]):
+            a.put_cell(keys.frames(1), cell, b"a%d" % i)
+            b.put_cell(keys.frames(2), (0, 1 - cell[1]), b"b%d" % i)
+        deadline, got = time.monotonic() + 5.0, []
+        time.sleep(0.2)
+        while len(got) < 8 and time.monotonic() < deadline:
+            got += heard.poll()
+            time.sleep(0.01)
+        assert [d for k, d in got if k.startswith("swarm/order/1/")] == [b"a0", b"a1", b"a2", b"a3"], got
+        assert [d for k, d in got if k.startswith("swarm/order/2/")] == [b"b0", b"b1", b"b2", b"b3"], got
+    finally:
+        for t in (a, b, rx):
+            if t is not None:
+                t.close()
+        router.close()
+
+
+def uncovered(
+    folder: Path, range_m: float, rate_hz: float, slack_m: float = 0.5
+) -> tuple[int, list[tuple[int, int, int]]]:
     """Of the frames each vehicle sent at a step while a receiver was within range (less ``slack_m``: both
-    move within the step), how many, and which the receiver never decided (step, sender, receiver).  The
-    last step is left out: its frames come after the receivers' last steps."""
+    move within the step), how many, and which the receiver never decided (step, sender, receiver).
+
+    A row of trajectory.csv at step k holds the state of the frame put at step k - 1 (stamped with t_k).
+    Steps are read from the rows' times, not counted by row: a host that stops the processes for more
+    than vehicle.clock.STALL_SKIP_S makes every vehicle go on from the current step (a "resumed" event),
+    and the steps passed over have no rows, and their frames were never sent.  A row whose previous step
+    has none is left out, and so is the last step: its frames come after the receivers' last steps."""
     t, ids, eta, _ = read_trajectory(folder / "trajectory.csv")
     dec = np.load(folder / "link_decisions.npy")
-    h = t[1] - t[0]
+    h = 1.0 / rate_hz
+    ks = np.rint(t / h).astype(np.int64)
+    ran = set(ks.tolist())
     k_dec = np.floor(dec["t_send_s"] / h + 1e-6).astype(np.int64)  # (stamped at the sender's phase in the step)
     decided = set(zip(k_dec.tolist(), dec["src"].tolist(), dec["dst"].tolist()))
     need, missed = 0, []
-    for k in range(len(t) - 2):
-        p = eta[k, :, :3]
+    for row, k in enumerate(ks.tolist()):
+        if k >= ks[-1] - 1 or (k > 0 and k - 1 not in ran):
+            continue
+        p = eta[row, :, :3]
         d = np.linalg.norm(p[:, None] - p[None], axis=2)
         for a, b in zip(*np.nonzero(d <= range_m - slack_m)):
             if a != b:
@@ -65,14 +112,25 @@ def uncovered(folder: Path, range_m: float, slack_m: float = 0.5) -> tuple[int, 
     return need, missed
 
 
+# the whole swarm stopped for 1 s, as a host that takes its CPUs does: every vehicle goes on from the
+# current step, and the steps it passed over sent nothing and have no rows (rows counted as steps took
+# every row after such a stop for the wrong step: 94% of the frames "undecided", as CI once reported)
+HOST_STALL = [{"name": "host", "type": "freeze", "at_s": 2, "duration_s": 1, "vehicles": list(range(1, 13))}]
+
+
+@pytest.mark.parametrize("stall", [False, True], ids=["", "host-stalled"])
 @pytest.mark.parametrize("transport", ["zenoh", "mavlink"])
-def test_in_real_time_the_cells_cut_only_frames_out_of_range(tmp_path, write_yaml, transport):
-    path = _scenario(write_yaml, 8.0)
+def test_in_real_time_the_cells_cut_only_frames_out_of_range(tmp_path, write_yaml, transport, stall):
+    path = _scenario(write_yaml, 8.0, **({"faults": HOST_STALL} if stall else {}))
     s = _up(path, tmp_path / "up", transport, "realtime")
-    need, missed = uncovered(tmp_path / "up", load_scenario(path).link.range_m)
-    assert need > 1000 and missed == [], f"{len(missed)} of {need} frames in range never decided: {missed[:10]}"
-    assert s["link_accounting"]["balanced"]
     sc = load_scenario(path)
+    need, missed = uncovered(tmp_path / "up", sc.link.range_m, sc.rate_hz)
+    skipped = [d["skipped"] for d in s["vehicles_detail"]]  # (steps passed over after the host stopped them)
+    said = f"{len(missed)} of {need} frames in range never decided: {missed[:10]}; steps skipped {skipped}"
+    assert need > 1000 and missed == [], said
+    if stall:
+        assert all(k >= 18 for k in skipped), skipped  # (1 s of 20 Hz steps, less the freeze's own lateness)
+    assert s["link_accounting"]["balanced"]
     n, steps = sc.count, round(sc.duration_s * sc.rate_hz)
     # the transport cut: far fewer frames heard (and decided) than every ordered pair's every frame
     detail = s["vehicles_detail"]

@@ -25,8 +25,9 @@ def cli(*args):
 
 @pytest.fixture
 def start_up(running_up):
-    """`swarm-emu up seven.yaml` for 10 s, once it has started (ended with the test, whatever happens)."""
-    return lambda out: running_up(SCENARIOS / "seven.yaml", out, "--duration-s", "10", "-q", "--no-plots")
+    """`swarm-emu up seven.yaml` for 20 s, once it has started (ended with the test, whatever happens).  The
+    tests' commands take about 5 s here; a 10 s run once ended before the last of them on a slow host."""
+    return lambda out: running_up(SCENARIOS / "seven.yaml", out, "--duration-s", "20", "-q", "--no-plots")
 
 
 def test_inject_status_and_clear_on_a_running_swarm(tmp_path, start_up):
