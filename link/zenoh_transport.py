@@ -66,9 +66,16 @@ MAX_MESSAGE_BYTES = 256 * 1024  # what the embedded router takes in one message:
 
 def open_router(listen: str, *, max_message_bytes: int = MAX_MESSAGE_BYTES, extra: dict | None = None) -> zenoh.Session:
     """A router-mode session listening on ``listen`` (e.g. tcp/127.0.0.1:7447); ``extra``: config entries
-    such as its authentication and access control (swarm_emu.up.access)."""
+    such as its authentication and access control (swarm_emu.up.access).
+
+    No scouting delay: a router waits that long (500 ms by default) for scouting to find peers before
+    ``zenoh.open`` returns, and ours scout nothing (explicit endpoints, no multicast); the two routers of
+    a secure run cost a second of every `up` before a vehicle could connect.  A router it connects to is
+    reached in the background, within ~0.1 s here (measured: the first sample across the two)."""
     c = zenoh_config(
-        "router", listen=[listen], extra={"transport/link/rx/max_message_size": max_message_bytes, **(extra or {})}
+        "router",
+        listen=[listen],
+        extra={"transport/link/rx/max_message_size": max_message_bytes, "scouting/delay": 0, **(extra or {})},
     )
     return _open(c, f"cannot listen on {listen} (is the port in use? pick another with --listen)")
 
