@@ -22,7 +22,15 @@ import numpy as np
 
 from link.model import LinkSpec
 
-__all__ = ["BRUTE_N", "Neighbours", "filter_in_range", "range_edges", "weak_components", "weak_components_series"]
+__all__ = [
+    "BRUTE_N",
+    "SMALL_N",
+    "Neighbours",
+    "filter_in_range",
+    "range_edges",
+    "weak_components",
+    "weak_components_series",
+]
 
 BRUTE_N = 64  # below this every pair is a candidate and the list never changes
 
@@ -132,14 +140,12 @@ def weak_components(n: int, recv: np.ndarray, send: np.ndarray) -> int:
 
 def weak_components_series(n: int, graphs: list[tuple[np.ndarray, np.ndarray]], block: int | None = None) -> np.ndarray:
     """(K,) weakly connected components of K directed graphs over the same n vertices, given as
-    (recv, send) edge lists: one scipy call on their block-diagonal union (a call per graph was most
-    of a small simulation).
+    (recv, send) edge lists, all at once on their block-diagonal union (a call per graph was most of a
+    small simulation): for swarms of up to SMALL_N vehicles by label propagation in numpy, past that by
+    scipy (``scipy.sparse``'s import alone, 0.25 s, was a fifth of a small ``sim`` command's time).
 
     With ``block`` (a divisor of n), each graph is n // block swarms side by side with no edge between
     them (a batch of seeds): (K, n // block), the components of each swarm."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     k = len(graphs)
     per = n if block is None else block
     shape = (k,) if block is None else (k, n // block)
@@ -150,8 +156,34 @@ def weak_components_series(n: int, graphs: list[tuple[np.ndarray, np.ndarray]], 
     offsets = np.repeat(np.arange(k) * n, [len(r) for r, _ in graphs])
     recv = np.concatenate([np.asarray(r, dtype=np.int64) for r, _ in graphs]) + offsets
     send = np.concatenate([np.asarray(s, dtype=np.int64) for _, s in graphs]) + offsets
+    if per <= SMALL_N:
+        roots = _roots(k * n, recv, send)  # one per component: a component never spans two blocks
+        return roots.reshape(-1, per).sum(axis=1).reshape(shape)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     g = coo_matrix((np.ones(len(recv), dtype=np.int8), (recv, send)), shape=(k * n, k * n))
     _, labels = connected_components(g, directed=True, connection="weak")
-    labels = labels.reshape(-1, per)  # a component never spans two blocks: count distinct labels per row
+    labels = labels.reshape(-1, per)  # count distinct labels per row
     ordered = np.sort(labels, axis=1)
     return (1 + np.count_nonzero(np.diff(ordered, axis=1), axis=1)).reshape(shape)
+
+
+SMALL_N = 64  # vertices a swarm, up to which components are found by label propagation (``_roots``)
+
+
+def _roots(m: int, recv: np.ndarray, send: np.ndarray) -> np.ndarray:
+    """(m,) whether each vertex is its weak component's lowest-numbered one.  Each vertex takes the least
+    label among itself and its neighbours (either direction), then its label's label (pointer jumping),
+    until nothing changes: a label is always a vertex of the same component, never above the vertex, so
+    at the fixed point each component carries its least vertex, the one vertex labelled itself.  Rounds:
+    a few for a swarm's graphs, at most the longest path's length (one hop and a jump each)."""
+    lab = np.arange(m)
+    u, v = np.concatenate([recv, send]), np.concatenate([send, recv])
+    while True:
+        new = lab.copy()
+        np.minimum.at(new, u, lab[v])
+        new = new[new]
+        if np.array_equal(new, lab):
+            return lab == np.arange(m)
+        lab = new

@@ -200,16 +200,25 @@ def test_weak_components_of_many_graphs_at_once_agree_with_one_at_a_time():
     from swarm_emu.scenario.topology import weak_components, weak_components_series
 
     rng = np.random.default_rng(5)
-    for n in (1, 2, 7, 30):
+    for n in (1, 2, 7, 30, 64, 65, 100):  # (numpy's label propagation up to SMALL_N = 64, scipy past it)
         graphs, want = [], []
-        for _ in range(50):
+        for i in range(50):
             m = int(rng.integers(0, 2 * n + 1))
             recv, send = rng.integers(0, n, m), rng.integers(0, n, m)
-            g = coo_matrix((np.ones(m), (recv, send)), shape=(n, n))
+            if i == 0:  # a line through every vertex in a random order: the longest path there is
+                order = rng.permutation(n)
+                recv, send = order[1:], order[:-1]
+            g = coo_matrix((np.ones(len(recv)), (recv, send)), shape=(n, n))
             want.append(connected_components(g, directed=True, connection="weak")[0])
             graphs.append((recv, send))
         assert weak_components_series(n, graphs).tolist() == want
         assert [weak_components(n, r, s) for r, s in graphs] == want
+        if n in (7, 65):  # five swarms side by side (a batch of seeds): each one's own count
+            side = [
+                (np.concatenate([r + b * n for b in range(5)]), np.concatenate([s + b * n for b in range(5)]))
+                for r, s in graphs
+            ]
+            assert weak_components_series(5 * n, side, block=n).tolist() == [[w] * 5 for w in want]
 
 
 def test_bench_figures_carry_their_precision_not_float_noise():
