@@ -307,6 +307,12 @@ def _bring_up(
         me.again()
         swarm.transport = ZenohTransport(session=swarm.router)
         resources.callback(swarm.transport.close)
+    # before any vehicle can speak: one forked from the warm fork server sends its first ready status
+    # within milliseconds, and a status put before this subscription was lost (the next came 0.5 s later,
+    # a third of the lockstep command).  Polled by this thread, not a callback: a Python callback runs on
+    # a Zenoh thread, and the embedded router's threads must never wait for this interpreter's lock
+    swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
+    swarm.requests = swarm.transport.subscribe_polled(keys.request, 64)  # swarm-emu inject, clear, status
     if swarm.hosts is not None:
         start_remote(sc, swarm, path, eta0, eta_dot0, Child)
         resources.callback(swarm.hosts.collect, path)  # once the vehicles have stopped
@@ -316,10 +322,6 @@ def _bring_up(
             swarm.zygote.close()
             swarm.zygote = None
         spawn_all(swarm.zygote)
-    # polled by this thread, not a callback: a Python callback runs on a Zenoh thread, and the
-    # embedded router's threads must never wait for this interpreter's lock
-    swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
-    swarm.requests = swarm.transport.subscribe_polled(keys.request, 64)  # swarm-emu inject, clear, status
     resources.callback(swarm.board.detach)  # what came while the vehicles stopped, before the session closes
     resources.callback(stop_all, swarm, keys, folder)  # first of all on the way out; idempotent
 
