@@ -53,6 +53,17 @@ def zenoh_config(
     return c
 
 
+def close_session(session: zenoh.Session) -> str | None:
+    """Close a session; what Zenoh said if it gave up (``close operation timed out``: a peer that did
+    not answer within its close timeout), else None.  The session is done with either way, so this is
+    for a record, not an error: it was a traceback at the end of an overloaded run."""
+    try:
+        session.close()
+    except zenoh.ZError as e:
+        return str(e)
+    return None
+
+
 def _open(conf: zenoh.Config, what: str) -> zenoh.Session:
     try:
         return zenoh.open(conf)
@@ -274,4 +285,4 @@ class ZenohTransport(Transport):
             except zenoh.ZError:
                 pass
         if self._owns:
-            self.session.close()
+            close_session(self.session)

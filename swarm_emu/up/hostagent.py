@@ -127,7 +127,7 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
     "exits": {vid: status}, "router"}.  ``spec``: run, host, core (the core router's endpoint), user and
     password (this host's on the core; None when insecure), vehicles {vid: {"cfg", "auth"}}, deadline_s."""
     from link.endpoint import free_port
-    from link.zenoh_transport import ZenohTransport, open_router
+    from link.zenoh_transport import ZenohTransport, close_session, open_router
     from swarm_emu.up.access import AUTH_ENV
     from swarm_emu.up.spawner import Zygote
     from swarm_emu.up.tls import connect_config
@@ -166,7 +166,7 @@ def run_host(spec: dict[str, Any]) -> dict[str, Any]:
                 "dictionary_file": str(work / "users.txt"),
             }
         router = open_router(listen, extra=extra)
-        closers.append(router.close)
+        closers.append(lambda: close_session(router))  # (a close Zenoh gave up on: done with all the same)
         transport = ZenohTransport(session=router)
         closers.append(transport.close)
         signals = transport.subscribe_polled(keys["signal"], 64)

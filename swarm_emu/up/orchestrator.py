@@ -299,18 +299,18 @@ def _bring_up(
         with Environ(zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None)):
             if swarm.access.secure:  # the gate first: the core connects to it as it opens
                 swarm.gate = open_router(swarm.endpoint, extra=swarm.access.gate_config())
-                resources.callback(swarm.gate.close)
+                resources.callback(_close_router, swarm.gate, "gate", folder)
                 swarm.router = open_router(swarm.vehicle_endpoint, extra=swarm.access.core_config(swarm.endpoint))
             else:
                 swarm.router = open_router(swarm.endpoint)
-        resources.callback(swarm.router.close)
+        resources.callback(_close_router, swarm.router, "core" if swarm.access.secure else "router", folder)
         me.again()
         swarm.transport = ZenohTransport(session=swarm.router)
         resources.callback(swarm.transport.close)
     # before any vehicle can speak: one forked from the warm fork server sends its first ready status
-    # within milliseconds, and a status put before this subscription was lost (the next came 0.5 s later,
-    # a third of the lockstep command).  Polled by this thread, not a callback: a Python callback runs on
-    # a Zenoh thread, and the embedded router's threads must never wait for this interpreter's lock
+    # within milliseconds, and a status put before this subscription was lost (the swarm was ready at the
+    # next ones, 0.5 s later).  Polled by this thread, not a callback: a Python callback runs on a Zenoh
+    # thread, and the embedded router's threads must never wait for this interpreter's lock
     swarm.board.source = swarm.transport.subscribe_polled(keys.all_status)
     swarm.requests = swarm.transport.subscribe_polled(keys.request, 64)  # swarm-emu inject, clear, status
     if swarm.hosts is not None:
@@ -324,6 +324,14 @@ def _bring_up(
         spawn_all(swarm.zygote)
     resources.callback(swarm.board.detach)  # what came while the vehicles stopped, before the session closes
     resources.callback(stop_all, swarm, keys, folder)  # first of all on the way out; idempotent
+
+
+def _close_router(router, name: str, folder: RunFolder) -> None:
+    from link.zenoh_transport import close_session
+
+    error = close_session(router)
+    if error is not None:  # (closed all the same: a session that did not answer in time is the end of it)
+        folder.event("router_close_timed_out", router=name, error=error)
 
 
 def _close_zygote(swarm: _Swarm, folder: RunFolder) -> None:
