@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import os
+import sys
 import textwrap
 from pathlib import Path
 
@@ -90,15 +91,23 @@ OUTLIVE_GRACE_S = 15.0  # how long what a system test started may take to exit a
 
 
 def _ours_running() -> dict[int, tuple[float, str]]:
-    """The processes of this project's kind running now (a swarm, a vehicle, a router, a client, a worker),
-    pytest itself aside: pid -> (start time, command line)."""
+    """The processes of this project's kind running now (a swarm, a vehicle, a router, a client, a worker)
+    from this test run's environment (its interpreter's prefix in the command line: a vehicle, MAVProxy,
+    mavsdk_server and a Dask worker all run from it), pytest itself aside: pid -> (start time, command
+    line).  Another checkout's swarm on the same machine is not this run's to kill (it once was: two
+    tests failed on a developer's experiment)."""
     import psutil
 
-    me = os.getpid()
+    me, prefix = os.getpid(), sys.prefix
     out = {}
     for p in psutil.process_iter(["pid", "cmdline", "create_time", "status"]):
         cmd = " ".join(p.info["cmdline"] or ())
-        if p.info["pid"] != me and p.info["status"] != psutil.STATUS_ZOMBIE and any(w in cmd for w in OURS):
+        if (
+            p.info["pid"] != me
+            and p.info["status"] != psutil.STATUS_ZOMBIE
+            and prefix in cmd
+            and any(w in cmd for w in OURS)
+        ):
             out[p.info["pid"]] = (p.info["create_time"], cmd)
     return out
 
