@@ -6,6 +6,7 @@ metrics     formation error, convergence, chatter floor, separation, connectivit
 linkstats   link statistics and their figures
 plots       the paper's figures for a run
 mcapfile    run.mcap: the run for Foxglove (poses, transforms, scene, metrics, link, events, frames)
+mcapwriter  the MCAP records written as the mcap package's Writer writes them, at a fraction of its cost
 rosbag      a run as a rosbag2 (nav_msgs/Odometry, tf2_msgs/TFMessage) for ROS 2 users
 commands    `swarm-emu export RUN [--mcap] [--rosbag2]`: a folder as run.mcap or a rosbag2
 faults      each fault judged: recovery, peak error, drift, its expectations and its figure

@@ -284,9 +284,8 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
     them), the scenario ``sc``, and the folder's events, link decisions and tlogs, merged in time order as
     they are written (nothing of the whole held).  Written to a temporary name and renamed: a file named
     run.mcap is always whole."""
-    from mcap.writer import CompressionType, Writer
-
     from swarm_emu.results.linkstats import read_decisions
+    from swarm_emu.results.mcapwriter import McapWriter
 
     path = Path(path)
     events = _events(path)
@@ -317,7 +316,7 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
     streams += [_frames(path, vid) for vid in ids]
     part = path / (MCAP_FILE + ".part")
     with open(part, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
+        w = McapWriter(f)  # (the mcap package's Writer's bytes, at a fraction of its cost: results.mcapwriter)
         w.start(profile="", library="swarm-emu")
         out = _Out(w)
         for name, kind in (
@@ -395,11 +394,16 @@ def _samples(
     )
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
     every = max(1, int(round(1.0 / (SCENE_HZ * max(dt, 1e-9)))))
+    # as Python floats at once (a float() per number per sample was most of this generator's time)
+    pos_k, q_k, ns_k = eta[..., :3].tolist(), q.tolist(), ns.tolist()
+    fe_k, vs_k, at_k = fe.tolist(), vs.tolist(), at.tolist()
     for k in range(len(t)):
-        n_k, stamp = int(ns[k]), _stamp(int(ns[k]))
+        n_k = ns_k[k]
+        stamp = _stamp(n_k)
         tfs = []
         for j, vid in enumerate(ids):
-            pos, rot = _vec(eta[k, j, :3]), dict(zip("xyzw", map(float, q[k, j])))
+            (x, y, z), (qx, qy, qz, qw) = pos_k[k][j], q_k[k][j]
+            pos, rot = {"x": x, "y": y, "z": z}, {"x": qx, "y": qy, "z": qz, "w": qw}
             yield (
                 n_k,
                 f"/vehicle/{vid}/pose",
@@ -422,9 +426,9 @@ def _samples(
             "swarm_emu.Metrics",
             {
                 "timestamp": stamp,
-                "formation_error_m": float(fe[k]),
-                "velocity_spread_mps": float(vs[k]),
-                "attitude_spread_rad": float(at[k]),
+                "formation_error_m": fe_k[k],
+                "velocity_spread_mps": vs_k[k],
+                "attitude_spread_rad": at_k[k],
             },
         )
         if k % every == 0 or k == len(t) - 1:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_emu.scenario.topology import range_edges, weak_components_series
+from swarm_emu.scenario.topology import range_edges_series, weak_components_series
 from vehicle.kinematics import wrap_angle
 
 _BRUTE_N = 64  # up to this many vehicles, separations by brute force
@@ -71,7 +71,7 @@ def connectivity_from_positions(t: np.ndarray, eta: np.ndarray, link: Any, ids) 
     """Range-graph connectivity at each sample, from recorded positions of vehicles ``ids`` (for runs
     without an edge log), over ``link``'s per-pair ranges (a ``link.model.LinkSpec``)."""
     k, n = eta.shape[0], eta.shape[1]
-    graphs = [range_edges(eta[s, :, :3], link, ids) for s in range(k)]
+    graphs = range_edges_series(eta[:, :, :3], link, ids)
     edges = np.array([len(r) for r, _ in graphs], dtype=int)
     comps = weak_components_series(n, graphs)
     idx = np.unique(np.linspace(0, max(k - 1, 0), min(k, 200)).astype(int)) if k else np.array([], int)

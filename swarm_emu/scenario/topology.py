@@ -28,6 +28,7 @@ __all__ = [
     "Neighbours",
     "filter_in_range",
     "range_edges",
+    "range_edges_series",
     "weak_components",
     "weak_components_series",
 ]
@@ -131,6 +132,27 @@ def range_edges(p: np.ndarray, link: LinkSpec, ids) -> tuple[np.ndarray, np.ndar
     d = p[send] - p[recv]
     ok = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] <= r * r
     return recv[ok], send[ok]
+
+
+def range_edges_series(p: np.ndarray, link: LinkSpec, ids, block_pairs: int = 1 << 20) -> list:
+    """``range_edges`` at each of K samples of positions p (K, N, 3), the same edges: up to BRUTE_N
+    vehicles (or an unbounded range) the candidate pairs and their ranges found once and every sample
+    tested in one array operation per block of ~``block_pairs`` pair-samples (a call per sample was a
+    tenth of a second of closing a lockstep run of seven vehicles); past that, sample by sample."""
+    k, n = p.shape[0], p.shape[1]
+    if not (n <= BRUTE_N or math.isinf(link.max_range_m)):
+        return [range_edges(p[s], link, ids) for s in range(k)]
+    recv, send = _all_pairs(n)
+    ids = np.asarray(ids, dtype=np.int64)
+    r = link.edge_ranges(ids[send], ids[recv])
+    r2 = r * r
+    out = []
+    step = max(1, block_pairs // max(1, len(recv)))
+    for s0 in range(0, k, step):
+        d = p[s0 : s0 + step][:, send] - p[s0 : s0 + step][:, recv]  # (block, E, 3), as range_edges subtracts
+        ok = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2] <= r2
+        out += [(recv[row], send[row]) for row in ok]
+    return out
 
 
 def weak_components(n: int, recv: np.ndarray, send: np.ndarray) -> int:

@@ -221,6 +221,34 @@ def test_weak_components_of_many_graphs_at_once_agree_with_one_at_a_time():
             assert weak_components_series(5 * n, side, block=n).tolist() == [[w] * 5 for w in want]
 
 
+def test_range_edges_of_a_series_of_samples_are_each_sample_s_own():
+    from link.model import LinkParams, LinkSpec, Override
+    from swarm_emu.scenario.topology import range_edges, range_edges_series
+
+    rng = np.random.default_rng(11)
+    near = Override(src=frozenset({2, 3}), dst=None, params=LinkParams(range_m=5.0))
+    far = Override(src=None, dst=frozenset({1}), params=LinkParams(range_m=80.0))
+    for n, link in (
+        (1, LinkSpec()),
+        (2, LinkSpec(default=LinkParams(range_m=30.0))),
+        (7, LinkSpec(default=LinkParams(range_m=30.0), overrides=(near, far))),
+        (64, LinkSpec(default=LinkParams(range_m=20.0), overrides=(far,))),
+        (70, LinkSpec(default=LinkParams(range_m=20.0))),  # (past BRUTE_N: sample by sample, the same call)
+    ):
+        ids = list(range(1, n + 1))
+        p = rng.uniform(-40, 40, (25, n, 3))
+        p[3] = p[3, :1]  # every vehicle at one point: each pair at exactly 0 m
+        want = [range_edges(p[s], link, ids) for s in range(len(p))]
+        for block in (1, 64, 1 << 20):  # (blocks of one sample, of a few, all at once)
+            got = range_edges_series(p, link, ids, block_pairs=block)
+            assert len(got) == len(want)
+            for (gr, gs), (wr, ws) in zip(got, want):
+                assert gr.tolist() == wr.tolist() and gs.tolist() == ws.tolist()
+        assert len(want[3][0]) == n * (n - 1)  # (at one point, every pair in range)
+        if n >= 7:  # some pairs in range and some not: the ranges decide
+            assert len({len(r) for r, _ in want}) > 2
+
+
 def test_bench_figures_carry_their_precision_not_float_noise():
     from swarm_emu.bench.figures import figure
 
