@@ -5,7 +5,7 @@ The composition root: scenarios, the in-process simulator, the orchestrator
 ``placement``), clocks, recording, metrics, plots and the CLI.  The only
 package that reads YAML or argv or spawns processes.
 
-    cli        the command line (``__main__`` runs it); campaign's commands mount under it
+    cli        the command line (``__main__`` runs it: `up` starts its fork server first); campaign's commands mount under it
     errors     the exception tree and exit codes
     files      bounded reads of every file a user hands a command
     scenario   the one declaration of a scenario, YAML in and out

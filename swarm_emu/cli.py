@@ -230,7 +230,12 @@ def _log_to_stderr(quiet: bool) -> None:
 def entry() -> None:
     """The ``swarm-emu`` command: main(), then out without the interpreter's teardown.  Every file of the
     run is closed by then; unwinding zenoh's runtime and numba's modules made every command ~0.2 s longer."""
-    code = main()
+    try:
+        code = main()
+    finally:
+        from swarm_emu.up.spawner import discard_prestarted
+
+        discard_prestarted()  # (a fork server started for `up` that failed before it took it)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

@@ -6,7 +6,6 @@ message, then SIGTERM, then SIGKILL).  ``swarm_emu.up.orchestrator`` drives them
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -21,7 +20,7 @@ from swarm_emu.scenario.vehicles import child_config
 from swarm_emu.up.access import AUTH_ENV, Access
 from swarm_emu.up.placement import Placement, pin as pin_cpu, zenoh_runtime_env
 from swarm_emu.up.runclock import RUN_CLOCKS
-from swarm_emu.up.spawner import Forked, Zygote
+from swarm_emu.up.spawner import Forked, Zygote, fork_server_env
 
 __all__ = ["Child", "describe_exit", "poll_children", "child_env", "spawn", "spawn_one", "stop_all", "POLL_S"]
 
@@ -85,15 +84,14 @@ def poll_children(folder: RunFolder, children: dict[int, Child]) -> list[int]:
     return gone
 
 
+def spawn_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
+    """What a scenario sets in its vehicles' environment, beyond the fork server's (their Zenoh runtime)."""
+    return zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None)
+
+
 def child_env(sc: Scenario, placement: Placement | None) -> dict[str, str]:
-    # OPENBLAS_NUM_THREADS: no BLAS thread pool in a process that forks (nor do vehicles need one)
-    return dict(
-        os.environ,
-        SWARM_EMU_PARENT_PID=str(os.getpid()),
-        PYTHONUNBUFFERED="1",
-        OPENBLAS_NUM_THREADS="1",
-        **zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None),
-    )
+    """A vehicle's whole environment, when it is an interpreter of its own."""
+    return {**fork_server_env(), **spawn_env(sc, placement)}
 
 
 def spawn(
@@ -139,7 +137,9 @@ def spawn_one(
     cpu = placement.vehicle_cpus[vid] if placement else None
     if zygote is not None:
         auth = access.vehicle_auth(vid) if access else None
-        proc: Forked | subprocess.Popen = zygote.spawn(vid, cfg_path.resolve(), log.resolve(), cpu, auth)  # pins itself
+        proc: Forked | subprocess.Popen = zygote.spawn(
+            vid, cfg_path.resolve(), log.resolve(), cpu, auth, spawn_env(sc, placement)
+        )  # (pins itself)
     else:
         with open(log, "wb") as logf:
             proc = subprocess.Popen(

@@ -55,7 +55,7 @@ from swarm_emu.up.mavlink_plan import announce_gcs_port, describe, resolve_ports
 from swarm_emu.up.placement import Environ, PinnedSelf, Placement, plan, zenoh_runtime_env
 from swarm_emu.up.procfaults import ProcessFaults, drive_faults, raise_own_priority
 from swarm_emu.up.runclock import RUN_CLOCKS
-from swarm_emu.up.spawner import Forked, Zygote, use_zygote, warm_kernels
+from swarm_emu.up.spawner import Forked, Zygote, fork_server_env, take_prestarted, use_zygote, warm_kernels
 from swarm_emu.up.status import StatusBoard
 from swarm_emu.up.stream_plan import announce_load, check_lines, describe_lines
 from swarm_emu.up.tls import RunTls
@@ -289,8 +289,11 @@ def _bring_up(
     # up; vehicles retry connecting
     (path / "vehicles").mkdir(exist_ok=True)
     if swarm.hosts is None and use_zygote():  # (across hosts, each host starts its own: swarm_emu.up.hosts)
-        swarm.zygote = Zygote(env, path / "vehicles" / "zygote.log", me.before)
+        early = take_prestarted()  # (started by swarm_emu.__main__ before the scenario was read)
+        swarm.zygote = early or Zygote(fork_server_env(), None)
         resources.callback(_close_zygote, swarm, folder)
+        swarm.zygote.attach(path / "vehicles" / "zygote.log", me.before)
+        folder.event("fork_server", pid=swarm.zygote.proc.pid, prestarted=early is not None)
     elif swarm.hosts is None:
         spawn_all(None)
     resources.callback(stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's

@@ -15,7 +15,6 @@ Exit codes: 0 done or stopped, 3 the transport could not be opened, 4 parent gon
 from __future__ import annotations
 
 import collections
-import ctypes
 import json
 import os
 import resource
@@ -44,6 +43,7 @@ from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
 from swarm_emu.up.member import ExternalMember
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from swarm_emu.up.runclock import RUN_CLOCKS
+from swarm_emu.up.spawner import die_with_parent
 from vehicle.ground import GroundStation
 from vehicle.kernels import count_kernel_loads
 from vehicle.loop import Recorder, VehicleLoop, status_period_s
@@ -51,20 +51,8 @@ from vehicle.node import Node
 from vehicle.records import RX_DTYPE
 from vehicle.signing import Signer, Verifier
 
-PR_SET_PDEATHSIG = 1
 # (a frame a comms stack under test delivered is a vehicle.records.RX_DTYPE record in vehicles/<id>.rx.bin)
 CONNECT_RETRY_S = 10.0
-
-
-def _die_with_parent() -> None:
-    parent = os.environ.get("SWARM_EMU_PARENT_PID")
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    except (OSError, AttributeError):  # not Linux: the orchestrator's process group still ends us
-        pass
-    if parent and os.getppid() != int(parent):  # the parent died before prctl took effect
-        sys.exit(4)
 
 
 class FileRecorder(Recorder):
@@ -169,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(argv) != 1:
         print("usage: python -m swarm_emu.up.vehicle_main CONFIG.json", file=sys.stderr)
         return 2
-    _die_with_parent()
+    die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's to handle
     loads = count_kernel_loads()  # (what this process compiles or loads itself: nothing, forked warm)
     cfg = json.loads(Path(argv[0]).read_text())

@@ -7,9 +7,9 @@ each starts warm and only opens its own Zenoh session.  Every vehicle is still i
 with its own session: a fork is taken before any Zenoh runtime exists (this process never opens one).
 
     python -m swarm_emu.up.zygote      (started by the orchestrator; one line per message)
-        -> {"spawn": VID, "config": PATH, "log": PATH, "cpu": N or null, "auth": "user:password" or null}
-                                        fork a vehicle: vehicle_main.main([config]), its output to log,
-                                        pinned to cpu, in a session of its own
+        -> {"spawn": VID, "config": PATH, "log": PATH, "cpu": N or null, "auth": "user:password" or null,
+            "env": {NAME: VALUE}}          fork a vehicle: vehicle_main.main([config]), its output to log,
+                                        pinned to cpu, in a session of its own, env in its environment
         <- {"ready": true}              once, when warm
         <- {"vid": VID, "pid": PID}
         <- {"exit": PID, "status": S}   a vehicle ended; S as subprocess gives it (-N: killed by signal N)
@@ -61,8 +61,9 @@ def _warm() -> None:
     Node(cfg, np.zeros(6), np.zeros(6)).warm_up()
 
 
-def _child(cfg: str, log: str, cpu: int | None, auth: str | None = None) -> int:
-    """In the fork: become the vehicle (``auth``: its session's credentials, only in its environment)."""
+def _child(cfg: str, log: str, cpu: int | None, auth: str | None = None, env: dict | None = None) -> int:
+    """In the fork: become the vehicle (``auth``: its session's credentials, only in its environment;
+    ``env``: what its scenario sets there, such as its Zenoh runtime, read when its session opens)."""
     os.setsid()
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
     if cpu is not None:
@@ -80,6 +81,7 @@ def _child(cfg: str, log: str, cpu: int | None, auth: str | None = None) -> int:
     for stream in (sys.stdout, sys.stderr):
         if isinstance(stream, io.TextIOWrapper):
             stream.reconfigure(line_buffering=True)
+    os.environ.update({str(k): str(v) for k, v in (env or {}).items()})
     os.environ["SWARM_EMU_PARENT_PID"] = str(os.getppid())  # vehicle_main ties itself to its parent: us
     if auth:
         os.environ[AUTH_ENV] = auth
@@ -88,14 +90,14 @@ def _child(cfg: str, log: str, cpu: int | None, auth: str | None = None) -> int:
     return vehicle_main.main([cfg])
 
 
-def _fork(cfg: str, log: str, cpu: int | None, auth: str | None = None) -> int:
+def _fork(cfg: str, log: str, cpu: int | None, auth: str | None = None, env: dict | None = None) -> int:
     sys.stdout.flush()
     pid = os.fork()
     if pid:
         return pid
     code = 1
     try:
-        code = _child(cfg, log, cpu, auth)
+        code = _child(cfg, log, cpu, auth, env)
     except SystemExit as e:
         code = e.code if isinstance(e.code, int) else 1
     except BaseException:  # noqa: BLE001 - a vehicle's crash goes to its log, as an exec'd one's would
@@ -128,9 +130,9 @@ def _say(out, msg: dict) -> None:
 
 
 def main() -> int:
-    from swarm_emu.up.vehicle_main import _die_with_parent
+    from swarm_emu.up.spawner import die_with_parent
 
-    _die_with_parent()
+    die_with_parent()  # (before the warm-up: a command that fails at once takes this along at once)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the orchestrator's
     _warm()
     # what the warm-up made lives in every vehicle for its whole run: out of the cyclic collector's reach
@@ -156,14 +158,15 @@ def main() -> int:
                 vid, cfg, log, cpu = int(msg["spawn"]), str(msg["config"]), str(msg["log"]), msg.get("cpu")
             except (ValueError, KeyError, TypeError):
                 continue  # not a spawn request
-            auth = msg.get("auth")
-            _say(
-                out,
-                {
-                    "vid": vid,
-                    "pid": _fork(cfg, log, None if cpu is None else int(cpu), auth if isinstance(auth, str) else None),
-                },
+            auth, env = msg.get("auth"), msg.get("env")
+            pid = _fork(
+                cfg,
+                log,
+                None if cpu is None else int(cpu),
+                auth if isinstance(auth, str) else None,
+                env if isinstance(env, dict) else None,
             )
+            _say(out, {"vid": vid, "pid": pid})
         _reap(out)
         if closed:
             while _reap(out, block=True):

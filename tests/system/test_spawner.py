@@ -43,3 +43,44 @@ def test_a_server_that_cannot_start_is_noticed_at_once(tmp_path):
     assert z.wait_ready(60) is False and time.monotonic() - t0 < 30
     assert z.proc.returncode == 4
     z.close()
+
+
+def test_a_command_that_fails_before_it_takes_its_prestarted_fork_server_ends_it(tmp_path):
+    import subprocess
+    import sys
+
+    import psutil
+
+    def servers() -> set[int]:
+        return {p.pid for p in psutil.process_iter(["cmdline"]) if "swarm_emu.up.zygote" in (p.info["cmdline"] or [])}
+
+    before = servers()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarm_emu", "up", str(tmp_path / "missing.yaml")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    started = set()
+    while proc.poll() is None:  # (it is there while the command reads the scenario)
+        started |= servers() - before
+        time.sleep(0.005)
+    _, err = proc.communicate()
+    assert proc.returncode == 2 and "missing.yaml" in err.decode(), err
+    assert started  # (the command had started one)
+    assert not (servers() - before)  # none left behind, however far its warm-up had come
+    assert all(not psutil.pid_exists(p) or psutil.Process(p).status() == psutil.STATUS_ZOMBIE for p in started)
+
+
+def test_a_server_started_before_its_log_puts_everything_it_said_in_it(tmp_path):
+    # the interpreter's import times go to its stderr from its first import on, long before it is attached
+    env = dict(os.environ, SWARM_EMU_PARENT_PID=str(os.getpid()), PYTHONPROFILEIMPORTTIME="1")
+    z = Zygote(env, None)  # (as prestart starts it: no run folder yet)
+    try:
+        assert z.wait_ready(60)
+        z.attach(tmp_path / "z.log")
+    finally:
+        z.close()
+    assert z.proc.returncode == 0
+    said = (tmp_path / "z.log").read_text().splitlines()
+    assert said[0].startswith("import time:") and any(line.endswith("| encodings") for line in said[:40])
+    assert any("swarm_emu.up.vehicle_main" in line for line in said)  # (the warm-up's, said before attach)

@@ -76,6 +76,8 @@ def test_lockstep_up_equals_sim_bit_for_bit(tmp_path, monkeypatch, spawn):
     assert s["converged"] and s["passed"] and s["clock"] == "lockstep"
     ep = json.loads((out / "endpoints.json").read_text())
     assert (ep["fork_server_pid"] is not None) == (spawn == "fork") and len({v["pid"] for v in ep["vehicles"]}) == 7
+    if spawn == "fork":  # (main() in this process: no swarm_emu.__main__ before it, so nothing prestarted)
+        assert [e["prestarted"] for e in events(out) if e["event"] == "fork_server"] == [False]
     loads = [v["kernel_loads"] for v in s["vehicles_detail"]]  # compiler-lock takes: kernels loaded
     assert loads == [0] * 7 if spawn == "fork" else all(n > 0 for n in loads), loads
 
@@ -151,6 +153,40 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
     for name in ("trajectory.csv", "summary.json", "events.jsonl", "formation_3d.png", "endpoints.json"):
         assert (out / name).exists()
     assert (out / "vehicle-1.tlog").stat().st_size > 1500 * 245
+    # the command started its fork server before reading the scenario (swarm_emu.__main__), and it served
+    assert [(e["pid"], e["prestarted"]) for e in events(out) if e["event"] == "fork_server"] == [
+        (ep["fork_server_pid"], True)
+    ]
+    assert (out / "vehicles" / "zygote.log").exists()
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="vehicles are pinned only with two CPUs or more")
+def test_pinned_lockstep_vehicles_forked_by_a_prestarted_server_run_zenoh_on_one_thread(tmp_path, spawn):
+    """Their Zenoh runtime comes with each spawn request (the server was started before the scenario was
+    read): without it a vehicle has Zenoh's net, rx and tx threads beside its own."""
+    out = tmp_path / "one"
+    proc = spawn(
+        up_cmd(SCENARIOS / "seven.yaml", "--clock", "lockstep", "--duration-s", "600", "--out", out, "-q"),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        wait_running(out)
+        threads = {}
+        for v in json.loads((out / "endpoints.json").read_text())["vehicles"]:
+            names = [Path(t, "comm").read_text().strip() for t in Path(f"/proc/{v['pid']}/task").iterdir()]
+            threads[v["id"]] = sorted(names)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert len(threads) == 7
+    for vid, names in threads.items():
+        assert any(n.startswith("app-") for n in names), (vid, names)  # (a Zenoh session is open)
+        assert not [n for n in names if n.split("-")[0] in ("net", "rx", "tx", "acc")], (vid, names)
+    assert [e["prestarted"] for e in events(out) if e["event"] == "fork_server"] == [True]
 
 
 def _short(tmp_path, write_yaml, duration_s=12.0, clock="realtime"):
