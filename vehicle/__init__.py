@@ -7,6 +7,7 @@ Division of labour:
     consensus   eq. (1.2), one function for N vehicles and for one
     formation   H_i shapes (the paper's yuan-v7, line, circle, wedge, grid)
     wire        what a receiver decodes of a sender's state (pure)
+    jitenv      what a process needs before numba's first kernel: scalar libm, a cheap BLAS probe
     kernels     the hot path compiled (numba): one implementation for the simulator and every vehicle
     framing     MAVLink 2 ODOMETRY/HEARTBEAT packed and decoded compiled, byte for byte as pymavlink
     codec       real MAVLink 2 frames: pymavlink's definitions, encoder and robust parser

@@ -12,16 +12,15 @@ into the frame that a signature is appended to (the signed flag set, the CRC mad
 
 from __future__ import annotations
 
-import os
+import vehicle.jitenv  # noqa: F401 - before numba: scalar libm, a cheap BLAS probe (see there)
 
-os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # as in vehicle.kernels, whichever is imported first
+# isort: split
+import math
 
-import math  # noqa: E402
+import numpy as np
+from numba import njit
 
-import numpy as np  # noqa: E402
-from numba import njit  # noqa: E402
-
-from vehicle.kernels import to_wire_k  # noqa: E402
+from vehicle.kernels import to_wire_k
 
 __all__ = [
     "odometry_k",

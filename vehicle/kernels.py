@@ -16,15 +16,14 @@ integrator and the book-keeping); the MAVLink side is compiled in ``vehicle.fram
 
 from __future__ import annotations
 
-import os
+import vehicle.jitenv  # noqa: F401 - before numba: scalar libm, a cheap BLAS probe (see there)
 
-os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm everywhere: results independent of N
+# isort: split
+import math
+from typing import Callable, NamedTuple
 
-import math  # noqa: E402
-from typing import Callable, NamedTuple  # noqa: E402
-
-import numpy as np  # noqa: E402
-from numba import njit  # noqa: E402
+import numpy as np
+from numba import njit
 
 __all__ = [
     "StepParams",

@@ -16,16 +16,16 @@ and libm calls (no SVML, as in ``vehicle.kernels``).
 
 from __future__ import annotations
 
+import vehicle.jitenv  # noqa: F401 - before numba: scalar libm, a cheap BLAS probe (see there)
+
+# isort: split
 import math
-import os
 from typing import cast
 
-os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")  # scalar libm: values as LinkReceiver's
+import numpy as np
+from numba import njit
 
-import numpy as np  # noqa: E402
-from numba import njit  # noqa: E402
-
-from link.model import (  # noqa: E402
+from link.model import (
     DROP_FAULTS,
     JITTER_DISTRIBUTIONS,
     LOSS_MODELS,
