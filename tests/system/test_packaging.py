@@ -65,7 +65,7 @@ def test_the_wheel_holds_every_module_and_shipped_scenario(wheel):
     stray = sorted(n for n in names if n.endswith(".py") and not n.startswith(("swarm_emu/", "vehicle/", "link/")))
     assert not stray, f"the wheel installs modules outside the project's packages: {stray}"
     entry = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("entry_points.txt"))).decode()
-    assert "swarm-emu = swarm_emu.cli:entry" in entry
+    assert "swarm-emu = swarm_emu.__main__:entry" in entry  # (it starts `up`'s fork server, then the CLI)
 
 
 @pytest.mark.slow
