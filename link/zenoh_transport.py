@@ -22,6 +22,7 @@ from typing import Any, Callable
 import zenoh
 
 from link.cells import cell_name
+from link.endpoint import free_port
 from link.transport import POLLED_CAPACITY, CellPolled, Polled, Transport, TransportError
 
 __all__ = ["ZenohTransport", "zenoh_config", "open_router"]
@@ -89,6 +90,26 @@ def open_router(listen: str, *, max_message_bytes: int = MAX_MESSAGE_BYTES, extr
         extra={"transport/link/rx/max_message_size": max_message_bytes, "scouting/delay": 0, **(extra or {})},
     )
     return _open(c, f"cannot listen on {listen} (is the port in use? pick another with --listen)")
+
+
+PORT_TRIES = 3  # ports tried by open_router_picking
+
+
+def open_router_picking(
+    listen: str, *, extra: dict | None = None, tries: int = PORT_TRIES
+) -> tuple[zenoh.Session, str]:
+    """``open_router`` on ``listen``, whose port this process picked (``free_port``) and told nobody of
+    yet: a port is free only until something else takes it (any connect's ephemeral port may be it),
+    so if it was taken meanwhile, on another free port, up to ``tries`` ports.  Returns the router and
+    the endpoint it listens on."""
+    for attempt in range(tries):
+        try:
+            return open_router(listen, extra=extra), listen
+        except TransportError as e:
+            if attempt == tries - 1 or "Address already in use" not in str(e):
+                raise
+            listen = f"{listen.rsplit(':', 1)[0]}:{free_port()}"
+    raise AssertionError("not reached")
 
 
 class _ZenohPolled(Polled):

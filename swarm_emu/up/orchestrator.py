@@ -172,7 +172,9 @@ def run_up(
                 resources.callback(port_lock.close)
             resources.callback(swarm.faults.close, swarm.children)  # (runs first: frozen ones continued)
             try:
-                _bring_up(sc, swarm, resources, folder, placement, me, path, eta0, eta_dot0, connect, ready_timeout_s)
+                _bring_up(
+                    sc, swarm, resources, folder, placement, me, path, eta0, eta_dot0, connect, listen, ready_timeout_s
+                )
             except TransportError as e:
                 folder.event("router_failed", error=str(e))
                 raise RunError(str(e)) from None
@@ -256,12 +258,23 @@ class _Swarm:
 
 
 def _bring_up(
-    sc, swarm: _Swarm, resources: ExitStack, folder, placement, me, path, eta0, eta_dot0, connect, ready_timeout_s
+    sc,
+    swarm: _Swarm,
+    resources: ExitStack,
+    folder,
+    placement,
+    me,
+    path,
+    eta0,
+    eta_dot0,
+    connect,
+    listen,
+    ready_timeout_s,
 ) -> None:
     """Router, fork server and vehicles, each registered with ``resources`` as it is acquired, so the
     swarm is stopped (stop message, SIGTERM, SIGKILL), the fork server closed, the status subscription
     emptied, the session and router closed, in that order, however the run ends."""
-    from link.zenoh_transport import ZenohTransport, open_router
+    from link.zenoh_transport import ZenohTransport
 
     keys, ids = Keys(sc.name), sc.ids
     if connect:  # an outside router must answer before any vehicle is started
@@ -300,12 +313,20 @@ def _bring_up(
     if not connect:  # (the runtime of a process's first session stays with the process)
         resources.callback(swarm.access.close)
         with Environ(zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None)):
+            # a port we picked and nobody was told of yet may be taken meanwhile: then another one (a
+            # user's --listen is not ours to move, nor is an endpoint exec'd vehicles were given already)
+            ours = not swarm.children
             if swarm.access.secure:  # the gate first: the core connects to it as it opens
-                swarm.gate = open_router(swarm.endpoint, extra=swarm.access.gate_config())
+                swarm.gate, swarm.endpoint = _open(
+                    swarm.endpoint, ours and not listen, swarm.access.gate_config(), folder
+                )
                 resources.callback(_close_router, swarm.gate, "gate", folder)
-                swarm.router = open_router(swarm.vehicle_endpoint, extra=swarm.access.core_config(swarm.endpoint))
+                swarm.router, swarm.vehicle_endpoint = _open(
+                    swarm.vehicle_endpoint, ours, swarm.access.core_config(swarm.endpoint), folder
+                )
             else:
-                swarm.router = open_router(swarm.endpoint)
+                swarm.router, swarm.endpoint = _open(swarm.endpoint, ours and not listen, None, folder)
+                swarm.vehicle_endpoint = swarm.endpoint
         resources.callback(_close_router, swarm.router, "core" if swarm.access.secure else "router", folder)
         me.again()
         swarm.transport = ZenohTransport(session=swarm.router)
@@ -327,6 +348,18 @@ def _bring_up(
         spawn_all(swarm.zygote)
     resources.callback(swarm.board.detach)  # what came while the vehicles stopped, before the session closes
     resources.callback(stop_all, swarm, keys, folder)  # first of all on the way out; idempotent
+
+
+def _open(endpoint: str, ours: bool, extra: dict | None, folder: RunFolder) -> tuple[Any, str]:
+    """A router on ``endpoint``; on another free port if ``ours`` and its port was taken meanwhile."""
+    from link.zenoh_transport import open_router, open_router_picking
+
+    if not ours:
+        return open_router(endpoint, extra=extra), endpoint
+    router, got = open_router_picking(endpoint, extra=extra)
+    if got != endpoint:
+        folder.event("router_port_taken", endpoint=endpoint, instead=got)
+    return router, got
 
 
 def _close_router(router, name: str, folder: RunFolder) -> None:

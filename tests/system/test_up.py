@@ -474,6 +474,38 @@ def test_up_over_an_external_router(tmp_path, write_yaml):
     assert np.array_equal(eta, simulate(load_scenario(path)).eta)
 
 
+def test_routers_whose_picked_ports_were_taken_meanwhile_open_on_others(tmp_path, write_yaml, monkeypatch):
+    """A port is free only until something else takes it: the embedded routers' own picks move; a port
+    the user gave (--listen) does not, and is a one-line error."""
+    import socket
+
+    import swarm_emu.up.orchestrator as orch
+
+    blockers = []
+    for _ in range(2):  # listening, so no router can bind them
+        b = socket.socket()
+        b.bind(("127.0.0.1", 0))
+        b.listen()
+        blockers.append(b)
+    taken = [b.getsockname()[1] for b in blockers]
+    picks = iter(taken)
+    monkeypatch.setattr(orch, "free_port", lambda: next(picks, None) or free_port())  # (the core's, the gate's)
+    try:
+        path = _short(tmp_path, write_yaml, duration_s=2, clock="lockstep")
+        out = tmp_path / "moved"
+        assert main(["up", str(path), "--out", str(out), "-q", "--no-plots"]) == exit_of(out) == 0
+        moved = [e for e in events(out) if e["event"] == "router_port_taken"]
+        assert sorted(int(e["endpoint"].rsplit(":", 1)[1]) for e in moved) == sorted(taken)
+        ep = json.loads((out / "endpoints.json").read_text())
+        assert {ep["router"], ep["vehicles_router"]} == {e["instead"] for e in moved}
+        given = tmp_path / "given"
+        code = main(["up", str(path), "--out", str(given), "-q", "--listen", f"tcp/127.0.0.1:{taken[0]}"])
+        assert code == 3 and "router_port_taken" not in (given / "events.jsonl").read_text()
+    finally:
+        for b in blockers:
+            b.close()
+
+
 def test_a_single_vehicle_swarm_runs_in_lockstep(tmp_path, write_yaml):
     """Nobody else talks before the start: the ready phase must not block waiting for a message."""
     sc = {
