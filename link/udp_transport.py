@@ -224,6 +224,14 @@ class UdpTransport(Transport):
         self.side_dropped = 0
         self.send_errors = 0  # datagrams the kernel would not take (a full buffer, an unreachable peer)
         self.received = 0
+        # our own frames, looped back by the multicast groups we send to and hear (the group's and the
+        # cells'): dropped on arrival, as Zenoh never delivers a session its own puts.  The node would
+        # only have ignored them, but one in every batch sent each batch down its slow path
+        try:
+            self._own: tuple | None = tuple(sock.getsockname())
+        except OSError:
+            self._own = None
+        self.own_echoes = 0
         self._threads: list[threading.Thread] = []
         self.closed = False
         # range-limited delivery (link.cells): (interface host, port) of the cells' multicast groups
@@ -307,7 +315,7 @@ class UdpTransport(Transport):
         append = out.append
         member, sources, trusted, side = self._is_member, self._sources, self._trusted, self.side
         n = 0
-        cell_sock = self._cell_sock
+        cell_sock, own = self._cell_sock, self._own
         for sock in self._socks:
             recvfrom = sock.recvfrom
             while True:
@@ -318,6 +326,9 @@ class UdpTransport(Transport):
                 except OSError:  # an ICMP error queued on the socket: nothing to read, go on
                     continue
                 n += 1
+                if addr == own:
+                    self.own_echoes += 1
+                    continue
                 if sock is cell_sock and addr not in sources:  # (the cells' port hears only the swarm's own)
                     self.cells_foreign += 1
                     continue

@@ -369,6 +369,7 @@ class VehicleLoop:
                 "send_errors": udp.send_errors,
                 "side_dropped": udp.side_dropped,
                 "cells_foreign": udp.cells_foreign,  # (range-limited delivery: see UdpTransport)
+                "own_echoes": udp.own_echoes,  # (its own frames, looped back by a multicast group: dropped)
             }
         if self.member is not None:
             msg["external"] = dict(self.member.counts)

@@ -179,8 +179,11 @@ def test_multicast_fan_out_reaches_every_member_once_per_send():
         frame = Encoder(2).heartbeat()
         trs[2].put(KEYS.frames(2), frame)
         time.sleep(0.05)
-        for v in ids:  # (the sender hears its own: the node counts it as its own and drops it)
-            assert trs[v].drain() == [(frame, 2)]
+        for v in (1, 3):
+            assert trs[v].drain() == [(frame, 2)] and trs[v].own_echoes == 0
+        # the sender's own, looped back by the group, is dropped on arrival (as Zenoh never delivers a
+        # session its own puts): counted, never handed on
+        assert trs[2].drain() == [] and trs[2].own_echoes == 1 and trs[2].received == 1
     finally:
         for t in trs.values():
             t.close()
