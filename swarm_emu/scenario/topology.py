@@ -128,10 +128,13 @@ def range_edges(p: np.ndarray, link: LinkSpec, ids) -> tuple[np.ndarray, np.ndar
     ids = np.asarray(ids, dtype=np.int64)
     n, reach = len(p), link.max_range_m
     recv, send = _all_pairs(n) if n <= BRUTE_N or math.isinf(reach) else _within(p, reach)
-    r = link.edge_ranges(ids[send], ids[recv])
-    d = p[send] - p[recv]
-    ok = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] <= r * r
+    ok = _in_range(p[send] - p[recv], link.edge_ranges(ids[send], ids[recv]))
     return recv[ok], send[ok]
+
+
+def _in_range(d: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Whether each separation d (..., 3) is within its range r, in the compiled test's arithmetic."""
+    return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2] <= r * r
 
 
 def range_edges_series(p: np.ndarray, link: LinkSpec, ids, block_pairs: int = 1 << 20) -> list:
@@ -145,13 +148,11 @@ def range_edges_series(p: np.ndarray, link: LinkSpec, ids, block_pairs: int = 1 
     recv, send = _all_pairs(n)
     ids = np.asarray(ids, dtype=np.int64)
     r = link.edge_ranges(ids[send], ids[recv])
-    r2 = r * r
     out = []
     step = max(1, block_pairs // max(1, len(recv)))
     for s0 in range(0, k, step):
-        d = p[s0 : s0 + step][:, send] - p[s0 : s0 + step][:, recv]  # (block, E, 3), as range_edges subtracts
-        ok = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2] <= r2
-        out += [(recv[row], send[row]) for row in ok]
+        block = p[s0 : s0 + step]
+        out += [(recv[row], send[row]) for row in _in_range(block[:, send] - block[:, recv], r)]
     return out
 
 
