@@ -32,7 +32,7 @@ from link.endpoint import Endpoint
 from link.lines import READ_BYTES, Line, open_line
 from link.pacing import Pacer, bytes_per_s
 from link.stream import FrameStream
-from link.transport import POLLED_CAPACITY, UNCHECKED, Polled, Transport, TransportError
+from link.transport import POLLED_CAPACITY, UNCHECKED, Keys, Polled, Transport, TransportError
 
 __all__ = ["open_line", "Line", "StreamTransport", "line_bytes_per_s", "RADIO_STATUS_ID"]
 
@@ -262,6 +262,11 @@ class StreamTransport(Transport):
         from link.udp_transport import DrainPolled
 
         return DrainPolled(self, key_expr, capacity)
+
+    def subscribe_run(self, keys: Keys, capacity: int = POLLED_CAPACITY) -> Polled:
+        from link.udp_transport import DrainPolled
+
+        return DrainPolled(self, keys.all_frames, capacity, control_keys=(keys.clock, keys.control))
 
     def close(self) -> None:
         if self.closed:

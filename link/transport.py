@@ -129,6 +129,15 @@ class Transport(ABC):
         It holds at most ``capacity`` samples: past that the oldest are dropped (a ring), so a flood
         costs a bounded amount of memory and the newest samples are the ones kept."""
 
+    def subscribe_run(self, keys: "Keys", capacity: int = POLLED_CAPACITY) -> "Polled":
+        """One polled queue for what a vehicle waits on in a run: every vehicle's frames, the clock and
+        control messages, so that one blocking wait ends on whichever comes first.  Here (one Zenoh key
+        expression) the queue holds the rest of the run's keys too: the other vehicles' status, which
+        the reader skips.  A transport whose frames come another way subscribes the clock and control
+        keys alone (link.udp_transport): each vehicle's status is sent to every vehicle otherwise, and
+        the final ones (per-neighbour books: O(N) bytes each) are O(N^3) bytes at a swarm's end."""
+        return self.subscribe_polled(f"swarm/{keys.run}/**", capacity)
+
     def subscribe_cells(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> "CellPolled":
         """Range-limited delivery (link.cells): a polled subscription to the frames on ``key_expr`` put
         for the cells it is told to ``listen`` to (``put_cell``), and to no others."""
@@ -176,6 +185,10 @@ class Polled(ABC):
     @abstractmethod
     def recv(self) -> tuple[str, bytes]:
         """The next (key, payload), waiting as long as it takes."""
+
+    def close(self) -> None:  # noqa: B027 - optional: what holds nothing outside the process has nothing to end
+        """No more samples: the subscription is undeclared, so nothing is routed here any longer (a reader
+        that is done says so before it closes, or what is sent to it fills queues nobody reads)."""
 
     def poll_sorted(
         self, key_ids: dict[str, int], classify: Callable[[str], int]

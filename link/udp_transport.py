@@ -41,7 +41,16 @@ from dataclasses import dataclass
 
 from link.cells import group_of
 from link.endpoint import parse_udp_endpoint  # noqa: F401 - (re-exported: where it was first)
-from link.transport import POLLED_CAPACITY, UNCHECKED, CellPolled, Polled, Transport, TransportError, sort_samples
+from link.transport import (
+    POLLED_CAPACITY,
+    UNCHECKED,
+    CellPolled,
+    Keys,
+    Polled,
+    Transport,
+    TransportError,
+    sort_samples,
+)
 
 __all__ = [
     "join_group",
@@ -414,6 +423,9 @@ class UdpTransport(Transport):
     def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
         return DrainPolled(self, key_expr, capacity)
 
+    def subscribe_run(self, keys: Keys, capacity: int = POLLED_CAPACITY) -> Polled:
+        return DrainPolled(self, keys.all_frames, capacity, control_keys=(keys.clock, keys.control))
+
     def close(self) -> None:
         if self.closed:
             return
@@ -436,10 +448,11 @@ def _without_frames(callback: Callable[[str, bytes], None]) -> Callable[[str, by
 
 class DrainPolled(Polled):
     """What a draining transport (``drain``, ``_key``, ``_socks``: a UdpTransport, a StreamTransport)
-    takes in and, unless ``key_expr`` names frames only, the control plane's samples on it (a callback
-    queues them and wakes the waiter through a pipe), read together by the loop's thread."""
+    takes in and, unless ``key_expr`` names frames only, the control plane's samples on it (or on
+    ``control_keys``: a callback queues them and wakes the waiter through a pipe), read together by the
+    loop's thread."""
 
-    def __init__(self, tr, key_expr: str, capacity: int):
+    def __init__(self, tr, key_expr: str, capacity: int, control_keys: tuple[str, ...] = ()):
         self.tr = tr
         self._ctl: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=capacity)
         self._wake_r, self._wake_w = os.pipe()
@@ -447,8 +460,8 @@ class DrainPolled(Polled):
         os.set_blocking(self._wake_w, False)
         self.dropped = 0
         self._pending: list[tuple[str, bytes]] = []
-        if not key_expr.endswith("/mavlink"):
-            tr.control.subscribe(key_expr, _without_frames(self._on_control))
+        for k in control_keys or ((key_expr,) if not key_expr.endswith("/mavlink") else ()):
+            tr.control.subscribe(k, _without_frames(self._on_control))
 
     def _on_control(self, key: str, data: bytes) -> None:
         if len(self._ctl) == self._ctl.maxlen:

@@ -162,6 +162,12 @@ class _ZenohPolled(Polled):
         s = self._sub.recv()
         return str(s.key_expr), s.payload.to_bytes()
 
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:  # (undeclared already)
+            pass
+
 
 def _stamp(sample: zenoh.Sample) -> Any:  # (a Timestamp: ordered by time, then source; the stubs omit __lt__)
     return sample.timestamp
@@ -220,7 +226,13 @@ class _ZenohCells(CellPolled):
 
 
 class ZenohTransport(Transport):
-    """A Zenoh session as a Transport; ``session`` may be given (e.g. the embedded router's)."""
+    """A Zenoh session as a Transport; ``session`` may be given (e.g. the embedded router's).
+
+    ``droppable``: keys whose samples may be dropped at a receiver whose queue stays full (congestion
+    control DROP), for messages repeated until they are superseded (the orchestrator's clock).  Under
+    BLOCK, one put to many receivers waits for the slowest: up to Zenoh's ``wait_before_close`` (5 s)
+    for a vehicle that had stopped reading and exited, before its session was closed.
+    """
 
     def __init__(
         self,
@@ -231,9 +243,11 @@ class ZenohTransport(Transport):
         express: bool = False,
         user: str | None = None,
         password: str | None = None,
+        droppable: frozenset[str] = frozenset(),
     ):
         self._owns = session is None
         self.express = express
+        self.droppable = droppable
         if session is None:
             if connect is None:
                 raise ValueError("ZenohTransport needs connect=ENDPOINT or session=")
@@ -255,9 +269,8 @@ class ZenohTransport(Transport):
             with self._lock:
                 pub = self._pubs.get(key)
                 if pub is None:
-                    pub = self.session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express
-                    )
+                    cc = zenoh.CongestionControl.DROP if key in self.droppable else zenoh.CongestionControl.BLOCK
+                    pub = self.session.declare_publisher(key, congestion_control=cc, express=self.express)
                     self._pubs[key] = pub
         return pub
 

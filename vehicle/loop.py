@@ -170,7 +170,7 @@ class VehicleLoop:
         as they come (real time); a comms stack's deliveries on Zenoh are queued, stamped as they come."""
         tr, keys = self.tr, self.keys
         if one_queue:
-            self.polled = tr.subscribe_polled(f"swarm/{keys.run}/**", self.queue_capacity)
+            self.polled = tr.subscribe_run(keys, self.queue_capacity)
             return
         if self.zenoh_stack:
             self.polled = None
@@ -446,6 +446,10 @@ class VehicleLoop:
             strategy.run()
             self.loop_s, self.loop_cpu_s = self.mono() - t0, _process_cpu_s() - cpu0
         strategy.finish()
+        if strategy.one_queue and self.polled is not None:
+            # nothing is read after the last step: said now, or the router queues the others' final statuses
+            # for a vehicle about to exit, and a full queue holds every BLOCK put behind it 5 s (docs/up.md)
+            self.polled.close()
         if self.node.k == self.node.cfg.steps:  # close the record with the state after the last step
             self.node.record_final()
         self._flush()

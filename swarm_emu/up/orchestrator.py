@@ -278,7 +278,7 @@ def _bring_up(
 
     keys, ids = Keys(sc.name), sc.ids
     if connect:  # an outside router must answer before any vehicle is started
-        swarm.transport = ZenohTransport(connect=connect)
+        swarm.transport = ZenohTransport(connect=connect, droppable=frozenset({keys.clock}))
         resources.callback(swarm.transport.close)
     env = swarm.env = child_env(sc, placement)
 
@@ -329,7 +329,7 @@ def _bring_up(
                 swarm.vehicle_endpoint = swarm.endpoint
         resources.callback(_close_router, swarm.router, "core" if swarm.access.secure else "router", folder)
         me.again()
-        swarm.transport = ZenohTransport(session=swarm.router)
+        swarm.transport = ZenohTransport(session=swarm.router, droppable=frozenset({keys.clock}))
         resources.callback(swarm.transport.close)
     # before any vehicle can speak: one forked from the warm fork server sends its first ready status
     # within milliseconds, and a status put before this subscription was lost (the swarm was ready at the

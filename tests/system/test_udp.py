@@ -268,3 +268,34 @@ def test_polled_gather_waits_for_frames_and_takes_control_messages_in_between():
     finally:
         a.close()
         b.close()
+
+
+def test_the_run_queue_takes_the_clock_and_control_but_not_the_other_vehicles_status():
+    """A lockstep vehicle's one queue over UDP (``subscribe_run``): its frames by UDP, the clock and
+    control messages from the control plane, and nothing else of the run's: every vehicle's status went
+    to every vehicle before (O(N^2) samples a status period, the final ones O(N) bytes each)."""
+    ids = [1, 2]
+    plan = PortPlan("127.0.0.1", free_base(2))
+    bus = InMemoryBus()
+    a, b = transport(1, plan, ids, bus.transport()), transport(2, plan, ids, bus.transport())
+    orchestrator = bus.transport()
+    try:
+        polled = b.subscribe_run(KEYS)
+        frame = Encoder(1).odometry(0.0, np.zeros(6), np.zeros(6))
+        a.control.put(KEYS.status(1), b'{"id": 1, "state": "done"}')
+        orchestrator.put(f"swarm/{KEYS.run}/1/gcs", b"a view")
+        orchestrator.put(KEYS.clock, b'{"until": 5}')
+        orchestrator.put(KEYS.control, b'{"fault": "x"}')
+        a.put(KEYS.frames(1), frame)
+        deadline, got = time.monotonic() + 5.0, []
+        while len(got) < 3 and time.monotonic() < deadline:
+            got += polled.poll()
+            time.sleep(0.01)
+        assert sorted(got) == sorted(
+            [(KEYS.clock, b'{"until": 5}'), (KEYS.control, b'{"fault": "x"}'), (KEYS.frames(1), frame)]
+        )
+        time.sleep(0.05)
+        assert polled.poll() == []
+    finally:
+        a.close()
+        b.close()
