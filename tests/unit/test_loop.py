@@ -37,6 +37,16 @@ def test_quantiles_are_numpys_linear_percentiles():
     assert quantiles(a[:1]) == [a[0], a[0]] and quantiles(a[:0]) == [None, None]
 
 
+def test_rss_now_reads_the_resident_set_again_each_time():
+    from vehicle.loopstats import rss_now_mb
+
+    before = rss_now_mb()
+    block = np.ones(40 * 1024 * 1024 // 8)  # 40 MB, every page touched
+    during = rss_now_mb()
+    assert before is not None and during is not None and during - before > 35, (before, during)
+    del block
+
+
 class _ListRecorder(Recorder):
     def __init__(self):
         self.rows = []
