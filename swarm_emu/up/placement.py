@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["Placement", "plan", "pin", "PinnedSelf", "zenoh_runtime_env", "ONE_THREAD_ZENOH"]
+__all__ = ["Placement", "plan", "pin", "PinnedSelf", "zenoh_runtime_env", "batch_scheduling", "ONE_THREAD_ZENOH"]
 
 # Zenoh's runtime (its rx, tx, accept and timer tasks) on one thread.  A process pinned to one CPU gains
 # nothing from Zenoh's six threads, and each hand-off between them is one more wake-up.  Measured with
@@ -95,6 +95,23 @@ class PinnedSelf:
                     os.sched_setaffinity(tid, self.before)
                 except OSError:
                     pass
+
+
+def batch_scheduling() -> bool:
+    """This thread, and every thread it starts after (Zenoh's), under SCHED_BATCH: a thread that is woken
+    does not preempt the one running on its CPU; False where the policy is not to be had.
+
+    For lockstep, where a run's speed is its throughput.  A pinned vehicle's Zenoh thread queues a frame
+    and wakes the vehicle's Python thread on the same CPU, which took the CPU at once, took that one
+    frame and slept again, a step's six frames six times over; batch, the Zenoh thread reads on and the
+    Python thread takes them together.  Measured, seven.yaml in lockstep over Zenoh, the whole command
+    (``farm-bench -n 9``, paired, 2 cores): A/B 0.92 wall [0.71-0.98], 0.90 CPU; over UDP, where the
+    frames come from other processes, no change (1.06 [0.88-1.25])."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):  # (not Linux)
+        return False
+    return True
 
 
 def zenoh_runtime_env(one_thread: bool, pinned: bool) -> dict[str, str]:

@@ -45,6 +45,8 @@ class RunClock:
     # a pinned process's Zenoh runtime on one thread (up.placement.zenoh_runtime_env); not in real time,
     # where a router on one thread forwarding for forty vehicles stalled whole runs
     one_thread_zenoh = False
+    # a vehicle's threads under SCHED_BATCH (up.placement.batch_scheduling): throughput, not wake-up latency
+    batch_scheduled = False
 
     def start(self, sc: Any, roster: list[int], faults: Any, offsets_s: Callable[[], Any] | None) -> dict[str, Any]:
         """The clock message that starts the swarm (``offsets_s``: across hosts, each host's clock offset)."""
@@ -91,6 +93,7 @@ class LockstepRun(RunClock):
     )
     wall_factor = 50.0
     one_thread_zenoh = True  # (15.5x real time on Zenoh's threads, 17x on one: see up.placement)
+    batch_scheduled = True  # (over Zenoh 8% off the whole command, paired: see up.placement)
 
     def start(self, sc: Any, roster: list[int], faults: Any, offsets_s: Callable[[], Any] | None) -> dict[str, Any]:
         until = sc.steps

@@ -41,6 +41,7 @@ from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
 from swarm_emu.up.member import ExternalMember
+from swarm_emu.up.placement import batch_scheduling
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from swarm_emu.up.runclock import RUN_CLOCKS
 from swarm_emu.up.spawner import die_with_parent
@@ -164,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     folder = Path(cfg["folder"])
     sc, ncfg = from_child_config(cfg)
     signer, verifier = _signing(sc, ncfg.vid)
+    batched = RUN_CLOCKS[sc.clock].batch_scheduled and batch_scheduling()  # (before any thread is started)
     node = Node(ncfg, np.array(cfg["eta0"]), np.array(cfg["eta_dot0"]), verifier=verifier)
     join = cfg.get("join")  # a new process of a killed vehicle (a kill or restart fault)
     if join is not None and join.get("k") is not None:
@@ -261,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     final["cpu_s"] = ru.ru_utime + ru.ru_stime
     final["cpu_main_thread_s"] = time.thread_time()  # our Python; the rest is Zenoh's threads
     final["maxrss_mb"] = peak_rss_mb()
+    final["sched_batch"] = batched
     final.update(memory_mb())  # (rss, pss, uss now: the fork server's shared pages counted once in pss)
     if member is not None:
         member.close()  # (a blackout still on at the end counted to it)

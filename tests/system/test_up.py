@@ -119,6 +119,7 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
                 v["pid"]: (v["cpu"], os.sched_getaffinity(v["pid"]))
                 for v in json.loads((out / "endpoints.json").read_text())["vehicles"]
             }
+            policies = {os.sched_getscheduler(pid) for pid in pinned}
             time.sleep(3.0)
         assert proc.wait(timeout=90) == 0, proc.stderr.read().decode()
     finally:
@@ -126,6 +127,7 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
             proc.kill()
     assert sorted(seen) == sorted(f"swarm/seven/{i}/mavlink" for i in range(1, 8))
     assert all(n > 100 for n in seen.values())  # ~50 Hz each for 3 s
+    assert policies == {os.SCHED_OTHER}  # (real time keeps wake-up preemption: batch is lockstep's)
     assert all(sysids[f"swarm/seven/{i}/mavlink"] == {i} for i in range(1, 8))
     ep = json.loads((out / "endpoints.json").read_text())
     pids = [v["pid"] for v in ep["vehicles"]]
@@ -163,7 +165,8 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="vehicles are pinned only with two CPUs or more")
 def test_pinned_lockstep_vehicles_forked_by_a_prestarted_server_run_zenoh_on_one_thread(tmp_path, spawn):
     """Their Zenoh runtime comes with each spawn request (the server was started before the scenario was
-    read): without it a vehicle has Zenoh's net, rx and tx threads beside its own."""
+    read): without it a vehicle has Zenoh's net, rx and tx threads beside its own.  And every thread is
+    batch-scheduled (lockstep: throughput, not wake-up latency)."""
     out = tmp_path / "one"
     proc = spawn(
         up_cmd(SCENARIOS / "seven.yaml", "--clock", "lockstep", "--duration-s", "600", "--out", out, "-q"),
@@ -173,10 +176,11 @@ def test_pinned_lockstep_vehicles_forked_by_a_prestarted_server_run_zenoh_on_one
     )
     try:
         wait_running(out)
-        threads = {}
+        threads, policies = {}, set()
         for v in json.loads((out / "endpoints.json").read_text())["vehicles"]:
-            names = [Path(t, "comm").read_text().strip() for t in Path(f"/proc/{v['pid']}/task").iterdir()]
-            threads[v["id"]] = sorted(names)
+            tasks = list(Path(f"/proc/{v['pid']}/task").iterdir())
+            threads[v["id"]] = sorted(Path(t, "comm").read_text().strip() for t in tasks)
+            policies |= {os.sched_getscheduler(int(t.name)) for t in tasks}
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 130
     finally:
@@ -187,6 +191,7 @@ def test_pinned_lockstep_vehicles_forked_by_a_prestarted_server_run_zenoh_on_one
         assert any(n.startswith("app-") for n in names), (vid, names)  # (a Zenoh session is open)
         assert not [n for n in names if n.split("-")[0] in ("net", "rx", "tx", "acc")], (vid, names)
     assert [e["prestarted"] for e in events(out) if e["event"] == "fork_server"] == [True]
+    assert policies == {os.SCHED_BATCH}  # every thread of every vehicle, Zenoh's too (up.placement.batch_scheduling)
 
 
 def _short(tmp_path, write_yaml, duration_s=12.0, clock="realtime"):
