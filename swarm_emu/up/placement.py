@@ -105,8 +105,9 @@ def batch_scheduling() -> bool:
     and wakes the vehicle's Python thread on the same CPU, which took the CPU at once, took that one
     frame and slept again, a step's six frames six times over; batch, the Zenoh thread reads on and the
     Python thread takes them together.  Measured, seven.yaml in lockstep over Zenoh, the whole command
-    (``farm-bench -n 9``, paired, 2 cores): A/B 0.92 wall [0.71-0.98], 0.90 CPU; over UDP, where the
-    frames come from other processes, no change (1.06 [0.88-1.25])."""
+    (``farm-bench -n 9``, paired, 2 cores): A/B 0.91 wall in a quiet hour (2.60 s against 2.89 s), 0.92
+    [0.71-0.98] in a noisy one, CPU 0.90; over UDP, where the frames come from other processes, no
+    change (1.06 [0.88-1.25])."""
     try:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
     except (AttributeError, OSError):  # (not Linux)

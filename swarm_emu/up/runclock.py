@@ -93,7 +93,7 @@ class LockstepRun(RunClock):
     )
     wall_factor = 50.0
     one_thread_zenoh = True  # (15.5x real time on Zenoh's threads, 17x on one: see up.placement)
-    batch_scheduled = True  # (over Zenoh 8% off the whole command, paired: see up.placement)
+    batch_scheduled = True  # (over Zenoh ~9% off the whole command, paired: see up.placement)
 
     def start(self, sc: Any, roster: list[int], faults: Any, offsets_s: Callable[[], Any] | None) -> dict[str, Any]:
         until = sc.steps
