@@ -18,7 +18,16 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-__all__ = ["Placement", "plan", "pin", "PinnedSelf", "zenoh_runtime_env", "batch_scheduling", "ONE_THREAD_ZENOH"]
+__all__ = [
+    "Placement",
+    "plan",
+    "pin",
+    "PinnedSelf",
+    "zenoh_runtime_env",
+    "batch_scheduling",
+    "ONE_THREAD_ZENOH",
+    "ROUTER_ZENOH",
+]
 
 # Zenoh's runtime (its rx, tx, accept and timer tasks) on one thread.  A process pinned to one CPU gains
 # nothing from Zenoh's six threads, and each hand-off between them is one more wake-up.  Measured with
@@ -27,6 +36,16 @@ __all__ = ["Placement", "plan", "pin", "PinnedSelf", "zenoh_runtime_env", "batch
 # congestion control BLOCK, stalled whole runs for 100 ms and more.
 ONE_THREAD_ZENOH = (
     "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
+)
+# The embedded router's: the same, but its tx on a thread of its own.  A router routes on its rx task:
+# a BLOCK message for a link whose queue is full waits there for the link's tx task to drain it, and on
+# one thread that task cannot run until the wait gives up (wait_before_close, 5 s: then the session is
+# closed).  At a 40-vehicle lockstep run's end, the vehicles' final statuses (O(N) bytes each, to every
+# vehicle over Zenoh) filled a queue now and then: 1 run in 5-8 stalled 5 s with idle CPUs, 0 in 10
+# with tx on its own thread (2026-12-21), and seven.yaml's lockstep command is as fast (A/B 0.99).
+ROUTER_ZENOH = (
+    "(app: (worker_threads: 1), rx: (handover: app), tx: (worker_threads: 1), acc: (handover: app),"
+    " net: (handover: app))"
 )
 
 
@@ -115,13 +134,14 @@ def batch_scheduling() -> bool:
     return True
 
 
-def zenoh_runtime_env(one_thread: bool, pinned: bool) -> dict[str, str]:
+def zenoh_runtime_env(one_thread: bool, pinned: bool, router: bool = False) -> dict[str, str]:
     """The environment that gives a process's Zenoh runtime one thread, where that is the better choice
     (pinned, under a clock that wants it: runclock's ``one_thread_zenoh``, lockstep) and the user has not
-    configured ZENOH_RUNTIME; else nothing.  Zenoh reads it when the first session of a process opens."""
+    configured ZENOH_RUNTIME; else nothing.  ``router``: the embedded router's process, whose tx has a
+    thread of its own (ROUTER_ZENOH).  Zenoh reads it when the first session of a process opens."""
     if not one_thread or not pinned or "ZENOH_RUNTIME" in os.environ:
         return {}
-    return {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
+    return {"ZENOH_RUNTIME": ROUTER_ZENOH if router else ONE_THREAD_ZENOH}
 
 
 class Environ:

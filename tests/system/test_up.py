@@ -181,6 +181,7 @@ def test_pinned_lockstep_vehicles_forked_by_a_prestarted_server_run_zenoh_on_one
             tasks = list(Path(f"/proc/{v['pid']}/task").iterdir())
             threads[v["id"]] = sorted(Path(t, "comm").read_text().strip() for t in tasks)
             policies |= {os.sched_getscheduler(int(t.name)) for t in tasks}
+        router_threads = sorted(Path(t, "comm").read_text().strip() for t in Path(f"/proc/{proc.pid}/task").iterdir())
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 130
     finally:
@@ -192,6 +193,9 @@ def test_pinned_lockstep_vehicles_forked_by_a_prestarted_server_run_zenoh_on_one
         assert not [n for n in names if n.split("-")[0] in ("net", "rx", "tx", "acc")], (vid, names)
     assert [e["prestarted"] for e in events(out) if e["event"] == "fork_server"] == [True]
     assert policies == {os.SCHED_BATCH}  # every thread of every vehicle, Zenoh's too (up.placement.batch_scheduling)
+    # the embedded router's runtime on one thread but its tx (up.placement.ROUTER_ZENOH)
+    assert [n for n in router_threads if n.split("-")[0] == "tx"] == ["tx-0"], router_threads
+    assert not [n for n in router_threads if n.split("-")[0] in ("net", "rx", "acc")], router_threads
 
 
 def _short(tmp_path, write_yaml, duration_s=12.0, clock="realtime"):

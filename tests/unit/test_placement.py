@@ -59,7 +59,7 @@ def test_pinned_self_pins_every_thread_and_gives_the_cpus_back():
 
 
 def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_users_choice(monkeypatch):
-    from swarm_emu.up.placement import ONE_THREAD_ZENOH, Environ, zenoh_runtime_env
+    from swarm_emu.up.placement import ONE_THREAD_ZENOH, ROUTER_ZENOH, Environ, zenoh_runtime_env
 
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
     from swarm_emu.up.runclock import RUN_CLOCKS
@@ -69,6 +69,10 @@ def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_use
     assert zenoh_runtime_env(lockstep, pinned=True) == {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
     assert zenoh_runtime_env(realtime, pinned=True) == {}
     assert zenoh_runtime_env(lockstep, pinned=False) == {}
+    # the embedded router's tx on a thread of its own: a BLOCK push to a full queue waits for it to drain
+    assert zenoh_runtime_env(lockstep, pinned=True, router=True) == {"ZENOH_RUNTIME": ROUTER_ZENOH}
+    assert "tx: (worker_threads: 1)" in ROUTER_ZENOH and "tx: (handover: app)" in ONE_THREAD_ZENOH
+    assert zenoh_runtime_env(realtime, pinned=True, router=True) == {}
     with Environ({"ZENOH_RUNTIME": "(app: (worker_threads: 2))"}):
         assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 2))"
         assert zenoh_runtime_env(lockstep, pinned=True) == {}  # the user's setting stands
