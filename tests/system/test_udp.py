@@ -236,12 +236,16 @@ def test_cells_reach_only_their_listeners_and_the_cells_port_hears_only_the_swar
             t.close()
 
 
-def test_polled_gather_waits_for_frames_and_takes_control_messages_in_between():
+def _two_and_a_control_plane():
+    """Vehicles 1 and 2 over UDP on loopback, their control sessions and the orchestrator's on one bus."""
     ids = [1, 2]
     plan = PortPlan("127.0.0.1", free_base(2))
     bus = InMemoryBus()
-    a, b = transport(1, plan, ids, bus.transport()), transport(2, plan, ids, bus.transport())
-    orchestrator = bus.transport()
+    return transport(1, plan, ids, bus.transport()), transport(2, plan, ids, bus.transport()), bus.transport()
+
+
+def test_polled_gather_waits_for_frames_and_takes_control_messages_in_between():
+    a, b, orchestrator = _two_and_a_control_plane()
     try:
         polled = b.subscribe_polled("swarm/u/**")
         frames = [Encoder(1).odometry(0.02 * k, np.zeros(6), np.zeros(6)) for k in range(3)]
@@ -274,11 +278,7 @@ def test_the_run_queue_takes_the_clock_and_control_but_not_the_other_vehicles_st
     """A lockstep vehicle's one queue over UDP (``subscribe_run``): its frames by UDP, the clock and
     control messages from the control plane, and nothing else of the run's: every vehicle's status went
     to every vehicle before (O(N^2) samples a status period, the final ones O(N) bytes each)."""
-    ids = [1, 2]
-    plan = PortPlan("127.0.0.1", free_base(2))
-    bus = InMemoryBus()
-    a, b = transport(1, plan, ids, bus.transport()), transport(2, plan, ids, bus.transport())
-    orchestrator = bus.transport()
+    a, b, orchestrator = _two_and_a_control_plane()
     try:
         polled = b.subscribe_run(KEYS)
         frame = Encoder(1).odometry(0.0, np.zeros(6), np.zeros(6))
