@@ -84,20 +84,23 @@ def ms(x: float | None) -> float | None:
     return None if x is None else round(1e3 * x, 3)
 
 
-_STATM: dict[int, int] = {}  # pid -> its /proc/self/statm, kept open (a fork's own: /proc/self is the opener)
+_statm: tuple[int, int] | None = None  # (pid, fd) of /proc/self/statm kept open: /proc/self is the opener's
 
 
 def rss_now_mb() -> float | None:
     """This process's resident set now (MB), from /proc/self/statm, kept open and read again in place:
     3 us, against 26 us opened each time, fit for every status message (smaps_rollup's PSS costs a
-    millisecond: the run's end reads that)."""
+    millisecond: the run's end reads that).  A fork opens its own, and closes the one it inherited."""
     import os
 
+    global _statm
     pid = os.getpid()
     try:
-        fd = _STATM.get(pid)
-        if fd is None:
-            fd = _STATM[pid] = os.open("/proc/self/statm", os.O_RDONLY | os.O_CLOEXEC)
+        if _statm is None or _statm[0] != pid:
+            if _statm is not None:
+                os.close(_statm[1])
+            _statm = (pid, os.open("/proc/self/statm", os.O_RDONLY | os.O_CLOEXEC))
+        fd = _statm[1]
         return int(os.pread(fd, 128, 0).split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1048576.0
     except (OSError, ValueError, IndexError):
         return None
