@@ -254,17 +254,17 @@ class StreamTransport(Transport):
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         if key_expr.endswith("/mavlink"):
             raise TransportError("a stream transport is polled (subscribe_polled), not called back")
-        from link.udp_transport import _without_frames
+        from link.polled import without_frames
 
-        self._control().subscribe(key_expr, _without_frames(callback))
+        self._control().subscribe(key_expr, without_frames(callback))
 
     def subscribe_polled(self, key_expr: str, capacity: int = POLLED_CAPACITY) -> Polled:
-        from link.udp_transport import DrainPolled
+        from link.polled import DrainPolled
 
         return DrainPolled(self, key_expr, capacity)
 
     def subscribe_run(self, keys: Keys, capacity: int = POLLED_CAPACITY) -> Polled:
-        from link.udp_transport import DrainPolled
+        from link.polled import DrainPolled
 
         return DrainPolled(self, keys.all_frames, capacity, control_keys=(keys.clock, keys.control))
 

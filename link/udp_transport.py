@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import collections
 import errno
-import os
 import select
 import socket
 import struct
@@ -39,8 +38,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from link import udp_batch
 from link.cells import group_of
 from link.endpoint import parse_udp_endpoint  # noqa: F401 - (re-exported: where it was first)
+from link.polled import DrainPolled, without_frames
 from link.transport import (
     POLLED_CAPACITY,
     UNCHECKED,
@@ -49,8 +50,8 @@ from link.transport import (
     Polled,
     Transport,
     TransportError,
-    sort_samples,
 )
+from link.udp_batch import RecvSlots, SlotFiler
 
 __all__ = [
     "join_group",
@@ -71,6 +72,7 @@ RCVBUF_BYTES = 4 * 1024 * 1024  # asked of the kernel (capped at net.core.rmem_m
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # (Linux: off, a socket hears only its own groups)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # (Linux: kernel receive times, ns)
 SIDE_CAPACITY = 1024  # ground-station datagrams that may wait for the vehicle's handler
+BATCH_SLOTS_MAX = 1024  # slots a poll reads datagrams into (drain_slots); past them, one at a time
 MAX_DATAGRAM_BYTES = 65_535  # read whole: a longer datagram cannot arrive; a shorter buffer would truncate silently
 
 
@@ -241,6 +243,7 @@ class UdpTransport(Transport):
         except OSError:
             self._own = None
         self.own_echoes = 0
+        self._filer: SlotFiler | None = None  # (batch_slots)
         self._threads: list[threading.Thread] = []
         self.closed = False
         # range-limited delivery (link.cells): (interface host, port) of the cells' multicast groups
@@ -317,50 +320,108 @@ class UdpTransport(Transport):
     def drain(self) -> list[tuple[bytes, int]]:
         """Every datagram waiting on the socket(s), as (payload, key id): the member sysid it claims if it
         comes from that member's address or from ``via``, UNCHECKED if it claims a member from anywhere else;
-        the rest filed in ``side`` (``claimed_sysid`` inlined: forty datagrams a step at forty vehicles)."""
+        the rest filed in ``side``."""
         if self.arrivals is not None:
             return self._drain_stamped()
         out: list[tuple[bytes, int]] = []
-        append = out.append
-        member, sources, trusted, side = self._is_member, self._sources, self._trusted, self.side
-        n = 0
-        cell_sock, own = self._cell_sock, self._own
         for sock in self._socks:
-            recvfrom = sock.recvfrom
-            while True:
-                try:
-                    data, addr = recvfrom(MAX_DATAGRAM_BYTES)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:  # an ICMP error queued on the socket: nothing to read, go on
-                    continue
-                n += 1
-                if addr == own:
-                    self.own_echoes += 1
-                    continue
-                if sock is cell_sock and addr not in sources:  # (the cells' port hears only the swarm's own)
-                    self.cells_foreign += 1
-                    continue
-                if len(data) >= 10 and data[0] == 0xFD:
-                    s = data[5]
-                    if 12 + data[1] + (13 if data[2] & 1 else 0) < len(data):  # several frames
-                        self._file(split_frames(data), addr, out)
-                        continue
-                elif len(data) >= 6 and data[0] == 0xFE:
-                    s = data[3]
-                    if not _one_frame(data):
-                        self._file(split_frames(data), addr, out)
-                        continue
-                else:
-                    s = -1
-                if s >= 0 and member[s]:
-                    append((data, s if sources.get(addr) == s or addr in trusted else UNCHECKED))
-                elif len(side) >= SIDE_CAPACITY:
-                    self.side_dropped += 1
-                else:
-                    side.append((data, addr))
-        self.received += n
+            self._drain_sock(sock, out)
         return out
+
+    def _drain_sock(self, sock: socket.socket, out: list) -> None:
+        """``drain`` of one socket, one datagram at a time (``claimed_sysid`` inlined)."""
+        recvfrom = sock.recvfrom
+        n = 0
+        one = self._file_one
+        while True:
+            try:
+                data, addr = recvfrom(MAX_DATAGRAM_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # an ICMP error queued on the socket: nothing to read, go on
+                continue
+            n += 1
+            one(data, addr, sock is self._cell_sock, out)
+        self.received += n
+
+    def _file_one(self, data: bytes, addr, cell: bool, out: list) -> None:
+        if addr == self._own:
+            self.own_echoes += 1
+            return
+        if cell and addr not in self._sources:  # (the cells' port hears only the swarm's own)
+            self.cells_foreign += 1
+            return
+        if len(data) >= 10 and data[0] == 0xFD:
+            s = data[5]
+            if 12 + data[1] + (13 if data[2] & 1 else 0) < len(data):  # several frames
+                self._file(split_frames(data), addr, out)
+                return
+        elif len(data) >= 6 and data[0] == 0xFE:
+            s = data[3]
+            if not _one_frame(data):
+                self._file(split_frames(data), addr, out)
+                return
+        else:
+            s = -1
+        if s >= 0 and self._is_member[s]:
+            out.append((data, s if self._sources.get(addr) == s or addr in self._trusted else UNCHECKED))
+        elif len(self.side) >= SIDE_CAPACITY:
+            self.side_dropped += 1
+        else:
+            self.side.append((data, addr))
+
+    def batch_slots(self) -> RecvSlots | None:
+        """Slots to ``drain_slots`` into (room for two steps of every member's frames), or None where
+        datagrams are read one at a time (no ``recvmmsg``, receive times kept, a member with two addresses,
+        an address that is not IPv4)."""
+        if not udp_batch.available() or self.arrivals is not None:
+            return None
+        try:
+            self._filer = SlotFiler(
+                [v for v in range(256) if self._is_member[v]],
+                self._sources,
+                None if isinstance(self._trusted, _Anywhere) else self._trusted,
+                self._own,
+                UNCHECKED,
+            )
+        except (ValueError, OSError):
+            return None
+        return RecvSlots(min(BATCH_SLOTS_MAX, 2 * (sum(self._is_member) + 8)), MAX_DATAGRAM_BYTES)
+
+    def drain_slots(self, slots: RecvSlots) -> list[tuple[bytes, int]] | None:
+        """``drain`` into ``slots`` (from ``batch_slots``): each member frame stays in its slot, its key id
+        in ``slots.kids`` and its slot in ``slots.filed`` (to ``slots.m``); None if all that was read was
+        filed so.  Otherwise (a datagram to file one at a time; the slots full) the frames from there on,
+        as ``drain`` gives them: they come after those filed."""
+        filer = self._filer
+        if filer is None:
+            return self.drain()
+        for j, sock in enumerate(self._socks):
+            while True:
+                lo = slots.n
+                got = slots.receive(sock.fileno())
+                if not got:
+                    break
+                self.received += got
+                cell = sock is self._cell_sock
+                filed = filer.file(slots, lo, slots.n, cell)
+                if filed is None:  # this batch one datagram at a time, and the rest as drain reads it
+                    out: list[tuple[bytes, int]] = []
+                    for i in range(lo, slots.n):
+                        self._file_one(slots.datagram(i), slots.address(i), cell, out)
+                    slots.n = lo
+                    for rest in self._socks[j:]:
+                        self._drain_sock(rest, out)
+                    return out
+                echoes, foreign = filed
+                self.own_echoes += echoes
+                self.cells_foreign += foreign
+                if slots.full:
+                    out = []
+                    for rest in self._socks[j:]:
+                        self._drain_sock(rest, out)
+                    return out
+        return None
 
     def _file(self, frames: list[bytes], addr, out: list, t_ns: int | None = None) -> None:
         """File frames that came from ``addr`` as ``drain`` files one (``t_ns``: and keep each in
@@ -403,7 +464,7 @@ class UdpTransport(Transport):
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         if not key_expr.endswith("/mavlink"):
-            self.control.subscribe(key_expr, _without_frames(callback))
+            self.control.subscribe(key_expr, without_frames(callback))
             return
         t = threading.Thread(target=self._receive_loop, args=(callback,), name="udp-receive", daemon=True)
         self._threads.append(t)
@@ -434,108 +495,6 @@ class UdpTransport(Transport):
             t.join(timeout=1.0)
         for sock in self._socks:
             sock.close()
-
-
-def _without_frames(callback: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
-    """Over UDP, frames come by UDP only: anything put on a frame key of the control plane is not one."""
-
-    def cb(key: str, data: bytes) -> None:
-        if not key.endswith("/mavlink"):
-            callback(key, data)
-
-    return cb
-
-
-class DrainPolled(Polled):
-    """What a draining transport (``drain``, ``_key``, ``_socks``: a UdpTransport, a StreamTransport)
-    takes in and, unless ``key_expr`` names frames only, the control plane's samples on it (or on
-    ``control_keys``: a callback queues them and wakes the waiter through a pipe), read together by the
-    loop's thread."""
-
-    def __init__(self, tr, key_expr: str, capacity: int, control_keys: tuple[str, ...] = ()):
-        self.tr = tr
-        self._ctl: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=capacity)
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
-        self.dropped = 0
-        self._pending: list[tuple[str, bytes]] = []
-        for k in control_keys or ((key_expr,) if not key_expr.endswith("/mavlink") else ()):
-            tr.control.subscribe(k, _without_frames(self._on_control))
-
-    def _on_control(self, key: str, data: bytes) -> None:
-        if len(self._ctl) == self._ctl.maxlen:
-            self.dropped += 1
-        self._ctl.append((key, data))
-        try:
-            os.write(self._wake_w, b"!")
-        except BlockingIOError:  # the pipe is full of wake-ups already
-            pass
-
-    def _control(self) -> list[tuple[str, bytes]]:
-        out = []
-        ctl = self._ctl
-        while ctl:
-            out.append(ctl.popleft())
-        return out
-
-    def poll(self) -> list[tuple[str, bytes]]:
-        key = self.tr._key
-        items, self._pending = self._pending + [(key[s], d) for d, s in self.tr.drain()] + self._control(), []
-        return items
-
-    def recv(self) -> tuple[str, bytes]:
-        while True:
-            items = self.poll()
-            if items:
-                self._pending = items[1:]  # what came after the first waits for the next poll, in order
-                return items[0]
-            self._wait(None)
-
-    def _wait(self, timeout: float | None) -> None:
-        try:
-            ready, _, _ = select.select([*self.tr._socks, self._wake_r], [], [], timeout)
-        except (OSError, ValueError):
-            raise TransportError("the vehicle's UDP socket was closed") from None
-        if self._wake_r in ready:
-            try:
-                while os.read(self._wake_r, 4096):
-                    pass
-            except BlockingIOError:
-                pass
-
-    def gather(self, key_ids, classify, need: int, skip: int | None = None):
-        payloads: list[bytes] = []
-        ids: list[int] = []
-        rest: list[tuple[str, bytes]] = []
-        drain = self.tr.drain
-        pending, self._pending = self._pending, []
-        sort_samples(pending, key_ids, classify, skip, payloads, ids, rest)  # left by recv: frames, control
-        while True:
-            for data, s in drain():
-                payloads.append(data)
-                ids.append(s)
-            for key, data in self._control():
-                kid = key_ids.get(key)
-                if kid is None:
-                    kid = classify(key)
-                if kid >= 0:  # (not sent by vehicles over UDP; _without_frames keeps them out)
-                    continue
-                if kid != skip:
-                    rest.append((key, data))
-            if len(payloads) >= need or rest:
-                return payloads, ids, rest
-            self._wait(None)
-
-    def poll_sorted(self, key_ids, classify):
-        return self.gather(key_ids, classify, 0)
-
-    def __del__(self) -> None:
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
 
 class _UdpCells(DrainPolled, CellPolled):

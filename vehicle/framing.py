@@ -389,6 +389,7 @@ def missing_k(newest, want_slots, want_usec):
 @njit(cache=True)
 def receive_k(
     buf,
+    starts,
     lens,
     key_vid,
     crc_extra,
@@ -417,16 +418,13 @@ def receive_k(
     rejoins,
     admitted,
 ):
-    """odometry_k then ingest_k on the frames laid end to end in buf (lengths lens), in one call (a poll
+    """odometry_k then ingest_k on the frames in buf (frame i: lens[i] bytes from starts[i]), in one call (a poll
     of forty frames is one dispatch).  Per frame, into out_* (sized for them): code, slot, sysid, seq,
     time_usec, fields; the frames of each code into counts.  If ``hold`` (an ideal link) the admitted
     frames are also appended to the held_* buffers from n_held (sized for them).  Returns the number
     of frames held after, and how many of want_slots have sent nothing sampled at want_usec or later.
     The frames' clock checks are ingest_k's (now_us, future_us, rejoin_us, accepted_at, rejoins)."""
     m = lens.shape[0]
-    starts = np.zeros(m, dtype=np.int64)
-    for i in range(1, m):
-        starts[i] = starts[i - 1] + lens[i - 1]
     code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
     slot = ingest_k(
         code,
@@ -487,6 +485,7 @@ def warm_up() -> None:
     )
     receive_k(
         u8,
+        idx,
         idx + 12,
         idx - 1,
         crc_extra,

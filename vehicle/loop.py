@@ -30,6 +30,7 @@ import numpy as np
 
 from link.cells import Cells
 from link.transport import UNCHECKED, Inbox, Keys, Transport
+from link.udp_batch import RecvSlots
 from link.udp_transport import split_frames
 from vehicle import faults
 from vehicle.clock import STRATEGIES, Clock, Strategy
@@ -180,8 +181,8 @@ class VehicleLoop:
             self.follow_cells()
         else:
             self.polled = tr.subscribe_polled(keys.all_frames, self.queue_capacity)
-        tr.subscribe(keys.clock, lambda key, data: self.inbox.put((key, data)))
-        tr.subscribe(keys.control, lambda key, data: self.inbox.put((key, data)))
+        for k in (keys.clock, keys.control):
+            tr.subscribe(k, lambda key, data: self.inbox.put((key, data)))
 
     # -- messages -------------------------------------------------------------------------
     def _key_id(self, key: str) -> int:
@@ -209,11 +210,8 @@ class VehicleLoop:
     def poll_sorted(self, need: int = 0) -> bool:
         """Take what the polled subscription holds (waiting until ``need`` frames are in, or a message
         that is not a frame): frames to the node in one batch, then the rest."""
-        polled = self.polled
-        if need:  # other vehicles' status and ground-station frames do not end the wait
-            frames, kids, rest = polled.gather(self._key_ids, self._key_id, need, skip=_IGNORE)
-        else:
-            frames, kids, rest = polled.poll_sorted(self._key_ids, self._key_id)
+        # (other vehicles' status and ground-station frames do not end a wait for frames)
+        frames, kids, rest = self.polled.gather(self._key_ids, self._key_id, need, skip=_IGNORE if need else None)
         self._take(frames, kids)
         for key, data in rest:
             kid = self._key_id(key)
@@ -242,9 +240,11 @@ class VehicleLoop:
                 self._on_control(data)
         self._take(frames, kids)
 
-    def _take(self, frames: list[bytes], kids: list[int]) -> None:
-        if frames:
-            self.node.receive_batch(frames, kids)
+    def _take(self, frames: "list[bytes] | RecvSlots", kids: list[int] | None) -> None:
+        if frames and kids is None:  # (read into slots: link.udp_batch)
+            self.node.receive_packed(*cast(RecvSlots, frames).frames())
+        elif frames:
+            self.node.receive_batch(cast(list, frames), cast(list, kids))
 
     def _on_clock(self, data: bytes) -> None:
         try:

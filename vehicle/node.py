@@ -260,13 +260,26 @@ class Node:
         if not m:
             return []
         if not FAST_DECODE:
-            if self.verifier is not None:
-                frames, key_ids, _, _ = self._verified(frames, key_ids, np.array(key_ids), np.zeros(m, dtype=np.int64))
+            if self.verifier is not None and (ok := self._verified(frames)) is not None:
+                frames, key_ids = [frames[i] for i in ok.tolist()], [key_ids[i] for i in ok.tolist()]
             heard = self._receive_others(frames, key_ids, range(len(frames)), keep)
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
             return heard
         lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
-        kids = np.array(key_ids, dtype=np.int64)
+        starts = np.zeros(m, dtype=np.int64)
+        np.cumsum(lens[:-1], out=starts[1:])
+        buf = np.frombuffer(b"".join(frames), dtype=np.uint8)
+        return self.receive_packed(buf, starts, lens, np.array(key_ids, dtype=np.int64), keep)
+
+    def receive_packed(self, buf, starts, lens, kids, keep: bool = False) -> list[Heard]:
+        """``receive_batch`` of frames laid in one buffer: frame i is ``lens[i]`` bytes of ``buf`` from
+        ``starts[i]``, its key id ``kids[i]`` (a transport that reads many datagrams at once into slots
+        hands them on so: link.udp_batch)."""
+        m = len(lens)
+        if not m:
+            return []
+        if not FAST_DECODE:
+            return self.receive_batch(_cut(buf, starts, lens, range(m)), kids.tolist(), keep)
         if m > len(self._taken):
             self._taken = np.empty(2 * m, dtype=np.bool_)
         taken = self._taken[:m]
@@ -275,29 +288,31 @@ class Node:
             kids, lens, self.slot_of, self._tokens, taken, k_now - self._refilled_k, BUDGET_PER_STEP, BUDGET_BURST
         )
         self._refilled_k = k_now
-        if not taken.all():  # oversize and flood: counted, never parsed (nor copied into the batch)
+        if not taken.all():  # oversize and flood: counted, never parsed
             for c in pre[~taken].tolist():
                 self.rejected[REASONS[c]] += 1
             idx = np.flatnonzero(taken)
-            frames = [frames[i] for i in idx.tolist()]
-            key_ids, kids, lens = [key_ids[i] for i in idx.tolist()], kids[idx], lens[idx]
-            m = len(frames)
+            starts, lens, kids = starts[idx], lens[idx], kids[idx]
+            m = len(lens)
             if not m:
                 self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
                 return []
         if self.verifier is not None:  # after the flood budget (hashing is the dearer work), before parsing
-            frames, key_ids, kids, lens = self._verified(frames, key_ids, kids, lens)
-            m = len(frames)
-            if not m:
-                self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
-                return []
+            ok = self._verified(_cut(buf, starts, lens, range(m)))
+            if ok is not None:
+                starts, lens, kids = starts[ok], lens[ok], kids[ok]
+                m = len(lens)
+                if not m:
+                    self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
+                    return []
         held = self.held
         if m > len(self._rx_out[0]):
             self._rx_out = _buffers(2 * max(m, held.n + m))
         held.room(m, 2 * max(m, held.n + m))
         out, counts, ideal = self._rx_out, self._counts, self.ideal
         held.n, self.missing = framing.receive_k(
-            np.frombuffer(b"".join(frames), dtype=np.uint8),
+            buf,
+            starts,
             lens,
             kids,
             CRC_EXTRA,
@@ -341,21 +356,23 @@ class Node:
             for v in sysid[code == framing.HEARTBEAT].tolist():
                 self.heartbeats[v] += 1
         if c[framing.OTHER]:  # signed frames, other messages, garbage: pymavlink's robust parser
-            heard.extend(self._receive_others(frames, key_ids, np.flatnonzero(code == framing.OTHER).tolist(), keep))
+            which = np.flatnonzero(code == framing.OTHER).tolist()
+            heard.extend(
+                self._receive_others(_cut(buf, starts, lens, which), kids[which].tolist(), range(len(which)), keep)
+            )
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
         return heard
 
-    def _verified(self, frames, key_ids, kids, lens):
-        """The frames whose signature the verifier accepts (vehicle.signing); the rest counted by reason."""
-        verdicts = self.verifier.check_batch(frames)
+    def _verified(self, frames: list[bytes]) -> np.ndarray | None:
+        """Which frames the verifier accepts (vehicle.signing): None if all, else their indices; the rest
+        counted by reason."""
+        verdicts = self.verifier.check_batch(frames) if self.verifier is not None else []
         if not any(verdicts):
-            return frames, key_ids, kids, lens
-        keep = [i for i, why in enumerate(verdicts) if why is None]
+            return None
         for why in verdicts:
             if why is not None:
                 self.rejected[why] += 1
-        idx = np.array(keep, dtype=np.int64)
-        return [frames[i] for i in keep], [key_ids[i] for i in keep], kids[idx], lens[idx]
+        return np.array([i for i, why in enumerate(verdicts) if why is None], dtype=np.int64)
 
     def _hold(self, slot, sysid, seq, tus, fields, lens, keep, held: bool = False) -> list[Heard]:
         """Hold admitted frames for the link model (``held``: the receive kernel already has)."""
@@ -569,3 +586,8 @@ class Node:
         row[0] = self.t
         row[1:7] = self.eta
         row[7:13] = self.eta_dot
+
+
+def _cut(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, which) -> list[bytes]:
+    """Frames ``which`` of a packed batch (``Node.receive_packed``) as bytes."""
+    return [buf[starts[i] : starts[i] + lens[i]].tobytes() for i in which]

@@ -36,7 +36,7 @@ PR_SET_PDEATHSIG = 1
 # the modules whose compiled kernels a vehicle calls, each with KERNELS (their names) and warm_up(); the
 # fork server warms the same (swarm_emu.up.zygote).  Left out, a vehicle compiles its own copy: sixty
 # vehicles of a lossy link doing so at once on a cold cache were not ready after 60 s.
-WARMED = ("vehicle.kernels", "vehicle.framing", "vehicle.rxlink")
+WARMED = ("vehicle.kernels", "vehicle.framing", "vehicle.rxlink", "link.udp_batch")
 
 
 def warm_kernels() -> None:

@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from link.polled import listed
 from link.transport import UNCHECKED, InMemoryBus, Keys, TransportError
 from link.udp_transport import (
     PortPlan,
@@ -259,14 +260,15 @@ def test_polled_gather_waits_for_frames_and_takes_control_messages_in_between():
         threading.Thread(target=later).start()
         t0 = time.monotonic()
         payloads, kids, rest = polled.gather({}, lambda key: -10 if key == KEYS.clock else -11, 2, skip=-11)
+        payloads, kids = listed(payloads, kids)
         waited = time.monotonic() - t0
         assert waited >= 0.09
         # the clock message ends the wait, with the frame that came before it; the next gather gets the other
         assert (payloads, kids) in (([frames[0]], [1]), (frames[:2], [1, 1]))
         assert rest == [(KEYS.clock, b'{"until": 5}')]
         if len(payloads) == 1:
-            more, _, _ = polled.gather({}, lambda key: -11, 1)
-            assert more == [frames[1]]
+            more, more_kids, _ = polled.gather({}, lambda key: -11, 1)
+            assert listed(more, more_kids)[0] == [frames[1]]
         orchestrator.put(KEYS.frames(1), frames[2])  # a frame key on the control plane is no frame over UDP
         assert polled.poll() == []
     finally:

@@ -21,7 +21,8 @@ def _cached_kernels(path: Path) -> set[str]:
 
 
 def test_every_module_of_cached_kernels_a_vehicle_may_call_is_warmed():
-    found = {str(p.relative_to(ROOT)) for p in (ROOT / "vehicle").glob("*.py") if _cached_kernels(p)} - INLINED
+    mods = [p for room in ("vehicle", "link") for p in (ROOT / room).glob("*.py")]
+    found = {str(p.relative_to(ROOT)) for p in mods if _cached_kernels(p)} - INLINED
     assert found == {name.replace(".", "/") + ".py" for name in WARMED}
 
 
