@@ -106,8 +106,9 @@ class RecvSlots:
         self.lens = np.zeros(self.capacity, dtype=np.int64)
         self.src = np.zeros(self.capacity, dtype=np.int64)
         self.n = 0
-        # the frames filed (SlotFiler): their slots, in order, and their key ids
-        self.filed = np.zeros(self.capacity, dtype=np.int64)
+        # the frames filed (SlotFiler), in order: where each starts in buf, its length, its key id
+        self.filed_starts = np.zeros(self.capacity, dtype=np.int64)
+        self.filed_lens = np.zeros(self.capacity, dtype=np.int64)
         self.kids = np.zeros(self.capacity, dtype=np.int64)
         self.m = 0
 
@@ -120,12 +121,13 @@ class RecvSlots:
     def frames(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The frames filed: (the buffer, read-only, as a frame's bytes object would give it; starts, lens,
         key ids), each an array, in the order they came."""
-        f = self.filed[: self.m]
-        return self._ro, self.starts[f], self.lens[f], self.kids[: self.m]
+        m = self.m
+        return self._ro, self.filed_starts[:m], self.filed_lens[:m], self.kids[:m]
 
     def listed(self) -> list[tuple[bytes, int]]:
         """The frames filed as ``drain`` gives them: (bytes, key id)."""
-        return [(self.datagram(i), k) for i, k in zip(self.filed[: self.m].tolist(), self.kids[: self.m].tolist())]
+        slots = (self.filed_starts[: self.m] // SLOT_BYTES).tolist()
+        return [(self.datagram(i), k) for i, k in zip(slots, self.kids[: self.m].tolist())]
 
     @property
     def full(self) -> bool:
@@ -185,12 +187,14 @@ def file_k(
     unchecked,
     lens,
     src,
-    filed,
+    filed_starts,
+    filed_lens,
     kids,
     m,
-):  # noqa: E501
+):
     """SlotFiler.file compiled: slots lo..hi's lengths and senders (``port << 32 | ip``) into lens and src,
-    then either every frame of them filed (from ``filed[m]``, ``kids[m]``) and (m, echoes, foreign, True),
+    then either every frame of them filed (its start, length and key id from ``filed_starts[m]``,
+    ``filed_lens[m]``, ``kids[m]``) and (m, echoes, foreign, True),
     or nothing filed and (m, 0, 0, False) if any datagram of them is not one to file so."""
     for i in range(lo, hi):
         lens[i] = mlen[i]
@@ -227,7 +231,7 @@ def file_k(
             for t in trusted:
                 if t == s:
                     ok = True
-        filed[m] = i
+        filed_starts[m], filed_lens[m] = i * slot_bytes, lens[i]
         kids[m] = sysid if ok else unchecked
         m += 1
     return m, echoes, foreign, True
@@ -262,7 +266,7 @@ class SlotFiler:
         self.unchecked = unchecked
 
     def file(self, slots: RecvSlots, lo: int, hi: int, cells: bool) -> tuple[int, int] | None:
-        """File the frames of slots lo..hi into ``slots`` (``RecvSlots.filed``, ``kids``): (own echoes,
+        """File the frames of slots lo..hi into ``slots`` (``filed_starts``, ``filed_lens``, ``kids``): (own echoes,
         foreign datagrams dropped), or None, nothing filed, if any datagram of them is not one to file so."""
         m, echoes, foreign, ok = file_k(
             slots.buf,
@@ -281,7 +285,8 @@ class SlotFiler:
             self.unchecked,
             slots.lens,
             slots.src,
-            slots.filed,
+            slots.filed_starts,
+            slots.filed_lens,
             slots.kids,
             slots.m,
         )

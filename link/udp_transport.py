@@ -390,7 +390,7 @@ class UdpTransport(Transport):
 
     def drain_slots(self, slots: RecvSlots) -> list[tuple[bytes, int]] | None:
         """``drain`` into ``slots`` (from ``batch_slots``): each member frame stays in its slot, its key id
-        in ``slots.kids`` and its slot in ``slots.filed`` (to ``slots.m``); None if all that was read was
+        in ``slots.kids`` and where it is in ``slots.filed_starts`` (to ``slots.m``); None if all that was read was
         filed so.  Otherwise (a datagram to file one at a time; the slots full) the frames from there on,
         as ``drain`` gives them: they come after those filed."""
         filer = self._filer

@@ -288,7 +288,7 @@ class Node:
             kids, lens, self.slot_of, self._tokens, taken, k_now - self._refilled_k, BUDGET_PER_STEP, BUDGET_BURST
         )
         self._refilled_k = k_now
-        if not taken.all():  # oversize and flood: counted, never parsed
+        if np.count_nonzero(taken) != m:  # oversize and flood: counted, never parsed
             for c in pre[~taken].tolist():
                 self.rejected[REASONS[c]] += 1
             idx = np.flatnonzero(taken)
