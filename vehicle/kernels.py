@@ -273,6 +273,8 @@ def control_k(
     range_from_m,
     delivered,
     out_of_range,
+    newest,
+    silence_us,
 ):
     """One vehicle's step on the states it holds, in one call.  First the ideal link on the n_held frames
     held (held_*[:n_held]: settle_ideal_k with range_from_m (slots,), each sender's range to this
@@ -285,7 +287,12 @@ def control_k(
     Book-keeping in the same call: each used state's age (s) goes to the age-of-information tallies
     aoi (3, slots: count, sum, max) and to aoi_ring[row] (NaN for slots not used), lag_s (how late the
     step ran, real time) to aoi_lag[row]; sample (13,) gets (t_k, eta, eta_dot) before the step.
+    silence_us (slots,) keeps the longest each sender heard once (``newest``: its newest sample's time,
+    -1 before any) has gone unheard.
     Returns (eta, eta_dot) after the step, the number of neighbours used, the number of frames held."""
+    for j in range(newest.shape[0]):
+        if newest[j] >= 0 and now_us - newest[j] > silence_us[j]:
+            silence_us[j] = now_us - newest[j]
     if n_held:
         keep = settle_ideal_k(
             held_usec[:n_held],
@@ -472,5 +479,7 @@ def warm_up() -> None:
         1,
         np.full(2, math.inf),
         z.copy(),
+        z.copy(),
+        np.array([0, -1]),
         z.copy(),
     )

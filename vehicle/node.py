@@ -547,8 +547,6 @@ class Node:
             self.just_delivered = rx.deliver(now_us, eta_k, self.cur_usec, self.cur_fields)
         elif self.fault_state.drops and self.held.n:
             faults.drop_held(self)
-        heard = self.newest >= 0  # (how long since each sender was last heard: a silent one shows here)
-        np.maximum(self.silence_us, np.where(heard, now_us - self.newest, 0), out=self.silence_us)
         a = self.aoi
         params = faults.step_params(self) if self.cfg.faults else self.params
         h = self.held
@@ -576,6 +574,8 @@ class Node:
             self._range_from_m,
             self._delivered_n,
             self._out_of_range_n,
+            self.newest,  # (how long since each sender was last heard: a silent one shows in silence_us)
+            self.silence_us,
         )
         self.k += 1
         return t_k, eta_k, eta_dot_k

@@ -241,3 +241,18 @@ def test_gather_waits_for_enough_frames_and_ends_early_only_for_what_matters():
     threading.Timer(0.05, lambda: tr.put(keys.clock, b"{}")).start()
     frames, kids, rest = polled.gather(ids, ids.get, 5, skip=-11)  # the clock ends a wait for frames
     assert frames == [] and rest == [(keys.clock, b"{}")]
+
+
+def test_a_sender_s_longest_silence_is_kept_from_its_newest_frame_to_each_step():
+    sc = load_scenario(SCENARIOS / "line-five.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    a = Node(node_config(sc, 1), eta0[0], eta_dot0[0])
+    b = Node(node_config(sc, 2), eta0[1], eta_dot0[1])
+    assert a.silences() == {}  # (nobody heard yet: no silence to tell)
+    h = sc.h_s
+    for k in range(10):
+        if k < 3:  # vehicle 2 heard at steps 0-2 (its sample of t_k each), then silent
+            a.receive(b.frame(), "2")
+            b.step()
+        a.step()
+        assert a.silences() == pytest.approx({2: max(0.0, (k - 2) * h)}, abs=1e-9), k
