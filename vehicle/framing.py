@@ -23,6 +23,9 @@ from numba import njit
 from vehicle.kernels import to_wire_k
 
 __all__ = [
+    "END_TO_END",
+    "cut",
+    "laid",
     "odometry_k",
     "odometry_frame_k",
     "signed_k",
@@ -418,13 +421,18 @@ def receive_k(
     rejoins,
     admitted,
 ):
-    """odometry_k then ingest_k on the frames in buf (frame i: lens[i] bytes from starts[i]), in one call (a poll
+    """odometry_k then ingest_k on the frames in buf (frame i: lens[i] bytes from starts[i]; an empty
+    ``starts``: laid end to end), in one call (a poll
     of forty frames is one dispatch).  Per frame, into out_* (sized for them): code, slot, sysid, seq,
     time_usec, fields; the frames of each code into counts.  If ``hold`` (an ideal link) the admitted
     frames are also appended to the held_* buffers from n_held (sized for them).  Returns the number
     of frames held after, and how many of want_slots have sent nothing sampled at want_usec or later.
     The frames' clock checks are ingest_k's (now_us, future_us, rejoin_us, accepted_at, rejoins)."""
     m = lens.shape[0]
+    if starts.shape[0] != m:  # (none given: the frames laid end to end)
+        starts = np.zeros(m, dtype=np.int64)
+        for i in range(1, m):
+            starts[i] = starts[i - 1] + lens[i - 1]
     code, sysid, seq, tus, fields = odometry_k(buf, starts, lens, crc_extra)
     slot = ingest_k(
         code,
@@ -455,6 +463,23 @@ def receive_k(
                 held_fields[n_held, k] = fields[i, k]
             n_held += 1
     return n_held, missing_k(newest, want_slots, want_usec)
+
+
+END_TO_END = np.zeros(0, dtype=np.int64)  # receive_k's starts of frames laid one after another
+
+
+def laid(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """Where each frame of a batch starts: ``starts``, or (``END_TO_END``) one after another."""
+    if len(starts) == len(lens):
+        return starts
+    out = np.zeros(len(lens), dtype=np.int64)
+    np.cumsum(lens[:-1], out=out[1:])
+    return out
+
+
+def cut(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, which) -> list[bytes]:
+    """Frames ``which`` of a batch laid in ``buf`` (frame i: ``lens[i]`` bytes from ``starts[i]``) as bytes."""
+    return [buf[starts[i] : starts[i] + lens[i]].tobytes() for i in which]
 
 
 KERNELS = ("odometry_k", "odometry_frame_k", "signed_k", "frames_k", "ingest_k", "receive_k", "missing_k", "budget_k")

@@ -266,20 +266,18 @@ class Node:
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
             return heard
         lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
-        starts = np.zeros(m, dtype=np.int64)
-        np.cumsum(lens[:-1], out=starts[1:])
         buf = np.frombuffer(b"".join(frames), dtype=np.uint8)
-        return self.receive_packed(buf, starts, lens, np.array(key_ids, dtype=np.int64), keep)
+        return self.receive_packed(buf, framing.END_TO_END, lens, np.array(key_ids, dtype=np.int64), keep)
 
     def receive_packed(self, buf, starts, lens, kids, keep: bool = False) -> list[Heard]:
         """``receive_batch`` of frames laid in one buffer: frame i is ``lens[i]`` bytes of ``buf`` from
-        ``starts[i]``, its key id ``kids[i]`` (a transport that reads many datagrams at once into slots
+        ``starts[i]`` (``framing.END_TO_END``: one after another), its key id ``kids[i]`` (a transport that reads many datagrams at once into slots
         hands them on so: link.udp_batch)."""
         m = len(lens)
         if not m:
             return []
         if not FAST_DECODE:
-            return self.receive_batch(_cut(buf, starts, lens, range(m)), kids.tolist(), keep)
+            return self.receive_batch(framing.cut(buf, framing.laid(starts, lens), lens, range(m)), kids.tolist(), keep)
         if m > len(self._taken):
             self._taken = np.empty(2 * m, dtype=np.bool_)
         taken = self._taken[:m]
@@ -292,13 +290,14 @@ class Node:
             for c in pre[~taken].tolist():
                 self.rejected[REASONS[c]] += 1
             idx = np.flatnonzero(taken)
-            starts, lens, kids = starts[idx], lens[idx], kids[idx]
+            starts, lens, kids = framing.laid(starts, lens)[idx], lens[idx], kids[idx]
             m = len(lens)
             if not m:
                 self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
                 return []
         if self.verifier is not None:  # after the flood budget (hashing is the dearer work), before parsing
-            ok = self._verified(_cut(buf, starts, lens, range(m)))
+            starts = framing.laid(starts, lens)
+            ok = self._verified(framing.cut(buf, starts, lens, range(m)))
             if ok is not None:
                 starts, lens, kids = starts[ok], lens[ok], kids[ok]
                 m = len(lens)
@@ -358,7 +357,12 @@ class Node:
         if c[framing.OTHER]:  # signed frames, other messages, garbage: pymavlink's robust parser
             which = np.flatnonzero(code == framing.OTHER).tolist()
             heard.extend(
-                self._receive_others(_cut(buf, starts, lens, which), kids[which].tolist(), range(len(which)), keep)
+                self._receive_others(
+                    framing.cut(buf, framing.laid(starts, lens), lens, which),
+                    kids[which].tolist(),
+                    range(len(which)),
+                    keep,
+                )
             )
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
         return heard
@@ -586,8 +590,3 @@ class Node:
         row[0] = self.t
         row[1:7] = self.eta
         row[7:13] = self.eta_dot
-
-
-def _cut(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, which) -> list[bytes]:
-    """Frames ``which`` of a packed batch (``Node.receive_packed``) as bytes."""
-    return [buf[starts[i] : starts[i] + lens[i]].tobytes() for i in which]
