@@ -345,6 +345,7 @@ class UdpTransport(Transport):
         self.received += n
 
     def _file_one(self, data: bytes, addr, cell: bool, out: list) -> None:
+        """File one datagram from ``addr`` (``cell``: on the cells' port) into ``out`` or ``side``."""
         if addr == self._own:
             self.own_echoes += 1
             return
@@ -399,7 +400,10 @@ class UdpTransport(Transport):
         for j, sock in enumerate(self._socks):
             while True:
                 lo = slots.n
-                got = slots.receive(sock.fileno())
+                try:
+                    got = slots.receive(sock.fileno())
+                except OSError as e:  # (closed under us)
+                    raise TransportError(f"the vehicle's UDP socket cannot be read ({e.strerror})") from None
                 if not got:
                     break
                 self.received += got
