@@ -12,6 +12,7 @@ from link.polled import DrainPolled, listed
 from link.transport import UNCHECKED, InMemoryBus, Keys
 from link.udp_batch import SLOT_BYTES, RecvSlots
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, split_frames
+from tests.system.test_udp import free_base
 from vehicle.codec import Encoder
 
 pytestmark = [
@@ -79,7 +80,7 @@ def _datagrams(rng, senders, plan, ids):
 def test_slots_file_every_datagram_as_drain_does(seed):
     rng = np.random.default_rng(seed)
     ids = [1, 2, 3]
-    base = 41000 + 40 * seed
+    base = free_base(11)
     plan = PortPlan("127.0.0.1", base)
     bus = InMemoryBus()
     a = _endpoint(plan, 3, ids, bus)
@@ -118,7 +119,7 @@ def test_slots_file_every_datagram_as_drain_does(seed):
 
 def test_a_poll_hands_on_arrays_and_a_ground_station_s_datagram_turns_it_to_lists():
     ids = [1, 2, 3]
-    plan = PortPlan("127.0.0.1", 41500)
+    plan = PortPlan("127.0.0.1", free_base(3))
     bus = InMemoryBus()
     tr = _endpoint(plan, 3, ids, bus)
     senders = {v: bind_udp("127.0.0.1", plan.port_of(v)) for v in (1, 2)}
