@@ -72,9 +72,8 @@ def available() -> bool:
 class RecvSlots:
     """``capacity`` slots that datagrams are read into, many per call; ``n`` of them filled since ``reset``.
 
-    Per filled slot i: its bytes start at ``starts[i]`` of ``buf`` (the first ``SLOT_BYTES`` there, any
-    more in ``datagram(i)``); once filed (``SlotFiler.file``) ``lens[i]`` is their number and ``src[i]`` the
-    sender's IPv4 address and port as one number, ``port << 32 | ip`` (``addr_key``)."""
+    Per filled slot i: its bytes start at ``i * SLOT_BYTES`` of ``buf`` (the first ``SLOT_BYTES`` there, any
+    more in ``datagram(i)``); the frames filed (``SlotFiler.file``) are in ``frames``."""
 
     def __init__(self, capacity: int, max_bytes: int = 65_535):
         if _recvmmsg is None:
@@ -102,9 +101,6 @@ class RecvSlots:
         self._size = ctypes.sizeof(_Mmsghdr)
         view = np.frombuffer(memoryview(self._msgs).cast("B"), dtype=np.uint8).reshape(self.capacity, self._size)
         self._len = view[:, _Mmsghdr.len.offset : _Mmsghdr.len.offset + 4].view(np.uint32)[:, 0]
-        self.starts = np.arange(self.capacity, dtype=np.int64) * SLOT_BYTES
-        self.lens = np.zeros(self.capacity, dtype=np.int64)
-        self.src = np.zeros(self.capacity, dtype=np.int64)
         self.n = 0
         # the frames filed (SlotFiler), in order: where each starts in buf, its length, its key id
         self.filed_starts = np.zeros(self.capacity, dtype=np.int64)
@@ -152,7 +148,7 @@ class RecvSlots:
 
     def datagram(self, i: int) -> bytes:
         """Slot i's datagram as bytes (with what went on into its overflow, if it was longer than a slot)."""
-        n, s = int(self._len[i]), int(self.starts[i])
+        n, s = int(self._len[i]), i * SLOT_BYTES
         if n <= SLOT_BYTES:
             return self.buf[s : s + n].tobytes()
         o = i * self._over_bytes
@@ -165,7 +161,7 @@ class RecvSlots:
 
 
 def addr_key(addr: tuple[str, int]) -> int:
-    """An IPv4 (host, port) as the one number ``RecvSlots.src`` holds."""
+    """An IPv4 (host, port) as the one number ``file_k`` compares senders by."""
     return int(addr[1]) << 32 | int.from_bytes(socket.inet_aton(addr[0]), "big")
 
 
@@ -185,17 +181,17 @@ def file_k(
     sources,
     cells,
     unchecked,
-    lens,
-    src,
     filed_starts,
     filed_lens,
     kids,
     m,
 ):
-    """SlotFiler.file compiled: slots lo..hi's lengths and senders (``port << 32 | ip``) into lens and src,
-    then either every frame of them filed (its start, length and key id from ``filed_starts[m]``,
+    """SlotFiler.file compiled: over slots lo..hi (their lengths ``mlen``, their senders' sockaddr ``names``,
+    compared as ``port << 32 | ip``: ``addr_key``), either every frame of them filed (its start, length and key id from ``filed_starts[m]``,
     ``filed_lens[m]``, ``kids[m]``) and (m, echoes, foreign, True),
     or nothing filed and (m, 0, 0, False) if any datagram of them is not one to file so."""
+    lens = np.empty(hi, dtype=np.int64)  # (from lo: each slot's length, and its sender as port << 32 | ip)
+    src = np.empty(hi, dtype=np.int64)
     for i in range(lo, hi):
         lens[i] = mlen[i]
         ip = (np.int64(names[i, 4]) << 24) | (np.int64(names[i, 5]) << 16) | (np.int64(names[i, 6]) << 8) | names[i, 7]
@@ -283,8 +279,6 @@ class SlotFiler:
             self.source_keys,
             cells,
             self.unchecked,
-            slots.lens,
-            slots.src,
             slots.filed_starts,
             slots.filed_lens,
             slots.kids,
