@@ -4,8 +4,9 @@ own vocabulary, so that ``sim`` reproduces the stack for fast sweeps.
 From ``RUN/stack_frames.npz`` (swarm_emu.stack.measure: every state frame and receiver, delivered or not,
 its delay and the distance at its send time), pooled over the pairs:
 
-    range       where deliveries end (99.9% of them nearer), if under 1% of the frames beyond arrive
-                (else unlimited)
+    range       where deliveries end, if under 1% of the frames beyond the 99.9th percentile of their
+                distances arrive (else unlimited): the edge R and its blur sigma by maximum likelihood
+                (``_edge``); loss is counted only clearly inside it, nearer than R - 3 sigma
     delay       a distance term (acoustic, sound speed = 1 / slope) if the delays grow with distance
                 clearly (slope at least 5 standard errors, and 1 ms over the median distance); then the
                 rest's shape by its quantiles (robust to the frames a loaded machine holds up): symmetric
@@ -51,6 +52,34 @@ FRAME_KEYS = ("t", "src", "dst", "delivered", "delay_s", "distance_m")  # what a
 MAX_FRAMES_BYTES = 4 * 1024**3  # of stack_frames.npz, unpacked: a day of 40 vehicles at 50 Hz is under this
 
 
+def _edge(dist: np.ndarray, ok: np.ndarray, far: float) -> tuple[float, float]:
+    """Where the range cuts, and how blurred the cut is, in metres: the maximum-likelihood (R, sigma) of
+    P(delivered | d) = q * ((1 - eps) * Phi((R - d) / sigma) + eps).
+
+    A stack cuts at its own view of the distance, which the recorded trajectory only samples (its positions
+    a frame old, the machine's load): a formation with pairs at the edge then has frames the cut dropped
+    at recorded distances just inside it, which a hard edge would count as losses (the radio test's 5%
+    came out 6.8% on a loaded machine).  Distances are pooled in 1 cm bins."""
+    from scipy.optimize import minimize
+    from scipy.special import expit, ndtr
+
+    cm, inv = np.unique(np.round(dist * 100.0).astype(np.int64), return_inverse=True)
+    d = cm / 100.0
+    n_ok = np.bincount(inv, weights=ok, minlength=len(d))
+    n_all = np.bincount(inv, minlength=len(d)).astype(float)
+    q0 = max(1e-3, min(1 - 1e-3, float(ok[dist <= far].mean())))
+
+    def nll(th: np.ndarray) -> float:
+        q, r_m, s_m, eps = expit(th[0]), th[1], math.exp(th[2]), expit(th[3])
+        p = np.clip(q * ((1.0 - eps) * ndtr((r_m - d) / s_m) + eps), 1e-12, 1.0 - 1e-12)
+        return -float(n_ok @ np.log(p) + (n_all - n_ok) @ np.log1p(-p))
+
+    th0 = np.array([math.log(q0 / (1 - q0)), far, math.log(0.1), math.log(1e-3 / (1 - 1e-3))])
+    bounds = [(-12.0, 12.0), (float(d[0]), float(d[-1])), (math.log(0.005), math.log(max(0.01, far / 4))), (-14, -4.6)]
+    th = minimize(nll, th0, method="L-BFGS-B", bounds=bounds).x
+    return float(th[1]), math.exp(float(th[2]))
+
+
 def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
     """The fitted ``link`` section and its goodness of fit."""
     sent = len(frames["t"])
@@ -64,13 +93,15 @@ def fit_link(frames: dict[str, np.ndarray]) -> dict[str, Any]:
     d_ms = frames["delay_s"][ok] * 1e3
     x = dist[ok]
     link: dict[str, Any] = {}
-    # range: where deliveries end (the 99.9th percentile of their distances: distances are taken from the
-    # recorded trajectory, a sample off the stack's own view), if under 1% of what lies beyond arrives
+    # range: where deliveries end (past the 99.9th percentile of their distances, under 1% of the frames
+    # arrive), its edge fitted with the blur of distances taken from the recorded trajectory
     far = float(np.percentile(x, 99.9))
     beyond = dist > far
     if beyond.sum() >= 20 and ok[beyond].mean() < 0.01:
-        link["range_m"] = round(far, 1)
-        within = ~beyond
+        edge_m, blur_m = _edge(dist, ok, far)
+        link["range_m"] = round(edge_m, 1)
+        # the loss is the stack's own only clearly inside: near the edge, a frame the range cut looks lost
+        within = dist < edge_m - 3.0 * blur_m
     else:
         within = np.ones(sent, dtype=bool)
     # delay: distance term, then base and jitter

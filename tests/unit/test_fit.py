@@ -64,6 +64,23 @@ def test_the_range_is_where_deliveries_end():
     assert abs(out["link"]["range_m"] - 35.0) < 0.5 and out["link"]["loss"]["model"] == "none"
 
 
+def test_loss_is_not_overstated_where_pairs_sit_at_a_blurred_range_edge():
+    # a formation holds a third of its pairs at the 30 m edge; the stack cuts at its own view of the
+    # distance, the recording sees it 10 cm off (the radio test on a loaded machine: 5% came out 6.8%)
+    def dist(rng, n):
+        return np.where(rng.random(n) < 0.35, rng.uniform(29.7, 30.3, n), rng.uniform(5, 60, n))
+
+    f = frames(n=40000, dist=dist)
+    rng = np.random.default_rng(7)
+    cut = f["distance_m"] <= 30.0
+    f["delivered"] = cut & (rng.random(len(cut)) >= 0.05)
+    f["delay_s"] = np.where(f["delivered"], f["delay_s"], np.nan)
+    f["distance_m"] = f["distance_m"] + rng.normal(0, 0.1, len(cut))
+    link = fit_link(f)["link"]
+    assert abs(link["range_m"] - 30.0) <= 0.1
+    assert link["loss"]["model"] == "bernoulli" and abs(link["loss"]["p"] - 0.05) < 0.004, link
+
+
 def test_too_few_frames_are_refused_with_why():
     with pytest.raises(InputError, match="too few frames to fit a link: 150 delivered of 150 sent"):
         fit_link(frames(n=150))
