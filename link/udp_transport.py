@@ -398,7 +398,8 @@ class UdpTransport(Transport):
         if filer is None:
             return self.drain()
         for j, sock in enumerate(self._socks):
-            while True:
+            drained = False
+            while not drained:
                 lo = slots.n
                 try:
                     got = slots.receive(sock.fileno())
@@ -406,6 +407,9 @@ class UdpTransport(Transport):
                     raise TransportError(f"the vehicle's UDP socket cannot be read ({e.strerror})") from None
                 if not got:
                     break
+                # fewer than the slots free: the socket held no more (a call to be told so is ~20 us of a
+                # cold step; what comes meanwhile waits for the next look)
+                drained = slots.n < slots.capacity
                 self.received += got
                 cell = sock is self._cell_sock
                 filed = filer.file(slots, lo, slots.n, cell)

@@ -348,21 +348,22 @@ def ingest_k(
 
 
 @njit(cache=True)
-def budget_k(key_vid, lens, slot_of, tokens, keep, steps, per_step, burst):
+def budget_k(key_vid, lens, slot_of, tokens, keep, code, steps, per_step, burst):
     """Per source (the vehicle its key names; every key that names none shares the last bucket): first
     the refill of the ``steps`` steps since the last call (per_step tokens a step, at most burst: the
     same as a refill at every step, without a call at every step), then take a token for each frame, in
     arrival order.  A frame longer than MAX_FRAME_BYTES is OVERSIZE, one
     that finds its source's bucket empty FLOOD; neither is parsed.  keep[i] is set for the rest.
-    Returns the code of each frame (OK for those kept)."""
+    Writes the code of each frame to code[i] (OK for those kept); returns how many are kept."""
     if steps > 0:
         for b in range(tokens.shape[0]):
             tokens[b] = min(burst, tokens[b] + steps * per_step)
     m = lens.shape[0]
-    code = np.full(m, OK, dtype=np.int64)
     other = tokens.shape[0] - 1
+    kept = 0
     for i in range(m):
         keep[i] = False
+        code[i] = OK
         if lens[i] > MAX_FRAME_BYTES:
             code[i] = OVERSIZE
             continue
@@ -375,7 +376,8 @@ def budget_k(key_vid, lens, slot_of, tokens, keep, steps, per_step, burst):
             continue
         tokens[b] -= 1.0
         keep[i] = True
-    return code
+        kept += 1
+    return kept
 
 
 @njit(cache=True)
@@ -540,7 +542,9 @@ def warm_up() -> None:
         z.copy(),
     )
     tokens = np.ones(3)
-    budget_k(idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_), 1, 1.0, 4.0)
+    budget_k(
+        idx, idx + 12, np.full(2, -1, dtype=np.int64), tokens, np.zeros(1, dtype=np.bool_), idx.copy(), 1, 1.0, 4.0
+    )
     odometry_frame_k(np.zeros(6), np.zeros(6), 0, 0, 1, 1, np.zeros(173, dtype=np.uint8), crc_extra)
     frames_k(u8, idx + 12, idx, np.zeros(1, dtype=np.int64), 0, 1, 1)
     signed_k(np.frombuffer(bytes(12), dtype=np.uint8), 0)  # read-only, as np.frombuffer of a frame is

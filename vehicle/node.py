@@ -144,7 +144,7 @@ class Node:
         self.sent = 0  # state frames this vehicle made (resends of one are not counted again)
         self._tokens = np.full(n + 1, BUDGET_BURST)  # per slot, and one for keys that name no vehicle
         self._refilled_k = 0  # the step the tokens were last refilled for (refilled lazily, in budget_k)
-        self._taken = np.empty(64, dtype=np.bool_)
+        self._taken, self._pre = np.empty(64, dtype=np.bool_), np.empty(64, dtype=np.int64)  # budget_k's out
         self._want_slots, self._want_usec = np.empty(0, dtype=np.int64), 0  # see expect()
         self.missing = 0  # of the senders expected, how many have not sent the step's frame yet
         self.just_delivered = np.empty(
@@ -279,15 +279,16 @@ class Node:
         if not FAST_DECODE:
             return self.receive_batch(framing.cut(buf, framing.laid(starts, lens), lens, range(m)), kids.tolist(), keep)
         if m > len(self._taken):
-            self._taken = np.empty(2 * m, dtype=np.bool_)
-        taken = self._taken[:m]
-        k_now = max(self.k, self.wall_us // self._h_us)
-        pre = framing.budget_k(
-            kids, lens, self.slot_of, self._tokens, taken, k_now - self._refilled_k, BUDGET_PER_STEP, BUDGET_BURST
+            self._taken, self._pre = np.empty(2 * m, dtype=np.bool_), np.empty(2 * m, dtype=np.int64)
+        k_now, taken, code = max(self.k, self.wall_us // self._h_us), self._taken, self._pre
+        steps = k_now - self._refilled_k
+        kept = framing.budget_k(
+            kids, lens, self.slot_of, self._tokens, taken, code, steps, BUDGET_PER_STEP, BUDGET_BURST
         )
         self._refilled_k = k_now
-        if np.count_nonzero(taken) != m:  # oversize and flood: counted, never parsed
-            for c in pre[~taken].tolist():
+        if kept != m:  # oversize and flood: counted, never parsed
+            taken = taken[:m]
+            for c in code[:m][~taken].tolist():
                 self.rejected[REASONS[c]] += 1
             idx = np.flatnonzero(taken)
             starts, lens, kids = framing.laid(starts, lens)[idx], lens[idx], kids[idx]

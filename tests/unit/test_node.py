@@ -219,6 +219,9 @@ def test_oversize_and_flood_are_counted_and_never_parsed():
         me2.receive_batch([other.frame(), other.frame(), other.heartbeat()], [2, 2, 2])
         me2.step()
     assert "flood" not in me2.rejected
+    me3, _ = _pair()  # a poll larger than the budget's buffers: they grow, and every frame is judged
+    me3.receive_batch([bytes(600)] * 150, [2] * 150)
+    assert me3.rejected == {"oversize": 150}
 
 
 def test_gather_waits_for_enough_frames_and_ends_early_only_for_what_matters():
