@@ -306,6 +306,10 @@ class RxLink:
         self._done_at = np.empty(64, dtype=np.int64)
         self._cut = np.zeros(5)  # range-limited delivery's bounds at the step (decide_rx_k's ``cut``)
         self.unheard = np.zeros(n, dtype=np.int64)  # per slot: frames range-limited delivery forgot, ever
+        # ``_top_up``: the slot looked at next; how many a step (each looked at every _B / 2 steps at most);
+        # topped up below what a sender uses between two looks (a frame a step), and a margin
+        self._top_next, self._top_per_step = 0, max(1, math.ceil(2 * n / _B))
+        self._top_below = _B - math.ceil(n / self._top_per_step) - 2  # (as pos: frames used of the block)
         self.spec = spec
         self.set_spec(spec)
 
@@ -386,6 +390,21 @@ class RxLink:
         self.buf[s, left:] = rng.random((_B - left, U_PER_FRAME))
         self.pos[s] = 0
 
+    def _top_up(self) -> None:
+        """Top up the uniforms of the next few senders, in turn, that may run out before their next look.
+
+        Every sender's first frame comes at about the same step, and each takes one block of uniforms a
+        frame: left to run out, all of a receiver's senders ran out at the same step, every _B steps, and
+        each stopped the kernel to be drawn for (39 draws and re-calls in one step: 0.55 ms warm against
+        0.04, at every vehicle at once).  Drawn in turn, a few a step, none runs out in a steady swarm.
+        The uniforms are each pair's stream however they are drawn (``_draw``), so nothing else changes."""
+        n, j = len(self.ids), self._top_next
+        for _ in range(self._top_per_step):
+            if j in self._streams and self.pos[j] > self._top_below:
+                self._draw(j)
+            j = j + 1 if j + 1 < n else 0
+        self._top_next = j
+
     def _grow_ring(self) -> None:
         n, q = self.ends.shape
         ends = np.zeros((n, 2 * q))
@@ -413,6 +432,7 @@ class RxLink:
         self._room(pend=2 * n_und, log=n_und)
         if len(self._order) < n_und:
             self._order, self._done = np.empty(2 * n_und, dtype=np.int64), np.empty(2 * n_und, dtype=np.bool_)
+        self._top_up()
         px, py, pz = float(p_own[0]), float(p_own[1]), float(p_own[2])
         cells, cut = self.spec.cells, self._cut
         if cells is not None:
@@ -454,8 +474,12 @@ class RxLink:
             )
             if status == OK:
                 return
-            if status == NEED_UNIFORMS:
+            if status == NEED_UNIFORMS:  # (and every other sender of what waits that has used half its
+                # block: a first frame from each, at the start, is one stop, not one a sender)
                 self._draw(need)
+                for j in np.unique(self._und[1][: self.n_und]).tolist():
+                    if j != need and self.pos[j] > _B // 2:
+                        self._draw(j)
             else:
                 self._grow_ring()
 

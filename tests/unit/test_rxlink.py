@@ -215,3 +215,35 @@ def test_a_modem_queue_longer_than_the_ring_grows_it_and_stays_the_references():
     rec, seen, node = drive(spec, dst=1, seed=4, steps=120)
     assert node.rxlink.ends.shape[1] > 16  # (the ring started at 16 transmissions)
     assert math.isfinite(rec["delay_s"][rec["reason"] == 0].max())
+
+
+def test_senders_in_step_are_topped_up_in_turn_never_all_in_one_step(monkeypatch):
+    """Thirty-nine senders whose frames come every step all used to run out of uniforms at the same step
+    (every block's length), each a draw and a stop of the kernel in that one step; topped up in turn, a
+    steady swarm's step draws for at most a few, and the decisions are the same as drawn on demand."""
+    import vehicle.rxlink as rxl
+
+    ids = np.arange(1, 41)
+    spec = LinkSpec(
+        default=LinkParams(range_m=1e4, delay=Delay(20, 2, "normal"), loss=Loss("bernoulli", p=0.05)), seed=3
+    )
+    f = np.zeros((39, 13))
+    slots = np.arange(1, 40)
+
+    def run(top_up: bool):
+        rx, draws = RxLink(spec, ids, 1), []
+        if not top_up:
+            monkeypatch.setattr(rx, "_top_up", lambda: None)
+        real = rx._draw
+        monkeypatch.setattr(rx, "_draw", lambda s: (draws.append(k), real(s)))
+        for k in range(5 * rxl._B):
+            rx.hold(slots, np.full(39, k & 255), np.full(39, k * 20000), f, np.full(39, 100))
+            rx.decide(k * 20000, np.zeros(3))
+        per_step = np.bincount(draws, minlength=5 * rxl._B)
+        return rx.take_log(), per_step
+
+    on_demand, spikes = run(False)
+    in_turn, spread = run(True)
+    assert spikes[1:].max() == 39  # (the old way: every sender at once)
+    assert spread[1:].max() <= math.ceil(2 * 40 / rxl._B)
+    assert same_records(on_demand, in_turn)
