@@ -271,7 +271,7 @@ class Realtime:
                 lp.publish(node.frame())  # (a silent real vehicle's state is not made, so not counted as sent)
             lp.record()
             if len(node.just_delivered):
-                stats.delivery_err_s.extend(now_us * 1e-6 - node.just_delivered * 1e-6)
+                stats.delivery_err_s.extend_lags(now_us, node.just_delivered)
             if mono() > deadline + h:
                 stats.misses += 1
             lp.maybe_status()

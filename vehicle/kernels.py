@@ -399,6 +399,18 @@ def settle_ideal_k(
     return keep
 
 
+@njit(cache=True)
+def ring_lags_k(ring, count, now_us, at_us):
+    """``now_us * 1e-6 - at_us[i] * 1e-6`` (s) for each i into ``ring`` (a loopstats.Ring's values) from
+    position ``count`` on, round; returns the new count (the step's delivery errors in one call, not
+    five numpy operations on a cold cache)."""
+    size = ring.shape[0]
+    t_s = now_us * 1e-6
+    for i in range(at_us.shape[0]):
+        ring[(count + i) % size] = t_s - at_us[i] * 1e-6
+    return count + at_us.shape[0]
+
+
 KERNELS = (
     "to_wire_k",
     "from_wire_k",
@@ -410,6 +422,7 @@ KERNELS = (
     "settle_ideal_k",
     "control_k",
     "count_edges_k",
+    "ring_lags_k",
 )
 
 
@@ -483,3 +496,4 @@ def warm_up() -> None:
         np.array([0, -1]),
         z.copy(),
     )
+    ring_lags_k(np.zeros(4), 0, 1.0, np.zeros(2, dtype=np.int64))

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vehicle.kernels import ring_lags_k
+
 __all__ = ["Ring", "LoopStats", "quantiles", "ms"]
 
 
@@ -48,6 +50,10 @@ class Ring:
         self._a[i : i + head] = xs[:head]
         self._a[: len(xs) - head] = xs[head:]
         self.count += len(xs)
+
+    def extend_lags(self, now_us: float, at_us: np.ndarray) -> None:
+        """``extend(now_us * 1e-6 - at_us * 1e-6)``, in one compiled call (at_us: int64 microseconds)."""
+        self.count = int(ring_lags_k(self._a, self.count, now_us, at_us))
 
     def last(self, n: int | None = None) -> np.ndarray:
         """The newest n values (all held if None), oldest first."""

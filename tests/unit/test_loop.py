@@ -31,6 +31,17 @@ def test_ring_keeps_the_newest_values_in_order():
     assert Ring(3).quantiles() == [None, None] and Ring(3).max() is None
 
 
+def test_ring_extend_lags_is_extend_of_the_same_lags_bit_for_bit():
+    rng = np.random.default_rng(5)
+    a, b = Ring(7), Ring(7)
+    for m in (0, 3, 6, 1, 20, 2):  # past the end, and longer than the ring
+        now_us = float(rng.uniform(1e6, 1e9))
+        at = rng.integers(0, int(now_us), m).astype(np.int64)
+        a.extend(now_us * 1e-6 - at * 1e-6)
+        b.extend_lags(now_us, at)
+        assert a.count == b.count and a.last().tobytes() == b.last().tobytes()
+
+
 def test_quantiles_are_numpys_linear_percentiles():
     a = np.random.default_rng(3).exponential(size=1001)
     assert quantiles(a) == pytest.approx(np.percentile(a, [50, 99]).tolist(), rel=1e-12)
