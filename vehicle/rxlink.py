@@ -306,10 +306,10 @@ class RxLink:
         self._done_at = np.empty(64, dtype=np.int64)
         self._cut = np.zeros(5)  # range-limited delivery's bounds at the step (decide_rx_k's ``cut``)
         self.unheard = np.zeros(n, dtype=np.int64)  # per slot: frames range-limited delivery forgot, ever
-        # ``_top_up``: the slot looked at next; how many a step (each looked at every _B / 2 steps at most);
-        # topped up below what a sender uses between two looks (a frame a step), and a margin
-        self._top_next, self._top_per_step = 0, max(1, math.ceil(2 * n / _B))
-        self._top_below = _B - math.ceil(n / self._top_per_step) - 2  # (as pos: frames used of the block)
+        # ``_top_up``: the senders heard (their streams drawn), in the order first heard; where the turn is;
+        # how many are looked at a step, and below how many frames left one is topped up (``_turns``)
+        self._heard: list[int] = []
+        self._top_next, self._top_per_step, self._top_below = 0, 1, _B
         self.spec = spec
         self.set_spec(spec)
 
@@ -385,25 +385,41 @@ class RxLink:
         rng = self._streams.get(s)
         if rng is None:
             rng = self._streams[s] = pair_stream(self.spec.seed, int(self.ids[s]), self.dst)
+            self._heard.append(s)
+            self._turns()
         left = _B - int(self.pos[s])
         self.buf[s, :left] = self.buf[s, _B - left :]
         self.buf[s, left:] = rng.random((_B - left, U_PER_FRAME))
         self.pos[s] = 0
 
     def _top_up(self) -> None:
-        """Top up the uniforms of the next few senders, in turn, that may run out before their next look.
+        """Top up the uniforms of the next few senders heard, in turn, that may run out before their next look.
 
         Every sender's first frame comes at about the same step, and each takes one block of uniforms a
         frame: left to run out, all of a receiver's senders ran out at the same step, every _B steps, and
         each stopped the kernel to be drawn for (39 draws and re-calls in one step: 0.55 ms warm against
         0.04, at every vehicle at once).  Drawn in turn, a few a step, none runs out in a steady swarm.
         The uniforms are each pair's stream however they are drawn (``_draw``), so nothing else changes."""
-        n, j = len(self.ids), self._top_next
+        heard, i = self._heard, self._top_next
+        n = len(heard)
         for _ in range(self._top_per_step):
-            if j in self._streams and self.pos[j] > self._top_below:
+            if i >= n:
+                if not n:
+                    return
+                i = 0
+            j = heard[i]
+            if self.pos[j] > self._top_below:
                 self._draw(j)
-            j = j + 1 if j + 1 < n else 0
-        self._top_next = j
+            i += 1
+        self._top_next = i
+
+    def _turns(self) -> None:
+        """Enough senders looked at a step that each is looked at every _B / 2 steps at most; topped up
+        if it has used more of its block than the frames it sends between two looks (one a step), and a
+        margin, leave."""
+        n = len(self._heard)
+        self._top_per_step = max(1, math.ceil(2 * n / _B))
+        self._top_below = _B - math.ceil(n / self._top_per_step) - 2  # (as pos: frames used of the block)
 
     def _grow_ring(self) -> None:
         n, q = self.ends.shape
