@@ -31,6 +31,7 @@ from vehicle.dynamics import Limits as CoreLimits
 from vehicle.formation import SHAPES, offsets
 from vehicle.params import BOUNDS
 
+BASE_PORT_MAX = 65000  # mavlink.base_port's largest value (a block of vehicle ports above it)
 MAX_FAULTS = 1_000  # scheduled faults a scenario may hold (each vehicle checks its own every step)
 MAX_PARAMETER_SETS = 10_000  # parameter sets a schedule may hold (a replay of a run's live sets included)
 
@@ -283,7 +284,7 @@ class Mavlink(_Section):
             int,
             Meta(
                 ge=1024,
-                le=65000,
+                le=BASE_PORT_MAX,
                 description=("vehicle i listens on base_port + i; null: the first free block of 14600 + 300 k"),
             ),
         ],

@@ -30,7 +30,7 @@ from typing import Any, Callable
 
 from swarm_emu.errors import RunError
 from swarm_emu.scenario import Scenario, with_overrides
-from swarm_emu.scenario.spec import MULTICAST_GROUP
+from swarm_emu.scenario.spec import BASE_PORT_MAX, MULTICAST_GROUP
 
 __all__ = [
     "resolve_ports",
@@ -111,7 +111,7 @@ def resolve_ports(sc: Scenario) -> tuple[Scenario, socket.socket | None]:
                     "in use; choose another base_port, or leave it unset to take a free block"
                 )
         return sc, lock
-    top = 65535 - sc.count
+    top = min(BASE_PORT_MAX, 65535 - sc.count)  # (a random base above the schema's maximum was refused by it)
     rng = random.Random()  # (not the scenario's seed: a squatter must not know the next base)
     bases = [AUTO_BASE_PORT + AUTO_BLOCK * k for k in range(AUTO_BLOCKS)]
     bases = [b for b in bases if b <= top] + [rng.randint(AUTO_BASE_PORT, top) for _ in range(RANDOM_TRIES)]
