@@ -35,6 +35,14 @@ __all__ = ["main"]
 
 from swarm_emu.up.access import AUTH_ENV  # noqa: E402
 
+# the least scenario there is, read once while warming up
+WARM_SCENARIO = {
+    "name": "warm-up",
+    "duration_s": 1,
+    "vehicles": {"count": 2, "initial": {"box_m": [[0, 0, 0], [1, 1, 1]]}},
+    "formation": {"shape": "grid", "unit_m": 5},
+}
+
 
 def _warm() -> None:
     import importlib
@@ -42,6 +50,7 @@ def _warm() -> None:
     import numpy as np  # noqa: F401
     import zenoh  # noqa: F401 - the module only: its runtime starts with a session, after the fork
 
+    from swarm_emu.scenario import parse_scenario
     from swarm_emu.up import vehicle_main  # noqa: F401
     from swarm_emu.up.spawner import WARMED
     from vehicle.consensus import Gains
@@ -50,6 +59,9 @@ def _warm() -> None:
 
     for name in WARMED:  # (the modelled link's too: each vehicle loaded those itself, 73 ms of CPU apiece)
         importlib.import_module(name).warm_up()
+    # a vehicle's first act is to read its scenario back (scenario.vehicles.from_child_config): msgspec
+    # builds a type's decoder, every annotation evaluated, at its first use, 7-16 ms of CPU a process
+    parse_scenario(WARM_SCENARIO)
     cfg = NodeConfig(
         vid=1,
         h_s=0.02,

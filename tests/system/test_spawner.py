@@ -84,3 +84,41 @@ def test_a_server_started_before_its_log_puts_everything_it_said_in_it(tmp_path)
     said = (tmp_path / "z.log").read_text().splitlines()
     assert said[0].startswith("import time:") and any(line.endswith("| encodings") for line in said[:40])
     assert any("swarm_emu.up.vehicle_main" in line for line in said)  # (the warm-up's, said before attach)
+
+
+_READS_SCENARIOS = """
+import glob, sys
+import yaml
+from swarm_emu.scenario import parse_scenario
+if sys.argv[2] == "warm":
+    from swarm_emu.up import zygote
+    zygote._warm()
+docs = [yaml.safe_load(open(p)) for p in sorted(glob.glob(sys.argv[1] + "/*.yaml"))]
+calls = []
+sys.setprofile(lambda f, e, a: calls.append(1) if e == "call" and "msgspec" in f.f_code.co_filename else None)
+for d in docs:
+    parse_scenario(d)
+sys.setprofile(None)
+print(len(docs), len(calls))
+"""
+
+
+def test_a_vehicle_forked_warm_reads_its_scenario_without_building_the_decoders_again():
+    """msgspec builds a type's decoder in Python (each annotation evaluated) the first time it converts to
+    it: 7-16 ms of CPU in every vehicle, unless the fork server did it once, before it forks."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[2] / "scenarios"
+    seen = {}
+    for mode in ("warm", "cold"):
+        out = subprocess.run(
+            [sys.executable, "-c", _READS_SCENARIOS, str(shipped), mode], capture_output=True, text=True, timeout=120
+        )
+        assert out.returncode == 0, out.stderr
+        docs, calls = map(int, out.stdout.split())
+        assert docs >= 5
+        seen[mode] = calls
+    assert seen["warm"] == 0  # every shipped scenario read with the decoders the warm-up built
+    assert seen["cold"] > 100  # (the same reads in a fresh interpreter build them: what the test would see)
