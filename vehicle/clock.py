@@ -28,7 +28,16 @@ if TYPE_CHECKING:  # (annotations only: the loop drives its strategy and the str
     from vehicle.loopstats import LoopStats
     from vehicle.node import Node
 
-__all__ = ["Clock", "Lockstep", "Realtime", "STRATEGIES", "LOCKSTEP_TLOG_EPOCH_UNIX_S", "StepHost", "Strategy"]
+__all__ = [
+    "Clock",
+    "Lockstep",
+    "Realtime",
+    "STRATEGIES",
+    "LOCKSTEP_TLOG_EPOCH_UNIX_S",
+    "StepHost",
+    "Strategy",
+    "release_phase_s",
+]
 
 FIRST_WAIT_S = 0.05  # how long a real-time wait blocks at most: the stop flag is looked at that often
 # real time: a process that did not run at all for this long (stopped: SIGSTOP, a freeze fault) does not
@@ -93,6 +102,12 @@ class Strategy(Protocol):
     def wait(self, timeout: float, block: bool = True) -> None: ...
     def run(self) -> None: ...
     def finish(self) -> None: ...
+
+
+def release_phase_s(spread: float, h_s: float, rank: int, n: int) -> float:
+    """When in each period the vehicle of ``rank`` among ``n`` steps in real time: ranks spread evenly
+    over ``spread`` of the period ``h_s``, so a swarm does not wake all at once and queue for the CPUs."""
+    return spread * h_s * rank / n
 
 
 class Lockstep:
@@ -213,7 +228,7 @@ class Realtime:
         # phase in the period (by rank) so a swarm does not wake all at once and queue for the CPUs
         origin = self.origin = lp.mono() + (cast(float, lp.start_wall) - lp.wall())  # (set: it has started)
         rank, n = lp.rank()
-        phase_s = lp.phase_spread * h * rank / n
+        phase_s = release_phase_s(lp.phase_spread, h, rank, n)
         node.phase_us = int(round(phase_s * 1e6))  # states are stamped with when they are computed
         lp.spread_books(origin, rank, n)
         mono, stats, early, member = lp.mono, lp.stats, lp.early_publish, lp.member

@@ -119,9 +119,9 @@ class VehicleLoop:
         self._next_ground = 0.0
         self._truth_enc: Any = None  # (a vehicle.codec.Encoder, made at the first truth frame)
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
-        # fraction of a period over which the swarm's releases are spread (by rank).  Measured at 40
-        # vehicles and 50 Hz: 1.0 (evenly) 7% deadline misses, 0.5 ~2-3%, 0.25 ~1%: releases close
-        # together let Zenoh batch the fan-out, and the idle rest of the period absorbs the bursts
+        # fraction of a period over which the swarm's releases are spread (by rank): the orchestrator's
+        # choice for its transport (swarm_emu.up.placement.release_spread: a quarter over Zenoh, whole
+        # over UDP, each measured)
         self.phase_spread = phase_spread
         self.mono, self.wall, self.sleep = mono, wall, sleep
         # every queue bounded: per source that sends to this vehicle, QUEUE_PER_SOURCE samples wait at most
