@@ -62,9 +62,11 @@ def test_a_real_vehicle_in_the_formation_forms_the_v_as_sim_says(tmp_path, write
     assert s["converged"] and not s["died"], s.get("unfinished")
     ext = s["external_vehicles"]["7"]
     assert ext["states"] >= 0.8 * 50 * 15 and ext["blackouts"] == 0
-    # it hears the swarm through the link model: each state delivered to it (in range of it) sent on to it once
+    # it hears the swarm through the link model: each state delivered to it (in range of it) sent on to it
+    # once, the newest of each neighbour at each step (a step run late takes two of one and sends the newer:
+    # 99.7-99.9% of them here, 88.6% in one loaded CI run)
     to_it = sum(p["delivered"] for k, p in s["link_accounting"]["pairs"].items() if k.endswith("->7"))
-    assert 0.9 * to_it <= ext["forwarded"] <= to_it and to_it > 1000
+    assert 0.8 * to_it <= ext["forwarded"] <= to_it and to_it > 1000
     assert s["link_accounting"]["sent"]["7"] >= 0.9 * 50 * 15  # and the swarm hears it like any member
     assert ext["noise_bytes"] == 0 and ext["undecodable"] == 0
     t, ids, eta, _ = read_trajectory(tmp_path / "up" / "trajectory.csv")

@@ -79,7 +79,12 @@ def test_a_frozen_vehicle_goes_silent_at_its_neighbours_and_resumes_at_the_curre
     resumed = [
         json.loads(x) for x in (out / "vehicles" / "3.events.jsonl").read_text().splitlines() if '"resumed"' in x
     ]
-    assert len(resumed) == 1 and 295 <= resumed[0]["k"] <= 305
+    assert len(resumed) == 1
+    r = resumed[0]
+    # on from the step of the time it ran again, not from the one it stopped at (continued at step 300; a
+    # loaded machine may run it a few steps later: CI's once did at 310, 2.2 s after it stopped)
+    assert 295 <= r["k"] <= 325 and 195 <= r["k_from"] <= 205
+    assert abs(r["k"] - (r["k_from"] + r["stopped_s"] * 50)) <= 2
     assert s["process_faults"]["onset_late_ms"]["max"] < 100  # (the benchmark measures it properly)
 
 
