@@ -166,6 +166,20 @@ def addr_key(addr: tuple[str, int]) -> int:
 
 
 @njit(cache=True)
+def _source(names, i):
+    """Slot i's sender (its sockaddr_in) as port << 32 | ip: ``addr_key``'s."""
+    ip = (np.int64(names[i, 4]) << 24) | (np.int64(names[i, 5]) << 16) | (np.int64(names[i, 6]) << 8) | names[i, 7]
+    return (((np.int64(names[i, 2]) << 8) | names[i, 3]) << 32) | ip
+
+
+@njit(cache=True)
+def _known(sources, s):
+    """Whether ``s`` is in the sorted ``sources``."""
+    j = np.searchsorted(sources, s)
+    return j < sources.shape[0] and sources[j] == s
+
+
+@njit(cache=True)
 def file_k(
     buf,
     slot_bytes,
@@ -190,44 +204,34 @@ def file_k(
     compared as ``port << 32 | ip``: ``addr_key``), either every frame of them filed (its start, length and key id from ``filed_starts[m]``,
     ``filed_lens[m]``, ``kids[m]``) and (m, echoes, foreign, True),
     or nothing filed and (m, 0, 0, False) if any datagram of them is not one to file so."""
-    lens = np.empty(hi, dtype=np.int64)  # (from lo: each slot's length, and its sender as port << 32 | ip)
-    src = np.empty(hi, dtype=np.int64)
+    # two passes, nothing allocated (this runs at every poll): the first only looks, so that a batch with
+    # a datagram not to file so is left whole; the second files.  A slot's sender is compared as
+    # port << 32 | ip (``_source``), an own echo and a foreign datagram on the cells' port are dropped
     for i in range(lo, hi):
-        lens[i] = mlen[i]
-        ip = (np.int64(names[i, 4]) << 24) | (np.int64(names[i, 5]) << 16) | (np.int64(names[i, 6]) << 8) | names[i, 7]
-        src[i] = (((np.int64(names[i, 2]) << 8) | names[i, 3]) << 32) | ip
-    drop = np.zeros(hi - lo, dtype=np.int8)  # 1: an own echo, 2: foreign on the cells' port
-    for i in range(lo, hi):
-        s = src[i]
-        if s == own:
-            drop[i - lo] = 1
+        s = _source(names, i)
+        if s == own or cells and not _known(sources, s):
             continue
-        if cells:  # (the cells' port hears only the swarm's own)
-            j = np.searchsorted(sources, s)
-            if j >= sources.shape[0] or sources[j] != s:
-                drop[i - lo] = 2
-                continue
-        b, n = i * slot_bytes, lens[i]
+        b, n = i * slot_bytes, np.int64(mlen[i])
         if n < 10 or buf[b] != 0xFD or not member[buf[b + 5]]:
             return m, 0, 0, False
         if n > np.int64(buf[b + 1]) + (25 if buf[b + 2] & 1 else 12):  # several frames
             return m, 0, 0, False
     echoes = foreign = 0
     for i in range(lo, hi):
-        d = drop[i - lo]
-        if d == 1:
+        s = _source(names, i)
+        if s == own:
             echoes += 1
             continue
-        if d == 2:
+        if cells and not _known(sources, s):  # (the cells' port hears only the swarm's own)
             foreign += 1
             continue
-        s, sysid = src[i], buf[i * slot_bytes + 5]
+        sysid = buf[i * slot_bytes + 5]
         ok = trust_all or src_of[sysid] == s
         if not ok:
             for t in trusted:
                 if t == s:
                     ok = True
-        filed_starts[m], filed_lens[m] = i * slot_bytes, lens[i]
+        filed_starts[m], filed_lens[m] = i * slot_bytes, mlen[i]
         kids[m] = sysid if ok else unchecked
         m += 1
     return m, echoes, foreign, True
