@@ -37,6 +37,7 @@ __all__ = [
     "StepHost",
     "Strategy",
     "release_phase_s",
+    "PHASE_SPREAD",
 ]
 
 FIRST_WAIT_S = 0.05  # how long a real-time wait blocks at most: the stop flag is looked at that often
@@ -102,6 +103,20 @@ class Strategy(Protocol):
     def wait(self, timeout: float, block: bool = True) -> None: ...
     def run(self) -> None: ...
     def finish(self) -> None: ...
+
+
+# fraction of a period over which a real-time swarm's releases are spread, by rank (the loop's
+# ``phase_spread``).  Ranks alternate between the CPUs (swarm_emu.up.placement.plan): forty vehicles in a
+# quarter of a 20 ms period, as before, were 0.25 ms apart on each CPU at ~0.5 ms of CPU a step, and the
+# last of each CPU stepped ~5 ms late every period, a lateness in every state's age; over the whole
+# period they are 1 ms apart.  Measured at 40 x 50 Hz, 15 s runs, whole against a quarter, paired
+# (2026-12-22, 2 cores; docs/performance.md).  Over UDP, ideal link: misses 0.00% in 4 of 4 against
+# 0.00-1.74%, state-age p99 19.8-20.4 ms against 25.7-77.2; lossy (20 ms + N(0, 2 ms), 5%): misses median
+# 0.47% against 0.64%, age p99 59.9 ms against 67.1.  Over Zenoh, in a loaded hour (the router and the
+# vehicles at 89-95% of the cores): misses lower in each of 6 pairs (ideal 5.8-10.3% against 10.9-19.3,
+# lossy 16.0-17.4 against 23.9-29.9).  (A quarter had been chosen for Zenoh in an earlier tree, where
+# evenly gave 7% misses against ~1%, for the router to batch a burst's fan-out.)
+PHASE_SPREAD = 1.0
 
 
 def release_phase_s(spread: float, h_s: float, rank: int, n: int) -> float:

@@ -33,7 +33,7 @@ from link.transport import UNCHECKED, Inbox, Keys, Transport
 from link.udp_batch import RecvSlots
 from link.udp_transport import split_frames
 from vehicle import faults
-from vehicle.clock import STRATEGIES, Clock, Strategy
+from vehicle.clock import PHASE_SPREAD, STRATEGIES, Clock, Strategy
 from vehicle.loopstats import LoopStats, ms, quantiles, rss_now_mb
 from vehicle.node import NOT_A_VEHICLE_KEY, Node
 from vehicle.records import Recorder
@@ -78,7 +78,7 @@ class VehicleLoop:
         clock: Clock | str,
         resend_s: float = 0.5,
         status_every_s: float = 0.5,
-        phase_spread: float = 0.25,
+        phase_spread: float = PHASE_SPREAD,
         flush_every_s: float = 0.5,
         mono: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
@@ -119,9 +119,8 @@ class VehicleLoop:
         self._next_ground = 0.0
         self._truth_enc: Any = None  # (a vehicle.codec.Encoder, made at the first truth frame)
         self.rate_hz, self.resend_s, self.status_every_s = rate_hz, resend_s, status_every_s
-        # fraction of a period over which the swarm's releases are spread (by rank): the orchestrator's
-        # choice for its transport (swarm_emu.up.placement.release_spread: a quarter over Zenoh, whole
-        # over UDP, each measured)
+        # fraction of a period over which the swarm's releases are spread (by rank: vehicle.clock's
+        # PHASE_SPREAD, measured)
         self.phase_spread = phase_spread
         self.mono, self.wall, self.sleep = mono, wall, sleep
         # every queue bounded: per source that sends to this vehicle, QUEUE_PER_SOURCE samples wait at most

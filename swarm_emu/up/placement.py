@@ -134,27 +134,6 @@ def batch_scheduling() -> bool:
     return True
 
 
-ZENOH_RELEASE_SPREAD = 0.25  # fraction of a period a swarm over Zenoh releases its steps in (by rank)
-
-
-def release_spread(transport: str) -> float:
-    """The fraction of a period over which a real-time swarm's releases are spread, by rank (the loop's
-    ``phase_spread``: vehicle i of n steps at k h + spread h i / n).
-
-    Over Zenoh, a quarter: releases close together let the router batch the fan-out, and the idle rest
-    of the period absorbs the bursts (40 x 50 Hz: evenly over the period 7% misses, half 2-3%, a quarter
-    ~1%).  Over UDP nothing batches: the kernel delivers each datagram as it is sent, and two releases
-    on one CPU closer than a step's CPU queue behind each other.  Ranks alternate between the CPUs
-    (``plan``), so forty vehicles in a quarter period of 20 ms are 0.25 ms apart on each CPU, at ~0.5 ms
-    of CPU a step: the last of each CPU stepped ~5 ms late, every period, and that lateness is in every
-    state's age.  Over the whole period they are 1 ms apart.  Measured at 40 x 50 Hz over UDP, 15 s,
-    paired (2026-12-22, 2 cores): ideal link, 4 pairs, misses 0.00% in each against 0.00-1.74%, state-age
-    p99 19.8-20.4 ms against 25.7-77.2; 20 ms + N(0, 2 ms) and 5% loss, 8 pairs, misses median 0.47%
-    [0.01-1.68] against 0.64% [0.20-20.8], state-age p99 median 59.9 ms against 67.1 (p50 31 against
-    38 ms)."""
-    return ZENOH_RELEASE_SPREAD if transport == "zenoh" else 1.0
-
-
 def zenoh_runtime_env(one_thread: bool, pinned: bool, router: bool = False) -> dict[str, str]:
     """The environment that gives a process's Zenoh runtime one thread, where that is the better choice
     (pinned, under a clock that wants it: runclock's ``one_thread_zenoh``, lockstep) and the user has not

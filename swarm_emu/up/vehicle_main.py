@@ -41,7 +41,7 @@ from swarm_emu.scenario.vehicles import from_child_config
 from swarm_emu.up.access import AUTH_ENV
 from swarm_emu.up.mavlink_plan import frames_on_udp, needs_udp
 from swarm_emu.up.member import ExternalMember
-from swarm_emu.up.placement import batch_scheduling, release_spread
+from swarm_emu.up.placement import batch_scheduling
 from swarm_emu.up.procinfo import memory_mb, peak_rss_mb
 from swarm_emu.up.runclock import RUN_CLOCKS
 from swarm_emu.up.spawner import die_with_parent
@@ -218,7 +218,6 @@ def main(argv: list[str] | None = None) -> int:
         rate_hz=sc.rate_hz,
         clock=sc.clock,
         status_every_s=status_period_s(sc.count),
-        phase_spread=release_spread(sc.transport),
         signer=signer,
         ground=ground,
         ground_port=udp if ground is not None else None,

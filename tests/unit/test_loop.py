@@ -127,6 +127,9 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
         sent.extend((now, item.time_usec) for item in dec.decode(data) if isinstance(item, Heard))
 
     bus.transport().subscribe(keys.all_frames, spy)
+    # the kernels loaded first, as the fork server does: loaded at the first step instead, they held every
+    # vehicle's thread ~0.3 s (the test alone), and the steps then ran late, back to back
+    Node(node_config(sc, 1, "realtime"), eta0[0], eta_dot0[0]).warm_up()
     loops = [
         VehicleLoop(
             Node(dataclasses.replace(node_config(sc, i + 1, "realtime"), steps=steps), eta0[i], eta_dot0[i]),
@@ -156,7 +159,8 @@ def test_realtime_loop_sends_each_state_as_soon_as_it_is_computed():
     origin = loops[0].strategy.origin  # the same for all: one start_wall
     # and none tears down (files, final status) before every last step's deadline has passed
     assert len(ended) == n and min(ended.values()) >= origin + (steps + 1) / sc.rate_hz
-    later = [(at, usec) for at, usec in sent if usec > 0.5e6 / sc.rate_hz]  # not the initial states
+    # not the initial states (stamped at each vehicle's phase in the first period: under a period)
+    later = [(at, usec) for at, usec in sent if usec >= 1e6 / sc.rate_hz]
     assert len(later) == n * (steps - 1)
     early = sum(at < origin + usec * 1e-6 for at, usec in later)
     assert early >= 0.9 * len(later), f"{early} of {len(later)} frames out before their sample time"

@@ -90,22 +90,15 @@ def test_peak_rss_is_this_processes_own_and_follows_what_it_touches():
     del block
 
 
-@pytest.mark.parametrize("transport", ["mavlink", "zenoh"])
-def test_forty_vehicles_releases_on_each_cpu_stand_apart_over_udp_and_together_over_zenoh(transport):
-    """Over UDP the releases sharing a CPU are a millisecond apart at 40 x 50 Hz, more than a step's CPU
-    (~0.5 ms), so none queues behind another; over Zenoh the swarm releases within a quarter period, for
-    the router to batch the fan-out (swarm_emu.up.placement.release_spread)."""
-    from swarm_emu.up.placement import release_spread
-    from vehicle.clock import release_phase_s
+def test_forty_vehicles_releases_on_each_cpu_stand_a_millisecond_apart():
+    """The releases sharing a CPU are a millisecond apart at 40 x 50 Hz, more than a step's CPU (~0.5 ms), so
+    none queues behind another (vehicle.clock.PHASE_SPREAD: a quarter period put them 0.25 ms apart)."""
+    from vehicle.clock import PHASE_SPREAD, release_phase_s
 
     ids, h_s = list(range(1, 41)), 0.02
     p = plan(ids, embedded_router=True, cpus=[0, 1])
-    spread = release_spread(transport)
-    at = {v: release_phase_s(spread, h_s, rank, len(ids)) for rank, v in enumerate(sorted(ids))}
+    at = {v: release_phase_s(PHASE_SPREAD, h_s, rank, len(ids)) for rank, v in enumerate(sorted(ids))}
     for cpu in (0, 1):
         times = sorted(at[v] for v in ids if p.vehicle_cpus[v] == cpu)
         gaps = [b - a for a, b in zip(times, times[1:])]
-        if transport == "mavlink":
-            assert min(gaps) >= 0.001 - 1e-12 and max(times) < h_s  # (and the next period's first after the last)
-        else:
-            assert max(times) - min(times) < h_s / 4 and min(gaps) < 0.0005
+        assert min(gaps) >= 0.001 - 1e-12 and max(times) < h_s  # (and the next period's first after the last)
