@@ -204,19 +204,10 @@ def file_k(
     compared as ``port << 32 | ip``: ``addr_key``), either every frame of them filed (its start, length and key id from ``filed_starts[m]``,
     ``filed_lens[m]``, ``kids[m]``) and (m, echoes, foreign, True),
     or nothing filed and (m, 0, 0, False) if any datagram of them is not one to file so."""
-    # two passes, nothing allocated (this runs at every poll): the first only looks, so that a batch with
-    # a datagram not to file so is left whole; the second files.  A slot's sender is compared as
-    # port << 32 | ip (``_source``), an own echo and a foreign datagram on the cells' port are dropped
-    for i in range(lo, hi):
-        s = _source(names, i)
-        if s == own or cells and not _known(sources, s):
-            continue
-        b, n = i * slot_bytes, np.int64(mlen[i])
-        if n < 10 or buf[b] != 0xFD or not member[buf[b + 5]]:
-            return m, 0, 0, False
-        if n > np.int64(buf[b + 1]) + (25 if buf[b + 2] & 1 else 12):  # several frames
-            return m, 0, 0, False
-    echoes = foreign = 0
+    # one pass, nothing allocated (this runs at every poll): frames are filed from m on as they are looked
+    # at, and a datagram not to file so returns the m it came with, so nothing counts as filed (what was
+    # written past it is never read).  A slot's sender is compared as port << 32 | ip (``_source``)
+    m0, echoes, foreign = m, 0, 0
     for i in range(lo, hi):
         s = _source(names, i)
         if s == own:
@@ -225,13 +216,18 @@ def file_k(
         if cells and not _known(sources, s):  # (the cells' port hears only the swarm's own)
             foreign += 1
             continue
-        sysid = buf[i * slot_bytes + 5]
+        b, n = i * slot_bytes, np.int64(mlen[i])
+        if n < 10 or buf[b] != 0xFD or not member[buf[b + 5]]:
+            return m0, 0, 0, False
+        if n > np.int64(buf[b + 1]) + (25 if buf[b + 2] & 1 else 12):  # several frames
+            return m0, 0, 0, False
+        sysid = buf[b + 5]
         ok = trust_all or src_of[sysid] == s
         if not ok:
             for t in trusted:
                 if t == s:
                     ok = True
-        filed_starts[m], filed_lens[m] = i * slot_bytes, mlen[i]
+        filed_starts[m], filed_lens[m] = b, n
         kids[m] = sysid if ok else unchecked
         m += 1
     return m, echoes, foreign, True
