@@ -7,6 +7,7 @@ linkstats   link statistics and their figures
 plots       the paper's figures for a run
 mcapfile    run.mcap: the run for Foxglove (poses, transforms, scene, metrics, link, events, frames)
 mcapwriter  the MCAP records written as the mcap package's Writer writes them, at a fraction of its cost
+mcapmerge   run.mcap's messages in time order, a window of run time at a time, to the writer in batches
 rosbag      a run as a rosbag2 (nav_msgs/Odometry, tf2_msgs/TFMessage) for ROS 2 users
 commands    `swarm-emu export RUN [--mcap] [--rosbag2]`: a folder as run.mcap or a rosbag2
 faults      each fault judged: recovery, peak error, drift, its expectations and its figure

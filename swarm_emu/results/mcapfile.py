@@ -17,15 +17,15 @@ JSON-encoded with Foxglove's well-known schemas, every message on the run's own 
 
 from __future__ import annotations
 
-import heapq
+import functools
 import json
 import math
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-import msgspec
 import numpy as np
 
+from swarm_emu.results.mcapmerge import Frames, Messages, Source, merge_into
 from swarm_emu.results.metrics import spreads
 from vehicle.clock import LOCKSTEP_TLOG_EPOCH_UNIX_S as LOCKSTEP_EPOCH_UNIX_S
 
@@ -162,6 +162,19 @@ def _vec(p) -> dict[str, float]:
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
+def _xyz(p: list[float]) -> dict[str, float]:
+    """_vec of a list of Python floats (no conversion)."""
+    return {"x": p[0], "y": p[1], "z": p[2]}
+
+
+@functools.lru_cache(maxsize=4)
+def _pairs_of(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair i < j of n vehicles (a scene's candidates for a line; made once per n, not per scene)."""
+    ia, ib = np.triu_indices(n, 1)
+    ia.flags.writeable = ib.flags.writeable = False
+    return ia, ib
+
+
 def _events(path: Path) -> list[dict[str, Any]]:
     try:
         lines = (path / "events.jsonl").read_text(encoding="utf-8").splitlines()
@@ -206,19 +219,6 @@ def _event_t(e: dict[str, Any], h_s: float, wall0: float | None, scale: float = 
     return 0.0
 
 
-def tlog_frames(path: Path) -> Iterator[tuple[int, bytes]]:
-    """(time stamp in us, frame) of each MAVLink 2 frame of a tlog (runfolder.tlog_index); none if unreadable."""
-    from swarm_emu.files import FileRefused, read_bounded
-    from swarm_emu.results.runfolder import MAX_RECORD_BYTES, tlog_index
-
-    try:
-        data = read_bounded(path, MAX_RECORD_BYTES, "tlog") if path.exists() else b""
-    except (FileRefused, OSError):
-        return
-    for us, j, n in tlog_index(data):
-        yield us, data[j : j + n]
-
-
 def _share_color(share: float | None) -> dict[str, float]:
     if share is None:
         return {"r": 0.6, "g": 0.6, "b": 0.6, "a": 0.8}
@@ -252,9 +252,6 @@ def _pair_windows(decisions: np.ndarray | None, t_end: float) -> list[dict[str, 
     return out
 
 
-_encode = msgspec.json.Encoder().encode  # (a double's shortest round-trip digits, as json's; ~5x its speed)
-
-
 class _Out:
     def __init__(self, writer) -> None:
         self.w = writer
@@ -274,16 +271,12 @@ class _Out:
             self.channels[topic] = self.w.register_channel(topic, enc, sid, metadata=dict(meta))
         return self.channels[topic]
 
-    def put(self, topic: str, schema: str | None, ns: int, msg: Any) -> None:
-        data = msg if isinstance(msg, bytes) else _encode(msg)
-        self.w.add_message(self.channel(topic, schema), log_time=ns, data=data, publish_time=ns)
-
 
 def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray) -> Path:
     """``path / run.mcap`` of a run: t (K,), eta / eta_dot (K, N, 6) of vehicles ``ids`` (as close_run has
     them), the scenario ``sc``, and the folder's events, link decisions and tlogs, merged in time order as
-    they are written (nothing of the whole held).  Written to a temporary name and renamed: a file named
-    run.mcap is always whole."""
+    they are written (``mcapmerge``: MERGE_WINDOW_NS of run time held at a time).  Written to a temporary
+    name and renamed: a file named run.mcap is always whole."""
     from swarm_emu.results.linkstats import read_decisions
     from swarm_emu.results.mcapwriter import McapWriter
 
@@ -313,7 +306,6 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
             (_log(e, origin + int(round(_event_t(e, sc.h_s, wall0, scale) * 1e9))) for e in events), key=lambda m: m[0]
         ),
     ]
-    streams += [_frames(path, vid) for vid in ids]
     part = path / (MCAP_FILE + ".part")
     with open(part, "wb") as f:
         w = McapWriter(f)  # (the mcap package's Writer's bytes, at a fraction of its cost: results.mcapwriter)
@@ -330,16 +322,12 @@ def write_mcap(path: Path, sc: Any, t: np.ndarray, ids: list[int], eta: np.ndarr
         for vid in ids:
             out.channel(f"/vehicle/{vid}/pose", "foxglove.PoseInFrame")
             out.channel(f"/vehicle/{vid}/mavlink", None, format=f"MAVLink 2 frames of vehicle-{vid}.tlog")
-        for n_m, topic, schema, msg in heapq.merge(*streams, key=lambda m: m[0]):
-            out.put(topic, schema, n_m, msg)
+        sources: list[Source] = [Messages(out.channel, s) for s in streams]
+        sources += [Frames(path, vid, out.channel(f"/vehicle/{vid}/mavlink", None)) for vid in ids]
+        merge_into(w, sources)
         w.finish()
     part.replace(path / MCAP_FILE)
     return path / MCAP_FILE
-
-
-def _frames(path: Path, vid: int) -> Iterator[_Message]:
-    for us, frame in tlog_frames(path / f"vehicle-{vid}.tlog"):
-        yield us * 1000, f"/vehicle/{vid}/mavlink", None, frame
 
 
 def _log(e: dict[str, Any], n_e: int) -> _Message:
@@ -442,37 +430,38 @@ def _scene(
     """One SceneUpdate: the vehicles, their targets (the mean virtual leader + H_i), the pairs in range."""
     p = eta_k[:, :3]
     leader = (p - H).mean(axis=0)
+    p_l, targets = p.tolist(), (leader + H).tolist()  # (Python floats at once, not a float() per number)
     ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     range_m = float(sc.link_spec.default.range_m) if sc.link_spec.default.range_m is not None else None
     spheres = [
         {
-            "pose": {"position": _vec(x), "orientation": ident},
+            "pose": {"position": _xyz(x), "orientation": ident},
             "size": _vec((1.5, 1.5, 1.5)),
             "color": {"r": 0.1, "g": 0.4, "b": 0.9, "a": 1.0},
         }
-        for x in p
+        for x in p_l
     ]
     spheres += [
         {
-            "pose": {"position": _vec(leader + h), "orientation": ident},
+            "pose": {"position": _xyz(x), "orientation": ident},
             "size": _vec((0.8, 0.8, 0.8)),
             "color": {"r": 1.0, "g": 0.6, "b": 0.0, "a": 0.5},
         }
-        for h in H
+        for x in targets
     ]
     if range_m is not None and math.isfinite(range_m):
         d = 2 * range_m
         spheres += [
             {
-                "pose": {"position": _vec(x), "orientation": ident},
+                "pose": {"position": _xyz(x), "orientation": ident},
                 "size": _vec((d, d, d)),
                 "color": {"r": 0.3, "g": 0.6, "b": 1.0, "a": 0.03},
             }
-            for x in p
+            for x in p_l
         ]
     points, colors = [], []
     pairs = {(x["src"], x["dst"]): x for x in (win or {}).get("pairs", [])}
-    ia, ib = np.triu_indices(len(ids), 1)
+    ia, ib = _pairs_of(len(ids))
     if range_m is not None:  # (the pairs in range, found at once: a thousand vehicles have half a million pairs)
         near = np.einsum("ij,ij->i", p[ia] - p[ib], p[ia] - p[ib]) <= range_m * range_m
         ia, ib = ia[near], ib[near]
@@ -480,7 +469,7 @@ def _scene(
         there, back = pairs.get((ids[a], ids[b])), pairs.get((ids[b], ids[a]))
         sent = sum(x["sent"] for x in (there, back) if x)
         share = sum(x["delivered"] for x in (there, back) if x) / sent if sent else None
-        points += [_vec(p[a]), _vec(p[b])]
+        points += [_xyz(p_l[a]), _xyz(p_l[b])]
         colors += [_share_color(share)] * 2
     lines = (
         [

@@ -14,10 +14,12 @@ byte for byte, over random calls across chunk boundaries.  Reading stays the pac
 
 from __future__ import annotations
 
+import concurrent.futures
 import struct
 import zlib
 from typing import BinaryIO
 
+import numpy as np
 import zstandard
 
 __all__ = ["McapWriter", "MAGIC", "CHUNK_BYTES"]
@@ -31,11 +33,19 @@ _ATTACHMENT_INDEX, _STATISTICS, _METADATA_INDEX, _SUMMARY_OFFSET, _DATA_END = 0x
 
 _MSG = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time (then data)
 _MSG_HEAD = _MSG.size  # 31
+_MSG_DTYPE = np.dtype(  # the same head as numpy records, packed (add_messages)
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log", "<u8"), ("publish", "<u8")]
+)
 
 
 def _s(text: str) -> bytes:
     b = text.encode()
     return struct.pack("<I", len(b)) + b
+
+
+def _pack(raw: bytes) -> tuple[bytes, int]:
+    """A chunk's records compressed, and their CRC (both let go of the GIL)."""
+    return zstandard.compress(raw), zlib.crc32(raw)
 
 
 def _record(opcode: int, body: bytes) -> bytes:
@@ -57,6 +67,8 @@ class McapWriter:
         self._n = 0
         self._t0 = self._t1 = 0  # the file's first and last log times
         self._chunks = 0
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._pending: tuple | None = None  # a closed chunk being compressed, not yet written
         self._reset_chunk()
 
     def _reset_chunk(self) -> None:
@@ -108,8 +120,55 @@ class McapWriter:
         if self._size > self._chunk_size:
             self._close_chunk()
 
-    def _close_chunk(self) -> None:
+    def add_messages(self, channel_ids: np.ndarray, log_times: np.ndarray, datas: list[bytes]) -> None:
+        """Messages in this order, each as ``add_message(channel_ids[i], log_times[i], datas[i], log_times[i])``
+        one after another (publish time = log time, sequence 0), the same bytes: heads packed and indexed
+        by numpy, a chunk's share joined at once."""
+        n = len(datas)
+        if n == 0:
+            return
+        cids = np.asarray(channel_ids, dtype=np.int64)
+        lts = np.asarray(log_times, dtype=np.int64)
+        lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+        ends = np.cumsum(lens + _MSG_HEAD)  # each record's end, from the first's start
+        a = 0
+        while a < n:
+            # up to and with the first record that takes the open chunk past its size (add_message's rule)
+            base = int(ends[a - 1]) if a else 0
+            b = min(n, int(np.searchsorted(ends, self._chunk_size - self._size + base, side="right")) + 1)
+            self._block(cids[a:b], lts[a:b], datas[a:b], lens[a:b], ends[a:b] - base)
+            if self._size > self._chunk_size:
+                self._close_chunk()
+            a = b
+
+    def _block(self, cids: np.ndarray, lts: np.ndarray, datas: list[bytes], lens: np.ndarray, ends: np.ndarray) -> None:
+        m = len(datas)
+        head = np.empty(m, dtype=_MSG_DTYPE)
+        head["op"], head["length"], head["channel"], head["sequence"] = _MESSAGE, 22 + lens, cids, 0
+        head["log"] = head["publish"] = lts
+        hb = head.tobytes()
+        parts: list[bytes] = [b""] * (2 * m)
+        parts[0::2] = [hb[i : i + _MSG_HEAD] for i in range(0, m * _MSG_HEAD, _MSG_HEAD)]
+        parts[1::2] = datas
+        offsets = self._size + ends - (lens + _MSG_HEAD)  # each record's start in the chunk
+        uniq, first = np.unique(cids, return_index=True)
+        for cid in uniq[np.argsort(first)].tolist():  # (channels first seen in this block in that order)
+            mask = cids == cid
+            entries = np.empty(2 * int(mask.sum()), dtype=np.int64)
+            entries[0::2], entries[1::2] = lts[mask], offsets[mask]
+            index = self._index.get(cid)
+            if index is None:
+                index = self._index[cid] = []
+            index += entries.tolist()
+        self._parts.append(b"".join(parts))
+        self._size += int(ends[-1])
+        self._in_chunk += m
+
+    def _close_chunk(self, last: bool = False) -> None:
+        """The open chunk closed: compressed on a thread of its own (zstd lets go of the GIL) while the
+        next one is filled, and written once that one closes too, or at ``last`` (then at once)."""
         if not self._in_chunk:  # (schemas and channels alone wait for a message; the summary has them)
+            self._write_pending()
             return
         self._chunks += 1
         c0 = min(min(entries[0::2]) for entries in self._index.values())
@@ -120,13 +179,30 @@ class McapWriter:
         for cid, entries in self._index.items():  # (first seen in this chunk: after those of earlier ones)
             self._counts[cid] = self._counts.get(cid, 0) + len(entries) // 2
         raw = b"".join(self._parts)
-        packed = zstandard.compress(raw)
-        head = struct.pack("<QQQI", c0, c1, len(raw), zlib.crc32(raw)) + _s("zstd")
-        chunk = _record(_CHUNK, head + struct.pack("<Q", len(packed)) + packed)
+        index = self._index
+        self._write_pending()
+        if last:
+            self._write_chunk(c0, c1, raw, _pack(raw), index)
+        else:
+            if self._pool is None:
+                self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mcap-zstd")
+            self._pending = (c0, c1, raw, self._pool.submit(_pack, raw), index)
+        self._reset_chunk()
+
+    def _write_pending(self) -> None:
+        if self._pending is not None:
+            c0, c1, raw, packed, index = self._pending
+            self._pending = None
+            self._write_chunk(c0, c1, raw, packed.result(), index)
+
+    def _write_chunk(self, c0: int, c1: int, raw: bytes, packed: tuple[bytes, int], index: dict) -> None:
+        data, crc = packed
+        head = struct.pack("<QQQI", c0, c1, len(raw), crc) + _s("zstd")
+        chunk = _record(_CHUNK, head + struct.pack("<Q", len(data)) + data)
         chunk_at = self._pos
         self._write(chunk)
         offsets, records, length = [], [], 0
-        for cid, entries in self._index.items():
+        for cid, entries in index.items():
             offsets.append(struct.pack("<HQ", cid, self._pos + length))
             rec = _record(_MESSAGE_INDEX, struct.pack(f"<HI{len(entries)}Q", cid, 8 * len(entries), *entries))
             records.append(rec)
@@ -134,13 +210,17 @@ class McapWriter:
         self._write(b"".join(records))
         offs = b"".join(offsets)
         body = struct.pack("<QQQQI", c0, c1, chunk_at, len(chunk), len(offs)) + offs
-        body += struct.pack("<Q", length) + _s("zstd") + struct.pack("<QQ", len(packed), len(raw))
+        body += struct.pack("<Q", length) + _s("zstd") + struct.pack("<QQ", len(data), len(raw))
         self._chunk_indexes.append(_record(_CHUNK_INDEX, body))
-        self._reset_chunk()
 
     def finish(self) -> None:
         """The last chunk, the summary and the footer (the stream stays open)."""
-        self._close_chunk()
+        try:
+            self._close_chunk(last=True)
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown()
+                self._pool = None
         self._write(_record(_DATA_END, struct.pack("<I", 0)))
         summary_start = self._pos
         groups: list[tuple[int, bytes]] = [

@@ -117,7 +117,7 @@ def test_lockstep_over_mavlink_equals_sim_bit_for_bit(tmp_path, write_yaml, scen
     if scenario == "seven.yaml" and fanout == "multicast":  # run.mcap: the frames as the tlogs have them
         from mcap.reader import make_reader
 
-        from swarm_emu.results.mcapfile import tlog_frames
+        from swarm_emu.results.mcapmerge import tlog_frames
 
         with open(out / "run.mcap", "rb") as f:
             got: dict[str, list] = {}

@@ -67,3 +67,30 @@ def test_a_file_of_channels_and_no_message_is_the_package_s_too():
     ours, theirs = _both(calls, 1 << 20)
     assert ours == theirs
     assert make_reader(io.BytesIO(ours)).get_summary().statistics.channel_count == 1
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_messages_added_in_a_batch_are_the_bytes_of_adding_them_one_by_one(seed):
+    rng = np.random.default_rng(100 + seed)
+    chunk_size = (64, 700, 4096, 1 << 20)[seed % 4]
+    n = int(rng.integers(1, 600))
+    cids = rng.integers(1, 6, n)
+    times = rng.integers(0, 10**12, n)
+    datas = [rng.bytes(int(rng.integers(0, 300))) for _ in range(n)]
+    cuts = np.sort(rng.integers(0, n + 1, int(rng.integers(0, 5))))  # batches of any size, empty ones too
+    one, many = io.BytesIO(), io.BytesIO()
+    for out, batched in ((one, False), (many, True)):
+        w = McapWriter(out, chunk_size=chunk_size)
+        w.start()
+        for c in range(1, 6):
+            w.register_channel(f"/t/{c}", "json", 0)
+        if batched:
+            for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), n]):
+                w.add_messages(cids[a:b], times[a:b], datas[a:b])
+        else:
+            for c, t, d in zip(cids.tolist(), times.tolist(), datas):
+                w.add_message(c, t, d, t)
+        w.finish()
+    assert many.getvalue() == one.getvalue()
+    got = [(c.id, m.log_time, m.data) for _, c, m in make_reader(io.BytesIO(many.getvalue())).iter_messages()]
+    assert sorted(got) == sorted(zip(cids.tolist(), times.tolist(), datas))
