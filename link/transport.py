@@ -14,7 +14,7 @@ import queue
 import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterable
 
 from link.cells import cell_name
 from link.names import check_name
@@ -151,6 +151,10 @@ class Transport(ABC):
         """Set up publishing on ``key`` ahead of the first put (a no-op where there is nothing to set up);
         returns what a transport made for it, if anything."""
         return None
+
+    def declare_keys(self, keys: Iterable[str]) -> None:  # noqa: B027 - optional hook, a no-op by default
+        """Keys this session will be sent samples on, named ahead (a hint: over Zenoh each is then routed
+        to its subscribers from a cache, not matched against every subscription anew; a no-op elsewhere)."""
 
     def __enter__(self) -> "Transport":
         return self

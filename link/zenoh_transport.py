@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import zenoh
 
@@ -74,6 +74,7 @@ def _open(conf: zenoh.Config, what: str) -> zenoh.Session:
 
 MAX_MESSAGE_BYTES = 256 * 1024  # what the embedded router takes in one message: frames are < 300 B, a
 # vehicle's final status tens of KB; a 1 MB payload is dropped at the router, its sender's session kept
+MAX_DECLARED_KEYS = 10_000  # keys a session declares ahead at most (declare_keys: ~0.1 ms and a resource each)
 
 
 def open_router(listen: str, *, max_message_bytes: int = MAX_MESSAGE_BYTES, extra: dict | None = None) -> zenoh.Session:
@@ -258,6 +259,7 @@ class ZenohTransport(Transport):
             )
         self.session = session
         self._pubs: dict[str, zenoh.Publisher] = {}
+        self._declared: dict[str, zenoh.KeyExpr] = {}  # (declare_keys)
         self._subs: list[zenoh.Subscriber] = []
         self._cells: list[_ZenohCells] = []
         self._lock = threading.Lock()
@@ -270,12 +272,26 @@ class ZenohTransport(Transport):
                 pub = self._pubs.get(key)
                 if pub is None:
                     cc = zenoh.CongestionControl.DROP if key in self.droppable else zenoh.CongestionControl.BLOCK
-                    pub = self.session.declare_publisher(key, congestion_control=cc, express=self.express)
+                    # (a declared key expression: the router routes each sample from a cache)
+                    pub = self.session.declare_publisher(
+                        self.session.declare_keyexpr(key), congestion_control=cc, express=self.express
+                    )
                     self._pubs[key] = pub
         return pub
 
     def put(self, key: str, data: bytes) -> None:
         (self._pubs.get(key) or self.prepare(key)).put(data)
+
+    def declare_keys(self, keys: Iterable[str]) -> None:
+        """Each key declared to the router once (``session.declare_keyexpr``).  A sample on a key that no
+        one declared is routed by matching it against every subscription of the session, and of the
+        router, anew: at 40 x 50 Hz that was a quarter of the vehicles' receive threads."""
+        with self._lock:
+            for k in keys:
+                if self.closed:
+                    return
+                if k not in self._declared and len(self._declared) < MAX_DECLARED_KEYS:
+                    self._declared[k] = self.session.declare_keyexpr(k)
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

@@ -167,8 +167,11 @@ class VehicleLoop:
     def _subscribe(self, one_queue: bool) -> None:
         """Every key of the run in one polled subscription (``one_queue``: lockstep, where a clock message
         holds its place among the frames), or the frames polled and the clock and control messages queued
-        as they come (real time); a comms stack's deliveries on Zenoh are queued, stamped as they come."""
+        as they come (real time); a comms stack's deliveries on Zenoh are queued, stamped as they come.
+        Every vehicle's frames key is declared ahead (``Transport.declare_keys``), any other at its first
+        sample (``_key_id``)."""
         tr, keys = self.tr, self.keys
+        tr.declare_keys([keys.frames(v) for v in self.node.cfg.offsets_m])
         if one_queue:
             self.polled = tr.subscribe_run(keys, self.queue_capacity)
             return
@@ -204,6 +207,7 @@ class VehicleLoop:
                 kid = _IGNORE
             if len(self._key_ids) < 10_000:
                 self._key_ids[key] = kid
+                self.tr.declare_keys((key,))  # (a cell's key, a status, the clock: routed from a cache)
         return kid
 
     def poll_sorted(self, need: int = 0) -> bool:

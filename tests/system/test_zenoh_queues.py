@@ -62,3 +62,36 @@ def test_the_clock_is_put_droppable_and_everything_else_blocking():
         t.close()
     finally:
         router.close()
+
+
+def test_declared_keys_are_declared_once_and_their_samples_still_reach_a_wildcard_queue(monkeypatch):
+    """``declare_keys`` (each key once, at most MAX_DECLARED_KEYS, nothing once closed): a sample put on
+    a declared key, by a publisher that declared it too, still reaches a subscription on a wildcard."""
+    import link.zenoh_transport as zt
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router(endpoint)
+    vehicle = other = None
+    try:
+        vehicle, other = ZenohTransport(connect=endpoint), ZenohTransport(connect=endpoint)
+        queue = vehicle.subscribe_polled(KEYS.all_frames)
+        vehicle.declare_keys([KEYS.frames(v) for v in (1, 2, 2, 3)])
+        assert sorted(vehicle._declared) == [KEYS.frames(v) for v in (1, 2, 3)]
+        monkeypatch.setattr(zt, "MAX_DECLARED_KEYS", 4)
+        vehicle.declare_keys([KEYS.frames(v) for v in (4, 5, 6)])
+        assert len(vehicle._declared) == 4  # (the cap: a flood of new keys declares no more)
+        pub = other.prepare(KEYS.frames(2))
+        assert _until(lambda: pub.matching_status.matching), "the wildcard queue never matched"
+        got: list = []
+        for i in range(3):
+            other.put(KEYS.frames(2), b"f%d" % i)
+        assert _until(lambda: bool(got.extend(queue.poll())) or len(got) >= 3)
+        assert got == [(KEYS.frames(2), b"f%d" % i) for i in range(3)]
+        vehicle.close()
+        vehicle.declare_keys([KEYS.frames(9)])  # (after close: nothing, no error)
+        assert KEYS.frames(9) not in vehicle._declared
+    finally:
+        for t in (vehicle, other):
+            if t is not None:
+                t.close()
+        router.close()

@@ -202,3 +202,26 @@ def test_an_unknown_clock_is_refused():
             rate_hz=sc.rate_hz,
             clock="sometimes",
         )
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_loop_declares_every_vehicle_s_frames_key_ahead_and_any_other_at_its_first_sample(clock):
+    """Over Zenoh a sample on a key no session declared is matched against every subscription anew, in
+    the router and in each receiver (``Transport.declare_keys``): the loop names the keys it will hear."""
+    sc = load_scenario(SCENARIOS / "seven.yaml")
+    eta0, eta_dot0 = initial_states(sc)
+    tr = InMemoryBus().transport()
+    declared: list[str] = []
+    tr.declare_keys = lambda keys: declared.extend(keys)  # type: ignore[method-assign]
+    keys = Keys(sc.name)
+    loop = VehicleLoop(
+        Node(node_config(sc, 1, clock), eta0[0], eta_dot0[0]),
+        tr,
+        keys,
+        _ListRecorder(),
+        rate_hz=sc.rate_hz,
+        clock=clock,
+    )
+    assert sorted(declared) == sorted(keys.frames(v) for v in range(1, 8))
+    assert loop._key_id(keys.status(3)) == loop._key_id(keys.status(3))  # (classified twice, declared once)
+    assert declared.count(keys.status(3)) == 1
