@@ -52,8 +52,6 @@ MIN_QUEUE = 4096
 GROUND_EVERY_S = 0.01  # how often ground stations' messages are looked at (and answered), at most
 
 _CLOCK, _IGNORE, _CONTROL, _RX = -10, -11, -12, -13  # key ids that are not vehicles
-
-
 STATUS_PER_S = 200.0  # status messages a swarm sends a second at most (a vehicle's every 0.5 s up to 100)
 
 
@@ -167,11 +165,9 @@ class VehicleLoop:
     def _subscribe(self, one_queue: bool) -> None:
         """Every key of the run in one polled subscription (``one_queue``: lockstep, where a clock message
         holds its place among the frames), or the frames polled and the clock and control messages queued
-        as they come (real time); a comms stack's deliveries on Zenoh are queued, stamped as they come.
-        Every vehicle's frames key is declared ahead (``Transport.declare_keys``), any other at its first
-        sample (``_key_id``)."""
+        as they come (real time); a comms stack's deliveries on Zenoh are queued, stamped as they come."""
         tr, keys = self.tr, self.keys
-        tr.declare_keys([keys.frames(v) for v in self.node.cfg.offsets_m])
+        tr.declare_keys([keys.frames(v) for v in self.node.cfg.offsets_m])  # (any other: _key_id)
         if one_queue:
             self.polled = tr.subscribe_run(keys, self.queue_capacity)
             return
