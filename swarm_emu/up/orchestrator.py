@@ -312,7 +312,7 @@ def _bring_up(
     resources.callback(stop_all, swarm, keys, folder)  # if bring-up fails after this; runs before the fork server's
     if not connect:  # (the runtime of a process's first session stays with the process)
         resources.callback(swarm.access.close)
-        with Environ(zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_zenoh, placement is not None, router=True)):
+        with Environ(zenoh_runtime_env(RUN_CLOCKS[sc.clock].one_thread_router, placement is not None, router=True)):
             # a port we picked and nobody was told of yet may be taken meanwhile: then another one (a
             # user's --listen is not ours to move, nor is an endpoint exec'd vehicles were given already)
             ours = not swarm.children

@@ -32,8 +32,11 @@ __all__ = [
 # Zenoh's runtime (its rx, tx, accept and timer tasks) on one thread.  A process pinned to one CPU gains
 # nothing from Zenoh's six threads, and each hand-off between them is one more wake-up.  Measured with
 # seven.yaml in lockstep: 15.5x real time with Zenoh's default threads, 17x with vehicles and router on
-# one each.  Lockstep only: in real time, a router forwarding for forty vehicles on one thread, under
-# congestion control BLOCK, stalled whole runs for 100 ms and more.
+# one each.  A vehicle's, under either clock: at 40 x 50 Hz in real time over Zenoh (2026-12-25, 3 pairs
+# run in turn) 0.22-0.30% misses against 2.72-9.56% on Zenoh's threads, and 2.94-4.76% against
+# 6.16-13.42% with a lossy link.  The router's in lockstep only (runclock's ``one_thread_router``): in
+# real time, a router forwarding for forty vehicles on one thread, under congestion control BLOCK,
+# stalled whole runs for 100 ms and more.
 ONE_THREAD_ZENOH = (
     "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
 )
@@ -136,7 +139,8 @@ def batch_scheduling() -> bool:
 
 def zenoh_runtime_env(one_thread: bool, pinned: bool, router: bool = False) -> dict[str, str]:
     """The environment that gives a process's Zenoh runtime one thread, where that is the better choice
-    (pinned, under a clock that wants it: runclock's ``one_thread_zenoh``, lockstep) and the user has not
+    (pinned, under a clock that wants it: runclock's ``one_thread_zenoh`` for a vehicle, ``one_thread_router``
+    for the router) and the user has not
     configured ZENOH_RUNTIME; else nothing.  ``router``: the embedded router's process, whose tx has a
     thread of its own (ROUTER_ZENOH).  Zenoh reads it when the first session of a process opens."""
     if not one_thread or not pinned or "ZENOH_RUNTIME" in os.environ:

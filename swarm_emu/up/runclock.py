@@ -42,9 +42,11 @@ class RunClock:
     radio_off = False  # whether a vehicle may be silenced live (MAVLINK_SIGNAL OFF, `inject radio_off`)
     why_not_live = ""  # what to do instead, when these are refused
     wall_factor = 1.0  # a run's wall time over its scenario time, at most (a host's deadline)
-    # a pinned process's Zenoh runtime on one thread (up.placement.zenoh_runtime_env); not in real time,
+    # a pinned vehicle's Zenoh runtime on one thread (up.placement.zenoh_runtime_env): under either clock
+    one_thread_zenoh = True
+    # the embedded router's on one thread, its tx on another (up.placement.ROUTER_ZENOH); not in real time,
     # where a router on one thread forwarding for forty vehicles stalled whole runs
-    one_thread_zenoh = False
+    one_thread_router = False
     # a vehicle's threads under SCHED_BATCH (up.placement.batch_scheduling): throughput, not wake-up latency
     batch_scheduled = False
 
@@ -92,7 +94,7 @@ class LockstepRun(RunClock):
         "the scenario's faults"
     )
     wall_factor = 50.0
-    one_thread_zenoh = True  # (15.5x real time on Zenoh's threads, 17x on one: see up.placement)
+    one_thread_router = True  # (15.5x real time on Zenoh's threads, 17x on one: see up.placement)
     batch_scheduled = True  # (over Zenoh ~9% off the whole command, paired: see up.placement)
 
     def start(self, sc: Any, roster: list[int], faults: Any, offsets_s: Callable[[], Any] | None) -> dict[str, Any]:

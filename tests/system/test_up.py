@@ -120,6 +120,11 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
                 for v in json.loads((out / "endpoints.json").read_text())["vehicles"]
             }
             policies = {os.sched_getscheduler(pid) for pid in pinned}
+            names = {
+                pid: {Path(t, "comm").read_text().strip() for t in Path(f"/proc/{pid}/task").iterdir()}
+                for pid in pinned
+            }
+            router_names = {Path(t, "comm").read_text().strip() for t in Path(f"/proc/{proc.pid}/task").iterdir()}
             time.sleep(3.0)
         assert proc.wait(timeout=90) == 0, proc.stderr.read().decode()
     finally:
@@ -128,6 +133,10 @@ def test_realtime_up_converges_with_distinct_processes_and_real_zenoh_samples(tm
     assert sorted(seen) == sorted(f"swarm/seven/{i}/mavlink" for i in range(1, 8))
     assert all(n > 100 for n in seen.values())  # ~50 Hz each for 3 s
     assert policies == {os.SCHED_OTHER}  # (real time keeps wake-up preemption: batch is lockstep's)
+    # a pinned vehicle's Zenoh runtime on one thread under either clock; the router keeps Zenoh's threads
+    if len(os.sched_getaffinity(0)) >= 2:  # (pinned)
+        assert all(not [n for n in v if n.split("-")[0] in ("net", "rx", "tx", "acc")] for v in names.values()), names
+    assert any(n.startswith("rx-") for n in router_names), router_names
     assert all(sysids[f"swarm/seven/{i}/mavlink"] == {i} for i in range(1, 8))
     ep = json.loads((out / "endpoints.json").read_text())
     pids = [v["pid"] for v in ep["vehicles"]]

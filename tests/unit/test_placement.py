@@ -58,14 +58,16 @@ def test_pinned_self_pins_every_thread_and_gives_the_cpus_back():
     assert seen["after"] == before and os.sched_getaffinity(0) == before
 
 
-def test_zenoh_runs_on_one_thread_only_pinned_in_lockstep_and_never_over_the_users_choice(monkeypatch):
+def test_zenoh_runs_on_one_thread_only_pinned_the_router_in_lockstep_never_over_the_users_choice(monkeypatch):
     from swarm_emu.up.placement import ONE_THREAD_ZENOH, ROUTER_ZENOH, Environ, zenoh_runtime_env
 
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
     from swarm_emu.up.runclock import RUN_CLOCKS
     from vehicle.clock import Clock
 
-    lockstep, realtime = (RUN_CLOCKS[c].one_thread_zenoh for c in (Clock.LOCKSTEP, Clock.REALTIME))
+    lockstep, realtime = (RUN_CLOCKS[c].one_thread_router for c in (Clock.LOCKSTEP, Clock.REALTIME))
+    for c in (Clock.LOCKSTEP, Clock.REALTIME):  # a vehicle's, under either clock
+        assert zenoh_runtime_env(RUN_CLOCKS[c].one_thread_zenoh, pinned=True) == {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
     assert zenoh_runtime_env(lockstep, pinned=True) == {"ZENOH_RUNTIME": ONE_THREAD_ZENOH}
     assert zenoh_runtime_env(realtime, pinned=True) == {}
     assert zenoh_runtime_env(lockstep, pinned=False) == {}
