@@ -291,7 +291,10 @@ class ZenohTransport(Transport):
                 if self.closed:
                     return
                 if k not in self._declared and len(self._declared) < MAX_DECLARED_KEYS:
-                    self._declared[k] = self.session.declare_keyexpr(k)
+                    try:
+                        self._declared[k] = self.session.declare_keyexpr(k)
+                    except zenoh.ZError:  # (a hint: a session the router has dropped routes nothing anyway)
+                        return
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

@@ -129,6 +129,8 @@ class McapWriter:
             return
         cids = np.asarray(channel_ids, dtype=np.int64)
         lts = np.asarray(log_times, dtype=np.int64)
+        if lts.min() < 0 or cids.min() < 0 or cids.max() > 0xFFFF:  # (add_message's struct.pack refuses them)
+            raise ValueError("MCAP log times are unsigned and channel ids 16-bit")
         lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
         ends = np.cumsum(lens + _MSG_HEAD)  # each record's end, from the first's start
         a = 0

@@ -94,3 +94,12 @@ def test_messages_added_in_a_batch_are_the_bytes_of_adding_them_one_by_one(seed)
     assert many.getvalue() == one.getvalue()
     got = [(c.id, m.log_time, m.data) for _, c, m in make_reader(io.BytesIO(many.getvalue())).iter_messages()]
     assert sorted(got) == sorted(zip(cids.tolist(), times.tolist(), datas))
+
+
+def test_a_batch_refuses_what_add_message_refuses():
+    w = McapWriter(io.BytesIO())
+    w.start()
+    w.register_channel("/t", "json", 0)
+    for cids, times in (([1], [-1]), ([70000], [5])):
+        with pytest.raises(ValueError, match="unsigned"):
+            w.add_messages(np.array(cids), np.array(times), [b"x"])
