@@ -139,10 +139,10 @@ def batch_scheduling() -> bool:
 
 def zenoh_runtime_env(one_thread: bool, pinned: bool, router: bool = False) -> dict[str, str]:
     """The environment that gives a process's Zenoh runtime one thread, where that is the better choice
-    (pinned, under a clock that wants it: runclock's ``one_thread_zenoh`` for a vehicle, ``one_thread_router``
-    for the router) and the user has not
-    configured ZENOH_RUNTIME; else nothing.  ``router``: the embedded router's process, whose tx has a
-    thread of its own (ROUTER_ZENOH).  Zenoh reads it when the first session of a process opens."""
+    (pinned, under a clock that wants it: runclock's ``one_thread_zenoh`` for a vehicle,
+    ``one_thread_router`` for the router) and the user has not configured ZENOH_RUNTIME; else nothing.
+    ``router``: the embedded router's process, whose tx has a thread of its own (ROUTER_ZENOH).  Zenoh
+    reads it when the first session of a process opens."""
     if not one_thread or not pinned or "ZENOH_RUNTIME" in os.environ:
         return {}
     return {"ZENOH_RUNTIME": ROUTER_ZENOH if router else ONE_THREAD_ZENOH}
