@@ -10,9 +10,12 @@ after round (these machines drift over minutes; a pair run back to back shares t
     insecure    the ideal link on one open router (--insecure) beside the default's two authenticated
                 routers (swarm_emu.up.access): what access control costs the vehicles
 
-Per case and round: deadline misses, state-age p99 (against the modelled delay + 2 periods), CPU per
-vehicle per step (the whole process, Zenoh's threads included, over the loop), the link's books
+Per case and round: deadline misses, state-age p99, CPU per vehicle per step (the whole process, Zenoh's threads included, over the loop), the link's books
 (balanced or not) and how many decisions were recorded; then medians and spreads over the rounds.
+A state's age is held to two bounds: the modelled delay's p99 + 2 periods, and the model's own state-age
+p99 + 1 period, from ``sim`` of the same scenario (no processes, no clock: what the link and the faults
+alone give; a real-time vehicle acts up to a period off its neighbour's phase).  The second is the one a
+loss burst needs: at 50 % loss the newest state heard is often several periods old in the model too.
 Then the whole lockstep command a user waits for, ``swarm-emu up scenarios/seven.yaml --clock lockstep
 --no-plots --gcs none``, over either transport, beside ``sim`` of the same (median of 5, from the shell).
 Figures only; nothing passes or fails.
@@ -125,6 +128,36 @@ def _run(sc, out: Path, insecure: bool = False) -> dict[str, Any]:
     }
 
 
+def _model_age_p99_ms(sc) -> float | None:
+    """The state-age p99 (ms) that the model alone gives ``sc``: ``sim`` of it (scenario time)."""
+    from swarm_emu.sim.runner import sim_summary
+
+    return sim_summary(sc).get("state_age_p99_ms")
+
+
+def _bounds(case: str, model_ms: float | None, rate_hz: float) -> dict[str, float | None]:
+    """A case's two state-age bounds (ms): the modelled delay's p99 + 2 periods (None where no delay is
+    given), the model's own p99 + 1 period (None without it)."""
+    h_ms = 1e3 / rate_hz
+    delay = LINKS[case][2]
+    return {
+        "model_p99_ms": model_ms,
+        "delay_plus_2_periods_ms": None if delay is None else delay + 2 * h_ms,
+        "model_plus_1_period_ms": None if model_ms is None else model_ms + h_ms,
+    }
+
+
+def _bound_note(b: dict[str, float | None]) -> str:
+    parts = []
+    if b["delay_plus_2_periods_ms"] is not None:
+        parts.append(f"modelled delay p99 + 2 periods = {b['delay_plus_2_periods_ms']:.0f} ms")
+    if b["model_plus_1_period_ms"] is not None:
+        parts.append(
+            f"the model's own p99 (sim) {b['model_p99_ms']:.0f} + 1 period = {b['model_plus_1_period_ms']:.0f} ms"
+        )
+    return f"  (age bounds: {'; '.join(parts)})" if parts else ""
+
+
 def _spread(rows: list[dict[str, Any]], key: str) -> dict[str, float | None]:
     v = [r[key] for r in rows if r[key] is not None]
     return {"median": float(np.median(v)) if v else None, "min": min(v) if v else None, "max": max(v) if v else None}
@@ -196,6 +229,14 @@ def bench_scale(quick: bool = False) -> dict[str, Any]:
     results: dict[str, Any] = {"n": n, "rate_hz": rate, "duration_s": duration, "rounds": rounds, "cases": {}}
     pairs = [(case, transport) for case, (_, _, _, transports) in LINKS.items() for transport in transports]
     rows: dict[str, list[dict[str, Any]]] = {}
+    bounds: dict[str, dict[str, float | None]] = {}
+    for case, transport in pairs:  # (in this process, before any real-time run: deterministic, run once)
+        if case not in bounds:
+            link, faults, _, _ = LINKS[case]
+            model = _model_age_p99_ms(_scenario(n, rate, duration, transport, link(), faults(duration)))
+            bounds[case] = _bounds(case, model, rate)
+            if model is not None:  # (an ideal link: the simulator's vectorised path keeps no ages)
+                print(f"  the model's own state-age p99 (sim), {case}: {figure(model)} ms", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):
             for case, transport in pairs:
@@ -215,20 +256,12 @@ def bench_scale(quick: bool = False) -> dict[str, Any]:
                     )
     print(f"  {n} vehicles x {rate:.0f} Hz, {duration:.0f} s, {rounds} round(s), medians [min-max]:")
     for name, rs in rows.items():
-        delay = LINKS.get(name.split()[0], (None, None, 0.0))[2]
-        bound = None if delay is None else (delay or 0.0) + 2 * 1e3 / rate
-        print(
-            f"  {_line(name, rs)}"
-            + (
-                f"  (age bound: modelled delay p99 + 2 periods = {bound:.0f} ms)"
-                if bound is not None and not name.startswith("ideal")
-                else ""
-            ),
-            flush=True,
-        )
+        b = bounds.get(name.split()[0]) if not name.startswith("ideal") else None
+        print(f"  {_line(name, rs)}" + (_bound_note(b) if b else ""), flush=True)
         results["cases"][name] = {
             "rounds": rs,
             **{k: _spread(rs, k) for k in ("misses_pct", "age_p99_ms", "cpu_ms_per_step")},
+            **({"age_bounds": b} if b else {}),
         }
     results["lockstep_command"] = _lockstep_command(2 if quick else 5)
     return results

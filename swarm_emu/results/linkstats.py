@@ -23,6 +23,7 @@ __all__ = [
     "LinkStats",
     "link_figures",
     "aoi_summary",
+    "state_age_ms",
     "DECISIONS_FILE",
     "read_decisions",
     "DecisionLog",
@@ -208,6 +209,18 @@ def aoi_summary(aoi_by_receiver: dict[int, dict[int, Any]]) -> dict[str, Any]:
         "p99_s": max((p["p99_s"] for p in pairs.values() if p["p99_s"] is not None), default=None),
         "max_s": max(p["max_s"] for p in pairs.values()),
         "pairs": pairs,
+    }
+
+
+def state_age_ms(p50_ms: Sequence[float | None], p99_ms: Sequence[float | None]) -> dict[str, float | None]:
+    """The swarm's state age (ms) from each vehicle's p50 and p99 of the ages of the states it used
+    (``vehicle.records.AgeLog``: every neighbour's, at every step): the median of the p50s and the largest
+    p99, as summary.json gives them for ``up`` (wall clock in real time) and ``sim`` (scenario time)."""
+    p50 = [x for x in p50_ms if x is not None]
+    p99 = [x for x in p99_ms if x is not None]
+    return {
+        "state_age_p50_ms": float(np.median(p50)) if p50 else None,
+        "state_age_p99_ms": max(p99) if p99 else None,
     }
 
 

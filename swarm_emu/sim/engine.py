@@ -50,6 +50,7 @@ class SimResult:
     link: dict | None = None  # link statistics (summary.json "link")
     link_stats: object | None = None  # swarm_emu.results.linkstats.LinkStats of the node path
     aoi: dict | None = None  # age of information (node path)
+    state_age: dict | None = None  # the swarm's state-age p50 and p99 (node path; results.linkstats.state_age_ms)
     books: dict | Callable[[], dict] | None = None  # every directed link's books, or how to make them
     conn: dict | None = None
     interrupted: bool = False
@@ -325,8 +326,9 @@ _DECISION_BLOCK = 50  # steps of decision records counted (and handed to on_deci
 
 def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None, link_path="auto") -> SimResult:
     from link.transport import InMemoryBus, Keys
-    from swarm_emu.results.linkstats import LinkStats, aoi_summary
+    from swarm_emu.results.linkstats import LinkStats, aoi_summary, state_age_ms
     from swarm_emu.scenario.vehicles import node_config
+    from vehicle.loopstats import ms, quantiles
     from vehicle.node import NOT_A_VEHICLE_KEY, Node
 
     n, every = sc.count, sc.record_every
@@ -406,6 +408,9 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
 
     conn = connectivity_from_positions(t, eta, sc.link_spec, sc.ids)
     books = link_accounting({nd.vid: nd.sent for nd in nodes}, {nd.vid: nd.accounting() for nd in nodes})
+    # each vehicle's state-age p50 and p99 (ms) as its process's final status has them: every state it
+    # used, in scenario time (as in lockstep)
+    ages_ms = [[ms(q) for q in quantiles(nd.aoi.recent_ages(None, wall=False))] for nd in nodes]
     return SimResult(
         t=t,
         eta=eta,
@@ -415,6 +420,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
         link=stats.summary(),
         link_stats=stats,
         aoi=aoi_summary({nd.vid: nd.aoi_summary() for nd in nodes}),
+        state_age=state_age_ms([q[0] for q in ages_ms], [q[1] for q in ages_ms]),
         conn=conn,
         interrupted=interrupted,
         books=books,

@@ -38,6 +38,8 @@ def _extra(sc: Scenario, res: Any, wall: float) -> dict[str, Any]:
     extra = {"mode": "sim", "wall_time_s": wall, "seed": sc.seed, "link": res.link, "interrupted": res.interrupted}
     if res.aoi is not None:
         extra["age_of_information"] = res.aoi
+    if res.state_age is not None:
+        extra.update(res.state_age)
     if res.accounting is not None:
         extra["link_accounting"] = res.accounting
     if (not sc.link_spec.ideal or sc.tx_every != 1) and not res.interrupted:

@@ -14,7 +14,7 @@ from typing import Any, cast
 import numpy as np
 
 from swarm_emu.results.close import close_run
-from swarm_emu.results.linkstats import DecisionLog, LinkStats, aoi_summary, link_accounting
+from swarm_emu.results.linkstats import DecisionLog, LinkStats, aoi_summary, link_accounting, state_age_ms
 from swarm_emu.results.metrics import connectivity_from_positions
 from swarm_emu.results.runfolder import RunFolder, merge_vehicle_files, read_trajectory
 from swarm_emu.scenario import Scenario
@@ -442,16 +442,13 @@ def _vehicle_stats(path: Path, ids, board, children) -> list[dict[str, Any]]:
 def _aggregate(stats: list[dict[str, Any]], sc: Scenario, board: Any) -> dict[str, Any]:
     steps = sum(s["steps"] or 0 for s in stats)
     misses = sum(s["misses"] or 0 for s in stats)
-    p99 = [s["age_p99_ms"] for s in stats if s.get("age_p99_ms") is not None]
-    p50 = [s["age_p50_ms"] for s in stats if s.get("age_p50_ms") is not None]
     rejected: dict[str, int] = {}
     for s in stats:
         for k, n in (s.get("rejected") or {}).items():
             rejected[k] = rejected.get(k, 0) + n
     return {
         "deadline_miss_rate": (misses / steps) if steps and RUN_CLOCKS[sc.clock].misses_count else 0.0,
-        "state_age_p50_ms": float(np.median(p50)) if p50 else None,
-        "state_age_p99_ms": max(p99) if p99 else None,
+        **state_age_ms([s.get("age_p50_ms") for s in stats], [s.get("age_p99_ms") for s in stats]),
         "frames_rejected": rejected,
         "memory": {**_memory(stats), **board.memory_series()},
         "health_series": board.health_series(),

@@ -446,6 +446,10 @@ def test_lockstep_up_over_a_lossy_link_equals_sim_events_and_all(tmp_path):
         return sorted((r["t"], r["src"], r["dst"], r["reason"], r["delay_s"] or -1.0) for r in link_records(folder))
 
     assert link(up) == link(sim) and len(link(up)) > 5000
+    # the ages of the states used, from each vehicle's final status and from the model's nodes
+    s_up, s_sim = (json.loads((f / "summary.json").read_text()) for f in (up, sim))
+    ages = [(s["state_age_p50_ms"], s["state_age_p99_ms"]) for s in (s_up, s_sim)]
+    assert ages[0] == ages[1] and ages[0][1] > ages[0][0] > 0
 
 
 @pytest.mark.realtime

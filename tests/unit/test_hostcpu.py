@@ -3,6 +3,8 @@ widened by what the host took (tests/conftest.py misses_within)."""
 
 from __future__ import annotations
 
+import pytest
+
 from swarm_emu.up.hostcpu import CpuTimes, cpu_between, read_cpu_times
 from tests.conftest import misses_within
 
@@ -62,3 +64,15 @@ def test_a_bench_line_says_the_cpu_its_host_took_only_when_worth_saying():
     }
     assert "stolen" not in _line("case", [row, {**row, "steal_pct": None}])
     assert _line("case", [row, {**row, "steal_pct": 3.04}]).endswith("CPU stolen up to 3.0%")
+
+
+def test_bench_scale_holds_a_case_to_the_models_own_state_age_as_well_as_the_delays():
+    from swarm_emu.bench.scale import _bound_note, _bounds
+
+    b = _bounds("faults", 120.0, 50.0)  # (a 50% loss burst: the model's own p99 is past delay + 2 periods)
+    assert b["delay_plus_2_periods_ms"] == pytest.approx(60.0 + 2.33 * 2 + 40.0)
+    assert b["model_plus_1_period_ms"] == pytest.approx(140.0)
+    assert "= 105 ms" in _bound_note(b) and "(sim) 120 + 1 period = 140 ms" in _bound_note(b)
+    acoustic = _bounds("acoustic", 995.0, 50.0)  # (no single modelled delay: the model's bound alone)
+    assert acoustic["delay_plus_2_periods_ms"] is None and acoustic["model_plus_1_period_ms"] == pytest.approx(1015.0)
+    assert _bound_note(_bounds("acoustic", None, 50.0)) == ""

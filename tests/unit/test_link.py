@@ -163,3 +163,46 @@ def test_invalid_link_parameters_get_clear_errors(write_yaml, base_scenario, lin
         load_scenario(write_yaml(base_scenario))
     for f in fragments:
         assert f in str(e.value), str(e.value)
+
+
+def _burst_swarm(faults):
+    from swarm_emu.scenario import parse_scenario
+
+    return parse_scenario(
+        {
+            "name": "burst",
+            "seed": 4,
+            "duration_s": 8,
+            "rate_hz": 50,
+            "vehicles": {"count": 5, "initial": {"box_m": [[-5, -5, 0], [5, 5, 5]], "speed_mps": 0.5}},
+            "formation": {"shape": "grid", "unit_m": 5},
+            "link": {"range_m": 1000, "delay": {"base_ms": 20}, "loss": {"model": "bernoulli", "p": 0.05}},
+            "faults": faults,
+        }
+    )
+
+
+def test_sim_reports_the_state_age_the_model_gives_and_a_loss_burst_ages_it_past_delay_plus_two_periods():
+    """``sim`` says what a vehicle process says of the states it used (state_age_p50/p99_ms): with 5%
+    loss the newest state is at most a frame stale at the p99; a 50% loss burst over a quarter of the run
+    leaves it several periods old at the p99, in the model itself (which a real-time bench must allow)."""
+    from swarm_emu.sim.runner import sim_summary
+
+    h_ms = 20.0
+    plain = sim_summary(_burst_swarm([]))
+    burst = sim_summary(_burst_swarm([{"type": "loss_burst", "at_s": 2, "duration_s": 2, "loss": 0.5}]))
+    # 20 ms of delay, a period: used at the step it arrives, 20 ms old at the median; a lost frame, 40
+    assert plain["state_age_p50_ms"] == pytest.approx(20.0, abs=1e-3)
+    assert burst["state_age_p50_ms"] == pytest.approx(20.0, abs=1e-3)
+    assert plain["state_age_p99_ms"] == pytest.approx(40.0, abs=1e-3)
+    assert burst["state_age_p99_ms"] >= 20.0 + 4 * h_ms - 1e-3
+
+
+def test_the_swarms_state_age_is_the_median_vehicle_p50_and_the_largest_p99():
+    from swarm_emu.results.linkstats import state_age_ms
+
+    assert state_age_ms([40.0, None, 60.0, 20.0], [80.0, None, 120.0, 60.0]) == {
+        "state_age_p50_ms": 40.0,
+        "state_age_p99_ms": 120.0,
+    }
+    assert state_age_ms([None], [None]) == {"state_age_p50_ms": None, "state_age_p99_ms": None}
