@@ -33,6 +33,7 @@ __all__ = [
     "wire_view_k",
     "law_k",
     "law_rows_k",
+    "sim_law_k",
     "step_k",
     "edges_in_range_k",
     "settle_ideal_k",
@@ -180,6 +181,42 @@ def law_rows_k(recv, send, own, heard, gains, n):
     for e in range(recv.shape[0]):
         i = recv[e]
         _add_edge(u, i, send[e], own, heard, gains[i, 0], gains[i, 1], gains[i, 2], gains[i, 3])
+    return u
+
+
+@njit(cache=True, inline="always")
+def _stacked(eta, eta_dot, offsets_m):
+    """[p - H, Theta, eta_dot] (N, 12): the law's state, as ``consensus.formation_coords`` and a
+    vehicle's ``control_k`` make it (the same subtraction, so the same value to the bit)."""
+    n = eta.shape[0]
+    x = np.empty((n, 12))
+    for i in range(n):
+        for k in range(3):
+            x[i, k] = eta[i, k] - offsets_m[i, k]
+        for k in range(3, 6):
+            x[i, k] = eta[i, k]
+        for k in range(6):
+            x[i, 6 + k] = eta_dot[i, k]
+    return x
+
+
+@njit(cache=True)
+def sim_law_k(recv, send, eta, eta_dot, eta_w, eta_dot_w, offsets_m, a, b, chi_x, chi_v, counts):
+    """The simulator's step of the law in one call: ``law_k`` between each receiver's own state (eta,
+    eta_dot) and each sender's as heard (its wire view, eta_w, eta_dot_w), both less their offsets
+    (N, 3), and, if ``counts`` has N x N entries, each edge counted in counts[recv * N + send] (an
+    ideal link's books: ``count_edges_k``).  Four numpy calls and two kernels a step were a third of a
+    small swarm's step in Python glue."""
+    n = eta.shape[0]
+    own = _stacked(eta, eta_dot, offsets_m)
+    heard = _stacked(eta_w, eta_dot_w, offsets_m)
+    u = np.zeros((n, 6))
+    books = counts.shape[0] == n * n
+    for e in range(recv.shape[0]):
+        i, j = recv[e], send[e]
+        _add_edge(u, i, j, own, heard, a, b, chi_x, chi_v)
+        if books:
+            counts[i * n + j] += 1
     return u
 
 
@@ -417,6 +454,7 @@ KERNELS = (
     "wire_view_k",
     "law_k",
     "law_rows_k",
+    "sim_law_k",
     "step_k",
     "edges_in_range_k",
     "settle_ideal_k",
@@ -459,6 +497,8 @@ def warm_up() -> None:
     idx = np.zeros(1, dtype=np.int64)
     law_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), 1.0, 1.0, 0.3, 0.3, 2)
     law_rows_k(idx, idx + 1, np.zeros((2, 12)), np.zeros((2, 12)), np.ones((2, 4)), 2)
+    for books in (np.zeros(0, dtype=np.int64), np.zeros(4, dtype=np.int64)):
+        sim_law_k(idx, idx + 1, eta, eta, eta, eta, np.zeros((2, 3)), 1.0, 1.0, 0.3, 0.3, books)
     step_k(eta, eta, eta, 0.02, math.inf, math.inf, math.inf, 1.0)
     edges_in_range_k(idx, idx + 1, np.zeros((2, 3)), np.zeros((2, 3)), np.ones(1))
     count_edges_k(idx.astype(np.intp), idx.astype(np.intp) + 1, 2, np.zeros(4, dtype=np.int64))

@@ -28,7 +28,7 @@ from swarm_emu.results.linkstats import link_accounting
 from swarm_emu.scenario import Scenario, initial_states
 from swarm_emu.scenario.topology import BRUTE_N, Neighbours, filter_in_range, weak_components_series
 from vehicle.consensus import formation_coords
-from vehicle.kernels import count_edges_k, law_k, law_rows_k, step_k, wire_view_k
+from vehicle.kernels import count_edges_k, law_rows_k, sim_law_k, step_k, wire_view_k
 
 __all__ = ["SimResult", "batchable", "simulate", "simulate_batch"]
 
@@ -192,7 +192,8 @@ def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool
     n, h = sc.count, sc.h_s
     big = n * nb_swarms
     every = sc.record_every
-    H = np.tile(sc.offsets, (nb_swarms, 1)) if nb_swarms > 1 else sc.offsets
+    # (a C array of float64, writable: the one type sim_law_k is compiled and warmed for)
+    H = np.array(np.tile(sc.offsets, (nb_swarms, 1)) if nb_swarms > 1 else sc.offsets, dtype=np.float64, order="C")
     gains, limits = sc.gains, sc.core_limits
     rows = None  # each vehicle's gains (a, b, chi_x, chi_v), when a batch's swarms differ in them
     if any(s.gains != gains for s in scs):
@@ -234,22 +235,22 @@ def _simulate_vectorised(scs: list[Scenario], total: int, progress, record: bool
     g, lim = gains, limits
     # per directed pair, frames delivered (edges in range): the books of an ideal link, for MAVLink-sized swarms
     pair_delivered = np.zeros(big * big, dtype=np.int64) if n <= _BOOKS_MAX_N else None
+    books = pair_delivered if pair_delivered is not None else np.zeros(0, dtype=np.int64)  # (none: not counted)
     for k in range(total):
         if stop is not None and stop():
             total, interrupted = k, True
             break
         eta_w, eta_dot_w = wire_view_k(eta, eta_dot)
         recv, send = nb.edges(eta[:, :3], eta_w[:, :3])
-        own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
-        heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
-        u = (
-            law_k(recv, send, own, heard, g.a, g.b, g.chi_x, g.chi_v, big)
-            if rows is None
-            else law_rows_k(recv, send, own, heard, rows, big)
-        )
+        if rows is None:  # (the law and the books in one call)
+            u = sim_law_k(recv, send, eta, eta_dot, eta_w, eta_dot_w, H, g.a, g.b, g.chi_x, g.chi_v, books)
+        else:
+            own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
+            heard = np.concatenate([formation_coords(eta_w, H), eta_dot_w], axis=1)
+            u = law_rows_k(recv, send, own, heard, rows, big)
+            if pair_delivered is not None:
+                count_edges_k(recv, send, big, pair_delivered)
         delivered += len(recv)
-        if pair_delivered is not None:
-            count_edges_k(recv, send, big, pair_delivered)
         if record and k % every == 0:
             sample(k, recv, send)
         eta, eta_dot = step_k(

@@ -64,6 +64,31 @@ def test_law_kernel_matches_the_numpy_law(states):
         assert not np.allclose(swapped, ref, rtol=1e-6, atol=1e-6)
 
 
+def test_the_simulators_one_call_law_gives_law_ks_bits_and_an_ideal_links_books(states):
+    """sim_law_k (the simulator's step: offsets taken off inside, the edges counted in the same loop)
+    equals formation_coords + law_k + count_edges_k to the bit, books or none; the sender's heard state,
+    not its own, is what it uses."""
+    eta, eta_dot, rng = states
+    n = len(eta)
+    H = rng.normal(size=(n, 3)) * 5
+    recv = np.repeat(np.arange(n), 6)
+    send = (recv + rng.integers(1, n, len(recv))) % n
+    eta_h = eta + rng.normal(size=eta.shape) * 0.5
+    eta_dot_h = eta_dot + rng.normal(size=eta_dot.shape) * 0.5
+    own = np.concatenate([formation_coords(eta, H), eta_dot], axis=1)
+    heard = np.concatenate([formation_coords(eta_h, H), eta_dot_h], axis=1)
+    ref = K.law_k(recv, send, own, heard, 0.7, 0.4, 0.2, 0.5, n)
+    books_ref = np.zeros(n * n, dtype=np.int64)
+    K.count_edges_k(recv, send, n, books_ref)
+    books = np.zeros(n * n, dtype=np.int64)
+    got = K.sim_law_k(recv, send, eta, eta_dot, eta_h, eta_dot_h, H, 0.7, 0.4, 0.2, 0.5, books)
+    assert np.array_equal(got, ref) and np.array_equal(books, books_ref) and books.sum() == len(recv)
+    none = K.sim_law_k(recv, send, eta, eta_dot, eta_h, eta_dot_h, H, 0.7, 0.4, 0.2, 0.5, np.zeros(0, dtype=np.int64))
+    assert np.array_equal(none, ref)
+    mixed = K.sim_law_k(recv, send, eta, eta_dot, eta, eta_dot, H, 0.7, 0.4, 0.2, 0.5, np.zeros(0, dtype=np.int64))
+    assert not np.allclose(mixed, ref, rtol=1e-6, atol=1e-6)
+
+
 def test_step_kernel_matches_the_numpy_integrator(states):
     eta, eta_dot, rng = states
     u = rng.normal(size=eta.shape) * 3
