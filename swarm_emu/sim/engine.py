@@ -395,7 +395,9 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
             if decided is not None and len(decided):
                 pending.append(decided)
         if pending and (k % _DECISION_BLOCK == 0 or k >= total):  # in blocks: the same books, fewer calls
-            block = np.concatenate(pending)
+            # (as bytes: np.concatenate of structured arrays promotes their dtype pairwise in Python, 7% of
+            # a seven-vehicle lossy run; the rows are all one dtype)
+            block = np.concatenate([np.ascontiguousarray(d).view(np.uint8) for d in pending]).view(pending[0].dtype)
             pending.clear()
             stats.add_records(block)
             if on_decisions is not None:
