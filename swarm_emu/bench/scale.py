@@ -10,8 +10,9 @@ after round (these machines drift over minutes; a pair run back to back shares t
     insecure    the ideal link on one open router (--insecure) beside the default's two authenticated
                 routers (swarm_emu.up.access): what access control costs the vehicles
 
-Per case and round: deadline misses, state-age p99, CPU per vehicle per step (the whole process, Zenoh's threads included, over the loop), the link's books
-(balanced or not) and how many decisions were recorded; then medians and spreads over the rounds.
+Per case and round: deadline misses, state-age p99, CPU per vehicle per step (the whole process,
+Zenoh's threads included, over the loop), the link's books (balanced or not) and how many decisions
+were recorded; then medians and spreads over the rounds.
 A state's age is held to two bounds: the modelled delay's p99 + 2 periods, and the model's own state-age
 p99 + 1 period, from ``sim`` of the same scenario (no processes, no clock: what the link and the faults
 alone give; a real-time vehicle acts up to a period off its neighbour's phase).  The second is the one a
