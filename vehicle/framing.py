@@ -16,6 +16,7 @@ import vehicle.jitenv  # noqa: F401 - before numba: scalar libm, a cheap BLAS pr
 
 # isort: split
 import math
+from typing import Sequence
 
 import numpy as np
 from numba import njit
@@ -26,6 +27,7 @@ __all__ = [
     "END_TO_END",
     "cut",
     "laid",
+    "pack",
     "odometry_k",
     "odometry_frame_k",
     "signed_k",
@@ -477,6 +479,14 @@ def laid(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
     out = np.zeros(len(lens), dtype=np.int64)
     np.cumsum(lens[:-1], out=out[1:])
     return out
+
+
+def pack(frames: Sequence[bytes], key_ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Frames as ``receive_k`` (and ``Node.receive_packed``) take them: laid end to end in one read-only
+    buffer, their lengths and key ids.  Nothing in a receive writes to them: the simulator packs a
+    step's frames once for every node."""
+    lens = np.fromiter(map(len, frames), dtype=np.int64, count=len(frames))
+    return np.frombuffer(b"".join(frames), dtype=np.uint8), END_TO_END, lens, np.array(key_ids, dtype=np.int64)
 
 
 def cut(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, which) -> list[bytes]:

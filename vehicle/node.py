@@ -265,9 +265,7 @@ class Node:
             heard = self._receive_others(frames, key_ids, range(len(frames)), keep)
             self.missing = int(framing.missing_k(self.newest, self._want_slots, self._want_usec))
             return heard
-        lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
-        buf = np.frombuffer(b"".join(frames), dtype=np.uint8)
-        return self.receive_packed(buf, framing.END_TO_END, lens, np.array(key_ids, dtype=np.int64), keep)
+        return self.receive_packed(*framing.pack(frames, key_ids), keep)
 
     def receive_packed(self, buf, starts, lens, kids, keep: bool = False) -> list[Heard]:
         """``receive_batch`` of frames laid in one buffer: frame i is ``lens[i]`` bytes of ``buf`` from

@@ -329,6 +329,7 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
     from link.transport import InMemoryBus, Keys
     from swarm_emu.results.linkstats import LinkStats, aoi_summary, state_age_ms
     from swarm_emu.scenario.vehicles import node_config
+    from vehicle.framing import pack
     from vehicle.loopstats import ms, quantiles
     from vehicle.node import NOT_A_VEHICLE_KEY, Node
 
@@ -337,9 +338,9 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
     eta0, eta_dot0 = initial_states(sc)
     nodes = [Node(node_config(sc, i + 1, "sim", link_path), eta0[i], eta_dot0[i]) for i in range(n)]
     bus = InMemoryBus()
-    trs = []
-    # each node's frames of a step, taken in one batch before it steps (as a vehicle process takes a poll's)
-    boxes: list[tuple[list[bytes], list[int]]] = [([], []) for _ in nodes]
+    # a step's frames, as every node's subscription has them (each node's own too, which it drops): every
+    # node takes them in one batch before it steps (as a vehicle process takes a poll's), packed once
+    heard: tuple[list[bytes], list[int]] = ([], [])
     key_ids: dict[str, int] = {}
 
     def key_id(key: str) -> int:
@@ -358,16 +359,12 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
 
         return take
 
-    for box in boxes:
-        tr = bus.transport()
-        tr.subscribe(keys.all_frames, into(box))
-        trs.append(tr)
+    bus.transport().subscribe(keys.all_frames, into(heard))  # (every node's subscription is this one)
+    trs = [bus.transport() for _ in nodes]
 
-    def step(node: Node, box: tuple[list[bytes], list[int]]):
-        if box[0]:
-            node.receive_batch(*box)
-            box[0].clear()
-            box[1].clear()
+    def step(node: Node, packed):
+        if packed is not None:
+            node.receive_packed(*packed)
         return node.step()
 
     from swarm_emu.results.faults import windows
@@ -383,7 +380,11 @@ def _simulate_nodes(sc: Scenario, total: int, progress, on_decisions, stop=None,
             for node, tr in zip(nodes, trs):
                 if node.transmits:
                     tr.put(keys.frames(node.vid), node.frame())
-            samples = [step(node, box) for node, box in zip(nodes, boxes)]
+            frames, ids = heard
+            packed = pack(frames, ids) if frames else None
+            samples = [step(node, packed) for node in nodes]
+            frames.clear()
+            ids.clear()
         else:
             samples = [(node.t, node.eta, node.eta_dot) for node in nodes]
         if k % every == 0 or k == total:
