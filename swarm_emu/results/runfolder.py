@@ -35,6 +35,8 @@ __all__ = [
     "trajectory_rows",
     "default_run_dir",
     "merge_vehicle_files",
+    "merge_vehicle_records",
+    "TRAJECTORY_RECORD_FLOATS",
     "tlog_index",
     "MAX_RECORD_BYTES",
 ]
@@ -191,10 +193,45 @@ def merge_vehicle_files(files: list[Path], out: Path) -> int:
     Lines are copied verbatim (full precision); a torn last line of a killed
     vehicle is dropped.  Returns the number of rows.
     """
+    return len(_merge(files, out)[0])
+
+
+# a row of vehicles/<id>.traj.bin: (t, eta (6), eta_dot (6)) as float64, this machine's byte order
+TRAJECTORY_RECORD_FLOATS = 13
+
+
+def merge_vehicle_records(
+    files: list[Path], out: Path, ids: list[int] | None = None, hold_gaps: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """merge_vehicle_files, then read_trajectory of what it wrote (``ids``, ``hold_gaps`` as there),
+    without parsing the text back: each vehicle's rows as numbers from ``<id>.traj.bin`` beside its CSV,
+    the same rows in binary, where that file holds exactly the rows kept of the CSV (their times
+    equal); else (a file missing, a kill between the two writes) every row from the merged lines.
+    Parsing 13 decimal numbers a row was two thirds of the close of a lockstep seven."""
+    rows, times = _merge(files, out)
+    blocks = []
+    for f, t_f in times.items():
+        rec = None if t_f is None else _read_records(f.with_name(f"{f.stem}.traj.bin"))
+        if rec is None or t_f is None or len(rec) != len(t_f) or not np.array_equal(rec[:, 0], t_f):
+            lines = [r[2] for r in rows]
+            data = np.loadtxt(lines, delimiter=",", ndmin=2) if lines else np.empty((0, TRAJECTORY_RECORD_FLOATS + 1))
+            return _assemble(data, ids, hold_gaps)
+        blocks.append(np.column_stack([rec[:, 0], np.full(len(rec), float(f.stem)), rec[:, 1:]]))
+    data = np.concatenate(blocks) if blocks else np.empty((0, TRAJECTORY_RECORD_FLOATS + 1))
+    # the merged file's order: by (t, id), stably (as the lines were sorted)
+    return _assemble(data[np.lexsort((data[:, 1], data[:, 0]))], ids, hold_gaps)
+
+
+def _merge(files: list[Path], out: Path) -> tuple[list[tuple[float, int, str]], dict[Path, list[float] | None]]:
+    """The rows written to ``out`` (t, id, line) in its order, and per file read, the times of its rows
+    kept: None for a file that is not one vehicle's own (its rows all of the vehicle its name gives)."""
     rows: list[tuple[float, int, str]] = []
+    times: dict[Path, list[float] | None] = {}
     for f in files:
         if not f.exists():
             continue
+        t_f: list[float] = []
+        vids: set[int] = set()
         with open(f, encoding="utf-8") as fh:
             next(fh, None)
             for line in fh:
@@ -202,11 +239,24 @@ def merge_vehicle_files(files: list[Path], out: Path) -> int:
                     continue
                 t, vid, _ = line.split(",", 2)
                 rows.append((float(t), int(vid), line))
+                t_f.append(rows[-1][0])
+                vids.add(rows[-1][1])
+        times[f] = t_f if f.stem.isdigit() and vids <= {int(f.stem)} else None
     rows.sort(key=lambda r: (r[0], r[1]))
     with open(out, "w", encoding="utf-8") as fh:
         fh.write(TRAJECTORY_HEADER + "\n")
         fh.writelines(r[2] for r in rows)
-    return len(rows)
+    return rows, times
+
+
+def _read_records(path: Path) -> np.ndarray | None:
+    """A traj.bin's whole rows, (n, 13); None if it is not there or cannot be read."""
+    try:
+        raw = np.fromfile(path, dtype=np.float64)
+    except (OSError, ValueError):
+        return None
+    n = len(raw) // TRAJECTORY_RECORD_FLOATS
+    return raw[: n * TRAJECTORY_RECORD_FLOATS].reshape(n, TRAJECTORY_RECORD_FLOATS)
 
 
 MAX_RECORD_BYTES = 8 * 1024**3  # a vehicle's tlog or receive record read back: days of 50 Hz at 40 vehicles
@@ -238,7 +288,13 @@ def read_trajectory(
     ``hold_gaps``: a vehicle's missing rows between two it has (it was down: killed and
     started again, or frozen) are its last state held, velocity zero: where it stayed.
     """
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return _assemble(np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2), ids, hold_gaps)
+
+
+def _assemble(
+    data: np.ndarray, ids: list[int] | None, hold_gaps: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """read_trajectory's arrays from trajectory.csv's rows as numbers (t, id, then 12 values a row)."""
     if data.size == 0:
         return np.empty(0), np.array(ids or [], int), np.empty((0, len(ids or []), 6)), np.empty((0, len(ids or []), 6))
     if ids is not None:

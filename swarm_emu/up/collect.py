@@ -16,7 +16,7 @@ import numpy as np
 from swarm_emu.results.close import close_run
 from swarm_emu.results.linkstats import DecisionLog, LinkStats, aoi_summary, link_accounting, state_age_ms
 from swarm_emu.results.metrics import connectivity_from_positions
-from swarm_emu.results.runfolder import RunFolder, merge_vehicle_files, read_trajectory
+from swarm_emu.results.runfolder import RunFolder, merge_vehicle_records, read_trajectory
 from swarm_emu.scenario import Scenario
 from swarm_emu.up.runclock import RUN_CLOCKS
 
@@ -47,14 +47,18 @@ def close_up_run(
         for v in ids
         if children[v].exit not in (0, None) and not children[v].expected
     ]
-    merge_vehicle_files([path / "vehicles" / f"{v}.csv" for v in ids], path / "trajectory.csv")
+    # a vehicle down for a while (killed, then a new process; frozen) stays where it was meanwhile
+    t, got_ids, eta, eta_dot = merge_vehicle_records(
+        [path / "vehicles" / f"{v}.csv" for v in ids],
+        path / "trajectory.csv",
+        ids=survivors or None,
+        hold_gaps=_had_process_faults(swarm),
+    )
+    for v in ids:  # (the CSVs hold the same rows: these were for the close alone)
+        (path / "vehicles" / f"{v}.traj.bin").unlink(missing_ok=True)
     link_stats = _merge_link_events(folder, path, ids, sc)
     vehicle_events = _merge_vehicle_events(folder, path, ids)
     replay, replay_error = _write_replay(sc, path, vehicle_events)
-    # a vehicle down for a while (killed, then a new process; frozen) stays where it was meanwhile
-    t, got_ids, eta, eta_dot = read_trajectory(
-        path / "trajectory.csv", ids=survivors or None, hold_gaps=_had_process_faults(swarm)
-    )
     stack = _measure_stack(sc, path, link_stats) if sc.link.external is not None else None
     stats = _vehicle_stats(path, ids, board, children)
     aoi = {d["id"]: a for d in stats if (a := d.pop("aoi"))}

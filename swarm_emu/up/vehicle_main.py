@@ -33,7 +33,7 @@ from link.pacing import Pacer
 from link.stream_transport import StreamTransport, line_bytes_per_s, open_line
 from link.transport import Keys, Transport, TransportError
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
-from swarm_emu.results.runfolder import TRAJECTORY_HEADER
+from swarm_emu.results.runfolder import TRAJECTORY_HEADER, TRAJECTORY_RECORD_FLOATS
 from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.spec import CELLS_PORT_OFFSET, MULTICAST_GROUP
 from swarm_emu.scenario.swarmlink import endpoint_of, fill
@@ -75,6 +75,12 @@ class FileRecorder(Recorder):
         else:
             self.csv.write(TRAJECTORY_HEADER + "\n")
         self.csv.flush()
+        # the same rows as float64 records (runfolder.TRAJECTORY_RECORD_FLOATS), for the close to read
+        # without parsing text (runfolder.merge_vehicle_records; a torn tail is cut off, as the link's)
+        self.traj = open(folder / "vehicles" / f"{vid}.traj.bin", mode + "b")
+        if append:
+            self.traj.truncate(self.traj.tell() - self.traj.tell() % (8 * TRAJECTORY_RECORD_FLOATS))
+        self._trajs: list[bytes] = []
         self.tlog = open(folder / f"vehicle-{vid}.tlog", mode + "b", buffering=0)
         # link decisions: link.model.DECISION_DTYPE records, appended whole (a new process goes on after
         # the last whole record of the one before: a torn tail is cut off first)
@@ -93,6 +99,7 @@ class FileRecorder(Recorder):
         # the lines of runfolder.trajectory_rows (repr floats read back exactly), many at once
         vid = str(self.vid)
         self._rows.extend(f"{r[0]!r},{vid},{','.join(map(repr, r[1:]))}\n" for r in rows.tolist())
+        self._trajs.append(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
 
     def frame(self, data: bytes, t_unix_s: float) -> None:
         self._frames.append((t_unix_s, data))
@@ -129,6 +136,9 @@ class FileRecorder(Recorder):
             self.csv.write("".join(self._rows))
             self.csv.flush()
             self._rows = []
+            self.traj.write(b"".join(self._trajs))
+            self.traj.flush()
+            self._trajs = []
         if self._frames:
             frames, take = self._frames, self._frames.popleft
             self.tlog.write(
@@ -146,6 +156,7 @@ class FileRecorder(Recorder):
     def close(self) -> None:
         self.flush()
         self.csv.close()
+        self.traj.close()
         self.tlog.close()
         if self.rx is not None:
             self.rx.close()

@@ -74,6 +74,12 @@ def test_lockstep_up_equals_sim_bit_for_bit(tmp_path, monkeypatch, spawn):
     assert np.array_equal(eta, sim.eta) and np.array_equal(eta_dot, sim.eta_dot)
     s = json.loads((out / "summary.json").read_text())
     assert s["converged"] and s["passed"] and s["clock"] == "lockstep"
+    # the close's own arrays (from the vehicles' binary records) made the summary: sim's figures
+    assert main(["sim", str(SCENARIOS / "seven.yaml"), "--out", str(tmp_path / "sim"), "-q", "--no-plots"]) == 0
+    s_sim = json.loads((tmp_path / "sim" / "summary.json").read_text())
+    for key in ("final_formation_error_m", "final_velocity_spread_mps", "min_separation_m", "convergence_time_s"):
+        assert s[key] == s_sim[key], key
+    assert not list((out / "vehicles").glob("*.bin"))  # (records for the close alone, removed by it)
     ep = json.loads((out / "endpoints.json").read_text())
     assert (ep["fork_server_pid"] is not None) == (spawn == "fork") and len({v["pid"] for v in ep["vehicles"]}) == 7
     if spawn == "fork":  # (main() in this process: no swarm_emu.__main__ before it, so nothing prestarted)
