@@ -18,7 +18,8 @@ p99 + 1 period, from ``sim`` of the same scenario (no processes, no clock: what 
 alone give; a real-time vehicle acts up to a period off its neighbour's phase).  The second is the one a
 loss burst needs: at 50 % loss the newest state heard is often several periods old in the model too.
 Then the whole lockstep command a user waits for, ``swarm-emu up scenarios/seven.yaml --clock lockstep
---no-plots --gcs none``, over either transport, beside ``sim`` of the same (median of 5, from the shell).
+--no-plots --gcs none``, over either transport, beside ``sim`` of the same (median of 5, from the shell;
+with PYTHONDONTWRITEBYTECODE set, also with the bytecode cached, as an installed package has it).
 Figures only; nothing passes or fails.
 """
 
@@ -181,42 +182,69 @@ def _stolen(rows: list[dict[str, Any]]) -> str:
     return f"  CPU stolen up to {worst:.1f}%" if worst >= STEAL_NOTABLE_PCT else ""
 
 
-def _lockstep_command(runs: int) -> dict[str, Any]:
-    """The whole command, from the shell, as a user waits for it."""
+def _lockstep_variants(cached: dict[str, str] | None) -> dict[str, tuple[list[str], dict[str, str] | None]]:
+    """name -> (arguments, environment or None for this one's): ``sim``, then the target command over each
+    transport, and with ``cached`` (an environment that caches bytecode) those again in it."""
     seven = str(shipped("seven.yaml"))
+    up = ["up", seven, "--clock", "lockstep", "--no-plots", "--gcs", "none", "-q"]
+    variants: dict[str, tuple[list[str], dict[str, str] | None]] = {
+        "sim": (["sim", seven, "--no-plots", "-q"], None),
+        "up zenoh": (up, None),
+        "up mavlink": ([*up, "--transport", "mavlink"], None),
+    }
+    if cached is not None:
+        for t in ("zenoh", "mavlink"):
+            variants[f"up {t}, bytecode cached"] = (variants[f"up {t}"][0], cached)
+    return variants
+
+
+def _lockstep_command(runs: int) -> dict[str, Any]:
+    """The whole command, from the shell, as a user waits for it.  Where this environment keeps Python
+    from writing bytecode (PYTHONDONTWRITEBYTECODE), every command compiles swarm-emu's own modules from
+    source, in the command and again in the fork server: then each ``up`` is timed that way and also
+    with its bytecode cached (a cache of its own, filled by one run first), as an installed package, or
+    a checkout run once without that setting, has it."""
+    import os
+
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        variants = {
-            "sim": ["sim", seven, "--no-plots", "-q"],
-            "up zenoh": ["up", seven, "--clock", "lockstep", "--no-plots", "-q"],
-            "up mavlink": [
-                "up",
-                seven,
-                "--clock",
-                "lockstep",
-                "--no-plots",
-                "-q",
-                "--transport",
-                "mavlink",
-                "--gcs",
-                "none",
-            ],
-        }
+        cached = None
+        if sys.flags.dont_write_bytecode:
+            cached = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+            cached["PYTHONPYCACHEPREFIX"] = f"{tmp}/pycache"
+            print("  PYTHONDONTWRITEBYTECODE is set here: `up` timed as it is and with its bytecode cached", flush=True)
+        variants = _lockstep_variants(cached)
+
+        def once(name: str, i: int) -> float:
+            argv, env = variants[name]
+            t0 = time.monotonic()
+            code = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "swarm_emu",
+                    *argv,
+                    "--out",
+                    f"{tmp}/{name}{i}".replace(" ", "-").replace(",", ""),
+                ],
+                timeout=600,
+                env=env,
+            ).returncode
+            if code not in (0, 1):
+                raise RuntimeError(f"swarm-emu {' '.join(argv)} exited with status {code}")
+            return time.monotonic() - t0
+
+        for name in variants:
+            if name.endswith("cached"):
+                once(name, -1)  # (fills the cache)
         walls: dict[str, list[float]] = {k: [] for k in variants}
         for i in range(runs):  # interleaved
-            for name, argv in variants.items():
-                t0 = time.monotonic()
-                code = subprocess.run(
-                    [sys.executable, "-m", "swarm_emu", *argv, "--out", f"{tmp}/{name}{i}".replace(" ", "-")],
-                    timeout=600,
-                ).returncode
-                if code not in (0, 1):
-                    raise RuntimeError(f"swarm-emu {' '.join(argv)} exited with status {code}")
-                walls[name].append(time.monotonic() - t0)
+            for name in variants:
+                walls[name].append(once(name, i))
         for name, w in walls.items():
             out[name] = {"median_s": float(np.median(w)), "min_s": min(w), "max_s": max(w)}
             print(
-                f"  whole command, seven.yaml {name:10s}: median {np.median(w):.2f} s [{min(w):.2f}-{max(w):.2f}] "
+                f"  whole command, seven.yaml {name:28s}: median {np.median(w):.2f} s [{min(w):.2f}-{max(w):.2f}] "
                 f"of {runs}",
                 flush=True,
             )

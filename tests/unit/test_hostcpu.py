@@ -76,3 +76,20 @@ def test_bench_scale_holds_a_case_to_the_models_own_state_age_as_well_as_the_del
     acoustic = _bounds("acoustic", 995.0, 50.0)  # (no single modelled delay: the model's bound alone)
     assert acoustic["delay_plus_2_periods_ms"] is None and acoustic["model_plus_1_period_ms"] == pytest.approx(1015.0)
     assert _bound_note(_bounds("acoustic", None, 50.0)) == ""
+
+
+def test_bench_scale_times_the_target_command_on_both_transports_and_with_bytecode_cached_if_asked():
+    from swarm_emu.bench.scale import _lockstep_variants
+
+    plain = _lockstep_variants(None)
+    assert list(plain) == ["sim", "up zenoh", "up mavlink"]
+    for name in ("up zenoh", "up mavlink"):
+        argv, env = plain[name]
+        assert env is None
+        assert argv[argv.index("--clock") + 1] == "lockstep" and "--no-plots" in argv
+        assert argv[argv.index("--gcs") + 1] == "none"  # (the command the target names, on both transports)
+    assert "--transport" not in plain["up zenoh"][0]  # (zenoh: the default)
+    assert plain["up mavlink"][0][-2:] == ["--transport", "mavlink"]
+    cached = _lockstep_variants({"PYTHONPYCACHEPREFIX": "/x"})
+    assert cached["up mavlink, bytecode cached"] == (plain["up mavlink"][0], {"PYTHONPYCACHEPREFIX": "/x"})
+    assert set(cached) - set(plain) == {"up zenoh, bytecode cached", "up mavlink, bytecode cached"}
