@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
+import msgspec
 import numpy as np
 
 from swarm_emu.errors import InputError
@@ -33,6 +34,7 @@ __all__ = [
     "TRAJECTORY_HEADER",
     "read_trajectory",
     "trajectory_rows",
+    "trajectory_lines",
     "default_run_dir",
     "merge_vehicle_files",
     "merge_vehicle_records",
@@ -70,11 +72,30 @@ def _jsonable(v: Any) -> Any:
 
 
 def trajectory_rows(t: float, ids: Iterable[int], eta: np.ndarray, eta_dot: np.ndarray) -> str:
-    """CSV lines for one instant; floats in repr precision so they read back exactly."""
-    return "".join(
-        f"{t!r},{vid},{','.join(map(repr, e))},{','.join(map(repr, v))}\n"
-        for vid, e, v in zip(ids, np.asarray(eta, float).tolist(), np.asarray(eta_dot, float).tolist())
-    )
+    """CSV lines for one instant (trajectory_lines)."""
+    ids = list(ids)
+    return trajectory_lines([t] * len(ids), ids, np.hstack([np.asarray(eta, float), np.asarray(eta_dot, float)]))
+
+
+_encode_json = msgspec.json.Encoder().encode
+
+
+def trajectory_lines(t: list[float], ids: list[int], values: np.ndarray) -> str:
+    """trajectory.csv's lines (without its header): t[i], ids[i], then the 12 numbers of values[i] (eta,
+    eta_dot).  Each number in the shortest digits that read back to it exactly, as repr has them, written
+    as JSON writes them (``1e-05`` as ``0.00001``, ``1e+16`` as ``1e16``): msgspec writes them ~10x as
+    fast as repr, which was most of a vehicle's record-keeping.  Not finite (which JSON cannot hold):
+    repr's digits, ``nan`` and ``inf`` as Python reads them."""
+    v = np.asarray(values, dtype=np.float64)
+    if not len(ids):
+        return ""
+    rows = v.tolist()
+    if not (np.isfinite(v).all() and all(math.isfinite(x) for x in t)):
+        return "".join(f"{tk!r},{i},{','.join(map(repr, r))}\n" for tk, i, r in zip(t, ids, rows))
+    for r, tk, i in zip(rows, t, ids):
+        r[0:0] = (float(tk), int(i))
+    text = _encode_json(rows).decode()
+    return text[2:-2].replace("],[", "\n") + "\n"
 
 
 MARKER = ".swarm-emu-run"  # written in every run folder when it is made: --force replaces only a folder holding it
@@ -181,10 +202,15 @@ class RunFolder:
     def write_trajectory(self, t: np.ndarray, ids: list[int], eta: np.ndarray, eta_dot: np.ndarray) -> None:
         """t (K,), eta/eta_dot (K, N, 6), ids (N,)."""
         ids = [int(v) for v in ids]
+        t = np.asarray(t, float)
+        n, block = len(ids), max(1, 20_000 // max(1, len(ids)))  # (instants a write: ~20,000 lines held)
         with open(self.path / "trajectory.csv", "w", encoding="utf-8") as f:
             f.write(TRAJECTORY_HEADER + "\n")
-            for tk, e, v in zip(np.asarray(t, float).tolist(), eta, eta_dot):
-                f.write(trajectory_rows(tk, ids, e, v))
+            for a in range(0, len(t), block):
+                e, v = np.asarray(eta[a : a + block], float), np.asarray(eta_dot[a : a + block], float)
+                k = len(e)
+                values = np.concatenate([e, v], axis=2).reshape(k * n, 12)
+                f.write(trajectory_lines(np.repeat(t[a : a + k], n).tolist(), ids * k, values))
 
 
 def merge_vehicle_files(files: list[Path], out: Path) -> int:

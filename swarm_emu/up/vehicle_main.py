@@ -33,7 +33,7 @@ from link.pacing import Pacer
 from link.stream_transport import StreamTransport, line_bytes_per_s, open_line
 from link.transport import Keys, Transport, TransportError
 from link.udp_transport import PortPlan, UdpTransport, bind_udp, join_group, multicast_sender
-from swarm_emu.results.runfolder import TRAJECTORY_HEADER, TRAJECTORY_RECORD_FLOATS
+from swarm_emu.results.runfolder import TRAJECTORY_HEADER, TRAJECTORY_RECORD_FLOATS, trajectory_lines
 from swarm_emu.scenario.keyfile import read_key
 from swarm_emu.scenario.spec import CELLS_PORT_OFFSET, MULTICAST_GROUP
 from swarm_emu.scenario.swarmlink import endpoint_of, fill
@@ -96,9 +96,8 @@ class FileRecorder(Recorder):
         self._links: list[bytes] = []
 
     def samples(self, rows: np.ndarray) -> None:
-        # the lines of runfolder.trajectory_rows (repr floats read back exactly), many at once
-        vid = str(self.vid)
-        self._rows.extend(f"{r[0]!r},{vid},{','.join(map(repr, r[1:]))}\n" for r in rows.tolist())
+        # trajectory.csv's lines (runfolder.trajectory_lines: numbers that read back exactly), many at once
+        self._rows.append(trajectory_lines(rows[:, 0].tolist(), [self.vid] * len(rows), rows[:, 1:]))
         self._trajs.append(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
 
     def frame(self, data: bytes, t_unix_s: float) -> None:

@@ -89,3 +89,32 @@ def test_a_new_process_carries_on_after_a_torn_record_and_the_gap_is_held(tmp_pa
         got = merge_vehicle_records(_files(tmp_path, [1, 2]), tmp_path / "trajectory.csv", hold_gaps=hold)
         _same(got, read_trajectory(want_csv, hold_gaps=hold))
         assert len(got[0]) == (50 if hold else 45)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_trajectory_lines_read_back_exactly_and_sim_and_a_vehicle_write_the_same_bytes(tmp_path, seed):
+    rng = np.random.default_rng(seed)
+    rows = _rows(rng, 0, 200)
+    rows[3, 4], rows[4, 6], rows[5, 2] = 5e-324, 1.7976931348623157e308, 1e16  # (the extremes; JSON's 1e16)
+    lines = runfolder.trajectory_lines(rows[:, 0].tolist(), [4] * len(rows), rows[:, 1:])
+    back = np.array([[float(x) for x in line.split(",")] for line in lines.splitlines()])
+    assert np.array_equal(back[:, 0], rows[:, 0]) and set(back[:, 1]) == {4.0}
+    assert np.array_equal(back[:, 2:], rows[:, 1:]) and np.array_equal(np.signbit(back[:, 2:]), np.signbit(rows[:, 1:]))
+    assert lines.count("\n") == len(rows) and all(line.count(",") == 13 for line in lines.splitlines())
+    # an instant as sim writes it (trajectory_rows) and each vehicle's own row of it (FileRecorder): the same
+    eta, eta_dot = rows[:3, 1:7], rows[:3, 7:]
+    for j, vid in enumerate((1, 2, 3)):
+        rec = FileRecorder(tmp_path, vid)
+        rec.samples(np.concatenate([[0.5], eta[j], eta_dot[j]])[None, :])
+        rec.close()
+    merge_vehicle_files(_files(tmp_path, [1, 2, 3]), tmp_path / "trajectory.csv")
+    body = (tmp_path / "trajectory.csv").read_text().split("\n", 1)[1]
+    assert body == runfolder.trajectory_rows(0.5, [1, 2, 3], eta, eta_dot)
+
+
+def test_numbers_json_cannot_hold_are_written_as_python_reads_them():
+    v = np.array([[np.nan, np.inf, -np.inf] + [1.5] * 9, [0.1] * 12])
+    lines = runfolder.trajectory_lines([0.0, 0.02], [1, 1], v).splitlines()
+    assert lines[0].split(",")[2:5] == ["nan", "inf", "-inf"] and lines[1] == "0.02,1," + ",".join(["0.1"] * 12)
+    got = np.loadtxt(lines, delimiter=",")
+    assert np.isnan(got[0, 2]) and got[0, 3] == np.inf and got[0, 4] == -np.inf
