@@ -23,6 +23,7 @@ import msgspec
 import numpy as np
 
 from swarm_emu.errors import InputError
+from swarm_emu.files import FileRefused, read_bounded
 from swarm_emu.scenario import Scenario, scenario_yaml
 
 __all__ = [
@@ -83,8 +84,8 @@ _encode_json = msgspec.json.Encoder().encode
 def trajectory_lines(t: list[float], ids: list[int], values: np.ndarray) -> str:
     """trajectory.csv's lines (without its header): t[i], ids[i], then the 12 numbers of values[i] (eta,
     eta_dot).  Each number in the shortest digits that read back to it exactly, as repr has them, written
-    as JSON writes them (``1e-05`` as ``0.00001``, ``1e+16`` as ``1e16``): msgspec writes them ~10x as
-    fast as repr, which was most of a vehicle's record-keeping.  Not finite (which JSON cannot hold):
+    as JSON writes them (``1e-05`` as ``0.00001``, ``1e+16`` as ``1e16``): msgspec writes the digits ~10x as
+    fast as repr, the lines ~4x, which had been most of a vehicle's record-keeping.  Not finite (which JSON cannot hold):
     repr's digits, ``nan`` and ``inf`` as Python reads them."""
     v = np.asarray(values, dtype=np.float64)
     if not len(ids):
@@ -276,13 +277,16 @@ def _merge(files: list[Path], out: Path) -> tuple[list[tuple[float, int, str]], 
 
 
 def _read_records(path: Path) -> np.ndarray | None:
-    """A traj.bin's whole rows, (n, 13); None if it is not there or cannot be read."""
+    """A traj.bin's whole rows, (n, 13); None if it is not there or not a regular file, or past the bound
+    on a record (files.read_bounded: no FIFO, device or link to one is read)."""
     try:
-        raw = np.fromfile(path, dtype=np.float64)
-    except (OSError, ValueError):
+        data = read_bounded(path, MAX_RECORD_BYTES, "trajectory record")
+    except (FileRefused, OSError):
         return None
-    n = len(raw) // TRAJECTORY_RECORD_FLOATS
-    return raw[: n * TRAJECTORY_RECORD_FLOATS].reshape(n, TRAJECTORY_RECORD_FLOATS)
+    n = len(data) // (8 * TRAJECTORY_RECORD_FLOATS)
+    return np.frombuffer(data, dtype=np.float64, count=n * TRAJECTORY_RECORD_FLOATS).reshape(
+        n, TRAJECTORY_RECORD_FLOATS
+    )
 
 
 MAX_RECORD_BYTES = 8 * 1024**3  # a vehicle's tlog or receive record read back: days of 50 Hz at 40 vehicles

@@ -118,3 +118,15 @@ def test_numbers_json_cannot_hold_are_written_as_python_reads_them():
     assert lines[0].split(",")[2:5] == ["nan", "inf", "-inf"] and lines[1] == "0.02,1," + ",".join(["0.1"] * 12)
     got = np.loadtxt(lines, delimiter=",")
     assert np.isnan(got[0, 2]) and got[0, 3] == np.inf and got[0, 4] == -np.inf
+
+
+def test_a_fifo_in_place_of_a_record_is_not_read_and_the_csv_counts(tmp_path):
+    import os
+
+    rng = np.random.default_rng(5)
+    for v in (1, 2):
+        _record(tmp_path, v, [_rows(rng, 0, 10)]).close()
+    (tmp_path / "vehicles" / "2.traj.bin").unlink()
+    os.mkfifo(tmp_path / "vehicles" / "2.traj.bin")  # (a read of it would wait for a writer forever)
+    got = merge_vehicle_records(_files(tmp_path, [1, 2]), tmp_path / "trajectory.csv")
+    _same(got, read_trajectory(tmp_path / "trajectory.csv"))
