@@ -34,7 +34,6 @@ __all__ = [
     "FOLDER_MODE",
     "TRAJECTORY_HEADER",
     "read_trajectory",
-    "trajectory_rows",
     "trajectory_lines",
     "default_run_dir",
     "merge_vehicle_files",
@@ -70,12 +69,6 @@ def _jsonable(v: Any) -> Any:
     if isinstance(v, np.bool_):
         return bool(v)
     return v
-
-
-def trajectory_rows(t: float, ids: Iterable[int], eta: np.ndarray, eta_dot: np.ndarray) -> str:
-    """CSV lines for one instant (trajectory_lines)."""
-    ids = list(ids)
-    return trajectory_lines([t] * len(ids), ids, np.hstack([np.asarray(eta, float), np.asarray(eta_dot, float)]))
 
 
 _encode_json = msgspec.json.Encoder().encode

@@ -101,15 +101,21 @@ def test_trajectory_lines_read_back_exactly_and_sim_and_a_vehicle_write_the_same
     assert np.array_equal(back[:, 0], rows[:, 0]) and set(back[:, 1]) == {4.0}
     assert np.array_equal(back[:, 2:], rows[:, 1:]) and np.array_equal(np.signbit(back[:, 2:]), np.signbit(rows[:, 1:]))
     assert lines.count("\n") == len(rows) and all(line.count(",") == 13 for line in lines.splitlines())
-    # an instant as sim writes it (trajectory_rows) and each vehicle's own row of it (FileRecorder): the same
-    eta, eta_dot = rows[:3, 1:7], rows[:3, 7:]
-    for j, vid in enumerate((1, 2, 3)):
+    # the instants as sim writes them (RunFolder.write_trajectory, a block of them a call) and as the
+    # vehicles write their own rows (FileRecorder), merged: the same bytes
+    k, ids = 7_000, (1, 2, 3)  # (more instants than write_trajectory takes a block)
+    many = _rows(rng, 0, k * 3)
+    eta, eta_dot = many[:, 1:7].reshape(k, 3, 6), many[:, 7:].reshape(k, 3, 6)
+    t = np.arange(k) * 0.02
+    for j, vid in enumerate(ids):
         rec = FileRecorder(tmp_path, vid)
-        rec.samples(np.concatenate([[0.5], eta[j], eta_dot[j]])[None, :])
+        rec.samples(np.column_stack([t, eta[:, j], eta_dot[:, j]]))
         rec.close()
-    merge_vehicle_files(_files(tmp_path, [1, 2, 3]), tmp_path / "trajectory.csv")
-    body = (tmp_path / "trajectory.csv").read_text().split("\n", 1)[1]
-    assert body == runfolder.trajectory_rows(0.5, [1, 2, 3], eta, eta_dot)
+    merge_vehicle_files(_files(tmp_path, list(ids)), tmp_path / "trajectory.csv")
+    folder = runfolder.RunFolder(tmp_path / "sim")
+    folder.write_trajectory(t, list(ids), eta, eta_dot)
+    folder.close()
+    assert (tmp_path / "sim" / "trajectory.csv").read_bytes() == (tmp_path / "trajectory.csv").read_bytes()
 
 
 def test_numbers_json_cannot_hold_are_written_as_python_reads_them():
